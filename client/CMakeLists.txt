@@ -1,0 +1,9 @@
+add_executable(headway
+  bench_accuracy_command.cc
+  cli_flags.cc
+  convert_command.cc
+  headway_main.cc
+  sim_command.cc
+)
+target_link_libraries(headway PRIVATE headway_core)
+headway_target_warnings(headway)

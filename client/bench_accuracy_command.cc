@@ -1,0 +1,102 @@
+// headway bench-accuracy: runs one accuracy suite and writes its JSON.
+#include <cstdio>
+#include <fstream>
+#include <string>
+
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/eval/accuracy.h"
+
+namespace headway::cli {
+namespace {
+
+double Num(const google::protobuf::Struct& s, std::initializer_list<const char*> path) {
+  const google::protobuf::Struct* cur = &s;
+  const google::protobuf::Value* v = nullptr;
+  for (const char* key : path) {
+    auto it = cur->fields().find(key);
+    if (it == cur->fields().end()) return 0;
+    v = &it->second;
+    if (v->has_struct_value()) cur = &v->struct_value();
+  }
+  return v ? v->number_value() : 0;
+}
+
+// A short human-readable digest on stdout; the JSON has everything.
+void PrintDigest(const std::string& suite, const google::protobuf::Struct& r) {
+  const auto& summary = r.fields().at("summary").struct_value();
+  if (suite == "inria" && summary.fields().count("per_mode")) {
+    std::printf("%-10s %18s %18s %18s %22s\n", "mode", "android yaw NoDist", "android yaw Dist",
+                "android yaw all", "android attitude all");
+    for (const auto& [mode, v] : summary.fields().at("per_mode").struct_value().fields()) {
+      const auto& m = v.struct_value();
+      std::printf("%-10s %14.2f deg %14.2f deg %14.2f deg %18.2f deg\n", mode.c_str(),
+                  Num(m, {"nodist", "android_yaw_rmse_deg"}), Num(m, {"dist", "android_yaw_rmse_deg"}),
+                  Num(m, {"android_yaw_rmse_deg"}), Num(m, {"android_attitude_rmse_deg"}));
+    }
+    return;
+  }
+  std::string json = eval::ToJson(summary);
+  std::printf("summary: %s\n", json.c_str());
+}
+
+}  // namespace
+
+int RunBenchAccuracyCommand(int argc, char** argv) {
+  eval::AccuracyOptions o;
+  std::string json_path;
+  int64_t seeds = o.sim_seeds, first_seed = static_cast<int64_t>(o.first_seed);
+  Flags flags("headway bench-accuracy",
+              "Runs an accuracy suite on its data and ground truth and writes the metrics as\n"
+              "JSON (keys documented in docs/accuracy.md). Suites: " +
+                  absl::StrJoin(eval::AccuracySuites(), ", ") +
+                  ".\nExample: headway bench-accuracy --suite inria --data-dir ../shared/data/inria-attitude --json inria.json");
+  flags.String("suite", &o.suite, "suite to run");
+  flags.String("data-dir", &o.data_dir, "the suite's data folder (not used by 'sim')");
+  flags.String("json", &json_path, "write the result JSON here ('-' = stdout)");
+  flags.String("plots", &o.plots_dir, "write PNG plots into this folder");
+  flags.Int("seeds", &seeds, "suite sim: number of simulated walks");
+  flags.Int("first-seed", &first_seed, "suite sim: seed of the first walk");
+  flags.Double("duration", &o.sim_duration_s, "suite sim: walk duration, seconds");
+  flags.Require("suite");
+  flags.Require("json");
+  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
+    if (flags.help_requested()) {
+      std::fputs(flags.Usage().c_str(), stdout);
+      return kExitOk;
+    }
+    std::fprintf(stderr, "headway bench-accuracy: %s\n", std::string(s.message()).c_str());
+    return kExitUsage;
+  }
+  o.sim_seeds = static_cast<int>(seeds);
+  o.first_seed = static_cast<uint64_t>(first_seed);
+  std::string error;
+  if (!o.IsValid(&error)) {
+    std::fprintf(stderr, "headway bench-accuracy: %s\n", error.c_str());
+    return kExitUsage;
+  }
+  absl::StatusOr<google::protobuf::Struct> result = eval::RunAccuracySuite(o);
+  if (!result.ok()) {
+    std::fprintf(stderr, "headway bench-accuracy: %s\n", std::string(result.status().message()).c_str());
+    return kExitFailure;
+  }
+  const std::string json = eval::ToJson(*result);
+  if (json_path == "-") {
+    std::fputs(json.c_str(), stdout);
+  } else {
+    std::ofstream out(json_path);
+    out << json;
+    out.close();
+    if (!out) {
+      std::fprintf(stderr, "headway bench-accuracy: %s: cannot write\n", json_path.c_str());
+      return kExitFailure;
+    }
+    PrintDigest(o.suite, *result);
+    std::printf("wrote %s\n", json_path.c_str());
+  }
+  return kExitOk;
+}
+
+}  // namespace headway::cli

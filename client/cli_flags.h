@@ -1,0 +1,46 @@
+// A small per-subcommand flag parser: --name=value, --name value, --flag,
+// --no-flag; unknown flags and stray arguments are errors; --help prints
+// usage generated from the declarations.
+#ifndef HEADWAY_CLIENT_CLI_FLAGS_H_
+#define HEADWAY_CLIENT_CLI_FLAGS_H_
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+
+namespace headway::cli {
+
+class Flags {
+ public:
+  Flags(std::string command, std::string summary);
+  void String(const std::string& name, std::string* value, const std::string& help);
+  void Double(const std::string& name, double* value, const std::string& help);
+  void Int(const std::string& name, int64_t* value, const std::string& help);
+  void Bool(const std::string& name, bool* value, const std::string& help);
+  // Marks a declared flag as required.
+  void Require(const std::string& name);
+
+  // Parses argv[first..argc). Returns OK, or INVALID_ARGUMENT with a message
+  // that names the flag. help_requested() tells whether --help was given.
+  absl::Status Parse(int argc, char** argv, int first);
+  bool help_requested() const { return help_; }
+  std::string Usage() const;
+
+ private:
+  struct Flag {
+    std::string name, help, kind, default_text;
+    bool required = false, seen = false;
+    std::function<bool(const std::string&)> set;
+  };
+  Flag* Find(const std::string& name);
+  std::string command_, summary_;
+  std::vector<Flag> flags_;
+  bool help_ = false;
+};
+
+}  // namespace headway::cli
+
+#endif  // HEADWAY_CLIENT_CLI_FLAGS_H_

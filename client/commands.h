@@ -1,0 +1,19 @@
+// Subcommands of the `headway` CLI. Each takes the full argv (argv[1] is the
+// subcommand name) and returns the process exit code.
+#ifndef HEADWAY_CLIENT_COMMANDS_H_
+#define HEADWAY_CLIENT_COMMANDS_H_
+
+namespace headway::cli {
+
+int RunSimCommand(int argc, char** argv);
+int RunBenchAccuracyCommand(int argc, char** argv);
+int RunConvertCommand(int argc, char** argv);
+
+// Exit codes.
+inline constexpr int kExitOk = 0;
+inline constexpr int kExitFailure = 1;  // the work failed (bad data, I/O)
+inline constexpr int kExitUsage = 2;    // bad command line
+
+}  // namespace headway::cli
+
+#endif  // HEADWAY_CLIENT_COMMANDS_H_

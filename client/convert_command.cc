@@ -1,0 +1,123 @@
+// headway convert: any supported recording -> *.hwlog (sensor stream merged
+// onto the accelerometer clock, plus the ground truth the format carries).
+#include <cstdio>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/io/hwlog.h"
+#include "core/io/log_source.h"
+#include "core/io/proto_convert.h"
+
+namespace headway::cli {
+
+int RunConvertCommand(int argc, char** argv) {
+  std::string log, format, out_path;
+  double batch_s = 1.0;
+  Flags flags("headway convert",
+              "Converts a recording to *.hwlog: IMU merged onto the accelerometer clock\n"
+              "(gyroscope and magnetometer interpolated), beacon scans, and the log's ground\n"
+              "truth (ILC waypoints, Inria motion capture, Oxford steps).");
+  flags.String("log", &log, "input file or folder (Inria sequence)");
+  flags.String("format", &format, "input format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
+  flags.String("out", &out_path, "output *.hwlog file");
+  flags.Double("batch", &batch_s, "ImuBatch length, seconds");
+  flags.Require("log");
+  flags.Require("out");
+  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
+    if (flags.help_requested()) {
+      std::fputs(flags.Usage().c_str(), stdout);
+      return kExitOk;
+    }
+    std::fprintf(stderr, "headway convert: %s\n", std::string(s.message()).c_str());
+    return kExitUsage;
+  }
+  auto fail = [](const absl::Status& s) {
+    std::fprintf(stderr, "headway convert: %s\n", std::string(s.message()).c_str());
+    return kExitFailure;
+  };
+  if (format.empty()) {
+    absl::StatusOr<std::string> f = io::DetectLogFormat(log);
+    if (!f.ok()) return fail(f.status());
+    format = *f;
+  }
+  absl::StatusOr<std::unique_ptr<SensorSource>> raw = io::OpenLog(format, log);
+  if (!raw.ok()) return fail(raw.status());
+  absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
+  if (!truth.ok()) return fail(truth.status());
+  v1::LogHeader header;
+  header.set_created_by("headway convert 0.1.0");
+  header.set_source(absl::StrCat(format, ":", log));
+  absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer = io::HwlogWriter::Create(out_path, header);
+  if (!writer.ok()) return fail(writer.status());
+
+  ImuMerger merger(*std::move(raw));
+  v1::LogRecord batch, rec;
+  uint64_t seq = 0;
+  int64_t batch_start = 0;
+  absl::Status status;
+  auto flush = [&]() {
+    if (batch.imu().samples_size() == 0 || !status.ok()) return;
+    batch.mutable_imu()->set_seq(++seq);
+    status = (*writer)->Write(batch);
+    batch.Clear();
+  };
+  SensorEvent e;
+  while (status.ok()) {
+    absl::StatusOr<bool> got = merger.Next(&e);
+    if (!got.ok()) return fail(got.status());
+    if (!*got) break;
+    rec.Clear();
+    if (const auto* s = std::get_if<ImuSample>(&e)) {
+      if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
+      io::ToProto(*s, batch.mutable_imu()->add_samples());
+      if (s->t_ns - batch_start >= SToNs(batch_s)) flush();
+      continue;
+    }
+    if (const auto* scan = std::get_if<BeaconScan>(&e)) {
+      io::ToProto(*scan, rec.mutable_beacon_scan());
+    } else if (const auto* fix = std::get_if<BeaconFix>(&e)) {
+      io::ToProto(*fix, rec.mutable_beacon_fix());
+    } else if (const auto* p = std::get_if<PressureSample>(&e)) {
+      rec.mutable_pressure()->set_t_ns(p->t_ns);
+      rec.mutable_pressure()->set_pressure_hpa(static_cast<float>(p->pressure_hpa));
+    } else {
+      continue;  // the phone's own rotation vector is not part of the stream
+    }
+    flush();
+    if (status.ok()) status = (*writer)->Write(rec);
+  }
+  flush();
+  for (const PoseTruth& p : truth->poses) {
+    if (!status.ok()) break;
+    rec.Clear();
+    io::ToProto(p, rec.mutable_pose_truth());
+    if (!p.has_attitude) {
+      rec.mutable_pose_truth()->set_qw(0);
+      rec.mutable_pose_truth()->set_qx(0);
+      rec.mutable_pose_truth()->set_qy(0);
+      rec.mutable_pose_truth()->set_qz(0);
+    }
+    status = (*writer)->Write(rec);
+  }
+  for (const StepTruth& s : truth->steps) {
+    if (!status.ok()) break;
+    rec.Clear();
+    io::ToProto(s, rec.mutable_step_truth());
+    status = (*writer)->Write(rec);
+  }
+  if (status.ok()) status = (*writer)->Close();
+  if (!status.ok()) return fail(status);
+  const MergerStats& ms = merger.stats();
+  std::printf("wrote %s: %lld IMU samples (gyro missing %lld, mag missing %lld, out-of-order dropped "
+              "%lld), %lld other events, %zu truth poses, %zu truth steps\n",
+              out_path.c_str(), static_cast<long long>(ms.imu_out),
+              static_cast<long long>(ms.gyro_missing), static_cast<long long>(ms.mag_missing),
+              static_cast<long long>(ms.out_of_order_dropped), static_cast<long long>(ms.other_out),
+              truth->poses.size(), truth->steps.size());
+  return kExitOk;
+}
+
+}  // namespace headway::cli

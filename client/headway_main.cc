@@ -1,0 +1,45 @@
+// headway: command-line tools around the positioning core and server.
+#include <cstdio>
+#include <cstring>
+#include <string>
+
+#include "client/commands.h"
+
+namespace {
+
+struct Command {
+  const char* name;
+  const char* summary;
+  int (*run)(int, char**);
+};
+
+constexpr Command kCommands[] = {
+    {"sim", "simulate a walk with ground truth and write it as *.hwlog",
+     headway::cli::RunSimCommand},
+    {"bench-accuracy", "run an accuracy suite (sim, ilc, ipin, inria, oxford-steps) to JSON",
+     headway::cli::RunBenchAccuracyCommand},
+    {"convert", "convert a recording (ilc, ipin, inria, oxford) to *.hwlog",
+     headway::cli::RunConvertCommand},
+};
+
+void PrintUsage(std::FILE* out) {
+  std::fprintf(out, "usage: headway COMMAND [flags]\n\ncommands:\n");
+  for (const Command& c : kCommands) std::fprintf(out, "  %-16s %s\n", c.name, c.summary);
+  std::fprintf(out, "\n'headway COMMAND --help' describes a command's flags.\n");
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h") ||
+      !std::strcmp(argv[1], "help")) {
+    PrintUsage(argc < 2 ? stderr : stdout);
+    return argc < 2 ? headway::cli::kExitUsage : headway::cli::kExitOk;
+  }
+  for (const Command& c : kCommands) {
+    if (std::string(argv[1]) == c.name) return c.run(argc, argv);
+  }
+  std::fprintf(stderr, "headway: unknown command '%s'\n\n", argv[1]);
+  PrintUsage(stderr);
+  return headway::cli::kExitUsage;
+}

@@ -1,0 +1,167 @@
+// headway sim: writes a simulated walk as *.hwlog with ground truth.
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/io/hwlog.h"
+#include "core/io/proto_convert.h"
+#include "core/sim/simulator.h"
+
+namespace headway::cli {
+namespace {
+
+// "handheld,calling,swinging,pocket" (equal parts) or
+// "0:handheld,150:calling,..." (start seconds).
+absl::Status ParseModes(const std::string& text, double duration_s,
+                        std::vector<sim::ModeSegment>* out) {
+  const std::vector<std::string> parts = absl::StrSplit(text, ',', absl::SkipEmpty());
+  for (size_t i = 0; i < parts.size(); ++i) {
+    std::string name = parts[i];
+    double start = duration_s * i / parts.size();
+    if (const size_t colon = name.find(':'); colon != std::string::npos) {
+      if (!absl::SimpleAtod(name.substr(0, colon), &start)) {
+        return absl::InvalidArgumentError(absl::StrCat("--modes: bad start time in '", parts[i], "'"));
+      }
+      name = name.substr(colon + 1);
+    }
+    CarryingMode m;
+    if (!ParseCarryingMode(name, &m) || m == CarryingMode::kUnknown) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--modes: unknown mode '", name, "' (handheld, calling, swinging, pocket)"));
+    }
+    out->push_back({start, m});
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+int RunSimCommand(int argc, char** argv) {
+  sim::SimOptions o;
+  std::string out_path, truth_csv, modes;
+  int64_t seed = 1;
+  double batch_s = 1.0;
+  Flags flags("headway sim",
+              "Simulates a pedestrian walking the built-in office with a phone (four carrying\n"
+              "modes, magnetic disturbances, BLE beacons) and writes the sensor stream plus\n"
+              "ground truth as *.hwlog. Deterministic for a given --seed.");
+  flags.String("out", &out_path, "output *.hwlog file");
+  flags.Int("seed", &seed, "random seed");
+  flags.Double("duration", &o.duration_s, "walk duration, seconds");
+  flags.Double("imu-rate", &o.imu_rate_hz, "accelerometer/gyroscope rate, Hz");
+  flags.Double("mag-rate", &o.mag_rate_hz, "magnetometer rate, Hz");
+  flags.String("modes", &modes,
+               "carrying modes: 'handheld,calling,swinging,pocket' in equal parts, or "
+               "'0:handheld,120:pocket' with start seconds (default: all four)");
+  flags.Bool("random-route", &o.random_route, "random walk over the corridor graph instead of laps");
+  flags.Double("beacons-until", &o.beacons_until_s, "stop beacon scans after this many seconds (<0: never)");
+  flags.Double("disturbance", &o.disturbance_max_ut, "max indoor magnetic disturbance, uT");
+  flags.Double("batch", &batch_s, "ImuBatch length in the log, seconds");
+  flags.String("truth-csv", &truth_csv, "also write the pose truth as CSV here");
+  flags.Require("out");
+  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
+    if (flags.help_requested()) {
+      std::fputs(flags.Usage().c_str(), stdout);
+      return kExitOk;
+    }
+    std::fprintf(stderr, "headway sim: %s\n", std::string(s.message()).c_str());
+    return kExitUsage;
+  }
+  o.seed = static_cast<uint64_t>(seed);
+  if (absl::Status s = ParseModes(modes, o.duration_s, &o.modes); !s.ok()) {
+    std::fprintf(stderr, "headway sim: %s\n", std::string(s.message()).c_str());
+    return kExitUsage;
+  }
+  std::string error;
+  if (!o.IsValid(&error) || !(batch_s > 0 && batch_s <= 60)) {
+    std::fprintf(stderr, "headway sim: %s\n", error.empty() ? "--batch must be in (0, 60]" : error.c_str());
+    return kExitUsage;
+  }
+
+  const auto t0 = std::chrono::steady_clock::now();
+  v1::LogHeader header;
+  header.set_created_by("headway sim 0.1.0");
+  header.set_device_model("simulated phone");
+  header.set_source(absl::StrCat("sim seed=", o.seed, " duration_s=", o.duration_s));
+  header.set_map_id("office");
+  absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer = io::HwlogWriter::Create(out_path, header);
+  if (!writer.ok()) {
+    std::fprintf(stderr, "headway sim: %s\n", std::string(writer.status().message()).c_str());
+    return kExitFailure;
+  }
+  std::ofstream csv;
+  if (!truth_csv.empty()) {
+    csv.open(truth_csv);
+    if (!csv) {
+      std::fprintf(stderr, "headway sim: %s: cannot create\n", truth_csv.c_str());
+      return kExitFailure;
+    }
+    csv << "t_ns,x_m,y_m,z_m,qw,qx,qy,qz,walking_heading_deg,mode\n";
+  }
+
+  sim::Simulator simulator(o);
+  v1::LogRecord batch, rec;
+  uint64_t seq = 0;
+  int64_t batch_start = 0, imu = 0, steps = 0, scans = 0;
+  double walked = 0;
+  absl::Status status;
+  auto flush = [&]() {
+    if (batch.imu().samples_size() == 0) return;
+    batch.mutable_imu()->set_seq(++seq);
+    if (status.ok()) status = (*writer)->Write(batch);
+    batch.Clear();
+  };
+  sim::SimEvent e;
+  while (status.ok() && simulator.Next(&e)) {
+    rec.Clear();
+    if (const auto* s = std::get_if<ImuSample>(&e)) {
+      if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
+      io::ToProto(*s, batch.mutable_imu()->add_samples());
+      ++imu;
+      if (s->t_ns - batch_start >= SToNs(batch_s)) flush();
+      continue;
+    }
+    if (const auto* p = std::get_if<PoseTruth>(&e)) {
+      io::ToProto(*p, rec.mutable_pose_truth());
+      if (csv.is_open()) {
+        csv << absl::StrFormat("%d,%.4f,%.4f,%.4f,%.6f,%.6f,%.6f,%.6f,%.3f,%s\n", p->t_ns,
+                               p->position_m.x(), p->position_m.y(), p->position_m.z(),
+                               p->device_to_map.w(), p->device_to_map.x(), p->device_to_map.y(),
+                               p->device_to_map.z(), p->walking_heading_rad * 180 / 3.14159265358979,
+                               std::string(CarryingModeName(p->mode)));
+      }
+    } else if (const auto* st = std::get_if<StepTruth>(&e)) {
+      io::ToProto(*st, rec.mutable_step_truth());
+      ++steps;
+      walked += st->length_m;
+    } else if (const auto* scan = std::get_if<BeaconScan>(&e)) {
+      flush();
+      io::ToProto(*scan, rec.mutable_beacon_scan());
+      ++scans;
+    } else if (const auto* fix = std::get_if<BeaconFix>(&e)) {
+      flush();
+      io::ToProto(*fix, rec.mutable_beacon_fix());
+    }
+    if (status.ok()) status = (*writer)->Write(rec);
+  }
+  flush();
+  if (status.ok()) status = (*writer)->Close();
+  if (!status.ok()) {
+    std::fprintf(stderr, "headway sim: %s\n", std::string(status.message()).c_str());
+    return kExitFailure;
+  }
+  const double elapsed =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf("wrote %s: %.0f s walk, %lld steps, %.1f m, %lld IMU/mag samples, %lld scans (%.2f s)\n",
+              out_path.c_str(), o.duration_s, static_cast<long long>(steps), walked,
+              static_cast<long long>(imu), static_cast<long long>(scans), elapsed);
+  return kExitOk;
+}
+
+}  // namespace headway::cli

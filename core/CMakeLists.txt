@@ -1,0 +1,34 @@
+# headway_core: the algorithms and file I/O. Never includes or links gRPC.
+add_library(headway_core STATIC
+  eval/accuracy.cc
+  eval/metrics.cc
+  eval/plot.cc
+  io/hwlog.cc
+  io/ilc_floor.cc
+  io/ilc_reader.cc
+  io/inria_reader.cc
+  io/ipin_reader.cc
+  io/json.cc
+  io/line_reader.cc
+  io/log_source.cc
+  io/oxford_reader.cc
+  io/proto_convert.cc
+  sensor_stream.cc
+  sim/office.cc
+  sim/simulator.cc
+  types.cc
+)
+target_include_directories(headway_core PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(headway_core
+  PUBLIC
+    headway_proto
+    Eigen3::Eigen
+    absl::status
+    absl::statusor
+    absl::strings
+    absl::str_format
+    opencv_core
+    opencv_imgproc
+    opencv_imgcodecs
+)
+headway_target_warnings(headway_core)

@@ -1,0 +1,522 @@
+#include "core/eval/accuracy.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <map>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "core/eval/metrics.h"
+#include "core/eval/plot.h"
+#include "core/geometry.h"
+#include "core/io/ilc_floor.h"
+#include "core/io/ilc_reader.h"
+#include "core/io/inria_reader.h"
+#include "core/io/ipin_reader.h"
+#include "core/io/oxford_reader.h"
+#include "core/sim/office.h"
+#include "core/sim/simulator.h"
+#include "google/protobuf/util/json_util.h"
+
+namespace headway::eval {
+namespace {
+
+namespace fs = std::filesystem;
+using google::protobuf::Struct;
+using google::protobuf::Value;
+
+// Magnetic declinations (WMM2015, see ../shared/data/README.md), degrees east.
+constexpr double kInriaDeclinationDeg = 1.476;  // Grenoble, 2016-05-31
+constexpr double kIlcDeclinationDeg = -5.63;    // Hangzhou, 2019-11
+// Yaw is ill-defined when the device +y axis is within 30 deg of vertical.
+constexpr double kMaxYElevationRad = 60.0 * kPi / 180.0;
+
+void Set(Struct* s, const std::string& key, double v) {
+  (*s->mutable_fields())[key].set_number_value(std::isfinite(v) ? v : 0.0);
+}
+void Set(Struct* s, const std::string& key, const std::string& v) {
+  (*s->mutable_fields())[key].set_string_value(v);
+}
+void SetBool(Struct* s, const std::string& key, bool v) {
+  (*s->mutable_fields())[key].set_bool_value(v);
+}
+Struct* Child(Struct* s, const std::string& key) {
+  return (*s->mutable_fields())[key].mutable_struct_value();
+}
+void Append(Struct* s, const std::string& key, Struct item) {
+  *(*s->mutable_fields())[key].mutable_list_value()->add_values()->mutable_struct_value() =
+      std::move(item);
+}
+void SetStats(Struct* s, const std::string& prefix, const ErrorStats& e, const std::string& unit) {
+  Set(s, prefix + "n", static_cast<double>(e.n));
+  Set(s, prefix + "mean_" + unit, e.mean);
+  Set(s, prefix + "p50_" + unit, e.p50);
+  Set(s, prefix + "p67_" + unit, e.p67);
+  Set(s, prefix + "p75_" + unit, e.p75);
+  Set(s, prefix + "p95_" + unit, e.p95);
+  Set(s, prefix + "max_" + unit, e.max);
+}
+double RmsDeg(const std::vector<double>& rad) { return WrappedRmse(rad) * kDegPerRad; }
+double MeanDeg(const std::vector<double>& rad) {
+  if (rad.empty()) return 0;
+  double s = 0;
+  for (double r : rad) s += WrapPi(r);
+  return s / rad.size() * kDegPerRad;
+}
+
+std::vector<fs::path> SortedEntries(const fs::path& dir, bool dirs, const std::string& ext) {
+  std::vector<fs::path> out;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(dir, ec)) {
+    if (dirs ? e.is_directory() : (e.is_regular_file() && e.path().extension() == ext)) {
+      out.push_back(e.path());
+    }
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+absl::Status MaybePlotDir(const AccuracyOptions& o) {
+  if (o.plots_dir.empty()) return absl::OkStatus();
+  std::error_code ec;
+  fs::create_directories(o.plots_dir, ec);
+  if (ec) return absl::PermissionDeniedError(absl::StrCat(o.plots_dir, ": ", ec.message()));
+  return absl::OkStatus();
+}
+
+// ---------------------------------------------------------------- inria --
+absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
+  Struct result;
+  struct ModeAcc {
+    std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
+  };
+  std::map<std::string, ModeAcc> modes;
+  const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
+  int sequences = 0;
+  for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
+    const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
+    if (info.is_calibration || !fs::exists(dir / "groundtruth.csv")) continue;
+    absl::StatusOr<std::vector<PoseTruth>> truth = io::ReadInriaGroundTruth(dir.string());
+    if (!truth.ok()) return truth.status();
+    absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
+    if (!reader.ok()) return reader.status();
+    std::vector<int64_t> rv_t;
+    std::vector<Eigen::Quaterniond> rv_q;
+    int64_t imu_events = 0;
+    SensorEvent e;
+    while (true) {
+      absl::StatusOr<bool> got = (*reader)->Next(&e);
+      if (!got.ok()) return got.status();
+      if (!*got) break;
+      if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
+        rv_t.push_back(rv->t_ns);
+        rv_q.push_back(rv->device_to_enu);
+      } else {
+        ++imu_events;
+      }
+    }
+    std::vector<double> yaw_err, att_err;
+    int64_t valid = 0;
+    for (const PoseTruth& p : *truth) {
+      if (!p.has_attitude) continue;
+      ++valid;
+      auto q = InterpolateAttitude(rv_t, rv_q, p.t_ns, 50'000'000);
+      if (!q) continue;
+      const Eigen::Quaterniond android = to_true * *q;
+      att_err.push_back(android.angularDistance(p.device_to_map));
+      if (DeviceYElevation(p.device_to_map) < kMaxYElevationRad) {
+        yaw_err.push_back(WrapPi(DeviceYAzimuth(android) - DeviceYAzimuth(p.device_to_map)));
+      }
+    }
+    Struct seq;
+    Set(&seq, "name", info.name);
+    Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
+    Set(&seq, "motion", info.motion);
+    SetBool(&seq, "magnetic_disturbance", info.magnetic_disturbance);
+    SetBool(&seq, "running", info.running);
+    Set(&seq, "imu_events", static_cast<double>(imu_events));
+    Set(&seq, "rotation_vector_samples", static_cast<double>(rv_t.size()));
+    Set(&seq, "valid_truth_frames", static_cast<double>(valid));
+    Set(&seq, "yaw_frames", static_cast<double>(yaw_err.size()));
+    Set(&seq, "android_yaw_rmse_deg", RmsDeg(yaw_err));
+    Set(&seq, "android_yaw_mean_deg", MeanDeg(yaw_err));
+    Set(&seq, "android_attitude_rmse_deg", RmsDeg(att_err));
+    Append(&result, "sequences", std::move(seq));
+    ++sequences;
+    if (!info.running) {
+      ModeAcc& m = modes[std::string(CarryingModeName(info.mode))];
+      auto& bucket = info.magnetic_disturbance ? m.yaw_dist : m.yaw_nodist;
+      bucket.insert(bucket.end(), yaw_err.begin(), yaw_err.end());
+      m.yaw_all.insert(m.yaw_all.end(), yaw_err.begin(), yaw_err.end());
+      m.att_all.insert(m.att_all.end(), att_err.begin(), att_err.end());
+    }
+  }
+  if (sequences == 0) {
+    return absl::NotFoundError(absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
+  }
+  Struct* summary = Child(&result, "summary");
+  Set(summary, "sequences", sequences);
+  Struct* per_mode = Child(summary, "per_mode");
+  std::vector<PlotSeries> cdf;
+  for (const auto& [name, m] : modes) {
+    Struct* ms = Child(per_mode, name);
+    Set(ms, "yaw_frames", static_cast<double>(m.yaw_all.size()));
+    Set(ms, "android_yaw_rmse_deg", RmsDeg(m.yaw_all));
+    Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
+    Set(Child(ms, "nodist"), "android_yaw_rmse_deg", RmsDeg(m.yaw_nodist));
+    Set(Child(ms, "nodist"), "yaw_frames", static_cast<double>(m.yaw_nodist.size()));
+    Set(Child(ms, "dist"), "android_yaw_rmse_deg", RmsDeg(m.yaw_dist));
+    Set(Child(ms, "dist"), "yaw_frames", static_cast<double>(m.yaw_dist.size()));
+    PlotSeries s{name, PlotColor(static_cast<int>(cdf.size())), {}, false};
+    for (double r : m.yaw_all) s.points.emplace_back(std::abs(r) * kDegPerRad, 0);
+    cdf.push_back(std::move(s));
+  }
+  if (!o.plots_dir.empty()) {
+    absl::Status st = WriteCdfPlot((fs::path(o.plots_dir) / "inria_android_yaw_cdf.png").string(),
+                                   "Inria: Android rotation-vector |yaw error| per mode",
+                                   "|yaw error| (deg)", cdf);
+    if (!st.ok()) return st;
+  }
+  return result;
+}
+
+// ------------------------------------------------------------------ ilc --
+absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
+  Struct result;
+  std::vector<fs::path> floors;
+  std::error_code ec;
+  for (auto it = fs::recursive_directory_iterator(o.data_dir, ec);
+       it != fs::recursive_directory_iterator(); ++it) {
+    if (it->is_regular_file() && it->path().filename() == "floor_info.json") {
+      floors.push_back(it->path().parent_path());
+    }
+  }
+  std::sort(floors.begin(), floors.end());
+  if (floors.empty()) return absl::NotFoundError(absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
+  std::vector<double> all_heading_err;
+  int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
+  for (const fs::path& floor_dir : floors) {
+    absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(floor_dir.string());
+    if (!floor.ok()) return floor.status();
+    const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
+    FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
+    int color = 0;
+    for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
+      absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
+      if (!wps.ok()) return wps.status();
+      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
+      if (!reader.ok()) return reader.status();
+      ImuMerger merger(*std::move(reader));
+      std::vector<int64_t> rv_t;
+      std::vector<double> rv_az;  // magnetic azimuth, rad
+      SensorEvent e;
+      int64_t scans = 0;
+      while (true) {
+        absl::StatusOr<bool> got = merger.Next(&e);
+        if (!got.ok()) return got.status();
+        if (!*got) break;
+        if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
+          rv_t.push_back(rv->t_ns);
+          rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
+        } else if (std::holds_alternative<BeaconScan>(e)) {
+          ++scans;
+        }
+      }
+      // Android heading vs walking direction on straight waypoint legs.
+      std::vector<double> err;
+      for (size_t i = 0; i + 1 < wps->size(); ++i) {
+        const auto& a = (*wps)[i];
+        const auto& b = (*wps)[i + 1];
+        const double dx = b.x_m - a.x_m, dy = b.y_m - a.y_m;
+        if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
+        double sx = 0, sy = 0;
+        for (size_t k = std::lower_bound(rv_t.begin(), rv_t.end(), a.t_ns) - rv_t.begin();
+             k < rv_t.size() && rv_t[k] <= b.t_ns; ++k) {
+          sx += std::sin(rv_az[k]);
+          sy += std::cos(rv_az[k]);
+        }
+        if (sx == 0 && sy == 0) continue;
+        const double android_map = std::atan2(sx, sy) + to_map_rad;
+        err.push_back(WrapPi(android_map - HeadingOf(dx, dy)));
+      }
+      all_heading_err.insert(all_heading_err.end(), err.begin(), err.end());
+      PlotSeries truth{absl::StrCat(trace.stem().string().substr(0, 10), " waypoints"),
+                       PlotColor(color++), {}, false};
+      for (const auto& w : *wps) {
+        truth.points.emplace_back(w.x_m, w.y_m);
+        ++waypoints_total;
+        waypoints_inside += (w.x_m >= 0 && w.x_m <= floor->width_m && w.y_m >= 0 &&
+                             w.y_m <= floor->height_m);
+      }
+      canvas.DrawSeries(truth);
+      const MergerStats& ms = merger.stats();
+      Struct seq;
+      Set(&seq, "name", trace.stem().string());
+      Set(&seq, "floor", floor->name);
+      Set(&seq, "waypoints", static_cast<double>(wps->size()));
+      Set(&seq, "duration_s", wps->empty() ? 0.0 : NsToS(wps->back().t_ns - wps->front().t_ns));
+      Set(&seq, "imu_samples", static_cast<double>(ms.imu_out));
+      Set(&seq, "gyro_missing", static_cast<double>(ms.gyro_missing));
+      Set(&seq, "mag_missing", static_cast<double>(ms.mag_missing));
+      Set(&seq, "out_of_order_dropped", static_cast<double>(ms.out_of_order_dropped));
+      Set(&seq, "beacon_scans", static_cast<double>(scans));
+      Set(&seq, "heading_legs", static_cast<double>(err.size()));
+      Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(err));
+      Append(&result, "sequences", std::move(seq));
+      ++traces;
+    }
+    if (!o.plots_dir.empty()) {
+      std::string name = floor->name;
+      std::replace(name.begin(), name.end(), '/', '_');
+      absl::Status st = canvas.Write((fs::path(o.plots_dir) / absl::StrCat("ilc_", name, "_truth.png")).string(),
+                                     absl::StrCat("ILC ", floor->name, ": surveyed waypoint tracks"));
+      if (!st.ok()) return st;
+    }
+  }
+  Struct* summary = Child(&result, "summary");
+  Set(summary, "sequences", static_cast<double>(traces));
+  Set(summary, "floors", static_cast<double>(floors.size()));
+  Set(summary, "waypoints", static_cast<double>(waypoints_total));
+  Set(summary, "waypoints_inside_floor_fraction",
+      waypoints_total ? static_cast<double>(waypoints_inside) / waypoints_total : 0.0);
+  Struct* android = Child(Child(summary, "peers"), "android_rotation_vector");
+  Set(android, "heading_legs", static_cast<double>(all_heading_err.size()));
+  Set(android, "walking_heading_rmse_deg", RmsDeg(all_heading_err));
+  return result;
+}
+
+// --------------------------------------------------------- oxford-steps --
+absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
+  Struct result;
+  std::map<std::string, StepCountResult> per_placement;
+  StepCountResult total;
+  double acc_sum = 0;
+  int files = 0;
+  for (const fs::path& file : SortedEntries(o.data_dir, false, ".csv")) {
+    absl::StatusOr<io::OxfordSteps> steps = io::ReadOxfordSteps(file.string());
+    if (!steps.ok()) return steps.status();
+    absl::StatusOr<std::unique_ptr<io::OxfordReader>> reader = io::OxfordReader::Open(file.string());
+    if (!reader.ok()) return reader.status();
+    io::OxfordReader* raw = reader->get();
+    ImuMerger merger(*std::move(reader));
+    SensorEvent e;
+    int64_t first = -1, last = -1;
+    while (true) {
+      absl::StatusOr<bool> got = merger.Next(&e);
+      if (!got.ok()) return got.status();
+      if (!*got) break;
+      if (first < 0) first = EventTimeNs(e);
+      last = EventTimeNs(e);
+    }
+    StepCountResult app{steps->algorithm_total, steps->truth_total};
+    Struct seq;
+    Set(&seq, "name", file.stem().string());
+    Set(&seq, "placement", steps->placement);
+    Set(&seq, "duration_s", NsToS(last - first));
+    Set(&seq, "samples", static_cast<double>(merger.stats().imu_out));
+    Set(&seq, "out_of_order_dropped", static_cast<double>(merger.stats().out_of_order_dropped));
+    Set(&seq, "zero_rows_skipped", static_cast<double>(raw->zero_rows_skipped()));
+    Set(&seq, "truth_steps", static_cast<double>(steps->truth_total));
+    Set(&seq, "app_steps", static_cast<double>(app.detected));
+    Set(&seq, "app_step_count_accuracy", app.accuracy());
+    Append(&result, "sequences", std::move(seq));
+    per_placement[steps->placement] = app;
+    total.detected += app.detected;
+    total.truth += app.truth;
+    acc_sum += app.accuracy();
+    ++files;
+  }
+  if (files == 0) return absl::NotFoundError(absl::StrCat(o.data_dir, ": no Oxford step CSV files"));
+  Struct* summary = Child(&result, "summary");
+  Set(summary, "sequences", files);
+  Set(summary, "truth_steps", static_cast<double>(total.truth));
+  Struct* app = Child(Child(summary, "peers"), "oxford_app");
+  Set(app, "step_count_accuracy", acc_sum / files);
+  Struct* pp = Child(app, "per_placement");
+  for (const auto& [name, r] : per_placement) Set(Child(pp, name), "step_count_accuracy", r.accuracy());
+  return result;
+}
+
+// ----------------------------------------------------------------- ipin --
+absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
+  Struct result;
+  int files = 0;
+  int64_t landmarks_total = 0;
+  for (const fs::path& file : SortedEntries(o.data_dir, false, ".txt")) {
+    absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
+    if (!marks.ok()) return marks.status();
+    absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
+    if (!reader.ok()) return reader.status();
+    io::IpinReader* raw = reader->get();
+    ImuMerger merger(*std::move(reader));
+    SensorEvent e;
+    while (true) {
+      absl::StatusOr<bool> got = merger.Next(&e);
+      if (!got.ok()) return got.status();
+      if (!*got) break;
+    }
+    Struct seq;
+    Set(&seq, "name", file.stem().string());
+    Set(&seq, "landmarks", static_cast<double>(marks->size()));
+    Set(&seq, "imu_samples", static_cast<double>(merger.stats().imu_out));
+    Set(&seq, "other_events", static_cast<double>(merger.stats().other_out));
+    Struct* types = Child(&seq, "lines_by_type");
+    for (const auto& [t, n] : raw->stats().lines_by_type) Set(types, t, static_cast<double>(n));
+    Append(&result, "sequences", std::move(seq));
+    landmarks_total += static_cast<int64_t>(marks->size());
+    ++files;
+  }
+  if (files == 0) return absl::NotFoundError(absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt)"));
+  Struct* summary = Child(&result, "summary");
+  Set(summary, "sequences", files);
+  Set(summary, "landmarks", static_cast<double>(landmarks_total));
+  return result;
+}
+
+// ------------------------------------------------------------------ sim --
+absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
+  Struct result;
+  std::vector<double> fix_err_all;
+  const sim::OfficeLayout& office = sim::BuiltInOffice();
+  for (int k = 0; k < o.sim_seeds; ++k) {
+    sim::SimOptions so;
+    so.seed = o.first_seed + k;
+    so.duration_s = o.sim_duration_s;
+    std::string err;
+    if (!so.IsValid(&err)) return absl::InvalidArgumentError(err);
+    sim::Simulator sim(so);
+    sim::SimEvent e;
+    PoseTruth last_truth;
+    bool have_truth = false;
+    std::vector<double> fix_err;
+    int64_t steps = 0, imu = 0;
+    double walked = 0;
+    std::map<std::string, int64_t> mode_samples;
+    PlotSeries track{"truth", PlotColor(0), {}, false};
+    PlotSeries fixes{"beacon fixes", PlotColor(1), {}, true};
+    int64_t next_plot_ns = 0;
+    while (sim.Next(&e)) {
+      if (const auto* p = std::get_if<PoseTruth>(&e)) {
+        last_truth = *p;
+        have_truth = true;
+        ++mode_samples[std::string(CarryingModeName(p->mode))];
+        if (p->t_ns >= next_plot_ns) {
+          track.points.emplace_back(p->position_m.x(), p->position_m.y());
+          next_plot_ns = p->t_ns + 500'000'000;
+        }
+      } else if (const auto* s = std::get_if<StepTruth>(&e)) {
+        ++steps;
+        walked += s->length_m;
+      } else if (const auto* f = std::get_if<BeaconFix>(&e)) {
+        if (have_truth) {
+          fix_err.push_back(std::hypot(f->x_m - last_truth.position_m.x(), f->y_m - last_truth.position_m.y()));
+        }
+        fixes.points.emplace_back(f->x_m, f->y_m);
+      } else if (std::holds_alternative<ImuSample>(e)) {
+        ++imu;
+      }
+    }
+    Struct seq;
+    Set(&seq, "name", absl::StrCat("sim-seed", so.seed));
+    Set(&seq, "seed", static_cast<double>(so.seed));
+    Set(&seq, "duration_s", so.duration_s);
+    Set(&seq, "truth_steps", static_cast<double>(steps));
+    Set(&seq, "walked_m", walked);
+    Set(&seq, "imu_and_mag_samples", static_cast<double>(imu));
+    Struct* modes = Child(&seq, "mode_fraction");
+    int64_t total = 0;
+    for (const auto& [m, n] : mode_samples) total += n;
+    for (const auto& [m, n] : mode_samples) Set(modes, m, static_cast<double>(n) / std::max<int64_t>(1, total));
+    SetStats(Child(&seq, "beacon_fix_error"), "", ComputeErrorStats(fix_err), "m");
+    Append(&result, "sequences", std::move(seq));
+    fix_err_all.insert(fix_err_all.end(), fix_err.begin(), fix_err.end());
+    if (!o.plots_dir.empty()) {
+      FloorCanvas canvas(cv::Mat(), office.width_m, office.height_m, 12.0);
+      for (const auto& w : office.walls) canvas.DrawSegment(w.a, w.b, {0, 0, 0}, 2);
+      canvas.DrawSeries(fixes);
+      canvas.DrawSeries(track);
+      absl::Status st = canvas.Write((fs::path(o.plots_dir) / absl::StrCat("sim_seed", so.seed, "_truth.png")).string(),
+                                     absl::StrCat("sim seed ", so.seed, ": truth and beacon fixes"));
+      if (!st.ok()) return st;
+    }
+  }
+  Struct* summary = Child(&result, "summary");
+  Set(summary, "sequences", o.sim_seeds);
+  SetStats(Child(summary, "beacon_fix_error"), "", ComputeErrorStats(fix_err_all), "m");
+  if (!o.plots_dir.empty()) {
+    PlotSeries s{"beacon fixes", PlotColor(1), {}, false};
+    for (double v : fix_err_all) s.points.emplace_back(v, 0);
+    absl::Status st = WriteCdfPlot((fs::path(o.plots_dir) / "sim_beacon_fix_cdf.png").string(),
+                                   "sim: beacon fix error", "error (m)", {s});
+    if (!st.ok()) return st;
+  }
+  return result;
+}
+
+}  // namespace
+
+const std::vector<std::string>& AccuracySuites() {
+  static const auto* suites = new std::vector<std::string>{"sim", "ilc", "ipin", "inria", "oxford-steps"};
+  return *suites;
+}
+
+bool AccuracyOptions::IsValid(std::string* error) const {
+  const auto& s = AccuracySuites();
+  if (std::find(s.begin(), s.end(), suite) == s.end()) {
+    *error = absl::StrCat("unknown suite '", suite, "' (one of: ", absl::StrJoin(s, ", "), ")");
+    return false;
+  }
+  if (suite != "sim" && data_dir.empty()) {
+    *error = absl::StrCat("suite '", suite, "' needs --data-dir");
+    return false;
+  }
+  if (suite != "sim" && !fs::is_directory(data_dir)) {
+    *error = absl::StrCat("--data-dir ", data_dir, ": not a directory");
+    return false;
+  }
+  if (sim_seeds < 1 || sim_seeds > 1000) {
+    *error = "sim_seeds must be in [1, 1000]";
+    return false;
+  }
+  if (!(sim_duration_s > 0 && sim_duration_s <= 24 * 3600.0)) {
+    *error = "sim_duration_s must be in (0, 86400]";
+    return false;
+  }
+  return true;
+}
+
+absl::StatusOr<Struct> RunAccuracySuite(const AccuracyOptions& options) {
+  std::string error;
+  if (!options.IsValid(&error)) return absl::InvalidArgumentError(error);
+  if (absl::Status s = MaybePlotDir(options); !s.ok()) return s;
+  absl::StatusOr<Struct> r;
+  if (options.suite == "inria") {
+    r = RunInria(options);
+  } else if (options.suite == "ilc") {
+    r = RunIlc(options);
+  } else if (options.suite == "oxford-steps") {
+    r = RunOxford(options);
+  } else if (options.suite == "ipin") {
+    r = RunIpin(options);
+  } else {
+    r = RunSim(options);
+  }
+  if (!r.ok()) return r.status();
+  Set(&*r, "suite", options.suite);
+  Set(&*r, "data_dir", options.data_dir);
+  Set(&*r, "schema_version", 1.0);
+  return r;
+}
+
+std::string ToJson(const Struct& result) {
+  std::string out;
+  google::protobuf::util::JsonPrintOptions opts;
+  opts.add_whitespace = true;
+  opts.always_print_primitive_fields = true;
+  (void)google::protobuf::util::MessageToJsonString(result, &out, opts);
+  return out;
+}
+
+}  // namespace headway::eval

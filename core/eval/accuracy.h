@@ -1,0 +1,39 @@
+// The accuracy harness behind `headway bench-accuracy`: loads a suite's data
+// and ground truth, computes its metrics and returns them as JSON with the
+// stable keys documented in docs/accuracy.md.
+#ifndef HEADWAY_CORE_EVAL_ACCURACY_H_
+#define HEADWAY_CORE_EVAL_ACCURACY_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "google/protobuf/struct.pb.h"
+
+namespace headway::eval {
+
+struct AccuracyOptions {
+  std::string suite;     // sim | ilc | ipin | inria | oxford-steps
+  std::string data_dir;  // the suite's data folder (unused by sim)
+  std::string plots_dir;  // PNGs are written here when not empty
+  // Suite sim: walks of sim_duration_s for seeds first_seed ...
+  uint64_t first_seed = 1;
+  int sim_seeds = 3;
+  double sim_duration_s = 600.0;
+
+  bool IsValid(std::string* error) const;
+};
+
+const std::vector<std::string>& AccuracySuites();
+
+// Runs one suite. The result's top level has "suite", "sequences" (one object
+// per sequence) and "summary".
+absl::StatusOr<google::protobuf::Struct> RunAccuracySuite(const AccuracyOptions& options);
+
+// Pretty JSON text of a result.
+std::string ToJson(const google::protobuf::Struct& result);
+
+}  // namespace headway::eval
+
+#endif  // HEADWAY_CORE_EVAL_ACCURACY_H_

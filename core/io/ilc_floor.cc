@@ -1,0 +1,123 @@
+#include "core/io/ilc_floor.h"
+
+#include <cmath>
+#include <filesystem>
+
+#include "absl/strings/str_cat.h"
+#include "core/io/json.h"
+#include "opencv2/imgcodecs.hpp"
+
+namespace headway::io {
+namespace {
+
+struct GeoTransform {
+  double lon0, lat0, m_lon, m_lat, theta_ccw_rad, scale, tx, ty;
+  Eigen::Vector2d Apply(double lon, double lat) const {
+    const double e = (lon - lon0) * m_lon, n = (lat - lat0) * m_lat;
+    const double c = std::cos(theta_ccw_rad), s = std::sin(theta_ccw_rad);
+    return {scale * (c * e - s * n) + tx, scale * (s * e + c * n) + ty};
+  }
+};
+
+absl::Status ReadRing(const JsonValue& ring, const GeoTransform& t, const std::string& origin,
+                      std::vector<Eigen::Vector2d>* out) {
+  if (ring.kind_case() != JsonValue::kListValue) {
+    return absl::InvalidArgumentError(absl::StrCat(origin, ": polygon ring is not a list"));
+  }
+  for (const JsonValue& p : ring.list_value().values()) {
+    if (p.kind_case() != JsonValue::kListValue || p.list_value().values_size() < 2 ||
+        p.list_value().values(0).kind_case() != JsonValue::kNumberValue ||
+        p.list_value().values(1).kind_case() != JsonValue::kNumberValue) {
+      return absl::InvalidArgumentError(absl::StrCat(origin, ": bad coordinate in polygon"));
+    }
+    out->push_back(t.Apply(p.list_value().values(0).number_value(),
+                           p.list_value().values(1).number_value()));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
+  namespace fs = std::filesystem;
+  IlcFloor floor;
+  floor.name = fs::path(dir).filename().string();
+  const std::string info_path = (fs::path(dir) / "floor_info.json").string();
+  absl::StatusOr<JsonValue> info = ReadJsonFile(info_path);
+  if (!info.ok()) return info.status();
+  absl::StatusOr<double> w = JsonNumber(*info, {"map_info", "width"}, info_path);
+  absl::StatusOr<double> h = JsonNumber(*info, {"map_info", "height"}, info_path);
+  if (!w.ok()) return w.status();
+  if (!h.ok()) return h.status();
+  if (!(*w > 0 && *h > 0)) {
+    return absl::InvalidArgumentError(absl::StrCat(info_path, ": width and height must be > 0"));
+  }
+  floor.width_m = *w;
+  floor.height_m = *h;
+
+  const std::string image_path = (fs::path(dir) / "floor_image.png").string();
+  if (!fs::exists(image_path)) return absl::NotFoundError(absl::StrCat(image_path, ": missing"));
+  floor.image = cv::imread(image_path, cv::IMREAD_COLOR);
+  if (floor.image.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(image_path, ": not a readable image"));
+  }
+
+  const std::string georef_path = (fs::path(dir) / "georef.json").string();
+  if (!fs::exists(georef_path)) return floor;
+  absl::StatusOr<JsonValue> georef = ReadJsonFile(georef_path);
+  if (!georef.ok()) return georef.status();
+  absl::StatusOr<double> rot = JsonNumber(*georef, {"rotation_deg"}, georef_path);
+  if (!rot.ok()) return rot.status();
+  floor.rotation_deg = *rot;
+  floor.has_georef = true;
+  if (const JsonValue* name = JsonMember(*georef, "floor");
+      name && name->kind_case() == JsonValue::kStringValue) {
+    floor.name = name->string_value();
+  }
+  GeoTransform t;
+  double* fields[] = {&t.lon0, &t.lat0, &t.m_lon, &t.m_lat, &t.theta_ccw_rad, &t.scale, &t.tx, &t.ty};
+  const char* keys[] = {"lon0", "lat0", "m_lon", "m_lat", "theta_ccw_deg", "scale", "tx", "ty"};
+  for (int i = 0; i < 8; ++i) {
+    absl::StatusOr<double> v = JsonNumber(*georef, {"transform", keys[i]}, georef_path);
+    if (!v.ok()) return v.status();
+    *fields[i] = *v;
+  }
+  t.theta_ccw_rad *= M_PI / 180.0;
+
+  const std::string geojson_path = (fs::path(dir) / "geojson_map.json").string();
+  if (!fs::exists(geojson_path)) return floor;
+  absl::StatusOr<JsonValue> geo = ReadJsonFile(geojson_path);
+  if (!geo.ok()) return geo.status();
+  const JsonValue* features = JsonMember(*geo, "features");
+  if (features == nullptr || features->kind_case() != JsonValue::kListValue) {
+    return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": no 'features' list"));
+  }
+  for (const JsonValue& feature : features->list_value().values()) {
+    ++floor.geojson_features;
+    const JsonValue* type = JsonPath(feature, {"geometry", "type"});
+    const JsonValue* coords = JsonPath(feature, {"geometry", "coordinates"});
+    if (!type || !coords || coords->kind_case() != JsonValue::kListValue) {
+      return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": feature without geometry"));
+    }
+    std::vector<const JsonValue*> polygons;
+    if (type->string_value() == "Polygon") {
+      polygons.push_back(coords);
+    } else if (type->string_value() == "MultiPolygon") {
+      for (const JsonValue& p : coords->list_value().values()) polygons.push_back(&p);
+    } else {
+      continue;  // points and lines carry no area
+    }
+    for (const JsonValue* poly : polygons) {
+      if (poly->kind_case() != JsonValue::kListValue || poly->list_value().values_size() == 0) {
+        return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": empty polygon"));
+      }
+      std::vector<Eigen::Vector2d> ring;
+      absl::Status s = ReadRing(poly->list_value().values(0), t, geojson_path, &ring);
+      if (!s.ok()) return s;
+      floor.polygons_m.push_back(std::move(ring));
+    }
+  }
+  return floor;
+}
+
+}  // namespace headway::io

@@ -1,0 +1,41 @@
+// Reader for an Indoor Location Competition floor folder: floor_info.json,
+// floor_image.png, geojson_map.json and (derived) georef.json.
+#ifndef HEADWAY_CORE_IO_ILC_FLOOR_H_
+#define HEADWAY_CORE_IO_ILC_FLOOR_H_
+
+#include <string>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/status/statusor.h"
+#include "opencv2/core.hpp"
+
+namespace headway::io {
+
+struct IlcFloor {
+  std::string name;        // e.g. "site1/F1" (from georef) or the folder name
+  double width_m = 0;      // extent of floor_image.png in map metres
+  double height_m = 0;
+  cv::Mat image;           // BGR floor plan; row 0 is the top (max y)
+  // Clockwise angle from map +y to true north, degrees (0 without georef).
+  double rotation_deg = 0;
+  bool has_georef = false;
+  // Shop and outline polygons (outer rings) in map metres, from the GeoJSON
+  // through the georef transform; empty without georef.json.
+  std::vector<std::vector<Eigen::Vector2d>> polygons_m;
+  int geojson_features = 0;
+
+  double metres_per_pixel() const { return image.cols > 0 ? width_m / image.cols : 0; }
+  // Map metres -> image pixel (column, row).
+  Eigen::Vector2d ToPixel(const Eigen::Vector2d& xy_m) const {
+    return {xy_m.x() * image.cols / width_m, (height_m - xy_m.y()) * image.rows / height_m};
+  }
+};
+
+// Loads a floor folder. floor_info.json and floor_image.png are required;
+// geojson_map.json and georef.json are used when present.
+absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir);
+
+}  // namespace headway::io
+
+#endif  // HEADWAY_CORE_IO_ILC_FLOOR_H_

@@ -1,0 +1,115 @@
+#include "core/io/proto_convert.h"
+
+namespace headway::io {
+namespace {
+
+void SetVec(const Eigen::Vector3d& v, v1::Vector3* out) {
+  out->set_x(static_cast<float>(v.x()));
+  out->set_y(static_cast<float>(v.y()));
+  out->set_z(static_cast<float>(v.z()));
+}
+Eigen::Vector3d GetVec(const v1::Vector3& v) { return {v.x(), v.y(), v.z()}; }
+
+}  // namespace
+
+void ToProto(const ImuSample& in, v1::ImuSample* out) {
+  out->set_t_ns(in.t_ns);
+  if (in.has_accel) SetVec(in.accel_mps2, out->mutable_accel_mps2());
+  if (in.has_gyro) SetVec(in.gyro_radps, out->mutable_gyro_radps());
+  if (in.has_mag) SetVec(in.mag_ut, out->mutable_mag_ut());
+}
+
+ImuSample FromProto(const v1::ImuSample& in) {
+  ImuSample s;
+  s.t_ns = in.t_ns();
+  if ((s.has_accel = in.has_accel_mps2())) s.accel_mps2 = GetVec(in.accel_mps2());
+  if ((s.has_gyro = in.has_gyro_radps())) s.gyro_radps = GetVec(in.gyro_radps());
+  if ((s.has_mag = in.has_mag_ut())) s.mag_ut = GetVec(in.mag_ut());
+  return s;
+}
+
+void ToProto(const BeaconScan& in, v1::BeaconScan* out) {
+  out->set_t_ns(in.t_ns);
+  for (const BeaconObservation& o : in.observations) {
+    v1::BeaconObservation* p = out->add_observations();
+    p->set_id(o.id);
+    p->set_kind(static_cast<v1::BeaconKind>(o.kind));
+    p->set_rssi_dbm(static_cast<float>(o.rssi_dbm));
+    p->set_t_ns(o.t_ns);
+    p->set_tx_power_dbm(static_cast<float>(o.tx_power_dbm));
+  }
+}
+
+BeaconScan FromProto(const v1::BeaconScan& in) {
+  BeaconScan s;
+  s.t_ns = in.t_ns();
+  for (const v1::BeaconObservation& p : in.observations()) {
+    BeaconObservation o;
+    o.id = p.id();
+    const int kind = p.kind();
+    o.kind = kind >= 0 && kind <= 2 ? static_cast<BeaconKind>(kind) : BeaconKind::kUnspecified;
+    o.rssi_dbm = p.rssi_dbm();
+    o.t_ns = p.t_ns();
+    o.tx_power_dbm = p.tx_power_dbm();
+    s.observations.push_back(std::move(o));
+  }
+  return s;
+}
+
+void ToProto(const BeaconFix& in, v1::BeaconFix* out) {
+  out->set_t_ns(in.t_ns);
+  out->set_x_m(in.x_m);
+  out->set_y_m(in.y_m);
+  out->set_floor(in.floor);
+  out->set_accuracy_m(static_cast<float>(in.accuracy_m));
+}
+
+BeaconFix FromProto(const v1::BeaconFix& in) {
+  return {in.t_ns(), in.x_m(), in.y_m(), in.floor(), in.accuracy_m()};
+}
+
+v1::CarryingMode ToProto(CarryingMode mode) { return static_cast<v1::CarryingMode>(mode); }
+CarryingMode FromProto(v1::CarryingMode mode) {
+  const int m = mode;
+  return m >= 0 && m < kNumCarryingModes ? static_cast<CarryingMode>(m) : CarryingMode::kUnknown;
+}
+
+void ToProto(const PoseTruth& in, v1::PoseTruth* out) {
+  out->set_t_ns(in.t_ns);
+  out->set_x_m(in.position_m.x());
+  out->set_y_m(in.position_m.y());
+  out->set_z_m(in.position_m.z());
+  out->set_qw(in.device_to_map.w());
+  out->set_qx(in.device_to_map.x());
+  out->set_qy(in.device_to_map.y());
+  out->set_qz(in.device_to_map.z());
+  out->set_walking_heading_rad(in.walking_heading_rad);
+  out->set_mode(ToProto(in.mode));
+  out->set_floor(in.floor);
+}
+
+PoseTruth FromProto(const v1::PoseTruth& in) {
+  PoseTruth p;
+  p.t_ns = in.t_ns();
+  p.position_m = {in.x_m(), in.y_m(), in.z_m()};
+  p.device_to_map = Eigen::Quaterniond(in.qw(), in.qx(), in.qy(), in.qz());
+  p.has_attitude = p.device_to_map.norm() > 0.5;
+  if (p.has_attitude) p.device_to_map.normalize();
+  p.walking_heading_rad = in.walking_heading_rad();
+  p.has_walking_heading = true;
+  p.mode = FromProto(in.mode());
+  p.floor = in.floor();
+  return p;
+}
+
+void ToProto(const StepTruth& in, v1::StepTruth* out) {
+  out->set_t_ns(in.t_ns);
+  out->set_length_m(in.length_m);
+  out->set_frequency_hz(in.frequency_hz);
+}
+
+StepTruth FromProto(const v1::StepTruth& in) {
+  return {in.t_ns(), in.length_m(), in.frequency_hz()};
+}
+
+}  // namespace headway::io

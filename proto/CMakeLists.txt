@@ -1,0 +1,30 @@
+# headway_proto: the message library (protobuf only, no gRPC), used by core/
+# for *.hwlog. The gRPC service library arrives with the server API.
+set(HEADWAY_PROTOS
+  headway/v1/hwlog.proto
+  headway/v1/sensors.proto
+)
+
+set(PROTO_OUT ${CMAKE_CURRENT_BINARY_DIR})
+set(PROTO_SRCS)
+set(PROTO_HDRS)
+foreach(proto ${HEADWAY_PROTOS})
+  get_filename_component(dir ${proto} DIRECTORY)
+  get_filename_component(name ${proto} NAME_WE)
+  set(src ${PROTO_OUT}/${dir}/${name}.pb.cc)
+  set(hdr ${PROTO_OUT}/${dir}/${name}.pb.h)
+  add_custom_command(
+    OUTPUT ${src} ${hdr}
+    COMMAND protobuf::protoc
+      --proto_path=${CMAKE_CURRENT_SOURCE_DIR}
+      --cpp_out=${PROTO_OUT}
+      ${CMAKE_CURRENT_SOURCE_DIR}/${proto}
+    DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${proto}
+    COMMENT "protoc ${proto}")
+  list(APPEND PROTO_SRCS ${src})
+  list(APPEND PROTO_HDRS ${hdr})
+endforeach()
+
+add_library(headway_proto STATIC ${PROTO_SRCS} ${PROTO_HDRS})
+target_include_directories(headway_proto PUBLIC ${PROTO_OUT})
+target_link_libraries(headway_proto PUBLIC protobuf::libprotobuf)
