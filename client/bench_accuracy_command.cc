@@ -33,8 +33,9 @@ void PrintDigest(const std::string& suite, const google::protobuf::Struct& r) {
     for (const auto& [mode, v] : summary.fields().at("per_mode").struct_value().fields()) {
       const auto& m = v.struct_value();
       std::printf("%-10s %14.2f deg %14.2f deg %14.2f deg %18.2f deg\n", mode.c_str(),
-                  Num(m, {"nodist", "android_yaw_rmse_deg"}), Num(m, {"dist", "android_yaw_rmse_deg"}),
-                  Num(m, {"android_yaw_rmse_deg"}), Num(m, {"android_attitude_rmse_deg"}));
+                  Num(m, {"nodist", "android_yaw_rmse_deg"}),
+                  Num(m, {"dist", "android_yaw_rmse_deg"}), Num(m, {"android_yaw_rmse_deg"}),
+                  Num(m, {"android_attitude_rmse_deg"}));
     }
     return;
   }
@@ -52,7 +53,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
               "Runs an accuracy suite on its data and ground truth and writes the metrics as\n"
               "JSON (keys documented in docs/accuracy.md). Suites: " +
                   absl::StrJoin(eval::AccuracySuites(), ", ") +
-                  ".\nExample: headway bench-accuracy --suite inria --data-dir ../shared/data/inria-attitude --json inria.json");
+                  ".\nExample: headway bench-accuracy --suite inria --data-dir "
+                  "../shared/data/inria-attitude --json inria.json");
   flags.String("suite", &o.suite, "suite to run");
   flags.String("data-dir", &o.data_dir, "the suite's data folder (not used by 'sim')");
   flags.String("json", &json_path, "write the result JSON here ('-' = stdout)");
@@ -79,7 +81,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   }
   absl::StatusOr<google::protobuf::Struct> result = eval::RunAccuracySuite(o);
   if (!result.ok()) {
-    std::fprintf(stderr, "headway bench-accuracy: %s\n", std::string(result.status().message()).c_str());
+    std::fprintf(stderr, "headway bench-accuracy: %s\n",
+                 std::string(result.status().message()).c_str());
     return kExitFailure;
   }
   const std::string json = eval::ToJson(*result);

@@ -50,7 +50,8 @@ absl::Status Flags::Parse(int argc, char** argv, int first) {
       return absl::OkStatus();
     }
     if (arg.rfind("--", 0) != 0) {
-      return absl::InvalidArgumentError(absl::StrCat("unexpected argument '", arg, "' (flags start with --)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("unexpected argument '", arg, "' (flags start with --)"));
     }
     arg = arg.substr(2);
     std::string value;
@@ -70,7 +71,8 @@ absl::Status Flags::Parse(int argc, char** argv, int first) {
       }
     }
     if (f == nullptr) {
-      return absl::InvalidArgumentError(absl::StrCat("unknown flag --", arg, " (see '", command_, " --help')"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("unknown flag --", arg, " (see '", command_, " --help')"));
     }
     if (!has_value) {
       if (f->kind.empty()) {
@@ -88,7 +90,8 @@ absl::Status Flags::Parse(int argc, char** argv, int first) {
     f->seen = true;
   }
   for (const Flag& f : flags_) {
-    if (f.required && !f.seen) return absl::InvalidArgumentError(absl::StrCat("--", f.name, " is required"));
+    if (f.required && !f.seen)
+      return absl::InvalidArgumentError(absl::StrCat("--", f.name, " is required"));
   }
   return absl::OkStatus();
 }

@@ -21,7 +21,8 @@ int RunConvertCommand(int argc, char** argv) {
               "(gyroscope and magnetometer interpolated), beacon scans, and the log's ground\n"
               "truth (ILC waypoints, Inria motion capture, Oxford steps).");
   flags.String("log", &log, "input file or folder (Inria sequence)");
-  flags.String("format", &format, "input format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
+  flags.String("format", &format,
+               "input format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
   flags.String("out", &out_path, "output *.hwlog file");
   flags.Double("batch", &batch_s, "ImuBatch length, seconds");
   flags.Require("log");
@@ -50,7 +51,8 @@ int RunConvertCommand(int argc, char** argv) {
   v1::LogHeader header;
   header.set_created_by("headway convert 0.1.0");
   header.set_source(absl::StrCat(format, ":", log));
-  absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer = io::HwlogWriter::Create(out_path, header);
+  absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer =
+      io::HwlogWriter::Create(out_path, header);
   if (!writer.ok()) return fail(writer.status());
 
   ImuMerger merger(*std::move(raw));
@@ -111,12 +113,12 @@ int RunConvertCommand(int argc, char** argv) {
   if (status.ok()) status = (*writer)->Close();
   if (!status.ok()) return fail(status);
   const MergerStats& ms = merger.stats();
-  std::printf("wrote %s: %lld IMU samples (gyro missing %lld, mag missing %lld, out-of-order dropped "
-              "%lld), %lld other events, %zu truth poses, %zu truth steps\n",
-              out_path.c_str(), static_cast<long long>(ms.imu_out),
-              static_cast<long long>(ms.gyro_missing), static_cast<long long>(ms.mag_missing),
-              static_cast<long long>(ms.out_of_order_dropped), static_cast<long long>(ms.other_out),
-              truth->poses.size(), truth->steps.size());
+  std::printf(
+      "wrote %s: %lld IMU samples (gyro missing %lld, mag missing %lld, out-of-order dropped "
+      "%lld), %lld other events, %zu truth poses, %zu truth steps\n",
+      out_path.c_str(), static_cast<long long>(ms.imu_out), static_cast<long long>(ms.gyro_missing),
+      static_cast<long long>(ms.mag_missing), static_cast<long long>(ms.out_of_order_dropped),
+      static_cast<long long>(ms.other_out), truth->poses.size(), truth->steps.size());
   return kExitOk;
 }
 

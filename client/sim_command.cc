@@ -26,7 +26,8 @@ absl::Status ParseModes(const std::string& text, double duration_s,
     double start = duration_s * i / parts.size();
     if (const size_t colon = name.find(':'); colon != std::string::npos) {
       if (!absl::SimpleAtod(name.substr(0, colon), &start)) {
-        return absl::InvalidArgumentError(absl::StrCat("--modes: bad start time in '", parts[i], "'"));
+        return absl::InvalidArgumentError(
+            absl::StrCat("--modes: bad start time in '", parts[i], "'"));
       }
       name = name.substr(colon + 1);
     }
@@ -59,8 +60,10 @@ int RunSimCommand(int argc, char** argv) {
   flags.String("modes", &modes,
                "carrying modes: 'handheld,calling,swinging,pocket' in equal parts, or "
                "'0:handheld,120:pocket' with start seconds (default: all four)");
-  flags.Bool("random-route", &o.random_route, "random walk over the corridor graph instead of laps");
-  flags.Double("beacons-until", &o.beacons_until_s, "stop beacon scans after this many seconds (<0: never)");
+  flags.Bool("random-route", &o.random_route,
+             "random walk over the corridor graph instead of laps");
+  flags.Double("beacons-until", &o.beacons_until_s,
+               "stop beacon scans after this many seconds (<0: never)");
   flags.Double("disturbance", &o.disturbance_max_ut, "max indoor magnetic disturbance, uT");
   flags.Double("batch", &batch_s, "ImuBatch length in the log, seconds");
   flags.String("truth-csv", &truth_csv, "also write the pose truth as CSV here");
@@ -80,7 +83,8 @@ int RunSimCommand(int argc, char** argv) {
   }
   std::string error;
   if (!o.IsValid(&error) || !(batch_s > 0 && batch_s <= 60)) {
-    std::fprintf(stderr, "headway sim: %s\n", error.empty() ? "--batch must be in (0, 60]" : error.c_str());
+    std::fprintf(stderr, "headway sim: %s\n",
+                 error.empty() ? "--batch must be in (0, 60]" : error.c_str());
     return kExitUsage;
   }
 
@@ -90,7 +94,8 @@ int RunSimCommand(int argc, char** argv) {
   header.set_device_model("simulated phone");
   header.set_source(absl::StrCat("sim seed=", o.seed, " duration_s=", o.duration_s));
   header.set_map_id("office");
-  absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer = io::HwlogWriter::Create(out_path, header);
+  absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer =
+      io::HwlogWriter::Create(out_path, header);
   if (!writer.ok()) {
     std::fprintf(stderr, "headway sim: %s\n", std::string(writer.status().message()).c_str());
     return kExitFailure;
@@ -133,7 +138,8 @@ int RunSimCommand(int argc, char** argv) {
         csv << absl::StrFormat("%d,%.4f,%.4f,%.4f,%.6f,%.6f,%.6f,%.6f,%.3f,%s\n", p->t_ns,
                                p->position_m.x(), p->position_m.y(), p->position_m.z(),
                                p->device_to_map.w(), p->device_to_map.x(), p->device_to_map.y(),
-                               p->device_to_map.z(), p->walking_heading_rad * 180 / 3.14159265358979,
+                               p->device_to_map.z(),
+                               p->walking_heading_rad * 180 / 3.14159265358979,
                                std::string(CarryingModeName(p->mode)));
       }
     } else if (const auto* st = std::get_if<StepTruth>(&e)) {
@@ -158,9 +164,10 @@ int RunSimCommand(int argc, char** argv) {
   }
   const double elapsed =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  std::printf("wrote %s: %.0f s walk, %lld steps, %.1f m, %lld IMU/mag samples, %lld scans (%.2f s)\n",
-              out_path.c_str(), o.duration_s, static_cast<long long>(steps), walked,
-              static_cast<long long>(imu), static_cast<long long>(scans), elapsed);
+  std::printf(
+      "wrote %s: %.0f s walk, %lld steps, %.1f m, %lld IMU/mag samples, %lld scans (%.2f s)\n",
+      out_path.c_str(), o.duration_s, static_cast<long long>(steps), walked,
+      static_cast<long long>(imu), static_cast<long long>(scans), elapsed);
   return kExitOk;
 }
 

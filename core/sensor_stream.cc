@@ -57,9 +57,9 @@ void ImuMerger::Ingest(const SensorEvent& event) {
       ++stats_.late_events_dropped;
     } else {
       // Insert keeping time order (stable for equal times).
-      auto it = std::upper_bound(
-          others_.begin(), others_.end(), t,
-          [](int64_t tt, const SensorEvent& e) { return tt < EventTimeNs(e); });
+      auto it =
+          std::upper_bound(others_.begin(), others_.end(), t,
+                           [](int64_t tt, const SensorEvent& e) { return tt < EventTimeNs(e); });
       others_.insert(it, event);
     }
   }
@@ -82,8 +82,8 @@ bool ImuMerger::Interpolate(const std::deque<Reading>& stream, int64_t t_ns,
     return true;
   }
   if (before && after && after->t_ns - before->t_ns <= options_.max_interp_gap_ns) {
-    const double w = static_cast<double>(t_ns - before->t_ns) /
-                     static_cast<double>(after->t_ns - before->t_ns);
+    const double w =
+        static_cast<double>(t_ns - before->t_ns) / static_cast<double>(after->t_ns - before->t_ns);
     *out = (1.0 - w) * before->v + w * after->v;
     return true;
   }

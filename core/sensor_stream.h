@@ -51,8 +51,8 @@ struct MergerStats {
   int64_t gyro_in = 0;
   int64_t mag_in = 0;
   int64_t imu_out = 0;
-  int64_t gyro_missing = 0;        // emitted samples without a gyro value
-  int64_t mag_missing = 0;         // emitted samples without a mag value
+  int64_t gyro_missing = 0;          // emitted samples without a gyro value
+  int64_t mag_missing = 0;           // emitted samples without a mag value
   int64_t out_of_order_dropped = 0;  // per-sensor timestamps not increasing
   int64_t late_events_dropped = 0;   // other events older than the lookahead
   int64_t other_out = 0;

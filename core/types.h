@@ -11,9 +11,9 @@
 #include <cstdint>
 #include <string>
 
-#include "absl/strings/string_view.h"
 #include "Eigen/Core"
 #include "Eigen/Geometry"
+#include "absl/strings/string_view.h"
 
 namespace headway {
 
@@ -21,7 +21,7 @@ namespace headway {
 // not measured (or could not be interpolated) has its has_* flag false and its
 // value unspecified.
 struct ImuSample {
-  int64_t t_ns = 0;           // device clock, ns
+  int64_t t_ns = 0;                                      // device clock, ns
   Eigen::Vector3d accel_mps2 = Eigen::Vector3d::Zero();  // specific force, m/s^2
   Eigen::Vector3d gyro_radps = Eigen::Vector3d::Zero();  // angular rate, rad/s
   Eigen::Vector3d mag_ut = Eigen::Vector3d::Zero();      // raw field, uT
@@ -39,8 +39,8 @@ enum class BeaconKind { kUnspecified = 0, kBle = 1, kWifi = 2 };
 
 // One received signal strength of one transmitter.
 struct BeaconObservation {
-  int64_t t_ns = 0;        // when the signal was received, ns
-  std::string id;          // "UUID:major:minor", BSSID, or a map beacon id
+  int64_t t_ns = 0;  // when the signal was received, ns
+  std::string id;    // "UUID:major:minor", BSSID, or a map beacon id
   BeaconKind kind = BeaconKind::kUnspecified;
   double rssi_dbm = 0.0;
   double tx_power_dbm = 0.0;  // at 1 m; 0 = unknown
@@ -92,7 +92,9 @@ struct StepTruth {
 
 inline constexpr double kNsPerS = 1e9;
 inline double NsToS(int64_t t_ns) { return static_cast<double>(t_ns) / kNsPerS; }
-inline int64_t SToNs(double t_s) { return static_cast<int64_t>(t_s * kNsPerS + (t_s >= 0 ? 0.5 : -0.5)); }
+inline int64_t SToNs(double t_s) {
+  return static_cast<int64_t>(t_s * kNsPerS + (t_s >= 0 ? 0.5 : -0.5));
+}
 
 }  // namespace headway
 

@@ -16,8 +16,8 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
-#include "grpcpp/health_check_service_interface.h"
 #include "grpcpp/grpcpp.h"
+#include "grpcpp/health_check_service_interface.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address:port to listen on");
 ABSL_FLAG(bool, insecure, false,
@@ -50,7 +50,8 @@ int main(int argc, char** argv) {
   absl::ParseCommandLine(argc, argv);
 
   std::shared_ptr<grpc::ServerCredentials> creds;
-  const std::string cert_path = absl::GetFlag(FLAGS_tls_cert), key_path = absl::GetFlag(FLAGS_tls_key);
+  const std::string cert_path = absl::GetFlag(FLAGS_tls_cert),
+                    key_path = absl::GetFlag(FLAGS_tls_key);
   if (!cert_path.empty() || !key_path.empty()) {
     grpc::SslServerCredentialsOptions ssl;
     grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
@@ -89,6 +90,7 @@ int main(int argc, char** argv) {
   while (!g_stop) std::this_thread::sleep_for(std::chrono::milliseconds(100));
   std::printf("headwayd: shutting down\n");
   server->Shutdown(std::chrono::system_clock::now() +
-                   std::chrono::milliseconds(static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
+                   std::chrono::milliseconds(
+                       static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
   return 0;
 }

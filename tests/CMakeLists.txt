@@ -1,1 +1,28 @@
+# One executable per test file, mirroring the source tree (core/x.cc ->
+# tests/core/x_test.cc), registered with ctest through gtest_discover_tests.
+function(headway_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE headway_core GTest::gtest GTest::gtest_main GTest::gmock)
+  target_compile_definitions(${name} PRIVATE HEADWAY_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  headway_target_warnings(${name})
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endfunction()
 
+headway_test(line_reader_test core/io/line_reader_test.cc)
+headway_test(ilc_reader_test core/io/ilc_reader_test.cc)
+headway_test(ipin_reader_test core/io/ipin_reader_test.cc)
+headway_test(inria_reader_test core/io/inria_reader_test.cc)
+headway_test(oxford_reader_test core/io/oxford_reader_test.cc)
+headway_test(hwlog_test core/io/hwlog_test.cc)
+headway_test(garbage_input_test core/io/garbage_input_test.cc)
+headway_test(sensor_stream_test core/sensor_stream_test.cc)
+headway_test(simulator_test core/sim/simulator_test.cc)
+headway_test(metrics_test core/eval/metrics_test.cc)
+headway_test(accuracy_test core/eval/accuracy_test.cc)
+
+# The binaries, end to end.
+add_test(NAME cli_test
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/client/cli_test.sh
+          $<TARGET_FILE:headway> $<TARGET_FILE:headwayd>)
+set_tests_properties(cli_test PROPERTIES TIMEOUT 300)

@@ -154,7 +154,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     }
   }
   if (sequences == 0) {
-    return absl::NotFoundError(absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
+    return absl::NotFoundError(
+        absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
   }
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", sequences);
@@ -194,7 +195,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     }
   }
   std::sort(floors.begin(), floors.end());
-  if (floors.empty()) return absl::NotFoundError(absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
+  if (floors.empty())
+    return absl::NotFoundError(
+        absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
   std::vector<double> all_heading_err;
   int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
   for (const fs::path& floor_dir : floors) {
@@ -243,12 +246,14 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       }
       all_heading_err.insert(all_heading_err.end(), err.begin(), err.end());
       PlotSeries truth{absl::StrCat(trace.stem().string().substr(0, 10), " waypoints"),
-                       PlotColor(color++), {}, false};
+                       PlotColor(color++),
+                       {},
+                       false};
       for (const auto& w : *wps) {
         truth.points.emplace_back(w.x_m, w.y_m);
         ++waypoints_total;
-        waypoints_inside += (w.x_m >= 0 && w.x_m <= floor->width_m && w.y_m >= 0 &&
-                             w.y_m <= floor->height_m);
+        waypoints_inside +=
+            (w.x_m >= 0 && w.x_m <= floor->width_m && w.y_m >= 0 && w.y_m <= floor->height_m);
       }
       canvas.DrawSeries(truth);
       const MergerStats& ms = merger.stats();
@@ -270,8 +275,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     if (!o.plots_dir.empty()) {
       std::string name = floor->name;
       std::replace(name.begin(), name.end(), '/', '_');
-      absl::Status st = canvas.Write((fs::path(o.plots_dir) / absl::StrCat("ilc_", name, "_truth.png")).string(),
-                                     absl::StrCat("ILC ", floor->name, ": surveyed waypoint tracks"));
+      absl::Status st =
+          canvas.Write((fs::path(o.plots_dir) / absl::StrCat("ilc_", name, "_truth.png")).string(),
+                       absl::StrCat("ILC ", floor->name, ": surveyed waypoint tracks"));
       if (!st.ok()) return st;
     }
   }
@@ -297,7 +303,8 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   for (const fs::path& file : SortedEntries(o.data_dir, false, ".csv")) {
     absl::StatusOr<io::OxfordSteps> steps = io::ReadOxfordSteps(file.string());
     if (!steps.ok()) return steps.status();
-    absl::StatusOr<std::unique_ptr<io::OxfordReader>> reader = io::OxfordReader::Open(file.string());
+    absl::StatusOr<std::unique_ptr<io::OxfordReader>> reader =
+        io::OxfordReader::Open(file.string());
     if (!reader.ok()) return reader.status();
     io::OxfordReader* raw = reader->get();
     ImuMerger merger(*std::move(reader));
@@ -328,14 +335,16 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
     acc_sum += app.accuracy();
     ++files;
   }
-  if (files == 0) return absl::NotFoundError(absl::StrCat(o.data_dir, ": no Oxford step CSV files"));
+  if (files == 0)
+    return absl::NotFoundError(absl::StrCat(o.data_dir, ": no Oxford step CSV files"));
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", files);
   Set(summary, "truth_steps", static_cast<double>(total.truth));
   Struct* app = Child(Child(summary, "peers"), "oxford_app");
   Set(app, "step_count_accuracy", acc_sum / files);
   Struct* pp = Child(app, "per_placement");
-  for (const auto& [name, r] : per_placement) Set(Child(pp, name), "step_count_accuracy", r.accuracy());
+  for (const auto& [name, r] : per_placement)
+    Set(Child(pp, name), "step_count_accuracy", r.accuracy());
   return result;
 }
 
@@ -368,7 +377,8 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     landmarks_total += static_cast<int64_t>(marks->size());
     ++files;
   }
-  if (files == 0) return absl::NotFoundError(absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt)"));
+  if (files == 0)
+    return absl::NotFoundError(absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt)"));
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", files);
   Set(summary, "landmarks", static_cast<double>(landmarks_total));
@@ -411,7 +421,8 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
         walked += s->length_m;
       } else if (const auto* f = std::get_if<BeaconFix>(&e)) {
         if (have_truth) {
-          fix_err.push_back(std::hypot(f->x_m - last_truth.position_m.x(), f->y_m - last_truth.position_m.y()));
+          fix_err.push_back(
+              std::hypot(f->x_m - last_truth.position_m.x(), f->y_m - last_truth.position_m.y()));
         }
         fixes.points.emplace_back(f->x_m, f->y_m);
       } else if (std::holds_alternative<ImuSample>(e)) {
@@ -428,7 +439,8 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     Struct* modes = Child(&seq, "mode_fraction");
     int64_t total = 0;
     for (const auto& [m, n] : mode_samples) total += n;
-    for (const auto& [m, n] : mode_samples) Set(modes, m, static_cast<double>(n) / std::max<int64_t>(1, total));
+    for (const auto& [m, n] : mode_samples)
+      Set(modes, m, static_cast<double>(n) / std::max<int64_t>(1, total));
     SetStats(Child(&seq, "beacon_fix_error"), "", ComputeErrorStats(fix_err), "m");
     Append(&result, "sequences", std::move(seq));
     fix_err_all.insert(fix_err_all.end(), fix_err.begin(), fix_err.end());
@@ -437,8 +449,9 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
       for (const auto& w : office.walls) canvas.DrawSegment(w.a, w.b, {0, 0, 0}, 2);
       canvas.DrawSeries(fixes);
       canvas.DrawSeries(track);
-      absl::Status st = canvas.Write((fs::path(o.plots_dir) / absl::StrCat("sim_seed", so.seed, "_truth.png")).string(),
-                                     absl::StrCat("sim seed ", so.seed, ": truth and beacon fixes"));
+      absl::Status st = canvas.Write(
+          (fs::path(o.plots_dir) / absl::StrCat("sim_seed", so.seed, "_truth.png")).string(),
+          absl::StrCat("sim seed ", so.seed, ": truth and beacon fixes"));
       if (!st.ok()) return st;
     }
   }
@@ -458,7 +471,8 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
 }  // namespace
 
 const std::vector<std::string>& AccuracySuites() {
-  static const auto* suites = new std::vector<std::string>{"sim", "ilc", "ipin", "inria", "oxford-steps"};
+  static const auto* suites =
+      new std::vector<std::string>{"sim", "ilc", "ipin", "inria", "oxford-steps"};
   return *suites;
 }
 

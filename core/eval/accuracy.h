@@ -14,8 +14,8 @@
 namespace headway::eval {
 
 struct AccuracyOptions {
-  std::string suite;     // sim | ilc | ipin | inria | oxford-steps
-  std::string data_dir;  // the suite's data folder (unused by sim)
+  std::string suite;      // sim | ilc | ipin | inria | oxford-steps
+  std::string data_dir;   // the suite's data folder (unused by sim)
   std::string plots_dir;  // PNGs are written here when not empty
   // Suite sim: walks of sim_duration_s for seeds first_seed ...
   uint64_t first_seed = 1;

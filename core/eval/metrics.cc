@@ -45,7 +45,8 @@ double WrappedRmse(const std::vector<double>& diffs_rad) {
   return std::sqrt(sum2 / diffs_rad.size());
 }
 
-std::optional<Eigen::Vector2d> InterpolateTrack(const std::vector<TrackPoint>& track, int64_t t_ns) {
+std::optional<Eigen::Vector2d> InterpolateTrack(const std::vector<TrackPoint>& track,
+                                                int64_t t_ns) {
   if (track.empty() || t_ns < track.front().t_ns || t_ns > track.back().t_ns) return std::nullopt;
   auto hi = std::lower_bound(track.begin(), track.end(), t_ns,
                              [](const TrackPoint& p, int64_t t) { return p.t_ns < t; });
@@ -80,7 +81,8 @@ std::optional<Eigen::Quaterniond> InterpolateAttitude(const std::vector<int64_t>
   if (times[hi] == t_ns) return q[hi];
   const size_t lo = hi - 1;
   if (times[hi] - times[lo] > max_gap_ns) return std::nullopt;
-  const double w = static_cast<double>(t_ns - times[lo]) / static_cast<double>(times[hi] - times[lo]);
+  const double w =
+      static_cast<double>(t_ns - times[lo]) / static_cast<double>(times[hi] - times[lo]);
   return q[lo].slerp(w, q[hi]);
 }
 

@@ -11,7 +11,7 @@
 namespace headway::eval {
 
 cv::Scalar PlotColor(int i) {
-  static const cv::Scalar kColors[] = {{0, 160, 0},   {220, 60, 0},  {0, 0, 220},   {200, 0, 200},
+  static const cv::Scalar kColors[] = {{0, 160, 0},   {220, 60, 0},  {0, 0, 220},    {200, 0, 200},
                                        {0, 140, 255}, {140, 90, 20}, {100, 100, 100}};
   return kColors[i % 7];
 }
@@ -64,7 +64,8 @@ absl::Status FloorCanvas::Write(const std::string& path, const std::string& titl
     cv::putText(out, legend_[i].first, {48, y}, cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0}, 1,
                 cv::LINE_AA);
   }
-  if (!cv::imwrite(path, out)) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write PNG"));
+  if (!cv::imwrite(path, out))
+    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write PNG"));
   return absl::OkStatus();
 }
 
@@ -118,7 +119,8 @@ absl::Status WriteCdfPlot(const std::string& path, const std::string& title,
     cv::putText(img, absl::StrCat(s.label, " (n=", v.size(), ")"), at + cv::Point(32, 5),
                 cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0}, 1, cv::LINE_AA);
   }
-  if (!cv::imwrite(path, img)) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write PNG"));
+  if (!cv::imwrite(path, img))
+    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write PNG"));
   return absl::OkStatus();
 }
 

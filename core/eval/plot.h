@@ -13,9 +13,9 @@ namespace headway::eval {
 
 struct PlotSeries {
   std::string label;
-  cv::Scalar color;  // BGR
+  cv::Scalar color;                     // BGR
   std::vector<Eigen::Vector2d> points;  // map metres (tracks) or values (CDF)
-  bool markers = false;  // draw points instead of a polyline
+  bool markers = false;                 // draw points instead of a polyline
 };
 
 // A floor plan canvas: map metres -> pixels with y up.

@@ -35,7 +35,8 @@ absl::Status HwlogWriter::WriteDelimited(const google::protobuf::MessageLite& m)
   if (file_ == nullptr) return absl::FailedPreconditionError(absl::StrCat(path_, ": closed"));
   const size_t size = m.ByteSizeLong();
   if (size > kHwlogMaxRecordBytes) {
-    return absl::InvalidArgumentError(absl::StrCat(path_, ": record of ", size, " bytes too large"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(path_, ": record of ", size, " bytes too large"));
   }
   buffer_.clear();
   {
@@ -64,14 +65,15 @@ absl::Status HwlogWriter::Close() {
 }
 
 HwlogReader::HwlogReader(int fd, std::string path)
-    : fd_(fd), path_(std::move(path)),
+    : fd_(fd),
+      path_(std::move(path)),
       stream_(std::make_unique<google::protobuf::io::FileInputStream>(fd)) {
   stream_->SetCloseOnDelete(true);
 }
 
 absl::Status HwlogReader::Error(absl::string_view reason) const {
-  return absl::InvalidArgumentError(absl::StrCat(path_, ": record ", record_index_, " (byte ",
-                                                 offset_, "): ", reason));
+  return absl::InvalidArgumentError(
+      absl::StrCat(path_, ": record ", record_index_, " (byte ", offset_, "): ", reason));
 }
 
 absl::StatusOr<std::unique_ptr<HwlogReader>> HwlogReader::Open(const std::string& path) {
@@ -93,24 +95,32 @@ absl::StatusOr<std::unique_ptr<HwlogReader>> HwlogReader::Open(const std::string
   absl::StatusOr<bool> got = r->ReadDelimited(&r->header_, /*eof_ok=*/false);
   if (!got.ok()) return got.status();
   if (r->header_.format_version() != kHwlogFormatVersion) {
-    return absl::InvalidArgumentError(absl::StrCat(path, ": unsupported format_version ",
-                                                   r->header_.format_version(), " (this build reads ",
-                                                   kHwlogFormatVersion, ")"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(path, ": unsupported format_version ", r->header_.format_version(),
+                     " (this build reads ", kHwlogFormatVersion, ")"));
   }
   return r;
 }
 
 absl::StatusOr<bool> HwlogReader::ReadDelimited(google::protobuf::MessageLite* m, bool eof_ok) {
+  // Clean end of file: no byte left before the next record.
+  const void* data;
+  int n = 0;
+  while (n == 0) {
+    if (!stream_->Next(&data, &n)) {
+      if (eof_ok) return false;
+      return Error("unexpected end of file");
+    }
+  }
+  stream_->BackUp(n);
   // A fresh CodedInputStream per record keeps the 2 GiB total-bytes limit
   // from applying to the whole file.
   google::protobuf::io::CodedInputStream in(stream_.get());
   uint32_t size;
-  if (!in.ReadVarint32(&size)) {
-    if (eof_ok && in.CurrentPosition() == 0 && !in.Skip(1)) return false;
-    return Error("truncated length prefix");
-  }
+  if (!in.ReadVarint32(&size)) return Error("truncated length prefix");
   if (size > kHwlogMaxRecordBytes) {
-    return Error(absl::StrCat("length ", size, " exceeds the ", kHwlogMaxRecordBytes, "-byte limit"));
+    return Error(
+        absl::StrCat("length ", size, " exceeds the ", kHwlogMaxRecordBytes, "-byte limit"));
   }
   const auto limit = in.PushLimit(static_cast<int>(size));
   if (!m->ParseFromCodedStream(&in) || !in.ConsumedEntireMessage()) {

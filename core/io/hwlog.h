@@ -10,8 +10,8 @@
 #include <string>
 #include <vector>
 
-#include "absl/strings/string_view.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "core/sensor_stream.h"
 #include "google/protobuf/io/zero_copy_stream_impl.h"
 #include "headway/v1/hwlog.pb.h"

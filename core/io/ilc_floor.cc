@@ -30,8 +30,8 @@ absl::Status ReadRing(const JsonValue& ring, const GeoTransform& t, const std::s
         p.list_value().values(1).kind_case() != JsonValue::kNumberValue) {
       return absl::InvalidArgumentError(absl::StrCat(origin, ": bad coordinate in polygon"));
     }
-    out->push_back(t.Apply(p.list_value().values(0).number_value(),
-                           p.list_value().values(1).number_value()));
+    out->push_back(
+        t.Apply(p.list_value().values(0).number_value(), p.list_value().values(1).number_value()));
   }
   return absl::OkStatus();
 }
@@ -75,7 +75,8 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
     floor.name = name->string_value();
   }
   GeoTransform t;
-  double* fields[] = {&t.lon0, &t.lat0, &t.m_lon, &t.m_lat, &t.theta_ccw_rad, &t.scale, &t.tx, &t.ty};
+  double* fields[] = {&t.lon0,          &t.lat0,  &t.m_lon, &t.m_lat,
+                      &t.theta_ccw_rad, &t.scale, &t.tx,    &t.ty};
   const char* keys[] = {"lon0", "lat0", "m_lon", "m_lat", "theta_ccw_deg", "scale", "tx", "ty"};
   for (int i = 0; i < 8; ++i) {
     absl::StatusOr<double> v = JsonNumber(*georef, {"transform", keys[i]}, georef_path);

@@ -13,10 +13,10 @@
 namespace headway::io {
 
 struct IlcFloor {
-  std::string name;        // e.g. "site1/F1" (from georef) or the folder name
-  double width_m = 0;      // extent of floor_image.png in map metres
+  std::string name;    // e.g. "site1/F1" (from georef) or the folder name
+  double width_m = 0;  // extent of floor_image.png in map metres
   double height_m = 0;
-  cv::Mat image;           // BGR floor plan; row 0 is the top (max y)
+  cv::Mat image;  // BGR floor plan; row 0 is the top (max y)
   // Clockwise angle from map +y to true north, degrees (0 without georef).
   double rotation_deg = 0;
   bool has_georef = false;

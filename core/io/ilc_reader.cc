@@ -93,7 +93,8 @@ absl::Status IlcReader::ParseLine(absl::string_view line, bool* produced, Sensor
   if (type == "TYPE_GYROSCOPE_UNCALIBRATED") {
     return options_.uncalibrated_gyro ? imu(1, 0) : absl::OkStatus();
   }
-  if (type == "TYPE_MAGNETIC_FIELD") return options_.uncalibrated_mag ? absl::OkStatus() : imu(2, 0);
+  if (type == "TYPE_MAGNETIC_FIELD")
+    return options_.uncalibrated_mag ? absl::OkStatus() : imu(2, 0);
   if (type == "TYPE_MAGNETIC_FIELD_UNCALIBRATED") {
     return options_.uncalibrated_mag ? imu(2, 0) : absl::OkStatus();
   }

@@ -19,11 +19,11 @@ namespace headway::io {
 // What a sequence folder's name says: "Guillaume_Nexus5_NoDist_Texting".
 struct InriaSequenceInfo {
   std::string name;
-  std::string motion;        // "Texting", "AR", "Phoning", "Swinging", ...
+  std::string motion;                 // "Texting", "AR", "Phoning", "Swinging", ...
   bool magnetic_disturbance = false;  // "Dist" sequences
   CarryingMode mode = CarryingMode::kUnknown;
   bool running = false;
-  bool is_calibration = false;        // calib_mag_* folders
+  bool is_calibration = false;  // calib_mag_* folders
 };
 InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name);
 

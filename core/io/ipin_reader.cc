@@ -25,8 +25,8 @@ absl::StatusOr<std::unique_ptr<IpinReader>> IpinReader::Open(const std::string& 
   return std::unique_ptr<IpinReader>(new IpinReader(*std::move(lines)));
 }
 
-absl::Status IpinReader::SensorTime(const std::string& type, const std::vector<absl::string_view>& f,
-                                    int64_t* t_ns) {
+absl::Status IpinReader::SensorTime(const std::string& type,
+                                    const std::vector<absl::string_view>& f, int64_t* t_ns) {
   int64_t app_ns, sensor_ns;
   if (f.size() < 3 || !ParseSecondsToNs(f[1], &app_ns) || !ParseSecondsToNs(f[2], &sensor_ns)) {
     return lines_->Error(absl::StrCat(type, ": bad AppTimestamp/SensorTimestamp"));
@@ -101,7 +101,7 @@ absl::Status IpinReader::ParseLine(absl::string_view line, bool* produced, Senso
         obs.rssi_dbm = v[0];
         obs.tx_power_dbm = v[1];
         obs.id = f.size() >= 9 && !f[8].empty() ? absl::StrCat(f[8], ":", f[6], ":", f[7])
-                                                 : std::string(f[3]);
+                                                : std::string(f[3]);
       } else if (proto == "Eddystone") {
         if (!ParseDoubles(f, 4, 1, v) || f.size() < 6) {
           return lines_->Error("BLE4 Eddystone: expected MAC;rssi;instanceID");
@@ -169,8 +169,8 @@ absl::StatusOr<std::vector<IpinLandmark>> ReadIpinLandmarks(const std::string& p
     int64_t counter = 0, floor = 0, building = 0;
     if (f.size() < 7 || !ParseSecondsToNs(f[1], &m.t_ns) || !ParseInt64(f[2], &counter) ||
         !ParseFiniteDouble(f[3], &m.lat_deg) || !ParseFiniteDouble(f[4], &m.lon_deg) ||
-        !ParseInt64(f[5], &floor) || !ParseInt64(f[6], &building) ||
-        std::abs(m.lat_deg) > 90 || std::abs(m.lon_deg) > 180) {
+        !ParseInt64(f[5], &floor) || !ParseInt64(f[6], &building) || std::abs(m.lat_deg) > 90 ||
+        std::abs(m.lon_deg) > 180) {
       return (*lines)->Error("POSI: expected Timestamp;Counter;Lat;Lon;Floor;Building");
     }
     m.counter = static_cast<int>(counter);

@@ -66,7 +66,8 @@ const JsonValue* JsonPath(const JsonValue& root, std::initializer_list<absl::str
   return v;
 }
 
-absl::StatusOr<double> JsonNumber(const JsonValue& root, std::initializer_list<absl::string_view> keys,
+absl::StatusOr<double> JsonNumber(const JsonValue& root,
+                                  std::initializer_list<absl::string_view> keys,
                                   absl::string_view origin) {
   const JsonValue* v = JsonPath(root, keys);
   if (v == nullptr || v->kind_case() != JsonValue::kNumberValue) {

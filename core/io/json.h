@@ -6,8 +6,8 @@
 #include <string>
 #include <string_view>
 
-#include "absl/strings/string_view.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "google/protobuf/struct.pb.h"
 
 namespace headway::io {
@@ -23,7 +23,8 @@ const JsonValue* JsonMember(const JsonValue& object, absl::string_view key);
 // Follows a path of object keys, e.g. {"map_info", "width"}.
 const JsonValue* JsonPath(const JsonValue& root, std::initializer_list<absl::string_view> keys);
 // Number at a path; an error that names `origin` and the path otherwise.
-absl::StatusOr<double> JsonNumber(const JsonValue& root, std::initializer_list<absl::string_view> keys,
+absl::StatusOr<double> JsonNumber(const JsonValue& root,
+                                  std::initializer_list<absl::string_view> keys,
                                   absl::string_view origin);
 
 // Reads a whole file (up to max_bytes) into a string.

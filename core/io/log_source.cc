@@ -35,7 +35,8 @@ absl::StatusOr<std::string> DetectLogFormat(const std::string& path) {
   const size_t n = std::fread(buf, 1, sizeof buf, f);
   std::fclose(f);
   const absl::string_view head(buf, n);
-  if (absl::StartsWith(head, absl::string_view(kHwlogMagic, sizeof kHwlogMagic))) return std::string("hwlog");
+  if (absl::StartsWith(head, absl::string_view(kHwlogMagic, sizeof kHwlogMagic)))
+    return std::string("hwlog");
   if (absl::StrContains(head, "\tTYPE_")) return std::string("ilc");
   if (absl::StrContains(head, "ACCE;") || absl::StrContains(head, "\nGYRO;") ||
       absl::StrContains(head, "% LogFile")) {

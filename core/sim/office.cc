@@ -85,15 +85,14 @@ OfficeLayout Build() {
   }
 
   // Corridor graph: ring corners, cross-corridor ends and centre, lounge.
-  o.nodes = {V(5, 5), V(30, 5), V(55, 5), V(55, 35), V(30, 35), V(5, 35), V(30, 20),
-             V(12, 38)};
+  o.nodes = {V(5, 5), V(30, 5), V(55, 5), V(55, 35), V(30, 35), V(5, 35), V(30, 20), V(12, 38)};
   o.edges = {{0, 1}, {1, 2}, {2, 3}, {3, 4}, {4, 5}, {5, 0}, {1, 6}, {6, 4}, {5, 7}};
   // Standard lap (~300 m): the ring, then a figure of eight through the
   // cross corridor: 0-1-2-3-4-6-1-... see docs/simulator.md.
   o.lap = {0, 1, 6, 4, 3, 2, 1, 0, 5, 4, 6, 1};
 
   // Ten beacons along the corridors, 2.5 m high.
-  const V beacon_xy[] = {V(5, 5),  V(17, 5), V(30, 5),  V(43, 5),  V(55, 5),
+  const V beacon_xy[] = {V(5, 5),   V(17, 5),  V(30, 5),  V(43, 5),  V(55, 5),
                          V(55, 20), V(55, 35), V(30, 35), V(12, 38), V(30, 20)};
   int i = 0;
   for (const V& p : beacon_xy) o.beacons.push_back({"office-b" + std::to_string(++i), p});

@@ -22,16 +22,16 @@ struct SimBeacon {
   std::string id;
   Eigen::Vector2d xy_m;
   double height_m = 2.5;
-  double tx_power_dbm = -59.0;       // RSSI at 1 m
-  double path_loss_exponent = 2.0;   // log-distance model
+  double tx_power_dbm = -59.0;      // RSSI at 1 m
+  double path_loss_exponent = 2.0;  // log-distance model
 };
 
 struct OfficeLayout {
   double width_m = 0, height_m = 0;
   std::vector<Segment> walls;
-  std::vector<Eigen::Vector2d> nodes;       // corridor graph vertices
-  std::vector<std::pair<int, int>> edges;   // undirected
-  std::vector<int> lap;  // node indices of the standard lap (closed loop)
+  std::vector<Eigen::Vector2d> nodes;      // corridor graph vertices
+  std::vector<std::pair<int, int>> edges;  // undirected
+  std::vector<int> lap;                    // node indices of the standard lap (closed loop)
   std::vector<SimBeacon> beacons;
 };
 

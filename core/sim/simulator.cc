@@ -34,7 +34,7 @@ Quaterniond Rz(double a) { return Quaterniond(AngleAxisd(a, Vector3d::UnitZ()));
 
 // Phone pose relative to the body frame B (x right, y forward, z up; origin
 // at the trunk point) for one carrying mode at gait phase `phi` (rad, 2*pi
-// per step) with gait envelope `amp` in [0, 1].
+// per step, 4*pi per stride) with gait envelope `amp` in [0, 1].
 struct ModePose {
   Vector3d offset_m;
   Quaterniond device_to_body;
@@ -47,8 +47,8 @@ ModePose PoseFor(CarryingMode mode, double phi, double amp, double yaw_offset_ra
     case CarryingMode::kCalling: {
       // Device y up, screen (z) towards the head on the left, tilted forward.
       p.offset_m = Vector3d(0.12, 0.05, 0.62);
-      p.device_to_body = yaw * Rx(-0.35) * Rz(-kPi / 2) * Rx(kPi / 2) *
-                         Rx(0.03 * amp * std::sin(phi + 0.7));
+      p.device_to_body =
+          yaw * Rx(-0.35) * Rz(-kPi / 2) * Rx(kPi / 2) * Rx(0.03 * amp * std::sin(phi + 0.7));
       break;
     }
     case CarryingMode::kSwinging: {
@@ -73,8 +73,8 @@ ModePose PoseFor(CarryingMode mode, double phi, double amp, double yaw_offset_ra
       // Texting: in front of the chest, top edge forward, pitched up 35 deg,
       // with a small hand bob.
       p.offset_m = Vector3d(0.05, 0.35, 0.25);
-      p.device_to_body = yaw * Rx(0.61 + 0.05 * amp * std::sin(phi + 1.0)) *
-                         Ry(0.035 * amp * std::sin(phi / 2));
+      p.device_to_body =
+          yaw * Rx(0.61 + 0.05 * amp * std::sin(phi + 1.0)) * Ry(0.035 * amp * std::sin(phi / 2));
       break;
     }
   }
@@ -88,22 +88,31 @@ bool SimOptions::IsValid(std::string* error) const {
     *error = std::move(msg);
     return false;
   };
-  if (!(duration_s > 0 && duration_s <= 7 * 24 * 3600.0)) return fail("duration_s must be in (0, 1 week]");
+  if (!(duration_s > 0 && duration_s <= 7 * 24 * 3600.0))
+    return fail("duration_s must be in (0, 1 week]");
   if (!(imu_rate_hz >= 10 && imu_rate_hz <= 1000)) return fail("imu_rate_hz must be in [10, 1000]");
   if (!(mag_rate_hz >= 1 && mag_rate_hz <= 1000)) return fail("mag_rate_hz must be in [1, 1000]");
-  if (!(truth_rate_hz >= 1 && truth_rate_hz <= 1000)) return fail("truth_rate_hz must be in [1, 1000]");
+  if (!(truth_rate_hz >= 1 && truth_rate_hz <= 1000))
+    return fail("truth_rate_hz must be in [1, 1000]");
   if (!(step_freq_min_hz > 0.5 && step_freq_min_hz <= step_freq_mean_hz &&
         step_freq_mean_hz <= step_freq_max_hz && step_freq_max_hz <= 4.0)) {
     return fail("need 0.5 < step_freq_min_hz <= step_freq_mean_hz <= step_freq_max_hz <= 4");
   }
-  if (!(gamma_m + alpha_m_per_hz * step_freq_min_hz > 0.2)) return fail("step length model gives steps < 0.2 m");
-  if (!(walker_param_spread >= 0 && walker_param_spread < 0.5)) return fail("walker_param_spread must be in [0, 0.5)");
-  if (!(mode_transition_s >= 0 && mode_transition_s < 10)) return fail("mode_transition_s must be in [0, 10)");
+  if (!(gamma_m + alpha_m_per_hz * step_freq_min_hz > 0.2))
+    return fail("step length model gives steps < 0.2 m");
+  if (!(walker_param_spread >= 0 && walker_param_spread < 0.5))
+    return fail("walker_param_spread must be in [0, 0.5)");
+  if (!(mode_transition_s >= 0 && mode_transition_s < 10))
+    return fail("mode_transition_s must be in [0, 10)");
   for (size_t i = 0; i < modes.size(); ++i) {
-    if (modes[i].mode == CarryingMode::kUnknown) return fail("modes: 'unknown' is not a carrying mode");
-    if (i > 0 && !(modes[i].start_s > modes[i - 1].start_s)) return fail("modes: start_s must increase");
+    if (modes[i].mode == CarryingMode::kUnknown)
+      return fail("modes: 'unknown' is not a carrying mode");
+    if (i > 0 && !(modes[i].start_s >= modes[i - 1].start_s + mode_transition_s)) {
+      return fail("modes: start_s must increase by at least mode_transition_s");
+    }
   }
-  if (!(earth_field_ut > 10 && earth_field_ut < 80)) return fail("earth_field_ut must be in (10, 80)");
+  if (!(earth_field_ut > 10 && earth_field_ut < 80))
+    return fail("earth_field_ut must be in (10, 80)");
   if (!(disturbance_max_ut >= 0 && disturbance_max_ut < earth_field_ut)) {
     return fail("disturbance_max_ut must be in [0, earth_field_ut)");
   }
@@ -115,8 +124,10 @@ bool SimOptions::IsValid(std::string* error) const {
   if (!(errors.timing_jitter_ms >= 0 && errors.timing_jitter_ms * 4 < 1000.0 / imu_rate_hz)) {
     return fail("errors.timing_jitter_ms must be >= 0 and well below the sample interval");
   }
-  if (!(lateral_offset_m >= 0 && lateral_offset_m <= 0.8)) return fail("lateral_offset_m must be in [0, 0.8]");
-  if (!(stop_probability >= 0 && stop_probability <= 1)) return fail("stop_probability must be in [0, 1]");
+  if (!(lateral_offset_m >= 0 && lateral_offset_m <= 0.8))
+    return fail("lateral_offset_m must be in [0, 0.8]");
+  if (!(stop_probability >= 0 && stop_probability <= 1))
+    return fail("stop_probability must be in [0, 1]");
   return true;
 }
 
@@ -124,11 +135,13 @@ struct Simulator::Impl {
   Impl(const SimOptions& opt, const OfficeLayout& off) : o(opt), office(off), rng(opt.seed) {}
 
   double Normal(double sigma) { return sigma * std::normal_distribution<double>(0, 1)(rng); }
-  double Uniform(double lo, double hi) { return std::uniform_real_distribution<double>(lo, hi)(rng); }
+  double Uniform(double lo, double hi) {
+    return std::uniform_real_distribution<double>(lo, hi)(rng);
+  }
   Vector3d Normal3(double sigma) { return {Normal(sigma), Normal(sigma), Normal(sigma)}; }
 
   void Init();
-  void PickNextTarget();
+  Vector2d PickNextTarget();
   void StartStep();
   void Advance();
   Vector3d PhonePosition(double t_s, Quaterniond* device_to_world, CarryingMode* label);
@@ -159,10 +172,11 @@ struct Simulator::Impl {
   bool standing = true, stop_at_next_step = false;
   double stand_until_s = 0;
   double dist_since_step = 0;
-  // Route.
+  // Route: the walker heads for `target`; `after` is the waypoint after it,
+  // known in advance so that the walker slows down before sharp turns.
   int prev_node = -1, cur_node = 0;
   size_t lap_pos = 0;
-  Vector2d target;
+  Vector2d target, after;
   // Modes.
   std::vector<ModeSegment> modes;
   std::vector<double> mode_yaw;  // per segment, rad
@@ -212,8 +226,9 @@ void Simulator::Impl::Init() {
     const double sigma = Uniform(1.5, 4.0);
     Vector3d dir = Normal3(1.0);
     dir.normalize();
-    bumps.push_back({Vector3d(Uniform(0, office.width_m), Uniform(0, office.height_m), Uniform(0, 3)),
-                     dir * Uniform(0.3, 1.0), 1.0 / (2 * sigma * sigma)});
+    bumps.push_back(
+        {Vector3d(Uniform(0, office.width_m), Uniform(0, office.height_m), Uniform(0, 3)),
+         dir * Uniform(0.3, 1.0), 1.0 / (2 * sigma * sigma)});
   }
   double max_d = 0;
   for (double x = 0; x <= office.width_m; x += 1.0) {
@@ -225,7 +240,9 @@ void Simulator::Impl::Init() {
 
   // Modes: default four equal parts.
   modes = o.modes;
-  if (modes.empty()) {
+  if (modes.empty() && o.duration_s < 8 * o.mode_transition_s + 8) {
+    modes.push_back({0, CarryingMode::kHandheld});
+  } else if (modes.empty()) {
     const CarryingMode order[] = {CarryingMode::kHandheld, CarryingMode::kCalling,
                                   CarryingMode::kSwinging, CarryingMode::kPocket};
     for (int i = 0; i < 4; ++i) modes.push_back({o.duration_s * i / 4, order[i]});
@@ -241,14 +258,15 @@ void Simulator::Impl::Init() {
   // Start standing at the first route node, facing the second.
   cur_node = o.random_route ? static_cast<int>(rng() % office.nodes.size()) : office.lap[0];
   trunk = office.nodes[cur_node];
-  PickNextTarget();
+  target = PickNextTarget();
+  after = PickNextTarget();
   heading = HeadingOf(target.x() - trunk.x(), target.y() - trunk.y());
   stand_until_s = o.initial_stand_s;
   freq = o.step_freq_mean_hz;
   StartStep();
 }
 
-void Simulator::Impl::PickNextTarget() {
+Vector2d Simulator::Impl::PickNextTarget() {
   int next;
   if (o.random_route) {
     std::vector<int> nbrs;
@@ -270,7 +288,8 @@ void Simulator::Impl::PickNextTarget() {
   cur_node = next;
   // Lateral offset perpendicular to the incoming edge.
   const Vector2d d = (office.nodes[cur_node] - office.nodes[prev_node]).normalized();
-  target = office.nodes[cur_node] + Vector2d(d.y(), -d.x()) * Uniform(-o.lateral_offset_m, o.lateral_offset_m);
+  return office.nodes[cur_node] +
+         Vector2d(d.y(), -d.x()) * Uniform(-o.lateral_offset_m, o.lateral_offset_m);
 }
 
 void Simulator::Impl::StartStep() {
@@ -297,8 +316,9 @@ void Simulator::Impl::Advance() {
 
   // Steering towards the target with a rate-limited, lagged turn rate.
   Vector2d d = target - trunk;
-  if (d.norm() < 1.0) {
-    PickNextTarget();
+  if (d.norm() < 0.6) {
+    target = after;
+    after = PickNextTarget();
     if (Uniform(0, 1) < o.stop_probability) stop_at_next_step = true;
     d = target - trunk;
   }
@@ -307,8 +327,16 @@ void Simulator::Impl::Advance() {
   turn_rate += (cmd - turn_rate) * kGridS / 0.15;
   heading = WrapPi(heading + turn_rate * kGridS);
 
-  const double speed_target =
-      walking ? step_len * freq * std::max(0.6, 1.0 - 0.25 * std::abs(turn_rate)) : 0.0;
+  // Slow down while the heading is off, and ahead of a sharp turn at the
+  // target (a U-turn to ~30%, a right angle to ~70% of walking speed).
+  const Vector2d leg_in = target - trunk, leg_out = after - target;
+  double slow = std::max(0.25, std::cos(std::min(std::abs(err), kPi / 2)));
+  if (leg_in.norm() < 2.5 && leg_out.norm() > 1e-6) {
+    const double turn =
+        std::abs(WrapPi(HeadingOf(leg_out.x(), leg_out.y()) - HeadingOf(leg_in.x(), leg_in.y())));
+    slow = std::min(slow, std::max(0.3, std::cos(turn / 2)));
+  }
+  const double speed_target = walking ? step_len * freq * slow : 0.0;
   speed += (speed_target - speed) * kGridS / 0.6;
   amp += ((walking ? 1.0 : 0.0) - amp) * kGridS / 0.4;
   bounce_m += (bounce_target_m - bounce_m) * kGridS / 0.3;
@@ -317,9 +345,12 @@ void Simulator::Impl::Advance() {
   dist_since_step += step.norm();
 
   if (walking) {
+    // phase runs over a stride (two steps, 4*pi) so that the half-frequency
+    // terms sin(phase / 2) stay smooth; heel strikes at 0 and 2*pi.
+    const double before = phase;
     phase += 2 * kPi * freq * kGridS;
-    if (phase >= 2 * kPi) {  // heel strike
-      phase -= 2 * kPi;
+    if (phase >= 4 * kPi) phase -= 4 * kPi;
+    if ((before < 2 * kPi && phase >= 2 * kPi) || phase < before) {  // heel strike
       out.push_back(StepTruth{o.start_time_ns + n * kGridNs, dist_since_step, freq});
       dist_since_step = 0;
       StartStep();
@@ -361,7 +392,8 @@ Vector3d Simulator::Impl::PhonePosition(double t_s, Quaterniond* device_to_world
 
 Eigen::Vector3d Simulator::Impl::FieldAt(const Eigen::Vector3d& p) const {
   Vector3d d = Vector3d::Zero();
-  for (const auto& b : bumps) d += b.field_ut * std::exp(-(p - b.centre).squaredNorm() * b.inv_two_s2);
+  for (const auto& b : bumps)
+    d += b.field_ut * std::exp(-(p - b.centre).squaredNorm() * b.inv_two_s2);
   return d * bump_scale;
 }
 
@@ -376,7 +408,8 @@ void Simulator::Impl::EmitScan(int64_t t_ns, const Vector3d& phone) {
   };
   std::vector<Heard> heard;
   for (const SimBeacon& b : office.beacons) {
-    const double dist = std::max(0.5, (phone - Vector3d(b.xy_m.x(), b.xy_m.y(), b.height_m)).norm());
+    const double dist =
+        std::max(0.5, (phone - Vector3d(b.xy_m.x(), b.xy_m.y(), b.height_m)).norm());
     const int walls = CountWallCrossings(office, trunk, b.xy_m);
     const double rssi = b.tx_power_dbm - 10 * b.path_loss_exponent * std::log10(dist) -
                         walls * o.wall_loss_db + Normal(o.shadowing_db);
@@ -395,7 +428,8 @@ void Simulator::Impl::EmitScan(int64_t t_ns, const Vector3d& phone) {
   double wsum = 0, range_sum = 0;
   for (int i = 0; i < 3; ++i) {
     const SimBeacon& b = *heard[i].b;
-    const double range = std::pow(10.0, (b.tx_power_dbm - heard[i].rssi) / (10 * b.path_loss_exponent));
+    const double range =
+        std::pow(10.0, (b.tx_power_dbm - heard[i].rssi) / (10 * b.path_loss_exponent));
     const double w = 1.0 / std::max(0.25, range * range);
     sum += w * b.xy_m;
     wsum += w;
@@ -465,8 +499,8 @@ bool Simulator::Next(SimEvent* event) {
           const double dt = (t_ns - s.t_last_gyro_ns) * 1e-9;
           s.gyro_bias += s.Normal3(o.errors.gyro_bias_walk_radps_per_sqrt_s * std::sqrt(dt));
           const Eigen::AngleAxisd inc(s.q_last_gyro.conjugate() * q);
-          imu.gyro_radps = inc.axis() * (inc.angle() / dt) + s.gyro_bias +
-                           s.Normal3(o.errors.gyro_noise_radps);
+          imu.gyro_radps =
+              inc.axis() * (inc.angle() / dt) + s.gyro_bias + s.Normal3(o.errors.gyro_noise_radps);
           imu.has_gyro = true;
         }
         s.q_last_gyro = q;
@@ -531,7 +565,9 @@ absl::StatusOr<bool> SimulatorSource::Next(SensorEvent* event) {
 MagCapture SimulateMagCapture(const MagCaptureOptions& o) {
   std::mt19937_64 rng(o.seed);
   auto normal = [&](double s) { return s * std::normal_distribution<double>(0, 1)(rng); };
-  auto uniform = [&](double lo, double hi) { return std::uniform_real_distribution<double>(lo, hi)(rng); };
+  auto uniform = [&](double lo, double hi) {
+    return std::uniform_real_distribution<double>(lo, hi)(rng);
+  };
   MagCapture cap;
   cap.field_ut = o.field_ut;
   cap.soft_iron = Matrix3d::Identity();

@@ -31,23 +31,23 @@ struct ModeSegment {
 };
 
 struct SensorErrors {
-  double accel_noise_mps2 = 0.02;       // white noise per sample, 1-sigma
-  double accel_bias_mps2 = 0.05;        // constant bias per axis, 1-sigma
-  double gyro_noise_radps = 0.0015;     // white noise per sample, 1-sigma
-  double gyro_bias_radps = 0.04;        // initial bias per axis, 1-sigma
+  double accel_noise_mps2 = 0.02;                   // white noise per sample, 1-sigma
+  double accel_bias_mps2 = 0.05;                    // constant bias per axis, 1-sigma
+  double gyro_noise_radps = 0.0015;                 // white noise per sample, 1-sigma
+  double gyro_bias_radps = 0.04;                    // initial bias per axis, 1-sigma
   double gyro_bias_walk_radps_per_sqrt_s = 0.0002;  // bias random walk
-  double mag_noise_ut = 0.4;            // white noise per sample, 1-sigma
-  double hard_iron_ut = 60.0;           // hard-iron offset per axis, 1-sigma
-  double soft_iron = 0.05;              // soft-iron matrix I + S, |S_ij| <= this
-  double timing_jitter_ms = 0.4;        // sample-time jitter, 1-sigma
-  double drop_probability = 0.002;      // fraction of samples lost
+  double mag_noise_ut = 0.4;                        // white noise per sample, 1-sigma
+  double hard_iron_ut = 60.0;                       // hard-iron offset per axis, 1-sigma
+  double soft_iron = 0.05;                          // soft-iron matrix I + S, |S_ij| <= this
+  double timing_jitter_ms = 0.4;                    // sample-time jitter, 1-sigma
+  double drop_probability = 0.002;                  // fraction of samples lost
 };
 
 struct SimOptions {
   uint64_t seed = 1;
   double duration_s = 600.0;
-  double imu_rate_hz = 100.0;  // accelerometer + gyroscope (same clock)
-  double mag_rate_hz = 50.0;   // magnetometer (own clock)
+  double imu_rate_hz = 100.0;             // accelerometer + gyroscope (same clock)
+  double mag_rate_hz = 50.0;              // magnetometer (own clock)
   int64_t start_time_ns = 1'000'000'000;  // device clock at t = 0
 
   // Route: a closed lap of office nodes repeated, or (random_route) a random
@@ -55,8 +55,8 @@ struct SimOptions {
   // lateral_offset_m so the walker does not follow the centre line exactly.
   bool random_route = false;
   double lateral_offset_m = 0.3;
-  double stop_probability = 0.1;   // chance of a 2-5 s stop at a waypoint
-  double initial_stand_s = 2.0;    // standing still before walking
+  double stop_probability = 0.1;  // chance of a 2-5 s stop at a waypoint
+  double initial_stand_s = 2.0;   // standing still before walking
 
   // Gait: step frequency follows a bounded random walk.
   double step_freq_mean_hz = 1.8;
@@ -105,8 +105,8 @@ using SimEvent = std::variant<ImuSample, BeaconScan, BeaconFix, PoseTruth, StepT
 
 // The walker's realised parameters (ground truth for calibration work).
 struct WalkerTruth {
-  double alpha, beta, gamma;          // step-length model
-  Eigen::Matrix3d soft_iron;          // raw = soft_iron * field + hard_iron
+  double alpha, beta, gamma;  // step-length model
+  Eigen::Matrix3d soft_iron;  // raw = soft_iron * field + hard_iron
   Eigen::Vector3d hard_iron_ut;
   Eigen::Vector3d gyro_bias0_radps;
   Eigen::Vector3d accel_bias_mps2;

@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# End-to-end checks of the headway and headwayd binaries.
+set -euo pipefail
+headway=$1
+headwayd=$2
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+fail() { echo "FAIL: $*" >&2; exit 1; }
+
+# Help and usage errors.
+"$headway" --help | grep -q "bench-accuracy" || fail "top-level help lists commands"
+"$headway" sim --help | grep -q -- "--seed" || fail "sim --help lists flags"
+set +e
+"$headway" frobnicate 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "unknown command 'frobnicate'" "$tmp/err" || fail "unknown command exits 2"
+set +e
+"$headway" sim --out "$tmp/x.hwlog" --bogus 1 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "unknown flag --bogus" "$tmp/err" || fail "unknown flag exits 2"
+set +e
+"$headway" sim --out "$tmp/x.hwlog" --modes "handheld,flying" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "unknown mode 'flying'" "$tmp/err" || fail "bad mode exits 2"
+
+# sim -> hwlog -> convert round trip, deterministic.
+"$headway" sim --out "$tmp/a.hwlog" --duration 30 --seed 5 --truth-csv "$tmp/a.csv" >/dev/null
+"$headway" sim --out "$tmp/b.hwlog" --duration 30 --seed 5 >/dev/null
+cmp -s "$tmp/a.hwlog" "$tmp/b.hwlog" || fail "same seed gives the same log"
+[ "$(wc -l <"$tmp/a.csv")" -gt 2900 ] || fail "truth CSV has ~100 Hz rows"
+"$headway" convert --log "$tmp/a.hwlog" --out "$tmp/c.hwlog" | grep -q "IMU samples" || fail "convert hwlog"
+set +e
+"$headway" convert --log "$tmp/missing.txt" --out "$tmp/d.hwlog" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "missing.txt: no such file" "$tmp/err" || fail "missing input is reported"
+
+# bench-accuracy on a short simulated suite writes JSON and plots.
+"$headway" bench-accuracy --suite sim --seeds 1 --duration 30 --json "$tmp/sim.json" --plots "$tmp/plots" >/dev/null
+grep -q '"suite": "sim"' "$tmp/sim.json" || fail "suite key in JSON"
+[ -s "$tmp/plots/sim_seed1_truth.png" ] || fail "plot written"
+
+# headwayd refuses to start without TLS unless --insecure is explicit.
+set +e
+"$headwayd" --listen 127.0.0.1:0 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "no TLS configured" "$tmp/err" || fail "headwayd requires TLS or --insecure"
+"$headwayd" --insecure --listen 127.0.0.1:0 >"$tmp/out" 2>"$tmp/err" &
+pid=$!
+for _ in $(seq 50); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
+grep -q "WARNING: --insecure" "$tmp/err" || fail "insecure mode warns"
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
+grep -q "shutting down" "$tmp/out" || fail "headwayd drains on SIGTERM"
+echo "cli_test: all checks passed"

@@ -1,0 +1,113 @@
+#include "core/eval/accuracy.h"
+
+#include <filesystem>
+
+#include "core/io/json.h"
+#include "gtest/gtest.h"
+#include "tests/test_util.h"
+
+namespace headway::eval {
+namespace {
+
+double Num(const google::protobuf::Struct& s, std::initializer_list<std::string> path) {
+  const google::protobuf::Value* v = nullptr;
+  const google::protobuf::Struct* cur = &s;
+  for (const std::string& k : path) {
+    auto it = cur->fields().find(k);
+    if (it == cur->fields().end()) {
+      ADD_FAILURE() << "missing key " << k;
+      return -1;
+    }
+    v = &it->second;
+    cur = &v->struct_value();
+  }
+  return v->number_value();
+}
+
+TEST(AccuracyTest, SimSuiteReportsStableKeysAndPlots) {
+  AccuracyOptions o;
+  o.suite = "sim";
+  o.sim_seeds = 2;
+  o.sim_duration_s = 60;
+  o.plots_dir = ::headway::testing::ScratchDir();
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->fields().at("suite").string_value(), "sim");
+  EXPECT_EQ(r->fields().at("sequences").list_value().values_size(), 2);
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 2);
+  EXPECT_GT(Num(*r, {"summary", "beacon_fix_error", "n"}), 100);
+  EXPECT_GT(Num(*r, {"summary", "beacon_fix_error", "p95_m"}),
+            Num(*r, {"summary", "beacon_fix_error", "p50_m"}));
+  EXPECT_TRUE(std::filesystem::exists(o.plots_dir + "/sim_seed1_truth.png"));
+  EXPECT_TRUE(std::filesystem::exists(o.plots_dir + "/sim_beacon_fix_cdf.png"));
+  // The JSON text parses back.
+  auto parsed = io::ParseJson(ToJson(*r), "result");
+  ASSERT_TRUE(parsed.ok()) << parsed.status();
+}
+
+TEST(AccuracyTest, BadOptionsAreExplained) {
+  AccuracyOptions o;
+  o.suite = "nope";
+  auto r = RunAccuracySuite(o);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("unknown suite 'nope'"), std::string::npos);
+  o.suite = "inria";
+  o.data_dir = "/nonexistent";
+  r = RunAccuracySuite(o);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("not a directory"), std::string::npos);
+  o.suite = "ipin";
+  o.data_dir = ::headway::testing::ScratchDir();
+  r = RunAccuracySuite(o);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kNotFound);
+}
+
+// The peer baseline must reproduce the figures the dataset's own README
+// derived independently (NoDist_Texting: RMS 4.56 deg, mean -1.43 deg).
+TEST(AccuracyTest, InriaAndroidYawMatchesTheDatasetVerification) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  AccuracyOptions o;
+  o.suite = "inria";
+  o.data_dir = root;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  bool found = false;
+  for (const auto& v : r->fields().at("sequences").list_value().values()) {
+    const auto& s = v.struct_value();
+    if (s.fields().at("name").string_value() != "Guillaume_Nexus5_NoDist_Texting") continue;
+    found = true;
+    EXPECT_NEAR(s.fields().at("android_yaw_rmse_deg").number_value(), 4.56, 0.1);
+    EXPECT_NEAR(s.fields().at("android_yaw_mean_deg").number_value(), -1.43, 0.1);
+  }
+  EXPECT_TRUE(found);
+  for (const char* mode : {"handheld", "calling", "swinging", "pocket"}) {
+    EXPECT_GT(Num(*r, {"summary", "per_mode", mode, "android_yaw_rmse_deg"}), 1.0) << mode;
+  }
+}
+
+TEST(AccuracyTest, OxfordSuiteCountsTruthSteps) {
+  HEADWAY_REQUIRE_DATA("oxford-steps", root);
+  AccuracyOptions o;
+  o.suite = "oxford-steps";
+  o.data_dir = root;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 6);
+  EXPECT_GT(Num(*r, {"summary", "truth_steps"}), 1900);
+}
+
+TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  AccuracyOptions o;
+  o.suite = "ilc";
+  o.data_dir = root;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 20);
+  EXPECT_DOUBLE_EQ(Num(*r, {"summary", "waypoints_inside_floor_fraction"}), 1.0);
+  EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
+}
+
+}  // namespace
+}  // namespace headway::eval

@@ -1,0 +1,160 @@
+#include "core/io/ilc_reader.h"
+
+#include <filesystem>
+
+#include "core/io/ilc_floor.h"
+#include "gtest/gtest.h"
+#include "tests/test_util.h"
+
+namespace headway::io {
+namespace {
+
+using ::headway::testing::ScratchDir;
+using ::headway::testing::WriteFile;
+
+// Lines as they appear in the competition's traces (see shared/data README).
+constexpr char kSnippet[] =
+    "#\tstartTime:1574559495255\n"
+    "#\tSiteID:5dd3d7732a57a34356595932\tSiteName:x\tFloorId:y\tFloorName:F1\n"
+    "#\tBrand:OPPO\tModel:PBCM10\tAndroidName:8.1.0\n"
+    "1574559495260\tTYPE_DIST1\t19.397736\t8.242798\t-5.5732727\n"
+    "1574559495263\tTYPE_WAYPOINT\t81.317215\t93.31349\n"
+    "1574559495401\tTYPE_ACCELEROMETER\t-0.85562134\t1.8243561\t9.826508\t2\n"
+    "1574559495401\tTYPE_MAGNETIC_FIELD\t29.78363\t6.427002\t-30.062866\t3\n"
+    "1574559495401\tTYPE_GYROSCOPE\t-0.3919525\t-0.07966614\t0.09211731\t3\n"
+    "1574559495401\tTYPE_ROTATION_VECTOR\t0.062149726\t0.0793645\t0.57060283\t3\n"
+    "1574559495401\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t-18.037415\t-74.92523\t-322.41974\t-47."
+    "821045\t-81.352234\t-292.35687\t3\n"
+    "1574559495401\tTYPE_GYROSCOPE_UNCALIBRATED\t-0.3508911\t0.001739502\t0.057357788\t-0."
+    "0015563965\t-6.2561035E-4\t-1.373291E-4\t3\n"
+    "1574559495401\tTYPE_ACCELEROMETER_UNCALIBRATED\t-1.0758972\t2.0404358\t9.67807\t0.0\t0.0\t0."
+    "0\t3\n"
+    "1574559497191\tTYPE_WIFI\tFMI\ta8:0c:ca:03:9d:d7\t-49\t2422\t1574559495450\n"
+    "1574559497191\tTYPE_WIFI\t\ta8:0c:ca:03:9d:d8\t-60\t5180\t1574559496000\n"
+    "1574559497200\tTYPE_BEACON\t9195B3AD-A9D0-4500-85FF-9FB0F65A5201\t0\t0\t-56\t-93\t45.03\tE0:"
+    "78:A3:3D:B5:D6\t1574559497200\n"
+    "1574559497300\tTYPE_ACCELEROMETER\t-0.8\t1.8\t9.8\t2\n"
+    "1574559495300\tTYPE_WAYPOINT\t80.0\t90.0\n"
+    "#\tendTime:1574559526762\n";
+
+TEST(IlcReaderTest, ParsesEveryDocumentedType) {
+  const std::string p = WriteFile(ScratchDir() + "/t.txt", kSnippet);
+  auto r = IlcReader::Open(p);
+  ASSERT_TRUE(r.ok()) << r.status();
+  auto events = ReadAll(**r);
+  ASSERT_TRUE(events.ok()) << events.status();
+  // accel, raw mag, raw gyro, rotation vector, wifi scan (2), beacon scan, accel.
+  ASSERT_EQ(events->size(), 7u);
+  const auto& acc = std::get<ImuSample>((*events)[0]);
+  EXPECT_TRUE(acc.has_accel);
+  EXPECT_EQ(acc.t_ns, 1574559495401LL * 1000000);
+  EXPECT_DOUBLE_EQ(acc.accel_mps2.z(), 9.826508);
+  // Uncalibrated variants are used by default.
+  const auto& rv = std::get<RotationVectorSample>((*events)[1]);
+  EXPECT_NEAR(rv.device_to_enu.norm(), 1.0, 1e-9);
+  const auto& mag = std::get<ImuSample>((*events)[2]);
+  ASSERT_TRUE(mag.has_mag);
+  EXPECT_DOUBLE_EQ(mag.mag_ut.x(), -18.037415);
+  const auto& gyro = std::get<ImuSample>((*events)[3]);
+  ASSERT_TRUE(gyro.has_gyro);
+  EXPECT_DOUBLE_EQ(gyro.gyro_radps.x(), -0.3508911);
+  const auto& wifi = std::get<BeaconScan>((*events)[4]);
+  ASSERT_EQ(wifi.observations.size(), 2u);
+  EXPECT_EQ(wifi.observations[0].kind, BeaconKind::kWifi);
+  EXPECT_EQ(wifi.observations[0].id, "a8:0c:ca:03:9d:d7");
+  EXPECT_EQ(wifi.observations[1].t_ns, 1574559496000LL * 1000000);  // last-seen time
+  const auto& ble = std::get<BeaconScan>((*events)[5]);
+  ASSERT_EQ(ble.observations.size(), 1u);
+  EXPECT_EQ(ble.observations[0].id, "9195B3AD-A9D0-4500-85FF-9FB0F65A5201:0:0");
+  EXPECT_DOUBLE_EQ(ble.observations[0].rssi_dbm, -93);
+  EXPECT_DOUBLE_EQ(ble.observations[0].tx_power_dbm, -56);
+  EXPECT_TRUE(std::get<ImuSample>((*events)[6]).has_accel);
+  EXPECT_EQ((*r)->header().model, "PBCM10");
+  EXPECT_EQ((*r)->header().start_time_ms, 1574559495255LL);
+  EXPECT_EQ((*r)->stats().lines_by_type.at("TYPE_DIST1"), 1);
+}
+
+TEST(IlcReaderTest, CalibratedVariantsOnRequest) {
+  const std::string p = WriteFile(ScratchDir() + "/t.txt", kSnippet);
+  IlcReaderOptions opts;
+  opts.uncalibrated_gyro = false;
+  opts.uncalibrated_mag = false;
+  auto r = IlcReader::Open(p, opts);
+  ASSERT_TRUE(r.ok());
+  auto events = ReadAll(**r);
+  ASSERT_TRUE(events.ok());
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).mag_ut.x(), 29.78363);
+}
+
+TEST(IlcReaderTest, WaypointsAreSortedByTime) {
+  const std::string p = WriteFile(ScratchDir() + "/t.txt", kSnippet);
+  auto w = ReadIlcWaypoints(p);
+  ASSERT_TRUE(w.ok()) << w.status();
+  ASSERT_EQ(w->size(), 2u);
+  EXPECT_LT((*w)[0].t_ns, (*w)[1].t_ns);
+  EXPECT_DOUBLE_EQ((*w)[0].x_m, 81.317215);
+  EXPECT_DOUBLE_EQ((*w)[1].x_m, 80.0);
+}
+
+TEST(IlcReaderTest, MalformedLinesNameFileAndLine) {
+  const std::string dir = ScratchDir();
+  const struct {
+    const char* content;
+    const char* expect;
+  } cases[] = {
+      {"1\tTYPE_ACCELEROMETER\t1\t2\n", ":1: TYPE_ACCELEROMETER: expected 3 finite numbers"},
+      {"#\tx\nabc\tTYPE_GYROSCOPE\t1\t2\t3\n", ":2: bad timestamp 'abc'"},
+      {"1\tTYPE_ACCELEROMETER\t1\tnan\t3\n", ":1: TYPE_ACCELEROMETER: expected 3 finite numbers"},
+      {"1\tACCEL\t1\t2\t3\n", ":1: bad record type 'ACCEL'"},
+      {"1\n", ":1: expected"},
+      {"1\tTYPE_ROTATION_VECTOR\t1\t1\t1\t3\n", ":1: ROTATION_VECTOR: |(x,y,z)| > 1"},
+  };
+  int i = 0;
+  for (const auto& c : cases) {
+    const std::string p = WriteFile(dir + "/bad" + std::to_string(i++) + ".txt", c.content);
+    auto r = IlcReader::Open(p);
+    ASSERT_TRUE(r.ok());
+    auto events = ReadAll(**r);
+    ASSERT_FALSE(events.ok()) << c.content;
+    EXPECT_EQ(events.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_NE(events.status().message().find(p + c.expect), std::string::npos) << events.status();
+  }
+}
+
+TEST(IlcReaderTest, EveryRealTraceAndFloorParses) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  int traces = 0, floors = 0;
+  int64_t imu = 0, waypoints = 0;
+  for (const auto& e : std::filesystem::recursive_directory_iterator(root)) {
+    if (e.path().filename() == "floor_info.json") {
+      auto floor = ReadIlcFloor(e.path().parent_path().string());
+      ASSERT_TRUE(floor.ok()) << floor.status();
+      EXPECT_TRUE(floor->has_georef);
+      EXPECT_GT(floor->polygons_m.size(), 100u);
+      EXPECT_NEAR(floor->metres_per_pixel(), 0.30, 0.01);
+      ++floors;
+    }
+    if (e.path().extension() != ".txt" || e.path().parent_path().filename() != "path_data_files")
+      continue;
+    auto r = IlcReader::Open(e.path().string());
+    ASSERT_TRUE(r.ok()) << r.status();
+    ImuMerger merger(*std::move(r));
+    auto events = ReadAll(merger);
+    ASSERT_TRUE(events.ok()) << events.status();
+    EXPECT_EQ(merger.stats().gyro_missing, 0) << e.path();
+    EXPECT_EQ(merger.stats().mag_missing, 0) << e.path();
+    auto w = ReadIlcWaypoints(e.path().string());
+    ASSERT_TRUE(w.ok()) << w.status();
+    EXPECT_GE(w->size(), 2u);
+    imu += merger.stats().imu_out;
+    waypoints += static_cast<int64_t>(w->size());
+    ++traces;
+  }
+  std::printf("ILC: %d floors, %d traces, %lld merged IMU samples, %lld waypoints\n", floors,
+              traces, static_cast<long long>(imu), static_cast<long long>(waypoints));
+  EXPECT_EQ(floors, 2);
+  EXPECT_EQ(traces, 20);
+}
+
+}  // namespace
+}  // namespace headway::io
