@@ -28,14 +28,27 @@ double Num(const google::protobuf::Struct& s, std::initializer_list<const char*>
 void PrintDigest(const std::string& suite, const google::protobuf::Struct& r) {
   const auto& summary = r.fields().at("summary").struct_value();
   if (suite == "inria" && summary.fields().count("per_mode")) {
-    std::printf("%-10s %18s %18s %18s %22s\n", "mode", "android yaw NoDist", "android yaw Dist",
-                "android yaw all", "android attitude all");
+    std::printf("yaw RMSE (deg)      NoDist              Dist               all\n");
+    std::printf("%-10s %8s %8s %8s %8s %8s %8s\n", "mode", "android", "headway", "android",
+                "headway", "android", "headway");
     for (const auto& [mode, v] : summary.fields().at("per_mode").struct_value().fields()) {
       const auto& m = v.struct_value();
-      std::printf("%-10s %14.2f deg %14.2f deg %14.2f deg %18.2f deg\n", mode.c_str(),
-                  Num(m, {"nodist", "android_yaw_rmse_deg"}),
-                  Num(m, {"dist", "android_yaw_rmse_deg"}), Num(m, {"android_yaw_rmse_deg"}),
-                  Num(m, {"android_attitude_rmse_deg"}));
+      std::printf(
+          "%-10s %8.2f %8.2f %8.2f %8.2f %8.2f %8.2f\n", mode.c_str(),
+          Num(m, {"nodist", "android_yaw_rmse_deg"}), Num(m, {"nodist", "attitude_yaw_rmse_deg"}),
+          Num(m, {"dist", "android_yaw_rmse_deg"}), Num(m, {"dist", "attitude_yaw_rmse_deg"}),
+          Num(m, {"android_yaw_rmse_deg"}), Num(m, {"attitude_yaw_rmse_deg"}));
+    }
+    std::printf("magnetometer calibration variance reduction: %.2f %%\n",
+                Num(summary, {"mag_calibration", "variance_reduction_pct"}));
+    return;
+  }
+  if (suite == "oxford-steps") {
+    std::printf("step count accuracy: headway %.4f, Oxford app %.4f\n",
+                Num(summary, {"step_count_accuracy"}),
+                Num(summary, {"peers", "oxford_app", "step_count_accuracy"}));
+    for (const auto& [p, v] : summary.fields().at("per_placement").struct_value().fields()) {
+      std::printf("  %-12s %.4f\n", p.c_str(), Num(v.struct_value(), {"step_count_accuracy"}));
     }
     return;
   }

@@ -2,7 +2,9 @@
 add_library(headway_core STATIC
   eval/accuracy.cc
   eval/metrics.cc
+  calib/mag_calibration.cc
   eval/plot.cc
+  madgwick_ahrs.cc
   io/hwlog.cc
   io/ilc_floor.cc
   io/ilc_reader.cc
@@ -14,6 +16,7 @@ add_library(headway_core STATIC
   io/oxford_reader.cc
   io/proto_convert.cc
   sensor_stream.cc
+  step_detector.cc
   sim/office.cc
   sim/simulator.cc
   types.cc

@@ -26,3 +26,7 @@ add_test(NAME cli_test
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/client/cli_test.sh
           $<TARGET_FILE:headway> $<TARGET_FILE:headwayd>)
 set_tests_properties(cli_test PROPERTIES TIMEOUT 300)
+
+headway_test(mag_calibration_test core/calib/mag_calibration_test.cc)
+headway_test(madgwick_ahrs_test core/madgwick_ahrs_test.cc)
+headway_test(step_detector_test core/step_detector_test.cc)

@@ -8,6 +8,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "core/calib/mag_calibration.h"
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
 #include "core/geometry.h"
@@ -16,8 +17,10 @@
 #include "core/io/inria_reader.h"
 #include "core/io/ipin_reader.h"
 #include "core/io/oxford_reader.h"
+#include "core/madgwick_ahrs.h"
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
+#include "core/step_detector.h"
 #include "google/protobuf/util/json_util.h"
 
 namespace headway::eval {
@@ -87,10 +90,79 @@ absl::Status MaybePlotDir(const AccuracyOptions& o) {
 }
 
 // ---------------------------------------------------------------- inria --
+
+// Raw magnetometer readings of a folder (magnetometer.txt through the reader).
+absl::StatusOr<std::vector<Eigen::Vector3d>> ReadRawMag(const fs::path& dir) {
+  absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
+  if (!reader.ok()) return reader.status();
+  std::vector<Eigen::Vector3d> mag;
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = (*reader)->Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) return mag;
+    if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) mag.push_back(s->mag_ut);
+  }
+}
+
+struct AttitudeTrack {
+  std::vector<int64_t> t;
+  std::vector<Eigen::Quaterniond> q;
+};
+
+// Errors of an attitude track against the motion capture: yaw of device +y
+// (only where +y is > 30 deg from vertical) and the whole-attitude angle.
+void CompareAttitude(const AttitudeTrack& track, const std::vector<PoseTruth>& truth,
+                     const Eigen::Quaterniond& to_true, std::vector<double>* yaw_err,
+                     std::vector<double>* att_err) {
+  for (const PoseTruth& p : truth) {
+    if (!p.has_attitude) continue;
+    auto q = InterpolateAttitude(track.t, track.q, p.t_ns, 50'000'000);
+    if (!q) continue;
+    const Eigen::Quaterniond est = to_true * *q;
+    att_err->push_back(est.angularDistance(p.device_to_map));
+    if (DeviceYElevation(p.device_to_map) < kMaxYElevationRad) {
+      yaw_err->push_back(WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map)));
+    }
+  }
+}
+
 absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   Struct result;
+  Struct* summary = Child(&result, "summary");
+
+  // Magnetometer calibration on the calibration recordings (all directions).
+  Struct* mag_cal = Child(summary, "mag_calibration");
+  std::map<std::string, calib::MagCalibration> calibrations;
+  double vr_sum = 0;
+  int n_cal = 0;
+  for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
+    const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
+    if (!info.is_calibration) continue;
+    absl::StatusOr<std::vector<Eigen::Vector3d>> raw = ReadRawMag(dir);
+    if (!raw.ok()) return raw.status();
+    absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(*raw);
+    if (!rep.ok())
+      return absl::Status(rep.status().code(),
+                          absl::StrCat(dir.string(), ": ", rep.status().message()));
+    absl::StatusOr<Eigen::Vector3d> android = io::ReadInriaAndroidHardIron(dir.string());
+    if (!android.ok()) return android.status();
+    const std::string set = dir.filename().string().substr(dir.filename().string().size() - 2);
+    Struct* c = Child(mag_cal, set);
+    Set(c, "samples", rep->samples_used);
+    Set(c, "variance_reduction_pct", rep->variance_reduction_pct);
+    Set(c, "residual_rms_ut", rep->residual_rms_ut);
+    Set(c, "field_ut", rep->calibration.field_ut);
+    Set(c, "hard_iron_distance_to_android_ut", (rep->calibration.hard_iron_ut - *android).norm());
+    calibrations[set] = rep->calibration;
+    vr_sum += rep->variance_reduction_pct;
+    ++n_cal;
+  }
+  if (n_cal > 0) Set(mag_cal, "variance_reduction_pct", vr_sum / n_cal);
+
   struct ModeAcc {
     std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
+    std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
   };
   std::map<std::string, ModeAcc> modes;
   const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
@@ -102,62 +174,75 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     if (!truth.ok()) return truth.status();
     absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
     if (!reader.ok()) return reader.status();
-    std::vector<int64_t> rv_t;
-    std::vector<Eigen::Quaterniond> rv_q;
-    int64_t imu_events = 0;
+    // The benchmark calibrates NoDist walks with day 2 (d2); the Dist and
+    // Running sets (d3, d4) are not in this copy, so d2 serves them too.
+    const calib::MagCalibration* cal = nullptr;
+    if (auto it = calibrations.find("d2"); it != calibrations.end()) cal = &it->second;
+    ImuMerger merger(*std::move(reader));
+    MadgwickAhrs ahrs;
+    AttitudeTrack android, ours;
     SensorEvent e;
     while (true) {
-      absl::StatusOr<bool> got = (*reader)->Next(&e);
+      absl::StatusOr<bool> got = merger.Next(&e);
       if (!got.ok()) return got.status();
       if (!*got) break;
       if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
-        rv_t.push_back(rv->t_ns);
-        rv_q.push_back(rv->device_to_enu);
-      } else {
-        ++imu_events;
+        android.t.push_back(rv->t_ns);
+        android.q.push_back(rv->device_to_enu);
+      } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+        ImuSample c = *s;
+        if (cal && c.has_mag) c.mag_ut = cal->Apply(c.mag_ut);
+        ahrs.Update(c);
+        if (ahrs.diagnostics().initialised) {
+          ours.t.push_back(c.t_ns);
+          ours.q.push_back(ahrs.attitude());
+        }
       }
     }
-    std::vector<double> yaw_err, att_err;
+    std::vector<double> yaw_err, att_err, our_yaw, our_att;
+    CompareAttitude(android, *truth, to_true, &yaw_err, &att_err);
+    CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att);
     int64_t valid = 0;
-    for (const PoseTruth& p : *truth) {
-      if (!p.has_attitude) continue;
-      ++valid;
-      auto q = InterpolateAttitude(rv_t, rv_q, p.t_ns, 50'000'000);
-      if (!q) continue;
-      const Eigen::Quaterniond android = to_true * *q;
-      att_err.push_back(android.angularDistance(p.device_to_map));
-      if (DeviceYElevation(p.device_to_map) < kMaxYElevationRad) {
-        yaw_err.push_back(WrapPi(DeviceYAzimuth(android) - DeviceYAzimuth(p.device_to_map)));
-      }
-    }
+    for (const PoseTruth& p : *truth) valid += p.has_attitude ? 1 : 0;
     Struct seq;
     Set(&seq, "name", info.name);
     Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
     Set(&seq, "motion", info.motion);
     SetBool(&seq, "magnetic_disturbance", info.magnetic_disturbance);
     SetBool(&seq, "running", info.running);
-    Set(&seq, "imu_events", static_cast<double>(imu_events));
-    Set(&seq, "rotation_vector_samples", static_cast<double>(rv_t.size()));
+    Set(&seq, "imu_samples", static_cast<double>(merger.stats().imu_out));
+    Set(&seq, "rotation_vector_samples", static_cast<double>(android.t.size()));
     Set(&seq, "valid_truth_frames", static_cast<double>(valid));
     Set(&seq, "yaw_frames", static_cast<double>(yaw_err.size()));
     Set(&seq, "android_yaw_rmse_deg", RmsDeg(yaw_err));
     Set(&seq, "android_yaw_mean_deg", MeanDeg(yaw_err));
     Set(&seq, "android_attitude_rmse_deg", RmsDeg(att_err));
+    Set(&seq, "attitude_yaw_rmse_deg", RmsDeg(our_yaw));
+    Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
+    Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
+    Set(&seq, "mag_rejected_fraction",
+        static_cast<double>(ahrs.diagnostics().mag_rejections) /
+            std::max<int64_t>(1,
+                              ahrs.diagnostics().mag_rejections + ahrs.diagnostics().mag_updates));
     Append(&result, "sequences", std::move(seq));
     ++sequences;
     if (!info.running) {
       ModeAcc& m = modes[std::string(CarryingModeName(info.mode))];
-      auto& bucket = info.magnetic_disturbance ? m.yaw_dist : m.yaw_nodist;
-      bucket.insert(bucket.end(), yaw_err.begin(), yaw_err.end());
-      m.yaw_all.insert(m.yaw_all.end(), yaw_err.begin(), yaw_err.end());
-      m.att_all.insert(m.att_all.end(), att_err.begin(), att_err.end());
+      auto add = [](std::vector<double>* to, const std::vector<double>& from) {
+        to->insert(to->end(), from.begin(), from.end());
+      };
+      add(info.magnetic_disturbance ? &m.yaw_dist : &m.yaw_nodist, yaw_err);
+      add(&m.yaw_all, yaw_err);
+      add(&m.att_all, att_err);
+      add(info.magnetic_disturbance ? &m.ours_dist : &m.ours_nodist, our_yaw);
+      add(&m.ours_all, our_yaw);
+      add(&m.ours_att, our_att);
     }
   }
   if (sequences == 0) {
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
   }
-  Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", sequences);
   Struct* per_mode = Child(summary, "per_mode");
   std::vector<PlotSeries> cdf;
@@ -166,17 +251,25 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(ms, "yaw_frames", static_cast<double>(m.yaw_all.size()));
     Set(ms, "android_yaw_rmse_deg", RmsDeg(m.yaw_all));
     Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
-    Set(Child(ms, "nodist"), "android_yaw_rmse_deg", RmsDeg(m.yaw_nodist));
-    Set(Child(ms, "nodist"), "yaw_frames", static_cast<double>(m.yaw_nodist.size()));
-    Set(Child(ms, "dist"), "android_yaw_rmse_deg", RmsDeg(m.yaw_dist));
-    Set(Child(ms, "dist"), "yaw_frames", static_cast<double>(m.yaw_dist.size()));
-    PlotSeries s{name, PlotColor(static_cast<int>(cdf.size())), {}, false};
-    for (double r : m.yaw_all) s.points.emplace_back(std::abs(r) * kDegPerRad, 0);
-    cdf.push_back(std::move(s));
+    Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
+    Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
+    for (const char* split : {"nodist", "dist"}) {
+      const bool d = std::string(split) == "dist";
+      Struct* sp = Child(ms, split);
+      Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
+      Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
+      Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
+    }
+    PlotSeries a{name + " android", PlotColor(static_cast<int>(cdf.size())), {}, false};
+    for (double r : m.yaw_all) a.points.emplace_back(std::abs(r) * kDegPerRad, 0);
+    cdf.push_back(std::move(a));
+    PlotSeries b{name + " headway AHRS", PlotColor(static_cast<int>(cdf.size())), {}, false};
+    for (double r : m.ours_all) b.points.emplace_back(std::abs(r) * kDegPerRad, 0);
+    cdf.push_back(std::move(b));
   }
   if (!o.plots_dir.empty()) {
-    absl::Status st = WriteCdfPlot((fs::path(o.plots_dir) / "inria_android_yaw_cdf.png").string(),
-                                   "Inria: Android rotation-vector |yaw error| per mode",
+    absl::Status st = WriteCdfPlot((fs::path(o.plots_dir) / "inria_yaw_cdf.png").string(),
+                                   "Inria: |yaw error| per mode, Android vs headway AHRS",
                                    "|yaw error| (deg)", cdf);
     if (!st.ok()) return st;
   }
@@ -296,9 +389,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
 // --------------------------------------------------------- oxford-steps --
 absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   Struct result;
-  std::map<std::string, StepCountResult> per_placement;
+  std::map<std::string, StepCountResult> per_placement, ours_per_placement;
   StepCountResult total;
-  double acc_sum = 0;
+  double acc_sum = 0, ours_sum = 0;
   int files = 0;
   for (const fs::path& file : SortedEntries(o.data_dir, false, ".csv")) {
     absl::StatusOr<io::OxfordSteps> steps = io::ReadOxfordSteps(file.string());
@@ -310,14 +403,17 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
     ImuMerger merger(*std::move(reader));
     SensorEvent e;
     int64_t first = -1, last = -1;
+    StepDetector detector;
     while (true) {
       absl::StatusOr<bool> got = merger.Next(&e);
       if (!got.ok()) return got.status();
       if (!*got) break;
       if (first < 0) first = EventTimeNs(e);
       last = EventTimeNs(e);
+      if (const auto* s = std::get_if<ImuSample>(&e)) detector.Update(*s);
     }
     StepCountResult app{steps->algorithm_total, steps->truth_total};
+    StepCountResult ours{detector.steps(), steps->truth_total};
     Struct seq;
     Set(&seq, "name", file.stem().string());
     Set(&seq, "placement", steps->placement);
@@ -328,11 +424,15 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
     Set(&seq, "truth_steps", static_cast<double>(steps->truth_total));
     Set(&seq, "app_steps", static_cast<double>(app.detected));
     Set(&seq, "app_step_count_accuracy", app.accuracy());
+    Set(&seq, "detected_steps", static_cast<double>(ours.detected));
+    Set(&seq, "step_count_accuracy", ours.accuracy());
     Append(&result, "sequences", std::move(seq));
     per_placement[steps->placement] = app;
+    ours_per_placement[steps->placement] = ours;
     total.detected += app.detected;
     total.truth += app.truth;
     acc_sum += app.accuracy();
+    ours_sum += ours.accuracy();
     ++files;
   }
   if (files == 0)
@@ -340,6 +440,11 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", files);
   Set(summary, "truth_steps", static_cast<double>(total.truth));
+  Set(summary, "step_count_accuracy", ours_sum / files);
+  Struct* ours_pp = Child(summary, "per_placement");
+  for (const auto& [name, r] : ours_per_placement) {
+    Set(Child(ours_pp, name), "step_count_accuracy", r.accuracy());
+  }
   Struct* app = Child(Child(summary, "peers"), "oxford_app");
   Set(app, "step_count_accuracy", acc_sum / files);
   Struct* pp = Child(app, "per_placement");

@@ -573,6 +573,7 @@ MagCapture SimulateMagCapture(const MagCaptureOptions& o) {
   cap.soft_iron = Matrix3d::Identity();
   for (int i = 0; i < 3; ++i) {
     for (int j = i; j < 3; ++j) {
+      if (i != j && !o.cross_axis_soft_iron) continue;
       const double v = uniform(-o.errors.soft_iron, o.errors.soft_iron);
       cap.soft_iron(i, j) += v;
       if (i != j) cap.soft_iron(j, i) += v;

@@ -149,6 +149,8 @@ struct MagCaptureOptions {
   double rate_hz = 100.0;
   double field_ut = 42.0;
   double inclination_deg = 46.0;
+  // Off-diagonal soft iron as well as diagonal (see errors.soft_iron).
+  bool cross_axis_soft_iron = true;
   SensorErrors errors;
 };
 struct MagCapture {

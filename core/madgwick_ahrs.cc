@@ -1,0 +1,163 @@
+#include "core/madgwick_ahrs.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/geometry.h"
+
+namespace headway {
+namespace {
+constexpr double kG = 9.81;
+}  // namespace
+
+bool MadgwickSettings::IsValid(std::string* error) const {
+  if (!(beta >= 0 && beta < 10)) {
+    *error = "beta must be in [0, 10) rad/s";
+  } else if (!(zeta >= 0 && zeta < 1)) {
+    *error = "zeta must be in [0, 1) rad/s^2";
+  } else if (!(initial_beta >= beta)) {
+    *error = "initial_beta must be >= beta";
+  } else if (!(startup_s >= 0)) {
+    *error = "startup_s must be >= 0";
+  } else if (!(magnitude_rejection > 0 && dip_rejection_deg > 0)) {
+    *error = "magnitude_rejection and dip_rejection_deg must be > 0";
+  } else if (!(reference_tau_s > 0 && recovery_s > 0 && max_dt_s > 0)) {
+    *error = "reference_tau_s, recovery_s and max_dt_s must be > 0";
+  } else {
+    return true;
+  }
+  return false;
+}
+
+MadgwickAhrs::MadgwickAhrs(const MadgwickSettings& settings) : s_(settings) {}
+
+void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m) {
+  // TRIAD: up from the accelerometer, north from the horizontal part of the
+  // field (or the device +y axis without a magnetometer).
+  const Eigen::Vector3d up = a.normalized();
+  Eigen::Vector3d north_ref = m ? *m : Eigen::Vector3d::UnitY();
+  Eigen::Vector3d east = north_ref.cross(up);
+  if (east.norm() < 1e-6) east = Eigen::Vector3d::UnitX().cross(up);
+  east.normalize();
+  const Eigen::Vector3d north = up.cross(east);
+  Eigen::Matrix3d r;  // rows: ENU axes in device coordinates -> R^T
+  r.row(0) = east;
+  r.row(1) = north;
+  r.row(2) = up;
+  q_ = Eigen::Quaterniond(r).normalized();  // device -> ENU
+  if (m) {
+    diag_.reference_field_ut = m->norm();
+    diag_.reference_dip_deg =
+        std::asin(std::clamp(-m->normalized().dot(up), -1.0, 1.0)) * kDegPerRad;
+  }
+  diag_.initialised = true;
+}
+
+bool MadgwickAhrs::AcceptMagnetometer(const Eigen::Vector3d& m, double dt) {
+  // Dip against the filter's own vertical: the raw accelerometer is
+  // corrupted by arm swing and running.
+  const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
+  const double mag = m.norm();
+  const double dip = std::asin(std::clamp(-m.normalized().dot(up), -1.0, 1.0)) * kDegPerRad;
+  if (diag_.reference_field_ut <= 0) {
+    diag_.reference_field_ut = mag;
+    diag_.reference_dip_deg = dip;
+  }
+  if (!s_.magnetic_rejection) return true;
+  const bool ok = std::abs(mag - diag_.reference_field_ut) <=
+                      s_.magnitude_rejection * diag_.reference_field_ut &&
+                  std::abs(dip - diag_.reference_dip_deg) <= s_.dip_rejection_deg;
+  if (ok) {
+    rejected_for_s_ = 0;
+    const double w = std::min(1.0, dt / s_.reference_tau_s);
+    diag_.reference_field_ut += w * (mag - diag_.reference_field_ut);
+    diag_.reference_dip_deg += w * (dip - diag_.reference_dip_deg);
+    return true;
+  }
+  rejected_for_s_ += dt;
+  if (rejected_for_s_ >= s_.recovery_s) {
+    // Persistently different field: assume the reference was wrong.
+    diag_.reference_field_ut = mag;
+    diag_.reference_dip_deg = dip;
+    rejected_for_s_ = 0;
+    ++diag_.recoveries;
+    return true;
+  }
+  return false;
+}
+
+void MadgwickAhrs::Update(const ImuSample& sample) {
+  if (!sample.has_accel || !sample.has_gyro) return;
+  const Eigen::Vector3d& acc = sample.accel_mps2;
+  const Eigen::Vector3d* mag =
+      sample.has_mag && sample.mag_ut.norm() > 1e-6 ? &sample.mag_ut : nullptr;
+  if (!diag_.initialised) {
+    if (acc.norm() < 1e-3) return;
+    Initialise(acc, mag);
+    last_t_ns_ = start_t_ns_ = sample.t_ns;
+    return;
+  }
+  double dt = NsToS(sample.t_ns - last_t_ns_);
+  last_t_ns_ = sample.t_ns;
+  if (!(dt > 0)) return;
+  if (dt > s_.max_dt_s) dt = s_.max_dt_s;  // a gap: integrate a bounded step
+
+  const double beta = NsToS(sample.t_ns - start_t_ns_) < s_.startup_s ? s_.initial_beta : s_.beta;
+  const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
+  Eigen::Vector4d grad = Eigen::Vector4d::Zero();  // d/d(w, x, y, z)
+
+  diag_.accel_rejected = acc.norm() < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
+                                               std::abs(acc.norm() - kG) > s_.accel_rejection_mps2);
+  if (!diag_.accel_rejected) {
+    const Eigen::Vector3d a = acc.normalized();
+    // f_g = R^T [0 0 1] - a.
+    const Eigen::Vector3d f(2 * (x * z - w * y) - a.x(), 2 * (y * z + w * x) - a.y(),
+                            1 - 2 * (x * x + y * y) - a.z());
+    Eigen::Matrix<double, 3, 4> j;
+    j << -2 * y, 2 * z, -2 * w, 2 * x,  //
+        2 * x, 2 * w, 2 * z, 2 * y,     //
+        0, -4 * x, -4 * y, 0;
+    grad += j.transpose() * f;
+
+    diag_.magnetic_rejected = false;
+    if (mag != nullptr) {
+      if (AcceptMagnetometer(*mag, dt)) {
+        ++diag_.mag_updates;
+        const Eigen::Vector3d m = mag->normalized();
+        // Distortion compensation: the reference field has the measured
+        // inclination, pointing north: b = [0, |h_xy|, h_z], h = R m.
+        const Eigen::Vector3d h = q_ * m;
+        const double by = std::hypot(h.x(), h.y()), bz = h.z();
+        const Eigen::Vector3d fb(by * 2 * (x * y + w * z) + bz * 2 * (x * z - w * y) - m.x(),
+                                 by * (1 - 2 * (x * x + z * z)) + bz * 2 * (y * z + w * x) - m.y(),
+                                 by * 2 * (y * z - w * x) + bz * (1 - 2 * (x * x + y * y)) - m.z());
+        Eigen::Matrix<double, 3, 4> jb;
+        jb << 2 * by * z - 2 * bz * y, 2 * by * y + 2 * bz * z, 2 * by * x - 2 * bz * w,
+            2 * by * w + 2 * bz * x,                                                     //
+            2 * bz * x, -4 * by * x + 2 * bz * w, 2 * bz * z, -4 * by * z + 2 * bz * y,  //
+            -2 * by * x, -2 * by * w - 4 * bz * x, 2 * by * z - 4 * bz * y, 2 * by * y;
+        grad += jb.transpose() * fb;
+      } else {
+        diag_.magnetic_rejected = true;
+        ++diag_.mag_rejections;
+      }
+    }
+  }
+
+  Eigen::Quaterniond grad_q(grad(0), grad(1), grad(2), grad(3));
+  const double gn = grad.norm();
+  if (gn > 0) {
+    grad_q.coeffs() /= gn;
+    // Bias drift compensation: the correction expressed as a body rate.
+    const Eigen::Quaterniond err = q_.conjugate() * grad_q;
+    bias_ += s_.zeta * 2.0 * err.vec() * dt;
+  }
+  const Eigen::Vector3d omega = sample.gyro_radps - bias_;
+  Eigen::Quaterniond q_dot = q_ * Eigen::Quaterniond(0, omega.x(), omega.y(), omega.z());
+  q_dot.coeffs() *= 0.5;
+  if (gn > 0) q_dot.coeffs() -= beta * grad_q.coeffs();
+  q_.coeffs() += q_dot.coeffs() * dt;
+  q_.normalize();
+}
+
+}  // namespace headway

@@ -1,0 +1,86 @@
+// Madgwick's MARG orientation filter (S. Madgwick, "An efficient orientation
+// filter for inertial and inertial/magnetic sensor arrays", 2010; paper ref.
+// [38]): gradient-descent correction of the integrated gyroscope towards
+// gravity and the magnetic field, with gyroscope bias drift compensation
+// (zeta) and magnetic distortion compensation (the reference field is
+// re-derived each step from the measured one, so only its inclination
+// matters). Added for indoor use: magnetometer updates are rejected while
+// |B| or the dip angle departs from the learnt reference (the filter then
+// coasts on the gyroscope), flagged in diagnostics().
+//
+// Frames: estimates device -> ENU (x east, y magnetic north, z up) from
+// accelerometer (m/s^2), gyroscope (rad/s) and calibrated magnetometer (uT).
+// Time steps come from the sample timestamps.
+#ifndef HEADWAY_CORE_MADGWICK_AHRS_H_
+#define HEADWAY_CORE_MADGWICK_AHRS_H_
+
+#include <cstdint>
+#include <string>
+
+#include "Eigen/Core"
+#include "Eigen/Geometry"
+#include "core/types.h"
+
+namespace headway {
+
+struct MadgwickSettings {
+  double beta = 0.1;          // gradient step gain, rad/s
+  double zeta = 0.004;        // gyro bias drift gain, rad/s^2
+  double initial_beta = 2.0;  // gain during start-up, rad/s
+  double startup_s = 3.0;     // seconds of initial_beta
+  // Accelerometer updates are skipped when |a| departs from g by more than
+  // this (strong linear acceleration), m/s^2. 0 disables the check.
+  double accel_rejection_mps2 = 0.0;
+  // Magnetic rejection: skip the magnetometer while |B| differs from the
+  // reference by more than this fraction, or the dip angle by more than
+  // dip_rejection_deg. The reference adapts with time constant
+  // reference_tau_s while accepted; after recovery_s of continuous
+  // rejection the current field becomes the new reference.
+  bool magnetic_rejection = true;
+  double magnitude_rejection = 0.2;  // dimensionless
+  double dip_rejection_deg = 15.0;   // deg
+  double reference_tau_s = 30.0;     // s
+  double recovery_s = 20.0;          // s
+  double max_dt_s = 0.5;             // larger gaps restart the integration step
+
+  bool IsValid(std::string* error) const;
+};
+
+struct AhrsDiagnostics {
+  bool initialised = false;
+  bool magnetic_rejected = false;  // last update skipped the magnetometer
+  bool accel_rejected = false;     // last update skipped the accelerometer
+  double reference_field_ut = 0;
+  double reference_dip_deg = 0;
+  int64_t mag_updates = 0, mag_rejections = 0, recoveries = 0;
+};
+
+class MadgwickAhrs {
+ public:
+  explicit MadgwickAhrs(const MadgwickSettings& settings = {});
+
+  // Feeds one merged sample; mag_ut must already be calibrated (or absent).
+  // Samples without accel or gyro are ignored.
+  void Update(const ImuSample& sample);
+
+  // Device -> ENU (magnetic north) attitude.
+  const Eigen::Quaterniond& attitude() const { return q_; }
+  const Eigen::Vector3d& gyro_bias_radps() const { return bias_; }
+  const AhrsDiagnostics& diagnostics() const { return diag_; }
+
+ private:
+  void Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m);
+  bool AcceptMagnetometer(const Eigen::Vector3d& m, double dt);
+
+  MadgwickSettings s_;
+  Eigen::Quaterniond q_ = Eigen::Quaterniond::Identity();
+  Eigen::Vector3d bias_ = Eigen::Vector3d::Zero();
+  int64_t last_t_ns_ = 0;
+  int64_t start_t_ns_ = 0;
+  double rejected_for_s_ = 0;
+  AhrsDiagnostics diag_;
+};
+
+}  // namespace headway
+
+#endif  // HEADWAY_CORE_MADGWICK_AHRS_H_

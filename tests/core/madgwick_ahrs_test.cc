@@ -1,0 +1,101 @@
+#include "core/madgwick_ahrs.h"
+
+#include "core/eval/metrics.h"
+#include "core/geometry.h"
+#include "core/sim/simulator.h"
+#include "gtest/gtest.h"
+
+namespace headway {
+namespace {
+
+ImuSample Still(int64_t t_ns, const Eigen::Quaterniond& q, const Eigen::Vector3d& field_enu,
+                const Eigen::Vector3d& gyro_bias = Eigen::Vector3d::Zero()) {
+  ImuSample s;
+  s.t_ns = t_ns;
+  s.accel_mps2 = q.conjugate() * Eigen::Vector3d(0, 0, 9.81);
+  s.gyro_radps = gyro_bias;
+  s.mag_ut = q.conjugate() * field_enu;
+  s.has_accel = s.has_gyro = s.has_mag = true;
+  return s;
+}
+
+const Eigen::Vector3d kField(0, 30, -30);  // magnetic north, dip 45 deg
+
+TEST(MadgwickAhrsTest, InitialisesToTheTrueAttitudeAtRest) {
+  const Eigen::Quaterniond q =
+      HeadingRotation(1.0) * Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitX()));
+  MadgwickAhrs ahrs;
+  for (int i = 0; i < 500; ++i) ahrs.Update(Still(i * 10'000'000LL, q, kField));
+  EXPECT_LT(ahrs.attitude().angularDistance(q) * kDegPerRad, 0.5);
+  EXPECT_NEAR(ahrs.diagnostics().reference_dip_deg, 45.0, 0.5);
+}
+
+TEST(MadgwickAhrsTest, LearnsTheGyroscopeBiasAtRest) {
+  const Eigen::Quaterniond q = HeadingRotation(-2.0);
+  const Eigen::Vector3d bias(0.02, -0.03, 0.07);
+  MadgwickAhrs ahrs;
+  for (int i = 0; i < 100 * 300; ++i) ahrs.Update(Still(i * 10'000'000LL, q, kField, bias));
+  EXPECT_LT((ahrs.gyro_bias_radps() - bias).norm(), 0.01);
+  EXPECT_LT(ahrs.attitude().angularDistance(q) * kDegPerRad, 2.0);
+}
+
+TEST(MadgwickAhrsTest, RejectsADisturbedFieldAndRecoversLater) {
+  const Eigen::Quaterniond q = HeadingRotation(0.5);
+  MadgwickSettings settings;
+  settings.recovery_s = 5;
+  MadgwickAhrs ahrs(settings);
+  int64_t t = 0;
+  for (int i = 0; i < 1000; ++i, t += 10'000'000) ahrs.Update(Still(t, q, kField));
+  EXPECT_FALSE(ahrs.diagnostics().magnetic_rejected);
+  // A steel cabinet: the field turns 40 deg and grows by 50 %.
+  const Eigen::Vector3d disturbed = HeadingRotation(0.7) * kField * 1.5;
+  for (int i = 0; i < 200; ++i, t += 10'000'000) ahrs.Update(Still(t, q, disturbed));
+  EXPECT_TRUE(ahrs.diagnostics().magnetic_rejected);
+  EXPECT_LT(ahrs.attitude().angularDistance(q) * kDegPerRad, 1.0);  // coasting held the heading
+  for (int i = 0; i < 600; ++i, t += 10'000'000) ahrs.Update(Still(t, q, disturbed));
+  EXPECT_FALSE(ahrs.diagnostics().magnetic_rejected);
+  EXPECT_EQ(ahrs.diagnostics().recoveries, 1);
+}
+
+TEST(MadgwickAhrsTest, TracksTheSimulatedWalkInEveryMode) {
+  for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
+                            CarryingMode::kSwinging, CarryingMode::kPocket}) {
+    sim::SimOptions o;
+    o.duration_s = 120;
+    o.modes = {{0, mode}};
+    o.errors.hard_iron_ut = 0;  // calibrated magnetometer
+    o.errors.soft_iron = 0;
+    std::vector<PoseTruth> truth;
+    {
+      sim::Simulator sim(o);
+      sim::SimEvent e;
+      while (sim.Next(&e)) {
+        if (const auto* p = std::get_if<PoseTruth>(&e)) truth.push_back(*p);
+      }
+    }
+    // The same walk's sensors, merged onto the accelerometer clock.
+    ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
+    MadgwickAhrs ahrs;
+    // The AHRS references magnetic north; the truth true north.
+    const Eigen::Quaterniond to_true = HeadingRotation(o.declination_deg * kPi / 180);
+    std::vector<double> err;
+    SensorEvent e;
+    while (*merger.Next(&e)) {
+      const auto* s = std::get_if<ImuSample>(&e);
+      if (!s) continue;
+      ahrs.Update(*s);
+      if (NsToS(s->t_ns - o.start_time_ns) < 20) continue;  // convergence
+      auto it = std::upper_bound(truth.begin(), truth.end(), s->t_ns,
+                                 [](int64_t t, const PoseTruth& p) { return t < p.t_ns; });
+      err.push_back((to_true * ahrs.attitude()).angularDistance((it - 1)->device_to_map));
+    }
+    const double rms = eval::WrappedRmse(err) * kDegPerRad;
+    std::printf("%s: attitude RMSE %.2f deg\n", std::string(CarryingModeName(mode)).c_str(), rms);
+    // Arm swing is the known weak mode (centripetal acceleration, fast
+    // rotation between 50 Hz magnetometer samples): 16.4 deg when written.
+    EXPECT_LT(rms, mode == CarryingMode::kSwinging ? 20.0 : 8.0) << CarryingModeName(mode);
+  }
+}
+
+}  // namespace
+}  // namespace headway

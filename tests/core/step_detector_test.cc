@@ -1,0 +1,98 @@
+#include "core/step_detector.h"
+
+#include <filesystem>
+
+#include "core/io/oxford_reader.h"
+#include "core/sim/simulator.h"
+#include "gtest/gtest.h"
+#include "tests/test_util.h"
+
+namespace headway {
+namespace {
+
+TEST(StepDetectorTest, CountsSimulatedStepsInEveryMode) {
+  for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
+                            CarryingMode::kSwinging, CarryingMode::kPocket}) {
+    sim::SimOptions o;
+    o.duration_s = 180;
+    o.seed = 21;
+    o.modes = {{0, mode}};
+    sim::Simulator sim(o);
+    StepDetector detector;
+    int64_t truth = 0;
+    double freq_err = 0;
+    int64_t freq_n = 0;
+    double last_truth_freq = 0;
+    sim::SimEvent e;
+    while (sim.Next(&e)) {
+      if (const auto* st = std::get_if<StepTruth>(&e)) {
+        ++truth;
+        last_truth_freq = st->frequency_hz;
+      } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+        if (auto step = detector.Update(*s);
+            step && step->frequency_hz > 0 && last_truth_freq > 0) {
+          freq_err += std::abs(step->frequency_hz - last_truth_freq);
+          ++freq_n;
+        }
+      }
+    }
+    const double acc = 1.0 - std::abs(static_cast<double>(detector.steps() - truth)) / truth;
+    std::printf("%-9s truth %lld detected %lld accuracy %.4f, mean |freq error| %.3f Hz\n",
+                std::string(CarryingModeName(mode)).c_str(), static_cast<long long>(truth),
+                static_cast<long long>(detector.steps()), acc,
+                freq_err / std::max<int64_t>(1, freq_n));
+    // The target is >= 99 % in hand and pocket; arm swing is harder.
+    EXPECT_GE(acc, mode == CarryingMode::kSwinging ? 0.97 : 0.99) << CarryingModeName(mode);
+    EXPECT_LT(freq_err / freq_n, 0.15) << CarryingModeName(mode);
+  }
+}
+
+TEST(StepDetectorTest, NoStepsWhileStandingStill) {
+  StepDetector detector;
+  ImuSample s;
+  s.has_accel = true;
+  for (int i = 0; i < 3000; ++i) {
+    s.t_ns = i * 10'000'000LL;
+    s.accel_mps2 = Eigen::Vector3d(0.01 * (i % 3), 0.02 * (i % 5), 9.81);  // sensor noise
+    EXPECT_FALSE(detector.Update(s).has_value());
+  }
+}
+
+// The target: >= 99 % for in-hand and pocket placements.
+TEST(StepDetectorTest, OxfordHandAndPocketTracesAtLeast99Percent) {
+  HEADWAY_REQUIRE_DATA("oxford-steps", root);
+  for (const auto& f : std::filesystem::directory_iterator(root)) {
+    if (f.path().extension() != ".csv") continue;
+    auto steps = io::ReadOxfordSteps(f.path().string());
+    ASSERT_TRUE(steps.ok());
+    auto r = io::OxfordReader::Open(f.path().string());
+    ASSERT_TRUE(r.ok());
+    ImuMerger merger(*std::move(r));
+    StepDetector detector;
+    SensorEvent e;
+    while (*merger.Next(&e)) detector.Update(std::get<ImuSample>(e));
+    const double acc = 1.0 - std::abs(static_cast<double>(detector.steps() - steps->truth_total)) /
+                                 steps->truth_total;
+    std::printf("%-12s truth %lld detected %lld accuracy %.4f\n", steps->placement.c_str(),
+                static_cast<long long>(steps->truth_total),
+                static_cast<long long>(detector.steps()), acc);
+    if (steps->placement == "hand" || steps->placement == "frontpocket" ||
+        steps->placement == "backpocket") {
+      EXPECT_GE(acc, 0.99) << steps->placement;
+    } else {
+      EXPECT_GE(acc, 0.97) << steps->placement;
+    }
+  }
+}
+
+TEST(StepDetectorSettingsTest, IsValidNamesTheField) {
+  StepDetectorSettings s;
+  std::string error;
+  EXPECT_TRUE(s.IsValid(&error));
+  s.cadence_fraction = 1.5;
+  EXPECT_FALSE(s.IsValid(&error));
+  EXPECT_NE(error.find("cadence_fraction"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace headway
