@@ -2,6 +2,7 @@ add_executable(headway
   bench_accuracy_command.cc
   cli_flags.cc
   convert_command.cc
+  dsp_command.cc
   headway_main.cc
   sim_command.cc
 )

@@ -10,25 +10,41 @@ Flags::Flags(std::string command, std::string summary)
     : command_(std::move(command)), summary_(std::move(summary)) {}
 
 void Flags::String(const std::string& name, std::string* value, const std::string& help) {
-  flags_.push_back({name, help, "STRING", *value, false, false, [value](const std::string& s) {
+  flags_.push_back({name, help, "STRING", *value, false, false,
+                    [value](const std::string& s) {
                       *value = s;
                       return true;
-                    }});
+                    },
+                    nullptr});
 }
 
 void Flags::Double(const std::string& name, double* value, const std::string& help) {
   flags_.push_back({name, help, "NUMBER", absl::StrFormat("%g", *value), false, false,
-                    [value](const std::string& s) { return absl::SimpleAtod(s, value); }});
+                    [value](const std::string& s) { return absl::SimpleAtod(s, value); }, nullptr});
 }
 
 void Flags::Int(const std::string& name, int64_t* value, const std::string& help) {
   flags_.push_back({name, help, "INT", absl::StrCat(*value), false, false,
-                    [value](const std::string& s) { return absl::SimpleAtoi(s, value); }});
+                    [value](const std::string& s) { return absl::SimpleAtoi(s, value); }, nullptr});
 }
 
 void Flags::Bool(const std::string& name, bool* value, const std::string& help) {
   flags_.push_back({name, help, "", *value ? "true" : "false", false, false,
-                    [value](const std::string& s) { return absl::SimpleAtob(s, value); }});
+                    [value](const std::string& s) { return absl::SimpleAtob(s, value); }, nullptr});
+}
+
+void Flags::DoublePair(const std::string& name, double* first, double* second,
+                       const std::string& help) {
+  Flag f{name,
+         help,
+         "LO HI",
+         absl::StrFormat("%g %g", *first, *second),
+         false,
+         false,
+         [first](const std::string& v) { return absl::SimpleAtod(v, first); },
+         nullptr};
+  f.set_second = [second](const std::string& v) { return absl::SimpleAtod(v, second); };
+  flags_.push_back(std::move(f));
 }
 
 void Flags::Require(const std::string& name) {
@@ -82,6 +98,19 @@ absl::Status Flags::Parse(int argc, char** argv, int first) {
       } else {
         return absl::InvalidArgumentError(absl::StrCat("--", arg, " needs a value"));
       }
+    }
+    if (f->set_second) {
+      if (has_value || i + 1 >= argc) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("--", arg, " needs two numbers: --", arg, " LO HI"));
+      }
+      const std::string second = argv[++i];
+      if (!f->set(value) || !f->set_second(second)) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("--", arg, ": cannot parse '", value, " ", second, "' as two numbers"));
+      }
+      f->seen = true;
+      continue;
     }
     if (!f->set(value)) {
       return absl::InvalidArgumentError(absl::StrCat("--", arg, ": cannot parse '", value, "' as ",

@@ -20,6 +20,8 @@ class Flags {
   void Double(const std::string& name, double* value, const std::string& help);
   void Int(const std::string& name, int64_t* value, const std::string& help);
   void Bool(const std::string& name, bool* value, const std::string& help);
+  // A flag followed by two numbers: --band LO HI.
+  void DoublePair(const std::string& name, double* first, double* second, const std::string& help);
   // Marks a declared flag as required.
   void Require(const std::string& name);
 
@@ -34,6 +36,7 @@ class Flags {
     std::string name, help, kind, default_text;
     bool required = false, seen = false;
     std::function<bool(const std::string&)> set;
+    std::function<bool(const std::string&)> set_second;  // pair flags only
   };
   Flag* Find(const std::string& name);
   std::string command_, summary_;

@@ -18,6 +18,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunSimCommand},
     {"bench-accuracy", "run an accuracy suite (sim, ilc, ipin, inria, oxford-steps) to JSON",
      headway::cli::RunBenchAccuracyCommand},
+    {"dsp", "elliptic band-pass design: 'dsp ellip' (sections), 'dsp ellipord' (order)",
+     headway::cli::RunDspCommand},
     {"convert", "convert a recording (ilc, ipin, inria, oxford) to *.hwlog",
      headway::cli::RunConvertCommand},
 };

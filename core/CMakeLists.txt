@@ -1,5 +1,6 @@
 # headway_core: the algorithms and file I/O. Never includes or links gRPC.
 add_library(headway_core STATIC
+  dsp/elliptic.cc
   eval/accuracy.cc
   eval/metrics.cc
   calib/mag_calibration.cc

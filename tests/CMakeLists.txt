@@ -30,3 +30,6 @@ set_tests_properties(cli_test PROPERTIES TIMEOUT 300)
 headway_test(mag_calibration_test core/calib/mag_calibration_test.cc)
 headway_test(madgwick_ahrs_test core/madgwick_ahrs_test.cc)
 headway_test(step_detector_test core/step_detector_test.cc)
+
+add_test(NAME dsp_scipy_test
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/dsp_scipy_test.py $<TARGET_FILE:headway>)
