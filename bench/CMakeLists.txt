@@ -1,1 +1,3 @@
-
+add_executable(pipeline_bench pipeline_bench.cc)
+target_link_libraries(pipeline_bench PRIVATE headway_core benchmark::benchmark)
+headway_target_warnings(pipeline_bench)

@@ -6,6 +6,7 @@ add_library(headway_core STATIC
   calib/mag_calibration.cc
   eval/plot.cc
   madgwick_ahrs.cc
+  heading_estimator.cc
   io/hwlog.cc
   io/ilc_floor.cc
   io/ilc_reader.cc

@@ -33,3 +33,5 @@ headway_test(step_detector_test core/step_detector_test.cc)
 
 add_test(NAME dsp_scipy_test
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/dsp_scipy_test.py $<TARGET_FILE:headway>)
+headway_test(elliptic_test core/dsp/elliptic_test.cc)
+headway_test(heading_estimator_test core/heading_estimator_test.cc)

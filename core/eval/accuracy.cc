@@ -12,6 +12,7 @@
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
 #include "core/geometry.h"
+#include "core/heading_estimator.h"
 #include "core/io/ilc_floor.h"
 #include "core/io/ilc_reader.h"
 #include "core/io/inria_reader.h"
@@ -127,6 +128,31 @@ void CompareAttitude(const AttitudeTrack& track, const std::vector<PoseTruth>& t
   }
 }
 
+// Walking direction from motion-capture positions 0.5 s either side of t
+// (radians clockwise from north); nullopt when slower than 0.25 m/s or the
+// frames are invalid.
+std::optional<double> TruthWalkingHeading(const std::vector<PoseTruth>& truth, int64_t t_ns) {
+  auto at = [&](int64_t t) -> const PoseTruth* {
+    auto it = std::lower_bound(truth.begin(), truth.end(), t,
+                               [](const PoseTruth& p, int64_t tt) { return p.t_ns < tt; });
+    if (it == truth.end() || std::llabs(it->t_ns - t) > 20'000'000 || !it->has_attitude)
+      return nullptr;
+    return &*it;
+  };
+  const PoseTruth* a = at(t_ns - 500'000'000);
+  const PoseTruth* b = at(t_ns + 500'000'000);
+  if (!a || !b) return std::nullopt;
+  const Eigen::Vector2d d = (b->position_m - a->position_m).head<2>();
+  if (d.norm() / NsToS(b->t_ns - a->t_ns) < 0.25) return std::nullopt;
+  return HeadingOf(d.x(), d.y());
+}
+
+// The heading pipeline's per-step output, for both heading methods.
+struct StepHeadings {
+  std::vector<int64_t> t;
+  std::vector<double> paper, principal;  // rad, magnetic north
+};
+
 absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   Struct result;
   Struct* summary = Child(&result, "summary");
@@ -163,6 +189,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   struct ModeAcc {
     std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
     std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
+    std::vector<double> walk_principal, walk_paper;
   };
   std::map<std::string, ModeAcc> modes;
   const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
@@ -180,6 +207,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     if (auto it = calibrations.find("d2"); it != calibrations.end()) cal = &it->second;
     ImuMerger merger(*std::move(reader));
     MadgwickAhrs ahrs;
+    StepDetector detector;
+    HeadingEstimator paper(HeadingSettings::Paper()), principal;
+    StepHeadings headings;
     AttitudeTrack android, ours;
     SensorEvent e;
     while (true) {
@@ -196,6 +226,17 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         if (ahrs.diagnostics().initialised) {
           ours.t.push_back(c.t_ns);
           ours.q.push_back(ahrs.attitude());
+          paper.AddSample(c, ahrs.attitude());
+          principal.AddSample(c, ahrs.attitude());
+        }
+        if (auto step = detector.Update(c)) {
+          const auto h1 = paper.OnStep(*step);
+          const auto h2 = principal.OnStep(*step);
+          if (h1 && h2) {
+            headings.t.push_back(step->t_ns);
+            headings.paper.push_back(*h1);
+            headings.principal.push_back(*h2);
+          }
         }
       }
     }
@@ -204,6 +245,16 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att);
     int64_t valid = 0;
     for (const PoseTruth& p : *truth) valid += p.has_attitude ? 1 : 0;
+    std::vector<double> walk_paper, walk_principal, walk_axis;
+    const double decl = kInriaDeclinationDeg * kPi / 180;
+    for (size_t i = 0; i < headings.t.size(); ++i) {
+      if (auto w = TruthWalkingHeading(*truth, headings.t[i])) {
+        walk_paper.push_back(WrapPi(headings.paper[i] + decl - *w));
+        walk_principal.push_back(WrapPi(headings.principal[i] + decl - *w));
+        const double ax = WrapPi(headings.principal[i] + decl - *w);
+        walk_axis.push_back(std::abs(ax) > kPi / 2 ? WrapPi(ax + kPi) : ax);
+      }
+    }
     Struct seq;
     Set(&seq, "name", info.name);
     Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
@@ -220,6 +271,12 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "attitude_yaw_rmse_deg", RmsDeg(our_yaw));
     Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
     Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
+    Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
+    Set(&seq, "walking_heading_steps", static_cast<double>(walk_principal.size()));
+    Set(&seq, "walking_heading_rmse_deg", RmsDeg(walk_principal));
+    Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(walk_paper));
+    // Direction error ignoring the sign (axis only), diagnostic.
+    Set(&seq, "walking_axis_rmse_deg", RmsDeg(walk_axis));
     Set(&seq, "mag_rejected_fraction",
         static_cast<double>(ahrs.diagnostics().mag_rejections) /
             std::max<int64_t>(1,
@@ -237,6 +294,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       add(info.magnetic_disturbance ? &m.ours_dist : &m.ours_nodist, our_yaw);
       add(&m.ours_all, our_yaw);
       add(&m.ours_att, our_att);
+      add(&m.walk_principal, walk_principal);
+      add(&m.walk_paper, walk_paper);
     }
   }
   if (sequences == 0) {
@@ -253,6 +312,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
     Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
     Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
+    Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
+    Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
+    Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));
     for (const char* split : {"nodist", "dist"}) {
       const bool d = std::string(split) == "dist";
       Struct* sp = Child(ms, split);

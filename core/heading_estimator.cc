@@ -1,0 +1,145 @@
+#include "core/heading_estimator.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "Eigen/Eigenvalues"
+#include "core/geometry.h"
+
+namespace headway {
+
+bool HeadingSettings::IsValid(std::string* error) const {
+  if (filter_order < 2 || filter_order > 24 || filter_order % 2) {
+    *error = "filter_order must be even, in [2, 24]";
+  } else if (!(ripple_db > 0 && attenuation_db > ripple_db)) {
+    *error = "need 0 < ripple_db < attenuation_db";
+  } else if (!(redesign_quantum_hz > 0 && redesign_hysteresis_hz >= 0 && default_step_hz > 0.5)) {
+    *error = "redesign_quantum_hz > 0, redesign_hysteresis_hz >= 0, default_step_hz > 0.5 required";
+  } else if (!(smoothing_alpha > 0 && smoothing_alpha <= 1)) {
+    *error = "smoothing_alpha must be in (0, 1]";
+  } else if (!(turn_rotation_rad > 0 && turn_heading_rad > 0)) {
+    *error = "turn thresholds must be > 0";
+  } else {
+    return true;
+  }
+  return false;
+}
+
+HeadingSettings HeadingSettings::Paper() {
+  HeadingSettings s;
+  s.method = HeadingMethod::kPaper;
+  s.filter_order = 12;
+  s.ripple_db = 3;
+  s.attenuation_db = 80;
+  return s;
+}
+
+HeadingEstimator::HeadingEstimator(const HeadingSettings& settings) : s_(settings) {}
+
+namespace {
+// Clockwise heading change of the rotation from attitude a to attitude b
+// (device -> ENU): the twist of b * a^-1 about the vertical.
+double YawChange(const Eigen::Quaterniond& a, const Eigen::Quaterniond& b) {
+  const Eigen::Quaterniond r = b * a.conjugate();
+  return WrapPi(-2.0 * std::atan2(r.z(), r.w()));
+}
+}  // namespace
+
+void HeadingEstimator::EnsureFilters(double step_hz) {
+  if (fs_hz_ <= 0) return;
+  const int q = static_cast<int>(std::lround(step_hz / s_.redesign_quantum_hz));
+  if (q == quantum_) return;
+  // Hysteresis: the narrow, high-Q sections ring for seconds after a
+  // coefficient change, so only re-design for a real change of cadence.
+  if (quantum_ >= 0 && std::abs(q - quantum_) * s_.redesign_quantum_hz < s_.redesign_hysteresis_hz)
+    return;
+  auto it = cache_.find(q);
+  if (it == cache_.end()) {
+    const double f = q * s_.redesign_quantum_hz;
+    absl::StatusOr<std::vector<dsp::Sos>> sos = dsp::DesignEllipticBandpass(
+        s_.filter_order, s_.ripple_db, s_.attenuation_db, f / 2, f, fs_hz_);
+    if (!sos.ok()) return;  // cadence outside what the rate supports: keep the old filter
+    it = cache_.emplace(q, *std::move(sos)).first;
+  }
+  for (auto& f : filters_) f = dsp::SosFilter(it->second);
+  quantum_ = q;
+}
+
+void HeadingEstimator::AddSample(const ImuSample& sample, const Eigen::Quaterniond& device_to_enu) {
+  if (!sample.has_accel) return;
+  if (samples_++ > 0) {
+    const double dt = NsToS(sample.t_ns - last_t_ns_);
+    if (dt > 0 && dt < 0.5) fs_hz_ = fs_hz_ <= 0 ? 1 / dt : 0.99 * fs_hz_ + 0.01 / dt;
+  }
+  const double dt = samples_ > 1 ? std::clamp(NsToS(sample.t_ns - last_t_ns_), 0.0, 0.1) : 0.0;
+  last_t_ns_ = sample.t_ns;
+  attitude_ = device_to_enu;
+  if (sample.has_gyro) rotation_since_step_rad_ += sample.gyro_radps.norm() * dt;
+  if (samples_ < 20) return;  // rate estimate settles
+  EnsureFilters(quantum_ < 0 ? s_.default_step_hz : quantum_ * s_.redesign_quantum_hz);
+  if (quantum_ < 0) return;
+  Eigen::Vector2d h;
+  if (s_.method == HeadingMethod::kPaper) {
+    const Eigen::Vector3d a = sample.accel_mps2;
+    const Eigen::Vector3d f(filters_[0].Process(a.x()), filters_[1].Process(a.y()),
+                            filters_[2].Process(a.z()));
+    const Eigen::Vector3d enu = device_to_enu * f;
+    h = enu.head<2>();
+  } else {
+    const Eigen::Vector3d enu = device_to_enu * sample.accel_mps2;
+    h = Eigen::Vector2d(filters_[0].Process(enu.x()), filters_[1].Process(enu.y()));
+  }
+  window_.push_back({sample.t_ns, h, dt});
+  // Keep a little more than two steps at the slowest cadence.
+  while (!window_.empty() && NsToS(sample.t_ns - window_.front().t_ns) > 3.5) window_.pop_front();
+}
+
+std::optional<double> HeadingEstimator::OnStep(const DetectedStep& step) {
+  if (step.frequency_hz > 0.5 && fs_hz_ > 0) EnsureFilters(step.frequency_hz);
+  steps_ns_.push_back(step.t_ns);
+  if (steps_ns_.size() > 3) steps_ns_.pop_front();
+  const double rotation = rotation_since_step_rad_;
+  rotation_since_step_rad_ = 0;
+  if (steps_ns_.size() < 3) return std::nullopt;
+  const int64_t from = steps_ns_.front(), to = steps_ns_.back();
+  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
+  Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
+  int n = 0;
+  for (const Entry& e : window_) {
+    if (e.t_ns <= from || e.t_ns > to) continue;
+    sum += e.h * e.dt_s;
+    cov += e.h * e.h.transpose();
+    ++n;
+  }
+  if (n < 4) return std::nullopt;
+  double heading;
+  if (s_.method == HeadingMethod::kPaper) {
+    heading = HeadingOf(sum.x(), sum.y());
+  } else {
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig(cov);
+    Eigen::Vector2d axis = eig.eigenvectors().col(1);
+    // Sign reference: the last heading turned by the phone's yaw change;
+    // at the start, the device +y azimuth when it is near horizontal, else
+    // the paper's sum.
+    double ref_heading;
+    if (last_heading_) {
+      ref_heading = *last_heading_ + YawChange(attitude_at_last_heading_, attitude_);
+    } else if (DeviceYElevation(attitude_) < 1.0) {
+      ref_heading = DeviceYAzimuth(attitude_);
+    } else {
+      ref_heading = HeadingOf(sum.x(), sum.y());
+    }
+    if (axis.dot(Eigen::Vector2d(std::sin(ref_heading), std::cos(ref_heading))) < 0) axis = -axis;
+    heading = HeadingOf(axis.x(), axis.y());
+  }
+  if (last_heading_) {
+    const double change = WrapPi(heading - *last_heading_);
+    const bool turning = rotation > s_.turn_rotation_rad || std::abs(change) > s_.turn_heading_rad;
+    if (!turning) heading = WrapPi(*last_heading_ + s_.smoothing_alpha * change);  // eq. (16)
+  }
+  last_heading_ = heading;
+  attitude_at_last_heading_ = attitude_;
+  return heading;
+}
+
+}  // namespace headway
