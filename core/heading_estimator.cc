@@ -36,15 +36,6 @@ HeadingSettings HeadingSettings::Paper() {
 
 HeadingEstimator::HeadingEstimator(const HeadingSettings& settings) : s_(settings) {}
 
-namespace {
-// Clockwise heading change of the rotation from attitude a to attitude b
-// (device -> ENU): the twist of b * a^-1 about the vertical.
-double YawChange(const Eigen::Quaterniond& a, const Eigen::Quaterniond& b) {
-  const Eigen::Quaterniond r = b * a.conjugate();
-  return WrapPi(-2.0 * std::atan2(r.z(), r.w()));
-}
-}  // namespace
-
 void HeadingEstimator::EnsureFilters(double step_hz) {
   if (fs_hz_ <= 0) return;
   const int q = static_cast<int>(std::lround(step_hz / s_.redesign_quantum_hz));
@@ -73,12 +64,12 @@ void HeadingEstimator::AddSample(const ImuSample& sample, const Eigen::Quaternio
   }
   const double dt = samples_ > 1 ? std::clamp(NsToS(sample.t_ns - last_t_ns_), 0.0, 0.1) : 0.0;
   last_t_ns_ = sample.t_ns;
-  attitude_ = device_to_enu;
   if (sample.has_gyro) rotation_since_step_rad_ += sample.gyro_radps.norm() * dt;
   if (samples_ < 20) return;  // rate estimate settles
   EnsureFilters(quantum_ < 0 ? s_.default_step_hz : quantum_ * s_.redesign_quantum_hz);
   if (quantum_ < 0) return;
   Eigen::Vector2d h;
+  double v = 0;
   if (s_.method == HeadingMethod::kPaper) {
     const Eigen::Vector3d a = sample.accel_mps2;
     const Eigen::Vector3d f(filters_[0].Process(a.x()), filters_[1].Process(a.y()),
@@ -88,8 +79,9 @@ void HeadingEstimator::AddSample(const ImuSample& sample, const Eigen::Quaternio
   } else {
     const Eigen::Vector3d enu = device_to_enu * sample.accel_mps2;
     h = Eigen::Vector2d(filters_[0].Process(enu.x()), filters_[1].Process(enu.y()));
+    v = filters_[2].Process(enu.z());
   }
-  window_.push_back({sample.t_ns, h, dt});
+  window_.push_back({sample.t_ns, h, v, dt});
   // Keep a little more than two steps at the slowest cadence.
   while (!window_.empty() && NsToS(sample.t_ns - window_.front().t_ns) > 3.5) window_.pop_front();
 }
@@ -118,18 +110,27 @@ std::optional<double> HeadingEstimator::OnStep(const DetectedStep& step) {
   } else {
     Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig(cov);
     Eigen::Vector2d axis = eig.eigenvectors().col(1);
-    // Sign reference: the last heading turned by the phone's yaw change;
-    // at the start, the device +y azimuth when it is near horizontal, else
-    // the paper's sum.
-    double ref_heading;
-    if (last_heading_) {
-      ref_heading = *last_heading_ + YawChange(attitude_at_last_heading_, attitude_);
-    } else if (DeviceYElevation(attitude_) < 1.0) {
-      ref_heading = DeviceYAzimuth(attitude_);
-    } else {
-      ref_heading = HeadingOf(sum.x(), sum.y());
+    // Sign: the forward acceleration now matches the vertical acceleration
+    // a quarter step later.
+    const double step_s = NsToS(to - from) / 2;
+    const int64_t lag_ns = SToNs(step_s / 4);
+    double corr = 0, vv = 0, pp = 0;
+    size_t j = 0;  // index of the entry a quarter step earlier
+    for (size_t i = 0; i < window_.size(); ++i) {
+      const Entry& e = window_[i];
+      if (e.t_ns <= from || e.t_ns > to) continue;
+      while (j + 1 < window_.size() && window_[j + 1].t_ns <= e.t_ns - lag_ns) ++j;
+      const double p = axis.dot(window_[j].h);
+      corr += e.v * p;
+      vv += e.v * e.v;
+      pp += p * p;
     }
-    if (axis.dot(Eigen::Vector2d(std::sin(ref_heading), std::cos(ref_heading))) < 0) axis = -axis;
+    const double ncorr = vv > 0 && pp > 0 ? corr / std::sqrt(vv * pp) : 0;
+    if (std::abs(ncorr) >= s_.sign_min_correlation || !last_heading_) {
+      if (corr < 0) axis = -axis;
+    } else if (axis.dot(Eigen::Vector2d(std::sin(*last_heading_), std::cos(*last_heading_))) < 0) {
+      axis = -axis;  // weak gait signature: stay consistent with the last heading
+    }
     heading = HeadingOf(axis.x(), axis.y());
   }
   if (last_heading_) {
@@ -138,7 +139,6 @@ std::optional<double> HeadingEstimator::OnStep(const DetectedStep& step) {
     if (!turning) heading = WrapPi(*last_heading_ + s_.smoothing_alpha * change);  // eq. (16)
   }
   last_heading_ = heading;
-  attitude_at_last_heading_ = attitude_;
   return heading;
 }
 

@@ -8,10 +8,15 @@
 // kPrincipalAxis (our improvement): rotate first (so attitude changes do not
 //   leak through the filter state), band-pass the east/north components
 //   with a low-order filter, take the principal axis of the horizontal
-//   acceleration over the same two-step window, and pick its sign from the
-//   previous heading carried forward by the AHRS's change of yaw (the
-//   two-step sum of a step-periodic signal nearly cancels, so its sign is
-//   a coin toss). Measured on simulation with the true attitude and steps:
+//   acceleration over the same two-step window, and pick its sign from gait
+//   physics: walking is an inverted pendulum, forward speed peaks when the
+//   centre of mass is lowest (v_f ~ cos, height ~ -cos), so the forward
+//   acceleration leads the vertical one by a quarter step: a_f(t) ~
+//   a_z(t + T/4). The axis is oriented so that its projection correlates
+//   positively with the vertical acceleration a quarter step later (each
+//   step on its own: no error propagates). The
+//   two-step sum of a step-periodic signal nearly cancels, so the paper's
+//   sign is a coin toss. Measured on simulation with the true attitude and steps:
 //   the 12th-order 80 dB filter rings for ~8 s (poles at radius 0.9987 at
 //   100 Hz), so every turn's centripetal acceleration dominates the next
 //   steps: 46 deg axis error, against 7 deg with 4th order / 40 dB.
@@ -55,6 +60,9 @@ struct HeadingSettings {
   // turn_rotation_rad, or the new heading differs by > turn_heading_rad.
   double turn_rotation_rad = 0.35;
   double turn_heading_rad = 0.5;
+  // Below this normalised correlation the gait sign is not trusted and the
+  // sign nearest the last heading is kept (kPrincipalAxis).
+  double sign_min_correlation = 0.2;  // dimensionless
 
   bool IsValid(std::string* error) const;
 };
@@ -73,6 +81,7 @@ class HeadingEstimator {
   struct Entry {
     int64_t t_ns;
     Eigen::Vector2d h;  // filtered horizontal acceleration (east, north)
+    double v;           // filtered vertical acceleration (kPrincipalAxis)
     double dt_s;
   };
   void EnsureFilters(double step_hz);
@@ -88,8 +97,6 @@ class HeadingEstimator {
   std::deque<int64_t> steps_ns_;
   double rotation_since_step_rad_ = 0;
   std::optional<double> last_heading_;
-  Eigen::Quaterniond attitude_ = Eigen::Quaterniond::Identity();  // latest
-  Eigen::Quaterniond attitude_at_last_heading_ = Eigen::Quaterniond::Identity();
 };
 
 }  // namespace headway

@@ -353,7 +353,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
-  std::vector<double> all_heading_err;
+  std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err;
+  int64_t all_steps = 0;
   int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
   for (const fs::path& floor_dir : floors) {
     absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(floor_dir.string());
@@ -364,11 +365,20 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
       if (!wps.ok()) return wps.status();
-      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
+      // No calibration capture exists for these phones: use Android's
+      // calibrated magnetometer stream; the raw gyroscope (our AHRS learns
+      // the bias).
+      io::IlcReaderOptions reader_options;
+      reader_options.uncalibrated_mag = false;
+      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader =
+          io::IlcReader::Open(trace.string(), reader_options);
       if (!reader.ok()) return reader.status();
       ImuMerger merger(*std::move(reader));
-      std::vector<int64_t> rv_t;
-      std::vector<double> rv_az;  // magnetic azimuth, rad
+      std::vector<int64_t> rv_t, our_t, step_t;
+      std::vector<double> rv_az, our_az, step_paper, step_principal;  // rad, magnetic
+      MadgwickAhrs ahrs;
+      StepDetector detector;
+      HeadingEstimator paper(HeadingSettings::Paper()), principal;
       SensorEvent e;
       int64_t scans = 0;
       while (true) {
@@ -380,25 +390,60 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
         } else if (std::holds_alternative<BeaconScan>(e)) {
           ++scans;
+        } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+          ahrs.Update(*s);
+          if (!ahrs.diagnostics().initialised) continue;
+          our_t.push_back(s->t_ns);
+          our_az.push_back(DeviceYAzimuth(ahrs.attitude()));
+          paper.AddSample(*s, ahrs.attitude());
+          principal.AddSample(*s, ahrs.attitude());
+          if (auto step = detector.Update(*s)) {
+            const auto h1 = paper.OnStep(*step);
+            const auto h2 = principal.OnStep(*step);
+            if (h1 && h2) {
+              step_t.push_back(step->t_ns);
+              step_paper.push_back(*h1);
+              step_principal.push_back(*h2);
+            }
+          }
         }
       }
-      // Android heading vs walking direction on straight waypoint legs.
-      std::vector<double> err;
+      // Headings vs walking direction on straight waypoint legs: circular
+      // mean of each estimate over the leg against the leg's direction.
+      auto leg_mean = [](const std::vector<int64_t>& t, const std::vector<double>& h, int64_t a,
+                         int64_t b, double* mean) {
+        double sx = 0, sy = 0;
+        for (size_t k = std::lower_bound(t.begin(), t.end(), a) - t.begin();
+             k < t.size() && t[k] <= b; ++k) {
+          sx += std::sin(h[k]);
+          sy += std::cos(h[k]);
+        }
+        if (sx == 0 && sy == 0) return false;
+        *mean = std::atan2(sx, sy);
+        return true;
+      };
+      std::vector<double> err, our_err, paper_err, principal_err;
       for (size_t i = 0; i + 1 < wps->size(); ++i) {
         const auto& a = (*wps)[i];
         const auto& b = (*wps)[i + 1];
         const double dx = b.x_m - a.x_m, dy = b.y_m - a.y_m;
         if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
-        double sx = 0, sy = 0;
-        for (size_t k = std::lower_bound(rv_t.begin(), rv_t.end(), a.t_ns) - rv_t.begin();
-             k < rv_t.size() && rv_t[k] <= b.t_ns; ++k) {
-          sx += std::sin(rv_az[k]);
-          sy += std::cos(rv_az[k]);
+        const double leg = HeadingOf(dx, dy);
+        double m;
+        if (!leg_mean(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
+        err.push_back(WrapPi(m + to_map_rad - leg));
+        if (leg_mean(our_t, our_az, a.t_ns, b.t_ns, &m))
+          our_err.push_back(WrapPi(m + to_map_rad - leg));
+        if (leg_mean(step_t, step_paper, a.t_ns, b.t_ns, &m))
+          paper_err.push_back(WrapPi(m + to_map_rad - leg));
+        if (leg_mean(step_t, step_principal, a.t_ns, b.t_ns, &m)) {
+          principal_err.push_back(WrapPi(m + to_map_rad - leg));
         }
-        if (sx == 0 && sy == 0) continue;
-        const double android_map = std::atan2(sx, sy) + to_map_rad;
-        err.push_back(WrapPi(android_map - HeadingOf(dx, dy)));
       }
+      all_our_err.insert(all_our_err.end(), our_err.begin(), our_err.end());
+      all_paper_err.insert(all_paper_err.end(), paper_err.begin(), paper_err.end());
+      all_principal_err.insert(all_principal_err.end(), principal_err.begin(), principal_err.end());
+      all_steps += detector.steps();
       all_heading_err.insert(all_heading_err.end(), err.begin(), err.end());
       PlotSeries truth{absl::StrCat(trace.stem().string().substr(0, 10), " waypoints"),
                        PlotColor(color++),
@@ -424,6 +469,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       Set(&seq, "beacon_scans", static_cast<double>(scans));
       Set(&seq, "heading_legs", static_cast<double>(err.size()));
       Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(err));
+      Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(our_err));
+      Set(&seq, "walking_heading_rmse_deg", RmsDeg(principal_err));
+      Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(paper_err));
+      Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
       Append(&result, "sequences", std::move(seq));
       ++traces;
     }
@@ -445,6 +494,12 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Struct* android = Child(Child(summary, "peers"), "android_rotation_vector");
   Set(android, "heading_legs", static_cast<double>(all_heading_err.size()));
   Set(android, "walking_heading_rmse_deg", RmsDeg(all_heading_err));
+  // Ours on the same legs: the AHRS's device +y azimuth (the phone is held
+  // flat in front) and the two walking-heading estimators.
+  Set(summary, "attitude_walking_heading_rmse_deg", RmsDeg(all_our_err));
+  Set(summary, "walking_heading_rmse_deg", RmsDeg(all_principal_err));
+  Set(summary, "walking_heading_paper_rmse_deg", RmsDeg(all_paper_err));
+  Set(summary, "detected_steps", static_cast<double>(all_steps));
   return result;
 }
 

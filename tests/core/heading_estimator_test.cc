@@ -50,16 +50,15 @@ double SimulatedHeadingRmseDeg(CarryingMode mode, const HeadingSettings& setting
   return std::sqrt(sum2 / err.size()) * kDegPerRad;
 }
 
-// Known weakness (see docs/heading.md): the sign comes from the previous
-// heading carried by the AHRS yaw change, so one mis-signed step (e.g. after
-// a dropped sample shifts a step) propagates. This pins the clean-data
-// behaviour; with the simulator's default 0.2 % drops it is not yet robust.
+// With the simulator's default sensor errors (0.2 % dropped samples). The
+// gait-phase sign decides each step on its own; occasional wrong signs
+// remain (see docs/heading.md: 27 / 22 deg when written).
 TEST(HeadingEstimatorTest, PrincipalAxisFollowsTheWalkInHandAndAtTheEar) {
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling}) {
-    const double rmse = SimulatedHeadingRmseDeg(mode, HeadingSettings(), 0.0);
+    const double rmse = SimulatedHeadingRmseDeg(mode, HeadingSettings(), 0.002);
     std::printf("%s: principal-axis walking heading RMSE %.1f deg\n",
                 std::string(CarryingModeName(mode)).c_str(), rmse);
-    EXPECT_LT(rmse, 15.0) << CarryingModeName(mode);
+    EXPECT_LT(rmse, 30.0) << CarryingModeName(mode);
   }
 }
 
