@@ -5,6 +5,7 @@ add_executable(headway
   dsp_command.cc
   headway_main.cc
   sim_command.cc
+  train_modes_command.cc
 )
 target_link_libraries(headway PRIVATE headway_core)
 headway_target_warnings(headway)

@@ -41,6 +41,8 @@ void PrintDigest(const std::string& suite, const google::protobuf::Struct& r) {
     }
     std::printf("magnetometer calibration variance reduction: %.2f %%\n",
                 Num(summary, {"mag_calibration", "variance_reduction_pct"}));
+    std::printf("carrying-mode accuracy (held-out Dist walks): %.4f\n",
+                Num(summary, {"mode_accuracy"}));
     return;
   }
   if (suite == "oxford-steps") {
@@ -75,6 +77,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   flags.Int("seeds", &seeds, "suite sim: number of simulated walks");
   flags.Int("first-seed", &first_seed, "suite sim: seed of the first walk");
   flags.Double("duration", &o.sim_duration_s, "suite sim: walk duration, seconds");
+  flags.String("mode-model", &o.mode_model_path,
+               "suite inria: carrying-mode model (default: shipped)");
   flags.Require("suite");
   flags.Require("json");
   if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {

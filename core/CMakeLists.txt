@@ -4,6 +4,7 @@ add_library(headway_core STATIC
   eval/accuracy.cc
   eval/metrics.cc
   calib/mag_calibration.cc
+  carrying_mode_classifier.cc
   eval/plot.cc
   madgwick_ahrs.cc
   heading_estimator.cc
@@ -35,5 +36,9 @@ target_link_libraries(headway_core
     opencv_core
     opencv_imgproc
     opencv_imgcodecs
+    opencv_ml
 )
+# The shipped carrying-mode model (headway train-modes writes it).
+target_compile_definitions(headway_core PRIVATE
+  HEADWAY_MODE_MODEL_PATH="${PROJECT_SOURCE_DIR}/core/models/carrying_modes.yml.gz")
 headway_target_warnings(headway_core)

@@ -35,3 +35,4 @@ add_test(NAME dsp_scipy_test
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/dsp_scipy_test.py $<TARGET_FILE:headway>)
 headway_test(elliptic_test core/dsp/elliptic_test.cc)
 headway_test(heading_estimator_test core/heading_estimator_test.cc)
+headway_test(carrying_mode_classifier_test core/carrying_mode_classifier_test.cc)

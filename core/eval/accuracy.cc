@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "core/calib/mag_calibration.h"
+#include "core/carrying_mode_classifier.h"
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
 #include "core/geometry.h"
@@ -186,7 +187,14 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   }
   if (n_cal > 0) Set(mag_cal, "variance_reduction_pct", vr_sum / n_cal);
 
+  // The shipped carrying-mode model was trained on the NoDist walks: the
+  // Dist walks are held out.
+  absl::StatusOr<CarryingModeClassifier> classifier = CarryingModeClassifier::Load(
+      o.mode_model_path.empty() ? DefaultModeModelPath() : o.mode_model_path);
+  if (!classifier.ok()) return classifier.status();
+  int64_t heldout_windows = 0, heldout_correct = 0;
   struct ModeAcc {
+    int64_t mode_windows = 0, mode_correct = 0;
     std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
     std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
     std::vector<double> walk_principal, walk_paper;
@@ -206,6 +214,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const calib::MagCalibration* cal = nullptr;
     if (auto it = calibrations.find("d2"); it != calibrations.end()) cal = &it->second;
     ImuMerger merger(*std::move(reader));
+    ModeRecognizer recognizer(&*classifier);
+    int64_t windows = 0, correct = 0;
     MadgwickAhrs ahrs;
     StepDetector detector;
     HeadingEstimator paper(HeadingSettings::Paper()), principal;
@@ -222,6 +232,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       } else if (const auto* s = std::get_if<ImuSample>(&e)) {
         ImuSample c = *s;
         if (cal && c.has_mag) c.mag_ut = cal->Apply(c.mag_ut);
+        if (auto mode = recognizer.Update(c)) {
+          ++windows;
+          correct += *mode == info.mode;
+        }
         ahrs.Update(c);
         if (ahrs.diagnostics().initialised) {
           ours.t.push_back(c.t_ns);
@@ -272,6 +286,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
     Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
     Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
+    Set(&seq, "mode_windows", static_cast<double>(windows));
+    Set(&seq, "mode_accuracy", windows ? static_cast<double>(correct) / windows : 0.0);
+    SetBool(&seq, "mode_heldout", info.magnetic_disturbance);
     Set(&seq, "walking_heading_steps", static_cast<double>(walk_principal.size()));
     Set(&seq, "walking_heading_rmse_deg", RmsDeg(walk_principal));
     Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(walk_paper));
@@ -296,6 +313,12 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       add(&m.ours_att, our_att);
       add(&m.walk_principal, walk_principal);
       add(&m.walk_paper, walk_paper);
+      if (info.magnetic_disturbance) {
+        m.mode_windows += windows;
+        m.mode_correct += correct;
+        heldout_windows += windows;
+        heldout_correct += correct;
+      }
     }
   }
   if (sequences == 0) {
@@ -303,6 +326,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
   }
   Set(summary, "sequences", sequences);
+  // Carrying-mode accuracy on the held-out (Dist) walks, 2 s windows.
+  Set(summary, "mode_accuracy",
+      heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : 0.0);
   Struct* per_mode = Child(summary, "per_mode");
   std::vector<PlotSeries> cdf;
   for (const auto& [name, m] : modes) {
@@ -312,6 +338,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
     Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
     Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
+    Set(ms, "mode_accuracy",
+        m.mode_windows ? static_cast<double>(m.mode_correct) / m.mode_windows : 0.0);
     Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
     Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
     Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));

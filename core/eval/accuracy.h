@@ -21,6 +21,8 @@ struct AccuracyOptions {
   uint64_t first_seed = 1;
   int sim_seeds = 3;
   double sim_duration_s = 600.0;
+  // Carrying-mode model for suite inria; empty = the shipped one.
+  std::string mode_model_path;
 
   bool IsValid(std::string* error) const;
 };

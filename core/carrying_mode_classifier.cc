@@ -1,0 +1,179 @@
+#include "core/carrying_mode_classifier.h"
+
+#include <cmath>
+#include <filesystem>
+
+#include "absl/strings/str_cat.h"
+#include "opencv2/core.hpp"
+
+namespace headway {
+
+ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
+  ModeFeatures f{};
+  Eigen::Vector3d dir_sum = Eigen::Vector3d::Zero(), a_sum = Eigen::Vector3d::Zero(),
+                  a_sq = Eigen::Vector3d::Zero(), g_sum = Eigen::Vector3d::Zero(),
+                  g_sq = Eigen::Vector3d::Zero();
+  double an = 0, an2 = 0, gn = 0, gn2 = 0, amin = 1e9, amax = -1e9;
+  int n = 0;
+  for (const ImuSample& s : w) {
+    if (!s.has_accel || !s.has_gyro) continue;
+    const double a = s.accel_mps2.norm(), g = s.gyro_radps.norm();
+    if (a > 1e-6) dir_sum += s.accel_mps2 / a;
+    a_sum += s.accel_mps2;
+    a_sq += s.accel_mps2.cwiseAbs2();
+    g_sum += s.gyro_radps;
+    g_sq += s.gyro_radps.cwiseAbs2();
+    an += a;
+    an2 += a * a;
+    gn += g;
+    gn2 += g * g;
+    amin = std::min(amin, a);
+    amax = std::max(amax, a);
+    ++n;
+  }
+  if (n < 2) return f;
+  const Eigen::Vector3d dir = (dir_sum / n).cwiseAbs();
+  const Eigen::Vector3d a_std = (a_sq / n - (a_sum / n).cwiseAbs2()).cwiseMax(0).cwiseSqrt();
+  const Eigen::Vector3d g_std = (g_sq / n - (g_sum / n).cwiseAbs2()).cwiseMax(0).cwiseSqrt();
+  int i = 0;
+  for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(dir[k]);
+  f[i++] = static_cast<float>(std::sqrt(std::max(0.0, an2 / n - (an / n) * (an / n))));
+  f[i++] = static_cast<float>(gn / n);
+  f[i++] = static_cast<float>(std::sqrt(std::max(0.0, gn2 / n - (gn / n) * (gn / n))));
+  // Per-axis spreads in device order: they carry how the phone is held.
+  for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(a_std[k]);
+  for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(g_std[k]);
+  f[i++] = static_cast<float>(amax - amin);
+  return f;
+}
+
+const char* ModeModelName(ModeModel m) {
+  return m == ModeModel::kDecisionTree ? "decision_tree" : "random_forest";
+}
+
+absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Train(
+    const std::vector<ModeFeatures>& x, const std::vector<CarryingMode>& y, ModeModel model,
+    uint64_t seed) {
+  if (x.size() != y.size() || x.size() < 20) {
+    return absl::InvalidArgumentError(absl::StrCat("need >= 20 labelled windows, got ", x.size()));
+  }
+  cv::Mat samples(static_cast<int>(x.size()), kNumModeFeatures, CV_32F);
+  cv::Mat responses(static_cast<int>(y.size()), 1, CV_32S);
+  for (size_t r = 0; r < x.size(); ++r) {
+    for (int c = 0; c < kNumModeFeatures; ++c) samples.at<float>(static_cast<int>(r), c) = x[r][c];
+    responses.at<int>(static_cast<int>(r)) = static_cast<int>(y[r]);
+  }
+  cv::theRNG().state = seed;
+  cv::Ptr<cv::ml::TrainData> data =
+      cv::ml::TrainData::create(samples, cv::ml::ROW_SAMPLE, responses);
+  cv::Ptr<cv::ml::StatModel> m;
+  if (model == ModeModel::kDecisionTree) {
+    cv::Ptr<cv::ml::DTrees> t = cv::ml::DTrees::create();
+    t->setMaxDepth(8);
+    t->setMinSampleCount(5);
+    t->setCVFolds(0);
+    m = t;
+  } else {
+    cv::Ptr<cv::ml::RTrees> t = cv::ml::RTrees::create();
+    t->setMaxDepth(10);
+    t->setMinSampleCount(3);
+    t->setActiveVarCount(4);
+    t->setTermCriteria(cv::TermCriteria(cv::TermCriteria::MAX_ITER, 100, 0));
+    m = t;
+  }
+  if (!m->train(data)) return absl::InternalError("OpenCV training failed");
+  return CarryingModeClassifier(m);
+}
+
+absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Load(const std::string& path) {
+  if (!std::filesystem::exists(path))
+    return absl::NotFoundError(absl::StrCat(path, ": no such model file"));
+  cv::Ptr<cv::ml::StatModel> m;
+  try {
+    cv::FileStorage fs(path, cv::FileStorage::READ);
+    if (!fs.isOpened()) return absl::InvalidArgumentError(absl::StrCat(path, ": cannot read"));
+    const std::string kind = fs["headway_model"].string();
+    if (kind == "decision_tree") {
+      m = cv::Algorithm::load<cv::ml::DTrees>(path, "opencv_ml_dtree");
+    } else if (kind == "random_forest") {
+      m = cv::Algorithm::load<cv::ml::RTrees>(path, "opencv_ml_rtrees");
+    } else {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": not a headway carrying-mode model"));
+    }
+  } catch (const cv::Exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": ", e.what()));
+  }
+  if (!m || !m->isTrained()) return absl::InvalidArgumentError(absl::StrCat(path, ": empty model"));
+  return CarryingModeClassifier(m);
+}
+
+absl::Status CarryingModeClassifier::Save(const std::string& path) const {
+  try {
+    cv::FileStorage fs(path, cv::FileStorage::WRITE);
+    if (!fs.isOpened()) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write"));
+    const bool tree = !model_.dynamicCast<cv::ml::RTrees>();
+    fs << "headway_model" << (tree ? "decision_tree" : "random_forest");
+    fs << "headway_features" << kNumModeFeatures;
+    fs << (tree ? "opencv_ml_dtree" : "opencv_ml_rtrees") << "{";
+    model_->write(fs);
+    fs << "}";
+  } catch (const cv::Exception& e) {
+    return absl::InternalError(absl::StrCat(path, ": ", e.what()));
+  }
+  return absl::OkStatus();
+}
+
+CarryingMode CarryingModeClassifier::Predict(const ModeFeatures& f) const {
+  cv::Mat row(1, kNumModeFeatures, CV_32F, const_cast<float*>(f.data()));
+  const int label = static_cast<int>(model_->predict(row));
+  return label >= 1 && label <= 4 ? static_cast<CarryingMode>(label) : CarryingMode::kUnknown;
+}
+
+bool ModeRecognizerSettings::IsValid(std::string* error) const {
+  if (!(window_s >= 0.5 && window_s <= 10 && hop_s > 0 && hop_s <= window_s)) {
+    *error = "need 0.5 <= window_s <= 10 and 0 < hop_s <= window_s";
+    return false;
+  }
+  return true;
+}
+
+ModeRecognizer::ModeRecognizer(const CarryingModeClassifier* classifier,
+                               ModeRecognizerSettings settings)
+    : classifier_(classifier), s_(settings) {}
+
+std::optional<CarryingMode> ModeRecognizer::Update(const ImuSample& sample) {
+  window_.push_back(sample);
+  while (NsToS(sample.t_ns - window_.front().t_ns) > s_.window_s) window_.pop_front();
+  if (next_ns_ == INT64_MIN) next_ns_ = sample.t_ns + SToNs(s_.window_s);
+  if (sample.t_ns < next_ns_) return std::nullopt;
+  next_ns_ += SToNs(s_.hop_s);
+  return classifier_->Predict(ComputeModeFeatures(window_));
+}
+
+std::string DefaultModeModelPath() { return HEADWAY_MODE_MODEL_PATH; }
+
+absl::Status ExtractModeWindows(SensorSource& merged,
+                                const std::function<CarryingMode(int64_t)>& label_at,
+                                const ModeRecognizerSettings& settings, LabelledWindows* out) {
+  std::deque<ImuSample> window;
+  int64_t next_ns = INT64_MIN;
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = merged.Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) return absl::OkStatus();
+    const auto* s = std::get_if<ImuSample>(&e);
+    if (!s) continue;
+    window.push_back(*s);
+    while (NsToS(s->t_ns - window.front().t_ns) > settings.window_s) window.pop_front();
+    if (next_ns == INT64_MIN) next_ns = s->t_ns + SToNs(settings.window_s);
+    if (s->t_ns < next_ns) continue;
+    next_ns += SToNs(settings.hop_s);
+    const CarryingMode first = label_at(window.front().t_ns), last = label_at(s->t_ns);
+    if (first == CarryingMode::kUnknown || first != last) continue;  // transitions
+    out->x.push_back(ComputeModeFeatures(window));
+    out->y.push_back(first);
+  }
+}
+
+}  // namespace headway

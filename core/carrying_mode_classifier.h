@@ -1,0 +1,83 @@
+// Carrying-mode recognition (paper section III.B): handheld, calling,
+// swinging or pocket, from 2 s windows of accelerometer and gyroscope with
+// an OpenCV ml classifier (a decision tree as in the paper, or a random
+// forest). Features are invariant to which way round the phone sits (hand,
+// pocket side): absolute gravity direction components and magnitudes.
+#ifndef HEADWAY_CORE_CARRYING_MODE_CLASSIFIER_H_
+#define HEADWAY_CORE_CARRYING_MODE_CLASSIFIER_H_
+
+#include <array>
+#include <deque>
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/sensor_stream.h"
+#include "core/types.h"
+#include "opencv2/ml.hpp"
+
+namespace headway {
+
+inline constexpr int kNumModeFeatures = 13;
+using ModeFeatures = std::array<float, kNumModeFeatures>;
+
+// Features of a window of merged samples (needs accel and gyro).
+ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& window);
+
+enum class ModeModel { kDecisionTree, kRandomForest };
+const char* ModeModelName(ModeModel m);
+
+class CarryingModeClassifier {
+ public:
+  // Trains on rows of features with labels (handheld..pocket). Deterministic
+  // for a seed (OpenCV's RNG is seeded).
+  static absl::StatusOr<CarryingModeClassifier> Train(const std::vector<ModeFeatures>& x,
+                                                      const std::vector<CarryingMode>& y,
+                                                      ModeModel model, uint64_t seed);
+  static absl::StatusOr<CarryingModeClassifier> Load(const std::string& path);
+  absl::Status Save(const std::string& path) const;
+  CarryingMode Predict(const ModeFeatures& f) const;
+
+ private:
+  explicit CarryingModeClassifier(cv::Ptr<cv::ml::StatModel> m) : model_(std::move(m)) {}
+  cv::Ptr<cv::ml::StatModel> model_;
+};
+
+// Streams samples and classifies the last window_s every hop_s.
+struct ModeRecognizerSettings {
+  double window_s = 2.0;
+  double hop_s = 1.0;
+  bool IsValid(std::string* error) const;
+};
+
+class ModeRecognizer {
+ public:
+  ModeRecognizer(const CarryingModeClassifier* classifier, ModeRecognizerSettings settings = {});
+  // A new estimate when a hop completes; nullopt otherwise.
+  std::optional<CarryingMode> Update(const ImuSample& sample);
+
+ private:
+  const CarryingModeClassifier* classifier_;
+  ModeRecognizerSettings s_;
+  std::deque<ImuSample> window_;
+  int64_t next_ns_ = INT64_MIN;
+};
+
+// Default location of the shipped model (core/models/ in the source tree).
+std::string DefaultModeModelPath();
+
+// Labelled feature windows of a merged stream; label_at(t) is the true mode
+// at time t (kUnknown: unlabelled). Windows spanning a change are skipped.
+struct LabelledWindows {
+  std::vector<ModeFeatures> x;
+  std::vector<CarryingMode> y;
+};
+absl::Status ExtractModeWindows(SensorSource& merged,
+                                const std::function<CarryingMode(int64_t)>& label_at,
+                                const ModeRecognizerSettings& settings, LabelledWindows* out);
+
+}  // namespace headway
+
+#endif  // HEADWAY_CORE_CARRYING_MODE_CLASSIFIER_H_

@@ -1,0 +1,104 @@
+#include "core/carrying_mode_classifier.h"
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/io/inria_reader.h"
+#include "core/sim/simulator.h"
+#include "gtest/gtest.h"
+#include "tests/test_util.h"
+
+namespace headway {
+namespace {
+
+LabelledWindows SimWindows(uint64_t seed, double duration_s) {
+  sim::SimOptions o;
+  o.seed = seed;
+  o.duration_s = duration_s;
+  std::vector<std::pair<int64_t, CarryingMode>> labels;
+  {
+    sim::Simulator sim(o);
+    sim::SimEvent e;
+    while (sim.Next(&e)) {
+      if (const auto* p = std::get_if<PoseTruth>(&e)) labels.emplace_back(p->t_ns, p->mode);
+    }
+  }
+  ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
+  LabelledWindows w;
+  EXPECT_TRUE(ExtractModeWindows(
+                  merger,
+                  [&](int64_t t) {
+                    auto it =
+                        std::upper_bound(labels.begin(), labels.end(), t,
+                                         [](int64_t tt, const auto& l) { return tt < l.first; });
+                    return it == labels.begin() ? CarryingMode::kUnknown : (it - 1)->second;
+                  },
+                  {}, &w)
+                  .ok());
+  return w;
+}
+
+double Accuracy(const CarryingModeClassifier& c, const LabelledWindows& w) {
+  int ok = 0;
+  for (size_t i = 0; i < w.x.size(); ++i) ok += c.Predict(w.x[i]) == w.y[i];
+  return static_cast<double>(ok) / w.x.size();
+}
+
+TEST(CarryingModeClassifierTest, LearnsSimulatedModesAndGeneralisesToOtherWalkers) {
+  LabelledWindows train = SimWindows(1, 240), more = SimWindows(2, 240);
+  train.x.insert(train.x.end(), more.x.begin(), more.x.end());
+  train.y.insert(train.y.end(), more.y.begin(), more.y.end());
+  const LabelledWindows test = SimWindows(77, 240);
+  for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest}) {
+    auto c = CarryingModeClassifier::Train(train.x, train.y, m, 1);
+    ASSERT_TRUE(c.ok()) << c.status();
+    const double acc = Accuracy(*c, test);
+    std::printf("%s: unseen simulated walker accuracy %.4f\n", ModeModelName(m), acc);
+    EXPECT_GT(acc, 0.9) << ModeModelName(m);
+    // Save, load, same predictions.
+    const std::string path = ::headway::testing::ScratchDir() + "/m.yml.gz";
+    ASSERT_TRUE(c->Save(path).ok());
+    auto loaded = CarryingModeClassifier::Load(path);
+    ASSERT_TRUE(loaded.ok()) << loaded.status();
+    for (size_t i = 0; i < test.x.size(); i += 7)
+      EXPECT_EQ(loaded->Predict(test.x[i]), c->Predict(test.x[i]));
+  }
+}
+
+TEST(CarryingModeClassifierTest, BadModelFilesAreRefused) {
+  EXPECT_EQ(CarryingModeClassifier::Load("/nonexistent.yml").status().code(),
+            absl::StatusCode::kNotFound);
+  const std::string path = ::headway::testing::ScratchDir() + "/junk.yml";
+  std::ofstream(path) << "%YAML:1.0\nsomething: 1\n";
+  EXPECT_FALSE(CarryingModeClassifier::Load(path).ok());
+  EXPECT_FALSE(CarryingModeClassifier::Train({}, {}, ModeModel::kRandomForest, 1).ok());
+}
+
+// The shipped model on walks it never saw (the Inria Dist sequences).
+TEST(CarryingModeClassifierTest, ShippedModelOnHeldOutInriaWalks) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  auto c = CarryingModeClassifier::Load(DefaultModeModelPath());
+  ASSERT_TRUE(c.ok()) << c.status();
+  int total = 0, correct = 0;
+  for (const auto& d : std::filesystem::directory_iterator(root)) {
+    if (!d.is_directory()) continue;
+    const auto info = io::ParseInriaSequenceName(d.path().filename().string());
+    if (!info.magnetic_disturbance || info.running) continue;
+    auto r = io::InriaReader::Open(d.path().string());
+    ASSERT_TRUE(r.ok());
+    ImuMerger merger(*std::move(r));
+    LabelledWindows w;
+    const CarryingMode mode = info.mode;
+    ASSERT_TRUE(ExtractModeWindows(
+                    merger, [mode](int64_t) { return mode; }, {}, &w)
+                    .ok());
+    for (size_t i = 0; i < w.x.size(); ++i) correct += c->Predict(w.x[i]) == w.y[i];
+    total += static_cast<int>(w.x.size());
+  }
+  std::printf("shipped model, held-out Inria Dist walks: %.4f (%d windows)\n",
+              static_cast<double>(correct) / total, total);
+  EXPECT_GE(static_cast<double>(correct) / total, 0.95);
+}
+
+}  // namespace
+}  // namespace headway
