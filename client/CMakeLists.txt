@@ -1,5 +1,6 @@
 add_executable(headway
   bench_accuracy_command.cc
+  calib_command.cc
   cli_flags.cc
   convert_command.cc
   dsp_command.cc

@@ -10,6 +10,7 @@ int RunBenchAccuracyCommand(int argc, char** argv);
 int RunConvertCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
+int RunCalibCommand(int argc, char** argv);
 
 // Exit codes.
 inline constexpr int kExitOk = 0;

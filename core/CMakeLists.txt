@@ -7,6 +7,7 @@ add_library(headway_core STATIC
   carrying_mode_classifier.cc
   eval/plot.cc
   madgwick_ahrs.cc
+  mode_change.cc
   heading_estimator.cc
   io/hwlog.cc
   io/ilc_floor.cc
@@ -20,6 +21,7 @@ add_library(headway_core STATIC
   io/proto_convert.cc
   sensor_stream.cc
   step_detector.cc
+  step_length.cc
   sim/office.cc
   sim/simulator.cc
   types.cc

@@ -47,6 +47,8 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
   amplitude_ *= std::exp(-dt / s_.peak_decay_s);
   sum_ += a;
   sum2_ += a * a;
+  min_ = std::min(min_, a);
+  max_ = std::max(max_, a);
   ++n_;
 
   std::optional<DetectedStep> step;
@@ -77,7 +79,10 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
       }
       const double mean = sum_ / n_;
       d.accel_variance = std::max(0.0, sum2_ / n_ - mean * mean);
+      d.accel_range = max_ - min_;
       sum_ = sum2_ = 0;
+      min_ = 1e9;
+      max_ = -1e9;
       n_ = 0;
       last_step_ns_ = prev_t_ns_;
       amplitude_ = std::max(amplitude_, prev_);

@@ -37,6 +37,7 @@ struct DetectedStep {
   int64_t t_ns = 0;           // time of the peak
   double frequency_hz = 0;    // from the recent step intervals; 0 for the first
   double accel_variance = 0;  // variance of |a| over the step, (m/s^2)^2
+  double accel_range = 0;     // max - min of |a| over the step, m/s^2 (Weinberg)
   double interval_s = 0;      // since the previous step; 0 for the first
 };
 
@@ -60,7 +61,7 @@ class StepDetector {
   int64_t last_step_ns_ = INT64_MIN;
   std::deque<double> intervals_s_;
   // Running moments of |a| over the current step.
-  double sum_ = 0, sum2_ = 0;
+  double sum_ = 0, sum2_ = 0, min_ = 1e9, max_ = -1e9;
   int64_t n_ = 0;
   int64_t steps_ = 0;
 };

@@ -36,3 +36,5 @@ add_test(NAME dsp_scipy_test
 headway_test(elliptic_test core/dsp/elliptic_test.cc)
 headway_test(heading_estimator_test core/heading_estimator_test.cc)
 headway_test(carrying_mode_classifier_test core/carrying_mode_classifier_test.cc)
+headway_test(step_length_test core/step_length_test.cc)
+headway_test(mode_change_test core/mode_change_test.cc)

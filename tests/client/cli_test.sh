@@ -39,6 +39,19 @@ set -e
 grep -q '"suite": "sim"' "$tmp/sim.json" || fail "suite key in JSON"
 [ -s "$tmp/plots/sim_seed1_truth.png" ] || fail "plot written"
 
+# dsp and calib.
+[ "$("$headway" dsp ellipord)" = "12" ] || fail "ellipord picks 12 for the paper's spec"
+"$headway" dsp ellip --order 12 --band 1 2 --json | grep -q '"sos"' || fail "dsp ellip --json"
+set +e
+"$headway" dsp ellip --band 1 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "needs two numbers" "$tmp/err" || fail "--band needs two numbers"
+set +e
+"$headway" calib mag --log "$tmp/a.hwlog" 2>"$tmp/err"; rc=$?
+set -e
+# A walk is not a rotation capture: either it fits or it explains itself.
+[ $rc -eq 0 ] || grep -q "headway calib mag:" "$tmp/err" || fail "calib mag explains failures"
+
 # headwayd refuses to start without TLS unless --insecure is explicit.
 set +e
 "$headwayd" --listen 127.0.0.1:0 2>"$tmp/err"; rc=$?

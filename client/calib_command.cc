@@ -1,0 +1,101 @@
+// headway calib mag: magnetometer calibration from a recording of the phone
+// rotated about two perpendicular axes (paper II.A).
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/calib/mag_calibration.h"
+#include "core/io/log_source.h"
+
+namespace headway::cli {
+
+int RunCalibCommand(int argc, char** argv) {
+  if (argc < 3 || std::strcmp(argv[2], "mag") != 0) {
+    const bool help = argc >= 3 && !std::strcmp(argv[2], "--help");
+    std::fprintf(help ? stdout : stderr,
+                 "usage: headway calib mag --log FILE [--format F] [--json OUT]\n");
+    return help ? kExitOk : kExitUsage;
+  }
+  std::string log, format, json_path, model = "auto";
+  double field = 0;
+  Flags flags("headway calib mag",
+              "Fits the magnetometer's soft-iron matrix A^-1 and hard-iron offset b by ellipsoid\n"
+              "fitting of the raw readings of a log in which the phone was rotated about two\n"
+              "perpendicular device axes (2-4 s suffice), and reports the fit's quality.");
+  flags.String("log", &log, "recording (file or Inria folder)");
+  flags.String("format", &format,
+               "log format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
+  flags.String("json", &json_path, "write the parameters and quality as JSON here");
+  flags.String("model", &model, "ellipsoid model: auto, full, diagonal, sphere");
+  flags.Double("field", &field, "local field magnitude to normalise to, uT (0: from the data)");
+  flags.Require("log");
+  if (absl::Status s = flags.Parse(argc, argv, 3); !s.ok() || flags.help_requested()) {
+    if (flags.help_requested()) {
+      std::fputs(flags.Usage().c_str(), stdout);
+      return kExitOk;
+    }
+    std::fprintf(stderr, "headway calib mag: %s\n", std::string(s.message()).c_str());
+    return kExitUsage;
+  }
+  auto fail = [](const absl::Status& s, int code) {
+    std::fprintf(stderr, "headway calib mag: %s\n", std::string(s.message()).c_str());
+    return code;
+  };
+  calib::MagCalibrationOptions o;
+  o.reference_field_ut = field;
+  if (model == "full") {
+    o.model = calib::EllipsoidModel::kFull;
+  } else if (model == "diagonal") {
+    o.model = calib::EllipsoidModel::kDiagonal;
+  } else if (model == "sphere") {
+    o.model = calib::EllipsoidModel::kSphere;
+  } else if (model != "auto") {
+    return fail(absl::InvalidArgumentError("--model must be auto, full, diagonal or sphere"),
+                kExitUsage);
+  }
+  if (format.empty()) {
+    absl::StatusOr<std::string> f = io::DetectLogFormat(log);
+    if (!f.ok()) return fail(f.status(), kExitFailure);
+    format = *f;
+  }
+  absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(format, log);
+  if (!src.ok()) return fail(src.status(), kExitFailure);
+  std::vector<Eigen::Vector3d> raw;
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = (*src)->Next(&e);
+    if (!got.ok()) return fail(got.status(), kExitFailure);
+    if (!*got) break;
+    if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) raw.push_back(s->mag_ut);
+  }
+  absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(raw, o);
+  if (!rep.ok()) return fail(rep.status(), kExitFailure);
+  std::printf("%s\n", rep->summary.c_str());
+  const Eigen::Matrix3d& a = rep->calibration.soft_iron_inv;
+  const Eigen::Vector3d& b = rep->calibration.hard_iron_ut;
+  std::printf("soft iron A^-1:\n");
+  for (int r = 0; r < 3; ++r) std::printf("  %9.5f %9.5f %9.5f\n", a(r, 0), a(r, 1), a(r, 2));
+  if (!json_path.empty()) {
+    std::ofstream out(json_path);
+    out << absl::StrFormat(
+        "{\"soft_iron_inv\": [[%.8g, %.8g, %.8g], [%.8g, %.8g, %.8g], [%.8g, %.8g, %.8g]],\n"
+        " \"hard_iron_ut\": [%.6g, %.6g, %.6g], \"field_ut\": %.6g,\n"
+        " \"samples\": %d, \"outliers_rejected\": %d, \"residual_rms_ut\": %.6g,\n"
+        " \"raw_magnitude_std_ut\": %.6g, \"calibrated_magnitude_std_ut\": %.6g,\n"
+        " \"variance_reduction_pct\": %.6g}\n",
+        a(0, 0), a(0, 1), a(0, 2), a(1, 0), a(1, 1), a(1, 2), a(2, 0), a(2, 1), a(2, 2), b.x(),
+        b.y(), b.z(), rep->calibration.field_ut, rep->samples_used, rep->outliers_rejected,
+        rep->residual_rms_ut, rep->raw_magnitude_std_ut, rep->calibrated_magnitude_std_ut,
+        rep->variance_reduction_pct);
+    if (!out) return fail(absl::PermissionDeniedError(json_path + ": cannot write"), kExitFailure);
+  }
+  return kExitOk;
+}
+
+}  // namespace headway::cli
