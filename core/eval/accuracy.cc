@@ -23,6 +23,7 @@
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
 #include "core/step_detector.h"
+#include "core/step_length.h"
 #include "google/protobuf/util/json_util.h"
 
 namespace headway::eval {
@@ -382,6 +383,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
   std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err;
+  std::vector<double> length_ratio_eq10, length_ratio_weinberg;
   int64_t all_steps = 0;
   int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
   for (const fs::path& floor_dir : floors) {
@@ -403,6 +405,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       if (!reader.ok()) return reader.status();
       ImuMerger merger(*std::move(reader));
       std::vector<int64_t> rv_t, our_t, step_t;
+      std::vector<std::pair<int64_t, DetectedStep>> all_steps_of_trace;
       std::vector<double> rv_az, our_az, step_paper, step_principal;  // rad, magnetic
       MadgwickAhrs ahrs;
       StepDetector detector;
@@ -426,6 +429,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           paper.AddSample(*s, ahrs.attitude());
           principal.AddSample(*s, ahrs.attitude());
           if (auto step = detector.Update(*s)) {
+            all_steps_of_trace.emplace_back(step->t_ns, *step);
             const auto h1 = paper.OnStep(*step);
             const auto h2 = principal.OnStep(*step);
             if (h1 && h2) {
@@ -451,6 +455,24 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         return true;
       };
       std::vector<double> err, our_err, paper_err, principal_err;
+      // Step length on waypoint legs: estimated / surveyed distance.
+      for (size_t i = 0; i + 1 < wps->size(); ++i) {
+        const auto& a = (*wps)[i];
+        const auto& b = (*wps)[i + 1];
+        const double d = std::hypot(b.x_m - a.x_m, b.y_m - a.y_m);
+        if (d < 3.0) continue;
+        double eq10 = 0, weinberg = 0;
+        int n = 0;
+        for (const auto& [t, st] : all_steps_of_trace) {
+          if (t <= a.t_ns || t > b.t_ns) continue;
+          eq10 += StepLengthModel().Length(st);
+          weinberg += WeinbergModel().Length(st);
+          ++n;
+        }
+        if (n < 3) continue;
+        length_ratio_eq10.push_back(eq10 / d);
+        length_ratio_weinberg.push_back(weinberg / d);
+      }
       for (size_t i = 0; i + 1 < wps->size(); ++i) {
         const auto& a = (*wps)[i];
         const auto& b = (*wps)[i + 1];
@@ -528,6 +550,11 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "walking_heading_rmse_deg", RmsDeg(all_principal_err));
   Set(summary, "walking_heading_paper_rmse_deg", RmsDeg(all_paper_err));
   Set(summary, "detected_steps", static_cast<double>(all_steps));
+  // Estimated / surveyed leg length (legs >= 3 m). Straight-line legs are a
+  // lower bound on the walked distance, so ratios slightly above 1 are right.
+  Set(summary, "step_length_legs", static_cast<double>(length_ratio_eq10.size()));
+  Set(summary, "step_length_ratio_median_eq10", ComputeErrorStats(length_ratio_eq10).p50);
+  Set(summary, "step_length_ratio_median_weinberg", ComputeErrorStats(length_ratio_weinberg).p50);
   return result;
 }
 
@@ -639,6 +666,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
 absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   Struct result;
   std::vector<double> fix_err_all;
+  int64_t steps_truth_all = 0, steps_detected_all = 0;
   const sim::OfficeLayout& office = sim::BuiltInOffice();
   for (int k = 0; k < o.sim_seeds; ++k) {
     sim::SimOptions so;
@@ -657,6 +685,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     PlotSeries track{"truth", PlotColor(0), {}, false};
     PlotSeries fixes{"beacon fixes", PlotColor(1), {}, true};
     int64_t next_plot_ns = 0;
+    StepDetector detector;
     while (sim.Next(&e)) {
       if (const auto* p = std::get_if<PoseTruth>(&e)) {
         last_truth = *p;
@@ -675,8 +704,9 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
               std::hypot(f->x_m - last_truth.position_m.x(), f->y_m - last_truth.position_m.y()));
         }
         fixes.points.emplace_back(f->x_m, f->y_m);
-      } else if (std::holds_alternative<ImuSample>(e)) {
+      } else if (const auto* sample = std::get_if<ImuSample>(&e)) {
         ++imu;
+        detector.Update(*sample);
       }
     }
     Struct seq;
@@ -684,6 +714,10 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     Set(&seq, "seed", static_cast<double>(so.seed));
     Set(&seq, "duration_s", so.duration_s);
     Set(&seq, "truth_steps", static_cast<double>(steps));
+    Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
+    Set(&seq, "step_count_accuracy", StepCountResult{detector.steps(), steps}.accuracy());
+    steps_truth_all += steps;
+    steps_detected_all += detector.steps();
     Set(&seq, "walked_m", walked);
     Set(&seq, "imu_and_mag_samples", static_cast<double>(imu));
     Struct* modes = Child(&seq, "mode_fraction");
@@ -707,6 +741,8 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   }
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", o.sim_seeds);
+  Set(summary, "step_count_accuracy",
+      StepCountResult{steps_detected_all, steps_truth_all}.accuracy());
   SetStats(Child(summary, "beacon_fix_error"), "", ComputeErrorStats(fix_err_all), "m");
   if (!o.plots_dir.empty()) {
     PlotSeries s{"beacon fixes", PlotColor(1), {}, false};
