@@ -1,3 +1,5 @@
-add_executable(pipeline_bench pipeline_bench.cc)
-target_link_libraries(pipeline_bench PRIVATE headway_core benchmark::benchmark)
-headway_target_warnings(pipeline_bench)
+foreach(name pipeline_bench map_bench)
+  add_executable(${name} ${name}.cc)
+  target_link_libraries(${name} PRIVATE headway_core benchmark::benchmark benchmark::benchmark_main)
+  headway_target_warnings(${name})
+endforeach()

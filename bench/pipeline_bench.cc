@@ -94,5 +94,3 @@ BENCHMARK(BM_HeadingChain)->Arg(0)->Arg(1)->ArgName("paper");
 
 }  // namespace
 }  // namespace headway
-
-BENCHMARK_MAIN();

@@ -7,6 +7,9 @@ add_library(headway_core STATIC
   carrying_mode_classifier.cc
   eval/plot.cc
   madgwick_ahrs.cc
+  map/geometry2d.cc
+  map/path_constraint.cc
+  map/wall_index.cc
   mode_change.cc
   heading_estimator.cc
   io/hwlog.cc

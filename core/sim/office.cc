@@ -1,5 +1,7 @@
 #include "core/sim/office.h"
 
+#include "core/map/geometry2d.h"
+
 #include <algorithm>
 
 namespace headway::sim {
@@ -99,8 +101,6 @@ OfficeLayout Build() {
   return o;
 }
 
-double Cross(const V& a, const V& b) { return a.x() * b.y() - a.y() * b.x(); }
-
 }  // namespace
 
 const OfficeLayout& BuiltInOffice() {
@@ -109,20 +109,7 @@ const OfficeLayout& BuiltInOffice() {
 }
 
 bool SegmentsIntersect(const V& p0, const V& p1, const V& q0, const V& q1) {
-  const V r = p1 - p0, s = q1 - q0, qp = q0 - p0;
-  const double denom = Cross(r, s);
-  const double t_num = Cross(qp, s), u_num = Cross(qp, r);
-  if (denom == 0) {
-    if (t_num != 0) return false;  // parallel, not collinear
-    // Collinear: overlap of projections.
-    const double rr = r.dot(r);
-    if (rr == 0) return (q0 - p0).norm() == 0 || (q1 - p0).norm() == 0;
-    double t0 = qp.dot(r) / rr, t1 = t0 + s.dot(r) / rr;
-    if (t0 > t1) std::swap(t0, t1);
-    return t1 >= 0 && t0 <= 1;
-  }
-  const double t = t_num / denom, u = u_num / denom;
-  return t >= 0 && t <= 1 && u >= 0 && u <= 1;
+  return map::SegmentsIntersect(p0, p1, q0, q1);
 }
 
 int CountWallCrossings(const OfficeLayout& office, const V& a, const V& b) {

@@ -11,12 +11,11 @@
 #include <vector>
 
 #include "Eigen/Core"
+#include "core/map/geometry2d.h"
 
 namespace headway::sim {
 
-struct Segment {
-  Eigen::Vector2d a, b;
-};
+using Segment = map::Segment;
 
 struct SimBeacon {
   std::string id;

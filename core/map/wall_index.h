@@ -1,0 +1,44 @@
+// A uniform-grid index over wall segments so that a particle's step (or a
+// beacon's line of sight) tests only the walls in the cells it passes.
+#ifndef HEADWAY_CORE_MAP_WALL_INDEX_H_
+#define HEADWAY_CORE_MAP_WALL_INDEX_H_
+
+#include <cstdint>
+#include <vector>
+
+#include "core/map/geometry2d.h"
+
+namespace headway::map {
+
+class WallIndex {
+ public:
+  // cell_m: grid cell size, metres (about a corridor width works well).
+  explicit WallIndex(std::vector<Segment> walls, double cell_m = 1.0);
+
+  // Does the straight move from -> to cross any wall?
+  bool Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
+  // Number of walls crossed (each wall once).
+  int CountCrossings(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
+  // Walls with a point within radius_m of p: N_wall of eq. (13).
+  int CountNear(const Eigen::Vector2d& p, double radius_m) const;
+
+  const std::vector<Segment>& walls() const { return walls_; }
+
+ private:
+  // Visits the wall ids of the cells overlapping the box [lo, hi].
+  template <typename F>
+  void ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, F&& f) const;
+
+  std::vector<Segment> walls_;
+  double cell_m_;
+  Eigen::Vector2d origin_;
+  int nx_ = 0, ny_ = 0;
+  std::vector<int32_t> cell_start_;  // CSR layout: ids of cell c in [start[c], start[c+1])
+  std::vector<int32_t> ids_;
+  mutable std::vector<uint32_t> stamp_;  // per wall, to visit each once per query
+  mutable uint32_t query_ = 0;
+};
+
+}  // namespace headway::map
+
+#endif  // HEADWAY_CORE_MAP_WALL_INDEX_H_
