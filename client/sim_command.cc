@@ -45,7 +45,7 @@ absl::Status ParseModes(const std::string& text, double duration_s,
 
 int RunSimCommand(int argc, char** argv) {
   sim::SimOptions o;
-  std::string out_path, truth_csv, modes;
+  std::string out_path, truth_csv, steps_csv, modes;
   int64_t seed = 1;
   double batch_s = 1.0;
   Flags flags("headway sim",
@@ -67,6 +67,8 @@ int RunSimCommand(int argc, char** argv) {
   flags.Double("disturbance", &o.disturbance_max_ut, "max indoor magnetic disturbance, uT");
   flags.Double("batch", &batch_s, "ImuBatch length in the log, seconds");
   flags.String("truth-csv", &truth_csv, "also write the pose truth as CSV here");
+  flags.String("steps-csv", &steps_csv,
+               "also write the step truth (t_ns,length_m,frequency_hz) here");
   flags.Require("out");
   if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
     if (flags.help_requested()) {
@@ -109,6 +111,15 @@ int RunSimCommand(int argc, char** argv) {
     }
     csv << "t_ns,x_m,y_m,z_m,qw,qx,qy,qz,walking_heading_deg,mode\n";
   }
+  std::ofstream steps_out;
+  if (!steps_csv.empty()) {
+    steps_out.open(steps_csv);
+    if (!steps_out) {
+      std::fprintf(stderr, "headway sim: %s: cannot create\n", steps_csv.c_str());
+      return kExitFailure;
+    }
+    steps_out << "t_ns,length_m,frequency_hz\n";
+  }
 
   sim::Simulator simulator(o);
   v1::LogRecord batch, rec;
@@ -146,6 +157,9 @@ int RunSimCommand(int argc, char** argv) {
       io::ToProto(*st, rec.mutable_step_truth());
       ++steps;
       walked += st->length_m;
+      if (steps_out.is_open()) {
+        steps_out << absl::StrFormat("%d,%.4f,%.4f\n", st->t_ns, st->length_m, st->frequency_hz);
+      }
     } else if (const auto* scan = std::get_if<BeaconScan>(&e)) {
       flush();
       io::ToProto(*scan, rec.mutable_beacon_scan());

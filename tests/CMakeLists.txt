@@ -33,6 +33,7 @@ headway_test(step_detector_test core/step_detector_test.cc)
 
 add_test(NAME dsp_scipy_test
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/dsp_scipy_test.py $<TARGET_FILE:headway>)
+set_tests_properties(dsp_scipy_test PROPERTIES SKIP_RETURN_CODE 77)
 headway_test(elliptic_test core/dsp/elliptic_test.cc)
 headway_test(heading_estimator_test core/heading_estimator_test.cc)
 headway_test(carrying_mode_classifier_test core/carrying_mode_classifier_test.cc)

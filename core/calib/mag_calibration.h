@@ -55,7 +55,7 @@ struct MagCalibrationReport {
   EllipsoidModel model_used = EllipsoidModel::kFull;
   int samples_used = 0, outliers_rejected = 0;
   double coverage_ratios[3] = {0, 0, 0};  // covariance eigenvalues / largest, ascending
-  // |B| before (after hard-iron removal by the mean) and after calibration.
+  // Spread of |B|: of the raw readings, and after calibration.
   double raw_magnitude_std_ut = 0, calibrated_magnitude_std_ut = 0;
   double residual_rms_ut = 0;  // RMS of |A^-1(m - b)| - B
   // Variance reduction of |B| normalised by its mean (so rescaling does not

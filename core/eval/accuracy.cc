@@ -599,8 +599,12 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
     Set(&seq, "detected_steps", static_cast<double>(ours.detected));
     Set(&seq, "step_count_accuracy", ours.accuracy());
     Append(&result, "sequences", std::move(seq));
-    per_placement[steps->placement] = app;
-    ours_per_placement[steps->placement] = ours;
+    StepCountResult& pa = per_placement[steps->placement];
+    pa.detected += app.detected;
+    pa.truth += app.truth;
+    StepCountResult& po = ours_per_placement[steps->placement];
+    po.detected += ours.detected;
+    po.truth += ours.truth;
     total.detected += app.detected;
     total.truth += app.truth;
     acc_sum += app.accuracy();

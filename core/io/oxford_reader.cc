@@ -2,6 +2,7 @@
 
 #include <filesystem>
 
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 
 namespace headway::io {
@@ -62,6 +63,11 @@ absl::StatusOr<OxfordSteps> ReadOxfordSteps(const std::string& path) {
     OxfordRow row;
     if (!ParseOxfordRow(line, &row)) return (*lines)->Error("malformed row");
     if (row.steps_truth < last_truth) return (*lines)->Error("steps_ground_truth decreased");
+    // At 100 Hz a person takes at most a step per row; allow slack for gaps.
+    if (row.steps_truth - last_truth > 100) {
+      return (*lines)->Error(absl::StrCat("steps_ground_truth jumps by ",
+                                          row.steps_truth - last_truth, " in one row"));
+    }
     for (int64_t k = last_truth; k < row.steps_truth; ++k) out.truth.push_back({row.t_ns, 0, 0});
     last_truth = row.steps_truth;
     out.algorithm_total = std::max(out.algorithm_total, row.steps_algorithm);

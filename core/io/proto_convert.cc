@@ -83,7 +83,7 @@ void ToProto(const PoseTruth& in, v1::PoseTruth* out) {
   out->set_qx(in.device_to_map.x());
   out->set_qy(in.device_to_map.y());
   out->set_qz(in.device_to_map.z());
-  out->set_walking_heading_rad(in.walking_heading_rad);
+  if (in.has_walking_heading) out->set_walking_heading_rad(in.walking_heading_rad);
   out->set_mode(ToProto(in.mode));
   out->set_floor(in.floor);
 }
@@ -96,7 +96,7 @@ PoseTruth FromProto(const v1::PoseTruth& in) {
   p.has_attitude = p.device_to_map.norm() > 0.5;
   if (p.has_attitude) p.device_to_map.normalize();
   p.walking_heading_rad = in.walking_heading_rad();
-  p.has_walking_heading = true;
+  p.has_walking_heading = in.has_walking_heading_rad();
   p.mode = FromProto(in.mode());
   p.floor = in.floor();
   return p;

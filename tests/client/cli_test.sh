@@ -24,7 +24,8 @@ set -e
 [ $rc -eq 2 ] && grep -q "unknown mode 'flying'" "$tmp/err" || fail "bad mode exits 2"
 
 # sim -> hwlog -> convert round trip, deterministic.
-"$headway" sim --out "$tmp/a.hwlog" --duration 30 --seed 5 --truth-csv "$tmp/a.csv" >/dev/null
+"$headway" sim --out "$tmp/a.hwlog" --duration 30 --seed 5 --truth-csv "$tmp/a.csv" --steps-csv "$tmp/s.csv" >/dev/null
+[ "$(wc -l <"$tmp/s.csv")" -gt 30 ] || fail "steps CSV has the steps"
 "$headway" sim --out "$tmp/b.hwlog" --duration 30 --seed 5 >/dev/null
 cmp -s "$tmp/a.hwlog" "$tmp/b.hwlog" || fail "same seed gives the same log"
 [ "$(wc -l <"$tmp/a.csv")" -gt 2900 ] || fail "truth CSV has ~100 Hz rows"

@@ -12,7 +12,7 @@ try:
     from scipy import signal
 except ImportError:
     print("SKIP: python3-scipy not installed")
-    sys.exit(0)
+    sys.exit(77)
 
 headway = sys.argv[1]
 failures = 0

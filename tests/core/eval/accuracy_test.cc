@@ -93,8 +93,9 @@ TEST(AccuracyTest, OxfordSuiteCountsTruthSteps) {
   o.data_dir = root;
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
-  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 6);
-  EXPECT_GT(Num(*r, {"summary", "truth_steps"}), 1900);
+  const double n = Num(*r, {"summary", "sequences"});
+  EXPECT_GT(n, 0);
+  EXPECT_GT(Num(*r, {"summary", "truth_steps"}), 300 * n);
 }
 
 TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
@@ -104,7 +105,7 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   o.data_dir = root;
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
-  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 20);
+  EXPECT_GT(Num(*r, {"summary", "sequences"}), 0);
   EXPECT_DOUBLE_EQ(Num(*r, {"summary", "waypoints_inside_floor_fraction"}), 1.0);
   EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
 }

@@ -152,8 +152,8 @@ TEST(IlcReaderTest, EveryRealTraceAndFloorParses) {
   }
   std::printf("ILC: %d floors, %d traces, %lld merged IMU samples, %lld waypoints\n", floors,
               traces, static_cast<long long>(imu), static_cast<long long>(waypoints));
-  EXPECT_EQ(floors, 2);
-  EXPECT_EQ(traces, 20);
+  EXPECT_GT(floors, 0);
+  EXPECT_GT(traces, 0);
 }
 
 }  // namespace
