@@ -3,6 +3,8 @@
 #include <vector>
 
 #include "benchmark/benchmark.h"
+#include "core/calib/mag_calibration.h"
+#include "core/carrying_mode_classifier.h"
 #include "core/dsp/elliptic.h"
 #include "core/heading_estimator.h"
 #include "core/madgwick_ahrs.h"
@@ -74,15 +76,27 @@ void BM_EllipticDesign12thOrder(benchmark::State& state) {
 }
 BENCHMARK(BM_EllipticDesign12thOrder);
 
-// The whole per-sample chain: AHRS, step detection, heading (paper filter).
+// The whole per-sample chain after merging: magnetometer calibration,
+// carrying-mode recognition, AHRS, step detection, heading.
 void BM_HeadingChain(benchmark::State& state) {
   const auto& samples = Samples();
+  calib::MagCalibration cal;
+  cal.hard_iron_ut = Eigen::Vector3d(10, -20, 30);
+  static const auto* classifier = new absl::StatusOr<CarryingModeClassifier>(
+      CarryingModeClassifier::Load(DefaultModeModelPath()));
+  if (!classifier->ok()) {
+    state.SkipWithError("carrying-mode model missing");
+    return;
+  }
+  ModeRecognizer modes(&**classifier);
   MadgwickAhrs ahrs;
   StepDetector detector;
   HeadingEstimator heading(state.range(0) ? HeadingSettings::Paper() : HeadingSettings());
   size_t i = 0;
   for (auto _ : state) {
-    const ImuSample& s = samples[i];
+    ImuSample s = samples[i];
+    if (s.has_mag) s.mag_ut = cal.Apply(s.mag_ut);
+    benchmark::DoNotOptimize(modes.Update(s));
     ahrs.Update(s);
     heading.AddSample(s, ahrs.attitude());
     if (auto step = detector.Update(s)) benchmark::DoNotOptimize(heading.OnStep(*step));
@@ -91,6 +105,42 @@ void BM_HeadingChain(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations());
 }
 BENCHMARK(BM_HeadingChain)->Arg(0)->Arg(1)->ArgName("paper");
+
+// Merging raw per-sensor events onto the accelerometer clock (ILC-like: one
+// event per sensor reading).
+void BM_ImuMerger(benchmark::State& state) {
+  std::vector<SensorEvent> raw;
+  for (const ImuSample& s : Samples()) {
+    ImuSample a = s, g = s, m = s;
+    a.has_gyro = a.has_mag = false;
+    g.has_accel = g.has_mag = false;
+    m.has_accel = m.has_gyro = false;
+    if (s.has_accel) raw.push_back(a);
+    if (s.has_gyro) raw.push_back(g);
+    if (s.has_mag) raw.push_back(m);
+  }
+  class Replay : public SensorSource {
+   public:
+    explicit Replay(const std::vector<SensorEvent>* e) : e_(e) {}
+    absl::StatusOr<bool> Next(SensorEvent* out) override {
+      if (i_ == e_->size()) return false;
+      *out = (*e_)[i_++];
+      return true;
+    }
+
+   private:
+    const std::vector<SensorEvent>* e_;
+    size_t i_ = 0;
+  };
+  int64_t out = 0;
+  for (auto _ : state) {
+    ImuMerger merger(std::make_unique<Replay>(&raw));
+    SensorEvent e;
+    while (*merger.Next(&e)) ++out;
+  }
+  state.SetItemsProcessed(out);  // merged samples
+}
+BENCHMARK(BM_ImuMerger)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace headway

@@ -671,6 +671,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   Struct result;
   std::vector<double> fix_err_all;
   int64_t steps_truth_all = 0, steps_detected_all = 0;
+  std::map<std::string, StepCountResult> mode_steps_all;
   const sim::OfficeLayout& office = sim::BuiltInOffice();
   for (int k = 0; k < o.sim_seeds; ++k) {
     sim::SimOptions so;
@@ -690,16 +691,20 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     PlotSeries fixes{"beacon fixes", PlotColor(1), {}, true};
     int64_t next_plot_ns = 0;
     StepDetector detector;
+    std::map<std::string, StepCountResult> mode_steps;  // by the truth mode
+    CarryingMode current = CarryingMode::kUnknown;
     while (sim.Next(&e)) {
       if (const auto* p = std::get_if<PoseTruth>(&e)) {
         last_truth = *p;
         have_truth = true;
         ++mode_samples[std::string(CarryingModeName(p->mode))];
+        current = p->mode;
         if (p->t_ns >= next_plot_ns) {
           track.points.emplace_back(p->position_m.x(), p->position_m.y());
           next_plot_ns = p->t_ns + 500'000'000;
         }
       } else if (const auto* s = std::get_if<StepTruth>(&e)) {
+        ++mode_steps[std::string(CarryingModeName(current))].truth;
         ++steps;
         walked += s->length_m;
       } else if (const auto* f = std::get_if<BeaconFix>(&e)) {
@@ -710,7 +715,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
         fixes.points.emplace_back(f->x_m, f->y_m);
       } else if (const auto* sample = std::get_if<ImuSample>(&e)) {
         ++imu;
-        detector.Update(*sample);
+        if (detector.Update(*sample)) ++mode_steps[std::string(CarryingModeName(current))].detected;
       }
     }
     Struct seq;
@@ -720,6 +725,12 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     Set(&seq, "truth_steps", static_cast<double>(steps));
     Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
     Set(&seq, "step_count_accuracy", StepCountResult{detector.steps(), steps}.accuracy());
+    for (const auto& [m, r] : mode_steps) {
+      Set(Child(Child(&seq, "per_mode"), m), "step_count_accuracy", r.accuracy());
+      StepCountResult& all = mode_steps_all[m];
+      all.detected += r.detected;
+      all.truth += r.truth;
+    }
     steps_truth_all += steps;
     steps_detected_all += detector.steps();
     Set(&seq, "walked_m", walked);
@@ -747,6 +758,9 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   Set(summary, "sequences", o.sim_seeds);
   Set(summary, "step_count_accuracy",
       StepCountResult{steps_detected_all, steps_truth_all}.accuracy());
+  for (const auto& [m, r] : mode_steps_all) {
+    Set(Child(Child(summary, "per_mode"), m), "step_count_accuracy", r.accuracy());
+  }
   SetStats(Child(summary, "beacon_fix_error"), "", ComputeErrorStats(fix_err_all), "m");
   if (!o.plots_dir.empty()) {
     PlotSeries s{"beacon fixes", PlotColor(1), {}, false};
