@@ -124,7 +124,7 @@ int RunTrainModesCommand(int argc, char** argv) {
   flags.String("data-dir", &data_dir, "the Inria attitude benchmark folder");
   flags.String("out", &out_path, "model file to write (e.g. core/models/carrying_modes.yml.gz)");
   flags.String("model", &model_name,
-               "decision_tree, random_forest, or auto (better held-out accuracy)");
+               "decision_tree, random_forest, svm, or auto (best held-out accuracy)");
   flags.Int("sim-seeds", &sim_seeds, "simulated training walks");
   flags.Double("sim-duration", &sim_duration, "seconds per simulated walk (four modes each)");
   flags.Int("seed", &seed, "training seed");
@@ -139,9 +139,10 @@ int RunTrainModesCommand(int argc, char** argv) {
     std::fprintf(stderr, "headway train-modes: %s\n", std::string(s.message()).c_str());
     return kExitUsage;
   }
-  if (model_name != "auto" && model_name != "decision_tree" && model_name != "random_forest") {
-    std::fprintf(stderr,
-                 "headway train-modes: --model must be auto, decision_tree or random_forest\n");
+  if (model_name != "auto" && model_name != "decision_tree" && model_name != "random_forest" &&
+      model_name != "svm") {
+    std::fprintf(
+        stderr, "headway train-modes: --model must be auto, decision_tree, random_forest or svm\n");
     return kExitUsage;
   }
   auto fail = [](const absl::Status& s) {
@@ -162,7 +163,7 @@ int RunTrainModesCommand(int argc, char** argv) {
   double best_acc = -1;
   std::string best_name;
   bool first = true;
-  for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest}) {
+  for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest, ModeModel::kSvm}) {
     if (model_name != "auto" && model_name != ModeModelName(m)) continue;
     absl::StatusOr<CarryingModeClassifier> c =
         CarryingModeClassifier::Train(train.x, train.y, m, static_cast<uint64_t>(seed));

@@ -48,7 +48,15 @@ ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
 }
 
 const char* ModeModelName(ModeModel m) {
-  return m == ModeModel::kDecisionTree ? "decision_tree" : "random_forest";
+  switch (m) {
+    case ModeModel::kDecisionTree:
+      return "decision_tree";
+    case ModeModel::kRandomForest:
+      return "random_forest";
+    case ModeModel::kSvm:
+      break;
+  }
+  return "svm";
 }
 
 absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Train(
@@ -64,8 +72,26 @@ absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Train(
     responses.at<int>(static_cast<int>(r)) = static_cast<int>(y[r]);
   }
   cv::theRNG().state = seed;
+  cv::Mat mean, scale;
+  if (model == ModeModel::kSvm) {
+    // Standardise: RBF distances need comparable feature scales.
+    cv::Mat sd;
+    cv::reduce(samples, mean, 0, cv::REDUCE_AVG);
+    const cv::Mat centred = samples - cv::repeat(mean, samples.rows, 1);
+    cv::reduce(centred.mul(centred), sd, 0, cv::REDUCE_AVG);
+    cv::sqrt(sd, sd);
+    cv::divide(1.0, cv::max(sd, 1e-6), scale);
+    samples = centred.mul(cv::repeat(scale, samples.rows, 1));
+  }
   cv::Ptr<cv::ml::TrainData> data =
       cv::ml::TrainData::create(samples, cv::ml::ROW_SAMPLE, responses);
+  if (model == ModeModel::kSvm) {
+    cv::Ptr<cv::ml::SVM> svm = cv::ml::SVM::create();
+    svm->setType(cv::ml::SVM::C_SVC);
+    svm->setKernel(cv::ml::SVM::RBF);
+    if (!svm->trainAuto(data, 5)) return absl::InternalError("OpenCV SVM training failed");
+    return CarryingModeClassifier(svm, model, mean, scale);
+  }
   cv::Ptr<cv::ml::StatModel> m;
   if (model == ModeModel::kDecisionTree) {
     cv::Ptr<cv::ml::DTrees> t = cv::ml::DTrees::create();
@@ -82,39 +108,68 @@ absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Train(
     m = t;
   }
   if (!m->train(data)) return absl::InternalError("OpenCV training failed");
-  return CarryingModeClassifier(m);
+  return CarryingModeClassifier(m, model, cv::Mat(), cv::Mat());
 }
 
+namespace {
+const char* NodeName(ModeModel m) {
+  return m == ModeModel::kDecisionTree   ? "opencv_ml_dtree"
+         : m == ModeModel::kRandomForest ? "opencv_ml_rtrees"
+                                         : "opencv_ml_svm";
+}
+}  // namespace
+
 absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Load(const std::string& path) {
-  if (!std::filesystem::exists(path))
+  if (!std::filesystem::exists(path)) {
     return absl::NotFoundError(absl::StrCat(path, ": no such model file"));
+  }
   cv::Ptr<cv::ml::StatModel> m;
+  cv::Mat mean, scale;
+  ModeModel kind;
   try {
     cv::FileStorage fs(path, cv::FileStorage::READ);
     if (!fs.isOpened()) return absl::InvalidArgumentError(absl::StrCat(path, ": cannot read"));
-    const std::string kind = fs["headway_model"].string();
-    if (kind == "decision_tree") {
-      m = cv::Algorithm::load<cv::ml::DTrees>(path, "opencv_ml_dtree");
-    } else if (kind == "random_forest") {
-      m = cv::Algorithm::load<cv::ml::RTrees>(path, "opencv_ml_rtrees");
+    const std::string name = fs["headway_model"].string();
+    if (name == "decision_tree") {
+      kind = ModeModel::kDecisionTree;
+    } else if (name == "random_forest") {
+      kind = ModeModel::kRandomForest;
+    } else if (name == "svm") {
+      kind = ModeModel::kSvm;
     } else {
       return absl::InvalidArgumentError(absl::StrCat(path, ": not a headway carrying-mode model"));
+    }
+    if (static_cast<int>(fs["headway_features"]) != kNumModeFeatures) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": made for another feature set"));
+    }
+    fs["headway_feature_mean"] >> mean;
+    fs["headway_feature_scale"] >> scale;
+    if (kind == ModeModel::kDecisionTree) {
+      m = cv::Algorithm::load<cv::ml::DTrees>(path, NodeName(kind));
+    } else if (kind == ModeModel::kRandomForest) {
+      m = cv::Algorithm::load<cv::ml::RTrees>(path, NodeName(kind));
+    } else {
+      m = cv::Algorithm::load<cv::ml::SVM>(path, NodeName(kind));
+      if (mean.cols != kNumModeFeatures || scale.cols != kNumModeFeatures) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(path, ": SVM model without feature scaling"));
+      }
     }
   } catch (const cv::Exception& e) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": ", e.what()));
   }
   if (!m || !m->isTrained()) return absl::InvalidArgumentError(absl::StrCat(path, ": empty model"));
-  return CarryingModeClassifier(m);
+  return CarryingModeClassifier(m, kind, mean, scale);
 }
 
 absl::Status CarryingModeClassifier::Save(const std::string& path) const {
   try {
     cv::FileStorage fs(path, cv::FileStorage::WRITE);
     if (!fs.isOpened()) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write"));
-    const bool tree = !model_.dynamicCast<cv::ml::RTrees>();
-    fs << "headway_model" << (tree ? "decision_tree" : "random_forest");
+    fs << "headway_model" << ModeModelName(kind_);
     fs << "headway_features" << kNumModeFeatures;
-    fs << (tree ? "opencv_ml_dtree" : "opencv_ml_rtrees") << "{";
+    if (!mean_.empty()) fs << "headway_feature_mean" << mean_ << "headway_feature_scale" << scale_;
+    fs << NodeName(kind_) << "{";
     model_->write(fs);
     fs << "}";
   } catch (const cv::Exception& e) {
@@ -124,7 +179,9 @@ absl::Status CarryingModeClassifier::Save(const std::string& path) const {
 }
 
 CarryingMode CarryingModeClassifier::Predict(const ModeFeatures& f) const {
-  cv::Mat row(1, kNumModeFeatures, CV_32F, const_cast<float*>(f.data()));
+  cv::Mat row(1, kNumModeFeatures, CV_32F);
+  for (int i = 0; i < kNumModeFeatures; ++i) row.at<float>(i) = f[i];
+  if (!mean_.empty()) row = (row - mean_).mul(scale_);
   const int label = static_cast<int>(model_->predict(row));
   return label >= 1 && label <= 4 ? static_cast<CarryingMode>(label) : CarryingMode::kUnknown;
 }

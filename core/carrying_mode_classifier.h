@@ -26,7 +26,7 @@ using ModeFeatures = std::array<float, kNumModeFeatures>;
 // Features of a window of merged samples (needs accel and gyro).
 ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& window);
 
-enum class ModeModel { kDecisionTree, kRandomForest };
+enum class ModeModel { kDecisionTree, kRandomForest, kSvm };
 const char* ModeModelName(ModeModel m);
 
 class CarryingModeClassifier {
@@ -41,8 +41,13 @@ class CarryingModeClassifier {
   CarryingMode Predict(const ModeFeatures& f) const;
 
  private:
-  explicit CarryingModeClassifier(cv::Ptr<cv::ml::StatModel> m) : model_(std::move(m)) {}
+  CarryingModeClassifier(cv::Ptr<cv::ml::StatModel> m, ModeModel kind, cv::Mat mean, cv::Mat scale)
+      : model_(std::move(m)), kind_(kind), mean_(std::move(mean)), scale_(std::move(scale)) {}
   cv::Ptr<cv::ml::StatModel> model_;
+  ModeModel kind_;
+  // Feature standardisation (x - mean) * scale, used by the SVM; empty for
+  // trees, which do not need it.
+  cv::Mat mean_, scale_;
 };
 
 // Streams samples and classifies the last window_s every hop_s.

@@ -49,7 +49,7 @@ TEST(CarryingModeClassifierTest, LearnsSimulatedModesAndGeneralisesToOtherWalker
   train.x.insert(train.x.end(), more.x.begin(), more.x.end());
   train.y.insert(train.y.end(), more.y.begin(), more.y.end());
   const LabelledWindows test = SimWindows(77, 240);
-  for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest}) {
+  for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest, ModeModel::kSvm}) {
     auto c = CarryingModeClassifier::Train(train.x, train.y, m, 1);
     ASSERT_TRUE(c.ok()) << c.status();
     const double acc = Accuracy(*c, test);
