@@ -81,14 +81,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
                "suite inria: carrying-mode model (default: shipped)");
   flags.Require("suite");
   flags.Require("json");
-  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway bench-accuracy: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   o.sim_seeds = static_cast<int>(seeds);
   o.first_seed = static_cast<uint64_t>(first_seed);
   std::string error;

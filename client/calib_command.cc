@@ -35,14 +35,7 @@ int RunCalibCommand(int argc, char** argv) {
   flags.String("model", &model, "ellipsoid model: auto, full, diagonal, sphere");
   flags.Double("field", &field, "local field magnitude to normalise to, uT (0: from the data)");
   flags.Require("log");
-  if (absl::Status s = flags.Parse(argc, argv, 3); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway calib mag: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 3)) return *code;
   auto fail = [](const absl::Status& s, int code) {
     std::fprintf(stderr, "headway calib mag: %s\n", std::string(s.message()).c_str());
     return code;

@@ -1,5 +1,7 @@
 #include "client/cli_flags.h"
 
+#include <cstdio>
+
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -123,6 +125,19 @@ absl::Status Flags::Parse(int argc, char** argv, int first) {
       return absl::InvalidArgumentError(absl::StrCat("--", f.name, " is required"));
   }
   return absl::OkStatus();
+}
+
+std::optional<int> Flags::ParseOrExitCode(int argc, char** argv, int first) {
+  const absl::Status s = Parse(argc, argv, first);
+  if (help_) {
+    std::fputs(Usage().c_str(), stdout);
+    return 0;
+  }
+  if (!s.ok()) {
+    std::fprintf(stderr, "%s: %s\n", command_.c_str(), std::string(s.message()).c_str());
+    return 2;
+  }
+  return std::nullopt;
 }
 
 std::string Flags::Usage() const {

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -29,6 +30,10 @@ class Flags {
   // that names the flag. help_requested() tells whether --help was given.
   absl::Status Parse(int argc, char** argv, int first);
   bool help_requested() const { return help_; }
+  // Parses; on --help prints the usage to stdout and on errors the message
+  // to stderr (prefixed with the command). Returns the exit code to end the
+  // command with (0 for --help, 2 for a bad command line), or nullopt to go on.
+  std::optional<int> ParseOrExitCode(int argc, char** argv, int first);
   std::string Usage() const;
 
  private:

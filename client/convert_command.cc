@@ -27,14 +27,7 @@ int RunConvertCommand(int argc, char** argv) {
   flags.Double("batch", &batch_s, "ImuBatch length, seconds");
   flags.Require("log");
   flags.Require("out");
-  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway convert: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "headway convert: %s\n", std::string(s.message()).c_str());
     return kExitFailure;

@@ -27,14 +27,7 @@ int Ellip(int argc, char** argv) {
   flags.DoublePair("band", &lo, &hi, "pass band edges, Hz");
   flags.Double("fs", &fs, "sample rate, Hz");
   flags.Bool("json", &json, "print JSON {\"sos\": [[b0,b1,b2,a0,a1,a2], ...]}");
-  if (absl::Status s = flags.Parse(argc, argv, 3); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway dsp ellip: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 3)) return *code;
   absl::StatusOr<std::vector<dsp::Sos>> sos =
       dsp::DesignEllipticBandpass(static_cast<int>(order), rp, rs, lo, hi, fs);
   if (!sos.ok()) {
@@ -68,14 +61,7 @@ int Ellipord(int argc, char** argv) {
   flags.Double("rp", &spec.ripple_db, "maximum pass-band ripple, dB");
   flags.Double("rs", &spec.attenuation_db, "minimum stop-band attenuation, dB");
   flags.Double("fs", &spec.fs_hz, "sample rate, Hz");
-  if (absl::Status s = flags.Parse(argc, argv, 3); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway dsp ellipord: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 3)) return *code;
   std::string error;
   if (!spec.IsValid(&error)) {
     std::fprintf(stderr, "headway dsp ellipord: %s\n", error.c_str());

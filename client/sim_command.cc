@@ -70,14 +70,7 @@ int RunSimCommand(int argc, char** argv) {
   flags.String("steps-csv", &steps_csv,
                "also write the step truth (t_ns,length_m,frequency_hz) here");
   flags.Require("out");
-  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway sim: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   o.seed = static_cast<uint64_t>(seed);
   if (absl::Status s = ParseModes(modes, o.duration_s, &o.modes); !s.ok()) {
     std::fprintf(stderr, "headway sim: %s\n", std::string(s.message()).c_str());

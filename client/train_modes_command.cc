@@ -49,20 +49,9 @@ absl::Status AddSim(uint64_t first_seed, int seeds, double duration_s, LabelledW
     sim::SimOptions o;
     o.seed = first_seed + k;
     o.duration_s = duration_s;
-    std::vector<std::pair<int64_t, CarryingMode>> labels;
-    {
-      sim::Simulator sim(o);
-      sim::SimEvent e;
-      while (sim.Next(&e)) {
-        if (const auto* p = std::get_if<PoseTruth>(&e)) labels.emplace_back(p->t_ns, p->mode);
-      }
-    }
+    const sim::ModeTimeline truth(o);
     ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
-    auto label_at = [&labels](int64_t t) {
-      auto it = std::upper_bound(labels.begin(), labels.end(), t,
-                                 [](int64_t tt, const auto& l) { return tt < l.first; });
-      return it == labels.begin() ? CarryingMode::kUnknown : (it - 1)->second;
-    };
+    auto label_at = [&truth](int64_t t) { return truth.At(t); };
     absl::Status s = ExtractModeWindows(merger, label_at, {}, out);
     if (!s.ok()) return s;
   }
@@ -131,14 +120,7 @@ int RunTrainModesCommand(int argc, char** argv) {
   flags.String("json", &json_path, "write the evaluation (accuracies, confusion matrices) here");
   flags.Require("data-dir");
   flags.Require("out");
-  if (absl::Status s = flags.Parse(argc, argv, 2); !s.ok() || flags.help_requested()) {
-    if (flags.help_requested()) {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "headway train-modes: %s\n", std::string(s.message()).c_str());
-    return kExitUsage;
-  }
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   if (model_name != "auto" && model_name != "decision_tree" && model_name != "random_forest" &&
       model_name != "svm") {
     std::fprintf(

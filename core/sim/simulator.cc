@@ -543,6 +543,23 @@ bool Simulator::Next(SimEvent* event) {
   return true;
 }
 
+ModeTimeline::ModeTimeline(const SimOptions& options) {
+  Simulator sim(options);
+  SimEvent e;
+  while (sim.Next(&e)) {
+    if (const auto* p = std::get_if<PoseTruth>(&e)) {
+      if (changes_.empty() || changes_.back().second != p->mode)
+        changes_.emplace_back(p->t_ns, p->mode);
+    }
+  }
+}
+
+CarryingMode ModeTimeline::At(int64_t t_ns) const {
+  auto it = std::upper_bound(changes_.begin(), changes_.end(), t_ns,
+                             [](int64_t t, const auto& c) { return t < c.first; });
+  return it == changes_.begin() ? CarryingMode::kUnknown : (it - 1)->second;
+}
+
 absl::StatusOr<bool> SimulatorSource::Next(SensorEvent* event) {
   SimEvent e;
   while (sim_.Next(&e)) {

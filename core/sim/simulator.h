@@ -128,6 +128,18 @@ class Simulator {
   std::unique_ptr<Impl> impl_;
 };
 
+// The true carrying mode over a walk, as the times at which it changes
+// (runs the simulation once).
+class ModeTimeline {
+ public:
+  explicit ModeTimeline(const SimOptions& options);
+  // The mode at device time t; kUnknown before the walk starts.
+  CarryingMode At(int64_t t_ns) const;
+
+ private:
+  std::vector<std::pair<int64_t, CarryingMode>> changes_;
+};
+
 // Adapts a Simulator to the SensorSource interface (truth is dropped).
 class SimulatorSource : public SensorSource {
  public:

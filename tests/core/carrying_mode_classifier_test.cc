@@ -15,25 +15,11 @@ LabelledWindows SimWindows(uint64_t seed, double duration_s) {
   sim::SimOptions o;
   o.seed = seed;
   o.duration_s = duration_s;
-  std::vector<std::pair<int64_t, CarryingMode>> labels;
-  {
-    sim::Simulator sim(o);
-    sim::SimEvent e;
-    while (sim.Next(&e)) {
-      if (const auto* p = std::get_if<PoseTruth>(&e)) labels.emplace_back(p->t_ns, p->mode);
-    }
-  }
+  const sim::ModeTimeline truth(o);
   ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
   LabelledWindows w;
   EXPECT_TRUE(ExtractModeWindows(
-                  merger,
-                  [&](int64_t t) {
-                    auto it =
-                        std::upper_bound(labels.begin(), labels.end(), t,
-                                         [](int64_t tt, const auto& l) { return tt < l.first; });
-                    return it == labels.begin() ? CarryingMode::kUnknown : (it - 1)->second;
-                  },
-                  {}, &w)
+                  merger, [&truth](int64_t t) { return truth.At(t); }, {}, &w)
                   .ok());
   return w;
 }
