@@ -59,10 +59,21 @@ int RunCalibCommand(int argc, char** argv) {
   }
   absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(format, log);
   if (!src.ok()) return fail(src.status(), kExitFailure);
+  // Raw readings for the fit; merged samples for the static-heading figure.
   std::vector<Eigen::Vector3d> raw;
+  std::vector<ImuSample> merged;
+  ImuMerger merger(*std::move(src));
   SensorEvent e;
   while (true) {
-    absl::StatusOr<bool> got = (*src)->Next(&e);
+    absl::StatusOr<bool> got = merger.Next(&e);
+    if (!got.ok()) return fail(got.status(), kExitFailure);
+    if (!*got) break;
+    if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) merged.push_back(*s);
+  }
+  absl::StatusOr<std::unique_ptr<SensorSource>> again = io::OpenLog(format, log);
+  if (!again.ok()) return fail(again.status(), kExitFailure);
+  while (true) {
+    absl::StatusOr<bool> got = (*again)->Next(&e);
     if (!got.ok()) return fail(got.status(), kExitFailure);
     if (!*got) break;
     if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) raw.push_back(s->mag_ut);
@@ -70,6 +81,14 @@ int RunCalibCommand(int argc, char** argv) {
   absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(raw, o);
   if (!rep.ok()) return fail(rep.status(), kExitFailure);
   std::printf("%s\n", rep->summary.c_str());
+  const calib::StaticHeadingSpread still =
+      calib::MeasureStaticHeadingSpread(merged, rep->calibration);
+  if (still.windows > 0) {
+    std::printf("heading std while still (%d windows of 1 s): raw %.2f deg, calibrated %.2f deg\n",
+                still.windows, still.raw_std_deg, still.calibrated_std_deg);
+  } else {
+    std::printf("heading std while still: no still 1 s window in this log\n");
+  }
   const Eigen::Matrix3d& a = rep->calibration.soft_iron_inv;
   const Eigen::Vector3d& b = rep->calibration.hard_iron_ut;
   std::printf("soft iron A^-1:\n");
@@ -81,11 +100,12 @@ int RunCalibCommand(int argc, char** argv) {
         " \"hard_iron_ut\": [%.6g, %.6g, %.6g], \"field_ut\": %.6g,\n"
         " \"samples\": %d, \"outliers_rejected\": %d, \"residual_rms_ut\": %.6g,\n"
         " \"raw_magnitude_std_ut\": %.6g, \"calibrated_magnitude_std_ut\": %.6g,\n"
-        " \"variance_reduction_pct\": %.6g}\n",
+        " \"variance_reduction_pct\": %.6g, \"static_windows\": %d,\n"
+        " \"static_heading_std_raw_deg\": %.6g, \"static_heading_std_calibrated_deg\": %.6g}\n",
         a(0, 0), a(0, 1), a(0, 2), a(1, 0), a(1, 1), a(1, 2), a(2, 0), a(2, 1), a(2, 2), b.x(),
         b.y(), b.z(), rep->calibration.field_ut, rep->samples_used, rep->outliers_rejected,
         rep->residual_rms_ut, rep->raw_magnitude_std_ut, rep->calibrated_magnitude_std_ut,
-        rep->variance_reduction_pct);
+        rep->variance_reduction_pct, still.windows, still.raw_std_deg, still.calibrated_std_deg);
     if (!out) return fail(absl::PermissionDeniedError(json_path + ": cannot write"), kExitFailure);
   }
   return kExitOk;

@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "Eigen/Dense"
+#include "Eigen/Eigenvalues"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 
@@ -34,9 +35,46 @@ const char* ModeName(EllipsoidModel m) {
   return "auto";
 }
 
-// Algebraic fit of x^T M x + 2 n^T x + d = 0 by the smallest singular vector
-// of the design matrix, on data centred and scaled for conditioning. Returns
-// false when the quadric is not an ellipsoid.
+// Li & Griffiths' ellipsoid-specific least squares ("Least squares ellipsoid
+// specific fitting", 2004): minimise |D v|^2 subject to 4J - I^2 = 1 (with
+// k = 4), which forces an ellipsoid, via a 6x6 generalised eigenproblem. The
+// design matrix columns are x^2 y^2 z^2 2yz 2xz 2xy 2x 2y 2z 1. Returns false
+// when no positive eigenvalue exists (degenerate data).
+bool ConstrainedEllipsoid(const MatrixXd& d, Matrix3d* m, Vector3d* n, double* k) {
+  const MatrixXd s = d.transpose() * d;
+  const MatrixXd s11 = s.topLeftCorner(6, 6), s12 = s.topRightCorner(6, 4),
+                 s22 = s.bottomRightCorner(4, 4);
+  Eigen::Matrix<double, 6, 6> c = Eigen::Matrix<double, 6, 6>::Zero();
+  const double kk = 4;
+  c.topLeftCorner(3, 3).setConstant(kk / 2 - 1);
+  c.topLeftCorner(3, 3).diagonal().setConstant(-1);
+  c.bottomRightCorner(3, 3).diagonal().setConstant(-kk);
+  const Eigen::FullPivLU<MatrixXd> s22_lu(s22);
+  if (!s22_lu.isInvertible()) return false;
+  const MatrixXd reduced = s11 - s12 * s22_lu.solve(s12.transpose());
+  Eigen::EigenSolver<MatrixXd> es(c.inverse() * reduced);
+  int best = -1;
+  for (int i = 0; i < 6; ++i) {
+    if (std::abs(es.eigenvalues()(i).imag()) > 1e-9) continue;
+    if (es.eigenvalues()(i).real() > 0 &&
+        (best < 0 || es.eigenvalues()(i).real() > es.eigenvalues()(best).real())) {
+      best = i;
+    }
+  }
+  if (best < 0) return false;
+  const VectorXd v1 = es.eigenvectors().col(best).real();
+  const VectorXd v2 = -s22_lu.solve(s12.transpose() * v1);
+  *m << v1(0), v1(5), v1(4), v1(5), v1(1), v1(3), v1(4), v1(3), v1(2);
+  *n << v2(0), v2(1), v2(2);
+  *k = v2(3);
+  return true;
+}
+
+// Fit of x^T M x + 2 n^T x + d = 0 on data centred and scaled for
+// conditioning: ellipsoid-specific least squares for the full model when the
+// data determine it, otherwise (and for the restricted models) the smallest
+// singular vector of the design matrix. Returns false when the quadric is
+// not an ellipsoid.
 bool FitQuadric(const std::vector<Vector3d>& p, EllipsoidModel model, MagCalibration* out) {
   Vector3d mean = Vector3d::Zero();
   for (const Vector3d& v : p) mean += v;
@@ -62,11 +100,13 @@ bool FitQuadric(const std::vector<Vector3d>& p, EllipsoidModel model, MagCalibra
   Eigen::JacobiSVD<MatrixXd> svd(d, Eigen::ComputeThinV);
   VectorXd c = svd.matrixV().col(cols - 1);
   const VectorXd sv = svd.singularValues();
-  if (model == EllipsoidModel::kFull && sv(cols - 2) < kNullRatio * sv(cols - 1)) {
+  const bool underdetermined =
+      model == EllipsoidModel::kFull && sv(cols - 2) < kNullRatio * sv(cols - 1);
+  if (underdetermined) {
     // Rotation about two axes leaves one direction undetermined: the data's
     // two circles share their intersection points, so 8 constraints meet 9
-    // unknowns. Within the near-null plane pick the most spherical quadric
-    // with the least cross-axis coupling.
+    // unknowns. Within the near-null plane pick the quadric with the least
+    // cross-axis coupling.
     const VectorXd v1 = c, v2 = svd.matrixV().col(cols - 2);
     double best = 1e300;
     for (int k = 0; k < 720; ++k) {
@@ -90,7 +130,15 @@ bool FitQuadric(const std::vector<Vector3d>& p, EllipsoidModel model, MagCalibra
   Matrix3d m = Matrix3d::Zero();
   Vector3d n;
   double k;
-  if (model == EllipsoidModel::kFull) {
+  if (model == EllipsoidModel::kFull && !underdetermined) {
+    MatrixXd dl(p.size(), 10);  // Li & Griffiths' column order
+    for (size_t i = 0; i < p.size(); ++i) {
+      const Vector3d v = (p[i] - mean) / scale;
+      const double x = v.x(), y = v.y(), z = v.z();
+      dl.row(i) << x * x, y * y, z * z, 2 * y * z, 2 * x * z, 2 * x * y, 2 * x, 2 * y, 2 * z, 1;
+    }
+    if (!ConstrainedEllipsoid(dl, &m, &n, &k)) return false;
+  } else if (model == EllipsoidModel::kFull) {
     m << c(0), c(3), c(4), c(3), c(1), c(5), c(4), c(5), c(2);
     n << c(6), c(7), c(8);
     k = c(9);
@@ -287,6 +335,67 @@ absl::StatusOr<MagCalibrationReport> CalibrateMagnetometer(const std::vector<Vec
       cal.hard_iron_ut.y(), cal.hard_iron_ut.z(), field, report.raw_magnitude_std_ut,
       report.calibrated_magnitude_std_ut, report.variance_reduction_pct);
   return report;
+}
+
+namespace {
+// Heading of device +y from the field m and the vertical up (device frame).
+double TiltCompensatedHeading(const Vector3d& m, const Vector3d& up) {
+  const Vector3d north = (m - m.dot(up) * up).normalized();
+  const Vector3d east = north.cross(up);
+  return std::atan2(east.y(), north.y());
+}
+
+double CircularStdDeg(const std::vector<double>& a) {
+  double s = 0, c = 0;
+  for (double x : a) {
+    s += std::sin(x);
+    c += std::cos(x);
+  }
+  const double r = std::min(1.0, std::hypot(s, c) / a.size());
+  return std::sqrt(-2 * std::log(std::max(r, 1e-12))) * 180 / kPi;
+}
+}  // namespace
+
+StaticHeadingSpread MeasureStaticHeadingSpread(const std::vector<ImuSample>& merged,
+                                               const MagCalibration& calibration, double window_s,
+                                               double max_accel_std_mps2, double max_gyro_radps) {
+  StaticHeadingSpread out;
+  double raw_sum = 0, cal_sum = 0;
+  size_t i = 0;
+  while (i < merged.size()) {
+    size_t j = i;
+    while (j < merged.size() && NsToS(merged[j].t_ns - merged[i].t_ns) < window_s) ++j;
+    if (j == merged.size()) break;
+    // Still? |a| steady, gyro small, every sample has accel and mag.
+    double an = 0, an2 = 0;
+    bool ok = j - i >= 10;
+    Vector3d up = Vector3d::Zero();
+    for (size_t k = i; ok && k < j; ++k) {
+      const ImuSample& s = merged[k];
+      ok = s.has_accel && s.has_mag && (!s.has_gyro || s.gyro_radps.norm() < max_gyro_radps);
+      an += s.accel_mps2.norm();
+      an2 += s.accel_mps2.squaredNorm();
+      up += s.accel_mps2;
+    }
+    const double n = static_cast<double>(j - i);
+    if (ok && std::sqrt(std::max(0.0, an2 / n - (an / n) * (an / n))) < max_accel_std_mps2) {
+      up.normalize();
+      std::vector<double> raw, cal;
+      for (size_t k = i; k < j; ++k) {
+        raw.push_back(TiltCompensatedHeading(merged[k].mag_ut, up));
+        cal.push_back(TiltCompensatedHeading(calibration.Apply(merged[k].mag_ut), up));
+      }
+      raw_sum += CircularStdDeg(raw);
+      cal_sum += CircularStdDeg(cal);
+      ++out.windows;
+    }
+    i = j;
+  }
+  if (out.windows > 0) {
+    out.raw_std_deg = raw_sum / out.windows;
+    out.calibrated_std_deg = cal_sum / out.windows;
+  }
+  return out;
 }
 
 }  // namespace headway::calib

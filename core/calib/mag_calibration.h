@@ -12,6 +12,7 @@
 
 #include "Eigen/Core"
 #include "absl/status/statusor.h"
+#include "core/types.h"
 
 namespace headway::calib {
 
@@ -69,6 +70,21 @@ struct MagCalibrationReport {
 // samples, which motion is missing (coverage), or a degenerate fit.
 absl::StatusOr<MagCalibrationReport> CalibrateMagnetometer(
     const std::vector<Eigen::Vector3d>& raw_ut, const MagCalibrationOptions& options = {});
+
+// Heading steadiness while the phone is still (a quality figure of the
+// calibration): over windows of window_s in which |a| varies by less than
+// max_accel_std_mps2 and |w| stays below max_gyro_radps, the circular
+// standard deviation of the tilt-compensated heading of device +y, from the
+// raw and from the calibrated magnetometer, averaged over the windows.
+struct StaticHeadingSpread {
+  int windows = 0;
+  double raw_std_deg = 0, calibrated_std_deg = 0;
+};
+StaticHeadingSpread MeasureStaticHeadingSpread(const std::vector<ImuSample>& merged,
+                                               const MagCalibration& calibration,
+                                               double window_s = 1.0,
+                                               double max_accel_std_mps2 = 0.05,
+                                               double max_gyro_radps = 0.05);
 
 }  // namespace headway::calib
 

@@ -54,6 +54,29 @@ TEST(MagCalibrationTest, TwoAxisCaptureWithCrossAxisSoftIronIsBounded) {
   }
 }
 
+// With readings in all directions the constrained (Li & Griffiths) fit
+// recovers the cross-axis soft iron as well.
+TEST(MagCalibrationTest, FullCoverageRecoversCrossAxisSoftIron) {
+  std::mt19937_64 rng(8);
+  std::normal_distribution<double> g(0, 1);
+  Eigen::Matrix3d soft;
+  soft << 1.04, 0.05, -0.04, 0.05, 0.97, 0.03, -0.04, 0.03, 1.02;
+  const Eigen::Vector3d hard(30, -50, 120);
+  std::vector<Eigen::Vector3d> m;
+  for (int i = 0; i < 800; ++i) {
+    const Eigen::Vector3d dir = Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+    m.push_back(soft * (45.0 * dir) + hard + 0.3 * Eigen::Vector3d(g(rng), g(rng), g(rng)));
+  }
+  MagCalibrationOptions o;
+  o.reference_field_ut = 45;
+  auto rep = CalibrateMagnetometer(m, o);
+  ASSERT_TRUE(rep.ok()) << rep.status();
+  EXPECT_EQ(rep->model_used, EllipsoidModel::kFull);
+  EXPECT_LT((rep->calibration.hard_iron_ut - hard).norm(), 0.3);
+  EXPECT_LT((rep->calibration.soft_iron_inv * soft - Eigen::Matrix3d::Identity()).norm(), 0.01);
+  EXPECT_GT(rep->variance_reduction_pct, 99.0);
+}
+
 TEST(MagCalibrationTest, OutliersAreRejected) {
   sim::MagCaptureOptions o;
   const sim::MagCapture cap = sim::SimulateMagCapture(o);
@@ -74,6 +97,30 @@ TEST(MagCalibrationTest, SingleAxisRotationSaysWhatIsMissing) {
   ASSERT_FALSE(rep.ok()) << rep->summary;
   EXPECT_EQ(rep.status().code(), absl::StatusCode::kFailedPrecondition);
   EXPECT_NE(rep.status().message().find("perpendicular axis"), std::string::npos) << rep.status();
+}
+
+TEST(MagCalibrationTest, StaticHeadingSpreadOnlyCountsStillWindows) {
+  sim::MagCaptureOptions o;
+  const sim::MagCapture cap = sim::SimulateMagCapture(o);
+  MagCalibration cal;
+  cal.hard_iron_ut = cap.hard_iron_ut;
+  // The capture rotates all the time: no still window.
+  EXPECT_EQ(MeasureStaticHeadingSpread(cap.samples, cal).windows, 0);
+  // The first sample held for 3 s with sensor noise: still.
+  std::vector<ImuSample> still;
+  std::mt19937_64 rng(4);
+  std::normal_distribution<double> g(0, 1);
+  for (int i = 0; i < 300; ++i) {
+    ImuSample s = cap.samples[0];
+    s.t_ns = i * 10'000'000LL;
+    s.gyro_radps.setZero();
+    s.mag_ut += 0.4 * Eigen::Vector3d(g(rng), g(rng), g(rng));
+    still.push_back(s);
+  }
+  const StaticHeadingSpread sp = MeasureStaticHeadingSpread(still, cal);
+  EXPECT_EQ(sp.windows, 2);
+  EXPECT_GT(sp.calibrated_std_deg, 0.1);  // noise shows
+  EXPECT_LT(sp.calibrated_std_deg, 3.0);
 }
 
 TEST(MagCalibrationTest, BadInputIsExplained) {
