@@ -67,6 +67,8 @@ absl::Status Flags::Parse(int argc, char** argv, int first) {
       help_ = true;
       return absl::OkStatus();
     }
+    // One-letter flags may also be written -o.
+    if (arg.size() == 2 && arg[0] == '-' && arg[1] != '-') arg = "-" + arg;
     if (arg.rfind("--", 0) != 0) {
       return absl::InvalidArgumentError(
           absl::StrCat("unexpected argument '", arg, "' (flags start with --)"));

@@ -11,6 +11,7 @@ int RunConvertCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);
+int RunMapCommand(int argc, char** argv);
 
 // Exit codes.
 inline constexpr int kExitOk = 0;

@@ -20,6 +20,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunBenchAccuracyCommand},
     {"dsp", "elliptic band-pass design: 'dsp ellip' (sections), 'dsp ellipord' (order)",
      headway::cli::RunDspCommand},
+    {"map", "map descriptors: 'map office' (write the shipped office), 'map info', 'map render'",
+     headway::cli::RunMapCommand},
     {"calib", "magnetometer calibration: 'calib mag --log FILE' (ellipsoid fit + quality)",
      headway::cli::RunCalibCommand},
     {"train-modes", "train the carrying-mode classifier (Inria + simulation) and evaluate it",

@@ -7,6 +7,7 @@ add_library(headway_core STATIC
   carrying_mode_classifier.cc
   eval/plot.cc
   madgwick_ahrs.cc
+  map/floor_map.cc
   map/geometry2d.cc
   map/path_constraint.cc
   map/wall_index.cc
@@ -22,6 +23,7 @@ add_library(headway_core STATIC
   io/log_source.cc
   io/oxford_reader.cc
   io/proto_convert.cc
+  io/yaml.cc
   sensor_stream.cc
   step_detector.cc
   step_length.cc

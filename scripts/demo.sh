@@ -9,6 +9,7 @@ scripts/build.sh
 bin=${HEADWAY_BUILD_DIR:-build}
 out=out/demo
 mkdir -p "$out"
+"$bin/client/headway" map render maps/office.yaml -o "$out/office_map.png" --px-per-m 12
 "$bin/client/headway" sim --seed 1 --duration 600 --out "$out/walk.hwlog" --truth-csv "$out/walk_truth.csv"
 "$bin/client/headway" bench-accuracy --suite sim --seeds 3 --duration 600 \
   --json "$out/sim_accuracy.json" --plots "$out/plots"

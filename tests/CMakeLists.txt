@@ -40,3 +40,4 @@ headway_test(carrying_mode_classifier_test core/carrying_mode_classifier_test.cc
 headway_test(step_length_test core/step_length_test.cc)
 headway_test(mode_change_test core/mode_change_test.cc)
 headway_test(geometry2d_test core/map/geometry2d_test.cc)
+headway_test(floor_map_test core/map/floor_map_test.cc)

@@ -1,0 +1,99 @@
+// headway map office | info | render: the map descriptors.
+#include <cstdio>
+#include <cstring>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/map/floor_map.h"
+#include "opencv2/imgcodecs.hpp"
+
+namespace headway::cli {
+namespace {
+
+int Fail(const char* cmd, const absl::Status& s, int code) {
+  std::fprintf(stderr, "headway map %s: %s\n", cmd, std::string(s.message()).c_str());
+  return code;
+}
+
+int Office(int argc, char** argv) {
+  std::string out = "maps/office.yaml";
+  double resolution = 0.05;
+  Flags flags("headway map office",
+              "Writes the simulator's office floor as a map (descriptor + PNG beside it): the map\n"
+              "the project ships in maps/ and the demo uses.");
+  flags.String("o", &out, "descriptor to write (the image goes beside it as office.png)");
+  flags.Double("resolution", &resolution, "metres per pixel");
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 3)) return *code;
+  if (!(resolution >= 0.01 && resolution <= 1)) {
+    return Fail("office", absl::InvalidArgumentError("--resolution must be in [0.01, 1] m/px"),
+                kExitUsage);
+  }
+  const map::FloorMap m = map::OfficeFloorMap(resolution);
+  if (absl::Status s = map::SaveFloorMap(m, out, /*write_image=*/true); !s.ok()) {
+    return Fail("office", s, kExitFailure);
+  }
+  std::printf("wrote %s: %d x %d px, %zu walls, %zu paths, %zu beacons\n", out.c_str(),
+              m.image.cols, m.image.rows, m.walls.size(), m.paths.size(), m.beacons.size());
+  return kExitOk;
+}
+
+int Info(int argc, char** argv, bool render) {
+  std::string out;
+  double px_per_m = 10;
+  Flags flags(render ? "headway map render" : "headway map info",
+              render
+                  ? "Draws a map (image, walls, paths with directions, beacons) into a PNG."
+                  : "Loads a map descriptor (headway or ROS map_server) and prints what it holds.");
+  if (render) {
+    flags.String("o", &out, "PNG to write");
+    flags.Double("px-per-m", &px_per_m, "output pixels per metre");
+    flags.Require("o");
+  }
+  if (argc < 4 || argv[3][0] == '-') {
+    if (argc >= 4 && std::string(argv[3]) == "--help") {
+      std::fputs(flags.Usage().c_str(), stdout);
+      return kExitOk;
+    }
+    std::fprintf(stderr, "usage: headway map %s MAP.yaml%s\n", render ? "render" : "info",
+                 render ? " -o OUT.png" : "");
+    return kExitUsage;
+  }
+  const std::string path = argv[3];
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
+  absl::StatusOr<map::FloorMap> m = map::LoadFloorMap(path);
+  if (!m.ok()) return Fail(render ? "render" : "info", m.status(), kExitFailure);
+  if (!render) {
+    std::printf(
+        "%s: id %s floor %d, %d x %d px at %g m/px = %.1f x %.1f m, %zu walls, %zu paths, "
+        "%zu beacons, %zu initial poses\n",
+        path.c_str(), m->id.c_str(), m->floor, m->image.cols, m->image.rows, m->resolution_m,
+        m->width_m(), m->height_m(), m->walls.size(), m->paths.size(), m->beacons.size(),
+        m->initial_poses.size());
+    return kExitOk;
+  }
+  if (!(px_per_m > 0 && px_per_m <= 200)) {
+    return Fail("render", absl::InvalidArgumentError("--px-per-m must be in (0, 200]"), kExitUsage);
+  }
+  if (!cv::imwrite(out, map::RenderFloorMap(*m, px_per_m))) {
+    return Fail("render", absl::PermissionDeniedError(out + ": cannot write"), kExitFailure);
+  }
+  std::printf("wrote %s\n", out.c_str());
+  return kExitOk;
+}
+
+}  // namespace
+
+int RunMapCommand(int argc, char** argv) {
+  const std::string sub = argc >= 3 ? argv[2] : "";
+  if (sub == "office") return Office(argc, argv);
+  if (sub == "info") return Info(argc, argv, false);
+  if (sub == "render") return Info(argc, argv, true);
+  std::fprintf(sub == "--help" ? stdout : stderr,
+               "usage: headway map office [-o maps/office.yaml] | info MAP.yaml | render MAP.yaml "
+               "-o OUT.png\n");
+  return sub == "--help" ? kExitOk : kExitUsage;
+}
+
+}  // namespace headway::cli

@@ -1,0 +1,285 @@
+#include "core/map/floor_map.h"
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "core/io/yaml.h"
+#include "core/sim/office.h"
+#include "opencv2/imgcodecs.hpp"
+#include "opencv2/imgproc.hpp"
+
+namespace headway::map {
+namespace {
+
+namespace fs = std::filesystem;
+using io::YamlNode;
+
+absl::Status At(const std::string& path, const YamlNode& n, const std::string& why) {
+  return absl::InvalidArgumentError(absl::StrCat(path, ":", n.line, ": ", why));
+}
+
+absl::Status Number(const std::string& path, const YamlNode& n, const std::string& key,
+                    double* out) {
+  if (!n.IsScalar() || !absl::SimpleAtod(n.scalar, out) || !std::isfinite(*out)) {
+    return At(path, n, absl::StrCat(key, ": expected a number"));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Segments(const std::string& path, const YamlNode* list, const std::string& key,
+                      std::vector<Segment>* out) {
+  if (list == nullptr || list->kind == YamlNode::Kind::kNull) return absl::OkStatus();
+  if (list->kind != YamlNode::Kind::kSeq)
+    return At(path, *list, key + ": expected a list of [x0, y0, x1, y1]");
+  for (const YamlNode& item : list->seq) {
+    if (item.kind != YamlNode::Kind::kSeq || item.seq.size() != 4) {
+      return At(path, item, key + ": each entry must be [x0, y0, x1, y1] in metres");
+    }
+    double v[4];
+    for (int i = 0; i < 4; ++i) {
+      if (absl::Status s = Number(path, item.seq[i], key, &v[i]); !s.ok()) return s;
+    }
+    out->push_back({Eigen::Vector2d(v[0], v[1]), Eigen::Vector2d(v[2], v[3])});
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+double FloorMap::Occupancy(const Eigen::Vector2d& xy) const {
+  const int col = static_cast<int>(std::floor((xy.x() - origin_m.x()) / resolution_m));
+  const int row =
+      image.rows - 1 - static_cast<int>(std::floor((xy.y() - origin_m.y()) / resolution_m));
+  if (col < 0 || row < 0 || col >= image.cols || row >= image.rows) return -1;
+  const double v = image.at<uint8_t>(row, col);
+  return negate ? v / 255.0 : (255.0 - v) / 255.0;
+}
+
+absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
+  absl::StatusOr<YamlNode> root = io::ReadYamlFile(path);
+  if (!root.ok()) return root.status();
+  if (root->kind != YamlNode::Kind::kMap) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a map descriptor (expected keys)"));
+  }
+  FloorMap m;
+  m.id = fs::path(path).stem().string();
+  const YamlNode* image = root->Find("image");
+  if (!image || !image->IsScalar() || image->scalar.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": missing 'image'"));
+  }
+  m.image_file = image->scalar;
+  const YamlNode* res = root->Find("resolution");
+  if (!res) return absl::InvalidArgumentError(absl::StrCat(path, ": missing 'resolution' (m/px)"));
+  if (absl::Status s = Number(path, *res, "resolution", &m.resolution_m); !s.ok()) return s;
+  if (!(m.resolution_m > 1e-4 && m.resolution_m < 10)) {
+    return At(path, *res, "resolution must be in (0.0001, 10) m/px");
+  }
+  if (const YamlNode* o = root->Find("origin")) {
+    if (o->kind != YamlNode::Kind::kSeq || o->seq.size() < 2)
+      return At(path, *o, "origin: expected [x, y, yaw]");
+    double v[3] = {0, 0, 0};
+    for (size_t i = 0; i < std::min<size_t>(3, o->seq.size()); ++i) {
+      if (absl::Status s = Number(path, o->seq[i], "origin", &v[i]); !s.ok()) return s;
+    }
+    if (v[2] != 0) return At(path, *o, "origin yaw must be 0 (rotated maps are not supported)");
+    m.origin_m = Eigen::Vector2d(v[0], v[1]);
+  }
+  if (const YamlNode* n = root->Find("negate"))
+    m.negate = n->IsScalar() && (n->scalar == "1" || n->scalar == "true");
+  if (const YamlNode* t = root->Find("occupied_thresh")) {
+    if (absl::Status s = Number(path, *t, "occupied_thresh", &m.occupied_thresh); !s.ok()) return s;
+  }
+  if (const YamlNode* t = root->Find("free_thresh")) {
+    if (absl::Status s = Number(path, *t, "free_thresh", &m.free_thresh); !s.ok()) return s;
+  }
+  if (!(0 <= m.free_thresh && m.free_thresh < m.occupied_thresh && m.occupied_thresh <= 1)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(path, ": need 0 <= free_thresh < occupied_thresh <= 1"));
+  }
+  if (const YamlNode* h = root->Find("headway")) {
+    if (h->kind != YamlNode::Kind::kMap) return At(path, *h, "headway: expected a mapping");
+    if (const YamlNode* v = h->Find("map_id"); v && v->IsScalar()) m.id = v->scalar;
+    double d;
+    if (const YamlNode* v = h->Find("floor")) {
+      if (absl::Status s = Number(path, *v, "floor", &d); !s.ok()) return s;
+      m.floor = static_cast<int>(d);
+    }
+    if (const YamlNode* v = h->Find("north_rotation_deg")) {
+      if (absl::Status s = Number(path, *v, "north_rotation_deg", &m.north_rotation_deg); !s.ok())
+        return s;
+    }
+    if (const YamlNode* v = h->Find("declination_deg")) {
+      if (absl::Status s = Number(path, *v, "declination_deg", &m.declination_deg); !s.ok())
+        return s;
+    }
+    if (absl::Status s = Segments(path, h->Find("walls"), "walls", &m.walls); !s.ok()) return s;
+    if (absl::Status s = Segments(path, h->Find("paths"), "paths", &m.paths); !s.ok()) return s;
+    if (const YamlNode* b = h->Find("beacons"); b && b->kind == YamlNode::Kind::kSeq) {
+      for (const YamlNode& item : b->seq) {
+        MapBeacon beacon;
+        const YamlNode* id = item.Find("id");
+        const YamlNode* x = item.Find("x");
+        const YamlNode* y = item.Find("y");
+        if (!id || !id->IsScalar() || !x || !y)
+          return At(path, item, "beacons: each needs id, x, y");
+        beacon.id = id->scalar;
+        if (absl::Status s = Number(path, *x, "x", &beacon.xy_m.x()); !s.ok()) return s;
+        if (absl::Status s = Number(path, *y, "y", &beacon.xy_m.y()); !s.ok()) return s;
+        if (const YamlNode* v = item.Find("floor")) {
+          if (absl::Status s = Number(path, *v, "floor", &d); !s.ok()) return s;
+          beacon.floor = static_cast<int>(d);
+        }
+        if (const YamlNode* v = item.Find("tx_power_dbm")) {
+          if (absl::Status s = Number(path, *v, "tx_power_dbm", &beacon.tx_power_dbm); !s.ok())
+            return s;
+        }
+        if (const YamlNode* v = item.Find("path_loss_exponent")) {
+          if (absl::Status s = Number(path, *v, "path_loss_exponent", &beacon.path_loss_exponent);
+              !s.ok())
+            return s;
+        }
+        m.beacons.push_back(beacon);
+      }
+    }
+    if (const YamlNode* p = h->Find("initial_poses"); p && p->kind == YamlNode::Kind::kSeq) {
+      for (const YamlNode& item : p->seq) {
+        InitialPoseHint hint;
+        const YamlNode* x = item.Find("x");
+        const YamlNode* y = item.Find("y");
+        if (!x || !y) return At(path, item, "initial_poses: each needs x, y");
+        if (absl::Status s = Number(path, *x, "x", &hint.xy_m.x()); !s.ok()) return s;
+        if (absl::Status s = Number(path, *y, "y", &hint.xy_m.y()); !s.ok()) return s;
+        if (const YamlNode* v = item.Find("radius_m")) {
+          if (absl::Status s = Number(path, *v, "radius_m", &hint.radius_m); !s.ok()) return s;
+        }
+        if (const YamlNode* v = item.Find("heading_deg")) {
+          if (absl::Status s = Number(path, *v, "heading_deg", &hint.heading_deg); !s.ok())
+            return s;
+          hint.has_heading = true;
+        }
+        m.initial_poses.push_back(hint);
+      }
+    }
+  }
+  const fs::path image_path = fs::path(path).parent_path() / m.image_file;
+  if (!fs::exists(image_path)) {
+    return At(path, *image,
+              absl::StrCat("image '", m.image_file, "' not found (", image_path.string(), ")"));
+  }
+  m.image = cv::imread(image_path.string(), cv::IMREAD_GRAYSCALE);
+  if (m.image.empty()) {
+    return At(path, *image, absl::StrCat("'", m.image_file, "' is not a readable image"));
+  }
+  if (m.image.cols < 2 || m.image.rows < 2) return At(path, *image, "the image is empty");
+  return m;
+}
+
+absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write_image) {
+  std::string out = absl::StrCat(
+      "# headway map descriptor: ROS map_server keys plus a 'headway' section (maps/README.md)\n",
+      "image: ", m.image_file, "\n", absl::StrFormat("resolution: %g\n", m.resolution_m),
+      absl::StrFormat("origin: [%g, %g, 0.0]\n", m.origin_m.x(), m.origin_m.y()),
+      "negate: ", m.negate ? 1 : 0, "\n",
+      absl::StrFormat("occupied_thresh: %g\n", m.occupied_thresh),
+      absl::StrFormat("free_thresh: %g\n", m.free_thresh), "headway:\n  map_id: ", m.id, "\n",
+      "  floor: ", m.floor, "\n",
+      absl::StrFormat("  north_rotation_deg: %g\n", m.north_rotation_deg),
+      absl::StrFormat("  declination_deg: %g\n", m.declination_deg));
+  for (const auto& [key, list] :
+       {std::pair<const char*, const std::vector<Segment>*>{"walls", &m.walls},
+        {"paths", &m.paths}}) {
+    absl::StrAppend(&out, "  ", key, ":", list->empty() ? " []\n" : "\n");
+    for (const Segment& s : *list) {
+      absl::StrAppend(
+          &out, absl::StrFormat("    - [%g, %g, %g, %g]\n", s.a.x(), s.a.y(), s.b.x(), s.b.y()));
+    }
+  }
+  absl::StrAppend(&out, "  beacons:", m.beacons.empty() ? " []\n" : "\n");
+  for (const MapBeacon& b : m.beacons) {
+    absl::StrAppend(&out,
+                    absl::StrFormat("    - id: %s\n      x: %g\n      y: %g\n      floor: %d\n"
+                                    "      tx_power_dbm: %g\n      path_loss_exponent: %g\n",
+                                    b.id, b.xy_m.x(), b.xy_m.y(), b.floor, b.tx_power_dbm,
+                                    b.path_loss_exponent));
+  }
+  absl::StrAppend(&out, "  initial_poses:", m.initial_poses.empty() ? " []\n" : "\n");
+  for (const InitialPoseHint& h : m.initial_poses) {
+    absl::StrAppend(&out, absl::StrFormat("    - x: %g\n      y: %g\n      radius_m: %g\n",
+                                          h.xy_m.x(), h.xy_m.y(), h.radius_m));
+    if (h.has_heading)
+      absl::StrAppend(&out, absl::StrFormat("      heading_deg: %g\n", h.heading_deg));
+  }
+  std::ofstream f(path);
+  f << out;
+  f.close();
+  if (!f) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write"));
+  if (write_image) {
+    const std::string image_path = (fs::path(path).parent_path() / m.image_file).string();
+    if (!cv::imwrite(image_path, m.image)) {
+      return absl::PermissionDeniedError(absl::StrCat(image_path, ": cannot write"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+FloorMap OfficeFloorMap(double resolution_m) {
+  const sim::OfficeLayout& office = sim::BuiltInOffice();
+  FloorMap m;
+  m.id = "office";
+  m.image_file = "office.png";
+  m.resolution_m = resolution_m;
+  m.declination_deg = -5.6;  // the simulator's default site
+  m.walls = office.walls;
+  for (auto [a, b] : office.edges) m.paths.push_back({office.nodes[a], office.nodes[b]});
+  for (const sim::SimBeacon& b : office.beacons) {
+    m.beacons.push_back({b.id, b.xy_m, 0, b.tx_power_dbm, b.path_loss_exponent});
+  }
+  m.initial_poses.push_back({office.nodes[office.lap[0]], 2.0, false, 0});
+  const int cols = static_cast<int>(std::lround(office.width_m / resolution_m));
+  const int rows = static_cast<int>(std::lround(office.height_m / resolution_m));
+  m.image = cv::Mat(rows, cols, CV_8UC1, cv::Scalar(254));  // free
+  const int thickness = std::max(1, static_cast<int>(std::lround(0.15 / resolution_m)));
+  for (const Segment& w : m.walls) {
+    auto px = [&](const Eigen::Vector2d& p) {
+      return cv::Point(static_cast<int>(std::lround(p.x() / resolution_m)),
+                       static_cast<int>(std::lround(rows - p.y() / resolution_m)));
+    };
+    cv::line(m.image, px(w.a), px(w.b), cv::Scalar(0), thickness);
+  }
+  return m;
+}
+
+cv::Mat RenderFloorMap(const FloorMap& m, double px_per_m) {
+  cv::Mat grey, img;
+  const cv::Size size(std::max(1, static_cast<int>(m.width_m() * px_per_m)),
+                      std::max(1, static_cast<int>(m.height_m() * px_per_m)));
+  cv::resize(m.image, grey, size, 0, 0, cv::INTER_AREA);
+  cv::cvtColor(grey, img, cv::COLOR_GRAY2BGR);
+  img.convertTo(img, CV_8UC3, 0.6, 100);
+  auto px = [&](const Eigen::Vector2d& p) {
+    return cv::Point(
+        static_cast<int>(std::lround((p.x() - m.origin_m.x()) * px_per_m)),
+        static_cast<int>(std::lround(size.height - (p.y() - m.origin_m.y()) * px_per_m)));
+  };
+  for (const Segment& w : m.walls) cv::line(img, px(w.a), px(w.b), {0, 0, 220}, 2, cv::LINE_AA);
+  for (const Segment& p : m.paths) {
+    cv::arrowedLine(img, px(p.a), px(p.b), {220, 80, 0}, 2, cv::LINE_AA, 0,
+                    std::min(0.3, 20.0 / std::max(1.0, cv::norm(px(p.b) - px(p.a)))));
+  }
+  for (const MapBeacon& b : m.beacons) {
+    cv::circle(img, px(b.xy_m), 6, {0, 170, 0}, -1, cv::LINE_AA);
+    cv::putText(img, b.id, px(b.xy_m) + cv::Point(8, -8), cv::FONT_HERSHEY_SIMPLEX, 0.4,
+                {0, 120, 0}, 1, cv::LINE_AA);
+  }
+  for (const InitialPoseHint& h : m.initial_poses) {
+    cv::circle(img, px(h.xy_m), static_cast<int>(h.radius_m * px_per_m), {200, 0, 200}, 2,
+               cv::LINE_AA);
+  }
+  return img;
+}
+
+}  // namespace headway::map

@@ -1,0 +1,140 @@
+#include "core/map/floor_map.h"
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/io/yaml.h"
+#include "core/map/wall_index.h"
+#include "core/sim/simulator.h"
+#include "gtest/gtest.h"
+#include "opencv2/imgcodecs.hpp"
+#include "tests/test_util.h"
+
+namespace headway::map {
+namespace {
+
+using ::headway::testing::ScratchDir;
+using ::headway::testing::WriteFile;
+
+TEST(YamlTest, ParsesBlocksFlowListsAndComments) {
+  auto r = io::ParseYaml(
+      "# c\nimage: a.png  # trailing\norigin: [1, -2.5, 0]\nnested:\n  list:\n    - [0, 1]\n"
+      "    - [2, 3]\n  items:\n    - id: \"b 1\"\n      x: 4\n    - id: b2\n",
+      "t.yaml");
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->Find("image")->scalar, "a.png");
+  EXPECT_EQ(r->Find("origin")->seq.size(), 3u);
+  EXPECT_EQ(r->Find("origin")->seq[1].scalar, "-2.5");
+  const io::YamlNode* nested = r->Find("nested");
+  ASSERT_NE(nested, nullptr);
+  EXPECT_EQ(nested->Find("list")->seq[1].seq[0].scalar, "2");
+  EXPECT_EQ(nested->Find("items")->seq[0].Find("id")->scalar, "b 1");
+  EXPECT_EQ(nested->Find("items")->seq[1].Find("id")->scalar, "b2");
+}
+
+TEST(YamlTest, ErrorsNameTheLine) {
+  const struct {
+    const char* text;
+    const char* expect;
+  } cases[] = {
+      {"a: 1\n  b: 2\n", "t.yaml:2:"},
+      {"a: 1\na: 2\n", "t.yaml:2: duplicate key 'a'"},
+      {"a: [1, 2\n", "t.yaml:1: unterminated '['"},
+      {"a: {x: 1}\n", "t.yaml:1: flow mappings"},
+      {"a: 1\nnot a key\n", "t.yaml:2: expected 'key: value'"},
+  };
+  for (const auto& c : cases) {
+    auto r = io::ParseYaml(c.text, "t.yaml");
+    ASSERT_FALSE(r.ok()) << c.text;
+    EXPECT_NE(r.status().message().find(c.expect), std::string::npos) << r.status();
+  }
+}
+
+TEST(FloorMapTest, OfficeRoundTripsThroughItsDescriptor) {
+  const std::string dir = ScratchDir();
+  const FloorMap office = OfficeFloorMap(0.05);
+  ASSERT_TRUE(SaveFloorMap(office, dir + "/office.yaml", true).ok());
+  auto m = LoadFloorMap(dir + "/office.yaml");
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_EQ(m->id, "office");
+  EXPECT_EQ(m->walls.size(), office.walls.size());
+  EXPECT_EQ(m->paths.size(), office.paths.size());
+  ASSERT_EQ(m->beacons.size(), office.beacons.size());
+  EXPECT_EQ(m->beacons[3].id, office.beacons[3].id);
+  EXPECT_DOUBLE_EQ(m->beacons[3].xy_m.x(), office.beacons[3].xy_m.x());
+  EXPECT_DOUBLE_EQ(m->declination_deg, -5.6);
+  EXPECT_EQ(m->image.cols, 1200);
+  EXPECT_NEAR(m->width_m(), 60.0, 1e-9);
+  // Corridor centres are free, wall pixels occupied.
+  EXPECT_TRUE(m->IsFree(Eigen::Vector2d(15, 5)));
+  EXPECT_GT(m->Occupancy(Eigen::Vector2d(15, 3.8)), m->occupied_thresh);
+  EXPECT_LT(m->Occupancy(Eigen::Vector2d(-1, 5)), 0);  // outside
+}
+
+TEST(FloorMapTest, ShippedOfficeMapMatchesTheSimulator) {
+  auto m = LoadFloorMap(std::string(HEADWAY_SOURCE_DIR) + "/maps/office.yaml");
+  ASSERT_TRUE(m.ok()) << m.status();
+  // Every simulated truth position lies in free space of the shipped image.
+  sim::SimOptions o;
+  o.duration_s = 200;
+  o.random_route = true;
+  sim::Simulator sim(o);
+  sim::SimEvent e;
+  int n = 0, free = 0;
+  while (sim.Next(&e)) {
+    if (const auto* p = std::get_if<PoseTruth>(&e)) {
+      ++n;
+      free += m->IsFree(p->position_m.head<2>());
+    }
+  }
+  EXPECT_EQ(free, n);
+  EXPECT_EQ(m->walls.size(), sim::BuiltInOffice().walls.size());
+}
+
+TEST(FloorMapTest, RosMapsLoad) {
+  HEADWAY_REQUIRE_DATA("maps", root);
+  for (const char* name : {"willow-full.yaml", "lse_arena.yaml"}) {
+    auto m = LoadFloorMap(root + "/" + name);
+    ASSERT_TRUE(m.ok()) << m.status();
+    EXPECT_GT(m->image.cols, 50);
+    std::printf("%s: %d x %d px, %.1f x %.1f m\n", name, m->image.cols, m->image.rows, m->width_m(),
+                m->height_m());
+  }
+}
+
+TEST(FloorMapTest, BadDescriptorsAreExplained) {
+  const std::string dir = ScratchDir();
+  cv::imwrite(dir + "/ok.png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)));
+  cv::imwrite(dir + "/tiny.png", cv::Mat(1, 1, CV_8UC1, cv::Scalar(254)));
+  WriteFile(dir + "/notimage.png", "this is text, not a PNG");
+  const struct {
+    const char* yaml;
+    const char* expect;
+  } cases[] = {
+      {"resolution: 0.1\n", "missing 'image'"},
+      {"image: missing.png\nresolution: 0.1\n", "m.yaml:1: image 'missing.png' not found"},
+      {"image: ok.png\n", "missing 'resolution'"},
+      {"image: ok.png\nresolution: -1\n", "m.yaml:2: resolution must be in"},
+      {"image: ok.png\nresolution: abc\n", "m.yaml:2: resolution: expected a number"},
+      {"image: notimage.png\nresolution: 0.1\n",
+       "m.yaml:1: 'notimage.png' is not a readable image"},
+      {"image: tiny.png\nresolution: 0.1\n", "the image is empty"},
+      {"image: ok.png\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "origin yaw must be 0"},
+      {"image: ok.png\nresolution: 0.1\nfree_thresh: 0.9\n", "free_thresh < occupied_thresh"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  walls:\n    - [0, 1, 2]\n",
+       "m.yaml:5: walls: each entry"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  beacons:\n    - id: b\n",
+       "beacons: each needs id, x, y"},
+      {"- just\n- a list\n", "not a map descriptor"},
+  };
+  for (const auto& c : cases) {
+    WriteFile(dir + "/m.yaml", c.yaml);
+    auto m = LoadFloorMap(dir + "/m.yaml");
+    ASSERT_FALSE(m.ok()) << c.yaml;
+    EXPECT_NE(m.status().message().find(c.expect), std::string::npos)
+        << c.yaml << " -> " << m.status();
+  }
+}
+
+}  // namespace
+}  // namespace headway::map
