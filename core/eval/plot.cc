@@ -11,9 +11,10 @@
 namespace headway::eval {
 
 cv::Scalar PlotColor(int i) {
-  static const cv::Scalar kColors[] = {{0, 160, 0},   {220, 60, 0},  {0, 0, 220},    {200, 0, 200},
-                                       {0, 140, 255}, {140, 90, 20}, {100, 100, 100}};
-  return kColors[i % 7];
+  static const cv::Scalar kColors[] = {{0, 160, 0},   {220, 60, 0},  {0, 0, 220},     {200, 0, 200},
+                                       {0, 140, 255}, {140, 90, 20}, {100, 100, 100}, {200, 200, 0},
+                                       {60, 20, 120}, {0, 90, 0}};
+  return kColors[i % 10];
 }
 
 FloorCanvas::FloorCanvas(const cv::Mat& background, double width_m, double height_m,
@@ -71,11 +72,17 @@ absl::Status FloorCanvas::Write(const std::string& path, const std::string& titl
 
 absl::Status WriteCdfPlot(const std::string& path, const std::string& title,
                           const std::string& x_label, const std::vector<PlotSeries>& series) {
-  const int w = 720, h = 480, left = 70, right = 20, top = 40, bottom = 60;
+  const int w = 960, h = 520, left = 70, right = 340, top = 40, bottom = 60;
   cv::Mat img(h, w, CV_8UC3, cv::Scalar(255, 255, 255));
+  // The axis ends at the largest 99th percentile, so one long tail does not
+  // squash every curve; curves are clipped there.
   double xmax = 0;
   for (const auto& s : series) {
-    for (const auto& p : s.points) xmax = std::max(xmax, p.x());
+    std::vector<double> v;
+    for (const auto& p : s.points) v.push_back(p.x());
+    if (v.empty()) continue;
+    std::sort(v.begin(), v.end());
+    xmax = std::max(xmax, v[static_cast<size_t>(0.99 * (v.size() - 1))]);
   }
   // Round the axis up to a 1-2-5 step.
   double step = 1;
@@ -105,16 +112,18 @@ absl::Status WriteCdfPlot(const std::string& path, const std::string& title,
   cv::putText(img, title, {left, 25}, cv::FONT_HERSHEY_SIMPLEX, 0.6, {0, 0, 0}, 1, cv::LINE_AA);
   cv::putText(img, x_label, {w / 2 - 60, h - 15}, cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0}, 1,
               cv::LINE_AA);
-  cv::putText(img, "CDF", {8, top + 10}, cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0}, 1, cv::LINE_AA);
+  cv::putText(img, "CDF", {8, top - 8}, cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0}, 1, cv::LINE_AA);
   int row = 0;
   for (const auto& s : series) {
     std::vector<double> v;
     for (const auto& p : s.points) v.push_back(p.x());
     std::sort(v.begin(), v.end());
     std::vector<cv::Point> curve;
-    for (size_t i = 0; i < v.size(); ++i) curve.push_back(px(v[i], (i + 1.0) / v.size()));
+    for (size_t i = 0; i < v.size(); ++i) {
+      curve.push_back(px(std::min(v[i], xaxis), (i + 1.0) / v.size()));
+    }
     if (curve.size() >= 2) cv::polylines(img, curve, false, s.color, 2, cv::LINE_AA);
-    const cv::Point at = px(xaxis, 0) + cv::Point(-230, -20 - 20 * row++);
+    const cv::Point at(w - right + 15, top + 10 + 22 * row++);
     cv::line(img, at, at + cv::Point(25, 0), s.color, 3);
     cv::putText(img, absl::StrCat(s.label, " (n=", v.size(), ")"), at + cv::Point(32, 5),
                 cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0}, 1, cv::LINE_AA);
