@@ -83,6 +83,35 @@ int Info(int argc, char** argv, bool render) {
   return kExitOk;
 }
 
+int ImportIlc(int argc, char** argv) {
+  std::string out;
+  double resolution = 0.1;
+  Flags flags(
+      "headway map import-ilc",
+      "Turns an Indoor Location Competition floor folder (floor_info.json, geojson_map.json,\n"
+      "georef.json) into a map: walls from the shop and outline polygons, an occupancy\n"
+      "image (free inside the outline, occupied inside shops).");
+  flags.String("o", &out, "descriptor to write (the image goes beside it)");
+  flags.Double("resolution", &resolution, "metres per pixel of the generated image");
+  flags.Require("o");
+  if (argc < 4 || argv[3][0] == '-') {
+    std::fprintf(stderr, "usage: headway map import-ilc FLOOR_DIR -o OUT.yaml\n");
+    return argc >= 4 && std::string(argv[3]) == "--help"
+               ? (std::fputs(flags.Usage().c_str(), stdout), kExitOk)
+               : kExitUsage;
+  }
+  const std::string dir = argv[3];
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
+  absl::StatusOr<map::FloorMap> m = map::ImportIlcFloor(dir, resolution);
+  if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
+  if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
+    return Fail("import-ilc", s, kExitFailure);
+  }
+  std::printf("wrote %s: %d x %d px, %zu walls\n", out.c_str(), m->image.cols, m->image.rows,
+              m->walls.size());
+  return kExitOk;
+}
+
 }  // namespace
 
 int RunMapCommand(int argc, char** argv) {
@@ -90,9 +119,10 @@ int RunMapCommand(int argc, char** argv) {
   if (sub == "office") return Office(argc, argv);
   if (sub == "info") return Info(argc, argv, false);
   if (sub == "render") return Info(argc, argv, true);
+  if (sub == "import-ilc") return ImportIlc(argc, argv);
   std::fprintf(sub == "--help" ? stdout : stderr,
                "usage: headway map office [-o maps/office.yaml] | info MAP.yaml | render MAP.yaml "
-               "-o OUT.png\n");
+               "-o OUT.png | import-ilc FLOOR_DIR -o OUT.yaml\n");
   return sub == "--help" ? kExitOk : kExitUsage;
 }
 

@@ -20,6 +20,7 @@
 #include "core/io/ipin_reader.h"
 #include "core/io/oxford_reader.h"
 #include "core/madgwick_ahrs.h"
+#include "core/map/floor_map.h"
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
 #include "core/step_detector.h"
@@ -386,11 +387,14 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   std::vector<double> length_ratio_eq10, length_ratio_weinberg;
   int64_t all_steps = 0;
   int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
+  int64_t waypoints_checked = 0, waypoints_free = 0;
   for (const fs::path& floor_dir : floors) {
     absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(floor_dir.string());
     if (!floor.ok()) return floor.status();
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
+    // The accessible area from the GeoJSON (outline minus shops).
+    absl::StatusOr<map::FloorMap> floor_map = map::ImportIlcFloor(floor_dir.string());
     int color = 0;
     for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
@@ -504,6 +508,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         ++waypoints_total;
         waypoints_inside +=
             (w.x_m >= 0 && w.x_m <= floor->width_m && w.y_m >= 0 && w.y_m <= floor->height_m);
+        if (floor_map.ok()) {
+          ++waypoints_checked;
+          waypoints_free += floor_map->IsFree(Eigen::Vector2d(w.x_m, w.y_m));
+        }
       }
       canvas.DrawSeries(truth);
       const MergerStats& ms = merger.stats();
@@ -539,6 +547,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "sequences", static_cast<double>(traces));
   Set(summary, "floors", static_cast<double>(floors.size()));
   Set(summary, "waypoints", static_cast<double>(waypoints_total));
+  // Waypoints in the accessible area (GeoJSON outline minus shops).
+  Set(summary, "waypoints_accessible_fraction",
+      waypoints_checked ? static_cast<double>(waypoints_free) / waypoints_checked : 0.0);
   Set(summary, "waypoints_inside_floor_fraction",
       waypoints_total ? static_cast<double>(waypoints_inside) / waypoints_total : 0.0);
   Struct* android = Child(Child(summary, "peers"), "android_rotation_vector");

@@ -116,6 +116,7 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
       absl::Status s = ReadRing(poly->list_value().values(0), t, geojson_path, &ring);
       if (!s.ok()) return s;
       floor.polygons_m.push_back(std::move(ring));
+      floor.polygon_feature.push_back(floor.geojson_features - 1);
     }
   }
   return floor;

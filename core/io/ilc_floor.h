@@ -23,6 +23,7 @@ struct IlcFloor {
   // Shop and outline polygons (outer rings) in map metres, from the GeoJSON
   // through the georef transform; empty without georef.json.
   std::vector<std::vector<Eigen::Vector2d>> polygons_m;
+  std::vector<int> polygon_feature;  // GeoJSON feature index of each polygon (0 = outline)
   int geojson_features = 0;
 
   double metres_per_pixel() const { return image.cols > 0 ? width_m / image.cols : 0; }

@@ -63,6 +63,13 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& yaml_path);
 // Writes the descriptor; writes the image beside it when `write_image`.
 absl::Status SaveFloorMap(const FloorMap& map, const std::string& yaml_path, bool write_image);
 
+// An Indoor Location Competition floor folder as a map: the GeoJSON
+// polygons (through georef.json) give the walls (every polygon edge) and the
+// image: inside the floor outline (feature 0, possibly several parts) free,
+// inside shops occupied. Outline polygons are drawn first.
+// Needs georef.json. resolution_m: of the generated occupancy image.
+absl::StatusOr<FloorMap> ImportIlcFloor(const std::string& floor_dir, double resolution_m = 0.1);
+
 // The simulator's office as a map: walls rasterised at `resolution_m`,
 // corridor centre lines as paths, the beacons and a start hint.
 FloorMap OfficeFloorMap(double resolution_m = 0.05);

@@ -3,6 +3,7 @@
 #include <filesystem>
 #include <fstream>
 
+#include "core/io/ilc_reader.h"
 #include "core/io/yaml.h"
 #include "core/map/wall_index.h"
 #include "core/sim/simulator.h"
@@ -100,6 +101,46 @@ TEST(FloorMapTest, RosMapsLoad) {
     std::printf("%s: %d x %d px, %.1f x %.1f m\n", name, m->image.cols, m->image.rows, m->width_m(),
                 m->height_m());
   }
+}
+
+TEST(FloorMapTest, IlcFloorsImportWithWaypointsInTheAccessibleArea) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  int floors = 0, waypoints = 0, free = 0;
+  for (const auto& e : std::filesystem::recursive_directory_iterator(root)) {
+    if (e.path().filename() != "floor_info.json") continue;
+    const std::string dir = e.path().parent_path().string();
+    auto m = ImportIlcFloor(dir);
+    ASSERT_TRUE(m.ok()) << m.status();
+    EXPECT_GT(m->walls.size(), 100u);
+    // Round trip through the descriptor.
+    const std::string out = ::headway::testing::ScratchDir() + "/floor.yaml";
+    ASSERT_TRUE(SaveFloorMap(*m, out, true).ok());
+    auto back = LoadFloorMap(out);
+    ASSERT_TRUE(back.ok()) << back.status();
+    EXPECT_EQ(back->walls.size(), m->walls.size());
+    for (const auto& t : std::filesystem::directory_iterator(dir + "/path_data_files")) {
+      auto wps = io::ReadIlcWaypoints(t.path().string());
+      ASSERT_TRUE(wps.ok());
+      for (const auto& w : *wps) {
+        ++waypoints;
+        free += back->IsFree(Eigen::Vector2d(w.x_m, w.y_m));
+      }
+    }
+    ++floors;
+  }
+  std::printf("ILC: %d floors, %d of %d waypoints in the accessible area\n", floors, free,
+              waypoints);
+  EXPECT_GT(floors, 0);
+  EXPECT_GT(static_cast<double>(free) / waypoints, 0.9);
+}
+
+TEST(FloorMapTest, IlcImportNeedsTheGeoreference) {
+  const std::string dir = ScratchDir();
+  WriteFile(dir + "/floor_info.json", "{\"map_info\": {\"height\": 10, \"width\": 20}}");
+  cv::imwrite(dir + "/floor_image.png", cv::Mat(10, 20, CV_8UC3, cv::Scalar(255, 255, 255)));
+  auto m = ImportIlcFloor(dir);
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find("need georef.json"), std::string::npos) << m.status();
 }
 
 TEST(FloorMapTest, BadDescriptorsAreExplained) {
