@@ -6,7 +6,10 @@
 #include "absl/strings/str_cat.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
+#include "core/map/extraction.h"
 #include "core/map/floor_map.h"
+
+#include <filesystem>
 #include "opencv2/imgcodecs.hpp"
 
 namespace headway::cli {
@@ -112,6 +115,52 @@ int ImportIlc(int argc, char** argv) {
   return kExitOk;
 }
 
+int Build(int argc, char** argv) {
+  std::string out;
+  map::ExtractionSettings e;
+  bool replace = false;
+  Flags flags("headway map build",
+              "Extracts walls (accessible-area boundary: Canny + Hough) and accessible paths\n"
+              "(corridor centre lines: skeleton + Hough, merged) from a map's image. INPUT is a\n"
+              "descriptor (headway or ROS map_server YAML) or an ILC floor folder. Walls or paths\n"
+              "the input already has are kept unless --replace.");
+  flags.String("o", &out, "descriptor to write (the image goes beside it)");
+  flags.Double("open", &e.open_m, "opening size (removes free specks), m");
+  flags.Double("close", &e.close_m,
+               "closing size (fills occupied specks; erases thinner walls), m");
+  flags.Double("min-path", &e.min_path_length_m, "shortest path kept, m");
+  flags.Double("min-wall", &e.min_wall_length_m, "shortest wall kept, m");
+  flags.Double("gap", &e.hough_gap_m, "gaps bridged along a line, m");
+  flags.Bool("replace", &replace, "replace the input's walls and paths");
+  flags.Require("o");
+  if (argc < 4 || argv[3][0] == '-') {
+    if (argc >= 4 && std::string(argv[3]) == "--help") {
+      std::fputs(flags.Usage().c_str(), stdout);
+      return kExitOk;
+    }
+    std::fprintf(stderr, "usage: headway map build INPUT -o OUT.yaml\n");
+    return kExitUsage;
+  }
+  const std::string input = argv[3];
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
+  absl::StatusOr<map::FloorMap> m =
+      std::filesystem::is_directory(input) ? map::ImportIlcFloor(input) : map::LoadFloorMap(input);
+  if (!m.ok()) return Fail("build", m.status(), kExitFailure);
+  absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(*m, e);
+  if (!x.ok()) return Fail("build", x.status(), kExitFailure);
+  if (replace || m->walls.empty()) m->walls = x->walls;
+  if (replace || m->paths.empty()) m->paths = x->paths;
+  m->image_file = m->id + ".png";
+  if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
+    return Fail("build", s, kExitFailure);
+  }
+  std::printf("wrote %s: %d x %d px, accessible %.0f m^2, %zu walls, %zu paths\n", out.c_str(),
+              m->image.cols, m->image.rows,
+              cv::countNonZero(x->accessible) * m->resolution_m * m->resolution_m, m->walls.size(),
+              m->paths.size());
+  return kExitOk;
+}
+
 }  // namespace
 
 int RunMapCommand(int argc, char** argv) {
@@ -120,9 +169,10 @@ int RunMapCommand(int argc, char** argv) {
   if (sub == "info") return Info(argc, argv, false);
   if (sub == "render") return Info(argc, argv, true);
   if (sub == "import-ilc") return ImportIlc(argc, argv);
+  if (sub == "build") return Build(argc, argv);
   std::fprintf(sub == "--help" ? stdout : stderr,
                "usage: headway map office [-o maps/office.yaml] | info MAP.yaml | render MAP.yaml "
-               "-o OUT.png | import-ilc FLOOR_DIR -o OUT.yaml\n");
+               "-o OUT.png | import-ilc FLOOR_DIR -o OUT.yaml | build INPUT -o OUT.yaml\n");
   return sub == "--help" ? kExitOk : kExitUsage;
 }
 

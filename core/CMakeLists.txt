@@ -7,6 +7,7 @@ add_library(headway_core STATIC
   carrying_mode_classifier.cc
   eval/plot.cc
   madgwick_ahrs.cc
+  map/extraction.cc
   map/floor_map.cc
   map/geometry2d.cc
   map/path_constraint.cc
