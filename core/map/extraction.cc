@@ -202,7 +202,8 @@ absl::StatusOr<Extraction> ExtractWallsAndPaths(const FloorMap& map, const Extra
     if (best == 0) return absl::FailedPreconditionError("the map has no free space");
     free_mask = labels == best;
   }
-  if (cv::countNonZero(free_mask) == 0) return absl::FailedPreconditionError("the map has no free space");
+  if (cv::countNonZero(free_mask) == 0)
+    return absl::FailedPreconditionError("the map has no free space");
   out.accessible = free_mask;
   auto to_map = [&](const std::vector<Segment>& px) {
     std::vector<Segment> m;
@@ -219,18 +220,20 @@ absl::StatusOr<Extraction> ExtractWallsAndPaths(const FloorMap& map, const Extra
   // Walls: boundary of the accessible area.
   cv::Mat edges;
   cv::Canny(free_mask, edges, 50, 150);
-  std::vector<Segment> walls = MergeCollinear(Hough(edges, s.min_wall_length_m / res, 2.0),
-                                              merge_angle, 1.5, 2.0);
+  std::vector<Segment> walls =
+      MergeCollinear(Hough(edges, s.min_wall_length_m / res, 2.0), merge_angle, 1.5, 2.0);
   out.walls = to_map(walls);
   // Paths: centre lines.
   const cv::Mat skeleton = Thin(free_mask);
-  std::vector<Segment> paths = MergeCollinear(Hough(skeleton, s.min_path_length_m / res / 2, s.hough_gap_m / res),
-                                              merge_angle, s.merge_offset_m / res, s.hough_gap_m / res);
+  std::vector<Segment> paths =
+      MergeCollinear(Hough(skeleton, s.min_path_length_m / res / 2, s.hough_gap_m / res),
+                     merge_angle, s.merge_offset_m / res, s.hough_gap_m / res);
   cv::Mat dist;
   cv::distanceTransform(free_mask, dist, cv::DIST_L2, 5);
   RefineEnds(dist, &paths);
-  paths.erase(std::remove_if(paths.begin(), paths.end(),
-                             [&](const Segment& p) { return (p.b - p.a).norm() * res < s.min_path_length_m; }),
+  paths.erase(std::remove_if(
+                  paths.begin(), paths.end(),
+                  [&](const Segment& p) { return (p.b - p.a).norm() * res < s.min_path_length_m; }),
               paths.end());
   out.paths = to_map(paths);
   return out;

@@ -21,20 +21,20 @@ struct ExtractionSettings {
   // slivers; closing (dilate, erode) would also fill occupied specks such as
   // text, but erases walls thinner than twice its size, so it is off by
   // default.
-  double open_m = 0.3;   // m
-  double close_m = 0.0;  // m
-  bool keep_largest_region = true;   // drop free islands (text, furniture gaps)
-  double min_path_length_m = 2.0;    // shorter path segments are dropped
+  double open_m = 0.3;              // m
+  double close_m = 0.0;             // m
+  bool keep_largest_region = true;  // drop free islands (text, furniture gaps)
+  double min_path_length_m = 2.0;   // shorter path segments are dropped
   double min_wall_length_m = 0.5;
-  double hough_gap_m = 0.6;          // gaps bridged along a line, m
-  double merge_angle_deg = 6.0;      // collinear when directions differ less
-  double merge_offset_m = 0.5;       // ... and lie this close to one line
+  double hough_gap_m = 0.6;      // gaps bridged along a line, m
+  double merge_angle_deg = 6.0;  // collinear when directions differ less
+  double merge_offset_m = 0.5;   // ... and lie this close to one line
 
   bool IsValid(std::string* error) const;
 };
 
 struct Extraction {
-  cv::Mat accessible;  // 255 = accessible, row 0 = top
+  cv::Mat accessible;                 // 255 = accessible, row 0 = top
   std::vector<Segment> walls, paths;  // map metres
 };
 

@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "core/io/ilc_floor.h"
+#include "core/io/json.h"
 #include "core/io/yaml.h"
 #include "core/sim/office.h"
 #include "opencv2/imgcodecs.hpp"
@@ -119,6 +120,12 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
         return s;
     }
     if (absl::Status s = Segments(path, h->Find("walls"), "walls", &m.walls); !s.ok()) return s;
+    if (const YamlNode* g = h->Find("walls_geojson"); g && g->IsScalar()) {
+      absl::StatusOr<std::vector<Segment>> more =
+          ReadGeoJsonWalls((fs::path(path).parent_path() / g->scalar).string());
+      if (!more.ok()) return At(path, *g, std::string(more.status().message()));
+      m.walls.insert(m.walls.end(), more->begin(), more->end());
+    }
     if (absl::Status s = Segments(path, h->Find("paths"), "paths", &m.paths); !s.ok()) return s;
     if (const YamlNode* b = h->Find("beacons"); b && b->kind == YamlNode::Kind::kSeq) {
       for (const YamlNode& item : b->seq) {
@@ -226,6 +233,96 @@ absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write
     }
   }
   return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<Segment>> ReadGeoJsonWalls(const std::string& path) {
+  absl::StatusOr<io::JsonValue> doc = io::ReadJsonFile(path);
+  if (!doc.ok()) return doc.status();
+  const io::JsonValue* features = io::JsonMember(*doc, "features");
+  if (!features || features->kind_case() != io::JsonValue::kListValue) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a GeoJSON FeatureCollection"));
+  }
+  std::vector<Segment> walls;
+  int index = 0;
+  for (const io::JsonValue& f : features->list_value().values()) {
+    const std::string where = absl::StrCat(path, ": feature ", index++);
+    const io::JsonValue* type = io::JsonPath(f, {"geometry", "type"});
+    const io::JsonValue* coords = io::JsonPath(f, {"geometry", "coordinates"});
+    if (!type || !coords || coords->kind_case() != io::JsonValue::kListValue) {
+      return absl::InvalidArgumentError(absl::StrCat(where, ": no geometry"));
+    }
+    // Reads a list of [x, y] points.
+    auto points = [&](const io::JsonValue& list,
+                      std::vector<Eigen::Vector2d>* out) -> absl::Status {
+      if (list.kind_case() != io::JsonValue::kListValue)
+        return absl::InvalidArgumentError(where + ": bad coordinates");
+      for (const io::JsonValue& p : list.list_value().values()) {
+        if (p.kind_case() != io::JsonValue::kListValue || p.list_value().values_size() < 2 ||
+            p.list_value().values(0).kind_case() != io::JsonValue::kNumberValue ||
+            p.list_value().values(1).kind_case() != io::JsonValue::kNumberValue) {
+          return absl::InvalidArgumentError(where + ": a coordinate is not [x, y]");
+        }
+        out->emplace_back(p.list_value().values(0).number_value(),
+                          p.list_value().values(1).number_value());
+      }
+      if (out->size() < 2) return absl::InvalidArgumentError(where + ": fewer than two points");
+      return absl::OkStatus();
+    };
+    auto add_line = [&](const std::vector<Eigen::Vector2d>& pts) {
+      for (size_t k = 0; k + 1 < pts.size(); ++k) {
+        if ((pts[k + 1] - pts[k]).norm() > 1e-9) walls.push_back({pts[k], pts[k + 1]});
+      }
+    };
+    auto add_ring = [&](const std::vector<Eigen::Vector2d>& ring) -> absl::Status {
+      if (ring.size() < 4)
+        return absl::InvalidArgumentError(where + ": a polygon ring needs >= 4 points");
+      // Non-adjacent edges must not meet.
+      const size_t n = ring.size() - 1;
+      for (size_t a = 0; a < n; ++a) {
+        for (size_t b = a + 2; b < n; ++b) {
+          if (a == 0 && b == n - 1) continue;  // they share the closing vertex
+          if (SegmentsIntersect(ring[a], ring[a + 1], ring[b], ring[b + 1])) {
+            return absl::InvalidArgumentError(
+                absl::StrCat(where, ": self-intersecting polygon (edges ", a, " and ", b, ")"));
+          }
+        }
+      }
+      add_line(ring);
+      return absl::OkStatus();
+    };
+    const std::string& t = type->string_value();
+    const auto& c = coords->list_value().values();
+    if (t == "LineString") {
+      std::vector<Eigen::Vector2d> pts;
+      if (absl::Status s = points(*coords, &pts); !s.ok()) return s;
+      add_line(pts);
+    } else if (t == "MultiLineString" || t == "Polygon") {
+      for (const io::JsonValue& part : c) {
+        std::vector<Eigen::Vector2d> pts;
+        if (absl::Status s = points(part, &pts); !s.ok()) return s;
+        if (t == "Polygon") {
+          if (absl::Status s = add_ring(pts); !s.ok()) return s;
+        } else {
+          add_line(pts);
+        }
+      }
+    } else if (t == "MultiPolygon") {
+      for (const io::JsonValue& poly : c) {
+        if (poly.kind_case() != io::JsonValue::kListValue)
+          return absl::InvalidArgumentError(where + ": bad polygon");
+        for (const io::JsonValue& ring : poly.list_value().values()) {
+          std::vector<Eigen::Vector2d> pts;
+          if (absl::Status s = points(ring, &pts); !s.ok()) return s;
+          if (absl::Status s = add_ring(pts); !s.ok()) return s;
+        }
+      }
+    } else {
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, ": geometry '", t, "' carries no walls"));
+    }
+  }
+  if (walls.empty()) return absl::InvalidArgumentError(absl::StrCat(path, ": no walls"));
+  return walls;
 }
 
 absl::StatusOr<FloorMap> ImportIlcFloor(const std::string& dir, double resolution_m) {

@@ -16,7 +16,8 @@ constexpr double kRes = 0.05;  // m/px
 FloorMap Plan(const std::vector<Segment>& corridors, double width_m) {
   FloorMap m;
   m.resolution_m = kRes;
-  m.image = cv::Mat(static_cast<int>(40 / kRes), static_cast<int>(60 / kRes), CV_8UC1, cv::Scalar(0));
+  m.image =
+      cv::Mat(static_cast<int>(40 / kRes), static_cast<int>(60 / kRes), CV_8UC1, cv::Scalar(0));
   for (const Segment& c : corridors) {
     auto px = [&](const Eigen::Vector2d& p) {
       return cv::Point(static_cast<int>(std::lround(p.x() / kRes - 0.5)),
@@ -39,7 +40,8 @@ void ExpectPaths(const std::vector<Segment>& truth, const std::vector<Segment>& 
       double angle = std::abs(WrapPi(dt - dg));
       angle = std::min(angle, kPi - angle) * kDegPerRad;
       const double end = std::min(std::max((g.a - t.a).norm(), (g.b - t.b).norm()),
-                                  std::max((g.a - t.b).norm(), (g.b - t.a).norm())) / kRes;
+                                  std::max((g.a - t.b).norm(), (g.b - t.a).norm())) /
+                         kRes;
       if (angle < best_angle) {
         best_angle = angle;
         best_end = end;
@@ -84,7 +86,8 @@ TEST(ExtractionTest, EmptyMapsAreRefused) {
 }
 
 TEST(ExtractionTest, MergeCollinearJoinsPiecesOfOneLine) {
-  const std::vector<Segment> in = {{V(0, 0), V(10, 0)}, {V(10.5, 0.1), V(20, 0.1)}, {V(0, 5), V(10, 5)}};
+  const std::vector<Segment> in = {
+      {V(0, 0), V(10, 0)}, {V(10.5, 0.1), V(20, 0.1)}, {V(0, 5), V(10, 5)}};
   const auto out = MergeCollinear(in, 5 * kPi / 180, 0.5, 1.0);
   ASSERT_EQ(out.size(), 2u);
   EXPECT_NEAR((out[0].b - out[0].a).norm(), 20.0, 0.2);

@@ -143,6 +143,45 @@ TEST(FloorMapTest, IlcImportNeedsTheGeoreference) {
   EXPECT_NE(m.status().message().find("need georef.json"), std::string::npos) << m.status();
 }
 
+TEST(FloorMapTest, GeoJsonWallsLoadAndBadGeometryIsExplained) {
+  const std::string dir = ScratchDir();
+  WriteFile(dir + "/walls.geojson",
+            R"({"type": "FeatureCollection", "features": [
+  {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [10, 0], [10, 5]]}},
+  {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[[2, 2], [4, 2], [4, 4], [2, 4], [2, 2]]]}}]})");
+  auto w = ReadGeoJsonWalls(dir + "/walls.geojson");
+  ASSERT_TRUE(w.ok()) << w.status();
+  EXPECT_EQ(w->size(), 6u);
+  // Referenced from a descriptor.
+  cv::imwrite(dir + "/ok.png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)));
+  WriteFile(dir + "/m.yaml",
+            "image: ok.png\nresolution: 1\nheadway:\n  walls_geojson: walls.geojson\n");
+  auto m = LoadFloorMap(dir + "/m.yaml");
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_EQ(m->walls.size(), 6u);
+  const struct {
+    const char* json;
+    const char* expect;
+  } cases[] = {
+      {R"({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Polygon",
+        "coordinates": [[[0, 0], [4, 4], [4, 0], [0, 4], [0, 0]]]}}]})",
+       "feature 0: self-intersecting polygon"},
+      {R"({"type": "FeatureCollection", "features": []})", "no walls"},
+      {R"({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Point", "coordinates": [1, 2]}}]})",
+       "carries no walls"},
+      {R"({"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[1, "a"]]}}]})",
+       "not [x, y]"},
+      {R"({"features": 3})", "not a GeoJSON FeatureCollection"},
+      {"{not json", "invalid JSON"},
+  };
+  for (const auto& c : cases) {
+    WriteFile(dir + "/bad.geojson", c.json);
+    auto r = ReadGeoJsonWalls(dir + "/bad.geojson");
+    ASSERT_FALSE(r.ok()) << c.json;
+    EXPECT_NE(r.status().message().find(c.expect), std::string::npos) << r.status();
+  }
+}
+
 TEST(FloorMapTest, BadDescriptorsAreExplained) {
   const std::string dir = ScratchDir();
   cv::imwrite(dir + "/ok.png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)));
