@@ -122,9 +122,15 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
     if (absl::Status s = Segments(path, h->Find("walls"), "walls", &m.walls); !s.ok()) return s;
     if (const YamlNode* g = h->Find("walls_geojson"); g && g->IsScalar()) {
       absl::StatusOr<std::vector<Segment>> more =
-          ReadGeoJsonWalls((fs::path(path).parent_path() / g->scalar).string());
+          ReadGeoJsonSegments((fs::path(path).parent_path() / g->scalar).string());
       if (!more.ok()) return At(path, *g, std::string(more.status().message()));
       m.walls.insert(m.walls.end(), more->begin(), more->end());
+    }
+    if (const YamlNode* g = h->Find("paths_geojson"); g && g->IsScalar()) {
+      absl::StatusOr<std::vector<Segment>> more =
+          ReadGeoJsonSegments((fs::path(path).parent_path() / g->scalar).string());
+      if (!more.ok()) return At(path, *g, std::string(more.status().message()));
+      m.paths.insert(m.paths.end(), more->begin(), more->end());
     }
     if (absl::Status s = Segments(path, h->Find("paths"), "paths", &m.paths); !s.ok()) return s;
     if (const YamlNode* b = h->Find("beacons"); b && b->kind == YamlNode::Kind::kSeq) {
@@ -235,7 +241,7 @@ absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<Segment>> ReadGeoJsonWalls(const std::string& path) {
+absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path) {
   absl::StatusOr<io::JsonValue> doc = io::ReadJsonFile(path);
   if (!doc.ok()) return doc.status();
   const io::JsonValue* features = io::JsonMember(*doc, "features");

@@ -63,11 +63,12 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& yaml_path);
 // Writes the descriptor; writes the image beside it when `write_image`.
 absl::Status SaveFloorMap(const FloorMap& map, const std::string& yaml_path, bool write_image);
 
-// Walls from a plain GeoJSON file in map metres: LineString and
+// Segments (walls, or path centre lines) from a plain GeoJSON file in map
+// metres: LineString and
 // MultiLineString features give their segments, Polygon and MultiPolygon
 // features the edges of every ring. Self-intersecting rings, empty or
 // malformed geometry are errors naming the feature.
-absl::StatusOr<std::vector<Segment>> ReadGeoJsonWalls(const std::string& path);
+absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path);
 
 // An Indoor Location Competition floor folder as a map: the GeoJSON
 // polygons (through georef.json) give the walls (every polygon edge) and the

@@ -149,16 +149,18 @@ TEST(FloorMapTest, GeoJsonWallsLoadAndBadGeometryIsExplained) {
             R"({"type": "FeatureCollection", "features": [
   {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, 0], [10, 0], [10, 5]]}},
   {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[[2, 2], [4, 2], [4, 4], [2, 4], [2, 2]]]}}]})");
-  auto w = ReadGeoJsonWalls(dir + "/walls.geojson");
+  auto w = ReadGeoJsonSegments(dir + "/walls.geojson");
   ASSERT_TRUE(w.ok()) << w.status();
   EXPECT_EQ(w->size(), 6u);
   // Referenced from a descriptor.
   cv::imwrite(dir + "/ok.png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)));
   WriteFile(dir + "/m.yaml",
-            "image: ok.png\nresolution: 1\nheadway:\n  walls_geojson: walls.geojson\n");
+            "image: ok.png\nresolution: 1\nheadway:\n  walls_geojson: walls.geojson\n"
+            "  paths_geojson: walls.geojson\n");
   auto m = LoadFloorMap(dir + "/m.yaml");
   ASSERT_TRUE(m.ok()) << m.status();
   EXPECT_EQ(m->walls.size(), 6u);
+  EXPECT_EQ(m->paths.size(), 6u);
   const struct {
     const char* json;
     const char* expect;
@@ -176,7 +178,7 @@ TEST(FloorMapTest, GeoJsonWallsLoadAndBadGeometryIsExplained) {
   };
   for (const auto& c : cases) {
     WriteFile(dir + "/bad.geojson", c.json);
-    auto r = ReadGeoJsonWalls(dir + "/bad.geojson");
+    auto r = ReadGeoJsonSegments(dir + "/bad.geojson");
     ASSERT_FALSE(r.ok()) << c.json;
     EXPECT_NE(r.status().message().find(c.expect), std::string::npos) << r.status();
   }
