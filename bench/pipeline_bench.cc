@@ -119,22 +119,9 @@ void BM_ImuMerger(benchmark::State& state) {
     if (s.has_gyro) raw.push_back(g);
     if (s.has_mag) raw.push_back(m);
   }
-  class Replay : public SensorSource {
-   public:
-    explicit Replay(const std::vector<SensorEvent>* e) : e_(e) {}
-    absl::StatusOr<bool> Next(SensorEvent* out) override {
-      if (i_ == e_->size()) return false;
-      *out = (*e_)[i_++];
-      return true;
-    }
-
-   private:
-    const std::vector<SensorEvent>* e_;
-    size_t i_ = 0;
-  };
   int64_t out = 0;
   for (auto _ : state) {
-    ImuMerger merger(std::make_unique<Replay>(&raw));
+    ImuMerger merger(std::make_unique<VectorSource>(raw));
     SensorEvent e;
     while (*merger.Next(&e)) ++out;
   }

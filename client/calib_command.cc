@@ -52,31 +52,24 @@ int RunCalibCommand(int argc, char** argv) {
     return fail(absl::InvalidArgumentError("--model must be auto, full, diagonal or sphere"),
                 kExitUsage);
   }
-  if (format.empty()) {
-    absl::StatusOr<std::string> f = io::DetectLogFormat(log);
-    if (!f.ok()) return fail(f.status(), kExitFailure);
-    format = *f;
-  }
-  absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(format, log);
+  absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, log);
   if (!src.ok()) return fail(src.status(), kExitFailure);
-  // Raw readings for the fit; merged samples for the static-heading figure.
+  // A calibration capture is seconds long: read it once, fit the raw
+  // readings, and merge the same events for the static-heading figure.
+  absl::StatusOr<std::vector<SensorEvent>> events = ReadAll(**src);
+  if (!events.ok()) return fail(events.status(), kExitFailure);
   std::vector<Eigen::Vector3d> raw;
+  for (const SensorEvent& ev : *events) {
+    if (const auto* s = std::get_if<ImuSample>(&ev); s && s->has_mag) raw.push_back(s->mag_ut);
+  }
   std::vector<ImuSample> merged;
-  ImuMerger merger(*std::move(src));
+  ImuMerger merger(std::make_unique<VectorSource>(*std::move(events)));
   SensorEvent e;
   while (true) {
     absl::StatusOr<bool> got = merger.Next(&e);
     if (!got.ok()) return fail(got.status(), kExitFailure);
     if (!*got) break;
     if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) merged.push_back(*s);
-  }
-  absl::StatusOr<std::unique_ptr<SensorSource>> again = io::OpenLog(format, log);
-  if (!again.ok()) return fail(again.status(), kExitFailure);
-  while (true) {
-    absl::StatusOr<bool> got = (*again)->Next(&e);
-    if (!got.ok()) return fail(got.status(), kExitFailure);
-    if (!*got) break;
-    if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) raw.push_back(s->mag_ut);
   }
   absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(raw, o);
   if (!rep.ok()) return fail(rep.status(), kExitFailure);

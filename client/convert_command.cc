@@ -32,12 +32,7 @@ int RunConvertCommand(int argc, char** argv) {
     std::fprintf(stderr, "headway convert: %s\n", std::string(s.message()).c_str());
     return kExitFailure;
   };
-  if (format.empty()) {
-    absl::StatusOr<std::string> f = io::DetectLogFormat(log);
-    if (!f.ok()) return fail(f.status());
-    format = *f;
-  }
-  absl::StatusOr<std::unique_ptr<SensorSource>> raw = io::OpenLog(format, log);
+  absl::StatusOr<std::unique_ptr<SensorSource>> raw = io::OpenLog(&format, log);
   if (!raw.ok()) return fail(raw.status());
   absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
   if (!truth.ok()) return fail(truth.status());
@@ -45,20 +40,12 @@ int RunConvertCommand(int argc, char** argv) {
   header.set_created_by("headway convert 0.1.0");
   header.set_source(absl::StrCat(format, ":", log));
   absl::StatusOr<std::unique_ptr<io::HwlogWriter>> writer =
-      io::HwlogWriter::Create(out_path, header);
+      io::HwlogWriter::Create(out_path, header, batch_s);
   if (!writer.ok()) return fail(writer.status());
 
   ImuMerger merger(*std::move(raw));
-  v1::LogRecord batch, rec;
-  uint64_t seq = 0;
-  int64_t batch_start = 0;
+  v1::LogRecord rec;
   absl::Status status;
-  auto flush = [&]() {
-    if (batch.imu().samples_size() == 0 || !status.ok()) return;
-    batch.mutable_imu()->set_seq(++seq);
-    status = (*writer)->Write(batch);
-    batch.Clear();
-  };
   SensorEvent e;
   while (status.ok()) {
     absl::StatusOr<bool> got = merger.Next(&e);
@@ -66,9 +53,7 @@ int RunConvertCommand(int argc, char** argv) {
     if (!*got) break;
     rec.Clear();
     if (const auto* s = std::get_if<ImuSample>(&e)) {
-      if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
-      io::ToProto(*s, batch.mutable_imu()->add_samples());
-      if (s->t_ns - batch_start >= SToNs(batch_s)) flush();
+      status = (*writer)->WriteImu(*s);
       continue;
     }
     if (const auto* scan = std::get_if<BeaconScan>(&e)) {
@@ -81,20 +66,12 @@ int RunConvertCommand(int argc, char** argv) {
     } else {
       continue;  // the phone's own rotation vector is not part of the stream
     }
-    flush();
-    if (status.ok()) status = (*writer)->Write(rec);
+    status = (*writer)->Write(rec);
   }
-  flush();
   for (const PoseTruth& p : truth->poses) {
     if (!status.ok()) break;
     rec.Clear();
     io::ToProto(p, rec.mutable_pose_truth());
-    if (!p.has_attitude) {
-      rec.mutable_pose_truth()->set_qw(0);
-      rec.mutable_pose_truth()->set_qx(0);
-      rec.mutable_pose_truth()->set_qy(0);
-      rec.mutable_pose_truth()->set_qz(0);
-    }
     status = (*writer)->Write(rec);
   }
   for (const StepTruth& s : truth->steps) {

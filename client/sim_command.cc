@@ -115,25 +115,16 @@ int RunSimCommand(int argc, char** argv) {
   }
 
   sim::Simulator simulator(o);
-  v1::LogRecord batch, rec;
-  uint64_t seq = 0;
-  int64_t batch_start = 0, imu = 0, steps = 0, scans = 0;
+  v1::LogRecord rec;
+  int64_t imu = 0, steps = 0, scans = 0;
   double walked = 0;
   absl::Status status;
-  auto flush = [&]() {
-    if (batch.imu().samples_size() == 0) return;
-    batch.mutable_imu()->set_seq(++seq);
-    if (status.ok()) status = (*writer)->Write(batch);
-    batch.Clear();
-  };
   sim::SimEvent e;
   while (status.ok() && simulator.Next(&e)) {
     rec.Clear();
     if (const auto* s = std::get_if<ImuSample>(&e)) {
-      if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
-      io::ToProto(*s, batch.mutable_imu()->add_samples());
+      status = (*writer)->WriteImu(*s);
       ++imu;
-      if (s->t_ns - batch_start >= SToNs(batch_s)) flush();
       continue;
     }
     if (const auto* p = std::get_if<PoseTruth>(&e)) {
@@ -154,16 +145,13 @@ int RunSimCommand(int argc, char** argv) {
         steps_out << absl::StrFormat("%d,%.4f,%.4f\n", st->t_ns, st->length_m, st->frequency_hz);
       }
     } else if (const auto* scan = std::get_if<BeaconScan>(&e)) {
-      flush();
       io::ToProto(*scan, rec.mutable_beacon_scan());
       ++scans;
     } else if (const auto* fix = std::get_if<BeaconFix>(&e)) {
-      flush();
       io::ToProto(*fix, rec.mutable_beacon_fix());
     }
     if (status.ok()) status = (*writer)->Write(rec);
   }
-  flush();
   if (status.ok()) status = (*writer)->Close();
   if (!status.ok()) {
     std::fprintf(stderr, "headway sim: %s\n", std::string(status.message()).c_str());

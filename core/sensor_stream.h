@@ -104,6 +104,21 @@ class ImuMerger : public SensorSource {
   MergerStats stats_;
 };
 
+// Replays events held in memory (recorded streams, tests, benchmarks).
+class VectorSource : public SensorSource {
+ public:
+  explicit VectorSource(std::vector<SensorEvent> events) : events_(std::move(events)) {}
+  absl::StatusOr<bool> Next(SensorEvent* event) override {
+    if (next_ == events_.size()) return false;
+    *event = events_[next_++];
+    return true;
+  }
+
+ private:
+  std::vector<SensorEvent> events_;
+  size_t next_ = 0;
+};
+
 // Convenience for tests and tools: drains a source into a vector.
 absl::StatusOr<std::vector<SensorEvent>> ReadAll(SensorSource& source);
 

@@ -156,6 +156,38 @@ struct StepHeadings {
   std::vector<double> paper, principal;  // rad, magnetic north
 };
 
+// AHRS -> step detection -> both walking-heading estimators, fed sample by
+// sample; what the suites compare against their ground truth.
+class HeadingRun {
+ public:
+  HeadingRun() : paper_(HeadingSettings::Paper()) {}
+  void Update(const ImuSample& s) {
+    ahrs.Update(s);
+    if (ahrs.diagnostics().initialised) {
+      paper_.AddSample(s, ahrs.attitude());
+      principal_.AddSample(s, ahrs.attitude());
+    }
+    if (auto step = detector.Update(s)) {
+      steps.push_back(*step);
+      const auto h1 = paper_.OnStep(*step);
+      const auto h2 = principal_.OnStep(*step);
+      if (h1 && h2) {
+        headings.t.push_back(step->t_ns);
+        headings.paper.push_back(*h1);
+        headings.principal.push_back(*h2);
+      }
+    }
+  }
+
+  MadgwickAhrs ahrs;
+  StepDetector detector;
+  std::vector<DetectedStep> steps;
+  StepHeadings headings;
+
+ private:
+  HeadingEstimator paper_, principal_;
+};
+
 absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   Struct result;
   Struct* summary = Child(&result, "summary");
@@ -218,10 +250,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     ImuMerger merger(*std::move(reader));
     ModeRecognizer recognizer(&*classifier);
     int64_t windows = 0, correct = 0;
-    MadgwickAhrs ahrs;
-    StepDetector detector;
-    HeadingEstimator paper(HeadingSettings::Paper()), principal;
-    StepHeadings headings;
+    HeadingRun run;
+    const MadgwickAhrs& ahrs = run.ahrs;
+    const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
     SensorEvent e;
     while (true) {
@@ -238,21 +269,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
           ++windows;
           correct += *mode == info.mode;
         }
-        ahrs.Update(c);
+        run.Update(c);
         if (ahrs.diagnostics().initialised) {
           ours.t.push_back(c.t_ns);
           ours.q.push_back(ahrs.attitude());
-          paper.AddSample(c, ahrs.attitude());
-          principal.AddSample(c, ahrs.attitude());
-        }
-        if (auto step = detector.Update(c)) {
-          const auto h1 = paper.OnStep(*step);
-          const auto h2 = principal.OnStep(*step);
-          if (h1 && h2) {
-            headings.t.push_back(step->t_ns);
-            headings.paper.push_back(*h1);
-            headings.principal.push_back(*h2);
-          }
         }
       }
     }
@@ -287,7 +307,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "attitude_yaw_rmse_deg", RmsDeg(our_yaw));
     Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
     Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
-    Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
+    Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
     Set(&seq, "mode_windows", static_cast<double>(windows));
     Set(&seq, "mode_accuracy", windows ? static_cast<double>(correct) / windows : 0.0);
     SetBool(&seq, "mode_heldout", info.magnetic_disturbance);
@@ -394,7 +414,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
     // The accessible area from the GeoJSON (outline minus shops).
-    absl::StatusOr<map::FloorMap> floor_map = map::ImportIlcFloor(floor_dir.string());
+    absl::StatusOr<map::FloorMap> floor_map = map::FloorMapFromIlc(*floor);
     int color = 0;
     for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
@@ -408,12 +428,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           io::IlcReader::Open(trace.string(), reader_options);
       if (!reader.ok()) return reader.status();
       ImuMerger merger(*std::move(reader));
-      std::vector<int64_t> rv_t, our_t, step_t;
-      std::vector<std::pair<int64_t, DetectedStep>> all_steps_of_trace;
-      std::vector<double> rv_az, our_az, step_paper, step_principal;  // rad, magnetic
-      MadgwickAhrs ahrs;
-      StepDetector detector;
-      HeadingEstimator paper(HeadingSettings::Paper()), principal;
+      std::vector<int64_t> rv_t, our_t;
+      std::vector<double> rv_az, our_az;  // rad, magnetic
+      HeadingRun run;
       SensorEvent e;
       int64_t scans = 0;
       while (true) {
@@ -426,22 +443,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         } else if (std::holds_alternative<BeaconScan>(e)) {
           ++scans;
         } else if (const auto* s = std::get_if<ImuSample>(&e)) {
-          ahrs.Update(*s);
-          if (!ahrs.diagnostics().initialised) continue;
+          run.Update(*s);
+          if (!run.ahrs.diagnostics().initialised) continue;
           our_t.push_back(s->t_ns);
-          our_az.push_back(DeviceYAzimuth(ahrs.attitude()));
-          paper.AddSample(*s, ahrs.attitude());
-          principal.AddSample(*s, ahrs.attitude());
-          if (auto step = detector.Update(*s)) {
-            all_steps_of_trace.emplace_back(step->t_ns, *step);
-            const auto h1 = paper.OnStep(*step);
-            const auto h2 = principal.OnStep(*step);
-            if (h1 && h2) {
-              step_t.push_back(step->t_ns);
-              step_paper.push_back(*h1);
-              step_principal.push_back(*h2);
-            }
-          }
+          our_az.push_back(DeviceYAzimuth(run.ahrs.attitude()));
         }
       }
       // Headings vs walking direction on straight waypoint legs: circular
@@ -467,8 +472,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         if (d < 3.0) continue;
         double eq10 = 0, weinberg = 0;
         int n = 0;
-        for (const auto& [t, st] : all_steps_of_trace) {
-          if (t <= a.t_ns || t > b.t_ns) continue;
+        for (const DetectedStep& st : run.steps) {
+          if (st.t_ns <= a.t_ns || st.t_ns > b.t_ns) continue;
           eq10 += StepLengthModel().Length(st);
           weinberg += WeinbergModel().Length(st);
           ++n;
@@ -488,16 +493,16 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         err.push_back(WrapPi(m + to_map_rad - leg));
         if (leg_mean(our_t, our_az, a.t_ns, b.t_ns, &m))
           our_err.push_back(WrapPi(m + to_map_rad - leg));
-        if (leg_mean(step_t, step_paper, a.t_ns, b.t_ns, &m))
+        if (leg_mean(run.headings.t, run.headings.paper, a.t_ns, b.t_ns, &m))
           paper_err.push_back(WrapPi(m + to_map_rad - leg));
-        if (leg_mean(step_t, step_principal, a.t_ns, b.t_ns, &m)) {
+        if (leg_mean(run.headings.t, run.headings.principal, a.t_ns, b.t_ns, &m)) {
           principal_err.push_back(WrapPi(m + to_map_rad - leg));
         }
       }
       all_our_err.insert(all_our_err.end(), our_err.begin(), our_err.end());
       all_paper_err.insert(all_paper_err.end(), paper_err.begin(), paper_err.end());
       all_principal_err.insert(all_principal_err.end(), principal_err.begin(), principal_err.end());
-      all_steps += detector.steps();
+      all_steps += run.detector.steps();
       all_heading_err.insert(all_heading_err.end(), err.begin(), err.end());
       PlotSeries truth{absl::StrCat(trace.stem().string().substr(0, 10), " waypoints"),
                        PlotColor(color++),
@@ -530,7 +535,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(our_err));
       Set(&seq, "walking_heading_rmse_deg", RmsDeg(principal_err));
       Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(paper_err));
-      Set(&seq, "detected_steps", static_cast<double>(detector.steps()));
+      Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
       Append(&result, "sequences", std::move(seq));
       ++traces;
     }

@@ -13,13 +13,17 @@
 namespace headway::io {
 
 absl::StatusOr<std::unique_ptr<HwlogWriter>> HwlogWriter::Create(const std::string& path,
-                                                                 v1::LogHeader header) {
+                                                                 v1::LogHeader header,
+                                                                 double batch_s) {
+  if (!(batch_s > 0 && batch_s <= 60)) {
+    return absl::InvalidArgumentError("ImuBatch length must be in (0, 60] s");
+  }
   std::FILE* f = std::fopen(path.c_str(), "wb");
   if (f == nullptr) {
     return absl::PermissionDeniedError(
         absl::StrCat(path, ": cannot create: ", std::strerror(errno)));
   }
-  std::unique_ptr<HwlogWriter> w(new HwlogWriter(f, path));
+  std::unique_ptr<HwlogWriter> w(new HwlogWriter(f, path, SToNs(batch_s)));
   if (std::fwrite(kHwlogMagic, 1, sizeof kHwlogMagic, f) != sizeof kHwlogMagic) {
     return absl::DataLossError(absl::StrCat(path, ": write failed"));
   }
@@ -51,16 +55,33 @@ absl::Status HwlogWriter::WriteDelimited(const google::protobuf::MessageLite& m)
   return absl::OkStatus();
 }
 
-absl::Status HwlogWriter::Write(const v1::LogRecord& record) {
-  absl::Status s = WriteDelimited(record);
-  if (s.ok()) ++records_;
+absl::Status HwlogWriter::FlushBatch() {
+  if (batch_.imu().samples_size() == 0) return absl::OkStatus();
+  batch_.mutable_imu()->set_seq(++seq_);
+  absl::Status s = WriteDelimited(batch_);
+  batch_.Clear();
   return s;
+}
+
+absl::Status HwlogWriter::WriteImu(const ImuSample& sample) {
+  if (batch_.imu().samples_size() == 0) batch_start_ns_ = sample.t_ns;
+  ToProto(sample, batch_.mutable_imu()->add_samples());
+  return sample.t_ns - batch_start_ns_ >= batch_ns_ ? FlushBatch() : absl::OkStatus();
+}
+
+absl::Status HwlogWriter::Write(const v1::LogRecord& record) {
+  if (!record.has_pose_truth() && !record.has_step_truth()) {
+    if (absl::Status s = FlushBatch(); !s.ok()) return s;
+  }
+  return WriteDelimited(record);
 }
 
 absl::Status HwlogWriter::Close() {
   if (file_ == nullptr) return absl::OkStatus();
+  absl::Status flushed = FlushBatch();
   const bool ok = std::fflush(file_) == 0 && std::fclose(file_) == 0;
   file_ = nullptr;
+  if (!flushed.ok()) return flushed;
   return ok ? absl::OkStatus() : absl::DataLossError(absl::StrCat(path_, ": close failed"));
 }
 

@@ -25,22 +25,31 @@ inline constexpr uint32_t kHwlogMaxRecordBytes = 16 << 20;
 class HwlogWriter {
  public:
   // Creates (truncates) `path` and writes the magic and the header
-  // (format_version is set by the writer).
+  // (format_version is set by the writer). IMU samples given to WriteImu are
+  // grouped into ImuBatch records spanning about batch_s, numbered from 1.
   static absl::StatusOr<std::unique_ptr<HwlogWriter>> Create(const std::string& path,
-                                                             v1::LogHeader header);
+                                                             v1::LogHeader header,
+                                                             double batch_s = 1.0);
   ~HwlogWriter();
+  absl::Status WriteImu(const ImuSample& sample);
+  // Writes a record; a sensor record first flushes the open IMU batch so
+  // that sensor records stay in time order (truth records do not).
   absl::Status Write(const v1::LogRecord& record);
   // Flushes and closes; further writes fail. Also called by the destructor.
   absl::Status Close();
-  int64_t records_written() const { return records_; }
 
  private:
-  HwlogWriter(std::FILE* f, std::string path) : file_(f), path_(std::move(path)) {}
+  HwlogWriter(std::FILE* f, std::string path, int64_t batch_ns)
+      : file_(f), path_(std::move(path)), batch_ns_(batch_ns) {}
   absl::Status WriteDelimited(const google::protobuf::MessageLite& m);
+  absl::Status FlushBatch();
   std::FILE* file_;
   std::string path_;
-  int64_t records_ = 0;
   std::string buffer_;
+  int64_t batch_ns_;
+  v1::LogRecord batch_;
+  int64_t batch_start_ns_ = 0;
+  uint64_t seq_ = 0;
 };
 
 // Reads records one at a time in constant memory. Errors name the file, the

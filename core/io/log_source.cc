@@ -47,8 +47,14 @@ absl::StatusOr<std::string> DetectLogFormat(const std::string& path) {
                    absl::StrJoin(LogFormats(), ", "), ")"));
 }
 
-absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(const std::string& format,
+absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(std::string* format_inout,
                                                       const std::string& path) {
+  if (format_inout->empty()) {
+    absl::StatusOr<std::string> detected = DetectLogFormat(path);
+    if (!detected.ok()) return detected.status();
+    *format_inout = *detected;
+  }
+  const std::string& format = *format_inout;
   auto up = [](auto r) -> absl::StatusOr<std::unique_ptr<SensorSource>> {
     if (!r.ok()) return r.status();
     return std::unique_ptr<SensorSource>(std::move(*r));

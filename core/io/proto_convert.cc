@@ -79,10 +79,14 @@ void ToProto(const PoseTruth& in, v1::PoseTruth* out) {
   out->set_x_m(in.position_m.x());
   out->set_y_m(in.position_m.y());
   out->set_z_m(in.position_m.z());
-  out->set_qw(in.device_to_map.w());
-  out->set_qx(in.device_to_map.x());
-  out->set_qy(in.device_to_map.y());
-  out->set_qz(in.device_to_map.z());
+  // No attitude is written as the zero quaternion (FromProto reads it back
+  // as absent).
+  if (in.has_attitude) {
+    out->set_qw(in.device_to_map.w());
+    out->set_qx(in.device_to_map.x());
+    out->set_qy(in.device_to_map.y());
+    out->set_qz(in.device_to_map.z());
+  }
   if (in.has_walking_heading) out->set_walking_heading_rad(in.walking_heading_rad);
   out->set_mode(ToProto(in.mode));
   out->set_floor(in.floor);

@@ -9,6 +9,7 @@
 
 #include "Eigen/Core"
 #include "absl/status/statusor.h"
+#include "core/io/ilc_floor.h"
 #include "core/map/geometry2d.h"
 #include "opencv2/core.hpp"
 
@@ -76,6 +77,8 @@ absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path
 // inside shops occupied. Outline polygons are drawn first.
 // Needs georef.json. resolution_m: of the generated occupancy image.
 absl::StatusOr<FloorMap> ImportIlcFloor(const std::string& floor_dir, double resolution_m = 0.1);
+// The same from a floor already read with io::ReadIlcFloor.
+absl::StatusOr<FloorMap> FloorMapFromIlc(const io::IlcFloor& floor, double resolution_m = 0.1);
 
 // The simulator's office as a map: walls rasterised at `resolution_m`,
 // corridor centre lines as paths, the beacons and a start hint.

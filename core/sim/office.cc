@@ -108,13 +108,9 @@ const OfficeLayout& BuiltInOffice() {
   return *office;
 }
 
-bool SegmentsIntersect(const V& p0, const V& p1, const V& q0, const V& q1) {
-  return map::SegmentsIntersect(p0, p1, q0, q1);
-}
-
 int CountWallCrossings(const OfficeLayout& office, const V& a, const V& b) {
   int n = 0;
-  for (const Segment& w : office.walls) n += SegmentsIntersect(a, b, w.a, w.b) ? 1 : 0;
+  for (const Segment& w : office.walls) n += map::SegmentsIntersect(a, b, w.a, w.b) ? 1 : 0;
   return n;
 }
 

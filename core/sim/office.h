@@ -36,9 +36,6 @@ struct OfficeLayout {
 
 const OfficeLayout& BuiltInOffice();
 
-// True when segments p0-p1 and q0-q1 intersect (touching counts).
-bool SegmentsIntersect(const Eigen::Vector2d& p0, const Eigen::Vector2d& p1,
-                       const Eigen::Vector2d& q0, const Eigen::Vector2d& q1);
 // Number of walls the segment a-b crosses.
 int CountWallCrossings(const OfficeLayout& office, const Eigen::Vector2d& a,
                        const Eigen::Vector2d& b);

@@ -4,6 +4,7 @@
 #include "core/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
 #include "gtest/gtest.h"
+#include "tests/sim_truth.h"
 
 namespace headway {
 namespace {
@@ -18,14 +19,7 @@ double SimulatedHeadingRmseDeg(CarryingMode mode, const HeadingSettings& setting
   o.modes = {{0, mode}};
   o.errors.hard_iron_ut = 0;  // calibrated magnetometer
   o.errors.soft_iron = 0;
-  std::vector<PoseTruth> truth;
-  {
-    sim::Simulator sim(o);
-    sim::SimEvent e;
-    while (sim.Next(&e)) {
-      if (const auto* p = std::get_if<PoseTruth>(&e)) truth.push_back(*p);
-    }
-  }
+  const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
   ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
   MadgwickAhrs ahrs;
   StepDetector steps;
@@ -39,9 +33,8 @@ double SimulatedHeadingRmseDeg(CarryingMode mode, const HeadingSettings& setting
     heading.AddSample(*s, ahrs.attitude());
     if (auto step = steps.Update(*s)) {
       if (auto h = heading.OnStep(*step)) {
-        auto it = std::upper_bound(truth.begin(), truth.end(), step->t_ns,
-                                   [](int64_t t, const PoseTruth& p) { return t < p.t_ns; });
-        err.push_back(WrapPi(*h + o.declination_deg * kPi / 180 - (it - 1)->walking_heading_rad));
+        const PoseTruth& t = ::headway::testing::TruthAt(truth, step->t_ns);
+        err.push_back(WrapPi(*h + o.declination_deg * kPi / 180 - t.walking_heading_rad));
       }
     }
   }

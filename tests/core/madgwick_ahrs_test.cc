@@ -4,6 +4,7 @@
 #include "core/geometry.h"
 #include "core/sim/simulator.h"
 #include "gtest/gtest.h"
+#include "tests/sim_truth.h"
 
 namespace headway {
 namespace {
@@ -65,14 +66,7 @@ TEST(MadgwickAhrsTest, TracksTheSimulatedWalkInEveryMode) {
     o.modes = {{0, mode}};
     o.errors.hard_iron_ut = 0;  // calibrated magnetometer
     o.errors.soft_iron = 0;
-    std::vector<PoseTruth> truth;
-    {
-      sim::Simulator sim(o);
-      sim::SimEvent e;
-      while (sim.Next(&e)) {
-        if (const auto* p = std::get_if<PoseTruth>(&e)) truth.push_back(*p);
-      }
-    }
+    const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
     // The same walk's sensors, merged onto the accelerometer clock.
     ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
     MadgwickAhrs ahrs;
@@ -85,9 +79,9 @@ TEST(MadgwickAhrsTest, TracksTheSimulatedWalkInEveryMode) {
       if (!s) continue;
       ahrs.Update(*s);
       if (NsToS(s->t_ns - o.start_time_ns) < 20) continue;  // convergence
-      auto it = std::upper_bound(truth.begin(), truth.end(), s->t_ns,
-                                 [](int64_t t, const PoseTruth& p) { return t < p.t_ns; });
-      err.push_back((to_true * ahrs.attitude()).angularDistance((it - 1)->device_to_map));
+      err.push_back(
+          (to_true * ahrs.attitude())
+              .angularDistance(::headway::testing::TruthAt(truth, s->t_ns).device_to_map));
     }
     const double rms = eval::WrappedRmse(err) * kDegPerRad;
     std::printf("%s: attitude RMSE %.2f deg\n", std::string(CarryingModeName(mode)).c_str(), rms);

@@ -1,26 +1,9 @@
 #include "core/sensor_stream.h"
 
-#include <deque>
-
 #include "gtest/gtest.h"
 
 namespace headway {
 namespace {
-
-// A scripted raw source.
-class VectorSource : public SensorSource {
- public:
-  explicit VectorSource(std::vector<SensorEvent> events) : events_(events.begin(), events.end()) {}
-  absl::StatusOr<bool> Next(SensorEvent* e) override {
-    if (events_.empty()) return false;
-    *e = events_.front();
-    events_.pop_front();
-    return true;
-  }
-
- private:
-  std::deque<SensorEvent> events_;
-};
 
 constexpr int64_t kMs = 1'000'000;
 

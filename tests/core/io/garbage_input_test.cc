@@ -44,7 +44,8 @@ TEST(GarbageInputTest, RandomBytesNeverCrashAnyReader) {
     const std::string file = dir + "/g.bin";
     std::ofstream(file, std::ios::binary) << bytes;
     for (const char* format : {"ilc", "ipin", "oxford", "hwlog"}) {
-      const absl::Status s = Drain(OpenLog(format, file));
+      std::string f = format;
+      const absl::Status s = Drain(OpenLog(&f, file));
       ++runs;
       if (!s.ok()) {
         ++errors;
@@ -57,7 +58,8 @@ TEST(GarbageInputTest, RandomBytesNeverCrashAnyReader) {
     for (const char* f : {"accelerometer.txt", "gyroscope.txt", "magnetometer.txt"}) {
       std::ofstream(seq + "/" + f, std::ios::binary) << (f[0] == 'g' ? bytes : "0.1 1 2 3 4 5 6\n");
     }
-    const absl::Status s = Drain(OpenLog("inria", seq));
+    std::string inria = "inria";
+    const absl::Status s = Drain(OpenLog(&inria, seq));
     if (!s.ok()) {
       EXPECT_NE(s.message().find("gyroscope.txt"), std::string::npos) << s;
     }
@@ -82,7 +84,8 @@ TEST(GarbageInputTest, MutatedValidLogsFailCleanly) {
     std::string m = ilc;
     for (int k = 0; k < 3; ++k) m[rng() % m.size()] = static_cast<char>(rng() & 0xff);
     std::ofstream(dir + "/m.txt", std::ios::binary) << m;
-    (void)Drain(OpenLog("ilc", dir + "/m.txt"));  // must return, either way
+    std::string format = "ilc";
+    (void)Drain(OpenLog(&format, dir + "/m.txt"));  // must return, either way
   }
   SUCCEED();
 }

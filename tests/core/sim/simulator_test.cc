@@ -6,6 +6,7 @@
 
 #include "core/geometry.h"
 #include "gtest/gtest.h"
+#include "tests/sim_truth.h"
 
 namespace headway::sim {
 namespace {
@@ -40,9 +41,7 @@ Walk RunWalk(const SimOptions& o, WalkerTruth* walker = nullptr, double* seconds
 
 // Truth pose at or just before t (truth is on the IMU grid).
 const PoseTruth& TruthAt(const Walk& w, int64_t t_ns) {
-  auto it = std::upper_bound(w.truth.begin(), w.truth.end(), t_ns,
-                             [](int64_t t, const PoseTruth& p) { return t < p.t_ns; });
-  return *(it == w.truth.begin() ? it : it - 1);
+  return ::headway::testing::TruthAt(w.truth, t_ns);
 }
 
 TEST(SimulatorTest, SameSeedSameStreamDifferentSeedDifferentStream) {
