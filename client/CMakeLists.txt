@@ -5,6 +5,7 @@ add_executable(headway
   convert_command.cc
   dsp_command.cc
   headway_main.cc
+  locate_command.cc
   map_command.cc
   sim_command.cc
   train_modes_command.cc

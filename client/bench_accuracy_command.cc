@@ -5,6 +5,7 @@
 
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
@@ -77,12 +78,16 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   flags.Int("seeds", &seeds, "suite sim: number of simulated walks");
   flags.Int("first-seed", &first_seed, "suite sim: seed of the first walk");
   flags.Double("duration", &o.sim_duration_s, "suite sim: walk duration, seconds");
-  flags.String("mode-model", &o.mode_model_path,
-               "suite inria: carrying-mode model (default: shipped)");
+  flags.String("mode-model", &o.mode_model_path, "carrying-mode model (default: shipped)");
+  std::string filters = absl::StrJoin(o.filters, ",");
+  flags.String("filters", &filters, "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
+  flags.Bool("ablations", &o.ablations,
+             "suites sim, ilc: also the MPF with each addition switched off");
   flags.Require("suite");
   flags.Require("json");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   o.sim_seeds = static_cast<int>(seeds);
+  o.filters = absl::StrSplit(filters, ',', absl::SkipEmpty());
   o.first_seed = static_cast<uint64_t>(first_seed);
   std::string error;
   if (!o.IsValid(&error)) {

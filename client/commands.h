@@ -8,6 +8,7 @@ namespace headway::cli {
 int RunSimCommand(int argc, char** argv);
 int RunBenchAccuracyCommand(int argc, char** argv);
 int RunConvertCommand(int argc, char** argv);
+int RunLocateCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);

@@ -26,6 +26,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunCalibCommand},
     {"train-modes", "train the carrying-mode classifier (Inria + simulation) and evaluate it",
      headway::cli::RunTrainModesCommand},
+    {"locate", "position a recorded walk offline (mpf, opf, kf, pdr) and write the track CSV",
+     headway::cli::RunLocateCommand},
     {"convert", "convert a recording (ilc, ipin, inria, oxford) to *.hwlog",
      headway::cli::RunConvertCommand},
 };

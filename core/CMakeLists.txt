@@ -2,10 +2,18 @@
 add_library(headway_core STATIC
   dsp/elliptic.cc
   eval/accuracy.cc
+  eval/locate.cc
   eval/metrics.cc
   calib/mag_calibration.cc
   carrying_mode_classifier.cc
   eval/plot.cc
+  eval/positioning.cc
+  filter/baselines.cc
+  filter/beacon_fix.cc
+  filter/filter.cc
+  filter/mpf.cc
+  pipeline.cc
+  state_io.cc
   madgwick_ahrs.cc
   map/extraction.cc
   map/floor_map.cc

@@ -234,3 +234,17 @@ absl::Status ExtractModeWindows(SensorSource& merged,
 }
 
 }  // namespace headway
+
+namespace headway {
+
+void ModeRecognizer::SaveState(StateWriter* w) const {
+  w->Put(window_);
+  w->Put(next_ns_);
+}
+
+void ModeRecognizer::LoadState(StateReader* r) {
+  r->Get(&window_);
+  r->Get(&next_ns_);
+}
+
+}  // namespace headway

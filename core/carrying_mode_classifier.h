@@ -15,6 +15,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/sensor_stream.h"
+#include "core/state_io.h"
 #include "core/types.h"
 #include "opencv2/ml.hpp"
 
@@ -62,6 +63,9 @@ class ModeRecognizer {
   ModeRecognizer(const CarryingModeClassifier* classifier, ModeRecognizerSettings settings = {});
   // A new estimate when a hop completes; nullopt otherwise.
   std::optional<CarryingMode> Update(const ImuSample& sample);
+  // Snapshot support: the mutable state (settings are not included).
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
 
  private:
   const CarryingModeClassifier* classifier_;

@@ -19,6 +19,7 @@
 
 #include "Eigen/Core"
 #include "Eigen/Geometry"
+#include "core/state_io.h"
 #include "core/types.h"
 
 namespace headway {
@@ -67,6 +68,9 @@ class MadgwickAhrs {
   const Eigen::Quaterniond& attitude() const { return q_; }
   const Eigen::Vector3d& gyro_bias_radps() const { return bias_; }
   const AhrsDiagnostics& diagnostics() const { return diag_; }
+  // Snapshot support: the mutable state (settings are not included).
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
 
  private:
   void Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m);

@@ -74,3 +74,19 @@ std::optional<double> ModeChangeOffset::TakeOffset() {
 }
 
 }  // namespace headway
+
+namespace headway {
+
+void ModeChangeDetector::SaveState(StateWriter* w) const {
+  w->Put(mode_);
+  w->Put(candidate_);
+  w->Put(count_);
+}
+
+void ModeChangeDetector::LoadState(StateReader* r) {
+  r->Get(&mode_);
+  r->Get(&candidate_);
+  r->Get(&count_);
+}
+
+}  // namespace headway

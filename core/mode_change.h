@@ -10,6 +10,7 @@
 #include <deque>
 #include <optional>
 
+#include "core/state_io.h"
 #include "core/types.h"
 
 namespace headway {
@@ -21,6 +22,9 @@ class ModeChangeDetector {
   // confirmed (the first confirmed mode counts as a change from unknown).
   std::optional<CarryingMode> Update(CarryingMode predicted);
   CarryingMode mode() const { return mode_; }
+  // Snapshot support: the mutable state (settings are not included).
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
 
  private:
   int confirm_;

@@ -12,6 +12,7 @@
 #include <optional>
 #include <string>
 
+#include "core/state_io.h"
 #include "core/types.h"
 
 namespace headway {
@@ -48,6 +49,9 @@ class StepDetector {
   // (with a delay of one sample after its peak).
   std::optional<DetectedStep> Update(const ImuSample& sample);
   int64_t steps() const { return steps_; }
+  // Snapshot support: the mutable state (settings are not included).
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
 
  private:
   StepDetectorSettings s_;

@@ -12,6 +12,7 @@
 #include "core/carrying_mode_classifier.h"
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
+#include "core/eval/positioning.h"
 #include "core/geometry.h"
 #include "core/heading_estimator.h"
 #include "core/io/ilc_floor.h"
@@ -389,8 +390,82 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
 }
 
 // ------------------------------------------------------------------ ilc --
+// Positioning errors per filter configuration, pooled over sequences, with
+// each sequence's p67 and p95 kept for the spread across sequences.
+class FilterTable {
+ public:
+  void Add(const std::string& name, const PositioningRun& run, Struct* sequence) {
+    const ErrorStats e = ComputeErrorStats(run.errors_m);
+    Struct* f = Child(Child(sequence, "filters"), name);
+    SetStats(f, "", e, "m");
+    Set(f, "recoveries", static_cast<double>(run.stats.filter.recoveries));
+    Set(f, "estimates", static_cast<double>(run.track.size()));
+    Entry& entry = entries_[name];
+    entry.errors.insert(entry.errors.end(), run.errors_m.begin(), run.errors_m.end());
+    entry.p67.push_back(e.p67);
+    entry.p95.push_back(e.p95);
+    entry.recoveries += run.stats.filter.recoveries;
+    entry.steps += run.stats.steps;
+  }
+  void Write(Struct* summary) const {
+    for (const auto& [name, entry] : entries_) {
+      Struct* f = Child(Child(summary, "filters"), name);
+      SetStats(f, "", ComputeErrorStats(entry.errors), "m");
+      const ErrorStats p67 = ComputeErrorStats(entry.p67), p95 = ComputeErrorStats(entry.p95);
+      Set(f, "sequence_p67_median_m", p67.p50);
+      Set(f, "sequence_p67_min_m", *std::min_element(entry.p67.begin(), entry.p67.end()));
+      Set(f, "sequence_p67_max_m", p67.max);
+      Set(f, "sequence_p95_median_m", p95.p50);
+      Set(f, "sequence_p95_min_m", *std::min_element(entry.p95.begin(), entry.p95.end()));
+      Set(f, "sequence_p95_max_m", p95.max);
+      Set(f, "recoveries", static_cast<double>(entry.recoveries));
+      Set(f, "recoveries_per_1000_steps",
+          entry.steps ? 1000.0 * entry.recoveries / entry.steps : 0.0);
+    }
+  }
+  std::vector<PlotSeries> Cdfs(const std::vector<std::string>& names) const {
+    std::vector<PlotSeries> out;
+    int color = 0;
+    for (const std::string& n : names) {
+      auto it = entries_.find(n);
+      if (it == entries_.end()) continue;
+      PlotSeries s{n, PlotColor(color++), {}, false};
+      for (double v : it->second.errors) s.points.emplace_back(v, 0);
+      out.push_back(std::move(s));
+    }
+    return out;
+  }
+
+ private:
+  struct Entry {
+    std::vector<double> errors, p67, p95;
+    int64_t recoveries = 0, steps = 0;
+  };
+  std::map<std::string, Entry> entries_;
+};
+
+absl::StatusOr<std::vector<FilterConfig>> SuiteFilters(const AccuracyOptions& o) {
+  absl::StatusOr<std::vector<FilterConfig>> configs = StandardFilters(o.filters);
+  if (!configs.ok()) return configs.status();
+  if (o.ablations) {
+    for (FilterConfig& c : MpfAblations()) configs->push_back(std::move(c));
+  }
+  return configs;
+}
+
+absl::StatusOr<CarryingModeClassifier> LoadModes(const AccuracyOptions& o) {
+  return CarryingModeClassifier::Load(o.mode_model_path.empty() ? DefaultModeModelPath()
+                                                                : o.mode_model_path);
+}
+
 absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Struct result;
+  absl::StatusOr<std::vector<FilterConfig>> filter_configs = SuiteFilters(o);
+  if (!filter_configs.ok()) return filter_configs.status();
+  const std::vector<FilterConfig>& configs = *filter_configs;
+  absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
+  if (!modes.ok()) return modes.status();
+  FilterTable table;
   std::vector<fs::path> floors;
   std::error_code ec;
   for (auto it = fs::recursive_directory_iterator(o.data_dir, ec);
@@ -415,6 +490,11 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
     // The accessible area from the GeoJSON (outline minus shops).
     absl::StatusOr<map::FloorMap> floor_map = map::FloorMapFromIlc(*floor);
+    std::optional<filter::MapContext> map_context;
+    if (floor_map.ok()) {
+      floor_map->declination_deg = kIlcDeclinationDeg;
+      map_context.emplace(*floor_map);
+    }
     int color = 0;
     for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
@@ -433,10 +513,12 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       HeadingRun run;
       SensorEvent e;
       int64_t scans = 0;
+      std::vector<SensorEvent> events;  // kept for the positioning runs
       while (true) {
         absl::StatusOr<bool> got = merger.Next(&e);
         if (!got.ok()) return got.status();
         if (!*got) break;
+        events.push_back(e);
         if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
           rv_t.push_back(rv->t_ns);
           rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
@@ -521,6 +603,32 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       canvas.DrawSeries(truth);
       const MergerStats& ms = merger.stats();
       Struct seq;
+      // Positioning from the first waypoint (position only: the heading
+      // comes from the sensors and the map's north), errors at every later
+      // waypoint.
+      if (map_context && wps->size() >= 2) {
+        std::vector<TrackPoint> truth_points;
+        for (const auto& w : *wps) truth_points.push_back({w.t_ns, w.x_m, w.y_m, 0});
+        PositioningInput in;
+        in.events = &events;
+        in.truth = &truth_points;
+        in.truth_is_sparse = true;
+        in.start_pose = filter::PoseInput{Eigen::Vector2d(wps->front().x_m, wps->front().y_m), 1.0};
+        in.start_t_ns = wps->front().t_ns;
+        for (const FilterConfig& c : configs) {
+          absl::StatusOr<PositioningRun> prun = RunPositioning(in, *map_context, &*modes, c, {});
+          if (!prun.ok()) return prun.status();
+          table.Add(c.name, *prun, &seq);
+          if (c.name == "mpf") {
+            PlotSeries est{absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
+                           PlotColor(color++),
+                           {},
+                           false};
+            for (const PositionEstimate& p : prun->track) est.points.emplace_back(p.x_m, p.y_m);
+            canvas.DrawSeries(est);
+          }
+        }
+      }
       Set(&seq, "name", trace.stem().string());
       Set(&seq, "floor", floor->name);
       Set(&seq, "waypoints", static_cast<double>(wps->size()));
@@ -571,6 +679,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "step_length_legs", static_cast<double>(length_ratio_eq10.size()));
   Set(summary, "step_length_ratio_median_eq10", ComputeErrorStats(length_ratio_eq10).p50);
   Set(summary, "step_length_ratio_median_weinberg", ComputeErrorStats(length_ratio_weinberg).p50);
+  table.Write(summary);
+  if (!o.plots_dir.empty()) {
+    absl::Status st =
+        WriteCdfPlot((fs::path(o.plots_dir) / "ilc_position_error_cdf.png").string(),
+                     "ILC: position error at waypoints", "error (m)", table.Cdfs(o.filters));
+    if (!st.ok()) return st;
+  }
   return result;
 }
 
@@ -689,6 +804,13 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   int64_t steps_truth_all = 0, steps_detected_all = 0;
   std::map<std::string, StepCountResult> mode_steps_all;
   const sim::OfficeLayout& office = sim::BuiltInOffice();
+  absl::StatusOr<std::vector<FilterConfig>> filter_configs = SuiteFilters(o);
+  if (!filter_configs.ok()) return filter_configs.status();
+  const std::vector<FilterConfig>& configs = *filter_configs;
+  absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
+  if (!modes.ok()) return modes.status();
+  const filter::MapContext map_context(map::OfficeFloorMap());
+  FilterTable table;
   for (int k = 0; k < o.sim_seeds; ++k) {
     sim::SimOptions so;
     so.seed = o.first_seed + k;
@@ -751,12 +873,47 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     steps_detected_all += detector.steps();
     Set(&seq, "walked_m", walked);
     Set(&seq, "imu_and_mag_samples", static_cast<double>(imu));
-    Struct* modes = Child(&seq, "mode_fraction");
+    Struct* mode_fraction = Child(&seq, "mode_fraction");
     int64_t total = 0;
     for (const auto& [m, n] : mode_samples) total += n;
     for (const auto& [m, n] : mode_samples)
-      Set(modes, m, static_cast<double>(n) / std::max<int64_t>(1, total));
+      Set(mode_fraction, m, static_cast<double>(n) / std::max<int64_t>(1, total));
     SetStats(Child(&seq, "beacon_fix_error"), "", ComputeErrorStats(fix_err), "m");
+    // Positioning: the Table-5 analogue walk of the same seed.
+    SimWalkOptions wo;
+    wo.seed = so.seed;
+    wo.duration_s = o.sim_duration_s;
+    absl::StatusOr<SimWalk> walk = SimulatePositioningWalk(wo);
+    if (!walk.ok()) return walk.status();
+    FeedOptions feed;
+    feed.use_fixes = false;  // fixes from the raw scans and the map's beacons
+    Set(&seq, "positioning_walked_m", walk->walked_m);
+    FloorCanvas tracks(cv::Mat(), office.width_m, office.height_m, 12.0);
+    for (const auto& w : office.walls) tracks.DrawSegment(w.a, w.b, {0, 0, 0}, 2);
+    PlotSeries truth_series{"truth", PlotColor(0), {}, false};
+    for (size_t i = 0; i < walk->truth.size(); i += 50)
+      truth_series.points.emplace_back(walk->truth[i].x_m, walk->truth[i].y_m);
+    tracks.DrawSeries(truth_series);
+    int color = 1;
+    for (const FilterConfig& c : configs) {
+      PositioningInput in;
+      in.events = &walk->events;
+      in.truth = &walk->truth;
+      in.feed = feed;
+      absl::StatusOr<PositioningRun> run = RunPositioning(in, map_context, &*modes, c, walk->user);
+      if (!run.ok()) return run.status();
+      table.Add(c.name, *run, &seq);
+      if (c.name.find('-') != std::string::npos) continue;  // ablations: numbers only
+      PlotSeries est{c.name, PlotColor(color++), {}, false};
+      for (const PositionEstimate& p : run->track) est.points.emplace_back(p.x_m, p.y_m);
+      tracks.DrawSeries(est);
+    }
+    if (!o.plots_dir.empty()) {
+      absl::Status st = tracks.Write(
+          (fs::path(o.plots_dir) / absl::StrCat("sim_seed", so.seed, "_tracks.png")).string(),
+          absl::StrCat("sim seed ", so.seed, ": estimated tracks"));
+      if (!st.ok()) return st;
+    }
     Append(&result, "sequences", std::move(seq));
     fix_err_all.insert(fix_err_all.end(), fix_err.begin(), fix_err.end());
     if (!o.plots_dir.empty()) {
@@ -778,6 +935,13 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     Set(Child(Child(summary, "per_mode"), m), "step_count_accuracy", r.accuracy());
   }
   SetStats(Child(summary, "beacon_fix_error"), "", ComputeErrorStats(fix_err_all), "m");
+  table.Write(summary);
+  if (!o.plots_dir.empty()) {
+    absl::Status st =
+        WriteCdfPlot((fs::path(o.plots_dir) / "sim_position_error_cdf.png").string(),
+                     "sim: position error at every step", "error (m)", table.Cdfs(o.filters));
+    if (!st.ok()) return st;
+  }
   if (!o.plots_dir.empty()) {
     PlotSeries s{"beacon fixes", PlotColor(1), {}, false};
     for (double v : fix_err_all) s.points.emplace_back(v, 0);

@@ -19,10 +19,14 @@ struct AccuracyOptions {
   std::string plots_dir;  // PNGs are written here when not empty
   // Suite sim: walks of sim_duration_s for seeds first_seed ...
   uint64_t first_seed = 1;
-  int sim_seeds = 3;
-  double sim_duration_s = 600.0;
-  // Carrying-mode model for suite inria; empty = the shipped one.
+  int sim_seeds = 10;
+  double sim_duration_s = 900.0;
+  // Carrying-mode model; empty = the shipped one.
   std::string mode_model_path;
+  // Positioning (suites sim, ilc): the filters compared, and whether to run
+  // the MPF ablations too.
+  std::vector<std::string> filters = {"mpf", "opf", "kf", "pdr"};
+  bool ablations = false;
 
   bool IsValid(std::string* error) const;
 };

@@ -6,7 +6,7 @@
 namespace headway::map {
 
 WallIndex::WallIndex(std::vector<Segment> walls, double cell_m)
-    : walls_(std::move(walls)), cell_m_(cell_m > 0 ? cell_m : 1.0), stamp_(walls_.size(), 0) {
+    : walls_(std::move(walls)), cell_m_(cell_m > 0 ? cell_m : 1.0) {
   Eigen::Vector2d lo(0, 0), hi(0, 0);
   if (!walls_.empty()) {
     lo = hi = walls_[0].a;
@@ -47,11 +47,12 @@ WallIndex::WallIndex(std::vector<Segment> walls, double cell_m)
 }
 
 template <typename F>
-void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, F&& f) const {
-  if (++query_ == 0) {  // stamp wrap-around: reset
-    std::fill(stamp_.begin(), stamp_.end(), 0);
-    query_ = 1;
-  }
+void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, bool dedupe,
+                         F&& f) const {
+  // A wall spans several cells; queries that count remember what they have
+  // seen in a local list (a query meets a few dozen walls at most), so the
+  // index stays immutable and safe to share between threads.
+  std::vector<int32_t> seen;
   const int x0 = std::max(0, static_cast<int>(std::floor((lo.x() - origin_.x()) / cell_m_)));
   const int x1 = std::min(nx_ - 1, static_cast<int>(std::floor((hi.x() - origin_.x()) / cell_m_)));
   const int y0 = std::max(0, static_cast<int>(std::floor((lo.y() - origin_.y()) / cell_m_)));
@@ -61,8 +62,10 @@ void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, F
       const size_t c = static_cast<size_t>(y) * nx_ + x;
       for (int32_t k = cell_start_[c]; k < cell_start_[c + 1]; ++k) {
         const int32_t id = ids_[k];
-        if (stamp_[id] == query_) continue;
-        stamp_[id] = query_;
+        if (dedupe) {
+          if (std::find(seen.begin(), seen.end(), id) != seen.end()) continue;
+          seen.push_back(id);
+        }
         if (f(walls_[id])) return;
       }
     }
@@ -71,7 +74,7 @@ void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, F
 
 bool WallIndex::Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
   bool hit = false;
-  ForCells(from.cwiseMin(to), from.cwiseMax(to), [&](const Segment& w) {
+  ForCells(from.cwiseMin(to), from.cwiseMax(to), /*dedupe=*/false, [&](const Segment& w) {
     hit = SegmentsIntersect(from, to, w.a, w.b);
     return hit;
   });
@@ -80,7 +83,7 @@ bool WallIndex::Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) 
 
 int WallIndex::CountCrossings(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
   int n = 0;
-  ForCells(from.cwiseMin(to), from.cwiseMax(to), [&](const Segment& w) {
+  ForCells(from.cwiseMin(to), from.cwiseMax(to), /*dedupe=*/true, [&](const Segment& w) {
     n += SegmentsIntersect(from, to, w.a, w.b) ? 1 : 0;
     return false;
   });
@@ -90,7 +93,7 @@ int WallIndex::CountCrossings(const Eigen::Vector2d& from, const Eigen::Vector2d
 int WallIndex::CountNear(const Eigen::Vector2d& p, double radius_m) const {
   int n = 0;
   const Eigen::Vector2d r(radius_m, radius_m);
-  ForCells(p - r, p + r, [&](const Segment& w) {
+  ForCells(p - r, p + r, /*dedupe=*/true, [&](const Segment& w) {
     n += PointSegmentDistance(p, w.a, w.b) <= radius_m ? 1 : 0;
     return false;
   });

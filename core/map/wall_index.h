@@ -10,6 +10,7 @@
 
 namespace headway::map {
 
+// Immutable after construction: const queries are safe from many threads.
 class WallIndex {
  public:
   // cell_m: grid cell size, metres (about a corridor width works well).
@@ -27,7 +28,7 @@ class WallIndex {
  private:
   // Visits the wall ids of the cells overlapping the box [lo, hi].
   template <typename F>
-  void ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, F&& f) const;
+  void ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, bool dedupe, F&& f) const;
 
   std::vector<Segment> walls_;
   double cell_m_;
@@ -35,8 +36,6 @@ class WallIndex {
   int nx_ = 0, ny_ = 0;
   std::vector<int32_t> cell_start_;  // CSR layout: ids of cell c in [start[c], start[c+1])
   std::vector<int32_t> ids_;
-  mutable std::vector<uint32_t> stamp_;  // per wall, to visit each once per query
-  mutable uint32_t query_ = 0;
 };
 
 }  // namespace headway::map

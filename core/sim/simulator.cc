@@ -598,6 +598,8 @@ MagCapture SimulateMagCapture(const MagCaptureOptions& o) {
   }
   cap.hard_iron_ut = Vector3d(normal(o.errors.hard_iron_ut), normal(o.errors.hard_iron_ut),
                               normal(o.errors.hard_iron_ut));
+  if (o.soft_iron) cap.soft_iron = *o.soft_iron;
+  if (o.hard_iron_ut) cap.hard_iron_ut = *o.hard_iron_ut;
   const double inc = o.inclination_deg * kPi / 180;
   const Vector3d field(0, o.field_ut * std::cos(inc), -o.field_ut * std::sin(inc));
   const Vector3d gyro_bias(normal(o.errors.gyro_bias_radps), normal(o.errors.gyro_bias_radps),

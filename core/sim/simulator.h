@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <deque>
 #include <memory>
+#include <optional>
 #include <random>
 #include <string>
 #include <variant>
@@ -163,6 +164,10 @@ struct MagCaptureOptions {
   double inclination_deg = 46.0;
   // Off-diagonal soft iron as well as diagonal (see errors.soft_iron).
   bool cross_axis_soft_iron = true;
+  // The phone's own iron (e.g. a Simulator's WalkerTruth) instead of drawn
+  // values, so a walk and its calibration capture come from one phone.
+  std::optional<Eigen::Matrix3d> soft_iron;
+  std::optional<Eigen::Vector3d> hard_iron_ut;
   SensorErrors errors;
 };
 struct MagCapture {

@@ -1,0 +1,169 @@
+#include "core/eval/positioning.h"
+
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "core/calib/mag_calibration.h"
+#include "core/geometry.h"
+#include "core/sim/simulator.h"
+
+namespace headway::eval {
+
+absl::StatusOr<std::vector<FilterConfig>> StandardFilters(const std::vector<std::string>& names) {
+  std::vector<FilterConfig> out;
+  for (const std::string& n : names) {
+    FilterKind kind;
+    if (!ParseFilterKind(n, &kind))
+      return absl::InvalidArgumentError(
+          absl::StrCat("unknown filter '", n, "' (mpf, opf, kf, pdr)"));
+    out.push_back({n, PipelineOptions::ForFilter(kind)});
+  }
+  return out;
+}
+
+std::vector<FilterConfig> MpfAblations() {
+  std::vector<FilterConfig> out;
+  auto add = [&](const std::string& name, auto&& change) {
+    FilterConfig c{name, PipelineOptions::ForFilter(FilterKind::kMpf)};
+    change(c.options);
+    out.push_back(std::move(c));
+  };
+  add("mpf-no-path-constraint", [](PipelineOptions& o) { o.mpf.path_constraint = false; });
+  add("mpf-no-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = false; });
+  add("mpf-no-lifetime", [](PipelineOptions& o) { o.mpf.lifetime_weighting = false; });
+  add("mpf-no-divergence-radius", [](PipelineOptions& o) { o.mpf.divergence_radius = false; });
+  add("mpf-no-heading-feedback", [](PipelineOptions& o) { o.heading_feedback = false; });
+  add("mpf-variable-count", [](PipelineOptions& o) { o.mpf.variable_count = true; });
+  return out;
+}
+
+absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& wo) {
+  sim::SimOptions so;
+  so.seed = wo.seed;
+  so.duration_s = wo.duration_s;
+  so.beacons_until_s = wo.beacons_until_s;
+  std::string err;
+  if (!so.IsValid(&err)) return absl::InvalidArgumentError(err);
+  // People change how they carry the phone while walking straight (paper
+  // III.B): a first pass finds, near each quarter of the walk, a moment
+  // with a straight stretch of walk around it.
+  if (!wo.four_modes) {
+    so.modes = {{0, CarryingMode::kHandheld}};
+  } else {
+    std::vector<TrackPoint> first;
+    sim::Simulator pass(so);
+    sim::SimEvent e;
+    while (pass.Next(&e)) {
+      if (const auto* p = std::get_if<PoseTruth>(&e))
+        first.push_back({p->t_ns, p->position_m.x(), p->position_m.y(), 0});
+    }
+    const CarryingMode order[] = {CarryingMode::kHandheld, CarryingMode::kCalling,
+                                  CarryingMode::kSwinging, CarryingMode::kPocket};
+    so.modes = {{0, order[0]}};
+    auto straight = [&](double t_s) {
+      const int64_t t = so.start_time_ns + SToNs(t_s);
+      std::optional<double> dir;
+      for (double dt = -3; dt <= 5; dt += 1) {
+        const auto a = InterpolateTrack(first, t + SToNs(dt));
+        const auto b = InterpolateTrack(first, t + SToNs(dt + 1));
+        if (!a || !b || (*b - *a).norm() < 0.6) return false;
+        const double h = std::atan2((*b - *a).x(), (*b - *a).y());
+        if (dir && std::abs(std::remainder(h - *dir, 2 * kPi)) > 0.15) return false;
+        if (!dir) dir = h;
+      }
+      return true;
+    };
+    for (int k = 1; k < 4; ++k) {
+      const double quarter = wo.duration_s * k / 4;
+      double chosen = quarter;
+      for (double d = 0; d < 60; d += 0.5) {
+        if (straight(quarter + d)) {
+          chosen = quarter + d;
+          break;
+        }
+        if (straight(quarter - d)) {
+          chosen = quarter - d;
+          break;
+        }
+      }
+      so.modes.push_back({chosen, order[k]});
+    }
+    if (!so.IsValid(&err)) return absl::InvalidArgumentError(err);
+  }
+  SimWalk walk;
+  sim::Simulator sim(so);
+  sim::SimEvent e;
+  while (sim.Next(&e)) {
+    if (const auto* p = std::get_if<PoseTruth>(&e)) {
+      walk.truth.push_back({p->t_ns, p->position_m.x(), p->position_m.y(), 0});
+    } else if (const auto* st = std::get_if<StepTruth>(&e)) {
+      walk.walked_m += st->length_m;
+      ++walk.truth_steps;
+    } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+      walk.events.emplace_back(*s);
+    } else if (const auto* scan = std::get_if<BeaconScan>(&e)) {
+      walk.events.emplace_back(*scan);
+    } else if (const auto* fix = std::get_if<BeaconFix>(&e)) {
+      walk.events.emplace_back(*fix);
+    }
+  }
+  // The user calibrated this phone first (paper section II.A): a two-axis
+  // rotation capture of the same phone, fitted like `headway calib mag`.
+  sim::MagCaptureOptions mo;
+  mo.seed = wo.seed + 7919;
+  mo.errors = so.errors;
+  mo.soft_iron = sim.walker().soft_iron;
+  mo.hard_iron_ut = sim.walker().hard_iron_ut;
+  mo.field_ut = so.earth_field_ut;
+  mo.inclination_deg = so.inclination_deg;
+  const sim::MagCapture cap = sim::SimulateMagCapture(mo);
+  std::vector<Eigen::Vector3d> raw;
+  for (const ImuSample& s : cap.samples) raw.push_back(s.mag_ut);
+  absl::StatusOr<calib::MagCalibrationReport> report = calib::CalibrateMagnetometer(raw);
+  if (!report.ok()) return report.status();
+  walk.user.mag_calibration = report->calibration;
+  return walk;
+}
+
+absl::StatusOr<PositioningRun> RunPositioning(const PositioningInput& in,
+                                              const filter::MapContext& map,
+                                              const CarryingModeClassifier* modes,
+                                              const FilterConfig& config, const UserState& user) {
+  std::string err;
+  if (!config.options.IsValid(&err))
+    return absl::InvalidArgumentError(absl::StrCat(config.name, ": ", err));
+  Pipeline pipeline(&map, modes, config.options, user);
+  PositioningRun run;
+  bool started = !in.start_pose.has_value();
+  for (const SensorEvent& e : *in.events) {
+    if (!started && EventTimeNs(e) >= in.start_t_ns) {
+      absl::Status st = pipeline.SetPose(*in.start_pose);
+      if (!st.ok()) return st;
+      started = true;
+    }
+    absl::Status st = FeedEvent(e, in.feed, &pipeline, &run.track);
+    if (!st.ok()) return st;
+  }
+  if (in.truth_is_sparse) {
+    std::vector<TrackPoint> track;
+    for (const PositionEstimate& p : run.track) track.push_back({p.t_ns, p.x_m, p.y_m, 0});
+    for (const TrackPoint& t : *in.truth) {
+      if (t.t_ns <= in.start_t_ns) continue;  // the start is given, not estimated
+      std::optional<Eigen::Vector2d> p = InterpolateTrack(track, t.t_ns);
+      // Before the first step or after the last: the nearest estimate.
+      if (!p && !track.empty())
+        p = t.t_ns < track.front().t_ns ? Eigen::Vector2d(track.front().x_m, track.front().y_m)
+                                        : Eigen::Vector2d(track.back().x_m, track.back().y_m);
+      if (p) run.errors_m.push_back(std::hypot(p->x() - t.x_m, p->y() - t.y_m));
+    }
+  } else {
+    for (const PositionEstimate& p : run.track) {
+      if (std::optional<Eigen::Vector2d> t = InterpolateTrack(*in.truth, p.t_ns))
+        run.errors_m.push_back(std::hypot(p.x_m - t->x(), p.y_m - t->y()));
+    }
+  }
+  run.stats = pipeline.stats();
+  return run;
+}
+
+}  // namespace headway::eval

@@ -1,0 +1,85 @@
+#include "core/filter/beacon_fix.h"
+
+#include <cmath>
+
+#include "Eigen/Dense"
+
+namespace headway::filter {
+
+bool BeaconFixSettings::IsValid(std::string* error) const {
+  if (!(shadowing_db > 0 && max_range_m > 0 && min_accuracy_m > 0) || min_beacons < 1) {
+    *error = "beacon fix: shadowing_db, max_range_m, min_accuracy_m > 0 and min_beacons >= 1";
+    return false;
+  }
+  return true;
+}
+
+std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
+                                     const std::vector<map::MapBeacon>& beacons,
+                                     const BeaconFixSettings& s) {
+  struct Range {
+    Eigen::Vector2d p;
+    double d, sigma;
+  };
+  std::vector<Range> ranges;
+  int floor = 0;
+  for (const BeaconObservation& o : scan.observations) {
+    if (!std::isfinite(o.rssi_dbm)) continue;
+    for (const map::MapBeacon& b : beacons) {
+      if (b.id != o.id) continue;
+      const double n = b.path_loss_exponent > 0 ? b.path_loss_exponent : 2.0;
+      const double p0 = o.tx_power_dbm != 0 ? o.tx_power_dbm : b.tx_power_dbm;
+      const double d = std::pow(10.0, (p0 - o.rssi_dbm) / (10 * n));
+      if (d > s.max_range_m) break;
+      ranges.push_back({b.xy_m, std::max(d, 0.3),
+                        std::max(d, 0.3) * std::log(10.0) / (10 * n) * s.shadowing_db});
+      floor = b.floor;
+      break;
+    }
+  }
+  if (static_cast<int>(ranges.size()) < s.min_beacons) return std::nullopt;
+  // Weighted centroid: the start and the fallback.
+  Eigen::Vector2d c = Eigen::Vector2d::Zero();
+  double wsum = 0;
+  for (const Range& r : ranges) {
+    const double w = 1 / (r.d * r.d);
+    c += w * r.p;
+    wsum += w;
+  }
+  c /= wsum;
+  BeaconFix fix;
+  fix.t_ns = scan.t_ns;
+  fix.floor = floor;
+  fix.x_m = c.x();
+  fix.y_m = c.y();
+  double min_d = INFINITY;
+  for (const Range& r : ranges) min_d = std::min(min_d, r.d);
+  fix.accuracy_m = std::max(s.min_accuracy_m, min_d);
+  if (ranges.size() < 3) return fix;
+  Eigen::Vector2d x = c;
+  Eigen::Matrix2d jtwj = Eigen::Matrix2d::Zero();
+  for (int iter = 0; iter < 10; ++iter) {
+    jtwj.setZero();
+    Eigen::Vector2d jtwr = Eigen::Vector2d::Zero();
+    for (const Range& r : ranges) {
+      const Eigen::Vector2d v = x - r.p;
+      const double dist = std::max(v.norm(), 1e-3);
+      const Eigen::Vector2d j = v / dist;
+      const double w = 1 / (r.sigma * r.sigma);
+      jtwj += w * j * j.transpose();
+      jtwr += w * j * (dist - r.d);
+    }
+    if (std::abs(jtwj.determinant()) < 1e-12) return fix;
+    const Eigen::Vector2d dx = -jtwj.ldlt().solve(jtwr);
+    x += dx;
+    if (!x.allFinite() || (x - c).norm() > s.max_range_m) return fix;
+    if (dx.norm() < 1e-3) break;
+  }
+  fix.x_m = x.x();
+  fix.y_m = x.y();
+  const Eigen::Matrix2d cov = jtwj.inverse();
+  fix.accuracy_m = std::max(s.min_accuracy_m, std::sqrt(std::max(0.0, cov.trace() / 2)));
+  return fix;
+}
+
+}  // namespace headway::filter

@@ -1,0 +1,40 @@
+// A position fix from a raw beacon scan (RSSI per beacon id) and the
+// beacon positions a map lists.
+//
+// Method: each RSSI becomes a range through the log-distance path-loss
+// model, d = 10^((P_1m - RSSI) / (10 n)); the position minimises the
+// weighted squared range residuals (Gauss-Newton, from the weighted
+// centroid). Shadowing is log-normal, so a range's error grows with the
+// range itself: sigma_d = d * ln(10) / (10 n) * sigma_shadow, and near
+// beacons count more. Weighted least squares beats the centroid when the
+// walker is not inside the beacons' hull (the centroid is pulled towards
+// it); with fewer than three usable beacons, or a diverging solve, the
+// weighted centroid (weights 1/d^2) is returned instead.
+#ifndef HEADWAY_CORE_FILTER_BEACON_FIX_H_
+#define HEADWAY_CORE_FILTER_BEACON_FIX_H_
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/map/floor_map.h"
+#include "core/sensor_stream.h"
+#include "core/types.h"
+
+namespace headway::filter {
+
+struct BeaconFixSettings {
+  double shadowing_db = 4.0;    // log-normal shadowing, 1-sigma
+  double max_range_m = 40.0;    // farther ranges are ignored
+  int min_beacons = 1;          // fewer known beacons: no fix
+  double min_accuracy_m = 1.0;  // floor of the reported accuracy
+  bool IsValid(std::string* error) const;
+};
+
+std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
+                                     const std::vector<map::MapBeacon>& beacons,
+                                     const BeaconFixSettings& settings = {});
+
+}  // namespace headway::filter
+
+#endif  // HEADWAY_CORE_FILTER_BEACON_FIX_H_

@@ -1,0 +1,135 @@
+#include "core/filter/filter.h"
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+#include "core/geometry.h"
+
+namespace headway::filter {
+
+MapContext::MapContext(const map::FloorMap& m)
+    : id(m.id),
+      floor(m.floor),
+      walls(m.walls),
+      paths(m.paths),
+      has_paths(!m.paths.empty()),
+      beacons(m.beacons),
+      map_from_magnetic_rad((m.declination_deg + m.north_rotation_deg) * kPi / 180) {
+  BuildPathGrid(m);
+  if (m.image.empty() || m.image.type() != CV_8UC1) return;
+  cols_ = m.image.cols;
+  rows_ = m.image.rows;
+  origin_x_ = static_cast<float>(m.origin_m.x());
+  origin_y_ = static_cast<float>(m.origin_m.y());
+  inv_res_ = static_cast<float>(1 / m.resolution_m);
+  free_.resize(static_cast<size_t>(cols_) * rows_);
+  for (int r = 0; r < rows_; ++r) {
+    const uint8_t* row = m.image.ptr<uint8_t>(rows_ - 1 - r);
+    for (int c = 0; c < cols_; ++c) {
+      const double v = row[c];
+      const double occupancy = m.negate ? v / 255.0 : (255.0 - v) / 255.0;
+      free_[static_cast<size_t>(r) * cols_ + c] = occupancy < m.free_thresh;
+    }
+  }
+}
+
+void MapContext::BuildPathGrid(const map::FloorMap& m) {
+  if (m.paths.empty()) return;
+  const double reach = map::PathConstraintSettings().max_distance_m;
+  Eigen::Vector2d lo = m.paths[0].a, hi = lo;
+  for (const map::Segment& s : m.paths) {
+    lo = lo.cwiseMin(s.a).cwiseMin(s.b);
+    hi = hi.cwiseMax(s.a).cwiseMax(s.b);
+  }
+  lo -= Eigen::Vector2d(reach, reach);
+  hi += Eigen::Vector2d(reach, reach);
+  const double cell = 1 / static_cast<double>(kPathCellInv);
+  path_origin_x_ = static_cast<float>(lo.x());
+  path_origin_y_ = static_cast<float>(lo.y());
+  path_cols_ = static_cast<int>(std::ceil((hi.x() - lo.x()) / cell));
+  path_rows_ = static_cast<int>(std::ceil((hi.y() - lo.y()) / cell));
+  path_dirs_.assign(static_cast<size_t>(path_cols_) * path_rows_ * kPathDirsPerCell, NAN);
+  for (int r = 0; r < path_rows_; ++r) {
+    for (int c = 0; c < path_cols_; ++c) {
+      const Eigen::Vector2d p = lo + Eigen::Vector2d(c + 0.5, r + 0.5) * cell;
+      // The nearest paths first, so crowded cells keep the closest ones.
+      std::vector<std::pair<double, float>> near;
+      for (const map::Segment& s : m.paths) {
+        const double d = map::PointSegmentDistance(p, s.a, s.b);
+        const Eigen::Vector2d v = s.b - s.a;
+        if (d <= reach && v.squaredNorm() > 0)
+          near.emplace_back(d, static_cast<float>(HeadingOf(v.x(), v.y())));
+      }
+      std::sort(near.begin(), near.end());
+      float* out = &path_dirs_[(static_cast<size_t>(r) * path_cols_ + c) * kPathDirsPerCell];
+      for (size_t k = 0; k < near.size() && k < static_cast<size_t>(kPathDirsPerCell); ++k)
+        out[k] = near[k].second;
+    }
+  }
+}
+
+std::optional<Eigen::Vector2d> MapContext::NearestFree(const Eigen::Vector2d& p,
+                                                       double max_m) const {
+  if (IsFree(static_cast<float>(p.x()), static_cast<float>(p.y()))) return p;
+  if (free_.empty()) return p;
+  // Rings of pixels around p, nearest first within each ring.
+  const double res = 1 / static_cast<double>(inv_res_);
+  const int max_ring = static_cast<int>(std::ceil(max_m * inv_res_));
+  for (int ring = 1; ring <= max_ring; ++ring) {
+    std::optional<Eigen::Vector2d> best;
+    double best_d = INFINITY;
+    for (int dy = -ring; dy <= ring; ++dy) {
+      for (int dx = -ring; dx <= ring; ++dx) {
+        if (std::max(std::abs(dx), std::abs(dy)) != ring) continue;
+        const Eigen::Vector2d q = p + Eigen::Vector2d(dx, dy) * res;
+        if (!IsFree(static_cast<float>(q.x()), static_cast<float>(q.y()))) continue;
+        const double d = (q - p).squaredNorm();
+        if (d < best_d) {
+          best_d = d;
+          best = q;
+        }
+      }
+    }
+    if (best) return best;
+  }
+  return std::nullopt;
+}
+
+Eigen::Vector2d ModeChangeCorrection(const ModeChange& mc) {
+  Eigen::Vector2d d = Eigen::Vector2d::Zero();
+  for (const ModeChange::PastStep& p : mc.since_change) {
+    const double wrong = p.heading_rad, right = p.heading_rad - p.offset_rad;
+    d += p.length_m *
+         Eigen::Vector2d(std::sin(right) - std::sin(wrong), std::cos(right) - std::cos(wrong));
+  }
+  return d;
+}
+
+void SaveEstimate(const FilterEstimate& e, StateWriter* w) {
+  w->Put(e.initialised);
+  w->Put(e.xy_m);
+  w->Put(e.heading_rad);
+  w->Put(e.heading_std_rad);
+  w->Put(e.radius67_m);
+  w->Put(e.radius95_m);
+  w->Put<int32_t>(e.particles);
+  w->Put(e.heading_bias_rad);
+  w->Put(e.mode_label);
+}
+
+void LoadEstimate(StateReader* r, FilterEstimate* e) {
+  r->Get(&e->initialised);
+  r->Get(&e->xy_m);
+  r->Get(&e->heading_rad);
+  r->Get(&e->heading_std_rad);
+  r->Get(&e->radius67_m);
+  r->Get(&e->radius95_m);
+  int32_t n = 0;
+  r->Get(&n);
+  e->particles = n;
+  r->Get(&e->heading_bias_rad);
+  r->Get(&e->mode_label);
+}
+
+}  // namespace headway::filter

@@ -1,0 +1,499 @@
+#include "core/filter/mpf.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/geometry.h"
+
+namespace headway::filter {
+namespace {
+
+// Circular mean and spread of weighted angles.
+void CircularStats(double s, double c, double w, double* mean, double* std) {
+  *mean = std::atan2(s, c);
+  const double r = w > 0 ? std::min(1.0, std::hypot(s, c) / w) : 0.0;
+  *std = r > 1e-9 ? std::sqrt(-2.0 * std::log(r)) : kPi;
+}
+
+}  // namespace
+
+bool MpfSettings::IsValid(std::string* error) const {
+  auto fail = [&](const char* m) {
+    *error = m;
+    return false;
+  };
+  if (max_particles < 1 || max_particles > 100000)
+    return fail("max_particles must be in [1, 100000]");
+  if (variable_count && (min_particles < 1 || min_particles > max_particles))
+    return fail("min_particles must be in [1, max_particles]");
+  if (full_count_walls < 1) return fail("full_count_walls must be >= 1");
+  for (double v : {init_heading_sigma_rad, param_spread, gamma_spread_m, step_heading_sigma_rad,
+                   turn_heading_sigma_rad, bias_walk_sigma_rad, step_length_sigma_m, param_walk}) {
+    if (!(v >= 0) || !std::isfinite(v)) return fail("noise and spread settings must be >= 0");
+  }
+  if (max_lifetime < 1 || max_lifetime > 65535) return fail("max_lifetime must be in [1, 65535]");
+  if (!(c3_m >= 0 && c4 >= 0 && r_min_m > 0 && wall_count_radius_m > 0))
+    return fail("divergence radius: c3_m, c4 >= 0 and r_min_m, wall_count_radius_m > 0");
+  if (!(fix_sigma_floor_m > 0)) return fail("fix_sigma_floor_m must be > 0");
+  if (!(min_factor >= 0 && min_factor < 1)) return fail("min_factor must be in [0, 1)");
+  if (!(factor_relax >= 0 && factor_relax <= 1)) return fail("factor_relax must be in [0, 1]");
+  if (!(label_min_share >= 0 && label_min_share < 0.5))
+    return fail("label_min_share must be in [0, 0.5)");
+  if (label_resolve_steps < 1) return fail("label_resolve_steps must be >= 1");
+  if (!(p_motion_cap > 0 && p_motion_cap <= 1)) return fail("p_motion_cap must be in (0, 1]");
+  if (!(trap_survivor_fraction >= 0 && trap_survivor_fraction < 1) || recovery_memory_steps < 0)
+    return fail("trap_survivor_fraction must be in [0, 1) and recovery_memory_steps >= 0");
+  if (!(recovery_sigma_m > 0 && recovery_growth >= 1 && recovery_max_sigma_m >= recovery_sigma_m))
+    return fail("recovery: sigma > 0, growth >= 1, max_sigma >= sigma");
+  return true;
+}
+
+Mpf::Mpf(const MapContext* map, const MpfSettings& settings, const StepLengthModel& step_model)
+    : map_(map), s_(settings), model_(step_model), rng_(settings.seed), learnt_(step_model) {
+  const size_t n = static_cast<size_t>(s_.max_particles);
+  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_, &dist_})
+    v->resize(n);
+  life_.resize(n);
+  label_.resize(n);
+  dead_.resize(n);
+  cum_.resize(n);
+  p_record_.fill(0.5);  // paper: recognition probabilities start at 0.5
+}
+
+void Mpf::Move(int from, int to) {
+  x_[to] = x_[from];
+  y_[to] = y_[from];
+  bias_[to] = bias_[from];
+  alpha_[to] = alpha_[from];
+  beta_[to] = beta_[from];
+  gamma_[to] = gamma_[from];
+  factor_[to] = factor_[from];
+  heading_[to] = heading_[from];
+  life_[to] = life_[from];
+  label_[to] = label_[from];
+}
+
+void Mpf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double heading_sigma_rad,
+               const StepLengthModel& params, bool wall_check) {
+  // A centre off the free area (a fix in a wall, a mean between two
+  // corridors) moves to the nearest free point.
+  const Eigen::Vector2d centre = map_->NearestFree(centre_in, 20.0).value_or(centre_in);
+  const int n = TargetCount();
+  for (int i = 0; i < n; ++i) {
+    // Fig. 19: a particle must be reachable from the centre without
+    // crossing a wall; redraw a few times, else put it at the centre.
+    Eigen::Vector2d p = centre;
+    for (int attempt = 0; attempt < 8; ++attempt) {
+      const Eigen::Vector2d q =
+          centre + sigma_m * Eigen::Vector2d(rng_.Gaussian(), rng_.Gaussian());
+      if (map_->IsFree(static_cast<float>(q.x()), static_cast<float>(q.y())) &&
+          (!wall_check || !map_->walls.Crosses(centre, q))) {
+        p = q;
+        break;
+      }
+    }
+    x_[i] = static_cast<float>(p.x());
+    y_[i] = static_cast<float>(p.y());
+    bias_[i] = static_cast<float>(heading_sigma_rad * rng_.Gaussian());
+    alpha_[i] = static_cast<float>(params.alpha_m_per_hz * (1 + s_.param_spread * rng_.Gaussian()));
+    beta_[i] = static_cast<float>(params.beta_m_per_var * (1 + s_.param_spread * rng_.Gaussian()));
+    gamma_[i] = static_cast<float>(params.gamma_m + s_.gamma_spread_m * rng_.Gaussian());
+    factor_[i] = 1;
+    heading_[i] = 0;
+    life_[i] = 1;
+    label_[i] = static_cast<uint8_t>(mode_);
+  }
+  n_ = n;
+  split_open_ = false;
+  initialised_ = true;
+  UpdateEstimate();
+}
+
+void Mpf::Initialize(const PoseInput& pose) {
+  consecutive_recoveries_ = 0;
+  const StepLengthModel params = LearntStepModel().value_or(model_);
+  Seed(pose.xy_m, pose.sigma_m, s_.init_heading_sigma_rad, params, /*wall_check=*/true);
+}
+
+int Mpf::TargetCount() const {
+  if (!s_.variable_count || !initialised_) return s_.max_particles;
+  const int walls = map_->walls.CountNear(estimate_.xy_m, s_.wall_count_radius_m);
+  const double f = std::min(1.0, static_cast<double>(walls) / s_.full_count_walls);
+  return s_.min_particles +
+         static_cast<int>(std::lround(f * (s_.max_particles - s_.min_particles)));
+}
+
+void Mpf::KillDead() {
+  int k = 0;
+  for (int i = 0; i < n_; ++i) {
+    if (dead_[i]) continue;
+    if (k != i) Move(i, k);
+    ++k;
+  }
+  n_ = k;
+  ClearDead();
+}
+
+void Mpf::Refill(int target) {
+  const int live = n_;
+  if (live == 0) return;
+  if (target < live) {
+    // Variable count shrinking: drop the surplus from the end (the order
+    // is arbitrary but deterministic; copies sit at the end).
+    n_ = target;
+    return;
+  }
+  double total = 0;
+  for (int i = 0; i < live; ++i) {
+    total += factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    cum_[i] = total;
+  }
+  for (int k = live; k < target; ++k) {
+    const double u = rng_.Uniform() * total;
+    const int src = std::min(
+        live - 1,
+        static_cast<int>(std::upper_bound(cum_.begin(), cum_.begin() + live, u) - cum_.begin()));
+    Move(src, k);
+    life_[k] = 1;  // a copy starts its own life
+  }
+  n_ = target;
+}
+
+void Mpf::UpdateEstimate() {
+  FilterEstimate& e = estimate_;
+  e.initialised = initialised_;
+  e.particles = n_;
+  if (n_ == 0) return;
+  double label_w[kNumCarryingModes] = {0, 0, 0, 0, 0};
+  for (int i = 0; i < n_; ++i)
+    label_w[label_[i] < kNumCarryingModes ? label_[i] : 0] +=
+        factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+  const int dominant =
+      static_cast<int>(std::max_element(label_w, label_w + kNumCarryingModes) - label_w);
+  e.mode_label = static_cast<CarryingMode>(dominant);
+  // While a motion-label split is open the cloud is two hypotheses: report
+  // the stronger one rather than a mean between them.
+  double w = 0, sx = 0, sy = 0, hs = 0, hc = 0, b = 0;
+  for (int i = 0; i < n_; ++i) {
+    if (split_open_ && label_[i] != dominant) continue;
+    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    w += wi;
+    sx += wi * x_[i];
+    sy += wi * y_[i];
+    hs += wi * std::sin(heading_[i]);
+    hc += wi * std::cos(heading_[i]);
+    b += wi * bias_[i];
+  }
+  e.xy_m = Eigen::Vector2d(sx / w, sy / w);
+  CircularStats(hs, hc, w, &e.heading_rad, &e.heading_std_rad);
+  e.heading_bias_rad = b / w;  // eq. (12)
+  if (std::optional<StepLengthModel> m = LearntStepModel()) learnt_ = *m;
+  for (int i = 0; i < n_; ++i) {
+    dist_[i] =
+        std::hypot(x_[i] - static_cast<float>(e.xy_m.x()), y_[i] - static_cast<float>(e.xy_m.y()));
+  }
+  auto quantile = [&](double q) {
+    const int k = std::min(n_ - 1, static_cast<int>(q * n_));
+    std::nth_element(dist_.begin(), dist_.begin() + k, dist_.begin() + n_);
+    return static_cast<double>(dist_[k]);
+  };
+  e.radius67_m = quantile(0.67);
+  e.radius95_m = quantile(0.95);
+}
+
+void Mpf::OnStep(const StepInput& st) {
+  if (!initialised_) return;
+  ++counters_.steps;
+  const float f = static_cast<float>(st.frequency_hz > 0 ? st.frequency_hz : 1.8);
+  const float var = static_cast<float>(st.accel_variance);
+  const float h0 = static_cast<float>(st.heading_rad);
+  const float lo = static_cast<float>(model_.min_m), hi = static_cast<float>(model_.max_m);
+  const float sh =
+      static_cast<float>(st.turning ? s_.turn_heading_sigma_rad : s_.step_heading_sigma_rad);
+  const float sl = static_cast<float>(s_.step_length_sigma_m);
+  const float sb = static_cast<float>(s_.bias_walk_sigma_rad);
+  const float sp = static_cast<float>(s_.param_walk);
+  const float relax = static_cast<float>(s_.factor_relax);
+  const Eigen::Vector2d last = estimate_.xy_m;
+  const double last_bias = estimate_.heading_bias_rad;
+  int wall_deaths = 0;
+  for (int i = 0; i < n_; ++i) {
+    // Eq. (7) with the particle's own heading bias and eq. (10) parameters.
+    float th = h0 + bias_[i] + sh * rng_.FastGaussian();
+    if (s_.path_constraint) th = map_->ConstrainHeading(x_[i], y_[i], th);
+    const float len =
+        std::clamp(alpha_[i] * f + beta_[i] * var + gamma_[i], lo, hi) + sl * rng_.FastGaussian();
+    const float nx = x_[i] + len * std::sin(th);
+    const float ny = y_[i] + len * std::cos(th);
+    const bool hit = !map_->IsFree(nx, ny) ||
+                     map_->walls.Crosses(Eigen::Vector2d(x_[i], y_[i]), Eigen::Vector2d(nx, ny));
+    dead_[i] = hit;
+    wall_deaths += hit;
+    x_[i] = nx;
+    y_[i] = ny;
+    heading_[i] = th;
+    bias_[i] += sb * rng_.FastGaussian();
+    const float scale = 1 + sp * rng_.FastGaussian();
+    alpha_[i] *= scale;
+    beta_[i] *= scale;
+    gamma_[i] *= scale;
+    factor_[i] = 1 - (1 - factor_[i]) * relax;
+  }
+  counters_.wall_deaths += wall_deaths;
+  KillDead();
+  if (n_ > 0 && s_.divergence_radius) {
+    UpdateEstimate();
+    // Eq. (13), with N_wall counted once around the estimate.
+    const int n_wall = map_->walls.CountNear(estimate_.xy_m, s_.wall_count_radius_m);
+    const float r_max = static_cast<float>(s_.c3_m * std::exp(-s_.c4 * n_wall) + s_.r_min_m);
+    const float cx = static_cast<float>(estimate_.xy_m.x());
+    const float cy = static_cast<float>(estimate_.xy_m.y());
+    int far = 0;
+    for (int i = 0; i < n_; ++i) {
+      const float dx = x_[i] - cx, dy = y_[i] - cy;
+      dead_[i] = dx * dx + dy * dy > r_max * r_max;
+      far += dead_[i];
+    }
+    // Never let the radius alone empty the set.
+    if (far < n_) {
+      counters_.radius_deaths += far;
+      KillDead();
+    } else {
+      ClearDead();
+    }
+  }
+  ++steps_since_recovery_;
+  if (n_ < s_.trap_survivor_fraction * s_.max_particles) {
+    // (Nearly) every particle hit a wall: the map, the heading or the
+    // position is wrong here. Re-seed around where the estimate would have
+    // gone, wider when recoveries follow each other, across walls (the
+    // estimate may sit in the wrong room).
+    ++counters_.recoveries;
+    consecutive_recoveries_ =
+        steps_since_recovery_ <= s_.recovery_memory_steps ? consecutive_recoveries_ + 1 : 0;
+    steps_since_recovery_ = 0;
+    const double sigma =
+        std::min(s_.recovery_max_sigma_m,
+                 s_.recovery_sigma_m * std::pow(s_.recovery_growth, consecutive_recoveries_));
+    const double hd = st.heading_rad + last_bias;
+    Eigen::Vector2d centre = last + st.length_m * Eigen::Vector2d(std::sin(hd), std::cos(hd));
+    if (map_->walls.Crosses(last, centre)) centre = last;
+    Seed(centre, sigma, s_.recovery_heading_sigma_rad, learnt_, /*wall_check=*/false);
+    for (int i = 0; i < n_; ++i) {
+      bias_[i] += static_cast<float>(last_bias);
+      heading_[i] = static_cast<float>(hd);
+    }
+    UpdateEstimate();
+    return;
+  }
+  if (split_open_) {
+    ++split_steps_;
+    CheckLabelShares();
+  }
+  const uint16_t cap = static_cast<uint16_t>(s_.max_lifetime);
+  for (int i = 0; i < n_; ++i) life_[i] = std::min<uint16_t>(cap, life_[i] + 1);
+  Refill(TargetCount());
+  UpdateEstimate();
+}
+
+void Mpf::CheckLabelShares() {
+  double w = 0, w_to = 0;
+  for (int i = 0; i < n_; ++i) {
+    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    w += wi;
+    if (label_[i] == static_cast<uint8_t>(split_to_)) w_to += wi;
+  }
+  const double share = w > 0 ? w_to / w : 0;
+  const bool timeout = split_steps_ >= s_.label_resolve_steps;
+  // At the time-out the weaker hypothesis goes.
+  const bool drop_to = share < s_.label_min_share || (timeout && share < 0.5);
+  const bool drop_other = 1 - share < s_.label_min_share || (timeout && share >= 0.5);
+  if (!drop_to && !drop_other) return;
+  // Eq. (15): p_record = 0.5 p' + 0.5 p_record, p' capped.
+  double& p = p_record_[static_cast<int>(split_to_)];
+  p = 0.5 * std::min(s_.p_motion_cap, share) + 0.5 * p;
+  split_open_ = false;
+  int killed = 0;
+  for (int i = 0; i < n_; ++i) {
+    const bool is_to = label_[i] == static_cast<uint8_t>(split_to_);
+    dead_[i] = drop_to ? is_to : !is_to;
+    killed += dead_[i];
+  }
+  counters_.weight_deaths += killed;
+  KillDead();
+  mode_ = drop_to ? mode_ : split_to_;
+}
+
+void Mpf::OnModeChange(const ModeChange& mc) {
+  if (!initialised_ || n_ == 0) {
+    mode_ = mc.to;
+    return;
+  }
+  if (split_open_) {  // settle the previous split first
+    split_steps_ = s_.label_resolve_steps;
+    CheckLabelShares();
+  }
+  const Eigen::Vector2d d = ModeChangeCorrection(mc);
+  const double p_motion = s_.motion_labels ? std::clamp(mc.p_motion, 0.0, 1.0) : 1.0;
+  int changed = 0;
+  for (int i = 0; i < n_; ++i) {
+    dead_[i] = 0;
+    if (p_motion < 1 && rng_.Uniform() >= p_motion) continue;  // stays in set B
+    ++changed;
+    label_[i] = static_cast<uint8_t>(mc.to);
+    bias_[i] -= static_cast<float>(mc.offset_rad);
+    const Eigen::Vector2d from(x_[i], y_[i]);
+    const Eigen::Vector2d to = from + d;
+    // The particle really walked the corrected steps, not this straight
+    // line, so only its destination is checked.
+    if (!map_->IsFree(static_cast<float>(to.x()), static_cast<float>(to.y()))) {
+      dead_[i] = 1;
+      continue;
+    }
+    x_[i] = static_cast<float>(to.x());
+    y_[i] = static_cast<float>(to.y());
+    heading_[i] -= static_cast<float>(mc.offset_rad);
+  }
+  ++counters_.mode_splits;
+  int died = 0;
+  for (int i = 0; i < n_; ++i) died += dead_[i];
+  if (died < n_) {
+    counters_.wall_deaths += died;
+    KillDead();
+  } else {
+    ClearDead();  // keep set B rather than nothing
+  }
+  if (p_motion >= 1 || changed == 0) {
+    mode_ = changed ? mc.to : mode_;
+  } else {
+    split_open_ = true;
+    split_to_ = mc.to;
+    split_steps_ = 0;
+  }
+  Refill(TargetCount());
+  UpdateEstimate();
+}
+
+void Mpf::OnFix(const BeaconFix& fix) {
+  if (!initialised_) return;
+  const double s = std::max(fix.accuracy_m, s_.fix_sigma_floor_m);
+  const float k = static_cast<float>(-0.5 / (s * s));
+  const float fx = static_cast<float>(fix.x_m), fy = static_cast<float>(fix.y_m);
+  const float min_factor = static_cast<float>(s_.min_factor);
+  int low = 0;
+  for (int i = 0; i < n_; ++i) {
+    const float dx = x_[i] - fx, dy = y_[i] - fy;
+    factor_[i] = std::exp(k * (dx * dx + dy * dy));
+    dead_[i] = factor_[i] < min_factor;
+    low += dead_[i];
+  }
+  if (low == n_) {
+    // The fix disagrees with every particle: trust the fix.
+    ++counters_.recoveries;
+    Seed(Eigen::Vector2d(fix.x_m, fix.y_m), s, s_.recovery_heading_sigma_rad, learnt_,
+         /*wall_check=*/true);
+    return;
+  }
+  counters_.weight_deaths += low;
+  KillDead();
+  Refill(TargetCount());
+  UpdateEstimate();
+}
+
+void Mpf::ShiftHeadingBias(double rad) {
+  const float r = static_cast<float>(rad);
+  for (int i = 0; i < n_; ++i) bias_[i] -= r;
+  estimate_.heading_bias_rad -= rad;
+}
+
+std::optional<StepLengthModel> Mpf::LearntStepModel() const {
+  if (!initialised_ || n_ == 0) return std::nullopt;
+  double w = 0, a = 0, b = 0, g = 0;
+  for (int i = 0; i < n_; ++i) {
+    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    w += wi;
+    a += wi * alpha_[i];
+    b += wi * beta_[i];
+    g += wi * gamma_[i];
+  }
+  StepLengthModel m = model_;
+  m.alpha_m_per_hz = a / w;
+  m.beta_m_per_var = b / w;
+  m.gamma_m = g / w;
+  return m;
+}
+
+void Mpf::SaveState(StateWriter* w) const {
+  w->Put<int32_t>(s_.max_particles);
+  w->Put<int32_t>(n_);
+  for (const auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_})
+    w->Raw(v->data(), sizeof(float) * n_);
+  w->Raw(life_.data(), sizeof(uint16_t) * n_);
+  w->Raw(label_.data(), n_);
+  w->Put(model_.alpha_m_per_hz);
+  w->Put(model_.beta_m_per_var);
+  w->Put(model_.gamma_m);
+  rng_.SaveState(w);
+  w->Put(initialised_);
+  w->Put(mode_);
+  for (double p : p_record_) w->Put(p);
+  w->Put(split_open_);
+  w->Put(split_to_);
+  w->Put<int32_t>(split_steps_);
+  w->Put<int32_t>(consecutive_recoveries_);
+  w->Put<int32_t>(steps_since_recovery_);
+  w->Put(learnt_.alpha_m_per_hz);
+  w->Put(learnt_.beta_m_per_var);
+  w->Put(learnt_.gamma_m);
+  w->Put(counters_.steps);
+  w->Put(counters_.recoveries);
+  w->Put(counters_.wall_deaths);
+  w->Put(counters_.radius_deaths);
+  w->Put(counters_.weight_deaths);
+  w->Put(counters_.mode_splits);
+  SaveEstimate(estimate_, w);
+}
+
+void Mpf::LoadState(StateReader* r) {
+  int32_t cap = 0, n = 0;
+  r->Get(&cap);
+  r->Get(&n);
+  if (cap != s_.max_particles || n < 0 || n > cap) {
+    r->Fail();  // a snapshot of a filter with another particle budget
+    return;
+  }
+  n_ = n;
+  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_})
+    r->Raw(v->data(), sizeof(float) * n_);
+  r->Raw(life_.data(), sizeof(uint16_t) * n_);
+  r->Raw(label_.data(), n_);
+  r->Get(&model_.alpha_m_per_hz);
+  r->Get(&model_.beta_m_per_var);
+  r->Get(&model_.gamma_m);
+  rng_.LoadState(r);
+  r->Get(&initialised_);
+  r->Get(&mode_);
+  for (double& p : p_record_) r->Get(&p);
+  r->Get(&split_open_);
+  r->Get(&split_to_);
+  int32_t v = 0;
+  r->Get(&v);
+  split_steps_ = v;
+  r->Get(&v);
+  consecutive_recoveries_ = v;
+  r->Get(&v);
+  steps_since_recovery_ = v;
+  r->Get(&learnt_.alpha_m_per_hz);
+  r->Get(&learnt_.beta_m_per_var);
+  r->Get(&learnt_.gamma_m);
+  r->Get(&counters_.steps);
+  r->Get(&counters_.recoveries);
+  r->Get(&counters_.wall_deaths);
+  r->Get(&counters_.radius_deaths);
+  r->Get(&counters_.weight_deaths);
+  r->Get(&counters_.mode_splits);
+  std::fill(dead_.begin(), dead_.end(), 0);
+  LoadEstimate(r, &estimate_);
+}
+
+}  // namespace headway::filter

@@ -1,0 +1,153 @@
+// The multidimensional particle filter of paper section III.A-B. Each
+// particle carries the eq. (9) state: position, heading bias, eq. (10)
+// step-length parameters, motion label, lifetime and beacon factor; the
+// weight is omega = c * t (eq. 11). Particles are stored as arrays of
+// floats (structure of arrays) and nothing allocates per step.
+#ifndef HEADWAY_CORE_FILTER_MPF_H_
+#define HEADWAY_CORE_FILTER_MPF_H_
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/filter/filter.h"
+#include "core/filter/rng.h"
+
+namespace headway::filter {
+
+struct MpfSettings {
+  int max_particles = 500;
+  // Variable particle count (paper: fewer particles where walls are few):
+  // the target grows linearly from min_particles with no wall near the
+  // estimate to max_particles at full_count_walls walls.
+  bool variable_count = false;
+  int min_particles = 150;
+  int full_count_walls = 6;
+
+  // Initialisation spreads (Fig. 19).
+  double init_heading_sigma_rad = 0.26;  // heading bias, 1-sigma (15 deg)
+  double param_spread = 0.08;            // relative spread of alpha, beta at start
+  double gamma_spread_m = 0.04;          // spread of gamma at start, m
+  // Propagation noise per step (eq. 7).
+  double step_heading_sigma_rad = 0.035;  // 2 deg
+  double turn_heading_sigma_rad = 0.1;    // on turning steps (turn timing is uncertain)
+  double bias_walk_sigma_rad = 0.01;      // heading-bias random walk
+  double step_length_sigma_m = 0.03;
+  double param_walk = 0.003;  // relative random walk of alpha, beta, gamma
+
+  // Eqs. (5-6), per particle: each particle's heading is pulled towards the
+  // accessible path near it.
+  bool path_constraint = true;
+
+  // Lifetime (eq. 11): +1 per step up to max_lifetime; off = constant 1.
+  bool lifetime_weighting = true;
+  int max_lifetime = 30;
+
+  // Divergence radius (eq. 13): R_max = c3 * exp(-c4 * N_wall) + R_min,
+  // N_wall = walls within wall_count_radius_m of the estimate.
+  bool divergence_radius = true;
+  double c3_m = 6.0;
+  double c4 = 0.3;
+  double r_min_m = 2.0;
+  double wall_count_radius_m = 2.0;
+
+  // Beacon factor c = exp(-d^2 / 2 s^2), s = max(fix accuracy,
+  // fix_sigma_floor_m); particles with c < min_factor die. Between fixes c
+  // relaxes towards 1 (stale fixes fade): 1 - c shrinks by factor_relax per step.
+  double fix_sigma_floor_m = 1.0;
+  double min_factor = 0.02;
+  double factor_relax = 0.9;
+
+  // Motion labels (Fig. 23): on a mode change the living set splits
+  // p_motion : 1 - p_motion; a label set whose weight share falls below
+  // label_min_share is eliminated, and the weaker one after
+  // label_resolve_steps. Off: every particle takes the change.
+  bool motion_labels = true;
+  double label_min_share = 0.2;
+  int label_resolve_steps = 25;
+  double p_motion_cap = 0.9;  // eq. (15)
+
+  // Recovery when fewer than trap_survivor_fraction of the particles
+  // survive a step: re-seed around the last estimate, sigma growing by
+  // recovery_growth per recovery within recovery_memory_steps of the last.
+  double trap_survivor_fraction = 0.1;
+  int recovery_memory_steps = 10;
+  double recovery_sigma_m = 1.0;
+  double recovery_growth = 2.0;
+  double recovery_max_sigma_m = 8.0;
+  double recovery_heading_sigma_rad = 0.35;
+
+  uint64_t seed = 1;
+  bool IsValid(std::string* error) const;
+};
+
+class Mpf : public PositionFilter {
+ public:
+  // `map` must outlive the filter. `step_model` centres the particles'
+  // eq. (10) parameters.
+  Mpf(const MapContext* map, const MpfSettings& settings, const StepLengthModel& step_model);
+
+  const char* name() const override { return "mpf"; }
+  void Initialize(const PoseInput& pose) override;
+  void OnStep(const StepInput& step) override;
+  void OnFix(const BeaconFix& fix) override;
+  void OnModeChange(const ModeChange& change) override;
+  void ShiftHeadingBias(double rad) override;
+  FilterEstimate Estimate() const override { return estimate_; }
+  FilterCounters counters() const override { return counters_; }
+  std::optional<StepLengthModel> LearntStepModel() const override;
+  void SaveState(StateWriter* w) const override;
+  void LoadState(StateReader* r) override;
+
+  // Eq. (15) recognition probabilities, by CarryingMode value.
+  using ModeProbabilities = std::array<double, kNumCarryingModes>;
+  const ModeProbabilities& p_record() const { return p_record_; }
+  void set_p_record(const ModeProbabilities& p) { p_record_ = p; }
+  // The label the particles start with (the mode current at Initialize).
+  void set_mode(CarryingMode m) { mode_ = m; }
+  int live() const { return n_; }
+
+ private:
+  // Fig. 19 (wall_check): a particle must be reachable from the centre.
+  void Seed(const Eigen::Vector2d& centre, double sigma_m, double heading_sigma_rad,
+            const StepLengthModel& params, bool wall_check);
+  void KillDead();  // compacts the live particles to [0, n_)
+  void ClearDead() {
+    for (int i = 0; i < n_; ++i) dead_[i] = 0;
+  }
+  void Refill(int target);
+  void UpdateEstimate();
+  void ResolveSplit(bool eliminate);
+  void CheckLabelShares();
+  int TargetCount() const;
+  void Move(int from, int to);
+
+  const MapContext* map_;
+  MpfSettings s_;
+  StepLengthModel model_;
+  Rng rng_;
+  // Particles [0, n_) are alive; capacity max_particles.
+  int n_ = 0;
+  std::vector<float> x_, y_, bias_, alpha_, beta_, gamma_, factor_, heading_;
+  std::vector<uint16_t> life_;
+  std::vector<uint8_t> label_, dead_;
+  std::vector<double> cum_;  // scratch: cumulative weights
+  std::vector<float> dist_;  // scratch: distances for the radii
+  bool initialised_ = false;
+  CarryingMode mode_ = CarryingMode::kUnknown;
+  ModeProbabilities p_record_;
+  // The open split of the last mode change.
+  bool split_open_ = false;
+  CarryingMode split_to_ = CarryingMode::kUnknown;
+  int split_steps_ = 0;
+  int consecutive_recoveries_ = 0;
+  int steps_since_recovery_ = 0;
+  StepLengthModel learnt_;  // the particles' mean eq. (10) parameters
+  FilterEstimate estimate_;
+  FilterCounters counters_;
+};
+
+}  // namespace headway::filter
+
+#endif  // HEADWAY_CORE_FILTER_MPF_H_

@@ -1,0 +1,573 @@
+#include "core/pipeline.h"
+
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "core/geometry.h"
+
+namespace headway {
+namespace {
+
+constexpr char kSnapshotMagic[] = "HWPIPE";
+constexpr uint32_t kSnapshotVersion = 1;
+constexpr size_t kHistorySteps = 32;
+
+bool Finite(const Eigen::Vector3d& v) { return v.allFinite() && v.cwiseAbs().maxCoeff() < 1e6; }
+
+}  // namespace
+
+absl::string_view FilterKindName(FilterKind kind) {
+  switch (kind) {
+    case FilterKind::kMpf:
+      return "mpf";
+    case FilterKind::kOpf:
+      return "opf";
+    case FilterKind::kKf:
+      return "kf";
+    case FilterKind::kPdr:
+      return "pdr";
+  }
+  return "?";
+}
+
+bool ParseFilterKind(absl::string_view name, FilterKind* kind) {
+  for (FilterKind k : {FilterKind::kMpf, FilterKind::kOpf, FilterKind::kKf, FilterKind::kPdr}) {
+    if (name == FilterKindName(k)) {
+      *kind = k;
+      return true;
+    }
+  }
+  return false;
+}
+
+PipelineOptions PipelineOptions::ForFilter(FilterKind kind) {
+  PipelineOptions o;
+  o.filter = kind;
+  // The heading feedback is one of the MPF's additions (the path
+  // constraint, the other, lives in the MPF); the baselines get the plain
+  // PDR heading (with mode-change offsets).
+  o.heading_feedback = kind == FilterKind::kMpf;
+  return o;
+}
+
+bool PipelineOptions::IsValid(std::string* error) const {
+  std::string e;
+  if (filter == FilterKind::kMpf && !mpf.IsValid(&e)) {
+    *error = "mpf: " + e;
+  } else if (filter == FilterKind::kOpf && !opf.IsValid(&e)) {
+    *error = "opf: " + e;
+  } else if (filter == FilterKind::kKf && !kf.IsValid(&e)) {
+    *error = "kf: " + e;
+  } else if (!ahrs.IsValid(&e)) {
+    *error = "ahrs: " + e;
+  } else if (!steps.IsValid(&e)) {
+    *error = "steps: " + e;
+  } else if (!modes.IsValid(&e)) {
+    *error = "modes: " + e;
+  } else if (!beacon_fix.IsValid(&e)) {
+    *error = "beacon_fix: " + e;
+  } else if (!(feedback_alpha >= 0 && feedback_alpha <= 1)) {
+    *error = "feedback_alpha must be in [0, 1]";
+  } else if (!(turn_rotation_rad > 0 && turn_heading_rad > 0 && max_heading_std_rad > 0)) {
+    *error = "turn_rotation_rad, turn_heading_rad and max_heading_std_rad must be > 0";
+  } else if (mode_confirm_windows < 1) {
+    *error = "mode_confirm_windows must be >= 1";
+  } else if (!(mode_lookback_s > 0 && max_hold_s >= 0 && mode_settle_s >= 0)) {
+    *error = "mode_lookback_s must be > 0, max_hold_s and mode_settle_s >= 0";
+  } else if (!(stride_max_hz >= 0)) {
+    *error = "stride_max_hz must be >= 0";
+  } else {
+    return true;
+  }
+  return false;
+}
+
+Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* modes,
+                   const PipelineOptions& options, const UserState& user)
+    : map_(map),
+      modes_(modes),
+      options_(options),
+      user_(user),
+      ahrs_(options.ahrs),
+      detector_(options.steps),
+      mode_detector_(options.mode_confirm_windows) {
+  switch (options_.filter) {
+    case FilterKind::kMpf: {
+      filter::MpfSettings s = options_.mpf;
+      s.seed = options_.seed;
+      auto mpf = std::make_unique<filter::Mpf>(map_, s, user_.step_model);
+      mpf->set_p_record(user_.p_record);
+      mpf_ = mpf.get();
+      filter_ = std::move(mpf);
+      break;
+    }
+    case FilterKind::kOpf: {
+      filter::OpfSettings s = options_.opf;
+      s.seed = options_.seed;
+      filter_ = std::make_unique<filter::Opf>(map_, s);
+      break;
+    }
+    case FilterKind::kKf:
+      filter_ = std::make_unique<filter::Kf>(options_.kf);
+      break;
+    case FilterKind::kPdr:
+      filter_ = std::make_unique<filter::Pdr>();
+      break;
+  }
+  if (modes_) recognizer_.emplace(modes_, options_.modes);
+}
+
+void Pipeline::Initialize(const filter::PoseInput& pose) {
+  if (mpf_) mpf_->set_mode(mode_detector_.mode());
+  filter_->Initialize(pose);
+  initialised_ = true;
+}
+
+absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
+  if (!pose.xy_m.allFinite() || !(pose.sigma_m > 0) || !std::isfinite(pose.sigma_m))
+    return absl::InvalidArgumentError("pose: position must be finite and sigma_m > 0");
+  ++stats_.pose_inputs;
+  Initialize(pose);
+  last_.reset();
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
+  if (!std::isfinite(fix.x_m) || !std::isfinite(fix.y_m) || !(fix.accuracy_m >= 0) ||
+      !std::isfinite(fix.accuracy_m))
+    return absl::InvalidArgumentError("beacon fix: position must be finite and accuracy_m >= 0");
+  ++stats_.beacon_fixes;
+  if (!initialised_) {
+    Initialize({Eigen::Vector2d(fix.x_m, fix.y_m),
+                std::max(fix.accuracy_m, options_.mpf.fix_sigma_floor_m)});
+    return absl::OkStatus();
+  }
+  filter_->OnFix(fix);
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
+  for (const BeaconObservation& o : scan.observations) {
+    if (!std::isfinite(o.rssi_dbm) || o.rssi_dbm > 50 || o.rssi_dbm < -200)
+      return absl::InvalidArgumentError(
+          absl::StrCat("beacon scan: RSSI of '", o.id, "' is not a plausible dBm value"));
+  }
+  std::optional<BeaconFix> fix = filter::FixFromScan(scan, map_->beacons, options_.beacon_fix);
+  if (!fix) {
+    ++stats_.scans_unusable;
+    return absl::OkStatus();
+  }
+  ++stats_.scan_fixes;
+  --stats_.beacon_fixes;  // counted as a scan fix, not a given one
+  return AddBeaconFix(*fix);
+}
+
+absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>* out) {
+  if ((in.has_accel && !Finite(in.accel_mps2)) || (in.has_gyro && !Finite(in.gyro_radps)) ||
+      (in.has_mag && !Finite(in.mag_ut)))
+    return absl::InvalidArgumentError(
+        absl::StrCat("IMU sample at t=", in.t_ns, " ns: values must be finite"));
+  if (!in.has_accel && !in.has_gyro && !in.has_mag)
+    return absl::InvalidArgumentError(
+        absl::StrCat("IMU sample at t=", in.t_ns, " ns: no sensor present"));
+  // Sensors on their own clocks may share a timestamp; the same sensor
+  // twice at one time is a duplicate.
+  const uint8_t sensors = in.has_accel | in.has_gyro << 1 | in.has_mag << 2;
+  if (in.t_ns < last_t_ns_ || (in.t_ns == last_t_ns_ && (sensors & last_sensors_) != 0))
+    return absl::InvalidArgumentError(absl::StrCat(
+        "IMU sample at t=", in.t_ns, " ns ", in.t_ns == last_t_ns_ ? "duplicates" : "is before",
+        " the previous one (t=", last_t_ns_, " ns)"));
+  last_sensors_ = in.t_ns == last_t_ns_ ? (last_sensors_ | sensors) : sensors;
+  last_t_ns_ = in.t_ns;
+  ++stats_.imu_samples;
+  ImuSample s = in;
+  const int64_t hold_ns = SToNs(options_.max_hold_s);
+  if (s.has_gyro) {
+    held_.gyro_radps = s.gyro_radps;
+    gyro_t_ns_ = s.t_ns;
+  } else if (gyro_t_ns_ != INT64_MIN && s.t_ns - gyro_t_ns_ <= hold_ns) {
+    s.gyro_radps = held_.gyro_radps;
+    s.has_gyro = true;
+  }
+  if (s.has_mag) {
+    if (user_.mag_calibration) s.mag_ut = user_.mag_calibration->Apply(s.mag_ut);
+    held_.mag_ut = s.mag_ut;
+    mag_t_ns_ = s.t_ns;
+  } else if (mag_t_ns_ != INT64_MIN && s.t_ns - mag_t_ns_ <= hold_ns) {
+    s.mag_ut = held_.mag_ut;
+    s.has_mag = true;
+  }
+  if (!s.has_accel) return absl::OkStatus();  // held for the next accelerometer sample
+  const int64_t prev_accel_ns = held_.t_ns;
+  held_.t_ns = s.t_ns;
+  ahrs_.Update(s);
+  if (ahrs_.diagnostics().initialised) {
+    const Eigen::Quaterniond& q = ahrs_.attitude();
+    // The yaw of the attitude's twist about the vertical: for a phone
+    // carried in a fixed way it is the walking heading plus a constant,
+    // whatever the tilt (eq. (14) learns the constant).
+    const double h = -2 * std::atan2(q.z(), q.w());
+    yaw_s_ += std::sin(h);
+    yaw_c_ += std::cos(h);
+    if (s.has_gyro && prev_accel_ns > 0) {
+      const double dt = std::min(0.1, NsToS(s.t_ns - prev_accel_ns));
+      const Eigen::Vector3d w = q * (s.gyro_radps - ahrs_.gyro_bias_radps());
+      yaw_rotation_rad_ += std::abs(w.z()) * dt;
+    }
+  }
+  if (recognizer_) {
+    if (std::optional<CarryingMode> m = recognizer_->Update(s)) {
+      const CarryingMode before = mode_detector_.mode();
+      if (std::optional<CarryingMode> changed = mode_detector_.Update(*m)) {
+        ++stats_.mode_changes;
+        if (before == CarryingMode::kUnknown) {
+          if (mpf_) mpf_->set_mode(*changed);
+        } else if (options_.mode_compensation) {
+          change_pending_ = true;
+          change_from_ = before;
+          change_to_ = *changed;
+          change_t_ns_ = s.t_ns;
+        }
+      }
+    }
+  }
+  if (std::optional<DetectedStep> step = detector_.Update(s)) OnStep(*step, out);
+  return absl::OkStatus();
+}
+
+void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out) {
+  if (yaw_s_ == 0 && yaw_c_ == 0) {
+    ++stats_.steps;
+    ++stats_.steps_before_init;  // no attitude yet
+    return;
+  }
+  // Swinging hands and pockets alternate left and right of the walking
+  // direction: there the device heading is taken over the gait cycle (two
+  // steps); elsewhere over the step, which follows turns without lag.
+  const CarryingMode mode = mode_detector_.mode();
+  const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
+  const double base = WrapPi(
+      std::atan2(yaw_s_ + (cycle ? prev_yaw_s_ : 0.0), yaw_c_ + (cycle ? prev_yaw_c_ : 0.0)) +
+      map_->map_from_magnetic_rad);
+  prev_yaw_s_ = yaw_s_;
+  prev_yaw_c_ = yaw_c_;
+  yaw_s_ = yaw_c_ = 0;
+  // Eq. (17): a turn (no feedback) when the yaw rotated or the heading moved.
+  const bool turning =
+      yaw_rotation_rad_ > options_.turn_rotation_rad ||
+      (last_base_rad_ && std::abs(WrapPi(base - *last_base_rad_)) > options_.turn_heading_rad);
+  yaw_rotation_rad_ = 0;
+  last_base_rad_ = base;
+  if (cycle && step.frequency_hz > 0 && step.frequency_hz < options_.stride_max_hz) {
+    // One detection per stride: two steps, each at twice the cadence.
+    DetectedStep half = step;
+    half.frequency_hz = 2 * step.frequency_hz;
+    half.interval_s = step.interval_s / 2;
+    half.t_ns = step.t_ns - SToNs(half.interval_s);
+    FilterStep(half, base, turning, out);
+    half.t_ns = step.t_ns;
+    FilterStep(half, base, turning, out);
+    return;
+  }
+  FilterStep(step, base, turning, out);
+}
+
+void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
+                          std::vector<PositionEstimate>* out) {
+  ++stats_.steps;
+  ++step_index_;
+  const double length = user_.step_model.Length(step);
+  if (!initialised_) {
+    ++stats_.steps_before_init;
+    history_.push_back({step.t_ns, base, base + correction_rad_, length});
+    if (history_.size() > kHistorySteps) history_.pop_front();
+    return;
+  }
+  filter::FilterEstimate fe = filter_->Estimate();
+  double h = WrapPi(base + correction_rad_);
+  filter::StepInput in;
+  in.t_ns = step.t_ns;
+  in.frequency_hz = step.frequency_hz;
+  in.accel_variance = step.accel_variance;
+  in.length_m = length;
+  in.heading_rad = h;
+  in.turning = turning;
+  filter_->OnStep(in);
+  history_.push_back({step.t_ns, base, h, length});
+  if (history_.size() > kHistorySteps) history_.pop_front();
+  if (change_pending_) ResolveModeChange();
+  fe = filter_->Estimate();
+  if (options_.heading_feedback && !turning && fe.heading_std_rad < options_.max_heading_std_rad) {
+    // Eq. (16) with theta_last from the filtered track: move part of the
+    // filter's heading bias into the PDR heading.
+    const double t = (1 - options_.feedback_alpha) * fe.heading_bias_rad;
+    correction_rad_ = WrapPi(correction_rad_ + t);
+    filter_->ShiftHeadingBias(t);
+    fe.heading_bias_rad -= t;
+  }
+  PositionEstimate e;
+  e.t_ns = step.t_ns;
+  e.step = step_index_;
+  e.x_m = fe.xy_m.x();
+  e.y_m = fe.xy_m.y();
+  e.floor = map_->floor;
+  e.heading_rad = WrapPi(fe.heading_rad);
+  e.heading_std_rad = fe.heading_std_rad;
+  e.radius67_m = fe.radius67_m;
+  e.radius95_m = fe.radius95_m;
+  e.mode = mode_detector_.mode();
+  e.particles = fe.particles;
+  e.step_length_m = length;
+  e.heading_bias_rad = fe.heading_bias_rad;
+  last_ = e;
+  out->push_back(e);
+}
+
+void Pipeline::ResolveModeChange() {
+  // Wait for two steps after the confirmation: they give theta_after.
+  change_pending_ = false;
+  // The change started at the first step (within the look-back window, with
+  // four steps before it) that leaves the consensus of the four before it by
+  // more than mode_jump_rad; failing that, where the heading jumped most.
+  const int64_t from_ns = change_t_ns_ - SToNs(options_.mode_lookback_s);
+  const int n = static_cast<int>(history_.size());
+  int jump = -1, biggest = -1;
+  double best = -1;
+  for (int j = 4; j < n - 2; ++j) {
+    if (history_[j].t_ns < from_ns) continue;
+    ModeChangeOffset probe;
+    for (int k = j - 4; k < j; ++k) probe.OnStepHeading(history_[k].base_rad);
+    probe.OnModeChange();
+    probe.OnStepHeading(history_[j].base_rad);
+    probe.OnStepHeading(history_[j].base_rad);
+    const std::optional<double> dev = probe.TakeOffset();
+    if (dev && std::abs(*dev) > options_.mode_jump_rad) {
+      jump = j;
+      break;
+    }
+    const double d = std::abs(WrapPi(history_[j].base_rad - history_[j - 1].base_rad));
+    if (d > best) {
+      best = d;
+      biggest = j;
+    }
+  }
+  if (jump < 0) jump = biggest;
+  if (jump < 0) return;
+  // Eq. (14): theta_before from the four steps before the jump (the three
+  // that agree best), theta_after from the first two steps once the phone
+  // has settled (mode_settle_s after the jump; later steps may be a turn).
+  int after_start = jump;
+  while (after_start < n &&
+         history_[after_start].t_ns < history_[jump].t_ns + SToNs(options_.mode_settle_s))
+    ++after_start;
+  if (after_start + 1 >= n) {
+    change_pending_ = true;  // wait for them
+    return;
+  }
+  ModeChangeOffset offset;
+  for (int j = jump - 4; j < jump; ++j) offset.OnStepHeading(history_[j].base_rad);
+  offset.OnModeChange();
+  offset.OnStepHeading(history_[after_start].base_rad);
+  offset.OnStepHeading(history_[after_start + 1].base_rad);
+  std::optional<double> d = offset.TakeOffset();
+  if (!d) return;
+  ++stats_.mode_offsets;
+  filter::ModeChange mc;
+  mc.from = change_from_;
+  mc.to = change_to_;
+  mc.offset_rad = *d;
+  mc.p_motion = mpf_ ? mpf_->p_record()[static_cast<int>(change_to_)] : 1.0;
+  // Through the transition each step is corrected by its own deviation from
+  // theta_before (the walker is taken to walk straight, as eq. 14 assumes),
+  // after it by the offset.
+  const double theta_before =
+      std::atan2(
+          std::sin(history_[after_start].base_rad) + std::sin(history_[after_start + 1].base_rad),
+          std::cos(history_[after_start].base_rad) + std::cos(history_[after_start + 1].base_rad)) -
+      *d;
+  for (int j = jump; j < n; ++j) {
+    const double own = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
+    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own});
+  }
+  filter_->OnModeChange(mc);
+}
+
+const PipelineStats& Pipeline::stats() const {
+  stats_.filter = filter_->counters();
+  stats_.mag_rejections = ahrs_.diagnostics().mag_rejections;
+  return stats_;
+}
+
+UserState Pipeline::user_state() const {
+  UserState u = user_;
+  if (std::optional<StepLengthModel> m = filter_->LearntStepModel()) u.step_model = *m;
+  if (mpf_) u.p_record = mpf_->p_record();
+  return u;
+}
+
+std::string Pipeline::Snapshot() const {
+  StateWriter w;
+  w.Raw(kSnapshotMagic, sizeof kSnapshotMagic);
+  w.Put(kSnapshotVersion);
+  w.Put(options_.filter);
+  w.Put<uint8_t>(recognizer_.has_value());
+  w.Put<uint8_t>(user_.mag_calibration.has_value());
+  if (user_.mag_calibration) {
+    w.Put(user_.mag_calibration->soft_iron_inv);
+    w.Put(user_.mag_calibration->hard_iron_ut);
+    w.Put(user_.mag_calibration->field_ut);
+  }
+  w.Put(user_.step_model.alpha_m_per_hz);
+  w.Put(user_.step_model.beta_m_per_var);
+  w.Put(user_.step_model.gamma_m);
+  for (double p : user_.p_record) w.Put(p);
+  ahrs_.SaveState(&w);
+  detector_.SaveState(&w);
+  if (recognizer_) recognizer_->SaveState(&w);
+  mode_detector_.SaveState(&w);
+  filter_->SaveState(&w);
+  w.Put(initialised_);
+  w.Put(last_t_ns_);
+  w.Put(last_sensors_);
+  w.Put(held_);
+  w.Put(gyro_t_ns_);
+  w.Put(mag_t_ns_);
+  w.Put(yaw_s_);
+  w.Put(yaw_c_);
+  w.Put(prev_yaw_s_);
+  w.Put(prev_yaw_c_);
+  w.Put(yaw_rotation_rad_);
+  w.Put(correction_rad_);
+  w.Put(last_base_rad_);
+  w.Put<uint64_t>(history_.size());
+  for (const StepRecord& r : history_) {
+    w.Put(r.t_ns);
+    w.Put(r.base_rad);
+    w.Put(r.applied_rad);
+    w.Put(r.length_m);
+  }
+  w.Put(change_pending_);
+  w.Put(change_from_);
+  w.Put(change_to_);
+  w.Put(change_t_ns_);
+  w.Put(step_index_);
+  w.Put<uint8_t>(last_.has_value());
+  if (last_) {
+    const PositionEstimate& e = *last_;
+    w.Put(e.t_ns);
+    w.Put(e.step);
+    for (double v : {e.x_m, e.y_m, e.heading_rad, e.heading_std_rad, e.radius67_m, e.radius95_m,
+                     e.step_length_m, e.heading_bias_rad})
+      w.Put(v);
+    w.Put<int32_t>(e.floor);
+    w.Put<int32_t>(e.particles);
+    w.Put(e.mode);
+  }
+  const PipelineStats& st = stats_;
+  for (int64_t v : {st.imu_samples, st.steps, st.steps_before_init, st.beacon_fixes, st.scan_fixes,
+                    st.scans_unusable, st.mode_changes, st.mode_offsets, st.pose_inputs})
+    w.Put(v);
+  return w.Take();
+}
+
+absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& bytes,
+                                                            const filter::MapContext* map,
+                                                            const CarryingModeClassifier* modes,
+                                                            const PipelineOptions& options) {
+  StateReader r(bytes);
+  char magic[sizeof kSnapshotMagic];
+  r.Raw(magic, sizeof magic);
+  uint32_t version = 0;
+  r.Get(&version);
+  if (r.failed() || std::memcmp(magic, kSnapshotMagic, sizeof magic) != 0)
+    return absl::DataLossError("not a pipeline snapshot");
+  if (version != kSnapshotVersion)
+    return absl::FailedPreconditionError(
+        absl::StrCat("snapshot version ", version, ", this build reads ", kSnapshotVersion));
+  FilterKind kind{};
+  r.Get(&kind);
+  if (kind != options.filter)
+    return absl::FailedPreconditionError(absl::StrCat("snapshot of a ", FilterKindName(kind),
+                                                      " pipeline, options ask for ",
+                                                      FilterKindName(options.filter)));
+  uint8_t has_recognizer = 0, has_mag = 0;
+  r.Get(&has_recognizer);
+  if ((has_recognizer != 0) != (modes != nullptr))
+    return absl::FailedPreconditionError(
+        "snapshot and restore disagree on carrying-mode recognition");
+  UserState user;
+  r.Get(&has_mag);
+  if (has_mag) {
+    calib::MagCalibration c;
+    r.Get(&c.soft_iron_inv);
+    r.Get(&c.hard_iron_ut);
+    r.Get(&c.field_ut);
+    user.mag_calibration = c;
+  }
+  r.Get(&user.step_model.alpha_m_per_hz);
+  r.Get(&user.step_model.beta_m_per_var);
+  r.Get(&user.step_model.gamma_m);
+  for (double& p : user.p_record) r.Get(&p);
+  auto p = std::make_unique<Pipeline>(map, modes, options, user);
+  p->ahrs_.LoadState(&r);
+  p->detector_.LoadState(&r);
+  if (p->recognizer_) p->recognizer_->LoadState(&r);
+  p->mode_detector_.LoadState(&r);
+  p->filter_->LoadState(&r);
+  r.Get(&p->initialised_);
+  r.Get(&p->last_t_ns_);
+  r.Get(&p->last_sensors_);
+  r.Get(&p->held_);
+  r.Get(&p->gyro_t_ns_);
+  r.Get(&p->mag_t_ns_);
+  r.Get(&p->yaw_s_);
+  r.Get(&p->yaw_c_);
+  r.Get(&p->prev_yaw_s_);
+  r.Get(&p->prev_yaw_c_);
+  r.Get(&p->yaw_rotation_rad_);
+  r.Get(&p->correction_rad_);
+  r.Get(&p->last_base_rad_);
+  uint64_t n = 0;
+  r.Get(&n);
+  if (n > kHistorySteps) r.Fail();
+  for (uint64_t i = 0; i < n && !r.failed(); ++i) {
+    StepRecord s{};
+    r.Get(&s.t_ns);
+    r.Get(&s.base_rad);
+    r.Get(&s.applied_rad);
+    r.Get(&s.length_m);
+    p->history_.push_back(s);
+  }
+  r.Get(&p->change_pending_);
+  r.Get(&p->change_from_);
+  r.Get(&p->change_to_);
+  r.Get(&p->change_t_ns_);
+  r.Get(&p->step_index_);
+  uint8_t has_last = 0;
+  r.Get(&has_last);
+  if (has_last) {
+    PositionEstimate e;
+    r.Get(&e.t_ns);
+    r.Get(&e.step);
+    for (double* v : {&e.x_m, &e.y_m, &e.heading_rad, &e.heading_std_rad, &e.radius67_m,
+                      &e.radius95_m, &e.step_length_m, &e.heading_bias_rad})
+      r.Get(v);
+    int32_t floor = 0, particles = 0;
+    r.Get(&floor);
+    r.Get(&particles);
+    e.floor = floor;
+    e.particles = particles;
+    r.Get(&e.mode);
+    p->last_ = e;
+  }
+  PipelineStats& st = p->stats_;
+  for (int64_t* v :
+       {&st.imu_samples, &st.steps, &st.steps_before_init, &st.beacon_fixes, &st.scan_fixes,
+        &st.scans_unusable, &st.mode_changes, &st.mode_offsets, &st.pose_inputs})
+    r.Get(v);
+  if (r.failed() || !r.at_end())
+    return absl::DataLossError("pipeline snapshot is truncated or corrupt");
+  return p;
+}
+
+}  // namespace headway

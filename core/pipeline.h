@@ -1,0 +1,194 @@
+// The per-user positioning pipeline: everything between one user's raw
+// sensor stream and a position at every step. No threads, no gRPC; the
+// server runs one per session and the offline runner one per log.
+//
+//   IMU -> magnetometer calibration -> Madgwick AHRS -> step detector
+//       -> PDR heading (device yaw over the step + map north) with eq. (14)
+//          mode-change offsets, eqs. (5-6) path constraint and eqs. (16-17)
+//          feedback -> filter (MPF / OPF / KF / PDR) <- beacon fixes
+//
+// Time-ordered input; bounded memory and work per sample whatever the
+// session length; the whole state snapshots to bytes and restores.
+#ifndef HEADWAY_CORE_PIPELINE_H_
+#define HEADWAY_CORE_PIPELINE_H_
+
+#include <array>
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "core/calib/mag_calibration.h"
+#include "core/carrying_mode_classifier.h"
+#include "core/filter/baselines.h"
+#include "core/filter/beacon_fix.h"
+#include "core/filter/filter.h"
+#include "core/filter/mpf.h"
+#include "core/madgwick_ahrs.h"
+#include "core/mode_change.h"
+#include "core/sensor_stream.h"
+#include "core/step_detector.h"
+#include "core/step_length.h"
+
+namespace headway {
+
+enum class FilterKind { kMpf, kOpf, kKf, kPdr };
+absl::string_view FilterKindName(FilterKind kind);
+bool ParseFilterKind(absl::string_view name, FilterKind* kind);
+
+// What a server keeps per user between sessions.
+struct UserState {
+  std::optional<calib::MagCalibration> mag_calibration;  // none: raw magnetometer
+  StepLengthModel step_model;
+  filter::Mpf::ModeProbabilities p_record = {0.5, 0.5, 0.5, 0.5, 0.5};  // eq. (15)
+};
+
+struct PipelineOptions {
+  FilterKind filter = FilterKind::kMpf;
+  filter::MpfSettings mpf;
+  filter::OpfSettings opf;
+  filter::KfSettings kf;
+  MadgwickSettings ahrs;
+  StepDetectorSettings steps;
+  ModeRecognizerSettings modes;
+  filter::BeaconFixSettings beacon_fix;
+
+  // Heading pipeline. ForFilter() switches the MPF's heading feedback off
+  // for the baselines.
+  bool heading_feedback = true;     // eqs. (16-17)
+  double feedback_alpha = 0.5;      // eq. (16): share of the new heading kept
+  double turn_rotation_rad = 0.35;  // eq. (17): yaw rotation over a step
+  double turn_heading_rad = 0.5;    // eq. (17): heading change over a step
+  // Feedback only while the filter's heading spread is below this (e.g. not
+  // while two motion-label sets disagree).
+  double max_heading_std_rad = 0.35;
+  bool mode_compensation = true;  // eq. (14) offsets at carrying-mode changes
+  int mode_confirm_windows = 3;
+  double mode_lookback_s = 6.0;  // how far back the change's heading jump is sought
+  double mode_jump_rad = 0.35;   // a step this far from the steps before starts the change
+  // Theta_after of eq. (14) from the first steps this long after the
+  // heading jump (the phone is still moving into its new place before).
+  double mode_settle_s = 1.2;
+  // Pockets and swinging hands often show one acceleration peak per stride:
+  // in those modes a cadence below this counts each detection as two steps.
+  double stride_max_hz = 1.25;
+  // Gyro and magnetometer values are held for samples that lack them, for
+  // at most this long.
+  double max_hold_s = 0.2;
+
+  uint64_t seed = 1;  // seeds the particle filters
+
+  static PipelineOptions ForFilter(FilterKind kind);
+  bool IsValid(std::string* error) const;
+};
+
+// One estimate, at a detected step.
+struct PositionEstimate {
+  int64_t t_ns = 0;
+  int64_t step = 0;  // steps since the session started
+  double x_m = 0, y_m = 0;
+  int floor = 0;
+  double heading_rad = 0;  // walking heading, map frame
+  double heading_std_rad = 0;
+  double radius67_m = 0, radius95_m = 0;
+  CarryingMode mode = CarryingMode::kUnknown;  // recognised carrying mode
+  int particles = 0;
+  double step_length_m = 0;
+  double heading_bias_rad = 0;  // eq. (12)
+};
+
+struct PipelineStats {
+  int64_t imu_samples = 0, steps = 0, steps_before_init = 0;
+  int64_t beacon_fixes = 0, scan_fixes = 0, scans_unusable = 0;
+  int64_t mode_changes = 0, mode_offsets = 0;
+  int64_t pose_inputs = 0;
+  filter::FilterCounters filter;
+  int64_t mag_rejections = 0;
+};
+
+class Pipeline {
+ public:
+  // `map` and `modes` (may be null: no carrying-mode recognition) must
+  // outlive the pipeline; both are shared read-only between sessions.
+  // options must be valid.
+  Pipeline(const filter::MapContext* map, const CarryingModeClassifier* modes,
+           const PipelineOptions& options, const UserState& user = {});
+
+  // A manual pose or a correction: (re)initialises the filter.
+  absl::Status SetPose(const filter::PoseInput& pose);
+  // One IMU sample (any sensor may be absent). Appends an estimate to `out`
+  // when the sample completes a step. Rejected samples (not finite, time not
+  // after the previous one) leave the state untouched.
+  absl::Status AddImu(const ImuSample& sample, std::vector<PositionEstimate>* out);
+  absl::Status AddBeaconFix(const BeaconFix& fix);
+  // A raw scan: a fix from the map's beacons when enough of them are heard.
+  absl::Status AddBeaconScan(const BeaconScan& scan);
+
+  bool initialised() const { return initialised_; }
+  const PipelineStats& stats() const;
+  const PipelineOptions& options() const { return options_; }
+  // What to keep for the user: the learnt step model and p_record.
+  UserState user_state() const;
+  // The last estimate (also between steps).
+  std::optional<PositionEstimate> last_estimate() const { return last_; }
+
+  std::string Snapshot() const;
+  // A pipeline that continues exactly as the snapshotted one would. The
+  // same map, classifier and options must be given.
+  static absl::StatusOr<std::unique_ptr<Pipeline>> Restore(const std::string& bytes,
+                                                           const filter::MapContext* map,
+                                                           const CarryingModeClassifier* modes,
+                                                           const PipelineOptions& options);
+
+ private:
+  struct StepRecord {
+    int64_t t_ns;
+    double base_rad;     // device heading over the step, map frame
+    double applied_rad;  // what the filter was given
+    double length_m;
+  };
+  void OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out);
+  void FilterStep(const DetectedStep& step, double base, bool turning,
+                  std::vector<PositionEstimate>* out);
+  void ResolveModeChange();
+  void Initialize(const filter::PoseInput& pose);
+
+  const filter::MapContext* map_;
+  const CarryingModeClassifier* modes_;
+  PipelineOptions options_;
+  UserState user_;
+  std::unique_ptr<filter::PositionFilter> filter_;
+  filter::Mpf* mpf_ = nullptr;  // filter_ when it is an MPF
+
+  MadgwickAhrs ahrs_;
+  StepDetector detector_;
+  std::optional<ModeRecognizer> recognizer_;
+  ModeChangeDetector mode_detector_;
+
+  bool initialised_ = false;
+  int64_t last_t_ns_ = INT64_MIN;
+  uint8_t last_sensors_ = 0;  // sensors seen at last_t_ns_
+  ImuSample held_;            // last gyro / magnetometer values and their times
+  int64_t gyro_t_ns_ = INT64_MIN, mag_t_ns_ = INT64_MIN;
+  double yaw_s_ = 0, yaw_c_ = 0;            // device heading since the last step
+  double prev_yaw_s_ = 0, prev_yaw_c_ = 0;  // over the step before (a gait cycle is two)
+  double yaw_rotation_rad_ = 0;             // |world yaw rate| integrated since the last step
+  double correction_rad_ = 0;               // added to the device heading (feedback)
+  std::optional<double> last_base_rad_;
+  std::deque<StepRecord> history_;
+  bool change_pending_ = false;
+  CarryingMode change_from_ = CarryingMode::kUnknown, change_to_ = CarryingMode::kUnknown;
+  int64_t change_t_ns_ = 0;
+  int64_t step_index_ = 0;
+  std::optional<PositionEstimate> last_;
+  mutable PipelineStats stats_;
+};
+
+}  // namespace headway
+
+#endif  // HEADWAY_CORE_PIPELINE_H_
