@@ -70,6 +70,10 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "feedback_alpha must be in [0, 1]";
   } else if (!(turn_rotation_rad > 0 && turn_heading_rad > 0 && max_heading_std_rad > 0)) {
     *error = "turn_rotation_rad, turn_heading_rad and max_heading_std_rad must be > 0";
+  } else if (!(init_fix_sigma_m > 0)) {
+    *error = "init_fix_sigma_m must be > 0";
+  } else if (!(max_feedback_rad > 0)) {
+    *error = "max_feedback_rad must be > 0";
   } else if (mode_confirm_windows < 1) {
     *error = "mode_confirm_windows must be >= 1";
   } else if (!(mode_lookback_s > 0 && max_hold_s >= 0 && mode_settle_s >= 0)) {
@@ -138,8 +142,10 @@ absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
     return absl::InvalidArgumentError("beacon fix: position must be finite and accuracy_m >= 0");
   ++stats_.beacon_fixes;
   if (!initialised_) {
+    // A single fix can be far off (multipath, a blocked beacon): start wide
+    // and let the following fixes narrow the cloud.
     Initialize({Eigen::Vector2d(fix.x_m, fix.y_m),
-                std::max(fix.accuracy_m, options_.mpf.fix_sigma_floor_m)});
+                std::max(fix.accuracy_m, options_.init_fix_sigma_m)});
     return absl::OkStatus();
   }
   filter_->OnFix(fix);
@@ -279,12 +285,12 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   const double length = user_.step_model.Length(step);
   if (!initialised_) {
     ++stats_.steps_before_init;
-    history_.push_back({step.t_ns, base, base + correction_rad_, length});
+    history_.push_back({step.t_ns, base, base + mode_offset_rad_ + correction_rad_, length});
     if (history_.size() > kHistorySteps) history_.pop_front();
     return;
   }
   filter::FilterEstimate fe = filter_->Estimate();
-  double h = WrapPi(base + correction_rad_);
+  double h = WrapPi(base + mode_offset_rad_ + correction_rad_);
   filter::StepInput in;
   in.t_ns = step.t_ns;
   in.frequency_hz = step.frequency_hz;
@@ -296,12 +302,20 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   history_.push_back({step.t_ns, base, h, length});
   if (history_.size() > kHistorySteps) history_.pop_front();
   if (change_pending_) ResolveModeChange();
+  if (mpf_) {
+    if (std::optional<double> d = mpf_->TakeAcceptedOffset()) mode_offset_rad_ -= *d;
+  }
   fe = filter_->Estimate();
   if (options_.heading_feedback && !turning && fe.heading_std_rad < options_.max_heading_std_rad) {
     // Eq. (16) with theta_last from the filtered track: move part of the
     // filter's heading bias into the PDR heading.
-    const double t = (1 - options_.feedback_alpha) * fe.heading_bias_rad;
-    correction_rad_ = WrapPi(correction_rad_ + t);
+    // Bounded: the feedback corrects compass error, which is small; a lost
+    // cloud must not steer the heading anywhere.
+    const double t =
+        std::clamp(correction_rad_ + (1 - options_.feedback_alpha) * fe.heading_bias_rad,
+                   -options_.max_feedback_rad, options_.max_feedback_rad) -
+        correction_rad_;
+    correction_rad_ += t;
     filter_->ShiftHeadingBias(t);
     fe.heading_bias_rad -= t;
   }
@@ -376,7 +390,10 @@ void Pipeline::ResolveModeChange() {
   mc.from = change_from_;
   mc.to = change_to_;
   mc.offset_rad = *d;
-  mc.p_motion = mpf_ ? mpf_->p_record()[static_cast<int>(change_to_)] : 1.0;
+  const bool labels = mpf_ && options_.mpf.motion_labels;
+  mc.p_motion = labels ? mpf_->p_record()[static_cast<int>(change_to_)] : 1.0;
+  // Without a split the pipeline compensates later headings at once.
+  if (!labels) mode_offset_rad_ = WrapPi(mode_offset_rad_ - *d);
   // Through the transition each step is corrected by its own deviation from
   // theta_before (the walker is taken to walk straight, as eq. 14 assumes),
   // after it by the offset.
@@ -385,7 +402,7 @@ void Pipeline::ResolveModeChange() {
           std::sin(history_[after_start].base_rad) + std::sin(history_[after_start + 1].base_rad),
           std::cos(history_[after_start].base_rad) + std::cos(history_[after_start + 1].base_rad)) -
       *d;
-  for (int j = jump; j < n; ++j) {
+  for (int j = jump; j < n && options_.mode_retro_correction; ++j) {
     const double own = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
     mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own});
   }
@@ -450,6 +467,7 @@ std::string Pipeline::Snapshot() const {
   w.Put(change_from_);
   w.Put(change_to_);
   w.Put(change_t_ns_);
+  w.Put(mode_offset_rad_);
   w.Put(step_index_);
   w.Put<uint8_t>(last_.has_value());
   if (last_) {
@@ -542,6 +560,7 @@ absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& b
   r.Get(&p->change_from_);
   r.Get(&p->change_to_);
   r.Get(&p->change_t_ns_);
+  r.Get(&p->mode_offset_rad_);
   r.Get(&p->step_index_);
   uint8_t has_last = 0;
   r.Get(&has_last);

@@ -45,7 +45,7 @@ bool ParseFilterKind(absl::string_view name, FilterKind* kind);
 struct UserState {
   std::optional<calib::MagCalibration> mag_calibration;  // none: raw magnetometer
   StepLengthModel step_model;
-  filter::Mpf::ModeProbabilities p_record = {0.5, 0.5, 0.5, 0.5, 0.5};  // eq. (15)
+  filter::Mpf::ModeProbabilities p_record = {0.8, 0.8, 0.8, 0.8, 0.8};  // eq. (15)
 };
 
 struct PipelineOptions {
@@ -71,6 +71,11 @@ struct PipelineOptions {
   int mode_confirm_windows = 3;
   double mode_lookback_s = 6.0;  // how far back the change's heading jump is sought
   double mode_jump_rad = 0.35;   // a step this far from the steps before starts the change
+  // Re-walk the steps between a mode change and its recognition with the
+  // corrected heading (moves the filter's estimate).
+  bool mode_retro_correction = true;
+  // Bound of the feedback correction (compass error), rad.
+  double max_feedback_rad = 0.5;
   // Theta_after of eq. (14) from the first steps this long after the
   // heading jump (the phone is still moving into its new place before).
   double mode_settle_s = 1.2;
@@ -80,6 +85,9 @@ struct PipelineOptions {
   // Gyro and magnetometer values are held for samples that lack them, for
   // at most this long.
   double max_hold_s = 0.2;
+
+  // Spread of a start from a beacon fix (at least its accuracy), m.
+  double init_fix_sigma_m = 4.0;
 
   uint64_t seed = 1;  // seeds the particle filters
 
@@ -156,6 +164,7 @@ class Pipeline {
   void FilterStep(const DetectedStep& step, double base, bool turning,
                   std::vector<PositionEstimate>* out);
   void ResolveModeChange();
+
   void Initialize(const filter::PoseInput& pose);
 
   const filter::MapContext* map_;
@@ -184,6 +193,7 @@ class Pipeline {
   bool change_pending_ = false;
   CarryingMode change_from_ = CarryingMode::kUnknown, change_to_ = CarryingMode::kUnknown;
   int64_t change_t_ns_ = 0;
+  double mode_offset_rad_ = 0;  // eq. (14) offsets accepted so far (added to the heading)
   int64_t step_index_ = 0;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;

@@ -197,8 +197,6 @@ void Opf::OnModeChange(const ModeChange& mc) {
   const Eigen::Vector2d d = ModeChangeCorrection(mc);
   double alive = 0;
   for (int i = 0; i < s_.particles; ++i) {
-    offset_[i] -= static_cast<float>(mc.offset_rad);
-    heading_[i] -= static_cast<float>(mc.offset_rad);
     const Eigen::Vector2d from(x_[i], y_[i]), to = from + d;
     if (w_[i] > 0 && map_->walls.Crosses(from, to)) w_[i] = 0;
     x_[i] = static_cast<float>(to.x());
@@ -207,7 +205,7 @@ void Opf::OnModeChange(const ModeChange& mc) {
   }
   if (!(alive > 0)) {
     ++counters_.recoveries;
-    Seed(estimate_.xy_m + d, s_.recovery_sigma_m, estimate_.heading_bias_rad - mc.offset_rad);
+    Seed(estimate_.xy_m + d, s_.recovery_sigma_m, estimate_.heading_bias_rad);
     return;
   }
   Normalise();
@@ -303,8 +301,6 @@ void Kf::OnFix(const BeaconFix& fix) {
 void Kf::OnModeChange(const ModeChange& mc) {
   if (!initialised_) return;
   x_.head<2>() += ModeChangeCorrection(mc);
-  x_.z() -= mc.offset_rad;
-  heading_rad_ -= mc.offset_rad;
 }
 
 void Kf::ShiftHeadingBias(double rad) { x_.z() -= rad; }
@@ -358,8 +354,6 @@ void Pdr::OnStep(const StepInput& st) {
 void Pdr::OnModeChange(const ModeChange& mc) {
   if (!initialised_) return;
   xy_m_ += ModeChangeCorrection(mc);
-  bias_rad_ -= mc.offset_rad;
-  heading_rad_ -= mc.offset_rad;
 }
 
 FilterEstimate Pdr::Estimate() const {

@@ -143,6 +143,7 @@ struct FilterCounters {
   int64_t radius_deaths = 0;  // by the divergence radius (eq. 13)
   int64_t weight_deaths = 0;  // by the weight threshold or label-set elimination
   int64_t mode_splits = 0;
+  int64_t fixes_rejected = 0;  // beacon fixes taken as outliers
 };
 
 // The displacement the "it was a mode change" hypothesis adds to the steps
@@ -161,6 +162,9 @@ class PositionFilter {
   virtual void OnStep(const StepInput& step) = 0;
   // An absolute fix (beacons); filters without a fix model ignore it.
   virtual void OnFix(const BeaconFix& fix) = 0;
+  // A carrying-mode change: the steps since it are corrected. The pipeline
+  // compensates later headings itself; only the MPF's motion labels (a
+  // split, p_motion < 1) keep the offset as a hypothesis in particle biases.
   virtual void OnModeChange(const ModeChange& change) = 0;
   // Eq. (16) feedback: the pipeline moved `rad` of the filter's heading bias
   // into the PDR heading; the filter removes it from its own.

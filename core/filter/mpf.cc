@@ -35,6 +35,8 @@ bool MpfSettings::IsValid(std::string* error) const {
   if (!(c3_m >= 0 && c4 >= 0 && r_min_m > 0 && wall_count_radius_m > 0))
     return fail("divergence radius: c3_m, c4 >= 0 and r_min_m, wall_count_radius_m > 0");
   if (!(fix_sigma_floor_m > 0)) return fail("fix_sigma_floor_m must be > 0");
+  if (!(outlier_fix_fraction > 0 && outlier_fix_fraction <= 1) || fixes_to_relocalise < 1)
+    return fail("outlier_fix_fraction must be in (0, 1] and fixes_to_relocalise >= 1");
   if (!(min_factor >= 0 && min_factor < 1)) return fail("min_factor must be in [0, 1)");
   if (!(factor_relax >= 0 && factor_relax <= 1)) return fail("factor_relax must be in [0, 1]");
   if (!(label_min_share >= 0 && label_min_share < 0.5))
@@ -164,13 +166,13 @@ void Mpf::UpdateEstimate() {
   e.initialised = initialised_;
   e.particles = n_;
   if (n_ == 0) return;
-  double label_w[kNumCarryingModes] = {0, 0, 0, 0, 0};
+  double label_w[kChangedLabel + 1] = {0, 0, 0, 0, 0, 0};
   for (int i = 0; i < n_; ++i)
-    label_w[label_[i] < kNumCarryingModes ? label_[i] : 0] +=
+    label_w[label_[i] <= kChangedLabel ? label_[i] : 0] +=
         factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
   const int dominant =
-      static_cast<int>(std::max_element(label_w, label_w + kNumCarryingModes) - label_w);
-  e.mode_label = static_cast<CarryingMode>(dominant);
+      static_cast<int>(std::max_element(label_w, label_w + kChangedLabel + 1) - label_w);
+  e.mode_label = dominant == kChangedLabel ? split_to_ : static_cast<CarryingMode>(dominant);
   // While a motion-label split is open the cloud is two hypotheses: report
   // the stronger one rather than a mean between them.
   double w = 0, sx = 0, sy = 0, hs = 0, hc = 0, b = 0;
@@ -278,11 +280,10 @@ void Mpf::OnStep(const StepInput& st) {
     const double hd = st.heading_rad + last_bias;
     Eigen::Vector2d centre = last + st.length_m * Eigen::Vector2d(std::sin(hd), std::cos(hd));
     if (map_->walls.Crosses(last, centre)) centre = last;
+    // Biases restart around the compass: a lost cloud's learnt bias is
+    // suspect.
     Seed(centre, sigma, s_.recovery_heading_sigma_rad, learnt_, /*wall_check=*/false);
-    for (int i = 0; i < n_; ++i) {
-      bias_[i] += static_cast<float>(last_bias);
-      heading_[i] = static_cast<float>(hd);
-    }
+    for (int i = 0; i < n_; ++i) heading_[i] = static_cast<float>(hd);
     UpdateEstimate();
     return;
   }
@@ -296,32 +297,66 @@ void Mpf::OnStep(const StepInput& st) {
   UpdateEstimate();
 }
 
-void Mpf::CheckLabelShares() {
+double Mpf::SplitShare() const {
   double w = 0, w_to = 0;
   for (int i = 0; i < n_; ++i) {
     const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
     w += wi;
-    if (label_[i] == static_cast<uint8_t>(split_to_)) w_to += wi;
+    if (label_[i] == split_label_) w_to += wi;
   }
-  const double share = w > 0 ? w_to / w : 0;
-  const bool timeout = split_steps_ >= s_.label_resolve_steps;
-  // At the time-out the weaker hypothesis goes.
-  const bool drop_to = share < s_.label_min_share || (timeout && share < 0.5);
-  const bool drop_other = 1 - share < s_.label_min_share || (timeout && share >= 0.5);
-  if (!drop_to && !drop_other) return;
-  // Eq. (15): p_record = 0.5 p' + 0.5 p_record, p' capped.
-  double& p = p_record_[static_cast<int>(split_to_)];
-  p = 0.5 * std::min(s_.p_motion_cap, share) + 0.5 * p;
+  return w > 0 ? w_to / w : 0;
+}
+
+void Mpf::CheckLabelShares() {
+  const double share = SplitShare();
+  if (share < s_.label_min_share) {
+    EndSplit(false, CarryingMode::kUnknown, share);
+  } else if (1 - share < s_.label_min_share) {
+    EndSplit(true, split_to_, share);
+  } else if (split_steps_ >= s_.label_resolve_steps) {
+    // Time-out. A heading jump that no recognised mode change explained was
+    // a turn; a recognised change keeps the stronger hypothesis.
+    const bool keep = split_to_ != CarryingMode::kUnknown && share >= 0.5;
+    EndSplit(keep, split_to_, share);
+  }
+}
+
+bool Mpf::ConfirmModeChange(CarryingMode to) {
+  if (!split_open_) return false;
+  EndSplit(true, to, SplitShare());
+  return true;
+}
+
+void Mpf::EndSplit(bool keep_changed, CarryingMode to, double share) {
+  if (to != CarryingMode::kUnknown) {
+    // Eq. (15): p_record = 0.5 p' + 0.5 p_record, p' capped.
+    double& p = p_record_[static_cast<int>(to)];
+    p = 0.5 * std::min(s_.p_motion_cap, share) + 0.5 * p;
+  }
   split_open_ = false;
   int killed = 0;
   for (int i = 0; i < n_; ++i) {
-    const bool is_to = label_[i] == static_cast<uint8_t>(split_to_);
-    dead_[i] = drop_to ? is_to : !is_to;
+    const bool changed = label_[i] == split_label_;
+    dead_[i] = keep_changed ? !changed : changed;
     killed += dead_[i];
+  }
+  if (killed == n_) {  // nothing would be left: keep everyone
+    ClearDead();
+    killed = 0;
   }
   counters_.weight_deaths += killed;
   KillDead();
-  mode_ = drop_to ? mode_ : split_to_;
+  if (keep_changed) {
+    // The changed set's biases carry -offset: hand it to the pipeline,
+    // which compensates later headings itself.
+    mode_ = to;
+    const float off = static_cast<float>(split_offset_rad_);
+    for (int i = 0; i < n_; ++i) bias_[i] += off;
+    accepted_offset_rad_ = split_offset_rad_;
+  }
+  for (int i = 0; i < n_; ++i) label_[i] = static_cast<uint8_t>(mode_);
+  Refill(TargetCount());
+  UpdateEstimate();
 }
 
 void Mpf::OnModeChange(const ModeChange& mc) {
@@ -329,10 +364,7 @@ void Mpf::OnModeChange(const ModeChange& mc) {
     mode_ = mc.to;
     return;
   }
-  if (split_open_) {  // settle the previous split first
-    split_steps_ = s_.label_resolve_steps;
-    CheckLabelShares();
-  }
+  if (split_open_) EndSplit(SplitShare() >= 0.5, split_to_, SplitShare());  // settle it first
   const Eigen::Vector2d d = ModeChangeCorrection(mc);
   const double p_motion = s_.motion_labels ? std::clamp(mc.p_motion, 0.0, 1.0) : 1.0;
   int changed = 0;
@@ -340,8 +372,8 @@ void Mpf::OnModeChange(const ModeChange& mc) {
     dead_[i] = 0;
     if (p_motion < 1 && rng_.Uniform() >= p_motion) continue;  // stays in set B
     ++changed;
-    label_[i] = static_cast<uint8_t>(mc.to);
-    bias_[i] -= static_cast<float>(mc.offset_rad);
+    label_[i] = p_motion < 1 ? kChangedLabel : static_cast<uint8_t>(mc.to);
+    if (p_motion < 1) bias_[i] -= static_cast<float>(mc.offset_rad);
     const Eigen::Vector2d from(x_[i], y_[i]);
     const Eigen::Vector2d to = from + d;
     // The particle really walked the corrected steps, not this straight
@@ -352,7 +384,7 @@ void Mpf::OnModeChange(const ModeChange& mc) {
     }
     x_[i] = static_cast<float>(to.x());
     y_[i] = static_cast<float>(to.y());
-    heading_[i] -= static_cast<float>(mc.offset_rad);
+    heading_[i] -= static_cast<float>(mc.offset_rad);  // the last step's, corrected
   }
   ++counters_.mode_splits;
   int died = 0;
@@ -368,6 +400,8 @@ void Mpf::OnModeChange(const ModeChange& mc) {
   } else {
     split_open_ = true;
     split_to_ = mc.to;
+    split_label_ = kChangedLabel;
+    split_offset_rad_ = mc.offset_rad;
     split_steps_ = 0;
   }
   Refill(TargetCount());
@@ -383,16 +417,24 @@ void Mpf::OnFix(const BeaconFix& fix) {
   int low = 0;
   for (int i = 0; i < n_; ++i) {
     const float dx = x_[i] - fx, dy = y_[i] - fy;
-    factor_[i] = std::exp(k * (dx * dx + dy * dy));
-    dead_[i] = factor_[i] < min_factor;
-    low += dead_[i];
+    low += std::exp(k * (dx * dx + dy * dy)) < min_factor;
   }
-  if (low == n_) {
-    // The fix disagrees with every particle: trust the fix.
+  if (low > s_.outlier_fix_fraction * n_) {
+    // The fix disagrees with (nearly) every particle: an outlier, unless
+    // the next fixes say the same; then the filter is the one that is lost.
+    ++counters_.fixes_rejected;
+    if (++disagreeing_fixes_ < s_.fixes_to_relocalise) return;
+    disagreeing_fixes_ = 0;
     ++counters_.recoveries;
     Seed(Eigen::Vector2d(fix.x_m, fix.y_m), s, s_.recovery_heading_sigma_rad, learnt_,
          /*wall_check=*/true);
     return;
+  }
+  disagreeing_fixes_ = 0;
+  for (int i = 0; i < n_; ++i) {
+    const float dx = x_[i] - fx, dy = y_[i] - fy;
+    factor_[i] = std::exp(k * (dx * dx + dy * dy));
+    dead_[i] = factor_[i] < min_factor;
   }
   counters_.weight_deaths += low;
   KillDead();
@@ -439,9 +481,14 @@ void Mpf::SaveState(StateWriter* w) const {
   for (double p : p_record_) w->Put(p);
   w->Put(split_open_);
   w->Put(split_to_);
+  w->Put(split_label_);
+  w->Put(split_offset_rad_);
+  w->Put(accepted_offset_rad_);
   w->Put<int32_t>(split_steps_);
   w->Put<int32_t>(consecutive_recoveries_);
   w->Put<int32_t>(steps_since_recovery_);
+  w->Put<int32_t>(disagreeing_fixes_);
+  w->Put(counters_.fixes_rejected);
   w->Put(learnt_.alpha_m_per_hz);
   w->Put(learnt_.beta_m_per_var);
   w->Put(learnt_.gamma_m);
@@ -476,6 +523,9 @@ void Mpf::LoadState(StateReader* r) {
   for (double& p : p_record_) r->Get(&p);
   r->Get(&split_open_);
   r->Get(&split_to_);
+  r->Get(&split_label_);
+  r->Get(&split_offset_rad_);
+  r->Get(&accepted_offset_rad_);
   int32_t v = 0;
   r->Get(&v);
   split_steps_ = v;
@@ -483,6 +533,9 @@ void Mpf::LoadState(StateReader* r) {
   consecutive_recoveries_ = v;
   r->Get(&v);
   steps_since_recovery_ = v;
+  r->Get(&v);
+  disagreeing_fixes_ = v;
+  r->Get(&counters_.fixes_rejected);
   r->Get(&learnt_.alpha_m_per_hz);
   r->Get(&learnt_.beta_m_per_var);
   r->Get(&learnt_.gamma_m);

@@ -57,6 +57,11 @@ struct MpfSettings {
   // relaxes towards 1 (stale fixes fade): 1 - c shrinks by factor_relax per step.
   double fix_sigma_floor_m = 1.0;
   double min_factor = 0.02;
+  // A fix that would kill more than this fraction of the particles is an
+  // outlier and ignored, unless fixes_to_relocalise such fixes come in a
+  // row: then the particles re-seed at the fix.
+  double outlier_fix_fraction = 0.95;
+  int fixes_to_relocalise = 3;
   double factor_relax = 0.9;
 
   // Motion labels (Fig. 23): on a mode change the living set splits
@@ -107,6 +112,17 @@ class Mpf : public PositionFilter {
   // The label the particles start with (the mode current at Initialize).
   void set_mode(CarryingMode m) { mode_ = m; }
   int live() const { return n_; }
+  bool split_open() const { return split_open_; }
+  // The carrying-mode recogniser confirmed a change to `to`: the open split
+  // (if any) resolves for the changed set. False when no split was open.
+  bool ConfirmModeChange(CarryingMode to);
+  // The offset of a split the changed set won, once (the pipeline then
+  // compensates the headings it gives).
+  std::optional<double> TakeAcceptedOffset() {
+    std::optional<double> v = accepted_offset_rad_;
+    accepted_offset_rad_.reset();
+    return v;
+  }
 
  private:
   // Fig. 19 (wall_check): a particle must be reachable from the centre.
@@ -118,8 +134,9 @@ class Mpf : public PositionFilter {
   }
   void Refill(int target);
   void UpdateEstimate();
-  void ResolveSplit(bool eliminate);
+  double SplitShare() const;  // weight share of the changed set
   void CheckLabelShares();
+  void EndSplit(bool keep_changed, CarryingMode to, double share);
   int TargetCount() const;
   void Move(int from, int to);
 
@@ -139,10 +156,16 @@ class Mpf : public PositionFilter {
   ModeProbabilities p_record_;
   // The open split of the last mode change.
   bool split_open_ = false;
-  CarryingMode split_to_ = CarryingMode::kUnknown;
+  CarryingMode split_to_ = CarryingMode::kUnknown;  // kUnknown: a heading-jump hypothesis
+  // Label of the changed set while a split is open.
+  static constexpr uint8_t kChangedLabel = kNumCarryingModes;
+  uint8_t split_label_ = kChangedLabel;
+  double split_offset_rad_ = 0;
+  std::optional<double> accepted_offset_rad_;
   int split_steps_ = 0;
   int consecutive_recoveries_ = 0;
   int steps_since_recovery_ = 0;
+  int disagreeing_fixes_ = 0;
   StepLengthModel learnt_;  // the particles' mean eq. (10) parameters
   FilterEstimate estimate_;
   FilterCounters counters_;
