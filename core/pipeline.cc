@@ -11,6 +11,7 @@ namespace {
 constexpr char kSnapshotMagic[] = "HWPIPE";
 constexpr uint32_t kSnapshotVersion = 1;
 constexpr size_t kHistorySteps = 32;
+constexpr size_t kMaxCheckpoints = 2;
 
 bool Finite(const Eigen::Vector3d& v) { return v.allFinite() && v.cwiseAbs().maxCoeff() < 1e6; }
 
@@ -43,10 +44,10 @@ bool ParseFilterKind(absl::string_view name, FilterKind* kind) {
 PipelineOptions PipelineOptions::ForFilter(FilterKind kind) {
   PipelineOptions o;
   o.filter = kind;
-  // The heading feedback is one of the MPF's additions (the path
-  // constraint, the other, lives in the MPF); the baselines get the plain
-  // PDR heading (with mode-change offsets).
-  o.heading_feedback = kind == FilterKind::kMpf;
+  // Eqs. (16-17) feedback is measured but off by default: on the simulated
+  // walks the filtered track steers the heading wrong as often as right
+  // (docs/positioning.md, ablations).
+  o.heading_feedback = false;
   return o;
 }
 
@@ -144,8 +145,8 @@ absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
   if (!initialised_) {
     // A single fix can be far off (multipath, a blocked beacon): start wide
     // and let the following fixes narrow the cloud.
-    Initialize({Eigen::Vector2d(fix.x_m, fix.y_m),
-                std::max(fix.accuracy_m, options_.init_fix_sigma_m)});
+    Initialize(
+        {Eigen::Vector2d(fix.x_m, fix.y_m), std::max(fix.accuracy_m, options_.init_fix_sigma_m)});
     return absl::OkStatus();
   }
   filter_->OnFix(fix);
@@ -285,7 +286,8 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   const double length = user_.step_model.Length(step);
   if (!initialised_) {
     ++stats_.steps_before_init;
-    history_.push_back({step.t_ns, base, base + mode_offset_rad_ + correction_rad_, length});
+    history_.push_back({step.t_ns, base, base + mode_offset_rad_ + correction_rad_, length,
+                        step.frequency_hz, step.accel_variance, turning});
     if (history_.size() > kHistorySteps) history_.pop_front();
     return;
   }
@@ -298,8 +300,15 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   in.length_m = length;
   in.heading_rad = h;
   in.turning = turning;
+  if (options_.mode_compensation && modes_ && !history_.empty() &&
+      std::abs(WrapPi(base - history_.back().base_rad)) > options_.mode_jump_rad) {
+    StateWriter w;
+    filter_->SaveState(&w);
+    checkpoints_.push_back({step.t_ns, w.Take()});
+    if (checkpoints_.size() > kMaxCheckpoints) checkpoints_.pop_front();
+  }
   filter_->OnStep(in);
-  history_.push_back({step.t_ns, base, h, length});
+  history_.push_back({step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning});
   if (history_.size() > kHistorySteps) history_.pop_front();
   if (change_pending_) ResolveModeChange();
   if (mpf_) {
@@ -402,10 +411,36 @@ void Pipeline::ResolveModeChange() {
           std::sin(history_[after_start].base_rad) + std::sin(history_[after_start + 1].base_rad),
           std::cos(history_[after_start].base_rad) + std::cos(history_[after_start + 1].base_rad)) -
       *d;
-  for (int j = jump; j < n && options_.mode_retro_correction; ++j) {
-    const double own = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
-    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own});
+  std::vector<double> own(n, 0.0);
+  for (int j = jump; j < n; ++j)
+    own[j] = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
+  // Best: re-run the filter from before the jump with corrected headings.
+  const Checkpoint* cp = nullptr;
+  for (const Checkpoint& c : checkpoints_) {
+    if (c.t_ns == history_[jump].t_ns) cp = &c;
   }
+  if (cp && options_.mode_retro_correction) {
+    StateReader r(cp->state);
+    filter_->LoadState(&r);
+    filter_->OnModeChange(mc);  // no steps to correct: they are replayed
+    for (int j = jump; j < n; ++j) {
+      const StepRecord& h = history_[j];
+      filter::StepInput in;
+      in.t_ns = h.t_ns;
+      in.frequency_hz = h.frequency_hz;
+      in.accel_variance = h.accel_variance;
+      in.length_m = h.length_m;
+      // With motion labels the changed set's biases carry the offset.
+      in.heading_rad = labels ? h.applied_rad : WrapPi(h.applied_rad - own[j]);
+      in.turning = h.turning;
+      filter_->OnStep(in);
+    }
+    ++stats_.mode_replays;
+    checkpoints_.clear();
+    return;
+  }
+  for (int j = jump; j < n && options_.mode_retro_correction; ++j)
+    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own[j]});
   filter_->OnModeChange(mc);
 }
 
@@ -462,6 +497,14 @@ std::string Pipeline::Snapshot() const {
     w.Put(r.base_rad);
     w.Put(r.applied_rad);
     w.Put(r.length_m);
+    w.Put(r.frequency_hz);
+    w.Put(r.accel_variance);
+    w.Put(r.turning);
+  }
+  w.Put<uint64_t>(checkpoints_.size());
+  for (const Checkpoint& c : checkpoints_) {
+    w.Put(c.t_ns);
+    w.Put(c.state);
   }
   w.Put(change_pending_);
   w.Put(change_from_);
@@ -554,7 +597,18 @@ absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& b
     r.Get(&s.base_rad);
     r.Get(&s.applied_rad);
     r.Get(&s.length_m);
+    r.Get(&s.frequency_hz);
+    r.Get(&s.accel_variance);
+    r.Get(&s.turning);
     p->history_.push_back(s);
+  }
+  r.Get(&n);
+  if (n > kMaxCheckpoints) r.Fail();
+  for (uint64_t i = 0; i < n && !r.failed(); ++i) {
+    Checkpoint c;
+    r.Get(&c.t_ns);
+    r.Get(&c.state);
+    p->checkpoints_.push_back(std::move(c));
   }
   r.Get(&p->change_pending_);
   r.Get(&p->change_from_);

@@ -45,7 +45,7 @@ bool ParseFilterKind(absl::string_view name, FilterKind* kind);
 struct UserState {
   std::optional<calib::MagCalibration> mag_calibration;  // none: raw magnetometer
   StepLengthModel step_model;
-  filter::Mpf::ModeProbabilities p_record = {0.8, 0.8, 0.8, 0.8, 0.8};  // eq. (15)
+  filter::Mpf::ModeProbabilities p_record = {0.5, 0.5, 0.5, 0.5, 0.5};  // eq. (15)
 };
 
 struct PipelineOptions {
@@ -60,7 +60,7 @@ struct PipelineOptions {
 
   // Heading pipeline. ForFilter() switches the MPF's heading feedback off
   // for the baselines.
-  bool heading_feedback = true;     // eqs. (16-17)
+  bool heading_feedback = false;    // eqs. (16-17); measured, off by default
   double feedback_alpha = 0.5;      // eq. (16): share of the new heading kept
   double turn_rotation_rad = 0.35;  // eq. (17): yaw rotation over a step
   double turn_heading_rad = 0.5;    // eq. (17): heading change over a step
@@ -114,6 +114,7 @@ struct PipelineStats {
   int64_t imu_samples = 0, steps = 0, steps_before_init = 0;
   int64_t beacon_fixes = 0, scan_fixes = 0, scans_unusable = 0;
   int64_t mode_changes = 0, mode_offsets = 0;
+  int64_t mode_replays = 0;  // mode changes applied by re-running the filter
   int64_t pose_inputs = 0;
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
@@ -159,6 +160,14 @@ class Pipeline {
     double base_rad;     // device heading over the step, map frame
     double applied_rad;  // what the filter was given
     double length_m;
+    double frequency_hz, accel_variance;
+    bool turning;
+  };
+  // The filter's state before a step whose heading jumped: a mode change
+  // recognised later re-runs the filter from here with corrected headings.
+  struct Checkpoint {
+    int64_t t_ns;  // of the step it precedes
+    std::string state;
   };
   void OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out);
   void FilterStep(const DetectedStep& step, double base, bool turning,
@@ -190,6 +199,7 @@ class Pipeline {
   double correction_rad_ = 0;               // added to the device heading (feedback)
   std::optional<double> last_base_rad_;
   std::deque<StepRecord> history_;
+  std::deque<Checkpoint> checkpoints_;  // at most kMaxCheckpoints
   bool change_pending_ = false;
   CarryingMode change_from_ = CarryingMode::kUnknown, change_to_ = CarryingMode::kUnknown;
   int64_t change_t_ns_ = 0;

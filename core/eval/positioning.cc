@@ -29,10 +29,12 @@ std::vector<FilterConfig> MpfAblations() {
     out.push_back(std::move(c));
   };
   add("mpf-no-path-constraint", [](PipelineOptions& o) { o.mpf.path_constraint = false; });
-  add("mpf-no-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = false; });
   add("mpf-no-lifetime", [](PipelineOptions& o) { o.mpf.lifetime_weighting = false; });
   add("mpf-no-divergence-radius", [](PipelineOptions& o) { o.mpf.divergence_radius = false; });
-  add("mpf-no-heading-feedback", [](PipelineOptions& o) { o.heading_feedback = false; });
+  add("mpf-no-mode-replay", [](PipelineOptions& o) { o.mode_retro_correction = false; });
+  // Measured, and off by default (they did not earn their place).
+  add("mpf-with-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = true; });
+  add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading_feedback = true; });
   add("mpf-variable-count", [](PipelineOptions& o) { o.mpf.variable_count = true; });
   return out;
 }

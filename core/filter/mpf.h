@@ -67,8 +67,10 @@ struct MpfSettings {
   // Motion labels (Fig. 23): on a mode change the living set splits
   // p_motion : 1 - p_motion; a label set whose weight share falls below
   // label_min_share is eliminated, and the weaker one after
-  // label_resolve_steps. Off: every particle takes the change.
-  bool motion_labels = true;
+  // label_resolve_steps. Off: every particle takes the change. Off by
+  // default: on the simulated Table-5 walks it loses more often than it
+  // helps (docs/positioning.md, ablations).
+  bool motion_labels = false;
   double label_min_share = 0.2;
   int label_resolve_steps = 25;
   double p_motion_cap = 0.9;  // eq. (15)
