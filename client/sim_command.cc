@@ -69,6 +69,10 @@ int RunSimCommand(int argc, char** argv) {
   flags.String("truth-csv", &truth_csv, "also write the pose truth as CSV here");
   flags.String("steps-csv", &steps_csv,
                "also write the step truth (t_ns,length_m,frequency_hz) here");
+  std::string calib_out;
+  flags.String("calib-out", &calib_out,
+               "also write this phone's two-axis magnetometer calibration capture (*.hwlog), "
+               "for 'headway calib mag' and 'headway locate --calib-log'");
   flags.Require("out");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   o.seed = static_cast<uint64_t>(seed);
@@ -153,6 +157,24 @@ int RunSimCommand(int argc, char** argv) {
     if (status.ok()) status = (*writer)->Write(rec);
   }
   if (status.ok()) status = (*writer)->Close();
+  if (status.ok() && !calib_out.empty()) {
+    // The same phone (its iron), rotated about two axes before the walk.
+    sim::MagCaptureOptions mo;
+    mo.seed = o.seed + 7919;
+    mo.errors = o.errors;
+    mo.soft_iron = simulator.walker().soft_iron;
+    mo.hard_iron_ut = simulator.walker().hard_iron_ut;
+    mo.field_ut = o.earth_field_ut;
+    mo.inclination_deg = o.inclination_deg;
+    const sim::MagCapture cap = sim::SimulateMagCapture(mo);
+    v1::LogHeader h = header;
+    h.set_source(absl::StrCat("sim seed=", o.seed, " two-axis magnetometer capture"));
+    absl::StatusOr<std::unique_ptr<io::HwlogWriter>> cw = io::HwlogWriter::Create(calib_out, h);
+    status = cw.status();
+    for (size_t i = 0; status.ok() && i < cap.samples.size(); ++i)
+      status = (*cw)->WriteImu(cap.samples[i]);
+    if (status.ok()) status = (*cw)->Close();
+  }
   if (!status.ok()) {
     std::fprintf(stderr, "headway sim: %s\n", std::string(status.message()).c_str());
     return kExitFailure;

@@ -49,7 +49,7 @@ absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& wo) {
   // People change how they carry the phone while walking straight (paper
   // III.B): a first pass finds, near each quarter of the walk, a moment
   // with a straight stretch of walk around it.
-  if (!wo.four_modes) {
+  if (!wo.four_modes || wo.duration_s < 120) {  // too short for four laps' worth
     so.modes = {{0, CarryingMode::kHandheld}};
   } else {
     std::vector<TrackPoint> first;

@@ -114,6 +114,12 @@ class Mpf : public PositionFilter {
   // The label the particles start with (the mode current at Initialize).
   void set_mode(CarryingMode m) { mode_ = m; }
   int live() const { return n_; }
+  // Live particle positions (tests, diagnostics).
+  std::vector<Eigen::Vector2d> positions() const {
+    std::vector<Eigen::Vector2d> p;
+    for (int i = 0; i < n_; ++i) p.emplace_back(x_[i], y_[i]);
+    return p;
+  }
   bool split_open() const { return split_open_; }
   // The carrying-mode recogniser confirmed a change to `to`: the open split
   // (if any) resolves for the changed set. False when no split was open.

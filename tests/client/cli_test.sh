@@ -35,6 +35,30 @@ set +e
 set -e
 [ $rc -eq 1 ] && grep -q "missing.txt: no such file" "$tmp/err" || fail "missing input is reported"
 
+# locate: a simulated walk (with its phone's calibration capture) positioned
+# offline; the track CSV has a row per step and the truth gives errors.
+"$headway" sim --out "$tmp/walk.hwlog" --duration 90 --seed 2 --modes handheld \
+  --calib-out "$tmp/calib.hwlog" >/dev/null
+"$headway" calib mag --log "$tmp/calib.hwlog" | grep -q "variance reduction" || fail "calib mag reads the sim capture"
+"$headway" locate --map office --log "$tmp/walk.hwlog" --calib-log "$tmp/calib.hwlog" \
+  --out "$tmp/track.csv" >"$tmp/locate.out" || fail "locate runs"
+head -1 "$tmp/track.csv" | grep -q "^t_s,x_m,y_m,floor,heading_deg,radius67_m,mode,n_particles$" \
+  || fail "track CSV header"
+[ "$(wc -l <"$tmp/track.csv")" -gt 100 ] || fail "track CSV has a row per step"
+grep -q "error at .* truth points: p50" "$tmp/locate.out" || fail "locate reports errors against truth"
+p67=$(sed -n 's/.*p67 \([0-9.]*\) m.*/\1/p' "$tmp/locate.out")
+awk -v e="$p67" 'BEGIN { exit !(e < 3.0) }' || fail "locate mpf p67 $p67 m < 3 m on a handheld walk"
+"$headway" locate --map office --log "$tmp/walk.hwlog" --filter pdr --out "$tmp/pdr.csv" >/dev/null \
+  || fail "locate --filter pdr"
+set +e
+"$headway" locate --map office --log "$tmp/walk.hwlog" --filter ekf --out "$tmp/x.csv" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "mpf, opf, kf or pdr" "$tmp/err" || fail "bad --filter exits 2"
+set +e
+"$headway" locate --map "$tmp/none.yaml" --log "$tmp/walk.hwlog" --out "$tmp/x.csv" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "none.yaml" "$tmp/err" || fail "missing map is reported"
+
 # bench-accuracy on a short simulated suite writes JSON and plots.
 "$headway" bench-accuracy --suite sim --seeds 1 --duration 30 --json "$tmp/sim.json" --plots "$tmp/plots" >/dev/null
 grep -q '"suite": "sim"' "$tmp/sim.json" || fail "suite key in JSON"

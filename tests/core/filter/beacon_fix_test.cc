@@ -1,0 +1,69 @@
+#include "core/filter/beacon_fix.h"
+
+#include <cmath>
+
+#include "gtest/gtest.h"
+
+namespace headway::filter {
+namespace {
+
+std::vector<map::MapBeacon> Square() {
+  std::vector<map::MapBeacon> b;
+  int k = 0;
+  for (const auto& p : {Eigen::Vector2d(0, 0), Eigen::Vector2d(20, 0), Eigen::Vector2d(20, 20),
+                        Eigen::Vector2d(0, 20)}) {
+    b.push_back({"b" + std::to_string(k++), p, 0, -59, 2.0});
+  }
+  return b;
+}
+
+// The RSSI the log-distance model gives at distance d.
+double Rssi(const map::MapBeacon& b, const Eigen::Vector2d& at) {
+  return b.tx_power_dbm - 10 * b.path_loss_exponent * std::log10((at - b.xy_m).norm());
+}
+
+BeaconScan ScanAt(const std::vector<map::MapBeacon>& beacons, const Eigen::Vector2d& at) {
+  BeaconScan scan;
+  scan.t_ns = 5;
+  for (const auto& b : beacons)
+    scan.observations.push_back({5, b.id, BeaconKind::kBle, Rssi(b, at), 0});
+  return scan;
+}
+
+TEST(BeaconFixTest, ExactRangesGiveTheTruePosition) {
+  const auto beacons = Square();
+  for (const Eigen::Vector2d& at : {Eigen::Vector2d(5, 7), Eigen::Vector2d(15, 3)}) {
+    const std::optional<BeaconFix> fix = FixFromScan(ScanAt(beacons, at), beacons);
+    ASSERT_TRUE(fix.has_value());
+    EXPECT_NEAR(fix->x_m, at.x(), 0.05);
+    EXPECT_NEAR(fix->y_m, at.y(), 0.05);
+    EXPECT_GE(fix->accuracy_m, 1.0);  // the floor
+    EXPECT_EQ(fix->t_ns, 5);
+  }
+}
+
+TEST(BeaconFixTest, LeastSquaresBeatsTheCentroidOutsideTheHull) {
+  const auto beacons = Square();
+  const Eigen::Vector2d at(26, 10);  // east of the beacons
+  const std::optional<BeaconFix> fix = FixFromScan(ScanAt(beacons, at), beacons);
+  ASSERT_TRUE(fix.has_value());
+  EXPECT_LT((Eigen::Vector2d(fix->x_m, fix->y_m) - at).norm(), 0.5);
+  // The weighted centroid cannot leave the hull (x <= 20).
+  BeaconScan two = ScanAt(beacons, at);
+  two.observations.resize(2);
+  const std::optional<BeaconFix> centroid = FixFromScan(two, beacons);
+  ASSERT_TRUE(centroid.has_value());
+  EXPECT_LE(centroid->x_m, 20.0);
+}
+
+TEST(BeaconFixTest, UnknownBeaconsAndBadValuesGiveNoFix) {
+  const auto beacons = Square();
+  BeaconScan scan;
+  scan.observations.push_back({0, "not-on-the-map", BeaconKind::kBle, -60, 0});
+  scan.observations.push_back({0, "b0", BeaconKind::kBle, NAN, 0});
+  EXPECT_FALSE(FixFromScan(scan, beacons).has_value());
+  EXPECT_FALSE(FixFromScan(BeaconScan{}, beacons).has_value());
+}
+
+}  // namespace
+}  // namespace headway::filter

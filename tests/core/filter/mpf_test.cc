@@ -1,0 +1,203 @@
+#include "core/filter/mpf.h"
+
+#include <cmath>
+
+#include "core/geometry.h"
+#include "gtest/gtest.h"
+
+namespace headway::filter {
+namespace {
+
+// A corridor 30 m long (x) and 2 m wide (y in [0, 2]), closed at both ends,
+// with its centre line as the accessible path. No image: free everywhere.
+map::FloorMap Corridor() {
+  map::FloorMap m;
+  m.id = "corridor";
+  m.walls = {{{0, 0}, {30, 0}}, {{0, 2}, {30, 2}}, {{0, 0}, {0, 2}}, {{30, 0}, {30, 2}}};
+  m.paths = {{{0, 1}, {30, 1}}};
+  return m;
+}
+
+constexpr double kEast = kPi / 2;
+
+// A step the default eq. (10) model makes 0.746 m long.
+StepInput Step(double heading_rad, int k) {
+  StepInput s;
+  s.t_ns = k * 550'000'000LL;
+  s.frequency_hz = 1.8;
+  s.accel_variance = 0;
+  s.length_m = 0.746;
+  s.heading_rad = heading_rad;
+  return s;
+}
+
+class MpfTest : public ::testing::Test {
+ protected:
+  MpfTest() : map_(Corridor()) {}
+  Mpf Make(MpfSettings s = {}) {
+    std::string err;
+    EXPECT_TRUE(s.IsValid(&err)) << err;
+    return Mpf(&map_, s, StepLengthModel());
+  }
+  MapContext map_;
+};
+
+TEST_F(MpfTest, InitialParticlesStayOnTheCentresSideOfWalls) {
+  Mpf f = Make();
+  f.Initialize({Eigen::Vector2d(2, 1), 3.0});  // wide: many draws land beyond a wall
+  ASSERT_EQ(f.live(), 500);
+  for (const Eigen::Vector2d& p : f.positions()) {
+    EXPECT_GT(p.y(), 0);
+    EXPECT_LT(p.y(), 2);
+    EXPECT_GT(p.x(), 0);
+  }
+}
+
+TEST_F(MpfTest, FollowsAStraightWalk) {
+  Mpf f = Make();
+  f.Initialize({Eigen::Vector2d(2, 1), 0.5});
+  for (int k = 0; k < 20; ++k) f.OnStep(Step(kEast, k));
+  const FilterEstimate e = f.Estimate();
+  EXPECT_NEAR(e.xy_m.x(), 2 + 20 * 0.746, 1.0);
+  EXPECT_NEAR(e.xy_m.y(), 1.0, 0.5);
+  EXPECT_NEAR(e.heading_rad, kEast, 0.1);
+  EXPECT_GT(e.radius67_m, 0);
+  EXPECT_LE(e.radius67_m, e.radius95_m);
+  EXPECT_EQ(f.counters().steps, 20);
+}
+
+TEST_F(MpfTest, WallsTeachTheHeadingBias) {
+  MpfSettings s;
+  s.path_constraint = false;  // only the walls may correct the compass
+  Mpf f = Make(s);
+  f.Initialize({Eigen::Vector2d(1, 1), 0.3});
+  const double compass_error = 10 * kPi / 180;
+  for (int k = 0; k < 35; ++k) f.OnStep(Step(kEast + compass_error, k));
+  const FilterEstimate e = f.Estimate();
+  EXPECT_NEAR(e.heading_bias_rad, -compass_error, 4 * kPi / 180);  // eq. (12)
+  EXPECT_GT(e.xy_m.y(), 0);
+  EXPECT_LT(e.xy_m.y(), 2);
+}
+
+TEST_F(MpfTest, PathConstraintPullsHeadingsToThePath) {
+  Mpf with = Make();
+  MpfSettings s;
+  s.path_constraint = false;
+  Mpf without = Make(s);
+  for (Mpf* f : {&with, &without}) {
+    f->Initialize({Eigen::Vector2d(1, 1), 0.2});
+    for (int k = 0; k < 3; ++k) f->OnStep(Step(kEast + 0.2, k));
+  }
+  // Eq. (5): 0.2 rad off the path becomes 0.2 * 2 * 0.2 / pi.
+  EXPECT_LT(std::abs(with.Estimate().heading_rad - kEast),
+            0.5 * std::abs(without.Estimate().heading_rad - kEast));
+}
+
+TEST_F(MpfTest, WalkingIntoAWallTriggersRecovery) {
+  Mpf f = Make();
+  f.Initialize({Eigen::Vector2d(5, 1), 0.2});
+  for (int k = 0; k < 6; ++k) f.OnStep(Step(0.0, k));  // north, through the wall
+  EXPECT_GT(f.counters().recoveries, 0);
+  EXPECT_GT(f.counters().wall_deaths, 500);
+  EXPECT_EQ(f.live(), 500);  // re-seeded, never empty
+}
+
+TEST_F(MpfTest, OutlierFixIsIgnoredUntilFixesAgree) {
+  Mpf f = Make();
+  f.Initialize({Eigen::Vector2d(5, 1), 0.5});
+  BeaconFix far;
+  far.x_m = 25;
+  far.y_m = 1;
+  far.accuracy_m = 1;
+  f.OnFix(far);
+  EXPECT_EQ(f.counters().fixes_rejected, 1);
+  EXPECT_NEAR(f.Estimate().xy_m.x(), 5, 1.0);
+  f.OnFix(far);
+  f.OnFix(far);  // the third in a row: the filter was the one that was lost
+  EXPECT_NEAR(f.Estimate().xy_m.x(), 25, 1.5);
+  EXPECT_EQ(f.counters().recoveries, 1);
+  BeaconFix near = far;
+  near.x_m = 24.5;
+  f.OnFix(near);  // agrees: weights, no rejection
+  EXPECT_EQ(f.counters().fixes_rejected, 3);
+}
+
+TEST_F(MpfTest, SnapshotContinuesExactly) {
+  Mpf a = Make();
+  a.Initialize({Eigen::Vector2d(2, 1), 0.5});
+  for (int k = 0; k < 10; ++k) a.OnStep(Step(kEast + 0.05 * std::sin(k), k));
+  StateWriter w;
+  a.SaveState(&w);
+  Mpf b = Make();
+  StateReader r(w.bytes());
+  b.LoadState(&r);
+  ASSERT_FALSE(r.failed());
+  ASSERT_TRUE(r.at_end());
+  for (int k = 10; k < 25; ++k) {
+    a.OnStep(Step(kEast + 0.05 * std::sin(k), k));
+    b.OnStep(Step(kEast + 0.05 * std::sin(k), k));
+    ASSERT_EQ(a.Estimate().xy_m, b.Estimate().xy_m) << "step " << k;
+    ASSERT_EQ(a.Estimate().heading_rad, b.Estimate().heading_rad);
+  }
+  // A snapshot of another particle budget is refused.
+  MpfSettings small;
+  small.max_particles = 100;
+  Mpf c = Make(small);
+  StateReader r2(w.bytes());
+  c.LoadState(&r2);
+  EXPECT_TRUE(r2.failed());
+}
+
+TEST_F(MpfTest, MotionLabelSplitResolvesForTheHypothesisTheWallsAllow) {
+  MpfSettings s;
+  s.motion_labels = true;
+  Mpf f = Make(s);
+  f.set_mode(CarryingMode::kHandheld);
+  f.Initialize({Eigen::Vector2d(2, 1), 0.3});
+  for (int k = 0; k < 5; ++k) f.OnStep(Step(kEast, k));
+  // The phone turned by +90 deg at the ear; the walker did not.
+  ModeChange mc;
+  mc.from = CarryingMode::kHandheld;
+  mc.to = CarryingMode::kCalling;
+  mc.offset_rad = kPi / 2;
+  mc.p_motion = 0.5;
+  f.OnModeChange(mc);
+  EXPECT_TRUE(f.split_open());
+  // The device heading, compensated (as the pipeline does) once the
+  // changed set wins and hands its offset over.
+  double compensation = 0;
+  std::optional<double> accepted;
+  for (int k = 5; k < 14; ++k) {
+    f.OnStep(Step(kEast + kPi / 2 + compensation, k));
+    if (std::optional<double> d = f.TakeAcceptedOffset()) {
+      accepted = d;
+      compensation -= *d;
+    }
+  }
+  EXPECT_FALSE(f.split_open());
+  ASSERT_TRUE(accepted.has_value());
+  EXPECT_EQ(*accepted, kPi / 2);
+  EXPECT_EQ(f.Estimate().mode_label, CarryingMode::kCalling);
+  EXPECT_NEAR(f.Estimate().heading_rad, kEast, 0.2);
+  EXPECT_NEAR(f.Estimate().heading_bias_rad, 0, 0.1);
+  // Eq. (15): p_record moved from 0.5 towards the winning share (capped 0.9).
+  EXPECT_GT(f.p_record()[static_cast<int>(CarryingMode::kCalling)], 0.6);
+}
+
+TEST(MpfSettingsTest, RejectsBadValues) {
+  std::string err;
+  MpfSettings s;
+  EXPECT_TRUE(s.IsValid(&err));
+  s.max_particles = 0;
+  EXPECT_FALSE(s.IsValid(&err));
+  EXPECT_NE(err.find("max_particles"), std::string::npos);
+  s = MpfSettings();
+  s.r_min_m = 0;
+  EXPECT_FALSE(s.IsValid(&err));
+  s = MpfSettings();
+  s.min_factor = 1.5;
+  EXPECT_FALSE(s.IsValid(&err));
+}
+
+}  // namespace
+}  // namespace headway::filter

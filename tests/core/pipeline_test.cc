@@ -1,0 +1,230 @@
+#include "core/pipeline.h"
+
+#include <cmath>
+
+#include "core/eval/positioning.h"
+#include "core/map/floor_map.h"
+#include "gtest/gtest.h"
+
+namespace headway {
+namespace {
+
+class PipelineTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    map_ = new filter::MapContext(map::OfficeFloorMap());
+    absl::StatusOr<CarryingModeClassifier> c = CarryingModeClassifier::Load(DefaultModeModelPath());
+    ASSERT_TRUE(c.ok()) << c.status();
+    modes_ = new CarryingModeClassifier(*std::move(c));
+  }
+  static eval::SimWalk Walk(uint64_t seed, double duration_s, bool four_modes) {
+    eval::SimWalkOptions o;
+    o.seed = seed;
+    o.duration_s = duration_s;
+    o.four_modes = four_modes;
+    absl::StatusOr<eval::SimWalk> w = eval::SimulatePositioningWalk(o);
+    EXPECT_TRUE(w.ok()) << w.status();
+    return *std::move(w);
+  }
+  // Feeds events [from, to) with raw scans, no given fixes (as the suite).
+  static void Feed(Pipeline* p, const std::vector<SensorEvent>& events, size_t from, size_t to,
+                   std::vector<PositionEstimate>* out) {
+    eval::FeedOptions feed;
+    feed.use_fixes = false;
+    for (size_t i = from; i < to; ++i) ASSERT_TRUE(eval::FeedEvent(events[i], feed, p, out).ok());
+  }
+  static double P67(const std::vector<double>& e) { return eval::ComputeErrorStats(e).p67; }
+
+  static filter::MapContext* map_;
+  static CarryingModeClassifier* modes_;
+};
+filter::MapContext* PipelineTest::map_ = nullptr;
+CarryingModeClassifier* PipelineTest::modes_ = nullptr;
+
+void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
+  ASSERT_EQ(a.t_ns, b.t_ns);
+  ASSERT_EQ(a.x_m, b.x_m);
+  ASSERT_EQ(a.y_m, b.y_m);
+  ASSERT_EQ(a.heading_rad, b.heading_rad);
+  ASSERT_EQ(a.radius67_m, b.radius67_m);
+  ASSERT_EQ(a.mode, b.mode);
+  ASSERT_EQ(a.particles, b.particles);
+}
+
+TEST_F(PipelineTest, SnapshotMidWalkRestoresToIdenticalEstimates) {
+  const eval::SimWalk walk = Walk(3, 240, /*four_modes=*/true);  // mode changes included
+  for (FilterKind kind : {FilterKind::kMpf, FilterKind::kOpf, FilterKind::kKf, FilterKind::kPdr}) {
+    SCOPED_TRACE(std::string(FilterKindName(kind)));
+    const PipelineOptions o = PipelineOptions::ForFilter(kind);
+    Pipeline straight(map_, modes_, o, walk.user);
+    std::vector<PositionEstimate> expected;
+    Feed(&straight, walk.events, 0, walk.events.size(), &expected);
+
+    Pipeline first(map_, modes_, o, walk.user);
+    std::vector<PositionEstimate> got;
+    const size_t mid = walk.events.size() / 2;
+    Feed(&first, walk.events, 0, mid, &got);
+    const std::string bytes = first.Snapshot();
+    absl::StatusOr<std::unique_ptr<Pipeline>> restored = Pipeline::Restore(bytes, map_, modes_, o);
+    ASSERT_TRUE(restored.ok()) << restored.status();
+    EXPECT_EQ((*restored)->Snapshot(), bytes);  // nothing lost or added
+    Feed(restored->get(), walk.events, mid, walk.events.size(), &got);
+    ASSERT_EQ(got.size(), expected.size());
+    ASSERT_GT(got.size(), 200u);
+    for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
+    EXPECT_EQ((*restored)->stats().steps, straight.stats().steps);
+  }
+}
+
+TEST_F(PipelineTest, RestoreRefusesCorruptAndMismatchedSnapshots) {
+  const eval::SimWalk walk = Walk(1, 30, false);
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  Pipeline p(map_, modes_, o, walk.user);
+  std::vector<PositionEstimate> out;
+  Feed(&p, walk.events, 0, walk.events.size(), &out);
+  const std::string bytes = p.Snapshot();
+  auto truncated = Pipeline::Restore(bytes.substr(0, bytes.size() / 2), map_, modes_, o);
+  EXPECT_EQ(truncated.status().code(), absl::StatusCode::kDataLoss);
+  auto garbage = Pipeline::Restore("not a snapshot at all", map_, modes_, o);
+  EXPECT_EQ(garbage.status().code(), absl::StatusCode::kDataLoss);
+  auto other = Pipeline::Restore(bytes, map_, modes_, PipelineOptions::ForFilter(FilterKind::kKf));
+  EXPECT_EQ(other.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(other.status().message().find("mpf"), absl::string_view::npos);
+  auto no_modes = Pipeline::Restore(bytes, map_, nullptr, o);
+  EXPECT_EQ(no_modes.status().code(), absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(PipelineTest, BadSamplesAreRefusedAndLeaveTheSessionUnharmed) {
+  const eval::SimWalk walk = Walk(2, 60, false);
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  Pipeline clean(map_, modes_, o, walk.user), poked(map_, modes_, o, walk.user);
+  std::vector<PositionEstimate> a, b;
+  const size_t mid = walk.events.size() / 2;
+  Feed(&clean, walk.events, 0, mid, &a);
+  Feed(&poked, walk.events, 0, mid, &b);
+  // The last sample fed, to build bad ones from.
+  ImuSample last;
+  for (size_t i = mid; i-- > 0;) {
+    if (const auto* s = std::get_if<ImuSample>(&walk.events[i]); s && s->has_accel) {
+      last = *s;
+      break;
+    }
+  }
+  ImuSample nan = last;
+  nan.t_ns += 100'000'000;  // after everything fed
+  nan.accel_mps2.x() = NAN;
+  std::vector<PositionEstimate> ignored;
+  absl::Status st = poked.AddImu(nan, &ignored);
+  EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("finite"), absl::string_view::npos);
+  ImuSample back = last;
+  back.t_ns -= 1'000'000;
+  st = poked.AddImu(back, &ignored);
+  EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("before"), absl::string_view::npos);
+  ImuSample newest;  // the last IMU event fed, whatever its sensors
+  for (size_t i = mid; i-- > 0;) {
+    if (const auto* s = std::get_if<ImuSample>(&walk.events[i])) {
+      newest = *s;
+      break;
+    }
+  }
+  st = poked.AddImu(newest, &ignored);  // the same sample again
+  EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("duplicates"), absl::string_view::npos);
+  ImuSample empty;
+  empty.t_ns = newest.t_ns + 2;
+  EXPECT_FALSE(poked.AddImu(empty, &ignored).ok());
+  BeaconFix bad_fix;
+  bad_fix.x_m = INFINITY;
+  EXPECT_FALSE(poked.AddBeaconFix(bad_fix).ok());
+  EXPECT_FALSE(poked.SetPose({Eigen::Vector2d(1, 1), -1}).ok());
+  EXPECT_TRUE(ignored.empty());
+  Feed(&clean, walk.events, mid, walk.events.size(), &a);
+  Feed(&poked, walk.events, mid, walk.events.size(), &b);
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) ExpectSame(a[i], b[i]);
+}
+
+// Handheld walks: the MPF (walls, path constraint) must stay within a
+// couple of metres where dead reckoning drifts.
+TEST_F(PipelineTest, MpfTracksHandheldWalksAndBeatsDeadReckoning) {
+  std::vector<double> mpf_err, pdr_err;
+  for (uint64_t seed : {1, 2}) {
+    const eval::SimWalk walk = Walk(seed, 300, false);
+    eval::PositioningInput in;
+    in.events = &walk.events;
+    in.truth = &walk.truth;
+    in.feed.use_fixes = false;
+    for (const char* name : {"mpf", "pdr"}) {
+      auto configs = eval::StandardFilters({name});
+      ASSERT_TRUE(configs.ok());
+      auto run = eval::RunPositioning(in, *map_, modes_, configs->front(), walk.user);
+      ASSERT_TRUE(run.ok()) << run.status();
+      auto& into = std::string(name) == "mpf" ? mpf_err : pdr_err;
+      into.insert(into.end(), run->errors_m.begin(), run->errors_m.end());
+    }
+  }
+  EXPECT_LT(P67(mpf_err), 2.5);
+  EXPECT_LT(P67(mpf_err), P67(pdr_err) / 2);
+}
+
+// The Table-5 analogue (four carrying modes): a regression guard on three
+// seeds; docs/positioning.md has the 10-seed figures.
+TEST_F(PipelineTest, MpfBeatsDeadReckoningAcrossCarryingModes) {
+  std::vector<double> mpf_err, pdr_err;
+  for (uint64_t seed : {1, 2, 3}) {
+    const eval::SimWalk walk = Walk(seed, 900, true);
+    eval::PositioningInput in;
+    in.events = &walk.events;
+    in.truth = &walk.truth;
+    in.feed.use_fixes = false;
+    for (const char* name : {"mpf", "pdr"}) {
+      auto configs = eval::StandardFilters({name});
+      auto run = eval::RunPositioning(in, *map_, modes_, configs->front(), walk.user);
+      ASSERT_TRUE(run.ok()) << run.status();
+      auto& into = std::string(name) == "mpf" ? mpf_err : pdr_err;
+      into.insert(into.end(), run->errors_m.begin(), run->errors_m.end());
+      if (std::string(name) == "mpf") {
+        EXPECT_GE(run->stats.mode_changes, 3);
+      }
+    }
+  }
+  EXPECT_LT(P67(mpf_err), P67(pdr_err));
+}
+
+TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
+  const eval::SimWalk walk = Walk(1, 120, false);
+  UserState user = walk.user;
+  user.p_record[2] = 0.7;
+  Pipeline p(map_, modes_, PipelineOptions::ForFilter(FilterKind::kMpf), user);
+  std::vector<PositionEstimate> out;
+  Feed(&p, walk.events, 0, walk.events.size(), &out);
+  const UserState back = p.user_state();
+  ASSERT_TRUE(back.mag_calibration.has_value());
+  EXPECT_EQ(back.mag_calibration->hard_iron_ut, user.mag_calibration->hard_iron_ut);
+  EXPECT_EQ(back.p_record[2], 0.7);
+  EXPECT_NE(back.step_model.alpha_m_per_hz, StepLengthModel().alpha_m_per_hz);  // learnt
+  std::string err;
+  EXPECT_TRUE(back.step_model.IsValid(&err)) << err;
+}
+
+TEST(PipelineOptionsTest, ValidationNamesTheField) {
+  std::string err;
+  PipelineOptions o;
+  EXPECT_TRUE(o.IsValid(&err)) << err;
+  o.mpf.max_particles = -1;
+  EXPECT_FALSE(o.IsValid(&err));
+  EXPECT_NE(err.find("mpf: max_particles"), std::string::npos) << err;
+  o = PipelineOptions();
+  o.feedback_alpha = 2;
+  EXPECT_FALSE(o.IsValid(&err));
+  EXPECT_NE(err.find("feedback_alpha"), std::string::npos);
+  FilterKind k;
+  EXPECT_TRUE(ParseFilterKind("opf", &k));
+  EXPECT_EQ(k, FilterKind::kOpf);
+  EXPECT_FALSE(ParseFilterKind("ekf", &k));
+}
+
+}  // namespace
+}  // namespace headway
