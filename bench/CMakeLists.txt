@@ -1,4 +1,4 @@
-foreach(name pipeline_bench map_bench)
+foreach(name pipeline_bench map_bench positioning_bench)
   add_executable(${name} ${name}.cc)
   target_link_libraries(${name} PRIVATE headway_core benchmark::benchmark benchmark::benchmark_main)
   target_compile_definitions(${name} PRIVATE HEADWAY_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

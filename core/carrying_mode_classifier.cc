@@ -199,12 +199,29 @@ ModeRecognizer::ModeRecognizer(const CarryingModeClassifier* classifier,
     : classifier_(classifier), s_(settings) {}
 
 std::optional<CarryingMode> ModeRecognizer::Update(const ImuSample& sample) {
-  window_.push_back(sample);
-  while (NsToS(sample.t_ns - window_.front().t_ns) > s_.window_s) window_.pop_front();
+  if (sample.has_accel && sample.has_gyro) {
+    WindowSample w{sample.t_ns, {}, {}};
+    for (int k = 0; k < 3; ++k) {
+      w.accel[k] = static_cast<float>(sample.accel_mps2[k]);
+      w.gyro[k] = static_cast<float>(sample.gyro_radps[k]);
+    }
+    window_.push_back(w);
+  }
+  while (!window_.empty() && NsToS(sample.t_ns - window_.front().t_ns) > s_.window_s)
+    window_.pop_front();
   if (next_ns_ == INT64_MIN) next_ns_ = sample.t_ns + SToNs(s_.window_s);
   if (sample.t_ns < next_ns_) return std::nullopt;
   next_ns_ += SToNs(s_.hop_s);
-  return classifier_->Predict(ComputeModeFeatures(window_));
+  std::deque<ImuSample> window;
+  for (const WindowSample& w : window_) {
+    ImuSample s;
+    s.t_ns = w.t_ns;
+    s.accel_mps2 = Eigen::Vector3f(w.accel[0], w.accel[1], w.accel[2]).cast<double>();
+    s.gyro_radps = Eigen::Vector3f(w.gyro[0], w.gyro[1], w.gyro[2]).cast<double>();
+    s.has_accel = s.has_gyro = true;
+    window.push_back(s);
+  }
+  return classifier_->Predict(ComputeModeFeatures(window));
 }
 
 std::string DefaultModeModelPath() { return HEADWAY_MODE_MODEL_PATH; }
@@ -238,12 +255,26 @@ absl::Status ExtractModeWindows(SensorSource& merged,
 namespace headway {
 
 void ModeRecognizer::SaveState(StateWriter* w) const {
-  w->Put(window_);
+  w->Put<uint64_t>(window_.size());
+  for (const WindowSample& s : window_) {
+    w->Put(s.t_ns);
+    w->Raw(s.accel, sizeof s.accel);
+    w->Raw(s.gyro, sizeof s.gyro);
+  }
   w->Put(next_ns_);
 }
 
 void ModeRecognizer::LoadState(StateReader* r) {
-  r->Get(&window_);
+  uint64_t n = 0;
+  r->Get(&n);
+  window_.clear();
+  for (uint64_t i = 0; i < n && !r->failed(); ++i) {
+    WindowSample s{};
+    r->Get(&s.t_ns);
+    r->Raw(s.accel, sizeof s.accel);
+    r->Raw(s.gyro, sizeof s.gyro);
+    window_.push_back(s);
+  }
   r->Get(&next_ns_);
 }
 

@@ -68,9 +68,14 @@ class ModeRecognizer {
   void LoadState(StateReader* r);
 
  private:
+  // What the features need, compactly (a session keeps window_s of it).
+  struct WindowSample {
+    int64_t t_ns;
+    float accel[3], gyro[3];
+  };
   const CarryingModeClassifier* classifier_;
   ModeRecognizerSettings s_;
-  std::deque<ImuSample> window_;
+  std::deque<WindowSample> window_;
   int64_t next_ns_ = INT64_MIN;
 };
 

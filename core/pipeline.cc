@@ -10,7 +10,7 @@ namespace {
 
 constexpr char kSnapshotMagic[] = "HWPIPE";
 constexpr uint32_t kSnapshotVersion = 1;
-constexpr size_t kHistorySteps = 32;
+constexpr size_t kHistorySteps = 24;  // look-back + eq. (14) windows
 constexpr size_t kMaxCheckpoints = 2;
 
 bool Finite(const Eigen::Vector3d& v) { return v.allFinite() && v.cwiseAbs().maxCoeff() < 1e6; }
@@ -305,6 +305,7 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
     StateWriter w;
     filter_->SaveState(&w);
     checkpoints_.push_back({step.t_ns, w.Take()});
+    checkpoints_.back().state.shrink_to_fit();  // held for a while: no slack
     if (checkpoints_.size() > kMaxCheckpoints) checkpoints_.pop_front();
   }
   filter_->OnStep(in);

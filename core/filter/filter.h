@@ -50,7 +50,9 @@ struct MapContext {
       const float dir = path_dirs_[cell * kPathDirsPerCell + k];
       if (!(dir >= -10)) break;  // NaN: no more directions
       // Both ways along the path.
-      float d = std::remainder(heading_rad - dir, 6.2831853f);
+      float d = heading_rad - dir;
+      while (d > 3.1415927f) d -= 6.2831853f;
+      while (d < -3.1415927f) d += 6.2831853f;
       float r = dir;
       if (d > 1.5707963f) {
         d -= 3.1415927f;

@@ -53,12 +53,12 @@ bool MpfSettings::IsValid(std::string* error) const {
 Mpf::Mpf(const MapContext* map, const MpfSettings& settings, const StepLengthModel& step_model)
     : map_(map), s_(settings), model_(step_model), rng_(settings.seed), learnt_(step_model) {
   const size_t n = static_cast<size_t>(s_.max_particles);
-  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_, &dist_})
+  for (auto* v :
+       {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_, &hs_, &hc_, &scratch_})
     v->resize(n);
   life_.resize(n);
   label_.resize(n);
   dead_.resize(n);
-  cum_.resize(n);
   p_record_.fill(0.5);  // paper: recognition probabilities start at 0.5
 }
 
@@ -71,6 +71,8 @@ void Mpf::Move(int from, int to) {
   gamma_[to] = gamma_[from];
   factor_[to] = factor_[from];
   heading_[to] = heading_[from];
+  hs_[to] = hs_[from];
+  hc_[to] = hc_[from];
   life_[to] = life_[from];
   label_[to] = label_[from];
 }
@@ -102,6 +104,8 @@ void Mpf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double heading_
     gamma_[i] = static_cast<float>(params.gamma_m + s_.gamma_spread_m * rng_.Gaussian());
     factor_[i] = 1;
     heading_[i] = 0;
+    hs_[i] = 0;
+    hc_[i] = 1;
     life_[i] = 1;
     label_[i] = static_cast<uint8_t>(mode_);
   }
@@ -148,17 +152,29 @@ void Mpf::Refill(int target) {
   double total = 0;
   for (int i = 0; i < live; ++i) {
     total += factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
-    cum_[i] = total;
+    scratch_[i] = static_cast<float>(total);
   }
   for (int k = live; k < target; ++k) {
     const double u = rng_.Uniform() * total;
     const int src = std::min(
-        live - 1,
-        static_cast<int>(std::upper_bound(cum_.begin(), cum_.begin() + live, u) - cum_.begin()));
+        live - 1, static_cast<int>(std::upper_bound(scratch_.begin(), scratch_.begin() + live,
+                                                    static_cast<float>(u)) -
+                                   scratch_.begin()));
     Move(src, k);
     life_[k] = 1;  // a copy starts its own life
   }
   n_ = target;
+}
+
+Eigen::Vector2d Mpf::WeightedMean() const {
+  double w = 0, sx = 0, sy = 0;
+  for (int i = 0; i < n_; ++i) {
+    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    w += wi;
+    sx += wi * x_[i];
+    sy += wi * y_[i];
+  }
+  return Eigen::Vector2d(sx / w, sy / w);
 }
 
 void Mpf::UpdateEstimate() {
@@ -182,22 +198,23 @@ void Mpf::UpdateEstimate() {
     w += wi;
     sx += wi * x_[i];
     sy += wi * y_[i];
-    hs += wi * std::sin(heading_[i]);
-    hc += wi * std::cos(heading_[i]);
+    hs += wi * hs_[i];
+    hc += wi * hc_[i];
     b += wi * bias_[i];
   }
   e.xy_m = Eigen::Vector2d(sx / w, sy / w);
   CircularStats(hs, hc, w, &e.heading_rad, &e.heading_std_rad);
   e.heading_bias_rad = b / w;  // eq. (12)
   if (std::optional<StepLengthModel> m = LearntStepModel()) learnt_ = *m;
+  const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
   for (int i = 0; i < n_; ++i) {
-    dist_[i] =
-        std::hypot(x_[i] - static_cast<float>(e.xy_m.x()), y_[i] - static_cast<float>(e.xy_m.y()));
+    const float dx = x_[i] - cx, dy = y_[i] - cy;
+    scratch_[i] = std::sqrt(dx * dx + dy * dy);
   }
   auto quantile = [&](double q) {
     const int k = std::min(n_ - 1, static_cast<int>(q * n_));
-    std::nth_element(dist_.begin(), dist_.begin() + k, dist_.begin() + n_);
-    return static_cast<double>(dist_[k]);
+    std::nth_element(scratch_.begin(), scratch_.begin() + k, scratch_.begin() + n_);
+    return static_cast<double>(scratch_[k]);
   };
   e.radius67_m = quantile(0.67);
   e.radius95_m = quantile(0.95);
@@ -225,8 +242,11 @@ void Mpf::OnStep(const StepInput& st) {
     if (s_.path_constraint) th = map_->ConstrainHeading(x_[i], y_[i], th);
     const float len =
         std::clamp(alpha_[i] * f + beta_[i] * var + gamma_[i], lo, hi) + sl * rng_.FastGaussian();
-    const float nx = x_[i] + len * std::sin(th);
-    const float ny = y_[i] + len * std::cos(th);
+    const float sn = std::sin(th), cs = std::cos(th);
+    hs_[i] = sn;
+    hc_[i] = cs;
+    const float nx = x_[i] + len * sn;
+    const float ny = y_[i] + len * cs;
     const bool hit = !map_->IsFree(nx, ny) ||
                      map_->walls.Crosses(Eigen::Vector2d(x_[i], y_[i]), Eigen::Vector2d(nx, ny));
     dead_[i] = hit;
@@ -244,12 +264,12 @@ void Mpf::OnStep(const StepInput& st) {
   counters_.wall_deaths += wall_deaths;
   KillDead();
   if (n_ > 0 && s_.divergence_radius) {
-    UpdateEstimate();
-    // Eq. (13), with N_wall counted once around the estimate.
-    const int n_wall = map_->walls.CountNear(estimate_.xy_m, s_.wall_count_radius_m);
+    const Eigen::Vector2d centre = WeightedMean();
+    // Eq. (13), with N_wall counted once around the particles' centre.
+    const int n_wall = map_->walls.CountNear(centre, s_.wall_count_radius_m);
     const float r_max = static_cast<float>(s_.c3_m * std::exp(-s_.c4 * n_wall) + s_.r_min_m);
-    const float cx = static_cast<float>(estimate_.xy_m.x());
-    const float cy = static_cast<float>(estimate_.xy_m.y());
+    const float cx = static_cast<float>(centre.x());
+    const float cy = static_cast<float>(centre.y());
     int far = 0;
     for (int i = 0; i < n_; ++i) {
       const float dx = x_[i] - cx, dy = y_[i] - cy;
@@ -283,7 +303,11 @@ void Mpf::OnStep(const StepInput& st) {
     // Biases restart around the compass: a lost cloud's learnt bias is
     // suspect.
     Seed(centre, sigma, s_.recovery_heading_sigma_rad, learnt_, /*wall_check=*/false);
-    for (int i = 0; i < n_; ++i) heading_[i] = static_cast<float>(hd);
+    for (int i = 0; i < n_; ++i) {
+      heading_[i] = static_cast<float>(hd);
+      hs_[i] = std::sin(heading_[i]);
+      hc_[i] = std::cos(heading_[i]);
+    }
     UpdateEstimate();
     return;
   }
@@ -385,6 +409,8 @@ void Mpf::OnModeChange(const ModeChange& mc) {
     x_[i] = static_cast<float>(to.x());
     y_[i] = static_cast<float>(to.y());
     heading_[i] -= static_cast<float>(mc.offset_rad);  // the last step's, corrected
+    hs_[i] = std::sin(heading_[i]);
+    hc_[i] = std::cos(heading_[i]);
   }
   ++counters_.mode_splits;
   int died = 0;
@@ -512,6 +538,10 @@ void Mpf::LoadState(StateReader* r) {
   n_ = n;
   for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_})
     r->Raw(v->data(), sizeof(float) * n_);
+  for (int i = 0; i < n_; ++i) {  // exactly as computed when the headings were set
+    hs_[i] = std::sin(heading_[i]);
+    hc_[i] = std::cos(heading_[i]);
+  }
   r->Raw(life_.data(), sizeof(uint16_t) * n_);
   r->Raw(label_.data(), n_);
   r->Get(&model_.alpha_m_per_hz);

@@ -142,6 +142,7 @@ class Mpf : public PositionFilter {
   }
   void Refill(int target);
   void UpdateEstimate();
+  Eigen::Vector2d WeightedMean() const;
   double SplitShare() const;  // weight share of the changed set
   void CheckLabelShares();
   void EndSplit(bool keep_changed, CarryingMode to, double share);
@@ -155,10 +156,11 @@ class Mpf : public PositionFilter {
   // Particles [0, n_) are alive; capacity max_particles.
   int n_ = 0;
   std::vector<float> x_, y_, bias_, alpha_, beta_, gamma_, factor_, heading_;
+  std::vector<float> hs_, hc_;  // sin, cos of heading_ (computed once per step)
   std::vector<uint16_t> life_;
   std::vector<uint8_t> label_, dead_;
-  std::vector<double> cum_;  // scratch: cumulative weights
-  std::vector<float> dist_;  // scratch: distances for the radii
+  // Scratch: cumulative weights (resampling) or distances (radii).
+  std::vector<float> scratch_;
   bool initialised_ = false;
   CarryingMode mode_ = CarryingMode::kUnknown;
   ModeProbabilities p_record_;

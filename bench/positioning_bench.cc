@@ -1,0 +1,130 @@
+// Speed and memory of the positioning pipeline (issue 5 figures):
+//   BM_MpfStep          one MPF step, 500 particles, on the shipped office map
+//   BM_PipelineRealTime the whole per-user pipeline on a 100 Hz simulated walk;
+//                       the "rtf" counter is simulated seconds per wall second
+//   BM_SessionMemory    heap bytes one session holds (500-particle MPF)
+#include <malloc.h>
+
+#include "benchmark/benchmark.h"
+#include "core/eval/positioning.h"
+#include "core/filter/mpf.h"
+#include "core/geometry.h"
+#include "core/map/floor_map.h"
+#include "core/sim/office.h"
+
+// Live heap bytes (glibc's allocator statistics), for the memory figure.
+static int64_t LiveHeapBytes() { return static_cast<int64_t>(mallinfo2().uordblks); }
+
+namespace headway {
+namespace {
+
+const filter::MapContext& OfficeContext() {
+  static const auto* map = new filter::MapContext(map::OfficeFloorMap());
+  return *map;
+}
+
+const CarryingModeClassifier& Modes() {
+  static const auto* c =
+      new CarryingModeClassifier(*CarryingModeClassifier::Load(DefaultModeModelPath()));
+  return *c;
+}
+
+// Steps of 0.7 m around the office's standard lap.
+std::vector<filter::StepInput> LapSteps() {
+  const sim::OfficeLayout& office = sim::BuiltInOffice();
+  std::vector<filter::StepInput> steps;
+  for (size_t i = 0; i + 1 < office.lap.size(); ++i) {
+    const Eigen::Vector2d a = office.nodes[office.lap[i]], b = office.nodes[office.lap[i + 1]];
+    const Eigen::Vector2d d = b - a;
+    const int n = static_cast<int>(d.norm() / 0.7);
+    for (int k = 0; k < n; ++k) {
+      filter::StepInput s;
+      s.frequency_hz = 1.8;
+      s.length_m = d.norm() / n;
+      s.heading_rad = HeadingOf(d.x(), d.y());
+      steps.push_back(s);
+    }
+  }
+  return steps;
+}
+
+void BM_MpfStep(benchmark::State& state) {
+  filter::MpfSettings s;
+  s.max_particles = static_cast<int>(state.range(0));
+  // The walk's step lengths: the model gives 0.7 m at 1.8 Hz with gamma adjusted.
+  StepLengthModel model;
+  model.gamma_m = 0.7 - model.alpha_m_per_hz * 1.8;
+  filter::Mpf mpf(&OfficeContext(), s, model);
+  const std::vector<filter::StepInput> steps = LapSteps();
+  mpf.Initialize({sim::BuiltInOffice().nodes[sim::BuiltInOffice().lap[0]], 0.5});
+  size_t k = 0;
+  for (auto _ : state) {
+    mpf.OnStep(steps[k]);
+    if (++k == steps.size()) k = 0;
+  }
+  state.counters["live"] = mpf.live();
+  state.counters["recoveries"] = static_cast<double>(mpf.counters().recoveries);
+}
+BENCHMARK(BM_MpfStep)->Arg(500)->Arg(150)->Unit(benchmark::kMicrosecond);
+
+const eval::SimWalk& Walk() {
+  static const auto* walk = [] {
+    eval::SimWalkOptions o;
+    o.seed = 1;
+    o.duration_s = 600;
+    return new eval::SimWalk(*eval::SimulatePositioningWalk(o));
+  }();
+  return *walk;
+}
+
+void BM_PipelineRealTime(benchmark::State& state) {
+  const eval::SimWalk& walk = Walk();
+  const FilterKind kind = static_cast<FilterKind>(state.range(0));
+  const double seconds = NsToS(walk.truth.back().t_ns - walk.truth.front().t_ns);
+  eval::FeedOptions feed;
+  feed.use_fixes = false;
+  for (auto _ : state) {
+    Pipeline p(&OfficeContext(), &Modes(), PipelineOptions::ForFilter(kind), walk.user);
+    std::vector<PositionEstimate> out;
+    out.reserve(2000);
+    for (const SensorEvent& e : walk.events)
+      benchmark::DoNotOptimize(eval::FeedEvent(e, feed, &p, &out));
+    benchmark::DoNotOptimize(out.data());
+  }
+  state.SetLabel(std::string(FilterKindName(kind)));
+  state.counters["rtf"] =
+      benchmark::Counter(seconds * state.iterations(), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_PipelineRealTime)
+    ->Arg(static_cast<int>(FilterKind::kMpf))
+    ->Arg(static_cast<int>(FilterKind::kPdr))
+    ->Unit(benchmark::kMillisecond);
+
+void BM_SessionMemory(benchmark::State& state) {
+  const eval::SimWalk& walk = Walk();
+  OfficeContext();
+  Modes();
+  eval::FeedOptions feed;
+  feed.use_fixes = false;
+  int64_t bytes = 0, snapshot = 0;
+  for (auto _ : state) {
+    const int64_t before = LiveHeapBytes();
+    auto p = std::make_unique<Pipeline>(&OfficeContext(), &Modes(),
+                                        PipelineOptions::ForFilter(FilterKind::kMpf), walk.user);
+    std::vector<PositionEstimate> out;
+    // Ten minutes of data: what the session holds must not grow with it.
+    for (const SensorEvent& e : walk.events) {
+      out.clear();
+      benchmark::DoNotOptimize(eval::FeedEvent(e, feed, p.get(), &out));
+    }
+    out.shrink_to_fit();
+    bytes = LiveHeapBytes() - before;
+    snapshot = static_cast<int64_t>(p->Snapshot().size());
+  }
+  state.counters["session_KiB"] = static_cast<double>(bytes) / 1024;
+  state.counters["snapshot_KiB"] = static_cast<double>(snapshot) / 1024;
+}
+BENCHMARK(BM_SessionMemory)->Iterations(1)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace headway
