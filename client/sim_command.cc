@@ -159,14 +159,8 @@ int RunSimCommand(int argc, char** argv) {
   if (status.ok()) status = (*writer)->Close();
   if (status.ok() && !calib_out.empty()) {
     // The same phone (its iron), rotated about two axes before the walk.
-    sim::MagCaptureOptions mo;
-    mo.seed = o.seed + 7919;
-    mo.errors = o.errors;
-    mo.soft_iron = simulator.walker().soft_iron;
-    mo.hard_iron_ut = simulator.walker().hard_iron_ut;
-    mo.field_ut = o.earth_field_ut;
-    mo.inclination_deg = o.inclination_deg;
-    const sim::MagCapture cap = sim::SimulateMagCapture(mo);
+    const sim::MagCapture cap =
+        sim::SimulateMagCapture(sim::CaptureOptionsFor(o, simulator.walker()));
     v1::LogHeader h = header;
     h.set_source(absl::StrCat("sim seed=", o.seed, " two-axis magnetometer capture"));
     absl::StatusOr<std::unique_ptr<io::HwlogWriter>> cw = io::HwlogWriter::Create(calib_out, h);

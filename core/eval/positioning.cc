@@ -111,14 +111,7 @@ absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& wo) {
   }
   // The user calibrated this phone first (paper section II.A): a two-axis
   // rotation capture of the same phone, fitted like `headway calib mag`.
-  sim::MagCaptureOptions mo;
-  mo.seed = wo.seed + 7919;
-  mo.errors = so.errors;
-  mo.soft_iron = sim.walker().soft_iron;
-  mo.hard_iron_ut = sim.walker().hard_iron_ut;
-  mo.field_ut = so.earth_field_ut;
-  mo.inclination_deg = so.inclination_deg;
-  const sim::MagCapture cap = sim::SimulateMagCapture(mo);
+  const sim::MagCapture cap = sim::SimulateMagCapture(sim::CaptureOptionsFor(so, sim.walker()));
   std::vector<Eigen::Vector3d> raw;
   for (const ImuSample& s : cap.samples) raw.push_back(s.mag_ut);
   absl::StatusOr<calib::MagCalibrationReport> report = calib::CalibrateMagnetometer(raw);

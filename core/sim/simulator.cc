@@ -631,4 +631,15 @@ MagCapture SimulateMagCapture(const MagCaptureOptions& o) {
   return cap;
 }
 
+MagCaptureOptions CaptureOptionsFor(const SimOptions& walk, const WalkerTruth& walker) {
+  MagCaptureOptions mo;
+  mo.seed = walk.seed + 7919;
+  mo.errors = walk.errors;
+  mo.soft_iron = walker.soft_iron;
+  mo.hard_iron_ut = walker.hard_iron_ut;
+  mo.field_ut = walk.earth_field_ut;
+  mo.inclination_deg = walk.inclination_deg;
+  return mo;
+}
+
 }  // namespace headway::sim

@@ -177,6 +177,9 @@ struct MagCapture {
   double field_ut;
 };
 MagCapture SimulateMagCapture(const MagCaptureOptions& options);
+// The capture options for the phone of a walk (its iron, field and noise):
+// what its user would record before walking.
+MagCaptureOptions CaptureOptionsFor(const SimOptions& walk, const WalkerTruth& walker);
 
 }  // namespace headway::sim
 

@@ -1,5 +1,6 @@
 #include "core/pipeline.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/eval/positioning.h"
@@ -146,51 +147,47 @@ TEST_F(PipelineTest, BadSamplesAreRefusedAndLeaveTheSessionUnharmed) {
   for (size_t i = 0; i < a.size(); ++i) ExpectSame(a[i], b[i]);
 }
 
-// Handheld walks: the MPF (walls, path constraint) must stay within a
-// couple of metres where dead reckoning drifts.
-TEST_F(PipelineTest, MpfTracksHandheldWalksAndBeatsDeadReckoning) {
-  std::vector<double> mpf_err, pdr_err;
-  for (uint64_t seed : {1, 2}) {
-    const eval::SimWalk walk = Walk(seed, 300, false);
+// Errors of one filter pooled over simulated walks.
+std::vector<double> PooledErrors(const char* filter, const std::vector<eval::SimWalk>& walks,
+                                 const filter::MapContext& map, const CarryingModeClassifier* modes,
+                                 int64_t* mode_changes) {
+  std::vector<double> errors;
+  auto configs = eval::StandardFilters({filter});
+  EXPECT_TRUE(configs.ok());
+  for (const eval::SimWalk& walk : walks) {
     eval::PositioningInput in;
     in.events = &walk.events;
     in.truth = &walk.truth;
     in.feed.use_fixes = false;
-    for (const char* name : {"mpf", "pdr"}) {
-      auto configs = eval::StandardFilters({name});
-      ASSERT_TRUE(configs.ok());
-      auto run = eval::RunPositioning(in, *map_, modes_, configs->front(), walk.user);
-      ASSERT_TRUE(run.ok()) << run.status();
-      auto& into = std::string(name) == "mpf" ? mpf_err : pdr_err;
-      into.insert(into.end(), run->errors_m.begin(), run->errors_m.end());
-    }
+    auto run = eval::RunPositioning(in, map, modes, configs->front(), walk.user);
+    EXPECT_TRUE(run.ok()) << run.status();
+    if (!run.ok()) continue;
+    errors.insert(errors.end(), run->errors_m.begin(), run->errors_m.end());
+    if (mode_changes) *mode_changes = std::min(*mode_changes, run->stats.mode_changes);
   }
-  EXPECT_LT(P67(mpf_err), 2.5);
-  EXPECT_LT(P67(mpf_err), P67(pdr_err) / 2);
+  return errors;
+}
+
+// Handheld walks: the MPF (walls, path constraint) must stay within a
+// couple of metres where dead reckoning drifts.
+TEST_F(PipelineTest, MpfTracksHandheldWalksAndBeatsDeadReckoning) {
+  const std::vector<eval::SimWalk> walks = {Walk(1, 300, false), Walk(2, 300, false)};
+  const auto mpf = PooledErrors("mpf", walks, *map_, modes_, nullptr);
+  const auto pdr = PooledErrors("pdr", walks, *map_, modes_, nullptr);
+  EXPECT_LT(P67(mpf), 2.5);
+  EXPECT_LT(P67(mpf), P67(pdr) / 2);
 }
 
 // The Table-5 analogue (four carrying modes): a regression guard on three
 // seeds; docs/positioning.md has the 10-seed figures.
 TEST_F(PipelineTest, MpfBeatsDeadReckoningAcrossCarryingModes) {
-  std::vector<double> mpf_err, pdr_err;
-  for (uint64_t seed : {1, 2, 3}) {
-    const eval::SimWalk walk = Walk(seed, 900, true);
-    eval::PositioningInput in;
-    in.events = &walk.events;
-    in.truth = &walk.truth;
-    in.feed.use_fixes = false;
-    for (const char* name : {"mpf", "pdr"}) {
-      auto configs = eval::StandardFilters({name});
-      auto run = eval::RunPositioning(in, *map_, modes_, configs->front(), walk.user);
-      ASSERT_TRUE(run.ok()) << run.status();
-      auto& into = std::string(name) == "mpf" ? mpf_err : pdr_err;
-      into.insert(into.end(), run->errors_m.begin(), run->errors_m.end());
-      if (std::string(name) == "mpf") {
-        EXPECT_GE(run->stats.mode_changes, 3);
-      }
-    }
-  }
-  EXPECT_LT(P67(mpf_err), P67(pdr_err));
+  const std::vector<eval::SimWalk> walks = {Walk(1, 900, true), Walk(2, 900, true),
+                                            Walk(3, 900, true)};
+  int64_t mode_changes = INT64_MAX;
+  const auto mpf = PooledErrors("mpf", walks, *map_, modes_, &mode_changes);
+  const auto pdr = PooledErrors("pdr", walks, *map_, modes_, nullptr);
+  EXPECT_GE(mode_changes, 3);  // every walk's three changes were recognised
+  EXPECT_LT(P67(mpf), P67(pdr));
 }
 
 TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
