@@ -1,3 +1,9 @@
+# headway_client: the Track client (replay), shared by the CLI and the tests.
+add_library(headway_client STATIC replay.cc)
+target_include_directories(headway_client PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(headway_client PUBLIC headway_core headway_grpc gRPC::grpc++)
+headway_target_warnings(headway_client)
+
 add_executable(headway
   bench_accuracy_command.cc
   calib_command.cc
@@ -6,9 +12,10 @@ add_executable(headway
   dsp_command.cc
   headway_main.cc
   locate_command.cc
+  replay_command.cc
   map_command.cc
   sim_command.cc
   train_modes_command.cc
 )
-target_link_libraries(headway PRIVATE headway_core)
+target_link_libraries(headway PRIVATE headway_core headway_client)
 headway_target_warnings(headway)

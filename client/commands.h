@@ -9,6 +9,7 @@ int RunSimCommand(int argc, char** argv);
 int RunBenchAccuracyCommand(int argc, char** argv);
 int RunConvertCommand(int argc, char** argv);
 int RunLocateCommand(int argc, char** argv);
+int RunReplayCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);

@@ -28,6 +28,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunTrainModesCommand},
     {"locate", "position a recorded walk offline (mpf, opf, kf, pdr) and write the track CSV",
      headway::cli::RunLocateCommand},
+    {"replay", "stream a log to headwayd as a phone would and write the positions it returns",
+     headway::cli::RunReplayCommand},
     {"convert", "convert a recording (ilc, ipin, inria, oxford) to *.hwlog",
      headway::cli::RunConvertCommand},
 };

@@ -182,7 +182,11 @@ CarryingMode CarryingModeClassifier::Predict(const ModeFeatures& f) const {
   cv::Mat row(1, kNumModeFeatures, CV_32F);
   for (int i = 0; i < kNumModeFeatures; ++i) row.at<float>(i) = f[i];
   if (!mean_.empty()) row = (row - mean_).mul(scale_);
-  const int label = static_cast<int>(model_->predict(row));
+  int label;
+  {
+    std::lock_guard<std::mutex> lock(*predict_mu_);
+    label = static_cast<int>(model_->predict(row));
+  }
   return label >= 1 && label <= 4 ? static_cast<CarryingMode>(label) : CarryingMode::kUnknown;
 }
 

@@ -9,6 +9,8 @@
 #include <array>
 #include <deque>
 #include <functional>
+#include <memory>
+#include <mutex>
 #include <optional>
 #include <string>
 #include <vector>
@@ -39,6 +41,7 @@ class CarryingModeClassifier {
                                                       ModeModel model, uint64_t seed);
   static absl::StatusOr<CarryingModeClassifier> Load(const std::string& path);
   absl::Status Save(const std::string& path) const;
+  // Safe to call from several threads (sessions share one classifier).
   CarryingMode Predict(const ModeFeatures& f) const;
 
  private:
@@ -49,6 +52,8 @@ class CarryingModeClassifier {
   // Feature standardisation (x - mean) * scale, used by the SVM; empty for
   // trees, which do not need it.
   cv::Mat mean_, scale_;
+  // OpenCV does not promise concurrent predict(); copies share the lock.
+  std::shared_ptr<std::mutex> predict_mu_ = std::make_shared<std::mutex>();
 };
 
 // Streams samples and classifies the last window_s every hop_s.

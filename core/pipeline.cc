@@ -169,7 +169,11 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   return AddBeaconFix(*fix);
 }
 
-absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>* out) {
+namespace {
+
+// The acceptance rule of one sample after (last_t_ns, last_sensors); on
+// success it advances them.
+absl::Status CheckSample(const ImuSample& in, int64_t* last_t_ns, uint8_t* last_sensors) {
   if ((in.has_accel && !Finite(in.accel_mps2)) || (in.has_gyro && !Finite(in.gyro_radps)) ||
       (in.has_mag && !Finite(in.mag_ut)))
     return absl::InvalidArgumentError(
@@ -180,12 +184,28 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
   // Sensors on their own clocks may share a timestamp; the same sensor
   // twice at one time is a duplicate.
   const uint8_t sensors = in.has_accel | in.has_gyro << 1 | in.has_mag << 2;
-  if (in.t_ns < last_t_ns_ || (in.t_ns == last_t_ns_ && (sensors & last_sensors_) != 0))
+  if (in.t_ns < *last_t_ns || (in.t_ns == *last_t_ns && (sensors & *last_sensors) != 0))
     return absl::InvalidArgumentError(absl::StrCat(
-        "IMU sample at t=", in.t_ns, " ns ", in.t_ns == last_t_ns_ ? "duplicates" : "is before",
-        " the previous one (t=", last_t_ns_, " ns)"));
-  last_sensors_ = in.t_ns == last_t_ns_ ? (last_sensors_ | sensors) : sensors;
-  last_t_ns_ = in.t_ns;
+        "IMU sample at t=", in.t_ns, " ns ", in.t_ns == *last_t_ns ? "duplicates" : "is before",
+        " the previous one (t=", *last_t_ns, " ns)"));
+  *last_sensors = in.t_ns == *last_t_ns ? (*last_sensors | sensors) : sensors;
+  *last_t_ns = in.t_ns;
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status Pipeline::CheckImu(const std::vector<ImuSample>& batch) const {
+  int64_t t = last_t_ns_;
+  uint8_t sensors = last_sensors_;
+  for (const ImuSample& s : batch) {
+    if (absl::Status st = CheckSample(s, &t, &sensors); !st.ok()) return st;
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>* out) {
+  if (absl::Status st = CheckSample(in, &last_t_ns_, &last_sensors_); !st.ok()) return st;
   ++stats_.imu_samples;
   ImuSample s = in;
   const int64_t hold_ns = SToNs(options_.max_hold_s);

@@ -134,6 +134,9 @@ class Pipeline {
   // when the sample completes a step. Rejected samples (not finite, time not
   // after the previous one) leave the state untouched.
   absl::Status AddImu(const ImuSample& sample, std::vector<PositionEstimate>* out);
+  // Would every sample of `batch` be accepted, in order? Checks without
+  // changing anything, so a bad batch can be refused whole.
+  absl::Status CheckImu(const std::vector<ImuSample>& batch) const;
   absl::Status AddBeaconFix(const BeaconFix& fix);
   // A raw scan: a fix from the map's beacons when enough of them are heard.
   absl::Status AddBeaconScan(const BeaconScan& scan);

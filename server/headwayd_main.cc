@@ -1,9 +1,10 @@
 // headwayd: the headway positioning server.
 //
-// This build serves the standard grpc.health.v1 health service and server
-// reflection; the Positioning API arrives with proto/headway/v1's service.
+// Serves headway.v1.Positioning (proto/headway/v1/positioning.proto), the
+// standard grpc.health.v1 health service and server reflection.
 #include <csignal>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <sstream>
@@ -18,6 +19,7 @@
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/grpcpp.h"
 #include "grpcpp/health_check_service_interface.h"
+#include "server/positioning_service.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address:port to listen on");
 ABSL_FLAG(bool, insecure, false,
@@ -25,6 +27,17 @@ ABSL_FLAG(bool, insecure, false,
 ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain file for TLS");
 ABSL_FLAG(std::string, tls_key, "", "PEM private key file for TLS");
 ABSL_FLAG(double, shutdown_grace_s, 5.0, "seconds to let in-flight RPCs finish on SIGTERM");
+ABSL_FLAG(std::string, maps_dir, "",
+          "folder of map descriptors (*.yaml) to serve, by file stem; the built-in 'office' is "
+          "always served");
+ABSL_FLAG(std::string, tokens, "",
+          "tokens file: 'TOKEN USER' per line; clients send 'authorization: Bearer TOKEN'. "
+          "Without it every caller is the user 'anonymous' (testing only)");
+ABSL_FLAG(int, max_sessions, 10000, "most sessions held at once");
+ABSL_FLAG(int, workers, 2, "worker threads for the positioning work");
+ABSL_FLAG(std::string, filter, "mpf", "filter of every session: mpf, opf, kf or pdr");
+ABSL_FLAG(std::string, modes_model, "",
+          "carrying-mode model (default: the shipped one; 'none': no mode recognition)");
 
 namespace {
 
@@ -72,11 +85,67 @@ int main(int argc, char** argv) {
     return 2;
   }
 
+  // Maps, the mode model and the service.
+  std::map<std::string, std::unique_ptr<headway::server::ServedMap>> maps;
+  maps["office"] = std::make_unique<headway::server::ServedMap>(headway::map::OfficeFloorMap());
+  if (const std::string dir = absl::GetFlag(FLAGS_maps_dir); !dir.empty()) {
+    std::error_code ec;
+    for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+      if (e.path().extension() != ".yaml") continue;
+      absl::StatusOr<headway::map::FloorMap> m = headway::map::LoadFloorMap(e.path().string());
+      if (!m.ok()) {
+        std::fprintf(stderr, "headwayd: %s\n", std::string(m.status().message()).c_str());
+        return 1;
+      }
+      maps[e.path().stem().string()] = std::make_unique<headway::server::ServedMap>(*std::move(m));
+    }
+    if (ec) {
+      std::fprintf(stderr, "headwayd: --maps_dir %s: %s\n", dir.c_str(), ec.message().c_str());
+      return 2;
+    }
+  }
+  std::optional<headway::CarryingModeClassifier> modes;
+  if (const std::string path = absl::GetFlag(FLAGS_modes_model); path != "none") {
+    absl::StatusOr<headway::CarryingModeClassifier> c = headway::CarryingModeClassifier::Load(
+        path.empty() ? headway::DefaultModeModelPath() : path);
+    if (!c.ok()) {
+      std::fprintf(stderr, "headwayd: %s\n", std::string(c.status().message()).c_str());
+      return 1;
+    }
+    modes = *std::move(c);
+  }
+  headway::server::ServiceOptions options;
+  if (const std::string path = absl::GetFlag(FLAGS_tokens); !path.empty()) {
+    absl::StatusOr<std::map<std::string, std::string>> t = headway::server::ReadTokensFile(path);
+    if (!t.ok()) {
+      std::fprintf(stderr, "headwayd: %s\n", std::string(t.status().message()).c_str());
+      return 2;
+    }
+    options.tokens = *std::move(t);
+  } else {
+    std::fprintf(stderr, "headwayd: WARNING: no --tokens file: every caller is 'anonymous'\n");
+  }
+  options.max_sessions = absl::GetFlag(FLAGS_max_sessions);
+  options.worker_threads = absl::GetFlag(FLAGS_workers);
+  headway::FilterKind kind;
+  if (!headway::ParseFilterKind(absl::GetFlag(FLAGS_filter), &kind)) {
+    std::fprintf(stderr, "headwayd: --filter must be mpf, opf, kf or pdr\n");
+    return 2;
+  }
+  options.pipeline = headway::PipelineOptions::ForFilter(kind);
+  if (options.max_sessions < 1 || options.worker_threads < 1 || options.worker_threads > 256) {
+    std::fprintf(stderr, "headwayd: --max_sessions must be >= 1 and --workers in [1, 256]\n");
+    return 2;
+  }
+  headway::server::PositioningService service(std::move(options), std::move(maps),
+                                              modes ? &*modes : nullptr);
+
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int port = 0;
   builder.AddListeningPort(absl::GetFlag(FLAGS_listen), creds, &port);
+  builder.RegisterService(&service);
   std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
   if (!server || port == 0) {
     std::fprintf(stderr, "headwayd: cannot listen on %s\n", absl::GetFlag(FLAGS_listen).c_str());

@@ -48,3 +48,7 @@ headway_test(beacon_fix_test core/filter/beacon_fix_test.cc)
 headway_test(mpf_test core/filter/mpf_test.cc)
 headway_test(baselines_test core/filter/baselines_test.cc)
 headway_test(pipeline_test core/pipeline_test.cc)
+
+# The server on loopback, with the real client.
+headway_test(positioning_service_test server/positioning_service_test.cc)
+target_link_libraries(positioning_service_test PRIVATE headway_server headway_client)

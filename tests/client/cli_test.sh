@@ -88,5 +88,26 @@ for _ in $(seq 50); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
 grep -q "WARNING: --insecure" "$tmp/err" || fail "insecure mode warns"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
+
+# A separate headwayd process with a tokens file; headway replay streams the
+# simulated walk through it and gets the same track as locate on the same
+# raw samples (differences only from the proto's float samples).
+printf '# token user\ntok-alice alice\n' >"$tmp/tokens"
+"$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" >"$tmp/out" 2>"$tmp/err" &
+pid=$!
+for _ in $(seq 100); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
+port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$tmp/out")
+[ -n "$port" ] || fail "headwayd reports its port"
+"$headway" replay --server "127.0.0.1:$port" --insecure --token tok-alice --log "$tmp/walk.hwlog" \
+  --out "$tmp/replayed.csv" >"$tmp/replay.out" || fail "replay through headwayd"
+grep -q "error at .* truth points" "$tmp/replay.out" || fail "replay reports errors against truth"
+[ "$(wc -l <"$tmp/replayed.csv")" -eq "$(wc -l <"$tmp/pdr.csv")" ] || fail "replay: a row per step"
+set +e
+"$headway" replay --server "127.0.0.1:$port" --insecure --token wrong --log "$tmp/walk.hwlog" \
+  --out "$tmp/x.csv" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "unknown bearer token" "$tmp/err" || fail "a wrong token is refused"
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
 grep -q "shutting down" "$tmp/out" || fail "headwayd drains on SIGTERM"
 echo "cli_test: all checks passed"

@@ -1,0 +1,193 @@
+#include "client/replay.h"
+
+#include <atomic>
+#include <chrono>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "headway/v1/positioning.grpc.pb.h"
+
+namespace headway::client {
+namespace {
+
+void ToProto(const Eigen::Vector3d& v, v1::Vector3* p) {
+  p->set_x(static_cast<float>(v.x()));
+  p->set_y(static_cast<float>(v.y()));
+  p->set_z(static_cast<float>(v.z()));
+}
+
+PositionEstimate FromProto(const v1::PositionUpdate& u) {
+  PositionEstimate e;
+  e.t_ns = u.t_ns();
+  e.step = static_cast<int64_t>(u.step());
+  e.x_m = u.x_m();
+  e.y_m = u.y_m();
+  e.floor = u.floor();
+  e.heading_rad = u.heading_rad();
+  e.heading_std_rad = u.heading_std_rad();
+  e.radius67_m = u.radius67_m();
+  e.radius95_m = u.radius95_m();
+  e.mode = static_cast<CarryingMode>(u.mode());
+  e.particles = u.particles();
+  e.step_length_m = u.step_length_m();
+  return e;
+}
+
+// The log as Track messages; seq_before[i] is the seq of the last batch at
+// or before message i (what a resume skips).
+struct Messages {
+  std::vector<v1::TrackRequest> requests;
+  std::vector<uint64_t> seq_before;
+  std::vector<int64_t> t_ns;  // device time of each message, for pacing
+};
+
+Messages Build(const std::vector<SensorEvent>& events, double batch_s) {
+  Messages m;
+  v1::TrackRequest batch;
+  uint64_t seq = 0;
+  int64_t batch_start = 0;
+  auto flush = [&](int64_t t) {
+    if (batch.imu().samples_size() == 0) return;
+    batch.mutable_imu()->set_seq(++seq);
+    m.requests.push_back(std::move(batch));
+    m.seq_before.push_back(seq);
+    m.t_ns.push_back(t);
+    batch = v1::TrackRequest();
+  };
+  for (const SensorEvent& e : events) {
+    if (const auto* s = std::get_if<ImuSample>(&e)) {
+      if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
+      v1::ImuSample* p = batch.mutable_imu()->add_samples();
+      p->set_t_ns(s->t_ns);
+      if (s->has_accel) ToProto(s->accel_mps2, p->mutable_accel_mps2());
+      if (s->has_gyro) ToProto(s->gyro_radps, p->mutable_gyro_radps());
+      if (s->has_mag) ToProto(s->mag_ut, p->mutable_mag_ut());
+      if (s->t_ns - batch_start >= SToNs(batch_s)) flush(s->t_ns);
+      continue;
+    }
+    v1::TrackRequest r;
+    int64_t t = 0;
+    if (const auto* scan = std::get_if<BeaconScan>(&e)) {
+      t = scan->t_ns;
+      v1::BeaconScan* p = r.mutable_beacon_scan();
+      p->set_t_ns(scan->t_ns);
+      for (const BeaconObservation& o : scan->observations) {
+        v1::BeaconObservation* q = p->add_observations();
+        q->set_id(o.id);
+        q->set_kind(static_cast<v1::BeaconKind>(o.kind));
+        q->set_rssi_dbm(static_cast<float>(o.rssi_dbm));
+        q->set_t_ns(o.t_ns);
+        q->set_tx_power_dbm(static_cast<float>(o.tx_power_dbm));
+      }
+    } else if (const auto* fix = std::get_if<BeaconFix>(&e)) {
+      t = fix->t_ns;
+      v1::BeaconFix* p = r.mutable_beacon_fix();
+      p->set_t_ns(fix->t_ns);
+      p->set_x_m(fix->x_m);
+      p->set_y_m(fix->y_m);
+      p->set_floor(fix->floor);
+      p->set_accuracy_m(static_cast<float>(fix->accuracy_m));
+    } else {
+      continue;
+    }
+    flush(t);  // keep time order: the samples before the scan go first
+    m.requests.push_back(std::move(r));
+    m.seq_before.push_back(seq);
+    m.t_ns.push_back(t);
+  }
+  flush(events.empty() ? 0 : EventTimeNs(events.back()));
+  return m;
+}
+
+}  // namespace
+
+absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Channel>()>& connect,
+                                    const std::vector<SensorEvent>& events,
+                                    const ReplayOptions& o) {
+  if (o.session_id.empty()) return absl::InvalidArgumentError("replay: session_id is empty");
+  const Messages msgs = Build(events, o.batch_s);
+  ReplayResult result;
+  for (const v1::TrackRequest& r : msgs.requests) result.batches += r.has_imu();
+  std::atomic<uint64_t> acked{0};
+  int64_t next_step = 1;
+  const auto wall0 = std::chrono::steady_clock::now();
+  const int64_t t0 = msgs.t_ns.empty() ? 0 : msgs.t_ns.front();
+  for (int attempt = 0;; ++attempt) {
+    auto stub = v1::Positioning::NewStub(connect());
+    grpc::ClientContext ctx;
+    if (!o.token.empty()) ctx.AddMetadata("authorization", "Bearer " + o.token);
+    std::unique_ptr<grpc::ClientReaderWriter<v1::TrackRequest, v1::TrackResponse>> stream =
+        stub->Track(&ctx);
+    v1::TrackRequest open;
+    open.mutable_open()->set_session_id(o.session_id);
+    open.mutable_open()->set_map_id(o.map_id);
+    if (o.initial_pose && attempt == 0) {
+      open.mutable_open()->mutable_initial_pose()->set_x_m(o.initial_pose->xy_m.x());
+      open.mutable_open()->mutable_initial_pose()->set_y_m(o.initial_pose->xy_m.y());
+      open.mutable_open()->mutable_initial_pose()->set_sigma_m(
+          static_cast<float>(o.initial_pose->sigma_m));
+    }
+    bool write_ok = stream->Write(open);
+    v1::TrackResponse resp;
+    if (write_ok && stream->Read(&resp) && resp.has_opened()) {
+      acked = resp.opened().last_acked_seq();
+      // Reader: updates and acks, on its own thread.
+      std::thread reader([&] {
+        v1::TrackResponse r;
+        while (stream->Read(&r)) {
+          if (r.has_ack()) {
+            acked = std::max<uint64_t>(acked.load(), r.ack().seq());
+          } else if (r.has_update()) {
+            PositionEstimate e = FromProto(r.update());
+            if (e.step < next_step) continue;  // seen before a reconnect
+            next_step = e.step + 1;
+            if (o.on_update) o.on_update(e);
+            result.track.push_back(e);
+          }
+        }
+      });
+      const uint64_t resume_after = acked.load();
+      for (size_t i = 0; i < msgs.requests.size() && write_ok; ++i) {
+        // Applied before a reconnect: batches up to the acknowledged one,
+        // and beacon messages sent before it (those after it are resent).
+        const bool is_batch = msgs.requests[i].has_imu();
+        if (is_batch ? msgs.seq_before[i] <= resume_after : msgs.seq_before[i] < resume_after)
+          continue;
+        if (o.speed > 0) {
+          const auto due = wall0 + std::chrono::nanoseconds(static_cast<int64_t>(
+                                       static_cast<double>(msgs.t_ns[i] - t0) / o.speed));
+          std::this_thread::sleep_until(due);
+        }
+        write_ok = stream->Write(msgs.requests[i]);
+        if (is_batch && o.vanish_after_batches > 0 &&
+            msgs.seq_before[i] == static_cast<uint64_t>(o.vanish_after_batches)) {
+          // Wait for its acknowledgement, then disappear mid-stream.
+          while (acked.load() < msgs.seq_before[i])
+            std::this_thread::sleep_for(std::chrono::milliseconds(1));
+          ctx.TryCancel();
+          reader.join();
+          stream->Finish();
+          return result;
+        }
+      }
+      if (write_ok) {
+        v1::TrackRequest close;
+        close.mutable_close();
+        write_ok = stream->Write(close);
+        stream->WritesDone();
+      }
+      reader.join();
+    }
+    const grpc::Status st = stream->Finish();
+    if (st.ok() && write_ok) return result;
+    const bool retry = st.error_code() == grpc::StatusCode::UNAVAILABLE ||
+                       st.error_code() == grpc::StatusCode::CANCELLED || (st.ok() && !write_ok);
+    if (!retry || attempt >= o.max_reconnects)
+      return absl::Status(static_cast<absl::StatusCode>(st.error_code()),
+                          absl::StrCat("Track: ", st.error_message()));
+    ++result.reconnects;
+    std::this_thread::sleep_for(std::chrono::milliseconds(200 * (attempt + 1)));
+  }
+}
+
+}  // namespace headway::client

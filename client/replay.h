@@ -1,0 +1,49 @@
+// The client side of headway.v1.Positioning/Track: streams a recorded log
+// as a phone would (IMU batches of batch_s seconds, beacon messages in time
+// order), collects the updates, and resumes after a dropped connection by
+// reopening the session and resending what was not acknowledged.
+#ifndef HEADWAY_CLIENT_REPLAY_H_
+#define HEADWAY_CLIENT_REPLAY_H_
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/pipeline.h"
+#include "core/sensor_stream.h"
+#include "grpcpp/grpcpp.h"
+
+namespace headway::client {
+
+struct ReplayOptions {
+  std::string session_id;
+  std::string map_id = "office";
+  std::string token;  // sent as 'authorization: Bearer TOKEN' when set
+  double batch_s = 1.0;
+  double speed = 0;  // 0: as fast as possible; 1: real time; 10: ten times
+  std::optional<filter::PoseInput> initial_pose;
+  int max_reconnects = 5;
+  // Testing: vanish (cancel the stream, no close) after sending this many
+  // batches, leaving the session on the server to be resumed.
+  int64_t vanish_after_batches = 0;
+  // Called for every update as it arrives (progress, printing).
+  std::function<void(const PositionEstimate&)> on_update;
+};
+
+struct ReplayResult {
+  std::vector<PositionEstimate> track;  // one per step, in order, no duplicates
+  int64_t batches = 0;
+  int reconnects = 0;
+};
+
+absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Channel>()>& connect,
+                                    const std::vector<SensorEvent>& events,
+                                    const ReplayOptions& options);
+
+}  // namespace headway::client
+
+#endif  // HEADWAY_CLIENT_REPLAY_H_

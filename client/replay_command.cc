@@ -1,0 +1,115 @@
+// headway replay: streams a recorded log to headwayd as a phone would and
+// writes the positions that come back.
+#include <unistd.h>
+
+#include <cstdio>
+#include <fstream>
+#include <sstream>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "client/replay.h"
+#include "core/eval/locate.h"
+#include "core/eval/metrics.h"
+#include "core/io/log_source.h"
+
+namespace headway::cli {
+
+int RunReplayCommand(int argc, char** argv) {
+  std::string server = "127.0.0.1:50051", log, format, map_id = "office", out, token, session,
+              speed = "max", tls_ca;
+  double batch_s = 1.0, x = NAN, y = NAN, sigma = 1.0;
+  bool insecure = false;
+  Flags flags("headway replay",
+              "Streams a log to headwayd (headway.v1.Positioning/Track) in IMU batches with its\n"
+              "beacon scans and fixes in time order, writes the positions that come back (one\n"
+              "row per step, as 'headway locate'), resumes after a dropped connection, and\n"
+              "prints the errors when the log has ground truth.");
+  flags.String("server", &server, "headwayd address");
+  flags.String("log", &log, "recording (file or Inria folder)");
+  flags.String("format", &format,
+               "log format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
+  flags.String("map", &map_id, "map id on the server");
+  flags.String("out", &out, "track CSV to write");
+  flags.String("token", &token, "bearer token (see headwayd --tokens)");
+  flags.String("session", &session, "session id (default: one per run)");
+  flags.String("speed", &speed, "max (as fast as possible), or a factor of real time: 1, 10, ...");
+  flags.Double("batch-s", &batch_s, "IMU batch length, seconds");
+  flags.Double("x", &x, "initial x, map metres (with --y)");
+  flags.Double("y", &y, "initial y, map metres (with --x)");
+  flags.Double("sigma", &sigma, "initial position spread, m");
+  flags.Bool("insecure", &insecure, "plaintext (no TLS): for a headwayd --insecure on loopback");
+  flags.String("tls-ca", &tls_ca, "PEM root certificates to trust (default: the system's)");
+  flags.Require("log");
+  flags.Require("out");
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  auto fail = [](const absl::Status& s, int code) {
+    std::fprintf(stderr, "headway replay: %s\n", std::string(s.message()).c_str());
+    return code;
+  };
+  client::ReplayOptions o;
+  o.map_id = map_id;
+  o.token = token;
+  o.batch_s = batch_s;
+  o.session_id = session.empty() ? absl::StrCat("replay-", getpid(), "-", time(nullptr)) : session;
+  if (speed != "max" && (!absl::SimpleAtod(speed, &o.speed) || !(o.speed > 0)))
+    return fail(absl::InvalidArgumentError("--speed must be 'max' or a number > 0"), kExitUsage);
+  if (!(batch_s > 0 && batch_s <= 60))
+    return fail(absl::InvalidArgumentError("--batch-s must be in (0, 60]"), kExitUsage);
+  if (!std::isnan(x) || !std::isnan(y)) {
+    if (std::isnan(x) || std::isnan(y))
+      return fail(absl::InvalidArgumentError("--x and --y go together"), kExitUsage);
+    o.initial_pose = filter::PoseInput{Eigen::Vector2d(x, y), sigma};
+  }
+  std::shared_ptr<grpc::ChannelCredentials> creds;
+  if (insecure) {
+    creds = grpc::InsecureChannelCredentials();
+  } else {
+    grpc::SslCredentialsOptions ssl;
+    if (!tls_ca.empty()) {
+      std::ifstream in(tls_ca);
+      std::stringstream ss;
+      ss << in.rdbuf();
+      if (!in) return fail(absl::NotFoundError(tls_ca + ": cannot read"), kExitFailure);
+      ssl.pem_root_certs = ss.str();
+    }
+    creds = grpc::SslCredentials(ssl);
+  }
+  absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, log);
+  if (!src.ok()) return fail(src.status(), kExitFailure);
+  absl::StatusOr<std::vector<SensorEvent>> events = ReadAll(**src);
+  if (!events.ok()) return fail(events.status(), kExitFailure);
+  const bool tty = isatty(fileno(stderr));
+  int64_t shown = 0;
+  o.on_update = [&](const PositionEstimate& e) {
+    if (tty && ++shown % 20 == 0)
+      std::fprintf(stderr, "\rstep %lld: x %.1f m, y %.1f m   ", static_cast<long long>(e.step),
+                   e.x_m, e.y_m);
+  };
+  absl::StatusOr<client::ReplayResult> r =
+      client::Replay([&] { return grpc::CreateChannel(server, creds); }, *events, o);
+  if (tty) std::fprintf(stderr, "\n");
+  if (!r.ok()) return fail(r.status(), kExitFailure);
+  if (absl::Status s = eval::WriteTrackCsv(out, r->track); !s.ok()) return fail(s, kExitFailure);
+  std::printf("%s: %zu updates from %lld batches (%d reconnects) -> %s\n", o.session_id.c_str(),
+              r->track.size(), static_cast<long long>(r->batches), r->reconnects, out.c_str());
+  absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
+  if (truth.ok() && !truth->poses.empty() && !r->track.empty()) {
+    std::vector<eval::TrackPoint> points;
+    for (const PositionEstimate& p : r->track) points.push_back({p.t_ns, p.x_m, p.y_m, 0});
+    std::vector<double> errors;
+    for (const PoseTruth& t : truth->poses) {
+      if (std::optional<Eigen::Vector2d> p = eval::InterpolateTrack(points, t.t_ns))
+        errors.push_back((*p - t.position_m.head<2>()).norm());
+    }
+    const eval::ErrorStats s = eval::ComputeErrorStats(errors);
+    std::printf("error at %lld truth points: p50 %.2f m, p67 %.2f m, p95 %.2f m, max %.2f m\n",
+                static_cast<long long>(s.n), s.p50, s.p67, s.p95, s.max);
+  }
+  return kExitOk;
+}
+
+}  // namespace headway::cli

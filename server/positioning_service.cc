@@ -1,0 +1,461 @@
+#include "server/positioning_service.h"
+
+#include <cmath>
+#include <deque>
+#include <fstream>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
+
+namespace headway::server {
+
+// One user's positioning session. `mu` guards everything below it.
+struct PositioningService::Session {
+  std::string id, user, map_id;
+  std::mutex mu;
+  std::unique_ptr<Pipeline> pipeline;
+  uint64_t last_acked_seq = 0;
+  uint64_t samples = 0;
+  bool streaming = false;
+  std::optional<PositionEstimate> last;
+};
+
+namespace {
+
+grpc::Status Invalid(const std::string& m) {
+  return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, m);
+}
+grpc::Status FromAbsl(const absl::Status& s) {
+  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
+}
+
+ImuSample FromProto(const v1::ImuSample& p) {
+  ImuSample s;
+  s.t_ns = p.t_ns();
+  auto vec = [](const v1::Vector3& v) { return Eigen::Vector3d(v.x(), v.y(), v.z()); };
+  if ((s.has_accel = p.has_accel_mps2())) s.accel_mps2 = vec(p.accel_mps2());
+  if ((s.has_gyro = p.has_gyro_radps())) s.gyro_radps = vec(p.gyro_radps());
+  if ((s.has_mag = p.has_mag_ut())) s.mag_ut = vec(p.mag_ut());
+  return s;
+}
+
+void ToProto(const PositionEstimate& e, v1::PositionUpdate* u) {
+  u->set_t_ns(e.t_ns);
+  u->set_step(static_cast<uint64_t>(e.step));
+  u->set_x_m(e.x_m);
+  u->set_y_m(e.y_m);
+  u->set_floor(e.floor);
+  u->set_heading_rad(e.heading_rad);
+  u->set_heading_std_rad(static_cast<float>(e.heading_std_rad));
+  u->set_radius67_m(static_cast<float>(e.radius67_m));
+  u->set_radius95_m(static_cast<float>(e.radius95_m));
+  u->set_mode(static_cast<v1::CarryingMode>(e.mode));
+  u->set_particles(e.particles);
+  u->set_step_length_m(static_cast<float>(e.step_length_m));
+}
+
+}  // namespace
+
+absl::StatusOr<std::map<std::string, std::string>> ReadTokensFile(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return absl::NotFoundError(absl::StrCat(path, ": cannot open the tokens file"));
+  std::map<std::string, std::string> tokens;
+  std::string line;
+  for (int n = 1; std::getline(in, line); ++n) {
+    absl::string_view l = absl::StripAsciiWhitespace(line);
+    if (l.empty() || l[0] == '#') continue;
+    std::vector<std::string> parts = absl::StrSplit(l, ' ', absl::SkipWhitespace());
+    if (parts.size() != 2)
+      return absl::InvalidArgumentError(absl::StrCat(path, ":", n, ": expected 'TOKEN USER'"));
+    if (!tokens.emplace(parts[0], parts[1]).second)
+      return absl::InvalidArgumentError(absl::StrCat(path, ":", n, ": token given twice"));
+  }
+  return tokens;
+}
+
+// The Track stream. Reads one message at a time: the next read starts only
+// when the worker has applied the previous message, so a client sending
+// faster than it is served meets gRPC flow control, never unbounded memory.
+class PositioningService::TrackReactor
+    : public grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse> {
+ public:
+  TrackReactor(PositioningService* service, std::string user)
+      : service_(service), user_(std::move(user)) {
+    StartRead(&request_);
+  }
+  // A stream refused before it starts.
+  TrackReactor(PositioningService* service, const grpc::Status& refused) : service_(service) {
+    Finish(refused);
+  }
+
+  void OnReadDone(bool ok) override {
+    if (!ok) {  // the client half-closed, or the stream broke: keep the session
+      FinishWith(grpc::Status::OK, /*end_session=*/false);
+      return;
+    }
+    service_->pool_.Post([this] {
+      const grpc::Status st = Handle(request_);
+      if (!st.ok()) {
+        FinishWith(st, false);
+      } else if (!closing_) {
+        StartRead(&request_);
+      }
+    });
+  }
+
+  void OnWriteDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    writes_.pop_front();
+    if (!ok) writes_.clear();  // the stream is gone
+    if (!writes_.empty()) {
+      StartWrite(&writes_.front());
+    } else {
+      writing_ = false;
+      if (finish_pending_) Finish(finish_status_);
+    }
+  }
+
+  void OnDone() override {
+    if (session_) service_->Detach(session_, end_session_);
+    delete this;
+  }
+
+ private:
+  grpc::Status Handle(const v1::TrackRequest& req) {
+    if (!session_) {
+      if (!req.has_open()) return Invalid("the first message of a Track stream must be 'open'");
+      bool resumed = false;
+      if (grpc::Status st = service_->Attach(user_, req.open(), &session_, &resumed); !st.ok())
+        return st;
+      v1::TrackResponse r;
+      v1::SessionOpened* o = r.mutable_opened();
+      o->set_session_id(session_->id);
+      o->set_resumed(resumed);
+      std::lock_guard<std::mutex> lock(session_->mu);
+      o->set_last_acked_seq(session_->last_acked_seq);
+      Write(std::move(r));
+      return grpc::Status::OK;
+    }
+    std::lock_guard<std::mutex> lock(session_->mu);
+    Pipeline& p = *session_->pipeline;
+    switch (req.msg_case()) {
+      case v1::TrackRequest::kOpen:
+        return Invalid("'open' may only be the first message");
+      case v1::TrackRequest::kImu: {
+        const v1::ImuBatch& b = req.imu();
+        if (b.seq() <= session_->last_acked_seq) {  // a resent batch: already applied
+          Ack(b.seq());
+          return grpc::Status::OK;
+        }
+        if (b.seq() != session_->last_acked_seq + 1)
+          return Invalid(absl::StrCat("batch seq ", b.seq(), " after ", session_->last_acked_seq,
+                                      ": batches must follow each other without gaps"));
+        if (b.samples_size() == 0) return Invalid(absl::StrCat("batch ", b.seq(), " is empty"));
+        if (b.samples_size() > service_->options_.max_batch_samples)
+          return Invalid(absl::StrCat("batch ", b.seq(), " has ", b.samples_size(),
+                                      " samples; at most ", service_->options_.max_batch_samples));
+        std::vector<ImuSample> samples;
+        samples.reserve(b.samples_size());
+        for (const v1::ImuSample& s : b.samples()) samples.push_back(FromProto(s));
+        // All or nothing: a bad sample refuses the batch before any is applied.
+        if (absl::Status st = p.CheckImu(samples); !st.ok())
+          return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
+        std::vector<PositionEstimate> out;
+        for (const ImuSample& s : samples) {
+          if (absl::Status st = p.AddImu(s, &out); !st.ok()) return FromAbsl(st);
+        }
+        session_->samples += samples.size();
+        session_->last_acked_seq = b.seq();
+        for (const PositionEstimate& e : out) {
+          v1::TrackResponse r;
+          ToProto(e, r.mutable_update());
+          Write(std::move(r));
+          session_->last = e;
+        }
+        Ack(b.seq());
+        return grpc::Status::OK;
+      }
+      case v1::TrackRequest::kBeaconFix: {
+        const v1::BeaconFix& f = req.beacon_fix();
+        BeaconFix fix;
+        fix.t_ns = f.t_ns();
+        fix.x_m = f.x_m();
+        fix.y_m = f.y_m();
+        fix.floor = f.floor();
+        fix.accuracy_m = f.accuracy_m();
+        return FromAbsl(p.AddBeaconFix(fix));
+      }
+      case v1::TrackRequest::kBeaconScan: {
+        BeaconScan scan;
+        scan.t_ns = req.beacon_scan().t_ns();
+        for (const v1::BeaconObservation& o : req.beacon_scan().observations()) {
+          scan.observations.push_back({o.t_ns(), o.id(), static_cast<BeaconKind>(o.kind()),
+                                       o.rssi_dbm(), o.tx_power_dbm()});
+        }
+        return FromAbsl(p.AddBeaconScan(scan));
+      }
+      case v1::TrackRequest::kPose:
+        return FromAbsl(
+            p.SetPose({Eigen::Vector2d(req.pose().x_m(), req.pose().y_m()), req.pose().sigma_m()}));
+      case v1::TrackRequest::kClose: {
+        v1::TrackResponse r;
+        r.mutable_closed()->set_steps(static_cast<uint64_t>(p.stats().steps));
+        r.mutable_closed()->set_samples(session_->samples);
+        Write(std::move(r));
+        closing_ = true;
+        FinishWith(grpc::Status::OK, /*end_session=*/true);
+        return grpc::Status::OK;
+      }
+      case v1::TrackRequest::MSG_NOT_SET:
+        break;
+    }
+    return Invalid("empty TrackRequest");
+  }
+
+  void Ack(uint64_t seq) {
+    v1::TrackResponse r;
+    r.mutable_ack()->set_seq(seq);
+    Write(std::move(r));
+  }
+
+  void Write(v1::TrackResponse r) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (finish_pending_ || finished_) return;
+    writes_.push_back(std::move(r));
+    if (!writing_) {
+      writing_ = true;
+      StartWrite(&writes_.front());
+    }
+  }
+
+  // Finishes once the queued writes are out.
+  void FinishWith(const grpc::Status& st, bool end_session) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (finish_pending_ || finished_) return;
+    end_session_ = end_session;
+    if (writing_) {
+      finish_pending_ = true;
+      finish_status_ = st;
+    } else {
+      finished_ = true;
+      Finish(st);
+    }
+  }
+
+  PositioningService* service_;
+  std::string user_;
+  v1::TrackRequest request_;
+  std::shared_ptr<Session> session_;
+  bool closing_ = false;
+  std::mutex mu_;  // guards the write queue and the finish state
+  std::deque<v1::TrackResponse> writes_;
+  bool writing_ = false, finish_pending_ = false, finished_ = false, end_session_ = false;
+  grpc::Status finish_status_;
+};
+
+PositioningService::PositioningService(ServiceOptions options,
+                                       std::map<std::string, std::unique_ptr<ServedMap>> maps,
+                                       const CarryingModeClassifier* modes)
+    : options_(std::move(options)),
+      maps_(std::move(maps)),
+      modes_(modes),
+      pool_(options_.worker_threads) {}
+
+PositioningService::~PositioningService() = default;
+
+grpc::Status PositioningService::Authenticate(const grpc::CallbackServerContext* context,
+                                              std::string* user) const {
+  if (options_.tokens.empty()) {
+    *user = "anonymous";
+    return grpc::Status::OK;
+  }
+  const auto& md = context->client_metadata();
+  auto it = md.find("authorization");
+  if (it == md.end())
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                        "missing 'authorization: Bearer TOKEN' metadata");
+  const std::string value(it->second.data(), it->second.size());
+  constexpr absl::string_view kBearer = "Bearer ";
+  auto t = absl::StartsWith(value, kBearer) ? options_.tokens.find(value.substr(kBearer.size()))
+                                            : options_.tokens.end();
+  if (t == options_.tokens.end())
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "unknown bearer token");
+  *user = t->second;
+  return grpc::Status::OK;
+}
+
+grpc::Status PositioningService::Attach(const std::string& user, const v1::OpenSession& open,
+                                        std::shared_ptr<Session>* out, bool* resumed) {
+  if (open.session_id().empty() || open.session_id().size() > 128)
+    return Invalid("open: session_id must be 1-128 characters");
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = sessions_.find(open.session_id());
+  if (it != sessions_.end()) {
+    std::shared_ptr<Session> s = it->second;
+    if (s->user != user)
+      return grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                          absl::StrCat("session '", s->id, "' belongs to another user"));
+    std::lock_guard<std::mutex> slock(s->mu);
+    // A second stream is refused rather than taking over: the first may
+    // still be applying a batch, and silently cutting a live phone off
+    // would hide a client bug.
+    if (s->streaming)
+      return grpc::Status(grpc::StatusCode::ABORTED,
+                          absl::StrCat("session '", s->id,
+                                       "' is streaming on another connection; end that stream "
+                                       "first"));
+    if (!open.map_id().empty() && open.map_id() != s->map_id)
+      return Invalid(absl::StrCat("session '", s->id, "' is on map '", s->map_id, "'"));
+    s->streaming = true;
+    *out = s;
+    *resumed = true;
+    return grpc::Status::OK;
+  }
+  auto m = maps_.find(open.map_id());
+  if (m == maps_.end())
+    return grpc::Status(grpc::StatusCode::NOT_FOUND,
+                        absl::StrCat("unknown map '", open.map_id(), "'"));
+  if (static_cast<int>(sessions_.size()) >= options_.max_sessions)
+    return grpc::Status(
+        grpc::StatusCode::RESOURCE_EXHAUSTED,
+        absl::StrCat("the server holds its maximum of ", options_.max_sessions, " sessions"));
+  auto s = std::make_shared<Session>();
+  s->id = open.session_id();
+  s->user = user;
+  s->map_id = open.map_id();
+  s->pipeline = std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline);
+  if (open.has_initial_pose()) {
+    const v1::PoseCorrection& pose = open.initial_pose();
+    if (absl::Status st =
+            s->pipeline->SetPose({Eigen::Vector2d(pose.x_m(), pose.y_m()), pose.sigma_m()});
+        !st.ok())
+      return Invalid(absl::StrCat("open: initial_pose: ", st.message()));
+  }
+  s->streaming = true;
+  sessions_[s->id] = s;
+  *out = s;
+  *resumed = false;
+  return grpc::Status::OK;
+}
+
+void PositioningService::Detach(const std::shared_ptr<Session>& s, bool end) {
+  std::lock_guard<std::mutex> lock(mu_);
+  {
+    std::lock_guard<std::mutex> slock(s->mu);
+    s->streaming = false;
+  }
+  if (end) sessions_.erase(s->id);
+}
+
+grpc::Status PositioningService::Find(const std::string& user, const std::string& id,
+                                      std::shared_ptr<Session>* out) {
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = sessions_.find(id);
+  if (it == sessions_.end())
+    return grpc::Status(grpc::StatusCode::NOT_FOUND, absl::StrCat("no session '", id, "'"));
+  if (it->second->user != user)
+    return grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                        absl::StrCat("session '", id, "' belongs to another user"));
+  *out = it->second;
+  return grpc::Status::OK;
+}
+
+void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const {
+  info->set_session_id(s.id);
+  info->set_map_id(s.map_id);
+  info->set_streaming(s.streaming);
+  info->set_last_acked_seq(s.last_acked_seq);
+  info->set_steps(static_cast<uint64_t>(s.pipeline->stats().steps));
+  if (s.last) ToProto(*s.last, info->mutable_last());
+}
+
+grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService::Track(
+    grpc::CallbackServerContext* context) {
+  std::string user;
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) return new TrackReactor(this, st);
+  return new TrackReactor(this, user);
+}
+
+grpc::ServerUnaryReactor* PositioningService::ListSessions(grpc::CallbackServerContext* context,
+                                                           const v1::ListSessionsRequest*,
+                                                           v1::ListSessionsResponse* response) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  std::string user;
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
+    r->Finish(st);
+    return r;
+  }
+  std::lock_guard<std::mutex> lock(mu_);
+  for (const auto& [id, s] : sessions_) {
+    if (s->user != user) continue;
+    std::lock_guard<std::mutex> slock(s->mu);
+    Describe(*s, response->add_sessions());
+  }
+  r->Finish(grpc::Status::OK);
+  return r;
+}
+
+grpc::ServerUnaryReactor* PositioningService::GetSession(grpc::CallbackServerContext* context,
+                                                         const v1::GetSessionRequest* request,
+                                                         v1::SessionInfo* response) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  std::string user;
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authenticate(context, &user);
+  if (st.ok()) st = Find(user, request->session_id(), &s);
+  if (st.ok()) {
+    std::lock_guard<std::mutex> slock(s->mu);
+    Describe(*s, response);
+  }
+  r->Finish(st);
+  return r;
+}
+
+grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerContext* context,
+                                                         const v1::EndSessionRequest* request,
+                                                         v1::SessionInfo* response) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  std::string user;
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authenticate(context, &user);
+  if (st.ok()) st = Find(user, request->session_id(), &s);
+  if (st.ok()) {
+    std::lock_guard<std::mutex> lock(mu_);
+    std::lock_guard<std::mutex> slock(s->mu);
+    if (s->streaming) {
+      st = grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                        absl::StrCat("session '", s->id, "' is streaming; close its stream"));
+    } else {
+      Describe(*s, response);
+      sessions_.erase(s->id);
+    }
+  }
+  r->Finish(st);
+  return r;
+}
+
+grpc::ServerUnaryReactor* PositioningService::ListMaps(grpc::CallbackServerContext* context,
+                                                       const v1::ListMapsRequest*,
+                                                       v1::ListMapsResponse* response) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  std::string user;
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
+    r->Finish(st);
+    return r;
+  }
+  for (const auto& [id, m] : maps_) {
+    v1::MapInfo* info = response->add_maps();
+    info->set_map_id(id);
+    info->set_floor(m->floor_map.floor);
+    info->set_width_m(m->floor_map.width_m());
+    info->set_height_m(m->floor_map.height_m());
+    info->set_walls(static_cast<int32_t>(m->floor_map.walls.size()));
+    info->set_beacons(static_cast<int32_t>(m->floor_map.beacons.size()));
+  }
+  r->Finish(grpc::Status::OK);
+  return r;
+}
+
+}  // namespace headway::server

@@ -1,0 +1,90 @@
+// The headway.v1.Positioning service (gRPC callback API): sessions, the
+// Track stream and the unary session and map RPCs. Transport only: the
+// positioning itself is core's Pipeline, run on a worker pool.
+#ifndef HEADWAY_SERVER_POSITIONING_SERVICE_H_
+#define HEADWAY_SERVER_POSITIONING_SERVICE_H_
+
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+
+#include "core/carrying_mode_classifier.h"
+#include "core/filter/filter.h"
+#include "core/map/floor_map.h"
+#include "core/pipeline.h"
+#include "headway/v1/positioning.grpc.pb.h"
+#include "server/worker_pool.h"
+
+namespace headway::server {
+
+struct ServiceOptions {
+  // Bearer token -> user. Empty: no authentication, every caller is the
+  // user "anonymous" (only sensible with --insecure on loopback).
+  std::map<std::string, std::string> tokens;
+  int max_sessions = 10000;
+  int max_batch_samples = 20000;  // a batch longer than this is refused
+  int worker_threads = 2;
+  PipelineOptions pipeline;  // per session (the seed is fixed: reproducible sessions)
+};
+
+// A loaded map, shared by every session on it.
+struct ServedMap {
+  explicit ServedMap(map::FloorMap m) : floor_map(std::move(m)), context(floor_map) {}
+  map::FloorMap floor_map;
+  filter::MapContext context;
+};
+
+// Reads "token user" lines (# comments, blank lines allowed); errors name
+// the file and line.
+absl::StatusOr<std::map<std::string, std::string>> ReadTokensFile(const std::string& path);
+
+class PositioningService final : public v1::Positioning::CallbackService {
+ public:
+  // `modes` may be null (no carrying-mode recognition); it must outlive the
+  // service, as must nothing else: maps are owned.
+  PositioningService(ServiceOptions options, std::map<std::string, std::unique_ptr<ServedMap>> maps,
+                     const CarryingModeClassifier* modes);
+  ~PositioningService() override;
+
+  grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* Track(
+      grpc::CallbackServerContext* context) override;
+  grpc::ServerUnaryReactor* ListSessions(grpc::CallbackServerContext* context,
+                                         const v1::ListSessionsRequest* request,
+                                         v1::ListSessionsResponse* response) override;
+  grpc::ServerUnaryReactor* GetSession(grpc::CallbackServerContext* context,
+                                       const v1::GetSessionRequest* request,
+                                       v1::SessionInfo* response) override;
+  grpc::ServerUnaryReactor* EndSession(grpc::CallbackServerContext* context,
+                                       const v1::EndSessionRequest* request,
+                                       v1::SessionInfo* response) override;
+  grpc::ServerUnaryReactor* ListMaps(grpc::CallbackServerContext* context,
+                                     const v1::ListMapsRequest* request,
+                                     v1::ListMapsResponse* response) override;
+
+  struct Session;
+  class TrackReactor;
+
+ private:
+  // The caller's user, or UNAUTHENTICATED.
+  grpc::Status Authenticate(const grpc::CallbackServerContext* context, std::string* user) const;
+  // Opens or resumes a session for `user` and attaches it to a stream.
+  grpc::Status Attach(const std::string& user, const v1::OpenSession& open,
+                      std::shared_ptr<Session>* session, bool* resumed);
+  void Detach(const std::shared_ptr<Session>& session, bool end);
+  // A session the user may see, or NOT_FOUND / PERMISSION_DENIED.
+  grpc::Status Find(const std::string& user, const std::string& id,
+                    std::shared_ptr<Session>* session);
+  void Describe(const Session& s, v1::SessionInfo* info) const;
+
+  ServiceOptions options_;
+  std::map<std::string, std::unique_ptr<ServedMap>> maps_;
+  const CarryingModeClassifier* modes_;
+  std::mutex mu_;                                             // guards sessions_
+  std::map<std::string, std::shared_ptr<Session>> sessions_;  // by session id
+  WorkerPool pool_;
+};
+
+}  // namespace headway::server
+
+#endif  // HEADWAY_SERVER_POSITIONING_SERVICE_H_

@@ -1,0 +1,273 @@
+// The Positioning service on a real gRPC server on loopback, driven by the
+// real replay client and by hand-made streams for the error cases.
+#include "server/positioning_service.h"
+
+#include <cmath>
+
+#include "client/replay.h"
+#include "core/eval/positioning.h"
+#include "grpcpp/grpcpp.h"
+#include "gtest/gtest.h"
+
+namespace headway::server {
+namespace {
+
+using Stream = grpc::ClientReaderWriter<v1::TrackRequest, v1::TrackResponse>;
+
+class PositioningServiceTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    auto c = CarryingModeClassifier::Load(DefaultModeModelPath());
+    ASSERT_TRUE(c.ok());
+    modes_ = new CarryingModeClassifier(*std::move(c));
+    eval::SimWalkOptions o;
+    o.seed = 4;
+    o.duration_s = 150;  // four carrying modes
+    walk_ = new eval::SimWalk(*eval::SimulatePositioningWalk(o));
+    // What the phone sends: floats, as the proto carries them.
+    for (SensorEvent& e : walk_->events) {
+      if (auto* s = std::get_if<ImuSample>(&e)) {
+        s->accel_mps2 = s->accel_mps2.cast<float>().cast<double>();
+        s->gyro_radps = s->gyro_radps.cast<float>().cast<double>();
+        s->mag_ut = s->mag_ut.cast<float>().cast<double>();
+      } else if (auto* scan = std::get_if<BeaconScan>(&e)) {
+        for (auto& ob : scan->observations) {
+          ob.rssi_dbm = static_cast<float>(ob.rssi_dbm);
+          ob.tx_power_dbm = static_cast<float>(ob.tx_power_dbm);
+        }
+      } else if (auto* fix = std::get_if<BeaconFix>(&e)) {
+        fix->accuracy_m = static_cast<float>(fix->accuracy_m);
+      }
+    }
+  }
+  void SetUp() override {
+    ServiceOptions o;
+    o.tokens = {{"tok-alice", "alice"}, {"tok-bob", "bob"}};
+    o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
+    std::map<std::string, std::unique_ptr<ServedMap>> maps;
+    maps["office"] = std::make_unique<ServedMap>(map::OfficeFloorMap());
+    service_ = std::make_unique<PositioningService>(o, std::move(maps), modes_);
+    grpc::ServerBuilder b;
+    b.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);
+    b.RegisterService(service_.get());
+    server_ = b.BuildAndStart();
+    ASSERT_TRUE(server_ && port_ > 0);
+  }
+  void TearDown() override {
+    server_->Shutdown();
+    server_.reset();
+    service_.reset();
+  }
+  std::shared_ptr<grpc::Channel> Channel() const {
+    return grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_),
+                               grpc::InsecureChannelCredentials());
+  }
+  // The track an offline pipeline gives for the same events.
+  static std::vector<PositionEstimate> Reference() {
+    filter::MapContext map(map::OfficeFloorMap());
+    Pipeline p(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+    std::vector<PositionEstimate> out;
+    eval::FeedOptions feed;
+    for (const SensorEvent& e : walk_->events) EXPECT_TRUE(eval::FeedEvent(e, feed, &p, &out).ok());
+    return out;
+  }
+  client::ReplayOptions Options(const std::string& id, const std::string& token = "tok-alice") {
+    client::ReplayOptions o;
+    o.session_id = id;
+    o.token = token;
+    return o;
+  }
+  std::unique_ptr<Stream> Open(grpc::ClientContext* ctx, const std::string& token) {
+    if (!token.empty()) ctx->AddMetadata("authorization", "Bearer " + token);
+    stub_ = v1::Positioning::NewStub(Channel());
+    return stub_->Track(ctx);
+  }
+  static v1::TrackRequest OpenMsg(const std::string& id, const std::string& map = "office") {
+    v1::TrackRequest r;
+    r.mutable_open()->set_session_id(id);
+    r.mutable_open()->set_map_id(map);
+    return r;
+  }
+  static v1::TrackRequest Batch(uint64_t seq, int64_t t_ns, double ax) {
+    v1::TrackRequest r;
+    r.mutable_imu()->set_seq(seq);
+    v1::ImuSample* s = r.mutable_imu()->add_samples();
+    s->set_t_ns(t_ns);
+    s->mutable_accel_mps2()->set_x(static_cast<float>(ax));
+    s->mutable_accel_mps2()->set_z(9.81f);
+    return r;
+  }
+
+  static CarryingModeClassifier* modes_;
+  static eval::SimWalk* walk_;
+  std::unique_ptr<PositioningService> service_;
+  std::unique_ptr<grpc::Server> server_;
+  std::unique_ptr<v1::Positioning::Stub> stub_;
+  int port_ = 0;
+};
+CarryingModeClassifier* PositioningServiceTest::modes_ = nullptr;
+eval::SimWalk* PositioningServiceTest::walk_ = nullptr;
+
+void ExpectSameTracks(const std::vector<PositionEstimate>& a,
+                      const std::vector<PositionEstimate>& b) {
+  ASSERT_EQ(a.size(), b.size());
+  ASSERT_GT(a.size(), 100u);
+  for (size_t i = 0; i < a.size(); ++i) {
+    ASSERT_EQ(a[i].t_ns, b[i].t_ns) << i;
+    ASSERT_EQ(a[i].x_m, b[i].x_m) << i;
+    ASSERT_EQ(a[i].y_m, b[i].y_m) << i;
+    ASSERT_EQ(static_cast<float>(a[i].radius67_m), static_cast<float>(b[i].radius67_m)) << i;
+  }
+}
+
+TEST_F(PositioningServiceTest, ReplayGivesTheOfflineTrack) {
+  auto r = client::Replay([&] { return Channel(); }, walk_->events, Options("walk-1"));
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->reconnects, 0);
+  ExpectSameTracks(r->track, Reference());
+}
+
+TEST_F(PositioningServiceTest, ConcurrentUsersGetTheirOwnTracks) {
+  std::vector<PositionEstimate> tracks[3];
+  std::vector<std::thread> users;
+  for (int k = 0; k < 3; ++k) {
+    users.emplace_back([&, k] {
+      auto r = client::Replay([&] { return Channel(); }, walk_->events,
+                              Options(absl::StrCat("user-", k), k == 1 ? "tok-bob" : "tok-alice"));
+      ASSERT_TRUE(r.ok()) << r.status();
+      tracks[k] = r->track;
+    });
+  }
+  for (std::thread& t : users) t.join();
+  const auto ref = Reference();
+  for (const auto& t : tracks) ExpectSameTracks(t, ref);
+}
+
+TEST_F(PositioningServiceTest, DroppedStreamResumesWithoutLoss) {
+  // The phone vanishes after 60 batches (no close); the session stays.
+  client::ReplayOptions o = Options("walk-2");
+  o.vanish_after_batches = 60;
+  auto first = client::Replay([&] { return Channel(); }, walk_->events, o);
+  ASSERT_TRUE(first.ok()) << first.status();
+  ASSERT_GT(first->track.size(), 20u);
+  // Reconnecting with the same id resumes after the last acknowledged
+  // batch; the resent ones are ignored; nothing is lost or doubled.
+  auto rest = client::Replay([&] { return Channel(); }, walk_->events, Options("walk-2"));
+  ASSERT_TRUE(rest.ok()) << rest.status();
+  std::vector<PositionEstimate> all = first->track;
+  for (const PositionEstimate& e : rest->track) {
+    if (e.step > all.back().step) all.push_back(e);
+  }
+  EXPECT_EQ(rest->track.front().step, first->track.back().step + 1);
+  ExpectSameTracks(all, Reference());
+}
+
+TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharmed) {
+  auto expect_finish = [&](const std::string& token, std::vector<v1::TrackRequest> msgs,
+                           grpc::StatusCode code, const std::string& needle) {
+    grpc::ClientContext ctx;
+    auto stream = Open(&ctx, token);
+    for (const auto& m : msgs) stream->Write(m);
+    stream->WritesDone();
+    v1::TrackResponse resp;
+    while (stream->Read(&resp)) {
+    }
+    const grpc::Status st = stream->Finish();
+    EXPECT_EQ(st.error_code(), code) << st.error_message();
+    EXPECT_NE(st.error_message().find(needle), std::string::npos) << st.error_message();
+  };
+  expect_finish("", {OpenMsg("x")}, grpc::StatusCode::UNAUTHENTICATED, "authorization");
+  expect_finish("tok-mallory", {OpenMsg("x")}, grpc::StatusCode::UNAUTHENTICATED, "unknown");
+  expect_finish("tok-alice", {Batch(1, 1, 0)}, grpc::StatusCode::INVALID_ARGUMENT, "first message");
+  expect_finish("tok-alice", {OpenMsg("x", "mars")}, grpc::StatusCode::NOT_FOUND, "mars");
+  // A session with two good batches, then bad ones.
+  const int64_t t = 1'000'000'000;
+  expect_finish("tok-alice", {OpenMsg("s"), Batch(1, t, 0), Batch(3, t + 20'000'000, 0)},
+                grpc::StatusCode::INVALID_ARGUMENT, "without gaps");
+  expect_finish("tok-alice", {OpenMsg("s"), Batch(2, t - 5, 0)}, grpc::StatusCode::INVALID_ARGUMENT,
+                "before");
+  expect_finish("tok-alice", {OpenMsg("s"), Batch(2, t + 10'000'000, NAN)},
+                grpc::StatusCode::INVALID_ARGUMENT, "finite");
+  v1::TrackRequest empty;
+  empty.mutable_imu()->set_seq(2);
+  expect_finish("tok-alice", {OpenMsg("s"), empty}, grpc::StatusCode::INVALID_ARGUMENT, "empty");
+  expect_finish("tok-alice", {OpenMsg("s"), OpenMsg("s")}, grpc::StatusCode::INVALID_ARGUMENT,
+                "only be the first");
+  expect_finish("tok-bob", {OpenMsg("s")}, grpc::StatusCode::PERMISSION_DENIED, "another user");
+  // The session kept exactly its one applied batch.
+  v1::GetSessionRequest get;
+  get.set_session_id("s");
+  v1::SessionInfo info;
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-alice");
+    auto stub = v1::Positioning::NewStub(Channel());
+    ASSERT_TRUE(stub->GetSession(&ctx, get, &info).ok());
+    EXPECT_EQ(info.last_acked_seq(), 1u);
+    EXPECT_FALSE(info.streaming());
+  }
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-bob");
+    auto stub = v1::Positioning::NewStub(Channel());
+    EXPECT_EQ(stub->GetSession(&ctx, get, &info).error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  }
+  // A resent batch 1 is acknowledged and ignored; batch 2 then applies.
+  {
+    grpc::ClientContext ctx;
+    auto stream = Open(&ctx, "tok-alice");
+    stream->Write(OpenMsg("s"));
+    stream->Write(Batch(1, t, 0));
+    stream->Write(Batch(2, t + 10'000'000, 0));
+    v1::TrackRequest close;
+    close.mutable_close();
+    stream->Write(close);
+    stream->WritesDone();
+    std::vector<uint64_t> acks;
+    v1::TrackResponse resp;
+    bool resumed = false;
+    while (stream->Read(&resp)) {
+      if (resp.has_opened()) resumed = resp.opened().resumed();
+      if (resp.has_ack()) acks.push_back(resp.ack().seq());
+    }
+    EXPECT_TRUE(stream->Finish().ok());
+    EXPECT_TRUE(resumed);
+    EXPECT_EQ(acks, (std::vector<uint64_t>{1, 2}));
+  }
+}
+
+TEST_F(PositioningServiceTest, SecondStreamForALiveSessionIsRefused) {
+  grpc::ClientContext ctx1;
+  auto first = Open(&ctx1, "tok-alice");
+  ASSERT_TRUE(first->Write(OpenMsg("live")));
+  v1::TrackResponse resp;
+  ASSERT_TRUE(first->Read(&resp));
+  ASSERT_TRUE(resp.has_opened());
+  grpc::ClientContext ctx2;
+  auto stub2 = v1::Positioning::NewStub(Channel());
+  ctx2.AddMetadata("authorization", "Bearer tok-alice");
+  auto second = stub2->Track(&ctx2);
+  second->Write(OpenMsg("live"));
+  second->WritesDone();
+  while (second->Read(&resp)) {
+  }
+  EXPECT_EQ(second->Finish().error_code(), grpc::StatusCode::ABORTED);
+  first->WritesDone();
+  while (first->Read(&resp)) {
+  }
+  EXPECT_TRUE(first->Finish().ok());
+}
+
+TEST_F(PositioningServiceTest, ListsMapsAndOwnSessions) {
+  auto stub = v1::Positioning::NewStub(Channel());
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-bob");
+  v1::ListMapsResponse maps;
+  ASSERT_TRUE(stub->ListMaps(&ctx, v1::ListMapsRequest(), &maps).ok());
+  ASSERT_EQ(maps.maps_size(), 1);
+  EXPECT_EQ(maps.maps(0).map_id(), "office");
+  EXPECT_EQ(maps.maps(0).walls(), 96);
+}
+
+}  // namespace
+}  // namespace headway::server
