@@ -3,12 +3,20 @@
 #ifndef HEADWAY_CLIENT_COMMANDS_H_
 #define HEADWAY_CLIENT_COMMANDS_H_
 
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "core/calib/mag_calibration.h"
+
 namespace headway::cli {
 
 int RunSimCommand(int argc, char** argv);
 int RunBenchAccuracyCommand(int argc, char** argv);
 int RunConvertCommand(int argc, char** argv);
 int RunLocateCommand(int argc, char** argv);
+// Fits a magnetometer calibration from a two-axis rotation capture (locate,
+// replay).
+absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path);
 int RunReplayCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);

@@ -25,7 +25,8 @@ int Fail(const absl::Status& s, int code) {
   return code;
 }
 
-// Fits a magnetometer calibration from a two-axis rotation capture.
+}  // namespace
+
 absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path) {
   std::string format;
   absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, path);
@@ -40,8 +41,6 @@ absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path
   if (!rep.ok()) return rep.status();
   return rep->calibration;
 }
-
-}  // namespace
 
 int RunLocateCommand(int argc, char** argv) {
   std::string map_path, log, format, filter_name = "mpf", out, calib_log, modes_path;

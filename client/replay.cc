@@ -127,6 +127,13 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
       open.mutable_open()->mutable_initial_pose()->set_sigma_m(
           static_cast<float>(o.initial_pose->sigma_m));
     }
+    if (o.mag_calibration) {
+      v1::MagCalibration* c = open.mutable_open()->mutable_mag_calibration();
+      for (int i = 0; i < 9; ++i)
+        c->add_soft_iron_inv(o.mag_calibration->soft_iron_inv(i / 3, i % 3));
+      ToProto(o.mag_calibration->hard_iron_ut, c->mutable_hard_iron_ut());
+      c->set_field_ut(o.mag_calibration->field_ut);
+    }
     bool write_ok = stream->Write(open);
     v1::TrackResponse resp;
     if (write_ok && stream->Read(&resp) && resp.has_opened()) {

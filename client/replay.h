@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/calib/mag_calibration.h"
 #include "core/pipeline.h"
 #include "core/sensor_stream.h"
 #include "grpcpp/grpcpp.h"
@@ -26,6 +27,7 @@ struct ReplayOptions {
   double batch_s = 1.0;
   double speed = 0;  // 0: as fast as possible; 1: real time; 10: ten times
   std::optional<filter::PoseInput> initial_pose;
+  std::optional<calib::MagCalibration> mag_calibration;
   int max_reconnects = 5;
   // Testing: vanish (cancel the stream, no close) after sending this many
   // batches, leaving the session on the server to be resumed.

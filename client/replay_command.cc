@@ -14,7 +14,10 @@
 #include "client/replay.h"
 #include "core/eval/locate.h"
 #include "core/eval/metrics.h"
+#include "core/eval/plot.h"
+#include "core/geometry.h"
 #include "core/io/log_source.h"
+#include "core/map/floor_map.h"
 
 namespace headway::cli {
 
@@ -23,6 +26,8 @@ int RunReplayCommand(int argc, char** argv) {
               speed = "max", tls_ca;
   double batch_s = 1.0, x = NAN, y = NAN, sigma = 1.0;
   bool insecure = false;
+  std::string calib_log, plot;
+  int64_t print_every = 0;
   Flags flags("headway replay",
               "Streams a log to headwayd (headway.v1.Positioning/Track) in IMU batches with its\n"
               "beacon scans and fixes in time order, writes the positions that come back (one\n"
@@ -43,6 +48,10 @@ int RunReplayCommand(int argc, char** argv) {
   flags.Double("sigma", &sigma, "initial position spread, m");
   flags.Bool("insecure", &insecure, "plaintext (no TLS): for a headwayd --insecure on loopback");
   flags.String("tls-ca", &tls_ca, "PEM root certificates to trust (default: the system's)");
+  flags.String("calib-log", &calib_log,
+               "two-axis magnetometer rotation capture: its calibration is sent at open");
+  flags.String("plot", &plot, "write a PNG of the track over the floor plan (map 'office' only)");
+  flags.Int("print-every", &print_every, "print every Nth position as it arrives (0: none)");
   flags.Require("log");
   flags.Require("out");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
@@ -64,6 +73,14 @@ int RunReplayCommand(int argc, char** argv) {
       return fail(absl::InvalidArgumentError("--x and --y go together"), kExitUsage);
     o.initial_pose = filter::PoseInput{Eigen::Vector2d(x, y), sigma};
   }
+  if (!calib_log.empty()) {
+    absl::StatusOr<calib::MagCalibration> c = CalibrationFromLog(calib_log);
+    if (!c.ok()) return fail(c.status(), kExitFailure);
+    o.mag_calibration = *c;
+  }
+  if (!plot.empty() && map_id != "office")
+    return fail(absl::InvalidArgumentError("--plot draws over the built-in office map only"),
+                kExitUsage);
   std::shared_ptr<grpc::ChannelCredentials> creds;
   if (insecure) {
     creds = grpc::InsecureChannelCredentials();
@@ -85,7 +102,14 @@ int RunReplayCommand(int argc, char** argv) {
   const bool tty = isatty(fileno(stderr));
   int64_t shown = 0;
   o.on_update = [&](const PositionEstimate& e) {
-    if (tty && ++shown % 20 == 0)
+    if (print_every > 0 && e.step % print_every == 0) {
+      std::printf(
+          "step %5lld  t %7.1f s  x %6.1f m  y %6.1f m  heading %6.1f deg  r67 %4.1f m  %s\n",
+          static_cast<long long>(e.step), NsToS(e.t_ns), e.x_m, e.y_m, e.heading_rad * kDegPerRad,
+          e.radius67_m, std::string(CarryingModeName(e.mode)).c_str());
+      std::fflush(stdout);
+    }
+    if (tty && print_every == 0 && ++shown % 20 == 0)
       std::fprintf(stderr, "\rstep %lld: x %.1f m, y %.1f m   ", static_cast<long long>(e.step),
                    e.x_m, e.y_m);
   };
@@ -97,6 +121,22 @@ int RunReplayCommand(int argc, char** argv) {
   std::printf("%s: %zu updates from %lld batches (%d reconnects) -> %s\n", o.session_id.c_str(),
               r->track.size(), static_cast<long long>(r->batches), r->reconnects, out.c_str());
   absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
+  if (!plot.empty()) {
+    const map::FloorMap office = map::OfficeFloorMap();
+    eval::FloorCanvas canvas(cv::Mat(), office.width_m(), office.height_m(), 12.0);
+    for (const map::Segment& w : office.walls) canvas.DrawSegment(w.a, w.b, {0, 0, 0}, 2);
+    if (truth.ok()) {
+      eval::PlotSeries t{"truth", eval::PlotColor(0), {}, false};
+      for (size_t i = 0; i < truth->poses.size(); i += 50)
+        t.points.emplace_back(truth->poses[i].position_m.x(), truth->poses[i].position_m.y());
+      canvas.DrawSeries(t);
+    }
+    eval::PlotSeries est{"headwayd", eval::PlotColor(1), {}, false};
+    for (const PositionEstimate& p : r->track) est.points.emplace_back(p.x_m, p.y_m);
+    canvas.DrawSeries(est);
+    if (absl::Status s = canvas.Write(plot, "headway replay: " + o.session_id); !s.ok())
+      return fail(s, kExitFailure);
+  }
   if (truth.ok() && !truth->poses.empty() && !r->track.empty()) {
     std::vector<eval::TrackPoint> points;
     for (const PositionEstimate& p : r->track) points.push_back({p.t_ns, p.x_m, p.y_m, 0});

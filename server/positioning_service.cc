@@ -325,7 +325,23 @@ grpc::Status PositioningService::Attach(const std::string& user, const v1::OpenS
   s->id = open.session_id();
   s->user = user;
   s->map_id = open.map_id();
-  s->pipeline = std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline);
+  UserState user_state;
+  if (open.has_mag_calibration()) {
+    const v1::MagCalibration& c = open.mag_calibration();
+    if (c.soft_iron_inv_size() != 9)
+      return Invalid("open: mag_calibration.soft_iron_inv must have 9 values (row-major 3x3)");
+    calib::MagCalibration cal;
+    for (int i = 0; i < 9; ++i) cal.soft_iron_inv(i / 3, i % 3) = c.soft_iron_inv(i);
+    cal.hard_iron_ut =
+        Eigen::Vector3d(c.hard_iron_ut().x(), c.hard_iron_ut().y(), c.hard_iron_ut().z());
+    cal.field_ut = c.field_ut();
+    if (!cal.soft_iron_inv.allFinite() || !cal.hard_iron_ut.allFinite() ||
+        std::abs(cal.soft_iron_inv.determinant()) < 1e-6)
+      return Invalid("open: mag_calibration must be finite with an invertible soft-iron matrix");
+    user_state.mag_calibration = cal;
+  }
+  s->pipeline =
+      std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline, user_state);
   if (open.has_initial_pose()) {
     const v1::PoseCorrection& pose = open.initial_pose();
     if (absl::Status st =
