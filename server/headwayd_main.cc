@@ -34,6 +34,10 @@ ABSL_FLAG(std::string, tokens, "",
           "tokens file: 'TOKEN USER' per line; clients send 'authorization: Bearer TOKEN'. "
           "Without it every caller is the user 'anonymous' (testing only)");
 ABSL_FLAG(int, max_sessions, 10000, "most sessions held at once");
+ABSL_FLAG(std::string, state_dir, "",
+          "folder for session snapshots: written every --snapshot_interval_s and on SIGTERM, "
+          "read at start (empty: sessions do not survive a restart)");
+ABSL_FLAG(double, snapshot_interval_s, 30, "seconds between periodic session snapshots");
 ABSL_FLAG(int, workers, 2, "worker threads for the positioning work");
 ABSL_FLAG(std::string, filter, "mpf", "filter of every session: mpf, opf, kf or pdr");
 ABSL_FLAG(std::string, modes_model, "",
@@ -126,6 +130,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "headwayd: WARNING: no --tokens file: every caller is 'anonymous'\n");
   }
   options.max_sessions = absl::GetFlag(FLAGS_max_sessions);
+  options.state_dir = absl::GetFlag(FLAGS_state_dir);
+  options.snapshot_interval_s = absl::GetFlag(FLAGS_snapshot_interval_s);
   options.worker_threads = absl::GetFlag(FLAGS_workers);
   headway::FilterKind kind;
   if (!headway::ParseFilterKind(absl::GetFlag(FLAGS_filter), &kind)) {
@@ -139,6 +145,13 @@ int main(int argc, char** argv) {
   }
   headway::server::PositioningService service(std::move(options), std::move(maps),
                                               modes ? &*modes : nullptr);
+  if (absl::StatusOr<int> n = service.LoadAll(); !n.ok()) {
+    std::fprintf(stderr, "headwayd: %s\n", std::string(n.status().message()).c_str());
+    return 1;
+  } else if (*n > 0) {
+    std::printf("headwayd: restored %d sessions from %s\n", *n,
+                absl::GetFlag(FLAGS_state_dir).c_str());
+  }
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
@@ -161,5 +174,10 @@ int main(int argc, char** argv) {
   server->Shutdown(std::chrono::system_clock::now() +
                    std::chrono::milliseconds(
                        static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
+  // Everything acknowledged is in the sessions: keep them for the restart.
+  if (absl::Status st = service.SaveAll(); !st.ok()) {
+    std::fprintf(stderr, "headwayd: saving sessions: %s\n", std::string(st.message()).c_str());
+    return 1;
+  }
   return 0;
 }

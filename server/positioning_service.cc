@@ -1,8 +1,12 @@
 #include "server/positioning_service.h"
 
 #include <cmath>
+#include <cstdio>
+#include <cstring>
 #include <deque>
+#include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -19,7 +23,6 @@ struct PositioningService::Session {
   uint64_t last_acked_seq = 0;
   uint64_t samples = 0;
   bool streaming = false;
-  std::optional<PositionEstimate> last;
 };
 
 namespace {
@@ -172,7 +175,6 @@ class PositioningService::TrackReactor
           v1::TrackResponse r;
           ToProto(e, r.mutable_update());
           Write(std::move(r));
-          session_->last = e;
         }
         Ack(b.seq());
         return grpc::Status::OK;
@@ -261,9 +263,127 @@ PositioningService::PositioningService(ServiceOptions options,
     : options_(std::move(options)),
       maps_(std::move(maps)),
       modes_(modes),
-      pool_(options_.worker_threads) {}
+      pool_(options_.worker_threads) {
+  if (!options_.state_dir.empty() && options_.snapshot_interval_s > 0)
+    snapshotter_ = std::thread([this] { SnapshotLoop(); });
+}
 
-PositioningService::~PositioningService() = default;
+PositioningService::~PositioningService() {
+  {
+    std::lock_guard<std::mutex> lock(stop_mu_);
+    stopping_ = true;
+  }
+  stop_cv_.notify_all();
+  if (snapshotter_.joinable()) snapshotter_.join();
+}
+
+void PositioningService::SnapshotLoop() {
+  std::unique_lock<std::mutex> lock(stop_mu_);
+  while (!stop_cv_.wait_for(
+      lock, std::chrono::milliseconds(static_cast<int64_t>(options_.snapshot_interval_s * 1000)),
+      [this] { return stopping_; })) {
+    lock.unlock();
+    if (absl::Status st = SaveAll(); !st.ok())
+      std::fprintf(stderr, "headwayd: snapshot: %s\n", std::string(st.message()).c_str());
+    lock.lock();
+  }
+}
+
+std::string PositioningService::SessionPath(const std::string& id) const {
+  // Hex: any id becomes a safe file name.
+  std::string name;
+  for (unsigned char c : id) absl::StrAppend(&name, absl::Hex(c, absl::kZeroPad2));
+  return (std::filesystem::path(options_.state_dir) / (name + ".session")).string();
+}
+
+absl::Status PositioningService::Save(Session& s) {
+  StateWriter w;
+  w.Raw("HWSESS1", 8);
+  w.Put(s.id);
+  w.Put(s.user);
+  w.Put(s.map_id);
+  w.Put(s.last_acked_seq);
+  w.Put(s.samples);
+  w.Put(s.pipeline->Snapshot());
+  const std::string path = SessionPath(s.id), tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
+    out.flush();
+    if (!out) return absl::DataLossError(absl::StrCat(tmp, ": write failed"));
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) return absl::DataLossError(absl::StrCat(path, ": ", ec.message()));
+  return absl::OkStatus();
+}
+
+absl::Status PositioningService::SaveAll() {
+  if (options_.state_dir.empty()) return absl::OkStatus();
+  std::error_code ec;
+  std::filesystem::create_directories(options_.state_dir, ec);
+  if (ec) return absl::UnavailableError(absl::StrCat(options_.state_dir, ": ", ec.message()));
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    for (const auto& [id, s] : sessions_) all.push_back(s);
+  }
+  absl::Status first;
+  for (const auto& s : all) {
+    std::lock_guard<std::mutex> lock(s->mu);
+    if (absl::Status st = Save(*s); !st.ok() && first.ok()) first = st;
+  }
+  return first;
+}
+
+absl::StatusOr<int> PositioningService::LoadAll() {
+  if (options_.state_dir.empty()) return 0;
+  std::error_code ec;
+  if (!std::filesystem::is_directory(options_.state_dir, ec)) return 0;
+  int restored = 0;
+  for (const auto& e : std::filesystem::directory_iterator(options_.state_dir, ec)) {
+    if (e.path().extension() != ".session") continue;
+    std::ifstream in(e.path(), std::ios::binary);
+    std::stringstream ss;
+    ss << in.rdbuf();
+    const std::string bytes = ss.str();
+    StateReader r(bytes);
+    char magic[8];
+    r.Raw(magic, 8);
+    auto s = std::make_shared<Session>();
+    std::string snapshot;
+    r.Get(&s->id);
+    r.Get(&s->user);
+    r.Get(&s->map_id);
+    r.Get(&s->last_acked_seq);
+    r.Get(&s->samples);
+    r.Get(&snapshot);
+    auto m = maps_.find(s->map_id);
+    absl::Status st;
+    if (r.failed() || !r.at_end() || std::memcmp(magic, "HWSESS1", 8) != 0) {
+      st = absl::DataLossError("not a session snapshot, or truncated");
+    } else if (m == maps_.end()) {
+      st = absl::NotFoundError(absl::StrCat("map '", s->map_id, "' is not served"));
+    } else {
+      absl::StatusOr<std::unique_ptr<Pipeline>> p =
+          Pipeline::Restore(snapshot, &m->second->context, modes_, options_.pipeline);
+      if (p.ok()) {
+        s->pipeline = *std::move(p);
+      } else {
+        st = p.status();
+      }
+    }
+    if (!st.ok()) {
+      std::fprintf(stderr, "headwayd: %s: not restored: %s\n", e.path().c_str(),
+                   std::string(st.message()).c_str());
+      continue;
+    }
+    std::lock_guard<std::mutex> lock(mu_);
+    sessions_[s->id] = s;
+    ++restored;
+  }
+  return restored;
+}
 
 grpc::Status PositioningService::Authenticate(const grpc::CallbackServerContext* context,
                                               std::string* user) const {
@@ -362,7 +482,11 @@ void PositioningService::Detach(const std::shared_ptr<Session>& s, bool end) {
     std::lock_guard<std::mutex> slock(s->mu);
     s->streaming = false;
   }
-  if (end) sessions_.erase(s->id);
+  if (end) {
+    sessions_.erase(s->id);
+    std::error_code ec;
+    if (!options_.state_dir.empty()) std::filesystem::remove(SessionPath(s->id), ec);
+  }
 }
 
 grpc::Status PositioningService::Find(const std::string& user, const std::string& id,
@@ -384,7 +508,8 @@ void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const
   info->set_streaming(s.streaming);
   info->set_last_acked_seq(s.last_acked_seq);
   info->set_steps(static_cast<uint64_t>(s.pipeline->stats().steps));
-  if (s.last) ToProto(*s.last, info->mutable_last());
+  if (std::optional<PositionEstimate> last = s.pipeline->last_estimate())
+    ToProto(*last, info->mutable_last());
 }
 
 grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService::Track(
@@ -446,6 +571,8 @@ grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerCon
     } else {
       Describe(*s, response);
       sessions_.erase(s->id);
+      std::error_code ec;
+      if (!options_.state_dir.empty()) std::filesystem::remove(SessionPath(s->id), ec);
     }
   }
   r->Finish(st);

@@ -4,10 +4,12 @@
 #ifndef HEADWAY_SERVER_POSITIONING_SERVICE_H_
 #define HEADWAY_SERVER_POSITIONING_SERVICE_H_
 
+#include <condition_variable>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <string>
+#include <thread>
 
 #include "core/carrying_mode_classifier.h"
 #include "core/filter/filter.h"
@@ -26,6 +28,10 @@ struct ServiceOptions {
   int max_batch_samples = 20000;  // a batch longer than this is refused
   int worker_threads = 2;
   PipelineOptions pipeline;  // per session (the seed is fixed: reproducible sessions)
+  // Sessions are snapshotted here (one file per session) every
+  // snapshot_interval_s and by SaveAll() at shutdown, and restored at start.
+  std::string state_dir;
+  double snapshot_interval_s = 30;
 };
 
 // A loaded map, shared by every session on it.
@@ -46,6 +52,12 @@ class PositioningService final : public v1::Positioning::CallbackService {
   PositioningService(ServiceOptions options, std::map<std::string, std::unique_ptr<ServedMap>> maps,
                      const CarryingModeClassifier* modes);
   ~PositioningService() override;
+
+  // Restores the sessions snapshotted in state_dir; returns how many (files
+  // that cannot be restored are reported and left in place).
+  absl::StatusOr<int> LoadAll();
+  // Snapshots every session into state_dir (atomically per file).
+  absl::Status SaveAll();
 
   grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* Track(
       grpc::CallbackServerContext* context) override;
@@ -77,12 +89,20 @@ class PositioningService final : public v1::Positioning::CallbackService {
                     std::shared_ptr<Session>* session);
   void Describe(const Session& s, v1::SessionInfo* info) const;
 
+  std::string SessionPath(const std::string& id) const;
+  absl::Status Save(Session& s);
+  void SnapshotLoop();
+
   ServiceOptions options_;
   std::map<std::string, std::unique_ptr<ServedMap>> maps_;
   const CarryingModeClassifier* modes_;
   std::mutex mu_;                                             // guards sessions_
   std::map<std::string, std::shared_ptr<Session>> sessions_;  // by session id
   WorkerPool pool_;
+  std::mutex stop_mu_;
+  std::condition_variable stop_cv_;
+  bool stopping_ = false;
+  std::thread snapshotter_;
 };
 
 }  // namespace headway::server

@@ -2,7 +2,10 @@
 // real replay client and by hand-made streams for the error cases.
 #include "server/positioning_service.h"
 
+#include <unistd.h>
+
 #include <cmath>
+#include <filesystem>
 
 #include "client/replay.h"
 #include "core/eval/positioning.h"
@@ -40,22 +43,28 @@ class PositioningServiceTest : public ::testing::Test {
       }
     }
   }
-  void SetUp() override {
+  void SetUp() override { Start(""); }
+  void Start(const std::string& state_dir) {
     ServiceOptions o;
+    o.state_dir = state_dir;
     o.tokens = {{"tok-alice", "alice"}, {"tok-bob", "bob"}};
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
     maps["office"] = std::make_unique<ServedMap>(map::OfficeFloorMap());
     service_ = std::make_unique<PositioningService>(o, std::move(maps), modes_);
+    ASSERT_TRUE(service_->LoadAll().ok());
     grpc::ServerBuilder b;
     b.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);
     b.RegisterService(service_.get());
     server_ = b.BuildAndStart();
     ASSERT_TRUE(server_ && port_ > 0);
   }
-  void TearDown() override {
+  void TearDown() override { Stop(); }
+  void Stop() {
+    if (!server_) return;
     server_->Shutdown();
     server_.reset();
+    ASSERT_TRUE(service_->SaveAll().ok());
     service_.reset();
   }
   std::shared_ptr<grpc::Channel> Channel() const {
@@ -160,6 +169,32 @@ TEST_F(PositioningServiceTest, DroppedStreamResumesWithoutLoss) {
   }
   EXPECT_EQ(rest->track.front().step, first->track.back().step + 1);
   ExpectSameTracks(all, Reference());
+}
+
+TEST_F(PositioningServiceTest, GracefulRestartResumesSessionsWithIdenticalTracks) {
+  const std::string dir = ::testing::TempDir() + "/headway_state_" + std::to_string(getpid());
+  std::filesystem::remove_all(dir);
+  Stop();
+  Start(dir);
+  client::ReplayOptions o = Options("walk-3");
+  o.vanish_after_batches = 70;
+  auto first = client::Replay([&] { return Channel(); }, walk_->events, o);
+  ASSERT_TRUE(first.ok()) << first.status();
+  // SIGTERM's path: shut down, snapshot every session, start again on the
+  // same state folder.
+  Stop();
+  Start(dir);
+  auto rest = client::Replay([&] { return Channel(); }, walk_->events, Options("walk-3"));
+  ASSERT_TRUE(rest.ok()) << rest.status();
+  std::vector<PositionEstimate> all = first->track;
+  for (const PositionEstimate& e : rest->track) {
+    if (e.step > all.back().step) all.push_back(e);
+  }
+  ExpectSameTracks(all, Reference());
+  // The closed session's snapshot is gone.
+  Stop();
+  EXPECT_TRUE(std::filesystem::is_empty(dir));
+  std::filesystem::remove_all(dir);
 }
 
 TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharmed) {
