@@ -52,3 +52,8 @@ headway_test(pipeline_test core/pipeline_test.cc)
 # The server on loopback, with the real client.
 headway_test(positioning_service_test server/positioning_service_test.cc)
 target_link_libraries(positioning_service_test PRIVATE headway_server headway_client)
+
+add_test(NAME python_client_test
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/python_client_test.py
+          $<TARGET_FILE:headway> $<TARGET_FILE:headwayd>)
+set_tests_properties(python_client_test PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
