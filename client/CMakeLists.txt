@@ -11,6 +11,7 @@ add_executable(headway
   convert_command.cc
   dsp_command.cc
   headway_main.cc
+  load_command.cc
   locate_command.cc
   replay_command.cc
   map_command.cc

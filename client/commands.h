@@ -18,6 +18,7 @@ int RunLocateCommand(int argc, char** argv);
 // replay).
 absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path);
 int RunReplayCommand(int argc, char** argv);
+int RunLoadCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);

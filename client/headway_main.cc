@@ -30,6 +30,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunLocateCommand},
     {"replay", "stream a log to headwayd as a phone would and write the positions it returns",
      headway::cli::RunReplayCommand},
+    {"load", "N simulated users streaming to headwayd in real time: latency, CPU, memory",
+     headway::cli::RunLoadCommand},
     {"convert", "convert a recording (ilc, ipin, inria, oxford) to *.hwlog",
      headway::cli::RunConvertCommand},
 };

@@ -33,15 +33,9 @@ PositionEstimate FromProto(const v1::PositionUpdate& u) {
   return e;
 }
 
-// The log as Track messages; seq_before[i] is the seq of the last batch at
-// or before message i (what a resume skips).
-struct Messages {
-  std::vector<v1::TrackRequest> requests;
-  std::vector<uint64_t> seq_before;
-  std::vector<int64_t> t_ns;  // device time of each message, for pacing
-};
+}  // namespace
 
-Messages Build(const std::vector<SensorEvent>& events, double batch_s) {
+Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s) {
   Messages m;
   v1::TrackRequest batch;
   uint64_t seq = 0;
@@ -99,13 +93,11 @@ Messages Build(const std::vector<SensorEvent>& events, double batch_s) {
   return m;
 }
 
-}  // namespace
-
 absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Channel>()>& connect,
                                     const std::vector<SensorEvent>& events,
                                     const ReplayOptions& o) {
   if (o.session_id.empty()) return absl::InvalidArgumentError("replay: session_id is empty");
-  const Messages msgs = Build(events, o.batch_s);
+  const Messages msgs = BuildTrackMessages(events, o.batch_s);
   ReplayResult result;
   for (const v1::TrackRequest& r : msgs.requests) result.batches += r.has_imu();
   std::atomic<uint64_t> acked{0};

@@ -17,6 +17,7 @@
 #include "core/pipeline.h"
 #include "core/sensor_stream.h"
 #include "grpcpp/grpcpp.h"
+#include "headway/v1/positioning.grpc.pb.h"
 
 namespace headway::client {
 
@@ -41,6 +42,16 @@ struct ReplayResult {
   int64_t batches = 0;
   int reconnects = 0;
 };
+
+// A log as Track messages (IMU batches numbered from 1, beacon messages in
+// time order); seq_before[i] is the seq of the last batch at or before
+// message i (what a resume skips).
+struct Messages {
+  std::vector<v1::TrackRequest> requests;
+  std::vector<uint64_t> seq_before;
+  std::vector<int64_t> t_ns;  // device time of each message, for pacing
+};
+Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s);
 
 absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Channel>()>& connect,
                                     const std::vector<SensorEvent>& events,

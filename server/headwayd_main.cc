@@ -40,6 +40,9 @@ ABSL_FLAG(std::string, state_dir, "",
 ABSL_FLAG(double, snapshot_interval_s, 30, "seconds between periodic session snapshots");
 ABSL_FLAG(int, workers, 2, "worker threads for the positioning work");
 ABSL_FLAG(std::string, filter, "mpf", "filter of every session: mpf, opf, kf or pdr");
+ABSL_FLAG(std::string, pipeline, "full",
+          "'full', or 'null': batches are checked and acknowledged but not positioned "
+          "(measures the transport alone)");
 ABSL_FLAG(std::string, modes_model, "",
           "carrying-mode model (default: the shipped one; 'none': no mode recognition)");
 
@@ -139,6 +142,12 @@ int main(int argc, char** argv) {
     return 2;
   }
   options.pipeline = headway::PipelineOptions::ForFilter(kind);
+  if (absl::GetFlag(FLAGS_pipeline) == "null") {
+    options.null_pipeline = true;
+  } else if (absl::GetFlag(FLAGS_pipeline) != "full") {
+    std::fprintf(stderr, "headwayd: --pipeline must be full or null\n");
+    return 2;
+  }
   if (options.max_sessions < 1 || options.worker_threads < 1 || options.worker_threads > 256) {
     std::fprintf(stderr, "headwayd: --max_sessions must be >= 1 and --workers in [1, 256]\n");
     return 2;

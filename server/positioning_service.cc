@@ -166,7 +166,8 @@ class PositioningService::TrackReactor
         if (absl::Status st = p.CheckImu(samples); !st.ok())
           return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
         std::vector<PositionEstimate> out;
-        for (const ImuSample& s : samples) {
+        for (size_t i = 0; i < samples.size() && !service_->options_.null_pipeline; ++i) {
+          const ImuSample& s = samples[i];
           if (absl::Status st = p.AddImu(s, &out); !st.ok()) return FromAbsl(st);
         }
         session_->samples += samples.size();

@@ -27,6 +27,9 @@ struct ServiceOptions {
   int max_sessions = 10000;
   int max_batch_samples = 20000;  // a batch longer than this is refused
   int worker_threads = 2;
+  // Transport only (headwayd --pipeline=null): batches are checked and
+  // acknowledged but not positioned; for measuring the transport's share.
+  bool null_pipeline = false;
   PipelineOptions pipeline;  // per session (the seed is fixed: reproducible sessions)
   // Sessions are snapshotted here (one file per session) every
   // snapshot_interval_s and by SaveAll() at shutdown, and restored at start.

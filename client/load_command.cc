@@ -1,0 +1,222 @@
+// headway load: N simulated users streaming to headwayd in real time, each
+// its own Track stream (gRPC callback client: a few threads for any N).
+// Latency: from an IMU batch sent to its acknowledgement (the server acks a
+// batch once it is applied, after the batch's position updates).
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <fstream>
+#include <map>
+#include <mutex>
+#include <sstream>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "client/replay.h"
+#include "core/eval/metrics.h"
+#include "core/eval/positioning.h"
+
+namespace headway::cli {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// One user's stream: writes are paced by the scheduler, reads drain acks.
+class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse> {
+ public:
+  User(v1::Positioning::Stub* stub, const std::string& id, const std::string& token,
+       const client::Messages* msgs)
+      : msgs_(msgs) {
+    if (!token.empty()) ctx_.AddMetadata("authorization", "Bearer " + token);
+    open_.mutable_open()->set_session_id(id);
+    open_.mutable_open()->set_map_id("office");
+    stub->async()->Track(&ctx_, this);
+    StartRead(&resp_);
+    in_flight_ = true;
+    StartWrite(&open_);
+    StartCall();
+  }
+  // Called by the scheduler: sends everything due by `elapsed`.
+  void Pump(double elapsed_s) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (in_flight_ || done_ || next_ >= msgs_->requests.size()) return;
+    const double due = static_cast<double>(msgs_->t_ns[next_] - msgs_->t_ns[0]) * 1e-9;
+    if (due > elapsed_s) return;
+    const v1::TrackRequest& r = msgs_->requests[next_++];
+    if (r.has_imu()) sent_[r.imu().seq()] = Clock::now();
+    in_flight_ = true;
+    StartWrite(&r);
+  }
+  void Stop() {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (done_ || stopping_) return;
+    stopping_ = true;
+    if (!in_flight_) StartWritesDone();
+  }
+  void OnWriteDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    in_flight_ = false;
+    if (!ok) return;
+    if (stopping_) StartWritesDone();
+  }
+  void OnReadDone(bool ok) override {
+    if (!ok) return;
+    if (resp_.has_ack()) {
+      std::lock_guard<std::mutex> lock(mu_);
+      auto it = sent_.find(resp_.ack().seq());
+      if (it != sent_.end()) {
+        latencies_ms_.push_back(
+            std::chrono::duration<double, std::milli>(Clock::now() - it->second).count());
+        sent_.erase(it);
+      }
+    } else if (resp_.has_update()) {
+      ++updates_;
+    }
+    StartRead(&resp_);
+  }
+  void OnDone(const grpc::Status& s) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    status_ = s;
+    done_ = true;
+    cv_.notify_all();
+  }
+  void Wait() {
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait(lock, [this] { return done_; });
+  }
+  std::vector<double> latencies_ms_;
+  int64_t updates_ = 0;
+  grpc::Status status_;
+
+ private:
+  const client::Messages* msgs_;
+  grpc::ClientContext ctx_;
+  v1::TrackRequest open_;
+  v1::TrackResponse resp_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  size_t next_ = 0;
+  bool in_flight_ = false, done_ = false, stopping_ = false;
+  std::map<uint64_t, Clock::time_point> sent_;
+};
+
+// utime + stime (s) and resident memory (KiB) of a process.
+bool ProcessUsage(int pid, double* cpu_s, double* rss_kib) {
+  std::ifstream stat(absl::StrCat("/proc/", pid, "/stat"));
+  std::string line;
+  if (!std::getline(stat, line)) return false;
+  std::istringstream in(line.substr(line.rfind(')') + 2));
+  std::string f;
+  double utime = 0, stime = 0;
+  for (int i = 3; i <= 15 && in >> f; ++i) {
+    if (i == 14) utime = std::stod(f);
+    if (i == 15) stime = std::stod(f);
+  }
+  *cpu_s = (utime + stime) / static_cast<double>(sysconf(_SC_CLK_TCK));
+  std::ifstream status(absl::StrCat("/proc/", pid, "/status"));
+  while (std::getline(status, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) *rss_kib = std::stod(line.substr(6));
+  }
+  return true;
+}
+
+}  // namespace
+
+int RunLoadCommand(int argc, char** argv) {
+  std::string server = "127.0.0.1:50051", token;
+  int64_t users = 10, server_pid = 0;
+  double duration = 30, ramp = 5;
+  Flags flags("headway load",
+              "N simulated users stream a 100 Hz walk to headwayd in real time (1 s batches),\n"
+              "each on its own Track stream. Reports batch-to-acknowledgement latency\n"
+              "(p50/p99), late batches (> 1 s), errors and, with --server-pid, the server's\n"
+              "CPU use and resident memory per session. Plaintext only (loopback).");
+  flags.String("server", &server, "headwayd address (started with --insecure)");
+  flags.String("token", &token, "bearer token");
+  flags.Int("users", &users, "simulated users");
+  flags.Double("duration", &duration, "seconds each user streams");
+  flags.Double("ramp", &ramp, "seconds over which the users start");
+  flags.Int("server-pid", &server_pid, "headwayd's pid, for CPU and memory figures");
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0)) {
+    std::fprintf(stderr, "headway load: need 1 <= --users <= 100000, --duration > 0\n");
+    return kExitUsage;
+  }
+  eval::SimWalkOptions wo;
+  wo.duration_s = duration + 2;
+  wo.four_modes = duration >= 120;
+  absl::StatusOr<eval::SimWalk> walk = eval::SimulatePositioningWalk(wo);
+  if (!walk.ok()) {
+    std::fprintf(stderr, "headway load: %s\n", std::string(walk.status().message()).c_str());
+    return kExitFailure;
+  }
+  const client::Messages msgs = client::BuildTrackMessages(walk->events, 1.0);
+  auto channel = grpc::CreateChannel(server, grpc::InsecureChannelCredentials());
+  auto stub = v1::Positioning::NewStub(channel);
+  double cpu0 = 0, rss0 = 0, cpu1 = 0, rss1 = 0;
+  if (server_pid > 0 && !ProcessUsage(static_cast<int>(server_pid), &cpu0, &rss0)) {
+    std::fprintf(stderr, "headway load: no process %lld\n", static_cast<long long>(server_pid));
+    return kExitUsage;
+  }
+  const std::string run = absl::StrCat("load-", getpid(), "-", time(nullptr));
+  std::vector<std::unique_ptr<User>> all;
+  std::vector<Clock::time_point> start;
+  const auto t0 = Clock::now();
+  for (int64_t k = 0; k < users; ++k) {
+    all.push_back(std::make_unique<User>(stub.get(), absl::StrCat(run, "-", k), token, &msgs));
+    start.push_back(t0 + std::chrono::duration_cast<Clock::duration>(
+                             std::chrono::duration<double>(ramp * k / users)));
+  }
+  // Scheduler: every 5 ms, send what is due.
+  const auto end = t0 + std::chrono::duration_cast<Clock::duration>(
+                            std::chrono::duration<double>(ramp + duration));
+  while (Clock::now() < end) {
+    const auto now = Clock::now();
+    for (size_t k = 0; k < all.size(); ++k) {
+      if (now < start[k]) continue;
+      all[k]->Pump(std::chrono::duration<double>(now - start[k]).count());
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  for (auto& u : all) u->Stop();
+  for (auto& u : all) u->Wait();
+  if (server_pid > 0) ProcessUsage(static_cast<int>(server_pid), &cpu1, &rss1);
+  std::vector<double> lat;
+  int64_t errors = 0, updates = 0;
+  for (auto& u : all) {
+    lat.insert(lat.end(), u->latencies_ms_.begin(), u->latencies_ms_.end());
+    updates += u->updates_;
+    if (!u->status_.ok()) {
+      if (errors++ == 0)
+        std::fprintf(stderr, "headway load: first error: %s\n", u->status_.error_message().c_str());
+    }
+  }
+  const eval::ErrorStats s = eval::ComputeErrorStats(lat);
+  const int64_t late = std::count_if(lat.begin(), lat.end(), [](double v) { return v > 1000; });
+  std::printf("users %lld, %.0f s each: %lld batches acknowledged, %lld updates, %lld errors\n",
+              static_cast<long long>(users), duration, static_cast<long long>(s.n),
+              static_cast<long long>(updates), static_cast<long long>(errors));
+  std::vector<double> sorted = lat;
+  std::sort(sorted.begin(), sorted.end());
+  const double p99 = sorted.empty() ? 0.0 : eval::PercentileSorted(sorted, 0.99);
+  std::printf("batch -> ack latency: p50 %.1f ms, p99 %.1f ms, max %.1f ms; late (> 1 s): %lld\n",
+              s.p50, p99, s.max, static_cast<long long>(late));
+  if (server_pid > 0) {
+    std::printf(
+        "server: %.2f CPU-s over %.0f s (%.2f cores), RSS %.0f -> %.0f MiB, %.1f KiB per "
+        "session\n",
+        cpu1 - cpu0, ramp + duration, (cpu1 - cpu0) / (ramp + duration), rss0 / 1024, rss1 / 1024,
+        (rss1 - rss0) / users);
+  }
+  const bool held = errors == 0 && late == 0 && s.n > 0;
+  std::printf("held in real time: %s\n", held ? "yes" : "no");
+  return held ? kExitOk : kExitFailure;
+}
+
+}  // namespace headway::cli
