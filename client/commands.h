@@ -4,9 +4,11 @@
 #define HEADWAY_CLIENT_COMMANDS_H_
 
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "core/calib/mag_calibration.h"
+#include "core/pipeline.h"
 
 namespace headway::cli {
 
@@ -17,6 +19,9 @@ int RunLocateCommand(int argc, char** argv);
 // Fits a magnetometer calibration from a two-axis rotation capture (locate,
 // replay).
 absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path);
+// Prints the track's errors against the log's ground truth, if it has any.
+void PrintTruthErrors(const std::string& format, const std::string& log,
+                      const std::vector<PositionEstimate>& track);
 int RunReplayCommand(int argc, char** argv);
 int RunLoadCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);

@@ -27,6 +27,23 @@ int Fail(const absl::Status& s, int code) {
 
 }  // namespace
 
+void PrintTruthErrors(const std::string& format, const std::string& log,
+                      const std::vector<PositionEstimate>& track) {
+  absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
+  if (!truth.ok() || truth->poses.empty() || track.empty()) return;
+  std::vector<eval::TrackPoint> points;
+  for (const PositionEstimate& p : track) points.push_back({p.t_ns, p.x_m, p.y_m, p.heading_rad});
+  std::vector<double> errors;
+  for (const PoseTruth& t : truth->poses) {
+    // Within the track only: InterpolateTrack never extrapolates.
+    if (std::optional<Eigen::Vector2d> p = eval::InterpolateTrack(points, t.t_ns))
+      errors.push_back((*p - t.position_m.head<2>()).norm());
+  }
+  const eval::ErrorStats s = eval::ComputeErrorStats(errors);
+  std::printf("error at %lld truth points: p50 %.2f m, p67 %.2f m, p95 %.2f m, max %.2f m\n",
+              static_cast<long long>(s.n), s.p50, s.p67, s.p95, s.max);
+}
+
 absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path) {
   std::string format;
   absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, path);
@@ -159,20 +176,7 @@ int RunLocateCommand(int argc, char** argv) {
                  "map lists\n");
     return kExitFailure;
   }
-  absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
-  if (truth.ok() && !truth->poses.empty() && !track.empty()) {
-    std::vector<eval::TrackPoint> points;
-    for (const PositionEstimate& p : track) points.push_back({p.t_ns, p.x_m, p.y_m, p.heading_rad});
-    std::vector<double> errors;
-    for (const PoseTruth& t : truth->poses) {
-      if (t.t_ns < track.front().t_ns || t.t_ns > track.back().t_ns) continue;
-      if (std::optional<Eigen::Vector2d> p = eval::InterpolateTrack(points, t.t_ns))
-        errors.push_back((*p - t.position_m.head<2>()).norm());
-    }
-    const eval::ErrorStats s = eval::ComputeErrorStats(errors);
-    std::printf("error at %lld truth points: p50 %.2f m, p67 %.2f m, p95 %.2f m, max %.2f m\n",
-                static_cast<long long>(s.n), s.p50, s.p67, s.p95, s.max);
-  }
+  PrintTruthErrors(format, log, track);
   return kExitOk;
 }
 

@@ -120,8 +120,8 @@ int RunReplayCommand(int argc, char** argv) {
   if (absl::Status s = eval::WriteTrackCsv(out, r->track); !s.ok()) return fail(s, kExitFailure);
   std::printf("%s: %zu updates from %lld batches (%d reconnects) -> %s\n", o.session_id.c_str(),
               r->track.size(), static_cast<long long>(r->batches), r->reconnects, out.c_str());
-  absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
   if (!plot.empty()) {
+    absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
     const map::FloorMap office = map::OfficeFloorMap();
     eval::FloorCanvas canvas(cv::Mat(), office.width_m(), office.height_m(), 12.0);
     for (const map::Segment& w : office.walls) canvas.DrawSegment(w.a, w.b, {0, 0, 0}, 2);
@@ -137,18 +137,7 @@ int RunReplayCommand(int argc, char** argv) {
     if (absl::Status s = canvas.Write(plot, "headway replay: " + o.session_id); !s.ok())
       return fail(s, kExitFailure);
   }
-  if (truth.ok() && !truth->poses.empty() && !r->track.empty()) {
-    std::vector<eval::TrackPoint> points;
-    for (const PositionEstimate& p : r->track) points.push_back({p.t_ns, p.x_m, p.y_m, 0});
-    std::vector<double> errors;
-    for (const PoseTruth& t : truth->poses) {
-      if (std::optional<Eigen::Vector2d> p = eval::InterpolateTrack(points, t.t_ns))
-        errors.push_back((*p - t.position_m.head<2>()).norm());
-    }
-    const eval::ErrorStats s = eval::ComputeErrorStats(errors);
-    std::printf("error at %lld truth points: p50 %.2f m, p67 %.2f m, p95 %.2f m, max %.2f m\n",
-                static_cast<long long>(s.n), s.p50, s.p67, s.p95, s.max);
-  }
+  PrintTruthErrors(format, log, r->track);
   return kExitOk;
 }
 

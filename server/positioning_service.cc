@@ -95,14 +95,18 @@ class PositioningService::TrackReactor
 
   void OnReadDone(bool ok) override {
     if (!ok) {  // the client half-closed, or the stream broke: keep the session
-      FinishWith(grpc::Status::OK, /*end_session=*/false);
+      Release(/*end_session=*/false);
+      FinishWith(grpc::Status::OK);
       return;
     }
     service_->pool_.Post([this] {
       const grpc::Status st = Handle(request_);
-      if (!st.ok()) {
-        FinishWith(st, false);
-      } else if (!closing_) {
+      if (!st.ok() || closing_) {
+        // The session is free (or gone) before the client sees the status,
+        // so an immediate reconnect can resume it.
+        Release(/*end_session=*/closing_);
+        FinishWith(st);
+      } else {
         StartRead(&request_);
       }
     });
@@ -121,7 +125,7 @@ class PositioningService::TrackReactor
   }
 
   void OnDone() override {
-    if (session_) service_->Detach(session_, end_session_);
+    Release(/*end_session=*/false);  // a cancelled stream
     delete this;
   }
 
@@ -208,7 +212,6 @@ class PositioningService::TrackReactor
         r.mutable_closed()->set_samples(session_->samples);
         Write(std::move(r));
         closing_ = true;
-        FinishWith(grpc::Status::OK, /*end_session=*/true);
         return grpc::Status::OK;
       }
       case v1::TrackRequest::MSG_NOT_SET:
@@ -233,11 +236,16 @@ class PositioningService::TrackReactor
     }
   }
 
+  // Detaches from the session (once), ending it when asked.
+  void Release(bool end_session) {
+    if (session_ && !released_) service_->Detach(session_, end_session);
+    released_ = true;
+  }
+
   // Finishes once the queued writes are out.
-  void FinishWith(const grpc::Status& st, bool end_session) {
+  void FinishWith(const grpc::Status& st) {
     std::lock_guard<std::mutex> lock(mu_);
     if (finish_pending_ || finished_) return;
-    end_session_ = end_session;
     if (writing_) {
       finish_pending_ = true;
       finish_status_ = st;
@@ -254,7 +262,8 @@ class PositioningService::TrackReactor
   bool closing_ = false;
   std::mutex mu_;  // guards the write queue and the finish state
   std::deque<v1::TrackResponse> writes_;
-  bool writing_ = false, finish_pending_ = false, finished_ = false, end_session_ = false;
+  bool writing_ = false, finish_pending_ = false, finished_ = false;
+  bool released_ = false;  // touched by one thread at a time (reads are sequential)
   grpc::Status finish_status_;
 };
 
@@ -503,6 +512,14 @@ grpc::Status PositioningService::Find(const std::string& user, const std::string
   return grpc::Status::OK;
 }
 
+grpc::Status PositioningService::CallersSession(const grpc::CallbackServerContext* context,
+                                                const std::string& id,
+                                                std::shared_ptr<Session>* session) {
+  std::string user;
+  grpc::Status st = Authenticate(context, &user);
+  return st.ok() ? Find(user, id, session) : st;
+}
+
 void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const {
   info->set_session_id(s.id);
   info->set_map_id(s.map_id);
@@ -543,10 +560,8 @@ grpc::ServerUnaryReactor* PositioningService::GetSession(grpc::CallbackServerCon
                                                          const v1::GetSessionRequest* request,
                                                          v1::SessionInfo* response) {
   grpc::ServerUnaryReactor* r = context->DefaultReactor();
-  std::string user;
   std::shared_ptr<Session> s;
-  grpc::Status st = Authenticate(context, &user);
-  if (st.ok()) st = Find(user, request->session_id(), &s);
+  grpc::Status st = CallersSession(context, request->session_id(), &s);
   if (st.ok()) {
     std::lock_guard<std::mutex> slock(s->mu);
     Describe(*s, response);
@@ -559,10 +574,8 @@ grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerCon
                                                          const v1::EndSessionRequest* request,
                                                          v1::SessionInfo* response) {
   grpc::ServerUnaryReactor* r = context->DefaultReactor();
-  std::string user;
   std::shared_ptr<Session> s;
-  grpc::Status st = Authenticate(context, &user);
-  if (st.ok()) st = Find(user, request->session_id(), &s);
+  grpc::Status st = CallersSession(context, request->session_id(), &s);
   if (st.ok()) {
     std::lock_guard<std::mutex> lock(mu_);
     std::lock_guard<std::mutex> slock(s->mu);

@@ -90,6 +90,9 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // A session the user may see, or NOT_FOUND / PERMISSION_DENIED.
   grpc::Status Find(const std::string& user, const std::string& id,
                     std::shared_ptr<Session>* session);
+  // Authenticate + Find.
+  grpc::Status CallersSession(const grpc::CallbackServerContext* context, const std::string& id,
+                              std::shared_ptr<Session>* session);
   void Describe(const Session& s, v1::SessionInfo* info) const;
 
   std::string SessionPath(const std::string& id) const;
