@@ -38,6 +38,9 @@ ABSL_FLAG(std::string, state_dir, "",
           "folder for session snapshots: written every --snapshot_interval_s and on SIGTERM, "
           "read at start (empty: sessions do not survive a restart)");
 ABSL_FLAG(double, snapshot_interval_s, 30, "seconds between periodic session snapshots");
+ABSL_FLAG(double, idle_timeout_s, 3600,
+          "end sessions without a stream for this long (their user state is kept); 0 = never");
+ABSL_FLAG(double, stats_interval_s, 60, "seconds between stats log lines; 0 = none");
 ABSL_FLAG(int, workers, 2, "worker threads for the positioning work");
 ABSL_FLAG(std::string, filter, "mpf", "filter of every session: mpf, opf, kf or pdr");
 ABSL_FLAG(std::string, pipeline, "full",
@@ -135,6 +138,15 @@ int main(int argc, char** argv) {
   options.max_sessions = absl::GetFlag(FLAGS_max_sessions);
   options.state_dir = absl::GetFlag(FLAGS_state_dir);
   options.snapshot_interval_s = absl::GetFlag(FLAGS_snapshot_interval_s);
+  options.idle_timeout_s = absl::GetFlag(FLAGS_idle_timeout_s);
+  options.stats_interval_s = absl::GetFlag(FLAGS_stats_interval_s);
+  if (!(options.snapshot_interval_s >= 0 && options.idle_timeout_s >= 0 &&
+        options.stats_interval_s >= 0)) {
+    std::fprintf(stderr,
+                 "headwayd: --snapshot_interval_s, --idle_timeout_s and --stats_interval_s must "
+                 "be >= 0\n");
+    return 2;
+  }
   options.worker_threads = absl::GetFlag(FLAGS_workers);
   headway::FilterKind kind;
   if (!headway::ParseFilterKind(absl::GetFlag(FLAGS_filter), &kind)) {

@@ -1,5 +1,7 @@
 #include "server/positioning_service.h"
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -23,6 +25,7 @@ struct PositioningService::Session {
   uint64_t last_acked_seq = 0;
   uint64_t samples = 0;
   bool streaming = false;
+  std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
 };
 
 namespace {
@@ -163,6 +166,7 @@ class PositioningService::TrackReactor
         if (b.samples_size() > service_->options_.max_batch_samples)
           return Invalid(absl::StrCat("batch ", b.seq(), " has ", b.samples_size(),
                                       " samples; at most ", service_->options_.max_batch_samples));
+        const auto started = std::chrono::steady_clock::now();
         std::vector<ImuSample> samples;
         samples.reserve(b.samples_size());
         for (const v1::ImuSample& s : b.samples()) samples.push_back(FromProto(s));
@@ -176,6 +180,10 @@ class PositioningService::TrackReactor
         }
         session_->samples += samples.size();
         session_->last_acked_seq = b.seq();
+        session_->last_activity = std::chrono::steady_clock::now();
+        service_->RecordBatch(
+            std::chrono::duration<double>(session_->last_activity - started).count(),
+            samples.size(), out.size());
         for (const PositionEstimate& e : out) {
           v1::TrackResponse r;
           ToProto(e, r.mutable_update());
@@ -274,8 +282,7 @@ PositioningService::PositioningService(ServiceOptions options,
       maps_(std::move(maps)),
       modes_(modes),
       pool_(options_.worker_threads) {
-  if (!options_.state_dir.empty() && options_.snapshot_interval_s > 0)
-    snapshotter_ = std::thread([this] { SnapshotLoop(); });
+  snapshotter_ = std::thread([this] { MaintenanceLoop(); });
 }
 
 PositioningService::~PositioningService() {
@@ -287,15 +294,90 @@ PositioningService::~PositioningService() {
   if (snapshotter_.joinable()) snapshotter_.join();
 }
 
-void PositioningService::SnapshotLoop() {
+void PositioningService::MaintenanceLoop() {
+  using Clock = std::chrono::steady_clock;
+  auto last_snapshot = Clock::now(), last_stats = Clock::now();
   std::unique_lock<std::mutex> lock(stop_mu_);
-  while (!stop_cv_.wait_for(
-      lock, std::chrono::milliseconds(static_cast<int64_t>(options_.snapshot_interval_s * 1000)),
-      [this] { return stopping_; })) {
+  while (!stop_cv_.wait_for(lock, std::chrono::seconds(1), [this] { return stopping_; })) {
     lock.unlock();
-    if (absl::Status st = SaveAll(); !st.ok())
-      std::fprintf(stderr, "headwayd: snapshot: %s\n", std::string(st.message()).c_str());
+    const auto now = Clock::now();
+    if (!options_.state_dir.empty() && options_.snapshot_interval_s > 0 &&
+        std::chrono::duration<double>(now - last_snapshot).count() >=
+            options_.snapshot_interval_s) {
+      last_snapshot = now;
+      if (absl::Status st = SaveAll(); !st.ok())
+        std::fprintf(stderr, "headwayd: snapshot: %s\n", std::string(st.message()).c_str());
+    }
+    if (options_.idle_timeout_s > 0) ExpireIdle();
+    const double since = std::chrono::duration<double>(now - last_stats).count();
+    if (options_.stats_interval_s > 0 && since >= options_.stats_interval_s) {
+      last_stats = now;
+      LogStats(since);
+    }
     lock.lock();
+  }
+}
+
+void PositioningService::RecordBatch(double seconds, size_t samples, size_t updates) {
+  std::lock_guard<std::mutex> lock(stats_mu_);
+  if (batch_ms_.size() < 100000) batch_ms_.push_back(static_cast<float>(seconds * 1000));
+  ++stat_batches_;
+  stat_samples_ += static_cast<int64_t>(samples);
+  stat_updates_ += static_cast<int64_t>(updates);
+}
+
+void PositioningService::LogStats(double interval_s) {
+  std::vector<float> ms;
+  int64_t batches, samples, updates;
+  {
+    std::lock_guard<std::mutex> lock(stats_mu_);
+    ms.swap(batch_ms_);
+    batches = stat_batches_;
+    samples = stat_samples_;
+    updates = stat_updates_;
+    stat_batches_ = stat_samples_ = stat_updates_ = 0;
+  }
+  size_t sessions = 0, streaming = 0;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    sessions = sessions_.size();
+    for (const auto& [id, s] : sessions_) {
+      std::lock_guard<std::mutex> slock(s->mu);
+      streaming += s->streaming;
+    }
+  }
+  std::sort(ms.begin(), ms.end());
+  auto pct = [&](double q) {
+    return ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, static_cast<size_t>(q * ms.size()))];
+  };
+  std::printf(
+      "headwayd: stats sessions=%zu streaming=%zu batches_per_s=%.1f samples_per_s=%.0f "
+      "updates_per_s=%.1f queue=%zu batch_ms_p50=%.2f batch_ms_p99=%.2f\n",
+      sessions, streaming, batches / interval_s, samples / interval_s, updates / interval_s,
+      pool_.pending(), pct(0.5), pct(0.99));
+  std::fflush(stdout);
+}
+
+void PositioningService::EndLocked(const std::shared_ptr<Session>& s) {
+  users_[s->user] = s->pipeline->user_state();
+  sessions_.erase(s->id);
+  std::error_code ec;
+  if (!options_.state_dir.empty()) std::filesystem::remove(SessionPath(s->id), ec);
+}
+
+void PositioningService::ExpireIdle() {
+  const auto now = std::chrono::steady_clock::now();
+  std::lock_guard<std::mutex> lock(mu_);
+  std::vector<std::shared_ptr<Session>> idle;
+  for (const auto& [id, s] : sessions_) {
+    std::lock_guard<std::mutex> slock(s->mu);
+    if (!s->streaming &&
+        std::chrono::duration<double>(now - s->last_activity).count() > options_.idle_timeout_s)
+      idle.push_back(s);
+  }
+  for (const auto& s : idle) {
+    std::lock_guard<std::mutex> slock(s->mu);
+    EndLocked(s);
   }
 }
 
@@ -455,7 +537,10 @@ grpc::Status PositioningService::Attach(const std::string& user, const v1::OpenS
   s->id = open.session_id();
   s->user = user;
   s->map_id = open.map_id();
+  // What earlier sessions of this user learnt (step length, p_record, the
+  // calibration), unless the phone sends a calibration now.
   UserState user_state;
+  if (auto u = users_.find(user); u != users_.end()) user_state = u->second;
   if (open.has_mag_calibration()) {
     const v1::MagCalibration& c = open.mag_calibration();
     if (c.soft_iron_inv_size() != 9)
@@ -488,15 +573,10 @@ grpc::Status PositioningService::Attach(const std::string& user, const v1::OpenS
 
 void PositioningService::Detach(const std::shared_ptr<Session>& s, bool end) {
   std::lock_guard<std::mutex> lock(mu_);
-  {
-    std::lock_guard<std::mutex> slock(s->mu);
-    s->streaming = false;
-  }
-  if (end) {
-    sessions_.erase(s->id);
-    std::error_code ec;
-    if (!options_.state_dir.empty()) std::filesystem::remove(SessionPath(s->id), ec);
-  }
+  std::lock_guard<std::mutex> slock(s->mu);
+  s->streaming = false;
+  s->last_activity = std::chrono::steady_clock::now();
+  if (end) EndLocked(s);
 }
 
 grpc::Status PositioningService::Find(const std::string& user, const std::string& id,
@@ -584,9 +664,7 @@ grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerCon
                         absl::StrCat("session '", s->id, "' is streaming; close its stream"));
     } else {
       Describe(*s, response);
-      sessions_.erase(s->id);
-      std::error_code ec;
-      if (!options_.state_dir.empty()) std::filesystem::remove(SessionPath(s->id), ec);
+      EndLocked(s);
     }
   }
   r->Finish(st);

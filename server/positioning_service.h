@@ -35,6 +35,11 @@ struct ServiceOptions {
   // snapshot_interval_s and by SaveAll() at shutdown, and restored at start.
   std::string state_dir;
   double snapshot_interval_s = 30;
+  // Sessions without a stream for this long are ended (their learnt user
+  // state kept); 0 = never.
+  double idle_timeout_s = 3600;
+  // A one-line key=value stats log every this many seconds; 0 = never.
+  double stats_interval_s = 60;
 };
 
 // A loaded map, shared by every session on it.
@@ -97,13 +102,22 @@ class PositioningService final : public v1::Positioning::CallbackService {
 
   std::string SessionPath(const std::string& id) const;
   absl::Status Save(Session& s);
-  void SnapshotLoop();
+  void MaintenanceLoop();  // snapshots, idle expiry, stats
+  void ExpireIdle();
+  void LogStats(double interval_s);
+  // Ends a session: its learnt state is kept for the user's next one.
+  void EndLocked(const std::shared_ptr<Session>& s);  // mu_ and s->mu held
+  void RecordBatch(double seconds, size_t samples, size_t updates);
 
   ServiceOptions options_;
   std::map<std::string, std::unique_ptr<ServedMap>> maps_;
   const CarryingModeClassifier* modes_;
   std::mutex mu_;                                             // guards sessions_
   std::map<std::string, std::shared_ptr<Session>> sessions_;  // by session id
+  std::map<std::string, UserState> users_;  // learnt per user, for the next session
+  std::mutex stats_mu_;                     // guards the figures since the last stats line
+  std::vector<float> batch_ms_;
+  int64_t stat_batches_ = 0, stat_samples_ = 0, stat_updates_ = 0;
   WorkerPool pool_;
   std::mutex stop_mu_;
   std::condition_variable stop_cv_;

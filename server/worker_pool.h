@@ -28,6 +28,11 @@ class WorkerPool {
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
 
+  size_t pending() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return tasks_.size();
+  }
+
   void Post(std::function<void()> task) {
     {
       std::lock_guard<std::mutex> lock(mu_);

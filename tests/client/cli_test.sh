@@ -93,7 +93,8 @@ wait $pid || fail "headwayd exits 0 on SIGTERM"
 # simulated walk through it and gets the same track as locate on the same
 # raw samples (differences only from the proto's float samples).
 printf '# token user\ntok-alice alice\n' >"$tmp/tokens"
-"$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" >"$tmp/out" 2>"$tmp/err" &
+"$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" --stats_interval_s 1 \
+  >"$tmp/out" 2>"$tmp/err" &
 pid=$!
 for _ in $(seq 100); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
 port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$tmp/out")
@@ -107,6 +108,8 @@ set +e
   --out "$tmp/x.csv" 2>"$tmp/err"; rc=$?
 set -e
 [ $rc -eq 1 ] && grep -q "unknown bearer token" "$tmp/err" || fail "a wrong token is refused"
+for _ in $(seq 30); do grep -q "stats sessions=" "$tmp/out" && break; sleep 0.1; done
+grep -q "stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/out" || fail "headwayd logs stats"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
 grep -q "shutting down" "$tmp/out" || fail "headwayd drains on SIGTERM"

@@ -4,8 +4,10 @@
 
 #include <unistd.h>
 
+#include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <thread>
 
 #include "client/replay.h"
 #include "core/eval/positioning.h"
@@ -44,9 +46,10 @@ class PositioningServiceTest : public ::testing::Test {
     }
   }
   void SetUp() override { Start(""); }
-  void Start(const std::string& state_dir) {
+  void Start(const std::string& state_dir, double idle_timeout_s = 3600) {
     ServiceOptions o;
     o.state_dir = state_dir;
+    o.idle_timeout_s = idle_timeout_s;
     o.tokens = {{"tok-alice", "alice"}, {"tok-bob", "bob"}};
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
@@ -195,6 +198,43 @@ TEST_F(PositioningServiceTest, GracefulRestartResumesSessionsWithIdenticalTracks
   Stop();
   EXPECT_TRUE(std::filesystem::is_empty(dir));
   std::filesystem::remove_all(dir);
+}
+
+TEST_F(PositioningServiceTest, IdleSessionsExpire) {
+  Stop();
+  Start("", /*idle_timeout_s=*/1.0);
+  client::ReplayOptions o = Options("idle");
+  o.vanish_after_batches = 5;
+  ASSERT_TRUE(client::Replay([&] { return Channel(); }, walk_->events, o).ok());
+  auto stub = v1::Positioning::NewStub(Channel());
+  v1::GetSessionRequest get;
+  get.set_session_id("idle");
+  v1::SessionInfo info;
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-alice");
+    ASSERT_TRUE(stub->GetSession(&ctx, get, &info).ok());
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(3500));
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  EXPECT_EQ(stub->GetSession(&ctx, get, &info).error_code(), grpc::StatusCode::NOT_FOUND);
+}
+
+TEST_F(PositioningServiceTest, AUsersNextSessionStartsFromWhatTheLastOneLearnt) {
+  auto first = client::Replay([&] { return Channel(); }, walk_->events, Options("a-1"));
+  ASSERT_TRUE(first.ok());
+  // Alice's second session starts with her learnt step model and p_record;
+  // Bob's first one from the defaults, like the offline reference.
+  auto again = client::Replay([&] { return Channel(); }, walk_->events, Options("a-2"));
+  auto bob = client::Replay([&] { return Channel(); }, walk_->events, Options("b-1", "tok-bob"));
+  ASSERT_TRUE(again.ok() && bob.ok());
+  ExpectSameTracks(bob->track, Reference());
+  ASSERT_EQ(again->track.size(), bob->track.size());
+  bool differs = false;
+  for (size_t i = 0; i < bob->track.size(); ++i)
+    differs |= again->track[i].step_length_m != bob->track[i].step_length_m;
+  EXPECT_TRUE(differs);
 }
 
 TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharmed) {
