@@ -693,4 +693,49 @@ grpc::ServerUnaryReactor* PositioningService::ListMaps(grpc::CallbackServerConte
   return r;
 }
 
+grpc::ServerUnaryReactor* PositioningService::CalibrateMagnetometer(
+    grpc::CallbackServerContext* context, const v1::CalibrateMagnetometerRequest* request,
+    v1::CalibrateMagnetometerResponse* response) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  std::string user;
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
+    r->Finish(st);
+    return r;
+  }
+  if (request->raw_mag_ut_size() > 200000) {
+    r->Finish(Invalid("at most 200000 readings"));
+    return r;
+  }
+  std::vector<Eigen::Vector3d> raw;
+  raw.reserve(request->raw_mag_ut_size());
+  for (const v1::Vector3& v : request->raw_mag_ut()) raw.emplace_back(v.x(), v.y(), v.z());
+  calib::MagCalibrationOptions o;
+  o.reference_field_ut = request->reference_field_ut();
+  std::string err;
+  if (!o.IsValid(&err)) {
+    r->Finish(Invalid(err));
+    return r;
+  }
+  // A few milliseconds of fitting: fine on the RPC thread.
+  absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(raw, o);
+  if (!rep.ok()) {
+    r->Finish(FromAbsl(rep.status()));
+    return r;
+  }
+  v1::MagCalibration* c = response->mutable_calibration();
+  for (int i = 0; i < 9; ++i) c->add_soft_iron_inv(rep->calibration.soft_iron_inv(i / 3, i % 3));
+  c->mutable_hard_iron_ut()->set_x(static_cast<float>(rep->calibration.hard_iron_ut.x()));
+  c->mutable_hard_iron_ut()->set_y(static_cast<float>(rep->calibration.hard_iron_ut.y()));
+  c->mutable_hard_iron_ut()->set_z(static_cast<float>(rep->calibration.hard_iron_ut.z()));
+  c->set_field_ut(rep->calibration.field_ut);
+  response->set_samples_used(rep->samples_used);
+  response->set_outliers_rejected(rep->outliers_rejected);
+  response->set_raw_magnitude_std_ut(rep->raw_magnitude_std_ut);
+  response->set_calibrated_magnitude_std_ut(rep->calibrated_magnitude_std_ut);
+  response->set_variance_reduction_pct(rep->variance_reduction_pct);
+  response->set_summary(rep->summary);
+  r->Finish(grpc::Status::OK);
+  return r;
+}
+
 }  // namespace headway::server

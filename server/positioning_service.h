@@ -81,6 +81,9 @@ class PositioningService final : public v1::Positioning::CallbackService {
   grpc::ServerUnaryReactor* ListMaps(grpc::CallbackServerContext* context,
                                      const v1::ListMapsRequest* request,
                                      v1::ListMapsResponse* response) override;
+  grpc::ServerUnaryReactor* CalibrateMagnetometer(
+      grpc::CallbackServerContext* context, const v1::CalibrateMagnetometerRequest* request,
+      v1::CalibrateMagnetometerResponse* response) override;
 
   struct Session;
   class TrackReactor;

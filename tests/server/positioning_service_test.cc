@@ -11,6 +11,7 @@
 
 #include "client/replay.h"
 #include "core/eval/positioning.h"
+#include "core/sim/simulator.h"
 #include "grpcpp/grpcpp.h"
 #include "gtest/gtest.h"
 
@@ -331,6 +332,36 @@ TEST_F(PositioningServiceTest, SecondStreamForALiveSessionIsRefused) {
   while (first->Read(&resp)) {
   }
   EXPECT_TRUE(first->Finish().ok());
+}
+
+TEST_F(PositioningServiceTest, CalibratesAMagnetometerCapture) {
+  sim::MagCaptureOptions mo;
+  mo.seed = 3;
+  const sim::MagCapture cap = sim::SimulateMagCapture(mo);
+  v1::CalibrateMagnetometerRequest req;
+  for (const ImuSample& s : cap.samples) {
+    v1::Vector3* v = req.add_raw_mag_ut();
+    v->set_x(static_cast<float>(s.mag_ut.x()));
+    v->set_y(static_cast<float>(s.mag_ut.y()));
+    v->set_z(static_cast<float>(s.mag_ut.z()));
+  }
+  auto stub = v1::Positioning::NewStub(Channel());
+  v1::CalibrateMagnetometerResponse resp;
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-alice");
+    ASSERT_TRUE(stub->CalibrateMagnetometer(&ctx, req, &resp).ok());
+  }
+  EXPECT_EQ(resp.calibration().soft_iron_inv_size(), 9);
+  EXPECT_NEAR(resp.calibration().hard_iron_ut().x(), cap.hard_iron_ut.x(), 2.0);
+  EXPECT_GT(resp.variance_reduction_pct(), 80);
+  // Too little data is refused with a reason.
+  req.mutable_raw_mag_ut()->DeleteSubrange(10, req.raw_mag_ut_size() - 10);
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  const grpc::Status st = stub->CalibrateMagnetometer(&ctx, req, &resp);
+  EXPECT_FALSE(st.ok());
+  EXPECT_FALSE(st.error_message().empty());
 }
 
 TEST_F(PositioningServiceTest, ListsMapsAndOwnSessions) {
