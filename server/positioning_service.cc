@@ -425,6 +425,32 @@ absl::Status PositioningService::SaveAll() {
     std::lock_guard<std::mutex> lock(s->mu);
     if (absl::Status st = Save(*s); !st.ok() && first.ok()) first = st;
   }
+  // What each user's ended sessions learnt.
+  StateWriter w;
+  w.Raw("HWUSER1", 8);
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    w.Put<uint64_t>(users_.size());
+    for (const auto& [user, u] : users_) {
+      w.Put(user);
+      w.Put<uint8_t>(u.mag_calibration.has_value());
+      if (u.mag_calibration) {
+        w.Put(u.mag_calibration->soft_iron_inv);
+        w.Put(u.mag_calibration->hard_iron_ut);
+        w.Put(u.mag_calibration->field_ut);
+      }
+      w.Put(u.step_model.alpha_m_per_hz);
+      w.Put(u.step_model.beta_m_per_var);
+      w.Put(u.step_model.gamma_m);
+      for (double p : u.p_record) w.Put(p);
+    }
+  }
+  const std::string path = (std::filesystem::path(options_.state_dir) / "users.state").string();
+  std::ofstream out(path + ".tmp", std::ios::binary | std::ios::trunc);
+  out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
+  out.close();
+  std::filesystem::rename(path + ".tmp", path, ec);
+  if ((!out || ec) && first.ok()) first = absl::DataLossError(absl::StrCat(path, ": write failed"));
   return first;
 }
 
@@ -433,6 +459,44 @@ absl::StatusOr<int> PositioningService::LoadAll() {
   std::error_code ec;
   if (!std::filesystem::is_directory(options_.state_dir, ec)) return 0;
   int restored = 0;
+  if (std::ifstream in(std::filesystem::path(options_.state_dir) / "users.state", std::ios::binary);
+      in) {
+    std::stringstream ss;
+    ss << in.rdbuf();
+    const std::string bytes = ss.str();
+    StateReader r(bytes);
+    char magic[8];
+    r.Raw(magic, 8);
+    uint64_t n = 0;
+    r.Get(&n);
+    std::map<std::string, UserState> users;
+    for (uint64_t i = 0; i < n && !r.failed(); ++i) {
+      std::string user;
+      UserState u;
+      uint8_t has_cal = 0;
+      r.Get(&user);
+      r.Get(&has_cal);
+      if (has_cal) {
+        calib::MagCalibration c;
+        r.Get(&c.soft_iron_inv);
+        r.Get(&c.hard_iron_ut);
+        r.Get(&c.field_ut);
+        u.mag_calibration = c;
+      }
+      r.Get(&u.step_model.alpha_m_per_hz);
+      r.Get(&u.step_model.beta_m_per_var);
+      r.Get(&u.step_model.gamma_m);
+      for (double& p : u.p_record) r.Get(&p);
+      users[user] = u;
+    }
+    if (r.failed() || !r.at_end() || std::memcmp(magic, "HWUSER1", 8) != 0) {
+      std::fprintf(stderr, "headwayd: %s/users.state: corrupt, user state not restored\n",
+                   options_.state_dir.c_str());
+    } else {
+      std::lock_guard<std::mutex> lock(mu_);
+      users_ = std::move(users);
+    }
+  }
   for (const auto& e : std::filesystem::directory_iterator(options_.state_dir, ec)) {
     if (e.path().extension() != ".session") continue;
     std::ifstream in(e.path(), std::ios::binary);

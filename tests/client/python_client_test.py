@@ -76,7 +76,9 @@ def main():
                        check=True, stdout=subprocess.DEVNULL)
         tokens = os.path.join(tmp, "tokens")
         with open(tokens, "w") as f:
-            f.write("tok-py pyuser\n")
+            # Two users: a user's second session would start from what the
+            # first learnt, so each client streams as its own new user.
+            f.write("tok-py pyuser\ntok-cpp cppuser\n")
         log = open(os.path.join(tmp, "headwayd.log"), "w")
         server = subprocess.Popen([headwayd, "--insecure", "--listen", "127.0.0.1:0",
                                    "--tokens", tokens], stdout=log, stderr=subprocess.STDOUT)
@@ -139,7 +141,7 @@ def main():
         # The C++ client on the same log gets the same track.
         csv = os.path.join(tmp, "cpp.csv")
         subprocess.run([headway, "replay", "--server", "127.0.0.1:" + port, "--insecure",
-                        "--token", "tok-py", "--log", walk, "--out", csv], check=True,
+                        "--token", "tok-cpp", "--log", walk, "--out", csv], check=True,
                        stdout=subprocess.DEVNULL)
         rows = open(csv).read().splitlines()[1:]
         mine = ["%.3f,%.3f,%.3f" % (u.t_ns / 1e9, u.x_m, u.y_m) for u in updates]

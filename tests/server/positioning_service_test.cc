@@ -195,9 +195,21 @@ TEST_F(PositioningServiceTest, GracefulRestartResumesSessionsWithIdenticalTracks
     if (e.step > all.back().step) all.push_back(e);
   }
   ExpectSameTracks(all, Reference());
-  // The closed session's snapshot is gone.
+  // The closed session's snapshot is gone; what alice's session learnt is
+  // kept for her next one, across another restart.
   Stop();
-  EXPECT_TRUE(std::filesystem::is_empty(dir));
+  EXPECT_FALSE(std::filesystem::exists(dir + "/" + std::string("77616c6b2d33") + ".session"));
+  EXPECT_TRUE(std::filesystem::exists(dir + "/users.state"));
+  Start(dir);
+  auto next = client::Replay([&] { return Channel(); }, walk_->events, Options("walk-4"));
+  ASSERT_TRUE(next.ok());
+  const auto ref = Reference();
+  ASSERT_EQ(next->track.size(), ref.size());
+  bool differs = false;
+  for (size_t i = 0; i < ref.size(); ++i)
+    differs |= next->track[i].step_length_m != ref[i].step_length_m;
+  EXPECT_TRUE(differs);
+  Stop();
   std::filesystem::remove_all(dir);
 }
 
