@@ -112,5 +112,27 @@ for _ in $(seq 30); do grep -q "stats sessions=" "$tmp/out" && break; sleep 0.1;
 grep -q "stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/out" || fail "headwayd logs stats"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
+
+# TLS: a self-signed certificate for localhost; the client trusts it
+# explicitly, and a client that does not is refused.
+openssl req -x509 -newkey rsa:2048 -nodes -days 1 -subj /CN=localhost \
+  -addext "subjectAltName=DNS:localhost,IP:127.0.0.1" \
+  -keyout "$tmp/key.pem" -out "$tmp/cert.pem" 2>/dev/null || fail "openssl makes a test certificate"
+"$headwayd" --listen 127.0.0.1:0 --tls_cert "$tmp/cert.pem" --tls_key "$tmp/key.pem" \
+  --tokens "$tmp/tokens" >"$tmp/out" 2>"$tmp/err" &
+pid=$!
+for _ in $(seq 100); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
+port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$tmp/out")
+grep -q "WARNING: --insecure" "$tmp/err" && fail "TLS mode does not warn about plaintext"
+"$headway" replay --server "localhost:$port" --tls-ca "$tmp/cert.pem" --token tok-alice \
+  --log "$tmp/walk.hwlog" --session tls-1 --out "$tmp/tls.csv" >/dev/null || fail "replay over TLS"
+[ "$(wc -l <"$tmp/tls.csv")" -gt 100 ] || fail "replay over TLS gets the track"
+set +e
+"$headway" replay --server "localhost:$port" --token tok-alice --log "$tmp/walk.hwlog" \
+  --session tls-2 --out "$tmp/x.csv" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] || fail "a client that does not trust the certificate is refused"
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
 grep -q "shutting down" "$tmp/out" || fail "headwayd drains on SIGTERM"
 echo "cli_test: all checks passed"
