@@ -246,8 +246,12 @@ class PositioningService::TrackReactor
 
   // Detaches from the session (once), ending it when asked.
   void Release(bool end_session) {
-    if (session_ && !released_) service_->Detach(session_, end_session);
-    released_ = true;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (released_) return;
+      released_ = true;
+    }
+    if (session_) service_->Detach(session_, end_session);
   }
 
   // Finishes once the queued writes are out.
@@ -271,7 +275,7 @@ class PositioningService::TrackReactor
   std::mutex mu_;  // guards the write queue and the finish state
   std::deque<v1::TrackResponse> writes_;
   bool writing_ = false, finish_pending_ = false, finished_ = false;
-  bool released_ = false;  // touched by one thread at a time (reads are sequential)
+  bool released_ = false;
   grpc::Status finish_status_;
 };
 
