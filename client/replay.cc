@@ -5,6 +5,7 @@
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "core/io/proto_convert.h"
 #include "headway/v1/positioning.grpc.pb.h"
 
 namespace headway::client {
@@ -51,11 +52,7 @@ Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch
   for (const SensorEvent& e : events) {
     if (const auto* s = std::get_if<ImuSample>(&e)) {
       if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
-      v1::ImuSample* p = batch.mutable_imu()->add_samples();
-      p->set_t_ns(s->t_ns);
-      if (s->has_accel) ToProto(s->accel_mps2, p->mutable_accel_mps2());
-      if (s->has_gyro) ToProto(s->gyro_radps, p->mutable_gyro_radps());
-      if (s->has_mag) ToProto(s->mag_ut, p->mutable_mag_ut());
+      io::ToProto(*s, batch.mutable_imu()->add_samples());
       if (s->t_ns - batch_start >= SToNs(batch_s)) flush(s->t_ns);
       continue;
     }
@@ -63,24 +60,10 @@ Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch
     int64_t t = 0;
     if (const auto* scan = std::get_if<BeaconScan>(&e)) {
       t = scan->t_ns;
-      v1::BeaconScan* p = r.mutable_beacon_scan();
-      p->set_t_ns(scan->t_ns);
-      for (const BeaconObservation& o : scan->observations) {
-        v1::BeaconObservation* q = p->add_observations();
-        q->set_id(o.id);
-        q->set_kind(static_cast<v1::BeaconKind>(o.kind));
-        q->set_rssi_dbm(static_cast<float>(o.rssi_dbm));
-        q->set_t_ns(o.t_ns);
-        q->set_tx_power_dbm(static_cast<float>(o.tx_power_dbm));
-      }
+      io::ToProto(*scan, r.mutable_beacon_scan());
     } else if (const auto* fix = std::get_if<BeaconFix>(&e)) {
       t = fix->t_ns;
-      v1::BeaconFix* p = r.mutable_beacon_fix();
-      p->set_t_ns(fix->t_ns);
-      p->set_x_m(fix->x_m);
-      p->set_y_m(fix->y_m);
-      p->set_floor(fix->floor);
-      p->set_accuracy_m(static_cast<float>(fix->accuracy_m));
+      io::ToProto(*fix, r.mutable_beacon_fix());
     } else {
       continue;
     }

@@ -465,6 +465,35 @@ void Pipeline::ResolveModeChange() {
   filter_->OnModeChange(mc);
 }
 
+void SaveUserState(const UserState& u, StateWriter* w) {
+  w->Put<uint8_t>(u.mag_calibration.has_value());
+  if (u.mag_calibration) {
+    w->Put(u.mag_calibration->soft_iron_inv);
+    w->Put(u.mag_calibration->hard_iron_ut);
+    w->Put(u.mag_calibration->field_ut);
+  }
+  w->Put(u.step_model.alpha_m_per_hz);
+  w->Put(u.step_model.beta_m_per_var);
+  w->Put(u.step_model.gamma_m);
+  for (double p : u.p_record) w->Put(p);
+}
+
+void LoadUserState(StateReader* r, UserState* u) {
+  uint8_t has_mag = 0;
+  r->Get(&has_mag);
+  if (has_mag) {
+    calib::MagCalibration c;
+    r->Get(&c.soft_iron_inv);
+    r->Get(&c.hard_iron_ut);
+    r->Get(&c.field_ut);
+    u->mag_calibration = c;
+  }
+  r->Get(&u->step_model.alpha_m_per_hz);
+  r->Get(&u->step_model.beta_m_per_var);
+  r->Get(&u->step_model.gamma_m);
+  for (double& p : u->p_record) r->Get(&p);
+}
+
 const PipelineStats& Pipeline::stats() const {
   stats_.filter = filter_->counters();
   stats_.mag_rejections = ahrs_.diagnostics().mag_rejections;
@@ -484,16 +513,7 @@ std::string Pipeline::Snapshot() const {
   w.Put(kSnapshotVersion);
   w.Put(options_.filter);
   w.Put<uint8_t>(recognizer_.has_value());
-  w.Put<uint8_t>(user_.mag_calibration.has_value());
-  if (user_.mag_calibration) {
-    w.Put(user_.mag_calibration->soft_iron_inv);
-    w.Put(user_.mag_calibration->hard_iron_ut);
-    w.Put(user_.mag_calibration->field_ut);
-  }
-  w.Put(user_.step_model.alpha_m_per_hz);
-  w.Put(user_.step_model.beta_m_per_var);
-  w.Put(user_.step_model.gamma_m);
-  for (double p : user_.p_record) w.Put(p);
+  SaveUserState(user_, &w);
   ahrs_.SaveState(&w);
   detector_.SaveState(&w);
   if (recognizer_) recognizer_->SaveState(&w);
@@ -572,24 +592,13 @@ absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& b
     return absl::FailedPreconditionError(absl::StrCat("snapshot of a ", FilterKindName(kind),
                                                       " pipeline, options ask for ",
                                                       FilterKindName(options.filter)));
-  uint8_t has_recognizer = 0, has_mag = 0;
+  uint8_t has_recognizer = 0;
   r.Get(&has_recognizer);
   if ((has_recognizer != 0) != (modes != nullptr))
     return absl::FailedPreconditionError(
         "snapshot and restore disagree on carrying-mode recognition");
   UserState user;
-  r.Get(&has_mag);
-  if (has_mag) {
-    calib::MagCalibration c;
-    r.Get(&c.soft_iron_inv);
-    r.Get(&c.hard_iron_ut);
-    r.Get(&c.field_ut);
-    user.mag_calibration = c;
-  }
-  r.Get(&user.step_model.alpha_m_per_hz);
-  r.Get(&user.step_model.beta_m_per_var);
-  r.Get(&user.step_model.gamma_m);
-  for (double& p : user.p_record) r.Get(&p);
+  LoadUserState(&r, &user);
   auto p = std::make_unique<Pipeline>(map, modes, options, user);
   p->ahrs_.LoadState(&r);
   p->detector_.LoadState(&r);

@@ -48,6 +48,10 @@ struct UserState {
   filter::Mpf::ModeProbabilities p_record = {0.5, 0.5, 0.5, 0.5, 0.5};  // eq. (15)
 };
 
+// Byte form of a UserState (snapshots, the server's per-user state).
+void SaveUserState(const UserState& u, StateWriter* w);
+void LoadUserState(StateReader* r, UserState* u);
+
 struct PipelineOptions {
   FilterKind filter = FilterKind::kMpf;
   filter::MpfSettings mpf;

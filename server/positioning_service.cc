@@ -14,6 +14,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
+#include "core/io/proto_convert.h"
 
 namespace headway::server {
 
@@ -35,16 +36,6 @@ grpc::Status Invalid(const std::string& m) {
 }
 grpc::Status FromAbsl(const absl::Status& s) {
   return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
-}
-
-ImuSample FromProto(const v1::ImuSample& p) {
-  ImuSample s;
-  s.t_ns = p.t_ns();
-  auto vec = [](const v1::Vector3& v) { return Eigen::Vector3d(v.x(), v.y(), v.z()); };
-  if ((s.has_accel = p.has_accel_mps2())) s.accel_mps2 = vec(p.accel_mps2());
-  if ((s.has_gyro = p.has_gyro_radps())) s.gyro_radps = vec(p.gyro_radps());
-  if ((s.has_mag = p.has_mag_ut())) s.mag_ut = vec(p.mag_ut());
-  return s;
 }
 
 void ToProto(const PositionEstimate& e, v1::PositionUpdate* u) {
@@ -169,7 +160,7 @@ class PositioningService::TrackReactor
         const auto started = std::chrono::steady_clock::now();
         std::vector<ImuSample> samples;
         samples.reserve(b.samples_size());
-        for (const v1::ImuSample& s : b.samples()) samples.push_back(FromProto(s));
+        for (const v1::ImuSample& s : b.samples()) samples.push_back(io::FromProto(s));
         // All or nothing: a bad sample refuses the batch before any is applied.
         if (absl::Status st = p.CheckImu(samples); !st.ok())
           return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
@@ -192,25 +183,10 @@ class PositioningService::TrackReactor
         Ack(b.seq());
         return grpc::Status::OK;
       }
-      case v1::TrackRequest::kBeaconFix: {
-        const v1::BeaconFix& f = req.beacon_fix();
-        BeaconFix fix;
-        fix.t_ns = f.t_ns();
-        fix.x_m = f.x_m();
-        fix.y_m = f.y_m();
-        fix.floor = f.floor();
-        fix.accuracy_m = f.accuracy_m();
-        return FromAbsl(p.AddBeaconFix(fix));
-      }
-      case v1::TrackRequest::kBeaconScan: {
-        BeaconScan scan;
-        scan.t_ns = req.beacon_scan().t_ns();
-        for (const v1::BeaconObservation& o : req.beacon_scan().observations()) {
-          scan.observations.push_back({o.t_ns(), o.id(), static_cast<BeaconKind>(o.kind()),
-                                       o.rssi_dbm(), o.tx_power_dbm()});
-        }
-        return FromAbsl(p.AddBeaconScan(scan));
-      }
+      case v1::TrackRequest::kBeaconFix:
+        return FromAbsl(p.AddBeaconFix(io::FromProto(req.beacon_fix())));
+      case v1::TrackRequest::kBeaconScan:
+        return FromAbsl(p.AddBeaconScan(io::FromProto(req.beacon_scan())));
       case v1::TrackRequest::kPose:
         return FromAbsl(
             p.SetPose({Eigen::Vector2d(req.pose().x_m(), req.pose().y_m()), req.pose().sigma_m()}));
@@ -437,16 +413,7 @@ absl::Status PositioningService::SaveAll() {
     w.Put<uint64_t>(users_.size());
     for (const auto& [user, u] : users_) {
       w.Put(user);
-      w.Put<uint8_t>(u.mag_calibration.has_value());
-      if (u.mag_calibration) {
-        w.Put(u.mag_calibration->soft_iron_inv);
-        w.Put(u.mag_calibration->hard_iron_ut);
-        w.Put(u.mag_calibration->field_ut);
-      }
-      w.Put(u.step_model.alpha_m_per_hz);
-      w.Put(u.step_model.beta_m_per_var);
-      w.Put(u.step_model.gamma_m);
-      for (double p : u.p_record) w.Put(p);
+      SaveUserState(u, &w);
     }
   }
   const std::string path = (std::filesystem::path(options_.state_dir) / "users.state").string();
@@ -477,20 +444,8 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     for (uint64_t i = 0; i < n && !r.failed(); ++i) {
       std::string user;
       UserState u;
-      uint8_t has_cal = 0;
       r.Get(&user);
-      r.Get(&has_cal);
-      if (has_cal) {
-        calib::MagCalibration c;
-        r.Get(&c.soft_iron_inv);
-        r.Get(&c.hard_iron_ut);
-        r.Get(&c.field_ut);
-        u.mag_calibration = c;
-      }
-      r.Get(&u.step_model.alpha_m_per_hz);
-      r.Get(&u.step_model.beta_m_per_var);
-      r.Get(&u.step_model.gamma_m);
-      for (double& p : u.p_record) r.Get(&p);
+      LoadUserState(&r, &u);
       users[user] = u;
     }
     if (r.failed() || !r.at_end() || std::memcmp(magic, "HWUSER1", 8) != 0) {
