@@ -10,6 +10,7 @@ add_executable(headway
   cli_flags.cc
   convert_command.cc
   dsp_command.cc
+  health_command.cc
   headway_main.cc
   load_command.cc
   locate_command.cc

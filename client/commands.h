@@ -24,6 +24,7 @@ void PrintTruthErrors(const std::string& format, const std::string& log,
                       const std::vector<PositionEstimate>& track);
 int RunReplayCommand(int argc, char** argv);
 int RunLoadCommand(int argc, char** argv);
+int RunHealthCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);

@@ -32,6 +32,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunReplayCommand},
     {"load", "N simulated users streaming to headwayd in real time: latency, CPU, memory",
      headway::cli::RunLoadCommand},
+    {"health", "is a server serving? (grpc.health.v1; exit 0 when SERVING)",
+     headway::cli::RunHealthCommand},
     {"convert", "convert a recording (ilc, ipin, inria, oxford) to *.hwlog",
      headway::cli::RunConvertCommand},
 };

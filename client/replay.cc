@@ -1,7 +1,10 @@
 #include "client/replay.h"
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <fstream>
+#include <sstream>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -96,7 +99,9 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     v1::TrackRequest open;
     open.mutable_open()->set_session_id(o.session_id);
     open.mutable_open()->set_map_id(o.map_id);
-    if (o.initial_pose && attempt == 0) {
+    // Always sent: a resumed session ignores it, and a session the server
+    // lost entirely (a crash before its first snapshot) needs it again.
+    if (o.initial_pose) {
       open.mutable_open()->mutable_initial_pose()->set_x_m(o.initial_pose->xy_m.x());
       open.mutable_open()->mutable_initial_pose()->set_y_m(o.initial_pose->xy_m.y());
       open.mutable_open()->mutable_initial_pose()->set_sigma_m(
@@ -112,7 +117,10 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     bool write_ok = stream->Write(open);
     v1::TrackResponse resp;
     if (write_ok && stream->Read(&resp) && resp.has_opened()) {
-      acked = resp.opened().last_acked_seq();
+      const uint64_t server_acked = resp.opened().last_acked_seq();
+      if (server_acked < acked.load())
+        result.resent_batches += static_cast<int64_t>(acked.load() - server_acked);
+      acked = server_acked;
       // Reader: updates and acks, on its own thread.
       std::thread reader([&] {
         v1::TrackResponse r;
@@ -168,8 +176,22 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
       return absl::Status(static_cast<absl::StatusCode>(st.error_code()),
                           absl::StrCat("Track: ", st.error_message()));
     ++result.reconnects;
-    std::this_thread::sleep_for(std::chrono::milliseconds(200 * (attempt + 1)));
+    std::this_thread::sleep_for(std::chrono::milliseconds(std::min(2000, 200 * (attempt + 1))));
   }
+}
+
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ClientCredentials(
+    bool insecure, const std::string& tls_ca_path) {
+  if (insecure) return grpc::InsecureChannelCredentials();
+  grpc::SslCredentialsOptions ssl;
+  if (!tls_ca_path.empty()) {
+    std::ifstream in(tls_ca_path);
+    std::stringstream ss;
+    ss << in.rdbuf();
+    if (!in) return absl::NotFoundError(tls_ca_path + ": cannot read");
+    ssl.pem_root_certs = ss.str();
+  }
+  return grpc::SslCredentials(ssl);
 }
 
 }  // namespace headway::client

@@ -29,7 +29,10 @@ struct ReplayOptions {
   double speed = 0;  // 0: as fast as possible; 1: real time; 10: ten times
   std::optional<filter::PoseInput> initial_pose;
   std::optional<calib::MagCalibration> mag_calibration;
-  int max_reconnects = 5;
+  // Reconnect attempts after a failure (UNAVAILABLE, a dropped stream),
+  // with a backoff growing by 0.2 s up to 2 s: the default rides out about
+  // 30 s of server downtime, a restart included.
+  int max_reconnects = 20;
   // Testing: vanish (cancel the stream, no close) after sending this many
   // batches, leaving the session on the server to be resumed.
   int64_t vanish_after_batches = 0;
@@ -41,7 +44,15 @@ struct ReplayResult {
   std::vector<PositionEstimate> track;  // one per step, in order, no duplicates
   int64_t batches = 0;
   int reconnects = 0;
+  // Batches sent again because the server had lost them: acknowledged
+  // before a crash but not in its last snapshot.
+  int64_t resent_batches = 0;
 };
+
+// Credentials for the CLI's --insecure / --tls-ca flags: plaintext, or TLS
+// trusting `tls_ca_path` (PEM; empty: the system's roots).
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ClientCredentials(
+    bool insecure, const std::string& tls_ca_path);
 
 // A log as Track messages (IMU batches numbered from 1, beacon messages in
 // time order); seq_before[i] is the seq of the last batch at or before

@@ -81,20 +81,9 @@ int RunReplayCommand(int argc, char** argv) {
   if (!plot.empty() && map_id != "office")
     return fail(absl::InvalidArgumentError("--plot draws over the built-in office map only"),
                 kExitUsage);
-  std::shared_ptr<grpc::ChannelCredentials> creds;
-  if (insecure) {
-    creds = grpc::InsecureChannelCredentials();
-  } else {
-    grpc::SslCredentialsOptions ssl;
-    if (!tls_ca.empty()) {
-      std::ifstream in(tls_ca);
-      std::stringstream ss;
-      ss << in.rdbuf();
-      if (!in) return fail(absl::NotFoundError(tls_ca + ": cannot read"), kExitFailure);
-      ssl.pem_root_certs = ss.str();
-    }
-    creds = grpc::SslCredentials(ssl);
-  }
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> creds =
+      client::ClientCredentials(insecure, tls_ca);
+  if (!creds.ok()) return fail(creds.status(), kExitFailure);
   absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, log);
   if (!src.ok()) return fail(src.status(), kExitFailure);
   absl::StatusOr<std::vector<SensorEvent>> events = ReadAll(**src);
@@ -114,12 +103,15 @@ int RunReplayCommand(int argc, char** argv) {
                    e.x_m, e.y_m);
   };
   absl::StatusOr<client::ReplayResult> r =
-      client::Replay([&] { return grpc::CreateChannel(server, creds); }, *events, o);
+      client::Replay([&] { return grpc::CreateChannel(server, *creds); }, *events, o);
   if (tty) std::fprintf(stderr, "\n");
   if (!r.ok()) return fail(r.status(), kExitFailure);
   if (absl::Status s = eval::WriteTrackCsv(out, r->track); !s.ok()) return fail(s, kExitFailure);
-  std::printf("%s: %zu updates from %lld batches (%d reconnects) -> %s\n", o.session_id.c_str(),
-              r->track.size(), static_cast<long long>(r->batches), r->reconnects, out.c_str());
+  std::printf(
+      "%s: %zu updates from %lld batches (%d reconnects, %lld batches resent that the server "
+      "had lost) -> %s\n",
+      o.session_id.c_str(), r->track.size(), static_cast<long long>(r->batches), r->reconnects,
+      static_cast<long long>(r->resent_batches), out.c_str());
   if (!plot.empty()) {
     absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
     const map::FloorMap office = map::OfficeFloorMap();

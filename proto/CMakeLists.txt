@@ -32,19 +32,25 @@ target_link_libraries(headway_proto PUBLIC protobuf::libprotobuf)
 # headway_grpc: the Positioning service (messages + gRPC stubs), for the
 # server and the clients only; core never links it.
 find_program(HEADWAY_GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
-set(svc headway/v1/positioning)
-set(svc_out ${PROTO_OUT}/${svc}.pb.cc ${PROTO_OUT}/${svc}.pb.h
-            ${PROTO_OUT}/${svc}.grpc.pb.cc ${PROTO_OUT}/${svc}.grpc.pb.h)
-add_custom_command(
-  OUTPUT ${svc_out}
-  COMMAND protobuf::protoc
-    --proto_path=${CMAKE_CURRENT_SOURCE_DIR}
-    --cpp_out=${PROTO_OUT}
-    --grpc_out=${PROTO_OUT}
-    --plugin=protoc-gen-grpc=${HEADWAY_GRPC_CPP_PLUGIN}
-    ${CMAKE_CURRENT_SOURCE_DIR}/${svc}.proto
-  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${svc}.proto
-  COMMENT "protoc + grpc ${svc}.proto")
+# The gRPC services: headway's own and the standard health protocol (for
+# the health probe; the server side is gRPC's built-in).
+set(HEADWAY_SERVICES headway/v1/positioning grpc/health/v1/health)
+set(svc_out)
+foreach(svc ${HEADWAY_SERVICES})
+  set(out ${PROTO_OUT}/${svc}.pb.cc ${PROTO_OUT}/${svc}.pb.h
+          ${PROTO_OUT}/${svc}.grpc.pb.cc ${PROTO_OUT}/${svc}.grpc.pb.h)
+  add_custom_command(
+    OUTPUT ${out}
+    COMMAND protobuf::protoc
+      --proto_path=${CMAKE_CURRENT_SOURCE_DIR}
+      --cpp_out=${PROTO_OUT}
+      --grpc_out=${PROTO_OUT}
+      --plugin=protoc-gen-grpc=${HEADWAY_GRPC_CPP_PLUGIN}
+      ${CMAKE_CURRENT_SOURCE_DIR}/${svc}.proto
+    DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${svc}.proto
+    COMMENT "protoc + grpc ${svc}.proto")
+  list(APPEND svc_out ${out})
+endforeach()
 add_library(headway_grpc STATIC ${svc_out})
 target_include_directories(headway_grpc PUBLIC ${PROTO_OUT})
 target_link_libraries(headway_grpc PUBLIC headway_proto gRPC::grpc++)

@@ -21,7 +21,7 @@ mkdir -p "$out"
 server_pid=$!
 trap 'kill $server_pid 2>/dev/null || true' EXIT
 for _ in $(seq 100); do grep -q "listening" "$out/headwayd.log" && break; sleep 0.1; done
-port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$out/headwayd.log")
+port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$out/headwayd.log")
 [ -n "$port" ] || { cat "$out/headwayd.log"; echo "demo: headwayd did not start" >&2; exit 1; }
 "$bin/client/headway" replay --server "127.0.0.1:$port" --insecure --log "$out/walk.hwlog" \
   --calib-log "$out/calib.hwlog" --out "$out/track.csv" --plot "$out/track.png" --print-every 50

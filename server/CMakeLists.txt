@@ -1,7 +1,12 @@
 # headway_server: the Positioning service (transport around core's Pipeline).
-add_library(headway_server STATIC positioning_service.cc)
+add_library(headway_server STATIC
+  log.cc
+  options_file.cc
+  positioning_service.cc
+)
 target_include_directories(headway_server PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(headway_server PUBLIC headway_core headway_grpc gRPC::grpc++ absl::strings)
+target_link_libraries(headway_server PUBLIC headway_core headway_grpc gRPC::grpc++ absl::strings
+  absl::str_format absl::time)
 headway_target_warnings(headway_server)
 
 add_executable(headwayd headwayd_main.cc)
@@ -11,6 +16,7 @@ target_link_libraries(headwayd PRIVATE
   gRPC::grpc++_reflection
   absl::flags
   absl::flags_parse
+  absl::flags_reflection
   absl::flags_usage
   absl::synchronization
 )

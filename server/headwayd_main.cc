@@ -7,18 +7,22 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <set>
 #include <sstream>
 #include <string>
 #include <thread>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
+#include "absl/flags/reflection.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/grpcpp.h"
 #include "grpcpp/health_check_service_interface.h"
+#include "server/log.h"
+#include "server/options_file.h"
 #include "server/positioning_service.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address:port to listen on");
@@ -37,10 +41,14 @@ ABSL_FLAG(int, max_sessions, 10000, "most sessions held at once");
 ABSL_FLAG(std::string, state_dir, "",
           "folder for session snapshots: written every --snapshot_interval_s and on SIGTERM, "
           "read at start (empty: sessions do not survive a restart)");
-ABSL_FLAG(double, snapshot_interval_s, 30, "seconds between periodic session snapshots");
+ABSL_FLAG(double, snapshot_interval_s, 30,
+          "seconds between periodic session snapshots; 0 = only on SIGTERM");
 ABSL_FLAG(double, idle_timeout_s, 3600,
           "end sessions without a stream for this long (their user state is kept); 0 = never");
 ABSL_FLAG(double, stats_interval_s, 60, "seconds between stats log lines; 0 = none");
+ABSL_FLAG(double, wedge_timeout_s, 10,
+          "report NOT_SERVING on grpc.health.v1 when the workers have not run a heartbeat for "
+          "this long");
 ABSL_FLAG(int, workers, 2, "worker threads for the positioning work");
 ABSL_FLAG(std::string, filter, "mpf", "filter of every session: mpf, opf, kf or pdr");
 ABSL_FLAG(std::string, pipeline, "full",
@@ -48,6 +56,9 @@ ABSL_FLAG(std::string, pipeline, "full",
           "(measures the transport alone)");
 ABSL_FLAG(std::string, modes_model, "",
           "carrying-mode model (default: the shipped one; 'none': no mode recognition)");
+ABSL_FLAG(std::string, options, "",
+          "options file: 'name = value' lines with the names of these flags (# comments); "
+          "flags given on the command line win");
 
 namespace {
 
@@ -63,6 +74,55 @@ bool ReadFile(const std::string& path, std::string* out) {
   return true;
 }
 
+using headway::server::Log;
+using headway::server::LogLevel;
+
+// A startup error: logged, then the exit code.
+int Fail(int code, const std::string& error) {
+  Log(LogLevel::kError, "startup_failed", {{"error", error}});
+  return code;
+}
+
+// Names of the flags given on the command line ("--name", "--name=v",
+// "--noname" for booleans), so that the options file does not override them.
+std::set<std::string> FlagsOnCommandLine(int argc, char** argv) {
+  std::set<std::string> names;
+  for (int i = 1; i < argc; ++i) {
+    std::string a = argv[i];
+    if (a == "--") break;
+    if (a.empty() || a[0] != '-') continue;
+    a = a.substr(a.find_first_not_of('-'));
+    a = a.substr(0, a.find('='));
+    if (!absl::FindCommandLineFlag(a) && a.rfind("no", 0) == 0) a = a.substr(2);
+    names.insert(a);
+  }
+  return names;
+}
+
+// Applies an options file to this file's flags. `origin` gets "FILE:LINE"
+// per option it set, for validation errors.
+absl::Status ApplyOptionsFile(const std::string& path, const std::set<std::string>& given,
+                              std::map<std::string, std::string>* origin) {
+  absl::StatusOr<std::vector<headway::server::OptionLine>> lines =
+      headway::server::ReadOptionsFile(path);
+  if (!lines.ok()) return lines.status();
+  for (const headway::server::OptionLine& o : *lines) {
+    const std::string where = absl::StrCat(path, ":", o.line);
+    absl::CommandLineFlag* flag = absl::FindCommandLineFlag(o.name);
+    // Only headwayd's own flags (not absl's --flagfile, --help, ...).
+    static const std::string kOurs = absl::FindCommandLineFlag("listen")->Filename();
+    if (!flag || flag->Filename() != kOurs || o.name == "options")
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, ": unknown option '", o.name, "' (see headwayd --help)"));
+    if (given.count(o.name)) continue;  // the command line wins
+    std::string error;
+    if (!flag->ParseFrom(o.value, &error))
+      return absl::InvalidArgumentError(absl::StrCat(where, ": ", o.name, ": ", error));
+    (*origin)[o.name] = where;
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -71,6 +131,11 @@ int main(int argc, char** argv) {
       "  headwayd --listen 0.0.0.0:50051 --tls_cert cert.pem --tls_key key.pem\n"
       "  headwayd --insecure --listen 127.0.0.1:50051   (testing only)");
   absl::ParseCommandLine(argc, argv);
+  std::map<std::string, std::string> origin;  // flag -> options file line
+  if (const std::string path = absl::GetFlag(FLAGS_options); !path.empty()) {
+    if (absl::Status st = ApplyOptionsFile(path, FlagsOnCommandLine(argc, argv), &origin); !st.ok())
+      return Fail(2, std::string(st.message()));
+  }
 
   std::shared_ptr<grpc::ServerCredentials> creds;
   const std::string cert_path = absl::GetFlag(FLAGS_tls_cert),
@@ -79,20 +144,18 @@ int main(int argc, char** argv) {
     grpc::SslServerCredentialsOptions ssl;
     grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
     if (!ReadFile(cert_path, &pair.cert_chain) || !ReadFile(key_path, &pair.private_key)) {
-      std::fprintf(stderr, "headwayd: cannot read --tls_cert '%s' or --tls_key '%s'\n",
-                   cert_path.c_str(), key_path.c_str());
-      return 2;
+      return Fail(
+          2, absl::StrCat("tls_cert, tls_key: cannot read '", cert_path, "' or '", key_path, "'"));
     }
     ssl.pem_key_cert_pairs.push_back(pair);
     creds = grpc::SslServerCredentials(ssl);
   } else if (absl::GetFlag(FLAGS_insecure)) {
-    std::fprintf(stderr, "headwayd: WARNING: --insecure: serving plaintext without TLS\n");
+    Log(LogLevel::kWarning, "insecure", {{"error", "serving plaintext without TLS"}});
     creds = grpc::InsecureServerCredentials();
   } else {
-    std::fprintf(stderr,
-                 "headwayd: no TLS configured: pass --tls_cert and --tls_key, or --insecure for "
-                 "plaintext testing\n");
-    return 2;
+    return Fail(2,
+                "no TLS configured: pass --tls_cert and --tls_key, or --insecure for plaintext "
+                "testing");
   }
 
   // Maps, the mode model and the service.
@@ -103,75 +166,58 @@ int main(int argc, char** argv) {
     for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
       if (e.path().extension() != ".yaml") continue;
       absl::StatusOr<headway::map::FloorMap> m = headway::map::LoadFloorMap(e.path().string());
-      if (!m.ok()) {
-        std::fprintf(stderr, "headwayd: %s\n", std::string(m.status().message()).c_str());
-        return 1;
-      }
+      if (!m.ok()) return Fail(1, absl::StrCat("maps_dir: ", m.status().message()));
       maps[e.path().stem().string()] = std::make_unique<headway::server::ServedMap>(*std::move(m));
     }
-    if (ec) {
-      std::fprintf(stderr, "headwayd: --maps_dir %s: %s\n", dir.c_str(), ec.message().c_str());
-      return 2;
-    }
+    if (ec) return Fail(2, absl::StrCat("maps_dir: ", dir, ": ", ec.message()));
   }
   std::optional<headway::CarryingModeClassifier> modes;
   if (const std::string path = absl::GetFlag(FLAGS_modes_model); path != "none") {
     absl::StatusOr<headway::CarryingModeClassifier> c = headway::CarryingModeClassifier::Load(
         path.empty() ? headway::DefaultModeModelPath() : path);
-    if (!c.ok()) {
-      std::fprintf(stderr, "headwayd: %s\n", std::string(c.status().message()).c_str());
-      return 1;
-    }
+    if (!c.ok()) return Fail(1, absl::StrCat("modes_model: ", c.status().message()));
     modes = *std::move(c);
   }
   headway::server::ServiceOptions options;
   if (const std::string path = absl::GetFlag(FLAGS_tokens); !path.empty()) {
     absl::StatusOr<std::map<std::string, std::string>> t = headway::server::ReadTokensFile(path);
-    if (!t.ok()) {
-      std::fprintf(stderr, "headwayd: %s\n", std::string(t.status().message()).c_str());
-      return 2;
-    }
+    if (!t.ok()) return Fail(2, absl::StrCat("tokens: ", t.status().message()));
     options.tokens = *std::move(t);
   } else {
-    std::fprintf(stderr, "headwayd: WARNING: no --tokens file: every caller is 'anonymous'\n");
+    Log(LogLevel::kWarning, "no_tokens", {{"error", "every caller is 'anonymous'"}});
   }
   options.max_sessions = absl::GetFlag(FLAGS_max_sessions);
   options.state_dir = absl::GetFlag(FLAGS_state_dir);
   options.snapshot_interval_s = absl::GetFlag(FLAGS_snapshot_interval_s);
   options.idle_timeout_s = absl::GetFlag(FLAGS_idle_timeout_s);
   options.stats_interval_s = absl::GetFlag(FLAGS_stats_interval_s);
-  if (!(options.snapshot_interval_s >= 0 && options.idle_timeout_s >= 0 &&
-        options.stats_interval_s >= 0)) {
-    std::fprintf(stderr,
-                 "headwayd: --snapshot_interval_s, --idle_timeout_s and --stats_interval_s must "
-                 "be >= 0\n");
-    return 2;
-  }
   options.worker_threads = absl::GetFlag(FLAGS_workers);
+  options.wedge_timeout_s = absl::GetFlag(FLAGS_wedge_timeout_s);
   headway::FilterKind kind;
   if (!headway::ParseFilterKind(absl::GetFlag(FLAGS_filter), &kind)) {
-    std::fprintf(stderr, "headwayd: --filter must be mpf, opf, kf or pdr\n");
-    return 2;
+    return Fail(2, absl::StrCat("filter: must be mpf, opf, kf or pdr, got '",
+                                absl::GetFlag(FLAGS_filter), "'"));
   }
   options.pipeline = headway::PipelineOptions::ForFilter(kind);
   if (absl::GetFlag(FLAGS_pipeline) == "null") {
     options.null_pipeline = true;
   } else if (absl::GetFlag(FLAGS_pipeline) != "full") {
-    std::fprintf(stderr, "headwayd: --pipeline must be full or null\n");
-    return 2;
+    return Fail(2, absl::StrCat("pipeline: must be full or null, got '",
+                                absl::GetFlag(FLAGS_pipeline), "'"));
   }
-  if (options.max_sessions < 1 || options.worker_threads < 1 || options.worker_threads > 256) {
-    std::fprintf(stderr, "headwayd: --max_sessions must be >= 1 and --workers in [1, 256]\n");
-    return 2;
+  if (std::string error; !options.IsValid(&error)) {
+    const std::string field = error.substr(0, error.find(':'));
+    if (auto o = origin.find(field); o != origin.end())
+      absl::StrAppend(&error, " (", o->second, ")");
+    return Fail(2, error);
   }
   headway::server::PositioningService service(std::move(options), std::move(maps),
                                               modes ? &*modes : nullptr);
   if (absl::StatusOr<int> n = service.LoadAll(); !n.ok()) {
-    std::fprintf(stderr, "headwayd: %s\n", std::string(n.status().message()).c_str());
-    return 1;
+    return Fail(1, absl::StrCat("state_dir: ", n.status().message()));
   } else if (*n > 0) {
-    std::printf("headwayd: restored %d sessions from %s\n", *n,
-                absl::GetFlag(FLAGS_state_dir).c_str());
+    Log(LogLevel::kInfo, "sessions_restored",
+        {{"sessions", absl::StrCat(*n)}, {"state_dir", absl::GetFlag(FLAGS_state_dir)}});
   }
 
   grpc::EnableDefaultHealthCheckService(true);
@@ -181,24 +227,36 @@ int main(int argc, char** argv) {
   builder.AddListeningPort(absl::GetFlag(FLAGS_listen), creds, &port);
   builder.RegisterService(&service);
   std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (!server || port == 0) {
-    std::fprintf(stderr, "headwayd: cannot listen on %s\n", absl::GetFlag(FLAGS_listen).c_str());
-    return 1;
-  }
-  std::printf("headwayd: listening on %s (port %d)\n", absl::GetFlag(FLAGS_listen).c_str(), port);
-  std::fflush(stdout);
+  if (!server || port == 0)
+    return Fail(1, absl::StrCat("listen: cannot listen on '", absl::GetFlag(FLAGS_listen), "'"));
+  Log(LogLevel::kInfo, "listening",
+      {{"addr", absl::GetFlag(FLAGS_listen)},
+       {"port", absl::StrCat(port)},
+       {"filter", absl::GetFlag(FLAGS_filter)},
+       {"pipeline", absl::GetFlag(FLAGS_pipeline)},
+       {"workers", absl::StrCat(absl::GetFlag(FLAGS_workers))}});
 
   std::signal(SIGTERM, OnSignal);
   std::signal(SIGINT, OnSignal);
-  while (!g_stop) std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  std::printf("headwayd: shutting down\n");
+  bool healthy = true;
+  while (!g_stop) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    if (const bool h = service.Healthy(); h != healthy) {
+      healthy = h;
+      server->GetHealthCheckService()->SetServingStatus(h);
+      Log(h ? LogLevel::kInfo : LogLevel::kError, "health",
+          {{"status", h ? "SERVING" : "NOT_SERVING"}});
+    }
+  }
+  Log(LogLevel::kInfo, "shutting_down");
   server->Shutdown(std::chrono::system_clock::now() +
                    std::chrono::milliseconds(
                        static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
   // Everything acknowledged is in the sessions: keep them for the restart.
   if (absl::Status st = service.SaveAll(); !st.ok()) {
-    std::fprintf(stderr, "headwayd: saving sessions: %s\n", std::string(st.message()).c_str());
+    Log(LogLevel::kError, "save_failed", {{"error", std::string(st.message())}});
     return 1;
   }
+  Log(LogLevel::kInfo, "stopped");
   return 0;
 }

@@ -12,9 +12,12 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
 #include "core/io/proto_convert.h"
+#include "opencv2/imgcodecs.hpp"
+#include "server/log.h"
 
 namespace headway::server {
 
@@ -53,7 +56,48 @@ void ToProto(const PositionEstimate& e, v1::PositionUpdate* u) {
   u->set_step_length_m(static_cast<float>(e.step_length_m));
 }
 
+void ToProto(const Eigen::Vector2d& p, v1::Point2* out) {
+  out->set_x_m(p.x());
+  out->set_y_m(p.y());
+}
+void ToProto(const map::Segment& s, v1::Segment2* out) {
+  ToProto(s.a, out->mutable_a());
+  ToProto(s.b, out->mutable_b());
+}
+void ToProto(const std::string& id, const map::FloorMap& m, v1::MapInfo* info) {
+  info->set_map_id(id);
+  info->set_floor(m.floor);
+  info->set_width_m(m.width_m());
+  info->set_height_m(m.height_m());
+  info->set_walls(static_cast<int32_t>(m.walls.size()));
+  info->set_beacons(static_cast<int32_t>(m.beacons.size()));
+}
+
 }  // namespace
+
+bool ServiceOptions::IsValid(std::string* error) const {
+  auto bad = [error](const std::string& m) {
+    *error = m;
+    return false;
+  };
+  if (max_sessions < 1) return bad(absl::StrCat("max_sessions: must be >= 1, got ", max_sessions));
+  if (max_batch_samples < 1)
+    return bad(absl::StrCat("max_batch_samples: must be >= 1, got ", max_batch_samples));
+  if (worker_threads < 1 || worker_threads > 256)
+    return bad(absl::StrCat("workers: must be in [1, 256], got ", worker_threads));
+  const std::pair<const char*, double> intervals[] = {{"snapshot_interval_s", snapshot_interval_s},
+                                                      {"idle_timeout_s", idle_timeout_s},
+                                                      {"stats_interval_s", stats_interval_s}};
+  if (!(wedge_timeout_s > 0 && std::isfinite(wedge_timeout_s)))
+    return bad(absl::StrCat("wedge_timeout_s: must be a finite number of seconds > 0, got ",
+                            wedge_timeout_s));
+  for (const auto& [name, v] : intervals)
+    if (!(v >= 0 && std::isfinite(v)))
+      return bad(absl::StrCat(name, ": must be a finite number of seconds >= 0, got ", v));
+  std::string why;
+  if (!pipeline.IsValid(&why)) return bad(absl::StrCat("pipeline: ", why));
+  return true;
+}
 
 absl::StatusOr<std::map<std::string, std::string>> ReadTokensFile(const std::string& path) {
   std::ifstream in(path);
@@ -95,6 +139,13 @@ class PositioningService::TrackReactor
     }
     service_->pool_.Post([this] {
       const grpc::Status st = Handle(request_);
+      if (!st.ok()) {
+        Log(LogLevel::kWarning, "stream_refused",
+            {{"user", user_},
+             {"session", session_ ? session_->id : request_.open().session_id()},
+             {"code", absl::StrCat(st.error_code())},
+             {"error", st.error_message()}});
+      }
       if (!st.ok() || closing_) {
         // The session is free (or gone) before the client sees the status,
         // so an immediate reconnect can resume it.
@@ -107,15 +158,20 @@ class PositioningService::TrackReactor
   }
 
   void OnWriteDone(bool ok) override {
-    std::lock_guard<std::mutex> lock(mu_);
+    std::unique_lock<std::mutex> lock(mu_);
     writes_.pop_front();
     if (!ok) writes_.clear();  // the stream is gone
     if (!writes_.empty()) {
       StartWrite(&writes_.front());
-    } else {
-      writing_ = false;
-      if (finish_pending_) Finish(finish_status_);
+      return;
     }
+    writing_ = false;
+    if (!finish_pending_) return;
+    finish_pending_ = false;
+    finished_ = true;
+    const grpc::Status st = finish_status_;
+    lock.unlock();  // Finish may run OnDone, which deletes this
+    Finish(st);
   }
 
   void OnDone() override {
@@ -130,6 +186,8 @@ class PositioningService::TrackReactor
       bool resumed = false;
       if (grpc::Status st = service_->Attach(user_, req.open(), &session_, &resumed); !st.ok())
         return st;
+      Log(LogLevel::kInfo, resumed ? "session_resumed" : "session_opened",
+          {{"user", user_}, {"session", session_->id}, {"map", session_->map_id}});
       v1::TrackResponse r;
       v1::SessionOpened* o = r.mutable_opened();
       o->set_session_id(session_->id);
@@ -232,15 +290,19 @@ class PositioningService::TrackReactor
 
   // Finishes once the queued writes are out.
   void FinishWith(const grpc::Status& st) {
-    std::lock_guard<std::mutex> lock(mu_);
-    if (finish_pending_ || finished_) return;
-    if (writing_) {
-      finish_pending_ = true;
-      finish_status_ = st;
-    } else {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (finish_pending_ || finished_) return;
+      if (writing_) {
+        finish_pending_ = true;
+        finish_status_ = st;
+        return;
+      }
       finished_ = true;
-      Finish(st);
     }
+    // Outside the lock: once Finish is called OnDone may delete this on
+    // another thread.
+    Finish(st);
   }
 
   PositioningService* service_;
@@ -262,6 +324,7 @@ PositioningService::PositioningService(ServiceOptions options,
       maps_(std::move(maps)),
       modes_(modes),
       pool_(options_.worker_threads) {
+  heartbeat_ns_ = std::chrono::steady_clock::now().time_since_epoch().count();
   snapshotter_ = std::thread([this] { MaintenanceLoop(); });
 }
 
@@ -274,6 +337,11 @@ PositioningService::~PositioningService() {
   if (snapshotter_.joinable()) snapshotter_.join();
 }
 
+bool PositioningService::Healthy() const {
+  const int64_t now = std::chrono::steady_clock::now().time_since_epoch().count();
+  return static_cast<double>(now - heartbeat_ns_.load()) * 1e-9 < options_.wedge_timeout_s;
+}
+
 void PositioningService::MaintenanceLoop() {
   using Clock = std::chrono::steady_clock;
   auto last_snapshot = Clock::now(), last_stats = Clock::now();
@@ -281,12 +349,18 @@ void PositioningService::MaintenanceLoop() {
   while (!stop_cv_.wait_for(lock, std::chrono::seconds(1), [this] { return stopping_; })) {
     lock.unlock();
     const auto now = Clock::now();
+    if (!heartbeat_queued_.exchange(true)) {
+      pool_.Post([this] {
+        heartbeat_ns_ = Clock::now().time_since_epoch().count();
+        heartbeat_queued_ = false;
+      });
+    }
     if (!options_.state_dir.empty() && options_.snapshot_interval_s > 0 &&
         std::chrono::duration<double>(now - last_snapshot).count() >=
             options_.snapshot_interval_s) {
       last_snapshot = now;
       if (absl::Status st = SaveAll(); !st.ok())
-        std::fprintf(stderr, "headwayd: snapshot: %s\n", std::string(st.message()).c_str());
+        Log(LogLevel::kError, "snapshot_failed", {{"error", std::string(st.message())}});
     }
     if (options_.idle_timeout_s > 0) ExpireIdle();
     const double since = std::chrono::duration<double>(now - last_stats).count();
@@ -330,12 +404,15 @@ void PositioningService::LogStats(double interval_s) {
   auto pct = [&](double q) {
     return ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, static_cast<size_t>(q * ms.size()))];
   };
-  std::printf(
-      "headwayd: stats sessions=%zu streaming=%zu batches_per_s=%.1f samples_per_s=%.0f "
-      "updates_per_s=%.1f queue=%zu batch_ms_p50=%.2f batch_ms_p99=%.2f\n",
-      sessions, streaming, batches / interval_s, samples / interval_s, updates / interval_s,
-      pool_.pending(), pct(0.5), pct(0.99));
-  std::fflush(stdout);
+  Log(LogLevel::kInfo, "stats",
+      {{"sessions", absl::StrCat(sessions)},
+       {"streaming", absl::StrCat(streaming)},
+       {"batches_per_s", absl::StrFormat("%.1f", batches / interval_s)},
+       {"samples_per_s", absl::StrFormat("%.0f", samples / interval_s)},
+       {"updates_per_s", absl::StrFormat("%.1f", updates / interval_s)},
+       {"queue", absl::StrCat(pool_.pending())},
+       {"batch_ms_p50", absl::StrFormat("%.2f", pct(0.5))},
+       {"batch_ms_p99", absl::StrFormat("%.2f", pct(0.99))}});
 }
 
 void PositioningService::EndLocked(const std::shared_ptr<Session>& s) {
@@ -358,6 +435,7 @@ void PositioningService::ExpireIdle() {
   for (const auto& s : idle) {
     std::lock_guard<std::mutex> slock(s->mu);
     EndLocked(s);
+    Log(LogLevel::kInfo, "session_expired", {{"user", s->user}, {"session", s->id}});
   }
 }
 
@@ -449,8 +527,8 @@ absl::StatusOr<int> PositioningService::LoadAll() {
       users[user] = u;
     }
     if (r.failed() || !r.at_end() || std::memcmp(magic, "HWUSER1", 8) != 0) {
-      std::fprintf(stderr, "headwayd: %s/users.state: corrupt, user state not restored\n",
-                   options_.state_dir.c_str());
+      Log(LogLevel::kError, "user_state_not_restored",
+          {{"file", options_.state_dir + "/users.state"}, {"error", "corrupt"}});
     } else {
       std::lock_guard<std::mutex> lock(mu_);
       users_ = std::move(users);
@@ -489,8 +567,8 @@ absl::StatusOr<int> PositioningService::LoadAll() {
       }
     }
     if (!st.ok()) {
-      std::fprintf(stderr, "headwayd: %s: not restored: %s\n", e.path().c_str(),
-                   std::string(st.message()).c_str());
+      Log(LogLevel::kError, "session_not_restored",
+          {{"file", e.path().string()}, {"error", std::string(st.message())}});
       continue;
     }
     std::lock_guard<std::mutex> lock(mu_);
@@ -600,6 +678,8 @@ void PositioningService::Detach(const std::shared_ptr<Session>& s, bool end) {
   s->streaming = false;
   s->last_activity = std::chrono::steady_clock::now();
   if (end) EndLocked(s);
+  Log(LogLevel::kInfo, end ? "session_closed" : "session_detached",
+      {{"user", s->user}, {"session", s->id}, {"acked_seq", absl::StrCat(s->last_acked_seq)}});
 }
 
 grpc::Status PositioningService::Find(const std::string& user, const std::string& id,
@@ -636,7 +716,13 @@ void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const
 grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService::Track(
     grpc::CallbackServerContext* context) {
   std::string user;
-  if (grpc::Status st = Authenticate(context, &user); !st.ok()) return new TrackReactor(this, st);
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
+    Log(LogLevel::kWarning, "stream_refused",
+        {{"peer", context->peer()},
+         {"code", absl::StrCat(st.error_code())},
+         {"error", st.error_message()}});
+    return new TrackReactor(this, st);
+  }
   return new TrackReactor(this, user);
 }
 
@@ -703,14 +789,58 @@ grpc::ServerUnaryReactor* PositioningService::ListMaps(grpc::CallbackServerConte
     r->Finish(st);
     return r;
   }
-  for (const auto& [id, m] : maps_) {
-    v1::MapInfo* info = response->add_maps();
-    info->set_map_id(id);
-    info->set_floor(m->floor_map.floor);
-    info->set_width_m(m->floor_map.width_m());
-    info->set_height_m(m->floor_map.height_m());
-    info->set_walls(static_cast<int32_t>(m->floor_map.walls.size()));
-    info->set_beacons(static_cast<int32_t>(m->floor_map.beacons.size()));
+  for (const auto& [id, m] : maps_) ToProto(id, m->floor_map, response->add_maps());
+  r->Finish(grpc::Status::OK);
+  return r;
+}
+
+grpc::ServerUnaryReactor* PositioningService::GetMap(grpc::CallbackServerContext* context,
+                                                     const v1::GetMapRequest* request,
+                                                     v1::MapDescriptor* response) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  std::string user;
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
+    r->Finish(st);
+    return r;
+  }
+  auto it = maps_.find(request->map_id());
+  if (it == maps_.end()) {
+    r->Finish(grpc::Status(grpc::StatusCode::NOT_FOUND,
+                           absl::StrCat("unknown map '", request->map_id(), "'")));
+    return r;
+  }
+  const map::FloorMap& m = it->second->floor_map;
+  ToProto(it->first, m, response->mutable_info());
+  constexpr double kRadPerDeg = M_PI / 180;
+  response->set_resolution_m(m.resolution_m);
+  ToProto(m.origin_m, response->mutable_origin());
+  response->set_north_rotation_rad(m.north_rotation_deg * kRadPerDeg);
+  response->set_declination_rad(m.declination_deg * kRadPerDeg);
+  for (const map::Segment& w : m.walls) ToProto(w, response->add_walls());
+  for (const map::Segment& p : m.paths) ToProto(p, response->add_paths());
+  for (const map::MapBeacon& b : m.beacons) {
+    v1::MapBeacon* out = response->add_beacons();
+    out->set_beacon_id(b.id);
+    ToProto(b.xy_m, out->mutable_position());
+    out->set_floor(b.floor);
+    out->set_tx_power_dbm(b.tx_power_dbm);
+    out->set_path_loss_exponent(b.path_loss_exponent);
+  }
+  for (const map::InitialPoseHint& h : m.initial_poses) {
+    v1::InitialPoseHint* out = response->add_initial_poses();
+    ToProto(h.xy_m, out->mutable_position());
+    out->set_radius_m(h.radius_m);
+    out->set_has_heading(h.has_heading);
+    if (h.has_heading) out->set_heading_rad(h.heading_deg * kRadPerDeg);
+  }
+  if (request->include_image()) {
+    std::vector<uchar> png;
+    if (m.image.empty() || !cv::imencode(".png", m.image, png)) {
+      r->Finish(grpc::Status(grpc::StatusCode::INTERNAL,
+                             absl::StrCat("map '", it->first, "': cannot encode its image")));
+      return r;
+    }
+    response->set_image_png(png.data(), png.size());
   }
   r->Finish(grpc::Status::OK);
   return r;

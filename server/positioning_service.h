@@ -4,6 +4,7 @@
 #ifndef HEADWAY_SERVER_POSITIONING_SERVICE_H_
 #define HEADWAY_SERVER_POSITIONING_SERVICE_H_
 
+#include <atomic>
 #include <condition_variable>
 #include <map>
 #include <memory>
@@ -40,6 +41,13 @@ struct ServiceOptions {
   double idle_timeout_s = 3600;
   // A one-line key=value stats log every this many seconds; 0 = never.
   double stats_interval_s = 60;
+
+  // Unhealthy (grpc.health.v1 NOT_SERVING) when the workers have not run a
+  // heartbeat task for this long: a wedged pool, or one hopelessly behind.
+  double wedge_timeout_s = 10;
+
+  // False with the offending field named in `error` (headwayd's flag names).
+  bool IsValid(std::string* error) const;
 };
 
 // A loaded map, shared by every session on it.
@@ -66,6 +74,9 @@ class PositioningService final : public v1::Positioning::CallbackService {
   absl::StatusOr<int> LoadAll();
   // Snapshots every session into state_dir (atomically per file).
   absl::Status SaveAll();
+  // False when the workers are wedged (see ServiceOptions::wedge_timeout_s).
+  bool Healthy() const;
+  WorkerPool& worker_pool_for_testing() { return pool_; }
 
   grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* Track(
       grpc::CallbackServerContext* context) override;
@@ -81,6 +92,9 @@ class PositioningService final : public v1::Positioning::CallbackService {
   grpc::ServerUnaryReactor* ListMaps(grpc::CallbackServerContext* context,
                                      const v1::ListMapsRequest* request,
                                      v1::ListMapsResponse* response) override;
+  grpc::ServerUnaryReactor* GetMap(grpc::CallbackServerContext* context,
+                                   const v1::GetMapRequest* request,
+                                   v1::MapDescriptor* response) override;
   grpc::ServerUnaryReactor* CalibrateMagnetometer(
       grpc::CallbackServerContext* context, const v1::CalibrateMagnetometerRequest* request,
       v1::CalibrateMagnetometerResponse* response) override;
@@ -125,6 +139,10 @@ class PositioningService final : public v1::Positioning::CallbackService {
   std::mutex stop_mu_;
   std::condition_variable stop_cv_;
   bool stopping_ = false;
+  // Steady-clock ns when a worker last ran the heartbeat, and whether one
+  // is queued.
+  std::atomic<int64_t> heartbeat_ns_;
+  std::atomic<bool> heartbeat_queued_{false};
   std::thread snapshotter_;
 };
 

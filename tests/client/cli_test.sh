@@ -82,10 +82,10 @@ set +e
 "$headwayd" --listen 127.0.0.1:0 2>"$tmp/err"; rc=$?
 set -e
 [ $rc -eq 2 ] && grep -q "no TLS configured" "$tmp/err" || fail "headwayd requires TLS or --insecure"
-"$headwayd" --insecure --listen 127.0.0.1:0 >"$tmp/out" 2>"$tmp/err" &
+"$headwayd" --insecure --listen 127.0.0.1:0 >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 50); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
-grep -q "WARNING: --insecure" "$tmp/err" || fail "insecure mode warns"
+for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+grep -q "level=warning event=insecure" "$tmp/log" || fail "insecure mode warns"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
 
@@ -94,10 +94,10 @@ wait $pid || fail "headwayd exits 0 on SIGTERM"
 # raw samples (differences only from the proto's float samples).
 printf '# token user\ntok-alice alice\n' >"$tmp/tokens"
 "$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" --stats_interval_s 1 \
-  >"$tmp/out" 2>"$tmp/err" &
+  >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 100); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
-port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$tmp/out")
+for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$tmp/log")
 [ -n "$port" ] || fail "headwayd reports its port"
 "$headway" replay --server "127.0.0.1:$port" --insecure --token tok-alice --log "$tmp/walk.hwlog" \
   --out "$tmp/replayed.csv" >"$tmp/replay.out" || fail "replay through headwayd"
@@ -108,10 +108,19 @@ set +e
   --out "$tmp/x.csv" 2>"$tmp/err"; rc=$?
 set -e
 [ $rc -eq 1 ] && grep -q "unknown bearer token" "$tmp/err" || fail "a wrong token is refused"
-for _ in $(seq 30); do grep -q "stats sessions=" "$tmp/out" && break; sleep 0.1; done
-grep -q "stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/out" || fail "headwayd logs stats"
+grep -q "level=warning event=stream_refused .*code=16" "$tmp/log" || fail "headwayd logs refusals"
+"$headway" health --server "127.0.0.1:$port" --insecure >"$tmp/health.out" ||
+  fail "headway health: a running headwayd is SERVING"
+grep -q "SERVING" "$tmp/health.out" || fail "headway health prints the status"
+grep -q "event=session_opened user=alice" "$tmp/log" || fail "headwayd logs sessions"
+for _ in $(seq 30); do grep -q "event=stats sessions=" "$tmp/log" && break; sleep 0.1; done
+grep -q "^ts=[0-9T:.-]*Z level=info event=stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/log" || fail "headwayd logs stats"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
+set +e
+"$headway" health --server "127.0.0.1:$port" --insecure --timeout-s 1 >"$tmp/health.out"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "unreachable" "$tmp/health.out" || fail "headway health: a stopped server"
 
 # TLS: a self-signed certificate for localhost; the client trusts it
 # explicitly, and a client that does not is refused.
@@ -119,11 +128,11 @@ openssl req -x509 -newkey rsa:2048 -nodes -days 1 -subj /CN=localhost \
   -addext "subjectAltName=DNS:localhost,IP:127.0.0.1" \
   -keyout "$tmp/key.pem" -out "$tmp/cert.pem" 2>/dev/null || fail "openssl makes a test certificate"
 "$headwayd" --listen 127.0.0.1:0 --tls_cert "$tmp/cert.pem" --tls_key "$tmp/key.pem" \
-  --tokens "$tmp/tokens" >"$tmp/out" 2>"$tmp/err" &
+  --tokens "$tmp/tokens" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 100); do grep -q "listening" "$tmp/out" && break; sleep 0.1; done
-port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$tmp/out")
-grep -q "WARNING: --insecure" "$tmp/err" && fail "TLS mode does not warn about plaintext"
+for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$tmp/log")
+grep -q "level=warning event=insecure" "$tmp/log" && fail "TLS mode does not warn about plaintext"
 "$headway" replay --server "localhost:$port" --tls-ca "$tmp/cert.pem" --token tok-alice \
   --log "$tmp/walk.hwlog" --session tls-1 --out "$tmp/tls.csv" >/dev/null || fail "replay over TLS"
 [ "$(wc -l <"$tmp/tls.csv")" -gt 100 ] || fail "replay over TLS gets the track"
@@ -134,5 +143,30 @@ set -e
 [ $rc -eq 1 ] || fail "a client that does not trust the certificate is refused"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
-grep -q "shutting down" "$tmp/out" || fail "headwayd drains on SIGTERM"
+grep -q "event=shutting_down" "$tmp/log" || fail "headwayd drains on SIGTERM"
+
+# The options file: the flags' names, command-line flags win, and a bad
+# value or field is named with its file and line.
+printf '# headwayd options\nmax_sessions = 7\nfilter = "pdr"\n' >"$tmp/ok.options"
+"$headwayd" --insecure --listen 127.0.0.1:0 --options "$tmp/ok.options" --filter kf \
+  >"$tmp/log" 2>&1 &
+pid=$!
+for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+grep -q "event=listening .*filter=kf" "$tmp/log" || fail "the command line wins over the options file"
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
+expect_options_error() {  # file text, expected message
+  printf "$1" >"$tmp/bad.options"
+  set +e
+  "$headwayd" --insecure --listen 127.0.0.1:0 --options "$tmp/bad.options" 2>"$tmp/err" >/dev/null
+  rc=$?
+  set -e
+  [ $rc -eq 2 ] && grep -qF "$2" "$tmp/err" || { cat "$tmp/err"; fail "options file: $2"; }
+}
+expect_options_error 'workers = 2\nmax_sessions = 0\n' "max_sessions: must be >= 1, got 0 ($tmp/bad.options:2)"
+expect_options_error 'idle_timeout_s = soon\n' "$tmp/bad.options:1: idle_timeout_s:"
+expect_options_error 'max_session = 5\n' "$tmp/bad.options:1: unknown option 'max_session'"
+expect_options_error 'filter = mpf\nfilter = kf\n' "$tmp/bad.options:2: filter: given twice"
+expect_options_error 'filter mpf\n' "$tmp/bad.options:1: expected 'name = value'"
+expect_options_error 'filter = ukf\n' "filter: must be mpf, opf, kf or pdr, got 'ukf'"
 echo "cli_test: all checks passed"

@@ -85,7 +85,7 @@ def main():
         port = None
         for _ in range(100):
             time.sleep(0.1)
-            m = re.search(r"\(port (\d+)\)", open(log.name).read())
+            m = re.search(r" port=(\d+)", open(log.name).read())
             if m:
                 port = m.group(1)
                 break

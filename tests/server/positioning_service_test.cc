@@ -6,14 +6,18 @@
 
 #include <chrono>
 #include <cmath>
+#include <condition_variable>
 #include <filesystem>
+#include <mutex>
 #include <thread>
 
 #include "client/replay.h"
 #include "core/eval/positioning.h"
 #include "core/sim/simulator.h"
+#include "gmock/gmock.h"
 #include "grpcpp/grpcpp.h"
 #include "gtest/gtest.h"
+#include "opencv2/imgcodecs.hpp"
 
 namespace headway::server {
 namespace {
@@ -385,6 +389,108 @@ TEST_F(PositioningServiceTest, ListsMapsAndOwnSessions) {
   ASSERT_EQ(maps.maps_size(), 1);
   EXPECT_EQ(maps.maps(0).map_id(), "office");
   EXPECT_EQ(maps.maps(0).walls(), 96);
+}
+
+TEST_F(PositioningServiceTest, GetMapDescribesTheMapAndItsImage) {
+  auto stub = v1::Positioning::NewStub(Channel());
+  const map::FloorMap office = map::OfficeFloorMap();
+  v1::GetMapRequest req;
+  req.set_map_id("office");
+  req.set_include_image(true);
+  v1::MapDescriptor d;
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-bob");
+    ASSERT_TRUE(stub->GetMap(&ctx, req, &d).ok());
+  }
+  EXPECT_EQ(d.info().map_id(), "office");
+  EXPECT_DOUBLE_EQ(d.resolution_m(), office.resolution_m);
+  ASSERT_EQ(d.walls_size(), static_cast<int>(office.walls.size()));
+  EXPECT_DOUBLE_EQ(d.walls(3).b().y_m(), office.walls[3].b.y());
+  ASSERT_EQ(d.paths_size(), static_cast<int>(office.paths.size()));
+  ASSERT_EQ(d.beacons_size(), static_cast<int>(office.beacons.size()));
+  EXPECT_EQ(d.beacons(0).beacon_id(), office.beacons[0].id);
+  EXPECT_EQ(d.initial_poses_size(), static_cast<int>(office.initial_poses.size()));
+  // The PNG decodes to the map's own image.
+  const std::vector<uchar> png(d.image_png().begin(), d.image_png().end());
+  const cv::Mat image = cv::imdecode(png, cv::IMREAD_GRAYSCALE);
+  ASSERT_EQ(image.size(), office.image.size());
+  EXPECT_EQ(cv::countNonZero(image != office.image), 0);
+
+  // Without include_image no image; unknown maps and callers are refused.
+  req.set_include_image(false);
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-bob");
+    ASSERT_TRUE(stub->GetMap(&ctx, req, &d).ok());
+    EXPECT_TRUE(d.image_png().empty());
+  }
+  req.set_map_id("attic");
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-bob");
+    const grpc::Status st = stub->GetMap(&ctx, req, &d);
+    EXPECT_EQ(st.error_code(), grpc::StatusCode::NOT_FOUND);
+    EXPECT_THAT(st.error_message(), testing::HasSubstr("attic"));
+  }
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer wrong");
+    EXPECT_EQ(stub->GetMap(&ctx, req, &d).error_code(), grpc::StatusCode::UNAUTHENTICATED);
+  }
+}
+
+// Health: a wedged worker pool turns the service unhealthy, and it
+// recovers once the workers run again.
+TEST(ServiceHealthTest, WedgedWorkersAreUnhealthy) {
+  ServiceOptions o;
+  o.worker_threads = 1;
+  o.wedge_timeout_s = 1.5;
+  std::map<std::string, std::unique_ptr<ServedMap>> maps;
+  PositioningService service(o, std::move(maps), nullptr);
+  EXPECT_TRUE(service.Healthy());
+  std::mutex mu;
+  std::condition_variable cv;
+  bool release = false;
+  service.worker_pool_for_testing().Post([&] {
+    std::unique_lock<std::mutex> lock(mu);
+    cv.wait(lock, [&] { return release; });
+  });
+  auto wait_for = [&](bool healthy, double seconds) {
+    const auto until =
+        std::chrono::steady_clock::now() + std::chrono::milliseconds(int(seconds * 1000));
+    while (service.Healthy() != healthy && std::chrono::steady_clock::now() < until)
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    return service.Healthy() == healthy;
+  };
+  EXPECT_TRUE(wait_for(false, 5)) << "a wedged pool stays healthy";
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    release = true;
+  }
+  cv.notify_all();
+  EXPECT_TRUE(wait_for(true, 3)) << "the service does not recover";
+}
+
+TEST(ServiceOptionsTest, IsValidNamesTheBadField) {
+  std::string error;
+  EXPECT_TRUE(ServiceOptions().IsValid(&error)) << error;
+  ServiceOptions o;
+  o.max_sessions = 0;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_EQ(error, "max_sessions: must be >= 1, got 0");
+  o = ServiceOptions();
+  o.worker_threads = 300;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_THAT(error, testing::StartsWith("workers: "));
+  o = ServiceOptions();
+  o.idle_timeout_s = std::nan("");
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_THAT(error, testing::StartsWith("idle_timeout_s: "));
+  o = ServiceOptions();
+  o.pipeline.mpf.max_particles = 0;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_THAT(error, testing::StartsWith("pipeline: "));
 }
 
 }  // namespace

@@ -1,0 +1,63 @@
+// The server's structured log lines and options file parser.
+#include <unistd.h>
+
+#include <fstream>
+
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "server/log.h"
+#include "server/options_file.h"
+
+namespace headway::server {
+namespace {
+
+TEST(LogTest, FormatsLogfmtWithQuotedValues) {
+  // 2026-12-13T23:10:02.117Z
+  const int64_t t = 1797203402117000;  // us
+  EXPECT_EQ(FormatLogLine(t, LogLevel::kWarning, "stream_refused",
+                          {{"user", "alice"}, {"error", "batch 3: t \"went\" back"}, {"n", ""}}),
+            "ts=2026-12-13T23:10:02.117Z level=warning event=stream_refused user=alice "
+            "error=\"batch 3: t \\\"went\\\" back\" n=\"\"");
+  EXPECT_EQ(FormatLogLine(t, LogLevel::kInfo, "stats", {{"a", "x=y"}, {"b", "2\n3"}}),
+            "ts=2026-12-13T23:10:02.117Z level=info event=stats a=\"x=y\" b=\"2\\n3\"");
+}
+
+class OptionsFileTest : public ::testing::Test {
+ protected:
+  std::string Write(const std::string& text) {
+    const std::string path = ::testing::TempDir() + "/headway_options_" + std::to_string(getpid());
+    std::ofstream(path) << text;
+    return path;
+  }
+};
+
+TEST_F(OptionsFileTest, ReadsNamesValuesAndLines) {
+  const std::string path = Write(
+      "# headwayd\n\nmax_sessions = 5000\n  state_dir=\"/var/lib/headway state\"  \n"
+      "insecure = true # not a comment: part of the value\n");
+  absl::StatusOr<std::vector<OptionLine>> o = ReadOptionsFile(path);
+  ASSERT_TRUE(o.ok()) << o.status();
+  ASSERT_EQ(o->size(), 3u);
+  EXPECT_EQ((*o)[0].name, "max_sessions");
+  EXPECT_EQ((*o)[0].value, "5000");
+  EXPECT_EQ((*o)[0].line, 3);
+  EXPECT_EQ((*o)[1].value, "/var/lib/headway state");
+  EXPECT_EQ((*o)[2].value, "true # not a comment: part of the value");
+}
+
+TEST_F(OptionsFileTest, ErrorsNameTheFileAndLine) {
+  std::string path = Write("workers = 2\nworkers = 3\n");
+  EXPECT_THAT(std::string(ReadOptionsFile(path).status().message()),
+              testing::EndsWith(":2: workers: given twice"));
+  path = Write("\nworkers\n");
+  EXPECT_THAT(std::string(ReadOptionsFile(path).status().message()),
+              testing::EndsWith(":2: expected 'name = value'"));
+  path = Write("max sessions = 2\n");
+  EXPECT_THAT(std::string(ReadOptionsFile(path).status().message()),
+              testing::HasSubstr(":1: bad option name"));
+  EXPECT_EQ(ReadOptionsFile("/nonexistent/headway.options").status().code(),
+            absl::StatusCode::kNotFound);
+}
+
+}  // namespace
+}  // namespace headway::server
