@@ -20,6 +20,8 @@ void ToProto(const Eigen::Vector3d& v, v1::Vector3* p) {
   p->set_z(static_cast<float>(v.z()));
 }
 
+}  // namespace
+
 PositionEstimate FromProto(const v1::PositionUpdate& u) {
   PositionEstimate e;
   e.t_ns = u.t_ns();
@@ -36,8 +38,6 @@ PositionEstimate FromProto(const v1::PositionUpdate& u) {
   e.step_length_m = u.step_length_m();
   return e;
 }
-
-}  // namespace
 
 Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s) {
   Messages m;
@@ -99,6 +99,9 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     v1::TrackRequest open;
     open.mutable_open()->set_session_id(o.session_id);
     open.mutable_open()->set_map_id(o.map_id);
+    // What this client has seen acknowledged: the server sends again what it
+    // applied after that (a connection can die between the two).
+    if (attempt > 0) open.mutable_open()->set_client_acked_seq(acked.load());
     // Always sent: a resumed session ignores it, and a session the server
     // lost entirely (a crash before its first snapshot) needs it again.
     if (o.initial_pose) {
@@ -136,7 +139,7 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
           }
         }
       });
-      const uint64_t resume_after = acked.load();
+      const uint64_t resume_after = server_acked;
       for (size_t i = 0; i < msgs.requests.size() && write_ok; ++i) {
         // Applied before a reconnect: batches up to the acknowledged one,
         // and beacon messages sent before it (those after it are resent).

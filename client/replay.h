@@ -62,6 +62,9 @@ struct Messages {
   std::vector<uint64_t> seq_before;
   std::vector<int64_t> t_ns;  // device time of each message, for pacing
 };
+// An update as the estimate it carries.
+PositionEstimate FromProto(const v1::PositionUpdate& u);
+
 Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s);
 
 absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Channel>()>& connect,

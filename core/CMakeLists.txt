@@ -54,7 +54,10 @@ target_link_libraries(headway_core
     opencv_imgcodecs
     opencv_ml
 )
-# The shipped carrying-mode model (headway train-modes writes it).
+# The shipped carrying-mode model (headway train-modes writes it); installs
+# (the container image) point this at where they put it.
+set(HEADWAY_MODE_MODEL_PATH "${PROJECT_SOURCE_DIR}/core/models/carrying_modes.yml.gz"
+    CACHE FILEPATH "the carrying-mode model headwayd and headway load by default")
 target_compile_definitions(headway_core PRIVATE
-  HEADWAY_MODE_MODEL_PATH="${PROJECT_SOURCE_DIR}/core/models/carrying_modes.yml.gz")
+  HEADWAY_MODE_MODEL_PATH="${HEADWAY_MODE_MODEL_PATH}")
 headway_target_warnings(headway_core)

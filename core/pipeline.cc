@@ -128,9 +128,30 @@ void Pipeline::Initialize(const filter::PoseInput& pose) {
   initialised_ = true;
 }
 
-absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
+absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) {
   if (!pose.xy_m.allFinite() || !(pose.sigma_m > 0) || !std::isfinite(pose.sigma_m))
     return absl::InvalidArgumentError("pose: position must be finite and sigma_m > 0");
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) {
+  if (!std::isfinite(fix.x_m) || !std::isfinite(fix.y_m) || !(fix.accuracy_m >= 0) ||
+      !std::isfinite(fix.accuracy_m))
+    return absl::InvalidArgumentError("beacon fix: position must be finite and accuracy_m >= 0");
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::CheckBeaconScan(const BeaconScan& scan) {
+  for (const BeaconObservation& o : scan.observations) {
+    if (!std::isfinite(o.rssi_dbm) || o.rssi_dbm > 50 || o.rssi_dbm < -200)
+      return absl::InvalidArgumentError(
+          absl::StrCat("beacon scan: RSSI of '", o.id, "' is not a plausible dBm value"));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
+  if (absl::Status st = CheckPose(pose); !st.ok()) return st;
   ++stats_.pose_inputs;
   Initialize(pose);
   last_.reset();
@@ -138,9 +159,7 @@ absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
 }
 
 absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
-  if (!std::isfinite(fix.x_m) || !std::isfinite(fix.y_m) || !(fix.accuracy_m >= 0) ||
-      !std::isfinite(fix.accuracy_m))
-    return absl::InvalidArgumentError("beacon fix: position must be finite and accuracy_m >= 0");
+  if (absl::Status st = CheckBeaconFix(fix); !st.ok()) return st;
   ++stats_.beacon_fixes;
   if (!initialised_) {
     // A single fix can be far off (multipath, a blocked beacon): start wide
@@ -154,11 +173,7 @@ absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
 }
 
 absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
-  for (const BeaconObservation& o : scan.observations) {
-    if (!std::isfinite(o.rssi_dbm) || o.rssi_dbm > 50 || o.rssi_dbm < -200)
-      return absl::InvalidArgumentError(
-          absl::StrCat("beacon scan: RSSI of '", o.id, "' is not a plausible dBm value"));
-  }
+  if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
   std::optional<BeaconFix> fix = filter::FixFromScan(scan, map_->beacons, options_.beacon_fix);
   if (!fix) {
     ++stats_.scans_unusable;

@@ -144,6 +144,11 @@ class Pipeline {
   absl::Status AddBeaconFix(const BeaconFix& fix);
   // A raw scan: a fix from the map's beacons when enough of them are heard.
   absl::Status AddBeaconScan(const BeaconScan& scan);
+  // What SetPose, AddBeaconFix and AddBeaconScan refuse, checked without
+  // applying (they depend on the message alone).
+  static absl::Status CheckPose(const filter::PoseInput& pose);
+  static absl::Status CheckBeaconFix(const BeaconFix& fix);
+  static absl::Status CheckBeaconScan(const BeaconScan& scan);
 
   bool initialised() const { return initialised_; }
   const PipelineStats& stats() const;

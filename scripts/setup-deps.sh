@@ -11,6 +11,7 @@ PACKAGES=(
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-scipy python3-grpcio python3-protobuf
   clang-format openssl
+  podman runc debootstrap uidmap slirp4netns fuse-overlayfs
 )
 
 missing=()

@@ -28,11 +28,21 @@ struct PositioningService::Session {
   std::unique_ptr<Pipeline> pipeline;
   uint64_t last_acked_seq = 0;
   uint64_t samples = 0;
+  // The updates of the last kRecentBatches batches applied, serialized, for
+  // a client that resumes without having received them.
+  std::deque<std::pair<uint64_t, std::vector<std::string>>> recent;
   bool streaming = false;
   std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
 };
 
 namespace {
+
+constexpr size_t kRecentBatches = 8;
+constexpr size_t kMaxPending = 10000;  // beacon/pose messages between two batches
+
+filter::PoseInput PoseFromProto(const v1::PoseCorrection& p) {
+  return {Eigen::Vector2d(p.x_m(), p.y_m()), p.sigma_m()};
+}
 
 grpc::Status Invalid(const std::string& m) {
   return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, m);
@@ -195,6 +205,7 @@ class PositioningService::TrackReactor
       std::lock_guard<std::mutex> lock(session_->mu);
       o->set_last_acked_seq(session_->last_acked_seq);
       Write(std::move(r));
+      if (resumed && req.open().has_client_acked_seq()) ResendRecent(req.open().client_acked_seq());
       return grpc::Status::OK;
     }
     std::lock_guard<std::mutex> lock(session_->mu);
@@ -222,6 +233,7 @@ class PositioningService::TrackReactor
         // All or nothing: a bad sample refuses the batch before any is applied.
         if (absl::Status st = p.CheckImu(samples); !st.ok())
           return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
+        if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
         std::vector<PositionEstimate> out;
         for (size_t i = 0; i < samples.size() && !service_->options_.null_pipeline; ++i) {
           const ImuSample& s = samples[i];
@@ -233,22 +245,38 @@ class PositioningService::TrackReactor
         service_->RecordBatch(
             std::chrono::duration<double>(session_->last_activity - started).count(),
             samples.size(), out.size());
+        std::vector<std::string> sent;
         for (const PositionEstimate& e : out) {
           v1::TrackResponse r;
           ToProto(e, r.mutable_update());
+          sent.push_back(r.SerializeAsString());
           Write(std::move(r));
         }
+        session_->recent.emplace_back(b.seq(), std::move(sent));
+        if (session_->recent.size() > kRecentBatches) session_->recent.pop_front();
         Ack(b.seq());
         return grpc::Status::OK;
       }
+      // Checked now, applied with the next batch (its ack covers them): a
+      // resuming client resends what it sent after the last acked batch,
+      // and nothing is applied twice.
       case v1::TrackRequest::kBeaconFix:
-        return FromAbsl(p.AddBeaconFix(io::FromProto(req.beacon_fix())));
       case v1::TrackRequest::kBeaconScan:
-        return FromAbsl(p.AddBeaconScan(io::FromProto(req.beacon_scan())));
-      case v1::TrackRequest::kPose:
-        return FromAbsl(
-            p.SetPose({Eigen::Vector2d(req.pose().x_m(), req.pose().y_m()), req.pose().sigma_m()}));
+      case v1::TrackRequest::kPose: {
+        absl::Status st =
+            req.has_beacon_fix()    ? Pipeline::CheckBeaconFix(io::FromProto(req.beacon_fix()))
+            : req.has_beacon_scan() ? Pipeline::CheckBeaconScan(io::FromProto(req.beacon_scan()))
+                                    : Pipeline::CheckPose(PoseFromProto(req.pose()));
+        if (!st.ok()) return FromAbsl(st);
+        if (pending_.size() >= kMaxPending)
+          return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                              absl::StrCat("more than ", kMaxPending,
+                                           " beacon and pose messages without an IMU batch"));
+        pending_.push_back(req);
+        return grpc::Status::OK;
+      }
       case v1::TrackRequest::kClose: {
+        if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
         v1::TrackResponse r;
         r.mutable_closed()->set_steps(static_cast<uint64_t>(p.stats().steps));
         r.mutable_closed()->set_samples(session_->samples);
@@ -260,6 +288,41 @@ class PositioningService::TrackReactor
         break;
     }
     return Invalid("empty TrackRequest");
+  }
+
+  // The beacon and pose messages received since the last batch, in order.
+  grpc::Status ApplyPending(Pipeline& p) {
+    std::vector<v1::TrackRequest> pending = std::move(pending_);
+    pending_.clear();
+    if (service_->options_.null_pipeline) return grpc::Status::OK;
+    for (const v1::TrackRequest& m : pending) {
+      absl::Status st = m.has_beacon_fix()    ? p.AddBeaconFix(io::FromProto(m.beacon_fix()))
+                        : m.has_beacon_scan() ? p.AddBeaconScan(io::FromProto(m.beacon_scan()))
+                                              : p.SetPose(PoseFromProto(m.pose()));
+      if (!st.ok()) return FromAbsl(st);
+    }
+    return grpc::Status::OK;
+  }
+
+  // After a resume: the updates and acks of the batches applied after the
+  // client's last ack (session mu held).
+  void ResendRecent(uint64_t client_acked) {
+    if (client_acked >= session_->last_acked_seq) return;
+    if (session_->recent.empty() || session_->recent.front().first > client_acked + 1)
+      Log(LogLevel::kWarning, "updates_lost",
+          {{"user", user_},
+           {"session", session_->id},
+           {"client_acked_seq", absl::StrCat(client_acked)},
+           {"error", "the client missed more batches than the server keeps"}});
+    for (const auto& [seq, updates] : session_->recent) {
+      if (seq <= client_acked) continue;
+      for (const std::string& bytes : updates) {
+        v1::TrackResponse r;
+        r.ParseFromString(bytes);
+        Write(std::move(r));
+      }
+      Ack(seq);
+    }
   }
 
   void Ack(uint64_t seq) {
@@ -310,7 +373,8 @@ class PositioningService::TrackReactor
   v1::TrackRequest request_;
   std::shared_ptr<Session> session_;
   bool closing_ = false;
-  std::mutex mu_;  // guards the write queue and the finish state
+  std::vector<v1::TrackRequest> pending_;  // applied with the next batch
+  std::mutex mu_;                          // guards the write queue and the finish state
   std::deque<v1::TrackResponse> writes_;
   bool writing_ = false, finish_pending_ = false, finished_ = false;
   bool released_ = false;
@@ -448,13 +512,18 @@ std::string PositioningService::SessionPath(const std::string& id) const {
 
 absl::Status PositioningService::Save(Session& s) {
   StateWriter w;
-  w.Raw("HWSESS1", 8);
+  w.Raw("HWSESS2", 8);
   w.Put(s.id);
   w.Put(s.user);
   w.Put(s.map_id);
   w.Put(s.last_acked_seq);
   w.Put(s.samples);
   w.Put(s.pipeline->Snapshot());
+  w.Put<uint64_t>(s.recent.size());
+  for (const auto& [seq, updates] : s.recent) {
+    w.Put(seq);
+    w.Put(updates);
+  }
   const std::string path = SessionPath(s.id), tmp = path + ".tmp";
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
@@ -551,9 +620,19 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     r.Get(&s->last_acked_seq);
     r.Get(&s->samples);
     r.Get(&snapshot);
+    uint64_t batches = 0;
+    r.Get(&batches);
+    for (uint64_t b = 0; b < batches && b < kRecentBatches && !r.failed(); ++b) {
+      uint64_t seq = 0;
+      std::vector<std::string> updates;
+      r.Get(&seq);
+      r.Get(&updates);
+      s->recent.emplace_back(seq, std::move(updates));
+    }
     auto m = maps_.find(s->map_id);
     absl::Status st;
-    if (r.failed() || !r.at_end() || std::memcmp(magic, "HWSESS1", 8) != 0) {
+    if (r.failed() || !r.at_end() || batches > kRecentBatches ||
+        std::memcmp(magic, "HWSESS2", 8) != 0) {
       st = absl::DataLossError("not a session snapshot, or truncated");
     } else if (m == maps_.end()) {
       st = absl::NotFoundError(absl::StrCat("map '", s->map_id, "' is not served"));
@@ -660,9 +739,7 @@ grpc::Status PositioningService::Attach(const std::string& user, const v1::OpenS
       std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline, user_state);
   if (open.has_initial_pose()) {
     const v1::PoseCorrection& pose = open.initial_pose();
-    if (absl::Status st =
-            s->pipeline->SetPose({Eigen::Vector2d(pose.x_m(), pose.y_m()), pose.sigma_m()});
-        !st.ok())
+    if (absl::Status st = s->pipeline->SetPose(PoseFromProto(pose)); !st.ok())
       return Invalid(absl::StrCat("open: initial_pose: ", st.message()));
   }
   s->streaming = true;

@@ -179,6 +179,86 @@ TEST_F(PositioningServiceTest, DroppedStreamResumesWithoutLoss) {
   ExpectSameTracks(all, Reference());
 }
 
+// The connection dies after the server applied a batch, and received the
+// beacon messages after it, but before the client saw the batch's ack: on
+// resume the server sends that batch's updates and ack again, the client
+// resends the beacon messages, and the track is still whole (nothing lost,
+// nothing applied twice).
+TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
+  const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
+  // Acks the client received: up to the batch before one followed by beacons.
+  uint64_t kSeen = 0;
+  for (size_t k = 0; k < msgs.requests.size() && kSeen == 0; ++k)
+    if (!msgs.requests[k].has_imu() && msgs.seq_before[k] >= 5) kSeen = msgs.seq_before[k] - 1;
+  ASSERT_GT(kSeen, 0u) << "the walk has no beacon messages";
+  std::vector<PositionEstimate> track;
+  auto read_until_ack = [&](Stream* stream, uint64_t seq) {
+    v1::TrackResponse r;
+    while (stream->Read(&r)) {
+      if (r.has_update()) track.push_back(client::FromProto(r.update()));
+      if (r.has_ack() && r.ack().seq() == seq) return true;
+    }
+    return false;
+  };
+  size_t i = 0;
+  {
+    grpc::ClientContext ctx;
+    auto stream = Open(&ctx, "tok-alice");
+    ASSERT_TRUE(stream->Write(OpenMsg("walk-missed")));
+    v1::TrackResponse r;
+    ASSERT_TRUE(stream->Read(&r) && r.has_opened());
+    for (; msgs.seq_before[i] <= kSeen || !msgs.requests[i].has_imu(); ++i) {
+      ASSERT_TRUE(stream->Write(msgs.requests[i]));
+      if (msgs.requests[i].has_imu()) {
+        ASSERT_TRUE(read_until_ack(stream.get(), msgs.seq_before[i]));
+      }
+    }
+    // Batch kSeen + 1 and the beacon messages after it go out; the
+    // connection dies before any answer is read.
+    ASSERT_EQ(msgs.seq_before[i], kSeen + 1);
+    ASSERT_TRUE(stream->Write(msgs.requests[i++]));
+    const size_t resume_from = i;
+    for (; !msgs.requests[i].has_imu(); ++i) ASSERT_TRUE(stream->Write(msgs.requests[i]));
+    ASSERT_GT(i, resume_from);
+    i = resume_from;
+    for (int k = 0; k < 200; ++k) {
+      grpc::ClientContext c;
+      c.AddMetadata("authorization", "Bearer tok-alice");
+      v1::GetSessionRequest g;
+      g.set_session_id("walk-missed");
+      v1::SessionInfo info;
+      if (stub_->GetSession(&c, g, &info).ok() && info.last_acked_seq() == kSeen + 1 &&
+          !info.streaming())
+        break;
+      if (k == 100) ctx.TryCancel();
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    ctx.TryCancel();
+    stream->Finish();
+  }
+  const size_t before_resume = track.size();
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = Open(&ctx, "tok-alice");
+  v1::TrackRequest open = OpenMsg("walk-missed");
+  open.mutable_open()->set_client_acked_seq(kSeen);
+  ASSERT_TRUE(stream->Write(open));
+  v1::TrackResponse r;
+  ASSERT_TRUE(stream->Read(&r) && r.has_opened());
+  EXPECT_EQ(r.opened().last_acked_seq(), kSeen + 1);
+  ASSERT_TRUE(read_until_ack(stream.get(), kSeen + 1)) << "the missed batch is acked again";
+  for (; i < msgs.requests.size(); ++i) ASSERT_TRUE(stream->Write(msgs.requests[i]));
+  v1::TrackRequest close;
+  close.mutable_close();
+  ASSERT_TRUE(stream->Write(close));
+  stream->WritesDone();
+  while (stream->Read(&r))
+    if (r.has_update()) track.push_back(client::FromProto(r.update()));
+  ASSERT_TRUE(stream->Finish().ok());
+  EXPECT_GT(track.size(), before_resume);
+  ExpectSameTracks(track, Reference());
+}
+
 TEST_F(PositioningServiceTest, GracefulRestartResumesSessionsWithIdenticalTracks) {
   const std::string dir = ::testing::TempDir() + "/headway_state_" + std::to_string(getpid());
   std::filesystem::remove_all(dir);
