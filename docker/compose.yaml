@@ -35,9 +35,10 @@ services:
     entrypoint: ["/bin/sh", "-c"]
     command:
       - >-
-        headway sim --seed 2 --duration 300 --out /tmp/walk.hwlog &&
+        headway sim --seed 2 --duration 600 --out /tmp/walk.hwlog --calib-out /tmp/calib.hwlog &&
         headway replay --server headwayd:50051 --insecure --token demo-token-alice
-        --log /tmp/walk.hwlog --speed 10 --session compose-demo --out /tmp/track.csv
+        --log /tmp/walk.hwlog --calib-log /tmp/calib.hwlog --speed 10 --session compose-demo
+        --print-every 100 --out /tmp/track.csv
 
 volumes:
   headway-state:

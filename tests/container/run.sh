@@ -34,7 +34,7 @@ tmp=$(mktemp -d /tmp/headway-container.XXXXXX)
 chmod 777 "$tmp"  # the image runs as an unprivileged user
 containers=()
 cleanup() {
-  for c in "${containers[@]}"; do podman rm -f -t 0 "$c" >/dev/null 2>&1 || true; done
+  for c in "${containers[@]}"; do podman rm -f -v -t 0 "$c" >/dev/null 2>&1 || true; done
   podman volume rm -f "${volumes[@]}" >/dev/null 2>&1 || true
   [ -n "${host_pid:-}" ] && kill "$host_pid" 2>/dev/null || true
   rm -rf "$tmp"
@@ -182,7 +182,7 @@ scenario_concurrent() {
   done
   ! cmp -s "$tmp/out/s1-1.csv" "$tmp/out/s1-2.csv" || fail "scenario 1: two walks, one track"
   say "scenario 1: 3 concurrent clients, $(wc -l <"$tmp/out/s1-1.csv") / $(wc -l <"$tmp/out/s1-2.csv") / $(wc -l <"$tmp/out/s1-3.csv") rows, identical to the run without containers"
-  podman rm -f -t 10 hw-test-s1 >/dev/null 2>>"$tmp/podman.log"
+  podman rm -f -v -t 10 hw-test-s1 >/dev/null 2>>"$tmp/podman.log"
 }
 timed "scenario 1 (three concurrent clients)" scenario_concurrent
 
@@ -205,7 +205,7 @@ restart_midway() {
     logs_have "hw-test-s$s" "event=stopped" || fail "scenario $s: no clean stop"
   fi
   local down=$(date +%s.%N)
-  podman rm -f "hw-test-s$s" >/dev/null 2>>"$tmp/podman.log"
+  podman rm -f -v "hw-test-s$s" >/dev/null 2>>"$tmp/podman.log"
   start_server "hw-test-s$s-b" "hw-test-state$s" --snapshot_interval_s "$snapshot_s"
   for _ in $(seq 100); do
     logs_have "hw-test-s$s-b" "event=listening" && break
@@ -237,7 +237,7 @@ restart_midway() {
     say "scenario 3: SIGTERM lost $resent batches; tracks identical to the uninterrupted run"
     [ "$resent" -eq 0 ] || fail "scenario 3: a graceful restart lost acknowledged batches"
   fi
-  podman rm -f -t 10 "hw-test-s$s-b" >/dev/null 2>>"$tmp/podman.log"
+  podman rm -f -v -t 10 "hw-test-s$s-b" >/dev/null 2>>"$tmp/podman.log"
 }
 timed "scenario 2 (SIGKILL and restart)" restart_midway 2 kill
 timed "scenario 3 (SIGTERM and restart)" restart_midway 3 stop
