@@ -130,7 +130,7 @@ bool ProcessUsage(int pid, double* cpu_s, double* rss_kib) {
 
 int RunLoadCommand(int argc, char** argv) {
   std::string server = "127.0.0.1:50051", token;
-  int64_t users = 10, server_pid = 0;
+  int64_t users = 10, server_pid = 0, connections = 1;
   double duration = 30, ramp = 5;
   Flags flags("headway load",
               "N simulated users stream a 100 Hz walk to headwayd in real time (1 s batches),\n"
@@ -143,9 +143,15 @@ int RunLoadCommand(int argc, char** argv) {
   flags.Double("duration", &duration, "seconds each user streams");
   flags.Double("ramp", &ramp, "seconds over which the users start");
   flags.Int("server-pid", &server_pid, "headwayd's pid, for CPU and memory figures");
+  flags.Int("connections", &connections,
+            "TCP connections the users are spread over (phones have one each; more costs "
+            "both sides CPU)");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
-  if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0)) {
-    std::fprintf(stderr, "headway load: need 1 <= --users <= 100000, --duration > 0\n");
+  if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0) || connections < 1 ||
+      connections > users) {
+    std::fprintf(stderr,
+                 "headway load: need 1 <= --users <= 100000, --duration > 0, --ramp >= 0 and "
+                 "1 <= --connections <= --users\n");
     return kExitUsage;
   }
   eval::SimWalkOptions wo;
@@ -157,8 +163,15 @@ int RunLoadCommand(int argc, char** argv) {
     return kExitFailure;
   }
   const client::Messages msgs = client::BuildTrackMessages(walk->events, 1.0);
-  auto channel = grpc::CreateChannel(server, grpc::InsecureChannelCredentials());
-  auto stub = v1::Positioning::NewStub(channel);
+  // A local subchannel pool per channel: each gets its own TCP connection
+  // instead of gRPC sharing one between identical channels.
+  std::vector<std::unique_ptr<v1::Positioning::Stub>> stubs;
+  for (int64_t c = 0; c < connections; ++c) {
+    grpc::ChannelArguments args;
+    args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+    stubs.push_back(v1::Positioning::NewStub(
+        grpc::CreateCustomChannel(server, grpc::InsecureChannelCredentials(), args)));
+  }
   double cpu0 = 0, rss0 = 0, cpu1 = 0, rss1 = 0;
   if (server_pid > 0 && !ProcessUsage(static_cast<int>(server_pid), &cpu0, &rss0)) {
     std::fprintf(stderr, "headway load: no process %lld\n", static_cast<long long>(server_pid));
@@ -169,7 +182,8 @@ int RunLoadCommand(int argc, char** argv) {
   std::vector<Clock::time_point> start;
   const auto t0 = Clock::now();
   for (int64_t k = 0; k < users; ++k) {
-    all.push_back(std::make_unique<User>(stub.get(), absl::StrCat(run, "-", k), token, &msgs));
+    all.push_back(std::make_unique<User>(stubs[k % connections].get(), absl::StrCat(run, "-", k),
+                                         token, &msgs));
     start.push_back(t0 + std::chrono::duration_cast<Clock::duration>(
                              std::chrono::duration<double>(ramp * k / users)));
   }

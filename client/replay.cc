@@ -41,22 +41,22 @@ PositionEstimate FromProto(const v1::PositionUpdate& u) {
 
 Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s) {
   Messages m;
-  v1::TrackRequest batch;
+  std::vector<ImuSample> batch;  // sent packed (v1::PackedImu)
   uint64_t seq = 0;
-  int64_t batch_start = 0;
   auto flush = [&](int64_t t) {
-    if (batch.imu().samples_size() == 0) return;
-    batch.mutable_imu()->set_seq(++seq);
-    m.requests.push_back(std::move(batch));
+    if (batch.empty()) return;
+    v1::TrackRequest r;
+    r.mutable_imu()->set_seq(++seq);
+    io::PackSamples(batch, r.mutable_imu()->mutable_packed());
+    m.requests.push_back(std::move(r));
     m.seq_before.push_back(seq);
     m.t_ns.push_back(t);
-    batch = v1::TrackRequest();
+    batch.clear();
   };
   for (const SensorEvent& e : events) {
     if (const auto* s = std::get_if<ImuSample>(&e)) {
-      if (batch.imu().samples_size() == 0) batch_start = s->t_ns;
-      io::ToProto(*s, batch.mutable_imu()->add_samples());
-      if (s->t_ns - batch_start >= SToNs(batch_s)) flush(s->t_ns);
+      batch.push_back(*s);
+      if (s->t_ns - batch.front().t_ns >= SToNs(batch_s)) flush(s->t_ns);
       continue;
     }
     v1::TrackRequest r;

@@ -2,6 +2,7 @@
 //
 // Serves headway.v1.Positioning (proto/headway/v1/positioning.proto), the
 // standard grpc.health.v1 health service and server reflection.
+#include <algorithm>
 #include <csignal>
 #include <cstdio>
 #include <filesystem>
@@ -49,7 +50,9 @@ ABSL_FLAG(double, stats_interval_s, 60, "seconds between stats log lines; 0 = no
 ABSL_FLAG(double, wedge_timeout_s, 10,
           "report NOT_SERVING on grpc.health.v1 when the workers have not run a heartbeat for "
           "this long");
-ABSL_FLAG(int, workers, 2, "worker threads for the positioning work");
+ABSL_FLAG(int, workers, 0,
+          "worker threads for the positioning work; 0: twice the CPU cores (measured on 2 "
+          "cores: 4 workers hold more users in real time than 2, docs/server.md)");
 ABSL_FLAG(std::string, filter, "mpf", "filter of every session: mpf, opf, kf or pdr");
 ABSL_FLAG(std::string, pipeline, "full",
           "'full', or 'null': batches are checked and acknowledged but not positioned "
@@ -192,6 +195,8 @@ int main(int argc, char** argv) {
   options.idle_timeout_s = absl::GetFlag(FLAGS_idle_timeout_s);
   options.stats_interval_s = absl::GetFlag(FLAGS_stats_interval_s);
   options.worker_threads = absl::GetFlag(FLAGS_workers);
+  if (options.worker_threads == 0)
+    options.worker_threads = std::max(2, 2 * static_cast<int>(std::thread::hardware_concurrency()));
   options.wedge_timeout_s = absl::GetFlag(FLAGS_wedge_timeout_s);
   headway::FilterKind kind;
   if (!headway::ParseFilterKind(absl::GetFlag(FLAGS_filter), &kind)) {
@@ -211,6 +216,7 @@ int main(int argc, char** argv) {
       absl::StrAppend(&error, " (", o->second, ")");
     return Fail(2, error);
   }
+  const int workers = options.worker_threads;
   headway::server::PositioningService service(std::move(options), std::move(maps),
                                               modes ? &*modes : nullptr);
   if (absl::StatusOr<int> n = service.LoadAll(); !n.ok()) {
@@ -234,7 +240,7 @@ int main(int argc, char** argv) {
        {"port", absl::StrCat(port)},
        {"filter", absl::GetFlag(FLAGS_filter)},
        {"pipeline", absl::GetFlag(FLAGS_pipeline)},
-       {"workers", absl::StrCat(absl::GetFlag(FLAGS_workers))}});
+       {"workers", absl::StrCat(workers)}});
 
   std::signal(SIGTERM, OnSignal);
   std::signal(SIGINT, OnSignal);

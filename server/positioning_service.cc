@@ -222,14 +222,16 @@ class PositioningService::TrackReactor
         if (b.seq() != session_->last_acked_seq + 1)
           return Invalid(absl::StrCat("batch seq ", b.seq(), " after ", session_->last_acked_seq,
                                       ": batches must follow each other without gaps"));
-        if (b.samples_size() == 0) return Invalid(absl::StrCat("batch ", b.seq(), " is empty"));
-        if (b.samples_size() > service_->options_.max_batch_samples)
-          return Invalid(absl::StrCat("batch ", b.seq(), " has ", b.samples_size(),
-                                      " samples; at most ", service_->options_.max_batch_samples));
+        const int64_t n =
+            b.has_packed() ? static_cast<int64_t>(b.packed().sensors().size()) : b.samples_size();
+        if (n == 0) return Invalid(absl::StrCat("batch ", b.seq(), " is empty"));
+        if (n > service_->options_.max_batch_samples)
+          return Invalid(absl::StrCat("batch ", b.seq(), " has ", n, " samples; at most ",
+                                      service_->options_.max_batch_samples));
         const auto started = std::chrono::steady_clock::now();
         std::vector<ImuSample> samples;
-        samples.reserve(b.samples_size());
-        for (const v1::ImuSample& s : b.samples()) samples.push_back(io::FromProto(s));
+        if (absl::Status st = io::SamplesFromProto(b, &samples); !st.ok())
+          return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
         // All or nothing: a bad sample refuses the batch before any is applied.
         if (absl::Status st = p.CheckImu(samples); !st.ok())
           return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));

@@ -170,9 +170,14 @@ absl::StatusOr<bool> HwlogSource::Next(SensorEvent* event) {
     if (!got.ok()) return got.status();
     if (!*got) return false;
     switch (rec.record_case()) {
-      case v1::LogRecord::kImu:
-        for (const v1::ImuSample& s : rec.imu().samples()) pending_.push_back(FromProto(s));
+      case v1::LogRecord::kImu: {
+        std::vector<ImuSample> samples;
+        if (absl::Status st = SamplesFromProto(rec.imu(), &samples); !st.ok())
+          return absl::DataLossError(
+              absl::StrCat(reader_->path(), ": ImuBatch ", rec.imu().seq(), ": ", st.message()));
+        pending_.insert(pending_.end(), samples.begin(), samples.end());
         break;
+      }
       case v1::LogRecord::kBeaconScan:
         *event = FromProto(rec.beacon_scan());
         return true;

@@ -58,6 +58,7 @@ class HwlogReader {
  public:
   static absl::StatusOr<std::unique_ptr<HwlogReader>> Open(const std::string& path);
   const v1::LogHeader& header() const { return header_; }
+  const std::string& path() const { return path_; }
   // False at a clean end of file.
   absl::StatusOr<bool> Next(v1::LogRecord* record);
 

@@ -1,5 +1,7 @@
 #include "core/io/proto_convert.h"
 
+#include "absl/strings/str_cat.h"
+
 namespace headway::io {
 namespace {
 
@@ -26,6 +28,77 @@ ImuSample FromProto(const v1::ImuSample& in) {
   if ((s.has_gyro = in.has_gyro_radps())) s.gyro_radps = GetVec(in.gyro_radps());
   if ((s.has_mag = in.has_mag_ut())) s.mag_ut = GetVec(in.mag_ut());
   return s;
+}
+
+absl::Status SamplesFromProto(const v1::ImuBatch& in, std::vector<ImuSample>* out) {
+  if (!in.has_packed()) {
+    out->reserve(out->size() + in.samples_size());
+    for (const v1::ImuSample& s : in.samples()) out->push_back(FromProto(s));
+    return absl::OkStatus();
+  }
+  if (in.samples_size() > 0)
+    return absl::InvalidArgumentError("batch has both samples and packed samples");
+  const v1::PackedImu& p = in.packed();
+  const std::string& sensors = p.sensors();
+  const size_t n = sensors.size();
+  size_t counts[3] = {0, 0, 0};
+  for (const char c : sensors) {
+    const auto bits = static_cast<uint8_t>(c);
+    if (bits == 0 || bits > 7)
+      return absl::InvalidArgumentError(
+          absl::StrCat("packed: sensor byte ", int{bits}, " (must be 1-7: bits accel, gyro, mag)"));
+    for (int k = 0; k < 3; ++k) counts[k] += (bits >> k) & 1;
+  }
+  const int sizes[3] = {p.accel_mps2_size(), p.gyro_radps_size(), p.mag_ut_size()};
+  const char* names[3] = {"accel_mps2", "gyro_radps", "mag_ut"};
+  if (static_cast<size_t>(p.t_delta_ns_size()) != n)
+    return absl::InvalidArgumentError(
+        absl::StrCat("packed: ", p.t_delta_ns_size(), " t_delta_ns for ", n, " samples"));
+  for (int k = 0; k < 3; ++k) {
+    if (static_cast<size_t>(sizes[k]) != 3 * counts[k])
+      return absl::InvalidArgumentError(absl::StrCat("packed: ", sizes[k], " ", names[k],
+                                                     " values for ", counts[k],
+                                                     " samples with that sensor (3 each)"));
+  }
+  out->reserve(out->size() + n);
+  int64_t t = 0;
+  int idx[3] = {0, 0, 0};
+  auto vec = [&](const google::protobuf::RepeatedField<float>& v, int k) {
+    const int i = 3 * idx[k]++;
+    return Eigen::Vector3d(v[i], v[i + 1], v[i + 2]);
+  };
+  for (size_t i = 0; i < n; ++i) {
+    const auto bits = static_cast<uint8_t>(sensors[i]);
+    ImuSample s;
+    t += p.t_delta_ns(static_cast<int>(i));
+    s.t_ns = t;
+    if ((s.has_accel = bits & 1)) s.accel_mps2 = vec(p.accel_mps2(), 0);
+    if ((s.has_gyro = bits & 2)) s.gyro_radps = vec(p.gyro_radps(), 1);
+    if ((s.has_mag = bits & 4)) s.mag_ut = vec(p.mag_ut(), 2);
+    out->push_back(s);
+  }
+  return absl::OkStatus();
+}
+
+void PackSamples(const std::vector<ImuSample>& in, v1::PackedImu* out) {
+  out->Clear();
+  std::string sensors(in.size(), '\0');
+  out->mutable_t_delta_ns()->Reserve(static_cast<int>(in.size()));
+  int64_t last = 0;
+  auto put = [](const Eigen::Vector3d& v, google::protobuf::RepeatedField<float>* f) {
+    for (int k = 0; k < 3; ++k) f->Add(static_cast<float>(v[k]));
+  };
+  for (size_t i = 0; i < in.size(); ++i) {
+    const ImuSample& s = in[i];
+    sensors[i] =
+        static_cast<char>((s.has_accel ? 1 : 0) | (s.has_gyro ? 2 : 0) | (s.has_mag ? 4 : 0));
+    out->add_t_delta_ns(s.t_ns - last);
+    last = s.t_ns;
+    if (s.has_accel) put(s.accel_mps2, out->mutable_accel_mps2());
+    if (s.has_gyro) put(s.gyro_radps, out->mutable_gyro_radps());
+    if (s.has_mag) put(s.mag_ut, out->mutable_mag_ut());
+  }
+  out->set_sensors(std::move(sensors));
 }
 
 void ToProto(const BeaconScan& in, v1::BeaconScan* out) {

@@ -3,6 +3,9 @@
 #ifndef HEADWAY_CORE_IO_PROTO_CONVERT_H_
 #define HEADWAY_CORE_IO_PROTO_CONVERT_H_
 
+#include <vector>
+
+#include "absl/status/status.h"
 #include "core/sensor_stream.h"
 #include "core/types.h"
 #include "headway/v1/hwlog.pb.h"
@@ -12,6 +15,12 @@ namespace headway::io {
 
 void ToProto(const ImuSample& in, v1::ImuSample* out);
 ImuSample FromProto(const v1::ImuSample& in);
+// Appends a batch's samples, in either encoding. A malformed packed form
+// (lengths that do not match its sensor bytes) is INVALID_ARGUMENT with
+// what is wrong, and `out` is left as it was.
+absl::Status SamplesFromProto(const v1::ImuBatch& in, std::vector<ImuSample>* out);
+// The samples in the packed encoding (replacing what `out` held).
+void PackSamples(const std::vector<ImuSample>& in, v1::PackedImu* out);
 void ToProto(const BeaconScan& in, v1::BeaconScan* out);
 BeaconScan FromProto(const v1::BeaconScan& in);
 void ToProto(const BeaconFix& in, v1::BeaconFix* out);

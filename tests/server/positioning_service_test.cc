@@ -363,6 +363,18 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
   v1::TrackRequest empty;
   empty.mutable_imu()->set_seq(2);
   expect_finish("tok-alice", {OpenMsg("s"), empty}, grpc::StatusCode::INVALID_ARGUMENT, "empty");
+  v1::TrackRequest bad_packed;
+  bad_packed.mutable_imu()->set_seq(2);
+  bad_packed.mutable_imu()->mutable_packed()->set_sensors(std::string(2, '\1'));
+  bad_packed.mutable_imu()->mutable_packed()->add_t_delta_ns(t + 10'000'000);
+  bad_packed.mutable_imu()->mutable_packed()->add_t_delta_ns(10'000'000);
+  for (int k = 0; k < 3; ++k) bad_packed.mutable_imu()->mutable_packed()->add_accel_mps2(1);
+  expect_finish("tok-alice", {OpenMsg("s"), bad_packed}, grpc::StatusCode::INVALID_ARGUMENT,
+                "3 accel_mps2 values for 2 samples");
+  v1::TrackRequest bad_fix;
+  bad_fix.mutable_beacon_fix()->set_x_m(NAN);
+  expect_finish("tok-alice", {OpenMsg("s"), bad_fix}, grpc::StatusCode::INVALID_ARGUMENT,
+                "beacon fix");
   expect_finish("tok-alice", {OpenMsg("s"), OpenMsg("s")}, grpc::StatusCode::INVALID_ARGUMENT,
                 "only be the first");
   expect_finish("tok-bob", {OpenMsg("s")}, grpc::StatusCode::PERMISSION_DENIED, "another user");
