@@ -77,6 +77,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "max_feedback_rad must be > 0";
   } else if (mode_confirm_windows < 1) {
     *error = "mode_confirm_windows must be >= 1";
+  } else if (!(max_time_gap_s > 0)) {
+    *error = "max_time_gap_s must be > 0";
   } else if (!(mode_lookback_s > 0 && max_hold_s >= 0 && mode_settle_s >= 0)) {
     *error = "mode_lookback_s must be > 0, max_hold_s and mode_settle_s >= 0";
   } else if (!(stride_max_hz >= 0)) {
@@ -188,7 +190,8 @@ namespace {
 
 // The acceptance rule of one sample after (last_t_ns, last_sensors); on
 // success it advances them.
-absl::Status CheckSample(const ImuSample& in, int64_t* last_t_ns, uint8_t* last_sensors) {
+absl::Status CheckSample(const ImuSample& in, int64_t max_gap_ns, int64_t* last_t_ns,
+                         uint8_t* last_sensors) {
   if ((in.has_accel && !Finite(in.accel_mps2)) || (in.has_gyro && !Finite(in.gyro_radps)) ||
       (in.has_mag && !Finite(in.mag_ut)))
     return absl::InvalidArgumentError(
@@ -203,6 +206,11 @@ absl::Status CheckSample(const ImuSample& in, int64_t* last_t_ns, uint8_t* last_
     return absl::InvalidArgumentError(absl::StrCat(
         "IMU sample at t=", in.t_ns, " ns ", in.t_ns == *last_t_ns ? "duplicates" : "is before",
         " the previous one (t=", *last_t_ns, " ns)"));
+  if (*last_t_ns != INT64_MIN && in.t_ns - *last_t_ns > max_gap_ns)
+    return absl::InvalidArgumentError(
+        absl::StrCat("IMU sample at t=", in.t_ns, " ns is ", (in.t_ns - *last_t_ns) / 1'000'000'000,
+                     " s after the previous one (more than max_time_gap_s ",
+                     max_gap_ns / 1'000'000'000, " s): start a new session"));
   *last_sensors = in.t_ns == *last_t_ns ? (*last_sensors | sensors) : sensors;
   *last_t_ns = in.t_ns;
   return absl::OkStatus();
@@ -214,13 +222,17 @@ absl::Status Pipeline::CheckImu(const std::vector<ImuSample>& batch) const {
   int64_t t = last_t_ns_;
   uint8_t sensors = last_sensors_;
   for (const ImuSample& s : batch) {
-    if (absl::Status st = CheckSample(s, &t, &sensors); !st.ok()) return st;
+    if (absl::Status st = CheckSample(s, SToNs(options_.max_time_gap_s), &t, &sensors); !st.ok())
+      return st;
   }
   return absl::OkStatus();
 }
 
 absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>* out) {
-  if (absl::Status st = CheckSample(in, &last_t_ns_, &last_sensors_); !st.ok()) return st;
+  if (absl::Status st =
+          CheckSample(in, SToNs(options_.max_time_gap_s), &last_t_ns_, &last_sensors_);
+      !st.ok())
+    return st;
   ++stats_.imu_samples;
   ImuSample s = in;
   const int64_t hold_ns = SToNs(options_.max_hold_s);

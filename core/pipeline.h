@@ -89,6 +89,10 @@ struct PipelineOptions {
   // Gyro and magnetometer values are held for samples that lack them, for
   // at most this long.
   double max_hold_s = 0.2;
+  // A sample this long after the previous one is refused: dead reckoning
+  // cannot bridge such a hole, so the client should start a new session
+  // (a clock jump is the usual cause), s.
+  double max_time_gap_s = 600;
 
   // Spread of a start from a beacon fix (at least its accuracy), m.
   double init_fix_sigma_m = 4.0;

@@ -360,6 +360,8 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
                 "before");
   expect_finish("tok-alice", {OpenMsg("s"), Batch(2, t + 10'000'000, NAN)},
                 grpc::StatusCode::INVALID_ARGUMENT, "finite");
+  expect_finish("tok-alice", {OpenMsg("s"), Batch(2, t + 3'600'000'000'000, 0)},
+                grpc::StatusCode::INVALID_ARGUMENT, "3600 s after the previous one");
   v1::TrackRequest empty;
   empty.mutable_imu()->set_seq(2);
   expect_finish("tok-alice", {OpenMsg("s"), empty}, grpc::StatusCode::INVALID_ARGUMENT, "empty");
