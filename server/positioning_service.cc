@@ -27,6 +27,7 @@ struct PositioningService::Session {
   std::mutex mu;
   std::unique_ptr<Pipeline> pipeline;
   uint64_t last_acked_seq = 0;
+  uint64_t durable_seq = 0;  // the last batch in a snapshot on disk
   uint64_t samples = 0;
   // The updates of the last kRecentBatches batches applied, serialized, for
   // a client that resumes without having received them.
@@ -330,6 +331,7 @@ class PositioningService::TrackReactor
   void Ack(uint64_t seq) {
     v1::TrackResponse r;
     r.mutable_ack()->set_seq(seq);
+    r.mutable_ack()->set_durable_seq(std::min(seq, session_->durable_seq));
     Write(std::move(r));
   }
 
@@ -536,6 +538,7 @@ absl::Status PositioningService::Save(Session& s) {
   std::error_code ec;
   std::filesystem::rename(tmp, path, ec);
   if (ec) return absl::DataLossError(absl::StrCat(path, ": ", ec.message()));
+  s.durable_seq = s.last_acked_seq;
   return absl::OkStatus();
 }
 
@@ -620,6 +623,7 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     r.Get(&s->user);
     r.Get(&s->map_id);
     r.Get(&s->last_acked_seq);
+    s->durable_seq = s->last_acked_seq;  // it was read from disk
     r.Get(&s->samples);
     r.Get(&snapshot);
     uint64_t batches = 0;

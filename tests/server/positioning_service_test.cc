@@ -259,6 +259,41 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
   ExpectSameTracks(track, Reference());
 }
 
+// Acks say which batches are on disk (durable_seq): 0 before a snapshot,
+// the snapshotted batch after one, never ahead of the batch acknowledged.
+TEST_F(PositioningServiceTest, AcksTellWhatIsDurable) {
+  Stop();
+  const std::string dir = ::testing::TempDir() + "/headway_durable_" + std::to_string(getpid());
+  std::filesystem::remove_all(dir);
+  Start(dir);
+  grpc::ClientContext ctx;
+  auto stream = Open(&ctx, "tok-alice");
+  ASSERT_TRUE(stream->Write(OpenMsg("durable")));
+  v1::TrackResponse r;
+  ASSERT_TRUE(stream->Read(&r) && r.has_opened());
+  const int64_t t = 1'000'000'000;
+  auto send = [&](uint64_t seq) {
+    EXPECT_TRUE(stream->Write(Batch(seq, t + static_cast<int64_t>(seq) * 10'000'000, 0)));
+    while (stream->Read(&r) && !r.has_ack()) {
+    }
+    EXPECT_EQ(r.ack().seq(), seq);
+    return r.ack().durable_seq();
+  };
+  EXPECT_EQ(send(1), 0u);
+  EXPECT_EQ(send(2), 0u);
+  ASSERT_TRUE(service_->SaveAll().ok());
+  EXPECT_EQ(send(3), 2u);
+  EXPECT_EQ(send(4), 2u);
+  ASSERT_TRUE(service_->SaveAll().ok());
+  EXPECT_EQ(send(5), 4u);
+  stream->WritesDone();
+  while (stream->Read(&r)) {
+  }
+  stream->Finish();
+  Stop();
+  std::filesystem::remove_all(dir);
+}
+
 TEST_F(PositioningServiceTest, GracefulRestartResumesSessionsWithIdenticalTracks) {
   const std::string dir = ::testing::TempDir() + "/headway_state_" + std::to_string(getpid());
   std::filesystem::remove_all(dir);
