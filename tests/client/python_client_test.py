@@ -152,6 +152,13 @@ def main():
             fail("Python and C++ clients disagree (%d vs %d rows, first difference at %d)"
                  % (len(mine), len(theirs), diff))
 
+        # The map descriptor, as a phone app would fetch it to draw the floor.
+        d = stub.GetMap(positioning_pb2.GetMapRequest(map_id="office", include_image=True),
+                        metadata=[("authorization", "Bearer tok-py")])
+        if d.info.map_id != "office" or len(d.walls) != d.info.walls or not d.paths \
+                or not d.image_png.startswith(b"\x89PNG"):
+            fail("GetMap: a descriptor with walls, paths and a PNG image")
+
         try:
             for _ in stub.Track(requests("py-2"), metadata=[("authorization", "Bearer nope")]):
                 pass
