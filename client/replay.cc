@@ -120,6 +120,7 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     bool write_ok = stream->Write(open);
     v1::TrackResponse resp;
     if (write_ok && stream->Read(&resp) && resp.has_opened()) {
+      attempt = 0;  // the limit counts consecutive failures
       const uint64_t server_acked = resp.opened().last_acked_seq();
       if (server_acked < acked.load())
         result.resent_batches += static_cast<int64_t>(acked.load() - server_acked);
@@ -173,8 +174,10 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     }
     const grpc::Status st = stream->Finish();
     if (st.ok() && write_ok) return result;
+    // ABORTED: the server has not yet seen the old stream die.
     const bool retry = st.error_code() == grpc::StatusCode::UNAVAILABLE ||
-                       st.error_code() == grpc::StatusCode::CANCELLED || (st.ok() && !write_ok);
+                       st.error_code() == grpc::StatusCode::CANCELLED ||
+                       st.error_code() == grpc::StatusCode::ABORTED || (st.ok() && !write_ok);
     if (!retry || attempt >= o.max_reconnects)
       return absl::Status(static_cast<absl::StatusCode>(st.error_code()),
                           absl::StrCat("Track: ", st.error_message()));

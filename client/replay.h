@@ -29,9 +29,10 @@ struct ReplayOptions {
   double speed = 0;  // 0: as fast as possible; 1: real time; 10: ten times
   std::optional<filter::PoseInput> initial_pose;
   std::optional<calib::MagCalibration> mag_calibration;
-  // Reconnect attempts after a failure (UNAVAILABLE, a dropped stream),
-  // with a backoff growing by 0.2 s up to 2 s: the default rides out about
-  // 30 s of server downtime, a restart included.
+  // Reconnect attempts after a failure (UNAVAILABLE, ABORTED, a dropped
+  // stream), counted since the last successful open, with a backoff growing
+  // by 0.2 s up to 2 s: the default rides out about 30 s of server downtime
+  // (a restart included), each time it happens.
   int max_reconnects = 20;
   // Testing: vanish (cancel the stream, no close) after sending this many
   // batches, leaving the session on the server to be resumed.

@@ -77,8 +77,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "max_feedback_rad must be > 0";
   } else if (mode_confirm_windows < 1) {
     *error = "mode_confirm_windows must be >= 1";
-  } else if (!(max_time_gap_s > 0)) {
-    *error = "max_time_gap_s must be > 0";
+  } else if (!(max_time_gap_s > 0 && max_time_gap_s < 1e9)) {
+    *error = "max_time_gap_s must be in (0, 1e9) s";
   } else if (!(mode_lookback_s > 0 && max_hold_s >= 0 && mode_settle_s >= 0)) {
     *error = "mode_lookback_s must be > 0, max_hold_s and mode_settle_s >= 0";
   } else if (!(stride_max_hz >= 0)) {
@@ -206,9 +206,12 @@ absl::Status CheckSample(const ImuSample& in, int64_t max_gap_ns, int64_t* last_
     return absl::InvalidArgumentError(absl::StrCat(
         "IMU sample at t=", in.t_ns, " ns ", in.t_ns == *last_t_ns ? "duplicates" : "is before",
         " the previous one (t=", *last_t_ns, " ns)"));
-  if (*last_t_ns != INT64_MIN && in.t_ns - *last_t_ns > max_gap_ns)
+  // Unsigned: in.t_ns >= *last_t_ns here, and the difference of any two
+  // int64 values fits in uint64.
+  const uint64_t gap_ns = static_cast<uint64_t>(in.t_ns) - static_cast<uint64_t>(*last_t_ns);
+  if (*last_t_ns != INT64_MIN && gap_ns > static_cast<uint64_t>(max_gap_ns))
     return absl::InvalidArgumentError(
-        absl::StrCat("IMU sample at t=", in.t_ns, " ns is ", (in.t_ns - *last_t_ns) / 1'000'000'000,
+        absl::StrCat("IMU sample at t=", in.t_ns, " ns is ", gap_ns / 1'000'000'000,
                      " s after the previous one (more than max_time_gap_s ",
                      max_gap_ns / 1'000'000'000, " s): start a new session"));
   *last_sensors = in.t_ns == *last_t_ns ? (*last_sensors | sensors) : sensors;

@@ -29,6 +29,8 @@ services:
 
   replay:
     image: headway:latest
+    healthcheck:
+      disable: true     # the image's check probes a server; this is a client
     depends_on:
       headwayd:
         condition: service_healthy

@@ -1,5 +1,8 @@
 #include "server/positioning_service.h"
 
+#include <fcntl.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -33,6 +36,7 @@ struct PositioningService::Session {
   // a client that resumes without having received them.
   std::deque<std::pair<uint64_t, std::vector<std::string>>> recent;
   bool streaming = false;
+  bool ended = false;  // removed from the service; never saved again
   std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
 };
 
@@ -40,6 +44,34 @@ namespace {
 
 constexpr size_t kRecentBatches = 8;
 constexpr size_t kMaxPending = 10000;  // beacon/pose messages between two batches
+
+// Replaces `path` atomically with `bytes`, on disk before it returns (file
+// and directory fsynced): what durable_seq promises survives a power loss.
+absl::Status WriteFileDurably(const std::string& path, const std::string& bytes) {
+  const std::string tmp = path + ".tmp";
+  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
+  if (fd < 0) return absl::DataLossError(absl::StrCat(tmp, ": ", std::strerror(errno)));
+  size_t done = 0;
+  while (done < bytes.size()) {
+    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) break;
+    done += static_cast<size_t>(n);
+  }
+  const bool ok = done == bytes.size() && ::fsync(fd) == 0;
+  const int err = errno;
+  ::close(fd);
+  if (!ok) return absl::DataLossError(absl::StrCat(tmp, ": write failed: ", std::strerror(err)));
+  if (::rename(tmp.c_str(), path.c_str()) != 0)
+    return absl::DataLossError(absl::StrCat(path, ": ", std::strerror(errno)));
+  const std::string dir = std::filesystem::path(path).parent_path().string();
+  if (const int dfd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+      dfd >= 0) {
+    ::fsync(dfd);
+    ::close(dfd);
+  }
+  return absl::OkStatus();
+}
 
 filter::PoseInput PoseFromProto(const v1::PoseCorrection& p) {
   return {Eigen::Vector2d(p.x_m(), p.y_m()), p.sigma_m()};
@@ -217,6 +249,7 @@ class PositioningService::TrackReactor
       case v1::TrackRequest::kImu: {
         const v1::ImuBatch& b = req.imu();
         if (b.seq() <= session_->last_acked_seq) {  // a resent batch: already applied
+          pending_.clear();                         // so were the messages sent before it
           Ack(b.seq());
           return grpc::Status::OK;
         }
@@ -392,7 +425,6 @@ PositioningService::PositioningService(ServiceOptions options,
       maps_(std::move(maps)),
       modes_(modes),
       pool_(options_.worker_threads) {
-  heartbeat_ns_ = std::chrono::steady_clock::now().time_since_epoch().count();
   snapshotter_ = std::thread([this] { MaintenanceLoop(); });
 }
 
@@ -406,8 +438,11 @@ PositioningService::~PositioningService() {
 }
 
 bool PositioningService::Healthy() const {
+  // Unhealthy only when a queued heartbeat has waited too long: a slow
+  // snapshot in the maintenance thread (which queues it) is not a wedge.
+  const int64_t queued = heartbeat_queued_ns_.load();
   const int64_t now = std::chrono::steady_clock::now().time_since_epoch().count();
-  return static_cast<double>(now - heartbeat_ns_.load()) * 1e-9 < options_.wedge_timeout_s;
+  return queued == 0 || static_cast<double>(now - queued) * 1e-9 < options_.wedge_timeout_s;
 }
 
 void PositioningService::MaintenanceLoop() {
@@ -417,11 +452,9 @@ void PositioningService::MaintenanceLoop() {
   while (!stop_cv_.wait_for(lock, std::chrono::seconds(1), [this] { return stopping_; })) {
     lock.unlock();
     const auto now = Clock::now();
-    if (!heartbeat_queued_.exchange(true)) {
-      pool_.Post([this] {
-        heartbeat_ns_ = Clock::now().time_since_epoch().count();
-        heartbeat_queued_ = false;
-      });
+    if (heartbeat_queued_ns_.load() == 0) {
+      heartbeat_queued_ns_ = now.time_since_epoch().count();
+      pool_.Post([this] { heartbeat_queued_ns_ = 0; });
     }
     if (!options_.state_dir.empty() && options_.snapshot_interval_s > 0 &&
         std::chrono::duration<double>(now - last_snapshot).count() >=
@@ -484,6 +517,7 @@ void PositioningService::LogStats(double interval_s) {
 }
 
 void PositioningService::EndLocked(const std::shared_ptr<Session>& s) {
+  s->ended = true;
   users_[s->user] = s->pipeline->user_state();
   sessions_.erase(s->id);
   std::error_code ec;
@@ -528,22 +562,15 @@ absl::Status PositioningService::Save(Session& s) {
     w.Put(seq);
     w.Put(updates);
   }
-  const std::string path = SessionPath(s.id), tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
-    out.flush();
-    if (!out) return absl::DataLossError(absl::StrCat(tmp, ": write failed"));
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) return absl::DataLossError(absl::StrCat(path, ": ", ec.message()));
+  if (absl::Status st = WriteFileDurably(SessionPath(s.id), w.bytes()); !st.ok()) return st;
   s.durable_seq = s.last_acked_seq;
   return absl::OkStatus();
 }
 
 absl::Status PositioningService::SaveAll() {
   if (options_.state_dir.empty()) return absl::OkStatus();
+  // The maintenance thread and shutdown may both save; users.state is one file.
+  std::lock_guard<std::mutex> save_lock(save_mu_);
   std::error_code ec;
   std::filesystem::create_directories(options_.state_dir, ec);
   if (ec) return absl::UnavailableError(absl::StrCat(options_.state_dir, ": ", ec.message()));
@@ -555,6 +582,7 @@ absl::Status PositioningService::SaveAll() {
   absl::Status first;
   for (const auto& s : all) {
     std::lock_guard<std::mutex> lock(s->mu);
+    if (s->ended) continue;  // ended since the list was taken: its file is gone
     if (absl::Status st = Save(*s); !st.ok() && first.ok()) first = st;
   }
   // What each user's ended sessions learnt.
@@ -569,11 +597,7 @@ absl::Status PositioningService::SaveAll() {
     }
   }
   const std::string path = (std::filesystem::path(options_.state_dir) / "users.state").string();
-  std::ofstream out(path + ".tmp", std::ios::binary | std::ios::trunc);
-  out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
-  out.close();
-  std::filesystem::rename(path + ".tmp", path, ec);
-  if ((!out || ec) && first.ok()) first = absl::DataLossError(absl::StrCat(path, ": write failed"));
+  if (absl::Status st = WriteFileDurably(path, w.bytes()); !st.ok() && first.ok()) first = st;
   return first;
 }
 
@@ -626,8 +650,11 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     s->durable_seq = s->last_acked_seq;  // it was read from disk
     r.Get(&s->samples);
     r.Get(&snapshot);
+    // HWSESS1 (before the recent updates were kept) loads with none.
+    const bool v1_file = std::memcmp(magic, "HWSESS1", 8) == 0;
+    const bool known = v1_file || std::memcmp(magic, "HWSESS2", 8) == 0;
     uint64_t batches = 0;
-    r.Get(&batches);
+    if (!v1_file) r.Get(&batches);
     for (uint64_t b = 0; b < batches && b < kRecentBatches && !r.failed(); ++b) {
       uint64_t seq = 0;
       std::vector<std::string> updates;
@@ -637,8 +664,7 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     }
     auto m = maps_.find(s->map_id);
     absl::Status st;
-    if (r.failed() || !r.at_end() || batches > kRecentBatches ||
-        std::memcmp(magic, "HWSESS2", 8) != 0) {
+    if (r.failed() || !r.at_end() || batches > kRecentBatches || !known) {
       st = absl::DataLossError("not a session snapshot, or truncated");
     } else if (m == maps_.end()) {
       st = absl::NotFoundError(absl::StrCat("map '", s->map_id, "' is not served"));

@@ -139,10 +139,10 @@ class PositioningService final : public v1::Positioning::CallbackService {
   std::mutex stop_mu_;
   std::condition_variable stop_cv_;
   bool stopping_ = false;
-  // Steady-clock ns when a worker last ran the heartbeat, and whether one
-  // is queued.
-  std::atomic<int64_t> heartbeat_ns_;
-  std::atomic<bool> heartbeat_queued_{false};
+  // Steady-clock ns when the queued heartbeat task was posted; 0: none is
+  // queued (the last one ran).
+  std::atomic<int64_t> heartbeat_queued_ns_{0};
+  std::mutex save_mu_;  // one SaveAll at a time
   std::thread snapshotter_;
 };
 

@@ -70,7 +70,11 @@ absl::Status SamplesFromProto(const v1::ImuBatch& in, std::vector<ImuSample>* ou
   for (size_t i = 0; i < n; ++i) {
     const auto bits = static_cast<uint8_t>(sensors[i]);
     ImuSample s;
-    t += p.t_delta_ns(static_cast<int>(i));
+    if (__builtin_add_overflow(t, p.t_delta_ns(static_cast<int>(i)), &t)) {
+      out->resize(out->size() - i);  // as it was
+      return absl::InvalidArgumentError(
+          absl::StrCat("packed: t_delta_ns overflows int64 at sample ", i));
+    }
     s.t_ns = t;
     if ((s.has_accel = bits & 1)) s.accel_mps2 = vec(p.accel_mps2(), 0);
     if ((s.has_gyro = bits & 2)) s.gyro_radps = vec(p.gyro_radps(), 1);

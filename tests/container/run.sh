@@ -197,7 +197,17 @@ restart_midway() {
     --shutdown_grace_s 1
   wait_healthy "hw-test-s$s" 30
   for i in 1 2 3; do client "hw-test-c$s-$i" "$i" --speed "$speed" --out "/out/s$s-$i.csv"; done
-  sleep 5
+  # Mid-replay: all three sessions open and in a snapshot (the walks take
+  # 15 s at this speed).
+  local logs opened=0
+  for _ in $(seq 100); do
+    logs=$(podman logs "hw-test-s$s" 2>&1)
+    opened=$(grep -c "event=session_opened" <<<"$logs" || true)
+    [ "$opened" -ge 3 ] && break
+    sleep 0.1
+  done
+  [ "$opened" -ge 3 ] || fail "scenario $s: the clients did not open their sessions"
+  sleep $((snapshot_s + 3))
   if [ "$how" = kill ]; then
     podman kill -s KILL "hw-test-s$s" >/dev/null 2>>"$tmp/podman.log"
   else
@@ -218,7 +228,7 @@ restart_midway() {
   for i in 1 2 3; do
     wait_client "hw-test-c$s-$i"
     local line
-    line=$(podman logs "hw-test-c$s-$i" 2>&1 | grep "updates from")
+    line=$(podman logs "hw-test-c$s-$i" 2>&1 | grep "updates from" || true)
     grep -q "([1-9][0-9]* reconnects" <<<"$line" || fail "scenario $s: client $i never reconnected: $line"
     local r
     r=$(sed -n 's/.*reconnects, \([0-9]*\) batches resent.*/\1/p' <<<"$line")

@@ -70,6 +70,9 @@ TEST(PackedImuTest, MalformedBatchesAreRefusedWithTheReason) {
   (*b.mutable_packed()->mutable_sensors())[1] = 0;
   EXPECT_THAT(error(b), testing::HasSubstr("sensor byte 0"));
   b = good;
+  b.mutable_packed()->set_t_delta_ns(2, INT64_MAX);  // the time would overflow
+  EXPECT_EQ(error(b), "packed: t_delta_ns overflows int64 at sample 2");
+  b = good;
   ToProto(Samples()[0], b.add_samples());
   EXPECT_EQ(error(b), "batch has both samples and packed samples");
 }
