@@ -4,7 +4,9 @@ set -euo pipefail
 headway=$1
 headwayd=$2
 tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+pid=
+# A failed check must not leave a headwayd behind.
+trap 'if [ -n "$pid" ]; then kill "$pid" 2>/dev/null || true; fi; rm -rf "$tmp"' EXIT
 fail() { echo "FAIL: $*" >&2; exit 1; }
 
 # Help and usage errors.
