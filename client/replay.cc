@@ -3,11 +3,10 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
-#include <fstream>
-#include <sstream>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "core/io/json.h"
 #include "core/io/proto_convert.h"
 #include "headway/v1/positioning.grpc.pb.h"
 
@@ -191,11 +190,9 @@ absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ClientCredentials(
   if (insecure) return grpc::InsecureChannelCredentials();
   grpc::SslCredentialsOptions ssl;
   if (!tls_ca_path.empty()) {
-    std::ifstream in(tls_ca_path);
-    std::stringstream ss;
-    ss << in.rdbuf();
-    if (!in) return absl::NotFoundError(tls_ca_path + ": cannot read");
-    ssl.pem_root_certs = ss.str();
+    absl::StatusOr<std::string> pem = io::ReadFileToString(tls_ca_path, 1 << 20);
+    if (!pem.ok()) return pem.status();
+    ssl.pem_root_certs = *std::move(pem);
   }
   return grpc::SslCredentials(ssl);
 }

@@ -6,10 +6,8 @@
 #include <csignal>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <set>
-#include <sstream>
 #include <string>
 #include <thread>
 
@@ -19,6 +17,7 @@
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
+#include "core/io/json.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/grpcpp.h"
 #include "grpcpp/health_check_service_interface.h"
@@ -67,15 +66,6 @@ namespace {
 
 volatile std::sig_atomic_t g_stop = 0;
 void OnSignal(int) { g_stop = 1; }  // async-signal-safe; main polls it
-
-bool ReadFile(const std::string& path, std::string* out) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return false;
-  std::stringstream ss;
-  ss << in.rdbuf();
-  *out = ss.str();
-  return true;
-}
 
 using headway::server::Log;
 using headway::server::LogLevel;
@@ -146,10 +136,13 @@ int main(int argc, char** argv) {
   if (!cert_path.empty() || !key_path.empty()) {
     grpc::SslServerCredentialsOptions ssl;
     grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
-    if (!ReadFile(cert_path, &pair.cert_chain) || !ReadFile(key_path, &pair.private_key)) {
-      return Fail(
-          2, absl::StrCat("tls_cert, tls_key: cannot read '", cert_path, "' or '", key_path, "'"));
-    }
+    constexpr size_t kMaxPemBytes = 1 << 20;
+    absl::StatusOr<std::string> cert = headway::io::ReadFileToString(cert_path, kMaxPemBytes);
+    if (!cert.ok()) return Fail(2, absl::StrCat("tls_cert: ", cert.status().message()));
+    absl::StatusOr<std::string> key = headway::io::ReadFileToString(key_path, kMaxPemBytes);
+    if (!key.ok()) return Fail(2, absl::StrCat("tls_key: ", key.status().message()));
+    pair.cert_chain = *std::move(cert);
+    pair.private_key = *std::move(key);
     ssl.pem_key_cert_pairs.push_back(pair);
     creds = grpc::SslServerCredentials(ssl);
   } else if (absl::GetFlag(FLAGS_insecure)) {

@@ -11,13 +11,14 @@
 #include <deque>
 #include <filesystem>
 #include <fstream>
-#include <sstream>
 #include <utility>
+#include <variant>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
+#include "core/io/json.h"
 #include "core/io/proto_convert.h"
 #include "opencv2/imgcodecs.hpp"
 #include "server/log.h"
@@ -43,7 +44,15 @@ struct PositioningService::Session {
 namespace {
 
 constexpr size_t kRecentBatches = 8;
-constexpr size_t kMaxPending = 10000;  // beacon/pose messages between two batches
+constexpr size_t kMaxPending = 10000;               // beacon/pose messages between two batches
+constexpr size_t kMaxStateBytes = size_t{1} << 30;  // a snapshot or users.state file
+
+// Finishes a unary RPC with `st` (the response is filled in or not needed).
+grpc::ServerUnaryReactor* Reply(grpc::CallbackServerContext* context, const grpc::Status& st) {
+  grpc::ServerUnaryReactor* r = context->DefaultReactor();
+  r->Finish(st);
+  return r;
+}
 
 // Replaces `path` atomically with `bytes`, on disk before it returns (file
 // and directory fsynced): what durable_seq promises survives a power loss.
@@ -299,16 +308,24 @@ class PositioningService::TrackReactor
       case v1::TrackRequest::kBeaconFix:
       case v1::TrackRequest::kBeaconScan:
       case v1::TrackRequest::kPose: {
-        absl::Status st =
-            req.has_beacon_fix()    ? Pipeline::CheckBeaconFix(io::FromProto(req.beacon_fix()))
-            : req.has_beacon_scan() ? Pipeline::CheckBeaconScan(io::FromProto(req.beacon_scan()))
-                                    : Pipeline::CheckPose(PoseFromProto(req.pose()));
+        PendingInput in;
+        absl::Status st;
+        if (req.has_beacon_fix()) {
+          in = io::FromProto(req.beacon_fix());
+          st = Pipeline::CheckBeaconFix(std::get<BeaconFix>(in));
+        } else if (req.has_beacon_scan()) {
+          in = io::FromProto(req.beacon_scan());
+          st = Pipeline::CheckBeaconScan(std::get<BeaconScan>(in));
+        } else {
+          in = PoseFromProto(req.pose());
+          st = Pipeline::CheckPose(std::get<filter::PoseInput>(in));
+        }
         if (!st.ok()) return FromAbsl(st);
         if (pending_.size() >= kMaxPending)
           return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
                               absl::StrCat("more than ", kMaxPending,
                                            " beacon and pose messages without an IMU batch"));
-        pending_.push_back(req);
+        pending_.push_back(std::move(in));
         return grpc::Status::OK;
       }
       case v1::TrackRequest::kClose: {
@@ -328,13 +345,18 @@ class PositioningService::TrackReactor
 
   // The beacon and pose messages received since the last batch, in order.
   grpc::Status ApplyPending(Pipeline& p) {
-    std::vector<v1::TrackRequest> pending = std::move(pending_);
+    std::vector<PendingInput> pending = std::move(pending_);
     pending_.clear();
     if (service_->options_.null_pipeline) return grpc::Status::OK;
-    for (const v1::TrackRequest& m : pending) {
-      absl::Status st = m.has_beacon_fix()    ? p.AddBeaconFix(io::FromProto(m.beacon_fix()))
-                        : m.has_beacon_scan() ? p.AddBeaconScan(io::FromProto(m.beacon_scan()))
-                                              : p.SetPose(PoseFromProto(m.pose()));
+    for (const PendingInput& in : pending) {
+      absl::Status st;
+      if (const auto* fix = std::get_if<BeaconFix>(&in)) {
+        st = p.AddBeaconFix(*fix);
+      } else if (const auto* scan = std::get_if<BeaconScan>(&in)) {
+        st = p.AddBeaconScan(*scan);
+      } else {
+        st = p.SetPose(std::get<filter::PoseInput>(in));
+      }
       if (!st.ok()) return FromAbsl(st);
     }
     return grpc::Status::OK;
@@ -410,8 +432,11 @@ class PositioningService::TrackReactor
   v1::TrackRequest request_;
   std::shared_ptr<Session> session_;
   bool closing_ = false;
-  std::vector<v1::TrackRequest> pending_;  // applied with the next batch
-  std::mutex mu_;                          // guards the write queue and the finish state
+  // Beacon and pose messages, checked and converted on arrival, applied
+  // with the next batch.
+  using PendingInput = std::variant<BeaconFix, BeaconScan, filter::PoseInput>;
+  std::vector<PendingInput> pending_;
+  std::mutex mu_;  // guards the write queue and the finish state
   std::deque<v1::TrackResponse> writes_;
   bool writing_ = false, finish_pending_ = false, finished_ = false;
   bool released_ = false;
@@ -606,12 +631,14 @@ absl::StatusOr<int> PositioningService::LoadAll() {
   std::error_code ec;
   if (!std::filesystem::is_directory(options_.state_dir, ec)) return 0;
   int restored = 0;
-  if (std::ifstream in(std::filesystem::path(options_.state_dir) / "users.state", std::ios::binary);
-      in) {
-    std::stringstream ss;
-    ss << in.rdbuf();
-    const std::string bytes = ss.str();
-    StateReader r(bytes);
+  const std::string users_path =
+      (std::filesystem::path(options_.state_dir) / "users.state").string();
+  if (absl::StatusOr<std::string> bytes = io::ReadFileToString(users_path, kMaxStateBytes);
+      !bytes.ok() && !absl::IsNotFound(bytes.status())) {
+    Log(LogLevel::kError, "user_state_not_restored",
+        {{"file", users_path}, {"error", std::string(bytes.status().message())}});
+  } else if (bytes.ok()) {
+    StateReader r(*bytes);
     char magic[8];
     r.Raw(magic, 8);
     uint64_t n = 0;
@@ -626,7 +653,7 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     }
     if (r.failed() || !r.at_end() || std::memcmp(magic, "HWUSER1", 8) != 0) {
       Log(LogLevel::kError, "user_state_not_restored",
-          {{"file", options_.state_dir + "/users.state"}, {"error", "corrupt"}});
+          {{"file", users_path}, {"error", "corrupt"}});
     } else {
       std::lock_guard<std::mutex> lock(mu_);
       users_ = std::move(users);
@@ -634,11 +661,13 @@ absl::StatusOr<int> PositioningService::LoadAll() {
   }
   for (const auto& e : std::filesystem::directory_iterator(options_.state_dir, ec)) {
     if (e.path().extension() != ".session") continue;
-    std::ifstream in(e.path(), std::ios::binary);
-    std::stringstream ss;
-    ss << in.rdbuf();
-    const std::string bytes = ss.str();
-    StateReader r(bytes);
+    absl::StatusOr<std::string> bytes = io::ReadFileToString(e.path().string(), kMaxStateBytes);
+    if (!bytes.ok()) {
+      Log(LogLevel::kError, "session_not_restored",
+          {{"file", e.path().string()}, {"error", std::string(bytes.status().message())}});
+      continue;
+    }
+    StateReader r(*bytes);
     char magic[8];
     r.Raw(magic, 8);
     auto s = std::make_shared<Session>();
@@ -838,40 +867,32 @@ grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService
 grpc::ServerUnaryReactor* PositioningService::ListSessions(grpc::CallbackServerContext* context,
                                                            const v1::ListSessionsRequest*,
                                                            v1::ListSessionsResponse* response) {
-  grpc::ServerUnaryReactor* r = context->DefaultReactor();
   std::string user;
-  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
-    r->Finish(st);
-    return r;
-  }
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) return Reply(context, st);
   std::lock_guard<std::mutex> lock(mu_);
   for (const auto& [id, s] : sessions_) {
     if (s->user != user) continue;
     std::lock_guard<std::mutex> slock(s->mu);
     Describe(*s, response->add_sessions());
   }
-  r->Finish(grpc::Status::OK);
-  return r;
+  return Reply(context, grpc::Status::OK);
 }
 
 grpc::ServerUnaryReactor* PositioningService::GetSession(grpc::CallbackServerContext* context,
                                                          const v1::GetSessionRequest* request,
                                                          v1::SessionInfo* response) {
-  grpc::ServerUnaryReactor* r = context->DefaultReactor();
   std::shared_ptr<Session> s;
   grpc::Status st = CallersSession(context, request->session_id(), &s);
   if (st.ok()) {
     std::lock_guard<std::mutex> slock(s->mu);
     Describe(*s, response);
   }
-  r->Finish(st);
-  return r;
+  return Reply(context, st);
 }
 
 grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerContext* context,
                                                          const v1::EndSessionRequest* request,
                                                          v1::SessionInfo* response) {
-  grpc::ServerUnaryReactor* r = context->DefaultReactor();
   std::shared_ptr<Session> s;
   grpc::Status st = CallersSession(context, request->session_id(), &s);
   if (st.ok()) {
@@ -885,38 +906,27 @@ grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerCon
       EndLocked(s);
     }
   }
-  r->Finish(st);
-  return r;
+  return Reply(context, st);
 }
 
 grpc::ServerUnaryReactor* PositioningService::ListMaps(grpc::CallbackServerContext* context,
                                                        const v1::ListMapsRequest*,
                                                        v1::ListMapsResponse* response) {
-  grpc::ServerUnaryReactor* r = context->DefaultReactor();
   std::string user;
-  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
-    r->Finish(st);
-    return r;
-  }
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) return Reply(context, st);
   for (const auto& [id, m] : maps_) ToProto(id, m->floor_map, response->add_maps());
-  r->Finish(grpc::Status::OK);
-  return r;
+  return Reply(context, grpc::Status::OK);
 }
 
 grpc::ServerUnaryReactor* PositioningService::GetMap(grpc::CallbackServerContext* context,
                                                      const v1::GetMapRequest* request,
                                                      v1::MapDescriptor* response) {
-  grpc::ServerUnaryReactor* r = context->DefaultReactor();
   std::string user;
-  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
-    r->Finish(st);
-    return r;
-  }
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) return Reply(context, st);
   auto it = maps_.find(request->map_id());
   if (it == maps_.end()) {
-    r->Finish(grpc::Status(grpc::StatusCode::NOT_FOUND,
-                           absl::StrCat("unknown map '", request->map_id(), "'")));
-    return r;
+    return Reply(context, grpc::Status(grpc::StatusCode::NOT_FOUND,
+                                       absl::StrCat("unknown map '", request->map_id(), "'")));
   }
   const map::FloorMap& m = it->second->floor_map;
   ToProto(it->first, m, response->mutable_info());
@@ -945,28 +955,22 @@ grpc::ServerUnaryReactor* PositioningService::GetMap(grpc::CallbackServerContext
   if (request->include_image()) {
     std::vector<uchar> png;
     if (m.image.empty() || !cv::imencode(".png", m.image, png)) {
-      r->Finish(grpc::Status(grpc::StatusCode::INTERNAL,
-                             absl::StrCat("map '", it->first, "': cannot encode its image")));
-      return r;
+      return Reply(context,
+                   grpc::Status(grpc::StatusCode::INTERNAL,
+                                absl::StrCat("map '", it->first, "': cannot encode its image")));
     }
     response->set_image_png(png.data(), png.size());
   }
-  r->Finish(grpc::Status::OK);
-  return r;
+  return Reply(context, grpc::Status::OK);
 }
 
 grpc::ServerUnaryReactor* PositioningService::CalibrateMagnetometer(
     grpc::CallbackServerContext* context, const v1::CalibrateMagnetometerRequest* request,
     v1::CalibrateMagnetometerResponse* response) {
-  grpc::ServerUnaryReactor* r = context->DefaultReactor();
   std::string user;
-  if (grpc::Status st = Authenticate(context, &user); !st.ok()) {
-    r->Finish(st);
-    return r;
-  }
+  if (grpc::Status st = Authenticate(context, &user); !st.ok()) return Reply(context, st);
   if (request->raw_mag_ut_size() > 200000) {
-    r->Finish(Invalid("at most 200000 readings"));
-    return r;
+    return Reply(context, Invalid("at most 200000 readings"));
   }
   std::vector<Eigen::Vector3d> raw;
   raw.reserve(request->raw_mag_ut_size());
@@ -975,14 +979,12 @@ grpc::ServerUnaryReactor* PositioningService::CalibrateMagnetometer(
   o.reference_field_ut = request->reference_field_ut();
   std::string err;
   if (!o.IsValid(&err)) {
-    r->Finish(Invalid(err));
-    return r;
+    return Reply(context, Invalid(err));
   }
   // A few milliseconds of fitting: fine on the RPC thread.
   absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(raw, o);
   if (!rep.ok()) {
-    r->Finish(FromAbsl(rep.status()));
-    return r;
+    return Reply(context, FromAbsl(rep.status()));
   }
   v1::MagCalibration* c = response->mutable_calibration();
   for (int i = 0; i < 9; ++i) c->add_soft_iron_inv(rep->calibration.soft_iron_inv(i / 3, i % 3));
@@ -996,8 +998,7 @@ grpc::ServerUnaryReactor* PositioningService::CalibrateMagnetometer(
   response->set_calibrated_magnitude_std_ut(rep->calibrated_magnitude_std_ut);
   response->set_variance_reduction_pct(rep->variance_reduction_pct);
   response->set_summary(rep->summary);
-  r->Finish(grpc::Status::OK);
-  return r;
+  return Reply(context, grpc::Status::OK);
 }
 
 }  // namespace headway::server
