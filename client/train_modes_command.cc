@@ -1,7 +1,7 @@
 // headway train-modes: trains the carrying-mode classifier on the Inria
-// benchmark's undisturbed walks plus simulated walks, evaluates it on data
-// not used for training (the Inria Dist walks, unseen simulated walks) and
-// writes the model shipped in core/models/.
+// benchmark's undisturbed walks plus simulated walks, judges it leaving one
+// walker out and on data never used for training (the Dist walks, unseen
+// simulated walks) and writes the model shipped in core/models/.
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -13,6 +13,7 @@
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/carrying_mode_classifier.h"
+#include "core/geometry.h"
 #include "core/io/inria_reader.h"
 #include "core/sim/simulator.h"
 
@@ -21,7 +22,54 @@ namespace {
 
 namespace fs = std::filesystem;
 
-absl::Status AddInria(const std::string& root, bool disturbed, LabelledWindows* out) {
+// Windows of the Inria walks (running left out), by walker and condition.
+struct UserWindows {
+  LabelledWindows nodist, dist;
+  LabelledWindows train;  // nodist, plus the swinging walks in other grips
+};
+
+void Append(const LabelledWindows& from, LabelledWindows* to) {
+  to->x.insert(to->x.end(), from.x.begin(), from.x.end());
+  to->y.insert(to->y.end(), from.y.begin(), from.y.end());
+}
+
+// A source whose device frame is turned by R: the same motion with the
+// phone held another way round.
+class RotatedSource : public SensorSource {
+ public:
+  RotatedSource(std::unique_ptr<SensorSource> in, const Eigen::Matrix3d& r)
+      : in_(std::move(in)), r_(r) {}
+  absl::StatusOr<bool> Next(SensorEvent* event) override {
+    absl::StatusOr<bool> got = in_->Next(event);
+    if (got.ok() && *got) {
+      if (auto* s = std::get_if<ImuSample>(event)) {
+        s->accel_mps2 = r_ * s->accel_mps2;
+        s->gyro_radps = r_ * s->gyro_radps;
+        s->mag_ut = r_ * s->mag_ut;
+      }
+    }
+    return got;
+  }
+
+ private:
+  std::unique_ptr<SensorSource> in_;
+  Eigen::Matrix3d r_;
+};
+
+// How a swinging hand grips the phone is arbitrary (the two walkers' grips
+// put gravity along -x or -y): swinging walks are also learnt turned so that
+// their gravity lies along each device axis.
+std::vector<Eigen::Matrix3d> SwingingGrips() {
+  const double h = kPi / 2;
+  std::vector<Eigen::Matrix3d> r;
+  for (double z : {0.0, h, 2 * h, 3 * h})
+    r.push_back(Eigen::AngleAxisd(z, Eigen::Vector3d::UnitZ()).toRotationMatrix());
+  for (double y : {h, -h})
+    r.push_back(Eigen::AngleAxisd(y, Eigen::Vector3d::UnitY()).toRotationMatrix());
+  return r;
+}
+
+absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows>* out) {
   std::vector<fs::path> dirs;
   for (const auto& e : fs::directory_iterator(root)) {
     if (e.is_directory()) dirs.push_back(e.path());
@@ -30,16 +78,33 @@ absl::Status AddInria(const std::string& root, bool disturbed, LabelledWindows* 
   for (const fs::path& d : dirs) {
     const io::InriaSequenceInfo info = io::ParseInriaSequenceName(d.filename().string());
     if (info.is_calibration || info.running || info.mode == CarryingMode::kUnknown ||
-        info.magnetic_disturbance != disturbed) {
+        info.user.empty()) {
       continue;
     }
-    absl::StatusOr<std::unique_ptr<io::InriaReader>> r = io::InriaReader::Open(d.string());
-    if (!r.ok()) return r.status();
-    ImuMerger merger(*std::move(r));
     const CarryingMode mode = info.mode;
-    absl::Status s = ExtractModeWindows(
-        merger, [mode](int64_t) { return mode; }, {}, out);
-    if (!s.ok()) return s;
+    UserWindows& u = (*out)[info.user];
+    const bool augment = mode == CarryingMode::kSwinging && !info.magnetic_disturbance;
+    const std::vector<Eigen::Matrix3d> grips =
+        augment ? SwingingGrips() : std::vector<Eigen::Matrix3d>{Eigen::Matrix3d::Identity()};
+    for (size_t g = 0; g < grips.size(); ++g) {
+      absl::StatusOr<std::unique_ptr<io::InriaReader>> r = io::InriaReader::Open(d.string());
+      if (!r.ok()) return r.status();
+      ImuMerger merger(std::make_unique<RotatedSource>(*std::move(r), grips[g]));
+      LabelledWindows w;
+      absl::Status s = ExtractModeWindows(
+          merger, [mode](int64_t) { return mode; }, {}, &w);
+      if (!s.ok()) return absl::Status(s.code(), absl::StrCat(d.string(), ": ", s.message()));
+      if (info.magnetic_disturbance) {
+        Append(w, &u.dist);
+        continue;
+      }
+      if (g == 0) Append(w, &u.nodist);
+      Append(w, &u.train);
+    }
+  }
+  if (out->empty()) {
+    return absl::NotFoundError(
+        absl::StrCat(root, ": no Inria walk folders (<User>_<Phone>_<Dist|NoDist>_<Motion>)"));
   }
   return absl::OkStatus();
 }
@@ -62,6 +127,18 @@ struct Evaluation {
   int confusion[5][5] = {};  // [truth][predicted]
   int total = 0, correct = 0;
   double accuracy() const { return total ? static_cast<double>(correct) / total : 0; }
+  double ModeAccuracy(int t) const {
+    int n = 0;
+    for (int p = 0; p < 5; ++p) n += confusion[t][p];
+    return n ? static_cast<double>(confusion[t][t]) / n : 0;
+  }
+  void Add(const Evaluation& o) {
+    for (int t = 0; t < 5; ++t) {
+      for (int p = 0; p < 5; ++p) confusion[t][p] += o.confusion[t][p];
+    }
+    total += o.total;
+    correct += o.correct;
+  }
 };
 
 Evaluation Evaluate(const CarryingModeClassifier& c, const LabelledWindows& w) {
@@ -89,6 +166,15 @@ std::string ConfusionJson(const Evaluation& e) {
   return out + "}";
 }
 
+std::string PerModeJson(const Evaluation& e) {
+  std::string out = "{";
+  for (int t = 1; t <= 4; ++t) {
+    absl::StrAppend(&out, t > 1 ? ", " : "", "\"", CarryingModeName(static_cast<CarryingMode>(t)),
+                    "\": ", e.ModeAccuracy(t));
+  }
+  return out + "}";
+}
+
 void PrintConfusion(const char* title, const Evaluation& e) {
   std::printf(
       "%s: accuracy %.4f (%d windows)\n  truth \\ predicted  handheld  calling swinging   pocket\n",
@@ -106,14 +192,20 @@ int RunTrainModesCommand(int argc, char** argv) {
   std::string data_dir, out_path, json_path, model_name = "auto";
   int64_t sim_seeds = 4, seed = 1;
   double sim_duration = 240;
-  Flags flags("headway train-modes",
-              "Trains the carrying-mode classifier (handheld, calling, swinging, pocket) on the\n"
-              "Inria benchmark's NoDist walks plus simulated walks; evaluates on the Inria Dist\n"
-              "walks and unseen simulated walks (never used for training); writes the model.");
+  Flags flags(
+      "headway train-modes",
+      "Trains the carrying-mode classifier (handheld, calling, swinging, pocket) on the\n"
+      "Inria benchmark's NoDist walks of every walker in --data-dir plus simulated walks, and\n"
+      "writes the model. Judged two ways on data never used for training:\n"
+      "  leave one walker out: train on the other walkers' NoDist walks, test on the left-out\n"
+      "    walker's walks (NoDist: used to choose the model kind with --model auto; Dist: only\n"
+      "    reported);\n"
+      "  the shipped model on every walker's Dist walks and on unseen simulated walks.");
   flags.String("data-dir", &data_dir, "the Inria attitude benchmark folder");
   flags.String("out", &out_path, "model file to write (e.g. core/models/carrying_modes.yml.gz)");
   flags.String("model", &model_name,
-               "decision_tree, random_forest, svm, or auto (best held-out accuracy)");
+               "decision_tree, random_forest, svm, or auto (best leave-one-walker-out accuracy\n"
+               "on the left-out walkers' NoDist walks)");
   flags.Int("sim-seeds", &sim_seeds, "simulated training walks");
   flags.Double("sim-duration", &sim_duration, "seconds per simulated walk (four modes each)");
   flags.Int("seed", &seed, "training seed");
@@ -131,50 +223,98 @@ int RunTrainModesCommand(int argc, char** argv) {
     std::fprintf(stderr, "headway train-modes: %s\n", std::string(s.message()).c_str());
     return kExitFailure;
   };
-  LabelledWindows train, test_inria, test_sim;
-  if (absl::Status s = AddInria(data_dir, /*disturbed=*/false, &train); !s.ok()) return fail(s);
-  if (absl::Status s = AddSim(100, static_cast<int>(sim_seeds), sim_duration, &train); !s.ok())
+  std::map<std::string, UserWindows> users;
+  LabelledWindows sim_train, sim_test;
+  if (absl::Status s = AddInria(data_dir, &users); !s.ok()) return fail(s);
+  if (absl::Status s = AddSim(100, static_cast<int>(sim_seeds), sim_duration, &sim_train); !s.ok())
     return fail(s);
-  if (absl::Status s = AddInria(data_dir, /*disturbed=*/true, &test_inria); !s.ok()) return fail(s);
-  if (absl::Status s = AddSim(9000, 2, sim_duration, &test_sim); !s.ok()) return fail(s);
-  std::printf("training windows %zu; held out: %zu Inria Dist, %zu simulated\n", train.x.size(),
-              test_inria.x.size(), test_sim.x.size());
+  if (absl::Status s = AddSim(9000, 2, sim_duration, &sim_test); !s.ok()) return fail(s);
+  LabelledWindows train = sim_train, test_dist;
+  for (const auto& [name, u] : users) {
+    Append(u.train, &train);
+    Append(u.dist, &test_dist);
+    std::printf("walker %s: %zu NoDist, %zu Dist windows\n", name.c_str(), u.nodist.x.size(),
+                u.dist.x.size());
+  }
+  std::printf("training windows %zu (%zu simulated); held out: %zu Dist, %zu simulated\n",
+              train.x.size(), sim_train.x.size(), test_dist.x.size(), sim_test.x.size());
 
   std::string json = "{\"models\": {";
-  std::optional<CarryingModeClassifier> best;
-  double best_acc = -1;
-  std::string best_name;
+  ModeModel best_kind = ModeModel::kRandomForest;
+  double best_score = -1;
   bool first = true;
   for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest, ModeModel::kSvm}) {
     if (model_name != "auto" && model_name != ModeModelName(m)) continue;
+    absl::StrAppend(&json, first ? "" : ", ", "\"", ModeModelName(m), "\": {");
+    first = false;
+    // Leave one walker out.
+    Evaluation louo_nodist, louo_dist;
+    if (users.size() >= 2) {
+      absl::StrAppend(&json, "\"leave_one_walker_out\": {");
+      bool first_user = true;
+      for (const auto& [held, u] : users) {
+        LabelledWindows fold = sim_train;
+        for (const auto& [name, other] : users) {
+          if (name != held) Append(other.train, &fold);
+        }
+        absl::StatusOr<CarryingModeClassifier> c =
+            CarryingModeClassifier::Train(fold.x, fold.y, m, static_cast<uint64_t>(seed));
+        if (!c.ok()) return fail(c.status());
+        const Evaluation en = Evaluate(*c, u.nodist), ed = Evaluate(*c, u.dist);
+        PrintConfusion(
+            absl::StrCat(ModeModelName(m), " trained without ", held, ", on ", held, " NoDist")
+                .c_str(),
+            en);
+        PrintConfusion(
+            absl::StrCat(ModeModelName(m), " trained without ", held, ", on ", held, " Dist")
+                .c_str(),
+            ed);
+        louo_nodist.Add(en);
+        louo_dist.Add(ed);
+        absl::StrAppend(
+            &json, first_user ? "" : ", ", "\"", held, "\": {\"nodist_accuracy\": ", en.accuracy(),
+            ", \"dist_accuracy\": ", ed.accuracy(), ", \"nodist_per_mode\": ", PerModeJson(en),
+            ", \"dist_per_mode\": ", PerModeJson(ed), ", \"dist_confusion\": ", ConfusionJson(ed),
+            "}");
+        first_user = false;
+      }
+      absl::StrAppend(&json, ", \"nodist_accuracy\": ", louo_nodist.accuracy(),
+                      ", \"dist_accuracy\": ", louo_dist.accuracy(), "}, ");
+    }
+    // The model trained on every walker.
     absl::StatusOr<CarryingModeClassifier> c =
         CarryingModeClassifier::Train(train.x, train.y, m, static_cast<uint64_t>(seed));
     if (!c.ok()) return fail(c.status());
-    const Evaluation ei = Evaluate(*c, test_inria), es = Evaluate(*c, test_sim),
+    const Evaluation ei = Evaluate(*c, test_dist), es = Evaluate(*c, sim_test),
                      et = Evaluate(*c, train);
-    PrintConfusion(absl::StrCat(ModeModelName(m), " on held-out Inria Dist").c_str(), ei);
+    PrintConfusion(absl::StrCat(ModeModelName(m), " (all walkers) on held-out Dist").c_str(), ei);
     PrintConfusion(absl::StrCat(ModeModelName(m), " on held-out simulation").c_str(), es);
     std::printf("%s training accuracy %.4f\n", ModeModelName(m), et.accuracy());
-    absl::StrAppend(&json, first ? "" : ", ", "\"", ModeModelName(m),
-                    "\": {\"heldout_inria_accuracy\": ", ei.accuracy(),
+    absl::StrAppend(&json, "\"heldout_inria_accuracy\": ", ei.accuracy(),
                     ", \"heldout_sim_accuracy\": ", es.accuracy(),
                     ", \"training_accuracy\": ", et.accuracy(),
+                    ", \"heldout_inria_per_mode\": ", PerModeJson(ei),
                     ", \"heldout_inria_confusion\": ", ConfusionJson(ei),
                     ", \"heldout_sim_confusion\": ", ConfusionJson(es), "}");
-    first = false;
-    const double score = ei.accuracy() + es.accuracy();
-    if (score > best_acc) {
-      best_acc = score;
-      best = *c;
-      best_name = ModeModelName(m);
+    // The choice looks only at the left-out walkers' NoDist walks (or, with
+    // one walker, at simulation): the Dist figures stay unseen by it.
+    const double score = users.size() >= 2 ? louo_nodist.accuracy() : es.accuracy();
+    if (score > best_score) {
+      best_score = score;
+      best_kind = m;
     }
   }
-  absl::StrAppend(&json, "}, \"chosen\": \"", best_name,
+  absl::StatusOr<CarryingModeClassifier> best =
+      CarryingModeClassifier::Train(train.x, train.y, best_kind, static_cast<uint64_t>(seed));
+  if (!best.ok()) return fail(best.status());
+  absl::StrAppend(&json, "}, \"chosen\": \"", ModeModelName(best_kind),
                   "\", \"training_windows\": ", train.x.size(), "}\n");
   if (absl::Status s = best->Save(out_path); !s.ok()) return fail(s);
-  std::printf("wrote %s (%s)\n", out_path.c_str(), best_name.c_str());
+  std::printf("wrote %s (%s)\n", out_path.c_str(), ModeModelName(best_kind));
   if (!json_path.empty()) {
-    std::ofstream(json_path) << json;
+    std::ofstream out(json_path);
+    out << json;
+    if (!out) return fail(absl::InternalError(absl::StrCat(json_path, ": cannot write")));
   }
   return kExitOk;
 }

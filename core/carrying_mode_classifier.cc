@@ -32,9 +32,23 @@ ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
     ++n;
   }
   if (n < 2) return f;
-  const Eigen::Vector3d dir = (dir_sum / n).cwiseAbs();
+  const Eigen::Vector3d mean_dir = dir_sum / n;
+  const Eigen::Vector3d dir = mean_dir.cwiseAbs();
   const Eigen::Vector3d a_std = (a_sq / n - (a_sum / n).cwiseAbs2()).cwiseMax(0).cwiseSqrt();
   const Eigen::Vector3d g_std = (g_sq / n - (g_sum / n).cwiseAbs2()).cwiseMax(0).cwiseSqrt();
+  // Rotation about the (mean) vertical vs about horizontal axes: a thigh or
+  // a swinging arm pitches about a horizontal axis at every step, a phone in
+  // front of the face or at the ear mostly turns with the body.
+  const Eigen::Vector3d up =
+      mean_dir.norm() > 1e-6 ? mean_dir.normalized() : Eigen::Vector3d::UnitZ();
+  double g_vert2 = 0, g_horiz2 = 0;
+  for (const ImuSample& s : w) {
+    if (!s.has_accel || !s.has_gyro) continue;
+    const double v = s.gyro_radps.dot(up);
+    g_vert2 += v * v;
+    g_horiz2 += std::max(0.0, s.gyro_radps.squaredNorm() - v * v);
+  }
+  const double a_std_norm = std::max(1e-6, a_std.norm()), g_std_norm = std::max(1e-6, g_std.norm());
   int i = 0;
   for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(dir[k]);
   f[i++] = static_cast<float>(std::sqrt(std::max(0.0, an2 / n - (an / n) * (an / n))));
@@ -44,6 +58,14 @@ ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
   for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(a_std[k]);
   for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(g_std[k]);
   f[i++] = static_cast<float>(amax - amin);
+  // Shape of the motion, independent of how briskly this walker walks.
+  for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(a_std[k] / a_std_norm);
+  for (int k = 0; k < 3; ++k) f[i++] = static_cast<float>(g_std[k] / g_std_norm);
+  // How much the gravity direction wanders (0: a steady tilt).
+  f[i++] = static_cast<float>(1.0 - mean_dir.norm());
+  f[i++] = static_cast<float>(std::sqrt(g_vert2 / n));
+  f[i++] = static_cast<float>(std::sqrt(g_horiz2 / n));
+  f[i++] = static_cast<float>(std::sqrt(g_horiz2 / std::max(1e-9, g_vert2 + g_horiz2)));
   return f;
 }
 

@@ -23,7 +23,7 @@
 
 namespace headway {
 
-inline constexpr int kNumModeFeatures = 13;
+inline constexpr int kNumModeFeatures = 23;
 using ModeFeatures = std::array<float, kNumModeFeatures>;
 
 // Features of a window of merged samples (needs accel and gyro).

@@ -17,6 +17,7 @@ InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name) {
     return info;
   }
   const std::vector<std::string> parts = absl::StrSplit(folder_name, '_');
+  if (parts.size() >= 4) info.user = parts.front();
   if (parts.size() >= 2) {
     info.motion = parts.back();
     info.magnetic_disturbance = parts[parts.size() - 2] == "Dist";

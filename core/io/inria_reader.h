@@ -19,6 +19,7 @@ namespace headway::io {
 // What a sequence folder's name says: "Guillaume_Nexus5_NoDist_Texting".
 struct InriaSequenceInfo {
   std::string name;
+  std::string user;                   // the walker: "Guillaume", "Thibaud", ...
   std::string motion;                 // "Texting", "AR", "Phoning", "Swinging", ...
   bool magnetic_disturbance = false;  // "Dist" sequences
   CarryingMode mode = CarryingMode::kUnknown;

@@ -63,6 +63,8 @@ TEST(InriaReaderTest, SequenceNamesGiveModeAndDisturbance) {
   auto a = ParseInriaSequenceName("Guillaume_Nexus5_Dist_Phoning");
   EXPECT_EQ(a.mode, CarryingMode::kCalling);
   EXPECT_TRUE(a.magnetic_disturbance);
+  EXPECT_EQ(a.user, "Guillaume");
+  EXPECT_EQ(ParseInriaSequenceName("Thibaud_Nexus5_NoDist_Texting").user, "Thibaud");
   auto b = ParseInriaSequenceName("Guillaume_Nexus5_NoDist_FrontPocket");
   EXPECT_EQ(b.mode, CarryingMode::kPocket);
   EXPECT_FALSE(b.magnetic_disturbance);
