@@ -79,6 +79,9 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   flags.Int("first-seed", &first_seed, "suite sim: seed of the first walk");
   flags.Double("duration", &o.sim_duration_s, "suite sim: walk duration, seconds");
   flags.String("mode-model", &o.mode_model_path, "carrying-mode model (default: shipped)");
+  flags.String("calibration", &o.calibration,
+               "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
+               "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
   std::string filters = absl::StrJoin(o.filters, ",");
   flags.String("filters", &filters, "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
   flags.Bool("ablations", &o.ablations,

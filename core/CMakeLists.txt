@@ -5,6 +5,7 @@ add_library(headway_core STATIC
   eval/locate.cc
   eval/metrics.cc
   calib/mag_calibration.cc
+  calib/online_mag_calibration.cc
   carrying_mode_classifier.cc
   eval/plot.cc
   eval/positioning.cc

@@ -86,6 +86,13 @@ bool MadgwickAhrs::AcceptMagnetometer(const Eigen::Vector3d& m, double dt) {
   return false;
 }
 
+void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut) {
+  diag_.reference_field_ut = 0;
+  rejected_for_s_ = 0;
+  constexpr double kLargeChangeUt = 10;
+  if (change_ut > kLargeChangeUt && diag_.initialised) start_t_ns_ = t_ns;
+}
+
 void MadgwickAhrs::Update(const ImuSample& sample) {
   if (!sample.has_accel || !sample.has_gyro) return;
   const Eigen::Vector3d& acc = sample.accel_mps2;

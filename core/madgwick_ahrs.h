@@ -64,6 +64,11 @@ class MadgwickAhrs {
   // Samples without accel or gyro are ignored.
   void Update(const ImuSample& sample);
 
+  // The magnetometer calibration moved by `change_ut`: the field reference
+  // is re-learnt, and after a large change (a first calibration) the
+  // start-up gain runs again so the heading converges in seconds.
+  void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut);
+
   // Device -> ENU (magnetic north) attitude.
   const Eigen::Quaterniond& attitude() const { return q_; }
   const Eigen::Vector3d& gyro_bias_radps() const { return bias_; }

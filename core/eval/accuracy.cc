@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "core/calib/mag_calibration.h"
+#include "core/calib/online_mag_calibration.h"
 #include "core/carrying_mode_classifier.h"
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
@@ -38,6 +39,9 @@ using google::protobuf::Value;
 // Magnetic declinations (WMM2015, see ../shared/data/README.md), degrees east.
 constexpr double kInriaDeclinationDeg = 1.476;  // Grenoble, 2016-05-31
 constexpr double kIlcDeclinationDeg = -5.63;    // Hangzhou, 2019-11
+// The sites' field (WMM2015): magnitude uT, dip deg (down).
+constexpr double kInriaFieldUt = 46.6, kInriaDipDeg = 60.9;
+constexpr double kIlcFieldUt = 49.4, kIlcDipDeg = 46.4;
 // Yaw is ill-defined when the device +y axis is within 30 deg of vertical.
 constexpr double kMaxYElevationRad = 60.0 * kPi / 180.0;
 
@@ -157,12 +161,26 @@ struct StepHeadings {
   std::vector<double> paper, principal;  // rad, magnetic north
 };
 
-// AHRS -> step detection -> both walking-heading estimators, fed sample by
-// sample; what the suites compare against their ground truth.
+// Magnetometer calibration -> AHRS -> step detection -> both walking-heading
+// estimators, fed sample by sample (raw samples); what the suites compare
+// against their ground truth.
 class HeadingRun {
  public:
-  HeadingRun() : paper_(HeadingSettings::Paper()) {}
-  void Update(const ImuSample& s) {
+  explicit HeadingRun(calib::MagCalibrationChain chain)
+      : chain_(std::move(chain)), paper_(HeadingSettings::Paper()) {}
+  void Update(const ImuSample& in) {
+    ImuSample s = in;
+    if (s.has_mag) {
+      const Eigen::Vector3d up =
+          ahrs.diagnostics().initialised
+              ? Eigen::Vector3d(ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ())
+              : Eigen::Vector3d::Zero();
+      double moved_ut = 0;
+      const std::optional<Eigen::Vector3d> m = chain_.Apply(s.t_ns, s.mag_ut, up, &moved_ut);
+      if (moved_ut > 0) ahrs.OnMagnetometerRecalibrated(s.t_ns, moved_ut);
+      s.has_mag = m.has_value();
+      if (m) s.mag_ut = *m;
+    }
     ahrs.Update(s);
     if (ahrs.diagnostics().initialised) {
       paper_.AddSample(s, ahrs.attitude());
@@ -179,6 +197,7 @@ class HeadingRun {
       }
     }
   }
+  const calib::MagCalibrationChain& chain() const { return chain_; }
 
   MadgwickAhrs ahrs;
   StepDetector detector;
@@ -186,6 +205,7 @@ class HeadingRun {
   StepHeadings headings;
 
  private:
+  calib::MagCalibrationChain chain_;
   HeadingEstimator paper_, principal_;
 };
 
@@ -209,7 +229,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
                           absl::StrCat(dir.string(), ": ", rep.status().message()));
     absl::StatusOr<Eigen::Vector3d> android = io::ReadInriaAndroidHardIron(dir.string());
     if (!android.ok()) return android.status();
-    const std::string set = dir.filename().string().substr(dir.filename().string().size() - 2);
+    const std::string set = dir.filename().string();
     Struct* c = Child(mag_cal, set);
     Set(c, "samples", rep->samples_used);
     Set(c, "variance_reduction_pct", rep->variance_reduction_pct);
@@ -221,6 +241,23 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     ++n_cal;
   }
   if (n_cal > 0) Set(mag_cal, "variance_reduction_pct", vr_sum / n_cal);
+  // What the AHRS starts from: the first capture in the folder (any name),
+  // unless --calibration none; auto also tracks the hard iron online.
+  std::optional<calib::MagCalibration> capture;
+  std::string capture_name = "none";
+  if (o.calibration != "none" && !calibrations.empty()) {
+    capture = calibrations.begin()->second;
+    capture_name = calibrations.begin()->first;
+  }
+  calib::OnlineMagSettings online;
+  online.enabled = o.calibration == "auto";
+  online.expected_field_ut = kInriaFieldUt;
+  online.expected_dip_deg = kInriaDipDeg;
+  std::map<std::string, calib::MagCalibration> carried;  // by walker
+  Struct* cal_used = Child(summary, "calibration");
+  Set(cal_used, "mode", o.calibration);
+  Set(cal_used, "capture", capture_name);
+  std::printf("inria: calibration %s, capture %s\n", o.calibration.c_str(), capture_name.c_str());
 
   // The shipped carrying-mode model was trained on the NoDist walks: the
   // Dist walks are held out.
@@ -235,6 +272,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<double> walk_principal, walk_paper;
   };
   std::map<std::string, ModeAcc> modes;
+  std::map<std::string, std::map<std::string, ModeAcc>> user_modes;
   const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
   int sequences = 0;
   for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
@@ -244,14 +282,14 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     if (!truth.ok()) return truth.status();
     absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
     if (!reader.ok()) return reader.status();
-    // The benchmark calibrates NoDist walks with day 2 (d2); the Dist and
-    // Running sets (d3, d4) are not in this copy, so d2 serves them too.
-    const calib::MagCalibration* cal = nullptr;
-    if (auto it = calibrations.find("d2"); it != calibrations.end()) cal = &it->second;
     ImuMerger merger(*std::move(reader));
     ModeRecognizer recognizer(&*classifier);
     int64_t windows = 0, correct = 0;
-    HeadingRun run;
+    // auto: a walker's next recording starts from what the last one learnt
+    // (as the server's UserState does), in name order.
+    std::optional<calib::MagCalibration> start = capture;
+    if (online.enabled && carried.count(info.user)) start = carried[info.user];
+    HeadingRun run(calib::MagCalibrationChain(start, online));
     const MadgwickAhrs& ahrs = run.ahrs;
     const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
@@ -263,16 +301,14 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
         android.t.push_back(rv->t_ns);
         android.q.push_back(rv->device_to_enu);
-      } else if (const auto* s = std::get_if<ImuSample>(&e)) {
-        ImuSample c = *s;
-        if (cal && c.has_mag) c.mag_ut = cal->Apply(c.mag_ut);
-        if (auto mode = recognizer.Update(c)) {
+      } else if (const auto* c = std::get_if<ImuSample>(&e)) {
+        if (auto mode = recognizer.Update(*c)) {
           ++windows;
           correct += *mode == info.mode;
         }
-        run.Update(c);
+        run.Update(*c);
         if (ahrs.diagnostics().initialised) {
-          ours.t.push_back(c.t_ns);
+          ours.t.push_back(c->t_ns);
           ours.q.push_back(ahrs.attitude());
         }
       }
@@ -294,6 +330,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     }
     Struct seq;
     Set(&seq, "name", info.name);
+    Set(&seq, "user", info.user);
     Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
     Set(&seq, "motion", info.motion);
     SetBool(&seq, "magnetic_disturbance", info.magnetic_disturbance);
@@ -321,10 +358,27 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         static_cast<double>(ahrs.diagnostics().mag_rejections) /
             std::max<int64_t>(1,
                               ahrs.diagnostics().mag_rejections + ahrs.diagnostics().mag_updates));
+    const calib::OnlineMagQuality& mq = run.chain().online().quality();
+    Struct* om = Child(&seq, "online_mag");
+    Set(om, "accepted_fits", static_cast<double>(mq.accepted));
+    Set(om, "converged_at_s", mq.converged_at_s);
+    Set(om, "field_ut", mq.field_ut);
+    Set(om, "residual_ut", mq.residual_ut);
+    Set(om, "coverage", mq.coverage);
+    Set(om, "stale_detections", static_cast<double>(mq.stale_detections));
+    if (std::optional<calib::MagCalibration> cur = run.chain().Current()) {
+      if (online.enabled) carried[info.user] = *cur;
+      absl::StatusOr<Eigen::Vector3d> phone = io::ReadInriaAndroidHardIron(dir.string());
+      if (phone.ok()) {
+        Set(om, "hard_iron_distance_to_android_ut", (cur->hard_iron_ut - *phone).norm());
+      }
+    }
     Append(&result, "sequences", std::move(seq));
     ++sequences;
-    if (!info.running) {
-      ModeAcc& m = modes[std::string(CarryingModeName(info.mode))];
+    for (ModeAcc* target : {&modes[std::string(CarryingModeName(info.mode))],
+                            &user_modes[info.user][std::string(CarryingModeName(info.mode))]}) {
+      if (info.running) break;
+      ModeAcc& m = *target;
       auto add = [](std::vector<double>* to, const std::vector<double>& from) {
         to->insert(to->end(), from.begin(), from.end());
       };
@@ -339,9 +393,11 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       if (info.magnetic_disturbance) {
         m.mode_windows += windows;
         m.mode_correct += correct;
-        heldout_windows += windows;
-        heldout_correct += correct;
       }
+    }
+    if (!info.running && info.magnetic_disturbance) {
+      heldout_windows += windows;
+      heldout_correct += correct;
     }
   }
   if (sequences == 0) {
@@ -352,27 +408,34 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   // Carrying-mode accuracy on the held-out (Dist) walks, 2 s windows.
   Set(summary, "mode_accuracy",
       heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : 0.0);
-  Struct* per_mode = Child(summary, "per_mode");
+  auto write_modes = [](const std::map<std::string, ModeAcc>& table, Struct* per_mode) {
+    for (const auto& [name, m] : table) {
+      Struct* ms = Child(per_mode, name);
+      Set(ms, "yaw_frames", static_cast<double>(m.yaw_all.size()));
+      Set(ms, "android_yaw_rmse_deg", RmsDeg(m.yaw_all));
+      Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
+      Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
+      Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
+      Set(ms, "mode_accuracy",
+          m.mode_windows ? static_cast<double>(m.mode_correct) / m.mode_windows : 0.0);
+      Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
+      Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
+      Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));
+      for (const char* split : {"nodist", "dist"}) {
+        const bool d = std::string(split) == "dist";
+        Struct* sp = Child(ms, split);
+        Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
+        Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
+        Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
+      }
+    }
+  };
+  write_modes(modes, Child(summary, "per_mode"));
+  for (const auto& [user, table] : user_modes) {
+    write_modes(table, Child(Child(Child(summary, "per_user"), user), "per_mode"));
+  }
   std::vector<PlotSeries> cdf;
   for (const auto& [name, m] : modes) {
-    Struct* ms = Child(per_mode, name);
-    Set(ms, "yaw_frames", static_cast<double>(m.yaw_all.size()));
-    Set(ms, "android_yaw_rmse_deg", RmsDeg(m.yaw_all));
-    Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
-    Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
-    Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
-    Set(ms, "mode_accuracy",
-        m.mode_windows ? static_cast<double>(m.mode_correct) / m.mode_windows : 0.0);
-    Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
-    Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
-    Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));
-    for (const char* split : {"nodist", "dist"}) {
-      const bool d = std::string(split) == "dist";
-      Struct* sp = Child(ms, split);
-      Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
-      Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
-      Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
-    }
     PlotSeries a{name + " android", PlotColor(static_cast<int>(cdf.size())), {}, false};
     for (double r : m.yaw_all) a.points.emplace_back(std::abs(r) * kDegPerRad, 0);
     cdf.push_back(std::move(a));
@@ -510,7 +573,11 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       ImuMerger merger(*std::move(reader));
       std::vector<int64_t> rv_t, our_t;
       std::vector<double> rv_az, our_az;  // rad, magnetic
-      HeadingRun run;
+      // Android's calibrated stream: a trusted start for the online fit.
+      calib::OnlineMagSettings online;
+      online.expected_field_ut = kIlcFieldUt;
+      online.expected_dip_deg = kIlcDipDeg;
+      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online));
       SensorEvent e;
       int64_t scans = 0;
       std::vector<SensorEvent> events;  // kept for the positioning runs
@@ -972,6 +1039,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
   }
   if (suite != "sim" && !fs::is_directory(data_dir)) {
     *error = absl::StrCat("--data-dir ", data_dir, ": not a directory");
+    return false;
+  }
+  if (calibration != "auto" && calibration != "folder" && calibration != "none") {
+    *error = absl::StrCat("calibration must be auto, folder or none, got '", calibration, "'");
     return false;
   }
   if (sim_seeds < 1 || sim_seeds > 1000) {

@@ -27,6 +27,10 @@ struct AccuracyOptions {
   // the MPF ablations too.
   std::vector<std::string> filters = {"mpf", "opf", "kf", "pdr"};
   bool ablations = false;
+  // Suite inria: what the AHRS starts from. none: raw magnetometer; folder:
+  // the folder's first calibration capture (any name), fixed; auto: that
+  // capture if there is one, then the online hard-iron fit.
+  std::string calibration = "auto";
 
   bool IsValid(std::string* error) const;
 };

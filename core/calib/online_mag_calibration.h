@@ -1,0 +1,143 @@
+// Online magnetometer calibration: the hard iron tracked continuously from
+// ordinary use, as a phone's own sensor fusion does. The two-axis capture of
+// paper section II.A (calib::CalibrateMagnetometer) is the fast start; this
+// keeps it right when the hard iron moves (a case, another day: ~20-25 uT
+// between Inria recordings) or when there was no capture at all.
+//
+// Model: after the stored calibration (if any), m = R^T B_enu + b + noise,
+// with b the residual hard iron (uT), B_enu constant. Readings that add a new
+// direction are kept in a bounded buffer; every refit_interval_s a robust
+// Gauss-Newton fit finds (b, |B|, B_up) from
+//   |m_i - b| = |B|                       (every reading)
+//   (m_i - b) . up_i = B_up               (up_i: device-frame vertical from the AHRS)
+// plus priors: b near the current offset (strong when the start is trusted
+// and still consistent, weak otherwise) and, when the site's field is known,
+// |B| and B_up near it. The prior decides only what the motion leaves
+// unobserved (a phone turned only about the vertical says nothing about b
+// along the vertical; the field model or the prior does).
+//
+// A calibration is stale when the readings no longer lie on the sphere
+// (|m - b| spread) or disagree with the site's field: the prior is then
+// dropped to weak and the next fits re-converge from the data.
+//
+// Soft iron is not estimated: walking seldom covers enough directions to
+// separate it from the hard iron; the stored capture's soft iron is kept.
+#ifndef HEADWAY_CORE_CALIB_ONLINE_MAG_CALIBRATION_H_
+#define HEADWAY_CORE_CALIB_ONLINE_MAG_CALIBRATION_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <optional>
+
+#include "Eigen/Core"
+#include "core/calib/mag_calibration.h"
+#include "core/state_io.h"
+
+namespace headway::calib {
+
+struct OnlineMagSettings {
+  bool enabled = true;
+  double sample_interval_s = 0.1;  // at most one reading kept per interval, s
+  // A kept reading differs from the last kept one by this much, uT (an
+  // angle would not do: a hard iron of hundreds of uT hides the rotation).
+  double min_change_ut = 6.0;
+  int buffer_size = 240;           // kept readings (oldest replaced), count
+  int min_samples = 40;            // before the first fit, count
+  double refit_interval_s = 2.0;   // s
+  // Weight of the starting offset, in readings' worth: a trusted start (a
+  // capture, a stored calibration) vs none.
+  double trusted_prior_samples = 30;
+  double weak_prior_samples = 0.05;
+  // The site's field (0: unknown) and its dip (positive: field points down).
+  double expected_field_ut = 0;
+  double expected_dip_deg = 0;
+  double field_prior_samples = 20;  // weight of the site's field, readings' worth
+  // Accept a fit only with a robust radial spread below this fraction of
+  // |B| and |B| in range.
+  double max_residual_fraction = 0.08;
+  double min_field_ut = 15, max_field_ut = 100;
+  // Stale: the current offset's robust radial spread over the buffer above this
+  // fraction of |B|, or |B| this far (fraction) from the site's field.
+  double stale_fraction = 0.12;
+  double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
+
+  bool IsValid(std::string* error) const;
+};
+
+// A diagnostic of the calibration's state.
+struct OnlineMagQuality {
+  Eigen::Vector3d offset_ut = Eigen::Vector3d::Zero();  // b, subtracted from readings
+  double field_ut = 0;                                  // fitted |B| (0 before the first fit)
+  double vertical_ut = 0;                               // fitted B_up (negative: pointing down)
+  double residual_ut = 0;  // radial RMS of the buffer at the current offset
+  double coverage = 0;     // smallest/largest eigenvalue of the directions' spread
+  int samples = 0;         // readings in the buffer
+  int64_t fits = 0, accepted = 0, stale_detections = 0;
+  bool trusted = false;        // offset backed by a capture or a fit
+  bool stale = false;          // last check found the offset inconsistent
+  double converged_at_s = -1;  // seconds since the first reading at the first accepted fit
+};
+
+class OnlineMagCalibrator {
+ public:
+  explicit OnlineMagCalibrator(const OnlineMagSettings& settings = {});
+  // The starting offset (uT, in the stored calibration's output space) and
+  // whether it is backed by a capture.
+  void Reset(const Eigen::Vector3d& offset_ut, bool trusted);
+
+  // One reading (after the stored calibration, uT) with the device-frame
+  // unit vertical (from the AHRS; zero when unknown) at time t_ns.
+  void Update(int64_t t_ns, const Eigen::Vector3d& mag_ut, const Eigen::Vector3d& up_device);
+  Eigen::Vector3d Apply(const Eigen::Vector3d& mag_ut) const { return mag_ut - q_.offset_ut; }
+
+  const OnlineMagQuality& quality() const { return q_; }
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
+
+ private:
+  struct Reading {
+    Eigen::Vector3d m, up;  // up zero: unknown
+  };
+  void Refit(int64_t t_ns);
+  // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
+  // and their median in *radius (disturbed readings must not decide).
+  double RadialSpread(const Eigen::Vector3d& b, double* radius) const;
+
+  OnlineMagSettings s_;
+  OnlineMagQuality q_;
+  std::vector<Reading> buffer_;
+  size_t next_ = 0;  // ring position once full
+  Eigen::Vector3d last_kept_ = Eigen::Vector3d::Zero();
+  int64_t last_kept_ns_ = INT64_MIN, last_fit_ns_ = INT64_MIN, first_ns_ = INT64_MIN;
+};
+
+// What the AHRS is given: the stored calibration (a capture, the user's
+// last session), then the online offset.
+class MagCalibrationChain {
+ public:
+  MagCalibrationChain(std::optional<MagCalibration> stored, const OnlineMagSettings& settings);
+  // The calibrated reading, or nullopt while no calibration backs it (no
+  // capture and no accepted fit yet: the AHRS goes without). `up` is the
+  // device-frame vertical (zero: unknown). *recalibrated_ut is how far the
+  // offset moved with this reading (0 when it did not).
+  std::optional<Eigen::Vector3d> Apply(int64_t t_ns, const Eigen::Vector3d& raw_ut,
+                                       const Eigen::Vector3d& up, double* recalibrated_ut);
+  // The stored calibration with the online offset folded in (what to keep
+  // for the user's next session); nullopt when there is neither.
+  std::optional<MagCalibration> Current() const;
+  const OnlineMagCalibrator& online() const { return online_; }
+  bool enabled() const { return enabled_; }
+  void SaveState(StateWriter* w) const { online_.SaveState(w); }
+  void LoadState(StateReader* r) { online_.LoadState(r); }
+
+ private:
+  std::optional<MagCalibration> stored_;
+  bool enabled_;
+  OnlineMagCalibrator online_;
+};
+
+}  // namespace headway::calib
+
+#endif  // HEADWAY_CORE_CALIB_ONLINE_MAG_CALIBRATION_H_
