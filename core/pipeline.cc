@@ -61,6 +61,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "kf: " + e;
   } else if (!ahrs.IsValid(&e)) {
     *error = "ahrs: " + e;
+  } else if (!online_mag.IsValid(&e)) {
+    *error = "online_mag: " + e;
   } else if (!steps.IsValid(&e)) {
     *error = "steps: " + e;
   } else if (!modes.IsValid(&e)) {
@@ -89,12 +91,24 @@ bool PipelineOptions::IsValid(std::string* error) const {
   return false;
 }
 
+namespace {
+// The map's field, unless the options state one.
+calib::OnlineMagSettings WithSiteField(calib::OnlineMagSettings s, const filter::MapContext* map) {
+  if (s.expected_field_ut == 0 && map != nullptr && map->field_ut > 0) {
+    s.expected_field_ut = map->field_ut;
+    s.expected_dip_deg = map->dip_deg;
+  }
+  return s;
+}
+}  // namespace
+
 Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* modes,
                    const PipelineOptions& options, const UserState& user)
     : map_(map),
       modes_(modes),
       options_(options),
       user_(user),
+      mag_(user.mag_calibration, WithSiteField(options.online_mag, map)),
       ahrs_(options.ahrs),
       detector_(options.steps),
       mode_detector_(options.mode_confirm_windows) {
@@ -247,7 +261,13 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
     s.has_gyro = true;
   }
   if (s.has_mag) {
-    if (user_.mag_calibration) s.mag_ut = user_.mag_calibration->Apply(s.mag_ut);
+    const Eigen::Vector3d up =
+        ahrs_.diagnostics().initialised
+            ? Eigen::Vector3d(ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ())
+            : Eigen::Vector3d::Zero();
+    double moved_ut = 0;
+    s.mag_ut = mag_.Apply(s.t_ns, s.mag_ut, up, &moved_ut);
+    if (moved_ut > 0) ahrs_.OnMagnetometerRecalibrated(s.t_ns, moved_ut);
     held_.mag_ut = s.mag_ut;
     mag_t_ns_ = s.t_ns;
   } else if (mag_t_ns_ != INT64_MIN && s.t_ns - mag_t_ns_ <= hold_ns) {
@@ -527,11 +547,13 @@ void LoadUserState(StateReader* r, UserState* u) {
 const PipelineStats& Pipeline::stats() const {
   stats_.filter = filter_->counters();
   stats_.mag_rejections = ahrs_.diagnostics().mag_rejections;
+  stats_.online_mag = mag_.online().quality();
   return stats_;
 }
 
 UserState Pipeline::user_state() const {
   UserState u = user_;
+  u.mag_calibration = mag_.Current();
   if (std::optional<StepLengthModel> m = filter_->LearntStepModel()) u.step_model = *m;
   if (mpf_) u.p_record = mpf_->p_record();
   return u;
@@ -599,6 +621,8 @@ std::string Pipeline::Snapshot() const {
   for (int64_t v : {st.imu_samples, st.steps, st.steps_before_init, st.beacon_fixes, st.scan_fixes,
                     st.scans_unusable, st.mode_changes, st.mode_offsets, st.pose_inputs})
     w.Put(v);
+  // Appended: snapshots written before online calibration end above.
+  mag_.SaveState(&w);
   return w.Take();
 }
 
@@ -698,6 +722,7 @@ absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& b
        {&st.imu_samples, &st.steps, &st.steps_before_init, &st.beacon_fixes, &st.scan_fixes,
         &st.scans_unusable, &st.mode_changes, &st.mode_offsets, &st.pose_inputs})
     r.Get(v);
+  if (!r.failed() && !r.at_end()) p->mag_.LoadState(&r);
   if (r.failed() || !r.at_end())
     return absl::DataLossError("pipeline snapshot is truncated or corrupt");
   return p;

@@ -24,6 +24,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "core/calib/mag_calibration.h"
+#include "core/calib/online_mag_calibration.h"
 #include "core/carrying_mode_classifier.h"
 #include "core/filter/baselines.h"
 #include "core/filter/beacon_fix.h"
@@ -58,6 +59,9 @@ struct PipelineOptions {
   filter::OpfSettings opf;
   filter::KfSettings kf;
   MadgwickSettings ahrs;
+  // Hard iron tracked while walking (its expected field comes from the map
+  // when the map states one).
+  calib::OnlineMagSettings online_mag;
   StepDetectorSettings steps;
   ModeRecognizerSettings modes;
   filter::BeaconFixSettings beacon_fix;
@@ -126,6 +130,7 @@ struct PipelineStats {
   int64_t pose_inputs = 0;
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
+  calib::OnlineMagQuality online_mag;  // the online calibration's state
 };
 
 class Pipeline {
@@ -157,7 +162,8 @@ class Pipeline {
   bool initialised() const { return initialised_; }
   const PipelineStats& stats() const;
   const PipelineOptions& options() const { return options_; }
-  // What to keep for the user: the learnt step model and p_record.
+  // What to keep for the user: the magnetometer calibration (with the
+  // online fit folded in), the learnt step model and p_record.
   UserState user_state() const;
   // The last estimate (also between steps).
   std::optional<PositionEstimate> last_estimate() const { return last_; }
@@ -199,6 +205,7 @@ class Pipeline {
   std::unique_ptr<filter::PositionFilter> filter_;
   filter::Mpf* mpf_ = nullptr;  // filter_ when it is an MPF
 
+  calib::MagCalibrationChain mag_;
   MadgwickAhrs ahrs_;
   StepDetector detector_;
   std::optional<ModeRecognizer> recognizer_;

@@ -10,6 +10,8 @@ headway:
   floor: 0
   north_rotation_deg: 0
   declination_deg: -5.6
+  field_ut: 42
+  dip_deg: 46
   walls:
     - [0, 0, 60, 0]
     - [60, 0, 60, 40]

@@ -29,6 +29,7 @@ add_test(NAME cli_test
 set_tests_properties(cli_test PROPERTIES TIMEOUT 300)
 
 headway_test(mag_calibration_test core/calib/mag_calibration_test.cc)
+headway_test(online_mag_calibration_test core/calib/online_mag_calibration_test.cc)
 headway_test(madgwick_ahrs_test core/madgwick_ahrs_test.cc)
 headway_test(step_detector_test core/step_detector_test.cc)
 

@@ -18,7 +18,8 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
   if (!(sample_interval_s > 0 && sample_interval_s <= 10)) {
     return fail("sample_interval_s: must be in (0, 10]");
   }
-  if (!(min_change_ut >= 0 && min_change_ut < 1000)) return fail("min_change_ut: must be in [0, 1000)");
+  if (!(min_change_ut >= 0 && min_change_ut < 1000))
+    return fail("min_change_ut: must be in [0, 1000)");
   if (buffer_size < 10 || buffer_size > 100000) return fail("buffer_size: must be in [10, 100000]");
   if (min_samples < 5 || min_samples > buffer_size) {
     return fail("min_samples: must be in [5, buffer_size]");
@@ -130,6 +131,24 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
   const Eigen::Vector4d lin = ata.ldlt().solve(aty);
   Eigen::Vector3d b = lin.head<3>();
   if (!b.allFinite()) b = q_.offset_ut;
+
+  // With the site's field known, start on the right side of the vertical
+  // (a phone turned only about the vertical fits both b_up = m_up - B_up
+  // and its mirror image equally well).
+  if (know_field) {
+    Eigen::Vector3d up_mean = Eigen::Vector3d::Zero();
+    double along = 0;
+    int n_up = 0;
+    for (const Reading& r : buffer_) {
+      if (r.up.squaredNorm() < 0.5) continue;
+      up_mean += r.up;
+      along += (r.m - b).dot(r.up);
+      ++n_up;
+    }
+    if (n_up > 0 && up_mean.norm() > 0.5 * n_up) {
+      b += up_mean.normalized() * (along / n_up - field_up);
+    }
+  }
 
   // Gauss-Newton on (b, |B|, B_up), Huber-weighted.
   double radius = 0, up_sum = 0;
@@ -287,10 +306,8 @@ MagCalibrationChain::MagCalibrationChain(std::optional<MagCalibration> stored,
   online_.Reset(Eigen::Vector3d::Zero(), stored_.has_value());
 }
 
-std::optional<Eigen::Vector3d> MagCalibrationChain::Apply(int64_t t_ns,
-                                                          const Eigen::Vector3d& raw_ut,
-                                                          const Eigen::Vector3d& up,
-                                                          double* recalibrated_ut) {
+Eigen::Vector3d MagCalibrationChain::Apply(int64_t t_ns, const Eigen::Vector3d& raw_ut,
+                                           const Eigen::Vector3d& up, double* recalibrated_ut) {
   *recalibrated_ut = 0;
   const Eigen::Vector3d m = stored_ ? stored_->Apply(raw_ut) : raw_ut;
   if (!enabled_) return m;
@@ -300,7 +317,6 @@ std::optional<Eigen::Vector3d> MagCalibrationChain::Apply(int64_t t_ns,
   if (online_.quality().accepted != accepted) {
     *recalibrated_ut = std::max(1e-9, (online_.quality().offset_ut - before).norm());
   }
-  if (!online_.quality().trusted) return std::nullopt;
   return online_.Apply(m);
 }
 

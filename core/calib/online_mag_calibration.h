@@ -42,10 +42,10 @@ struct OnlineMagSettings {
   double sample_interval_s = 0.1;  // at most one reading kept per interval, s
   // A kept reading differs from the last kept one by this much, uT (an
   // angle would not do: a hard iron of hundreds of uT hides the rotation).
-  double min_change_ut = 6.0;
-  int buffer_size = 240;           // kept readings (oldest replaced), count
-  int min_samples = 40;            // before the first fit, count
-  double refit_interval_s = 2.0;   // s
+  double min_change_ut = 4.0;
+  int buffer_size = 240;          // kept readings (oldest replaced), count
+  int min_samples = 15;           // before the first fit, count
+  double refit_interval_s = 2.0;  // s
   // Weight of the starting offset, in readings' worth: a trusted start (a
   // capture, a stored calibration) vs none.
   double trusted_prior_samples = 30;
@@ -118,12 +118,12 @@ class OnlineMagCalibrator {
 class MagCalibrationChain {
  public:
   MagCalibrationChain(std::optional<MagCalibration> stored, const OnlineMagSettings& settings);
-  // The calibrated reading, or nullopt while no calibration backs it (no
-  // capture and no accepted fit yet: the AHRS goes without). `up` is the
+  // The calibrated reading (before any capture or accepted fit: the reading
+  // as given, which may already be calibrated by the phone). `up` is the
   // device-frame vertical (zero: unknown). *recalibrated_ut is how far the
   // offset moved with this reading (0 when it did not).
-  std::optional<Eigen::Vector3d> Apply(int64_t t_ns, const Eigen::Vector3d& raw_ut,
-                                       const Eigen::Vector3d& up, double* recalibrated_ut);
+  Eigen::Vector3d Apply(int64_t t_ns, const Eigen::Vector3d& raw_ut, const Eigen::Vector3d& up,
+                        double* recalibrated_ut);
   // The stored calibration with the online offset folded in (what to keep
   // for the user's next session); nullopt when there is neither.
   std::optional<MagCalibration> Current() const;

@@ -176,10 +176,8 @@ class HeadingRun {
               ? Eigen::Vector3d(ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ())
               : Eigen::Vector3d::Zero();
       double moved_ut = 0;
-      const std::optional<Eigen::Vector3d> m = chain_.Apply(s.t_ns, s.mag_ut, up, &moved_ut);
+      s.mag_ut = chain_.Apply(s.t_ns, s.mag_ut, up, &moved_ut);
       if (moved_ut > 0) ahrs.OnMagnetometerRecalibrated(s.t_ns, moved_ut);
-      s.has_mag = m.has_value();
-      if (m) s.mag_ut = *m;
     }
     ahrs.Update(s);
     if (ahrs.diagnostics().initialised) {

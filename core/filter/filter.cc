@@ -15,7 +15,9 @@ MapContext::MapContext(const map::FloorMap& m)
       paths(m.paths),
       has_paths(!m.paths.empty()),
       beacons(m.beacons),
-      map_from_magnetic_rad((m.declination_deg + m.north_rotation_deg) * kPi / 180) {
+      map_from_magnetic_rad((m.declination_deg + m.north_rotation_deg) * kPi / 180),
+      field_ut(m.field_ut),
+      dip_deg(m.dip_deg) {
   BuildPathGrid(m);
   if (m.image.empty() || m.image.type() != CV_8UC1) return;
   cols_ = m.image.cols;

@@ -35,6 +35,7 @@ struct MapContext {
   std::vector<map::MapBeacon> beacons;
   // Map heading = magnetic heading + this (declination + north rotation).
   double map_from_magnetic_rad = 0;
+  double field_ut = 0, dip_deg = 0;  // the site's field (0: unknown)
 
   // Eqs. (5-6) for one particle: the heading pulled towards the direction
   // of the nearest accessible path within the constraint distance (looked up

@@ -119,6 +119,16 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
       if (absl::Status s = Number(path, *v, "declination_deg", &m.declination_deg); !s.ok())
         return s;
     }
+    if (const YamlNode* v = h->Find("field_ut")) {
+      if (absl::Status s = Number(path, *v, "field_ut", &m.field_ut); !s.ok()) return s;
+      if (!(m.field_ut >= 0 && m.field_ut <= 100)) {
+        return At(path, *v, "field_ut: must be in [0, 100] (uT; 0 = unknown)");
+      }
+    }
+    if (const YamlNode* v = h->Find("dip_deg")) {
+      if (absl::Status s = Number(path, *v, "dip_deg", &m.dip_deg); !s.ok()) return s;
+      if (!(std::abs(m.dip_deg) <= 90)) return At(path, *v, "dip_deg: must be in [-90, 90]");
+    }
     if (absl::Status s = Segments(path, h->Find("walls"), "walls", &m.walls); !s.ok()) return s;
     if (const YamlNode* g = h->Find("walls_geojson"); g && g->IsScalar()) {
       absl::StatusOr<std::vector<Segment>> more =
@@ -203,7 +213,8 @@ absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write
       absl::StrFormat("free_thresh: %g\n", m.free_thresh), "headway:\n  map_id: ", m.id, "\n",
       "  floor: ", m.floor, "\n",
       absl::StrFormat("  north_rotation_deg: %g\n", m.north_rotation_deg),
-      absl::StrFormat("  declination_deg: %g\n", m.declination_deg));
+      absl::StrFormat("  declination_deg: %g\n", m.declination_deg),
+      absl::StrFormat("  field_ut: %g\n  dip_deg: %g\n", m.field_ut, m.dip_deg));
   for (const auto& [key, list] :
        {std::pair<const char*, const std::vector<Segment>*>{"walls", &m.walls},
         {"paths", &m.paths}}) {
@@ -378,6 +389,8 @@ FloorMap OfficeFloorMap(double resolution_m) {
   m.image_file = "office.png";
   m.resolution_m = resolution_m;
   m.declination_deg = -5.6;  // the simulator's default site
+  m.field_ut = 42.0;
+  m.dip_deg = 46.0;
   m.walls = office.walls;
   for (auto [a, b] : office.edges) m.paths.push_back({office.nodes[a], office.nodes[b]});
   for (const sim::SimBeacon& b : office.beacons) {

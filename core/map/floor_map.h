@@ -43,6 +43,10 @@ struct FloorMap {
   // headway keys.
   double north_rotation_deg = 0;  // clockwise from map +y to true north
   double declination_deg = 0;     // magnetic, east positive
+  // The site's geomagnetic field (e.g. WMM), for the online magnetometer
+  // calibration's consistency check; 0 = unknown.
+  double field_ut = 0;
+  double dip_deg = 0;  // inclination, positive: the field points down
   std::vector<Segment> walls, paths;
   std::vector<MapBeacon> beacons;
   std::vector<InitialPoseHint> initial_poses;

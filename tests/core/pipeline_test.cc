@@ -199,7 +199,10 @@ TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
   Feed(&p, walk.events, 0, walk.events.size(), &out);
   const UserState back = p.user_state();
   ASSERT_TRUE(back.mag_calibration.has_value());
-  EXPECT_EQ(back.mag_calibration->hard_iron_ut, user.mag_calibration->hard_iron_ut);
+  // The online fit refines the capture's hard iron; the soft iron is kept.
+  EXPECT_GT(p.stats().online_mag.accepted, 0);
+  EXPECT_LT((back.mag_calibration->hard_iron_ut - user.mag_calibration->hard_iron_ut).norm(), 5.0);
+  EXPECT_EQ(back.mag_calibration->soft_iron_inv, user.mag_calibration->soft_iron_inv);
   EXPECT_EQ(back.p_record[2], 0.7);
   EXPECT_NE(back.step_model.alpha_m_per_hz, StepLengthModel().alpha_m_per_hz);  // learnt
   std::string err;

@@ -1,0 +1,213 @@
+#include "core/calib/online_mag_calibration.h"
+
+#include <cstdio>
+#include <optional>
+
+#include "core/madgwick_ahrs.h"
+#include "core/sensor_stream.h"
+#include "core/sim/simulator.h"
+#include "gtest/gtest.h"
+
+namespace headway::calib {
+namespace {
+
+// "Converged": the hard iron within 5 uT of the truth (the simulated indoor
+// field departs from the Earth's by up to 10 uT, which biases any fit by a
+// few uT; 5 uT is at most ~10 deg of heading, usually far less).
+constexpr double kGoodUt = 5.0;
+
+struct WalkResult {
+  std::optional<MagCalibration> calibration;  // what the chain ends with
+  OnlineMagQuality quality;
+  Eigen::Vector3d true_hard_iron_ut;
+  double first_good_s = -1;   // walk time when the hard iron first came within kGoodUt
+  double good_after_60s = 0;  // share of readings after 60 s with it within kGoodUt
+};
+
+// Streams a simulated walk through the chain and the AHRS, as the pipeline
+// does, and tracks the hard-iron error over time.
+WalkResult Walk(const sim::SimOptions& so, std::optional<MagCalibration> start,
+                const OnlineMagSettings& settings = {}, double start_error_ut = 0) {
+  sim::Simulator sim(so);
+  WalkResult out;
+  out.true_hard_iron_ut = sim.walker().hard_iron_ut;
+  if (start) start->hard_iron_ut = out.true_hard_iron_ut + Eigen::Vector3d(start_error_ut, 0, 0);
+  MagCalibrationChain chain(start, settings);
+  MadgwickAhrs ahrs;
+  sim::SimEvent e;
+  int64_t t0 = -1;
+  int64_t late = 0, late_good = 0;
+  while (sim.Next(&e)) {
+    const auto* s = std::get_if<ImuSample>(&e);
+    if (!s) continue;
+    if (t0 < 0) t0 = s->t_ns;
+    ImuSample c = *s;
+    if (c.has_mag) {
+      const Eigen::Vector3d up =
+          ahrs.diagnostics().initialised
+              ? Eigen::Vector3d(ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ())
+              : Eigen::Vector3d::Zero();
+      double moved = 0;
+      c.mag_ut = chain.Apply(c.t_ns, c.mag_ut, up, &moved);
+      if (moved > 0) ahrs.OnMagnetometerRecalibrated(c.t_ns, moved);
+      const std::optional<MagCalibration> cur = chain.Current();
+      const bool good = cur && chain.online().quality().accepted > 0 &&
+                        (cur->hard_iron_ut - out.true_hard_iron_ut).norm() < kGoodUt;
+      if (good && out.first_good_s < 0) out.first_good_s = NsToS(c.t_ns - t0);
+      if (NsToS(c.t_ns - t0) > 60) {
+        ++late;
+        late_good += good;
+      }
+    }
+    if (c.has_accel && c.has_gyro) ahrs.Update(c);
+  }
+  out.good_after_60s = late ? static_cast<double>(late_good) / late : 0;
+  out.calibration = chain.Current();
+  out.quality = chain.online().quality();
+  return out;
+}
+
+sim::SimOptions WalkOptions(uint64_t seed) {
+  sim::SimOptions so;
+  so.seed = seed;
+  so.duration_s = 240;
+  so.errors.soft_iron = 0;  // the online fit models hard iron only
+  return so;
+}
+
+void ExpectConverged(const WalkResult& r, uint64_t seed) {
+  ASSERT_TRUE(r.calibration.has_value()) << "seed " << seed;
+  std::printf("seed %d: within %.0f uT at %.1f s, %.1f %% of the time after 60 s, final %.2f uT\n",
+              static_cast<int>(seed), kGoodUt, r.first_good_s, 100 * r.good_after_60s,
+              (r.calibration->hard_iron_ut - r.true_hard_iron_ut).norm());
+  // Stated in docs/heading.md: within 60 s of walking, and then (nearly)
+  // always.
+  EXPECT_GE(r.first_good_s, 0) << "seed " << seed;
+  EXPECT_LT(r.first_good_s, 60.0) << "seed " << seed;
+  EXPECT_GE(r.good_after_60s, 0.95) << "seed " << seed;
+  EXPECT_LT((r.calibration->hard_iron_ut - r.true_hard_iron_ut).norm(), kGoodUt) << "seed " << seed;
+}
+
+OnlineMagSettings SimSite() {
+  OnlineMagSettings s;
+  s.expected_field_ut = 42;  // the simulator's site
+  s.expected_dip_deg = 46;
+  return s;
+}
+
+TEST(OnlineMagCalibrationTest, ConvergesFromNothingWhileWalking) {
+  for (uint64_t seed : {1, 2, 3}) {
+    const WalkResult r = Walk(WalkOptions(seed), std::nullopt, SimSite());
+    ExpectConverged(r, seed);
+    EXPECT_NEAR(r.quality.field_ut, 42, 3) << "seed " << seed;
+  }
+}
+
+// Without the site's field a phone turned only about the vertical leaves b
+// along the vertical to the weak prior: slower (docs/heading.md), but it
+// gets there.
+TEST(OnlineMagCalibrationTest, WithoutTheSiteFieldStillConverges) {
+  const WalkResult r = Walk(WalkOptions(4), std::nullopt);
+  ASSERT_TRUE(r.calibration.has_value());
+  std::printf("no site field: within %.0f uT at %.1f s, %.1f %% of the time after 60 s\n", kGoodUt,
+              r.first_good_s, 100 * r.good_after_60s);
+  EXPECT_GE(r.first_good_s, 0);
+  EXPECT_LT((r.calibration->hard_iron_ut - r.true_hard_iron_ut).norm(), kGoodUt);
+}
+
+TEST(OnlineMagCalibrationTest, WrongCalibrationIsReplaced) {
+  for (uint64_t seed : {5, 6}) {
+    // Yesterday's calibration, 25 uT off (the Inria recordings move this much).
+    ExpectConverged(Walk(WalkOptions(seed), MagCalibration{}, SimSite(), 25.0), seed);
+  }
+}
+
+TEST(OnlineMagCalibrationTest, GrossErrorIsFlaggedStale) {
+  // Another phone's calibration: 80 uT off.
+  const WalkResult r = Walk(WalkOptions(9), MagCalibration{}, SimSite(), 80.0);
+  EXPECT_GE(r.quality.stale_detections, 1);
+  ExpectConverged(r, 9);
+}
+
+// The simulator's indoor field departs from the Earth's by up to 10 uT. (At
+// 15 uT a disturbed stretch can pull the fit to a wrong centre: see
+// docs/heading.md.)
+TEST(OnlineMagCalibrationTest, GoodCalibrationSurvivesIndoorDisturbances) {
+  sim::SimOptions so = WalkOptions(7);
+  ExpectConverged(Walk(so, MagCalibration{}, SimSite(), 0.0), 7);
+}
+
+TEST(OnlineMagCalibrationTest, DisabledPassesTheStoredCalibrationThrough) {
+  OnlineMagSettings s;
+  s.enabled = false;
+  MagCalibration stored;
+  stored.hard_iron_ut = Eigen::Vector3d(1, 2, 3);
+  MagCalibrationChain chain(stored, s);
+  double moved = 0;
+  const Eigen::Vector3d m =
+      chain.Apply(0, Eigen::Vector3d(11, 12, 13), Eigen::Vector3d::Zero(), &moved);
+  EXPECT_EQ(m, Eigen::Vector3d(10, 10, 10));
+  EXPECT_EQ(moved, 0);
+  ASSERT_TRUE(chain.Current().has_value());
+  EXPECT_EQ(chain.Current()->hard_iron_ut, stored.hard_iron_ut);
+}
+
+TEST(OnlineMagCalibrationTest, StateRoundTripContinuesIdentically) {
+  sim::SimOptions so = WalkOptions(8);
+  so.duration_s = 60;
+  sim::Simulator sim(so);
+  OnlineMagCalibrator a;
+  std::optional<OnlineMagCalibrator> b;
+  sim::SimEvent e;
+  int n = 0;
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
+  while (sim.Next(&e)) {
+    const auto* s = std::get_if<ImuSample>(&e);
+    if (!s || !s->has_mag) continue;
+    a.Update(s->t_ns, s->mag_ut, up);
+    if (++n == 1000) {
+      StateWriter w;
+      a.SaveState(&w);
+      const std::string bytes = w.Take();
+      StateReader r(bytes);
+      b.emplace();
+      b->LoadState(&r);
+      ASSERT_FALSE(r.failed());
+      ASSERT_TRUE(r.at_end());
+    } else if (b) {
+      b->Update(s->t_ns, s->mag_ut, up);
+    }
+  }
+  ASSERT_TRUE(b.has_value());
+  EXPECT_GT(a.quality().fits, 0);
+  EXPECT_EQ(a.quality().offset_ut, b->quality().offset_ut);
+  EXPECT_EQ(a.quality().accepted, b->quality().accepted);
+}
+
+TEST(OnlineMagCalibrationTest, TruncatedStateFails) {
+  OnlineMagCalibrator a;
+  StateWriter w;
+  a.SaveState(&w);
+  std::string bytes = w.Take();
+  bytes.resize(bytes.size() / 2);
+  StateReader r(bytes);
+  OnlineMagCalibrator b;
+  b.LoadState(&r);
+  EXPECT_TRUE(r.failed());
+}
+
+TEST(OnlineMagSettingsTest, IsValidNamesTheField) {
+  std::string error;
+  EXPECT_TRUE(OnlineMagSettings{}.IsValid(&error));
+  OnlineMagSettings s;
+  s.buffer_size = 3;
+  EXPECT_FALSE(s.IsValid(&error));
+  EXPECT_NE(error.find("buffer_size"), std::string::npos) << error;
+  s = {};
+  s.expected_field_ut = -1;
+  EXPECT_FALSE(s.IsValid(&error));
+  EXPECT_NE(error.find("expected_field_ut"), std::string::npos) << error;
+}
+
+}  // namespace
+}  // namespace headway::calib
