@@ -61,6 +61,9 @@ void Append(Struct* s, const std::string& key, Struct item) {
   *(*s->mutable_fields())[key].mutable_list_value()->add_values()->mutable_struct_value() =
       std::move(item);
 }
+void AppendString(Struct* s, const std::string& key, const std::string& item) {
+  (*s->mutable_fields())[key].mutable_list_value()->add_values()->set_string_value(item);
+}
 void SetStats(Struct* s, const std::string& prefix, const ErrorStats& e, const std::string& unit) {
   Set(s, prefix + "n", static_cast<double>(e.n));
   Set(s, prefix + "mean_" + unit, e.mean);
@@ -830,7 +833,19 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   Struct result;
   int files = 0;
   int64_t landmarks_total = 0;
-  for (const fs::path& file : SortedEntries(o.data_dir, false, ".txt")) {
+  // The published layout keeps the logfiles in training/ (and the
+  // competition's other folders) beside READMEs: take every *.txt below
+  // data_dir that is a logfile, and list what was skipped.
+  std::vector<fs::path> candidates;
+  for (const auto& e : fs::recursive_directory_iterator(o.data_dir)) {
+    if (e.is_regular_file() && e.path().extension() == ".txt") candidates.push_back(e.path());
+  }
+  std::sort(candidates.begin(), candidates.end());
+  for (const fs::path& file : candidates) {
+    if (!io::LooksLikeIpinLogfile(file.string())) {
+      AppendString(&result, "skipped_files", fs::relative(file, o.data_dir).string());
+      continue;
+    }
     absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
     if (!marks.ok()) return marks.status();
     absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
@@ -855,7 +870,8 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     ++files;
   }
   if (files == 0)
-    return absl::NotFoundError(absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt)"));
+    return absl::NotFoundError(
+        absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt with ACCE;/GYRO;/POSI; lines)"));
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", files);
   Set(summary, "landmarks", static_cast<double>(landmarks_total));

@@ -1,5 +1,7 @@
 #include "core/io/ipin_reader.h"
 
+#include <fstream>
+
 #include <algorithm>
 #include <cmath>
 
@@ -181,6 +183,17 @@ absl::StatusOr<std::vector<IpinLandmark>> ReadIpinLandmarks(const std::string& p
   std::stable_sort(out.begin(), out.end(),
                    [](const IpinLandmark& a, const IpinLandmark& b) { return a.t_ns < b.t_ns; });
   return out;
+}
+
+bool LooksLikeIpinLogfile(const std::string& path) {
+  std::ifstream in(path);
+  std::string line;
+  for (int i = 0; i < 200 && std::getline(in, line); ++i) {
+    for (const char* tag : {"ACCE;", "GYRO;", "MAGN;", "PRES;", "POSI;", "WIFI;", "BLE4;"}) {
+      if (line.rfind(tag, 0) == 0) return true;
+    }
+  }
+  return false;
 }
 
 }  // namespace headway::io

@@ -55,6 +55,11 @@ struct IpinLandmark {
 
 absl::StatusOr<std::vector<IpinLandmark>> ReadIpinLandmarks(const std::string& path);
 
+// Whether a file looks like an IPIN (GetSensorData) logfile: within its
+// first 200 lines, a data line "TAG;..." with a known sensor tag. Lets a
+// harness skip READMEs and notes that share the .txt suffix.
+bool LooksLikeIpinLogfile(const std::string& path);
+
 }  // namespace headway::io
 
 #endif  // HEADWAY_CORE_IO_IPIN_READER_H_

@@ -1,5 +1,6 @@
 #include "core/eval/accuracy.h"
 
+#include <cstdio>
 #include <filesystem>
 
 #include "core/io/json.h"
@@ -61,6 +62,58 @@ TEST(AccuracyTest, BadOptionsAreExplained) {
   r = RunAccuracySuite(o);
   ASSERT_FALSE(r.ok());
   EXPECT_EQ(r.status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST(AccuracyTest, IpinSuiteSkipsFilesThatAreNotLogfiles) {
+  const std::string dir = ::headway::testing::ScratchDir();
+  std::filesystem::create_directories(dir + "/training");
+  ::headway::testing::WriteFile(dir + "/training/trial.txt",
+                                "ACCE;0.010;1.000;0.1;0.2;9.8;3\n"
+                                "GYRO;0.011;1.001;0.01;0.02;0.03;3\n"
+                                "ACCE;0.020;1.010;0.1;0.2;9.8;3\n"
+                                "POSI;0.015;0;40.3132;-3.4836;0;0\n");
+  ::headway::testing::WriteFile(dir + "/MISSING.txt", "Trial 02 is not in this copy.\n");
+  AccuracyOptions o;
+  o.suite = "ipin";
+  o.data_dir = dir;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
+  ASSERT_EQ(r->fields().at("skipped_files").list_value().values_size(), 1);
+  EXPECT_EQ(r->fields().at("skipped_files").list_value().values(0).string_value(), "MISSING.txt");
+}
+
+TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  // A folder in the benchmark's layout with two walks of one walker and no
+  // calib_mag_* capture at all.
+  const std::string dir = ::headway::testing::ScratchDir();
+  for (const char* walk : {"Thibaud_Nexus5_NoDist_Phoning", "Thibaud_Nexus5_Dist_Phoning"}) {
+    std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
+                                              dir + "/" + walk);
+  }
+  AccuracyOptions o;
+  o.suite = "inria";
+  o.data_dir = dir;
+  for (const char* cal : {"none", "auto"}) {
+    o.calibration = cal;
+    auto r = RunAccuracySuite(o);
+    ASSERT_TRUE(r.ok()) << r.status();
+    const auto& c = r->fields().at("summary").struct_value().fields().at("calibration");
+    EXPECT_EQ(c.struct_value().fields().at("capture").string_value(), "none");
+    const double yaw = Num(*r, {"summary", "per_user", "Thibaud", "per_mode", "calling", "nodist",
+                                "attitude_yaw_rmse_deg"});
+    std::printf("calibration %s: Thibaud calling NoDist yaw RMSE %.1f deg\n", cal, yaw);
+    // Raw readings carry ~400 uT of hard iron: without calibration the yaw is
+    // meaningless; the online fit must bring it near the phone's own fusion.
+    if (std::string(cal) == "none") {
+      EXPECT_GT(yaw, 30);
+    } else {
+      EXPECT_LT(yaw, 10);
+    }
+  }
+  o.calibration = "sometimes";
+  EXPECT_FALSE(RunAccuracySuite(o).ok());
 }
 
 // The peer baseline must reproduce the figures the dataset's own README

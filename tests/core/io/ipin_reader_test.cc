@@ -30,6 +30,13 @@ constexpr char kLog[] =
     "POSI;0.060;1;40.31320000;-3.48360000;0;0\n"
     "POSI;0.055;0;40.31310000;-3.48350000;0;0\n";
 
+TEST(IpinReaderTest, TellsLogfilesFromOtherTextFiles) {
+  const std::string dir = ScratchDir();
+  EXPECT_TRUE(LooksLikeIpinLogfile(WriteFile(dir + "/log.txt", kLog)));
+  EXPECT_FALSE(LooksLikeIpinLogfile(WriteFile(dir + "/MISSING.txt", "Trial 02 is missing.\n")));
+  EXPECT_FALSE(LooksLikeIpinLogfile(dir + "/absent.txt"));
+}
+
 TEST(IpinReaderTest, ParsesEachRecordType) {
   const std::string p = WriteFile(ScratchDir() + "/log.txt", kLog);
   auto r = IpinReader::Open(p);
