@@ -18,6 +18,7 @@ add_executable(headway
   map_command.cc
   sim_command.cc
   train_modes_command.cc
+  tune_steps_command.cc
 )
 target_link_libraries(headway PRIVATE headway_core headway_client)
 headway_target_warnings(headway)

@@ -27,6 +27,7 @@ int RunLoadCommand(int argc, char** argv);
 int RunHealthCommand(int argc, char** argv);
 int RunDspCommand(int argc, char** argv);
 int RunTrainModesCommand(int argc, char** argv);
+int RunTuneStepsCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);
 int RunMapCommand(int argc, char** argv);
 

@@ -26,6 +26,8 @@ constexpr Command kCommands[] = {
      headway::cli::RunCalibCommand},
     {"train-modes", "train the carrying-mode classifier (Inria + simulation) and evaluate it",
      headway::cli::RunTrainModesCommand},
+    {"tune-steps", "tune the step detector on one step data set, judge it on another",
+     headway::cli::RunTuneStepsCommand},
     {"locate", "position a recorded walk offline (mpf, opf, kf, pdr) and write the track CSV",
      headway::cli::RunLocateCommand},
     {"replay", "stream a log to headwayd as a phone would and write the positions it returns",

@@ -17,13 +17,16 @@
 
 namespace headway {
 
+// Defaults tuned by `headway tune-steps` on the Oxford authors' tuning set
+// (oxford-steps-optimisation/, 48 walks, 3 phones, 3 walkers); judged on
+// their validation traces, which the search never saw (docs/heading.md).
 struct StepDetectorSettings {
-  double lowpass_hz = 2.0;            // |a| smoothing cut-off, Hz
+  double lowpass_hz = 3.0;            // |a| smoothing cut-off, Hz
   double mean_window_s = 1.0;         // slow mean removed from |a|, s
   double min_step_interval_s = 0.28;  // fastest cadence ~3.5 Hz, s
   double max_step_interval_s = 1.6;   // longer gaps end a walk, s
   double min_peak_mps2 = 0.5;         // absolute floor of the threshold, m/s^2
-  double relative_threshold = 0.35;   // fraction of the recent peak amplitude
+  double relative_threshold = 0.25;   // fraction of the recent peak amplitude
   double peak_decay_s = 3.0;          // forgetting time of the recent amplitude, s
   double min_rise_mps2 = 0.6;         // peak minus preceding valley, m/s^2
   // Once a cadence is established, a step must also come at least this

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/step_detector.h"
 #include "google/protobuf/struct.pb.h"
 
 namespace headway::eval {
@@ -31,11 +32,34 @@ struct AccuracyOptions {
   // the folder's first calibration capture (any name), fixed; auto: that
   // capture if there is one, then the online hard-iron fit.
   std::string calibration = "auto";
+  // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
+  StepDetectorSettings step_detector;
 
   bool IsValid(std::string* error) const;
 };
 
 const std::vector<std::string>& AccuracySuites();
+
+// A walk of a step-counting data set (either Oxford layout), in memory.
+struct StepWalk {
+  std::string name, walker, placement;
+  int64_t truth_steps = 0;
+  int64_t app_steps = -1;  // the Oxford app's count (validation layout); -1: none
+  std::vector<ImuSample> samples;
+  int64_t out_of_order_dropped = 0, zero_rows_skipped = 0;
+};
+// Reads oxford-steps/ (user*_<placement>_*.csv) or oxford-steps-optimisation/
+// (stats.csv + one folder per walk) from `dir`; walks whose accelerometer
+// file is absent are listed in *skipped.
+absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
+                                                    std::vector<std::string>* skipped);
+// Detected steps of each walk with these settings.
+std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
+                                const StepDetectorSettings& settings);
+// The tuning objective: the mean over placements of each placement's
+// step-count accuracy (every placement weighs the same).
+double MeanPlacementAccuracy(const std::vector<StepWalk>& walks,
+                             const std::vector<int64_t>& detected);
 
 // Runs one suite. The result's top level has "suite", "sequences" (one object
 // per sequence) and "summary".

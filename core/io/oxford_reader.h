@@ -1,6 +1,10 @@
-// Reader for Oxford step-counter CSV traces: "timestamp_ns_since_boot, acc_x,
-// acc_y, acc_z, steps_algorithm, steps_ground_truth, steps_hardware" (no
-// header; step columns are cumulative counts).
+// Readers for the Oxford step counter's two published layouts:
+// - validation traces (oxford-steps/): one CSV per walk, "timestamp_ns_since_boot,
+//   acc_x, acc_y, acc_z, steps_algorithm, steps_ground_truth, steps_hardware"
+//   (no header; step columns are cumulative counts);
+// - the tuning set (oxford-steps-optimisation/): one folder per walk with
+//   accelerometer.csv ("timestamp_ns, accuracy, acc_x, acc_y, acc_z") and
+//   the true step total per walk in stats.csv.
 #ifndef HEADWAY_CORE_IO_OXFORD_READER_H_
 #define HEADWAY_CORE_IO_OXFORD_READER_H_
 
@@ -18,15 +22,23 @@ namespace headway::io {
 // Streams accelerometer-only ImuSamples. All-zero rows (seen as the first
 // row) are skipped and counted; non-increasing timestamps pass through and
 // are dropped, counted, by ImuMerger.
+enum class OxfordFormat {
+  kValidation,    // t_ns, ax, ay, az, steps_algorithm, steps_truth[, steps_hw]
+  kOptimisation,  // t_ns, accuracy, ax, ay, az (accelerometer.csv)
+};
+
 class OxfordReader : public SensorSource {
  public:
-  static absl::StatusOr<std::unique_ptr<OxfordReader>> Open(const std::string& path);
+  static absl::StatusOr<std::unique_ptr<OxfordReader>> Open(
+      const std::string& path, OxfordFormat format = OxfordFormat::kValidation);
   absl::StatusOr<bool> Next(SensorEvent* event) override;
   int64_t zero_rows_skipped() const { return zero_rows_; }
 
  private:
-  explicit OxfordReader(std::unique_ptr<LineReader> lines) : lines_(std::move(lines)) {}
+  OxfordReader(std::unique_ptr<LineReader> lines, OxfordFormat format)
+      : lines_(std::move(lines)), format_(format) {}
   std::unique_ptr<LineReader> lines_;
+  OxfordFormat format_;
   int64_t zero_rows_ = 0;
 };
 
@@ -38,6 +50,19 @@ struct OxfordSteps {
 };
 
 absl::StatusOr<OxfordSteps> ReadOxfordSteps(const std::string& path);
+
+// One row of the tuning set's stats.csv ("dir, user, phone, position,
+// surface, duration(s), steps"; '#' starts the header).
+struct OxfordWalk {
+  std::string dir, user, phone, placement, surface;
+  double duration_s = 0;
+  int64_t steps = 0;
+};
+absl::StatusOr<std::vector<OxfordWalk>> ReadOxfordStats(const std::string& path);
+
+// One spelling per placement across both layouts (lower case; "InHand" ->
+// "hand", "SwingingArm" -> "swinging", "ArmBand" -> "armband").
+std::string NormaliseOxfordPlacement(absl::string_view placement);
 
 // Parses one data row; exposed for tests. False when malformed.
 struct OxfordRow {

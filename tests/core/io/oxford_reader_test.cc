@@ -36,6 +36,47 @@ TEST(OxfordReaderTest, StreamsAccelAndSkipsZeroRows) {
   EXPECT_EQ(steps->algorithm_total, 1);
 }
 
+TEST(OxfordReaderTest, TuningSetLayout) {
+  const std::string dir = ScratchDir();
+  const std::string acc = WriteFile(dir + "/acc.csv",
+                                    "583718602288785,3,-1.829795,2.5267458,9.544153\n"
+                                    "583718622014098,3,-1.223855,3.1973512,7.077283\n");
+  auto r = OxfordReader::Open(acc, OxfordFormat::kOptimisation);
+  ASSERT_TRUE(r.ok()) << r.status();
+  auto events = ReadAll(**r);
+  ASSERT_TRUE(events.ok()) << events.status();
+  ASSERT_EQ(events->size(), 2u);
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).accel_mps2.z(), 7.077283);
+  // A validation-layout row is not a tuning-set row.
+  const std::string bad = WriteFile(dir + "/bad.csv", "1012471532132,0.48,2.45,4.96,0,0,0\n");
+  auto rb = OxfordReader::Open(bad, OxfordFormat::kOptimisation);
+  ASSERT_TRUE(rb.ok());
+  auto eb = ReadAll(**rb);
+  ASSERT_FALSE(eb.ok());
+  EXPECT_NE(eb.status().message().find(bad + ":1"), std::string::npos) << eb.status();
+  const std::string absurd = WriteFile(dir + "/absurd.csv", "1,3,1e9,0,0\n");
+  auto ra = OxfordReader::Open(absurd, OxfordFormat::kOptimisation);
+  ASSERT_TRUE(ra.ok());
+  EXPECT_FALSE(ReadAll(**ra).ok());
+
+  const std::string stats =
+      WriteFile(dir + "/stats.csv",
+                "#dir, user, phone, position, surface, duration(s), steps \n"
+                "Pixel_Jamie_Hard_InHand_1, Jamie, Pixel, InHand, Hard, 163, 292\n"
+                "Samsung_Dario_Hard_ArmBand_1, Dario, Samsung, ArmBand, Hard, 177, 316\n");
+  auto walks = ReadOxfordStats(stats);
+  ASSERT_TRUE(walks.ok()) << walks.status();
+  ASSERT_EQ(walks->size(), 2u);
+  EXPECT_EQ((*walks)[0].dir, "Pixel_Jamie_Hard_InHand_1");
+  EXPECT_EQ((*walks)[0].placement, "hand");
+  EXPECT_EQ((*walks)[0].steps, 292);
+  EXPECT_EQ((*walks)[1].placement, "armband");
+  const std::string bad_stats = WriteFile(dir + "/s2.csv", "../etc, a, b, c, d, 1, 2\nx, y\n");
+  auto bw = ReadOxfordStats(bad_stats);
+  ASSERT_FALSE(bw.ok());
+  EXPECT_NE(bw.status().message().find(bad_stats + ":1"), std::string::npos) << bw.status();
+}
+
 TEST(OxfordReaderTest, MalformedRowsNameFileAndLine) {
   const std::string p =
       WriteFile(ScratchDir() + "/user1_bag_1.csv", "1,2,3,4,0,0,0\n5,6,seven,8,0,0,0\n");

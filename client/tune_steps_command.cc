@@ -1,0 +1,127 @@
+// headway tune-steps: grid search of the step detector's settings on one
+// step data set, judged on another that the search never sees.
+#include <cstdio>
+#include <fstream>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/eval/accuracy.h"
+#include "core/eval/metrics.h"
+
+namespace headway::cli {
+namespace {
+
+std::string SettingsJson(const StepDetectorSettings& s) {
+  return absl::StrCat(
+      "{\"lowpass_hz\": ", s.lowpass_hz, ", \"relative_threshold\": ", s.relative_threshold,
+      ", \"min_rise_mps2\": ", s.min_rise_mps2, ", \"min_peak_mps2\": ", s.min_peak_mps2,
+      ", \"cadence_fraction\": ", s.cadence_fraction, "}");
+}
+
+// Per-placement mean of per-walk accuracies.
+std::map<std::string, double> PerPlacement(const std::vector<eval::StepWalk>& walks,
+                                           const std::vector<int64_t>& detected) {
+  std::map<std::string, std::pair<double, int>> sum;
+  for (size_t i = 0; i < walks.size(); ++i) {
+    auto& [acc, n] = sum[walks[i].placement];
+    acc += eval::StepCountResult{detected[i], walks[i].truth_steps}.accuracy();
+    ++n;
+  }
+  std::map<std::string, double> out;
+  for (const auto& [p, v] : sum) out[p] = v.first / v.second;
+  return out;
+}
+
+std::string PlacementsJson(const std::map<std::string, double>& m) {
+  std::string out = "{";
+  for (const auto& [p, v] : m)
+    absl::StrAppend(&out, out.size() > 1 ? ", " : "", "\"", p, "\": ", v);
+  return out + "}";
+}
+
+void Print(const char* title, const std::map<std::string, double>& m, double mean) {
+  std::printf("%s: mean over placements %.4f\n", title, mean);
+  for (const auto& [p, v] : m) std::printf("  %-12s %.4f\n", p.c_str(), v);
+}
+
+}  // namespace
+
+int RunTuneStepsCommand(int argc, char** argv) {
+  std::string tune_dir, eval_dir, json_path;
+  Flags flags("headway tune-steps",
+              "Grid search of the step detector's settings (low-pass, thresholds, cadence gate)\n"
+              "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
+              "then the best and the shipped settings on --eval-dir, which the search never\n"
+              "sees. Both folders in either Oxford layout (oxford-steps/, or a stats.csv with\n"
+              "one folder per walk as oxford-steps-optimisation/).");
+  flags.String("data-dir", &tune_dir, "the data set to tune on");
+  flags.String("eval-dir", &eval_dir, "the held-out data set to judge on");
+  flags.String("json", &json_path, "write the search's result here");
+  flags.Require("data-dir");
+  flags.Require("eval-dir");
+  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  auto fail = [](const absl::Status& s) {
+    std::fprintf(stderr, "headway tune-steps: %s\n", std::string(s.message()).c_str());
+    return kExitFailure;
+  };
+  std::vector<std::string> skipped;
+  absl::StatusOr<std::vector<eval::StepWalk>> tune = eval::LoadStepWalks(tune_dir, &skipped);
+  if (!tune.ok()) return fail(tune.status());
+  absl::StatusOr<std::vector<eval::StepWalk>> held = eval::LoadStepWalks(eval_dir, &skipped);
+  if (!held.ok()) return fail(held.status());
+  std::printf("tuning on %zu walks, judging on %zu (%zu walks without data skipped)\n",
+              tune->size(), held->size(), skipped.size());
+
+  StepDetectorSettings best;
+  double best_score = -1;
+  int tried = 0;
+  for (double lowpass : {2.0, 2.5, 3.0}) {
+    for (double rel : {0.2, 0.25, 0.3, 0.35, 0.45}) {
+      for (double rise : {0.3, 0.45, 0.6}) {
+        for (double peak : {0.25, 0.5}) {
+          for (double cadence : {0.5, 0.6, 0.7}) {
+            StepDetectorSettings s;
+            s.lowpass_hz = lowpass;
+            s.relative_threshold = rel;
+            s.min_rise_mps2 = rise;
+            s.min_peak_mps2 = peak;
+            s.cadence_fraction = cadence;
+            std::string error;
+            if (!s.IsValid(&error)) continue;
+            ++tried;
+            const double score = eval::MeanPlacementAccuracy(*tune, eval::CountSteps(*tune, s));
+            if (score > best_score) {
+              best_score = score;
+              best = s;
+            }
+          }
+        }
+      }
+    }
+  }
+  std::printf("%d settings tried; best on the tuning set %.4f (not a result): %s\n", tried,
+              best_score, SettingsJson(best).c_str());
+  const std::vector<int64_t> held_best = eval::CountSteps(*held, best);
+  const std::vector<int64_t> held_shipped = eval::CountSteps(*held, StepDetectorSettings{});
+  const auto pb = PerPlacement(*held, held_best), ps = PerPlacement(*held, held_shipped);
+  const double mb = eval::MeanPlacementAccuracy(*held, held_best),
+               ms = eval::MeanPlacementAccuracy(*held, held_shipped);
+  Print("tuned settings on the held-out set", pb, mb);
+  Print("shipped settings on the held-out set", ps, ms);
+  if (!json_path.empty()) {
+    std::ofstream out(json_path);
+    out << "{\"tune_dir\": \"" << tune_dir << "\", \"eval_dir\": \"" << eval_dir
+        << "\", \"settings_tried\": " << tried << ", \"best\": " << SettingsJson(best)
+        << ", \"tuning_score\": " << best_score << ", \"heldout\": {\"tuned\": {\"mean\": " << mb
+        << ", \"per_placement\": " << PlacementsJson(pb) << "}, \"shipped\": {\"mean\": " << ms
+        << ", \"per_placement\": " << PlacementsJson(ps) << "}}}\n";
+    if (!out) return fail(absl::InternalError(absl::StrCat(json_path, ": cannot write")));
+  }
+  return kExitOk;
+}
+
+}  // namespace headway::cli
