@@ -4,6 +4,7 @@
 
 #include "benchmark/benchmark.h"
 #include "core/calib/mag_calibration.h"
+#include "core/calib/online_mag_calibration.h"
 #include "core/carrying_mode_classifier.h"
 #include "core/dsp/elliptic.h"
 #include "core/heading_estimator.h"
@@ -76,12 +77,30 @@ void BM_EllipticDesign12thOrder(benchmark::State& state) {
 }
 BENCHMARK(BM_EllipticDesign12thOrder);
 
-// The whole per-sample chain after merging: magnetometer calibration,
-// carrying-mode recognition, AHRS, step detection, heading.
+// Online hard-iron tracking alone (magnetometer samples, refits included).
+void BM_OnlineMagCalibration(benchmark::State& state) {
+  const auto& samples = Samples();
+  calib::OnlineMagCalibrator online;
+  size_t i = 0;
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
+  for (auto _ : state) {
+    const ImuSample& s = samples[i];
+    if (s.has_mag) online.Update(s.t_ns, s.mag_ut, up);
+    benchmark::DoNotOptimize(online.quality());
+    if (++i == samples.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_OnlineMagCalibration);
+
+// The whole per-sample chain after merging: magnetometer calibration (the
+// stored one, then the online fit), carrying-mode recognition, AHRS, step
+// detection, heading.
 void BM_HeadingChain(benchmark::State& state) {
   const auto& samples = Samples();
   calib::MagCalibration cal;
   cal.hard_iron_ut = Eigen::Vector3d(10, -20, 30);
+  calib::MagCalibrationChain chain(cal, calib::OnlineMagSettings{});
   static const auto* classifier = new absl::StatusOr<CarryingModeClassifier>(
       CarryingModeClassifier::Load(DefaultModeModelPath()));
   if (!classifier->ok()) {
@@ -95,7 +114,12 @@ void BM_HeadingChain(benchmark::State& state) {
   size_t i = 0;
   for (auto _ : state) {
     ImuSample s = samples[i];
-    if (s.has_mag) s.mag_ut = cal.Apply(s.mag_ut);
+    if (s.has_mag) {
+      double moved = 0;
+      s.mag_ut = chain.Apply(s.t_ns, s.mag_ut,
+                             ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ(), &moved);
+      if (moved > 0) ahrs.OnMagnetometerRecalibrated(s.t_ns, moved);
+    }
     benchmark::DoNotOptimize(modes.Update(s));
     ahrs.Update(s);
     heading.AddSample(s, ahrs.attitude());

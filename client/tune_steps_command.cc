@@ -6,7 +6,9 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
@@ -51,7 +53,7 @@ void Print(const char* title, const std::map<std::string, double>& m, double mea
 }  // namespace
 
 int RunTuneStepsCommand(int argc, char** argv) {
-  std::string tune_dir, eval_dir, json_path;
+  std::string tune_dir, eval_dir, json_path, lowpass_list = "2,2.5,3";
   Flags flags("headway tune-steps",
               "Grid search of the step detector's settings (low-pass, thresholds, cadence gate)\n"
               "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
@@ -61,6 +63,7 @@ int RunTuneStepsCommand(int argc, char** argv) {
   flags.String("data-dir", &tune_dir, "the data set to tune on");
   flags.String("eval-dir", &eval_dir, "the held-out data set to judge on");
   flags.String("json", &json_path, "write the search's result here");
+  flags.String("lowpass-hz", &lowpass_list, "low-pass cut-offs to try, comma-separated, Hz");
   flags.Require("data-dir");
   flags.Require("eval-dir");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
@@ -68,6 +71,21 @@ int RunTuneStepsCommand(int argc, char** argv) {
     std::fprintf(stderr, "headway tune-steps: %s\n", std::string(s.message()).c_str());
     return kExitFailure;
   };
+  std::vector<double> lowpasses;
+  for (absl::string_view f : absl::StrSplit(lowpass_list, ',', absl::SkipEmpty())) {
+    double v = 0;
+    if (!absl::SimpleAtod(f, &v) || !(v > 0 && v < 50)) {
+      std::fprintf(stderr,
+                   "headway tune-steps: --lowpass-hz: '%s' is not a cut-off in (0, 50) Hz\n",
+                   std::string(f).c_str());
+      return kExitUsage;
+    }
+    lowpasses.push_back(v);
+  }
+  if (lowpasses.empty()) {
+    std::fprintf(stderr, "headway tune-steps: --lowpass-hz: no value\n");
+    return kExitUsage;
+  }
   std::vector<std::string> skipped;
   absl::StatusOr<std::vector<eval::StepWalk>> tune = eval::LoadStepWalks(tune_dir, &skipped);
   if (!tune.ok()) return fail(tune.status());
@@ -79,7 +97,7 @@ int RunTuneStepsCommand(int argc, char** argv) {
   StepDetectorSettings best;
   double best_score = -1;
   int tried = 0;
-  for (double lowpass : {2.0, 2.5, 3.0}) {
+  for (double lowpass : lowpasses) {
     for (double rel : {0.2, 0.25, 0.3, 0.35, 0.45}) {
       for (double rise : {0.3, 0.45, 0.6}) {
         for (double peak : {0.25, 0.5}) {
