@@ -51,6 +51,13 @@ PipelineOptions PipelineOptions::ForFilter(FilterKind kind) {
   return o;
 }
 
+StepDetectorSettings StepSettingsForPositioning() {
+  StepDetectorSettings s;
+  s.lowpass_hz = 2.0;
+  s.relative_threshold = 0.35;
+  return s;
+}
+
 bool PipelineOptions::IsValid(std::string* error) const {
   std::string e;
   if (filter == FilterKind::kMpf && !mpf.IsValid(&e)) {

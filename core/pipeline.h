@@ -53,6 +53,13 @@ struct UserState {
 void SaveUserState(const UserState& u, StateWriter* w);
 void LoadUserState(StateReader* r, UserState* u);
 
+// The step detector as the positioning uses it: the eq. (10) step-length
+// defaults were fitted to its peaks with a 2 Hz low-pass and a 0.35 relative
+// threshold. The counting-tuned defaults (step_detector.h) move the peaks
+// and cost position on simulation and ILC (docs/heading.md), so positioning
+// keeps these until the step-length model is refitted with them.
+StepDetectorSettings StepSettingsForPositioning();
+
 struct PipelineOptions {
   FilterKind filter = FilterKind::kMpf;
   filter::MpfSettings mpf;
@@ -62,7 +69,7 @@ struct PipelineOptions {
   // Hard iron tracked while walking (its expected field comes from the map
   // when the map states one).
   calib::OnlineMagSettings online_mag;
-  StepDetectorSettings steps;
+  StepDetectorSettings steps = StepSettingsForPositioning();
   ModeRecognizerSettings modes;
   filter::BeaconFixSettings beacon_fix;
 

@@ -569,6 +569,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     std::optional<filter::MapContext> map_context;
     if (floor_map.ok()) {
       floor_map->declination_deg = kIlcDeclinationDeg;
+      floor_map->field_ut = kIlcFieldUt;
+      floor_map->dip_deg = kIlcDipDeg;
       map_context.emplace(*floor_map);
     }
     int color = 0;
