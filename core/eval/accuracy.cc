@@ -697,8 +697,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         in.truth_is_sparse = true;
         in.start_pose = filter::PoseInput{Eigen::Vector2d(wps->front().x_m, wps->front().y_m), 1.0};
         in.start_t_ns = wps->front().t_ns;
+        // Android's calibrated magnetometer stream: a trusted (identity)
+        // start for the online calibration, as a client that says so gets.
+        UserState phone_calibrated;
+        phone_calibrated.mag_calibration = calib::MagCalibration{};
         for (const FilterConfig& c : configs) {
-          absl::StatusOr<PositioningRun> prun = RunPositioning(in, *map_context, &*modes, c, {});
+          absl::StatusOr<PositioningRun> prun =
+              RunPositioning(in, *map_context, &*modes, c, phone_calibrated);
           if (!prun.ok()) return prun.status();
           table.Add(c.name, *prun, &seq);
           if (c.name == "mpf") {
