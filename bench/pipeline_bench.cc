@@ -82,13 +82,19 @@ void BM_OnlineMagCalibration(benchmark::State& state) {
   const auto& samples = Samples();
   calib::OnlineMagCalibrator online;
   size_t i = 0;
+  int64_t lap_ns = 0;  // the walk replays later each lap: time must move on
+  const int64_t lap = samples.back().t_ns - samples.front().t_ns + 10'000'000;
   const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
   for (auto _ : state) {
     const ImuSample& s = samples[i];
-    if (s.has_mag) online.Update(s.t_ns, s.mag_ut, up);
+    if (s.has_mag) online.Update(s.t_ns + lap_ns, s.mag_ut, up);
     benchmark::DoNotOptimize(online.quality());
-    if (++i == samples.size()) i = 0;
+    if (++i == samples.size()) {
+      i = 0;
+      lap_ns += lap;
+    }
   }
+  state.counters["fits"] = static_cast<double>(online.quality().fits);
   state.SetItemsProcessed(state.iterations());
 }
 BENCHMARK(BM_OnlineMagCalibration);
@@ -112,8 +118,11 @@ void BM_HeadingChain(benchmark::State& state) {
   StepDetector detector;
   HeadingEstimator heading(state.range(0) ? HeadingSettings::Paper() : HeadingSettings());
   size_t i = 0;
+  int64_t lap_ns = 0;  // the walk replays later each lap: time must move on
+  const int64_t lap = samples.back().t_ns - samples.front().t_ns + 10'000'000;
   for (auto _ : state) {
     ImuSample s = samples[i];
+    s.t_ns += lap_ns;
     if (s.has_mag) {
       double moved = 0;
       s.mag_ut = chain.Apply(s.t_ns, s.mag_ut,
@@ -124,7 +133,10 @@ void BM_HeadingChain(benchmark::State& state) {
     ahrs.Update(s);
     heading.AddSample(s, ahrs.attitude());
     if (auto step = detector.Update(s)) benchmark::DoNotOptimize(heading.OnStep(*step));
-    if (++i == samples.size()) i = 0;
+    if (++i == samples.size()) {
+      i = 0;
+      lap_ns += lap;
+    }
   }
   state.SetItemsProcessed(state.iterations());
 }
