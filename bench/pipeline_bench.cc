@@ -123,12 +123,7 @@ void BM_HeadingChain(benchmark::State& state) {
   for (auto _ : state) {
     ImuSample s = samples[i];
     s.t_ns += lap_ns;
-    if (s.has_mag) {
-      double moved = 0;
-      s.mag_ut = chain.Apply(s.t_ns, s.mag_ut,
-                             ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ(), &moved);
-      if (moved > 0) ahrs.OnMagnetometerRecalibrated(s.t_ns, moved);
-    }
+    if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain, &ahrs);
     benchmark::DoNotOptimize(modes.Update(s));
     ahrs.Update(s);
     heading.AddSample(s, ahrs.attitude());

@@ -86,6 +86,18 @@ bool MadgwickAhrs::AcceptMagnetometer(const Eigen::Vector3d& m, double dt) {
   return false;
 }
 
+Eigen::Vector3d CalibrateForAhrs(int64_t t_ns, const Eigen::Vector3d& raw_ut,
+                                 calib::MagCalibrationChain* chain, MadgwickAhrs* ahrs) {
+  const Eigen::Vector3d up =
+      ahrs->diagnostics().initialised
+          ? Eigen::Vector3d(ahrs->attitude().conjugate() * Eigen::Vector3d::UnitZ())
+          : Eigen::Vector3d::Zero();
+  double moved_ut = 0;
+  const Eigen::Vector3d m = chain->Apply(t_ns, raw_ut, up, &moved_ut);
+  if (moved_ut > 0) ahrs->OnMagnetometerRecalibrated(t_ns, moved_ut);
+  return m;
+}
+
 void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut) {
   diag_.reference_field_ut = 0;
   rejected_for_s_ = 0;

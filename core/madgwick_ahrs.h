@@ -19,6 +19,7 @@
 
 #include "Eigen/Core"
 #include "Eigen/Geometry"
+#include "core/calib/online_mag_calibration.h"
 #include "core/state_io.h"
 #include "core/types.h"
 
@@ -89,6 +90,12 @@ class MadgwickAhrs {
   double rejected_for_s_ = 0;
   AhrsDiagnostics diag_;
 };
+
+// A magnetometer reading through `chain` for `ahrs`'s next update: the
+// AHRS's vertical feeds the online fit, and a moved offset makes the AHRS
+// re-learn its field reference.
+Eigen::Vector3d CalibrateForAhrs(int64_t t_ns, const Eigen::Vector3d& raw_ut,
+                                 calib::MagCalibrationChain* chain, MadgwickAhrs* ahrs);
 
 }  // namespace headway
 

@@ -268,13 +268,7 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
     s.has_gyro = true;
   }
   if (s.has_mag) {
-    const Eigen::Vector3d up =
-        ahrs_.diagnostics().initialised
-            ? Eigen::Vector3d(ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ())
-            : Eigen::Vector3d::Zero();
-    double moved_ut = 0;
-    s.mag_ut = mag_.Apply(s.t_ns, s.mag_ut, up, &moved_ut);
-    if (moved_ut > 0) ahrs_.OnMagnetometerRecalibrated(s.t_ns, moved_ut);
+    s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &mag_, &ahrs_);
     held_.mag_ut = s.mag_ut;
     mag_t_ns_ = s.t_ns;
   } else if (mag_t_ns_ != INT64_MIN && s.t_ns - mag_t_ns_ <= hold_ns) {

@@ -846,9 +846,21 @@ void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const
   info->set_map_id(s.map_id);
   info->set_streaming(s.streaming);
   info->set_last_acked_seq(s.last_acked_seq);
-  info->set_steps(static_cast<uint64_t>(s.pipeline->stats().steps));
+  const PipelineStats& stats = s.pipeline->stats();
+  info->set_steps(static_cast<uint64_t>(stats.steps));
   if (std::optional<PositionEstimate> last = s.pipeline->last_estimate())
     ToProto(*last, info->mutable_last());
+  const calib::OnlineMagQuality& q = stats.online_mag;
+  v1::MagnetometerQuality* m = info->mutable_magnetometer();
+  m->mutable_offset_ut()->set_x(q.offset_ut.x());
+  m->mutable_offset_ut()->set_y(q.offset_ut.y());
+  m->mutable_offset_ut()->set_z(q.offset_ut.z());
+  m->set_field_ut(q.field_ut);
+  m->set_residual_ut(q.residual_ut);
+  m->set_coverage(q.coverage);
+  m->set_accepted_fits(static_cast<uint64_t>(q.accepted));
+  m->set_stale(q.stale);
+  m->set_trusted(q.trusted);
 }
 
 grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService::Track(

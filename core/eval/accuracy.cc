@@ -185,15 +185,7 @@ class HeadingRun {
       : chain_(std::move(chain)), paper_(HeadingSettings::Paper()) {}
   void Update(const ImuSample& in) {
     ImuSample s = in;
-    if (s.has_mag) {
-      const Eigen::Vector3d up =
-          ahrs.diagnostics().initialised
-              ? Eigen::Vector3d(ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ())
-              : Eigen::Vector3d::Zero();
-      double moved_ut = 0;
-      s.mag_ut = chain_.Apply(s.t_ns, s.mag_ut, up, &moved_ut);
-      if (moved_ut > 0) ahrs.OnMagnetometerRecalibrated(s.t_ns, moved_ut);
-    }
+    if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &ahrs);
     ahrs.Update(s);
     if (ahrs.diagnostics().initialised) {
       paper_.AddSample(s, ahrs.attitude());

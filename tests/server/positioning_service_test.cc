@@ -353,6 +353,24 @@ TEST_F(PositioningServiceTest, IdleSessionsExpire) {
   EXPECT_EQ(stub->GetSession(&ctx, get, &info).error_code(), grpc::StatusCode::NOT_FOUND);
 }
 
+TEST_F(PositioningServiceTest, SessionInfoShowsTheOnlineMagnetometerCalibration) {
+  client::ReplayOptions o = Options("mag");
+  o.vanish_after_batches = 90;  // leaves the session open for GetSession
+  ASSERT_TRUE(client::Replay([&] { return Channel(); }, walk_->events, o).ok());
+  auto stub = v1::Positioning::NewStub(Channel());
+  v1::GetSessionRequest get;
+  get.set_session_id("mag");
+  v1::SessionInfo info;
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  ASSERT_TRUE(stub->GetSession(&ctx, get, &info).ok());
+  const v1::MagnetometerQuality& m = info.magnetometer();
+  EXPECT_GT(m.accepted_fits(), 0u);
+  EXPECT_TRUE(m.trusted());
+  EXPECT_NEAR(m.field_ut(), 42, 4);  // the simulator's site (the office map says 42 uT)
+  EXPECT_LT(m.residual_ut(), 5);
+}
+
 TEST_F(PositioningServiceTest, AUsersNextSessionStartsFromWhatTheLastOneLearnt) {
   auto first = client::Replay([&] { return Channel(); }, walk_->events, Options("a-1"));
   ASSERT_TRUE(first.ok());

@@ -43,13 +43,7 @@ WalkResult Walk(const sim::SimOptions& so, std::optional<MagCalibration> start,
     if (t0 < 0) t0 = s->t_ns;
     ImuSample c = *s;
     if (c.has_mag) {
-      const Eigen::Vector3d up =
-          ahrs.diagnostics().initialised
-              ? Eigen::Vector3d(ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ())
-              : Eigen::Vector3d::Zero();
-      double moved = 0;
-      c.mag_ut = chain.Apply(c.t_ns, c.mag_ut, up, &moved);
-      if (moved > 0) ahrs.OnMagnetometerRecalibrated(c.t_ns, moved);
+      c.mag_ut = CalibrateForAhrs(c.t_ns, c.mag_ut, &chain, &ahrs);
       const std::optional<MagCalibration> cur = chain.Current();
       const bool good = cur && chain.online().quality().accepted > 0 &&
                         (cur->hard_iron_ut - out.true_hard_iron_ut).norm() < kGoodUt;
