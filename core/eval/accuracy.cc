@@ -1072,6 +1072,7 @@ absl::Status ReadStepWalk(const std::string& path, io::OxfordFormat format, Step
 absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
                                                     std::vector<std::string>* skipped) {
   std::vector<StepWalk> walks;
+  if (!fs::is_directory(dir)) return absl::NotFoundError(absl::StrCat(dir, ": not a directory"));
   const fs::path stats = fs::path(dir) / "stats.csv";
   if (fs::exists(stats)) {
     absl::StatusOr<std::vector<io::OxfordWalk>> rows = io::ReadOxfordStats(stats.string());

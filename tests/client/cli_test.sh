@@ -25,6 +25,20 @@ set +e
 set -e
 [ $rc -eq 2 ] && grep -q "unknown mode 'flying'" "$tmp/err" || fail "bad mode exits 2"
 
+# tune-steps: both folders are required, and must be step data sets.
+set +e
+"$headway" tune-steps --data-dir "$tmp/nowhere" --eval-dir "$tmp" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "nowhere: not a directory" "$tmp/err" || fail "tune-steps names a missing folder"
+set +e
+"$headway" tune-steps --data-dir "$tmp" --eval-dir "$tmp" --lowpass-hz 2,fast 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "'fast' is not a cut-off" "$tmp/err" || fail "tune-steps bad --lowpass-hz exits 2"
+set +e
+"$headway" tune-steps --data-dir "$tmp" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "eval-dir" "$tmp/err" || fail "tune-steps needs --eval-dir"
+
 # sim -> hwlog -> convert round trip, deterministic.
 "$headway" sim --out "$tmp/a.hwlog" --duration 30 --seed 5 --truth-csv "$tmp/a.csv" --steps-csv "$tmp/s.csv" >/dev/null
 [ "$(wc -l <"$tmp/s.csv")" -gt 30 ] || fail "steps CSV has the steps"
