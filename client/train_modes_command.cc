@@ -16,6 +16,7 @@
 #include "core/geometry.h"
 #include "core/io/ilc_reader.h"
 #include "core/io/inria_reader.h"
+#include "core/io/json.h"
 #include "core/sim/simulator.h"
 
 namespace headway::cli {
@@ -115,12 +116,14 @@ absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows
 // in front of the body, so every window is handheld. Never trained on.
 absl::Status AddIlcHandheld(const std::string& root, LabelledWindows* out) {
   std::vector<fs::path> files;
-  for (const auto& e : fs::recursive_directory_iterator(root)) {
-    if (e.is_regular_file() && e.path().extension() == ".txt" &&
-        e.path().parent_path().filename() == "path_data_files") {
-      files.push_back(e.path());
+  std::error_code ec;
+  for (fs::recursive_directory_iterator it(root, ec), end; !ec && it != end; it.increment(ec)) {
+    if (it->is_regular_file(ec) && it->path().extension() == ".txt" &&
+        it->path().parent_path().filename() == "path_data_files") {
+      files.push_back(it->path());
     }
   }
+  if (ec) return absl::NotFoundError(absl::StrCat(root, ": ", ec.message()));
   std::sort(files.begin(), files.end());
   for (const fs::path& f : files) {
     absl::StatusOr<std::unique_ptr<io::IlcReader>> r = io::IlcReader::Open(f.string());
@@ -241,6 +244,10 @@ int RunTrainModesCommand(int argc, char** argv) {
   flags.Require("data-dir");
   flags.Require("out");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (sim_seeds < 0 || sim_seeds > 1000) {
+    std::fprintf(stderr, "headway train-modes: --sim-seeds must be in [0, 1000]\n");
+    return kExitUsage;
+  }
   if (model_name != "auto" && model_name != "decision_tree" && model_name != "random_forest" &&
       model_name != "svm") {
     std::fprintf(
@@ -304,10 +311,10 @@ int RunTrainModesCommand(int argc, char** argv) {
         louo_nodist.Add(en);
         louo_dist.Add(ed);
         absl::StrAppend(
-            &json, first_user ? "" : ", ", "\"", held, "\": {\"nodist_accuracy\": ", en.accuracy(),
-            ", \"dist_accuracy\": ", ed.accuracy(), ", \"nodist_per_mode\": ", PerModeJson(en),
-            ", \"dist_per_mode\": ", PerModeJson(ed), ", \"dist_confusion\": ", ConfusionJson(ed),
-            "}");
+            &json, first_user ? "" : ", ", io::JsonQuote(held),
+            ": {\"nodist_accuracy\": ", en.accuracy(), ", \"dist_accuracy\": ", ed.accuracy(),
+            ", \"nodist_per_mode\": ", PerModeJson(en), ", \"dist_per_mode\": ", PerModeJson(ed),
+            ", \"dist_confusion\": ", ConfusionJson(ed), "}");
         first_user = false;
       }
       absl::StrAppend(&json, ", \"nodist_accuracy\": ", louo_nodist.accuracy(),

@@ -13,6 +13,7 @@
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
 #include "core/eval/metrics.h"
+#include "core/io/json.h"
 
 namespace headway::cli {
 namespace {
@@ -41,7 +42,7 @@ std::map<std::string, double> PerPlacement(const std::vector<eval::StepWalk>& wa
 std::string PlacementsJson(const std::map<std::string, double>& m) {
   std::string out = "{";
   for (const auto& [p, v] : m)
-    absl::StrAppend(&out, out.size() > 1 ? ", " : "", "\"", p, "\": ", v);
+    absl::StrAppend(&out, out.size() > 1 ? ", " : "", io::JsonQuote(p), ": ", v);
   return out + "}";
 }
 
@@ -132,9 +133,10 @@ int RunTuneStepsCommand(int argc, char** argv) {
   Print("shipped settings on the held-out set", ps, ms);
   if (!json_path.empty()) {
     std::ofstream out(json_path);
-    out << "{\"tune_dir\": \"" << tune_dir << "\", \"eval_dir\": \"" << eval_dir
-        << "\", \"settings_tried\": " << tried << ", \"best\": " << SettingsJson(best)
-        << ", \"tuning_score\": " << best_score << ", \"heldout\": {\"tuned\": {\"mean\": " << mb
+    out << "{\"tune_dir\": " << io::JsonQuote(tune_dir)
+        << ", \"eval_dir\": " << io::JsonQuote(eval_dir) << ", \"settings_tried\": " << tried
+        << ", \"best\": " << SettingsJson(best) << ", \"tuning_score\": " << best_score
+        << ", \"heldout\": {\"tuned\": {\"mean\": " << mb
         << ", \"per_placement\": " << PlacementsJson(pb) << "}, \"shipped\": {\"mean\": " << ms
         << ", \"per_placement\": " << PlacementsJson(ps) << "}}}\n";
     if (!out) return fail(absl::InternalError(absl::StrCat(json_path, ": cannot write")));

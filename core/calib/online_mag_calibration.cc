@@ -58,6 +58,9 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
                                  const Eigen::Vector3d& up_device) {
   if (!s_.enabled || !mag_ut.allFinite()) return;
   if (first_ns_ == INT64_MIN) first_ns_ = t_ns;
+  if (last_kept_ns_ != INT64_MIN && t_ns < last_kept_ns_) {
+    last_kept_ns_ = last_fit_ns_ = INT64_MIN;  // the clock went back: start the gates again
+  }
   const Eigen::Vector3d v = mag_ut - q_.offset_ut;
   const bool due =
       last_kept_ns_ == INT64_MIN || NsToS(t_ns - last_kept_ns_) >= s_.sample_interval_s;
@@ -281,7 +284,7 @@ void OnlineMagCalibrator::LoadState(StateReader* r) {
   uint64_t n = 0;
   r->Get(&n);
   buffer_.clear();
-  if (n > static_cast<uint64_t>(s_.buffer_size)) {
+  if (n > 1'000'000) {  // absurd: a corrupt snapshot, not a buffer
     r->Fail();
     return;
   }
@@ -289,11 +292,16 @@ void OnlineMagCalibrator::LoadState(StateReader* r) {
     Reading x;
     r->Get(&x.m);
     r->Get(&x.up);
-    buffer_.push_back(x);
+    // A snapshot from a larger buffer setting keeps what fits.
+    if (buffer_.size() < static_cast<size_t>(s_.buffer_size)) buffer_.push_back(x);
   }
+  if (!q_.offset_ut.allFinite() || !std::isfinite(q_.field_ut)) r->Fail();
+  q_.samples = static_cast<int>(buffer_.size());
   uint64_t next = 0;
   r->Get(&next);
-  next_ = buffer_.empty() ? 0 : static_cast<size_t>(next % buffer_.size());
+  next_ = buffer_.size() < static_cast<size_t>(s_.buffer_size) || buffer_.empty()
+              ? 0
+              : static_cast<size_t>(next % buffer_.size());
   r->Get(&last_kept_);
   r->Get(&last_kept_ns_);
   r->Get(&last_fit_ns_);
@@ -311,11 +319,15 @@ Eigen::Vector3d MagCalibrationChain::Apply(int64_t t_ns, const Eigen::Vector3d& 
   *recalibrated_ut = 0;
   const Eigen::Vector3d m = stored_ ? stored_->Apply(raw_ut) : raw_ut;
   if (!enabled_) return m;
-  const Eigen::Vector3d before = online_.quality().offset_ut;
-  const int64_t accepted = online_.quality().accepted;
   online_.Update(t_ns, m, up);
-  if (online_.quality().accepted != accepted) {
-    *recalibrated_ut = std::max(1e-9, (online_.quality().offset_ut - before).norm());
+  // Refits that barely move the offset are not news to the AHRS (its field
+  // reference, and so its disturbance rejection, stays); many small ones
+  // add up until they are.
+  constexpr double kReportUt = 2.0;
+  const double moved = (online_.quality().offset_ut - reported_ut_).norm();
+  if (moved > kReportUt) {
+    *recalibrated_ut = moved;
+    reported_ut_ = online_.quality().offset_ut;
   }
   return online_.Apply(m);
 }

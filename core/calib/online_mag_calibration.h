@@ -121,7 +121,7 @@ class MagCalibrationChain {
   // The calibrated reading (before any capture or accepted fit: the reading
   // as given, which may already be calibrated by the phone). `up` is the
   // device-frame vertical (zero: unknown). *recalibrated_ut is how far the
-  // offset moved with this reading (0 when it did not).
+  // offset has moved since it was last reported (0 while under 2 uT).
   Eigen::Vector3d Apply(int64_t t_ns, const Eigen::Vector3d& raw_ut, const Eigen::Vector3d& up,
                         double* recalibrated_ut);
   // The stored calibration with the online offset folded in (what to keep
@@ -129,13 +129,20 @@ class MagCalibrationChain {
   std::optional<MagCalibration> Current() const;
   const OnlineMagCalibrator& online() const { return online_; }
   bool enabled() const { return enabled_; }
-  void SaveState(StateWriter* w) const { online_.SaveState(w); }
-  void LoadState(StateReader* r) { online_.LoadState(r); }
+  void SaveState(StateWriter* w) const {
+    online_.SaveState(w);
+    w->Put(reported_ut_);
+  }
+  void LoadState(StateReader* r) {
+    online_.LoadState(r);
+    r->Get(&reported_ut_);
+  }
 
  private:
   std::optional<MagCalibration> stored_;
   bool enabled_;
   OnlineMagCalibrator online_;
+  Eigen::Vector3d reported_ut_ = Eigen::Vector3d::Zero();  // the offset last reported
 };
 
 }  // namespace headway::calib

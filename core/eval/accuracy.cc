@@ -205,7 +205,9 @@ class HeadingRun {
   const calib::MagCalibrationChain& chain() const { return chain_; }
 
   MadgwickAhrs ahrs;
-  StepDetector detector;
+  // As the positioning uses it: the eq. (10) step lengths on ILC legs are
+  // computed from these steps.
+  StepDetector detector{StepSettingsForPositioning()};
   std::vector<DetectedStep> steps;
   StepHeadings headings;
 
@@ -258,7 +260,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   online.enabled = o.calibration == "auto";
   online.expected_field_ut = kInriaFieldUt;
   online.expected_dip_deg = kInriaDipDeg;
-  std::map<std::string, calib::MagCalibration> carried;  // by walker
+  std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
   Struct* cal_used = Child(summary, "calibration");
   Set(cal_used, "mode", o.calibration);
   Set(cal_used, "capture", capture_name);
@@ -292,8 +294,11 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     int64_t windows = 0, correct = 0;
     // auto: a walker's next recording starts from what the last one learnt
     // (as the server's UserState does), in name order.
-    std::optional<calib::MagCalibration> start = capture;
-    if (online.enabled && carried.count(info.user)) start = carried[info.user];
+    const std::string carrier = dir.filename().string().substr(
+        0, dir.filename().string().find('_', info.user.size() + 1));  // walker_phone
+    const auto carried_it = carried.find(carrier);
+    const std::optional<calib::MagCalibration>& start =
+        online.enabled && carried_it != carried.end() ? carried_it->second : capture;
     HeadingRun run(calib::MagCalibrationChain(start, online));
     const MadgwickAhrs& ahrs = run.ahrs;
     const StepHeadings& headings = run.headings;
@@ -372,7 +377,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(om, "coverage", mq.coverage);
     Set(om, "stale_detections", static_cast<double>(mq.stale_detections));
     if (std::optional<calib::MagCalibration> cur = run.chain().Current()) {
-      if (online.enabled) carried[info.user] = *cur;
+      if (online.enabled) carried[carrier] = *cur;
       absl::StatusOr<Eigen::Vector3d> phone = io::ReadInriaAndroidHardIron(dir.string());
       if (phone.ok()) {
         Set(om, "hard_iron_distance_to_android_ut", (cur->hard_iron_ut - *phone).norm());
@@ -380,24 +385,25 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     }
     Append(&result, "sequences", std::move(seq));
     ++sequences;
-    for (ModeAcc* target : {&modes[std::string(CarryingModeName(info.mode))],
-                            &user_modes[info.user][std::string(CarryingModeName(info.mode))]}) {
-      if (info.running) break;
-      ModeAcc& m = *target;
-      auto add = [](std::vector<double>* to, const std::vector<double>& from) {
-        to->insert(to->end(), from.begin(), from.end());
-      };
-      add(info.magnetic_disturbance ? &m.yaw_dist : &m.yaw_nodist, yaw_err);
-      add(&m.yaw_all, yaw_err);
-      add(&m.att_all, att_err);
-      add(info.magnetic_disturbance ? &m.ours_dist : &m.ours_nodist, our_yaw);
-      add(&m.ours_all, our_yaw);
-      add(&m.ours_att, our_att);
-      add(&m.walk_principal, walk_principal);
-      add(&m.walk_paper, walk_paper);
-      if (info.magnetic_disturbance) {
-        m.mode_windows += windows;
-        m.mode_correct += correct;
+    if (!info.running) {
+      for (ModeAcc* target : {&modes[std::string(CarryingModeName(info.mode))],
+                              &user_modes[info.user][std::string(CarryingModeName(info.mode))]}) {
+        ModeAcc& m = *target;
+        auto add = [](std::vector<double>* to, const std::vector<double>& from) {
+          to->insert(to->end(), from.begin(), from.end());
+        };
+        add(info.magnetic_disturbance ? &m.yaw_dist : &m.yaw_nodist, yaw_err);
+        add(&m.yaw_all, yaw_err);
+        add(&m.att_all, att_err);
+        add(info.magnetic_disturbance ? &m.ours_dist : &m.ours_nodist, our_yaw);
+        add(&m.ours_all, our_yaw);
+        add(&m.ours_att, our_att);
+        add(&m.walk_principal, walk_principal);
+        add(&m.walk_paper, walk_paper);
+        if (info.magnetic_disturbance) {
+          m.mode_windows += windows;
+          m.mode_correct += correct;
+        }
       }
     }
     if (!info.running && info.magnetic_disturbance) {
@@ -844,9 +850,14 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   // competition's other folders) beside READMEs: take every *.txt below
   // data_dir that is a logfile, and list what was skipped.
   std::vector<fs::path> candidates;
-  for (const auto& e : fs::recursive_directory_iterator(o.data_dir)) {
-    if (e.is_regular_file() && e.path().extension() == ".txt") candidates.push_back(e.path());
+  std::error_code ec;
+  for (fs::recursive_directory_iterator it(o.data_dir, ec), end; !ec && it != end;
+       it.increment(ec)) {
+    if (it->is_regular_file(ec) && it->path().extension() == ".txt") {
+      candidates.push_back(it->path());
+    }
   }
+  if (ec) return absl::NotFoundError(absl::StrCat(o.data_dir, ": ", ec.message()));
   std::sort(candidates.begin(), candidates.end());
   for (const fs::path& file : candidates) {
     if (!io::LooksLikeIpinLogfile(file.string())) {

@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 
 namespace headway::io {
@@ -186,12 +187,21 @@ absl::StatusOr<std::vector<IpinLandmark>> ReadIpinLandmarks(const std::string& p
 }
 
 bool LooksLikeIpinLogfile(const std::string& path) {
-  std::ifstream in(path);
-  std::string line;
-  for (int i = 0; i < 200 && std::getline(in, line); ++i) {
+  // The first 64 KiB (the app's header is ~4 KiB): a file without newlines
+  // must not be read whole.
+  std::ifstream in(path, std::ios::binary);
+  std::string head(64 * 1024, '\0');
+  in.read(head.data(), static_cast<std::streamsize>(head.size()));
+  head.resize(static_cast<size_t>(in.gcount()));
+  size_t start = 0;
+  for (int i = 0; i < 200 && start < head.size(); ++i) {
+    const absl::string_view line = absl::string_view(head).substr(start);
     for (const char* tag : {"ACCE;", "GYRO;", "MAGN;", "PRES;", "POSI;", "WIFI;", "BLE4;"}) {
-      if (line.rfind(tag, 0) == 0) return true;
+      if (absl::StartsWith(line, tag)) return true;
     }
+    const size_t nl = head.find('\n', start);
+    if (nl == std::string::npos) break;
+    start = nl + 1;
   }
   return false;
 }

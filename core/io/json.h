@@ -16,6 +16,8 @@ using JsonValue = google::protobuf::Value;
 
 // Parses a JSON document; errors name `origin` (usually the file path).
 absl::StatusOr<JsonValue> ParseJson(absl::string_view text, absl::string_view origin);
+// `text` as a JSON string literal, quotes included (for hand-written JSON).
+std::string JsonQuote(absl::string_view text);
 absl::StatusOr<JsonValue> ReadJsonFile(const std::string& path, size_t max_bytes = 64 << 20);
 
 // Member `key` of an object, or nullptr when absent or not an object.
