@@ -77,6 +77,29 @@ TEST_F(PipelineTest, SnapshotMidWalkRestoresToIdenticalEstimates) {
   }
 }
 
+// Snapshots written before the online calibration end where its state now
+// begins; they must still load (and start the calibration fresh).
+TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
+  const eval::SimWalk walk = Walk(2, 60, false);
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  Pipeline fresh(map_, modes_, o, walk.user);
+  std::string bytes = fresh.Snapshot();
+  StateWriter w;
+  calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&w);
+  const std::string tail = w.Take();
+  ASSERT_GT(bytes.size(), tail.size());
+  ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
+  bytes.resize(bytes.size() - tail.size());  // what the 2026-12-13 build wrote
+  absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(bytes, map_, modes_, o);
+  ASSERT_TRUE(old.ok()) << old.status();
+  std::vector<PositionEstimate> expected, got;
+  Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
+  Feed(old->get(), walk.events, 0, walk.events.size(), &got);
+  ASSERT_EQ(got.size(), expected.size());
+  ASSERT_GT(got.size(), 50u);
+  for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
+}
+
 TEST_F(PipelineTest, RestoreRefusesCorruptAndMismatchedSnapshots) {
   const eval::SimWalk walk = Walk(1, 30, false);
   const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
