@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <optional>
 #include <string>
 
 #include "absl/strings/str_cat.h"
@@ -280,6 +281,7 @@ int RunTrainModesCommand(int argc, char** argv) {
 
   std::string json = "{\"models\": {";
   ModeModel best_kind = ModeModel::kRandomForest;
+  std::optional<CarryingModeClassifier> best;  // trained on every walker
   double best_score = -1;
   bool first = true;
   for (ModeModel m : {ModeModel::kDecisionTree, ModeModel::kRandomForest, ModeModel::kSvm}) {
@@ -347,11 +349,9 @@ int RunTrainModesCommand(int argc, char** argv) {
     if (score > best_score) {
       best_score = score;
       best_kind = m;
+      best = *std::move(c);
     }
   }
-  absl::StatusOr<CarryingModeClassifier> best =
-      CarryingModeClassifier::Train(train.x, train.y, best_kind, static_cast<uint64_t>(seed));
-  if (!best.ok()) return fail(best.status());
   absl::StrAppend(&json, "}, \"chosen\": \"", ModeModelName(best_kind),
                   "\", \"training_windows\": ", train.x.size(), "}\n");
   if (absl::Status s = best->Save(out_path); !s.ok()) return fail(s);

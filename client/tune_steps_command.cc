@@ -12,7 +12,6 @@
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
-#include "core/eval/metrics.h"
 #include "core/io/json.h"
 
 namespace headway::cli {
@@ -23,20 +22,6 @@ std::string SettingsJson(const StepDetectorSettings& s) {
       "{\"lowpass_hz\": ", s.lowpass_hz, ", \"relative_threshold\": ", s.relative_threshold,
       ", \"min_rise_mps2\": ", s.min_rise_mps2, ", \"min_peak_mps2\": ", s.min_peak_mps2,
       ", \"cadence_fraction\": ", s.cadence_fraction, "}");
-}
-
-// Per-placement mean of per-walk accuracies.
-std::map<std::string, double> PerPlacement(const std::vector<eval::StepWalk>& walks,
-                                           const std::vector<int64_t>& detected) {
-  std::map<std::string, std::pair<double, int>> sum;
-  for (size_t i = 0; i < walks.size(); ++i) {
-    auto& [acc, n] = sum[walks[i].placement];
-    acc += eval::StepCountResult{detected[i], walks[i].truth_steps}.accuracy();
-    ++n;
-  }
-  std::map<std::string, double> out;
-  for (const auto& [p, v] : sum) out[p] = v.first / v.second;
-  return out;
 }
 
 std::string PlacementsJson(const std::map<std::string, double>& m) {
@@ -126,7 +111,8 @@ int RunTuneStepsCommand(int argc, char** argv) {
               best_score, SettingsJson(best).c_str());
   const std::vector<int64_t> held_best = eval::CountSteps(*held, best);
   const std::vector<int64_t> held_shipped = eval::CountSteps(*held, StepDetectorSettings{});
-  const auto pb = PerPlacement(*held, held_best), ps = PerPlacement(*held, held_shipped);
+  const auto pb = eval::PlacementAccuracies(*held, held_best),
+             ps = eval::PlacementAccuracies(*held, held_shipped);
   const double mb = eval::MeanPlacementAccuracy(*held, held_best),
                ms = eval::MeanPlacementAccuracy(*held, held_shipped);
   Print("tuned settings on the held-out set", pb, mb);

@@ -244,7 +244,6 @@ void OnlineMagCalibrator::SaveState(StateWriter* w) const {
   w->Put(q_.vertical_ut);
   w->Put(q_.residual_ut);
   w->Put(q_.coverage);
-  w->Put<int32_t>(q_.samples);
   w->Put(q_.fits);
   w->Put(q_.accepted);
   w->Put(q_.stale_detections);
@@ -269,9 +268,6 @@ void OnlineMagCalibrator::LoadState(StateReader* r) {
   r->Get(&q_.vertical_ut);
   r->Get(&q_.residual_ut);
   r->Get(&q_.coverage);
-  int32_t samples = 0;
-  r->Get(&samples);
-  q_.samples = samples;
   r->Get(&q_.fits);
   r->Get(&q_.accepted);
   r->Get(&q_.stale_detections);

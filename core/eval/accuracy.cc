@@ -1137,14 +1137,22 @@ std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
   return out;
 }
 
-double MeanPlacementAccuracy(const std::vector<StepWalk>& walks,
-                             const std::vector<int64_t>& detected) {
+std::map<std::string, double> PlacementAccuracies(const std::vector<StepWalk>& walks,
+                                                  const std::vector<int64_t>& detected) {
   std::map<std::string, MeanOf> per;
   for (size_t i = 0; i < walks.size(); ++i) {
     per[walks[i].placement].Add(StepCountResult{detected[i], walks[i].truth_steps}.accuracy());
   }
+  std::map<std::string, double> out;
+  for (const auto& [name, m] : per) out[name] = m.mean();
+  return out;
+}
+
+double MeanPlacementAccuracy(const std::vector<StepWalk>& walks,
+                             const std::vector<int64_t>& detected) {
+  const std::map<std::string, double> per = PlacementAccuracies(walks, detected);
   double sum = 0;
-  for (const auto& [name, m] : per) sum += m.mean();
+  for (const auto& [name, acc] : per) sum += acc;
   return per.empty() ? 0 : sum / static_cast<double>(per.size());
 }
 

@@ -5,6 +5,7 @@
 #define HEADWAY_CORE_EVAL_ACCURACY_H_
 
 #include <cstdint>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -56,8 +57,11 @@ absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
 // Detected steps of each walk with these settings.
 std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
                                 const StepDetectorSettings& settings);
-// The tuning objective: the mean over placements of each placement's
-// step-count accuracy (every placement weighs the same).
+// Each placement's mean of its walks' step-count accuracies.
+std::map<std::string, double> PlacementAccuracies(const std::vector<StepWalk>& walks,
+                                                  const std::vector<int64_t>& detected);
+// The tuning objective: the mean of PlacementAccuracies (every placement
+// weighs the same).
 double MeanPlacementAccuracy(const std::vector<StepWalk>& walks,
                              const std::vector<int64_t>& detected);
 
