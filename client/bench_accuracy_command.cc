@@ -1,4 +1,5 @@
 // headway bench-accuracy: runs one accuracy suite and writes its JSON.
+#include <algorithm>
 #include <cstdio>
 #include <fstream>
 #include <string>
@@ -82,6 +83,15 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   flags.String("calibration", &o.calibration,
                "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
                "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
+  int64_t axis_steps = o.walking_direction.axis_steps;
+  flags.Double("walking-band-hz", &o.walking_direction.band_hz,
+               "suites inria, ilc: walking direction: the band-pass's centre, Hz");
+  flags.Double("walking-band-q", &o.walking_direction.band_q,
+               "suites inria, ilc: walking direction: the band-pass's quality factor");
+  flags.Int("walking-axis-steps", &axis_steps,
+            "suites inria, ilc: walking direction: steps per principal axis");
+  flags.Double("walking-average-steps", &o.walking_direction.average_steps,
+               "suites inria, ilc: walking direction: averaging time constant, steps");
   std::string filters = absl::StrJoin(o.filters, ",");
   flags.String("filters", &filters, "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
   flags.Bool("ablations", &o.ablations,
@@ -90,6 +100,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   flags.Require("json");
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
   o.sim_seeds = static_cast<int>(seeds);
+  o.walking_direction.axis_steps = static_cast<int>(std::clamp<int64_t>(axis_steps, 0, 100));
   o.filters = absl::StrSplit(filters, ',', absl::SkipEmpty());
   o.first_seed = static_cast<uint64_t>(first_seed);
   std::string error;

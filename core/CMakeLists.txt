@@ -23,6 +23,7 @@ add_library(headway_core STATIC
   map/wall_index.cc
   mode_change.cc
   heading_estimator.cc
+  walking_direction.cc
   io/hwlog.cc
   io/ilc_floor.cc
   io/ilc_reader.cc

@@ -38,6 +38,7 @@ add_test(NAME dsp_scipy_test
 set_tests_properties(dsp_scipy_test PROPERTIES SKIP_RETURN_CODE 77)
 headway_test(elliptic_test core/dsp/elliptic_test.cc)
 headway_test(heading_estimator_test core/heading_estimator_test.cc)
+headway_test(walking_direction_test core/walking_direction_test.cc)
 headway_test(carrying_mode_classifier_test core/carrying_mode_classifier_test.cc)
 headway_test(step_length_test core/step_length_test.cc)
 headway_test(mode_change_test core/mode_change_test.cc)

@@ -265,6 +265,19 @@ std::complex<double> SosResponse(const std::vector<Sos>& sos, double f_hz, doubl
   return h;
 }
 
+Sos ResonatorBandpass(double f0_hz, double q, double fs_hz) {
+  const double w0 = 2 * kPi * f0_hz / fs_hz;
+  const double alpha = std::sin(w0) / (2 * q);
+  const double a0 = 1 + alpha;
+  Sos s;
+  s.b0 = alpha / a0;
+  s.b1 = 0;
+  s.b2 = -alpha / a0;
+  s.a1 = -2 * std::cos(w0) / a0;
+  s.a2 = (1 - alpha) / a0;
+  return s;
+}
+
 SosFilter::SosFilter(std::vector<Sos> sections) { SetSections(std::move(sections)); }
 
 void SosFilter::SetSections(std::vector<Sos> sections) {

@@ -27,6 +27,10 @@ struct Sos {
   double b0 = 1, b1 = 0, b2 = 0, a1 = 0, a2 = 0;
 };
 
+// A second-order resonator band-pass centred on f0_hz with quality factor q
+// (bandwidth f0/q) and 0 dB gain at f0 (RBJ audio cookbook form).
+Sos ResonatorBandpass(double f0_hz, double q, double fs_hz);
+
 struct BandpassSpec {
   double pass_lo_hz = 0, pass_hi_hz = 0;  // pass band edges
   double stop_lo_hz = 0, stop_hi_hz = 0;  // stop band edges

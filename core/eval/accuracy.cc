@@ -170,10 +170,34 @@ std::optional<double> TruthWalkingHeading(const std::vector<PoseTruth>& truth, i
   return HeadingOf(d.x(), d.y());
 }
 
+// The floor of any estimate fixed to the phone (WalkingDirectionEstimator's
+// model): the walking heading's error when the device-frame direction is the
+// best constant, the mean over the walk of the truth's device-frame walking
+// direction, at every truth frame where TruthWalkingHeading is defined.
+std::vector<double> FixedDirectionFloor(const std::vector<PoseTruth>& truth) {
+  std::vector<std::pair<const PoseTruth*, double>> frames;
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const PoseTruth& p : truth) {
+    const std::optional<double> w = TruthWalkingHeading(truth, p.t_ns);
+    if (!w) continue;
+    frames.emplace_back(&p, *w);
+    mean += p.device_to_map.conjugate() * Eigen::Vector3d(std::sin(*w), std::cos(*w), 0);
+  }
+  std::vector<double> err;
+  for (const auto& [p, w] : frames) {
+    const Eigen::Vector3d v = p->device_to_map * mean;
+    err.push_back(WrapPi(HeadingOf(v.x(), v.y()) - w));
+  }
+  return err;
+}
+
 // The heading pipeline's per-step output, for both heading methods.
 struct StepHeadings {
   std::vector<int64_t> t;
   std::vector<double> paper, principal;  // rad, magnetic north
+  // WalkingDirectionEstimator, at the steps where it has an answer.
+  std::vector<int64_t> direction_t;
+  std::vector<double> direction;  // rad, magnetic north
 };
 
 // Magnetometer calibration -> AHRS -> step detection -> both walking-heading
@@ -181,8 +205,8 @@ struct StepHeadings {
 // against their ground truth.
 class HeadingRun {
  public:
-  explicit HeadingRun(calib::MagCalibrationChain chain)
-      : chain_(std::move(chain)), paper_(HeadingSettings::Paper()) {}
+  HeadingRun(calib::MagCalibrationChain chain, const WalkingDirectionSettings& direction)
+      : chain_(std::move(chain)), paper_(HeadingSettings::Paper()), direction_(direction) {}
   void Update(const ImuSample& in) {
     ImuSample s = in;
     if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &ahrs);
@@ -190,11 +214,16 @@ class HeadingRun {
     if (ahrs.diagnostics().initialised) {
       paper_.AddSample(s, ahrs.attitude());
       principal_.AddSample(s, ahrs.attitude());
+      direction_.AddSample(s, ahrs.attitude());
     }
     if (auto step = detector.Update(s)) {
       steps.push_back(*step);
       const auto h1 = paper_.OnStep(*step);
       const auto h2 = principal_.OnStep(*step);
+      if (const auto d = direction_.OnStep()) {
+        headings.direction_t.push_back(step->t_ns);
+        headings.direction.push_back(*d);
+      }
       if (h1 && h2) {
         headings.t.push_back(step->t_ns);
         headings.paper.push_back(*h1);
@@ -214,6 +243,7 @@ class HeadingRun {
  private:
   calib::MagCalibrationChain chain_;
   HeadingEstimator paper_, principal_;
+  WalkingDirectionEstimator direction_;
 };
 
 absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
@@ -277,6 +307,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
     std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
     std::vector<double> walk_principal, walk_paper;
+    std::vector<double> dir_nodist, dir_dist, dir_truth_nodist, dir_truth_dist;
+    std::vector<double> dir_floor_nodist, dir_floor_dist;
   };
   std::map<std::string, ModeAcc> modes;
   std::map<std::string, std::map<std::string, ModeAcc>> user_modes;
@@ -299,7 +331,14 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const auto carried_it = carried.find(carrier);
     const std::optional<calib::MagCalibration>& start =
         online.enabled && carried_it != carried.end() ? carried_it->second : capture;
-    HeadingRun run(calib::MagCalibrationChain(start, online));
+    HeadingRun run(calib::MagCalibrationChain(start, online), o.walking_direction);
+    // The same walking-direction estimator on the motion-capture attitude:
+    // how well it finds the direction relative to the phone, without our
+    // AHRS's yaw error.
+    WalkingDirectionEstimator truth_direction(o.walking_direction);
+    std::vector<int64_t> truth_direction_t;
+    std::vector<double> truth_direction_rad;  // map (true) north
+    size_t truth_i = 0;
     const MadgwickAhrs& ahrs = run.ahrs;
     const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
@@ -316,7 +355,18 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
           ++windows;
           correct += *mode == info.mode;
         }
+        while (truth_i + 1 < truth->size() && (*truth)[truth_i + 1].t_ns <= c->t_ns) ++truth_i;
+        const PoseTruth& pt = (*truth)[truth_i];
+        if (pt.has_attitude && std::llabs(pt.t_ns - c->t_ns) < 20'000'000)
+          truth_direction.AddSample(*c, pt.device_to_map);
+        const size_t steps_before = run.steps.size();
         run.Update(*c);
+        if (run.steps.size() > steps_before) {
+          if (auto d = truth_direction.OnStep()) {
+            truth_direction_t.push_back(run.steps.back().t_ns);
+            truth_direction_rad.push_back(*d);
+          }
+        }
         if (ahrs.diagnostics().initialised) {
           ours.t.push_back(c->t_ns);
           ours.q.push_back(ahrs.attitude());
@@ -337,6 +387,16 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         const double ax = WrapPi(headings.principal[i] + decl - *w);
         walk_axis.push_back(std::abs(ax) > kPi / 2 ? WrapPi(ax + kPi) : ax);
       }
+    }
+    const std::vector<double> walk_dir_floor = FixedDirectionFloor(*truth);
+    std::vector<double> walk_dir, walk_dir_truth;
+    for (size_t i = 0; i < headings.direction_t.size(); ++i) {
+      if (auto w = TruthWalkingHeading(*truth, headings.direction_t[i]))
+        walk_dir.push_back(WrapPi(headings.direction[i] + decl - *w));
+    }
+    for (size_t i = 0; i < truth_direction_t.size(); ++i) {
+      if (auto w = TruthWalkingHeading(*truth, truth_direction_t[i]))
+        walk_dir_truth.push_back(WrapPi(truth_direction_rad[i] - *w));
     }
     Struct seq;
     Set(&seq, "name", info.name);
@@ -364,6 +424,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(walk_paper));
     // Direction error ignoring the sign (axis only), diagnostic.
     Set(&seq, "walking_axis_rmse_deg", RmsDeg(walk_axis));
+    Set(&seq, "walking_direction_steps", static_cast<double>(walk_dir.size()));
+    Set(&seq, "walking_direction_rmse_deg", RmsDeg(walk_dir));
+    Set(&seq, "walking_direction_truth_attitude_rmse_deg", RmsDeg(walk_dir_truth));
+    Set(&seq, "walking_direction_fixed_floor_rmse_deg", RmsDeg(walk_dir_floor));
     Set(&seq, "mag_rejected_fraction",
         static_cast<double>(ahrs.diagnostics().mag_rejections) /
             std::max<int64_t>(1,
@@ -400,6 +464,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         add(&m.ours_att, our_att);
         add(&m.walk_principal, walk_principal);
         add(&m.walk_paper, walk_paper);
+        add(info.magnetic_disturbance ? &m.dir_dist : &m.dir_nodist, walk_dir);
+        add(info.magnetic_disturbance ? &m.dir_truth_dist : &m.dir_truth_nodist, walk_dir_truth);
+        add(info.magnetic_disturbance ? &m.dir_floor_dist : &m.dir_floor_nodist, walk_dir_floor);
         if (info.magnetic_disturbance) {
           m.mode_windows += windows;
           m.mode_correct += correct;
@@ -432,9 +499,24 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
       Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
       Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));
+      auto both = [](const std::vector<double>& a, const std::vector<double>& b) {
+        std::vector<double> r = a;
+        r.insert(r.end(), b.begin(), b.end());
+        return r;
+      };
+      Set(ms, "walking_direction_rmse_deg", RmsDeg(both(m.dir_nodist, m.dir_dist)));
+      Set(ms, "walking_direction_truth_attitude_rmse_deg",
+          RmsDeg(both(m.dir_truth_nodist, m.dir_truth_dist)));
+      Set(ms, "walking_direction_fixed_floor_rmse_deg",
+          RmsDeg(both(m.dir_floor_nodist, m.dir_floor_dist)));
       for (const char* split : {"nodist", "dist"}) {
         const bool d = std::string(split) == "dist";
         Struct* sp = Child(ms, split);
+        Set(sp, "walking_direction_rmse_deg", RmsDeg(d ? m.dir_dist : m.dir_nodist));
+        Set(sp, "walking_direction_truth_attitude_rmse_deg",
+            RmsDeg(d ? m.dir_truth_dist : m.dir_truth_nodist));
+        Set(sp, "walking_direction_fixed_floor_rmse_deg",
+            RmsDeg(d ? m.dir_floor_dist : m.dir_floor_nodist));
         Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
         Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
         Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
@@ -552,7 +634,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
-  std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err;
+  std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err,
+      all_direction_err;
   std::vector<double> length_ratio_eq10, length_ratio_weinberg;
   int64_t all_steps = 0;
   int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
@@ -590,7 +673,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       calib::OnlineMagSettings online;
       online.expected_field_ut = kIlcFieldUt;
       online.expected_dip_deg = kIlcDipDeg;
-      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online));
+      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online),
+                     o.walking_direction);
       SensorEvent e;
       int64_t scans = 0;
       std::vector<SensorEvent> events;  // kept for the positioning runs
@@ -625,7 +709,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         *mean = std::atan2(sx, sy);
         return true;
       };
-      std::vector<double> err, our_err, paper_err, principal_err;
+      std::vector<double> err, our_err, paper_err, principal_err, direction_err;
       // Step length on waypoint legs: estimated / surveyed distance.
       for (size_t i = 0; i + 1 < wps->size(); ++i) {
         const auto& a = (*wps)[i];
@@ -660,10 +744,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         if (leg_mean(run.headings.t, run.headings.principal, a.t_ns, b.t_ns, &m)) {
           principal_err.push_back(WrapPi(m + to_map_rad - leg));
         }
+        if (leg_mean(run.headings.direction_t, run.headings.direction, a.t_ns, b.t_ns, &m))
+          direction_err.push_back(WrapPi(m + to_map_rad - leg));
       }
       all_our_err.insert(all_our_err.end(), our_err.begin(), our_err.end());
       all_paper_err.insert(all_paper_err.end(), paper_err.begin(), paper_err.end());
       all_principal_err.insert(all_principal_err.end(), principal_err.begin(), principal_err.end());
+      all_direction_err.insert(all_direction_err.end(), direction_err.begin(), direction_err.end());
       all_steps += run.detector.steps();
       all_heading_err.insert(all_heading_err.end(), err.begin(), err.end());
       PlotSeries truth{absl::StrCat(trace.stem().string().substr(0, 10), " waypoints"),
@@ -728,6 +815,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(our_err));
       Set(&seq, "walking_heading_rmse_deg", RmsDeg(principal_err));
       Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(paper_err));
+      Set(&seq, "walking_direction_rmse_deg", RmsDeg(direction_err));
       Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
       Append(&result, "sequences", std::move(seq));
       ++traces;
@@ -758,6 +846,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "attitude_walking_heading_rmse_deg", RmsDeg(all_our_err));
   Set(summary, "walking_heading_rmse_deg", RmsDeg(all_principal_err));
   Set(summary, "walking_heading_paper_rmse_deg", RmsDeg(all_paper_err));
+  Set(summary, "walking_direction_rmse_deg", RmsDeg(all_direction_err));
   Set(summary, "detected_steps", static_cast<double>(all_steps));
   // Estimated / surveyed leg length (legs >= 3 m). Straight-line legs are a
   // lower bound on the walked distance, so ratios slightly above 1 are right.
@@ -1172,6 +1261,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
   }
   if (calibration != "auto" && calibration != "folder" && calibration != "none") {
     *error = absl::StrCat("calibration must be auto, folder or none, got '", calibration, "'");
+    return false;
+  }
+  if (std::string wd; !walking_direction.IsValid(&wd)) {
+    *error = absl::StrCat("walking direction: ", wd);
     return false;
   }
   if (sim_seeds < 1 || sim_seeds > 1000) {

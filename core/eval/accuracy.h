@@ -11,6 +11,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/step_detector.h"
+#include "core/walking_direction.h"
 #include "google/protobuf/struct.pb.h"
 
 namespace headway::eval {
@@ -35,6 +36,8 @@ struct AccuracyOptions {
   std::string calibration = "auto";
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
   StepDetectorSettings step_detector;
+  // Suites inria, ilc: the walking-direction estimator's settings.
+  WalkingDirectionSettings walking_direction;
 
   bool IsValid(std::string* error) const;
 };

@@ -1,0 +1,115 @@
+#include "core/walking_direction.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/geometry.h"
+
+namespace headway {
+
+bool WalkingDirectionSettings::IsValid(std::string* error) const {
+  if (!(band_q > 0.3 && band_q < 20)) {
+    *error = "band_q must be in (0.3, 20)";
+  } else if (axis_steps < 1 || axis_steps > 8) {
+    *error = "axis_steps must be in [1, 8]";
+  } else if (!(average_steps >= 1)) {
+    *error = "average_steps must be >= 1";
+  } else if (!(band_hz >= 0.5 && band_hz <= 4)) {
+    *error = "band_hz must be in [0.5, 4] Hz";
+  } else if (!(min_confidence >= 0 && min_confidence < 1)) {
+    *error = "min_confidence must be in [0, 1)";
+  } else {
+    return true;
+  }
+  return false;
+}
+
+WalkingDirectionEstimator::WalkingDirectionEstimator(const WalkingDirectionSettings& settings)
+    : s_(settings) {}
+
+void WalkingDirectionEstimator::AddSample(const ImuSample& sample,
+                                          const Eigen::Quaterniond& device_to_enu) {
+  if (!sample.has_accel) return;
+  if (samples_++ > 0) {
+    const double dt = NsToS(sample.t_ns - last_t_ns_);
+    if (dt > 0 && dt < 0.5) fs_hz_ = fs_hz_ <= 0 ? 1 / dt : 0.99 * fs_hz_ + 0.01 / dt;
+  }
+  last_t_ns_ = sample.t_ns;
+  if (samples_ < 20) return;  // the rate estimate settles
+  if (!tuned_) {
+    if (s_.band_hz > fs_hz_ / 4) return;  // too slow a sample rate for the gait
+    const dsp::Sos sos = dsp::ResonatorBandpass(s_.band_hz, s_.band_q, fs_hz_);
+    for (dsp::SosFilter* f : {&east_, &north_, &up_}) f->SetSections({sos});
+    tuned_ = true;
+  }
+  const Eigen::Matrix3d r = device_to_enu.toRotationMatrix();
+  const Eigen::Vector3d a = r * sample.accel_mps2;
+  const Eigen::Vector2d h(east_.Process(a.x()), north_.Process(a.y()));
+  const double v = up_.Process(a.z());
+  // h a quarter step ago, for the gait sign.
+  const int64_t lag_ns = SToNs(0.25 / s_.band_hz);
+  delay_.emplace_back(sample.t_ns, h);
+  while (delay_.size() > 1 && delay_[1].first <= sample.t_ns - lag_ns) delay_.pop_front();
+  StepSums& c = current_;
+  c.ee += h.x() * h.x();
+  c.nn += h.y() * h.y();
+  c.en += h.x() * h.y();
+  if (delay_.front().first <= sample.t_ns - lag_ns) c.hv += delay_.front().second * v;
+  c.r += r;
+  ++c.n;
+  last_r_ = r;
+}
+
+std::optional<double> WalkingDirectionEstimator::OnStep() {
+  steps_.push_back(current_);
+  current_ = StepSums();
+  while (static_cast<int>(steps_.size()) > s_.axis_steps) steps_.pop_front();
+  if (static_cast<int>(steps_.size()) < s_.axis_steps) return std::nullopt;
+  StepSums w;
+  for (const StepSums& st : steps_) {
+    w.ee += st.ee;
+    w.nn += st.nn;
+    w.en += st.en;
+    w.hv += st.hv;
+    w.r += st.r;
+    w.n += st.n;
+  }
+  if (w.n < 4 || w.ee + w.nn <= 0) return std::nullopt;
+  // Principal axis of [[ee, en], [en, nn]] and how elongated it is.
+  const double axis_angle = 0.5 * std::atan2(2 * w.en, w.ee - w.nn);  // from east, CCW
+  Eigen::Vector2d axis(std::cos(axis_angle), std::sin(axis_angle));
+  const double elongation = std::hypot(w.ee - w.nn, 2 * w.en) / (w.ee + w.nn);  // 0..1
+  if (axis.dot(w.hv) < 0) axis = -axis;  // forward leads vertical by T/4
+  const double weight = elongation;
+  const Eigen::Matrix3d mean_r = w.r / w.n;
+  const Eigen::Vector3d in_device = mean_r.transpose() * Eigen::Vector3d(axis.x(), axis.y(), 0);
+  if (in_device.norm() > 1e-6) {
+    const double alpha = std::max(1.0 / s_.average_steps, 1.0 / (averaged_ + 1));
+    sum_ = (1 - alpha) * sum_ + alpha * weight * in_device.normalized();
+    weight_ = (1 - alpha) * weight_ + alpha * weight;
+    ++averaged_;
+  }
+  if (confidence() < s_.min_confidence) return std::nullopt;
+  // The direction is fixed to the phone: the attitude now carries it
+  // through turns without the window's lag.
+  const Eigen::Vector3d enu = last_r_ * device_direction();
+  if (enu.head<2>().norm() < 1e-3) return std::nullopt;  // walking along the vertical: no
+  return HeadingOf(enu.x(), enu.y());
+}
+
+void WalkingDirectionEstimator::Reset() {
+  sum_.setZero();
+  weight_ = 0;
+  averaged_ = 0;
+}
+
+Eigen::Vector3d WalkingDirectionEstimator::device_direction() const {
+  const double n = sum_.norm();
+  return n > 0 ? Eigen::Vector3d(sum_ / n) : Eigen::Vector3d::Zero();
+}
+
+double WalkingDirectionEstimator::confidence() const {
+  return weight_ > 0 ? sum_.norm() / weight_ : 0.0;
+}
+
+}  // namespace headway
