@@ -7,10 +7,13 @@
 #include "core/calib/online_mag_calibration.h"
 #include "core/carrying_mode_classifier.h"
 #include "core/dsp/elliptic.h"
+#include "core/eskf_ahrs.h"
+#include "core/geometry.h"
 #include "core/heading_estimator.h"
 #include "core/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
 #include "core/step_detector.h"
+#include "core/walking_direction.h"
 
 namespace headway {
 namespace {
@@ -31,9 +34,11 @@ const std::vector<ImuSample>& Samples() {
   return *samples;
 }
 
-void BM_MadgwickUpdate(benchmark::State& state) {
+// Either AHRS design, one sample per iteration.
+template <typename Ahrs>
+void BM_AhrsUpdate(benchmark::State& state) {
   const auto& samples = Samples();
-  MadgwickAhrs ahrs;
+  Ahrs ahrs;
   size_t i = 0;
   for (auto _ : state) {
     ahrs.Update(samples[i]);
@@ -42,7 +47,22 @@ void BM_MadgwickUpdate(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(BM_MadgwickUpdate);
+BENCHMARK_TEMPLATE(BM_AhrsUpdate, MadgwickAhrs);
+BENCHMARK_TEMPLATE(BM_AhrsUpdate, EskfAhrs);
+
+void BM_WalkingDirection(benchmark::State& state) {
+  const auto& samples = Samples();
+  WalkingDirectionEstimator direction;
+  const Eigen::Quaterniond q = HeadingRotation(0.3);
+  size_t i = 0;
+  for (auto _ : state) {
+    direction.AddSample(samples[i], q);
+    if (i % 110 == 0) benchmark::DoNotOptimize(direction.OnStep());  // ~1.8 steps/s at 200 Hz
+    if (++i == samples.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_WalkingDirection);
 
 void BM_StepDetector(benchmark::State& state) {
   const auto& samples = Samples();

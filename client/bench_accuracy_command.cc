@@ -83,6 +83,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   flags.String("calibration", &o.calibration,
                "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
                "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
+  flags.String("ahrs", &o.ahrs,
+               "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
   int64_t axis_steps = o.walking_direction.axis_steps;
   flags.Double("walking-band-hz", &o.walking_direction.band_hz,
                "suites inria, ilc: walking direction: the band-pass's centre, Hz");

@@ -22,6 +22,7 @@ add_library(headway_core STATIC
   map/path_constraint.cc
   map/wall_index.cc
   mode_change.cc
+  eskf_ahrs.cc
   heading_estimator.cc
   walking_direction.cc
   io/hwlog.cc

@@ -31,11 +31,9 @@ bool MadgwickSettings::IsValid(std::string* error) const {
 
 MadgwickAhrs::MadgwickAhrs(const MadgwickSettings& settings) : s_(settings) {}
 
-void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m) {
-  // TRIAD: up from the accelerometer, north from the horizontal part of the
-  // field (or the device +y axis without a magnetometer).
-  const Eigen::Vector3d up = a.normalized();
-  Eigen::Vector3d north_ref = m ? *m : Eigen::Vector3d::UnitY();
+Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vector3d* mag) {
+  const Eigen::Vector3d up = accel.normalized();
+  Eigen::Vector3d north_ref = mag ? *mag : Eigen::Vector3d::UnitY();
   Eigen::Vector3d east = north_ref.cross(up);
   if (east.norm() < 1e-6) east = Eigen::Vector3d::UnitX().cross(up);
   east.normalize();
@@ -44,58 +42,49 @@ void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m
   r.row(0) = east;
   r.row(1) = north;
   r.row(2) = up;
-  q_ = Eigen::Quaterniond(r).normalized();  // device -> ENU
-  if (m) {
-    diag_.reference_field_ut = m->norm();
-    diag_.reference_dip_deg =
-        std::asin(std::clamp(-m->normalized().dot(up), -1.0, 1.0)) * kDegPerRad;
-  }
-  diag_.initialised = true;
+  return Eigen::Quaterniond(r).normalized();  // device -> ENU
 }
 
-bool MadgwickAhrs::AcceptMagnetometer(const Eigen::Vector3d& m, double dt) {
-  // Dip against the filter's own vertical: the raw accelerometer is
-  // corrupted by arm swing and running.
-  const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
+bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, const Eigen::Vector3d& up,
+                 double dt, double* rejected_for_s, AhrsDiagnostics* diag) {
   const double mag = m.norm();
   const double dip = std::asin(std::clamp(-m.normalized().dot(up), -1.0, 1.0)) * kDegPerRad;
-  if (diag_.reference_field_ut <= 0) {
-    diag_.reference_field_ut = mag;
-    diag_.reference_dip_deg = dip;
+  if (diag->reference_field_ut <= 0) {
+    diag->reference_field_ut = mag;
+    diag->reference_dip_deg = dip;
   }
-  if (!s_.magnetic_rejection) return true;
-  const bool ok = std::abs(mag - diag_.reference_field_ut) <=
-                      s_.magnitude_rejection * diag_.reference_field_ut &&
-                  std::abs(dip - diag_.reference_dip_deg) <= s_.dip_rejection_deg;
+  if (!gate.enabled) return true;
+  const bool ok = std::abs(mag - diag->reference_field_ut) <=
+                      gate.magnitude_rejection * diag->reference_field_ut &&
+                  std::abs(dip - diag->reference_dip_deg) <= gate.dip_rejection_deg;
   if (ok) {
-    rejected_for_s_ = 0;
-    const double w = std::min(1.0, dt / s_.reference_tau_s);
-    diag_.reference_field_ut += w * (mag - diag_.reference_field_ut);
-    diag_.reference_dip_deg += w * (dip - diag_.reference_dip_deg);
+    *rejected_for_s = 0;
+    const double w = std::min(1.0, dt / gate.reference_tau_s);
+    diag->reference_field_ut += w * (mag - diag->reference_field_ut);
+    diag->reference_dip_deg += w * (dip - diag->reference_dip_deg);
     return true;
   }
-  rejected_for_s_ += dt;
-  if (rejected_for_s_ >= s_.recovery_s) {
+  *rejected_for_s += dt;
+  if (*rejected_for_s >= gate.recovery_s) {
     // Persistently different field: assume the reference was wrong.
-    diag_.reference_field_ut = mag;
-    diag_.reference_dip_deg = dip;
-    rejected_for_s_ = 0;
-    ++diag_.recoveries;
+    diag->reference_field_ut = mag;
+    diag->reference_dip_deg = dip;
+    *rejected_for_s = 0;
+    ++diag->recoveries;
     return true;
   }
   return false;
 }
 
-Eigen::Vector3d CalibrateForAhrs(int64_t t_ns, const Eigen::Vector3d& raw_ut,
-                                 calib::MagCalibrationChain* chain, MadgwickAhrs* ahrs) {
-  const Eigen::Vector3d up =
-      ahrs->diagnostics().initialised
-          ? Eigen::Vector3d(ahrs->attitude().conjugate() * Eigen::Vector3d::UnitZ())
-          : Eigen::Vector3d::Zero();
-  double moved_ut = 0;
-  const Eigen::Vector3d m = chain->Apply(t_ns, raw_ut, up, &moved_ut);
-  if (moved_ut > 0) ahrs->OnMagnetometerRecalibrated(t_ns, moved_ut);
-  return m;
+void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m) {
+  q_ = TriadAttitude(a, m);
+  if (m) {
+    const Eigen::Vector3d up = a.normalized();
+    diag_.reference_field_ut = m->norm();
+    diag_.reference_dip_deg =
+        std::asin(std::clamp(-m->normalized().dot(up), -1.0, 1.0)) * kDegPerRad;
+  }
+  diag_.initialised = true;
 }
 
 void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut) {
@@ -140,7 +129,12 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
 
     diag_.magnetic_rejected = false;
     if (mag != nullptr) {
-      if (AcceptMagnetometer(*mag, dt)) {
+      // Dip against the filter's own vertical: the raw accelerometer is
+      // corrupted by arm swing and running.
+      const FieldGate gate{s_.magnetic_rejection, s_.magnitude_rejection, s_.dip_rejection_deg,
+                           s_.reference_tau_s, s_.recovery_s};
+      if (AcceptField(gate, *mag, q_.conjugate() * Eigen::Vector3d::UnitZ(), dt, &rejected_for_s_,
+                      &diag_)) {
         ++diag_.mag_updates;
         const Eigen::Vector3d m = mag->normalized();
         // Distortion compensation: the reference field has the measured

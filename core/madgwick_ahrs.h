@@ -57,6 +57,23 @@ struct AhrsDiagnostics {
   int64_t mag_updates = 0, mag_rejections = 0, recoveries = 0;
 };
 
+// Shared by the AHRS designs.
+// Device -> ENU attitude by TRIAD: up from the accelerometer, north from the
+// horizontal part of the field (or the device +y axis without one).
+Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vector3d* mag);
+// Magnetic rejection: whether reading m (uT) agrees with the field
+// reference in `diag` (|B| within `magnitude_rejection`, dip within
+// `dip_rejection_deg`, the dip against the filter's vertical `up`); the
+// reference adapts while readings agree, and after `recovery_s` of
+// disagreement the current field becomes the reference. The first reading
+// sets it.
+struct FieldGate {
+  bool enabled = true;
+  double magnitude_rejection = 0.2, dip_rejection_deg = 15, reference_tau_s = 30, recovery_s = 20;
+};
+bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, const Eigen::Vector3d& up,
+                 double dt, double* rejected_for_s, AhrsDiagnostics* diag);
+
 class MadgwickAhrs {
  public:
   explicit MadgwickAhrs(const MadgwickSettings& settings = {});
@@ -80,7 +97,6 @@ class MadgwickAhrs {
 
  private:
   void Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m);
-  bool AcceptMagnetometer(const Eigen::Vector3d& m, double dt);
 
   MadgwickSettings s_;
   Eigen::Quaterniond q_ = Eigen::Quaterniond::Identity();
@@ -91,11 +107,21 @@ class MadgwickAhrs {
   AhrsDiagnostics diag_;
 };
 
-// A magnetometer reading through `chain` for `ahrs`'s next update: the
-// AHRS's vertical feeds the online fit, and a moved offset makes the AHRS
-// re-learn its field reference.
+// A magnetometer reading through `chain` for `ahrs`'s next update (either
+// AHRS design): the AHRS's vertical feeds the online fit, and a moved
+// offset makes the AHRS re-learn its field reference.
+template <typename Ahrs>
 Eigen::Vector3d CalibrateForAhrs(int64_t t_ns, const Eigen::Vector3d& raw_ut,
-                                 calib::MagCalibrationChain* chain, MadgwickAhrs* ahrs);
+                                 calib::MagCalibrationChain* chain, Ahrs* ahrs) {
+  const Eigen::Vector3d up =
+      ahrs->diagnostics().initialised
+          ? Eigen::Vector3d(ahrs->attitude().conjugate() * Eigen::Vector3d::UnitZ())
+          : Eigen::Vector3d::Zero();
+  double moved_ut = 0;
+  const Eigen::Vector3d m = chain->Apply(t_ns, raw_ut, up, &moved_ut);
+  if (moved_ut > 0) ahrs->OnMagnetometerRecalibrated(t_ns, moved_ut);
+  return m;
+}
 
 }  // namespace headway
 

@@ -11,6 +11,7 @@
 #include "core/calib/mag_calibration.h"
 #include "core/calib/online_mag_calibration.h"
 #include "core/carrying_mode_classifier.h"
+#include "core/eskf_ahrs.h"
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
 #include "core/eval/positioning.h"
@@ -205,16 +206,24 @@ struct StepHeadings {
 // against their ground truth.
 class HeadingRun {
  public:
-  HeadingRun(calib::MagCalibrationChain chain, const WalkingDirectionSettings& direction)
-      : chain_(std::move(chain)), paper_(HeadingSettings::Paper()), direction_(direction) {}
+  HeadingRun(calib::MagCalibrationChain chain, const AccuracyOptions& o)
+      : chain_(std::move(chain)),
+        eskf_(o.ahrs == "eskf"),
+        paper_(HeadingSettings::Paper()),
+        direction_(o.walking_direction) {}
   void Update(const ImuSample& in) {
     ImuSample s = in;
-    if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &ahrs);
-    ahrs.Update(s);
-    if (ahrs.diagnostics().initialised) {
-      paper_.AddSample(s, ahrs.attitude());
-      principal_.AddSample(s, ahrs.attitude());
-      direction_.AddSample(s, ahrs.attitude());
+    if (eskf_) {
+      if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &eskf_ahrs_);
+      eskf_ahrs_.Update(s);
+    } else {
+      if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &madgwick_);
+      madgwick_.Update(s);
+    }
+    if (diagnostics().initialised) {
+      paper_.AddSample(s, attitude());
+      principal_.AddSample(s, attitude());
+      direction_.AddSample(s, attitude());
     }
     if (auto step = detector.Update(s)) {
       steps.push_back(*step);
@@ -232,8 +241,14 @@ class HeadingRun {
     }
   }
   const calib::MagCalibrationChain& chain() const { return chain_; }
+  // Of the AHRS chosen by AccuracyOptions::ahrs.
+  const Eigen::Quaterniond& attitude() const {
+    return eskf_ ? eskf_ahrs_.attitude() : madgwick_.attitude();
+  }
+  const AhrsDiagnostics& diagnostics() const {
+    return eskf_ ? eskf_ahrs_.diagnostics() : madgwick_.diagnostics();
+  }
 
-  MadgwickAhrs ahrs;
   // As the positioning uses it: the eq. (10) step lengths on ILC legs are
   // computed from these steps.
   StepDetector detector{StepSettingsForPositioning()};
@@ -242,6 +257,9 @@ class HeadingRun {
 
  private:
   calib::MagCalibrationChain chain_;
+  bool eskf_;
+  MadgwickAhrs madgwick_;
+  EskfAhrs eskf_ahrs_;
   HeadingEstimator paper_, principal_;
   WalkingDirectionEstimator direction_;
 };
@@ -331,7 +349,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const auto carried_it = carried.find(carrier);
     const std::optional<calib::MagCalibration>& start =
         online.enabled && carried_it != carried.end() ? carried_it->second : capture;
-    HeadingRun run(calib::MagCalibrationChain(start, online), o.walking_direction);
+    HeadingRun run(calib::MagCalibrationChain(start, online), o);
     // The same walking-direction estimator on the motion-capture attitude:
     // how well it finds the direction relative to the phone, without our
     // AHRS's yaw error.
@@ -339,7 +357,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<int64_t> truth_direction_t;
     std::vector<double> truth_direction_rad;  // map (true) north
     size_t truth_i = 0;
-    const MadgwickAhrs& ahrs = run.ahrs;
+    const HeadingRun& ahrs = run;
     const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
     SensorEvent e;
@@ -673,8 +691,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       calib::OnlineMagSettings online;
       online.expected_field_ut = kIlcFieldUt;
       online.expected_dip_deg = kIlcDipDeg;
-      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online),
-                     o.walking_direction);
+      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
       SensorEvent e;
       int64_t scans = 0;
       std::vector<SensorEvent> events;  // kept for the positioning runs
@@ -690,9 +707,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           ++scans;
         } else if (const auto* s = std::get_if<ImuSample>(&e)) {
           run.Update(*s);
-          if (!run.ahrs.diagnostics().initialised) continue;
+          if (!run.diagnostics().initialised) continue;
           our_t.push_back(s->t_ns);
-          our_az.push_back(DeviceYAzimuth(run.ahrs.attitude()));
+          our_az.push_back(DeviceYAzimuth(run.attitude()));
         }
       }
       // Headings vs walking direction on straight waypoint legs: circular
@@ -1261,6 +1278,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
   }
   if (calibration != "auto" && calibration != "folder" && calibration != "none") {
     *error = absl::StrCat("calibration must be auto, folder or none, got '", calibration, "'");
+    return false;
+  }
+  if (ahrs != "madgwick" && ahrs != "eskf") {
+    *error = absl::StrCat("ahrs must be madgwick or eskf, got '", ahrs, "'");
     return false;
   }
   if (std::string wd; !walking_direction.IsValid(&wd)) {

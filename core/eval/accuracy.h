@@ -34,6 +34,9 @@ struct AccuracyOptions {
   // the folder's first calibration capture (any name), fixed; auto: that
   // capture if there is one, then the online hard-iron fit.
   std::string calibration = "auto";
+  // Suites inria, ilc: the AHRS design, madgwick or eskf (heading figures;
+  // positioning uses the pipeline's).
+  std::string ahrs = "madgwick";
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
   StepDetectorSettings step_detector;
   // Suites inria, ilc: the walking-direction estimator's settings.

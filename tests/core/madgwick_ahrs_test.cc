@@ -1,5 +1,7 @@
 #include "core/madgwick_ahrs.h"
 
+#include "core/eskf_ahrs.h"
+
 #include "core/eval/metrics.h"
 #include "core/geometry.h"
 #include "core/sim/simulator.h"
@@ -22,29 +24,45 @@ ImuSample Still(int64_t t_ns, const Eigen::Quaterniond& q, const Eigen::Vector3d
 
 const Eigen::Vector3d kField(0, 30, -30);  // magnetic north, dip 45 deg
 
-TEST(MadgwickAhrsTest, InitialisesToTheTrueAttitudeAtRest) {
+// Both AHRS designs meet the same contract.
+template <typename Ahrs>
+struct SettingsOf;
+template <>
+struct SettingsOf<MadgwickAhrs> {
+  using Type = MadgwickSettings;
+};
+template <>
+struct SettingsOf<EskfAhrs> {
+  using Type = EskfSettings;
+};
+template <typename Ahrs>
+class AhrsTest : public ::testing::Test {};
+using AhrsDesigns = ::testing::Types<MadgwickAhrs, EskfAhrs>;
+TYPED_TEST_SUITE(AhrsTest, AhrsDesigns);
+
+TYPED_TEST(AhrsTest, InitialisesToTheTrueAttitudeAtRest) {
   const Eigen::Quaterniond q =
       HeadingRotation(1.0) * Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitX()));
-  MadgwickAhrs ahrs;
+  TypeParam ahrs;
   for (int i = 0; i < 500; ++i) ahrs.Update(Still(i * 10'000'000LL, q, kField));
   EXPECT_LT(ahrs.attitude().angularDistance(q) * kDegPerRad, 0.5);
   EXPECT_NEAR(ahrs.diagnostics().reference_dip_deg, 45.0, 0.5);
 }
 
-TEST(MadgwickAhrsTest, LearnsTheGyroscopeBiasAtRest) {
+TYPED_TEST(AhrsTest, LearnsTheGyroscopeBiasAtRest) {
   const Eigen::Quaterniond q = HeadingRotation(-2.0);
   const Eigen::Vector3d bias(0.02, -0.03, 0.07);
-  MadgwickAhrs ahrs;
+  TypeParam ahrs;
   for (int i = 0; i < 100 * 300; ++i) ahrs.Update(Still(i * 10'000'000LL, q, kField, bias));
   EXPECT_LT((ahrs.gyro_bias_radps() - bias).norm(), 0.01);
   EXPECT_LT(ahrs.attitude().angularDistance(q) * kDegPerRad, 2.0);
 }
 
-TEST(MadgwickAhrsTest, RejectsADisturbedFieldAndRecoversLater) {
+TYPED_TEST(AhrsTest, RejectsADisturbedFieldAndRecoversLater) {
   const Eigen::Quaterniond q = HeadingRotation(0.5);
-  MadgwickSettings settings;
+  typename SettingsOf<TypeParam>::Type settings;
   settings.recovery_s = 5;
-  MadgwickAhrs ahrs(settings);
+  TypeParam ahrs(settings);
   int64_t t = 0;
   for (int i = 0; i < 1000; ++i, t += 10'000'000) ahrs.Update(Still(t, q, kField));
   EXPECT_FALSE(ahrs.diagnostics().magnetic_rejected);
@@ -58,7 +76,7 @@ TEST(MadgwickAhrsTest, RejectsADisturbedFieldAndRecoversLater) {
   EXPECT_EQ(ahrs.diagnostics().recoveries, 1);
 }
 
-TEST(MadgwickAhrsTest, TracksTheSimulatedWalkInEveryMode) {
+TYPED_TEST(AhrsTest, TracksTheSimulatedWalkInEveryMode) {
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
                             CarryingMode::kSwinging, CarryingMode::kPocket}) {
     sim::SimOptions o;
@@ -69,7 +87,7 @@ TEST(MadgwickAhrsTest, TracksTheSimulatedWalkInEveryMode) {
     const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
     // The same walk's sensors, merged onto the accelerometer clock.
     ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
-    MadgwickAhrs ahrs;
+    TypeParam ahrs;
     // The AHRS references magnetic north; the truth true north.
     const Eigen::Quaterniond to_true = HeadingRotation(o.declination_deg * kPi / 180);
     std::vector<double> err;
