@@ -92,6 +92,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "mode_lookback_s must be > 0, max_hold_s and mode_settle_s >= 0";
   } else if (!(stride_max_hz >= 0)) {
     *error = "stride_max_hz must be >= 0";
+  } else if (!(mode_memory_s >= 0)) {
+    *error = "mode_memory_s must be >= 0";
   } else {
     return true;
   }
@@ -302,6 +304,8 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
           if (mpf_) mpf_->set_mode(*changed);
         } else if (options_.mode_compensation) {
           change_pending_ = true;
+          mode_offset_left_rad_[static_cast<int>(before)] = mode_offset_rad_;
+          mode_left_ns_[static_cast<int>(before)] = s.t_ns;
           change_from_ = before;
           change_to_ = *changed;
           change_t_ns_ = s.t_ns;
@@ -466,6 +470,15 @@ void Pipeline::ResolveModeChange() {
   offset.OnStepHeading(history_[after_start + 1].base_rad);
   std::optional<double> d = offset.TakeOffset();
   if (!d) return;
+  // Back in a mode left moments ago (a misrecognised blip, or the phone
+  // checked and put back): its old offset holds, whatever eq. (14) makes of
+  // a change that may have happened in a turn.
+  const int to = static_cast<int>(change_to_);
+  if (!std::isnan(mode_offset_left_rad_[to]) &&
+      NsToS(change_t_ns_ - mode_left_ns_[to]) < options_.mode_memory_s) {
+    d = WrapPi(mode_offset_rad_ - mode_offset_left_rad_[to]);
+    ++stats_.mode_offsets_remembered;
+  }
   ++stats_.mode_offsets;
   filter::ModeChange mc;
   mc.from = change_from_;
@@ -624,6 +637,12 @@ std::string Pipeline::Snapshot() const {
     w.Put(v);
   // Appended: snapshots written before online calibration end above.
   mag_.SaveState(&w);
+  // Appended: snapshots written before the mode memory end above.
+  for (size_t i = 0; i < mode_offset_left_rad_.size(); ++i) {
+    w.Put(mode_offset_left_rad_[i]);
+    w.Put(mode_left_ns_[i]);
+  }
+  w.Put(st.mode_offsets_remembered);
   return w.Take();
 }
 
@@ -724,6 +743,13 @@ absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& b
         &st.scans_unusable, &st.mode_changes, &st.mode_offsets, &st.pose_inputs})
     r.Get(v);
   if (!r.failed() && !r.at_end()) p->mag_.LoadState(&r);
+  if (!r.failed() && !r.at_end()) {
+    for (size_t i = 0; i < p->mode_offset_left_rad_.size(); ++i) {
+      r.Get(&p->mode_offset_left_rad_[i]);
+      r.Get(&p->mode_left_ns_[i]);
+    }
+    r.Get(&st.mode_offsets_remembered);
+  }
   if (r.failed() || !r.at_end())
     return absl::DataLossError("pipeline snapshot is truncated or corrupt");
   return p;

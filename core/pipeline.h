@@ -15,6 +15,7 @@
 #include <array>
 #include <cstdint>
 #include <deque>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <string>
@@ -94,6 +95,9 @@ struct PipelineOptions {
   // Theta_after of eq. (14) from the first steps this long after the
   // heading jump (the phone is still moving into its new place before).
   double mode_settle_s = 1.2;
+  // A change back to a mode left less than this long ago restores the
+  // offset that mode had instead of a new eq. (14) offset, s; 0: off.
+  double mode_memory_s = 30;
   // Pockets and swinging hands often show one acceleration peak per stride:
   // in those modes a cadence below this counts each detection as two steps.
   double stride_max_hz = 1.25;
@@ -133,7 +137,8 @@ struct PipelineStats {
   int64_t imu_samples = 0, steps = 0, steps_before_init = 0;
   int64_t beacon_fixes = 0, scan_fixes = 0, scans_unusable = 0;
   int64_t mode_changes = 0, mode_offsets = 0;
-  int64_t mode_replays = 0;  // mode changes applied by re-running the filter
+  int64_t mode_replays = 0;             // mode changes applied by re-running the filter
+  int64_t mode_offsets_remembered = 0;  // of mode_offsets: restored by mode_memory_s
   int64_t pose_inputs = 0;
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
@@ -184,6 +189,7 @@ class Pipeline {
                                                            const PipelineOptions& options);
 
  private:
+  static constexpr double kNoDirection = std::numeric_limits<double>::quiet_NaN();
   struct StepRecord {
     int64_t t_ns;
     double base_rad;     // device heading over the step, map frame
@@ -234,6 +240,10 @@ class Pipeline {
   CarryingMode change_from_ = CarryingMode::kUnknown, change_to_ = CarryingMode::kUnknown;
   int64_t change_t_ns_ = 0;
   double mode_offset_rad_ = 0;  // eq. (14) offsets accepted so far (added to the heading)
+  // The offset in use when each mode was last left, and when (NaN / 0: never).
+  std::array<double, 5> mode_offset_left_rad_{kNoDirection, kNoDirection, kNoDirection,
+                                              kNoDirection, kNoDirection};
+  std::array<int64_t, 5> mode_left_ns_{};
   int64_t step_index_ = 0;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <limits>
 
 #include "core/eval/positioning.h"
 #include "core/map/floor_map.h"
@@ -83,21 +85,33 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const eval::SimWalk walk = Walk(2, 60, false);
   const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
   Pipeline fresh(map_, modes_, o, walk.user);
-  std::string bytes = fresh.Snapshot();
-  StateWriter w;
-  calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&w);
-  const std::string tail = w.Take();
+  const std::string bytes = fresh.Snapshot();
+  // The appended tails of a fresh pipeline: the mode memory (2026-12-15),
+  // before it the online calibration (2026-12-14).
+  StateWriter memory;
+  for (int i = 0; i < 5; ++i) {
+    memory.Put(std::numeric_limits<double>::quiet_NaN());
+    memory.Put<int64_t>(0);
+  }
+  memory.Put<int64_t>(0);
+  StateWriter mag;
+  calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
+  const std::string tail = mag.bytes() + memory.bytes();
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
-  bytes.resize(bytes.size() - tail.size());  // what the 2026-12-13 build wrote
-  absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(bytes, map_, modes_, o);
-  ASSERT_TRUE(old.ok()) << old.status();
-  std::vector<PositionEstimate> expected, got;
+  std::vector<PositionEstimate> expected;
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
-  Feed(old->get(), walk.events, 0, walk.events.size(), &got);
-  ASSERT_EQ(got.size(), expected.size());
-  ASSERT_GT(got.size(), 50u);
-  for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
+  ASSERT_GT(expected.size(), 50u);
+  for (size_t cut : {memory.bytes().size(), tail.size()}) {
+    SCOPED_TRACE(cut);
+    const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
+    absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
+    ASSERT_TRUE(old.ok()) << old.status();
+    std::vector<PositionEstimate> got;
+    Feed(old->get(), walk.events, 0, walk.events.size(), &got);
+    ASSERT_EQ(got.size(), expected.size());
+    for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
+  }
 }
 
 TEST_F(PipelineTest, RestoreRefusesCorruptAndMismatchedSnapshots) {
@@ -211,6 +225,32 @@ TEST_F(PipelineTest, MpfBeatsDeadReckoningAcrossCarryingModes) {
   const auto pdr = PooledErrors("pdr", walks, *map_, modes_, nullptr);
   EXPECT_GE(mode_changes, 3);  // every walk's three changes were recognised
   EXPECT_LT(P67(mpf), P67(pdr));
+}
+
+// Simulated walk 2 has the recogniser call the swinging phone "handheld"
+// for a few seconds during a turn; eq. (14) then made an offset ~180 deg
+// away from the true one and the MPF lost the walk for good (p67 15.4 m).
+// The mode memory restores the swinging offset when the blip ends.
+TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
+  const eval::SimWalk walk = Walk(2, 900, true);
+  auto configs = eval::StandardFilters({"mpf"});
+  ASSERT_TRUE(configs.ok());
+  eval::PositioningInput in;
+  in.events = &walk.events;
+  in.truth = &walk.truth;
+  in.feed.use_fixes = false;
+  eval::FilterConfig with = configs->front(), without = configs->front();
+  without.options.mode_memory_s = 0;
+  auto a = eval::RunPositioning(in, *map_, modes_, with, walk.user);
+  auto b = eval::RunPositioning(in, *map_, modes_, without, walk.user);
+  ASSERT_TRUE(a.ok() && b.ok());
+  std::printf("mode memory: MPF p67 %.2f m with, %.2f m without; %ld offsets remembered\n",
+              P67(a->errors_m), P67(b->errors_m),
+              static_cast<long>(a->stats.mode_offsets_remembered));
+  EXPECT_GE(a->stats.mode_offsets_remembered, 1);
+  EXPECT_EQ(b->stats.mode_offsets_remembered, 0);
+  EXPECT_LT(P67(a->errors_m), 3.0);
+  EXPECT_GT(P67(b->errors_m), 10.0);
 }
 
 TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
