@@ -78,7 +78,15 @@ void EskfAhrs::Update(const ImuSample& sample) {
   double dt = NsToS(sample.t_ns - last_t_ns_);
   last_t_ns_ = sample.t_ns;
   if (!(dt > 0)) return;
-  dt = std::min(dt, s_.max_dt_s);
+  if (dt > s_.max_dt_s) {
+    // A gap: the attitude is not known any better than at a start.
+    dt = s_.max_dt_s;
+    const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
+    const double tilt2 = s_.initial_tilt_sigma_rad * s_.initial_tilt_sigma_rad;
+    const double yaw2 = s_.initial_yaw_sigma_rad * s_.initial_yaw_sigma_rad;
+    p_.topLeftCorner<3, 3>() +=
+        tilt2 * Eigen::Matrix3d::Identity() + (yaw2 - tilt2) * up * up.transpose();
+  }
   const Eigen::Quaterniond step = Exp((sample.gyro_radps - bias_) * dt);
   q_ = (q_ * step).normalized();
   dq_ = dq_ * step;

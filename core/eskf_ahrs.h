@@ -9,14 +9,15 @@
 // - gravity: a / |a| against R^T e_z, with a noise that grows with how far
 //   |a| is from g (walking accelerations);
 // - heading only from the magnetometer: the field's azimuth in the
-//   estimated frame (so a disturbed field cannot tilt the attitude),
-//   gated by the innovation's own uncertainty and by the |B| / dip
-//   reference Madgwick uses (AcceptField).
-// While the field is rejected the yaw variance grows with the gyro noise
-// and the bias uncertainty, so the gate widens and the filter re-accepts
-// the field once its own heading is no better than the field's: it does not
-// coast for a fixed time. Gyro bias is observable through both updates
-// while walking.
+//   estimated frame (a disturbed field's dip does not enter; its azimuth
+//   moves the tilt only through the covariance's tilt-yaw terms), gated by
+//   the innovation's own uncertainty and by the |B| / dip reference Madgwick
+//   uses (AcceptField).
+// While the field is refused the yaw variance grows with the gyro noise and
+// the bias uncertainty, so the gate widens; it widens slowly at these noise
+// levels, so a gate refusing for recovery_s reopens the yaw variance (as
+// after a start or a time gap). Gyro bias is observable through both
+// updates while walking.
 #ifndef HEADWAY_CORE_ESKF_AHRS_H_
 #define HEADWAY_CORE_ESKF_AHRS_H_
 

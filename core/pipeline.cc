@@ -469,22 +469,23 @@ void Pipeline::ResolveModeChange() {
   offset.OnStepHeading(history_[after_start].base_rad);
   offset.OnStepHeading(history_[after_start + 1].base_rad);
   std::optional<double> d = offset.TakeOffset();
-  if (!d) return;
   // Back in a mode left moments ago (a misrecognised blip, or the phone
   // checked and put back): its old offset holds, whatever eq. (14) makes of
-  // a change that may have happened in a turn.
+  // a change that may have happened in a turn. (With motion labels the
+  // offsets live in the particles' biases, not in mode_offset_rad_.)
   const int to = static_cast<int>(change_to_);
-  if (!std::isnan(mode_offset_left_rad_[to]) &&
+  const bool labels = mpf_ && options_.mpf.motion_labels;
+  if (!labels && !std::isnan(mode_offset_left_rad_[to]) &&
       NsToS(change_t_ns_ - mode_left_ns_[to]) < options_.mode_memory_s) {
     d = WrapPi(mode_offset_rad_ - mode_offset_left_rad_[to]);
     ++stats_.mode_offsets_remembered;
   }
+  if (!d) return;
   ++stats_.mode_offsets;
   filter::ModeChange mc;
   mc.from = change_from_;
   mc.to = change_to_;
   mc.offset_rad = *d;
-  const bool labels = mpf_ && options_.mpf.motion_labels;
   mc.p_motion = labels ? mpf_->p_record()[static_cast<int>(change_to_)] : 1.0;
   // Without a split the pipeline compensates later headings at once.
   if (!labels) mode_offset_rad_ = WrapPi(mode_offset_rad_ - *d);

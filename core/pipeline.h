@@ -190,6 +190,11 @@ class Pipeline {
 
  private:
   static constexpr double kNoDirection = std::numeric_limits<double>::quiet_NaN();
+  static std::array<double, kNumCarryingModes> NoOffsets() {
+    std::array<double, kNumCarryingModes> a;
+    a.fill(kNoDirection);
+    return a;
+  }
   struct StepRecord {
     int64_t t_ns;
     double base_rad;     // device heading over the step, map frame
@@ -241,9 +246,8 @@ class Pipeline {
   int64_t change_t_ns_ = 0;
   double mode_offset_rad_ = 0;  // eq. (14) offsets accepted so far (added to the heading)
   // The offset in use when each mode was last left, and when (NaN / 0: never).
-  std::array<double, 5> mode_offset_left_rad_{kNoDirection, kNoDirection, kNoDirection,
-                                              kNoDirection, kNoDirection};
-  std::array<int64_t, 5> mode_left_ns_{};
+  std::array<double, kNumCarryingModes> mode_offset_left_rad_ = NoOffsets();
+  std::array<int64_t, kNumCarryingModes> mode_left_ns_{};
   int64_t step_index_ = 0;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;

@@ -16,6 +16,8 @@ bool WalkingDirectionSettings::IsValid(std::string* error) const {
     *error = "average_steps must be >= 1";
   } else if (!(band_hz >= 0.5 && band_hz <= 4)) {
     *error = "band_hz must be in [0.5, 4] Hz";
+  } else if (min_steps < 1 || min_steps > 1000) {
+    *error = "min_steps must be in [1, 1000]";
   } else if (!(min_confidence >= 0 && min_confidence < 1)) {
     *error = "min_confidence must be in [0, 1)";
   } else {
@@ -30,14 +32,21 @@ WalkingDirectionEstimator::WalkingDirectionEstimator(const WalkingDirectionSetti
 void WalkingDirectionEstimator::AddSample(const ImuSample& sample,
                                           const Eigen::Quaterniond& device_to_enu) {
   if (!sample.has_accel) return;
-  if (samples_++ > 0) {
-    const double dt = NsToS(sample.t_ns - last_t_ns_);
-    if (dt > 0 && dt < 0.5) fs_hz_ = fs_hz_ <= 0 ? 1 / dt : 0.99 * fs_hz_ + 0.01 / dt;
-  }
+  if (samples_ > 0 && sample.t_ns < last_t_ns_) delay_.clear();  // the clock went back
+  // The rate from the median interval: robust to a missed or doubled sample.
+  if (!tuned_ && samples_ > 0 && sample.t_ns > last_t_ns_ && rate_intervals_ < kRateIntervals)
+    intervals_s_[rate_intervals_++] = NsToS(sample.t_ns - last_t_ns_);
+  ++samples_;
   last_t_ns_ = sample.t_ns;
-  if (samples_ < 20) return;  // the rate estimate settles
   if (!tuned_) {
-    if (s_.band_hz > fs_hz_ / 4) return;  // too slow a sample rate for the gait
+    if (rate_intervals_ < kRateIntervals) return;
+    std::array<double, kRateIntervals> sorted = intervals_s_;
+    std::nth_element(sorted.begin(), sorted.begin() + kRateIntervals / 2, sorted.end());
+    fs_hz_ = 1 / sorted[kRateIntervals / 2];
+    if (s_.band_hz > fs_hz_ / 4) {  // too slow a sample rate for the gait: try again
+      rate_intervals_ = 0;
+      return;
+    }
     const dsp::Sos sos = dsp::ResonatorBandpass(s_.band_hz, s_.band_q, fs_hz_);
     for (dsp::SosFilter* f : {&east_, &north_, &up_}) f->SetSections({sos});
     tuned_ = true;
@@ -89,7 +98,7 @@ std::optional<double> WalkingDirectionEstimator::OnStep() {
     weight_ = (1 - alpha) * weight_ + alpha * weight;
     ++averaged_;
   }
-  if (confidence() < s_.min_confidence) return std::nullopt;
+  if (averaged_ < s_.min_steps || confidence() < s_.min_confidence) return std::nullopt;
   // The direction is fixed to the phone: the attitude now carries it
   // through turns without the window's lag.
   const Eigen::Vector3d enu = last_r_ * device_direction();
@@ -98,6 +107,8 @@ std::optional<double> WalkingDirectionEstimator::OnStep() {
 }
 
 void WalkingDirectionEstimator::Reset() {
+  steps_.clear();  // a stride straddling the change belongs to neither carry
+  current_ = StepSums();
   sum_.setZero();
   weight_ = 0;
   averaged_ = 0;

@@ -22,6 +22,7 @@
 #ifndef HEADWAY_CORE_WALKING_DIRECTION_H_
 #define HEADWAY_CORE_WALKING_DIRECTION_H_
 
+#include <array>
 #include <cstdint>
 #include <deque>
 #include <optional>
@@ -44,8 +45,9 @@ struct WalkingDirectionSettings {
   double band_q = 1.0;
   int axis_steps = 2;         // principal axis over this many steps (one stride)
   double average_steps = 30;  // time constant of the device-frame average, steps
-  // A heading is reported once the average is this long (0..1: 1 = every
-  // step agreed); below it the direction is not known yet.
+  // A heading is reported once this many steps are averaged and the average
+  // is this long (0..1: 1 = every step agreed); before, not known yet.
+  int min_steps = 3;
   double min_confidence = 0.2;
 
   bool IsValid(std::string* error) const;
@@ -78,6 +80,9 @@ class WalkingDirectionEstimator {
   WalkingDirectionSettings s_;
   double fs_hz_ = 0;  // estimated sample rate
   bool tuned_ = false;
+  static constexpr int kRateIntervals = 21;
+  std::array<double, kRateIntervals> intervals_s_{};
+  int rate_intervals_ = 0;
   int64_t last_t_ns_ = 0;
   int64_t samples_ = 0;
   dsp::SosFilter east_, north_, up_;

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <map>
 
+#include "Eigen/QR"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
@@ -171,14 +172,16 @@ std::optional<double> TruthWalkingHeading(const std::vector<PoseTruth>& truth, i
   return HeadingOf(d.x(), d.y());
 }
 
-// The floor of any estimate fixed to the phone (WalkingDirectionEstimator's
-// model): the walking heading's error when the device-frame direction is the
-// best constant, the mean over the walk of the truth's device-frame walking
-// direction, at every truth frame where TruthWalkingHeading is defined.
-std::vector<double> FixedDirectionFloor(const std::vector<PoseTruth>& truth) {
+// A reference for estimates fixed to the phone (WalkingDirectionEstimator's
+// model): the walking heading's error when the device-frame direction is one
+// constant per walk, the mean of the truth's device-frame walking direction,
+// at every truth frame with an attitude where TruthWalkingHeading is
+// defined. Not a bound: an estimate that adapts over the walk can beat it.
+std::vector<double> ConstantDirectionErrors(const std::vector<PoseTruth>& truth) {
   std::vector<std::pair<const PoseTruth*, double>> frames;
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
   for (const PoseTruth& p : truth) {
+    if (!p.has_attitude) continue;
     const std::optional<double> w = TruthWalkingHeading(truth, p.t_ns);
     if (!w) continue;
     frames.emplace_back(&p, *w);
@@ -326,7 +329,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
     std::vector<double> walk_principal, walk_paper;
     std::vector<double> dir_nodist, dir_dist, dir_truth_nodist, dir_truth_dist;
-    std::vector<double> dir_floor_nodist, dir_floor_dist;
+    std::vector<double> dir_const_nodist, dir_const_dist;
   };
   std::map<std::string, ModeAcc> modes;
   std::map<std::string, std::map<std::string, ModeAcc>> user_modes;
@@ -406,7 +409,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         walk_axis.push_back(std::abs(ax) > kPi / 2 ? WrapPi(ax + kPi) : ax);
       }
     }
-    const std::vector<double> walk_dir_floor = FixedDirectionFloor(*truth);
+    const std::vector<double> walk_dir_const = ConstantDirectionErrors(*truth);
     std::vector<double> walk_dir, walk_dir_truth;
     for (size_t i = 0; i < headings.direction_t.size(); ++i) {
       if (auto w = TruthWalkingHeading(*truth, headings.direction_t[i]))
@@ -445,7 +448,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "walking_direction_steps", static_cast<double>(walk_dir.size()));
     Set(&seq, "walking_direction_rmse_deg", RmsDeg(walk_dir));
     Set(&seq, "walking_direction_truth_attitude_rmse_deg", RmsDeg(walk_dir_truth));
-    Set(&seq, "walking_direction_fixed_floor_rmse_deg", RmsDeg(walk_dir_floor));
+    Set(&seq, "walking_direction_constant_rmse_deg", RmsDeg(walk_dir_const));
     Set(&seq, "mag_rejected_fraction",
         static_cast<double>(ahrs.diagnostics().mag_rejections) /
             std::max<int64_t>(1,
@@ -484,7 +487,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         add(&m.walk_paper, walk_paper);
         add(info.magnetic_disturbance ? &m.dir_dist : &m.dir_nodist, walk_dir);
         add(info.magnetic_disturbance ? &m.dir_truth_dist : &m.dir_truth_nodist, walk_dir_truth);
-        add(info.magnetic_disturbance ? &m.dir_floor_dist : &m.dir_floor_nodist, walk_dir_floor);
+        add(info.magnetic_disturbance ? &m.dir_const_dist : &m.dir_const_nodist, walk_dir_const);
         if (info.magnetic_disturbance) {
           m.mode_windows += windows;
           m.mode_correct += correct;
@@ -525,16 +528,16 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       Set(ms, "walking_direction_rmse_deg", RmsDeg(both(m.dir_nodist, m.dir_dist)));
       Set(ms, "walking_direction_truth_attitude_rmse_deg",
           RmsDeg(both(m.dir_truth_nodist, m.dir_truth_dist)));
-      Set(ms, "walking_direction_fixed_floor_rmse_deg",
-          RmsDeg(both(m.dir_floor_nodist, m.dir_floor_dist)));
+      Set(ms, "walking_direction_constant_rmse_deg",
+          RmsDeg(both(m.dir_const_nodist, m.dir_const_dist)));
       for (const char* split : {"nodist", "dist"}) {
         const bool d = std::string(split) == "dist";
         Struct* sp = Child(ms, split);
         Set(sp, "walking_direction_rmse_deg", RmsDeg(d ? m.dir_dist : m.dir_nodist));
         Set(sp, "walking_direction_truth_attitude_rmse_deg",
             RmsDeg(d ? m.dir_truth_dist : m.dir_truth_nodist));
-        Set(sp, "walking_direction_fixed_floor_rmse_deg",
-            RmsDeg(d ? m.dir_floor_dist : m.dir_floor_nodist));
+        Set(sp, "walking_direction_constant_rmse_deg",
+            RmsDeg(d ? m.dir_const_dist : m.dir_const_nodist));
         Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
         Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
         Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
@@ -1260,6 +1263,71 @@ double MeanPlacementAccuracy(const std::vector<StepWalk>& walks,
   double sum = 0;
   for (const auto& [name, acc] : per) sum += acc;
   return per.empty() ? 0 : sum / static_cast<double>(per.size());
+}
+
+absl::StatusOr<StepLengthFit> FitStepLengthOnSimulation(const StepDetectorSettings& detector,
+                                                        int walkers, double duration_s,
+                                                        uint64_t first_seed) {
+  std::string err;
+  if (!detector.IsValid(&err)) return absl::InvalidArgumentError(err);
+  if (walkers < 1 || walkers > 1000) return absl::InvalidArgumentError("walkers in [1, 1000]");
+  std::vector<Eigen::Vector3d> rows;  // (f, var, 1) per matched step
+  std::vector<double> lengths;
+  std::vector<DetectedStep> matched;
+  for (int w = 0; w < walkers; ++w) {
+    for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
+                              CarryingMode::kSwinging, CarryingMode::kPocket}) {
+      sim::SimOptions so;
+      so.seed = first_seed + static_cast<uint64_t>(w);
+      so.duration_s = duration_s;
+      so.modes = {{0, mode}};
+      if (!so.IsValid(&err)) return absl::InvalidArgumentError(err);
+      sim::Simulator simulator(so);
+      StepDetector steps(detector);
+      std::vector<StepTruth> truth;
+      std::vector<DetectedStep> found;
+      sim::SimEvent e;
+      while (simulator.Next(&e)) {
+        if (const auto* t = std::get_if<StepTruth>(&e)) {
+          truth.push_back(*t);
+        } else if (const auto* imu = std::get_if<ImuSample>(&e)) {
+          if (std::optional<DetectedStep> st = steps.Update(*imu)) found.push_back(*st);
+        }
+      }
+      for (const DetectedStep& st : found) {
+        if (st.frequency_hz <= 0 || truth.empty()) continue;
+        auto it = std::lower_bound(truth.begin(), truth.end(), st.t_ns,
+                                   [](const StepTruth& t, int64_t v) { return t.t_ns < v; });
+        if (it == truth.end() ||
+            (it != truth.begin() && st.t_ns - (it - 1)->t_ns < it->t_ns - st.t_ns))
+          --it;
+        if (std::llabs(it->t_ns - st.t_ns) > 250'000'000) continue;
+        rows.emplace_back(st.frequency_hz, st.accel_variance, 1.0);
+        lengths.push_back(it->length_m);
+        matched.push_back(st);
+      }
+    }
+  }
+  if (rows.size() < 10) return absl::FailedPreconditionError("fewer than 10 matched steps");
+  Eigen::MatrixXd a(rows.size(), 3);
+  Eigen::VectorXd b(rows.size());
+  for (size_t i = 0; i < rows.size(); ++i) {
+    a.row(i) = rows[i].transpose();
+    b(i) = lengths[i];
+  }
+  const Eigen::Vector3d p = a.colPivHouseholderQr().solve(b);
+  StepLengthFit fit;
+  fit.model.alpha_m_per_hz = p(0);
+  fit.model.beta_m_per_var = p(1);
+  fit.model.gamma_m = p(2);
+  double sum2 = 0;
+  for (size_t i = 0; i < matched.size(); ++i) {
+    const double r = fit.model.Length(matched[i]) - lengths[i];
+    sum2 += r * r;
+  }
+  fit.steps = static_cast<int64_t>(matched.size());
+  fit.rms_m = std::sqrt(sum2 / matched.size());
+  return fit;
 }
 
 bool AccuracyOptions::IsValid(std::string* error) const {

@@ -11,6 +11,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/step_detector.h"
+#include "core/step_length.h"
 #include "core/walking_direction.h"
 #include "google/protobuf/struct.pb.h"
 
@@ -46,6 +47,20 @@ struct AccuracyOptions {
 };
 
 const std::vector<std::string>& AccuracySuites();
+
+// Eq. (10) for a step detector: each detected step's cadence and |a|
+// variance against the true length of the simulated step nearest in time
+// (within 0.25 s), least squares over `walkers` simulated walkers (seeds
+// first_seed...) in each of the four carrying modes, duration_s each.
+// How StepLengthModel's defaults are made.
+struct StepLengthFit {
+  StepLengthModel model;
+  double rms_m = 0;  // per step, with the fitted model
+  int64_t steps = 0;
+};
+absl::StatusOr<StepLengthFit> FitStepLengthOnSimulation(const StepDetectorSettings& detector,
+                                                        int walkers, double duration_s,
+                                                        uint64_t first_seed);
 
 // A walk of a step-counting data set (either Oxford layout), in memory.
 struct StepWalk {

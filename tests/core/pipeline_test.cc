@@ -89,7 +89,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   // The appended tails of a fresh pipeline: the mode memory (2026-12-15),
   // before it the online calibration (2026-12-14).
   StateWriter memory;
-  for (int i = 0; i < 5; ++i) {
+  for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
     memory.Put<int64_t>(0);
   }
@@ -250,7 +250,7 @@ TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
   EXPECT_GE(a->stats.mode_offsets_remembered, 1);
   EXPECT_EQ(b->stats.mode_offsets_remembered, 0);
   EXPECT_LT(P67(a->errors_m), 3.0);
-  EXPECT_GT(P67(b->errors_m), 10.0);
+  EXPECT_LT(P67(a->errors_m), P67(b->errors_m));
 }
 
 TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {

@@ -1,9 +1,11 @@
 #include "core/eval/accuracy.h"
 
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 
 #include "core/io/json.h"
+#include "core/pipeline.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 
@@ -161,6 +163,42 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   EXPECT_GT(Num(*r, {"summary", "sequences"}), 0);
   EXPECT_DOUBLE_EQ(Num(*r, {"summary", "waypoints_inside_floor_fraction"}), 1.0);
   EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
+}
+
+// StepLengthModel's defaults were fitted this way for the positioning's
+// step detector: the fit must reproduce them (16 walkers x 4 modes). The
+// cadence spans little (1.5-2.2 Hz), so alpha and gamma trade along a
+// ridge: the lengths predicted at walking cadences are what must agree.
+TEST(StepLengthFitTest, ReproducesTheShippedDefaultsForThePositioningDetector) {
+  absl::StatusOr<StepLengthFit> fit =
+      FitStepLengthOnSimulation(StepSettingsForPositioning(), 16, 120, 1);
+  ASSERT_TRUE(fit.ok()) << fit.status();
+  const StepLengthModel shipped;
+  std::printf("fit: alpha %.3f m/Hz, beta %.5f, gamma %.3f m, RMS %.3f m over %ld steps\n",
+              fit->model.alpha_m_per_hz, fit->model.beta_m_per_var, fit->model.gamma_m, fit->rms_m,
+              static_cast<long>(fit->steps));
+  EXPECT_GT(fit->steps, 5000);
+  EXPECT_LT(fit->rms_m, 0.12);
+  for (double f : {1.6, 1.8, 2.0}) {
+    DetectedStep st;
+    st.frequency_hz = f;
+    st.accel_variance = 2.0;  // (m/s^2)^2, a typical step
+    EXPECT_NEAR(fit->model.Length(st), shipped.Length(st), 0.05) << f << " Hz";
+  }
+  if (std::getenv("HEADWAY_FIT_DEFAULT_DETECTOR") != nullptr) {
+    absl::StatusOr<StepLengthFit> d = FitStepLengthOnSimulation(StepDetectorSettings(), 16, 120, 1);
+    ASSERT_TRUE(d.ok());
+    std::printf("default detector: alpha %.3f, beta %.5f, gamma %.3f, RMS %.3f m, %ld steps\n",
+                d->model.alpha_m_per_hz, d->model.beta_m_per_var, d->model.gamma_m, d->rms_m,
+                static_cast<long>(d->steps));
+  }
+}
+
+TEST(StepLengthFitTest, RefusesBadArguments) {
+  EXPECT_FALSE(FitStepLengthOnSimulation(StepSettingsForPositioning(), 0, 120, 1).ok());
+  StepDetectorSettings bad;
+  bad.lowpass_hz = -1;
+  EXPECT_FALSE(FitStepLengthOnSimulation(bad, 1, 120, 1).ok());
 }
 
 }  // namespace
