@@ -94,7 +94,7 @@ void EskfAhrs::Update(const ImuSample& sample) {
   if (pending_s_ < s_.update_interval_s) return;
   const double interval_s = pending_s_;
   Propagate();
-  UpdateGravity(acc);
+  UpdateGravity(acc, interval_s);
   diag_.magnetic_rejected = false;
   if (mag) UpdateHeading(*mag, interval_s);
 }
@@ -119,7 +119,7 @@ void EskfAhrs::Correct(const Eigen::Matrix<double, 6, 1>& dx) {
   p_ = 0.5 * (p_ + p_.transpose());
 }
 
-void EskfAhrs::UpdateGravity(const Eigen::Vector3d& acc) {
+void EskfAhrs::UpdateGravity(const Eigen::Vector3d& acc, double update_dt_s) {
   const double n = acc.norm();
   diag_.accel_rejected = n < 1e-3;
   if (diag_.accel_rejected) return;
@@ -132,8 +132,18 @@ void EskfAhrs::UpdateGravity(const Eigen::Vector3d& acc) {
   const Eigen::Matrix3d s_inv = s.inverse();
   if (nu.dot(s_inv * nu) > kChi2Gravity) {
     diag_.accel_rejected = true;  // far from what the gyro says: a jolt
+    gravity_gated_for_s_ += update_dt_s;
+    if (gravity_gated_for_s_ >= s_.recovery_s) {
+      // Refused for long: the attitude is what is wrong, not every reading;
+      // it is taken as unknown (1.5 rad) and gravity and the field decide.
+      constexpr double kUnknownRad = 1.5;
+      p_.topLeftCorner<3, 3>() = kUnknownRad * kUnknownRad * Eigen::Matrix3d::Identity();
+      gravity_gated_for_s_ = 0;
+      ++diag_.recoveries;
+    }
     return;
   }
+  gravity_gated_for_s_ = 0;
   const Eigen::Matrix<double, 6, 3> k = p_ * hm.transpose() * s_inv;
   p_ = (Matrix6d::Identity() - k * hm) * p_;
   Correct(k * nu);

@@ -47,7 +47,7 @@ struct EskfSettings {
   double min_horizontal_field = 0.2;   // of |B|: below, the azimuth is noise
   double update_interval_s = 0.04;     // measurement updates at <= 25 Hz
   // The |B| / dip reference, as in MadgwickSettings; recovery_s also
-  // bounds how long the innovation gate may refuse the field.
+  // bounds how long the innovation gates may refuse the field or gravity.
   bool magnetic_rejection = true;
   double magnitude_rejection = 0.2;
   double dip_rejection_deg = 15.0;
@@ -77,7 +77,7 @@ class EskfAhrs {
  private:
   using Matrix6d = Eigen::Matrix<double, 6, 6>;
   void Propagate();
-  void UpdateGravity(const Eigen::Vector3d& acc);
+  void UpdateGravity(const Eigen::Vector3d& acc, double update_dt_s);
   void UpdateHeading(const Eigen::Vector3d& mag, double dt);
   void Correct(const Eigen::Matrix<double, 6, 1>& dx);
 
@@ -91,6 +91,7 @@ class EskfAhrs {
   int64_t last_t_ns_ = 0;
   double rejected_for_s_ = 0;  // by the |B| / dip reference
   double gated_for_s_ = 0;     // by the innovation gate
+  double gravity_gated_for_s_ = 0;
   AhrsDiagnostics diag_;
 };
 

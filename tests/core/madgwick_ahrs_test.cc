@@ -76,6 +76,19 @@ TYPED_TEST(AhrsTest, RejectsADisturbedFieldAndRecoversLater) {
   EXPECT_EQ(ahrs.diagnostics().recoveries, 1);
 }
 
+// The phone turned 90 deg about x while the gyro saw nothing (a sensor
+// hiccup): the filter must believe gravity and the field again.
+TYPED_TEST(AhrsTest, RecoversFromARotationTheGyroDidNotSee) {
+  const Eigen::Quaterniond q = HeadingRotation(0.5);
+  TypeParam ahrs;
+  int64_t t = 0;
+  for (int i = 0; i < 1000; ++i, t += 10'000'000) ahrs.Update(Still(t, q, kField));
+  const Eigen::Quaterniond turned =
+      q * Eigen::Quaterniond(Eigen::AngleAxisd(kPi / 2, Eigen::Vector3d::UnitX()));
+  for (int i = 0; i < 100 * 60; ++i, t += 10'000'000) ahrs.Update(Still(t, turned, kField));
+  EXPECT_LT(ahrs.attitude().angularDistance(turned) * kDegPerRad, 2.0);
+}
+
 TYPED_TEST(AhrsTest, TracksTheSimulatedWalkInEveryMode) {
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
                             CarryingMode::kSwinging, CarryingMode::kPocket}) {
