@@ -49,25 +49,24 @@ bool EskfSettings::IsValid(std::string* error) const {
 
 EskfAhrs::EskfAhrs(const EskfSettings& settings) : s_(settings) {}
 
-double EskfAhrs::yaw_sigma_rad() const {
-  const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
-  return std::sqrt(std::max(0.0, up.dot(p_.topLeftCorner<3, 3>() * up)));
+Eigen::Matrix3d EskfAhrs::StartAttitudeCovariance(const Eigen::Vector3d& up) const {
+  const double tilt2 = s_.initial_tilt_sigma_rad * s_.initial_tilt_sigma_rad;
+  return tilt2 * Eigen::Matrix3d::Identity() + (YawVariance(up) - tilt2 * up * up.transpose());
+}
+
+Eigen::Matrix3d EskfAhrs::YawVariance(const Eigen::Vector3d& up) const {
+  return s_.initial_yaw_sigma_rad * s_.initial_yaw_sigma_rad * up * up.transpose();
 }
 
 void EskfAhrs::Update(const ImuSample& sample) {
   if (!sample.has_accel || !sample.has_gyro) return;
   const Eigen::Vector3d& acc = sample.accel_mps2;
-  const Eigen::Vector3d* mag =
-      sample.has_mag && sample.mag_ut.norm() > 1e-6 ? &sample.mag_ut : nullptr;
+  const Eigen::Vector3d* mag = UsableField(sample);
   if (!diag_.initialised) {
     if (acc.norm() < 1e-3) return;
     q_ = TriadAttitude(acc, mag);
-    const Eigen::Vector3d up = acc.normalized();
     p_.setZero();
-    const double tilt2 = s_.initial_tilt_sigma_rad * s_.initial_tilt_sigma_rad;
-    const double yaw2 = s_.initial_yaw_sigma_rad * s_.initial_yaw_sigma_rad;
-    p_.topLeftCorner<3, 3>() =
-        tilt2 * Eigen::Matrix3d::Identity() + (yaw2 - tilt2) * up * up.transpose();
+    p_.topLeftCorner<3, 3>() = StartAttitudeCovariance(acc.normalized());
     p_.bottomRightCorner<3, 3>() =
         s_.initial_bias_sigma_radps * s_.initial_bias_sigma_radps * Eigen::Matrix3d::Identity();
     diag_.reference_field_ut = 0;  // the first reading sets it
@@ -81,11 +80,7 @@ void EskfAhrs::Update(const ImuSample& sample) {
   if (dt > s_.max_dt_s) {
     // A gap: the attitude is not known any better than at a start.
     dt = s_.max_dt_s;
-    const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
-    const double tilt2 = s_.initial_tilt_sigma_rad * s_.initial_tilt_sigma_rad;
-    const double yaw2 = s_.initial_yaw_sigma_rad * s_.initial_yaw_sigma_rad;
-    p_.topLeftCorner<3, 3>() +=
-        tilt2 * Eigen::Matrix3d::Identity() + (yaw2 - tilt2) * up * up.transpose();
+    p_.topLeftCorner<3, 3>() += StartAttitudeCovariance(q_.conjugate() * Eigen::Vector3d::UnitZ());
   }
   const Eigen::Quaterniond step = Exp((sample.gyro_radps - bias_) * dt);
   q_ = (q_ * step).normalized();
@@ -170,8 +165,7 @@ void EskfAhrs::UpdateHeading(const Eigen::Vector3d& mag, double dt) {
     if (gated_for_s_ >= s_.recovery_s) {
       // The field has disagreed with a confident heading for long: the
       // heading is what is wrong (a bad start or calibration).
-      p_.topLeftCorner<3, 3>() +=
-          s_.initial_yaw_sigma_rad * s_.initial_yaw_sigma_rad * up * up.transpose();
+      p_.topLeftCorner<3, 3>() += YawVariance(up);
       gated_for_s_ = 0;
       ++diag_.recoveries;
     }
@@ -190,9 +184,7 @@ void EskfAhrs::OnMagnetometerRecalibrated(int64_t /*t_ns*/, double change_ut) {
   rejected_for_s_ = 0;
   constexpr double kLargeChangeUt = 10;
   if (change_ut > kLargeChangeUt && diag_.initialised) {
-    const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
-    p_.topLeftCorner<3, 3>() +=
-        s_.initial_yaw_sigma_rad * s_.initial_yaw_sigma_rad * up * up.transpose();
+    p_.topLeftCorner<3, 3>() += YawVariance(q_.conjugate() * Eigen::Vector3d::UnitZ());
   }
 }
 

@@ -71,11 +71,13 @@ class EskfAhrs {
   const Eigen::Quaterniond& attitude() const { return q_; }
   const Eigen::Vector3d& gyro_bias_radps() const { return bias_; }
   const AhrsDiagnostics& diagnostics() const { return diag_; }
-  // 1-sigma yaw uncertainty, rad.
-  double yaw_sigma_rad() const;
 
  private:
   using Matrix6d = Eigen::Matrix<double, 6, 6>;
+  // Attitude covariance (device frame) of a start, for the device-frame
+  // vertical `up`, and its yaw part alone.
+  Eigen::Matrix3d StartAttitudeCovariance(const Eigen::Vector3d& up) const;
+  Eigen::Matrix3d YawVariance(const Eigen::Vector3d& up) const;
   void Propagate();
   void UpdateGravity(const Eigen::Vector3d& acc, double update_dt_s);
   void UpdateHeading(const Eigen::Vector3d& mag, double dt);

@@ -97,8 +97,7 @@ void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut) {
 void MadgwickAhrs::Update(const ImuSample& sample) {
   if (!sample.has_accel || !sample.has_gyro) return;
   const Eigen::Vector3d& acc = sample.accel_mps2;
-  const Eigen::Vector3d* mag =
-      sample.has_mag && sample.mag_ut.norm() > 1e-6 ? &sample.mag_ut : nullptr;
+  const Eigen::Vector3d* mag = UsableField(sample);
   if (!diag_.initialised) {
     if (acc.norm() < 1e-3) return;
     Initialise(acc, mag);

@@ -58,6 +58,10 @@ struct AhrsDiagnostics {
 };
 
 // Shared by the AHRS designs.
+// The sample's magnetometer reading, or null when it has none (or all zero).
+inline const Eigen::Vector3d* UsableField(const ImuSample& sample) {
+  return sample.has_mag && sample.mag_ut.norm() > 1e-6 ? &sample.mag_ut : nullptr;
+}
 // Device -> ENU attitude by TRIAD: up from the accelerometer, north from the
 // horizontal part of the field (or the device +y axis without one).
 Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vector3d* mag);

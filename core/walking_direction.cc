@@ -32,22 +32,22 @@ WalkingDirectionEstimator::WalkingDirectionEstimator(const WalkingDirectionSetti
 void WalkingDirectionEstimator::AddSample(const ImuSample& sample,
                                           const Eigen::Quaterniond& device_to_enu) {
   if (!sample.has_accel) return;
-  if (samples_ > 0 && sample.t_ns < last_t_ns_) delay_.clear();  // the clock went back
+  if (started_ && sample.t_ns < last_t_ns_) delay_.clear();  // the clock went back
   // The rate from the median interval: robust to a missed or doubled sample.
-  if (!tuned_ && samples_ > 0 && sample.t_ns > last_t_ns_ && rate_intervals_ < kRateIntervals)
+  if (!tuned_ && started_ && sample.t_ns > last_t_ns_ && rate_intervals_ < kRateIntervals)
     intervals_s_[rate_intervals_++] = NsToS(sample.t_ns - last_t_ns_);
-  ++samples_;
+  started_ = true;
   last_t_ns_ = sample.t_ns;
   if (!tuned_) {
     if (rate_intervals_ < kRateIntervals) return;
     std::array<double, kRateIntervals> sorted = intervals_s_;
     std::nth_element(sorted.begin(), sorted.begin() + kRateIntervals / 2, sorted.end());
-    fs_hz_ = 1 / sorted[kRateIntervals / 2];
-    if (s_.band_hz > fs_hz_ / 4) {  // too slow a sample rate for the gait: try again
+    const double fs_hz = 1 / sorted[kRateIntervals / 2];
+    if (s_.band_hz > fs_hz / 4) {  // too slow a sample rate for the gait: try again
       rate_intervals_ = 0;
       return;
     }
-    const dsp::Sos sos = dsp::ResonatorBandpass(s_.band_hz, s_.band_q, fs_hz_);
+    const dsp::Sos sos = dsp::ResonatorBandpass(s_.band_hz, s_.band_q, fs_hz);
     for (dsp::SosFilter* f : {&east_, &north_, &up_}) f->SetSections({sos});
     tuned_ = true;
   }

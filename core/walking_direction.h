@@ -78,13 +78,12 @@ class WalkingDirectionEstimator {
     int n = 0;
   };
   WalkingDirectionSettings s_;
-  double fs_hz_ = 0;  // estimated sample rate
   bool tuned_ = false;
   static constexpr int kRateIntervals = 21;
   std::array<double, kRateIntervals> intervals_s_{};
   int rate_intervals_ = 0;
   int64_t last_t_ns_ = 0;
-  int64_t samples_ = 0;
+  bool started_ = false;  // a sample has been seen
   dsp::SosFilter east_, north_, up_;
   std::deque<std::pair<int64_t, Eigen::Vector2d>> delay_;  // filtered h over a quarter step
   Eigen::Matrix3d last_r_ = Eigen::Matrix3d::Identity();   // latest device -> ENU
