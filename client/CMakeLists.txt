@@ -1,7 +1,7 @@
 # headway_client: the Track client (replay), shared by the CLI and the tests.
 add_library(headway_client STATIC replay.cc)
 target_include_directories(headway_client PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(headway_client PUBLIC headway_core headway_grpc gRPC::grpc++)
+target_link_libraries(headway_client PUBLIC headway_api headway_core headway_grpc gRPC::grpc++)
 headway_target_warnings(headway_client)
 
 add_executable(headway

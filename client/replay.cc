@@ -9,34 +9,9 @@
 #include "core/io/json.h"
 #include "core/io/proto_convert.h"
 #include "headway/v1/positioning.grpc.pb.h"
+#include "server/api_convert.h"
 
 namespace headway::client {
-namespace {
-
-void ToProto(const Eigen::Vector3d& v, v1::Vector3* p) {
-  p->set_x(static_cast<float>(v.x()));
-  p->set_y(static_cast<float>(v.y()));
-  p->set_z(static_cast<float>(v.z()));
-}
-
-}  // namespace
-
-PositionEstimate FromProto(const v1::PositionUpdate& u) {
-  PositionEstimate e;
-  e.t_ns = u.t_ns();
-  e.step = static_cast<int64_t>(u.step());
-  e.x_m = u.x_m();
-  e.y_m = u.y_m();
-  e.floor = u.floor();
-  e.heading_rad = u.heading_rad();
-  e.heading_std_rad = u.heading_std_rad();
-  e.radius67_m = u.radius67_m();
-  e.radius95_m = u.radius95_m();
-  e.mode = static_cast<CarryingMode>(u.mode());
-  e.particles = u.particles();
-  e.step_length_m = u.step_length_m();
-  return e;
-}
 
 Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s) {
   Messages m;
@@ -103,19 +78,9 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     if (attempt > 0) open.mutable_open()->set_client_acked_seq(acked.load());
     // Always sent: a resumed session ignores it, and a session the server
     // lost entirely (a crash before its first snapshot) needs it again.
-    if (o.initial_pose) {
-      open.mutable_open()->mutable_initial_pose()->set_x_m(o.initial_pose->xy_m.x());
-      open.mutable_open()->mutable_initial_pose()->set_y_m(o.initial_pose->xy_m.y());
-      open.mutable_open()->mutable_initial_pose()->set_sigma_m(
-          static_cast<float>(o.initial_pose->sigma_m));
-    }
-    if (o.mag_calibration) {
-      v1::MagCalibration* c = open.mutable_open()->mutable_mag_calibration();
-      for (int i = 0; i < 9; ++i)
-        c->add_soft_iron_inv(o.mag_calibration->soft_iron_inv(i / 3, i % 3));
-      ToProto(o.mag_calibration->hard_iron_ut, c->mutable_hard_iron_ut());
-      c->set_field_ut(o.mag_calibration->field_ut);
-    }
+    if (o.initial_pose) api::ToProto(*o.initial_pose, open.mutable_open()->mutable_initial_pose());
+    if (o.mag_calibration)
+      api::ToProto(*o.mag_calibration, open.mutable_open()->mutable_mag_calibration());
     bool write_ok = stream->Write(open);
     v1::TrackResponse resp;
     if (write_ok && stream->Read(&resp) && resp.has_opened()) {
@@ -131,7 +96,7 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
           if (r.has_ack()) {
             acked = std::max<uint64_t>(acked.load(), r.ack().seq());
           } else if (r.has_update()) {
-            PositionEstimate e = FromProto(r.update());
+            PositionEstimate e = api::FromProto(r.update());
             if (e.step < next_step) continue;  // seen before a reconnect
             next_step = e.step + 1;
             if (o.on_update) o.on_update(e);

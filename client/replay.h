@@ -64,7 +64,6 @@ struct Messages {
   std::vector<int64_t> t_ns;  // device time of each message, for pacing
 };
 // An update as the estimate it carries.
-PositionEstimate FromProto(const v1::PositionUpdate& u);
 
 Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s);
 

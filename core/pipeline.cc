@@ -153,16 +153,27 @@ void Pipeline::Initialize(const filter::PoseInput& pose) {
   initialised_ = true;
 }
 
-absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) {
-  if (!pose.xy_m.allFinite() || !(pose.sigma_m > 0) || !std::isfinite(pose.sigma_m))
-    return absl::InvalidArgumentError("pose: position must be finite and sigma_m > 0");
+absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
+  if (!map_->Near(pose.xy_m, kInputMarginM))
+    return absl::InvalidArgumentError(
+        absl::StrCat("pose: position (", pose.xy_m.x(), ", ", pose.xy_m.y(), ") m is not within ",
+                     kInputMarginM, " m of the map (x ", map_->lo_m.x(), "..", map_->hi_m.x(),
+                     ", y ", map_->lo_m.y(), "..", map_->hi_m.y(), ")"));
+  if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
+    return absl::InvalidArgumentError(
+        absl::StrCat("pose: sigma_m must be in (0, ", kMaxInputSigmaM, "] m, got ", pose.sigma_m));
   return absl::OkStatus();
 }
 
-absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) {
-  if (!std::isfinite(fix.x_m) || !std::isfinite(fix.y_m) || !(fix.accuracy_m >= 0) ||
-      !std::isfinite(fix.accuracy_m))
-    return absl::InvalidArgumentError("beacon fix: position must be finite and accuracy_m >= 0");
+absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) const {
+  if (!map_->Near(Eigen::Vector2d(fix.x_m, fix.y_m), kInputMarginM))
+    return absl::InvalidArgumentError(
+        absl::StrCat("beacon fix: position (", fix.x_m, ", ", fix.y_m, ") m is not within ",
+                     kInputMarginM, " m of the map (x ", map_->lo_m.x(), "..", map_->hi_m.x(),
+                     ", y ", map_->lo_m.y(), "..", map_->hi_m.y(), ")"));
+  if (!(fix.accuracy_m >= 0 && fix.accuracy_m <= kMaxInputSigmaM))
+    return absl::InvalidArgumentError(absl::StrCat("beacon fix: accuracy_m must be in [0, ",
+                                                   kMaxInputSigmaM, "] m, got ", fix.accuracy_m));
   return absl::OkStatus();
 }
 

@@ -167,8 +167,11 @@ class Pipeline {
   absl::Status AddBeaconScan(const BeaconScan& scan);
   // What SetPose, AddBeaconFix and AddBeaconScan refuse, checked without
   // applying (they depend on the message alone).
-  static absl::Status CheckPose(const filter::PoseInput& pose);
-  static absl::Status CheckBeaconFix(const BeaconFix& fix);
+  // Positions must lie within kInputMarginM of the map's extent, spreads
+  // and accuracies within (0, kMaxInputSigmaM].
+  static constexpr double kInputMarginM = 100, kMaxInputSigmaM = 1000;
+  absl::Status CheckPose(const filter::PoseInput& pose) const;
+  absl::Status CheckBeaconFix(const BeaconFix& fix) const;
   static absl::Status CheckBeaconScan(const BeaconScan& scan);
 
   bool initialised() const { return initialised_; }

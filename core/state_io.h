@@ -62,6 +62,14 @@ class StateWriter {
 // Reads what StateWriter wrote. Reads past the end, or absurd container
 // sizes, set failed() and yield zeros, so a corrupt snapshot is detected
 // by the caller rather than crashing.
+// True when the first n values are all within [lo, hi] (so not NaN).
+template <typename T>
+bool AllWithin(const T* v, size_t n, T lo, T hi) {
+  for (size_t i = 0; i < n; ++i)
+    if (!(v[i] >= lo && v[i] <= hi)) return false;
+  return true;
+}
+
 class StateReader {
  public:
   explicit StateReader(const std::string& bytes) : p_(bytes.data()), end_(p_ + bytes.size()) {}
@@ -104,6 +112,11 @@ class StateReader {
   bool failed() const { return failed_; }
   bool at_end() const { return p_ == end_; }
   void Fail() { failed_ = true; }
+  // Fails unless `ok`: for values that parse but cannot be (a heading of
+  // 1e32 rad, a weight of -3), so damaged state is refused, not run.
+  void Require(bool ok) {
+    if (!ok) failed_ = true;
+  }
 
  private:
   uint64_t Count();

@@ -3,6 +3,7 @@
 set(HEADWAY_PROTOS
   headway/v1/hwlog.proto
   headway/v1/sensors.proto
+  headway/v1/state.proto
 )
 
 set(PROTO_OUT ${CMAKE_CURRENT_BINARY_DIR})

@@ -1,12 +1,26 @@
+find_package(OpenSSL REQUIRED)  # SHA-256 for snapshot file names
+
+# headway_api: headway.v1 API messages <-> core types, for the server and
+# the clients.
+add_library(headway_api STATIC api_convert.cc)
+target_include_directories(headway_api PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(headway_api PUBLIC headway_core headway_grpc absl::strings)
+headway_target_warnings(headway_api)
+
 # headway_server: the Positioning service (transport around core's Pipeline).
 add_library(headway_server STATIC
+  auth.cc
   log.cc
   options_file.cc
   positioning_service.cc
+  service_stats.cc
+  session_registry.cc
+  session_store.cc
+  track_reactor.cc
 )
 target_include_directories(headway_server PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(headway_server PUBLIC headway_core headway_grpc gRPC::grpc++ absl::strings
-  absl::str_format absl::time)
+target_link_libraries(headway_server PUBLIC headway_api headway_core headway_grpc gRPC::grpc++
+  absl::strings absl::str_format absl::time OpenSSL::Crypto)
 headway_target_warnings(headway_server)
 
 add_executable(headwayd headwayd_main.cc)

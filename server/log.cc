@@ -1,5 +1,6 @@
 #include "server/log.h"
 
+#include <algorithm>
 #include <cstdio>
 
 #include "absl/strings/str_cat.h"
@@ -9,25 +10,48 @@
 namespace headway::server {
 namespace {
 
-void AppendValue(absl::string_view v, std::string* out) {
-  const bool plain = !v.empty() && v.find_first_of(" \"=\t\n\\") == absl::string_view::npos;
+void AppendValue(absl::string_view value, std::string* out) {
+  constexpr size_t kMaxValueBytes = 256;
+  std::string v(value.substr(0, kMaxValueBytes));
+  if (v.size() < value.size()) absl::StrAppend(&v, "...(", value.size(), " bytes)");
+  const bool plain = !v.empty() && std::all_of(v.begin(), v.end(), [](char c) {
+    return c > 0x20 && c < 0x7f && c != '"' && c != '=' && c != '\\';
+  });
   if (plain) {
     out->append(v.data(), v.size());
-    return;
-  }
-  out->push_back('"');
-  for (char c : v) {
-    if (c == '"' || c == '\\') out->push_back('\\');
-    if (c == '\n') {
-      out->append("\\n");
-      continue;
+  } else {
+    out->push_back('"');
+    for (const char c : v) {
+      if (c == '"' || c == '\\') {
+        out->push_back('\\');
+        out->push_back(c);
+      } else if (c == '\n') {
+        out->append("\\n");
+      } else if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
+        absl::StrAppend(out, "\\x", absl::Hex(static_cast<unsigned char>(c), absl::kZeroPad2));
+      } else {
+        out->push_back(c);
+      }
     }
-    out->push_back(c);
+    out->push_back('"');
   }
-  out->push_back('"');
 }
 
 }  // namespace
+
+std::string Echo(absl::string_view text, size_t max_bytes) {
+  std::string out;
+  const absl::string_view shown = text.substr(0, max_bytes);
+  for (unsigned char c : shown) {
+    if (c >= 0x20 && c < 0x7f) {
+      out.push_back(static_cast<char>(c));
+    } else {
+      absl::StrAppend(&out, "\\x", absl::Hex(c, absl::kZeroPad2));
+    }
+  }
+  if (shown.size() < text.size()) absl::StrAppend(&out, "...(", text.size(), " bytes)");
+  return out;
+}
 
 std::string FormatLogLine(int64_t unix_us, LogLevel level, absl::string_view event,
                           std::initializer_list<LogField> fields) {

@@ -1,6 +1,9 @@
-// The headway.v1.Positioning service (gRPC callback API): sessions, the
-// Track stream and the unary session and map RPCs. Transport only: the
-// positioning itself is core's Pipeline, run on a worker pool.
+// The headway.v1.Positioning service (gRPC callback API): the unary session
+// and map RPCs and the session lifecycle. The Track stream's protocol is in
+// track_reactor.h, sessions in session_registry.h, their persistence in
+// session_store.h, tokens in auth.h, message conversion in api_convert.h.
+// Transport only: the positioning itself is core's Pipeline, run on a
+// worker pool.
 #ifndef HEADWAY_SERVER_POSITIONING_SERVICE_H_
 #define HEADWAY_SERVER_POSITIONING_SERVICE_H_
 
@@ -17,6 +20,11 @@
 #include "core/map/floor_map.h"
 #include "core/pipeline.h"
 #include "headway/v1/positioning.grpc.pb.h"
+#include "server/auth.h"
+#include "server/service_stats.h"
+#include "server/session_registry.h"
+#include "server/session_store.h"
+#include "server/stream_table.h"
 #include "server/worker_pool.h"
 
 namespace headway::server {
@@ -24,21 +32,27 @@ namespace headway::server {
 struct ServiceOptions {
   // Bearer token -> user. Empty: no authentication, every caller is the
   // user "anonymous" (only sensible with --insecure on loopback).
-  std::map<std::string, std::string> tokens;
+  TokenMap tokens;
   int max_sessions = 10000;
-  int max_batch_samples = 20000;  // a batch longer than this is refused
+  int max_sessions_per_user = 64;  // so that one user cannot take every slot
+  int max_batch_samples = 20000;   // a batch longer than this is refused
   int worker_threads = 2;
   // Transport only (headwayd --pipeline=null): batches are checked and
   // acknowledged but not positioned; for measuring the transport's share.
   bool null_pipeline = false;
   PipelineOptions pipeline;  // per session (the seed is fixed: reproducible sessions)
   // Sessions are snapshotted here (one file per session) every
-  // snapshot_interval_s and by SaveAll() at shutdown, and restored at start.
+  // snapshot_interval_s (those that changed) and by SaveAll() at shutdown,
+  // and restored at start. Empty: sessions do not outlive the process.
   std::string state_dir;
   double snapshot_interval_s = 30;
   // Sessions without a stream for this long are ended (their learnt user
   // state kept); 0 = never.
   double idle_timeout_s = 3600;
+  // Track streams that send nothing for this long are cut off (CANCELLED),
+  // freeing their connection's slot; the session stays. Phones send a batch
+  // every second or so. 0 = never.
+  double stream_idle_timeout_s = 120;
   // A one-line key=value stats log every this many seconds; 0 = never.
   double stats_interval_s = 60;
 
@@ -57,9 +71,9 @@ struct ServedMap {
   filter::MapContext context;
 };
 
-// Reads "token user" lines (# comments, blank lines allowed); errors name
-// the file and line.
-absl::StatusOr<std::map<std::string, std::string>> ReadTokensFile(const std::string& path);
+// Session and map ids: 1-128 bytes of UTF-8 without control characters;
+// INVALID_ARGUMENT naming `field` otherwise.
+grpc::Status CheckId(absl::string_view id, absl::string_view field);
 
 class PositioningService final : public v1::Positioning::CallbackService {
  public:
@@ -69,14 +83,17 @@ class PositioningService final : public v1::Positioning::CallbackService {
                      const CarryingModeClassifier* modes);
   ~PositioningService() override;
 
-  // Restores the sessions snapshotted in state_dir; returns how many (files
-  // that cannot be restored are reported and left in place).
+  // Restores the sessions in the store; returns how many (records that
+  // cannot be restored are reported and left in place).
   absl::StatusOr<int> LoadAll();
-  // Snapshots every session into state_dir (atomically per file).
+  // Snapshots every session that changed since its last snapshot, and what
+  // users learnt. Positioning goes on meanwhile: a session is locked only
+  // while its state is serialized, not while it is written.
   absl::Status SaveAll();
   // False when the workers are wedged (see ServiceOptions::wedge_timeout_s).
   bool Healthy() const;
   WorkerPool& worker_pool_for_testing() { return pool_; }
+  size_t live_streams_for_testing() { return streams_.size(); }
 
   grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* Track(
       grpc::CallbackServerContext* context) override;
@@ -99,42 +116,33 @@ class PositioningService final : public v1::Positioning::CallbackService {
       grpc::CallbackServerContext* context, const v1::CalibrateMagnetometerRequest* request,
       v1::CalibrateMagnetometerResponse* response) override;
 
-  struct Session;
-  class TrackReactor;
-
  private:
-  // The caller's user, or UNAUTHENTICATED.
-  grpc::Status Authenticate(const grpc::CallbackServerContext* context, std::string* user) const;
-  // Opens or resumes a session for `user` and attaches it to a stream.
-  grpc::Status Attach(const std::string& user, const v1::OpenSession& open,
+  friend class TrackReactor;
+
+  // Opens or resumes `user`'s session for the stream `stream`; a stream
+  // still attached to it is fenced off (the phone's new connection wins).
+  grpc::Status Attach(const std::string& user, uint64_t stream, const v1::OpenSession& open,
                       std::shared_ptr<Session>* session, bool* resumed);
-  void Detach(const std::shared_ptr<Session>& session, bool end);
-  // A session the user may see, or NOT_FOUND / PERMISSION_DENIED.
-  grpc::Status Find(const std::string& user, const std::string& id,
-                    std::shared_ptr<Session>* session);
-  // Authenticate + Find.
+  // The stream lets go of the session (when it still holds it), ending it
+  // when asked.
+  void Detach(const std::shared_ptr<Session>& session, uint64_t stream, bool end);
+  // Ends a session (s->mu held): its learnt state is kept for the user's
+  // next one, its stored snapshot removed.
+  void EndLocked(Session& s);
+  // Authenticate + the caller's session `id`, or NOT_FOUND.
   grpc::Status CallersSession(const grpc::CallbackServerContext* context, const std::string& id,
                               std::shared_ptr<Session>* session);
   void Describe(const Session& s, v1::SessionInfo* info) const;
-
-  std::string SessionPath(const std::string& id) const;
-  absl::Status Save(Session& s);
-  void MaintenanceLoop();  // snapshots, idle expiry, stats
+  void MaintenanceLoop();  // snapshots, idle expiry, silent streams, stats
   void ExpireIdle();
-  void LogStats(double interval_s);
-  // Ends a session: its learnt state is kept for the user's next one.
-  void EndLocked(const std::shared_ptr<Session>& s);  // mu_ and s->mu held
-  void RecordBatch(double seconds, size_t samples, size_t updates);
 
   ServiceOptions options_;
   std::map<std::string, std::unique_ptr<ServedMap>> maps_;
   const CarryingModeClassifier* modes_;
-  std::mutex mu_;                                             // guards sessions_
-  std::map<std::string, std::shared_ptr<Session>> sessions_;  // by session id
-  std::map<std::string, UserState> users_;  // learnt per user, for the next session
-  std::mutex stats_mu_;                     // guards the figures since the last stats line
-  std::vector<float> batch_ms_;
-  int64_t stat_batches_ = 0, stat_samples_ = 0, stat_updates_ = 0;
+  SessionRegistry sessions_;
+  std::unique_ptr<SessionStore> store_;  // null without a state_dir
+  ServiceStats stats_;
+  StreamTable streams_;
   WorkerPool pool_;
   std::mutex stop_mu_;
   std::condition_variable stop_cv_;
@@ -143,7 +151,7 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // queued (the last one ran).
   std::atomic<int64_t> heartbeat_queued_ns_{0};
   std::mutex save_mu_;  // one SaveAll at a time
-  std::thread snapshotter_;
+  std::thread maintenance_;
 };
 
 }  // namespace headway::server

@@ -243,6 +243,11 @@ void Opf::LoadState(StateReader* r) {
   r->Get(&counters_.recoveries);
   r->Get(&counters_.wall_deaths);
   LoadEstimate(r, &estimate_);
+  const size_t n_ok = static_cast<size_t>(n);
+  r->Require(AllWithin(x_.data(), n_ok, -1e6f, 1e6f) && AllWithin(y_.data(), n_ok, -1e6f, 1e6f) &&
+             AllWithin(offset_.data(), n_ok, -1e3f, 1e3f) &&
+             AllWithin(heading_.data(), n_ok, -1e3f, 1e3f) &&
+             AllWithin(w_.data(), n_ok, 0.0f, 1e30f));
 }
 
 // ------------------------------------------------------------------- KF --
@@ -332,6 +337,9 @@ void Kf::LoadState(StateReader* r) {
   r->Get(&p_);
   r->Get(&heading_rad_);
   r->Get(&counters_.steps);
+  r->Require(AllWithin(x_.data(), 2, -1e6, 1e6) && std::abs(x_.z()) < 1e3 && p_.allFinite() &&
+             p_.diagonal().minCoeff() >= 0 && p_.cwiseAbs().maxCoeff() < 1e12 &&
+             std::abs(heading_rad_) < 1e3);
 }
 
 // ------------------------------------------------------------------ PDR --
@@ -383,6 +391,8 @@ void Pdr::LoadState(StateReader* r) {
   r->Get(&heading_rad_);
   r->Get(&sigma_m_);
   r->Get(&counters_.steps);
+  r->Require(AllWithin(xy_m_.data(), 2, -1e6, 1e6) && std::abs(bias_rad_) < 1e3 &&
+             std::abs(heading_rad_) < 1e3 && sigma_m_ >= 0 && sigma_m_ < 1e7);
 }
 
 }  // namespace headway::filter

@@ -19,6 +19,26 @@ MapContext::MapContext(const map::FloorMap& m)
       field_ut(m.field_ut),
       dip_deg(m.dip_deg) {
   BuildPathGrid(m);
+  bool any = false;
+  auto grow = [&](const Eigen::Vector2d& p) {
+    lo_m = any ? lo_m.cwiseMin(p) : p;
+    hi_m = any ? hi_m.cwiseMax(p) : p;
+    any = true;
+  };
+  if (!m.image.empty()) {
+    grow(m.origin_m);
+    grow(m.origin_m + Eigen::Vector2d(m.width_m(), m.height_m()));
+  }
+  for (const auto* segments : {&m.walls, &m.paths})
+    for (const map::Segment& s : *segments) {
+      grow(s.a);
+      grow(s.b);
+    }
+  for (const map::MapBeacon& b : m.beacons) grow(b.xy_m);
+  if (!any) {
+    lo_m = Eigen::Vector2d::Constant(-kUnboundedExtentM);
+    hi_m = Eigen::Vector2d::Constant(kUnboundedExtentM);
+  }
   if (m.image.empty() || m.image.type() != CV_8UC1) return;
   cols_ = m.image.cols;
   rows_ = m.image.rows;
@@ -132,6 +152,9 @@ void LoadEstimate(StateReader* r, FilterEstimate* e) {
   e->particles = n;
   r->Get(&e->heading_bias_rad);
   r->Get(&e->mode_label);
+  r->Require(e->xy_m.allFinite() && std::isfinite(e->heading_rad) && n >= 0 &&
+             std::isfinite(e->heading_bias_rad) && static_cast<int>(e->mode_label) >= 0 &&
+             static_cast<int>(e->mode_label) < kNumCarryingModes);
 }
 
 }  // namespace headway::filter

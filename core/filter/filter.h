@@ -36,6 +36,16 @@ struct MapContext {
   // Map heading = magnetic heading + this (declination + north rotation).
   double map_from_magnetic_rad = 0;
   double field_ut = 0, dip_deg = 0;  // the site's field (0: unknown)
+  // The map's extent (its image, walls, paths and beacons), map frame, m;
+  // +-kUnboundedExtentM for a map with none of them.
+  Eigen::Vector2d lo_m, hi_m;
+  static constexpr double kUnboundedExtentM = 1e5;
+  // Is `p` within the extent grown by `margin_m`? Positions given from
+  // outside (poses, fixes) must be, or they poison every later estimate.
+  bool Near(const Eigen::Vector2d& p, double margin_m) const {
+    return p.allFinite() && (p.array() >= lo_m.array() - margin_m).all() &&
+           (p.array() <= hi_m.array() + margin_m).all();
+  }
 
   // Eqs. (5-6) for one particle: the heading pulled towards the direction
   // of the nearest accessible path within the constraint distance (looked up
@@ -51,9 +61,10 @@ struct MapContext {
       const float dir = path_dirs_[cell * kPathDirsPerCell + k];
       if (!(dir >= -10)) break;  // NaN: no more directions
       // Both ways along the path.
+      // Wrapped without a loop: a restored or absurd heading of 1e32 rad
+      // must not spin forever (a loop adding 2 pi changes nothing there).
       float d = heading_rad - dir;
-      while (d > 3.1415927f) d -= 6.2831853f;
-      while (d < -3.1415927f) d += 6.2831853f;
+      d -= 6.2831853f * std::nearbyint(d * 0.15915494f);
       float r = dir;
       if (d > 1.5707963f) {
         d -= 3.1415927f;

@@ -8,6 +8,15 @@
 namespace headway::filter {
 namespace {
 
+bool FiniteModel(const StepLengthModel& m) {
+  return std::isfinite(m.alpha_m_per_hz) && std::isfinite(m.beta_m_per_var) &&
+         std::isfinite(m.gamma_m);
+}
+
+}  // namespace
+
+namespace {
+
 // Circular mean and spread of weighted angles.
 void CircularStats(double s, double c, double w, double* mean, double* std) {
   *mean = std::atan2(s, c);
@@ -575,6 +584,24 @@ void Mpf::LoadState(StateReader* r) {
   r->Get(&counters_.radius_deaths);
   r->Get(&counters_.weight_deaths);
   r->Get(&counters_.mode_splits);
+  // Values a running filter cannot hold are damage: refused, not run.
+  const size_t n_ok = static_cast<size_t>(n_);
+  constexpr float kMaxCoordM = 1e6f, kMaxAngleRad = 1e3f, kMaxParam = 1e3f;
+  r->Require(AllWithin(x_.data(), n_ok, -kMaxCoordM, kMaxCoordM) &&
+             AllWithin(y_.data(), n_ok, -kMaxCoordM, kMaxCoordM) &&
+             AllWithin(bias_.data(), n_ok, -kMaxAngleRad, kMaxAngleRad) &&
+             AllWithin(heading_.data(), n_ok, -kMaxAngleRad, kMaxAngleRad) &&
+             AllWithin(alpha_.data(), n_ok, -kMaxParam, kMaxParam) &&
+             AllWithin(beta_.data(), n_ok, -kMaxParam, kMaxParam) &&
+             AllWithin(gamma_.data(), n_ok, -kMaxParam, kMaxParam) &&
+             AllWithin(factor_.data(), n_ok, 0.0f, 1.0f) &&
+             AllWithin(label_.data(), n_ok, uint8_t{0}, kChangedLabel) &&
+             AllWithin(p_record_.data(), p_record_.size(), 0.0, 1.0) &&
+             static_cast<int>(mode_) >= 0 && static_cast<int>(mode_) < kNumCarryingModes &&
+             static_cast<int>(split_to_) >= 0 && static_cast<int>(split_to_) < kNumCarryingModes &&
+             split_label_ <= kChangedLabel && std::abs(split_offset_rad_) < kMaxAngleRad &&
+             std::abs(accepted_offset_rad_.value_or(0)) < kMaxAngleRad && FiniteModel(model_) &&
+             FiniteModel(learnt_));
   std::fill(dead_.begin(), dead_.end(), 0);
   LoadEstimate(r, &estimate_);
 }

@@ -18,6 +18,7 @@
 #include "grpcpp/grpcpp.h"
 #include "gtest/gtest.h"
 #include "opencv2/imgcodecs.hpp"
+#include "server/api_convert.h"
 
 namespace headway::server {
 namespace {
@@ -195,7 +196,7 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
   auto read_until_ack = [&](Stream* stream, uint64_t seq) {
     v1::TrackResponse r;
     while (stream->Read(&r)) {
-      if (r.has_update()) track.push_back(client::FromProto(r.update()));
+      if (r.has_update()) track.push_back(api::FromProto(r.update()));
       if (r.has_ack() && r.ack().seq() == seq) return true;
     }
     return false;
@@ -253,7 +254,7 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
   ASSERT_TRUE(stream->Write(close));
   stream->WritesDone();
   while (stream->Read(&r))
-    if (r.has_update()) track.push_back(client::FromProto(r.update()));
+    if (r.has_update()) track.push_back(api::FromProto(r.update()));
   ASSERT_TRUE(stream->Finish().ok());
   EXPECT_GT(track.size(), before_resume);
   ExpectSameTracks(track, Reference());
@@ -432,7 +433,9 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
                 "beacon fix");
   expect_finish("tok-alice", {OpenMsg("s"), OpenMsg("s")}, grpc::StatusCode::INVALID_ARGUMENT,
                 "only be the first");
-  expect_finish("tok-bob", {OpenMsg("s")}, grpc::StatusCode::PERMISSION_DENIED, "another user");
+  // Bob's "s" is his own (ids are unique per user): opened, then left
+  // without 'close'.
+  expect_finish("tok-bob", {OpenMsg("s")}, grpc::StatusCode::INVALID_ARGUMENT, "without 'close'");
   // The session kept exactly its one applied batch.
   v1::GetSessionRequest get;
   get.set_session_id("s");
@@ -449,7 +452,8 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
     grpc::ClientContext ctx;
     ctx.AddMetadata("authorization", "Bearer tok-bob");
     auto stub = v1::Positioning::NewStub(Channel());
-    EXPECT_EQ(stub->GetSession(&ctx, get, &info).error_code(), grpc::StatusCode::PERMISSION_DENIED);
+    ASSERT_TRUE(stub->GetSession(&ctx, get, &info).ok());
+    EXPECT_EQ(info.last_acked_seq(), 0u);  // Bob's own, untouched by Alice's batches
   }
   // A resent batch 1 is acknowledged and ignored; batch 2 then applies.
   {
@@ -475,26 +479,72 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
   }
 }
 
-TEST_F(PositioningServiceTest, SecondStreamForALiveSessionIsRefused) {
+TEST_F(PositioningServiceTest, ANewStreamTakesTheSessionOverFromAConnectionThatDiedSilently) {
+  // A phone's connection dies without a FIN (network switch, frozen app):
+  // its old stream looks alive, and the phone's new stream must win.
   grpc::ClientContext ctx1;
   auto first = Open(&ctx1, "tok-alice");
   ASSERT_TRUE(first->Write(OpenMsg("live")));
+  ASSERT_TRUE(first->Write(Batch(1, 1'000'000'000, 0)));
   v1::TrackResponse resp;
   ASSERT_TRUE(first->Read(&resp));
   ASSERT_TRUE(resp.has_opened());
+  ASSERT_TRUE(first->Read(&resp));
+  ASSERT_TRUE(resp.has_ack());
   grpc::ClientContext ctx2;
   auto stub2 = v1::Positioning::NewStub(Channel());
   ctx2.AddMetadata("authorization", "Bearer tok-alice");
   auto second = stub2->Track(&ctx2);
-  second->Write(OpenMsg("live"));
-  second->WritesDone();
+  ASSERT_TRUE(second->Write(OpenMsg("live")));
+  ASSERT_TRUE(second->Read(&resp));
+  ASSERT_TRUE(resp.has_opened());
+  EXPECT_TRUE(resp.opened().resumed());
+  EXPECT_EQ(resp.opened().last_acked_seq(), 1u);
+  // The old stream is cut off; what it still sends is not applied.
+  first->Write(Batch(2, 1'010'000'000, 0));
+  while (first->Read(&resp)) EXPECT_FALSE(resp.has_ack());
+  EXPECT_FALSE(first->Finish().ok());
+  ASSERT_TRUE(second->Write(Batch(2, 1'010'000'000, 0)));
+  ASSERT_TRUE(second->Read(&resp));
+  ASSERT_TRUE(resp.has_ack());
+  EXPECT_EQ(resp.ack().seq(), 2u);
+  // The owner may end it while a stream holds it; that stream is cut off.
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-alice");
+    v1::EndSessionRequest end;
+    end.set_session_id("live");
+    v1::SessionInfo info;
+    ASSERT_TRUE(v1::Positioning::NewStub(Channel())->EndSession(&ctx, end, &info).ok());
+    EXPECT_EQ(info.last_acked_seq(), 2u);
+  }
   while (second->Read(&resp)) {
   }
-  EXPECT_EQ(second->Finish().error_code(), grpc::StatusCode::ABORTED);
-  first->WritesDone();
-  while (first->Read(&resp)) {
+  EXPECT_FALSE(second->Finish().ok());
+}
+
+TEST_F(PositioningServiceTest, SessionIdsAreUniquePerUser) {
+  for (const char* token : {"tok-alice", "tok-bob"}) {
+    grpc::ClientContext ctx;
+    auto stream = Open(&ctx, token);
+    ASSERT_TRUE(stream->Write(OpenMsg("s1")));
+    v1::TrackResponse resp;
+    ASSERT_TRUE(stream->Read(&resp));
+    ASSERT_TRUE(resp.has_opened()) << token;
+    EXPECT_FALSE(resp.opened().resumed()) << token;
+    stream->WritesDone();
+    while (stream->Read(&resp)) {
+    }
+    stream->Finish();
   }
-  EXPECT_TRUE(first->Finish().ok());
+  // Another user's id is not this user's: NOT_FOUND, as for any unknown id.
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-bob");
+  v1::GetSessionRequest get;
+  get.set_session_id("alice-only");
+  v1::SessionInfo info;
+  EXPECT_EQ(v1::Positioning::NewStub(Channel())->GetSession(&ctx, get, &info).error_code(),
+            grpc::StatusCode::NOT_FOUND);
 }
 
 TEST_F(PositioningServiceTest, CalibratesAMagnetometerCapture) {

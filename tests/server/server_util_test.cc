@@ -22,6 +22,18 @@ TEST(LogTest, FormatsLogfmtWithQuotedValues) {
             "ts=2026-12-13T23:10:02.117Z level=info event=stats a=\"x=y\" b=\"2\\n3\"");
 }
 
+TEST(LogTest, UserTextIsCutAndEscaped) {
+  // A 1 MB map id made a 1 MB log line (issue 13, probe finding 13).
+  const std::string huge(1 << 20, 'm');
+  const std::string line = FormatLogLine(0, LogLevel::kInfo, "e", {{"map", huge}});
+  EXPECT_LT(line.size(), 400u);
+  EXPECT_THAT(line, testing::HasSubstr("...(1048576 bytes)"));
+  EXPECT_THAT(FormatLogLine(0, LogLevel::kInfo, "e", {{"v", "a\x1b[2Jb"}}),
+              testing::EndsWith("v=\"a\\x1b[2Jb\""));
+  EXPECT_EQ(Echo("s\xff\n"), "s\\xff\\x0a");
+  EXPECT_EQ(Echo(std::string(100, 'x'), 4), "xxxx...(100 bytes)");
+}
+
 class OptionsFileTest : public ::testing::Test {
  protected:
   std::string Write(const std::string& text) {

@@ -1,0 +1,27 @@
+// Bearer tokens: who is calling.
+#ifndef HEADWAY_SERVER_AUTH_H_
+#define HEADWAY_SERVER_AUTH_H_
+
+#include <map>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "grpcpp/grpcpp.h"
+
+namespace headway::server {
+
+// Token -> user.
+using TokenMap = std::map<std::string, std::string>;
+
+// Reads "token user" lines (# comments, blank lines allowed); errors name
+// the file and line.
+absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path);
+
+// The caller's user from its "authorization: Bearer TOKEN" metadata, or
+// UNAUTHENTICATED. With no tokens every caller is "anonymous".
+grpc::Status Authenticate(const TokenMap& tokens, const grpc::ServerContextBase& context,
+                          std::string* user);
+
+}  // namespace headway::server
+
+#endif  // HEADWAY_SERVER_AUTH_H_

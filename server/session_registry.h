@@ -1,0 +1,80 @@
+// The sessions a server holds, keyed by (user, session id): ids are unique
+// per user, so two users may both have an "s1".
+#ifndef HEADWAY_SERVER_SESSION_REGISTRY_H_
+#define HEADWAY_SERVER_SESSION_REGISTRY_H_
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <deque>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "core/pipeline.h"
+
+namespace headway::server {
+
+// One user's positioning session. `mu` guards everything below it.
+struct Session {
+  std::string id, user, map_id;
+  std::mutex mu;
+  std::unique_ptr<Pipeline> pipeline;
+  uint64_t last_acked_seq = 0;
+  uint64_t durable_seq = 0;  // the last batch in a snapshot the store holds
+  bool saved = false;        // the store holds a snapshot at durable_seq
+  uint64_t samples = 0;
+  // The updates of the last kRecentBatches batches applied, serialized, for
+  // a client that resumes without having received them.
+  static constexpr size_t kRecentBatches = 8;
+  std::deque<std::pair<uint64_t, std::vector<std::string>>> recent;
+  // The stream attached (0: none). A newer stream of the same user takes
+  // the session over; the older one is fenced: its next message is refused.
+  // Atomic so that stats can count streaming sessions without taking `mu`.
+  std::atomic<uint64_t> stream{0};
+  bool ended = false;  // removed from the registry; never saved again
+  std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
+  // Held while the store writes or removes this session's snapshot, so that
+  // an ending session's file is not written back after it was removed.
+  std::mutex store_mu;
+};
+
+class SessionRegistry {
+ public:
+  SessionRegistry(int max_sessions, int max_sessions_per_user)
+      : max_sessions_(max_sessions), max_per_user_(max_sessions_per_user) {}
+
+  // The user's session `id`, or null.
+  std::shared_ptr<Session> Find(const std::string& user, const std::string& id) const;
+  // Adds a session: ALREADY_EXISTS when (user, id) is taken, RESOURCE_EXHAUSTED
+  // when the server or this user is at its limit.
+  absl::Status Insert(std::shared_ptr<Session> s);
+  // Removes a session (no-op when it is not there).
+  void Erase(const Session& s);
+  std::vector<std::shared_ptr<Session>> All() const;
+  std::vector<std::shared_ptr<Session>> OfUser(const std::string& user) const;
+  size_t size() const;
+
+  // What each user's ended sessions learnt, for their next session.
+  UserState LearntBy(const std::string& user) const;
+  void SetLearnt(const std::string& user, const UserState& u);
+  std::map<std::string, UserState> AllLearnt() const;
+  void SetAllLearnt(std::map<std::string, UserState> users);
+
+ private:
+  const int max_sessions_, max_per_user_;
+  // Never held while a session's `mu` is taken: a session busy with a
+  // batch must not stall every other call.
+  mutable std::mutex mu_;
+  std::map<std::pair<std::string, std::string>, std::shared_ptr<Session>> sessions_;
+  std::map<std::string, int> per_user_;
+  std::map<std::string, UserState> learnt_;
+};
+
+}  // namespace headway::server
+
+#endif  // HEADWAY_SERVER_SESSION_REGISTRY_H_

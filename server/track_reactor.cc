@@ -1,0 +1,331 @@
+#include "server/track_reactor.h"
+
+#include <algorithm>
+#include <chrono>
+
+#include "absl/strings/str_cat.h"
+#include "core/io/proto_convert.h"
+#include "server/api_convert.h"
+#include "server/log.h"
+#include "server/positioning_service.h"
+
+namespace headway::server {
+namespace {
+
+grpc::Status Invalid(const std::string& m) {
+  return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, m);
+}
+grpc::Status FromAbsl(const absl::Status& s) {
+  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
+}
+
+// What a held beacon or pose message costs in memory, roughly.
+size_t HeldBytes(const v1::TrackRequest& req) {
+  size_t n = 64;
+  if (req.has_beacon_scan())
+    for (const v1::BeaconObservation& o : req.beacon_scan().observations()) n += 48 + o.id().size();
+  return n;
+}
+
+}  // namespace
+
+TrackReactor::TrackReactor(PositioningService* service, grpc::CallbackServerContext* context,
+                           std::string user)
+    : service_(service), user_(std::move(user)), stream_(service->streams_.Add(context)) {
+  StartRead(&request_);
+}
+
+TrackReactor::TrackReactor(PositioningService* service, const grpc::Status& refused)
+    : service_(service) {
+  Finish(refused);
+}
+
+void TrackReactor::OnReadDone(bool ok) {
+  if (!ok) {
+    // The client half-closed, vanished or sent bytes that are not a
+    // TrackRequest (gRPC reports all three alike): keep the session.
+    Release(/*end_session=*/false);
+    FinishWith(got_close_ || !session_
+                   ? grpc::Status::OK
+                   : Invalid("the stream ended without 'close', or with a message that is not "
+                             "a TrackRequest; the session is kept (resume it with 'open')"));
+    return;
+  }
+  service_->streams_.Touch(stream_);
+  service_->pool_.Post([this] {
+    const grpc::Status st = Handle(request_);
+    if (!st.ok()) {
+      Log(LogLevel::kWarning, "stream_refused",
+          {{"user", user_},
+           {"session", session_ ? session_->id : request_.open().session_id()},
+           {"code", absl::StrCat(st.error_code())},
+           {"error", st.error_message()}});
+    }
+    if (!st.ok() || closing_) {
+      // The session is free (or gone) before the client sees the status,
+      // so an immediate reconnect can resume it.
+      Release(/*end_session=*/closing_ && st.ok());
+      FinishWith(st);
+      return;
+    }
+    std::lock_guard<std::mutex> lock(mu_);
+    ReadNextLocked();
+  });
+}
+
+void TrackReactor::ReadNextLocked() {
+  if (finish_pending_ || finished_) return;
+  if (writes_.size() > kMaxQueuedReplies) {
+    read_paused_ = true;  // OnWriteDone resumes once the client reads again
+    return;
+  }
+  StartRead(&request_);
+}
+
+void TrackReactor::OnWriteDone(bool ok) {
+  std::unique_lock<std::mutex> lock(mu_);
+  writes_.pop_front();
+  if (!ok) writes_.clear();  // the stream is gone
+  if (read_paused_ && writes_.size() <= kMaxQueuedReplies / 2) {
+    read_paused_ = false;
+    StartRead(&request_);  // on a dead stream it fails at once: cleanup follows
+  }
+  if (!writes_.empty()) {
+    StartWrite(&writes_.front());
+    return;
+  }
+  writing_ = false;
+  if (!finish_pending_) return;
+  finish_pending_ = false;
+  finished_ = true;
+  const grpc::Status st = finish_status_;
+  lock.unlock();  // Finish may run OnDone, which deletes this
+  Finish(st);
+}
+
+void TrackReactor::OnDone() {
+  Release(/*end_session=*/false);  // a cancelled stream
+  if (stream_ != 0) service_->streams_.Remove(stream_);
+  delete this;
+}
+
+grpc::Status TrackReactor::Handle(const v1::TrackRequest& req) {
+  if (!session_) {
+    if (!req.has_open()) return Invalid("the first message of a Track stream must be 'open'");
+    return Open(req.open());
+  }
+  // A newer stream of this user took the session over (the phone
+  // reconnected while this connection looked alive).
+  if (session_->stream.load() != stream_)
+    return grpc::Status(
+        grpc::StatusCode::ABORTED,
+        absl::StrCat("session '", Echo(session_->id), "' was taken over by a newer stream"));
+  switch (req.msg_case()) {
+    case v1::TrackRequest::kOpen:
+      return Invalid("'open' may only be the first message");
+    case v1::TrackRequest::kImu:
+      return ApplyBatch(req.imu());
+    case v1::TrackRequest::kBeaconFix:
+    case v1::TrackRequest::kBeaconScan:
+    case v1::TrackRequest::kPose:
+      return Hold(req);
+    case v1::TrackRequest::kClose: {
+      std::lock_guard<std::mutex> lock(session_->mu);
+      Pipeline& p = *session_->pipeline;
+      if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
+      v1::TrackResponse r;
+      r.mutable_closed()->set_steps(static_cast<uint64_t>(p.stats().steps));
+      r.mutable_closed()->set_samples(session_->samples);
+      Write(std::move(r));
+      closing_ = got_close_ = true;
+      return grpc::Status::OK;
+    }
+    case v1::TrackRequest::MSG_NOT_SET:
+      break;
+  }
+  return Invalid("empty TrackRequest");
+}
+
+grpc::Status TrackReactor::Open(const v1::OpenSession& open) {
+  bool resumed = false;
+  if (grpc::Status st = service_->Attach(user_, stream_, open, &session_, &resumed); !st.ok())
+    return st;
+  Log(LogLevel::kInfo, resumed ? "session_resumed" : "session_opened",
+      {{"user", user_}, {"session", session_->id}, {"map", session_->map_id}});
+  v1::TrackResponse r;
+  v1::SessionOpened* o = r.mutable_opened();
+  o->set_session_id(session_->id);
+  o->set_resumed(resumed);
+  std::lock_guard<std::mutex> lock(session_->mu);
+  o->set_last_acked_seq(session_->last_acked_seq);
+  Write(std::move(r));
+  if (resumed && open.has_client_acked_seq()) ResendRecent(open.client_acked_seq());
+  return grpc::Status::OK;
+}
+
+grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
+  std::lock_guard<std::mutex> lock(session_->mu);
+  Session& s = *session_;
+  if (s.stream.load() != stream_)  // taken over while this waited for the lock
+    return grpc::Status(
+        grpc::StatusCode::ABORTED,
+        absl::StrCat("session '", Echo(s.id), "' was taken over by a newer stream"));
+  Pipeline& p = *s.pipeline;
+  if (b.seq() <= s.last_acked_seq) {  // a resent batch: already applied
+    pending_.clear();                 // so were the messages sent before it
+    pending_bytes_ = 0;
+    Ack(b.seq());
+    return grpc::Status::OK;
+  }
+  if (b.seq() != s.last_acked_seq + 1)
+    return Invalid(absl::StrCat("batch seq ", b.seq(), " after ", s.last_acked_seq,
+                                ": batches must follow each other without gaps"));
+  const int64_t n =
+      b.has_packed() ? static_cast<int64_t>(b.packed().sensors().size()) : b.samples_size();
+  if (n == 0) return Invalid(absl::StrCat("batch ", b.seq(), " is empty"));
+  if (n > service_->options_.max_batch_samples)
+    return Invalid(absl::StrCat("batch ", b.seq(), " has ", n, " samples; at most ",
+                                service_->options_.max_batch_samples));
+  const auto started = std::chrono::steady_clock::now();
+  std::vector<ImuSample> samples;
+  if (absl::Status st = io::SamplesFromProto(b, &samples); !st.ok())
+    return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
+  // All or nothing: a bad sample refuses the batch before any is applied.
+  if (absl::Status st = p.CheckImu(samples); !st.ok())
+    return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
+  if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
+  std::vector<PositionEstimate> out;
+  for (size_t i = 0; i < samples.size() && !service_->options_.null_pipeline; ++i)
+    if (absl::Status st = p.AddImu(samples[i], &out); !st.ok()) return FromAbsl(st);
+  s.samples += samples.size();
+  s.last_acked_seq = b.seq();
+  s.last_activity = std::chrono::steady_clock::now();
+  service_->stats_.RecordBatch(std::chrono::duration<double>(s.last_activity - started).count(),
+                               samples.size(), out.size());
+  std::vector<std::string> sent;
+  for (const PositionEstimate& e : out) {
+    v1::TrackResponse r;
+    api::ToProto(e, r.mutable_update());
+    sent.push_back(r.SerializeAsString());
+    Write(std::move(r));
+  }
+  s.recent.emplace_back(b.seq(), std::move(sent));
+  if (s.recent.size() > Session::kRecentBatches) s.recent.pop_front();
+  Ack(b.seq());
+  return grpc::Status::OK;
+}
+
+// Checked now, applied with the next batch (its ack covers them): a
+// resuming client resends what it sent after the last acked batch, and
+// nothing is applied twice.
+grpc::Status TrackReactor::Hold(const v1::TrackRequest& req) {
+  PendingInput in;
+  absl::Status st;
+  const Pipeline& p = *session_->pipeline;  // its map and checks; state untouched
+  if (req.has_beacon_fix()) {
+    in = io::FromProto(req.beacon_fix());
+    st = p.CheckBeaconFix(std::get<BeaconFix>(in));
+  } else if (req.has_beacon_scan()) {
+    in = io::FromProto(req.beacon_scan());
+    st = Pipeline::CheckBeaconScan(std::get<BeaconScan>(in));
+  } else {
+    in = api::FromProto(req.pose());
+    st = p.CheckPose(std::get<filter::PoseInput>(in));
+  }
+  if (!st.ok()) return FromAbsl(st);
+  const size_t bytes = HeldBytes(req);
+  if (pending_.size() >= kMaxPending || pending_bytes_ + bytes > kMaxPendingBytes)
+    return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                        absl::StrCat("more than ", kMaxPending, " beacon and pose messages or ",
+                                     kMaxPendingBytes >> 20, " MiB of them without an IMU batch"));
+  pending_.push_back(std::move(in));
+  pending_bytes_ += bytes;
+  return grpc::Status::OK;
+}
+
+// The beacon and pose messages received since the last batch, in order.
+grpc::Status TrackReactor::ApplyPending(Pipeline& p) {
+  std::vector<PendingInput> pending = std::move(pending_);
+  pending_.clear();
+  pending_bytes_ = 0;
+  if (service_->options_.null_pipeline) return grpc::Status::OK;
+  for (const PendingInput& in : pending) {
+    absl::Status st;
+    if (const auto* fix = std::get_if<BeaconFix>(&in)) {
+      st = p.AddBeaconFix(*fix);
+    } else if (const auto* scan = std::get_if<BeaconScan>(&in)) {
+      st = p.AddBeaconScan(*scan);
+    } else {
+      st = p.SetPose(std::get<filter::PoseInput>(in));
+    }
+    if (!st.ok()) return FromAbsl(st);
+  }
+  return grpc::Status::OK;
+}
+
+// After a resume: the updates and acks of the batches applied after the
+// client's last ack (session mu held).
+void TrackReactor::ResendRecent(uint64_t client_acked) {
+  if (client_acked >= session_->last_acked_seq) return;
+  if (session_->recent.empty() || session_->recent.front().first > client_acked + 1)
+    Log(LogLevel::kWarning, "updates_lost",
+        {{"user", user_},
+         {"session", session_->id},
+         {"client_acked_seq", absl::StrCat(client_acked)},
+         {"error", "the client missed more batches than the server keeps"}});
+  for (const auto& [seq, updates] : session_->recent) {
+    if (seq <= client_acked) continue;
+    for (const std::string& bytes : updates) {
+      v1::TrackResponse r;
+      r.ParseFromString(bytes);
+      Write(std::move(r));
+    }
+    Ack(seq);
+  }
+}
+
+void TrackReactor::Ack(uint64_t seq) {
+  v1::TrackResponse r;
+  r.mutable_ack()->set_seq(seq);
+  r.mutable_ack()->set_durable_seq(std::min(seq, session_->durable_seq));
+  Write(std::move(r));
+}
+
+void TrackReactor::Write(v1::TrackResponse r) {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (finish_pending_ || finished_) return;
+  writes_.push_back(std::move(r));
+  if (!writing_) {
+    writing_ = true;
+    StartWrite(&writes_.front());
+  }
+}
+
+// Detaches from the session (once), ending it when asked.
+void TrackReactor::Release(bool end_session) {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (released_) return;
+    released_ = true;
+  }
+  if (session_) service_->Detach(session_, stream_, end_session);
+}
+
+// Finishes once the queued writes are out.
+void TrackReactor::FinishWith(const grpc::Status& st) {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (finish_pending_ || finished_) return;
+    if (writing_) {
+      finish_pending_ = true;
+      finish_status_ = st;
+      return;
+    }
+    finished_ = true;
+  }
+  // Outside the lock: once Finish is called OnDone may delete this on
+  // another thread.
+  Finish(st);
+}
+
+}  // namespace headway::server
