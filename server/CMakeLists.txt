@@ -14,6 +14,7 @@ add_library(headway_server STATIC
   options_file.cc
   positioning_service.cc
   service_stats.cc
+  transport.cc
   session_registry.cc
   session_store.cc
   track_reactor.cc

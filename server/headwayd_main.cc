@@ -24,6 +24,7 @@
 #include "server/log.h"
 #include "server/options_file.h"
 #include "server/positioning_service.h"
+#include "server/transport.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address:port to listen on");
 ABSL_FLAG(bool, insecure, false,
@@ -38,6 +39,17 @@ ABSL_FLAG(std::string, tokens, "",
           "tokens file: 'TOKEN USER' per line; clients send 'authorization: Bearer TOKEN'. "
           "Without it every caller is the user 'anonymous' (testing only)");
 ABSL_FLAG(int, max_sessions, 10000, "most sessions held at once");
+ABSL_FLAG(int, max_sessions_per_user, 64, "most sessions one user may hold at once");
+ABSL_FLAG(double, stream_idle_timeout_s, 120,
+          "cut Track streams that send nothing for this long (the session stays); 0 = never");
+ABSL_FLAG(double, handshake_timeout_s, 10,
+          "close connections that have not completed the TLS/HTTP2 handshake in this long");
+ABSL_FLAG(double, max_connection_idle_s, 300, "close connections without a call for this long");
+ABSL_FLAG(double, keepalive_time_s, 10,
+          "ping connections quiet for this long; with --keepalive_timeout_s, how soon a phone "
+          "that vanished without closing is found");
+ABSL_FLAG(double, keepalive_timeout_s, 5,
+          "close a connection whose ping is not answered in this long");
 ABSL_FLAG(std::string, state_dir, "",
           "folder for session snapshots: written every --snapshot_interval_s and on SIGTERM, "
           "read at start (empty: sessions do not survive a restart)");
@@ -183,6 +195,19 @@ int main(int argc, char** argv) {
     Log(LogLevel::kWarning, "no_tokens", {{"error", "every caller is 'anonymous'"}});
   }
   options.max_sessions = absl::GetFlag(FLAGS_max_sessions);
+  options.max_sessions_per_user = absl::GetFlag(FLAGS_max_sessions_per_user);
+  options.stream_idle_timeout_s = absl::GetFlag(FLAGS_stream_idle_timeout_s);
+  headway::server::TransportOptions transport;
+  transport.handshake_timeout_s = absl::GetFlag(FLAGS_handshake_timeout_s);
+  transport.max_connection_idle_s = absl::GetFlag(FLAGS_max_connection_idle_s);
+  transport.keepalive_time_s = absl::GetFlag(FLAGS_keepalive_time_s);
+  transport.keepalive_timeout_s = absl::GetFlag(FLAGS_keepalive_timeout_s);
+  if (std::string error; !transport.IsValid(&error)) {
+    const std::string field = error.substr(0, error.find(':'));
+    if (auto o = origin.find(field); o != origin.end())
+      absl::StrAppend(&error, " (", o->second, ")");
+    return Fail(2, error);
+  }
   options.state_dir = absl::GetFlag(FLAGS_state_dir);
   options.snapshot_interval_s = absl::GetFlag(FLAGS_snapshot_interval_s);
   options.idle_timeout_s = absl::GetFlag(FLAGS_idle_timeout_s);
@@ -219,27 +244,66 @@ int main(int argc, char** argv) {
         {{"sessions", absl::StrCat(*n)}, {"state_dir", absl::GetFlag(FLAGS_state_dir)}});
   }
 
+  // Every connection holds a descriptor: take what the system allows.
+  absl::StatusOr<uint64_t> fd_limit = headway::server::RaiseFileLimit();
+  if (!fd_limit.ok()) return Fail(1, std::string(fd_limit.status().message()));
+
+  headway::server::RouteGrpcLogs();
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::ServerBuilder builder;
-  int port = 0;
-  builder.AddListeningPort(absl::GetFlag(FLAGS_listen), creds, &port);
-  builder.RegisterService(&service);
-  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (!server || port == 0)
-    return Fail(1, absl::StrCat("listen: cannot listen on '", absl::GetFlag(FLAGS_listen), "'"));
+  const std::string listen = absl::GetFlag(FLAGS_listen);
+  int port = 0, bound_port = 0;
+  auto build = [&]() -> std::unique_ptr<grpc::Server> {
+    grpc::ServerBuilder builder;
+    // After the first build, the port it got (a --listen port of 0 picks one).
+    builder.AddListeningPort(
+        bound_port == 0 ? listen
+                        : absl::StrCat(listen.substr(0, listen.rfind(':')), ":", bound_port),
+        creds, &port);
+    headway::server::ConfigureTransport(transport, &builder);
+    builder.RegisterService(&service);
+    return builder.BuildAndStart();
+  };
+  std::unique_ptr<grpc::Server> server = build();
+  if (!server || port == 0) return Fail(1, absl::StrCat("listen: cannot listen on '", listen, "'"));
+  bound_port = port;
   Log(LogLevel::kInfo, "listening",
-      {{"addr", absl::GetFlag(FLAGS_listen)},
+      {{"addr", listen},
        {"port", absl::StrCat(port)},
        {"filter", absl::GetFlag(FLAGS_filter)},
        {"pipeline", absl::GetFlag(FLAGS_pipeline)},
-       {"workers", absl::StrCat(workers)}});
+       {"workers", absl::StrCat(workers)},
+       {"fd_limit", absl::StrCat(*fd_limit)}});
 
   std::signal(SIGTERM, OnSignal);
   std::signal(SIGINT, OnSignal);
   bool healthy = true;
+  auto relisten_at = std::chrono::steady_clock::time_point::max();
   while (!g_stop) {
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    if (headway::server::TakeAcceptFailure()) {
+      // Out of descriptors (the silent connections holding them are closed
+      // by the handshake and idle timeouts): listen again in a second. The
+      // sessions live in the service; their clients reconnect and resume.
+      Log(LogLevel::kError, "listener_failed",
+          {{"error", "accept failed; listening again in 1 s"}});
+      relisten_at = std::chrono::steady_clock::now() + std::chrono::seconds(1);
+    }
+    if (std::chrono::steady_clock::now() >= relisten_at) {
+      server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
+      server.reset();
+      server = build();
+      relisten_at = server ? std::chrono::steady_clock::time_point::max()
+                           : std::chrono::steady_clock::now() + std::chrono::seconds(1);
+      if (server) {
+        Log(LogLevel::kInfo, "listening_again", {{"port", absl::StrCat(bound_port)}});
+      } else {
+        Log(LogLevel::kError, "listener_failed", {{"error", "cannot listen; trying again in 1 s"}});
+        continue;
+      }
+      healthy = true;
+    }
+    if (!server) continue;
     if (const bool h = service.Healthy(); h != healthy) {
       healthy = h;
       server->GetHealthCheckService()->SetServingStatus(h);
@@ -248,9 +312,10 @@ int main(int argc, char** argv) {
     }
   }
   Log(LogLevel::kInfo, "shutting_down");
-  server->Shutdown(std::chrono::system_clock::now() +
-                   std::chrono::milliseconds(
-                       static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
+  if (server)
+    server->Shutdown(std::chrono::system_clock::now() +
+                     std::chrono::milliseconds(
+                         static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
   // Everything acknowledged is in the sessions: keep them for the restart.
   if (absl::Status st = service.SaveAll(); !st.ok()) {
     Log(LogLevel::kError, "save_failed", {{"error", std::string(st.message())}});

@@ -45,10 +45,12 @@ void TrackReactor::OnReadDone(bool ok) {
     // The client half-closed, vanished or sent bytes that are not a
     // TrackRequest (gRPC reports all three alike): keep the session.
     Release(/*end_session=*/false);
-    FinishWith(got_close_ || !session_
-                   ? grpc::Status::OK
-                   : Invalid("the stream ended without 'close', or with a message that is not "
-                             "a TrackRequest; the session is kept (resume it with 'open')"));
+    FinishWith(
+        got_close_
+            ? grpc::Status::OK
+            : Invalid("the stream ended without 'close', or with a message that is not "
+                      "a TrackRequest (string fields must be UTF-8); a session is kept (resume it "
+                      "with 'open')"));
     return;
   }
   service_->streams_.Touch(stream_);

@@ -55,6 +55,8 @@ headway_test(pipeline_test core/pipeline_test.cc)
 # The server on loopback, with the real client.
 headway_test(positioning_service_test server/positioning_service_test.cc)
 target_link_libraries(positioning_service_test PRIVATE headway_server headway_client)
+headway_test(hostile_clients_test server/hostile_clients_test.cc)
+target_link_libraries(hostile_clients_test PRIVATE headway_server headway_client)
 headway_test(server_util_test server/server_util_test.cc)
 target_link_libraries(server_util_test PRIVATE headway_server)
 

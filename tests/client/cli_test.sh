@@ -185,4 +185,36 @@ expect_options_error 'max_session = 5\n' "$tmp/bad.options:1: unknown option 'ma
 expect_options_error 'filter = mpf\nfilter = kf\n' "$tmp/bad.options:2: filter: given twice"
 expect_options_error 'filter mpf\n' "$tmp/bad.options:1: expected 'name = value'"
 expect_options_error 'filter = ukf\n' "filter: must be mpf, opf, kf or pdr, got 'ukf'"
+expect_options_error 'keepalive_time_s = 0\n' "keepalive_time_s: must be within [0.001, 86400] s, got 0"
+
+# Out of descriptors: 120 silent sockets against a limit of 64 made gRPC's
+# accept fail, after which it never accepted again (grpc/grpc#16058). The
+# handshake timeout closes them and headwayd listens again.
+(ulimit -n 64; exec "$headwayd" --insecure --listen 127.0.0.1:0 --handshake_timeout_s 1 \
+  --stats_interval_s 0 >"$tmp/log" 2>&1) &
+pid=$!
+for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+port=$(sed -n 's/.*event=listening .*port=\([0-9]*\).*/\1/p' "$tmp/log")
+grep -q "fd_limit=64" "$tmp/log" || fail "headwayd reports its descriptor limit"
+/usr/bin/python3 - "$port" <<'PY'
+import socket, sys, time
+socks = []
+for _ in range(120):
+    s = socket.socket()
+    s.settimeout(2)
+    try:
+        s.connect(("127.0.0.1", int(sys.argv[1])))
+    except OSError:
+        break
+    socks.append(s)
+time.sleep(3)
+for s in socks:
+    s.close()
+PY
+grep -q "event=listener_failed" "$tmp/log" || fail "the failed accept is seen"
+for _ in $(seq 50); do grep -q "event=listening_again" "$tmp/log" && break; sleep 0.1; done
+"$headway" health --server "127.0.0.1:$port" --insecure | grep -q SERVING ||
+  { cat "$tmp/log"; fail "headwayd accepts again after running out of descriptors"; }
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
 echo "cli_test: all checks passed"

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <random>
 
 #include "core/eval/positioning.h"
 #include "core/map/floor_map.h"
@@ -130,6 +131,42 @@ TEST_F(PipelineTest, RestoreRefusesCorruptAndMismatchedSnapshots) {
   EXPECT_NE(other.status().message().find("mpf"), absl::string_view::npos);
   auto no_modes = Pipeline::Restore(bytes, map_, nullptr, o);
   EXPECT_EQ(no_modes.status().code(), absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(PipelineTest, RandomlyDamagedSnapshotsNeverHangOrCrash) {
+  // 5 of 382 mutated session snapshots restored with damaged values and
+  // froze the server on the first batch (issue 13, probe finding 8). Every
+  // mutation here is either refused or runs a further 10 s of walk.
+  const eval::SimWalk walk = Walk(2, 40, true);
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  Pipeline p(map_, modes_, o, walk.user);
+  std::vector<PositionEstimate> out;
+  const size_t half = walk.events.size() * 3 / 4;
+  Feed(&p, walk.events, 0, half, &out);
+  const std::string bytes = p.Snapshot();
+  std::mt19937_64 rng(7);
+  int refused = 0, ran = 0;
+  for (int trial = 0; trial < 400; ++trial) {
+    std::string damaged = bytes;
+    const int flips = 1 + static_cast<int>(rng() % 4);
+    for (int f = 0; f < flips; ++f) damaged[rng() % damaged.size()] = static_cast<char>(rng());
+    absl::StatusOr<std::unique_ptr<Pipeline>> r = Pipeline::Restore(damaged, map_, modes_, o);
+    if (!r.ok()) {
+      ++refused;
+      continue;
+    }
+    ++ran;
+    eval::FeedOptions feed;
+    feed.use_fixes = false;
+    std::vector<PositionEstimate> more;
+    for (size_t i = half; i < walk.events.size(); ++i)
+      (void)eval::FeedEvent(walk.events[i], feed, r->get(), &more);  // may refuse; must return
+    for (const PositionEstimate& e : more) {
+      ASSERT_TRUE(std::isfinite(e.x_m) && std::isfinite(e.y_m)) << "trial " << trial;
+    }
+  }
+  EXPECT_GT(refused, 0);
+  EXPECT_GT(ran, 0);  // most flips hit values that stay plausible
 }
 
 TEST_F(PipelineTest, BadSamplesAreRefusedAndLeaveTheSessionUnharmed) {

@@ -1,6 +1,7 @@
 #include "core/filter/mpf.h"
 
 #include <cmath>
+#include <cstring>
 
 #include "core/geometry.h"
 #include "gtest/gtest.h"
@@ -146,6 +147,38 @@ TEST_F(MpfTest, SnapshotContinuesExactly) {
   StateReader r2(w.bytes());
   c.LoadState(&r2);
   EXPECT_TRUE(r2.failed());
+}
+
+TEST_F(MpfTest, DamagedValuesInASnapshotAreRefused) {
+  // A mutated snapshot restored a particle heading of -1.1e32 rad and froze
+  // the service in the eq. (5-6) angle wrap (issue 13, probe finding 8).
+  Mpf a = Make();
+  a.Initialize({Eigen::Vector2d(2, 1), 0.5});
+  for (int k = 0; k < 5; ++k) a.OnStep(Step(kEast, k));
+  StateWriter w;
+  a.SaveState(&w);
+  const int n = a.Estimate().particles;
+  ASSERT_GT(n, 0);
+  // Layout: capacity, count, then float arrays x, y, bias, alpha, beta,
+  // gamma, factor, heading of `n` each.
+  auto damaged = [&](int array, float value) {
+    std::string bytes = w.bytes();
+    std::memcpy(&bytes[8 + (array * n + n / 2) * sizeof(float)], &value, sizeof value);
+    Mpf b = Make();
+    StateReader r(bytes);
+    b.LoadState(&r);
+    return r.failed();
+  };
+  EXPECT_FALSE(damaged(7, 1.5f));  // a plausible heading
+  EXPECT_TRUE(damaged(7, -1.1e32f));
+  EXPECT_TRUE(damaged(0, NAN));
+  EXPECT_TRUE(damaged(1, 3e30f));
+  EXPECT_TRUE(damaged(6, -3));  // a beacon factor is in [0, 1]
+  // And the wrap itself is total: no loop to spin in.
+  for (float h : {-1.1e32f, 3e38f, INFINITY, NAN})
+    (void)map_.ConstrainHeading(15, 1, h);  // returns
+  EXPECT_NEAR(map_.ConstrainHeading(15, 1, 1000 * kPi + 0.1), map_.ConstrainHeading(15, 1, 0.1),
+              1e-3);
 }
 
 TEST_F(MpfTest, MotionLabelSplitResolvesForTheHypothesisTheWallsAllow) {
