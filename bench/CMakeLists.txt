@@ -4,3 +4,9 @@ foreach(name pipeline_bench map_bench positioning_bench)
   target_compile_definitions(${name} PRIVATE HEADWAY_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   headway_target_warnings(${name})
 endforeach()
+
+# The session store: links the server library (core does not).
+add_executable(store_bench store_bench.cc)
+target_link_libraries(store_bench PRIVATE headway_server benchmark::benchmark
+  benchmark::benchmark_main)
+headway_target_warnings(store_bench)

@@ -50,6 +50,7 @@ target_link_libraries(headway_core
     Eigen3::Eigen
     absl::status
     absl::statusor
+    absl::flat_hash_set
     absl::strings
     absl::str_format
     opencv_core

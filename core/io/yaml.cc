@@ -2,6 +2,7 @@
 
 #include <optional>
 
+#include "absl/container/flat_hash_set.h"
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
@@ -42,10 +43,17 @@ class Parser {
     return absl::InvalidArgumentError(absl::StrCat(origin_, ":", line, ": ", why));
   }
 
+  // Nesting beyond this (blocks and flow sequences together) is refused:
+  // 50,000 '[' overflowed the stack. Map descriptors nest 3 deep.
+  static constexpr int kMaxDepth = 64;
+
   // Parses the block starting at lines_[pos_] with exactly `indent`.
-  absl::StatusOr<YamlNode> Block(int indent) {
+  absl::StatusOr<YamlNode> Block(int indent, int depth = 0) {
     YamlNode node;
     if (pos_ >= lines_.size()) return node;
+    if (depth > kMaxDepth)
+      return Error(lines_[pos_].number, absl::StrCat("nested deeper than ", kMaxDepth, " levels"));
+    absl::flat_hash_set<std::string> keys;  // linear-time duplicate check
     node.line = lines_[pos_].number;
     const bool seq = lines_[pos_].text.rfind("- ", 0) == 0 || lines_[pos_].text == "-";
     node.kind = seq ? YamlNode::Kind::kSeq : YamlNode::Kind::kMap;
@@ -61,7 +69,7 @@ class Parser {
         if (rest.empty()) {
           ++pos_;
           absl::StatusOr<YamlNode> child = pos_ < lines_.size() && lines_[pos_].indent > indent
-                                               ? Block(lines_[pos_].indent)
+                                               ? Block(lines_[pos_].indent, depth + 1)
                                                : absl::StatusOr<YamlNode>(YamlNode());
           if (!child.ok()) return child.status();
           node.seq.push_back(*std::move(child));
@@ -70,11 +78,11 @@ class Parser {
           // block at the column after "- ".
           lines_[pos_].indent = indent + 2 + static_cast<int>(l.text.size() - 2 - rest.size());
           lines_[pos_].text = rest;
-          absl::StatusOr<YamlNode> child = Block(lines_[pos_].indent);
+          absl::StatusOr<YamlNode> child = Block(lines_[pos_].indent, depth + 1);
           if (!child.ok()) return child.status();
           node.seq.push_back(*std::move(child));
         } else {
-          absl::StatusOr<YamlNode> v = Value(rest, l.number);
+          absl::StatusOr<YamlNode> v = Value(rest, l.number, depth + 1);
           if (!v.ok()) return v.status();
           node.seq.push_back(*std::move(v));
           ++pos_;
@@ -85,24 +93,23 @@ class Parser {
       if (!colon) return Error(l.number, absl::StrCat("expected 'key: value', got '", l.text, "'"));
       std::string key(absl::StripAsciiWhitespace(l.text.substr(0, *colon)));
       if (key.size() >= 2 && (key[0] == '"' || key[0] == '\'')) key = key.substr(1, key.size() - 2);
-      for (const auto& [k, v] : node.map) {
-        if (k == key) return Error(l.number, absl::StrCat("duplicate key '", key, "'"));
-      }
+      if (!keys.insert(key).second)
+        return Error(l.number, absl::StrCat("duplicate key '", key, "'"));
       const std::string rest(absl::StripAsciiWhitespace(l.text.substr(*colon + 1)));
       ++pos_;
       if (rest.empty()) {
         absl::StatusOr<YamlNode> child = pos_ < lines_.size() && lines_[pos_].indent > indent
-                                             ? Block(lines_[pos_].indent)
+                                             ? Block(lines_[pos_].indent, depth + 1)
                                              : absl::StatusOr<YamlNode>(YamlNode());
         // A sequence may sit at the key's own indentation ("key:\n- a").
         if (pos_ < lines_.size() && lines_[pos_].indent == indent && child.ok() &&
             child->kind == YamlNode::Kind::kNull && lines_[pos_].text.rfind("- ", 0) == 0) {
-          child = Block(indent);
+          child = Block(indent, depth + 1);
         }
         if (!child.ok()) return child.status();
         node.map.emplace_back(key, *std::move(child));
       } else {
-        absl::StatusOr<YamlNode> v = Value(rest, l.number);
+        absl::StatusOr<YamlNode> v = Value(rest, l.number, depth + 1);
         if (!v.ok()) return v.status();
         node.map.emplace_back(key, *std::move(v));
       }
@@ -132,13 +139,13 @@ class Parser {
     return std::nullopt;
   }
 
-  absl::StatusOr<YamlNode> Value(const std::string& text, int line) {
+  absl::StatusOr<YamlNode> Value(const std::string& text, int line, int depth) {
     if (text[0] == '{') return Error(line, "flow mappings ({...}) are not supported; use a block");
     if (text[0] == '&' || text[0] == '*' || text[0] == '|' || text[0] == '>') {
       return Error(line, "anchors, aliases and multi-line scalars are not supported");
     }
     size_t i = 0;
-    absl::StatusOr<YamlNode> v = Flow(text, &i, line);
+    absl::StatusOr<YamlNode> v = Flow(text, &i, line, depth);
     if (!v.ok()) return v;
     while (i < text.size() && text[i] == ' ') ++i;
     if (i != text.size())
@@ -146,7 +153,9 @@ class Parser {
     return v;
   }
 
-  absl::StatusOr<YamlNode> Flow(const std::string& t, size_t* i, int line) {
+  absl::StatusOr<YamlNode> Flow(const std::string& t, size_t* i, int line, int depth) {
+    if (depth > kMaxDepth)
+      return Error(line, absl::StrCat("nested deeper than ", kMaxDepth, " levels"));
     while (*i < t.size() && t[*i] == ' ') ++*i;
     YamlNode node;
     node.line = line;
@@ -160,7 +169,7 @@ class Parser {
           ++*i;
           return node;
         }
-        absl::StatusOr<YamlNode> item = Flow(t, i, line);
+        absl::StatusOr<YamlNode> item = Flow(t, i, line, depth + 1);
         if (!item.ok()) return item;
         node.seq.push_back(*std::move(item));
         while (*i < t.size() && t[*i] == ' ') ++*i;

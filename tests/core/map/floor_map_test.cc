@@ -3,6 +3,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include "absl/strings/str_cat.h"
+
 #include "core/io/ilc_reader.h"
 #include "core/io/yaml.h"
 #include "core/map/wall_index.h"
@@ -48,6 +50,46 @@ TEST(YamlTest, ErrorsNameTheLine) {
     auto r = io::ParseYaml(c.text, "t.yaml");
     ASSERT_FALSE(r.ok()) << c.text;
     EXPECT_NE(r.status().message().find(c.expect), std::string::npos) << r.status();
+  }
+}
+
+TEST(YamlTest, DeepNestingIsRefusedAndManyKeysParse) {
+  // 50,000 nested '[' overflowed the stack (issue 13, probe finding 14).
+  auto flow = io::ParseYaml("a: " + std::string(50000, '[') + "\n", "deep.yaml");
+  ASSERT_FALSE(flow.ok());
+  EXPECT_NE(flow.status().message().find("deep.yaml:1: nested deeper than 64"), std::string::npos)
+      << flow.status();
+  std::string blocks;
+  for (int i = 0; i < 5000; ++i) blocks += std::string(i, ' ') + "k:\n";
+  auto indented = io::ParseYaml(blocks, "deep.yaml");
+  ASSERT_FALSE(indented.ok());
+  EXPECT_NE(indented.status().message().find("nested deeper than 64"), std::string::npos);
+  // 300,000 keys took over 60 s with a quadratic duplicate check.
+  std::string keys;
+  for (int i = 0; i < 300000; ++i) keys += absl::StrCat("k", i, ": ", i, "\n");
+  auto many = io::ParseYaml(keys, "many.yaml");
+  ASSERT_TRUE(many.ok()) << many.status();
+  EXPECT_EQ(many->map.size(), 300000u);
+  auto dup = io::ParseYaml(keys + "k7: 0\n", "many.yaml");
+  EXPECT_NE(dup.status().message().find("many.yaml:300001: duplicate key 'k7'"), std::string::npos);
+}
+
+TEST(FloorMapTest, HugeImagesAreRefusedBeforeDecoding) {
+  // A 948 KB PNG declaring 30000 x 30000 pixels took 6 GB to decode.
+  const std::string dir = ScratchDir();
+  std::vector<uchar> png;
+  ASSERT_TRUE(cv::imencode(".png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)), png));
+  const unsigned char big[8] = {0, 0, 0x75, 0x30, 0, 0, 0x75, 0x30};  // 30000 x 30000
+  std::copy(big, big + 8, png.begin() + 16);
+  WriteFile(dir + "/big.png", std::string(png.begin(), png.end()));
+  WriteFile(dir + "/big.pgm", "P5\n# a comment\n30000 30000\n255\n");
+  for (const char* image : {"big.png", "big.pgm"}) {
+    WriteFile(dir + "/m.yaml", absl::StrCat("image: ", image, "\nresolution: 0.05\n"));
+    auto m = LoadFloorMap(dir + "/m.yaml");
+    ASSERT_FALSE(m.ok()) << image;
+    EXPECT_NE(m.status().message().find("declares 30000 x 30000 pixels; at most 100000000"),
+              std::string::npos)
+        << m.status();
   }
 }
 
