@@ -8,17 +8,27 @@
 
 namespace headway {
 
+bool HeadingSmoothing::IsValid(std::string* error) const {
+  if (!(alpha >= 0 && alpha <= 1)) {
+    *error = "alpha must be in [0, 1]";
+  } else if (!(turn_rotation_rad > 0 && turn_heading_rad > 0)) {
+    *error = "turn_rotation_rad and turn_heading_rad must be > 0";
+  } else {
+    return true;
+  }
+  return false;
+}
+
 bool HeadingSettings::IsValid(std::string* error) const {
+  std::string e;
   if (filter_order < 2 || filter_order > 24 || filter_order % 2) {
     *error = "filter_order must be even, in [2, 24]";
   } else if (!(ripple_db > 0 && attenuation_db > ripple_db)) {
     *error = "need 0 < ripple_db < attenuation_db";
   } else if (!(redesign_quantum_hz > 0 && redesign_hysteresis_hz >= 0 && default_step_hz > 0.5)) {
     *error = "redesign_quantum_hz > 0, redesign_hysteresis_hz >= 0, default_step_hz > 0.5 required";
-  } else if (!(smoothing_alpha > 0 && smoothing_alpha <= 1)) {
-    *error = "smoothing_alpha must be in (0, 1]";
-  } else if (!(turn_rotation_rad > 0 && turn_heading_rad > 0)) {
-    *error = "turn thresholds must be > 0";
+  } else if (!smoothing.IsValid(&e)) {
+    *error = "smoothing: " + e;
   } else {
     return true;
   }
@@ -135,8 +145,8 @@ std::optional<double> HeadingEstimator::OnStep(const DetectedStep& step) {
   }
   if (last_heading_) {
     const double change = WrapPi(heading - *last_heading_);
-    const bool turning = rotation > s_.turn_rotation_rad || std::abs(change) > s_.turn_heading_rad;
-    if (!turning) heading = WrapPi(*last_heading_ + s_.smoothing_alpha * change);  // eq. (16)
+    if (!s_.smoothing.IsTurn(rotation, change))
+      heading = WrapPi(*last_heading_ + s_.smoothing.alpha * change);  // eq. (16)
   }
   last_heading_ = heading;
   return heading;

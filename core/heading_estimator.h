@@ -28,6 +28,7 @@
 #ifndef HEADWAY_CORE_HEADING_ESTIMATOR_H_
 #define HEADWAY_CORE_HEADING_ESTIMATOR_H_
 
+#include <cmath>
 #include <cstdint>
 #include <deque>
 #include <map>
@@ -45,6 +46,20 @@ namespace headway {
 
 enum class HeadingMethod { kPaper, kPrincipalAxis };
 
+// Eqs. (16-17): a new heading is blended with the last one, except on a turn.
+struct HeadingSmoothing {
+  double alpha = 0.5;  // eq. (16): theta = alpha theta_now + (1 - alpha) theta_last; 1 = none
+  // Eq. (17): a turn when the gyro's |w| integrated over the step exceeds
+  // turn_rotation_rad, or the new heading differs by > turn_heading_rad.
+  double turn_rotation_rad = 0.35;
+  double turn_heading_rad = 0.5;
+
+  bool IsTurn(double rotation_rad, double heading_change_rad) const {
+    return rotation_rad > turn_rotation_rad || std::abs(heading_change_rad) > turn_heading_rad;
+  }
+  bool IsValid(std::string* error) const;
+};
+
 struct HeadingSettings {
   HeadingMethod method = HeadingMethod::kPrincipalAxis;
   int filter_order = 4;  // band-pass order; the paper's Table 1 has 12
@@ -54,12 +69,7 @@ struct HeadingSettings {
   double redesign_quantum_hz = 0.05;    // filters cached per quantised step frequency
   double redesign_hysteresis_hz = 0.2;  // re-design only when the cadence moves this much
   double default_step_hz = 1.8;         // until the detector reports a cadence
-  // Eq. (16): theta = alpha * theta_now + (1 - alpha) * theta_last.
-  double smoothing_alpha = 0.5;  // dimensionless; 1 = no smoothing
-  // Eq. (17): a turn when the gyro's |w| integrated over the step exceeds
-  // turn_rotation_rad, or the new heading differs by > turn_heading_rad.
-  double turn_rotation_rad = 0.35;
-  double turn_heading_rad = 0.5;
+  HeadingSmoothing smoothing;           // eqs. (16-17)
   // Below this normalised correlation the gait sign is not trusted and the
   // sign nearest the last heading is kept (kPrincipalAxis).
   double sign_min_correlation = 0.2;  // dimensionless

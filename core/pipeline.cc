@@ -76,10 +76,10 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "modes: " + e;
   } else if (!beacon_fix.IsValid(&e)) {
     *error = "beacon_fix: " + e;
-  } else if (!(feedback_alpha >= 0 && feedback_alpha <= 1)) {
-    *error = "feedback_alpha must be in [0, 1]";
-  } else if (!(turn_rotation_rad > 0 && turn_heading_rad > 0 && max_heading_std_rad > 0)) {
-    *error = "turn_rotation_rad, turn_heading_rad and max_heading_std_rad must be > 0";
+  } else if (!feedback.IsValid(&e)) {
+    *error = "feedback: " + e;
+  } else if (!(max_heading_std_rad > 0)) {
+    *error = "max_heading_std_rad must be > 0";
   } else if (!(init_fix_sigma_m > 0)) {
     *error = "init_fix_sigma_m must be > 0";
   } else if (!(max_feedback_rad > 0)) {
@@ -346,9 +346,8 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
   prev_yaw_c_ = yaw_c_;
   yaw_s_ = yaw_c_ = 0;
   // Eq. (17): a turn (no feedback) when the yaw rotated or the heading moved.
-  const bool turning =
-      yaw_rotation_rad_ > options_.turn_rotation_rad ||
-      (last_base_rad_ && std::abs(WrapPi(base - *last_base_rad_)) > options_.turn_heading_rad);
+  const bool turning = options_.feedback.IsTurn(
+      yaw_rotation_rad_, last_base_rad_ ? WrapPi(base - *last_base_rad_) : 0.0);
   yaw_rotation_rad_ = 0;
   last_base_rad_ = base;
   if (cycle && step.frequency_hz > 0 && step.frequency_hz < options_.stride_max_hz) {
@@ -408,7 +407,7 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
     // Bounded: the feedback corrects compass error, which is small; a lost
     // cloud must not steer the heading anywhere.
     const double t =
-        std::clamp(correction_rad_ + (1 - options_.feedback_alpha) * fe.heading_bias_rad,
+        std::clamp(correction_rad_ + (1 - options_.feedback.alpha) * fe.heading_bias_rad,
                    -options_.max_feedback_rad, options_.max_feedback_rad) -
         correction_rad_;
     correction_rad_ += t;

@@ -31,6 +31,7 @@
 #include "core/filter/beacon_fix.h"
 #include "core/filter/filter.h"
 #include "core/filter/mpf.h"
+#include "core/heading_estimator.h"
 #include "core/madgwick_ahrs.h"
 #include "core/mode_change.h"
 #include "core/sensor_stream.h"
@@ -76,10 +77,8 @@ struct PipelineOptions {
 
   // Heading pipeline. ForFilter() switches the MPF's heading feedback off
   // for the baselines.
-  bool heading_feedback = false;    // eqs. (16-17); measured, off by default
-  double feedback_alpha = 0.5;      // eq. (16): share of the new heading kept
-  double turn_rotation_rad = 0.35;  // eq. (17): yaw rotation over a step
-  double turn_heading_rad = 0.5;    // eq. (17): heading change over a step
+  bool heading_feedback = false;  // eqs. (16-17); measured, off by default
+  HeadingSmoothing feedback;      // eq. (16)'s alpha: share of the new heading kept
   // Feedback only while the filter's heading spread is below this (e.g. not
   // while two motion-label sets disagree).
   double max_heading_std_rad = 0.35;

@@ -160,7 +160,7 @@ void Mpf::Refill(int target) {
   }
   double total = 0;
   for (int i = 0; i < live; ++i) {
-    total += factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    total += Weight(i);
     scratch_[i] = static_cast<float>(total);
   }
   for (int k = live; k < target; ++k) {
@@ -178,7 +178,7 @@ void Mpf::Refill(int target) {
 Eigen::Vector2d Mpf::WeightedMean() const {
   double w = 0, sx = 0, sy = 0;
   for (int i = 0; i < n_; ++i) {
-    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    const double wi = Weight(i);
     w += wi;
     sx += wi * x_[i];
     sy += wi * y_[i];
@@ -192,9 +192,7 @@ void Mpf::UpdateEstimate() {
   e.particles = n_;
   if (n_ == 0) return;
   double label_w[kChangedLabel + 1] = {0, 0, 0, 0, 0, 0};
-  for (int i = 0; i < n_; ++i)
-    label_w[label_[i] <= kChangedLabel ? label_[i] : 0] +=
-        factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+  for (int i = 0; i < n_; ++i) label_w[label_[i] <= kChangedLabel ? label_[i] : 0] += Weight(i);
   const int dominant =
       static_cast<int>(std::max_element(label_w, label_w + kChangedLabel + 1) - label_w);
   e.mode_label = dominant == kChangedLabel ? split_to_ : static_cast<CarryingMode>(dominant);
@@ -203,7 +201,7 @@ void Mpf::UpdateEstimate() {
   double w = 0, sx = 0, sy = 0, hs = 0, hc = 0, b = 0;
   for (int i = 0; i < n_; ++i) {
     if (split_open_ && label_[i] != dominant) continue;
-    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    const double wi = Weight(i);
     w += wi;
     sx += wi * x_[i];
     sy += wi * y_[i];
@@ -333,7 +331,7 @@ void Mpf::OnStep(const StepInput& st) {
 double Mpf::SplitShare() const {
   double w = 0, w_to = 0;
   for (int i = 0; i < n_; ++i) {
-    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    const double wi = Weight(i);
     w += wi;
     if (label_[i] == split_label_) w_to += wi;
   }
@@ -487,7 +485,7 @@ std::optional<StepLengthModel> Mpf::LearntStepModel() const {
   if (!initialised_ || n_ == 0) return std::nullopt;
   double w = 0, a = 0, b = 0, g = 0;
   for (int i = 0; i < n_; ++i) {
-    const double wi = factor_[i] * (s_.lifetime_weighting ? life_[i] : 1);
+    const double wi = Weight(i);
     w += wi;
     a += wi * alpha_[i];
     b += wi * beta_[i];

@@ -317,9 +317,9 @@ TEST(PipelineOptionsTest, ValidationNamesTheField) {
   EXPECT_FALSE(o.IsValid(&err));
   EXPECT_NE(err.find("mpf: max_particles"), std::string::npos) << err;
   o = PipelineOptions();
-  o.feedback_alpha = 2;
+  o.feedback.alpha = 2;
   EXPECT_FALSE(o.IsValid(&err));
-  EXPECT_NE(err.find("feedback_alpha"), std::string::npos);
+  EXPECT_NE(err.find("feedback: alpha"), std::string::npos);
   FilterKind k;
   EXPECT_TRUE(ParseFilterKind("opf", &k));
   EXPECT_EQ(k, FilterKind::kOpf);
