@@ -18,7 +18,6 @@ MapContext::MapContext(const map::FloorMap& m)
       map_from_magnetic_rad((m.declination_deg + m.north_rotation_deg) * kPi / 180),
       field_ut(m.field_ut),
       dip_deg(m.dip_deg) {
-  BuildPathGrid(m);
   bool any = false;
   auto grow = [&](const Eigen::Vector2d& p) {
     lo_m = any ? lo_m.cwiseMin(p) : p;
@@ -52,41 +51,6 @@ MapContext::MapContext(const map::FloorMap& m)
       const double v = row[c];
       const double occupancy = m.negate ? v / 255.0 : (255.0 - v) / 255.0;
       free_[static_cast<size_t>(r) * cols_ + c] = occupancy < m.free_thresh;
-    }
-  }
-}
-
-void MapContext::BuildPathGrid(const map::FloorMap& m) {
-  if (m.paths.empty()) return;
-  const double reach = map::PathConstraintSettings().max_distance_m;
-  Eigen::Vector2d lo = m.paths[0].a, hi = lo;
-  for (const map::Segment& s : m.paths) {
-    lo = lo.cwiseMin(s.a).cwiseMin(s.b);
-    hi = hi.cwiseMax(s.a).cwiseMax(s.b);
-  }
-  lo -= Eigen::Vector2d(reach, reach);
-  hi += Eigen::Vector2d(reach, reach);
-  const double cell = 1 / static_cast<double>(kPathCellInv);
-  path_origin_x_ = static_cast<float>(lo.x());
-  path_origin_y_ = static_cast<float>(lo.y());
-  path_cols_ = static_cast<int>(std::ceil((hi.x() - lo.x()) / cell));
-  path_rows_ = static_cast<int>(std::ceil((hi.y() - lo.y()) / cell));
-  path_dirs_.assign(static_cast<size_t>(path_cols_) * path_rows_ * kPathDirsPerCell, NAN);
-  for (int r = 0; r < path_rows_; ++r) {
-    for (int c = 0; c < path_cols_; ++c) {
-      const Eigen::Vector2d p = lo + Eigen::Vector2d(c + 0.5, r + 0.5) * cell;
-      // The nearest paths first, so crowded cells keep the closest ones.
-      std::vector<std::pair<double, float>> near;
-      for (const map::Segment& s : m.paths) {
-        const double d = map::PointSegmentDistance(p, s.a, s.b);
-        const Eigen::Vector2d v = s.b - s.a;
-        if (d <= reach && v.squaredNorm() > 0)
-          near.emplace_back(d, static_cast<float>(HeadingOf(v.x(), v.y())));
-      }
-      std::sort(near.begin(), near.end());
-      float* out = &path_dirs_[(static_cast<size_t>(r) * path_cols_ + c) * kPathDirsPerCell];
-      for (size_t k = 0; k < near.size() && k < static_cast<size_t>(kPathDirsPerCell); ++k)
-        out[k] = near[k].second;
     }
   }
 }

@@ -30,7 +30,7 @@ struct MapContext {
   std::string id;
   int floor = 0;
   map::WallIndex walls;
-  map::PathConstraint paths;
+  map::PathConstraint paths;  // eqs. (5-6): paths.Apply(x, y, heading)
   bool has_paths = false;
   std::vector<map::MapBeacon> beacons;
   // Map heading = magnetic heading + this (declination + north rotation).
@@ -47,41 +47,6 @@ struct MapContext {
            (p.array() <= hi_m.array() + margin_m).all();
   }
 
-  // Eqs. (5-6) for one particle: the heading pulled towards the direction
-  // of the nearest accessible path within the constraint distance (looked up
-  // in a grid built once), unchanged when no path is near.
-  float ConstrainHeading(float x_m, float y_m, float heading_rad) const {
-    if (path_dirs_.empty()) return heading_rad;
-    const float cx = (x_m - path_origin_x_) * kPathCellInv,
-                cy = (y_m - path_origin_y_) * kPathCellInv;
-    if (!(cx >= 0 && cy >= 0 && cx < path_cols_ && cy < path_rows_)) return heading_rad;
-    const size_t cell = static_cast<size_t>(cy) * path_cols_ + static_cast<size_t>(cx);
-    float best = 10, best_r = 0;
-    for (int k = 0; k < kPathDirsPerCell; ++k) {
-      const float dir = path_dirs_[cell * kPathDirsPerCell + k];
-      if (!(dir >= -10)) break;  // NaN: no more directions
-      // Both ways along the path.
-      // Wrapped without a loop: a restored or absurd heading of 1e32 rad
-      // must not spin forever (a loop adding 2 pi changes nothing there).
-      float d = heading_rad - dir;
-      d -= 6.2831853f * std::nearbyint(d * 0.15915494f);
-      float r = dir;
-      if (d > 1.5707963f) {
-        d -= 3.1415927f;
-        r += 3.1415927f;
-      } else if (d < -1.5707963f) {
-        d += 3.1415927f;
-        r -= 3.1415927f;
-      }
-      if (std::abs(d) < std::abs(best)) {
-        best = d;
-        best_r = r;
-      }
-    }
-    if (best == 10) return heading_rad;
-    return best_r + (2 * std::abs(best) / 3.1415927f) * best;
-  }
-
   // The free point nearest to p within max_m (p itself when free or when
   // the map has no image); nullopt when there is none.
   std::optional<Eigen::Vector2d> NearestFree(const Eigen::Vector2d& p, double max_m) const;
@@ -96,12 +61,6 @@ struct MapContext {
   }
 
  private:
-  void BuildPathGrid(const map::FloorMap& m);
-  static constexpr float kPathCellInv = 2.0f;  // 0.5 m cells
-  static constexpr int kPathDirsPerCell = 4;
-  std::vector<float> path_dirs_;  // per cell, NaN-terminated
-  float path_origin_x_ = 0, path_origin_y_ = 0;
-  int path_cols_ = 0, path_rows_ = 0;
   std::vector<uint8_t> free_;  // row 0 = lowest y
   float origin_x_ = 0, origin_y_ = 0, inv_res_ = 1;
   int cols_ = 0, rows_ = 0;

@@ -246,7 +246,7 @@ void Mpf::OnStep(const StepInput& st) {
   for (int i = 0; i < n_; ++i) {
     // Eq. (7) with the particle's own heading bias and eq. (10) parameters.
     float th = h0 + bias_[i] + sh * rng_.FastGaussian();
-    if (s_.path_constraint) th = map_->ConstrainHeading(x_[i], y_[i], th);
+    if (s_.path_constraint) th = map_->paths.Apply(x_[i], y_[i], th);
     const float len =
         std::clamp(alpha_[i] * f + beta_[i] * var + gamma_[i], lo, hi) + sl * rng_.FastGaussian();
     const float sn = std::sin(th), cs = std::cos(th);

@@ -2,12 +2,14 @@
 // the estimated heading is pulled towards the path direction, the closer
 // the compass heading already is, the stronger: theta_final =
 // theta_R + (2 dtheta / pi) * wrap(theta_compass - theta_R), with theta_R
-// the nearest of both directions of every path within the threshold
-// distance and dtheta = |wrap(theta_compass - theta_R)| in [0, pi/2].
+// the direction (either way along a path within the threshold distance)
+// nearest the compass heading and dtheta = |wrap(theta_compass - theta_R)|
+// in [0, pi/2].
 #ifndef HEADWAY_CORE_MAP_PATH_CONSTRAINT_H_
 #define HEADWAY_CORE_MAP_PATH_CONSTRAINT_H_
 
-#include <optional>
+#include <cmath>
+#include <string>
 #include <vector>
 
 #include "core/map/geometry2d.h"
@@ -20,20 +22,53 @@ struct PathConstraintSettings {
 };
 
 // Paths are segments; their direction (and its opposite) is the heading of
-// a -> b, radians clockwise from map north.
+// a -> b, radians clockwise from map north. The directions near each 0.5 m
+// cell (the 4 nearest paths within max_distance_m of its centre) are looked
+// up in a grid built once, so a particle's constraint is a few reads: the
+// filters apply it to every particle at every step.
 class PathConstraint {
  public:
-  explicit PathConstraint(std::vector<Segment> paths, PathConstraintSettings settings = {});
-  // The constrained heading; the compass heading unchanged when no path is
-  // near. The nearest direction wins at crossings (eq. 6).
-  double Apply(const Eigen::Vector2d& position, double compass_heading_rad) const;
-  // The path direction eq. (5) would use, if any.
-  std::optional<double> NearestDirection(const Eigen::Vector2d& position,
-                                         double compass_heading_rad) const;
+  explicit PathConstraint(const std::vector<Segment>& paths, PathConstraintSettings settings = {});
+
+  // Eqs. (5-6): the constrained heading; unchanged when no path is near.
+  float Apply(float x_m, float y_m, float heading_rad) const {
+    if (dirs_.empty()) return heading_rad;
+    const float cx = (x_m - origin_x_) * kCellInv, cy = (y_m - origin_y_) * kCellInv;
+    if (!(cx >= 0 && cy >= 0 && cx < cols_ && cy < rows_)) return heading_rad;
+    const size_t cell = static_cast<size_t>(cy) * cols_ + static_cast<size_t>(cx);
+    float best = 10, best_r = 0;
+    for (int k = 0; k < kDirsPerCell; ++k) {
+      const float dir = dirs_[cell * kDirsPerCell + k];
+      if (!(dir >= -10)) break;  // NaN: no more directions
+      // Wrapped without a loop: a restored or absurd heading of 1e32 rad
+      // must not spin forever (a loop adding 2 pi changes nothing there).
+      float d = heading_rad - dir;
+      d -= 6.2831853f * std::nearbyint(d * 0.15915494f);
+      // Both ways along the path.
+      float r = dir;
+      if (d > 1.5707963f) {
+        d -= 3.1415927f;
+        r += 3.1415927f;
+      } else if (d < -1.5707963f) {
+        d += 3.1415927f;
+        r -= 3.1415927f;
+      }
+      if (std::abs(d) < std::abs(best)) {
+        best = d;
+        best_r = r;
+      }
+    }
+    if (best == 10) return heading_rad;
+    return best_r + (2 * std::abs(best) / 3.1415927f) * best;
+  }
+  bool empty() const { return dirs_.empty(); }
 
  private:
-  std::vector<Segment> paths_;
-  PathConstraintSettings s_;
+  static constexpr float kCellInv = 2.0f;  // 0.5 m cells
+  static constexpr int kDirsPerCell = 4;
+  std::vector<float> dirs_;  // per cell, NaN-terminated
+  float origin_x_ = 0, origin_y_ = 0;
+  int cols_ = 0, rows_ = 0;
 };
 
 }  // namespace headway::map

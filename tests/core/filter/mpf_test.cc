@@ -175,10 +175,8 @@ TEST_F(MpfTest, DamagedValuesInASnapshotAreRefused) {
   EXPECT_TRUE(damaged(1, 3e30f));
   EXPECT_TRUE(damaged(6, -3));  // a beacon factor is in [0, 1]
   // And the wrap itself is total: no loop to spin in.
-  for (float h : {-1.1e32f, 3e38f, INFINITY, NAN})
-    (void)map_.ConstrainHeading(15, 1, h);  // returns
-  EXPECT_NEAR(map_.ConstrainHeading(15, 1, 1000 * kPi + 0.1), map_.ConstrainHeading(15, 1, 0.1),
-              1e-3);
+  for (float h : {-1.1e32f, 3e38f, INFINITY, NAN}) (void)map_.paths.Apply(15, 1, h);  // returns
+  EXPECT_NEAR(map_.paths.Apply(15, 1, 1000 * kPi + 0.1), map_.paths.Apply(15, 1, 0.1), 1e-3);
 }
 
 TEST_F(MpfTest, MotionLabelSplitResolvesForTheHypothesisTheWallsAllow) {

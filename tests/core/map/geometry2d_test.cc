@@ -74,19 +74,27 @@ TEST(WallIndexTest, MatchesBruteForceOnTheOffice) {
 TEST(PathConstraintTest, Eq5PullsTowardsTheNearestPathDirection) {
   constexpr double d = kPi / 180;
   // A north-south corridor along x = 0 and an east-west one along y = 10.
-  PathConstraint pc({{V(0, 0), V(0, 20)}, {V(-10, 10), V(10, 10)}});
+  const PathConstraint pc({{V(0, 0), V(0, 20)}, {V(-10, 10), V(10, 10)}});
+  auto apply = [&pc](double x, double y, double compass_rad) {
+    return static_cast<double>(
+        pc.Apply(static_cast<float>(x), static_cast<float>(y), static_cast<float>(compass_rad)));
+  };
+  // Float arithmetic (the filters' own): within 1e-4 deg.
+  constexpr double kTolDeg = 1e-4;
   // Far from any path: unchanged.
-  EXPECT_NEAR(pc.Apply(V(5, 2), 30 * d), 30 * d, 1e-12);
+  EXPECT_NEAR(apply(5, 2, 30 * d) / d, 30, kTolDeg);
   // On the N-S corridor, compass 10 deg: dtheta = 10, final = 0 + (20/180)*10 deg.
-  EXPECT_NEAR(pc.Apply(V(0.5, 2), 10 * d) / d, 10.0 * 20 / 180, 1e-9);
+  EXPECT_NEAR(apply(0.5, 2, 10 * d) / d, 10.0 * 20 / 180, kTolDeg);
   // Walking south (compass 185 deg): the opposite direction (180) is used.
-  EXPECT_NEAR(Wrap2Pi(pc.Apply(V(0.5, 2), 185 * d)) / d, 180 + 5.0 * 10 / 180, 1e-9);
+  EXPECT_NEAR(Wrap2Pi(apply(0.5, 2, 185 * d)) / d, 180 + 5.0 * 10 / 180, kTolDeg);
   // Wrap-around at 0/360: compass 355 deg -> -5 deg relative to north.
-  EXPECT_NEAR(WrapPi(pc.Apply(V(0.5, 2), 355 * d)) / d, -5.0 * 10 / 180, 1e-9);
-  // At the crossing the nearest direction wins: compass 80 deg -> east (90).
-  EXPECT_NEAR(pc.Apply(V(0.2, 10.2), 80 * d) / d, 90 - 10.0 * 20 / 180, 1e-9);
+  EXPECT_NEAR(WrapPi(apply(0.5, 2, 355 * d)) / d, -5.0 * 10 / 180, kTolDeg);
+  // At the crossing the direction nearest the compass wins: 80 deg -> east (90).
+  EXPECT_NEAR(apply(0.2, 10.2, 80 * d) / d, 90 - 10.0 * 20 / 180, kTolDeg);
   // 45 deg between both: dtheta = 45, halfway.
-  EXPECT_NEAR(pc.Apply(V(0.5, 2), 45 * d) / d, 22.5, 1e-9);
+  EXPECT_NEAR(apply(0.5, 2, 45 * d) / d, 22.5, kTolDeg);
+  // Beyond the 1.5 m reach (cells are 0.5 m): unchanged.
+  EXPECT_NEAR(apply(2.5, 2, 10 * d) / d, 10, kTolDeg);
 }
 
 }  // namespace
