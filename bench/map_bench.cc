@@ -3,6 +3,7 @@
 #include <vector>
 
 #include "benchmark/benchmark.h"
+#include "core/io/ilc_floor.h"
 #include "core/map/extraction.h"
 #include "core/map/floor_map.h"
 #include "core/map/wall_index.h"
@@ -62,7 +63,7 @@ void BM_WallCrossingIlcFloor(benchmark::State& state) {
   const char* env = std::getenv("HEADWAY_DATA_DIR");
   const std::string dir =
       std::string(env && *env ? env : HEADWAY_SOURCE_DIR "/../shared/data") + "/ilc2020/site1/F1";
-  absl::StatusOr<FloorMap> m = ImportIlcFloor(dir);
+  absl::StatusOr<FloorMap> m = io::ImportIlcFloor(dir);
   if (!m.ok()) {
     state.SkipWithError("ILC data not found (HEADWAY_DATA_DIR)");
     return;

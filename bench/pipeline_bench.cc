@@ -5,15 +5,15 @@
 #include "benchmark/benchmark.h"
 #include "core/calib/mag_calibration.h"
 #include "core/calib/online_mag_calibration.h"
-#include "core/carrying_mode_classifier.h"
 #include "core/dsp/elliptic.h"
-#include "core/eskf_ahrs.h"
 #include "core/geometry.h"
-#include "core/heading_estimator.h"
-#include "core/madgwick_ahrs.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pedestrian/eskf_ahrs.h"
+#include "core/pedestrian/heading_estimator.h"
+#include "core/pedestrian/madgwick_ahrs.h"
+#include "core/pedestrian/step_detector.h"
+#include "core/pedestrian/walking_direction.h"
 #include "core/sim/simulator.h"
-#include "core/step_detector.h"
-#include "core/walking_direction.h"
 
 namespace headway {
 namespace {

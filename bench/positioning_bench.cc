@@ -19,7 +19,7 @@ namespace headway {
 namespace {
 
 const filter::MapContext& OfficeContext() {
-  static const auto* map = new filter::MapContext(map::OfficeFloorMap());
+  static const auto* map = new filter::MapContext(sim::OfficeFloorMap());
   return *map;
 }
 

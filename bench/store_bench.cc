@@ -13,6 +13,7 @@
 #include "benchmark/benchmark.h"
 #include "core/eval/positioning.h"
 #include "core/map/floor_map.h"
+#include "core/sim/office.h"
 #include "server/session_store.h"
 
 namespace headway::server {
@@ -20,7 +21,7 @@ namespace {
 
 std::vector<SessionRecord> Records(int n) {
   static const std::string snapshot = [] {
-    filter::MapContext map(map::OfficeFloorMap());
+    filter::MapContext map(sim::OfficeFloorMap());
     eval::SimWalkOptions o;
     o.duration_s = 60;
     const eval::SimWalk walk = *eval::SimulatePositioningWalk(o);

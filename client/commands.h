@@ -8,7 +8,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/calib/mag_calibration.h"
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 
 namespace headway::cli {
 

@@ -10,12 +10,13 @@
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/calib/mag_calibration.h"
-#include "core/carrying_mode_classifier.h"
 #include "core/eval/locate.h"
 #include "core/eval/metrics.h"
 #include "core/io/log_source.h"
 #include "core/map/floor_map.h"
-#include "core/pipeline.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pipeline/pipeline.h"
+#include "core/sim/office.h"
 
 namespace headway::cli {
 namespace {
@@ -101,7 +102,7 @@ int RunLocateCommand(int argc, char** argv) {
   if (std::isnan(x) != std::isnan(y))
     return Fail(absl::InvalidArgumentError("--x and --y go together"), kExitUsage);
   absl::StatusOr<map::FloorMap> floor_map =
-      map_path == "office" ? absl::StatusOr<map::FloorMap>(map::OfficeFloorMap())
+      map_path == "office" ? absl::StatusOr<map::FloorMap>(sim::OfficeFloorMap())
                            : map::LoadFloorMap(map_path);
   if (!floor_map.ok()) return Fail(floor_map.status(), kExitFailure);
   const filter::MapContext context(*floor_map);

@@ -6,8 +6,10 @@
 #include "absl/strings/str_cat.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
+#include "core/io/ilc_floor.h"
 #include "core/map/extraction.h"
 #include "core/map/floor_map.h"
+#include "core/sim/office.h"
 
 #include <filesystem>
 #include "opencv2/imgcodecs.hpp"
@@ -33,7 +35,7 @@ int Office(int argc, char** argv) {
     return Fail("office", absl::InvalidArgumentError("--resolution must be in [0.01, 1] m/px"),
                 kExitUsage);
   }
-  const map::FloorMap m = map::OfficeFloorMap(resolution);
+  const map::FloorMap m = sim::OfficeFloorMap(resolution);
   if (absl::Status s = map::SaveFloorMap(m, out, /*write_image=*/true); !s.ok()) {
     return Fail("office", s, kExitFailure);
   }
@@ -105,7 +107,7 @@ int ImportIlc(int argc, char** argv) {
   }
   const std::string dir = argv[3];
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
-  absl::StatusOr<map::FloorMap> m = map::ImportIlcFloor(dir, resolution);
+  absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
   if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
   if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
     return Fail("import-ilc", s, kExitFailure);
@@ -144,7 +146,7 @@ int Build(int argc, char** argv) {
   const std::string input = argv[3];
   if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
   absl::StatusOr<map::FloorMap> m =
-      std::filesystem::is_directory(input) ? map::ImportIlcFloor(input) : map::LoadFloorMap(input);
+      std::filesystem::is_directory(input) ? io::ImportIlcFloor(input) : map::LoadFloorMap(input);
   if (!m.ok()) return Fail("build", m.status(), kExitFailure);
   absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(*m, e);
   if (!x.ok()) return Fail("build", x.status(), kExitFailure);

@@ -14,8 +14,8 @@
 
 #include "absl/status/statusor.h"
 #include "core/calib/mag_calibration.h"
-#include "core/pipeline.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
+#include "core/pipeline/pipeline.h"
 #include "grpcpp/grpcpp.h"
 #include "headway/v1/positioning.grpc.pb.h"
 

@@ -18,6 +18,7 @@
 #include "core/geometry.h"
 #include "core/io/log_source.h"
 #include "core/map/floor_map.h"
+#include "core/sim/office.h"
 
 namespace headway::cli {
 
@@ -114,7 +115,7 @@ int RunReplayCommand(int argc, char** argv) {
       static_cast<long long>(r->resent_batches), out.c_str());
   if (!plot.empty()) {
     absl::StatusOr<io::HwlogTruth> truth = io::ReadLogTruth(format, log);
-    const map::FloorMap office = map::OfficeFloorMap();
+    const map::FloorMap office = sim::OfficeFloorMap();
     eval::FloorCanvas canvas(cv::Mat(), office.width_m(), office.height_m(), 12.0);
     for (const map::Segment& w : office.walls) canvas.DrawSegment(w.a, w.b, {0, 0, 0}, 2);
     if (truth.ok()) {

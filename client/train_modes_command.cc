@@ -13,11 +13,11 @@
 #include "absl/strings/str_format.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
-#include "core/carrying_mode_classifier.h"
 #include "core/geometry.h"
 #include "core/io/ilc_reader.h"
 #include "core/io/inria_reader.h"
 #include "core/io/json.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
 #include "core/sim/simulator.h"
 
 namespace headway::cli {

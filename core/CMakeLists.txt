@@ -6,25 +6,25 @@ add_library(headway_core STATIC
   eval/metrics.cc
   calib/mag_calibration.cc
   calib/online_mag_calibration.cc
-  carrying_mode_classifier.cc
+  pedestrian/carrying_mode_classifier.cc
   eval/plot.cc
   eval/positioning.cc
   filter/baselines.cc
   filter/beacon_fix.cc
   filter/filter.cc
   filter/mpf.cc
-  pipeline.cc
+  pipeline/pipeline.cc
   state_io.cc
-  madgwick_ahrs.cc
+  pedestrian/madgwick_ahrs.cc
   map/extraction.cc
   map/floor_map.cc
   map/geometry2d.cc
   map/path_constraint.cc
   map/wall_index.cc
-  mode_change.cc
-  eskf_ahrs.cc
-  heading_estimator.cc
-  walking_direction.cc
+  pedestrian/mode_change.cc
+  pedestrian/eskf_ahrs.cc
+  pedestrian/heading_estimator.cc
+  pedestrian/walking_direction.cc
   io/hwlog.cc
   io/ilc_floor.cc
   io/ilc_reader.cc
@@ -36,9 +36,9 @@ add_library(headway_core STATIC
   io/oxford_reader.cc
   io/proto_convert.cc
   io/yaml.cc
-  sensor_stream.cc
-  step_detector.cc
-  step_length.cc
+  io/sensor_stream.cc
+  pedestrian/step_detector.cc
+  pedestrian/step_length.cc
   sim/office.cc
   sim/simulator.cc
   types.cc

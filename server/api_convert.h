@@ -11,7 +11,7 @@
 #include "core/calib/online_mag_calibration.h"
 #include "core/filter/filter.h"
 #include "core/map/floor_map.h"
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 #include "headway/v1/positioning.pb.h"
 
 namespace headway::api {

@@ -18,6 +18,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
 #include "core/io/json.h"
+#include "core/sim/office.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/grpcpp.h"
 #include "grpcpp/health_check_service_interface.h"
@@ -168,7 +169,7 @@ int main(int argc, char** argv) {
 
   // Maps, the mode model and the service.
   std::map<std::string, std::unique_ptr<headway::server::ServedMap>> maps;
-  maps["office"] = std::make_unique<headway::server::ServedMap>(headway::map::OfficeFloorMap());
+  maps["office"] = std::make_unique<headway::server::ServedMap>(headway::sim::OfficeFloorMap());
   if (const std::string dir = absl::GetFlag(FLAGS_maps_dir); !dir.empty()) {
     std::error_code ec;
     for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {

@@ -15,10 +15,10 @@
 #include <string>
 #include <thread>
 
-#include "core/carrying_mode_classifier.h"
 #include "core/filter/filter.h"
 #include "core/map/floor_map.h"
-#include "core/pipeline.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pipeline/pipeline.h"
 #include "headway/v1/positioning.grpc.pb.h"
 #include "server/auth.h"
 #include "server/service_stats.h"

@@ -15,7 +15,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 
 namespace headway::server {
 

@@ -12,7 +12,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 
 namespace headway::server {
 

@@ -12,7 +12,7 @@
 #include <variant>
 #include <vector>
 
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 #include "grpcpp/grpcpp.h"
 #include "headway/v1/positioning.grpc.pb.h"
 #include "server/session_registry.h"

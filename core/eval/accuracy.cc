@@ -11,24 +11,24 @@
 #include "absl/strings/str_join.h"
 #include "core/calib/mag_calibration.h"
 #include "core/calib/online_mag_calibration.h"
-#include "core/carrying_mode_classifier.h"
-#include "core/eskf_ahrs.h"
 #include "core/eval/metrics.h"
 #include "core/eval/plot.h"
 #include "core/eval/positioning.h"
 #include "core/geometry.h"
-#include "core/heading_estimator.h"
 #include "core/io/ilc_floor.h"
 #include "core/io/ilc_reader.h"
 #include "core/io/inria_reader.h"
 #include "core/io/ipin_reader.h"
 #include "core/io/oxford_reader.h"
-#include "core/madgwick_ahrs.h"
 #include "core/map/floor_map.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pedestrian/eskf_ahrs.h"
+#include "core/pedestrian/heading_estimator.h"
+#include "core/pedestrian/madgwick_ahrs.h"
+#include "core/pedestrian/step_detector.h"
+#include "core/pedestrian/step_length.h"
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
-#include "core/step_detector.h"
-#include "core/step_length.h"
 #include "google/protobuf/util/json_util.h"
 
 namespace headway::eval {
@@ -667,7 +667,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
     // The accessible area from the GeoJSON (outline minus shops).
-    absl::StatusOr<map::FloorMap> floor_map = map::FloorMapFromIlc(*floor);
+    absl::StatusOr<map::FloorMap> floor_map = io::FloorMapFromIlc(*floor);
     std::optional<filter::MapContext> map_context;
     if (floor_map.ok()) {
       floor_map->declination_deg = kIlcDeclinationDeg;
@@ -1017,7 +1017,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   const std::vector<FilterConfig>& configs = *filter_configs;
   absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
   if (!modes.ok()) return modes.status();
-  const filter::MapContext map_context(map::OfficeFloorMap());
+  const filter::MapContext map_context(sim::OfficeFloorMap());
   FilterTable table;
   for (int k = 0; k < o.sim_seeds; ++k) {
     sim::SimOptions so;

@@ -10,9 +10,9 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "core/step_detector.h"
-#include "core/step_length.h"
-#include "core/walking_direction.h"
+#include "core/pedestrian/step_detector.h"
+#include "core/pedestrian/step_length.h"
+#include "core/pedestrian/walking_direction.h"
 #include "google/protobuf/struct.pb.h"
 
 namespace headway::eval {

@@ -8,8 +8,8 @@
 #include <vector>
 
 #include "absl/status/status.h"
-#include "core/pipeline.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
+#include "core/pipeline/pipeline.h"
 
 namespace headway::eval {
 

@@ -12,8 +12,8 @@
 #include "absl/status/statusor.h"
 #include "core/eval/locate.h"
 #include "core/eval/metrics.h"
-#include "core/pipeline.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
+#include "core/pipeline/pipeline.h"
 
 namespace headway::eval {
 

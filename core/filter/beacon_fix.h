@@ -17,8 +17,8 @@
 #include <string>
 #include <vector>
 
+#include "core/io/sensor_stream.h"
 #include "core/map/floor_map.h"
-#include "core/sensor_stream.h"
 #include "core/types.h"
 
 namespace headway::filter {

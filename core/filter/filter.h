@@ -17,8 +17,8 @@
 #include "core/map/floor_map.h"
 #include "core/map/path_constraint.h"
 #include "core/map/wall_index.h"
+#include "core/pedestrian/step_length.h"
 #include "core/state_io.h"
-#include "core/step_length.h"
 #include "core/types.h"
 
 namespace headway::filter {

@@ -12,7 +12,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 #include "google/protobuf/io/zero_copy_stream_impl.h"
 #include "headway/v1/hwlog.pb.h"
 

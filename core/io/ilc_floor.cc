@@ -1,5 +1,7 @@
 #include "core/io/ilc_floor.h"
 
+#include "opencv2/imgproc.hpp"
+
 #include <cmath>
 #include <filesystem>
 
@@ -120,6 +122,46 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
     }
   }
   return floor;
+}
+
+absl::StatusOr<map::FloorMap> ImportIlcFloor(const std::string& dir, double resolution_m) {
+  absl::StatusOr<IlcFloor> floor = ReadIlcFloor(dir);
+  if (!floor.ok()) return floor.status();
+  return FloorMapFromIlc(*floor, resolution_m);
+}
+
+absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double resolution_m) {
+  if (!floor.has_georef || floor.polygons_m.empty()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat(floor.name, ": need georef.json and geojson_map.json to place the polygons"));
+  }
+  if (!(resolution_m >= 0.02 && resolution_m <= 1)) {
+    return absl::InvalidArgumentError("resolution_m must be in [0.02, 1]");
+  }
+  map::FloorMap m;
+  m.id = floor.name;
+  std::replace(m.id.begin(), m.id.end(), '/', '_');
+  m.image_file = m.id + ".png";
+  m.resolution_m = resolution_m;
+  m.north_rotation_deg = floor.rotation_deg;
+  const int cols = static_cast<int>(std::ceil(floor.width_m / resolution_m));
+  const int rows = static_cast<int>(std::ceil(floor.height_m / resolution_m));
+  m.image = cv::Mat(rows, cols, CV_8UC1, cv::Scalar(205));  // unknown outside the building
+  auto px = [&](const Eigen::Vector2d& p) {
+    return cv::Point(static_cast<int>(std::lround(p.x() / resolution_m)),
+                     static_cast<int>(std::lround(rows - p.y() / resolution_m)));
+  };
+  for (size_t i = 0; i < floor.polygons_m.size(); ++i) {
+    const auto& ring = floor.polygons_m[i];
+    std::vector<cv::Point> poly;
+    for (const Eigen::Vector2d& p : ring) poly.push_back(px(p));
+    const std::vector<std::vector<cv::Point>> polys = {poly};
+    cv::fillPoly(m.image, polys, cv::Scalar(floor.polygon_feature[i] == 0 ? 254 : 0));
+    for (size_t k = 0; k + 1 < ring.size(); ++k) {
+      if ((ring[k + 1] - ring[k]).norm() > 1e-6) m.walls.push_back({ring[k], ring[k + 1]});
+    }
+  }
+  return m;
 }
 
 }  // namespace headway::io

@@ -8,6 +8,7 @@
 
 #include "Eigen/Core"
 #include "absl/status/statusor.h"
+#include "core/map/floor_map.h"
 #include "opencv2/core.hpp"
 
 namespace headway::io {
@@ -36,6 +37,16 @@ struct IlcFloor {
 // Loads a floor folder. floor_info.json and floor_image.png are required;
 // geojson_map.json and georef.json are used when present.
 absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir);
+
+// An Indoor Location Competition floor folder as a map: the GeoJSON
+// polygons (through georef.json) give the walls (every polygon edge) and the
+// image: inside the floor outline (feature 0, possibly several parts) free,
+// inside shops occupied. Outline polygons are drawn first.
+// Needs georef.json. resolution_m: of the generated occupancy image.
+absl::StatusOr<map::FloorMap> ImportIlcFloor(const std::string& floor_dir,
+                                             double resolution_m = 0.1);
+// The same from a floor already read with io::ReadIlcFloor.
+absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double resolution_m = 0.1);
 
 }  // namespace headway::io
 

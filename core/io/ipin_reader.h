@@ -12,7 +12,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "core/io/line_reader.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 
 namespace headway::io {
 

@@ -9,7 +9,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/io/hwlog.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 
 namespace headway::io {
 

@@ -6,7 +6,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 #include "core/types.h"
 #include "headway/v1/hwlog.pb.h"
 #include "headway/v1/sensors.pb.h"

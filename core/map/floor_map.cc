@@ -11,10 +11,8 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "core/io/ilc_floor.h"
 #include "core/io/json.h"
 #include "core/io/yaml.h"
-#include "core/sim/office.h"
 #include "opencv2/imgcodecs.hpp"
 #include "opencv2/imgproc.hpp"
 
@@ -390,75 +388,6 @@ absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path
   }
   if (walls.empty()) return absl::InvalidArgumentError(absl::StrCat(path, ": no walls"));
   return walls;
-}
-
-absl::StatusOr<FloorMap> ImportIlcFloor(const std::string& dir, double resolution_m) {
-  absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(dir);
-  if (!floor.ok()) return floor.status();
-  return FloorMapFromIlc(*floor, resolution_m);
-}
-
-absl::StatusOr<FloorMap> FloorMapFromIlc(const io::IlcFloor& floor, double resolution_m) {
-  if (!floor.has_georef || floor.polygons_m.empty()) {
-    return absl::FailedPreconditionError(
-        absl::StrCat(floor.name, ": need georef.json and geojson_map.json to place the polygons"));
-  }
-  if (!(resolution_m >= 0.02 && resolution_m <= 1)) {
-    return absl::InvalidArgumentError("resolution_m must be in [0.02, 1]");
-  }
-  FloorMap m;
-  m.id = floor.name;
-  std::replace(m.id.begin(), m.id.end(), '/', '_');
-  m.image_file = m.id + ".png";
-  m.resolution_m = resolution_m;
-  m.north_rotation_deg = floor.rotation_deg;
-  const int cols = static_cast<int>(std::ceil(floor.width_m / resolution_m));
-  const int rows = static_cast<int>(std::ceil(floor.height_m / resolution_m));
-  m.image = cv::Mat(rows, cols, CV_8UC1, cv::Scalar(205));  // unknown outside the building
-  auto px = [&](const Eigen::Vector2d& p) {
-    return cv::Point(static_cast<int>(std::lround(p.x() / resolution_m)),
-                     static_cast<int>(std::lround(rows - p.y() / resolution_m)));
-  };
-  for (size_t i = 0; i < floor.polygons_m.size(); ++i) {
-    const auto& ring = floor.polygons_m[i];
-    std::vector<cv::Point> poly;
-    for (const Eigen::Vector2d& p : ring) poly.push_back(px(p));
-    const std::vector<std::vector<cv::Point>> polys = {poly};
-    cv::fillPoly(m.image, polys, cv::Scalar(floor.polygon_feature[i] == 0 ? 254 : 0));
-    for (size_t k = 0; k + 1 < ring.size(); ++k) {
-      if ((ring[k + 1] - ring[k]).norm() > 1e-6) m.walls.push_back({ring[k], ring[k + 1]});
-    }
-  }
-  return m;
-}
-
-FloorMap OfficeFloorMap(double resolution_m) {
-  const sim::OfficeLayout& office = sim::BuiltInOffice();
-  FloorMap m;
-  m.id = "office";
-  m.image_file = "office.png";
-  m.resolution_m = resolution_m;
-  m.declination_deg = -5.6;  // the simulator's default site
-  m.field_ut = 42.0;
-  m.dip_deg = 46.0;
-  m.walls = office.walls;
-  for (auto [a, b] : office.edges) m.paths.push_back({office.nodes[a], office.nodes[b]});
-  for (const sim::SimBeacon& b : office.beacons) {
-    m.beacons.push_back({b.id, b.xy_m, 0, b.tx_power_dbm, b.path_loss_exponent});
-  }
-  m.initial_poses.push_back({office.nodes[office.lap[0]], 2.0, false, 0});
-  const int cols = static_cast<int>(std::lround(office.width_m / resolution_m));
-  const int rows = static_cast<int>(std::lround(office.height_m / resolution_m));
-  m.image = cv::Mat(rows, cols, CV_8UC1, cv::Scalar(254));  // free
-  const int thickness = std::max(1, static_cast<int>(std::lround(0.15 / resolution_m)));
-  for (const Segment& w : m.walls) {
-    auto px = [&](const Eigen::Vector2d& p) {
-      return cv::Point(static_cast<int>(std::lround(p.x() / resolution_m)),
-                       static_cast<int>(std::lround(rows - p.y() / resolution_m)));
-    };
-    cv::line(m.image, px(w.a), px(w.b), cv::Scalar(0), thickness);
-  }
-  return m;
 }
 
 cv::Mat RenderFloorMap(const FloorMap& m, double px_per_m) {

@@ -9,7 +9,6 @@
 
 #include "Eigen/Core"
 #include "absl/status/statusor.h"
-#include "core/io/ilc_floor.h"
 #include "core/map/geometry2d.h"
 #include "opencv2/core.hpp"
 
@@ -76,19 +75,6 @@ absl::Status SaveFloorMap(const FloorMap& map, const std::string& yaml_path, boo
 // features the edges of every ring. Self-intersecting rings, empty or
 // malformed geometry are errors naming the feature.
 absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path);
-
-// An Indoor Location Competition floor folder as a map: the GeoJSON
-// polygons (through georef.json) give the walls (every polygon edge) and the
-// image: inside the floor outline (feature 0, possibly several parts) free,
-// inside shops occupied. Outline polygons are drawn first.
-// Needs georef.json. resolution_m: of the generated occupancy image.
-absl::StatusOr<FloorMap> ImportIlcFloor(const std::string& floor_dir, double resolution_m = 0.1);
-// The same from a floor already read with io::ReadIlcFloor.
-absl::StatusOr<FloorMap> FloorMapFromIlc(const io::IlcFloor& floor, double resolution_m = 0.1);
-
-// The simulator's office as a map: walls rasterised at `resolution_m`,
-// corridor centre lines as paths, the beacons and a start hint.
-FloorMap OfficeFloorMap(double resolution_m = 0.05);
 
 // Image, walls (red), paths with direction arrows (blue) and beacons
 // (green) for people to check a map.

@@ -1,8 +1,9 @@
 #include "core/sim/office.h"
 
-#include "core/map/geometry2d.h"
-
 #include <algorithm>
+
+#include "core/map/geometry2d.h"
+#include "opencv2/imgproc.hpp"
 
 namespace headway::sim {
 namespace {
@@ -112,6 +113,35 @@ int CountWallCrossings(const OfficeLayout& office, const V& a, const V& b) {
   int n = 0;
   for (const Segment& w : office.walls) n += map::SegmentsIntersect(a, b, w.a, w.b) ? 1 : 0;
   return n;
+}
+
+map::FloorMap OfficeFloorMap(double resolution_m) {
+  const OfficeLayout& office = BuiltInOffice();
+  map::FloorMap m;
+  m.id = "office";
+  m.image_file = "office.png";
+  m.resolution_m = resolution_m;
+  m.declination_deg = -5.6;  // the simulator's default site
+  m.field_ut = 42.0;
+  m.dip_deg = 46.0;
+  m.walls = office.walls;
+  for (auto [a, b] : office.edges) m.paths.push_back({office.nodes[a], office.nodes[b]});
+  for (const SimBeacon& b : office.beacons) {
+    m.beacons.push_back({b.id, b.xy_m, 0, b.tx_power_dbm, b.path_loss_exponent});
+  }
+  m.initial_poses.push_back({office.nodes[office.lap[0]], 2.0, false, 0});
+  const int cols = static_cast<int>(std::lround(office.width_m / resolution_m));
+  const int rows = static_cast<int>(std::lround(office.height_m / resolution_m));
+  m.image = cv::Mat(rows, cols, CV_8UC1, cv::Scalar(254));  // free
+  const int thickness = std::max(1, static_cast<int>(std::lround(0.15 / resolution_m)));
+  for (const map::Segment& w : m.walls) {
+    auto px = [&](const Eigen::Vector2d& p) {
+      return cv::Point(static_cast<int>(std::lround(p.x() / resolution_m)),
+                       static_cast<int>(std::lround(rows - p.y() / resolution_m)));
+    };
+    cv::line(m.image, px(w.a), px(w.b), cv::Scalar(0), thickness);
+  }
+  return m;
 }
 
 }  // namespace headway::sim

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "Eigen/Core"
+#include "core/map/floor_map.h"
 #include "core/map/geometry2d.h"
 
 namespace headway::sim {
@@ -35,6 +36,10 @@ struct OfficeLayout {
 };
 
 const OfficeLayout& BuiltInOffice();
+
+// The simulator's office as a map: walls rasterised at `resolution_m`,
+// corridor centre lines as paths, the beacons and a start hint.
+map::FloorMap OfficeFloorMap(double resolution_m = 0.05);
 
 // Number of walls the segment a-b crosses.
 int CountWallCrossings(const OfficeLayout& office, const Eigen::Vector2d& a,

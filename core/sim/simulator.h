@@ -20,7 +20,7 @@
 #include <variant>
 #include <vector>
 
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 #include "core/sim/office.h"
 #include "core/types.h"
 

@@ -290,14 +290,14 @@ scenario_health() {
 }
 timed "scenario 4 (health)" scenario_health
 
-# --- 5: a wrong token, another user's session --------------------------------
+# --- 5: a wrong token, another user with the same session id ----------------
 scenario_refused() {
   port=$(free_port)
   new_volume hw-test-state5
   start_server hw-test-s5 hw-test-state5
   wait_healthy hw-test-s5 30
-  # u1 streams walk 1 in real time; meanwhile a wrong token and bob's token
-  # on u1's session are refused.
+  # u1 streams walk 1 (300 s) in real time; meanwhile a wrong token is
+  # refused, and bob opens the same session id (max speed, a few seconds).
   client hw-test-c5-1 1 --speed 1 --out /out/s5-1.csv
   for _ in $(seq 50); do
     logs_have hw-test-s5 "event=session_opened user=u1" && break
@@ -309,15 +309,18 @@ scenario_refused() {
     --log /logs/walk2.hwlog --out /tmp/x.csv >"$tmp/wrong.out" 2>&1 ||
     fail "scenario 5: a wrong token is accepted"
   grep -q "unknown bearer token" "$tmp/wrong.out" || { cat "$tmp/wrong.out"; fail "scenario 5: wrong-token message"; }
-  ! podman run --name hw-test-c5-bob --network host --no-healthcheck -v "$tmp/logs:/logs:ro" "$image" \
+  # Session ids are per user: bob's "walk-1" is his own session, and u1's
+  # stream of the same id is neither taken over nor disturbed.
+  podman run --name hw-test-c5-bob --network host --no-healthcheck -v "$tmp/logs:/logs:ro" "$image" \
     headway replay --server "127.0.0.1:$port" --insecure --token tok-bob --session walk-1 \
     --log /logs/walk2.hwlog --out /tmp/x.csv >"$tmp/bob.out" 2>&1 ||
-    fail "scenario 5: bob opens u1's session"
-  grep -q "belongs to another user" "$tmp/bob.out" || { cat "$tmp/bob.out"; fail "scenario 5: other-user message"; }
-  # u1's session is unharmed: still streaming.
+    { cat "$tmp/bob.out"; fail "scenario 5: bob cannot open his own walk-1"; }
+  logs_have hw-test-s5 "event=session_opened user=bob session=walk-1" ||
+    fail "scenario 5: bob's walk-1 is a new session of his"
+  ! logs_have hw-test-s5 "event=session_taken_over" || fail "scenario 5: a stream was taken over"
   [ "$(podman inspect -f '{{.State.Running}}' hw-test-c5-1)" = true ] ||
     fail "scenario 5: u1's replay was disturbed"
-  say "scenario 5: wrong token UNAUTHENTICATED, another user's session PERMISSION_DENIED, the owner's stream unharmed"
+  say "scenario 5: wrong token UNAUTHENTICATED, another user's id is that user's own session, the owner's stream unharmed"
 }
 timed "scenario 5 (refusals)" scenario_refused
 

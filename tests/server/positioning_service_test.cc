@@ -477,7 +477,7 @@ TEST_F(PositioningServiceTest, ListsMapsAndOwnSessions) {
 
 TEST_F(PositioningServiceTest, GetMapDescribesTheMapAndItsImage) {
   auto stub = v1::Positioning::NewStub(Channel());
-  const map::FloorMap office = map::OfficeFloorMap();
+  const map::FloorMap office = sim::OfficeFloorMap();
   v1::GetMapRequest req;
   req.set_map_id("office");
   req.set_include_image(true);

@@ -62,7 +62,7 @@ class PositioningServiceTest : public ::testing::Test {
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     if (tweak) tweak(&o);
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
-    maps["office"] = std::make_unique<ServedMap>(map::OfficeFloorMap());
+    maps["office"] = std::make_unique<ServedMap>(sim::OfficeFloorMap());
     service_ = std::make_unique<PositioningService>(o, std::move(maps), modes_);
     ASSERT_TRUE(service_->LoadAll().ok());
     grpc::ServerBuilder b;
@@ -86,7 +86,7 @@ class PositioningServiceTest : public ::testing::Test {
   }
   // The track an offline pipeline gives for the same events.
   static std::vector<PositionEstimate> Reference() {
-    filter::MapContext map(map::OfficeFloorMap());
+    filter::MapContext map(sim::OfficeFloorMap());
     Pipeline p(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
     std::vector<PositionEstimate> out;
     eval::FeedOptions feed;

@@ -3,8 +3,8 @@
 #include <cstdio>
 #include <optional>
 
-#include "core/madgwick_ahrs.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
+#include "core/pedestrian/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
 #include "gtest/gtest.h"
 

@@ -5,7 +5,7 @@
 #include <filesystem>
 
 #include "core/io/json.h"
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 

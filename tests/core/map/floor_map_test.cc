@@ -1,4 +1,5 @@
 #include "core/map/floor_map.h"
+#include "core/io/ilc_floor.h"
 
 #include <filesystem>
 #include <fstream>
@@ -95,7 +96,7 @@ TEST(FloorMapTest, HugeImagesAreRefusedBeforeDecoding) {
 
 TEST(FloorMapTest, OfficeRoundTripsThroughItsDescriptor) {
   const std::string dir = ScratchDir();
-  const FloorMap office = OfficeFloorMap(0.05);
+  const FloorMap office = sim::OfficeFloorMap(0.05);
   ASSERT_TRUE(SaveFloorMap(office, dir + "/office.yaml", true).ok());
   auto m = LoadFloorMap(dir + "/office.yaml");
   ASSERT_TRUE(m.ok()) << m.status();
@@ -151,7 +152,7 @@ TEST(FloorMapTest, IlcFloorsImportWithWaypointsInTheAccessibleArea) {
   for (const auto& e : std::filesystem::recursive_directory_iterator(root)) {
     if (e.path().filename() != "floor_info.json") continue;
     const std::string dir = e.path().parent_path().string();
-    auto m = ImportIlcFloor(dir);
+    auto m = io::ImportIlcFloor(dir);
     ASSERT_TRUE(m.ok()) << m.status();
     EXPECT_GT(m->walls.size(), 100u);
     // Round trip through the descriptor.
@@ -180,7 +181,7 @@ TEST(FloorMapTest, IlcImportNeedsTheGeoreference) {
   const std::string dir = ScratchDir();
   WriteFile(dir + "/floor_info.json", "{\"map_info\": {\"height\": 10, \"width\": 20}}");
   cv::imwrite(dir + "/floor_image.png", cv::Mat(10, 20, CV_8UC3, cv::Scalar(255, 255, 255)));
-  auto m = ImportIlcFloor(dir);
+  auto m = io::ImportIlcFloor(dir);
   ASSERT_FALSE(m.ok());
   EXPECT_NE(m.status().message().find("need georef.json"), std::string::npos) << m.status();
 }

@@ -1,4 +1,4 @@
-#include "core/step_detector.h"
+#include "core/pedestrian/step_detector.h"
 
 #include <algorithm>
 #include <cmath>

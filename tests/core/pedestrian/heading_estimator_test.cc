@@ -1,7 +1,7 @@
-#include "core/heading_estimator.h"
+#include "core/pedestrian/heading_estimator.h"
 
 #include "core/geometry.h"
-#include "core/madgwick_ahrs.h"
+#include "core/pedestrian/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
 #include "gtest/gtest.h"
 #include "tests/sim_truth.h"

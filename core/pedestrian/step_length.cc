@@ -1,4 +1,4 @@
-#include "core/step_length.h"
+#include "core/pedestrian/step_length.h"
 
 #include <algorithm>
 #include <cmath>

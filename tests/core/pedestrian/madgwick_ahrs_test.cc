@@ -1,6 +1,6 @@
-#include "core/madgwick_ahrs.h"
+#include "core/pedestrian/madgwick_ahrs.h"
 
-#include "core/eskf_ahrs.h"
+#include "core/pedestrian/eskf_ahrs.h"
 
 #include "core/eval/metrics.h"
 #include "core/geometry.h"

@@ -1,4 +1,4 @@
-#include "core/walking_direction.h"
+#include "core/pedestrian/walking_direction.h"
 
 #include <algorithm>
 #include <cmath>

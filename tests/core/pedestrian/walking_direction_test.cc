@@ -1,13 +1,13 @@
-#include "core/walking_direction.h"
+#include "core/pedestrian/walking_direction.h"
 
 #include <cmath>
 #include <cstdio>
 
 #include "core/geometry.h"
-#include "core/madgwick_ahrs.h"
-#include "core/pipeline.h"
+#include "core/pedestrian/madgwick_ahrs.h"
+#include "core/pedestrian/step_detector.h"
+#include "core/pipeline/pipeline.h"
 #include "core/sim/simulator.h"
-#include "core/step_detector.h"
 #include "gtest/gtest.h"
 #include "tests/sim_truth.h"
 

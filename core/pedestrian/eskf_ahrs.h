@@ -18,15 +18,15 @@
 // levels, so a gate refusing for recovery_s reopens the yaw variance (as
 // after a start or a time gap). Gyro bias is observable through both
 // updates while walking.
-#ifndef HEADWAY_CORE_ESKF_AHRS_H_
-#define HEADWAY_CORE_ESKF_AHRS_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_ESKF_AHRS_H_
+#define HEADWAY_CORE_PEDESTRIAN_ESKF_AHRS_H_
 
 #include <cstdint>
 #include <string>
 
 #include "Eigen/Core"
 #include "Eigen/Geometry"
-#include "core/madgwick_ahrs.h"
+#include "core/pedestrian/madgwick_ahrs.h"
 #include "core/types.h"
 
 namespace headway {
@@ -99,4 +99,4 @@ class EskfAhrs {
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_ESKF_AHRS_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_ESKF_AHRS_H_

@@ -1,4 +1,4 @@
-#include "core/madgwick_ahrs.h"
+#include "core/pedestrian/madgwick_ahrs.h"
 
 #include <algorithm>
 #include <cmath>

@@ -3,8 +3,8 @@
 // an OpenCV ml classifier (a decision tree as in the paper, or a random
 // forest). Features are invariant to which way round the phone sits (hand,
 // pocket side): absolute gravity direction components and magnitudes.
-#ifndef HEADWAY_CORE_CARRYING_MODE_CLASSIFIER_H_
-#define HEADWAY_CORE_CARRYING_MODE_CLASSIFIER_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_CARRYING_MODE_CLASSIFIER_H_
+#define HEADWAY_CORE_PEDESTRIAN_CARRYING_MODE_CLASSIFIER_H_
 
 #include <array>
 #include <deque>
@@ -16,7 +16,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 #include "core/state_io.h"
 #include "core/types.h"
 #include "opencv2/ml.hpp"
@@ -99,4 +99,4 @@ absl::Status ExtractModeWindows(SensorSource& merged,
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_CARRYING_MODE_CLASSIFIER_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_CARRYING_MODE_CLASSIFIER_H_

@@ -1,4 +1,4 @@
-#include "core/carrying_mode_classifier.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
 
 #include <cmath>
 #include <filesystem>

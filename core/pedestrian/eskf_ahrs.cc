@@ -1,4 +1,4 @@
-#include "core/eskf_ahrs.h"
+#include "core/pedestrian/eskf_ahrs.h"
 
 #include <algorithm>
 #include <cmath>

@@ -1,4 +1,4 @@
-#include "core/pipeline.h"
+#include "core/pipeline/pipeline.h"
 
 #include <algorithm>
 #include <cmath>
@@ -8,6 +8,7 @@
 
 #include "core/eval/positioning.h"
 #include "core/map/floor_map.h"
+#include "core/sim/office.h"
 #include "gtest/gtest.h"
 
 namespace headway {
@@ -16,7 +17,7 @@ namespace {
 class PipelineTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    map_ = new filter::MapContext(map::OfficeFloorMap());
+    map_ = new filter::MapContext(sim::OfficeFloorMap());
     absl::StatusOr<CarryingModeClassifier> c = CarryingModeClassifier::Load(DefaultModeModelPath());
     ASSERT_TRUE(c.ok()) << c.status();
     modes_ = new CarryingModeClassifier(*std::move(c));

@@ -2,14 +2,14 @@
 // (f the step frequency, var the variance of |a| over the step), with a
 // per-user least-squares fit from walks of known length, and Weinberg's
 // L = K * (a_max - a_min)^(1/4) as a baseline.
-#ifndef HEADWAY_CORE_STEP_LENGTH_H_
-#define HEADWAY_CORE_STEP_LENGTH_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_STEP_LENGTH_H_
+#define HEADWAY_CORE_PEDESTRIAN_STEP_LENGTH_H_
 
 #include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "core/step_detector.h"
+#include "core/pedestrian/step_detector.h"
 
 namespace headway {
 
@@ -48,4 +48,4 @@ absl::StatusOr<StepLengthModel> FitStepLengthModel(const std::vector<KnownWalk>&
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_STEP_LENGTH_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_STEP_LENGTH_H_

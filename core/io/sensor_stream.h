@@ -1,8 +1,8 @@
 // The streaming interface every log reader and the simulator provide, and the
 // merger that turns separate, jittery per-sensor streams into ImuSamples on
 // the accelerometer clock.
-#ifndef HEADWAY_CORE_SENSOR_STREAM_H_
-#define HEADWAY_CORE_SENSOR_STREAM_H_
+#ifndef HEADWAY_CORE_IO_SENSOR_STREAM_H_
+#define HEADWAY_CORE_IO_SENSOR_STREAM_H_
 
 #include <cstdint>
 #include <deque>
@@ -124,4 +124,4 @@ absl::StatusOr<std::vector<SensorEvent>> ReadAll(SensorSource& source);
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_SENSOR_STREAM_H_
+#endif  // HEADWAY_CORE_IO_SENSOR_STREAM_H_

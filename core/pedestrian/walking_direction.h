@@ -19,8 +19,8 @@
 //
 // Memory and cost are constant per sample: per-step sums, no sample window.
 // Headings: radians clockwise from the ENU frame's north.
-#ifndef HEADWAY_CORE_WALKING_DIRECTION_H_
-#define HEADWAY_CORE_WALKING_DIRECTION_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_WALKING_DIRECTION_H_
+#define HEADWAY_CORE_PEDESTRIAN_WALKING_DIRECTION_H_
 
 #include <array>
 #include <cstdint>
@@ -96,4 +96,4 @@ class WalkingDirectionEstimator {
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_WALKING_DIRECTION_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_WALKING_DIRECTION_H_

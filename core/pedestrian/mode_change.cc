@@ -1,4 +1,4 @@
-#include "core/mode_change.h"
+#include "core/pedestrian/mode_change.h"
 
 #include <cmath>
 

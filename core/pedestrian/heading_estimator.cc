@@ -1,4 +1,4 @@
-#include "core/heading_estimator.h"
+#include "core/pedestrian/heading_estimator.h"
 
 #include <algorithm>
 #include <cmath>

@@ -9,8 +9,8 @@
 //
 // Time-ordered input; bounded memory and work per sample whatever the
 // session length; the whole state snapshots to bytes and restores.
-#ifndef HEADWAY_CORE_PIPELINE_H_
-#define HEADWAY_CORE_PIPELINE_H_
+#ifndef HEADWAY_CORE_PIPELINE_PIPELINE_H_
+#define HEADWAY_CORE_PIPELINE_PIPELINE_H_
 
 #include <array>
 #include <cstdint>
@@ -26,17 +26,17 @@
 #include "absl/strings/string_view.h"
 #include "core/calib/mag_calibration.h"
 #include "core/calib/online_mag_calibration.h"
-#include "core/carrying_mode_classifier.h"
 #include "core/filter/baselines.h"
 #include "core/filter/beacon_fix.h"
 #include "core/filter/filter.h"
 #include "core/filter/mpf.h"
-#include "core/heading_estimator.h"
-#include "core/madgwick_ahrs.h"
-#include "core/mode_change.h"
-#include "core/sensor_stream.h"
-#include "core/step_detector.h"
-#include "core/step_length.h"
+#include "core/io/sensor_stream.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pedestrian/heading_estimator.h"
+#include "core/pedestrian/madgwick_ahrs.h"
+#include "core/pedestrian/mode_change.h"
+#include "core/pedestrian/step_detector.h"
+#include "core/pedestrian/step_length.h"
 
 namespace headway {
 
@@ -257,4 +257,4 @@ class Pipeline {
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_PIPELINE_H_
+#endif  // HEADWAY_CORE_PIPELINE_PIPELINE_H_

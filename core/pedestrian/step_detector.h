@@ -4,8 +4,8 @@
 // (a fraction of the recent peak amplitude) and above the preceding valley,
 // at least min_step_interval_s after the previous step. Paper section II.B
 // step 3; step length model in step_length.h.
-#ifndef HEADWAY_CORE_STEP_DETECTOR_H_
-#define HEADWAY_CORE_STEP_DETECTOR_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_STEP_DETECTOR_H_
+#define HEADWAY_CORE_PEDESTRIAN_STEP_DETECTOR_H_
 
 #include <cstdint>
 #include <deque>
@@ -75,4 +75,4 @@ class StepDetector {
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_STEP_DETECTOR_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_STEP_DETECTOR_H_

@@ -4,8 +4,8 @@
 // theta_after - theta_before, theta_before the mean of the three of the
 // last four step headings with the least variance, theta_after the mean of
 // the two step headings after the change (circular means).
-#ifndef HEADWAY_CORE_MODE_CHANGE_H_
-#define HEADWAY_CORE_MODE_CHANGE_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_MODE_CHANGE_H_
+#define HEADWAY_CORE_PEDESTRIAN_MODE_CHANGE_H_
 
 #include <deque>
 #include <optional>
@@ -55,4 +55,4 @@ double CircularMean(const std::deque<double>& angles);
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_MODE_CHANGE_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_MODE_CHANGE_H_

@@ -25,8 +25,8 @@
 //
 // Headings: radians clockwise from the ENU frame's north (the AHRS's
 // magnetic north).
-#ifndef HEADWAY_CORE_HEADING_ESTIMATOR_H_
-#define HEADWAY_CORE_HEADING_ESTIMATOR_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_HEADING_ESTIMATOR_H_
+#define HEADWAY_CORE_PEDESTRIAN_HEADING_ESTIMATOR_H_
 
 #include <cmath>
 #include <cstdint>
@@ -39,7 +39,7 @@
 #include "Eigen/Core"
 #include "Eigen/Geometry"
 #include "core/dsp/elliptic.h"
-#include "core/step_detector.h"
+#include "core/pedestrian/step_detector.h"
 #include "core/types.h"
 
 namespace headway {
@@ -111,4 +111,4 @@ class HeadingEstimator {
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_HEADING_ESTIMATOR_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_HEADING_ESTIMATOR_H_

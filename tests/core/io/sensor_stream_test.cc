@@ -1,4 +1,4 @@
-#include "core/sensor_stream.h"
+#include "core/io/sensor_stream.h"
 
 #include "gtest/gtest.h"
 

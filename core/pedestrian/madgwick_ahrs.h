@@ -11,8 +11,8 @@
 // Frames: estimates device -> ENU (x east, y magnetic north, z up) from
 // accelerometer (m/s^2), gyroscope (rad/s) and calibrated magnetometer (uT).
 // Time steps come from the sample timestamps.
-#ifndef HEADWAY_CORE_MADGWICK_AHRS_H_
-#define HEADWAY_CORE_MADGWICK_AHRS_H_
+#ifndef HEADWAY_CORE_PEDESTRIAN_MADGWICK_AHRS_H_
+#define HEADWAY_CORE_PEDESTRIAN_MADGWICK_AHRS_H_
 
 #include <cstdint>
 #include <string>
@@ -129,4 +129,4 @@ Eigen::Vector3d CalibrateForAhrs(int64_t t_ns, const Eigen::Vector3d& raw_ut,
 
 }  // namespace headway
 
-#endif  // HEADWAY_CORE_MADGWICK_AHRS_H_
+#endif  // HEADWAY_CORE_PEDESTRIAN_MADGWICK_AHRS_H_
