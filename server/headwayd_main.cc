@@ -291,8 +291,10 @@ int main(int argc, char** argv) {
       relisten_at = std::chrono::steady_clock::now() + std::chrono::seconds(1);
     }
     if (std::chrono::steady_clock::now() >= relisten_at) {
-      server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
-      server.reset();
+      if (server) {  // null after a failed rebuild
+        server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
+        server.reset();
+      }
       server = build();
       relisten_at = server ? std::chrono::steady_clock::time_point::max()
                            : std::chrono::steady_clock::now() + std::chrono::seconds(1);

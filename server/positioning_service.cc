@@ -159,7 +159,19 @@ void PositioningService::MaintenanceLoop() {
 void PositioningService::EndLocked(Session& s) {
   s.ended = true;
   sessions_.SetLearnt(s.user, s.pipeline->user_state());
+}
+
+void PositioningService::Forget(const Session& s) {
+  // The file goes first: until the registry lets go of the id no new
+  // session of the same id can be opened (and saved under the same name).
+  RemoveStored(s);
   sessions_.Erase(s);
+}
+
+void PositioningService::RemoveStored(const Session& s) {
+  if (!store_) return;
+  if (absl::Status st = store_->Remove(s.user, s.id); !st.ok())
+    Log(LogLevel::kError, "snapshot_not_removed", {{"error", std::string(st.message())}});
 }
 
 void PositioningService::ExpireIdle() {
@@ -172,11 +184,7 @@ void PositioningService::ExpireIdle() {
       continue;
     EndLocked(*s);
     lock.unlock();
-    if (store_) {
-      std::lock_guard<std::mutex> store_lock(s->store_mu);
-      if (absl::Status st = store_->Remove(s->user, s->id); !st.ok())
-        Log(LogLevel::kError, "snapshot_not_removed", {{"error", std::string(st.message())}});
-    }
+    Forget(*s);
     Log(LogLevel::kInfo, "session_expired", {{"user", s->user}, {"session", s->id}});
   }
 }
@@ -188,10 +196,8 @@ absl::Status PositioningService::SaveAll() {
   // Only what changed since its last snapshot. Each session is locked
   // while its state is serialized, not while the store writes it.
   std::vector<std::shared_ptr<Session>> changed;
-  std::vector<std::unique_lock<std::mutex>> store_locks;
   std::vector<SessionRecord> records;
   for (const std::shared_ptr<Session>& s : sessions_.All()) {
-    std::unique_lock<std::mutex> store_lock(s->store_mu);
     std::lock_guard<std::mutex> lock(s->mu);
     if (s->ended || (s->saved && s->durable_seq == s->last_acked_seq)) continue;
     SessionRecord r;
@@ -204,7 +210,6 @@ absl::Status PositioningService::SaveAll() {
     r.recent.assign(s->recent.begin(), s->recent.end());
     records.push_back(std::move(r));
     changed.push_back(s);
-    store_locks.push_back(std::move(store_lock));
   }
   const std::vector<absl::Status> saved = store_->Save(records);
   absl::Status first;
@@ -213,11 +218,17 @@ absl::Status PositioningService::SaveAll() {
       if (first.ok()) first = saved[i];
       continue;
     }
-    std::lock_guard<std::mutex> lock(changed[i]->mu);
+    std::unique_lock<std::mutex> lock(changed[i]->mu);
+    if (changed[i]->ended) {
+      // Ended while its file was being written: that removal may have come
+      // first, so the file must go again.
+      lock.unlock();
+      RemoveStored(*changed[i]);
+      continue;
+    }
     changed[i]->durable_seq = records[i].last_acked_seq;
     changed[i]->saved = true;
   }
-  store_locks.clear();
   if (absl::Status st = store_->SaveUsers(sessions_.AllLearnt()); !st.ok() && first.ok())
     first = st;
   return first;
@@ -335,11 +346,7 @@ void PositioningService::Detach(const std::shared_ptr<Session>& s, uint64_t stre
   const uint64_t acked = s->last_acked_seq;
   if (end) EndLocked(*s);
   lock.unlock();
-  if (end && store_) {
-    std::lock_guard<std::mutex> store_lock(s->store_mu);
-    if (absl::Status st = store_->Remove(s->user, s->id); !st.ok())
-      Log(LogLevel::kError, "snapshot_not_removed", {{"error", std::string(st.message())}});
-  }
+  if (end) Forget(*s);
   Log(LogLevel::kInfo, end ? "session_closed" : "session_detached",
       {{"user", s->user}, {"session", s->id}, {"acked_seq", absl::StrCat(acked)}});
 }
@@ -425,11 +432,7 @@ grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerCon
   EndLocked(*s);
   lock.unlock();
   if (stream != 0) streams_.Cancel(stream);
-  if (store_) {
-    std::lock_guard<std::mutex> store_lock(s->store_mu);
-    if (absl::Status rm = store_->Remove(s->user, s->id); !rm.ok())
-      Log(LogLevel::kError, "snapshot_not_removed", {{"error", std::string(rm.message())}});
-  }
+  Forget(*s);
   Log(LogLevel::kInfo, "session_ended", {{"user", s->user}, {"session", s->id}});
   return Reply(context, grpc::Status::OK);
 }

@@ -127,8 +127,10 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // when asked.
   void Detach(const std::shared_ptr<Session>& session, uint64_t stream, bool end);
   // Ends a session (s->mu held): its learnt state is kept for the user's
-  // next one, its stored snapshot removed.
+  // next one. Forget (without s->mu) then removes its snapshot and its id.
   void EndLocked(Session& s);
+  void Forget(const Session& s);
+  void RemoveStored(const Session& s);
   // Authenticate + the caller's session `id`, or NOT_FOUND.
   grpc::Status CallersSession(const grpc::CallbackServerContext* context, const std::string& id,
                               std::shared_ptr<Session>* session);

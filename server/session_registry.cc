@@ -28,7 +28,10 @@ absl::Status SessionRegistry::Insert(std::shared_ptr<Session> s) {
 
 void SessionRegistry::Erase(const Session& s) {
   std::lock_guard<std::mutex> lock(mu_);
-  if (sessions_.erase({s.user, s.id}) && --per_user_[s.user] == 0) per_user_.erase(s.user);
+  auto it = sessions_.find({s.user, s.id});
+  if (it == sessions_.end() || it->second.get() != &s) return;
+  sessions_.erase(it);
+  if (--per_user_[s.user] == 0) per_user_.erase(s.user);
 }
 
 std::vector<std::shared_ptr<Session>> SessionRegistry::All() const {

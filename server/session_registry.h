@@ -36,11 +36,10 @@ struct Session {
   // the session over; the older one is fenced: its next message is refused.
   // Atomic so that stats can count streaming sessions without taking `mu`.
   std::atomic<uint64_t> stream{0};
-  bool ended = false;  // removed from the registry; never saved again
+  // Ended: never saved again, and removed from the registry once its
+  // stored snapshot is gone.
+  bool ended = false;
   std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
-  // Held while the store writes or removes this session's snapshot, so that
-  // an ending session's file is not written back after it was removed.
-  std::mutex store_mu;
 };
 
 class SessionRegistry {
@@ -53,7 +52,7 @@ class SessionRegistry {
   // Adds a session: ALREADY_EXISTS when (user, id) is taken, RESOURCE_EXHAUSTED
   // when the server or this user is at its limit.
   absl::Status Insert(std::shared_ptr<Session> s);
-  // Removes a session (no-op when it is not there).
+  // Removes this session (no-op when another or none holds its id).
   void Erase(const Session& s);
   std::vector<std::shared_ptr<Session>> All() const;
   std::vector<std::shared_ptr<Session>> OfUser(const std::string& user) const;

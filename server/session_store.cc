@@ -7,6 +7,7 @@
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
+#include <map>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
@@ -189,35 +190,49 @@ absl::Status FileSessionStore::Remove(const std::string& user, const std::string
 
 std::vector<SessionRecord> FileSessionStore::LoadAll(
     std::vector<std::pair<std::string, std::string>>* errors) {
-  std::vector<SessionRecord> out;
   std::error_code ec;
-  if (!std::filesystem::is_directory(dir_, ec)) return out;
-  for (const auto& e : std::filesystem::directory_iterator(dir_, ec)) {
-    const std::string path = e.path().string();
-    if (e.path().extension() == ".tmp") {
-      // A save that did not finish (a crash, a full disk): the file it was
-      // to replace is intact.
-      std::filesystem::remove(e.path(), ec);
-      continue;
-    }
-    if (e.path().extension() != ".session") continue;
+  if (!std::filesystem::is_directory(dir_, ec)) return {};
+  std::vector<std::string> paths, stale;
+  std::filesystem::directory_iterator it(dir_, ec), end;
+  for (; !ec && it != end; it.increment(ec)) {
+    // A .tmp is a save that did not finish (a crash, a full disk): the file
+    // it was to replace is intact.
+    if (it->path().extension() == ".tmp") stale.push_back(it->path().string());
+    if (it->path().extension() == ".session") paths.push_back(it->path().string());
+  }
+  if (ec) errors->emplace_back(dir_, ec.message());
+  for (const std::string& p : stale) ::unlink(p.c_str());
+  // Read everything first, rename after: a file of an older build (named
+  // after the id alone) and a newer one of the same session keep the newer.
+  std::map<std::string, std::pair<SessionRecord, std::string>> by_name;  // canonical -> (rec, path)
+  for (const std::string& path : paths) {
     absl::StatusOr<std::string> bytes = io::ReadFileToString(path, kMaxSessionFileBytes);
     SessionRecord rec;
-    absl::Status st = bytes.ok() ? ParseSession(*bytes, &rec) : bytes.status();
+    const absl::Status st = bytes.ok() ? ParseSession(*bytes, &rec) : bytes.status();
     if (!st.ok()) {
       errors->emplace_back(path, std::string(st.message()));
       continue;
     }
-    // Files of older builds were named after the id alone.
-    if (const std::string canonical = PathFor(rec.user, rec.id); canonical != path) {
-      std::filesystem::rename(path, canonical, ec);
-      if (ec)
-        errors->emplace_back(path,
-                             absl::StrCat("cannot rename to ", canonical, ": ", ec.message()));
-    }
-    out.push_back(std::move(rec));
+    const std::string canonical = PathFor(rec.user, rec.id);
+    auto [slot, fresh] = by_name.try_emplace(canonical, rec, path);
+    if (fresh) continue;
+    const bool newer = rec.last_acked_seq > slot->second.first.last_acked_seq;
+    ::unlink((newer ? slot->second.second : path).c_str());  // the older copy
+    if (newer) slot->second = {std::move(rec), path};
   }
-  if (ec) errors->emplace_back(dir_, ec.message());
+  std::vector<SessionRecord> out;
+  for (auto& [canonical, entry] : by_name) {
+    if (entry.second != canonical) {
+      std::error_code rename_ec;
+      std::filesystem::rename(entry.second, canonical, rename_ec);
+      if (rename_ec) {
+        errors->emplace_back(
+            entry.second, absl::StrCat("cannot rename to ", canonical, ": ", rename_ec.message()));
+        continue;  // not restored: a later removal would miss the file
+      }
+    }
+    out.push_back(std::move(entry.first));
+  }
   return out;
 }
 

@@ -116,12 +116,8 @@ grpc::Status TrackReactor::Handle(const v1::TrackRequest& req) {
     if (!req.has_open()) return Invalid("the first message of a Track stream must be 'open'");
     return Open(req.open());
   }
-  // A newer stream of this user took the session over (the phone
-  // reconnected while this connection looked alive).
-  if (session_->stream.load() != stream_)
-    return grpc::Status(
-        grpc::StatusCode::ABORTED,
-        absl::StrCat("session '", Echo(session_->id), "' was taken over by a newer stream"));
+  // Checked again under the session's lock by what changes the session.
+  if (session_->stream.load() != stream_) return TakenOver();
   switch (req.msg_case()) {
     case v1::TrackRequest::kOpen:
       return Invalid("'open' may only be the first message");
@@ -133,6 +129,8 @@ grpc::Status TrackReactor::Handle(const v1::TrackRequest& req) {
       return Hold(req);
     case v1::TrackRequest::kClose: {
       std::lock_guard<std::mutex> lock(session_->mu);
+      if (session_->stream.load() != stream_)  // taken over while this waited for the lock
+        return TakenOver();
       Pipeline& p = *session_->pipeline;
       if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
       v1::TrackResponse r;
@@ -146,6 +144,12 @@ grpc::Status TrackReactor::Handle(const v1::TrackRequest& req) {
       break;
   }
   return Invalid("empty TrackRequest");
+}
+
+grpc::Status TrackReactor::TakenOver() const {
+  return grpc::Status(
+      grpc::StatusCode::ABORTED,
+      absl::StrCat("session '", Echo(session_->id), "' was taken over by a newer stream"));
 }
 
 grpc::Status TrackReactor::Open(const v1::OpenSession& open) {
@@ -168,10 +172,7 @@ grpc::Status TrackReactor::Open(const v1::OpenSession& open) {
 grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   std::lock_guard<std::mutex> lock(session_->mu);
   Session& s = *session_;
-  if (s.stream.load() != stream_)  // taken over while this waited for the lock
-    return grpc::Status(
-        grpc::StatusCode::ABORTED,
-        absl::StrCat("session '", Echo(s.id), "' was taken over by a newer stream"));
+  if (s.stream.load() != stream_) return TakenOver();  // while this waited for the lock
   Pipeline& p = *s.pipeline;
   if (b.seq() <= s.last_acked_seq) {  // a resent batch: already applied
     pending_.clear();                 // so were the messages sent before it

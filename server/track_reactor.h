@@ -45,6 +45,9 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::TrackRequest, v1::
 
   grpc::Status Handle(const v1::TrackRequest& req);
   grpc::Status Open(const v1::OpenSession& open);
+  // ABORTED: a newer stream of this user took the session over (the phone
+  // reconnected while this connection looked alive).
+  grpc::Status TakenOver() const;
   grpc::Status ApplyBatch(const v1::ImuBatch& b);
   grpc::Status Hold(const v1::TrackRequest& req);
   grpc::Status ApplyPending(Pipeline& p);

@@ -57,6 +57,8 @@ headway_test(positioning_service_test server/positioning_service_test.cc)
 target_link_libraries(positioning_service_test PRIVATE headway_server headway_client)
 headway_test(hostile_clients_test server/hostile_clients_test.cc)
 target_link_libraries(hostile_clients_test PRIVATE headway_server headway_client)
+headway_test(session_store_test server/session_store_test.cc)
+target_link_libraries(session_store_test PRIVATE headway_server)
 headway_test(server_util_test server/server_util_test.cc)
 target_link_libraries(server_util_test PRIVATE headway_server)
 
