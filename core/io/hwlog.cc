@@ -86,9 +86,7 @@ absl::Status HwlogWriter::Close() {
 }
 
 HwlogReader::HwlogReader(int fd, std::string path)
-    : fd_(fd),
-      path_(std::move(path)),
-      stream_(std::make_unique<google::protobuf::io::FileInputStream>(fd)) {
+    : path_(std::move(path)), stream_(std::make_unique<google::protobuf::io::FileInputStream>(fd)) {
   stream_->SetCloseOnDelete(true);
 }
 

@@ -67,9 +67,8 @@ class HwlogReader {
   absl::StatusOr<bool> ReadDelimited(google::protobuf::MessageLite* m, bool eof_ok);
   absl::Status Error(absl::string_view reason) const;
 
-  int fd_;
   std::string path_;
-  std::unique_ptr<google::protobuf::io::FileInputStream> stream_;
+  std::unique_ptr<google::protobuf::io::FileInputStream> stream_;  // owns the fd
   v1::LogHeader header_;
   int64_t record_index_ = 0;  // 0 = header
   int64_t offset_ = 0;        // bytes consumed before the current record

@@ -1,5 +1,7 @@
 #include "core/io/ilc_floor.h"
 
+#include "core/io/image.h"
+
 #include "opencv2/imgproc.hpp"
 
 #include <cmath>
@@ -59,10 +61,10 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
 
   const std::string image_path = (fs::path(dir) / "floor_image.png").string();
   if (!fs::exists(image_path)) return absl::NotFoundError(absl::StrCat(image_path, ": missing"));
-  floor.image = cv::imread(image_path, cv::IMREAD_COLOR);
-  if (floor.image.empty()) {
-    return absl::InvalidArgumentError(absl::StrCat(image_path, ": not a readable image"));
-  }
+  absl::StatusOr<cv::Mat> image = ReadImageFile(image_path, cv::IMREAD_COLOR);
+  if (!image.ok())
+    return absl::InvalidArgumentError(absl::StrCat(dir, ": ", image.status().message()));
+  floor.image = *std::move(image);
 
   const std::string georef_path = (fs::path(dir) / "georef.json").string();
   if (!fs::exists(georef_path)) return floor;

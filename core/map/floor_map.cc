@@ -11,6 +11,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "core/io/image.h"
 #include "core/io/json.h"
 #include "core/io/yaml.h"
 #include "opencv2/imgcodecs.hpp"
@@ -62,47 +63,6 @@ double FloorMap::Occupancy(const Eigen::Vector2d& xy) const {
   const double v = image.at<uint8_t>(row, col);
   return negate ? v / 255.0 : (255.0 - v) / 255.0;
 }
-
-namespace {
-
-// Width and height from a PNG or PGM header, read before decoding (a
-// 948 KB PNG declaring 30000 x 30000 pixels took 6 GB to decode); nullopt
-// for other formats, which OpenCV's own pixel cap bounds.
-std::optional<std::pair<int64_t, int64_t>> HeaderDimensions(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  char head[512] = {};
-  in.read(head, sizeof head);
-  const std::string h(head, static_cast<size_t>(in.gcount()));
-  if (h.size() >= 24 && h.compare(0, 8, "\x89PNG\r\n\x1a\n") == 0 &&
-      h.compare(12, 4, "IHDR") == 0) {
-    auto be32 = [&h](size_t i) {
-      return (int64_t{static_cast<unsigned char>(h[i])} << 24) |
-             (int64_t{static_cast<unsigned char>(h[i + 1])} << 16) |
-             (int64_t{static_cast<unsigned char>(h[i + 2])} << 8) |
-             int64_t{static_cast<unsigned char>(h[i + 3])};
-    };
-    return std::make_pair(be32(16), be32(20));
-  }
-  if (h.size() >= 2 && h[0] == 'P' && (h[1] == '2' || h[1] == '5')) {
-    int64_t v[2] = {0, 0};
-    size_t i = 2;
-    for (int64_t& x : v) {
-      while (i < h.size() && (std::isspace(static_cast<unsigned char>(h[i])) || h[i] == '#')) {
-        if (h[i] == '#') {
-          while (i < h.size() && h[i] != '\n') ++i;
-        } else {
-          ++i;
-        }
-      }
-      while (i < h.size() && std::isdigit(static_cast<unsigned char>(h[i])) && x < (1 << 30))
-        x = x * 10 + (h[i++] - '0');
-    }
-    return std::make_pair(v[0], v[1]);
-  }
-  return std::nullopt;
-}
-
-}  // namespace
 
 absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
   absl::StatusOr<YamlNode> root = io::ReadYamlFile(path);
@@ -237,16 +197,9 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
     return At(path, *image,
               absl::StrCat("image '", m.image_file, "' not found (", image_path.string(), ")"));
   }
-  if (const auto dims = HeaderDimensions(image_path.string());
-      dims && (dims->first < 1 || dims->second < 1 || dims->first * dims->second > kMaxMapPixels))
-    return At(path, *image,
-              absl::StrCat("'", m.image_file, "' declares ", dims->first, " x ", dims->second,
-                           " pixels; at most ", kMaxMapPixels,
-                           " are read (10,000 x 10,000: 500 m square at 5 cm)"));
-  m.image = cv::imread(image_path.string(), cv::IMREAD_GRAYSCALE);
-  if (m.image.empty()) {
-    return At(path, *image, absl::StrCat("'", m.image_file, "' is not a readable image"));
-  }
+  absl::StatusOr<cv::Mat> img = io::ReadImageFile(image_path.string(), cv::IMREAD_GRAYSCALE);
+  if (!img.ok()) return At(path, *image, std::string(img.status().message()));
+  m.image = *std::move(img);
   if (m.image.cols < 2 || m.image.rows < 2) return At(path, *image, "the image is empty");
   return m;
 }

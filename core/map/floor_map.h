@@ -63,8 +63,6 @@ struct FloorMap {
 
 // Loads a descriptor (headway's, or a plain ROS map_server YAML) and its
 // image. Errors name the file (and line for descriptor problems).
-// Images with more pixels than this are refused before they are decoded.
-inline constexpr int64_t kMaxMapPixels = 100'000'000;
 absl::StatusOr<FloorMap> LoadFloorMap(const std::string& yaml_path);
 // Writes the descriptor; writes the image beside it when `write_image`.
 absl::Status SaveFloorMap(const FloorMap& map, const std::string& yaml_path, bool write_image);

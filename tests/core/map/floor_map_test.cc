@@ -232,6 +232,8 @@ TEST(FloorMapTest, BadDescriptorsAreExplained) {
   cv::imwrite(dir + "/ok.png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)));
   cv::imwrite(dir + "/tiny.png", cv::Mat(1, 1, CV_8UC1, cv::Scalar(254)));
   WriteFile(dir + "/notimage.png", "this is text, not a PNG");
+  // Made OpenCV's PGM decoder throw, which ended the program (fuzz_map_image).
+  WriteFile(dir + "/throws.pgm", "P2\n\n\n\n\n\n2\n\n\n2222222\n\n\n2\n\n\n222222\nl");
   const struct {
     const char* yaml;
     const char* expect;
@@ -244,6 +246,7 @@ TEST(FloorMapTest, BadDescriptorsAreExplained) {
       {"image: notimage.png\nresolution: 0.1\n",
        "m.yaml:1: 'notimage.png' is not a readable image"},
       {"image: tiny.png\nresolution: 0.1\n", "the image is empty"},
+      {"image: throws.pgm\nresolution: 0.1\n", "m.yaml:1: 'throws.pgm' is not a readable image"},
       {"image: ok.png\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "origin yaw must be 0"},
       {"image: ok.png\nresolution: 0.1\nfree_thresh: 0.9\n", "free_thresh < occupied_thresh"},
       {"image: ok.png\nresolution: 0.1\nheadway:\n  walls:\n    - [0, 1, 2]\n",
