@@ -2,6 +2,11 @@
 add_library(headway_core STATIC
   dsp/elliptic.cc
   eval/accuracy.cc
+  eval/suite_ilc.cc
+  eval/suite_inria.cc
+  eval/suite_ipin.cc
+  eval/suite_oxford.cc
+  eval/suite_sim.cc
   eval/locate.cc
   eval/metrics.cc
   calib/mag_calibration.cc

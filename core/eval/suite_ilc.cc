@@ -1,0 +1,253 @@
+#include "core/eval/suite_util.h"
+
+namespace headway::eval::suite {
+
+absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
+  Struct result;
+  absl::StatusOr<std::vector<FilterConfig>> filter_configs = SuiteFilters(o);
+  if (!filter_configs.ok()) return filter_configs.status();
+  const std::vector<FilterConfig>& configs = *filter_configs;
+  absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
+  if (!modes.ok()) return modes.status();
+  FilterTable table;
+  std::vector<fs::path> floors;
+  std::error_code ec;
+  for (auto it = fs::recursive_directory_iterator(o.data_dir, ec);
+       it != fs::recursive_directory_iterator(); ++it) {
+    if (it->is_regular_file() && it->path().filename() == "floor_info.json") {
+      floors.push_back(it->path().parent_path());
+    }
+  }
+  std::sort(floors.begin(), floors.end());
+  if (floors.empty())
+    return absl::NotFoundError(
+        absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
+  std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err,
+      all_direction_err;
+  std::vector<double> length_ratio_eq10, length_ratio_weinberg;
+  int64_t all_steps = 0;
+  int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
+  int64_t waypoints_checked = 0, waypoints_free = 0;
+  for (const fs::path& floor_dir : floors) {
+    absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(floor_dir.string());
+    if (!floor.ok()) return floor.status();
+    const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
+    FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
+    // The accessible area from the GeoJSON (outline minus shops).
+    absl::StatusOr<map::FloorMap> floor_map = io::FloorMapFromIlc(*floor);
+    std::optional<filter::MapContext> map_context;
+    if (floor_map.ok()) {
+      floor_map->declination_deg = kIlcDeclinationDeg;
+      floor_map->field_ut = kIlcFieldUt;
+      floor_map->dip_deg = kIlcDipDeg;
+      map_context.emplace(*floor_map);
+    }
+    int color = 0;
+    for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
+      absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
+      if (!wps.ok()) return wps.status();
+      // No calibration capture exists for these phones: use Android's
+      // calibrated magnetometer stream; the raw gyroscope (our AHRS learns
+      // the bias).
+      io::IlcReaderOptions reader_options;
+      reader_options.uncalibrated_mag = false;
+      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader =
+          io::IlcReader::Open(trace.string(), reader_options);
+      if (!reader.ok()) return reader.status();
+      ImuMerger merger(*std::move(reader));
+      std::vector<int64_t> rv_t, our_t;
+      std::vector<double> rv_az, our_az;  // rad, magnetic
+      // Android's calibrated stream: a trusted start for the online fit.
+      calib::OnlineMagSettings online;
+      online.expected_field_ut = kIlcFieldUt;
+      online.expected_dip_deg = kIlcDipDeg;
+      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
+      SensorEvent e;
+      int64_t scans = 0;
+      std::vector<SensorEvent> events;  // kept for the positioning runs
+      while (true) {
+        absl::StatusOr<bool> got = merger.Next(&e);
+        if (!got.ok()) return got.status();
+        if (!*got) break;
+        events.push_back(e);
+        if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
+          rv_t.push_back(rv->t_ns);
+          rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
+        } else if (std::holds_alternative<BeaconScan>(e)) {
+          ++scans;
+        } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+          run.Update(*s);
+          if (!run.diagnostics().initialised) continue;
+          our_t.push_back(s->t_ns);
+          our_az.push_back(DeviceYAzimuth(run.attitude()));
+        }
+      }
+      // Headings vs walking direction on straight waypoint legs: circular
+      // mean of each estimate over the leg against the leg's direction.
+      auto leg_mean = [](const std::vector<int64_t>& t, const std::vector<double>& h, int64_t a,
+                         int64_t b, double* mean) {
+        double sx = 0, sy = 0;
+        for (size_t k = std::lower_bound(t.begin(), t.end(), a) - t.begin();
+             k < t.size() && t[k] <= b; ++k) {
+          sx += std::sin(h[k]);
+          sy += std::cos(h[k]);
+        }
+        if (sx == 0 && sy == 0) return false;
+        *mean = std::atan2(sx, sy);
+        return true;
+      };
+      std::vector<double> err, our_err, paper_err, principal_err, direction_err;
+      // Step length on waypoint legs: estimated / surveyed distance.
+      for (size_t i = 0; i + 1 < wps->size(); ++i) {
+        const auto& a = (*wps)[i];
+        const auto& b = (*wps)[i + 1];
+        const double d = std::hypot(b.x_m - a.x_m, b.y_m - a.y_m);
+        if (d < 3.0) continue;
+        double eq10 = 0, weinberg = 0;
+        int n = 0;
+        for (const DetectedStep& st : run.steps) {
+          if (st.t_ns <= a.t_ns || st.t_ns > b.t_ns) continue;
+          eq10 += StepLengthModel().Length(st);
+          weinberg += WeinbergModel().Length(st);
+          ++n;
+        }
+        if (n < 3) continue;
+        length_ratio_eq10.push_back(eq10 / d);
+        length_ratio_weinberg.push_back(weinberg / d);
+      }
+      for (size_t i = 0; i + 1 < wps->size(); ++i) {
+        const auto& a = (*wps)[i];
+        const auto& b = (*wps)[i + 1];
+        const double dx = b.x_m - a.x_m, dy = b.y_m - a.y_m;
+        if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
+        const double leg = HeadingOf(dx, dy);
+        double m;
+        if (!leg_mean(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
+        err.push_back(WrapPi(m + to_map_rad - leg));
+        if (leg_mean(our_t, our_az, a.t_ns, b.t_ns, &m))
+          our_err.push_back(WrapPi(m + to_map_rad - leg));
+        if (leg_mean(run.headings.t, run.headings.paper, a.t_ns, b.t_ns, &m))
+          paper_err.push_back(WrapPi(m + to_map_rad - leg));
+        if (leg_mean(run.headings.t, run.headings.principal, a.t_ns, b.t_ns, &m)) {
+          principal_err.push_back(WrapPi(m + to_map_rad - leg));
+        }
+        if (leg_mean(run.headings.direction_t, run.headings.direction, a.t_ns, b.t_ns, &m))
+          direction_err.push_back(WrapPi(m + to_map_rad - leg));
+      }
+      all_our_err.insert(all_our_err.end(), our_err.begin(), our_err.end());
+      all_paper_err.insert(all_paper_err.end(), paper_err.begin(), paper_err.end());
+      all_principal_err.insert(all_principal_err.end(), principal_err.begin(), principal_err.end());
+      all_direction_err.insert(all_direction_err.end(), direction_err.begin(), direction_err.end());
+      all_steps += run.detector.steps();
+      all_heading_err.insert(all_heading_err.end(), err.begin(), err.end());
+      PlotSeries truth{absl::StrCat(trace.stem().string().substr(0, 10), " waypoints"),
+                       PlotColor(color++),
+                       {},
+                       false};
+      for (const auto& w : *wps) {
+        truth.points.emplace_back(w.x_m, w.y_m);
+        ++waypoints_total;
+        waypoints_inside +=
+            (w.x_m >= 0 && w.x_m <= floor->width_m && w.y_m >= 0 && w.y_m <= floor->height_m);
+        if (floor_map.ok()) {
+          ++waypoints_checked;
+          waypoints_free += floor_map->IsFree(Eigen::Vector2d(w.x_m, w.y_m));
+        }
+      }
+      canvas.DrawSeries(truth);
+      const MergerStats& ms = merger.stats();
+      Struct seq;
+      // Positioning from the first waypoint (position only: the heading
+      // comes from the sensors and the map's north), errors at every later
+      // waypoint.
+      if (map_context && wps->size() >= 2) {
+        std::vector<TrackPoint> truth_points;
+        for (const auto& w : *wps) truth_points.push_back({w.t_ns, w.x_m, w.y_m, 0});
+        PositioningInput in;
+        in.events = &events;
+        in.truth = &truth_points;
+        in.truth_is_sparse = true;
+        in.start_pose = filter::PoseInput{Eigen::Vector2d(wps->front().x_m, wps->front().y_m), 1.0};
+        in.start_t_ns = wps->front().t_ns;
+        // Android's calibrated magnetometer stream: a trusted (identity)
+        // start for the online calibration, as a client that says so gets.
+        UserState phone_calibrated;
+        phone_calibrated.mag_calibration = calib::MagCalibration{};
+        for (const FilterConfig& c : configs) {
+          absl::StatusOr<PositioningRun> prun =
+              RunPositioning(in, *map_context, &*modes, c, phone_calibrated);
+          if (!prun.ok()) return prun.status();
+          table.Add(c.name, *prun, &seq);
+          if (c.name == "mpf") {
+            PlotSeries est{absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
+                           PlotColor(color++),
+                           {},
+                           false};
+            for (const PositionEstimate& p : prun->track) est.points.emplace_back(p.x_m, p.y_m);
+            canvas.DrawSeries(est);
+          }
+        }
+      }
+      Set(&seq, "name", trace.stem().string());
+      Set(&seq, "floor", floor->name);
+      Set(&seq, "waypoints", static_cast<double>(wps->size()));
+      Set(&seq, "duration_s", wps->empty() ? 0.0 : NsToS(wps->back().t_ns - wps->front().t_ns));
+      Set(&seq, "imu_samples", static_cast<double>(ms.imu_out));
+      Set(&seq, "gyro_missing", static_cast<double>(ms.gyro_missing));
+      Set(&seq, "mag_missing", static_cast<double>(ms.mag_missing));
+      Set(&seq, "out_of_order_dropped", static_cast<double>(ms.out_of_order_dropped));
+      Set(&seq, "beacon_scans", static_cast<double>(scans));
+      Set(&seq, "heading_legs", static_cast<double>(err.size()));
+      Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(err));
+      Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(our_err));
+      Set(&seq, "walking_heading_rmse_deg", RmsDeg(principal_err));
+      Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(paper_err));
+      Set(&seq, "walking_direction_rmse_deg", RmsDeg(direction_err));
+      Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
+      Append(&result, "sequences", std::move(seq));
+      ++traces;
+    }
+    if (!o.plots_dir.empty()) {
+      std::string name = floor->name;
+      std::replace(name.begin(), name.end(), '/', '_');
+      absl::Status st =
+          canvas.Write((fs::path(o.plots_dir) / absl::StrCat("ilc_", name, "_truth.png")).string(),
+                       absl::StrCat("ILC ", floor->name, ": surveyed waypoint tracks"));
+      if (!st.ok()) return st;
+    }
+  }
+  Struct* summary = Child(&result, "summary");
+  Set(summary, "sequences", static_cast<double>(traces));
+  Set(summary, "floors", static_cast<double>(floors.size()));
+  Set(summary, "waypoints", static_cast<double>(waypoints_total));
+  // Waypoints in the accessible area (GeoJSON outline minus shops).
+  Set(summary, "waypoints_accessible_fraction",
+      waypoints_checked ? static_cast<double>(waypoints_free) / waypoints_checked : 0.0);
+  Set(summary, "waypoints_inside_floor_fraction",
+      waypoints_total ? static_cast<double>(waypoints_inside) / waypoints_total : 0.0);
+  Struct* android = Child(Child(summary, "peers"), "android_rotation_vector");
+  Set(android, "heading_legs", static_cast<double>(all_heading_err.size()));
+  Set(android, "walking_heading_rmse_deg", RmsDeg(all_heading_err));
+  // Ours on the same legs: the AHRS's device +y azimuth (the phone is held
+  // flat in front) and the two walking-heading estimators.
+  Set(summary, "attitude_walking_heading_rmse_deg", RmsDeg(all_our_err));
+  Set(summary, "walking_heading_rmse_deg", RmsDeg(all_principal_err));
+  Set(summary, "walking_heading_paper_rmse_deg", RmsDeg(all_paper_err));
+  Set(summary, "walking_direction_rmse_deg", RmsDeg(all_direction_err));
+  Set(summary, "detected_steps", static_cast<double>(all_steps));
+  // Estimated / surveyed leg length (legs >= 3 m). Straight-line legs are a
+  // lower bound on the walked distance, so ratios slightly above 1 are right.
+  Set(summary, "step_length_legs", static_cast<double>(length_ratio_eq10.size()));
+  Set(summary, "step_length_ratio_median_eq10", ComputeErrorStats(length_ratio_eq10).p50);
+  Set(summary, "step_length_ratio_median_weinberg", ComputeErrorStats(length_ratio_weinberg).p50);
+  table.Write(summary);
+  if (!o.plots_dir.empty()) {
+    absl::Status st =
+        WriteCdfPlot((fs::path(o.plots_dir) / "ilc_position_error_cdf.png").string(),
+                     "ILC: position error at waypoints", "error (m)", table.Cdfs(o.filters));
+    if (!st.ok()) return st;
+  }
+  return result;
+}
+
+}  // namespace headway::eval::suite

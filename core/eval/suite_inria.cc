@@ -1,0 +1,385 @@
+#include "core/eval/suite_util.h"
+
+namespace headway::eval::suite {
+namespace {
+
+// Raw magnetometer readings of a folder (magnetometer.txt through the reader).
+absl::StatusOr<std::vector<Eigen::Vector3d>> ReadRawMag(const fs::path& dir) {
+  absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
+  if (!reader.ok()) return reader.status();
+  std::vector<Eigen::Vector3d> mag;
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = (*reader)->Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) return mag;
+    if (const auto* s = std::get_if<ImuSample>(&e); s && s->has_mag) mag.push_back(s->mag_ut);
+  }
+}
+
+struct AttitudeTrack {
+  std::vector<int64_t> t;
+  std::vector<Eigen::Quaterniond> q;
+};
+
+// Errors of an attitude track against the motion capture: yaw of device +y
+// (only where +y is > 30 deg from vertical) and the whole-attitude angle.
+void CompareAttitude(const AttitudeTrack& track, const std::vector<PoseTruth>& truth,
+                     const Eigen::Quaterniond& to_true, std::vector<double>* yaw_err,
+                     std::vector<double>* att_err) {
+  for (const PoseTruth& p : truth) {
+    if (!p.has_attitude) continue;
+    auto q = InterpolateAttitude(track.t, track.q, p.t_ns, 50'000'000);
+    if (!q) continue;
+    const Eigen::Quaterniond est = to_true * *q;
+    att_err->push_back(est.angularDistance(p.device_to_map));
+    if (DeviceYElevation(p.device_to_map) < kMaxYElevationRad) {
+      yaw_err->push_back(WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map)));
+    }
+  }
+}
+
+// Walking direction from motion-capture positions 0.5 s either side of t
+// (radians clockwise from north); nullopt when slower than 0.25 m/s or the
+// frames are invalid.
+std::optional<double> TruthWalkingHeading(const std::vector<PoseTruth>& truth, int64_t t_ns) {
+  auto at = [&](int64_t t) -> const PoseTruth* {
+    auto it = std::lower_bound(truth.begin(), truth.end(), t,
+                               [](const PoseTruth& p, int64_t tt) { return p.t_ns < tt; });
+    if (it == truth.end() || std::llabs(it->t_ns - t) > 20'000'000 || !it->has_attitude)
+      return nullptr;
+    return &*it;
+  };
+  const PoseTruth* a = at(t_ns - 500'000'000);
+  const PoseTruth* b = at(t_ns + 500'000'000);
+  if (!a || !b) return std::nullopt;
+  const Eigen::Vector2d d = (b->position_m - a->position_m).head<2>();
+  if (d.norm() / NsToS(b->t_ns - a->t_ns) < 0.25) return std::nullopt;
+  return HeadingOf(d.x(), d.y());
+}
+
+// A reference for estimates fixed to the phone (WalkingDirectionEstimator's
+// model): the walking heading's error when the device-frame direction is one
+// constant per walk, the mean of the truth's device-frame walking direction,
+// at every truth frame with an attitude where TruthWalkingHeading is
+// defined. Not a bound: an estimate that adapts over the walk can beat it.
+std::vector<double> ConstantDirectionErrors(const std::vector<PoseTruth>& truth) {
+  std::vector<std::pair<const PoseTruth*, double>> frames;
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const PoseTruth& p : truth) {
+    if (!p.has_attitude) continue;
+    const std::optional<double> w = TruthWalkingHeading(truth, p.t_ns);
+    if (!w) continue;
+    frames.emplace_back(&p, *w);
+    mean += p.device_to_map.conjugate() * Eigen::Vector3d(std::sin(*w), std::cos(*w), 0);
+  }
+  std::vector<double> err;
+  for (const auto& [p, w] : frames) {
+    const Eigen::Vector3d v = p->device_to_map * mean;
+    err.push_back(WrapPi(HeadingOf(v.x(), v.y()) - w));
+  }
+  return err;
+}
+
+}  // namespace
+
+absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
+  Struct result;
+  Struct* summary = Child(&result, "summary");
+
+  // Magnetometer calibration on the calibration recordings (all directions).
+  Struct* mag_cal = Child(summary, "mag_calibration");
+  std::map<std::string, calib::MagCalibration> calibrations;
+  double vr_sum = 0;
+  int n_cal = 0;
+  for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
+    const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
+    if (!info.is_calibration) continue;
+    absl::StatusOr<std::vector<Eigen::Vector3d>> raw = ReadRawMag(dir);
+    if (!raw.ok()) return raw.status();
+    absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(*raw);
+    if (!rep.ok())
+      return absl::Status(rep.status().code(),
+                          absl::StrCat(dir.string(), ": ", rep.status().message()));
+    absl::StatusOr<Eigen::Vector3d> android = io::ReadInriaAndroidHardIron(dir.string());
+    if (!android.ok()) return android.status();
+    const std::string set = dir.filename().string();
+    Struct* c = Child(mag_cal, set);
+    Set(c, "samples", rep->samples_used);
+    Set(c, "variance_reduction_pct", rep->variance_reduction_pct);
+    Set(c, "residual_rms_ut", rep->residual_rms_ut);
+    Set(c, "field_ut", rep->calibration.field_ut);
+    Set(c, "hard_iron_distance_to_android_ut", (rep->calibration.hard_iron_ut - *android).norm());
+    calibrations[set] = rep->calibration;
+    vr_sum += rep->variance_reduction_pct;
+    ++n_cal;
+  }
+  if (n_cal > 0) Set(mag_cal, "variance_reduction_pct", vr_sum / n_cal);
+  // What the AHRS starts from: the first capture in the folder (any name),
+  // unless --calibration none; auto also tracks the hard iron online.
+  std::optional<calib::MagCalibration> capture;
+  std::string capture_name = "none";
+  if (o.calibration != "none" && !calibrations.empty()) {
+    capture = calibrations.begin()->second;
+    capture_name = calibrations.begin()->first;
+  }
+  calib::OnlineMagSettings online;
+  online.enabled = o.calibration == "auto";
+  online.expected_field_ut = kInriaFieldUt;
+  online.expected_dip_deg = kInriaDipDeg;
+  std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
+  Struct* cal_used = Child(summary, "calibration");
+  Set(cal_used, "mode", o.calibration);
+  Set(cal_used, "capture", capture_name);
+  std::printf("inria: calibration %s, capture %s\n", o.calibration.c_str(), capture_name.c_str());
+
+  // The shipped carrying-mode model was trained on the NoDist walks: the
+  // Dist walks are held out.
+  absl::StatusOr<CarryingModeClassifier> classifier = CarryingModeClassifier::Load(
+      o.mode_model_path.empty() ? DefaultModeModelPath() : o.mode_model_path);
+  if (!classifier.ok()) return classifier.status();
+  int64_t heldout_windows = 0, heldout_correct = 0;
+  struct ModeAcc {
+    int64_t mode_windows = 0, mode_correct = 0;
+    std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
+    std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
+    std::vector<double> walk_principal, walk_paper;
+    std::vector<double> dir_nodist, dir_dist, dir_truth_nodist, dir_truth_dist;
+    std::vector<double> dir_const_nodist, dir_const_dist;
+  };
+  std::map<std::string, ModeAcc> modes;
+  std::map<std::string, std::map<std::string, ModeAcc>> user_modes;
+  const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
+  int sequences = 0;
+  for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
+    const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
+    if (info.is_calibration || !fs::exists(dir / "groundtruth.csv")) continue;
+    absl::StatusOr<std::vector<PoseTruth>> truth = io::ReadInriaGroundTruth(dir.string());
+    if (!truth.ok()) return truth.status();
+    absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
+    if (!reader.ok()) return reader.status();
+    ImuMerger merger(*std::move(reader));
+    ModeRecognizer recognizer(&*classifier);
+    int64_t windows = 0, correct = 0;
+    // auto: a walker's next recording starts from what the last one learnt
+    // (as the server's UserState does), in name order.
+    const std::string carrier = dir.filename().string().substr(
+        0, dir.filename().string().find('_', info.user.size() + 1));  // walker_phone
+    const auto carried_it = carried.find(carrier);
+    const std::optional<calib::MagCalibration>& start =
+        online.enabled && carried_it != carried.end() ? carried_it->second : capture;
+    HeadingRun run(calib::MagCalibrationChain(start, online), o);
+    // The same walking-direction estimator on the motion-capture attitude:
+    // how well it finds the direction relative to the phone, without our
+    // AHRS's yaw error.
+    WalkingDirectionEstimator truth_direction(o.walking_direction);
+    std::vector<int64_t> truth_direction_t;
+    std::vector<double> truth_direction_rad;  // map (true) north
+    size_t truth_i = 0;
+    const HeadingRun& ahrs = run;
+    const StepHeadings& headings = run.headings;
+    AttitudeTrack android, ours;
+    SensorEvent e;
+    while (true) {
+      absl::StatusOr<bool> got = merger.Next(&e);
+      if (!got.ok()) return got.status();
+      if (!*got) break;
+      if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
+        android.t.push_back(rv->t_ns);
+        android.q.push_back(rv->device_to_enu);
+      } else if (const auto* c = std::get_if<ImuSample>(&e)) {
+        if (auto mode = recognizer.Update(*c)) {
+          ++windows;
+          correct += *mode == info.mode;
+        }
+        while (truth_i + 1 < truth->size() && (*truth)[truth_i + 1].t_ns <= c->t_ns) ++truth_i;
+        const PoseTruth& pt = (*truth)[truth_i];
+        if (pt.has_attitude && std::llabs(pt.t_ns - c->t_ns) < 20'000'000)
+          truth_direction.AddSample(*c, pt.device_to_map);
+        const size_t steps_before = run.steps.size();
+        run.Update(*c);
+        if (run.steps.size() > steps_before) {
+          if (auto d = truth_direction.OnStep()) {
+            truth_direction_t.push_back(run.steps.back().t_ns);
+            truth_direction_rad.push_back(*d);
+          }
+        }
+        if (ahrs.diagnostics().initialised) {
+          ours.t.push_back(c->t_ns);
+          ours.q.push_back(ahrs.attitude());
+        }
+      }
+    }
+    std::vector<double> yaw_err, att_err, our_yaw, our_att;
+    CompareAttitude(android, *truth, to_true, &yaw_err, &att_err);
+    CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att);
+    int64_t valid = 0;
+    for (const PoseTruth& p : *truth) valid += p.has_attitude ? 1 : 0;
+    std::vector<double> walk_paper, walk_principal, walk_axis;
+    const double decl = kInriaDeclinationDeg * kPi / 180;
+    for (size_t i = 0; i < headings.t.size(); ++i) {
+      if (auto w = TruthWalkingHeading(*truth, headings.t[i])) {
+        walk_paper.push_back(WrapPi(headings.paper[i] + decl - *w));
+        walk_principal.push_back(WrapPi(headings.principal[i] + decl - *w));
+        const double ax = WrapPi(headings.principal[i] + decl - *w);
+        walk_axis.push_back(std::abs(ax) > kPi / 2 ? WrapPi(ax + kPi) : ax);
+      }
+    }
+    const std::vector<double> walk_dir_const = ConstantDirectionErrors(*truth);
+    std::vector<double> walk_dir, walk_dir_truth;
+    for (size_t i = 0; i < headings.direction_t.size(); ++i) {
+      if (auto w = TruthWalkingHeading(*truth, headings.direction_t[i]))
+        walk_dir.push_back(WrapPi(headings.direction[i] + decl - *w));
+    }
+    for (size_t i = 0; i < truth_direction_t.size(); ++i) {
+      if (auto w = TruthWalkingHeading(*truth, truth_direction_t[i]))
+        walk_dir_truth.push_back(WrapPi(truth_direction_rad[i] - *w));
+    }
+    Struct seq;
+    Set(&seq, "name", info.name);
+    Set(&seq, "user", info.user);
+    Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
+    Set(&seq, "motion", info.motion);
+    SetBool(&seq, "magnetic_disturbance", info.magnetic_disturbance);
+    SetBool(&seq, "running", info.running);
+    Set(&seq, "imu_samples", static_cast<double>(merger.stats().imu_out));
+    Set(&seq, "rotation_vector_samples", static_cast<double>(android.t.size()));
+    Set(&seq, "valid_truth_frames", static_cast<double>(valid));
+    Set(&seq, "yaw_frames", static_cast<double>(yaw_err.size()));
+    Set(&seq, "android_yaw_rmse_deg", RmsDeg(yaw_err));
+    Set(&seq, "android_yaw_mean_deg", MeanDeg(yaw_err));
+    Set(&seq, "android_attitude_rmse_deg", RmsDeg(att_err));
+    Set(&seq, "attitude_yaw_rmse_deg", RmsDeg(our_yaw));
+    Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
+    Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
+    Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
+    Set(&seq, "mode_windows", static_cast<double>(windows));
+    Set(&seq, "mode_accuracy", windows ? static_cast<double>(correct) / windows : 0.0);
+    SetBool(&seq, "mode_heldout", info.magnetic_disturbance);
+    Set(&seq, "walking_heading_steps", static_cast<double>(walk_principal.size()));
+    Set(&seq, "walking_heading_rmse_deg", RmsDeg(walk_principal));
+    Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(walk_paper));
+    // Direction error ignoring the sign (axis only), diagnostic.
+    Set(&seq, "walking_axis_rmse_deg", RmsDeg(walk_axis));
+    Set(&seq, "walking_direction_steps", static_cast<double>(walk_dir.size()));
+    Set(&seq, "walking_direction_rmse_deg", RmsDeg(walk_dir));
+    Set(&seq, "walking_direction_truth_attitude_rmse_deg", RmsDeg(walk_dir_truth));
+    Set(&seq, "walking_direction_constant_rmse_deg", RmsDeg(walk_dir_const));
+    Set(&seq, "mag_rejected_fraction",
+        static_cast<double>(ahrs.diagnostics().mag_rejections) /
+            std::max<int64_t>(1,
+                              ahrs.diagnostics().mag_rejections + ahrs.diagnostics().mag_updates));
+    const calib::OnlineMagQuality& mq = run.chain().online().quality();
+    Struct* om = Child(&seq, "online_mag");
+    Set(om, "accepted_fits", static_cast<double>(mq.accepted));
+    Set(om, "converged_at_s", mq.converged_at_s);
+    Set(om, "field_ut", mq.field_ut);
+    Set(om, "residual_ut", mq.residual_ut);
+    Set(om, "coverage", mq.coverage);
+    Set(om, "stale_detections", static_cast<double>(mq.stale_detections));
+    if (std::optional<calib::MagCalibration> cur = run.chain().Current()) {
+      if (online.enabled) carried[carrier] = *cur;
+      absl::StatusOr<Eigen::Vector3d> phone = io::ReadInriaAndroidHardIron(dir.string());
+      if (phone.ok()) {
+        Set(om, "hard_iron_distance_to_android_ut", (cur->hard_iron_ut - *phone).norm());
+      }
+    }
+    Append(&result, "sequences", std::move(seq));
+    ++sequences;
+    if (!info.running) {
+      for (ModeAcc* target : {&modes[std::string(CarryingModeName(info.mode))],
+                              &user_modes[info.user][std::string(CarryingModeName(info.mode))]}) {
+        ModeAcc& m = *target;
+        auto add = [](std::vector<double>* to, const std::vector<double>& from) {
+          to->insert(to->end(), from.begin(), from.end());
+        };
+        add(info.magnetic_disturbance ? &m.yaw_dist : &m.yaw_nodist, yaw_err);
+        add(&m.yaw_all, yaw_err);
+        add(&m.att_all, att_err);
+        add(info.magnetic_disturbance ? &m.ours_dist : &m.ours_nodist, our_yaw);
+        add(&m.ours_all, our_yaw);
+        add(&m.ours_att, our_att);
+        add(&m.walk_principal, walk_principal);
+        add(&m.walk_paper, walk_paper);
+        add(info.magnetic_disturbance ? &m.dir_dist : &m.dir_nodist, walk_dir);
+        add(info.magnetic_disturbance ? &m.dir_truth_dist : &m.dir_truth_nodist, walk_dir_truth);
+        add(info.magnetic_disturbance ? &m.dir_const_dist : &m.dir_const_nodist, walk_dir_const);
+        if (info.magnetic_disturbance) {
+          m.mode_windows += windows;
+          m.mode_correct += correct;
+        }
+      }
+    }
+    if (!info.running && info.magnetic_disturbance) {
+      heldout_windows += windows;
+      heldout_correct += correct;
+    }
+  }
+  if (sequences == 0) {
+    return absl::NotFoundError(
+        absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
+  }
+  Set(summary, "sequences", sequences);
+  // Carrying-mode accuracy on the held-out (Dist) walks, 2 s windows.
+  Set(summary, "mode_accuracy",
+      heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : 0.0);
+  auto write_modes = [](const std::map<std::string, ModeAcc>& table, Struct* per_mode) {
+    for (const auto& [name, m] : table) {
+      Struct* ms = Child(per_mode, name);
+      Set(ms, "yaw_frames", static_cast<double>(m.yaw_all.size()));
+      Set(ms, "android_yaw_rmse_deg", RmsDeg(m.yaw_all));
+      Set(ms, "android_attitude_rmse_deg", RmsDeg(m.att_all));
+      Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
+      Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
+      Set(ms, "mode_accuracy",
+          m.mode_windows ? static_cast<double>(m.mode_correct) / m.mode_windows : 0.0);
+      Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
+      Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
+      Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));
+      auto both = [](const std::vector<double>& a, const std::vector<double>& b) {
+        std::vector<double> r = a;
+        r.insert(r.end(), b.begin(), b.end());
+        return r;
+      };
+      Set(ms, "walking_direction_rmse_deg", RmsDeg(both(m.dir_nodist, m.dir_dist)));
+      Set(ms, "walking_direction_truth_attitude_rmse_deg",
+          RmsDeg(both(m.dir_truth_nodist, m.dir_truth_dist)));
+      Set(ms, "walking_direction_constant_rmse_deg",
+          RmsDeg(both(m.dir_const_nodist, m.dir_const_dist)));
+      for (const char* split : {"nodist", "dist"}) {
+        const bool d = std::string(split) == "dist";
+        Struct* sp = Child(ms, split);
+        Set(sp, "walking_direction_rmse_deg", RmsDeg(d ? m.dir_dist : m.dir_nodist));
+        Set(sp, "walking_direction_truth_attitude_rmse_deg",
+            RmsDeg(d ? m.dir_truth_dist : m.dir_truth_nodist));
+        Set(sp, "walking_direction_constant_rmse_deg",
+            RmsDeg(d ? m.dir_const_dist : m.dir_const_nodist));
+        Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
+        Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
+        Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
+      }
+    }
+  };
+  write_modes(modes, Child(summary, "per_mode"));
+  for (const auto& [user, table] : user_modes) {
+    write_modes(table, Child(Child(Child(summary, "per_user"), user), "per_mode"));
+  }
+  std::vector<PlotSeries> cdf;
+  for (const auto& [name, m] : modes) {
+    PlotSeries a{name + " android", PlotColor(static_cast<int>(cdf.size())), {}, false};
+    for (double r : m.yaw_all) a.points.emplace_back(std::abs(r) * kDegPerRad, 0);
+    cdf.push_back(std::move(a));
+    PlotSeries b{name + " headway AHRS", PlotColor(static_cast<int>(cdf.size())), {}, false};
+    for (double r : m.ours_all) b.points.emplace_back(std::abs(r) * kDegPerRad, 0);
+    cdf.push_back(std::move(b));
+  }
+  if (!o.plots_dir.empty()) {
+    absl::Status st = WriteCdfPlot((fs::path(o.plots_dir) / "inria_yaw_cdf.png").string(),
+                                   "Inria: |yaw error| per mode, Android vs headway AHRS",
+                                   "|yaw error| (deg)", cdf);
+    if (!st.ok()) return st;
+  }
+  return result;
+}
+
+}  // namespace headway::eval::suite

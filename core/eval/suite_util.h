@@ -1,0 +1,271 @@
+// Shared by the accuracy suites (one file each: suite_*.cc): result
+// building, the sites' constants, the filter table, and the suites' entry
+// points for the registry in accuracy.cc. Internal to core/eval.
+#ifndef HEADWAY_CORE_EVAL_SUITE_UTIL_H_
+#define HEADWAY_CORE_EVAL_SUITE_UTIL_H_
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <map>
+
+#include "Eigen/QR"
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "core/calib/mag_calibration.h"
+#include "core/calib/online_mag_calibration.h"
+#include "core/eval/accuracy.h"
+#include "core/eval/metrics.h"
+#include "core/eval/plot.h"
+#include "core/eval/positioning.h"
+#include "core/geometry.h"
+#include "core/io/ilc_floor.h"
+#include "core/io/ilc_reader.h"
+#include "core/io/inria_reader.h"
+#include "core/io/ipin_reader.h"
+#include "core/io/oxford_reader.h"
+#include "core/map/floor_map.h"
+#include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pedestrian/eskf_ahrs.h"
+#include "core/pedestrian/heading_estimator.h"
+#include "core/pedestrian/madgwick_ahrs.h"
+#include "core/pedestrian/step_detector.h"
+#include "core/pedestrian/step_length.h"
+#include "core/sim/office.h"
+#include "core/sim/simulator.h"
+#include "google/protobuf/util/json_util.h"
+
+namespace headway::eval::suite {
+
+namespace fs = std::filesystem;
+using google::protobuf::Struct;
+using google::protobuf::Value;
+
+// Magnetic declinations (WMM2015, see ../shared/data/README.md), degrees east.
+constexpr double kInriaDeclinationDeg = 1.476;  // Grenoble, 2016-05-31
+constexpr double kIlcDeclinationDeg = -5.63;    // Hangzhou, 2019-11
+// The sites' field (WMM2015): magnitude uT, dip deg (down).
+constexpr double kInriaFieldUt = 46.6, kInriaDipDeg = 60.9;
+constexpr double kIlcFieldUt = 49.4, kIlcDipDeg = 46.4;
+// Yaw is ill-defined when the device +y axis is within 30 deg of vertical.
+constexpr double kMaxYElevationRad = 60.0 * kPi / 180.0;
+
+inline void Set(Struct* s, const std::string& key, double v) {
+  (*s->mutable_fields())[key].set_number_value(std::isfinite(v) ? v : 0.0);
+}
+inline void Set(Struct* s, const std::string& key, const std::string& v) {
+  (*s->mutable_fields())[key].set_string_value(v);
+}
+inline void SetBool(Struct* s, const std::string& key, bool v) {
+  (*s->mutable_fields())[key].set_bool_value(v);
+}
+inline Struct* Child(Struct* s, const std::string& key) {
+  return (*s->mutable_fields())[key].mutable_struct_value();
+}
+inline void Append(Struct* s, const std::string& key, Struct item) {
+  *(*s->mutable_fields())[key].mutable_list_value()->add_values()->mutable_struct_value() =
+      std::move(item);
+}
+// Mean of per-walk figures (a placement's walks weigh the same whatever
+// their length, and over- and under-counts do not cancel).
+struct MeanOf {
+  double sum = 0;
+  int n = 0;
+  void Add(double v) {
+    sum += v;
+    ++n;
+  }
+  double mean() const { return n ? sum / n : 0; }
+};
+
+inline void AppendString(Struct* s, const std::string& key, const std::string& item) {
+  (*s->mutable_fields())[key].mutable_list_value()->add_values()->set_string_value(item);
+}
+inline void SetStats(Struct* s, const std::string& prefix, const ErrorStats& e,
+                     const std::string& unit) {
+  Set(s, prefix + "n", static_cast<double>(e.n));
+  Set(s, prefix + "mean_" + unit, e.mean);
+  Set(s, prefix + "p50_" + unit, e.p50);
+  Set(s, prefix + "p67_" + unit, e.p67);
+  Set(s, prefix + "p75_" + unit, e.p75);
+  Set(s, prefix + "p95_" + unit, e.p95);
+  Set(s, prefix + "max_" + unit, e.max);
+}
+inline double RmsDeg(const std::vector<double>& rad) { return WrappedRmse(rad) * kDegPerRad; }
+inline double MeanDeg(const std::vector<double>& rad) {
+  if (rad.empty()) return 0;
+  double s = 0;
+  for (double r : rad) s += WrapPi(r);
+  return s / rad.size() * kDegPerRad;
+}
+
+inline std::vector<fs::path> SortedEntries(const fs::path& dir, bool dirs, const std::string& ext) {
+  std::vector<fs::path> out;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(dir, ec)) {
+    if (dirs ? e.is_directory() : (e.is_regular_file() && e.path().extension() == ext)) {
+      out.push_back(e.path());
+    }
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+inline absl::Status MaybePlotDir(const AccuracyOptions& o) {
+  if (o.plots_dir.empty()) return absl::OkStatus();
+  std::error_code ec;
+  fs::create_directories(o.plots_dir, ec);
+  if (ec) return absl::PermissionDeniedError(absl::StrCat(o.plots_dir, ": ", ec.message()));
+  return absl::OkStatus();
+}
+
+// Positioning errors per filter configuration, pooled over sequences, with
+// each sequence's p67 and p95 kept for the spread across sequences.
+class FilterTable {
+ public:
+  void Add(const std::string& name, const PositioningRun& run, Struct* sequence) {
+    const ErrorStats e = ComputeErrorStats(run.errors_m);
+    Struct* f = Child(Child(sequence, "filters"), name);
+    SetStats(f, "", e, "m");
+    Set(f, "recoveries", static_cast<double>(run.stats.filter.recoveries));
+    Set(f, "estimates", static_cast<double>(run.track.size()));
+    Entry& entry = entries_[name];
+    entry.errors.insert(entry.errors.end(), run.errors_m.begin(), run.errors_m.end());
+    entry.p67.push_back(e.p67);
+    entry.p95.push_back(e.p95);
+    entry.recoveries += run.stats.filter.recoveries;
+    entry.steps += run.stats.steps;
+  }
+  void Write(Struct* summary) const {
+    for (const auto& [name, entry] : entries_) {
+      Struct* f = Child(Child(summary, "filters"), name);
+      SetStats(f, "", ComputeErrorStats(entry.errors), "m");
+      const ErrorStats p67 = ComputeErrorStats(entry.p67), p95 = ComputeErrorStats(entry.p95);
+      Set(f, "sequence_p67_median_m", p67.p50);
+      Set(f, "sequence_p67_min_m", *std::min_element(entry.p67.begin(), entry.p67.end()));
+      Set(f, "sequence_p67_max_m", p67.max);
+      Set(f, "sequence_p95_median_m", p95.p50);
+      Set(f, "sequence_p95_min_m", *std::min_element(entry.p95.begin(), entry.p95.end()));
+      Set(f, "sequence_p95_max_m", p95.max);
+      Set(f, "recoveries", static_cast<double>(entry.recoveries));
+      Set(f, "recoveries_per_1000_steps",
+          entry.steps ? 1000.0 * entry.recoveries / entry.steps : 0.0);
+    }
+  }
+  std::vector<PlotSeries> Cdfs(const std::vector<std::string>& names) const {
+    std::vector<PlotSeries> out;
+    int color = 0;
+    for (const std::string& n : names) {
+      auto it = entries_.find(n);
+      if (it == entries_.end()) continue;
+      PlotSeries s{n, PlotColor(color++), {}, false};
+      for (double v : it->second.errors) s.points.emplace_back(v, 0);
+      out.push_back(std::move(s));
+    }
+    return out;
+  }
+
+ private:
+  struct Entry {
+    std::vector<double> errors, p67, p95;
+    int64_t recoveries = 0, steps = 0;
+  };
+  std::map<std::string, Entry> entries_;
+};
+
+inline absl::StatusOr<std::vector<FilterConfig>> SuiteFilters(const AccuracyOptions& o) {
+  absl::StatusOr<std::vector<FilterConfig>> configs = StandardFilters(o.filters);
+  if (!configs.ok()) return configs.status();
+  if (o.ablations) {
+    for (FilterConfig& c : MpfAblations()) configs->push_back(std::move(c));
+  }
+  return configs;
+}
+
+inline absl::StatusOr<CarryingModeClassifier> LoadModes(const AccuracyOptions& o) {
+  return CarryingModeClassifier::Load(o.mode_model_path.empty() ? DefaultModeModelPath()
+                                                                : o.mode_model_path);
+}
+
+// The heading pipeline's per-step output, for both heading methods.
+struct StepHeadings {
+  std::vector<int64_t> t;
+  std::vector<double> paper, principal;  // rad, magnetic north
+  // WalkingDirectionEstimator, at the steps where it has an answer.
+  std::vector<int64_t> direction_t;
+  std::vector<double> direction;  // rad, magnetic north
+};
+
+// Magnetometer calibration -> AHRS -> step detection -> both walking-heading
+// estimators, fed sample by sample (raw samples); what the suites compare
+// against their ground truth.
+class HeadingRun {
+ public:
+  HeadingRun(calib::MagCalibrationChain chain, const AccuracyOptions& o)
+      : chain_(std::move(chain)),
+        eskf_(o.ahrs == "eskf"),
+        paper_(HeadingSettings::Paper()),
+        direction_(o.walking_direction) {}
+  void Update(const ImuSample& in) {
+    ImuSample s = in;
+    if (eskf_) {
+      if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &eskf_ahrs_);
+      eskf_ahrs_.Update(s);
+    } else {
+      if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &madgwick_);
+      madgwick_.Update(s);
+    }
+    if (diagnostics().initialised) {
+      paper_.AddSample(s, attitude());
+      principal_.AddSample(s, attitude());
+      direction_.AddSample(s, attitude());
+    }
+    if (auto step = detector.Update(s)) {
+      steps.push_back(*step);
+      const auto h1 = paper_.OnStep(*step);
+      const auto h2 = principal_.OnStep(*step);
+      if (const auto d = direction_.OnStep()) {
+        headings.direction_t.push_back(step->t_ns);
+        headings.direction.push_back(*d);
+      }
+      if (h1 && h2) {
+        headings.t.push_back(step->t_ns);
+        headings.paper.push_back(*h1);
+        headings.principal.push_back(*h2);
+      }
+    }
+  }
+  const calib::MagCalibrationChain& chain() const { return chain_; }
+  // Of the AHRS chosen by AccuracyOptions::ahrs.
+  const Eigen::Quaterniond& attitude() const {
+    return eskf_ ? eskf_ahrs_.attitude() : madgwick_.attitude();
+  }
+  const AhrsDiagnostics& diagnostics() const {
+    return eskf_ ? eskf_ahrs_.diagnostics() : madgwick_.diagnostics();
+  }
+
+  // As the positioning uses it: the eq. (10) step lengths on ILC legs are
+  // computed from these steps.
+  StepDetector detector{StepSettingsForPositioning()};
+  std::vector<DetectedStep> steps;
+  StepHeadings headings;
+
+ private:
+  calib::MagCalibrationChain chain_;
+  bool eskf_;
+  MadgwickAhrs madgwick_;
+  EskfAhrs eskf_ahrs_;
+  HeadingEstimator paper_, principal_;
+  WalkingDirectionEstimator direction_;
+};
+
+absl::StatusOr<Struct> RunInria(const AccuracyOptions& o);
+absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o);
+absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o);
+absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o);
+absl::StatusOr<Struct> RunSim(const AccuracyOptions& o);
+
+}  // namespace headway::eval::suite
+
+#endif  // HEADWAY_CORE_EVAL_SUITE_UTIL_H_
