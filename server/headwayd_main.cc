@@ -203,12 +203,13 @@ int main(int argc, char** argv) {
   transport.max_connection_idle_s = absl::GetFlag(FLAGS_max_connection_idle_s);
   transport.keepalive_time_s = absl::GetFlag(FLAGS_keepalive_time_s);
   transport.keepalive_timeout_s = absl::GetFlag(FLAGS_keepalive_timeout_s);
-  if (std::string error; !transport.IsValid(&error)) {
-    const std::string field = error.substr(0, error.find(':'));
-    if (auto o = origin.find(field); o != origin.end())
+  // A validation error names its field: add the options file line that set it.
+  auto with_origin = [&origin](std::string error) {
+    if (auto o = origin.find(error.substr(0, error.find(':'))); o != origin.end())
       absl::StrAppend(&error, " (", o->second, ")");
-    return Fail(2, error);
-  }
+    return error;
+  };
+  if (std::string error; !transport.IsValid(&error)) return Fail(2, with_origin(error));
   options.state_dir = absl::GetFlag(FLAGS_state_dir);
   options.snapshot_interval_s = absl::GetFlag(FLAGS_snapshot_interval_s);
   options.idle_timeout_s = absl::GetFlag(FLAGS_idle_timeout_s);
@@ -229,12 +230,7 @@ int main(int argc, char** argv) {
     return Fail(2, absl::StrCat("pipeline: must be full or null, got '",
                                 absl::GetFlag(FLAGS_pipeline), "'"));
   }
-  if (std::string error; !options.IsValid(&error)) {
-    const std::string field = error.substr(0, error.find(':'));
-    if (auto o = origin.find(field); o != origin.end())
-      absl::StrAppend(&error, " (", o->second, ")");
-    return Fail(2, error);
-  }
+  if (std::string error; !options.IsValid(&error)) return Fail(2, with_origin(error));
   const int workers = options.worker_threads;
   headway::server::PositioningService service(std::move(options), std::move(maps),
                                               modes ? &*modes : nullptr);

@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "server/api_convert.h"
 #include "server/log.h"
+#include "server/status.h"
 #include "server/track_reactor.h"
 
 namespace headway::server {
@@ -20,43 +21,15 @@ grpc::ServerUnaryReactor* Reply(grpc::CallbackServerContext* context, const grpc
   return r;
 }
 
-grpc::Status Invalid(const std::string& m) {
-  return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, m);
-}
-grpc::Status FromAbsl(const absl::Status& s) {
-  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
-}
-
-// Well-formed UTF-8 (no overlong forms, surrogates or values past U+10FFFF)
-// without control characters.
-bool PrintableUtf8(absl::string_view s) {
-  for (size_t i = 0; i < s.size();) {
-    const unsigned char c = static_cast<unsigned char>(s[i]);
-    if (c < 0x80) {
-      if (c < 0x20 || c == 0x7f) return false;
-      ++i;
-      continue;
-    }
-    const int n = c >= 0xf0 ? 4 : c >= 0xe0 ? 3 : c >= 0xc2 ? 2 : 0;
-    if (n == 0 || c > 0xf4 || i + n > s.size()) return false;
-    uint32_t cp = c & (0x7f >> n);
-    for (int k = 1; k < n; ++k) {
-      const unsigned char cc = static_cast<unsigned char>(s[i + k]);
-      if ((cc & 0xc0) != 0x80) return false;
-      cp = (cp << 6) | (cc & 0x3f);
-    }
-    if ((n == 3 && (cp < 0x800 || (cp >= 0xd800 && cp <= 0xdfff))) ||
-        (n == 4 && (cp < 0x10000 || cp > 0x10ffff)))
-      return false;
-    i += n;
-  }
-  return true;
-}
-
 }  // namespace
 
 grpc::Status CheckId(absl::string_view id, absl::string_view field) {
-  if (id.empty() || id.size() > 128 || !PrintableUtf8(id))
+  // UTF-8 itself is checked by protobuf, which refuses a TrackRequest whose
+  // strings are not; what is left are the control characters.
+  const bool control = std::any_of(id.begin(), id.end(), [](char c) {
+    return static_cast<unsigned char>(c) < 0x20 || c == 0x7f;
+  });
+  if (id.empty() || id.size() > 128 || control)
     return Invalid(absl::StrCat(field,
                                 ": must be 1-128 bytes of UTF-8 without control "
                                 "characters, got '",

@@ -8,16 +8,10 @@
 #include "server/api_convert.h"
 #include "server/log.h"
 #include "server/positioning_service.h"
+#include "server/status.h"
 
 namespace headway::server {
 namespace {
-
-grpc::Status Invalid(const std::string& m) {
-  return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, m);
-}
-grpc::Status FromAbsl(const absl::Status& s) {
-  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
-}
 
 // What a held beacon or pose message costs in memory, roughly.
 size_t HeldBytes(const v1::TrackRequest& req) {

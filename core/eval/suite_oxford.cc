@@ -84,13 +84,10 @@ absl::Status ReadStepWalk(const std::string& path, io::OxfordFormat format, Step
   if (!reader.ok()) return reader.status();
   io::OxfordReader* raw = reader->get();
   ImuMerger merger(*std::move(reader));
-  SensorEvent e;
-  while (true) {
-    absl::StatusOr<bool> got = merger.Next(&e);
-    if (!got.ok()) return got.status();
-    if (!*got) break;
+  absl::StatusOr<std::vector<SensorEvent>> events = ReadAll(merger);
+  if (!events.ok()) return events.status();
+  for (const SensorEvent& e : *events)
     if (const auto* s = std::get_if<ImuSample>(&e)) w->samples.push_back(*s);
-  }
   w->out_of_order_dropped = merger.stats().out_of_order_dropped;
   w->zero_rows_skipped = raw->zero_rows_skipped();
   return absl::OkStatus();

@@ -153,12 +153,16 @@ void Pipeline::Initialize(const filter::PoseInput& pose) {
   initialised_ = true;
 }
 
+absl::Status Pipeline::CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const {
+  if (map_->Near(p, kInputMarginM)) return absl::OkStatus();
+  return absl::InvalidArgumentError(
+      absl::StrCat(what, ": position (", p.x(), ", ", p.y(), ") m is not within ", kInputMarginM,
+                   " m of the map (x ", map_->lo_m.x(), "..", map_->hi_m.x(), ", y ",
+                   map_->lo_m.y(), "..", map_->hi_m.y(), ")"));
+}
+
 absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
-  if (!map_->Near(pose.xy_m, kInputMarginM))
-    return absl::InvalidArgumentError(
-        absl::StrCat("pose: position (", pose.xy_m.x(), ", ", pose.xy_m.y(), ") m is not within ",
-                     kInputMarginM, " m of the map (x ", map_->lo_m.x(), "..", map_->hi_m.x(),
-                     ", y ", map_->lo_m.y(), "..", map_->hi_m.y(), ")"));
+  if (absl::Status st = CheckNearMap("pose", pose.xy_m); !st.ok()) return st;
   if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(
         absl::StrCat("pose: sigma_m must be in (0, ", kMaxInputSigmaM, "] m, got ", pose.sigma_m));
@@ -166,11 +170,8 @@ absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
 }
 
 absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) const {
-  if (!map_->Near(Eigen::Vector2d(fix.x_m, fix.y_m), kInputMarginM))
-    return absl::InvalidArgumentError(
-        absl::StrCat("beacon fix: position (", fix.x_m, ", ", fix.y_m, ") m is not within ",
-                     kInputMarginM, " m of the map (x ", map_->lo_m.x(), "..", map_->hi_m.x(),
-                     ", y ", map_->lo_m.y(), "..", map_->hi_m.y(), ")"));
+  if (absl::Status st = CheckNearMap("beacon fix", Eigen::Vector2d(fix.x_m, fix.y_m)); !st.ok())
+    return st;
   if (!(fix.accuracy_m >= 0 && fix.accuracy_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(absl::StrCat("beacon fix: accuracy_m must be in [0, ",
                                                    kMaxInputSigmaM, "] m, got ", fix.accuracy_m));

@@ -217,6 +217,8 @@ class Pipeline {
   void ResolveModeChange();
 
   void Initialize(const filter::PoseInput& pose);
+  // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
+  absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const;
 
   const filter::MapContext* map_;
   const CarryingModeClassifier* modes_;
