@@ -2,13 +2,22 @@
 
 namespace headway {
 
-void StateWriter::Put(const ImuSample& s) {
-  Put(s.t_ns);
-  Put(s.accel_mps2);
-  Put(s.gyro_radps);
-  Put(s.mag_ut);
-  Put<uint8_t>(s.has_accel | s.has_gyro << 1 | s.has_mag << 2);
+namespace {
+template <typename Self, typename Archive>
+void SerializeImuSample(Self& s, Archive& a) {
+  a(s.t_ns, s.accel_mps2, s.gyro_radps, s.mag_ut);
+  uint8_t present = s.has_accel | s.has_gyro << 1 | s.has_mag << 2;
+  a(present);
+  if constexpr (Archive::kLoading) {
+    s.has_accel = present & 1;
+    s.has_gyro = present & 2;
+    s.has_mag = present & 4;
+  }
 }
+}  // namespace
+
+void StateWriter::Put(const ImuSample& s) { SerializeImuSample(s, *this); }
+void StateReader::Get(ImuSample* s) { SerializeImuSample(*s, *this); }
 
 void StateReader::Raw(void* p, size_t n) {
   if (failed_ || static_cast<size_t>(end_ - p_) < n) {
@@ -37,16 +46,5 @@ void StateReader::Get(std::string* s) {
   Raw(s->data(), n);
 }
 
-void StateReader::Get(ImuSample* s) {
-  Get(&s->t_ns);
-  Get(&s->accel_mps2);
-  Get(&s->gyro_radps);
-  Get(&s->mag_ut);
-  uint8_t f = 0;
-  Get(&f);
-  s->has_accel = f & 1;
-  s->has_gyro = f & 2;
-  s->has_mag = f & 4;
-}
 
 }  // namespace headway

@@ -2,9 +2,24 @@
 // detectors). Little-endian host layout, no framing beyond what callers
 // write: a snapshot is only read back by the same build family, and the
 // pipeline prefixes it with a magic and a version.
+//
+// Each class declares its state once, for both directions:
+//
+//   template <typename Self, typename Archive>
+//   static void Serialize(Self& self, Archive& a) {
+//     a(self.q_, self.bias_, self.last_t_ns_);
+//     if constexpr (Archive::kLoading) a.Require(self.q_.norm() > 0.5);
+//   }
+//
+// With a StateWriter, Self is const and the fields are written; with a
+// StateReader they are assigned in the same order. A field is a number, an
+// enum, a fixed-size Eigen matrix, a string, an optional / vector / deque /
+// std::array / C array of fields, a struct with such a static Serialize, or
+// an object with SaveState(StateWriter*) and LoadState(StateReader*).
 #ifndef HEADWAY_CORE_STATE_IO_H_
 #define HEADWAY_CORE_STATE_IO_H_
 
+#include <array>
 #include <cstdint>
 #include <cstring>
 #include <deque>
@@ -19,8 +34,36 @@
 
 namespace headway {
 
+class StateWriter;
+class StateReader;
+
+namespace state_internal {
+template <typename T, typename = void>
+struct HasSerialize : std::false_type {};
+template <typename T>
+struct HasSerialize<T, std::void_t<decltype(T::Serialize(std::declval<const T&>(),
+                                                         std::declval<StateWriter&>()))>>
+    : std::true_type {};
+template <typename T, typename = void>
+struct HasSaveState : std::false_type {};
+template <typename T>
+struct HasSaveState<
+    T, std::void_t<decltype(std::declval<const T&>().SaveState(std::declval<StateWriter*>()))>>
+    : std::true_type {};
+}  // namespace state_internal
+
 class StateWriter {
  public:
+  static constexpr bool kLoading = false;
+  template <typename... T>
+  void operator()(const T&... fields) {
+    (Put(fields), ...);
+  }
+  // A field written as type T (e.g. an int as int32_t).
+  template <typename T, typename U>
+  void As(const U& v) {
+    Put(static_cast<T>(v));
+  }
   template <typename T>
   std::enable_if_t<std::is_arithmetic_v<T> || std::is_enum_v<T>> Put(T v) {
     Raw(&v, sizeof v);
@@ -36,6 +79,22 @@ class StateWriter {
     Raw(s.data(), s.size());
   }
   void Put(const ImuSample& s);
+  template <typename T>
+  std::enable_if_t<state_internal::HasSerialize<T>::value> Put(const T& v) {
+    T::Serialize(v, *this);
+  }
+  template <typename T>
+  std::enable_if_t<state_internal::HasSaveState<T>::value> Put(const T& v) {
+    v.SaveState(this);
+  }
+  template <typename T, size_t N>
+  void Put(const std::array<T, N>& v) {
+    for (const T& x : v) Put(x);
+  }
+  template <typename T, size_t N>
+  void Put(const T (&v)[N]) {
+    for (const T& x : v) Put(x);
+  }
   template <typename T>
   void Put(const std::optional<T>& v) {
     Put<uint8_t>(v.has_value());
@@ -59,9 +118,6 @@ class StateWriter {
   std::string bytes_;
 };
 
-// Reads what StateWriter wrote. Reads past the end, or absurd container
-// sizes, set failed() and yield zeros, so a corrupt snapshot is detected
-// by the caller rather than crashing.
 // True when the first n values are all within [lo, hi] (so not NaN).
 template <typename T>
 bool AllWithin(const T* v, size_t n, T lo, T hi) {
@@ -70,12 +126,48 @@ bool AllWithin(const T* v, size_t n, T lo, T hi) {
   return true;
 }
 
+// Reads what StateWriter wrote. Reads past the end, or absurd container
+// sizes, set failed() and yield zeros, so a corrupt snapshot is detected
+// by the caller rather than crashing.
 class StateReader {
  public:
+  static constexpr bool kLoading = true;
   explicit StateReader(const std::string& bytes) : p_(bytes.data()), end_(p_ + bytes.size()) {}
+  template <typename... T>
+  void operator()(T&... fields) {
+    (Get(&fields), ...);
+  }
+  template <typename T, typename U>
+  void As(U& v) {
+    T x{};
+    Get(&x);
+    v = static_cast<U>(x);
+  }
   template <typename T>
-  std::enable_if_t<std::is_arithmetic_v<T> || std::is_enum_v<T>> Get(T* v) {
+  std::enable_if_t<(std::is_arithmetic_v<T> && !std::is_same_v<T, bool>) || std::is_enum_v<T>> Get(
+      T* v) {
     Raw(v, sizeof *v);
+  }
+  void Get(bool* v) {  // any byte but 0 is true: no invalid bool from damage
+    uint8_t x = 0;
+    Raw(&x, 1);
+    *v = x != 0;
+  }
+  template <typename T>
+  std::enable_if_t<state_internal::HasSerialize<T>::value> Get(T* v) {
+    T::Serialize(*v, *this);
+  }
+  template <typename T>
+  std::enable_if_t<state_internal::HasSaveState<T>::value> Get(T* v) {
+    v->LoadState(this);
+  }
+  template <typename T, size_t N>
+  void Get(std::array<T, N>* v) {
+    for (T& x : *v) Get(&x);
+  }
+  template <typename T, size_t N>
+  void Get(T (*v)[N]) {
+    for (T& x : *v) Get(&x);
   }
   template <typename T, int R, int C>
   void Get(Eigen::Matrix<T, R, C>* m) {
@@ -96,17 +188,15 @@ class StateReader {
     Get(&x);
     *v = x;
   }
+  // Elements are read one by one, so a damaged count cannot allocate more
+  // than the bytes that follow hold.
   template <typename T>
   void Get(std::vector<T>* v) {
-    const uint64_t n = Count();
-    v->assign(n, T{});
-    for (T& x : *v) Get(&x);
+    GetElements(v);
   }
   template <typename T>
   void Get(std::deque<T>* v) {
-    const uint64_t n = Count();
-    v->assign(n, T{});
-    for (T& x : *v) Get(&x);
+    GetElements(v);
   }
   void Raw(void* p, size_t n);
   bool failed() const { return failed_; }
@@ -119,6 +209,16 @@ class StateReader {
   }
 
  private:
+  template <typename C>
+  void GetElements(C* v) {
+    const uint64_t n = Count();
+    v->clear();
+    for (uint64_t i = 0; i < n && !failed_; ++i) {
+      typename C::value_type x{};
+      Get(&x);
+      v->push_back(std::move(x));
+    }
+  }
   uint64_t Count();
   const char* p_;
   const char* end_;

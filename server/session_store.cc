@@ -243,7 +243,7 @@ absl::Status FileSessionStore::SaveUsers(const std::map<std::string, UserState>&
     v1::UserEntry* e = f.add_users();
     e->set_user(user);
     StateWriter w;
-    SaveUserState(u, &w);
+    w.Put(u);
     e->set_state(w.bytes());
   }
   const std::string path = (std::filesystem::path(dir_) / "users.state").string();
@@ -268,7 +268,7 @@ absl::StatusOr<std::map<std::string, UserState>> FileSessionStore::LoadUsers() {
       std::string user;
       UserState u;
       r.Get(&user);
-      LoadUserState(&r, &u);
+      r.Get(&u);
       users[user] = u;
     }
     if (r.failed() || !r.at_end()) return corrupt("corrupt or truncated");
@@ -282,7 +282,7 @@ absl::StatusOr<std::map<std::string, UserState>> FileSessionStore::LoadUsers() {
   for (const v1::UserEntry& e : f.users()) {
     StateReader r(e.state());
     UserState u;
-    LoadUserState(&r, &u);
+    r.Get(&u);
     if (r.failed() || !r.at_end()) return corrupt(absl::StrCat("user '", e.user(), "': corrupt"));
     users[e.user()] = u;
   }

@@ -24,6 +24,10 @@ struct MagCalibration {
   Eigen::Vector3d Apply(const Eigen::Vector3d& raw_ut) const {
     return soft_iron_inv * (raw_ut - hard_iron_ut);
   }
+  template <typename Self, typename Archive>
+  static void Serialize(Self& c, Archive& a) {
+    a(c.soft_iron_inv, c.hard_iron_ut, c.field_ut);
+  }
 };
 
 enum class EllipsoidModel {

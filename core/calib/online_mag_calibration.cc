@@ -238,70 +238,25 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
   if (q_.converged_at_s < 0) q_.converged_at_s = NsToS(t_ns - first_ns_);
 }
 
-void OnlineMagCalibrator::SaveState(StateWriter* w) const {
-  w->Put(q_.offset_ut);
-  w->Put(q_.field_ut);
-  w->Put(q_.vertical_ut);
-  w->Put(q_.residual_ut);
-  w->Put(q_.coverage);
-  w->Put(q_.fits);
-  w->Put(q_.accepted);
-  w->Put(q_.stale_detections);
-  w->Put<uint8_t>(q_.trusted);
-  w->Put<uint8_t>(q_.stale);
-  w->Put(q_.converged_at_s);
-  w->Put<uint64_t>(buffer_.size());
-  for (const Reading& r : buffer_) {
-    w->Put(r.m);
-    w->Put(r.up);
-  }
-  w->Put<uint64_t>(next_);
-  w->Put(last_kept_);
-  w->Put(last_kept_ns_);
-  w->Put(last_fit_ns_);
-  w->Put(first_ns_);
+template <typename Self, typename Archive>
+void OnlineMagCalibrator::Serialize(Self& self, Archive& a) {
+  auto& q = self.q_;
+  a(q.offset_ut, q.field_ut, q.vertical_ut, q.residual_ut, q.coverage, q.fits, q.accepted,
+    q.stale_detections, q.trusted, q.stale, q.converged_at_s, self.buffer_);
+  a.template As<uint64_t>(self.next_);
+  a(self.last_kept_, self.last_kept_ns_, self.last_fit_ns_, self.first_ns_);
 }
 
+void OnlineMagCalibrator::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+
 void OnlineMagCalibrator::LoadState(StateReader* r) {
-  r->Get(&q_.offset_ut);
-  r->Get(&q_.field_ut);
-  r->Get(&q_.vertical_ut);
-  r->Get(&q_.residual_ut);
-  r->Get(&q_.coverage);
-  r->Get(&q_.fits);
-  r->Get(&q_.accepted);
-  r->Get(&q_.stale_detections);
-  uint8_t trusted = 0, stale = 0;
-  r->Get(&trusted);
-  r->Get(&stale);
-  q_.trusted = trusted;
-  q_.stale = stale;
-  r->Get(&q_.converged_at_s);
-  uint64_t n = 0;
-  r->Get(&n);
-  buffer_.clear();
-  if (n > 1'000'000) {  // absurd: a corrupt snapshot, not a buffer
-    r->Fail();
-    return;
-  }
-  for (uint64_t i = 0; i < n && !r->failed(); ++i) {
-    Reading x;
-    r->Get(&x.m);
-    r->Get(&x.up);
-    // A snapshot from a larger buffer setting keeps what fits.
-    if (buffer_.size() < static_cast<size_t>(s_.buffer_size)) buffer_.push_back(x);
-  }
-  if (!q_.offset_ut.allFinite() || !std::isfinite(q_.field_ut)) r->Fail();
+  Serialize(*this, *r);
+  // A snapshot from a larger buffer setting keeps what fits.
+  const size_t cap = static_cast<size_t>(s_.buffer_size);
+  if (buffer_.size() > cap) buffer_.resize(cap);
+  r->Require(q_.offset_ut.allFinite() && std::isfinite(q_.field_ut));
   q_.samples = static_cast<int>(buffer_.size());
-  uint64_t next = 0;
-  r->Get(&next);
-  next_ = buffer_.size() < static_cast<size_t>(s_.buffer_size) || buffer_.empty()
-              ? 0
-              : static_cast<size_t>(next % buffer_.size());
-  r->Get(&last_kept_);
-  r->Get(&last_kept_ns_);
-  r->Get(&last_fit_ns_);
-  r->Get(&first_ns_);
+  next_ = buffer_.size() < cap || buffer_.empty() ? 0 : next_ % buffer_.size();
 }
 
 MagCalibrationChain::MagCalibrationChain(std::optional<MagCalibration> stored,

@@ -99,7 +99,13 @@ class OnlineMagCalibrator {
  private:
   struct Reading {
     Eigen::Vector3d m, up;  // up zero: unknown
+    template <typename Self, typename Archive>
+    static void Serialize(Self& self, Archive& a) {
+      a(self.m, self.up);
+    }
   };
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a);
   void Refit(int64_t t_ns);
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
@@ -129,14 +135,8 @@ class MagCalibrationChain {
   std::optional<MagCalibration> Current() const;
   const OnlineMagCalibrator& online() const { return online_; }
   bool enabled() const { return enabled_; }
-  void SaveState(StateWriter* w) const {
-    online_.SaveState(w);
-    w->Put(reported_ut_);
-  }
-  void LoadState(StateReader* r) {
-    online_.LoadState(r);
-    r->Get(&reported_ut_);
-  }
+  void SaveState(StateWriter* w) const { (*w)(online_, reported_ut_); }
+  void LoadState(StateReader* r) { (*r)(online_, reported_ut_); }
 
  private:
   std::optional<MagCalibration> stored_;

@@ -217,37 +217,30 @@ void Opf::ShiftHeadingBias(double rad) {
   estimate_.heading_bias_rad -= rad;
 }
 
-void Opf::SaveState(StateWriter* w) const {
-  w->Put<int32_t>(s_.particles);
-  for (const auto* v : {&x_, &y_, &offset_, &heading_, &w_})
-    w->Raw(v->data(), sizeof(float) * v->size());
-  rng_.SaveState(w);
-  w->Put(initialised_);
-  w->Put(counters_.steps);
-  w->Put(counters_.recoveries);
-  w->Put(counters_.wall_deaths);
-  SaveEstimate(estimate_, w);
+template <typename Self, typename Archive>
+void Opf::Serialize(Self& self, Archive& a) {
+  int32_t n = self.s_.particles;
+  a(n);
+  if constexpr (Archive::kLoading) {
+    if (n != self.s_.particles) {
+      a.Fail();
+      return;
+    }
+  }
+  for (auto* v : {&self.x_, &self.y_, &self.offset_, &self.heading_, &self.w_})
+    a.Raw(v->data(), sizeof(float) * v->size());
+  a(self.rng_, self.initialised_, self.counters_.steps, self.counters_.recoveries,
+    self.counters_.wall_deaths, self.estimate_);
 }
 
+void Opf::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+
 void Opf::LoadState(StateReader* r) {
-  int32_t n = 0;
-  r->Get(&n);
-  if (n != s_.particles) {
-    r->Fail();
-    return;
-  }
-  for (auto* v : {&x_, &y_, &offset_, &heading_, &w_}) r->Raw(v->data(), sizeof(float) * v->size());
-  rng_.LoadState(r);
-  r->Get(&initialised_);
-  r->Get(&counters_.steps);
-  r->Get(&counters_.recoveries);
-  r->Get(&counters_.wall_deaths);
-  LoadEstimate(r, &estimate_);
-  const size_t n_ok = static_cast<size_t>(n);
-  r->Require(AllWithin(x_.data(), n_ok, -1e6f, 1e6f) && AllWithin(y_.data(), n_ok, -1e6f, 1e6f) &&
-             AllWithin(offset_.data(), n_ok, -1e3f, 1e3f) &&
-             AllWithin(heading_.data(), n_ok, -1e3f, 1e3f) &&
-             AllWithin(w_.data(), n_ok, 0.0f, 1e30f));
+  Serialize(*this, *r);
+  const size_t n = x_.size();
+  r->Require(AllWithin(x_.data(), n, -1e6f, 1e6f) && AllWithin(y_.data(), n, -1e6f, 1e6f) &&
+             AllWithin(offset_.data(), n, -1e3f, 1e3f) &&
+             AllWithin(heading_.data(), n, -1e3f, 1e3f) && AllWithin(w_.data(), n, 0.0f, 1e30f));
 }
 
 // ------------------------------------------------------------------- KF --
@@ -323,20 +316,15 @@ FilterEstimate Kf::Estimate() const {
   return e;
 }
 
-void Kf::SaveState(StateWriter* w) const {
-  w->Put(initialised_);
-  w->Put(x_);
-  w->Put(p_);
-  w->Put(heading_rad_);
-  w->Put(counters_.steps);
+template <typename Self, typename Archive>
+void Kf::Serialize(Self& self, Archive& a) {
+  a(self.initialised_, self.x_, self.p_, self.heading_rad_, self.counters_.steps);
 }
 
+void Kf::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+
 void Kf::LoadState(StateReader* r) {
-  r->Get(&initialised_);
-  r->Get(&x_);
-  r->Get(&p_);
-  r->Get(&heading_rad_);
-  r->Get(&counters_.steps);
+  Serialize(*this, *r);
   r->Require(AllWithin(x_.data(), 2, -1e6, 1e6) && std::abs(x_.z()) < 1e3 && p_.allFinite() &&
              p_.diagonal().minCoeff() >= 0 && p_.cwiseAbs().maxCoeff() < 1e12 &&
              std::abs(heading_rad_) < 1e3);
@@ -375,22 +363,15 @@ FilterEstimate Pdr::Estimate() const {
   return e;
 }
 
-void Pdr::SaveState(StateWriter* w) const {
-  w->Put(initialised_);
-  w->Put(xy_m_);
-  w->Put(bias_rad_);
-  w->Put(heading_rad_);
-  w->Put(sigma_m_);
-  w->Put(counters_.steps);
+template <typename Self, typename Archive>
+void Pdr::Serialize(Self& self, Archive& a) {
+  a(self.initialised_, self.xy_m_, self.bias_rad_, self.heading_rad_, self.sigma_m_, self.counters_.steps);
 }
 
+void Pdr::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+
 void Pdr::LoadState(StateReader* r) {
-  r->Get(&initialised_);
-  r->Get(&xy_m_);
-  r->Get(&bias_rad_);
-  r->Get(&heading_rad_);
-  r->Get(&sigma_m_);
-  r->Get(&counters_.steps);
+  Serialize(*this, *r);
   r->Require(AllWithin(xy_m_.data(), 2, -1e6, 1e6) && std::abs(bias_rad_) < 1e3 &&
              std::abs(heading_rad_) < 1e3 && sigma_m_ >= 0 && sigma_m_ < 1e7);
 }

@@ -92,33 +92,4 @@ Eigen::Vector2d ModeChangeCorrection(const ModeChange& mc) {
   return d;
 }
 
-void SaveEstimate(const FilterEstimate& e, StateWriter* w) {
-  w->Put(e.initialised);
-  w->Put(e.xy_m);
-  w->Put(e.heading_rad);
-  w->Put(e.heading_std_rad);
-  w->Put(e.radius67_m);
-  w->Put(e.radius95_m);
-  w->Put<int32_t>(e.particles);
-  w->Put(e.heading_bias_rad);
-  w->Put(e.mode_label);
-}
-
-void LoadEstimate(StateReader* r, FilterEstimate* e) {
-  r->Get(&e->initialised);
-  r->Get(&e->xy_m);
-  r->Get(&e->heading_rad);
-  r->Get(&e->heading_std_rad);
-  r->Get(&e->radius67_m);
-  r->Get(&e->radius95_m);
-  int32_t n = 0;
-  r->Get(&n);
-  e->particles = n;
-  r->Get(&e->heading_bias_rad);
-  r->Get(&e->mode_label);
-  r->Require(e->xy_m.allFinite() && std::isfinite(e->heading_rad) && n >= 0 &&
-             std::isfinite(e->heading_bias_rad) && static_cast<int>(e->mode_label) >= 0 &&
-             static_cast<int>(e->mode_label) < kNumCarryingModes);
-}
-
 }  // namespace headway::filter

@@ -107,6 +107,18 @@ struct FilterEstimate {
   int particles = 0;                                 // live particles after the step (0: KF, PDR)
   double heading_bias_rad = 0;                       // eq. (12): mean heading bias
   CarryingMode mode_label = CarryingMode::kUnknown;  // dominant motion label (MPF)
+
+  template <typename Self, typename Archive>
+  static void Serialize(Self& e, Archive& a) {
+    a(e.initialised, e.xy_m, e.heading_rad, e.heading_std_rad, e.radius67_m, e.radius95_m);
+    a.template As<int32_t>(e.particles);
+    a(e.heading_bias_rad, e.mode_label);
+    if constexpr (Archive::kLoading) {
+      a.Require(e.xy_m.allFinite() && std::isfinite(e.heading_rad) && e.particles >= 0 &&
+                std::isfinite(e.heading_bias_rad) && static_cast<int>(e.mode_label) >= 0 &&
+                static_cast<int>(e.mode_label) < kNumCarryingModes);
+    }
+  }
 };
 
 struct FilterCounters {
@@ -123,8 +135,6 @@ struct FilterCounters {
 // walked since the change (their headings less the offset).
 Eigen::Vector2d ModeChangeCorrection(const ModeChange& change);
 
-void SaveEstimate(const FilterEstimate& e, StateWriter* w);
-void LoadEstimate(StateReader* r, FilterEstimate* e);
 
 class PositionFilter {
  public:

@@ -498,90 +498,42 @@ std::optional<StepLengthModel> Mpf::LearntStepModel() const {
   return m;
 }
 
-void Mpf::SaveState(StateWriter* w) const {
-  w->Put<int32_t>(s_.max_particles);
-  w->Put<int32_t>(n_);
-  for (const auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_})
-    w->Raw(v->data(), sizeof(float) * n_);
-  w->Raw(life_.data(), sizeof(uint16_t) * n_);
-  w->Raw(label_.data(), n_);
-  w->Put(model_.alpha_m_per_hz);
-  w->Put(model_.beta_m_per_var);
-  w->Put(model_.gamma_m);
-  rng_.SaveState(w);
-  w->Put(initialised_);
-  w->Put(mode_);
-  for (double p : p_record_) w->Put(p);
-  w->Put(split_open_);
-  w->Put(split_to_);
-  w->Put(split_label_);
-  w->Put(split_offset_rad_);
-  w->Put(accepted_offset_rad_);
-  w->Put<int32_t>(split_steps_);
-  w->Put<int32_t>(consecutive_recoveries_);
-  w->Put<int32_t>(steps_since_recovery_);
-  w->Put<int32_t>(disagreeing_fixes_);
-  w->Put(counters_.fixes_rejected);
-  w->Put(learnt_.alpha_m_per_hz);
-  w->Put(learnt_.beta_m_per_var);
-  w->Put(learnt_.gamma_m);
-  w->Put(counters_.steps);
-  w->Put(counters_.recoveries);
-  w->Put(counters_.wall_deaths);
-  w->Put(counters_.radius_deaths);
-  w->Put(counters_.weight_deaths);
-  w->Put(counters_.mode_splits);
-  SaveEstimate(estimate_, w);
+template <typename Self, typename Archive>
+void Mpf::Serialize(Self& self, Archive& a) {
+  int32_t cap = self.s_.max_particles, n = self.n_;
+  a(cap, n);
+  if constexpr (Archive::kLoading) {
+    if (cap != self.s_.max_particles || n < 0 || n > cap) {
+      a.Fail();  // a snapshot of a filter with another particle budget
+      return;
+    }
+    self.n_ = n;
+  }
+  for (auto* v : {&self.x_, &self.y_, &self.bias_, &self.alpha_, &self.beta_, &self.gamma_,
+                  &self.factor_, &self.heading_})
+    a.Raw(v->data(), sizeof(float) * n);
+  a.Raw(self.life_.data(), sizeof(uint16_t) * n);
+  a.Raw(self.label_.data(), n);
+  a(self.model_, self.rng_, self.initialised_, self.mode_, self.p_record_, self.split_open_,
+    self.split_to_, self.split_label_, self.split_offset_rad_, self.accepted_offset_rad_);
+  a.template As<int32_t>(self.split_steps_);
+  a.template As<int32_t>(self.consecutive_recoveries_);
+  a.template As<int32_t>(self.steps_since_recovery_);
+  a.template As<int32_t>(self.disagreeing_fixes_);
+  auto& c = self.counters_;
+  a(c.fixes_rejected, self.learnt_, c.steps, c.recoveries, c.wall_deaths, c.radius_deaths,
+    c.weight_deaths, c.mode_splits, self.estimate_);
 }
 
+void Mpf::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+
 void Mpf::LoadState(StateReader* r) {
-  int32_t cap = 0, n = 0;
-  r->Get(&cap);
-  r->Get(&n);
-  if (cap != s_.max_particles || n < 0 || n > cap) {
-    r->Fail();  // a snapshot of a filter with another particle budget
-    return;
-  }
-  n_ = n;
-  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_})
-    r->Raw(v->data(), sizeof(float) * n_);
+  Serialize(*this, *r);
+  if (r->failed()) return;
   for (int i = 0; i < n_; ++i) {  // exactly as computed when the headings were set
     hs_[i] = std::sin(heading_[i]);
     hc_[i] = std::cos(heading_[i]);
   }
-  r->Raw(life_.data(), sizeof(uint16_t) * n_);
-  r->Raw(label_.data(), n_);
-  r->Get(&model_.alpha_m_per_hz);
-  r->Get(&model_.beta_m_per_var);
-  r->Get(&model_.gamma_m);
-  rng_.LoadState(r);
-  r->Get(&initialised_);
-  r->Get(&mode_);
-  for (double& p : p_record_) r->Get(&p);
-  r->Get(&split_open_);
-  r->Get(&split_to_);
-  r->Get(&split_label_);
-  r->Get(&split_offset_rad_);
-  r->Get(&accepted_offset_rad_);
-  int32_t v = 0;
-  r->Get(&v);
-  split_steps_ = v;
-  r->Get(&v);
-  consecutive_recoveries_ = v;
-  r->Get(&v);
-  steps_since_recovery_ = v;
-  r->Get(&v);
-  disagreeing_fixes_ = v;
-  r->Get(&counters_.fixes_rejected);
-  r->Get(&learnt_.alpha_m_per_hz);
-  r->Get(&learnt_.beta_m_per_var);
-  r->Get(&learnt_.gamma_m);
-  r->Get(&counters_.steps);
-  r->Get(&counters_.recoveries);
-  r->Get(&counters_.wall_deaths);
-  r->Get(&counters_.radius_deaths);
-  r->Get(&counters_.weight_deaths);
-  r->Get(&counters_.mode_splits);
   // Values a running filter cannot hold are damage: refused, not run.
   const size_t n_ok = static_cast<size_t>(n_);
   constexpr float kMaxCoordM = 1e6f, kMaxAngleRad = 1e3f, kMaxParam = 1e3f;
@@ -601,7 +553,6 @@ void Mpf::LoadState(StateReader* r) {
              std::abs(accepted_offset_rad_.value_or(0)) < kMaxAngleRad && FiniteModel(model_) &&
              FiniteModel(learnt_));
   std::fill(dead_.begin(), dead_.end(), 0);
-  LoadEstimate(r, &estimate_);
 }
 
 }  // namespace headway::filter

@@ -67,18 +67,14 @@ class Rng {
     return (sum * (1.0f / 65536.0f) - 2.0f) * 1.7320508f;
   }
 
-  void SaveState(StateWriter* w) const {
-    for (uint64_t x : s_) w->Put(x);
-    w->Put(has_spare_);
-    w->Put(spare_);
-  }
-  void LoadState(StateReader* r) {
-    for (uint64_t& x : s_) r->Get(&x);
-    r->Get(&has_spare_);
-    r->Get(&spare_);
-  }
+  void SaveState(StateWriter* w) const { Serialize(*this, *w); }
+  void LoadState(StateReader* r) { Serialize(*this, *r); }
 
  private:
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a) {
+    a(self.s_, self.has_spare_, self.spare_);
+  }
   static uint64_t Rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
   uint64_t s_[4];
   bool has_spare_ = false;

@@ -280,28 +280,7 @@ absl::Status ExtractModeWindows(SensorSource& merged,
 
 namespace headway {
 
-void ModeRecognizer::SaveState(StateWriter* w) const {
-  w->Put<uint64_t>(window_.size());
-  for (const WindowSample& s : window_) {
-    w->Put(s.t_ns);
-    w->Raw(s.accel, sizeof s.accel);
-    w->Raw(s.gyro, sizeof s.gyro);
-  }
-  w->Put(next_ns_);
-}
-
-void ModeRecognizer::LoadState(StateReader* r) {
-  uint64_t n = 0;
-  r->Get(&n);
-  window_.clear();
-  for (uint64_t i = 0; i < n && !r->failed(); ++i) {
-    WindowSample s{};
-    r->Get(&s.t_ns);
-    r->Raw(s.accel, sizeof s.accel);
-    r->Raw(s.gyro, sizeof s.gyro);
-    window_.push_back(s);
-  }
-  r->Get(&next_ns_);
-}
+void ModeRecognizer::SaveState(StateWriter* w) const { (*w)(window_, next_ns_); }
+void ModeRecognizer::LoadState(StateReader* r) { (*r)(window_, next_ns_); }
 
 }  // namespace headway

@@ -77,6 +77,10 @@ class ModeRecognizer {
   struct WindowSample {
     int64_t t_ns;
     float accel[3], gyro[3];
+    template <typename Self, typename Archive>
+    static void Serialize(Self& self, Archive& a) {
+      a(self.t_ns, self.accel, self.gyro);
+    }
   };
   const CarryingModeClassifier* classifier_;
   ModeRecognizerSettings s_;

@@ -176,36 +176,12 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
 
 namespace headway {
 
-void MadgwickAhrs::SaveState(StateWriter* w) const {
-  w->Put(q_);
-  w->Put(bias_);
-  w->Put(last_t_ns_);
-  w->Put(start_t_ns_);
-  w->Put(rejected_for_s_);
-  w->Put(diag_.initialised);
-  w->Put(diag_.magnetic_rejected);
-  w->Put(diag_.accel_rejected);
-  w->Put(diag_.reference_field_ut);
-  w->Put(diag_.reference_dip_deg);
-  w->Put(diag_.mag_updates);
-  w->Put(diag_.mag_rejections);
-  w->Put(diag_.recoveries);
+template <typename Self, typename Archive>
+void MadgwickAhrs::Serialize(Self& self, Archive& a) {
+  a(self.q_, self.bias_, self.last_t_ns_, self.start_t_ns_, self.rejected_for_s_, self.diag_.initialised, self.diag_.magnetic_rejected, self.diag_.accel_rejected, self.diag_.reference_field_ut, self.diag_.reference_dip_deg, self.diag_.mag_updates, self.diag_.mag_rejections, self.diag_.recoveries);
 }
 
-void MadgwickAhrs::LoadState(StateReader* r) {
-  r->Get(&q_);
-  r->Get(&bias_);
-  r->Get(&last_t_ns_);
-  r->Get(&start_t_ns_);
-  r->Get(&rejected_for_s_);
-  r->Get(&diag_.initialised);
-  r->Get(&diag_.magnetic_rejected);
-  r->Get(&diag_.accel_rejected);
-  r->Get(&diag_.reference_field_ut);
-  r->Get(&diag_.reference_dip_deg);
-  r->Get(&diag_.mag_updates);
-  r->Get(&diag_.mag_rejections);
-  r->Get(&diag_.recoveries);
-}
+void MadgwickAhrs::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+void MadgwickAhrs::LoadState(StateReader* r) { Serialize(*this, *r); }
 
 }  // namespace headway

@@ -100,6 +100,8 @@ class MadgwickAhrs {
   void LoadState(StateReader* r);
 
  private:
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a);
   void Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m);
 
   MadgwickSettings s_;

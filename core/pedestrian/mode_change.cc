@@ -77,16 +77,12 @@ std::optional<double> ModeChangeOffset::TakeOffset() {
 
 namespace headway {
 
-void ModeChangeDetector::SaveState(StateWriter* w) const {
-  w->Put(mode_);
-  w->Put(candidate_);
-  w->Put(count_);
+template <typename Self, typename Archive>
+void ModeChangeDetector::Serialize(Self& self, Archive& a) {
+  a(self.mode_, self.candidate_, self.count_);
 }
 
-void ModeChangeDetector::LoadState(StateReader* r) {
-  r->Get(&mode_);
-  r->Get(&candidate_);
-  r->Get(&count_);
-}
+void ModeChangeDetector::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+void ModeChangeDetector::LoadState(StateReader* r) { Serialize(*this, *r); }
 
 }  // namespace headway

@@ -27,6 +27,8 @@ class ModeChangeDetector {
   void LoadState(StateReader* r);
 
  private:
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a);
   int confirm_;
   CarryingMode mode_ = CarryingMode::kUnknown;
   CarryingMode candidate_ = CarryingMode::kUnknown;

@@ -102,44 +102,12 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
 
 namespace headway {
 
-void StepDetector::SaveState(StateWriter* w) const {
-  w->Put(last_t_ns_);
-  w->Put(started_);
-  w->Put(lp_);
-  w->Put(mean_);
-  w->Put(prev_);
-  w->Put(prev2_);
-  w->Put(prev_t_ns_);
-  w->Put(valley_);
-  w->Put(amplitude_);
-  w->Put(last_step_ns_);
-  w->Put(intervals_s_);
-  w->Put(sum_);
-  w->Put(sum2_);
-  w->Put(min_);
-  w->Put(max_);
-  w->Put(n_);
-  w->Put(steps_);
+template <typename Self, typename Archive>
+void StepDetector::Serialize(Self& self, Archive& a) {
+  a(self.last_t_ns_, self.started_, self.lp_, self.mean_, self.prev_, self.prev2_, self.prev_t_ns_, self.valley_, self.amplitude_, self.last_step_ns_, self.intervals_s_, self.sum_, self.sum2_, self.min_, self.max_, self.n_, self.steps_);
 }
 
-void StepDetector::LoadState(StateReader* r) {
-  r->Get(&last_t_ns_);
-  r->Get(&started_);
-  r->Get(&lp_);
-  r->Get(&mean_);
-  r->Get(&prev_);
-  r->Get(&prev2_);
-  r->Get(&prev_t_ns_);
-  r->Get(&valley_);
-  r->Get(&amplitude_);
-  r->Get(&last_step_ns_);
-  r->Get(&intervals_s_);
-  r->Get(&sum_);
-  r->Get(&sum2_);
-  r->Get(&min_);
-  r->Get(&max_);
-  r->Get(&n_);
-  r->Get(&steps_);
-}
+void StepDetector::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+void StepDetector::LoadState(StateReader* r) { Serialize(*this, *r); }
 
 }  // namespace headway

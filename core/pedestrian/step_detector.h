@@ -57,6 +57,8 @@ class StepDetector {
   void LoadState(StateReader* r);
 
  private:
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a);
   StepDetectorSettings s_;
   int64_t last_t_ns_ = 0;
   bool started_ = false;

@@ -24,6 +24,12 @@ struct StepLengthModel {
 
   double Length(const DetectedStep& s, double default_freq_hz = 1.8) const;
   bool IsValid(std::string* error) const;
+
+  // The fitted parameters (the clamp is a setting).
+  template <typename Self, typename Archive>
+  static void Serialize(Self& m, Archive& a) {
+    a(m.alpha_m_per_hz, m.beta_m_per_var, m.gamma_m);
+  }
 };
 
 struct WeinbergModel {

@@ -541,35 +541,6 @@ void Pipeline::ResolveModeChange() {
   filter_->OnModeChange(mc);
 }
 
-void SaveUserState(const UserState& u, StateWriter* w) {
-  w->Put<uint8_t>(u.mag_calibration.has_value());
-  if (u.mag_calibration) {
-    w->Put(u.mag_calibration->soft_iron_inv);
-    w->Put(u.mag_calibration->hard_iron_ut);
-    w->Put(u.mag_calibration->field_ut);
-  }
-  w->Put(u.step_model.alpha_m_per_hz);
-  w->Put(u.step_model.beta_m_per_var);
-  w->Put(u.step_model.gamma_m);
-  for (double p : u.p_record) w->Put(p);
-}
-
-void LoadUserState(StateReader* r, UserState* u) {
-  uint8_t has_mag = 0;
-  r->Get(&has_mag);
-  if (has_mag) {
-    calib::MagCalibration c;
-    r->Get(&c.soft_iron_inv);
-    r->Get(&c.hard_iron_ut);
-    r->Get(&c.field_ut);
-    u->mag_calibration = c;
-  }
-  r->Get(&u->step_model.alpha_m_per_hz);
-  r->Get(&u->step_model.beta_m_per_var);
-  r->Get(&u->step_model.gamma_m);
-  for (double& p : u->p_record) r->Get(&p);
-}
-
 const PipelineStats& Pipeline::stats() const {
   stats_.filter = filter_->counters();
   stats_.mag_rejections = ahrs_.diagnostics().mag_rejections;
@@ -585,76 +556,36 @@ UserState Pipeline::user_state() const {
   return u;
 }
 
+template <typename Self, typename Archive>
+void Pipeline::Serialize(Self& p, Archive& a) {
+  a(p.ahrs_, p.detector_);
+  if (p.recognizer_) a(*p.recognizer_);
+  a(p.mode_detector_, *p.filter_, p.initialised_, p.last_t_ns_, p.last_sensors_, p.held_,
+    p.gyro_t_ns_, p.mag_t_ns_, p.yaw_s_, p.yaw_c_, p.prev_yaw_s_, p.prev_yaw_c_,
+    p.yaw_rotation_rad_, p.correction_rad_, p.last_base_rad_, p.history_, p.checkpoints_,
+    p.change_pending_, p.change_from_, p.change_to_, p.change_t_ns_, p.mode_offset_rad_,
+    p.step_index_, p.last_);
+  auto& st = p.stats_;
+  a(st.imu_samples, st.steps, st.steps_before_init, st.beacon_fixes, st.scan_fixes,
+    st.scans_unusable, st.mode_changes, st.mode_offsets, st.pose_inputs);
+  if constexpr (Archive::kLoading) {
+    a.Require(p.history_.size() <= kHistorySteps && p.checkpoints_.size() <= kMaxCheckpoints);
+    if (a.failed() || a.at_end()) return;  // written before the online calibration
+  }
+  a(p.mag_);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the mode memory
+  }
+  for (size_t i = 0; i < p.mode_offset_left_rad_.size(); ++i)
+    a(p.mode_offset_left_rad_[i], p.mode_left_ns_[i]);
+  a(st.mode_offsets_remembered);
+}
+
 std::string Pipeline::Snapshot() const {
   StateWriter w;
   w.Raw(kSnapshotMagic, sizeof kSnapshotMagic);
-  w.Put(kSnapshotVersion);
-  w.Put(options_.filter);
-  w.Put<uint8_t>(recognizer_.has_value());
-  SaveUserState(user_, &w);
-  ahrs_.SaveState(&w);
-  detector_.SaveState(&w);
-  if (recognizer_) recognizer_->SaveState(&w);
-  mode_detector_.SaveState(&w);
-  filter_->SaveState(&w);
-  w.Put(initialised_);
-  w.Put(last_t_ns_);
-  w.Put(last_sensors_);
-  w.Put(held_);
-  w.Put(gyro_t_ns_);
-  w.Put(mag_t_ns_);
-  w.Put(yaw_s_);
-  w.Put(yaw_c_);
-  w.Put(prev_yaw_s_);
-  w.Put(prev_yaw_c_);
-  w.Put(yaw_rotation_rad_);
-  w.Put(correction_rad_);
-  w.Put(last_base_rad_);
-  w.Put<uint64_t>(history_.size());
-  for (const StepRecord& r : history_) {
-    w.Put(r.t_ns);
-    w.Put(r.base_rad);
-    w.Put(r.applied_rad);
-    w.Put(r.length_m);
-    w.Put(r.frequency_hz);
-    w.Put(r.accel_variance);
-    w.Put(r.turning);
-  }
-  w.Put<uint64_t>(checkpoints_.size());
-  for (const Checkpoint& c : checkpoints_) {
-    w.Put(c.t_ns);
-    w.Put(c.state);
-  }
-  w.Put(change_pending_);
-  w.Put(change_from_);
-  w.Put(change_to_);
-  w.Put(change_t_ns_);
-  w.Put(mode_offset_rad_);
-  w.Put(step_index_);
-  w.Put<uint8_t>(last_.has_value());
-  if (last_) {
-    const PositionEstimate& e = *last_;
-    w.Put(e.t_ns);
-    w.Put(e.step);
-    for (double v : {e.x_m, e.y_m, e.heading_rad, e.heading_std_rad, e.radius67_m, e.radius95_m,
-                     e.step_length_m, e.heading_bias_rad})
-      w.Put(v);
-    w.Put<int32_t>(e.floor);
-    w.Put<int32_t>(e.particles);
-    w.Put(e.mode);
-  }
-  const PipelineStats& st = stats_;
-  for (int64_t v : {st.imu_samples, st.steps, st.steps_before_init, st.beacon_fixes, st.scan_fixes,
-                    st.scans_unusable, st.mode_changes, st.mode_offsets, st.pose_inputs})
-    w.Put(v);
-  // Appended: snapshots written before online calibration end above.
-  mag_.SaveState(&w);
-  // Appended: snapshots written before the mode memory end above.
-  for (size_t i = 0; i < mode_offset_left_rad_.size(); ++i) {
-    w.Put(mode_offset_left_rad_[i]);
-    w.Put(mode_left_ns_[i]);
-  }
-  w.Put(st.mode_offsets_remembered);
+  w(kSnapshotVersion, options_.filter, static_cast<uint8_t>(recognizer_.has_value()), user_);
+  Serialize(*this, w);
   return w.Take();
 }
 
@@ -684,84 +615,9 @@ absl::StatusOr<std::unique_ptr<Pipeline>> Pipeline::Restore(const std::string& b
     return absl::FailedPreconditionError(
         "snapshot and restore disagree on carrying-mode recognition");
   UserState user;
-  LoadUserState(&r, &user);
+  r.Get(&user);
   auto p = std::make_unique<Pipeline>(map, modes, options, user);
-  p->ahrs_.LoadState(&r);
-  p->detector_.LoadState(&r);
-  if (p->recognizer_) p->recognizer_->LoadState(&r);
-  p->mode_detector_.LoadState(&r);
-  p->filter_->LoadState(&r);
-  r.Get(&p->initialised_);
-  r.Get(&p->last_t_ns_);
-  r.Get(&p->last_sensors_);
-  r.Get(&p->held_);
-  r.Get(&p->gyro_t_ns_);
-  r.Get(&p->mag_t_ns_);
-  r.Get(&p->yaw_s_);
-  r.Get(&p->yaw_c_);
-  r.Get(&p->prev_yaw_s_);
-  r.Get(&p->prev_yaw_c_);
-  r.Get(&p->yaw_rotation_rad_);
-  r.Get(&p->correction_rad_);
-  r.Get(&p->last_base_rad_);
-  uint64_t n = 0;
-  r.Get(&n);
-  if (n > kHistorySteps) r.Fail();
-  for (uint64_t i = 0; i < n && !r.failed(); ++i) {
-    StepRecord s{};
-    r.Get(&s.t_ns);
-    r.Get(&s.base_rad);
-    r.Get(&s.applied_rad);
-    r.Get(&s.length_m);
-    r.Get(&s.frequency_hz);
-    r.Get(&s.accel_variance);
-    r.Get(&s.turning);
-    p->history_.push_back(s);
-  }
-  r.Get(&n);
-  if (n > kMaxCheckpoints) r.Fail();
-  for (uint64_t i = 0; i < n && !r.failed(); ++i) {
-    Checkpoint c;
-    r.Get(&c.t_ns);
-    r.Get(&c.state);
-    p->checkpoints_.push_back(std::move(c));
-  }
-  r.Get(&p->change_pending_);
-  r.Get(&p->change_from_);
-  r.Get(&p->change_to_);
-  r.Get(&p->change_t_ns_);
-  r.Get(&p->mode_offset_rad_);
-  r.Get(&p->step_index_);
-  uint8_t has_last = 0;
-  r.Get(&has_last);
-  if (has_last) {
-    PositionEstimate e;
-    r.Get(&e.t_ns);
-    r.Get(&e.step);
-    for (double* v : {&e.x_m, &e.y_m, &e.heading_rad, &e.heading_std_rad, &e.radius67_m,
-                      &e.radius95_m, &e.step_length_m, &e.heading_bias_rad})
-      r.Get(v);
-    int32_t floor = 0, particles = 0;
-    r.Get(&floor);
-    r.Get(&particles);
-    e.floor = floor;
-    e.particles = particles;
-    r.Get(&e.mode);
-    p->last_ = e;
-  }
-  PipelineStats& st = p->stats_;
-  for (int64_t* v :
-       {&st.imu_samples, &st.steps, &st.steps_before_init, &st.beacon_fixes, &st.scan_fixes,
-        &st.scans_unusable, &st.mode_changes, &st.mode_offsets, &st.pose_inputs})
-    r.Get(v);
-  if (!r.failed() && !r.at_end()) p->mag_.LoadState(&r);
-  if (!r.failed() && !r.at_end()) {
-    for (size_t i = 0; i < p->mode_offset_left_rad_.size(); ++i) {
-      r.Get(&p->mode_offset_left_rad_[i]);
-      r.Get(&p->mode_left_ns_[i]);
-    }
-    r.Get(&st.mode_offsets_remembered);
-  }
+  Serialize(*p, r);
   if (r.failed() || !r.at_end())
     return absl::DataLossError("pipeline snapshot is truncated or corrupt");
   return p;

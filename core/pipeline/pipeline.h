@@ -49,11 +49,13 @@ struct UserState {
   std::optional<calib::MagCalibration> mag_calibration;  // none: raw magnetometer
   StepLengthModel step_model;
   filter::Mpf::ModeProbabilities p_record = {0.5, 0.5, 0.5, 0.5, 0.5};  // eq. (15)
-};
 
-// Byte form of a UserState (snapshots, the server's per-user state).
-void SaveUserState(const UserState& u, StateWriter* w);
-void LoadUserState(StateReader* r, UserState* u);
+  // Byte form (snapshots, the server's per-user state).
+  template <typename Self, typename Archive>
+  static void Serialize(Self& u, Archive& a) {
+    a(u.mag_calibration, u.step_model, u.p_record);
+  }
+};
 
 // The step detector as the positioning uses it: the eq. (10) step-length
 // defaults were fitted to its peaks with a 2 Hz low-pass and a 0.35 relative
@@ -130,6 +132,15 @@ struct PositionEstimate {
   int particles = 0;
   double step_length_m = 0;
   double heading_bias_rad = 0;  // eq. (12)
+
+  template <typename Self, typename Archive>
+  static void Serialize(Self& e, Archive& a) {
+    a(e.t_ns, e.step, e.x_m, e.y_m, e.heading_rad, e.heading_std_rad, e.radius67_m, e.radius95_m,
+      e.step_length_m, e.heading_bias_rad);
+    a.template As<int32_t>(e.floor);
+    a.template As<int32_t>(e.particles);
+    a(e.mode);
+  }
 };
 
 struct PipelineStats {
@@ -204,13 +215,26 @@ class Pipeline {
     double length_m;
     double frequency_hz, accel_variance;
     bool turning;
+    template <typename Self, typename Archive>
+    static void Serialize(Self& r, Archive& a) {
+      a(r.t_ns, r.base_rad, r.applied_rad, r.length_m, r.frequency_hz, r.accel_variance,
+        r.turning);
+    }
   };
   // The filter's state before a step whose heading jumped: a mode change
   // recognised later re-runs the filter from here with corrected headings.
   struct Checkpoint {
     int64_t t_ns;  // of the step it precedes
     std::string state;
+    template <typename Self, typename Archive>
+    static void Serialize(Self& c, Archive& a) {
+      a(c.t_ns, c.state);
+    }
   };
+  // Everything after the snapshot's header (magic, version, filter kind,
+  // recogniser, user state), which Restore needs to build the pipeline.
+  template <typename Self, typename Archive>
+  static void Serialize(Self& p, Archive& a);
   void OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out);
   void FilterStep(const DetectedStep& step, double base, bool turning,
                   std::vector<PositionEstimate>* out);

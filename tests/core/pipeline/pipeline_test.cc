@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <fstream>
+#include <iterator>
 #include <limits>
 #include <random>
 
@@ -327,5 +329,25 @@ TEST(PipelineOptionsTest, ValidationNamesTheField) {
   EXPECT_FALSE(ParseFilterKind("ekf", &k));
 }
 
+// Snapshots a build wrote before (testdata/*_v1.snapshot: a four-mode sim
+// walk, seed 3, cut halfway, default options) load, and write back the same
+// bytes: the layout has not moved under them. A deliberate layout change
+// bumps kSnapshotVersion; old snapshots are then refused with a clear error.
+TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
+  for (FilterKind kind : {FilterKind::kMpf, FilterKind::kOpf, FilterKind::kKf, FilterKind::kPdr}) {
+    const std::string name = std::string(FilterKindName(kind)) + "_v1.snapshot";
+    SCOPED_TRACE(name);
+    std::ifstream in(std::string(HEADWAY_SOURCE_DIR) + "/tests/core/pipeline/testdata/" + name,
+                     std::ios::binary);
+    ASSERT_TRUE(in) << "missing fixture";
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    const PipelineOptions o = PipelineOptions::ForFilter(kind);
+    absl::StatusOr<std::unique_ptr<Pipeline>> p = Pipeline::Restore(bytes, map_, modes_, o);
+    ASSERT_TRUE(p.ok()) << p.status();
+    EXPECT_TRUE((*p)->initialised());
+    EXPECT_GT((*p)->stats().steps, 100);
+    EXPECT_EQ((*p)->Snapshot(), bytes);
+  }
+}
 }  // namespace
 }  // namespace headway
