@@ -18,7 +18,9 @@ add_library(headway_core STATIC
   filter/beacon_fix.cc
   filter/filter.cc
   filter/mpf.cc
+  pipeline/mode_change_resolver.cc
   pipeline/pipeline.cc
+  pipeline/step_heading.cc
   state_io.cc
   pedestrian/madgwick_ahrs.cc
   map/extraction.cc

@@ -31,11 +31,11 @@ std::vector<FilterConfig> MpfAblations() {
   add("mpf-no-path-constraint", [](PipelineOptions& o) { o.mpf.path_constraint = false; });
   add("mpf-no-lifetime", [](PipelineOptions& o) { o.mpf.lifetime_weighting = false; });
   add("mpf-no-divergence-radius", [](PipelineOptions& o) { o.mpf.divergence_radius = false; });
-  add("mpf-no-mode-replay", [](PipelineOptions& o) { o.mode_retro_correction = false; });
-  add("mpf-no-mode-memory", [](PipelineOptions& o) { o.mode_memory_s = 0; });
+  add("mpf-no-mode-replay", [](PipelineOptions& o) { o.mode_change.retro_correction = false; });
+  add("mpf-no-mode-memory", [](PipelineOptions& o) { o.mode_change.memory_s = 0; });
   // Measured, and off by default (they did not earn their place).
   add("mpf-with-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = true; });
-  add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading_feedback = true; });
+  add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading.feedback = true; });
   add("mpf-variable-count", [](PipelineOptions& o) { o.mpf.variable_count = true; });
   return out;
 }

@@ -10,8 +10,6 @@ namespace {
 
 constexpr char kSnapshotMagic[] = "HWPIPE";
 constexpr uint32_t kSnapshotVersion = 1;
-constexpr size_t kHistorySteps = 24;  // look-back + eq. (14) windows
-constexpr size_t kMaxCheckpoints = 2;
 
 bool Finite(const Eigen::Vector3d& v) { return v.allFinite() && v.cwiseAbs().maxCoeff() < 1e6; }
 
@@ -44,10 +42,6 @@ bool ParseFilterKind(absl::string_view name, FilterKind* kind) {
 PipelineOptions PipelineOptions::ForFilter(FilterKind kind) {
   PipelineOptions o;
   o.filter = kind;
-  // Eqs. (16-17) feedback is measured but off by default: on the simulated
-  // walks the filtered track steers the heading wrong as often as right
-  // (docs/positioning.md, ablations).
-  o.heading_feedback = false;
   return o;
 }
 
@@ -76,24 +70,18 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "modes: " + e;
   } else if (!beacon_fix.IsValid(&e)) {
     *error = "beacon_fix: " + e;
-  } else if (!feedback.IsValid(&e)) {
-    *error = "feedback: " + e;
-  } else if (!(max_heading_std_rad > 0)) {
-    *error = "max_heading_std_rad must be > 0";
+  } else if (!heading.IsValid(&e)) {
+    *error = "heading: " + e;
+  } else if (!mode_change.IsValid(&e)) {
+    *error = "mode_change: " + e;
   } else if (!(init_fix_sigma_m > 0)) {
     *error = "init_fix_sigma_m must be > 0";
-  } else if (!(max_feedback_rad > 0)) {
-    *error = "max_feedback_rad must be > 0";
-  } else if (mode_confirm_windows < 1) {
-    *error = "mode_confirm_windows must be >= 1";
   } else if (!(max_time_gap_s > 0 && max_time_gap_s < 1e9)) {
     *error = "max_time_gap_s must be in (0, 1e9) s";
-  } else if (!(mode_lookback_s > 0 && max_hold_s >= 0 && mode_settle_s >= 0)) {
-    *error = "mode_lookback_s must be > 0, max_hold_s and mode_settle_s >= 0";
+  } else if (!(max_hold_s >= 0)) {
+    *error = "max_hold_s must be >= 0";
   } else if (!(stride_max_hz >= 0)) {
     *error = "stride_max_hz must be >= 0";
-  } else if (!(mode_memory_s >= 0)) {
-    *error = "mode_memory_s must be >= 0";
   } else {
     return true;
   }
@@ -120,7 +108,9 @@ Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* 
       mag_(user.mag_calibration, WithSiteField(options.online_mag, map)),
       ahrs_(options.ahrs),
       detector_(options.steps),
-      mode_detector_(options.mode_confirm_windows) {
+      mode_detector_(options.mode_change.confirm_windows),
+      heading_(options.heading),
+      mode_change_(options.mode_change, modes != nullptr) {
   switch (options_.filter) {
     case FilterKind::kMpf: {
       filter::MpfSettings s = options_.mpf;
@@ -295,16 +285,11 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
   ahrs_.Update(s);
   if (ahrs_.diagnostics().initialised) {
     const Eigen::Quaterniond& q = ahrs_.attitude();
-    // The yaw of the attitude's twist about the vertical: for a phone
-    // carried in a fixed way it is the walking heading plus a constant,
-    // whatever the tilt (eq. (14) learns the constant).
-    const double h = -2 * std::atan2(q.z(), q.w());
-    yaw_s_ += std::sin(h);
-    yaw_c_ += std::cos(h);
+    heading_.OnAttitude(q);
     if (s.has_gyro && prev_accel_ns > 0) {
       const double dt = std::min(0.1, NsToS(s.t_ns - prev_accel_ns));
       const Eigen::Vector3d w = q * (s.gyro_radps - ahrs_.gyro_bias_radps());
-      yaw_rotation_rad_ += std::abs(w.z()) * dt;
+      heading_.OnRotation(std::abs(w.z()) * dt);
     }
   }
   if (recognizer_) {
@@ -314,13 +299,8 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
         ++stats_.mode_changes;
         if (before == CarryingMode::kUnknown) {
           if (mpf_) mpf_->set_mode(*changed);
-        } else if (options_.mode_compensation) {
-          change_pending_ = true;
-          mode_offset_left_rad_[static_cast<int>(before)] = mode_offset_rad_;
-          mode_left_ns_[static_cast<int>(before)] = s.t_ns;
-          change_from_ = before;
-          change_to_ = *changed;
-          change_t_ns_ = s.t_ns;
+        } else if (options_.mode_change.compensation) {
+          mode_change_.OnModeChange(before, *changed, s.t_ns);
         }
       }
     }
@@ -330,39 +310,26 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
 }
 
 void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out) {
-  if (yaw_s_ == 0 && yaw_c_ == 0) {
+  if (!heading_.HasAttitude()) {
     ++stats_.steps;
     ++stats_.steps_before_init;  // no attitude yet
     return;
   }
-  // Swinging hands and pockets alternate left and right of the walking
-  // direction: there the device heading is taken over the gait cycle (two
-  // steps); elsewhere over the step, which follows turns without lag.
   const CarryingMode mode = mode_detector_.mode();
   const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
-  const double base = WrapPi(
-      std::atan2(yaw_s_ + (cycle ? prev_yaw_s_ : 0.0), yaw_c_ + (cycle ? prev_yaw_c_ : 0.0)) +
-      map_->map_from_magnetic_rad);
-  prev_yaw_s_ = yaw_s_;
-  prev_yaw_c_ = yaw_c_;
-  yaw_s_ = yaw_c_ = 0;
-  // Eq. (17): a turn (no feedback) when the yaw rotated or the heading moved.
-  const bool turning = options_.feedback.IsTurn(
-      yaw_rotation_rad_, last_base_rad_ ? WrapPi(base - *last_base_rad_) : 0.0);
-  yaw_rotation_rad_ = 0;
-  last_base_rad_ = base;
+  const StepHeading::Step h = heading_.OnStep(cycle, map_->map_from_magnetic_rad);
   if (cycle && step.frequency_hz > 0 && step.frequency_hz < options_.stride_max_hz) {
     // One detection per stride: two steps, each at twice the cadence.
     DetectedStep half = step;
     half.frequency_hz = 2 * step.frequency_hz;
     half.interval_s = step.interval_s / 2;
     half.t_ns = step.t_ns - SToNs(half.interval_s);
-    FilterStep(half, base, turning, out);
+    FilterStep(half, h.base_rad, h.turning, out);
     half.t_ns = step.t_ns;
-    FilterStep(half, base, turning, out);
+    FilterStep(half, h.base_rad, h.turning, out);
     return;
   }
-  FilterStep(step, base, turning, out);
+  FilterStep(step, h.base_rad, h.turning, out);
 }
 
 void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
@@ -370,15 +337,14 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   ++stats_.steps;
   ++step_index_;
   const double length = user_.step_model.Length(step);
+  const double applied = base + mode_change_.offset_rad() + heading_.correction_rad();
   if (!initialised_) {
     ++stats_.steps_before_init;
-    history_.push_back({step.t_ns, base, base + mode_offset_rad_ + correction_rad_, length,
-                        step.frequency_hz, step.accel_variance, turning});
-    if (history_.size() > kHistorySteps) history_.pop_front();
+    mode_change_.Record(
+        {step.t_ns, base, applied, length, step.frequency_hz, step.accel_variance, turning});
     return;
   }
-  filter::FilterEstimate fe = filter_->Estimate();
-  double h = WrapPi(base + mode_offset_rad_ + correction_rad_);
+  const double h = WrapPi(applied);
   filter::StepInput in;
   in.t_ns = step.t_ns;
   in.frequency_hz = step.frequency_hz;
@@ -386,34 +352,21 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   in.length_m = length;
   in.heading_rad = h;
   in.turning = turning;
-  if (options_.mode_compensation && modes_ && !history_.empty() &&
-      std::abs(WrapPi(base - history_.back().base_rad)) > options_.mode_jump_rad) {
-    StateWriter w;
-    filter_->SaveState(&w);
-    checkpoints_.push_back({step.t_ns, w.Take()});
-    checkpoints_.back().state.shrink_to_fit();  // held for a while: no slack
-    if (checkpoints_.size() > kMaxCheckpoints) checkpoints_.pop_front();
-  }
+  mode_change_.BeforeStep(step.t_ns, base, *filter_);
   filter_->OnStep(in);
-  history_.push_back({step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning});
-  if (history_.size() > kHistorySteps) history_.pop_front();
-  if (change_pending_) ResolveModeChange();
+  mode_change_.Record({step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning});
+  const bool labels = mpf_ && options_.mpf.motion_labels;
+  const ModeChangeResolver::Outcome mc = mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr);
+  stats_.mode_offsets += mc.offset;
+  stats_.mode_offsets_remembered += mc.remembered;
+  stats_.mode_replays += mc.replayed;
   if (mpf_) {
-    if (std::optional<double> d = mpf_->TakeAcceptedOffset()) mode_offset_rad_ -= *d;
+    if (std::optional<double> d = mpf_->TakeAcceptedOffset()) mode_change_.OnOffsetTaken(*d);
   }
-  fe = filter_->Estimate();
-  if (options_.heading_feedback && !turning && fe.heading_std_rad < options_.max_heading_std_rad) {
-    // Eq. (16) with theta_last from the filtered track: move part of the
-    // filter's heading bias into the PDR heading.
-    // Bounded: the feedback corrects compass error, which is small; a lost
-    // cloud must not steer the heading anywhere.
-    const double t =
-        std::clamp(correction_rad_ + (1 - options_.feedback.alpha) * fe.heading_bias_rad,
-                   -options_.max_feedback_rad, options_.max_feedback_rad) -
-        correction_rad_;
-    correction_rad_ += t;
-    filter_->ShiftHeadingBias(t);
-    fe.heading_bias_rad -= t;
+  filter::FilterEstimate fe = filter_->Estimate();
+  if (std::optional<double> shift = heading_.Feedback(fe, turning)) {
+    filter_->ShiftHeadingBias(*shift);
+    fe.heading_bias_rad -= *shift;
   }
   PositionEstimate e;
   e.t_ns = step.t_ns;
@@ -431,114 +384,6 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   e.heading_bias_rad = fe.heading_bias_rad;
   last_ = e;
   out->push_back(e);
-}
-
-void Pipeline::ResolveModeChange() {
-  // Wait for two steps after the confirmation: they give theta_after.
-  change_pending_ = false;
-  // The change started at the first step (within the look-back window, with
-  // four steps before it) that leaves the consensus of the four before it by
-  // more than mode_jump_rad; failing that, where the heading jumped most.
-  const int64_t from_ns = change_t_ns_ - SToNs(options_.mode_lookback_s);
-  const int n = static_cast<int>(history_.size());
-  int jump = -1, biggest = -1;
-  double best = -1;
-  for (int j = 4; j < n - 2; ++j) {
-    if (history_[j].t_ns < from_ns) continue;
-    ModeChangeOffset probe;
-    for (int k = j - 4; k < j; ++k) probe.OnStepHeading(history_[k].base_rad);
-    probe.OnModeChange();
-    probe.OnStepHeading(history_[j].base_rad);
-    probe.OnStepHeading(history_[j].base_rad);
-    const std::optional<double> dev = probe.TakeOffset();
-    if (dev && std::abs(*dev) > options_.mode_jump_rad) {
-      jump = j;
-      break;
-    }
-    const double d = std::abs(WrapPi(history_[j].base_rad - history_[j - 1].base_rad));
-    if (d > best) {
-      best = d;
-      biggest = j;
-    }
-  }
-  if (jump < 0) jump = biggest;
-  if (jump < 0) return;
-  // Eq. (14): theta_before from the four steps before the jump (the three
-  // that agree best), theta_after from the first two steps once the phone
-  // has settled (mode_settle_s after the jump; later steps may be a turn).
-  int after_start = jump;
-  while (after_start < n &&
-         history_[after_start].t_ns < history_[jump].t_ns + SToNs(options_.mode_settle_s))
-    ++after_start;
-  if (after_start + 1 >= n) {
-    change_pending_ = true;  // wait for them
-    return;
-  }
-  ModeChangeOffset offset;
-  for (int j = jump - 4; j < jump; ++j) offset.OnStepHeading(history_[j].base_rad);
-  offset.OnModeChange();
-  offset.OnStepHeading(history_[after_start].base_rad);
-  offset.OnStepHeading(history_[after_start + 1].base_rad);
-  std::optional<double> d = offset.TakeOffset();
-  // Back in a mode left moments ago (a misrecognised blip, or the phone
-  // checked and put back): its old offset holds, whatever eq. (14) makes of
-  // a change that may have happened in a turn. (With motion labels the
-  // offsets live in the particles' biases, not in mode_offset_rad_.)
-  const int to = static_cast<int>(change_to_);
-  const bool labels = mpf_ && options_.mpf.motion_labels;
-  if (!labels && !std::isnan(mode_offset_left_rad_[to]) &&
-      NsToS(change_t_ns_ - mode_left_ns_[to]) < options_.mode_memory_s) {
-    d = WrapPi(mode_offset_rad_ - mode_offset_left_rad_[to]);
-    ++stats_.mode_offsets_remembered;
-  }
-  if (!d) return;
-  ++stats_.mode_offsets;
-  filter::ModeChange mc;
-  mc.from = change_from_;
-  mc.to = change_to_;
-  mc.offset_rad = *d;
-  mc.p_motion = labels ? mpf_->p_record()[static_cast<int>(change_to_)] : 1.0;
-  // Without a split the pipeline compensates later headings at once.
-  if (!labels) mode_offset_rad_ = WrapPi(mode_offset_rad_ - *d);
-  // Through the transition each step is corrected by its own deviation from
-  // theta_before (the walker is taken to walk straight, as eq. 14 assumes),
-  // after it by the offset.
-  const double theta_before =
-      std::atan2(
-          std::sin(history_[after_start].base_rad) + std::sin(history_[after_start + 1].base_rad),
-          std::cos(history_[after_start].base_rad) + std::cos(history_[after_start + 1].base_rad)) -
-      *d;
-  std::vector<double> own(n, 0.0);
-  for (int j = jump; j < n; ++j)
-    own[j] = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
-  // Best: re-run the filter from before the jump with corrected headings.
-  const Checkpoint* cp = nullptr;
-  for (const Checkpoint& c : checkpoints_) {
-    if (c.t_ns == history_[jump].t_ns) cp = &c;
-  }
-  if (cp && options_.mode_retro_correction) {
-    StateReader r(cp->state);
-    filter_->LoadState(&r);
-    filter_->OnModeChange(mc);  // no steps to correct: they are replayed
-    for (int j = jump; j < n; ++j) {
-      const StepRecord& h = history_[j];
-      filter::StepInput in;
-      in.t_ns = h.t_ns;
-      in.frequency_hz = h.frequency_hz;
-      in.accel_variance = h.accel_variance;
-      in.length_m = h.length_m;
-      // With motion labels the changed set's biases carry the offset.
-      in.heading_rad = labels ? h.applied_rad : WrapPi(h.applied_rad - own[j]);
-      in.turning = h.turning;
-      filter_->OnStep(in);
-    }
-    ++stats_.mode_replays;
-    checkpoints_.clear();
-    return;
-  }
-  for (int j = jump; j < n && options_.mode_retro_correction; ++j)
-    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own[j]});
-  filter_->OnModeChange(mc);
 }
 
 const PipelineStats& Pipeline::stats() const {
@@ -561,23 +406,18 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   a(p.ahrs_, p.detector_);
   if (p.recognizer_) a(*p.recognizer_);
   a(p.mode_detector_, *p.filter_, p.initialised_, p.last_t_ns_, p.last_sensors_, p.held_,
-    p.gyro_t_ns_, p.mag_t_ns_, p.yaw_s_, p.yaw_c_, p.prev_yaw_s_, p.prev_yaw_c_,
-    p.yaw_rotation_rad_, p.correction_rad_, p.last_base_rad_, p.history_, p.checkpoints_,
-    p.change_pending_, p.change_from_, p.change_to_, p.change_t_ns_, p.mode_offset_rad_,
-    p.step_index_, p.last_);
+    p.gyro_t_ns_, p.mag_t_ns_, p.heading_, p.mode_change_, p.step_index_, p.last_);
   auto& st = p.stats_;
   a(st.imu_samples, st.steps, st.steps_before_init, st.beacon_fixes, st.scan_fixes,
     st.scans_unusable, st.mode_changes, st.mode_offsets, st.pose_inputs);
   if constexpr (Archive::kLoading) {
-    a.Require(p.history_.size() <= kHistorySteps && p.checkpoints_.size() <= kMaxCheckpoints);
     if (a.failed() || a.at_end()) return;  // written before the online calibration
   }
   a(p.mag_);
   if constexpr (Archive::kLoading) {
     if (a.failed() || a.at_end()) return;  // written before the mode memory
   }
-  for (size_t i = 0; i < p.mode_offset_left_rad_.size(); ++i)
-    a(p.mode_offset_left_rad_[i], p.mode_left_ns_[i]);
+  ModeChangeResolver::SerializeMemory(p.mode_change_, a);
   a(st.mode_offsets_remembered);
 }
 

@@ -3,9 +3,9 @@
 // server runs one per session and the offline runner one per log.
 //
 //   IMU -> magnetometer calibration -> Madgwick AHRS -> step detector
-//       -> PDR heading (device yaw over the step + map north) with eq. (14)
-//          mode-change offsets, eqs. (5-6) path constraint and eqs. (16-17)
-//          feedback -> filter (MPF / OPF / KF / PDR) <- beacon fixes
+//       -> StepHeading (device yaw over the step + map north, eqs. (16-17))
+//       -> ModeChangeResolver (eq. (14) offsets at carrying-mode changes)
+//       -> filter (MPF / OPF / KF / PDR; eqs. (5-6) path constraint) <- fixes
 //
 // Time-ordered input; bounded memory and work per sample whatever the
 // session length; the whole state snapshots to bytes and restores.
@@ -37,6 +37,8 @@
 #include "core/pedestrian/mode_change.h"
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
+#include "core/pipeline/mode_change_resolver.h"
+#include "core/pipeline/step_heading.h"
 
 namespace headway {
 
@@ -77,28 +79,8 @@ struct PipelineOptions {
   ModeRecognizerSettings modes;
   filter::BeaconFixSettings beacon_fix;
 
-  // Heading pipeline. ForFilter() switches the MPF's heading feedback off
-  // for the baselines.
-  bool heading_feedback = false;  // eqs. (16-17); measured, off by default
-  HeadingSmoothing feedback;      // eq. (16)'s alpha: share of the new heading kept
-  // Feedback only while the filter's heading spread is below this (e.g. not
-  // while two motion-label sets disagree).
-  double max_heading_std_rad = 0.35;
-  bool mode_compensation = true;  // eq. (14) offsets at carrying-mode changes
-  int mode_confirm_windows = 3;
-  double mode_lookback_s = 6.0;  // how far back the change's heading jump is sought
-  double mode_jump_rad = 0.35;   // a step this far from the steps before starts the change
-  // Re-walk the steps between a mode change and its recognition with the
-  // corrected heading (moves the filter's estimate).
-  bool mode_retro_correction = true;
-  // Bound of the feedback correction (compass error), rad.
-  double max_feedback_rad = 0.5;
-  // Theta_after of eq. (14) from the first steps this long after the
-  // heading jump (the phone is still moving into its new place before).
-  double mode_settle_s = 1.2;
-  // A change back to a mode left less than this long ago restores the
-  // offset that mode had instead of a new eq. (14) offset, s; 0: off.
-  double mode_memory_s = 30;
+  HeadingOptions heading;
+  ModeChangeOptions mode_change;
   // Pockets and swinging hands often show one acceleration peak per stride:
   // in those modes a cadence below this counts each detection as two steps.
   double stride_max_hz = 1.25;
@@ -202,35 +184,6 @@ class Pipeline {
                                                            const PipelineOptions& options);
 
  private:
-  static constexpr double kNoDirection = std::numeric_limits<double>::quiet_NaN();
-  static std::array<double, kNumCarryingModes> NoOffsets() {
-    std::array<double, kNumCarryingModes> a;
-    a.fill(kNoDirection);
-    return a;
-  }
-  struct StepRecord {
-    int64_t t_ns;
-    double base_rad;     // device heading over the step, map frame
-    double applied_rad;  // what the filter was given
-    double length_m;
-    double frequency_hz, accel_variance;
-    bool turning;
-    template <typename Self, typename Archive>
-    static void Serialize(Self& r, Archive& a) {
-      a(r.t_ns, r.base_rad, r.applied_rad, r.length_m, r.frequency_hz, r.accel_variance,
-        r.turning);
-    }
-  };
-  // The filter's state before a step whose heading jumped: a mode change
-  // recognised later re-runs the filter from here with corrected headings.
-  struct Checkpoint {
-    int64_t t_ns;  // of the step it precedes
-    std::string state;
-    template <typename Self, typename Archive>
-    static void Serialize(Self& c, Archive& a) {
-      a(c.t_ns, c.state);
-    }
-  };
   // Everything after the snapshot's header (magic, version, filter kind,
   // recogniser, user state), which Restore needs to build the pipeline.
   template <typename Self, typename Archive>
@@ -238,7 +191,6 @@ class Pipeline {
   void OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out);
   void FilterStep(const DetectedStep& step, double base, bool turning,
                   std::vector<PositionEstimate>* out);
-  void ResolveModeChange();
 
   void Initialize(const filter::PoseInput& pose);
   // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
@@ -262,20 +214,8 @@ class Pipeline {
   uint8_t last_sensors_ = 0;  // sensors seen at last_t_ns_
   ImuSample held_;            // last gyro / magnetometer values and their times
   int64_t gyro_t_ns_ = INT64_MIN, mag_t_ns_ = INT64_MIN;
-  double yaw_s_ = 0, yaw_c_ = 0;            // device heading since the last step
-  double prev_yaw_s_ = 0, prev_yaw_c_ = 0;  // over the step before (a gait cycle is two)
-  double yaw_rotation_rad_ = 0;             // |world yaw rate| integrated since the last step
-  double correction_rad_ = 0;               // added to the device heading (feedback)
-  std::optional<double> last_base_rad_;
-  std::deque<StepRecord> history_;
-  std::deque<Checkpoint> checkpoints_;  // at most kMaxCheckpoints
-  bool change_pending_ = false;
-  CarryingMode change_from_ = CarryingMode::kUnknown, change_to_ = CarryingMode::kUnknown;
-  int64_t change_t_ns_ = 0;
-  double mode_offset_rad_ = 0;  // eq. (14) offsets accepted so far (added to the heading)
-  // The offset in use when each mode was last left, and when (NaN / 0: never).
-  std::array<double, kNumCarryingModes> mode_offset_left_rad_ = NoOffsets();
-  std::array<int64_t, kNumCarryingModes> mode_left_ns_{};
+  StepHeading heading_;
+  ModeChangeResolver mode_change_;
   int64_t step_index_ = 0;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;

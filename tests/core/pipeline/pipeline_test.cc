@@ -280,7 +280,7 @@ TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
   in.truth = &walk.truth;
   in.feed.use_fixes = false;
   eval::FilterConfig with = configs->front(), without = configs->front();
-  without.options.mode_memory_s = 0;
+  without.options.mode_change.memory_s = 0;
   auto a = eval::RunPositioning(in, *map_, modes_, with, walk.user);
   auto b = eval::RunPositioning(in, *map_, modes_, without, walk.user);
   ASSERT_TRUE(a.ok() && b.ok());
@@ -320,9 +320,13 @@ TEST(PipelineOptionsTest, ValidationNamesTheField) {
   EXPECT_FALSE(o.IsValid(&err));
   EXPECT_NE(err.find("mpf: max_particles"), std::string::npos) << err;
   o = PipelineOptions();
-  o.feedback.alpha = 2;
+  o.heading.smoothing.alpha = 2;
   EXPECT_FALSE(o.IsValid(&err));
-  EXPECT_NE(err.find("feedback: alpha"), std::string::npos);
+  EXPECT_NE(err.find("heading: smoothing: alpha"), std::string::npos) << err;
+  o = PipelineOptions();
+  o.mode_change.confirm_windows = 0;
+  EXPECT_FALSE(o.IsValid(&err));
+  EXPECT_NE(err.find("mode_change: confirm_windows"), std::string::npos) << err;
   FilterKind k;
   EXPECT_TRUE(ParseFilterKind("opf", &k));
   EXPECT_EQ(k, FilterKind::kOpf);

@@ -1,0 +1,162 @@
+#include "core/pipeline/mode_change_resolver.h"
+
+#include <cmath>
+#include <optional>
+#include <vector>
+
+#include "core/geometry.h"
+#include "core/pedestrian/mode_change.h"
+
+namespace headway {
+
+bool ModeChangeOptions::IsValid(std::string* error) const {
+  if (confirm_windows < 1) {
+    *error = "confirm_windows must be >= 1";
+  } else if (!(lookback_s > 0 && settle_s >= 0)) {
+    *error = "lookback_s must be > 0 and settle_s >= 0";
+  } else if (!(memory_s >= 0)) {
+    *error = "memory_s must be >= 0";
+  } else {
+    return true;
+  }
+  return false;
+}
+
+void ModeChangeResolver::OnModeChange(CarryingMode from, CarryingMode to, int64_t t_ns) {
+  pending_ = true;
+  offset_left_rad_[static_cast<int>(from)] = offset_rad_;
+  left_ns_[static_cast<int>(from)] = t_ns;
+  from_ = from;
+  to_ = to;
+  change_t_ns_ = t_ns;
+}
+
+void ModeChangeResolver::BeforeStep(int64_t t_ns, double base_rad,
+                                    const filter::PositionFilter& filter) {
+  if (!o_.compensation || !recognising_ || history_.empty() ||
+      !(std::abs(WrapPi(base_rad - history_.back().base_rad)) > o_.jump_rad))
+    return;
+  StateWriter w;
+  filter.SaveState(&w);
+  checkpoints_.push_back({t_ns, w.Take()});
+  checkpoints_.back().state.shrink_to_fit();  // held for a while: no slack
+  if (checkpoints_.size() > kMaxCheckpoints) checkpoints_.pop_front();
+}
+
+void ModeChangeResolver::Record(const StepRecord& step) {
+  history_.push_back(step);
+  if (history_.size() > kHistorySteps) history_.pop_front();
+}
+
+ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* filter,
+                                                        const filter::Mpf* labelled) {
+  Outcome out;
+  if (!pending_) return out;
+  // Wait for two steps after the confirmation: they give theta_after.
+  pending_ = false;
+  // The change started at the first step (within the look-back window, with
+  // four steps before it) that leaves the consensus of the four before it by
+  // more than jump_rad; failing that, where the heading jumped most.
+  const int64_t from_ns = change_t_ns_ - SToNs(o_.lookback_s);
+  const int n = static_cast<int>(history_.size());
+  int jump = -1, biggest = -1;
+  double best = -1;
+  for (int j = 4; j < n - 2; ++j) {
+    if (history_[j].t_ns < from_ns) continue;
+    ModeChangeOffset probe;
+    for (int k = j - 4; k < j; ++k) probe.OnStepHeading(history_[k].base_rad);
+    probe.OnModeChange();
+    probe.OnStepHeading(history_[j].base_rad);
+    probe.OnStepHeading(history_[j].base_rad);
+    const std::optional<double> dev = probe.TakeOffset();
+    if (dev && std::abs(*dev) > o_.jump_rad) {
+      jump = j;
+      break;
+    }
+    const double d = std::abs(WrapPi(history_[j].base_rad - history_[j - 1].base_rad));
+    if (d > best) {
+      best = d;
+      biggest = j;
+    }
+  }
+  if (jump < 0) jump = biggest;
+  if (jump < 0) return out;
+  // Eq. (14): theta_before from the four steps before the jump (the three
+  // that agree best), theta_after from the first two steps once the phone
+  // has settled (settle_s after the jump; later steps may be a turn).
+  int after_start = jump;
+  while (after_start < n && history_[after_start].t_ns < history_[jump].t_ns + SToNs(o_.settle_s))
+    ++after_start;
+  if (after_start + 1 >= n) {
+    pending_ = true;  // wait for them
+    return out;
+  }
+  ModeChangeOffset offset;
+  for (int j = jump - 4; j < jump; ++j) offset.OnStepHeading(history_[j].base_rad);
+  offset.OnModeChange();
+  offset.OnStepHeading(history_[after_start].base_rad);
+  offset.OnStepHeading(history_[after_start + 1].base_rad);
+  std::optional<double> d = offset.TakeOffset();
+  // Back in a mode left moments ago (a misrecognised blip, or the phone
+  // checked and put back): its old offset holds, whatever eq. (14) makes of
+  // a change that may have happened in a turn. (With motion labels the
+  // offsets live in the particles' biases, not in offset_rad_.)
+  const int to = static_cast<int>(to_);
+  const bool labels = labelled != nullptr;
+  if (!labels && !std::isnan(offset_left_rad_[to]) &&
+      NsToS(change_t_ns_ - left_ns_[to]) < o_.memory_s) {
+    d = WrapPi(offset_rad_ - offset_left_rad_[to]);
+    out.remembered = true;
+  }
+  if (!d) return out;
+  out.offset = true;
+  filter::ModeChange mc;
+  mc.from = from_;
+  mc.to = to_;
+  mc.offset_rad = *d;
+  mc.p_motion = labels ? labelled->p_record()[to] : 1.0;
+  // Without a split the pipeline compensates later headings at once.
+  if (!labels) offset_rad_ = WrapPi(offset_rad_ - *d);
+  // Through the transition each step is corrected by its own deviation from
+  // theta_before (the walker is taken to walk straight, as eq. 14 assumes),
+  // after it by the offset.
+  const double theta_before =
+      std::atan2(
+          std::sin(history_[after_start].base_rad) + std::sin(history_[after_start + 1].base_rad),
+          std::cos(history_[after_start].base_rad) + std::cos(history_[after_start + 1].base_rad)) -
+      *d;
+  std::vector<double> own(n, 0.0);
+  for (int j = jump; j < n; ++j)
+    own[j] = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
+  // Best: re-run the filter from before the jump with corrected headings.
+  const Checkpoint* cp = nullptr;
+  for (const Checkpoint& c : checkpoints_) {
+    if (c.t_ns == history_[jump].t_ns) cp = &c;
+  }
+  if (cp && o_.retro_correction) {
+    StateReader r(cp->state);
+    filter->LoadState(&r);
+    filter->OnModeChange(mc);  // no steps to correct: they are replayed
+    for (int j = jump; j < n; ++j) {
+      const StepRecord& h = history_[j];
+      filter::StepInput in;
+      in.t_ns = h.t_ns;
+      in.frequency_hz = h.frequency_hz;
+      in.accel_variance = h.accel_variance;
+      in.length_m = h.length_m;
+      // With motion labels the changed set's biases carry the offset.
+      in.heading_rad = labels ? h.applied_rad : WrapPi(h.applied_rad - own[j]);
+      in.turning = h.turning;
+      filter->OnStep(in);
+    }
+    out.replayed = true;
+    checkpoints_.clear();
+    return out;
+  }
+  for (int j = jump; j < n && o_.retro_correction; ++j)
+    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own[j]});
+  filter->OnModeChange(mc);
+  return out;
+}
+
+}  // namespace headway

@@ -1,0 +1,136 @@
+// Eq. (14) at carrying-mode changes, as the pipeline applies it. The
+// recogniser confirms a change several windows after the phone moved, so
+// the resolver keeps the last steps, finds where the heading jumped, takes
+// theta_before / theta_after around it, and either re-runs the filter from
+// a checkpoint before the jump with corrected headings or hands the filter
+// the steps to correct. A change back to a mode left moments ago restores
+// that mode's offset instead.
+#ifndef HEADWAY_CORE_PIPELINE_MODE_CHANGE_RESOLVER_H_
+#define HEADWAY_CORE_PIPELINE_MODE_CHANGE_RESOLVER_H_
+
+#include <array>
+#include <cstdint>
+#include <deque>
+#include <limits>
+#include <string>
+
+#include "core/filter/filter.h"
+#include "core/filter/mpf.h"
+#include "core/state_io.h"
+#include "core/types.h"
+
+namespace headway {
+
+struct ModeChangeOptions {
+  bool compensation = true;  // eq. (14) offsets at carrying-mode changes
+  int confirm_windows = 3;   // recogniser windows that confirm a change
+  double lookback_s = 6.0;   // how far back the change's heading jump is sought
+  double jump_rad = 0.35;    // a step this far from the steps before starts the change
+  // Re-walk the steps between a mode change and its recognition with the
+  // corrected heading (moves the filter's estimate).
+  bool retro_correction = true;
+  // Theta_after of eq. (14) from the first steps this long after the
+  // heading jump (the phone is still moving into its new place before), s.
+  double settle_s = 1.2;
+  // A change back to a mode left less than this long ago restores the
+  // offset that mode had instead of a new eq. (14) offset, s; 0: off.
+  double memory_s = 30;
+
+  bool IsValid(std::string* error) const;
+};
+
+// One step as the filter took it (or would have, before it started).
+struct StepRecord {
+  int64_t t_ns;
+  double base_rad;     // device heading over the step, map frame
+  double applied_rad;  // what the filter was given
+  double length_m;
+  double frequency_hz, accel_variance;
+  bool turning;
+  template <typename Self, typename Archive>
+  static void Serialize(Self& r, Archive& a) {
+    a(r.t_ns, r.base_rad, r.applied_rad, r.length_m, r.frequency_hz, r.accel_variance, r.turning);
+  }
+};
+
+class ModeChangeResolver {
+ public:
+  static constexpr size_t kHistorySteps = 24;  // look-back + eq. (14) windows
+  static constexpr size_t kMaxCheckpoints = 2;
+
+  // `recognising`: a carrying-mode recogniser runs (else no change comes).
+  ModeChangeResolver(const ModeChangeOptions& options, bool recognising)
+      : o_(options), recognising_(recognising) {}
+
+  // A confirmed change between two known modes at t_ns.
+  void OnModeChange(CarryingMode from, CarryingMode to, int64_t t_ns);
+  // Eq. (14) offsets accepted so far: added to every step's heading, rad.
+  double offset_rad() const { return offset_rad_; }
+  // The MPF moved `rad` of the offset into its particles' biases.
+  void OnOffsetTaken(double rad) { offset_rad_ -= rad; }
+
+  // Before the filter takes the step at t_ns: a step whose heading jumped
+  // may be where a change began, so the filter's state is kept to re-run
+  // from.
+  void BeforeStep(int64_t t_ns, double base_rad, const filter::PositionFilter& filter);
+  // Every step, taken by the filter or not (before it started).
+  void Record(const StepRecord& step);
+
+  struct Outcome {
+    bool offset = false;      // an eq. (14) offset was applied
+    bool remembered = false;  // ... restored from the mode's last visit
+    bool replayed = false;    // ... by re-running the filter from a checkpoint
+  };
+  // After each step the filter took: resolves a pending change once the
+  // steps after it have arrived. `labelled` is the MPF when it carries
+  // motion labels (the offset then goes into the changed set's biases).
+  Outcome Resolve(filter::PositionFilter* filter, const filter::Mpf* labelled);
+
+  void SaveState(StateWriter* w) const { Serialize(*this, *w); }
+  void LoadState(StateReader* r) {
+    Serialize(*this, *r);
+    r->Require(history_.size() <= kHistorySteps && checkpoints_.size() <= kMaxCheckpoints);
+  }
+  // The mode memory, kept apart: snapshots written before it end before it.
+  template <typename Self, typename Archive>
+  static void SerializeMemory(Self& m, Archive& a) {
+    for (size_t i = 0; i < m.offset_left_rad_.size(); ++i)
+      a(m.offset_left_rad_[i], m.left_ns_[i]);
+  }
+
+ private:
+  // The filter's state before a step whose heading jumped.
+  struct Checkpoint {
+    int64_t t_ns;  // of the step it precedes
+    std::string state;
+    template <typename Self, typename Archive>
+    static void Serialize(Self& c, Archive& a) {
+      a(c.t_ns, c.state);
+    }
+  };
+  template <typename Self, typename Archive>
+  static void Serialize(Self& m, Archive& a) {
+    a(m.history_, m.checkpoints_, m.pending_, m.from_, m.to_, m.change_t_ns_, m.offset_rad_);
+  }
+  static std::array<double, kNumCarryingModes> NoOffsets() {
+    std::array<double, kNumCarryingModes> a;
+    a.fill(std::numeric_limits<double>::quiet_NaN());
+    return a;
+  }
+
+  ModeChangeOptions o_;
+  bool recognising_;
+  std::deque<StepRecord> history_;      // at most kHistorySteps
+  std::deque<Checkpoint> checkpoints_;  // at most kMaxCheckpoints
+  bool pending_ = false;
+  CarryingMode from_ = CarryingMode::kUnknown, to_ = CarryingMode::kUnknown;
+  int64_t change_t_ns_ = 0;
+  double offset_rad_ = 0;
+  // The offset in use when each mode was last left, and when (NaN / 0: never).
+  std::array<double, kNumCarryingModes> offset_left_rad_ = NoOffsets();
+  std::array<int64_t, kNumCarryingModes> left_ns_{};
+};
+
+}  // namespace headway
+
+#endif  // HEADWAY_CORE_PIPELINE_MODE_CHANGE_RESOLVER_H_

@@ -1,0 +1,59 @@
+#include "core/pipeline/step_heading.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/geometry.h"
+
+namespace headway {
+
+bool HeadingOptions::IsValid(std::string* error) const {
+  std::string e;
+  if (!smoothing.IsValid(&e)) {
+    *error = "smoothing: " + e;
+  } else if (!(max_heading_std_rad > 0)) {
+    *error = "max_heading_std_rad must be > 0";
+  } else if (!(max_feedback_rad > 0)) {
+    *error = "max_feedback_rad must be > 0";
+  } else {
+    return true;
+  }
+  return false;
+}
+
+void StepHeading::OnAttitude(const Eigen::Quaterniond& q) {
+  // The yaw of the attitude's twist about the vertical: for a phone carried
+  // in a fixed way it is the walking heading plus a constant, whatever the
+  // tilt (eq. (14) learns the constant).
+  const double h = -2 * std::atan2(q.z(), q.w());
+  yaw_s_ += std::sin(h);
+  yaw_c_ += std::cos(h);
+}
+
+StepHeading::Step StepHeading::OnStep(bool cycle, double map_from_magnetic_rad) {
+  const double base = WrapPi(
+      std::atan2(yaw_s_ + (cycle ? prev_yaw_s_ : 0.0), yaw_c_ + (cycle ? prev_yaw_c_ : 0.0)) +
+      map_from_magnetic_rad);
+  prev_yaw_s_ = yaw_s_;
+  prev_yaw_c_ = yaw_c_;
+  yaw_s_ = yaw_c_ = 0;
+  // Eq. (17): a turn (no feedback) when the yaw rotated or the heading moved.
+  const bool turning =
+      o_.smoothing.IsTurn(rotation_rad_, last_base_rad_ ? WrapPi(base - *last_base_rad_) : 0.0);
+  rotation_rad_ = 0;
+  last_base_rad_ = base;
+  return {base, turning};
+}
+
+std::optional<double> StepHeading::Feedback(const filter::FilterEstimate& fe, bool turning) {
+  if (!o_.feedback || turning || !(fe.heading_std_rad < o_.max_heading_std_rad))
+    return std::nullopt;
+  const double shift =
+      std::clamp(correction_rad_ + (1 - o_.smoothing.alpha) * fe.heading_bias_rad,
+                 -o_.max_feedback_rad, o_.max_feedback_rad) -
+      correction_rad_;
+  correction_rad_ += shift;
+  return shift;
+}
+
+}  // namespace headway

@@ -1,0 +1,126 @@
+#include "core/pipeline/mode_change_resolver.h"
+
+#include <cmath>
+
+#include "core/filter/baselines.h"
+#include "gtest/gtest.h"
+
+namespace headway {
+namespace {
+
+constexpr int64_t kStepNs = 500'000'000;  // 2 steps/s
+
+// Walks due north; the phone moves to a new place after `change_at` steps,
+// which turns its heading by `jump_rad`; the recogniser confirms the change
+// three steps later. Returns the resolver's outcome once it resolved.
+struct Walk {
+  ModeChangeResolver resolver;
+  filter::Pdr pdr;
+  ModeChangeResolver::Outcome outcome;
+  explicit Walk(const ModeChangeOptions& o) : resolver(o, /*recognising=*/true) {
+    pdr.Initialize({Eigen::Vector2d::Zero(), 1.0});
+  }
+  void Run(int steps, int change_at, double jump_rad, CarryingMode to = CarryingMode::kPocket,
+           CarryingMode from = CarryingMode::kHandheld) {
+    for (int i = 0; i < steps; ++i) {
+      const int64_t t = (i + 1) * kStepNs;
+      if (i == change_at + 3) resolver.OnModeChange(from, to, t);
+      const double base = i >= change_at ? jump_rad : 0.0;
+      const double applied = base + resolver.offset_rad();
+      filter::StepInput in;
+      in.t_ns = t;
+      in.frequency_hz = 2;
+      in.length_m = 0.7;
+      in.heading_rad = applied;
+      resolver.BeforeStep(t, base, pdr);
+      pdr.OnStep(in);
+      resolver.Record({t, base, applied, 0.7, 2, 1, false});
+      const ModeChangeResolver::Outcome o = resolver.Resolve(&pdr, nullptr);
+      outcome.offset |= o.offset;
+      outcome.remembered |= o.remembered;
+      outcome.replayed |= o.replayed;
+    }
+  }
+};
+
+TEST(ModeChangeResolverTest, OffsetUndoesTheJumpAndTheFilterIsReplayed) {
+  Walk w{ModeChangeOptions()};
+  w.Run(/*steps=*/24, /*change_at=*/10, /*jump_rad=*/1.0);
+  EXPECT_TRUE(w.outcome.offset);
+  EXPECT_TRUE(w.outcome.replayed);  // a checkpoint was kept at the jump
+  EXPECT_FALSE(w.outcome.remembered);
+  EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+  // Re-run from before the jump: the whole track is due north.
+  EXPECT_NEAR(w.pdr.Estimate().xy_m.x(), 0.0, 1e-6);
+  EXPECT_NEAR(w.pdr.Estimate().xy_m.y(), 24 * 0.7, 1e-6);
+}
+
+TEST(ModeChangeResolverTest, WithoutReplayTheFilterIsHandedTheStepsToCorrect) {
+  ModeChangeOptions o;
+  o.retro_correction = false;
+  Walk w(o);
+  w.Run(24, 10, 1.0);
+  EXPECT_TRUE(w.outcome.offset);
+  EXPECT_FALSE(w.outcome.replayed);
+  EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+  EXPECT_GT(std::abs(w.pdr.Estimate().xy_m.x()), 1.0);  // the steps before it stay turned
+}
+
+TEST(ModeChangeResolverTest, NoCompensationMeansNoCheckpointsAndNoOffset) {
+  ModeChangeOptions o;
+  o.compensation = false;
+  Walk w(o);
+  w.Run(24, 10, 1.0);
+  // The pipeline does not report changes when compensation is off; the
+  // resolver given one anyway has no checkpoint to replay from.
+  EXPECT_FALSE(w.outcome.replayed);
+}
+
+TEST(ModeChangeResolverTest, BackToAModeLeftMomentsAgoRestoresItsOffset) {
+  Walk w{ModeChangeOptions()};
+  w.Run(24, 10, 1.0);
+  ASSERT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+  // Back into the hand: the heading returns to 0 and the offset to 0.
+  w.resolver.OnModeChange(CarryingMode::kPocket, CarryingMode::kHandheld, 25 * kStepNs);
+  ModeChangeResolver::Outcome back;
+  for (int i = 24; i < 40; ++i) {
+    const int64_t t = (i + 1) * kStepNs;
+    const double base = i >= 26 ? 0.0 : 1.0;
+    w.resolver.Record({t, base, base + w.resolver.offset_rad(), 0.7, 2, 1, false});
+    const ModeChangeResolver::Outcome o = w.resolver.Resolve(&w.pdr, nullptr);
+    back.offset |= o.offset;
+    back.remembered |= o.remembered;
+  }
+  EXPECT_TRUE(back.offset);
+  EXPECT_TRUE(back.remembered);
+  EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-9);
+}
+
+TEST(ModeChangeResolverTest, StateRoundTripsAndRefusesAnOverlongHistory) {
+  Walk w{ModeChangeOptions()};
+  w.Run(12, 10, 1.0);  // change pending, checkpoint held
+  StateWriter sw;
+  w.resolver.SaveState(&sw);
+  ModeChangeResolver copy(ModeChangeOptions(), true);
+  StateReader r(sw.bytes());
+  copy.LoadState(&r);
+  ASSERT_FALSE(r.failed());
+  StateWriter again;
+  copy.SaveState(&again);
+  EXPECT_EQ(again.bytes(), sw.bytes());
+
+  StateWriter bad;
+  bad.Put<uint64_t>(ModeChangeResolver::kHistorySteps + 1);
+  for (size_t i = 0; i <= ModeChangeResolver::kHistorySteps; ++i)
+    bad.Put(StepRecord{0, 0, 0, 0, 0, 0, false});
+  bad.Put<uint64_t>(0);  // no checkpoints
+  bad(false, CarryingMode::kUnknown, CarryingMode::kUnknown, int64_t{0}, 0.0);
+  StateReader rb(bad.bytes());
+  ModeChangeResolver refused(ModeChangeOptions(), true);
+  refused.LoadState(&rb);
+  EXPECT_TRUE(rb.at_end());  // well formed, but more steps than a resolver keeps
+  EXPECT_TRUE(rb.failed());
+}
+
+}  // namespace
+}  // namespace headway
