@@ -51,6 +51,7 @@ find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
 find_package(absl CONFIG REQUIRED)
 find_package(Eigen3 3.4 CONFIG REQUIRED)
+find_package(yaml-cpp CONFIG REQUIRED)  # map descriptors (core/io/yaml.cc)
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 find_package(HeadwayOpenCV REQUIRED COMPONENTS core imgproc imgcodecs ml)
 

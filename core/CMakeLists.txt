@@ -65,6 +65,8 @@ target_link_libraries(headway_core
     opencv_imgproc
     opencv_imgcodecs
     opencv_ml
+  PRIVATE
+    yaml-cpp
 )
 # The shipped carrying-mode model (headway train-modes writes it); installs
 # (the container image) point this at where they put it.

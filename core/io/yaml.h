@@ -1,7 +1,11 @@
-// A small YAML reader for map descriptors: block mappings and sequences by
-// indentation, flow sequences ([1, 2], nested), plain or quoted scalars and
-// comments. Enough for ROS map_server files and headway's descriptors;
-// anchors, multi-line scalars and flow mappings are rejected with file:line.
+// YAML map descriptors (ROS map_server files and headway's own), read with
+// yaml-cpp, so every YAML a user's tools write is understood (anchors and
+// aliases, flow mappings, quoted and multi-line scalars), and handed on as a
+// small tree that keeps each node's line for file:line errors.
+//
+// Limits, so a hostile file costs little: nesting deeper than kMaxYamlDepth,
+// more than kMaxYamlNodes nodes once aliases are expanded, and duplicate keys
+// are refused; the work is linear in the size of the file.
 #ifndef HEADWAY_CORE_IO_YAML_H_
 #define HEADWAY_CORE_IO_YAML_H_
 
@@ -12,6 +16,9 @@
 #include "absl/status/statusor.h"
 
 namespace headway::io {
+
+inline constexpr int kMaxYamlDepth = 64;
+inline constexpr size_t kMaxYamlNodes = 1'000'000;
 
 struct YamlNode {
   enum class Kind { kNull, kScalar, kMap, kSeq };

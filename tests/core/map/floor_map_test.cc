@@ -36,16 +36,30 @@ TEST(YamlTest, ParsesBlocksFlowListsAndComments) {
   EXPECT_EQ(nested->Find("items")->seq[1].Find("id")->scalar, "b2");
 }
 
+// What the old subset reader refused and ROS tools write: anchors, aliases,
+// flow mappings, folded scalars.
+TEST(YamlTest, ReadsAnchorsAliasesAndFlowMappings) {
+  auto r = io::ParseYaml(
+      "defaults: &d {resolution: 0.05, origin: [0, 0, 0]}\nfloor: *d\nnote: >\n  two\n  lines\n",
+      "t.yaml");
+  ASSERT_TRUE(r.ok()) << r.status();
+  ASSERT_NE(r->Find("floor"), nullptr);
+  EXPECT_EQ(r->Find("floor")->Find("resolution")->scalar, "0.05");
+  EXPECT_EQ(r->Find("floor")->Find("origin")->seq.size(), 3u);
+  EXPECT_EQ(r->Find("note")->scalar, "two lines\n");
+  EXPECT_EQ(r->Find("note")->line, 3);
+}
+
 TEST(YamlTest, ErrorsNameTheLine) {
   const struct {
     const char* text;
     const char* expect;
   } cases[] = {
-      {"a: 1\n  b: 2\n", "t.yaml:2:"},
+      {"a: 1\n  b: 2\n", "t.yaml:2: illegal map value"},
       {"a: 1\na: 2\n", "t.yaml:2: duplicate key 'a'"},
-      {"a: [1, 2\n", "t.yaml:1: unterminated '['"},
-      {"a: {x: 1}\n", "t.yaml:1: flow mappings"},
-      {"a: 1\nnot a key\n", "t.yaml:2: expected 'key: value'"},
+      {"a: [1, 2\n", "end of sequence flow not found"},
+      {"a: *nowhere\n", "t.yaml:1: the referenced anchor is not defined"},
+      {"? [1, 2]\n: x\n", "t.yaml:1: keys must be plain values"},
   };
   for (const auto& c : cases) {
     auto r = io::ParseYaml(c.text, "t.yaml");
@@ -58,8 +72,25 @@ TEST(YamlTest, DeepNestingIsRefusedAndManyKeysParse) {
   // 50,000 nested '[' overflowed the stack (issue 13, probe finding 14).
   auto flow = io::ParseYaml("a: " + std::string(50000, '[') + "\n", "deep.yaml");
   ASSERT_FALSE(flow.ok());
-  EXPECT_NE(flow.status().message().find("deep.yaml:1: nested deeper than 64"), std::string::npos)
+  EXPECT_NE(flow.status().message().find("nested deeper than 64"), std::string::npos)
       << flow.status();
+  // Deeper than our limit, within yaml-cpp's.
+  auto seventy = io::ParseYaml("a: " + std::string(70, '[') + std::string(70, ']') + "\n", "d.yaml");
+  ASSERT_FALSE(seventy.ok());
+  EXPECT_NE(seventy.status().message().find("d.yaml:1: nested deeper than 64"), std::string::npos)
+      << seventy.status();
+  // Aliases share one node in yaml-cpp but would be copied out: nine
+  // aliases of nine aliases ... ten times over is 9^10 nodes.
+  std::string bomb = "a: &a [x, x, x, x, x, x, x, x, x]\n";
+  for (char c = 'b', prev = 'a'; c <= 'k'; prev = c++) {
+    bomb += absl::StrCat(std::string(1, c), ": &", std::string(1, c), " [");
+    for (int i = 0; i < 9; ++i) bomb += absl::StrCat(i ? ", " : "", "*", std::string(1, prev));
+    bomb += "]\n";
+  }
+  auto expanded = io::ParseYaml(bomb, "bomb.yaml");
+  ASSERT_FALSE(expanded.ok());
+  EXPECT_NE(expanded.status().message().find("more than 1000000 nodes"), std::string::npos)
+      << expanded.status();
   std::string blocks;
   for (int i = 0; i < 5000; ++i) blocks += std::string(i, ' ') + "k:\n";
   auto indented = io::ParseYaml(blocks, "deep.yaml");
