@@ -4,12 +4,52 @@
 #include <fstream>
 #include <string>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
+
+ABSL_FLAG(std::string, bench_accuracy_suite, headway::eval::AccuracyOptions().suite,
+          "suite to run");
+ABSL_FLAG(std::string, bench_accuracy_data_dir, headway::eval::AccuracyOptions().data_dir,
+          "the suite's data folder (not used by 'sim')");
+ABSL_FLAG(std::string, bench_accuracy_json, "", "write the result JSON here ('-' = stdout)");
+ABSL_FLAG(std::string, bench_accuracy_plots, headway::eval::AccuracyOptions().plots_dir,
+          "write PNG plots into this folder");
+ABSL_FLAG(int64_t, bench_accuracy_seeds, headway::eval::AccuracyOptions().sim_seeds,
+          "suite sim: number of simulated walks");
+ABSL_FLAG(int64_t, bench_accuracy_first_seed,
+          static_cast<int64_t>(headway::eval::AccuracyOptions().first_seed),
+          "suite sim: seed of the first walk");
+ABSL_FLAG(double, bench_accuracy_duration, headway::eval::AccuracyOptions().sim_duration_s,
+          "suite sim: walk duration, seconds");
+ABSL_FLAG(std::string, bench_accuracy_mode_model, headway::eval::AccuracyOptions().mode_model_path,
+          "carrying-mode model (default: shipped)");
+ABSL_FLAG(std::string, bench_accuracy_calibration, headway::eval::AccuracyOptions().calibration,
+          "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
+          "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
+ABSL_FLAG(std::string, bench_accuracy_ahrs, headway::eval::AccuracyOptions().ahrs,
+          "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
+ABSL_FLAG(double, bench_accuracy_walking_band_hz,
+          headway::eval::AccuracyOptions().walking_direction.band_hz,
+          "suites inria, ilc: walking direction: the band-pass's centre, Hz");
+ABSL_FLAG(double, bench_accuracy_walking_band_q,
+          headway::eval::AccuracyOptions().walking_direction.band_q,
+          "suites inria, ilc: walking direction: the band-pass's quality factor");
+ABSL_FLAG(int64_t, bench_accuracy_walking_axis_steps,
+          headway::eval::AccuracyOptions().walking_direction.axis_steps,
+          "suites inria, ilc: walking direction: steps per principal axis");
+ABSL_FLAG(double, bench_accuracy_walking_average_steps,
+          headway::eval::AccuracyOptions().walking_direction.average_steps,
+          "suites inria, ilc: walking direction: averaging time constant, steps");
+ABSL_FLAG(std::string, bench_accuracy_filters,
+          absl::StrJoin(headway::eval::AccuracyOptions().filters, ","),
+          "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
+ABSL_FLAG(bool, bench_accuracy_ablations, headway::eval::AccuracyOptions().ablations,
+          "suites sim, ilc: also the MPF with each addition switched off");
 
 namespace headway::cli {
 namespace {
@@ -64,43 +104,33 @@ void PrintDigest(const std::string& suite, const google::protobuf::Struct& r) {
 
 int RunBenchAccuracyCommand(int argc, char** argv) {
   eval::AccuracyOptions o;
-  std::string json_path;
-  int64_t seeds = o.sim_seeds, first_seed = static_cast<int64_t>(o.first_seed);
-  Flags flags("headway bench-accuracy",
-              "Runs an accuracy suite on its data and ground truth and writes the metrics as\n"
-              "JSON (keys documented in docs/accuracy.md). Suites: " +
-                  absl::StrJoin(eval::AccuracySuites(), ", ") +
-                  ".\nExample: headway bench-accuracy --suite inria --data-dir "
-                  "../shared/data/inria-attitude --json inria.json");
-  flags.String("suite", &o.suite, "suite to run");
-  flags.String("data-dir", &o.data_dir, "the suite's data folder (not used by 'sim')");
-  flags.String("json", &json_path, "write the result JSON here ('-' = stdout)");
-  flags.String("plots", &o.plots_dir, "write PNG plots into this folder");
-  flags.Int("seeds", &seeds, "suite sim: number of simulated walks");
-  flags.Int("first-seed", &first_seed, "suite sim: seed of the first walk");
-  flags.Double("duration", &o.sim_duration_s, "suite sim: walk duration, seconds");
-  flags.String("mode-model", &o.mode_model_path, "carrying-mode model (default: shipped)");
-  flags.String("calibration", &o.calibration,
-               "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
-               "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
-  flags.String("ahrs", &o.ahrs,
-               "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
-  int64_t axis_steps = o.walking_direction.axis_steps;
-  flags.Double("walking-band-hz", &o.walking_direction.band_hz,
-               "suites inria, ilc: walking direction: the band-pass's centre, Hz");
-  flags.Double("walking-band-q", &o.walking_direction.band_q,
-               "suites inria, ilc: walking direction: the band-pass's quality factor");
-  flags.Int("walking-axis-steps", &axis_steps,
-            "suites inria, ilc: walking direction: steps per principal axis");
-  flags.Double("walking-average-steps", &o.walking_direction.average_steps,
-               "suites inria, ilc: walking direction: averaging time constant, steps");
-  std::string filters = absl::StrJoin(o.filters, ",");
-  flags.String("filters", &filters, "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
-  flags.Bool("ablations", &o.ablations,
-             "suites sim, ilc: also the MPF with each addition switched off");
-  flags.Require("suite");
-  flags.Require("json");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway bench-accuracy",
+           "bench_accuracy_",
+           "Runs an accuracy suite on its data and ground truth and writes the metrics as\n"
+           "JSON (keys documented in docs/accuracy.md). Suites: " +
+               absl::StrJoin(eval::AccuracySuites(), ", ") +
+               ".\nExample: headway bench-accuracy --suite inria --data-dir "
+               "../shared/data/inria-attitude --json inria.json",
+           {"suite", "json"}},
+          argc, argv, 2))
+    return *code;
+  o.suite = absl::GetFlag(FLAGS_bench_accuracy_suite);
+  o.data_dir = absl::GetFlag(FLAGS_bench_accuracy_data_dir);
+  std::string json_path = absl::GetFlag(FLAGS_bench_accuracy_json);
+  o.plots_dir = absl::GetFlag(FLAGS_bench_accuracy_plots);
+  int64_t seeds = absl::GetFlag(FLAGS_bench_accuracy_seeds);
+  int64_t first_seed = absl::GetFlag(FLAGS_bench_accuracy_first_seed);
+  o.sim_duration_s = absl::GetFlag(FLAGS_bench_accuracy_duration);
+  o.mode_model_path = absl::GetFlag(FLAGS_bench_accuracy_mode_model);
+  o.calibration = absl::GetFlag(FLAGS_bench_accuracy_calibration);
+  o.ahrs = absl::GetFlag(FLAGS_bench_accuracy_ahrs);
+  o.walking_direction.band_hz = absl::GetFlag(FLAGS_bench_accuracy_walking_band_hz);
+  o.walking_direction.band_q = absl::GetFlag(FLAGS_bench_accuracy_walking_band_q);
+  const int64_t axis_steps = absl::GetFlag(FLAGS_bench_accuracy_walking_axis_steps);
+  o.walking_direction.average_steps = absl::GetFlag(FLAGS_bench_accuracy_walking_average_steps);
+  const std::string filters = absl::GetFlag(FLAGS_bench_accuracy_filters);
+  o.ablations = absl::GetFlag(FLAGS_bench_accuracy_ablations);
   o.sim_seeds = static_cast<int>(seeds);
   o.walking_direction.axis_steps = static_cast<int>(std::clamp<int64_t>(axis_steps, 0, 100));
   o.filters = absl::StrSplit(filters, ',', absl::SkipEmpty());

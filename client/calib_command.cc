@@ -5,6 +5,7 @@
 #include <fstream>
 #include <string>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -12,6 +13,13 @@
 #include "client/commands.h"
 #include "core/calib/mag_calibration.h"
 #include "core/io/log_source.h"
+
+ABSL_FLAG(std::string, calib_log, "", "recording (file or Inria folder)");
+ABSL_FLAG(std::string, calib_format, "",
+          "log format: " + absl::StrJoin(headway::io::LogFormats(), ", ") + " (default: detect)");
+ABSL_FLAG(std::string, calib_json, "", "write the parameters and quality as JSON here");
+ABSL_FLAG(std::string, calib_model, "auto", "ellipsoid model: auto, full, diagonal, sphere");
+ABSL_FLAG(double, calib_field, 0, "local field magnitude to normalise to, uT (0: from the data)");
 
 namespace headway::cli {
 
@@ -22,20 +30,20 @@ int RunCalibCommand(int argc, char** argv) {
                  "usage: headway calib mag --log FILE [--format F] [--json OUT]\n");
     return help ? kExitOk : kExitUsage;
   }
-  std::string log, format, json_path, model = "auto";
-  double field = 0;
-  Flags flags("headway calib mag",
-              "Fits the magnetometer's soft-iron matrix A^-1 and hard-iron offset b by ellipsoid\n"
-              "fitting of the raw readings of a log in which the phone was rotated about two\n"
-              "perpendicular device axes (2-4 s suffice), and reports the fit's quality.");
-  flags.String("log", &log, "recording (file or Inria folder)");
-  flags.String("format", &format,
-               "log format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
-  flags.String("json", &json_path, "write the parameters and quality as JSON here");
-  flags.String("model", &model, "ellipsoid model: auto, full, diagonal, sphere");
-  flags.Double("field", &field, "local field magnitude to normalise to, uT (0: from the data)");
-  flags.Require("log");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 3)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway calib mag",
+           "calib_",
+           "Fits the magnetometer's soft-iron matrix A^-1 and hard-iron offset b by ellipsoid\n"
+           "fitting of the raw readings of a log in which the phone was rotated about two\n"
+           "perpendicular device axes (2-4 s suffice), and reports the fit's quality.",
+           {"log"}},
+          argc, argv, 3))
+    return *code;
+  std::string log = absl::GetFlag(FLAGS_calib_log);
+  std::string format = absl::GetFlag(FLAGS_calib_format);
+  std::string json_path = absl::GetFlag(FLAGS_calib_json);
+  std::string model = absl::GetFlag(FLAGS_calib_model);
+  double field = absl::GetFlag(FLAGS_calib_field);
   auto fail = [](const absl::Status& s, int code) {
     std::fprintf(stderr, "headway calib mag: %s\n", std::string(s.message()).c_str());
     return code;

@@ -1,156 +1,137 @@
 #include "client/cli_flags.h"
 
+#include <algorithm>
 #include <cstdio>
+#include <set>
 
+#include "absl/flags/commandlineflag.h"
+#include "absl/flags/reflection.h"
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_replace.h"
+#include "absl/strings/str_split.h"
 
 namespace headway::cli {
 
-Flags::Flags(std::string command, std::string summary)
-    : command_(std::move(command)), summary_(std::move(summary)) {}
-
-void Flags::String(const std::string& name, std::string* value, const std::string& help) {
-  flags_.push_back({name, help, "STRING", *value, false, false,
-                    [value](const std::string& s) {
-                      *value = s;
-                      return true;
-                    },
-                    nullptr});
-}
-
-void Flags::Double(const std::string& name, double* value, const std::string& help) {
-  flags_.push_back({name, help, "NUMBER", absl::StrFormat("%g", *value), false, false,
-                    [value](const std::string& s) { return absl::SimpleAtod(s, value); }, nullptr});
-}
-
-void Flags::Int(const std::string& name, int64_t* value, const std::string& help) {
-  flags_.push_back({name, help, "INT", absl::StrCat(*value), false, false,
-                    [value](const std::string& s) { return absl::SimpleAtoi(s, value); }, nullptr});
-}
-
-void Flags::Bool(const std::string& name, bool* value, const std::string& help) {
-  flags_.push_back({name, help, "", *value ? "true" : "false", false, false,
-                    [value](const std::string& s) { return absl::SimpleAtob(s, value); }, nullptr});
-}
-
-void Flags::DoublePair(const std::string& name, double* first, double* second,
-                       const std::string& help) {
-  Flag f{name,
-         help,
-         "LO HI",
-         absl::StrFormat("%g %g", *first, *second),
-         false,
-         false,
-         [first](const std::string& v) { return absl::SimpleAtod(v, first); },
-         nullptr};
-  f.set_second = [second](const std::string& v) { return absl::SimpleAtod(v, second); };
-  flags_.push_back(std::move(f));
-}
-
-void Flags::Require(const std::string& name) {
-  if (Flag* f = Find(name)) f->required = true;
-}
-
-Flags::Flag* Flags::Find(const std::string& name) {
-  for (Flag& f : flags_) {
-    if (f.name == name) return &f;
+bool AbslParseFlag(absl::string_view text, Range* r, std::string* error) {
+  const std::vector<absl::string_view> parts = absl::StrSplit(text, absl::ByAnyChar(", "));
+  if (parts.size() != 2 || !absl::SimpleAtod(parts[0], &r->lo) ||
+      !absl::SimpleAtod(parts[1], &r->hi)) {
+    *error = "needs two numbers: LO HI";
+    return false;
   }
-  return nullptr;
+  return true;
 }
 
-absl::Status Flags::Parse(int argc, char** argv, int first) {
+std::string AbslUnparseFlag(const Range& r) { return absl::StrFormat("%g,%g", r.lo, r.hi); }
+
+namespace {
+
+// The flag behind a command-line name (dashes allowed), or null.
+absl::CommandLineFlag* Find(const Subcommand& cmd, absl::string_view name) {
+  return absl::FindCommandLineFlag(
+      absl::StrCat(cmd.prefix, absl::StrReplaceAll(name, {{"-", "_"}})));
+}
+
+std::string Kind(const absl::CommandLineFlag& f) {
+  if (f.IsOfType<bool>()) return "";
+  if (f.IsOfType<std::string>()) return "STRING";
+  if (f.IsOfType<double>()) return "NUMBER";
+  if (f.IsOfType<Range>()) return "LO HI";
+  return "INT";
+}
+
+}  // namespace
+
+absl::Status ParseFlags(const Subcommand& cmd, int argc, char** argv, int first, bool* help) {
+  *help = false;
+  std::set<std::string> given;
   for (int i = first; i < argc; ++i) {
     std::string arg = argv[i];
     if (arg == "--help" || arg == "-h") {
-      help_ = true;
+      *help = true;
       return absl::OkStatus();
     }
-    // One-letter flags may also be written -o.
-    if (arg.size() == 2 && arg[0] == '-' && arg[1] != '-') arg = "-" + arg;
-    if (arg.rfind("--", 0) != 0) {
+    if (arg.size() == 2 && arg[0] == '-' && arg[1] != '-') arg = "-" + arg;  // -o
+    if (arg.rfind("--", 0) != 0 || arg.size() == 2)
       return absl::InvalidArgumentError(
           absl::StrCat("unexpected argument '", arg, "' (flags start with --)"));
+    std::string name = arg.substr(2), value;
+    const size_t eq = name.find('=');
+    const bool has_value = eq != std::string::npos;
+    if (has_value) {
+      value = name.substr(eq + 1);
+      name.resize(eq);
     }
-    arg = arg.substr(2);
-    std::string value;
-    bool has_value = false;
-    if (const size_t eq = arg.find('='); eq != std::string::npos) {
-      value = arg.substr(eq + 1);
-      arg = arg.substr(0, eq);
-      has_value = true;
-    }
-    Flag* f = Find(arg);
-    if (f == nullptr && !has_value && arg.rfind("no-", 0) == 0) {
-      Flag* b = Find(arg.substr(3));
-      if (b != nullptr && b->kind.empty()) {
-        b->set("false");
-        b->seen = true;
-        continue;
+    absl::CommandLineFlag* f = Find(cmd, name);
+    if (f == nullptr && !has_value && name.rfind("no-", 0) == 0) {
+      if (absl::CommandLineFlag* b = Find(cmd, name.substr(3)); b && b->IsOfType<bool>()) {
+        f = b;
+        name = name.substr(3);
+        value = "false";
       }
-    }
-    if (f == nullptr) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("unknown flag --", arg, " (see '", command_, " --help')"));
-    }
-    if (!has_value) {
-      if (f->kind.empty()) {
+    } else if (f != nullptr && !has_value) {
+      if (f->IsOfType<bool>()) {
         value = "true";
       } else if (i + 1 < argc) {
         value = argv[++i];
+        if (f->IsOfType<Range>() && i + 1 < argc) absl::StrAppend(&value, ",", argv[++i]);
       } else {
-        return absl::InvalidArgumentError(absl::StrCat("--", arg, " needs a value"));
+        return absl::InvalidArgumentError(absl::StrCat("--", name, " needs a value"));
       }
     }
-    if (f->set_second) {
-      if (has_value || i + 1 >= argc) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("--", arg, " needs two numbers: --", arg, " LO HI"));
-      }
-      const std::string second = argv[++i];
-      if (!f->set(value) || !f->set_second(second)) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("--", arg, ": cannot parse '", value, " ", second, "' as two numbers"));
-      }
-      f->seen = true;
-      continue;
+    if (f == nullptr)
+      return absl::InvalidArgumentError(
+          absl::StrCat("unknown flag --", name, " (see '", cmd.name, " --help')"));
+    std::string error;
+    if (!f->ParseFrom(value, &error)) {
+      // absl names the flag by its prefixed name; the user wrote --name.
+      const std::string internal = absl::StrCat(" specified for flag '", f->Name(), "'");
+      return absl::InvalidArgumentError(
+          absl::StrCat("--", name, ": ", absl::StrReplaceAll(error, {{internal, ""}})));
     }
-    if (!f->set(value)) {
-      return absl::InvalidArgumentError(absl::StrCat("--", arg, ": cannot parse '", value, "' as ",
-                                                     f->kind.empty() ? "true/false" : f->kind));
-    }
-    f->seen = true;
+    given.insert(absl::StrReplaceAll(name, {{"_", "-"}}));
   }
-  for (const Flag& f : flags_) {
-    if (f.required && !f.seen)
-      return absl::InvalidArgumentError(absl::StrCat("--", f.name, " is required"));
+  for (const std::string& r : cmd.required) {
+    if (!given.count(r)) return absl::InvalidArgumentError(absl::StrCat("--", r, " is required"));
   }
   return absl::OkStatus();
 }
 
-std::optional<int> Flags::ParseOrExitCode(int argc, char** argv, int first) {
-  const absl::Status s = Parse(argc, argv, first);
-  if (help_) {
-    std::fputs(Usage().c_str(), stdout);
+std::optional<int> ParseFlagsOrExitCode(const Subcommand& cmd, int argc, char** argv, int first) {
+  bool help = false;
+  const absl::Status s = ParseFlags(cmd, argc, argv, first, &help);
+  if (help) {
+    std::fputs(Usage(cmd).c_str(), stdout);
     return 0;
   }
   if (!s.ok()) {
-    std::fprintf(stderr, "%s: %s\n", command_.c_str(), std::string(s.message()).c_str());
+    std::fprintf(stderr, "%s: %s\n", cmd.name.c_str(), std::string(s.message()).c_str());
     return 2;
   }
   return std::nullopt;
 }
 
-std::string Flags::Usage() const {
-  std::string out = absl::StrCat("usage: ", command_, " [flags]\n\n", summary_, "\n\nflags:\n");
-  for (const Flag& f : flags_) {
-    const std::string left = absl::StrCat("  --", f.name, f.kind.empty() ? "" : " " + f.kind);
-    absl::StrAppend(&out, absl::StrFormat("%-28s %s", left, f.help));
-    if (f.required) {
+std::string Usage(const Subcommand& cmd) {
+  std::vector<std::pair<std::string, const absl::CommandLineFlag*>> flags;
+  for (const auto& [name, flag] : absl::GetAllFlags()) {
+    if (absl::StartsWith(name, cmd.prefix))
+      flags.emplace_back(absl::StrReplaceAll(name.substr(cmd.prefix.size()), {{"_", "-"}}), flag);
+  }
+  std::sort(flags.begin(), flags.end());
+  std::string out = absl::StrCat("usage: ", cmd.name, " [flags]\n\n", cmd.summary, "\n\nflags:\n");
+  for (const auto& [name, f] : flags) {
+    const std::string kind = Kind(*f);
+    const std::string left = absl::StrCat("  --", name, kind.empty() ? "" : " " + kind);
+    absl::StrAppend(&out, absl::StrFormat("%-30s %s", left, f->Help()));
+    const std::string def = f->DefaultValue();
+    if (std::count(cmd.required.begin(), cmd.required.end(), name)) {
       absl::StrAppend(&out, " (required)");
-    } else if (!f.default_text.empty()) {
-      absl::StrAppend(&out, " (default: ", f.default_text, ")");
+    } else if (!def.empty()) {
+      absl::StrAppend(&out, " (default: ",
+                      f->IsOfType<Range>() ? absl::StrReplaceAll(def, {{",", " "}}) : def, ")");
     }
     absl::StrAppend(&out, "\n");
   }

@@ -1,53 +1,48 @@
-// A small per-subcommand flag parser: --name=value, --name value, --flag,
-// --no-flag; unknown flags and stray arguments are errors; --help prints
-// usage generated from the declarations.
+// Per-subcommand flags on absl flags (the library headwayd uses). Each
+// subcommand defines its flags with ABSL_FLAG under its own prefix:
+//
+//   ABSL_FLAG(std::string, locate_map, "office", "map descriptor ...");
+//
+// is `headway locate --map`. The same name can so mean different things in
+// different subcommands, and another subcommand's flag is unknown here.
+// absl parses and types the values and holds defaults and help; this layer
+// maps the command line onto the prefix: --name=value, --name value, --flag,
+// --no-flag, -o, dashes for underscores (--data-dir), and two numbers for a
+// Range flag (--band 0.5 3).
 #ifndef HEADWAY_CLIENT_CLI_FLAGS_H_
 #define HEADWAY_CLIENT_CLI_FLAGS_H_
 
-#include <cstdint>
-#include <functional>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/strings/string_view.h"
 
 namespace headway::cli {
 
-class Flags {
- public:
-  Flags(std::string command, std::string summary);
-  void String(const std::string& name, std::string* value, const std::string& help);
-  void Double(const std::string& name, double* value, const std::string& help);
-  void Int(const std::string& name, int64_t* value, const std::string& help);
-  void Bool(const std::string& name, bool* value, const std::string& help);
-  // A flag followed by two numbers: --band LO HI.
-  void DoublePair(const std::string& name, double* first, double* second, const std::string& help);
-  // Marks a declared flag as required.
-  void Require(const std::string& name);
-
-  // Parses argv[first..argc). Returns OK, or INVALID_ARGUMENT with a message
-  // that names the flag. help_requested() tells whether --help was given.
-  absl::Status Parse(int argc, char** argv, int first);
-  bool help_requested() const { return help_; }
-  // Parses; on --help prints the usage to stdout and on errors the message
-  // to stderr (prefixed with the command). Returns the exit code to end the
-  // command with (0 for --help, 2 for a bad command line), or nullopt to go on.
-  std::optional<int> ParseOrExitCode(int argc, char** argv, int first);
-  std::string Usage() const;
-
- private:
-  struct Flag {
-    std::string name, help, kind, default_text;
-    bool required = false, seen = false;
-    std::function<bool(const std::string&)> set;
-    std::function<bool(const std::string&)> set_second;  // pair flags only
-  };
-  Flag* Find(const std::string& name);
-  std::string command_, summary_;
-  std::vector<Flag> flags_;
-  bool help_ = false;
+// Two numbers, written "LO HI" on the command line (or --band=LO,HI).
+struct Range {
+  double lo = 0, hi = 0;
 };
+bool AbslParseFlag(absl::string_view text, Range* r, std::string* error);
+std::string AbslUnparseFlag(const Range& r);
+
+struct Subcommand {
+  std::string name;                        // "headway locate"
+  std::string prefix;                      // "locate_": its flags are FLAGS_locate_*
+  std::string summary;                     // for --help
+  std::vector<std::string> required = {};  // command-line names: "map", "data-dir"
+};
+
+// Parses argv[first..argc) into cmd's flags. OK, or INVALID_ARGUMENT naming
+// the flag; *help is set when --help was given (nothing else is parsed).
+absl::Status ParseFlags(const Subcommand& cmd, int argc, char** argv, int first, bool* help);
+// Parses; on --help prints the usage to stdout, on errors the message to
+// stderr (prefixed with the command). Returns the exit code to end the
+// command with (0 for --help, 2 for a bad command line), or nullopt to go on.
+std::optional<int> ParseFlagsOrExitCode(const Subcommand& cmd, int argc, char** argv, int first);
+std::string Usage(const Subcommand& cmd);
 
 }  // namespace headway::cli
 

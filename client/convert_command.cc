@@ -3,6 +3,7 @@
 #include <cstdio>
 #include <string>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "client/cli_flags.h"
@@ -11,23 +12,28 @@
 #include "core/io/log_source.h"
 #include "core/io/proto_convert.h"
 
+ABSL_FLAG(std::string, convert_log, "", "input file or folder (Inria sequence)");
+ABSL_FLAG(std::string, convert_format, "",
+          "input format: " + absl::StrJoin(headway::io::LogFormats(), ", ") + " (default: detect)");
+ABSL_FLAG(std::string, convert_out, "", "output *.hwlog file");
+ABSL_FLAG(double, convert_batch, 1.0, "ImuBatch length, seconds");
+
 namespace headway::cli {
 
 int RunConvertCommand(int argc, char** argv) {
-  std::string log, format, out_path;
-  double batch_s = 1.0;
-  Flags flags("headway convert",
-              "Converts a recording to *.hwlog: IMU merged onto the accelerometer clock\n"
-              "(gyroscope and magnetometer interpolated), beacon scans, and the log's ground\n"
-              "truth (ILC waypoints, Inria motion capture, Oxford steps).");
-  flags.String("log", &log, "input file or folder (Inria sequence)");
-  flags.String("format", &format,
-               "input format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
-  flags.String("out", &out_path, "output *.hwlog file");
-  flags.Double("batch", &batch_s, "ImuBatch length, seconds");
-  flags.Require("log");
-  flags.Require("out");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway convert",
+           "convert_",
+           "Converts a recording to *.hwlog: IMU merged onto the accelerometer clock\n"
+           "(gyroscope and magnetometer interpolated), beacon scans, and the log's ground\n"
+           "truth (ILC waypoints, Inria motion capture, Oxford steps).",
+           {"log", "out"}},
+          argc, argv, 2))
+    return *code;
+  std::string log = absl::GetFlag(FLAGS_convert_log);
+  std::string format = absl::GetFlag(FLAGS_convert_format);
+  std::string out_path = absl::GetFlag(FLAGS_convert_out);
+  double batch_s = absl::GetFlag(FLAGS_convert_batch);
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "headway convert: %s\n", std::string(s.message()).c_str());
     return kExitFailure;

@@ -3,27 +3,36 @@
 #include <chrono>
 #include <cstdio>
 
+#include "absl/flags/flag.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "client/replay.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "grpcpp/grpcpp.h"
 
+ABSL_FLAG(std::string, health_server, "127.0.0.1:50051", "server address");
+ABSL_FLAG(std::string, health_service, "",
+          "service name to check (default: the server as a whole)");
+ABSL_FLAG(bool, health_insecure, false, "plaintext (no TLS)");
+ABSL_FLAG(std::string, health_tls_ca, "", "PEM root certificates to trust (default: the system's)");
+ABSL_FLAG(double, health_timeout_s, 3, "deadline of the check, seconds");
+
 namespace headway::cli {
 
 int RunHealthCommand(int argc, char** argv) {
-  std::string server = "127.0.0.1:50051", service, tls_ca;
-  bool insecure = false;
-  double timeout_s = 3;
-  Flags flags("headway health",
-              "Calls grpc.health.v1.Health/Check on a server. Prints the status; exits 0 when\n"
-              "it is SERVING, 1 when it is not or does not answer within --timeout-s.");
-  flags.String("server", &server, "server address");
-  flags.String("service", &service, "service name to check (default: the server as a whole)");
-  flags.Bool("insecure", &insecure, "plaintext (no TLS)");
-  flags.String("tls-ca", &tls_ca, "PEM root certificates to trust (default: the system's)");
-  flags.Double("timeout-s", &timeout_s, "deadline of the check, seconds");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway health",
+           "health_",
+           "Calls grpc.health.v1.Health/Check on a server. Prints the status; exits 0 when\n"
+           "it is SERVING, 1 when it is not or does not answer within --timeout-s.",
+           {}},
+          argc, argv, 2))
+    return *code;
+  const std::string server = absl::GetFlag(FLAGS_health_server);
+  const std::string service = absl::GetFlag(FLAGS_health_service);
+  const bool insecure = absl::GetFlag(FLAGS_health_insecure);
+  const std::string tls_ca = absl::GetFlag(FLAGS_health_tls_ca);
+  const double timeout_s = absl::GetFlag(FLAGS_health_timeout_s);
   if (!(timeout_s > 0)) {
     std::fprintf(stderr, "headway health: --timeout-s must be > 0\n");
     return kExitUsage;

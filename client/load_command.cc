@@ -15,12 +15,24 @@
 #include <sstream>
 #include <thread>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "client/replay.h"
 #include "core/eval/metrics.h"
 #include "core/eval/positioning.h"
+
+ABSL_FLAG(std::string, load_server, "127.0.0.1:50051",
+          "headwayd address (started with --insecure)");
+ABSL_FLAG(std::string, load_token, "", "bearer token");
+ABSL_FLAG(int64_t, load_users, 10, "simulated users");
+ABSL_FLAG(double, load_duration, 30, "seconds each user streams");
+ABSL_FLAG(double, load_ramp, 5, "seconds over which the users start");
+ABSL_FLAG(int64_t, load_server_pid, 0, "headwayd's pid, for CPU and memory figures");
+ABSL_FLAG(int64_t, load_connections, 1,
+          "TCP connections the users are spread over (phones have one each; more costs "
+          "both sides CPU)");
 
 namespace headway::cli {
 namespace {
@@ -129,24 +141,23 @@ bool ProcessUsage(int pid, double* cpu_s, double* rss_kib) {
 }  // namespace
 
 int RunLoadCommand(int argc, char** argv) {
-  std::string server = "127.0.0.1:50051", token;
-  int64_t users = 10, server_pid = 0, connections = 1;
-  double duration = 30, ramp = 5;
-  Flags flags("headway load",
-              "N simulated users stream a 100 Hz walk to headwayd in real time (1 s batches),\n"
-              "each on its own Track stream. Reports batch-to-acknowledgement latency\n"
-              "(p50/p99), late batches (> 1 s), errors and, with --server-pid, the server's\n"
-              "CPU use and resident memory per session. Plaintext only (loopback).");
-  flags.String("server", &server, "headwayd address (started with --insecure)");
-  flags.String("token", &token, "bearer token");
-  flags.Int("users", &users, "simulated users");
-  flags.Double("duration", &duration, "seconds each user streams");
-  flags.Double("ramp", &ramp, "seconds over which the users start");
-  flags.Int("server-pid", &server_pid, "headwayd's pid, for CPU and memory figures");
-  flags.Int("connections", &connections,
-            "TCP connections the users are spread over (phones have one each; more costs "
-            "both sides CPU)");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway load",
+           "load_",
+           "N simulated users stream a 100 Hz walk to headwayd in real time (1 s batches),\n"
+           "each on its own Track stream. Reports batch-to-acknowledgement latency\n"
+           "(p50/p99), late batches (> 1 s), errors and, with --server-pid, the server's\n"
+           "CPU use and resident memory per session. Plaintext only (loopback).",
+           {}},
+          argc, argv, 2))
+    return *code;
+  std::string server = absl::GetFlag(FLAGS_load_server);
+  std::string token = absl::GetFlag(FLAGS_load_token);
+  int64_t users = absl::GetFlag(FLAGS_load_users);
+  double duration = absl::GetFlag(FLAGS_load_duration);
+  double ramp = absl::GetFlag(FLAGS_load_ramp);
+  int64_t server_pid = absl::GetFlag(FLAGS_load_server_pid);
+  int64_t connections = absl::GetFlag(FLAGS_load_connections);
   if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0) || connections < 1 ||
       connections > users) {
     std::fprintf(stderr,

@@ -5,6 +5,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "client/cli_flags.h"
@@ -17,6 +18,27 @@
 #include "core/pedestrian/carrying_mode_classifier.h"
 #include "core/pipeline/pipeline.h"
 #include "core/sim/office.h"
+
+ABSL_FLAG(std::string, locate_map, "",
+          "map descriptor (YAML), or 'office' for the built-in office");
+ABSL_FLAG(std::string, locate_log, "", "recording (file or Inria folder)");
+ABSL_FLAG(std::string, locate_format, "",
+          "log format: " + absl::StrJoin(headway::io::LogFormats(), ", ") + " (default: detect)");
+ABSL_FLAG(std::string, locate_filter, "mpf", "mpf, opf, kf or pdr");
+ABSL_FLAG(std::string, locate_out, "", "track CSV to write");
+ABSL_FLAG(double, locate_x, NAN, "initial x, map metres (with --y)");
+ABSL_FLAG(double, locate_y, NAN, "initial y, map metres (with --x)");
+ABSL_FLAG(double, locate_sigma, 1.0, "initial position spread, m (1-sigma)");
+ABSL_FLAG(std::string, locate_calib_log, "",
+          "two-axis magnetometer rotation capture to calibrate with (default: raw field)");
+ABSL_FLAG(std::string, locate_modes_model, "",
+          "carrying-mode model (default: the shipped one; 'none': no mode recognition)");
+ABSL_FLAG(int64_t, locate_seed, 1, "random seed of the particle filters");
+ABSL_FLAG(int64_t, locate_particles, 500, "particles of the MPF / OPF");
+ABSL_FLAG(bool, locate_no_scans, false, "ignore raw beacon scans");
+ABSL_FLAG(bool, locate_no_fixes, false, "ignore beacon fixes the log carries");
+ABSL_FLAG(double, locate_beacons_until, -1,
+          "ignore beacon data after this many seconds of log (< 0: use all)");
 
 namespace headway::cli {
 namespace {
@@ -61,40 +83,33 @@ absl::StatusOr<calib::MagCalibration> CalibrationFromLog(const std::string& path
 }
 
 int RunLocateCommand(int argc, char** argv) {
-  std::string map_path, log, format, filter_name = "mpf", out, calib_log, modes_path;
-  double x = NAN, y = NAN, sigma = 1.0, beacons_until = -1;
-  int64_t seed = 1, particles = 500;
-  bool no_scans = false, no_fixes = false;
-  Flags flags("headway locate",
-              "Runs the per-user positioning pipeline (AHRS, steps, carrying modes, heading,\n"
-              "filter) over a recorded log and writes one row per step:\n"
-              "t_s, x_m, y_m, floor, heading_deg, radius67_m, mode, n_particles.\n"
-              "The filter starts at --x/--y if given, else at the first beacon fix (from the\n"
-              "log's fixes or from raw scans of beacons the map lists), else at the map's\n"
-              "initial-pose hint. When the log carries ground truth, prints the errors.");
-  flags.String("map", &map_path, "map descriptor (YAML), or 'office' for the built-in office");
-  flags.String("log", &log, "recording (file or Inria folder)");
-  flags.String("format", &format,
-               "log format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
-  flags.String("filter", &filter_name, "mpf, opf, kf or pdr");
-  flags.String("out", &out, "track CSV to write");
-  flags.Double("x", &x, "initial x, map metres (with --y)");
-  flags.Double("y", &y, "initial y, map metres (with --x)");
-  flags.Double("sigma", &sigma, "initial position spread, m (1-sigma)");
-  flags.String("calib-log", &calib_log,
-               "two-axis magnetometer rotation capture to calibrate with (default: raw field)");
-  flags.String("modes-model", &modes_path,
-               "carrying-mode model (default: the shipped one; 'none': no mode recognition)");
-  flags.Int("seed", &seed, "random seed of the particle filters");
-  flags.Int("particles", &particles, "particles of the MPF / OPF");
-  flags.Bool("no-scans", &no_scans, "ignore raw beacon scans");
-  flags.Bool("no-fixes", &no_fixes, "ignore beacon fixes the log carries");
-  flags.Double("beacons-until", &beacons_until,
-               "ignore beacon data after this many seconds of log (< 0: use all)");
-  flags.Require("map");
-  flags.Require("log");
-  flags.Require("out");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway locate",
+           "locate_",
+           "Runs the per-user positioning pipeline (AHRS, steps, carrying modes, heading,\n"
+           "filter) over a recorded log and writes one row per step:\n"
+           "t_s, x_m, y_m, floor, heading_deg, radius67_m, mode, n_particles.\n"
+           "The filter starts at --x/--y if given, else at the first beacon fix (from the\n"
+           "log's fixes or from raw scans of beacons the map lists), else at the map's\n"
+           "initial-pose hint. When the log carries ground truth, prints the errors.",
+           {"map", "log", "out"}},
+          argc, argv, 2))
+    return *code;
+  std::string map_path = absl::GetFlag(FLAGS_locate_map);
+  std::string log = absl::GetFlag(FLAGS_locate_log);
+  std::string format = absl::GetFlag(FLAGS_locate_format);
+  std::string filter_name = absl::GetFlag(FLAGS_locate_filter);
+  std::string out = absl::GetFlag(FLAGS_locate_out);
+  double x = absl::GetFlag(FLAGS_locate_x);
+  double y = absl::GetFlag(FLAGS_locate_y);
+  double sigma = absl::GetFlag(FLAGS_locate_sigma);
+  std::string calib_log = absl::GetFlag(FLAGS_locate_calib_log);
+  std::string modes_path = absl::GetFlag(FLAGS_locate_modes_model);
+  int64_t seed = absl::GetFlag(FLAGS_locate_seed);
+  int64_t particles = absl::GetFlag(FLAGS_locate_particles);
+  bool no_scans = absl::GetFlag(FLAGS_locate_no_scans);
+  bool no_fixes = absl::GetFlag(FLAGS_locate_no_fixes);
+  double beacons_until = absl::GetFlag(FLAGS_locate_beacons_until);
 
   FilterKind kind;
   if (!ParseFilterKind(filter_name, &kind))

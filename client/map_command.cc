@@ -3,6 +3,7 @@
 #include <cstring>
 #include <string>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
@@ -14,8 +15,40 @@
 #include <filesystem>
 #include "opencv2/imgcodecs.hpp"
 
+ABSL_FLAG(std::string, map_office_o, "maps/office.yaml",
+          "descriptor to write (the image goes beside it as office.png)");
+ABSL_FLAG(double, map_office_resolution, 0.05, "metres per pixel");
+ABSL_FLAG(std::string, map_render_o, "", "PNG to write");
+ABSL_FLAG(double, map_render_px_per_m, 10, "output pixels per metre");
+ABSL_FLAG(std::string, map_import_ilc_o, "", "descriptor to write (the image goes beside it)");
+ABSL_FLAG(double, map_import_ilc_resolution, 0.1, "metres per pixel of the generated image");
+ABSL_FLAG(std::string, map_build_o, "", "descriptor to write (the image goes beside it)");
+ABSL_FLAG(double, map_build_open, headway::map::ExtractionSettings().open_m,
+          "opening size (removes free specks), m");
+ABSL_FLAG(double, map_build_close, headway::map::ExtractionSettings().close_m,
+          "closing size (fills occupied specks; erases thinner walls), m");
+ABSL_FLAG(double, map_build_min_path, headway::map::ExtractionSettings().min_path_length_m,
+          "shortest path kept, m");
+ABSL_FLAG(double, map_build_min_wall, headway::map::ExtractionSettings().min_wall_length_m,
+          "shortest wall kept, m");
+ABSL_FLAG(double, map_build_gap, headway::map::ExtractionSettings().hough_gap_m,
+          "gaps bridged along a line, m");
+ABSL_FLAG(bool, map_build_replace, false, "replace the input's walls and paths");
+
 namespace headway::cli {
 namespace {
+
+// `headway map VERB INPUT [flags]`: the usage line when INPUT is missing,
+// the flags' usage for --help; nullopt when there is an INPUT to go on with.
+std::optional<int> NeedInput(const Subcommand& cmd, int argc, char** argv, const char* usage) {
+  if (argc >= 4 && argv[3][0] != '-') return std::nullopt;
+  if (argc >= 4 && std::string(argv[3]) == "--help") {
+    std::fputs(Usage(cmd).c_str(), stdout);
+    return kExitOk;
+  }
+  std::fprintf(stderr, "usage: %s\n", usage);
+  return kExitUsage;
+}
 
 int Fail(const char* cmd, const absl::Status& s, int code) {
   std::fprintf(stderr, "headway map %s: %s\n", cmd, std::string(s.message()).c_str());
@@ -23,14 +56,13 @@ int Fail(const char* cmd, const absl::Status& s, int code) {
 }
 
 int Office(int argc, char** argv) {
-  std::string out = "maps/office.yaml";
-  double resolution = 0.05;
-  Flags flags("headway map office",
-              "Writes the simulator's office floor as a map (descriptor + PNG beside it): the map\n"
-              "the project ships in maps/ and the demo uses.");
-  flags.String("o", &out, "descriptor to write (the image goes beside it as office.png)");
-  flags.Double("resolution", &resolution, "metres per pixel");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 3)) return *code;
+  const Subcommand cmd{
+      "headway map office", "map_office_",
+      "Writes the simulator's office floor as a map (descriptor + PNG beside it): the map\n"
+      "the project ships in maps/ and the demo uses."};
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 3)) return *code;
+  const std::string out = absl::GetFlag(FLAGS_map_office_o);
+  const double resolution = absl::GetFlag(FLAGS_map_office_resolution);
   if (!(resolution >= 0.01 && resolution <= 1)) {
     return Fail("office", absl::InvalidArgumentError("--resolution must be in [0.01, 1] m/px"),
                 kExitUsage);
@@ -45,28 +77,22 @@ int Office(int argc, char** argv) {
 }
 
 int Info(int argc, char** argv, bool render) {
-  std::string out;
-  double px_per_m = 10;
-  Flags flags(render ? "headway map render" : "headway map info",
-              render
-                  ? "Draws a map (image, walls, paths with directions, beacons) into a PNG."
-                  : "Loads a map descriptor (headway or ROS map_server) and prints what it holds.");
-  if (render) {
-    flags.String("o", &out, "PNG to write");
-    flags.Double("px-per-m", &px_per_m, "output pixels per metre");
-    flags.Require("o");
-  }
-  if (argc < 4 || argv[3][0] == '-') {
-    if (argc >= 4 && std::string(argv[3]) == "--help") {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "usage: headway map %s MAP.yaml%s\n", render ? "render" : "info",
-                 render ? " -o OUT.png" : "");
-    return kExitUsage;
-  }
+  const Subcommand cmd =
+      render ? Subcommand{"headway map render",
+                          "map_render_",
+                          "Draws a map (image, walls, paths with directions, beacons) into a PNG.",
+                          {"o"}}
+             : Subcommand{"headway map info", "map_info_",
+                          "Loads a map descriptor (headway or ROS map_server) and prints what it "
+                          "holds."};
+  if (std::optional<int> code = NeedInput(
+          cmd, argc, argv,
+          render ? "headway map render MAP.yaml -o OUT.png" : "headway map info MAP.yaml"))
+    return *code;
   const std::string path = argv[3];
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
+  const std::string out = absl::GetFlag(FLAGS_map_render_o);
+  const double px_per_m = absl::GetFlag(FLAGS_map_render_px_per_m);
   absl::StatusOr<map::FloorMap> m = map::LoadFloorMap(path);
   if (!m.ok()) return Fail(render ? "render" : "info", m.status(), kExitFailure);
   if (!render) {
@@ -89,24 +115,20 @@ int Info(int argc, char** argv, bool render) {
 }
 
 int ImportIlc(int argc, char** argv) {
-  std::string out;
-  double resolution = 0.1;
-  Flags flags(
+  const Subcommand cmd{
       "headway map import-ilc",
+      "map_import_ilc_",
       "Turns an Indoor Location Competition floor folder (floor_info.json, geojson_map.json,\n"
       "georef.json) into a map: walls from the shop and outline polygons, an occupancy\n"
-      "image (free inside the outline, occupied inside shops).");
-  flags.String("o", &out, "descriptor to write (the image goes beside it)");
-  flags.Double("resolution", &resolution, "metres per pixel of the generated image");
-  flags.Require("o");
-  if (argc < 4 || argv[3][0] == '-') {
-    std::fprintf(stderr, "usage: headway map import-ilc FLOOR_DIR -o OUT.yaml\n");
-    return argc >= 4 && std::string(argv[3]) == "--help"
-               ? (std::fputs(flags.Usage().c_str(), stdout), kExitOk)
-               : kExitUsage;
-  }
+      "image (free inside the outline, occupied inside shops).",
+      {"o"}};
+  if (std::optional<int> code =
+          NeedInput(cmd, argc, argv, "headway map import-ilc FLOOR_DIR -o OUT.yaml"))
+    return *code;
   const std::string dir = argv[3];
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
+  const std::string out = absl::GetFlag(FLAGS_map_import_ilc_o);
+  const double resolution = absl::GetFlag(FLAGS_map_import_ilc_resolution);
   absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
   if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
   if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
@@ -118,33 +140,26 @@ int ImportIlc(int argc, char** argv) {
 }
 
 int Build(int argc, char** argv) {
-  std::string out;
-  map::ExtractionSettings e;
-  bool replace = false;
-  Flags flags("headway map build",
-              "Extracts walls (accessible-area boundary: Canny + Hough) and accessible paths\n"
-              "(corridor centre lines: skeleton + Hough, merged) from a map's image. INPUT is a\n"
-              "descriptor (headway or ROS map_server YAML) or an ILC floor folder. Walls or paths\n"
-              "the input already has are kept unless --replace.");
-  flags.String("o", &out, "descriptor to write (the image goes beside it)");
-  flags.Double("open", &e.open_m, "opening size (removes free specks), m");
-  flags.Double("close", &e.close_m,
-               "closing size (fills occupied specks; erases thinner walls), m");
-  flags.Double("min-path", &e.min_path_length_m, "shortest path kept, m");
-  flags.Double("min-wall", &e.min_wall_length_m, "shortest wall kept, m");
-  flags.Double("gap", &e.hough_gap_m, "gaps bridged along a line, m");
-  flags.Bool("replace", &replace, "replace the input's walls and paths");
-  flags.Require("o");
-  if (argc < 4 || argv[3][0] == '-') {
-    if (argc >= 4 && std::string(argv[3]) == "--help") {
-      std::fputs(flags.Usage().c_str(), stdout);
-      return kExitOk;
-    }
-    std::fprintf(stderr, "usage: headway map build INPUT -o OUT.yaml\n");
-    return kExitUsage;
-  }
+  const Subcommand cmd{
+      "headway map build",
+      "map_build_",
+      "Extracts walls (accessible-area boundary: Canny + Hough) and accessible paths\n"
+      "(corridor centre lines: skeleton + Hough, merged) from a map's image. INPUT is a\n"
+      "descriptor (headway or ROS map_server YAML) or an ILC floor folder. Walls or paths\n"
+      "the input already has are kept unless --replace.",
+      {"o"}};
+  if (std::optional<int> code = NeedInput(cmd, argc, argv, "headway map build INPUT -o OUT.yaml"))
+    return *code;
   const std::string input = argv[3];
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 4)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
+  const std::string out = absl::GetFlag(FLAGS_map_build_o);
+  map::ExtractionSettings e;
+  e.open_m = absl::GetFlag(FLAGS_map_build_open);
+  e.close_m = absl::GetFlag(FLAGS_map_build_close);
+  e.min_path_length_m = absl::GetFlag(FLAGS_map_build_min_path);
+  e.min_wall_length_m = absl::GetFlag(FLAGS_map_build_min_wall);
+  e.hough_gap_m = absl::GetFlag(FLAGS_map_build_gap);
+  const bool replace = absl::GetFlag(FLAGS_map_build_replace);
   absl::StatusOr<map::FloorMap> m =
       std::filesystem::is_directory(input) ? io::ImportIlcFloor(input) : map::LoadFloorMap(input);
   if (!m.ok()) return Fail("build", m.status(), kExitFailure);

@@ -6,6 +6,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
@@ -20,42 +21,59 @@
 #include "core/map/floor_map.h"
 #include "core/sim/office.h"
 
+ABSL_FLAG(std::string, replay_server, "127.0.0.1:50051", "headwayd address");
+ABSL_FLAG(std::string, replay_log, "", "recording (file or Inria folder)");
+ABSL_FLAG(std::string, replay_format, "",
+          "log format: " + absl::StrJoin(headway::io::LogFormats(), ", ") + " (default: detect)");
+ABSL_FLAG(std::string, replay_map, "office", "map id on the server");
+ABSL_FLAG(std::string, replay_out, "", "track CSV to write");
+ABSL_FLAG(std::string, replay_token, "", "bearer token (see headwayd --tokens)");
+ABSL_FLAG(std::string, replay_session, "", "session id (default: one per run)");
+ABSL_FLAG(std::string, replay_speed, "max",
+          "max (as fast as possible), or a factor of real time: 1, 10, ...");
+ABSL_FLAG(double, replay_batch_s, 1.0, "IMU batch length, seconds");
+ABSL_FLAG(double, replay_x, NAN, "initial x, map metres (with --y)");
+ABSL_FLAG(double, replay_y, NAN, "initial y, map metres (with --x)");
+ABSL_FLAG(double, replay_sigma, 1.0, "initial position spread, m");
+ABSL_FLAG(bool, replay_insecure, false,
+          "plaintext (no TLS): for a headwayd --insecure on loopback");
+ABSL_FLAG(std::string, replay_tls_ca, "", "PEM root certificates to trust (default: the system's)");
+ABSL_FLAG(std::string, replay_calib_log, "",
+          "two-axis magnetometer rotation capture: its calibration is sent at open");
+ABSL_FLAG(std::string, replay_plot, "",
+          "write a PNG of the track over the floor plan (map 'office' only)");
+ABSL_FLAG(int64_t, replay_print_every, 0, "print every Nth position as it arrives (0: none)");
+
 namespace headway::cli {
 
 int RunReplayCommand(int argc, char** argv) {
-  std::string server = "127.0.0.1:50051", log, format, map_id = "office", out, token, session,
-              speed = "max", tls_ca;
-  double batch_s = 1.0, x = NAN, y = NAN, sigma = 1.0;
-  bool insecure = false;
-  std::string calib_log, plot;
-  int64_t print_every = 0;
-  Flags flags("headway replay",
-              "Streams a log to headwayd (headway.v1.Positioning/Track) in IMU batches with its\n"
-              "beacon scans and fixes in time order, writes the positions that come back (one\n"
-              "row per step, as 'headway locate'), resumes after a dropped connection, and\n"
-              "prints the errors when the log has ground truth.");
-  flags.String("server", &server, "headwayd address");
-  flags.String("log", &log, "recording (file or Inria folder)");
-  flags.String("format", &format,
-               "log format: " + absl::StrJoin(io::LogFormats(), ", ") + " (default: detect)");
-  flags.String("map", &map_id, "map id on the server");
-  flags.String("out", &out, "track CSV to write");
-  flags.String("token", &token, "bearer token (see headwayd --tokens)");
-  flags.String("session", &session, "session id (default: one per run)");
-  flags.String("speed", &speed, "max (as fast as possible), or a factor of real time: 1, 10, ...");
-  flags.Double("batch-s", &batch_s, "IMU batch length, seconds");
-  flags.Double("x", &x, "initial x, map metres (with --y)");
-  flags.Double("y", &y, "initial y, map metres (with --x)");
-  flags.Double("sigma", &sigma, "initial position spread, m");
-  flags.Bool("insecure", &insecure, "plaintext (no TLS): for a headwayd --insecure on loopback");
-  flags.String("tls-ca", &tls_ca, "PEM root certificates to trust (default: the system's)");
-  flags.String("calib-log", &calib_log,
-               "two-axis magnetometer rotation capture: its calibration is sent at open");
-  flags.String("plot", &plot, "write a PNG of the track over the floor plan (map 'office' only)");
-  flags.Int("print-every", &print_every, "print every Nth position as it arrives (0: none)");
-  flags.Require("log");
-  flags.Require("out");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway replay",
+           "replay_",
+           "Streams a log to headwayd (headway.v1.Positioning/Track) in IMU batches with its\n"
+           "beacon scans and fixes in time order, writes the positions that come back (one\n"
+           "row per step, as 'headway locate'), resumes after a dropped connection, and\n"
+           "prints the errors when the log has ground truth.",
+           {"log", "out"}},
+          argc, argv, 2))
+    return *code;
+  std::string server = absl::GetFlag(FLAGS_replay_server);
+  std::string log = absl::GetFlag(FLAGS_replay_log);
+  std::string format = absl::GetFlag(FLAGS_replay_format);
+  std::string map_id = absl::GetFlag(FLAGS_replay_map);
+  std::string out = absl::GetFlag(FLAGS_replay_out);
+  std::string token = absl::GetFlag(FLAGS_replay_token);
+  std::string session = absl::GetFlag(FLAGS_replay_session);
+  std::string speed = absl::GetFlag(FLAGS_replay_speed);
+  double batch_s = absl::GetFlag(FLAGS_replay_batch_s);
+  double x = absl::GetFlag(FLAGS_replay_x);
+  double y = absl::GetFlag(FLAGS_replay_y);
+  double sigma = absl::GetFlag(FLAGS_replay_sigma);
+  bool insecure = absl::GetFlag(FLAGS_replay_insecure);
+  std::string tls_ca = absl::GetFlag(FLAGS_replay_tls_ca);
+  std::string calib_log = absl::GetFlag(FLAGS_replay_calib_log);
+  std::string plot = absl::GetFlag(FLAGS_replay_plot);
+  int64_t print_every = absl::GetFlag(FLAGS_replay_print_every);
   auto fail = [](const absl::Status& s, int code) {
     std::fprintf(stderr, "headway replay: %s\n", std::string(s.message()).c_str());
     return code;

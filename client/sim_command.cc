@@ -4,6 +4,7 @@
 #include <fstream>
 #include <string>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
@@ -12,6 +13,29 @@
 #include "core/io/hwlog.h"
 #include "core/io/proto_convert.h"
 #include "core/sim/simulator.h"
+
+ABSL_FLAG(std::string, sim_out, "", "output *.hwlog file");
+ABSL_FLAG(int64_t, sim_seed, 1, "random seed");
+ABSL_FLAG(double, sim_duration, headway::sim::SimOptions().duration_s, "walk duration, seconds");
+ABSL_FLAG(double, sim_imu_rate, headway::sim::SimOptions().imu_rate_hz,
+          "accelerometer/gyroscope rate, Hz");
+ABSL_FLAG(double, sim_mag_rate, headway::sim::SimOptions().mag_rate_hz, "magnetometer rate, Hz");
+ABSL_FLAG(std::string, sim_modes, "",
+          "carrying modes: 'handheld,calling,swinging,pocket' in equal parts, or "
+          "'0:handheld,120:pocket' with start seconds (default: all four)");
+ABSL_FLAG(bool, sim_random_route, headway::sim::SimOptions().random_route,
+          "random walk over the corridor graph instead of laps");
+ABSL_FLAG(double, sim_beacons_until, headway::sim::SimOptions().beacons_until_s,
+          "stop beacon scans after this many seconds (<0: never)");
+ABSL_FLAG(double, sim_disturbance, headway::sim::SimOptions().disturbance_max_ut,
+          "max indoor magnetic disturbance, uT");
+ABSL_FLAG(double, sim_batch, 1.0, "ImuBatch length in the log, seconds");
+ABSL_FLAG(std::string, sim_truth_csv, "", "also write the pose truth as CSV here");
+ABSL_FLAG(std::string, sim_steps_csv, "",
+          "also write the step truth (t_ns,length_m,frequency_hz) here");
+ABSL_FLAG(std::string, sim_calib_out, "",
+          "also write this phone's two-axis magnetometer calibration capture (*.hwlog), "
+          "for 'headway calib mag' and 'headway locate --calib-log'");
 
 namespace headway::cli {
 namespace {
@@ -45,36 +69,28 @@ absl::Status ParseModes(const std::string& text, double duration_s,
 
 int RunSimCommand(int argc, char** argv) {
   sim::SimOptions o;
-  std::string out_path, truth_csv, steps_csv, modes;
-  int64_t seed = 1;
-  double batch_s = 1.0;
-  Flags flags("headway sim",
-              "Simulates a pedestrian walking the built-in office with a phone (four carrying\n"
-              "modes, magnetic disturbances, BLE beacons) and writes the sensor stream plus\n"
-              "ground truth as *.hwlog. Deterministic for a given --seed.");
-  flags.String("out", &out_path, "output *.hwlog file");
-  flags.Int("seed", &seed, "random seed");
-  flags.Double("duration", &o.duration_s, "walk duration, seconds");
-  flags.Double("imu-rate", &o.imu_rate_hz, "accelerometer/gyroscope rate, Hz");
-  flags.Double("mag-rate", &o.mag_rate_hz, "magnetometer rate, Hz");
-  flags.String("modes", &modes,
-               "carrying modes: 'handheld,calling,swinging,pocket' in equal parts, or "
-               "'0:handheld,120:pocket' with start seconds (default: all four)");
-  flags.Bool("random-route", &o.random_route,
-             "random walk over the corridor graph instead of laps");
-  flags.Double("beacons-until", &o.beacons_until_s,
-               "stop beacon scans after this many seconds (<0: never)");
-  flags.Double("disturbance", &o.disturbance_max_ut, "max indoor magnetic disturbance, uT");
-  flags.Double("batch", &batch_s, "ImuBatch length in the log, seconds");
-  flags.String("truth-csv", &truth_csv, "also write the pose truth as CSV here");
-  flags.String("steps-csv", &steps_csv,
-               "also write the step truth (t_ns,length_m,frequency_hz) here");
-  std::string calib_out;
-  flags.String("calib-out", &calib_out,
-               "also write this phone's two-axis magnetometer calibration capture (*.hwlog), "
-               "for 'headway calib mag' and 'headway locate --calib-log'");
-  flags.Require("out");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway sim",
+           "sim_",
+           "Simulates a pedestrian walking the built-in office with a phone (four carrying\n"
+           "modes, magnetic disturbances, BLE beacons) and writes the sensor stream plus\n"
+           "ground truth as *.hwlog. Deterministic for a given --seed.",
+           {"out"}},
+          argc, argv, 2))
+    return *code;
+  std::string out_path = absl::GetFlag(FLAGS_sim_out);
+  int64_t seed = absl::GetFlag(FLAGS_sim_seed);
+  o.duration_s = absl::GetFlag(FLAGS_sim_duration);
+  o.imu_rate_hz = absl::GetFlag(FLAGS_sim_imu_rate);
+  o.mag_rate_hz = absl::GetFlag(FLAGS_sim_mag_rate);
+  std::string modes = absl::GetFlag(FLAGS_sim_modes);
+  o.random_route = absl::GetFlag(FLAGS_sim_random_route);
+  o.beacons_until_s = absl::GetFlag(FLAGS_sim_beacons_until);
+  o.disturbance_max_ut = absl::GetFlag(FLAGS_sim_disturbance);
+  double batch_s = absl::GetFlag(FLAGS_sim_batch);
+  std::string truth_csv = absl::GetFlag(FLAGS_sim_truth_csv);
+  std::string steps_csv = absl::GetFlag(FLAGS_sim_steps_csv);
+  const std::string calib_out = absl::GetFlag(FLAGS_sim_calib_out);
   o.seed = static_cast<uint64_t>(seed);
   if (absl::Status s = ParseModes(modes, o.duration_s, &o.modes); !s.ok()) {
     std::fprintf(stderr, "headway sim: %s\n", std::string(s.message()).c_str());

@@ -9,6 +9,7 @@
 #include <optional>
 #include <string>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/cli_flags.h"
@@ -19,6 +20,20 @@
 #include "core/io/json.h"
 #include "core/pedestrian/carrying_mode_classifier.h"
 #include "core/sim/simulator.h"
+
+ABSL_FLAG(std::string, train_modes_data_dir, "", "the Inria attitude benchmark folder");
+ABSL_FLAG(std::string, train_modes_out, "",
+          "model file to write (e.g. core/models/carrying_modes.yml.gz)");
+ABSL_FLAG(std::string, train_modes_model, "auto",
+          "decision_tree, random_forest, svm, or auto (best leave-one-walker-out accuracy\n"
+          "on the left-out walkers' NoDist walks)");
+ABSL_FLAG(std::string, train_modes_ilc_dir, "",
+          "also judge on ILC 2020 traces (another phone, all handheld; never trained on)");
+ABSL_FLAG(int64_t, train_modes_sim_seeds, 4, "simulated training walks");
+ABSL_FLAG(double, train_modes_sim_duration, 240, "seconds per simulated walk (four modes each)");
+ABSL_FLAG(int64_t, train_modes_seed, 1, "training seed");
+ABSL_FLAG(std::string, train_modes_json, "",
+          "write the evaluation (accuracies, confusion matrices) here");
 
 namespace headway::cli {
 namespace {
@@ -219,32 +234,30 @@ void PrintConfusion(const char* title, const Evaluation& e) {
 }  // namespace
 
 int RunTrainModesCommand(int argc, char** argv) {
-  std::string data_dir, out_path, json_path, model_name = "auto", ilc_dir;
-  int64_t sim_seeds = 4, seed = 1;
-  double sim_duration = 240;
-  Flags flags(
-      "headway train-modes",
-      "Trains the carrying-mode classifier (handheld, calling, swinging, pocket) on the\n"
-      "Inria benchmark's NoDist walks of every walker in --data-dir plus simulated walks, and\n"
-      "writes the model. Judged two ways on data never used for training:\n"
-      "  leave one walker out: train on the other walkers' NoDist walks, test on the left-out\n"
-      "    walker's walks (NoDist: used to choose the model kind with --model auto; Dist: only\n"
-      "    reported);\n"
-      "  the shipped model on every walker's Dist walks and on unseen simulated walks.");
-  flags.String("data-dir", &data_dir, "the Inria attitude benchmark folder");
-  flags.String("out", &out_path, "model file to write (e.g. core/models/carrying_modes.yml.gz)");
-  flags.String("model", &model_name,
-               "decision_tree, random_forest, svm, or auto (best leave-one-walker-out accuracy\n"
-               "on the left-out walkers' NoDist walks)");
-  flags.String("ilc-dir", &ilc_dir,
-               "also judge on ILC 2020 traces (another phone, all handheld; never trained on)");
-  flags.Int("sim-seeds", &sim_seeds, "simulated training walks");
-  flags.Double("sim-duration", &sim_duration, "seconds per simulated walk (four modes each)");
-  flags.Int("seed", &seed, "training seed");
-  flags.String("json", &json_path, "write the evaluation (accuracies, confusion matrices) here");
-  flags.Require("data-dir");
-  flags.Require("out");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway train-modes",
+           "train_modes_",
+           "Trains the carrying-mode classifier (handheld, calling, swinging, pocket) on the\n"
+           "Inria benchmark's NoDist walks of every walker in --data-dir plus simulated walks, "
+           "and\n"
+           "writes the model. Judged two ways on data never used for training:\n"
+           "  leave one walker out: train on the other walkers' NoDist walks, test on the "
+           "left-out\n"
+           "    walker's walks (NoDist: used to choose the model kind with --model auto; Dist: "
+           "only\n"
+           "    reported);\n"
+           "  the shipped model on every walker's Dist walks and on unseen simulated walks.",
+           {"data-dir", "out"}},
+          argc, argv, 2))
+    return *code;
+  std::string data_dir = absl::GetFlag(FLAGS_train_modes_data_dir);
+  std::string out_path = absl::GetFlag(FLAGS_train_modes_out);
+  std::string model_name = absl::GetFlag(FLAGS_train_modes_model);
+  std::string ilc_dir = absl::GetFlag(FLAGS_train_modes_ilc_dir);
+  int64_t sim_seeds = absl::GetFlag(FLAGS_train_modes_sim_seeds);
+  double sim_duration = absl::GetFlag(FLAGS_train_modes_sim_duration);
+  int64_t seed = absl::GetFlag(FLAGS_train_modes_seed);
+  std::string json_path = absl::GetFlag(FLAGS_train_modes_json);
   if (sim_seeds < 0 || sim_seeds > 1000) {
     std::fprintf(stderr, "headway train-modes: --sim-seeds must be in [0, 1000]\n");
     return kExitUsage;

@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
@@ -13,6 +14,12 @@
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
 #include "core/io/json.h"
+
+ABSL_FLAG(std::string, tune_steps_data_dir, "", "the data set to tune on");
+ABSL_FLAG(std::string, tune_steps_eval_dir, "", "the held-out data set to judge on");
+ABSL_FLAG(std::string, tune_steps_json, "", "write the search's result here");
+ABSL_FLAG(std::string, tune_steps_lowpass_hz, "2,2.5,3",
+          "low-pass cut-offs to try, comma-separated, Hz");
 
 namespace headway::cli {
 namespace {
@@ -39,20 +46,21 @@ void Print(const char* title, const std::map<std::string, double>& m, double mea
 }  // namespace
 
 int RunTuneStepsCommand(int argc, char** argv) {
-  std::string tune_dir, eval_dir, json_path, lowpass_list = "2,2.5,3";
-  Flags flags("headway tune-steps",
-              "Grid search of the step detector's settings (low-pass, thresholds, cadence gate)\n"
-              "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
-              "then the best and the shipped settings on --eval-dir, which the search never\n"
-              "sees. Both folders in either Oxford layout (oxford-steps/, or a stats.csv with\n"
-              "one folder per walk as oxford-steps-optimisation/).");
-  flags.String("data-dir", &tune_dir, "the data set to tune on");
-  flags.String("eval-dir", &eval_dir, "the held-out data set to judge on");
-  flags.String("json", &json_path, "write the search's result here");
-  flags.String("lowpass-hz", &lowpass_list, "low-pass cut-offs to try, comma-separated, Hz");
-  flags.Require("data-dir");
-  flags.Require("eval-dir");
-  if (std::optional<int> code = flags.ParseOrExitCode(argc, argv, 2)) return *code;
+  if (std::optional<int> code = ParseFlagsOrExitCode(
+          {"headway tune-steps",
+           "tune_steps_",
+           "Grid search of the step detector's settings (low-pass, thresholds, cadence gate)\n"
+           "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
+           "then the best and the shipped settings on --eval-dir, which the search never\n"
+           "sees. Both folders in either Oxford layout (oxford-steps/, or a stats.csv with\n"
+           "one folder per walk as oxford-steps-optimisation/).",
+           {"data-dir", "eval-dir"}},
+          argc, argv, 2))
+    return *code;
+  std::string tune_dir = absl::GetFlag(FLAGS_tune_steps_data_dir);
+  std::string eval_dir = absl::GetFlag(FLAGS_tune_steps_eval_dir);
+  std::string json_path = absl::GetFlag(FLAGS_tune_steps_json);
+  std::string lowpass_list = absl::GetFlag(FLAGS_tune_steps_lowpass_hz);
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "headway tune-steps: %s\n", std::string(s.message()).c_str());
     return kExitFailure;

@@ -46,5 +46,4 @@ void StateReader::Get(std::string* s) {
   Raw(s->data(), n);
 }
 
-
 }  // namespace headway

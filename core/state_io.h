@@ -41,8 +41,8 @@ namespace state_internal {
 template <typename T, typename = void>
 struct HasSerialize : std::false_type {};
 template <typename T>
-struct HasSerialize<T, std::void_t<decltype(T::Serialize(std::declval<const T&>(),
-                                                         std::declval<StateWriter&>()))>>
+struct HasSerialize<
+    T, std::void_t<decltype(T::Serialize(std::declval<const T&>(), std::declval<StateWriter&>()))>>
     : std::true_type {};
 template <typename T, typename = void>
 struct HasSaveState : std::false_type {};

@@ -54,6 +54,8 @@ headway_test(pipeline_test core/pipeline/pipeline_test.cc)
 headway_test(step_heading_test core/pipeline/step_heading_test.cc)
 headway_test(mode_change_resolver_test core/pipeline/mode_change_resolver_test.cc)
 
+headway_test(cli_flags_test client/cli_flags_test.cc)
+target_link_libraries(cli_flags_test PRIVATE headway_cli_flags)
 # The server on loopback, with the real client.
 headway_test(positioning_service_test server/positioning_service_test.cc)
 target_link_libraries(positioning_service_test PRIVATE headway_server headway_client)

@@ -365,7 +365,8 @@ FilterEstimate Pdr::Estimate() const {
 
 template <typename Self, typename Archive>
 void Pdr::Serialize(Self& self, Archive& a) {
-  a(self.initialised_, self.xy_m_, self.bias_rad_, self.heading_rad_, self.sigma_m_, self.counters_.steps);
+  a(self.initialised_, self.xy_m_, self.bias_rad_, self.heading_rad_, self.sigma_m_,
+    self.counters_.steps);
 }
 
 void Pdr::SaveState(StateWriter* w) const { Serialize(*this, *w); }

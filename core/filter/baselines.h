@@ -45,9 +45,9 @@ class Opf : public PositionFilter {
   void LoadState(StateReader* r) override;
 
  private:
-   template <typename Self, typename Archive>
+  template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
- void Seed(const Eigen::Vector2d& centre, double sigma_m, double offset_mean_rad);
+  void Seed(const Eigen::Vector2d& centre, double sigma_m, double offset_mean_rad);
   void Normalise();
   void UpdateEstimate();
   const MapContext* map_;
@@ -86,9 +86,9 @@ class Kf : public PositionFilter {
   void LoadState(StateReader* r) override;
 
  private:
-   template <typename Self, typename Archive>
+  template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
- KfSettings s_;
+  KfSettings s_;
   bool initialised_ = false;
   Eigen::Vector3d x_ = Eigen::Vector3d::Zero();  // x_m, y_m, bias_rad
   Eigen::Matrix3d p_ = Eigen::Matrix3d::Identity();
@@ -111,9 +111,9 @@ class Pdr : public PositionFilter {
   void LoadState(StateReader* r) override;
 
  private:
-   template <typename Self, typename Archive>
+  template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
- bool initialised_ = false;
+  bool initialised_ = false;
   Eigen::Vector2d xy_m_ = Eigen::Vector2d::Zero();
   double bias_rad_ = 0, heading_rad_ = 0, sigma_m_ = 0;
   FilterCounters counters_;

@@ -135,7 +135,6 @@ struct FilterCounters {
 // walked since the change (their headings less the offset).
 Eigen::Vector2d ModeChangeCorrection(const ModeChange& change);
 
-
 class PositionFilter {
  public:
   virtual ~PositionFilter() = default;

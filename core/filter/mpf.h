@@ -133,9 +133,9 @@ class Mpf : public PositionFilter {
   }
 
  private:
-   template <typename Self, typename Archive>
+  template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
- // Eq. (11): omega = c * t (float, as the arrays: estimates stay bit-exact).
+  // Eq. (11): omega = c * t (float, as the arrays: estimates stay bit-exact).
   float Weight(int i) const { return factor_[i] * (s_.lifetime_weighting ? life_[i] : 1); }
   // Fig. 19 (wall_check): a particle must be reachable from the centre.
   void Seed(const Eigen::Vector2d& centre, double sigma_m, double heading_sigma_rad,

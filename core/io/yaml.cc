@@ -16,10 +16,11 @@ class Converter {
 
   absl::Status Convert(const YAML::Node& in, int depth, int parent_line, YamlNode* out) {
     out->line = in.Mark().is_null() ? parent_line : in.Mark().line + 1;
-    if (depth > kMaxYamlDepth) return Error(out->line, absl::StrCat("nested deeper than ", kMaxYamlDepth, " levels"));
+    if (depth > kMaxYamlDepth)
+      return Error(out->line, absl::StrCat("nested deeper than ", kMaxYamlDepth, " levels"));
     if (++nodes_ > kMaxYamlNodes)
-      return Error(out->line, absl::StrCat("more than ", kMaxYamlNodes,
-                                            " nodes (aliases expanded)"));
+      return Error(out->line,
+                   absl::StrCat("more than ", kMaxYamlNodes, " nodes (aliases expanded)"));
     switch (in.Type()) {
       case YAML::NodeType::Undefined:
       case YAML::NodeType::Null:

@@ -178,7 +178,10 @@ namespace headway {
 
 template <typename Self, typename Archive>
 void MadgwickAhrs::Serialize(Self& self, Archive& a) {
-  a(self.q_, self.bias_, self.last_t_ns_, self.start_t_ns_, self.rejected_for_s_, self.diag_.initialised, self.diag_.magnetic_rejected, self.diag_.accel_rejected, self.diag_.reference_field_ut, self.diag_.reference_dip_deg, self.diag_.mag_updates, self.diag_.mag_rejections, self.diag_.recoveries);
+  a(self.q_, self.bias_, self.last_t_ns_, self.start_t_ns_, self.rejected_for_s_,
+    self.diag_.initialised, self.diag_.magnetic_rejected, self.diag_.accel_rejected,
+    self.diag_.reference_field_ut, self.diag_.reference_dip_deg, self.diag_.mag_updates,
+    self.diag_.mag_rejections, self.diag_.recoveries);
 }
 
 void MadgwickAhrs::SaveState(StateWriter* w) const { Serialize(*this, *w); }

@@ -104,7 +104,9 @@ namespace headway {
 
 template <typename Self, typename Archive>
 void StepDetector::Serialize(Self& self, Archive& a) {
-  a(self.last_t_ns_, self.started_, self.lp_, self.mean_, self.prev_, self.prev2_, self.prev_t_ns_, self.valley_, self.amplitude_, self.last_step_ns_, self.intervals_s_, self.sum_, self.sum2_, self.min_, self.max_, self.n_, self.steps_);
+  a(self.last_t_ns_, self.started_, self.lp_, self.mean_, self.prev_, self.prev2_, self.prev_t_ns_,
+    self.valley_, self.amplitude_, self.last_step_ns_, self.intervals_s_, self.sum_, self.sum2_,
+    self.min_, self.max_, self.n_, self.steps_);
 }
 
 void StepDetector::SaveState(StateWriter* w) const { Serialize(*this, *w); }

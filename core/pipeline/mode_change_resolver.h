@@ -94,8 +94,7 @@ class ModeChangeResolver {
   // The mode memory, kept apart: snapshots written before it end before it.
   template <typename Self, typename Archive>
   static void SerializeMemory(Self& m, Archive& a) {
-    for (size_t i = 0; i < m.offset_left_rad_.size(); ++i)
-      a(m.offset_left_rad_[i], m.left_ns_[i]);
+    for (size_t i = 0; i < m.offset_left_rad_.size(); ++i) a(m.offset_left_rad_[i], m.left_ns_[i]);
   }
 
  private:

@@ -354,9 +354,11 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   in.turning = turning;
   mode_change_.BeforeStep(step.t_ns, base, *filter_);
   filter_->OnStep(in);
-  mode_change_.Record({step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning});
+  mode_change_.Record(
+      {step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning});
   const bool labels = mpf_ && options_.mpf.motion_labels;
-  const ModeChangeResolver::Outcome mc = mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr);
+  const ModeChangeResolver::Outcome mc =
+      mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr);
   stats_.mode_offsets += mc.offset;
   stats_.mode_offsets_remembered += mc.remembered;
   stats_.mode_replays += mc.replayed;

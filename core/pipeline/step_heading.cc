@@ -48,10 +48,9 @@ StepHeading::Step StepHeading::OnStep(bool cycle, double map_from_magnetic_rad) 
 std::optional<double> StepHeading::Feedback(const filter::FilterEstimate& fe, bool turning) {
   if (!o_.feedback || turning || !(fe.heading_std_rad < o_.max_heading_std_rad))
     return std::nullopt;
-  const double shift =
-      std::clamp(correction_rad_ + (1 - o_.smoothing.alpha) * fe.heading_bias_rad,
-                 -o_.max_feedback_rad, o_.max_feedback_rad) -
-      correction_rad_;
+  const double shift = std::clamp(correction_rad_ + (1 - o_.smoothing.alpha) * fe.heading_bias_rad,
+                                  -o_.max_feedback_rad, o_.max_feedback_rad) -
+                       correction_rad_;
   correction_rad_ += shift;
   return shift;
 }

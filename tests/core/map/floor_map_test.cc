@@ -75,7 +75,8 @@ TEST(YamlTest, DeepNestingIsRefusedAndManyKeysParse) {
   EXPECT_NE(flow.status().message().find("nested deeper than 64"), std::string::npos)
       << flow.status();
   // Deeper than our limit, within yaml-cpp's.
-  auto seventy = io::ParseYaml("a: " + std::string(70, '[') + std::string(70, ']') + "\n", "d.yaml");
+  auto seventy =
+      io::ParseYaml("a: " + std::string(70, '[') + std::string(70, ']') + "\n", "d.yaml");
   ASSERT_FALSE(seventy.ok());
   EXPECT_NE(seventy.status().message().find("d.yaml:1: nested deeper than 64"), std::string::npos)
       << seventy.status();
