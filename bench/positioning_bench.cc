@@ -3,13 +3,19 @@
 //   BM_PipelineRealTime the whole per-user pipeline on a 100 Hz simulated walk;
 //                       the "rtf" counter is simulated seconds per wall second
 //   BM_SessionMemory    heap bytes one session holds (500-particle MPF)
+//   BM_RadioLocate      one Wi-Fi fingerprint fix against a floor's radio map
+//                       of N survey scans (ILC-like: ~100 of 600 access points
+//                       heard per scan); "map_bytes" is the map's heap size
 #include <malloc.h>
+
+#include <random>
 
 #include "benchmark/benchmark.h"
 #include "core/eval/positioning.h"
 #include "core/filter/mpf.h"
 #include "core/geometry.h"
 #include "core/map/floor_map.h"
+#include "core/radio/radio_map.h"
 #include "core/sim/office.h"
 
 // Live heap bytes (glibc's allocator statistics), for the memory figure.
@@ -125,6 +131,42 @@ void BM_SessionMemory(benchmark::State& state) {
   state.counters["snapshot_KiB"] = static_cast<double>(snapshot) / 1024;
 }
 BENCHMARK(BM_SessionMemory)->Iterations(1)->Unit(benchmark::kMillisecond);
+
+BeaconScan RandomScan(std::mt19937_64* rng, int64_t t_ns) {
+  std::uniform_int_distribution<int> ap(0, 599);
+  std::uniform_real_distribution<double> rssi(-95, -40);
+  BeaconScan scan;
+  scan.t_ns = t_ns;
+  for (int i = 0; i < 100; ++i) {
+    BeaconObservation o;
+    o.t_ns = t_ns;
+    o.id = "ap" + std::to_string(ap(*rng));
+    o.kind = BeaconKind::kWifi;
+    o.rssi_dbm = rssi(*rng);
+    scan.observations.push_back(o);
+  }
+  return scan;
+}
+
+void BM_RadioLocate(benchmark::State& state) {
+  std::mt19937_64 rng(1);
+  const int64_t before = LiveHeapBytes();
+  auto map = std::make_unique<radio::RadioMap>();
+  for (int i = 0; i < state.range(0); ++i)
+    map->Add(RandomScan(&rng, 0), Eigen::Vector2d(i % 60, i / 60), 0);
+  const int64_t map_bytes = LiveHeapBytes() - before;
+  std::vector<BeaconScan> queries;
+  for (int i = 0; i < 64; ++i) queries.push_back(RandomScan(&rng, 0));
+  size_t q = 0, fixes = 0;
+  for (auto _ : state) {
+    std::optional<BeaconFix> fix = map->Locate(queries[q++ % queries.size()]);
+    fixes += fix.has_value();
+    benchmark::DoNotOptimize(fix);
+  }
+  state.counters["map_bytes"] = static_cast<double>(map_bytes);
+  state.counters["fix_rate"] = static_cast<double>(fixes) / state.iterations();
+}
+BENCHMARK(BM_RadioLocate)->Arg(165)->Arg(2000)->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 }  // namespace headway

@@ -45,6 +45,9 @@ ABSL_FLAG(int64_t, bench_accuracy_walking_axis_steps,
 ABSL_FLAG(double, bench_accuracy_walking_average_steps,
           headway::eval::AccuracyOptions().walking_direction.average_steps,
           "suites inria, ilc: walking direction: averaging time constant, steps");
+ABSL_FLAG(std::string, bench_accuracy_radio, "",
+          "suite ilc: 'leave-one-out' adds mpf_radio, the MPF with Wi-Fi fingerprint fixes from "
+          "the other traces of each floor");
 ABSL_FLAG(std::string, bench_accuracy_filters,
           absl::StrJoin(headway::eval::AccuracyOptions().filters, ","),
           "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
@@ -130,6 +133,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   const int64_t axis_steps = absl::GetFlag(FLAGS_bench_accuracy_walking_axis_steps);
   o.walking_direction.average_steps = absl::GetFlag(FLAGS_bench_accuracy_walking_average_steps);
   const std::string filters = absl::GetFlag(FLAGS_bench_accuracy_filters);
+  o.radio = absl::GetFlag(FLAGS_bench_accuracy_radio);
   o.ablations = absl::GetFlag(FLAGS_bench_accuracy_ablations);
   o.sim_seeds = static_cast<int>(seeds);
   o.walking_direction.axis_steps = static_cast<int>(std::clamp<int64_t>(axis_steps, 0, 100));

@@ -21,6 +21,7 @@ add_library(headway_core STATIC
   pipeline/mode_change_resolver.cc
   pipeline/pipeline.cc
   pipeline/step_heading.cc
+  radio/radio_map.cc
   state_io.cc
   pedestrian/madgwick_ahrs.cc
   map/extraction.cc

@@ -51,6 +51,7 @@ headway_test(beacon_fix_test core/filter/beacon_fix_test.cc)
 headway_test(mpf_test core/filter/mpf_test.cc)
 headway_test(baselines_test core/filter/baselines_test.cc)
 headway_test(pipeline_test core/pipeline/pipeline_test.cc)
+headway_test(radio_map_test core/radio/radio_map_test.cc)
 headway_test(step_heading_test core/pipeline/step_heading_test.cc)
 headway_test(mode_change_resolver_test core/pipeline/mode_change_resolver_test.cc)
 

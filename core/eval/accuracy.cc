@@ -35,6 +35,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("calibration must be auto, folder or none, got '", calibration, "'");
     return false;
   }
+  if (!radio.empty() && radio != "leave-one-out") {
+    *error = absl::StrCat("radio must be leave-one-out or empty, got '", radio, "'");
+    return false;
+  }
   if (ahrs != "madgwick" && ahrs != "eskf") {
     *error = absl::StrCat("ahrs must be madgwick or eskf, got '", ahrs, "'");
     return false;

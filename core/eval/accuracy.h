@@ -38,6 +38,10 @@ struct AccuracyOptions {
   // Suites inria, ilc: the AHRS design, madgwick or eskf (heading figures;
   // positioning uses the pipeline's).
   std::string ahrs = "madgwick";
+  // Suite ilc: "leave-one-out" adds the MPF with Wi-Fi fingerprint fixes
+  // (mpf_radio), each trace's radio map built from the other traces of its
+  // floor only; "" = none.
+  std::string radio;
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
   StepDetectorSettings step_detector;
   // Suites inria, ilc: the walking-direction estimator's settings.

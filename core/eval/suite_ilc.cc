@@ -1,6 +1,50 @@
 #include "core/eval/suite_util.h"
 
 namespace headway::eval::suite {
+namespace {
+
+bool IsWifi(const BeaconScan& scan) {
+  return !scan.observations.empty() && scan.observations.front().kind == BeaconKind::kWifi;
+}
+
+// One trace as a radio survey: its waypoints and Wi-Fi scans.
+struct Survey {
+  std::vector<radio::SurveyPoint> walk;
+  std::vector<BeaconScan> scans;
+};
+
+absl::StatusOr<Survey> ReadSurvey(const fs::path& trace) {
+  absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
+  if (!wps.ok()) return wps.status();
+  Survey survey;
+  for (const io::IlcWaypoint& w : *wps) survey.walk.push_back({w.t_ns, {w.x_m, w.y_m}});
+  absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
+  if (!reader.ok()) return reader.status();
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = (*reader)->Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) break;
+    if (auto* scan = std::get_if<BeaconScan>(&e); scan && IsWifi(*scan))
+      survey.scans.push_back(std::move(*scan));
+  }
+  return survey;
+}
+
+// The radio map of a floor from every survey but one (the trace under test).
+radio::RadioMap MapWithout(const std::vector<Survey>& surveys, size_t left_out) {
+  radio::RadioMap map;
+  for (size_t i = 0; i < surveys.size(); ++i) {
+    if (i == left_out) continue;
+    for (const BeaconScan& scan : surveys[i].scans) {
+      if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(surveys[i].walk, scan.t_ns))
+        map.Add(scan, *at, 0);
+    }
+  }
+  return map;
+}
+
+}  // namespace
 
 absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Struct result;
@@ -22,6 +66,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
+  const bool radio = o.radio == "leave-one-out";
+  std::vector<double> radio_fix_err, radio_err_over_accuracy;
+  int64_t radio_scans = 0, radio_fixes = 0, radio_map_prints = 0, radio_maps = 0;
   std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err,
       all_direction_err;
   std::vector<double> length_ratio_eq10, length_ratio_weinberg;
@@ -43,7 +90,18 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       map_context.emplace(*floor_map);
     }
     int color = 0;
-    for (const fs::path& trace : SortedEntries(floor_dir / "path_data_files", false, ".txt")) {
+    const std::vector<fs::path> trace_files =
+        SortedEntries(floor_dir / "path_data_files", false, ".txt");
+    std::vector<Survey> surveys;
+    if (radio) {
+      for (const fs::path& trace : trace_files) {
+        absl::StatusOr<Survey> survey = ReadSurvey(trace);
+        if (!survey.ok()) return survey.status();
+        surveys.push_back(*std::move(survey));
+      }
+    }
+    for (size_t trace_index = 0; trace_index < trace_files.size(); ++trace_index) {
+      const fs::path& trace = trace_files[trace_index];
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
       if (!wps.ok()) return wps.status();
       // No calibration capture exists for these phones: use Android's
@@ -187,6 +245,39 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
             canvas.DrawSeries(est);
           }
         }
+        if (radio) {
+          // The MPF with fixes from the floor's other traces' radio map in
+          // place of this trace's Wi-Fi scans.
+          const radio::RadioMap map = MapWithout(surveys, trace_index);
+          radio_map_prints += static_cast<int64_t>(map.size());
+          ++radio_maps;
+          std::vector<SensorEvent> with_fixes;
+          with_fixes.reserve(events.size());
+          for (const SensorEvent& ev : events) {
+            const auto* scan = std::get_if<BeaconScan>(&ev);
+            if (scan == nullptr || !IsWifi(*scan)) {
+              with_fixes.push_back(ev);
+              continue;
+            }
+            ++radio_scans;
+            std::optional<BeaconFix> fix = map.Locate(*scan);
+            if (!fix) continue;
+            ++radio_fixes;
+            if (std::optional<Eigen::Vector2d> at =
+                    radio::PlaceAt(surveys[trace_index].walk, scan->t_ns)) {
+              radio_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
+              radio_err_over_accuracy.push_back(radio_fix_err.back() / fix->accuracy_m);
+            }
+            with_fixes.push_back(*fix);
+          }
+          PositioningInput with_radio = in;
+          with_radio.events = &with_fixes;
+          const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
+          absl::StatusOr<PositioningRun> prun =
+              RunPositioning(with_radio, *map_context, &*modes, mpf, phone_calibrated);
+          if (!prun.ok()) return prun.status();
+          table.Add(mpf.name, *prun, &seq);
+        }
       }
       Set(&seq, "name", trace.stem().string());
       Set(&seq, "floor", floor->name);
@@ -241,6 +332,17 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "step_length_ratio_median_eq10", ComputeErrorStats(length_ratio_eq10).p50);
   Set(summary, "step_length_ratio_median_weinberg", ComputeErrorStats(length_ratio_weinberg).p50);
   table.Write(summary);
+  if (radio) {
+    // The radio fixes alone, at the surveyed track interpolated to each scan.
+    Struct* r = Child(summary, "radio");
+    Set(r, "scans", static_cast<double>(radio_scans));
+    Set(r, "fixes", static_cast<double>(radio_fixes));
+    Set(r, "map_scans_mean", radio_maps ? static_cast<double>(radio_map_prints) / radio_maps : 0.0);
+    SetStats(r, "fix_error_", ComputeErrorStats(radio_fix_err), "m");
+    // Is the stated accuracy honest? Error / stated 1-sigma radius: for a 2-D
+    // Gaussian the median is 1.18.
+    Set(r, "error_over_accuracy_median", ComputeErrorStats(radio_err_over_accuracy).p50);
+  }
   if (!o.plots_dir.empty()) {
     absl::Status st =
         WriteCdfPlot((fs::path(o.plots_dir) / "ilc_position_error_cdf.png").string(),

@@ -32,6 +32,7 @@
 #include "core/pedestrian/madgwick_ahrs.h"
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
+#include "core/radio/radio_map.h"
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
 #include "google/protobuf/util/json_util.h"

@@ -165,6 +165,28 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
 }
 
+// Radio leave-one-out: every trace's map comes from the other traces of its
+// floor, so a trace's own scans never locate it.
+TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  AccuracyOptions o;
+  o.suite = "ilc";
+  o.data_dir = root;
+  o.filters = {"mpf"};
+  o.radio = "leave-one-out";
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  const double scans = Num(*r, {"summary", "radio", "scans"});
+  EXPECT_GT(scans, 100);
+  EXPECT_GT(Num(*r, {"summary", "radio", "fixes"}), 0.5 * scans);
+  EXPECT_GT(Num(*r, {"summary", "filters", "mpf_radio", "n"}), 50);
+  EXPECT_GT(Num(*r, {"summary", "radio", "fix_error_p50_m"}), 0);
+  o.radio = "everything";
+  std::string error;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("leave-one-out"), std::string::npos);
+}
+
 // StepLengthModel's defaults were fitted this way for the positioning's
 // step detector: the fit must reproduce them (16 walkers x 4 modes). The
 // cadence spans little (1.5-2.2 Hz), so alpha and gamma trade along a

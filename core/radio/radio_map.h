@@ -1,0 +1,83 @@
+// Radio fingerprints: positions from Wi-Fi (or BLE) scans by weighted
+// k-nearest neighbours among survey scans of known position. A floor's
+// radio map is the survey: scans taken while walking between surveyed
+// points, each placed where the walker was when it was taken.
+//
+// Android answers a scan request with cached results for access points it
+// did not hear again, marked with when they were last seen: those stale
+// entries are dropped (max_age_s), in the survey and in the query alike.
+#ifndef HEADWAY_CORE_RADIO_RADIO_MAP_H_
+#define HEADWAY_CORE_RADIO_RADIO_MAP_H_
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/container/flat_hash_map.h"
+#include "core/io/sensor_stream.h"
+#include "core/types.h"
+
+namespace headway::radio {
+
+struct RadioMapSettings {
+  // Entries last seen this long before their scan are stale, s.
+  double max_age_s = 5;
+  int k = 5;                    // neighbours averaged
+  double missing_dbm = -100;    // an access point heard on one side only
+  int min_common = 3;           // access points a neighbour must share with the scan
+  double min_accuracy_m = 2.0;  // floor of the fix's stated 1-sigma radius
+  bool IsValid(std::string* error) const;
+};
+
+class RadioMap {
+ public:
+  explicit RadioMap(RadioMapSettings settings = {}) : s_(settings) {}
+
+  // One survey scan taken at xy_m on `floor`. Scans with no fresh entry are
+  // ignored.
+  void Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor);
+  size_t size() const { return prints_.size(); }
+  size_t access_points() const { return ids_.size(); }
+
+  // The fix for a scan: the weighted mean of the k nearest survey scans in
+  // signal space (weights 1 / distance), its accuracy the weighted spread of
+  // those neighbours (at least min_accuracy_m). nullopt when fewer than one
+  // survey scan shares min_common fresh access points with it.
+  std::optional<BeaconFix> Locate(const BeaconScan& scan) const;
+
+ private:
+  // Access point index -> RSSI, sorted by index.
+  using Signature = std::vector<std::pair<uint32_t, float>>;
+  struct Print {
+    Eigen::Vector2d xy_m;
+    int floor;
+    Signature signature;
+  };
+  // The fresh entries of a scan. Access points the map does not know are
+  // added to *add_to (the survey) or skipped (null: a query).
+  Signature Fresh(const BeaconScan& scan, absl::flat_hash_map<std::string, uint32_t>* add_to) const;
+  // RMS difference over the access points either side heard; -1 when they
+  // share fewer than min_common.
+  double Distance(const Signature& a, const Signature& b) const;
+
+  RadioMapSettings s_;
+  absl::flat_hash_map<std::string, uint32_t> ids_;
+  std::vector<Print> prints_;
+};
+
+// A survey walk: the surveyed points and when the walker was at each.
+struct SurveyPoint {
+  int64_t t_ns;
+  Eigen::Vector2d xy_m;
+};
+// Where the walker was at t_ns, walking straight and steadily between the
+// surveyed points around it; nullopt before the first or after the last.
+// `walk` is sorted by time.
+std::optional<Eigen::Vector2d> PlaceAt(const std::vector<SurveyPoint>& walk, int64_t t_ns);
+
+}  // namespace headway::radio
+
+#endif  // HEADWAY_CORE_RADIO_RADIO_MAP_H_

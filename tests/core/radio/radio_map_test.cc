@@ -1,0 +1,142 @@
+#include "core/radio/radio_map.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "gtest/gtest.h"
+
+namespace headway::radio {
+namespace {
+
+constexpr int64_t kSecond = 1'000'000'000;
+
+// A 60 x 40 m floor with an access point every 15 m; RSSI falls off with
+// log distance, with seeded shadowing noise.
+class Venue {
+ public:
+  explicit Venue(uint64_t seed) : rng_(seed) {
+    for (double x = 0; x <= 60; x += 15)
+      for (double y = 0; y <= 40; y += 15) aps_.emplace_back(x, y);
+  }
+  BeaconScan Scan(const Eigen::Vector2d& at, int64_t t_ns, double noise_db = 2) {
+    std::normal_distribution<double> noise(0, noise_db);
+    BeaconScan scan;
+    scan.t_ns = t_ns;
+    for (size_t i = 0; i < aps_.size(); ++i) {
+      const double d = std::max(1.0, (aps_[i] - at).norm());
+      const double rssi = -40 - 25 * std::log10(d) + noise(rng_);
+      if (rssi < -95) continue;  // not heard
+      BeaconObservation o;
+      o.t_ns = t_ns;
+      o.id = absl::StrCat("ap", i);
+      o.kind = BeaconKind::kWifi;
+      o.rssi_dbm = rssi;
+      scan.observations.push_back(o);
+    }
+    return scan;
+  }
+
+ private:
+  std::mt19937_64 rng_;
+  std::vector<Eigen::Vector2d> aps_;
+};
+
+TEST(RadioMapTest, LocatesScansInADenselySurveyedFloor) {
+  Venue venue(1);
+  RadioMap map;
+  for (double x = 0; x <= 60; x += 1)
+    for (double y = 0; y <= 40; y += 1) map.Add(venue.Scan({x, y}, 0), {x, y}, 0);
+  EXPECT_EQ(map.access_points(), 15u);
+  std::mt19937_64 rng(2);
+  std::uniform_real_distribution<double> ux(2, 58), uy(2, 38);
+  std::vector<double> err;
+  int honest = 0;
+  for (int i = 0; i < 200; ++i) {
+    const Eigen::Vector2d at(ux(rng), uy(rng));
+    std::optional<BeaconFix> fix = map.Locate(venue.Scan(at, 0));
+    ASSERT_TRUE(fix.has_value());
+    err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - at).norm());
+    EXPECT_GE(fix->accuracy_m, RadioMapSettings().min_accuracy_m);
+    honest += err.back() <= 2 * fix->accuracy_m;
+  }
+  std::sort(err.begin(), err.end());
+  EXPECT_LT(err[err.size() / 2], 2.0);  // median
+  EXPECT_GT(honest, 150);               // the stated radius is not overconfident
+}
+
+TEST(RadioMapTest, StaleEntriesAreNotTakenForNewOnes) {
+  Venue venue(3);
+  RadioMap map;
+  for (double x = 0; x <= 60; x += 2) map.Add(venue.Scan({x, 20}, 100 * kSecond), {x, 20}, 0);
+  const size_t prints = map.size();
+  // A survey scan whose entries were all last seen 10 s before it adds nothing.
+  BeaconScan cached = venue.Scan({30, 20}, 100 * kSecond);
+  cached.t_ns += 10 * kSecond;
+  map.Add(cached, {30, 20}, 0);
+  EXPECT_EQ(map.size(), prints);
+  // Nor does it locate anything.
+  EXPECT_FALSE(map.Locate(cached).has_value());
+  // The same scan, fresh, does.
+  cached.t_ns -= 10 * kSecond;
+  EXPECT_TRUE(map.Locate(cached).has_value());
+}
+
+TEST(RadioMapTest, TooFewSharedAccessPointsGiveNoFix) {
+  Venue venue(4);
+  RadioMap map;
+  map.Add(venue.Scan({30, 20}, 0), {30, 20}, 0);
+  BeaconScan strangers;
+  strangers.t_ns = 0;
+  for (int i = 0; i < 10; ++i) {
+    BeaconObservation o;
+    o.id = absl::StrCat("elsewhere", i);
+    o.rssi_dbm = -60;
+    strangers.observations.push_back(o);
+  }
+  EXPECT_FALSE(map.Locate(strangers).has_value());
+  EXPECT_FALSE(RadioMap().Locate(venue.Scan({30, 20}, 0)).has_value());  // an empty map
+}
+
+TEST(RadioMapTest, TheFloorIsTheOneMostWeightIsOn) {
+  Venue venue(5);
+  RadioMap map;
+  for (double x = 0; x <= 60; x += 1) {
+    map.Add(venue.Scan({x, 10}, 0), {x, 10}, 0);
+    // Floor 1 hears the same access points 20 dB weaker.
+    BeaconScan upstairs = venue.Scan({x, 10}, 0);
+    for (BeaconObservation& o : upstairs.observations) o.rssi_dbm -= 20;
+    map.Add(upstairs, {x, 10}, 1);
+  }
+  BeaconScan q = venue.Scan({20, 10}, 0);
+  EXPECT_EQ(map.Locate(q)->floor, 0);
+  for (BeaconObservation& o : q.observations) o.rssi_dbm -= 20;
+  EXPECT_EQ(map.Locate(q)->floor, 1);
+}
+
+TEST(RadioMapTest, SurveyScansArePlacedAlongTheWalk) {
+  const std::vector<SurveyPoint> walk = {
+      {0, {0, 0}}, {10 * kSecond, {10, 0}}, {20 * kSecond, {10, 5}}};
+  EXPECT_FALSE(PlaceAt(walk, -1).has_value());
+  EXPECT_FALSE(PlaceAt(walk, 21 * kSecond).has_value());
+  EXPECT_TRUE(PlaceAt(walk, 0)->isApprox(Eigen::Vector2d(0, 0)));
+  EXPECT_TRUE(PlaceAt(walk, 5 * kSecond)->isApprox(Eigen::Vector2d(5, 0)));
+  EXPECT_TRUE(PlaceAt(walk, 16 * kSecond)->isApprox(Eigen::Vector2d(10, 3)));
+  EXPECT_TRUE(PlaceAt(walk, 20 * kSecond)->isApprox(Eigen::Vector2d(10, 5)));
+}
+
+TEST(RadioMapTest, SettingsAreChecked) {
+  std::string error;
+  EXPECT_TRUE(RadioMapSettings().IsValid(&error));
+  RadioMapSettings s;
+  s.k = 0;
+  EXPECT_FALSE(s.IsValid(&error));
+  EXPECT_NE(error.find("k must"), std::string::npos);
+  s = RadioMapSettings();
+  s.missing_dbm = 5;
+  EXPECT_FALSE(s.IsValid(&error));
+}
+
+}  // namespace
+}  // namespace headway::radio
