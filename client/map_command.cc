@@ -131,11 +131,16 @@ int ImportIlc(int argc, char** argv) {
   const double resolution = absl::GetFlag(FLAGS_map_import_ilc_resolution);
   absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
   if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
+  // The floor's accessible paths (eqs. (5)-(6)): the skeleton of the free
+  // area, as `map build` extracts it.
+  absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(*m);
+  if (!x.ok()) return Fail("import-ilc", x.status(), kExitFailure);
+  m->paths = x->paths;
   if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
     return Fail("import-ilc", s, kExitFailure);
   }
-  std::printf("wrote %s: %d x %d px, %zu walls\n", out.c_str(), m->image.cols, m->image.rows,
-              m->walls.size());
+  std::printf("wrote %s: %d x %d px, %zu walls, %zu paths\n", out.c_str(), m->image.cols,
+              m->image.rows, m->walls.size(), m->paths.size());
   return kExitOk;
 }
 

@@ -74,7 +74,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   std::vector<double> length_ratio_eq10, length_ratio_weinberg;
   int64_t all_steps = 0;
   int64_t traces = 0, waypoints_total = 0, waypoints_inside = 0;
-  int64_t waypoints_checked = 0, waypoints_free = 0;
+  int64_t waypoints_checked = 0, waypoints_free = 0, map_paths = 0;
   for (const fs::path& floor_dir : floors) {
     absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(floor_dir.string());
     if (!floor.ok()) return floor.status();
@@ -84,6 +84,12 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     absl::StatusOr<map::FloorMap> floor_map = io::FloorMapFromIlc(*floor);
     std::optional<filter::MapContext> map_context;
     if (floor_map.ok()) {
+      // Imported floors carry no paths: the accessible area's skeleton
+      // (as `headway map build` extracts it, default settings) gives them.
+      absl::StatusOr<map::Extraction> extracted = map::ExtractWallsAndPaths(*floor_map);
+      if (!extracted.ok()) return extracted.status();
+      floor_map->paths = extracted->paths;
+      map_paths += static_cast<int64_t>(floor_map->paths.size());
       floor_map->declination_deg = kIlcDeclinationDeg;
       floor_map->field_ut = kIlcFieldUt;
       floor_map->dip_deg = kIlcDipDeg;
@@ -310,6 +316,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", static_cast<double>(traces));
   Set(summary, "floors", static_cast<double>(floors.size()));
+  Set(summary, "map_paths", static_cast<double>(map_paths));  // extracted, all floors
   Set(summary, "waypoints", static_cast<double>(waypoints_total));
   // Waypoints in the accessible area (GeoJSON outline minus shops).
   Set(summary, "waypoints_accessible_fraction",
