@@ -22,6 +22,7 @@ add_executable(headway
   locate_command.cc
   replay_command.cc
   map_command.cc
+  radiomap_command.cc
   sim_command.cc
   train_modes_command.cc
   tune_steps_command.cc

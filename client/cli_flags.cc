@@ -138,4 +138,15 @@ std::string Usage(const Subcommand& cmd) {
   return out;
 }
 
+std::optional<int> NeedArgument(const Subcommand& cmd, int argc, char** argv,
+                                const char* usage_line) {
+  if (argc >= 4 && argv[3][0] != '-') return std::nullopt;
+  if (argc >= 4 && std::string(argv[3]) == "--help") {
+    std::fputs(Usage(cmd).c_str(), stdout);
+    return 0;
+  }
+  std::fprintf(stderr, "usage: %s\n", usage_line);
+  return 2;
+}
+
 }  // namespace headway::cli

@@ -43,6 +43,11 @@ absl::Status ParseFlags(const Subcommand& cmd, int argc, char** argv, int first,
 // command with (0 for --help, 2 for a bad command line), or nullopt to go on.
 std::optional<int> ParseFlagsOrExitCode(const Subcommand& cmd, int argc, char** argv, int first);
 std::string Usage(const Subcommand& cmd);
+// For `headway GROUP VERB ARG [flags]`: nullopt when argv[3] is the
+// argument; else the exit code after printing the usage (for --help, to
+// stdout) or `usage_line` (to stderr).
+std::optional<int> NeedArgument(const Subcommand& cmd, int argc, char** argv,
+                                const char* usage_line);
 
 }  // namespace headway::cli
 

@@ -30,6 +30,7 @@ int RunTrainModesCommand(int argc, char** argv);
 int RunTuneStepsCommand(int argc, char** argv);
 int RunCalibCommand(int argc, char** argv);
 int RunMapCommand(int argc, char** argv);
+int RunRadiomapCommand(int argc, char** argv);
 
 // Exit codes.
 inline constexpr int kExitOk = 0;

@@ -38,18 +38,6 @@ ABSL_FLAG(bool, map_build_replace, false, "replace the input's walls and paths")
 namespace headway::cli {
 namespace {
 
-// `headway map VERB INPUT [flags]`: the usage line when INPUT is missing,
-// the flags' usage for --help; nullopt when there is an INPUT to go on with.
-std::optional<int> NeedInput(const Subcommand& cmd, int argc, char** argv, const char* usage) {
-  if (argc >= 4 && argv[3][0] != '-') return std::nullopt;
-  if (argc >= 4 && std::string(argv[3]) == "--help") {
-    std::fputs(Usage(cmd).c_str(), stdout);
-    return kExitOk;
-  }
-  std::fprintf(stderr, "usage: %s\n", usage);
-  return kExitUsage;
-}
-
 int Fail(const char* cmd, const absl::Status& s, int code) {
   std::fprintf(stderr, "headway map %s: %s\n", cmd, std::string(s.message()).c_str());
   return code;
@@ -85,7 +73,7 @@ int Info(int argc, char** argv, bool render) {
              : Subcommand{"headway map info", "map_info_",
                           "Loads a map descriptor (headway or ROS map_server) and prints what it "
                           "holds."};
-  if (std::optional<int> code = NeedInput(
+  if (std::optional<int> code = NeedArgument(
           cmd, argc, argv,
           render ? "headway map render MAP.yaml -o OUT.png" : "headway map info MAP.yaml"))
     return *code;
@@ -123,7 +111,7 @@ int ImportIlc(int argc, char** argv) {
       "image (free inside the outline, occupied inside shops).",
       {"o"}};
   if (std::optional<int> code =
-          NeedInput(cmd, argc, argv, "headway map import-ilc FLOOR_DIR -o OUT.yaml"))
+          NeedArgument(cmd, argc, argv, "headway map import-ilc FLOOR_DIR -o OUT.yaml"))
     return *code;
   const std::string dir = argv[3];
   if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
@@ -153,7 +141,8 @@ int Build(int argc, char** argv) {
       "descriptor (headway or ROS map_server YAML) or an ILC floor folder. Walls or paths\n"
       "the input already has are kept unless --replace.",
       {"o"}};
-  if (std::optional<int> code = NeedInput(cmd, argc, argv, "headway map build INPUT -o OUT.yaml"))
+  if (std::optional<int> code =
+          NeedArgument(cmd, argc, argv, "headway map build INPUT -o OUT.yaml"))
     return *code;
   const std::string input = argv[3];
   if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;

@@ -22,6 +22,7 @@ add_library(headway_core STATIC
   pipeline/pipeline.cc
   pipeline/step_heading.cc
   radio/radio_map.cc
+  radio/survey.cc
   state_io.cc
   pedestrian/madgwick_ahrs.cc
   map/extraction.cc

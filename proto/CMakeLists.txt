@@ -2,6 +2,7 @@
 # for *.hwlog. The gRPC service library arrives with the server API.
 set(HEADWAY_PROTOS
   headway/v1/hwlog.proto
+  headway/v1/radio.proto
   headway/v1/sensors.proto
   headway/v1/state.proto
 )

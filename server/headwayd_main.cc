@@ -18,6 +18,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
 #include "core/io/json.h"
+#include "core/radio/radio_map.h"
 #include "core/sim/office.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/grpcpp.h"
@@ -176,7 +177,20 @@ int main(int argc, char** argv) {
       if (e.path().extension() != ".yaml") continue;
       absl::StatusOr<headway::map::FloorMap> m = headway::map::LoadFloorMap(e.path().string());
       if (!m.ok()) return Fail(1, absl::StrCat("maps_dir: ", m.status().message()));
-      maps[e.path().stem().string()] = std::make_unique<headway::server::ServedMap>(*std::move(m));
+      auto served = std::make_unique<headway::server::ServedMap>(*std::move(m));
+      // Its radio map, when one was built beside it (headway radiomap build).
+      std::filesystem::path radio = e.path();
+      radio.replace_extension(".radio");
+      if (std::filesystem::exists(radio)) {
+        absl::StatusOr<headway::radio::RadioMap> r = headway::radio::RadioMap::Load(radio.string());
+        if (!r.ok()) return Fail(1, absl::StrCat("maps_dir: ", r.status().message()));
+        Log(LogLevel::kInfo, "radio_map",
+            {{"map", e.path().stem().string()},
+             {"scans", absl::StrCat(r->size())},
+             {"access_points", absl::StrCat(r->access_points())}});
+        served->context.radio = std::make_shared<headway::radio::RadioMap>(*std::move(r));
+      }
+      maps[e.path().stem().string()] = std::move(served);
     }
     if (ec) return Fail(2, absl::StrCat("maps_dir: ", dir, ": ", ec.message()));
   }

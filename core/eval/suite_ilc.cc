@@ -3,43 +3,11 @@
 namespace headway::eval::suite {
 namespace {
 
-bool IsWifi(const BeaconScan& scan) {
-  return !scan.observations.empty() && scan.observations.front().kind == BeaconKind::kWifi;
-}
-
-// One trace as a radio survey: its waypoints and Wi-Fi scans.
-struct Survey {
-  std::vector<radio::SurveyPoint> walk;
-  std::vector<BeaconScan> scans;
-};
-
-absl::StatusOr<Survey> ReadSurvey(const fs::path& trace) {
-  absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
-  if (!wps.ok()) return wps.status();
-  Survey survey;
-  for (const io::IlcWaypoint& w : *wps) survey.walk.push_back({w.t_ns, {w.x_m, w.y_m}});
-  absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
-  if (!reader.ok()) return reader.status();
-  SensorEvent e;
-  while (true) {
-    absl::StatusOr<bool> got = (*reader)->Next(&e);
-    if (!got.ok()) return got.status();
-    if (!*got) break;
-    if (auto* scan = std::get_if<BeaconScan>(&e); scan && IsWifi(*scan))
-      survey.scans.push_back(std::move(*scan));
-  }
-  return survey;
-}
-
 // The radio map of a floor from every survey but one (the trace under test).
-radio::RadioMap MapWithout(const std::vector<Survey>& surveys, size_t left_out) {
+radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t left_out) {
   radio::RadioMap map;
   for (size_t i = 0; i < surveys.size(); ++i) {
-    if (i == left_out) continue;
-    for (const BeaconScan& scan : surveys[i].scans) {
-      if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(surveys[i].walk, scan.t_ns))
-        map.Add(scan, *at, 0);
-    }
+    if (i != left_out) radio::AddSurvey(surveys[i], 0, &map);
   }
   return map;
 }
@@ -98,10 +66,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     int color = 0;
     const std::vector<fs::path> trace_files =
         SortedEntries(floor_dir / "path_data_files", false, ".txt");
-    std::vector<Survey> surveys;
+    std::vector<radio::Survey> surveys;
     if (radio) {
       for (const fs::path& trace : trace_files) {
-        absl::StatusOr<Survey> survey = ReadSurvey(trace);
+        absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(trace.string());
         if (!survey.ok()) return survey.status();
         surveys.push_back(*std::move(survey));
       }
@@ -261,7 +229,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           with_fixes.reserve(events.size());
           for (const SensorEvent& ev : events) {
             const auto* scan = std::get_if<BeaconScan>(&ev);
-            if (scan == nullptr || !IsWifi(*scan)) {
+            if (scan == nullptr || !radio::IsWifiScan(*scan)) {
               with_fixes.push_back(ev);
               continue;
             }

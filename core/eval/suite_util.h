@@ -34,6 +34,7 @@
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
 #include "core/radio/radio_map.h"
+#include "core/radio/survey.h"
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
 #include "google/protobuf/util/json_util.h"

@@ -18,6 +18,7 @@
 #include "core/map/path_constraint.h"
 #include "core/map/wall_index.h"
 #include "core/pedestrian/step_length.h"
+#include "core/radio/radio_map.h"
 #include "core/state_io.h"
 #include "core/types.h"
 
@@ -33,6 +34,9 @@ struct MapContext {
   map::PathConstraint paths;  // eqs. (5-6): paths.Apply(x, y, heading)
   bool has_paths = false;
   std::vector<map::MapBeacon> beacons;
+  // Wi-Fi / BLE fingerprints of the floor (null: none): raw scans of
+  // transmitters the map does not place are located against it.
+  std::shared_ptr<const radio::RadioMap> radio;
   // Map heading = magnetic heading + this (declination + north rotation).
   double map_from_magnetic_rad = 0;
   double field_ut = 0, dip_deg = 0;  // the site's field (0: unknown)

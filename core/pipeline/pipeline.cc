@@ -202,6 +202,10 @@ absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
 absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
   std::optional<BeaconFix> fix = filter::FixFromScan(scan, map_->beacons, options_.beacon_fix);
+  if (!fix && map_->radio) {
+    fix = map_->radio->Locate(scan);
+    if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();  // a survey of another floor plan
+  }
   if (!fix) {
     ++stats_.scans_unusable;
     return absl::OkStatus();

@@ -155,7 +155,8 @@ class Pipeline {
   // changing anything, so a bad batch can be refused whole.
   absl::Status CheckImu(const std::vector<ImuSample>& batch) const;
   absl::Status AddBeaconFix(const BeaconFix& fix);
-  // A raw scan: a fix from the map's beacons when enough of them are heard.
+  // A raw scan: a fix from the map's beacons when enough of them are heard,
+  // else from the floor's radio map (fingerprints) when it has one.
   absl::Status AddBeaconScan(const BeaconScan& scan);
   // What SetPose, AddBeaconFix and AddBeaconScan refuse, checked without
   // applying (they depend on the message alone).

@@ -2,6 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <fstream>
+
+#include "absl/strings/str_cat.h"
+#include "core/io/json.h"
+#include "headway/v1/radio.pb.h"
 
 namespace headway::radio {
 
@@ -119,6 +124,78 @@ std::optional<BeaconFix> RadioMap::Locate(const BeaconScan& scan) const {
               })->first;
   fix.accuracy_m = std::max(s_.min_accuracy_m, std::sqrt(spread2 / w_sum));
   return fix;
+}
+
+absl::Status RadioMap::Save(const std::string& path, const std::string& map_id) const {
+  v1::RadioMapFile f;
+  f.set_format_version(1);
+  f.set_map_id(map_id);
+  f.mutable_access_points()->Reserve(static_cast<int>(ids_.size()));
+  for (size_t i = 0; i < ids_.size(); ++i) f.add_access_points();
+  for (const auto& [id, index] : ids_) f.set_access_points(static_cast<int>(index), id);
+  for (const Print& p : prints_) {
+    v1::RadioPrint* out = f.add_prints();
+    out->set_x_m(p.xy_m.x());
+    out->set_y_m(p.xy_m.y());
+    out->set_floor(p.floor);
+    for (const auto& [ap, rssi] : p.signature) {
+      out->add_access_point(ap);
+      out->add_rssi_dbm(rssi);
+    }
+  }
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream o(tmp, std::ios::binary | std::ios::trunc);
+    if (!o || !f.SerializeToOstream(&o) || !o.flush())
+      return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write"));
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot write"));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<RadioMap> RadioMap::Load(const std::string& path, RadioMapSettings settings) {
+  absl::StatusOr<std::string> bytes = io::ReadFileToString(path, kMaxFileBytes);
+  if (!bytes.ok()) return bytes.status();
+  auto bad = [&path](const std::string& why) {
+    return absl::DataLossError(absl::StrCat(path, ": ", why));
+  };
+  v1::RadioMapFile f;
+  if (!f.ParseFromString(*bytes)) return bad("not a radio map, or truncated");
+  if (f.format_version() != 1)
+    return bad(
+        absl::StrCat("format_version ", f.format_version(), " is not one this build reads (1)"));
+  RadioMap map(settings);
+  for (int i = 0; i < f.access_points_size(); ++i) {
+    if (!map.ids_.emplace(f.access_points(i), static_cast<uint32_t>(i)).second)
+      return bad(
+          absl::StrCat("access point '", f.access_points(i).substr(0, 64), "' listed twice"));
+  }
+  for (int i = 0; i < f.prints_size(); ++i) {
+    const v1::RadioPrint& p = f.prints(i);
+    const std::string where = absl::StrCat("print ", i, ": ");
+    if (!(std::abs(p.x_m()) < 1e6 && std::abs(p.y_m()) < 1e6))
+      return bad(where + "position is not in map metres");
+    if (p.access_point_size() != p.rssi_dbm_size())
+      return bad(where + "access_point and rssi_dbm differ in length");
+    Print out{{p.x_m(), p.y_m()}, p.floor(), {}};
+    for (int k = 0; k < p.access_point_size(); ++k) {
+      if (p.access_point(k) >= static_cast<uint32_t>(f.access_points_size()))
+        return bad(where + "access point index out of range");
+      if (!(p.rssi_dbm(k) >= -200 && p.rssi_dbm(k) <= 50))
+        return bad(where + "RSSI is not a plausible dBm value");
+      out.signature.emplace_back(p.access_point(k), p.rssi_dbm(k));
+    }
+    std::sort(out.signature.begin(), out.signature.end());
+    if (std::adjacent_find(out.signature.begin(), out.signature.end(),
+                           [](const auto& a, const auto& b) { return a.first == b.first; }) !=
+        out.signature.end())
+      return bad(where + "an access point twice");
+    map.prints_.push_back(std::move(out));
+  }
+  return map;
 }
 
 std::optional<Eigen::Vector2d> PlaceAt(const std::vector<SurveyPoint>& walk, int64_t t_ns) {

@@ -17,6 +17,8 @@
 
 #include "Eigen/Core"
 #include "absl/container/flat_hash_map.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "core/io/sensor_stream.h"
 #include "core/types.h"
 
@@ -47,6 +49,13 @@ class RadioMap {
   // those neighbours (at least min_accuracy_m). nullopt when fewer than one
   // survey scan shares min_common fresh access points with it.
   std::optional<BeaconFix> Locate(const BeaconScan& scan) const;
+
+  // The map file (headway.v1.RadioMapFile, proto/headway/v1/radio.proto).
+  // Load refuses files over kMaxFileBytes and damaged ones (indices out of
+  // range, values that are not RSSI or map coordinates), naming the file.
+  static constexpr size_t kMaxFileBytes = 256 << 20;
+  absl::Status Save(const std::string& path, const std::string& map_id) const;
+  static absl::StatusOr<RadioMap> Load(const std::string& path, RadioMapSettings settings = {});
 
  private:
   // Access point index -> RSSI, sorted by index.

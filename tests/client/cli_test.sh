@@ -217,4 +217,49 @@ for _ in $(seq 50); do grep -q "event=listening_again" "$tmp/log" && break; slee
   { cat "$tmp/log"; fail "headwayd accepts again after running out of descriptors"; }
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
+# radiomap: a survey walk in ILC's format (waypoints and Wi-Fi lines with
+# their last-seen times) becomes a radio map that headwayd serves beside the
+# map descriptor.
+mkdir -p "$tmp/floor/path_data_files" "$tmp/maps"
+/usr/bin/python3 - "$tmp/floor/path_data_files/walk.txt" <<'PY'
+import math, sys
+t0 = 1574559495000
+with open(sys.argv[1], "w") as f:
+    f.write("#\tstartTime:%d\n" % t0)
+    for i in range(11):  # a waypoint every 5 s along y = 20, x = 5 ... 55
+        f.write("%d\tTYPE_WAYPOINT\t%f\t20.0\n" % (t0 + 5000 * i, 5.0 + 5 * i))
+    for k in range(1, 50):  # a scan every second
+        t = t0 + 1000 * k
+        x = 5.0 + 50.0 * k / 50
+        for ap in range(6):
+            d = max(1.0, math.hypot(x - 10 * ap, 20 - (5 if ap % 2 else 35)))
+            f.write("%d\tTYPE_WIFI\tnet\t02:00:00:00:00:%02d\t%d\t2412\t%d\n"
+                    % (t, ap, round(-40 - 25 * math.log10(d)), t - 100))
+        f.write("%d\tTYPE_WIFI\tnet\t02:00:00:00:00:99\t-60\t2412\t%d\n" % (t, t - 60000))
+PY
+"$headway" radiomap build "$tmp/floor" -o "$tmp/maps/office.radio" >"$tmp/out" ||
+  fail "radiomap build runs"
+grep -q "wrote .*: 49 survey scans of 49 read (1 traces), 6 access points" "$tmp/out" ||
+  { cat "$tmp/out"; fail "radiomap build places every scan and drops the stale access point"; }
+"$headway" radiomap info "$tmp/maps/office.radio" | grep -q "49 survey scans" ||
+  fail "radiomap info reads it back"
+set +e
+"$headway" radiomap build "$tmp/nowhere" -o "$tmp/x.radio" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "nowhere/path_data_files: no traces" "$tmp/err" || fail "radiomap build names a missing folder"
+"$headway" map office -o "$tmp/maps/office.yaml" >/dev/null
+"$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/maps" >"$tmp/log" 2>&1 &
+pid=$!
+for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+grep -q "event=radio_map.*map=office.*scans=49" "$tmp/log" ||
+  { cat "$tmp/log"; fail "headwayd loads the radio map beside the descriptor"; }
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
+head -c 50 "$tmp/maps/office.radio" >"$tmp/maps/broken.radio"
+cp "$tmp/maps/office.yaml" "$tmp/maps/broken.yaml"
+set +e
+"$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/maps" >"$tmp/log" 2>&1; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "broken.radio: not a radio map" "$tmp/log" ||
+  { cat "$tmp/log"; fail "headwayd refuses a damaged radio map by name"; }
 echo "cli_test: all checks passed"

@@ -8,6 +8,7 @@
 #include <limits>
 #include <random>
 
+#include "absl/strings/str_cat.h"
 #include "core/eval/positioning.h"
 #include "core/map/floor_map.h"
 #include "core/sim/office.h"
@@ -310,6 +311,44 @@ TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
   EXPECT_NE(back.step_model.alpha_m_per_hz, StepLengthModel().alpha_m_per_hz);  // learnt
   std::string err;
   EXPECT_TRUE(back.step_model.IsValid(&err)) << err;
+}
+
+// A Wi-Fi scan of transmitters the map does not place is located against
+// the floor's radio map, and starts the filter there.
+TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
+  auto scan_at = [](const Eigen::Vector2d& at, int64_t t_ns) {
+    BeaconScan scan;
+    scan.t_ns = t_ns;
+    for (int i = 0; i < 8; ++i) {
+      const Eigen::Vector2d ap(8.0 * i, i % 2 ? 5.0 : 30.0);
+      BeaconObservation o;
+      o.t_ns = t_ns;
+      o.id = absl::StrCat("02:00:00:00:00:0", i);
+      o.kind = BeaconKind::kWifi;
+      o.rssi_dbm = -40 - 25 * std::log10(std::max(1.0, (ap - at).norm()));
+      scan.observations.push_back(o);
+    }
+    return scan;
+  };
+  auto radio = std::make_shared<radio::RadioMap>();
+  for (double x = 2; x <= 58; x += 1) radio->Add(scan_at({x, 20}, 0), {x, 20}, 0);
+  filter::MapContext map = *map_;
+  Pipeline without(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  ASSERT_TRUE(without.AddBeaconScan(scan_at({30, 20}, 1)).ok());
+  EXPECT_FALSE(without.initialised());
+  EXPECT_EQ(without.stats().scans_unusable, 1);
+
+  map.radio = radio;
+  Pipeline with(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  ASSERT_TRUE(with.AddBeaconScan(scan_at({30, 20}, 1)).ok());
+  EXPECT_TRUE(with.initialised());
+  EXPECT_EQ(with.stats().scan_fixes, 1);
+  // A cached copy reported 10 s later is not a new scan: no fix.
+  BeaconScan cached = scan_at({30, 20}, 1);
+  cached.t_ns += 10'000'000'000;
+  ASSERT_TRUE(with.AddBeaconScan(cached).ok());
+  EXPECT_EQ(with.stats().scan_fixes, 1);
+  EXPECT_EQ(with.stats().scans_unusable, 1);
 }
 
 TEST(PipelineOptionsTest, ValidationNamesTheField) {

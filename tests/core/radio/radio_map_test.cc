@@ -4,8 +4,12 @@
 #include <cmath>
 #include <random>
 
+#include <fstream>
+
 #include "absl/strings/str_cat.h"
 #include "gtest/gtest.h"
+#include "headway/v1/radio.pb.h"
+#include "tests/test_util.h"
 
 namespace headway::radio {
 namespace {
@@ -124,6 +128,59 @@ TEST(RadioMapTest, SurveyScansArePlacedAlongTheWalk) {
   EXPECT_TRUE(PlaceAt(walk, 5 * kSecond)->isApprox(Eigen::Vector2d(5, 0)));
   EXPECT_TRUE(PlaceAt(walk, 16 * kSecond)->isApprox(Eigen::Vector2d(10, 3)));
   EXPECT_TRUE(PlaceAt(walk, 20 * kSecond)->isApprox(Eigen::Vector2d(10, 5)));
+}
+
+TEST(RadioMapTest, TheFileRoundTripsAndDamagedFilesAreRefused) {
+  Venue venue(6);
+  RadioMap map;
+  for (double x = 0; x <= 60; x += 3) map.Add(venue.Scan({x, 15}, 0), {x, 15}, 2);
+  const std::string dir = testing::ScratchDir();
+  const std::string path = dir + "/f.radio";
+  ASSERT_TRUE(map.Save(path, "f").ok());
+  absl::StatusOr<RadioMap> back = RadioMap::Load(path);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->size(), map.size());
+  EXPECT_EQ(back->access_points(), map.access_points());
+  for (double x : {5.0, 31.0, 52.0}) {
+    const BeaconScan q = venue.Scan({x, 15}, 0);
+    const std::optional<BeaconFix> a = map.Locate(q), b = back->Locate(q);
+    ASSERT_TRUE(a && b);
+    EXPECT_EQ(a->x_m, b->x_m);
+    EXPECT_EQ(a->y_m, b->y_m);
+    EXPECT_EQ(b->floor, 2);
+  }
+  auto write = [&](const v1::RadioMapFile& f) {
+    std::ofstream(path, std::ios::binary | std::ios::trunc) << f.SerializeAsString();
+  };
+  auto refused = [&](const char* expect) {
+    absl::StatusOr<RadioMap> r = RadioMap::Load(path);
+    ASSERT_FALSE(r.ok()) << expect;
+    EXPECT_NE(r.status().message().find(expect), std::string::npos) << r.status();
+    EXPECT_NE(r.status().message().find(path), std::string::npos) << r.status();
+  };
+  v1::RadioMapFile f;
+  f.set_format_version(1);
+  f.add_access_points("a");
+  v1::RadioPrint* p = f.add_prints();
+  p->add_access_point(1);  // out of range
+  p->add_rssi_dbm(-50);
+  write(f);
+  refused("index out of range");
+  p->set_access_point(0, 0);
+  p->set_rssi_dbm(0, 1e30f);
+  write(f);
+  refused("not a plausible dBm");
+  p->set_rssi_dbm(0, -50);
+  p->set_x_m(1e300);
+  write(f);
+  refused("not in map metres");
+  p->set_x_m(0);
+  f.set_format_version(7);
+  write(f);
+  refused("format_version 7");
+  std::ofstream(path, std::ios::binary | std::ios::trunc) << "\xff\xff\xff garbage";
+  refused("not a radio map");
+  EXPECT_EQ(RadioMap::Load(dir + "/missing.radio").status().code(), absl::StatusCode::kNotFound);
 }
 
 TEST(RadioMapTest, SettingsAreChecked) {

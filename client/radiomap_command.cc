@@ -1,0 +1,96 @@
+// headway radiomap build | info: a floor's radio map (Wi-Fi fingerprints).
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <string>
+
+#include "absl/flags/flag.h"
+#include "absl/strings/str_cat.h"
+#include "client/cli_flags.h"
+#include "client/commands.h"
+#include "core/radio/radio_map.h"
+#include "core/radio/survey.h"
+
+ABSL_FLAG(std::string, radiomap_build_o, "",
+          "radio map to write: <map id>.radio beside the map descriptor, for headwayd --maps_dir");
+ABSL_FLAG(std::string, radiomap_build_map_id, "",
+          "the map the survey is on (default: the folder's name)");
+
+namespace headway::cli {
+namespace {
+
+namespace fs = std::filesystem;
+
+int Fail(const char* verb, const absl::Status& s, int code) {
+  std::fprintf(stderr, "headway radiomap %s: %s\n", verb, std::string(s.message()).c_str());
+  return code;
+}
+
+int Build(int argc, char** argv) {
+  const Subcommand cmd{
+      "headway radiomap build",
+      "radiomap_build_",
+      "Builds a floor's radio map from survey walks: every Wi-Fi scan of the traces in an ILC\n"
+      "floor folder (FLOOR_DIR/path_data_files/*.txt), placed along the surveyed waypoints.\n"
+      "Entries Android reported from its cache (last seen over 5 s before the scan) are dropped.",
+      {"o"}};
+  if (std::optional<int> code =
+          NeedArgument(cmd, argc, argv, "headway radiomap build FLOOR_DIR -o OUT.radio"))
+    return *code;
+  const fs::path dir = argv[3];
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
+  std::string map_id = absl::GetFlag(FLAGS_radiomap_build_map_id);
+  if (map_id.empty()) map_id = dir.filename().string();
+  std::error_code ec;
+  std::vector<fs::path> traces;
+  for (const auto& e : fs::directory_iterator(dir / "path_data_files", ec)) {
+    if (e.path().extension() == ".txt") traces.push_back(e.path());
+  }
+  if (ec || traces.empty())
+    return Fail(
+        "build",
+        absl::NotFoundError(absl::StrCat((dir / "path_data_files").string(), ": no traces (*.txt)",
+                                         ec ? ": " + ec.message() : "")),
+        kExitFailure);
+  std::sort(traces.begin(), traces.end());
+  radio::RadioMap map;
+  size_t scans = 0;
+  for (const fs::path& t : traces) {
+    absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(t.string());
+    if (!survey.ok()) return Fail("build", survey.status(), kExitFailure);
+    scans += survey->scans.size();
+    radio::AddSurvey(*survey, 0, &map);
+  }
+  const std::string out = absl::GetFlag(FLAGS_radiomap_build_o);
+  if (absl::Status s = map.Save(out, map_id); !s.ok()) return Fail("build", s, kExitFailure);
+  std::printf(
+      "wrote %s: %zu survey scans of %zu read (%zu traces), %zu access points, %lld bytes\n",
+      out.c_str(), map.size(), scans, traces.size(), map.access_points(),
+      static_cast<long long>(fs::file_size(out, ec)));
+  return kExitOk;
+}
+
+int Info(int argc, char** argv) {
+  if (argc != 4 || argv[3][0] == '-') {
+    std::fprintf(stderr, "usage: headway radiomap info FILE.radio\n");
+    return argc >= 4 && !std::strcmp(argv[3], "--help") ? kExitOk : kExitUsage;
+  }
+  absl::StatusOr<radio::RadioMap> map = radio::RadioMap::Load(argv[3]);
+  if (!map.ok()) return Fail("info", map.status(), kExitFailure);
+  std::printf("%s: %zu survey scans, %zu access points\n", argv[3], map->size(),
+              map->access_points());
+  return kExitOk;
+}
+
+}  // namespace
+
+int RunRadiomapCommand(int argc, char** argv) {
+  if (argc >= 3 && !std::strcmp(argv[2], "build")) return Build(argc, argv);
+  if (argc >= 3 && !std::strcmp(argv[2], "info")) return Info(argc, argv);
+  const bool help = argc >= 3 && !std::strcmp(argv[2], "--help");
+  std::fprintf(help ? stdout : stderr,
+               "usage: headway radiomap build FLOOR_DIR -o OUT.radio | info FILE.radio\n");
+  return help ? kExitOk : kExitUsage;
+}
+
+}  // namespace headway::cli
