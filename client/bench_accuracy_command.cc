@@ -48,6 +48,12 @@ ABSL_FLAG(double, bench_accuracy_walking_average_steps,
 ABSL_FLAG(std::string, bench_accuracy_radio, "",
           "suite ilc: 'leave-one-out' adds mpf_radio, the MPF with Wi-Fi fingerprint fixes from "
           "the other traces of each floor");
+ABSL_FLAG(int64_t, bench_accuracy_radio_k, headway::radio::RadioMapSettings().k,
+          "suite ilc, --radio: survey scans averaged per fix");
+ABSL_FLAG(double, bench_accuracy_radio_missing_dbm, headway::radio::RadioMapSettings().missing_dbm,
+          "suite ilc, --radio: RSSI of an access point heard on one side only, dBm");
+ABSL_FLAG(double, bench_accuracy_radio_max_age_s, headway::radio::RadioMapSettings().max_age_s,
+          "suite ilc, --radio: entries last seen this long before their scan are stale, s");
 ABSL_FLAG(std::string, bench_accuracy_filters,
           absl::StrJoin(headway::eval::AccuracyOptions().filters, ","),
           "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
@@ -134,6 +140,10 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.walking_direction.average_steps = absl::GetFlag(FLAGS_bench_accuracy_walking_average_steps);
   const std::string filters = absl::GetFlag(FLAGS_bench_accuracy_filters);
   o.radio = absl::GetFlag(FLAGS_bench_accuracy_radio);
+  o.radio_settings.k =
+      static_cast<int>(std::clamp<int64_t>(absl::GetFlag(FLAGS_bench_accuracy_radio_k), 0, 1000));
+  o.radio_settings.missing_dbm = absl::GetFlag(FLAGS_bench_accuracy_radio_missing_dbm);
+  o.radio_settings.max_age_s = absl::GetFlag(FLAGS_bench_accuracy_radio_max_age_s);
   o.ablations = absl::GetFlag(FLAGS_bench_accuracy_ablations);
   o.sim_seeds = static_cast<int>(seeds);
   o.walking_direction.axis_steps = static_cast<int>(std::clamp<int64_t>(axis_steps, 0, 100));

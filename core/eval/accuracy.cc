@@ -39,6 +39,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("radio must be leave-one-out or empty, got '", radio, "'");
     return false;
   }
+  if (std::string e; !radio_settings.IsValid(&e)) {
+    *error = "radio: " + e;
+    return false;
+  }
   if (ahrs != "madgwick" && ahrs != "eskf") {
     *error = absl::StrCat("ahrs must be madgwick or eskf, got '", ahrs, "'");
     return false;

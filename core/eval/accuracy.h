@@ -13,6 +13,7 @@
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
 #include "core/pedestrian/walking_direction.h"
+#include "core/radio/radio_map.h"
 #include "google/protobuf/struct.pb.h"
 
 namespace headway::eval {
@@ -42,6 +43,7 @@ struct AccuracyOptions {
   // (mpf_radio), each trace's radio map built from the other traces of its
   // floor only; "" = none.
   std::string radio;
+  radio::RadioMapSettings radio_settings;
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
   StepDetectorSettings step_detector;
   // Suites inria, ilc: the walking-direction estimator's settings.

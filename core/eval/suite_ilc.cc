@@ -4,8 +4,9 @@ namespace headway::eval::suite {
 namespace {
 
 // The radio map of a floor from every survey but one (the trace under test).
-radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t left_out) {
-  radio::RadioMap map;
+radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t left_out,
+                           const radio::RadioMapSettings& settings) {
+  radio::RadioMap map(settings);
   for (size_t i = 0; i < surveys.size(); ++i) {
     if (i != left_out) radio::AddSurvey(surveys[i], 0, &map);
   }
@@ -222,7 +223,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         if (radio) {
           // The MPF with fixes from the floor's other traces' radio map in
           // place of this trace's Wi-Fi scans.
-          const radio::RadioMap map = MapWithout(surveys, trace_index);
+          const radio::RadioMap map = MapWithout(surveys, trace_index, o.radio_settings);
           radio_map_prints += static_cast<int64_t>(map.size());
           ++radio_maps;
           std::vector<SensorEvent> with_fixes;

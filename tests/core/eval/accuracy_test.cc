@@ -187,6 +187,10 @@ TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
   std::string error;
   EXPECT_FALSE(o.IsValid(&error));
   EXPECT_NE(error.find("leave-one-out"), std::string::npos);
+  o.radio = "leave-one-out";
+  o.radio_settings.k = 0;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("radio: k must"), std::string::npos) << error;
 }
 
 // StepLengthModel's defaults were fitted this way for the positioning's
