@@ -141,7 +141,7 @@ std::string Usage(const Subcommand& cmd) {
 std::optional<int> NeedArgument(const Subcommand& cmd, int argc, char** argv,
                                 const char* usage_line) {
   if (argc >= 4 && argv[3][0] != '-') return std::nullopt;
-  if (argc >= 4 && std::string(argv[3]) == "--help") {
+  if (argc >= 4 && (std::string(argv[3]) == "--help" || std::string(argv[3]) == "-h")) {
     std::fputs(Usage(cmd).c_str(), stdout);
     return 0;
   }

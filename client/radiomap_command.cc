@@ -37,10 +37,10 @@ int Build(int argc, char** argv) {
   if (std::optional<int> code =
           NeedArgument(cmd, argc, argv, "headway radiomap build FLOOR_DIR -o OUT.radio"))
     return *code;
-  const fs::path dir = argv[3];
+  const fs::path dir = fs::path(argv[3]).lexically_normal();
   if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
   std::string map_id = absl::GetFlag(FLAGS_radiomap_build_map_id);
-  if (map_id.empty()) map_id = dir.filename().string();
+  if (map_id.empty()) map_id = (dir.has_filename() ? dir : dir.parent_path()).filename().string();
   std::error_code ec;
   std::vector<fs::path> traces;
   for (const auto& e : fs::directory_iterator(dir / "path_data_files", ec)) {

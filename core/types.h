@@ -64,6 +64,10 @@ enum class CarryingMode {
   kPocket = 4,    // trouser pocket
 };
 inline constexpr int kNumCarryingModes = 5;
+// For values read from outside (snapshots): is `m` one of the modes above?
+inline bool IsCarryingMode(CarryingMode m) {
+  return static_cast<int>(m) >= 0 && static_cast<int>(m) < kNumCarryingModes;
+}
 
 // "handheld", "calling", "swinging", "pocket" or "unknown".
 absl::string_view CarryingModeName(CarryingMode mode);

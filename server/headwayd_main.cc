@@ -181,7 +181,7 @@ int main(int argc, char** argv) {
       // Its radio map, when one was built beside it (headway radiomap build).
       std::filesystem::path radio = e.path();
       radio.replace_extension(".radio");
-      if (std::filesystem::exists(radio)) {
+      if (std::error_code radio_ec; std::filesystem::exists(radio, radio_ec)) {
         absl::StatusOr<headway::radio::RadioMap> r = headway::radio::RadioMap::Load(radio.string());
         if (!r.ok()) return Fail(1, absl::StrCat("maps_dir: ", r.status().message()));
         Log(LogLevel::kInfo, "radio_map",

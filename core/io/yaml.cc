@@ -27,6 +27,7 @@ class Converter {
         out->kind = YamlNode::Kind::kNull;
         return absl::OkStatus();
       case YAML::NodeType::Scalar:
+        if (absl::Status st = Spend(out->line, in.Scalar().size()); !st.ok()) return st;
         out->kind = YamlNode::Kind::kScalar;
         out->scalar = in.Scalar();
         return absl::OkStatus();
@@ -46,6 +47,7 @@ class Converter {
           const int key_line = kv.first.Mark().is_null() ? out->line : kv.first.Mark().line + 1;
           if (!kv.first.IsScalar()) return Error(key_line, "keys must be plain values");
           const std::string& key = kv.first.Scalar();
+          if (absl::Status st = Spend(key_line, key.size()); !st.ok()) return st;
           if (!seen.insert(key).second)
             return Error(key_line, absl::StrCat("duplicate key '", Echo(key), "'"));
           out->map.emplace_back(key, YamlNode());
@@ -59,6 +61,14 @@ class Converter {
     return Error(out->line, "unknown node type");
   }
 
+  // Text copied out of yaml-cpp's tree, where an alias shares its target.
+  absl::Status Spend(int line, size_t bytes) {
+    bytes_ += bytes;
+    if (bytes_ <= kMaxYamlBytes) return absl::OkStatus();
+    return Error(line, absl::StrCat("more than ", kMaxYamlBytes >> 20,
+                                    " MiB of keys and values (aliases expanded)"));
+  }
+
   absl::Status Error(int line, const std::string& what) const {
     return absl::InvalidArgumentError(absl::StrCat(origin_, ":", line, ": ", what));
   }
@@ -69,7 +79,7 @@ class Converter {
     return s.size() <= 64 ? s : absl::StrCat(s.substr(0, 64), "...");
   }
   const std::string& origin_;
-  size_t nodes_ = 0;
+  size_t nodes_ = 0, bytes_ = 0;
 };
 
 }  // namespace

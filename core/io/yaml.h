@@ -4,8 +4,9 @@
 // small tree that keeps each node's line for file:line errors.
 //
 // Limits, so a hostile file costs little: nesting deeper than kMaxYamlDepth,
-// more than kMaxYamlNodes nodes once aliases are expanded, and duplicate keys
-// are refused; the work is linear in the size of the file.
+// more than kMaxYamlNodes nodes or kMaxYamlBytes of keys and values once
+// aliases are expanded (an alias is a copy here), and duplicate keys are
+// refused; the work is bounded by those limits.
 #ifndef HEADWAY_CORE_IO_YAML_H_
 #define HEADWAY_CORE_IO_YAML_H_
 
@@ -19,6 +20,7 @@ namespace headway::io {
 
 inline constexpr int kMaxYamlDepth = 64;
 inline constexpr size_t kMaxYamlNodes = 1'000'000;
+inline constexpr size_t kMaxYamlBytes = 64 << 20;
 
 struct YamlNode {
   enum class Kind { kNull, kScalar, kMap, kSeq };

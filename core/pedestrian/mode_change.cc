@@ -80,6 +80,8 @@ namespace headway {
 template <typename Self, typename Archive>
 void ModeChangeDetector::Serialize(Self& self, Archive& a) {
   a(self.mode_, self.candidate_, self.count_);
+  if constexpr (Archive::kLoading)
+    a.Require(IsCarryingMode(self.mode_) && IsCarryingMode(self.candidate_) && self.count_ >= 0);
 }
 
 void ModeChangeDetector::SaveState(StateWriter* w) const { Serialize(*this, *w); }

@@ -134,8 +134,20 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     if (c.t_ns == history_[jump].t_ns) cp = &c;
   }
   if (cp && o_.retro_correction) {
+    // A checkpoint restored from a damaged snapshot may not load: then the
+    // filter goes back to where it was and the steps are corrected instead.
+    StateWriter now;
+    filter->SaveState(&now);
     StateReader r(cp->state);
     filter->LoadState(&r);
+    if (r.failed() || !r.at_end()) {
+      StateReader back(now.bytes());
+      filter->LoadState(&back);
+      cp = nullptr;
+      checkpoints_.clear();
+    }
+  }
+  if (cp && o_.retro_correction) {
     filter->OnModeChange(mc);  // no steps to correct: they are replayed
     for (int j = jump; j < n; ++j) {
       const StepRecord& h = history_[j];

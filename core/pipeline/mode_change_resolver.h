@@ -89,7 +89,8 @@ class ModeChangeResolver {
   void SaveState(StateWriter* w) const { Serialize(*this, *w); }
   void LoadState(StateReader* r) {
     Serialize(*this, *r);
-    r->Require(history_.size() <= kHistorySteps && checkpoints_.size() <= kMaxCheckpoints);
+    r->Require(history_.size() <= kHistorySteps && checkpoints_.size() <= kMaxCheckpoints &&
+               IsCarryingMode(from_) && IsCarryingMode(to_));
   }
   // The mode memory, kept apart: snapshots written before it end before it.
   template <typename Self, typename Archive>

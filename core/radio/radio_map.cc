@@ -11,8 +11,8 @@
 namespace headway::radio {
 
 bool RadioMapSettings::IsValid(std::string* error) const {
-  if (!(max_age_s >= 0)) {
-    *error = "max_age_s must be >= 0";
+  if (!(max_age_s >= 0 && max_age_s <= 1e6)) {
+    *error = "max_age_s must be in [0, 1e6] s";
   } else if (k < 1) {
     *error = "k must be >= 1";
   } else if (!(missing_dbm > -200 && missing_dbm < 0)) {
@@ -30,9 +30,15 @@ bool RadioMapSettings::IsValid(std::string* error) const {
 RadioMap::Signature RadioMap::Fresh(const BeaconScan& scan,
                                     absl::flat_hash_map<std::string, uint32_t>* add_to) const {
   Signature sig;
-  const int64_t max_age_ns = SToNs(s_.max_age_s);
+  const uint64_t max_age_ns = static_cast<uint64_t>(SToNs(s_.max_age_s));
   for (const BeaconObservation& o : scan.observations) {
-    if (scan.t_ns - o.t_ns > max_age_ns || !std::isfinite(o.rssi_dbm)) continue;
+    // t_ns 0: the client does not say when it was seen (taken as fresh).
+    // Unsigned: any two int64 times differ by less than 2^64.
+    const bool stale =
+        o.t_ns != 0 &&
+        o.t_ns<scan.t_ns&& static_cast<uint64_t>(scan.t_ns) - static_cast<uint64_t>(o.t_ns)>
+            max_age_ns;
+    if (stale || !std::isfinite(o.rssi_dbm)) continue;
     uint32_t id;
     if (auto it = ids_.find(o.id); it != ids_.end()) {
       id = it->second;
@@ -164,6 +170,9 @@ absl::StatusOr<RadioMap> RadioMap::Load(const std::string& path, RadioMapSetting
   };
   v1::RadioMapFile f;
   if (!f.ParseFromString(*bytes)) return bad("not a radio map, or truncated");
+  if (f.access_points_size() > kMaxAccessPoints || f.prints_size() > kMaxPrints)
+    return bad(absl::StrCat("more than ", kMaxAccessPoints, " access points or ", kMaxPrints,
+                            " survey scans"));
   if (f.format_version() != 1)
     return bad(
         absl::StrCat("format_version ", f.format_version(), " is not one this build reads (1)"));
@@ -180,6 +189,8 @@ absl::StatusOr<RadioMap> RadioMap::Load(const std::string& path, RadioMapSetting
       return bad(where + "position is not in map metres");
     if (p.access_point_size() != p.rssi_dbm_size())
       return bad(where + "access_point and rssi_dbm differ in length");
+    if (p.access_point_size() == 0 || p.access_point_size() > kMaxPrintEntries)
+      return bad(absl::StrCat(where, "needs 1 to ", kMaxPrintEntries, " readings"));
     Print out{{p.x_m(), p.y_m()}, p.floor(), {}};
     for (int k = 0; k < p.access_point_size(); ++k) {
       if (p.access_point(k) >= static_cast<uint32_t>(f.access_points_size()))

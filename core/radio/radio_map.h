@@ -5,7 +5,8 @@
 //
 // Android answers a scan request with cached results for access points it
 // did not hear again, marked with when they were last seen: those stale
-// entries are dropped (max_age_s), in the survey and in the query alike.
+// entries are dropped (max_age_s), in the survey and in the query alike;
+// an entry without a time (t_ns 0) is taken as fresh.
 #ifndef HEADWAY_CORE_RADIO_RADIO_MAP_H_
 #define HEADWAY_CORE_RADIO_RADIO_MAP_H_
 
@@ -53,7 +54,11 @@ class RadioMap {
   // The map file (headway.v1.RadioMapFile, proto/headway/v1/radio.proto).
   // Load refuses files over kMaxFileBytes and damaged ones (indices out of
   // range, values that are not RSSI or map coordinates), naming the file.
-  static constexpr size_t kMaxFileBytes = 256 << 20;
+  // Sizes a floor's survey stays far below (ILC F1: 196 scans, 1,141
+  // access points, 309 KB); they bound what a damaged file can cost.
+  static constexpr size_t kMaxFileBytes = 32 << 20;
+  static constexpr int kMaxPrints = 200'000, kMaxAccessPoints = 1'000'000;
+  static constexpr int kMaxPrintEntries = 5'000;
   absl::Status Save(const std::string& path, const std::string& map_id) const;
   static absl::StatusOr<RadioMap> Load(const std::string& path, RadioMapSettings settings = {});
 

@@ -88,6 +88,13 @@ TEST(YamlTest, DeepNestingIsRefusedAndManyKeysParse) {
     for (int i = 0; i < 9; ++i) bomb += absl::StrCat(i ? ", " : "", "*", std::string(1, prev));
     bomb += "]\n";
   }
+  // Few nodes, but each alias copies a 1 MiB value out: 100 MiB.
+  std::string big = "s: &s \"" + std::string(1 << 20, 'A') + "\"\nl: [";
+  for (int i = 0; i < 100; ++i) big += i ? ", *s" : "*s";
+  auto copied = io::ParseYaml(big + "]\n", "big.yaml");
+  ASSERT_FALSE(copied.ok());
+  EXPECT_NE(copied.status().message().find("MiB of keys and values"), std::string::npos)
+      << copied.status();
   auto expanded = io::ParseYaml(bomb, "bomb.yaml");
   ASSERT_FALSE(expanded.ok());
   EXPECT_NE(expanded.status().message().find("more than 1000000 nodes"), std::string::npos)

@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "core/filter/baselines.h"
+#include "core/pedestrian/mode_change.h"
 #include "gtest/gtest.h"
 
 namespace headway {
@@ -120,6 +121,21 @@ TEST(ModeChangeResolverTest, StateRoundTripsAndRefusesAnOverlongHistory) {
   refused.LoadState(&rb);
   EXPECT_TRUE(rb.at_end());  // well formed, but more steps than a resolver keeps
   EXPECT_TRUE(rb.failed());
+
+  // A mode that is none of the modes would index past the mode memory.
+  StateWriter odd;
+  odd.Put<uint64_t>(0);
+  odd.Put<uint64_t>(0);
+  odd(true, static_cast<CarryingMode>(0x40000000), CarryingMode::kPocket, int64_t{0}, 0.0);
+  StateReader ro(odd.bytes());
+  ModeChangeResolver(ModeChangeOptions(), true).LoadState(&ro);
+  EXPECT_TRUE(ro.failed());
+  StateWriter detector;
+  detector(static_cast<CarryingMode>(-7), CarryingMode::kUnknown, 0);
+  StateReader rd(detector.bytes());
+  ModeChangeDetector d;
+  d.LoadState(&rd);
+  EXPECT_TRUE(rd.failed());
 }
 
 }  // namespace

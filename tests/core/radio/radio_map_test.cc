@@ -85,6 +85,14 @@ TEST(RadioMapTest, StaleEntriesAreNotTakenForNewOnes) {
   // The same scan, fresh, does.
   cached.t_ns -= 10 * kSecond;
   EXPECT_TRUE(map.Locate(cached).has_value());
+  // Entries without a time (a client that does not send it) count as fresh;
+  // times that far apart do not overflow.
+  BeaconScan untimed = venue.Scan({30, 20}, 100 * kSecond);
+  for (BeaconObservation& o : untimed.observations) o.t_ns = 0;
+  EXPECT_TRUE(map.Locate(untimed).has_value());
+  for (BeaconObservation& o : untimed.observations) o.t_ns = INT64_MIN;
+  untimed.t_ns = INT64_MAX;
+  EXPECT_FALSE(map.Locate(untimed).has_value());
 }
 
 TEST(RadioMapTest, TooFewSharedAccessPointsGiveNoFix) {
@@ -175,6 +183,10 @@ TEST(RadioMapTest, TheFileRoundTripsAndDamagedFilesAreRefused) {
   write(f);
   refused("not in map metres");
   p->set_x_m(0);
+  f.add_prints();  // a print without readings
+  write(f);
+  refused("needs 1 to");
+  f.mutable_prints()->RemoveLast();
   f.set_format_version(7);
   write(f);
   refused("format_version 7");
