@@ -119,11 +119,6 @@ int ImportIlc(int argc, char** argv) {
   const double resolution = absl::GetFlag(FLAGS_map_import_ilc_resolution);
   absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
   if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
-  // The floor's accessible paths (eqs. (5)-(6)): the skeleton of the free
-  // area, as `map build` extracts it.
-  absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(*m);
-  if (!x.ok()) return Fail("import-ilc", x.status(), kExitFailure);
-  m->paths = x->paths;
   if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
     return Fail("import-ilc", s, kExitFailure);
   }
@@ -154,8 +149,9 @@ int Build(int argc, char** argv) {
   e.min_wall_length_m = absl::GetFlag(FLAGS_map_build_min_wall);
   e.hough_gap_m = absl::GetFlag(FLAGS_map_build_gap);
   const bool replace = absl::GetFlag(FLAGS_map_build_replace);
-  absl::StatusOr<map::FloorMap> m =
-      std::filesystem::is_directory(input) ? io::ImportIlcFloor(input) : map::LoadFloorMap(input);
+  absl::StatusOr<map::FloorMap> m = std::filesystem::is_directory(input)
+                                        ? io::ImportIlcFloor(input, 0.1, /*with_paths=*/false)
+                                        : map::LoadFloorMap(input);
   if (!m.ok()) return Fail("build", m.status(), kExitFailure);
   absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(*m, e);
   if (!x.ok()) return Fail("build", x.status(), kExitFailure);

@@ -53,11 +53,6 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     absl::StatusOr<map::FloorMap> floor_map = io::FloorMapFromIlc(*floor);
     std::optional<filter::MapContext> map_context;
     if (floor_map.ok()) {
-      // Imported floors carry no paths: the accessible area's skeleton
-      // (as `headway map build` extracts it, default settings) gives them.
-      absl::StatusOr<map::Extraction> extracted = map::ExtractWallsAndPaths(*floor_map);
-      if (!extracted.ok()) return extracted.status();
-      floor_map->paths = extracted->paths;
       map_paths += static_cast<int64_t>(floor_map->paths.size());
       floor_map->declination_deg = kIlcDeclinationDeg;
       floor_map->field_ut = kIlcFieldUt;

@@ -25,7 +25,6 @@
 #include "core/io/inria_reader.h"
 #include "core/io/ipin_reader.h"
 #include "core/io/oxford_reader.h"
-#include "core/map/extraction.h"
 #include "core/map/floor_map.h"
 #include "core/pedestrian/carrying_mode_classifier.h"
 #include "core/pedestrian/eskf_ahrs.h"

@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "core/io/json.h"
+#include "core/map/extraction.h"
 #include "opencv2/imgcodecs.hpp"
 
 namespace headway::io {
@@ -126,13 +127,15 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
   return floor;
 }
 
-absl::StatusOr<map::FloorMap> ImportIlcFloor(const std::string& dir, double resolution_m) {
+absl::StatusOr<map::FloorMap> ImportIlcFloor(const std::string& dir, double resolution_m,
+                                             bool with_paths) {
   absl::StatusOr<IlcFloor> floor = ReadIlcFloor(dir);
   if (!floor.ok()) return floor.status();
-  return FloorMapFromIlc(*floor, resolution_m);
+  return FloorMapFromIlc(*floor, resolution_m, with_paths);
 }
 
-absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double resolution_m) {
+absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double resolution_m,
+                                              bool with_paths) {
   if (!floor.has_georef || floor.polygons_m.empty()) {
     return absl::FailedPreconditionError(
         absl::StrCat(floor.name, ": need georef.json and geojson_map.json to place the polygons"));
@@ -162,6 +165,11 @@ absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double reso
     for (size_t k = 0; k + 1 < ring.size(); ++k) {
       if ((ring[k + 1] - ring[k]).norm() > 1e-6) m.walls.push_back({ring[k], ring[k + 1]});
     }
+  }
+  if (with_paths) {
+    absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(m);
+    if (!x.ok()) return x.status();
+    m.paths = x->paths;
   }
   return m;
 }

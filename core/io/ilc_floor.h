@@ -42,11 +42,15 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir);
 // polygons (through georef.json) give the walls (every polygon edge) and the
 // image: inside the floor outline (feature 0, possibly several parts) free,
 // inside shops occupied. Outline polygons are drawn first.
-// Needs georef.json. resolution_m: of the generated occupancy image.
+// Needs georef.json. resolution_m: of the generated occupancy image. With
+// with_paths the accessible paths (eqs. (5)-(6)) are the free area's
+// skeleton, as map::ExtractWallsAndPaths finds it with default settings
+// (the GeoJSON has none); `headway map build` extracts its own instead.
 absl::StatusOr<map::FloorMap> ImportIlcFloor(const std::string& floor_dir,
-                                             double resolution_m = 0.1);
+                                             double resolution_m = 0.1, bool with_paths = true);
 // The same from a floor already read with io::ReadIlcFloor.
-absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double resolution_m = 0.1);
+absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double resolution_m = 0.1,
+                                              bool with_paths = true);
 
 }  // namespace headway::io
 

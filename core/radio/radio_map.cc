@@ -104,22 +104,22 @@ std::optional<BeaconFix> RadioMap::Locate(const BeaconScan& scan) const {
   if (near.empty()) return std::nullopt;
   const size_t k = std::min(near.size(), static_cast<size_t>(s_.k));
   std::partial_sort(near.begin(), near.begin() + k, near.end());
+  std::vector<double> w(k);
   double w_sum = 0;
   Eigen::Vector2d mean = Eigen::Vector2d::Zero();
   for (size_t i = 0; i < k; ++i) {
-    const double w = 1.0 / (near[i].first + 1e-3);
-    mean += w * prints_[near[i].second].xy_m;
-    w_sum += w;
+    w[i] = 1.0 / (near[i].first + 1e-3);
+    mean += w[i] * prints_[near[i].second].xy_m;
+    w_sum += w[i];
   }
   mean /= w_sum;
   // The floor most of the weight is on.
   absl::flat_hash_map<int, double> by_floor;
   double spread2 = 0;
   for (size_t i = 0; i < k; ++i) {
-    const double w = 1.0 / (near[i].first + 1e-3);
     const Print& pr = prints_[near[i].second];
-    by_floor[pr.floor] += w;
-    spread2 += w * (pr.xy_m - mean).squaredNorm();
+    by_floor[pr.floor] += w[i];
+    spread2 += w[i] * (pr.xy_m - mean).squaredNorm();
   }
   BeaconFix fix;
   fix.t_ns = scan.t_ns;
