@@ -59,7 +59,7 @@ int Build(int argc, char** argv) {
     absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(t.string());
     if (!survey.ok()) return Fail("build", survey.status(), kExitFailure);
     scans += survey->scans.size();
-    radio::AddSurvey(*survey, 0, &map);
+    radio::AddSurvey(*survey, &map);
   }
   const std::string out = absl::GetFlag(FLAGS_radiomap_build_o);
   if (absl::Status s = map.Save(out, map_id); !s.ok()) return Fail("build", s, kExitFailure);

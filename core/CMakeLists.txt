@@ -27,10 +27,12 @@ add_library(headway_core STATIC
   pedestrian/madgwick_ahrs.cc
   map/extraction.cc
   map/floor_map.cc
+  map/geo.cc
   map/geometry2d.cc
   map/path_constraint.cc
   map/wall_index.cc
   pedestrian/mode_change.cc
+  pedestrian/barometric_floor.cc
   pedestrian/eskf_ahrs.cc
   pedestrian/heading_estimator.cc
   pedestrian/walking_direction.cc

@@ -1,5 +1,6 @@
 #include "core/eval/positioning.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
@@ -33,6 +34,8 @@ std::vector<FilterConfig> MpfAblations() {
   add("mpf-no-divergence-radius", [](PipelineOptions& o) { o.mpf.divergence_radius = false; });
   add("mpf-no-mode-replay", [](PipelineOptions& o) { o.mode_change.retro_correction = false; });
   add("mpf-no-mode-memory", [](PipelineOptions& o) { o.mode_change.memory_s = 0; });
+  add("mpf-no-handheld-reference",
+      [](PipelineOptions& o) { o.mode_change.handheld_reference = false; });
   // Measured, and off by default (they did not earn their place).
   add("mpf-with-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = true; });
   add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading.feedback = true; });
@@ -121,6 +124,20 @@ absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& wo) {
   return walk;
 }
 
+std::optional<Eigen::Vector2d> EstimateAt(const std::vector<PositionEstimate>& track,
+                                          int64_t t_ns) {
+  if (track.empty()) return std::nullopt;
+  auto after = std::lower_bound(track.begin(), track.end(), t_ns,
+                                [](const PositionEstimate& p, int64_t t) { return p.t_ns < t; });
+  if (after == track.begin()) return Eigen::Vector2d(after->x_m, after->y_m);
+  if (after == track.end()) return Eigen::Vector2d(track.back().x_m, track.back().y_m);
+  const PositionEstimate& before = *(after - 1);
+  const double f =
+      static_cast<double>(t_ns - before.t_ns) / static_cast<double>(after->t_ns - before.t_ns);
+  return Eigen::Vector2d(before.x_m + f * (after->x_m - before.x_m),
+                         before.y_m + f * (after->y_m - before.y_m));
+}
+
 absl::StatusOr<PositioningRun> RunPositioning(const PositioningInput& in,
                                               const filter::MapContext& map,
                                               const CarryingModeClassifier* modes,
@@ -141,16 +158,10 @@ absl::StatusOr<PositioningRun> RunPositioning(const PositioningInput& in,
     if (!st.ok()) return st;
   }
   if (in.truth_is_sparse) {
-    std::vector<TrackPoint> track;
-    for (const PositionEstimate& p : run.track) track.push_back({p.t_ns, p.x_m, p.y_m, 0});
     for (const TrackPoint& t : *in.truth) {
       if (t.t_ns <= in.start_t_ns) continue;  // the start is given, not estimated
-      std::optional<Eigen::Vector2d> p = InterpolateTrack(track, t.t_ns);
-      // Before the first step or after the last: the nearest estimate.
-      if (!p && !track.empty())
-        p = t.t_ns < track.front().t_ns ? Eigen::Vector2d(track.front().x_m, track.front().y_m)
-                                        : Eigen::Vector2d(track.back().x_m, track.back().y_m);
-      if (p) run.errors_m.push_back(std::hypot(p->x() - t.x_m, p->y() - t.y_m));
+      if (std::optional<Eigen::Vector2d> p = EstimateAt(run.track, t.t_ns))
+        run.errors_m.push_back(std::hypot(p->x() - t.x_m, p->y() - t.y_m));
     }
   } else {
     for (const PositionEstimate& p : run.track) {

@@ -64,6 +64,11 @@ struct PositioningRun {
   std::vector<double> errors_m;
   PipelineStats stats;
 };
+// Where `track` puts the walker at t_ns: interpolated between estimates,
+// the nearest estimate before the first or after the last; nullopt for an
+// empty track.
+std::optional<Eigen::Vector2d> EstimateAt(const std::vector<PositionEstimate>& track, int64_t t_ns);
+
 absl::StatusOr<PositioningRun> RunPositioning(const PositioningInput& input,
                                               const filter::MapContext& map,
                                               const CarryingModeClassifier* modes,

@@ -8,7 +8,7 @@ radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t lef
                            const radio::RadioMapSettings& settings) {
   radio::RadioMap map(settings);
   for (size_t i = 0; i < surveys.size(); ++i) {
-    if (i != left_out) radio::AddSurvey(surveys[i], 0, &map);
+    if (i != left_out) radio::AddSurvey(surveys[i], &map);
   }
   return map;
 }
@@ -112,18 +112,6 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       }
       // Headings vs walking direction on straight waypoint legs: circular
       // mean of each estimate over the leg against the leg's direction.
-      auto leg_mean = [](const std::vector<int64_t>& t, const std::vector<double>& h, int64_t a,
-                         int64_t b, double* mean) {
-        double sx = 0, sy = 0;
-        for (size_t k = std::lower_bound(t.begin(), t.end(), a) - t.begin();
-             k < t.size() && t[k] <= b; ++k) {
-          sx += std::sin(h[k]);
-          sy += std::cos(h[k]);
-        }
-        if (sx == 0 && sy == 0) return false;
-        *mean = std::atan2(sx, sy);
-        return true;
-      };
       std::vector<double> err, our_err, paper_err, principal_err, direction_err;
       // Step length on waypoint legs: estimated / surveyed distance.
       for (size_t i = 0; i + 1 < wps->size(); ++i) {
@@ -150,16 +138,16 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
         const double leg = HeadingOf(dx, dy);
         double m;
-        if (!leg_mean(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
+        if (!CircularMeanOver(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
         err.push_back(WrapPi(m + to_map_rad - leg));
-        if (leg_mean(our_t, our_az, a.t_ns, b.t_ns, &m))
+        if (CircularMeanOver(our_t, our_az, a.t_ns, b.t_ns, &m))
           our_err.push_back(WrapPi(m + to_map_rad - leg));
-        if (leg_mean(run.headings.t, run.headings.paper, a.t_ns, b.t_ns, &m))
+        if (CircularMeanOver(run.headings.t, run.headings.paper, a.t_ns, b.t_ns, &m))
           paper_err.push_back(WrapPi(m + to_map_rad - leg));
-        if (leg_mean(run.headings.t, run.headings.principal, a.t_ns, b.t_ns, &m)) {
+        if (CircularMeanOver(run.headings.t, run.headings.principal, a.t_ns, b.t_ns, &m)) {
           principal_err.push_back(WrapPi(m + to_map_rad - leg));
         }
-        if (leg_mean(run.headings.direction_t, run.headings.direction, a.t_ns, b.t_ns, &m))
+        if (CircularMeanOver(run.headings.direction_t, run.headings.direction, a.t_ns, b.t_ns, &m))
           direction_err.push_back(WrapPi(m + to_map_rad - leg));
       }
       all_our_err.insert(all_our_err.end(), our_err.begin(), our_err.end());
@@ -221,27 +209,15 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           const radio::RadioMap map = MapWithout(surveys, trace_index, o.radio_settings);
           radio_map_prints += static_cast<int64_t>(map.size());
           ++radio_maps;
-          std::vector<SensorEvent> with_fixes;
-          with_fixes.reserve(events.size());
-          for (const SensorEvent& ev : events) {
-            const auto* scan = std::get_if<BeaconScan>(&ev);
-            if (scan == nullptr || !radio::IsWifiScan(*scan)) {
-              with_fixes.push_back(ev);
-              continue;
-            }
-            ++radio_scans;
-            std::optional<BeaconFix> fix = map.Locate(*scan);
-            if (!fix) continue;
-            ++radio_fixes;
-            if (std::optional<Eigen::Vector2d> at =
-                    radio::PlaceAt(surveys[trace_index].walk, scan->t_ns)) {
-              radio_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
-              radio_err_over_accuracy.push_back(radio_fix_err.back() / fix->accuracy_m);
-            }
-            with_fixes.push_back(*fix);
+          const RadioFixes rf = WithRadioFixes(events, map, surveys[trace_index].walk);
+          radio_scans += rf.scans;
+          radio_fixes += rf.fixes;
+          for (const auto& [fix, at] : rf.placed) {
+            radio_fix_err.push_back((Eigen::Vector2d(fix.x_m, fix.y_m) - at).norm());
+            radio_err_over_accuracy.push_back(radio_fix_err.back() / fix.accuracy_m);
           }
           PositioningInput with_radio = in;
-          with_radio.events = &with_fixes;
+          with_radio.events = &rf.events;
           const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
           absl::StatusOr<PositioningRun> prun =
               RunPositioning(with_radio, *map_context, &*modes, mpf, phone_calibrated);

@@ -1,11 +1,195 @@
 #include "core/eval/suite_util.h"
+#include "core/map/geo.h"
+#include "core/pedestrian/barometric_floor.h"
 
 namespace headway::eval::suite {
+namespace {
+
+// Museum Industriekultur, Nuremberg (49.46 N, 11.11 E), June 2023:
+// WMM2020's declination, rounded (+-0.5 deg). No site field is stated: WMM
+// gives 48.9 uT outdoors, but in this steel-framed factory hall the
+// recordings' median |B| is 29-37 uT, and a prior that far off pulls the
+// online hard-iron fit away (docs/positioning.md).
+constexpr double kIpinDeclinationDeg = 3.9;
+// The competition's penalty per floor of error, m.
+constexpr double kFloorPenaltyM = 15;
+
+// One logfile: its landmarks in the local frame and its merged events.
+struct Trial {
+  std::string name;
+  std::vector<io::IpinLandmark> marks;
+  std::vector<TrackPoint> truth;  // the landmarks, local frame
+  std::vector<SensorEvent> events;
+  io::IpinStats lines;
+  MergerStats merger;
+};
+
+absl::StatusOr<Trial> ReadTrial(const fs::path& file, const std::string& name,
+                                const map::LocalTangentPlane& frame) {
+  Trial t;
+  t.name = name;
+  absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
+  if (!marks.ok()) return marks.status();
+  t.marks = *std::move(marks);
+  for (const io::IpinLandmark& m : t.marks) {
+    const Eigen::Vector2d xy = frame.ToLocal(m.lat_deg, m.lon_deg);
+    t.truth.push_back({m.t_ns, xy.x(), xy.y(), 0});
+  }
+  absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
+  if (!reader.ok()) return reader.status();
+  io::IpinReader* raw = reader->get();
+  ImuMerger merger(*std::move(reader));
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = merger.Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) break;
+    t.events.push_back(std::move(e));
+  }
+  t.lines = raw->stats();
+  t.merger = merger.stats();
+  return t;
+}
+
+// The trial as a radio survey: the walk straight between landmarks (the
+// competition's walks are), each Wi-Fi scan placed on it.
+radio::Survey SurveyOf(const Trial& t) {
+  radio::Survey s;
+  for (size_t i = 0; i < t.marks.size(); ++i) {
+    s.walk.push_back({t.truth[i].t_ns, {t.truth[i].x_m, t.truth[i].y_m}, t.marks[i].floor});
+  }
+  for (const SensorEvent& e : t.events) {
+    if (const auto* scan = std::get_if<BeaconScan>(&e); scan && radio::IsWifiScan(*scan))
+      s.scans.push_back(*scan);
+  }
+  return s;
+}
+
+// The floor the barometer gives at each landmark after the first, the
+// walker known to be on the first landmark's floor there.
+std::vector<int> BarometerFloors(const Trial& t) {
+  BarometricFloorTracker tracker;
+  std::vector<int> out;
+  size_t next = 1;
+  bool started = false;
+  for (const SensorEvent& e : t.events) {
+    const int64_t now = EventTimeNs(e);
+    if (!started && now >= t.marks.front().t_ns) {
+      tracker.Reset(t.marks.front().floor);
+      started = true;
+    }
+    while (started && next < t.marks.size() && t.marks[next].t_ns <= now) {
+      out.push_back(tracker.floor().value_or(t.marks.front().floor));
+      ++next;
+    }
+    if (const auto* p = std::get_if<PressureSample>(&e)) {
+      tracker.Update(*p).IgnoreError();  // a refused reading leaves the floor as it was
+    }
+  }
+  for (; next < t.marks.size(); ++next) {
+    out.push_back(tracker.floor().value_or(t.marks.front().floor));
+  }
+  return out;
+}
+
+// Scores of one run at the landmarks after the first: horizontal error plus
+// the floor penalty.
+struct Scored {
+  std::vector<double> horizontal_m, score_m;
+};
+Scored ScoreRun(const Trial& t, const std::vector<PositionEstimate>& track,
+                const std::vector<int>& floors) {
+  Scored s;
+  for (size_t i = 1; i < t.marks.size(); ++i) {
+    const std::optional<Eigen::Vector2d> p = EstimateAt(track, t.truth[i].t_ns);
+    if (!p) continue;
+    const double h = std::hypot(p->x() - t.truth[i].x_m, p->y() - t.truth[i].y_m);
+    s.horizontal_m.push_back(h);
+    s.score_m.push_back(h + kFloorPenaltyM * std::abs(floors[i - 1] - t.marks[i].floor));
+  }
+  return s;
+}
+
+// Landmarks and tracks of one trial, shifted so that everything lies in
+// the canvas (the local frame's origin is a landmark, so half is negative).
+absl::Status PlotTrial(
+    const std::string& path, const Trial& t,
+    const std::vector<std::pair<std::string, std::vector<PositionEstimate>>>& tracks) {
+  Eigen::Vector2d lo(t.truth[0].x_m, t.truth[0].y_m), hi = lo;
+  auto grow = [&](double x, double y) {
+    lo = lo.cwiseMin(Eigen::Vector2d(x, y));
+    hi = hi.cwiseMax(Eigen::Vector2d(x, y));
+  };
+  for (const TrackPoint& p : t.truth) grow(p.x_m, p.y_m);
+  for (const auto& [name, track] : tracks)
+    for (const PositionEstimate& p : track) grow(p.x_m, p.y_m);
+  lo -= Eigen::Vector2d(5, 5);
+  hi += Eigen::Vector2d(5, 5);
+  // At most ~1600 px across whatever the track's size.
+  const double px_per_m = std::clamp(1600 / (hi - lo).maxCoeff(), 0.5, 20.0);
+  FloorCanvas canvas(cv::Mat(), hi.x() - lo.x(), hi.y() - lo.y(), px_per_m);
+  int color = 0;
+  PlotSeries marks{"landmarks", PlotColor(color++), {}, true};
+  for (const TrackPoint& p : t.truth) marks.points.emplace_back(p.x_m - lo.x(), p.y_m - lo.y());
+  canvas.DrawSeries(marks);
+  for (const auto& [name, track] : tracks) {
+    PlotSeries s{name, PlotColor(color++), {}, false};
+    for (const PositionEstimate& p : track) s.points.emplace_back(p.x_m - lo.x(), p.y_m - lo.y());
+    canvas.DrawSeries(s);
+  }
+  return canvas.Write(path, absl::StrCat("IPIN ", t.name, " (east-north, m)"));
+}
+
+// Headings on the straight legs between landmarks (>= 2 m, >= 1 s): the
+// circular mean of our AHRS's device +y azimuth (the phone is held in
+// front) and of the phone's own rotation vector (AHRS lines, when the log
+// has them) over each leg against the leg's direction, rad.
+struct LegHeadings {
+  std::vector<double> android, ours;
+};
+LegHeadings HeadingsOnLegs(const Trial& t, const AccuracyOptions& o,
+                           const filter::MapContext& map) {
+  calib::OnlineMagSettings online;
+  online.expected_field_ut = map.field_ut;
+  online.expected_dip_deg = map.dip_deg;
+  HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
+  std::vector<int64_t> rv_t, our_t;
+  std::vector<double> rv_az, our_az;
+  for (const SensorEvent& e : t.events) {
+    if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
+      rv_t.push_back(rv->t_ns);
+      rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
+    } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+      run.Update(*s);
+      if (!run.diagnostics().initialised) continue;
+      our_t.push_back(s->t_ns);
+      our_az.push_back(DeviceYAzimuth(run.attitude()));
+    }
+  }
+  LegHeadings out;
+  for (size_t i = 0; i + 1 < t.truth.size(); ++i) {
+    const TrackPoint& a = t.truth[i];
+    const TrackPoint& b = t.truth[i + 1];
+    const double dx = b.x_m - a.x_m, dy = b.y_m - a.y_m;
+    if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
+    const double leg = HeadingOf(dx, dy);
+    double m;
+    if (CircularMeanOver(rv_t, rv_az, a.t_ns, b.t_ns, &m))
+      out.android.push_back(WrapPi(m + map.map_from_magnetic_rad - leg));
+    if (CircularMeanOver(our_t, our_az, a.t_ns, b.t_ns, &m))
+      out.ours.push_back(WrapPi(m + map.map_from_magnetic_rad - leg));
+  }
+  return out;
+}
+
+}  // namespace
 
 absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   Struct result;
-  int files = 0;
-  int64_t landmarks_total = 0;
+  absl::StatusOr<std::vector<FilterConfig>> filter_configs = SuiteFilters(o);
+  if (!filter_configs.ok()) return filter_configs.status();
+  absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
+  if (!modes.ok()) return modes.status();
   // The published layout keeps the logfiles in training/ (and the
   // competition's other folders) beside READMEs: take every *.txt below
   // data_dir that is a logfile, and list what was skipped.
@@ -19,40 +203,198 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   }
   if (ec) return absl::NotFoundError(absl::StrCat(o.data_dir, ": ", ec.message()));
   std::sort(candidates.begin(), candidates.end());
+  std::vector<fs::path> logs;
   for (const fs::path& file : candidates) {
-    if (!io::LooksLikeIpinLogfile(file.string())) {
+    if (io::LooksLikeIpinLogfile(file.string())) {
+      logs.push_back(file);
+    } else {
       AppendString(&result, "skipped_files", fs::relative(file, o.data_dir).string());
-      continue;
     }
-    absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
-    if (!marks.ok()) return marks.status();
-    absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
-    if (!reader.ok()) return reader.status();
-    io::IpinReader* raw = reader->get();
-    ImuMerger merger(*std::move(reader));
-    SensorEvent e;
-    while (true) {
-      absl::StatusOr<bool> got = merger.Next(&e);
-      if (!got.ok()) return got.status();
-      if (!*got) break;
-    }
-    Struct seq;
-    Set(&seq, "name", file.stem().string());
-    Set(&seq, "landmarks", static_cast<double>(marks->size()));
-    Set(&seq, "imu_samples", static_cast<double>(merger.stats().imu_out));
-    Set(&seq, "other_events", static_cast<double>(merger.stats().other_out));
-    Struct* types = Child(&seq, "lines_by_type");
-    for (const auto& [t, n] : raw->stats().lines_by_type) Set(types, t, static_cast<double>(n));
-    Append(&result, "sequences", std::move(seq));
-    landmarks_total += static_cast<int64_t>(marks->size());
-    ++files;
   }
-  if (files == 0)
+  if (logs.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt with ACCE;/GYRO;/POSI; lines)"));
+
+  // One local frame for the folder: east-north of the first landmark.
+  std::optional<map::LocalTangentPlane> frame;
+  std::vector<std::vector<io::IpinLandmark>> all_marks;
+  for (const fs::path& file : logs) {
+    absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
+    if (!marks.ok()) return marks.status();
+    if (!frame && !marks->empty()) frame.emplace(marks->front().lat_deg, marks->front().lon_deg);
+    all_marks.push_back(*std::move(marks));
+  }
+  if (!frame) frame.emplace(0.0, 0.0);  // no landmarks anywhere: nothing is scored
+
+  // Trials with landmarks to score; with --radio, each one's survey for
+  // the others' radio maps.
+  const bool radio = o.radio == "leave-one-out";
+  std::vector<size_t> scored;
+  std::vector<radio::Survey> surveys(logs.size());
+  for (size_t i = 0; i < logs.size(); ++i) {
+    if (all_marks[i].size() >= 2) scored.push_back(i);
+    if (!radio || all_marks[i].size() < 2) continue;
+    absl::StatusOr<Trial> t = ReadTrial(logs[i], "", *frame);
+    if (!t.ok()) return t.status();
+    surveys[i] = SurveyOf(*t);
+  }
+
+  // No map: the competition's raster maps are not redistributable. The
+  // local frame is east-north (true north), so only the declination turns
+  // magnetic headings into it.
+  map::FloorMap floor_map;
+  floor_map.id = "ipin-no-map";
+  floor_map.declination_deg = kIpinDeclinationDeg;
+  const filter::MapContext map_context(floor_map);
+  // The phones' calibrated magnetometer stream (Android's): a trusted
+  // start for the online calibration.
+  UserState phone_calibrated;
+  phone_calibrated.mag_calibration = calib::MagCalibration{};
+
+  if (absl::Status st = MaybePlotDir(o); !st.ok()) return st;
+  FilterTable table;
+  std::map<std::string, std::vector<double>> scores;  // per filter, pooled
+  int64_t landmarks_total = 0, floor_checks = 0, floor_hits = 0, floor_hits_constant = 0;
+  std::vector<double> radio_fix_err, android_leg_err, our_leg_err;
+  int64_t radio_scans = 0, radio_fixes = 0, radio_floor_hits = 0;
+  for (size_t i = 0; i < logs.size(); ++i) {
+    const std::string name = fs::relative(logs[i], o.data_dir).replace_extension().string();
+    landmarks_total += static_cast<int64_t>(all_marks[i].size());
+    Struct seq;
+    Set(&seq, "name", name);
+    Set(&seq, "landmarks", static_cast<double>(all_marks[i].size()));
+    if (all_marks[i].size() < 2) {
+      // A scoring trial, or a damaged one: nothing to judge a track against.
+      Set(&seq, "scored", 0.0);
+      Append(&result, "sequences", std::move(seq));
+      continue;
+    }
+    absl::StatusOr<Trial> trial = ReadTrial(logs[i], name, *frame);
+    if (!trial.ok()) return trial.status();
+    const Trial& t = *trial;
+    Set(&seq, "duration_s", NsToS(t.marks.back().t_ns - t.marks.front().t_ns));
+    Set(&seq, "imu_samples", static_cast<double>(t.merger.imu_out));
+    Set(&seq, "other_events", static_cast<double>(t.merger.other_out));
+    Struct* types = Child(&seq, "lines_by_type");
+    for (const auto& [type, n] : t.lines.lines_by_type) Set(types, type, static_cast<double>(n));
+
+    const LegHeadings legs = HeadingsOnLegs(t, o, map_context);
+    Set(&seq, "heading_legs", static_cast<double>(legs.ours.size()));
+    Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(legs.android));
+    Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(legs.ours));
+    android_leg_err.insert(android_leg_err.end(), legs.android.begin(), legs.android.end());
+    our_leg_err.insert(our_leg_err.end(), legs.ours.begin(), legs.ours.end());
+
+    // Floors: the barometer from the first landmark's floor, and what a
+    // tracker without it would say (that floor throughout).
+    const std::vector<int> floors = BarometerFloors(t);
+    int hits = 0, hits_constant = 0;
+    for (size_t k = 1; k < t.marks.size(); ++k) {
+      hits += floors[k - 1] == t.marks[k].floor;
+      hits_constant += t.marks.front().floor == t.marks[k].floor;
+    }
+    floor_checks += static_cast<int64_t>(t.marks.size()) - 1;
+    floor_hits += hits;
+    floor_hits_constant += hits_constant;
+    Set(&seq, "floor_hits", hits);
+    Set(&seq, "floor_checks", static_cast<double>(t.marks.size() - 1));
+
+    // Positioning from the first landmark (position only, 1 m spread; the
+    // heading comes from the sensors), errors at every later one.
+    PositioningInput in;
+    in.events = &t.events;
+    in.truth = &t.truth;
+    in.truth_is_sparse = true;
+    in.start_pose = filter::PoseInput{Eigen::Vector2d(t.truth[0].x_m, t.truth[0].y_m), 1.0};
+    in.start_t_ns = t.truth[0].t_ns;
+    in.feed.use_scans = false;  // inertial only: no map beacons, no radio map here
+    std::vector<std::pair<std::string, std::vector<PositionEstimate>>> plotted;
+    auto run_one = [&](const FilterConfig& c, const PositioningInput& input) -> absl::Status {
+      absl::StatusOr<PositioningRun> run =
+          RunPositioning(input, map_context, &*modes, c, phone_calibrated);
+      if (!run.ok()) return run.status();
+      if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio")
+        plotted.emplace_back(c.name, run->track);
+      table.Add(c.name, *run, &seq);
+      const Scored s = ScoreRun(t, run->track, floors);
+      Struct* f = Child(Child(&seq, "filters"), c.name);
+      Set(f, "competition_score_m", ComputeErrorStats(s.score_m).p75);
+      std::vector<double>& pooled = scores[c.name];
+      pooled.insert(pooled.end(), s.score_m.begin(), s.score_m.end());
+      return absl::OkStatus();
+    };
+    for (const FilterConfig& c : *filter_configs) {
+      if (absl::Status st = run_one(c, in); !st.ok()) return st;
+    }
+    if (radio) {
+      // The MPF with Wi-Fi fixes located against the other trials' survey.
+      radio::RadioMap map(o.radio_settings);
+      for (size_t j : scored) {
+        if (j != i) radio::AddSurvey(surveys[j], &map);
+      }
+      const RadioFixes rf = WithRadioFixes(t.events, map, SurveyOf(t).walk);
+      radio_scans += rf.scans;
+      radio_fixes += rf.fixes;
+      for (const auto& [fix, at] : rf.placed) {
+        radio_fix_err.push_back((Eigen::Vector2d(fix.x_m, fix.y_m) - at).norm());
+        // The landmark nearer in time gives the floor the walker was on.
+        const auto later =
+            std::lower_bound(t.marks.begin(), t.marks.end(), fix.t_ns,
+                             [](const io::IpinLandmark& m, int64_t when) { return m.t_ns < when; });
+        auto nearest = later;
+        if (later == t.marks.end() ||
+            (later != t.marks.begin() && fix.t_ns - (later - 1)->t_ns < later->t_ns - fix.t_ns))
+          nearest = later - 1;
+        radio_floor_hits += fix.floor == nearest->floor;
+      }
+      PositioningInput with_radio = in;
+      with_radio.events = &rf.events;
+      with_radio.feed.use_fixes = true;
+      Set(&seq, "radio_map_scans", static_cast<double>(map.size()));
+      const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      if (absl::Status st = run_one(mpf, with_radio); !st.ok()) return st;
+    }
+    if (!o.plots_dir.empty()) {
+      std::string file = name;
+      std::replace(file.begin(), file.end(), '/', '_');
+      absl::Status st =
+          PlotTrial((fs::path(o.plots_dir) / absl::StrCat("ipin_", file, "_tracks.png")).string(),
+                    t, plotted);
+      if (!st.ok()) return st;
+    }
+    Append(&result, "sequences", std::move(seq));
+  }
   Struct* summary = Child(&result, "summary");
-  Set(summary, "sequences", files);
+  Set(summary, "sequences", static_cast<double>(logs.size()));
+  Set(summary, "sequences_scored", static_cast<double>(scored.size()));
   Set(summary, "landmarks", static_cast<double>(landmarks_total));
+  Set(summary, "frame_origin_lat_deg", frame->lat0_deg());
+  Set(summary, "frame_origin_lon_deg", frame->lon0_deg());
+  Struct* android = Child(Child(summary, "peers"), "android_rotation_vector");
+  Set(android, "heading_legs", static_cast<double>(android_leg_err.size()));
+  Set(android, "walking_heading_rmse_deg", RmsDeg(android_leg_err));
+  Set(summary, "heading_legs", static_cast<double>(our_leg_err.size()));
+  Set(summary, "attitude_walking_heading_rmse_deg", RmsDeg(our_leg_err));
+  Struct* fl = Child(summary, "floors");
+  Set(fl, "checks", static_cast<double>(floor_checks));
+  Set(fl, "barometer_hit_fraction",
+      floor_checks ? static_cast<double>(floor_hits) / floor_checks : 0.0);
+  Set(fl, "start_floor_hit_fraction",
+      floor_checks ? static_cast<double>(floor_hits_constant) / floor_checks : 0.0);
+  if (!scored.empty()) {
+    table.Write(summary);
+    for (const auto& [name, v] : scores) {
+      Set(Child(Child(summary, "filters"), name), "competition_score_m", ComputeErrorStats(v).p75);
+    }
+  }
+  if (radio) {
+    Struct* r = Child(summary, "radio");
+    Set(r, "scans", static_cast<double>(radio_scans));
+    Set(r, "fixes", static_cast<double>(radio_fixes));
+    SetStats(r, "fix_error_", ComputeErrorStats(radio_fix_err), "m");
+    Set(r, "fix_floor_hit_fraction",
+        radio_fix_err.empty() ? 0.0 : static_cast<double>(radio_floor_hits) / radio_fix_err.size());
+  }
   return result;
 }
 

@@ -102,6 +102,50 @@ inline double MeanDeg(const std::vector<double>& rad) {
   return s / rad.size() * kDegPerRad;
 }
 
+// Circular mean of the headings h (rad) stamped t within [a_ns, b_ns];
+// false when there are none.
+inline bool CircularMeanOver(const std::vector<int64_t>& t, const std::vector<double>& h,
+                             int64_t a_ns, int64_t b_ns, double* mean) {
+  double sx = 0, sy = 0;
+  for (size_t k = std::lower_bound(t.begin(), t.end(), a_ns) - t.begin();
+       k < t.size() && t[k] <= b_ns; ++k) {
+    sx += std::sin(h[k]);
+    sy += std::cos(h[k]);
+  }
+  if (sx == 0 && sy == 0) return false;
+  *mean = std::atan2(sx, sy);
+  return true;
+}
+
+// A walk's events with each Wi-Fi scan replaced by the radio map's fix for
+// it (scans it cannot place are dropped), and each fix beside where the
+// survey of the same walk puts the walker then.
+struct RadioFixes {
+  std::vector<SensorEvent> events;
+  int64_t scans = 0, fixes = 0;
+  std::vector<std::pair<BeaconFix, Eigen::Vector2d>> placed;  // fix, truth
+};
+inline RadioFixes WithRadioFixes(const std::vector<SensorEvent>& events, const radio::RadioMap& map,
+                                 const std::vector<radio::SurveyPoint>& walk) {
+  RadioFixes out;
+  out.events.reserve(events.size());
+  for (const SensorEvent& ev : events) {
+    const auto* scan = std::get_if<BeaconScan>(&ev);
+    if (scan == nullptr || !radio::IsWifiScan(*scan)) {
+      out.events.push_back(ev);
+      continue;
+    }
+    ++out.scans;
+    std::optional<BeaconFix> fix = map.Locate(*scan);
+    if (!fix) continue;
+    ++out.fixes;
+    if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(walk, scan->t_ns))
+      out.placed.emplace_back(*fix, *at);
+    out.events.push_back(*fix);
+  }
+  return out;
+}
+
 inline std::vector<fs::path> SortedEntries(const fs::path& dir, bool dirs, const std::string& ext) {
   std::vector<fs::path> out;
   std::error_code ec;

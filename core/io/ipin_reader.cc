@@ -140,20 +140,52 @@ absl::Status IpinReader::ParseLine(absl::string_view line, bool* produced, Senso
 }
 
 absl::StatusOr<bool> IpinReader::Next(SensorEvent* event) {
+  if (after_wifi_) {
+    *event = *std::move(after_wifi_);
+    after_wifi_.reset();
+    return true;
+  }
   while (true) {
     absl::string_view line;
     absl::StatusOr<bool> got = lines_->Next(&line);
     if (!got.ok()) return got.status();
-    if (!*got) return false;
+    if (!*got) {
+      if (!wifi_) return false;
+      *event = *std::move(wifi_);
+      wifi_.reset();
+      return true;
+    }
     if (absl::StripAsciiWhitespace(line).empty()) continue;
     if (line[0] == '%') {
       ++stats_.comment_lines;
       continue;
     }
     bool produced;
-    absl::Status s = ParseLine(line, &produced, event);
+    SensorEvent parsed;
+    absl::Status s = ParseLine(line, &produced, &parsed);
     if (!s.ok()) return s;
-    if (produced) return true;
+    if (!produced) continue;
+    auto* scan = std::get_if<BeaconScan>(&parsed);
+    const bool wifi = scan != nullptr && scan->observations[0].kind == BeaconKind::kWifi;
+    if (wifi && wifi_ && wifi_->t_ns == scan->t_ns) {
+      wifi_->observations.push_back(std::move(scan->observations[0]));
+      continue;
+    }
+    if (wifi) {
+      std::optional<BeaconScan> done = std::move(wifi_);
+      wifi_ = std::move(*scan);
+      if (!done) continue;
+      *event = *std::move(done);
+      return true;
+    }
+    if (wifi_) {
+      *event = *std::move(wifi_);
+      wifi_.reset();
+      after_wifi_ = std::move(parsed);
+      return true;
+    }
+    *event = std::move(parsed);
+    return true;
   }
 }
 

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -22,7 +23,8 @@ struct IpinStats {
 };
 
 // Streams ACCE, GYRO, MAGN (one sensor per ImuSample), PRES, AHRS (as a
-// rotation vector), BLE4 and WIFI (one observation per scan). Inertial lines
+// rotation vector), BLE4 (one advertisement per scan) and WIFI (the lines of
+// one scan delivery, which share their AppTimestamp, as one scan). Inertial lines
 // carry a SensorTimestamp with accurate intervals but its own epoch; each
 // sensor's stream is shifted onto the AppTimestamp clock by the offset of its
 // first line, so all events share one time base. POSI lines are ground truth:
@@ -42,6 +44,9 @@ class IpinReader : public SensorSource {
 
   std::unique_ptr<LineReader> lines_;
   IpinStats stats_;
+  // A Wi-Fi scan still collecting lines, and an event read past it.
+  std::optional<BeaconScan> wifi_;
+  std::optional<SensorEvent> after_wifi_;
   std::map<std::string, int64_t> offset_ns_;  // per type: app - sensor clock
 };
 

@@ -108,6 +108,10 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     d = WrapPi(offset_rad_ - offset_left_rad_[to]);
     out.remembered = true;
   }
+  if (!labels && o_.handheld_reference && to_ == CarryingMode::kHandheld) {
+    d = offset_rad_;  // back to the reference: no offset
+    out.remembered = false;
+  }
   if (!d) return out;
   out.offset = true;
   filter::ModeChange mc;

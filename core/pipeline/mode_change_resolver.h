@@ -35,6 +35,11 @@ struct ModeChangeOptions {
   // A change back to a mode left less than this long ago restores the
   // offset that mode had instead of a new eq. (14) offset, s; 0: off.
   double memory_s = 30;
+  // Handheld is the reference mode: a phone held in front (texting,
+  // reading, AR) points its +y where the walker goes, so its offset is 0 and
+  // a change to handheld restores 0 instead of taking a new eq. (14) offset
+  // (which a change made standing still, or mid-turn, gets wrong).
+  bool handheld_reference = true;
 
   bool IsValid(std::string* error) const;
 };

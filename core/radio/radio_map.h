@@ -86,6 +86,7 @@ class RadioMap {
 struct SurveyPoint {
   int64_t t_ns;
   Eigen::Vector2d xy_m;
+  int floor = 0;
 };
 // Where the walker was at t_ns, walking straight and steadily between the
 // surveyed points around it; nullopt before the first or after the last.

@@ -22,8 +22,9 @@ bool IsWifiScan(const BeaconScan& scan);
 // One ILC trace as a survey.
 absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path);
 
-// Adds every scan of `survey` that lies within its walk to `map`.
-void AddSurvey(const Survey& survey, int floor, RadioMap* map);
+// Adds every scan of `survey` that lies within its walk to `map`, on the
+// floor of the surveyed point nearer in time.
+void AddSurvey(const Survey& survey, RadioMap* map);
 
 }  // namespace headway::radio
 

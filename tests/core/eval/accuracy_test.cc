@@ -4,8 +4,11 @@
 #include <cstdlib>
 #include <filesystem>
 
+#include "absl/strings/str_format.h"
 #include "core/io/json.h"
+#include "core/map/geo.h"
 #include "core/pipeline/pipeline.h"
+#include "core/sim/simulator.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 
@@ -83,6 +86,92 @@ TEST(AccuracyTest, IpinSuiteSkipsFilesThatAreNotLogfiles) {
   EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
   ASSERT_EQ(r->fields().at("skipped_files").list_value().values_size(), 1);
   EXPECT_EQ(r->fields().at("skipped_files").list_value().values(0).string_value(), "MISSING.txt");
+}
+
+// A simulated walk written as an IPIN logfile (what the GetSensorData app
+// writes): the phone in the hand, its magnetometer calibrated (Android's
+// stream), the average walker, a landmark every 10 s from the truth, and a barometer that
+// goes down one storey (3.5 m) at 100 s while the landmarks say floor -1.
+std::string WriteSimulatedIpinLog(const std::string& path, uint64_t seed) {
+  sim::SimOptions so;
+  so.seed = seed;
+  so.duration_s = 200;
+  so.initial_stand_s = 20;
+  so.modes = {{0, CarryingMode::kHandheld}};
+  so.declination_deg = 3.9;  // the suite's Nuremberg declination
+  so.errors.hard_iron_ut = 0;
+  so.errors.soft_iron = 0;
+  so.beacons_until_s = 0;
+  // The average walker: without a map nothing learns a walker's own step
+  // length, and this checks the suite, not eq. (10)'s spread.
+  so.walker_param_spread = 0;
+  std::string err;
+  EXPECT_TRUE(so.IsValid(&err)) << err;
+  const map::LocalTangentPlane frame(49.46115, 11.11115);
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  std::fprintf(f, "%% LogFile created by headway's accuracy_test from a simulated walk\n");
+  sim::Simulator sim(so);
+  sim::SimEvent e;
+  int64_t next_mark_ns = so.start_time_ns + 20'000'000'000, next_pres_ns = 0;
+  int counter = 0;
+  while (sim.Next(&e)) {
+    if (const auto* s = std::get_if<ImuSample>(&e)) {
+      const double t = s->t_ns * 1e-9;
+      auto line = [&](const char* tag, const Eigen::Vector3d& v) {
+        std::fprintf(f, "%s;%.4f;%.4f;%.5f;%.5f;%.5f;3\n", tag, t, t, v.x(), v.y(), v.z());
+      };
+      if (s->has_accel) line("ACCE", s->accel_mps2);
+      if (s->has_gyro) line("GYRO", s->gyro_radps);
+      if (s->has_mag) line("MAGN", s->mag_ut);
+      if (s->t_ns >= next_pres_ns) {  // 5 Hz
+        const double h = s->t_ns >= so.start_time_ns + 95'000'000'000 ? -3.5 : 0.0;
+        std::fprintf(f, "PRES;%.4f;%.4f;%.4f;3\n", t, t,
+                     976.87 * std::pow(1 - h / 44330.8, 5.25588));
+        next_pres_ns = s->t_ns + 200'000'000;
+      }
+    } else if (const auto* p = std::get_if<PoseTruth>(&e); p && p->t_ns >= next_mark_ns) {
+      const Eigen::Vector2d ll = frame.ToWgs84(p->position_m.head<2>());
+      const int floor = p->t_ns >= so.start_time_ns + 95'000'000'000 ? -1 : 0;
+      std::fprintf(f, "POSI;%.4f;%d;%.12f;%.12f;%d;100\n", p->t_ns * 1e-9, ++counter, ll.x(),
+                   ll.y(), floor);
+      next_mark_ns += 10'000'000'000;
+    }
+  }
+  std::fclose(f);
+  return path;
+}
+
+TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
+  const std::string dir = ::headway::testing::ScratchDir();
+  std::filesystem::create_directories(dir + "/training");
+  WriteSimulatedIpinLog(dir + "/training/sim_trial01.txt", 3);
+  AccuracyOptions o;
+  o.suite = "ipin";
+  o.data_dir = dir;
+  o.filters = {"mpf", "pdr"};
+  o.plots_dir = dir + "/plots";
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences_scored"}), 1);
+  EXPECT_EQ(Num(*r, {"summary", "landmarks"}), 18);  // 20 s to 190 s, every 10 s
+  // Every landmark after the first is scored; the barometer follows the
+  // storey down, a floor held from the start misses the later half.
+  EXPECT_EQ(Num(*r, {"summary", "filters", "mpf", "n"}), 17);
+  EXPECT_EQ(Num(*r, {"summary", "floors", "barometer_hit_fraction"}), 1.0);
+  EXPECT_NEAR(Num(*r, {"summary", "floors", "start_floor_hit_fraction"}), 7.0 / 17,
+              1e-9);  // 30-90 s
+  // No map, so dead reckoning drifts; a wrong heading, frame or clock
+  // would put the track tens of metres off within the 180 s.
+  const double mpf_p75 = Num(*r, {"summary", "filters", "mpf", "p75_m"});
+  EXPECT_GT(mpf_p75, 0.0);
+  EXPECT_LT(mpf_p75, 8.0);
+  EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "p75_m"}), 8.0);
+  // Right floors: the competition score is the horizontal p75.
+  EXPECT_NEAR(Num(*r, {"summary", "filters", "mpf", "competition_score_m"}), mpf_p75, 1e-9);
+  // Our AHRS's heading on the legs between landmarks (no peer: no AHRS lines).
+  EXPECT_GE(Num(*r, {"summary", "heading_legs"}), 14);
+  EXPECT_GT(Num(*r, {"summary", "attitude_walking_heading_rmse_deg"}), 0.0);
+  EXPECT_LT(Num(*r, {"summary", "attitude_walking_heading_rmse_deg"}), 15.0);
 }
 
 TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {

@@ -65,6 +65,33 @@ TEST(IpinReaderTest, ParsesEachRecordType) {
   EXPECT_EQ((*r)->stats().comment_lines, 2);
 }
 
+TEST(IpinReaderTest, TheLinesOfOneWifiScanAreOneScan) {
+  // The app writes a scan's access points one per line with the scan's
+  // AppTimestamp; BLE advertisements are one line each.
+  const std::string p = WriteFile(ScratchDir() + "/log.txt",
+                                  "WIFI;1.000;100.000;a;00:00:00:00:00:01;2412;-60\n"
+                                  "WIFI;1.000;100.001;b;00:00:00:00:00:02;2437;-70\n"
+                                  "ACCE;1.010;100.010;0.1;0.2;9.8;3\n"
+                                  "WIFI;5.000;104.000;a;00:00:00:00:00:01;2412;-62\n"
+                                  "BLE4;5.100;iBeacon;MAC;-80;-59;1;2;U\n"
+                                  "WIFI;9.000;108.000;a;00:00:00:00:00:01;2412;-61\n"
+                                  "WIFI;9.000;108.000;c;00:00:00:00:00:03;5200;-75\n");
+  auto r = IpinReader::Open(p);
+  ASSERT_TRUE(r.ok()) << r.status();
+  auto events = ReadAll(**r);
+  ASSERT_TRUE(events.ok()) << events.status();
+  ASSERT_EQ(events->size(), 5u);
+  const auto& first = std::get<BeaconScan>((*events)[0]);
+  ASSERT_EQ(first.observations.size(), 2u);
+  EXPECT_EQ(first.observations[1].id, "00:00:00:00:00:02");
+  EXPECT_TRUE(std::holds_alternative<ImuSample>((*events)[1]));
+  EXPECT_EQ(std::get<BeaconScan>((*events)[2]).observations.size(), 1u);
+  EXPECT_EQ(std::get<BeaconScan>((*events)[3]).observations[0].kind, BeaconKind::kBle);
+  const auto& last = std::get<BeaconScan>((*events)[4]);  // flushed at the end of the file
+  EXPECT_EQ(last.t_ns, 9'000'000'000);
+  EXPECT_EQ(last.observations.size(), 2u);
+}
+
 TEST(IpinReaderTest, LandmarksSortedByTime) {
   const std::string p = WriteFile(ScratchDir() + "/log.txt", kLog);
   auto m = ReadIpinLandmarks(p);

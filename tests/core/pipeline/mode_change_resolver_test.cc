@@ -79,10 +79,10 @@ TEST(ModeChangeResolverTest, NoCompensationMeansNoCheckpointsAndNoOffset) {
 
 TEST(ModeChangeResolverTest, BackToAModeLeftMomentsAgoRestoresItsOffset) {
   Walk w{ModeChangeOptions()};
-  w.Run(24, 10, 1.0);
+  w.Run(24, 10, 1.0, CarryingMode::kPocket, CarryingMode::kCalling);
   ASSERT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
-  // Back into the hand: the heading returns to 0 and the offset to 0.
-  w.resolver.OnModeChange(CarryingMode::kPocket, CarryingMode::kHandheld, 25 * kStepNs);
+  // Back to the ear: the heading returns to 0 and the offset to 0.
+  w.resolver.OnModeChange(CarryingMode::kPocket, CarryingMode::kCalling, 25 * kStepNs);
   ModeChangeResolver::Outcome back;
   for (int i = 24; i < 40; ++i) {
     const int64_t t = (i + 1) * kStepNs;
@@ -94,6 +94,35 @@ TEST(ModeChangeResolverTest, BackToAModeLeftMomentsAgoRestoresItsOffset) {
   }
   EXPECT_TRUE(back.offset);
   EXPECT_TRUE(back.remembered);
+  EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-9);
+}
+
+TEST(ModeChangeResolverTest, AChangeToHandheldRestoresTheReferenceOffset) {
+  // A swinging phone taken into the hand while its heading jumps by 1 rad:
+  // eq. (14) would call the jump an offset; in the hand the phone points
+  // where the walker goes, so the offset is 0 and the new heading holds.
+  for (const bool reference : {true, false}) {
+    ModeChangeOptions o;
+    o.handheld_reference = reference;
+    Walk w(o);
+    w.Run(24, 10, 1.0, CarryingMode::kHandheld, CarryingMode::kSwinging);
+    EXPECT_TRUE(w.outcome.offset);
+    EXPECT_NEAR(w.resolver.offset_rad(), reference ? 0.0 : -1.0, 1e-6) << reference;
+  }
+  // With an offset from before (hand -> pocket), the hand brings it back to
+  // 0 even when the mode memory has forgotten the hand.
+  ModeChangeOptions o;
+  o.memory_s = 0;
+  Walk w(o);
+  w.Run(24, 10, 1.0, CarryingMode::kPocket, CarryingMode::kHandheld);
+  ASSERT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+  w.resolver.OnModeChange(CarryingMode::kPocket, CarryingMode::kHandheld, 25 * kStepNs);
+  for (int i = 24; i < 40; ++i) {
+    const int64_t t = (i + 1) * kStepNs;
+    const double base = i >= 26 ? 0.3 : 1.0;  // the hand holds the phone a little turned
+    w.resolver.Record({t, base, base + w.resolver.offset_rad(), 0.7, 2, 1, false});
+    w.resolver.Resolve(&w.pdr, nullptr);
+  }
   EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-9);
 }
 

@@ -1,4 +1,5 @@
 #include "core/radio/radio_map.h"
+#include "core/radio/survey.h"
 
 #include <algorithm>
 #include <cmath>
@@ -136,6 +137,31 @@ TEST(RadioMapTest, SurveyScansArePlacedAlongTheWalk) {
   EXPECT_TRUE(PlaceAt(walk, 5 * kSecond)->isApprox(Eigen::Vector2d(5, 0)));
   EXPECT_TRUE(PlaceAt(walk, 16 * kSecond)->isApprox(Eigen::Vector2d(10, 3)));
   EXPECT_TRUE(PlaceAt(walk, 20 * kSecond)->isApprox(Eigen::Vector2d(10, 5)));
+}
+
+TEST(RadioMapTest, SurveyScansTakeTheFloorOfTheNearerSurveyedPoint) {
+  // Down the stairs between a point on floor 0 and one on floor -1.
+  Survey survey;
+  survey.walk = {{0, {0, 0}, 0}, {10 * kSecond, {10, 0}, -1}};
+  for (int64_t t : {2 * kSecond, 8 * kSecond, 12 * kSecond}) {
+    BeaconScan scan;
+    scan.t_ns = t;
+    for (int ap = 0; ap < 3; ++ap) {
+      BeaconObservation o;
+      o.id = "ap" + std::to_string(ap);
+      o.kind = BeaconKind::kWifi;
+      o.rssi_dbm = -50 - 10 * ap - static_cast<double>(t / kSecond);
+      scan.observations.push_back(o);
+    }
+    survey.scans.push_back(scan);
+  }
+  RadioMap map;
+  AddSurvey(survey, &map);
+  ASSERT_EQ(map.size(), 2u);  // the scan after the walk's end is not placed
+  BeaconScan q = survey.scans[0];
+  EXPECT_EQ(map.Locate(q)->floor, 0);
+  q = survey.scans[1];
+  EXPECT_EQ(map.Locate(q)->floor, -1);
 }
 
 TEST(RadioMapTest, TheFileRoundTripsAndDamagedFilesAreRefused) {

@@ -1,0 +1,76 @@
+#include "core/pedestrian/barometric_floor.h"
+
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+
+namespace headway {
+
+bool BarometricFloorSettings::IsValid(std::string* error) const {
+  if (!(floor_height_m >= 1 && floor_height_m <= 20)) {
+    *error = "floor_height_m must be within [1, 20]";
+    return false;
+  }
+  if (!(hysteresis_floors >= 0 && hysteresis_floors < 0.5)) {
+    *error = "hysteresis_floors must be within [0, 0.5)";
+    return false;
+  }
+  if (!(smoothing_s >= 0 && smoothing_s <= 60)) {
+    *error = "smoothing_s must be within [0, 60]";
+    return false;
+  }
+  return true;
+}
+
+double HeightFromPressureM(double hpa, double reference_hpa) {
+  // h = 44330.8 m * (1 - (p / p0)^(1 / 5.25588)), standard atmosphere.
+  return 44330.8 * (1 - std::pow(hpa / reference_hpa, 1 / 5.25588));
+}
+
+BarometricFloorTracker::BarometricFloorTracker(const BarometricFloorSettings& settings)
+    : s_(settings) {}
+
+void BarometricFloorTracker::Reset(int floor) {
+  reset_pending_ = true;
+  reference_floor_ = floor_ = floor;
+}
+
+absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
+  if (!(p.pressure_hpa >= 300 && p.pressure_hpa <= 1100)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("pressure ", p.pressure_hpa, " hPa: outside 300-1100 hPa"));
+  }
+  if (have_last_ && p.t_ns <= last_t_ns_) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("pressure at ", p.t_ns, " ns is not after the previous one"));
+  }
+  const double dt_s = have_last_ ? (p.t_ns - last_t_ns_) * 1e-9 : 0;
+  if (!have_last_ || dt_s > 10 * s_.smoothing_s) {
+    smoothed_hpa_ = p.pressure_hpa;  // start, or after a gap: no stale average
+  } else {
+    const double a = s_.smoothing_s > 0 ? 1 - std::exp(-dt_s / s_.smoothing_s) : 1.0;
+    smoothed_hpa_ += a * (p.pressure_hpa - smoothed_hpa_);
+  }
+  have_last_ = true;
+  last_t_ns_ = p.t_ns;
+  if (reset_pending_) {
+    reference_hpa_ = smoothed_hpa_;
+    have_reference_ = true;
+    reset_pending_ = false;
+  }
+  if (!have_reference_) return absl::OkStatus();
+  height_m_ = HeightFromPressureM(smoothed_hpa_, reference_hpa_);
+  const double storeys = height_m_ / s_.floor_height_m;
+  const int current = floor_ - reference_floor_;
+  if (std::abs(storeys - current) > 0.5 + s_.hysteresis_floors) {
+    floor_ = reference_floor_ + static_cast<int>(std::lround(storeys));
+  }
+  return absl::OkStatus();
+}
+
+std::optional<int> BarometricFloorTracker::floor() const {
+  if (!have_reference_) return std::nullopt;
+  return floor_;
+}
+
+}  // namespace headway

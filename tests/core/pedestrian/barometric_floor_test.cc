@@ -1,0 +1,74 @@
+#include "core/pedestrian/barometric_floor.h"
+
+#include <random>
+
+#include "gtest/gtest.h"
+
+namespace headway {
+namespace {
+
+constexpr int64_t kSecond = 1'000'000'000;
+
+// Pressure `height_m` above a 1000 hPa reference (the inverse of the
+// barometric formula), with the noise of a phone's barometer.
+double PressureAt(double height_m, std::mt19937_64* rng) {
+  std::normal_distribution<double> noise(0, 0.02);
+  return 1000 * std::pow(1 - height_m / 44330.8, 5.25588) + noise(*rng);
+}
+
+TEST(BarometricFloorTest, HeightFromPressureIsAboutEightMetresPerHectopascal) {
+  EXPECT_NEAR(HeightFromPressureM(1012.25, 1013.25), 8.3, 0.1);
+  EXPECT_NEAR(HeightFromPressureM(1013.25, 1013.25), 0.0, 1e-12);
+  EXPECT_LT(HeightFromPressureM(1014.25, 1013.25), 0);
+}
+
+TEST(BarometricFloorTest, FollowsStairsDownTwoFloorsAndBackWithoutFlicker) {
+  std::mt19937_64 rng(7);
+  BarometricFloorTracker tracker;
+  EXPECT_FALSE(tracker.floor().has_value());
+  tracker.Reset(0);
+  // 10 Hz for 200 s: 40 s on floor 0, down 7 m over 20 s, 60 s on floor -2,
+  // up again, and a slow weather drift of 0.05 hPa (~0.4 m) throughout.
+  int changes = 0;
+  std::optional<int> last;
+  std::vector<int> seen;
+  for (int i = 0; i < 2000; ++i) {
+    const double t = i * 0.1;
+    double h = 0;
+    if (t >= 40 && t < 60) h = -7 * (t - 40) / 20;
+    if (t >= 60 && t < 120) h = -7;
+    if (t >= 120 && t < 140) h = -7 + 7 * (t - 120) / 20;
+    const double drift_hpa = 0.05 * t / 200;
+    ASSERT_TRUE(
+        tracker.Update({static_cast<int64_t>(t * kSecond), PressureAt(h, &rng) + drift_hpa}).ok());
+    const std::optional<int> f = tracker.floor();
+    ASSERT_TRUE(f.has_value());
+    if (last && *f != *last) ++changes;
+    last = f;
+    if (i == 1000) {
+      EXPECT_EQ(*f, -2) << tracker.height_m();
+    }
+  }
+  EXPECT_EQ(*tracker.floor(), 0);
+  EXPECT_EQ(changes, 4);  // -1, -2 on the way down, -1, 0 on the way up
+}
+
+TEST(BarometricFloorTest, RefusesAbsurdReadingsWithoutLosingItsState) {
+  BarometricFloorTracker tracker;
+  tracker.Reset(3);
+  ASSERT_TRUE(tracker.Update({kSecond, 990.0}).ok());
+  EXPECT_FALSE(tracker.Update({2 * kSecond, 1e6}).ok());
+  EXPECT_FALSE(tracker.Update({3 * kSecond, std::nan("")}).ok());
+  EXPECT_FALSE(tracker.Update({kSecond, 990.0}).ok());  // not after the previous one
+  EXPECT_EQ(*tracker.floor(), 3);
+  EXPECT_NEAR(tracker.height_m(), 0.0, 1e-9);
+  BarometricFloorSettings bad;
+  bad.floor_height_m = 0;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("floor_height_m"), std::string::npos);
+  EXPECT_TRUE(BarometricFloorSettings{}.IsValid(&error));
+}
+
+}  // namespace
+}  // namespace headway
