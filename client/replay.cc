@@ -15,13 +15,20 @@ namespace headway::client {
 
 Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch_s) {
   Messages m;
-  std::vector<ImuSample> batch;  // sent packed (v1::PackedImu)
+  std::vector<ImuSample> batch;          // sent packed (v1::PackedImu)
+  std::vector<PressureSample> pressure;  // sent with the batch
   uint64_t seq = 0;
   auto flush = [&](int64_t t) {
     if (batch.empty()) return;
     v1::TrackRequest r;
     r.mutable_imu()->set_seq(++seq);
     io::PackSamples(batch, r.mutable_imu()->mutable_packed());
+    for (const PressureSample& p : pressure) {
+      v1::PressureSample* out = r.mutable_imu()->add_pressure();
+      out->set_t_ns(p.t_ns);
+      out->set_pressure_hpa(static_cast<float>(p.pressure_hpa));
+    }
+    pressure.clear();
     m.requests.push_back(std::move(r));
     m.seq_before.push_back(seq);
     m.t_ns.push_back(t);
@@ -31,6 +38,10 @@ Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch
     if (const auto* s = std::get_if<ImuSample>(&e)) {
       batch.push_back(*s);
       if (s->t_ns - batch.front().t_ns >= SToNs(batch_s)) flush(s->t_ns);
+      continue;
+    }
+    if (const auto* p = std::get_if<PressureSample>(&e)) {
+      pressure.push_back(*p);
       continue;
     }
     v1::TrackRequest r;
@@ -49,6 +60,7 @@ Messages BuildTrackMessages(const std::vector<SensorEvent>& events, double batch
     m.seq_before.push_back(seq);
     m.t_ns.push_back(t);
   }
+  // Readings after the last sample would reach no step: nothing to send.
   flush(events.empty() ? 0 : EventTimeNs(events.back()));
   return m;
 }

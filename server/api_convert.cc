@@ -99,13 +99,15 @@ absl::StatusOr<calib::MagCalibration> FromProto(const v1::MagCalibration& c) {
 }
 
 filter::PoseInput FromProto(const v1::PoseCorrection& p) {
-  return {Eigen::Vector2d(p.x_m(), p.y_m()), p.sigma_m()};
+  return {Eigen::Vector2d(p.x_m(), p.y_m()), p.sigma_m(),
+          p.has_floor() ? std::optional<int>(p.floor()) : std::nullopt};
 }
 
 void ToProto(const filter::PoseInput& in, v1::PoseCorrection* out) {
   out->set_x_m(in.xy_m.x());
   out->set_y_m(in.xy_m.y());
   out->set_sigma_m(static_cast<float>(in.sigma_m));
+  if (in.floor) out->set_floor(*in.floor);
 }
 
 void ToProto(const calib::OnlineMagQuality& q, v1::MagnetometerQuality* m) {

@@ -187,13 +187,28 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   std::vector<ImuSample> samples;
   if (absl::Status st = io::SamplesFromProto(b, &samples); !st.ok())
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
+  if (b.pressure_size() > service_->options_.max_batch_samples)
+    return Invalid(absl::StrCat("batch ", b.seq(), " has ", b.pressure_size(),
+                                " pressure readings; at most ",
+                                service_->options_.max_batch_samples));
+  std::vector<PressureSample> pressure;
+  io::PressureFromProto(b, &pressure);
   // All or nothing: a bad sample refuses the batch before any is applied.
   if (absl::Status st = p.CheckImu(samples); !st.ok())
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
+  if (absl::Status st = p.CheckPressure(pressure); !st.ok())
+    return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
   if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
   std::vector<PositionEstimate> out;
-  for (size_t i = 0; i < samples.size() && !service_->options_.null_pipeline; ++i)
+  // In time order: a reading applies to the steps after it.
+  size_t k = 0;
+  for (size_t i = 0; i < samples.size() && !service_->options_.null_pipeline; ++i) {
+    for (; k < pressure.size() && pressure[k].t_ns <= samples[i].t_ns; ++k)
+      if (absl::Status st = p.AddPressure(pressure[k]); !st.ok()) return FromAbsl(st);
     if (absl::Status st = p.AddImu(samples[i], &out); !st.ok()) return FromAbsl(st);
+  }
+  for (; k < pressure.size() && !service_->options_.null_pipeline; ++k)
+    if (absl::Status st = p.AddPressure(pressure[k]); !st.ok()) return FromAbsl(st);
   s.samples += samples.size();
   s.last_acked_seq = b.seq();
   s.last_activity = std::chrono::steady_clock::now();

@@ -14,13 +14,14 @@
 namespace headway::eval {
 
 struct FeedOptions {
-  bool use_scans = true;  // raw beacon scans -> fixes from the map's beacons
-  bool use_fixes = true;  // fixes the log carries
+  bool use_scans = true;     // raw beacon scans -> fixes from the map's beacons
+  bool use_fixes = true;     // fixes the log carries
+  bool use_pressure = true;  // barometer: floors and stairs
   // Beacon data after this device time is ignored (INT64_MAX: all).
   int64_t beacons_until_ns = INT64_MAX;
 };
 
-// Feeds one event (pressure and rotation-vector samples are not used).
+// Feeds one event (rotation-vector samples are not used).
 absl::Status FeedEvent(const SensorEvent& event, const FeedOptions& options, Pipeline* pipeline,
                        std::vector<PositionEstimate>* out);
 

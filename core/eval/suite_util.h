@@ -176,6 +176,12 @@ class FilterTable {
     SetStats(f, "", e, "m");
     Set(f, "recoveries", static_cast<double>(run.stats.filter.recoveries));
     Set(f, "estimates", static_cast<double>(run.track.size()));
+    Set(f, "mode_changes", static_cast<double>(run.stats.mode_changes));
+    Set(f, "mode_offsets", static_cast<double>(run.stats.mode_offsets));
+    if (run.stats.pressure_samples > 0) {
+      Set(f, "floor_changes", static_cast<double>(run.stats.floor_changes));
+      Set(f, "stair_steps", static_cast<double>(run.stats.stair_steps));
+    }
     Entry& entry = entries_[name];
     entry.errors.insert(entry.errors.end(), run.errors_m.begin(), run.errors_m.end());
     entry.p67.push_back(e.p67);

@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <string>
@@ -78,13 +79,20 @@ struct StepInput {
   double length_m = 0;        // the user's eq. (10) length
   double heading_rad = 0;     // PDR walking heading, map frame
   bool turning = false;       // eq. (17): the walker is turning
+  // On stairs a step's horizontal length is the tread's, whatever eq. (10)
+  // says: particle filters cap their own lengths at this, m.
+  double max_length_m = std::numeric_limits<double>::infinity();
 };
 
 // A position given from outside: the user's initial pose, a correction, or
 // a beacon fix.
 struct PoseInput {
+  PoseInput() = default;
+  PoseInput(const Eigen::Vector2d& xy, double sigma, std::optional<int> on_floor = std::nullopt)
+      : xy_m(xy), sigma_m(sigma), floor(on_floor) {}
   Eigen::Vector2d xy_m = Eigen::Vector2d::Zero();
-  double sigma_m = 1.0;  // 1-sigma horizontal spread
+  double sigma_m = 1.0;      // 1-sigma horizontal spread
+  std::optional<int> floor;  // when known: the barometer's reference
 };
 
 // A detected change of carrying mode with its eq. (14) heading offset

@@ -234,6 +234,7 @@ void Mpf::OnStep(const StepInput& st) {
   const float var = static_cast<float>(st.accel_variance);
   const float h0 = static_cast<float>(st.heading_rad);
   const float lo = static_cast<float>(model_.min_m), hi = static_cast<float>(model_.max_m);
+  const float max_len = static_cast<float>(std::min<double>(st.max_length_m, model_.max_m));
   const float sh =
       static_cast<float>(st.turning ? s_.turn_heading_sigma_rad : s_.step_heading_sigma_rad);
   const float sl = static_cast<float>(s_.step_length_sigma_m);
@@ -248,7 +249,8 @@ void Mpf::OnStep(const StepInput& st) {
     float th = h0 + bias_[i] + sh * rng_.FastGaussian();
     if (s_.path_constraint) th = map_->paths.Apply(x_[i], y_[i], th);
     const float len =
-        std::clamp(alpha_[i] * f + beta_[i] * var + gamma_[i], lo, hi) + sl * rng_.FastGaussian();
+        std::min(std::clamp(alpha_[i] * f + beta_[i] * var + gamma_[i], lo, hi), max_len) +
+        sl * rng_.FastGaussian();
     const float sn = std::sin(th), cs = std::cos(th);
     hs_[i] = sn;
     hc_[i] = cs;

@@ -30,6 +30,11 @@ ImuSample FromProto(const v1::ImuSample& in) {
   return s;
 }
 
+void PressureFromProto(const v1::ImuBatch& in, std::vector<PressureSample>* out) {
+  out->reserve(out->size() + in.pressure_size());
+  for (const v1::PressureSample& p : in.pressure()) out->push_back({p.t_ns(), p.pressure_hpa()});
+}
+
 absl::Status SamplesFromProto(const v1::ImuBatch& in, std::vector<ImuSample>* out) {
   if (!in.has_packed()) {
     out->reserve(out->size() + in.samples_size());

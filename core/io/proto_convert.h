@@ -19,6 +19,8 @@ ImuSample FromProto(const v1::ImuSample& in);
 // (lengths that do not match its sensor bytes) is INVALID_ARGUMENT with
 // what is wrong, and `out` is left as it was.
 absl::Status SamplesFromProto(const v1::ImuBatch& in, std::vector<ImuSample>* out);
+// The batch's barometer readings (appended to `out`).
+void PressureFromProto(const v1::ImuBatch& in, std::vector<PressureSample>* out);
 // The samples in the packed encoding (replacing what `out` held).
 void PackSamples(const std::vector<ImuSample>& in, v1::PackedImu* out);
 void ToProto(const BeaconScan& in, v1::BeaconScan* out);

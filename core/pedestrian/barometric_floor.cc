@@ -5,6 +5,12 @@
 #include "absl/strings/str_cat.h"
 
 namespace headway {
+namespace {
+
+// The slow average's time constant: this much longer than the fast one, s.
+constexpr double kSlowExtraS = 2.0;
+
+}  // namespace
 
 bool BarometricFloorSettings::IsValid(std::string* error) const {
   if (!(floor_height_m >= 1 && floor_height_m <= 20)) {
@@ -17,6 +23,10 @@ bool BarometricFloorSettings::IsValid(std::string* error) const {
   }
   if (!(smoothing_s >= 0 && smoothing_s <= 60)) {
     *error = "smoothing_s must be within [0, 60]";
+    return false;
+  }
+  if (!(climb_speed_mps > 0 && climb_speed_mps <= 10)) {
+    *error = "climb_speed_mps must be within (0, 10]";
     return false;
   }
   return true;
@@ -35,21 +45,31 @@ void BarometricFloorTracker::Reset(int floor) {
   reference_floor_ = floor_ = floor;
 }
 
-absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
+absl::Status BarometricFloorTracker::Check(const PressureSample& p,
+                                           std::optional<int64_t> after_t_ns) const {
   if (!(p.pressure_hpa >= 300 && p.pressure_hpa <= 1100)) {
     return absl::InvalidArgumentError(
         absl::StrCat("pressure ", p.pressure_hpa, " hPa: outside 300-1100 hPa"));
   }
-  if (have_last_ && p.t_ns <= last_t_ns_) {
+  if (!after_t_ns && have_last_) after_t_ns = last_t_ns_;
+  if (after_t_ns && p.t_ns <= *after_t_ns) {
     return absl::InvalidArgumentError(
-        absl::StrCat("pressure at ", p.t_ns, " ns is not after the previous one"));
+        absl::StrCat("pressure at t_ns ", p.t_ns, " is not after the previous one"));
   }
+  return absl::OkStatus();
+}
+
+absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
+  if (absl::Status st = Check(p); !st.ok()) return st;
   const double dt_s = have_last_ ? (p.t_ns - last_t_ns_) * 1e-9 : 0;
-  if (!have_last_ || dt_s > 10 * s_.smoothing_s) {
-    smoothed_hpa_ = p.pressure_hpa;  // start, or after a gap: no stale average
+  const double slow_s = s_.smoothing_s + kSlowExtraS;
+  if (!have_last_ || dt_s > 10 * slow_s) {
+    // Start, or after a gap: no stale average.
+    smoothed_hpa_ = slow_hpa_ = p.pressure_hpa;
   } else {
     const double a = s_.smoothing_s > 0 ? 1 - std::exp(-dt_s / s_.smoothing_s) : 1.0;
     smoothed_hpa_ += a * (p.pressure_hpa - smoothed_hpa_);
+    slow_hpa_ += (1 - std::exp(-dt_s / slow_s)) * (p.pressure_hpa - slow_hpa_);
   }
   have_last_ = true;
   last_t_ns_ = p.t_ns;
@@ -66,6 +86,11 @@ absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
     floor_ = reference_floor_ + static_cast<int>(std::lround(storeys));
   }
   return absl::OkStatus();
+}
+
+double BarometricFloorTracker::vertical_speed_mps() const {
+  if (!have_last_) return 0;
+  return HeightFromPressureM(smoothed_hpa_, slow_hpa_) / kSlowExtraS;
 }
 
 std::optional<int> BarometricFloorTracker::floor() const {

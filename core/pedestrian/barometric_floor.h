@@ -8,6 +8,7 @@
 #ifndef HEADWAY_CORE_PEDESTRIAN_BAROMETRIC_FLOOR_H_
 #define HEADWAY_CORE_PEDESTRIAN_BAROMETRIC_FLOOR_H_
 
+#include <cmath>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -26,6 +27,10 @@ struct BarometricFloorSettings {
   double hysteresis_floors = 0.15;
   // Low-pass time constant of the pressure, s.
   double smoothing_s = 1.0;
+  // Climbing (stairs, ramps, escalators) while the height changes faster
+  // than this, m/s: a stair step rises ~0.17 m at 1.5-2 steps/s (~0.3
+  // m/s); standing, the barometer's noise gives ~0.02 m/s.
+  double climb_speed_mps = 0.12;
   bool IsValid(std::string* error) const;
 };
 
@@ -37,19 +42,34 @@ class BarometricFloorTracker {
   void Reset(int floor);
   // A reading. Refuses pressures no phone reports indoors (outside
   // 300-1100 hPa, or not finite) and readings not after the previous one;
-  // a refused reading changes nothing.
+  // a refused reading changes nothing. Check says whether Update would
+  // accept a reading, after `after_t_ns` when given (a batch's earlier
+  // one), without changing anything.
   absl::Status Update(const PressureSample& sample);
+  absl::Status Check(const PressureSample& sample,
+                     std::optional<int64_t> after_t_ns = std::nullopt) const;
 
   // The floor, once Reset and a reading have given it a reference.
   std::optional<int> floor() const;
   // Height above the reference floor's, m (0 before a reference).
   double height_m() const { return height_m_; }
+  // Vertical speed, m/s (up positive): the lag between a fast and a slow
+  // average of the height, which for a steady climb is speed x their time
+  // constants' difference.
+  double vertical_speed_mps() const;
+  bool climbing() const { return std::abs(vertical_speed_mps()) > s_.climb_speed_mps; }
+
+  template <typename Self, typename Archive>
+  static void Serialize(Self& b, Archive& a) {
+    a(b.reset_pending_, b.have_reference_, b.reference_floor_, b.floor_, b.reference_hpa_,
+      b.smoothed_hpa_, b.slow_hpa_, b.height_m_, b.last_t_ns_, b.have_last_);
+  }
 
  private:
   BarometricFloorSettings s_;
   bool reset_pending_ = false, have_reference_ = false;
   int reference_floor_ = 0, floor_ = 0;
-  double reference_hpa_ = 0, smoothed_hpa_ = 0, height_m_ = 0;
+  double reference_hpa_ = 0, smoothed_hpa_ = 0, slow_hpa_ = 0, height_m_ = 0;
   int64_t last_t_ns_ = 0;
   bool have_last_ = false;
 };

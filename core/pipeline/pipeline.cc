@@ -74,6 +74,10 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "heading: " + e;
   } else if (!mode_change.IsValid(&e)) {
     *error = "mode_change: " + e;
+  } else if (!barometer.IsValid(&e)) {
+    *error = "barometer: " + e;
+  } else if (!(stair_step_m > 0 && stair_step_m <= 2)) {
+    *error = "stair_step_m must be in (0, 2] m";
   } else if (!(init_fix_sigma_m > 0)) {
     *error = "init_fix_sigma_m must be > 0";
   } else if (!(max_time_gap_s > 0 && max_time_gap_s < 1e9)) {
@@ -110,7 +114,9 @@ Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* 
       detector_(options.steps),
       mode_detector_(options.mode_change.confirm_windows),
       heading_(options.heading),
-      mode_change_(options.mode_change, modes != nullptr) {
+      mode_change_(options.mode_change, modes != nullptr),
+      barometer_(options.barometer) {
+  barometer_.Reset(map_->floor);
   switch (options_.filter) {
     case FilterKind::kMpf: {
       filter::MpfSettings s = options_.mpf;
@@ -180,8 +186,26 @@ absl::Status Pipeline::CheckBeaconScan(const BeaconScan& scan) {
 absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
   if (absl::Status st = CheckPose(pose); !st.ok()) return st;
   ++stats_.pose_inputs;
+  if (pose.floor) barometer_.Reset(*pose.floor);
   Initialize(pose);
   last_.reset();
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::AddPressure(const PressureSample& sample) {
+  const std::optional<int> before = barometer_.floor();
+  if (absl::Status st = barometer_.Update(sample); !st.ok()) return st;
+  ++stats_.pressure_samples;
+  stats_.floor_changes += before && barometer_.floor() != before;
+  return absl::OkStatus();
+}
+
+absl::Status Pipeline::CheckPressure(const std::vector<PressureSample>& batch) const {
+  std::optional<int64_t> after;
+  for (const PressureSample& p : batch) {
+    if (absl::Status st = barometer_.Check(p, after); !st.ok()) return st;
+    after = p.t_ns;
+  }
   return absl::OkStatus();
 }
 
@@ -297,7 +321,13 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
     }
   }
   if (recognizer_) {
-    if (std::optional<CarryingMode> m = recognizer_->Update(s)) {
+    std::optional<CarryingMode> m = recognizer_->Update(s);
+    // On stairs the gait is not the level walking the model learnt: hold
+    // the mode (a window is taken as the current mode) until level again.
+    if (m && options_.hold_mode_on_stairs && barometer_.climbing() &&
+        mode_detector_.mode() != CarryingMode::kUnknown)
+      m = mode_detector_.mode();
+    if (m) {
       const CarryingMode before = mode_detector_.mode();
       if (std::optional<CarryingMode> changed = mode_detector_.Update(*m)) {
         ++stats_.mode_changes;
@@ -340,7 +370,12 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
                           std::vector<PositionEstimate>* out) {
   ++stats_.steps;
   ++step_index_;
-  const double length = user_.step_model.Length(step);
+  const bool stairs = barometer_.climbing();
+  double length = user_.step_model.Length(step);
+  if (stairs && length > options_.stair_step_m) {
+    length = options_.stair_step_m;
+    ++stats_.stair_steps;
+  }
   const double applied = base + mode_change_.offset_rad() + heading_.correction_rad();
   if (!initialised_) {
     ++stats_.steps_before_init;
@@ -356,6 +391,7 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   in.length_m = length;
   in.heading_rad = h;
   in.turning = turning;
+  if (stairs) in.max_length_m = options_.stair_step_m;
   mode_change_.BeforeStep(step.t_ns, base, *filter_);
   filter_->OnStep(in);
   mode_change_.Record(
@@ -379,7 +415,7 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   e.step = step_index_;
   e.x_m = fe.xy_m.x();
   e.y_m = fe.xy_m.y();
-  e.floor = map_->floor;
+  e.floor = barometer_.floor().value_or(map_->floor);
   e.heading_rad = WrapPi(fe.heading_rad);
   e.heading_std_rad = fe.heading_std_rad;
   e.radius67_m = fe.radius67_m;
@@ -425,6 +461,10 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   }
   ModeChangeResolver::SerializeMemory(p.mode_change_, a);
   a(st.mode_offsets_remembered);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the barometer
+  }
+  a(p.barometer_, st.pressure_samples, st.floor_changes, st.stair_steps);
 }
 
 std::string Pipeline::Snapshot() const {

@@ -31,6 +31,7 @@
 #include "core/filter/filter.h"
 #include "core/filter/mpf.h"
 #include "core/io/sensor_stream.h"
+#include "core/pedestrian/barometric_floor.h"
 #include "core/pedestrian/carrying_mode_classifier.h"
 #include "core/pedestrian/heading_estimator.h"
 #include "core/pedestrian/madgwick_ahrs.h"
@@ -81,6 +82,16 @@ struct PipelineOptions {
 
   HeadingOptions heading;
   ModeChangeOptions mode_change;
+  // The floor from the barometer (when the phone sends pressure), starting
+  // from the map's floor or the pose's.
+  BarometricFloorSettings barometer;
+  // While the barometer says the walker is climbing, a step covers at most
+  // this much ground: a stair's tread (building codes: 0.25-0.32 m), m.
+  double stair_step_m = 0.3;
+  // No carrying-mode changes while climbing: stairs read as a swinging or
+  // pocketed phone to a model trained on level walks (IPIN trial 51: ten
+  // such changes in five minutes).
+  bool hold_mode_on_stairs = true;
   // Pockets and swinging hands often show one acceleration peak per stride:
   // in those modes a cadence below this counts each detection as two steps.
   double stride_max_hz = 1.25;
@@ -132,6 +143,8 @@ struct PipelineStats {
   int64_t mode_replays = 0;             // mode changes applied by re-running the filter
   int64_t mode_offsets_remembered = 0;  // of mode_offsets: restored by mode_memory_s
   int64_t pose_inputs = 0;
+  int64_t pressure_samples = 0, floor_changes = 0;
+  int64_t stair_steps = 0;  // steps shortened to stair_step_m
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
   calib::OnlineMagQuality online_mag;  // the online calibration's state
@@ -154,6 +167,12 @@ class Pipeline {
   // Would every sample of `batch` be accepted, in order? Checks without
   // changing anything, so a bad batch can be refused whole.
   absl::Status CheckImu(const std::vector<ImuSample>& batch) const;
+  // A barometer reading: the floor of later estimates, and whether steps
+  // are on stairs. Refused (nothing changes) when not plausible or not
+  // after the previous reading.
+  absl::Status AddPressure(const PressureSample& sample);
+  // Would every reading of `batch` be accepted, in order?
+  absl::Status CheckPressure(const std::vector<PressureSample>& batch) const;
   absl::Status AddBeaconFix(const BeaconFix& fix);
   // A raw scan: a fix from the map's beacons when enough of them are heard,
   // else from the floor's radio map (fingerprints) when it has one.
@@ -217,6 +236,7 @@ class Pipeline {
   int64_t gyro_t_ns_ = INT64_MIN, mag_t_ns_ = INT64_MIN;
   StepHeading heading_;
   ModeChangeResolver mode_change_;
+  BarometricFloorTracker barometer_;
   int64_t step_index_ = 0;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;

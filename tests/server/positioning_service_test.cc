@@ -20,6 +20,7 @@
 #include "opencv2/imgcodecs.hpp"
 #include "server/api_convert.h"
 #include "tests/server/service_fixture.h"
+#include "tests/sim_truth.h"
 
 namespace headway::server {
 namespace {
@@ -29,6 +30,24 @@ TEST_F(PositioningServiceTest, ReplayGivesTheOfflineTrack) {
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(r->reconnects, 0);
   ExpectSameTracks(r->track, Reference());
+}
+
+TEST_F(PositioningServiceTest, BarometerReadingsInBatchesGiveTheFloor) {
+  // Down a storey a minute in: the replay client sends the readings with
+  // the batches; the updates carry the floor the offline pipeline gives.
+  const std::vector<SensorEvent> events = ::headway::testing::WithStairsDown(walk_->events, 60);
+  auto r = client::Replay([&] { return Channel(); }, events, Options("walk-baro"));
+  ASSERT_TRUE(r.ok()) << r.status();
+  filter::MapContext map(sim::OfficeFloorMap());
+  Pipeline offline(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  std::vector<PositionEstimate> reference;
+  for (const SensorEvent& e : events)
+    ASSERT_TRUE(eval::FeedEvent(e, eval::FeedOptions(), &offline, &reference).ok());
+  ExpectSameTracks(r->track, reference);
+  EXPECT_EQ(offline.stats().floor_changes, 1);
+  for (size_t i = 0; i < r->track.size(); ++i) ASSERT_EQ(r->track[i].floor, reference[i].floor);
+  EXPECT_EQ(r->track.front().floor, 0);
+  EXPECT_EQ(r->track.back().floor, -1);
 }
 
 TEST_F(PositioningServiceTest, ConcurrentUsersGetTheirOwnTracks) {
@@ -314,6 +333,11 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
   for (int k = 0; k < 3; ++k) bad_packed.mutable_imu()->mutable_packed()->add_accel_mps2(1);
   expect_finish("tok-alice", {OpenMsg("s"), bad_packed}, grpc::StatusCode::INVALID_ARGUMENT,
                 "3 accel_mps2 values for 2 samples");
+  v1::TrackRequest bad_pressure = Batch(2, t + 10'000'000, 0);
+  bad_pressure.mutable_imu()->add_pressure()->set_t_ns(t + 5'000'000);
+  bad_pressure.mutable_imu()->mutable_pressure(0)->set_pressure_hpa(1e6);
+  expect_finish("tok-alice", {OpenMsg("s"), bad_pressure}, grpc::StatusCode::INVALID_ARGUMENT,
+                "batch 2: pressure 1e+06 hPa: outside 300-1100 hPa");
   v1::TrackRequest bad_fix;
   bad_fix.mutable_beacon_fix()->set_x_m(NAN);
   expect_finish("tok-alice", {OpenMsg("s"), bad_fix}, grpc::StatusCode::INVALID_ARGUMENT,
@@ -515,7 +539,7 @@ TEST_F(PositioningServiceTest, GetMapDescribesTheMapAndItsImage) {
     ctx.AddMetadata("authorization", "Bearer tok-bob");
     const grpc::Status st = stub->GetMap(&ctx, req, &d);
     EXPECT_EQ(st.error_code(), grpc::StatusCode::NOT_FOUND);
-    EXPECT_THAT(st.error_message(), testing::HasSubstr("attic"));
+    EXPECT_THAT(st.error_message(), ::testing::HasSubstr("attic"));
   }
   {
     grpc::ClientContext ctx;
@@ -566,15 +590,15 @@ TEST(ServiceOptionsTest, IsValidNamesTheBadField) {
   o = ServiceOptions();
   o.worker_threads = 300;
   EXPECT_FALSE(o.IsValid(&error));
-  EXPECT_THAT(error, testing::StartsWith("workers: "));
+  EXPECT_THAT(error, ::testing::StartsWith("workers: "));
   o = ServiceOptions();
   o.idle_timeout_s = std::nan("");
   EXPECT_FALSE(o.IsValid(&error));
-  EXPECT_THAT(error, testing::StartsWith("idle_timeout_s: "));
+  EXPECT_THAT(error, ::testing::StartsWith("idle_timeout_s: "));
   o = ServiceOptions();
   o.pipeline.mpf.max_particles = 0;
   EXPECT_FALSE(o.IsValid(&error));
-  EXPECT_THAT(error, testing::StartsWith("pipeline: "));
+  EXPECT_THAT(error, ::testing::StartsWith("pipeline: "));
 }
 
 }  // namespace

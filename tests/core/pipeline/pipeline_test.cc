@@ -13,6 +13,7 @@
 #include "core/map/floor_map.h"
 #include "core/sim/office.h"
 #include "gtest/gtest.h"
+#include "tests/sim_truth.h"
 
 namespace headway {
 namespace {
@@ -48,6 +49,18 @@ class PipelineTest : public ::testing::Test {
 };
 filter::MapContext* PipelineTest::map_ = nullptr;
 CarryingModeClassifier* PipelineTest::modes_ = nullptr;
+
+// What pipelines append since the barometer (2026-12-19): the tracker as a
+// new pipeline has it (its reference pending on the map's floor) and the
+// three counters.
+std::string BarometerTail(const PipelineOptions& o, int floor) {
+  BarometricFloorTracker b(o.barometer);
+  b.Reset(floor);
+  StateWriter w;
+  BarometricFloorTracker::Serialize(b, w);
+  for (int i = 0; i < 3; ++i) w.Put<int64_t>(0);
+  return w.bytes();
+}
 
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
@@ -91,8 +104,9 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
   Pipeline fresh(map_, modes_, o, walk.user);
   const std::string bytes = fresh.Snapshot();
-  // The appended tails of a fresh pipeline: the mode memory (2026-12-15),
-  // before it the online calibration (2026-12-14).
+  // The appended tails of a fresh pipeline: the barometer (2026-12-19),
+  // before it the mode memory (2026-12-15), before that the online
+  // calibration (2026-12-14).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -101,13 +115,14 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   memory.Put<int64_t>(0);
   StateWriter mag;
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
-  const std::string tail = mag.bytes() + memory.bytes();
+  const std::string baro = BarometerTail(o, map_->floor);
+  const std::string tail = mag.bytes() + memory.bytes() + baro;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
   std::vector<PositionEstimate> expected;
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
-  for (size_t cut : {memory.bytes().size(), tail.size()}) {
+  for (size_t cut : {baro.size(), baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -389,8 +404,102 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     ASSERT_TRUE(p.ok()) << p.status();
     EXPECT_TRUE((*p)->initialised());
     EXPECT_GT((*p)->stats().steps, 100);
-    EXPECT_EQ((*p)->Snapshot(), bytes);
+    // The same bytes, and what this build appends after them.
+    EXPECT_EQ((*p)->Snapshot(), bytes + BarometerTail(o, map_->floor));
   }
+}
+
+TEST_F(PipelineTest, TheBarometerGivesTheFloorAndShortensStairSteps) {
+  const eval::SimWalk walk = Walk(1, 120, /*four_modes=*/false);
+  const std::vector<SensorEvent> events = testing::WithStairsDown(walk.events, 50);
+  const int64_t t0 = EventTimeNs(events.front());
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  Pipeline straight(map_, modes_, o, walk.user);
+  std::vector<PositionEstimate> expected;
+  Feed(&straight, events, 0, events.size(), &expected);
+  const PipelineStats& st = straight.stats();
+  EXPECT_EQ(st.floor_changes, 1);
+  EXPECT_GT(st.pressure_samples, 500);
+  // ~27 steps in the 15 s down; the 1 s smoothing starts the climb late.
+  EXPECT_GE(st.stair_steps, 15);
+  EXPECT_LE(st.stair_steps, 30);
+  int on_stairs = 0;
+  for (const PositionEstimate& e : expected) {
+    const double s = NsToS(e.t_ns - t0);
+    if (s < 50) {
+      EXPECT_EQ(e.floor, 0) << s;
+    }
+    if (s > 70) {
+      EXPECT_EQ(e.floor, -1) << s;
+      EXPECT_GT(e.step_length_m, o.stair_step_m) << s;  // level again
+    }
+    if (s > 54 && s < 64) {
+      EXPECT_LE(e.step_length_m, o.stair_step_m) << s;
+      ++on_stairs;
+    }
+  }
+  EXPECT_GT(on_stairs, 10);
+  // A snapshot on the stairs continues exactly, floors included.
+  size_t mid = 0;
+  while (NsToS(EventTimeNs(events[mid]) - t0) < 56) ++mid;
+  Pipeline first(map_, modes_, o, walk.user);
+  std::vector<PositionEstimate> got;
+  Feed(&first, events, 0, mid, &got);
+  absl::StatusOr<std::unique_ptr<Pipeline>> restored =
+      Pipeline::Restore(first.Snapshot(), map_, modes_, o);
+  ASSERT_TRUE(restored.ok()) << restored.status();
+  Feed(restored->get(), events, mid, events.size(), &got);
+  ASSERT_EQ(got.size(), expected.size());
+  for (size_t i = 0; i < got.size(); ++i) {
+    ExpectSame(got[i], expected[i]);
+    ASSERT_EQ(got[i].floor, expected[i].floor);
+    ASSERT_EQ(got[i].step_length_m, expected[i].step_length_m);
+  }
+}
+
+TEST_F(PipelineTest, NoCarryingModeChangesWhileClimbing) {
+  // Four modes, the first change a minute in, during 60 s of stairs (four
+  // storeys, 0.23 m/s) from 30 s: held until the walker is level again.
+  const eval::SimWalk walk = Walk(3, 240, /*four_modes=*/true);
+  const std::vector<SensorEvent> events = testing::WithStairsDown(walk.events, 30, 60, 14);
+  const int64_t t0 = EventTimeNs(events.front());
+  auto first_change_s = [&](bool hold) {
+    PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kPdr);
+    o.hold_mode_on_stairs = hold;
+    Pipeline p(map_, modes_, o, walk.user);
+    std::vector<PositionEstimate> out;
+    Feed(&p, events, 0, events.size(), &out);
+    EXPECT_EQ(p.stats().floor_changes, 4);
+    for (const PositionEstimate& e : out) {
+      if (e.mode != CarryingMode::kHandheld && e.mode != CarryingMode::kUnknown)
+        return NsToS(e.t_ns - t0);
+    }
+    return 1e9;
+  };
+  const double held = first_change_s(true), free = first_change_s(false);
+  EXPECT_LT(free, 90) << "the walk's first change is not on the stairs";
+  EXPECT_GT(held, 90);
+  EXPECT_LT(held, 120);
+}
+
+TEST_F(PipelineTest, APoseOnAFloorSetsTheBarometersReference) {
+  const eval::SimWalk walk = Walk(1, 60, /*four_modes=*/false);
+  const std::vector<SensorEvent> events = testing::WithStairsDown(walk.events, 1000);  // level
+  Pipeline p(map_, modes_, PipelineOptions::ForFilter(FilterKind::kPdr), walk.user);
+  ASSERT_TRUE(p.SetPose({Eigen::Vector2d(5, 2), 1.0, 3}).ok());
+  std::vector<PositionEstimate> out;
+  eval::FeedOptions feed;
+  feed.use_fixes = feed.use_scans = false;
+  for (const SensorEvent& e : events) ASSERT_TRUE(eval::FeedEvent(e, feed, &p, &out).ok());
+  ASSERT_GT(out.size(), 20u);
+  for (const PositionEstimate& e : out) ASSERT_EQ(e.floor, 3);
+  // Bad readings are refused whole and change nothing.
+  const int64_t last = EventTimeNs(events.back());
+  EXPECT_FALSE(p.AddPressure({last + 1'000'000'000, 5000}).ok());
+  EXPECT_FALSE(p.AddPressure({last - 1'000'000'000, 1000}).ok());  // not after the last
+  EXPECT_FALSE(p.CheckPressure({{last + 2'000'000'000, 1000}, {last + 1'500'000'000, 1000}}).ok());
+  EXPECT_TRUE(p.CheckPressure({{last + 1'000'000'000, 999}, {last + 2'000'000'000, 999}}).ok());
+  EXPECT_EQ(p.last_estimate()->floor, 3);
 }
 }  // namespace
 }  // namespace headway
