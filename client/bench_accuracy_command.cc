@@ -45,20 +45,21 @@ ABSL_FLAG(int64_t, bench_accuracy_walking_axis_steps,
 ABSL_FLAG(double, bench_accuracy_walking_average_steps,
           headway::eval::AccuracyOptions().walking_direction.average_steps,
           "suites inria, ilc: walking direction: averaging time constant, steps");
-ABSL_FLAG(std::string, bench_accuracy_radio, "",
-          "suite ilc: 'leave-one-out' adds mpf_radio, the MPF with Wi-Fi fingerprint fixes from "
-          "the other traces of each floor");
+ABSL_FLAG(
+    std::string, bench_accuracy_radio, "",
+    "suites ilc, ipin: 'leave-one-out' adds mpf_radio, the MPF with Wi-Fi fingerprint fixes from "
+    "the other traces of each floor (ipin: of the other trials)");
 ABSL_FLAG(int64_t, bench_accuracy_radio_k, headway::radio::RadioMapSettings().k,
-          "suite ilc, --radio: survey scans averaged per fix");
+          "suites ilc, ipin, --radio: survey scans averaged per fix");
 ABSL_FLAG(double, bench_accuracy_radio_missing_dbm, headway::radio::RadioMapSettings().missing_dbm,
-          "suite ilc, --radio: RSSI of an access point heard on one side only, dBm");
+          "suites ilc, ipin, --radio: RSSI of an access point heard on one side only, dBm");
 ABSL_FLAG(double, bench_accuracy_radio_max_age_s, headway::radio::RadioMapSettings().max_age_s,
-          "suite ilc, --radio: entries last seen this long before their scan are stale, s");
+          "suites ilc, ipin, --radio: entries last seen this long before their scan are stale, s");
 ABSL_FLAG(std::string, bench_accuracy_filters,
           absl::StrJoin(headway::eval::AccuracyOptions().filters, ","),
-          "suites sim, ilc: filters to compare (mpf,opf,kf,pdr)");
+          "suites sim, ilc, ipin: filters to compare (mpf,opf,kf,pdr)");
 ABSL_FLAG(bool, bench_accuracy_ablations, headway::eval::AccuracyOptions().ablations,
-          "suites sim, ilc: also the MPF with each addition switched off");
+          "suites sim, ilc, ipin: also the MPF with each addition switched off");
 
 namespace headway::cli {
 namespace {

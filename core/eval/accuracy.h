@@ -28,7 +28,7 @@ struct AccuracyOptions {
   double sim_duration_s = 900.0;
   // Carrying-mode model; empty = the shipped one.
   std::string mode_model_path;
-  // Positioning (suites sim, ilc): the filters compared, and whether to run
+  // Positioning (suites sim, ilc, ipin): the filters compared, and whether to run
   // the MPF ablations too.
   std::vector<std::string> filters = {"mpf", "opf", "kf", "pdr"};
   bool ablations = false;
@@ -39,9 +39,9 @@ struct AccuracyOptions {
   // Suites inria, ilc: the AHRS design, madgwick or eskf (heading figures;
   // positioning uses the pipeline's).
   std::string ahrs = "madgwick";
-  // Suite ilc: "leave-one-out" adds the MPF with Wi-Fi fingerprint fixes
-  // (mpf_radio), each trace's radio map built from the other traces of its
-  // floor only; "" = none.
+  // Suites ilc, ipin: "leave-one-out" adds the MPF with Wi-Fi fingerprint
+  // fixes (mpf_radio), each trace's radio map built from the other traces
+  // of its floor only (ipin: the other trials); "" = none.
   std::string radio;
   radio::RadioMapSettings radio_settings;
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
