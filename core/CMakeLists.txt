@@ -21,6 +21,7 @@ add_library(headway_core STATIC
   pipeline/mode_change_resolver.cc
   pipeline/pipeline.cc
   pipeline/step_heading.cc
+  radio/beacon_model.cc
   radio/radio_map.cc
   radio/survey.cc
   state_io.cc

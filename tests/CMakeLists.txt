@@ -54,6 +54,7 @@ headway_test(mpf_test core/filter/mpf_test.cc)
 headway_test(baselines_test core/filter/baselines_test.cc)
 headway_test(pipeline_test core/pipeline/pipeline_test.cc)
 headway_test(radio_map_test core/radio/radio_map_test.cc)
+headway_test(beacon_model_test core/radio/beacon_model_test.cc)
 headway_test(step_heading_test core/pipeline/step_heading_test.cc)
 headway_test(mode_change_resolver_test core/pipeline/mode_change_resolver_test.cc)
 

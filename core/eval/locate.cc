@@ -12,8 +12,12 @@ namespace headway::eval {
 absl::Status FeedEvent(const SensorEvent& e, const FeedOptions& o, Pipeline* p,
                        std::vector<PositionEstimate>* out) {
   if (const auto* s = std::get_if<ImuSample>(&e)) return p->AddImu(*s, out);
-  if (const auto* pr = std::get_if<PressureSample>(&e))
-    return o.use_pressure ? p->AddPressure(*pr) : absl::OkStatus();
+  if (const auto* pr = std::get_if<PressureSample>(&e)) {
+    // A log's odd reading (a glitch, a repeated time) is skipped, not fatal:
+    // the pipeline counts it (PipelineStats::pressure_refused).
+    if (o.use_pressure) p->AddPressure(*pr).IgnoreError();
+    return absl::OkStatus();
+  }
   if (const auto* scan = std::get_if<BeaconScan>(&e)) {
     if (!o.use_scans || scan->t_ns > o.beacons_until_ns) return absl::OkStatus();
     return p->AddBeaconScan(*scan);

@@ -1,6 +1,9 @@
+#include "absl/strings/ascii.h"
 #include "core/eval/suite_util.h"
+#include "core/filter/beacon_fix.h"
 #include "core/map/geo.h"
 #include "core/pedestrian/barometric_floor.h"
+#include "core/radio/beacon_model.h"
 
 namespace headway::eval::suite {
 namespace {
@@ -63,6 +66,34 @@ radio::Survey SurveyOf(const Trial& t) {
       s.scans.push_back(*scan);
   }
   return s;
+}
+
+// The trial's BLE readings where its walk puts the walker.
+std::vector<radio::BeaconReading> BleReadingsOf(const Trial& t, const radio::Survey& survey) {
+  std::vector<radio::BeaconReading> out;
+  for (const SensorEvent& e : t.events) {
+    const auto* scan = std::get_if<BeaconScan>(&e);
+    if (scan == nullptr || radio::IsWifiScan(*scan)) continue;
+    const std::optional<Eigen::Vector2d> at = radio::PlaceAt(survey.walk, scan->t_ns);
+    if (!at) continue;
+    for (const BeaconObservation& o : scan->observations) {
+      if (o.kind == BeaconKind::kBle) out.push_back({o.id, *at, o.rssi_dbm});
+    }
+  }
+  return out;
+}
+
+// The first file named BLE_Locations.csv (any case) below dir, or "".
+std::string FindBeaconSites(const std::string& dir) {
+  std::vector<fs::path> found;
+  std::error_code ec;
+  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    if (it->is_regular_file(ec) &&
+        absl::AsciiStrToLower(it->path().filename().string()) == "ble_locations.csv")
+      found.push_back(it->path());
+  }
+  std::sort(found.begin(), found.end());
+  return found.empty() ? "" : found.front().string();
 }
 
 // The floor the barometer gives at each landmark after the first, the
@@ -221,7 +252,13 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   for (const fs::path& file : logs) {
     absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
     if (!marks.ok()) return marks.status();
-    if (!frame && !marks->empty()) frame.emplace(marks->front().lat_deg, marks->front().lon_deg);
+    if (!frame && !marks->empty()) {
+      std::string error;
+      if (!map::LocalTangentPlane::IsValidOrigin(marks->front().lat_deg, marks->front().lon_deg,
+                                                 &error))
+        return absl::InvalidArgumentError(absl::StrCat(file.string(), ": first landmark: ", error));
+      frame.emplace(marks->front().lat_deg, marks->front().lon_deg);
+    }
     all_marks.push_back(*std::move(marks));
   }
   if (!frame) frame.emplace(0.0, 0.0);  // no landmarks anywhere: nothing is scored
@@ -231,12 +268,24 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   const bool radio = o.radio == "leave-one-out";
   std::vector<size_t> scored;
   std::vector<radio::Survey> surveys(logs.size());
+  std::vector<std::vector<radio::BeaconReading>> ble(logs.size());
   for (size_t i = 0; i < logs.size(); ++i) {
     if (all_marks[i].size() >= 2) scored.push_back(i);
     if (!radio || all_marks[i].size() < 2) continue;
     absl::StatusOr<Trial> t = ReadTrial(logs[i], "", *frame);
     if (!t.ok()) return t.status();
     surveys[i] = SurveyOf(*t);
+    ble[i] = BleReadingsOf(*t, surveys[i]);
+  }
+  // With --radio, BLE beacons at the positions the venue lists, each
+  // transmitter paired with a site and calibrated on the other trials.
+  std::vector<radio::BeaconSite> sites;
+  const std::string sites_path = radio ? FindBeaconSites(o.data_dir) : "";
+  if (!sites_path.empty()) {
+    absl::StatusOr<std::vector<radio::BeaconSite>> read =
+        radio::ReadIpinBeaconSites(sites_path, *frame);
+    if (!read.ok()) return read.status();
+    sites = *std::move(read);
   }
 
   // No map: the competition's raster maps are not redistributable. The
@@ -255,8 +304,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   FilterTable table;
   std::map<std::string, std::vector<double>> scores;  // per filter, pooled
   int64_t landmarks_total = 0, floor_checks = 0, floor_hits = 0, floor_hits_constant = 0;
-  std::vector<double> radio_fix_err, android_leg_err, our_leg_err;
-  int64_t radio_scans = 0, radio_fixes = 0, radio_floor_hits = 0;
+  std::vector<double> radio_fix_err, android_leg_err, our_leg_err, ble_fix_err;
+  int64_t radio_scans = 0, radio_fixes = 0, radio_floor_hits = 0, ble_scans = 0;
+  double ble_beacons = 0;
   for (size_t i = 0; i < logs.size(); ++i) {
     const std::string name = fs::relative(logs[i], o.data_dir).replace_extension().string();
     landmarks_total += static_cast<int64_t>(all_marks[i].size());
@@ -305,7 +355,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     in.events = &t.events;
     in.truth = &t.truth;
     in.truth_is_sparse = true;
-    in.start_pose = filter::PoseInput{Eigen::Vector2d(t.truth[0].x_m, t.truth[0].y_m), 1.0};
+    // The first landmark's floor: the barometer counts floors from there.
+    in.start_pose =
+        filter::PoseInput{Eigen::Vector2d(t.truth[0].x_m, t.truth[0].y_m), 1.0, t.marks[0].floor};
     in.start_t_ns = t.truth[0].t_ns;
     in.feed.use_scans = false;  // inertial only: no map beacons, no radio map here
     std::vector<std::pair<std::string, std::vector<PositionEstimate>>> plotted;
@@ -318,7 +370,8 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       table.Add(c.name, *run, &seq);
       const Scored s = ScoreRun(t, run->track, floors);
       Struct* f = Child(Child(&seq, "filters"), c.name);
-      Set(f, "competition_score_m", ComputeErrorStats(s.score_m).p75);
+      // No estimate at all scores nothing (not 0 m).
+      if (!s.score_m.empty()) Set(f, "competition_score_m", ComputeErrorStats(s.score_m).p75);
       std::vector<double>& pooled = scores[c.name];
       pooled.insert(pooled.end(), s.score_m.begin(), s.score_m.end());
       return absl::OkStatus();
@@ -354,6 +407,51 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
       if (absl::Status st = run_one(mpf, with_radio); !st.ok()) return st;
     }
+    if (!sites.empty()) {
+      // The MPF with fixes from raw BLE scans (Wi-Fi scans left out).
+      std::vector<radio::BeaconReading> others;
+      for (size_t j : scored) {
+        if (j != i) others.insert(others.end(), ble[j].begin(), ble[j].end());
+      }
+      map::FloorMap with_beacons = floor_map;
+      for (const radio::FittedBeacon& b : radio::FitBeacons(others, sites))
+        with_beacons.beacons.push_back(b.beacon);
+      ble_beacons += static_cast<double>(with_beacons.beacons.size());
+      Set(&seq, "ble_beacons", static_cast<double>(with_beacons.beacons.size()));
+      const filter::MapContext ble_context(with_beacons);
+      const radio::Survey own = SurveyOf(t);
+      std::vector<SensorEvent> ble_events;
+      for (const SensorEvent& ev : t.events) {
+        const auto* scan = std::get_if<BeaconScan>(&ev);
+        if (scan == nullptr) {
+          ble_events.push_back(ev);
+          continue;
+        }
+        if (radio::IsWifiScan(*scan)) continue;
+        BeaconScan calibrated = *scan;
+        // The fitted model, not the advertised power, gives the range.
+        for (BeaconObservation& ob : calibrated.observations) ob.tx_power_dbm = 0;
+        ++ble_scans;
+        if (std::optional<BeaconFix> fix = filter::FixFromScan(calibrated, ble_context.beacons))
+          if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(own.walk, scan->t_ns))
+            ble_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
+        ble_events.push_back(std::move(calibrated));
+      }
+      PositioningInput with_ble = in;
+      with_ble.events = &ble_events;
+      with_ble.feed.use_scans = true;
+      const FilterConfig mpf{"mpf_ble", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      absl::StatusOr<PositioningRun> run =
+          RunPositioning(with_ble, ble_context, &*modes, mpf, phone_calibrated);
+      if (!run.ok()) return run.status();
+      table.Add(mpf.name, *run, &seq);
+      const Scored sc = ScoreRun(t, run->track, floors);
+      if (!sc.score_m.empty())
+        Set(Child(Child(&seq, "filters"), mpf.name), "competition_score_m",
+            ComputeErrorStats(sc.score_m).p75);
+      scores[mpf.name].insert(scores[mpf.name].end(), sc.score_m.begin(), sc.score_m.end());
+      plotted.emplace_back(mpf.name, run->track);
+    }
     if (!o.plots_dir.empty()) {
       std::string file = name;
       std::replace(file.begin(), file.end(), '/', '_');
@@ -384,7 +482,29 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   if (!scored.empty()) {
     table.Write(summary);
     for (const auto& [name, v] : scores) {
-      Set(Child(Child(summary, "filters"), name), "competition_score_m", ComputeErrorStats(v).p75);
+      if (!v.empty())
+        Set(Child(Child(summary, "filters"), name), "competition_score_m",
+            ComputeErrorStats(v).p75);
+    }
+  }
+  if (!sites.empty()) {
+    // The pairing on all scored trials, for people to check.
+    std::vector<radio::BeaconReading> all;
+    for (size_t j : scored) all.insert(all.end(), ble[j].begin(), ble[j].end());
+    Struct* b = Child(summary, "ble");
+    Set(b, "sites", static_cast<double>(sites.size()));
+    Set(b, "beacons_per_trial_mean", scored.empty() ? 0.0 : ble_beacons / scored.size());
+    Set(b, "scans", static_cast<double>(ble_scans));
+    SetStats(b, "fix_error_", ComputeErrorStats(ble_fix_err), "m");
+    for (const radio::FittedBeacon& f : radio::FitBeacons(all, sites)) {
+      Struct item;
+      Set(&item, "site", f.site);
+      Set(&item, "id", f.beacon.id);
+      Set(&item, "readings", f.readings);
+      Set(&item, "tx_power_dbm", f.beacon.tx_power_dbm);
+      Set(&item, "path_loss_exponent", f.beacon.path_loss_exponent);
+      Set(&item, "rms_db", f.rms_db);
+      Append(b, "pairing", std::move(item));
     }
   }
   if (radio) {

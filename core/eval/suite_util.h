@@ -182,6 +182,8 @@ class FilterTable {
       Set(f, "floor_changes", static_cast<double>(run.stats.floor_changes));
       Set(f, "stair_steps", static_cast<double>(run.stats.stair_steps));
     }
+    if (run.stats.pressure_refused > 0)
+      Set(f, "pressure_refused", static_cast<double>(run.stats.pressure_refused));
     Entry& entry = entries_[name];
     entry.errors.insert(entry.errors.end(), run.errors_m.begin(), run.errors_m.end());
     entry.p67.push_back(e.p67);

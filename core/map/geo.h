@@ -10,9 +10,10 @@
 
 namespace headway::map {
 
-// Scales the degrees by the ellipsoid's radii of curvature at the origin.
-// Within 1 km of the origin the distortion is below 2 cm (the neglected
-// terms grow as distance^2 / earth radius); venues span a few hundred
+// Scales the degrees by the ellipsoid's radii of curvature at the origin
+// (not a true tangent-plane projection): against east-north-up through
+// ECEF the error is under 1 cm within 300 m of the origin and ~10 cm at
+// 1 km (it grows as distance^2 / earth radius); venues span a few hundred
 // metres.
 class LocalTangentPlane {
  public:

@@ -1,5 +1,6 @@
 #include "core/pedestrian/barometric_floor.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
@@ -42,7 +43,7 @@ BarometricFloorTracker::BarometricFloorTracker(const BarometricFloorSettings& se
 
 void BarometricFloorTracker::Reset(int floor) {
   reset_pending_ = true;
-  reference_floor_ = floor_ = floor;
+  reference_floor_ = floor_ = std::clamp(floor, -kMaxFloor, kMaxFloor);
 }
 
 absl::Status BarometricFloorTracker::Check(const PressureSample& p,
@@ -61,7 +62,12 @@ absl::Status BarometricFloorTracker::Check(const PressureSample& p,
 
 absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
   if (absl::Status st = Check(p); !st.ok()) return st;
-  const double dt_s = have_last_ ? (p.t_ns - last_t_ns_) * 1e-9 : 0;
+  // Unsigned: readings far apart in int64 time must not overflow.
+  const double dt_s =
+      have_last_
+          ? static_cast<double>(static_cast<uint64_t>(p.t_ns) - static_cast<uint64_t>(last_t_ns_)) *
+                1e-9
+          : 0;
   const double slow_s = s_.smoothing_s + kSlowExtraS;
   if (!have_last_ || dt_s > 10 * slow_s) {
     // Start, or after a gap: no stale average.
@@ -83,7 +89,9 @@ absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
   const double storeys = height_m_ / s_.floor_height_m;
   const int current = floor_ - reference_floor_;
   if (std::abs(storeys - current) > 0.5 + s_.hysteresis_floors) {
-    floor_ = reference_floor_ + static_cast<int>(std::lround(storeys));
+    // |storeys| is bounded by the pressure range (< 3,000 storeys).
+    floor_ = std::clamp(reference_floor_ + static_cast<int>(std::lround(storeys)), -kMaxFloor,
+                        kMaxFloor);
   }
   return absl::OkStatus();
 }
@@ -93,8 +101,18 @@ double BarometricFloorTracker::vertical_speed_mps() const {
   return HeightFromPressureM(smoothed_hpa_, slow_hpa_) / kSlowExtraS;
 }
 
+bool BarometricFloorTracker::climbing(int64_t t_ns) const {
+  if (!have_last_) return false;
+  // A step's time is its peak, which may precede the newest reading.
+  if (t_ns > last_t_ns_ &&
+      static_cast<double>(static_cast<uint64_t>(t_ns) - static_cast<uint64_t>(last_t_ns_)) * 1e-9 >
+          kFreshS)
+    return false;
+  return std::abs(vertical_speed_mps()) > s_.climb_speed_mps;
+}
+
 std::optional<int> BarometricFloorTracker::floor() const {
-  if (!have_reference_) return std::nullopt;
+  if (!have_reference_ && !reset_pending_) return std::nullopt;
   return floor_;
 }
 

@@ -49,7 +49,8 @@ class BarometricFloorTracker {
   absl::Status Check(const PressureSample& sample,
                      std::optional<int64_t> after_t_ns = std::nullopt) const;
 
-  // The floor, once Reset and a reading have given it a reference.
+  // The floor: the one Reset gave until readings move it; nullopt before
+  // any Reset.
   std::optional<int> floor() const;
   // Height above the reference floor's, m (0 before a reference).
   double height_m() const { return height_m_; }
@@ -57,13 +58,26 @@ class BarometricFloorTracker {
   // average of the height, which for a steady climb is speed x their time
   // constants' difference.
   double vertical_speed_mps() const;
-  bool climbing() const { return std::abs(vertical_speed_mps()) > s_.climb_speed_mps; }
+  // Climbing at t_ns: the vertical speed is fast, and a reading came within
+  // the last kFreshS (a barometer that fell silent on the stairs must not
+  // keep every later step short).
+  static constexpr double kFreshS = 2.0;
+  bool climbing(int64_t t_ns) const;
 
   template <typename Self, typename Archive>
   static void Serialize(Self& b, Archive& a) {
     a(b.reset_pending_, b.have_reference_, b.reference_floor_, b.floor_, b.reference_hpa_,
       b.smoothed_hpa_, b.slow_hpa_, b.height_m_, b.last_t_ns_, b.have_last_);
+    if constexpr (Archive::kLoading) {
+      auto plausible = [](double hpa) { return hpa >= 300 && hpa <= 1100; };
+      a.Require((!b.have_reference_ || plausible(b.reference_hpa_)) &&
+                (!b.have_last_ || (plausible(b.smoothed_hpa_) && plausible(b.slow_hpa_))) &&
+                std::isfinite(b.height_m_) && std::abs(b.floor_) <= kMaxFloor &&
+                std::abs(b.reference_floor_) <= kMaxFloor);
+    }
   }
+  // Floors are numbered within +-kMaxFloor.
+  static constexpr int kMaxFloor = 1000;
 
  private:
   BarometricFloorSettings s_;

@@ -162,6 +162,9 @@ absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
   if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(
         absl::StrCat("pose: sigma_m must be in (0, ", kMaxInputSigmaM, "] m, got ", pose.sigma_m));
+  if (pose.floor && std::abs(*pose.floor) > BarometricFloorTracker::kMaxFloor)
+    return absl::InvalidArgumentError(absl::StrCat(
+        "pose: floor must be within +-", BarometricFloorTracker::kMaxFloor, ", got ", *pose.floor));
   return absl::OkStatus();
 }
 
@@ -192,9 +195,29 @@ absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
   return absl::OkStatus();
 }
 
+absl::Status Pipeline::CheckPressureTime(const PressureSample& sample) const {
+  // Within max_time_gap_s of the IMU's clock: a reading on another clock
+  // (wall time against boot time) would refuse every later one.
+  if (last_t_ns_ == INT64_MIN) return absl::OkStatus();
+  const uint64_t gap = sample.t_ns >= last_t_ns_
+                           ? static_cast<uint64_t>(sample.t_ns) - static_cast<uint64_t>(last_t_ns_)
+                           : static_cast<uint64_t>(last_t_ns_) - static_cast<uint64_t>(sample.t_ns);
+  if (static_cast<double>(gap) * 1e-9 > options_.max_time_gap_s)
+    return absl::InvalidArgumentError(
+        absl::StrCat("pressure at t_ns ", sample.t_ns, " is more than ", options_.max_time_gap_s,
+                     " s from the IMU samples (t_ns ", last_t_ns_, "): another clock?"));
+  return absl::OkStatus();
+}
+
 absl::Status Pipeline::AddPressure(const PressureSample& sample) {
+  absl::Status st = CheckPressureTime(sample);
+  if (st.ok()) st = barometer_.Check(sample);
+  if (!st.ok()) {
+    ++stats_.pressure_refused;
+    return st;
+  }
   const std::optional<int> before = barometer_.floor();
-  if (absl::Status st = barometer_.Update(sample); !st.ok()) return st;
+  barometer_.Update(sample).IgnoreError();  // checked above
   ++stats_.pressure_samples;
   stats_.floor_changes += before && barometer_.floor() != before;
   return absl::OkStatus();
@@ -203,6 +226,7 @@ absl::Status Pipeline::AddPressure(const PressureSample& sample) {
 absl::Status Pipeline::CheckPressure(const std::vector<PressureSample>& batch) const {
   std::optional<int64_t> after;
   for (const PressureSample& p : batch) {
+    if (absl::Status st = CheckPressureTime(p); !st.ok()) return st;
     if (absl::Status st = barometer_.Check(p, after); !st.ok()) return st;
     after = p.t_ns;
   }
@@ -324,7 +348,7 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
     std::optional<CarryingMode> m = recognizer_->Update(s);
     // On stairs the gait is not the level walking the model learnt: hold
     // the mode (a window is taken as the current mode) until level again.
-    if (m && options_.hold_mode_on_stairs && barometer_.climbing() &&
+    if (m && options_.hold_mode_on_stairs && barometer_.climbing(s.t_ns) &&
         mode_detector_.mode() != CarryingMode::kUnknown)
       m = mode_detector_.mode();
     if (m) {
@@ -370,7 +394,7 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
                           std::vector<PositionEstimate>* out) {
   ++stats_.steps;
   ++step_index_;
-  const bool stairs = barometer_.climbing();
+  const bool stairs = barometer_.climbing(step.t_ns);
   double length = user_.step_model.Length(step);
   if (stairs && length > options_.stair_step_m) {
     length = options_.stair_step_m;
@@ -464,7 +488,7 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   if constexpr (Archive::kLoading) {
     if (a.failed() || a.at_end()) return;  // written before the barometer
   }
-  a(p.barometer_, st.pressure_samples, st.floor_changes, st.stair_steps);
+  a(p.barometer_, st.pressure_samples, st.pressure_refused, st.floor_changes, st.stair_steps);
 }
 
 std::string Pipeline::Snapshot() const {

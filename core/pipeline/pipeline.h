@@ -144,7 +144,8 @@ struct PipelineStats {
   int64_t mode_offsets_remembered = 0;  // of mode_offsets: restored by mode_memory_s
   int64_t pose_inputs = 0;
   int64_t pressure_samples = 0, floor_changes = 0;
-  int64_t stair_steps = 0;  // steps shortened to stair_step_m
+  int64_t pressure_refused = 0;  // readings AddPressure refused
+  int64_t stair_steps = 0;       // steps shortened to stair_step_m
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
   calib::OnlineMagQuality online_mag;  // the online calibration's state
@@ -168,8 +169,9 @@ class Pipeline {
   // changing anything, so a bad batch can be refused whole.
   absl::Status CheckImu(const std::vector<ImuSample>& batch) const;
   // A barometer reading: the floor of later estimates, and whether steps
-  // are on stairs. Refused (nothing changes) when not plausible or not
-  // after the previous reading.
+  // are on stairs. Refused (nothing changes but pressure_refused) when not
+  // plausible, not after the previous reading, or more than max_time_gap_s
+  // from the IMU samples.
   absl::Status AddPressure(const PressureSample& sample);
   // Would every reading of `batch` be accepted, in order?
   absl::Status CheckPressure(const std::vector<PressureSample>& batch) const;
@@ -213,6 +215,7 @@ class Pipeline {
                   std::vector<PositionEstimate>* out);
 
   void Initialize(const filter::PoseInput& pose);
+  absl::Status CheckPressureTime(const PressureSample& sample) const;
   // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
   absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const;
 

@@ -2,6 +2,7 @@
 
 #include <random>
 
+#include "core/state_io.h"
 #include "gtest/gtest.h"
 
 namespace headway {
@@ -51,6 +52,51 @@ TEST(BarometricFloorTest, FollowsStairsDownTwoFloorsAndBackWithoutFlicker) {
   }
   EXPECT_EQ(*tracker.floor(), 0);
   EXPECT_EQ(changes, 4);  // -1, -2 on the way down, -1, 0 on the way up
+}
+
+TEST(BarometricFloorTest, ClimbingNeedsSpeedAndAFreshReading) {
+  std::mt19937_64 rng(3);
+  BarometricFloorTracker tracker;
+  tracker.Reset(0);
+  // Level for 10 s, then down at 0.25 m/s for 10 s; 10 Hz.
+  for (int i = 0; i < 200; ++i) {
+    const double t = i * 0.1;
+    const double h = t < 10 ? 0 : -0.25 * (t - 10);
+    ASSERT_TRUE(tracker.Update({static_cast<int64_t>(t * kSecond), PressureAt(h, &rng)}).ok());
+    if (i == 95) {
+      EXPECT_FALSE(tracker.climbing(static_cast<int64_t>(t * kSecond)))
+          << tracker.vertical_speed_mps();
+    }
+  }
+  const int64_t last = static_cast<int64_t>(19.9 * kSecond);
+  EXPECT_NEAR(tracker.vertical_speed_mps(), -0.25, 0.08);
+  EXPECT_TRUE(tracker.climbing(last));
+  EXPECT_TRUE(tracker.climbing(last - kSecond));       // a step before the newest reading
+  EXPECT_FALSE(tracker.climbing(last + 3 * kSecond));  // the barometer fell silent
+}
+
+TEST(BarometricFloorTest, DamagedStateIsRefused) {
+  BarometricFloorTracker tracker;
+  tracker.Reset(1);
+  ASSERT_TRUE(tracker.Update({kSecond, 990.0}).ok());
+  StateWriter w;
+  BarometricFloorTracker::Serialize(tracker, w);
+  {
+    StateReader r(w.bytes());
+    BarometricFloorTracker back;
+    BarometricFloorTracker::Serialize(back, r);
+    EXPECT_FALSE(r.failed());
+    EXPECT_EQ(back.floor(), 1);
+  }
+  // The reference pressure (the 5th field, after 2 bools and 2 ints) set to 0.
+  std::string bytes = w.bytes();
+  const size_t at = 2 * sizeof(bool) + 2 * sizeof(int);
+  const double zero = 0;
+  bytes.replace(at, sizeof zero, reinterpret_cast<const char*>(&zero), sizeof zero);
+  StateReader r(bytes);
+  BarometricFloorTracker back;
+  BarometricFloorTracker::Serialize(back, r);
+  EXPECT_TRUE(r.failed());
 }
 
 TEST(BarometricFloorTest, RefusesAbsurdReadingsWithoutLosingItsState) {

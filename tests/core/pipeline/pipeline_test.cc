@@ -52,13 +52,13 @@ CarryingModeClassifier* PipelineTest::modes_ = nullptr;
 
 // What pipelines append since the barometer (2026-12-19): the tracker as a
 // new pipeline has it (its reference pending on the map's floor) and the
-// three counters.
+// four counters.
 std::string BarometerTail(const PipelineOptions& o, int floor) {
   BarometricFloorTracker b(o.barometer);
   b.Reset(floor);
   StateWriter w;
   BarometricFloorTracker::Serialize(b, w);
-  for (int i = 0; i < 3; ++i) w.Put<int64_t>(0);
+  for (int i = 0; i < 4; ++i) w.Put<int64_t>(0);
   return w.bytes();
 }
 
@@ -439,6 +439,19 @@ TEST_F(PipelineTest, TheBarometerGivesTheFloorAndShortensStairSteps) {
     }
   }
   EXPECT_GT(on_stairs, 10);
+  // The particles walk the capped length too: the MPF's estimate moves by
+  // about a tread per step on the stairs, by a stride's half off them.
+  std::vector<double> stairs_moves, level_moves;
+  for (size_t i = 1; i < expected.size(); ++i) {
+    const double s = NsToS(expected[i].t_ns - t0);
+    const double d =
+        std::hypot(expected[i].x_m - expected[i - 1].x_m, expected[i].y_m - expected[i - 1].y_m);
+    if (s > 54 && s < 64) stairs_moves.push_back(d);
+    if (s > 75) level_moves.push_back(d);
+  }
+  ASSERT_GT(stairs_moves.size(), 10u);
+  EXPECT_LT(eval::ComputeErrorStats(stairs_moves).p50, 0.4);
+  EXPECT_GT(eval::ComputeErrorStats(level_moves).p50, 0.5);
   // A snapshot on the stairs continues exactly, floors included.
   size_t mid = 0;
   while (NsToS(EventTimeNs(events[mid]) - t0) < 56) ++mid;
@@ -493,13 +506,58 @@ TEST_F(PipelineTest, APoseOnAFloorSetsTheBarometersReference) {
   for (const SensorEvent& e : events) ASSERT_TRUE(eval::FeedEvent(e, feed, &p, &out).ok());
   ASSERT_GT(out.size(), 20u);
   for (const PositionEstimate& e : out) ASSERT_EQ(e.floor, 3);
-  // Bad readings are refused whole and change nothing.
+  // Bad readings are refused, counted, and change nothing.
   const int64_t last = EventTimeNs(events.back());
+  const int64_t accepted = p.stats().pressure_samples;
   EXPECT_FALSE(p.AddPressure({last + 1'000'000'000, 5000}).ok());
   EXPECT_FALSE(p.AddPressure({last - 1'000'000'000, 1000}).ok());  // not after the last
+  // A reading on another clock (wall time against boot time).
+  EXPECT_FALSE(p.AddPressure({INT64_MAX, 1000}).ok());
   EXPECT_FALSE(p.CheckPressure({{last + 2'000'000'000, 1000}, {last + 1'500'000'000, 1000}}).ok());
   EXPECT_TRUE(p.CheckPressure({{last + 1'000'000'000, 999}, {last + 2'000'000'000, 999}}).ok());
-  EXPECT_EQ(p.last_estimate()->floor, 3);
+  EXPECT_EQ(p.stats().pressure_samples, accepted);
+  EXPECT_EQ(p.stats().pressure_refused, 3);
+  // The next good reading is still taken: the refused ones left no trace.
+  EXPECT_TRUE(p.AddPressure({last + 1'000'000'000, 1000}).ok());
+  EXPECT_FALSE(p.SetPose({Eigen::Vector2d(5, 2), 1.0, 5000}).ok());  // no such floor
+}
+
+TEST_F(PipelineTest, APoseFloorHoldsWithoutABarometerAndSilenceEndsAClimb) {
+  const eval::SimWalk walk = Walk(1, 90, /*four_modes=*/false);
+  // No barometer: the pose's floor is the floor.
+  Pipeline p(map_, modes_, PipelineOptions::ForFilter(FilterKind::kPdr), walk.user);
+  ASSERT_TRUE(p.SetPose({Eigen::Vector2d(5, 2), 1.0, 2}).ok());
+  std::vector<PositionEstimate> out;
+  eval::FeedOptions feed;
+  feed.use_fixes = feed.use_scans = false;
+  for (const SensorEvent& e : walk.events) ASSERT_TRUE(eval::FeedEvent(e, feed, &p, &out).ok());
+  ASSERT_GT(out.size(), 20u);
+  EXPECT_EQ(out.back().floor, 2);
+  // The barometer falls silent half-way down the stairs (30 s in): steps
+  // are short for at most its freshness window, then full again.
+  std::vector<SensorEvent> events = testing::WithStairsDown(walk.events, 20, 20);
+  const int64_t t0 = EventTimeNs(events.front());
+  events.erase(std::remove_if(events.begin(), events.end(),
+                              [&](const SensorEvent& e) {
+                                return std::holds_alternative<PressureSample>(e) &&
+                                       NsToS(EventTimeNs(e) - t0) > 30;
+                              }),
+               events.end());
+  Pipeline q(map_, modes_, PipelineOptions::ForFilter(FilterKind::kPdr), walk.user);
+  ASSERT_TRUE(q.SetPose({Eigen::Vector2d(5, 2), 1.0}).ok());
+  out.clear();
+  for (const SensorEvent& e : events) ASSERT_TRUE(eval::FeedEvent(e, feed, &q, &out).ok());
+  int short_after = 0, long_after = 0;
+  for (const PositionEstimate& e : out) {
+    const double s = NsToS(e.t_ns - t0);
+    if (s > 30 + BarometricFloorTracker::kFreshS + 0.5) {
+      short_after += e.step_length_m <= PipelineOptions().stair_step_m;
+      ++long_after;
+    }
+  }
+  EXPECT_GT(q.stats().stair_steps, 5);
+  EXPECT_GT(long_after, 50);
+  EXPECT_EQ(short_after, 0);
 }
 }  // namespace
 }  // namespace headway

@@ -1,0 +1,105 @@
+#include "core/radio/beacon_model.h"
+
+#include <cmath>
+#include <random>
+
+#include "gtest/gtest.h"
+#include "tests/test_util.h"
+
+namespace headway::radio {
+namespace {
+
+// Readings of transmitters "t<k>" placed at sites[place[k]], heard along a
+// walk that passes all of them, with log-normal shadowing.
+std::vector<BeaconReading> Survey(const std::vector<BeaconSite>& sites,
+                                  const std::vector<int>& place, const std::vector<int>& count,
+                                  uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> shadow(0, 4);
+  std::uniform_real_distribution<double> x(-5, 45), y(-5, 25);
+  std::vector<BeaconReading> out;
+  for (size_t k = 0; k < place.size(); ++k) {
+    const double p0 = -60 - 3.0 * k, n = 2.0 + 0.3 * k;
+    for (int i = 0; i < count[k]; ++i) {
+      const Eigen::Vector2d at(x(rng), y(rng));
+      const double d = std::max(1.0, (at - sites[place[k]].xy_m).norm());
+      out.push_back({"t" + std::to_string(k), at, p0 - 10 * n * std::log10(d) + shadow(rng)});
+    }
+  }
+  return out;
+}
+
+TEST(BeaconModelTest, PairsTransmittersWithTheSitesTheirReadingsFitAndCalibratesThem) {
+  const std::vector<BeaconSite> sites = {
+      {"A", {0, 0}, 0}, {"B", {40, 0}, 0}, {"C", {20, 20}, 0}, {"D", {40, 20}, -1}};
+  // t0 at C, t1 at A, t2 at D; t3 heard too rarely to pair.
+  const std::vector<BeaconReading> readings = Survey(sites, {2, 0, 3, 1}, {400, 300, 40, 5}, 1);
+  const std::vector<FittedBeacon> fitted = FitBeacons(readings, sites);
+  ASSERT_EQ(fitted.size(), 3u);  // sorted by site
+  EXPECT_EQ(fitted[0].site, "A");
+  EXPECT_EQ(fitted[0].beacon.id, "t1");
+  EXPECT_EQ(fitted[1].site, "C");
+  EXPECT_EQ(fitted[1].beacon.id, "t0");
+  EXPECT_EQ(fitted[2].site, "D");
+  EXPECT_EQ(fitted[2].beacon.id, "t2");
+  EXPECT_EQ(fitted[2].beacon.floor, -1);
+  EXPECT_TRUE(fitted[1].beacon.xy_m.isApprox(Eigen::Vector2d(20, 20)));
+  // The model comes back within the shadowing's reach.
+  EXPECT_NEAR(fitted[1].beacon.tx_power_dbm, -60, 2.5);
+  EXPECT_NEAR(fitted[1].beacon.path_loss_exponent, 2.0, 0.3);
+  EXPECT_NEAR(fitted[0].beacon.tx_power_dbm, -63, 3);
+  EXPECT_NEAR(fitted[0].beacon.path_loss_exponent, 2.3, 0.35);
+  EXPECT_NEAR(fitted[1].rms_db, 4, 0.6);
+  EXPECT_EQ(fitted[1].readings, 400);
+}
+
+TEST(BeaconModelTest, ExponentsStayWithinTheirBounds) {
+  // Readings that do not fall with distance (a beacon behind the walker's
+  // body all along) get the lowest exponent, not a rising model.
+  const std::vector<BeaconSite> sites = {{"A", {0, 0}, 0}};
+  std::vector<BeaconReading> readings;
+  for (int i = 1; i <= 30; ++i) readings.push_back({"t", {static_cast<double>(i), 0}, -90.0 + i});
+  const std::vector<FittedBeacon> fitted = FitBeacons(readings, sites);
+  ASSERT_EQ(fitted.size(), 1u);
+  EXPECT_DOUBLE_EQ(fitted[0].beacon.path_loss_exponent, BeaconModelSettings().min_exponent);
+  BeaconModelSettings bad;
+  bad.min_readings = 1;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_TRUE(BeaconModelSettings().IsValid(&error));
+}
+
+TEST(BeaconModelTest, ReadsIpinBeaconSitesAndNamesBadLines) {
+  const std::string dir = ::headway::testing::ScratchDir();
+  const map::LocalTangentPlane frame(49.4611, 11.1111);
+  const std::string good = ::headway::testing::WriteFile(
+      dir + "/BLE_Locations.csv",
+      "bleID,Lat,Lon,floor\n\"BLE1\",49.4612,11.1111,00\n\"BLE2\",49.4611,11.1112,-2\n");
+  auto sites = ReadIpinBeaconSites(good, frame);
+  ASSERT_TRUE(sites.ok()) << sites.status();
+  ASSERT_EQ(sites->size(), 2u);
+  EXPECT_EQ((*sites)[0].name, "BLE1");
+  EXPECT_NEAR((*sites)[0].xy_m.y(), 11.12, 0.01);  // 0.0001 deg north
+  EXPECT_NEAR((*sites)[1].xy_m.x(), 7.25, 0.01);   // 0.0001 deg east at 49.46 N
+  EXPECT_EQ((*sites)[1].floor, -2);
+  const struct {
+    const char* content;
+    const char* expect;
+  } cases[] = {
+      {"id;lat;lon\n", ":1: expected the header"},
+      {"bleID,Lat,Lon,floor\nBLE1,91,11,0\n", ":2: expected bleID,Lat,Lon,floor"},
+      {"bleID,Lat,Lon,floor\nBLE1,49.4,eleven,0\n", ":2: expected bleID"},
+      {"bleID,Lat,Lon,floor\nBLE1,49.4,11.1\n", ":2: expected bleID"},
+  };
+  int i = 0;
+  for (const auto& c : cases) {
+    const std::string p =
+        ::headway::testing::WriteFile(dir + "/bad" + std::to_string(i++) + ".csv", c.content);
+    auto r = ReadIpinBeaconSites(p, frame);
+    ASSERT_FALSE(r.ok()) << c.content;
+    EXPECT_NE(r.status().message().find(p + c.expect), std::string::npos) << r.status();
+  }
+}
+
+}  // namespace
+}  // namespace headway::radio
