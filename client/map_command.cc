@@ -1,6 +1,8 @@
-// headway map office | info | render: the map descriptors.
+// headway map office | info | render | import-ilc | import-imdf | build: the
+// map descriptors.
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <string>
 
 #include "absl/flags/flag.h"
@@ -8,11 +10,10 @@
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/io/ilc_floor.h"
+#include "core/io/imdf.h"
 #include "core/map/extraction.h"
 #include "core/map/floor_map.h"
 #include "core/sim/office.h"
-
-#include <filesystem>
 #include "opencv2/imgcodecs.hpp"
 
 ABSL_FLAG(std::string, map_office_o, "maps/office.yaml",
@@ -22,6 +23,10 @@ ABSL_FLAG(std::string, map_render_o, "", "PNG to write");
 ABSL_FLAG(double, map_render_px_per_m, 10, "output pixels per metre");
 ABSL_FLAG(std::string, map_import_ilc_o, "", "descriptor to write (the image goes beside it)");
 ABSL_FLAG(double, map_import_ilc_resolution, 0.1, "metres per pixel of the generated image");
+ABSL_FLAG(std::string, map_import_imdf_o, "",
+          "folder to write one descriptor and image per level into (created if absent)");
+ABSL_FLAG(double, map_import_imdf_resolution, 0.1, "metres per pixel of the generated images");
+ABSL_FLAG(bool, map_import_imdf_paths, true, "extract accessible paths (the free area's skeleton)");
 ABSL_FLAG(std::string, map_build_o, "", "descriptor to write (the image goes beside it)");
 ABSL_FLAG(double, map_build_open, headway::map::ExtractionSettings().open_m,
           "opening size (removes free specks), m");
@@ -127,6 +132,48 @@ int ImportIlc(int argc, char** argv) {
   return kExitOk;
 }
 
+int ImportImdf(int argc, char** argv) {
+  const Subcommand cmd{
+      "headway map import-imdf",
+      "map_import_imdf_",
+      "Turns an IMDF venue folder (level.geojson, unit.geojson, opening.geojson and optionally\n"
+      "fixture.geojson, anchor.geojson, venue.geojson; WGS84) into one map per level, all in\n"
+      "one east-north frame around the first anchor: walkable units free, unit boundaries\n"
+      "walls except at openings, fixtures obstacles, paths from the free area's skeleton.\n"
+      "Writes <venue>_L<ordinal>.yaml (+ .png) per level and lists the stairs, lifts and\n"
+      "escalators it found.",
+      {"o"}};
+  if (std::optional<int> code =
+          NeedArgument(cmd, argc, argv, "headway map import-imdf VENUE_DIR -o OUT_DIR"))
+    return *code;
+  const std::string dir = argv[3];
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
+  const std::string out = absl::GetFlag(FLAGS_map_import_imdf_o);
+  absl::StatusOr<io::ImdfVenue> v =
+      io::ImportImdf(dir, absl::GetFlag(FLAGS_map_import_imdf_resolution),
+                     absl::GetFlag(FLAGS_map_import_imdf_paths));
+  if (!v.ok()) return Fail("import-imdf", v.status(), kExitFailure);
+  std::error_code ec;
+  std::filesystem::create_directories(out, ec);
+  if (ec)
+    return Fail("import-imdf", absl::PermissionDeniedError(out + ": " + ec.message()),
+                kExitFailure);
+  std::printf("%s: origin %.8f, %.8f; %zu levels, %d openings (%d off any wall, ignored)\n",
+              v->name.c_str(), v->origin_lat_deg, v->origin_lon_deg, v->floors.size(), v->openings,
+              v->openings_off_walls);
+  for (const map::FloorMap& m : v->floors) {
+    const std::string path = (std::filesystem::path(out) / (m.id + ".yaml")).string();
+    if (absl::Status s = map::SaveFloorMap(m, path, /*write_image=*/true); !s.ok())
+      return Fail("import-imdf", s, kExitFailure);
+    std::printf("wrote %s: floor %d, %d x %d px, %zu walls, %zu paths\n", path.c_str(), m.floor,
+                m.image.cols, m.image.rows, m.walls.size(), m.paths.size());
+  }
+  for (const io::ImdfTransition& t : v->transitions)
+    std::printf("transition: %s '%s' on floor %d at (%.1f, %.1f) m\n", t.category.c_str(),
+                t.unit_id.c_str(), t.floor, t.centre_m.x(), t.centre_m.y());
+  return kExitOk;
+}
+
 int Build(int argc, char** argv) {
   const Subcommand cmd{
       "headway map build",
@@ -176,10 +223,12 @@ int RunMapCommand(int argc, char** argv) {
   if (sub == "info") return Info(argc, argv, false);
   if (sub == "render") return Info(argc, argv, true);
   if (sub == "import-ilc") return ImportIlc(argc, argv);
+  if (sub == "import-imdf") return ImportImdf(argc, argv);
   if (sub == "build") return Build(argc, argv);
   std::fprintf(sub == "--help" ? stdout : stderr,
                "usage: headway map office [-o maps/office.yaml] | info MAP.yaml | render MAP.yaml "
-               "-o OUT.png | import-ilc FLOOR_DIR -o OUT.yaml | build INPUT -o OUT.yaml\n");
+               "-o OUT.png | import-ilc FLOOR_DIR -o OUT.yaml | import-imdf VENUE_DIR -o OUT_DIR | "
+               "build INPUT -o OUT.yaml\n");
   return sub == "--help" ? kExitOk : kExitUsage;
 }
 

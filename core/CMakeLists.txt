@@ -41,6 +41,7 @@ add_library(headway_core STATIC
   io/ilc_floor.cc
   io/ilc_reader.cc
   io/image.cc
+  io/imdf.cc
   io/inria_reader.cc
   io/ipin_reader.cc
   io/json.cc

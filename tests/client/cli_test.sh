@@ -262,4 +262,20 @@ set +e
 set -e
 [ $rc -eq 1 ] && grep -q "broken.radio: not a radio map" "$tmp/log" ||
   { cat "$tmp/log"; fail "headwayd refuses a damaged radio map by name"; }
+
+# An IMDF venue (the hand-made one of imdf_test: two levels, stairs) becomes
+# one map per level that headwayd serves.
+venue="$(dirname "$0")/../core/io/testdata/imdf_venue"
+"$headway" map import-imdf "$venue" -o "$tmp/venue" >"$tmp/out" || fail "map import-imdf runs"
+grep -q "2 levels, 3 openings" "$tmp/out" && grep -q "transition: stairs 'U1-stairs' on floor 1" "$tmp/out" ||
+  { cat "$tmp/out"; fail "map import-imdf reports the levels, doors and stairs"; }
+"$headway" map info "$tmp/venue/Test_Venue_L1.yaml" | grep -q "floor 1, 221 x 121 px" ||
+  fail "the imported level reads back"
+"$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/venue" >"$tmp/log" 2>&1 &
+pid=$!
+for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+grep -q "event=listening" "$tmp/log" || { cat "$tmp/log"; fail "headwayd serves the imported levels"; }
+kill -TERM $pid
+wait $pid || fail "headwayd exits 0 on SIGTERM"
+pid=
 echo "cli_test: all checks passed"
