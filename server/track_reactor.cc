@@ -196,7 +196,7 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   // All or nothing: a bad sample refuses the batch before any is applied.
   if (absl::Status st = p.CheckImu(samples); !st.ok())
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
-  if (absl::Status st = p.CheckPressure(pressure); !st.ok())
+  if (absl::Status st = p.CheckPressure(pressure, samples.front().t_ns); !st.ok())
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
   if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
   std::vector<PositionEstimate> out;

@@ -7,6 +7,7 @@
 #include <map>
 #include <optional>
 #include <set>
+#include <tuple>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -25,6 +26,9 @@ constexpr size_t kMaxVertices = 1'000'000;
 constexpr double kOnEdgeM = 0.15;
 // Around a level's outline in the image, m.
 constexpr double kMarginM = 1.0;
+// Hostile venues: at most this many levels and image pixels in all.
+constexpr size_t kMaxLevels = 200;
+constexpr int64_t kMaxTotalPixels = 200'000'000;
 
 // Unit categories nobody walks in (IMDF 1.0.0 unit categories).
 bool Walkable(const std::string& category) {
@@ -45,7 +49,8 @@ struct Feature {
   int ordinal = 0;
   bool has_ordinal = false;
   std::string name;
-  std::vector<Ring> rings;  // polygons' rings, or one open line for LineStrings
+  std::string geometry;     // GeoJSON type, "" for a null geometry
+  std::vector<Ring> rings;  // polygons' rings (closed), or one open line for LineStrings
   std::optional<Eigen::Vector2d> point_lat_lon;  // Point geometry: (lat, lon)
 };
 
@@ -121,10 +126,15 @@ struct Reader {
       if (const JsonValue* n = props ? JsonMember(*props, "name") : nullptr) {
         if (n->has_string_value()) feat.name = n->string_value();
         if (n->has_struct_value() && !n->struct_value().fields().empty()) {
+          // English, else the smallest language tag (map order is not stable).
           const auto& fields = n->struct_value().fields();
-          const auto en = fields.find("en");
-          const JsonValue& v = en != fields.end() ? en->second : fields.begin()->second;
-          if (v.has_string_value()) feat.name = v.string_value();
+          auto pick = fields.find("en");
+          if (pick == fields.end()) {
+            pick = fields.begin();
+            for (auto it = fields.begin(); it != fields.end(); ++it)
+              if (it->first < pick->first) pick = it;
+          }
+          if (pick->second.has_string_value()) feat.name = pick->second.string_value();
         }
       }
       const JsonValue* type = JsonPath(f, {"geometry", "type"});
@@ -134,6 +144,7 @@ struct Reader {
         continue;
       }
       const std::string& t = type->string_value();
+      feat.geometry = t;
       absl::Status st;
       if (t == "Point") {
         Eigen::Vector2d ll;
@@ -157,9 +168,11 @@ struct Reader {
           for (const JsonValue& ring : poly->list_value().values()) {
             feat.rings.emplace_back();
             if (st = Line(ring, where, &feat.rings.back()); !st.ok()) break;
-            if (feat.rings.back().size() < 4)
+            Ring& read = feat.rings.back();
+            if (read.size() < 4)
               return absl::InvalidArgumentError(
                   absl::StrCat(where, ": a polygon ring needs at least 4 positions"));
+            if (read.front() != read.back()) read.push_back(read.front());  // GeoJSON says closed
           }
           if (!st.ok()) break;
         }
@@ -212,6 +225,44 @@ void AddWallMinusOpenings(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
     from = std::max(from, g1);
   }
   if (len > from + 1e-3) walls->push_back({a + from * u, b});
+}
+
+// Walls on one line (within 1 cm and 0.1 deg) that overlap or touch merge
+// into one segment; O(n^2), fine for a level's few thousand edges.
+std::vector<map::Segment> MergeCollinear(const std::vector<map::Segment>& walls) {
+  std::vector<map::Segment> out;
+  std::vector<bool> done(walls.size(), false);
+  for (size_t i = 0; i < walls.size(); ++i) {
+    if (done[i]) continue;
+    const Eigen::Vector2d a = walls[i].a, d = walls[i].b - walls[i].a;
+    const double len = d.norm();
+    done[i] = true;
+    if (len < 1e-6) continue;
+    const Eigen::Vector2d u = d / len;
+    auto off = [&](const Eigen::Vector2d& p) {
+      const Eigen::Vector2d v = p - a;
+      return std::abs(v.x() * u.y() - v.y() * u.x());
+    };
+    std::vector<std::pair<double, double>> spans = {{0.0, len}};
+    for (size_t j = i + 1; j < walls.size(); ++j) {
+      if (done[j] || off(walls[j].a) > 0.01 || off(walls[j].b) > 0.01) continue;
+      double t0 = (walls[j].a - a).dot(u), t1 = (walls[j].b - a).dot(u);
+      if (t0 > t1) std::swap(t0, t1);
+      spans.emplace_back(t0, t1);
+      done[j] = true;
+    }
+    std::sort(spans.begin(), spans.end());
+    double from = spans[0].first, to = spans[0].second;
+    for (size_t k = 1; k <= spans.size(); ++k) {
+      if (k < spans.size() && spans[k].first <= to + 1e-3) {
+        to = std::max(to, spans[k].second);
+        continue;
+      }
+      out.push_back({a + from * u, a + to * u});
+      if (k < spans.size()) std::tie(from, to) = spans[k];
+    }
+  }
+  return out;
 }
 
 }  // namespace
@@ -276,7 +327,13 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
     if (!ordinals.insert(l.ordinal).second)
       return absl::InvalidArgumentError(
           absl::StrCat(dir, "/level.geojson: two levels with ordinal ", l.ordinal));
-    level_by_id[l.id] = &l;
+    if (!level_by_id.emplace(l.id, &l).second)
+      return absl::InvalidArgumentError(
+          absl::StrCat(dir, "/level.geojson: two levels with id '", l.id, "'"));
+    if (!l.geometry.empty() && l.geometry != "Polygon" && l.geometry != "MultiPolygon")
+      return absl::InvalidArgumentError(absl::StrCat(dir, "/level.geojson: level '", l.id,
+                                                     "' is a ", l.geometry,
+                                                     ", not a Polygon or MultiPolygon"));
   }
   auto level_of = [&](const Feature& f, const std::string& file) -> absl::StatusOr<const Feature*> {
     auto it = level_by_id.find(f.level_id);
@@ -290,11 +347,24 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
        {std::pair<std::string, const std::vector<Feature>*>{"unit.geojson", &*units},
         {"opening.geojson", &*openings},
         {"fixture.geojson", &*fixtures}}) {
+    const bool lines = file == "opening.geojson";
     for (const Feature& f : *list) {
       if (absl::StatusOr<const Feature*> l = level_of(f, file); !l.ok()) return l.status();
+      const bool ok =
+          lines ? f.geometry == "LineString" && !f.rings.empty() && f.rings.front().size() >= 2
+                : f.geometry.empty() || f.geometry == "Polygon" || f.geometry == "MultiPolygon";
+      if (!ok)
+        return absl::InvalidArgumentError(absl::StrCat(
+            dir, "/", file, ": feature '", f.id, "' has a ",
+            f.geometry.empty() ? "null" : f.geometry, " geometry; ",
+            lines ? "an opening is a LineString of 2+ positions" : "expected a Polygon"));
     }
   }
 
+  if (levels->size() > kMaxLevels)
+    return absl::InvalidArgumentError(
+        absl::StrCat(dir, ": ", levels->size(), " levels; at most ", kMaxLevels));
+  int64_t total_pixels = 0;
   std::vector<const Feature*> sorted;
   for (const Feature& l : *levels) sorted.push_back(&l);
   std::sort(sorted.begin(), sorted.end(),
@@ -331,14 +401,22 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
     m.origin_m = lo;
     const int cols = static_cast<int>(std::ceil((hi.x() - lo.x()) / resolution_m));
     const int rows = static_cast<int>(std::ceil((hi.y() - lo.y()) / resolution_m));
-    if (static_cast<int64_t>(cols) * rows > 100'000'000)
-      return absl::InvalidArgumentError(absl::StrCat(
-          dir, ": level '", level->id, "' spans ", hi.x() - lo.x(), " x ", hi.y() - lo.y(),
-          " m: too large an image at ", resolution_m, " m per pixel"));
+    total_pixels += static_cast<int64_t>(cols) * rows;
+    if (static_cast<int64_t>(cols) * rows > 100'000'000 || total_pixels > kMaxTotalPixels)
+      return absl::InvalidArgumentError(
+          absl::StrCat(dir, ": level '", level->id, "' spans ", hi.x() - lo.x(), " x ",
+                       hi.y() - lo.y(), " m: too large an image at ", resolution_m,
+                       " m per pixel (at most 10^8 pixels a level, ", kMaxTotalPixels, " in all)"));
     m.image = cv::Mat(rows, cols, CV_8UC1, cv::Scalar(205));  // unknown outside the level
+    // OpenCV's integer points are pixel centres (FloorMap::Occupancy puts
+    // pixel c over [c, c + 1) * resolution): shift by half a pixel, with 4
+    // fractional bits.
+    constexpr int kShift = 4;
     auto px = [&](const Eigen::Vector2d& p) {
-      return cv::Point(static_cast<int>(std::lround((p.x() - lo.x()) / resolution_m)),
-                       static_cast<int>(std::lround(rows - (p.y() - lo.y()) / resolution_m)));
+      const double col = (p.x() - lo.x()) / resolution_m - 0.5;
+      const double row = rows - (p.y() - lo.y()) / resolution_m - 0.5;
+      return cv::Point(static_cast<int>(std::lround(col * (1 << kShift))),
+                       static_cast<int>(std::lround(row * (1 << kShift))));
     };
     auto fill = [&](const Feature& f, uint8_t value) {
       std::vector<std::vector<cv::Point>> polys;
@@ -346,7 +424,10 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
         polys.emplace_back();
         for (const Eigen::Vector2d& p : ring) polys.back().push_back(px(p));
       }
-      if (!polys.empty()) cv::fillPoly(m.image, polys, cv::Scalar(value));
+      polys.erase(std::remove_if(polys.begin(), polys.end(),
+                                 [](const std::vector<cv::Point>& p) { return p.size() < 3; }),
+                  polys.end());
+      if (!polys.empty()) cv::fillPoly(m.image, polys, cv::Scalar(value), cv::LINE_8, kShift);
     };
     fill(*level, 0);  // inside the level: solid unless a unit says otherwise
     std::vector<map::Segment> doors;
@@ -383,21 +464,17 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
       for (const Ring& ring : f.rings)
         for (size_t k = 0; k + 1 < ring.size(); ++k) walls.push_back({ring[k], ring[k + 1]});
     }
-    // A wall two units share appears once.
-    std::set<std::array<int64_t, 4>> seen;
-    for (const map::Segment& w : walls) {
-      std::array<int64_t, 4> key = {std::llround(w.a.x() * 100), std::llround(w.a.y() * 100),
-                                    std::llround(w.b.x() * 100), std::llround(w.b.y() * 100)};
-      if (std::make_pair(key[2], key[3]) < std::make_pair(key[0], key[1])) {
-        std::swap(key[0], key[2]);
-        std::swap(key[1], key[3]);
-      }
-      if (seen.insert(key).second) m.walls.push_back(w);
-    }
+    // Collinear walls that overlap (two units' shared edge, a corridor's
+    // long edge against rooms' short ones) become one wall per stretch.
+    m.walls = MergeCollinear(walls);
     // The walls in the image too (the skeleton must not run through them),
     // doors left open.
-    for (const map::Segment& w : m.walls) cv::line(m.image, px(w.a), px(w.b), cv::Scalar(0), 1);
-    for (const map::Segment& d : doors) cv::line(m.image, px(d.a), px(d.b), cv::Scalar(254), 2);
+    for (const map::Segment& w : m.walls)
+      cv::line(m.image, px(w.a), px(w.b), cv::Scalar(0), 1, cv::LINE_8, kShift);
+    // Doors that cut a wall are open in the image too.
+    for (size_t k = 0; k < doors.size(); ++k)
+      if (used[k])
+        cv::line(m.image, px(doors[k].a), px(doors[k].b), cv::Scalar(254), 2, cv::LINE_8, kShift);
     if (with_paths) {
       absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(m);
       if (!x.ok()) return x.status();

@@ -72,8 +72,8 @@ class BarometricFloorTracker {
       auto plausible = [](double hpa) { return hpa >= 300 && hpa <= 1100; };
       a.Require((!b.have_reference_ || plausible(b.reference_hpa_)) &&
                 (!b.have_last_ || (plausible(b.smoothed_hpa_) && plausible(b.slow_hpa_))) &&
-                std::isfinite(b.height_m_) && std::abs(b.floor_) <= kMaxFloor &&
-                std::abs(b.reference_floor_) <= kMaxFloor);
+                std::isfinite(b.height_m_) && b.floor_ >= -kMaxFloor && b.floor_ <= kMaxFloor &&
+                b.reference_floor_ >= -kMaxFloor && b.reference_floor_ <= kMaxFloor);
     }
   }
   // Floors are numbered within +-kMaxFloor.

@@ -162,7 +162,8 @@ absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
   if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(
         absl::StrCat("pose: sigma_m must be in (0, ", kMaxInputSigmaM, "] m, got ", pose.sigma_m));
-  if (pose.floor && std::abs(*pose.floor) > BarometricFloorTracker::kMaxFloor)
+  if (pose.floor && !(*pose.floor >= -BarometricFloorTracker::kMaxFloor &&
+                      *pose.floor <= BarometricFloorTracker::kMaxFloor))
     return absl::InvalidArgumentError(absl::StrCat(
         "pose: floor must be within +-", BarometricFloorTracker::kMaxFloor, ", got ", *pose.floor));
   return absl::OkStatus();
@@ -195,17 +196,19 @@ absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
   return absl::OkStatus();
 }
 
-absl::Status Pipeline::CheckPressureTime(const PressureSample& sample) const {
+absl::Status Pipeline::CheckPressureTime(const PressureSample& sample,
+                                         std::optional<int64_t> imu_t_ns) const {
   // Within max_time_gap_s of the IMU's clock: a reading on another clock
   // (wall time against boot time) would refuse every later one.
-  if (last_t_ns_ == INT64_MIN) return absl::OkStatus();
-  const uint64_t gap = sample.t_ns >= last_t_ns_
-                           ? static_cast<uint64_t>(sample.t_ns) - static_cast<uint64_t>(last_t_ns_)
-                           : static_cast<uint64_t>(last_t_ns_) - static_cast<uint64_t>(sample.t_ns);
+  const int64_t ref = last_t_ns_ != INT64_MIN ? last_t_ns_ : imu_t_ns.value_or(INT64_MIN);
+  if (ref == INT64_MIN) return absl::OkStatus();  // no IMU time yet to compare with
+  const uint64_t gap = sample.t_ns >= ref
+                           ? static_cast<uint64_t>(sample.t_ns) - static_cast<uint64_t>(ref)
+                           : static_cast<uint64_t>(ref) - static_cast<uint64_t>(sample.t_ns);
   if (static_cast<double>(gap) * 1e-9 > options_.max_time_gap_s)
     return absl::InvalidArgumentError(
         absl::StrCat("pressure at t_ns ", sample.t_ns, " is more than ", options_.max_time_gap_s,
-                     " s from the IMU samples (t_ns ", last_t_ns_, "): another clock?"));
+                     " s from the IMU samples (t_ns ", ref, "): another clock?"));
   return absl::OkStatus();
 }
 
@@ -223,10 +226,11 @@ absl::Status Pipeline::AddPressure(const PressureSample& sample) {
   return absl::OkStatus();
 }
 
-absl::Status Pipeline::CheckPressure(const std::vector<PressureSample>& batch) const {
+absl::Status Pipeline::CheckPressure(const std::vector<PressureSample>& batch,
+                                     std::optional<int64_t> first_imu_t_ns) const {
   std::optional<int64_t> after;
   for (const PressureSample& p : batch) {
-    if (absl::Status st = CheckPressureTime(p); !st.ok()) return st;
+    if (absl::Status st = CheckPressureTime(p, first_imu_t_ns); !st.ok()) return st;
     if (absl::Status st = barometer_.Check(p, after); !st.ok()) return st;
     after = p.t_ns;
   }
@@ -488,7 +492,11 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   if constexpr (Archive::kLoading) {
     if (a.failed() || a.at_end()) return;  // written before the barometer
   }
-  a(p.barometer_, st.pressure_samples, st.pressure_refused, st.floor_changes, st.stair_steps);
+  a(p.barometer_, st.pressure_samples, st.floor_changes, st.stair_steps);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before pressure_refused
+  }
+  a(st.pressure_refused);
 }
 
 std::string Pipeline::Snapshot() const {

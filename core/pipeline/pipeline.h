@@ -173,8 +173,11 @@ class Pipeline {
   // plausible, not after the previous reading, or more than max_time_gap_s
   // from the IMU samples.
   absl::Status AddPressure(const PressureSample& sample);
-  // Would every reading of `batch` be accepted, in order?
-  absl::Status CheckPressure(const std::vector<PressureSample>& batch) const;
+  // Would every reading of `batch` be accepted, in order? With the batch's
+  // first IMU time, readings are held to the IMU clock even before the
+  // session's first sample (AddPressure cannot check them then).
+  absl::Status CheckPressure(const std::vector<PressureSample>& batch,
+                             std::optional<int64_t> first_imu_t_ns = std::nullopt) const;
   absl::Status AddBeaconFix(const BeaconFix& fix);
   // A raw scan: a fix from the map's beacons when enough of them are heard,
   // else from the floor's radio map (fingerprints) when it has one.
@@ -215,7 +218,8 @@ class Pipeline {
                   std::vector<PositionEstimate>* out);
 
   void Initialize(const filter::PoseInput& pose);
-  absl::Status CheckPressureTime(const PressureSample& sample) const;
+  absl::Status CheckPressureTime(const PressureSample& sample,
+                                 std::optional<int64_t> imu_t_ns = std::nullopt) const;
   // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
   absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const;
 

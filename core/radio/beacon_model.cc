@@ -6,6 +6,7 @@
 #include <map>
 #include <memory>
 #include <set>
+#include <tuple>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
@@ -54,6 +55,8 @@ bool BeaconModelSettings::IsValid(std::string* error) const {
 std::vector<FittedBeacon> FitBeacons(const std::vector<BeaconReading>& readings,
                                      const std::vector<BeaconSite>& sites,
                                      const BeaconModelSettings& s) {
+  std::string error;
+  if (!s.IsValid(&error)) return {};  // bounds out of order would be UB in std::clamp
   std::map<std::string, std::vector<const BeaconReading*>> by_id;
   for (const BeaconReading& r : readings) by_id[r.id].push_back(&r);
   struct Pair {
@@ -77,70 +80,81 @@ std::vector<FittedBeacon> FitBeacons(const std::vector<BeaconReading>& readings,
       pairs.push_back({f.rms_db, id, k, f, static_cast<int>(rs.size())});
     }
   }
-  // The pairing with the least total squared residual: every reading
-  // counts the same, so a transmitter heard a few times cannot take a site
-  // by fitting it loosely. Exhaustive for small venues (IPIN: 6 x 6),
-  // greedy by squared residual per reading beyond.
+  // A pair's cost: its squared residual minus that of a constant RSSI (no
+  // distance model), summed over the transmitter's readings; negative =
+  // the site explains the readings. A transmitter pairs only when its site
+  // explains at least kMinExplained of their variance (a stray phone in the
+  // survey does not take a site), and the pairing minimises the total cost:
+  // exhaustively for small venues (IPIN: 6 x 6), greedily beyond.
+  constexpr double kMinExplained = 0.1;
   std::vector<std::string> ids;
+  std::vector<double> null_sse;
   for (const auto& [id, rs] : by_id) {
-    if (static_cast<int>(rs.size()) >= s.min_readings) ids.push_back(id);
+    if (static_cast<int>(rs.size()) < s.min_readings) continue;
+    double mean = 0;
+    for (const BeaconReading* r : rs) mean += r->rssi_dbm;
+    mean /= static_cast<double>(rs.size());
+    double sse = 0;
+    for (const BeaconReading* r : rs) sse += (r->rssi_dbm - mean) * (r->rssi_dbm - mean);
+    ids.push_back(id);
+    null_sse.push_back(sse);
   }
   const size_t n_sites = sites.size();
-  auto cost = [&](size_t id_index, size_t site) -> const Pair& {
-    return pairs[id_index * n_sites + site];
+  auto pair_at = [&](size_t k, size_t site) -> const Pair& { return pairs[k * n_sites + site]; };
+  // The cost of pairing k with site, or +inf when it explains too little.
+  auto cost = [&](size_t k, size_t site) {
+    const Pair& p = pair_at(k, site);
+    const double sse = p.rms_db * p.rms_db * p.readings;
+    return sse <= (1 - kMinExplained) * null_sse[k] ? sse - null_sse[k] : INFINITY;
   };
   std::vector<int> best(ids.size(), -1);
-  if (!ids.empty() && n_sites > 0 && ids.size() <= 8 && n_sites <= 8) {
-    // Each transmitter gets a distinct site, or none when sites run out.
+  if (ids.size() <= 8 && n_sites <= 8) {
+    // Lower bound of what transmitters k.. can still add: their best costs.
+    std::vector<double> bound(ids.size() + 1, 0.0);
+    for (size_t k = ids.size(); k-- > 0;) {
+      double m = 0;
+      for (size_t j = 0; j < n_sites; ++j) m = std::min(m, cost(k, j));
+      bound[k] = bound[k + 1] + m;
+    }
     std::vector<int> choice(ids.size(), -1);
     std::vector<bool> taken(n_sites, false);
-    double best_cost = INFINITY;
-    const size_t pairs_wanted = std::min(ids.size(), n_sites);
-    std::function<void(size_t, double, size_t)> search = [&](size_t k, double so_far,
-                                                             size_t placed) {
-      if (so_far >= best_cost) return;
+    double best_cost = 0;  // pairing nothing
+    std::function<void(size_t, double)> search = [&](size_t k, double so_far) {
+      if (so_far + bound[k] >= best_cost) return;
       if (k == ids.size()) {
-        if (placed == pairs_wanted) {
-          best_cost = so_far;
-          best = choice;
-        }
+        best_cost = so_far;
+        best = choice;
         return;
       }
-      if (ids.size() - k > pairs_wanted - placed) {  // may stay unpaired
-        choice[k] = -1;
-        search(k + 1, so_far, placed);
-      }
       for (size_t j = 0; j < n_sites; ++j) {
-        if (taken[j]) continue;
-        const Pair& p = cost(k, j);
+        const double c = cost(k, j);
+        if (taken[j] || !std::isfinite(c)) continue;
         taken[j] = true;
         choice[k] = static_cast<int>(j);
-        search(k + 1, so_far + p.rms_db * p.rms_db * p.readings, placed + 1);
+        search(k + 1, so_far + c);
         taken[j] = false;
       }
-      choice[k] = -1;
+      choice[k] = -1;  // k unpaired
+      search(k + 1, so_far);
     };
-    search(0, 0.0, 0);
+    search(0, 0.0);
   } else {
-    std::vector<const Pair*> order;
-    for (const Pair& p : pairs) order.push_back(&p);
-    std::sort(order.begin(), order.end(), [](const Pair* a, const Pair* b) {
-      return a->rms_db != b->rms_db ? a->rms_db < b->rms_db : a->id < b->id;
-    });
-    std::set<std::string> ids_used;
-    std::set<size_t> sites_used;
-    for (const Pair* p : order) {
-      if (ids_used.count(p->id) || sites_used.count(p->site)) continue;
-      ids_used.insert(p->id);
-      sites_used.insert(p->site);
-      const size_t k = std::find(ids.begin(), ids.end(), p->id) - ids.begin();
-      best[k] = static_cast<int>(p->site);
+    std::vector<std::tuple<double, size_t, size_t>> order;
+    for (size_t k = 0; k < ids.size(); ++k)
+      for (size_t j = 0; j < n_sites; ++j)
+        if (std::isfinite(cost(k, j))) order.emplace_back(cost(k, j), k, j);
+    std::sort(order.begin(), order.end());
+    std::vector<bool> site_used(n_sites, false);
+    for (const auto& [c, k, j] : order) {
+      if (best[k] >= 0 || site_used[j]) continue;
+      best[k] = static_cast<int>(j);
+      site_used[j] = true;
     }
   }
   std::vector<FittedBeacon> out;
   for (size_t k = 0; k < ids.size(); ++k) {
     if (best[k] < 0) continue;
-    const Pair& p = cost(k, static_cast<size_t>(best[k]));
+    const Pair& p = pair_at(k, static_cast<size_t>(best[k]));
     FittedBeacon b;
     b.beacon.id = p.id;
     b.beacon.xy_m = sites[p.site].xy_m;

@@ -45,9 +45,11 @@ struct FittedBeacon {
   double rms_db = 0;  // residual of the fit
 };
 
-// Pairs transmitters and sites one to one with the least total squared
-// residual over all readings (exhaustive up to 8 x 8, greedy beyond), and
-// fits each pair's model.
+// Pairs transmitters and sites one to one, and fits each pair's model. A
+// pair costs its squared residual minus a constant-RSSI model's, over the
+// transmitter's readings; a transmitter pairs only where the site explains
+// at least 10 % of its readings' variance; the pairing minimises the total
+// (exhaustive up to 8 x 8, greedy beyond). Invalid settings pair nothing.
 std::vector<FittedBeacon> FitBeacons(const std::vector<BeaconReading>& readings,
                                      const std::vector<BeaconSite>& sites,
                                      const BeaconModelSettings& settings = {});

@@ -338,6 +338,13 @@ TEST_F(PositioningServiceTest, BadRequestsGetClearStatusesAndSessionsStayUnharme
   bad_pressure.mutable_imu()->mutable_pressure(0)->set_pressure_hpa(1e6);
   expect_finish("tok-alice", {OpenMsg("s"), bad_pressure}, grpc::StatusCode::INVALID_ARGUMENT,
                 "batch 2: pressure 1e+06 hPa: outside 300-1100 hPa");
+  // A first batch whose reading is on another clock (wall time against the
+  // IMU's boot time) is refused whole, not half applied.
+  v1::TrackRequest other_clock = Batch(1, t, 0);
+  other_clock.mutable_imu()->add_pressure()->set_t_ns(t + 1'000'000'000'000'000'000);
+  other_clock.mutable_imu()->mutable_pressure(0)->set_pressure_hpa(1000);
+  expect_finish("tok-alice", {OpenMsg("p"), other_clock}, grpc::StatusCode::INVALID_ARGUMENT,
+                "another clock");
   v1::TrackRequest bad_fix;
   bad_fix.mutable_beacon_fix()->set_x_m(NAN);
   expect_finish("tok-alice", {OpenMsg("s"), bad_fix}, grpc::StatusCode::INVALID_ARGUMENT,

@@ -43,12 +43,18 @@ TEST(ImdfTest, LevelsBecomeFloorsWithDoorsInTheirWalls) {
   EXPECT_TRUE(first.walls.Crosses({15, 8}, {17, 8}));
   EXPECT_EQ(v->openings, 3);
   EXPECT_EQ(v->openings_off_walls, 0);
-  // The shared corridor/room edge is one wall, not two.
-  int along_y4 = 0;
-  for (const map::Segment& w : ground.walls)
-    along_y4 += std::abs(w.a.y() - 4) < 0.05 && std::abs(w.b.y() - 4) < 0.05 &&
-                std::min(w.a.x(), w.b.x()) >= 6 - 0.05 && std::max(w.a.x(), w.b.x()) <= 12.05;
-  EXPECT_EQ(along_y4, 1);
+  // Along y = 4 m the corridor's edge, the room's, the shaft's and the
+  // stairs' overlap: once each stretch, 20 m less the two doors (1 + 2 m).
+  double along_y4 = 0;
+  for (const map::Segment& w : ground.walls) {
+    if (std::abs(w.a.y() - 4) < 0.05 && std::abs(w.b.y() - 4) < 0.05)
+      along_y4 += (w.b - w.a).norm();
+  }
+  EXPECT_NEAR(along_y4, 17.0, 0.01);
+  // Cells match the map's pixel convention: free up to the unit's edge, not
+  // a pixel past it (the shaft starts at x = 12 m).
+  EXPECT_TRUE(ground.IsFree({11.95, 7}));
+  EXPECT_FALSE(ground.IsFree({12.05, 7}));
   // Paths: the free area's skeleton, inside the free area.
   ASSERT_FALSE(ground.paths.empty());
   for (const map::Segment& p : ground.paths) {
@@ -96,6 +102,17 @@ TEST(ImdfTest, BrokenVenuesAreRefusedByName) {
   v = ImportImdf(bad);
   ASSERT_FALSE(v.ok());
   EXPECT_NE(v.status().message().find("fixture.geojson: feature 0"), std::string::npos)
+      << v.status();
+
+  const std::string lines = copy("lines");
+  ::headway::testing::WriteFile(
+      lines + "/unit.geojson",
+      R"({"type":"FeatureCollection","features":[{"id":"U9","type":"Feature",)"
+      R"("properties":{"category":"room","level_id":"L0"},)"
+      R"("geometry":{"type":"LineString","coordinates":[]}}]})");
+  v = ImportImdf(lines);
+  ASSERT_FALSE(v.ok());
+  EXPECT_NE(v.status().message().find("'U9' has a LineString geometry"), std::string::npos)
       << v.status();
 
   const std::string twice = copy("twice");

@@ -51,8 +51,8 @@ filter::MapContext* PipelineTest::map_ = nullptr;
 CarryingModeClassifier* PipelineTest::modes_ = nullptr;
 
 // What pipelines append since the barometer (2026-12-19): the tracker as a
-// new pipeline has it (its reference pending on the map's floor) and the
-// four counters.
+// new pipeline has it (its reference pending on the map's floor), its
+// three counters, then pressure_refused.
 std::string BarometerTail(const PipelineOptions& o, int floor) {
   BarometricFloorTracker b(o.barometer);
   b.Reset(floor);

@@ -53,19 +53,45 @@ TEST(BeaconModelTest, PairsTransmittersWithTheSitesTheirReadingsFitAndCalibrates
   EXPECT_EQ(fitted[1].readings, 400);
 }
 
+TEST(BeaconModelTest, AStrayTransmitterTakesNoSiteFromABeacon) {
+  // Three sites, three beacons heard often, and a phone heard 25 times at
+  // random strengths: the phone explains nothing and stays unpaired, also
+  // when the beacons outnumber the sites.
+  const std::vector<BeaconSite> sites = {{"A", {0, 0}, 0}, {"B", {40, 0}, 0}, {"C", {20, 20}, 0}};
+  std::vector<BeaconReading> readings = Survey(sites, {0, 1, 2}, {700, 700, 700}, 2);
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> rssi(-100, -60), x(-5, 45), y(-5, 25);
+  for (int i = 0; i < 25; ++i) readings.push_back({"phone", {x(rng), y(rng)}, rssi(rng)});
+  std::vector<FittedBeacon> fitted = FitBeacons(readings, sites);
+  ASSERT_EQ(fitted.size(), 3u);
+  for (size_t k = 0; k < 3; ++k) EXPECT_EQ(fitted[k].beacon.id, "t" + std::to_string(k));
+  // Two sites for the three beacons: the two it places are right.
+  fitted = FitBeacons(readings, {sites[0], sites[2]});
+  ASSERT_EQ(fitted.size(), 2u);
+  EXPECT_EQ(fitted[0].beacon.id, "t0");
+  EXPECT_EQ(fitted[1].beacon.id, "t2");
+}
+
 TEST(BeaconModelTest, ExponentsStayWithinTheirBounds) {
-  // Readings that do not fall with distance (a beacon behind the walker's
-  // body all along) get the lowest exponent, not a rising model.
+  // Readings that fall too slowly with distance (n = 1.2) get the lowest
+  // exponent allowed; readings that rise with it (a beacon behind the
+  // walker's body all along) explain nothing and place no beacon.
   const std::vector<BeaconSite> sites = {{"A", {0, 0}, 0}};
-  std::vector<BeaconReading> readings;
-  for (int i = 1; i <= 30; ++i) readings.push_back({"t", {static_cast<double>(i), 0}, -90.0 + i});
-  const std::vector<FittedBeacon> fitted = FitBeacons(readings, sites);
+  std::vector<BeaconReading> slow, rising;
+  for (int i = 1; i <= 30; ++i) {
+    const Eigen::Vector2d at(static_cast<double>(i), 0);
+    slow.push_back({"t", at, -60 - 12 * std::log10(static_cast<double>(i))});
+    rising.push_back({"t", at, -90.0 + i});
+  }
+  const std::vector<FittedBeacon> fitted = FitBeacons(slow, sites);
   ASSERT_EQ(fitted.size(), 1u);
   EXPECT_DOUBLE_EQ(fitted[0].beacon.path_loss_exponent, BeaconModelSettings().min_exponent);
+  EXPECT_TRUE(FitBeacons(rising, sites).empty());
   BeaconModelSettings bad;
   bad.min_readings = 1;
   std::string error;
   EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_TRUE(FitBeacons(slow, sites, bad).empty());
   EXPECT_TRUE(BeaconModelSettings().IsValid(&error));
 }
 
