@@ -1,5 +1,5 @@
 # libFuzzer targets (clang only): tests/fuzz/fuzz_readers.cc.
-foreach(target ilc ipin oxford hwlog inria yaml map_image)
+foreach(target ilc ipin oxford hwlog inria yaml map_image imdf beacon_sites)
   add_executable(fuzz_${target} fuzz_readers.cc)
   target_compile_definitions(fuzz_${target} PRIVATE HEADWAY_FUZZ_TARGET="${target}")
   target_compile_options(fuzz_${target} PRIVATE -fsanitize=fuzzer,address)
