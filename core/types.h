@@ -96,6 +96,11 @@ struct StepTruth {
 
 inline constexpr double kNsPerS = 1e9;
 inline double NsToS(int64_t t_ns) { return static_cast<double>(t_ns) / kNsPerS; }
+// |a - b| without int64 overflow (any two times, e.g. from different clocks).
+inline uint64_t AbsDiffNs(int64_t a, int64_t b) {
+  return a >= b ? static_cast<uint64_t>(a) - static_cast<uint64_t>(b)
+                : static_cast<uint64_t>(b) - static_cast<uint64_t>(a);
+}
 inline int64_t SToNs(double t_s) {
   return static_cast<int64_t>(t_s * kNsPerS + (t_s >= 0 ? 0.5 : -0.5));
 }

@@ -27,17 +27,25 @@ struct Trial {
   MergerStats merger;
 };
 
+// The survey walk of a trial: straight between landmarks (the
+// competition's walks are), in the local frame, with each landmark's floor.
+std::vector<radio::SurveyPoint> WalkOf(const std::vector<io::IpinLandmark>& marks,
+                                       const map::LocalTangentPlane& frame) {
+  std::vector<radio::SurveyPoint> walk;
+  for (const io::IpinLandmark& m : marks)
+    walk.push_back({m.t_ns, frame.ToLocal(m.lat_deg, m.lon_deg), m.floor});
+  return walk;
+}
+
+// `marks`: the file's landmarks, already read.
 absl::StatusOr<Trial> ReadTrial(const fs::path& file, const std::string& name,
+                                std::vector<io::IpinLandmark> marks,
                                 const map::LocalTangentPlane& frame) {
   Trial t;
   t.name = name;
-  absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
-  if (!marks.ok()) return marks.status();
-  t.marks = *std::move(marks);
-  for (const io::IpinLandmark& m : t.marks) {
-    const Eigen::Vector2d xy = frame.ToLocal(m.lat_deg, m.lon_deg);
-    t.truth.push_back({m.t_ns, xy.x(), xy.y(), 0});
-  }
+  t.marks = std::move(marks);
+  for (const radio::SurveyPoint& p : WalkOf(t.marks, frame))
+    t.truth.push_back({p.t_ns, p.xy_m.x(), p.xy_m.y(), 0});
   absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
   if (!reader.ok()) return reader.status();
   io::IpinReader* raw = reader->get();
@@ -54,30 +62,35 @@ absl::StatusOr<Trial> ReadTrial(const fs::path& file, const std::string& name,
   return t;
 }
 
-// The trial as a radio survey: the walk straight between landmarks (the
-// competition's walks are), each Wi-Fi scan placed on it.
-radio::Survey SurveyOf(const Trial& t) {
-  radio::Survey s;
-  for (size_t i = 0; i < t.marks.size(); ++i) {
-    s.walk.push_back({t.truth[i].t_ns, {t.truth[i].x_m, t.truth[i].y_m}, t.marks[i].floor});
-  }
-  for (const SensorEvent& e : t.events) {
-    if (const auto* scan = std::get_if<BeaconScan>(&e); scan && radio::IsWifiScan(*scan))
-      s.scans.push_back(*scan);
-  }
-  return s;
-}
-
-// The trial's BLE readings where its walk puts the walker.
-std::vector<radio::BeaconReading> BleReadingsOf(const Trial& t, const radio::Survey& survey) {
-  std::vector<radio::BeaconReading> out;
-  for (const SensorEvent& e : t.events) {
-    const auto* scan = std::get_if<BeaconScan>(&e);
-    if (scan == nullptr || radio::IsWifiScan(*scan)) continue;
-    const std::optional<Eigen::Vector2d> at = radio::PlaceAt(survey.walk, scan->t_ns);
+// A trial as a radio survey: its Wi-Fi scans on the landmark walk, and its
+// BLE readings where the walk puts the walker. Read straight from the file
+// (scans only: no IMU merging, no events kept).
+struct TrialSurvey {
+  radio::Survey wifi;
+  std::vector<radio::BeaconReading> ble;
+};
+absl::StatusOr<TrialSurvey> ReadSurvey(const fs::path& file,
+                                       const std::vector<io::IpinLandmark>& marks,
+                                       const map::LocalTangentPlane& frame) {
+  TrialSurvey out;
+  out.wifi.walk = WalkOf(marks, frame);
+  absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
+  if (!reader.ok()) return reader.status();
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = (*reader)->Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) break;
+    auto* scan = std::get_if<BeaconScan>(&e);
+    if (scan == nullptr) continue;
+    if (radio::IsWifiScan(*scan)) {
+      out.wifi.scans.push_back(std::move(*scan));
+      continue;
+    }
+    const std::optional<Eigen::Vector2d> at = radio::PlaceAt(out.wifi.walk, scan->t_ns);
     if (!at) continue;
     for (const BeaconObservation& o : scan->observations) {
-      if (o.kind == BeaconKind::kBle) out.push_back({o.id, *at, o.rssi_dbm});
+      if (o.kind == BeaconKind::kBle) out.ble.push_back({o.id, *at, o.rssi_dbm});
     }
   }
   return out;
@@ -272,10 +285,10 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   for (size_t i = 0; i < logs.size(); ++i) {
     if (all_marks[i].size() >= 2) scored.push_back(i);
     if (!radio || all_marks[i].size() < 2) continue;
-    absl::StatusOr<Trial> t = ReadTrial(logs[i], "", *frame);
-    if (!t.ok()) return t.status();
-    surveys[i] = SurveyOf(*t);
-    ble[i] = BleReadingsOf(*t, surveys[i]);
+    absl::StatusOr<TrialSurvey> survey = ReadSurvey(logs[i], all_marks[i], *frame);
+    if (!survey.ok()) return survey.status();
+    surveys[i] = std::move(survey->wifi);
+    ble[i] = std::move(survey->ble);
   }
   // With --radio, BLE beacons at the positions the venue lists, each
   // transmitter paired with a site and calibrated on the other trials.
@@ -319,12 +332,14 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       Append(&result, "sequences", std::move(seq));
       continue;
     }
-    absl::StatusOr<Trial> trial = ReadTrial(logs[i], name, *frame);
+    absl::StatusOr<Trial> trial = ReadTrial(logs[i], name, all_marks[i], *frame);
     if (!trial.ok()) return trial.status();
     const Trial& t = *trial;
     Set(&seq, "duration_s", NsToS(t.marks.back().t_ns - t.marks.front().t_ns));
     Set(&seq, "imu_samples", static_cast<double>(t.merger.imu_out));
     Set(&seq, "other_events", static_cast<double>(t.merger.other_out));
+    // Scans timed (AppTimestamp) behind the sensor clock's lookahead.
+    Set(&seq, "late_events_dropped", static_cast<double>(t.merger.late_events_dropped));
     Struct* types = Child(&seq, "lines_by_type");
     for (const auto& [type, n] : t.lines.lines_by_type) Set(types, type, static_cast<double>(n));
 
@@ -361,11 +376,12 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     in.start_t_ns = t.truth[0].t_ns;
     in.feed.use_scans = false;  // inertial only: no map beacons, no radio map here
     std::vector<std::pair<std::string, std::vector<PositionEstimate>>> plotted;
-    auto run_one = [&](const FilterConfig& c, const PositioningInput& input) -> absl::Status {
+    auto run_one = [&](const FilterConfig& c, const PositioningInput& input,
+                       const filter::MapContext& context) -> absl::Status {
       absl::StatusOr<PositioningRun> run =
-          RunPositioning(input, map_context, &*modes, c, phone_calibrated);
+          RunPositioning(input, context, &*modes, c, phone_calibrated);
       if (!run.ok()) return run.status();
-      if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio")
+      if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_ble")
         plotted.emplace_back(c.name, run->track);
       table.Add(c.name, *run, &seq);
       const Scored s = ScoreRun(t, run->track, floors);
@@ -377,7 +393,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       return absl::OkStatus();
     };
     for (const FilterConfig& c : *filter_configs) {
-      if (absl::Status st = run_one(c, in); !st.ok()) return st;
+      if (absl::Status st = run_one(c, in, map_context); !st.ok()) return st;
     }
     if (radio) {
       // The MPF with Wi-Fi fixes located against the other trials' survey.
@@ -385,27 +401,20 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       for (size_t j : scored) {
         if (j != i) radio::AddSurvey(surveys[j], &map);
       }
-      const RadioFixes rf = WithRadioFixes(t.events, map, SurveyOf(t).walk);
+      const RadioFixes rf = WithRadioFixes(t.events, map, surveys[i].walk);
       radio_scans += rf.scans;
       radio_fixes += rf.fixes;
       for (const auto& [fix, at] : rf.placed) {
         radio_fix_err.push_back((Eigen::Vector2d(fix.x_m, fix.y_m) - at).norm());
         // The landmark nearer in time gives the floor the walker was on.
-        const auto later =
-            std::lower_bound(t.marks.begin(), t.marks.end(), fix.t_ns,
-                             [](const io::IpinLandmark& m, int64_t when) { return m.t_ns < when; });
-        auto nearest = later;
-        if (later == t.marks.end() ||
-            (later != t.marks.begin() && fix.t_ns - (later - 1)->t_ns < later->t_ns - fix.t_ns))
-          nearest = later - 1;
-        radio_floor_hits += fix.floor == nearest->floor;
+        radio_floor_hits += fix.floor == radio::FloorAt(surveys[i].walk, fix.t_ns);
       }
       PositioningInput with_radio = in;
       with_radio.events = &rf.events;
       with_radio.feed.use_fixes = true;
       Set(&seq, "radio_map_scans", static_cast<double>(map.size()));
       const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
-      if (absl::Status st = run_one(mpf, with_radio); !st.ok()) return st;
+      if (absl::Status st = run_one(mpf, with_radio, map_context); !st.ok()) return st;
     }
     if (!sites.empty()) {
       // The MPF with fixes from raw BLE scans (Wi-Fi scans left out).
@@ -419,7 +428,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       ble_beacons += static_cast<double>(with_beacons.beacons.size());
       Set(&seq, "ble_beacons", static_cast<double>(with_beacons.beacons.size()));
       const filter::MapContext ble_context(with_beacons);
-      const radio::Survey own = SurveyOf(t);
+      const radio::Survey& own = surveys[i];
       std::vector<SensorEvent> ble_events;
       for (const SensorEvent& ev : t.events) {
         const auto* scan = std::get_if<BeaconScan>(&ev);
@@ -441,16 +450,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       with_ble.events = &ble_events;
       with_ble.feed.use_scans = true;
       const FilterConfig mpf{"mpf_ble", PipelineOptions::ForFilter(FilterKind::kMpf)};
-      absl::StatusOr<PositioningRun> run =
-          RunPositioning(with_ble, ble_context, &*modes, mpf, phone_calibrated);
-      if (!run.ok()) return run.status();
-      table.Add(mpf.name, *run, &seq);
-      const Scored sc = ScoreRun(t, run->track, floors);
-      if (!sc.score_m.empty())
-        Set(Child(Child(&seq, "filters"), mpf.name), "competition_score_m",
-            ComputeErrorStats(sc.score_m).p75);
-      scores[mpf.name].insert(scores[mpf.name].end(), sc.score_m.begin(), sc.score_m.end());
-      plotted.emplace_back(mpf.name, run->track);
+      if (absl::Status st = run_one(mpf, with_ble, ble_context); !st.ok()) return st;
     }
     if (!o.plots_dir.empty()) {
       std::string file = name;

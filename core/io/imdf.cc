@@ -1,7 +1,6 @@
 #include "core/io/imdf.h"
 
 #include <algorithm>
-#include <array>
 #include <cmath>
 #include <filesystem>
 #include <map>

@@ -62,12 +62,8 @@ absl::Status BarometricFloorTracker::Check(const PressureSample& p,
 
 absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
   if (absl::Status st = Check(p); !st.ok()) return st;
-  // Unsigned: readings far apart in int64 time must not overflow.
-  const double dt_s =
-      have_last_
-          ? static_cast<double>(static_cast<uint64_t>(p.t_ns) - static_cast<uint64_t>(last_t_ns_)) *
-                1e-9
-          : 0;
+  // Readings far apart in int64 time must not overflow.
+  const double dt_s = have_last_ ? static_cast<double>(AbsDiffNs(p.t_ns, last_t_ns_)) * 1e-9 : 0;
   const double slow_s = s_.smoothing_s + kSlowExtraS;
   if (!have_last_ || dt_s > 10 * slow_s) {
     // Start, or after a gap: no stale average.
@@ -104,9 +100,7 @@ double BarometricFloorTracker::vertical_speed_mps() const {
 bool BarometricFloorTracker::climbing(int64_t t_ns) const {
   if (!have_last_) return false;
   // A step's time is its peak, which may precede the newest reading.
-  if (t_ns > last_t_ns_ &&
-      static_cast<double>(static_cast<uint64_t>(t_ns) - static_cast<uint64_t>(last_t_ns_)) * 1e-9 >
-          kFreshS)
+  if (t_ns > last_t_ns_ && static_cast<double>(AbsDiffNs(t_ns, last_t_ns_)) * 1e-9 > kFreshS)
     return false;
   return std::abs(vertical_speed_mps()) > s_.climb_speed_mps;
 }

@@ -202,9 +202,7 @@ absl::Status Pipeline::CheckPressureTime(const PressureSample& sample,
   // (wall time against boot time) would refuse every later one.
   const int64_t ref = last_t_ns_ != INT64_MIN ? last_t_ns_ : imu_t_ns.value_or(INT64_MIN);
   if (ref == INT64_MIN) return absl::OkStatus();  // no IMU time yet to compare with
-  const uint64_t gap = sample.t_ns >= ref
-                           ? static_cast<uint64_t>(sample.t_ns) - static_cast<uint64_t>(ref)
-                           : static_cast<uint64_t>(ref) - static_cast<uint64_t>(sample.t_ns);
+  const uint64_t gap = AbsDiffNs(sample.t_ns, ref);
   if (static_cast<double>(gap) * 1e-9 > options_.max_time_gap_s)
     return absl::InvalidArgumentError(
         absl::StrCat("pressure at t_ns ", sample.t_ns, " is more than ", options_.max_time_gap_s,

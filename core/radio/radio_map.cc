@@ -221,4 +221,14 @@ std::optional<Eigen::Vector2d> PlaceAt(const std::vector<SurveyPoint>& walk, int
   return before.xy_m + f * (after->xy_m - before.xy_m);
 }
 
+int FloorAt(const std::vector<SurveyPoint>& walk, int64_t t_ns) {
+  if (walk.empty()) return 0;
+  const auto after = std::lower_bound(walk.begin(), walk.end(), t_ns,
+                                      [](const SurveyPoint& p, int64_t t) { return p.t_ns < t; });
+  if (after == walk.end()) return walk.back().floor;
+  if (after == walk.begin()) return after->floor;
+  const auto before = after - 1;
+  return t_ns - before->t_ns < after->t_ns - t_ns ? before->floor : after->floor;
+}
+
 }  // namespace headway::radio

@@ -92,6 +92,9 @@ struct SurveyPoint {
 // surveyed points around it; nullopt before the first or after the last.
 // `walk` is sorted by time.
 std::optional<Eigen::Vector2d> PlaceAt(const std::vector<SurveyPoint>& walk, int64_t t_ns);
+// The floor of the surveyed point nearest in time to t_ns (0 for an empty
+// walk).
+int FloorAt(const std::vector<SurveyPoint>& walk, int64_t t_ns);
 
 }  // namespace headway::radio
 

@@ -1,8 +1,5 @@
 #include "core/radio/survey.h"
 
-#include <algorithm>
-#include <iterator>
-
 #include "core/io/ilc_reader.h"
 
 namespace headway::radio {
@@ -33,14 +30,7 @@ void AddSurvey(const Survey& survey, RadioMap* map) {
   for (const BeaconScan& scan : survey.scans) {
     std::optional<Eigen::Vector2d> at = PlaceAt(survey.walk, scan.t_ns);
     if (!at) continue;
-    // PlaceAt found the scan within the walk: it has points either side.
-    const auto after = std::lower_bound(survey.walk.begin(), survey.walk.end(), scan.t_ns,
-                                        [](const SurveyPoint& p, int64_t t) { return p.t_ns < t; });
-    const auto before = after == survey.walk.begin() ? after : std::prev(after);
-    const SurveyPoint& nearer =
-        after == survey.walk.end() || scan.t_ns - before->t_ns < after->t_ns - scan.t_ns ? *before
-                                                                                         : *after;
-    map->Add(scan, *at, nearer.floor);
+    map->Add(scan, *at, FloorAt(survey.walk, scan.t_ns));
   }
 }
 
