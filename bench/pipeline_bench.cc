@@ -97,16 +97,20 @@ void BM_EllipticDesign12thOrder(benchmark::State& state) {
 }
 BENCHMARK(BM_EllipticDesign12thOrder);
 
-// Online hard-iron tracking alone (magnetometer samples, refits included).
+// Online hard-iron tracking alone (every sample's gyro, magnetometer
+// samples, refits included), with and without the gyro pairs.
 void BM_OnlineMagCalibration(benchmark::State& state) {
   const auto& samples = Samples();
-  calib::OnlineMagCalibrator online;
+  calib::OnlineMagSettings settings;
+  if (state.range(0) == 0) settings.pair_weight = 0;
+  calib::OnlineMagCalibrator online(settings);
   size_t i = 0;
   int64_t lap_ns = 0;  // the walk replays later each lap: time must move on
   const int64_t lap = samples.back().t_ns - samples.front().t_ns + 10'000'000;
   const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
   for (auto _ : state) {
     const ImuSample& s = samples[i];
+    if (s.has_gyro) online.Propagate(s.t_ns + lap_ns, s.gyro_radps);
     if (s.has_mag) online.Update(s.t_ns + lap_ns, s.mag_ut, up);
     benchmark::DoNotOptimize(online.quality());
     if (++i == samples.size()) {
@@ -117,7 +121,7 @@ void BM_OnlineMagCalibration(benchmark::State& state) {
   state.counters["fits"] = static_cast<double>(online.quality().fits);
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(BM_OnlineMagCalibration);
+BENCHMARK(BM_OnlineMagCalibration)->Arg(0)->Arg(1)->ArgName("pairs");
 
 // The whole per-sample chain after merging: magnetometer calibration (the
 // stored one, then the online fit), carrying-mode recognition, AHRS, step
@@ -143,7 +147,7 @@ void BM_HeadingChain(benchmark::State& state) {
   for (auto _ : state) {
     ImuSample s = samples[i];
     s.t_ns += lap_ns;
-    if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain, &ahrs);
+    CalibrateForAhrs(&s, &chain, &ahrs);
     benchmark::DoNotOptimize(modes.Update(s));
     ahrs.Update(s);
     heading.AddSample(s, ahrs.attitude());

@@ -38,6 +38,11 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
   if (!(min_field_ut > 0 && max_field_ut > min_field_ut)) {
     return fail("need 0 < min_field_ut < max_field_ut");
   }
+  if (!(pair_weight >= 0 && pair_weight <= 100)) return fail("pair_weight: must be in [0, 100]");
+  if (!(pair_max_gap_s > 0 && pair_max_gap_s <= 60))
+    return fail("pair_max_gap_s: must be in (0, 60]");
+  if (!(pair_min_angle_deg >= 0 && pair_min_angle_deg < 180))
+    return fail("pair_min_angle_deg: must be in [0, 180)");
   return true;
 }
 
@@ -52,6 +57,25 @@ void OnlineMagCalibrator::Reset(const Eigen::Vector3d& offset_ut, bool trusted) 
   buffer_.clear();
   next_ = 0;
   last_kept_ns_ = last_fit_ns_ = first_ns_ = INT64_MIN;
+  gyro_t_ns_ = INT64_MIN;
+  ++gyro_run_;
+}
+
+namespace {
+// Longer gyro gaps end an integration run: the rotation across is unknown.
+constexpr int64_t kMaxGyroGapNs = 200'000'000;
+}  // namespace
+
+void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_radps) {
+  if (!s_.enabled || !gyro_radps.allFinite()) return;
+  if (gyro_t_ns_ == INT64_MIN || t_ns < gyro_t_ns_ || t_ns - gyro_t_ns_ > kMaxGyroGapNs) {
+    ++gyro_run_;
+  } else {
+    // First order in the step's rotation (~0.01 rad at 100 Hz): no trig.
+    const Eigen::Vector3d half = 0.5 * NsToS(t_ns - gyro_t_ns_) * gyro_radps;
+    gyro_q_ = (gyro_q_ * Eigen::Quaterniond(1, half.x(), half.y(), half.z())).normalized();
+  }
+  gyro_t_ns_ = t_ns;
 }
 
 void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
@@ -69,6 +93,11 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
                      NsToS(t_ns - last_kept_ns_) > 5.0;
   if (novel) {
     Reading r{mag_ut, up_device.allFinite() ? up_device : Eigen::Vector3d::Zero()};
+    r.t_ns = t_ns;
+    if (gyro_t_ns_ != INT64_MIN && AbsDiffNs(t_ns, gyro_t_ns_) <= kMaxGyroGapNs) {
+      r.gyro_q = gyro_q_;
+      r.gyro_run = gyro_run_;
+    }
     if (buffer_.size() < static_cast<size_t>(s_.buffer_size)) {
       buffer_.push_back(r);
     } else {
@@ -100,6 +129,45 @@ double OnlineMagCalibrator::RadialSpread(const Eigen::Vector3d& b, double* radiu
   return 1.4826 * median(&r);
 }
 
+std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
+  std::vector<Pair> pairs;
+  if (s_.pair_weight <= 0 || buffer_.size() < 2) return pairs;
+  const size_t n = buffer_.size();
+  const size_t oldest = n < static_cast<size_t>(s_.buffer_size) ? 0 : next_;
+  const double cos_half_min = std::cos(0.5 * s_.pair_min_angle_deg * kPi / 180);
+  auto at = [&](size_t k) -> const Reading& { return buffer_[(oldest + k) % n]; };
+  // Each reading with the earliest one of its run at most pair_max_gap_s
+  // before it: the longest arc the gyro can still be trusted over turns
+  // through the largest angle, which is what fixes the centre.
+  size_t first = 0;
+  for (size_t k = 1; k < n; ++k) {
+    const Reading& c = at(k);
+    if (c.gyro_run < 0) continue;
+    while (first < k && (at(first).gyro_run != c.gyro_run || at(first).t_ns > c.t_ns ||
+                         NsToS(c.t_ns - at(first).t_ns) > s_.pair_max_gap_s))
+      ++first;
+    if (first >= k) continue;
+    const Reading& a = at(first);
+    // Device frame at a -> device frame at c.
+    const Eigen::Quaterniond r = c.gyro_q.conjugate() * a.gyro_q;
+    if (std::abs(r.w()) > cos_half_min) continue;  // turned less than the minimum
+    const Eigen::Matrix3d rot = r.toRotationMatrix();
+    const Eigen::Matrix3d m = Eigen::Matrix3d::Identity() - rot;
+    const Eigen::Vector3d y = c.m - rot * a.m;
+    pairs.push_back({m, y, m.transpose() * m, m.transpose() * y});
+  }
+  return pairs;
+}
+
+double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eigen::Vector3d& b) {
+  if (pairs.empty()) return 0;
+  std::vector<double> e(pairs.size());
+  for (size_t i = 0; i < pairs.size(); ++i) e[i] = (pairs[i].y - pairs[i].m * b).norm();
+  const auto mid = e.begin() + static_cast<std::ptrdiff_t>(e.size() / 2);
+  std::nth_element(e.begin(), mid, e.end());
+  return 1.4826 * *mid;
+}
+
 void OnlineMagCalibrator::Refit(int64_t t_ns) {
   ++q_.fits;
   const bool know_field = s_.expected_field_ut > 0;
@@ -128,6 +196,12 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
   }
   const double scale =
       4 * std::max(cur_radius, s_.min_field_ut) * std::max(cur_radius, s_.min_field_ut);
+  const std::vector<Pair> pairs = Pairs();
+  // Pair rows are in uT, the sphere's in uT^2 (about 2 |B| uT per uT).
+  for (const Pair& p : pairs) {
+    ata.topLeftCorner<3, 3>() += s_.pair_weight * scale * p.mtm;
+    aty.head<3>() += s_.pair_weight * scale * p.mty;
+  }
   const double lin_prior = std::max(prior, 1e-3) * scale;
   ata.topLeftCorner<3, 3>() += lin_prior * Eigen::Matrix3d::Identity();
   aty.head<3>() += lin_prior * q_.offset_ut;
@@ -166,8 +240,9 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
   radius /= static_cast<double>(buffer_.size());
   double up = up_n ? up_sum / up_n : 0;
   constexpr double kUpWeight = 0.5;  // the AHRS vertical is noisier than |m|
+  Eigen::Matrix<double, 5, 5> h;
   for (int iter = 0; iter < 8; ++iter) {
-    Eigen::Matrix<double, 5, 5> h = Eigen::Matrix<double, 5, 5>::Zero();
+    h.setZero();
     Eigen::Matrix<double, 5, 1> g = Eigen::Matrix<double, 5, 1>::Zero();
     auto add = [&](const Eigen::Matrix<double, 5, 1>& j, double res, double w) {
       const double a = std::abs(res);
@@ -186,6 +261,12 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
         j << -r.up, 0, -1;
         add(j, d.dot(r.up) - up, kUpWeight);
       }
+    }
+    for (const Pair& p : pairs) {
+      const double a = (p.y - p.m * b).norm();  // d e / d b = -p.m
+      const double hw = s_.pair_weight * (a <= s_.huber_ut ? 1.0 : s_.huber_ut / a);
+      h.topLeftCorner<3, 3>() += hw * p.mtm;
+      g.head<3>() -= hw * (p.mty - p.mtm * b);
     }
     for (int k = 0; k < 3; ++k) {
       Eigen::Matrix<double, 5, 1> j = Eigen::Matrix<double, 5, 1>::Zero();
@@ -221,13 +302,21 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
 
   double new_radius = 0;
   const double new_rms = b.allFinite() ? RadialSpread(b, &new_radius) : 1e300;
+  // How well the data (and priors) determine b: its standard deviation
+  // along the worst direction, from the Gauss-Newton information with the
+  // robust spread as the residual scale.
+  const Eigen::Matrix3d info = h.topLeftCorner<3, 3>();
+  const double min_info = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(info).eigenvalues()[0];
+  const double sigma_ut = min_info > 0 ? std::max(new_rms, 0.5) / std::sqrt(min_info) : 1e300;
   const bool valid = b.allFinite() && new_radius >= s_.min_field_ut &&
                      new_radius <= s_.max_field_ut &&
                      new_rms <= s_.max_residual_fraction * new_radius &&
                      (!know_field || std::abs(new_radius - s_.expected_field_ut) <=
                                          2 * s_.stale_fraction * s_.expected_field_ut);
-  // The prior already weighs the current offset; the data must not get worse.
-  if (!valid || new_rms > cur_rms + 0.5) return;
+  // The prior already weighs the current offset; the data (radial spread
+  // and gyro pairs together) must not get worse.
+  if (!valid || sigma_ut > s_.max_offset_sigma_ut) return;
+  if (new_rms + PairSpread(pairs, b) > cur_rms + PairSpread(pairs, q_.offset_ut) + 0.5) return;
   ++q_.accepted;
   q_.offset_ut = b;
   q_.field_ut = new_radius;
@@ -248,6 +337,38 @@ void OnlineMagCalibrator::Serialize(Self& self, Archive& a) {
 }
 
 void OnlineMagCalibrator::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+
+namespace {
+struct GyroTag {
+  Eigen::Quaterniond q;
+  int64_t t_ns, run;
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a) {
+    a(self.q, self.t_ns, self.run);
+  }
+};
+}  // namespace
+
+void OnlineMagCalibrator::SaveGyroState(StateWriter* w) const {
+  std::vector<GyroTag> tags;
+  tags.reserve(buffer_.size());
+  for (const Reading& r : buffer_) tags.push_back({r.gyro_q, r.t_ns, r.gyro_run});
+  (*w)(gyro_q_, gyro_t_ns_, gyro_run_, tags);
+}
+
+void OnlineMagCalibrator::LoadGyroState(StateReader* r) {
+  std::vector<GyroTag> tags;
+  (*r)(gyro_q_, gyro_t_ns_, gyro_run_, tags);
+  // A buffer cut to a smaller setting kept its first readings.
+  r->Require(gyro_q_.coeffs().allFinite() && tags.size() >= buffer_.size());
+  if (r->failed()) return;
+  for (size_t i = 0; i < buffer_.size(); ++i) {
+    r->Require(tags[i].q.coeffs().allFinite());
+    buffer_[i].gyro_q = tags[i].q;
+    buffer_[i].t_ns = tags[i].t_ns;
+    buffer_[i].gyro_run = tags[i].run;
+  }
+}
 
 void OnlineMagCalibrator::LoadState(StateReader* r) {
   Serialize(*this, *r);

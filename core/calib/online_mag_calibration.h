@@ -10,11 +10,17 @@
 // Gauss-Newton fit finds (b, |B|, B_up) from
 //   |m_i - b| = |B|                       (every reading)
 //   (m_i - b) . up_i = B_up               (up_i: device-frame vertical from the AHRS)
+//   m_j - b = R_ij^T (m_i - b)            (consecutive readings, R_ij: the gyro's
+//                                          rotation between them)
 // plus priors: b near the current offset (strong when the start is trusted
 // and still consistent, weak otherwise) and, when the site's field is known,
 // |B| and B_up near it. The prior decides only what the motion leaves
 // unobserved (a phone turned only about the vertical says nothing about b
 // along the vertical; the field model or the prior does).
+//
+// The gyro pairs need no |B|: a turn through a known angle fixes the centre
+// of the arc the readings trace, where a sphere fit of a short arc trades
+// the centre against the radius (a phone held flat and turned slowly).
 //
 // A calibration is stale when the readings no longer lie on the sphere
 // (|m - b| spread) or disagree with the site's field: the prior is then
@@ -62,6 +68,16 @@ struct OnlineMagSettings {
   // fraction of |B|, or |B| this far (fraction) from the site's field.
   double stale_fraction = 0.12;
   double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
+  // Gyro pairs: consecutive kept readings at most pair_max_gap_s apart whose
+  // rotation is at least pair_min_angle_deg, weighted pair_weight per axis
+  // (0: off).
+  double pair_weight = 1.0;
+  double pair_max_gap_s = 2.0;
+  double pair_min_angle_deg = 5.0;
+  // Accept a fit only when it determines b to this standard deviation along
+  // its worst direction, uT (a few disturbed readings over a short arc fit
+  // any centre).
+  double max_offset_sigma_ut = 2.0;
 
   bool IsValid(std::string* error) const;
 };
@@ -90,19 +106,37 @@ class OnlineMagCalibrator {
   // One reading (after the stored calibration, uT) with the device-frame
   // unit vertical (from the AHRS; zero when unknown) at time t_ns.
   void Update(int64_t t_ns, const Eigen::Vector3d& mag_ut, const Eigen::Vector3d& up_device);
+  // One gyro sample (rad/s, bias removed where known): integrated for the
+  // rotation between kept readings.
+  void Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_radps);
   Eigen::Vector3d Apply(const Eigen::Vector3d& mag_ut) const { return mag_ut - q_.offset_ut; }
 
   const OnlineMagQuality& quality() const { return q_; }
   void SaveState(StateWriter* w) const;
   void LoadState(StateReader* r);
+  // The gyro's part of the state, written after the rest of a snapshot
+  // (snapshots from before it load without: their readings make no pairs).
+  void SaveGyroState(StateWriter* w) const;
+  void LoadGyroState(StateReader* r);
 
  private:
   struct Reading {
     Eigen::Vector3d m, up;  // up zero: unknown
+    // The gyro's integrated attitude (device -> an arbitrary fixed frame)
+    // when kept, and its integration run (-1: none; runs end at gaps).
+    Eigen::Quaterniond gyro_q = Eigen::Quaterniond::Identity();
+    int64_t t_ns = 0;
+    int64_t gyro_run = -1;
     template <typename Self, typename Archive>
     static void Serialize(Self& self, Archive& a) {
       a(self.m, self.up);
     }
+  };
+  struct Pair {
+    Eigen::Matrix3d m;    // I - R: residual = y - m b
+    Eigen::Vector3d y;    // m_j - R m_i
+    Eigen::Matrix3d mtm;  // m^T m and m^T y, for the normal equations
+    Eigen::Vector3d mty;
   };
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
@@ -110,6 +144,11 @@ class OnlineMagCalibrator {
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
   double RadialSpread(const Eigen::Vector3d& b, double* radius) const;
+  // Consecutive readings' gyro pairs (see the model above).
+  std::vector<Pair> Pairs() const;
+  // Robust spread (1.4826 MAD about 0) of the pairs' residual norms at b;
+  // 0 without pairs.
+  static double PairSpread(const std::vector<Pair>& pairs, const Eigen::Vector3d& b);
 
   OnlineMagSettings s_;
   OnlineMagQuality q_;
@@ -117,6 +156,8 @@ class OnlineMagCalibrator {
   size_t next_ = 0;  // ring position once full
   Eigen::Vector3d last_kept_ = Eigen::Vector3d::Zero();
   int64_t last_kept_ns_ = INT64_MIN, last_fit_ns_ = INT64_MIN, first_ns_ = INT64_MIN;
+  Eigen::Quaterniond gyro_q_ = Eigen::Quaterniond::Identity();
+  int64_t gyro_t_ns_ = INT64_MIN, gyro_run_ = 0;
 };
 
 // What the AHRS is given: the stored calibration (a capture, the user's
@@ -130,6 +171,9 @@ class MagCalibrationChain {
   // offset has moved since it was last reported (0 while under 2 uT).
   Eigen::Vector3d Apply(int64_t t_ns, const Eigen::Vector3d& raw_ut, const Eigen::Vector3d& up,
                         double* recalibrated_ut);
+  void AddGyro(int64_t t_ns, const Eigen::Vector3d& gyro_radps) {
+    if (enabled_) online_.Propagate(t_ns, gyro_radps);
+  }
   // The stored calibration with the online offset folded in (what to keep
   // for the user's next session); nullopt when there is neither.
   std::optional<MagCalibration> Current() const;
@@ -137,6 +181,8 @@ class MagCalibrationChain {
   bool enabled() const { return enabled_; }
   void SaveState(StateWriter* w) const { (*w)(online_, reported_ut_); }
   void LoadState(StateReader* r) { (*r)(online_, reported_ut_); }
+  void SaveGyroState(StateWriter* w) const { online_.SaveGyroState(w); }
+  void LoadGyroState(StateReader* r) { online_.LoadGyroState(r); }
 
  private:
   std::optional<MagCalibration> stored_;

@@ -39,6 +39,10 @@ struct AccuracyOptions {
   // Suites inria, ilc: the AHRS design, madgwick or eskf (heading figures;
   // positioning uses the pipeline's).
   std::string ahrs = "madgwick";
+  // Suites inria, ilc, ipin: the online calibration's gyro pairs for the
+  // heading figures (false: the radial fit alone; positioning compares the
+  // two through the mpf-no-mag-gyro-pairs ablation).
+  bool mag_gyro_pairs = true;
   // Suites ilc, ipin: "leave-one-out" adds the MPF with Wi-Fi fingerprint
   // fixes (mpf_radio), each trace's radio map built from the other traces
   // of its floor only (ipin: the other trials); "" = none.

@@ -89,6 +89,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       calib::OnlineMagSettings online;
       online.expected_field_ut = kIlcFieldUt;
       online.expected_dip_deg = kIlcDipDeg;
+      if (!o.mag_gyro_pairs) online.pair_weight = 0;
       HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
       SensorEvent e;
       int64_t scans = 0;

@@ -127,6 +127,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   online.enabled = o.calibration == "auto";
   online.expected_field_ut = kInriaFieldUt;
   online.expected_dip_deg = kInriaDipDeg;
+  if (!o.mag_gyro_pairs) online.pair_weight = 0;
   std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
   Struct* cal_used = Child(summary, "calibration");
   Set(cal_used, "mode", o.calibration);

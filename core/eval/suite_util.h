@@ -264,10 +264,10 @@ class HeadingRun {
   void Update(const ImuSample& in) {
     ImuSample s = in;
     if (eskf_) {
-      if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &eskf_ahrs_);
+      CalibrateForAhrs(&s, &chain_, &eskf_ahrs_);
       eskf_ahrs_.Update(s);
     } else {
-      if (s.has_mag) s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &chain_, &madgwick_);
+      CalibrateForAhrs(&s, &chain_, &madgwick_);
       madgwick_.Update(s);
     }
     if (diagnostics().initialised) {

@@ -113,20 +113,21 @@ class MadgwickAhrs {
   AhrsDiagnostics diag_;
 };
 
-// A magnetometer reading through `chain` for `ahrs`'s next update (either
-// AHRS design): the AHRS's vertical feeds the online fit, and a moved
-// offset makes the AHRS re-learn its field reference.
+// Sample `s` through `chain` for `ahrs`'s next update (either AHRS design):
+// the gyro (less the AHRS's bias) feeds the online fit's rotations, the
+// magnetometer reading is calibrated, the AHRS's vertical feeds the fit, and
+// a moved offset makes the AHRS re-learn its field reference.
 template <typename Ahrs>
-Eigen::Vector3d CalibrateForAhrs(int64_t t_ns, const Eigen::Vector3d& raw_ut,
-                                 calib::MagCalibrationChain* chain, Ahrs* ahrs) {
+void CalibrateForAhrs(ImuSample* s, calib::MagCalibrationChain* chain, Ahrs* ahrs) {
+  if (s->has_gyro) chain->AddGyro(s->t_ns, s->gyro_radps - ahrs->gyro_bias_radps());
+  if (!s->has_mag) return;
   const Eigen::Vector3d up =
       ahrs->diagnostics().initialised
           ? Eigen::Vector3d(ahrs->attitude().conjugate() * Eigen::Vector3d::UnitZ())
           : Eigen::Vector3d::Zero();
   double moved_ut = 0;
-  const Eigen::Vector3d m = chain->Apply(t_ns, raw_ut, up, &moved_ut);
-  if (moved_ut > 0) ahrs->OnMagnetometerRecalibrated(t_ns, moved_ut);
-  return m;
+  s->mag_ut = chain->Apply(s->t_ns, s->mag_ut, up, &moved_ut);
+  if (moved_ut > 0) ahrs->OnMagnetometerRecalibrated(s->t_ns, moved_ut);
 }
 
 }  // namespace headway

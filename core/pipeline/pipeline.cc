@@ -325,8 +325,9 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
     s.gyro_radps = held_.gyro_radps;
     s.has_gyro = true;
   }
-  if (s.has_mag) {
-    s.mag_ut = CalibrateForAhrs(s.t_ns, s.mag_ut, &mag_, &ahrs_);
+  const bool fresh_mag = s.has_mag;
+  CalibrateForAhrs(&s, &mag_, &ahrs_);
+  if (fresh_mag) {
     held_.mag_ut = s.mag_ut;
     mag_t_ns_ = s.t_ns;
   } else if (mag_t_ns_ != INT64_MIN && s.t_ns - mag_t_ns_ <= hold_ns) {
@@ -495,6 +496,14 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     if (a.failed() || a.at_end()) return;  // written before pressure_refused
   }
   a(st.pressure_refused);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the gyro pairs
+  }
+  if constexpr (Archive::kLoading) {
+    p.mag_.LoadGyroState(&a);
+  } else {
+    p.mag_.SaveGyroState(&a);
+  }
 }
 
 std::string Pipeline::Snapshot() const {

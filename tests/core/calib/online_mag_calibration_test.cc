@@ -2,7 +2,9 @@
 
 #include <cstdio>
 #include <optional>
+#include <random>
 
+#include "core/geometry.h"
 #include "core/io/sensor_stream.h"
 #include "core/pedestrian/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
@@ -42,8 +44,8 @@ WalkResult Walk(const sim::SimOptions& so, std::optional<MagCalibration> start,
     if (!s) continue;
     if (t0 < 0) t0 = s->t_ns;
     ImuSample c = *s;
+    CalibrateForAhrs(&c, &chain, &ahrs);
     if (c.has_mag) {
-      c.mag_ut = CalibrateForAhrs(c.t_ns, c.mag_ut, &chain, &ahrs);
       const std::optional<MagCalibration> cur = chain.Current();
       const bool good = cur && chain.online().quality().accepted > 0 &&
                         (cur->hard_iron_ut - out.true_hard_iron_ut).norm() < kGoodUt;
@@ -131,6 +133,51 @@ TEST(OnlineMagCalibrationTest, GoodCalibrationSurvivesIndoorDisturbances) {
   ExpectConverged(Walk(so, MagCalibration{}, SimSite(), 0.0), 7);
 }
 
+// A phone held flat and turned slowly back and forth through +-60 deg (AR,
+// texting) indoors, where |B| is 14 % below the site's field: the readings
+// trace an arc, and a sphere fit trades the arc's centre against its radius,
+// so the site-field prior pulls the centre off. The gyro's rotation between
+// readings fixes the centre without any |B|.
+double FlatArcHorizontalErrorUt(double pair_weight) {
+  OnlineMagSettings s;
+  s.expected_field_ut = 46.6;
+  s.expected_dip_deg = 60.9;
+  s.pair_weight = pair_weight;
+  OnlineMagCalibrator c(s);
+  c.Reset(Eigen::Vector3d::Zero(), /*trusted=*/false);
+  const Eigen::Vector3d hard_iron(30, -20, 10);
+  const double field = 40, dip = 60.9 * kPi / 180;
+  const Eigen::Vector3d b_enu(0, field * std::cos(dip), -field * std::sin(dip));
+  std::mt19937 rng(11);
+  std::normal_distribution<double> noise(0, 0.5);  // uT
+  const double amplitude = 60 * kPi / 180, period_s = 20;
+  for (int k = 0; k < 120 * 50; ++k) {  // 120 s at 50 Hz
+    const double t = k / 50.0;
+    const double yaw = amplitude * std::sin(2 * kPi * t / period_s);
+    const double rate = amplitude * 2 * kPi / period_s * std::cos(2 * kPi * t / period_s);
+    const Eigen::Matrix3d device_to_enu =
+        Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+    const int64_t t_ns = SToNs(t);
+    c.Propagate(t_ns, Eigen::Vector3d(0, 0, rate));
+    const Eigen::Vector3d m = device_to_enu.transpose() * b_enu + hard_iron +
+                              Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
+    c.Update(t_ns, m, Eigen::Vector3d::UnitZ());
+  }
+  EXPECT_GT(c.quality().accepted, 0);
+  return (c.quality().offset_ut - hard_iron).head<2>().norm();
+}
+
+TEST(OnlineMagCalibrationTest, GyroPairsFixTheCentreOfAShortArc) {
+  const double with_pairs = FlatArcHorizontalErrorUt(1.0);
+  const double without = FlatArcHorizontalErrorUt(0.0);
+  std::printf(
+      "flat +-60 deg arc, |B| 14 %% below the site's: horizontal hard-iron error %.2f uT "
+      "with gyro pairs, %.2f without\n",
+      with_pairs, without);
+  EXPECT_LT(with_pairs, 1.5);  // ~2 deg of heading at this field
+  EXPECT_GT(without, 2 * with_pairs);
+}
+
 TEST(OnlineMagCalibrationTest, DisabledPassesTheStoredCalibrationThrough) {
   OnlineMagSettings s;
   s.enabled = false;
@@ -157,15 +204,22 @@ TEST(OnlineMagCalibrationTest, StateRoundTripContinuesIdentically) {
   const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
   while (sim.Next(&e)) {
     const auto* s = std::get_if<ImuSample>(&e);
-    if (!s || !s->has_mag) continue;
+    if (!s) continue;
+    if (s->has_gyro) {
+      a.Propagate(s->t_ns, s->gyro_radps);
+      if (b) b->Propagate(s->t_ns, s->gyro_radps);
+    }
+    if (!s->has_mag) continue;
     a.Update(s->t_ns, s->mag_ut, up);
     if (++n == 1000) {
       StateWriter w;
       a.SaveState(&w);
+      a.SaveGyroState(&w);
       const std::string bytes = w.Take();
       StateReader r(bytes);
       b.emplace();
       b->LoadState(&r);
+      b->LoadGyroState(&r);
       ASSERT_FALSE(r.failed());
       ASSERT_TRUE(r.at_end());
     } else if (b) {

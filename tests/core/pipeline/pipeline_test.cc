@@ -62,6 +62,23 @@ std::string BarometerTail(const PipelineOptions& o, int floor) {
   return w.bytes();
 }
 
+// What this build writes last: the online calibration's gyro state, here of
+// a calibrator holding `readings` readings without gyro tags (a fresh one,
+// or one restored from a snapshot written before the gyro pairs).
+std::string GyroTail(int64_t readings) {
+  StateWriter w;
+  w.Put(Eigen::Quaterniond::Identity());
+  w.Put<int64_t>(INT64_MIN);
+  w.Put<int64_t>(1);  // the integration run: the first Reset starts run 1
+  w.Put<uint64_t>(static_cast<uint64_t>(readings));
+  for (int64_t i = 0; i < readings; ++i) {
+    w.Put(Eigen::Quaterniond::Identity());
+    w.Put<int64_t>(0);
+    w.Put<int64_t>(-1);
+  }
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -104,7 +121,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
   Pipeline fresh(map_, modes_, o, walk.user);
   const std::string bytes = fresh.Snapshot();
-  // The appended tails of a fresh pipeline: the barometer (2026-12-19),
+  // The appended tails of a fresh pipeline: the gyro pairs and, before them,
+  // the barometer (2026-12-19),
   // before it the mode memory (2026-12-15), before that the online
   // calibration (2026-12-14).
   StateWriter memory;
@@ -116,13 +134,15 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   StateWriter mag;
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
   const std::string baro = BarometerTail(o, map_->floor);
-  const std::string tail = mag.bytes() + memory.bytes() + baro;
+  const std::string gyro = GyroTail(0);
+  const std::string tail = mag.bytes() + memory.bytes() + baro + gyro;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
   std::vector<PositionEstimate> expected;
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
-  for (size_t cut : {baro.size(), baro.size() + memory.bytes().size(), tail.size()}) {
+  for (size_t cut : {gyro.size(), gyro.size() + baro.size(),
+                     gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -405,7 +425,8 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_TRUE((*p)->initialised());
     EXPECT_GT((*p)->stats().steps, 100);
     // The same bytes, and what this build appends after them.
-    EXPECT_EQ((*p)->Snapshot(), bytes + BarometerTail(o, map_->floor));
+    EXPECT_EQ((*p)->Snapshot(),
+              bytes + BarometerTail(o, map_->floor) + GyroTail((*p)->stats().online_mag.samples));
   }
 }
 
