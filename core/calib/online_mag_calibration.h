@@ -10,8 +10,9 @@
 // Gauss-Newton fit finds (b, |B|, B_up) from
 //   |m_i - b| = |B|                       (every reading)
 //   (m_i - b) . up_i = B_up               (up_i: device-frame vertical from the AHRS)
-//   m_j - b = R_ij^T (m_i - b)            (consecutive readings, R_ij: the gyro's
-//                                          rotation between them)
+//   m_j - b = R_ij^T (m_i - b)            (each reading j and the earliest kept
+//                                          reading i at most 2 s before it; R_ij:
+//                                          the gyro's rotation between them)
 // plus priors: b near the current offset (strong when the start is trusted
 // and still consistent, weak otherwise) and, when the site's field is known,
 // |B| and B_up near it. The prior decides only what the motion leaves
@@ -68,9 +69,9 @@ struct OnlineMagSettings {
   // fraction of |B|, or |B| this far (fraction) from the site's field.
   double stale_fraction = 0.12;
   double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
-  // Gyro pairs: consecutive kept readings at most pair_max_gap_s apart whose
-  // rotation is at least pair_min_angle_deg, weighted pair_weight per axis
-  // (0: off).
+  // Gyro pairs: each kept reading with the earliest one at most
+  // pair_max_gap_s before it, when the gyro turned at least
+  // pair_min_angle_deg between them, weighted pair_weight per axis (0: off).
   double pair_weight = 1.0;
   double pair_max_gap_s = 2.0;
   double pair_min_angle_deg = 5.0;
@@ -144,7 +145,7 @@ class OnlineMagCalibrator {
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
   double RadialSpread(const Eigen::Vector3d& b, double* radius) const;
-  // Consecutive readings' gyro pairs (see the model above).
+  // The buffer's gyro pairs (see the model above).
   std::vector<Pair> Pairs() const;
   // Robust spread (1.4826 MAD about 0) of the pairs' residual norms at b;
   // 0 without pairs.
