@@ -137,19 +137,34 @@ std::vector<int> BarometerFloors(const Trial& t) {
 }
 
 // Scores of one run at the landmarks after the first: horizontal error plus
-// the floor penalty.
+// the floor penalty, for the barometer's floors at the landmarks or (null)
+// the run's own.
 struct Scored {
   std::vector<double> horizontal_m, score_m;
 };
+// The run's own floor at each landmark after the first: its last estimate's
+// at or before the landmark (the first landmark's before any estimate).
+std::vector<int> OwnFloors(const Trial& t, const std::vector<PositionEstimate>& track) {
+  std::vector<int> out;
+  size_t e = 0;
+  for (size_t i = 1; i < t.marks.size(); ++i) {
+    while (e < track.size() && track[e].t_ns <= t.truth[i].t_ns) ++e;
+    out.push_back(e == 0 ? t.marks.front().floor : track[e - 1].floor);
+  }
+  return out;
+}
+
 Scored ScoreRun(const Trial& t, const std::vector<PositionEstimate>& track,
-                const std::vector<int>& floors) {
+                const std::vector<int>* floors) {
+  const std::vector<int> own = floors ? std::vector<int>() : OwnFloors(t, track);
+  const std::vector<int>& at = floors ? *floors : own;
   Scored s;
   for (size_t i = 1; i < t.marks.size(); ++i) {
     const std::optional<Eigen::Vector2d> p = EstimateAt(track, t.truth[i].t_ns);
     if (!p) continue;
     const double h = std::hypot(p->x() - t.truth[i].x_m, p->y() - t.truth[i].y_m);
     s.horizontal_m.push_back(h);
-    s.score_m.push_back(h + kFloorPenaltyM * std::abs(floors[i - 1] - t.marks[i].floor));
+    s.score_m.push_back(h + kFloorPenaltyM * std::abs(at[i - 1] - t.marks[i].floor));
   }
   return s;
 }
@@ -318,6 +333,8 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   FilterTable table;
   std::map<std::string, std::vector<double>> scores;  // per filter, pooled
   int64_t landmarks_total = 0, floor_checks = 0, floor_hits = 0, floor_hits_constant = 0;
+  // Runs scored by their own floors (no barometer): landmarks and hits.
+  std::map<std::string, int64_t> own_floor_checks, own_floor_hits;
   std::vector<double> radio_fix_err, android_leg_err, our_leg_err, ble_fix_err;
   int64_t radio_scans = 0, radio_fixes = 0, radio_floor_hits = 0, ble_scans = 0;
   double ble_beacons = 0;
@@ -378,14 +395,21 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     in.feed.use_scans = false;  // inertial only: no map beacons, no radio map here
     std::vector<std::pair<std::string, std::vector<PositionEstimate>>> plotted;
     auto run_one = [&](const FilterConfig& c, const PositioningInput& input,
-                       const filter::MapContext& context) -> absl::Status {
+                       const filter::MapContext& context,
+                       const std::vector<int>* scored_floors) -> absl::Status {
       absl::StatusOr<PositioningRun> run =
           RunPositioning(input, context, &*modes, c, phone_calibrated);
       if (!run.ok()) return run.status();
       if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_ble")
         plotted.emplace_back(c.name, run->track);
       table.Add(c.name, *run, &seq);
-      const Scored s = ScoreRun(t, run->track, floors);
+      const Scored s = ScoreRun(t, run->track, scored_floors);
+      if (!scored_floors) {
+        const std::vector<int> own = OwnFloors(t, run->track);
+        own_floor_checks[c.name] += static_cast<int64_t>(own.size());
+        for (size_t k = 0; k < own.size(); ++k)
+          own_floor_hits[c.name] += own[k] == t.marks[k + 1].floor;
+      }
       Struct* f = Child(Child(&seq, "filters"), c.name);
       // No estimate at all scores nothing (not 0 m).
       if (!s.score_m.empty()) Set(f, "competition_score_m", ComputeErrorStats(s.score_m).p75);
@@ -394,7 +418,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       return absl::OkStatus();
     };
     for (const FilterConfig& c : *filter_configs) {
-      if (absl::Status st = run_one(c, in, map_context); !st.ok()) return st;
+      if (absl::Status st = run_one(c, in, map_context, &floors); !st.ok()) return st;
     }
     if (radio) {
       // The MPF with Wi-Fi fixes located against the other trials' survey.
@@ -410,12 +434,34 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         // The landmark nearer in time gives the floor the walker was on.
         radio_floor_hits += fix.floor == radio::FloorAt(surveys[i].walk, fix.t_ns);
       }
+      // The product's path: raw Wi-Fi scans located by the pipeline against
+      // the radio map in the map context (BLE scans left out).
+      std::vector<SensorEvent> wifi_events;
+      wifi_events.reserve(t.events.size());
+      for (const SensorEvent& ev : t.events) {
+        const auto* scan = std::get_if<BeaconScan>(&ev);
+        if (scan == nullptr || radio::IsWifiScan(*scan)) wifi_events.push_back(ev);
+      }
+      filter::MapContext radio_context = map_context;
+      radio_context.radio = std::make_shared<const radio::RadioMap>(std::move(map));
       PositioningInput with_radio = in;
-      with_radio.events = &rf.events;
-      with_radio.feed.use_fixes = true;
-      Set(&seq, "radio_map_scans", static_cast<double>(map.size()));
+      with_radio.events = &wifi_events;
+      with_radio.feed.use_scans = true;
+      Set(&seq, "radio_map_scans", static_cast<double>(radio_context.radio->size()));
       const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
-      if (absl::Status st = run_one(mpf, with_radio, map_context); !st.ok()) return st;
+      if (absl::Status st = run_one(mpf, with_radio, radio_context, &floors); !st.ok()) return st;
+      // Without the barometer: floors from the radio map alone, scored by
+      // the run's own floors.
+      PositioningInput no_baro = with_radio;
+      no_baro.feed.use_pressure = false;
+      FilterConfig mpf_nb{"mpf_radio_no_barometer", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      mpf_nb.options.radio_floor_votes = 3;
+      if (absl::Status st = run_one(mpf_nb, no_baro, radio_context, nullptr); !st.ok()) return st;
+      const FilterConfig mpf_none{"mpf_no_barometer", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      PositioningInput inertial_no_baro = in;
+      inertial_no_baro.feed.use_pressure = false;
+      if (absl::Status st = run_one(mpf_none, inertial_no_baro, map_context, nullptr); !st.ok())
+        return st;
     }
     if (!sites.empty()) {
       // The MPF with fixes from raw BLE scans (Wi-Fi scans left out).
@@ -451,7 +497,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       with_ble.events = &ble_events;
       with_ble.feed.use_scans = true;
       const FilterConfig mpf{"mpf_ble", PipelineOptions::ForFilter(FilterKind::kMpf)};
-      if (absl::Status st = run_one(mpf, with_ble, ble_context); !st.ok()) return st;
+      if (absl::Status st = run_one(mpf, with_ble, ble_context, &floors); !st.ok()) return st;
     }
     if (!o.plots_dir.empty()) {
       std::string file = name;
@@ -480,6 +526,10 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       floor_checks ? static_cast<double>(floor_hits) / floor_checks : 0.0);
   Set(fl, "start_floor_hit_fraction",
       floor_checks ? static_cast<double>(floor_hits_constant) / floor_checks : 0.0);
+  for (const auto& [name, checks] : own_floor_checks) {
+    Set(fl, absl::StrCat(name, "_hit_fraction"),
+        checks ? static_cast<double>(own_floor_hits[name]) / checks : 0.0);
+  }
   if (!scored.empty()) {
     table.Write(summary);
     for (const auto& [name, v] : scores) {

@@ -78,6 +78,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "barometer: " + e;
   } else if (!(stair_step_m > 0 && stair_step_m <= 2)) {
     *error = "stair_step_m must be in (0, 2] m";
+  } else if (radio_floor_votes < 0 || radio_floor_votes > 1000) {
+    *error = "radio_floor_votes must be in [0, 1000]";
   } else if (!(init_fix_sigma_m > 0)) {
     *error = "init_fix_sigma_m must be > 0";
   } else if (!(max_time_gap_s > 0 && max_time_gap_s < 1e9)) {
@@ -249,12 +251,34 @@ absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
   return absl::OkStatus();
 }
 
+int Pipeline::floor() const { return barometer_.floor().value_or(map_->floor); }
+
+bool Pipeline::AcceptRadioFloor(const BeaconFix& fix) {
+  if (fix.floor == floor()) {
+    radio_floor_count_ = 0;
+    return true;
+  }
+  if (stats_.pressure_samples > 0 || options_.radio_floor_votes == 0) return false;
+  radio_floor_count_ = fix.floor == radio_floor_ ? radio_floor_count_ + 1 : 1;
+  radio_floor_ = fix.floor;
+  if (radio_floor_count_ < options_.radio_floor_votes) return false;
+  barometer_.Reset(fix.floor);
+  ++stats_.radio_floor_changes;
+  ++stats_.floor_changes;
+  radio_floor_count_ = 0;
+  return true;
+}
+
 absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
   std::optional<BeaconFix> fix = filter::FixFromScan(scan, map_->beacons, options_.beacon_fix);
   if (!fix && map_->radio) {
     fix = map_->radio->Locate(scan);
     if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();  // a survey of another floor plan
+    if (fix && !AcceptRadioFloor(*fix)) {
+      ++stats_.fixes_other_floor;
+      return absl::OkStatus();
+    }
   }
   if (!fix) {
     ++stats_.scans_unusable;
@@ -442,7 +466,7 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   e.step = step_index_;
   e.x_m = fe.xy_m.x();
   e.y_m = fe.xy_m.y();
-  e.floor = barometer_.floor().value_or(map_->floor);
+  e.floor = floor();
   e.heading_rad = WrapPi(fe.heading_rad);
   e.heading_std_rad = fe.heading_std_rad;
   e.radius67_m = fe.radius67_m;
@@ -503,6 +527,16 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     p.mag_.LoadGyroState(&a);
   } else {
     p.mag_.SaveGyroState(&a);
+  }
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the radio floors
+  }
+  a.template As<int32_t>(p.radio_floor_);
+  a.template As<int32_t>(p.radio_floor_count_);
+  a(st.fixes_other_floor, st.radio_floor_changes);
+  if constexpr (Archive::kLoading) {
+    a.Require(std::abs(p.radio_floor_) <= BarometricFloorTracker::kMaxFloor &&
+              p.radio_floor_count_ >= 0 && p.radio_floor_count_ <= 1000);
   }
 }
 

@@ -92,6 +92,13 @@ struct PipelineOptions {
   // pocketed phone to a model trained on level walks (IPIN trial 51: ten
   // such changes in five minutes).
   bool hold_mode_on_stairs = true;
+  // Radio-map fixes surveyed on another floor than the session's are not
+  // applied (their coordinates are another floor plan's). Without a
+  // barometer, this many consecutive such fixes agreeing on one floor move
+  // the session there (0: never). With one, the barometer decides floors.
+  // Off by default: on IPIN (docs/positioning.md) the radio floors hit 54 %
+  // of landmarks against 76 % for staying on the start floor.
+  int radio_floor_votes = 0;
   // Pockets and swinging hands often show one acceleration peak per stride:
   // in those modes a cadence below this counts each detection as two steps.
   double stride_max_hz = 1.25;
@@ -144,8 +151,10 @@ struct PipelineStats {
   int64_t mode_offsets_remembered = 0;  // of mode_offsets: restored by mode_memory_s
   int64_t pose_inputs = 0;
   int64_t pressure_samples = 0, floor_changes = 0;
-  int64_t pressure_refused = 0;  // readings AddPressure refused
-  int64_t stair_steps = 0;       // steps shortened to stair_step_m
+  int64_t pressure_refused = 0;     // readings AddPressure refused
+  int64_t stair_steps = 0;          // steps shortened to stair_step_m
+  int64_t fixes_other_floor = 0;    // radio-map fixes not applied: another floor's
+  int64_t radio_floor_changes = 0;  // floor changes on radio evidence (no barometer)
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
   calib::OnlineMagQuality online_mag;  // the online calibration's state
@@ -192,6 +201,9 @@ class Pipeline {
   static absl::Status CheckBeaconScan(const BeaconScan& scan);
 
   bool initialised() const { return initialised_; }
+  // The floor the session is on (the barometer's, a pose's or radio
+  // evidence's; the map's before any).
+  int floor() const;
   const PipelineStats& stats() const;
   const PipelineOptions& options() const { return options_; }
   // What to keep for the user: the magnetometer calibration (with the
@@ -222,6 +234,9 @@ class Pipeline {
                                  std::optional<int64_t> imu_t_ns = std::nullopt) const;
   // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
   absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const;
+  // Whether a radio-map fix is on the session's floor or (without a
+  // barometer, by radio_floor_votes) moves the session to its floor.
+  bool AcceptRadioFloor(const BeaconFix& fix);
 
   const filter::MapContext* map_;
   const CarryingModeClassifier* modes_;
@@ -244,6 +259,8 @@ class Pipeline {
   StepHeading heading_;
   ModeChangeResolver mode_change_;
   BarometricFloorTracker barometer_;
+  // Consecutive radio-map fixes on radio_floor_ (another floor), count.
+  int radio_floor_ = 0, radio_floor_count_ = 0;
   int64_t step_index_ = 0;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;

@@ -79,6 +79,16 @@ std::string GyroTail(int64_t readings) {
   return w.bytes();
 }
 
+// After it: the radio-floor vote (floor, count) and its two counters.
+std::string RadioFloorTail() {
+  StateWriter w;
+  w.Put<int32_t>(0);
+  w.Put<int32_t>(0);
+  w.Put<int64_t>(0);
+  w.Put<int64_t>(0);
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -121,10 +131,9 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
   Pipeline fresh(map_, modes_, o, walk.user);
   const std::string bytes = fresh.Snapshot();
-  // The appended tails of a fresh pipeline: the gyro pairs and, before them,
-  // the barometer (2026-12-19),
-  // before it the mode memory (2026-12-15), before that the online
-  // calibration (2026-12-14).
+  // The appended tails of a fresh pipeline, newest last: the online
+  // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
+  // the gyro pairs and the radio-floor vote (2026-12-19).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -135,14 +144,16 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
   const std::string baro = BarometerTail(o, map_->floor);
   const std::string gyro = GyroTail(0);
-  const std::string tail = mag.bytes() + memory.bytes() + baro + gyro;
+  const std::string radio_floor = RadioFloorTail();
+  const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
   std::vector<PositionEstimate> expected;
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
-  for (size_t cut : {gyro.size(), gyro.size() + baro.size(),
-                     gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
+  const size_t r = radio_floor.size();
+  for (size_t cut : {r, r + gyro.size(), r + gyro.size() + baro.size(),
+                     r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -386,6 +397,62 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
   EXPECT_EQ(with.stats().scans_unusable, 1);
 }
 
+// A radio map surveyed on two floors: fixes from the other floor are not
+// applied; without a barometer, enough of them in a row move the session
+// to their floor; with one, the barometer keeps deciding.
+TEST_F(PipelineTest, RadioFixesFromAnotherFloorMoveTheSessionOnlyWithoutABarometer) {
+  auto scan_at = [](double x, int floor, int64_t t_ns) {
+    BeaconScan scan;
+    scan.t_ns = t_ns;
+    for (int i = 0; i < 6; ++i) {
+      BeaconObservation o;
+      o.t_ns = t_ns;
+      o.id = absl::StrCat("02:00:00:00:0", floor, ":0", i);  // each floor its own transmitters
+      o.kind = BeaconKind::kWifi;
+      o.rssi_dbm = -40 - 25 * std::log10(std::max(1.0, std::abs(x - 10.0 * i)));
+      scan.observations.push_back(o);
+    }
+    return scan;
+  };
+  const int ground = map_->floor;
+  auto radio = std::make_shared<radio::RadioMap>();
+  for (int floor : {ground, ground + 1})
+    for (double x = 2; x <= 50; x += 1) radio->Add(scan_at(x, floor, 0), {x, 20}, floor);
+  filter::MapContext map = *map_;
+  map.radio = radio;
+  PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  o.radio_floor_votes = 3;
+
+  Pipeline p(&map, modes_, o);
+  ASSERT_TRUE(p.AddBeaconScan(scan_at(20, ground, 1)).ok());
+  EXPECT_EQ(p.stats().scan_fixes, 1);
+  for (int k = 1; k <= 2; ++k) {
+    ASSERT_TRUE(p.AddBeaconScan(scan_at(20, ground + 1, 1 + k)).ok());
+    EXPECT_EQ(p.floor(), ground);
+    EXPECT_EQ(p.stats().fixes_other_floor, k);
+  }
+  ASSERT_TRUE(p.AddBeaconScan(scan_at(20, ground + 1, 4)).ok());
+  EXPECT_EQ(p.floor(), ground + 1);
+  EXPECT_EQ(p.stats().radio_floor_changes, 1);
+  EXPECT_EQ(p.stats().scan_fixes, 2);  // the third one was applied, on its floor
+  // A fix back on the ground floor alone does not move it back.
+  ASSERT_TRUE(p.AddBeaconScan(scan_at(20, ground, 5)).ok());
+  EXPECT_EQ(p.floor(), ground + 1);
+
+  Pipeline baro(&map, modes_, o);
+  ASSERT_TRUE(baro.AddPressure({1, 1013.25}).ok());
+  for (int k = 1; k <= 5; ++k) ASSERT_TRUE(baro.AddBeaconScan(scan_at(20, ground + 1, 1 + k)).ok());
+  EXPECT_EQ(baro.floor(), ground);
+  EXPECT_EQ(baro.stats().fixes_other_floor, 5);
+  EXPECT_EQ(baro.stats().radio_floor_changes, 0);
+
+  o.radio_floor_votes = 0;  // the default: radio never moves the floor
+  Pipeline off(&map, modes_, o);
+  for (int k = 1; k <= 5; ++k) ASSERT_TRUE(off.AddBeaconScan(scan_at(20, ground + 1, k)).ok());
+  EXPECT_EQ(off.floor(), ground);
+  EXPECT_EQ(off.stats().fixes_other_floor, 5);
+}
+
 TEST(PipelineOptionsTest, ValidationNamesTheField) {
   std::string err;
   PipelineOptions o;
@@ -425,8 +492,8 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_TRUE((*p)->initialised());
     EXPECT_GT((*p)->stats().steps, 100);
     // The same bytes, and what this build appends after them.
-    EXPECT_EQ((*p)->Snapshot(),
-              bytes + BarometerTail(o, map_->floor) + GyroTail((*p)->stats().online_mag.samples));
+    EXPECT_EQ((*p)->Snapshot(), bytes + BarometerTail(o, map_->floor) +
+                                    GyroTail((*p)->stats().online_mag.samples) + RadioFloorTail());
   }
 }
 
