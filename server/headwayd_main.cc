@@ -193,6 +193,20 @@ int main(int argc, char** argv) {
       maps[e.path().stem().string()] = std::move(served);
     }
     if (ec) return Fail(2, absl::StrCat("maps_dir: ", dir, ": ", ec.message()));
+    // A venue's levels: one map per floor, or a floor change could not
+    // tell which to move to.
+    std::map<std::pair<std::string, int>, std::string> levels;
+    for (const auto& [id, served] : maps) {
+      const headway::filter::MapContext& c = served->context;
+      if (c.venue.empty()) continue;
+      const auto [it, fresh] = levels.emplace(std::make_pair(c.venue, c.floor), id);
+      if (!fresh)
+        return Fail(1, absl::StrCat("maps_dir: maps '", it->second, "' and '", id,
+                                    "' are both floor ", c.floor, " of venue '", c.venue, "'"));
+    }
+    for (const auto& [level, id] : levels)
+      Log(LogLevel::kInfo, "venue_level",
+          {{"venue", level.first}, {"floor", absl::StrCat(level.second)}, {"map", id}});
   }
   std::optional<headway::CarryingModeClassifier> modes;
   if (const std::string path = absl::GetFlag(FLAGS_modes_model); path != "none") {

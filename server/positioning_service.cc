@@ -207,6 +207,16 @@ absl::Status PositioningService::SaveAll() {
   return first;
 }
 
+std::vector<const filter::MapContext*> PositioningService::LevelsOf(
+    const filter::MapContext& map) const {
+  std::vector<const filter::MapContext*> out;
+  if (map.venue.empty()) return out;
+  for (const auto& [id, served] : maps_) {
+    if (served->context.venue == map.venue) out.push_back(&served->context);
+  }
+  return out;
+}
+
 absl::StatusOr<int> PositioningService::LoadAll() {
   if (!store_) return 0;
   if (absl::StatusOr<std::map<std::string, UserState>> users = store_->LoadUsers(); users.ok()) {
@@ -237,6 +247,7 @@ absl::StatusOr<int> PositioningService::LoadAll() {
                    Pipeline::Restore(r.pipeline, &m->second->context, modes_, options_.pipeline);
                p.ok()) {
       s->pipeline = *std::move(p);
+      s->pipeline->SetLevels(LevelsOf(m->second->context));
       st = sessions_.Insert(s);
     } else {
       st = p.status();
@@ -295,6 +306,7 @@ grpc::Status PositioningService::Attach(const std::string& user, uint64_t stream
     }
     s->pipeline =
         std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline, user_state);
+    s->pipeline->SetLevels(LevelsOf(m->second->context));
     if (open.has_initial_pose())
       if (absl::Status st = s->pipeline->SetPose(api::FromProto(open.initial_pose())); !st.ok())
         return Invalid(absl::StrCat("open: initial_pose: ", st.message()));

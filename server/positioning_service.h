@@ -140,6 +140,8 @@ class PositioningService final : public v1::Positioning::CallbackService {
 
   ServiceOptions options_;
   std::map<std::string, std::unique_ptr<ServedMap>> maps_;
+  // The served maps of `map`'s venue, `map` among them (none without one).
+  std::vector<const filter::MapContext*> LevelsOf(const filter::MapContext& map) const;
   const CarryingModeClassifier* modes_;
   SessionRegistry sessions_;
   std::unique_ptr<SessionStore> store_;  // null without a state_dir

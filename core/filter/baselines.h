@@ -34,6 +34,7 @@ class Opf : public PositionFilter {
  public:
   Opf(const MapContext* map, const OpfSettings& settings);
   const char* name() const override { return "opf"; }
+  void SetMap(const MapContext* map) override { map_ = map; }
   void Initialize(const PoseInput& pose) override;
   void OnStep(const StepInput& step) override;
   void OnFix(const BeaconFix& fix) override;

@@ -15,9 +15,11 @@ MapContext::MapContext(const map::FloorMap& m)
       paths(m.paths),
       has_paths(!m.paths.empty()),
       beacons(m.beacons),
+      venue(m.venue),
       map_from_magnetic_rad((m.declination_deg + m.north_rotation_deg) * kPi / 180),
       field_ut(m.field_ut),
       dip_deg(m.dip_deg) {
+  for (const map::Transition& t : m.transitions) transitions.push_back(t.xy_m);
   bool any = false;
   auto grow = [&](const Eigen::Vector2d& p) {
     lo_m = any ? lo_m.cwiseMin(p) : p;

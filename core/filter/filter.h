@@ -35,6 +35,8 @@ struct MapContext {
   map::PathConstraint paths;  // eqs. (5-6): paths.Apply(x, y, heading)
   bool has_paths = false;
   std::vector<map::MapBeacon> beacons;
+  std::string venue;                         // maps of one venue are its levels
+  std::vector<Eigen::Vector2d> transitions;  // stairs, elevators, escalators, m
   // Wi-Fi / BLE fingerprints of the floor (null: none): raw scans of
   // transmitters the map does not place are located against it.
   std::shared_ptr<const radio::RadioMap> radio;
@@ -165,6 +167,9 @@ class PositionFilter {
   virtual void ShiftHeadingBias(double rad) = 0;
   virtual FilterEstimate Estimate() const = 0;
   virtual FilterCounters counters() const = 0;
+  // Another level's map of the same venue (same frame) from now on; it
+  // must outlive the filter. Filters without a map ignore it.
+  virtual void SetMap(const MapContext* /*map*/) {}
   // The eq. (10) parameters the filter has learnt, if it learns them.
   virtual std::optional<StepLengthModel> LearntStepModel() const { return std::nullopt; }
   virtual void SaveState(StateWriter* w) const = 0;

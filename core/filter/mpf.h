@@ -96,6 +96,7 @@ class Mpf : public PositionFilter {
   Mpf(const MapContext* map, const MpfSettings& settings, const StepLengthModel& step_model);
 
   const char* name() const override { return "mpf"; }
+  void SetMap(const MapContext* map) override { map_ = map; }
   void Initialize(const PoseInput& pose) override;
   void OnStep(const StepInput& step) override;
   void OnFix(const BeaconFix& fix) override;

@@ -394,6 +394,7 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
           return !(std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_');
         },
         '_');
+    m.venue = m.id.substr(0, m.id.rfind("_L"));  // the sanitised venue name: one per level's map
     m.floor = level->ordinal;
     m.image_file = m.id + ".png";
     m.resolution_m = resolution_m;
@@ -452,6 +453,7 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
         for (const Ring& ring : u.rings)
           for (size_t k = 0; k + 1 < ring.size(); ++k, ++n) c += ring[k];
         venue.transitions.push_back({u.id, u.category, level->ordinal, n ? c / n : c});
+        m.transitions.push_back({n ? c / n : c, u.category});
       }
     }
     const int placed = static_cast<int>(std::count(used.begin(), used.end(), true));

@@ -108,6 +108,7 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
   if (const YamlNode* h = root->Find("headway")) {
     if (h->kind != YamlNode::Kind::kMap) return At(path, *h, "headway: expected a mapping");
     if (const YamlNode* v = h->Find("map_id"); v && v->IsScalar()) m.id = v->scalar;
+    if (const YamlNode* v = h->Find("venue"); v && v->IsScalar()) m.venue = v->scalar;
     double d;
     if (const YamlNode* v = h->Find("floor")) {
       if (absl::Status s = Number(path, *v, "floor", &d); !s.ok()) return s;
@@ -172,6 +173,18 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
         m.beacons.push_back(beacon);
       }
     }
+    if (const YamlNode* t = h->Find("transitions"); t && t->kind == YamlNode::Kind::kSeq) {
+      for (const YamlNode& item : t->seq) {
+        Transition tr;
+        const YamlNode* x = item.Find("x");
+        const YamlNode* y = item.Find("y");
+        if (!x || !y) return At(path, item, "transitions: each needs x, y");
+        if (absl::Status s = Number(path, *x, "x", &tr.xy_m.x()); !s.ok()) return s;
+        if (absl::Status s = Number(path, *y, "y", &tr.xy_m.y()); !s.ok()) return s;
+        if (const YamlNode* k = item.Find("kind"); k && k->IsScalar()) tr.kind = k->scalar;
+        m.transitions.push_back(tr);
+      }
+    }
     if (const YamlNode* p = h->Find("initial_poses"); p && p->kind == YamlNode::Kind::kSeq) {
       for (const YamlNode& item : p->seq) {
         InitialPoseHint hint;
@@ -212,7 +225,7 @@ absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write
       "negate: ", m.negate ? 1 : 0, "\n",
       absl::StrFormat("occupied_thresh: %g\n", m.occupied_thresh),
       absl::StrFormat("free_thresh: %g\n", m.free_thresh), "headway:\n  map_id: ", m.id, "\n",
-      "  floor: ", m.floor, "\n",
+      "  floor: ", m.floor, "\n", m.venue.empty() ? "" : absl::StrCat("  venue: ", m.venue, "\n"),
       absl::StrFormat("  north_rotation_deg: %g\n", m.north_rotation_deg),
       absl::StrFormat("  declination_deg: %g\n", m.declination_deg),
       absl::StrFormat("  field_ut: %g\n  dip_deg: %g\n", m.field_ut, m.dip_deg));
@@ -232,6 +245,11 @@ absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write
                                     "      tx_power_dbm: %g\n      path_loss_exponent: %g\n",
                                     b.id, b.xy_m.x(), b.xy_m.y(), b.floor, b.tx_power_dbm,
                                     b.path_loss_exponent));
+  }
+  if (!m.transitions.empty()) absl::StrAppend(&out, "  transitions:\n");
+  for (const Transition& t : m.transitions) {
+    absl::StrAppend(&out, absl::StrFormat("    - x: %g\n      y: %g\n", t.xy_m.x(), t.xy_m.y()));
+    if (!t.kind.empty()) absl::StrAppend(&out, "      kind: ", t.kind, "\n");
   }
   absl::StrAppend(&out, "  initial_poses:", m.initial_poses.empty() ? " []\n" : "\n");
   for (const InitialPoseHint& h : m.initial_poses) {

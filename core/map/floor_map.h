@@ -29,9 +29,19 @@ struct InitialPoseHint {
   double heading_deg = 0;  // clockwise from map north
 };
 
+// Where one can change floors: stairs, elevator, escalator, ramp.
+struct Transition {
+  Eigen::Vector2d xy_m = Eigen::Vector2d::Zero();
+  std::string kind;  // free text (IMDF's unit category)
+};
+
 struct FloorMap {
   std::string id;
   int floor = 0;
+  // Maps of one venue (the same non-empty name, the same frame) are its
+  // levels: a session moves to the level of the floor it is on.
+  std::string venue;
+  std::vector<Transition> transitions;
   // ROS map_server keys.
   std::string image_file;      // as written in the descriptor (relative to it)
   cv::Mat image;               // 8-bit grey, row 0 = top (max y)

@@ -80,6 +80,10 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "stair_step_m must be in (0, 2] m";
   } else if (radio_floor_votes < 0 || radio_floor_votes > 1000) {
     *error = "radio_floor_votes must be in [0, 1000]";
+  } else if (!(transition_radius_m >= 0 && transition_radius_m <= 1000)) {
+    *error = "transition_radius_m must be in [0, 1000] m";
+  } else if (!(level_change_sigma_m > 0 && level_change_sigma_m <= 100)) {
+    *error = "level_change_sigma_m must be in (0, 100] m";
   } else if (!(init_fix_sigma_m > 0)) {
     *error = "init_fix_sigma_m must be > 0";
   } else if (!(max_time_gap_s > 0 && max_time_gap_s < 1e9)) {
@@ -193,6 +197,7 @@ absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
   if (absl::Status st = CheckPose(pose); !st.ok()) return st;
   ++stats_.pose_inputs;
   if (pose.floor) barometer_.Reset(*pose.floor);
+  FollowFloor(/*reseed=*/false);  // the pose is on its floor's level
   Initialize(pose);
   last_.reset();
   return absl::OkStatus();
@@ -222,8 +227,42 @@ absl::Status Pipeline::AddPressure(const PressureSample& sample) {
   const std::optional<int> before = barometer_.floor();
   barometer_.Update(sample).IgnoreError();  // checked above
   ++stats_.pressure_samples;
-  stats_.floor_changes += before && barometer_.floor() != before;
+  if (before && barometer_.floor() != before) {
+    ++stats_.floor_changes;
+    FollowFloor(/*reseed=*/true);
+  }
   return absl::OkStatus();
+}
+
+void Pipeline::SetLevels(std::vector<const filter::MapContext*> levels) {
+  levels_ = std::move(levels);
+  FollowFloor(/*reseed=*/false);  // a restored session's particles are on its floor already
+}
+
+void Pipeline::FollowFloor(bool reseed) {
+  const int f = floor();
+  if (map_->floor == f) return;
+  const filter::MapContext* level = nullptr;
+  for (const filter::MapContext* l : levels_) {
+    if (l->floor == f && (l->venue == map_->venue || level == nullptr)) level = l;
+  }
+  if (level == nullptr) return;  // no map of that floor: positions stay on this one
+  map_ = level;
+  filter_->SetMap(level);
+  ++stats_.level_changes;
+  if (!reseed || !initialised_) return;
+  // Floors change on stairs, in elevators and on escalators.
+  const filter::FilterEstimate e = filter_->Estimate();
+  filter::PoseInput pose(e.xy_m, std::max(e.radius67_m, options_.level_change_sigma_m));
+  double nearest = options_.transition_radius_m;
+  for (const Eigen::Vector2d& t : level->transitions) {
+    const double d = (t - e.xy_m).norm();
+    if (d <= nearest) {
+      nearest = d;
+      pose = filter::PoseInput(t, options_.level_change_sigma_m);
+    }
+  }
+  Initialize(pose);
 }
 
 absl::Status Pipeline::CheckPressure(const std::vector<PressureSample>& batch,
@@ -266,6 +305,7 @@ bool Pipeline::AcceptRadioFloor(const BeaconFix& fix) {
   ++stats_.radio_floor_changes;
   ++stats_.floor_changes;
   radio_floor_count_ = 0;
+  FollowFloor(/*reseed=*/true);
   return true;
 }
 
@@ -533,7 +573,7 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   }
   a.template As<int32_t>(p.radio_floor_);
   a.template As<int32_t>(p.radio_floor_count_);
-  a(st.fixes_other_floor, st.radio_floor_changes);
+  a(st.fixes_other_floor, st.radio_floor_changes, st.level_changes);
   if constexpr (Archive::kLoading) {
     a.Require(std::abs(p.radio_floor_) <= BarometricFloorTracker::kMaxFloor &&
               p.radio_floor_count_ >= 0 && p.radio_floor_count_ <= 1000);

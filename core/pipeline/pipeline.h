@@ -99,6 +99,12 @@ struct PipelineOptions {
   // Off by default: on IPIN (docs/positioning.md) the radio floors hit 54 %
   // of landmarks against 76 % for staying on the start floor.
   int radio_floor_votes = 0;
+  // Moving to another level's map (Pipeline::SetLevels): the filter is
+  // re-seeded at the new level's nearest transition (stairs, elevator,
+  // escalator) when one is within transition_radius_m of the estimate, else
+  // where it was, with at least level_change_sigma_m of spread, m.
+  double transition_radius_m = 15;
+  double level_change_sigma_m = 2;
   // Pockets and swinging hands often show one acceleration peak per stride:
   // in those modes a cadence below this counts each detection as two steps.
   double stride_max_hz = 1.25;
@@ -155,6 +161,7 @@ struct PipelineStats {
   int64_t stair_steps = 0;          // steps shortened to stair_step_m
   int64_t fixes_other_floor = 0;    // radio-map fixes not applied: another floor's
   int64_t radio_floor_changes = 0;  // floor changes on radio evidence (no barometer)
+  int64_t level_changes = 0;        // moves to another level's map
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
   calib::OnlineMagQuality online_mag;  // the online calibration's state
@@ -204,6 +211,14 @@ class Pipeline {
   // The floor the session is on (the barometer's, a pose's or radio
   // evidence's; the map's before any).
   int floor() const;
+  // The venue's levels: maps of one venue (one frame), this session's among
+  // them; each must outlive the pipeline. When the floor changes the
+  // session moves to that floor's map (none: it stays on the one it has).
+  // Given after construction or Restore; a restored session is put on its
+  // floor's level at once.
+  void SetLevels(std::vector<const filter::MapContext*> levels);
+  // The map the session is on now.
+  const std::string& map_id() const { return map_->id; }
   const PipelineStats& stats() const;
   const PipelineOptions& options() const { return options_; }
   // What to keep for the user: the magnetometer calibration (with the
@@ -237,8 +252,12 @@ class Pipeline {
   // Whether a radio-map fix is on the session's floor or (without a
   // barometer, by radio_floor_votes) moves the session to its floor.
   bool AcceptRadioFloor(const BeaconFix& fix);
+  // After the floor may have changed: onto its level's map, re-seeding the
+  // filter there when `reseed` (a pose re-seeds it itself).
+  void FollowFloor(bool reseed);
 
-  const filter::MapContext* map_;
+  const filter::MapContext* map_;  // the current level's
+  std::vector<const filter::MapContext*> levels_;
   const CarryingModeClassifier* modes_;
   PipelineOptions options_;
   UserState user_;

@@ -275,7 +275,14 @@ grep -q "2 levels, 3 openings" "$tmp/out" && grep -q "transition: stairs 'U1-sta
 pid=$!
 for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 grep -q "event=listening" "$tmp/log" || { cat "$tmp/log"; fail "headwayd serves the imported levels"; }
+grep -q "event=venue_level.*floor=1 map=Test_Venue_L1" "$tmp/log" ||
+  { cat "$tmp/log"; fail "headwayd serves the imported levels as one venue"; }
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
 pid=
+# Two maps on one floor of a venue: refused, naming both.
+cp "$tmp/venue/Test_Venue_L1.yaml" "$tmp/venue/Copy_L1.yaml"
+sed -i 's/map_id: Test_Venue_L1/map_id: Copy_L1/' "$tmp/venue/Copy_L1.yaml"
+"$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/venue" >"$tmp/log" 2>&1 && fail "a venue floor served twice is refused"
+grep -q "are both floor 1 of venue 'Test_Venue'" "$tmp/log" || { cat "$tmp/log"; fail "the refusal names the maps"; }
 echo "cli_test: all checks passed"

@@ -50,6 +50,38 @@ TEST_F(PositioningServiceTest, BarometerReadingsInBatchesGiveTheFloor) {
   EXPECT_EQ(r->track.back().floor, -1);
 }
 
+// Two maps of one venue: the session moves to the lower level's map when
+// the barometer takes it down, as the offline pipeline given both levels.
+TEST_F(PositioningServiceTest, AVenuesLevelsAreServedTogether) {
+  auto level = [](const std::string& id, int floor) {
+    map::FloorMap m = sim::OfficeFloorMap();
+    m.id = id;
+    m.floor = floor;
+    m.venue = "office-venue";
+    m.transitions = {{Eigen::Vector2d(10, 10), "stairs"}};
+    return m;
+  };
+  Stop();
+  maps_tweak_ = [&](std::map<std::string, std::unique_ptr<ServedMap>>* maps) {
+    (*maps)["office"] = std::make_unique<ServedMap>(level("office", 0));
+    (*maps)["office_b1"] = std::make_unique<ServedMap>(level("office_b1", -1));
+  };
+  Start("");
+  const std::vector<SensorEvent> events = ::headway::testing::WithStairsDown(walk_->events, 60);
+  auto r = client::Replay([&] { return Channel(); }, events, Options("walk-venue"));
+  ASSERT_TRUE(r.ok()) << r.status();
+  const filter::MapContext ground(level("office", 0)), lower(level("office_b1", -1));
+  Pipeline offline(&ground, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  offline.SetLevels({&ground, &lower});
+  std::vector<PositionEstimate> reference;
+  for (const SensorEvent& e : events)
+    ASSERT_TRUE(eval::FeedEvent(e, eval::FeedOptions(), &offline, &reference).ok());
+  EXPECT_EQ(offline.map_id(), "office_b1");
+  EXPECT_EQ(offline.stats().level_changes, 1);
+  ExpectSameTracks(r->track, reference);
+  EXPECT_EQ(r->track.back().floor, -1);
+}
+
 TEST_F(PositioningServiceTest, ConcurrentUsersGetTheirOwnTracks) {
   std::vector<PositionEstimate> tracks[3];
   std::vector<std::thread> users;

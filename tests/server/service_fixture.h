@@ -63,6 +63,7 @@ class PositioningServiceTest : public ::testing::Test {
     if (tweak) tweak(&o);
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
     maps["office"] = std::make_unique<ServedMap>(sim::OfficeFloorMap());
+    if (maps_tweak_) maps_tweak_(&maps);
     service_ = std::make_unique<PositioningService>(o, std::move(maps), modes_);
     ASSERT_TRUE(service_->LoadAll().ok());
     grpc::ServerBuilder b;
@@ -73,6 +74,8 @@ class PositioningServiceTest : public ::testing::Test {
     ASSERT_TRUE(server_ && port_ > 0);
   }
   void TearDown() override { Stop(); }
+  // Changes the served maps (office only by default) before Start.
+  std::function<void(std::map<std::string, std::unique_ptr<ServedMap>>*)> maps_tweak_;
   void Stop() {
     if (!server_) return;
     server_->Shutdown();

@@ -67,6 +67,14 @@ TEST(ImdfTest, LevelsBecomeFloorsWithDoorsInTheirWalls) {
   EXPECT_NEAR((v->transitions[0].centre_m - Eigen::Vector2d(18, 7)).norm(), 0.0, 0.05);
   EXPECT_EQ(v->transitions[1].floor, 1);
   EXPECT_NEAR((v->transitions[1].centre_m - Eigen::Vector2d(18, 5)).norm(), 0.0, 0.05);
+  // Each level's map is one of the venue's levels and lists its own stairs.
+  for (const map::FloorMap& level : v->floors) {
+    EXPECT_FALSE(level.venue.empty());
+    EXPECT_EQ(level.venue, v->floors.front().venue);
+    ASSERT_EQ(level.transitions.size(), 1u) << level.id;
+    EXPECT_EQ(level.transitions[0].kind, "stairs");
+  }
+  EXPECT_NEAR((v->floors[1].transitions[0].xy_m - Eigen::Vector2d(18, 5)).norm(), 0.0, 0.05);
 }
 
 TEST(ImdfTest, BrokenVenuesAreRefusedByName) {

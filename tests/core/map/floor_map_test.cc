@@ -152,6 +152,27 @@ TEST(FloorMapTest, OfficeRoundTripsThroughItsDescriptor) {
   EXPECT_TRUE(m->IsFree(Eigen::Vector2d(15, 5)));
   EXPECT_GT(m->Occupancy(Eigen::Vector2d(15, 3.8)), m->occupied_thresh);
   EXPECT_LT(m->Occupancy(Eigen::Vector2d(-1, 5)), 0);  // outside
+  EXPECT_TRUE(m->venue.empty());
+  EXPECT_TRUE(m->transitions.empty());
+}
+
+TEST(FloorMapTest, AVenuesLevelKeepsItsVenueAndTransitions) {
+  const std::string dir = ScratchDir();
+  FloorMap level = sim::OfficeFloorMap(0.1);
+  level.id = "hq_L1";
+  level.floor = 1;
+  level.venue = "hq";
+  level.transitions = {{Eigen::Vector2d(18, 7), "stairs"}, {Eigen::Vector2d(30.5, 12), ""}};
+  ASSERT_TRUE(SaveFloorMap(level, dir + "/hq_L1.yaml", true).ok());
+  auto m = LoadFloorMap(dir + "/hq_L1.yaml");
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_EQ(m->venue, "hq");
+  EXPECT_EQ(m->floor, 1);
+  ASSERT_EQ(m->transitions.size(), 2u);
+  EXPECT_EQ(m->transitions[0].kind, "stairs");
+  EXPECT_EQ(m->transitions[0].xy_m, Eigen::Vector2d(18, 7));
+  EXPECT_EQ(m->transitions[1].kind, "");
+  EXPECT_EQ(m->transitions[1].xy_m, Eigen::Vector2d(30.5, 12));
 }
 
 TEST(FloorMapTest, ShippedOfficeMapMatchesTheSimulator) {
@@ -292,6 +313,10 @@ TEST(FloorMapTest, BadDescriptorsAreExplained) {
        "m.yaml:5: walls: each entry"},
       {"image: ok.png\nresolution: 0.1\nheadway:\n  beacons:\n    - id: b\n",
        "beacons: each needs id, x, y"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  transitions:\n    - kind: stairs\n",
+       "m.yaml:5: transitions: each needs x, y"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  transitions:\n    - x: 1\n      y: up\n",
+       "y: expected a number"},
       {"- just\n- a list\n", "not a map descriptor"},
   };
   for (const auto& c : cases) {

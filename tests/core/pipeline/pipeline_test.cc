@@ -79,13 +79,13 @@ std::string GyroTail(int64_t readings) {
   return w.bytes();
 }
 
-// After it: the radio-floor vote (floor, count) and its two counters.
+// After it: the radio-floor vote (floor, count) and the radio-floor and
+// level counters.
 std::string RadioFloorTail() {
   StateWriter w;
   w.Put<int32_t>(0);
   w.Put<int32_t>(0);
-  w.Put<int64_t>(0);
-  w.Put<int64_t>(0);
+  for (int i = 0; i < 3; ++i) w.Put<int64_t>(0);
   return w.bytes();
 }
 
@@ -495,6 +495,71 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_EQ((*p)->Snapshot(), bytes + BarometerTail(o, map_->floor) +
                                     GyroTail((*p)->stats().online_mag.samples) + RadioFloorTail());
   }
+}
+
+// A venue of two levels: when the barometer takes the walker down a floor,
+// the session moves to the lower level's map, re-seeded at its stairs; a
+// snapshot restores onto the level it was on.
+TEST_F(PipelineTest, AFloorChangeMovesTheSessionToThatLevelsMapAtItsStairs) {
+  const eval::SimWalk walk = Walk(1, 120, /*four_modes=*/false);
+  const std::vector<SensorEvent> events = testing::WithStairsDown(walk.events, 50);
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  filter::MapContext ground = *map_;
+  ground.venue = "office";
+  // Where the single-level run is when its floor changes: the stairs.
+  Pipeline single(&ground, modes_, o, walk.user);
+  std::vector<PositionEstimate> one;
+  Feed(&single, events, 0, events.size(), &one);
+  size_t change = 0;
+  while (change < one.size() && one[change].floor == ground.floor) ++change;
+  ASSERT_LT(change, one.size());
+  const Eigen::Vector2d stairs(one[change].x_m, one[change].y_m);
+  EXPECT_EQ(single.map_id(), ground.id);
+
+  filter::MapContext lower = ground;
+  lower.id = "office_L-1";
+  lower.floor = ground.floor - 1;
+  // The nearer transition 6 m off (within transition_radius_m), another
+  // farther: the session must land at the nearer one.
+  const Eigen::Vector2d near = stairs + Eigen::Vector2d(6.0, 0.0);
+  lower.transitions = {stairs + Eigen::Vector2d(0, 25), near};
+  Pipeline venue(&ground, modes_, o, walk.user);
+  venue.SetLevels({&ground, &lower});
+  std::vector<PositionEstimate> two;
+  size_t cut = 0;
+  while (NsToS(EventTimeNs(events[cut]) - EventTimeNs(events.front())) < 90) ++cut;
+  Feed(&venue, events, 0, cut, &two);
+  EXPECT_EQ(venue.map_id(), lower.id);
+  EXPECT_EQ(venue.stats().level_changes, 1);
+  size_t first = 0;
+  while (first < two.size() && two[first].floor == ground.floor) ++first;
+  ASSERT_LT(first, two.size());
+  // Re-seeded at the nearer transition (2 m spread), not where it was.
+  EXPECT_LT(std::hypot(two[first].x_m - near.x(), two[first].y_m - near.y()), 2.5);
+  EXPECT_GT(std::hypot(two[first].x_m - stairs.x(), two[first].y_m - stairs.y()), 3.5);
+
+  // A snapshot taken down there restores onto the lower level.
+  absl::StatusOr<std::unique_ptr<Pipeline>> back =
+      Pipeline::Restore(venue.Snapshot(), &ground, modes_, o);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ((*back)->map_id(), ground.id);  // until it knows the venue
+  (*back)->SetLevels({&ground, &lower});
+  EXPECT_EQ((*back)->map_id(), lower.id);
+  std::vector<PositionEstimate> rest_a, rest_b;
+  Feed(&venue, events, cut, events.size(), &rest_a);
+  Feed(back->get(), events, cut, events.size(), &rest_b);
+  ASSERT_EQ(rest_a.size(), rest_b.size());
+  ASSERT_GT(rest_a.size(), 10u);
+  for (size_t i = 0; i < rest_a.size(); ++i) ExpectSame(rest_a[i], rest_b[i]);
+
+  // Without a map of the new floor the session stays on its map.
+  Pipeline alone(&ground, modes_, o, walk.user);
+  alone.SetLevels({&ground});
+  std::vector<PositionEstimate> three;
+  Feed(&alone, events, 0, events.size(), &three);
+  EXPECT_EQ(alone.map_id(), ground.id);
+  EXPECT_EQ(alone.stats().level_changes, 0);
+  EXPECT_EQ(three.back().floor, ground.floor - 1);
 }
 
 TEST_F(PipelineTest, TheBarometerGivesTheFloorAndShortensStairSteps) {
