@@ -52,6 +52,8 @@ ABSL_FLAG(
     std::string, bench_accuracy_radio, "",
     "suites ilc, ipin: 'leave-one-out' adds mpf_radio, the MPF with Wi-Fi fingerprint fixes from "
     "the other traces of each floor (ipin: of the other trials)");
+ABSL_FLAG(std::string, bench_accuracy_radio_estimator, headway::radio::RadioMapSettings().estimator,
+          "suites ilc, ipin: the radio fix estimator, knn or pathloss");
 ABSL_FLAG(int64_t, bench_accuracy_radio_k, headway::radio::RadioMapSettings().k,
           "suites ilc, ipin, --radio: survey scans averaged per fix");
 ABSL_FLAG(double, bench_accuracy_radio_missing_dbm, headway::radio::RadioMapSettings().missing_dbm,
@@ -149,6 +151,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
       static_cast<int>(std::clamp<int64_t>(absl::GetFlag(FLAGS_bench_accuracy_radio_k), 0, 1000));
   o.radio_settings.missing_dbm = absl::GetFlag(FLAGS_bench_accuracy_radio_missing_dbm);
   o.radio_settings.max_age_s = absl::GetFlag(FLAGS_bench_accuracy_radio_max_age_s);
+  o.radio_settings.estimator = absl::GetFlag(FLAGS_bench_accuracy_radio_estimator);
   o.ablations = absl::GetFlag(FLAGS_bench_accuracy_ablations);
   o.sim_seeds = static_cast<int>(seeds);
   o.walking_direction.axis_steps = static_cast<int>(std::clamp<int64_t>(axis_steps, 0, 100));

@@ -272,7 +272,9 @@ grpc::Status PositioningService::Attach(const std::string& user, uint64_t stream
     if (std::shared_ptr<Session> s = sessions_.Find(user, open.session_id())) {
       std::unique_lock<std::mutex> lock(s->mu);
       if (s->ended) continue;  // ended meanwhile: open a new one
-      if (!open.map_id().empty() && open.map_id() != s->map_id)
+      // The map it was opened on, or the venue level it is on now.
+      if (!open.map_id().empty() && open.map_id() != s->map_id &&
+          open.map_id() != s->pipeline->map_id())
         return Invalid(
             absl::StrCat("session '", Echo(s->id), "' is on map '", Echo(s->map_id), "'"));
       // The phone's newest stream wins: a connection that died without a
@@ -352,7 +354,7 @@ grpc::Status PositioningService::CallersSession(const grpc::CallbackServerContex
 
 void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const {
   info->set_session_id(s.id);
-  info->set_map_id(s.map_id);
+  info->set_map_id(s.pipeline->map_id());  // the level it is on now
   info->set_streaming(s.stream.load() != 0);
   info->set_last_acked_seq(s.last_acked_seq);
   const PipelineStats& stats = s.pipeline->stats();

@@ -43,6 +43,8 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
     return fail("pair_max_gap_s: must be in (0, 60]");
   if (!(pair_min_angle_deg >= 0 && pair_min_angle_deg < 180))
     return fail("pair_min_angle_deg: must be in [0, 180)");
+  if (!(max_offset_sigma_ut > 0 && max_offset_sigma_ut <= 1e6))
+    return fail("max_offset_sigma_ut: must be in (0, 1e6]");
   return true;
 }
 
@@ -303,11 +305,14 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
   double new_radius = 0;
   const double new_rms = b.allFinite() ? RadialSpread(b, &new_radius) : 1e300;
   // How well the data (and priors) determine b: its standard deviation
-  // along the worst direction, from the Gauss-Newton information with the
-  // robust spread as the residual scale.
-  const Eigen::Matrix3d info = h.topLeftCorner<3, 3>();
-  const double min_info = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(info).eigenvalues()[0];
-  const double sigma_ut = min_info > 0 ? std::max(new_rms, 0.5) / std::sqrt(min_info) : 1e300;
+  // along the worst direction, from the Gauss-Newton information (b traded
+  // against |B| and B_up included) with the robust spread as the residual
+  // scale.
+  const Eigen::Matrix<double, 5, 5> b_cov = h.ldlt().solve(Eigen::Matrix<double, 5, 5>::Identity());
+  const double max_var =
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(b_cov.topLeftCorner<3, 3>()).eigenvalues()[2];
+  const double sigma_ut =
+      std::isfinite(max_var) && max_var > 0 ? std::max(new_rms, 0.5) * std::sqrt(max_var) : 1e300;
   const bool valid = b.allFinite() && new_radius >= s_.min_field_ut &&
                      new_radius <= s_.max_field_ut &&
                      new_rms <= s_.max_residual_fraction * new_radius &&

@@ -10,6 +10,7 @@ radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t lef
   for (size_t i = 0; i < surveys.size(); ++i) {
     if (i != left_out) radio::AddSurvey(surveys[i], &map);
   }
+  map.Prepare();
   return map;
 }
 

@@ -426,6 +426,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       for (size_t j : scored) {
         if (j != i) radio::AddSurvey(surveys[j], &map);
       }
+      map.Prepare();
       const RadioFixes rf = WithRadioFixes(t.events, map, surveys[i].walk);
       radio_scans += rf.scans;
       radio_fixes += rf.fixes;

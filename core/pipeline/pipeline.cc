@@ -197,7 +197,7 @@ absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
   if (absl::Status st = CheckPose(pose); !st.ok()) return st;
   ++stats_.pose_inputs;
   if (pose.floor) barometer_.Reset(*pose.floor);
-  FollowFloor(/*reseed=*/false);  // the pose is on its floor's level
+  FollowFloor(/*reseed=*/false, /*count=*/true);  // the pose is on its floor's level
   Initialize(pose);
   last_.reset();
   return absl::OkStatus();
@@ -229,27 +229,29 @@ absl::Status Pipeline::AddPressure(const PressureSample& sample) {
   ++stats_.pressure_samples;
   if (before && barometer_.floor() != before) {
     ++stats_.floor_changes;
-    FollowFloor(/*reseed=*/true);
+    FollowFloor(/*reseed=*/true, /*count=*/true);
   }
   return absl::OkStatus();
 }
 
 void Pipeline::SetLevels(std::vector<const filter::MapContext*> levels) {
   levels_ = std::move(levels);
-  FollowFloor(/*reseed=*/false);  // a restored session's particles are on its floor already
+  // A restored session's particles are on its floor's level already, and
+  // the move was counted when it happened.
+  FollowFloor(/*reseed=*/false, /*count=*/false);
 }
 
-void Pipeline::FollowFloor(bool reseed) {
+void Pipeline::FollowFloor(bool reseed, bool count) {
   const int f = floor();
   if (map_->floor == f) return;
   const filter::MapContext* level = nullptr;
   for (const filter::MapContext* l : levels_) {
-    if (l->floor == f && (l->venue == map_->venue || level == nullptr)) level = l;
+    if (l->floor == f && l->venue == map_->venue) level = l;
   }
   if (level == nullptr) return;  // no map of that floor: positions stay on this one
   map_ = level;
   filter_->SetMap(level);
-  ++stats_.level_changes;
+  stats_.level_changes += count;
   if (!reseed || !initialised_) return;
   // Floors change on stairs, in elevators and on escalators.
   const filter::FilterEstimate e = filter_->Estimate();
@@ -298,14 +300,16 @@ bool Pipeline::AcceptRadioFloor(const BeaconFix& fix) {
     return true;
   }
   if (stats_.pressure_samples > 0 || options_.radio_floor_votes == 0) return false;
-  radio_floor_count_ = fix.floor == radio_floor_ ? radio_floor_count_ + 1 : 1;
-  radio_floor_ = fix.floor;
+  const int to =
+      std::clamp(fix.floor, -BarometricFloorTracker::kMaxFloor, BarometricFloorTracker::kMaxFloor);
+  radio_floor_count_ = to == radio_floor_ ? radio_floor_count_ + 1 : 1;
+  radio_floor_ = to;
   if (radio_floor_count_ < options_.radio_floor_votes) return false;
-  barometer_.Reset(fix.floor);
+  barometer_.Reset(to);
   ++stats_.radio_floor_changes;
   ++stats_.floor_changes;
   radio_floor_count_ = 0;
-  FollowFloor(/*reseed=*/true);
+  FollowFloor(/*reseed=*/true, /*count=*/true);
   return true;
 }
 
@@ -315,6 +319,9 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (!fix && map_->radio) {
     fix = map_->radio->Locate(scan);
     if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();  // a survey of another floor plan
+    // A one-floor survey (headway radiomap build) is of the map's floor,
+    // whatever number its scans were given.
+    if (fix && map_->radio->single_floor()) fix->floor = map_->floor;
     if (fix && !AcceptRadioFloor(*fix)) {
       ++stats_.fixes_other_floor;
       return absl::OkStatus();
@@ -575,8 +582,9 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   a.template As<int32_t>(p.radio_floor_count_);
   a(st.fixes_other_floor, st.radio_floor_changes, st.level_changes);
   if constexpr (Archive::kLoading) {
-    a.Require(std::abs(p.radio_floor_) <= BarometricFloorTracker::kMaxFloor &&
-              p.radio_floor_count_ >= 0 && p.radio_floor_count_ <= 1000);
+    a.Require(p.radio_floor_ >= -BarometricFloorTracker::kMaxFloor &&
+              p.radio_floor_ <= BarometricFloorTracker::kMaxFloor && p.radio_floor_count_ >= 0 &&
+              p.radio_floor_count_ <= 1000);
   }
 }
 

@@ -252,9 +252,10 @@ class Pipeline {
   // Whether a radio-map fix is on the session's floor or (without a
   // barometer, by radio_floor_votes) moves the session to its floor.
   bool AcceptRadioFloor(const BeaconFix& fix);
-  // After the floor may have changed: onto its level's map, re-seeding the
-  // filter there when `reseed` (a pose re-seeds it itself).
-  void FollowFloor(bool reseed);
+  // After the floor may have changed: onto its level's map (of the same
+  // venue), re-seeding the filter there when `reseed` (a pose re-seeds it
+  // itself), counted in level_changes when `count`.
+  void FollowFloor(bool reseed, bool count);
 
   const filter::MapContext* map_;  // the current level's
   std::vector<const filter::MapContext*> levels_;

@@ -3,7 +3,10 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <limits>
 
+#include "Eigen/Cholesky"
+#include "Eigen/Eigenvalues"
 #include "absl/strings/str_cat.h"
 #include "core/io/json.h"
 #include "headway/v1/radio.pb.h"
@@ -21,6 +24,8 @@ bool RadioMapSettings::IsValid(std::string* error) const {
     *error = "min_common must be >= 1";
   } else if (!(min_accuracy_m > 0)) {
     *error = "min_accuracy_m must be > 0";
+  } else if (estimator != "knn" && estimator != "pathloss") {
+    *error = "estimator must be knn or pathloss, got '" + estimator + "'";
   } else {
     return true;
   }
@@ -96,6 +101,11 @@ double RadioMap::Distance(const Signature& a, const Signature& b) const {
 std::optional<BeaconFix> RadioMap::Locate(const BeaconScan& scan) const {
   const Signature q = Fresh(scan, nullptr);
   if (static_cast<int>(q.size()) < s_.min_common) return std::nullopt;
+  if (s_.estimator == "pathloss" && !models_.empty()) return LocatePathLoss(q, scan.t_ns);
+  return LocateKnn(q, scan.t_ns);
+}
+
+std::optional<BeaconFix> RadioMap::LocateKnn(const Signature& q, int64_t t_ns) const {
   std::vector<std::pair<double, size_t>> near;  // (distance, print)
   for (size_t p = 0; p < prints_.size(); ++p) {
     const double d = Distance(q, prints_[p].signature);
@@ -122,13 +132,188 @@ std::optional<BeaconFix> RadioMap::Locate(const BeaconScan& scan) const {
     spread2 += w[i] * (pr.xy_m - mean).squaredNorm();
   }
   BeaconFix fix;
-  fix.t_ns = scan.t_ns;
+  fix.t_ns = t_ns;
   fix.x_m = mean.x();
   fix.y_m = mean.y();
   fix.floor = std::max_element(by_floor.begin(), by_floor.end(), [](const auto& a, const auto& b) {
                 return a.second < b.second;
               })->first;
   fix.accuracy_m = std::max(s_.min_accuracy_m, std::sqrt(spread2 / w_sum));
+  return fix;
+}
+
+namespace {
+constexpr double kLn10 = 2.302585092994046;
+// The model's RSSI at distance d (at least 1 m), dBm.
+double ModelDbm(double p0, double n, double d) {
+  return p0 - 10 * n * std::log10(std::max(d, 1.0));
+}
+}  // namespace
+
+void RadioMap::Prepare() {
+  models_.clear();
+  extent_.clear();
+  if (s_.estimator != "pathloss") return;
+  struct Reading {
+    Eigen::Vector2d xy;
+    double rssi;
+    int floor;
+  };
+  std::vector<std::vector<Reading>> by_ap(ids_.size());
+  for (const Print& p : prints_) {
+    auto [it, fresh] = extent_.try_emplace(p.floor, p.xy_m, p.xy_m);
+    it->second.first = it->second.first.cwiseMin(p.xy_m);
+    it->second.second = it->second.second.cwiseMax(p.xy_m);
+    for (const auto& [ap, rssi] : p.signature) by_ap[ap].push_back({p.xy_m, rssi, p.floor});
+  }
+  models_.assign(ids_.size(), PathLoss{});
+  constexpr size_t kMinReadings = 8;
+  for (size_t ap = 0; ap < by_ap.size(); ++ap) {
+    std::vector<Reading>& r = by_ap[ap];
+    if (r.size() < kMinReadings) continue;
+    // The floor most readings are on; the others do not see it directly.
+    absl::flat_hash_map<int, int> floors;
+    for (const Reading& x : r) ++floors[x.floor];
+    const int floor =
+        std::max_element(floors.begin(), floors.end(), [](const auto& a, const auto& b) {
+          return a.second < b.second;
+        })->first;
+    r.erase(std::remove_if(r.begin(), r.end(), [&](const Reading& x) { return x.floor != floor; }),
+            r.end());
+    if (r.size() < kMinReadings) continue;
+    // Start: the strong readings' weighted centre, then Gauss-Newton on
+    // (x, y, p0, n) with weak priors (n near 2.5, the position near the start).
+    double top = -1e9;
+    for (const Reading& x : r) top = std::max(top, x.rssi);
+    Eigen::Vector2d c = Eigen::Vector2d::Zero();
+    double wsum = 0;
+    for (const Reading& x : r) {
+      const double w = std::pow(10.0, (x.rssi - top) / 10);
+      c += w * x.xy;
+      wsum += w;
+    }
+    c /= wsum;
+    Eigen::Vector4d th(c.x(), c.y(), top + 10, 2.5);
+    for (int iter = 0; iter < 15; ++iter) {
+      Eigen::Matrix4d h = Eigen::Matrix4d::Zero();
+      Eigen::Vector4d g = Eigen::Vector4d::Zero();
+      for (const Reading& x : r) {
+        const Eigen::Vector2d dv = th.head<2>() - x.xy;
+        const double d = dv.norm();
+        const double res = x.rssi - ModelDbm(th[2], th[3], d);
+        Eigen::Vector4d j;  // d res / d theta
+        const Eigen::Vector2d dd =
+            d > 1 ? Eigen::Vector2d(10 * th[3] / kLn10 * dv / (d * d)) : Eigen::Vector2d::Zero();
+        j << dd, -1, 10 * std::log10(std::max(d, 1.0));
+        const double hw = std::abs(res) <= 6 ? 1.0 : 6 / std::abs(res);  // Huber, 6 dB
+        h += hw * j * j.transpose();
+        g += hw * j * res;
+      }
+      h(0, 0) += 0.01;  // 10 m position prior in dB^2 terms
+      h(1, 1) += 0.01;
+      g[0] += 0.01 * (th[0] - c.x());
+      g[1] += 0.01 * (th[1] - c.y());
+      h(3, 3) += 1.0;  // n near 2.5 within ~1
+      g[3] += th[3] - 2.5;
+      const Eigen::Vector4d step = h.ldlt().solve(-g);
+      if (!step.allFinite()) break;
+      th += step;
+      th[3] = std::clamp(th[3], 1.5, 5.0);
+      if (step.norm() < 1e-3) break;
+    }
+    if (!th.allFinite()) continue;
+    double ss = 0;
+    for (const Reading& x : r) {
+      const double res = x.rssi - ModelDbm(th[2], th[3], (th.head<2>() - x.xy).norm());
+      ss += res * res;
+    }
+    PathLoss& m = models_[ap];
+    m.ok = true;
+    m.xy_m = th.head<2>();
+    m.p0_dbm = th[2];
+    m.n = th[3];
+    m.sigma_db = std::max(3.0, std::sqrt(ss / static_cast<double>(r.size())));
+    m.floor = floor;
+  }
+}
+
+bool RadioMap::single_floor() const {
+  return std::all_of(prints_.begin(), prints_.end(),
+                     [&](const Print& p) { return p.floor == prints_.front().floor; });
+}
+
+size_t RadioMap::modelled_access_points() const {
+  return static_cast<size_t>(
+      std::count_if(models_.begin(), models_.end(), [](const PathLoss& m) { return m.ok; }));
+}
+
+std::optional<BeaconFix> RadioMap::LocatePathLoss(const Signature& q, int64_t t_ns) const {
+  std::vector<std::pair<const PathLoss*, double>> heard;
+  absl::flat_hash_map<int, int> floors;
+  for (const auto& [ap, rssi] : q) {
+    if (ap < models_.size() && models_[ap].ok) {
+      heard.emplace_back(&models_[ap], rssi);
+      ++floors[models_[ap].floor];
+    }
+  }
+  if (static_cast<int>(heard.size()) < s_.min_common) return std::nullopt;
+  const int floor =
+      std::max_element(floors.begin(), floors.end(), [](const auto& a, const auto& b) {
+        return a.second < b.second;
+      })->first;
+  const auto ext = extent_.find(floor);
+  if (ext == extent_.end()) return std::nullopt;
+  auto cost = [&](const Eigen::Vector2d& p) {
+    double c = 0;
+    for (const auto& [m, rssi] : heard) {
+      const double z = (rssi - ModelDbm(m->p0_dbm, m->n, (p - m->xy_m).norm())) / m->sigma_db;
+      c += std::abs(z) <= 2 ? z * z : 4 * std::abs(z) - 4;  // Huber at 2 sigma
+    }
+    return c;
+  };
+  // A 2 m grid over the floor's survey, then Gauss-Newton from its best cell.
+  constexpr double kGridM = 2.0;
+  const Eigen::Vector2d lo = ext->second.first, hi = ext->second.second;
+  Eigen::Vector2d best = lo;
+  double best_cost = std::numeric_limits<double>::infinity();
+  for (double x = lo.x(); x <= hi.x() + 1e-9; x += kGridM) {
+    for (double y = lo.y(); y <= hi.y() + 1e-9; y += kGridM) {
+      const double c = cost({x, y});
+      if (c < best_cost) {
+        best_cost = c;
+        best = {x, y};
+      }
+    }
+  }
+  Eigen::Matrix2d h = Eigen::Matrix2d::Identity() * 1e-6;
+  for (int iter = 0; iter < 10; ++iter) {
+    h = Eigen::Matrix2d::Identity() * 1e-6;
+    Eigen::Vector2d g = Eigen::Vector2d::Zero();
+    for (const auto& [m, rssi] : heard) {
+      const Eigen::Vector2d dv = best - m->xy_m;
+      const double d = dv.norm();
+      const double z = (rssi - ModelDbm(m->p0_dbm, m->n, d)) / m->sigma_db;
+      const Eigen::Vector2d j =
+          d > 1 ? Eigen::Vector2d(10 * m->n / kLn10 * dv / (d * d) / m->sigma_db)
+                : Eigen::Vector2d::Zero();
+      const double hw = std::abs(z) <= 2 ? 1.0 : 2 / std::abs(z);
+      h += hw * j * j.transpose();
+      g += hw * j * z;
+    }
+    const Eigen::Vector2d step = h.ldlt().solve(-g);
+    if (!step.allFinite() || step.norm() > 10) break;  // flat or lost: keep the grid's cell
+    best += step;
+    if (step.norm() < 1e-3) break;
+  }
+  // The fit's 1-sigma radius: the information's weaker direction.
+  const double min_info = Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(h).eigenvalues()[0];
+  const double radius = min_info > 0 ? 1 / std::sqrt(min_info) : 1e3;
+  BeaconFix fix;
+  fix.t_ns = t_ns;
+  fix.x_m = best.x();
+  fix.y_m = best.y();
+  fix.floor = floor;
+  fix.accuracy_m = std::clamp(radius, s_.min_accuracy_m, 100.0);
   return fix;
 }
 
@@ -206,6 +391,7 @@ absl::StatusOr<RadioMap> RadioMap::Load(const std::string& path, RadioMapSetting
       return bad(where + "an access point twice");
     map.prints_.push_back(std::move(out));
   }
+  map.Prepare();
   return map;
 }
 

@@ -32,6 +32,12 @@ struct RadioMapSettings {
   double missing_dbm = -100;    // an access point heard on one side only
   int min_common = 3;           // access points a neighbour must share with the scan
   double min_accuracy_m = 2.0;  // floor of the fix's stated 1-sigma radius
+  // The fix estimator: "knn" (weighted k nearest survey scans) or
+  // "pathloss" (a log-distance model per access point, fitted to the
+  // survey: position, power at 1 m, exponent; the scan placed where the
+  // models explain its readings best). Measured side by side in
+  // docs/positioning.md.
+  std::string estimator = "knn";
   bool IsValid(std::string* error) const;
 };
 
@@ -43,13 +49,23 @@ class RadioMap {
   // ignored.
   void Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor);
   size_t size() const { return prints_.size(); }
+  // Every survey scan on one floor (or none).
+  bool single_floor() const;
   size_t access_points() const { return ids_.size(); }
 
-  // The fix for a scan: the weighted mean of the k nearest survey scans in
-  // signal space (weights 1 / distance), its accuracy the weighted spread of
-  // those neighbours (at least min_accuracy_m). nullopt when fewer than one
-  // survey scan shares min_common fresh access points with it.
+  // Fits what the estimator needs from the survey (the path-loss models;
+  // nothing for knn). Call after the last Add; Load calls it.
+  void Prepare();
+
+  // The fix for a scan. knn: the weighted mean of the k nearest survey scans
+  // in signal space (weights 1 / distance), its accuracy the weighted spread
+  // of those neighbours; nullopt when no survey scan shares min_common fresh
+  // access points with it. pathloss (once prepared): the position that best
+  // explains the readings of at least min_common modelled access points,
+  // its accuracy from the fit. Accuracy at least min_accuracy_m.
   std::optional<BeaconFix> Locate(const BeaconScan& scan) const;
+  // Access points with a path-loss model (after Prepare).
+  size_t modelled_access_points() const;
 
   // The map file (headway.v1.RadioMapFile, proto/headway/v1/radio.proto).
   // Load refuses files over kMaxFileBytes and damaged ones (indices out of
@@ -77,9 +93,23 @@ class RadioMap {
   // share fewer than min_common.
   double Distance(const Signature& a, const Signature& b) const;
 
+  // One access point's log-distance model: RSSI = p0_dbm - 10 n log10(d),
+  // d the horizontal distance (at least 1 m) from xy_m, on `floor`.
+  struct PathLoss {
+    bool ok = false;
+    Eigen::Vector2d xy_m = Eigen::Vector2d::Zero();
+    double p0_dbm = -40, n = 2.5, sigma_db = 6;
+    int floor = 0;
+  };
+  std::optional<BeaconFix> LocateKnn(const Signature& q, int64_t t_ns) const;
+  std::optional<BeaconFix> LocatePathLoss(const Signature& q, int64_t t_ns) const;
+
   RadioMapSettings s_;
   absl::flat_hash_map<std::string, uint32_t> ids_;
   std::vector<Print> prints_;
+  std::vector<PathLoss> models_;  // by access point index (empty: not prepared)
+  // The survey's extent per floor: where a path-loss fix may lie.
+  absl::flat_hash_map<int, std::pair<Eigen::Vector2d, Eigen::Vector2d>> extent_;
 };
 
 // A survey walk: the surveyed points and when the walker was at each.

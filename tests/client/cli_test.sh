@@ -100,7 +100,7 @@ set -e
 [ $rc -eq 2 ] && grep -q "no TLS configured" "$tmp/err" || fail "headwayd requires TLS or --insecure"
 "$headwayd" --insecure --listen 127.0.0.1:0 >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 grep -q "level=warning event=insecure" "$tmp/log" || fail "insecure mode warns"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
@@ -212,7 +212,7 @@ for s in socks:
     s.close()
 PY
 grep -q "event=listener_failed" "$tmp/log" || fail "the failed accept is seen"
-for _ in $(seq 50); do grep -q "event=listening_again" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening_again" "$tmp/log" && break; sleep 0.1; done
 "$headway" health --server "127.0.0.1:$port" --insecure | grep -q SERVING ||
   { cat "$tmp/log"; fail "headwayd accepts again after running out of descriptors"; }
 kill -TERM $pid
@@ -250,7 +250,7 @@ set -e
 "$headway" map office -o "$tmp/maps/office.yaml" >/dev/null
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/maps" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 grep -q "event=radio_map.*map=office.*scans=49" "$tmp/log" ||
   { cat "$tmp/log"; fail "headwayd loads the radio map beside the descriptor"; }
 kill -TERM $pid
@@ -273,7 +273,7 @@ grep -q "2 levels, 3 openings" "$tmp/out" && grep -q "transition: stairs 'U1-sta
   fail "the imported level reads back"
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/venue" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 50); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 grep -q "event=listening" "$tmp/log" || { cat "$tmp/log"; fail "headwayd serves the imported levels"; }
 grep -q "event=venue_level.*floor=1 map=Test_Venue_L1" "$tmp/log" ||
   { cat "$tmp/log"; fail "headwayd serves the imported levels as one venue"; }

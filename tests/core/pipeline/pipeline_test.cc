@@ -395,6 +395,14 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
   ASSERT_TRUE(with.AddBeaconScan(cached).ok());
   EXPECT_EQ(with.stats().scan_fixes, 1);
   EXPECT_EQ(with.stats().scans_unusable, 1);
+
+  // `headway radiomap build` numbers a floor's survey 0: on an upper
+  // floor's map a one-floor radio map is that floor's.
+  map.floor = 3;
+  Pipeline upper(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  ASSERT_TRUE(upper.AddBeaconScan(scan_at({30, 20}, 1)).ok());
+  EXPECT_EQ(upper.stats().scan_fixes, 1);
+  EXPECT_EQ(upper.stats().fixes_other_floor, 0);
 }
 
 // A radio map surveyed on two floors: fixes from the other floor are not
@@ -545,6 +553,7 @@ TEST_F(PipelineTest, AFloorChangeMovesTheSessionToThatLevelsMapAtItsStairs) {
   EXPECT_EQ((*back)->map_id(), ground.id);  // until it knows the venue
   (*back)->SetLevels({&ground, &lower});
   EXPECT_EQ((*back)->map_id(), lower.id);
+  EXPECT_EQ((*back)->stats().level_changes, 1);  // the move is not counted twice
   std::vector<PositionEstimate> rest_a, rest_b;
   Feed(&venue, events, cut, events.size(), &rest_a);
   Feed(back->get(), events, cut, events.size(), &rest_b);

@@ -71,6 +71,36 @@ TEST(RadioMapTest, LocatesScansInADenselySurveyedFloor) {
   EXPECT_GT(honest, 150);               // the stated radius is not overconfident
 }
 
+// The same venue through the per-access-point path-loss estimator: a
+// sparse survey (every 4 m) is enough, since the model fills in between.
+TEST(RadioMapTest, ThePathLossEstimatorLocatesScansFromASparseSurvey) {
+  Venue venue(1);
+  RadioMapSettings settings;
+  settings.estimator = "pathloss";
+  RadioMap map(settings);
+  for (double x = 0; x <= 60; x += 4)
+    for (double y = 0; y <= 40; y += 4) map.Add(venue.Scan({x, y}, 0), {x, y}, 0);
+  map.Prepare();
+  EXPECT_EQ(map.modelled_access_points(), 15u);
+  std::mt19937_64 rng(2);
+  std::uniform_real_distribution<double> ux(2, 58), uy(2, 38);
+  std::vector<double> err;
+  for (int i = 0; i < 200; ++i) {
+    const Eigen::Vector2d at(ux(rng), uy(rng));
+    std::optional<BeaconFix> fix = map.Locate(venue.Scan(at, 0));
+    ASSERT_TRUE(fix.has_value());
+    err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - at).norm());
+    EXPECT_GE(fix->accuracy_m, settings.min_accuracy_m);
+  }
+  std::sort(err.begin(), err.end());
+  EXPECT_LT(err[err.size() / 2], 2.0);  // median
+  // Unprepared, the same map falls back to the nearest fingerprints.
+  RadioMap raw(settings);
+  raw.Add(venue.Scan({10, 10}, 0), {10, 10}, 0);
+  EXPECT_EQ(raw.modelled_access_points(), 0u);
+  EXPECT_TRUE(raw.Locate(venue.Scan({10, 10}, 0)).has_value());
+}
+
 TEST(RadioMapTest, StaleEntriesAreNotTakenForNewOnes) {
   Venue venue(3);
   RadioMap map;
@@ -231,6 +261,10 @@ TEST(RadioMapTest, SettingsAreChecked) {
   s = RadioMapSettings();
   s.missing_dbm = 5;
   EXPECT_FALSE(s.IsValid(&error));
+  s = RadioMapSettings();
+  s.estimator = "gp";
+  EXPECT_FALSE(s.IsValid(&error));
+  EXPECT_NE(error.find("knn or pathloss"), std::string::npos) << error;
 }
 
 }  // namespace
