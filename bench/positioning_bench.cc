@@ -4,6 +4,7 @@
 //                       the "rtf" counter is simulated seconds per wall second
 //   BM_SessionMemory    heap bytes one session holds (500-particle MPF)
 //   BM_RadioLocate      one Wi-Fi fingerprint fix against a floor's radio map
+//   BM_FloorUpdate      one barometer reading through the floor tracker
 //                       of N survey scans (ILC-like: ~100 of 600 access points
 //                       heard per scan); "map_bytes" is the map's heap size
 #include <malloc.h>
@@ -15,6 +16,7 @@
 #include "core/filter/mpf.h"
 #include "core/geometry.h"
 #include "core/map/floor_map.h"
+#include "core/pedestrian/barometric_floor.h"
 #include "core/radio/radio_map.h"
 #include "core/sim/office.h"
 
@@ -167,6 +169,22 @@ void BM_RadioLocate(benchmark::State& state) {
   state.counters["fix_rate"] = static_cast<double>(fixes) / state.iterations();
 }
 BENCHMARK(BM_RadioLocate)->Arg(165)->Arg(2000)->Unit(benchmark::kMicrosecond);
+
+// One barometer reading through the floor tracker (smoothing, height,
+// floor decision), as Pipeline::AddPressure applies it.
+void BM_FloorUpdate(benchmark::State& state) {
+  BarometricFloorTracker tracker;
+  tracker.Reset(0);
+  std::mt19937_64 rng(1);
+  std::normal_distribution<double> noise(0, 0.03);  // hPa
+  int64_t t_ns = 0;
+  for (auto _ : state) {
+    t_ns += 40'000'000;  // 25 Hz
+    benchmark::DoNotOptimize(tracker.Update({t_ns, 1013.0 + noise(rng)}));
+  }
+  benchmark::DoNotOptimize(tracker.floor());
+}
+BENCHMARK(BM_FloorUpdate);
 
 }  // namespace
 }  // namespace headway

@@ -538,6 +538,20 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         Set(Child(Child(summary, "filters"), name), "competition_score_m",
             ComputeErrorStats(v).p75);
     }
+    // The headline figures under the names issue 14 asks for: the MPF
+    // without beacons (mpf; with them: mpf_ble), its competition score and
+    // the floor accuracy (the barometer's, which every barometer run uses).
+    Struct* filters = Child(summary, "filters");
+    const auto mpf = filters->fields().find("mpf");
+    if (mpf != filters->fields().end()) {
+      const google::protobuf::Value copy = mpf->second;
+      (*filters->mutable_fields())["mpf_nobeacons"] = copy;
+      const auto& f = copy.struct_value().fields();
+      if (const auto score = f.find("competition_score_m"); score != f.end())
+        Set(summary, "score_m", score->second.number_value());
+    }
+    Set(summary, "floor_accuracy",
+        floor_checks ? static_cast<double>(floor_hits) / floor_checks : 0.0);
   }
   if (!sites.empty()) {
     // The pairing on all scored trials, for people to check.

@@ -168,6 +168,11 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "p75_m"}), 8.0);
   // Right floors: the competition score is the horizontal p75.
   EXPECT_NEAR(Num(*r, {"summary", "filters", "mpf", "competition_score_m"}), mpf_p75, 1e-9);
+  // Under issue 14's names too.
+  EXPECT_EQ(Num(*r, {"summary", "score_m"}),
+            Num(*r, {"summary", "filters", "mpf", "competition_score_m"}));
+  EXPECT_EQ(Num(*r, {"summary", "filters", "mpf_nobeacons", "p75_m"}), mpf_p75);
+  EXPECT_EQ(Num(*r, {"summary", "floor_accuracy"}), 1.0);
   // Our AHRS's heading on the legs between landmarks (no peer: no AHRS lines).
   EXPECT_GE(Num(*r, {"summary", "heading_legs"}), 14);
   EXPECT_GT(Num(*r, {"summary", "attitude_walking_heading_rmse_deg"}), 0.0);
