@@ -160,6 +160,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
       in.frequency_hz = h.frequency_hz;
       in.accel_variance = h.accel_variance;
       in.length_m = h.length_m;
+      in.max_length_m = h.max_length_m;
       // With motion labels the changed set's biases carry the offset.
       in.heading_rad = labels ? h.applied_rad : WrapPi(h.applied_rad - own[j]);
       in.turning = h.turning;

@@ -9,10 +9,12 @@
 #define HEADWAY_CORE_PIPELINE_MODE_CHANGE_RESOLVER_H_
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <deque>
 #include <limits>
 #include <string>
+#include <vector>
 
 #include "core/filter/filter.h"
 #include "core/filter/mpf.h"
@@ -52,6 +54,9 @@ struct StepRecord {
   double length_m;
   double frequency_hz, accel_variance;
   bool turning;
+  // On stairs: the cap on the particles' own lengths (filter::StepInput),
+  // m. Kept in snapshots apart (ModeChangeResolver::SerializeStairCaps).
+  double max_length_m = std::numeric_limits<double>::infinity();
   template <typename Self, typename Archive>
   static void Serialize(Self& r, Archive& a) {
     a(r.t_ns, r.base_rad, r.applied_rad, r.length_m, r.frequency_hz, r.accel_variance, r.turning);
@@ -80,6 +85,9 @@ class ModeChangeResolver {
   void BeforeStep(int64_t t_ns, double base_rad, const filter::PositionFilter& filter);
   // Every step, taken by the filter or not (before it started).
   void Record(const StepRecord& step);
+  // The filter was re-seeded (a pose, a level change): states kept from
+  // before must not be re-run from, or a replay would undo it.
+  void ForgetCheckpoints() { checkpoints_.clear(); }
 
   struct Outcome {
     bool offset = false;      // an eq. (14) offset was applied
@@ -101,6 +109,28 @@ class ModeChangeResolver {
   template <typename Self, typename Archive>
   static void SerializeMemory(Self& m, Archive& a) {
     for (size_t i = 0; i < m.offset_left_rad_.size(); ++i) a(m.offset_left_rad_[i], m.left_ns_[i]);
+  }
+  // The history's stair caps, kept apart likewise: (index, cap) of the
+  // steps that have one.
+  template <typename Self, typename Archive>
+  static void SerializeStairCaps(Self& m, Archive& a) {
+    std::vector<uint64_t> index;
+    std::vector<double> cap;
+    if constexpr (!Archive::kLoading) {
+      for (size_t i = 0; i < m.history_.size(); ++i) {
+        if (!std::isfinite(m.history_[i].max_length_m)) continue;
+        index.push_back(i);
+        cap.push_back(m.history_[i].max_length_m);
+      }
+    }
+    a(index, cap);
+    if constexpr (Archive::kLoading) {
+      a.Require(index.size() == cap.size());
+      for (size_t k = 0; k < index.size() && !a.failed(); ++k) {
+        a.Require(index[k] < m.history_.size() && cap[k] > 0 && std::isfinite(cap[k]));
+        if (!a.failed()) m.history_[index[k]].max_length_m = cap[k];
+      }
+    }
   }
 
  private:

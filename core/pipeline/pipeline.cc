@@ -1,6 +1,7 @@
 #include "core/pipeline/pipeline.h"
 
 #include <cmath>
+#include <limits>
 
 #include "absl/strings/str_cat.h"
 #include "core/geometry.h"
@@ -152,6 +153,7 @@ Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* 
 void Pipeline::Initialize(const filter::PoseInput& pose) {
   if (mpf_) mpf_->set_mode(mode_detector_.mode());
   filter_->Initialize(pose);
+  mode_change_.ForgetCheckpoints();
   initialised_ = true;
 }
 
@@ -475,10 +477,11 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
     ++stats_.stair_steps;
   }
   const double applied = base + mode_change_.offset_rad() + heading_.correction_rad();
+  const double cap = stairs ? options_.stair_step_m : std::numeric_limits<double>::infinity();
   if (!initialised_) {
     ++stats_.steps_before_init;
     mode_change_.Record(
-        {step.t_ns, base, applied, length, step.frequency_hz, step.accel_variance, turning});
+        {step.t_ns, base, applied, length, step.frequency_hz, step.accel_variance, turning, cap});
     return;
   }
   const double h = WrapPi(applied);
@@ -489,11 +492,11 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   in.length_m = length;
   in.heading_rad = h;
   in.turning = turning;
-  if (stairs) in.max_length_m = options_.stair_step_m;
+  in.max_length_m = cap;
   mode_change_.BeforeStep(step.t_ns, base, *filter_);
   filter_->OnStep(in);
   mode_change_.Record(
-      {step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning});
+      {step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning, cap});
   const bool labels = mpf_ && options_.mpf.motion_labels;
   const ModeChangeResolver::Outcome mc =
       mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr);
@@ -585,7 +588,9 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     a.Require(p.radio_floor_ >= -BarometricFloorTracker::kMaxFloor &&
               p.radio_floor_ <= BarometricFloorTracker::kMaxFloor && p.radio_floor_count_ >= 0 &&
               p.radio_floor_count_ <= 1000);
+    if (a.failed() || a.at_end()) return;  // written before the replay's stair caps
   }
+  ModeChangeResolver::SerializeStairCaps(p.mode_change_, a);
 }
 
 std::string Pipeline::Snapshot() const {

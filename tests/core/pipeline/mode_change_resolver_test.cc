@@ -1,6 +1,8 @@
 #include "core/pipeline/mode_change_resolver.h"
 
 #include <cmath>
+#include <limits>
+#include <vector>
 
 #include "core/filter/baselines.h"
 #include "core/pedestrian/mode_change.h"
@@ -22,9 +24,10 @@ struct Walk {
     pdr.Initialize({Eigen::Vector2d::Zero(), 1.0});
   }
   void Run(int steps, int change_at, double jump_rad, CarryingMode to = CarryingMode::kPocket,
-           CarryingMode from = CarryingMode::kHandheld) {
+           CarryingMode from = CarryingMode::kHandheld, int reseed_at = -1) {
     for (int i = 0; i < steps; ++i) {
       const int64_t t = (i + 1) * kStepNs;
+      if (i == reseed_at) resolver.ForgetCheckpoints();  // the pipeline re-seeded the filter
       if (i == change_at + 3) resolver.OnModeChange(from, to, t);
       const double base = i >= change_at ? jump_rad : 0.0;
       const double applied = base + resolver.offset_rad();
@@ -54,6 +57,72 @@ TEST(ModeChangeResolverTest, OffsetUndoesTheJumpAndTheFilterIsReplayed) {
   // Re-run from before the jump: the whole track is due north.
   EXPECT_NEAR(w.pdr.Estimate().xy_m.x(), 0.0, 1e-6);
   EXPECT_NEAR(w.pdr.Estimate().xy_m.y(), 24 * 0.7, 1e-6);
+}
+
+// A re-seed (a pose, a level change) between the jump and the confirmation:
+// the state from before it must not come back through a replay.
+TEST(ModeChangeResolverTest, AReseedAfterTheJumpIsNotUndoneByAReplay) {
+  Walk w{ModeChangeOptions()};
+  w.Run(/*steps=*/24, /*change_at=*/10, /*jump_rad=*/1.0, CarryingMode::kPocket,
+        CarryingMode::kHandheld, /*reseed_at=*/12);
+  EXPECT_TRUE(w.outcome.offset);
+  EXPECT_FALSE(w.outcome.replayed);
+}
+
+// PDR that notes the stair cap of every step it is given.
+class CapRecordingPdr : public filter::Pdr {
+ public:
+  void OnStep(const filter::StepInput& step) override {
+    caps.push_back(step.max_length_m);
+    filter::Pdr::OnStep(step);
+  }
+  std::vector<double> caps;
+};
+
+// Steps on stairs keep their cap when a mode change re-runs them.
+TEST(ModeChangeResolverTest, AReplayKeepsTheStairCapsOfTheStepsItReruns) {
+  ModeChangeResolver resolver(ModeChangeOptions(), /*recognising=*/true);
+  CapRecordingPdr pdr;
+  pdr.Initialize({Eigen::Vector2d::Zero(), 1.0});
+  bool replayed = false;
+  for (int i = 0; i < 24; ++i) {
+    const int64_t t = (i + 1) * kStepNs;
+    if (i == 13) resolver.OnModeChange(CarryingMode::kHandheld, CarryingMode::kPocket, t);
+    const double base = i >= 10 ? 1.0 : 0.0;
+    const double cap = i >= 8 && i < 16 ? 0.3 : std::numeric_limits<double>::infinity();
+    filter::StepInput in;
+    in.t_ns = t;
+    in.frequency_hz = 2;
+    in.length_m = 0.3;
+    in.heading_rad = base + resolver.offset_rad();
+    in.max_length_m = cap;
+    resolver.BeforeStep(t, base, pdr);
+    pdr.OnStep(in);
+    resolver.Record({t, base, in.heading_rad, 0.3, 2, 1, false, cap});
+    replayed |= resolver.Resolve(&pdr, nullptr).replayed;
+  }
+  ASSERT_TRUE(replayed);
+  // 24 steps, and the re-run ones on top: every capped step was capped.
+  ASSERT_GT(pdr.caps.size(), 24u);
+  int capped = 0;
+  for (double c : pdr.caps) capped += c == 0.3;
+  EXPECT_GT(capped, 8);  // the 8 stair steps, and the re-run ones among them again
+
+  // The caps survive a snapshot of the resolver's history.
+  StateWriter w;
+  resolver.SaveState(&w);
+  ModeChangeResolver::SerializeStairCaps(resolver, w);
+  const std::string bytes = w.Take();
+  StateReader r(bytes);
+  ModeChangeResolver back(ModeChangeOptions(), true);
+  back.LoadState(&r);
+  ModeChangeResolver::SerializeStairCaps(back, r);
+  ASSERT_FALSE(r.failed());
+  EXPECT_TRUE(r.at_end());
+  StateWriter again;
+  back.SaveState(&again);
+  ModeChangeResolver::SerializeStairCaps(back, again);
+  EXPECT_EQ(again.Take(), bytes);
 }
 
 TEST(ModeChangeResolverTest, WithoutReplayTheFilterIsHandedTheStepsToCorrect) {

@@ -89,6 +89,14 @@ std::string RadioFloorTail() {
   return w.bytes();
 }
 
+// Last: the replay history's stair caps (two empty lists: no step on stairs).
+std::string StairCapTail() {
+  StateWriter w;
+  w.Put<uint64_t>(0);
+  w.Put<uint64_t>(0);
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -144,7 +152,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
   const std::string baro = BarometerTail(o, map_->floor);
   const std::string gyro = GyroTail(0);
-  const std::string radio_floor = RadioFloorTail();
+  const std::string radio_floor = RadioFloorTail() + StairCapTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -501,7 +509,8 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_GT((*p)->stats().steps, 100);
     // The same bytes, and what this build appends after them.
     EXPECT_EQ((*p)->Snapshot(), bytes + BarometerTail(o, map_->floor) +
-                                    GyroTail((*p)->stats().online_mag.samples) + RadioFloorTail());
+                                    GyroTail((*p)->stats().online_mag.samples) + RadioFloorTail() +
+                                    StairCapTail());
   }
 }
 
