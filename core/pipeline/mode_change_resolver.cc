@@ -170,8 +170,10 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     checkpoints_.clear();
     return out;
   }
-  for (int j = jump; j < n && o_.retro_correction; ++j)
+  for (int j = jump; j < n && o_.retro_correction; ++j) {
+    if (history_[j].t_ns <= reseed_t_ns_) continue;  // walked before the re-seed: gone
     mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own[j]});
+  }
   filter->OnModeChange(mc);
   return out;
 }

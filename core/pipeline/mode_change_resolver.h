@@ -86,8 +86,12 @@ class ModeChangeResolver {
   // Every step, taken by the filter or not (before it started).
   void Record(const StepRecord& step);
   // The filter was re-seeded (a pose, a level change): states kept from
-  // before must not be re-run from, or a replay would undo it.
-  void ForgetCheckpoints() { checkpoints_.clear(); }
+  // before must not be re-run from, nor the steps walked before it
+  // corrected, or the resolution would undo it.
+  void ForgetCheckpoints() {
+    checkpoints_.clear();
+    if (!history_.empty()) reseed_t_ns_ = history_.back().t_ns;
+  }
 
   struct Outcome {
     bool offset = false;      // an eq. (14) offset was applied
@@ -111,7 +115,7 @@ class ModeChangeResolver {
     for (size_t i = 0; i < m.offset_left_rad_.size(); ++i) a(m.offset_left_rad_[i], m.left_ns_[i]);
   }
   // The history's stair caps, kept apart likewise: (index, cap) of the
-  // steps that have one.
+  // steps that have one; then the last re-seed's time.
   template <typename Self, typename Archive>
   static void SerializeStairCaps(Self& m, Archive& a) {
     std::vector<uint64_t> index;
@@ -123,7 +127,7 @@ class ModeChangeResolver {
         cap.push_back(m.history_[i].max_length_m);
       }
     }
-    a(index, cap);
+    a(index, cap, m.reseed_t_ns_);
     if constexpr (Archive::kLoading) {
       a.Require(index.size() == cap.size());
       for (size_t k = 0; k < index.size() && !a.failed(); ++k) {
@@ -161,6 +165,7 @@ class ModeChangeResolver {
   CarryingMode from_ = CarryingMode::kUnknown, to_ = CarryingMode::kUnknown;
   int64_t change_t_ns_ = 0;
   double offset_rad_ = 0;
+  int64_t reseed_t_ns_ = INT64_MIN;  // the last step before the filter's last re-seed
   // The offset in use when each mode was last left, and when (NaN / 0: never).
   std::array<double, kNumCarryingModes> offset_left_rad_ = NoOffsets();
   std::array<int64_t, kNumCarryingModes> left_ns_{};

@@ -12,6 +12,7 @@ namespace headway {
 namespace {
 
 constexpr int64_t kStepNs = 500'000'000;  // 2 steps/s
+const Eigen::Vector2d kReseedAt(5, 5);    // where a re-seed puts the filter, m
 
 // Walks due north; the phone moves to a new place after `change_at` steps,
 // which turns its heading by `jump_rad`; the recogniser confirms the change
@@ -27,7 +28,10 @@ struct Walk {
            CarryingMode from = CarryingMode::kHandheld, int reseed_at = -1) {
     for (int i = 0; i < steps; ++i) {
       const int64_t t = (i + 1) * kStepNs;
-      if (i == reseed_at) resolver.ForgetCheckpoints();  // the pipeline re-seeded the filter
+      if (i == reseed_at) {  // the pipeline re-seeds the filter
+        pdr.Initialize({kReseedAt, 1.0});
+        resolver.ForgetCheckpoints();
+      }
       if (i == change_at + 3) resolver.OnModeChange(from, to, t);
       const double base = i >= change_at ? jump_rad : 0.0;
       const double applied = base + resolver.offset_rad();
@@ -67,6 +71,10 @@ TEST(ModeChangeResolverTest, AReseedAfterTheJumpIsNotUndoneByAReplay) {
         CarryingMode::kHandheld, /*reseed_at=*/12);
   EXPECT_TRUE(w.outcome.offset);
   EXPECT_FALSE(w.outcome.replayed);
+  // The re-seed stands: only the 12 steps after it move the filter, all
+  // due north once corrected (the ones before it are not corrected into it).
+  EXPECT_NEAR(w.pdr.Estimate().xy_m.x(), kReseedAt.x(), 1e-6);
+  EXPECT_NEAR(w.pdr.Estimate().xy_m.y(), kReseedAt.y() + 12 * 0.7, 1e-6);
 }
 
 // PDR that notes the stair cap of every step it is given.

@@ -89,11 +89,13 @@ std::string RadioFloorTail() {
   return w.bytes();
 }
 
-// Last: the replay history's stair caps (two empty lists: no step on stairs).
+// Last: the replay history's stair caps (two empty lists: no step on
+// stairs) and the last re-seed's time (none).
 std::string StairCapTail() {
   StateWriter w;
   w.Put<uint64_t>(0);
   w.Put<uint64_t>(0);
+  w.Put<int64_t>(INT64_MIN);
   return w.bytes();
 }
 
