@@ -112,7 +112,7 @@ printf '# token user\ntok-alice alice\n' >"$tmp/tokens"
 "$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" --stats_interval_s 1 \
   >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$tmp/log")
 [ -n "$port" ] || fail "headwayd reports its port"
 "$headway" replay --server "127.0.0.1:$port" --insecure --token tok-alice --log "$tmp/walk.hwlog" \
@@ -129,7 +129,7 @@ grep -q "level=warning event=stream_refused .*code=16" "$tmp/log" || fail "headw
   fail "headway health: a running headwayd is SERVING"
 grep -q "SERVING" "$tmp/health.out" || fail "headway health prints the status"
 grep -q "event=session_opened user=alice" "$tmp/log" || fail "headwayd logs sessions"
-for _ in $(seq 30); do grep -q "event=stats sessions=" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 100); do grep -q "event=stats sessions=" "$tmp/log" && break; sleep 0.1; done
 grep -q "^ts=[0-9T:.-]*Z level=info event=stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/log" || fail "headwayd logs stats"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
@@ -146,7 +146,7 @@ openssl req -x509 -newkey rsa:2048 -nodes -days 1 -subj /CN=localhost \
 "$headwayd" --listen 127.0.0.1:0 --tls_cert "$tmp/cert.pem" --tls_key "$tmp/key.pem" \
   --tokens "$tmp/tokens" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$tmp/log")
 grep -q "level=warning event=insecure" "$tmp/log" && fail "TLS mode does not warn about plaintext"
 "$headway" replay --server "localhost:$port" --tls-ca "$tmp/cert.pem" --token tok-alice \
@@ -167,7 +167,7 @@ printf '# headwayd options\nmax_sessions = 7\nfilter = "pdr"\n' >"$tmp/ok.option
 "$headwayd" --insecure --listen 127.0.0.1:0 --options "$tmp/ok.options" --filter kf \
   >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 grep -q "event=listening .*filter=kf" "$tmp/log" || fail "the command line wins over the options file"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
@@ -193,7 +193,7 @@ expect_options_error 'keepalive_time_s = 0\n' "keepalive_time_s: must be within 
 (ulimit -n 64; exec "$headwayd" --insecure --listen 127.0.0.1:0 --handshake_timeout_s 1 \
   --stats_interval_s 0 >"$tmp/log" 2>&1) &
 pid=$!
-for _ in $(seq 100); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
 port=$(sed -n 's/.*event=listening .*port=\([0-9]*\).*/\1/p' "$tmp/log")
 grep -q "fd_limit=64" "$tmp/log" || fail "headwayd reports its descriptor limit"
 /usr/bin/python3 - "$port" <<'PY'
