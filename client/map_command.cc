@@ -168,9 +168,10 @@ int ImportImdf(int argc, char** argv) {
     std::printf("wrote %s: floor %d, %d x %d px, %zu walls, %zu paths\n", path.c_str(), m.floor,
                 m.image.cols, m.image.rows, m.walls.size(), m.paths.size());
   }
-  for (const io::ImdfTransition& t : v->transitions)
-    std::printf("transition: %s '%s' on floor %d at (%.1f, %.1f) m\n", t.category.c_str(),
-                t.unit_id.c_str(), t.floor, t.centre_m.x(), t.centre_m.y());
+  for (const map::FloorMap& m : v->floors)
+    for (const map::Transition& t : m.transitions)
+      std::printf("transition: %s '%s' on floor %d at (%.1f, %.1f) m\n", t.kind.c_str(),
+                  t.id.c_str(), m.floor, t.xy_m.x(), t.xy_m.y());
   return kExitOk;
 }
 

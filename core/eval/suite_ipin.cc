@@ -137,8 +137,7 @@ std::vector<int> BarometerFloors(const Trial& t) {
 }
 
 // Scores of one run at the landmarks after the first: horizontal error plus
-// the floor penalty, for the barometer's floors at the landmarks or (null)
-// the run's own.
+// the floor penalty for the floors `at` them.
 struct Scored {
   std::vector<double> horizontal_m, score_m;
 };
@@ -155,9 +154,7 @@ std::vector<int> OwnFloors(const Trial& t, const std::vector<PositionEstimate>& 
 }
 
 Scored ScoreRun(const Trial& t, const std::vector<PositionEstimate>& track,
-                const std::vector<int>* floors) {
-  const std::vector<int> own = floors ? std::vector<int>() : OwnFloors(t, track);
-  const std::vector<int>& at = floors ? *floors : own;
+                const std::vector<int>& at) {
   Scored s;
   for (size_t i = 1; i < t.marks.size(); ++i) {
     const std::optional<Eigen::Vector2d> p = EstimateAt(track, t.truth[i].t_ns);
@@ -403,9 +400,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_ble")
         plotted.emplace_back(c.name, run->track);
       table.Add(c.name, *run, &seq);
-      const Scored s = ScoreRun(t, run->track, scored_floors);
+      const std::vector<int> own = scored_floors ? std::vector<int>() : OwnFloors(t, run->track);
+      const Scored s = ScoreRun(t, run->track, scored_floors ? *scored_floors : own);
       if (!scored_floors) {
-        const std::vector<int> own = OwnFloors(t, run->track);
         own_floor_checks[c.name] += static_cast<int64_t>(own.size());
         for (size_t k = 0; k < own.size(); ++k)
           own_floor_hits[c.name] += own[k] == t.marks[k + 1].floor;
@@ -427,7 +424,8 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         if (j != i) radio::AddSurvey(surveys[j], &map);
       }
       map.Prepare();
-      const RadioFixes rf = WithRadioFixes(t.events, map, surveys[i].walk);
+      // The fixes' errors only: the run below locates the scans itself.
+      const RadioFixes rf = WithRadioFixes(t.events, map, surveys[i].walk, /*with_events=*/false);
       radio_scans += rf.scans;
       radio_fixes += rf.fixes;
       for (const auto& [fix, at] : rf.placed) {

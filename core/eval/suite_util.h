@@ -119,20 +119,22 @@ inline bool CircularMeanOver(const std::vector<int64_t>& t, const std::vector<do
 
 // A walk's events with each Wi-Fi scan replaced by the radio map's fix for
 // it (scans it cannot place are dropped), and each fix beside where the
-// survey of the same walk puts the walker then.
+// survey of the same walk puts the walker then (`with_events` false: the
+// fixes only, events left empty).
 struct RadioFixes {
   std::vector<SensorEvent> events;
   int64_t scans = 0, fixes = 0;
   std::vector<std::pair<BeaconFix, Eigen::Vector2d>> placed;  // fix, truth
 };
 inline RadioFixes WithRadioFixes(const std::vector<SensorEvent>& events, const radio::RadioMap& map,
-                                 const std::vector<radio::SurveyPoint>& walk) {
+                                 const std::vector<radio::SurveyPoint>& walk,
+                                 bool with_events = true) {
   RadioFixes out;
-  out.events.reserve(events.size());
+  if (with_events) out.events.reserve(events.size());
   for (const SensorEvent& ev : events) {
     const auto* scan = std::get_if<BeaconScan>(&ev);
     if (scan == nullptr || !radio::IsWifiScan(*scan)) {
-      out.events.push_back(ev);
+      if (with_events) out.events.push_back(ev);
       continue;
     }
     ++out.scans;
@@ -141,7 +143,7 @@ inline RadioFixes WithRadioFixes(const std::vector<SensorEvent>& events, const r
     ++out.fixes;
     if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(walk, scan->t_ns))
       out.placed.emplace_back(*fix, *at);
-    out.events.push_back(*fix);
+    if (with_events) out.events.push_back(*fix);
   }
   return out;
 }

@@ -452,8 +452,7 @@ absl::StatusOr<ImdfVenue> ImportImdf(const std::string& dir, double resolution_m
         int n = 0;
         for (const Ring& ring : u.rings)
           for (size_t k = 0; k + 1 < ring.size(); ++k, ++n) c += ring[k];
-        venue.transitions.push_back({u.id, u.category, level->ordinal, n ? c / n : c});
-        m.transitions.push_back({n ? c / n : c, u.category});
+        m.transitions.push_back({n ? c / n : c, u.category, u.id});
       }
     }
     const int placed = static_cast<int>(std::count(used.begin(), used.end(), true));

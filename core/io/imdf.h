@@ -17,18 +17,12 @@
 
 namespace headway::io {
 
-// A unit between levels (stairs, elevator, escalator, ramp) on one level.
-struct ImdfTransition {
-  std::string unit_id, category;
-  int floor = 0;  // the level's ordinal
-  Eigen::Vector2d centre_m = Eigen::Vector2d::Zero();
-};
-
 struct ImdfVenue {
   std::string name;
   double origin_lat_deg = 0, origin_lon_deg = 0;  // the local frame's origin
-  std::vector<map::FloorMap> floors;              // by ordinal, floor = ordinal
-  std::vector<ImdfTransition> transitions;
+  // By ordinal, floor = ordinal; each lists its units between levels
+  // (stairs, elevators, escalators, ramps) as transitions.
+  std::vector<map::FloorMap> floors;
   int openings = 0;            // door segments cut into unit walls
   int openings_off_walls = 0;  // door segments on no unit edge (ignored)
 };

@@ -35,6 +35,16 @@ absl::Status Number(const std::string& path, const YamlNode& n, const std::strin
   return absl::OkStatus();
 }
 
+// A list item's x and y keys, m (`missing` when either is absent).
+absl::Status ItemXy(const std::string& path, const YamlNode& item, const std::string& missing,
+                    Eigen::Vector2d* xy) {
+  const YamlNode* x = item.Find("x");
+  const YamlNode* y = item.Find("y");
+  if (!x || !y) return At(path, item, missing);
+  if (absl::Status s = Number(path, *x, "x", &xy->x()); !s.ok()) return s;
+  return Number(path, *y, "y", &xy->y());
+}
+
 absl::Status Segments(const std::string& path, const YamlNode* list, const std::string& key,
                       std::vector<Segment>* out) {
   if (list == nullptr || list->kind == YamlNode::Kind::kNull) return absl::OkStatus();
@@ -150,13 +160,11 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
       for (const YamlNode& item : b->seq) {
         MapBeacon beacon;
         const YamlNode* id = item.Find("id");
-        const YamlNode* x = item.Find("x");
-        const YamlNode* y = item.Find("y");
-        if (!id || !id->IsScalar() || !x || !y)
-          return At(path, item, "beacons: each needs id, x, y");
+        if (!id || !id->IsScalar()) return At(path, item, "beacons: each needs id, x, y");
         beacon.id = id->scalar;
-        if (absl::Status s = Number(path, *x, "x", &beacon.xy_m.x()); !s.ok()) return s;
-        if (absl::Status s = Number(path, *y, "y", &beacon.xy_m.y()); !s.ok()) return s;
+        if (absl::Status s = ItemXy(path, item, "beacons: each needs id, x, y", &beacon.xy_m);
+            !s.ok())
+          return s;
         if (const YamlNode* v = item.Find("floor")) {
           if (absl::Status s = Number(path, *v, "floor", &d); !s.ok()) return s;
           beacon.floor = static_cast<int>(d);
@@ -176,23 +184,19 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
     if (const YamlNode* t = h->Find("transitions"); t && t->kind == YamlNode::Kind::kSeq) {
       for (const YamlNode& item : t->seq) {
         Transition tr;
-        const YamlNode* x = item.Find("x");
-        const YamlNode* y = item.Find("y");
-        if (!x || !y) return At(path, item, "transitions: each needs x, y");
-        if (absl::Status s = Number(path, *x, "x", &tr.xy_m.x()); !s.ok()) return s;
-        if (absl::Status s = Number(path, *y, "y", &tr.xy_m.y()); !s.ok()) return s;
+        if (absl::Status s = ItemXy(path, item, "transitions: each needs x, y", &tr.xy_m); !s.ok())
+          return s;
         if (const YamlNode* k = item.Find("kind"); k && k->IsScalar()) tr.kind = k->scalar;
+        if (const YamlNode* i = item.Find("id"); i && i->IsScalar()) tr.id = i->scalar;
         m.transitions.push_back(tr);
       }
     }
     if (const YamlNode* p = h->Find("initial_poses"); p && p->kind == YamlNode::Kind::kSeq) {
       for (const YamlNode& item : p->seq) {
         InitialPoseHint hint;
-        const YamlNode* x = item.Find("x");
-        const YamlNode* y = item.Find("y");
-        if (!x || !y) return At(path, item, "initial_poses: each needs x, y");
-        if (absl::Status s = Number(path, *x, "x", &hint.xy_m.x()); !s.ok()) return s;
-        if (absl::Status s = Number(path, *y, "y", &hint.xy_m.y()); !s.ok()) return s;
+        if (absl::Status s = ItemXy(path, item, "initial_poses: each needs x, y", &hint.xy_m);
+            !s.ok())
+          return s;
         if (const YamlNode* v = item.Find("radius_m")) {
           if (absl::Status s = Number(path, *v, "radius_m", &hint.radius_m); !s.ok()) return s;
         }
@@ -250,6 +254,7 @@ absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write
   for (const Transition& t : m.transitions) {
     absl::StrAppend(&out, absl::StrFormat("    - x: %g\n      y: %g\n", t.xy_m.x(), t.xy_m.y()));
     if (!t.kind.empty()) absl::StrAppend(&out, "      kind: ", t.kind, "\n");
+    if (!t.id.empty()) absl::StrAppend(&out, "      id: ", t.id, "\n");
   }
   absl::StrAppend(&out, "  initial_poses:", m.initial_poses.empty() ? " []\n" : "\n");
   for (const InitialPoseHint& h : m.initial_poses) {

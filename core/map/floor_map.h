@@ -33,6 +33,7 @@ struct InitialPoseHint {
 struct Transition {
   Eigen::Vector2d xy_m = Eigen::Vector2d::Zero();
   std::string kind;  // free text (IMDF's unit category)
+  std::string id;    // optional (IMDF's unit id)
 };
 
 struct FloorMap {

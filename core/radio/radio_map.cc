@@ -70,6 +70,7 @@ RadioMap::Signature RadioMap::Fresh(const BeaconScan& scan,
 void RadioMap::Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor) {
   Signature sig = Fresh(scan, &ids_);
   if (sig.empty()) return;
+  single_floor_ = single_floor_ && (prints_.empty() || prints_.front().floor == floor);
   prints_.push_back({xy_m, floor, std::move(sig)});
 }
 
@@ -237,11 +238,6 @@ void RadioMap::Prepare() {
   }
 }
 
-bool RadioMap::single_floor() const {
-  return std::all_of(prints_.begin(), prints_.end(),
-                     [&](const Print& p) { return p.floor == prints_.front().floor; });
-}
-
 size_t RadioMap::modelled_access_points() const {
   return static_cast<size_t>(
       std::count_if(models_.begin(), models_.end(), [](const PathLoss& m) { return m.ok; }));
@@ -389,6 +385,8 @@ absl::StatusOr<RadioMap> RadioMap::Load(const std::string& path, RadioMapSetting
                            [](const auto& a, const auto& b) { return a.first == b.first; }) !=
         out.signature.end())
       return bad(where + "an access point twice");
+    map.single_floor_ =
+        map.single_floor_ && (map.prints_.empty() || map.prints_.front().floor == out.floor);
     map.prints_.push_back(std::move(out));
   }
   map.Prepare();

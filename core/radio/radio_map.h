@@ -50,7 +50,7 @@ class RadioMap {
   void Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor);
   size_t size() const { return prints_.size(); }
   // Every survey scan on one floor (or none).
-  bool single_floor() const;
+  bool single_floor() const { return single_floor_; }
   size_t access_points() const { return ids_.size(); }
 
   // Fits what the estimator needs from the survey (the path-loss models;
@@ -107,6 +107,7 @@ class RadioMap {
   RadioMapSettings s_;
   absl::flat_hash_map<std::string, uint32_t> ids_;
   std::vector<Print> prints_;
+  bool single_floor_ = true;      // kept by Add and Load
   std::vector<PathLoss> models_;  // by access point index (empty: not prepared)
   // The survey's extent per floor: where a path-loss fix may lie.
   absl::flat_hash_map<int, std::pair<Eigen::Vector2d, Eigen::Vector2d>> extent_;

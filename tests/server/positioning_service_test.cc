@@ -58,7 +58,7 @@ TEST_F(PositioningServiceTest, AVenuesLevelsAreServedTogether) {
     m.id = id;
     m.floor = floor;
     m.venue = "office-venue";
-    m.transitions = {{Eigen::Vector2d(10, 10), "stairs"}};
+    m.transitions = {{Eigen::Vector2d(10, 10), "stairs", "S1"}};
     return m;
   };
   Stop();

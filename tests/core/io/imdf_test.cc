@@ -60,20 +60,18 @@ TEST(ImdfTest, LevelsBecomeFloorsWithDoorsInTheirWalls) {
   for (const map::Segment& p : ground.paths) {
     EXPECT_TRUE(ground.IsFree((p.a + p.b) / 2)) << p.a.transpose() << " " << p.b.transpose();
   }
-  // The stairs on both levels, where they are.
-  ASSERT_EQ(v->transitions.size(), 2u);
-  EXPECT_EQ(v->transitions[0].category, "stairs");
-  EXPECT_EQ(v->transitions[0].floor, 0);
-  EXPECT_NEAR((v->transitions[0].centre_m - Eigen::Vector2d(18, 7)).norm(), 0.0, 0.05);
-  EXPECT_EQ(v->transitions[1].floor, 1);
-  EXPECT_NEAR((v->transitions[1].centre_m - Eigen::Vector2d(18, 5)).norm(), 0.0, 0.05);
-  // Each level's map is one of the venue's levels and lists its own stairs.
+  // Each level's map is one of the venue's levels and lists its own stairs,
+  // where they are.
   for (const map::FloorMap& level : v->floors) {
     EXPECT_FALSE(level.venue.empty());
     EXPECT_EQ(level.venue, v->floors.front().venue);
     ASSERT_EQ(level.transitions.size(), 1u) << level.id;
     EXPECT_EQ(level.transitions[0].kind, "stairs");
+    EXPECT_FALSE(level.transitions[0].id.empty());
   }
+  EXPECT_EQ(v->floors[0].floor, 0);
+  EXPECT_NEAR((v->floors[0].transitions[0].xy_m - Eigen::Vector2d(18, 7)).norm(), 0.0, 0.05);
+  EXPECT_EQ(v->floors[1].floor, 1);
   EXPECT_NEAR((v->floors[1].transitions[0].xy_m - Eigen::Vector2d(18, 5)).norm(), 0.0, 0.05);
 }
 

@@ -162,7 +162,8 @@ TEST(FloorMapTest, AVenuesLevelKeepsItsVenueAndTransitions) {
   level.id = "hq_L1";
   level.floor = 1;
   level.venue = "hq";
-  level.transitions = {{Eigen::Vector2d(18, 7), "stairs"}, {Eigen::Vector2d(30.5, 12), ""}};
+  level.transitions = {{Eigen::Vector2d(18, 7), "stairs", "U1-stairs"},
+                       {Eigen::Vector2d(30.5, 12), "", ""}};
   ASSERT_TRUE(SaveFloorMap(level, dir + "/hq_L1.yaml", true).ok());
   auto m = LoadFloorMap(dir + "/hq_L1.yaml");
   ASSERT_TRUE(m.ok()) << m.status();
@@ -170,6 +171,7 @@ TEST(FloorMapTest, AVenuesLevelKeepsItsVenueAndTransitions) {
   EXPECT_EQ(m->floor, 1);
   ASSERT_EQ(m->transitions.size(), 2u);
   EXPECT_EQ(m->transitions[0].kind, "stairs");
+  EXPECT_EQ(m->transitions[0].id, "U1-stairs");
   EXPECT_EQ(m->transitions[0].xy_m, Eigen::Vector2d(18, 7));
   EXPECT_EQ(m->transitions[1].kind, "");
   EXPECT_EQ(m->transitions[1].xy_m, Eigen::Vector2d(30.5, 12));
