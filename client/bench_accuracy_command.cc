@@ -24,6 +24,9 @@ ABSL_FLAG(int64_t, bench_accuracy_seeds, headway::eval::AccuracyOptions().sim_se
 ABSL_FLAG(int64_t, bench_accuracy_first_seed,
           static_cast<int64_t>(headway::eval::AccuracyOptions().first_seed),
           "suite sim: seed of the first walk");
+ABSL_FLAG(int64_t, bench_accuracy_filter_seeds, headway::eval::AccuracyOptions().filter_seeds,
+          "suite sim: runs of each filter per walk, with filter seeds 1..N (one run's figure\n"
+          "moves by metres with the particles' random draws alone; the figures pool the runs)");
 ABSL_FLAG(double, bench_accuracy_duration, headway::eval::AccuracyOptions().sim_duration_s,
           "suite sim: walk duration, seconds");
 ABSL_FLAG(std::string, bench_accuracy_mode_model, headway::eval::AccuracyOptions().mode_model_path,
@@ -154,6 +157,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.radio_settings.estimator = absl::GetFlag(FLAGS_bench_accuracy_radio_estimator);
   o.ablations = absl::GetFlag(FLAGS_bench_accuracy_ablations);
   o.sim_seeds = static_cast<int>(seeds);
+  o.filter_seeds = static_cast<int>(
+      std::clamp<int64_t>(absl::GetFlag(FLAGS_bench_accuracy_filter_seeds), -1, 1000));
   o.walking_direction.axis_steps = static_cast<int>(std::clamp<int64_t>(axis_steps, 0, 100));
   o.filters = absl::StrSplit(filters, ',', absl::SkipEmpty());
   o.first_seed = static_cast<uint64_t>(first_seed);

@@ -51,6 +51,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("walking direction: ", wd);
     return false;
   }
+  if (filter_seeds < 1 || filter_seeds > 100) {
+    *error = "filter_seeds must be in [1, 100]";
+    return false;
+  }
   if (sim_seeds < 1 || sim_seeds > 1000) {
     *error = "sim_seeds must be in [1, 1000]";
     return false;

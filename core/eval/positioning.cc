@@ -102,7 +102,8 @@ absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& wo) {
   sim::SimEvent e;
   while (sim.Next(&e)) {
     if (const auto* p = std::get_if<PoseTruth>(&e)) {
-      walk.truth.push_back({p->t_ns, p->position_m.x(), p->position_m.y(), 0});
+      walk.truth.push_back({p->t_ns, p->position_m.x(), p->position_m.y(), p->walking_heading_rad});
+      walk.truth_modes.push_back(p->mode);
     } else if (const auto* st = std::get_if<StepTruth>(&e)) {
       walk.walked_m += st->length_m;
       ++walk.truth_steps;

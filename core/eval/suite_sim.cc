@@ -1,6 +1,58 @@
 #include "core/eval/suite_util.h"
 
 namespace headway::eval::suite {
+namespace {
+
+// A run's walking heading and step lengths against the truth, per true
+// carrying mode: the mean heading error (a wrong eq. (14) offset shows
+// here), its RMS, and estimated / walked distance between estimates.
+struct ModeFigures {
+  std::map<std::string, std::vector<double>> heading_error_deg;
+  std::map<std::string, double> walked_m, estimated_m;
+
+  void Add(const SimWalk& walk, const PositioningRun& run) {
+    size_t last = walk.truth.size();
+    for (const PositionEstimate& p : run.track) {
+      auto it = std::lower_bound(walk.truth.begin(), walk.truth.end(), p.t_ns,
+                                 [](const TrackPoint& t, int64_t v) { return t.t_ns < v; });
+      if (it == walk.truth.end()) continue;
+      const size_t i = static_cast<size_t>(it - walk.truth.begin());
+      const std::string mode(CarryingModeName(walk.truth_modes[i]));
+      heading_error_deg[mode].push_back(WrapPi(p.heading_rad - it->heading_rad) * kDegPerRad);
+      if (last < i) {
+        for (size_t k = last + 1; k <= i; ++k) {
+          walked_m[mode] += std::hypot(walk.truth[k].x_m - walk.truth[k - 1].x_m,
+                                       walk.truth[k].y_m - walk.truth[k - 1].y_m);
+        }
+        estimated_m[mode] += p.step_length_m;
+      }
+      last = i;
+    }
+  }
+  void Add(const ModeFigures& o) {
+    for (const auto& [m, e] : o.heading_error_deg)
+      heading_error_deg[m].insert(heading_error_deg[m].end(), e.begin(), e.end());
+    for (const auto& [m, d] : o.walked_m) walked_m[m] += d;
+    for (const auto& [m, d] : o.estimated_m) estimated_m[m] += d;
+  }
+  void Write(Struct* filter) const {
+    for (const auto& [mode, e] : heading_error_deg) {
+      double sum = 0, sq = 0;
+      for (double v : e) {
+        sum += v;
+        sq += v * v;
+      }
+      Struct* m = Child(Child(filter, "per_mode"), mode);
+      Set(m, "heading_error_mean_deg", e.empty() ? 0.0 : sum / e.size());
+      Set(m, "heading_rmse_deg", e.empty() ? 0.0 : std::sqrt(sq / e.size()));
+      const auto w = walked_m.find(mode), est = estimated_m.find(mode);
+      if (w != walked_m.end() && w->second > 0 && est != estimated_m.end())
+        Set(m, "step_length_ratio", est->second / w->second);
+    }
+  }
+};
+
+}  // namespace
 
 absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   Struct result;
@@ -15,6 +67,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   if (!modes.ok()) return modes.status();
   const filter::MapContext map_context(sim::OfficeFloorMap());
   FilterTable table;
+  std::map<std::string, ModeFigures> mode_figures;
   for (int k = 0; k < o.sim_seeds; ++k) {
     sim::SimOptions so;
     so.seed = o.first_seed + k;
@@ -104,12 +157,31 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
       in.events = &walk->events;
       in.truth = &walk->truth;
       in.feed = feed;
-      absl::StatusOr<PositioningRun> run = RunPositioning(in, map_context, &*modes, c, walk->user);
-      if (!run.ok()) return run.status();
-      table.Add(c.name, *run, &seq);
+      // The filter seeds' runs; PDR and KF draw nothing, so one run stands
+      // for all.
+      const bool random =
+          c.options.filter == FilterKind::kMpf || c.options.filter == FilterKind::kOpf;
+      std::vector<PositioningRun> runs;
+      for (int fs = 1; fs <= (random ? o.filter_seeds : 1); ++fs) {
+        FilterConfig seeded = c;
+        seeded.options.seed = static_cast<uint64_t>(fs);
+        absl::StatusOr<PositioningRun> run =
+            RunPositioning(in, map_context, &*modes, seeded, walk->user);
+        if (!run.ok()) return run.status();
+        runs.push_back(*std::move(run));
+      }
+      std::vector<const PositioningRun*> pointers;
+      ModeFigures figures;
+      for (const PositioningRun& r : runs) {
+        pointers.push_back(&r);
+        figures.Add(*walk, r);
+      }
+      table.AddRuns(c.name, pointers, &seq);
+      figures.Write(Child(Child(&seq, "filters"), c.name));
+      mode_figures[c.name].Add(figures);
       if (c.name.find('-') != std::string::npos) continue;  // ablations: numbers only
       PlotSeries est{c.name, PlotColor(color++), {}, false};
-      for (const PositionEstimate& p : run->track) est.points.emplace_back(p.x_m, p.y_m);
+      for (const PositionEstimate& p : runs.front().track) est.points.emplace_back(p.x_m, p.y_m);
       tracks.DrawSeries(est);
     }
     if (!o.plots_dir.empty()) {
@@ -140,6 +212,8 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   }
   SetStats(Child(summary, "beacon_fix_error"), "", ComputeErrorStats(fix_err_all), "m");
   table.Write(summary);
+  Set(summary, "filter_seeds", o.filter_seeds);
+  for (const auto& [name, f] : mode_figures) f.Write(Child(Child(summary, "filters"), name));
   if (!o.plots_dir.empty()) {
     absl::Status st =
         WriteCdfPlot((fs::path(o.plots_dir) / "sim_position_error_cdf.png").string(),

@@ -169,29 +169,49 @@ inline absl::Status MaybePlotDir(const AccuracyOptions& o) {
 }
 
 // Positioning errors per filter configuration, pooled over sequences, with
-// each sequence's p67 and p95 kept for the spread across sequences.
+// each sequence's p67 and p95 kept for the spread across sequences. A
+// sequence may be run several times with different filter seeds (the
+// particles' random draws): its figures pool the runs, and the summary
+// also gives the spread of the pooled p67 / p95 across the seeds.
 class FilterTable {
  public:
   void Add(const std::string& name, const PositioningRun& run, Struct* sequence) {
-    const ErrorStats e = ComputeErrorStats(run.errors_m);
+    AddRuns(name, {&run}, sequence);
+  }
+  void AddRuns(const std::string& name, const std::vector<const PositioningRun*>& runs,
+               Struct* sequence) {
+    const PositioningRun& first = *runs.front();
+    std::vector<double> errors;
+    int64_t recoveries = 0;
+    Entry& entry = entries_[name];
+    entry.by_seed.resize(std::max(entry.by_seed.size(), runs.size()));
+    for (size_t k = 0; k < runs.size(); ++k) {
+      const PositioningRun& r = *runs[k];
+      errors.insert(errors.end(), r.errors_m.begin(), r.errors_m.end());
+      entry.by_seed[k].insert(entry.by_seed[k].end(), r.errors_m.begin(), r.errors_m.end());
+      recoveries += r.stats.filter.recoveries;
+      entry.steps += r.stats.steps;
+      ++entry.runs;
+      entry.runs_over_5m += ComputeErrorStats(r.errors_m).p67 > 5.0;
+    }
+    const ErrorStats e = ComputeErrorStats(errors);
     Struct* f = Child(Child(sequence, "filters"), name);
     SetStats(f, "", e, "m");
-    Set(f, "recoveries", static_cast<double>(run.stats.filter.recoveries));
-    Set(f, "estimates", static_cast<double>(run.track.size()));
-    Set(f, "mode_changes", static_cast<double>(run.stats.mode_changes));
-    Set(f, "mode_offsets", static_cast<double>(run.stats.mode_offsets));
-    if (run.stats.pressure_samples > 0) {
-      Set(f, "floor_changes", static_cast<double>(run.stats.floor_changes));
-      Set(f, "stair_steps", static_cast<double>(run.stats.stair_steps));
+    Set(f, "recoveries", static_cast<double>(recoveries) / runs.size());
+    Set(f, "estimates", static_cast<double>(first.track.size()));
+    Set(f, "mode_changes", static_cast<double>(first.stats.mode_changes));
+    Set(f, "mode_offsets", static_cast<double>(first.stats.mode_offsets));
+    if (runs.size() > 1) Set(f, "filter_seeds", static_cast<double>(runs.size()));
+    if (first.stats.pressure_samples > 0) {
+      Set(f, "floor_changes", static_cast<double>(first.stats.floor_changes));
+      Set(f, "stair_steps", static_cast<double>(first.stats.stair_steps));
     }
-    if (run.stats.pressure_refused > 0)
-      Set(f, "pressure_refused", static_cast<double>(run.stats.pressure_refused));
-    Entry& entry = entries_[name];
-    entry.errors.insert(entry.errors.end(), run.errors_m.begin(), run.errors_m.end());
+    if (first.stats.pressure_refused > 0)
+      Set(f, "pressure_refused", static_cast<double>(first.stats.pressure_refused));
+    entry.errors.insert(entry.errors.end(), errors.begin(), errors.end());
     entry.p67.push_back(e.p67);
     entry.p95.push_back(e.p95);
-    entry.recoveries += run.stats.filter.recoveries;
-    entry.steps += run.stats.steps;
+    entry.recoveries += recoveries;
   }
   void Write(Struct* summary) const {
     for (const auto& [name, entry] : entries_) {
@@ -207,6 +227,24 @@ class FilterTable {
       Set(f, "recoveries", static_cast<double>(entry.recoveries));
       Set(f, "recoveries_per_1000_steps",
           entry.steps ? 1000.0 * entry.recoveries / entry.steps : 0.0);
+      Set(f, "runs_p67_over_5m_fraction",
+          entry.runs ? static_cast<double>(entry.runs_over_5m) / entry.runs : 0.0);
+      if (entry.by_seed.size() > 1) {
+        std::vector<double> seed_p67, seed_p95;
+        for (const std::vector<double>& e : entry.by_seed) {
+          const ErrorStats st = ComputeErrorStats(e);
+          seed_p67.push_back(st.p67);
+          seed_p95.push_back(st.p95);
+        }
+        const ErrorStats a = ComputeErrorStats(seed_p67), b = ComputeErrorStats(seed_p95);
+        Set(f, "filter_seeds", static_cast<double>(entry.by_seed.size()));
+        Set(f, "filter_seed_p67_min_m", *std::min_element(seed_p67.begin(), seed_p67.end()));
+        Set(f, "filter_seed_p67_median_m", a.p50);
+        Set(f, "filter_seed_p67_max_m", a.max);
+        Set(f, "filter_seed_p95_min_m", *std::min_element(seed_p95.begin(), seed_p95.end()));
+        Set(f, "filter_seed_p95_median_m", b.p50);
+        Set(f, "filter_seed_p95_max_m", b.max);
+      }
     }
   }
   std::vector<PlotSeries> Cdfs(const std::vector<std::string>& names) const {
@@ -225,7 +263,8 @@ class FilterTable {
  private:
   struct Entry {
     std::vector<double> errors, p67, p95;
-    int64_t recoveries = 0, steps = 0;
+    std::vector<std::vector<double>> by_seed;  // errors of the k-th filter seed's runs
+    int64_t recoveries = 0, steps = 0, runs = 0, runs_over_5m = 0;
   };
   std::map<std::string, Entry> entries_;
 };

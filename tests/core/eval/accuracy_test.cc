@@ -35,10 +35,41 @@ TEST(AccuracyTest, SimSuiteReportsStableKeysAndPlots) {
   o.suite = "sim";
   o.sim_seeds = 2;
   o.sim_duration_s = 60;
+  o.filter_seeds = 3;
+  o.filters = {"mpf", "pdr"};
   o.plots_dir = ::headway::testing::ScratchDir();
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(r->fields().at("suite").string_value(), "sim");
+  // The MPF ran each walk with three filter seeds; the pooled p67 lies in
+  // the seeds' spread. PDR draws nothing: one run, no spread.
+  const double lo = Num(*r, {"summary", "filters", "mpf", "filter_seed_p67_min_m"});
+  const double hi = Num(*r, {"summary", "filters", "mpf", "filter_seed_p67_max_m"});
+  EXPECT_EQ(Num(*r, {"summary", "filters", "mpf", "filter_seeds"}), 3);
+  EXPECT_LE(lo, hi);
+  EXPECT_GE(Num(*r, {"summary", "filters", "mpf", "p67_m"}), lo - 1e-9);
+  EXPECT_LE(Num(*r, {"summary", "filters", "mpf", "p67_m"}), hi + 1e-9);
+  EXPECT_EQ(r->fields()
+                .at("summary")
+                .struct_value()
+                .fields()
+                .at("filters")
+                .struct_value()
+                .fields()
+                .at("pdr")
+                .struct_value()
+                .fields()
+                .count("filter_seeds"),
+            0u);
+  // Per true carrying mode: the walking heading and step lengths. A 60 s
+  // walk is all handheld; the heading is within tens of degrees there.
+  EXPECT_LT(std::abs(Num(*r, {"summary", "filters", "pdr", "per_mode", "handheld",
+                              "heading_error_mean_deg"})),
+            30);
+  EXPECT_GT(Num(*r, {"summary", "filters", "pdr", "per_mode", "handheld", "step_length_ratio"}),
+            0.7);
+  EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "per_mode", "handheld", "step_length_ratio"}),
+            1.3);
   EXPECT_EQ(r->fields().at("sequences").list_value().values_size(), 2);
   EXPECT_EQ(Num(*r, {"summary", "sequences"}), 2);
   EXPECT_GT(Num(*r, {"summary", "beacon_fix_error", "n"}), 100);
