@@ -25,8 +25,9 @@ ABSL_FLAG(int64_t, bench_accuracy_first_seed,
           static_cast<int64_t>(headway::eval::AccuracyOptions().first_seed),
           "suite sim: seed of the first walk");
 ABSL_FLAG(int64_t, bench_accuracy_filter_seeds, headway::eval::AccuracyOptions().filter_seeds,
-          "suite sim: runs of each filter per walk, with filter seeds 1..N (one run's figure\n"
-          "moves by metres with the particles' random draws alone; the figures pool the runs)");
+          "suites sim, ilc, ipin: runs of the MPF and OPF per sequence, with filter seeds 1..N\n"
+          "(one run's figure moves by metres with the particles' random draws alone; the figures\n"
+          "pool the runs)");
 ABSL_FLAG(double, bench_accuracy_duration, headway::eval::AccuracyOptions().sim_duration_s,
           "suite sim: walk duration, seconds");
 ABSL_FLAG(std::string, bench_accuracy_mode_model, headway::eval::AccuracyOptions().mode_model_path,

@@ -25,9 +25,10 @@ struct AccuracyOptions {
   // Suite sim: walks of sim_duration_s for seeds first_seed ...
   uint64_t first_seed = 1;
   int sim_seeds = 10;
-  // Suite sim: each filter runs every walk this many times, with filter
-  // seeds 1..filter_seeds (the particles' random draws). One run's figure
-  // moves by metres with the seed alone; the figures pool the runs.
+  // Suites sim, ilc, ipin: the MPF and OPF run every sequence this many
+  // times, with filter seeds 1..filter_seeds (the particles' random draws).
+  // One run's figure moves by metres with the seed alone; the figures pool
+  // the runs.
   int filter_seeds = 5;
   double sim_duration_s = 900.0;
   // Carrying-mode model; empty = the shipped one.

@@ -192,10 +192,11 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         UserState phone_calibrated;
         phone_calibrated.mag_calibration = calib::MagCalibration{};
         for (const FilterConfig& c : configs) {
-          absl::StatusOr<PositioningRun> prun =
-              RunPositioning(in, *map_context, &*modes, c, phone_calibrated);
-          if (!prun.ok()) return prun.status();
-          table.Add(c.name, *prun, &seq);
+          absl::StatusOr<std::vector<PositioningRun>> runs =
+              RunSeeds(in, *map_context, &*modes, c, phone_calibrated, o.filter_seeds);
+          if (!runs.ok()) return runs.status();
+          table.AddRuns(c.name, Pointers(*runs), &seq);
+          const PositioningRun* prun = &runs->front();
           if (c.name == "mpf") {
             PlotSeries est{absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
                            PlotColor(color++),
@@ -221,10 +222,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           PositioningInput with_radio = in;
           with_radio.events = &rf.events;
           const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
-          absl::StatusOr<PositioningRun> prun =
-              RunPositioning(with_radio, *map_context, &*modes, mpf, phone_calibrated);
-          if (!prun.ok()) return prun.status();
-          table.Add(mpf.name, *prun, &seq);
+          absl::StatusOr<std::vector<PositioningRun>> runs =
+              RunSeeds(with_radio, *map_context, &*modes, mpf, phone_calibrated, o.filter_seeds);
+          if (!runs.ok()) return runs.status();
+          table.AddRuns(mpf.name, Pointers(*runs), &seq);
         }
       }
       Set(&seq, "name", trace.stem().string());

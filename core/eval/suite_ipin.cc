@@ -394,24 +394,28 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     auto run_one = [&](const FilterConfig& c, const PositioningInput& input,
                        const filter::MapContext& context,
                        const std::vector<int>* scored_floors) -> absl::Status {
-      absl::StatusOr<PositioningRun> run =
-          RunPositioning(input, context, &*modes, c, phone_calibrated);
-      if (!run.ok()) return run.status();
+      absl::StatusOr<std::vector<PositioningRun>> runs =
+          RunSeeds(input, context, &*modes, c, phone_calibrated, o.filter_seeds);
+      if (!runs.ok()) return runs.status();
       if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_ble")
-        plotted.emplace_back(c.name, run->track);
-      table.Add(c.name, *run, &seq);
-      const std::vector<int> own = scored_floors ? std::vector<int>() : OwnFloors(t, run->track);
-      const Scored s = ScoreRun(t, run->track, scored_floors ? *scored_floors : own);
-      if (!scored_floors) {
-        own_floor_checks[c.name] += static_cast<int64_t>(own.size());
-        for (size_t k = 0; k < own.size(); ++k)
-          own_floor_hits[c.name] += own[k] == t.marks[k + 1].floor;
+        plotted.emplace_back(c.name, runs->front().track);
+      table.AddRuns(c.name, Pointers(*runs), &seq);
+      std::vector<double> trial_scores;
+      for (const PositioningRun& run : *runs) {
+        const std::vector<int> own = scored_floors ? std::vector<int>() : OwnFloors(t, run.track);
+        const Scored s = ScoreRun(t, run.track, scored_floors ? *scored_floors : own);
+        if (!scored_floors) {
+          own_floor_checks[c.name] += static_cast<int64_t>(own.size());
+          for (size_t k = 0; k < own.size(); ++k)
+            own_floor_hits[c.name] += own[k] == t.marks[k + 1].floor;
+        }
+        trial_scores.insert(trial_scores.end(), s.score_m.begin(), s.score_m.end());
       }
       Struct* f = Child(Child(&seq, "filters"), c.name);
       // No estimate at all scores nothing (not 0 m).
-      if (!s.score_m.empty()) Set(f, "competition_score_m", ComputeErrorStats(s.score_m).p75);
+      if (!trial_scores.empty()) Set(f, "competition_score_m", ComputeErrorStats(trial_scores).p75);
       std::vector<double>& pooled = scores[c.name];
-      pooled.insert(pooled.end(), s.score_m.begin(), s.score_m.end());
+      pooled.insert(pooled.end(), trial_scores.begin(), trial_scores.end());
       return absl::OkStatus();
     };
     for (const FilterConfig& c : *filter_configs) {

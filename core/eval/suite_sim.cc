@@ -157,25 +157,13 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
       in.events = &walk->events;
       in.truth = &walk->truth;
       in.feed = feed;
-      // The filter seeds' runs; PDR and KF draw nothing, so one run stands
-      // for all.
-      const bool random =
-          c.options.filter == FilterKind::kMpf || c.options.filter == FilterKind::kOpf;
-      std::vector<PositioningRun> runs;
-      for (int fs = 1; fs <= (random ? o.filter_seeds : 1); ++fs) {
-        FilterConfig seeded = c;
-        seeded.options.seed = static_cast<uint64_t>(fs);
-        absl::StatusOr<PositioningRun> run =
-            RunPositioning(in, map_context, &*modes, seeded, walk->user);
-        if (!run.ok()) return run.status();
-        runs.push_back(*std::move(run));
-      }
-      std::vector<const PositioningRun*> pointers;
+      absl::StatusOr<std::vector<PositioningRun>> seeded =
+          RunSeeds(in, map_context, &*modes, c, walk->user, o.filter_seeds);
+      if (!seeded.ok()) return seeded.status();
+      const std::vector<PositioningRun>& runs = *seeded;
+      const std::vector<const PositioningRun*> pointers = Pointers(runs);
       ModeFigures figures;
-      for (const PositioningRun& r : runs) {
-        pointers.push_back(&r);
-        figures.Add(*walk, r);
-      }
+      for (const PositioningRun& r : runs) figures.Add(*walk, r);
       table.AddRuns(c.name, pointers, &seq);
       figures.Write(Child(Child(&seq, "filters"), c.name));
       mode_figures[c.name].Add(figures);

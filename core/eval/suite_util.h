@@ -269,6 +269,31 @@ class FilterTable {
   std::map<std::string, Entry> entries_;
 };
 
+// A configuration's runs with filter seeds 1..filter_seeds (one run for
+// the filters that draw nothing: KF and PDR).
+inline absl::StatusOr<std::vector<PositioningRun>> RunSeeds(const PositioningInput& in,
+                                                            const filter::MapContext& map,
+                                                            const CarryingModeClassifier* modes,
+                                                            const FilterConfig& c,
+                                                            const UserState& user, int seeds) {
+  const bool random = c.options.filter == FilterKind::kMpf || c.options.filter == FilterKind::kOpf;
+  std::vector<PositioningRun> runs;
+  for (int k = 1; k <= (random ? seeds : 1); ++k) {
+    FilterConfig seeded = c;
+    seeded.options.seed = static_cast<uint64_t>(k);
+    absl::StatusOr<PositioningRun> run = RunPositioning(in, map, modes, seeded, user);
+    if (!run.ok()) return run.status();
+    runs.push_back(*std::move(run));
+  }
+  return runs;
+}
+
+inline std::vector<const PositioningRun*> Pointers(const std::vector<PositioningRun>& runs) {
+  std::vector<const PositioningRun*> out;
+  for (const PositioningRun& r : runs) out.push_back(&r);
+  return out;
+}
+
 inline absl::StatusOr<std::vector<FilterConfig>> SuiteFilters(const AccuracyOptions& o) {
   absl::StatusOr<std::vector<FilterConfig>> configs = StandardFilters(o.filters);
   if (!configs.ok()) return configs.status();
