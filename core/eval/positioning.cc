@@ -37,6 +37,8 @@ std::vector<FilterConfig> MpfAblations() {
   add("mpf-no-handheld-reference",
       [](PipelineOptions& o) { o.mode_change.handheld_reference = false; });
   add("mpf-no-mag-gyro-pairs", [](PipelineOptions& o) { o.online_mag.pair_weight = 0; });
+  add("mpf-no-tilt-jump", [](PipelineOptions& o) { o.mode_change.tilt_jump = false; });
+  add("mpf-two-steps-after", [](PipelineOptions& o) { o.mode_change.after_steps = 2; });
   // Measured, and off by default (they did not earn their place).
   add("mpf-with-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = true; });
   add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading.feedback = true; });

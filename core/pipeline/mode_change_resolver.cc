@@ -1,5 +1,6 @@
 #include "core/pipeline/mode_change_resolver.h"
 
+#include <algorithm>
 #include <cmath>
 #include <optional>
 #include <vector>
@@ -14,6 +15,8 @@ bool ModeChangeOptions::IsValid(std::string* error) const {
     *error = "confirm_windows must be >= 1";
   } else if (!(lookback_s > 0 && settle_s >= 0)) {
     *error = "lookback_s must be > 0 and settle_s >= 0";
+  } else if (!(after_steps >= 1 && after_steps <= 8)) {
+    *error = "after_steps must be in [1, 8]";
   } else if (!(memory_s >= 0)) {
     *error = "memory_s must be >= 0";
   } else {
@@ -31,11 +34,33 @@ void ModeChangeResolver::OnModeChange(CarryingMode from, CarryingMode to, int64_
   change_t_ns_ = t_ns;
 }
 
+namespace {
+// Angle between two device-frame up vectors; 0 when either is unknown.
+double TiltBetween(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
+  if (a.isZero() || b.isZero()) return 0;
+  return std::acos(std::clamp(static_cast<double>(a.normalized().dot(b.normalized())), -1.0, 1.0));
+}
+}  // namespace
+
+bool ModeChangeResolver::Departs(const StepRecord& step, const StepRecord& two_back) const {
+  // Against the step before last: a swinging phone alternates left and
+  // right of the path from step to step.
+  return std::abs(WrapPi(step.base_rad - two_back.base_rad)) > o_.jump_rad ||
+         (o_.tilt_jump && TiltBetween(step.gravity_device, two_back.gravity_device) > o_.jump_rad);
+}
+
 void ModeChangeResolver::BeforeStep(int64_t t_ns, double base_rad,
+                                    const Eigen::Vector3f& gravity_device,
                                     const filter::PositionFilter& filter) {
-  if (!o_.compensation || !recognising_ || history_.empty() ||
-      !(std::abs(WrapPi(base_rad - history_.back().base_rad)) > o_.jump_rad))
-    return;
+  if (!o_.compensation || !recognising_ || history_.size() < 2) return;
+  StepRecord now{};
+  now.base_rad = base_rad;
+  now.gravity_device = gravity_device;
+  const size_t n = history_.size();
+  // Kept at the first step of a run of departing steps: where a change (or
+  // a turn) starts; the steps that follow it are the same event.
+  if (!Departs(now, history_[n - 2])) return;
+  if (n >= 3 && Departs(history_[n - 1], history_[n - 3])) return;
   StateWriter w;
   filter.SaveState(&w);
   checkpoints_.push_back({t_ns, w.Take()});
@@ -80,23 +105,66 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     }
   }
   if (jump < 0) jump = biggest;
+  if (o_.tilt_jump) {
+    // Where the phone moved to its new place: the largest change of the
+    // device-frame up vector between the two steps before and the two from.
+    int tilt_at = -1;
+    double tilt_best = 0;
+    for (int j = 4; j < n - 2; ++j) {
+      if (history_[j].t_ns < from_ns) continue;
+      const Eigen::Vector3f before =
+          history_[j - 2].gravity_device + history_[j - 1].gravity_device;
+      const Eigen::Vector3f after = history_[j].gravity_device + history_[j + 1].gravity_device;
+      const double t = TiltBetween(before, after);
+      if (t > tilt_best) {
+        tilt_best = t;
+        tilt_at = j;
+      }
+    }
+    if (tilt_at >= 0 && tilt_best > o_.jump_rad) jump = tilt_at;
+  }
   if (jump < 0) return out;
-  // Eq. (14): theta_before from the four steps before the jump (the three
-  // that agree best), theta_after from the first two steps once the phone
-  // has settled (settle_s after the jump; later steps may be a turn).
+  // The phone starts to move a step or two before the largest change: the
+  // change starts where the filter's state was kept, if that is one of them.
+  for (const Checkpoint& c : checkpoints_) {
+    for (int j = std::max(4, jump - 2); j < jump; ++j) {
+      if (history_[j].t_ns == c.t_ns) {
+        jump = j;
+        break;
+      }
+    }
+  }
+  // Eq. (14): theta_before from the four steps before the jump, theta_after
+  // from the after_steps steps once the phone has settled (settle_s after
+  // the jump; later steps may be a turn). A swinging or pocketed phone
+  // alternates left and right of the path from step to step, so there each
+  // side is a whole number of gait cycles of the steps' own headings; in
+  // the other modes theta_before is the three of the four that agree best
+  // (one may be the start of a turn).
   int after_start = jump;
   while (after_start < n && history_[after_start].t_ns < history_[jump].t_ns + SToNs(o_.settle_s))
     ++after_start;
-  if (after_start + 1 >= n) {
+  if (after_start + o_.after_steps > n) {
     pending_ = true;  // wait for them
     return out;
   }
-  ModeChangeOffset offset;
-  for (int j = jump - 4; j < jump; ++j) offset.OnStepHeading(history_[j].base_rad);
-  offset.OnModeChange();
-  offset.OnStepHeading(history_[after_start].base_rad);
-  offset.OnStepHeading(history_[after_start + 1].base_rad);
-  std::optional<double> d = offset.TakeOffset();
+  auto own = [](const StepRecord& r) { return std::isnan(r.own_rad) ? r.base_rad : r.own_rad; };
+  std::deque<double> after_h, before_h;
+  for (int j = after_start; j < after_start + o_.after_steps; ++j)
+    after_h.push_back(own(history_[j]));
+  const double theta_after = CircularMean(after_h);
+  std::optional<double> d;
+  if (from_ == CarryingMode::kSwinging || from_ == CarryingMode::kPocket) {
+    for (int j = jump - 4; j < jump; ++j) before_h.push_back(own(history_[j]));
+    d = WrapPi(theta_after - CircularMean(before_h));
+  } else {
+    ModeChangeOffset offset;
+    for (int j = jump - 4; j < jump; ++j) offset.OnStepHeading(history_[j].base_rad);
+    offset.OnModeChange();
+    offset.OnStepHeading(theta_after);
+    offset.OnStepHeading(theta_after);
+    d = offset.TakeOffset();
+  }
   // Back in a mode left moments ago (a misrecognised blip, or the phone
   // checked and put back): its old offset holds, whatever eq. (14) makes of
   // a change that may have happened in a turn. (With motion labels the
@@ -124,14 +192,10 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // Through the transition each step is corrected by its own deviation from
   // theta_before (the walker is taken to walk straight, as eq. 14 assumes),
   // after it by the offset.
-  const double theta_before =
-      std::atan2(
-          std::sin(history_[after_start].base_rad) + std::sin(history_[after_start + 1].base_rad),
-          std::cos(history_[after_start].base_rad) + std::cos(history_[after_start + 1].base_rad)) -
-      *d;
-  std::vector<double> own(n, 0.0);
+  const double theta_before = theta_after - *d;
+  std::vector<double> correction(n, 0.0);
   for (int j = jump; j < n; ++j)
-    own[j] = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
+    correction[j] = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;
   // Best: re-run the filter from before the jump with corrected headings.
   const Checkpoint* cp = nullptr;
   for (const Checkpoint& c : checkpoints_) {
@@ -162,7 +226,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
       in.length_m = h.length_m;
       in.max_length_m = h.max_length_m;
       // With motion labels the changed set's biases carry the offset.
-      in.heading_rad = labels ? h.applied_rad : WrapPi(h.applied_rad - own[j]);
+      in.heading_rad = labels ? h.applied_rad : WrapPi(h.applied_rad - correction[j]);
       in.turning = h.turning;
       filter->OnStep(in);
     }
@@ -172,7 +236,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   }
   for (int j = jump; j < n && o_.retro_correction; ++j) {
     if (history_[j].t_ns <= reseed_t_ns_) continue;  // walked before the re-seed: gone
-    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, own[j]});
+    mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, correction[j]});
   }
   filter->OnModeChange(mc);
   return out;

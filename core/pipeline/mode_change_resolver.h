@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "Eigen/Core"
 #include "core/filter/filter.h"
 #include "core/filter/mpf.h"
 #include "core/state_io.h"
@@ -31,9 +32,16 @@ struct ModeChangeOptions {
   // Re-walk the steps between a mode change and its recognition with the
   // corrected heading (moves the filter's estimate).
   bool retro_correction = true;
+  // The change is where the phone's tilt (its up vector in the device
+  // frame) moved most, when it moved more than jump_rad: a turn of the
+  // walker moves the heading but not the tilt. Off (or no such move): where
+  // the heading jumped.
+  bool tilt_jump = true;
   // Theta_after of eq. (14) from the first steps this long after the
   // heading jump (the phone is still moving into its new place before), s.
   double settle_s = 1.2;
+  // ... over this many steps (even: whole gait cycles of a swinging phone).
+  int after_steps = 4;
   // A change back to a mode left less than this long ago restores the
   // offset that mode had instead of a new eq. (14) offset, s; 0: off.
   double memory_s = 30;
@@ -57,6 +65,12 @@ struct StepRecord {
   // On stairs: the cap on the particles' own lengths (filter::StepInput),
   // m. Kept in snapshots apart (ModeChangeResolver::SerializeStairCaps).
   double max_length_m = std::numeric_limits<double>::infinity();
+  // Up in the device frame at the step (unit; zero: unknown), and the
+  // device heading over this step alone (base_rad may span a gait cycle;
+  // NaN: unknown), map frame. Kept in snapshots apart
+  // (ModeChangeResolver::SerializeStepTilts).
+  Eigen::Vector3f gravity_device = Eigen::Vector3f::Zero();
+  double own_rad = std::numeric_limits<double>::quiet_NaN();
   template <typename Self, typename Archive>
   static void Serialize(Self& r, Archive& a) {
     a(r.t_ns, r.base_rad, r.applied_rad, r.length_m, r.frequency_hz, r.accel_variance, r.turning);
@@ -82,7 +96,8 @@ class ModeChangeResolver {
   // Before the filter takes the step at t_ns: a step whose heading jumped
   // may be where a change began, so the filter's state is kept to re-run
   // from.
-  void BeforeStep(int64_t t_ns, double base_rad, const filter::PositionFilter& filter);
+  void BeforeStep(int64_t t_ns, double base_rad, const Eigen::Vector3f& gravity_device,
+                  const filter::PositionFilter& filter);
   // Every step, taken by the filter or not (before it started).
   void Record(const StepRecord& step);
   // The filter was re-seeded (a pose, a level change): states kept from
@@ -114,6 +129,22 @@ class ModeChangeResolver {
   static void SerializeMemory(Self& m, Archive& a) {
     for (size_t i = 0; i < m.offset_left_rad_.size(); ++i) a(m.offset_left_rad_[i], m.left_ns_[i]);
   }
+  // The history's up vectors and own headings, kept apart likewise.
+  template <typename Self, typename Archive>
+  static void SerializeStepTilts(Self& m, Archive& a) {
+    uint64_t count = m.history_.size();
+    a(count);
+    if constexpr (Archive::kLoading) a.Require(count == m.history_.size());
+    for (size_t i = 0; i < m.history_.size(); ++i) {
+      auto& r = m.history_[i];
+      a(r.gravity_device.x(), r.gravity_device.y(), r.gravity_device.z(), r.own_rad);
+      if constexpr (Archive::kLoading) {
+        a.Require(r.gravity_device.allFinite() && r.gravity_device.norm() <= 1.01f &&
+                  (std::isnan(r.own_rad) || std::abs(r.own_rad) <= 10));
+        if (a.failed()) return;
+      }
+    }
+  }
   // The history's stair caps, kept apart likewise: (index, cap) of the
   // steps that have one; then the last re-seed's time.
   template <typename Self, typename Archive>
@@ -138,6 +169,9 @@ class ModeChangeResolver {
   }
 
  private:
+  // Whether `step` departs from the one two steps before it: its heading,
+  // or (tilt_jump) its up vector, moved by more than jump_rad.
+  bool Departs(const StepRecord& step, const StepRecord& two_back) const;
   // The filter's state before a step whose heading jumped.
   struct Checkpoint {
     int64_t t_ns;  // of the step it precedes

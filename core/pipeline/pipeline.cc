@@ -458,16 +458,18 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
     half.frequency_hz = 2 * step.frequency_hz;
     half.interval_s = step.interval_s / 2;
     half.t_ns = step.t_ns - SToNs(half.interval_s);
-    FilterStep(half, h.base_rad, h.turning, out);
+    FilterStep(half, h, out);
     half.t_ns = step.t_ns;
-    FilterStep(half, h.base_rad, h.turning, out);
+    FilterStep(half, h, out);
     return;
   }
-  FilterStep(step, h.base_rad, h.turning, out);
+  FilterStep(step, h, out);
 }
 
-void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
+void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
                           std::vector<PositionEstimate>* out) {
+  const double base = sh.base_rad;
+  const bool turning = sh.turning;
   ++stats_.steps;
   ++step_index_;
   const bool stairs = barometer_.climbing(step.t_ns);
@@ -478,10 +480,12 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   }
   const double applied = base + mode_change_.offset_rad() + heading_.correction_rad();
   const double cap = stairs ? options_.stair_step_m : std::numeric_limits<double>::infinity();
+  const Eigen::Vector3f up =
+      (ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ()).normalized().cast<float>();
   if (!initialised_) {
     ++stats_.steps_before_init;
-    mode_change_.Record(
-        {step.t_ns, base, applied, length, step.frequency_hz, step.accel_variance, turning, cap});
+    mode_change_.Record({step.t_ns, base, applied, length, step.frequency_hz, step.accel_variance,
+                         turning, cap, up, sh.own_rad});
     return;
   }
   const double h = WrapPi(applied);
@@ -493,10 +497,10 @@ void Pipeline::FilterStep(const DetectedStep& step, double base, bool turning,
   in.heading_rad = h;
   in.turning = turning;
   in.max_length_m = cap;
-  mode_change_.BeforeStep(step.t_ns, base, *filter_);
+  mode_change_.BeforeStep(step.t_ns, base, up, *filter_);
   filter_->OnStep(in);
-  mode_change_.Record(
-      {step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning, cap});
+  mode_change_.Record({step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning,
+                       cap, up, sh.own_rad});
   const bool labels = mpf_ && options_.mpf.motion_labels;
   const ModeChangeResolver::Outcome mc =
       mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr);
@@ -591,6 +595,10 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     if (a.failed() || a.at_end()) return;  // written before the replay's stair caps
   }
   ModeChangeResolver::SerializeStairCaps(p.mode_change_, a);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the steps' tilts
+  }
+  ModeChangeResolver::SerializeStepTilts(p.mode_change_, a);
 }
 
 std::string Pipeline::Snapshot() const {

@@ -241,7 +241,7 @@ class Pipeline {
   template <typename Self, typename Archive>
   static void Serialize(Self& p, Archive& a);
   void OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out);
-  void FilterStep(const DetectedStep& step, double base, bool turning,
+  void FilterStep(const DetectedStep& step, const StepHeading::Step& h,
                   std::vector<PositionEstimate>* out);
 
   void Initialize(const filter::PoseInput& pose);

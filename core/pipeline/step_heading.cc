@@ -34,6 +34,7 @@ StepHeading::Step StepHeading::OnStep(bool cycle, double map_from_magnetic_rad) 
   const double base = WrapPi(
       std::atan2(yaw_s_ + (cycle ? prev_yaw_s_ : 0.0), yaw_c_ + (cycle ? prev_yaw_c_ : 0.0)) +
       map_from_magnetic_rad);
+  const double own = WrapPi(std::atan2(yaw_s_, yaw_c_) + map_from_magnetic_rad);
   prev_yaw_s_ = yaw_s_;
   prev_yaw_c_ = yaw_c_;
   yaw_s_ = yaw_c_ = 0;
@@ -42,7 +43,7 @@ StepHeading::Step StepHeading::OnStep(bool cycle, double map_from_magnetic_rad) 
       o_.smoothing.IsTurn(rotation_rad_, last_base_rad_ ? WrapPi(base - *last_base_rad_) : 0.0);
   rotation_rad_ = 0;
   last_base_rad_ = base;
-  return {base, turning};
+  return {base, own, turning};
 }
 
 std::optional<double> StepHeading::Feedback(const filter::FilterEstimate& fe, bool turning) {

@@ -43,7 +43,8 @@ class StepHeading {
   bool HasAttitude() const { return yaw_s_ != 0 || yaw_c_ != 0; }
 
   struct Step {
-    double base_rad;  // device heading over the step, map frame
+    double base_rad;  // device heading over the step (or cycle), map frame
+    double own_rad;   // ... over this step alone
     bool turning;     // eq. (17)
   };
   // Closes a step. `cycle`: average over the gait cycle (two steps), for

@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "core/filter/baselines.h"
+#include "core/geometry.h"
 #include "core/pedestrian/mode_change.h"
 #include "gtest/gtest.h"
 
@@ -40,7 +41,7 @@ struct Walk {
       in.frequency_hz = 2;
       in.length_m = 0.7;
       in.heading_rad = applied;
-      resolver.BeforeStep(t, base, pdr);
+      resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
       pdr.OnStep(in);
       resolver.Record({t, base, applied, 0.7, 2, 1, false});
       const ModeChangeResolver::Outcome o = resolver.Resolve(&pdr, nullptr);
@@ -104,7 +105,7 @@ TEST(ModeChangeResolverTest, AReplayKeepsTheStairCapsOfTheStepsItReruns) {
     in.length_m = 0.3;
     in.heading_rad = base + resolver.offset_rad();
     in.max_length_m = cap;
-    resolver.BeforeStep(t, base, pdr);
+    resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
     pdr.OnStep(in);
     resolver.Record({t, base, in.heading_rad, 0.3, 2, 1, false, cap});
     replayed |= resolver.Resolve(&pdr, nullptr).replayed;
@@ -203,6 +204,96 @@ TEST(ModeChangeResolverTest, AChangeToHandheldRestoresTheReferenceOffset) {
   EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-9);
 }
 
+// One step as the pipeline hands it over: heading over the step (or gait
+// cycle), the step's own heading and the phone's up vector.
+struct TiltedStep {
+  double base, own;
+  Eigen::Vector3f up;
+};
+
+// Feeds `steps` to a PDR through the resolver, the change confirmed at
+// `confirm_at`; returns the resolver's offset.
+double Resolve(const ModeChangeOptions& o, const std::vector<TiltedStep>& steps, int confirm_at,
+               CarryingMode from, CarryingMode to, filter::Pdr* pdr, bool* replayed) {
+  ModeChangeResolver resolver(o, /*recognising=*/true);
+  pdr->Initialize({Eigen::Vector2d::Zero(), 1.0});
+  *replayed = false;
+  for (size_t i = 0; i < steps.size(); ++i) {
+    const int64_t t = static_cast<int64_t>(i + 1) * kStepNs;
+    if (static_cast<int>(i) == confirm_at) resolver.OnModeChange(from, to, t);
+    const TiltedStep& st = steps[i];
+    filter::StepInput in;
+    in.t_ns = t;
+    in.frequency_hz = 2;
+    in.length_m = 0.7;
+    in.heading_rad = st.base + resolver.offset_rad();
+    resolver.BeforeStep(t, st.base, st.up, *pdr);
+    pdr->OnStep(in);
+    resolver.Record({t, st.base, in.heading_rad, 0.7, 2, 1, false,
+                     std::numeric_limits<double>::infinity(), st.up, st.own});
+    *replayed |= resolver.Resolve(pdr, nullptr).replayed;
+  }
+  return resolver.offset_rad();
+}
+
+// The walker turns left by 90 deg, walks on for two seconds, then puts the
+// phone from the ear into a pocket (it tilts by 60 deg and its heading
+// jumps by 1 rad); the change is confirmed three steps later. The turn lies
+// in the look-back window, and its heading jump comes first: the tilt says
+// which jump was the phone.
+TEST(ModeChangeResolverTest, ATurnJustBeforeTheChangeIsNotTakenForIt) {
+  const Eigen::Vector3f ear(0, 0, 1);
+  const Eigen::Vector3f pocket(0, std::sin(1.05f), std::cos(1.05f));
+  std::vector<TiltedStep> steps;
+  for (int i = 0; i < 30; ++i) {
+    const double turn = i >= 6 ? -kPi / 2 : 0.0;
+    const double h = turn + (i >= 10 ? 1.0 : 0.0);
+    steps.push_back({h, h, i >= 10 ? pocket : ear});
+  }
+  for (const bool tilt : {true, false}) {
+    SCOPED_TRACE(tilt);
+    ModeChangeOptions o;
+    o.tilt_jump = tilt;
+    filter::Pdr pdr;
+    bool replayed = false;
+    const double offset =
+        Resolve(o, steps, 13, CarryingMode::kCalling, CarryingMode::kPocket, &pdr, &replayed);
+    if (tilt) {
+      EXPECT_NEAR(offset, -1.0, 1e-6);
+      EXPECT_TRUE(replayed);
+      // Re-run from the change: 6 steps north, then 24 west.
+      EXPECT_NEAR(pdr.Estimate().xy_m.x(), -24 * 0.7, 1e-6);
+      EXPECT_NEAR(pdr.Estimate().xy_m.y(), 6 * 0.7, 1e-6);
+    } else {
+      EXPECT_GT(std::abs(offset + 1.0), 0.5);  // the turn went into the offset
+    }
+  }
+}
+
+// A swinging phone's heading alternates left and right of the path from step
+// to step. Until the recogniser calls it swinging the pipeline takes each
+// step's own heading, afterwards the gait cycle's: theta_after mixing the two
+// is biased by half the swing. The steps' own headings over whole cycles are
+// not.
+TEST(ModeChangeResolverTest, ASwingingPhonesOffsetIsTakenOverWholeGaitCycles) {
+  const Eigen::Vector3f ear(0, 0, 1), hand(0, 1, 0);
+  std::vector<TiltedStep> steps;
+  for (int i = 0; i < 30; ++i) {
+    if (i < 10) {
+      steps.push_back({0.0, 0.0, ear});
+      continue;
+    }
+    const double own = 1.0 + (i % 2 ? 0.4 : -0.4);
+    const double base = i < 14 ? own : 1.0;  // cycle means from step 14 on
+    steps.push_back({base, own, hand});
+  }
+  filter::Pdr pdr;
+  bool replayed = false;
+  EXPECT_NEAR(Resolve(ModeChangeOptions(), steps, 13, CarryingMode::kCalling,
+                      CarryingMode::kSwinging, &pdr, &replayed),
+              -1.0, 1e-6);
+}
+
 TEST(ModeChangeResolverTest, StateRoundTripsAndRefusesAnOverlongHistory) {
   Walk w{ModeChangeOptions()};
   w.Run(12, 10, 1.0);  // change pending, checkpoint held
@@ -215,6 +306,28 @@ TEST(ModeChangeResolverTest, StateRoundTripsAndRefusesAnOverlongHistory) {
   StateWriter again;
   copy.SaveState(&again);
   EXPECT_EQ(again.bytes(), sw.bytes());
+
+  // The steps' tilts round-trip; a count that is not the history's, or an
+  // up vector longer than a unit, is refused.
+  StateWriter tilts;
+  ModeChangeResolver::SerializeStepTilts(w.resolver, tilts);
+  StateReader rt(tilts.bytes());
+  ModeChangeResolver::SerializeStepTilts(copy, rt);
+  EXPECT_FALSE(rt.failed());
+  EXPECT_TRUE(rt.at_end());
+  StateWriter wrong_count;
+  wrong_count.Put<uint64_t>(3);
+  StateReader rw(wrong_count.bytes());
+  ModeChangeResolver::SerializeStepTilts(copy, rw);
+  EXPECT_TRUE(rw.failed());
+  StateWriter long_up;
+  long_up.Put<uint64_t>(12);
+  for (int i = 0; i < 12; ++i) {
+    long_up(5.0f, 0.0f, 0.0f, 0.0);
+  }
+  StateReader rl(long_up.bytes());
+  ModeChangeResolver::SerializeStepTilts(copy, rl);
+  EXPECT_TRUE(rl.failed());
 
   StateWriter bad;
   bad.Put<uint64_t>(ModeChangeResolver::kHistorySteps + 1);

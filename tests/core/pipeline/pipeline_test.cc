@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
 #include <iterator>
 #include <limits>
@@ -99,6 +100,19 @@ std::string StairCapTail() {
   return w.bytes();
 }
 
+// Last since 2026-12-20: the replay history's up vectors and own headings,
+// `steps` of them, as a snapshot from before them restores (unknown: zero
+// and NaN).
+std::string StepTiltsTail(uint64_t steps) {
+  StateWriter w;
+  w.Put<uint64_t>(steps);
+  for (uint64_t i = 0; i < steps; ++i) {
+    for (int k = 0; k < 3; ++k) w.Put<float>(0.0f);
+    w.Put(std::numeric_limits<double>::quiet_NaN());
+  }
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -154,7 +168,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
   const std::string baro = BarometerTail(o, map_->floor);
   const std::string gyro = GyroTail(0);
-  const std::string radio_floor = RadioFloorTail() + StairCapTail();
+  const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0);
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -162,7 +176,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  for (size_t cut : {r, r + gyro.size(), r + gyro.size() + baro.size(),
+  for (size_t cut : {StepTiltsTail(0).size(), r, r + gyro.size(), r + gyro.size() + baro.size(),
                      r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
@@ -509,10 +523,18 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     ASSERT_TRUE(p.ok()) << p.status();
     EXPECT_TRUE((*p)->initialised());
     EXPECT_GT((*p)->stats().steps, 100);
-    // The same bytes, and what this build appends after them.
-    EXPECT_EQ((*p)->Snapshot(), bytes + BarometerTail(o, map_->floor) +
-                                    GyroTail((*p)->stats().online_mag.samples) + RadioFloorTail() +
-                                    StairCapTail());
+    // The same bytes, and what this build appends after them: the replay
+    // history's tilts, unknown for the steps it restored.
+    const std::string before_tilts = bytes + BarometerTail(o, map_->floor) +
+                                     GyroTail((*p)->stats().online_mag.samples) + RadioFloorTail() +
+                                     StairCapTail();
+    const std::string now = (*p)->Snapshot();
+    ASSERT_GE(now.size(), before_tilts.size() + sizeof(uint64_t));
+    EXPECT_EQ(now.substr(0, before_tilts.size()), before_tilts);
+    uint64_t steps = 0;
+    std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
+    EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
+    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps));
   }
 }
 
