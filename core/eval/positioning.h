@@ -33,10 +33,9 @@ std::vector<FilterConfig> MpfAblations();
 // indoor magnetic disturbances, beacons only in the first seconds.
 struct SimWalk {
   std::vector<SensorEvent> events;
-  std::vector<TrackPoint> truth;  // 100 Hz, with the walking heading
-  std::vector<CarryingMode> truth_modes;
-  std::vector<Eigen::Quaterniond> truth_att;  // the carrying mode at each truth point
-  UserState user;                             // with the two-axis magnetometer calibration
+  std::vector<TrackPoint> truth;          // 100 Hz, with the walking heading
+  std::vector<CarryingMode> truth_modes;  // the carrying mode at each truth point
+  UserState user;                         // with the two-axis magnetometer calibration
   double walked_m = 0;
   int64_t truth_steps = 0;
 };

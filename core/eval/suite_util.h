@@ -192,7 +192,8 @@ class FilterTable {
       recoveries += r.stats.filter.recoveries;
       entry.steps += r.stats.steps;
       ++entry.runs;
-      entry.runs_over_5m += ComputeErrorStats(r.errors_m).p67 > 5.0;
+      // A run without a single estimate lost the sequence too.
+      entry.runs_over_5m += r.errors_m.empty() || ComputeErrorStats(r.errors_m).p67 > 5.0;
     }
     const ErrorStats e = ComputeErrorStats(errors);
     Struct* f = Child(Child(sequence, "filters"), name);
@@ -211,7 +212,8 @@ class FilterTable {
     entry.errors.insert(entry.errors.end(), errors.begin(), errors.end());
     entry.p67.push_back(e.p67);
     entry.p95.push_back(e.p95);
-    entry.recoveries += recoveries;
+    entry.recoveries += static_cast<double>(recoveries) / runs.size();
+    entry.recoveries_total += recoveries;
   }
   void Write(Struct* summary) const {
     for (const auto& [name, entry] : entries_) {
@@ -224,9 +226,9 @@ class FilterTable {
       Set(f, "sequence_p95_median_m", p95.p50);
       Set(f, "sequence_p95_min_m", *std::min_element(entry.p95.begin(), entry.p95.end()));
       Set(f, "sequence_p95_max_m", p95.max);
-      Set(f, "recoveries", static_cast<double>(entry.recoveries));
+      Set(f, "recoveries", entry.recoveries);  // per run, summed over the sequences
       Set(f, "recoveries_per_1000_steps",
-          entry.steps ? 1000.0 * entry.recoveries / entry.steps : 0.0);
+          entry.steps ? 1000.0 * entry.recoveries_total / entry.steps : 0.0);
       Set(f, "runs_p67_over_5m_fraction",
           entry.runs ? static_cast<double>(entry.runs_over_5m) / entry.runs : 0.0);
       if (entry.by_seed.size() > 1) {
@@ -264,7 +266,8 @@ class FilterTable {
   struct Entry {
     std::vector<double> errors, p67, p95;
     std::vector<std::vector<double>> by_seed;  // errors of the k-th filter seed's runs
-    int64_t recoveries = 0, steps = 0, runs = 0, runs_over_5m = 0;
+    double recoveries = 0;                     // mean per run, summed over the sequences
+    int64_t recoveries_total = 0, steps = 0, runs = 0, runs_over_5m = 0;  // over all runs
   };
   std::map<std::string, Entry> entries_;
 };

@@ -42,25 +42,40 @@ double TiltBetween(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
 }
 }  // namespace
 
-bool ModeChangeResolver::Departs(const StepRecord& step, const StepRecord& two_back) const {
+namespace {
+// The step's own heading (the gait-cycle mean starts when a swinging or
+// pocket mode is recognised, a jump of half the swing that is no event).
+double Own(const StepRecord& r) { return std::isnan(r.own_rad) ? r.base_rad : r.own_rad; }
+}  // namespace
+
+bool ModeChangeResolver::HeadingDeparts(const StepRecord& step, const StepRecord& two_back) const {
   // Against the step before last: a swinging phone alternates left and
   // right of the path from step to step.
-  return std::abs(WrapPi(step.base_rad - two_back.base_rad)) > o_.jump_rad ||
-         (o_.tilt_jump && TiltBetween(step.gravity_device, two_back.gravity_device) > o_.jump_rad);
+  return std::abs(WrapPi(Own(step) - Own(two_back))) > o_.jump_rad;
 }
 
-void ModeChangeResolver::BeforeStep(int64_t t_ns, double base_rad,
+bool ModeChangeResolver::TiltDeparts(const StepRecord& step, const StepRecord& two_back) const {
+  return o_.tilt_jump && TiltBetween(step.gravity_device, two_back.gravity_device) > o_.jump_rad;
+}
+
+void ModeChangeResolver::BeforeStep(int64_t t_ns, double own_rad,
                                     const Eigen::Vector3f& gravity_device,
                                     const filter::PositionFilter& filter) {
   if (!o_.compensation || !recognising_ || history_.size() < 2) return;
   StepRecord now{};
-  now.base_rad = base_rad;
+  now.base_rad = now.own_rad = own_rad;
   now.gravity_device = gravity_device;
   const size_t n = history_.size();
-  // Kept at the first step of a run of departing steps: where a change (or
-  // a turn) starts; the steps that follow it are the same event.
-  if (!Departs(now, history_[n - 2])) return;
-  if (n >= 3 && Departs(history_[n - 1], history_[n - 3])) return;
+  // Kept at the first step of a run of steps whose heading departs, and at
+  // the first of a run whose tilt does: where a turn or a change starts (the
+  // steps that follow are the same event). A turn's run does not hide the
+  // tilt of a phone moved a step later.
+  const StepRecord* prev2 = n >= 3 ? &history_[n - 3] : nullptr;
+  const bool heading =
+      HeadingDeparts(now, history_[n - 2]) && !(prev2 && HeadingDeparts(history_[n - 1], *prev2));
+  const bool tilt =
+      TiltDeparts(now, history_[n - 2]) && !(prev2 && TiltDeparts(history_[n - 1], *prev2));
+  if (!heading && !tilt) return;
   StateWriter w;
   filter.SaveState(&w);
   checkpoints_.push_back({t_ns, w.Take()});
@@ -82,7 +97,8 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // The change started at the first step (within the look-back window, with
   // four steps before it) that leaves the consensus of the four before it by
   // more than jump_rad; failing that, where the heading jumped most.
-  const int64_t from_ns = change_t_ns_ - SToNs(o_.lookback_s);
+  // Not before the last change resolved: its jump is done with.
+  const int64_t from_ns = std::max(change_t_ns_ - SToNs(o_.lookback_s), resolved_t_ns_ + 1);
   const int n = static_cast<int>(history_.size());
   int jump = -1, biggest = -1;
   double best = -1;
@@ -105,6 +121,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     }
   }
   if (jump < 0) jump = biggest;
+  bool by_tilt = false;
   if (o_.tilt_jump) {
     // Where the phone moved to its new place: the largest change of the
     // device-frame up vector between the two steps before and the two from.
@@ -121,14 +138,20 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
         tilt_at = j;
       }
     }
-    if (tilt_at >= 0 && tilt_best > o_.jump_rad) jump = tilt_at;
+    if (tilt_at >= 0 && tilt_best > o_.jump_rad) {
+      jump = tilt_at;
+      by_tilt = true;
+    }
   }
   if (jump < 0) return out;
   // The phone starts to move a step or two before the largest change: the
-  // change starts where the filter's state was kept, if that is one of them.
+  // change starts where the filter's state was kept, if that step departs
+  // the same way (a checkpoint at a turn's first step is not the change's).
   for (const Checkpoint& c : checkpoints_) {
     for (int j = std::max(4, jump - 2); j < jump; ++j) {
-      if (history_[j].t_ns == c.t_ns) {
+      const bool same = by_tilt ? TiltDeparts(history_[j], history_[j - 2])
+                                : HeadingDeparts(history_[j], history_[j - 2]);
+      if (history_[j].t_ns == c.t_ns && same) {
         jump = j;
         break;
       }
@@ -148,14 +171,13 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     pending_ = true;  // wait for them
     return out;
   }
-  auto own = [](const StepRecord& r) { return std::isnan(r.own_rad) ? r.base_rad : r.own_rad; };
   std::deque<double> after_h, before_h;
   for (int j = after_start; j < after_start + o_.after_steps; ++j)
-    after_h.push_back(own(history_[j]));
+    after_h.push_back(Own(history_[j]));
   const double theta_after = CircularMean(after_h);
   std::optional<double> d;
   if (from_ == CarryingMode::kSwinging || from_ == CarryingMode::kPocket) {
-    for (int j = jump - 4; j < jump; ++j) before_h.push_back(own(history_[j]));
+    for (int j = jump - 4; j < jump; ++j) before_h.push_back(Own(history_[j]));
     d = WrapPi(theta_after - CircularMean(before_h));
   } else {
     ModeChangeOffset offset;
@@ -182,6 +204,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   }
   if (!d) return out;
   out.offset = true;
+  resolved_t_ns_ = history_[after_start].t_ns;
   filter::ModeChange mc;
   mc.from = from_;
   mc.to = to_;
@@ -239,6 +262,9 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     mc.since_change.push_back({history_[j].length_m, history_[j].applied_rad, correction[j]});
   }
   filter->OnModeChange(mc);
+  // States kept before this correction must not come back through a later
+  // replay: it would undo it.
+  checkpoints_.clear();
   return out;
 }
 

@@ -96,7 +96,8 @@ class ModeChangeResolver {
   // Before the filter takes the step at t_ns: a step whose heading jumped
   // may be where a change began, so the filter's state is kept to re-run
   // from.
-  void BeforeStep(int64_t t_ns, double base_rad, const Eigen::Vector3f& gravity_device,
+  // `own_rad`: the step's own heading (StepRecord::own_rad).
+  void BeforeStep(int64_t t_ns, double own_rad, const Eigen::Vector3f& gravity_device,
                   const filter::PositionFilter& filter);
   // Every step, taken by the filter or not (before it started).
   void Record(const StepRecord& step);
@@ -129,7 +130,8 @@ class ModeChangeResolver {
   static void SerializeMemory(Self& m, Archive& a) {
     for (size_t i = 0; i < m.offset_left_rad_.size(); ++i) a(m.offset_left_rad_[i], m.left_ns_[i]);
   }
-  // The history's up vectors and own headings, kept apart likewise.
+  // The history's up vectors and own headings, kept apart likewise; then
+  // the last resolved change's end.
   template <typename Self, typename Archive>
   static void SerializeStepTilts(Self& m, Archive& a) {
     uint64_t count = m.history_.size();
@@ -144,6 +146,7 @@ class ModeChangeResolver {
         if (a.failed()) return;
       }
     }
+    a(m.resolved_t_ns_);
   }
   // The history's stair caps, kept apart likewise: (index, cap) of the
   // steps that have one; then the last re-seed's time.
@@ -169,9 +172,10 @@ class ModeChangeResolver {
   }
 
  private:
-  // Whether `step` departs from the one two steps before it: its heading,
-  // or (tilt_jump) its up vector, moved by more than jump_rad.
-  bool Departs(const StepRecord& step, const StepRecord& two_back) const;
+  // Whether `step` departs from the one two steps before it: its own
+  // heading, or (tilt_jump) its up vector, moved by more than jump_rad.
+  bool HeadingDeparts(const StepRecord& step, const StepRecord& two_back) const;
+  bool TiltDeparts(const StepRecord& step, const StepRecord& two_back) const;
   // The filter's state before a step whose heading jumped.
   struct Checkpoint {
     int64_t t_ns;  // of the step it precedes
@@ -199,7 +203,8 @@ class ModeChangeResolver {
   CarryingMode from_ = CarryingMode::kUnknown, to_ = CarryingMode::kUnknown;
   int64_t change_t_ns_ = 0;
   double offset_rad_ = 0;
-  int64_t reseed_t_ns_ = INT64_MIN;  // the last step before the filter's last re-seed
+  int64_t reseed_t_ns_ = INT64_MIN;    // the last step before the filter's last re-seed
+  int64_t resolved_t_ns_ = INT64_MIN;  // where the last resolved change's theta_after began
   // The offset in use when each mode was last left, and when (NaN / 0: never).
   std::array<double, kNumCarryingModes> offset_left_rad_ = NoOffsets();
   std::array<int64_t, kNumCarryingModes> left_ns_{};

@@ -497,7 +497,7 @@ void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
   in.heading_rad = h;
   in.turning = turning;
   in.max_length_m = cap;
-  mode_change_.BeforeStep(step.t_ns, base, up, *filter_);
+  mode_change_.BeforeStep(step.t_ns, sh.own_rad, up, *filter_);
   filter_->OnStep(in);
   mode_change_.Record({step.t_ns, base, h, length, step.frequency_hz, step.accel_variance, turning,
                        cap, up, sh.own_rad});

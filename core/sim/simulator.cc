@@ -40,6 +40,23 @@ struct ModePose {
   Quaterniond device_to_body;
 };
 
+// The phone moving from one carrying pose to the next, fraction w of the
+// way: one way round for the whole transition, fixed by the two modes'
+// neutral poses. Slerp's shortest way flips from one sample to the next
+// when the poses are half a turn apart and the gait sways them (seed 7's
+// swinging -> pocket turned the phone by 3 rad in 10 ms).
+Quaterniond TransitionAttitude(Quaterniond from, Quaterniond to, const Quaterniond& from_neutral,
+                               Quaterniond to_neutral, double w) {
+  if (from.dot(from_neutral) < 0) from.coeffs() = -from.coeffs();
+  if (to_neutral.dot(from_neutral) < 0) to_neutral.coeffs() = -to_neutral.coeffs();
+  if (to.dot(to_neutral) < 0) to.coeffs() = -to.coeffs();
+  const Quaterniond rel = from.conjugate() * to;  // not folded onto the short way
+  const double n = rel.vec().norm();
+  if (n < 1e-12) return from;
+  const double angle = 2 * std::atan2(n, rel.w());
+  return (from * Quaterniond(Eigen::AngleAxisd(w * angle, rel.vec() / n))).normalized();
+}
+
 ModePose PoseFor(CarryingMode mode, double phi, double amp, double yaw_offset_rad) {
   ModePose p;
   const Quaterniond yaw = Rz(-yaw_offset_rad);
@@ -375,7 +392,10 @@ Vector3d Simulator::Impl::PhonePosition(double t_s, Quaterniond* device_to_world
     const double w = SmootherStep((t_s - modes[seg].start_s) / o.mode_transition_s);
     const ModePose from = PoseFor(modes[seg - 1].mode, phase, amp, mode_yaw[seg - 1]);
     pose.offset_m = (1 - w) * from.offset_m + w * pose.offset_m;
-    pose.device_to_body = from.device_to_body.slerp(w, pose.device_to_body);
+    pose.device_to_body =
+        TransitionAttitude(from.device_to_body, pose.device_to_body,
+                           PoseFor(modes[seg - 1].mode, 0, 0, mode_yaw[seg - 1]).device_to_body,
+                           PoseFor(modes[seg].mode, 0, 0, mode_yaw[seg]).device_to_body, w);
     if (w < 0.5) *label = modes[seg - 1].mode;
   }
   const Quaterniond body = HeadingRotation(heading);

@@ -185,9 +185,11 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(Num(*r, {"summary", "sequences_scored"}), 1);
   EXPECT_EQ(Num(*r, {"summary", "landmarks"}), 18);  // 20 s to 190 s, every 10 s
-  // Every landmark after the first is scored; the barometer follows the
+  // Every landmark after the first is scored, in each of the MPF's filter
+  // seeds' runs (PDR draws nothing: one run); the barometer follows the
   // storey down, a floor held from the start misses the later half.
-  EXPECT_EQ(Num(*r, {"summary", "filters", "mpf", "n"}), 17);
+  EXPECT_EQ(Num(*r, {"summary", "filters", "mpf", "n"}), 17 * o.filter_seeds);
+  EXPECT_EQ(Num(*r, {"summary", "filters", "pdr", "n"}), 17);
   EXPECT_EQ(Num(*r, {"summary", "floors", "barometer_hit_fraction"}), 1.0);
   EXPECT_NEAR(Num(*r, {"summary", "floors", "start_floor_hit_fraction"}), 7.0 / 17,
               1e-9);  // 30-90 s

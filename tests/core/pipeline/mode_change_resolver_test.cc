@@ -227,7 +227,7 @@ double Resolve(const ModeChangeOptions& o, const std::vector<TiltedStep>& steps,
     in.frequency_hz = 2;
     in.length_m = 0.7;
     in.heading_rad = st.base + resolver.offset_rad();
-    resolver.BeforeStep(t, st.base, st.up, *pdr);
+    resolver.BeforeStep(t, st.own, st.up, *pdr);
     pdr->OnStep(in);
     resolver.Record({t, st.base, in.heading_rad, 0.7, 2, 1, false,
                      std::numeric_limits<double>::infinity(), st.up, st.own});
@@ -244,28 +244,33 @@ double Resolve(const ModeChangeOptions& o, const std::vector<TiltedStep>& steps,
 TEST(ModeChangeResolverTest, ATurnJustBeforeTheChangeIsNotTakenForIt) {
   const Eigen::Vector3f ear(0, 0, 1);
   const Eigen::Vector3f pocket(0, std::sin(1.05f), std::cos(1.05f));
-  std::vector<TiltedStep> steps;
-  for (int i = 0; i < 30; ++i) {
-    const double turn = i >= 6 ? -kPi / 2 : 0.0;
-    const double h = turn + (i >= 10 ? 1.0 : 0.0);
-    steps.push_back({h, h, i >= 10 ? pocket : ear});
-  }
-  for (const bool tilt : {true, false}) {
-    SCOPED_TRACE(tilt);
-    ModeChangeOptions o;
-    o.tilt_jump = tilt;
-    filter::Pdr pdr;
-    bool replayed = false;
-    const double offset =
-        Resolve(o, steps, 13, CarryingMode::kCalling, CarryingMode::kPocket, &pdr, &replayed);
-    if (tilt) {
-      EXPECT_NEAR(offset, -1.0, 1e-6);
-      EXPECT_TRUE(replayed);
-      // Re-run from the change: 6 steps north, then 24 west.
-      EXPECT_NEAR(pdr.Estimate().xy_m.x(), -24 * 0.7, 1e-6);
-      EXPECT_NEAR(pdr.Estimate().xy_m.y(), 6 * 0.7, 1e-6);
-    } else {
-      EXPECT_GT(std::abs(offset + 1.0), 0.5);  // the turn went into the offset
+  // The turn 4 or 3 steps before the phone moves (at step 10). Closer than
+  // that, the four steps theta_before is taken from straddle the turn: a
+  // known limit (eq. (14) assumes a straight walk around the change).
+  for (const int turn_at : {6, 7}) {
+    std::vector<TiltedStep> steps;
+    for (int i = 0; i < 30; ++i) {
+      const double turn = i >= turn_at ? -kPi / 2 : 0.0;
+      const double h = turn + (i >= 10 ? 1.0 : 0.0);
+      steps.push_back({h, h, i >= 10 ? pocket : ear});
+    }
+    for (const bool tilt : {true, false}) {
+      SCOPED_TRACE(::testing::Message() << "turn at " << turn_at << ", tilt " << tilt);
+      ModeChangeOptions o;
+      o.tilt_jump = tilt;
+      filter::Pdr pdr;
+      bool replayed = false;
+      const double offset =
+          Resolve(o, steps, 13, CarryingMode::kCalling, CarryingMode::kPocket, &pdr, &replayed);
+      if (tilt) {
+        EXPECT_NEAR(offset, -1.0, 1e-6);
+        EXPECT_TRUE(replayed);
+        // Re-run from the change: north until the turn, then west.
+        EXPECT_NEAR(pdr.Estimate().xy_m.x(), -(30 - turn_at) * 0.7, 1e-6);
+        EXPECT_NEAR(pdr.Estimate().xy_m.y(), turn_at * 0.7, 1e-6);
+      } else if (turn_at == 6) {
+        EXPECT_GT(std::abs(offset + 1.0), 0.5);  // the turn went into the offset
+      }
     }
   }
 }
@@ -292,6 +297,35 @@ TEST(ModeChangeResolverTest, ASwingingPhonesOffsetIsTakenOverWholeGaitCycles) {
   EXPECT_NEAR(Resolve(ModeChangeOptions(), steps, 13, CarryingMode::kCalling,
                       CarryingMode::kSwinging, &pdr, &replayed),
               -1.0, 1e-6);
+  // The state kept at the change survived the switch to cycle means (half
+  // a swing, more than the jump threshold): the steps were re-run, every
+  // one corrected back to north but for the swing left and right.
+  EXPECT_TRUE(replayed);
+  EXPECT_NEAR(pdr.Estimate().xy_m.x(), 0.0, 0.7);
+  EXPECT_GT(pdr.Estimate().xy_m.y(), 29 * 0.7 * std::cos(0.4) - 1e-6);
+}
+
+// From a swinging hand into a pocket: both alternate, so theta_before is
+// taken over whole gait cycles too (the three of four that agree best would
+// be two of one side and one of the other).
+TEST(ModeChangeResolverTest, FromASwingingHandTheOffsetIsTakenOverWholeCyclesToo) {
+  const Eigen::Vector3f hand(0, 1, 0), pocket(0, -1, 0);
+  std::vector<TiltedStep> steps;
+  for (int i = 0; i < 30; ++i) {
+    const double side = i % 2 ? 0.4 : -0.4;
+    if (i < 10) {
+      steps.push_back({0.0, side, hand});  // recognised swinging: cycle means
+      continue;
+    }
+    const double own = 1.0 + 0.6 * side;  // the thigh swings less
+    steps.push_back({i < 14 ? own : 1.0, own, pocket});
+  }
+  filter::Pdr pdr;
+  bool replayed = false;
+  EXPECT_NEAR(Resolve(ModeChangeOptions(), steps, 13, CarryingMode::kSwinging,
+                      CarryingMode::kPocket, &pdr, &replayed),
+              -1.0, 1e-6);
+  EXPECT_TRUE(replayed);
 }
 
 TEST(ModeChangeResolverTest, StateRoundTripsAndRefusesAnOverlongHistory) {
@@ -307,14 +341,44 @@ TEST(ModeChangeResolverTest, StateRoundTripsAndRefusesAnOverlongHistory) {
   copy.SaveState(&again);
   EXPECT_EQ(again.bytes(), sw.bytes());
 
-  // The steps' tilts round-trip; a count that is not the history's, or an
-  // up vector longer than a unit, is refused.
-  StateWriter tilts;
+  // The steps' tilts round-trip; a count that is not the history's, an up
+  // vector longer than a unit or not finite, or an absurd heading is refused.
+  for (int i = 0; i < 12; ++i) {
+    const int64_t t = (13 + i) * kStepNs;
+    w.resolver.Record({t, 0.1 * i, 0.1 * i, 0.7, 2, 1, false,
+                       std::numeric_limits<double>::infinity(), Eigen::Vector3f(0, 0.6f, 0.8f),
+                       0.05 * i});
+  }
+  StateWriter tilts, history;
   ModeChangeResolver::SerializeStepTilts(w.resolver, tilts);
+  w.resolver.SaveState(&history);
+  StateReader rh(history.bytes());
+  copy.LoadState(&rh);
   StateReader rt(tilts.bytes());
   ModeChangeResolver::SerializeStepTilts(copy, rt);
   EXPECT_FALSE(rt.failed());
   EXPECT_TRUE(rt.at_end());
+  StateWriter tilts_again;
+  ModeChangeResolver::SerializeStepTilts(copy, tilts_again);
+  EXPECT_EQ(tilts_again.bytes(), tilts.bytes());  // the values came back
+  const uint64_t held = w.resolver.kHistorySteps < 24 ? 0 : 24;
+  for (const float bad_x :
+       {5.0f, std::numeric_limits<float>::quiet_NaN(), std::numeric_limits<float>::infinity()}) {
+    StateWriter damaged;
+    damaged.Put<uint64_t>(held);
+    for (uint64_t i = 0; i < held; ++i) damaged(i == 3 ? bad_x : 0.0f, 0.0f, 1.0f, 0.0);
+    damaged.Put<int64_t>(0);
+    StateReader rd(damaged.bytes());
+    ModeChangeResolver::SerializeStepTilts(copy, rd);
+    EXPECT_TRUE(rd.failed()) << bad_x;
+  }
+  StateWriter absurd;
+  absurd.Put<uint64_t>(held);
+  for (uint64_t i = 0; i < held; ++i) absurd(0.0f, 0.0f, 1.0f, i == 5 ? 1e9 : 0.0);
+  absurd.Put<int64_t>(0);
+  StateReader ra(absurd.bytes());
+  ModeChangeResolver::SerializeStepTilts(copy, ra);
+  EXPECT_TRUE(ra.failed());
   StateWriter wrong_count;
   wrong_count.Put<uint64_t>(3);
   StateReader rw(wrong_count.bytes());

@@ -102,7 +102,7 @@ std::string StairCapTail() {
 
 // Last since 2026-12-20: the replay history's up vectors and own headings,
 // `steps` of them, as a snapshot from before them restores (unknown: zero
-// and NaN).
+// and NaN), and the last resolved change's end (none).
 std::string StepTiltsTail(uint64_t steps) {
   StateWriter w;
   w.Put<uint64_t>(steps);
@@ -110,6 +110,7 @@ std::string StepTiltsTail(uint64_t steps) {
     for (int k = 0; k < 3; ++k) w.Put<float>(0.0f);
     w.Put(std::numeric_limits<double>::quiet_NaN());
   }
+  w.Put<int64_t>(INT64_MIN);
   return w.bytes();
 }
 
@@ -533,6 +534,7 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_EQ(now.substr(0, before_tilts.size()), before_tilts);
     uint64_t steps = 0;
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
+    EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
     EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps));
   }

@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <map>
 
 #include "core/geometry.h"
@@ -121,6 +122,40 @@ TEST(SimulatorTest, IntegratedGyroscopeFollowsTheTruthAttitude) {
         q.angularDistance(TruthAt(w, w.imu[i - 1].t_ns).device_to_map) * kDegPerRad;
     EXPECT_LT(err_deg, 1.5) << "window at " << start_s << " s";
   }
+}
+
+// A phone moved from one carrying pose to another turns at most a few
+// radians per second, whichever way round the two poses lie. Seed 7's
+// Table-5 walk had the phone turn by 3 rad within one 10 ms sample at its
+// swinging -> pocket change, and the AHRS lost its attitude for 20 s.
+TEST(SimulatorTest, ModeChangesTurnThePhoneSmoothly) {
+  const CarryingMode all[] = {CarryingMode::kHandheld, CarryingMode::kCalling,
+                              CarryingMode::kSwinging, CarryingMode::kPocket};
+  double worst = 0;
+  for (CarryingMode from : all) {
+    for (CarryingMode to : all) {
+      if (from == to) continue;
+      for (uint64_t seed = 1; seed <= 25; ++seed) {
+        SimOptions o;
+        o.seed = seed;
+        o.duration_s = 9;
+        o.modes = {{0, from}, {4, to}};
+        o.errors.gyro_bias_radps = 0;
+        o.errors.gyro_bias_walk_radps_per_sqrt_s = 0;
+        const Walk w = RunWalk(o);
+        for (size_t i = 1; i < w.truth.size(); ++i) {
+          const double dt = NsToS(w.truth[i].t_ns - w.truth[i - 1].t_ns);
+          if (dt <= 0) continue;
+          const double rate =
+              w.truth[i].device_to_map.angularDistance(w.truth[i - 1].device_to_map) / dt;
+          worst = std::max(worst, rate);
+          ASSERT_LT(rate, 12.0) << CarryingModeName(from) << " -> " << CarryingModeName(to)
+                                << ", seed " << seed << ", t " << NsToS(w.truth[i].t_ns) << " s";
+        }
+      }
+    }
+  }
+  std::printf("fastest turn of the phone through a mode change: %.1f rad/s\n", worst);
 }
 
 TEST(SimulatorTest, VerticalAccelerationPeaksMatchTruthSteps) {
