@@ -195,7 +195,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           absl::StatusOr<std::vector<PositioningRun>> runs =
               RunSeeds(in, *map_context, &*modes, c, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
-          table.AddRuns(c.name, Pointers(*runs), &seq);
+          table.AddRuns(c.name, *runs, &seq);
           const PositioningRun* prun = &runs->front();
           if (c.name == "mpf") {
             PlotSeries est{absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
@@ -225,7 +225,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           absl::StatusOr<std::vector<PositioningRun>> runs =
               RunSeeds(with_radio, *map_context, &*modes, mpf, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
-          table.AddRuns(mpf.name, Pointers(*runs), &seq);
+          table.AddRuns(mpf.name, *runs, &seq);
         }
       }
       Set(&seq, "name", trace.stem().string());

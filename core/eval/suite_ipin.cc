@@ -399,7 +399,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       if (!runs.ok()) return runs.status();
       if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_ble")
         plotted.emplace_back(c.name, runs->front().track);
-      table.AddRuns(c.name, Pointers(*runs), &seq);
+      table.AddRuns(c.name, *runs, &seq);
       std::vector<double> trial_scores;
       for (const PositioningRun& run : *runs) {
         const std::vector<int> own = scored_floors ? std::vector<int>() : OwnFloors(t, run.track);

@@ -161,10 +161,9 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
           RunSeeds(in, map_context, &*modes, c, walk->user, o.filter_seeds);
       if (!seeded.ok()) return seeded.status();
       const std::vector<PositioningRun>& runs = *seeded;
-      const std::vector<const PositioningRun*> pointers = Pointers(runs);
       ModeFigures figures;
       for (const PositioningRun& r : runs) figures.Add(*walk, r);
-      table.AddRuns(c.name, pointers, &seq);
+      table.AddRuns(c.name, runs, &seq);
       figures.Write(Child(Child(&seq, "filters"), c.name));
       mode_figures[c.name].Add(figures);
       if (c.name.find('-') != std::string::npos) continue;  // ablations: numbers only

@@ -13,6 +13,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "absl/types/span.h"
 #include "core/calib/mag_calibration.h"
 #include "core/calib/online_mag_calibration.h"
 #include "core/eval/accuracy.h"
@@ -176,17 +177,16 @@ inline absl::Status MaybePlotDir(const AccuracyOptions& o) {
 class FilterTable {
  public:
   void Add(const std::string& name, const PositioningRun& run, Struct* sequence) {
-    AddRuns(name, {&run}, sequence);
+    AddRuns(name, absl::MakeConstSpan(&run, 1), sequence);
   }
-  void AddRuns(const std::string& name, const std::vector<const PositioningRun*>& runs,
-               Struct* sequence) {
-    const PositioningRun& first = *runs.front();
+  void AddRuns(const std::string& name, absl::Span<const PositioningRun> runs, Struct* sequence) {
+    const PositioningRun& first = runs.front();
     std::vector<double> errors;
     int64_t recoveries = 0;
     Entry& entry = entries_[name];
     entry.by_seed.resize(std::max(entry.by_seed.size(), runs.size()));
     for (size_t k = 0; k < runs.size(); ++k) {
-      const PositioningRun& r = *runs[k];
+      const PositioningRun& r = runs[k];
       errors.insert(errors.end(), r.errors_m.begin(), r.errors_m.end());
       entry.by_seed[k].insert(entry.by_seed[k].end(), r.errors_m.begin(), r.errors_m.end());
       recoveries += r.stats.filter.recoveries;
@@ -289,12 +289,6 @@ inline absl::StatusOr<std::vector<PositioningRun>> RunSeeds(const PositioningInp
     runs.push_back(*std::move(run));
   }
   return runs;
-}
-
-inline std::vector<const PositioningRun*> Pointers(const std::vector<PositioningRun>& runs) {
-  std::vector<const PositioningRun*> out;
-  for (const PositioningRun& r : runs) out.push_back(&r);
-  return out;
 }
 
 inline absl::StatusOr<std::vector<FilterConfig>> SuiteFilters(const AccuracyOptions& o) {

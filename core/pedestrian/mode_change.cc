@@ -44,15 +44,14 @@ void ModeChangeOffset::OnStepHeading(double h) {
   if (before_window_.size() > 4) before_window_.pop_front();
 }
 
-void ModeChangeOffset::OnModeChange() {
-  if (before_window_.size() < 3) return;  // too little history: no offset
-  // Of the last four, the three with the least circular spread.
+double ConsensusHeading(const std::deque<double>& h) {
+  // Of up to four, the three with the least circular spread.
   std::deque<double> best;
   double best_spread = INFINITY;
-  for (size_t skip = 0; skip < before_window_.size(); ++skip) {
+  for (size_t skip = 0; skip < h.size(); ++skip) {
     std::deque<double> subset;
-    for (size_t i = 0; i < before_window_.size(); ++i) {
-      if (i != skip || before_window_.size() == 3) subset.push_back(before_window_[i]);
+    for (size_t i = 0; i < h.size(); ++i) {
+      if (i != skip || h.size() <= 3) subset.push_back(h[i]);
     }
     const double m = CircularMean(subset);
     double spread = 0;
@@ -62,7 +61,12 @@ void ModeChangeOffset::OnModeChange() {
       best = subset;
     }
   }
-  theta_before_ = CircularMean(best);
+  return CircularMean(best);
+}
+
+void ModeChangeOffset::OnModeChange() {
+  if (before_window_.size() < 3) return;  // too little history: no offset
+  theta_before_ = ConsensusHeading(before_window_);
   before_window_.clear();
   after_.clear();
 }

@@ -54,6 +54,9 @@ class ModeChangeOffset {
 
 // Circular mean of angles (rad).
 double CircularMean(const std::deque<double>& angles);
+// Eq. (14)'s theta_before: of the last four step headings, the circular
+// mean of the three that agree best (all of them when three or fewer), rad.
+double ConsensusHeading(const std::deque<double>& headings);
 
 }  // namespace headway
 

@@ -40,13 +40,22 @@ double TiltBetween(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
   if (a.isZero() || b.isZero()) return 0;
   return std::acos(std::clamp(static_cast<double>(a.normalized().dot(b.normalized())), -1.0, 1.0));
 }
-}  // namespace
-
-namespace {
 // The step's own heading (the gait-cycle mean starts when a swinging or
 // pocket mode is recognised, a jump of half the swing that is no event).
 double Own(const StepRecord& r) { return std::isnan(r.own_rad) ? r.base_rad : r.own_rad; }
 }  // namespace
+
+std::deque<double> ModeChangeResolver::BaseHeadings(int from, int to) const {
+  std::deque<double> h;
+  for (int j = from; j < to; ++j) h.push_back(history_[j].base_rad);
+  return h;
+}
+
+std::deque<double> ModeChangeResolver::OwnHeadings(int from, int to) const {
+  std::deque<double> h;
+  for (int j = from; j < to; ++j) h.push_back(Own(history_[j]));
+  return h;
+}
 
 bool ModeChangeResolver::HeadingDeparts(const StepRecord& step, const StepRecord& two_back) const {
   // Against the step before last: a swinging phone alternates left and
@@ -104,13 +113,8 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   double best = -1;
   for (int j = 4; j < n - 2; ++j) {
     if (history_[j].t_ns < from_ns) continue;
-    ModeChangeOffset probe;
-    for (int k = j - 4; k < j; ++k) probe.OnStepHeading(history_[k].base_rad);
-    probe.OnModeChange();
-    probe.OnStepHeading(history_[j].base_rad);
-    probe.OnStepHeading(history_[j].base_rad);
-    const std::optional<double> dev = probe.TakeOffset();
-    if (dev && std::abs(*dev) > o_.jump_rad) {
+    const double dev = WrapPi(history_[j].base_rad - ConsensusHeading(BaseHeadings(j - 4, j)));
+    if (std::abs(dev) > o_.jump_rad) {
       jump = j;
       break;
     }
@@ -171,22 +175,11 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     pending_ = true;  // wait for them
     return out;
   }
-  std::deque<double> after_h, before_h;
-  for (int j = after_start; j < after_start + o_.after_steps; ++j)
-    after_h.push_back(Own(history_[j]));
-  const double theta_after = CircularMean(after_h);
-  std::optional<double> d;
-  if (from_ == CarryingMode::kSwinging || from_ == CarryingMode::kPocket) {
-    for (int j = jump - 4; j < jump; ++j) before_h.push_back(Own(history_[j]));
-    d = WrapPi(theta_after - CircularMean(before_h));
-  } else {
-    ModeChangeOffset offset;
-    for (int j = jump - 4; j < jump; ++j) offset.OnStepHeading(history_[j].base_rad);
-    offset.OnModeChange();
-    offset.OnStepHeading(theta_after);
-    offset.OnStepHeading(theta_after);
-    d = offset.TakeOffset();
-  }
+  const double theta_after = CircularMean(OwnHeadings(after_start, after_start + o_.after_steps));
+  const bool cycles = from_ == CarryingMode::kSwinging || from_ == CarryingMode::kPocket;
+  std::optional<double> d =
+      WrapPi(theta_after - (cycles ? CircularMean(OwnHeadings(jump - 4, jump))
+                                   : ConsensusHeading(BaseHeadings(jump - 4, jump))));
   // Back in a mode left moments ago (a misrecognised blip, or the phone
   // checked and put back): its old offset holds, whatever eq. (14) makes of
   // a change that may have happened in a turn. (With motion labels the

@@ -176,6 +176,9 @@ class ModeChangeResolver {
   // heading, or (tilt_jump) its up vector, moved by more than jump_rad.
   bool HeadingDeparts(const StepRecord& step, const StepRecord& two_back) const;
   bool TiltDeparts(const StepRecord& step, const StepRecord& two_back) const;
+  // The history's headings (base, or each step's own) of steps [from, to).
+  std::deque<double> BaseHeadings(int from, int to) const;
+  std::deque<double> OwnHeadings(int from, int to) const;
   // The filter's state before a step whose heading jumped.
   struct Checkpoint {
     int64_t t_ns;  // of the step it precedes
