@@ -214,17 +214,21 @@ void Mpf::UpdateEstimate() {
   e.heading_bias_rad = b / w;  // eq. (12)
   if (std::optional<StepLengthModel> m = LearntStepModel()) learnt_ = *m;
   const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
+  // Squared distances: the root is monotonic, so it is taken of the two
+  // quantiles only. The 95% one lies above the 67% one, in the part the
+  // first selection left after it.
   for (int i = 0; i < n_; ++i) {
     const float dx = x_[i] - cx, dy = y_[i] - cy;
-    scratch_[i] = std::sqrt(dx * dx + dy * dy);
+    scratch_[i] = dx * dx + dy * dy;
   }
-  auto quantile = [&](double q) {
-    const int k = std::min(n_ - 1, static_cast<int>(q * n_));
-    std::nth_element(scratch_.begin(), scratch_.begin() + k, scratch_.begin() + n_);
-    return static_cast<double>(scratch_[k]);
+  const auto at = [&](double q) {
+    return scratch_.begin() + std::min(n_ - 1, static_cast<int>(q * n_));
   };
-  e.radius67_m = quantile(0.67);
-  e.radius95_m = quantile(0.95);
+  const auto k67 = at(0.67), k95 = at(0.95);
+  std::nth_element(scratch_.begin(), k67, scratch_.begin() + n_);
+  if (k95 > k67) std::nth_element(k67 + 1, k95, scratch_.begin() + n_);
+  e.radius67_m = std::sqrt(*k67);
+  e.radius95_m = std::sqrt(*k95);
 }
 
 void Mpf::OnStep(const StepInput& st) {

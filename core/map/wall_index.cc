@@ -44,6 +44,41 @@ WallIndex::WallIndex(std::vector<Segment> walls, double cell_m)
   }
   ids_.reserve(cell_start_.back());
   for (const auto& c : cells) ids_.insert(ids_.end(), c.begin(), c.end());
+  BuildClearance();
+}
+
+void WallIndex::BuildClearance() {
+  constexpr double kMaxCm = 255;
+  const double half_diag_m = kClearCellM * std::sqrt(0.5);
+  // Walls farther than this from a cell's centre cannot lower its value.
+  const double reach_m = kMaxCm / 100 + half_diag_m;
+  clear_nx_ = static_cast<int>(std::ceil(nx_ * cell_m_ / kClearCellM));
+  clear_ny_ = static_cast<int>(std::ceil(ny_ * cell_m_ / kClearCellM));
+  std::vector<double> nearest_m(static_cast<size_t>(clear_nx_) * clear_ny_, reach_m);
+  // Per wall, the cells within reach of it (cheaper than per cell: walls
+  // are few and short next to the floor's area).
+  for (const Segment& w : walls_) {
+    const Eigen::Vector2d lo = w.a.cwiseMin(w.b).array() - reach_m - origin_.array();
+    const Eigen::Vector2d hi = w.a.cwiseMax(w.b).array() + reach_m - origin_.array();
+    const int x0 = std::max(0, static_cast<int>(std::floor(lo.x() / kClearCellM)));
+    const int y0 = std::max(0, static_cast<int>(std::floor(lo.y() / kClearCellM)));
+    const int x1 = std::min(clear_nx_ - 1, static_cast<int>(std::floor(hi.x() / kClearCellM)));
+    const int y1 = std::min(clear_ny_ - 1, static_cast<int>(std::floor(hi.y() / kClearCellM)));
+    for (int y = y0; y <= y1; ++y) {
+      for (int x = x0; x <= x1; ++x) {
+        const Eigen::Vector2d centre = origin_ + kClearCellM * Eigen::Vector2d(x + 0.5, y + 0.5);
+        double& d = nearest_m[static_cast<size_t>(y) * clear_nx_ + x];
+        d = std::min(d, PointSegmentDistance(centre, w.a, w.b));
+      }
+    }
+  }
+  // Any point of a cell lies within half its diagonal of the centre; 1 mm
+  // more covers rounding (SegmentsIntersect counts touching as crossing).
+  clear_cm_.resize(nearest_m.size());
+  for (size_t i = 0; i < nearest_m.size(); ++i) {
+    const double cm = std::floor((nearest_m[i] - half_diag_m - 0.001) * 100);
+    clear_cm_[i] = static_cast<uint8_t>(std::clamp(cm, 0.0, kMaxCm));
+  }
 }
 
 template <typename F>
@@ -73,6 +108,12 @@ void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, b
 }
 
 bool WallIndex::Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
+  const double cx = (from.x() - origin_.x()) * (1 / kClearCellM);
+  const double cy = (from.y() - origin_.y()) * (1 / kClearCellM);
+  if (cx >= 0 && cy >= 0 && cx < clear_nx_ && cy < clear_ny_) {
+    const uint8_t cm = clear_cm_[static_cast<size_t>(cy) * clear_nx_ + static_cast<size_t>(cx)];
+    if ((to - from).squaredNorm() * 1e4 < static_cast<double>(cm) * cm) return false;
+  }
   bool hit = false;
   ForCells(from.cwiseMin(to), from.cwiseMax(to), /*dedupe=*/false, [&](const Segment& w) {
     hit = SegmentsIntersect(from, to, w.a, w.b);

@@ -16,7 +16,10 @@ class WallIndex {
   // cell_m: grid cell size, metres (about a corridor width works well).
   explicit WallIndex(std::vector<Segment> walls, double cell_m = 1.0);
 
-  // Does the straight move from -> to cross any wall?
+  // Does the straight move from -> to cross any wall? A move shorter than
+  // the clearance at its start (the clearance field below) crosses none:
+  // one read answers most particle steps, and the answer is the same as the
+  // segment tests'.
   bool Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
   // Number of walls crossed (each wall once).
   int CountCrossings(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
@@ -36,6 +39,14 @@ class WallIndex {
   int nx_ = 0, ny_ = 0;
   std::vector<int32_t> cell_start_;  // CSR layout: ids of cell c in [start[c], start[c+1])
   std::vector<int32_t> ids_;
+
+  // Clearance field: per kClearCellM cell, a lower bound on the distance
+  // from any point of the cell to the nearest wall, in cm, saturating at
+  // 255 (a step is at most ~1.4 m). Covers the walls' grid.
+  void BuildClearance();
+  static constexpr double kClearCellM = 0.25;
+  int clear_nx_ = 0, clear_ny_ = 0;
+  std::vector<uint8_t> clear_cm_;
 };
 
 }  // namespace headway::map
