@@ -25,6 +25,10 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
     return fail("min_samples: must be in [5, buffer_size]");
   }
   if (!(refit_interval_s > 0)) return fail("refit_interval_s: must be > 0");
+  if (!(settled_refit_interval_s >= refit_interval_s && settled_refit_interval_s <= 3600))
+    return fail("settled_refit_interval_s: must be in [refit_interval_s, 3600]");
+  if (!(settled_move_ut >= 0 && settled_move_ut < 1000))
+    return fail("settled_move_ut: must be in [0, 1000)");
   if (!(trusted_prior_samples >= 0 && weak_prior_samples >= 0 && field_prior_samples >= 0)) {
     return fail("prior weights: must be >= 0");
   }
@@ -58,7 +62,8 @@ void OnlineMagCalibrator::Reset(const Eigen::Vector3d& offset_ut, bool trusted) 
   q_.trusted = trusted;
   buffer_.clear();
   next_ = 0;
-  last_kept_ns_ = last_fit_ns_ = first_ns_ = INT64_MIN;
+  last_kept_ns_ = last_fit_ns_ = first_ns_ = last_full_fit_ns_ = INT64_MIN;
+  settled_ = false;
   gyro_t_ns_ = INT64_MIN;
   ++gyro_run_;
 }
@@ -85,7 +90,8 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
   if (!s_.enabled || !mag_ut.allFinite()) return;
   if (first_ns_ == INT64_MIN) first_ns_ = t_ns;
   if (last_kept_ns_ != INT64_MIN && t_ns < last_kept_ns_) {
-    last_kept_ns_ = last_fit_ns_ = INT64_MIN;  // the clock went back: start the gates again
+    // The clock went back: start the gates again.
+    last_kept_ns_ = last_fit_ns_ = last_full_fit_ns_ = INT64_MIN;
   }
   const Eigen::Vector3d v = mag_ut - q_.offset_ut;
   const bool due =
@@ -113,7 +119,20 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
   if (static_cast<int>(buffer_.size()) >= s_.min_samples &&
       (last_fit_ns_ == INT64_MIN || NsToS(t_ns - last_fit_ns_) >= s_.refit_interval_s)) {
     last_fit_ns_ = t_ns;
+    const bool full_due = !settled_ || last_full_fit_ns_ == INT64_MIN ||
+                          NsToS(t_ns - last_full_fit_ns_) >= s_.settled_refit_interval_s;
+    if (!full_due) {
+      double rms, radius;
+      CheckConsistency(&rms, &radius);
+      ++q_.checks;
+      if (!q_.stale) return;
+    }
+    last_full_fit_ns_ = t_ns;
+    const Eigen::Vector3d before = q_.offset_ut;
+    const int64_t accepted = q_.accepted;
     Refit(t_ns);
+    settled_ = q_.trusted && !q_.stale &&
+               (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
   }
 }
 
@@ -170,21 +189,25 @@ double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eig
   return 1.4826 * *mid;
 }
 
+void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
+  *rms = RadialSpread(q_.offset_ut, radius);
+  q_.residual_ut = *rms;
+  const bool inconsistent =
+      *rms > s_.stale_fraction * *radius ||
+      (s_.expected_field_ut > 0 && std::abs(*radius - s_.expected_field_ut) >
+                                       2 * s_.stale_fraction * s_.expected_field_ut);
+  if (inconsistent && !q_.stale) ++q_.stale_detections;
+  q_.stale = inconsistent;
+}
+
 void OnlineMagCalibrator::Refit(int64_t t_ns) {
   ++q_.fits;
   const bool know_field = s_.expected_field_ut > 0;
   const double dip = s_.expected_dip_deg * kPi / 180;
   const double field_up = -s_.expected_field_ut * std::sin(dip);
 
-  // Is the current offset still consistent?
-  double cur_radius = 0;
-  const double cur_rms = RadialSpread(q_.offset_ut, &cur_radius);
-  q_.residual_ut = cur_rms;
-  const bool inconsistent = cur_rms > s_.stale_fraction * cur_radius ||
-                            (know_field && std::abs(cur_radius - s_.expected_field_ut) >
-                                               2 * s_.stale_fraction * s_.expected_field_ut);
-  if (inconsistent && !q_.stale) ++q_.stale_detections;
-  q_.stale = inconsistent;
+  double cur_rms = 0, cur_radius = 0;
+  CheckConsistency(&cur_rms, &cur_radius);
   const double prior = q_.trusted && !q_.stale ? s_.trusted_prior_samples : s_.weak_prior_samples;
 
   // Start: the linear sphere fit |m|^2 = 2 m.b + k, regularised towards the

@@ -53,6 +53,13 @@ struct OnlineMagSettings {
   int buffer_size = 240;          // kept readings (oldest replaced), count
   int min_samples = 15;           // before the first fit, count
   double refit_interval_s = 2.0;  // s
+  // Once settled (trusted, consistent, and the last fit moved the offset
+  // less than settled_move_ut or found nothing better), the full fit runs
+  // this often; the consistency check still runs every refit_interval_s
+  // and a failed one brings the full fit back at once. A fit costs ~70 us
+  // (240 readings), most of the per-sample chain at the short interval.
+  double settled_refit_interval_s = 10.0;  // s
+  double settled_move_ut = 1.0;            // uT
   // Weight of the starting offset, in readings' worth: a trusted start (a
   // capture, a stored calibration) vs none.
   double trusted_prior_samples = 30;
@@ -92,6 +99,7 @@ struct OnlineMagQuality {
   double coverage = 0;     // smallest/largest eigenvalue of the directions' spread
   int samples = 0;         // readings in the buffer
   int64_t fits = 0, accepted = 0, stale_detections = 0;
+  int64_t checks = 0;  // consistency checks without a fit (settled)
   bool trusted = false;        // offset backed by a capture or a fit
   bool stale = false;          // last check found the offset inconsistent
   double converged_at_s = -1;  // seconds since the first reading at the first accepted fit
@@ -142,6 +150,10 @@ class OnlineMagCalibrator {
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
   void Refit(int64_t t_ns);
+  // Is the current offset still consistent with the buffer (and the site's
+  // field)? Updates residual and stale; returns the robust spread and
+  // radius at the current offset.
+  void CheckConsistency(double* rms, double* radius);
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
   double RadialSpread(const Eigen::Vector3d& b, double* radius) const;
@@ -159,6 +171,16 @@ class OnlineMagCalibrator {
   int64_t last_kept_ns_ = INT64_MIN, last_fit_ns_ = INT64_MIN, first_ns_ = INT64_MIN;
   Eigen::Quaterniond gyro_q_ = Eigen::Quaterniond::Identity();
   int64_t gyro_t_ns_ = INT64_MIN, gyro_run_ = 0;
+  // The settled cadence: when the last full fit ran and whether it left
+  // the offset settled (snapshot tail: SaveCadenceState).
+  int64_t last_full_fit_ns_ = INT64_MIN;
+  bool settled_ = false;
+
+ public:
+  // The cadence's part of the state, written after the gyro's (older
+  // snapshots load without it and fit at the short interval until settled).
+  void SaveCadenceState(StateWriter* w) const { (*w)(last_full_fit_ns_, settled_, q_.checks); }
+  void LoadCadenceState(StateReader* r) { (*r)(last_full_fit_ns_, settled_, q_.checks); }
 };
 
 // What the AHRS is given: the stored calibration (a capture, the user's
@@ -184,6 +206,8 @@ class MagCalibrationChain {
   void LoadState(StateReader* r) { (*r)(online_, reported_ut_); }
   void SaveGyroState(StateWriter* w) const { online_.SaveGyroState(w); }
   void LoadGyroState(StateReader* r) { online_.LoadGyroState(r); }
+  void SaveCadenceState(StateWriter* w) const { online_.SaveCadenceState(w); }
+  void LoadCadenceState(StateReader* r) { online_.LoadCadenceState(r); }
 
  private:
   std::optional<MagCalibration> stored_;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 #include "core/geometry.h"
 
@@ -22,6 +23,29 @@ void CircularStats(double s, double c, double w, double* mean, double* std) {
   *mean = std::atan2(s, c);
   const double r = w > 0 ? std::min(1.0, std::hypot(s, c) / w) : 0.0;
   *std = r > 1e-9 ? std::sqrt(-2.0 * std::log(r)) : kPi;
+}
+
+// The k-th smallest (from 0) of n non-negative floats, exactly. Their bit
+// patterns order as the values do, so a radix selection a byte at a time
+// finds it with four branch-free histogram passes: at a few hundred values
+// that is several times cheaper than nth_element's partitioning.
+float KthSmallestNonNegative(const float* v, int n, int k) {
+  uint32_t prefix = 0, mask = 0;
+  for (int shift = 24; shift >= 0; shift -= 8) {
+    int count[256] = {};
+    for (int i = 0; i < n; ++i) {
+      uint32_t u;
+      std::memcpy(&u, v + i, sizeof u);
+      count[(u >> shift) & 0xff] += (u & mask) == prefix;
+    }
+    int digit = 0;
+    while (k >= count[digit]) k -= count[digit++];
+    prefix |= static_cast<uint32_t>(digit) << shift;
+    mask |= 0xffu << shift;
+  }
+  float r;
+  std::memcpy(&r, &prefix, sizeof r);
+  return r;
 }
 
 }  // namespace
@@ -215,20 +239,17 @@ void Mpf::UpdateEstimate() {
   if (std::optional<StepLengthModel> m = LearntStepModel()) learnt_ = *m;
   const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
   // Squared distances: the root is monotonic, so it is taken of the two
-  // quantiles only. The 95% one lies above the 67% one, in the part the
-  // first selection left after it.
+  // quantiles only.
   for (int i = 0; i < n_; ++i) {
     const float dx = x_[i] - cx, dy = y_[i] - cy;
     scratch_[i] = dx * dx + dy * dy;
   }
-  const auto at = [&](double q) {
-    return scratch_.begin() + std::min(n_ - 1, static_cast<int>(q * n_));
+  const auto radius = [&](double q) {
+    const int k = std::min(n_ - 1, static_cast<int>(q * n_));
+    return std::sqrt(KthSmallestNonNegative(scratch_.data(), n_, k));
   };
-  const auto k67 = at(0.67), k95 = at(0.95);
-  std::nth_element(scratch_.begin(), k67, scratch_.begin() + n_);
-  if (k95 > k67) std::nth_element(k67 + 1, k95, scratch_.begin() + n_);
-  e.radius67_m = std::sqrt(*k67);
-  e.radius95_m = std::sqrt(*k95);
+  e.radius67_m = radius(0.67);
+  e.radius95_m = radius(0.95);
 }
 
 void Mpf::OnStep(const StepInput& st) {

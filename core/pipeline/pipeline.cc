@@ -599,6 +599,12 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     if (a.failed() || a.at_end()) return;  // written before the steps' tilts
   }
   ModeChangeResolver::SerializeStepTilts(p.mode_change_, a);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the settled fit cadence
+    p.mag_.LoadCadenceState(&a);
+  } else {
+    p.mag_.SaveCadenceState(&a);
+  }
 }
 
 std::string Pipeline::Snapshot() const {
