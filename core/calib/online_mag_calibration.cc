@@ -194,8 +194,8 @@ void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
   q_.residual_ut = *rms;
   const bool inconsistent =
       *rms > s_.stale_fraction * *radius ||
-      (s_.expected_field_ut > 0 && std::abs(*radius - s_.expected_field_ut) >
-                                       2 * s_.stale_fraction * s_.expected_field_ut);
+      (s_.expected_field_ut > 0 &&
+       std::abs(*radius - s_.expected_field_ut) > 2 * s_.stale_fraction * s_.expected_field_ut);
   if (inconsistent && !q_.stale) ++q_.stale_detections;
   q_.stale = inconsistent;
 }

@@ -99,7 +99,7 @@ struct OnlineMagQuality {
   double coverage = 0;     // smallest/largest eigenvalue of the directions' spread
   int samples = 0;         // readings in the buffer
   int64_t fits = 0, accepted = 0, stale_detections = 0;
-  int64_t checks = 0;  // consistency checks without a fit (settled)
+  int64_t checks = 0;          // consistency checks without a fit (settled)
   bool trusted = false;        // offset backed by a capture or a fit
   bool stale = false;          // last check found the offset inconsistent
   double converged_at_s = -1;  // seconds since the first reading at the first accepted fit

@@ -269,31 +269,61 @@ void Mpf::OnStep(const StepInput& st) {
   const Eigen::Vector2d last = estimate_.xy_m;
   const double last_bias = estimate_.heading_bias_rad;
   int wall_deaths = 0;
-  for (int i = 0; i < n_; ++i) {
+  // In blocks: the random draws first (one sequential generator), then
+  // passes the compiler vectorises, with the gathers (path constraint,
+  // occupancy, walls) and libm's sin and cos in scalar passes of their own.
+  // The arithmetic is the per-particle loop's, so estimates are bit-exact.
+  constexpr int kBlock = 64;
+  float n_heading[kBlock], n_length[kBlock], n_bias[kBlock], n_param[kBlock];
+  float th[kBlock], nx[kBlock], ny[kBlock];
+  for (int i0 = 0; i0 < n_; i0 += kBlock) {
+    const int m = std::min(kBlock, n_ - i0);
+    for (int k = 0; k < m; ++k) {  // a particle's four draws in a row, as always
+      n_heading[k] = rng_.FastGaussian();
+      n_length[k] = rng_.FastGaussian();
+      n_bias[k] = rng_.FastGaussian();
+      n_param[k] = rng_.FastGaussian();
+    }
+    float* __restrict x = x_.data() + i0;
+    float* __restrict y = y_.data() + i0;
+    float* __restrict bias = bias_.data() + i0;
+    float* __restrict alpha = alpha_.data() + i0;
+    float* __restrict beta = beta_.data() + i0;
+    float* __restrict gamma = gamma_.data() + i0;
+    float* __restrict hs = hs_.data() + i0;
+    float* __restrict hc = hc_.data() + i0;
     // Eq. (7) with the particle's own heading bias and eq. (10) parameters.
-    float th = h0 + bias_[i] + sh * rng_.FastGaussian();
-    if (s_.path_constraint) th = map_->paths.Apply(x_[i], y_[i], th);
-    const float len =
-        std::min(std::clamp(alpha_[i] * f + beta_[i] * var + gamma_[i], lo, hi), max_len) +
-        sl * rng_.FastGaussian();
-    const float sn = std::sin(th), cs = std::cos(th);
-    hs_[i] = sn;
-    hc_[i] = cs;
-    const float nx = x_[i] + len * sn;
-    const float ny = y_[i] + len * cs;
-    const bool hit = !map_->IsFree(nx, ny) ||
-                     map_->walls.Crosses(Eigen::Vector2d(x_[i], y_[i]), Eigen::Vector2d(nx, ny));
-    dead_[i] = hit;
-    wall_deaths += hit;
-    x_[i] = nx;
-    y_[i] = ny;
-    heading_[i] = th;
-    bias_[i] += sb * rng_.FastGaussian();
-    const float scale = 1 + sp * rng_.FastGaussian();
-    alpha_[i] *= scale;
-    beta_[i] *= scale;
-    gamma_[i] *= scale;
-    factor_[i] = 1 - (1 - factor_[i]) * relax;
+    for (int k = 0; k < m; ++k) th[k] = h0 + bias[k] + sh * n_heading[k];
+    if (s_.path_constraint) {
+      for (int k = 0; k < m; ++k) th[k] = map_->paths.Apply(x[k], y[k], th[k]);
+    }
+    for (int k = 0; k < m; ++k) {
+      hs[k] = std::sin(th[k]);
+      hc[k] = std::cos(th[k]);
+      const float len =
+          std::min(std::min(std::max(alpha[k] * f + beta[k] * var + gamma[k], lo), hi), max_len) +
+          sl * n_length[k];
+      nx[k] = x[k] + len * hs[k];
+      ny[k] = y[k] + len * hc[k];
+    }
+    for (int k = 0; k < m; ++k) {
+      const bool hit =
+          !map_->IsFree(nx[k], ny[k]) ||
+          map_->walls.Crosses(Eigen::Vector2d(x[k], y[k]), Eigen::Vector2d(nx[k], ny[k]));
+      dead_[i0 + k] = hit;
+      wall_deaths += hit;
+    }
+    for (int k = 0; k < m; ++k) {
+      x[k] = nx[k];
+      y[k] = ny[k];
+      heading_[i0 + k] = th[k];
+      bias[k] += sb * n_bias[k];
+      const float scale = 1 + sp * n_param[k];
+      alpha[k] *= scale;
+      beta[k] *= scale;
+      gamma[k] *= scale;
+      factor_[i0 + k] = 1 - (1 - factor_[i0 + k]) * relax;
+    }
   }
   counters_.wall_deaths += wall_deaths;
   KillDead();

@@ -215,11 +215,13 @@ TEST(OnlineMagCalibrationTest, StateRoundTripContinuesIdentically) {
       StateWriter w;
       a.SaveState(&w);
       a.SaveGyroState(&w);
+      a.SaveCadenceState(&w);
       const std::string bytes = w.Take();
       StateReader r(bytes);
       b.emplace();
       b->LoadState(&r);
       b->LoadGyroState(&r);
+      b->LoadCadenceState(&r);
       ASSERT_FALSE(r.failed());
       ASSERT_TRUE(r.at_end());
     } else if (b) {

@@ -11,6 +11,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "core/eval/positioning.h"
+#include "core/eval/suite_util.h"
 #include "core/map/floor_map.h"
 #include "core/sim/office.h"
 #include "gtest/gtest.h"
@@ -114,6 +115,16 @@ std::string StepTiltsTail(uint64_t steps) {
   return w.bytes();
 }
 
+// Last since 2026-12-20: the online calibration's settled cadence, as a
+// snapshot from before it restores (no full fit yet, not settled, no checks).
+std::string CadenceTail() {
+  StateWriter w;
+  w.Put<int64_t>(INT64_MIN);
+  w.Put(false);
+  w.Put<int64_t>(0);
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -158,7 +169,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string bytes = fresh.Snapshot();
   // The appended tails of a fresh pipeline, newest last: the online
   // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
-  // the gyro pairs and the radio-floor vote (2026-12-19).
+  // the gyro pairs and the radio-floor vote (2026-12-19), the stair caps, the
+  // steps' tilts and the settled calibration cadence (2026-12-20).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -169,7 +181,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
   const std::string baro = BarometerTail(o, map_->floor);
   const std::string gyro = GyroTail(0);
-  const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0);
+  const std::string radio_floor =
+      RadioFloorTail() + StairCapTail() + StepTiltsTail(0) + CadenceTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -177,7 +190,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  for (size_t cut : {StepTiltsTail(0).size(), r, r + gyro.size(), r + gyro.size() + baro.size(),
+  for (size_t cut : {CadenceTail().size(), CadenceTail().size() + StepTiltsTail(0).size(), r,
+                     r + gyro.size(), r + gyro.size() + baro.size(),
                      r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
@@ -297,6 +311,11 @@ TEST_F(PipelineTest, BadSamplesAreRefusedAndLeaveTheSessionUnharmed) {
 }
 
 // Errors of one filter pooled over simulated walks.
+// Errors pooled over the walks and, for the particle filters, over filter
+// seeds 1..kFilterSeeds (eval::RunSeeds, as the suites do): one run's
+// figure moves by metres with the particles' draws alone
+// (docs/positioning.md), so a guard on one draw passes or fails by luck.
+constexpr int kFilterSeeds = 5;
 std::vector<double> PooledErrors(const char* filter, const std::vector<eval::SimWalk>& walks,
                                  const filter::MapContext& map, const CarryingModeClassifier* modes,
                                  int64_t* mode_changes) {
@@ -308,11 +327,13 @@ std::vector<double> PooledErrors(const char* filter, const std::vector<eval::Sim
     in.events = &walk.events;
     in.truth = &walk.truth;
     in.feed.use_fixes = false;
-    auto run = eval::RunPositioning(in, map, modes, configs->front(), walk.user);
-    EXPECT_TRUE(run.ok()) << run.status();
-    if (!run.ok()) continue;
-    errors.insert(errors.end(), run->errors_m.begin(), run->errors_m.end());
-    if (mode_changes) *mode_changes = std::min(*mode_changes, run->stats.mode_changes);
+    auto runs = eval::suite::RunSeeds(in, map, modes, configs->front(), walk.user, kFilterSeeds);
+    EXPECT_TRUE(runs.ok()) << runs.status();
+    if (!runs.ok()) continue;
+    for (const eval::PositioningRun& run : *runs) {
+      errors.insert(errors.end(), run.errors_m.begin(), run.errors_m.end());
+      if (mode_changes) *mode_changes = std::min(*mode_changes, run.stats.mode_changes);
+    }
   }
   return errors;
 }
@@ -353,16 +374,22 @@ TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
   in.feed.use_fixes = false;
   eval::FilterConfig with = configs->front(), without = configs->front();
   without.options.mode_change.memory_s = 0;
-  auto a = eval::RunPositioning(in, *map_, modes_, with, walk.user);
-  auto b = eval::RunPositioning(in, *map_, modes_, without, walk.user);
+  auto a = eval::suite::RunSeeds(in, *map_, modes_, with, walk.user, kFilterSeeds);
+  auto b = eval::suite::RunSeeds(in, *map_, modes_, without, walk.user, kFilterSeeds);
   ASSERT_TRUE(a.ok() && b.ok());
-  std::printf("mode memory: MPF p67 %.2f m with, %.2f m without; %ld offsets remembered\n",
-              P67(a->errors_m), P67(b->errors_m),
-              static_cast<long>(a->stats.mode_offsets_remembered));
-  EXPECT_GE(a->stats.mode_offsets_remembered, 1);
-  EXPECT_EQ(b->stats.mode_offsets_remembered, 0);
-  EXPECT_LT(P67(a->errors_m), 3.0);
-  EXPECT_LT(P67(a->errors_m), P67(b->errors_m));
+  std::vector<double> errors_a, errors_b;
+  for (int k = 0; k < kFilterSeeds; ++k) {
+    const eval::PositioningRun& ra = (*a)[k];
+    const eval::PositioningRun& rb = (*b)[k];
+    errors_a.insert(errors_a.end(), ra.errors_m.begin(), ra.errors_m.end());
+    errors_b.insert(errors_b.end(), rb.errors_m.begin(), rb.errors_m.end());
+    std::printf("filter seed %d: MPF p67 %.2f m with mode memory, %.2f m without\n", k + 1,
+                P67(ra.errors_m), P67(rb.errors_m));
+    EXPECT_GE(ra.stats.mode_offsets_remembered, 1);
+    EXPECT_EQ(rb.stats.mode_offsets_remembered, 0);
+  }
+  EXPECT_LT(P67(errors_a), 3.0);
+  EXPECT_LT(P67(errors_a), P67(errors_b));
 }
 
 TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
@@ -536,7 +563,7 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps));
+    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail());
   }
 }
 
