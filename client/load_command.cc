@@ -33,6 +33,9 @@ ABSL_FLAG(int64_t, load_server_pid, 0, "headwayd's pid, for CPU and memory figur
 ABSL_FLAG(int64_t, load_connections, 1,
           "TCP connections the users are spread over (phones have one each; more costs "
           "both sides CPU)");
+ABSL_FLAG(bool, load_step_updates, false,
+          "ask for each step's update as its own message (the older protocol) instead of "
+          "inside the batch's ack, to compare their cost");
 
 namespace headway::cli {
 namespace {
@@ -43,11 +46,12 @@ using Clock = std::chrono::steady_clock;
 class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse> {
  public:
   User(v1::Positioning::Stub* stub, const std::string& id, const std::string& token,
-       const client::Messages* msgs)
+       const client::Messages* msgs, bool step_updates)
       : msgs_(msgs) {
     if (!token.empty()) ctx_.AddMetadata("authorization", "Bearer " + token);
     open_.mutable_open()->set_session_id(id);
     open_.mutable_open()->set_map_id("office");
+    open_.mutable_open()->set_updates_in_ack(!step_updates);
     stub->async()->Track(&ctx_, this);
     StartRead(&resp_);
     in_flight_ = true;
@@ -81,6 +85,7 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     if (!ok) return;
     if (resp_.has_ack()) {
       std::lock_guard<std::mutex> lock(mu_);
+      updates_ += resp_.ack().updates_size();
       auto it = sent_.find(resp_.ack().seq());
       if (it != sent_.end()) {
         latencies_ms_.push_back(
@@ -158,6 +163,7 @@ int RunLoadCommand(int argc, char** argv) {
   double ramp = absl::GetFlag(FLAGS_load_ramp);
   int64_t server_pid = absl::GetFlag(FLAGS_load_server_pid);
   int64_t connections = absl::GetFlag(FLAGS_load_connections);
+  const bool step_updates = absl::GetFlag(FLAGS_load_step_updates);
   if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0) || connections < 1 ||
       connections > users) {
     std::fprintf(stderr,
@@ -194,7 +200,7 @@ int RunLoadCommand(int argc, char** argv) {
   const auto t0 = Clock::now();
   for (int64_t k = 0; k < users; ++k) {
     all.push_back(std::make_unique<User>(stubs[k % connections].get(), absl::StrCat(run, "-", k),
-                                         token, &msgs));
+                                         token, &msgs, step_updates));
     start.push_back(t0 + std::chrono::duration_cast<Clock::duration>(
                              std::chrono::duration<double>(ramp * k / users)));
   }

@@ -85,6 +85,7 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     v1::TrackRequest open;
     open.mutable_open()->set_session_id(o.session_id);
     open.mutable_open()->set_map_id(o.map_id);
+    open.mutable_open()->set_updates_in_ack(o.updates_in_ack);
     // What this client has seen acknowledged: the server sends again what it
     // applied after that (a connection can die between the two).
     if (attempt > 0) open.mutable_open()->set_client_acked_seq(acked.load());
@@ -104,15 +105,19 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
       // Reader: updates and acks, on its own thread.
       std::thread reader([&] {
         v1::TrackResponse r;
+        auto take = [&](const v1::PositionUpdate& u) {
+          PositionEstimate e = api::FromProto(u);
+          if (e.step < next_step) return;  // seen before a reconnect
+          next_step = e.step + 1;
+          if (o.on_update) o.on_update(e);
+          result.track.push_back(e);
+        };
         while (stream->Read(&r)) {
           if (r.has_ack()) {
+            for (const v1::PositionUpdate& u : r.ack().updates()) take(u);
             acked = std::max<uint64_t>(acked.load(), r.ack().seq());
           } else if (r.has_update()) {
-            PositionEstimate e = api::FromProto(r.update());
-            if (e.step < next_step) continue;  // seen before a reconnect
-            next_step = e.step + 1;
-            if (o.on_update) o.on_update(e);
-            result.track.push_back(e);
+            take(r.update());
           }
         }
       });

@@ -37,6 +37,9 @@ struct ReplayOptions {
   // Testing: vanish (cancel the stream, no close) after sending this many
   // batches, leaving the session on the server to be resumed.
   int64_t vanish_after_batches = 0;
+  // Ask for a batch's step updates inside its ack (one response per batch);
+  // false: each step's update as its own message.
+  bool updates_in_ack = true;
   // Called for every update as it arrives (progress, printing).
   std::function<void(const PositionEstimate&)> on_update;
 };

@@ -42,6 +42,8 @@ ABSL_FLAG(std::string, replay_calib_log, "",
           "two-axis magnetometer rotation capture: its calibration is sent at open");
 ABSL_FLAG(std::string, replay_plot, "",
           "write a PNG of the track over the floor plan (map 'office' only)");
+ABSL_FLAG(bool, replay_step_updates, false,
+          "ask for each step's update as its own message instead of inside the batch's ack");
 ABSL_FLAG(int64_t, replay_print_every, 0, "print every Nth position as it arrives (0: none)");
 
 namespace headway::cli {
@@ -82,6 +84,7 @@ int RunReplayCommand(int argc, char** argv) {
   o.map_id = map_id;
   o.token = token;
   o.batch_s = batch_s;
+  o.updates_in_ack = !absl::GetFlag(FLAGS_replay_step_updates);
   o.session_id = session.empty() ? absl::StrCat("replay-", getpid(), "-", time(nullptr)) : session;
   if (speed != "max" && (!absl::SimpleAtod(speed, &o.speed) || !(o.speed > 0)))
     return fail(absl::InvalidArgumentError("--speed must be 'max' or a number > 0"), kExitUsage);

@@ -31,7 +31,7 @@ struct Session {
   // The updates of the last kRecentBatches batches applied, serialized, for
   // a client that resumes without having received them.
   static constexpr size_t kRecentBatches = 8;
-  std::deque<std::pair<uint64_t, std::vector<std::string>>> recent;
+  std::deque<std::pair<uint64_t, std::vector<PositionEstimate>>> recent;
   // The stream attached (0: none). A newer stream of the same user takes
   // the session over; the older one is fenced: its next message is refused.
   // Atomic so that stats can count streaming sessions without taking `mu`.

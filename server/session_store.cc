@@ -14,6 +14,7 @@
 #include "core/io/json.h"
 #include "core/state_io.h"
 #include "headway/v1/state.pb.h"
+#include "server/api_convert.h"
 
 namespace headway::server {
 namespace {
@@ -95,6 +96,21 @@ std::vector<absl::Status> ReplaceFiles(
   return out;
 }
 
+// A recent batch's updates as files keep them: serialised TrackResponses.
+template <typename Strings>
+absl::Status AddRecent(uint64_t seq, const Strings& updates, SessionRecord* rec) {
+  std::vector<PositionEstimate> out;
+  out.reserve(updates.size());
+  for (const std::string& bytes : updates) {
+    v1::TrackResponse r;
+    if (!r.ParseFromString(bytes) || !r.has_update())
+      return absl::DataLossError("a recent update is not a TrackResponse update");
+    out.push_back(api::FromProto(r.update()));
+  }
+  rec->recent.emplace_back(seq, std::move(out));
+  return absl::OkStatus();
+}
+
 // The HWSESS1/HWSESS2 layout of the 2026-12 builds.
 absl::Status ParseLegacySession(const std::string& bytes, SessionRecord* rec) {
   StateReader r(bytes);
@@ -117,7 +133,7 @@ absl::Status ParseLegacySession(const std::string& bytes, SessionRecord* rec) {
     std::vector<std::string> updates;
     r.Get(&seq);
     r.Get(&updates);
-    rec->recent.emplace_back(seq, std::move(updates));
+    if (absl::Status st = AddRecent(seq, updates, rec); !st.ok()) return st;
   }
   if (r.failed() || !r.at_end()) return absl::DataLossError("not a session snapshot, or truncated");
   return absl::OkStatus();
@@ -140,8 +156,7 @@ absl::Status ParseSession(const std::string& bytes, SessionRecord* rec) {
   rec->samples = f.samples();
   rec->pipeline = f.pipeline();
   for (const v1::RecentBatch& b : f.recent())
-    rec->recent.emplace_back(b.seq(),
-                             std::vector<std::string>(b.updates().begin(), b.updates().end()));
+    if (absl::Status st = AddRecent(b.seq(), b.updates(), rec); !st.ok()) return st;
   return absl::OkStatus();
 }
 
@@ -175,7 +190,11 @@ std::vector<absl::Status> FileSessionStore::Save(const std::vector<SessionRecord
     for (const auto& [seq, updates] : rec.recent) {
       v1::RecentBatch* b = f.add_recent();
       b->set_seq(seq);
-      for (const std::string& u : updates) b->add_updates(u);
+      for (const PositionEstimate& e : updates) {
+        v1::TrackResponse r;
+        api::ToProto(e, r.mutable_update());
+        b->add_updates(r.SerializeAsString());
+      }
     }
     files.emplace_back(PathFor(rec.user, rec.id), f.SerializeAsString());
   }

@@ -21,7 +21,9 @@ struct SessionRecord {
   std::string id, user, map_id;
   uint64_t last_acked_seq = 0, samples = 0;
   std::string pipeline;  // Pipeline::Snapshot()
-  std::vector<std::pair<uint64_t, std::vector<std::string>>> recent;
+  // The last batches' step updates (files keep each as a serialised
+  // TrackResponse, as the 2026-12 builds wrote them).
+  std::vector<std::pair<uint64_t, std::vector<PositionEstimate>>> recent;
 };
 
 class SessionStore {

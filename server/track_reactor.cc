@@ -159,6 +159,7 @@ grpc::Status TrackReactor::Open(const v1::OpenSession& open) {
   std::lock_guard<std::mutex> lock(session_->mu);
   o->set_last_acked_seq(session_->last_acked_seq);
   Write(std::move(r));
+  updates_in_ack_ = open.updates_in_ack();
   if (resumed && open.has_client_acked_seq()) ResendRecent(open.client_acked_seq());
   return grpc::Status::OK;
 }
@@ -171,7 +172,7 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   if (b.seq() <= s.last_acked_seq) {  // a resent batch: already applied
     pending_.clear();                 // so were the messages sent before it
     pending_bytes_ = 0;
-    Ack(b.seq());
+    Ack(b.seq(), {});
     return grpc::Status::OK;
   }
   if (b.seq() != s.last_acked_seq + 1)
@@ -214,16 +215,9 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   s.last_activity = std::chrono::steady_clock::now();
   service_->stats_.RecordBatch(std::chrono::duration<double>(s.last_activity - started).count(),
                                samples.size(), out.size());
-  std::vector<std::string> sent;
-  for (const PositionEstimate& e : out) {
-    v1::TrackResponse r;
-    api::ToProto(e, r.mutable_update());
-    sent.push_back(r.SerializeAsString());
-    Write(std::move(r));
-  }
-  s.recent.emplace_back(b.seq(), std::move(sent));
+  Ack(b.seq(), out);
+  s.recent.emplace_back(b.seq(), std::move(out));
   if (s.recent.size() > Session::kRecentBatches) s.recent.pop_front();
-  Ack(b.seq());
   return grpc::Status::OK;
 }
 
@@ -286,20 +280,25 @@ void TrackReactor::ResendRecent(uint64_t client_acked) {
          {"client_acked_seq", absl::StrCat(client_acked)},
          {"error", "the client missed more batches than the server keeps"}});
   for (const auto& [seq, updates] : session_->recent) {
-    if (seq <= client_acked) continue;
-    for (const std::string& bytes : updates) {
-      v1::TrackResponse r;
-      r.ParseFromString(bytes);
-      Write(std::move(r));
-    }
-    Ack(seq);
+    if (seq > client_acked) Ack(seq, updates);
   }
 }
 
-void TrackReactor::Ack(uint64_t seq) {
+void TrackReactor::Ack(uint64_t seq, const std::vector<PositionEstimate>& updates) {
   v1::TrackResponse r;
-  r.mutable_ack()->set_seq(seq);
-  r.mutable_ack()->set_durable_seq(std::min(seq, session_->durable_seq));
+  v1::Ack* ack = r.mutable_ack();
+  if (updates_in_ack_) {
+    ack->mutable_updates()->Reserve(static_cast<int>(updates.size()));
+    for (const PositionEstimate& e : updates) api::ToProto(e, ack->add_updates());
+  } else {
+    for (const PositionEstimate& e : updates) {
+      v1::TrackResponse u;
+      api::ToProto(e, u.mutable_update());
+      Write(std::move(u));
+    }
+  }
+  ack->set_seq(seq);
+  ack->set_durable_seq(std::min(seq, session_->durable_seq));
   Write(std::move(r));
 }
 

@@ -52,7 +52,9 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::TrackRequest, v1::
   grpc::Status Hold(const v1::TrackRequest& req);
   grpc::Status ApplyPending(Pipeline& p);
   void ResendRecent(uint64_t client_acked);
-  void Ack(uint64_t seq);
+  // The ack of batch seq: after its updates, or with them inside
+  // (updates_in_ack_).
+  void Ack(uint64_t seq, const std::vector<PositionEstimate>& updates);
   void Write(v1::TrackResponse r);
   // Starts the next read unless too many replies wait (mu_ held).
   void ReadNextLocked();
@@ -65,6 +67,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::TrackRequest, v1::
   v1::TrackRequest request_;
   std::shared_ptr<Session> session_;
   bool closing_ = false, got_close_ = false;
+  bool updates_in_ack_ = false;  // OpenSession.updates_in_ack
   std::vector<PendingInput> pending_;
   size_t pending_bytes_ = 0;
   std::mutex mu_;  // guards the write queue, the paused read and the finish state

@@ -122,7 +122,57 @@ TEST_F(PositioningServiceTest, DroppedStreamResumesWithoutLoss) {
 // resume the server sends that batch's updates and ack again, the client
 // resends the beacon messages, and the track is still whole (nothing lost,
 // nothing applied twice).
+// With updates_in_ack a batch gets one response, its ack, holding the
+// batch's updates; without, an update message per step before the ack.
+// Both give the offline track.
+TEST_F(PositioningServiceTest, UpdatesComeInsideAcksWhenAskedFor) {
+  for (bool in_ack : {true, false}) {
+    SCOPED_TRACE(in_ack);
+    // Users of their own: a user's next session starts from what the last learnt.
+    client::ReplayOptions o = Options("walk", in_ack ? "tok-alice" : "tok-bob");
+    o.updates_in_ack = in_ack;
+    auto r = client::Replay([&] { return Channel(); }, walk_->events, o);
+    ASSERT_TRUE(r.ok()) << r.status();
+    ExpectSameTracks(r->track, Reference());
+  }
+  const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
+  grpc::ClientContext ctx;
+  auto stream = Open(&ctx, "tok-carol");
+  v1::TrackRequest open = OpenMsg("walk-raw");
+  open.mutable_open()->set_updates_in_ack(true);
+  ASSERT_TRUE(stream->Write(open));
+  for (const v1::TrackRequest& m : msgs.requests) ASSERT_TRUE(stream->Write(m));
+  v1::TrackRequest close;
+  close.mutable_close();
+  ASSERT_TRUE(stream->Write(close));
+  stream->WritesDone();
+  v1::TrackResponse r;
+  int acks = 0, standalone = 0;
+  std::vector<PositionEstimate> track;
+  while (stream->Read(&r)) {
+    standalone += r.has_update();
+    if (!r.has_ack()) continue;
+    EXPECT_EQ(r.ack().seq(), static_cast<uint64_t>(++acks));
+    for (const v1::PositionUpdate& u : r.ack().updates()) track.push_back(api::FromProto(u));
+  }
+  ASSERT_TRUE(stream->Finish().ok());
+  EXPECT_EQ(standalone, 0);
+  EXPECT_EQ(static_cast<uint64_t>(acks), msgs.seq_before.back());
+  ExpectSameTracks(track, Reference());
+}
+
 TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
+  for (bool in_ack : {false, true}) {
+    SCOPED_TRACE(in_ack);
+    ResumeAfterMissedAnswers(in_ack);
+  }
+}
+
+}  // namespace
+
+void PositioningServiceTest::ResumeAfterMissedAnswers(bool in_ack) {
+  const std::string id = "walk-missed";
+  const std::string token = in_ack ? "tok-bob" : "tok-alice";  // a user of its own each
   const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
   // Acks the client received: up to the batch before one followed by beacons.
   uint64_t kSeen = 0;
@@ -134,15 +184,19 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
     v1::TrackResponse r;
     while (stream->Read(&r)) {
       if (r.has_update()) track.push_back(api::FromProto(r.update()));
-      if (r.has_ack() && r.ack().seq() == seq) return true;
+      if (!r.has_ack()) continue;
+      for (const v1::PositionUpdate& u : r.ack().updates()) track.push_back(api::FromProto(u));
+      if (r.ack().seq() == seq) return true;
     }
     return false;
   };
   size_t i = 0;
   {
     grpc::ClientContext ctx;
-    auto stream = Open(&ctx, "tok-alice");
-    ASSERT_TRUE(stream->Write(OpenMsg("walk-missed")));
+    auto stream = Open(&ctx, token);
+    v1::TrackRequest first = OpenMsg(id);
+    first.mutable_open()->set_updates_in_ack(in_ack);
+    ASSERT_TRUE(stream->Write(first));
     v1::TrackResponse r;
     ASSERT_TRUE(stream->Read(&r) && r.has_opened());
     for (; msgs.seq_before[i] <= kSeen || !msgs.requests[i].has_imu(); ++i) {
@@ -161,9 +215,9 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
     i = resume_from;
     for (int k = 0; k < 200; ++k) {
       grpc::ClientContext c;
-      c.AddMetadata("authorization", "Bearer tok-alice");
+      c.AddMetadata("authorization", "Bearer " + token);
       v1::GetSessionRequest g;
-      g.set_session_id("walk-missed");
+      g.set_session_id(id);
       v1::SessionInfo info;
       if (stub_->GetSession(&c, g, &info).ok() && info.last_acked_seq() == kSeen + 1 &&
           !info.streaming())
@@ -177,9 +231,10 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
   const size_t before_resume = track.size();
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
-  auto stream = Open(&ctx, "tok-alice");
-  v1::TrackRequest open = OpenMsg("walk-missed");
+  auto stream = Open(&ctx, token);
+  v1::TrackRequest open = OpenMsg(id);
   open.mutable_open()->set_client_acked_seq(kSeen);
+  open.mutable_open()->set_updates_in_ack(in_ack);
   ASSERT_TRUE(stream->Write(open));
   v1::TrackResponse r;
   ASSERT_TRUE(stream->Read(&r) && r.has_opened());
@@ -190,12 +245,17 @@ TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
   close.mutable_close();
   ASSERT_TRUE(stream->Write(close));
   stream->WritesDone();
-  while (stream->Read(&r))
+  while (stream->Read(&r)) {
     if (r.has_update()) track.push_back(api::FromProto(r.update()));
+    if (r.has_ack())
+      for (const v1::PositionUpdate& u : r.ack().updates()) track.push_back(api::FromProto(u));
+  }
   ASSERT_TRUE(stream->Finish().ok());
   EXPECT_GT(track.size(), before_resume);
   ExpectSameTracks(track, Reference());
 }
+
+namespace {
 
 // Acks say which batches are on disk (durable_seq): 0 before a snapshot,
 // the snapshotted batch after one, never ahead of the batch acknowledged.

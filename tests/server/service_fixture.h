@@ -27,6 +27,8 @@ using Stream = grpc::ClientReaderWriter<v1::TrackRequest, v1::TrackResponse>;
 
 class PositioningServiceTest : public ::testing::Test {
  protected:
+  // ResumeResendsWhatTheClientMissed, with or without updates in acks.
+  void ResumeAfterMissedAnswers(bool in_ack);
   static void SetUpTestSuite() {
     auto c = CarryingModeClassifier::Load(DefaultModeModelPath());
     ASSERT_TRUE(c.ok());
@@ -58,7 +60,7 @@ class PositioningServiceTest : public ::testing::Test {
     ServiceOptions o;
     o.state_dir = state_dir;
     o.idle_timeout_s = idle_timeout_s;
-    o.tokens = {{"tok-alice", "alice"}, {"tok-bob", "bob"}};
+    o.tokens = {{"tok-alice", "alice"}, {"tok-bob", "bob"}, {"tok-carol", "carol"}};
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     if (tweak) tweak(&o);
     std::map<std::string, std::unique_ptr<ServedMap>> maps;

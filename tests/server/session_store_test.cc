@@ -22,7 +22,11 @@ SessionRecord Record(const std::string& user, const std::string& id, uint64_t se
   r.last_acked_seq = seq;
   r.samples = 100 * seq;
   r.pipeline = "pipeline bytes " + std::to_string(seq);
-  r.recent = {{seq, {"u1", "u2"}}};
+  PositionEstimate a, b;
+  a.step = 1;
+  b.step = 2;
+  b.x_m = 1.5;
+  r.recent = {{seq, {a, b}}};
   return r;
 }
 
@@ -65,7 +69,9 @@ TEST(FileSessionStoreTest, RoundTripsUnderDistinctNamesPerUser) {
       EXPECT_EQ(r.last_acked_seq, 5u);
       EXPECT_EQ(r.pipeline, "pipeline bytes 5");
       ASSERT_EQ(r.recent.size(), 1u);
-      EXPECT_EQ(r.recent[0].second[1], "u2");
+      ASSERT_EQ(r.recent[0].second.size(), 2u);
+      EXPECT_EQ(r.recent[0].second[1].step, 2);
+      EXPECT_EQ(r.recent[0].second[1].x_m, 1.5);
     }
   }
   EXPECT_EQ(found, 1);
