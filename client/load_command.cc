@@ -61,7 +61,7 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
   // Called by the scheduler: sends everything due by `elapsed`.
   void Pump(double elapsed_s) {
     std::lock_guard<std::mutex> lock(mu_);
-    if (in_flight_ || done_ || next_ >= msgs_->requests.size()) return;
+    if (in_flight_ || done_ || stopping_ || next_ >= msgs_->requests.size()) return;
     const double due = static_cast<double>(msgs_->t_ns[next_] - msgs_->t_ns[0]) * 1e-9;
     if (due > elapsed_s) return;
     const v1::TrackRequest& r = msgs_->requests[next_++];
@@ -73,13 +73,13 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     std::lock_guard<std::mutex> lock(mu_);
     if (done_ || stopping_) return;
     stopping_ = true;
-    if (!in_flight_) StartWritesDone();
+    if (!in_flight_) SendCloseOrFinishLocked();
   }
   void OnWriteDone(bool ok) override {
     std::lock_guard<std::mutex> lock(mu_);
     in_flight_ = false;
     if (!ok) return;
-    if (stopping_) StartWritesDone();
+    if (stopping_) SendCloseOrFinishLocked();
   }
   void OnReadDone(bool ok) override {
     if (!ok) return;
@@ -112,14 +112,25 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
   grpc::Status status_;
 
  private:
+  // A session ends with `close`, then the half-close (mu_ held).
+  void SendCloseOrFinishLocked() {
+    if (close_sent_) {
+      StartWritesDone();
+      return;
+    }
+    close_sent_ = in_flight_ = true;
+    close_.mutable_close();
+    StartWrite(&close_);
+  }
+
   const client::Messages* msgs_;
   grpc::ClientContext ctx_;
-  v1::TrackRequest open_;
+  v1::TrackRequest open_, close_;
   v1::TrackResponse resp_;
   std::mutex mu_;
   std::condition_variable cv_;
   size_t next_ = 0;
-  bool in_flight_ = false, done_ = false, stopping_ = false;
+  bool in_flight_ = false, done_ = false, stopping_ = false, close_sent_ = false;
   std::map<uint64_t, Clock::time_point> sent_;
 };
 
