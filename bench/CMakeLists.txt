@@ -10,3 +10,10 @@ add_executable(store_bench store_bench.cc)
 target_link_libraries(store_bench PRIVATE headway_server benchmark::benchmark
   benchmark::benchmark_main)
 headway_target_warnings(store_bench)
+
+# One batch end to end through the service (links the server and the
+# replay client's message builder).
+add_executable(service_bench service_bench.cc)
+target_link_libraries(service_bench PRIVATE headway_server headway_client benchmark::benchmark
+  benchmark::benchmark_main)
+headway_target_warnings(service_bench)

@@ -33,6 +33,8 @@ ABSL_FLAG(int64_t, load_server_pid, 0, "headwayd's pid, for CPU and memory figur
 ABSL_FLAG(int64_t, load_connections, 1,
           "TCP connections the users are spread over (phones have one each; more costs "
           "both sides CPU)");
+ABSL_FLAG(std::string, load_tls_ca, "",
+          "connect with TLS, trusting these PEM root certificates (default: plaintext)");
 ABSL_FLAG(bool, load_step_updates, false,
           "ask for each step's update as its own message (the older protocol) instead of "
           "inside the batch's ack, to compare their cost");
@@ -163,7 +165,8 @@ int RunLoadCommand(int argc, char** argv) {
            "N simulated users stream a 100 Hz walk to headwayd in real time (1 s batches),\n"
            "each on its own Track stream. Reports batch-to-acknowledgement latency\n"
            "(p50/p99), late batches (> 1 s), errors and, with --server-pid, the server's\n"
-           "CPU use and resident memory per session. Plaintext only (loopback).",
+           "CPU use and resident memory per session, and the load generator's own CPU.\n"
+           "Plaintext unless --tls-ca is given.",
            {}},
           argc, argv, 2))
     return *code;
@@ -191,16 +194,23 @@ int RunLoadCommand(int argc, char** argv) {
     return kExitFailure;
   }
   const client::Messages msgs = client::BuildTrackMessages(walk->events, 1.0);
+  const std::string tls_ca = absl::GetFlag(FLAGS_load_tls_ca);
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> creds =
+      client::ClientCredentials(tls_ca.empty(), tls_ca);
+  if (!creds.ok()) {
+    std::fprintf(stderr, "headway load: %s\n", std::string(creds.status().message()).c_str());
+    return kExitUsage;
+  }
   // A local subchannel pool per channel: each gets its own TCP connection
   // instead of gRPC sharing one between identical channels.
   std::vector<std::unique_ptr<v1::Positioning::Stub>> stubs;
   for (int64_t c = 0; c < connections; ++c) {
     grpc::ChannelArguments args;
     args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
-    stubs.push_back(v1::Positioning::NewStub(
-        grpc::CreateCustomChannel(server, grpc::InsecureChannelCredentials(), args)));
+    stubs.push_back(v1::Positioning::NewStub(grpc::CreateCustomChannel(server, *creds, args)));
   }
-  double cpu0 = 0, rss0 = 0, cpu1 = 0, rss1 = 0;
+  double cpu0 = 0, rss0 = 0, cpu1 = 0, rss1 = 0, self0 = 0, self1 = 0, self_rss = 0;
+  ProcessUsage(static_cast<int>(getpid()), &self0, &self_rss);
   if (server_pid > 0 && !ProcessUsage(static_cast<int>(server_pid), &cpu0, &rss0)) {
     std::fprintf(stderr, "headway load: no process %lld\n", static_cast<long long>(server_pid));
     return kExitUsage;
@@ -229,6 +239,7 @@ int RunLoadCommand(int argc, char** argv) {
   for (auto& u : all) u->Stop();
   for (auto& u : all) u->Wait();
   if (server_pid > 0) ProcessUsage(static_cast<int>(server_pid), &cpu1, &rss1);
+  ProcessUsage(static_cast<int>(getpid()), &self1, &self_rss);
   std::vector<double> lat;
   int64_t errors = 0, updates = 0;
   for (auto& u : all) {
@@ -256,6 +267,8 @@ int RunLoadCommand(int argc, char** argv) {
         cpu1 - cpu0, ramp + duration, (cpu1 - cpu0) / (ramp + duration), rss0 / 1024, rss1 / 1024,
         (rss1 - rss0) / users);
   }
+  std::printf("load generator: %.2f CPU-s (%.2f cores)\n", self1 - self0,
+              (self1 - self0) / (ramp + duration));
   const bool held = errors == 0 && late == 0 && s.n > 0;
   std::printf("held in real time: %s\n", held ? "yes" : "no");
   return held ? kExitOk : kExitFailure;

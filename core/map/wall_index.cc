@@ -107,13 +107,22 @@ void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, b
   }
 }
 
+int WallIndex::ClearanceCm(const Eigen::Vector2d& p) const {
+  const double cx = (p.x() - origin_.x()) * (1 / kClearCellM);
+  const double cy = (p.y() - origin_.y()) * (1 / kClearCellM);
+  if (!(cx >= 0 && cy >= 0 && cx < clear_nx_ && cy < clear_ny_)) return 0;
+  return clear_cm_[static_cast<size_t>(cy) * clear_nx_ + static_cast<size_t>(cx)];
+}
+
 bool WallIndex::Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
-  const double cx = (from.x() - origin_.x()) * (1 / kClearCellM);
-  const double cy = (from.y() - origin_.y()) * (1 / kClearCellM);
-  if (cx >= 0 && cy >= 0 && cx < clear_nx_ && cy < clear_ny_) {
-    const uint8_t cm = clear_cm_[static_cast<size_t>(cy) * clear_nx_ + static_cast<size_t>(cx)];
-    if ((to - from).squaredNorm() * 1e4 < static_cast<double>(cm) * cm) return false;
-  }
+  // Every point of the move lies within the start's clearance of the start
+  // or within the end's of the end when the two add up to more than its
+  // length: no wall can touch it then.
+  const double length2_cm2 = (to - from).squaredNorm() * 1e4;
+  const int from_cm = ClearanceCm(from);
+  if (length2_cm2 < static_cast<double>(from_cm) * from_cm) return false;
+  const int sum_cm = from_cm + ClearanceCm(to);
+  if (length2_cm2 < static_cast<double>(sum_cm) * sum_cm) return false;
   bool hit = false;
   ForCells(from.cwiseMin(to), from.cwiseMax(to), /*dedupe=*/false, [&](const Segment& w) {
     hit = SegmentsIntersect(from, to, w.a, w.b);

@@ -17,9 +17,9 @@ class WallIndex {
   explicit WallIndex(std::vector<Segment> walls, double cell_m = 1.0);
 
   // Does the straight move from -> to cross any wall? A move shorter than
-  // the clearance at its start (the clearance field below) crosses none:
-  // one read answers most particle steps, and the answer is the same as the
-  // segment tests'.
+  // the clearances at its two ends together (the clearance field below)
+  // crosses none: two reads answer most particle steps, and the answer is
+  // the same as the segment tests'.
   bool Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
   // Number of walls crossed (each wall once).
   int CountCrossings(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
@@ -44,6 +44,8 @@ class WallIndex {
   // from any point of the cell to the nearest wall, in cm, saturating at
   // 255 (a step is at most ~1.4 m). Covers the walls' grid.
   void BuildClearance();
+  // The field at p, cm (0 outside it).
+  int ClearanceCm(const Eigen::Vector2d& p) const;
   static constexpr double kClearCellM = 0.25;
   int clear_nx_ = 0, clear_ny_ = 0;
   std::vector<uint8_t> clear_cm_;

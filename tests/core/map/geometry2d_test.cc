@@ -69,6 +69,20 @@ TEST(WallIndexTest, MatchesBruteForceOnTheOffice) {
     for (const Segment& w : office.walls) near += PointSegmentDistance(a, w.a, w.b) <= 2.0;
     ASSERT_EQ(index.CountNear(a, 2.0), near);
   }
+  // Moves that end on (or a rounding error from) a wall: the clearance
+  // field's shortcut must agree with the segment tests from either end.
+  std::uniform_int_distribution<size_t> wall(0, office.walls.size() - 1);
+  std::uniform_real_distribution<double> along(0, 1), offset(-2.5, 2.5);
+  for (int i = 0; i < 20000; ++i) {
+    const Segment& w = office.walls[wall(rng)];
+    const V on = w.a + along(rng) * (w.b - w.a);
+    const V a = on + V(offset(rng), offset(rng));
+    for (const auto& [p, q] : {std::pair(a, on), std::pair(on, a)}) {
+      bool brute = false;
+      for (const Segment& s : office.walls) brute = brute || SegmentsIntersect(p, q, s.a, s.b);
+      ASSERT_EQ(index.Crosses(p, q), brute) << p.transpose() << " -> " << q.transpose();
+    }
+  }
 }
 
 TEST(PathConstraintTest, Eq5PullsTowardsTheNearestPathDirection) {
