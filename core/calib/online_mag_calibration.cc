@@ -192,10 +192,26 @@ double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eig
 void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
   *rms = RadialSpread(q_.offset_ut, radius);
   q_.residual_ut = *rms;
+  const bool know_field = s_.expected_field_ut > 0;
+  const double tolerance_ut = 2 * s_.stale_fraction * s_.expected_field_ut;
+  bool wrong_dip = false;
+  if (know_field && s_.check_dip) {
+    std::vector<double> vertical;
+    vertical.reserve(buffer_.size());
+    for (const Reading& r : buffer_) {
+      if (r.up.squaredNorm() > 0.5) vertical.push_back((r.m - q_.offset_ut).dot(r.up));
+    }
+    if (vertical.size() >= static_cast<size_t>(s_.min_samples)) {
+      const auto mid = vertical.begin() + static_cast<std::ptrdiff_t>(vertical.size() / 2);
+      std::nth_element(vertical.begin(), mid, vertical.end());
+      q_.measured_vertical_ut = *mid;
+      const double site_up = -s_.expected_field_ut * std::sin(s_.expected_dip_deg * kPi / 180);
+      wrong_dip = std::abs(*mid - site_up) > tolerance_ut;
+    }
+  }
   const bool inconsistent =
       *rms > s_.stale_fraction * *radius ||
-      (s_.expected_field_ut > 0 &&
-       std::abs(*radius - s_.expected_field_ut) > 2 * s_.stale_fraction * s_.expected_field_ut);
+      (know_field && std::abs(*radius - s_.expected_field_ut) > tolerance_ut) || wrong_dip;
   if (inconsistent && !q_.stale) ++q_.stale_detections;
   q_.stale = inconsistent;
 }

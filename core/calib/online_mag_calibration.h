@@ -75,6 +75,12 @@ struct OnlineMagSettings {
   // Stale: the current offset's robust radial spread over the buffer above this
   // fraction of |B|, or |B| this far (fraction) from the site's field.
   double stale_fraction = 0.12;
+  // With the site's field known, also stale when the readings' median
+  // vertical component (m - b) . up departs from the site's by more than
+  // 2 stale_fraction of |B|: the dip is wrong. A hard-iron error along the
+  // vertical changes |B| little (a flat phone 15 uT off: 42 -> 33 uT, 22 %)
+  // but the vertical component a lot (-30 -> -15 uT).
+  bool check_dip = true;
   double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
   // Gyro pairs: each kept reading with the earliest one at most
   // pair_max_gap_s before it, when the gyro turned at least
@@ -95,9 +101,10 @@ struct OnlineMagQuality {
   Eigen::Vector3d offset_ut = Eigen::Vector3d::Zero();  // b, subtracted from readings
   double field_ut = 0;                                  // fitted |B| (0 before the first fit)
   double vertical_ut = 0;                               // fitted B_up (negative: pointing down)
-  double residual_ut = 0;  // radial RMS of the buffer at the current offset
-  double coverage = 0;     // smallest/largest eigenvalue of the directions' spread
-  int samples = 0;         // readings in the buffer
+  double measured_vertical_ut = 0;  // the buffer's median (m - b) . up at the current offset
+  double residual_ut = 0;           // radial RMS of the buffer at the current offset
+  double coverage = 0;              // smallest/largest eigenvalue of the directions' spread
+  int samples = 0;                  // readings in the buffer
   int64_t fits = 0, accepted = 0, stale_detections = 0;
   int64_t checks = 0;          // consistency checks without a fit (settled)
   bool trusted = false;        // offset backed by a capture or a fit

@@ -125,6 +125,31 @@ TEST(OnlineMagCalibrationTest, GrossErrorIsFlaggedStale) {
   ExpectConverged(r, 9);
 }
 
+// A phone turned about the vertical at the simulator's site (42 uT, dip 46
+// deg: 29.2 uT horizontal, -30.2 uT vertical) with a trusted offset 11 uT
+// off along the vertical. The readings lie on a clean circle (no spread)
+// of radius 34.9 uT, within the |B| test's 24 % of 42, but their vertical
+// component is -19.2 uT: only the dip check flags it.
+TEST(OnlineMagCalibrationTest, AWrongDipIsFlaggedStale) {
+  for (bool check_dip : {true, false}) {
+    SCOPED_TRACE(check_dip);
+    OnlineMagSettings s = SimSite();
+    s.check_dip = check_dip;
+    OnlineMagCalibrator cal(s);
+    cal.Reset(Eigen::Vector3d::Zero(), /*trusted=*/true);
+    const double bh = 42 * std::cos(46 * kPi / 180), bv = -42 * std::sin(46 * kPi / 180);
+    for (int k = 0; k < 300; ++k) {  // 30 s at 10 Hz, half a turn every 6 s
+      const double psi = 0.5 * 0.1 * k;
+      const Eigen::Vector3d m(bh * std::cos(psi), bh * std::sin(psi), bv + 11);
+      cal.Update(SToNs(0.1 * k), m, Eigen::Vector3d::UnitZ());
+    }
+    EXPECT_EQ(cal.quality().stale_detections >= 1, check_dip);
+    if (check_dip) {
+      EXPECT_NEAR(cal.quality().measured_vertical_ut, bv, 3);  // after the refits
+    }
+  }
+}
+
 // The simulator's indoor field departs from the Earth's by up to 10 uT. (At
 // 15 uT a disturbed stretch can pull the fit to a wrong centre: see
 // docs/heading.md.)
