@@ -57,9 +57,11 @@ add_library(headway_core STATIC
   sim/simulator.cc
   types.cc
 )
-# The particle loops are written to vectorise; -O2's "very cheap" cost
+# The particle loops are written to vectorise; GCC's -O2 "very cheap" cost
 # model declines them (it will not version a loop for its trip count).
-set_source_files_properties(filter/mpf.cc PROPERTIES COMPILE_OPTIONS -fvect-cost-model=dynamic)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  set_source_files_properties(filter/mpf.cc PROPERTIES COMPILE_OPTIONS -fvect-cost-model=dynamic)
+endif()
 target_include_directories(headway_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(headway_core
   PUBLIC

@@ -24,11 +24,15 @@ for pipeline in $PIPELINES; do
     "$BUILD/server/headwayd" $SERVER_FLAGS --listen "127.0.0.1:$PORT" --pipeline "$pipeline" \
       --max_sessions 20000 --max_sessions_per_user 20000 >/tmp/load-sweep-headwayd.log 2>&1 &
     pid=$!
-    sleep 2
+    for _ in $(seq 100); do
+      grep -q "event=listening" /tmp/load-sweep-headwayd.log && break
+      sleep 0.1
+    done
     # shellcheck disable=SC2086
     out=$("$BUILD/client/headway" load --server "127.0.0.1:$PORT" --users "$n" \
       --duration "$DURATION" --ramp "$RAMP" --server-pid "$pid" $LOAD_FLAGS 2>&1 || true)
-    kill "$pid"; wait "$pid" 2>/dev/null || true
+    kill "$pid" 2>/dev/null || true
+    wait "$pid" 2>/dev/null || true
     python3 - "$pipeline" "$n" "$out" <<'PY'
 import re, sys
 pipeline, n, out = sys.argv[1], sys.argv[2], sys.argv[3]
@@ -37,7 +41,7 @@ def g(p, d="nan"):
     return m.group(1) if m else d
 print(",".join([pipeline, n, g(r"p50 ([\d.]+) ms"), g(r"p99 ([\d.]+) ms"), g(r"late \(> 1 s\): (\d+)"),
                 g(r"(\d+) errors"), g(r"server: .*?\(([\d.]+) cores\)"),
-                g(r"([\d.]+) KiB per session"), g(r"load generator: .*?\(([\d.]+) cores\)"),
+                g(r"(-?[\d.]+) KiB per session"), g(r"load generator: .*?\(([\d.]+) cores\)"),
                 g(r"held in real time: (\w+)")]))
 PY
   done

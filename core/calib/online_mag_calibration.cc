@@ -189,29 +189,32 @@ double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eig
   return 1.4826 * *mid;
 }
 
+bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vertical_ut) const {
+  // A dip of 0 is what a map without one gives: no check (at the magnetic
+  // equator there is nothing to check either).
+  if (!(s_.check_dip && s_.expected_field_ut > 0 && s_.expected_dip_deg != 0)) return false;
+  std::vector<double> vertical;
+  vertical.reserve(buffer_.size());
+  for (const Reading& r : buffer_) {
+    if (r.up.squaredNorm() > 0.5) vertical.push_back((r.m - b).dot(r.up));
+  }
+  if (vertical.size() < static_cast<size_t>(s_.min_samples)) return false;
+  const auto mid = vertical.begin() + static_cast<std::ptrdiff_t>(vertical.size() / 2);
+  std::nth_element(vertical.begin(), mid, vertical.end());
+  if (median_vertical_ut) *median_vertical_ut = *mid;
+  const double site_up = -s_.expected_field_ut * std::sin(s_.expected_dip_deg * kPi / 180);
+  return std::abs(*mid - site_up) > 2 * s_.stale_fraction * s_.expected_field_ut;
+}
+
 void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
   *rms = RadialSpread(q_.offset_ut, radius);
   q_.residual_ut = *rms;
   const bool know_field = s_.expected_field_ut > 0;
   const double tolerance_ut = 2 * s_.stale_fraction * s_.expected_field_ut;
-  bool wrong_dip = false;
-  if (know_field && s_.check_dip) {
-    std::vector<double> vertical;
-    vertical.reserve(buffer_.size());
-    for (const Reading& r : buffer_) {
-      if (r.up.squaredNorm() > 0.5) vertical.push_back((r.m - q_.offset_ut).dot(r.up));
-    }
-    if (vertical.size() >= static_cast<size_t>(s_.min_samples)) {
-      const auto mid = vertical.begin() + static_cast<std::ptrdiff_t>(vertical.size() / 2);
-      std::nth_element(vertical.begin(), mid, vertical.end());
-      q_.measured_vertical_ut = *mid;
-      const double site_up = -s_.expected_field_ut * std::sin(s_.expected_dip_deg * kPi / 180);
-      wrong_dip = std::abs(*mid - site_up) > tolerance_ut;
-    }
-  }
   const bool inconsistent =
       *rms > s_.stale_fraction * *radius ||
-      (know_field && std::abs(*radius - s_.expected_field_ut) > tolerance_ut) || wrong_dip;
+      (know_field && std::abs(*radius - s_.expected_field_ut) > tolerance_ut) ||
+      DipWrong(q_.offset_ut, &q_.measured_vertical_ut);
   if (inconsistent && !q_.stale) ++q_.stale_detections;
   q_.stale = inconsistent;
 }
@@ -356,7 +359,8 @@ void OnlineMagCalibrator::Refit(int64_t t_ns) {
                      new_radius <= s_.max_field_ut &&
                      new_rms <= s_.max_residual_fraction * new_radius &&
                      (!know_field || std::abs(new_radius - s_.expected_field_ut) <=
-                                         2 * s_.stale_fraction * s_.expected_field_ut);
+                                         2 * s_.stale_fraction * s_.expected_field_ut) &&
+                     !DipWrong(b, nullptr);  // a fit the dip check would call stale at once
   // The prior already weighs the current offset; the data (radial spread
   // and gyro pairs together) must not get worse.
   if (!valid || sigma_ut > s_.max_offset_sigma_ut) return;

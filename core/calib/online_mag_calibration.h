@@ -161,6 +161,9 @@ class OnlineMagCalibrator {
   // field)? Updates residual and stale; returns the robust spread and
   // radius at the current offset.
   void CheckConsistency(double* rms, double* radius);
+  // The dip test at offset b (false when it does not apply), with the
+  // buffer's median vertical component in *median_vertical_ut.
+  bool DipWrong(const Eigen::Vector3d& b, double* median_vertical_ut) const;
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
   double RadialSpread(const Eigen::Vector3d& b, double* radius) const;
@@ -187,7 +190,15 @@ class OnlineMagCalibrator {
   // The cadence's part of the state, written after the gyro's (older
   // snapshots load without it and fit at the short interval until settled).
   void SaveCadenceState(StateWriter* w) const { (*w)(last_full_fit_ns_, settled_, q_.checks); }
-  void LoadCadenceState(StateReader* r) { (*r)(last_full_fit_ns_, settled_, q_.checks); }
+  void LoadCadenceState(StateReader* r) {
+    (*r)(last_full_fit_ns_, settled_, q_.checks);
+    r->Require(q_.checks >= 0);
+    // A full fit stamped after the last check is damage: fit at the next one.
+    if (last_full_fit_ns_ != INT64_MIN && last_full_fit_ns_ > last_fit_ns_) {
+      last_full_fit_ns_ = INT64_MIN;
+      settled_ = false;
+    }
+  }
 };
 
 // What the AHRS is given: the stored calibration (a capture, the user's

@@ -270,9 +270,10 @@ void Mpf::OnStep(const StepInput& st) {
   const double last_bias = estimate_.heading_bias_rad;
   int wall_deaths = 0;
   // In blocks: the random draws first (one sequential generator), then
-  // passes the compiler vectorises, with the gathers (path constraint,
-  // occupancy, walls) and libm's sin and cos in scalar passes of their own.
-  // The arithmetic is the per-particle loop's, so estimates are bit-exact.
+  // passes over the arrays. The heading and the parameter updates
+  // vectorise; the gathers (path constraint, occupancy, walls) and the pass
+  // calling libm's sin and cos stay scalar. The arithmetic is the
+  // per-particle loop's, so estimates are bit-exact.
   constexpr int kBlock = 64;
   float n_heading[kBlock], n_length[kBlock], n_bias[kBlock], n_param[kBlock];
   float th[kBlock], nx[kBlock], ny[kBlock];

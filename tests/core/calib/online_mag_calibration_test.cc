@@ -102,6 +102,25 @@ TEST(OnlineMagCalibrationTest, ConvergesFromNothingWhileWalking) {
 // Without the site's field a phone turned only about the vertical leaves b
 // along the vertical to the weak prior: slower (docs/heading.md), but it
 // gets there.
+// Once settled, the full fit runs every 10 s and the 2 s consistency
+// checks run in between; at a 2 s settled interval every check is a fit.
+// Both converge.
+TEST(OnlineMagCalibrationTest, ASettledCalibrationFitsLessOften) {
+  OnlineMagSettings s = SimSite();
+  const WalkResult settled = Walk(WalkOptions(1), std::nullopt, s);
+  s.settled_refit_interval_s = s.refit_interval_s;
+  const WalkResult every = Walk(WalkOptions(1), std::nullopt, s);
+  std::printf(
+      "fits %lld + checks %lld settled; fits %lld + checks %lld at 2 s\n",
+      static_cast<long long>(settled.quality.fits), static_cast<long long>(settled.quality.checks),
+      static_cast<long long>(every.quality.fits), static_cast<long long>(every.quality.checks));
+  EXPECT_EQ(every.quality.checks, 0);
+  EXPECT_GT(settled.quality.checks, 0);
+  EXPECT_LT(settled.quality.fits, every.quality.fits / 2);
+  ExpectConverged(settled, 1);
+  ExpectConverged(every, 1);
+}
+
 TEST(OnlineMagCalibrationTest, WithoutTheSiteFieldStillConverges) {
   const WalkResult r = Walk(WalkOptions(4), std::nullopt);
   ASSERT_TRUE(r.calibration.has_value());
