@@ -97,18 +97,18 @@ std::vector<absl::Status> ReplaceFiles(
 }
 
 // A recent batch's updates as files keep them: serialised TrackResponses.
+// A batch with an update that does not parse is left out: the session and
+// its state are what matter, and these only serve a resend after a lost ack.
 template <typename Strings>
-absl::Status AddRecent(uint64_t seq, const Strings& updates, SessionRecord* rec) {
+void AddRecent(uint64_t seq, const Strings& updates, SessionRecord* rec) {
   std::vector<PositionEstimate> out;
   out.reserve(updates.size());
   for (const std::string& bytes : updates) {
     v1::TrackResponse r;
-    if (!r.ParseFromString(bytes) || !r.has_update())
-      return absl::DataLossError("a recent update is not a TrackResponse update");
+    if (!r.ParseFromString(bytes) || !r.has_update()) return;
     out.push_back(api::FromProto(r.update()));
   }
   rec->recent.emplace_back(seq, std::move(out));
-  return absl::OkStatus();
 }
 
 // The HWSESS1/HWSESS2 layout of the 2026-12 builds.
@@ -133,7 +133,7 @@ absl::Status ParseLegacySession(const std::string& bytes, SessionRecord* rec) {
     std::vector<std::string> updates;
     r.Get(&seq);
     r.Get(&updates);
-    if (absl::Status st = AddRecent(seq, updates, rec); !st.ok()) return st;
+    AddRecent(seq, updates, rec);
   }
   if (r.failed() || !r.at_end()) return absl::DataLossError("not a session snapshot, or truncated");
   return absl::OkStatus();
@@ -155,8 +155,7 @@ absl::Status ParseSession(const std::string& bytes, SessionRecord* rec) {
   rec->last_acked_seq = f.last_acked_seq();
   rec->samples = f.samples();
   rec->pipeline = f.pipeline();
-  for (const v1::RecentBatch& b : f.recent())
-    if (absl::Status st = AddRecent(b.seq(), b.updates(), rec); !st.ok()) return st;
+  for (const v1::RecentBatch& b : f.recent()) AddRecent(b.seq(), b.updates(), rec);
   return absl::OkStatus();
 }
 

@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "core/state_io.h"
 #include "gtest/gtest.h"
+#include "headway/v1/positioning.pb.h"
 #include "headway/v1/state.pb.h"
 #include "tests/test_util.h"
 
@@ -99,6 +100,40 @@ TEST(FileSessionStoreTest, OlderFilesLoadAndTheNewerCopyWins) {
   // A second load sees the same, from the current files only.
   EXPECT_EQ(store.LoadAll(&errors).size(), 2u);
   EXPECT_TRUE(errors.empty());
+}
+
+// Recent updates as the 2026-12-14 builds wrote them (serialised
+// TrackResponses) load; a damaged one costs its batch's resend, not the
+// session.
+TEST(FileSessionStoreTest, RecentUpdatesLoadAndADamagedOneCostsOnlyItsBatch) {
+  const std::string dir = testing::ScratchDir();
+  FileSessionStore store(dir);
+  v1::SessionFile f;
+  f.set_format_version(3);
+  f.set_session_id("s");
+  f.set_user("alice");
+  f.set_map_id("office");
+  f.set_last_acked_seq(4);
+  v1::TrackResponse u;
+  u.mutable_update()->set_step(7);
+  u.mutable_update()->set_x_m(2.5);
+  v1::RecentBatch* good = f.add_recent();
+  good->set_seq(3);
+  good->add_updates(u.SerializeAsString());
+  v1::RecentBatch* bad = f.add_recent();
+  bad->set_seq(4);
+  bad->add_updates("\xff\xff not a message");
+  std::ofstream(store.PathFor("alice", "s"), std::ios::binary) << f.SerializeAsString();
+  std::vector<std::pair<std::string, std::string>> errors;
+  const std::vector<SessionRecord> loaded = store.LoadAll(&errors);
+  EXPECT_TRUE(errors.empty());
+  ASSERT_EQ(loaded.size(), 1u);
+  EXPECT_EQ(loaded[0].last_acked_seq, 4u);
+  ASSERT_EQ(loaded[0].recent.size(), 1u);
+  EXPECT_EQ(loaded[0].recent[0].first, 3u);
+  ASSERT_EQ(loaded[0].recent[0].second.size(), 1u);
+  EXPECT_EQ(loaded[0].recent[0].second[0].step, 7);
+  EXPECT_EQ(loaded[0].recent[0].second[0].x_m, 2.5);
 }
 
 TEST(FileSessionStoreTest, AFileOfAnotherVersionIsRefusedByName) {
