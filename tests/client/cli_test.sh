@@ -8,6 +8,14 @@ pid=
 # A failed check must not leave a headwayd behind.
 trap 'if [ -n "$pid" ]; then kill "$pid" 2>/dev/null || true; fi; rm -rf "$tmp"' EXIT
 fail() { echo "FAIL: $*" >&2; exit 1; }
+# Waits up to 30 s for headwayd's "listening" line in $tmp/log; a server
+# that never gets there fails the test with its log (a busy machine can be
+# slow, and a bare timeout said nothing about why).
+wait_listening() {
+  for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && return 0; sleep 0.1; done
+  cat "$tmp/log" >&2
+  fail "headwayd did not report listening within 30 s ($1)"
+}
 
 # Help and usage errors.
 "$headway" --help | grep -q "bench-accuracy" || fail "top-level help lists commands"
@@ -100,7 +108,7 @@ set -e
 [ $rc -eq 2 ] && grep -q "no TLS configured" "$tmp/err" || fail "headwayd requires TLS or --insecure"
 "$headwayd" --insecure --listen 127.0.0.1:0 >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+wait_listening "server 1"
 grep -q "level=warning event=insecure" "$tmp/log" || fail "insecure mode warns"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
@@ -112,8 +120,8 @@ printf '# token user\ntok-alice alice\n' >"$tmp/tokens"
 "$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" --stats_interval_s 1 \
   >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
-port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$tmp/log")
+wait_listening "server 2"
+port=$(sed -n 's/.*event=listening .*port=\([0-9]*\).*/\1/p' "$tmp/log")
 [ -n "$port" ] || fail "headwayd reports its port"
 "$headway" replay --server "127.0.0.1:$port" --insecure --token tok-alice --log "$tmp/walk.hwlog" \
   --out "$tmp/replayed.csv" >"$tmp/replay.out" || fail "replay through headwayd"
@@ -146,8 +154,8 @@ openssl req -x509 -newkey rsa:2048 -nodes -days 1 -subj /CN=localhost \
 "$headwayd" --listen 127.0.0.1:0 --tls_cert "$tmp/cert.pem" --tls_key "$tmp/key.pem" \
   --tokens "$tmp/tokens" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
-port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$tmp/log")
+wait_listening "TLS"
+port=$(sed -n 's/.*event=listening .*port=\([0-9]*\).*/\1/p' "$tmp/log")
 grep -q "level=warning event=insecure" "$tmp/log" && fail "TLS mode does not warn about plaintext"
 "$headway" replay --server "localhost:$port" --tls-ca "$tmp/cert.pem" --token tok-alice \
   --log "$tmp/walk.hwlog" --session tls-1 --out "$tmp/tls.csv" >/dev/null || fail "replay over TLS"
@@ -167,7 +175,7 @@ printf '# headwayd options\nmax_sessions = 7\nfilter = "pdr"\n' >"$tmp/ok.option
 "$headwayd" --insecure --listen 127.0.0.1:0 --options "$tmp/ok.options" --filter kf \
   >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+wait_listening "server 4"
 grep -q "event=listening .*filter=kf" "$tmp/log" || fail "the command line wins over the options file"
 kill -TERM $pid
 wait $pid || fail "headwayd exits 0 on SIGTERM"
@@ -193,7 +201,7 @@ expect_options_error 'keepalive_time_s = 0\n' "keepalive_time_s: must be within 
 (ulimit -n 64; exec "$headwayd" --insecure --listen 127.0.0.1:0 --handshake_timeout_s 1 \
   --stats_interval_s 0 >"$tmp/log" 2>&1) &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+wait_listening "server 5"
 port=$(sed -n 's/.*event=listening .*port=\([0-9]*\).*/\1/p' "$tmp/log")
 grep -q "fd_limit=64" "$tmp/log" || fail "headwayd reports its descriptor limit"
 /usr/bin/python3 - "$port" <<'PY'
@@ -250,7 +258,7 @@ set -e
 "$headway" map office -o "$tmp/maps/office.yaml" >/dev/null
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/maps" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+wait_listening "server 6"
 grep -q "event=radio_map.*map=office.*scans=49" "$tmp/log" ||
   { cat "$tmp/log"; fail "headwayd loads the radio map beside the descriptor"; }
 kill -TERM $pid
@@ -273,7 +281,7 @@ grep -q "2 levels, 3 openings" "$tmp/out" && grep -q "transition: stairs 'U1-sta
   fail "the imported level reads back"
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/venue" >"$tmp/log" 2>&1 &
 pid=$!
-for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && break; sleep 0.1; done
+wait_listening "the imported levels"
 grep -q "event=listening" "$tmp/log" || { cat "$tmp/log"; fail "headwayd serves the imported levels"; }
 grep -q "event=venue_level.*floor=1 map=Test_Venue_L1" "$tmp/log" ||
   { cat "$tmp/log"; fail "headwayd serves the imported levels as one venue"; }
