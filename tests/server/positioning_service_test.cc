@@ -161,18 +161,24 @@ TEST_F(PositioningServiceTest, UpdatesComeInsideAcksWhenAskedFor) {
   ExpectSameTracks(track, Reference());
 }
 
+// Every combination of the first stream's and the resuming stream's
+// update mode: the resend follows the resuming stream's.
 TEST_F(PositioningServiceTest, ResumeResendsWhatTheClientMissed) {
-  for (bool in_ack : {false, true}) {
-    SCOPED_TRACE(in_ack);
-    ResumeAfterMissedAnswers(in_ack);
+  const char* tokens[] = {"tok-alice", "tok-bob", "tok-carol", "tok-dave"};  // a user each
+  int k = 0;
+  for (bool first_in_ack : {false, true}) {
+    for (bool resume_in_ack : {false, true}) {
+      SCOPED_TRACE(absl::StrCat(first_in_ack, " ", resume_in_ack));
+      ResumeAfterMissedAnswers(first_in_ack, resume_in_ack, tokens[k++]);
+    }
   }
 }
 
 }  // namespace
 
-void PositioningServiceTest::ResumeAfterMissedAnswers(bool in_ack) {
+void PositioningServiceTest::ResumeAfterMissedAnswers(bool first_in_ack, bool resume_in_ack,
+                                                      const std::string& token) {
   const std::string id = "walk-missed";
-  const std::string token = in_ack ? "tok-bob" : "tok-alice";  // a user of its own each
   const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
   // Acks the client received: up to the batch before one followed by beacons.
   uint64_t kSeen = 0;
@@ -195,7 +201,7 @@ void PositioningServiceTest::ResumeAfterMissedAnswers(bool in_ack) {
     grpc::ClientContext ctx;
     auto stream = Open(&ctx, token);
     v1::TrackRequest first = OpenMsg(id);
-    first.mutable_open()->set_updates_in_ack(in_ack);
+    first.mutable_open()->set_updates_in_ack(first_in_ack);
     ASSERT_TRUE(stream->Write(first));
     v1::TrackResponse r;
     ASSERT_TRUE(stream->Read(&r) && r.has_opened());
@@ -234,7 +240,7 @@ void PositioningServiceTest::ResumeAfterMissedAnswers(bool in_ack) {
   auto stream = Open(&ctx, token);
   v1::TrackRequest open = OpenMsg(id);
   open.mutable_open()->set_client_acked_seq(kSeen);
-  open.mutable_open()->set_updates_in_ack(in_ack);
+  open.mutable_open()->set_updates_in_ack(resume_in_ack);
   ASSERT_TRUE(stream->Write(open));
   v1::TrackResponse r;
   ASSERT_TRUE(stream->Read(&r) && r.has_opened());

@@ -27,8 +27,9 @@ using Stream = grpc::ClientReaderWriter<v1::TrackRequest, v1::TrackResponse>;
 
 class PositioningServiceTest : public ::testing::Test {
  protected:
-  // ResumeResendsWhatTheClientMissed, with or without updates in acks.
-  void ResumeAfterMissedAnswers(bool in_ack);
+  // ResumeResendsWhatTheClientMissed, with or without updates in acks on
+  // the first stream and on the resuming one, as `token`'s user.
+  void ResumeAfterMissedAnswers(bool first_in_ack, bool resume_in_ack, const std::string& token);
   static void SetUpTestSuite() {
     auto c = CarryingModeClassifier::Load(DefaultModeModelPath());
     ASSERT_TRUE(c.ok());
@@ -60,7 +61,8 @@ class PositioningServiceTest : public ::testing::Test {
     ServiceOptions o;
     o.state_dir = state_dir;
     o.idle_timeout_s = idle_timeout_s;
-    o.tokens = {{"tok-alice", "alice"}, {"tok-bob", "bob"}, {"tok-carol", "carol"}};
+    o.tokens = {
+        {"tok-alice", "alice"}, {"tok-bob", "bob"}, {"tok-carol", "carol"}, {"tok-dave", "dave"}};
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     if (tweak) tweak(&o);
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
