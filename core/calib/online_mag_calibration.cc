@@ -121,16 +121,17 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
     last_fit_ns_ = t_ns;
     const bool full_due = !settled_ || last_full_fit_ns_ == INT64_MIN ||
                           NsToS(t_ns - last_full_fit_ns_) >= s_.settled_refit_interval_s;
+    // Is the current offset still consistent? Every fit starts from this.
+    double rms = 0, radius = 0;
+    CheckConsistency(&rms, &radius);
     if (!full_due) {
-      double rms, radius;
-      CheckConsistency(&rms, &radius);
       ++q_.checks;
       if (!q_.stale) return;
     }
     last_full_fit_ns_ = t_ns;
     const Eigen::Vector3d before = q_.offset_ut;
     const int64_t accepted = q_.accepted;
-    Refit(t_ns);
+    Refit(t_ns, rms, radius);
     settled_ = q_.trusted && !q_.stale &&
                (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
   }
@@ -219,14 +220,12 @@ void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
   q_.stale = inconsistent;
 }
 
-void OnlineMagCalibrator::Refit(int64_t t_ns) {
+void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius) {
   ++q_.fits;
   const bool know_field = s_.expected_field_ut > 0;
   const double dip = s_.expected_dip_deg * kPi / 180;
   const double field_up = -s_.expected_field_ut * std::sin(dip);
 
-  double cur_rms = 0, cur_radius = 0;
-  CheckConsistency(&cur_rms, &cur_radius);
   const double prior = q_.trusted && !q_.stale ? s_.trusted_prior_samples : s_.weak_prior_samples;
 
   // Start: the linear sphere fit |m|^2 = 2 m.b + k, regularised towards the

@@ -156,7 +156,9 @@ class OnlineMagCalibrator {
   };
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
-  void Refit(int64_t t_ns);
+  // The fit, from the current offset's consistency (CheckConsistency's
+  // spread and radius, just computed).
+  void Refit(int64_t t_ns, double cur_rms, double cur_radius);
   // Is the current offset still consistent with the buffer (and the site's
   // field)? Updates residual and stale; returns the robust spread and
   // radius at the current offset.
