@@ -57,8 +57,11 @@ struct OnlineMagSettings {
   // less than settled_move_ut or found nothing better), the full fit runs
   // this often; the consistency check still runs every refit_interval_s
   // and a failed one brings the full fit back at once. A fit costs ~70 us
-  // (240 readings), most of the per-sample chain at the short interval.
-  double settled_refit_interval_s = 10.0;  // s
+  // (240 readings), most of the per-sample chain at the short interval:
+  // 10 s takes the chain from 0.75 to 0.50 us per sample, but costs yaw in
+  // disturbed fields (held-out Inria walker: 10.65 -> 12.48 deg mean), so
+  // the default keeps every fit (docs/performance.md).
+  double settled_refit_interval_s = 2.0;  // s
   double settled_move_ut = 1.0;            // uT
   // Weight of the starting offset, in readings' worth: a trusted start (a
   // capture, a stored calibration) vs none.

@@ -102,11 +102,13 @@ TEST(OnlineMagCalibrationTest, ConvergesFromNothingWhileWalking) {
 // Without the site's field a phone turned only about the vertical leaves b
 // along the vertical to the weak prior: slower (docs/heading.md), but it
 // gets there.
-// Once settled, the full fit runs every 10 s and the 2 s consistency
-// checks run in between; at a 2 s settled interval every check is a fit.
+// With a 10 s settled interval the full fit runs every 10 s once settled,
+// and the 2 s consistency checks run in between; at the default (2 s, the
+// check interval) every check is a fit.
 // Both converge.
 TEST(OnlineMagCalibrationTest, ASettledCalibrationFitsLessOften) {
   OnlineMagSettings s = SimSite();
+  s.settled_refit_interval_s = 10;
   const WalkResult settled = Walk(WalkOptions(1), std::nullopt, s);
   s.settled_refit_interval_s = s.refit_interval_s;
   const WalkResult every = Walk(WalkOptions(1), std::nullopt, s);
