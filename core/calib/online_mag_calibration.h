@@ -62,7 +62,7 @@ struct OnlineMagSettings {
   // disturbed fields (held-out Inria walker: 10.65 -> 12.48 deg mean), so
   // the default keeps every fit (docs/performance.md).
   double settled_refit_interval_s = 2.0;  // s
-  double settled_move_ut = 1.0;            // uT
+  double settled_move_ut = 1.0;           // uT
   // Weight of the starting offset, in readings' worth: a trusted start (a
   // capture, a stored calibration) vs none.
   double trusted_prior_samples = 30;
