@@ -40,6 +40,9 @@ ABSL_FLAG(std::string, bench_accuracy_ahrs, headway::eval::AccuracyOptions().ahr
 ABSL_FLAG(bool, bench_accuracy_mag_gyro_pairs, headway::eval::AccuracyOptions().mag_gyro_pairs,
           "suites inria, ilc, ipin: the online magnetometer calibration uses the gyro's rotation\n"
           "between readings (false: the radial fit alone) for the heading figures");
+ABSL_FLAG(bool, bench_accuracy_mag_soft_iron, headway::eval::AccuracyOptions().mag_soft_iron,
+          "suites inria, ilc, ipin: the online magnetometer calibration also fits the soft\n"
+          "iron where the motion observes it, for the heading figures");
 ABSL_FLAG(double, bench_accuracy_walking_band_hz,
           headway::eval::AccuracyOptions().walking_direction.band_hz,
           "suites inria, ilc: walking direction: the band-pass's centre, Hz");
@@ -145,6 +148,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.calibration = absl::GetFlag(FLAGS_bench_accuracy_calibration);
   o.ahrs = absl::GetFlag(FLAGS_bench_accuracy_ahrs);
   o.mag_gyro_pairs = absl::GetFlag(FLAGS_bench_accuracy_mag_gyro_pairs);
+  o.mag_soft_iron = absl::GetFlag(FLAGS_bench_accuracy_mag_soft_iron);
   o.walking_direction.band_hz = absl::GetFlag(FLAGS_bench_accuracy_walking_band_hz);
   o.walking_direction.band_q = absl::GetFlag(FLAGS_bench_accuracy_walking_band_q);
   const int64_t axis_steps = absl::GetFlag(FLAGS_bench_accuracy_walking_axis_steps);

@@ -118,6 +118,9 @@ void ToProto(const calib::OnlineMagQuality& q, v1::MagnetometerQuality* m) {
   m->set_accepted_fits(static_cast<uint64_t>(q.accepted));
   m->set_stale(q.stale);
   m->set_trusted(q.trusted);
+  m->clear_soft_iron();
+  for (int i = 0; i < 9; ++i) m->add_soft_iron(q.soft_iron(i / 3, i % 3));
+  m->set_soft_iron_accepted_fits(static_cast<uint64_t>(q.soft_accepted));
 }
 
 void ToProto(const calib::MagCalibrationReport& rep, v1::CalibrateMagnetometerResponse* out) {

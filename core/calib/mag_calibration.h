@@ -17,7 +17,7 @@
 namespace headway::calib {
 
 struct MagCalibration {
-  Eigen::Matrix3d soft_iron_inv = Eigen::Matrix3d::Identity();  // A^-1, symmetric
+  Eigen::Matrix3d soft_iron_inv = Eigen::Matrix3d::Identity();  // A^-1 (times the online S)
   Eigen::Vector3d hard_iron_ut = Eigen::Vector3d::Zero();       // b, uT
   double field_ut = 0;  // B: the local field magnitude the fit normalises to
 

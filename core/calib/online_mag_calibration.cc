@@ -1,6 +1,7 @@
 #include "core/calib/online_mag_calibration.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 #include "Eigen/Cholesky"
@@ -49,6 +50,15 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
     return fail("pair_min_angle_deg: must be in [0, 180)");
   if (!(max_offset_sigma_ut > 0 && max_offset_sigma_ut <= 1e6))
     return fail("max_offset_sigma_ut: must be in (0, 1e6]");
+  if (!(soft_refit_interval_s >= refit_interval_s && soft_refit_interval_s <= 3600))
+    return fail("soft_refit_interval_s: must be in [refit_interval_s, 3600]");
+  if (!(soft_prior_samples >= 0 && soft_prior_samples <= 1e6))
+    return fail("soft_prior_samples: must be in [0, 1e6]");
+  if (!(soft_min_gain >= 0 && soft_min_gain < 1)) return fail("soft_min_gain: must be in [0, 1)");
+  if (!(soft_min_gain_ut >= 0 && soft_min_gain_ut < 100))
+    return fail("soft_min_gain_ut: must be in [0, 100)");
+  if (!(soft_max_axis_ratio > 1 && soft_max_axis_ratio <= 2))
+    return fail("soft_max_axis_ratio: must be in (1, 2]");
   return true;
 }
 
@@ -62,8 +72,10 @@ void OnlineMagCalibrator::Reset(const Eigen::Vector3d& offset_ut, bool trusted) 
   q_.trusted = trusted;
   buffer_.clear();
   next_ = 0;
-  last_kept_ns_ = last_fit_ns_ = first_ns_ = last_full_fit_ns_ = INT64_MIN;
+  last_kept_ns_ = last_fit_ns_ = first_ns_ = last_full_fit_ns_ = last_soft_ns_ = INT64_MIN;
   settled_ = false;
+  soft_is_identity_ = true;
+  pending_soft_.reset();
   gyro_t_ns_ = INT64_MIN;
   ++gyro_run_;
 }
@@ -91,16 +103,17 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
   if (first_ns_ == INT64_MIN) first_ns_ = t_ns;
   if (last_kept_ns_ != INT64_MIN && t_ns < last_kept_ns_) {
     // The clock went back: start the gates again.
-    last_kept_ns_ = last_fit_ns_ = last_full_fit_ns_ = INT64_MIN;
+    last_kept_ns_ = last_fit_ns_ = last_full_fit_ns_ = last_soft_ns_ = INT64_MIN;
   }
-  const Eigen::Vector3d v = mag_ut - q_.offset_ut;
+  const Eigen::Vector3d ms = soft_is_identity_ ? mag_ut : Eigen::Vector3d(q_.soft_iron * mag_ut);
+  const Eigen::Vector3d v = ms - q_.offset_ut;
   const bool due =
       last_kept_ns_ == INT64_MIN || NsToS(t_ns - last_kept_ns_) >= s_.sample_interval_s;
   if (!due) return;
   const bool novel = last_kept_ns_ == INT64_MIN || (v - last_kept_).norm() >= s_.min_change_ut ||
                      NsToS(t_ns - last_kept_ns_) > 5.0;
   if (novel) {
-    Reading r{mag_ut, up_device.allFinite() ? up_device : Eigen::Vector3d::Zero()};
+    Reading r{ms, up_device.allFinite() ? up_device : Eigen::Vector3d::Zero()};
     r.t_ns = t_ns;
     if (gyro_t_ns_ != INT64_MIN && AbsDiffNs(t_ns, gyro_t_ns_) <= kMaxGyroGapNs) {
       r.gyro_q = gyro_q_;
@@ -124,16 +137,25 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
     // Is the current offset still consistent? Every fit starts from this.
     double rms = 0, radius = 0;
     CheckConsistency(&rms, &radius);
-    if (!full_due) {
-      ++q_.checks;
-      if (!q_.stale) return;
+    if (!full_due) ++q_.checks;
+    if (full_due || q_.stale) {
+      last_full_fit_ns_ = t_ns;
+      const Eigen::Vector3d before = q_.offset_ut;
+      const int64_t accepted = q_.accepted;
+      Refit(t_ns, rms, radius);
+      settled_ = q_.trusted && !q_.stale &&
+                 (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
     }
-    last_full_fit_ns_ = t_ns;
-    const Eigen::Vector3d before = q_.offset_ut;
-    const int64_t accepted = q_.accepted;
-    Refit(t_ns, rms, radius);
-    settled_ = q_.trusted && !q_.stale &&
-               (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
+    if (pending_soft_) TrySoftIron();
+    // The soft iron refines a hard iron that holds; it never chases a
+    // stale one.
+    if (s_.soft_iron && q_.trusted && !q_.stale && q_.accepted > 0 &&
+        q_.coverage >= s_.soft_min_coverage &&
+        static_cast<int>(buffer_.size()) >= 2 * s_.min_samples &&
+        (last_soft_ns_ == INT64_MIN || NsToS(t_ns - last_soft_ns_) >= s_.soft_refit_interval_s)) {
+      last_soft_ns_ = t_ns;
+      FitSoftIron();
+    }
   }
 }
 
@@ -176,7 +198,9 @@ std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
     const Eigen::Matrix3d rot = r.toRotationMatrix();
     const Eigen::Matrix3d m = Eigen::Matrix3d::Identity() - rot;
     const Eigen::Vector3d y = c.m - rot * a.m;
-    pairs.push_back({m, y, m.transpose() * m, m.transpose() * y});
+    pairs.push_back({m, y, m.transpose() * m, m.transpose() * y, rot,
+                     static_cast<uint32_t>((oldest + first) % n),
+                     static_cast<uint32_t>((oldest + k) % n)});
   }
   return pairs;
 }
@@ -374,6 +398,228 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   if (q_.converged_at_s < 0) q_.converged_at_s = NsToS(t_ns - first_ns_);
 }
 
+namespace {
+// A basis of the symmetric trace-free 3x3 matrices: S = S0 + sum e_k B_k.
+const std::array<Eigen::Matrix3d, 5>& TraceFreeBasis() {
+  static const std::array<Eigen::Matrix3d, 5> basis = [] {
+    std::array<Eigen::Matrix3d, 5> b;
+    for (auto& m : b) m.setZero();
+    b[0](0, 0) = 1, b[0](2, 2) = -1;
+    b[1](1, 1) = 1, b[1](2, 2) = -1;
+    b[2](0, 1) = b[2](1, 0) = 1;
+    b[3](0, 2) = b[3](2, 0) = 1;
+    b[4](1, 2) = b[4](2, 1) = 1;
+    return b;
+  }();
+  return basis;
+}
+
+double Median(std::vector<double>* v) {
+  const auto mid = v->begin() + static_cast<std::ptrdiff_t>(v->size() / 2);
+  std::nth_element(v->begin(), mid, v->end());
+  return *mid;
+}
+}  // namespace
+
+void OnlineMagCalibrator::FitSoftIron() {
+  ++q_.soft_fits;
+  const size_t n = buffer_.size();
+  // The readings before the current correction, p = S0^-1 m.
+  const Eigen::Matrix3d s0 = q_.soft_iron;
+  const Eigen::Matrix3d s0_inv = s0.inverse();
+  std::vector<Eigen::Vector3d> p(n);
+  for (size_t i = 0; i < n; ++i) p[i] = s0_inv * buffer_[i].m;
+  const std::vector<Pair> pairs = Pairs();
+  // The data's spread at (S, b): robust radial spread plus the pairs'.
+  auto spread = [&](const Eigen::Matrix3d& s, const Eigen::Vector3d& b, double* radius) {
+    std::vector<double> r(n);
+    for (size_t i = 0; i < n; ++i) r[i] = (s * p[i] - b).norm();
+    const double med = Median(&r);
+    for (double& x : r) x = std::abs(x - med);
+    *radius = med;
+    double total = 1.4826 * Median(&r);
+    if (!pairs.empty()) {
+      std::vector<double> e(pairs.size());
+      for (size_t k = 0; k < pairs.size(); ++k) {
+        const Pair& q = pairs[k];
+        e[k] = (s * p[q.j] - q.rot * (s * p[q.i]) - q.m * b).norm();
+      }
+      total += 1.4826 * Median(&e);
+    }
+    return total;
+  };
+  double cur_radius = 0;
+  const double cur_spread = spread(s0, q_.offset_ut, &cur_radius);
+
+  // Gauss-Newton on (e, b, |B|, B_up), Huber-weighted, as Refit.
+  const auto& basis = TraceFreeBasis();
+  using Vec = Eigen::Matrix<double, 10, 1>;
+  using Mat = Eigen::Matrix<double, 10, 10>;
+  Eigen::Matrix3d s = s0;
+  Eigen::Vector3d b = q_.offset_ut;
+  double radius = cur_radius;
+  double up = q_.vertical_ut;
+  const bool know_field = s_.expected_field_ut > 0;
+  const double field_up = -s_.expected_field_ut * std::sin(s_.expected_dip_deg * kPi / 180);
+  const double kUpWeight = 0.5;
+  const double e_prior = s_.soft_prior_samples * cur_radius * cur_radius;
+
+  Eigen::Matrix<double, 5, 1> e = Eigen::Matrix<double, 5, 1>::Zero();
+  Mat h;
+  for (int iter = 0; iter < 6; ++iter) {
+    h.setZero();
+    Vec g = Vec::Zero();
+    auto huber = [&](double a) { return a <= s_.huber_ut ? 1.0 : s_.huber_ut / a; };
+    for (size_t i = 0; i < n; ++i) {
+      const Eigen::Vector3d d = s * p[i] - b;
+      const double norm = d.norm();
+      if (norm < 1e-9) continue;
+      const Eigen::Vector3d u = d / norm;
+      Vec j;
+      for (int k = 0; k < 5; ++k) j[k] = u.dot(basis[k] * p[i]);
+      j.segment<3>(5) = -u;
+      j[8] = -1, j[9] = 0;
+      const double res = norm - radius;
+      const double w = huber(std::abs(res));
+      h += w * j * j.transpose();
+      g += w * j * res;
+      const Eigen::Vector3d& ud = buffer_[i].up;
+      if (ud.squaredNorm() > 0.5) {
+        for (int k = 0; k < 5; ++k) j[k] = ud.dot(basis[k] * p[i]);
+        j.segment<3>(5) = -ud;
+        j[8] = 0, j[9] = -1;
+        const double res_up = d.dot(ud) - up;
+        const double w_up = kUpWeight * huber(std::abs(res_up));
+        h += w_up * j * j.transpose();
+        g += w_up * j * res_up;
+      }
+    }
+    for (const Pair& q : pairs) {
+      const Eigen::Vector3d res = s * p[q.j] - q.rot * (s * p[q.i]) - q.m * b;
+      Eigen::Matrix<double, 3, 10> j = Eigen::Matrix<double, 3, 10>::Zero();
+      for (int k = 0; k < 5; ++k) j.col(k) = basis[k] * p[q.j] - q.rot * (basis[k] * p[q.i]);
+      j.block<3, 3>(0, 5) = -q.m;
+      const double w = s_.pair_weight * huber(res.norm());
+      h += w * j.transpose() * j;
+      g += w * j.transpose() * res;
+    }
+    for (int k = 0; k < 5; ++k) {
+      h(k, k) += std::max(e_prior, 1e-6);
+      g[k] += std::max(e_prior, 1e-6) * e[k];
+    }
+    const double b_prior = std::max(s_.trusted_prior_samples, 1e-6);
+    for (int k = 0; k < 3; ++k) {
+      h(5 + k, 5 + k) += b_prior;
+      g[5 + k] += b_prior * (b[k] - q_.offset_ut[k]);
+    }
+    const double field_w = know_field ? s_.field_prior_samples : 1e-6;
+    h(8, 8) += field_w;
+    g[8] += field_w * (radius - (know_field ? s_.expected_field_ut : radius));
+    h(9, 9) += field_w + 1e-3;
+    g[9] += field_w * (up - (know_field ? field_up : up));
+    const Vec step = h.ldlt().solve(-g);
+    if (!step.allFinite()) return;
+    e += step.head<5>();
+    s = s0;
+    for (int k = 0; k < 5; ++k) s += e[k] * basis[k];
+    b += step.segment<3>(5);
+    radius += step[8];
+    up += step[9];
+    if (step.norm() < 1e-4) break;
+  }
+  if (!s.allFinite() || !b.allFinite()) return;
+  // How well the motion determines S: the standard deviation of its worst
+  // direction, as for b in Refit.
+  const Mat cov = h.ldlt().solve(Mat::Identity());
+  const double max_var =
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 5, 5>>(cov.topLeftCorner<5, 5>())
+          .eigenvalues()[4];
+  double rms_now = 0;
+  const double sigma =
+      std::isfinite(max_var) && max_var > 0
+          ? std::max(RadialSpread(q_.offset_ut, &rms_now), 0.5) * std::sqrt(max_var)
+          : 1e300;
+  if (sigma > s_.soft_max_sigma) return;
+  // Axes within the bound of their mean (a phone's soft iron is a few %).
+  const Eigen::Vector3d axes = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(s).eigenvalues();
+  const double mean_axis = axes.mean();
+  if (!(axes[0] > 0 && axes[2] / mean_axis <= s_.soft_max_axis_ratio &&
+        mean_axis / axes[0] <= s_.soft_max_axis_ratio))
+    return;
+  double new_radius = 0;
+  const double new_spread = spread(s, b, &new_radius);
+  if (!(new_spread < cur_spread)) return;
+  if (new_radius < s_.min_field_ut || new_radius > s_.max_field_ut) return;
+  if (know_field &&
+      std::abs(new_radius - s_.expected_field_ut) > 2 * s_.stale_fraction * s_.expected_field_ut)
+    return;
+  // On probation: it must also explain the readings that come after it.
+  pending_soft_ = PendingSoftIron{s, b, up, buffer_[(next_ + n - 1) % n].t_ns};
+}
+
+void OnlineMagCalibrator::TrySoftIron() {
+  const PendingSoftIron c = *pending_soft_;
+  const Eigen::Matrix3d s0_inv = q_.soft_iron.inverse();
+  std::vector<double> cur, cand;
+  for (const Reading& r : buffer_) {
+    if (r.t_ns <= c.fitted_to_ns) continue;
+    cur.push_back((r.m - q_.offset_ut).norm());
+    cand.push_back((c.s * (s0_inv * r.m) - c.b).norm());
+  }
+  if (cur.size() < static_cast<size_t>(s_.min_samples)) return;
+  pending_soft_.reset();
+  auto spread = [](std::vector<double> v) {
+    const double med = Median(&v);
+    for (double& x : v) x = std::abs(x - med);
+    return 1.4826 * Median(&v);
+  };
+  const double cur_spread = spread(cur), new_spread = spread(cand);
+  if (!(new_spread <= (1 - s_.soft_min_gain) * cur_spread &&
+        cur_spread - new_spread >= s_.soft_min_gain_ut))
+    return;
+  // Take it: the buffer (and the last kept reading) move to the new S.
+  const size_t n = buffer_.size();
+  std::vector<Eigen::Vector3d> old(n);
+  for (size_t i = 0; i < n; ++i) {
+    old[i] = buffer_[i].m;
+    buffer_[i].m = c.s * (s0_inv * old[i]);
+  }
+  if (DipWrong(c.b, nullptr)) {
+    for (size_t i = 0; i < n; ++i) buffer_[i].m = old[i];
+    return;
+  }
+  last_kept_ = c.s * (s0_inv * (last_kept_ + q_.offset_ut)) - c.b;
+  ++q_.soft_accepted;
+  q_.soft_iron = c.s;
+  soft_is_identity_ = false;
+  q_.offset_ut = c.b;
+  q_.vertical_ut = c.up;
+  q_.residual_ut = RadialSpread(c.b, &q_.field_ut);
+}
+
+void OnlineMagCalibrator::SaveSoftIronState(StateWriter* w) const {
+  (*w)(q_.soft_iron, q_.soft_fits, q_.soft_accepted, last_soft_ns_);
+  const PendingSoftIron none{Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(), 0, 0};
+  const PendingSoftIron& c = pending_soft_.value_or(none);
+  (*w)(static_cast<uint8_t>(pending_soft_.has_value()), c.s, c.b, c.up, c.fitted_to_ns);
+}
+
+void OnlineMagCalibrator::LoadSoftIronState(StateReader* r) {
+  (*r)(q_.soft_iron, q_.soft_fits, q_.soft_accepted, last_soft_ns_);
+  uint8_t pending = 0;
+  PendingSoftIron c{};
+  (*r)(pending, c.s, c.b, c.up, c.fitted_to_ns);
+  r->Require(pending <= 1 && c.s.allFinite() && c.b.allFinite() && std::isfinite(c.up));
+  pending_soft_.reset();
+  if (pending == 1) pending_soft_ = c;
+  const Eigen::Vector3d axes =
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(q_.soft_iron).eigenvalues();
+  r->Require(q_.soft_iron.allFinite() && (q_.soft_iron - q_.soft_iron.transpose()).norm() < 1e-9 &&
+             axes[0] > 0.25 && axes[2] < 4 && q_.soft_fits >= q_.soft_accepted &&
+             q_.soft_accepted >= 0);
+  soft_is_identity_ = q_.soft_iron == Eigen::Matrix3d::Identity();
+}
+
 template <typename Self, typename Archive>
 void OnlineMagCalibrator::Serialize(Self& self, Archive& a) {
   auto& q = self.q_;
@@ -453,8 +699,9 @@ Eigen::Vector3d MagCalibrationChain::Apply(int64_t t_ns, const Eigen::Vector3d& 
 
 std::optional<MagCalibration> MagCalibrationChain::Current() const {
   if (!enabled_ || online_.quality().accepted == 0) return stored_;
-  // A(m - b) - d = A(m - (b + A^-1 d)).
+  // S A (m - b) - d = S A (m - (b + (S A)^-1 d)).
   MagCalibration c = stored_.value_or(MagCalibration{});
+  c.soft_iron_inv = online_.quality().soft_iron * c.soft_iron_inv;
   c.hard_iron_ut += c.soft_iron_inv.inverse() * online_.quality().offset_ut;
   c.field_ut = online_.quality().field_ut;
   return c;

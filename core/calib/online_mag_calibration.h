@@ -27,8 +27,13 @@
 // (|m - b| spread) or disagree with the site's field: the prior is then
 // dropped to weak and the next fits re-converge from the data.
 //
-// Soft iron is not estimated: walking seldom covers enough directions to
-// separate it from the hard iron; the stored capture's soft iron is kept.
+// Soft iron (optional, soft_iron), where the motion observes it: a rarer
+// joint fit of a symmetric correction S (trace 3: a scale is |B|'s) with
+// b, |B| and B_up, readings S p - b. S is held near its current value by a
+// prior, so what walking leaves unobserved (a phone turned only about the
+// vertical says little about the vertical axis) stays where it was; the
+// gyro pairs observe S as well as b. Accepted only when it lowers the
+// readings' radial and pair spread clearly.
 #ifndef HEADWAY_CORE_CALIB_ONLINE_MAG_CALIBRATION_H_
 #define HEADWAY_CORE_CALIB_ONLINE_MAG_CALIBRATION_H_
 
@@ -95,6 +100,27 @@ struct OnlineMagSettings {
   // its worst direction, uT (a few disturbed readings over a short arc fit
   // any centre).
   double max_offset_sigma_ut = 2.0;
+  // Soft iron (off by default: docs/heading.md has the measurements). Fits
+  // run at most every soft_refit_interval_s while the hard iron is trusted
+  // and consistent and the readings cover all three axes; S is held within
+  // soft_prior_samples readings' worth of its value (per unit of S, times
+  // |B|^2). A fit that lowers its own readings' spread goes on probation
+  // and is kept only when it also lowers the spread of the next
+  // min_samples readings by soft_min_gain (fraction) and soft_min_gain_ut,
+  // with S's axes within soft_max_axis_ratio of their mean.
+  bool soft_iron = false;
+  double soft_refit_interval_s = 20;  // s
+  double soft_prior_samples = 10;
+  double soft_min_gain = 0.15;
+  double soft_min_gain_ut = 0.3;  // uT
+  double soft_max_axis_ratio = 1.25;
+  // Fit only when S's worst direction is determined to this standard
+  // deviation (dimensionless: 0.01 is 1 % of |B|).
+  double soft_max_sigma = 0.01;
+  // ... and only when the readings' directions cover all three axes (the
+  // coverage diagnostic): a phone turned about one axis traces a planar
+  // ellipse, which many wrong corrections round off.
+  double soft_min_coverage = 0.1;
 
   bool IsValid(std::string* error) const;
 };
@@ -113,6 +139,9 @@ struct OnlineMagQuality {
   bool trusted = false;        // offset backed by a capture or a fit
   bool stale = false;          // last check found the offset inconsistent
   double converged_at_s = -1;  // seconds since the first reading at the first accepted fit
+  // The online soft-iron correction S (readings S m - offset) and its fits.
+  Eigen::Matrix3d soft_iron = Eigen::Matrix3d::Identity();
+  int64_t soft_fits = 0, soft_accepted = 0;
 };
 
 class OnlineMagCalibrator {
@@ -128,7 +157,10 @@ class OnlineMagCalibrator {
   // One gyro sample (rad/s, bias removed where known): integrated for the
   // rotation between kept readings.
   void Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_radps);
-  Eigen::Vector3d Apply(const Eigen::Vector3d& mag_ut) const { return mag_ut - q_.offset_ut; }
+  Eigen::Vector3d Apply(const Eigen::Vector3d& mag_ut) const {
+    return soft_is_identity_ ? Eigen::Vector3d(mag_ut - q_.offset_ut)
+                             : Eigen::Vector3d(q_.soft_iron * mag_ut - q_.offset_ut);
+  }
 
   const OnlineMagQuality& quality() const { return q_; }
   void SaveState(StateWriter* w) const;
@@ -140,7 +172,7 @@ class OnlineMagCalibrator {
 
  private:
   struct Reading {
-    Eigen::Vector3d m, up;  // up zero: unknown
+    Eigen::Vector3d m, up;  // m after the soft-iron correction; up zero: unknown
     // The gyro's integrated attitude (device -> an arbitrary fixed frame)
     // when kept, and its integration run (-1: none; runs end at gaps).
     Eigen::Quaterniond gyro_q = Eigen::Quaterniond::Identity();
@@ -156,6 +188,8 @@ class OnlineMagCalibrator {
     Eigen::Vector3d y;    // m_j - R m_i
     Eigen::Matrix3d mtm;  // m^T m and m^T y, for the normal equations
     Eigen::Vector3d mty;
+    Eigen::Matrix3d rot;  // R
+    uint32_t i, j;        // the readings' buffer indices
   };
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
@@ -172,6 +206,18 @@ class OnlineMagCalibrator {
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
   double RadialSpread(const Eigen::Vector3d& b, double* radius) const;
+  // The soft-iron fit (see soft_iron above).
+  void FitSoftIron();
+  // A fitted S on probation: kept when it also lowers the spread of the
+  // readings kept after its fit, by soft_min_gain.
+  void TrySoftIron();
+  struct PendingSoftIron {
+    Eigen::Matrix3d s;
+    Eigen::Vector3d b;
+    double up;
+    int64_t fitted_to_ns;
+  };
+  std::optional<PendingSoftIron> pending_soft_;
   // The buffer's gyro pairs (see the model above).
   std::vector<Pair> Pairs() const;
   // Robust spread (1.4826 MAD about 0) of the pairs' residual norms at b;
@@ -190,6 +236,8 @@ class OnlineMagCalibrator {
   // the offset settled (snapshot tail: SaveCadenceState).
   int64_t last_full_fit_ns_ = INT64_MIN;
   bool settled_ = false;
+  int64_t last_soft_ns_ = INT64_MIN;
+  bool soft_is_identity_ = true;  // q_.soft_iron is I (Apply skips the product)
 
  public:
   // The cadence's part of the state, written after the gyro's (older
@@ -204,6 +252,10 @@ class OnlineMagCalibrator {
       settled_ = false;
     }
   }
+  // The soft iron's part, written after the cadence's (older snapshots load
+  // without it: S = I).
+  void SaveSoftIronState(StateWriter* w) const;
+  void LoadSoftIronState(StateReader* r);
 };
 
 // What the AHRS is given: the stored calibration (a capture, the user's
@@ -231,6 +283,8 @@ class MagCalibrationChain {
   void LoadGyroState(StateReader* r) { online_.LoadGyroState(r); }
   void SaveCadenceState(StateWriter* w) const { online_.SaveCadenceState(w); }
   void LoadCadenceState(StateReader* r) { online_.LoadCadenceState(r); }
+  void SaveSoftIronState(StateWriter* w) const { online_.SaveSoftIronState(w); }
+  void LoadSoftIronState(StateReader* r) { online_.LoadSoftIronState(r); }
 
  private:
   std::optional<MagCalibration> stored_;

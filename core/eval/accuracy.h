@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/calib/online_mag_calibration.h"
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
 #include "core/pedestrian/walking_direction.h"
@@ -48,6 +49,9 @@ struct AccuracyOptions {
   // heading figures (false: the radial fit alone; positioning compares the
   // two through the mpf-no-mag-gyro-pairs ablation).
   bool mag_gyro_pairs = true;
+  // Suites inria, ilc, ipin: the online calibration also fits the soft iron
+  // (OnlineMagSettings::soft_iron) for the heading figures.
+  bool mag_soft_iron = calib::OnlineMagSettings().soft_iron;
   // Suites ilc, ipin: "leave-one-out" adds the MPF with Wi-Fi fingerprint
   // fixes (mpf_radio), each trace's radio map built from the other traces
   // of its floor only (ipin: the other trials); "" = none.

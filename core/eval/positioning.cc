@@ -43,6 +43,7 @@ std::vector<FilterConfig> MpfAblations() {
   add("mpf-with-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = true; });
   add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading.feedback = true; });
   add("mpf-variable-count", [](PipelineOptions& o) { o.mpf.variable_count = true; });
+  add("mpf-with-mag-soft-iron", [](PipelineOptions& o) { o.online_mag.soft_iron = true; });
   return out;
 }
 

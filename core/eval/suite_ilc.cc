@@ -91,6 +91,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       online.expected_field_ut = kIlcFieldUt;
       online.expected_dip_deg = kIlcDipDeg;
       if (!o.mag_gyro_pairs) online.pair_weight = 0;
+      online.soft_iron = o.mag_soft_iron;
       HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
       SensorEvent e;
       int64_t scans = 0;

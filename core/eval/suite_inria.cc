@@ -1,5 +1,7 @@
 #include "core/eval/suite_util.h"
 
+#include "Eigen/Eigenvalues"
+
 namespace headway::eval::suite {
 namespace {
 
@@ -128,6 +130,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   online.expected_field_ut = kInriaFieldUt;
   online.expected_dip_deg = kInriaDipDeg;
   if (!o.mag_gyro_pairs) online.pair_weight = 0;
+  online.soft_iron = o.mag_soft_iron;
   std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
   Struct* cal_used = Child(summary, "calibration");
   Set(cal_used, "mode", o.calibration);
@@ -278,6 +281,11 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(om, "residual_ut", mq.residual_ut);
     Set(om, "coverage", mq.coverage);
     Set(om, "stale_detections", static_cast<double>(mq.stale_detections));
+    Set(om, "soft_iron_accepted_fits", static_cast<double>(mq.soft_accepted));
+    Set(om, "soft_iron_max_axis_deviation",
+        (Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(mq.soft_iron).eigenvalues().array() - 1)
+            .abs()
+            .maxCoeff());
     if (std::optional<calib::MagCalibration> cur = run.chain().Current()) {
       if (online.enabled) carried[carrier] = *cur;
       absl::StatusOr<Eigen::Vector3d> phone = io::ReadInriaAndroidHardIron(dir.string());

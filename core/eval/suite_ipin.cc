@@ -209,6 +209,7 @@ LegHeadings HeadingsOnLegs(const Trial& t, const AccuracyOptions& o,
   online.expected_field_ut = map.field_ut;
   online.expected_dip_deg = map.dip_deg;
   if (!o.mag_gyro_pairs) online.pair_weight = 0;
+  online.soft_iron = o.mag_soft_iron;
   HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
   std::vector<int64_t> rv_t, our_t;
   std::vector<double> rv_az, our_az;

@@ -602,8 +602,11 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   if constexpr (Archive::kLoading) {
     if (a.failed() || a.at_end()) return;  // written before the settled fit cadence
     p.mag_.LoadCadenceState(&a);
+    if (a.failed() || a.at_end()) return;  // written before the online soft iron
+    p.mag_.LoadSoftIronState(&a);
   } else {
     p.mag_.SaveCadenceState(&a);
+    p.mag_.SaveSoftIronState(&a);
   }
 }
 

@@ -12,8 +12,8 @@ fail() { echo "FAIL: $*" >&2; exit 1; }
 # that never gets there fails the test with its log (a busy machine can be
 # slow, and a bare timeout said nothing about why).
 wait_listening() {
-  for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" && return 0; sleep 0.1; done
-  cat "$tmp/log" >&2
+  for _ in $(seq 300); do grep -q "event=listening" "$tmp/log" 2>/dev/null && return 0; sleep 0.1; done
+  cat "$tmp/log" >&2 || true
   fail "headwayd did not report listening within 30 s ($1)"
 }
 
@@ -106,6 +106,7 @@ set +e
 "$headwayd" --listen 127.0.0.1:0 2>"$tmp/err"; rc=$?
 set -e
 [ $rc -eq 2 ] && grep -q "no TLS configured" "$tmp/err" || fail "headwayd requires TLS or --insecure"
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --insecure --listen 127.0.0.1:0 >"$tmp/log" 2>&1 &
 pid=$!
 wait_listening "server 1"
@@ -117,6 +118,7 @@ wait $pid || fail "headwayd exits 0 on SIGTERM"
 # simulated walk through it and gets the same track as locate on the same
 # raw samples (differences only from the proto's float samples).
 printf '# token user\ntok-alice alice\n' >"$tmp/tokens"
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --insecure --listen 127.0.0.1:0 --tokens "$tmp/tokens" --stats_interval_s 1 \
   >"$tmp/log" 2>&1 &
 pid=$!
@@ -151,6 +153,7 @@ set -e
 openssl req -x509 -newkey rsa:2048 -nodes -days 1 -subj /CN=localhost \
   -addext "subjectAltName=DNS:localhost,IP:127.0.0.1" \
   -keyout "$tmp/key.pem" -out "$tmp/cert.pem" 2>/dev/null || fail "openssl makes a test certificate"
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --listen 127.0.0.1:0 --tls_cert "$tmp/cert.pem" --tls_key "$tmp/key.pem" \
   --tokens "$tmp/tokens" >"$tmp/log" 2>&1 &
 pid=$!
@@ -172,6 +175,7 @@ grep -q "event=shutting_down" "$tmp/log" || fail "headwayd drains on SIGTERM"
 # The options file: the flags' names, command-line flags win, and a bad
 # value or field is named with its file and line.
 printf '# headwayd options\nmax_sessions = 7\nfilter = "pdr"\n' >"$tmp/ok.options"
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --insecure --listen 127.0.0.1:0 --options "$tmp/ok.options" --filter kf \
   >"$tmp/log" 2>&1 &
 pid=$!
@@ -198,6 +202,7 @@ expect_options_error 'keepalive_time_s = 0\n' "keepalive_time_s: must be within 
 # Out of descriptors: 120 silent sockets against a limit of 64 made gRPC's
 # accept fail, after which it never accepted again (grpc/grpc#16058). The
 # handshake timeout closes them and headwayd listens again.
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 (ulimit -n 64; exec "$headwayd" --insecure --listen 127.0.0.1:0 --handshake_timeout_s 1 \
   --stats_interval_s 0 >"$tmp/log" 2>&1) &
 pid=$!
@@ -256,6 +261,7 @@ set +e
 set -e
 [ $rc -eq 1 ] && grep -q "nowhere/path_data_files: no traces" "$tmp/err" || fail "radiomap build names a missing folder"
 "$headway" map office -o "$tmp/maps/office.yaml" >/dev/null
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/maps" >"$tmp/log" 2>&1 &
 pid=$!
 wait_listening "server 6"
@@ -279,6 +285,7 @@ grep -q "2 levels, 3 openings" "$tmp/out" && grep -q "transition: stairs 'U1-sta
   { cat "$tmp/out"; fail "map import-imdf reports the levels, doors and stairs"; }
 "$headway" map info "$tmp/venue/Test_Venue_L1.yaml" | grep -q "floor 1, 221 x 121 px" ||
   fail "the imported level reads back"
+rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/venue" >"$tmp/log" 2>&1 &
 pid=$!
 wait_listening "the imported levels"

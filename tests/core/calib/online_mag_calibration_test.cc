@@ -24,6 +24,9 @@ struct WalkResult {
   Eigen::Vector3d true_hard_iron_ut;
   double first_good_s = -1;   // walk time when the hard iron first came within kGoodUt
   double good_after_60s = 0;  // share of readings after 60 s with it within kGoodUt
+  // RMS angle between the calibrated reading and the true device-frame
+  // field after 60 s, deg (what the heading inherits).
+  double direction_rms_deg = 0;
 };
 
 // Streams a simulated walk through the chain and the AHRS, as the pipeline
@@ -39,6 +42,8 @@ WalkResult Walk(const sim::SimOptions& so, std::optional<MagCalibration> start,
   sim::SimEvent e;
   int64_t t0 = -1;
   int64_t late = 0, late_good = 0;
+  double late_sq_rad = 0;
+  const Eigen::Matrix3d true_soft_inv = sim.walker().soft_iron.inverse();
   while (sim.Next(&e)) {
     const auto* s = std::get_if<ImuSample>(&e);
     if (!s) continue;
@@ -53,11 +58,15 @@ WalkResult Walk(const sim::SimOptions& so, std::optional<MagCalibration> start,
       if (NsToS(c.t_ns - t0) > 60) {
         ++late;
         late_good += good;
+        const Eigen::Vector3d truth = true_soft_inv * (s->mag_ut - out.true_hard_iron_ut);
+        const double a = std::atan2(c.mag_ut.cross(truth).norm(), c.mag_ut.dot(truth));
+        late_sq_rad += a * a;
       }
     }
     if (c.has_accel && c.has_gyro) ahrs.Update(c);
   }
   out.good_after_60s = late ? static_cast<double>(late_good) / late : 0;
+  out.direction_rms_deg = late ? std::sqrt(late_sq_rad / late) * 180 / kPi : 0;
   out.calibration = chain.Current();
   out.quality = chain.online().quality();
   return out;
@@ -303,6 +312,141 @@ TEST(OnlineMagSettingsTest, IsValidNamesTheField) {
   s.expected_field_ut = -1;
   EXPECT_FALSE(s.IsValid(&error));
   EXPECT_NE(error.find("expected_field_ut"), std::string::npos) << error;
+}
+
+// Readings of a phone turned through every attitude (a capture's motion,
+// not a walk's), with a soft iron of a few % that no hard iron takes out.
+struct SoftIronRun {
+  Eigen::Matrix3d soft_iron;  // the truth: raw = W field + h
+  OnlineMagQuality quality;
+  double deviation_before = 0, deviation_after = 0;  // |S W / mean - I|, max entry
+};
+SoftIronRun TurnedEverywhere(bool soft_iron, double start_error_ut) {
+  std::mt19937 rng(3);
+  std::normal_distribution<double> normal(0, 1);
+  SoftIronRun out;
+  out.soft_iron << 1.03, 0.04, -0.03, 0.04, 0.97, 0.02, -0.03, 0.02, 1.0;
+  const Eigen::Vector3d h(20, -10, 5);
+  const Eigen::Vector3d field(0, 42 * std::cos(46 * kPi / 180), -42 * std::sin(46 * kPi / 180));
+  OnlineMagSettings s = SimSite();
+  s.soft_iron = soft_iron;
+  s.pair_weight = 0;  // no gyro here
+  OnlineMagCalibrator c(s);
+  c.Reset(h + Eigen::Vector3d(start_error_ut, 0, 0), true);
+  for (int i = 0; i < 3000; ++i) {
+    Eigen::Quaterniond q(normal(rng), normal(rng), normal(rng), normal(rng));
+    q.normalize();
+    const Eigen::Vector3d noise(normal(rng), normal(rng), normal(rng));
+    c.Update(int64_t{i} * 100'000'000, out.soft_iron * (q.conjugate() * field) + h + 0.3 * noise,
+             q.conjugate() * Eigen::Vector3d::UnitZ());
+  }
+  auto deviation = [](const Eigen::Matrix3d& m) {
+    return (m / (m.trace() / 3) - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  };
+  out.quality = c.quality();
+  out.deviation_before = deviation(out.soft_iron);
+  out.deviation_after = deviation(c.quality().soft_iron * out.soft_iron);
+  return out;
+}
+
+TEST(OnlineMagCalibrationTest, SoftIronIsLearntWhenTheMotionCoversEveryAxis) {
+  for (double start_error_ut : {0.0, 5.0}) {
+    const SoftIronRun on = TurnedEverywhere(true, start_error_ut);
+    std::printf("start %.0f uT off: soft iron %.3f -> %.3f (%lld of %lld fits kept)\n",
+                start_error_ut, on.deviation_before, on.deviation_after,
+                static_cast<long long>(on.quality.soft_accepted),
+                static_cast<long long>(on.quality.soft_fits));
+    EXPECT_GE(on.quality.soft_accepted, 1);
+    EXPECT_LT(on.deviation_after, 0.3 * on.deviation_before);
+    EXPECT_LT(on.quality.residual_ut, 0.6);  // the readings' noise is 0.3 uT per axis
+  }
+  const SoftIronRun off = TurnedEverywhere(false, 0);
+  EXPECT_EQ(off.quality.soft_fits, 0);
+  EXPECT_EQ(off.quality.soft_iron, Eigen::Matrix3d::Identity());
+}
+
+// Walking observes the soft iron poorly: steady carrying traces a ring of
+// directions, which many wrong corrections round off, and the turns at
+// carrying-mode changes are brief and disturbed. Fits that do not explain
+// the readings that follow them stay on probation and are dropped, so
+// turning it on must not make a walk's field direction worse.
+TEST(OnlineMagCalibrationTest, SoftIronOnAWalkDoesNoHarm) {
+  for (uint64_t seed : {4, 5, 6}) {
+    sim::SimOptions so = WalkOptions(seed);
+    so.errors.soft_iron = 0.05;
+    OnlineMagSettings s = SimSite();
+    const WalkResult off = Walk(so, std::nullopt, s);
+    s.soft_iron = true;
+    const WalkResult on = Walk(so, std::nullopt, s);
+    std::printf(
+        "seed %d: field direction %.2f deg hard iron only, %.2f deg with soft iron "
+        "(%lld of %lld fits kept)\n",
+        static_cast<int>(seed), off.direction_rms_deg, on.direction_rms_deg,
+        static_cast<long long>(on.quality.soft_accepted),
+        static_cast<long long>(on.quality.soft_fits));
+    EXPECT_EQ(off.quality.soft_fits, 0) << "seed " << seed;
+    EXPECT_LE(on.direction_rms_deg, off.direction_rms_deg + 0.2) << "seed " << seed;
+    ExpectConverged(on, seed);
+  }
+}
+
+TEST(OnlineMagCalibrationTest, SoftIronStateRoundTrips) {
+  OnlineMagSettings s = SimSite();
+  s.soft_iron = true;
+  OnlineMagCalibrator a(s);
+  a.Reset(Eigen::Vector3d(1, 2, 3), true);
+  // Drive it to an accepted soft-iron fit on the capture-like motion.
+  std::mt19937 rng(5);
+  std::normal_distribution<double> normal(0, 1);
+  Eigen::Matrix3d w;
+  w << 1.04, 0.03, 0, 0.03, 0.96, 0, 0, 0, 1.0;
+  const Eigen::Vector3d field(0, 29, -30);
+  auto reading = [&](int i, OnlineMagCalibrator* c) {
+    Eigen::Quaterniond q(normal(rng), normal(rng), normal(rng), normal(rng));
+    q.normalize();
+    c->Update(int64_t{i} * 100'000'000, w * (q.conjugate() * field) + Eigen::Vector3d(1, 2, 3),
+              q.conjugate() * Eigen::Vector3d::UnitZ());
+  };
+  int i = 0;
+  for (; i < 3000 && a.quality().soft_accepted == 0; ++i) reading(i, &a);
+  ASSERT_GT(a.quality().soft_accepted, 0);
+  StateWriter w1;
+  a.SaveState(&w1);
+  a.SaveGyroState(&w1);
+  a.SaveCadenceState(&w1);
+  a.SaveSoftIronState(&w1);
+  const std::string bytes = w1.Take();
+  OnlineMagCalibrator b(s);
+  StateReader r(bytes);
+  b.LoadState(&r);
+  b.LoadGyroState(&r);
+  b.LoadCadenceState(&r);
+  b.LoadSoftIronState(&r);
+  ASSERT_FALSE(r.failed());
+  EXPECT_EQ(b.quality().soft_iron, a.quality().soft_iron);
+  const Eigen::Vector3d m(30, -4, 12);
+  EXPECT_EQ(b.Apply(m), a.Apply(m));
+  // Both go on identically (same readings from here on).
+  const std::mt19937 saved = rng;
+  const std::normal_distribution<double> saved_normal = normal;
+  for (int k = 0; k < 300; ++k) reading(i + k, &a);
+  rng = saved;
+  normal = saved_normal;
+  for (int k = 0; k < 300; ++k) reading(i + k, &b);
+  EXPECT_EQ(b.quality().soft_iron, a.quality().soft_iron);
+  EXPECT_EQ(b.quality().offset_ut, a.quality().offset_ut);
+  // A correction that is not a symmetric, well-conditioned matrix is damage.
+  StateWriter w2;
+  Eigen::Matrix3d bad = Eigen::Matrix3d::Identity();
+  bad(0, 1) = 0.5;
+  const Eigen::Matrix3d eye = Eigen::Matrix3d::Identity();
+  w2(bad, int64_t{1}, int64_t{1}, int64_t{0}, uint8_t{0}, eye, Eigen::Vector3d(0, 0, 0), 0.0,
+     int64_t{0});
+  const std::string bad_bytes = w2.Take();
+  StateReader r2(bad_bytes);
+  OnlineMagCalibrator c(s);
+  c.LoadSoftIronState(&r2);
+  EXPECT_TRUE(r2.failed());
 }
 
 }  // namespace

@@ -125,6 +125,16 @@ std::string CadenceTail() {
   return w.bytes();
 }
 
+// Last since 2026-12-20 (later): the online soft iron, as a snapshot from
+// before it restores (S = I, no fits, no candidate on probation).
+std::string SoftIronTail() {
+  StateWriter w;
+  w(Eigen::Matrix3d(Eigen::Matrix3d::Identity()), int64_t{0}, int64_t{0}, int64_t{INT64_MIN});
+  w(uint8_t{0}, Eigen::Matrix3d(Eigen::Matrix3d::Identity()), Eigen::Vector3d(0, 0, 0), 0.0,
+    int64_t{0});
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -170,7 +180,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   // The appended tails of a fresh pipeline, newest last: the online
   // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
   // the gyro pairs and the radio-floor vote (2026-12-19), the stair caps, the
-  // steps' tilts and the settled calibration cadence (2026-12-20).
+  // steps' tilts, the settled calibration cadence and the soft iron
+  // (2026-12-20).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -182,7 +193,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string baro = BarometerTail(o, map_->floor);
   const std::string gyro = GyroTail(0);
   const std::string radio_floor =
-      RadioFloorTail() + StairCapTail() + StepTiltsTail(0) + CadenceTail();
+      RadioFloorTail() + StairCapTail() + StepTiltsTail(0) + CadenceTail() + SoftIronTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -190,9 +201,11 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  for (size_t cut : {CadenceTail().size(), CadenceTail().size() + StepTiltsTail(0).size(), r,
-                     r + gyro.size(), r + gyro.size() + baro.size(),
-                     r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
+  const size_t soft = SoftIronTail().size();
+  for (size_t cut :
+       {soft, soft + CadenceTail().size(), soft + CadenceTail().size() + StepTiltsTail(0).size(), r,
+        r + gyro.size(), r + gyro.size() + baro.size(),
+        r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -563,7 +576,8 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail());
+    EXPECT_EQ(now.substr(before_tilts.size()),
+              StepTiltsTail(steps) + CadenceTail() + SoftIronTail());
   }
 }
 
