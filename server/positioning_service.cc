@@ -362,6 +362,9 @@ void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const
   if (std::optional<PositionEstimate> last = s.pipeline->last_estimate())
     api::ToProto(*last, info->mutable_last());
   api::ToProto(stats.online_mag, info->mutable_magnetometer());
+  info->set_beacon_fixes(static_cast<uint64_t>(stats.beacon_fixes));
+  info->set_scan_fixes(static_cast<uint64_t>(stats.scan_fixes));
+  info->set_scans_unusable(static_cast<uint64_t>(stats.scans_unusable));
 }
 
 grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService::Track(

@@ -13,6 +13,7 @@
 
 #include "client/replay.h"
 #include "core/eval/positioning.h"
+#include "core/io/sensor_stream.h"
 #include "core/sim/simulator.h"
 #include "gmock/gmock.h"
 #include "grpcpp/grpcpp.h"
@@ -80,6 +81,115 @@ TEST_F(PositioningServiceTest, AVenuesLevelsAreServedTogether) {
   EXPECT_EQ(offline.stats().level_changes, 1);
   ExpectSameTracks(r->track, reference);
   EXPECT_EQ(r->track.back().floor, -1);
+}
+
+// Wi-Fi scans sent as beacon_scan over gRPC are located against the map's
+// radio map (fingerprints), as the offline pipeline does with the same map:
+// the same track, and GetSession counts the located scans. A scan repeated
+// with its old entries (Android's cached results) gives no fix.
+TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
+  // Eight access points; RSSI by a log-distance model. The survey covers
+  // the office on a 2 m grid; the walk's scans come every 4 s from the
+  // true position.
+  auto scan_at = [](const Eigen::Vector2d& at, int64_t t_ns) {
+    BeaconScan scan;
+    scan.t_ns = t_ns;
+    for (int i = 0; i < 8; ++i) {
+      const Eigen::Vector2d ap(8.0 * i, i % 2 ? 5.0 : 30.0);
+      BeaconObservation o;
+      o.t_ns = t_ns;
+      o.id = absl::StrCat("02:00:00:00:00:0", i);
+      o.kind = BeaconKind::kWifi;
+      o.rssi_dbm = static_cast<float>(-40 - 25 * std::log10(std::max(1.0, (ap - at).norm())));
+      scan.observations.push_back(o);
+    }
+    return scan;
+  };
+  auto radio = std::make_shared<radio::RadioMap>();
+  for (double x = 1; x < 60; x += 2)
+    for (double y = 1; y < 40; y += 2) radio->Add(scan_at({x, y}, 0), {x, y}, 0);
+  std::vector<SensorEvent> events;
+  for (const SensorEvent& e : walk_->events) {
+    if (!std::holds_alternative<BeaconScan>(e) && !std::holds_alternative<BeaconFix>(e))
+      events.push_back(e);
+  }
+  const size_t imu_events = events.size();
+  int64_t next_ns = walk_->truth.front().t_ns + 2'000'000'000;
+  BeaconScan last;
+  for (const eval::TrackPoint& p : walk_->truth) {
+    if (p.t_ns < next_ns) continue;
+    last = scan_at({p.x_m, p.y_m}, p.t_ns);
+    events.push_back(last);
+    next_ns += 4'000'000'000;
+  }
+  const size_t scans = events.size() - imu_events;
+  ASSERT_GT(scans, 30u);
+  // A scan 60 s in, again 10 s later with its entries' old times.
+  BeaconScan cached = scan_at({0, 0}, 0);
+  for (size_t i = imu_events; i < events.size(); ++i) {
+    const auto& scan = std::get<BeaconScan>(events[i]);
+    if (scan.t_ns - walk_->truth.front().t_ns >= 60'000'000'000) {
+      cached = scan;
+      break;
+    }
+  }
+  cached.t_ns += 10'000'000'000;
+  events.push_back(cached);
+  std::stable_sort(events.begin(), events.end(), [](const SensorEvent& a, const SensorEvent& b) {
+    return EventTimeNs(a) < EventTimeNs(b);
+  });
+
+  Stop();
+  maps_tweak_ = [radio](std::map<std::string, std::unique_ptr<ServedMap>>* maps) {
+    (*maps)["office"]->context.radio = radio;
+  };
+  Start("");
+  auto r = client::Replay([&] { return Channel(); }, events, Options("walk-wifi"));
+  ASSERT_TRUE(r.ok()) << r.status();
+  // Again, leaving the session open after its last batch, for GetSession.
+  client::ReplayOptions open = Options("walk-wifi-open");
+  open.vanish_after_batches = r->batches;
+  ASSERT_TRUE(client::Replay([&] { return Channel(); }, events, open).ok());
+
+  filter::MapContext map(sim::OfficeFloorMap());
+  map.radio = radio;
+  Pipeline offline(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  std::vector<PositionEstimate> reference;
+  for (const SensorEvent& e : events)
+    ASSERT_TRUE(eval::FeedEvent(e, eval::FeedOptions(), &offline, &reference).ok());
+  ExpectSameTracks(r->track, reference);
+  // Every fresh scan became a fix; the cached one did not.
+  EXPECT_EQ(offline.stats().scan_fixes, static_cast<int64_t>(scans));
+  EXPECT_EQ(offline.stats().scans_unusable, 1);
+
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  v1::GetSessionRequest get;
+  get.set_session_id("walk-wifi-open");
+  v1::SessionInfo info;
+  ASSERT_TRUE(v1::Positioning::NewStub(Channel())->GetSession(&ctx, get, &info).ok());
+  // (A scan after the last batch is not sent before the client vanishes.)
+  EXPECT_GE(info.scan_fixes(), scans - 1);
+  EXPECT_LE(info.scan_fixes(), scans);
+  EXPECT_EQ(info.scans_unusable(), 1u);
+  EXPECT_EQ(info.beacon_fixes(), 0u);
+
+  // The fixes are all that places the walker (the walk's own beacon fixes
+  // were taken out): without the radio map the same events give no track.
+  filter::MapContext plain(sim::OfficeFloorMap());
+  Pipeline without(&plain, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  std::vector<PositionEstimate> unplaced;
+  for (const SensorEvent& e : events)
+    ASSERT_TRUE(eval::FeedEvent(e, eval::FeedOptions(), &without, &unplaced).ok());
+  EXPECT_EQ(without.stats().scan_fixes, 0);
+  EXPECT_TRUE(unplaced.empty());
+  ASSERT_FALSE(reference.empty());
+  const eval::TrackPoint& end = walk_->truth.back();
+  auto miss = [&](const std::vector<PositionEstimate>& t) {
+    return std::hypot(t.back().x_m - end.x_m, t.back().y_m - end.y_m);
+  };
+  std::printf("end error with Wi-Fi fixes: %.2f m\n", miss(reference));
+  EXPECT_LT(miss(reference), 5.0);
 }
 
 TEST_F(PositioningServiceTest, ConcurrentUsersGetTheirOwnTracks) {
