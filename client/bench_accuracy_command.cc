@@ -59,6 +59,11 @@ ABSL_FLAG(
     std::string, bench_accuracy_radio, "",
     "suites ilc, ipin: 'leave-one-out' adds mpf_radio, the MPF with Wi-Fi fingerprint fixes from "
     "the other traces of each floor (ipin: of the other trials)");
+ABSL_FLAG(std::string, bench_accuracy_radio_kinds, headway::eval::AccuracyOptions().radio_kinds,
+          "suite ilc with --radio: the scans that make the radio map and the fixes: wifi, ble\n"
+          "or wifi,ble (BLE readings in windows of --ble-window-s)");
+ABSL_FLAG(double, bench_accuracy_ble_window_s, headway::eval::AccuracyOptions().ble_window_s,
+          "suite ilc: BLE readings are gathered into one scan per this many seconds");
 ABSL_FLAG(std::string, bench_accuracy_radio_estimator, headway::radio::RadioMapSettings().estimator,
           "suites ilc, ipin: the radio fix estimator, knn or pathloss");
 ABSL_FLAG(int64_t, bench_accuracy_radio_k, headway::radio::RadioMapSettings().k,
@@ -160,6 +165,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.radio_settings.missing_dbm = absl::GetFlag(FLAGS_bench_accuracy_radio_missing_dbm);
   o.radio_settings.max_age_s = absl::GetFlag(FLAGS_bench_accuracy_radio_max_age_s);
   o.radio_settings.estimator = absl::GetFlag(FLAGS_bench_accuracy_radio_estimator);
+  o.radio_kinds = absl::GetFlag(FLAGS_bench_accuracy_radio_kinds);
+  o.ble_window_s = absl::GetFlag(FLAGS_bench_accuracy_ble_window_s);
   o.ablations = absl::GetFlag(FLAGS_bench_accuracy_ablations);
   o.sim_seeds = static_cast<int>(seeds);
   o.filter_seeds = static_cast<int>(

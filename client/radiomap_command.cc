@@ -1,4 +1,5 @@
-// headway radiomap build | info: a floor's radio map (Wi-Fi fingerprints).
+// headway radiomap build | info: a floor's radio map (Wi-Fi and BLE fingerprints).
+#include <algorithm>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -15,6 +16,9 @@ ABSL_FLAG(std::string, radiomap_build_o, "",
           "radio map to write: <map id>.radio beside the map descriptor, for headwayd --maps_dir");
 ABSL_FLAG(std::string, radiomap_build_map_id, "",
           "the map the survey is on (default: the folder's name)");
+ABSL_FLAG(double, radiomap_build_ble_window_s, 0,
+          "also BLE fingerprints: the traces' iBeacon readings gathered in windows of this\n"
+          "many seconds, as headwayd gathers a phone's (0: Wi-Fi only; headwayd's window is 2 s)");
 
 namespace headway::cli {
 namespace {
@@ -32,7 +36,8 @@ int Build(int argc, char** argv) {
       "radiomap_build_",
       "Builds a floor's radio map from survey walks: every Wi-Fi scan of the traces in an ILC\n"
       "floor folder (FLOOR_DIR/path_data_files/*.txt), placed along the surveyed waypoints.\n"
-      "Entries Android reported from its cache (last seen over 5 s before the scan) are dropped.",
+      "Entries Android reported from its cache (last seen over 5 s before the scan) are dropped.\n"
+      "With --ble-window-s, the iBeacon readings too, gathered in windows of that length.",
       {"o"}};
   if (std::optional<int> code =
           NeedArgument(cmd, argc, argv, "headway radiomap build FLOOR_DIR -o OUT.radio"))
@@ -53,20 +58,27 @@ int Build(int argc, char** argv) {
                                          ec ? ": " + ec.message() : "")),
         kExitFailure);
   std::sort(traces.begin(), traces.end());
+  const double ble_window_s = absl::GetFlag(FLAGS_radiomap_build_ble_window_s);
+  if (!(ble_window_s >= 0 && ble_window_s <= 60))
+    return Fail("build", absl::InvalidArgumentError("--ble-window-s: must be in [0, 60] s"),
+                kExitUsage);
   radio::RadioMap map;
-  size_t scans = 0;
+  size_t scans = 0, ble_windows = 0;
   for (const fs::path& t : traces) {
-    absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(t.string());
+    absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(t.string(), ble_window_s);
     if (!survey.ok()) return Fail("build", survey.status(), kExitFailure);
     scans += survey->scans.size();
+    ble_windows += static_cast<size_t>(
+        std::count_if(survey->scans.begin(), survey->scans.end(), radio::IsBleScan));
     radio::AddSurvey(*survey, &map);
   }
   const std::string out = absl::GetFlag(FLAGS_radiomap_build_o);
   if (absl::Status s = map.Save(out, map_id); !s.ok()) return Fail("build", s, kExitFailure);
   std::printf(
-      "wrote %s: %zu survey scans of %zu read (%zu traces), %zu access points, %lld bytes\n",
-      out.c_str(), map.size(), scans, traces.size(), map.access_points(),
-      static_cast<long long>(fs::file_size(out, ec)));
+      "wrote %s: %zu survey scans of %zu read (%zu traces%s), %zu access points, %lld bytes\n",
+      out.c_str(), map.size(), scans, traces.size(),
+      ble_window_s > 0 ? absl::StrCat("; ", ble_windows, " of them BLE windows").c_str() : "",
+      map.access_points(), static_cast<long long>(fs::file_size(out, ec)));
   return kExitOk;
 }
 

@@ -52,6 +52,65 @@ inline std::vector<SensorEvent> WithStairsDown(const std::vector<SensorEvent>& e
   return out;
 }
 
+// The events with a ride down `depth_m` without steps (a lift; standing
+// on an escalator): ride_s after ride_at_s the walker stands still while
+// the barometer falls at a steady speed over the ride's middle (1 s level
+// at each end), and every later event comes ride_s later. The still
+// phone's readings at 100 Hz are the means of its last second before the
+// ride (gravity and the field in its frame); the barometer runs at 5 Hz
+// throughout, as floats.
+inline std::vector<SensorEvent> WithRideDown(const std::vector<SensorEvent>& events,
+                                             double ride_at_s, double ride_s,
+                                             double depth_m = 3.5) {
+  std::vector<SensorEvent> out;
+  if (events.empty()) return out;
+  const int64_t t0 = EventTimeNs(events.front());
+  const int64_t ride_ns = static_cast<int64_t>(ride_s * 1e9);
+  const int64_t start_ns = t0 + static_cast<int64_t>(ride_at_s * 1e9);
+  auto height = [&](int64_t t) {  // m, at output time t
+    const double s = (t - start_ns) * 1e-9 - 1;
+    return -depth_m * std::clamp(s / (ride_s - 2), 0.0, 1.0);
+  };
+  int64_t next_p = t0;
+  auto pressure_until = [&](int64_t t) {
+    for (; next_p <= t; next_p += 200'000'000) {
+      out.push_back(PressureSample{
+          next_p, static_cast<float>(1000 * std::pow(1 - height(next_p) / 44330.8, 5.25588))});
+    }
+  };
+  Eigen::Vector3d accel = Eigen::Vector3d::Zero(), mag = Eigen::Vector3d::Zero();
+  int n_accel = 0, n_mag = 0;
+  bool ridden = false;
+  for (SensorEvent e : events) {
+    const int64_t t = EventTimeNs(e);
+    if (t >= start_ns && !ridden) {
+      ridden = true;
+      for (int64_t s = start_ns; s < start_ns + ride_ns; s += 10'000'000) {
+        pressure_until(s);
+        ImuSample still;
+        still.t_ns = s;
+        still.accel_mps2 = accel / std::max(1, n_accel);
+        still.mag_ut = mag / std::max(1, n_mag);
+        still.has_accel = still.has_gyro = true;
+        still.has_mag = n_mag > 0;
+        out.push_back(still);
+      }
+    }
+    if (ridden) {
+      std::visit([&](auto& x) { x.t_ns += ride_ns; }, e);
+      if (auto* scan = std::get_if<BeaconScan>(&e)) {
+        for (auto& o : scan->observations) o.t_ns += ride_ns;
+      }
+    } else if (const auto* imu = std::get_if<ImuSample>(&e); imu && t >= start_ns - 1'000'000'000) {
+      if (imu->has_accel) accel += imu->accel_mps2, ++n_accel;
+      if (imu->has_mag) mag += imu->mag_ut, ++n_mag;
+    }
+    pressure_until(EventTimeNs(e));
+    out.push_back(e);
+  }
+  return out;
+}
+
 }  // namespace headway::testing
 
 #endif  // HEADWAY_TESTS_SIM_TRUTH_H_

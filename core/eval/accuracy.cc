@@ -23,6 +23,14 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("unknown suite '", suite, "' (one of: ", absl::StrJoin(s, ", "), ")");
     return false;
   }
+  if (radio_kinds != "wifi" && radio_kinds != "ble" && radio_kinds != "wifi,ble") {
+    *error = absl::StrCat("--radio-kinds: want wifi, ble or wifi,ble, got '", radio_kinds, "'");
+    return false;
+  }
+  if (!(ble_window_s > 0 && ble_window_s <= 60)) {
+    *error = "--ble-window-s: must be in (0, 60] s";
+    return false;
+  }
   if (suite != "sim" && data_dir.empty()) {
     *error = absl::StrCat("suite '", suite, "' needs --data-dir");
     return false;

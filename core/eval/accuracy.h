@@ -56,6 +56,10 @@ struct AccuracyOptions {
   // fixes (mpf_radio), each trace's radio map built from the other traces
   // of its floor only (ipin: the other trials); "" = none.
   std::string radio;
+  // Suite ilc, with radio: which scans make the radio map and the fixes:
+  // "wifi", "ble" or "wifi,ble" (BLE readings in windows of ble_window_s).
+  std::string radio_kinds = "wifi";
+  double ble_window_s = 2.0;
   radio::RadioMapSettings radio_settings;
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
   StepDetectorSettings step_detector;

@@ -37,6 +37,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
   const bool radio = o.radio == "leave-one-out";
+  const bool use_wifi = absl::StrContains(o.radio_kinds, "wifi");
+  const bool use_ble = absl::StrContains(o.radio_kinds, "ble");
   std::vector<double> radio_fix_err, radio_err_over_accuracy;
   int64_t radio_scans = 0, radio_fixes = 0, radio_map_prints = 0, radio_maps = 0;
   std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err,
@@ -66,7 +68,12 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     std::vector<radio::Survey> surveys;
     if (radio) {
       for (const fs::path& trace : trace_files) {
-        absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(trace.string());
+        absl::StatusOr<radio::Survey> survey =
+            radio::ReadIlcSurvey(trace.string(), use_ble ? o.ble_window_s : 0);
+        if (survey.ok() && !use_wifi) {
+          auto& sc = survey->scans;
+          sc.erase(std::remove_if(sc.begin(), sc.end(), radio::IsWifiScan), sc.end());
+        }
         if (!survey.ok()) return survey.status();
         surveys.push_back(*std::move(survey));
       }
@@ -213,7 +220,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           const radio::RadioMap map = MapWithout(surveys, trace_index, o.radio_settings);
           radio_map_prints += static_cast<int64_t>(map.size());
           ++radio_maps;
-          const RadioFixes rf = WithRadioFixes(events, map, surveys[trace_index].walk);
+          const RadioFixes rf = WithRadioFixes(events, map, surveys[trace_index].walk, true,
+                                               use_wifi, use_ble ? o.ble_window_s : 0);
           radio_scans += rf.scans;
           radio_fixes += rf.fixes;
           for (const auto& [fix, at] : rf.placed) {

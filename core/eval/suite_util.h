@@ -127,15 +127,29 @@ struct RadioFixes {
   int64_t scans = 0, fixes = 0;
   std::vector<std::pair<BeaconFix, Eigen::Vector2d>> placed;  // fix, truth
 };
+// The events with their radio scans replaced by the fixes the map gives:
+// Wi-Fi scans (when `wifi`) and BLE readings in windows of ble_window_s
+// (0: none); other scans are dropped.
 inline RadioFixes WithRadioFixes(const std::vector<SensorEvent>& events, const radio::RadioMap& map,
                                  const std::vector<radio::SurveyPoint>& walk,
-                                 bool with_events = true) {
+                                 bool with_events = true, bool wifi = true,
+                                 double ble_window_s = 0) {
   RadioFixes out;
   if (with_events) out.events.reserve(events.size());
+  radio::BleWindow ble(ble_window_s > 0 ? ble_window_s : 1.0);
   for (const SensorEvent& ev : events) {
     const auto* scan = std::get_if<BeaconScan>(&ev);
-    if (scan == nullptr || !radio::IsWifiScan(*scan)) {
+    const bool is_wifi = scan != nullptr && radio::IsWifiScan(*scan);
+    const bool is_ble = scan != nullptr && radio::IsBleScan(*scan);
+    if (scan == nullptr || (!is_wifi && !is_ble)) {
       if (with_events) out.events.push_back(ev);
+      continue;
+    }
+    std::optional<BeaconScan> window;
+    if (is_ble) {
+      if (ble_window_s <= 0 || !(window = ble.Add(*scan))) continue;
+      scan = &*window;
+    } else if (!wifi) {
       continue;
     }
     ++out.scans;

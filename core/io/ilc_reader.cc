@@ -119,7 +119,9 @@ absl::Status IlcReader::ParseLine(absl::string_view line, bool* produced, Sensor
         return lines_->Error("BEACON: expected uuid, major, minor, txpower, rssi, ...");
       }
       obs.kind = BeaconKind::kBle;
-      obs.id = absl::StrCat(f[2], ":", f[3], ":", f[4]);
+      // uuid:major:minor names an iBeacon, but the ILC venues give many
+      // beacons one uuid and 0:0; the MAC tells them apart.
+      obs.id = absl::StrCat(f[2], ":", f[3], ":", f[4], "@", f[8]);
       obs.tx_power_dbm = v[0];
       obs.rssi_dbm = v[1];
       obs.t_ns = t_ns;

@@ -79,6 +79,12 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "barometer: " + e;
   } else if (!(stair_step_m > 0 && stair_step_m <= 2)) {
     *error = "stair_step_m must be in (0, 2] m";
+  } else if (!(ble_window_s > 0 && ble_window_s <= 60)) {
+    *error = "ble_window_s must be in (0, 60] s";
+  } else if (!(ride_gap_s > 0 && ride_gap_s <= 60)) {
+    *error = "ride_gap_s must be in (0, 60] s";
+  } else if (!(ride_rise_m > 0 && ride_rise_m <= 100)) {
+    *error = "ride_rise_m must be in (0, 100] m";
   } else if (radio_floor_votes < 0 || radio_floor_votes > 1000) {
     *error = "radio_floor_votes must be in [0, 1000]";
   } else if (!(transition_radius_m >= 0 && transition_radius_m <= 1000)) {
@@ -122,7 +128,8 @@ Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* 
       mode_detector_(options.mode_change.confirm_windows),
       heading_(options.heading),
       mode_change_(options.mode_change, modes != nullptr),
-      barometer_(options.barometer) {
+      barometer_(options.barometer),
+      ble_window_(options.ble_window_s) {
   barometer_.Reset(map_->floor);
   switch (options_.filter) {
     case FilterKind::kMpf: {
@@ -319,7 +326,14 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
   std::optional<BeaconFix> fix = filter::FixFromScan(scan, map_->beacons, options_.beacon_fix);
   if (!fix && map_->radio) {
-    fix = map_->radio->Locate(scan);
+    const BeaconScan* query = &scan;
+    std::optional<BeaconScan> window;
+    if (radio::IsBleScan(scan)) {
+      window = ble_window_.Add(scan);
+      if (!window) return absl::OkStatus();  // gathered for the next window
+      query = &*window;
+    }
+    fix = map_->radio->Locate(*query);
     if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();  // a survey of another floor plan
     // A one-floor survey (headway radiomap build) is of the map's floor,
     // whatever number its scans were given.
@@ -472,7 +486,19 @@ void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
   const bool turning = sh.turning;
   ++stats_.steps;
   ++step_index_;
-  const bool stairs = barometer_.climbing(step.t_ns);
+  // Stairs: climbing, unless the climb was a ride (see ride_gap_s).
+  const bool climbing = barometer_.climbing(step.t_ns);
+  const double height_m = barometer_.height_m();
+  if (!climbing) {
+    riding_ = false;
+  } else if (last_step_ns_ != INT64_MIN && step.t_ns > last_step_ns_ &&
+             NsToS(step.t_ns - last_step_ns_) > options_.ride_gap_s &&
+             std::abs(height_m - last_step_height_m_) >= options_.ride_rise_m) {
+    riding_ = true;
+  }
+  const bool stairs = climbing && !riding_;
+  last_step_ns_ = step.t_ns;
+  last_step_height_m_ = height_m;
   double length = user_.step_model.Length(step);
   if (stairs && length > options_.stair_step_m) {
     length = options_.stair_step_m;
@@ -604,10 +630,17 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     p.mag_.LoadCadenceState(&a);
     if (a.failed() || a.at_end()) return;  // written before the online soft iron
     p.mag_.LoadSoftIronState(&a);
+    if (a.failed() || a.at_end()) return;  // written before the steps' heights
   } else {
     p.mag_.SaveCadenceState(&a);
     p.mag_.SaveSoftIronState(&a);
   }
+  a(p.last_step_ns_, p.last_step_height_m_, p.riding_);
+  if constexpr (Archive::kLoading) {
+    a.Require(std::isfinite(p.last_step_height_m_));
+    if (a.failed() || a.at_end()) return;  // written before the BLE window
+  }
+  a(p.ble_window_);
 }
 
 std::string Pipeline::Snapshot() const {

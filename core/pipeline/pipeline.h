@@ -40,6 +40,7 @@
 #include "core/pedestrian/step_length.h"
 #include "core/pipeline/mode_change_resolver.h"
 #include "core/pipeline/step_heading.h"
+#include "core/radio/survey.h"
 
 namespace headway {
 
@@ -88,6 +89,13 @@ struct PipelineOptions {
   // While the barometer says the walker is climbing, a step covers at most
   // this much ground: a stair's tread (building codes: 0.25-0.32 m), m.
   double stair_step_m = 0.3;
+  // A ride (lift; standing on an escalator) climbs without steps, and the
+  // barometer's speed lags its end by seconds: the first steps out of a
+  // lift would count as stairs. A step that comes more than ride_gap_s
+  // after the previous one, the height having moved ride_rise_m or more in
+  // between, ends a ride: no stair steps until the climb is over.
+  double ride_gap_s = 1.5;   // s
+  double ride_rise_m = 1.0;  // m (a storey is ~3.5 m; a pause on stairs rises nothing)
   // No carrying-mode changes while climbing: stairs read as a swinging or
   // pocketed phone to a model trained on level walks (IPIN trial 51: ten
   // such changes in five minutes).
@@ -99,6 +107,10 @@ struct PipelineOptions {
   // Off by default: on IPIN (docs/positioning.md) the radio floors hit 54 %
   // of landmarks against 76 % for staying on the start floor.
   int radio_floor_votes = 0;
+  // BLE readings the map's beacons cannot place are located against the
+  // radio map in windows of this many seconds (radio::BleWindow): phones
+  // report a beacon or two at a time, a fingerprint needs several.
+  double ble_window_s = 2.0;
   // Moving to another level's map (Pipeline::SetLevels): the filter is
   // re-seeded at the new level's nearest transition (stairs, elevator,
   // escalator) when one is within transition_radius_m of the estimate, else
@@ -281,7 +293,13 @@ class Pipeline {
   BarometricFloorTracker barometer_;
   // Consecutive radio-map fixes on radio_floor_ (another floor), count.
   int radio_floor_ = 0, radio_floor_count_ = 0;
+  radio::BleWindow ble_window_;
   int64_t step_index_ = 0;
+  // The previous step's time and barometric height, and whether the
+  // current climb was a ride (stair steps: PipelineOptions::ride_gap_s).
+  int64_t last_step_ns_ = INT64_MIN;
+  double last_step_height_m_ = 0;
+  bool riding_ = false;
   std::optional<PositionEstimate> last_;
   mutable PipelineStats stats_;
 };

@@ -1,5 +1,8 @@
 #include "core/radio/survey.h"
 
+#include <algorithm>
+#include <cmath>
+
 #include "core/io/ilc_reader.h"
 
 namespace headway::radio {
@@ -8,7 +11,59 @@ bool IsWifiScan(const BeaconScan& scan) {
   return !scan.observations.empty() && scan.observations.front().kind == BeaconKind::kWifi;
 }
 
-absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path) {
+bool IsBleScan(const BeaconScan& scan) {
+  return !scan.observations.empty() && scan.observations.front().kind == BeaconKind::kBle;
+}
+
+std::optional<BeaconScan> BleWindow::Add(const BeaconScan& scan) {
+  if (latest_ns_ != INT64_MIN && scan.t_ns < latest_ns_) {
+    readings_.clear();
+    last_given_ns_ = INT64_MIN;
+  }
+  latest_ns_ = scan.t_ns;
+  for (const BeaconObservation& o : scan.observations) {
+    if (o.kind != BeaconKind::kBle || !std::isfinite(o.rssi_dbm)) continue;
+    const int64_t seen = o.t_ns != 0 ? o.t_ns : scan.t_ns;
+    auto it = std::find_if(readings_.begin(), readings_.end(),
+                           [&](const Reading& r) { return r.id == o.id; });
+    if (it == readings_.end()) {
+      if (readings_.size() >= kMaxReadings) {
+        readings_.erase(
+            std::min_element(readings_.begin(), readings_.end(),
+                             [](const Reading& a, const Reading& b) { return a.t_ns < b.t_ns; }));
+      }
+      readings_.push_back({o.id, o.rssi_dbm, o.tx_power_dbm, seen});
+    } else if (seen >= it->t_ns) {
+      *it = {o.id, o.rssi_dbm, o.tx_power_dbm, seen};
+    }
+  }
+  // Readings older than the window (or from a clock ahead of the scan's
+  // by more than it) go.
+  readings_.erase(std::remove_if(readings_.begin(), readings_.end(),
+                                 [&](const Reading& r) {
+                                   return r.t_ns < scan.t_ns - window_ns_ ||
+                                          r.t_ns > scan.t_ns + window_ns_;
+                                 }),
+                  readings_.end());
+  if (readings_.empty() || (last_given_ns_ != INT64_MIN && scan.t_ns - last_given_ns_ < window_ns_))
+    return std::nullopt;
+  last_given_ns_ = scan.t_ns;
+  BeaconScan out;
+  out.t_ns = scan.t_ns;
+  for (const Reading& r : readings_) {
+    BeaconObservation o;
+    o.kind = BeaconKind::kBle;
+    o.id = r.id;
+    o.rssi_dbm = r.rssi_dbm;
+    o.tx_power_dbm = r.tx_power_dbm;
+    o.t_ns = r.t_ns;
+    out.observations.push_back(std::move(o));
+  }
+  return out;
+}
+
+absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s) {
+  BleWindow ble(ble_window_s > 0 ? ble_window_s : 1.0);
   absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace_path);
   if (!wps.ok()) return wps.status();
   Survey survey;
@@ -20,8 +75,13 @@ absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path) {
     absl::StatusOr<bool> got = (*reader)->Next(&e);
     if (!got.ok()) return got.status();
     if (!*got) break;
-    if (auto* scan = std::get_if<BeaconScan>(&e); scan && IsWifiScan(*scan))
+    auto* scan = std::get_if<BeaconScan>(&e);
+    if (scan == nullptr) continue;
+    if (IsWifiScan(*scan)) {
       survey.scans.push_back(std::move(*scan));
+    } else if (ble_window_s > 0 && IsBleScan(*scan)) {
+      if (std::optional<BeaconScan> w = ble.Add(*scan)) survey.scans.push_back(std::move(*w));
+    }
   }
   return survey;
 }

@@ -4,6 +4,9 @@
 #ifndef HEADWAY_CORE_RADIO_SURVEY_H_
 #define HEADWAY_CORE_RADIO_SURVEY_H_
 
+#include <cmath>
+#include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -14,13 +17,56 @@ namespace headway::radio {
 
 struct Survey {
   std::vector<SurveyPoint> walk;  // sorted by time
-  std::vector<BeaconScan> scans;  // Wi-Fi scans, in time order
+  std::vector<BeaconScan> scans;  // Wi-Fi scans and BLE windows, in time order
 };
 
 bool IsWifiScan(const BeaconScan& scan);
+bool IsBleScan(const BeaconScan& scan);
 
-// One ILC trace as a survey.
-absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path);
+// BLE readings arrive a beacon or two at a time (Android's ranging
+// callbacks; ILC logs one line per beacon), and a fingerprint needs
+// several. The window keeps each beacon's latest reading of the last
+// window_s and gives them as one scan at most once per window_s.
+class BleWindow {
+ public:
+  explicit BleWindow(double window_s = 2.0) : window_ns_(static_cast<int64_t>(window_s * 1e9)) {}
+  // A BLE scan's readings; the window as one scan (at this scan's time)
+  // when window_s has passed since the last one given. Scans out of time
+  // order start the window again.
+  std::optional<BeaconScan> Add(const BeaconScan& scan);
+
+  // Beacons held at most (a hostile client names thousands): the oldest
+  // reading goes first.
+  static constexpr size_t kMaxReadings = 256;
+
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a) {
+    a(self.last_given_ns_, self.latest_ns_, self.readings_);
+    if constexpr (Archive::kLoading) {
+      a.Require(self.readings_.size() <= kMaxReadings);
+      for (const Reading& r : self.readings_)
+        a.Require(std::isfinite(r.rssi_dbm) && std::isfinite(r.tx_power_dbm));
+    }
+  }
+
+ private:
+  struct Reading {
+    std::string id;
+    double rssi_dbm = 0, tx_power_dbm = 0;
+    int64_t t_ns = 0;  // when seen (the scan's time when the reading has none)
+    template <typename Self, typename Archive>
+    static void Serialize(Self& self, Archive& a) {
+      a(self.id, self.rssi_dbm, self.tx_power_dbm, self.t_ns);
+    }
+  };
+  int64_t window_ns_;
+  int64_t last_given_ns_ = INT64_MIN, latest_ns_ = INT64_MIN;
+  std::vector<Reading> readings_;  // one per beacon, the latest
+};
+
+// One ILC trace as a survey: its Wi-Fi scans, and its BLE readings as
+// windows of ble_window_s (0: no BLE).
+absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s = 0);
 
 // Adds every scan of `survey` that lies within its walk to `map`, on the
 // floor of the surveyed point nearer in time.

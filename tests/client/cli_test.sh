@@ -249,6 +249,13 @@ with open(sys.argv[1], "w") as f:
             f.write("%d\tTYPE_WIFI\tnet\t02:00:00:00:00:%02d\t%d\t2412\t%d\n"
                     % (t, ap, round(-40 - 25 * math.log10(d)), t - 100))
         f.write("%d\tTYPE_WIFI\tnet\t02:00:00:00:00:99\t-60\t2412\t%d\n" % (t, t - 60000))
+    for k in range(1, 98):  # an iBeacon reading every 0.5 s, four beacons in turn
+        t = t0 + 500 * k
+        x = 5.0 + 50.0 * k / 100
+        b = k % 4
+        d = max(1.0, math.hypot(x - 15 * b, 20 - 10))
+        f.write("%d\tTYPE_BEACON\tFDA50693-A4E2-4FB1-AFCF-C6EB07647825\t0\t0\t-59\t%d\t%.1f\t"
+                "C0:00:00:00:00:%02d\t%d\n" % (t, round(-59 - 20 * math.log10(d)), d, b, t))
 PY
 "$headway" radiomap build "$tmp/floor" -o "$tmp/maps/office.radio" >"$tmp/out" ||
   fail "radiomap build runs"
@@ -256,6 +263,10 @@ grep -q "wrote .*: 49 survey scans of 49 read (1 traces), 6 access points" "$tmp
   { cat "$tmp/out"; fail "radiomap build places every scan and drops the stale access point"; }
 "$headway" radiomap info "$tmp/maps/office.radio" | grep -q "49 survey scans" ||
   fail "radiomap info reads it back"
+"$headway" radiomap build "$tmp/floor" -o "$tmp/ble.radio" --ble-window-s 2 >"$tmp/out" ||
+  fail "radiomap build --ble-window-s runs"
+grep -q "wrote .*: 7[0-9] survey scans of 7[0-9] read (1 traces; 2[0-9] of them BLE windows), 10 access points" "$tmp/out" ||
+  { cat "$tmp/out"; fail "radiomap build --ble-window-s adds the iBeacons' windows"; }
 set +e
 "$headway" radiomap build "$tmp/nowhere" -o "$tmp/x.radio" 2>"$tmp/err"; rc=$?
 set -e

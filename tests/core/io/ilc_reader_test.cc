@@ -65,7 +65,7 @@ TEST(IlcReaderTest, ParsesEveryDocumentedType) {
   EXPECT_EQ(wifi.observations[1].t_ns, 1574559496000LL * 1000000);  // last-seen time
   const auto& ble = std::get<BeaconScan>((*events)[5]);
   ASSERT_EQ(ble.observations.size(), 1u);
-  EXPECT_EQ(ble.observations[0].id, "9195B3AD-A9D0-4500-85FF-9FB0F65A5201:0:0");
+  EXPECT_EQ(ble.observations[0].id, "9195B3AD-A9D0-4500-85FF-9FB0F65A5201:0:0@E0:78:A3:3D:B5:D6");
   EXPECT_DOUBLE_EQ(ble.observations[0].rssi_dbm, -93);
   EXPECT_DOUBLE_EQ(ble.observations[0].tx_power_dbm, -56);
   EXPECT_TRUE(std::get<ImuSample>((*events)[6]).has_accel);

@@ -125,13 +125,25 @@ std::string CadenceTail() {
   return w.bytes();
 }
 
-// Last since 2026-12-20 (later): the online soft iron, as a snapshot from
-// before it restores (S = I, no fits, no candidate on probation).
+// Then (2026-12-20) the online soft iron, as a snapshot from before it
+// restores (S = I, no fits, no candidate on probation), and the last
+// step's time and height (stair steps; none yet).
 std::string SoftIronTail() {
   StateWriter w;
   w(Eigen::Matrix3d(Eigen::Matrix3d::Identity()), int64_t{0}, int64_t{0}, int64_t{INT64_MIN});
   w(uint8_t{0}, Eigen::Matrix3d(Eigen::Matrix3d::Identity()), Eigen::Vector3d(0, 0, 0), 0.0,
     int64_t{0});
+  return w.bytes();
+}
+std::string StepHeightTail(int64_t t_ns = INT64_MIN, double height_m = 0) {
+  StateWriter w;
+  w(t_ns, height_m, false);
+  return w.bytes();
+}
+// Then the BLE window (empty).
+std::string BleWindowTail() {
+  StateWriter w;
+  w(int64_t{INT64_MIN}, int64_t{INT64_MIN}, uint64_t{0});
   return w.bytes();
 }
 
@@ -192,8 +204,9 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   calib::MagCalibrationChain(walk.user.mag_calibration, o.online_mag).SaveState(&mag);
   const std::string baro = BarometerTail(o, map_->floor);
   const std::string gyro = GyroTail(0);
-  const std::string radio_floor =
-      RadioFloorTail() + StairCapTail() + StepTiltsTail(0) + CadenceTail() + SoftIronTail();
+  const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0) +
+                                  CadenceTail() + SoftIronTail() + StepHeightTail() +
+                                  BleWindowTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -201,7 +214,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  const size_t soft = SoftIronTail().size();
+  const size_t ble = BleWindowTail().size();
+  const size_t soft = SoftIronTail().size() + StepHeightTail().size() + ble;
   for (size_t cut :
        {soft, soft + CadenceTail().size(), soft + CadenceTail().size() + StepTiltsTail(0).size(), r,
         r + gyro.size(), r + gyro.size() + baro.size(),
@@ -470,6 +484,65 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
   EXPECT_EQ(upper.stats().fixes_other_floor, 0);
 }
 
+// BLE fingerprints: readings that come a beacon at a time (as ILC logs and
+// Android's ranging give them) are gathered in windows of ble_window_s and
+// located against the radio map, one fix per window; beacons the map does
+// not know are ignored, and the window survives a snapshot.
+TEST_F(PipelineTest, BleReadingsAreLocatedAgainstTheRadioMapInWindows) {
+  auto rssi_at = [](int beacon, const Eigen::Vector2d& at) {
+    const Eigen::Vector2d b(8.0 * beacon, beacon % 2 ? 5.0 : 30.0);
+    return -50 - 20 * std::log10(std::max(1.0, (b - at).norm()));
+  };
+  auto reading = [&](int beacon, const Eigen::Vector2d& at, int64_t t_ns) {
+    BeaconScan scan;
+    scan.t_ns = t_ns;
+    BeaconObservation o;
+    o.t_ns = t_ns;
+    o.id = absl::StrCat("ble-", beacon);
+    o.kind = BeaconKind::kBle;
+    o.rssi_dbm = rssi_at(beacon, at);
+    scan.observations.push_back(o);
+    return scan;
+  };
+  auto radio = std::make_shared<radio::RadioMap>();
+  for (double x = 2; x <= 58; x += 1) {
+    BeaconScan print;
+    print.t_ns = 1;
+    for (int b = 0; b < 8; ++b)
+      print.observations.push_back(reading(b, {x, 20}, 1).observations[0]);
+    radio->Add(print, {x, 20}, 0);
+  }
+  filter::MapContext map = *map_;
+  map.radio = radio;
+  PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  o.ble_window_s = 2;
+  Pipeline p(&map, modes_, o);
+  // Eight beacons, one every 0.25 s, from (30, 20); an unknown one too.
+  int64_t t = 1'000'000'000;
+  for (int k = 0; k < 16; ++k, t += 250'000'000) {
+    ASSERT_TRUE(p.AddBeaconScan(reading(k % 8, {30, 20}, t)).ok());
+    if (k == 3) {
+      BeaconScan stranger = reading(0, {30, 20}, t);
+      stranger.observations[0].id = "not-in-the-map";
+      ASSERT_TRUE(p.AddBeaconScan(stranger).ok());
+    }
+  }
+  // The first reading alone is a window (one beacon: too few to place);
+  // the next window, 2 s later, holds all eight and places the walker.
+  EXPECT_EQ(p.stats().scans_unusable, 1);
+  EXPECT_EQ(p.stats().scan_fixes, 1);
+  ASSERT_TRUE(p.initialised());
+  // A restored session continues the same window.
+  absl::StatusOr<std::unique_ptr<Pipeline>> back = Pipeline::Restore(p.Snapshot(), &map, modes_, o);
+  ASSERT_TRUE(back.ok()) << back.status();
+  for (int k = 0; k < 8; ++k, t += 250'000'000) {
+    ASSERT_TRUE(p.AddBeaconScan(reading(k, {30, 20}, t)).ok());
+    ASSERT_TRUE((*back)->AddBeaconScan(reading(k, {30, 20}, t)).ok());
+  }
+  EXPECT_EQ(p.stats().scan_fixes, 2);
+  EXPECT_EQ((*back)->stats().scan_fixes, 2);
+}
+
 // A radio map surveyed on two floors: fixes from the other floor are not
 // applied; without a barometer, enough of them in a row move the session
 // to their floor; with one, the barometer keeps deciding.
@@ -576,10 +649,77 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()),
-              StepTiltsTail(steps) + CadenceTail() + SoftIronTail());
+    EXPECT_EQ(
+        now.substr(before_tilts.size()),
+        StepTiltsTail(steps) + CadenceTail() + SoftIronTail() + StepHeightTail() + BleWindowTail());
   }
 }
+
+// Rides without steps: a lift (8 s, 3.5 m: ~0.6 m/s over its middle) and
+// standing on an escalator (16 s, ~0.25 m/s, landing 10 m further on). The
+// barometer alone moves the session to the lower level, re-seeded at that
+// level's transition (the lift's door 4 m off; the escalator's foot),
+// with no steps and so no stair steps during the ride.
+struct Ride {
+  const char* what;
+  double ride_s;
+  Eigen::Vector2d landing_offset_m;
+};
+class RideTest : public PipelineTest, public ::testing::WithParamInterface<Ride> {};
+
+TEST_P(RideTest, ARideWithoutStepsMovesTheSessionToTheLevelsTransition) {
+  const Ride ride = GetParam();
+  const eval::SimWalk walk = Walk(1, 120, /*four_modes=*/false);
+  constexpr double kRideAtS = 50;
+  const std::vector<SensorEvent> events = testing::WithRideDown(walk.events, kRideAtS, ride.ride_s);
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  filter::MapContext ground = *map_;
+  ground.venue = "office";
+  const int64_t t0 = EventTimeNs(events.front());
+  const int64_t ride_start = t0 + static_cast<int64_t>(kRideAtS * 1e9);
+  const int64_t ride_end = ride_start + static_cast<int64_t>(ride.ride_s * 1e9);
+  // Where the single-level run is when the ride starts: where one boards.
+  Pipeline single(&ground, modes_, o, walk.user);
+  std::vector<PositionEstimate> one;
+  Feed(&single, events, 0, events.size(), &one);
+  size_t board = 0;
+  while (board + 1 < one.size() && one[board + 1].t_ns <= ride_start) ++board;
+  const Eigen::Vector2d boarded(one[board].x_m, one[board].y_m);
+  for (const PositionEstimate& e : one) {
+    EXPECT_FALSE(e.t_ns > ride_start + 500'000'000 && e.t_ns < ride_end)
+        << "a step during the ride";
+  }
+
+  filter::MapContext lower = ground;
+  lower.id = "office_L-1";
+  lower.floor = ground.floor - 1;
+  const Eigen::Vector2d landing = boarded + ride.landing_offset_m;
+  lower.transitions = {boarded + Eigen::Vector2d(0, 25), landing};
+  Pipeline venue(&ground, modes_, o, walk.user);
+  venue.SetLevels({&ground, &lower});
+  std::vector<PositionEstimate> two;
+  Feed(&venue, events, 0, events.size(), &two);
+  EXPECT_EQ(venue.map_id(), lower.id);
+  EXPECT_EQ(venue.stats().level_changes, 1);
+  EXPECT_EQ(venue.stats().stair_steps, 0);
+  size_t first = 0;
+  while (first < two.size() && two[first].floor == ground.floor) ++first;
+  ASSERT_LT(first, two.size());
+  EXPECT_GE(two[first].t_ns, ride_end);  // the first step after the ride
+  std::printf("%s: first step below %.2f m from the landing, %.2f m from where it boarded\n",
+              ride.what, std::hypot(two[first].x_m - landing.x(), two[first].y_m - landing.y()),
+              std::hypot(two[first].x_m - boarded.x(), two[first].y_m - boarded.y()));
+  // One step (<= 1 m) from the landing's 2 m seed.
+  EXPECT_LT(std::hypot(two[first].x_m - landing.x(), two[first].y_m - landing.y()), 2.5);
+  EXPECT_EQ(two.back().floor, lower.floor);
+}
+
+INSTANTIATE_TEST_SUITE_P(LiftAndEscalator, RideTest,
+                         ::testing::Values(Ride{"lift", 8, Eigen::Vector2d(4, 0)},
+                                           Ride{"escalator", 16, Eigen::Vector2d(10, 0)}),
+                         [](const ::testing::TestParamInfo<Ride>& p) {
+                           return std::string(p.param.what);
+                         });
 
 // A venue of two levels: when the barometer takes the walker down a floor,
 // the session moves to the lower level's map, re-seeded at its stairs; a
