@@ -1,18 +1,22 @@
 // headway map office | info | render | import-ilc | import-imdf | build: the
 // map descriptors.
+#include <algorithm>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <string>
 
 #include "absl/flags/flag.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
 #include "core/io/ilc_floor.h"
 #include "core/io/imdf.h"
 #include "core/map/extraction.h"
 #include "core/map/floor_map.h"
+#include "core/radio/ipin_survey.h"
 #include "core/sim/office.h"
 #include "opencv2/imgcodecs.hpp"
 
@@ -39,6 +43,16 @@ ABSL_FLAG(double, map_build_min_wall, headway::map::ExtractionSettings().min_wal
 ABSL_FLAG(double, map_build_gap, headway::map::ExtractionSettings().hough_gap_m,
           "gaps bridged along a line, m");
 ABSL_FLAG(bool, map_build_replace, false, "replace the input's walls and paths");
+ABSL_FLAG(std::string, map_beacons_survey, "",
+          "folder of IPIN survey logfiles (*.txt with POSI landmarks and BLE4 lines) and the\n"
+          "venue's BLE_Locations.csv");
+ABSL_FLAG(std::string, map_beacons_sites, "",
+          "the beacons' listed positions (IPIN's BLE_Locations.csv: bleID,Lat,Lon,floor);\n"
+          "default: the first BLE_Locations.csv below --survey");
+ABSL_FLAG(std::string, map_beacons_origin, "",
+          "LAT,LON of the map's origin (its frame is east-north metres from there); default:\n"
+          "the survey's first landmark");
+ABSL_FLAG(std::string, map_beacons_o, "", "descriptor to write (may be the input)");
 
 namespace headway::cli {
 namespace {
@@ -218,6 +232,81 @@ int Build(int argc, char** argv) {
 
 }  // namespace
 
+int Beacons(int argc, char** argv) {
+  const Subcommand cmd{
+      "headway map beacons",
+      "map_beacons_",
+      "Calibrates a venue's BLE beacons from survey walks and writes them into a map: each\n"
+      "transmitter heard on the walks is paired with one of the listed positions and gets a\n"
+      "log-distance model (power at 1 m, exponent) fitted to its readings; headwayd then\n"
+      "locates a phone's raw BLE scans against them. The survey: IPIN logfiles, the walker\n"
+      "placed on straight lines between the POSI landmarks. Beacons already in the map with\n"
+      "the same id are replaced; the others are kept.",
+      {"survey", "o"}};
+  if (std::optional<int> code =
+          NeedArgument(cmd, argc, argv, "headway map beacons MAP.yaml --survey DIR -o OUT.yaml"))
+    return *code;
+  const std::string in = argv[3];
+  if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
+  absl::StatusOr<map::FloorMap> m = map::LoadFloorMap(in);
+  if (!m.ok()) return Fail("beacons", m.status(), kExitFailure);
+  if (m->north_rotation_deg != 0)
+    return Fail("beacons",
+                absl::UnimplementedError(absl::StrCat(
+                    in, ": north_rotation_deg is ", m->north_rotation_deg,
+                    "; beacons are placed in an east-north frame, so only maps drawn north-up")),
+                kExitFailure);
+  std::optional<std::pair<double, double>> origin;
+  if (const std::string o = absl::GetFlag(FLAGS_map_beacons_origin); !o.empty()) {
+    const std::vector<std::string> ll = absl::StrSplit(o, ',');
+    double lat, lon;
+    if (ll.size() != 2 || !absl::SimpleAtod(ll[0], &lat) || !absl::SimpleAtod(ll[1], &lon))
+      return Fail("beacons",
+                  absl::InvalidArgumentError("--origin: want LAT,LON in degrees, got '" + o + "'"),
+                  kExitUsage);
+    origin.emplace(lat, lon);
+  }
+  absl::StatusOr<radio::IpinBeaconCalibration> cal = radio::CalibrateIpinBeacons(
+      absl::GetFlag(FLAGS_map_beacons_survey), origin, absl::GetFlag(FLAGS_map_beacons_sites));
+  if (!cal.ok()) return Fail("beacons", cal.status(), kExitFailure);
+  std::printf(
+      "%s: %zu BLE readings on %d survey walks; %zu sites listed (%s); frame origin %.8f, "
+      "%.8f\n",
+      absl::GetFlag(FLAGS_map_beacons_survey).c_str(), cal->readings, cal->logfiles,
+      cal->sites.size(), cal->sites_path.c_str(), cal->origin_lat_deg, cal->origin_lon_deg);
+  if (cal->beacons.empty())
+    return Fail("beacons",
+                absl::FailedPreconditionError(
+                    "no transmitter could be paired with a listed position (too few readings, or "
+                    "none that the positions explain)"),
+                kExitFailure);
+  for (const radio::FittedBeacon& b : cal->beacons) {
+    std::printf(
+        "%s -> %s at (%.1f, %.1f) m floor %d: P_1m %.1f dBm, n %.2f, %d readings, "
+        "residual %.1f dB\n",
+        b.site.c_str(), b.beacon.id.c_str(), b.beacon.xy_m.x(), b.beacon.xy_m.y(), b.beacon.floor,
+        b.beacon.tx_power_dbm, b.beacon.path_loss_exponent, b.readings, b.rms_db);
+    auto same = [&](const map::MapBeacon& x) { return x.id == b.beacon.id; };
+    m->beacons.erase(std::remove_if(m->beacons.begin(), m->beacons.end(), same), m->beacons.end());
+    m->beacons.push_back(b.beacon);
+  }
+  const std::string out = absl::GetFlag(FLAGS_map_beacons_o);
+  // The image goes beside a descriptor written to another folder (its
+  // path in the descriptor is relative).
+  std::error_code ec;
+  const auto dir_of = [](const std::string& p) {
+    const std::filesystem::path d = std::filesystem::path(p).parent_path();
+    return d.empty() ? std::filesystem::path(".") : d;
+  };
+  const bool same_dir = std::filesystem::equivalent(dir_of(in), dir_of(out), ec);
+  if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/!same_dir); !s.ok())
+    return Fail("beacons", s, kExitFailure);
+  std::printf("wrote %s: %zu beacons (%zu calibrated, %zu of %zu sites unpaired)\n", out.c_str(),
+              m->beacons.size(), cal->beacons.size(), cal->sites.size() - cal->beacons.size(),
+              cal->sites.size());
+  return kExitOk;
+}
+
 int RunMapCommand(int argc, char** argv) {
   const std::string sub = argc >= 3 ? argv[2] : "";
   if (sub == "office") return Office(argc, argv);
@@ -226,10 +315,11 @@ int RunMapCommand(int argc, char** argv) {
   if (sub == "import-ilc") return ImportIlc(argc, argv);
   if (sub == "import-imdf") return ImportImdf(argc, argv);
   if (sub == "build") return Build(argc, argv);
+  if (sub == "beacons") return Beacons(argc, argv);
   std::fprintf(sub == "--help" ? stdout : stderr,
                "usage: headway map office [-o maps/office.yaml] | info MAP.yaml | render MAP.yaml "
                "-o OUT.png | import-ilc FLOOR_DIR -o OUT.yaml | import-imdf VENUE_DIR -o OUT_DIR | "
-               "build INPUT -o OUT.yaml\n");
+               "build INPUT -o OUT.yaml | beacons MAP.yaml --survey DIR -o OUT.yaml\n");
   return sub == "--help" ? kExitOk : kExitUsage;
 }
 

@@ -23,6 +23,7 @@ add_library(headway_core STATIC
   pipeline/step_heading.cc
   radio/beacon_model.cc
   radio/radio_map.cc
+  radio/ipin_survey.cc
   radio/survey.cc
   state_io.cc
   pedestrian/madgwick_ahrs.cc

@@ -4,6 +4,7 @@
 #include "core/map/geo.h"
 #include "core/pedestrian/barometric_floor.h"
 #include "core/radio/beacon_model.h"
+#include "core/radio/ipin_survey.h"
 
 namespace headway::eval::suite {
 namespace {
@@ -27,16 +28,6 @@ struct Trial {
   MergerStats merger;
 };
 
-// The survey walk of a trial: straight between landmarks (the
-// competition's walks are), in the local frame, with each landmark's floor.
-std::vector<radio::SurveyPoint> WalkOf(const std::vector<io::IpinLandmark>& marks,
-                                       const map::LocalTangentPlane& frame) {
-  std::vector<radio::SurveyPoint> walk;
-  for (const io::IpinLandmark& m : marks)
-    walk.push_back({m.t_ns, frame.ToLocal(m.lat_deg, m.lon_deg), m.floor});
-  return walk;
-}
-
 // `marks`: the file's landmarks, already read.
 absl::StatusOr<Trial> ReadTrial(const fs::path& file, const std::string& name,
                                 std::vector<io::IpinLandmark> marks,
@@ -44,7 +35,7 @@ absl::StatusOr<Trial> ReadTrial(const fs::path& file, const std::string& name,
   Trial t;
   t.name = name;
   t.marks = std::move(marks);
-  for (const radio::SurveyPoint& p : WalkOf(t.marks, frame))
+  for (const radio::SurveyPoint& p : radio::IpinWalk(t.marks, frame))
     t.truth.push_back({p.t_ns, p.xy_m.x(), p.xy_m.y(), 0});
   absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
   if (!reader.ok()) return reader.status();
@@ -60,53 +51,6 @@ absl::StatusOr<Trial> ReadTrial(const fs::path& file, const std::string& name,
   t.lines = raw->stats();
   t.merger = merger.stats();
   return t;
-}
-
-// A trial as a radio survey: its Wi-Fi scans on the landmark walk, and its
-// BLE readings where the walk puts the walker. Read straight from the file
-// (scans only: no IMU merging, no events kept).
-struct TrialSurvey {
-  radio::Survey wifi;
-  std::vector<radio::BeaconReading> ble;
-};
-absl::StatusOr<TrialSurvey> ReadSurvey(const fs::path& file,
-                                       const std::vector<io::IpinLandmark>& marks,
-                                       const map::LocalTangentPlane& frame) {
-  TrialSurvey out;
-  out.wifi.walk = WalkOf(marks, frame);
-  absl::StatusOr<std::unique_ptr<io::IpinReader>> reader = io::IpinReader::Open(file.string());
-  if (!reader.ok()) return reader.status();
-  SensorEvent e;
-  while (true) {
-    absl::StatusOr<bool> got = (*reader)->Next(&e);
-    if (!got.ok()) return got.status();
-    if (!*got) break;
-    auto* scan = std::get_if<BeaconScan>(&e);
-    if (scan == nullptr) continue;
-    if (radio::IsWifiScan(*scan)) {
-      out.wifi.scans.push_back(std::move(*scan));
-      continue;
-    }
-    const std::optional<Eigen::Vector2d> at = radio::PlaceAt(out.wifi.walk, scan->t_ns);
-    if (!at) continue;
-    for (const BeaconObservation& o : scan->observations) {
-      if (o.kind == BeaconKind::kBle) out.ble.push_back({o.id, *at, o.rssi_dbm});
-    }
-  }
-  return out;
-}
-
-// The first file named BLE_Locations.csv (any case) below dir, or "".
-std::string FindBeaconSites(const std::string& dir) {
-  std::vector<fs::path> found;
-  std::error_code ec;
-  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
-    if (it->is_regular_file(ec) &&
-        absl::AsciiStrToLower(it->path().filename().string()) == "ble_locations.csv")
-      found.push_back(it->path());
-  }
-  std::sort(found.begin(), found.end());
-  return found.empty() ? "" : found.front().string();
 }
 
 // The floor the barometer gives at each landmark after the first, the
@@ -293,21 +237,22 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   // Trials with landmarks to score; with --radio, each one's survey for
   // the others' radio maps.
   const bool radio = o.radio == "leave-one-out";
+  // With the venue's beacon list, BLE beacons at those positions, each
+  // transmitter paired with a site and calibrated on the other trials.
+  const std::string sites_path = radio::FindIpinBeaconSites(o.data_dir);
   std::vector<size_t> scored;
   std::vector<radio::Survey> surveys(logs.size());
   std::vector<std::vector<radio::BeaconReading>> ble(logs.size());
   for (size_t i = 0; i < logs.size(); ++i) {
     if (all_marks[i].size() >= 2) scored.push_back(i);
-    if (!radio || all_marks[i].size() < 2) continue;
-    absl::StatusOr<TrialSurvey> survey = ReadSurvey(logs[i], all_marks[i], *frame);
+    if ((!radio && sites_path.empty()) || all_marks[i].size() < 2) continue;
+    absl::StatusOr<radio::IpinSurvey> survey =
+        radio::ReadIpinSurvey(logs[i].string(), all_marks[i], *frame);
     if (!survey.ok()) return survey.status();
     surveys[i] = std::move(survey->wifi);
     ble[i] = std::move(survey->ble);
   }
-  // With --radio, BLE beacons at the positions the venue lists, each
-  // transmitter paired with a site and calibrated on the other trials.
   std::vector<radio::BeaconSite> sites;
-  const std::string sites_path = radio ? FindBeaconSites(o.data_dir) : "";
   if (!sites_path.empty()) {
     absl::StatusOr<std::vector<radio::BeaconSite>> read =
         radio::ReadIpinBeaconSites(sites_path, *frame);
@@ -398,7 +343,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       absl::StatusOr<std::vector<PositioningRun>> runs =
           RunSeeds(input, context, &*modes, c, phone_calibrated, o.filter_seeds);
       if (!runs.ok()) return runs.status();
-      if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_ble")
+      if (c.name == "mpf" || c.name == "pdr" || c.name == "mpf_radio" || c.name == "mpf_nobeacons")
         plotted.emplace_back(c.name, runs->front().track);
       table.AddRuns(c.name, *runs, &seq);
       std::vector<double> trial_scores;
@@ -419,7 +364,49 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       pooled.insert(pooled.end(), trial_scores.begin(), trial_scores.end());
       return absl::OkStatus();
     };
+    // With the venue's beacons: the MPF (mpf) takes fixes from raw BLE
+    // scans (Wi-Fi scans left out), and mpf_nobeacons is the inertial one.
+    map::FloorMap with_beacons = floor_map;
+    std::vector<SensorEvent> ble_events;
+    if (!sites.empty()) {
+      std::vector<radio::BeaconReading> others;
+      for (size_t j : scored) {
+        if (j != i) others.insert(others.end(), ble[j].begin(), ble[j].end());
+      }
+      for (const radio::FittedBeacon& b : radio::FitBeacons(others, sites))
+        with_beacons.beacons.push_back(b.beacon);
+      ble_beacons += static_cast<double>(with_beacons.beacons.size());
+      Set(&seq, "ble_beacons", static_cast<double>(with_beacons.beacons.size()));
+      const filter::MapContext fit_context(with_beacons);
+      const radio::Survey& own = surveys[i];
+      for (const SensorEvent& ev : t.events) {
+        const auto* scan = std::get_if<BeaconScan>(&ev);
+        if (scan == nullptr) {
+          ble_events.push_back(ev);
+          continue;
+        }
+        if (radio::IsWifiScan(*scan)) continue;
+        BeaconScan calibrated = *scan;
+        // The fitted model, not the advertised power, gives the range.
+        for (BeaconObservation& ob : calibrated.observations) ob.tx_power_dbm = 0;
+        ++ble_scans;
+        if (std::optional<BeaconFix> fix = filter::FixFromScan(calibrated, fit_context.beacons))
+          if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(own.walk, scan->t_ns))
+            ble_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
+        ble_events.push_back(std::move(calibrated));
+      }
+    }
+    const filter::MapContext ble_context(with_beacons);
+    PositioningInput with_ble = in;
+    with_ble.events = &ble_events;
+    with_ble.feed.use_scans = true;
     for (const FilterConfig& c : *filter_configs) {
+      if (c.name == "mpf" && !sites.empty()) {
+        const FilterConfig inertial{"mpf_nobeacons", c.options};
+        if (absl::Status st = run_one(inertial, in, map_context, &floors); !st.ok()) return st;
+        if (absl::Status st = run_one(c, with_ble, ble_context, &floors); !st.ok()) return st;
+        continue;
+      }
       if (absl::Status st = run_one(c, in, map_context, &floors); !st.ok()) return st;
     }
     if (radio) {
@@ -467,42 +454,6 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       if (absl::Status st = run_one(mpf_none, inertial_no_baro, map_context, nullptr); !st.ok())
         return st;
     }
-    if (!sites.empty()) {
-      // The MPF with fixes from raw BLE scans (Wi-Fi scans left out).
-      std::vector<radio::BeaconReading> others;
-      for (size_t j : scored) {
-        if (j != i) others.insert(others.end(), ble[j].begin(), ble[j].end());
-      }
-      map::FloorMap with_beacons = floor_map;
-      for (const radio::FittedBeacon& b : radio::FitBeacons(others, sites))
-        with_beacons.beacons.push_back(b.beacon);
-      ble_beacons += static_cast<double>(with_beacons.beacons.size());
-      Set(&seq, "ble_beacons", static_cast<double>(with_beacons.beacons.size()));
-      const filter::MapContext ble_context(with_beacons);
-      const radio::Survey& own = surveys[i];
-      std::vector<SensorEvent> ble_events;
-      for (const SensorEvent& ev : t.events) {
-        const auto* scan = std::get_if<BeaconScan>(&ev);
-        if (scan == nullptr) {
-          ble_events.push_back(ev);
-          continue;
-        }
-        if (radio::IsWifiScan(*scan)) continue;
-        BeaconScan calibrated = *scan;
-        // The fitted model, not the advertised power, gives the range.
-        for (BeaconObservation& ob : calibrated.observations) ob.tx_power_dbm = 0;
-        ++ble_scans;
-        if (std::optional<BeaconFix> fix = filter::FixFromScan(calibrated, ble_context.beacons))
-          if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(own.walk, scan->t_ns))
-            ble_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
-        ble_events.push_back(std::move(calibrated));
-      }
-      PositioningInput with_ble = in;
-      with_ble.events = &ble_events;
-      with_ble.feed.use_scans = true;
-      const FilterConfig mpf{"mpf_ble", PipelineOptions::ForFilter(FilterKind::kMpf)};
-      if (absl::Status st = run_one(mpf, with_ble, ble_context, &floors); !st.ok()) return st;
-    }
     if (!o.plots_dir.empty()) {
       std::string file = name;
       std::replace(file.begin(), file.end(), '/', '_');
@@ -541,14 +492,17 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         Set(Child(Child(summary, "filters"), name), "competition_score_m",
             ComputeErrorStats(v).p75);
     }
-    // The headline figures under the names issue 14 asks for: the MPF
-    // without beacons (mpf; with them: mpf_ble), its competition score and
-    // the floor accuracy (the barometer's, which every barometer run uses).
+    // The headline figures under the names issue 14 asks for: the MPF with
+    // the venue's beacons where it lists them (mpf) and without
+    // (mpf_nobeacons: the same run when there are none), its competition
+    // score and the floor accuracy (the barometer's, which every barometer
+    // run uses).
     Struct* filters = Child(summary, "filters");
     const auto mpf = filters->fields().find("mpf");
     if (mpf != filters->fields().end()) {
       const google::protobuf::Value copy = mpf->second;
-      (*filters->mutable_fields())["mpf_nobeacons"] = copy;
+      if (!filters->fields().contains("mpf_nobeacons"))
+        (*filters->mutable_fields())["mpf_nobeacons"] = copy;
       const auto& f = copy.struct_value().fields();
       if (const auto score = f.find("competition_score_m"); score != f.end())
         Set(summary, "score_m", score->second.number_value());

@@ -62,6 +62,16 @@ std::optional<BeaconScan> BleWindow::Add(const BeaconScan& scan) {
   return out;
 }
 
+absl::Status ForEachScan(SensorSource* source, const std::function<void(BeaconScan*)>& fn) {
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = source->Next(&e);
+    if (!got.ok()) return got.status();
+    if (!*got) return absl::OkStatus();
+    if (auto* scan = std::get_if<BeaconScan>(&e)) fn(scan);
+  }
+}
+
 absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s) {
   BleWindow ble(ble_window_s > 0 ? ble_window_s : 1.0);
   absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace_path);
@@ -70,19 +80,14 @@ absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_w
   for (const io::IlcWaypoint& w : *wps) survey.walk.push_back({w.t_ns, {w.x_m, w.y_m}});
   absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace_path);
   if (!reader.ok()) return reader.status();
-  SensorEvent e;
-  while (true) {
-    absl::StatusOr<bool> got = (*reader)->Next(&e);
-    if (!got.ok()) return got.status();
-    if (!*got) break;
-    auto* scan = std::get_if<BeaconScan>(&e);
-    if (scan == nullptr) continue;
+  absl::Status st = ForEachScan(reader->get(), [&](BeaconScan* scan) {
     if (IsWifiScan(*scan)) {
       survey.scans.push_back(std::move(*scan));
     } else if (ble_window_s > 0 && IsBleScan(*scan)) {
       if (std::optional<BeaconScan> w = ble.Add(*scan)) survey.scans.push_back(std::move(*w));
     }
-  }
+  });
+  if (!st.ok()) return st;
   return survey;
 }
 

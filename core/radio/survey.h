@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <functional>
 #include <optional>
 #include <string>
 #include <vector>
@@ -63,6 +64,10 @@ class BleWindow {
   int64_t last_given_ns_ = INT64_MIN, latest_ns_ = INT64_MIN;
   std::vector<Reading> readings_;  // one per beacon, the latest
 };
+
+// Calls fn on every beacon scan `source` gives, in order (other events
+// skipped); the source's error, if any.
+absl::Status ForEachScan(SensorSource* source, const std::function<void(BeaconScan*)>& fn);
 
 // One ILC trace as a survey: its Wi-Fi scans, and its BLE readings as
 // windows of ble_window_s (0: no BLE).

@@ -271,6 +271,56 @@ set +e
 "$headway" radiomap build "$tmp/nowhere" -o "$tmp/x.radio" 2>"$tmp/err"; rc=$?
 set -e
 [ $rc -eq 1 ] && grep -q "nowhere/path_data_files: no traces" "$tmp/err" || fail "radiomap build names a missing folder"
+# map beacons: an IPIN survey walk (landmarks every 10 s along 60 m east,
+# three iBeacons heard in turn) and the venue's list of beacon positions
+# become calibrated beacons in a map.
+mkdir -p "$tmp/ipin"
+/usr/bin/python3 - "$tmp/ipin" <<'PY'
+import math, random, sys
+random.seed(7)
+lat0, lon0 = 49.4613, 11.1109
+def ll(x, y):
+    return lat0 + y / 111320.0, lon0 + x / (111320.0 * math.cos(math.radians(lat0)))
+beacons = [(10.0, 5.0), (30.0, -5.0), (50.0, 5.0)]
+with open(sys.argv[1] + "/BLE_Locations.csv", "w") as f:
+    f.write("bleID,Lat,Lon,floor\n")
+    for i, (x, y) in enumerate(beacons):
+        f.write("BLE%d,%.10f,%.10f,0\n" % ((i + 1,) + ll(x, y)))
+with open(sys.argv[1] + "/trial01.txt", "w") as f:
+    f.write("% LogFile written by cli_test\n")
+    for k in range(7):  # a landmark every 10 s, 1 m/s east
+        f.write("POSI;%.3f;%d;%.10f;%.10f;0;0\n" % ((10.0 * k, k + 1) + ll(10.0 * k, 0.0)))
+    for k in range(300):  # a reading every 0.2 s, the three beacons in turn
+        t = 0.2 * k
+        b = k % 3
+        d = max(1.0, math.hypot(t - beacons[b][0], beacons[b][1]))
+        rssi = round(-62 - 21 * math.log10(d) + random.gauss(0, 2))
+        f.write("BLE4;%.3f;iBeacon;C0:00:00:00:00:%02d;%d;-59;1;%d;FDA50693-A4E2-4FB1-AFCF-C6EB07647825\n"
+                % (t, b, rssi, b + 1))
+PY
+mkdir -p "$tmp/beacon_map"
+"$headway" map office -o "$tmp/beacon_map/office.yaml" >/dev/null
+"$headway" map beacons "$tmp/beacon_map/office.yaml" --survey "$tmp/ipin" -o "$tmp/beacons.yaml" >"$tmp/out" ||
+  { cat "$tmp/out"; fail "map beacons runs"; }
+# (The script's degrees-to-metres is a sphere's: positions within 0.1 m.)
+for b in 1 2 3; do
+  grep -Eq "BLE$b -> FDA50693-A4E2-4FB1-AFCF-C6EB07647825:1:$b at .* floor 0: P_1m -6[0-4]\.[0-9] dBm, n 2\.[0-4]" "$tmp/out" ||
+    { cat "$tmp/out"; fail "map beacons pairs BLE$b with its transmitter and fits its model"; }
+done
+grep -Eq "BLE2 -> .* at \((29\.9|30\.0|30\.1), -5\.0\) m" "$tmp/out" ||
+  { cat "$tmp/out"; fail "map beacons puts BLE2 at its listed position"; }
+grep -q "wrote .*beacons.yaml: .* beacons (3 calibrated, 0 of 3 sites unpaired)" "$tmp/out" ||
+  { cat "$tmp/out"; fail "map beacons writes them into the map"; }
+"$headway" map info "$tmp/beacons.yaml" | grep -q "13 beacons" ||
+  fail "the office's ten beacons and the three calibrated ones read back"
+set +e
+"$headway" map beacons "$tmp/beacon_map/office.yaml" --survey "$tmp/floor" -o "$tmp/x.yaml" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "no IPIN logfiles" "$tmp/err" || fail "map beacons names a folder without logfiles"
+set +e
+"$headway" map beacons "$tmp/beacon_map/office.yaml" -o "$tmp/x.yaml" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] || fail "map beacons without --survey is a usage error"
 "$headway" map office -o "$tmp/maps/office.yaml" >/dev/null
 rm -f "$tmp/log"  # wait_listening must not read the last server's log
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/maps" >"$tmp/log" 2>&1 &

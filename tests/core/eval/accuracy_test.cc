@@ -4,10 +4,12 @@
 #include <cstdlib>
 #include <filesystem>
 
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "core/io/json.h"
 #include "core/map/geo.h"
 #include "core/pipeline/pipeline.h"
+#include "core/sim/office.h"
 #include "core/sim/simulator.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
@@ -123,7 +125,11 @@ TEST(AccuracyTest, IpinSuiteSkipsFilesThatAreNotLogfiles) {
 // writes): the phone in the hand, its magnetometer calibrated (Android's
 // stream), the average walker, a landmark every 10 s from the truth, and a barometer that
 // goes down one storey (3.5 m) at 100 s while the landmarks say floor -1.
-std::string WriteSimulatedIpinLog(const std::string& path, uint64_t seed) {
+// With `ble`, the office's beacons are heard all the way (BLE4 iBeacon
+// lines, major 1, minor k for office-bk).
+const map::LocalTangentPlane kSimIpinFrame(49.46115, 11.11115);
+constexpr char kSimUuid[] = "FDA50693-A4E2-4FB1-AFCF-C6EB07647825";
+std::string WriteSimulatedIpinLog(const std::string& path, uint64_t seed, bool ble = false) {
   sim::SimOptions so;
   so.seed = seed;
   so.duration_s = 200;
@@ -132,13 +138,13 @@ std::string WriteSimulatedIpinLog(const std::string& path, uint64_t seed) {
   so.declination_deg = 3.9;  // the suite's Nuremberg declination
   so.errors.hard_iron_ut = 0;
   so.errors.soft_iron = 0;
-  so.beacons_until_s = 0;
+  so.beacons_until_s = ble ? -1 : 0;
   // The average walker: without a map nothing learns a walker's own step
   // length, and this checks the suite, not eq. (10)'s spread.
   so.walker_param_spread = 0;
   std::string err;
   EXPECT_TRUE(so.IsValid(&err)) << err;
-  const map::LocalTangentPlane frame(49.46115, 11.11115);
+  const map::LocalTangentPlane& frame = kSimIpinFrame;
   std::FILE* f = std::fopen(path.c_str(), "w");
   std::fprintf(f, "%% LogFile created by headway's accuracy_test from a simulated walk\n");
   sim::Simulator sim(so);
@@ -159,6 +165,12 @@ std::string WriteSimulatedIpinLog(const std::string& path, uint64_t seed) {
         std::fprintf(f, "PRES;%.4f;%.4f;%.4f;3\n", t, t,
                      976.87 * std::pow(1 - h / 44330.8, 5.25588));
         next_pres_ns = s->t_ns + 200'000'000;
+      }
+    } else if (const auto* scan = std::get_if<BeaconScan>(&e)) {
+      for (const BeaconObservation& o : scan->observations) {
+        const int minor = std::stoi(o.id.substr(o.id.rfind('b') + 1));
+        std::fprintf(f, "BLE4;%.4f;iBeacon;C0:00:00:00:00:%02d;%.0f;-59;1;%d;%s\n",
+                     scan->t_ns * 1e-9, minor, o.rssi_dbm, minor, kSimUuid);
       }
     } else if (const auto* p = std::get_if<PoseTruth>(&e); p && p->t_ns >= next_mark_ns) {
       const Eigen::Vector2d ll = frame.ToWgs84(p->position_m.head<2>());
@@ -210,6 +222,50 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   EXPECT_GE(Num(*r, {"summary", "heading_legs"}), 14);
   EXPECT_GT(Num(*r, {"summary", "attitude_walking_heading_rmse_deg"}), 0.0);
   EXPECT_LT(Num(*r, {"summary", "attitude_walking_heading_rmse_deg"}), 15.0);
+}
+
+// The venue's beacons listed as IPIN does (BLE_Locations.csv, WGS84): the
+// suite pairs each with its transmitter and calibrates it on the other
+// trials, and mpf takes fixes from the raw BLE scans while mpf_nobeacons
+// is the inertial MPF. In the office every corridor hears three beacons:
+// with them the track holds where dead reckoning drifts.
+TEST(AccuracyTest, IpinSuiteCalibratesTheListedBeaconsAndUsesThem) {
+  const std::string dir = ::headway::testing::ScratchDir();
+  std::filesystem::create_directories(dir + "/training");
+  WriteSimulatedIpinLog(dir + "/training/sim_trial01.txt", 3, /*ble=*/true);
+  WriteSimulatedIpinLog(dir + "/training/sim_trial02.txt", 4, /*ble=*/true);
+  std::string sites = "bleID,Lat,Lon,floor\n";
+  const std::vector<sim::SimBeacon>& beacons = sim::BuiltInOffice().beacons;
+  for (size_t k = 0; k < beacons.size(); ++k) {
+    const Eigen::Vector2d ll = kSimIpinFrame.ToWgs84(beacons[k].xy_m);
+    absl::StrAppendFormat(&sites, "BLE%d,%.10f,%.10f,0\n", static_cast<int>(k + 1), ll.x(), ll.y());
+  }
+  ::headway::testing::WriteFile(dir + "/BLE_Locations.csv", sites);
+  AccuracyOptions o;
+  o.suite = "ipin";
+  o.data_dir = dir;
+  o.filters = {"mpf"};
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  const auto& pairing =
+      r->fields().at("summary").struct_value().fields().at("ble").struct_value().fields().at(
+          "pairing");
+  ASSERT_GE(pairing.list_value().values_size(), 6);
+  for (const auto& v : pairing.list_value().values()) {
+    const auto& f = v.struct_value().fields();
+    const std::string site = f.at("site").string_value();
+    EXPECT_EQ(f.at("id").string_value(), absl::StrCat(kSimUuid, ":1:", site.substr(3))) << site;
+    // The simulator's exponent is 2 plus a loss per wall crossed, which
+    // grows with distance: the fitted exponent is above 2.
+    EXPECT_GT(f.at("path_loss_exponent").number_value(), 2.0) << site;
+    EXPECT_LT(f.at("path_loss_exponent").number_value(), 4.0) << site;
+  }
+  const double with = Num(*r, {"summary", "filters", "mpf", "p75_m"});
+  const double without = Num(*r, {"summary", "filters", "mpf_nobeacons", "p75_m"});
+  std::printf("p75 with the beacons %.2f m, without %.2f m\n", with, without);
+  EXPECT_LT(with, 0.75 * without);  // a clear gain, not noise
+  EXPECT_EQ(Num(*r, {"summary", "score_m"}),
+            Num(*r, {"summary", "filters", "mpf", "competition_score_m"}));
 }
 
 TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
