@@ -99,7 +99,9 @@ inline std::vector<SensorEvent> WithRideDown(const std::vector<SensorEvent>& eve
     if (ridden) {
       std::visit([&](auto& x) { x.t_ns += ride_ns; }, e);
       if (auto* scan = std::get_if<BeaconScan>(&e)) {
-        for (auto& o : scan->observations) o.t_ns += ride_ns;
+        for (auto& o : scan->observations) {
+          if (o.t_ns != 0) o.t_ns += ride_ns;  // 0: unknown
+        }
       }
     } else if (const auto* imu = std::get_if<ImuSample>(&e); imu && t >= start_ns - 1'000'000'000) {
       if (imu->has_accel) accel += imu->accel_mps2, ++n_accel;

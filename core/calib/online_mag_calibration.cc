@@ -59,6 +59,13 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
     return fail("soft_min_gain_ut: must be in [0, 100)");
   if (!(soft_max_axis_ratio > 1 && soft_max_axis_ratio <= 2))
     return fail("soft_max_axis_ratio: must be in (1, 2]");
+  if (!(soft_max_sigma > 0 && soft_max_sigma <= 1))
+    return fail("soft_max_sigma: must be in (0, 1]");
+  if (!(soft_min_coverage >= 0 && soft_min_coverage <= 1))
+    return fail("soft_min_coverage: must be in [0, 1]");
+  if (soft_iron && 2 * min_samples > buffer_size)
+    return fail(
+        "soft_iron needs buffer_size >= 2 min_samples (a fit, then readings to test it on)");
   return true;
 }
 
@@ -146,11 +153,15 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
       settled_ = q_.trusted && !q_.stale &&
                  (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
     }
-    if (pending_soft_) TrySoftIron();
     // The soft iron refines a hard iron that holds; it never chases a
-    // stale one.
-    if (s_.soft_iron && q_.trusted && !q_.stale && q_.accepted > 0 &&
-        q_.coverage >= s_.soft_min_coverage &&
+    // stale one. A candidate on probation is dropped when the hard iron
+    // has since moved (by settled_move_ut) or gone stale.
+    const bool soft_ok = s_.soft_iron && q_.trusted && !q_.stale && q_.accepted > 0;
+    if (pending_soft_ &&
+        (!soft_ok || (q_.offset_ut - pending_soft_->offset_at_fit_ut).norm() > s_.settled_move_ut))
+      pending_soft_.reset();
+    if (pending_soft_) TrySoftIron();
+    if (soft_ok && q_.coverage >= s_.soft_min_coverage &&
         static_cast<int>(buffer_.size()) >= 2 * s_.min_samples &&
         (last_soft_ns_ == INT64_MIN || NsToS(t_ns - last_soft_ns_) >= s_.soft_refit_interval_s)) {
       last_soft_ns_ = t_ns;
@@ -529,8 +540,11 @@ void OnlineMagCalibrator::FitSoftIron() {
   }
   if (!s.allFinite() || !b.allFinite()) return;
   // How well the motion determines S: the standard deviation of its worst
-  // direction, as for b in Refit.
-  const Mat cov = h.ldlt().solve(Mat::Identity());
+  // direction, as for b in Refit, from the data alone (S's own prior out:
+  // it would vouch for what the readings leave unobserved).
+  Mat h_data = h;
+  for (int k = 0; k < 5; ++k) h_data(k, k) -= std::max(e_prior, 1e-6);
+  const Mat cov = h_data.ldlt().solve(Mat::Identity());
   const double max_var =
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 5, 5>>(cov.topLeftCorner<5, 5>())
           .eigenvalues()[4];
@@ -554,7 +568,7 @@ void OnlineMagCalibrator::FitSoftIron() {
       std::abs(new_radius - s_.expected_field_ut) > 2 * s_.stale_fraction * s_.expected_field_ut)
     return;
   // On probation: it must also explain the readings that come after it.
-  pending_soft_ = PendingSoftIron{s, b, up, buffer_[(next_ + n - 1) % n].t_ns};
+  pending_soft_ = PendingSoftIron{s, b, up, buffer_[(next_ + n - 1) % n].t_ns, q_.offset_ut};
 }
 
 void OnlineMagCalibrator::TrySoftIron() {
@@ -599,24 +613,32 @@ void OnlineMagCalibrator::TrySoftIron() {
 
 void OnlineMagCalibrator::SaveSoftIronState(StateWriter* w) const {
   (*w)(q_.soft_iron, q_.soft_fits, q_.soft_accepted, last_soft_ns_);
-  const PendingSoftIron none{Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(), 0, 0};
+  const PendingSoftIron none{Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(), 0, 0,
+                             Eigen::Vector3d::Zero()};
   const PendingSoftIron& c = pending_soft_.value_or(none);
-  (*w)(static_cast<uint8_t>(pending_soft_.has_value()), c.s, c.b, c.up, c.fitted_to_ns);
+  (*w)(static_cast<uint8_t>(pending_soft_.has_value()), c.s, c.b, c.up, c.fitted_to_ns,
+       c.offset_at_fit_ut);
 }
 
 void OnlineMagCalibrator::LoadSoftIronState(StateReader* r) {
   (*r)(q_.soft_iron, q_.soft_fits, q_.soft_accepted, last_soft_ns_);
   uint8_t pending = 0;
   PendingSoftIron c{};
-  (*r)(pending, c.s, c.b, c.up, c.fitted_to_ns);
-  r->Require(pending <= 1 && c.s.allFinite() && c.b.allFinite() && std::isfinite(c.up));
+  (*r)(pending, c.s, c.b, c.up, c.fitted_to_ns, c.offset_at_fit_ut);
+  // S, and a candidate's, must be what a fit can give: symmetric, finite,
+  // well conditioned.
+  auto plausible = [](const Eigen::Matrix3d& m) {
+    if (!m.allFinite() || (m - m.transpose()).norm() >= 1e-9) return false;
+    const Eigen::Vector3d axes = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(m).eigenvalues();
+    return axes[0] > 0.25 && axes[2] < 4;
+  };
+  r->Require(pending <= 1 && plausible(c.s) && c.b.allFinite() && std::isfinite(c.up) &&
+             c.offset_at_fit_ut.allFinite());
+  r->Require(plausible(q_.soft_iron) && q_.soft_fits >= q_.soft_accepted && q_.soft_accepted >= 0);
   pending_soft_.reset();
   if (pending == 1) pending_soft_ = c;
-  const Eigen::Vector3d axes =
-      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(q_.soft_iron).eigenvalues();
-  r->Require(q_.soft_iron.allFinite() && (q_.soft_iron - q_.soft_iron.transpose()).norm() < 1e-9 &&
-             axes[0] > 0.25 && axes[2] < 4 && q_.soft_fits >= q_.soft_accepted &&
-             q_.soft_accepted >= 0);
+  // A soft fit stamped after the last check is damage: fit at the next one.
+  if (last_soft_ns_ != INT64_MIN && last_soft_ns_ > last_fit_ns_) last_soft_ns_ = INT64_MIN;
   soft_is_identity_ = q_.soft_iron == Eigen::Matrix3d::Identity();
 }
 

@@ -216,6 +216,7 @@ class OnlineMagCalibrator {
     Eigen::Vector3d b;
     double up;
     int64_t fitted_to_ns;
+    Eigen::Vector3d offset_at_fit_ut;  // the hard iron when it was fitted
   };
   std::optional<PendingSoftIron> pending_soft_;
   // The buffer's gyro pairs (see the model above).

@@ -120,8 +120,10 @@ absl::Status IlcReader::ParseLine(absl::string_view line, bool* produced, Sensor
       }
       obs.kind = BeaconKind::kBle;
       // uuid:major:minor names an iBeacon, but the ILC venues give many
-      // beacons one uuid and 0:0; the MAC tells them apart.
-      obs.id = absl::StrCat(f[2], ":", f[3], ":", f[4], "@", f[8]);
+      // beacons one uuid and 0:0; the MAC (when the line has it) tells them
+      // apart.
+      obs.id = absl::StrCat(f[2], ":", f[3], ":", f[4]);
+      if (f.size() >= 9 && !f[8].empty()) absl::StrAppend(&obs.id, "@", f[8]);
       obs.tx_power_dbm = v[0];
       obs.rssi_dbm = v[1];
       obs.t_ns = t_ns;

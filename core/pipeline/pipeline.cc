@@ -194,10 +194,22 @@ absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) const {
 }
 
 absl::Status Pipeline::CheckBeaconScan(const BeaconScan& scan) {
+  if (scan.observations.size() > kMaxScanObservations)
+    return absl::InvalidArgumentError(absl::StrCat("beacon scan: ", scan.observations.size(),
+                                                   " observations, at most ",
+                                                   kMaxScanObservations));
   for (const BeaconObservation& o : scan.observations) {
+    // Ids are kept (the BLE window, snapshots): bounded like session ids.
+    if (o.id.empty() || o.id.size() > kMaxBeaconIdBytes)
+      return absl::InvalidArgumentError(absl::StrCat("beacon scan: an observation id must be 1-",
+                                                     kMaxBeaconIdBytes, " bytes, got ",
+                                                     o.id.size()));
     if (!std::isfinite(o.rssi_dbm) || o.rssi_dbm > 50 || o.rssi_dbm < -200)
       return absl::InvalidArgumentError(
           absl::StrCat("beacon scan: RSSI of '", o.id, "' is not a plausible dBm value"));
+    if (!std::isfinite(o.tx_power_dbm) || o.tx_power_dbm > 50 || o.tx_power_dbm < -200)
+      return absl::InvalidArgumentError(absl::StrCat(
+          "beacon scan: tx power of '", o.id, "' is not a plausible dBm value (0: unknown)"));
   }
   return absl::OkStatus();
 }

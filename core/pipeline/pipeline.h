@@ -109,7 +109,9 @@ struct PipelineOptions {
   int radio_floor_votes = 0;
   // BLE readings the map's beacons cannot place are located against the
   // radio map in windows of this many seconds (radio::BleWindow): phones
-  // report a beacon or two at a time, a fingerprint needs several.
+  // report a beacon or two at a time, a fingerprint needs several. At most
+  // the radio map's max_age_s (5 s by default), or its older readings are
+  // dropped there as stale.
   double ble_window_s = 2.0;
   // Moving to another level's map (Pipeline::SetLevels): the filter is
   // re-seeded at the new level's nearest transition (stairs, elevator,
@@ -218,6 +220,7 @@ class Pipeline {
   absl::Status CheckPose(const filter::PoseInput& pose) const;
   absl::Status CheckBeaconFix(const BeaconFix& fix) const;
   static absl::Status CheckBeaconScan(const BeaconScan& scan);
+  static constexpr size_t kMaxScanObservations = 1024, kMaxBeaconIdBytes = 128;
 
   bool initialised() const { return initialised_; }
   // The floor the session is on (the barometer's, a pose's or radio

@@ -18,12 +18,25 @@ bool IsBleScan(const BeaconScan& scan) {
 std::optional<BeaconScan> BleWindow::Add(const BeaconScan& scan) {
   if (latest_ns_ != INT64_MIN && scan.t_ns < latest_ns_) {
     readings_.clear();
-    last_given_ns_ = INT64_MIN;
+    opened_ns_ = INT64_MIN;
   }
   latest_ns_ = scan.t_ns;
+  // Readings further back than the window go; with none left, the window
+  // opens again at this scan.
+  readings_.erase(std::remove_if(readings_.begin(), readings_.end(),
+                                 [&](const Reading& r) {
+                                   return AbsDiffNs(r.t_ns, scan.t_ns) >
+                                          static_cast<uint64_t>(window_ns_);
+                                 }),
+                  readings_.end());
+  if (readings_.empty()) opened_ns_ = INT64_MIN;
   for (const BeaconObservation& o : scan.observations) {
     if (o.kind != BeaconKind::kBle || !std::isfinite(o.rssi_dbm)) continue;
     const int64_t seen = o.t_ns != 0 ? o.t_ns : scan.t_ns;
+    // A reading from further than the window from the scan's time (a
+    // cached one, another clock) does not belong to it. Unsigned: any two
+    // int64 times differ by less than 2^64.
+    if (AbsDiffNs(seen, scan.t_ns) > static_cast<uint64_t>(window_ns_)) continue;
     auto it = std::find_if(readings_.begin(), readings_.end(),
                            [&](const Reading& r) { return r.id == o.id; });
     if (it == readings_.end()) {
@@ -37,28 +50,22 @@ std::optional<BeaconScan> BleWindow::Add(const BeaconScan& scan) {
       *it = {o.id, o.rssi_dbm, o.tx_power_dbm, seen};
     }
   }
-  // Readings older than the window (or from a clock ahead of the scan's
-  // by more than it) go.
-  readings_.erase(std::remove_if(readings_.begin(), readings_.end(),
-                                 [&](const Reading& r) {
-                                   return r.t_ns < scan.t_ns - window_ns_ ||
-                                          r.t_ns > scan.t_ns + window_ns_;
-                                 }),
-                  readings_.end());
-  if (readings_.empty() || (last_given_ns_ != INT64_MIN && scan.t_ns - last_given_ns_ < window_ns_))
-    return std::nullopt;
-  last_given_ns_ = scan.t_ns;
+  if (readings_.empty()) return std::nullopt;
+  if (opened_ns_ == INT64_MIN) opened_ns_ = scan.t_ns;
+  if (AbsDiffNs(scan.t_ns, opened_ns_) < static_cast<uint64_t>(window_ns_)) return std::nullopt;
   BeaconScan out;
   out.t_ns = scan.t_ns;
-  for (const Reading& r : readings_) {
+  for (Reading& r : readings_) {
     BeaconObservation o;
     o.kind = BeaconKind::kBle;
-    o.id = r.id;
+    o.id = std::move(r.id);
     o.rssi_dbm = r.rssi_dbm;
     o.tx_power_dbm = r.tx_power_dbm;
     o.t_ns = r.t_ns;
     out.observations.push_back(std::move(o));
   }
+  readings_.clear();
+  opened_ns_ = INT64_MIN;
   return out;
 }
 

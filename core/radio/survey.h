@@ -26,14 +26,15 @@ bool IsBleScan(const BeaconScan& scan);
 
 // BLE readings arrive a beacon or two at a time (Android's ranging
 // callbacks; ILC logs one line per beacon), and a fingerprint needs
-// several. The window keeps each beacon's latest reading of the last
-// window_s and gives them as one scan at most once per window_s.
+// several. A window opens at a reading and, once window_s has passed,
+// gives each beacon's latest reading of the last window_s as one scan,
+// then starts empty again (each reading in one window only).
 class BleWindow {
  public:
   explicit BleWindow(double window_s = 2.0) : window_ns_(static_cast<int64_t>(window_s * 1e9)) {}
   // A BLE scan's readings; the window as one scan (at this scan's time)
-  // when window_s has passed since the last one given. Scans out of time
-  // order start the window again.
+  // when window_s has passed since it opened. Scans out of time order
+  // start it again.
   std::optional<BeaconScan> Add(const BeaconScan& scan);
 
   // Beacons held at most (a hostile client names thousands): the oldest
@@ -42,7 +43,7 @@ class BleWindow {
 
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a) {
-    a(self.last_given_ns_, self.latest_ns_, self.readings_);
+    a(self.opened_ns_, self.latest_ns_, self.readings_);
     if constexpr (Archive::kLoading) {
       a.Require(self.readings_.size() <= kMaxReadings);
       for (const Reading& r : self.readings_)
@@ -61,7 +62,7 @@ class BleWindow {
     }
   };
   int64_t window_ns_;
-  int64_t last_given_ns_ = INT64_MIN, latest_ns_ = INT64_MIN;
+  int64_t opened_ns_ = INT64_MIN, latest_ns_ = INT64_MIN;
   std::vector<Reading> readings_;  // one per beacon, the latest
 };
 

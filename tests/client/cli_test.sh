@@ -265,7 +265,8 @@ grep -q "wrote .*: 49 survey scans of 49 read (1 traces), 6 access points" "$tmp
   fail "radiomap info reads it back"
 "$headway" radiomap build "$tmp/floor" -o "$tmp/ble.radio" --ble-window-s 2 >"$tmp/out" ||
   fail "radiomap build --ble-window-s runs"
-grep -q "wrote .*: 7[0-9] survey scans of 7[0-9] read (1 traces; 2[0-9] of them BLE windows), 10 access points" "$tmp/out" ||
+# Readings every 0.5 s from 0.5 s to 48.5 s: a window closes every 2.5 s (19).
+grep -q "wrote .*: 68 survey scans of 68 read (1 traces; 19 of them BLE windows), 10 access points" "$tmp/out" ||
   { cat "$tmp/out"; fail "radiomap build --ble-window-s adds the iBeacons' windows"; }
 set +e
 "$headway" radiomap build "$tmp/nowhere" -o "$tmp/x.radio" 2>"$tmp/err"; rc=$?

@@ -208,15 +208,19 @@ TEST_F(HostileClientsTest, HugeOrHalfWrittenStateFilesAreNotRead) {
 }
 
 TEST_F(HostileClientsTest, HeldBeaconMessagesAreCappedByBytes) {
-  // 20 near-4 MiB scans took +824 MB RSS.
+  // 20 near-4 MiB scans took +824 MB RSS. A scan is at most 1024
+  // observations with 128-byte ids (~140 KB); 40 of them pass that check
+  // one by one and are over 4 MiB together.
   v1::TrackRequest scan;
-  for (int i = 0; i < 3000; ++i) {
+  for (int i = 0; i < 1000; ++i) {
     v1::BeaconObservation* o = scan.mutable_beacon_scan()->add_observations();
-    o->set_id(std::string(1100, 'b'));
+    o->set_id(std::string(128, 'b'));
     o->set_rssi_dbm(-70);
   }
-  ASSERT_GT(scan.ByteSizeLong(), size_t{3} << 20);
-  const grpc::Status st = Run("tok-alice", {OpenMsg("flood"), scan, scan, scan});
+  ASSERT_GT(scan.ByteSizeLong() * 40, size_t{5} << 20);
+  std::vector<v1::TrackRequest> msgs = {OpenMsg("flood")};
+  msgs.insert(msgs.end(), 40, scan);
+  const grpc::Status st = Run("tok-alice", msgs);
   EXPECT_EQ(st.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
   EXPECT_THAT(st.error_message(), HasSubstr("MiB of them without an IMU batch"));
 }

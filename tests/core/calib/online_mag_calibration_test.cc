@@ -441,7 +441,7 @@ TEST(OnlineMagCalibrationTest, SoftIronStateRoundTrips) {
   bad(0, 1) = 0.5;
   const Eigen::Matrix3d eye = Eigen::Matrix3d::Identity();
   w2(bad, int64_t{1}, int64_t{1}, int64_t{0}, uint8_t{0}, eye, Eigen::Vector3d(0, 0, 0), 0.0,
-     int64_t{0});
+     int64_t{0}, Eigen::Vector3d(0, 0, 0));
   const std::string bad_bytes = w2.Take();
   StateReader r2(bad_bytes);
   OnlineMagCalibrator c(s);

@@ -132,7 +132,7 @@ std::string SoftIronTail() {
   StateWriter w;
   w(Eigen::Matrix3d(Eigen::Matrix3d::Identity()), int64_t{0}, int64_t{0}, int64_t{INT64_MIN});
   w(uint8_t{0}, Eigen::Matrix3d(Eigen::Matrix3d::Identity()), Eigen::Vector3d(0, 0, 0), 0.0,
-    int64_t{0});
+    int64_t{0}, Eigen::Vector3d(0, 0, 0));
   return w.bytes();
 }
 std::string StepHeightTail(int64_t t_ns = INT64_MIN, double height_m = 0) {
@@ -487,7 +487,7 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
 // BLE fingerprints: readings that come a beacon at a time (as ILC logs and
 // Android's ranging give them) are gathered in windows of ble_window_s and
 // located against the radio map, one fix per window; beacons the map does
-// not know are ignored, and the window survives a snapshot.
+// not know place nothing, and the window survives a snapshot.
 TEST_F(PipelineTest, BleReadingsAreLocatedAgainstTheRadioMapInWindows) {
   auto rssi_at = [](int beacon, const Eigen::Vector2d& at) {
     const Eigen::Vector2d b(8.0 * beacon, beacon % 2 ? 5.0 : 30.0);
@@ -527,9 +527,10 @@ TEST_F(PipelineTest, BleReadingsAreLocatedAgainstTheRadioMapInWindows) {
       ASSERT_TRUE(p.AddBeaconScan(stranger).ok());
     }
   }
-  // The first reading alone is a window (one beacon: too few to place);
-  // the next window, 2 s later, holds all eight and places the walker.
-  EXPECT_EQ(p.stats().scans_unusable, 1);
+  // The window opened at the first reading closes 2 s later with all eight
+  // (and the stranger, which the map does not know): one fix. The next one
+  // is still open.
+  EXPECT_EQ(p.stats().scans_unusable, 0);
   EXPECT_EQ(p.stats().scan_fixes, 1);
   ASSERT_TRUE(p.initialised());
   // A restored session continues the same window.
@@ -541,6 +542,40 @@ TEST_F(PipelineTest, BleReadingsAreLocatedAgainstTheRadioMapInWindows) {
   }
   EXPECT_EQ(p.stats().scan_fixes, 2);
   EXPECT_EQ((*back)->stats().scan_fixes, 2);
+  // Later, a window of beacons the map does not know gives no fix.
+  t += 10'000'000'000;
+  for (int k = 0; k < 12; ++k, t += 250'000'000) {
+    BeaconScan stranger = reading(k % 4, {30, 20}, t);
+    stranger.observations[0].id = absl::StrCat("not-in-the-map-", k % 4);
+    ASSERT_TRUE(p.AddBeaconScan(stranger).ok());
+  }
+  EXPECT_EQ(p.stats().scan_fixes, 2);
+  EXPECT_EQ(p.stats().scans_unusable, 1);
+  EXPECT_EQ((*back)->stats().scan_fixes, 2);
+}
+
+// What a scan may carry: ids are kept (the BLE window, snapshots), so they
+// are bounded like session ids; powers must be plausible dBm values.
+TEST_F(PipelineTest, AbsurdBeaconScansAreRefusedByName) {
+  auto scan_with = [](const std::string& id, double rssi, double tx) {
+    BeaconScan s;
+    s.t_ns = 1;
+    s.observations.push_back({1, id, BeaconKind::kBle, rssi, tx});
+    return s;
+  };
+  EXPECT_TRUE(Pipeline::CheckBeaconScan(scan_with("ok", -70, -59)).ok());
+  for (const auto& [scan, message] : std::vector<std::pair<BeaconScan, std::string>>{
+           {scan_with(std::string(129, 'x'), -70, 0), "1-128 bytes"},
+           {scan_with("", -70, 0), "1-128 bytes"},
+           {scan_with("nan-power", -70, std::nan("")), "tx power of 'nan-power'"},
+           {scan_with("loud", 90, 0), "RSSI of 'loud'"}}) {
+    const absl::Status st = Pipeline::CheckBeaconScan(scan);
+    EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument) << message;
+    EXPECT_NE(st.message().find(message), std::string::npos) << st.message();
+  }
+  BeaconScan many;
+  for (int i = 0; i < 1025; ++i) many.observations.push_back({1, "b", BeaconKind::kBle, -70, 0});
+  EXPECT_NE(Pipeline::CheckBeaconScan(many).message().find("at most 1024"), std::string::npos);
 }
 
 // A radio map surveyed on two floors: fixes from the other floor are not

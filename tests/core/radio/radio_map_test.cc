@@ -267,5 +267,58 @@ TEST(RadioMapTest, SettingsAreChecked) {
   EXPECT_NE(error.find("knn or pathloss"), std::string::npos) << error;
 }
 
+BeaconScan BleReading(const std::string& id, int64_t t_ns, double rssi_dbm = -70) {
+  BeaconScan scan;
+  scan.t_ns = t_ns;
+  BeaconObservation o;
+  o.t_ns = t_ns;
+  o.id = id;
+  o.kind = BeaconKind::kBle;
+  o.rssi_dbm = rssi_dbm;
+  scan.observations.push_back(o);
+  return scan;
+}
+
+// A window opens at a reading and closes window_s later with each beacon's
+// latest reading; readings far from the scan's time, and windows across a
+// gap, start over; clocks at the ends of int64 do not break it.
+TEST(BleWindowTest, GathersReadingsIntoOneScanPerWindow) {
+  BleWindow w(2.0);
+  EXPECT_FALSE(w.Add(BleReading("a", 1'000'000'000)));
+  EXPECT_FALSE(w.Add(BleReading("b", 1'500'000'000)));
+  EXPECT_FALSE(w.Add(BleReading("a", 2'000'000'000, -60)));  // a's newer reading
+  std::optional<BeaconScan> got = w.Add(BleReading("c", 3'000'000'000));
+  ASSERT_TRUE(got);
+  ASSERT_EQ(got->observations.size(), 3u);
+  EXPECT_EQ(got->t_ns, 3'000'000'000);
+  for (const BeaconObservation& o : got->observations) {
+    if (o.id == "a") {
+      EXPECT_EQ(o.rssi_dbm, -60);
+    }
+  }
+  // Each reading goes into one window: the next opens empty.
+  EXPECT_FALSE(w.Add(BleReading("d", 3'500'000'000)));
+  // After a gap the old readings are gone and the window opens again.
+  EXPECT_FALSE(w.Add(BleReading("e", 20'000'000'000)));
+  got = w.Add(BleReading("f", 22'000'000'000));
+  ASSERT_TRUE(got);
+  EXPECT_EQ(got->observations.size(), 2u);
+  // A reading whose own time is far from its scan's (a cached one) is left out.
+  BeaconScan cached = BleReading("g", 30'000'000'000);
+  cached.observations[0].t_ns = 1;
+  EXPECT_FALSE(w.Add(cached));
+  // Extreme clocks: no overflow, windows still close.
+  BleWindow x(2.0);
+  EXPECT_FALSE(x.Add(BleReading("a", INT64_MIN + 1)));
+  EXPECT_FALSE(x.Add(BleReading("b", INT64_MAX - 1)));  // far: starts over
+  EXPECT_FALSE(x.Add(BleReading("c", INT64_MAX - 1)));
+  // A hostile client naming thousands of beacons: at most kMaxReadings held.
+  BleWindow y(2.0);
+  for (int i = 0; i < 1000; ++i) y.Add(BleReading(absl::StrCat("id", i), 1'000'000 * i));
+  got = y.Add(BleReading("last", 2'000'000'000));
+  ASSERT_TRUE(got);
+  EXPECT_EQ(got->observations.size(), BleWindow::kMaxReadings);
+}
+
 }  // namespace
 }  // namespace headway::radio
