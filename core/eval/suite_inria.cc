@@ -183,6 +183,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const HeadingRun& ahrs = run;
     const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
+    int64_t rejected_since_ns = INT64_MIN;
+    double longest_rejection_s = 0;
     SensorEvent e;
     while (true) {
       absl::StatusOr<bool> got = merger.Next(&e);
@@ -211,6 +213,17 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         if (ahrs.diagnostics().initialised) {
           ours.t.push_back(c->t_ns);
           ours.q.push_back(ahrs.attitude());
+        }
+        // How long the AHRS coasts on the gyro: the longest run of
+        // magnetometer samples it rejected.
+        if (c->has_mag) {
+          if (!ahrs.diagnostics().magnetic_rejected) {
+            rejected_since_ns = INT64_MIN;
+          } else if (rejected_since_ns == INT64_MIN) {
+            rejected_since_ns = c->t_ns;
+          } else {
+            longest_rejection_s = std::max(longest_rejection_s, NsToS(c->t_ns - rejected_since_ns));
+          }
         }
       }
     }
@@ -269,6 +282,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "walking_direction_rmse_deg", RmsDeg(walk_dir));
     Set(&seq, "walking_direction_truth_attitude_rmse_deg", RmsDeg(walk_dir_truth));
     Set(&seq, "walking_direction_constant_rmse_deg", RmsDeg(walk_dir_const));
+    Set(&seq, "mag_rejected_longest_s", longest_rejection_s);
     Set(&seq, "mag_rejected_fraction",
         static_cast<double>(ahrs.diagnostics().mag_rejections) /
             std::max<int64_t>(1,

@@ -89,6 +89,40 @@ TYPED_TEST(AhrsTest, RecoversFromARotationTheGyroDidNotSee) {
   EXPECT_LT(ahrs.attitude().angularDistance(turned) * kDegPerRad, 2.0);
 }
 
+// Issue 12: the gyro's bias learnt while walking, not only at rest. The
+// walk starts at once (no standing) and never stops; the bias (~0.04 rad/s
+// per axis, 2.3 deg/s) is constant so the truth is known.
+TYPED_TEST(AhrsTest, LearnsTheGyroscopeBiasWhileWalking) {
+  for (uint64_t seed : {1, 2}) {
+    sim::SimOptions o;
+    o.seed = seed;
+    o.duration_s = 300;
+    o.initial_stand_s = 0;
+    o.stop_probability = 0;
+    o.modes = {{0, CarryingMode::kHandheld}};
+    o.errors.hard_iron_ut = 0;
+    o.errors.soft_iron = 0;
+    o.errors.gyro_bias_walk_radps_per_sqrt_s = 0;
+    const Eigen::Vector3d bias = sim::Simulator(o).walker().gyro_bias0_radps;
+    ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
+    TypeParam ahrs;
+    SensorEvent e;
+    double err_at_60s = -1;
+    while (*merger.Next(&e)) {
+      const auto* s = std::get_if<ImuSample>(&e);
+      if (!s) continue;
+      ahrs.Update(*s);
+      if (err_at_60s < 0 && NsToS(s->t_ns - o.start_time_ns) >= 60)
+        err_at_60s = (ahrs.gyro_bias_radps() - bias).norm();
+    }
+    const double err = (ahrs.gyro_bias_radps() - bias).norm();
+    std::printf("seed %d: bias %.4f rad/s; learnt to within %.4f at 60 s, %.4f at 300 s\n",
+                static_cast<int>(seed), bias.norm(), err_at_60s, err);
+    EXPECT_LT(err, 0.25 * bias.norm()) << "seed " << seed;
+    EXPECT_LT(err, 0.015) << "seed " << seed;  // < 0.9 deg/s
+  }
+}
+
 TYPED_TEST(AhrsTest, TracksTheSimulatedWalkInEveryMode) {
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
                             CarryingMode::kSwinging, CarryingMode::kPocket}) {
