@@ -362,4 +362,35 @@ cp "$tmp/venue/Test_Venue_L1.yaml" "$tmp/venue/Copy_L1.yaml"
 sed -i 's/map_id: Test_Venue_L1/map_id: Copy_L1/' "$tmp/venue/Copy_L1.yaml"
 "$headwayd" --insecure --listen 127.0.0.1:0 --maps_dir "$tmp/venue" >"$tmp/log" 2>&1 && fail "a venue floor served twice is refused"
 grep -q "are both floor 1 of venue 'Test_Venue'" "$tmp/log" || { cat "$tmp/log"; fail "the refusal names the maps"; }
+# train-modes, leave one walker out, on real walks (the Inria benchmark;
+# skipped without it): each walker is judged by a model that never saw
+# them, so it scores below the model's accuracy on its own training data.
+data=${HEADWAY_DATA_DIR:-$(cd "$(dirname "$0")/../.." && pwd)/../shared/data}
+if [ -d "$data/inria-attitude" ]; then
+  mkdir -p "$tmp/inria"
+  for w in Guillaume Thibaud; do
+    for c in NoDist Dist; do
+      for m in Texting Phoning Swinging BackPocket; do
+        ln -s "$data/inria-attitude/${w}_Nexus5_${c}_$m" "$tmp/inria/"
+      done
+    done
+  done
+  "$headway" train-modes --data-dir "$tmp/inria" --model decision_tree --sim-seeds 1 \
+    --sim-duration 60 --out "$tmp/modes.yml.gz" --json "$tmp/modes.json" >"$tmp/out" 2>&1 ||
+    { cat "$tmp/out"; fail "train-modes runs"; }
+  /usr/bin/python3 - "$tmp/modes.json" <<'PY' || fail "train-modes judges each walker on a model that never saw them"
+import json, sys
+m = json.load(open(sys.argv[1]))["models"]["decision_tree"]
+train = m["training_accuracy"]
+loo = {k: v for k, v in m["leave_one_walker_out"].items() if isinstance(v, dict)}  # + pooled keys
+assert sorted(loo) == ["Guillaume", "Thibaud"], sorted(loo)
+for walker, r in loo.items():
+    for key in ("nodist_accuracy", "dist_accuracy"):
+        assert 0.5 < r[key] < train - 0.05, (walker, key, r[key], train)
+    assert sorted(r["nodist_per_mode"]) == ["calling", "handheld", "pocket", "swinging"], r
+PY
+  [ -s "$tmp/modes.yml.gz" ] || fail "train-modes writes the model"
+else
+  echo "cli_test: skipped train-modes on real walks ($data/inria-attitude not found; set HEADWAY_DATA_DIR)"
+fi
 echo "cli_test: all checks passed"

@@ -301,6 +301,40 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
   EXPECT_FALSE(RunAccuracySuite(o).ok());
 }
 
+// --calibration folder takes the folder's capture whatever it is called
+// after calib_mag (another phone, another day), fixed: the suite names it
+// and the AHRS starts from it instead of the raw readings.
+TEST(AccuracyTest, InriaSuiteTakesACaptureOfAnyName) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  const std::string dir = ::headway::testing::ScratchDir();
+  std::filesystem::create_directory_symlink(
+      std::filesystem::absolute(root + "/calib_mag_Nexus5_d3"), dir + "/calib_mag_phone_tuesday");
+  std::filesystem::create_directory_symlink(
+      std::filesystem::absolute(root + "/Thibaud_Nexus5_NoDist_Phoning"),
+      dir + "/Thibaud_Nexus5_NoDist_Phoning");
+  AccuracyOptions o;
+  o.suite = "inria";
+  o.data_dir = dir;
+  double yaw[2];
+  int k = 0;
+  for (const char* cal : {"folder", "none"}) {
+    o.calibration = cal;
+    auto r = RunAccuracySuite(o);
+    ASSERT_TRUE(r.ok()) << r.status();
+    const auto& c = r->fields().at("summary").struct_value().fields().at("calibration");
+    EXPECT_EQ(c.struct_value().fields().at("capture").string_value(),
+              std::string(cal) == "none" ? "none" : "calib_mag_phone_tuesday");
+    EXPECT_GT(Num(*r, {"summary", "mag_calibration", "calib_mag_phone_tuesday",
+                       "variance_reduction_pct"}),
+              90);
+    yaw[k++] = Num(*r, {"summary", "per_user", "Thibaud", "per_mode", "calling", "nodist",
+                        "attitude_yaw_rmse_deg"});
+  }
+  std::printf("Thibaud calling NoDist yaw RMSE: %.1f deg from the capture, %.1f raw\n", yaw[0],
+              yaw[1]);
+  EXPECT_LT(yaw[0], 0.5 * yaw[1]);
+}
+
 // The peer baseline must reproduce the figures the dataset's own README
 // derived independently (NoDist_Texting: RMS 4.56 deg, mean -1.43 deg).
 TEST(AccuracyTest, InriaAndroidYawMatchesTheDatasetVerification) {
