@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <string>
 #include <vector>
 
 #include "core/io/sensor_stream.h"
@@ -27,6 +28,24 @@ inline const PoseTruth& TruthAt(const std::vector<PoseTruth>& truth, int64_t t_n
   auto it = std::upper_bound(truth.begin(), truth.end(), t_ns,
                              [](int64_t t, const PoseTruth& p) { return t < p.t_ns; });
   return *(it == truth.begin() ? it : it - 1);
+}
+
+// A Wi-Fi scan at `at` (map metres) of eight access points along the
+// office (x = 0, 8, ... 56 m; y alternating 30 and 5 m), RSSI by a
+// log-distance model, as floats (what the proto carries).
+inline BeaconScan OfficeWifiScan(const Eigen::Vector2d& at, int64_t t_ns) {
+  BeaconScan scan;
+  scan.t_ns = t_ns;
+  for (int i = 0; i < 8; ++i) {
+    const Eigen::Vector2d ap(8.0 * i, i % 2 ? 5.0 : 30.0);
+    BeaconObservation o;
+    o.t_ns = t_ns;
+    o.id = "02:00:00:00:00:0" + std::to_string(i);
+    o.kind = BeaconKind::kWifi;
+    o.rssi_dbm = static_cast<float>(-40 - 25 * std::log10(std::max(1.0, (ap - at).norm())));
+    scan.observations.push_back(o);
+  }
+  return scan;
 }
 
 // The events with a barometer: level, then down `depth_m` (one 3.5 m

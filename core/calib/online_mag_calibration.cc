@@ -90,6 +90,21 @@ void OnlineMagCalibrator::Reset(const Eigen::Vector3d& offset_ut, bool trusted) 
 namespace {
 // Longer gyro gaps end an integration run: the rotation across is unknown.
 constexpr int64_t kMaxGyroGapNs = 200'000'000;
+
+// The median (upper, of an even count); reorders *v.
+double Median(std::vector<double>* v) {
+  const auto mid = v->begin() + static_cast<std::ptrdiff_t>(v->size() / 2);
+  std::nth_element(v->begin(), mid, v->end());
+  return *mid;
+}
+// Robust spread, 1.4826 MAD, of *v about its median (in *median when
+// given): disturbed readings must not decide. Reorders *v.
+double RobustSpread(std::vector<double>* v, double* median = nullptr) {
+  const double med = Median(v);
+  for (double& x : *v) x = std::abs(x - med);
+  if (median) *median = med;
+  return 1.4826 * Median(v);
+}
 }  // namespace
 
 void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_radps) {
@@ -173,15 +188,7 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
 double OnlineMagCalibrator::RadialSpread(const Eigen::Vector3d& b, double* radius) const {
   std::vector<double> r(buffer_.size());
   for (size_t i = 0; i < buffer_.size(); ++i) r[i] = (buffer_[i].m - b).norm();
-  auto median = [](std::vector<double>* v) {
-    const auto mid = v->begin() + static_cast<std::ptrdiff_t>(v->size() / 2);
-    std::nth_element(v->begin(), mid, v->end());
-    return *mid;
-  };
-  const double med = median(&r);
-  for (double& x : r) x = std::abs(x - med);
-  if (radius) *radius = med;
-  return 1.4826 * median(&r);
+  return RobustSpread(&r, radius);
 }
 
 std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
@@ -220,26 +227,24 @@ double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eig
   if (pairs.empty()) return 0;
   std::vector<double> e(pairs.size());
   for (size_t i = 0; i < pairs.size(); ++i) e[i] = (pairs[i].y - pairs[i].m * b).norm();
-  const auto mid = e.begin() + static_cast<std::ptrdiff_t>(e.size() / 2);
-  std::nth_element(e.begin(), mid, e.end());
-  return 1.4826 * *mid;
+  return 1.4826 * Median(&e);  // norms: their spread about 0
 }
 
-bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vertical_ut) const {
+bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vertical_ut,
+                                   const Eigen::Matrix3d* to) const {
   // A dip of 0 is what a map without one gives: no check (at the magnetic
   // equator there is nothing to check either).
   if (!(s_.check_dip && s_.expected_field_ut > 0 && s_.expected_dip_deg != 0)) return false;
   std::vector<double> vertical;
   vertical.reserve(buffer_.size());
   for (const Reading& r : buffer_) {
-    if (r.up.squaredNorm() > 0.5) vertical.push_back((r.m - b).dot(r.up));
+    if (r.up.squaredNorm() > 0.5) vertical.push_back(((to ? *to * r.m : r.m) - b).dot(r.up));
   }
   if (vertical.size() < static_cast<size_t>(s_.min_samples)) return false;
-  const auto mid = vertical.begin() + static_cast<std::ptrdiff_t>(vertical.size() / 2);
-  std::nth_element(vertical.begin(), mid, vertical.end());
-  if (median_vertical_ut) *median_vertical_ut = *mid;
+  const double median = Median(&vertical);
+  if (median_vertical_ut) *median_vertical_ut = median;
   const double site_up = -s_.expected_field_ut * std::sin(s_.expected_dip_deg * kPi / 180);
-  return std::abs(*mid - site_up) > 2 * s_.stale_fraction * s_.expected_field_ut;
+  return std::abs(median - site_up) > 2 * s_.stale_fraction * s_.expected_field_ut;
 }
 
 void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
@@ -424,12 +429,6 @@ const std::array<Eigen::Matrix3d, 5>& TraceFreeBasis() {
   }();
   return basis;
 }
-
-double Median(std::vector<double>* v) {
-  const auto mid = v->begin() + static_cast<std::ptrdiff_t>(v->size() / 2);
-  std::nth_element(v->begin(), mid, v->end());
-  return *mid;
-}
 }  // namespace
 
 void OnlineMagCalibrator::FitSoftIron() {
@@ -445,10 +444,7 @@ void OnlineMagCalibrator::FitSoftIron() {
   auto spread = [&](const Eigen::Matrix3d& s, const Eigen::Vector3d& b, double* radius) {
     std::vector<double> r(n);
     for (size_t i = 0; i < n; ++i) r[i] = (s * p[i] - b).norm();
-    const double med = Median(&r);
-    for (double& x : r) x = std::abs(x - med);
-    *radius = med;
-    double total = 1.4826 * Median(&r);
+    double total = RobustSpread(&r, radius);
     if (!pairs.empty()) {
       std::vector<double> e(pairs.size());
       for (size_t k = 0; k < pairs.size(); ++k) {
@@ -548,11 +544,11 @@ void OnlineMagCalibrator::FitSoftIron() {
   const double max_var =
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 5, 5>>(cov.topLeftCorner<5, 5>())
           .eigenvalues()[4];
-  double rms_now = 0;
-  const double sigma =
-      std::isfinite(max_var) && max_var > 0
-          ? std::max(RadialSpread(q_.offset_ut, &rms_now), 0.5) * std::sqrt(max_var)
-          : 1e300;
+  // q_.residual_ut: the radial spread at the current offset, from this
+  // update's check or fit.
+  const double sigma = std::isfinite(max_var) && max_var > 0
+                           ? std::max(q_.residual_ut, 0.5) * std::sqrt(max_var)
+                           : 1e300;
   if (sigma > s_.soft_max_sigma) return;
   // Axes within the bound of their mean (a phone's soft iron is a few %).
   const Eigen::Vector3d axes = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(s).eigenvalues();
@@ -582,26 +578,15 @@ void OnlineMagCalibrator::TrySoftIron() {
   }
   if (cur.size() < static_cast<size_t>(s_.min_samples)) return;
   pending_soft_.reset();
-  auto spread = [](std::vector<double> v) {
-    const double med = Median(&v);
-    for (double& x : v) x = std::abs(x - med);
-    return 1.4826 * Median(&v);
-  };
-  const double cur_spread = spread(cur), new_spread = spread(cand);
+  const double cur_spread = RobustSpread(&cur), new_spread = RobustSpread(&cand);
   if (!(new_spread <= (1 - s_.soft_min_gain) * cur_spread &&
         cur_spread - new_spread >= s_.soft_min_gain_ut))
     return;
+  // A candidate the dip check would call stale at once is not taken.
+  const Eigen::Matrix3d to_new = c.s * s0_inv;
+  if (DipWrong(c.b, nullptr, &to_new)) return;
   // Take it: the buffer (and the last kept reading) move to the new S.
-  const size_t n = buffer_.size();
-  std::vector<Eigen::Vector3d> old(n);
-  for (size_t i = 0; i < n; ++i) {
-    old[i] = buffer_[i].m;
-    buffer_[i].m = c.s * (s0_inv * old[i]);
-  }
-  if (DipWrong(c.b, nullptr)) {
-    for (size_t i = 0; i < n; ++i) buffer_[i].m = old[i];
-    return;
-  }
+  for (Reading& r : buffer_) r.m = c.s * (s0_inv * r.m);
   last_kept_ = c.s * (s0_inv * (last_kept_ + q_.offset_ut)) - c.b;
   ++q_.soft_accepted;
   q_.soft_iron = c.s;

@@ -202,7 +202,9 @@ class OnlineMagCalibrator {
   void CheckConsistency(double* rms, double* radius);
   // The dip test at offset b (false when it does not apply), with the
   // buffer's median vertical component in *median_vertical_ut.
-  bool DipWrong(const Eigen::Vector3d& b, double* median_vertical_ut) const;
+  // With `to`, of the buffer's readings mapped by it (a soft-iron candidate).
+  bool DipWrong(const Eigen::Vector3d& b, double* median_vertical_ut,
+                const Eigen::Matrix3d* to = nullptr) const;
   // Robust spread (1.4826 MAD) of the buffer's distances from centre b,
   // and their median in *radius (disturbed readings must not decide).
   double RadialSpread(const Eigen::Vector3d& b, double* radius) const;

@@ -69,11 +69,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     if (radio) {
       for (const fs::path& trace : trace_files) {
         absl::StatusOr<radio::Survey> survey =
-            radio::ReadIlcSurvey(trace.string(), use_ble ? o.ble_window_s : 0);
-        if (survey.ok() && !use_wifi) {
-          auto& sc = survey->scans;
-          sc.erase(std::remove_if(sc.begin(), sc.end(), radio::IsWifiScan), sc.end());
-        }
+            radio::ReadIlcSurvey(trace.string(), use_ble ? o.ble_window_s : 0, use_wifi);
         if (!survey.ok()) return survey.status();
         surveys.push_back(*std::move(survey));
       }
@@ -94,11 +90,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       std::vector<int64_t> rv_t, our_t;
       std::vector<double> rv_az, our_az;  // rad, magnetic
       // Android's calibrated stream: a trusted start for the online fit.
-      calib::OnlineMagSettings online;
-      online.expected_field_ut = kIlcFieldUt;
-      online.expected_dip_deg = kIlcDipDeg;
-      if (!o.mag_gyro_pairs) online.pair_weight = 0;
-      online.soft_iron = o.mag_soft_iron;
+      const calib::OnlineMagSettings online = SuiteOnlineMag(o, kIlcFieldUt, kIlcDipDeg);
       HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
       SensorEvent e;
       int64_t scans = 0;

@@ -125,12 +125,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     capture = calibrations.begin()->second;
     capture_name = calibrations.begin()->first;
   }
-  calib::OnlineMagSettings online;
+  calib::OnlineMagSettings online = SuiteOnlineMag(o, kInriaFieldUt, kInriaDipDeg);
   online.enabled = o.calibration == "auto";
-  online.expected_field_ut = kInriaFieldUt;
-  online.expected_dip_deg = kInriaDipDeg;
-  if (!o.mag_gyro_pairs) online.pair_weight = 0;
-  online.soft_iron = o.mag_soft_iron;
   std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
   Struct* cal_used = Child(summary, "calibration");
   Set(cal_used, "mode", o.calibration);

@@ -149,11 +149,7 @@ struct LegHeadings {
 };
 LegHeadings HeadingsOnLegs(const Trial& t, const AccuracyOptions& o,
                            const filter::MapContext& map) {
-  calib::OnlineMagSettings online;
-  online.expected_field_ut = map.field_ut;
-  online.expected_dip_deg = map.dip_deg;
-  if (!o.mag_gyro_pairs) online.pair_weight = 0;
-  online.soft_iron = o.mag_soft_iron;
+  const calib::OnlineMagSettings online = SuiteOnlineMag(o, map.field_ut, map.dip_deg);
   HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
   std::vector<int64_t> rv_t, our_t;
   std::vector<double> rv_az, our_az;
@@ -195,44 +191,15 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   // The published layout keeps the logfiles in training/ (and the
   // competition's other folders) beside READMEs: take every *.txt below
   // data_dir that is a logfile, and list what was skipped.
-  std::vector<fs::path> candidates;
-  std::error_code ec;
-  for (fs::recursive_directory_iterator it(o.data_dir, ec), end; !ec && it != end;
-       it.increment(ec)) {
-    if (it->is_regular_file(ec) && it->path().extension() == ".txt") {
-      candidates.push_back(it->path());
-    }
-  }
-  if (ec) return absl::NotFoundError(absl::StrCat(o.data_dir, ": ", ec.message()));
-  std::sort(candidates.begin(), candidates.end());
-  std::vector<fs::path> logs;
-  for (const fs::path& file : candidates) {
-    if (io::LooksLikeIpinLogfile(file.string())) {
-      logs.push_back(file);
-    } else {
-      AppendString(&result, "skipped_files", fs::relative(file, o.data_dir).string());
-    }
-  }
-  if (logs.empty())
-    return absl::NotFoundError(
-        absl::StrCat(o.data_dir, ": no IPIN logfiles (*.txt with ACCE;/GYRO;/POSI; lines)"));
-
-  // One local frame for the folder: east-north of the first landmark.
-  std::optional<map::LocalTangentPlane> frame;
-  std::vector<std::vector<io::IpinLandmark>> all_marks;
-  for (const fs::path& file : logs) {
-    absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
-    if (!marks.ok()) return marks.status();
-    if (!frame && !marks->empty()) {
-      std::string error;
-      if (!map::LocalTangentPlane::IsValidOrigin(marks->front().lat_deg, marks->front().lon_deg,
-                                                 &error))
-        return absl::InvalidArgumentError(absl::StrCat(file.string(), ": first landmark: ", error));
-      frame.emplace(marks->front().lat_deg, marks->front().lon_deg);
-    }
-    all_marks.push_back(*std::move(marks));
-  }
-  if (!frame) frame.emplace(0.0, 0.0);  // no landmarks anywhere: nothing is scored
+  absl::StatusOr<radio::IpinFolder> folder = radio::ReadIpinFolder(o.data_dir);
+  if (!folder.ok()) return folder.status();
+  for (const std::string& f : folder->skipped) AppendString(&result, "skipped_files", f);
+  std::vector<fs::path> logs(folder->logs.begin(), folder->logs.end());
+  const std::vector<std::vector<io::IpinLandmark>>& all_marks = folder->marks;
+  // One local frame for the folder: east-north of the first landmark (no
+  // landmarks anywhere: nothing is scored).
+  const std::pair<double, double> origin = folder->origin_deg.value_or(std::make_pair(0.0, 0.0));
+  const std::optional<map::LocalTangentPlane> frame(std::in_place, origin.first, origin.second);
 
   // Trials with landmarks to score; with --radio, each one's survey for
   // the others' radio maps.
@@ -366,9 +333,11 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     };
     // With the venue's beacons: the MPF (mpf) takes fixes from raw BLE
     // scans (Wi-Fi scans left out), and mpf_nobeacons is the inertial one.
-    map::FloorMap with_beacons = floor_map;
+    std::optional<filter::MapContext> ble_context;
     std::vector<SensorEvent> ble_events;
+    PositioningInput with_ble = in;
     if (!sites.empty()) {
+      map::FloorMap with_beacons = floor_map;
       std::vector<radio::BeaconReading> others;
       for (size_t j : scored) {
         if (j != i) others.insert(others.end(), ble[j].begin(), ble[j].end());
@@ -377,7 +346,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         with_beacons.beacons.push_back(b.beacon);
       ble_beacons += static_cast<double>(with_beacons.beacons.size());
       Set(&seq, "ble_beacons", static_cast<double>(with_beacons.beacons.size()));
-      const filter::MapContext fit_context(with_beacons);
+      ble_context.emplace(with_beacons);
       const radio::Survey& own = surveys[i];
       for (const SensorEvent& ev : t.events) {
         const auto* scan = std::get_if<BeaconScan>(&ev);
@@ -390,21 +359,19 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         // The fitted model, not the advertised power, gives the range.
         for (BeaconObservation& ob : calibrated.observations) ob.tx_power_dbm = 0;
         ++ble_scans;
-        if (std::optional<BeaconFix> fix = filter::FixFromScan(calibrated, fit_context.beacons))
+        if (std::optional<BeaconFix> fix = filter::FixFromScan(calibrated, ble_context->beacons))
           if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(own.walk, scan->t_ns))
             ble_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
         ble_events.push_back(std::move(calibrated));
       }
+      with_ble.events = &ble_events;
+      with_ble.feed.use_scans = true;
     }
-    const filter::MapContext ble_context(with_beacons);
-    PositioningInput with_ble = in;
-    with_ble.events = &ble_events;
-    with_ble.feed.use_scans = true;
     for (const FilterConfig& c : *filter_configs) {
       if (c.name == "mpf" && !sites.empty()) {
         const FilterConfig inertial{"mpf_nobeacons", c.options};
         if (absl::Status st = run_one(inertial, in, map_context, &floors); !st.ok()) return st;
-        if (absl::Status st = run_one(c, with_ble, ble_context, &floors); !st.ok()) return st;
+        if (absl::Status st = run_one(c, with_ble, *ble_context, &floors); !st.ok()) return st;
         continue;
       }
       if (absl::Status st = run_one(c, in, map_context, &floors); !st.ok()) return st;

@@ -118,18 +118,28 @@ inline bool CircularMeanOver(const std::vector<int64_t>& t, const std::vector<do
   return true;
 }
 
-// A walk's events with each Wi-Fi scan replaced by the radio map's fix for
-// it (scans it cannot place are dropped), and each fix beside where the
-// survey of the same walk puts the walker then (`with_events` false: the
-// fixes only, events left empty).
+// A walk's events with its radio scans replaced by the radio map's fixes:
+// Wi-Fi scans (when `wifi`) and BLE readings in windows of ble_window_s
+// (0: none); scans it cannot place, and other scans, are dropped. Each fix
+// also beside where the survey of the same walk puts the walker then
+// (`with_events` false: the fixes only, events left empty).
+// The online calibration the heading figures use: the site's field, and
+// the suite options' gyro pairs and soft iron.
+inline calib::OnlineMagSettings SuiteOnlineMag(const AccuracyOptions& o, double field_ut,
+                                               double dip_deg) {
+  calib::OnlineMagSettings online;
+  online.expected_field_ut = field_ut;
+  online.expected_dip_deg = dip_deg;
+  if (!o.mag_gyro_pairs) online.pair_weight = 0;
+  online.soft_iron = o.mag_soft_iron;
+  return online;
+}
+
 struct RadioFixes {
   std::vector<SensorEvent> events;
   int64_t scans = 0, fixes = 0;
   std::vector<std::pair<BeaconFix, Eigen::Vector2d>> placed;  // fix, truth
 };
-// The events with their radio scans replaced by the fixes the map gives:
-// Wi-Fi scans (when `wifi`) and BLE readings in windows of ble_window_s
-// (0: none); other scans are dropped.
 inline RadioFixes WithRadioFixes(const std::vector<SensorEvent>& events, const radio::RadioMap& map,
                                  const std::vector<radio::SurveyPoint>& walk,
                                  bool with_events = true, bool wifi = true,

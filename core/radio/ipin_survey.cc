@@ -4,6 +4,7 @@
 #include <filesystem>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/str_cat.h"
 
 namespace headway::radio {
 
@@ -51,27 +52,47 @@ std::string FindIpinBeaconSites(const std::string& dir) {
   return found.empty() ? "" : found.front().string();
 }
 
+absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir) {
+  std::vector<fs::path> candidates;
+  std::error_code ec;
+  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    if (it->is_regular_file(ec) && it->path().extension() == ".txt")
+      candidates.push_back(it->path());
+  }
+  if (ec) return absl::NotFoundError(absl::StrCat(dir, ": ", ec.message()));
+  std::sort(candidates.begin(), candidates.end());
+  IpinFolder out;
+  for (const fs::path& file : candidates) {
+    if (!io::LooksLikeIpinLogfile(file.string())) {
+      out.skipped.push_back(fs::relative(file, dir).string());
+      continue;
+    }
+    absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
+    if (!marks.ok()) return marks.status();
+    if (!out.origin_deg && !marks->empty()) {
+      std::string error;
+      if (!map::LocalTangentPlane::IsValidOrigin(marks->front().lat_deg, marks->front().lon_deg,
+                                                 &error))
+        return absl::InvalidArgumentError(absl::StrCat(file.string(), ": first landmark: ", error));
+      out.origin_deg.emplace(marks->front().lat_deg, marks->front().lon_deg);
+    }
+    out.logs.push_back(file.string());
+    out.marks.push_back(*std::move(marks));
+  }
+  if (out.logs.empty())
+    return absl::NotFoundError(
+        absl::StrCat(dir, ": no IPIN logfiles (*.txt with ACCE;/GYRO;/POSI; lines)"));
+  return out;
+}
+
 absl::StatusOr<IpinBeaconCalibration> CalibrateIpinBeacons(
     const std::string& dir, std::optional<std::pair<double, double>> origin_deg,
     std::string sites_path) {
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) return absl::NotFoundError(dir + ": not a directory");
-  std::vector<fs::path> logs;
-  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
-    if (it->is_regular_file(ec) && it->path().extension() == ".txt" &&
-        io::LooksLikeIpinLogfile(it->path().string()))
-      logs.push_back(it->path());
-  }
-  std::sort(logs.begin(), logs.end());
-  if (logs.empty())
-    return absl::NotFoundError(dir + ": no IPIN logfiles (*.txt with ACCE;/GYRO;/POSI; lines)");
-  std::vector<std::vector<io::IpinLandmark>> marks;
-  for (const fs::path& f : logs) {
-    absl::StatusOr<std::vector<io::IpinLandmark>> m = io::ReadIpinLandmarks(f.string());
-    if (!m.ok()) return m.status();
-    if (!origin_deg && !m->empty()) origin_deg.emplace(m->front().lat_deg, m->front().lon_deg);
-    marks.push_back(*std::move(m));
-  }
+  absl::StatusOr<IpinFolder> folder = ReadIpinFolder(dir);
+  if (!folder.ok()) return folder.status();
+  if (!origin_deg) origin_deg = folder->origin_deg;
   if (!origin_deg) return absl::NotFoundError(dir + ": no landmarks (POSI lines) in any logfile");
   std::string error;
   if (!map::LocalTangentPlane::IsValidOrigin(origin_deg->first, origin_deg->second, &error))
@@ -87,9 +108,9 @@ absl::StatusOr<IpinBeaconCalibration> CalibrateIpinBeacons(
   if (!sites.ok()) return sites.status();
   out.sites = *std::move(sites);
   std::vector<BeaconReading> readings;
-  for (size_t i = 0; i < logs.size(); ++i) {
-    if (marks[i].size() < 2) continue;
-    absl::StatusOr<IpinSurvey> survey = ReadIpinSurvey(logs[i].string(), marks[i], frame);
+  for (size_t i = 0; i < folder->logs.size(); ++i) {
+    if (folder->marks[i].size() < 2) continue;
+    absl::StatusOr<IpinSurvey> survey = ReadIpinSurvey(folder->logs[i], folder->marks[i], frame);
     if (!survey.ok()) return survey.status();
     ++out.logfiles;
     readings.insert(readings.end(), survey->ble.begin(), survey->ble.end());

@@ -31,6 +31,18 @@ absl::StatusOr<IpinSurvey> ReadIpinSurvey(const std::string& logfile,
                                           const std::vector<io::IpinLandmark>& marks,
                                           const map::LocalTangentPlane& frame);
 
+// A folder in IPIN's published layout: every *.txt below it that is a
+// logfile (sorted), with its landmarks, and the other *.txt files
+// (relative paths: READMEs, notes). The origin of the folder's local frame
+// is the first logfile's first landmark (none without landmarks).
+struct IpinFolder {
+  std::vector<std::string> logs;
+  std::vector<std::vector<io::IpinLandmark>> marks;  // per log
+  std::vector<std::string> skipped;
+  std::optional<std::pair<double, double>> origin_deg;  // lat, lon
+};
+absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir);
+
 // The first file named BLE_Locations.csv (any case) below dir, or "".
 std::string FindIpinBeaconSites(const std::string& dir);
 

@@ -79,7 +79,8 @@ absl::Status ForEachScan(SensorSource* source, const std::function<void(BeaconSc
   }
 }
 
-absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s) {
+absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s,
+                                     bool wifi) {
   BleWindow ble(ble_window_s > 0 ? ble_window_s : 1.0);
   absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace_path);
   if (!wps.ok()) return wps.status();
@@ -89,7 +90,7 @@ absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_w
   if (!reader.ok()) return reader.status();
   absl::Status st = ForEachScan(reader->get(), [&](BeaconScan* scan) {
     if (IsWifiScan(*scan)) {
-      survey.scans.push_back(std::move(*scan));
+      if (wifi) survey.scans.push_back(std::move(*scan));
     } else if (ble_window_s > 0 && IsBleScan(*scan)) {
       if (std::optional<BeaconScan> w = ble.Add(*scan)) survey.scans.push_back(std::move(*w));
     }

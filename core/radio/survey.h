@@ -70,9 +70,10 @@ class BleWindow {
 // skipped); the source's error, if any.
 absl::Status ForEachScan(SensorSource* source, const std::function<void(BeaconScan*)>& fn);
 
-// One ILC trace as a survey: its Wi-Fi scans, and its BLE readings as
-// windows of ble_window_s (0: no BLE).
-absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s = 0);
+// One ILC trace as a survey: its Wi-Fi scans (when `wifi`), and its BLE
+// readings as windows of ble_window_s (0: no BLE).
+absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_window_s = 0,
+                                     bool wifi = true);
 
 // Adds every scan of `survey` that lies within its walk to `map`, on the
 // floor of the surveyed point nearer in time.

@@ -91,20 +91,7 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   // Eight access points; RSSI by a log-distance model. The survey covers
   // the office on a 2 m grid; the walk's scans come every 4 s from the
   // true position.
-  auto scan_at = [](const Eigen::Vector2d& at, int64_t t_ns) {
-    BeaconScan scan;
-    scan.t_ns = t_ns;
-    for (int i = 0; i < 8; ++i) {
-      const Eigen::Vector2d ap(8.0 * i, i % 2 ? 5.0 : 30.0);
-      BeaconObservation o;
-      o.t_ns = t_ns;
-      o.id = absl::StrCat("02:00:00:00:00:0", i);
-      o.kind = BeaconKind::kWifi;
-      o.rssi_dbm = static_cast<float>(-40 - 25 * std::log10(std::max(1.0, (ap - at).norm())));
-      scan.observations.push_back(o);
-    }
-    return scan;
-  };
+  const auto& scan_at = ::headway::testing::OfficeWifiScan;
   auto radio = std::make_shared<radio::RadioMap>();
   for (double x = 1; x < 60; x += 2)
     for (double y = 1; y < 40; y += 2) radio->Add(scan_at({x, y}, 0), {x, y}, 0);

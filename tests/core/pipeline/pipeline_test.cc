@@ -441,20 +441,7 @@ TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
 // A Wi-Fi scan of transmitters the map does not place is located against
 // the floor's radio map, and starts the filter there.
 TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
-  auto scan_at = [](const Eigen::Vector2d& at, int64_t t_ns) {
-    BeaconScan scan;
-    scan.t_ns = t_ns;
-    for (int i = 0; i < 8; ++i) {
-      const Eigen::Vector2d ap(8.0 * i, i % 2 ? 5.0 : 30.0);
-      BeaconObservation o;
-      o.t_ns = t_ns;
-      o.id = absl::StrCat("02:00:00:00:00:0", i);
-      o.kind = BeaconKind::kWifi;
-      o.rssi_dbm = -40 - 25 * std::log10(std::max(1.0, (ap - at).norm()));
-      scan.observations.push_back(o);
-    }
-    return scan;
-  };
+  const auto& scan_at = ::headway::testing::OfficeWifiScan;
   auto radio = std::make_shared<radio::RadioMap>();
   for (double x = 2; x <= 58; x += 1) radio->Add(scan_at({x, 20}, 0), {x, 20}, 0);
   filter::MapContext map = *map_;
