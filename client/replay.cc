@@ -102,6 +102,7 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
       if (server_acked < acked.load())
         result.resent_batches += static_cast<int64_t>(acked.load() - server_acked);
       acked = server_acked;
+      result.resumed_after_seq = server_acked;
       // Reader: updates and acks, on its own thread.
       std::thread reader([&] {
         v1::TrackResponse r;

@@ -51,6 +51,9 @@ struct ReplayResult {
   // Batches sent again because the server had lost them: acknowledged
   // before a crash but not in its last snapshot.
   int64_t resent_batches = 0;
+  // The last open's opened.last_acked_seq: where the server resumed the
+  // session (0: from its start).
+  uint64_t resumed_after_seq = 0;
 };
 
 // Credentials for the CLI's --insecure / --tls-ca flags: plaintext, or TLS

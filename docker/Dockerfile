@@ -17,7 +17,8 @@ FROM ${BASE_IMAGE} AS build
 # Dependencies first: this layer is cached across source edits.
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
-      g++ make cmake ccache \
+      g++ make cmake ccache pkg-config \
+      libhiredis-dev libcpp-httplib-dev \
       libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler \
       libabsl-dev libeigen3-dev libyaml-cpp-dev \
       libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-ml-dev \
@@ -42,7 +43,7 @@ RUN --mount=type=cache,target=/root/.ccache \
 FROM ${BASE_IMAGE} AS runtime
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
-      libgrpc++1.51 libprotobuf32 libabsl20220623 libyaml-cpp0.7 \
+      libgrpc++1.51 libprotobuf32 libabsl20220623 libyaml-cpp0.7 libhiredis0.14 libcpp-httplib0.11 \
       libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406 libopencv-ml406 \
  && rm -rf /var/lib/apt/lists/* \
  && useradd --system --uid 10001 --home-dir /var/lib/headway --shell /usr/sbin/nologin headway \

@@ -1,4 +1,6 @@
 find_package(OpenSSL REQUIRED)  # SHA-256 for snapshot file names
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)  # the shared session store
 
 # headway_api: headway.v1 API messages <-> core types, for the server and
 # the clients.
@@ -13,6 +15,7 @@ add_library(headway_server STATIC
   log.cc
   options_file.cc
   positioning_service.cc
+  redis_store.cc
   service_stats.cc
   transport.cc
   session_registry.cc
@@ -21,7 +24,7 @@ add_library(headway_server STATIC
 )
 target_include_directories(headway_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(headway_server PUBLIC headway_api headway_core headway_grpc gRPC::grpc++
-  absl::strings absl::str_format absl::time OpenSSL::Crypto)
+  absl::strings absl::str_format absl::time OpenSSL::Crypto PkgConfig::HIREDIS)
 headway_target_warnings(headway_server)
 
 add_executable(headwayd headwayd_main.cc)

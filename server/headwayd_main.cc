@@ -11,6 +11,8 @@
 #include <string>
 #include <thread>
 
+#include <unistd.h>
+
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/reflection.h"
@@ -55,6 +57,16 @@ ABSL_FLAG(double, keepalive_timeout_s, 5,
 ABSL_FLAG(std::string, state_dir, "",
           "folder for session snapshots: written every --snapshot_interval_s and on SIGTERM, "
           "read at start (empty: sessions do not survive a restart)");
+ABSL_FLAG(std::string, store, "",
+          "redis://HOST:PORT[/DB]: keep sessions, acknowledgements and users' learnt state in "
+          "Redis, shared by several replicas (one replica holds a session at a time, under a "
+          "lease); instead of --state_dir");
+ABSL_FLAG(std::string, replica_id, "",
+          "this replica's name in session leases (default: HOSTNAME-PID, unique per process)");
+ABSL_FLAG(double, lease_ttl_s, 10,
+          "with --store: a session lease lasts this long unrenewed, so a dead replica's "
+          "sessions move after at most this long");
+ABSL_FLAG(double, store_timeout_s, 1, "with --store: connect and command timeout, seconds");
 ABSL_FLAG(double, snapshot_interval_s, 30,
           "seconds between periodic session snapshots; 0 = only on SIGTERM");
 ABSL_FLAG(double, idle_timeout_s, 3600,
@@ -239,6 +251,23 @@ int main(int argc, char** argv) {
   };
   if (std::string error; !transport.IsValid(&error)) return Fail(2, with_origin(error));
   options.state_dir = absl::GetFlag(FLAGS_state_dir);
+  if (const std::string url = absl::GetFlag(FLAGS_store); !url.empty()) {
+    headway::server::RedisStoreOptions redis;
+    if (absl::Status st = headway::server::ParseRedisUrl(url, &redis); !st.ok())
+      return Fail(2, with_origin(std::string(st.message())));
+    redis.replica = absl::GetFlag(FLAGS_replica_id);
+    if (redis.replica.empty()) {
+      char host[256] = {};
+      gethostname(host, sizeof(host) - 1);
+      redis.replica = absl::StrCat(host[0] != 0 ? host : "headwayd", "-", getpid());
+    }
+    redis.lease_ttl_s = absl::GetFlag(FLAGS_lease_ttl_s);
+    redis.timeout_s = absl::GetFlag(FLAGS_store_timeout_s);
+    // A session whose replica died and that nobody reopens goes as an idle
+    // one would.
+    redis.session_ttl_s = absl::GetFlag(FLAGS_idle_timeout_s);
+    options.redis = redis;
+  }
   options.snapshot_interval_s = absl::GetFlag(FLAGS_snapshot_interval_s);
   options.idle_timeout_s = absl::GetFlag(FLAGS_idle_timeout_s);
   options.stats_interval_s = absl::GetFlag(FLAGS_stats_interval_s);
@@ -260,6 +289,7 @@ int main(int argc, char** argv) {
   }
   if (std::string error; !options.IsValid(&error)) return Fail(2, with_origin(error));
   const int workers = options.worker_threads;
+  const std::string replica = options.redis ? options.redis->replica : "";
   headway::server::PositioningService service(std::move(options), std::move(maps),
                                               modes ? &*modes : nullptr);
   if (absl::StatusOr<int> n = service.LoadAll(); !n.ok()) {
@@ -298,11 +328,18 @@ int main(int argc, char** argv) {
        {"filter", absl::GetFlag(FLAGS_filter)},
        {"pipeline", absl::GetFlag(FLAGS_pipeline)},
        {"workers", absl::StrCat(workers)},
+       {"store", absl::GetFlag(FLAGS_store).empty() ? absl::GetFlag(FLAGS_state_dir)
+                                                    : absl::GetFlag(FLAGS_store)},
+       {"replica", replica},
        {"fd_limit", absl::StrCat(*fd_limit)}});
 
   std::signal(SIGTERM, OnSignal);
   std::signal(SIGINT, OnSignal);
-  bool healthy = true;
+  bool healthy = true, store_healthy = true;
+  // The store's own health: positioning goes on without it (the server
+  // stays SERVING), but durable_seq stops, which operators must see.
+  constexpr char kStoreHealth[] = "headway.store";
+  server->GetHealthCheckService()->SetServingStatus(kStoreHealth, true);
   auto relisten_at = std::chrono::steady_clock::time_point::max();
   while (!g_stop) {
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
@@ -328,14 +365,20 @@ int main(int argc, char** argv) {
         Log(LogLevel::kError, "listener_failed", {{"error", "cannot listen; trying again in 1 s"}});
         continue;
       }
-      healthy = true;
+      healthy = store_healthy = true;
+      server->GetHealthCheckService()->SetServingStatus(kStoreHealth, true);
     }
     if (!server) continue;
     if (const bool h = service.Healthy(); h != healthy) {
       healthy = h;
-      server->GetHealthCheckService()->SetServingStatus(h);
+      server->GetHealthCheckService()->SetServingStatus(h);  // every service, the store's too
+      if (h) server->GetHealthCheckService()->SetServingStatus(kStoreHealth, store_healthy);
       Log(h ? LogLevel::kInfo : LogLevel::kError, "health",
           {{"status", h ? "SERVING" : "NOT_SERVING"}});
+    }
+    if (const bool h = service.StoreHealthy(); h != store_healthy) {
+      store_healthy = h;
+      if (healthy) server->GetHealthCheckService()->SetServingStatus(kStoreHealth, h);
     }
   }
   Log(LogLevel::kInfo, "shutting_down");
@@ -344,8 +387,12 @@ int main(int argc, char** argv) {
                      std::chrono::milliseconds(
                          static_cast<int64_t>(absl::GetFlag(FLAGS_shutdown_grace_s) * 1000)));
   // Everything acknowledged is in the sessions: keep them for the restart.
-  if (absl::Status st = service.SaveAll(); !st.ok()) {
-    Log(LogLevel::kError, "save_failed", {{"error", std::string(st.message())}});
+  const absl::Status saved = service.SaveAll();
+  // Then the leases go, so other replicas take the sessions over at once
+  // (a failed save still lets go: the phones resend after durable_seq).
+  service.ReleaseLeases();
+  if (!saved.ok()) {
+    Log(LogLevel::kError, "save_failed", {{"error", std::string(saved.message())}});
     return 1;
   }
   Log(LogLevel::kInfo, "stopped");

@@ -21,6 +21,20 @@ grpc::ServerUnaryReactor* Reply(grpc::CallbackServerContext* context, const grpc
   return r;
 }
 
+// What the store keeps of a session (s.mu held).
+SessionRecord RecordOf(const Session& s) {
+  SessionRecord r;
+  r.id = s.id;
+  r.user = s.user;
+  r.map_id = s.map_id;
+  r.last_acked_seq = s.last_acked_seq;
+  r.samples = s.samples;
+  r.pipeline = s.pipeline->Snapshot();
+  r.recent.assign(s.recent.begin(), s.recent.end());
+  r.lease = s.lease;
+  return r;
+}
+
 }  // namespace
 
 grpc::Status CheckId(absl::string_view id, absl::string_view field) {
@@ -62,6 +76,9 @@ bool ServiceOptions::IsValid(std::string* error) const {
       return bad(absl::StrCat(name, ": must be a finite number of seconds >= 0, got ", v));
   std::string why;
   if (!pipeline.IsValid(&why)) return bad(absl::StrCat("pipeline: ", why));
+  if (redis && !state_dir.empty())
+    return bad("store: --store and --state_dir are exclusive (one store per replica)");
+  if (redis && !redis->IsValid(&why)) return bad(why);
   return true;
 }
 
@@ -72,8 +89,10 @@ PositioningService::PositioningService(ServiceOptions options,
       maps_(std::move(maps)),
       modes_(modes),
       sessions_(options_.max_sessions, options_.max_sessions_per_user),
-      store_(options_.state_dir.empty() ? nullptr
-                                        : std::make_unique<FileSessionStore>(options_.state_dir)),
+      store_(options_.redis ? std::unique_ptr<SessionStore>(
+                                  std::make_unique<RedisSessionStore>(*options_.redis))
+             : options_.state_dir.empty() ? nullptr
+                                          : std::make_unique<FileSessionStore>(options_.state_dir)),
       pool_(options_.worker_threads) {
   maintenance_ = std::thread([this] { MaintenanceLoop(); });
 }
@@ -97,7 +116,7 @@ bool PositioningService::Healthy() const {
 
 void PositioningService::MaintenanceLoop() {
   using Clock = std::chrono::steady_clock;
-  auto last_snapshot = Clock::now(), last_stats = Clock::now();
+  auto last_snapshot = Clock::now(), last_stats = Clock::now(), last_renew = Clock::now();
   std::unique_lock<std::mutex> lock(stop_mu_);
   while (!stop_cv_.wait_for(lock, std::chrono::seconds(1), [this] { return stopping_; })) {
     lock.unlock();
@@ -105,6 +124,14 @@ void PositioningService::MaintenanceLoop() {
     if (heartbeat_queued_ns_.load() == 0) {
       heartbeat_queued_ns_ = now.time_since_epoch().count();
       pool_.Post([this] { heartbeat_queued_ns_ = 0; });
+    }
+    // Leases are renewed three times per TTL: one missed renewal (a slow
+    // store) does not lose them.
+    if (store_ && store_->shared() &&
+        std::chrono::duration<double>(now - last_renew).count() >=
+            options_.redis->lease_ttl_s / 3) {
+      last_renew = now;
+      RenewLeases();
     }
     if (store_ && options_.snapshot_interval_s > 0 &&
         std::chrono::duration<double>(now - last_snapshot).count() >=
@@ -143,8 +170,89 @@ void PositioningService::Forget(const Session& s) {
 
 void PositioningService::RemoveStored(const Session& s) {
   if (!store_) return;
-  if (absl::Status st = store_->Remove(s.user, s.id); !st.ok())
-    Log(LogLevel::kError, "snapshot_not_removed", {{"error", std::string(st.message())}});
+  RemoveStoredCopy({s.user, s.id, s.lease});
+}
+
+void PositioningService::RemoveStoredCopy(const SessionStore::LeaseKey& k) {
+  absl::Status st = store_->Remove(k.user, k.id, k.lease);
+  if (st.ok() && store_->shared()) st = store_->Release(k.user, k.id, k.lease);
+  NoteStore(st);
+  if (st.ok()) return;
+  Log(LogLevel::kError, "snapshot_not_removed",
+      {{"user", k.user}, {"session", k.id}, {"error", std::string(st.message())}});
+  if (absl::IsUnavailable(st)) {
+    std::lock_guard<std::mutex> lock(removals_mu_);
+    removals_.push_back(k);
+  }
+}
+
+void PositioningService::NoteStore(const absl::Status& st) {
+  // Only an unreachable or failing store is the store's trouble: a lost or
+  // busy lease, or a missing or damaged record, is one session's.
+  const bool ok = !absl::IsUnavailable(st) && !absl::IsInternal(st);
+  if (store_ok_.exchange(ok) != ok)
+    Log(ok ? LogLevel::kInfo : LogLevel::kError, ok ? "store_recovered" : "store_unavailable",
+        {{"error", std::string(st.message())}});
+}
+
+void PositioningService::RenewLeases() {
+  std::vector<std::shared_ptr<Session>> held;
+  std::vector<SessionStore::LeaseKey> keys;
+  for (const std::shared_ptr<Session>& s : sessions_.All()) {
+    if (s->lease.empty() || s->moved.load()) continue;
+    held.push_back(s);
+    keys.push_back({s->user, s->id, s->lease});
+  }
+  if (held.empty()) {
+    NoteStore(store_->Ping());  // so that health sees the store come back
+    return;
+  }
+  const std::vector<absl::Status> renewed = store_->Renew(keys);
+  for (size_t i = 0; i < held.size(); ++i) {
+    NoteStore(renewed[i]);
+    if (absl::IsAborted(renewed[i])) {
+      LetGo(held[i], /*hand_over=*/true);
+    } else if (absl::IsFailedPrecondition(renewed[i])) {
+      LetGo(held[i], /*hand_over=*/false);
+    }
+  }
+}
+
+void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over) {
+  std::unique_lock<std::mutex> lock(s->mu);
+  if (s->ended || s->moved.exchange(true)) return;
+  // Fenced: the stream's next message is refused, and no batch is applied
+  // after the snapshot below.
+  s->stream.store(0);
+  SessionRecord r;
+  if (hand_over) r = RecordOf(*s);
+  const uint64_t acked = s->last_acked_seq, durable = s->durable_seq;
+  lock.unlock();
+  absl::Status st;
+  if (hand_over) {
+    // Should the write fail, the new holder starts from the last snapshot
+    // (durable_seq) and the phone resends what came after it: nothing is lost.
+    st = store_->Save({r})[0];
+    NoteStore(st);
+    if (absl::Status rel = store_->Release(s->user, s->id, s->lease); st.ok()) st = rel;
+  }
+  sessions_.Erase(*s);
+  Log(hand_over ? LogLevel::kInfo : LogLevel::kWarning,
+      hand_over ? "session_handed_over" : "lease_lost",
+      {{"user", s->user},
+       {"session", s->id},
+       {"acked_seq", absl::StrCat(acked)},
+       {"durable_seq", absl::StrCat(hand_over && st.ok() ? acked : durable)},
+       {"error", std::string(st.message())}});
+}
+
+void PositioningService::ReleaseLeases() {
+  if (!store_ || !store_->shared()) return;
+  for (const std::shared_ptr<Session>& s : sessions_.All()) {
+    if (s->lease.empty() || s->moved.exchange(true)) continue;
+    s->stream.store(0);
+    NoteStore(store_->Release(s->user, s->id, s->lease));
+  }
 }
 
 void PositioningService::ExpireIdle() {
@@ -166,29 +274,31 @@ absl::Status PositioningService::SaveAll() {
   if (!store_) return absl::OkStatus();
   // The maintenance thread and shutdown may both save.
   std::lock_guard<std::mutex> save_lock(save_mu_);
+  std::vector<SessionStore::LeaseKey> removals;
+  {
+    std::lock_guard<std::mutex> lock(removals_mu_);
+    removals.swap(removals_);
+  }
+  for (const SessionStore::LeaseKey& k : removals) RemoveStoredCopy(k);
   // Only what changed since its last snapshot. Each session is locked
   // while its state is serialized, not while the store writes it.
   std::vector<std::shared_ptr<Session>> changed;
   std::vector<SessionRecord> records;
   for (const std::shared_ptr<Session>& s : sessions_.All()) {
     std::lock_guard<std::mutex> lock(s->mu);
-    if (s->ended || (s->saved && s->durable_seq == s->last_acked_seq)) continue;
-    SessionRecord r;
-    r.id = s->id;
-    r.user = s->user;
-    r.map_id = s->map_id;
-    r.last_acked_seq = s->last_acked_seq;
-    r.samples = s->samples;
-    r.pipeline = s->pipeline->Snapshot();
-    r.recent.assign(s->recent.begin(), s->recent.end());
-    records.push_back(std::move(r));
+    if (s->ended || s->moved.load() || (s->saved && s->durable_seq == s->last_acked_seq)) continue;
+    records.push_back(RecordOf(*s));
     changed.push_back(s);
   }
   const std::vector<absl::Status> saved = store_->Save(records);
   absl::Status first;
   for (size_t i = 0; i < changed.size(); ++i) {
+    NoteStore(saved[i]);
     if (!saved[i].ok()) {
       if (first.ok()) first = saved[i];
+      // Another replica holds it now: this copy must stop.
+      if (absl::IsFailedPrecondition(saved[i]) && store_->shared())
+        LetGo(changed[i], /*hand_over=*/false);
       continue;
     }
     std::unique_lock<std::mutex> lock(changed[i]->mu);
@@ -202,8 +312,12 @@ absl::Status PositioningService::SaveAll() {
     changed[i]->durable_seq = records[i].last_acked_seq;
     changed[i]->saved = true;
   }
-  if (absl::Status st = store_->SaveUsers(sessions_.AllLearnt()); !st.ok() && first.ok())
-    first = st;
+  const std::map<std::string, UserState> users = sessions_.TakeChangedLearnt();
+  if (absl::Status st = store_->SaveUsers(users); !st.ok()) {
+    NoteStore(st);
+    sessions_.MarkLearntChanged(users);  // tried again next round
+    if (first.ok()) first = st;
+  }
   return first;
 }
 
@@ -231,35 +345,130 @@ absl::StatusOr<int> PositioningService::LoadAll() {
     Log(LogLevel::kError, "session_not_restored", {{"file", where}, {"error", why}});
   int restored = 0;
   for (SessionRecord& r : records) {
-    auto s = std::make_shared<Session>();
-    s->id = r.id;
-    s->user = r.user;
-    s->map_id = r.map_id;
-    s->last_acked_seq = s->durable_seq = r.last_acked_seq;  // it was read from the store
-    s->saved = true;
-    s->samples = r.samples;
-    s->recent.assign(r.recent.begin(), r.recent.end());
-    absl::Status st;
-    auto m = maps_.find(s->map_id);
-    if (m == maps_.end()) {
-      st = absl::NotFoundError(absl::StrCat("map '", Echo(s->map_id), "' is not served"));
-    } else if (absl::StatusOr<std::unique_ptr<Pipeline>> p =
-                   Pipeline::Restore(r.pipeline, &m->second->context, modes_, options_.pipeline);
-               p.ok()) {
-      s->pipeline = *std::move(p);
-      s->pipeline->SetLevels(LevelsOf(m->second->context));
-      st = sessions_.Insert(s);
-    } else {
-      st = p.status();
-    }
+    absl::StatusOr<std::shared_ptr<Session>> s = Restore(r);
+    const absl::Status st = s.ok() ? sessions_.Insert(*s) : s.status();
     if (!st.ok()) {
       Log(LogLevel::kError, "session_not_restored",
-          {{"user", s->user}, {"session", s->id}, {"error", std::string(st.message())}});
+          {{"user", r.user}, {"session", r.id}, {"error", std::string(st.message())}});
       continue;
     }
     ++restored;
   }
   return restored;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> PositioningService::Restore(SessionRecord& r) {
+  auto s = std::make_shared<Session>();
+  s->id = r.id;
+  s->user = r.user;
+  s->map_id = r.map_id;
+  s->last_acked_seq = s->durable_seq = r.last_acked_seq;  // it was read from the store
+  s->saved = true;
+  s->samples = r.samples;
+  s->recent.assign(r.recent.begin(), r.recent.end());
+  auto m = maps_.find(s->map_id);
+  if (m == maps_.end())
+    return absl::NotFoundError(absl::StrCat("map '", Echo(s->map_id), "' is not served"));
+  absl::StatusOr<std::unique_ptr<Pipeline>> p =
+      Pipeline::Restore(r.pipeline, &m->second->context, modes_, options_.pipeline);
+  if (!p.ok()) return p.status();
+  s->pipeline = *std::move(p);
+  s->pipeline->SetLevels(LevelsOf(m->second->context));
+  return s;
+}
+
+grpc::Status PositioningService::NewSession(const std::string& user, const v1::OpenSession& open,
+                                            UserState user_state, std::shared_ptr<Session>* out) {
+  auto m = maps_.find(open.map_id());
+  if (m == maps_.end())
+    return grpc::Status(grpc::StatusCode::NOT_FOUND,
+                        absl::StrCat("unknown map '", Echo(open.map_id()), "'"));
+  auto s = std::make_shared<Session>();
+  s->id = open.session_id();
+  s->user = user;
+  s->map_id = open.map_id();
+  // What earlier sessions of this user learnt (step length, p_record, the
+  // calibration), unless the phone sends a calibration now.
+  if (open.has_mag_calibration()) {
+    absl::StatusOr<calib::MagCalibration> cal = api::FromProto(open.mag_calibration());
+    if (!cal.ok()) return Invalid(absl::StrCat("open: ", cal.status().message()));
+    user_state.mag_calibration = *cal;
+  }
+  s->pipeline =
+      std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline, user_state);
+  s->pipeline->SetLevels(LevelsOf(m->second->context));
+  if (open.has_initial_pose())
+    if (absl::Status st = s->pipeline->SetPose(api::FromProto(open.initial_pose())); !st.ok())
+      return Invalid(absl::StrCat("open: initial_pose: ", st.message()));
+  *out = std::move(s);
+  return grpc::Status::OK;
+}
+
+grpc::Status PositioningService::OpenShared(const std::string& user, uint64_t stream,
+                                            const v1::OpenSession& open,
+                                            std::shared_ptr<Session>* out, bool* resumed) {
+  const std::string& id = open.session_id();
+  const auto key = std::make_pair(user, id);
+  {
+    std::lock_guard<std::mutex> lock(opening_mu_);
+    if (!opening_.insert(key).second)
+      return grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                          absl::StrCat("session '", Echo(id), "' is being opened; retry"));
+  }
+  struct Done {
+    PositioningService* service;
+    std::pair<std::string, std::string> key;
+    ~Done() {
+      std::lock_guard<std::mutex> lock(service->opening_mu_);
+      service->opening_.erase(key);
+    }
+  } done{this, key};
+  // Opened by another stream of this replica since the caller looked: a
+  // second lease would fence the first.
+  if (sessions_.Find(user, id)) return grpc::Status(grpc::StatusCode::ALREADY_EXISTS, "");
+  absl::StatusOr<std::string> lease = store_->Acquire(user, id);
+  NoteStore(lease.status());
+  // Both are for a retry: the holder hands over, or the store comes back.
+  if (!lease.ok())
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(lease.status().message()));
+  auto give_back = [&](grpc::Status st) {
+    NoteStore(store_->Release(user, id, *lease));
+    return st;
+  };
+  std::shared_ptr<Session> s;
+  absl::StatusOr<SessionRecord> rec = store_->Load(user, id);
+  NoteStore(rec.status());
+  if (rec.ok()) {
+    absl::StatusOr<std::shared_ptr<Session>> restored = Restore(*rec);
+    if (!restored.ok())
+      return give_back(
+          grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                       absl::StrCat("stored session '", Echo(id),
+                                    "' cannot be restored here: ", restored.status().message())));
+    s = *std::move(restored);
+    if (!open.map_id().empty() && open.map_id() != s->map_id &&
+        open.map_id() != s->pipeline->map_id())
+      return give_back(
+          Invalid(absl::StrCat("session '", Echo(id), "' is on map '", Echo(s->map_id), "'")));
+  } else if (absl::IsNotFound(rec.status())) {
+    // The user's learnt state as the store has it (another replica may
+    // have ended their last session), else what this one knows.
+    absl::StatusOr<UserState> learnt = store_->LoadUser(user);
+    NoteStore(learnt.status());
+    if (grpc::Status st =
+            NewSession(user, open, learnt.ok() ? *learnt : sessions_.LearntBy(user), &s);
+        !st.ok())
+      return give_back(st);
+  } else {
+    return give_back(grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                                  absl::StrCat("session store: ", rec.status().message())));
+  }
+  s->lease = *lease;
+  s->stream = stream;
+  if (const absl::Status st = sessions_.Insert(s); !st.ok()) return give_back(FromAbsl(st));
+  *out = s;
+  *resumed = rec.ok();
+  return grpc::Status::OK;
 }
 
 grpc::Status PositioningService::Attach(const std::string& user, uint64_t stream,
@@ -271,7 +480,7 @@ grpc::Status PositioningService::Attach(const std::string& user, uint64_t stream
   for (int attempt = 0; attempt < 2; ++attempt) {
     if (std::shared_ptr<Session> s = sessions_.Find(user, open.session_id())) {
       std::unique_lock<std::mutex> lock(s->mu);
-      if (s->ended) continue;  // ended meanwhile: open a new one
+      if (s->ended || s->moved.load()) continue;  // ended or moved meanwhile: open it anew
       // The map it was opened on, or the venue level it is on now.
       if (!open.map_id().empty() && open.map_id() != s->map_id &&
           open.map_id() != s->pipeline->map_id())
@@ -290,28 +499,13 @@ grpc::Status PositioningService::Attach(const std::string& user, uint64_t stream
       *resumed = true;
       return grpc::Status::OK;
     }
-    auto m = maps_.find(open.map_id());
-    if (m == maps_.end())
-      return grpc::Status(grpc::StatusCode::NOT_FOUND,
-                          absl::StrCat("unknown map '", Echo(open.map_id()), "'"));
-    auto s = std::make_shared<Session>();
-    s->id = open.session_id();
-    s->user = user;
-    s->map_id = open.map_id();
-    // What earlier sessions of this user learnt (step length, p_record, the
-    // calibration), unless the phone sends a calibration now.
-    UserState user_state = sessions_.LearntBy(user);
-    if (open.has_mag_calibration()) {
-      absl::StatusOr<calib::MagCalibration> cal = api::FromProto(open.mag_calibration());
-      if (!cal.ok()) return Invalid(absl::StrCat("open: ", cal.status().message()));
-      user_state.mag_calibration = *cal;
+    if (store_ && store_->shared()) {
+      const grpc::Status st = OpenShared(user, stream, open, out, resumed);
+      if (st.error_code() == grpc::StatusCode::ALREADY_EXISTS) continue;  // resume it
+      return st;
     }
-    s->pipeline =
-        std::make_unique<Pipeline>(&m->second->context, modes_, options_.pipeline, user_state);
-    s->pipeline->SetLevels(LevelsOf(m->second->context));
-    if (open.has_initial_pose())
-      if (absl::Status st = s->pipeline->SetPose(api::FromProto(open.initial_pose())); !st.ok())
-        return Invalid(absl::StrCat("open: initial_pose: ", st.message()));
+    std::shared_ptr<Session> s;
+    if (grpc::Status st = NewSession(user, open, sessions_.LearntBy(user), &s); !st.ok()) return st;
     s->stream = stream;
     const absl::Status st = sessions_.Insert(s);
     if (absl::IsAlreadyExists(st)) continue;  // opened by a racing stream: resume it

@@ -12,6 +12,8 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
+#include <set>
 #include <string>
 #include <thread>
 
@@ -21,6 +23,7 @@
 #include "core/pipeline/pipeline.h"
 #include "headway/v1/positioning.grpc.pb.h"
 #include "server/auth.h"
+#include "server/redis_store.h"
 #include "server/service_stats.h"
 #include "server/session_registry.h"
 #include "server/session_store.h"
@@ -45,6 +48,9 @@ struct ServiceOptions {
   // snapshot_interval_s (those that changed) and by SaveAll() at shutdown,
   // and restored at start. Empty: sessions do not outlive the process.
   std::string state_dir;
+  // Or a store shared by several replicas (headwayd --store): sessions are
+  // loaded when opened and held under a lease (redis_store.h).
+  std::optional<RedisStoreOptions> redis;
   double snapshot_interval_s = 30;
   // Sessions without a stream for this long are ended (their learnt user
   // state kept); 0 = never.
@@ -92,6 +98,11 @@ class PositioningService final : public v1::Positioning::CallbackService {
   absl::Status SaveAll();
   // False when the workers are wedged (see ServiceOptions::wedge_timeout_s).
   bool Healthy() const;
+  // False while the store fails (positioning goes on; durable_seq stops).
+  bool StoreHealthy() const { return store_ok_.load(); }
+  // A shared store: gives up every lease (at shutdown, after SaveAll), so
+  // that other replicas take the sessions over at once.
+  void ReleaseLeases();
   WorkerPool& worker_pool_for_testing() { return pool_; }
   size_t live_streams_for_testing() { return streams_.size(); }
 
@@ -123,6 +134,20 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // still attached to it is fenced off (the phone's new connection wins).
   grpc::Status Attach(const std::string& user, uint64_t stream, const v1::OpenSession& open,
                       std::shared_ptr<Session>* session, bool* resumed);
+  // A session this replica does not hold, from a shared store: its lease,
+  // then its stored state or a new session. ALREADY_EXISTS: another stream
+  // opened it here meanwhile (resume that).
+  grpc::Status OpenShared(const std::string& user, uint64_t stream, const v1::OpenSession& open,
+                          std::shared_ptr<Session>* session, bool* resumed);
+  grpc::Status NewSession(const std::string& user, const v1::OpenSession& open,
+                          UserState user_state, std::shared_ptr<Session>* session);
+  absl::StatusOr<std::shared_ptr<Session>> Restore(SessionRecord& r);
+  // Another replica holds the session now (lost) or asks for it (handed
+  // over, with a last snapshot): its stream is fenced, the lease released
+  // and the session dropped here.
+  void LetGo(const std::shared_ptr<Session>& s, bool hand_over);
+  void RenewLeases();
+  void NoteStore(const absl::Status& st);
   // The stream lets go of the session (when it still holds it), ending it
   // when asked.
   void Detach(const std::shared_ptr<Session>& session, uint64_t stream, bool end);
@@ -131,6 +156,7 @@ class PositioningService final : public v1::Positioning::CallbackService {
   void EndLocked(Session& s);
   void Forget(const Session& s);
   void RemoveStored(const Session& s);
+  void RemoveStoredCopy(const SessionStore::LeaseKey& k);
   // Authenticate + the caller's session `id`, or NOT_FOUND.
   grpc::Status CallersSession(const grpc::CallbackServerContext* context, const std::string& id,
                               std::shared_ptr<Session>* session);
@@ -155,6 +181,14 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // queued (the last one ran).
   std::atomic<int64_t> heartbeat_queued_ns_{0};
   std::mutex save_mu_;  // one SaveAll at a time
+  std::atomic<bool> store_ok_{true};
+  // Ended sessions whose stored copy could not be removed (the store was
+  // down): tried again before every snapshot round, so that reopening the
+  // id later does not resume an ended session.
+  std::mutex removals_mu_;
+  std::vector<SessionStore::LeaseKey> removals_;
+  std::mutex opening_mu_;
+  std::set<std::pair<std::string, std::string>> opening_;  // (user, id) being opened from the store
   std::thread maintenance_;
 };
 

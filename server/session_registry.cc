@@ -65,6 +65,20 @@ UserState SessionRegistry::LearntBy(const std::string& user) const {
 void SessionRegistry::SetLearnt(const std::string& user, const UserState& u) {
   std::lock_guard<std::mutex> lock(mu_);
   learnt_[user] = u;
+  learnt_changed_.insert(user);
+}
+
+std::map<std::string, UserState> SessionRegistry::TakeChangedLearnt() {
+  std::lock_guard<std::mutex> lock(mu_);
+  std::map<std::string, UserState> out;
+  for (const std::string& user : learnt_changed_) out[user] = learnt_[user];
+  learnt_changed_.clear();
+  return out;
+}
+
+void SessionRegistry::MarkLearntChanged(const std::map<std::string, UserState>& users) {
+  std::lock_guard<std::mutex> lock(mu_);
+  for (const auto& [user, u] : users) learnt_changed_.insert(user);
 }
 
 std::map<std::string, UserState> SessionRegistry::AllLearnt() const {

@@ -10,6 +10,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <string>
 #include <utility>
 #include <vector>
@@ -39,6 +40,13 @@ struct Session {
   // Ended: never saved again, and removed from the registry once its
   // stored snapshot is gone.
   bool ended = false;
+  // The lease this replica holds it under in a shared store ("" in a
+  // single-machine one); set before the session is in the registry and
+  // never changed after.
+  std::string lease;
+  // Handed over or lost to another replica: its stream is refused, and it
+  // is no longer saved here. Atomic so a stream can read it without `mu`.
+  std::atomic<bool> moved{false};
   std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
 };
 
@@ -63,6 +71,10 @@ class SessionRegistry {
   void SetLearnt(const std::string& user, const UserState& u);
   std::map<std::string, UserState> AllLearnt() const;
   void SetAllLearnt(std::map<std::string, UserState> users);
+  // What users learnt since the last call (for the store), and a way to put
+  // it back when the store did not take it.
+  std::map<std::string, UserState> TakeChangedLearnt();
+  void MarkLearntChanged(const std::map<std::string, UserState>& users);
 
  private:
   const int max_sessions_, max_per_user_;
@@ -72,6 +84,7 @@ class SessionRegistry {
   std::map<std::pair<std::string, std::string>, std::shared_ptr<Session>> sessions_;
   std::map<std::string, int> per_user_;
   std::map<std::string, UserState> learnt_;
+  std::set<std::string> learnt_changed_;
 };
 
 }  // namespace headway::server

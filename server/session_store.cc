@@ -139,7 +139,9 @@ absl::Status ParseLegacySession(const std::string& bytes, SessionRecord* rec) {
   return absl::OkStatus();
 }
 
-absl::Status ParseSession(const std::string& bytes, SessionRecord* rec) {
+}  // namespace
+
+absl::Status DecodeSession(const std::string& bytes, SessionRecord* rec) {
   if (absl::StartsWith(bytes, "HWSESS")) return ParseLegacySession(bytes, rec);
   v1::SessionFile f;
   if (!f.ParseFromString(bytes)) return absl::DataLossError("not a session file, or truncated");
@@ -159,11 +161,41 @@ absl::Status ParseSession(const std::string& bytes, SessionRecord* rec) {
   return absl::OkStatus();
 }
 
-}  // namespace
+std::string EncodeSession(const SessionRecord& rec) {
+  v1::SessionFile f;
+  f.set_format_version(kSessionFileVersion);
+  f.set_session_id(rec.id);
+  f.set_user(rec.user);
+  f.set_map_id(rec.map_id);
+  f.set_last_acked_seq(rec.last_acked_seq);
+  f.set_samples(rec.samples);
+  f.set_pipeline(rec.pipeline);
+  for (const auto& [seq, updates] : rec.recent) {
+    v1::RecentBatch* b = f.add_recent();
+    b->set_seq(seq);
+    for (const PositionEstimate& e : updates) {
+      v1::TrackResponse r;
+      api::ToProto(e, r.mutable_update());
+      b->add_updates(r.SerializeAsString());
+    }
+  }
+  return f.SerializeAsString();
+}
 
-std::string FileSessionStore::PathFor(const std::string& user, const std::string& id) const {
-  // A digest: every (user, id) the server accepts has a short, safe name,
-  // and two users' ids never share one.
+std::string EncodeUserState(const UserState& u) {
+  StateWriter w;
+  w.Put(u);
+  return w.bytes();
+}
+
+absl::Status DecodeUserState(const std::string& bytes, UserState* u) {
+  StateReader r(bytes);
+  r.Get(u);
+  if (r.failed() || !r.at_end()) return absl::DataLossError("user state: corrupt or truncated");
+  return absl::OkStatus();
+}
+
+std::string SessionDigest(const std::string& user, const std::string& id) {
   const std::string key = absl::StrCat(user, std::string(1, '\0'), id);
   unsigned char digest[EVP_MAX_MD_SIZE];
   unsigned int n = 0;
@@ -171,36 +203,39 @@ std::string FileSessionStore::PathFor(const std::string& user, const std::string
   std::string name;
   for (unsigned int i = 0; i < n; ++i)
     absl::StrAppend(&name, absl::Hex(digest[i], absl::kZeroPad2));
-  return (std::filesystem::path(dir_) / (name + ".session")).string();
+  return name;
+}
+
+absl::StatusOr<std::string> SessionStore::Acquire(const std::string&, const std::string&) {
+  return absl::UnimplementedError("not a shared store");
+}
+std::vector<absl::Status> SessionStore::Renew(const std::vector<LeaseKey>& leases) {
+  return std::vector<absl::Status>(leases.size(), absl::UnimplementedError("not a shared store"));
+}
+absl::Status SessionStore::Release(const std::string&, const std::string&, const std::string&) {
+  return absl::UnimplementedError("not a shared store");
+}
+absl::StatusOr<SessionRecord> SessionStore::Load(const std::string&, const std::string&) {
+  return absl::UnimplementedError("not a shared store");
+}
+absl::StatusOr<UserState> SessionStore::LoadUser(const std::string&) {
+  return absl::UnimplementedError("not a shared store");
+}
+
+std::string FileSessionStore::PathFor(const std::string& user, const std::string& id) const {
+  return (std::filesystem::path(dir_) / (SessionDigest(user, id) + ".session")).string();
 }
 
 std::vector<absl::Status> FileSessionStore::Save(const std::vector<SessionRecord>& records) {
   std::vector<std::pair<std::string, std::string>> files;
   files.reserve(records.size());
-  for (const SessionRecord& rec : records) {
-    v1::SessionFile f;
-    f.set_format_version(kSessionFileVersion);
-    f.set_session_id(rec.id);
-    f.set_user(rec.user);
-    f.set_map_id(rec.map_id);
-    f.set_last_acked_seq(rec.last_acked_seq);
-    f.set_samples(rec.samples);
-    f.set_pipeline(rec.pipeline);
-    for (const auto& [seq, updates] : rec.recent) {
-      v1::RecentBatch* b = f.add_recent();
-      b->set_seq(seq);
-      for (const PositionEstimate& e : updates) {
-        v1::TrackResponse r;
-        api::ToProto(e, r.mutable_update());
-        b->add_updates(r.SerializeAsString());
-      }
-    }
-    files.emplace_back(PathFor(rec.user, rec.id), f.SerializeAsString());
-  }
+  for (const SessionRecord& rec : records)
+    files.emplace_back(PathFor(rec.user, rec.id), EncodeSession(rec));
   return ReplaceFiles(dir_, files);
 }
 
-absl::Status FileSessionStore::Remove(const std::string& user, const std::string& id) {
+absl::Status FileSessionStore::Remove(const std::string& user, const std::string& id,
+                                      const std::string&) {
   const std::string path = PathFor(user, id);
   if (::unlink(path.c_str()) != 0 && errno != ENOENT) return absl::DataLossError(Errno(path));
   return absl::OkStatus();
@@ -226,7 +261,7 @@ std::vector<SessionRecord> FileSessionStore::LoadAll(
   for (const std::string& path : paths) {
     absl::StatusOr<std::string> bytes = io::ReadFileToString(path, kMaxSessionFileBytes);
     SessionRecord rec;
-    const absl::Status st = bytes.ok() ? ParseSession(*bytes, &rec) : bytes.status();
+    const absl::Status st = bytes.ok() ? DecodeSession(*bytes, &rec) : bytes.status();
     if (!st.ok()) {
       errors->emplace_back(path, std::string(st.message()));
       continue;
@@ -255,20 +290,33 @@ std::vector<SessionRecord> FileSessionStore::LoadAll(
 }
 
 absl::Status FileSessionStore::SaveUsers(const std::map<std::string, UserState>& users) {
+  if (!users_) {  // the file's users stay
+    absl::StatusOr<std::map<std::string, UserState>> stored = ReadUsers();
+    if (!stored.ok() && !absl::IsNotFound(stored.status())) return stored.status();
+    users_ = stored.ok() ? *std::move(stored) : std::map<std::string, UserState>{};
+  }
+  std::map<std::string, UserState> all = *users_;
+  for (const auto& [user, u] : users) all[user] = u;
   v1::UsersFile f;
   f.set_format_version(kUsersFileVersion);
-  for (const auto& [user, u] : users) {
+  for (const auto& [user, u] : all) {
     v1::UserEntry* e = f.add_users();
     e->set_user(user);
-    StateWriter w;
-    w.Put(u);
-    e->set_state(w.bytes());
+    e->set_state(EncodeUserState(u));
   }
   const std::string path = (std::filesystem::path(dir_) / "users.state").string();
-  return ReplaceFiles(dir_, {{path, f.SerializeAsString()}})[0];
+  absl::Status st = ReplaceFiles(dir_, {{path, f.SerializeAsString()}})[0];
+  if (st.ok()) users_ = std::move(all);
+  return st;
 }
 
 absl::StatusOr<std::map<std::string, UserState>> FileSessionStore::LoadUsers() {
+  absl::StatusOr<std::map<std::string, UserState>> users = ReadUsers();
+  if (users.ok()) users_ = *users;
+  return users;
+}
+
+absl::StatusOr<std::map<std::string, UserState>> FileSessionStore::ReadUsers() const {
   const std::string path = (std::filesystem::path(dir_) / "users.state").string();
   absl::StatusOr<std::string> bytes = io::ReadFileToString(path, kMaxUsersFileBytes);
   if (!bytes.ok()) return bytes.status();
@@ -298,10 +346,9 @@ absl::StatusOr<std::map<std::string, UserState>> FileSessionStore::LoadUsers() {
     return corrupt(absl::StrCat("format_version ", f.format_version(),
                                 " is not one this build reads (", kUsersFileVersion, ")"));
   for (const v1::UserEntry& e : f.users()) {
-    StateReader r(e.state());
     UserState u;
-    r.Get(&u);
-    if (r.failed() || !r.at_end()) return corrupt(absl::StrCat("user '", e.user(), "': corrupt"));
+    if (!DecodeUserState(e.state(), &u).ok())
+      return corrupt(absl::StrCat("user '", e.user(), "': corrupt"));
     users[e.user()] = u;
   }
   return users;

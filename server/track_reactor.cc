@@ -48,6 +48,7 @@ void TrackReactor::OnReadDone(bool ok) {
     return;
   }
   service_->streams_.Touch(stream_);
+  read_at_ = std::chrono::steady_clock::now();  // one read at a time: no race
   service_->pool_.Post([this] {
     const grpc::Status st = Handle(request_);
     if (!st.ok()) {
@@ -141,6 +142,10 @@ grpc::Status TrackReactor::Handle(const v1::TrackRequest& req) {
 }
 
 grpc::Status TrackReactor::TakenOver() const {
+  if (session_->moved.load())
+    return grpc::Status(grpc::StatusCode::ABORTED,
+                        absl::StrCat("session '", Echo(session_->id),
+                                     "' moved to another replica; reconnect to resume it"));
   return grpc::Status(
       grpc::StatusCode::ABORTED,
       absl::StrCat("session '", Echo(session_->id), "' was taken over by a newer stream"));
@@ -201,6 +206,7 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
   if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
   std::vector<PositionEstimate> out;
+  const int64_t recoveries = p.stats().filter.recoveries;
   // In time order: a reading applies to the steps after it.
   size_t k = 0;
   for (size_t i = 0; i < samples.size() && !service_->options_.null_pipeline; ++i) {
@@ -214,7 +220,9 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   s.last_acked_seq = b.seq();
   s.last_activity = std::chrono::steady_clock::now();
   service_->stats_.RecordBatch(std::chrono::duration<double>(s.last_activity - started).count(),
+                               std::chrono::duration<double>(s.last_activity - read_at_).count(),
                                samples.size(), out.size());
+  service_->stats_.RecordRecoveries(p.stats().filter.recoveries - recoveries);
   Ack(b.seq(), out);
   s.recent.emplace_back(b.seq(), std::move(out));
   if (s.recent.size() > Session::kRecentBatches) s.recent.pop_front();

@@ -4,6 +4,7 @@
 #ifndef HEADWAY_SERVER_TRACK_REACTOR_H_
 #define HEADWAY_SERVER_TRACK_REACTOR_H_
 
+#include <chrono>
 #include <cstdint>
 #include <deque>
 #include <memory>
@@ -65,6 +66,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::TrackRequest, v1::
   std::string user_;
   uint64_t stream_ = 0;  // in the service's StreamTable; 0: refused
   v1::TrackRequest request_;
+  std::chrono::steady_clock::time_point read_at_;  // when request_ arrived
   std::shared_ptr<Session> session_;
   bool closing_ = false, got_close_ = false;
   bool updates_in_ack_ = false;  // OpenSession.updates_in_ack

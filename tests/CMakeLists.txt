@@ -68,6 +68,11 @@ headway_test(hostile_clients_test server/hostile_clients_test.cc)
 target_link_libraries(hostile_clients_test PRIVATE headway_server headway_client)
 headway_test(session_store_test server/session_store_test.cc)
 target_link_libraries(session_store_test PRIVATE headway_server)
+# The shared store against a real redis-server the tests start on loopback.
+headway_test(redis_store_test server/redis_store_test.cc)
+target_link_libraries(redis_store_test PRIVATE headway_server)
+headway_test(replicas_test server/replicas_test.cc)
+target_link_libraries(replicas_test PRIVATE headway_server headway_client)
 headway_test(server_util_test server/server_util_test.cc)
 target_link_libraries(server_util_test PRIVATE headway_server)
 

@@ -76,8 +76,8 @@ TEST(FileSessionStoreTest, RoundTripsUnderDistinctNamesPerUser) {
     }
   }
   EXPECT_EQ(found, 1);
-  ASSERT_TRUE(store.Remove("bob", "s1").ok());
-  ASSERT_TRUE(store.Remove("bob", "s1").ok());  // gone already: fine
+  ASSERT_TRUE(store.Remove("bob", "s1", "").ok());
+  ASSERT_TRUE(store.Remove("bob", "s1", "").ok());  // gone already: fine
   EXPECT_EQ(store.LoadAll(&errors).size(), 2u);
 }
 

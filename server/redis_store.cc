@@ -1,0 +1,414 @@
+#include "server/redis_store.h"
+
+#include <hiredis/hiredis.h>
+
+#include <cmath>
+#include <utility>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+
+namespace headway::server {
+namespace {
+
+// KEYS: lease, fence, want. ARGV: replica, ttl ms. Returns {1, lease} when
+// taken, {0, holder} when another replica holds it (which is then asked to
+// hand it over). A lease of this same replica is a leftover (the service
+// asks only for sessions it does not hold): taken afresh.
+constexpr char kAcquire[] = R"lua(
+local cur = redis.call('GET', KEYS[1])
+if cur and string.sub(cur, 1, #ARGV[1] + 1) ~= ARGV[1] .. ' ' then
+  redis.call('SET', KEYS[3], ARGV[1], 'PX', ARGV[2])
+  return {0, cur}
+end
+local v = ARGV[1] .. ' ' .. redis.call('INCR', KEYS[2])
+redis.call('SET', KEYS[1], v, 'PX', ARGV[2])
+redis.call('DEL', KEYS[3])
+return {1, v}
+)lua";
+
+// Holds the lease or takes it back, in KEYS[1] (lease) and KEYS[2] (fence)
+// with ARGV[1] (lease), ARGV[2] (ttl ms), ARGV[3] (fence): a lease that
+// expired while the store was out of reach is the holder's again if nobody
+// acquired it since (the fence has not moved, or the store lost it along
+// with everything else). False when another replica has it.
+constexpr char kHoldLua[] = R"lua(
+local function hold()
+  local cur = redis.call('GET', KEYS[1])
+  if cur == ARGV[1] then
+    redis.call('PEXPIRE', KEYS[1], ARGV[2])
+    return true
+  end
+  if cur then return false end
+  local f = redis.call('GET', KEYS[2])
+  if f and f ~= ARGV[3] then return false end
+  redis.call('SET', KEYS[2], ARGV[3])
+  redis.call('SET', KEYS[1], ARGV[1], 'PX', ARGV[2])
+  return true
+end
+)lua";
+
+// KEYS: lease, fence, want. ARGV: lease, ttl ms, fence. 1 renewed, 2
+// renewed but wanted elsewhere, 0 lost.
+constexpr char kRenewBody[] = R"lua(
+if not hold() then return 0 end
+if redis.call('EXISTS', KEYS[3]) == 1 then return 2 end
+return 1
+)lua";
+
+// KEYS: lease, fence, session. ARGV: lease, ttl ms, fence, bytes, session
+// ttl ms (0: none). 1 written, 0 the lease is another replica's.
+constexpr char kSaveBody[] = R"lua(
+if not hold() then return 0 end
+if ARGV[5] == '0' then
+  redis.call('SET', KEYS[3], ARGV[4])
+else
+  redis.call('SET', KEYS[3], ARGV[4], 'PX', ARGV[5])
+end
+return 1
+)lua";
+
+// KEYS: lease, session. ARGV: lease. Deletes the session (the lease is
+// released apart) unless another replica holds it now; a lease that expired
+// untaken (the store was down when the session ended) is no one's.
+constexpr char kRemove[] = R"lua(
+local cur = redis.call('GET', KEYS[1])
+if cur and cur ~= ARGV[1] then return 0 end
+redis.call('DEL', KEYS[2])
+return 1
+)lua";
+
+// KEYS: lease. ARGV: lease.
+constexpr char kRelease[] = R"lua(
+if redis.call('GET', KEYS[1]) == ARGV[1] then redis.call('DEL', KEYS[1]) end
+return 1
+)lua";
+
+std::string Key(const char* kind, const std::string& digest) {
+  return absl::StrCat("headway:", kind, ":", digest);
+}
+
+int64_t Ms(double s) { return static_cast<int64_t>(std::llround(s * 1000)); }
+
+timeval Timeval(double s) {
+  timeval tv;
+  tv.tv_sec = static_cast<time_t>(s);
+  tv.tv_usec = static_cast<suseconds_t>((s - static_cast<double>(tv.tv_sec)) * 1e6);
+  return tv;
+}
+
+// The fencing counter in a lease value "<replica> <fence>".
+std::string FenceOf(const std::string& lease) { return lease.substr(lease.rfind(' ') + 1); }
+
+absl::Status LostLease(const std::string& what) {
+  return absl::FailedPreconditionError(
+      absl::StrCat(what, ": the session's lease is no longer this replica's"));
+}
+
+}  // namespace
+
+struct RedisSessionStore::Reply {
+  int type = 0;  // REDIS_REPLY_*
+  std::string str;
+  long long integer = 0;
+  std::vector<Reply> elements;
+
+  static Reply From(const redisReply* r) {
+    Reply out;
+    out.type = r->type;
+    if (r->str != nullptr) out.str.assign(r->str, r->len);
+    out.integer = r->integer;
+    for (size_t i = 0; i < r->elements; ++i) out.elements.push_back(From(r->element[i]));
+    return out;
+  }
+  absl::Status AsError() const {
+    return type == REDIS_REPLY_ERROR ? absl::InternalError(absl::StrCat("redis: ", str))
+                                     : absl::OkStatus();
+  }
+};
+
+class RedisSessionStore::Connection {
+ public:
+  explicit Connection(redisContext* c) : c_(c) {}
+  ~Connection() { redisFree(c_); }
+  redisContext* get() { return c_; }
+
+ private:
+  redisContext* c_;
+};
+
+bool RedisStoreOptions::IsValid(std::string* error) const {
+  auto bad = [error](const std::string& m) {
+    *error = m;
+    return false;
+  };
+  if (host.empty()) return bad("store: no host");
+  if (port < 1 || port > 65535) return bad(absl::StrCat("store: port ", port, " is not 1-65535"));
+  if (db < 0 || db > 1000000) return bad(absl::StrCat("store: database ", db, " is not >= 0"));
+  if (replica.empty() || replica.find(' ') != std::string::npos || replica.size() > 200)
+    return bad("replica_id: must be 1-200 characters without spaces");
+  if (!(lease_ttl_s >= 1 && lease_ttl_s <= 3600))
+    return bad(absl::StrCat("lease_ttl_s: must be in [1, 3600] seconds, got ", lease_ttl_s));
+  if (!(timeout_s > 0 && timeout_s <= 60))
+    return bad(absl::StrCat("store_timeout_s: must be in (0, 60] seconds, got ", timeout_s));
+  if (!(session_ttl_s >= 0 && std::isfinite(session_ttl_s)))
+    return bad(absl::StrCat("session ttl: must be >= 0 seconds, got ", session_ttl_s));
+  return true;
+}
+
+absl::Status ParseRedisUrl(const std::string& url, RedisStoreOptions* o) {
+  const std::string kScheme = "redis://";
+  auto bad = [&url](absl::string_view why) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("store: '", url, "' ", why, " (expected redis://HOST:PORT[/DB])"));
+  };
+  if (url.rfind(kScheme, 0) != 0) return bad("is not a redis:// address");
+  std::string rest = url.substr(kScheme.size());
+  o->db = 0;
+  if (const size_t slash = rest.find('/'); slash != std::string::npos) {
+    if (!absl::SimpleAtoi(rest.substr(slash + 1), &o->db) || o->db < 0)
+      return bad("has a database that is not a number >= 0");
+    rest.resize(slash);
+  }
+  const size_t colon = rest.rfind(':');
+  if (colon == std::string::npos || colon == 0) return bad("has no HOST:PORT");
+  o->host = rest.substr(0, colon);
+  if (!absl::SimpleAtoi(rest.substr(colon + 1), &o->port) || o->port < 1 || o->port > 65535)
+    return bad("has a port that is not 1-65535");
+  return absl::OkStatus();
+}
+
+RedisSessionStore::RedisSessionStore(RedisStoreOptions options) : options_(std::move(options)) {}
+RedisSessionStore::~RedisSessionStore() = default;
+
+std::unique_ptr<RedisSessionStore::Connection> RedisSessionStore::Borrow(absl::Status* error) {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (!idle_.empty()) {
+      std::unique_ptr<Connection> c = std::move(idle_.back());
+      idle_.pop_back();
+      return c;
+    }
+    if (std::chrono::steady_clock::now() < down_until_) {
+      *error = down_error_;
+      return nullptr;
+    }
+  }
+  const timeval tv = Timeval(options_.timeout_s);
+  redisContext* raw = redisConnectWithTimeout(options_.host.c_str(), options_.port, tv);
+  std::unique_ptr<Connection> c;
+  absl::Status st;
+  if (raw == nullptr) {
+    st = absl::UnavailableError("redis: cannot allocate a connection");
+  } else {
+    c = std::make_unique<Connection>(raw);
+    if (raw->err != 0) {
+      st = absl::UnavailableError(
+          absl::StrCat("redis ", options_.host, ":", options_.port, ": ", raw->errstr));
+    } else if (redisSetTimeout(raw, tv) != REDIS_OK) {
+      st = absl::UnavailableError("redis: cannot set the timeout");
+    } else if (options_.db != 0) {
+      const std::string db = absl::StrCat(options_.db);
+      const char* argv[] = {"SELECT", db.c_str()};
+      const size_t len[] = {6, db.size()};
+      auto* r = static_cast<redisReply*>(redisCommandArgv(raw, 2, argv, len));
+      if (r == nullptr || r->type == REDIS_REPLY_ERROR)
+        st = absl::UnavailableError(
+            absl::StrCat("redis: SELECT ", db, ": ", r != nullptr ? r->str : raw->errstr));
+      if (r != nullptr) freeReplyObject(r);
+    }
+  }
+  if (!st.ok()) {
+    std::lock_guard<std::mutex> lock(mu_);
+    down_until_ = std::chrono::steady_clock::now() + std::chrono::milliseconds(500);
+    down_error_ = st;
+    *error = st;
+    return nullptr;
+  }
+  return c;
+}
+
+void RedisSessionStore::Return(std::unique_ptr<Connection> c) {
+  std::lock_guard<std::mutex> lock(mu_);
+  idle_.push_back(std::move(c));
+}
+
+absl::StatusOr<std::vector<RedisSessionStore::Reply>> RedisSessionStore::Run(
+    const std::vector<std::vector<std::string>>& commands) {
+  const auto started = std::chrono::steady_clock::now();
+  absl::Status error;
+  std::vector<Reply> replies;
+  if (std::unique_ptr<Connection> c = Borrow(&error)) {
+    std::vector<const char*> argv;
+    std::vector<size_t> len;
+    for (const std::vector<std::string>& cmd : commands) {
+      argv.clear();
+      len.clear();
+      for (const std::string& a : cmd) {
+        argv.push_back(a.data());
+        len.push_back(a.size());
+      }
+      redisAppendCommandArgv(c->get(), static_cast<int>(argv.size()), argv.data(), len.data());
+    }
+    for (size_t i = 0; i < commands.size() && error.ok(); ++i) {
+      void* raw = nullptr;
+      if (redisGetReply(c->get(), &raw) != REDIS_OK || raw == nullptr) {
+        error = absl::UnavailableError(absl::StrCat("redis: ", c->get()->errstr));
+        break;
+      }
+      replies.push_back(Reply::From(static_cast<redisReply*>(raw)));
+      freeReplyObject(raw);
+    }
+    if (error.ok()) Return(std::move(c));  // a broken connection is dropped
+  }
+  ++counters_.calls;
+  if (!error.ok()) ++counters_.errors;
+  counters_.latency.Record(
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
+  if (!error.ok()) return error;
+  return replies;
+}
+
+absl::Status RedisSessionStore::Ping() {
+  absl::StatusOr<std::vector<Reply>> r = Run({{"PING"}});
+  return r.ok() ? (*r)[0].AsError() : r.status();
+}
+
+std::vector<absl::Status> RedisSessionStore::Save(const std::vector<SessionRecord>& records) {
+  std::vector<absl::Status> out(records.size());
+  if (records.empty()) return out;
+  std::vector<std::vector<std::string>> commands;
+  commands.reserve(records.size());
+  const std::string ttl = absl::StrCat(Ms(options_.session_ttl_s));
+  const std::string lease_ttl = absl::StrCat(Ms(options_.lease_ttl_s));
+  for (const SessionRecord& r : records) {
+    const std::string d = SessionDigest(r.user, r.id);
+    commands.push_back({"EVAL", absl::StrCat(kHoldLua, kSaveBody), "3", Key("lease", d),
+                        Key("fence", d), Key("session", d), r.lease, lease_ttl, FenceOf(r.lease),
+                        EncodeSession(r), ttl});
+  }
+  absl::StatusOr<std::vector<Reply>> replies = Run(commands);
+  for (size_t i = 0; i < records.size(); ++i) {
+    if (!replies.ok()) {
+      out[i] = replies.status();
+    } else if (absl::Status st = (*replies)[i].AsError(); !st.ok()) {
+      out[i] = st;
+    } else if ((*replies)[i].integer != 1) {
+      out[i] = LostLease(absl::StrCat("session '", records[i].id, "'"));
+    }
+  }
+  return out;
+}
+
+absl::Status RedisSessionStore::Remove(const std::string& user, const std::string& id,
+                                       const std::string& lease) {
+  const std::string d = SessionDigest(user, id);
+  absl::StatusOr<std::vector<Reply>> r =
+      Run({{"EVAL", kRemove, "2", Key("lease", d), Key("session", d), lease}});
+  if (!r.ok()) return r.status();
+  if (absl::Status st = (*r)[0].AsError(); !st.ok()) return st;
+  return (*r)[0].integer == 1 ? absl::OkStatus()
+                              : LostLease(absl::StrCat("removing session '", id, "'"));
+}
+
+absl::Status RedisSessionStore::SaveUsers(const std::map<std::string, UserState>& users) {
+  if (users.empty()) return absl::OkStatus();
+  std::vector<std::vector<std::string>> commands;
+  for (const auto& [user, u] : users)
+    commands.push_back({"SET", Key("user", user), EncodeUserState(u)});
+  absl::StatusOr<std::vector<Reply>> r = Run(commands);
+  if (!r.ok()) return r.status();
+  for (const Reply& reply : *r)
+    if (absl::Status st = reply.AsError(); !st.ok()) return st;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::string> RedisSessionStore::Acquire(const std::string& user,
+                                                       const std::string& id) {
+  const std::string d = SessionDigest(user, id);
+  absl::StatusOr<std::vector<Reply>> r =
+      Run({{"EVAL", kAcquire, "3", Key("lease", d), Key("fence", d), Key("want", d),
+            options_.replica, absl::StrCat(Ms(options_.lease_ttl_s))}});
+  if (!r.ok()) return r.status();
+  const Reply& reply = (*r)[0];
+  if (absl::Status st = reply.AsError(); !st.ok()) return st;
+  if (reply.elements.size() != 2) return absl::InternalError("redis: unexpected acquire reply");
+  if (reply.elements[0].integer != 1) {
+    const std::string& holder = reply.elements[1].str;
+    return absl::AbortedError(absl::StrCat("session '", id, "' is held by replica ",
+                                           holder.substr(0, holder.rfind(' ')),
+                                           ", which was asked to hand it over; retry in a moment"));
+  }
+  ++counters_.leases_acquired;
+  return reply.elements[1].str;
+}
+
+std::vector<absl::Status> RedisSessionStore::Renew(const std::vector<LeaseKey>& leases) {
+  std::vector<absl::Status> out(leases.size());
+  if (leases.empty()) return out;
+  std::vector<std::vector<std::string>> commands;
+  commands.reserve(leases.size());
+  const std::string ttl = absl::StrCat(Ms(options_.lease_ttl_s));
+  for (const LeaseKey& l : leases) {
+    const std::string d = SessionDigest(l.user, l.id);
+    commands.push_back({"EVAL", absl::StrCat(kHoldLua, kRenewBody), "3", Key("lease", d),
+                        Key("fence", d), Key("want", d), l.lease, ttl, FenceOf(l.lease)});
+  }
+  absl::StatusOr<std::vector<Reply>> replies = Run(commands);
+  for (size_t i = 0; i < leases.size(); ++i) {
+    if (!replies.ok()) {
+      out[i] = replies.status();
+    } else if (absl::Status st = (*replies)[i].AsError(); !st.ok()) {
+      out[i] = st;
+    } else if ((*replies)[i].integer == 0) {
+      out[i] = LostLease(absl::StrCat("session '", leases[i].id, "'"));
+    } else if ((*replies)[i].integer == 2) {
+      out[i] = absl::AbortedError(
+          absl::StrCat("session '", leases[i].id, "' is wanted by another replica"));
+    }
+  }
+  return out;
+}
+
+absl::Status RedisSessionStore::Release(const std::string& user, const std::string& id,
+                                        const std::string& lease) {
+  absl::StatusOr<std::vector<Reply>> r =
+      Run({{"EVAL", kRelease, "1", Key("lease", SessionDigest(user, id)), lease}});
+  if (!r.ok()) return r.status();
+  return (*r)[0].AsError();
+}
+
+absl::StatusOr<SessionRecord> RedisSessionStore::Load(const std::string& user,
+                                                      const std::string& id) {
+  const std::string key = Key("session", SessionDigest(user, id));
+  absl::StatusOr<std::vector<Reply>> r = Run({{"GET", key}});
+  if (!r.ok()) return r.status();
+  const Reply& reply = (*r)[0];
+  if (absl::Status st = reply.AsError(); !st.ok()) return st;
+  if (reply.type == REDIS_REPLY_NIL) return absl::NotFoundError(absl::StrCat("no ", key));
+  if (reply.str.size() > kMaxValueBytes)
+    return absl::DataLossError(
+        absl::StrCat(key, ": ", reply.str.size(), " bytes, more than any session writes"));
+  SessionRecord rec;
+  if (absl::Status st = DecodeSession(reply.str, &rec); !st.ok())
+    return absl::DataLossError(absl::StrCat(key, ": ", st.message()));
+  if (rec.user != user || rec.id != id)
+    return absl::DataLossError(absl::StrCat(key, ": holds another session"));
+  return rec;
+}
+
+absl::StatusOr<UserState> RedisSessionStore::LoadUser(const std::string& user) {
+  const std::string key = Key("user", user);
+  absl::StatusOr<std::vector<Reply>> r = Run({{"GET", key}});
+  if (!r.ok()) return r.status();
+  const Reply& reply = (*r)[0];
+  if (absl::Status st = reply.AsError(); !st.ok()) return st;
+  if (reply.type == REDIS_REPLY_NIL) return absl::NotFoundError(absl::StrCat("no ", key));
+  UserState u;
+  if (absl::Status st = DecodeUserState(reply.str, &u); !st.ok())
+    return absl::DataLossError(absl::StrCat(key, ": ", st.message()));
+  return u;
+}
+
+}  // namespace headway::server

@@ -1,0 +1,231 @@
+// Several replicas on one Redis store, each a real Positioning service on a
+// real gRPC server on loopback, with the real replay client: a crashed
+// replica's session resumes on another with the uninterrupted track, a
+// replica hands a session over when another asks for it, and a store outage
+// stops durability, not positioning.
+#include <atomic>
+#include <thread>
+
+#include "tests/server/redis_fixture.h"
+#include "tests/server/service_fixture.h"
+#include "tests/test_util.h"
+
+namespace headway::server {
+namespace {
+
+struct Replica {
+  std::unique_ptr<PositioningService> service;
+  std::unique_ptr<grpc::Server> server;
+  int port = 0;
+
+  std::shared_ptr<grpc::Channel> Channel() const {
+    return grpc::CreateChannel(absl::StrCat("127.0.0.1:", port),
+                               grpc::InsecureChannelCredentials());
+  }
+  // kill -9 as far as the store can tell: no last snapshot, no lease
+  // released; the streams die.
+  void Crash() {
+    server->Shutdown(std::chrono::system_clock::now());
+    server.reset();
+    service.reset();
+  }
+};
+
+class ReplicasTest : public PositioningServiceTest {
+ protected:
+  void SetUp() override {
+    redis_ = std::make_unique<testing::RedisServer>(testing::ScratchDir(), /*persistent=*/true);
+    ASSERT_TRUE(redis_->Start());
+  }
+  void TearDown() override {}
+
+  RedisStoreOptions StoreOptions(const std::string& name) const {
+    RedisStoreOptions r;
+    r.port = redis_->port();
+    r.replica = name;
+    r.lease_ttl_s = 1;
+    r.timeout_s = 0.5;
+    return r;
+  }
+  std::unique_ptr<Replica> StartReplica(const std::string& name) {
+    ServiceOptions o;
+    o.tokens = {{"tok-alice", "alice"}};
+    o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
+    o.redis = StoreOptions(name);
+    o.snapshot_interval_s = 1;
+    std::map<std::string, std::unique_ptr<ServedMap>> maps;
+    maps["office"] = std::make_unique<ServedMap>(sim::OfficeFloorMap());
+    auto r = std::make_unique<Replica>();
+    r->service = std::make_unique<PositioningService>(o, std::move(maps), modes_);
+    EXPECT_TRUE(r->service->LoadAll().ok());
+    grpc::ServerBuilder b;
+    b.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &r->port);
+    b.RegisterService(r->service.get());
+    r->server = b.BuildAndStart();
+    EXPECT_TRUE(r->server && r->port > 0);
+    return r;
+  }
+  // What the store holds of alice's session `id`.
+  absl::StatusOr<SessionRecord> Stored(const std::string& id) const {
+    RedisSessionStore probe(StoreOptions("probe"));
+    return probe.Load("alice", id);
+  }
+
+  std::unique_ptr<testing::RedisServer> redis_;
+};
+
+TEST_F(ReplicasTest, ACrashedReplicasSessionResumesOnAnotherWithTheUninterruptedTrack) {
+  std::unique_ptr<Replica> a = StartReplica("a"), b = StartReplica("b");
+  std::atomic<bool> a_down{false}, crash_started{false};
+  std::thread crash;
+  client::ReplayOptions o = Options("walk-f");
+  o.speed = 25;  // 6 s of walk: snapshots every second, the crash in between
+  o.on_update = [&](const PositionEstimate& e) {
+    if (e.step >= 80 && !crash_started.exchange(true))
+      crash = std::thread([&] {
+        a->Crash();
+        a_down = true;
+      });
+  };
+  // The balancer's part: a's clients go to b once a is gone.
+  absl::StatusOr<client::ReplayResult> r =
+      client::Replay([&] { return a_down ? b->Channel() : a->Channel(); }, walk_->events, o);
+  if (crash.joinable()) crash.join();
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_TRUE(crash_started);
+  EXPECT_GE(r->reconnects, 1);
+  // b resumed from a's last snapshot (taken every second); the client
+  // resent what came after it.
+  EXPECT_GT(r->resumed_after_seq, 0u);
+  std::printf("resent after the crash: %lld batches of %lld\n",
+              static_cast<long long>(r->resent_batches), static_cast<long long>(r->batches));
+  ExpectSameTracks(r->track, Reference());
+}
+
+TEST_F(ReplicasTest, AReplicaHandsASessionOverWhenAnotherAsksAndItsStreamIsToldWhy) {
+  std::unique_ptr<Replica> a = StartReplica("a"), b = StartReplica("b");
+  const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
+  // A phone on a: open and ten batches, every update read.
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  auto stub = v1::Positioning::NewStub(a->Channel());
+  std::unique_ptr<Stream> stream = stub->Track(&ctx);
+  ASSERT_TRUE(stream->Write(OpenMsg("walk-h")));
+  v1::TrackResponse resp;
+  ASSERT_TRUE(stream->Read(&resp) && resp.has_opened());
+  std::vector<PositionEstimate> seen;
+  size_t i = 0;
+  for (; i < msgs.requests.size() && msgs.seq_before[i] <= 10; ++i) {
+    ASSERT_TRUE(stream->Write(msgs.requests[i]));
+    if (!msgs.requests[i].has_imu()) continue;
+    do {
+      ASSERT_TRUE(stream->Read(&resp));
+      if (resp.has_update()) seen.push_back(api::FromProto(resp.update()));
+    } while (!resp.has_ack());
+  }
+  // The same session opened through b (the phone's new connection landed
+  // there): b is refused until a has handed it over, then resumes it.
+  absl::StatusOr<client::ReplayResult> r =
+      client::Replay([&] { return b->Channel(); }, walk_->events, Options("walk-h"));
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_GE(r->reconnects, 1);
+  EXPECT_EQ(r->resumed_after_seq, 10u);  // from a's hand-over snapshot, not anew
+  for (const PositionEstimate& e : r->track)
+    if (e.step > seen.back().step) seen.push_back(e);
+  ExpectSameTracks(seen, Reference());
+  // a's stream refuses what it still sends, and says why.
+  ASSERT_TRUE(stream->Write(msgs.requests[i]));
+  while (stream->Read(&resp)) {
+  }
+  const grpc::Status st = stream->Finish();
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::ABORTED) << st.error_message();
+  EXPECT_NE(st.error_message().find("moved to another replica"), std::string::npos)
+      << st.error_message();
+}
+
+TEST_F(ReplicasTest, AGracefulDrainHandsSessionsOverWithoutALeaseWait) {
+  std::unique_ptr<Replica> a = StartReplica("a"), b = StartReplica("b");
+  client::ReplayOptions o = Options("walk-d");
+  o.vanish_after_batches = 60;
+  absl::StatusOr<client::ReplayResult> first =
+      client::Replay([&] { return a->Channel(); }, walk_->events, o);
+  ASSERT_TRUE(first.ok()) << first.status();
+  // SIGTERM: stop serving, snapshot, release the leases.
+  a->server->Shutdown();
+  ASSERT_TRUE(a->service->SaveAll().ok());
+  a->service->ReleaseLeases();
+  client::ReplayOptions rest_o = Options("walk-d");
+  rest_o.max_reconnects = 0;  // no retry: the lease must be free at once
+  absl::StatusOr<client::ReplayResult> rest =
+      client::Replay([&] { return b->Channel(); }, walk_->events, rest_o);
+  ASSERT_TRUE(rest.ok()) << rest.status();
+  EXPECT_EQ(rest->resent_batches, 0);
+  EXPECT_EQ(rest->resumed_after_seq, 60u);
+  std::vector<PositionEstimate> all = first->track;
+  for (const PositionEstimate& e : rest->track)
+    if (e.step > all.back().step) all.push_back(e);
+  ExpectSameTracks(all, Reference());
+  // Closed on b: nothing of it is left in the store.
+  EXPECT_TRUE(absl::IsNotFound(Stored("walk-d").status()));
+}
+
+TEST_F(ReplicasTest, AStoreOutageStopsDurabilityNotPositioning) {
+  std::unique_ptr<Replica> a = StartReplica("a");
+  client::ReplayOptions o = Options("walk-o");
+  o.vanish_after_batches = 50;
+  absl::StatusOr<client::ReplayResult> first =
+      client::Replay([&] { return a->Channel(); }, walk_->events, o);
+  ASSERT_TRUE(first.ok()) << first.status();
+  client::ReplayOptions short_o = Options("walk-e");
+  short_o.vanish_after_batches = 10;
+  ASSERT_TRUE(client::Replay([&] { return a->Channel(); }, walk_->events, short_o).ok());
+  ASSERT_TRUE(a->service->SaveAll().ok());
+  ASSERT_EQ(Stored("walk-o")->last_acked_seq, 50u);
+  EXPECT_TRUE(a->service->StoreHealthy());
+
+  redis_->Stop();
+  // The session goes on from memory.
+  client::ReplayOptions mid_o = Options("walk-o");
+  mid_o.vanish_after_batches = 120;
+  absl::StatusOr<client::ReplayResult> mid =
+      client::Replay([&] { return a->Channel(); }, walk_->events, mid_o);
+  ASSERT_TRUE(mid.ok()) << mid.status();
+  EXPECT_EQ(mid->track.front().step, first->track.back().step + 1);
+  EXPECT_FALSE(a->service->SaveAll().ok());
+  EXPECT_FALSE(a->service->StoreHealthy());
+  // A session this replica does not hold cannot be fenced: refused, clearly.
+  client::ReplayOptions new_o = Options("walk-new");
+  new_o.max_reconnects = 0;
+  absl::StatusOr<client::ReplayResult> refused =
+      client::Replay([&] { return a->Channel(); }, walk_->events, new_o);
+  EXPECT_TRUE(absl::IsUnavailable(refused.status())) << refused.status();
+  EXPECT_NE(refused.status().message().find("redis"), std::string::npos) << refused.status();
+  // Ending a session while the store is down: its stored copy goes later.
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata("authorization", "Bearer tok-alice");
+    v1::EndSessionRequest req;
+    req.set_session_id("walk-e");
+    v1::SessionInfo info;
+    ASSERT_TRUE(v1::Positioning::NewStub(a->Channel())->EndSession(&ctx, req, &info).ok());
+  }
+
+  ASSERT_TRUE(redis_->Start());
+  for (int k = 0; k < 100 && !a->service->StoreHealthy(); ++k)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_TRUE(a->service->StoreHealthy());
+  ASSERT_TRUE(a->service->SaveAll().ok());
+  EXPECT_EQ(Stored("walk-o")->last_acked_seq, 120u);  // durability caught up
+  EXPECT_TRUE(absl::IsNotFound(Stored("walk-e").status()));
+  absl::StatusOr<client::ReplayResult> rest =
+      client::Replay([&] { return a->Channel(); }, walk_->events, Options("walk-o"));
+  ASSERT_TRUE(rest.ok()) << rest.status();
+  std::vector<PositionEstimate> all = first->track;
+  for (const auto* part : {&mid->track, &rest->track})
+    for (const PositionEstimate& e : *part)
+      if (e.step > all.back().step) all.push_back(e);
+  ExpectSameTracks(all, Reference());
+}
+
+}  // namespace
+}  // namespace headway::server
