@@ -1,6 +1,7 @@
 find_package(OpenSSL REQUIRED)  # SHA-256 for snapshot file names
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)  # the shared session store
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)  # --http_listen
 
 # headway_api: headway.v1 API messages <-> core types, for the server and
 # the clients.
@@ -12,6 +13,7 @@ headway_target_warnings(headway_api)
 # headway_server: the Positioning service (transport around core's Pipeline).
 add_library(headway_server STATIC
   auth.cc
+  http_listener.cc
   log.cc
   options_file.cc
   positioning_service.cc
@@ -24,7 +26,7 @@ add_library(headway_server STATIC
 )
 target_include_directories(headway_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(headway_server PUBLIC headway_api headway_core headway_grpc gRPC::grpc++
-  absl::strings absl::str_format absl::time OpenSSL::Crypto PkgConfig::HIREDIS)
+  absl::strings absl::str_format absl::time OpenSSL::Crypto PkgConfig::HIREDIS PkgConfig::HTTPLIB)
 headway_target_warnings(headway_server)
 
 add_executable(headwayd headwayd_main.cc)

@@ -25,6 +25,7 @@
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/grpcpp.h"
 #include "grpcpp/health_check_service_interface.h"
+#include "server/http_listener.h"
 #include "server/log.h"
 #include "server/options_file.h"
 #include "server/positioning_service.h"
@@ -62,11 +63,15 @@ ABSL_FLAG(std::string, store, "",
           "Redis, shared by several replicas (one replica holds a session at a time, under a "
           "lease); instead of --state_dir");
 ABSL_FLAG(std::string, replica_id, "",
-          "this replica's name in session leases (default: HOSTNAME-PID, unique per process)");
+          "this replica's name in session leases, logs and metrics (default: HOSTNAME-PID, "
+          "unique per process)");
 ABSL_FLAG(double, lease_ttl_s, 10,
           "with --store: a session lease lasts this long unrenewed, so a dead replica's "
           "sessions move after at most this long");
 ABSL_FLAG(double, store_timeout_s, 1, "with --store: connect and command timeout, seconds");
+ABSL_FLAG(std::string, http_listen, "",
+          "HOST:PORT for an HTTP listener serving /metrics (Prometheus text format); "
+          "unauthenticated: bind it where only monitoring reaches. Empty: none");
 ABSL_FLAG(double, snapshot_interval_s, 30,
           "seconds between periodic session snapshots; 0 = only on SIGTERM");
 ABSL_FLAG(double, idle_timeout_s, 3600,
@@ -251,16 +256,17 @@ int main(int argc, char** argv) {
   };
   if (std::string error; !transport.IsValid(&error)) return Fail(2, with_origin(error));
   options.state_dir = absl::GetFlag(FLAGS_state_dir);
+  std::string replica = absl::GetFlag(FLAGS_replica_id);
+  if (replica.empty()) {
+    char host[256] = {};
+    gethostname(host, sizeof(host) - 1);
+    replica = absl::StrCat(host[0] != 0 ? host : "headwayd", "-", getpid());
+  }
   if (const std::string url = absl::GetFlag(FLAGS_store); !url.empty()) {
     headway::server::RedisStoreOptions redis;
     if (absl::Status st = headway::server::ParseRedisUrl(url, &redis); !st.ok())
       return Fail(2, with_origin(std::string(st.message())));
-    redis.replica = absl::GetFlag(FLAGS_replica_id);
-    if (redis.replica.empty()) {
-      char host[256] = {};
-      gethostname(host, sizeof(host) - 1);
-      redis.replica = absl::StrCat(host[0] != 0 ? host : "headwayd", "-", getpid());
-    }
+    redis.replica = replica;
     redis.lease_ttl_s = absl::GetFlag(FLAGS_lease_ttl_s);
     redis.timeout_s = absl::GetFlag(FLAGS_store_timeout_s);
     // A session whose replica died and that nobody reopens goes as an idle
@@ -289,7 +295,6 @@ int main(int argc, char** argv) {
   }
   if (std::string error; !options.IsValid(&error)) return Fail(2, with_origin(error));
   const int workers = options.worker_threads;
-  const std::string replica = options.redis ? options.redis->replica : "";
   headway::server::PositioningService service(std::move(options), std::move(maps),
                                               modes ? &*modes : nullptr);
   if (absl::StatusOr<int> n = service.LoadAll(); !n.ok()) {
@@ -297,6 +302,17 @@ int main(int argc, char** argv) {
   } else if (*n > 0) {
     Log(LogLevel::kInfo, "sessions_restored",
         {{"sessions", absl::StrCat(*n)}, {"state_dir", absl::GetFlag(FLAGS_state_dir)}});
+  }
+
+  headway::server::HttpListener http;
+  if (const std::string addr = absl::GetFlag(FLAGS_http_listen); !addr.empty()) {
+    http.Get("/metrics", [&service, replica] {
+      return std::make_pair(std::string("text/plain; version=0.0.4; charset=utf-8"),
+                            service.MetricsText(replica));
+    });
+    absl::StatusOr<int> port = http.Start(addr);
+    if (!port.ok()) return Fail(1, std::string(port.status().message()));
+    Log(LogLevel::kInfo, "http_listening", {{"addr", addr}, {"port", absl::StrCat(*port)}});
   }
 
   // Every connection holds a descriptor: take what the system allows.

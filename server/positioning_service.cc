@@ -5,6 +5,7 @@
 #include <cmath>
 #include <utility>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "server/api_convert.h"
 #include "server/log.h"
@@ -112,6 +113,59 @@ bool PositioningService::Healthy() const {
   const int64_t queued = heartbeat_queued_ns_.load();
   const int64_t now = std::chrono::steady_clock::now().time_since_epoch().count();
   return queued == 0 || static_cast<double>(now - queued) * 1e-9 < options_.wedge_timeout_s;
+}
+
+std::string PositioningService::MetricsText(const std::string& replica) const {
+  std::string out;
+  size_t sessions = 0, streaming = 0;
+  for (const std::shared_ptr<Session>& s : sessions_.All()) {
+    ++sessions;
+    streaming += s->stream.load() != 0;
+  }
+  absl::StrAppend(&out, "# HELP headway_info This replica.\n# TYPE headway_info gauge\n",
+                  "headway_info{replica=\"", absl::CEscape(replica), "\"} 1\n");
+  AppendMetric("headway_sessions", "gauge", "Sessions this replica holds.",
+               static_cast<double>(sessions), &out);
+  AppendMetric("headway_streams", "gauge", "Sessions with a Track stream attached.",
+               static_cast<double>(streaming), &out);
+  AppendMetric("headway_worker_queue_depth", "gauge", "Tasks waiting for a worker.",
+               static_cast<double>(pool_.pending()), &out);
+  const std::pair<const char*, const std::atomic<uint64_t>*> counters[] = {
+      {"headway_batches_total", &stats_.batches_total},
+      {"headway_samples_total", &stats_.samples_total},
+      {"headway_steps_total", &stats_.steps_total},
+      {"headway_filter_recoveries_total", &stats_.recoveries_total},
+      {"headway_sessions_resumed_from_store_total", &stats_.resumed_from_store_total},
+      {"headway_sessions_handed_over_total", &stats_.handed_over_total},
+      {"headway_leases_lost_total", &stats_.leases_lost_total}};
+  const char* helps[] = {"IMU batches applied.",
+                         "IMU samples applied.",
+                         "Steps positioned (one update each).",
+                         "Filters re-seeded after every particle died.",
+                         "Sessions this replica took from the shared store.",
+                         "Sessions handed over to another replica that asked.",
+                         "Sessions dropped because another replica took their lease."};
+  for (size_t i = 0; i < std::size(counters); ++i)
+    AppendMetric(counters[i].first, "counter", helps[i],
+                 static_cast<double>(counters[i].second->load()), &out);
+  stats_.batch_ack.AppendTo("headway_batch_ack_seconds",
+                            "From a batch's arrival to its ack (worker queue included).", &out);
+  if (store_) {
+    AppendMetric("headway_store_up", "gauge", "1 while the session store answers.",
+                 store_ok_.load() ? 1 : 0, &out);
+    if (const StoreCounters* c = store_->counters()) {
+      AppendMetric("headway_store_requests_total", "counter",
+                   "Round trips to the store (pipelined commands count once).",
+                   static_cast<double>(c->calls.load()), &out);
+      AppendMetric("headway_store_errors_total", "counter", "Round trips that failed.",
+                   static_cast<double>(c->errors.load()), &out);
+      AppendMetric("headway_store_leases_acquired_total", "counter",
+                   "Session leases this replica took.",
+                   static_cast<double>(c->leases_acquired.load()), &out);
+      c->latency.AppendTo("headway_store_request_seconds", "Store round-trip latency.", &out);
+    }
+  }
+  return out;
 }
 
 void PositioningService::MaintenanceLoop() {
@@ -237,6 +291,7 @@ void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over
     if (absl::Status rel = store_->Release(s->user, s->id, s->lease); st.ok()) st = rel;
   }
   sessions_.Erase(*s);
+  ++(hand_over ? stats_.handed_over_total : stats_.leases_lost_total);
   Log(hand_over ? LogLevel::kInfo : LogLevel::kWarning,
       hand_over ? "session_handed_over" : "lease_lost",
       {{"user", s->user},
@@ -468,6 +523,7 @@ grpc::Status PositioningService::OpenShared(const std::string& user, uint64_t st
   if (const absl::Status st = sessions_.Insert(s); !st.ok()) return give_back(FromAbsl(st));
   *out = s;
   *resumed = rec.ok();
+  if (rec.ok()) ++stats_.resumed_from_store_total;
   return grpc::Status::OK;
 }
 

@@ -98,6 +98,9 @@ class PositioningService final : public v1::Positioning::CallbackService {
   absl::Status SaveAll();
   // False when the workers are wedged (see ServiceOptions::wedge_timeout_s).
   bool Healthy() const;
+  // Everything since start in the Prometheus text format (GET /metrics);
+  // `replica` labels headway_info.
+  std::string MetricsText(const std::string& replica) const;
   // False while the store fails (positioning goes on; durable_seq stops).
   bool StoreHealthy() const { return store_ok_.load(); }
   // A shared store: gives up every lease (at shutdown, after SaveAll), so

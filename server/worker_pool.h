@@ -28,7 +28,7 @@ class WorkerPool {
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
 
-  size_t pending() {
+  size_t pending() const {
     std::lock_guard<std::mutex> lock(mu_);
     return tasks_.size();
   }
@@ -55,7 +55,7 @@ class WorkerPool {
       task();
     }
   }
-  std::mutex mu_;
+  mutable std::mutex mu_;
   std::condition_variable cv_;
   std::deque<std::function<void()>> tasks_;
   bool stop_ = false;

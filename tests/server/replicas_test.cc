@@ -6,12 +6,30 @@
 #include <atomic>
 #include <thread>
 
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_split.h"
+#include "server/http_listener.h"
+
 #include "tests/server/redis_fixture.h"
 #include "tests/server/service_fixture.h"
 #include "tests/test_util.h"
 
+// Last: its macros trip over Eigen's headers when before them.
+#include <httplib.h>  // NOLINT(build/include_order)
+
 namespace headway::server {
 namespace {
+
+// The value of an unlabelled sample `name` in a Prometheus text page; -1
+// when absent.
+double Sample(const std::string& page, const std::string& name) {
+  for (absl::string_view line : absl::StrSplit(page, '\n')) {
+    if (!absl::ConsumePrefix(&line, name) || !absl::ConsumePrefix(&line, " ")) continue;
+    double v = 0;
+    return absl::SimpleAtod(line, &v) ? v : -1;
+  }
+  return -1;
+}
 
 struct Replica {
   std::unique_ptr<PositioningService> service;
@@ -133,6 +151,8 @@ TEST_F(ReplicasTest, AReplicaHandsASessionOverWhenAnotherAsksAndItsStreamIsToldW
   for (const PositionEstimate& e : r->track)
     if (e.step > seen.back().step) seen.push_back(e);
   ExpectSameTracks(seen, Reference());
+  EXPECT_EQ(Sample(a->service->MetricsText("a"), "headway_sessions_handed_over_total"), 1);
+  EXPECT_EQ(Sample(b->service->MetricsText("b"), "headway_sessions_resumed_from_store_total"), 1);
   // a's stream refuses what it still sends, and says why.
   ASSERT_TRUE(stream->Write(msgs.requests[i]));
   while (stream->Read(&resp)) {
@@ -225,6 +245,39 @@ TEST_F(ReplicasTest, AStoreOutageStopsDurabilityNotPositioning) {
     for (const PositionEstimate& e : *part)
       if (e.step > all.back().step) all.push_back(e);
   ExpectSameTracks(all, Reference());
+}
+
+// GET /metrics on the replica's HTTP listener counts what it did.
+TEST_F(ReplicasTest, MetricsCountWhatTheReplicaDid) {
+  std::unique_ptr<Replica> a = StartReplica("a");
+  HttpListener http;
+  http.Get("/metrics",
+           [&] { return std::make_pair(std::string("text/plain"), a->service->MetricsText("a")); });
+  absl::StatusOr<int> port = http.Start("127.0.0.1:0");
+  ASSERT_TRUE(port.ok()) << port.status();
+  absl::StatusOr<client::ReplayResult> r =
+      client::Replay([&] { return a->Channel(); }, walk_->events, Options("walk-m"));
+  ASSERT_TRUE(r.ok()) << r.status();
+  httplib::Client c("127.0.0.1", *port);
+  httplib::Result res = c.Get("/metrics");
+  ASSERT_TRUE(res) << httplib::to_string(res.error());
+  EXPECT_EQ(res->status, 200);
+  const std::string& page = res->body;
+  EXPECT_NE(page.find("headway_info{replica=\"a\"} 1"), std::string::npos) << page;
+  EXPECT_EQ(Sample(page, "headway_batches_total"), static_cast<double>(r->batches));
+  EXPECT_EQ(Sample(page, "headway_steps_total"), static_cast<double>(r->track.size()));
+  EXPECT_EQ(Sample(page, "headway_batch_ack_seconds_count"), static_cast<double>(r->batches));
+  EXPECT_EQ(Sample(page, "headway_sessions"), 0);  // closed
+  EXPECT_EQ(Sample(page, "headway_store_up"), 1);
+  EXPECT_EQ(Sample(page, "headway_store_leases_acquired_total"), 1);
+  EXPECT_GT(Sample(page, "headway_store_requests_total"), 0);
+  EXPECT_EQ(Sample(page, "headway_store_errors_total"), 0);
+  EXPECT_EQ(Sample(page, "headway_store_request_seconds_count"),
+            Sample(page, "headway_store_requests_total"));
+  EXPECT_NE(page.find("headway_batch_ack_seconds_bucket{le=\"+Inf\"}"), std::string::npos);
+  EXPECT_EQ(c.Get("/nothing-here")->status, 404);
+  http.Stop();
+  EXPECT_FALSE(c.Get("/metrics"));  // stopped: refused
 }
 
 }  // namespace

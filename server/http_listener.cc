@@ -1,0 +1,66 @@
+#include "server/http_listener.h"
+
+#include <httplib.h>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+
+namespace headway::server {
+
+HttpListener::HttpListener() : server_(std::make_unique<httplib::Server>()) {
+  // Scrapers and browsers only: small requests, and a client that stalls
+  // or never reads holds a thread for seconds, not forever.
+  server_->set_payload_max_length(64 << 10);
+  server_->set_read_timeout(5, 0);
+  server_->set_write_timeout(5, 0);
+  server_->set_keep_alive_max_count(100);
+  server_->set_error_handler([](const httplib::Request& req, httplib::Response& res) {
+    if (res.body.empty())
+      res.set_content(absl::StrCat(res.status, ": ", req.path, "\n"), "text/plain");
+  });
+}
+
+HttpListener::~HttpListener() { Stop(); }
+
+void HttpListener::Get(const std::string& path, Handler handler) {
+  server_->Get(path, [handler](const httplib::Request&, httplib::Response& res) {
+    auto [type, body] = handler();
+    res.set_content(std::move(body), type.c_str());
+  });
+}
+
+absl::StatusOr<int> HttpListener::Start(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  int port = -1;
+  if (colon == std::string::npos || !absl::SimpleAtoi(address.substr(colon + 1), &port) ||
+      port < 0 || port > 65535)
+    return absl::InvalidArgumentError(
+        absl::StrCat("http_listen: '", address, "' is not HOST:PORT"));
+  std::string host = address.substr(0, colon);
+  if (host.size() > 2 && host.front() == '[' && host.back() == ']')
+    host = host.substr(1, host.size() - 2);
+  if (port == 0) {
+    port = server_->bind_to_any_port(host);
+  } else if (!server_->bind_to_port(host, port)) {
+    port = -1;
+  }
+  if (port <= 0)
+    return absl::UnavailableError(absl::StrCat("http_listen: cannot listen on '", address, "'"));
+  thread_ = std::thread([this] {
+    server_->listen_after_bind();
+    listening_done_ = true;
+  });
+  return port;
+}
+
+void HttpListener::Stop() {
+  if (!thread_.joinable()) return;
+  // httplib's stop() does nothing until the listen loop runs: repeat it.
+  while (!listening_done_) {
+    server_->stop();
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  thread_.join();
+}
+
+}  // namespace headway::server
