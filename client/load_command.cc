@@ -51,6 +51,7 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
        const client::Messages* msgs, bool step_updates)
       : msgs_(msgs) {
     if (!token.empty()) ctx_.AddMetadata("authorization", "Bearer " + token);
+    ctx_.AddMetadata("x-headway-session", client::SessionRouteKey(id));  // balancers hash on it
     open_.mutable_open()->set_session_id(id);
     open_.mutable_open()->set_map_id("office");
     open_.mutable_open()->set_updates_in_ack(!step_updates);

@@ -80,6 +80,7 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     auto stub = v1::Positioning::NewStub(connect());
     grpc::ClientContext ctx;
     if (!o.token.empty()) ctx.AddMetadata("authorization", "Bearer " + o.token);
+    ctx.AddMetadata("x-headway-session", SessionRouteKey(o.session_id));  // balancers hash on it
     std::unique_ptr<grpc::ClientReaderWriter<v1::TrackRequest, v1::TrackResponse>> stream =
         stub->Track(&ctx);
     v1::TrackRequest open;
@@ -166,6 +167,19 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     ++result.reconnects;
     std::this_thread::sleep_for(std::chrono::milliseconds(std::min(2000, 200 * (attempt + 1))));
   }
+}
+
+std::string SessionRouteKey(const std::string& session_id) {
+  std::string out;
+  for (const char ch : session_id) {
+    const auto c = static_cast<unsigned char>(ch);
+    if (c >= 0x20 && c < 0x7f && c != '%') {
+      out += ch;
+    } else {
+      absl::StrAppend(&out, "%", absl::Hex(c, absl::kZeroPad2));
+    }
+  }
+  return out;
 }
 
 absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ClientCredentials(

@@ -56,6 +56,11 @@ struct ReplayResult {
   uint64_t resumed_after_seq = 0;
 };
 
+// The x-headway-session metadata value for a session id: the id, with
+// bytes outside printable ASCII (and '%') percent-encoded, as gRPC metadata
+// must be ASCII.
+std::string SessionRouteKey(const std::string& session_id);
+
 // Credentials for the CLI's --insecure / --tls-ca flags: plaintext, or TLS
 // trusting `tls_ca_path` (PEM; empty: the system's roots).
 absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ClientCredentials(

@@ -636,6 +636,20 @@ TEST_F(PositioningServiceTest, ANewStreamTakesTheSessionOverFromAConnectionThatD
   EXPECT_FALSE(second->Finish().ok());
 }
 
+// The session id rides in metadata for balancers (x-headway-session):
+// percent-encoded, since metadata is ASCII, so any id the API accepts works.
+TEST_F(PositioningServiceTest, SessionIdsOutsideAsciiStillRouteAndStream) {
+  EXPECT_EQ(client::SessionRouteKey("walk-1"), "walk-1");
+  EXPECT_EQ(client::SessionRouteKey("a%\xc3\xa9 b"), "a%25%c3%a9 b");
+  client::ReplayOptions o = Options("marche-\xc3\xa9t\xc3\xa9");
+  o.vanish_after_batches = 5;
+  absl::StatusOr<client::ReplayResult> r =
+      client::Replay([&] { return Channel(); }, walk_->events, o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->resumed_after_seq, 0u);
+  EXPECT_FALSE(r->track.empty());
+}
+
 TEST_F(PositioningServiceTest, SessionIdsAreUniquePerUser) {
   for (const char* token : {"tok-alice", "tok-bob"}) {
     grpc::ClientContext ctx;
