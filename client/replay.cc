@@ -157,10 +157,15 @@ absl::StatusOr<ReplayResult> Replay(const std::function<std::shared_ptr<grpc::Ch
     }
     const grpc::Status st = stream->Finish();
     if (st.ok() && write_ok) return result;
-    // ABORTED: the server has not yet seen the old stream die.
+    // ABORTED: the server has not yet seen the old stream die, or the
+    // session moved to another replica. INTERNAL: a stream reset by a proxy
+    // (nginx resets its client's stream when the replica behind it dies);
+    // headwayd itself never answers a request with it. All are safe to
+    // retry: a resumed session skips what it already applied.
     const bool retry = st.error_code() == grpc::StatusCode::UNAVAILABLE ||
                        st.error_code() == grpc::StatusCode::CANCELLED ||
-                       st.error_code() == grpc::StatusCode::ABORTED || (st.ok() && !write_ok);
+                       st.error_code() == grpc::StatusCode::ABORTED ||
+                       st.error_code() == grpc::StatusCode::INTERNAL || (st.ok() && !write_ok);
     if (!retry || attempt >= o.max_reconnects)
       return absl::Status(static_cast<absl::StatusCode>(st.error_code()),
                           absl::StrCat("Track: ", st.error_message()));

@@ -68,13 +68,33 @@ build_image() {
     fail "image declares the health check"
 }
 timed "image build" build_image
+infra=${HEADWAY_INFRA_IMAGE:-localhost/headway-infra:test}
+build_infra_image() {
+  podman build -q --format docker -f docker/infra.Dockerfile \
+    --build-arg BASE_IMAGE=localhost/debian:bookworm -t "$infra" . >"$tmp/build-infra.log" 2>&1 ||
+    { tail -30 "$tmp/build-infra.log"; fail "podman build (infra)"; }
+}
+timed "infra image build (redis, nginx)" build_infra_image
 
 # --- walks and the reference run without containers --------------------------
-printf 'tok-u1 u1\ntok-u2 u2\ntok-u3 u3\ntok-bob bob\n' >"$tmp/tokens"
+# u1-u3 and bob for scenarios 1-5; the scaled ones give every walk a user
+# of its own per scenario (a user's next session starts from what the last
+# one learnt, so a reused user would not give the reference track).
+{
+  printf 'tok-u1 u1\ntok-u2 u2\ntok-u3 u3\ntok-bob bob\n'
+  for p in ref s k r o x; do
+    for i in $(seq 30); do echo "tok-$p$i $p$i"; done
+  done
+} >"$tmp/tokens"
 chmod 644 "$tmp/tokens"
 mkdir -m 777 "$tmp/logs" "$tmp/out"
 for i in 1 2 3; do
   "$bin/client/headway" sim --seed "$((10 + i))" --duration 300 --out "$tmp/logs/walk$i.hwlog" \
+    >/dev/null
+done
+# Shorter walks for the scaled scenarios, one user each.
+for i in $(seq 30); do
+  "$bin/client/headway" sim --seed "$((100 + i))" --duration 120 --out "$tmp/logs/sw$i.hwlog" \
     >/dev/null
 done
 chmod 644 "$tmp"/logs/*
@@ -95,6 +115,11 @@ reference_run() {
   for i in 1 2 3; do
     "$bin/client/headway" replay --server "127.0.0.1:$port" --insecure --token "tok-u$i" \
       --log "$tmp/logs/walk$i.hwlog" --session "walk-$i" --out "$tmp/ref$i.csv" >/dev/null &
+    pids+=($!)
+  done
+  for i in $(seq 30); do
+    "$bin/client/headway" replay --server "127.0.0.1:$port" --insecure --token "tok-ref$i" \
+      --log "$tmp/logs/sw$i.hwlog" --session "sw-$i" --out "$tmp/sref$i.csv" >/dev/null &
     pids+=($!)
   done
   for p in "${pids[@]}"; do wait "$p" || fail "reference replay"; done
@@ -323,5 +348,205 @@ scenario_refused() {
   say "scenario 5: wrong token UNAUTHENTICATED, another user's id is that user's own session, the owner's stream unharmed"
 }
 timed "scenario 5 (refusals)" scenario_refused
+
+# --- 6-10: three replicas sharing Redis, behind nginx -------------------------
+# Everything on loopback ports of its own; the balancer's config is the
+# shipped docker/nginx.conf with these addresses put in.
+redis_port=$(free_port)
+nginx_port=$(free_port)
+declare -A rport mport
+for n in 1 2 3; do
+  rport[$n]=$(free_port)
+  mport[$n]=$(free_port)
+done
+lease_ttl_s=3
+start_redis() {
+  containers+=(hw-test-redis)
+  podman run -d --name hw-test-redis --network host --no-healthcheck --user redis "$infra" \
+    redis-server --port "$redis_port" --bind 127.0.0.1 --save "" --appendonly no \
+    >/dev/null 2>>"$tmp/podman.log"
+  for _ in $(seq 100); do
+    [ "$(podman exec hw-test-redis redis-cli -p "$redis_port" ping 2>/dev/null)" = PONG ] && return
+    sleep 0.1
+  done
+  fail "redis did not start"
+}
+start_replica() {  # N: replica N on ${rport[N]}, metrics on ${mport[N]}
+  local n=$1
+  port=${rport[$n]}
+  new_volume "hw-test-rstate$n"
+  start_server "hw-test-r$n" "hw-test-rstate$n" --state_dir= \
+    --store "redis://127.0.0.1:$redis_port" --replica_id "r$n" --lease_ttl_s "$lease_ttl_s" \
+    --snapshot_interval_s 1 --shutdown_grace_s 1 --http_listen "127.0.0.1:${mport[$n]}"
+  wait_healthy "hw-test-r$n" 30
+}
+metric() {  # N NAME: a sample of replica N's /metrics
+  /usr/bin/python3 - "${mport[$1]}" "$2" <<'PY'
+import sys, urllib.request
+page = urllib.request.urlopen(f"http://127.0.0.1:{sys.argv[1]}/metrics", timeout=3).read().decode()
+print(next((l.split()[1] for l in page.splitlines() if l.startswith(sys.argv[2] + " ")), "-1"))
+PY
+}
+# clients NAME PREFIX SPEED I...: one container replays walks I... through
+# nginx at once, user PREFIX<I>, and leaves <NAME>-<I>.{csv,log,rc} in out/.
+clients() {
+  local name=$1 prefix=$2 speed=$3
+  shift 3
+  local script=""
+  for i in "$@"; do
+    script+="(headway replay --server 127.0.0.1:$nginx_port --insecure --token tok-$prefix$i"
+    script+=" --log /logs/sw$i.hwlog --session sw-$i --speed $speed --out /out/$name-$i.csv"
+    script+=" >/out/$name-$i.log 2>&1; echo \$? >/out/$name-$i.rc) & "
+  done
+  containers+=("$name")
+  podman run -d --name "$name" --network host --no-healthcheck -v "$tmp/logs:/logs:ro" \
+    -v "$tmp/out:/out" --entrypoint /bin/sh "$image" -c "$script wait" >/dev/null \
+    2>>"$tmp/podman.log"
+}
+# check_clients NAME I...: every replay exited 0 with the reference track;
+# sets resent (sum) and reconnected (how many reconnected).
+check_clients() {
+  local name=$1
+  shift
+  podman wait "$name" >/dev/null
+  resent=0 reconnected=0
+  for i in "$@"; do
+    [ "$(cat "$tmp/out/$name-$i.rc" 2>/dev/null)" = 0 ] ||
+      { tail -3 "$tmp/out/$name-$i.log"; fail "$name: walk $i's replay failed"; }
+    same_track "$tmp/out/$name-$i.csv" "$tmp/sref$i.csv" ||
+      fail "$name: walk $i differs from the single-server run"
+    local line r c
+    line=$(grep "updates from" "$tmp/out/$name-$i.log" || true)
+    c=$(sed -n 's/.*(\([0-9]*\) reconnects.*/\1/p' <<<"$line")
+    r=$(sed -n 's/.*reconnects, \([0-9]*\) batches resent.*/\1/p' <<<"$line")
+    resent=$((resent + ${r:-0}))
+    [ "${c:-0}" -gt 0 ] && reconnected=$((reconnected + 1))
+  done
+  return 0
+}
+
+scaled_up() {
+  sed -e "s/headwayd-1:50051/127.0.0.1:${rport[1]}/" -e "s/headwayd-2:50051/127.0.0.1:${rport[2]}/" \
+    -e "s/headwayd-3:50051/127.0.0.1:${rport[3]}/" -e "s/listen 50051 http2/listen $nginx_port http2/" \
+    docker/nginx.conf >"$tmp/nginx.conf"
+  chmod 644 "$tmp/nginx.conf"
+  start_redis
+  for n in 1 2 3; do start_replica "$n"; done
+  containers+=(hw-test-nginx)
+  podman run -d --name hw-test-nginx --network host --no-healthcheck \
+    -v "$tmp/nginx.conf:/etc/headway/nginx.conf:ro" "$infra" \
+    nginx -c /etc/headway/nginx.conf -g 'daemon off;' >/dev/null 2>>"$tmp/podman.log"
+  for _ in $(seq 50); do
+    /usr/bin/python3 -c "import socket; socket.create_connection(('127.0.0.1', $nginx_port), 1)" \
+      2>/dev/null && return
+    sleep 0.1
+  done
+  podman logs hw-test-nginx | tail
+  fail "nginx did not start"
+}
+timed "scaled deployment up (redis, 3 replicas, nginx)" scaled_up
+
+scenario_spread() {
+  clients hw-test-c6 s 0 $(seq 30)
+  check_clients hw-test-c6 $(seq 30)
+  local counts=""
+  for n in 1 2 3; do
+    local opened
+    opened=$(metric "$n" headway_store_leases_acquired_total)
+    [ "${opened%.*}" -ge 1 ] || fail "scenario 6: replica $n held no session"
+    counts+=" r$n=${opened%.*}"
+  done
+  say "scenario 6: 30 walks through nginx, sessions per replica:$counts; every track identical to the single-server run"
+}
+timed "scenario 6 (30 walks over 3 replicas)" scenario_spread
+
+# The replica with the most streams now.
+busiest() {
+  local best=1 most=-1
+  for n in 1 2 3; do
+    local s
+    s=$(metric "$n" headway_streams)
+    [ "${s%.*}" -gt "$most" ] && { most=${s%.*}; best=$n; }
+  done
+  echo "$best"
+}
+scenario_failover() {
+  local speed=10
+  clients hw-test-c7 k "$speed" $(seq 6)
+  sleep 4
+  local victim t0
+  victim=$(busiest)
+  t0=$(date +%s.%N)
+  podman kill -s KILL "hw-test-r$victim" >/dev/null 2>>"$tmp/podman.log"
+  check_clients hw-test-c7 $(seq 6)
+  [ "$reconnected" -ge 1 ] || fail "scenario 7: no client was on the killed replica"
+  # Lost at most what was acknowledged after the victim's last snapshot
+  # (1 s, plus the round's own time) per client; all of it resent.
+  local bound=$((reconnected * speed * 2))
+  say "scenario 7: kill -9 of replica $victim: $reconnected clients resumed elsewhere, $resent acknowledged batches resent (bound $bound), none lost; tracks identical; done $(/usr/bin/python3 -c "import time; print(f'{time.time() - $t0:.1f}')") s after the kill"
+  [ "$resent" -le "$bound" ] || fail "scenario 7: more resent than a snapshot interval"
+  podman rm -f -v "hw-test-r$victim" >/dev/null 2>>"$tmp/podman.log"
+  start_replica "$victim"
+}
+timed "scenario 7 (kill -9 of a replica)" scenario_failover
+
+scenario_rolling() {
+  clients hw-test-c8 r 4 $(seq 6)
+  sleep 3
+  for n in 1 2 3; do
+    podman stop -t 30 "hw-test-r$n" >/dev/null 2>>"$tmp/podman.log"
+    logs_have "hw-test-r$n" "event=stopped" || fail "scenario 8: replica $n did not stop cleanly"
+    podman rm -f -v "hw-test-r$n" >/dev/null 2>>"$tmp/podman.log"
+    start_replica "$n"
+  done
+  check_clients hw-test-c8 $(seq 6)
+  [ "$reconnected" -ge 1 ] || fail "scenario 8: no client was moved"
+  say "scenario 8: rolling SIGTERM of 3 replicas: $reconnected clients moved, $resent batches resent; tracks identical"
+  [ "$resent" -eq 0 ] || fail "scenario 8: a graceful restart lost acknowledged batches"
+}
+timed "scenario 8 (rolling restart)" scenario_rolling
+
+store_health() {  # N: the exit code of the store's health check on replica N
+  "$bin/client/headway" health --server "127.0.0.1:${rport[$1]}" --insecure \
+    --service headway.store --timeout-s 2 >/dev/null 2>&1
+}
+scenario_redis_outage() {
+  clients hw-test-c9 o 4 $(seq 6)
+  sleep 3
+  podman rm -f -t 0 hw-test-redis >/dev/null 2>>"$tmp/podman.log"
+  local t0=$(date +%s) down=0
+  for _ in $(seq 50); do
+    store_health 1 || { down=1; break; }
+    sleep 0.2
+  done
+  [ "$down" = 1 ] || fail "scenario 9: the store's health did not say it was down"
+  "$bin/client/headway" health --server "127.0.0.1:${rport[1]}" --insecure --timeout-s 2 \
+    >/dev/null || fail "scenario 9: the server as a whole must stay SERVING"
+  sleep $((10 - ($(date +%s) - t0)))
+  start_redis  # empty: what it held before is gone too
+  local up=0 keys=0
+  for _ in $(seq 100); do
+    store_health 1 && store_health 2 && store_health 3 && { up=1; break; }
+    sleep 0.2
+  done
+  [ "$up" = 1 ] || fail "scenario 9: the store's health did not recover"
+  for _ in $(seq 50); do
+    keys=$(podman exec hw-test-redis redis-cli -p "$redis_port" --scan --pattern 'headway:session:*' | wc -l)
+    [ "$keys" -ge 6 ] && break
+    sleep 0.2
+  done
+  [ "$keys" -ge 6 ] || fail "scenario 9: snapshots did not resume ($keys sessions in the store)"
+  check_clients hw-test-c9 $(seq 6)
+  say "scenario 9: redis down 10 s mid-walk: health said so and recovered, $keys sessions snapshotted again, $reconnected clients reconnected, $resent resent; tracks identical"
+}
+timed "scenario 9 (redis stopped 10 s)" scenario_redis_outage
+
+scenario_race() {
+  /usr/bin/python3 tests/container/race.py "127.0.0.1:${rport[1]}" "127.0.0.1:${rport[2]}" \
+    tok-x1 "$tmp/logs/sw1.hwlog" "$tmp/sref1.csv" >"$tmp/race.out" 2>&1 ||
+    { cat "$tmp/race.out"; fail "scenario 10"; }
+  say "scenario 10: $(tail -1 "$tmp/race.out")"
+}
+timed "scenario 10 (two replicas race for a session)" scenario_race
 
 say "all scenarios passed in $(($(date +%s) - suite_start)) s"
