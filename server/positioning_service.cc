@@ -96,6 +96,19 @@ PositioningService::PositioningService(ServiceOptions options,
                                           : std::make_unique<FileSessionStore>(options_.state_dir)),
       pool_(options_.worker_threads) {
   maintenance_ = std::thread([this] { MaintenanceLoop(); });
+  if (store_ && store_->shared()) leases_ = std::thread([this] { LeaseLoop(); });
+}
+
+void PositioningService::LeaseLoop() {
+  // Three renewals per TTL, one missed (a slow store) loses nothing; on a
+  // thread of their own, so that a long snapshot round cannot delay them.
+  const auto period = std::chrono::duration<double>(options_.redis->lease_ttl_s / 3);
+  std::unique_lock<std::mutex> lock(stop_mu_);
+  while (!stop_cv_.wait_for(lock, period, [this] { return stopping_; })) {
+    lock.unlock();
+    RenewLeases();
+    lock.lock();
+  }
 }
 
 PositioningService::~PositioningService() {
@@ -105,6 +118,7 @@ PositioningService::~PositioningService() {
   }
   stop_cv_.notify_all();
   if (maintenance_.joinable()) maintenance_.join();
+  if (leases_.joinable()) leases_.join();
 }
 
 bool PositioningService::Healthy() const {
@@ -170,7 +184,7 @@ std::string PositioningService::MetricsText(const std::string& replica) const {
 
 void PositioningService::MaintenanceLoop() {
   using Clock = std::chrono::steady_clock;
-  auto last_snapshot = Clock::now(), last_stats = Clock::now(), last_renew = Clock::now();
+  auto last_snapshot = Clock::now(), last_stats = Clock::now();
   std::unique_lock<std::mutex> lock(stop_mu_);
   while (!stop_cv_.wait_for(lock, std::chrono::seconds(1), [this] { return stopping_; })) {
     lock.unlock();
@@ -178,14 +192,6 @@ void PositioningService::MaintenanceLoop() {
     if (heartbeat_queued_ns_.load() == 0) {
       heartbeat_queued_ns_ = now.time_since_epoch().count();
       pool_.Post([this] { heartbeat_queued_ns_ = 0; });
-    }
-    // Leases are renewed three times per TTL: one missed renewal (a slow
-    // store) does not lose them.
-    if (store_ && store_->shared() &&
-        std::chrono::duration<double>(now - last_renew).count() >=
-            options_.redis->lease_ttl_s / 3) {
-      last_renew = now;
-      RenewLeases();
     }
     if (store_ && options_.snapshot_interval_s > 0 &&
         std::chrono::duration<double>(now - last_snapshot).count() >=
@@ -284,8 +290,10 @@ void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over
   lock.unlock();
   absl::Status st;
   if (hand_over) {
-    // Should the write fail, the new holder starts from the last snapshot
-    // (durable_seq) and the phone resends what came after it: nothing is lost.
+    // After any snapshot round in flight, which holds older state of this
+    // session. Should the write fail, the new holder starts from the last
+    // snapshot (durable_seq) and the phone resends what came after it.
+    std::lock_guard<std::mutex> save_lock(save_mu_);
     st = store_->Save({r})[0];
     NoteStore(st);
     if (absl::Status rel = store_->Release(s->user, s->id, s->lease); st.ok()) st = rel;

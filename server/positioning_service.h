@@ -147,7 +147,8 @@ class PositioningService final : public v1::Positioning::CallbackService {
   absl::StatusOr<std::shared_ptr<Session>> Restore(SessionRecord& r);
   // Another replica holds the session now (lost) or asks for it (handed
   // over, with a last snapshot): its stream is fenced, the lease released
-  // and the session dropped here.
+  // and the session dropped here. A hand-over takes save_mu_: not from
+  // SaveAll.
   void LetGo(const std::shared_ptr<Session>& s, bool hand_over);
   void RenewLeases();
   void NoteStore(const absl::Status& st);
@@ -165,6 +166,7 @@ class PositioningService final : public v1::Positioning::CallbackService {
                               std::shared_ptr<Session>* session);
   void Describe(const Session& s, v1::SessionInfo* info) const;
   void MaintenanceLoop();  // snapshots, idle expiry, silent streams, stats
+  void LeaseLoop();        // a shared store's lease renewals
   void ExpireIdle();
 
   ServiceOptions options_;
@@ -192,7 +194,7 @@ class PositioningService final : public v1::Positioning::CallbackService {
   std::vector<SessionStore::LeaseKey> removals_;
   std::mutex opening_mu_;
   std::set<std::pair<std::string, std::string>> opening_;  // (user, id) being opened from the store
-  std::thread maintenance_;
+  std::thread maintenance_, leases_;
 };
 
 }  // namespace headway::server

@@ -2,6 +2,7 @@
 
 #include <hiredis/hiredis.h>
 
+#include <algorithm>
 #include <cmath>
 #include <utility>
 
@@ -277,25 +278,30 @@ absl::Status RedisSessionStore::Ping() {
 
 std::vector<absl::Status> RedisSessionStore::Save(const std::vector<SessionRecord>& records) {
   std::vector<absl::Status> out(records.size());
-  if (records.empty()) return out;
-  std::vector<std::vector<std::string>> commands;
-  commands.reserve(records.size());
   const std::string ttl = absl::StrCat(Ms(options_.session_ttl_s));
   const std::string lease_ttl = absl::StrCat(Ms(options_.lease_ttl_s));
-  for (const SessionRecord& r : records) {
-    const std::string d = SessionDigest(r.user, r.id);
-    commands.push_back({"EVAL", absl::StrCat(kHoldLua, kSaveBody), "3", Key("lease", d),
-                        Key("fence", d), Key("session", d), r.lease, lease_ttl, FenceOf(r.lease),
-                        EncodeSession(r), ttl});
-  }
-  absl::StatusOr<std::vector<Reply>> replies = Run(commands);
-  for (size_t i = 0; i < records.size(); ++i) {
-    if (!replies.ok()) {
-      out[i] = replies.status();
-    } else if (absl::Status st = (*replies)[i].AsError(); !st.ok()) {
-      out[i] = st;
-    } else if ((*replies)[i].integer != 1) {
-      out[i] = LostLease(absl::StrCat("session '", records[i].id, "'"));
+  // Pipelined a few at a time: a round of thousands of ~60 KiB snapshots
+  // must not sit in one output buffer.
+  constexpr size_t kChunk = 32;
+  for (size_t begin = 0; begin < records.size(); begin += kChunk) {
+    const size_t end = std::min(records.size(), begin + kChunk);
+    std::vector<std::vector<std::string>> commands;
+    for (size_t i = begin; i < end; ++i) {
+      const SessionRecord& r = records[i];
+      const std::string d = SessionDigest(r.user, r.id);
+      commands.push_back({"EVAL", absl::StrCat(kHoldLua, kSaveBody), "3", Key("lease", d),
+                          Key("fence", d), Key("session", d), r.lease, lease_ttl, FenceOf(r.lease),
+                          EncodeSession(r), ttl});
+    }
+    absl::StatusOr<std::vector<Reply>> replies = Run(commands);
+    for (size_t i = begin; i < end; ++i) {
+      if (!replies.ok()) {
+        out[i] = replies.status();
+      } else if (absl::Status st = (*replies)[i - begin].AsError(); !st.ok()) {
+        out[i] = st;
+      } else if ((*replies)[i - begin].integer != 1) {
+        out[i] = LostLease(absl::StrCat("session '", records[i].id, "'"));
+      }
     }
   }
   return out;

@@ -152,6 +152,33 @@ TEST_F(RedisStoreTest, ADownStoreFailsEveryCallAndItsLeasesComeBackWithIt) {
   EXPECT_EQ(a.counters()->latency.count(), a.counters()->calls.load());
 }
 
+// A round larger than one pipelined chunk, with one record whose lease is
+// another replica's in the middle: every other record is written.
+TEST_F(RedisStoreTest, ALargeRoundIsWrittenWholeAndRefusesOnlyTheFencedRecord) {
+  RedisSessionStore a(Options(redis_->port(), "a")), b(Options(redis_->port(), "b"));
+  std::vector<SessionRecord> round;
+  for (int i = 0; i < 70; ++i) {
+    const std::string id = "s" + std::to_string(i);
+    absl::StatusOr<std::string> lease = a.Acquire("alice", id);
+    ASSERT_TRUE(lease.ok());
+    round.push_back(Record("alice", id, static_cast<uint64_t>(i + 1), *lease));
+  }
+  ASSERT_TRUE(a.Release("alice", "s40", round[40].lease).ok());
+  ASSERT_TRUE(b.Acquire("alice", "s40").ok());
+  const std::vector<absl::Status> saved = a.Save(round);
+  ASSERT_EQ(saved.size(), 70u);
+  for (int i = 0; i < 70; ++i) {
+    const std::string id = "s" + std::to_string(i);
+    if (i == 40) {
+      EXPECT_TRUE(absl::IsFailedPrecondition(saved[i])) << saved[i];
+      EXPECT_TRUE(absl::IsNotFound(a.Load("alice", id).status()));
+    } else {
+      ASSERT_TRUE(saved[i].ok()) << i << ": " << saved[i];
+      EXPECT_EQ(a.Load("alice", id)->last_acked_seq, static_cast<uint64_t>(i + 1));
+    }
+  }
+}
+
 TEST_F(RedisStoreTest, UsersAreStoredOneByOne) {
   RedisSessionStore a(Options(redis_->port(), "a")), b(Options(redis_->port(), "b"));
   UserState alice, bob;
