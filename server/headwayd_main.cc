@@ -311,7 +311,9 @@ int main(int argc, char** argv) {
                             service.MetricsText(replica));
     });
     absl::StatusOr<int> port = http.Start(addr);
-    if (!port.ok()) return Fail(1, std::string(port.status().message()));
+    if (!port.ok())
+      return Fail(absl::IsInvalidArgument(port.status()) ? 2 : 1,
+                  with_origin(std::string(port.status().message())));
     Log(LogLevel::kInfo, "http_listening", {{"addr", addr}, {"port", absl::StrCat(*port)}});
   }
 

@@ -198,6 +198,10 @@ expect_options_error 'filter = mpf\nfilter = kf\n' "$tmp/bad.options:2: filter: 
 expect_options_error 'filter mpf\n' "$tmp/bad.options:1: expected 'name = value'"
 expect_options_error 'filter = ukf\n' "filter: must be mpf, opf, kf or pdr, got 'ukf'"
 expect_options_error 'keepalive_time_s = 0\n' "keepalive_time_s: must be within [0.001, 86400] s, got 0"
+expect_options_error 'store = redis//h:1\n' "store: 'redis//h:1' is not a redis:// address"
+expect_options_error 'store = redis://h:1\nstate_dir = /tmp/x\n' "--store and --state_dir are exclusive"
+expect_options_error 'store = redis://h:1\nlease_ttl_s = 0.2\n' "lease_ttl_s: must be in [1, 3600] seconds, got 0.2"
+expect_options_error 'http_listen = nowhere\n' "http_listen: 'nowhere' is not HOST:PORT"
 
 # Out of descriptors: 120 silent sockets against a limit of 64 made gRPC's
 # accept fail, after which it never accepted again (grpc/grpc#16058). The

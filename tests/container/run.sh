@@ -447,7 +447,7 @@ scaled_up() {
 timed "scaled deployment up (redis, 3 replicas, nginx)" scaled_up
 
 scenario_spread() {
-  clients hw-test-c6 s 0 $(seq 30)
+  clients hw-test-c6 s max $(seq 30)
   check_clients hw-test-c6 $(seq 30)
   local counts=""
   for n in 1 2 3; do
