@@ -251,6 +251,17 @@ int RunLoadCommand(int argc, char** argv) {
         std::fprintf(stderr, "headway load: first error: %s\n", u->status_.error_message().c_str());
     }
   }
+  // Batches due during the run that were never acknowledged: a user whose
+  // stream could not even open (a proxy's stream limit) sends none, and has
+  // no late batch to show for it. One per user is the scheduler's slack at
+  // the end.
+  int64_t due = 0;
+  for (size_t i = 0; i < msgs.requests.size(); ++i)
+    due += msgs.requests[i].has_imu() &&
+           static_cast<double>(msgs.t_ns[i] - msgs.t_ns[0]) * 1e-9 <= duration;
+  int64_t missing = 0;
+  for (auto& u : all)
+    missing += std::max<int64_t>(0, due - static_cast<int64_t>(u->latencies_ms_.size()) - 1);
   const eval::ErrorStats s = eval::ComputeErrorStats(lat);
   const int64_t late = std::count_if(lat.begin(), lat.end(), [](double v) { return v > 1000; });
   std::printf("users %lld, %.0f s each: %lld batches acknowledged, %lld updates, %lld errors\n",
@@ -261,6 +272,7 @@ int RunLoadCommand(int argc, char** argv) {
   const double p99 = sorted.empty() ? 0.0 : eval::PercentileSorted(sorted, 0.99);
   std::printf("batch -> ack latency: p50 %.1f ms, p99 %.1f ms, max %.1f ms; late (> 1 s): %lld\n",
               s.p50, p99, s.max, static_cast<long long>(late));
+  std::printf("batches due but never acknowledged: %lld\n", static_cast<long long>(missing));
   if (server_pid > 0) {
     std::printf(
         "server: %.2f CPU-s over %.0f s (%.2f cores), RSS %.0f -> %.0f MiB, %.1f KiB per "
@@ -270,7 +282,7 @@ int RunLoadCommand(int argc, char** argv) {
   }
   std::printf("load generator: %.2f CPU-s (%.2f cores)\n", self1 - self0,
               (self1 - self0) / (ramp + duration));
-  const bool held = errors == 0 && late == 0 && s.n > 0;
+  const bool held = errors == 0 && late == 0 && missing == 0 && s.n > 0;
   std::printf("held in real time: %s\n", held ? "yes" : "no");
   return held ? kExitOk : kExitFailure;
 }

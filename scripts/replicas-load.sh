@@ -3,7 +3,9 @@
 # headwayd replicas (--store) and nginx (docker/nginx.conf, loopback
 # addresses put in), then `headway load` through nginx; also one replica
 # alone without a store, as the baseline. Prints one CSV row per setup:
-# latency, late batches, and the CPU each part used (cores, from /proc).
+# latency, late and never-acknowledged batches, and the CPU each part used
+# (cores, from /proc). The users are spread over 50 connections, as phones
+# would be over many.
 #   scripts/replicas-load.sh [USERS] [DURATION_S]   (default 2000 users, 30 s)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,7 +35,7 @@ wait_log() {  # FILE PATTERN
   exit 1
 }
 hz=$(getconf CLK_TCK)
-echo "setup,users,p50_ms,p99_ms,late,errors,replica_cores,redis_cores,nginx_cores,loadgen_cores"
+echo "setup,users,p50_ms,p99_ms,late,missing,errors,replica_cores,redis_cores,nginx_cores,loadgen_cores,held"
 for k in 0 1 2 3; do
   redis_port=$(free_port)
   nginx_port=$(free_port)
@@ -77,12 +79,13 @@ for k in 0 1 2 3; do
   n0=$([ "$nginx_pid" -gt 0 ] && ticks $(pgrep -P "$nginx_pid") "$nginx_pid" || echo 0)
   t0=$(date +%s.%N)
   out=$("$BUILD/client/headway" load --server "$target" --users "$USERS" --duration "$DURATION" \
-    --ramp "$RAMP" 2>&1 || true)
+    --ramp "$RAMP" --connections 50 2>&1 || true)
   t1=$(date +%s.%N)
   r1=$(ticks "${replica_pids[@]}")
   d1=$([ "$redis_pid" -gt 0 ] && ticks "$redis_pid" || echo 0)
   n1=$([ "$nginx_pid" -gt 0 ] && ticks $(pgrep -P "$nginx_pid") "$nginx_pid" || echo 0)
   stop_all
+  echo "$out" >"${LOAD_LOG_PREFIX:-/tmp/replicas-load}-$k.txt"
   /usr/bin/python3 - "$k" "$USERS" "$out" "$t0" "$t1" "$hz" "$((r1 - r0))" "$((d1 - d0))" \
     "$((n1 - n0))" <<'PY'
 import re, sys
@@ -94,7 +97,8 @@ def g(p, default="nan"):
     return m.group(1) if m else default
 setup = "1 replica, no store" if k == "0" else f"{k} replica(s) + redis + nginx"
 print(",".join([setup, users, g(r"p50 ([\d.]+) ms"), g(r"p99 ([\d.]+) ms"),
-                g(r"late \(> 1 s\): (\d+)"), g(r"(\d+) errors"), cores(r), cores(d), cores(n),
-                g(r"load generator: .*?\(([\d.]+) cores\)")]))
+                g(r"late \(> 1 s\): (\d+)"), g(r"never acknowledged: (\d+)"), g(r"(\d+) errors"),
+                cores(r), cores(d), cores(n), g(r"load generator: .*?\(([\d.]+) cores\)"),
+                g(r"held in real time: (\w+)")]))
 PY
 done

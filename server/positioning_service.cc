@@ -281,9 +281,11 @@ void PositioningService::RenewLeases() {
 void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over) {
   std::unique_lock<std::mutex> lock(s->mu);
   if (s->ended || s->moved.exchange(true)) return;
-  // Fenced: the stream's next message is refused, and no batch is applied
-  // after the snapshot below.
-  s->stream.store(0);
+  // Fenced: the stream's next message is refused ("moved to another
+  // replica"), and no batch is applied after the snapshot below. A stream
+  // whose lease was lost is also cut at once: the phone must reconnect to
+  // the new holder, whenever it next sends.
+  const uint64_t stream = s->stream.exchange(0);
   SessionRecord r;
   if (hand_over) r = RecordOf(*s);
   const uint64_t acked = s->last_acked_seq, durable = s->durable_seq;
@@ -299,6 +301,7 @@ void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over
     if (absl::Status rel = store_->Release(s->user, s->id, s->lease); st.ok()) st = rel;
   }
   sessions_.Erase(*s);
+  if (!hand_over && stream != 0) streams_.Cancel(stream);
   ++(hand_over ? stats_.handed_over_total : stats_.leases_lost_total);
   Log(hand_over ? LogLevel::kInfo : LogLevel::kWarning,
       hand_over ? "session_handed_over" : "lease_lost",

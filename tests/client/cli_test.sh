@@ -189,7 +189,7 @@ expect_options_error() {  # file text, expected message
   "$headwayd" --insecure --listen 127.0.0.1:0 --options "$tmp/bad.options" 2>"$tmp/err" >/dev/null
   rc=$?
   set -e
-  [ $rc -eq 2 ] && grep -qF "$2" "$tmp/err" || { cat "$tmp/err"; fail "options file: $2"; }
+  [ $rc -eq 2 ] && grep -qF -- "$2" "$tmp/err" || { cat "$tmp/err"; fail "options file: $2"; }
 }
 expect_options_error 'workers = 2\nmax_sessions = 0\n' "max_sessions: must be >= 1, got 0 ($tmp/bad.options:2)"
 expect_options_error 'idle_timeout_s = soon\n' "$tmp/bad.options:1: idle_timeout_s:"

@@ -247,6 +247,41 @@ TEST_F(ReplicasTest, AStoreOutageStopsDurabilityNotPositioning) {
   ExpectSameTracks(all, Reference());
 }
 
+// Another replica took the lease behind this one's back (this one was
+// paused past its TTL, say): it stops writing the session and cuts its
+// stream at once.
+TEST_F(ReplicasTest, AReplicaThatLostItsLeaseStopsWritingAndEndsItsStream) {
+  std::unique_ptr<Replica> a = StartReplica("a");
+  const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  auto stub = v1::Positioning::NewStub(a->Channel());
+  std::unique_ptr<Stream> stream = stub->Track(&ctx);
+  ASSERT_TRUE(stream->Write(OpenMsg("walk-l")));
+  v1::TrackResponse resp;
+  ASSERT_TRUE(stream->Read(&resp) && resp.has_opened());
+  for (size_t i = 0; i < msgs.requests.size() && msgs.seq_before[i] <= 3; ++i) {
+    ASSERT_TRUE(stream->Write(msgs.requests[i]));
+    if (msgs.requests[i].has_imu()) do {
+        ASSERT_TRUE(stream->Read(&resp));
+      } while (!resp.has_ack());
+  }
+  const std::string d = SessionDigest("alice", "walk-l");
+  ASSERT_EQ(redis_->Command({"SET", "headway:fence:" + d, "999"}), "OK");
+  ASSERT_EQ(redis_->Command({"SET", "headway:lease:" + d, "z 999"}), "OK");
+  ASSERT_EQ(redis_->Command({"SET", "headway:session:" + d, "z's"}), "OK");
+  for (int k = 0; k < 60 && Sample(a->service->MetricsText("a"), "headway_leases_lost_total") < 1;
+       ++k)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_EQ(Sample(a->service->MetricsText("a"), "headway_leases_lost_total"), 1);
+  while (stream->Read(&resp)) {
+  }
+  EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::CANCELLED);
+  (void)a->service->SaveAll();
+  EXPECT_EQ(redis_->Command({"GET", "headway:session:" + d}), "z's");  // not overwritten
+  EXPECT_EQ(Sample(a->service->MetricsText("a"), "headway_sessions"), 0);
+}
+
 // GET /metrics on the replica's HTTP listener counts what it did.
 TEST_F(ReplicasTest, MetricsCountWhatTheReplicaDid) {
   std::unique_ptr<Replica> a = StartReplica("a");
