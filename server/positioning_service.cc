@@ -104,7 +104,7 @@ void PositioningService::LeaseLoop() {
   // thread of their own, so that a long snapshot round cannot delay them.
   const auto period = std::chrono::duration<double>(options_.redis->lease_ttl_s / 3);
   std::unique_lock<std::mutex> lock(stop_mu_);
-  while (!stop_cv_.wait_for(lock, period, [this] { return stopping_; })) {
+  while (!stop_cv_.wait_for(lock, period, [this] { return stopping_ || leases_stopping_; })) {
     lock.unlock();
     RenewLeases();
     lock.lock();
@@ -234,16 +234,31 @@ void PositioningService::RemoveStored(const Session& s) {
 }
 
 void PositioningService::RemoveStoredCopy(const SessionStore::LeaseKey& k) {
-  absl::Status st = store_->Remove(k.user, k.id, k.lease);
-  if (st.ok() && store_->shared()) st = store_->Release(k.user, k.id, k.lease);
+  // A shared store's removal lets go of the lease too.
+  const absl::Status st = store_->Remove(k.user, k.id, k.lease);
   NoteStore(st);
   if (st.ok()) return;
   Log(LogLevel::kError, "snapshot_not_removed",
       {{"user", k.user}, {"session", k.id}, {"error", std::string(st.message())}});
-  if (absl::IsUnavailable(st)) {
+  if (absl::IsUnavailable(st) || absl::IsInternal(st)) {
     std::lock_guard<std::mutex> lock(removals_mu_);
     removals_.push_back(k);
   }
+}
+
+bool PositioningService::RetryRemoval(const std::string& user, const std::string& id) {
+  std::vector<SessionStore::LeaseKey> mine;
+  {
+    std::lock_guard<std::mutex> lock(removals_mu_);
+    auto it = std::stable_partition(removals_.begin(), removals_.end(),
+                                    [&](const auto& k) { return k.user != user || k.id != id; });
+    mine.assign(it, removals_.end());
+    removals_.erase(it, removals_.end());
+  }
+  for (const SessionStore::LeaseKey& k : mine) RemoveStoredCopy(k);  // requeued if it fails
+  std::lock_guard<std::mutex> lock(removals_mu_);
+  return std::none_of(removals_.begin(), removals_.end(),
+                      [&](const auto& k) { return k.user == user && k.id == id; });
 }
 
 void PositioningService::NoteStore(const absl::Status& st) {
@@ -268,14 +283,21 @@ void PositioningService::RenewLeases() {
     return;
   }
   const std::vector<absl::Status> renewed = store_->Renew(keys);
+  absl::Status round;  // one verdict on the store per round, not per lease
   for (size_t i = 0; i < held.size(); ++i) {
-    NoteStore(renewed[i]);
+    if (absl::IsUnavailable(renewed[i]) || absl::IsInternal(renewed[i])) round = renewed[i];
     if (absl::IsAborted(renewed[i])) {
       LetGo(held[i], /*hand_over=*/true);
     } else if (absl::IsFailedPrecondition(renewed[i])) {
       LetGo(held[i], /*hand_over=*/false);
+    } else if (absl::IsDataLoss(renewed[i])) {
+      // The store came back empty: this session's record must be written
+      // again, even if it has not changed since.
+      std::lock_guard<std::mutex> lock(held[i]->mu);
+      held[i]->saved = false;
     }
   }
+  NoteStore(round);
 }
 
 void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over) {
@@ -314,6 +336,13 @@ void PositioningService::LetGo(const std::shared_ptr<Session>& s, bool hand_over
 
 void PositioningService::ReleaseLeases() {
   if (!store_ || !store_->shared()) return;
+  // No renewal may run after (or race with) the release below.
+  {
+    std::lock_guard<std::mutex> lock(stop_mu_);
+    leases_stopping_ = true;
+  }
+  stop_cv_.notify_all();
+  if (leases_.joinable()) leases_.join();
   for (const std::shared_ptr<Session>& s : sessions_.All()) {
     if (s->lease.empty() || s->moved.exchange(true)) continue;
     s->stream.store(0);
@@ -326,7 +355,7 @@ void PositioningService::ExpireIdle() {
   for (const std::shared_ptr<Session>& s : sessions_.All()) {
     // A session busy with a batch is not idle: never wait for it here.
     std::unique_lock<std::mutex> lock(s->mu, std::try_to_lock);
-    if (!lock.owns_lock() || s->ended || s->stream.load() != 0 ||
+    if (!lock.owns_lock() || s->ended || s->moved.load() || s->stream.load() != 0 ||
         std::chrono::duration<double>(now - s->last_activity).count() <= options_.idle_timeout_s)
       continue;
     EndLocked(*s);
@@ -358,8 +387,9 @@ absl::Status PositioningService::SaveAll() {
   }
   const std::vector<absl::Status> saved = store_->Save(records);
   absl::Status first;
+  absl::Status round;
   for (size_t i = 0; i < changed.size(); ++i) {
-    NoteStore(saved[i]);
+    if (absl::IsUnavailable(saved[i]) || absl::IsInternal(saved[i])) round = saved[i];
     if (!saved[i].ok()) {
       if (first.ok()) first = saved[i];
       // Another replica holds it now: this copy must stop.
@@ -378,6 +408,7 @@ absl::Status PositioningService::SaveAll() {
     changed[i]->durable_seq = records[i].last_acked_seq;
     changed[i]->saved = true;
   }
+  if (!changed.empty()) NoteStore(round);
   const std::map<std::string, UserState> users = sessions_.TakeChangedLearnt();
   if (absl::Status st = store_->SaveUsers(users); !st.ok()) {
     NoteStore(st);
@@ -492,6 +523,11 @@ grpc::Status PositioningService::OpenShared(const std::string& user, uint64_t st
   // Opened by another stream of this replica since the caller looked: a
   // second lease would fence the first.
   if (sessions_.Find(user, id)) return grpc::Status(grpc::StatusCode::ALREADY_EXISTS, "");
+  // An ended session whose stored copy is still to be removed (the store
+  // was down) must not be resumed.
+  if (!RetryRemoval(user, id))
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                        absl::StrCat("session '", Echo(id), "' is ending; retry"));
   absl::StatusOr<std::string> lease = store_->Acquire(user, id);
   NoteStore(lease.status());
   // Both are for a retry: the holder hands over, or the store comes back.
@@ -525,9 +561,15 @@ grpc::Status PositioningService::OpenShared(const std::string& user, uint64_t st
             NewSession(user, open, learnt.ok() ? *learnt : sessions_.LearntBy(user), &s);
         !st.ok())
       return give_back(st);
-  } else {
+  } else if (absl::IsUnavailable(rec.status())) {
     return give_back(grpc::Status(grpc::StatusCode::UNAVAILABLE,
                                   absl::StrCat("session store: ", rec.status().message())));
+  } else {
+    // Not a retry's matter: the record is damaged. It expires with the
+    // session TTL; another id works meanwhile.
+    return give_back(grpc::Status(
+        grpc::StatusCode::DATA_LOSS,
+        absl::StrCat("stored session '", Echo(id), "' cannot be read: ", rec.status().message())));
   }
   s->lease = *lease;
   s->stream = stream;
@@ -673,7 +715,7 @@ grpc::ServerUnaryReactor* PositioningService::EndSession(grpc::CallbackServerCon
   grpc::Status st = CallersSession(context, request->session_id(), &s);
   if (!st.ok()) return Reply(context, st);
   std::unique_lock<std::mutex> lock(s->mu);
-  if (s->ended)
+  if (s->ended || s->moved.load())  // moved: another replica's to end
     return Reply(context, grpc::Status(grpc::StatusCode::NOT_FOUND,
                                        absl::StrCat("no session '", Echo(s->id), "'")));
   // The owner may end a session a stream still holds (a phone that died

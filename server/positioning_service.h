@@ -161,6 +161,8 @@ class PositioningService final : public v1::Positioning::CallbackService {
   void Forget(const Session& s);
   void RemoveStored(const Session& s);
   void RemoveStoredCopy(const SessionStore::LeaseKey& k);
+  // Retries the pending removals of (user, id); false while one still fails.
+  bool RetryRemoval(const std::string& user, const std::string& id);
   // Authenticate + the caller's session `id`, or NOT_FOUND.
   grpc::Status CallersSession(const grpc::CallbackServerContext* context, const std::string& id,
                               std::shared_ptr<Session>* session);
@@ -181,7 +183,7 @@ class PositioningService final : public v1::Positioning::CallbackService {
   WorkerPool pool_;
   std::mutex stop_mu_;
   std::condition_variable stop_cv_;
-  bool stopping_ = false;
+  bool stopping_ = false, leases_stopping_ = false;
   // Steady-clock ns when the queued heartbeat task was posted; 0: none is
   // queued (the last one ran).
   std::atomic<int64_t> heartbeat_queued_ns_{0};

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <utility>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
@@ -13,78 +14,102 @@
 namespace headway::server {
 namespace {
 
-// KEYS: lease, fence, want. ARGV: replica, ttl ms. Returns {1, lease} when
-// taken, {0, holder} when another replica holds it (which is then asked to
-// hand it over). A lease of this same replica is a leftover (the service
-// asks only for sessions it does not hold): taken afresh.
-constexpr char kAcquire[] = R"lua(
+// The scripts. Every session has a lease (KEYS "lease", expiring after the
+// lease TTL) and an owner record: the last lease granted, or "released" /
+// "removed" once let go (it outlives the lease, so that a late write under
+// an expired or released lease can be told from one whose holder simply
+// could not reach the store in time). ARGV[3] is how long owner records and
+// fencing counters are kept (ms; 0: for ever): past the session's own TTL
+// there is nothing left to protect.
+constexpr char kPrelude[] = R"lua(
+local function keep(key, value)
+  if ARGV[3] == '0' then redis.call('SET', key, value)
+  else redis.call('SET', key, value, 'PX', ARGV[3]) end
+end
+-- KEYS[1] lease, KEYS[2] owner; ARGV[1] lease, ARGV[2] ttl ms. 1: held
+-- (renewed, or taken back after it expired while its holder could not
+-- reach the store, nobody having had it since); 3: taken back after the
+-- store lost it (no owner record: the session's record may be gone too);
+-- 0: another replica's, or let go.
+local function hold()
+  local cur = redis.call('GET', KEYS[1])
+  if cur == ARGV[1] then
+    redis.call('PEXPIRE', KEYS[1], ARGV[2])
+    return 1
+  end
+  if cur then return 0 end
+  local owner = redis.call('GET', KEYS[2])
+  if owner and owner ~= ARGV[1] then return 0 end
+  redis.call('SET', KEYS[1], ARGV[1], 'PX', ARGV[2])
+  keep(KEYS[2], ARGV[1])
+  if owner then return 1 end
+  return 3
+end
+)lua";
+
+// KEYS: lease, owner, want, fence. ARGV: replica, ttl ms, keep ms. {1,
+// lease} when taken, {0, holder} when another replica holds it (which is
+// then asked to hand it over). A lease of this same replica is a leftover
+// (the service asks only for sessions it does not hold): taken afresh.
+constexpr char kAcquireBody[] = R"lua(
 local cur = redis.call('GET', KEYS[1])
 if cur and string.sub(cur, 1, #ARGV[1] + 1) ~= ARGV[1] .. ' ' then
   redis.call('SET', KEYS[3], ARGV[1], 'PX', ARGV[2])
   return {0, cur}
 end
-local v = ARGV[1] .. ' ' .. redis.call('INCR', KEYS[2])
+local v = ARGV[1] .. ' ' .. redis.call('INCR', KEYS[4])
+if ARGV[3] ~= '0' then redis.call('PEXPIRE', KEYS[4], ARGV[3]) end
 redis.call('SET', KEYS[1], v, 'PX', ARGV[2])
+keep(KEYS[2], v)
 redis.call('DEL', KEYS[3])
 return {1, v}
 )lua";
 
-// Holds the lease or takes it back, in KEYS[1] (lease) and KEYS[2] (fence)
-// with ARGV[1] (lease), ARGV[2] (ttl ms), ARGV[3] (fence): a lease that
-// expired while the store was out of reach is the holder's again if nobody
-// acquired it since (the fence has not moved, or the store lost it along
-// with everything else). False when another replica has it.
-constexpr char kHoldLua[] = R"lua(
-local function hold()
-  local cur = redis.call('GET', KEYS[1])
-  if cur == ARGV[1] then
-    redis.call('PEXPIRE', KEYS[1], ARGV[2])
-    return true
-  end
-  if cur then return false end
-  local f = redis.call('GET', KEYS[2])
-  if f and f ~= ARGV[3] then return false end
-  redis.call('SET', KEYS[2], ARGV[3])
-  redis.call('SET', KEYS[1], ARGV[1], 'PX', ARGV[2])
-  return true
-end
-)lua";
-
-// KEYS: lease, fence, want. ARGV: lease, ttl ms, fence. 1 renewed, 2
-// renewed but wanted elsewhere, 0 lost.
+// KEYS: lease, owner, want. ARGV: lease, ttl ms, keep ms. hold()'s answer,
+// or 2: held, but another replica asks for it.
 constexpr char kRenewBody[] = R"lua(
-if not hold() then return 0 end
-if redis.call('EXISTS', KEYS[3]) == 1 then return 2 end
-return 1
+local h = hold()
+if h ~= 0 and redis.call('EXISTS', KEYS[3]) == 1 then return 2 end
+return h
 )lua";
 
-// KEYS: lease, fence, session. ARGV: lease, ttl ms, fence, bytes, session
-// ttl ms (0: none). 1 written, 0 the lease is another replica's.
+// KEYS: lease, owner, session. ARGV: lease, ttl ms, keep ms, bytes, session
+// ttl ms (0: none). hold()'s answer; written unless 0.
 constexpr char kSaveBody[] = R"lua(
-if not hold() then return 0 end
+local h = hold()
+if h == 0 then return 0 end
 if ARGV[5] == '0' then
   redis.call('SET', KEYS[3], ARGV[4])
 else
   redis.call('SET', KEYS[3], ARGV[4], 'PX', ARGV[5])
 end
-return 1
+return h
 )lua";
 
-// KEYS: lease, session. ARGV: lease. Deletes the session (the lease is
-// released apart) unless another replica holds it now; a lease that expired
-// untaken (the store was down when the session ended) is no one's.
-constexpr char kRemove[] = R"lua(
+// KEYS: lease, owner, session. ARGV: lease, ttl ms, keep ms. Deletes the
+// session and lets go of its lease, if this lease is the last one granted
+// (held, or expired untaken: the store was down when the session ended).
+constexpr char kRemoveBody[] = R"lua(
 local cur = redis.call('GET', KEYS[1])
-if cur and cur ~= ARGV[1] then return 0 end
-redis.call('DEL', KEYS[2])
+local owner = redis.call('GET', KEYS[2])
+if cur == ARGV[1] or (not cur and (not owner or owner == ARGV[1])) then
+  redis.call('DEL', KEYS[3], KEYS[1])
+  keep(KEYS[2], 'removed')
+  return 1
+end
+return 0
+)lua";
+
+// KEYS: lease, owner. ARGV: lease, ttl ms, keep ms.
+constexpr char kReleaseBody[] = R"lua(
+if redis.call('GET', KEYS[1]) == ARGV[1] then
+  redis.call('DEL', KEYS[1])
+  keep(KEYS[2], 'released')
+end
 return 1
 )lua";
 
-// KEYS: lease. ARGV: lease.
-constexpr char kRelease[] = R"lua(
-if redis.call('GET', KEYS[1]) == ARGV[1] then redis.call('DEL', KEYS[1]) end
-return 1
-)lua";
+std::string Script(const char* body) { return absl::StrCat(kPrelude, body); }
 
 std::string Key(const char* kind, const std::string& digest) {
   return absl::StrCat("headway:", kind, ":", digest);
@@ -98,9 +123,6 @@ timeval Timeval(double s) {
   tv.tv_usec = static_cast<suseconds_t>((s - static_cast<double>(tv.tv_sec)) * 1e6);
   return tv;
 }
-
-// The fencing counter in a lease value "<replica> <fence>".
-std::string FenceOf(const std::string& lease) { return lease.substr(lease.rfind(' ') + 1); }
 
 absl::Status LostLease(const std::string& what) {
   return absl::FailedPreconditionError(
@@ -124,8 +146,13 @@ struct RedisSessionStore::Reply {
     return out;
   }
   absl::Status AsError() const {
-    return type == REDIS_REPLY_ERROR ? absl::InternalError(absl::StrCat("redis: ", str))
-                                     : absl::OkStatus();
+    if (type != REDIS_REPLY_ERROR) return absl::OkStatus();
+    // A store that is starting (replaying its append-only file), busy, out
+    // of memory or read-only for now: down for a while, not a bug.
+    for (const char* transient : {"LOADING", "BUSY", "OOM", "READONLY", "MASTERDOWN", "TRYAGAIN"})
+      if (absl::StartsWith(str, transient))
+        return absl::UnavailableError(absl::StrCat("redis: ", str));
+    return absl::InternalError(absl::StrCat("redis: ", str));
   }
 };
 
@@ -181,14 +208,23 @@ absl::Status ParseRedisUrl(const std::string& url, RedisStoreOptions* o) {
 }
 
 RedisSessionStore::RedisSessionStore(RedisStoreOptions options) : options_(std::move(options)) {}
+
+std::string RedisSessionStore::Keep() const {
+  // A session's owner record and fence outlive its record by a lease.
+  return options_.session_ttl_s > 0
+             ? absl::StrCat(Ms(options_.session_ttl_s) + Ms(options_.lease_ttl_s))
+             : std::string("0");
+}
 RedisSessionStore::~RedisSessionStore() = default;
 
-std::unique_ptr<RedisSessionStore::Connection> RedisSessionStore::Borrow(absl::Status* error) {
+std::unique_ptr<RedisSessionStore::Connection> RedisSessionStore::Borrow(absl::Status* error,
+                                                                         bool* reused) {
   {
     std::lock_guard<std::mutex> lock(mu_);
     if (!idle_.empty()) {
       std::unique_ptr<Connection> c = std::move(idle_.back());
       idle_.pop_back();
+      *reused = true;
       return c;
     }
     if (std::chrono::steady_clock::now() < down_until_) {
@@ -221,9 +257,7 @@ std::unique_ptr<RedisSessionStore::Connection> RedisSessionStore::Borrow(absl::S
     }
   }
   if (!st.ok()) {
-    std::lock_guard<std::mutex> lock(mu_);
-    down_until_ = std::chrono::steady_clock::now() + std::chrono::milliseconds(500);
-    down_error_ = st;
+    MarkDown(st);
     *error = st;
     return nullptr;
   }
@@ -240,7 +274,14 @@ absl::StatusOr<std::vector<RedisSessionStore::Reply>> RedisSessionStore::Run(
   const auto started = std::chrono::steady_clock::now();
   absl::Status error;
   std::vector<Reply> replies;
-  if (std::unique_ptr<Connection> c = Borrow(&error)) {
+  // A pooled connection may have died with a restarted store: when it fails
+  // before any reply, the commands go once more on a fresh one.
+  for (int attempt = 0; attempt < 2; ++attempt) {
+    error = absl::OkStatus();
+    replies.clear();
+    bool reused = false;
+    std::unique_ptr<Connection> c = Borrow(&error, &reused);
+    if (!c) break;
     std::vector<const char*> argv;
     std::vector<size_t> len;
     for (const std::vector<std::string>& cmd : commands) {
@@ -261,7 +302,21 @@ absl::StatusOr<std::vector<RedisSessionStore::Reply>> RedisSessionStore::Run(
       replies.push_back(Reply::From(static_cast<redisReply*>(raw)));
       freeReplyObject(raw);
     }
-    if (error.ok()) Return(std::move(c));  // a broken connection is dropped
+    if (error.ok()) {
+      Return(std::move(c));
+      break;
+    }
+    // A broken connection is dropped. One from the pool that failed before
+    // any reply: the others are likely as stale; try a fresh one. Otherwise
+    // (a timeout, a reset) the next calls fail at once for a while, as after
+    // a refused connect.
+    if (reused && replies.empty() && attempt == 0) {
+      std::lock_guard<std::mutex> lock(mu_);
+      idle_.clear();
+      continue;
+    }
+    MarkDown(error);
+    break;
   }
   ++counters_.calls;
   if (!error.ok()) ++counters_.errors;
@@ -269,6 +324,12 @@ absl::StatusOr<std::vector<RedisSessionStore::Reply>> RedisSessionStore::Run(
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
   if (!error.ok()) return error;
   return replies;
+}
+
+void RedisSessionStore::MarkDown(const absl::Status& error) {
+  std::lock_guard<std::mutex> lock(mu_);
+  down_until_ = std::chrono::steady_clock::now() + std::chrono::milliseconds(500);
+  down_error_ = error;
 }
 
 absl::Status RedisSessionStore::Ping() {
@@ -289,9 +350,8 @@ std::vector<absl::Status> RedisSessionStore::Save(const std::vector<SessionRecor
     for (size_t i = begin; i < end; ++i) {
       const SessionRecord& r = records[i];
       const std::string d = SessionDigest(r.user, r.id);
-      commands.push_back({"EVAL", absl::StrCat(kHoldLua, kSaveBody), "3", Key("lease", d),
-                          Key("fence", d), Key("session", d), r.lease, lease_ttl, FenceOf(r.lease),
-                          EncodeSession(r), ttl});
+      commands.push_back({"EVAL", Script(kSaveBody), "3", Key("lease", d), Key("owner", d),
+                          Key("session", d), r.lease, lease_ttl, Keep(), EncodeSession(r), ttl});
     }
     absl::StatusOr<std::vector<Reply>> replies = Run(commands);
     for (size_t i = begin; i < end; ++i) {
@@ -299,9 +359,15 @@ std::vector<absl::Status> RedisSessionStore::Save(const std::vector<SessionRecor
         out[i] = replies.status();
       } else if (absl::Status st = (*replies)[i - begin].AsError(); !st.ok()) {
         out[i] = st;
-      } else if ((*replies)[i - begin].integer != 1) {
+      } else if ((*replies)[i - begin].integer == 0) {
         out[i] = LostLease(absl::StrCat("session '", records[i].id, "'"));
       }
+    }
+    // A store that is down fails every chunk the same way, each after its
+    // timeout: the round stops at the first.
+    if (!replies.ok()) {
+      for (size_t i = end; i < records.size(); ++i) out[i] = replies.status();
+      break;
     }
   }
   return out;
@@ -311,7 +377,8 @@ absl::Status RedisSessionStore::Remove(const std::string& user, const std::strin
                                        const std::string& lease) {
   const std::string d = SessionDigest(user, id);
   absl::StatusOr<std::vector<Reply>> r =
-      Run({{"EVAL", kRemove, "2", Key("lease", d), Key("session", d), lease}});
+      Run({{"EVAL", Script(kRemoveBody), "3", Key("lease", d), Key("owner", d), Key("session", d),
+            lease, absl::StrCat(Ms(options_.lease_ttl_s)), Keep()}});
   if (!r.ok()) return r.status();
   if (absl::Status st = (*r)[0].AsError(); !st.ok()) return st;
   return (*r)[0].integer == 1 ? absl::OkStatus()
@@ -334,8 +401,8 @@ absl::StatusOr<std::string> RedisSessionStore::Acquire(const std::string& user,
                                                        const std::string& id) {
   const std::string d = SessionDigest(user, id);
   absl::StatusOr<std::vector<Reply>> r =
-      Run({{"EVAL", kAcquire, "3", Key("lease", d), Key("fence", d), Key("want", d),
-            options_.replica, absl::StrCat(Ms(options_.lease_ttl_s))}});
+      Run({{"EVAL", Script(kAcquireBody), "4", Key("lease", d), Key("owner", d), Key("want", d),
+            Key("fence", d), options_.replica, absl::StrCat(Ms(options_.lease_ttl_s)), Keep()}});
   if (!r.ok()) return r.status();
   const Reply& reply = (*r)[0];
   if (absl::Status st = reply.AsError(); !st.ok()) return st;
@@ -358,8 +425,8 @@ std::vector<absl::Status> RedisSessionStore::Renew(const std::vector<LeaseKey>& 
   const std::string ttl = absl::StrCat(Ms(options_.lease_ttl_s));
   for (const LeaseKey& l : leases) {
     const std::string d = SessionDigest(l.user, l.id);
-    commands.push_back({"EVAL", absl::StrCat(kHoldLua, kRenewBody), "3", Key("lease", d),
-                        Key("fence", d), Key("want", d), l.lease, ttl, FenceOf(l.lease)});
+    commands.push_back({"EVAL", Script(kRenewBody), "3", Key("lease", d), Key("owner", d),
+                        Key("want", d), l.lease, ttl, Keep()});
   }
   absl::StatusOr<std::vector<Reply>> replies = Run(commands);
   for (size_t i = 0; i < leases.size(); ++i) {
@@ -372,6 +439,9 @@ std::vector<absl::Status> RedisSessionStore::Renew(const std::vector<LeaseKey>& 
     } else if ((*replies)[i].integer == 2) {
       out[i] = absl::AbortedError(
           absl::StrCat("session '", leases[i].id, "' is wanted by another replica"));
+    } else if ((*replies)[i].integer == 3) {
+      out[i] = absl::DataLossError(absl::StrCat(
+          "session '", leases[i].id, "': the store had lost its lease (and maybe its record)"));
     }
   }
   return out;
@@ -379,8 +449,10 @@ std::vector<absl::Status> RedisSessionStore::Renew(const std::vector<LeaseKey>& 
 
 absl::Status RedisSessionStore::Release(const std::string& user, const std::string& id,
                                         const std::string& lease) {
+  const std::string d = SessionDigest(user, id);
   absl::StatusOr<std::vector<Reply>> r =
-      Run({{"EVAL", kRelease, "1", Key("lease", SessionDigest(user, id)), lease}});
+      Run({{"EVAL", Script(kReleaseBody), "2", Key("lease", d), Key("owner", d), lease,
+            absl::StrCat(Ms(options_.lease_ttl_s)), Keep()}});
   if (!r.ok()) return r.status();
   return (*r)[0].AsError();
 }

@@ -5,7 +5,10 @@
 //   headway:session:<d>  the session record (EncodeSession), expiring after
 //                        the idle timeout when nobody writes it again
 //   headway:lease:<d>    "<replica> <fence>", expiring after the lease TTL
-//   headway:fence:<d>    the session's fencing counter (one per acquisition)
+//   headway:owner:<d>    the last lease granted, or "released"/"removed":
+//                        outlives the lease, so that a late write under a
+//                        released or taken lease is refused
+//   headway:fence:<d>    the session's counter (one per acquisition)
 //   headway:want:<d>     the replica asking the holder to hand it over
 //   headway:user:<user>  one user's learnt state (EncodeUserState)
 // Every write of a session runs as a Lua script that first checks the lease
@@ -75,11 +78,14 @@ class RedisSessionStore final : public SessionStore {
 
  private:
   struct Reply;
+  // ARGV "keep ms" of the scripts (owner records and fences).
+  std::string Keep() const;
   class Connection;
   // Runs the commands (argument vectors) pipelined on one connection; one
   // reply each, or the connection's error for all.
   absl::StatusOr<std::vector<Reply>> Run(const std::vector<std::vector<std::string>>& commands);
-  std::unique_ptr<Connection> Borrow(absl::Status* error);
+  std::unique_ptr<Connection> Borrow(absl::Status* error, bool* reused);
+  void MarkDown(const absl::Status& error);
   void Return(std::unique_ptr<Connection> c);
 
   RedisStoreOptions options_;

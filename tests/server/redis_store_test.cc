@@ -144,6 +144,8 @@ TEST_F(RedisStoreTest, ADownStoreFailsEveryCallAndItsLeasesComeBackWithIt) {
   ASSERT_TRUE(redis_->Start());
   std::this_thread::sleep_for(std::chrono::milliseconds(600));  // past the fail-fast window
   EXPECT_TRUE(a.Ping().ok());
+  // Taken back, and told that the record may be gone with the rest.
+  EXPECT_TRUE(absl::IsDataLoss(a.Renew({{"alice", "s1", *la}})[0]));
   EXPECT_TRUE(a.Renew({{"alice", "s1", *la}})[0].ok());
   EXPECT_TRUE(a.Save({Record("alice", "s1", 3, *la)})[0].ok());
   EXPECT_EQ(a.Load("alice", "s1")->last_acked_seq, 3u);
@@ -177,6 +179,42 @@ TEST_F(RedisStoreTest, ALargeRoundIsWrittenWholeAndRefusesOnlyTheFencedRecord) {
       EXPECT_EQ(a.Load("alice", id)->last_acked_seq, static_cast<uint64_t>(i + 1));
     }
   }
+}
+
+// A renewal or a save still in flight when its lease was released (a
+// drain, a session's end) must not take the lease back.
+TEST_F(RedisStoreTest, AReleasedLeaseIsNotTakenBackByALateWrite) {
+  RedisSessionStore a(Options(redis_->port(), "a")), b(Options(redis_->port(), "b"));
+  absl::StatusOr<std::string> la = a.Acquire("alice", "s1");
+  ASSERT_TRUE(la.ok());
+  ASSERT_TRUE(a.Save({Record("alice", "s1", 5, *la)})[0].ok());
+  ASSERT_TRUE(a.Release("alice", "s1", *la).ok());
+  EXPECT_TRUE(absl::IsFailedPrecondition(a.Renew({{"alice", "s1", *la}})[0]));
+  EXPECT_TRUE(absl::IsFailedPrecondition(a.Save({Record("alice", "s1", 6, *la)})[0]));
+  EXPECT_TRUE(b.Acquire("alice", "s1").ok());  // free at once
+  EXPECT_EQ(b.Load("alice", "s1")->last_acked_seq, 5u);
+}
+
+// A removal retried after the store came back, under a lease that expired
+// meanwhile, spares the record of a replica that took the session since.
+TEST_F(RedisStoreTest, ARemovalUnderAnExpiredLeaseSparesTheNextHoldersRecord) {
+  RedisSessionStore a(Options(redis_->port(), "a")), b(Options(redis_->port(), "b"));
+  absl::StatusOr<std::string> la = a.Acquire("alice", "s1");
+  ASSERT_TRUE(la.ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(1300));
+  absl::StatusOr<std::string> lb = b.Acquire("alice", "s1");
+  ASSERT_TRUE(lb.ok());
+  ASSERT_TRUE(b.Save({Record("alice", "s1", 8, *lb)})[0].ok());
+  ASSERT_TRUE(b.Release("alice", "s1", *lb).ok());  // b drained: the record stays for the next
+  EXPECT_TRUE(absl::IsFailedPrecondition(a.Remove("alice", "s1", *la)));
+  EXPECT_EQ(a.Load("alice", "s1")->last_acked_seq, 8u);
+  // Its own expired lease, untaken, a removal may use.
+  absl::StatusOr<std::string> la2 = a.Acquire("alice", "s2");
+  ASSERT_TRUE(a.Save({Record("alice", "s2", 1, *la2)})[0].ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(1300));
+  EXPECT_TRUE(a.Remove("alice", "s2", *la2).ok());
+  EXPECT_TRUE(absl::IsNotFound(a.Load("alice", "s2").status()));
+  EXPECT_TRUE(b.Acquire("alice", "s2").ok());  // and the lease is free
 }
 
 TEST_F(RedisStoreTest, UsersAreStoredOneByOne) {

@@ -65,11 +65,12 @@ class ReplicasTest : public PositioningServiceTest {
     r.timeout_s = 0.5;
     return r;
   }
-  std::unique_ptr<Replica> StartReplica(const std::string& name) {
+  std::unique_ptr<Replica> StartReplica(const std::string& name, double lease_ttl_s = 1) {
     ServiceOptions o;
     o.tokens = {{"tok-alice", "alice"}};
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     o.redis = StoreOptions(name);
+    o.redis->lease_ttl_s = lease_ttl_s;
     o.snapshot_interval_s = 1;
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
     maps["office"] = std::make_unique<ServedMap>(sim::OfficeFloorMap());
@@ -101,6 +102,10 @@ TEST_F(ReplicasTest, ACrashedReplicasSessionResumesOnAnotherWithTheUninterrupted
   o.on_update = [&](const PositionEstimate& e) {
     if (e.step >= 80 && !crash_started.exchange(true))
       crash = std::thread([&] {
+        // A snapshot now (as the 1 s rounds would, on a less busy machine),
+        // then more batches acknowledged before the kill.
+        EXPECT_TRUE(a->service->SaveAll().ok());
+        std::this_thread::sleep_for(std::chrono::milliseconds(300));
         a->Crash();
         a_down = true;
       });
@@ -251,7 +256,8 @@ TEST_F(ReplicasTest, AStoreOutageStopsDurabilityNotPositioning) {
 // paused past its TTL, say): it stops writing the session and cuts its
 // stream at once.
 TEST_F(ReplicasTest, AReplicaThatLostItsLeaseStopsWritingAndEndsItsStream) {
-  std::unique_ptr<Replica> a = StartReplica("a");
+  // A long TTL: the snapshot round, not a renewal, meets the loss first.
+  std::unique_ptr<Replica> a = StartReplica("a", /*lease_ttl_s=*/60);
   const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
   grpc::ClientContext ctx;
   ctx.AddMetadata("authorization", "Bearer tok-alice");
@@ -266,20 +272,44 @@ TEST_F(ReplicasTest, AReplicaThatLostItsLeaseStopsWritingAndEndsItsStream) {
         ASSERT_TRUE(stream->Read(&resp));
       } while (!resp.has_ack());
   }
+  ASSERT_TRUE(a->service->SaveAll().ok());
   const std::string d = SessionDigest("alice", "walk-l");
-  ASSERT_EQ(redis_->Command({"SET", "headway:fence:" + d, "999"}), "OK");
   ASSERT_EQ(redis_->Command({"SET", "headway:lease:" + d, "z 999"}), "OK");
+  ASSERT_EQ(redis_->Command({"SET", "headway:owner:" + d, "z 999"}), "OK");
   ASSERT_EQ(redis_->Command({"SET", "headway:session:" + d, "z's"}), "OK");
-  for (int k = 0; k < 60 && Sample(a->service->MetricsText("a"), "headway_leases_lost_total") < 1;
-       ++k)
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  // One more batch, so that the next round has something to write.
+  size_t i = 0;
+  while (msgs.seq_before[i] <= 3 || !msgs.requests[i].has_imu()) ++i;
+  ASSERT_TRUE(stream->Write(msgs.requests[i]));
+  do {
+    ASSERT_TRUE(stream->Read(&resp));
+  } while (!resp.has_ack());
+  const absl::Status saved = a->service->SaveAll();
+  EXPECT_FALSE(saved.ok());
+  EXPECT_NE(saved.message().find("no longer this replica's"), std::string::npos) << saved;
+  EXPECT_EQ(redis_->Command({"GET", "headway:session:" + d}), "z's");  // not overwritten
   EXPECT_EQ(Sample(a->service->MetricsText("a"), "headway_leases_lost_total"), 1);
+  EXPECT_EQ(Sample(a->service->MetricsText("a"), "headway_sessions"), 0);
   while (stream->Read(&resp)) {
   }
   EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::CANCELLED);
-  (void)a->service->SaveAll();
-  EXPECT_EQ(redis_->Command({"GET", "headway:session:" + d}), "z's");  // not overwritten
-  EXPECT_EQ(Sample(a->service->MetricsText("a"), "headway_sessions"), 0);
+}
+
+// The store comes back empty (no persistence, a new instance): sessions
+// that have not changed since their last snapshot are written again too.
+TEST_F(ReplicasTest, AStoreThatLostItsDataGetsEveryHeldSessionAgain) {
+  std::unique_ptr<Replica> a = StartReplica("a");
+  client::ReplayOptions o = Options("walk-i");
+  o.vanish_after_batches = 20;  // then idle: nothing changes any more
+  ASSERT_TRUE(client::Replay([&] { return a->Channel(); }, walk_->events, o).ok());
+  ASSERT_TRUE(a->service->SaveAll().ok());
+  ASSERT_EQ(Stored("walk-i")->last_acked_seq, 20u);
+  ASSERT_EQ(redis_->Command({"FLUSHALL"}), "OK");
+  std::this_thread::sleep_for(std::chrono::milliseconds(800));  // a renewal or two
+  ASSERT_TRUE(a->service->SaveAll().ok());
+  absl::StatusOr<SessionRecord> again = Stored("walk-i");
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->last_acked_seq, 20u);
 }
 
 // GET /metrics on the replica's HTTP listener counts what it did.
@@ -307,8 +337,9 @@ TEST_F(ReplicasTest, MetricsCountWhatTheReplicaDid) {
   EXPECT_EQ(Sample(page, "headway_store_leases_acquired_total"), 1);
   EXPECT_GT(Sample(page, "headway_store_requests_total"), 0);
   EXPECT_EQ(Sample(page, "headway_store_errors_total"), 0);
-  EXPECT_EQ(Sample(page, "headway_store_request_seconds_count"),
-            Sample(page, "headway_store_requests_total"));
+  // Read a moment apart while the lease thread pings: within a call or two.
+  EXPECT_NEAR(Sample(page, "headway_store_request_seconds_count"),
+              Sample(page, "headway_store_requests_total"), 2);
   EXPECT_NE(page.find("headway_batch_ack_seconds_bucket{le=\"+Inf\"}"), std::string::npos);
   EXPECT_EQ(c.Get("/nothing-here")->status, 404);
   http.Stop();
