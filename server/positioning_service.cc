@@ -96,7 +96,10 @@ PositioningService::PositioningService(ServiceOptions options,
                                           : std::make_unique<FileSessionStore>(options_.state_dir)),
       pool_(options_.worker_threads) {
   maintenance_ = std::thread([this] { MaintenanceLoop(); });
-  if (store_ && store_->shared()) leases_ = std::thread([this] { LeaseLoop(); });
+  if (store_ && store_->shared()) {
+    store_pool_ = std::make_unique<WorkerPool>(4);
+    leases_ = std::thread([this] { LeaseLoop(); });
+  }
 }
 
 void PositioningService::LeaseLoop() {

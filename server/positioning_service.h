@@ -181,6 +181,12 @@ class PositioningService final : public v1::Positioning::CallbackService {
   ServiceStats stats_;
   StreamTable streams_;
   WorkerPool pool_;
+  // With a shared store, streams' opens and closes (store round trips) run
+  // here, so that a slow store does not hold the positioning workers.
+  std::unique_ptr<WorkerPool> store_pool_;
+  WorkerPool& PoolFor(const v1::TrackRequest& r) {
+    return store_pool_ && (r.has_open() || r.has_close()) ? *store_pool_ : pool_;
+  }
   std::mutex stop_mu_;
   std::condition_variable stop_cv_;
   bool stopping_ = false, leases_stopping_ = false;

@@ -49,7 +49,7 @@ void TrackReactor::OnReadDone(bool ok) {
   }
   service_->streams_.Touch(stream_);
   read_at_ = std::chrono::steady_clock::now();  // one read at a time: no race
-  service_->pool_.Post([this] {
+  service_->PoolFor(request_).Post([this] {
     const grpc::Status st = Handle(request_);
     if (!st.ok()) {
       Log(LogLevel::kWarning, "stream_refused",

@@ -62,6 +62,10 @@ class RedisServer {
     waitpid(pid_, nullptr, 0);
     pid_ = -1;
   }
+  // Frozen (SIGSTOP): connections are accepted by the kernel, nothing is
+  // answered. Thaw resumes it.
+  void Freeze() { kill(pid_, SIGSTOP); }
+  void Thaw() { kill(pid_, SIGCONT); }
   int port() const { return port_; }
 
   // A raw command, for what the store itself never writes; the reply's

@@ -65,12 +65,15 @@ class ReplicasTest : public PositioningServiceTest {
     r.timeout_s = 0.5;
     return r;
   }
-  std::unique_ptr<Replica> StartReplica(const std::string& name, double lease_ttl_s = 1) {
+  std::unique_ptr<Replica> StartReplica(const std::string& name, double lease_ttl_s = 1,
+                                        double store_timeout_s = 0.5) {
     ServiceOptions o;
     o.tokens = {{"tok-alice", "alice"}};
     o.pipeline = PipelineOptions::ForFilter(FilterKind::kMpf);
     o.redis = StoreOptions(name);
     o.redis->lease_ttl_s = lease_ttl_s;
+    o.redis->timeout_s = store_timeout_s;
+    o.worker_threads = 1;  // what a slow store must not take from the sessions
     o.snapshot_interval_s = 1;
     std::map<std::string, std::unique_ptr<ServedMap>> maps;
     maps["office"] = std::make_unique<ServedMap>(sim::OfficeFloorMap());
@@ -310,6 +313,49 @@ TEST_F(ReplicasTest, AStoreThatLostItsDataGetsEveryHeldSessionAgain) {
   absl::StatusOr<SessionRecord> again = Stored("walk-i");
   ASSERT_TRUE(again.ok()) << again.status();
   EXPECT_EQ(again->last_acked_seq, 20u);
+}
+
+// A store that hangs holds the streams waiting to open, not the sessions
+// already running: their batches are acknowledged meanwhile.
+TEST_F(ReplicasTest, AHangingStoreDoesNotHoldTheSessionsBatches) {
+  std::unique_ptr<Replica> a = StartReplica("a", /*lease_ttl_s=*/60, /*store_timeout_s=*/5);
+  const client::Messages msgs = client::BuildTrackMessages(walk_->events, 1.0);
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer tok-alice");
+  auto stub = v1::Positioning::NewStub(a->Channel());
+  std::unique_ptr<Stream> x = stub->Track(&ctx);
+  ASSERT_TRUE(x->Write(OpenMsg("walk-x")));
+  v1::TrackResponse resp;
+  ASSERT_TRUE(x->Read(&resp) && resp.has_opened());
+  redis_->Freeze();
+  std::atomic<bool> y_answered{false};
+  std::thread y([&] {
+    grpc::ClientContext yctx;
+    yctx.AddMetadata("authorization", "Bearer tok-alice");
+    auto ystub = v1::Positioning::NewStub(a->Channel());
+    std::unique_ptr<Stream> ys = ystub->Track(&yctx);
+    ys->Write(OpenMsg("walk-y"));
+    v1::TrackResponse r;
+    ys->Read(&r);  // waits on the frozen store
+    y_answered = true;
+    yctx.TryCancel();
+    ys->Finish();
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));  // y is waiting on the store
+  for (size_t i = 0; i < msgs.requests.size() && msgs.seq_before[i] <= 3; ++i) {
+    ASSERT_TRUE(x->Write(msgs.requests[i]));
+    if (msgs.requests[i].has_imu()) do {
+        ASSERT_TRUE(x->Read(&resp));
+      } while (!resp.has_ack());
+  }
+  EXPECT_FALSE(y_answered) << "the open was answered before x's batches were acknowledged: they "
+                              "waited for it (or it never waited on the frozen store)";
+  redis_->Thaw();
+  y.join();
+  x->WritesDone();
+  while (x->Read(&resp)) {
+  }
+  x->Finish();
 }
 
 // GET /metrics on the replica's HTTP listener counts what it did.
