@@ -17,14 +17,19 @@ mkdir -p "$out"
 "$bin/client/headway" sim --seed 2 --duration 600 --out "$out/walk.hwlog" \
   --truth-csv "$out/walk_truth.csv" --calib-out "$out/calib.hwlog"
 # headwayd on a free loopback port (plaintext: loopback demo only).
-"$bin/server/headwayd" --insecure --listen 127.0.0.1:0 >"$out/headwayd.log" 2>&1 &
+"$bin/server/headwayd" --insecure --listen 127.0.0.1:0 --http_listen 127.0.0.1:0 \
+  >"$out/headwayd.log" 2>&1 &
 server_pid=$!
 trap 'kill $server_pid 2>/dev/null || true' EXIT
-for _ in $(seq 100); do grep -q "listening" "$out/headwayd.log" && break; sleep 0.1; done
-port=$(sed -n 's/.* port=\([0-9]*\).*/\1/p' "$out/headwayd.log")
+for _ in $(seq 100); do grep -q "event=listening" "$out/headwayd.log" && break; sleep 0.1; done
+port=$(sed -n 's/.*event=listening .* port=\([0-9]*\).*/\1/p' "$out/headwayd.log")
+web_port=$(sed -n 's/.*event=http_listening .* port=\([0-9]*\).*/\1/p' "$out/headwayd.log")
 [ -n "$port" ] || { cat "$out/headwayd.log"; echo "demo: headwayd did not start" >&2; exit 1; }
+# Ten times real time (a minute), so that the live map shows the walk move.
+echo "demo: live map of the walk: http://127.0.0.1:$web_port/?token=demo"
 "$bin/client/headway" replay --server "127.0.0.1:$port" --insecure --log "$out/walk.hwlog" \
-  --calib-log "$out/calib.hwlog" --out "$out/track.csv" --plot "$out/track.png" --print-every 50
+  --calib-log "$out/calib.hwlog" --out "$out/track.csv" --plot "$out/track.png" --print-every 50 \
+  --speed "${HEADWAY_DEMO_SPEED:-10}"
 kill -TERM $server_pid && wait $server_pid || true
 trap - EXIT
 "$bin/client/headway" bench-accuracy --suite sim --seeds 3 --duration 900 \

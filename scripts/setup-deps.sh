@@ -8,7 +8,7 @@ PACKAGES=(
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   libabsl-dev libeigen3-dev libyaml-cpp-dev
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-ml-dev
-  libhiredis-dev redis-server libcpp-httplib-dev nginx
+  libhiredis-dev redis-server libcpp-httplib-dev nginx chromium chromium-driver python3-selenium
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-scipy python3-grpcio python3-protobuf
   clang-format openssl

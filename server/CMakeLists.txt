@@ -10,6 +10,16 @@ target_include_directories(headway_api PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(headway_api PUBLIC headway_core headway_grpc absl::strings)
 headway_target_warnings(headway_api)
 
+# The live map page's files, compiled in (cmake/embed_web.cmake).
+set(HEADWAY_WEB_FILES ${CMAKE_CURRENT_SOURCE_DIR}/web/index.html
+  ${CMAKE_CURRENT_SOURCE_DIR}/web/app.js ${CMAKE_CURRENT_SOURCE_DIR}/web/style.css)
+add_custom_command(
+  OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cc
+  COMMAND ${CMAKE_COMMAND} -DSRC=${CMAKE_CURRENT_SOURCE_DIR}/web
+          -DOUT=${CMAKE_CURRENT_BINARY_DIR}/web_assets.cc -P ${PROJECT_SOURCE_DIR}/cmake/embed_web.cmake
+  DEPENDS ${HEADWAY_WEB_FILES} ${PROJECT_SOURCE_DIR}/cmake/embed_web.cmake
+  COMMENT "embedding the live map page")
+
 # headway_server: the Positioning service (transport around core's Pipeline).
 add_library(headway_server STATIC
   auth.cc
@@ -23,6 +33,8 @@ add_library(headway_server STATIC
   session_registry.cc
   session_store.cc
   track_reactor.cc
+  web_api.cc
+  ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cc
 )
 target_include_directories(headway_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(headway_server PUBLIC headway_api headway_core headway_grpc gRPC::grpc++

@@ -10,7 +10,7 @@
 
 namespace headway::server {
 
-absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path) {
+absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path, std::set<std::string>* operators) {
   std::ifstream in(path);
   if (!in) return absl::NotFoundError(absl::StrCat(path, ": cannot open the tokens file"));
   TokenMap tokens;
@@ -19,8 +19,10 @@ absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path) {
     absl::string_view l = absl::StripAsciiWhitespace(line);
     if (l.empty() || l[0] == '#') continue;
     std::vector<std::string> parts = absl::StrSplit(l, ' ', absl::SkipWhitespace());
-    if (parts.size() != 2)
-      return absl::InvalidArgumentError(absl::StrCat(path, ":", n, ": expected 'TOKEN USER'"));
+    if (parts.size() != 2 && !(parts.size() == 3 && parts[2] == "operator"))
+      return absl::InvalidArgumentError(
+          absl::StrCat(path, ":", n, ": expected 'TOKEN USER' or 'TOKEN USER operator'"));
+    if (parts.size() == 3 && operators != nullptr) operators->insert(parts[0]);
     if (!tokens.emplace(parts[0], parts[1]).second)
       return absl::InvalidArgumentError(absl::StrCat(path, ":", n, ": token given twice"));
   }

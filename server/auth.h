@@ -3,6 +3,7 @@
 #define HEADWAY_SERVER_AUTH_H_
 
 #include <map>
+#include <set>
 #include <string>
 
 #include "absl/status/statusor.h"
@@ -13,9 +14,12 @@ namespace headway::server {
 // Token -> user.
 using TokenMap = std::map<std::string, std::string>;
 
-// Reads "token user" lines (# comments, blank lines allowed); errors name
-// the file and line.
-absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path);
+// Reads "TOKEN USER" or "TOKEN USER operator" lines (# comments, blank
+// lines allowed); operator tokens (whose callers see every session on the
+// live map page) go into `operators` when given. Errors name the file and
+// line.
+absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path,
+                                        std::set<std::string>* operators = nullptr);
 
 // The caller's user from its "authorization: Bearer TOKEN" metadata, or
 // UNAUTHENTICATED. With no tokens every caller is "anonymous".

@@ -30,6 +30,7 @@
 #include "server/options_file.h"
 #include "server/positioning_service.h"
 #include "server/transport.h"
+#include "server/web_api.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address:port to listen on");
 ABSL_FLAG(bool, insecure, false,
@@ -41,7 +42,8 @@ ABSL_FLAG(std::string, maps_dir, "",
           "folder of map descriptors (*.yaml) to serve, by file stem; the built-in 'office' is "
           "always served");
 ABSL_FLAG(std::string, tokens, "",
-          "tokens file: 'TOKEN USER' per line; clients send 'authorization: Bearer TOKEN'. "
+          "tokens file: 'TOKEN USER' (or 'TOKEN USER operator': sees every session on the live "
+          "map page) per line; clients send 'authorization: Bearer TOKEN'. "
           "Without it every caller is the user 'anonymous' (testing only)");
 ABSL_FLAG(int, max_sessions, 10000, "most sessions held at once");
 ABSL_FLAG(int, max_sessions_per_user, 64, "most sessions one user may hold at once");
@@ -70,8 +72,10 @@ ABSL_FLAG(double, lease_ttl_s, 10,
           "sessions move after at most this long");
 ABSL_FLAG(double, store_timeout_s, 1, "with --store: connect and command timeout, seconds");
 ABSL_FLAG(std::string, http_listen, "",
-          "HOST:PORT for an HTTP listener serving /metrics (Prometheus text format); "
-          "unauthenticated: bind it where only monitoring reaches. Empty: none");
+          "HOST:PORT for an HTTP listener: /metrics (Prometheus text format, unauthenticated: "
+          "bind it where only monitoring reaches) and the live map page at "
+          "/?token=TOKEN (tokens as the gRPC API; 'TOKEN USER operator' sees every session). "
+          "Empty: none");
 ABSL_FLAG(double, snapshot_interval_s, 30,
           "seconds between periodic session snapshots; 0 = only on SIGTERM");
 ABSL_FLAG(double, idle_timeout_s, 3600,
@@ -234,7 +238,8 @@ int main(int argc, char** argv) {
   }
   headway::server::ServiceOptions options;
   if (const std::string path = absl::GetFlag(FLAGS_tokens); !path.empty()) {
-    absl::StatusOr<std::map<std::string, std::string>> t = headway::server::ReadTokensFile(path);
+    absl::StatusOr<std::map<std::string, std::string>> t =
+        headway::server::ReadTokensFile(path, &options.operator_tokens);
     if (!t.ok()) return Fail(2, absl::StrCat("tokens: ", t.status().message()));
     options.tokens = *std::move(t);
   } else {
@@ -306,10 +311,11 @@ int main(int argc, char** argv) {
 
   headway::server::HttpListener http;
   if (const std::string addr = absl::GetFlag(FLAGS_http_listen); !addr.empty()) {
-    http.Get("/metrics", [&service, replica] {
-      return std::make_pair(std::string("text/plain; version=0.0.4; charset=utf-8"),
-                            service.MetricsText(replica));
+    http.Get("/metrics", [&service, replica](const headway::server::HttpListener::Request&) {
+      return headway::server::HttpListener::Response{
+          200, "text/plain; version=0.0.4; charset=utf-8", service.MetricsText(replica)};
     });
+    headway::server::AddLiveMap(&service, replica, &http);
     absl::StatusOr<int> port = http.Start(addr);
     if (!port.ok())
       return Fail(absl::IsInvalidArgument(port.status()) ? 2 : 1,

@@ -1,7 +1,7 @@
 // headwayd --http_listen: a small HTTP/1.1 listener beside the gRPC port
-// (Debian's cpp-httplib), serving /metrics in the Prometheus text format.
-// Read-only and unauthenticated, like any metrics endpoint: bind it to an
-// address only the monitoring network reaches.
+// (Debian's cpp-httplib): /metrics in the Prometheus text format (read-only
+// and unauthenticated, like any metrics endpoint) and the live map's data
+// (web_api.h: bearer tokens).
 #ifndef HEADWAY_SERVER_HTTP_LISTENER_H_
 #define HEADWAY_SERVER_HTTP_LISTENER_H_
 
@@ -11,6 +11,7 @@
 #include <memory>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/status/statusor.h"
 
@@ -22,14 +23,31 @@ namespace headway::server {
 
 class HttpListener {
  public:
-  // A GET path's answer: (content type, body).
-  using Handler = std::function<std::pair<std::string, std::string>()>;
+  struct Request {
+    std::vector<std::string> matches;  // the path pattern's groups
+    std::string authorization;         // the Authorization header
+    std::map<std::string, std::string> query;
+  };
+  struct Response {
+    Response() = default;
+    Response(int code, std::string content_type, std::string content)
+        : status(code), type(std::move(content_type)), body(std::move(content)) {}
+    int status = 200;
+    std::string type = "text/plain; charset=utf-8";
+    std::string body;
+    // Set: a stream (server-sent events) instead of `body`: each call gives
+    // the next chunk, waiting for it as long as it needs; false ends it.
+    std::function<bool(std::string* chunk)> stream;
+  };
+  // Streams hold one of the listener's threads each: beyond this many, 503.
+  static constexpr int kMaxStreams = 4;
+  using Handler = std::function<Response(const Request&)>;
 
   HttpListener();
   ~HttpListener();  // stops
 
-  // Before Start.
-  void Get(const std::string& path, Handler handler);
+  // Before Start. `pattern`: a regular expression over the whole path.
+  void Get(const std::string& pattern, Handler handler);
   // Listens on "HOST:PORT" (port 0 picks one) on its own threads; the port.
   absl::StatusOr<int> Start(const std::string& address);
   void Stop();
@@ -38,6 +56,7 @@ class HttpListener {
   std::unique_ptr<httplib::Server> server_;
   std::thread thread_;
   std::atomic<bool> listening_done_{false};
+  std::shared_ptr<std::atomic<int>> streams_ = std::make_shared<std::atomic<int>>(0);
 };
 
 }  // namespace headway::server

@@ -6,7 +6,10 @@
 #include <utility>
 
 #include "absl/strings/escaping.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "core/io/json.h"
 #include "server/api_convert.h"
 #include "server/log.h"
 #include "server/status.h"
@@ -130,6 +133,110 @@ bool PositioningService::Healthy() const {
   const int64_t queued = heartbeat_queued_ns_.load();
   const int64_t now = std::chrono::steady_clock::now().time_since_epoch().count();
   return queued == 0 || static_cast<double>(now - queued) * 1e-9 < options_.wedge_timeout_s;
+}
+
+absl::StatusOr<PositioningService::WebCaller> PositioningService::WebAuthenticate(
+    const std::string& authorization) const {
+  WebCaller c;
+  if (options_.tokens.empty()) {  // no tokens: testing only, everyone sees everything
+    c.user = "anonymous";
+    c.all_sessions = true;
+    return c;
+  }
+  constexpr absl::string_view kBearer = "Bearer ";
+  if (!absl::StartsWith(authorization, kBearer))
+    return absl::UnauthenticatedError("missing 'Authorization: Bearer TOKEN' header");
+  const std::string token = authorization.substr(kBearer.size());
+  auto it = options_.tokens.find(token);
+  if (it == options_.tokens.end()) return absl::UnauthenticatedError("unknown bearer token");
+  c.user = it->second;
+  c.all_sessions = options_.operator_tokens.count(token) > 0;
+  return c;
+}
+
+std::string PositioningService::SessionsJson(const WebCaller& caller,
+                                             const std::string& replica) const {
+  std::string out = absl::StrCat("{\"replica\":", io::JsonQuote(replica), ",\"sessions\":[");
+  bool first = true;
+  for (const std::shared_ptr<Session>& s :
+       caller.all_sessions ? sessions_.All() : sessions_.OfUser(caller.user)) {
+    std::lock_guard<std::mutex> lock(s->mu);
+    if (s->ended || s->moved.load()) continue;
+    absl::StrAppend(&out, first ? "" : ",", "{\"user\":", io::JsonQuote(s->user),
+                    ",\"id\":", io::JsonQuote(s->id),
+                    ",\"map\":", io::JsonQuote(s->pipeline->map_id()),
+                    ",\"streaming\":", s->stream.load() != 0 ? "true" : "false",
+                    ",\"steps\":", s->pipeline->stats().steps);
+    first = false;
+    if (std::optional<PositionEstimate> e = s->pipeline->last_estimate()) {
+      absl::StrAppend(&out, ",\"t_s\":", absl::StrFormat("%.3f", e->t_ns * 1e-9),
+                      ",\"floor\":", e->floor, ",\"x_m\":", absl::StrFormat("%.3f", e->x_m),
+                      ",\"y_m\":", absl::StrFormat("%.3f", e->y_m),
+                      ",\"heading_rad\":", absl::StrFormat("%.4f", e->heading_rad),
+                      ",\"radius67_m\":", absl::StrFormat("%.3f", e->radius67_m),
+                      ",\"mode\":", io::JsonQuote(CarryingModeName(e->mode)));
+    }
+    // The tail: the last batches' steps, as kept for a resend.
+    absl::StrAppend(&out, ",\"recent\":[");
+    bool first_step = true;
+    for (const auto& [seq, updates] : s->recent)
+      for (const PositionEstimate& e : updates) {
+        absl::StrAppend(&out, first_step ? "" : ",", absl::StrFormat("[%.2f,%.2f]", e.x_m, e.y_m));
+        first_step = false;
+      }
+    absl::StrAppend(&out, "]}");
+  }
+  absl::StrAppend(&out, "]}");
+  return out;
+}
+
+absl::StatusOr<std::string> PositioningService::ParticlesJson(const WebCaller& caller,
+                                                              const std::string& user,
+                                                              const std::string& id) const {
+  std::shared_ptr<Session> s =
+      caller.all_sessions || caller.user == user ? sessions_.Find(user, id) : nullptr;
+  std::vector<filter::Mpf::ParticleView> p;
+  if (s) {
+    std::lock_guard<std::mutex> lock(s->mu);
+    if (s->ended || s->moved.load()) s = nullptr;
+    if (s) p = s->pipeline->particles();
+  }
+  if (!s)
+    return absl::NotFoundError(absl::StrCat("no session '", Echo(id), "' of '", Echo(user), "'"));
+  float heaviest = 0;
+  for (const auto& q : p) heaviest = std::max(heaviest, q.weight);
+  std::string out = "{\"particles\":[";
+  for (size_t i = 0; i < p.size(); ++i)
+    absl::StrAppend(&out, i ? "," : "",
+                    absl::StrFormat("[%.2f,%.2f,%.3f,%d]", p[i].x_m, p[i].y_m,
+                                    heaviest > 0 ? p[i].weight / heaviest : 0.0f, p[i].label));
+  absl::StrAppend(&out, "]}");
+  return out;
+}
+
+std::string PositioningService::MapsJson() const {
+  std::string out = "{\"maps\":[";
+  bool first = true;
+  for (const auto& [id, m] : maps_) {
+    const map::FloorMap& f = m->floor_map;
+    absl::StrAppend(&out, first ? "" : ",", "{\"id\":", io::JsonQuote(id), ",\"floor\":", f.floor,
+                    ",\"venue\":", io::JsonQuote(f.venue), ",\"resolution_m\":", f.resolution_m,
+                    ",\"origin_m\":[", f.origin_m.x(), ",", f.origin_m.y(), "]",
+                    ",\"width_px\":", f.image.cols, ",\"height_px\":", f.image.rows, "}");
+    first = false;
+  }
+  absl::StrAppend(&out, "]}");
+  return out;
+}
+
+absl::StatusOr<std::string> PositioningService::MapPng(const std::string& id) const {
+  auto it = maps_.find(id);
+  if (it == maps_.end()) return absl::NotFoundError(absl::StrCat("unknown map '", Echo(id), "'"));
+  v1::MapDescriptor d;
+  if (absl::Status st = api::ToProto(it->first, it->second->floor_map, /*include_image=*/true, &d);
+      !st.ok())
+    return st;
+  return d.image_png();
 }
 
 std::string PositioningService::MetricsText(const std::string& replica) const {

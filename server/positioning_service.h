@@ -36,6 +36,8 @@ struct ServiceOptions {
   // Bearer token -> user. Empty: no authentication, every caller is the
   // user "anonymous" (only sensible with --insecure on loopback).
   TokenMap tokens;
+  // Tokens whose callers see every session on the live map page.
+  std::set<std::string> operator_tokens;
   int max_sessions = 10000;
   int max_sessions_per_user = 64;  // so that one user cannot take every slot
   int max_batch_samples = 20000;   // a batch longer than this is refused
@@ -101,6 +103,25 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // Everything since start in the Prometheus text format (GET /metrics);
   // `replica` labels headway_info.
   std::string MetricsText(const std::string& replica) const;
+  // The live map's callers: the user behind "Authorization: Bearer TOKEN"
+  // (with the same tokens as the gRPC API), and whether an operator token
+  // (every session) or a user's (their own). UNAUTHENTICATED otherwise.
+  struct WebCaller {
+    std::string user;
+    bool all_sessions = false;
+  };
+  absl::StatusOr<WebCaller> WebAuthenticate(const std::string& authorization) const;
+  // {"replica":..., "sessions":[{user, id, map, floor, t_s, step, x_m, y_m,
+  // heading_rad, radius67_m, mode, streaming, recent:[[x,y],...]}, ...]}
+  std::string SessionsJson(const WebCaller& caller, const std::string& replica) const;
+  // {"particles":[[x_m, y_m, weight (0-1, the heaviest 1), label], ...]} of
+  // one session the caller may see; NOT_FOUND otherwise.
+  absl::StatusOr<std::string> ParticlesJson(const WebCaller& caller, const std::string& user,
+                                            const std::string& id) const;
+  // {"maps":[{id, floor, venue, resolution_m, origin_m, width_px, height_px}, ...]}
+  std::string MapsJson() const;
+  // The occupancy image of a served map as PNG; NOT_FOUND for another id.
+  absl::StatusOr<std::string> MapPng(const std::string& id) const;
   // False while the store fails (positioning goes on; durable_seq stops).
   bool StoreHealthy() const { return store_ok_.load(); }
   // A shared store: gives up every lease (at shutdown, after SaveAll), so

@@ -71,10 +71,19 @@ target_link_libraries(session_store_test PRIVATE headway_server)
 # The shared store against a real redis-server the tests start on loopback.
 headway_test(redis_store_test server/redis_store_test.cc)
 target_link_libraries(redis_store_test PRIVATE headway_server)
+headway_test(web_api_test server/web_api_test.cc)
+target_link_libraries(web_api_test PRIVATE headway_server headway_client)
 headway_test(replicas_test server/replicas_test.cc)
 target_link_libraries(replicas_test PRIVATE headway_server headway_client)
 headway_test(server_util_test server/server_util_test.cc)
 target_link_libraries(server_util_test PRIVATE headway_server)
+
+# The live map page in headless chromium (chromium-driver, python3-selenium).
+add_test(NAME live_map_browser_test
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/live_map_browser_test.py
+          $<TARGET_FILE:headway> $<TARGET_FILE:headwayd>)
+set_tests_properties(live_map_browser_test PROPERTIES TIMEOUT 300
+  ENVIRONMENT "HEADWAY_ARTIFACTS=${CMAKE_BINARY_DIR}/artifacts/live-map")
 
 add_test(NAME python_client_test
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/python_client_test.py

@@ -121,6 +121,19 @@ class Mpf : public PositionFilter {
     for (int i = 0; i < n_; ++i) p.emplace_back(x_[i], y_[i]);
     return p;
   }
+  // Live particles for display (the live map page): position, eq. (11)
+  // weight and motion label (a carrying mode's index; kNumCarryingModes for
+  // the set that took an unconfirmed mode change).
+  struct ParticleView {
+    float x_m, y_m, weight;
+    uint8_t label;
+  };
+  std::vector<ParticleView> Particles() const {
+    std::vector<ParticleView> p;
+    p.reserve(n_);
+    for (int i = 0; i < n_; ++i) p.push_back({x_[i], y_[i], Weight(i), label_[i]});
+    return p;
+  }
   bool split_open() const { return split_open_; }
   // The carrying-mode recogniser confirmed a change to `to`: the open split
   // (if any) resolves for the changed set. False when no split was open.

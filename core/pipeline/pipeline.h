@@ -241,6 +241,10 @@ class Pipeline {
   UserState user_state() const;
   // The last estimate (also between steps).
   std::optional<PositionEstimate> last_estimate() const { return last_; }
+  // The MPF's live particles (empty for the other filters).
+  std::vector<filter::Mpf::ParticleView> particles() const {
+    return mpf_ ? mpf_->Particles() : std::vector<filter::Mpf::ParticleView>{};
+  }
 
   std::string Snapshot() const;
   // A pipeline that continues exactly as the snapshotted one would. The

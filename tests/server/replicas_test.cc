@@ -362,8 +362,9 @@ TEST_F(ReplicasTest, AHangingStoreDoesNotHoldTheSessionsBatches) {
 TEST_F(ReplicasTest, MetricsCountWhatTheReplicaDid) {
   std::unique_ptr<Replica> a = StartReplica("a");
   HttpListener http;
-  http.Get("/metrics",
-           [&] { return std::make_pair(std::string("text/plain"), a->service->MetricsText("a")); });
+  http.Get("/metrics", [&](const HttpListener::Request&) {
+    return HttpListener::Response{200, "text/plain", a->service->MetricsText("a")};
+  });
   absl::StatusOr<int> port = http.Start("127.0.0.1:0");
   ASSERT_TRUE(port.ok()) << port.status();
   absl::StatusOr<client::ReplayResult> r =

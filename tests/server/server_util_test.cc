@@ -5,6 +5,7 @@
 
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "server/auth.h"
 #include "server/log.h"
 #include "server/options_file.h"
 
@@ -69,6 +70,26 @@ TEST_F(OptionsFileTest, ErrorsNameTheFileAndLine) {
               testing::HasSubstr(":1: bad option name"));
   EXPECT_EQ(ReadOptionsFile("/nonexistent/headway.options").status().code(),
             absl::StatusCode::kNotFound);
+}
+
+TEST(TokensFileTest, UsersAndOperatorsAndErrorsByLine) {
+  const std::string path = ::testing::TempDir() + "/tokens_" + std::to_string(getpid());
+  std::ofstream(path) << "# tokens\ntok-a alice\n\ntok-op ops operator\ntok-a2 alice\n";
+  std::set<std::string> operators;
+  absl::StatusOr<TokenMap> t = ReadTokensFile(path, &operators);
+  ASSERT_TRUE(t.ok()) << t.status();
+  EXPECT_EQ(t->size(), 3u);
+  EXPECT_EQ(t->at("tok-op"), "ops");
+  EXPECT_EQ(operators, std::set<std::string>{"tok-op"});  // the token, not every token of ops
+  for (const auto& [text, error] : std::vector<std::pair<std::string, std::string>>{
+           {"tok-a alice admin\n", ":1: expected 'TOKEN USER' or 'TOKEN USER operator'"},
+           {"tok-a\n", ":1: expected"},
+           {"tok-a alice\ntok-a bob\n", ":2: token given twice"}}) {
+    std::ofstream(path) << text;
+    absl::StatusOr<TokenMap> bad = ReadTokensFile(path);
+    EXPECT_FALSE(bad.ok()) << text;
+    EXPECT_THAT(std::string(bad.status().message()), testing::HasSubstr(error)) << text;
+  }
 }
 
 }  // namespace
