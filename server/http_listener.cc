@@ -14,6 +14,9 @@ HttpListener::HttpListener() : server_(std::make_unique<httplib::Server>()) {
   server_->set_read_timeout(5, 0);
   server_->set_write_timeout(5, 0);
   server_->set_keep_alive_max_count(100);
+  // Open event streams hold a thread each: room for kMaxStreams of them and
+  // as many ordinary requests.
+  server_->new_task_queue = [] { return new httplib::ThreadPool(2 * kMaxStreams); };
   server_->set_error_handler([](const httplib::Request& req, httplib::Response& res) {
     if (res.body.empty())
       res.set_content(absl::StrCat(res.status, ": ", req.path, "\n"), "text/plain");

@@ -40,7 +40,7 @@ class HttpListener {
     std::function<bool(std::string* chunk)> stream;
   };
   // Streams hold one of the listener's threads each: beyond this many, 503.
-  static constexpr int kMaxStreams = 4;
+  static constexpr int kMaxStreams = 8;
   using Handler = std::function<Response(const Request&)>;
 
   HttpListener();

@@ -113,13 +113,14 @@ def main():
         if count != "3 on this map":
             fail("expected '3 on this map', got %r" % count)
         # The dots are drawn: the session colour at each session's position.
-        for s in driver.execute_script("return sessions"):
-            rgb = driver.execute_script(
-                "const m = maps[mapSelect.value]; const [x, y] = toCanvas(m, arguments[0],"
-                " arguments[1]); return Array.from(ctx.getImageData(Math.round(x),"
-                " Math.round(y), 1, 1).data)", s["x_m"], s["y_m"])
+        # In one script, so that no event redraws the canvas in between.
+        pixels = driver.execute_script(
+            "const m = maps[mapSelect.value]; return sessions.map(s => {"
+            " const [x, y] = toCanvas(m, s.x_m, s.y_m); return [s.id, Array.from("
+            "ctx.getImageData(Math.round(x), Math.round(y), 1, 1).data)]; })")
+        for sid, rgb in pixels:
             if rgb[2] < 150 or rgb[0] > 120:
-                fail("no dot drawn for %s at its position (pixel %s)" % (s["id"], rgb))
+                fail("no dot drawn for %s at its position (pixel %s)" % (sid, rgb))
         driver.save_screenshot(os.path.join(artifacts, "2-sessions.png"))
         before = {s["id"]: (s["x_m"], s["y_m"]) for s in driver.execute_script("return sessions")}
         time.sleep(3)
@@ -131,14 +132,22 @@ def main():
             fail("the page reloaded")
 
         # A click on a dot: its details and its particle cloud.
+        # The dots move (twice real time): aim again until one is hit.
         canvas = driver.find_element(By.ID, "plan")
-        x, y, w, h = driver.execute_script(
-            "const s = sessions[0]; const m = maps[mapSelect.value];"
-            " const [x, y] = toCanvas(m, s.x_m, s.y_m); return [x, y, plan.width, plan.height]")
-        ActionChains(driver).move_to_element_with_offset(
-            canvas, int(x - w / 2), int(y - h / 2)).click().perform()
-        wait_for("the details of the clicked session", lambda: "session" in driver.find_element(
-            By.ID, "details").text)
+        for _ in range(20):
+            x, y, w, h = driver.execute_script(
+                "const s = sessions[0]; const m = maps[mapSelect.value];"
+                " const [x, y] = toCanvas(m, s.x_m, s.y_m); return [x, y, plan.width, plan.height]")
+            ActionChains(driver).move_to_element_with_offset(
+                canvas, int(x - w / 2), int(y - h / 2)).click().perform()
+            if driver.execute_script("return selected !== null"):
+                break
+            time.sleep(0.2)
+        picked = driver.execute_script("return selected && selected.id")
+        if not picked:
+            fail("a click on a dot selected no session")
+        wait_for("the details of the clicked session",
+                 lambda: picked in driver.find_element(By.ID, "details").text)
         n = wait_for("the particle cloud", lambda: driver.execute_script(
             "return cloud.length > 100 && cloud.length"))
         driver.save_screenshot(os.path.join(artifacts, "3-particles.png"))
