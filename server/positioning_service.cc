@@ -162,11 +162,11 @@ std::string PositioningService::SessionsJson(const WebCaller& caller,
        caller.all_sessions ? sessions_.All() : sessions_.OfUser(caller.user)) {
     std::lock_guard<std::mutex> lock(s->mu);
     if (s->ended || s->moved.load()) continue;
-    absl::StrAppend(&out, first ? "" : ",", "{\"user\":", io::JsonQuote(s->user),
-                    ",\"id\":", io::JsonQuote(s->id),
-                    ",\"map\":", io::JsonQuote(s->pipeline->map_id()),
-                    ",\"streaming\":", s->stream.load() != 0 ? "true" : "false",
-                    ",\"steps\":", s->pipeline->stats().steps);
+    absl::StrAppend(
+        &out, first ? "" : ",", "{\"user\":", io::JsonQuote(s->user),
+        ",\"id\":", io::JsonQuote(s->id), ",\"map\":", io::JsonQuote(s->pipeline->map_id()),
+        ",\"streaming\":", s->stream.load() != 0 ? "true" : "false",
+        ",\"steps\":", s->pipeline->stats().steps, ",\"acked_unix_ms\":", s->last_ack_unix_ms);
     first = false;
     if (std::optional<PositionEstimate> e = s->pipeline->last_estimate()) {
       absl::StrAppend(&out, ",\"t_s\":", absl::StrFormat("%.3f", e->t_ns * 1e-9),

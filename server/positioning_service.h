@@ -112,7 +112,7 @@ class PositioningService final : public v1::Positioning::CallbackService {
   };
   absl::StatusOr<WebCaller> WebAuthenticate(const std::string& authorization) const;
   // {"replica":..., "sessions":[{user, id, map, floor, t_s, step, x_m, y_m,
-  // heading_rad, radius67_m, mode, streaming, recent:[[x,y],...]}, ...]}
+  // heading_rad, radius67_m, mode, streaming, acked_unix_ms, recent:[[x,y],...]}, ...]}
   std::string SessionsJson(const WebCaller& caller, const std::string& replica) const;
   // {"particles":[[x_m, y_m, weight (0-1, the heaviest 1), label], ...]} of
   // one session the caller may see; NOT_FOUND otherwise.

@@ -48,6 +48,7 @@ struct Session {
   // is no longer saved here. Atomic so a stream can read it without `mu`.
   std::atomic<bool> moved{false};
   std::chrono::steady_clock::time_point last_activity = std::chrono::steady_clock::now();
+  int64_t last_ack_unix_ms = 0;  // wall clock of the last batch's ack (the live map's latency)
 };
 
 class SessionRegistry {

@@ -218,6 +218,9 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
     if (absl::Status st = p.AddPressure(pressure[k]); !st.ok()) return FromAbsl(st);
   s.samples += samples.size();
   s.last_acked_seq = b.seq();
+  s.last_ack_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
+                           std::chrono::system_clock::now().time_since_epoch())
+                           .count();
   s.last_activity = std::chrono::steady_clock::now();
   service_->stats_.RecordBatch(std::chrono::duration<double>(s.last_activity - started).count(),
                                std::chrono::duration<double>(s.last_activity - read_at_).count(),

@@ -98,7 +98,12 @@ plan.addEventListener("click", ev => {
   draw();
 });
 
+// From a batch's ack on the server to its dot drawn here (ms; same machine
+// clock only), for the page's cost figures (live_map_browser_test).
+const ackToDotMs = [];
+
 function onSessions(r) {
+  const before = new Map(sessions.map(s => [s.user + "/" + s.id, s.steps]));
   sessions = r.sessions;
   document.getElementById("replica").textContent = "replica " + r.replica;
   document.getElementById("status").textContent = "";
@@ -108,6 +113,12 @@ function onSessions(r) {
     else document.getElementById("details").innerHTML = "<p>The session ended.</p>";
   }
   draw();
+  const now = Date.now();
+  for (const s of sessions) {
+    const was = before.get(s.user + "/" + s.id);
+    if (was !== undefined && s.steps !== was && s.acked_unix_ms > 0 && ackToDotMs.length < 10000)
+      ackToDotMs.push(now - s.acked_unix_ms);
+  }
 }
 
 // Reads the event stream; reconnects a second after it ends or fails.

@@ -151,8 +151,13 @@ def main():
         n = wait_for("the particle cloud", lambda: driver.execute_script(
             "return cloud.length > 100 && cloud.length"))
         driver.save_screenshot(os.path.join(artifacts, "3-particles.png"))
-        print("live_map_browser_test: 3 dots moving, %d particles on click; screenshots in %s"
-              % (n, artifacts))
+        lat = sorted(driver.execute_script("return ackToDotMs"))
+        if len(lat) < 5:
+            fail("no ack-to-dot latencies recorded (%d)" % len(lat))
+        print("live_map_browser_test: 3 dots moving, %d particles on click; ack -> dot drawn: "
+              "median %d ms, p95 %d ms over %d moves; screenshots in %s"
+              % (n, lat[len(lat) // 2], lat[min(len(lat) - 1, len(lat) * 95 // 100)], len(lat),
+                 artifacts))
     finally:
         if driver:
             driver.quit()
