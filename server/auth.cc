@@ -29,24 +29,29 @@ absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path, std::set<std::s
   return tokens;
 }
 
+absl::StatusOr<std::string> UserForBearer(const TokenMap& tokens, absl::string_view authorization,
+                                          std::string* token) {
+  if (tokens.empty()) return std::string("anonymous");
+  constexpr absl::string_view kBearer = "Bearer ";
+  if (!absl::StartsWith(authorization, kBearer))
+    return absl::UnauthenticatedError("missing 'authorization: Bearer TOKEN' metadata");
+  auto t = tokens.find(std::string(authorization.substr(kBearer.size())));
+  if (t == tokens.end()) return absl::UnauthenticatedError("unknown bearer token");
+  if (token != nullptr) *token = t->first;
+  return t->second;
+}
+
 grpc::Status Authenticate(const TokenMap& tokens, const grpc::ServerContextBase& context,
                           std::string* user) {
-  if (tokens.empty()) {
-    *user = "anonymous";
-    return grpc::Status::OK;
-  }
   const auto& md = context.client_metadata();
   auto it = md.find("authorization");
-  if (it == md.end())
-    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
-                        "missing 'authorization: Bearer TOKEN' metadata");
-  const absl::string_view value(it->second.data(), it->second.size());
-  constexpr absl::string_view kBearer = "Bearer ";
-  auto t = absl::StartsWith(value, kBearer) ? tokens.find(std::string(value.substr(kBearer.size())))
-                                            : tokens.end();
-  if (t == tokens.end())
-    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "unknown bearer token");
-  *user = t->second;
+  const absl::string_view value = it == md.end()
+                                      ? absl::string_view()
+                                      : absl::string_view(it->second.data(), it->second.size());
+  absl::StatusOr<std::string> u = UserForBearer(tokens, value);
+  if (!u.ok())
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, std::string(u.status().message()));
+  *user = *std::move(u);
   return grpc::Status::OK;
 }
 

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "grpcpp/grpcpp.h"
 
 namespace headway::server {
@@ -20,6 +21,12 @@ using TokenMap = std::map<std::string, std::string>;
 // line.
 absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path,
                                         std::set<std::string>* operators = nullptr);
+
+// The user of an "authorization" value "Bearer TOKEN" (gRPC metadata or an
+// HTTP header; `token` gets TOKEN), or UNAUTHENTICATED. With no tokens every
+// caller is "anonymous".
+absl::StatusOr<std::string> UserForBearer(const TokenMap& tokens, absl::string_view authorization,
+                                          std::string* token = nullptr);
 
 // The caller's user from its "authorization: Bearer TOKEN" metadata, or
 // UNAUTHENTICATED. With no tokens every caller is "anonymous".

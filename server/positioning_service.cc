@@ -25,6 +25,10 @@ grpc::ServerUnaryReactor* Reply(grpc::CallbackServerContext* context, const grpc
   return r;
 }
 
+// The store's own trouble (unreachable or failing), as opposed to one
+// session's (a lost or busy lease, a missing or damaged record).
+bool StoreDown(const absl::Status& st) { return absl::IsUnavailable(st) || absl::IsInternal(st); }
+
 // What the store keeps of a session (s.mu held).
 SessionRecord RecordOf(const Session& s) {
   SessionRecord r;
@@ -138,19 +142,12 @@ bool PositioningService::Healthy() const {
 absl::StatusOr<PositioningService::WebCaller> PositioningService::WebAuthenticate(
     const std::string& authorization) const {
   WebCaller c;
-  if (options_.tokens.empty()) {  // no tokens: testing only, everyone sees everything
-    c.user = "anonymous";
-    c.all_sessions = true;
-    return c;
-  }
-  constexpr absl::string_view kBearer = "Bearer ";
-  if (!absl::StartsWith(authorization, kBearer))
-    return absl::UnauthenticatedError("missing 'Authorization: Bearer TOKEN' header");
-  const std::string token = authorization.substr(kBearer.size());
-  auto it = options_.tokens.find(token);
-  if (it == options_.tokens.end()) return absl::UnauthenticatedError("unknown bearer token");
-  c.user = it->second;
-  c.all_sessions = options_.operator_tokens.count(token) > 0;
+  std::string token;
+  absl::StatusOr<std::string> user = UserForBearer(options_.tokens, authorization, &token);
+  if (!user.ok()) return user.status();
+  c.user = *user;
+  // No tokens (testing only): everyone sees everything.
+  c.all_sessions = options_.tokens.empty() || options_.operator_tokens.count(token) > 0;
   return c;
 }
 
@@ -350,7 +347,7 @@ void PositioningService::RemoveStoredCopy(const SessionStore::LeaseKey& k) {
   if (st.ok()) return;
   Log(LogLevel::kError, "snapshot_not_removed",
       {{"user", k.user}, {"session", k.id}, {"error", std::string(st.message())}});
-  if (absl::IsUnavailable(st) || absl::IsInternal(st)) {
+  if (StoreDown(st)) {
     std::lock_guard<std::mutex> lock(removals_mu_);
     removals_.push_back(k);
   }
@@ -372,9 +369,7 @@ bool PositioningService::RetryRemoval(const std::string& user, const std::string
 }
 
 void PositioningService::NoteStore(const absl::Status& st) {
-  // Only an unreachable or failing store is the store's trouble: a lost or
-  // busy lease, or a missing or damaged record, is one session's.
-  const bool ok = !absl::IsUnavailable(st) && !absl::IsInternal(st);
+  const bool ok = !StoreDown(st);
   if (store_ok_.exchange(ok) != ok)
     Log(ok ? LogLevel::kInfo : LogLevel::kError, ok ? "store_recovered" : "store_unavailable",
         {{"error", std::string(st.message())}});
@@ -395,7 +390,7 @@ void PositioningService::RenewLeases() {
   const std::vector<absl::Status> renewed = store_->Renew(keys);
   absl::Status round;  // one verdict on the store per round, not per lease
   for (size_t i = 0; i < held.size(); ++i) {
-    if (absl::IsUnavailable(renewed[i]) || absl::IsInternal(renewed[i])) round = renewed[i];
+    if (StoreDown(renewed[i])) round = renewed[i];
     if (absl::IsAborted(renewed[i])) {
       LetGo(held[i], /*hand_over=*/true);
     } else if (absl::IsFailedPrecondition(renewed[i])) {
@@ -499,7 +494,7 @@ absl::Status PositioningService::SaveAll() {
   absl::Status first;
   absl::Status round;
   for (size_t i = 0; i < changed.size(); ++i) {
-    if (absl::IsUnavailable(saved[i]) || absl::IsInternal(saved[i])) round = saved[i];
+    if (StoreDown(saved[i])) round = saved[i];
     if (!saved[i].ok()) {
       if (first.ok()) first = saved[i];
       // Another replica holds it now: this copy must stop.

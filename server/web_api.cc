@@ -26,6 +26,16 @@ constexpr char kTokenForm[] = R"html(<!doctype html>
 <input name="token" type="password" autofocus> <button>Open</button></form></body></html>
 )html";
 
+// A data route: the caller authenticated by its bearer header, else 401.
+template <typename F>
+HttpListener::Handler Authed(const PositioningService* service, F f) {
+  return [service, f](const Request& r) {
+    absl::StatusOr<PositioningService::WebCaller> c = service->WebAuthenticate(r.authorization);
+    if (!c.ok()) return Error(401, c.status());
+    return f(*c, r);
+  };
+}
+
 }  // namespace
 
 void AddLiveMap(const PositioningService* service, const std::string& replica, HttpListener* http) {
@@ -44,44 +54,39 @@ void AddLiveMap(const PositioningService* service, const std::string& replica, H
   http->Get("/style.css", [](const Request&) {
     return Response{200, "text/css; charset=utf-8", web::kStyleCss};
   });
-  http->Get("/api/maps", [service](const Request& r) {
-    absl::StatusOr<PositioningService::WebCaller> c = service->WebAuthenticate(r.authorization);
-    if (!c.ok()) return Error(401, c.status());
-    return Json(200, service->MapsJson());
-  });
-  http->Get(R"(/api/maps/([^/]+)\.png)", [service](const Request& r) {
-    absl::StatusOr<PositioningService::WebCaller> c = service->WebAuthenticate(r.authorization);
-    if (!c.ok()) return Error(401, c.status());
-    absl::StatusOr<std::string> png = service->MapPng(r.matches.at(0));
-    if (!png.ok()) return Error(absl::IsNotFound(png.status()) ? 404 : 500, png.status());
-    return Response{200, "image/png", *std::move(png)};
-  });
+  using Caller = PositioningService::WebCaller;
+  http->Get("/api/maps", Authed(service, [service](const Caller&, const Request&) {
+              return Json(200, service->MapsJson());
+            }));
+  http->Get(R"(/api/maps/([^/]+)\.png)",
+            Authed(service, [service](const Caller&, const Request& r) {
+              absl::StatusOr<std::string> png = service->MapPng(r.matches.at(0));
+              if (!png.ok()) return Error(absl::IsNotFound(png.status()) ? 404 : 500, png.status());
+              return Response{200, "image/png", *std::move(png)};
+            }));
   // Server-sent events: the caller's sessions twice a second, for as long
   // as the page is open (each event one /api/sessions document).
-  http->Get("/api/events", [service, replica](const Request& r) {
-    absl::StatusOr<PositioningService::WebCaller> c = service->WebAuthenticate(r.authorization);
-    if (!c.ok()) return Error(401, c.status());
-    Response out(200, "text/event-stream", "");
-    out.stream = [service, replica, caller = *c, first = true](std::string* chunk) mutable {
-      if (!first) std::this_thread::sleep_for(std::chrono::milliseconds(500));
-      first = false;
-      *chunk = absl::StrCat("data: ", service->SessionsJson(caller, replica), "\n\n");
-      return true;
-    };
-    return out;
-  });
-  http->Get("/api/sessions/([^/]+)/([^/]+)/particles", [service](const Request& r) {
-    absl::StatusOr<PositioningService::WebCaller> c = service->WebAuthenticate(r.authorization);
-    if (!c.ok()) return Error(401, c.status());
-    absl::StatusOr<std::string> p = service->ParticlesJson(*c, r.matches.at(0), r.matches.at(1));
-    if (!p.ok()) return Error(404, p.status());
-    return Json(200, *std::move(p));
-  });
-  http->Get("/api/sessions", [service, replica](const Request& r) {
-    absl::StatusOr<PositioningService::WebCaller> c = service->WebAuthenticate(r.authorization);
-    if (!c.ok()) return Error(401, c.status());
-    return Json(200, service->SessionsJson(*c, replica));
-  });
+  http->Get("/api/events", Authed(service, [service, replica](const Caller& c, const Request&) {
+              Response out(200, "text/event-stream", "");
+              out.stream = [service, replica, caller = c,
+                            first = true](std::string* chunk) mutable {
+                if (!first) std::this_thread::sleep_for(std::chrono::milliseconds(500));
+                first = false;
+                *chunk = absl::StrCat("data: ", service->SessionsJson(caller, replica), "\n\n");
+                return true;
+              };
+              return out;
+            }));
+  http->Get("/api/sessions/([^/]+)/([^/]+)/particles",
+            Authed(service, [service](const Caller& c, const Request& r) {
+              absl::StatusOr<std::string> p =
+                  service->ParticlesJson(c, r.matches.at(0), r.matches.at(1));
+              if (!p.ok()) return Error(404, p.status());
+              return Json(200, *std::move(p));
+            }));
+  http->Get("/api/sessions", Authed(service, [service, replica](const Caller& c, const Request&) {
+              return Json(200, service->SessionsJson(c, replica));
+            }));
 }
 
 }  // namespace headway::server

@@ -229,14 +229,7 @@ TEST_F(ReplicasTest, AStoreOutageStopsDurabilityNotPositioning) {
   EXPECT_TRUE(absl::IsUnavailable(refused.status())) << refused.status();
   EXPECT_NE(refused.status().message().find("redis"), std::string::npos) << refused.status();
   // Ending a session while the store is down: its stored copy goes later.
-  {
-    grpc::ClientContext ctx;
-    ctx.AddMetadata("authorization", "Bearer tok-alice");
-    v1::EndSessionRequest req;
-    req.set_session_id("walk-e");
-    v1::SessionInfo info;
-    ASSERT_TRUE(v1::Positioning::NewStub(a->Channel())->EndSession(&ctx, req, &info).ok());
-  }
+  ASSERT_TRUE(EndSessionRpc(a->Channel(), "walk-e", "tok-alice").ok());
 
   ASSERT_TRUE(redis_->Start());
   for (int k = 0; k < 100 && !a->service->StoreHealthy(); ++k)

@@ -135,6 +135,17 @@ class PositioningServiceTest : public ::testing::Test {
   int port_ = 0;
 };
 
+// EndSession for `id` as the user of `token`, on `channel`.
+inline grpc::Status EndSessionRpc(const std::shared_ptr<grpc::Channel>& channel,
+                                  const std::string& id, const std::string& token) {
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", "Bearer " + token);
+  v1::EndSessionRequest req;
+  req.set_session_id(id);
+  v1::SessionInfo info;
+  return v1::Positioning::NewStub(channel)->EndSession(&ctx, req, &info);
+}
+
 inline void ExpectSameTracks(const std::vector<PositionEstimate>& a,
                              const std::vector<PositionEstimate>& b) {
   ASSERT_EQ(a.size(), b.size());

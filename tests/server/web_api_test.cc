@@ -108,12 +108,7 @@ TEST_F(WebApiTest, MapsAndTheirImagesAndUnknownMaps) {
 TEST_F(WebApiTest, ASessionThatEndsWhileWatchedLeavesTheList) {
   OpenSession("walk-e", "tok-alice");
   ASSERT_NE(Get("/api/sessions", "tok-alice")->body.find("walk-e"), std::string::npos);
-  grpc::ClientContext ctx;
-  ctx.AddMetadata("authorization", "Bearer tok-alice");
-  v1::EndSessionRequest req;
-  req.set_session_id("walk-e");
-  v1::SessionInfo info;
-  ASSERT_TRUE(v1::Positioning::NewStub(Channel())->EndSession(&ctx, req, &info).ok());
+  ASSERT_TRUE(EndSessionRpc(Channel(), "walk-e", "tok-alice").ok());
   EXPECT_EQ(Get("/api/sessions", "tok-alice")->body.find("walk-e"), std::string::npos);
 }
 
@@ -152,12 +147,7 @@ TEST_F(WebApiTest, EventsStreamTheSessionsLive) {
     }
     if (events.size() == 1 && !ended) {  // watched: now it ends
       ended = true;
-      grpc::ClientContext ctx;
-      ctx.AddMetadata("authorization", "Bearer tok-alice");
-      v1::EndSessionRequest req;
-      req.set_session_id("walk-s");
-      v1::SessionInfo info;
-      EXPECT_TRUE(v1::Positioning::NewStub(Channel())->EndSession(&ctx, req, &info).ok());
+      EXPECT_TRUE(EndSessionRpc(Channel(), "walk-s", "tok-alice").ok());
     }
     return events.size() < 3;
   });
