@@ -311,9 +311,15 @@ int main(int argc, char** argv) {
 
   headway::server::HttpListener http;
   if (const std::string addr = absl::GetFlag(FLAGS_http_listen); !addr.empty()) {
-    http.Get("/metrics", [&service, replica](const headway::server::HttpListener::Request&) {
+    http.Get("/metrics", [&service, &http, replica](const headway::server::HttpListener::Request&) {
+      std::string text = service.MetricsText(replica);
+      headway::server::AppendMetric("headway_http_event_streams", "gauge",
+                                    "Live map event streams open.", http.open_streams(), &text);
+      headway::server::AppendMetric("headway_http_event_bytes_total", "counter",
+                                    "Bytes the live map's event streams wrote.",
+                                    static_cast<double>(http.stream_bytes()), &text);
       return headway::server::HttpListener::Response{
-          200, "text/plain; version=0.0.4; charset=utf-8", service.MetricsText(replica)};
+          200, "text/plain; version=0.0.4; charset=utf-8", std::move(text)};
     });
     headway::server::AddLiveMap(&service, replica, &http);
     absl::StatusOr<int> port = http.Start(addr);

@@ -26,38 +26,39 @@ HttpListener::HttpListener() : server_(std::make_unique<httplib::Server>()) {
 HttpListener::~HttpListener() { Stop(); }
 
 void HttpListener::Get(const std::string& pattern, Handler handler) {
-  server_->Get(pattern,
-               [handler, streams = streams_](const httplib::Request& req, httplib::Response& res) {
-                 Request r;
-                 for (size_t i = 1; i < req.matches.size(); ++i)
-                   r.matches.push_back(req.matches[i]);
-                 r.authorization = req.get_header_value("Authorization");
-                 for (const auto& [k, v] : req.params) r.query[k] = v;
-                 Response out = handler(r);
-                 res.status = out.status;
-                 if (!out.stream) {
-                   res.set_content(std::move(out.body), out.type.c_str());
-                   return;
-                 }
-                 if (streams->fetch_add(1) >= kMaxStreams) {
-                   streams->fetch_sub(1);
-                   res.status = 503;
-                   res.set_content("too many open streams; try again later\n", "text/plain");
-                   return;
-                 }
-                 res.set_header("Cache-Control", "no-cache");
-                 res.set_chunked_content_provider(
-                     out.type,
-                     [next = out.stream](size_t, httplib::DataSink& sink) {
-                       std::string chunk;
-                       if (!next(&chunk)) {
-                         sink.done();
-                         return true;
-                       }
-                       return sink.write(chunk.data(), chunk.size());  // false: the client went
-                     },
-                     [streams](bool) { streams->fetch_sub(1); });
-               });
+  server_->Get(pattern, [handler, streams = streams_, bytes = stream_bytes_](
+                            const httplib::Request& req, httplib::Response& res) {
+    Request r;
+    for (size_t i = 1; i < req.matches.size(); ++i) r.matches.push_back(req.matches[i]);
+    r.authorization = req.get_header_value("Authorization");
+    for (const auto& [k, v] : req.params) r.query[k] = v;
+    Response out = handler(r);
+    res.status = out.status;
+    if (!out.stream) {
+      res.set_content(std::move(out.body), out.type.c_str());
+      return;
+    }
+    if (streams->fetch_add(1) >= kMaxStreams) {
+      streams->fetch_sub(1);
+      res.status = 503;
+      res.set_content("too many open streams; try again later\n", "text/plain");
+      return;
+    }
+    res.set_header("Cache-Control", "no-cache");
+    res.set_chunked_content_provider(
+        out.type,
+        [next = out.stream, bytes](size_t, httplib::DataSink& sink) {
+          std::string chunk;
+          if (!next(&chunk)) {
+            sink.done();
+            return true;
+          }
+          if (chunk.empty()) return true;  // nothing yet: asked again
+          *bytes += chunk.size();
+          return sink.write(chunk.data(), chunk.size());  // false: the client went
+        },
+        [streams](bool) { streams->fetch_sub(1); });
+  });
 }
 
 absl::StatusOr<int> HttpListener::Start(const std::string& address) {

@@ -6,6 +6,7 @@
 #define HEADWAY_SERVER_HTTP_LISTENER_H_
 
 #include <atomic>
+#include <cstdint>
 #include <functional>
 #include <map>
 #include <memory>
@@ -36,7 +37,8 @@ class HttpListener {
     std::string type = "text/plain; charset=utf-8";
     std::string body;
     // Set: a stream (server-sent events) instead of `body`: each call gives
-    // the next chunk, waiting for it as long as it needs; false ends it.
+    // the next chunk (empty: none yet; it should not wait for more than a
+    // second, so that Stop is not held up); false ends it.
     std::function<bool(std::string* chunk)> stream;
   };
   // Streams hold one of the listener's threads each: beyond this many, 503.
@@ -51,12 +53,16 @@ class HttpListener {
   // Listens on "HOST:PORT" (port 0 picks one) on its own threads; the port.
   absl::StatusOr<int> Start(const std::string& address);
   void Stop();
+  // Event streams open now, and the bytes all of them have written.
+  int open_streams() const { return streams_->load(); }
+  uint64_t stream_bytes() const { return stream_bytes_->load(); }
 
  private:
   std::unique_ptr<httplib::Server> server_;
   std::thread thread_;
   std::atomic<bool> listening_done_{false};
   std::shared_ptr<std::atomic<int>> streams_ = std::make_shared<std::atomic<int>>(0);
+  std::shared_ptr<std::atomic<uint64_t>> stream_bytes_ = std::make_shared<std::atomic<uint64_t>>(0);
 };
 
 }  // namespace headway::server

@@ -151,6 +151,48 @@ absl::StatusOr<PositioningService::WebCaller> PositioningService::WebAuthenticat
   return c;
 }
 
+// One session as the live map shows it, with the steps of the batches
+// after `after_seq` (all that are kept when 0) as its tail. `s.mu` held.
+static void AppendSessionJson(const Session& s, uint64_t after_seq, std::string* out) {
+  absl::StrAppend(out, "{\"user\":", io::JsonQuote(s.user), ",\"id\":", io::JsonQuote(s.id),
+                  ",\"map\":", io::JsonQuote(s.pipeline->map_id()),
+                  ",\"streaming\":", s.stream.load() != 0 ? "true" : "false",
+                  ",\"acked_seq\":", s.last_acked_seq, ",\"acked_unix_ms\":", s.last_ack_unix_ms);
+  const PipelineStats& st = s.pipeline->stats();
+  const calib::OnlineMagQuality& mag = st.online_mag;
+  absl::StrAppend(out, ",\"steps\":", st.steps, ",\"recoveries\":", st.filter.recoveries,
+                  ",\"fixes\":", st.beacon_fixes + st.scan_fixes,
+                  ",\"mag\":{\"trusted\":", mag.trusted ? "true" : "false",
+                  ",\"stale\":", mag.stale ? "true" : "false",
+                  ",\"residual_ut\":", absl::StrFormat("%.2f", mag.residual_ut),
+                  ",\"coverage\":", absl::StrFormat("%.3f", mag.coverage), "}");
+  if (st.last_fix.t_ns != 0)
+    absl::StrAppend(out,
+                    ",\"last_fix\":{\"t_s\":", absl::StrFormat("%.3f", st.last_fix.t_ns * 1e-9),
+                    ",\"x_m\":", absl::StrFormat("%.2f", st.last_fix.x_m),
+                    ",\"y_m\":", absl::StrFormat("%.2f", st.last_fix.y_m),
+                    ",\"accuracy_m\":", absl::StrFormat("%.2f", st.last_fix.accuracy_m), "}");
+  if (std::optional<PositionEstimate> e = s.pipeline->last_estimate()) {
+    absl::StrAppend(out, ",\"t_s\":", absl::StrFormat("%.3f", e->t_ns * 1e-9),
+                    ",\"floor\":", e->floor, ",\"x_m\":", absl::StrFormat("%.3f", e->x_m),
+                    ",\"y_m\":", absl::StrFormat("%.3f", e->y_m),
+                    ",\"heading_rad\":", absl::StrFormat("%.4f", e->heading_rad),
+                    ",\"radius67_m\":", absl::StrFormat("%.3f", e->radius67_m),
+                    ",\"mode\":", io::JsonQuote(CarryingModeName(e->mode)));
+  }
+  // The tail: the steps of the last batches, as kept for a resend.
+  absl::StrAppend(out, ",\"recent\":[");
+  bool first_step = true;
+  for (const auto& [seq, updates] : s.recent) {
+    if (seq <= after_seq) continue;
+    for (const PositionEstimate& e : updates) {
+      absl::StrAppend(out, first_step ? "" : ",", absl::StrFormat("[%.2f,%.2f]", e.x_m, e.y_m));
+      first_step = false;
+    }
+  }
+  absl::StrAppend(out, "]}");
+}
+
 std::string PositioningService::SessionsJson(const WebCaller& caller,
                                              const std::string& replica) const {
   std::string out = absl::StrCat("{\"replica\":", io::JsonQuote(replica), ",\"sessions\":[");
@@ -159,46 +201,62 @@ std::string PositioningService::SessionsJson(const WebCaller& caller,
        caller.all_sessions ? sessions_.All() : sessions_.OfUser(caller.user)) {
     std::lock_guard<std::mutex> lock(s->mu);
     if (s->ended || s->moved.load()) continue;
-    absl::StrAppend(
-        &out, first ? "" : ",", "{\"user\":", io::JsonQuote(s->user),
-        ",\"id\":", io::JsonQuote(s->id), ",\"map\":", io::JsonQuote(s->pipeline->map_id()),
-        ",\"streaming\":", s->stream.load() != 0 ? "true" : "false",
-        ",\"steps\":", s->pipeline->stats().steps, ",\"acked_unix_ms\":", s->last_ack_unix_ms);
+    if (!first) out += ',';
     first = false;
-    if (std::optional<PositionEstimate> e = s->pipeline->last_estimate()) {
-      absl::StrAppend(&out, ",\"t_s\":", absl::StrFormat("%.3f", e->t_ns * 1e-9),
-                      ",\"floor\":", e->floor, ",\"x_m\":", absl::StrFormat("%.3f", e->x_m),
-                      ",\"y_m\":", absl::StrFormat("%.3f", e->y_m),
-                      ",\"heading_rad\":", absl::StrFormat("%.4f", e->heading_rad),
-                      ",\"radius67_m\":", absl::StrFormat("%.3f", e->radius67_m),
-                      ",\"mode\":", io::JsonQuote(CarryingModeName(e->mode)));
-    }
-    // The tail: the last batches' steps, as kept for a resend.
-    absl::StrAppend(&out, ",\"recent\":[");
-    bool first_step = true;
-    for (const auto& [seq, updates] : s->recent)
-      for (const PositionEstimate& e : updates) {
-        absl::StrAppend(&out, first_step ? "" : ",", absl::StrFormat("[%.2f,%.2f]", e.x_m, e.y_m));
-        first_step = false;
-      }
-    absl::StrAppend(&out, "]}");
+    AppendSessionJson(*s, 0, &out);
   }
   absl::StrAppend(&out, "]}");
   return out;
 }
 
+std::string PositioningService::SessionsEventJson(const WebCaller& caller,
+                                                  const std::string& replica, WebView* view) const {
+  std::string changed, gone;
+  WebView now;
+  for (const std::shared_ptr<Session>& s :
+       caller.all_sessions ? sessions_.All() : sessions_.OfUser(caller.user)) {
+    std::lock_guard<std::mutex> lock(s->mu);
+    if (s->ended || s->moved.load()) continue;
+    const WebView::Shown shown{s->last_acked_seq, s->stream.load() != 0};
+    auto it = view->shown.find({s->user, s->id});
+    const bool known = it != view->shown.end();
+    now.shown[{s->user, s->id}] = shown;
+    if (known && it->second.acked_seq == shown.acked_seq && it->second.streaming == shown.streaming)
+      continue;
+    if (!changed.empty()) changed += ',';
+    AppendSessionJson(*s, known ? it->second.acked_seq : 0, &changed);
+  }
+  for (const auto& [key, shown] : view->shown)
+    if (!now.shown.count(key))
+      absl::StrAppend(&gone, gone.empty() ? "" : ",", "[", io::JsonQuote(key.first), ",",
+                      io::JsonQuote(key.second), "]");
+  const bool full = !view->started;
+  view->shown = std::move(now.shown);
+  view->started = true;
+  if (!full && changed.empty() && gone.empty()) return "";
+  return absl::StrCat("{\"replica\":", io::JsonQuote(replica),
+                      ",\"full\":", full ? "true" : "false", ",\"sessions\":[", changed,
+                      "],\"gone\":[", gone, "]}");
+}
+
 absl::StatusOr<std::string> PositioningService::ParticlesJson(const WebCaller& caller,
                                                               const std::string& user,
-                                                              const std::string& id) const {
+                                                              const std::string& id,
+                                                              uint64_t* acked_seq) const {
   std::shared_ptr<Session> s =
       caller.all_sessions || caller.user == user ? sessions_.Find(user, id) : nullptr;
   std::vector<filter::Mpf::ParticleView> p;
+  bool live = false;
   if (s) {
     std::lock_guard<std::mutex> lock(s->mu);
-    if (s->ended || s->moved.load()) s = nullptr;
-    if (s) p = s->pipeline->particles();
+    live = !s->ended && !s->moved.load();
+    if (live && acked_seq) {
+      if (*acked_seq == s->last_acked_seq) return std::string();
+      *acked_seq = s->last_acked_seq;
+    }
+    if (live) p = s->pipeline->particles();
   }
-  if (!s)
+  if (!live)
     return absl::NotFoundError(absl::StrCat("no session '", Echo(id), "' of '", Echo(user), "'"));
   float heaviest = 0;
   for (const auto& q : p) heaviest = std::max(heaviest, q.weight);
@@ -326,6 +384,7 @@ void PositioningService::MaintenanceLoop() {
 void PositioningService::EndLocked(Session& s) {
   s.ended = true;
   sessions_.SetLearnt(s.user, s.pipeline->user_state());
+  sessions_.changes().Bump();
 }
 
 void PositioningService::Forget(const Session& s) {
@@ -741,6 +800,7 @@ void PositioningService::Detach(const std::shared_ptr<Session>& s, uint64_t stre
   const uint64_t acked = s->last_acked_seq;
   if (end) EndLocked(*s);
   lock.unlock();
+  sessions_.changes().Bump();  // no longer streaming
   if (end) Forget(*s);
   Log(LogLevel::kInfo, end ? "session_closed" : "session_detached",
       {{"user", s->user}, {"session", s->id}, {"acked_seq", absl::StrCat(acked)}});

@@ -111,13 +111,38 @@ class PositioningService final : public v1::Positioning::CallbackService {
     bool all_sessions = false;
   };
   absl::StatusOr<WebCaller> WebAuthenticate(const std::string& authorization) const;
-  // {"replica":..., "sessions":[{user, id, map, floor, t_s, step, x_m, y_m,
-  // heading_rad, radius67_m, mode, streaming, acked_unix_ms, recent:[[x,y],...]}, ...]}
+  // {"replica":..., "sessions":[{user, id, map, streaming, acked_seq,
+  // acked_unix_ms, steps, recoveries, fixes, mag:{trusted, stale,
+  // residual_ut, coverage}, last_fix:{t_s, x_m, y_m, accuracy_m} (once
+  // there is one), t_s, floor, x_m, y_m, heading_rad, radius67_m, mode
+  // (once positioned), recent:[[x,y],...]}, ...]}
   std::string SessionsJson(const WebCaller& caller, const std::string& replica) const;
+  // What one event stream has shown: each session at its last acked batch.
+  static constexpr uint64_t kNoBatch = ~uint64_t{0};
+  struct WebView {
+    struct Shown {
+      uint64_t acked_seq = 0;
+      bool streaming = false;
+    };
+    std::map<std::pair<std::string, std::string>, Shown> shown;  // (user, id)
+    bool started = false;
+  };
+  // The next event of a stream that has shown `view` (which it updates):
+  // {"replica", "full" (true the first time: every session), "sessions":
+  // those that changed since, each with only its new steps in "recent",
+  // "gone":[[user, id], ...]}; "" when nothing changed.
+  std::string SessionsEventJson(const WebCaller& caller, const std::string& replica,
+                                WebView* view) const;
+  // Bumped at every change a live map shows.
+  ChangeFeed& changes() const { return sessions_.changes(); }
   // {"particles":[[x_m, y_m, weight (0-1, the heaviest 1), label], ...]} of
   // one session the caller may see; NOT_FOUND otherwise.
+  // `acked_seq`, if given: in, the batch whose cloud the caller has (then
+  // "" while the session is still there; kNoBatch: none); out, the
+  // session's last batch.
   absl::StatusOr<std::string> ParticlesJson(const WebCaller& caller, const std::string& user,
-                                            const std::string& id) const;
+                                            const std::string& id,
+                                            uint64_t* acked_seq = nullptr) const;
   // {"maps":[{id, floor, venue, resolution_m, origin_m, width_px, height_px}, ...]}
   std::string MapsJson() const;
   // The occupancy image of a served map as PNG; NOT_FOUND for another id.

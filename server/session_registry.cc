@@ -23,6 +23,7 @@ absl::Status SessionRegistry::Insert(std::shared_ptr<Session> s) {
         absl::StrCat("this user holds its maximum of ", max_per_user_, " sessions; end one first"));
   ++mine;
   sessions_[{s->user, s->id}] = std::move(s);
+  changes_.Bump();
   return absl::OkStatus();
 }
 
@@ -32,6 +33,7 @@ void SessionRegistry::Erase(const Session& s) {
   if (it == sessions_.end() || it->second.get() != &s) return;
   sessions_.erase(it);
   if (--per_user_[s.user] == 0) per_user_.erase(s.user);
+  changes_.Bump();
 }
 
 std::vector<std::shared_ptr<Session>> SessionRegistry::All() const {

@@ -17,6 +17,7 @@
 
 #include "absl/status/status.h"
 #include "core/pipeline/pipeline.h"
+#include "server/change_feed.h"
 
 namespace headway::server {
 
@@ -66,6 +67,9 @@ class SessionRegistry {
   std::vector<std::shared_ptr<Session>> All() const;
   std::vector<std::shared_ptr<Session>> OfUser(const std::string& user) const;
   size_t size() const;
+  // Bumped when a session is added or removed, and by whoever changes one
+  // (an ack, an end, a stream gone): what the live map waits on.
+  ChangeFeed& changes() const { return changes_; }
 
   // What each user's ended sessions learnt, for their next session.
   UserState LearntBy(const std::string& user) const;
@@ -78,6 +82,7 @@ class SessionRegistry {
   void MarkLearntChanged(const std::map<std::string, UserState>& users);
 
  private:
+  mutable ChangeFeed changes_;
   const int max_sessions_, max_per_user_;
   // Never held while a session's `mu` is taken: a session busy with a
   // batch must not stall every other call.

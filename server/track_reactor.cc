@@ -229,6 +229,7 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
   Ack(b.seq(), out);
   s.recent.emplace_back(b.seq(), std::move(out));
   if (s.recent.size() > Session::kRecentBatches) s.recent.pop_front();
+  service_->sessions_.changes().Bump();
   return grpc::Status::OK;
 }
 

@@ -1,6 +1,7 @@
 #include "server/web_api.h"
 
 #include <chrono>
+#include <cstdint>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -36,6 +37,35 @@ HttpListener::Handler Authed(const PositioningService* service, F f) {
   };
 }
 
+// When an event stream writes: at once the first time, then when something
+// changed, no sooner than kEventGap after its last event; a comment line
+// when nothing was written for kKeepAlive (so that a vanished reader is
+// noticed). Each wait is at most a second, so that the listener can stop.
+struct EventPacer {
+  static constexpr auto kEventGap = std::chrono::milliseconds(100);
+  static constexpr auto kKeepAlive = std::chrono::seconds(15);
+  PositioningService::WebView view;
+  uint64_t seen = 0;
+  std::chrono::steady_clock::time_point last_event, last_write = std::chrono::steady_clock::now();
+
+  // The change count to remember once the event is built.
+  uint64_t Wait(const ChangeFeed& changes) {
+    if (!view.started) return changes.count();
+    std::this_thread::sleep_until(last_event + kEventGap);
+    return changes.WaitPast(seen, std::chrono::seconds(1));
+  }
+  void Sent(uint64_t now_seen, std::string* chunk) {
+    seen = now_seen;
+    const auto now = std::chrono::steady_clock::now();
+    if (!chunk->empty()) {
+      last_event = last_write = now;
+    } else if (now - last_write >= kKeepAlive) {
+      *chunk = ":\n\n";
+      last_write = now;
+    }
+  }
+};
+
 }  // namespace
 
 void AddLiveMap(const PositioningService* service, const std::string& replica, HttpListener* http) {
@@ -64,15 +94,46 @@ void AddLiveMap(const PositioningService* service, const std::string& replica, H
               if (!png.ok()) return Error(absl::IsNotFound(png.status()) ? 404 : 500, png.status());
               return Response{200, "image/png", *std::move(png)};
             }));
-  // Server-sent events: the caller's sessions twice a second, for as long
-  // as the page is open (each event one /api/sessions document).
+  // Server-sent events: the caller's sessions, pushed when they change (at
+  // most every kEventGap; changes in between go out together) and only
+  // what changed: the first event every session, then the sessions with a
+  // new batch, each with its new steps, and those that ended.
   http->Get("/api/events", Authed(service, [service, replica](const Caller& c, const Request&) {
               Response out(200, "text/event-stream", "");
               out.stream = [service, replica, caller = c,
-                            first = true](std::string* chunk) mutable {
-                if (!first) std::this_thread::sleep_for(std::chrono::milliseconds(500));
-                first = false;
-                *chunk = absl::StrCat("data: ", service->SessionsJson(caller, replica), "\n\n");
+                            pacer = EventPacer()](std::string* chunk) mutable {
+                const uint64_t seen = pacer.Wait(service->changes());
+                if (std::string e = service->SessionsEventJson(caller, replica, &pacer.view);
+                    !e.empty()) {
+                  *chunk = absl::StrCat("data: ", e, "\n\n");
+                }
+                pacer.Sent(seen, chunk);
+                return true;
+              };
+              return out;
+            }));
+  // The selected session's particle cloud, pushed after each of its batches
+  // while the page has it open; "event: gone" when the session ends.
+  http->Get("/api/sessions/([^/]+)/([^/]+)/particles/events",
+            Authed(service, [service](const Caller& c, const Request& r) {
+              const std::string user = r.matches.at(0), id = r.matches.at(1);
+              absl::StatusOr<std::string> first = service->ParticlesJson(c, user, id);
+              if (!first.ok()) return Error(404, first.status());
+              Response out(200, "text/event-stream", "");
+              out.stream = [service, caller = c, user, id, pacer = EventPacer(),
+                            acked = PositioningService::kNoBatch,
+                            gone = false](std::string* chunk) mutable {
+                if (gone) return false;
+                const uint64_t seen = pacer.Wait(service->changes());
+                pacer.view.started = true;
+                absl::StatusOr<std::string> p = service->ParticlesJson(caller, user, id, &acked);
+                if (!p.ok()) {
+                  *chunk = "event: gone\ndata: {}\n\n";
+                  gone = true;
+                } else if (!p->empty()) {
+                  *chunk = absl::StrCat("data: ", *p, "\n\n");
+                }
+                pacer.Sent(seen, chunk);
                 return true;
               };
               return out;

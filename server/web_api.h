@@ -7,8 +7,10 @@
 //   GET /api/maps                 the served maps (JSON)
 //   GET /api/maps/ID.png          a map's occupancy image
 //   GET /api/sessions             the caller's sessions (JSON), with the replica
-//   GET /api/events               the same as server-sent events, twice a second (at most 8 open)
-//   GET /api/sessions/USER/ID/particles  one session's MPF particles (JSON)
+//   GET /api/events               server-sent events: every session, then what changes
+//   GET /api/sessions/USER/ID/particles         one session's MPF particles (JSON)
+//   GET /api/sessions/USER/ID/particles/events  the same, pushed after each batch
+// At most HttpListener::kMaxStreams event streams are open at once.
 #ifndef HEADWAY_SERVER_WEB_API_H_
 #define HEADWAY_SERVER_WEB_API_H_
 

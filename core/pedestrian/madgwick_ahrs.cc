@@ -185,6 +185,13 @@ void MadgwickAhrs::Serialize(Self& self, Archive& a) {
 }
 
 void MadgwickAhrs::SaveState(StateWriter* w) const { Serialize(*this, *w); }
-void MadgwickAhrs::LoadState(StateReader* r) { Serialize(*this, *r); }
+void MadgwickAhrs::LoadState(StateReader* r) {
+  Serialize(*this, *r);
+  // A damaged attitude would turn every later estimate into NaN: a unit
+  // quaternion (it is renormalised at every update), a plausible gyro bias.
+  r->Require(std::abs(q_.norm() - 1) < 1e-6 && bias_.allFinite() && bias_.norm() < 10 &&
+             std::isfinite(rejected_for_s_) && rejected_for_s_ >= 0 &&
+             std::isfinite(diag_.reference_field_ut) && std::isfinite(diag_.reference_dip_deg));
+}
 
 }  // namespace headway

@@ -302,6 +302,7 @@ absl::Status Pipeline::CheckPressure(const std::vector<PressureSample>& batch,
 absl::Status Pipeline::AddBeaconFix(const BeaconFix& fix) {
   if (absl::Status st = CheckBeaconFix(fix); !st.ok()) return st;
   ++stats_.beacon_fixes;
+  stats_.last_fix = fix;
   if (!initialised_) {
     // A single fix can be far off (multipath, a blocked beacon): start wide
     // and let the following fixes narrow the cloud.
@@ -653,6 +654,14 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     if (a.failed() || a.at_end()) return;  // written before the BLE window
   }
   a(p.ble_window_);
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the last fix
+  }
+  BeaconFix& f = st.last_fix;
+  a(f.t_ns, f.x_m, f.y_m, f.accuracy_m);
+  a.template As<int32_t>(f.floor);
+  if constexpr (Archive::kLoading)
+    a.Require(std::isfinite(f.x_m) && std::isfinite(f.y_m) && std::isfinite(f.accuracy_m));
 }
 
 std::string Pipeline::Snapshot() const {

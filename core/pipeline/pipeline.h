@@ -179,6 +179,7 @@ struct PipelineStats {
   filter::FilterCounters filter;
   int64_t mag_rejections = 0;
   calib::OnlineMagQuality online_mag;  // the online calibration's state
+  BeaconFix last_fix;                  // the last fix applied (t_ns 0: none yet)
 };
 
 class Pipeline {

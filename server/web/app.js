@@ -1,7 +1,8 @@
 // The live map: the floor plan of the chosen map and every session on it,
 // live from /api/events (server-sent events, read with fetch so that the
-// page's bearer token, from ?token=, goes in a header), and the selected
-// session's particle cloud while it is selected.
+// page's bearer token, from ?token=, goes in a header: every session first,
+// then only what changed), and the selected session's particle cloud,
+// pushed by its own event stream while it is selected.
 "use strict";
 const token = new URLSearchParams(location.search).get("token") || "";
 const auth = { headers: { Authorization: "Bearer " + token } };
@@ -9,6 +10,9 @@ const plan = document.getElementById("plan");
 const ctx = plan.getContext("2d");
 const mapSelect = document.getElementById("map");
 let maps = {}, image = null, sessions = [], selected = null, cloud = [];
+const byKey = new Map();  // "user/id" -> session, with its tail of steps
+const kTailSteps = 64;
+const keyOf = s => s.user + "/" + s.id;
 const labelColours = ["#1e5ac8", "#2a9d3c", "#d9822b", "#8e44ad", "#c0392b"];
 
 async function get(path, as) {
@@ -51,7 +55,7 @@ function draw() {
   for (const s of here) {
     ctx.strokeStyle = "rgba(30, 90, 200, 0.35)";
     ctx.beginPath();
-    s.recent.forEach(([x, y], i) => {
+    s.tail.forEach(([x, y], i) => {
       const [px, py] = toCanvas(m, x, y);
       i ? ctx.lineTo(px, py) : ctx.moveTo(px, py);
     });
@@ -76,9 +80,15 @@ function draw() {
 }
 
 function showDetails(s) {
+  const mag = s.mag.stale ? "stale" : s.mag.trusted ? "trusted" : "learning";
+  const fix = s.last_fix ? "at " + s.last_fix.t_s.toFixed(1) + " s, \u00b1" +
+                               s.last_fix.accuracy_m + " m" : "none";
   const rows = [["user", s.user], ["session", s.id], ["map", s.map], ["floor", s.floor],
                 ["steps", s.steps], ["mode", s.mode], ["67% radius", s.radius67_m + " m"],
-                ["streaming", s.streaming]];
+                ["recoveries", s.recoveries],
+                ["magnetometer", mag + " (" + s.mag.residual_ut + " uT residual, coverage " +
+                                 s.mag.coverage + ")"],
+                ["fixes", s.fixes], ["last fix", fix], ["streaming", s.streaming]];
   document.getElementById("details").innerHTML = "<dl>" +
       rows.map(([k, v]) => "<dt>" + k + "</dt><dd>" + String(v).replace(/[<&]/g, "") + "</dd>")
           .join("") + "</dl>";
@@ -93,8 +103,10 @@ plan.addEventListener("click", ev => {
     const d = Math.hypot(px - ev.offsetX, py - ev.offsetY);
     if (d < bestD) { best = s; bestD = d; }
   }
+  const changed = (best && keyOf(best)) !== (selected && keyOf(selected));
   selected = best;
   if (best) showDetails(best);
+  if (changed) watchCloud(best);
   draw();
 });
 
@@ -103,63 +115,83 @@ plan.addEventListener("click", ev => {
 const ackToDotMs = [];
 
 function onSessions(r) {
-  const before = new Map(sessions.map(s => [s.user + "/" + s.id, s.steps]));
-  sessions = r.sessions;
+  if (r.full) byKey.clear();
+  for (const [user, id] of r.gone) byKey.delete(user + "/" + id);
+  const now = Date.now();
+  for (const s of r.sessions) {
+    const was = byKey.get(keyOf(s));
+    s.tail = (was ? was.tail : []).concat(s.recent).slice(-kTailSteps);
+    byKey.set(keyOf(s), s);
+    if (was && s.steps !== was.steps && s.acked_unix_ms > 0 && ackToDotMs.length < 10000)
+      ackToDotMs.push(now - s.acked_unix_ms);
+  }
+  sessions = [...byKey.values()];
   document.getElementById("replica").textContent = "replica " + r.replica;
   document.getElementById("status").textContent = "";
   if (selected) {
-    selected = sessions.find(s => s.user === selected.user && s.id === selected.id) || null;
-    if (selected) showDetails(selected);
-    else document.getElementById("details").innerHTML = "<p>The session ended.</p>";
+    const still = byKey.get(keyOf(selected)) || null;
+    if (still) {
+      showDetails(still);
+    } else {
+      document.getElementById("details").innerHTML = "<p>The session ended.</p>";
+      watchCloud(null);
+    }
+    selected = still;
   }
   draw();
-  const now = Date.now();
-  for (const s of sessions) {
-    const was = before.get(s.user + "/" + s.id);
-    if (was !== undefined && s.steps !== was && s.acked_unix_ms > 0 && ackToDotMs.length < 10000)
-      ackToDotMs.push(now - s.acked_unix_ms);
+}
+
+// Reads server-sent events from `path` into onEvent(name, data) until the
+// stream ends or `signal` aborts it.
+async function readEvents(path, signal, onEvent) {
+  const r = await fetch(path, { headers: auth.headers, signal });
+  if (!r.ok) throw new Error(path + ": " + r.status);
+  const reader = r.body.getReader(), text = new TextDecoder();
+  let buffer = "";
+  for (;;) {
+    const { value, done } = await reader.read();
+    if (done) return;
+    buffer += text.decode(value, { stream: true });
+    let end;
+    while ((end = buffer.indexOf("\n\n")) >= 0) {
+      const lines = buffer.slice(0, end).split("\n");
+      buffer = buffer.slice(end + 2);
+      const name = (lines.find(l => l.startsWith("event: ")) || "event: message").slice(7);
+      const data = lines.find(l => l.startsWith("data: "));
+      if (data) onEvent(name, JSON.parse(data.slice(6)));
+    }
   }
 }
 
-// Reads the event stream; reconnects a second after it ends or fails.
+// The sessions' stream; reconnects a second after it ends or fails (a new
+// stream starts with every session again).
 async function listen() {
   try {
-    const r = await fetch("/api/events", auth);
-    if (!r.ok) throw new Error("/api/events: " + r.status);
-    const reader = r.body.getReader(), text = new TextDecoder();
-    let buffer = "";
-    for (;;) {
-      const { value, done } = await reader.read();
-      if (done) break;
-      buffer += text.decode(value, { stream: true });
-      let end;
-      while ((end = buffer.indexOf("\n\n")) >= 0) {
-        const event = buffer.slice(0, end);
-        buffer = buffer.slice(end + 2);
-        if (event.startsWith("data: ")) onSessions(JSON.parse(event.slice(6)));
-      }
-    }
+    await readEvents("/api/events", undefined, (name, r) => onSessions(r));
   } catch (e) {
     document.getElementById("status").textContent = String(e);
   }
   setTimeout(listen, 1000);
 }
 
-// The selected session's particles, twice a second while it is selected.
-async function pollCloud() {
-  if (selected) {
-    try {
-      const r = await get("/api/sessions/" + encodeURIComponent(selected.user) + "/" +
-                          encodeURIComponent(selected.id) + "/particles");
-      cloud = r.particles;
-      draw();
-    } catch (e) {
-      cloud = [];
-    }
-  } else {
-    cloud = [];
-  }
-  setTimeout(pollCloud, 500);
+// The selected session's particle cloud, while it is selected.
+let cloudStream = null;
+function watchCloud(s) {
+  if (cloudStream) cloudStream.abort();
+  cloudStream = null;
+  cloud = [];
+  if (!s) return;
+  const mine = new AbortController();
+  cloudStream = mine;
+  const path = "/api/sessions/" + encodeURIComponent(s.user) + "/" +
+               encodeURIComponent(s.id) + "/particles/events";
+  readEvents(path, mine.signal, (name, r) => {
+    if (cloudStream !== mine) return;
+    cloud = name === "gone" ? [] : r.particles;
+    draw();
+  }).catch(() => {
+    if (cloudStream === mine) cloud = [];
+  });
 }
 
 (async () => {
@@ -171,5 +203,4 @@ async function pollCloud() {
   mapSelect.onchange = () => chooseMap(mapSelect.value);
   await chooseMap(mapSelect.value);
   listen();
-  pollCloud();
 })();

@@ -6,7 +6,7 @@ replayed walks streaming.
 Checks: a page load without a valid token gets the token form (401); with an
 operator token the page shows the map and one dot per session, the dots move
 as batches arrive, and a click on a dot shows its details and its particle
-cloud. Screenshots go to $HEADWAY_ARTIFACTS (default build/artifacts/live-map).
+cloud, which is pushed anew as the session walks on. Screenshots go to $HEADWAY_ARTIFACTS (default build/artifacts/live-map).
 
 usage: live_map_browser_test.py HEADWAY HEADWAYD
 """
@@ -20,9 +20,8 @@ import time
 import urllib.error
 import urllib.request
 
-from selenium import webdriver
-from selenium.webdriver.chrome.options import Options
-from selenium.webdriver.chrome.service import Service
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "scripts"))
+import headless_chromium  # noqa: E402
 from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 
@@ -90,14 +89,7 @@ def main():
             if e.code != 401:
                 fail("no token: expected 401, got %d" % e.code)
 
-        options = Options()
-        for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                  "--window-size=1300,900"):
-            options.add_argument(a)
-        options.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
-        driver = webdriver.Chrome(service=Service(shutil.which("chromedriver") or
-                                                  "/usr/bin/chromedriver"), options=options)
-        driver.set_page_load_timeout(30)
+        driver = headless_chromium.start()
 
         driver.get(base + "/?token=wrong")
         if not driver.find_elements(By.CSS_SELECTOR, "form input[name=token]") or \
@@ -151,6 +143,14 @@ def main():
         n = wait_for("the particle cloud", lambda: driver.execute_script(
             "return cloud.length > 100 && cloud.length"))
         driver.save_screenshot(os.path.join(artifacts, "3-particles.png"))
+        details = driver.find_element(By.ID, "details").text
+        for field in ("recoveries", "magnetometer", "last fix"):
+            if field not in details:
+                fail("the details lack %r: %r" % (field, details))
+        # The cloud is pushed while the session is selected: it changes.
+        first = driver.execute_script("return JSON.stringify(cloud.slice(0, 20))")
+        wait_for("a new particle cloud", lambda: driver.execute_script(
+            "return JSON.stringify(cloud.slice(0, 20))") != first, timeout_s=10)
         lat = sorted(driver.execute_script("return ackToDotMs"))
         if len(lat) < 5:
             fail("no ack-to-dot latencies recorded (%d)" % len(lat))

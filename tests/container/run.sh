@@ -81,8 +81,8 @@ timed "infra image build (redis, nginx)" build_infra_image
 # of its own per scenario (a user's next session starts from what the last
 # one learnt, so a reused user would not give the reference track).
 {
-  printf 'tok-u1 u1\ntok-u2 u2\ntok-u3 u3\ntok-bob bob\n'
-  for p in ref s k r o x; do
+  printf 'tok-u1 u1\ntok-u2 u2\ntok-u3 u3\ntok-bob bob\ntok-ops ops operator\n'
+  for p in ref s k r o x m; do
     for i in $(seq 30); do echo "tok-$p$i $p$i"; done
   done
 } >"$tmp/tokens"
@@ -548,5 +548,18 @@ scenario_race() {
   say "scenario 10: $(tail -1 "$tmp/race.out")"
 }
 timed "scenario 10 (two replicas race for a session)" scenario_race
+
+# The live map on the scaled deployment: each replica's page (a real
+# browser on the host) shows its own sessions and names its replica.
+scenario_live_map() {
+  clients hw-test-c11 m 2 $(seq 6)
+  sleep 4
+  /usr/bin/python3 tests/container/live_map_replicas.py tok-ops "$(seq -s, -f 'sw-%g' 6)" \
+    "r1=${mport[1]}" "r2=${mport[2]}" "r3=${mport[3]}" >"$tmp/live-map.out" 2>&1 ||
+    { cat "$tmp/live-map.out"; fail "scenario 11"; }
+  check_clients hw-test-c11 $(seq 6)
+  say "scenario 11: $(tail -1 "$tmp/live-map.out"); tracks identical"
+}
+timed "scenario 11 (the live map on 3 replicas)" scenario_live_map
 
 say "all scenarios passed in $(($(date +%s) - suite_start)) s"

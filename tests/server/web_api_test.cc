@@ -1,9 +1,15 @@
 // The live map's page and data over real HTTP on loopback, against a real
 // service with replayed walks: tokens (none, unknown, a user's, an
-// operator's), what each caller sees, maps, and a session that ends while
-// it is watched.
+// operator's), what each caller sees, maps, the event streams (deltas,
+// particle clouds), and sessions that end while watched.
 #include "server/web_api.h"
 
+#include <algorithm>
+#include <chrono>
+#include <functional>
+
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
 #include "core/io/json.h"
 #include "tests/server/service_fixture.h"
 
@@ -23,7 +29,8 @@ class WebApiTest : public PositioningServiceTest {
     AddLiveMap(service_.get(), "replica-1", &http_);
     absl::StatusOr<int> port = http_.Start("127.0.0.1:0");
     ASSERT_TRUE(port.ok()) << port.status();
-    client_ = std::make_unique<httplib::Client>("127.0.0.1", *port);
+    port_ = *port;
+    client_ = std::make_unique<httplib::Client>("127.0.0.1", port_);
   }
   void TearDown() override {
     http_.Stop();
@@ -41,7 +48,58 @@ class WebApiTest : public PositioningServiceTest {
     ASSERT_TRUE(client::Replay([&] { return Channel(); }, walk_->events, o).ok());
   }
 
+  // Reads server-sent events from `path` into on_event(name, data) while
+  // it returns true, for at most 30 s; false when the stream ended first.
+  bool ReadEvents(const std::string& path, const std::string& token,
+                  const std::function<bool(const std::string&, const std::string&)>& on_event) {
+    httplib::Client c("127.0.0.1", port_);
+    c.set_read_timeout(30, 0);
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+    std::string buffer;
+    bool stopped = false;
+    c.Get(path.c_str(), {{"Authorization", "Bearer " + token}}, [&](const char* data, size_t n) {
+      buffer.append(data, n);
+      for (size_t end; (end = buffer.find("\n\n")) != std::string::npos;) {
+        std::string name = "message", payload;
+        for (absl::string_view line : absl::StrSplit(buffer.substr(0, end), '\n')) {
+          if (absl::ConsumePrefix(&line, "event: ")) name = std::string(line);
+          if (absl::ConsumePrefix(&line, "data: ")) payload = std::string(line);
+        }
+        buffer.erase(0, end + 2);
+        if (!payload.empty() && !on_event(name, payload)) stopped = true;
+        if (stopped) return false;
+      }
+      return std::chrono::steady_clock::now() < deadline;
+    });
+    return stopped;
+  }
+  static const io::JsonValue& Member(const io::JsonValue& v, const char* name) {
+    static const io::JsonValue kNone;
+    const io::JsonValue* m = io::JsonMember(v, name);
+    EXPECT_NE(m, nullptr) << name;
+    return m ? *m : kNone;
+  }
+  static std::string JsonString(const io::JsonValue& v, const char* name) {
+    return Member(v, name).string_value();
+  }
+  // The session ids in an event's "sessions" (objects) or "gone" ([user, id]).
+  static std::vector<std::string> Ids(const io::JsonValue& event, const char* list) {
+    std::vector<std::string> ids;
+    for (const io::JsonValue& v : Member(event, list).list_value().values())
+      ids.push_back(v.has_list_value() ? v.list_value().values(1).string_value()
+                                       : JsonString(v, "id"));
+    std::sort(ids.begin(), ids.end());
+    return ids;
+  }
+  static io::JsonValue Session(const io::JsonValue& event, const std::string& id) {
+    for (const io::JsonValue& v : Member(event, "sessions").list_value().values())
+      if (JsonString(v, "id") == id) return v;
+    ADD_FAILURE() << "no session " << id;
+    return {};
+  }
+
   HttpListener http_;
+  int port_ = 0;
   std::unique_ptr<httplib::Client> client_;
 };
 
@@ -130,31 +188,98 @@ TEST_F(WebApiTest, AParticleCloudForThoseWhoMaySeeTheSession) {
   EXPECT_EQ(Get("/api/sessions/alice/walk-p/particles")->status, 401);
 }
 
-// The event stream: a sessions document per event, live; a session that
-// ends while watched is gone from the next events.
-TEST_F(WebApiTest, EventsStreamTheSessionsLive) {
-  OpenSession("walk-s", "tok-alice");
+// The first event carries every session the caller sees; later ones only
+// the sessions that changed, each with only its new steps, and the ended
+// ones under "gone". Nothing is polled: the events follow the batches.
+TEST_F(WebApiTest, EventsPushWhatChangedAndWhatEnded) {
+  OpenSession("walk-a", "tok-alice");
+  OpenSession("walk-b", "tok-alice");
   EXPECT_EQ(Get("/api/events")->status, 401);
-  std::vector<std::string> events;
-  std::string buffer;
-  bool ended = false;
-  httplib::Headers h = {{"Authorization", "Bearer tok-alice"}};
-  httplib::Result r = client_->Get("/api/events", h, [&](const char* data, size_t n) {
-    buffer.append(data, n);
-    for (size_t end; (end = buffer.find("\n\n")) != std::string::npos;) {
-      events.push_back(buffer.substr(0, end));
-      buffer.erase(0, end + 2);
+  std::vector<io::JsonValue> events;
+  bool acted = false;
+  const bool ok =
+      ReadEvents("/api/events", "tok-alice", [&](const std::string& name, const std::string& data) {
+        if (name != "message") return true;
+        absl::StatusOr<io::JsonValue> e = io::ParseJson(data, "event");
+        EXPECT_TRUE(e.ok()) << e.status();
+        if (!e.ok()) return false;
+        events.push_back(*e);
+        if (!acted) {  // watched: walk-a walks on two batches, then walk-b ends
+          acted = true;
+          client::ReplayOptions o = Options("walk-a", "tok-alice");
+          o.vanish_after_batches = 12;  // batches 11 and 12
+          EXPECT_TRUE(client::Replay([&] { return Channel(); }, walk_->events, o).ok());
+          EXPECT_TRUE(EndSessionRpc(Channel(), "walk-b", "tok-alice").ok());
+        }
+        return Ids(events.back(), "gone").empty();  // until walk-b is gone
+      });
+  ASSERT_TRUE(ok) << "no event said walk-b was gone";
+  ASSERT_GE(events.size(), 2u);
+  EXPECT_EQ(Member(events[0], "full").bool_value(), true);
+  EXPECT_EQ(Ids(events[0], "sessions"), (std::vector<std::string>{"walk-a", "walk-b"}));
+  EXPECT_EQ(JsonString(events[0], "replica"), "replica-1");
+  const io::JsonValue a0 = Session(events[0], "walk-a");
+  const double steps0 = Member(a0, "steps").number_value();
+  double new_points = 0, steps1 = steps0;
+  for (size_t i = 1; i < events.size(); ++i) {
+    EXPECT_EQ(Member(events[i], "full").bool_value(), false) << i;
+    for (const std::string& id : Ids(events[i], "sessions")) {
+      EXPECT_EQ(id, "walk-a") << "only walk-a changed, in event " << i;
+      const io::JsonValue a = Session(events[i], "walk-a");
+      new_points += Member(a, "recent").list_value().values_size();
+      steps1 = Member(a, "steps").number_value();
     }
-    if (events.size() == 1 && !ended) {  // watched: now it ends
-      ended = true;
-      EXPECT_TRUE(EndSessionRpc(Channel(), "walk-s", "tok-alice").ok());
-    }
-    return events.size() < 3;
-  });
-  ASSERT_GE(events.size(), 3u);
-  EXPECT_EQ(events[0].rfind("data: {\"replica\":\"replica-1\"", 0), 0u) << events[0];
-  EXPECT_NE(events[0].find("walk-s"), std::string::npos);
-  EXPECT_EQ(events[2].find("walk-s"), std::string::npos) << events[2];
+  }
+  EXPECT_EQ(Ids(events.back(), "gone"), (std::vector<std::string>{"walk-b"}));
+  EXPECT_GT(steps1, steps0);
+  // The tail grows by the new steps alone, not the whole tail again.
+  EXPECT_EQ(new_points, steps1 - steps0);
+  EXPECT_GT(Member(a0, "recent").list_value().values_size(), new_points);
+}
+
+// The selected session's cloud is pushed after its batches, and the stream
+// says when the session ends, then ends.
+TEST_F(WebApiTest, TheParticleCloudIsPushedUntilTheSessionEnds) {
+  OpenSession("walk-c", "tok-alice");
+  const std::string path = "/api/sessions/alice/walk-c/particles/events";
+  EXPECT_EQ(Get(path)->status, 401);
+  EXPECT_EQ(Get(path, "tok-bob")->status, 404);
+  EXPECT_EQ(Get("/api/sessions/alice/nope/particles/events", "tok-alice")->status, 404);
+  std::vector<std::string> names;
+  std::vector<std::string> clouds;
+  const bool ended =
+      !ReadEvents(path, "tok-alice", [&](const std::string& name, const std::string& data) {
+        names.push_back(name);
+        if (name == "message") clouds.push_back(data);
+        if (clouds.size() == 1 && names.size() == 1) {
+          client::ReplayOptions o = Options("walk-c", "tok-alice");
+          o.vanish_after_batches = 11;  // batch 11
+          EXPECT_TRUE(client::Replay([&] { return Channel(); }, walk_->events, o).ok());
+        } else if (clouds.size() == 2 && names.back() == "message") {
+          EXPECT_TRUE(EndSessionRpc(Channel(), "walk-c", "tok-alice").ok());
+        }
+        return names.size() < 10;  // the server ends the stream before
+      });
+  EXPECT_TRUE(ended) << "the stream did not end with the session";
+  ASSERT_EQ(names, (std::vector<std::string>{"message", "message", "gone"}));
+  EXPECT_NE(clouds[0], clouds[1]);  // a new batch, a new cloud
+  EXPECT_NE(clouds[1].find("\"particles\":[["), std::string::npos);
+}
+
+TEST_F(WebApiTest, ASessionsDetailsHaveItsRecoveriesMagnetometerAndLastFix) {
+  OpenSession("walk-d", "tok-alice");
+  absl::StatusOr<io::JsonValue> r = io::ParseJson(Get("/api/sessions", "tok-alice")->body, "r");
+  ASSERT_TRUE(r.ok()) << r.status();
+  const io::JsonValue d = Session(*r, "walk-d");
+  EXPECT_GE(Member(d, "recoveries").number_value(), 0);
+  EXPECT_TRUE(Member(Member(d, "mag"), "coverage").has_number_value());
+  EXPECT_TRUE(Member(Member(d, "mag"), "trusted").has_bool_value());
+  // The simulated walk has beacon fixes in its first 20 s.
+  EXPECT_GT(Member(d, "fixes").number_value(), 0);
+  const io::JsonValue fix = Member(d, "last_fix");
+  EXPECT_GT(Member(fix, "t_s").number_value(), 0);
+  EXPECT_LE(Member(fix, "t_s").number_value(), 11);
+  EXPECT_GT(Member(fix, "accuracy_m").number_value(), 0);
 }
 
 }  // namespace

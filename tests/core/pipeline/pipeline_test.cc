@@ -147,6 +147,13 @@ std::string BleWindowTail() {
   return w.bytes();
 }
 
+// The last fix, none yet.
+std::string LastFixTail() {
+  StateWriter w;
+  w(int64_t{0}, 0.0, 0.0, 0.0, int32_t{0});
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -206,7 +213,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string gyro = GyroTail(0);
   const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0) +
                                   CadenceTail() + SoftIronTail() + StepHeightTail() +
-                                  BleWindowTail();
+                                  BleWindowTail() + LastFixTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -214,12 +221,12 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  const size_t ble = BleWindowTail().size();
+  const size_t ble = BleWindowTail().size() + LastFixTail().size();
   const size_t soft = SoftIronTail().size() + StepHeightTail().size() + ble;
-  for (size_t cut :
-       {soft, soft + CadenceTail().size(), soft + CadenceTail().size() + StepTiltsTail(0).size(), r,
-        r + gyro.size(), r + gyro.size() + baro.size(),
-        r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
+  for (size_t cut : {LastFixTail().size(), soft, soft + CadenceTail().size(),
+                     soft + CadenceTail().size() + StepTiltsTail(0).size(), r, r + gyro.size(),
+                     r + gyro.size() + baro.size(),
+                     r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -671,9 +678,9 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(
-        now.substr(before_tilts.size()),
-        StepTiltsTail(steps) + CadenceTail() + SoftIronTail() + StepHeightTail() + BleWindowTail());
+    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail() +
+                                                   SoftIronTail() + StepHeightTail() +
+                                                   BleWindowTail() + LastFixTail());
   }
 }
 
