@@ -53,7 +53,7 @@ for pages in 0 "$PAGES"; do
   wait "$pid" 2>/dev/null || true
   bytes=0 lat=""
   if [ "$pages" -gt 0 ]; then
-    bytes=$(($(cat "$tmp/bytes1") - $(cat "$tmp/bytes0")))
+    bytes=$(/usr/bin/python3 -c "print(round($(cat "$tmp/bytes1") - $(cat "$tmp/bytes0")))")
     lat=$(sed -n 's/^ack_to_dot_ms //p' "$tmp/pages.out" 2>/dev/null || true)
   fi
   /usr/bin/python3 - "$KIND" "$pages" "$USERS" "$out" "$bytes" "$((DURATION - 10))" "$lat" <<'PY'
