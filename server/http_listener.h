@@ -42,7 +42,8 @@ class HttpListener {
     std::function<bool(std::string* chunk)> stream;
   };
   // Streams hold one of the listener's threads each: beyond this many, 503.
-  static constexpr int kMaxStreams = 8;
+  // (A page holds one, two while a session's cloud is open.)
+  static constexpr int kMaxStreams = 16;
   using Handler = std::function<Response(const Request&)>;
 
   HttpListener();

@@ -193,6 +193,12 @@ static void AppendSessionJson(const Session& s, uint64_t after_seq, std::string*
   absl::StrAppend(out, "]}");
 }
 
+// One entry of an event's "gone" list: [user, id].
+static void AppendGone(const std::string& user, const std::string& id, std::string* gone) {
+  absl::StrAppend(gone, gone->empty() ? "" : ",", "[", io::JsonQuote(user), ",", io::JsonQuote(id),
+                  "]");
+}
+
 std::string PositioningService::SessionsJson(const WebCaller& caller,
                                              const std::string& replica) const {
   std::string out = absl::StrCat("{\"replica\":", io::JsonQuote(replica), ",\"sessions\":[");
@@ -217,19 +223,23 @@ std::string PositioningService::SessionsEventJson(const WebCaller& caller,
        caller.all_sessions ? sessions_.All() : sessions_.OfUser(caller.user)) {
     std::lock_guard<std::mutex> lock(s->mu);
     if (s->ended || s->moved.load()) continue;
-    const WebView::Shown shown{s->last_acked_seq, s->stream.load() != 0};
+    const WebView::Shown shown{s->serial, s->last_acked_seq, s->stream.load() != 0};
     auto it = view->shown.find({s->user, s->id});
-    const bool known = it != view->shown.end();
+    bool known = it != view->shown.end();
     now.shown[{s->user, s->id}] = shown;
+    if (known && it->second.serial != shown.serial) {
+      // Ended and opened again under the same id: the old one is gone, and
+      // this one comes whole.
+      AppendGone(s->user, s->id, &gone);
+      known = false;
+    }
     if (known && it->second.acked_seq == shown.acked_seq && it->second.streaming == shown.streaming)
       continue;
     if (!changed.empty()) changed += ',';
     AppendSessionJson(*s, known ? it->second.acked_seq : 0, &changed);
   }
   for (const auto& [key, shown] : view->shown)
-    if (!now.shown.count(key))
-      absl::StrAppend(&gone, gone.empty() ? "" : ",", "[", io::JsonQuote(key.first), ",",
-                      io::JsonQuote(key.second), "]");
+    if (!now.shown.count(key)) AppendGone(key.first, key.second, &gone);
   const bool full = !view->started;
   view->shown = std::move(now.shown);
   view->started = true;
@@ -242,7 +252,7 @@ std::string PositioningService::SessionsEventJson(const WebCaller& caller,
 absl::StatusOr<std::string> PositioningService::ParticlesJson(const WebCaller& caller,
                                                               const std::string& user,
                                                               const std::string& id,
-                                                              uint64_t* acked_seq) const {
+                                                              WebView::Shown* shown) const {
   std::shared_ptr<Session> s =
       caller.all_sessions || caller.user == user ? sessions_.Find(user, id) : nullptr;
   std::vector<filter::Mpf::ParticleView> p;
@@ -250,9 +260,10 @@ absl::StatusOr<std::string> PositioningService::ParticlesJson(const WebCaller& c
   if (s) {
     std::lock_guard<std::mutex> lock(s->mu);
     live = !s->ended && !s->moved.load();
-    if (live && acked_seq) {
-      if (*acked_seq == s->last_acked_seq) return std::string();
-      *acked_seq = s->last_acked_seq;
+    if (live && shown) {
+      if (shown->serial == s->serial && shown->acked_seq == s->last_acked_seq) return std::string();
+      shown->serial = s->serial;
+      shown->acked_seq = s->last_acked_seq;
     }
     if (live) p = s->pipeline->particles();
   }
@@ -764,6 +775,7 @@ grpc::Status PositioningService::Attach(const std::string& user, uint64_t stream
       // The older stream is cut off and refuses what it still receives.
       const uint64_t old = s->stream.exchange(stream);
       lock.unlock();
+      sessions_.changes().Bump();  // streaming again
       if (old != 0) {
         streams_.Cancel(old);
         Log(LogLevel::kInfo, "session_taken_over", {{"user", user}, {"session", s->id}});

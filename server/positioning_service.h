@@ -118,9 +118,9 @@ class PositioningService final : public v1::Positioning::CallbackService {
   // (once positioned), recent:[[x,y],...]}, ...]}
   std::string SessionsJson(const WebCaller& caller, const std::string& replica) const;
   // What one event stream has shown: each session at its last acked batch.
-  static constexpr uint64_t kNoBatch = ~uint64_t{0};
   struct WebView {
     struct Shown {
+      uint64_t serial = 0;  // Session::serial (0: none)
       uint64_t acked_seq = 0;
       bool streaming = false;
     };
@@ -137,12 +137,11 @@ class PositioningService final : public v1::Positioning::CallbackService {
   ChangeFeed& changes() const { return sessions_.changes(); }
   // {"particles":[[x_m, y_m, weight (0-1, the heaviest 1), label], ...]} of
   // one session the caller may see; NOT_FOUND otherwise.
-  // `acked_seq`, if given: in, the batch whose cloud the caller has (then
-  // "" while the session is still there; kNoBatch: none); out, the
-  // session's last batch.
+  // `shown`, if given: in, the session and batch whose cloud the caller
+  // has (then "" while they are still current); out, the current ones.
   absl::StatusOr<std::string> ParticlesJson(const WebCaller& caller, const std::string& user,
                                             const std::string& id,
-                                            uint64_t* acked_seq = nullptr) const;
+                                            WebView::Shown* shown = nullptr) const;
   // {"maps":[{id, floor, venue, resolution_m, origin_m, width_px, height_px}, ...]}
   std::string MapsJson() const;
   // The occupancy image of a served map as PNG; NOT_FOUND for another id.

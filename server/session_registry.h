@@ -23,6 +23,10 @@ namespace headway::server {
 
 // One user's positioning session. `mu` guards everything below it.
 struct Session {
+  // Unique per Session object: another session under the same (user, id)
+  // later is not this one (the live map's deltas).
+  inline static std::atomic<uint64_t> next_serial{1};
+  const uint64_t serial = next_serial.fetch_add(1);
   std::string id, user, map_id;
   std::mutex mu;
   std::unique_ptr<Pipeline> pipeline;

@@ -37,28 +37,31 @@ HttpListener::Handler Authed(const PositioningService* service, F f) {
   };
 }
 
-// When an event stream writes: at once the first time, then when something
-// changed, no sooner than kEventGap after its last event; a comment line
-// when nothing was written for kKeepAlive (so that a vanished reader is
-// noticed). Each wait is at most a second, so that the listener can stop.
+// When an event stream looks for news: at once the first time, then after
+// a change, no sooner than kEventGap after it last looked (so a stream wakes
+// at most 10 times a second however busy the server, and changes in
+// between go out together); a comment line when nothing was written for
+// kKeepAlive (two failed writes tell a reader that vanished). Each wait is
+// at most a second, so that the listener can stop.
 struct EventPacer {
   static constexpr auto kEventGap = std::chrono::milliseconds(100);
-  static constexpr auto kKeepAlive = std::chrono::seconds(15);
+  static constexpr auto kKeepAlive = std::chrono::seconds(5);
   PositioningService::WebView view;
   uint64_t seen = 0;
-  std::chrono::steady_clock::time_point last_event, last_write = std::chrono::steady_clock::now();
+  std::chrono::steady_clock::time_point last_look, last_write = std::chrono::steady_clock::now();
 
   // The change count to remember once the event is built.
   uint64_t Wait(const ChangeFeed& changes) {
     if (!view.started) return changes.count();
-    std::this_thread::sleep_until(last_event + kEventGap);
+    std::this_thread::sleep_until(last_look + kEventGap);
     return changes.WaitPast(seen, std::chrono::seconds(1));
   }
   void Sent(uint64_t now_seen, std::string* chunk) {
     seen = now_seen;
     const auto now = std::chrono::steady_clock::now();
+    last_look = now;
     if (!chunk->empty()) {
-      last_event = last_write = now;
+      last_write = now;
     } else if (now - last_write >= kKeepAlive) {
       *chunk = ":\n\n";
       last_write = now;
@@ -114,19 +117,19 @@ void AddLiveMap(const PositioningService* service, const std::string& replica, H
             }));
   // The selected session's particle cloud, pushed after each of its batches
   // while the page has it open; "event: gone" when the session ends.
-  http->Get("/api/sessions/([^/]+)/([^/]+)/particles/events",
+  http->Get("/api/sessions/([^/]+)/(.+)/particles/events",
             Authed(service, [service](const Caller& c, const Request& r) {
               const std::string user = r.matches.at(0), id = r.matches.at(1);
               absl::StatusOr<std::string> first = service->ParticlesJson(c, user, id);
               if (!first.ok()) return Error(404, first.status());
               Response out(200, "text/event-stream", "");
               out.stream = [service, caller = c, user, id, pacer = EventPacer(),
-                            acked = PositioningService::kNoBatch,
+                            shown = PositioningService::WebView::Shown(),
                             gone = false](std::string* chunk) mutable {
                 if (gone) return false;
                 const uint64_t seen = pacer.Wait(service->changes());
                 pacer.view.started = true;
-                absl::StatusOr<std::string> p = service->ParticlesJson(caller, user, id, &acked);
+                absl::StatusOr<std::string> p = service->ParticlesJson(caller, user, id, &shown);
                 if (!p.ok()) {
                   *chunk = "event: gone\ndata: {}\n\n";
                   gone = true;
@@ -138,7 +141,7 @@ void AddLiveMap(const PositioningService* service, const std::string& replica, H
               };
               return out;
             }));
-  http->Get("/api/sessions/([^/]+)/([^/]+)/particles",
+  http->Get("/api/sessions/([^/]+)/(.+)/particles",
             Authed(service, [service](const Caller& c, const Request& r) {
               absl::StatusOr<std::string> p =
                   service->ParticlesJson(c, r.matches.at(0), r.matches.at(1));

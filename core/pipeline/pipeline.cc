@@ -661,7 +661,8 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   a(f.t_ns, f.x_m, f.y_m, f.accuracy_m);
   a.template As<int32_t>(f.floor);
   if constexpr (Archive::kLoading)
-    a.Require(std::isfinite(f.x_m) && std::isfinite(f.y_m) && std::isfinite(f.accuracy_m));
+    a.Require(std::isfinite(f.x_m) && std::isfinite(f.y_m) && std::isfinite(f.accuracy_m) &&
+              f.accuracy_m >= 0);
 }
 
 std::string Pipeline::Snapshot() const {

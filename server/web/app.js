@@ -12,7 +12,7 @@ const mapSelect = document.getElementById("map");
 let maps = {}, image = null, sessions = [], selected = null, cloud = [];
 const byKey = new Map();  // "user/id" -> session, with its tail of steps
 const kTailSteps = 64;
-const keyOf = s => s.user + "/" + s.id;
+const keyOf = s => JSON.stringify([s.user, s.id]);  // ids may hold "/"
 const labelColours = ["#1e5ac8", "#2a9d3c", "#d9822b", "#8e44ad", "#c0392b"];
 
 async function get(path, as) {
@@ -116,7 +116,7 @@ const ackToDotMs = [];
 
 function onSessions(r) {
   if (r.full) byKey.clear();
-  for (const [user, id] of r.gone) byKey.delete(user + "/" + id);
+  for (const [user, id] of r.gone) byKey.delete(keyOf({ user, id }));
   const now = Date.now();
   for (const s of r.sessions) {
     const was = byKey.get(keyOf(s));
@@ -132,6 +132,7 @@ function onSessions(r) {
     const still = byKey.get(keyOf(selected)) || null;
     if (still) {
       showDetails(still);
+      if (r.full) watchCloud(still);  // the server may have restarted: open it again
     } else {
       document.getElementById("details").innerHTML = "<p>The session ended.</p>";
       watchCloud(null);
@@ -142,15 +143,20 @@ function onSessions(r) {
 }
 
 // Reads server-sent events from `path` into onEvent(name, data) until the
-// stream ends or `signal` aborts it.
+// stream ends, `signal` aborts it, or nothing (not even the server's 5 s
+// keep-alive) came for 20 s: a connection that died without closing.
 async function readEvents(path, signal, onEvent) {
-  const r = await fetch(path, { headers: auth.headers, signal });
+  const mine = new AbortController();
+  if (signal) signal.addEventListener("abort", () => mine.abort());
+  let idle = setTimeout(() => mine.abort(), 20000);
+  const r = await fetch(path, { headers: auth.headers, signal: mine.signal });
   if (!r.ok) throw new Error(path + ": " + r.status);
   const reader = r.body.getReader(), text = new TextDecoder();
   let buffer = "";
   for (;;) {
-    const { value, done } = await reader.read();
+    const { value, done } = await reader.read().finally(() => clearTimeout(idle));
     if (done) return;
+    idle = setTimeout(() => mine.abort(), 20000);
     buffer += text.decode(value, { stream: true });
     let end;
     while ((end = buffer.indexOf("\n\n")) >= 0) {
@@ -185,12 +191,17 @@ function watchCloud(s) {
   cloudStream = mine;
   const path = "/api/sessions/" + encodeURIComponent(s.user) + "/" +
                encodeURIComponent(s.id) + "/particles/events";
+  let gone = false;
   readEvents(path, mine.signal, (name, r) => {
     if (cloudStream !== mine) return;
-    cloud = name === "gone" ? [] : r.particles;
+    gone = name === "gone";
+    cloud = gone ? [] : r.particles;
     draw();
-  }).catch(() => {
-    if (cloudStream === mine) cloud = [];
+  }).catch(() => {}).then(() => {
+    // Ended or failed (a 503, a restart) while still selected: again in 1 s.
+    if (cloudStream !== mine || gone) return;
+    cloud = [];
+    setTimeout(() => { if (cloudStream === mine) watchCloud(s); }, 1000);
   });
 }
 

@@ -150,7 +150,8 @@ def main():
         # The cloud is pushed while the session is selected: it changes.
         first = driver.execute_script("return JSON.stringify(cloud.slice(0, 20))")
         wait_for("a new particle cloud", lambda: driver.execute_script(
-            "return JSON.stringify(cloud.slice(0, 20))") != first, timeout_s=10)
+            "return cloud.length > 100 && JSON.stringify(cloud.slice(0, 20))") not in (first, False),
+            timeout_s=10)
         lat = sorted(driver.execute_script("return ackToDotMs"))
         if len(lat) < 5:
             fail("no ack-to-dot latencies recorded (%d)" % len(lat))

@@ -4,8 +4,9 @@ replica's page, in a real browser (Debian's chromium, headless, through
 chromium-driver and python3-selenium), shows that replica's sessions and says
 which replica it is; together the replicas show every walk, each once.
 
-usage: live_map_replicas.py TOKEN SESSION_IDS REPLICA=PORT...
-  SESSION_IDS: comma-separated ids that are walking through the balancer
+usage: live_map_replicas.py TOKEN WALKS REPLICA=PORT...
+  WALKS: comma-separated USER/SESSION_ID of the walks streaming through the
+  balancer (sessions of other users, from earlier scenarios, are ignored)
 """
 import json
 import os
@@ -28,36 +29,58 @@ def sessions(port, token):
     return json.loads(urllib.request.urlopen(req, timeout=5).read())
 
 
+def streaming(port, token, users):
+    doc = sessions(port, token)
+    return doc["replica"], {(s["user"], s["id"]) for s in doc["sessions"]
+                            if s["streaming"] and s["user"] in users}
+
+
 def main():
-    token, wanted = sys.argv[1], set(sys.argv[2].split(","))
+    token = sys.argv[1]
+    wanted = {tuple(w.split("/", 1)) for w in sys.argv[2].split(",")}
+    users = {u for u, _ in wanted}
     replicas = [a.split("=", 1) for a in sys.argv[3:]]
+    # First every walk open somewhere: the clients start at once but open
+    # their sessions over a few seconds.
+    t0 = time.time()
+    while True:
+        held = {}
+        for name, port in replicas:
+            called, mine = streaming(port, token, users)
+            if called != name:
+                fail("replica %s calls itself %r" % (name, called))
+            held[name] = mine
+        if set().union(*held.values()) >= wanted:
+            break
+        if time.time() - t0 > 30:
+            fail("walks not streaming after 30 s: %s" %
+                 sorted(wanted - set().union(*held.values())))
+        time.sleep(0.2)
     driver = headless_chromium.start()
-    seen = {}  # session id -> replica
+    seen = {}  # (user, session id) -> replica
     try:
         for name, port in replicas:
-            doc = sessions(port, token)
-            if doc["replica"] != name:
-                fail("replica %s calls itself %r" % (name, doc["replica"]))
-            held = {s["id"] for s in doc["sessions"] if s["streaming"]}
             driver.get("http://127.0.0.1:%s/?token=%s" % (port, token))
             t0 = time.time()
             shown = None
             while time.time() - t0 < 20:
                 shown = driver.execute_script(
                     "return [document.getElementById('replica').textContent,"
-                    " sessions.filter(s => s.streaming).map(s => s.id)]")
-                if shown[0] and set(shown[1]) >= held:
+                    " sessions.filter(s => s.streaming).map(s => [s.user, s.id])]")
+                if shown[0] and {tuple(k) for k in shown[1]} >= held[name]:
                     break
                 time.sleep(0.2)
             if shown[0] != "replica " + name:
                 fail("the page on %s says %r" % (name, shown[0]))
+            page = {tuple(k) for k in shown[1] if k[0] in users}
+            if not page >= held[name]:
+                fail("the page on %s shows %s, the replica holds %s"
+                     % (name, sorted(page), sorted(held[name])))
             # What the page shows is the replica's own: nothing of another's.
-            for sid in shown[1]:
-                if sid in seen:
-                    fail("%s is on both %s and %s" % (sid, seen[sid], name))
-                seen[sid] = name
-            if not set(shown[1]) >= held:
-                fail("the page on %s shows %s, the replica holds %s" % (name, shown[1], held))
+            for key in page:
+                if key in seen:
+                    fail("%s is on both %s and %s" % ("/".join(key), seen[key], name))
+                seen[key] = name
     finally:
         driver.quit()
     if set(seen) != wanted:

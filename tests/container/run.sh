@@ -553,8 +553,8 @@ timed "scenario 10 (two replicas race for a session)" scenario_race
 # browser on the host) shows its own sessions and names its replica.
 scenario_live_map() {
   clients hw-test-c11 m 2 $(seq 6)
-  sleep 4
-  /usr/bin/python3 tests/container/live_map_replicas.py tok-ops "$(seq -s, -f 'sw-%g' 6)" \
+  /usr/bin/python3 tests/container/live_map_replicas.py tok-ops \
+    "$(for i in $(seq 6); do printf 'm%d/sw-%d,' "$i" "$i"; done | sed 's/,$//')" \
     "r1=${mport[1]}" "r2=${mport[2]}" "r3=${mport[3]}" >"$tmp/live-map.out" 2>&1 ||
     { cat "$tmp/live-map.out"; fail "scenario 11"; }
   check_clients hw-test-c11 $(seq 6)

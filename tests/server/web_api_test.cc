@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <chrono>
 #include <functional>
+#include <thread>
 
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
@@ -41,11 +42,22 @@ class WebApiTest : public PositioningServiceTest {
     if (!token.empty()) h.emplace("Authorization", "Bearer " + token);
     return client_->Get(path.c_str(), h);
   }
-  // A walk left open on the server (the client vanished after 10 batches).
+  // A walk left open on the server (the client vanished after 10 batches),
+  // once the server has seen its stream go.
   void OpenSession(const std::string& id, const std::string& token) {
     client::ReplayOptions o = Options(id, token);
     o.vanish_after_batches = 10;
     ASSERT_TRUE(client::Replay([&] { return Channel(); }, walk_->events, o).ok());
+    for (int i = 0; i < 500; ++i) {
+      const std::string all = Get("/api/sessions", "tok-ops")->body;
+      const std::string detached = "\"streaming\":false";
+      const size_t at = all.find("\"id\":" + io::JsonQuote(id));
+      if (at != std::string::npos &&
+          all.compare(all.find("\"streaming\":", at), detached.size(), detached) == 0)
+        return;
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    FAIL() << id << " still streaming";
   }
 
   // Reads server-sent events from `path` into on_event(name, data) while
@@ -235,6 +247,36 @@ TEST_F(WebApiTest, EventsPushWhatChangedAndWhatEnded) {
   // The tail grows by the new steps alone, not the whole tail again.
   EXPECT_EQ(new_points, steps1 - steps0);
   EXPECT_GT(Member(a0, "recent").list_value().values_size(), new_points);
+}
+
+// A session that ends and opens again under the same id (the same walk, so
+// the same batch count) is not taken for the old one: it is gone, then
+// comes whole.
+TEST_F(WebApiTest, ASessionOpenedAgainUnderTheSameIdComesWhole) {
+  OpenSession("walk-r", "tok-alice");
+  int gone_at = -1, back_at = -1;
+  int events = 0;
+  const bool ok =
+      ReadEvents("/api/events", "tok-alice", [&](const std::string&, const std::string& data) {
+        absl::StatusOr<io::JsonValue> e = io::ParseJson(data, "event");
+        EXPECT_TRUE(e.ok()) << e.status();
+        if (!e.ok()) return false;
+        if (events++ == 0) {
+          EXPECT_TRUE(EndSessionRpc(Channel(), "walk-r", "tok-alice").ok());
+          OpenSession("walk-r", "tok-alice");
+          return true;
+        }
+        if (Ids(*e, "gone") == std::vector<std::string>{"walk-r"} && gone_at < 0) gone_at = events;
+        for (const io::JsonValue& s : Member(*e, "sessions").list_value().values()) {
+          if (gone_at >= 0 && JsonString(s, "id") == "walk-r" &&
+              Member(s, "recent").list_value().values_size() > 0)
+            back_at = events;
+        }
+        return back_at < 0;
+      });
+  EXPECT_TRUE(ok) << "gone at event " << gone_at << ", never back whole";
+  EXPECT_GT(gone_at, 0);
+  EXPECT_GE(back_at, gone_at);
 }
 
 // The selected session's cloud is pushed after its batches, and the stream
