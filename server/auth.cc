@@ -22,6 +22,10 @@ absl::StatusOr<TokenMap> ReadTokensFile(const std::string& path, std::set<std::s
     if (parts.size() != 2 && !(parts.size() == 3 && parts[2] == "operator"))
       return absl::InvalidArgumentError(
           absl::StrCat(path, ":", n, ": expected 'TOKEN USER' or 'TOKEN USER operator'"));
+    // A user names paths of the live map's data (/api/sessions/USER/ID/...).
+    if (absl::StrContains(parts[1], '/'))
+      return absl::InvalidArgumentError(
+          absl::StrCat(path, ":", n, ": a user name cannot contain '/'"));
     if (parts.size() == 3 && operators != nullptr) operators->insert(parts[0]);
     if (!tokens.emplace(parts[0], parts[1]).second)
       return absl::InvalidArgumentError(absl::StrCat(path, ":", n, ": token given twice"));

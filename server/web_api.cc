@@ -57,9 +57,9 @@ struct EventPacer {
     return changes.WaitPast(seen, std::chrono::seconds(1));
   }
   void Sent(uint64_t now_seen, std::string* chunk) {
-    seen = now_seen;
     const auto now = std::chrono::steady_clock::now();
-    last_look = now;
+    if (now_seen != seen) last_look = now;  // not after a wait that timed out
+    seen = now_seen;
     if (!chunk->empty()) {
       last_write = now;
     } else if (now - last_write >= kKeepAlive) {

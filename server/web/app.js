@@ -132,7 +132,10 @@ function onSessions(r) {
     const still = byKey.get(keyOf(selected)) || null;
     if (still) {
       showDetails(still);
-      if (r.full) watchCloud(still);  // the server may have restarted: open it again
+      // The server restarted (full), or the session was opened again under
+      // its id (gone and back): its cloud's stream has ended; open it again.
+      const reopened = r.gone.some(([user, id]) => keyOf({ user, id }) === keyOf(still));
+      if (r.full || reopened) watchCloud(still);
     } else {
       document.getElementById("details").innerHTML = "<p>The session ended.</p>";
       watchCloud(null);
@@ -147,16 +150,28 @@ function onSessions(r) {
 // keep-alive) came for 20 s: a connection that died without closing.
 async function readEvents(path, signal, onEvent) {
   const mine = new AbortController();
-  if (signal) signal.addEventListener("abort", () => mine.abort());
+  if (signal) signal.addEventListener("abort", () => mine.abort(), { once: true });
   let idle = setTimeout(() => mine.abort(), 20000);
-  const r = await fetch(path, { headers: auth.headers, signal: mine.signal });
-  if (!r.ok) throw new Error(path + ": " + r.status);
-  const reader = r.body.getReader(), text = new TextDecoder();
+  try {
+    const r = await fetch(path, { headers: auth.headers, signal: mine.signal });
+    if (!r.ok) throw new Error(path + ": " + r.status);
+    await readStream(r.body.getReader(), onEvent, () => {
+      clearTimeout(idle);
+      idle = setTimeout(() => mine.abort(), 20000);
+    });
+  } finally {
+    clearTimeout(idle);
+    mine.abort();  // whatever ended it (an event that failed to parse too): the connection goes
+  }
+}
+
+async function readStream(reader, onEvent, onData) {
+  const text = new TextDecoder();
   let buffer = "";
   for (;;) {
-    const { value, done } = await reader.read().finally(() => clearTimeout(idle));
+    const { value, done } = await reader.read();
     if (done) return;
-    idle = setTimeout(() => mine.abort(), 20000);
+    onData();
     buffer += text.decode(value, { stream: true });
     let end;
     while ((end = buffer.indexOf("\n\n")) >= 0) {

@@ -84,7 +84,8 @@ TEST(TokensFileTest, UsersAndOperatorsAndErrorsByLine) {
   for (const auto& [text, error] : std::vector<std::pair<std::string, std::string>>{
            {"tok-a alice admin\n", ":1: expected 'TOKEN USER' or 'TOKEN USER operator'"},
            {"tok-a\n", ":1: expected"},
-           {"tok-a alice\ntok-a bob\n", ":2: token given twice"}}) {
+           {"tok-a alice\ntok-a bob\n", ":2: token given twice"},
+           {"tok-a alice\ntok-b ali/ce\n", ":2: a user name cannot contain '/'"}}) {
     std::ofstream(path) << text;
     absl::StatusOr<TokenMap> bad = ReadTokensFile(path);
     EXPECT_FALSE(bad.ok()) << text;

@@ -250,33 +250,27 @@ TEST_F(WebApiTest, EventsPushWhatChangedAndWhatEnded) {
 }
 
 // A session that ends and opens again under the same id (the same walk, so
-// the same batch count) is not taken for the old one: it is gone, then
-// comes whole.
-TEST_F(WebApiTest, ASessionOpenedAgainUnderTheSameIdComesWhole) {
+// the same batch count) is not taken for the old one: the next event says
+// it is gone and sends it whole. Also: nothing changed, no event.
+TEST_F(WebApiTest, ASessionOpenedAgainUnderTheSameIdIsGoneThenWhole) {
   OpenSession("walk-r", "tok-alice");
-  int gone_at = -1, back_at = -1;
-  int events = 0;
-  const bool ok =
-      ReadEvents("/api/events", "tok-alice", [&](const std::string&, const std::string& data) {
-        absl::StatusOr<io::JsonValue> e = io::ParseJson(data, "event");
-        EXPECT_TRUE(e.ok()) << e.status();
-        if (!e.ok()) return false;
-        if (events++ == 0) {
-          EXPECT_TRUE(EndSessionRpc(Channel(), "walk-r", "tok-alice").ok());
-          OpenSession("walk-r", "tok-alice");
-          return true;
-        }
-        if (Ids(*e, "gone") == std::vector<std::string>{"walk-r"} && gone_at < 0) gone_at = events;
-        for (const io::JsonValue& s : Member(*e, "sessions").list_value().values()) {
-          if (gone_at >= 0 && JsonString(s, "id") == "walk-r" &&
-              Member(s, "recent").list_value().values_size() > 0)
-            back_at = events;
-        }
-        return back_at < 0;
-      });
-  EXPECT_TRUE(ok) << "gone at event " << gone_at << ", never back whole";
-  EXPECT_GT(gone_at, 0);
-  EXPECT_GE(back_at, gone_at);
+  const PositioningService::WebCaller alice{"alice", false};
+  PositioningService::WebView view;
+  absl::StatusOr<io::JsonValue> first =
+      io::ParseJson(service_->SessionsEventJson(alice, "r", &view), "first");
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(Ids(*first, "sessions"), std::vector<std::string>{"walk-r"});
+  EXPECT_EQ(service_->SessionsEventJson(alice, "r", &view), "");
+  ASSERT_TRUE(EndSessionRpc(Channel(), "walk-r", "tok-alice").ok());
+  OpenSession("walk-r", "tok-alice");
+  absl::StatusOr<io::JsonValue> next =
+      io::ParseJson(service_->SessionsEventJson(alice, "r", &view), "next");
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_EQ(Ids(*next, "gone"), std::vector<std::string>{"walk-r"});
+  ASSERT_EQ(Ids(*next, "sessions"), std::vector<std::string>{"walk-r"});
+  EXPECT_EQ(Member(Session(*next, "walk-r"), "recent").list_value().values_size(),
+            Member(Session(*first, "walk-r"), "recent").list_value().values_size());
+  EXPECT_GT(Member(Session(*next, "walk-r"), "recent").list_value().values_size(), 0);
 }
 
 // The selected session's cloud is pushed after its batches, and the stream
