@@ -218,7 +218,7 @@ std::string PositioningService::SessionsJson(const WebCaller& caller,
 std::string PositioningService::SessionsEventJson(const WebCaller& caller,
                                                   const std::string& replica, WebView* view) const {
   std::string changed, gone;
-  WebView now;
+  decltype(view->shown) now;  // what this event leaves shown
   for (const std::shared_ptr<Session>& s :
        caller.all_sessions ? sessions_.All() : sessions_.OfUser(caller.user)) {
     std::lock_guard<std::mutex> lock(s->mu);
@@ -226,7 +226,7 @@ std::string PositioningService::SessionsEventJson(const WebCaller& caller,
     const WebView::Shown shown{s->serial, s->last_acked_seq, s->stream.load() != 0};
     auto it = view->shown.find({s->user, s->id});
     bool known = it != view->shown.end();
-    now.shown[{s->user, s->id}] = shown;
+    now[{s->user, s->id}] = shown;
     if (known && it->second.serial != shown.serial) {
       // Ended and opened again under the same id: the old one is gone, and
       // this one comes whole.
@@ -239,9 +239,9 @@ std::string PositioningService::SessionsEventJson(const WebCaller& caller,
     AppendSessionJson(*s, known ? it->second.acked_seq : 0, &changed);
   }
   for (const auto& [key, shown] : view->shown)
-    if (!now.shown.count(key)) AppendGone(key.first, key.second, &gone);
+    if (!now.count(key)) AppendGone(key.first, key.second, &gone);
   const bool full = !view->started;
-  view->shown = std::move(now.shown);
+  view->shown = std::move(now);
   view->started = true;
   if (!full && changed.empty() && gone.empty()) return "";
   return absl::StrCat("{\"replica\":", io::JsonQuote(replica),

@@ -46,13 +46,16 @@ HttpListener::Handler Authed(const PositioningService* service, F f) {
 struct EventPacer {
   static constexpr auto kEventGap = std::chrono::milliseconds(100);
   static constexpr auto kKeepAlive = std::chrono::seconds(5);
-  PositioningService::WebView view;
+  bool looked = false;
   uint64_t seen = 0;
   std::chrono::steady_clock::time_point last_look, last_write = std::chrono::steady_clock::now();
 
   // The change count to remember once the event is built.
   uint64_t Wait(const ChangeFeed& changes) {
-    if (!view.started) return changes.count();
+    if (!looked) {
+      looked = true;
+      return changes.count();
+    }
     std::this_thread::sleep_until(last_look + kEventGap);
     return changes.WaitPast(seen, std::chrono::seconds(1));
   }
@@ -103,10 +106,10 @@ void AddLiveMap(const PositioningService* service, const std::string& replica, H
   // new batch, each with its new steps, and those that ended.
   http->Get("/api/events", Authed(service, [service, replica](const Caller& c, const Request&) {
               Response out(200, "text/event-stream", "");
-              out.stream = [service, replica, caller = c,
-                            pacer = EventPacer()](std::string* chunk) mutable {
+              out.stream = [service, replica, caller = c, pacer = EventPacer(),
+                            view = PositioningService::WebView()](std::string* chunk) mutable {
                 const uint64_t seen = pacer.Wait(service->changes());
-                if (std::string e = service->SessionsEventJson(caller, replica, &pacer.view);
+                if (std::string e = service->SessionsEventJson(caller, replica, &view);
                     !e.empty()) {
                   *chunk = absl::StrCat("data: ", e, "\n\n");
                 }
@@ -120,15 +123,25 @@ void AddLiveMap(const PositioningService* service, const std::string& replica, H
   http->Get("/api/sessions/([^/]+)/(.+)/particles/events",
             Authed(service, [service](const Caller& c, const Request& r) {
               const std::string user = r.matches.at(0), id = r.matches.at(1);
-              absl::StatusOr<std::string> first = service->ParticlesJson(c, user, id);
+              // The first cloud answers the request (or its 404) and is the
+              // stream's first event.
+              PositioningService::WebView::Shown shown;
+              EventPacer pacer;
+              const uint64_t first_seen = pacer.Wait(service->changes());
+              absl::StatusOr<std::string> first = service->ParticlesJson(c, user, id, &shown);
               if (!first.ok()) return Error(404, first.status());
               Response out(200, "text/event-stream", "");
-              out.stream = [service, caller = c, user, id, pacer = EventPacer(),
-                            shown = PositioningService::WebView::Shown(),
+              out.stream = [service, caller = c, user, id, pacer, shown, first_seen,
+                            pending = absl::StrCat("data: ", *first, "\n\n"),
                             gone = false](std::string* chunk) mutable {
+                if (!pending.empty()) {
+                  *chunk = std::move(pending);
+                  pending.clear();
+                  pacer.Sent(first_seen, chunk);
+                  return true;
+                }
                 if (gone) return false;
                 const uint64_t seen = pacer.Wait(service->changes());
-                pacer.view.started = true;
                 absl::StatusOr<std::string> p = service->ParticlesJson(caller, user, id, &shown);
                 if (!p.ok()) {
                   *chunk = "event: gone\ndata: {}\n\n";
