@@ -19,6 +19,7 @@
 #include "core/io/inria_reader.h"
 #include "core/io/json.h"
 #include "core/pedestrian/carrying_mode_classifier.h"
+#include "core/pedestrian/mode_change.h"
 #include "core/sim/simulator.h"
 
 ABSL_FLAG(std::string, train_modes_data_dir, "", "the Inria attitude benchmark folder");
@@ -44,6 +45,8 @@ namespace fs = std::filesystem;
 struct UserWindows {
   LabelledWindows nodist, dist;
   LabelledWindows train;  // nodist, plus the swinging walks in other grips
+  // The same windows walk by walk, in time order (for ModeChangeDetector).
+  std::vector<LabelledWindows> nodist_walks, dist_walks;
 };
 
 void Append(const LabelledWindows& from, LabelledWindows* to) {
@@ -115,9 +118,13 @@ absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows
       if (!s.ok()) return absl::Status(s.code(), absl::StrCat(d.string(), ": ", s.message()));
       if (info.magnetic_disturbance) {
         Append(w, &u.dist);
+        u.dist_walks.push_back(w);
         continue;
       }
-      if (g == 0) Append(w, &u.nodist);
+      if (g == 0) {
+        Append(w, &u.nodist);
+        u.nodist_walks.push_back(w);
+      }
       Append(w, &u.train);
     }
   }
@@ -197,6 +204,25 @@ Evaluation Evaluate(const CarryingModeClassifier& c, const LabelledWindows& w) {
   return e;
 }
 
+// What the pipeline uses: the mode ModeChangeDetector has confirmed after
+// each window, walk by walk (kUnknown until a first mode is confirmed, which
+// counts as wrong).
+Evaluation EvaluateConfirmed(const CarryingModeClassifier& c,
+                             const std::vector<LabelledWindows>& walks) {
+  Evaluation e;
+  for (const LabelledWindows& w : walks) {
+    ModeChangeDetector detector;
+    for (size_t i = 0; i < w.x.size(); ++i) {
+      detector.Update(c.Predict(w.x[i]));
+      const int t = static_cast<int>(w.y[i]), p = static_cast<int>(detector.mode());
+      ++e.confusion[t][p];
+      ++e.total;
+      e.correct += t == p;
+    }
+  }
+  return e;
+}
+
 std::string ConfusionJson(const Evaluation& e) {
   std::string out = "{";
   for (int t = 1; t <= 4; ++t) {
@@ -222,12 +248,13 @@ std::string PerModeJson(const Evaluation& e) {
 
 void PrintConfusion(const char* title, const Evaluation& e) {
   std::printf(
-      "%s: accuracy %.4f (%d windows)\n  truth \\ predicted  handheld  calling swinging   pocket\n",
+      "%s: accuracy %.4f (%d windows)\n"
+      "  truth \\ predicted  handheld  calling swinging   pocket  unknown\n",
       title, e.accuracy(), e.total);
   for (int t = 1; t <= 4; ++t) {
     std::printf("  %-17s", std::string(CarryingModeName(static_cast<CarryingMode>(t))).c_str());
     for (int p = 1; p <= 4; ++p) std::printf(" %8d", e.confusion[t][p]);
-    std::printf("\n");
+    std::printf(" %8d\n", e.confusion[t][0]);
   }
 }
 
@@ -302,7 +329,7 @@ int RunTrainModesCommand(int argc, char** argv) {
     absl::StrAppend(&json, first ? "" : ", ", "\"", ModeModelName(m), "\": {");
     first = false;
     // Leave one walker out.
-    Evaluation louo_nodist, louo_dist;
+    Evaluation louo_nodist, louo_dist, louo_nodist_confirmed, louo_dist_confirmed;
     if (users.size() >= 2) {
       absl::StrAppend(&json, "\"leave_one_walker_out\": {");
       bool first_user = true;
@@ -323,17 +350,30 @@ int RunTrainModesCommand(int argc, char** argv) {
             absl::StrCat(ModeModelName(m), " trained without ", held, ", on ", held, " Dist")
                 .c_str(),
             ed);
+        const Evaluation cn = EvaluateConfirmed(*c, u.nodist_walks),
+                         cd = EvaluateConfirmed(*c, u.dist_walks);
+        PrintConfusion(absl::StrCat(ModeModelName(m), " trained without ", held, ", on ", held,
+                                    " Dist, confirmed modes")
+                           .c_str(),
+                       cd);
         louo_nodist.Add(en);
         louo_dist.Add(ed);
+        louo_nodist_confirmed.Add(cn);
+        louo_dist_confirmed.Add(cd);
         absl::StrAppend(
             &json, first_user ? "" : ", ", io::JsonQuote(held),
             ": {\"nodist_accuracy\": ", en.accuracy(), ", \"dist_accuracy\": ", ed.accuracy(),
             ", \"nodist_per_mode\": ", PerModeJson(en), ", \"dist_per_mode\": ", PerModeJson(ed),
-            ", \"dist_confusion\": ", ConfusionJson(ed), "}");
+            ", \"dist_confusion\": ", ConfusionJson(ed),
+            ", \"nodist_confirmed_per_mode\": ", PerModeJson(cn),
+            ", \"dist_confirmed_per_mode\": ", PerModeJson(cd),
+            ", \"dist_confirmed_confusion\": ", ConfusionJson(cd), "}");
         first_user = false;
       }
       absl::StrAppend(&json, ", \"nodist_accuracy\": ", louo_nodist.accuracy(),
-                      ", \"dist_accuracy\": ", louo_dist.accuracy(), "}, ");
+                      ", \"dist_accuracy\": ", louo_dist.accuracy(),
+                      ", \"nodist_confirmed_accuracy\": ", louo_nodist_confirmed.accuracy(),
+                      ", \"dist_confirmed_accuracy\": ", louo_dist_confirmed.accuracy(), "}, ");
     }
     // The model trained on every walker.
     absl::StatusOr<CarryingModeClassifier> c =
