@@ -105,6 +105,13 @@ double RobustSpread(std::vector<double>* v, double* median = nullptr) {
   if (median) *median = med;
   return 1.4826 * Median(v);
 }
+// Scratch for the medians of a fit (each thread's own: a session's fits run
+// on one thread at a time, and sessions need not each hold one).
+std::vector<double>& Scratch(size_t n) {
+  thread_local std::vector<double> v;
+  v.resize(n);
+  return v;
+}
 }  // namespace
 
 void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_radps) {
@@ -186,7 +193,7 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
 }
 
 double OnlineMagCalibrator::RadialSpread(const Eigen::Vector3d& b, double* radius) const {
-  std::vector<double> r(buffer_.size());
+  std::vector<double>& r = Scratch(buffer_.size());
   for (size_t i = 0; i < buffer_.size(); ++i) r[i] = (buffer_[i].m - b).norm();
   return RobustSpread(&r, radius);
 }
@@ -195,6 +202,7 @@ std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
   std::vector<Pair> pairs;
   if (s_.pair_weight <= 0 || buffer_.size() < 2) return pairs;
   const size_t n = buffer_.size();
+  pairs.reserve(n);
   const size_t oldest = n < static_cast<size_t>(s_.buffer_size) ? 0 : next_;
   const double cos_half_min = std::cos(0.5 * s_.pair_min_angle_deg * kPi / 180);
   auto at = [&](size_t k) -> const Reading& { return buffer_[(oldest + k) % n]; };
@@ -225,7 +233,7 @@ std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
 
 double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eigen::Vector3d& b) {
   if (pairs.empty()) return 0;
-  std::vector<double> e(pairs.size());
+  std::vector<double>& e = Scratch(pairs.size());
   for (size_t i = 0; i < pairs.size(); ++i) e[i] = (pairs[i].y - pairs[i].m * b).norm();
   return 1.4826 * Median(&e);  // norms: their spread about 0
 }
@@ -235,8 +243,7 @@ bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vert
   // A dip of 0 is what a map without one gives: no check (at the magnetic
   // equator there is nothing to check either).
   if (!(s_.check_dip && s_.expected_field_ut > 0 && s_.expected_dip_deg != 0)) return false;
-  std::vector<double> vertical;
-  vertical.reserve(buffer_.size());
+  std::vector<double>& vertical = Scratch(0);
   for (const Reading& r : buffer_) {
     if (r.up.squaredNorm() > 0.5) vertical.push_back(((to ? *to * r.m : r.m) - b).dot(r.up));
   }
@@ -324,25 +331,40 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   double up = up_n ? up_sum / up_n : 0;
   constexpr double kUpWeight = 0.5;  // the AHRS vertical is noisier than |m|
   Eigen::Matrix<double, 5, 5> h;
+  auto huber = [this](double res) {
+    const double a = std::abs(res);
+    return a <= s_.huber_ut ? 1.0 : s_.huber_ut / a;
+  };
   for (int iter = 0; iter < 8; ++iter) {
     h.setZero();
     Eigen::Matrix<double, 5, 1> g = Eigen::Matrix<double, 5, 1>::Zero();
-    auto add = [&](const Eigen::Matrix<double, 5, 1>& j, double res, double w) {
-      const double a = std::abs(res);
-      const double hw = a <= s_.huber_ut ? 1.0 : s_.huber_ut / a;
-      h += w * hw * j * j.transpose();
-      g += w * hw * j * res;
-    };
+    // Each row's Jacobian is (j_b, -1, 0) for |m - b| - |B| and (-up, 0, -1)
+    // for the vertical component - B_up, so the normal equations are
+    // accumulated by block: the same products in the same order as with
+    // whole 5-vectors, without the zero terms.
     for (const Reading& r : buffer_) {
       const Eigen::Vector3d d = r.m - b;
       const double n = d.norm();
       if (n < 1e-9) continue;
-      Eigen::Matrix<double, 5, 1> j;
-      j << -d / n, -1, 0;
-      add(j, n - radius, 1.0);
+      const double res = n - radius;
+      const double w = 1.0 * huber(res);
+      const Eigen::Vector3d jb = -d / n, wj = w * jb;
+      h.topLeftCorner<3, 3>().noalias() += wj * jb.transpose();
+      h.block<3, 1>(0, 3) -= wj;
+      h.block<1, 3>(3, 0) -= wj.transpose();
+      h(3, 3) += w;
+      g.head<3>() += wj * res;
+      g[3] -= w * res;
       if (r.up.squaredNorm() > 0.5) {
-        j << -r.up, 0, -1;
-        add(j, d.dot(r.up) - up, kUpWeight);
+        const double res_up = d.dot(r.up) - up;
+        const double wu = kUpWeight * huber(res_up);
+        const Eigen::Vector3d wju = wu * -r.up;
+        h.topLeftCorner<3, 3>().noalias() -= wju * r.up.transpose();
+        h.block<3, 1>(0, 4) -= wju;
+        h.block<1, 3>(4, 0) -= wju.transpose();
+        h(4, 4) += wu;
+        g.head<3>() += wju * res_up;
+        g[4] -= wu * res_up;
       }
     }
     for (const Pair& p : pairs) {
@@ -351,11 +373,10 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
       h.topLeftCorner<3, 3>() += hw * p.mtm;
       g.head<3>() -= hw * (p.mty - p.mtm * b);
     }
+    const double offset_w = std::max(prior, 1e-6);
     for (int k = 0; k < 3; ++k) {
-      Eigen::Matrix<double, 5, 1> j = Eigen::Matrix<double, 5, 1>::Zero();
-      j[k] = 1;
-      h += std::max(prior, 1e-6) * j * j.transpose();
-      g += std::max(prior, 1e-6) * j * (b[k] - q_.offset_ut[k]);
+      h(k, k) += offset_w;
+      g[k] += offset_w * (b[k] - q_.offset_ut[k]);
     }
     const double field_w = know_field ? s_.field_prior_samples : 1e-6;
     h(3, 3) += field_w;
