@@ -31,6 +31,11 @@ std::string SettingsJson(const StepDetectorSettings& s) {
       ", \"cadence_fraction\": ", s.cadence_fraction, "}");
 }
 
+std::string CounterJson(const StepCounterSettings& c) {
+  return absl::StrCat("{\"bout_min_steps\": ", c.bout_min_steps, ", \"bout_gap_s\": ", c.bout_gap_s,
+                      ", \"bout_max_interval_ratio\": ", c.bout_max_interval_ratio, "}");
+}
+
 std::string PlacementsJson(const std::map<std::string, double>& m) {
   std::string out = "{";
   for (const auto& [p, v] : m)
@@ -50,10 +55,12 @@ int RunTuneStepsCommand(int argc, char** argv) {
           {"headway tune-steps",
            "tune_steps_",
            "Grid search of the step detector's settings (low-pass, thresholds, cadence gate)\n"
-           "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
-           "then the best and the shipped settings on --eval-dir, which the search never\n"
-           "sees. Both folders in either Oxford layout (oxford-steps/, or a stats.csv with\n"
-           "one folder per walk as oxford-steps-optimisation/).",
+           "on --data-dir, maximising the mean over placements of the step-count accuracy,\n"
+           "then of the step counter's bouts (opening steps, pause, interval ratio) over the\n"
+           "best detector's detections; then the best and the shipped settings on\n"
+           "--eval-dir, which the search never sees. Both folders in either Oxford layout\n"
+           "(oxford-steps/, or a stats.csv with one folder per walk as\n"
+           "oxford-steps-optimisation/).",
            {"data-dir", "eval-dir"}},
           argc, argv, 2))
     return *code;
@@ -117,22 +124,64 @@ int RunTuneStepsCommand(int argc, char** argv) {
   }
   std::printf("%d settings tried; best on the tuning set %.4f (not a result): %s\n", tried,
               best_score, SettingsJson(best).c_str());
+  // Then the step counter's bouts over the best detector's detections.
+  const std::vector<std::vector<int64_t>> tune_detections = eval::DetectSteps(*tune, best);
+  StepCounterSettings best_counter;
+  best_counter.bout_min_steps = 1;  // every detection: the first stage's score
+  double best_counter_score = best_score;
+  int counters_tried = 0;
+  for (int min_steps : {3, 4, 5, 6, 8, 10}) {
+    for (double gap : {1.0, 1.2, 1.6}) {
+      for (double ratio : {1.6, 2.0, 2.5, 3.0, 1e9}) {
+        StepCounterSettings c;
+        c.bout_min_steps = min_steps;
+        c.bout_gap_s = gap;
+        c.bout_max_interval_ratio = ratio;
+        ++counters_tried;
+        const double score =
+            eval::MeanPlacementAccuracy(*tune, eval::CountInBouts(tune_detections, c));
+        if (score > best_counter_score) {
+          best_counter_score = score;
+          best_counter = c;
+        }
+      }
+    }
+  }
+  std::printf("%d step counters tried; best on the tuning set %.4f (not a result): %s\n",
+              counters_tried, best_counter_score, CounterJson(best_counter).c_str());
   const std::vector<int64_t> held_best = eval::CountSteps(*held, best);
   const std::vector<int64_t> held_shipped = eval::CountSteps(*held, StepDetectorSettings{});
+  const std::vector<int64_t> held_best_counted =
+      eval::CountInBouts(eval::DetectSteps(*held, best), best_counter);
+  const std::vector<int64_t> held_shipped_counted =
+      eval::CountInBouts(eval::DetectSteps(*held, StepDetectorSettings{}), StepCounterSettings{});
   const auto pb = eval::PlacementAccuracies(*held, held_best),
-             ps = eval::PlacementAccuracies(*held, held_shipped);
+             ps = eval::PlacementAccuracies(*held, held_shipped),
+             pbc = eval::PlacementAccuracies(*held, held_best_counted),
+             psc = eval::PlacementAccuracies(*held, held_shipped_counted);
   const double mb = eval::MeanPlacementAccuracy(*held, held_best),
-               ms = eval::MeanPlacementAccuracy(*held, held_shipped);
-  Print("tuned settings on the held-out set", pb, mb);
-  Print("shipped settings on the held-out set", ps, ms);
+               ms = eval::MeanPlacementAccuracy(*held, held_shipped),
+               mbc = eval::MeanPlacementAccuracy(*held, held_best_counted),
+               msc = eval::MeanPlacementAccuracy(*held, held_shipped_counted);
+  Print("tuned detector on the held-out set, every detection", pb, mb);
+  Print("tuned detector and step counter on the held-out set", pbc, mbc);
+  Print("shipped detector on the held-out set, every detection", ps, ms);
+  Print("shipped detector and step counter on the held-out set", psc, msc);
   if (!json_path.empty()) {
     std::ofstream out(json_path);
     out << "{\"tune_dir\": " << io::JsonQuote(tune_dir)
         << ", \"eval_dir\": " << io::JsonQuote(eval_dir) << ", \"settings_tried\": " << tried
         << ", \"best\": " << SettingsJson(best) << ", \"tuning_score\": " << best_score
+        << ", \"counters_tried\": " << counters_tried
+        << ", \"best_counter\": " << CounterJson(best_counter)
+        << ", \"counter_tuning_score\": " << best_counter_score
         << ", \"heldout\": {\"tuned\": {\"mean\": " << mb
         << ", \"per_placement\": " << PlacementsJson(pb) << "}, \"shipped\": {\"mean\": " << ms
-        << ", \"per_placement\": " << PlacementsJson(ps) << "}}}\n";
+        << ", \"per_placement\": " << PlacementsJson(ps)
+        << "}, \"tuned_counted\": {\"mean\": " << mbc
+        << ", \"per_placement\": " << PlacementsJson(pbc)
+        << "}, \"shipped_counted\": {\"mean\": " << msc
+        << ", \"per_placement\": " << PlacementsJson(psc) << "}}}\n";
     if (!out) return fail(absl::InternalError(absl::StrCat(json_path, ": cannot write")));
   }
   return kExitOk;

@@ -52,6 +52,7 @@ add_library(headway_core STATIC
   io/proto_convert.cc
   io/yaml.cc
   io/sensor_stream.cc
+  pedestrian/step_counter.cc
   pedestrian/step_detector.cc
   pedestrian/step_length.cc
   sim/office.cc

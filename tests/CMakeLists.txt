@@ -33,6 +33,7 @@ headway_test(mag_calibration_test core/calib/mag_calibration_test.cc)
 headway_test(online_mag_calibration_test core/calib/online_mag_calibration_test.cc)
 headway_test(madgwick_ahrs_test core/pedestrian/madgwick_ahrs_test.cc)
 headway_test(step_detector_test core/pedestrian/step_detector_test.cc)
+headway_test(step_counter_test core/pedestrian/step_counter_test.cc)
 
 add_test(NAME dsp_scipy_test
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/client/dsp_scipy_test.py $<TARGET_FILE:headway>)

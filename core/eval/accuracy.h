@@ -11,6 +11,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/calib/online_mag_calibration.h"
+#include "core/pedestrian/step_counter.h"
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
 #include "core/pedestrian/walking_direction.h"
@@ -63,6 +64,7 @@ struct AccuracyOptions {
   radio::RadioMapSettings radio_settings;
   // Suite oxford-steps: the detector's settings (defaults: the shipped ones).
   StepDetectorSettings step_detector;
+  StepCounterSettings step_counter;  // the oxford suite's step count
   // Suites inria, ilc: the walking-direction estimator's settings.
   WalkingDirectionSettings walking_direction;
 
@@ -101,6 +103,12 @@ absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
 // Detected steps of each walk with these settings.
 std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
                                 const StepDetectorSettings& settings);
+// Each walk's detected step times, ns.
+std::vector<std::vector<int64_t>> DetectSteps(const std::vector<StepWalk>& walks,
+                                              const StepDetectorSettings& settings);
+// Each walk's count by a StepCounter over its detections (DetectSteps).
+std::vector<int64_t> CountInBouts(const std::vector<std::vector<int64_t>>& detections,
+                                  const StepCounterSettings& settings);
 // Each placement's mean of its walks' step-count accuracies.
 std::map<std::string, double> PlacementAccuracies(const std::vector<StepWalk>& walks,
                                                   const std::vector<int64_t>& detected);

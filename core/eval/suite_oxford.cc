@@ -8,7 +8,13 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   absl::StatusOr<std::vector<StepWalk>> walks = LoadStepWalks(o.data_dir, &skipped);
   if (!walks.ok()) return walks.status();
   for (const std::string& name : skipped) AppendString(&result, "skipped_walks", name);
-  const std::vector<int64_t> detected = CountSteps(*walks, o.step_detector);
+  const std::vector<std::vector<int64_t>> detections = DetectSteps(*walks, o.step_detector);
+  // The figure is the step counter's (bouts of walking); the detections
+  // themselves are reported beside it.
+  const std::vector<int64_t> detected = CountInBouts(detections, o.step_counter);
+  std::vector<int64_t> raw;
+  for (const std::vector<int64_t>& d : detections) raw.push_back(static_cast<int64_t>(d.size()));
+  std::map<std::string, MeanOf> raw_per_placement;
   std::map<std::string, MeanOf> per_placement, ours_per_placement;
   std::map<std::string, std::map<std::string, MeanOf>> per_walker;
   int64_t truth_total = 0;
@@ -27,8 +33,12 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
     Set(&seq, "out_of_order_dropped", static_cast<double>(w.out_of_order_dropped));
     Set(&seq, "zero_rows_skipped", static_cast<double>(w.zero_rows_skipped));
     Set(&seq, "truth_steps", static_cast<double>(w.truth_steps));
-    Set(&seq, "detected_steps", static_cast<double>(ours.detected));
+    const StepCountResult all{raw[i], w.truth_steps};
+    Set(&seq, "detected_steps", static_cast<double>(all.detected));
+    Set(&seq, "counted_steps", static_cast<double>(ours.detected));
     Set(&seq, "step_count_accuracy", ours.accuracy());
+    Set(&seq, "detected_step_count_accuracy", all.accuracy());
+    raw_per_placement[w.placement].Add(all.accuracy());
     if (w.app_steps >= 0) {
       const StepCountResult app{w.app_steps, w.truth_steps};
       Set(&seq, "app_steps", static_cast<double>(app.detected));
@@ -52,6 +62,7 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   Struct* ours_pp = Child(summary, "per_placement");
   for (const auto& [name, m] : ours_per_placement) {
     Set(Child(ours_pp, name), "step_count_accuracy", m.mean());
+    Set(Child(ours_pp, name), "detected_step_count_accuracy", raw_per_placement[name].mean());
     Set(Child(ours_pp, name), "walks", m.n);
   }
   for (const auto& [walker, table] : per_walker) {
@@ -147,6 +158,30 @@ std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
     StepDetector d(settings);
     for (const ImuSample& s : w.samples) d.Update(s);
     out.push_back(d.steps());
+  }
+  return out;
+}
+
+std::vector<std::vector<int64_t>> DetectSteps(const std::vector<StepWalk>& walks,
+                                              const StepDetectorSettings& settings) {
+  std::vector<std::vector<int64_t>> out(walks.size());
+  for (size_t i = 0; i < walks.size(); ++i) {
+    StepDetector d(settings);
+    for (const ImuSample& s : walks[i].samples) {
+      if (std::optional<DetectedStep> step = d.Update(s)) out[i].push_back(step->t_ns);
+    }
+  }
+  return out;
+}
+
+std::vector<int64_t> CountInBouts(const std::vector<std::vector<int64_t>>& detections,
+                                  const StepCounterSettings& settings) {
+  std::vector<int64_t> out;
+  out.reserve(detections.size());
+  for (const std::vector<int64_t>& walk : detections) {
+    StepCounter c(settings);
+    for (int64_t t : walk) c.OnStep(t);
+    out.push_back(c.steps());
   }
   return out;
 }

@@ -368,6 +368,13 @@ TEST(AccuracyTest, OxfordSuiteCountsTruthSteps) {
   const double n = Num(*r, {"summary", "sequences"});
   EXPECT_GT(n, 0);
   EXPECT_GT(Num(*r, {"summary", "truth_steps"}), 300 * n);
+  // The figure is the step counter's; it only ever drops detections.
+  for (const auto& seq : r->fields().at("sequences").list_value().values()) {
+    const auto& f = seq.struct_value().fields();
+    EXPECT_LE(f.at("counted_steps").number_value(), f.at("detected_steps").number_value());
+    EXPECT_GT(f.at("counted_steps").number_value(), 0.9 * f.at("truth_steps").number_value());
+    EXPECT_TRUE(f.contains("detected_step_count_accuracy"));
+  }
 }
 
 TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
