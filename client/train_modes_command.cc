@@ -20,6 +20,7 @@
 #include "core/io/json.h"
 #include "core/pedestrian/carrying_mode_classifier.h"
 #include "core/pedestrian/mode_change.h"
+#include "core/pipeline/mode_change_resolver.h"
 #include "core/sim/simulator.h"
 
 ABSL_FLAG(std::string, train_modes_data_dir, "", "the Inria attitude benchmark folder");
@@ -211,7 +212,7 @@ Evaluation EvaluateConfirmed(const CarryingModeClassifier& c,
                              const std::vector<LabelledWindows>& walks) {
   Evaluation e;
   for (const LabelledWindows& w : walks) {
-    ModeChangeDetector detector;
+    ModeChangeDetector detector(ModeChangeOptions{}.confirm_windows);  // as the pipeline
     for (size_t i = 0; i < w.x.size(); ++i) {
       detector.Update(c.Predict(w.x[i]));
       const int t = static_cast<int>(w.y[i]), p = static_cast<int>(detector.mode());

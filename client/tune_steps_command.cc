@@ -55,10 +55,11 @@ int RunTuneStepsCommand(int argc, char** argv) {
           {"headway tune-steps",
            "tune_steps_",
            "Grid search of the step detector's settings (low-pass, thresholds, cadence gate)\n"
-           "on --data-dir, maximising the mean over placements of the step-count accuracy,\n"
-           "then of the step counter's bouts (opening steps, pause, interval ratio) over the\n"
-           "best detector's detections; then the best and the shipped settings on\n"
-           "--eval-dir, which the search never sees. Both folders in either Oxford layout\n"
+           "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
+           "then, over the best detector's detections, a search of the step counter's bouts\n"
+           "(opening steps, pause, interval ratio) for the same accuracy; then the best and\n"
+           "the shipped settings on --eval-dir, which the search never sees. Both folders in "
+           "either Oxford layout\n"
            "(oxford-steps/, or a stats.csv with one folder per walk as\n"
            "oxford-steps-optimisation/).",
            {"data-dir", "eval-dir"}},

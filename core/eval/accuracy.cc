@@ -55,6 +55,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("ahrs must be madgwick or eskf, got '", ahrs, "'");
     return false;
   }
+  if (std::string sc; !step_counter.IsValid(&sc)) {
+    *error = absl::StrCat("step counter: ", sc);
+    return false;
+  }
   if (std::string wd; !walking_direction.IsValid(&wd)) {
     *error = absl::StrCat("walking direction: ", wd);
     return false;

@@ -25,9 +25,11 @@ StepCounter::StepCounter(const StepCounterSettings& settings) : s_(settings) {}
 
 void StepCounter::OnStep(int64_t t_ns) {
   ++detections_;
+  // In double: any two int64 times, however far apart, compare safely.
   const bool paused =
-      last_ns_ != INT64_MIN &&
-      (t_ns < last_ns_ || static_cast<double>(t_ns - last_ns_) * 1e-9 >= s_.bout_gap_s);
+      detections_ > 1 &&
+      (t_ns < last_ns_ ||
+       (static_cast<double>(t_ns) - static_cast<double>(last_ns_)) * 1e-9 >= s_.bout_gap_s);
   last_ns_ = t_ns;
   if (paused) {
     in_bout_ = false;

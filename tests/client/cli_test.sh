@@ -392,10 +392,11 @@ for walker, r in loo.items():
     for key in ("nodist_accuracy", "dist_accuracy"):
         assert 0.5 < r[key] < train - 0.05, (walker, key, r[key], train)
     assert sorted(r["nodist_per_mode"]) == ["calling", "handheld", "pocket", "swinging"], r
-    # The confirmed modes run ModeChangeDetector walk by walk: each of the
-    # four Dist walks starts unconfirmed for at least its first window.
+    # The confirmed modes run ModeChangeDetector walk by walk, confirming
+    # after 3 windows as the pipeline does: each of the four Dist walks
+    # starts unconfirmed for at least its first two windows.
     unknown = sum(row["unknown"] for row in r["dist_confirmed_confusion"].values())
-    assert unknown >= 4, (walker, r["dist_confirmed_confusion"])
+    assert unknown >= 8, (walker, r["dist_confirmed_confusion"])
     assert all(0 <= v <= 1 for v in r["dist_confirmed_per_mode"].values()), r
 for key in ("nodist_confirmed_accuracy", "dist_confirmed_accuracy"):
     assert 0.5 < m["leave_one_walker_out"][key] <= 1, (key, m["leave_one_walker_out"])

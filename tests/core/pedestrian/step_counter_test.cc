@@ -71,6 +71,36 @@ TEST(StepCounterTest, APauseEndsABoutAndAShortShuffleAfterItIsNotCounted) {
   EXPECT_EQ(c.detections(), 25);
 }
 
+TEST(StepCounterTest, APauseOfExactlyTheGapEndsTheBout) {
+  StepCounter c;  // 1.2 s
+  int64_t t = Feed(&c, 0, std::vector<int64_t>(9, 500));
+  ASSERT_EQ(c.steps(), 10);
+  Feed(&c, t + 1199, {});
+  EXPECT_EQ(c.steps(), 11);  // just inside: still walking
+  Feed(&c, t + 1199 + 1200, {});
+  EXPECT_EQ(c.steps(), 11);  // a pause of exactly 1.2 s
+}
+
+TEST(StepCounterTest, TwoStepBoutsNeedOnlyTwoDetectionsApartInTime) {
+  StepCounterSettings s;
+  s.bout_min_steps = 2;
+  StepCounter c(s);
+  c.OnStep(0);
+  EXPECT_EQ(c.steps(), 0);
+  c.OnStep(0);  // the same instant: no interval, no bout
+  EXPECT_EQ(c.steps(), 0);
+  c.OnStep(600 * kMs);
+  EXPECT_EQ(c.steps(), 2);
+}
+
+TEST(StepCounterTest, TimesFarApartDoNotOverflow) {
+  StepCounter c;
+  c.OnStep(INT64_MIN);
+  c.OnStep(INT64_MAX);  // a pause of ~585 years
+  EXPECT_EQ(c.detections(), 2);
+  EXPECT_EQ(c.steps(), 0);
+}
+
 TEST(StepCounterTest, OneStepBoutsCountEveryDetection) {
   StepCounterSettings s;
   s.bout_min_steps = 1;
@@ -88,8 +118,8 @@ TEST(StepCounterTest, ATimeGoingBackEndsTheBout) {
 }
 
 TEST(StepCounterTest, ASimulatedWalkIsCountedWhole) {
-  // The detector on a simulated walk in each mode, counted in bouts: a
-  // steady walk loses no step to the counter.
+  // The detector on a simulated walk in two modes, counted in bouts: a
+  // steady walk keeps its steps.
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kPocket}) {
     sim::SimOptions o;
     o.duration_s = 120;
@@ -98,15 +128,23 @@ TEST(StepCounterTest, ASimulatedWalkIsCountedWhole) {
     sim::Simulator sim(o);
     StepDetector detector;
     StepCounter counter;
+    int64_t truth = 0;
     sim::SimEvent e;
     while (sim.Next(&e)) {
+      if (std::holds_alternative<StepTruth>(e)) ++truth;
       if (const auto* s = std::get_if<ImuSample>(&e)) {
         if (auto step = detector.Update(*s)) counter.OnStep(step->t_ns);
       }
     }
     ASSERT_GT(detector.steps(), 100);
     EXPECT_EQ(counter.detections(), detector.steps());
-    EXPECT_GE(counter.steps(), detector.steps() - 8) << CarryingModeName(mode);
+    std::printf("%s: truth %lld, detected %lld, counted %lld\n", CarryingModeName(mode).data(),
+                static_cast<long long>(truth), static_cast<long long>(detector.steps()),
+                static_cast<long long>(counter.steps()));
+    // One step at most: the first interval out of standing may be irregular
+    // (seen: handheld 206 true, 206 detected, 205 counted). Losing the
+    // opening bout would cost 8.
+    EXPECT_LE(std::abs(counter.steps() - truth), 1);
   }
 }
 
