@@ -50,8 +50,9 @@ void StepCounter::OnStep(int64_t t_ns) {
   }
   // One detection (bout_min_steps 1) has no interval to judge.
   if (pending_.size() > 1 &&
-      !(shortest > 0 && static_cast<double>(longest) <= s_.bout_max_interval_ratio * shortest))
+      !(shortest > 0 && static_cast<double>(longest) <= s_.bout_max_interval_ratio * shortest)) {
     return;
+  }
   steps_ += static_cast<int64_t>(pending_.size());
   pending_.clear();
   in_bout_ = true;
