@@ -25,27 +25,35 @@ void CircularStats(double s, double c, double w, double* mean, double* std) {
   *std = r > 1e-9 ? std::sqrt(-2.0 * std::log(r)) : kPi;
 }
 
-// The k-th smallest (from 0) of n non-negative floats, exactly. Their bit
-// patterns order as the values do, so a radix selection a byte at a time
-// finds it with four branch-free histogram passes: at a few hundred values
-// that is several times cheaper than nth_element's partitioning.
-float KthSmallestNonNegative(const float* v, int n, int k) {
-  uint32_t prefix = 0, mask = 0;
+// The a-th and b-th smallest (from 0) of n non-negative floats, exactly.
+// Their bit patterns order as the values do, so a radix selection a byte at
+// a time finds each with four branch-free histogram passes: at a few
+// hundred values that is several times cheaper than nth_element's
+// partitioning. One pass over the values per byte builds both histograms
+// (a single one while the two prefixes agree).
+void TwoSmallestNonNegative(const float* v, int n, int a, int b, float* va, float* vb) {
+  uint32_t prefix[2] = {0, 0}, mask = 0;
+  int k[2] = {a, b};
   for (int shift = 24; shift >= 0; shift -= 8) {
-    int count[256] = {};
+    int count[2][256] = {};
+    const bool same = prefix[0] == prefix[1];
     for (int i = 0; i < n; ++i) {
       uint32_t u;
       std::memcpy(&u, v + i, sizeof u);
-      count[(u >> shift) & 0xff] += (u & mask) == prefix;
+      const uint32_t digit = (u >> shift) & 0xff;
+      count[0][digit] += (u & mask) == prefix[0];
+      if (!same) count[1][digit] += (u & mask) == prefix[1];
     }
-    int digit = 0;
-    while (k >= count[digit]) k -= count[digit++];
-    prefix |= static_cast<uint32_t>(digit) << shift;
+    if (same) std::memcpy(count[1], count[0], sizeof count[0]);
+    for (int j = 0; j < 2; ++j) {
+      int digit = 0;
+      while (k[j] >= count[j][digit]) k[j] -= count[j][digit++];
+      prefix[j] |= static_cast<uint32_t>(digit) << shift;
+    }
     mask |= 0xffu << shift;
   }
-  float r;
-  std::memcpy(&r, &prefix, sizeof r);
-  return r;
+  std::memcpy(va, &prefix[0], sizeof *va);
+  std::memcpy(vb, &prefix[1], sizeof *vb);
 }
 
 }  // namespace
@@ -216,22 +224,30 @@ void Mpf::UpdateEstimate() {
   e.particles = n_;
   if (n_ == 0) return;
   double label_w[kChangedLabel + 1] = {0, 0, 0, 0, 0, 0};
-  for (int i = 0; i < n_; ++i) label_w[label_[i] <= kChangedLabel ? label_[i] : 0] += Weight(i);
-  const int dominant =
-      static_cast<int>(std::max_element(label_w, label_w + kChangedLabel + 1) - label_w);
-  e.mode_label = dominant == kChangedLabel ? split_to_ : static_cast<CarryingMode>(dominant);
-  // While a motion-label split is open the cloud is two hypotheses: report
-  // the stronger one rather than a mean between them.
   double w = 0, sx = 0, sy = 0, hs = 0, hc = 0, b = 0;
-  for (int i = 0; i < n_; ++i) {
-    if (split_open_ && label_[i] != dominant) continue;
-    const double wi = Weight(i);
+  const auto add = [&](int i, double wi) {
     w += wi;
     sx += wi * x_[i];
     sy += wi * y_[i];
     hs += wi * hs_[i];
     hc += wi * hc_[i];
     b += wi * bias_[i];
+  };
+  // Without a split every particle counts: one pass does both sums.
+  for (int i = 0; i < n_; ++i) {
+    const double wi = Weight(i);
+    label_w[label_[i] <= kChangedLabel ? label_[i] : 0] += wi;
+    if (!split_open_) add(i, wi);
+  }
+  const int dominant =
+      static_cast<int>(std::max_element(label_w, label_w + kChangedLabel + 1) - label_w);
+  e.mode_label = dominant == kChangedLabel ? split_to_ : static_cast<CarryingMode>(dominant);
+  // While a motion-label split is open the cloud is two hypotheses: report
+  // the stronger one rather than a mean between them.
+  if (split_open_) {
+    for (int i = 0; i < n_; ++i) {
+      if (label_[i] == dominant) add(i, Weight(i));
+    }
   }
   e.xy_m = Eigen::Vector2d(sx / w, sy / w);
   CircularStats(hs, hc, w, &e.heading_rad, &e.heading_std_rad);
@@ -244,12 +260,11 @@ void Mpf::UpdateEstimate() {
     const float dx = x_[i] - cx, dy = y_[i] - cy;
     scratch_[i] = dx * dx + dy * dy;
   }
-  const auto radius = [&](double q) {
-    const int k = std::min(n_ - 1, static_cast<int>(q * n_));
-    return std::sqrt(KthSmallestNonNegative(scratch_.data(), n_, k));
-  };
-  e.radius67_m = radius(0.67);
-  e.radius95_m = radius(0.95);
+  const auto rank = [&](double q) { return std::min(n_ - 1, static_cast<int>(q * n_)); };
+  float d67 = 0, d95 = 0;
+  TwoSmallestNonNegative(scratch_.data(), n_, rank(0.67), rank(0.95), &d67, &d95);
+  e.radius67_m = std::sqrt(d67);
+  e.radius95_m = std::sqrt(d95);
 }
 
 void Mpf::OnStep(const StepInput& st) {
