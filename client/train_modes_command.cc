@@ -180,6 +180,11 @@ struct Evaluation {
   int confusion[5][5] = {};  // [truth][predicted]
   int total = 0, correct = 0;
   double accuracy() const { return total ? static_cast<double>(correct) / total : 0; }
+  void Count(CarryingMode truth, CarryingMode predicted) {
+    ++confusion[static_cast<int>(truth)][static_cast<int>(predicted)];
+    ++total;
+    correct += truth == predicted;
+  }
   double ModeAccuracy(int t) const {
     int n = 0;
     for (int p = 0; p < 5; ++p) n += confusion[t][p];
@@ -196,12 +201,7 @@ struct Evaluation {
 
 Evaluation Evaluate(const CarryingModeClassifier& c, const LabelledWindows& w) {
   Evaluation e;
-  for (size_t i = 0; i < w.x.size(); ++i) {
-    const int t = static_cast<int>(w.y[i]), p = static_cast<int>(c.Predict(w.x[i]));
-    ++e.confusion[t][p];
-    ++e.total;
-    e.correct += t == p;
-  }
+  for (size_t i = 0; i < w.x.size(); ++i) e.Count(w.y[i], c.Predict(w.x[i]));
   return e;
 }
 
@@ -215,10 +215,7 @@ Evaluation EvaluateConfirmed(const CarryingModeClassifier& c,
     ModeChangeDetector detector(ModeChangeOptions{}.confirm_windows);  // as the pipeline
     for (size_t i = 0; i < w.x.size(); ++i) {
       detector.Update(c.Predict(w.x[i]));
-      const int t = static_cast<int>(w.y[i]), p = static_cast<int>(detector.mode());
-      ++e.confusion[t][p];
-      ++e.total;
-      e.correct += t == p;
+      e.Count(w.y[i], detector.mode());
     }
   }
   return e;

@@ -58,10 +58,9 @@ int RunTuneStepsCommand(int argc, char** argv) {
            "on --data-dir, maximising the mean over placements of the step-count accuracy;\n"
            "then, over the best detector's detections, a search of the step counter's bouts\n"
            "(opening steps, pause, interval ratio) for the same accuracy; then the best and\n"
-           "the shipped settings on --eval-dir, which the search never sees. Both folders in "
-           "either Oxford layout\n"
-           "(oxford-steps/, or a stats.csv with one folder per walk as\n"
-           "oxford-steps-optimisation/).",
+           "the shipped settings on --eval-dir, which the search never sees. Both folders\n"
+           "in either Oxford layout (oxford-steps/, or a stats.csv with one folder per walk\n"
+           "as oxford-steps-optimisation/).",
            {"data-dir", "eval-dir"}},
           argc, argv, 2))
     return *code;
@@ -150,12 +149,15 @@ int RunTuneStepsCommand(int argc, char** argv) {
   }
   std::printf("%d step counters tried; best on the tuning set %.4f (not a result): %s\n",
               counters_tried, best_counter_score, CounterJson(best_counter).c_str());
-  const std::vector<int64_t> held_best = eval::CountSteps(*held, best);
-  const std::vector<int64_t> held_shipped = eval::CountSteps(*held, StepDetectorSettings{});
-  const std::vector<int64_t> held_best_counted =
-      eval::CountInBouts(eval::DetectSteps(*held, best), best_counter);
+  // One detection pass per detector on the held-out set, counted both ways.
+  const std::vector<std::vector<int64_t>> best_detections = eval::DetectSteps(*held, best),
+                                          shipped_detections =
+                                              eval::DetectSteps(*held, StepDetectorSettings{});
+  const std::vector<int64_t> held_best = eval::DetectionCounts(best_detections);
+  const std::vector<int64_t> held_shipped = eval::DetectionCounts(shipped_detections);
+  const std::vector<int64_t> held_best_counted = eval::CountInBouts(best_detections, best_counter);
   const std::vector<int64_t> held_shipped_counted =
-      eval::CountInBouts(eval::DetectSteps(*held, StepDetectorSettings{}), StepCounterSettings{});
+      eval::CountInBouts(shipped_detections, StepCounterSettings{});
   const auto pb = eval::PlacementAccuracies(*held, held_best),
              ps = eval::PlacementAccuracies(*held, held_shipped),
              pbc = eval::PlacementAccuracies(*held, held_best_counted),

@@ -347,7 +347,7 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
       const double n = d.norm();
       if (n < 1e-9) continue;
       const double res = n - radius;
-      const double w = 1.0 * huber(res);
+      const double w = huber(res);
       const Eigen::Vector3d jb = -d / n, wj = w * jb;
       h.topLeftCorner<3, 3>().noalias() += wj * jb.transpose();
       h.block<3, 1>(0, 3) -= wj;

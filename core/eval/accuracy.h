@@ -100,12 +100,14 @@ struct StepWalk {
 // file is absent are listed in *skipped.
 absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
                                                     std::vector<std::string>* skipped);
-// Detected steps of each walk with these settings.
-std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
-                                const StepDetectorSettings& settings);
 // Each walk's detected step times, ns.
 std::vector<std::vector<int64_t>> DetectSteps(const std::vector<StepWalk>& walks,
                                               const StepDetectorSettings& settings);
+// Each walk's number of detections (of DetectSteps).
+std::vector<int64_t> DetectionCounts(const std::vector<std::vector<int64_t>>& detections);
+// Detected steps of each walk with these settings.
+std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
+                                const StepDetectorSettings& settings);
 // Each walk's count by a StepCounter over its detections (DetectSteps).
 std::vector<int64_t> CountInBouts(const std::vector<std::vector<int64_t>>& detections,
                                   const StepCounterSettings& settings);

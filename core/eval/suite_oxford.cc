@@ -12,8 +12,7 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   // The figure is the step counter's (bouts of walking); the detections
   // themselves are reported beside it.
   const std::vector<int64_t> detected = CountInBouts(detections, o.step_counter);
-  std::vector<int64_t> raw;
-  for (const std::vector<int64_t>& d : detections) raw.push_back(static_cast<int64_t>(d.size()));
+  const std::vector<int64_t> raw = DetectionCounts(detections);
   std::map<std::string, MeanOf> raw_per_placement;
   std::map<std::string, MeanOf> per_placement, ours_per_placement;
   std::map<std::string, std::map<std::string, MeanOf>> per_walker;
@@ -150,18 +149,6 @@ absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
   return walks;
 }
 
-std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
-                                const StepDetectorSettings& settings) {
-  std::vector<int64_t> out;
-  out.reserve(walks.size());
-  for (const StepWalk& w : walks) {
-    StepDetector d(settings);
-    for (const ImuSample& s : w.samples) d.Update(s);
-    out.push_back(d.steps());
-  }
-  return out;
-}
-
 std::vector<std::vector<int64_t>> DetectSteps(const std::vector<StepWalk>& walks,
                                               const StepDetectorSettings& settings) {
   std::vector<std::vector<int64_t>> out(walks.size());
@@ -172,6 +159,18 @@ std::vector<std::vector<int64_t>> DetectSteps(const std::vector<StepWalk>& walks
     }
   }
   return out;
+}
+
+std::vector<int64_t> DetectionCounts(const std::vector<std::vector<int64_t>>& detections) {
+  std::vector<int64_t> out;
+  out.reserve(detections.size());
+  for (const std::vector<int64_t>& d : detections) out.push_back(static_cast<int64_t>(d.size()));
+  return out;
+}
+
+std::vector<int64_t> CountSteps(const std::vector<StepWalk>& walks,
+                                const StepDetectorSettings& settings) {
+  return DetectionCounts(DetectSteps(walks, settings));
 }
 
 std::vector<int64_t> CountInBouts(const std::vector<std::vector<int64_t>>& detections,
