@@ -114,22 +114,35 @@ void BM_SessionMemory(benchmark::State& state) {
   Modes();
   eval::FeedOptions feed;
   feed.use_fixes = false;
-  int64_t bytes = 0, snapshot = 0;
+  int64_t bytes = 0, snapshot = 0, peak = 0;
+  double sum = 0;
+  int samples = 0;
   for (auto _ : state) {
     const int64_t before = LiveHeapBytes();
     auto p = std::make_unique<Pipeline>(&OfficeContext(), &Modes(),
                                         PipelineOptions::ForFilter(FilterKind::kMpf), walk.user);
     std::vector<PositionEstimate> out;
+    out.reserve(16);
     // Ten minutes of data: what the session holds must not grow with it.
-    for (const SensorEvent& e : walk.events) {
+    // Sampled every 1,000 events (~3 s) for the mean and the peak, past the
+    // first minute (the start-up's buffers are still filling).
+    for (size_t i = 0; i < walk.events.size(); ++i) {
       out.clear();
-      benchmark::DoNotOptimize(eval::FeedEvent(e, feed, p.get(), &out));
+      benchmark::DoNotOptimize(eval::FeedEvent(walk.events[i], feed, p.get(), &out));
+      if (i % 1000 == 999 &&
+          EventTimeNs(walk.events[i]) - EventTimeNs(walk.events.front()) > SToNs(60)) {
+        const int64_t now = LiveHeapBytes() - before;
+        sum += static_cast<double>(now);
+        ++samples;
+        peak = std::max(peak, now);
+      }
     }
-    out.shrink_to_fit();
     bytes = LiveHeapBytes() - before;
     snapshot = static_cast<int64_t>(p->Snapshot().size());
   }
   state.counters["session_KiB"] = static_cast<double>(bytes) / 1024;
+  state.counters["mean_KiB"] = samples > 0 ? sum / samples / 1024 : 0;
+  state.counters["peak_KiB"] = static_cast<double>(peak) / 1024;
   state.counters["snapshot_KiB"] = static_cast<double>(snapshot) / 1024;
 }
 BENCHMARK(BM_SessionMemory)->Iterations(1)->Unit(benchmark::kMillisecond);

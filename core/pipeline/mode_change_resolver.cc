@@ -95,6 +95,13 @@ void ModeChangeResolver::BeforeStep(int64_t t_ns, double own_rad,
 void ModeChangeResolver::Record(const StepRecord& step) {
   history_.push_back(step);
   if (history_.size() > kHistorySteps) history_.pop_front();
+  // A change's jump is sought from the history's kStepsBefore-th step on,
+  // so a state kept before an older step can never be re-run from: free it
+  // (it is most of a session's memory while it is held).
+  while (!checkpoints_.empty() && history_.size() > static_cast<size_t>(kStepsBefore) &&
+         checkpoints_.front().t_ns < history_[kStepsBefore].t_ns) {
+    checkpoints_.pop_front();
+  }
 }
 
 ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* filter,
@@ -111,9 +118,10 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   const int n = static_cast<int>(history_.size());
   int jump = -1, biggest = -1;
   double best = -1;
-  for (int j = 4; j < n - 2; ++j) {
+  for (int j = kStepsBefore; j < n - 2; ++j) {
     if (history_[j].t_ns < from_ns) continue;
-    const double dev = WrapPi(history_[j].base_rad - ConsensusHeading(BaseHeadings(j - 4, j)));
+    const double dev =
+        WrapPi(history_[j].base_rad - ConsensusHeading(BaseHeadings(j - kStepsBefore, j)));
     if (std::abs(dev) > o_.jump_rad) {
       jump = j;
       break;
@@ -131,7 +139,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     // device-frame up vector between the two steps before and the two from.
     int tilt_at = -1;
     double tilt_best = 0;
-    for (int j = 4; j < n - 2; ++j) {
+    for (int j = kStepsBefore; j < n - 2; ++j) {
       if (history_[j].t_ns < from_ns) continue;
       const Eigen::Vector3f before =
           history_[j - 2].gravity_device + history_[j - 1].gravity_device;
@@ -152,7 +160,7 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // change starts where the filter's state was kept, if that step departs
   // the same way (a checkpoint at a turn's first step is not the change's).
   for (const Checkpoint& c : checkpoints_) {
-    for (int j = std::max(4, jump - 2); j < jump; ++j) {
+    for (int j = std::max(kStepsBefore, jump - 2); j < jump; ++j) {
       const bool same = by_tilt ? TiltDeparts(history_[j], history_[j - 2])
                                 : HeadingDeparts(history_[j], history_[j - 2]);
       if (history_[j].t_ns == c.t_ns && same) {
@@ -178,8 +186,8 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   const double theta_after = CircularMean(OwnHeadings(after_start, after_start + o_.after_steps));
   const bool cycles = from_ == CarryingMode::kSwinging || from_ == CarryingMode::kPocket;
   std::optional<double> d =
-      WrapPi(theta_after - (cycles ? CircularMean(OwnHeadings(jump - 4, jump))
-                                   : ConsensusHeading(BaseHeadings(jump - 4, jump))));
+      WrapPi(theta_after - (cycles ? CircularMean(OwnHeadings(jump - kStepsBefore, jump))
+                                   : ConsensusHeading(BaseHeadings(jump - kStepsBefore, jump))));
   // Back in a mode left moments ago (a misrecognised blip, or the phone
   // checked and put back): its old offset holds, whatever eq. (14) makes of
   // a change that may have happened in a turn. (With motion labels the

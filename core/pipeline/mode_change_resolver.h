@@ -81,6 +81,8 @@ class ModeChangeResolver {
  public:
   static constexpr size_t kHistorySteps = 24;  // look-back + eq. (14) windows
   static constexpr size_t kMaxCheckpoints = 2;
+  // Steps before a heading jump that give theta_before (the consensus).
+  static constexpr int kStepsBefore = 4;
 
   // `recognising`: a carrying-mode recogniser runs (else no change comes).
   ModeChangeResolver(const ModeChangeOptions& options, bool recognising)
@@ -118,6 +120,9 @@ class ModeChangeResolver {
   // steps after it have arrived. `labelled` is the MPF when it carries
   // motion labels (the offset then goes into the changed set's biases).
   Outcome Resolve(filter::PositionFilter* filter, const filter::Mpf* labelled);
+
+  // Filter states held to re-run from (each is a serialized filter).
+  size_t checkpoints() const { return checkpoints_.size(); }
 
   void SaveState(StateWriter* w) const { Serialize(*this, *w); }
   void LoadState(StateReader* r) {

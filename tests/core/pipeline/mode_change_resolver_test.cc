@@ -134,6 +134,38 @@ TEST(ModeChangeResolverTest, AReplayKeepsTheStairCapsOfTheStepsItReruns) {
   EXPECT_EQ(again.Take(), bytes);
 }
 
+// A turn keeps the filter's state in case it was a change; once the
+// look-back can no longer reach that step, the state is freed.
+TEST(ModeChangeResolverTest, AStateTheLookBackCannotReachIsFreed) {
+  ModeChangeResolver resolver(ModeChangeOptions(), /*recognising=*/true);
+  filter::Pdr pdr;
+  pdr.Initialize({Eigen::Vector2d::Zero(), 1.0});
+  constexpr int kTurnAt = 6;
+  // The turn's step is the history's kStepsBefore-th step (the oldest one
+  // a jump is sought at) after this many more steps.
+  constexpr int kReachable =
+      static_cast<int>(ModeChangeResolver::kHistorySteps) - ModeChangeResolver::kStepsBefore - 1;
+  for (int i = 0; i <= kTurnAt + kReachable + 1; ++i) {
+    const int64_t t = (i + 1) * kStepNs;
+    const double base = i >= kTurnAt ? 1.0 : 0.0;
+    filter::StepInput in;
+    in.t_ns = t;
+    in.frequency_hz = 2;
+    in.length_m = 0.7;
+    in.heading_rad = base;
+    resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
+    pdr.OnStep(in);
+    resolver.Record({t, base, base, 0.7, 2, 1, false});
+    if (i < kTurnAt) {
+      EXPECT_EQ(resolver.checkpoints(), 0u) << i;
+    } else if (i <= kTurnAt + kReachable) {
+      EXPECT_EQ(resolver.checkpoints(), 1u) << i;
+    } else {
+      EXPECT_EQ(resolver.checkpoints(), 0u) << i;
+    }
+  }
+}
+
 TEST(ModeChangeResolverTest, WithoutReplayTheFilterIsHandedTheStepsToCorrect) {
   ModeChangeOptions o;
   o.retro_correction = false;
