@@ -23,6 +23,18 @@ inline std::vector<PoseTruth> SimulateTruthPoses(const sim::SimOptions& options)
   return truth;
 }
 
+// A 120 s walk in one carrying mode with a calibrated magnetometer (no
+// hard or soft iron), for the AHRS and heading tests.
+inline sim::SimOptions OneModeWalk(CarryingMode mode, uint64_t seed) {
+  sim::SimOptions o;
+  o.seed = seed;
+  o.duration_s = 120;
+  o.modes = {{0, mode}};
+  o.errors.hard_iron_ut = 0;
+  o.errors.soft_iron = 0;
+  return o;
+}
+
 // The truth pose at or just before t (the first one before the walk starts).
 inline const PoseTruth& TruthAt(const std::vector<PoseTruth>& truth, int64_t t_ns) {
   auto it = std::upper_bound(truth.begin(), truth.end(), t_ns,

@@ -82,6 +82,8 @@ struct StepLengthFit {
   StepLengthModel model;
   double rms_m = 0;  // per step, with the fitted model
   int64_t steps = 0;
+  double mean_variance = 0;  // of the matched steps' |a|, (m/s^2)^2
+  double default_rms_m = 0;  // per step, with StepLengthModel's defaults
 };
 absl::StatusOr<StepLengthFit> FitStepLengthOnSimulation(const StepDetectorSettings& detector,
                                                         int walkers, double duration_s,

@@ -278,11 +278,16 @@ absl::StatusOr<StepLengthFit> FitStepLengthOnSimulation(const StepDetectorSettin
   fit.model.alpha_m_per_hz = p(0);
   fit.model.beta_m_per_var = p(1);
   fit.model.gamma_m = p(2);
-  double sum2 = 0;
+  double sum2 = 0, default_sum2 = 0;
+  const StepLengthModel defaults;
   for (size_t i = 0; i < matched.size(); ++i) {
     const double r = fit.model.Length(matched[i]) - lengths[i];
+    const double rd = defaults.Length(matched[i]) - lengths[i];
     sum2 += r * r;
+    default_sum2 += rd * rd;
+    fit.mean_variance += matched[i].accel_variance / matched.size();
   }
+  fit.default_rms_m = std::sqrt(default_sum2 / matched.size());
   fit.steps = static_cast<int64_t>(matched.size());
   fit.rms_m = std::sqrt(sum2 / matched.size());
   return fit;

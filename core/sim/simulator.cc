@@ -18,6 +18,7 @@ using Eigen::Vector3d;
 constexpr int64_t kGridNs = 500'000;  // internal time step, 0.5 ms
 constexpr double kGridS = kGridNs * 1e-9;
 constexpr double kTrunkHeightM = 1.0;
+constexpr double kCadenceLagS = 0.25;  // the cadence's time constant, s
 // Vertical bounce acceleration amplitude per (step length * freq^2), chosen so
 // that a 0.75 m step at 1.8 Hz gives ~3 m/s^2, |a| std ~2 m/s^2, as in the
 // Oxford hand-held traces (see docs/simulator.md).
@@ -184,8 +185,14 @@ struct Simulator::Impl {
   int64_t n = 0;
   Vector2d trunk;
   double heading = 0, turn_rate = 0, speed = 0;
-  double phase = 0, freq = 1.8, step_len = 0.7, bounce_m = 0, bounce_target_m = 0;
-  double amp = 0;
+  // The cadence follows each step's drawn cadence (freq_target) smoothly: a
+  // jump in the phase rate is a jump in a swinging arm's velocity, an
+  // impulse of tens of g in the accelerometer.
+  double phase = 0, freq = 1.8, freq_target = 1.8, step_len = 0.7, bounce_m = 0,
+         bounce_target_m = 0;
+  // Gait amplitude (0 standing, 1 walking) and its rate, 1/s: second order,
+  // so that starting and stopping move the arm without a velocity jump.
+  double amp = 0, amp_rate = 0;
   bool standing = true, stop_at_next_step = false;
   double stand_until_s = 0;
   double dist_since_step = 0;
@@ -208,6 +215,10 @@ struct Simulator::Impl {
   int64_t next_imu_ns = INT64_MIN, next_mag_ns = INT64_MIN;
   Quaterniond q_last_gyro;
   int64_t t_last_gyro_ns = INT64_MIN;
+  // Specific force in the device frame summed over the grid steps since the
+  // last accelerometer sample: the sensor reports its interval's mean.
+  Vector3d force_sum = Vector3d::Zero();
+  int force_n = 0;
   Vector3d gyro_bias;
   bool done = false;
   std::deque<SimEvent> out;
@@ -279,8 +290,9 @@ void Simulator::Impl::Init() {
   after = PickNextTarget();
   heading = HeadingOf(target.x() - trunk.x(), target.y() - trunk.y());
   stand_until_s = o.initial_stand_s;
-  freq = o.step_freq_mean_hz;
+  freq = freq_target = o.step_freq_mean_hz;
   StartStep();
+  freq = freq_target;
 }
 
 Vector2d Simulator::Impl::PickNextTarget() {
@@ -310,26 +322,32 @@ Vector2d Simulator::Impl::PickNextTarget() {
 }
 
 void Simulator::Impl::StartStep() {
-  // Next step's frequency: bounded, mean-reverting random walk.
-  freq += Normal(0.04) + 0.1 * (o.step_freq_mean_hz - freq);
-  freq = std::clamp(freq, o.step_freq_min_hz, o.step_freq_max_hz);
+  // Next step's cadence: bounded, mean-reverting random walk.
+  freq_target += Normal(0.04) + 0.1 * (o.step_freq_mean_hz - freq_target);
+  freq_target = std::clamp(freq_target, o.step_freq_min_hz, o.step_freq_max_hz);
+  const double f = freq_target;
   // Eq. (10) with the bounce variance that the step itself produces; a few
   // fixed-point iterations since var depends on L.
-  const double l0 = walker.alpha * freq + walker.gamma + Normal(o.step_length_noise_m);
+  const double l0 = walker.alpha * f + walker.gamma + Normal(o.step_length_noise_m);
   double len = l0;
   for (int i = 0; i < 4; ++i) {
-    const double acc_amp = kBounceGain * len * freq * freq;
+    const double acc_amp = kBounceGain * len * f * f;
     len = l0 + walker.beta * acc_amp * acc_amp / 2;
   }
   step_len = std::max(0.2, len);
-  const double w = 2 * kPi * freq;
-  bounce_target_m = kBounceGain * step_len * freq * freq / (w * w);
+  const double w = 2 * kPi * f;
+  bounce_target_m = kBounceGain * step_len * f * f / (w * w);
 }
 
 void Simulator::Impl::Advance() {
   const double t = n * kGridS;
   const bool walking = !standing;
-  if (standing && t >= stand_until_s) standing = false;
+  if (standing && t >= stand_until_s) {
+    // Walking starts with a heel strike. The gait has died out while
+    // standing (amp ~ 0), so the phase can restart without a jump.
+    standing = false;
+    phase = 0;
+  }
 
   // Steering towards the target with a rate-limited, lagged turn rate.
   Vector2d d = target - trunk;
@@ -355,20 +373,26 @@ void Simulator::Impl::Advance() {
   }
   const double speed_target = walking ? step_len * freq * slow : 0.0;
   speed += (speed_target - speed) * kGridS / 0.6;
-  amp += ((walking ? 1.0 : 0.0) - amp) * kGridS / 0.4;
+  constexpr double kAmpOmega = 5.0;  // rad/s: critically damped, settles in ~1 s
+  amp_rate +=
+      (kAmpOmega * kAmpOmega * ((walking ? 1.0 : 0.0) - amp) - 2 * kAmpOmega * amp_rate) * kGridS;
+  amp += amp_rate * kGridS;
   bounce_m += (bounce_target_m - bounce_m) * kGridS / 0.3;
   const Vector2d step = speed * kGridS * Vector2d(std::sin(heading), std::cos(heading));
   trunk += step;
   dist_since_step += step.norm();
 
+  // phase runs over a stride (two steps, 4*pi) so that the half-frequency
+  // terms sin(phase / 2) stay smooth; heel strikes at 0 and 2*pi. It runs
+  // on while standing (the arm swings out as amp decays): stopping it would
+  // stop a swinging arm dead.
+  const double before = phase;
+  freq += (freq_target - freq) * kGridS / kCadenceLagS;
+  phase += 2 * kPi * freq * kGridS;
+  if (phase >= 4 * kPi) phase -= 4 * kPi;
   if (walking) {
-    // phase runs over a stride (two steps, 4*pi) so that the half-frequency
-    // terms sin(phase / 2) stay smooth; heel strikes at 0 and 2*pi.
-    const double before = phase;
-    phase += 2 * kPi * freq * kGridS;
-    if (phase >= 4 * kPi) phase -= 4 * kPi;
     if ((before < 2 * kPi && phase >= 2 * kPi) || phase < before) {  // heel strike
-      out.push_back(StepTruth{o.start_time_ns + n * kGridNs, dist_since_step, freq});
+      out.push_back(StepTruth{o.start_time_ns + n * kGridNs, dist_since_step, freq_target});
       dist_since_step = 0;
       StartStep();
       if (stop_at_next_step) {
@@ -497,6 +521,8 @@ bool Simulator::Next(SimEvent* event) {
     }
     const Vector3d accel_world = (p_next - 2 * p_now + s.p_prev) / (kGridS * kGridS);
     s.p_prev = p_now;
+    s.force_sum += q.conjugate() * (accel_world + Vector3d(0, 0, o.gravity_mps2));
+    ++s.force_n;
 
     // Sample k of a stream is due at its nominal time plus a jitter drawn once.
     auto schedule = [&](int64_t k, double rate) {
@@ -512,8 +538,8 @@ bool Simulator::Next(SimEvent* event) {
       if (!dropped) {
         ImuSample imu;
         imu.t_ns = t_ns;
-        imu.accel_mps2 = q.conjugate() * (accel_world + Vector3d(0, 0, o.gravity_mps2)) +
-                         s.walker.accel_bias_mps2 + s.Normal3(o.errors.accel_noise_mps2);
+        imu.accel_mps2 = s.force_sum / s.force_n + s.walker.accel_bias_mps2 +
+                         s.Normal3(o.errors.accel_noise_mps2);
         imu.has_accel = true;
         if (s.t_last_gyro_ns != INT64_MIN) {
           const double dt = (t_ns - s.t_last_gyro_ns) * 1e-9;
@@ -527,6 +553,8 @@ bool Simulator::Next(SimEvent* event) {
         s.t_last_gyro_ns = t_ns;
         s.out.push_back(imu);
       }
+      s.force_sum.setZero();  // a dropped sample's interval is gone with it
+      s.force_n = 0;
     }
     if (t_ns >= s.next_mag_ns) {
       s.next_mag_ns = std::max(t_ns + 1, schedule(++s.mag_k, o.mag_rate_hz));

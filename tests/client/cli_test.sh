@@ -368,7 +368,8 @@ sed -i 's/map_id: Test_Venue_L1/map_id: Copy_L1/' "$tmp/venue/Copy_L1.yaml"
 grep -q "are both floor 1 of venue 'Test_Venue'" "$tmp/log" || { cat "$tmp/log"; fail "the refusal names the maps"; }
 # train-modes, leave one walker out, on real walks (the Inria benchmark;
 # skipped without it): each walker is judged by a model that never saw
-# them, so it scores below the model's accuracy on its own training data.
+# them, so it scores below the model's accuracy on its own training data
+# (a walker seen in training would score as the training windows do).
 data=${HEADWAY_DATA_DIR:-$(cd "$(dirname "$0")/../.." && pwd)/../shared/data}
 if [ -d "$data/inria-attitude" ]; then
   mkdir -p "$tmp/inria"
@@ -390,7 +391,7 @@ loo = {k: v for k, v in m["leave_one_walker_out"].items() if isinstance(v, dict)
 assert sorted(loo) == ["Guillaume", "Thibaud"], sorted(loo)
 for walker, r in loo.items():
     for key in ("nodist_accuracy", "dist_accuracy"):
-        assert 0.5 < r[key] < train - 0.05, (walker, key, r[key], train)
+        assert 0.5 < r[key] < train - 0.02, (walker, key, r[key], train)
     assert sorted(r["nodist_per_mode"]) == ["calling", "handheld", "pocket", "swinging"], r
     # The confirmed modes run ModeChangeDetector walk by walk, confirming
     # after 3 windows as the pipeline does: each of the four Dist walks

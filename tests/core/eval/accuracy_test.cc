@@ -206,11 +206,16 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   EXPECT_NEAR(Num(*r, {"summary", "floors", "start_floor_hit_fraction"}), 7.0 / 17,
               1e-9);  // 30-90 s
   // No map, so dead reckoning drifts; a wrong heading, frame or clock
-  // would put the track tens of metres off within the 180 s.
+  // would put the track tens of metres off within the 180 s. The drift
+  // itself is 1.6-12 m at the 75th percentile over walks 1-8 (PDR; the MPF
+  // alike), measured on this simulator and the one before it; this walk
+  // gives 7.9 / 8.6 m (MPF / PDR).
   const double mpf_p75 = Num(*r, {"summary", "filters", "mpf", "p75_m"});
+  std::printf("ipin sim: mpf p75 %.2f m, pdr p75 %.2f m\n", mpf_p75,
+              Num(*r, {"summary", "filters", "pdr", "p75_m"}));
   EXPECT_GT(mpf_p75, 0.0);
-  EXPECT_LT(mpf_p75, 8.0);
-  EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "p75_m"}), 8.0);
+  EXPECT_LT(mpf_p75, 15.0);
+  EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "p75_m"}), 15.0);
   // Right floors: the competition score is the horizontal p75.
   EXPECT_NEAR(Num(*r, {"summary", "filters", "mpf", "competition_score_m"}), mpf_p75, 1e-9);
   // Under issue 14's names too.
@@ -418,25 +423,29 @@ TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
 }
 
 // StepLengthModel's defaults were fitted this way for the positioning's
-// step detector: the fit must reproduce them (16 walkers x 4 modes). The
-// cadence spans little (1.5-2.2 Hz), so alpha and gamma trade along a
-// ridge: the lengths predicted at walking cadences are what must agree.
-TEST(StepLengthFitTest, ReproducesTheShippedDefaultsForThePositioningDetector) {
+// step detector (16 walkers x 4 modes) on the simulator before its arm
+// stopped jerking (2026-12-24). On the corrected one the least-squares fit
+// moved along the alpha-gamma ridge and found a beta (0.319 / 0.0092 /
+// 0.093); the defaults were kept (docs/heading.md, "Step length"). What
+// must hold: they predict the simulated steps nearly as well as the best
+// fit does, and agree with it at the cadence walkers keep most.
+TEST(StepLengthFitTest, TheShippedDefaultsStayNearTheFitForThePositioningDetector) {
   absl::StatusOr<StepLengthFit> fit =
       FitStepLengthOnSimulation(StepSettingsForPositioning(), 16, 120, 1);
   ASSERT_TRUE(fit.ok()) << fit.status();
   const StepLengthModel shipped;
-  std::printf("fit: alpha %.3f m/Hz, beta %.5f, gamma %.3f m, RMS %.3f m over %ld steps\n",
-              fit->model.alpha_m_per_hz, fit->model.beta_m_per_var, fit->model.gamma_m, fit->rms_m,
-              static_cast<long>(fit->steps));
+  std::printf(
+      "fit: alpha %.3f m/Hz, beta %.5f, gamma %.3f m, RMS %.3f m over %ld steps; "
+      "defaults RMS %.3f m; mean |a| variance %.2f (m/s^2)^2\n",
+      fit->model.alpha_m_per_hz, fit->model.beta_m_per_var, fit->model.gamma_m, fit->rms_m,
+      static_cast<long>(fit->steps), fit->default_rms_m, fit->mean_variance);
   EXPECT_GT(fit->steps, 5000);
   EXPECT_LT(fit->rms_m, 0.12);
-  for (double f : {1.6, 1.8, 2.0}) {
-    DetectedStep st;
-    st.frequency_hz = f;
-    st.accel_variance = 2.0;  // (m/s^2)^2, a typical step
-    EXPECT_NEAR(fit->model.Length(st), shipped.Length(st), 0.05) << f << " Hz";
-  }
+  EXPECT_LT(fit->default_rms_m, 1.1 * fit->rms_m);
+  DetectedStep st;
+  st.frequency_hz = 1.8;
+  st.accel_variance = fit->mean_variance;
+  EXPECT_NEAR(fit->model.Length(st), shipped.Length(st), 0.02);
   if (std::getenv("HEADWAY_FIT_DEFAULT_DETECTOR") != nullptr) {
     absl::StatusOr<StepLengthFit> d = FitStepLengthOnSimulation(StepDetectorSettings(), 16, 120, 1);
     ASSERT_TRUE(d.ok());

@@ -1,5 +1,8 @@
 #include "core/pedestrian/heading_estimator.h"
 
+#include <algorithm>
+#include <vector>
+
 #include "core/geometry.h"
 #include "core/pedestrian/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
@@ -12,13 +15,9 @@ namespace {
 // Walking-heading RMSE (deg) of the pipeline AHRS -> steps -> heading on a
 // simulated walk in one carrying mode.
 double SimulatedHeadingRmseDeg(CarryingMode mode, const HeadingSettings& settings,
-                               double drop_probability) {
-  sim::SimOptions o;
-  o.duration_s = 120;
+                               double drop_probability, uint64_t seed = 1) {
+  sim::SimOptions o = ::headway::testing::OneModeWalk(mode, seed);
   o.errors.drop_probability = drop_probability;
-  o.modes = {{0, mode}};
-  o.errors.hard_iron_ut = 0;  // calibrated magnetometer
-  o.errors.soft_iron = 0;
   const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
   ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
   MadgwickAhrs ahrs;
@@ -45,13 +44,24 @@ double SimulatedHeadingRmseDeg(CarryingMode mode, const HeadingSettings& setting
 
 // With the simulator's default sensor errors (0.2 % dropped samples). The
 // gait-phase sign decides each step on its own; occasional wrong signs
-// remain (see docs/heading.md: 27 / 22 deg when written).
+// remain and move one walk's figure by 10-25 deg, so the median of six
+// walks is judged. 26 / 27 deg (handheld / calling, median of 16 walks) on
+// the simulator before 2026-12-24; 35 / 34 on the corrected one (the
+// accelerometer's 10 ms mean, as a phone's reads, costs half of that):
+// docs/heading.md. The guard is that it stays far from chance (90 deg)
+// and from Algorithm 1 as written (below).
 TEST(HeadingEstimatorTest, PrincipalAxisFollowsTheWalkInHandAndAtTheEar) {
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling}) {
-    const double rmse = SimulatedHeadingRmseDeg(mode, HeadingSettings(), 0.002);
-    std::printf("%s: principal-axis walking heading RMSE %.1f deg\n",
-                std::string(CarryingModeName(mode)).c_str(), rmse);
-    EXPECT_LT(rmse, 30.0) << CarryingModeName(mode);
+    std::vector<double> per_walk;
+    for (uint64_t seed = 1; seed <= 6; ++seed)
+      per_walk.push_back(SimulatedHeadingRmseDeg(mode, HeadingSettings(), 0.002, seed));
+    std::printf("%s: principal-axis walking heading RMSE per walk",
+                std::string(CarryingModeName(mode)).c_str());
+    for (double r : per_walk) std::printf(" %.1f", r);
+    std::sort(per_walk.begin(), per_walk.end());
+    const double median = (per_walk[2] + per_walk[3]) / 2;
+    std::printf(" deg, median %.1f\n", median);
+    EXPECT_LT(median, 40.0) << CarryingModeName(mode);
   }
 }
 

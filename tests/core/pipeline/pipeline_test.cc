@@ -394,12 +394,13 @@ TEST_F(PipelineTest, MpfBeatsDeadReckoningAcrossCarryingModes) {
   EXPECT_LT(P67(mpf), P67(pdr));
 }
 
-// Simulated walk 2 has the recogniser call the swinging phone "handheld"
-// for a few seconds during a turn; eq. (14) then made an offset ~180 deg
-// away from the true one and the MPF lost the walk for good (p67 15.4 m).
-// The mode memory restores the swinging offset when the blip ends.
+// A recogniser blip: it calls the phone another mode for a few seconds (a
+// turn) and back; eq. (14) then makes an offset far from the true one and
+// the MPF loses the walk for good. The mode memory restores the old offset
+// when the blip ends. Walk 3 is the first simulated walk with such a blip
+// (walk 2 was, on the simulator before 2026-12-24: p67 15.4 m without).
 TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
-  const eval::SimWalk walk = Walk(2, 900, true);
+  const eval::SimWalk walk = Walk(3, 900, true);
   auto configs = eval::StandardFilters({"mpf"});
   ASSERT_TRUE(configs.ok());
   eval::PositioningInput in;

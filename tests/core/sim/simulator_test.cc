@@ -158,6 +158,29 @@ TEST(SimulatorTest, ModeChangesTurnThePhoneSmoothly) {
   std::printf("fastest turn of the phone through a mode change: %.1f rad/s\n", worst);
 }
 
+// A phone's accelerometer reads its sample interval's mean force, and a
+// walker's arm neither stops dead nor changes speed in a grid step: no
+// reading of ordinary walking, stops and cadence changes included, exceeds
+// 3 g. (The arm once stopped dead at every stop and jerked at every change
+// of cadence: readings of 20 g, taken for steps by the detector's
+// amplitude and hiding the next ones.)
+TEST(SimulatorTest, AccelerationStaysPhysicalThroughStopsAndCadenceChanges) {
+  for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
+                            CarryingMode::kSwinging, CarryingMode::kPocket}) {
+    for (uint64_t seed = 1; seed <= 3; ++seed) {
+      SimOptions o;
+      o.seed = seed;
+      o.duration_s = 150;
+      o.stop_probability = 0.5;  // many stops
+      o.modes = {{0, mode}};
+      const Walk w = RunWalk(o);
+      double worst = 0;
+      for (const ImuSample& s : w.imu) worst = std::max(worst, s.accel_mps2.norm());
+      EXPECT_LT(worst, 3 * 9.81) << CarryingModeName(mode) << ", seed " << seed;
+    }
+  }
+}
+
 TEST(SimulatorTest, VerticalAccelerationPeaksMatchTruthSteps) {
   // An independent check of the gait: count peaks of the gravity-direction
   // specific force (true attitude) and compare with the truth step count.
