@@ -118,14 +118,14 @@ void BM_SessionMemory(benchmark::State& state) {
   double sum = 0;
   int samples = 0;
   for (auto _ : state) {
+    std::vector<PositionEstimate> out;
+    out.reserve(16);  // the harness's, before the count starts
     const int64_t before = LiveHeapBytes();
     auto p = std::make_unique<Pipeline>(&OfficeContext(), &Modes(),
                                         PipelineOptions::ForFilter(FilterKind::kMpf), walk.user);
-    std::vector<PositionEstimate> out;
-    out.reserve(16);
     // Ten minutes of data: what the session holds must not grow with it.
-    // Sampled every 1,000 events (~3 s) for the mean and the peak, past the
-    // first minute (the start-up's buffers are still filling).
+    // Sampled every 1,000 events (~7 s) for the mean and the sampled peak,
+    // past the first minute (the start-up's buffers are still filling).
     for (size_t i = 0; i < walk.events.size(); ++i) {
       out.clear();
       benchmark::DoNotOptimize(eval::FeedEvent(walk.events[i], feed, p.get(), &out));

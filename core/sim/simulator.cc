@@ -344,7 +344,9 @@ void Simulator::Impl::Advance() {
   const bool walking = !standing;
   if (standing && t >= stand_until_s) {
     // Walking starts with a heel strike. The gait has died out while
-    // standing (amp ~ 0), so the phase can restart without a jump.
+    // standing (amp <= 5e-4 after the shortest, 2 s stand), so the phase
+    // restarts with a jump of at most ~0.2 mm: after a stand of 2.0-2.1 s
+    // one reading in twenty can show up to ~3.5 g (docs/simulator.md).
     standing = false;
     phase = 0;
   }

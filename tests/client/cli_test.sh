@@ -369,7 +369,8 @@ grep -q "are both floor 1 of venue 'Test_Venue'" "$tmp/log" || { cat "$tmp/log";
 # train-modes, leave one walker out, on real walks (the Inria benchmark;
 # skipped without it): each walker is judged by a model that never saw
 # them, so it scores below the model's accuracy on its own training data
-# (a walker seen in training would score as the training windows do).
+# (a walker seen in training would score as the training windows do:
+# 0.998 on 2026-12-24, against 0.950 for Thibaud's held-out NoDist walks).
 data=${HEADWAY_DATA_DIR:-$(cd "$(dirname "$0")/../.." && pwd)/../shared/data}
 if [ -d "$data/inria-attitude" ]; then
   mkdir -p "$tmp/inria"

@@ -214,8 +214,8 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   std::printf("ipin sim: mpf p75 %.2f m, pdr p75 %.2f m\n", mpf_p75,
               Num(*r, {"summary", "filters", "pdr", "p75_m"}));
   EXPECT_GT(mpf_p75, 0.0);
-  EXPECT_LT(mpf_p75, 15.0);
-  EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "p75_m"}), 15.0);
+  EXPECT_LT(mpf_p75, 12.0);
+  EXPECT_LT(Num(*r, {"summary", "filters", "pdr", "p75_m"}), 12.0);
   // Right floors: the competition score is the horizontal p75.
   EXPECT_NEAR(Num(*r, {"summary", "filters", "mpf", "competition_score_m"}), mpf_p75, 1e-9);
   // Under issue 14's names too.

@@ -128,7 +128,7 @@ TYPED_TEST(AhrsTest, LearnsTheGyroscopeBiasWhileWalking) {
 }
 
 // Median over six walks: one walk's figure moves by tens of degrees in
-// swinging with the walk (the ESKF: 4-94 deg over these six).
+// swinging with the walk (the ESKF's, docs/heading.md).
 TYPED_TEST(AhrsTest, TracksTheSimulatedWalkInEveryMode) {
   for (CarryingMode mode : {CarryingMode::kHandheld, CarryingMode::kCalling,
                             CarryingMode::kSwinging, CarryingMode::kPocket}) {
@@ -162,9 +162,9 @@ TYPED_TEST(AhrsTest, TracksTheSimulatedWalkInEveryMode) {
     if (mode == CarryingMode::kSwinging && std::is_same_v<TypeParam, EskfAhrs>) {
       // The error-state filter's known weak mode: a swinging arm is a
       // pendulum, its accelerometer reads along the arm, and the tilt it
-      // learns from that blocks the field's gate (docs/heading.md). Only
-      // that it stays a rotation is checked here.
-      EXPECT_TRUE(std::isfinite(median));
+      // learns from that blocks the field's gates (docs/heading.md). Only
+      // a collapse towards chance is guarded against here.
+      EXPECT_LT(median, 45.0);
       continue;
     }
     // Arm swing is Madgwick's weak mode (centripetal acceleration, fast
