@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -21,6 +22,17 @@ inline std::vector<PoseTruth> SimulateTruthPoses(const sim::SimOptions& options)
     if (const auto* p = std::get_if<PoseTruth>(&e)) truth.push_back(*p);
   }
   return truth;
+}
+
+// Feeds the walk's sensors to f(const ImuSample&), merged onto the
+// accelerometer clock as the pipeline takes them.
+template <typename F>
+void ForEachMergedSample(const sim::SimOptions& options, F&& f) {
+  ImuMerger merger(std::make_unique<sim::SimulatorSource>(options));
+  SensorEvent e;
+  while (*merger.Next(&e)) {
+    if (const auto* s = std::get_if<ImuSample>(&e)) f(*s);
+  }
 }
 
 // A 120 s walk in one carrying mode with a calibrated magnetometer (no

@@ -31,7 +31,7 @@ void CircularStats(double s, double c, double w, double* mean, double* std) {
 // hundred values that is several times cheaper than nth_element's
 // partitioning. One pass over the values per byte builds both histograms
 // (a single one while the two prefixes agree).
-void TwoSmallestNonNegative(const float* v, int n, int a, int b, float* va, float* vb) {
+void TwoRanksOfNonNegative(const float* v, int n, int a, int b, float* va, float* vb) {
   uint32_t prefix[2] = {0, 0}, mask = 0;
   int k[2] = {a, b};
   for (int shift = 24; shift >= 0; shift -= 8) {
@@ -262,7 +262,7 @@ void Mpf::UpdateEstimate() {
   }
   const auto rank = [&](double q) { return std::min(n_ - 1, static_cast<int>(q * n_)); };
   float d67 = 0, d95 = 0;
-  TwoSmallestNonNegative(scratch_.data(), n_, rank(0.67), rank(0.95), &d67, &d95);
+  TwoRanksOfNonNegative(scratch_.data(), n_, rank(0.67), rank(0.95), &d67, &d95);
   e.radius67_m = std::sqrt(d67);
   e.radius95_m = std::sqrt(d95);
 }

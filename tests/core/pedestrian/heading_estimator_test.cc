@@ -1,8 +1,8 @@
 #include "core/pedestrian/heading_estimator.h"
 
-#include <algorithm>
 #include <vector>
 
+#include "core/eval/metrics.h"
 #include "core/geometry.h"
 #include "core/pedestrian/madgwick_ahrs.h"
 #include "core/sim/simulator.h"
@@ -19,24 +19,20 @@ double SimulatedHeadingRmseDeg(CarryingMode mode, const HeadingSettings& setting
   sim::SimOptions o = ::headway::testing::OneModeWalk(mode, seed);
   o.errors.drop_probability = drop_probability;
   const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
-  ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
   MadgwickAhrs ahrs;
   StepDetector steps;
   HeadingEstimator heading(settings);
   std::vector<double> err;
-  SensorEvent e;
-  while (*merger.Next(&e)) {
-    const auto* s = std::get_if<ImuSample>(&e);
-    if (!s) continue;
-    ahrs.Update(*s);
-    heading.AddSample(*s, ahrs.attitude());
-    if (auto step = steps.Update(*s)) {
+  ::headway::testing::ForEachMergedSample(o, [&](const ImuSample& s) {
+    ahrs.Update(s);
+    heading.AddSample(s, ahrs.attitude());
+    if (auto step = steps.Update(s)) {
       if (auto h = heading.OnStep(*step)) {
         const PoseTruth& t = ::headway::testing::TruthAt(truth, step->t_ns);
         err.push_back(WrapPi(*h + o.declination_deg * kPi / 180 - t.walking_heading_rad));
       }
     }
-  }
+  });
   double sum2 = 0;
   for (double x : err) sum2 += x * x;
   return std::sqrt(sum2 / err.size()) * kDegPerRad;
@@ -58,8 +54,7 @@ TEST(HeadingEstimatorTest, PrincipalAxisFollowsTheWalkInHandAndAtTheEar) {
     std::printf("%s: principal-axis walking heading RMSE per walk",
                 std::string(CarryingModeName(mode)).c_str());
     for (double r : per_walk) std::printf(" %.1f", r);
-    std::sort(per_walk.begin(), per_walk.end());
-    const double median = (per_walk[2] + per_walk[3]) / 2;
+    const double median = eval::ComputeErrorStats(per_walk).p50;
     std::printf(" deg, median %.1f\n", median);
     EXPECT_LT(median, 40.0) << CarryingModeName(mode);
   }

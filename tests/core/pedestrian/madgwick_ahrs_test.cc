@@ -1,6 +1,5 @@
 #include "core/pedestrian/madgwick_ahrs.h"
 
-#include <algorithm>
 #include <cmath>
 #include <type_traits>
 #include <vector>
@@ -108,17 +107,13 @@ TYPED_TEST(AhrsTest, LearnsTheGyroscopeBiasWhileWalking) {
     o.errors.soft_iron = 0;
     o.errors.gyro_bias_walk_radps_per_sqrt_s = 0;
     const Eigen::Vector3d bias = sim::Simulator(o).walker().gyro_bias0_radps;
-    ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
     TypeParam ahrs;
-    SensorEvent e;
     double err_at_60s = -1;
-    while (*merger.Next(&e)) {
-      const auto* s = std::get_if<ImuSample>(&e);
-      if (!s) continue;
-      ahrs.Update(*s);
-      if (err_at_60s < 0 && NsToS(s->t_ns - o.start_time_ns) >= 60)
+    ::headway::testing::ForEachMergedSample(o, [&](const ImuSample& s) {
+      ahrs.Update(s);
+      if (err_at_60s < 0 && NsToS(s.t_ns - o.start_time_ns) >= 60)
         err_at_60s = (ahrs.gyro_bias_radps() - bias).norm();
-    }
+    });
     const double err = (ahrs.gyro_bias_radps() - bias).norm();
     std::printf("seed %d: bias %.4f rad/s; learnt to within %.4f at 60 s, %.4f at 300 s\n",
                 static_cast<int>(seed), bias.norm(), err_at_60s, err);
@@ -136,28 +131,22 @@ TYPED_TEST(AhrsTest, TracksTheSimulatedWalkInEveryMode) {
     for (uint64_t seed = 1; seed <= 6; ++seed) {
       const sim::SimOptions o = ::headway::testing::OneModeWalk(mode, seed);
       const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
-      // The same walk's sensors, merged onto the accelerometer clock.
-      ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
       TypeParam ahrs;
       // The AHRS references magnetic north; the truth true north.
       const Eigen::Quaterniond to_true = HeadingRotation(o.declination_deg * kPi / 180);
       std::vector<double> err;
-      SensorEvent e;
-      while (*merger.Next(&e)) {
-        const auto* s = std::get_if<ImuSample>(&e);
-        if (!s) continue;
-        ahrs.Update(*s);
-        if (NsToS(s->t_ns - o.start_time_ns) < 20) continue;  // convergence
+      ::headway::testing::ForEachMergedSample(o, [&](const ImuSample& s) {
+        ahrs.Update(s);
+        if (NsToS(s.t_ns - o.start_time_ns) < 20) return;  // convergence
         err.push_back(
             (to_true * ahrs.attitude())
-                .angularDistance(::headway::testing::TruthAt(truth, s->t_ns).device_to_map));
-      }
+                .angularDistance(::headway::testing::TruthAt(truth, s.t_ns).device_to_map));
+      });
       per_walk.push_back(eval::WrappedRmse(err) * kDegPerRad);
     }
     std::printf("%s: attitude RMSE per walk", std::string(CarryingModeName(mode)).c_str());
     for (double r : per_walk) std::printf(" %.1f", r);
-    std::sort(per_walk.begin(), per_walk.end());
-    const double median = (per_walk[2] + per_walk[3]) / 2;
+    const double median = eval::ComputeErrorStats(per_walk).p50;
     std::printf(" deg, median %.1f\n", median);
     if (mode == CarryingMode::kSwinging && std::is_same_v<TypeParam, EskfAhrs>) {
       // The error-state filter's known weak mode: a swinging arm is a
