@@ -1,7 +1,9 @@
 // headway tune-steps: grid search of the step detector's settings on one
 // step data set, judged on another that the search never sees.
+#include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <string>
 #include <vector>
@@ -14,12 +16,16 @@
 #include "client/commands.h"
 #include "core/eval/accuracy.h"
 #include "core/io/json.h"
+#include "core/pipeline/pipeline.h"
 
 ABSL_FLAG(std::string, tune_steps_data_dir, "", "the data set to tune on");
 ABSL_FLAG(std::string, tune_steps_eval_dir, "", "the held-out data set to judge on");
 ABSL_FLAG(std::string, tune_steps_json, "", "write the search's result here");
 ABSL_FLAG(std::string, tune_steps_lowpass_hz, "2,2.5,3",
           "low-pass cut-offs to try, comma-separated, Hz");
+ABSL_FLAG(bool, tune_steps_positioning, false,
+          "instead: the positioning pipeline's detector (its low-pass and threshold are the "
+          "step-length model's), searching only the cap of its cadence rule");
 
 namespace headway::cli {
 namespace {
@@ -48,6 +54,32 @@ void Print(const char* title, const std::map<std::string, double>& m, double mea
   for (const auto& [p, v] : m) std::printf("  %-12s %.4f\n", p.c_str(), v);
 }
 
+// The positioning detector's one free setting, the cadence rule's cap:
+// each value's score on both sets (the held-out one is printed, never
+// chosen on), and the tuning winner.
+int TunePositioningCap(const std::vector<eval::StepWalk>& tune,
+                       const std::vector<eval::StepWalk>& held) {
+  double best_score = -1, best_cap = 0;
+  std::printf("positioning detector, cadence cap: tuning set / held-out set\n");
+  for (double cap :
+       {std::numeric_limits<double>::infinity(), 1.0, 0.9, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5}) {
+    StepDetectorSettings s = StepSettingsForPositioning();
+    s.cadence_max_interval_s = cap;
+    const double score = eval::MeanPlacementAccuracy(tune, eval::CountSteps(tune, s));
+    const double held_score = eval::MeanPlacementAccuracy(held, eval::CountSteps(held, s));
+    std::printf("  cap %-5s %.4f / %.4f\n", std::isfinite(cap) ? absl::StrCat(cap).c_str() : "none",
+                score, held_score);
+    if (score > best_score) {
+      best_score = score;
+      best_cap = cap;
+    }
+  }
+  std::printf("best on the tuning set: cap %s (shipped: %s)\n",
+              std::isfinite(best_cap) ? absl::StrCat(best_cap).c_str() : "none",
+              absl::StrCat(StepSettingsForPositioning().cadence_max_interval_s).c_str());
+  return kExitOk;
+}
+
 }  // namespace
 
 int RunTuneStepsCommand(int argc, char** argv) {
@@ -60,7 +92,8 @@ int RunTuneStepsCommand(int argc, char** argv) {
            "(opening steps, pause, interval ratio) for the same accuracy; then the best and\n"
            "the shipped settings on --eval-dir, which the search never sees. Both folders\n"
            "in either Oxford layout (oxford-steps/, or a stats.csv with one folder per walk\n"
-           "as oxford-steps-optimisation/).",
+           "as oxford-steps-optimisation/). --positioning searches the positioning\n"
+           "pipeline's detector instead, whose only free setting is its cadence cap.",
            {"data-dir", "eval-dir"}},
           argc, argv, 2))
     return *code;
@@ -94,6 +127,7 @@ int RunTuneStepsCommand(int argc, char** argv) {
   if (!held.ok()) return fail(held.status());
   std::printf("tuning on %zu walks, judging on %zu (%zu walks without data skipped)\n",
               tune->size(), held->size(), skipped.size());
+  if (absl::GetFlag(FLAGS_tune_steps_positioning)) return TunePositioningCap(*tune, *held);
 
   StepDetectorSettings best;
   double best_score = -1;

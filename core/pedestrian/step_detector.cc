@@ -21,6 +21,8 @@ bool StepDetectorSettings::IsValid(std::string* error) const {
     *error = "peak_decay_s > 0 and min_rise_mps2 >= 0 required";
   } else if (!(cadence_fraction >= 0 && cadence_fraction < 1)) {
     *error = "cadence_fraction must be in [0, 1)";
+  } else if (!(cadence_max_interval_s > 0)) {
+    *error = "cadence_max_interval_s must be > 0";
   } else {
     return true;
   }
@@ -60,7 +62,9 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
     if (intervals_s_.size() >= 3) {
       std::vector<double> sorted(intervals_s_.begin(), intervals_s_.end());
       std::sort(sorted.begin(), sorted.end());
-      min_interval = std::max(min_interval, s_.cadence_fraction * sorted[sorted.size() / 2]);
+      min_interval = std::max(
+          min_interval,
+          s_.cadence_fraction * std::min(sorted[sorted.size() / 2], s_.cadence_max_interval_s));
     }
     if (prev_ > threshold && prev_ - valley_ > s_.min_rise_mps2 && since >= min_interval) {
       DetectedStep d;

@@ -9,6 +9,7 @@
 
 #include <cstdint>
 #include <deque>
+#include <limits>
 #include <optional>
 #include <string>
 
@@ -33,6 +34,10 @@ struct StepDetectorSettings {
   // fraction of the median recent interval after the previous one (rejects
   // the second peak that pockets and swinging hands show within a step).
   double cadence_fraction = 0.6;  // dimensionless
+  // ... of the median interval, but never of more than this: once a few
+  // steps are missed the median is a stride, and a rule taking it at face
+  // value keeps rejecting every other step (it locks in at half the cadence).
+  double cadence_max_interval_s = std::numeric_limits<double>::infinity();  // s
 
   bool IsValid(std::string* error) const;
 };

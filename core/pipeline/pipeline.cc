@@ -50,6 +50,9 @@ StepDetectorSettings StepSettingsForPositioning() {
   StepDetectorSettings s;
   s.lowpass_hz = 2.0;
   s.relative_threshold = 0.35;
+  // Chosen by the mean placement accuracy on oxford-steps-optimisation/
+  // (0.9448 -> 0.9695; best of 0.5-0.8 s); oxford-steps/ unchanged (0.9941).
+  s.cadence_max_interval_s = 0.7;
   return s;
 }
 

@@ -407,4 +407,18 @@ PY
 else
   echo "cli_test: skipped train-modes on real walks ($data/inria-attitude not found; set HEADWAY_DATA_DIR)"
 fi
+# tune-steps --positioning on the Oxford sets (skipped without them): the
+# shipped cap of the positioning detector's cadence rule is the one the
+# tuning set chooses.
+if [ -d "$data/oxford-steps-optimisation" ] && [ -d "$data/oxford-steps" ]; then
+  "$headway" tune-steps --positioning --data-dir "$data/oxford-steps-optimisation" \
+    --eval-dir "$data/oxford-steps" >"$tmp/out" 2>&1 || { cat "$tmp/out"; fail "tune-steps --positioning runs"; }
+  grep -q "^  cap none " "$tmp/out" && grep -q "^  cap 0.5 " "$tmp/out" ||
+    { cat "$tmp/out"; fail "tune-steps --positioning scores every cap"; }
+  best=$(sed -n 's/^best on the tuning set: cap \([^ ]*\) (shipped: \([^)]*\))$/\1 \2/p' "$tmp/out")
+  set -- $best
+  [ -n "$best" ] && [ "$1" = "$2" ] || { cat "$tmp/out"; fail "the shipped cadence cap is the tuning set's choice"; }
+else
+  echo "cli_test: skipped tune-steps --positioning ($data/oxford-steps* not found; set HEADWAY_DATA_DIR)"
+fi
 echo "cli_test: all checks passed"

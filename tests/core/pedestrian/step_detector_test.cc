@@ -1,6 +1,8 @@
 #include "core/pedestrian/step_detector.h"
 
+#include <cmath>
 #include <filesystem>
+#include <limits>
 
 #include "core/io/oxford_reader.h"
 #include "core/sim/simulator.h"
@@ -63,6 +65,47 @@ TEST(StepDetectorTest, NoStepsWhileStandingStill) {
 // never below the Oxford app. Measured 2026-12-14: hand 0.9969, front pocket
 // 0.9969, back pocket 0.9650 (the target missed there, docs/heading.md; not
 // asserted), armband 0.9940, bag 0.9827, neck pouch 0.9971.
+// Steps at 1.8 Hz, all equally strong but for steps [8, 16), where every
+// other one is too weak to detect; returns the steps detected from 30 on
+// (of 60 there).
+int64_t StepsAfterAWeakStretch(const StepDetectorSettings& settings) {
+  constexpr double kIntervalS = 1 / 1.8;
+  constexpr int kSteps = 90;
+  StepDetector detector(settings);
+  ImuSample s;
+  s.has_accel = true;
+  int64_t late = 0;
+  for (int i = 0; i < kSteps * kIntervalS * 100; ++i) {
+    s.t_ns = i * 10'000'000LL;
+    const double t = i * 0.01;
+    double a = 9.81;
+    for (int k = std::max(0, static_cast<int>(t / kIntervalS) - 1); k <= t / kIntervalS + 1; ++k) {
+      const double amplitude = k >= 8 && k < 16 && k % 2 == 1 ? 0.2 : 3.0;  // m/s^2
+      const double u = (t - k * kIntervalS) / 0.08;
+      a += amplitude * std::exp(-u * u);
+    }
+    s.accel_mps2 = Eigen::Vector3d(0, 0, a);
+    if (detector.Update(s) && t > 30 * kIntervalS) ++late;
+  }
+  return late;
+}
+
+TEST(StepDetectorTest, MissedStepsDoNotLockTheCadenceRuleAtHalfTheRate) {
+  StepDetectorSettings positioning = StepDetectorSettings();
+  positioning.relative_threshold = 0.35;
+  positioning.lowpass_hz = 2.0;
+  positioning.cadence_max_interval_s = 0.7;
+  const int64_t capped = StepsAfterAWeakStretch(positioning);
+  // Taking the median of the recent intervals at face value: after four
+  // strides it rejects every other step for good.
+  positioning.cadence_max_interval_s = std::numeric_limits<double>::infinity();
+  const int64_t uncapped = StepsAfterAWeakStretch(positioning);
+  std::printf("steps 30-90 detected: capped %lld, uncapped %lld (of 60)\n",
+              static_cast<long long>(capped), static_cast<long long>(uncapped));
+  EXPECT_GE(capped, 58);
+  EXPECT_LE(uncapped, 32);
+}
+
 TEST(StepDetectorTest, OxfordValidationTracesHeldOut) {
   HEADWAY_REQUIRE_DATA("oxford-steps", root);
   int files = 0;
@@ -115,6 +158,10 @@ TEST(StepDetectorSettingsTest, IsValidNamesTheField) {
   s.cadence_fraction = 1.5;
   EXPECT_FALSE(s.IsValid(&error));
   EXPECT_NE(error.find("cadence_fraction"), std::string::npos);
+  s.cadence_fraction = 0.6;
+  s.cadence_max_interval_s = 0;
+  EXPECT_FALSE(s.IsValid(&error));
+  EXPECT_NE(error.find("cadence_max_interval_s"), std::string::npos);
 }
 
 }  // namespace
