@@ -91,21 +91,27 @@ void BM_PipelineRealTime(benchmark::State& state) {
   const double seconds = NsToS(walk.truth.back().t_ns - walk.truth.front().t_ns);
   eval::FeedOptions feed;
   feed.use_fixes = false;
+  PipelineOptions options = PipelineOptions::ForFilter(kind);
+  // Second argument 0: without eq. (14)'s walking-direction check (and the
+  // gait's direction it feeds every sample), for its cost.
+  if (state.range(1) == 0) options.mode_change.walking_check_rad = 0;
   for (auto _ : state) {
-    Pipeline p(&OfficeContext(), &Modes(), PipelineOptions::ForFilter(kind), walk.user);
+    Pipeline p(&OfficeContext(), &Modes(), options, walk.user);
     std::vector<PositionEstimate> out;
     out.reserve(2000);
     for (const SensorEvent& e : walk.events)
       benchmark::DoNotOptimize(eval::FeedEvent(e, feed, &p, &out));
     benchmark::DoNotOptimize(out.data());
   }
-  state.SetLabel(std::string(FilterKindName(kind)));
+  state.SetLabel(std::string(FilterKindName(kind)) + (state.range(1) ? "" : ", no walking check"));
   state.counters["rtf"] =
       benchmark::Counter(seconds * state.iterations(), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_PipelineRealTime)
-    ->Arg(static_cast<int>(FilterKind::kMpf))
-    ->Arg(static_cast<int>(FilterKind::kPdr))
+    ->Args({static_cast<int>(FilterKind::kMpf), 1})
+    ->Args({static_cast<int>(FilterKind::kMpf), 0})
+    ->Args({static_cast<int>(FilterKind::kPdr), 1})
+    ->Args({static_cast<int>(FilterKind::kPdr), 0})
     ->Unit(benchmark::kMillisecond);
 
 void BM_SessionMemory(benchmark::State& state) {

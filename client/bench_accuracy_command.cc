@@ -30,6 +30,10 @@ ABSL_FLAG(int64_t, bench_accuracy_filter_seeds, headway::eval::AccuracyOptions()
           "pool the runs)");
 ABSL_FLAG(double, bench_accuracy_duration, headway::eval::AccuracyOptions().sim_duration_s,
           "suite sim: walk duration, seconds");
+ABSL_FLAG(std::string, bench_accuracy_mode_changes,
+          headway::eval::AccuracyOptions().sim_mode_changes,
+          "suite sim: carrying-mode changes on straight stretches near the quarters ('straight',\n"
+          "the paper's setting) or at the quarters wherever the walker is ('anywhere': turns too)");
 ABSL_FLAG(std::string, bench_accuracy_mode_model, headway::eval::AccuracyOptions().mode_model_path,
           "carrying-mode model (default: shipped)");
 ABSL_FLAG(std::string, bench_accuracy_calibration, headway::eval::AccuracyOptions().calibration,
@@ -149,6 +153,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   int64_t seeds = absl::GetFlag(FLAGS_bench_accuracy_seeds);
   int64_t first_seed = absl::GetFlag(FLAGS_bench_accuracy_first_seed);
   o.sim_duration_s = absl::GetFlag(FLAGS_bench_accuracy_duration);
+  o.sim_mode_changes = absl::GetFlag(FLAGS_bench_accuracy_mode_changes);
   o.mode_model_path = absl::GetFlag(FLAGS_bench_accuracy_mode_model);
   o.calibration = absl::GetFlag(FLAGS_bench_accuracy_calibration);
   o.ahrs = absl::GetFlag(FLAGS_bench_accuracy_ahrs);

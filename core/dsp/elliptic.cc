@@ -286,6 +286,34 @@ void SosFilter::SetSections(std::vector<Sos> sections) {
   s2_.resize(sos_.size(), 0.0);
 }
 
+void SosFilter::SaveState(StateWriter* w) const {
+  (*w)(static_cast<uint64_t>(sos_.size()));
+  for (size_t i = 0; i < sos_.size(); ++i) {
+    const Sos& c = sos_[i];
+    (*w)(c.b0, c.b1, c.b2, c.a1, c.a2, s1_[i], s2_[i]);
+  }
+}
+
+void SosFilter::LoadState(StateReader* r) {
+  uint64_t n = 0;
+  (*r)(n);
+  r->Require(n <= 64);  // the 12th-order band-pass has 6
+  if (r->failed()) return;
+  std::vector<Sos> sos(n);
+  std::vector<double> s1(n), s2(n);
+  for (uint64_t i = 0; i < n; ++i) {
+    Sos& c = sos[i];
+    (*r)(c.b0, c.b1, c.b2, c.a1, c.a2, s1[i], s2[i]);
+    r->Require(std::isfinite(c.b0) && std::isfinite(c.b1) && std::isfinite(c.b2) &&
+               std::isfinite(c.a1) && std::isfinite(c.a2) && std::isfinite(s1[i]) &&
+               std::isfinite(s2[i]));
+  }
+  if (r->failed()) return;
+  sos_ = std::move(sos);
+  s1_ = std::move(s1);
+  s2_ = std::move(s2);
+}
+
 void SosFilter::Reset() {
   std::fill(s1_.begin(), s1_.end(), 0.0);
   std::fill(s2_.begin(), s2_.end(), 0.0);

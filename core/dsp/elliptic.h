@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/state_io.h"
 
 namespace headway::dsp {
 
@@ -66,6 +67,9 @@ class SosFilter {
   // when the step frequency moves; the transient is small for small moves).
   void SetSections(std::vector<Sos> sections);
   const std::vector<Sos>& sections() const { return sos_; }
+  // Snapshot support: coefficients and section states.
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
 
  private:
   std::vector<Sos> sos_;

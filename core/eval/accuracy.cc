@@ -71,6 +71,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = "sim_seeds must be in [1, 1000]";
     return false;
   }
+  if (sim_mode_changes != "straight" && sim_mode_changes != "anywhere") {
+    *error = "sim_mode_changes must be 'straight' or 'anywhere'";
+    return false;
+  }
   if (!(sim_duration_s > 0 && sim_duration_s <= 24 * 3600.0)) {
     *error = "sim_duration_s must be in (0, 86400]";
     return false;

@@ -33,6 +33,10 @@ struct AccuracyOptions {
   // the runs.
   int filter_seeds = 5;
   double sim_duration_s = 900.0;
+  // Suite sim: the carrying-mode changes on straight stretches near the
+  // quarters ("straight", the paper's setting) or at the quarters wherever
+  // the walker is ("anywhere": turns at changes too).
+  std::string sim_mode_changes = "straight";
   // Carrying-mode model; empty = the shipped one.
   std::string mode_model_path;
   // Positioning (suites sim, ilc, ipin): the filters compared, and whether to run

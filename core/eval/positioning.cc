@@ -39,6 +39,7 @@ std::vector<FilterConfig> MpfAblations() {
   add("mpf-no-mag-gyro-pairs", [](PipelineOptions& o) { o.online_mag.pair_weight = 0; });
   add("mpf-no-tilt-jump", [](PipelineOptions& o) { o.mode_change.tilt_jump = false; });
   add("mpf-two-steps-after", [](PipelineOptions& o) { o.mode_change.after_steps = 2; });
+  add("mpf-no-walking-check", [](PipelineOptions& o) { o.mode_change.walking_check_rad = 0; });
   // Measured, and off by default (they did not earn their place).
   add("mpf-with-motion-labels", [](PipelineOptions& o) { o.mpf.motion_labels = true; });
   add("mpf-with-heading-feedback", [](PipelineOptions& o) { o.heading.feedback = true; });
@@ -59,6 +60,8 @@ absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& wo) {
   // with a straight stretch of walk around it.
   if (!wo.four_modes || wo.duration_s < 120) {  // too short for four laps' worth
     so.modes = {{0, CarryingMode::kHandheld}};
+  } else if (!wo.straight_changes) {
+    so.modes.clear();  // the simulator's own: four equal quarters
   } else {
     std::vector<TrackPoint> first;
     sim::Simulator pass(so);

@@ -44,6 +44,10 @@ struct SimWalkOptions {
   double duration_s = 900;
   double beacons_until_s = 20;
   bool four_modes = true;  // false: handheld all the way
+  // Four modes: each change on a straight stretch near its quarter (paper
+  // III.B: people change while walking straight), or (false) at the quarter
+  // wherever the walker is, turns included (as `headway sim`).
+  bool straight_changes = true;
 };
 absl::StatusOr<SimWalk> SimulatePositioningWalk(const SimWalkOptions& options);
 

@@ -140,6 +140,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
     SimWalkOptions wo;
     wo.seed = so.seed;
     wo.duration_s = o.sim_duration_s;
+    wo.straight_changes = o.sim_mode_changes == "straight";
     absl::StatusOr<SimWalk> walk = SimulatePositioningWalk(wo);
     if (!walk.ok()) return walk.status();
     FeedOptions feed;
@@ -200,6 +201,7 @@ absl::StatusOr<Struct> RunSim(const AccuracyOptions& o) {
   SetStats(Child(summary, "beacon_fix_error"), "", ComputeErrorStats(fix_err_all), "m");
   table.Write(summary);
   Set(summary, "filter_seeds", o.filter_seeds);
+  Set(summary, "mode_changes", o.sim_mode_changes);
   for (const auto& [name, f] : mode_figures) f.Write(Child(Child(summary, "filters"), name));
   if (!o.plots_dir.empty()) {
     absl::Status st =

@@ -106,6 +106,32 @@ std::optional<double> WalkingDirectionEstimator::OnStep() {
   return HeadingOf(enu.x(), enu.y());
 }
 
+template <typename Self, typename Archive>
+void WalkingDirectionEstimator::Serialize(Self& self, Archive& a) {
+  a(self.tuned_, self.intervals_s_);
+  a.template As<int32_t>(self.rate_intervals_);
+  a(self.last_t_ns_, self.started_, self.east_, self.north_, self.up_);
+  // The quarter-step delay line (pairs are written as their halves).
+  uint64_t delay = self.delay_.size();
+  a(delay);
+  if constexpr (Archive::kLoading) {
+    a.Require(delay <= 4096);  // a quarter step at up to ~4 kHz
+    if (a.failed()) return;
+    self.delay_.assign(delay, {int64_t{0}, Eigen::Vector2d::Zero()});
+  }
+  for (auto& [t_ns, h] : self.delay_) a(t_ns, h);
+  a(self.last_r_, self.current_, self.steps_, self.sum_, self.weight_);
+  a.template As<int32_t>(self.averaged_);
+  if constexpr (Archive::kLoading) {
+    a.Require(self.rate_intervals_ >= 0 && self.rate_intervals_ <= kRateIntervals &&
+              self.steps_.size() <= 8 && self.averaged_ >= 0 && self.sum_.allFinite() &&
+              std::isfinite(self.weight_));
+  }
+}
+
+void WalkingDirectionEstimator::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+void WalkingDirectionEstimator::LoadState(StateReader* r) { Serialize(*this, *r); }
+
 void WalkingDirectionEstimator::Reset() {
   steps_.clear();  // a stride straddling the change belongs to neither carry
   current_ = StepSums();

@@ -31,6 +31,7 @@
 #include "Eigen/Core"
 #include "Eigen/Geometry"
 #include "core/dsp/elliptic.h"
+#include "core/state_io.h"
 #include "core/types.h"
 
 namespace headway {
@@ -64,6 +65,9 @@ class WalkingDirectionEstimator {
   std::optional<double> OnStep();
   // The phone is carried differently from now on: forget the direction.
   void Reset();
+  // Snapshot support: the mutable state (settings are not included).
+  void SaveState(StateWriter* w) const;
+  void LoadState(StateReader* r);
 
   // Walking direction in the device frame (unit; zero before any step) and
   // how well the steps agree on it (0..1).
@@ -76,7 +80,14 @@ class WalkingDirectionEstimator {
     Eigen::Vector2d hv = Eigen::Vector2d::Zero();  // sum h(t - T/4) v(t)
     Eigen::Matrix3d r = Eigen::Matrix3d::Zero();   // sum of device -> ENU rotations
     int n = 0;
+    template <typename Self, typename Archive>
+    static void Serialize(Self& s, Archive& a) {
+      a(s.ee, s.nn, s.en, s.hv, s.r);
+      a.template As<int32_t>(s.n);
+    }
   };
+  template <typename Self, typename Archive>
+  static void Serialize(Self& self, Archive& a);
   WalkingDirectionSettings s_;
   bool tuned_ = false;
   static constexpr int kRateIntervals = 21;

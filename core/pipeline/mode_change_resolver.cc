@@ -19,6 +19,10 @@ bool ModeChangeOptions::IsValid(std::string* error) const {
     *error = "after_steps must be in [1, 8]";
   } else if (!(memory_s >= 0)) {
     *error = "memory_s must be >= 0";
+  } else if (!(walking_check_rad >= 0 && walking_check_rad <= kPi)) {
+    *error = "walking_check_rad must be in [0, pi]";
+  } else if (!(walking_wait_steps >= 0 && walking_wait_steps <= 8)) {
+    *error = "walking_wait_steps must be in [0, 8]";
   } else {
     return true;
   }
@@ -105,7 +109,8 @@ void ModeChangeResolver::Record(const StepRecord& step) {
 }
 
 ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* filter,
-                                                        const filter::Mpf* labelled) {
+                                                        const filter::Mpf* labelled,
+                                                        std::optional<double> walking_rad) {
   Outcome out;
   if (!pending_) return out;
   // Wait for two steps after the confirmation: they give theta_after.
@@ -199,11 +204,29 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     d = WrapPi(offset_rad_ - offset_left_rad_[to]);
     out.remembered = true;
   }
-  if (!labels && o_.handheld_reference && to_ == CarryingMode::kHandheld) {
+  const bool reference = !labels && o_.handheld_reference && to_ == CarryingMode::kHandheld;
+  if (reference) {
     d = offset_rad_;  // back to the reference: no offset
     out.remembered = false;
   }
   if (!d) return out;
+  const double straight = *d;  // the offset if the walker kept straight
+  // Eq. (14)'s own offset against the gait's walking direction: a turn
+  // during the change shows as a disagreement far beyond that direction's
+  // error. (Offsets restored, or with motion labels, are not checked.)
+  if (o_.walking_check_rad > 0 && !labels && !out.remembered && !reference) {
+    if (!walking_rad && n - (after_start + o_.after_steps) < o_.walking_wait_steps) {
+      pending_ = true;  // the gait's direction needs a few more steps
+      return out;
+    }
+    if (walking_rad) {
+      const double disagreement = WrapPi(*walking_rad - (history_[n - 1].applied_rad - *d));
+      if (std::abs(disagreement) > o_.walking_check_rad) {
+        d = WrapPi(*d - disagreement);
+        out.walking = true;
+      }
+    }
+  }
   out.offset = true;
   resolved_t_ns_ = history_[after_start].t_ns;
   filter::ModeChange mc;
@@ -214,9 +237,10 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // Without a split the pipeline compensates later headings at once.
   if (!labels) offset_rad_ = WrapPi(offset_rad_ - *d);
   // Through the transition each step is corrected by its own deviation from
-  // theta_before (the walker is taken to walk straight, as eq. 14 assumes),
-  // after it by the offset.
-  const double theta_before = theta_after - *d;
+  // theta_before (the walker is taken to walk straight, as eq. 14 assumes;
+  // one who turned is taken to turn once the phone settled), after it by
+  // the offset.
+  const double theta_before = theta_after - straight;
   std::vector<double> correction(n, 0.0);
   for (int j = jump; j < n; ++j)
     correction[j] = j < after_start ? WrapPi(history_[j].base_rad - theta_before) : *d;

@@ -13,12 +13,14 @@
 #include <cstdint>
 #include <deque>
 #include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "Eigen/Core"
 #include "core/filter/filter.h"
 #include "core/filter/mpf.h"
+#include "core/geometry.h"
 #include "core/state_io.h"
 #include "core/types.h"
 
@@ -50,6 +52,18 @@ struct ModeChangeOptions {
   // a change to handheld restores 0 instead of taking a new eq. (14) offset
   // (which a change made standing still, or mid-turn, gets wrong).
   bool handheld_reference = true;
+  // Eq. (14) takes the walker to keep straight through the change; one who
+  // turns a corner meanwhile gets the turn as the phone's offset. The
+  // pipeline also learns the walking direction from the gait since the
+  // phone last moved (WalkingDirectionEstimator): when the direction eq.
+  // (14) gives disagrees with it by more than this, the offset takes the
+  // gait's. Far above that direction's error (17-38 deg RMSE on the
+  // held-out Inria walker), so only a turn trips it; 0: no check, rad.
+  double walking_check_rad = 60 * kPi / 180;
+  // Steps after eq. (14)'s own that the resolution waits for the gait's
+  // direction when it is not known yet (it needs a few steps after the
+  // phone settled).
+  int walking_wait_steps = 8;
 
   bool IsValid(std::string* error) const;
 };
@@ -115,11 +129,15 @@ class ModeChangeResolver {
     bool offset = false;      // an eq. (14) offset was applied
     bool remembered = false;  // ... restored from the mode's last visit
     bool replayed = false;    // ... by re-running the filter from a checkpoint
+    bool walking = false;     // ... taken from the gait's walking direction
   };
   // After each step the filter took: resolves a pending change once the
   // steps after it have arrived. `labelled` is the MPF when it carries
   // motion labels (the offset then goes into the changed set's biases).
-  Outcome Resolve(filter::PositionFilter* filter, const filter::Mpf* labelled);
+  // `walking_rad`: the walking heading learnt from the gait since the phone
+  // last moved (map frame), if known at this step.
+  Outcome Resolve(filter::PositionFilter* filter, const filter::Mpf* labelled,
+                  std::optional<double> walking_rad = std::nullopt);
 
   // Filter states held to re-run from (each is a serialized filter).
   size_t checkpoints() const { return checkpoints_.size(); }

@@ -131,6 +131,8 @@ Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* 
       mode_detector_(options.mode_change.confirm_windows),
       heading_(options.heading),
       mode_change_(options.mode_change, modes != nullptr),
+      walking_on_(modes != nullptr && options.mode_change.compensation &&
+                  options.mode_change.walking_check_rad > 0),
       barometer_(options.barometer),
       ble_window_(options.ble_window_s) {
   barometer_.Reset(map_->floor);
@@ -444,6 +446,7 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
   if (ahrs_.diagnostics().initialised) {
     const Eigen::Quaterniond& q = ahrs_.attitude();
     heading_.OnAttitude(q);
+    if (walking_on_) walking_.AddSample(s, q);
     if (s.has_gyro && prev_accel_ns > 0) {
       const double dt = std::min(0.1, NsToS(s.t_ns - prev_accel_ns));
       const Eigen::Vector3d w = q * (s.gyro_radps - ahrs_.gyro_bias_radps());
@@ -482,6 +485,7 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
   const CarryingMode mode = mode_detector_.mode();
   const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
   const StepHeading::Step h = heading_.OnStep(cycle, map_->map_from_magnetic_rad);
+  if (walking_on_) UpdateWalkingDirection();
   if (cycle && step.frequency_hz > 0 && step.frequency_hz < options_.stride_max_hz) {
     // One detection per stride: two steps, each at twice the cadence.
     DetectedStep half = step;
@@ -494,6 +498,21 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
     return;
   }
   FilterStep(step, h, out);
+}
+
+void Pipeline::UpdateWalkingDirection() {
+  // The phone moved to another place (its up vector turned by more than the
+  // resolver's jump over two detections): what was learnt is the old one's.
+  const Eigen::Vector3f up =
+      (ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ()).normalized().cast<float>();
+  walking_up_.push_back(up);
+  if (walking_up_.size() > 3) walking_up_.pop_front();
+  if (walking_up_.size() == 3 && std::acos(std::clamp(walking_up_.back().dot(walking_up_.front()),
+                                                      -1.0f, 1.0f)) > options_.mode_change.jump_rad)
+    walking_.Reset();
+  walking_rad_.reset();
+  if (std::optional<double> w = walking_.OnStep())
+    walking_rad_ = WrapPi(*w + map_->map_from_magnetic_rad);
 }
 
 void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
@@ -545,9 +564,10 @@ void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
                        cap, up, sh.own_rad});
   const bool labels = mpf_ && options_.mpf.motion_labels;
   const ModeChangeResolver::Outcome mc =
-      mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr);
+      mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr, walking_rad_);
   stats_.mode_offsets += mc.offset;
   stats_.mode_offsets_remembered += mc.remembered;
+  stats_.mode_offsets_walking += mc.walking;
   stats_.mode_replays += mc.replayed;
   if (mpf_) {
     if (std::optional<double> d = mpf_->TakeAcceptedOffset()) mode_change_.OnOffsetTaken(*d);
@@ -663,9 +683,16 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   BeaconFix& f = st.last_fix;
   a(f.t_ns, f.x_m, f.y_m, f.accuracy_m);
   a.template As<int32_t>(f.floor);
-  if constexpr (Archive::kLoading)
+  if constexpr (Archive::kLoading) {
     a.Require(std::isfinite(f.x_m) && std::isfinite(f.y_m) && std::isfinite(f.accuracy_m) &&
               f.accuracy_m >= 0);
+    if (a.failed() || a.at_end()) return;  // written before the gait's walking direction
+  }
+  a(p.walking_, p.walking_up_, p.walking_rad_, st.mode_offsets_walking);
+  if constexpr (Archive::kLoading) {
+    a.Require(p.walking_up_.size() <= 3 && (!p.walking_rad_ || std::isfinite(*p.walking_rad_)));
+    for (const Eigen::Vector3f& u : p.walking_up_) a.Require(u.allFinite());
+  }
 }
 
 std::string Pipeline::Snapshot() const {

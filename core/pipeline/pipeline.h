@@ -38,6 +38,7 @@
 #include "core/pedestrian/mode_change.h"
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
+#include "core/pedestrian/walking_direction.h"
 #include "core/pipeline/mode_change_resolver.h"
 #include "core/pipeline/step_heading.h"
 #include "core/radio/survey.h"
@@ -169,6 +170,7 @@ struct PipelineStats {
   int64_t mode_changes = 0, mode_offsets = 0;
   int64_t mode_replays = 0;             // mode changes applied by re-running the filter
   int64_t mode_offsets_remembered = 0;  // of mode_offsets: restored by mode_memory_s
+  int64_t mode_offsets_walking = 0;     // of mode_offsets: from the gait (a turn in the change)
   int64_t pose_inputs = 0;
   int64_t pressure_samples = 0, floor_changes = 0;
   int64_t pressure_refused = 0;     // readings AddPressure refused
@@ -298,6 +300,14 @@ class Pipeline {
   int64_t gyro_t_ns_ = INT64_MIN, mag_t_ns_ = INT64_MIN;
   StepHeading heading_;
   ModeChangeResolver mode_change_;
+  // The walking direction learnt from the gait since the phone last moved,
+  // for eq. (14)'s check (ModeChangeOptions::walking_check_rad); fed only
+  // when that check can run.
+  void UpdateWalkingDirection();
+  bool walking_on_ = false;
+  WalkingDirectionEstimator walking_;
+  std::deque<Eigen::Vector3f> walking_up_;  // device-frame up at the last three detections
+  std::optional<double> walking_rad_;       // at the last detection, map frame
   BarometricFloorTracker barometer_;
   // Consecutive radio-map fixes on radio_floor_ (another floor), count.
   int radio_floor_ = 0, radio_floor_count_ = 0;

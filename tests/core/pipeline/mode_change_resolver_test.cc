@@ -1,7 +1,9 @@
 #include "core/pipeline/mode_change_resolver.h"
 
 #include <cmath>
+#include <functional>
 #include <limits>
+#include <optional>
 #include <vector>
 
 #include "core/filter/baselines.h"
@@ -17,16 +19,20 @@ const Eigen::Vector2d kReseedAt(5, 5);    // where a re-seed puts the filter, m
 
 // Walks due north; the phone moves to a new place after `change_at` steps,
 // which turns its heading by `jump_rad`; the recogniser confirms the change
-// three steps later. Returns the resolver's outcome once it resolved.
+// three steps later. Returns the resolver's outcome once it resolved. The
+// pipeline's walking direction from the gait is `walking(step)` (due north
+// unless a test says otherwise).
 struct Walk {
   ModeChangeResolver resolver;
   filter::Pdr pdr;
   ModeChangeResolver::Outcome outcome;
+  int resolved_at = -1;  // the step that resolved the change
+  std::function<std::optional<double>(int)> walking = [](int) { return 0.0; };
   explicit Walk(const ModeChangeOptions& o) : resolver(o, /*recognising=*/true) {
     pdr.Initialize({Eigen::Vector2d::Zero(), 1.0});
   }
   void Run(int steps, int change_at, double jump_rad, CarryingMode to = CarryingMode::kPocket,
-           CarryingMode from = CarryingMode::kHandheld, int reseed_at = -1) {
+           CarryingMode from = CarryingMode::kHandheld, int reseed_at = -1, double turn_rad = 0) {
     for (int i = 0; i < steps; ++i) {
       const int64_t t = (i + 1) * kStepNs;
       if (i == reseed_at) {  // the pipeline re-seeds the filter
@@ -34,7 +40,8 @@ struct Walk {
         resolver.ForgetCheckpoints();
       }
       if (i == change_at + 3) resolver.OnModeChange(from, to, t);
-      const double base = i >= change_at ? jump_rad : 0.0;
+      // The walker turns by turn_rad as the phone moves.
+      const double base = i >= change_at ? jump_rad + turn_rad : 0.0;
       const double applied = base + resolver.offset_rad();
       filter::StepInput in;
       in.t_ns = t;
@@ -44,10 +51,12 @@ struct Walk {
       resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
       pdr.OnStep(in);
       resolver.Record({t, base, applied, 0.7, 2, 1, false});
-      const ModeChangeResolver::Outcome o = resolver.Resolve(&pdr, nullptr);
+      const ModeChangeResolver::Outcome o = resolver.Resolve(&pdr, nullptr, walking(i));
+      if (o.offset && resolved_at < 0) resolved_at = i;
       outcome.offset |= o.offset;
       outcome.remembered |= o.remembered;
       outcome.replayed |= o.replayed;
+      outcome.walking |= o.walking;
     }
   }
 };
@@ -62,6 +71,63 @@ TEST(ModeChangeResolverTest, OffsetUndoesTheJumpAndTheFilterIsReplayed) {
   // Re-run from before the jump: the whole track is due north.
   EXPECT_NEAR(w.pdr.Estimate().xy_m.x(), 0.0, 1e-6);
   EXPECT_NEAR(w.pdr.Estimate().xy_m.y(), 24 * 0.7, 1e-6);
+}
+
+// The walker turns west as the phone moves (eq. (14) cannot tell the two
+// apart: it takes the whole jump for the phone's). The gait's walking
+// direction, west, disagrees with eq. (14)'s north by 90 deg: the offset
+// takes the gait's, and the walk from the change on goes west.
+TEST(ModeChangeResolverTest, ATurnDuringTheChangeTakesTheGaitsWalkingDirection) {
+  for (const bool check : {true, false}) {
+    SCOPED_TRACE(check ? "with the check" : "without");
+    ModeChangeOptions o;
+    if (!check) o.walking_check_rad = 0;
+    Walk w{o};
+    w.walking = [](int i) { return i >= 10 ? std::optional<double>(-kPi / 2) : 0.0; };
+    w.Run(/*steps=*/24, /*change_at=*/10, /*jump_rad=*/1.0, CarryingMode::kPocket,
+          CarryingMode::kHandheld, /*reseed_at=*/-1, /*turn_rad=*/-kPi / 2);
+    ASSERT_TRUE(w.outcome.offset);
+    EXPECT_EQ(w.outcome.walking, check);
+    if (check) {
+      EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+      // North up to the change; after it the settle steps are taken straight
+      // on (north), the rest west.
+      EXPECT_LT(w.pdr.Estimate().xy_m.x(), -8 * 0.7);
+    } else {
+      EXPECT_NEAR(w.resolver.offset_rad(), -1.0 + kPi / 2, 1e-6);  // the turn went into it
+      EXPECT_NEAR(w.pdr.Estimate().xy_m.x(), 0.0, 1e-6);
+    }
+  }
+}
+
+// Within the gait's direction's error (30 deg off here) eq. (14) stands.
+TEST(ModeChangeResolverTest, AGaitDirectionNearEq14LeavesItsOffset) {
+  Walk w{ModeChangeOptions()};
+  w.walking = [](int) { return 0.5; };
+  w.Run(/*steps=*/24, /*change_at=*/10, /*jump_rad=*/1.0);
+  ASSERT_TRUE(w.outcome.offset);
+  EXPECT_FALSE(w.outcome.walking);
+  EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+}
+
+// Without the gait's direction yet the resolution waits up to
+// walking_wait_steps for it, then takes eq. (14) alone.
+TEST(ModeChangeResolverTest, TheResolutionWaitsABoundedTimeForTheGaitsDirection) {
+  Walk with{ModeChangeOptions()};
+  with.Run(/*steps=*/30, /*change_at=*/10, /*jump_rad=*/1.0);
+  Walk late{ModeChangeOptions()};
+  late.walking = [](int i) { return i >= 18 ? std::optional<double>(0.0) : std::nullopt; };
+  late.Run(/*steps=*/30, /*change_at=*/10, /*jump_rad=*/1.0);
+  Walk never{ModeChangeOptions()};
+  never.walking = [](int) { return std::nullopt; };
+  never.Run(/*steps=*/30, /*change_at=*/10, /*jump_rad=*/1.0);
+  ASSERT_GE(with.resolved_at, 0);
+  EXPECT_EQ(late.resolved_at, 18);
+  EXPECT_EQ(never.resolved_at, with.resolved_at + ModeChangeOptions().walking_wait_steps);
+  for (const Walk* w : {&with, &late, &never}) {
+    EXPECT_NEAR(w->resolver.offset_rad(), -1.0, 1e-6);
+    EXPECT_NEAR(w->pdr.Estimate().xy_m.x(), 0.0, 1e-6);  // replayed: due north throughout
+  }
 }
 
 // A re-seed (a pose, a level change) between the jump and the confirmation:
@@ -108,7 +174,7 @@ TEST(ModeChangeResolverTest, AReplayKeepsTheStairCapsOfTheStepsItReruns) {
     resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
     pdr.OnStep(in);
     resolver.Record({t, base, in.heading_rad, 0.3, 2, 1, false, cap});
-    replayed |= resolver.Resolve(&pdr, nullptr).replayed;
+    replayed |= resolver.Resolve(&pdr, nullptr, /*walking_rad=*/0.0).replayed;  // north
   }
   ASSERT_TRUE(replayed);
   // 24 steps, and the re-run ones on top: every capped step was capped.

@@ -154,6 +154,15 @@ std::string LastFixTail() {
   return w.bytes();
 }
 
+// Since 2026-12-24: the gait's walking direction (eq. (14)'s check), as a
+// pipeline that has seen no sample has it.
+std::string WalkingTail() {
+  StateWriter w;
+  WalkingDirectionEstimator().SaveState(&w);
+  w(std::deque<Eigen::Vector3f>(), std::optional<double>(), int64_t{0});
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -200,7 +209,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
   // the gyro pairs and the radio-floor vote (2026-12-19), the stair caps, the
   // steps' tilts, the settled calibration cadence and the soft iron
-  // (2026-12-20).
+  // (2026-12-20), ..., the gait's walking direction (2026-12-24).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -213,7 +222,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string gyro = GyroTail(0);
   const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0) +
                                   CadenceTail() + SoftIronTail() + StepHeightTail() +
-                                  BleWindowTail() + LastFixTail();
+                                  BleWindowTail() + LastFixTail() + WalkingTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -221,12 +230,13 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  const size_t ble = BleWindowTail().size() + LastFixTail().size();
+  const size_t ble = BleWindowTail().size() + LastFixTail().size() + WalkingTail().size();
   const size_t soft = SoftIronTail().size() + StepHeightTail().size() + ble;
-  for (size_t cut : {LastFixTail().size(), soft, soft + CadenceTail().size(),
-                     soft + CadenceTail().size() + StepTiltsTail(0).size(), r, r + gyro.size(),
-                     r + gyro.size() + baro.size(),
-                     r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
+  for (size_t cut :
+       {WalkingTail().size(), LastFixTail().size() + WalkingTail().size(), soft,
+        soft + CadenceTail().size(), soft + CadenceTail().size() + StepTiltsTail(0).size(), r,
+        r + gyro.size(), r + gyro.size() + baro.size(),
+        r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -409,6 +419,10 @@ TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
   in.feed.use_fixes = false;
   eval::FilterConfig with = configs->front(), without = configs->front();
   without.options.mode_change.memory_s = 0;
+  // The memory alone: the walking-direction check also catches this blip's
+  // offset (docs/positioning.md).
+  with.options.mode_change.walking_check_rad = 0;
+  without.options.mode_change.walking_check_rad = 0;
   auto a = eval::suite::RunSeeds(in, *map_, modes_, with, walk.user, kFilterSeeds);
   auto b = eval::suite::RunSeeds(in, *map_, modes_, without, walk.user, kFilterSeeds);
   ASSERT_TRUE(a.ok() && b.ok());
@@ -425,6 +439,43 @@ TEST_F(PipelineTest, ReturningToAModeLeftMomentsAgoRestoresItsOffset) {
   }
   EXPECT_LT(P67(errors_a), 3.0);
   EXPECT_LT(P67(errors_a), P67(errors_b));
+}
+
+// The demo's walk (`headway sim --seed 2`: four modes in equal quarters,
+// beacons all along): the walker turns a corner as the phone goes from the
+// hand to the ear at 150 s. Eq. (14) alone takes the turn for the phone's
+// rotation, and the calling quarter's heading is ~86 deg off; the gait's
+// walking direction catches it.
+TEST_F(PipelineTest, ATurnAtACarryingModeChangeIsNotTakenForThePhonesRotation) {
+  eval::SimWalkOptions wo;
+  wo.seed = 2;
+  wo.duration_s = 600;
+  wo.beacons_until_s = -1;
+  wo.straight_changes = false;
+  absl::StatusOr<eval::SimWalk> walk = eval::SimulatePositioningWalk(wo);
+  ASSERT_TRUE(walk.ok()) << walk.status();
+  auto configs = eval::StandardFilters({"mpf"});
+  ASSERT_TRUE(configs.ok());
+  eval::PositioningInput in;
+  in.events = &walk->events;
+  in.truth = &walk->truth;
+  in.feed.use_fixes = false;
+  eval::FilterConfig with = configs->front(), without = configs->front();
+  without.options.mode_change.walking_check_rad = 0;
+  auto a = eval::suite::RunSeeds(in, *map_, modes_, with, walk->user, kFilterSeeds);
+  auto b = eval::suite::RunSeeds(in, *map_, modes_, without, walk->user, kFilterSeeds);
+  ASSERT_TRUE(a.ok() && b.ok());
+  std::vector<double> errors_a, errors_b;
+  for (int k = 0; k < kFilterSeeds; ++k) {
+    errors_a.insert(errors_a.end(), (*a)[k].errors_m.begin(), (*a)[k].errors_m.end());
+    errors_b.insert(errors_b.end(), (*b)[k].errors_m.begin(), (*b)[k].errors_m.end());
+    std::printf("filter seed %d: MPF p67 %.2f m with the walking check, %.2f m without\n", k + 1,
+                P67((*a)[k].errors_m), P67((*b)[k].errors_m));
+    EXPECT_GE((*a)[k].stats.mode_offsets_walking, 1);
+    EXPECT_EQ((*b)[k].stats.mode_offsets_walking, 0);
+  }
+  EXPECT_LT(P67(errors_a), 2.0);
+  EXPECT_LT(P67(errors_a), P67(errors_b) / 2);
 }
 
 TEST_F(PipelineTest, UserStateComesBackWithTheLearntParameters) {
@@ -681,7 +732,7 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
     EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail() +
                                                    SoftIronTail() + StepHeightTail() +
-                                                   BleWindowTail() + LastFixTail());
+                                                   BleWindowTail() + LastFixTail() + WalkingTail());
   }
 }
 
