@@ -58,8 +58,10 @@ void Print(const char* title, const std::map<std::string, double>& m, double mea
 // each value's score on both sets (the held-out one is printed, never
 // chosen on), and the tuning winner.
 int TunePositioningCap(const std::vector<eval::StepWalk>& tune,
-                       const std::vector<eval::StepWalk>& held) {
+                       const std::vector<eval::StepWalk>& held, const std::string& json_path) {
   double best_score = -1, best_cap = 0;
+  auto cap_json = [](double cap) { return std::isfinite(cap) ? absl::StrCat(cap) : "null"; };
+  std::string rows;
   std::printf("positioning detector, cadence cap: tuning set / held-out set\n");
   for (double cap :
        {std::numeric_limits<double>::infinity(), 1.0, 0.9, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5}) {
@@ -69,6 +71,8 @@ int TunePositioningCap(const std::vector<eval::StepWalk>& tune,
     const double held_score = eval::MeanPlacementAccuracy(held, eval::CountSteps(held, s));
     std::printf("  cap %-5s %.4f / %.4f\n", std::isfinite(cap) ? absl::StrCat(cap).c_str() : "none",
                 score, held_score);
+    absl::StrAppend(&rows, rows.empty() ? "" : ", ", "{\"cadence_max_interval_s\": ", cap_json(cap),
+                    ", \"tuning_score\": ", score, ", \"heldout_score\": ", held_score, "}");
     if (score > best_score) {
       best_score = score;
       best_cap = cap;
@@ -77,6 +81,17 @@ int TunePositioningCap(const std::vector<eval::StepWalk>& tune,
   std::printf("best on the tuning set: cap %s (shipped: %s)\n",
               std::isfinite(best_cap) ? absl::StrCat(best_cap).c_str() : "none",
               absl::StrCat(StepSettingsForPositioning().cadence_max_interval_s).c_str());
+  if (!json_path.empty()) {
+    std::ofstream out(json_path);
+    out << "{\"detector\": \"positioning\", \"caps\": [" << rows
+        << "], \"best_cadence_max_interval_s\": " << cap_json(best_cap)
+        << ", \"shipped_cadence_max_interval_s\": "
+        << cap_json(StepSettingsForPositioning().cadence_max_interval_s) << "}\n";
+    if (!out) {
+      std::fprintf(stderr, "headway tune-steps: %s: cannot write\n", json_path.c_str());
+      return kExitFailure;
+    }
+  }
   return kExitOk;
 }
 
@@ -93,7 +108,8 @@ int RunTuneStepsCommand(int argc, char** argv) {
            "the shipped settings on --eval-dir, which the search never sees. Both folders\n"
            "in either Oxford layout (oxford-steps/, or a stats.csv with one folder per walk\n"
            "as oxford-steps-optimisation/). --positioning searches the positioning\n"
-           "pipeline's detector instead, whose only free setting is its cadence cap.",
+           "pipeline's detector instead, whose only free setting is its cadence cap\n"
+           "(--lowpass-hz does not apply: its low-pass belongs to the step-length model).",
            {"data-dir", "eval-dir"}},
           argc, argv, 2))
     return *code;
@@ -127,7 +143,8 @@ int RunTuneStepsCommand(int argc, char** argv) {
   if (!held.ok()) return fail(held.status());
   std::printf("tuning on %zu walks, judging on %zu (%zu walks without data skipped)\n",
               tune->size(), held->size(), skipped.size());
-  if (absl::GetFlag(FLAGS_tune_steps_positioning)) return TunePositioningCap(*tune, *held);
+  if (absl::GetFlag(FLAGS_tune_steps_positioning))
+    return TunePositioningCap(*tune, *held, json_path);
 
   StepDetectorSettings best;
   double best_score = -1;

@@ -304,9 +304,11 @@ void SosFilter::LoadState(StateReader* r) {
   for (uint64_t i = 0; i < n; ++i) {
     Sos& c = sos[i];
     (*r)(c.b0, c.b1, c.b2, c.a1, c.a2, s1[i], s2[i]);
+    // Finite, and a stable section (poles inside the unit circle: the
+    // stability triangle of 1 + a1 z^-1 + a2 z^-2).
     r->Require(std::isfinite(c.b0) && std::isfinite(c.b1) && std::isfinite(c.b2) &&
-               std::isfinite(c.a1) && std::isfinite(c.a2) && std::isfinite(s1[i]) &&
-               std::isfinite(s2[i]));
+               std::isfinite(s1[i]) && std::isfinite(s2[i]) && std::abs(c.a2) < 1 &&
+               std::abs(c.a1) < 1 + c.a2);
   }
   if (r->failed()) return;
   sos_ = std::move(sos);

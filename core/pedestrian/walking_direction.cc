@@ -119,13 +119,23 @@ void WalkingDirectionEstimator::Serialize(Self& self, Archive& a) {
     if (a.failed()) return;
     self.delay_.assign(delay, {int64_t{0}, Eigen::Vector2d::Zero()});
   }
-  for (auto& [t_ns, h] : self.delay_) a(t_ns, h);
+  int64_t previous_ns = INT64_MIN;
+  for (auto& [t_ns, h] : self.delay_) {
+    a(t_ns, h);
+    if constexpr (Archive::kLoading) {
+      // In time order and not after the last sample (or the line never drains).
+      a.Require(t_ns >= previous_ns && t_ns <= self.last_t_ns_ && h.allFinite());
+      if (a.failed()) return;
+      previous_ns = t_ns;
+    }
+  }
   a(self.last_r_, self.current_, self.steps_, self.sum_, self.weight_);
   a.template As<int32_t>(self.averaged_);
   if constexpr (Archive::kLoading) {
     a.Require(self.rate_intervals_ >= 0 && self.rate_intervals_ <= kRateIntervals &&
-              self.steps_.size() <= 8 && self.averaged_ >= 0 && self.sum_.allFinite() &&
-              std::isfinite(self.weight_));
+              AllWithin(self.intervals_s_.data(), self.intervals_s_.size(), 0.0, 3600.0) &&
+              self.last_r_.allFinite() && self.steps_.size() <= 8 && self.averaged_ >= 0 &&
+              self.sum_.allFinite() && std::isfinite(self.weight_));
   }
 }
 

@@ -14,8 +14,8 @@
 // step's axis is taken into the device frame and averaged there (weighted
 // by how elongated the step's acceleration was), and the walking heading
 // at a step is that averaged direction taken back into ENU with the
-// attitude of the moment (no lag through turns). A mode change starts the
-// average afresh.
+// attitude of the moment (no lag through turns). Reset() starts the
+// average afresh (the pipeline does when the phone's tilt moves).
 //
 // Memory and cost are constant per sample: per-step sums, no sample window.
 // Headings: radians clockwise from the ENU frame's north.
@@ -23,6 +23,7 @@
 #define HEADWAY_CORE_PEDESTRIAN_WALKING_DIRECTION_H_
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <deque>
 #include <optional>
@@ -84,6 +85,10 @@ class WalkingDirectionEstimator {
     static void Serialize(Self& s, Archive& a) {
       a(s.ee, s.nn, s.en, s.hv, s.r);
       a.template As<int32_t>(s.n);
+      if constexpr (Archive::kLoading) {
+        a.Require(std::isfinite(s.ee + s.nn + s.en) && s.hv.allFinite() && s.r.allFinite() &&
+                  s.n >= 0 && s.n <= 1'000'000);  // samples in one step
+      }
     }
   };
   template <typename Self, typename Archive>

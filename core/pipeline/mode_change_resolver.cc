@@ -19,10 +19,13 @@ bool ModeChangeOptions::IsValid(std::string* error) const {
     *error = "after_steps must be in [1, 8]";
   } else if (!(memory_s >= 0)) {
     *error = "memory_s must be >= 0";
-  } else if (!(walking_check_rad >= 0 && walking_check_rad <= kPi)) {
-    *error = "walking_check_rad must be in [0, pi]";
-  } else if (!(walking_wait_steps >= 0 && walking_wait_steps <= 8)) {
-    *error = "walking_wait_steps must be in [0, 8]";
+  } else if (!(walking_check_rad >= 0 && walking_check_max_rad >= walking_check_rad &&
+               walking_check_max_rad <= kPi)) {
+    *error = "need 0 <= walking_check_rad <= walking_check_max_rad <= pi";
+  } else if (!(walking_wait_steps >= 0 && after_steps + walking_wait_steps <= 12)) {
+    // The jump must stay in the history until the change resolves:
+    // kStepsBefore before it, the settle and after_steps, then the wait.
+    *error = "walking_wait_steps must be >= 0 and after_steps + walking_wait_steps <= 12";
   } else {
     return true;
   }
@@ -30,6 +33,9 @@ bool ModeChangeOptions::IsValid(std::string* error) const {
 }
 
 void ModeChangeResolver::OnModeChange(CarryingMode from, CarryingMode to, int64_t t_ns) {
+  // A change still pending (waiting for its steps or for the gait's
+  // direction) gives way to this one: the offset resolved next spans both
+  // (a blip, hand -> ear -> hand within seconds, then applies none).
   pending_ = true;
   offset_left_rad_[static_cast<int>(from)] = offset_rad_;
   left_ns_[static_cast<int>(from)] = t_ns;
@@ -110,7 +116,7 @@ void ModeChangeResolver::Record(const StepRecord& step) {
 
 ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* filter,
                                                         const filter::Mpf* labelled,
-                                                        std::optional<double> walking_rad) {
+                                                        const GaitDirection& walking) {
   Outcome out;
   if (!pending_) return out;
   // Wait for two steps after the confirmation: they give theta_after.
@@ -214,14 +220,18 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // Eq. (14)'s own offset against the gait's walking direction: a turn
   // during the change shows as a disagreement far beyond that direction's
   // error. (Offsets restored, or with motion labels, are not checked.)
-  if (o_.walking_check_rad > 0 && !labels && !out.remembered && !reference) {
-    if (!walking_rad && n - (after_start + o_.after_steps) < o_.walking_wait_steps) {
+  // Only a direction started afresh as the phone moved speaks for the new
+  // carry (one learnt across the change mixes the old one's in).
+  const bool fresh = walking.since_ns >= history_[std::max(0, jump - 2)].t_ns;
+  if (o_.walking_check_rad > 0 && !labels && !out.remembered && !reference && fresh) {
+    if (!walking.heading_rad && n - (after_start + o_.after_steps) < o_.walking_wait_steps) {
       pending_ = true;  // the gait's direction needs a few more steps
       return out;
     }
-    if (walking_rad) {
-      const double disagreement = WrapPi(*walking_rad - (history_[n - 1].applied_rad - *d));
-      if (std::abs(disagreement) > o_.walking_check_rad) {
+    if (walking.heading_rad) {
+      const double disagreement = WrapPi(*walking.heading_rad - (history_[n - 1].applied_rad - *d));
+      if (std::abs(disagreement) > o_.walking_check_rad &&
+          std::abs(disagreement) <= o_.walking_check_max_rad) {
         d = WrapPi(*d - disagreement);
         out.walking = true;
       }

@@ -60,9 +60,13 @@ struct ModeChangeOptions {
   // gait's. Far above that direction's error (17-38 deg RMSE on the
   // held-out Inria walker), so only a turn trips it; 0: no check, rad.
   double walking_check_rad = 60 * kPi / 180;
-  // Steps after eq. (14)'s own that the resolution waits for the gait's
-  // direction when it is not known yet (it needs a few steps after the
-  // phone settled).
+  // ... up to this disagreement: near 180 deg is what a gait direction of
+  // the wrong sign looks like (it converges reversed on some short ILC
+  // traces), rather than a U-turn made while moving the phone, rad.
+  double walking_check_max_rad = 120 * kPi / 180;
+  // Steps (the filter's) after eq. (14)'s own that the resolution waits for
+  // the gait's direction when it was started afresh at the change but is
+  // not known yet (it needs a few steps after the phone settled).
   int walking_wait_steps = 8;
 
   bool IsValid(std::string* error) const;
@@ -89,6 +93,15 @@ struct StepRecord {
   static void Serialize(Self& r, Archive& a) {
     a(r.t_ns, r.base_rad, r.applied_rad, r.length_m, r.frequency_hz, r.accel_variance, r.turning);
   }
+};
+
+// The walking direction the gait gives (WalkingDirectionEstimator): the
+// heading at the latest step (map frame; nullopt: not known yet), learnt
+// from the steps since since_ns (when it was last started afresh; the
+// default, never, makes it speak for no change).
+struct GaitDirection {
+  std::optional<double> heading_rad;
+  int64_t since_ns = std::numeric_limits<int64_t>::min();
 };
 
 class ModeChangeResolver {
@@ -134,10 +147,8 @@ class ModeChangeResolver {
   // After each step the filter took: resolves a pending change once the
   // steps after it have arrived. `labelled` is the MPF when it carries
   // motion labels (the offset then goes into the changed set's biases).
-  // `walking_rad`: the walking heading learnt from the gait since the phone
-  // last moved (map frame), if known at this step.
   Outcome Resolve(filter::PositionFilter* filter, const filter::Mpf* labelled,
-                  std::optional<double> walking_rad = std::nullopt);
+                  const GaitDirection& walking = {});
 
   // Filter states held to re-run from (each is a serialized filter).
   size_t checkpoints() const { return checkpoints_.size(); }

@@ -132,7 +132,8 @@ Pipeline::Pipeline(const filter::MapContext* map, const CarryingModeClassifier* 
       heading_(options.heading),
       mode_change_(options.mode_change, modes != nullptr),
       walking_on_(modes != nullptr && options.mode_change.compensation &&
-                  options.mode_change.walking_check_rad > 0),
+                  options.mode_change.walking_check_rad > 0 &&
+                  !(options.filter == FilterKind::kMpf && options.mpf.motion_labels)),
       barometer_(options.barometer),
       ble_window_(options.ble_window_s) {
   barometer_.Reset(map_->floor);
@@ -485,7 +486,7 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
   const CarryingMode mode = mode_detector_.mode();
   const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
   const StepHeading::Step h = heading_.OnStep(cycle, map_->map_from_magnetic_rad);
-  if (walking_on_) UpdateWalkingDirection();
+  if (walking_on_) UpdateWalkingDirection(step.t_ns);
   if (cycle && step.frequency_hz > 0 && step.frequency_hz < options_.stride_max_hz) {
     // One detection per stride: two steps, each at twice the cadence.
     DetectedStep half = step;
@@ -500,19 +501,21 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
   FilterStep(step, h, out);
 }
 
-void Pipeline::UpdateWalkingDirection() {
+void Pipeline::UpdateWalkingDirection(int64_t t_ns) {
   // The phone moved to another place (its up vector turned by more than the
   // resolver's jump over two detections): what was learnt is the old one's.
   const Eigen::Vector3f up =
       (ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ()).normalized().cast<float>();
   walking_up_.push_back(up);
   if (walking_up_.size() > 3) walking_up_.pop_front();
-  if (walking_up_.size() == 3 && std::acos(std::clamp(walking_up_.back().dot(walking_up_.front()),
-                                                      -1.0f, 1.0f)) > options_.mode_change.jump_rad)
+  const float turned = std::acos(std::clamp(walking_up_.front().dot(up), -1.0f, 1.0f));
+  if (walking_up_.size() == 3 && turned > options_.mode_change.jump_rad) {
     walking_.Reset();
-  walking_rad_.reset();
+    walking_now_.since_ns = t_ns;
+  }
+  walking_now_.heading_rad.reset();
   if (std::optional<double> w = walking_.OnStep())
-    walking_rad_ = WrapPi(*w + map_->map_from_magnetic_rad);
+    walking_now_.heading_rad = WrapPi(*w + map_->map_from_magnetic_rad);
 }
 
 void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
@@ -564,7 +567,7 @@ void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
                        cap, up, sh.own_rad});
   const bool labels = mpf_ && options_.mpf.motion_labels;
   const ModeChangeResolver::Outcome mc =
-      mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr, walking_rad_);
+      mode_change_.Resolve(filter_.get(), labels ? mpf_ : nullptr, walking_now_);
   stats_.mode_offsets += mc.offset;
   stats_.mode_offsets_remembered += mc.remembered;
   stats_.mode_offsets_walking += mc.walking;
@@ -688,10 +691,12 @@ void Pipeline::Serialize(Self& p, Archive& a) {
               f.accuracy_m >= 0);
     if (a.failed() || a.at_end()) return;  // written before the gait's walking direction
   }
-  a(p.walking_, p.walking_up_, p.walking_rad_, st.mode_offsets_walking);
+  a(p.walking_, p.walking_up_, p.walking_now_.heading_rad, p.walking_now_.since_ns,
+    st.mode_offsets_walking);
   if constexpr (Archive::kLoading) {
-    a.Require(p.walking_up_.size() <= 3 && (!p.walking_rad_ || std::isfinite(*p.walking_rad_)));
-    for (const Eigen::Vector3f& u : p.walking_up_) a.Require(u.allFinite());
+    const std::optional<double>& h = p.walking_now_.heading_rad;
+    a.Require(p.walking_up_.size() <= 3 && (!h || std::abs(*h) <= 10));
+    for (const Eigen::Vector3f& u : p.walking_up_) a.Require(u.allFinite() && u.norm() <= 1.01f);
   }
 }
 

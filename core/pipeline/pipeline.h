@@ -302,12 +302,12 @@ class Pipeline {
   ModeChangeResolver mode_change_;
   // The walking direction learnt from the gait since the phone last moved,
   // for eq. (14)'s check (ModeChangeOptions::walking_check_rad); fed only
-  // when that check can run.
-  void UpdateWalkingDirection();
+  // when that check can run (not with the MPF's motion labels).
+  void UpdateWalkingDirection(int64_t t_ns);  // at the detection at t_ns
   bool walking_on_ = false;
   WalkingDirectionEstimator walking_;
   std::deque<Eigen::Vector3f> walking_up_;  // device-frame up at the last three detections
-  std::optional<double> walking_rad_;       // at the last detection, map frame
+  GaitDirection walking_now_;               // at the last detection
   BarometricFloorTracker barometer_;
   // Consecutive radio-map fixes on radio_floor_ (another floor), count.
   int radio_floor_ = 0, radio_floor_count_ = 0;

@@ -412,7 +412,10 @@ fi
 # tuning set chooses.
 if [ -d "$data/oxford-steps-optimisation" ] && [ -d "$data/oxford-steps" ]; then
   "$headway" tune-steps --positioning --data-dir "$data/oxford-steps-optimisation" \
-    --eval-dir "$data/oxford-steps" >"$tmp/out" 2>&1 || { cat "$tmp/out"; fail "tune-steps --positioning runs"; }
+    --eval-dir "$data/oxford-steps" --json "$tmp/caps.json" >"$tmp/out" 2>&1 ||
+    { cat "$tmp/out"; fail "tune-steps --positioning runs"; }
+  /usr/bin/python3 -c 'import json, sys; j = json.load(open(sys.argv[1])); assert len(j["caps"]) == 10 and j["caps"][0]["cadence_max_interval_s"] is None, j' "$tmp/caps.json" ||
+    fail "tune-steps --positioning writes every cap to --json"
   grep -q "^  cap none " "$tmp/out" && grep -q "^  cap 0.5 " "$tmp/out" ||
     { cat "$tmp/out"; fail "tune-steps --positioning scores every cap"; }
   best=$(sed -n 's/^best on the tuning set: cap \([^ ]*\) (shipped: \([^)]*\))$/\1 \2/p' "$tmp/out")

@@ -60,11 +60,6 @@ TEST(StepDetectorTest, NoStepsWhileStandingStill) {
   }
 }
 
-// Held out: the defaults were tuned on oxford-steps-optimisation/ only. The
-// issue's targets on these traces: >= 99 % in hand and both pockets, and
-// never below the Oxford app. Measured 2026-12-14: hand 0.9969, front pocket
-// 0.9969, back pocket 0.9650 (the target missed there, docs/heading.md; not
-// asserted), armband 0.9940, bag 0.9827, neck pouch 0.9971.
 // Steps at 1.8 Hz, all equally strong but for steps [8, 16), where every
 // other one is too weak to detect; returns the steps detected from 30 on
 // (of 60 there).
@@ -106,6 +101,11 @@ TEST(StepDetectorTest, MissedStepsDoNotLockTheCadenceRuleAtHalfTheRate) {
   EXPECT_LE(uncapped, 32);
 }
 
+// Held out: the defaults were tuned on oxford-steps-optimisation/ only. The
+// issue's targets on these traces: >= 99 % in hand and both pockets, and
+// never below the Oxford app. Measured 2026-12-14: hand 0.9969, front pocket
+// 0.9969, back pocket 0.9650 (the target missed there, docs/heading.md; not
+// asserted), armband 0.9940, bag 0.9827, neck pouch 0.9971.
 TEST(StepDetectorTest, OxfordValidationTracesHeldOut) {
   HEADWAY_REQUIRE_DATA("oxford-steps", root);
   int files = 0;

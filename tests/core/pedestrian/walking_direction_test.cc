@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <optional>
 
 #include "core/geometry.h"
 #include "core/pedestrian/madgwick_ahrs.h"
@@ -83,6 +84,53 @@ TEST(WalkingDirectionTest, RelearnsAfterACarryingModeChange) {
               r.steps);
   EXPECT_GT(r.steps, 50);
   EXPECT_LT(r.rmse_deg, 20.0);
+}
+
+// Snapshots: an estimator restored halfway answers as the one that ran on;
+// a cut state is refused.
+TEST(WalkingDirectionTest, StateRoundTripsMidWalk) {
+  sim::SimOptions o;
+  o.seed = 3;
+  o.duration_s = 80;
+  o.modes = {{0, CarryingMode::kSwinging}};
+  ImuMerger merger(std::make_unique<sim::SimulatorSource>(o));
+  MadgwickAhrs ahrs;
+  StepDetector steps(StepSettingsForPositioning());
+  WalkingDirectionEstimator a;
+  std::optional<WalkingDirectionEstimator> b;
+  int compared = 0;
+  SensorEvent e;
+  while (*merger.Next(&e)) {
+    const auto* s = std::get_if<ImuSample>(&e);
+    if (!s) continue;
+    ahrs.Update(*s);
+    a.AddSample(*s, ahrs.attitude());
+    if (b) b->AddSample(*s, ahrs.attitude());
+    if (!b && NsToS(s->t_ns) >= 40) {
+      StateWriter w;
+      a.SaveState(&w);
+      b.emplace();
+      StateReader r(w.bytes());
+      b->LoadState(&r);
+      ASSERT_FALSE(r.failed());
+      ASSERT_TRUE(r.at_end());
+      WalkingDirectionEstimator cut;
+      StateReader short_read(w.bytes().substr(0, w.bytes().size() - 8));
+      cut.LoadState(&short_read);
+      EXPECT_TRUE(short_read.failed());
+    }
+    if (steps.Update(*s)) {
+      const std::optional<double> ha = a.OnStep();
+      if (!b) continue;
+      const std::optional<double> hb = b->OnStep();
+      ASSERT_EQ(ha.has_value(), hb.has_value());
+      if (ha) {
+        ASSERT_EQ(*ha, *hb);
+        ++compared;
+      }
+    }
+  }
+  EXPECT_GT(compared, 50);
 }
 
 TEST(WalkingDirectionTest, NoAnswerBeforeItHasSeenSteps) {

@@ -28,6 +28,7 @@ struct Walk {
   ModeChangeResolver::Outcome outcome;
   int resolved_at = -1;  // the step that resolved the change
   std::function<std::optional<double>(int)> walking = [](int) { return 0.0; };
+  bool fresh = true;  // false: the gait's direction was learnt across the change
   explicit Walk(const ModeChangeOptions& o) : resolver(o, /*recognising=*/true) {
     pdr.Initialize({Eigen::Vector2d::Zero(), 1.0});
   }
@@ -51,7 +52,12 @@ struct Walk {
       resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
       pdr.OnStep(in);
       resolver.Record({t, base, applied, 0.7, 2, 1, false});
-      const ModeChangeResolver::Outcome o = resolver.Resolve(&pdr, nullptr, walking(i));
+      // The gait's direction starts afresh as the phone moves (unless a test
+      // says it was learnt across the change).
+      GaitDirection gait;
+      gait.heading_rad = walking(i);
+      gait.since_ns = i >= change_at && fresh ? (change_at + 1) * kStepNs : 0;
+      const ModeChangeResolver::Outcome o = resolver.Resolve(&pdr, nullptr, gait);
       if (o.offset && resolved_at < 0) resolved_at = i;
       outcome.offset |= o.offset;
       outcome.remembered |= o.remembered;
@@ -100,14 +106,26 @@ TEST(ModeChangeResolverTest, ATurnDuringTheChangeTakesTheGaitsWalkingDirection) 
   }
 }
 
-// Within the gait's direction's error (30 deg off here) eq. (14) stands.
-TEST(ModeChangeResolverTest, AGaitDirectionNearEq14LeavesItsOffset) {
-  Walk w{ModeChangeOptions()};
-  w.walking = [](int) { return 0.5; };
-  w.Run(/*steps=*/24, /*change_at=*/10, /*jump_rad=*/1.0);
-  ASSERT_TRUE(w.outcome.offset);
-  EXPECT_FALSE(w.outcome.walking);
-  EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+// Eq. (14) stands when the gait's direction is within its own error of it
+// (30 deg off), opposite to it (what a gait sign gone wrong looks like), or
+// learnt across the change (it mixes the old carry's in).
+TEST(ModeChangeResolverTest, AGaitDirectionNearOppositeOrStaleLeavesEq14sOffset) {
+  struct Case {
+    const char* what;
+    double heading_rad;
+    bool fresh;
+  };
+  for (const Case& c :
+       {Case{"near", 0.5, true}, Case{"opposite", kPi, true}, Case{"stale", -kPi / 2, false}}) {
+    SCOPED_TRACE(c.what);
+    Walk w{ModeChangeOptions()};
+    w.walking = [&c](int) { return c.heading_rad; };
+    w.fresh = c.fresh;
+    w.Run(/*steps=*/24, /*change_at=*/10, /*jump_rad=*/1.0);
+    ASSERT_TRUE(w.outcome.offset);
+    EXPECT_FALSE(w.outcome.walking);
+    EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+  }
 }
 
 // Without the gait's direction yet the resolution waits up to
@@ -174,7 +192,7 @@ TEST(ModeChangeResolverTest, AReplayKeepsTheStairCapsOfTheStepsItReruns) {
     resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), pdr);
     pdr.OnStep(in);
     resolver.Record({t, base, in.heading_rad, 0.3, 2, 1, false, cap});
-    replayed |= resolver.Resolve(&pdr, nullptr, /*walking_rad=*/0.0).replayed;  // north
+    replayed |= resolver.Resolve(&pdr, nullptr).replayed;
   }
   ASSERT_TRUE(replayed);
   // 24 steps, and the re-run ones on top: every capped step was capped.

@@ -159,7 +159,8 @@ std::string LastFixTail() {
 std::string WalkingTail() {
   StateWriter w;
   WalkingDirectionEstimator().SaveState(&w);
-  w(std::deque<Eigen::Vector3f>(), std::optional<double>(), int64_t{0});
+  w(std::deque<Eigen::Vector3f>(), std::optional<double>(), std::numeric_limits<int64_t>::min(),
+    int64_t{0});
   return w.bytes();
 }
 
