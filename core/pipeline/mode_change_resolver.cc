@@ -205,10 +205,30 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // offsets live in the particles' biases, not in offset_rad_.)
   const int to = static_cast<int>(to_);
   const bool labels = labelled != nullptr;
+  const double eq14 = *d;
   if (!labels && !std::isnan(offset_left_rad_[to]) &&
       NsToS(change_t_ns_ - left_ns_[to]) < o_.memory_s) {
     d = WrapPi(offset_rad_ - offset_left_rad_[to]);
     out.remembered = true;
+  }
+  // Only a direction started afresh as the phone moved speaks for the new
+  // carry (one learnt across the change mixes the old one's in).
+  const bool fresh = walking.since_ns >= history_[std::max(0, jump - 2)].t_ns;
+  const bool checking = o_.walking_check_rad > 0 && !labels && fresh;
+  // An offset's walking heading at the latest step against the gait's.
+  auto disagreement = [&](double offset) {
+    return WrapPi(*walking.heading_rad - (history_[n - 1].applied_rad - offset));
+  };
+  // The memory can hold a wrong offset too (a blip's, resolved in a turn):
+  // when the gait's direction is far from it and nearer to eq. (14)'s, eq.
+  // (14) is taken (and checked below). Either way it is one of the two IMU
+  // answers, so a gait direction of the wrong sign cannot turn it round.
+  if (checking && out.remembered && walking.heading_rad) {
+    const double remembered = std::abs(disagreement(*d));
+    if (remembered > o_.walking_check_rad && std::abs(disagreement(eq14)) < remembered) {
+      d = eq14;
+      out.remembered = false;
+    }
   }
   const bool reference = !labels && o_.handheld_reference && to_ == CarryingMode::kHandheld;
   if (reference) {
@@ -220,19 +240,15 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   // Eq. (14)'s own offset against the gait's walking direction: a turn
   // during the change shows as a disagreement far beyond that direction's
   // error. (Offsets restored, or with motion labels, are not checked.)
-  // Only a direction started afresh as the phone moved speaks for the new
-  // carry (one learnt across the change mixes the old one's in).
-  const bool fresh = walking.since_ns >= history_[std::max(0, jump - 2)].t_ns;
-  if (o_.walking_check_rad > 0 && !labels && !out.remembered && !reference && fresh) {
+  if (checking && !out.remembered && !reference) {
     if (!walking.heading_rad && n - (after_start + o_.after_steps) < o_.walking_wait_steps) {
       pending_ = true;  // the gait's direction needs a few more steps
       return out;
     }
     if (walking.heading_rad) {
-      const double disagreement = WrapPi(*walking.heading_rad - (history_[n - 1].applied_rad - *d));
-      if (std::abs(disagreement) > o_.walking_check_rad &&
-          std::abs(disagreement) <= o_.walking_check_max_rad) {
-        d = WrapPi(*d - disagreement);
+      const double off = disagreement(*d);
+      if (std::abs(off) > o_.walking_check_rad && std::abs(off) <= o_.walking_check_max_rad) {
+        d = WrapPi(*d - off);
         out.walking = true;
       }
     }

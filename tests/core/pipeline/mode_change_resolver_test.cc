@@ -291,6 +291,61 @@ TEST(ModeChangeResolverTest, BackToAModeLeftMomentsAgoRestoresItsOffset) {
   EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-9);
 }
 
+// Ear -> pocket in a turn west that nothing checks (the gait's direction
+// was learnt across the change): the pocket's offset takes the turn. Back
+// at the ear, then into the pocket again walking straight on: the memory
+// would bring the turn back (north); the gait's fresh direction (west) is
+// far from it and near eq. (14)'s, which is taken.
+TEST(ModeChangeResolverTest, AMemoryTheGaitsDirectionContradictsGivesWayToEq14) {
+  Walk w{ModeChangeOptions()};
+  w.fresh = false;
+  w.Run(24, 10, 1.0, CarryingMode::kPocket, CarryingMode::kCalling, /*reseed_at=*/-1,
+        /*turn_rad=*/-kPi / 2);
+  ASSERT_NEAR(w.resolver.offset_rad(), -1.0 + kPi / 2, 1e-6);
+  // From step 24 on: steps with the phone's heading `base`, a change
+  // confirmed at `confirm_at`, the gait's direction (west) fresh from
+  // `fresh_from`.
+  auto walk = [&](int from, int to, int moved_at, double before, double after, int confirm_at,
+                  CarryingMode was, CarryingMode now, int fresh_from) {
+    ModeChangeResolver::Outcome seen;
+    for (int i = from; i < to; ++i) {
+      const int64_t t = (i + 1) * kStepNs;
+      if (i == confirm_at) w.resolver.OnModeChange(was, now, t);
+      const double base = i >= moved_at ? after : before;
+      const double applied = base + w.resolver.offset_rad();
+      filter::StepInput in;
+      in.t_ns = t;
+      in.frequency_hz = 2;
+      in.length_m = 0.7;
+      in.heading_rad = applied;
+      w.resolver.BeforeStep(t, base, Eigen::Vector3f::Zero(), w.pdr);
+      w.pdr.OnStep(in);
+      w.resolver.Record({t, base, applied, 0.7, 2, 1, false});
+      GaitDirection gait;
+      gait.heading_rad = -kPi / 2;
+      gait.since_ns = (fresh_from + 1) * kStepNs;
+      const ModeChangeResolver::Outcome o = w.resolver.Resolve(&w.pdr, nullptr, gait);
+      seen.offset |= o.offset;
+      seen.remembered |= o.remembered;
+      seen.walking |= o.walking;
+    }
+    return seen;
+  };
+  // Back to the ear (its offset, 0, remembered): the phone's heading is the
+  // walk's, west.
+  const ModeChangeResolver::Outcome ear = walk(24, 44, 26, 1.0 - kPi / 2, -kPi / 2, 29,
+                                               CarryingMode::kPocket, CarryingMode::kCalling, 26);
+  ASSERT_TRUE(ear.remembered);
+  ASSERT_NEAR(w.resolver.offset_rad(), 0.0, 1e-6);
+  // Into the pocket again, straight on west.
+  const ModeChangeResolver::Outcome pocket = walk(
+      44, 68, 46, -kPi / 2, 1.0 - kPi / 2, 49, CarryingMode::kCalling, CarryingMode::kPocket, 46);
+  EXPECT_TRUE(pocket.offset);
+  EXPECT_FALSE(pocket.remembered);
+  EXPECT_FALSE(pocket.walking);  // eq. (14)'s own offset, which agrees with the gait
+  EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+}
+
 TEST(ModeChangeResolverTest, AChangeToHandheldRestoresTheReferenceOffset) {
   // A swinging phone taken into the hand while its heading jumps by 1 rad:
   // eq. (14) would call the jump an offset; in the hand the phone points
