@@ -125,7 +125,7 @@ BENCHMARK(BM_OnlineMagCalibration)->Arg(0)->Arg(1)->ArgName("pairs");
 
 // The whole per-sample chain after merging: magnetometer calibration (the
 // stored one, then the online fit), carrying-mode recognition, AHRS, step
-// detection, heading.
+// detection, heading, and the gait's walking direction (eq. (14)'s check).
 void BM_HeadingChain(benchmark::State& state) {
   const auto& samples = Samples();
   calib::MagCalibration cal;
@@ -141,6 +141,8 @@ void BM_HeadingChain(benchmark::State& state) {
   MadgwickAhrs ahrs;
   StepDetector detector;
   HeadingEstimator heading(state.range(0) ? HeadingSettings::Paper() : HeadingSettings());
+  WalkingDirectionEstimator walking;
+  const bool with_walking = state.range(1) != 0;  // 0: the chain before 2026-12-24
   size_t i = 0;
   int64_t lap_ns = 0;  // the walk replays later each lap: time must move on
   const int64_t lap = samples.back().t_ns - samples.front().t_ns + 10'000'000;
@@ -151,7 +153,11 @@ void BM_HeadingChain(benchmark::State& state) {
     benchmark::DoNotOptimize(modes.Update(s));
     ahrs.Update(s);
     heading.AddSample(s, ahrs.attitude());
-    if (auto step = detector.Update(s)) benchmark::DoNotOptimize(heading.OnStep(*step));
+    if (with_walking) walking.AddSample(s, ahrs.attitude());
+    if (auto step = detector.Update(s)) {
+      benchmark::DoNotOptimize(heading.OnStep(*step));
+      if (with_walking) benchmark::DoNotOptimize(walking.OnStep());
+    }
     if (++i == samples.size()) {
       i = 0;
       lap_ns += lap;
@@ -159,7 +165,7 @@ void BM_HeadingChain(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(BM_HeadingChain)->Arg(0)->Arg(1)->ArgName("paper");
+BENCHMARK(BM_HeadingChain)->ArgsProduct({{0, 1}, {1, 0}})->ArgNames({"paper", "walking"});
 
 // Merging raw per-sensor events onto the accelerometer clock (ILC-like: one
 // event per sensor reading).
