@@ -72,7 +72,8 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     return false;
   }
   if (sim_mode_changes != "straight" && sim_mode_changes != "anywhere") {
-    *error = "sim_mode_changes must be 'straight' or 'anywhere'";
+    *error = "sim_mode_changes (--mode-changes) must be 'straight' or 'anywhere', not '" +
+             sim_mode_changes + "'";
     return false;
   }
   if (!(sim_duration_s > 0 && sim_duration_s <= 24 * 3600.0)) {

@@ -83,6 +83,12 @@ set +e
 set -e
 [ $rc -eq 1 ] && grep -q "none.yaml" "$tmp/err" || fail "missing map is reported"
 
+# The sim suite's mode changes are 'straight' or 'anywhere'.
+set +e
+"$headway" bench-accuracy --suite sim --seeds 1 --mode-changes sideways --json "$tmp/x.json" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 2 ] && grep -q "(--mode-changes) must be 'straight' or 'anywhere', not 'sideways'" "$tmp/err" ||
+  fail "bench-accuracy names a bad --mode-changes"
 # bench-accuracy on a short simulated suite writes JSON and plots.
 "$headway" bench-accuracy --suite sim --seeds 1 --duration 30 --json "$tmp/sim.json" --plots "$tmp/plots" >/dev/null
 grep -q '"suite": "sim"' "$tmp/sim.json" || fail "suite key in JSON"
