@@ -57,8 +57,10 @@ struct ModeChangeOptions {
   // pipeline also learns the walking direction from the gait since the
   // phone last moved (WalkingDirectionEstimator): when the direction eq.
   // (14) gives disagrees with it by more than this, the offset takes the
-  // gait's. Far above that direction's error (17-38 deg RMSE on the
-  // held-out Inria walker), so only a turn trips it; 0: no check, rad.
+  // gait's; a remembered offset (memory_s) it disagrees with by more than
+  // this gives way to eq. (14)'s when that one is nearer. Far above that
+  // direction's error (17-38 deg RMSE on the held-out Inria walker), so
+  // only a turn trips it; 0: no check, rad.
   double walking_check_rad = 60 * kPi / 180;
   // ... up to this disagreement: near 180 deg is what a gait direction of
   // the wrong sign looks like (it converges reversed on some short ILC
