@@ -220,15 +220,16 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
     return WrapPi(*walking.heading_rad - (history_[n - 1].applied_rad - offset));
   };
   // The memory can hold a wrong offset too (a blip's, resolved in a turn):
-  // when the gait's direction is far from it and nearer to eq. (14)'s, eq.
-  // (14) is taken (and checked below). Either way it is one of the two IMU
-  // answers, so a gait direction of the wrong sign cannot turn it round.
-  if (checking && out.remembered && walking.heading_rad) {
-    const double remembered = std::abs(disagreement(*d));
-    if (remembered > o_.walking_check_rad && std::abs(disagreement(eq14)) < remembered) {
-      d = eq14;
-      out.remembered = false;
-    }
+  // when the gait's direction is far from it and agrees with eq. (14)'s,
+  // eq. (14) is taken. Either way it is one of the two IMU answers, so a
+  // gait direction of the wrong sign cannot turn it round. (No wait for the
+  // gait's direction here: without it the memory stands.)
+  if (checking && out.remembered && walking.heading_rad &&
+      std::abs(disagreement(*d)) > o_.walking_check_rad &&
+      std::abs(disagreement(eq14)) <= o_.walking_check_rad) {
+    d = eq14;
+    out.remembered = false;
+    out.memory_overruled = true;
   }
   const bool reference = !labels && o_.handheld_reference && to_ == CarryingMode::kHandheld;
   if (reference) {
@@ -239,8 +240,9 @@ ModeChangeResolver::Outcome ModeChangeResolver::Resolve(filter::PositionFilter* 
   const double straight = *d;  // the offset if the walker kept straight
   // Eq. (14)'s own offset against the gait's walking direction: a turn
   // during the change shows as a disagreement far beyond that direction's
-  // error. (Offsets restored, or with motion labels, are not checked.)
-  if (checking && !out.remembered && !reference) {
+  // error. (A memory that stands, the reference and motion labels are not
+  // checked; an overruled memory's eq. (14) already agrees.)
+  if (checking && !out.remembered && !out.memory_overruled && !reference) {
     if (!walking.heading_rad && n - (after_start + o_.after_steps) < o_.walking_wait_steps) {
       pending_ = true;  // the gait's direction needs a few more steps
       return out;

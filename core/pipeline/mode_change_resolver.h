@@ -58,7 +58,7 @@ struct ModeChangeOptions {
   // phone last moved (WalkingDirectionEstimator): when the direction eq.
   // (14) gives disagrees with it by more than this, the offset takes the
   // gait's; a remembered offset (memory_s) it disagrees with by more than
-  // this gives way to eq. (14)'s when that one is nearer. Far above that
+  // this gives way to eq. (14)'s when that one agrees with it. Far above that
   // direction's error (17-38 deg RMSE on the held-out Inria walker), so
   // only a turn trips it; 0: no check, rad.
   double walking_check_rad = 60 * kPi / 180;
@@ -141,10 +141,11 @@ class ModeChangeResolver {
   }
 
   struct Outcome {
-    bool offset = false;      // an eq. (14) offset was applied
-    bool remembered = false;  // ... restored from the mode's last visit
-    bool replayed = false;    // ... by re-running the filter from a checkpoint
-    bool walking = false;     // ... taken from the gait's walking direction
+    bool offset = false;            // an eq. (14) offset was applied
+    bool remembered = false;        // ... restored from the mode's last visit
+    bool replayed = false;          // ... by re-running the filter from a checkpoint
+    bool walking = false;           // ... taken from the gait's walking direction
+    bool memory_overruled = false;  // ... eq. (14)'s, the gait contradicting the memory
   };
   // After each step the filter took: resolves a pending change once the
   // steps after it have arrived. `labelled` is the MPF when it carries

@@ -291,22 +291,23 @@ TEST(ModeChangeResolverTest, BackToAModeLeftMomentsAgoRestoresItsOffset) {
   EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-9);
 }
 
-// Ear -> pocket in a turn west that nothing checks (the gait's direction
-// was learnt across the change): the pocket's offset takes the turn. Back
-// at the ear, then into the pocket again walking straight on: the memory
-// would bring the turn back (north); the gait's fresh direction (west) is
-// far from it and near eq. (14)'s, which is taken.
-TEST(ModeChangeResolverTest, AMemoryTheGaitsDirectionContradictsGivesWayToEq14) {
-  Walk w{ModeChangeOptions()};
+// Ear -> pocket, back to the ear, and into the pocket again within the
+// mode memory's 30 s, the gait's direction fresh at each change. Returns
+// the last change's outcome and the offset after it. `turn_rad`: the first
+// change happens in a turn that nothing checks (the gait's direction was
+// learnt across it), so the pocket's remembered offset holds the turn.
+struct MemoryCase {
+  ModeChangeResolver::Outcome last;
+  double offset_rad;
+};
+MemoryCase EarPocketEarPocket(const ModeChangeOptions& o, double turn_rad, double gait_rad) {
+  Walk w{o};
   w.fresh = false;
-  w.Run(24, 10, 1.0, CarryingMode::kPocket, CarryingMode::kCalling, /*reseed_at=*/-1,
-        /*turn_rad=*/-kPi / 2);
-  ASSERT_NEAR(w.resolver.offset_rad(), -1.0 + kPi / 2, 1e-6);
-  // From step 24 on: steps with the phone's heading `base`, a change
-  // confirmed at `confirm_at`, the gait's direction (west) fresh from
-  // `fresh_from`.
+  w.Run(24, 10, 1.0, CarryingMode::kPocket, CarryingMode::kCalling, /*reseed_at=*/-1, turn_rad);
+  // From step 24 on: the phone's heading `before` until `moved_at`, then
+  // `after`; the change confirmed at `confirm_at`.
   auto walk = [&](int from, int to, int moved_at, double before, double after, int confirm_at,
-                  CarryingMode was, CarryingMode now, int fresh_from) {
+                  CarryingMode was, CarryingMode now) {
     ModeChangeResolver::Outcome seen;
     for (int i = from; i < to; ++i) {
       const int64_t t = (i + 1) * kStepNs;
@@ -322,28 +323,56 @@ TEST(ModeChangeResolverTest, AMemoryTheGaitsDirectionContradictsGivesWayToEq14) 
       w.pdr.OnStep(in);
       w.resolver.Record({t, base, applied, 0.7, 2, 1, false});
       GaitDirection gait;
-      gait.heading_rad = -kPi / 2;
-      gait.since_ns = (fresh_from + 1) * kStepNs;
-      const ModeChangeResolver::Outcome o = w.resolver.Resolve(&w.pdr, nullptr, gait);
-      seen.offset |= o.offset;
-      seen.remembered |= o.remembered;
-      seen.walking |= o.walking;
+      gait.heading_rad = gait_rad;
+      gait.since_ns = (moved_at + 1) * kStepNs;
+      const ModeChangeResolver::Outcome r = w.resolver.Resolve(&w.pdr, nullptr, gait);
+      seen.offset |= r.offset;
+      seen.remembered |= r.remembered;
+      seen.walking |= r.walking;
+      seen.memory_overruled |= r.memory_overruled;
     }
     return seen;
   };
-  // Back to the ear (its offset, 0, remembered): the phone's heading is the
-  // walk's, west.
-  const ModeChangeResolver::Outcome ear = walk(24, 44, 26, 1.0 - kPi / 2, -kPi / 2, 29,
-                                               CarryingMode::kPocket, CarryingMode::kCalling, 26);
-  ASSERT_TRUE(ear.remembered);
-  ASSERT_NEAR(w.resolver.offset_rad(), 0.0, 1e-6);
-  // Into the pocket again, straight on west.
-  const ModeChangeResolver::Outcome pocket = walk(
-      44, 68, 46, -kPi / 2, 1.0 - kPi / 2, 49, CarryingMode::kCalling, CarryingMode::kPocket, 46);
-  EXPECT_TRUE(pocket.offset);
-  EXPECT_FALSE(pocket.remembered);
-  EXPECT_FALSE(pocket.walking);  // eq. (14)'s own offset, which agrees with the gait
-  EXPECT_NEAR(w.resolver.offset_rad(), -1.0, 1e-6);
+  // The walk's heading from the first change on is turn_rad; at the ear the
+  // phone's heading is the walk's.
+  const ModeChangeResolver::Outcome ear =
+      walk(24, 44, 26, 1.0 + turn_rad, turn_rad, 29, CarryingMode::kPocket, CarryingMode::kCalling);
+  EXPECT_TRUE(ear.remembered);
+  EXPECT_NEAR(w.resolver.offset_rad(), 0.0, 1e-6);
+  MemoryCase c;
+  c.last =
+      walk(44, 68, 46, turn_rad, 1.0 + turn_rad, 49, CarryingMode::kCalling, CarryingMode::kPocket);
+  c.offset_rad = w.resolver.offset_rad();
+  return c;
+}
+
+// The memory would bring the first change's turn back (north, while the
+// walk goes west); the gait (west) is far from it and agrees with eq. (14)'s
+// own offset, which is taken.
+TEST(ModeChangeResolverTest, AMemoryTheGaitsDirectionContradictsGivesWayToEq14) {
+  const MemoryCase c = EarPocketEarPocket(ModeChangeOptions(), -kPi / 2, -kPi / 2);
+  EXPECT_TRUE(c.last.offset);
+  EXPECT_FALSE(c.last.remembered);
+  EXPECT_TRUE(c.last.memory_overruled);
+  EXPECT_FALSE(c.last.walking);  // eq. (14)'s own offset
+  EXPECT_NEAR(c.offset_rad, -1.0, 1e-6);
+  // Without the check the memory brings the turn back.
+  ModeChangeOptions off;
+  off.walking_check_rad = 0;
+  const MemoryCase unchecked = EarPocketEarPocket(off, -kPi / 2, -kPi / 2);
+  EXPECT_TRUE(unchecked.last.remembered);
+  EXPECT_NEAR(unchecked.offset_rad, -1.0 + kPi / 2, 1e-6);
+}
+
+// A right memory and a gait direction of the wrong sign (south, the walk
+// going north): eq. (14) does not agree with the gait either, so the memory
+// stands; nothing is turned round.
+TEST(ModeChangeResolverTest, AReversedGaitDirectionLeavesARightMemory) {
+  const MemoryCase c = EarPocketEarPocket(ModeChangeOptions(), 0.0, kPi);
+  EXPECT_TRUE(c.last.remembered);
+  EXPECT_FALSE(c.last.memory_overruled);
+  EXPECT_FALSE(c.last.walking);
+  EXPECT_NEAR(c.offset_rad, -1.0, 1e-6);
 }
 
 TEST(ModeChangeResolverTest, AChangeToHandheldRestoresTheReferenceOffset) {
