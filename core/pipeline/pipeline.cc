@@ -501,11 +501,14 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
   FilterStep(step, h, out);
 }
 
+Eigen::Vector3f Pipeline::DeviceUp() const {
+  return (ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ()).normalized().cast<float>();
+}
+
 void Pipeline::UpdateWalkingDirection(int64_t t_ns) {
   // The phone moved to another place (its up vector turned by more than the
   // resolver's jump over two detections): what was learnt is the old one's.
-  const Eigen::Vector3f up =
-      (ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ()).normalized().cast<float>();
+  const Eigen::Vector3f up = DeviceUp();
   walking_up_.push_back(up);
   if (walking_up_.size() > 3) walking_up_.pop_front();
   const float turned = std::acos(std::clamp(walking_up_.front().dot(up), -1.0f, 1.0f));
@@ -544,8 +547,7 @@ void Pipeline::FilterStep(const DetectedStep& step, const StepHeading::Step& sh,
   }
   const double applied = base + mode_change_.offset_rad() + heading_.correction_rad();
   const double cap = stairs ? options_.stair_step_m : std::numeric_limits<double>::infinity();
-  const Eigen::Vector3f up =
-      (ahrs_.attitude().conjugate() * Eigen::Vector3d::UnitZ()).normalized().cast<float>();
+  const Eigen::Vector3f up = DeviceUp();
   if (!initialised_) {
     ++stats_.steps_before_init;
     mode_change_.Record({step.t_ns, base, applied, length, step.frequency_hz, step.accel_variance,

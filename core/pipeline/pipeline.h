@@ -304,6 +304,7 @@ class Pipeline {
   // for eq. (14)'s check (ModeChangeOptions::walking_check_rad); fed only
   // when that check can run (not with the MPF's motion labels).
   void UpdateWalkingDirection(int64_t t_ns);  // at the detection at t_ns
+  Eigen::Vector3f DeviceUp() const;           // up in the device frame, from the attitude
   bool walking_on_ = false;
   WalkingDirectionEstimator walking_;
   std::deque<Eigen::Vector3f> walking_up_;  // device-frame up at the last three detections
