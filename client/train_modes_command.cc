@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <optional>
 #include <string>
 
@@ -36,6 +37,10 @@ ABSL_FLAG(double, train_modes_sim_duration, 240, "seconds per simulated walk (fo
 ABSL_FLAG(int64_t, train_modes_seed, 1, "training seed");
 ABSL_FLAG(std::string, train_modes_json, "",
           "write the evaluation (accuracies, confusion matrices) here");
+ABSL_FLAG(
+    std::string, train_modes_features_csv, "",
+    "also write every Inria window's features here (source,walker,condition,grip,mode,f0..),\n"
+    "for looking at what separates the modes");
 
 namespace headway::cli {
 namespace {
@@ -92,7 +97,21 @@ std::vector<Eigen::Matrix3d> SwingingGrips() {
   return r;
 }
 
-absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows>* out) {
+// One CSV row per window: where it came from, its label and its features.
+void WriteFeatureRows(std::FILE* csv, const std::string& source, const io::InriaSequenceInfo& info,
+                      size_t grip, const LabelledWindows& w) {
+  if (csv == nullptr) return;
+  for (size_t r = 0; r < w.x.size(); ++r) {
+    std::fprintf(csv, "%s,%s,%s,%zu,%s", source.c_str(), info.user.c_str(),
+                 info.magnetic_disturbance ? "dist" : "nodist", grip,
+                 std::string(CarryingModeName(w.y[r])).c_str());
+    for (float v : w.x[r]) std::fprintf(csv, ",%.6g", v);
+    std::fprintf(csv, "\n");
+  }
+}
+
+absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows>* out,
+                      std::FILE* csv) {
   std::vector<fs::path> dirs;
   for (const auto& e : fs::directory_iterator(root)) {
     if (e.is_directory()) dirs.push_back(e.path());
@@ -117,6 +136,7 @@ absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows
       absl::Status s = ExtractModeWindows(
           merger, [mode](int64_t) { return mode; }, {}, &w);
       if (!s.ok()) return absl::Status(s.code(), absl::StrCat(d.string(), ": ", s.message()));
+      WriteFeatureRows(csv, d.filename().string(), info, g, w);
       if (info.magnetic_disturbance) {
         Append(w, &u.dist);
         u.dist_walks.push_back(w);
@@ -299,7 +319,18 @@ int RunTrainModesCommand(int argc, char** argv) {
   };
   std::map<std::string, UserWindows> users;
   LabelledWindows sim_train, sim_test;
-  if (absl::Status s = AddInria(data_dir, &users); !s.ok()) return fail(s);
+  std::unique_ptr<std::FILE, int (*)(std::FILE*)> csv(nullptr, &std::fclose);
+  if (const std::string path = absl::GetFlag(FLAGS_train_modes_features_csv); !path.empty()) {
+    csv.reset(std::fopen(path.c_str(), "w"));
+    if (!csv) {
+      std::fprintf(stderr, "headway train-modes: cannot write %s\n", path.c_str());
+      return kExitFailure;
+    }
+    std::fprintf(csv.get(), "source,walker,condition,grip,mode");
+    for (int k = 0; k < kNumModeFeatures; ++k) std::fprintf(csv.get(), ",f%d", k);
+    std::fprintf(csv.get(), "\n");
+  }
+  if (absl::Status s = AddInria(data_dir, &users, csv.get()); !s.ok()) return fail(s);
   if (absl::Status s = AddSim(100, static_cast<int>(sim_seeds), sim_duration, &sim_train); !s.ok())
     return fail(s);
   if (absl::Status s = AddSim(9000, 2, sim_duration, &sim_test); !s.ok()) return fail(s);

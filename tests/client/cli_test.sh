@@ -388,7 +388,8 @@ if [ -d "$data/inria-attitude" ]; then
     done
   done
   "$headway" train-modes --data-dir "$tmp/inria" --model decision_tree --sim-seeds 1 \
-    --sim-duration 60 --out "$tmp/modes.yml.gz" --json "$tmp/modes.json" >"$tmp/out" 2>&1 ||
+    --sim-duration 60 --out "$tmp/modes.yml.gz" --json "$tmp/modes.json" \
+    --features-csv "$tmp/features.csv" >"$tmp/out" 2>&1 ||
     { cat "$tmp/out"; fail "train-modes runs"; }
   /usr/bin/python3 - "$tmp/modes.json" <<'PY' || fail "train-modes judges each walker on a model that never saw them"
 import json, sys
@@ -410,6 +411,18 @@ for key in ("nodist_confirmed_accuracy", "dist_confirmed_accuracy"):
     assert 0.5 < m["leave_one_walker_out"][key] <= 1, (key, m["leave_one_walker_out"])
 PY
   [ -s "$tmp/modes.yml.gz" ] || fail "train-modes writes the model"
+  # --features-csv: one row per Inria window (the swinging NoDist walks four
+  # times, once per grip), labelled by its walk, 23 features each.
+  /usr/bin/python3 - "$tmp/features.csv" <<'PY' || fail "train-modes --features-csv writes every window"
+import csv, sys
+rows = list(csv.DictReader(open(sys.argv[1])))
+assert len(rows[0]) == 5 + 23, list(rows[0])
+assert {r["walker"] for r in rows} == {"Guillaume", "Thibaud"}
+assert {r["mode"] for r in rows} == {"handheld", "calling", "swinging", "pocket"}
+assert {r["grip"] for r in rows if r["mode"] == "swinging" and r["condition"] == "nodist"} == set("0123")
+assert {r["grip"] for r in rows if r["mode"] != "swinging" or r["condition"] == "dist"} == {"0"}
+assert all(r["source"].startswith(r["walker"]) for r in rows)
+PY
 else
   echo "cli_test: skipped train-modes on real walks ($data/inria-attitude not found; set HEADWAY_DATA_DIR)"
 fi
