@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 
+#include "core/filter/rank_select.h"
 #include "core/geometry.h"
 
 namespace headway::filter {
@@ -23,37 +24,6 @@ void CircularStats(double s, double c, double w, double* mean, double* std) {
   *mean = std::atan2(s, c);
   const double r = w > 0 ? std::min(1.0, std::hypot(s, c) / w) : 0.0;
   *std = r > 1e-9 ? std::sqrt(-2.0 * std::log(r)) : kPi;
-}
-
-// The a-th and b-th smallest (from 0) of n non-negative floats, exactly.
-// Their bit patterns order as the values do, so a radix selection a byte at
-// a time finds each with four branch-free histogram passes: at a few
-// hundred values that is several times cheaper than nth_element's
-// partitioning. One pass over the values per byte builds both histograms
-// (a single one while the two prefixes agree).
-void TwoRanksOfNonNegative(const float* v, int n, int a, int b, float* va, float* vb) {
-  uint32_t prefix[2] = {0, 0}, mask = 0;
-  int k[2] = {a, b};
-  for (int shift = 24; shift >= 0; shift -= 8) {
-    int count[2][256] = {};
-    const bool same = prefix[0] == prefix[1];
-    for (int i = 0; i < n; ++i) {
-      uint32_t u;
-      std::memcpy(&u, v + i, sizeof u);
-      const uint32_t digit = (u >> shift) & 0xff;
-      count[0][digit] += (u & mask) == prefix[0];
-      if (!same) count[1][digit] += (u & mask) == prefix[1];
-    }
-    if (same) std::memcpy(count[1], count[0], sizeof count[0]);
-    for (int j = 0; j < 2; ++j) {
-      int digit = 0;
-      while (k[j] >= count[j][digit]) k[j] -= count[j][digit++];
-      prefix[j] |= static_cast<uint32_t>(digit) << shift;
-    }
-    mask |= 0xffu << shift;
-  }
-  std::memcpy(va, &prefix[0], sizeof *va);
-  std::memcpy(vb, &prefix[1], sizeof *vb);
 }
 
 }  // namespace
@@ -190,6 +160,7 @@ void Mpf::Refill(int target) {
     n_ = target;
     return;
   }
+  if (target == live) return;
   double total = 0;
   for (int i = 0; i < live; ++i) {
     total += Weight(i);
@@ -223,7 +194,6 @@ void Mpf::UpdateEstimate() {
   e.initialised = initialised_;
   e.particles = n_;
   if (n_ == 0) return;
-  double label_w[kChangedLabel + 1] = {0, 0, 0, 0, 0, 0};
   double w = 0, sx = 0, sy = 0, hs = 0, hc = 0, b = 0;
   const auto add = [&](int i, double wi) {
     w += wi;
@@ -233,18 +203,28 @@ void Mpf::UpdateEstimate() {
     hc += wi * hc_[i];
     b += wi * bias_[i];
   };
-  // Without a split every particle counts: one pass does both sums.
+  // One pass over every particle: the estimate's sums and the eq. (10)
+  // means of LearntStepModel().
+  double alpha = 0, beta = 0, gamma = 0;
   for (int i = 0; i < n_; ++i) {
     const double wi = Weight(i);
-    label_w[label_[i] <= kChangedLabel ? label_[i] : 0] += wi;
-    if (!split_open_) add(i, wi);
+    add(i, wi);
+    alpha += wi * alpha_[i];
+    beta += wi * beta_[i];
+    gamma += wi * gamma_[i];
   }
-  const int dominant =
-      static_cast<int>(std::max_element(label_w, label_w + kChangedLabel + 1) - label_w);
-  e.mode_label = dominant == kChangedLabel ? split_to_ : static_cast<CarryingMode>(dominant);
-  // While a motion-label split is open the cloud is two hypotheses: report
-  // the stronger one rather than a mean between them.
+  const double w_all = w;
+  // Without a split every particle carries the filter's mode. While a
+  // motion-label split is open the cloud is two hypotheses: report the
+  // stronger one rather than a mean between them.
+  e.mode_label = mode_;
   if (split_open_) {
+    double label_w[kChangedLabel + 1] = {0, 0, 0, 0, 0, 0};
+    for (int i = 0; i < n_; ++i) label_w[label_[i] <= kChangedLabel ? label_[i] : 0] += Weight(i);
+    const int dominant =
+        static_cast<int>(std::max_element(label_w, label_w + kChangedLabel + 1) - label_w);
+    e.mode_label = dominant == kChangedLabel ? split_to_ : static_cast<CarryingMode>(dominant);
+    w = sx = sy = hs = hc = b = 0;
     for (int i = 0; i < n_; ++i) {
       if (label_[i] == dominant) add(i, Weight(i));
     }
@@ -252,7 +232,12 @@ void Mpf::UpdateEstimate() {
   e.xy_m = Eigen::Vector2d(sx / w, sy / w);
   CircularStats(hs, hc, w, &e.heading_rad, &e.heading_std_rad);
   e.heading_bias_rad = b / w;  // eq. (12)
-  if (std::optional<StepLengthModel> m = LearntStepModel()) learnt_ = *m;
+  if (initialised_) {
+    learnt_ = model_;
+    learnt_.alpha_m_per_hz = alpha / w_all;
+    learnt_.beta_m_per_var = beta / w_all;
+    learnt_.gamma_m = gamma / w_all;
+  }
   const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
   // Squared distances: the root is monotonic, so it is taken of the two
   // quantiles only.
@@ -262,7 +247,7 @@ void Mpf::UpdateEstimate() {
   }
   const auto rank = [&](double q) { return std::min(n_ - 1, static_cast<int>(q * n_)); };
   float d67 = 0, d95 = 0;
-  TwoRanksOfNonNegative(scratch_.data(), n_, rank(0.67), rank(0.95), &d67, &d95);
+  SelectTwoRanks(scratch_.data(), n_, rank(0.67), rank(0.95), &d67, &d95);
   e.radius67_m = std::sqrt(d67);
   e.radius95_m = std::sqrt(d95);
 }

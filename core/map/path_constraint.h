@@ -43,7 +43,7 @@ class PathConstraint {
       // Wrapped without a loop: a restored or absurd heading of 1e32 rad
       // must not spin forever (a loop adding 2 pi changes nothing there).
       float d = heading_rad - dir;
-      d -= 6.2831853f * std::nearbyint(d * 0.15915494f);
+      d -= 6.2831853f * NearestInteger(d * 0.15915494f);
       // Both ways along the path.
       float r = dir;
       if (d > 1.5707963f) {
@@ -62,6 +62,15 @@ class PathConstraint {
     return best_r + (2 * std::abs(best) / 3.1415927f) * best;
   }
   bool empty() const { return dirs_.empty(); }
+
+  // std::nearbyint in the default rounding mode, inline (without SSE4.1 it
+  // is a libm call, and this runs for every path near every particle):
+  // adding and removing 1.5 * 2^23 rounds a magnitude below 2^22 to the
+  // nearest integer, ties to even; larger ones take the call.
+  static float NearestInteger(float v) {
+    if (!(std::abs(v) < 0x1p22f)) return std::nearbyint(v);
+    return std::copysign((std::abs(v) + 0x1.8p23f) - 0x1.8p23f, v);  // not folded: no -ffast-math
+  }
 
  private:
   static constexpr float kCellInv = 2.0f;  // 0.5 m cells

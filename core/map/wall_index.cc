@@ -49,24 +49,28 @@ WallIndex::WallIndex(std::vector<Segment> walls, double cell_m)
 
 void WallIndex::BuildClearance() {
   constexpr double kMaxCm = 255;
-  const double half_diag_m = kClearCellM * std::sqrt(0.5);
+  double clear_m = kFinestClearCellM;
+  while ((nx_ * cell_m_ / clear_m) * (ny_ * cell_m_ / clear_m) > kMaxClearCells) clear_m *= 2;
+  clear_cell_m_ = clear_m;
+  clear_inv_m_ = 1 / clear_m;
+  const double half_diag_m = clear_m * std::sqrt(0.5);
   // Walls farther than this from a cell's centre cannot lower its value.
   const double reach_m = kMaxCm / 100 + half_diag_m;
-  clear_nx_ = static_cast<int>(std::ceil(nx_ * cell_m_ / kClearCellM));
-  clear_ny_ = static_cast<int>(std::ceil(ny_ * cell_m_ / kClearCellM));
+  clear_nx_ = static_cast<int>(std::ceil(nx_ * cell_m_ / clear_m));
+  clear_ny_ = static_cast<int>(std::ceil(ny_ * cell_m_ / clear_m));
   std::vector<double> nearest_m(static_cast<size_t>(clear_nx_) * clear_ny_, reach_m);
   // Per wall, the cells within reach of it (cheaper than per cell: walls
   // are few and short next to the floor's area).
   for (const Segment& w : walls_) {
     const Eigen::Vector2d lo = w.a.cwiseMin(w.b).array() - reach_m - origin_.array();
     const Eigen::Vector2d hi = w.a.cwiseMax(w.b).array() + reach_m - origin_.array();
-    const int x0 = std::max(0, static_cast<int>(std::floor(lo.x() / kClearCellM)));
-    const int y0 = std::max(0, static_cast<int>(std::floor(lo.y() / kClearCellM)));
-    const int x1 = std::min(clear_nx_ - 1, static_cast<int>(std::floor(hi.x() / kClearCellM)));
-    const int y1 = std::min(clear_ny_ - 1, static_cast<int>(std::floor(hi.y() / kClearCellM)));
+    const int x0 = std::max(0, static_cast<int>(std::floor(lo.x() / clear_m)));
+    const int y0 = std::max(0, static_cast<int>(std::floor(lo.y() / clear_m)));
+    const int x1 = std::min(clear_nx_ - 1, static_cast<int>(std::floor(hi.x() / clear_m)));
+    const int y1 = std::min(clear_ny_ - 1, static_cast<int>(std::floor(hi.y() / clear_m)));
     for (int y = y0; y <= y1; ++y) {
       for (int x = x0; x <= x1; ++x) {
-        const Eigen::Vector2d centre = origin_ + kClearCellM * Eigen::Vector2d(x + 0.5, y + 0.5);
+        const Eigen::Vector2d centre = origin_ + clear_m * Eigen::Vector2d(x + 0.5, y + 0.5);
         double& d = nearest_m[static_cast<size_t>(y) * clear_nx_ + x];
         d = std::min(d, PointSegmentDistance(centre, w.a, w.b));
       }
@@ -107,22 +111,7 @@ void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, b
   }
 }
 
-int WallIndex::ClearanceCm(const Eigen::Vector2d& p) const {
-  const double cx = (p.x() - origin_.x()) * (1 / kClearCellM);
-  const double cy = (p.y() - origin_.y()) * (1 / kClearCellM);
-  if (!(cx >= 0 && cy >= 0 && cx < clear_nx_ && cy < clear_ny_)) return 0;
-  return clear_cm_[static_cast<size_t>(cy) * clear_nx_ + static_cast<size_t>(cx)];
-}
-
-bool WallIndex::Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
-  // Every point of the move lies within the start's clearance of the start
-  // or within the end's of the end when the two add up to more than its
-  // length: no wall can touch it then.
-  const double length2_cm2 = (to - from).squaredNorm() * 1e4;
-  const int from_cm = ClearanceCm(from);
-  if (length2_cm2 < static_cast<double>(from_cm) * from_cm) return false;
-  const int sum_cm = from_cm + ClearanceCm(to);
-  if (length2_cm2 < static_cast<double>(sum_cm) * sum_cm) return false;
+bool WallIndex::SegmentCrosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
   bool hit = false;
   ForCells(from.cwiseMin(to), from.cwiseMax(to), /*dedupe=*/false, [&](const Segment& w) {
     hit = SegmentsIntersect(from, to, w.a, w.b);

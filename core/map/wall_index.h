@@ -20,7 +20,17 @@ class WallIndex {
   // the clearances at its two ends together (the clearance field below)
   // crosses none: two reads answer most particle steps, and the answer is
   // the same as the segment tests'.
-  bool Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
+  // Inline: the filters ask it of every particle at every step, and the
+  // clearance reads alone answer almost all of those.
+  bool Crosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const {
+    // Every point of the move lies within the start's clearance of the start
+    // or within the end's of the end when the two add up to more than its
+    // length: no wall can touch it then.
+    const double length2_cm2 = (to - from).squaredNorm() * 1e4;
+    const int sum_cm = ClearanceCm(from) + ClearanceCm(to);
+    if (length2_cm2 < static_cast<double>(sum_cm) * sum_cm) return false;
+    return SegmentCrosses(from, to);
+  }
   // Number of walls crossed (each wall once).
   int CountCrossings(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
   // Walls with a point within radius_m of p: N_wall of eq. (13).
@@ -40,13 +50,25 @@ class WallIndex {
   std::vector<int32_t> cell_start_;  // CSR layout: ids of cell c in [start[c], start[c+1])
   std::vector<int32_t> ids_;
 
-  // Clearance field: per kClearCellM cell, a lower bound on the distance
+  // Clearance field: per clear_cell_m_ cell, a lower bound on the distance
   // from any point of the cell to the nearest wall, in cm, saturating at
   // 255 (a step is at most ~1.4 m). Covers the walls' grid.
   void BuildClearance();
   // The field at p, cm (0 outside it).
-  int ClearanceCm(const Eigen::Vector2d& p) const;
-  static constexpr double kClearCellM = 0.25;
+  int ClearanceCm(const Eigen::Vector2d& p) const {
+    const double cx = (p.x() - origin_.x()) * clear_inv_m_;
+    const double cy = (p.y() - origin_.y()) * clear_inv_m_;
+    if (!(cx >= 0 && cy >= 0 && cx < clear_nx_ && cy < clear_ny_)) return 0;
+    return clear_cm_[static_cast<size_t>(cy) * clear_nx_ + static_cast<size_t>(cx)];
+  }
+  // Crosses() where the clearance field cannot tell: the segment tests.
+  bool SegmentCrosses(const Eigen::Vector2d& from, const Eigen::Vector2d& to) const;
+  // The field's cell: 0.125 m, coarser only where a floor would need more
+  // than kMaxClearCells of them (finer cells lose less of the clearance to
+  // their half diagonal, so fewer steps need the segment tests).
+  static constexpr double kFinestClearCellM = 0.125;
+  static constexpr double kMaxClearCells = 4e6;  // bytes, shared by all sessions
+  double clear_cell_m_ = kFinestClearCellM, clear_inv_m_ = 1 / kFinestClearCellM;
   int clear_nx_ = 0, clear_ny_ = 0;
   std::vector<uint8_t> clear_cm_;
 };

@@ -1,7 +1,9 @@
 #include "core/filter/mpf.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <vector>
 
 #include "core/geometry.h"
 #include "gtest/gtest.h"
@@ -65,6 +67,30 @@ TEST_F(MpfTest, FollowsAStraightWalk) {
   EXPECT_GT(e.radius67_m, 0);
   EXPECT_LE(e.radius67_m, e.radius95_m);
   EXPECT_EQ(f.counters().steps, 20);
+}
+
+// The 67 % and 95 % radii are order statistics of the particles' distances
+// from the estimate, exactly: for a spread cloud and for a tight one.
+TEST_F(MpfTest, RadiiAreTheParticlesDistanceQuantiles) {
+  for (double sigma_m : {0.8, 1e-6}) {
+    Mpf f = Make();
+    f.Initialize({Eigen::Vector2d(5, 1), sigma_m});
+    for (int k = 0; k < 3; ++k) f.OnStep(Step(kEast, k));
+    const FilterEstimate e = f.Estimate();
+    const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
+    std::vector<float> d2;
+    for (const Eigen::Vector2d& p : f.positions()) {
+      const float dx = static_cast<float>(p.x()) - cx, dy = static_cast<float>(p.y()) - cy;
+      d2.push_back(dx * dx + dy * dy);
+    }
+    std::sort(d2.begin(), d2.end());
+    const int n = static_cast<int>(d2.size());
+    ASSERT_GT(n, 100);
+    auto rank = [n](double q) { return std::min(n - 1, static_cast<int>(q * n)); };
+    EXPECT_EQ(e.radius67_m, std::sqrt(d2[rank(0.67)])) << sigma_m;
+    EXPECT_EQ(e.radius95_m, std::sqrt(d2[rank(0.95)])) << sigma_m;
+    EXPECT_LT(e.radius67_m, e.radius95_m) << sigma_m;
+  }
 }
 
 TEST_F(MpfTest, WallsTeachTheHeadingBias) {

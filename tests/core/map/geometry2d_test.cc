@@ -111,5 +111,21 @@ TEST(PathConstraintTest, Eq5PullsTowardsTheNearestPathDirection) {
   EXPECT_NEAR(apply(2.5, 2, 10 * d) / d, 10, kTolDeg);
 }
 
+// The inline rounding is std::nearbyint's (default rounding mode), bit for bit: halves go to the
+// even neighbour, signs and zeros are kept, and huge values take the call.
+TEST(PathConstraintTest, NearestIntegerIsNearbyint) {
+  std::vector<float> values = {0.0f,       -0.0f, 0.5f,        1.5f,       2.5f,        -0.5f,
+                               -1.5f,      -2.5f, 0.49999997f, 4194303.5f, -4194303.5f, 4194304.0f,
+                               8388609.0f, 1e32f, -1e32f,      1e-30f};
+  std::mt19937 gen(7);
+  std::uniform_real_distribution<float> wide(-1e4f, 1e4f), narrow(-3.0f, 3.0f);
+  for (int i = 0; i < 100000; ++i) values.push_back(i % 2 ? wide(gen) : narrow(gen));
+  for (float v : values) {
+    const float got = PathConstraint::NearestInteger(v), want = std::nearbyint(v);
+    ASSERT_EQ(std::signbit(got), std::signbit(want)) << v;
+    ASSERT_EQ(got, want) << v;
+  }
+}
+
 }  // namespace
 }  // namespace headway::map

@@ -1,0 +1,50 @@
+#include "core/filter/rank_select.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "gtest/gtest.h"
+
+namespace headway::filter {
+namespace {
+
+// Against a full sort, on the shapes that stress the buckets: spread values,
+// heavy duplicates, a wide log-normal range, zeros beside denormals, and a
+// single value.
+TEST(SelectTwoRanksTest, EqualsTheSortedValues) {
+  std::mt19937 gen(3);
+  for (int t = 0; t < 4000; ++t) {
+    const int n = 1 + static_cast<int>(gen() % 700);
+    std::vector<float> v(n);
+    for (float& x : v) {
+      switch (t % 4) {
+        case 0:
+          x = std::uniform_real_distribution<float>(0, 10)(gen);
+          break;
+        case 1:
+          x = static_cast<float>(gen() % 5);
+          break;
+        case 2:
+          x = std::exp(std::normal_distribution<float>(0, 5)(gen));
+          break;
+        default:
+          x = gen() % 3 == 0 ? 0.0f : 1e-40f * static_cast<float>(gen() % 7);
+      }
+    }
+    const int a = static_cast<int>(gen() % n);
+    const int b = t % 8 == 0 ? a : a + static_cast<int>(gen() % (n - a));
+    std::vector<float> sorted = v;
+    std::sort(sorted.begin(), sorted.end());
+    float va = -1, vb = -1;
+    SelectTwoRanks(v.data(), n, a, b, &va, &vb);
+    ASSERT_EQ(va, sorted[a]) << "case " << t << " n " << n << " a " << a;
+    ASSERT_EQ(vb, sorted[b]) << "case " << t << " n " << n << " b " << b;
+    std::sort(v.begin(), v.end());  // reordered, nothing lost
+    ASSERT_EQ(v, sorted) << "case " << t;
+  }
+}
+
+}  // namespace
+}  // namespace headway::filter
