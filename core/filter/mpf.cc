@@ -141,13 +141,20 @@ int Mpf::TargetCount() const {
 }
 
 void Mpf::KillDead() {
-  int k = 0;
-  for (int i = 0; i < n_; ++i) {
-    if (dead_[i]) continue;
-    if (k != i) Move(i, k);
-    ++k;
+  // A dead particle's slot takes the last one (the order of the particles
+  // means nothing): one move per death, not a shift of all that follow.
+  int n = n_;
+  for (int i = 0; i < n;) {
+    if (!dead_[i]) {
+      ++i;
+      continue;
+    }
+    if (i < --n) {
+      Move(n, i);
+      dead_[i] = dead_[n];  // the moved one is looked at again
+    }
   }
-  n_ = k;
+  n_ = n;
   ClearDead();
 }
 
@@ -166,12 +173,14 @@ void Mpf::Refill(int target) {
     total += Weight(i);
     scratch_[i] = static_cast<float>(total);
   }
-  for (int k = live; k < target; ++k) {
-    const double u = rng_.Uniform() * total;
-    const int src = std::min(
-        live - 1, static_cast<int>(std::upper_bound(scratch_.begin(), scratch_.begin() + live,
-                                                    static_cast<float>(u)) -
-                                   scratch_.begin()));
+  // Systematic resampling: one uniform offset, then copies at equal steps
+  // through the cumulative weights. A single pass, and a particle's number
+  // of copies is within one of its expected share.
+  const double spacing = total / (target - live);
+  double u = rng_.Uniform() * spacing;
+  int src = 0;
+  for (int k = live; k < target; ++k, u += spacing) {
+    while (src < live - 1 && scratch_[src] <= u) ++src;
     Move(src, k);
     life_[k] = 1;  // a copy starts its own life
   }
@@ -279,11 +288,9 @@ void Mpf::OnStep(const StepInput& st) {
   float th[kBlock], nx[kBlock], ny[kBlock];
   for (int i0 = 0; i0 < n_; i0 += kBlock) {
     const int m = std::min(kBlock, n_ - i0);
-    for (int k = 0; k < m; ++k) {  // a particle's four draws in a row, as always
-      n_heading[k] = rng_.FastGaussian();
-      n_length[k] = rng_.FastGaussian();
-      n_bias[k] = rng_.FastGaussian();
-      n_param[k] = rng_.FastGaussian();
+    for (int k = 0; k < m; ++k) {  // a particle's four noises in a row
+      rng_.FastGaussianPair(&n_heading[k], &n_length[k]);
+      rng_.FastGaussianPair(&n_bias[k], &n_param[k]);
     }
     float* __restrict x = x_.data() + i0;
     float* __restrict y = y_.data() + i0;

@@ -67,6 +67,21 @@ class Rng {
     return (sum * (1.0f / 65536.0f) - 2.0f) * 1.7320508f;
   }
 
+  // Two such values from one draw, each the sum of four 8-bit uniforms
+  // (unit variance, bounded at +-3.45, steps of 0.007): half the generator
+  // calls where a filter needs several noises per particle.
+  void FastGaussianPair(float* a, float* b) {
+    const uint64_t r = Next();
+    // Byte sums without unpacking: pairs of bytes into 16-bit lanes, then
+    // pairs of those into the two 32-bit halves.
+    uint64_t t = (r & 0x00ff00ff00ff00ffULL) + ((r >> 8) & 0x00ff00ff00ff00ffULL);
+    t = (t & 0x0000ffff0000ffffULL) + ((t >> 16) & 0x0000ffff0000ffffULL);
+    // Mean 4 x 127.5, variance 4 x (256^2 - 1) / 12 = 21845.
+    constexpr float kInvSd = 0.0067658f;  // 1 / sqrt(21845)
+    *a = (static_cast<float>(static_cast<uint32_t>(t)) - 510.0f) * kInvSd;
+    *b = (static_cast<float>(static_cast<uint32_t>(t >> 32)) - 510.0f) * kInvSd;
+  }
+
   void SaveState(StateWriter* w) const { Serialize(*this, *w); }
   void LoadState(StateReader* r) { Serialize(*this, *r); }
 

@@ -1,5 +1,6 @@
 #include "core/filter/rng.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "gtest/gtest.h"
@@ -39,6 +40,36 @@ TEST(RngTest, DistributionsHaveTheirMoments) {
   EXPECT_NEAR(sf / n, 0.0, 0.01);
   EXPECT_NEAR(sf2 / n, 1.0, 0.02);
   EXPECT_EQ(below_max, 9u);
+}
+
+TEST(RngTest, FastGaussianPairsAreUnitAndUncorrelated) {
+  Rng r(2);
+  const int n = 200000;
+  double s[2] = {0, 0}, s2[2] = {0, 0}, sab = 0, s4 = 0;
+  float lo = 0, hi = 0;
+  for (int i = 0; i < n; ++i) {
+    float v[2];
+    r.FastGaussianPair(&v[0], &v[1]);
+    for (int k = 0; k < 2; ++k) {
+      s[k] += v[k];
+      s2[k] += v[k] * v[k];
+      lo = std::min(lo, v[k]);
+      hi = std::max(hi, v[k]);
+    }
+    sab += v[0] * v[1];
+    s4 += std::pow(v[0], 4);
+  }
+  for (int k = 0; k < 2; ++k) {
+    EXPECT_NEAR(s[k] / n, 0.0, 0.01);
+    EXPECT_NEAR(s2[k] / n, 1.0, 0.02);
+  }
+  EXPECT_NEAR(sab / n, 0.0, 0.01);
+  // Irwin-Hall of four: kurtosis 3 - 1.2 / 4 = 2.7 (a normal's is 3).
+  EXPECT_NEAR(s4 / n, 2.7, 0.05);
+  EXPECT_GE(lo, -3.46f);
+  EXPECT_LE(hi, 3.46f);
+  EXPECT_LT(lo, -3.0f);  // the tails are reached
+  EXPECT_GT(hi, 3.0f);
 }
 
 TEST(RngTest, RestoredStateContinuesTheSequence) {
