@@ -331,6 +331,14 @@ int RunTrainModesCommand(int argc, char** argv) {
     std::fprintf(csv.get(), "\n");
   }
   if (absl::Status s = AddInria(data_dir, &users, csv.get()); !s.ok()) return fail(s);
+  if (csv) {  // every row is written now: a full disk is an error, not a short file
+    const bool bad = std::ferror(csv.get()) != 0;
+    if (std::fclose(csv.release()) != 0 || bad) {
+      std::fprintf(stderr, "headway train-modes: writing %s failed\n",
+                   absl::GetFlag(FLAGS_train_modes_features_csv).c_str());
+      return kExitFailure;
+    }
+  }
   if (absl::Status s = AddSim(100, static_cast<int>(sim_seeds), sim_duration, &sim_train); !s.ok())
     return fail(s);
   if (absl::Status s = AddSim(9000, 2, sim_duration, &sim_test); !s.ok()) return fail(s);

@@ -163,7 +163,7 @@ void Mpf::Refill(int target) {
   if (live == 0) return;
   if (target < live) {
     // Variable count shrinking: drop the surplus from the end (the order
-    // is arbitrary but deterministic; copies sit at the end).
+    // is arbitrary but deterministic).
     n_ = target;
     return;
   }
@@ -491,7 +491,7 @@ void Mpf::OnModeChange(const ModeChange& mc) {
     counters_.wall_deaths += died;
     KillDead();
   } else {
-    ClearDead();  // keep set B rather than nothing
+    ClearDead();  // nothing would be left: keep every particle where it was
   }
   if (p_motion >= 1 || changed == 0) {
     mode_ = changed ? mc.to : mode_;

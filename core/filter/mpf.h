@@ -6,6 +6,7 @@
 #ifndef HEADWAY_CORE_FILTER_MPF_H_
 #define HEADWAY_CORE_FILTER_MPF_H_
 
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <string>
@@ -112,8 +113,13 @@ class Mpf : public PositionFilter {
   using ModeProbabilities = std::array<double, kNumCarryingModes>;
   const ModeProbabilities& p_record() const { return p_record_; }
   void set_p_record(const ModeProbabilities& p) { p_record_ = p; }
-  // The label the particles start with (the mode current at Initialize).
-  void set_mode(CarryingMode m) { mode_ = m; }
+  // The filter's carrying mode: the label the particles start with, and
+  // every particle's label while no motion-label split is open (the
+  // pipeline sets it when the recogniser first knows the mode).
+  void set_mode(CarryingMode m) {
+    mode_ = m;
+    if (!split_open_) std::fill(label_.begin(), label_.end(), static_cast<uint8_t>(m));
+  }
   int live() const { return n_; }
   // Live particle positions (tests, diagnostics).
   std::vector<Eigen::Vector2d> positions() const {

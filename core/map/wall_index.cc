@@ -51,7 +51,6 @@ void WallIndex::BuildClearance() {
   constexpr double kMaxCm = 255;
   double clear_m = kFinestClearCellM;
   while ((nx_ * cell_m_ / clear_m) * (ny_ * cell_m_ / clear_m) > kMaxClearCells) clear_m *= 2;
-  clear_cell_m_ = clear_m;
   clear_inv_m_ = 1 / clear_m;
   const double half_diag_m = clear_m * std::sqrt(0.5);
   // Walls farther than this from a cell's centre cannot lower its value.

@@ -50,7 +50,7 @@ class WallIndex {
   std::vector<int32_t> cell_start_;  // CSR layout: ids of cell c in [start[c], start[c+1])
   std::vector<int32_t> ids_;
 
-  // Clearance field: per clear_cell_m_ cell, a lower bound on the distance
+  // Clearance field: per cell (kFinestClearCellM or coarser), a lower bound on the distance
   // from any point of the cell to the nearest wall, in cm, saturating at
   // 255 (a step is at most ~1.4 m). Covers the walls' grid.
   void BuildClearance();
@@ -67,8 +67,8 @@ class WallIndex {
   // than kMaxClearCells of them (finer cells lose less of the clearance to
   // their half diagonal, so fewer steps need the segment tests).
   static constexpr double kFinestClearCellM = 0.125;
-  static constexpr double kMaxClearCells = 4e6;  // bytes, shared by all sessions
-  double clear_cell_m_ = kFinestClearCellM, clear_inv_m_ = 1 / kFinestClearCellM;
+  static constexpr double kMaxClearCells = 4e6;  // about (a row or column more), one byte each
+  double clear_inv_m_ = 1 / kFinestClearCellM;   // 1 / the cell, 1/m
   int clear_nx_ = 0, clear_ny_ = 0;
   std::vector<uint8_t> clear_cm_;
 };

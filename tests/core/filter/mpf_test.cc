@@ -70,12 +70,14 @@ TEST_F(MpfTest, FollowsAStraightWalk) {
 }
 
 // The 67 % and 95 % radii are order statistics of the particles' distances
-// from the estimate, exactly: for a spread cloud and for a tight one.
+// from the estimate, exactly: for a cloud spread by steps, and for a
+// micrometre one just seeded.
 TEST_F(MpfTest, RadiiAreTheParticlesDistanceQuantiles) {
   for (double sigma_m : {0.8, 1e-6}) {
     Mpf f = Make();
     f.Initialize({Eigen::Vector2d(5, 1), sigma_m});
-    for (int k = 0; k < 3; ++k) f.OnStep(Step(kEast, k));
+    const int steps = sigma_m > 0.1 ? 3 : 0;
+    for (int k = 0; k < steps; ++k) f.OnStep(Step(kEast, k));
     const FilterEstimate e = f.Estimate();
     const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
     std::vector<float> d2;
@@ -91,6 +93,28 @@ TEST_F(MpfTest, RadiiAreTheParticlesDistanceQuantiles) {
     EXPECT_EQ(e.radius95_m, std::sqrt(d2[rank(0.95)])) << sigma_m;
     EXPECT_LT(e.radius67_m, e.radius95_m) << sigma_m;
   }
+}
+
+// The pipeline seeds the particles before the recogniser knows the mode
+// and tells the filter later: the estimate then carries that mode, also
+// through the motion-label split that a later change opens.
+TEST_F(MpfTest, TheEstimateCarriesTheModeTheFilterWasGiven) {
+  MpfSettings s;
+  s.motion_labels = true;
+  Mpf f = Make(s);
+  f.Initialize({Eigen::Vector2d(5, 1), 0.3});
+  f.OnStep(Step(kEast, 0));
+  EXPECT_EQ(f.Estimate().mode_label, CarryingMode::kUnknown);
+  f.set_mode(CarryingMode::kPocket);
+  f.OnStep(Step(kEast, 1));
+  EXPECT_EQ(f.Estimate().mode_label, CarryingMode::kPocket);
+  ModeChange mc;
+  mc.to = CarryingMode::kCalling;
+  mc.p_motion = 0.2;  // the set that stays in the pocket is the stronger one
+  f.OnModeChange(mc);
+  ASSERT_TRUE(f.split_open());
+  f.OnStep(Step(kEast, 2));
+  EXPECT_EQ(f.Estimate().mode_label, CarryingMode::kPocket);
 }
 
 TEST_F(MpfTest, WallsTeachTheHeadingBias) {
