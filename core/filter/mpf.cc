@@ -213,7 +213,7 @@ void Mpf::UpdateEstimate() {
     b += wi * bias_[i];
   };
   // One pass over every particle: the estimate's sums and the eq. (10)
-  // means of LearntStepModel().
+  // means (learnt_, what LearntStepModel() gives).
   double alpha = 0, beta = 0, gamma = 0;
   for (int i = 0; i < n_; ++i) {
     const double wi = Weight(i);
@@ -547,20 +547,10 @@ void Mpf::ShiftHeadingBias(double rad) {
 }
 
 std::optional<StepLengthModel> Mpf::LearntStepModel() const {
+  // Every change to the particles ends in UpdateEstimate(), which keeps
+  // learnt_ (and snapshots carry it).
   if (!initialised_ || n_ == 0) return std::nullopt;
-  double w = 0, a = 0, b = 0, g = 0;
-  for (int i = 0; i < n_; ++i) {
-    const double wi = Weight(i);
-    w += wi;
-    a += wi * alpha_[i];
-    b += wi * beta_[i];
-    g += wi * gamma_[i];
-  }
-  StepLengthModel m = model_;
-  m.alpha_m_per_hz = a / w;
-  m.beta_m_per_var = b / w;
-  m.gamma_m = g / w;
-  return m;
+  return learnt_;
 }
 
 template <typename Self, typename Archive>

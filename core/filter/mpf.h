@@ -200,7 +200,8 @@ class Mpf : public PositionFilter {
   int consecutive_recoveries_ = 0;
   int steps_since_recovery_ = 0;
   int disagreeing_fixes_ = 0;
-  StepLengthModel learnt_;  // the particles' mean eq. (10) parameters
+  StepLengthModel
+      learnt_;  // the particles' weighted mean eq. (10) parameters, per UpdateEstimate()
   FilterEstimate estimate_;
   FilterCounters counters_;
 };
