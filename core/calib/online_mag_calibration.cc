@@ -128,7 +128,8 @@ void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_ra
 
 void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
                                  const Eigen::Vector3d& up_device) {
-  if (!s_.enabled || !mag_ut.allFinite()) return;
+  // Past 1e6 uT is no magnetometer (and the buffer keeps floats).
+  if (!s_.enabled || !mag_ut.allFinite() || mag_ut.cwiseAbs().maxCoeff() >= 1e6) return;
   if (first_ns_ == INT64_MIN) first_ns_ = t_ns;
   if (last_kept_ns_ != INT64_MIN && t_ns < last_kept_ns_) {
     // The clock went back: start the gates again.
@@ -142,10 +143,11 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
   const bool novel = last_kept_ns_ == INT64_MIN || (v - last_kept_).norm() >= s_.min_change_ut ||
                      NsToS(t_ns - last_kept_ns_) > 5.0;
   if (novel) {
-    Reading r{ms, up_device.allFinite() ? up_device : Eigen::Vector3d::Zero()};
+    Reading r{ms.cast<float>(), up_device.allFinite() ? Eigen::Vector3f(up_device.cast<float>())
+                                                      : Eigen::Vector3f::Zero()};
     r.t_ns = t_ns;
     if (gyro_t_ns_ != INT64_MIN && AbsDiffNs(t_ns, gyro_t_ns_) <= kMaxGyroGapNs) {
-      r.gyro_q = gyro_q_;
+      r.gyro_q = gyro_q_.cast<float>();
       r.gyro_run = gyro_run_;
     }
     if (buffer_.size() < static_cast<size_t>(s_.buffer_size)) {
@@ -194,7 +196,7 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
 
 double OnlineMagCalibrator::RadialSpread(const Eigen::Vector3d& b, double* radius) const {
   std::vector<double>& r = Scratch(buffer_.size());
-  for (size_t i = 0; i < buffer_.size(); ++i) r[i] = (buffer_[i].m - b).norm();
+  for (size_t i = 0; i < buffer_.size(); ++i) r[i] = (buffer_[i].m() - b).norm();
   return RobustSpread(&r, radius);
 }
 
@@ -219,11 +221,11 @@ std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
     if (first >= k) continue;
     const Reading& a = at(first);
     // Device frame at a -> device frame at c.
-    const Eigen::Quaterniond r = c.gyro_q.conjugate() * a.gyro_q;
+    const Eigen::Quaterniond r = c.gyro_q.cast<double>().conjugate() * a.gyro_q.cast<double>();
     if (std::abs(r.w()) > cos_half_min) continue;  // turned less than the minimum
     const Eigen::Matrix3d rot = r.toRotationMatrix();
     const Eigen::Matrix3d m = Eigen::Matrix3d::Identity() - rot;
-    const Eigen::Vector3d y = c.m - rot * a.m;
+    const Eigen::Vector3d y = c.m() - rot * a.m();
     pairs.push_back({m, y, m.transpose() * m, m.transpose() * y, rot,
                      static_cast<uint32_t>((oldest + first) % n),
                      static_cast<uint32_t>((oldest + k) % n)});
@@ -245,7 +247,8 @@ bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vert
   if (!(s_.check_dip && s_.expected_field_ut > 0 && s_.expected_dip_deg != 0)) return false;
   std::vector<double>& vertical = Scratch(0);
   for (const Reading& r : buffer_) {
-    if (r.up.squaredNorm() > 0.5) vertical.push_back(((to ? *to * r.m : r.m) - b).dot(r.up));
+    if (r.upf.squaredNorm() > 0.5f)
+      vertical.push_back(((to ? *to * r.m() : r.m()) - b).dot(r.up()));
   }
   if (vertical.size() < static_cast<size_t>(s_.min_samples)) return false;
   const double median = Median(&vertical);
@@ -280,9 +283,10 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   Eigen::Matrix4d ata = Eigen::Matrix4d::Zero();
   Eigen::Vector4d aty = Eigen::Vector4d::Zero();
   for (const Reading& r : buffer_) {
-    const Eigen::Vector4d phi(2 * r.m.x(), 2 * r.m.y(), 2 * r.m.z(), 1);
+    const Eigen::Vector3d m = r.m();
+    const Eigen::Vector4d phi(2 * m.x(), 2 * m.y(), 2 * m.z(), 1);
     ata += phi * phi.transpose();
-    aty += phi * r.m.squaredNorm();
+    aty += phi * m.squaredNorm();
   }
   const double scale =
       4 * std::max(cur_radius, s_.min_field_ut) * std::max(cur_radius, s_.min_field_ut);
@@ -307,9 +311,9 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
     double along = 0;
     int n_up = 0;
     for (const Reading& r : buffer_) {
-      if (r.up.squaredNorm() < 0.5) continue;
-      up_mean += r.up;
-      along += (r.m - b).dot(r.up);
+      if (r.upf.squaredNorm() < 0.5f) continue;
+      up_mean += r.up();
+      along += (r.m() - b).dot(r.up());
       ++n_up;
     }
     if (n_up > 0 && up_mean.norm() > 0.5 * n_up) {
@@ -321,9 +325,9 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   double radius = 0, up_sum = 0;
   int up_n = 0;
   for (const Reading& r : buffer_) {
-    radius += (r.m - b).norm();
-    if (r.up.squaredNorm() > 0.5) {
-      up_sum += (r.m - b).dot(r.up);
+    radius += (r.m() - b).norm();
+    if (r.upf.squaredNorm() > 0.5f) {
+      up_sum += (r.m() - b).dot(r.up());
       ++up_n;
     }
   }
@@ -343,23 +347,24 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
     // accumulated by block: the same products in the same order as with
     // whole 5-vectors, without the zero terms.
     for (const Reading& r : buffer_) {
-      const Eigen::Vector3d d = r.m - b;
+      const Eigen::Vector3d d = r.m() - b;
       const double n = d.norm();
       if (n < 1e-9) continue;
       const double res = n - radius;
       const double w = huber(res);
-      const Eigen::Vector3d jb = -d / n, wj = w * jb;
+      const Eigen::Vector3d jb = (-1 / n) * d, wj = w * jb;
       h.topLeftCorner<3, 3>().noalias() += wj * jb.transpose();
       h.block<3, 1>(0, 3) -= wj;
       h.block<1, 3>(3, 0) -= wj.transpose();
       h(3, 3) += w;
       g.head<3>() += wj * res;
       g[3] -= w * res;
-      if (r.up.squaredNorm() > 0.5) {
-        const double res_up = d.dot(r.up) - up;
+      if (r.upf.squaredNorm() > 0.5f) {
+        const Eigen::Vector3d ud = r.up();
+        const double res_up = d.dot(ud) - up;
         const double wu = kUpWeight * huber(res_up);
-        const Eigen::Vector3d wju = wu * -r.up;
-        h.topLeftCorner<3, 3>().noalias() -= wju * r.up.transpose();
+        const Eigen::Vector3d wju = wu * -ud;
+        h.topLeftCorner<3, 3>().noalias() -= wju * ud.transpose();
         h.block<3, 1>(0, 4) -= wju;
         h.block<1, 3>(4, 0) -= wju.transpose();
         h(4, 4) += wu;
@@ -388,14 +393,14 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
     b += step.head<3>();
     radius += step[3];
     up += step[4];
-    if (step.norm() < 1e-3) break;
+    if (step.norm() < 1e-2) break;  // uT: far below the noise
   }
 
   // Coverage of the directions (diagnostic and gate).
   Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
   for (const Reading& r : buffer_) {
-    const Eigen::Vector3d u = (r.m - b).normalized();
+    const Eigen::Vector3d u = (r.m() - b).normalized();
     cov += u * u.transpose();
     mean += u;
   }
@@ -459,7 +464,7 @@ void OnlineMagCalibrator::FitSoftIron() {
   const Eigen::Matrix3d s0 = q_.soft_iron;
   const Eigen::Matrix3d s0_inv = s0.inverse();
   std::vector<Eigen::Vector3d> p(n);
-  for (size_t i = 0; i < n; ++i) p[i] = s0_inv * buffer_[i].m;
+  for (size_t i = 0; i < n; ++i) p[i] = s0_inv * buffer_[i].m();
   const std::vector<Pair> pairs = Pairs();
   // The data's spread at (S, b): robust radial spread plus the pairs'.
   auto spread = [&](const Eigen::Matrix3d& s, const Eigen::Vector3d& b, double* radius) {
@@ -511,7 +516,7 @@ void OnlineMagCalibrator::FitSoftIron() {
       const double w = huber(std::abs(res));
       h += w * j * j.transpose();
       g += w * j * res;
-      const Eigen::Vector3d& ud = buffer_[i].up;
+      const Eigen::Vector3d ud = buffer_[i].up();
       if (ud.squaredNorm() > 0.5) {
         for (int k = 0; k < 5; ++k) j[k] = ud.dot(basis[k] * p[i]);
         j.segment<3>(5) = -ud;
@@ -594,8 +599,8 @@ void OnlineMagCalibrator::TrySoftIron() {
   std::vector<double> cur, cand;
   for (const Reading& r : buffer_) {
     if (r.t_ns <= c.fitted_to_ns) continue;
-    cur.push_back((r.m - q_.offset_ut).norm());
-    cand.push_back((c.s * (s0_inv * r.m) - c.b).norm());
+    cur.push_back((r.m() - q_.offset_ut).norm());
+    cand.push_back((c.s * (s0_inv * r.m()) - c.b).norm());
   }
   if (cur.size() < static_cast<size_t>(s_.min_samples)) return;
   pending_soft_.reset();
@@ -607,7 +612,7 @@ void OnlineMagCalibrator::TrySoftIron() {
   const Eigen::Matrix3d to_new = c.s * s0_inv;
   if (DipWrong(c.b, nullptr, &to_new)) return;
   // Take it: the buffer (and the last kept reading) move to the new S.
-  for (Reading& r : buffer_) r.m = c.s * (s0_inv * r.m);
+  for (Reading& r : buffer_) r.mf = (c.s * (s0_inv * r.m())).cast<float>();
   last_kept_ = c.s * (s0_inv * (last_kept_ + q_.offset_ut)) - c.b;
   ++q_.soft_accepted;
   q_.soft_iron = c.s;
@@ -673,7 +678,7 @@ struct GyroTag {
 void OnlineMagCalibrator::SaveGyroState(StateWriter* w) const {
   std::vector<GyroTag> tags;
   tags.reserve(buffer_.size());
-  for (const Reading& r : buffer_) tags.push_back({r.gyro_q, r.t_ns, r.gyro_run});
+  for (const Reading& r : buffer_) tags.push_back({r.gyro_q.cast<double>(), r.t_ns, r.gyro_run});
   (*w)(gyro_q_, gyro_t_ns_, gyro_run_, tags);
 }
 
@@ -685,7 +690,7 @@ void OnlineMagCalibrator::LoadGyroState(StateReader* r) {
   if (r->failed()) return;
   for (size_t i = 0; i < buffer_.size(); ++i) {
     r->Require(tags[i].q.coeffs().allFinite());
-    buffer_[i].gyro_q = tags[i].q;
+    buffer_[i].gyro_q = tags[i].q.cast<float>();
     buffer_[i].t_ns = tags[i].t_ns;
     buffer_[i].gyro_run = tags[i].run;
   }
@@ -697,6 +702,8 @@ void OnlineMagCalibrator::LoadState(StateReader* r) {
   const size_t cap = static_cast<size_t>(s_.buffer_size);
   if (buffer_.size() > cap) buffer_.resize(cap);
   r->Require(q_.offset_ut.allFinite() && std::isfinite(q_.field_ut));
+  // Doubles past a float's range would come back infinite.
+  for (const Reading& k : buffer_) r->Require(k.mf.allFinite() && k.upf.allFinite());
   q_.samples = static_cast<int>(buffer_.size());
   next_ = buffer_.size() < cap || buffer_.empty() ? 0 : next_ % buffer_.size();
 }

@@ -39,11 +39,13 @@
 
 #include <cstdint>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include <optional>
 
 #include "Eigen/Core"
+#include "Eigen/Geometry"
 #include "core/calib/mag_calibration.h"
 #include "core/state_io.h"
 
@@ -171,16 +173,27 @@ class OnlineMagCalibrator {
   void LoadGyroState(StateReader* r);
 
  private:
+  // Kept in floats (0.0001 uT at 1,000 uT: far below the sensor's noise)
+  // and unaligned (56 bytes, not 64), since a session holds buffer_size of
+  // them.
   struct Reading {
-    Eigen::Vector3d m, up;  // m after the soft-iron correction; up zero: unknown
+    Eigen::Vector3f mf, upf;  // m after the soft-iron correction; up zero: unknown
     // The gyro's integrated attitude (device -> an arbitrary fixed frame)
     // when kept, and its integration run (-1: none; runs end at gaps).
-    Eigen::Quaterniond gyro_q = Eigen::Quaterniond::Identity();
+    Eigen::Quaternion<float, Eigen::DontAlign> gyro_q = Eigen::Quaternionf::Identity();
     int64_t t_ns = 0;
     int64_t gyro_run = -1;
+    Eigen::Vector3d m() const { return mf.cast<double>(); }
+    Eigen::Vector3d up() const { return upf.cast<double>(); }
+    // Written as doubles: the snapshot format from before the floats.
     template <typename Self, typename Archive>
     static void Serialize(Self& self, Archive& a) {
-      a(self.m, self.up);
+      Eigen::Vector3d m = self.m(), up = self.up();
+      a(m, up);
+      if constexpr (!std::is_const_v<Self>) {
+        self.mf = m.cast<float>();
+        self.upf = up.cast<float>();
+      }
     }
   };
   struct Pair {

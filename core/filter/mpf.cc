@@ -15,6 +15,15 @@ bool FiniteModel(const StepLengthModel& m) {
          std::isfinite(m.gamma_m);
 }
 
+// Scratch for one call (cumulative weights, squared distances), per thread:
+// a filter's calls run on one thread at a time, and a session need not
+// hold 2 KB of it between steps.
+float* Scratch(size_t n) {
+  thread_local std::vector<float> v;
+  if (v.size() < n) v.resize(n);
+  return v.data();
+}
+
 }  // namespace
 
 namespace {
@@ -64,8 +73,7 @@ bool MpfSettings::IsValid(std::string* error) const {
 Mpf::Mpf(const MapContext* map, const MpfSettings& settings, const StepLengthModel& step_model)
     : map_(map), s_(settings), model_(step_model), rng_(settings.seed), learnt_(step_model) {
   const size_t n = static_cast<size_t>(s_.max_particles);
-  for (auto* v :
-       {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_, &hs_, &hc_, &scratch_})
+  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_, &hs_, &hc_})
     v->resize(n);
   life_.resize(n);
   label_.resize(n);
@@ -168,10 +176,11 @@ void Mpf::Refill(int target) {
     return;
   }
   if (target == live) return;
+  float* cumulative = Scratch(static_cast<size_t>(live));
   double total = 0;
   for (int i = 0; i < live; ++i) {
     total += Weight(i);
-    scratch_[i] = static_cast<float>(total);
+    cumulative[i] = static_cast<float>(total);
   }
   // Systematic resampling: one uniform offset, then copies at equal steps
   // through the cumulative weights. A single pass, and a particle's number
@@ -180,7 +189,7 @@ void Mpf::Refill(int target) {
   double u = rng_.Uniform() * spacing;
   int src = 0;
   for (int k = live; k < target; ++k, u += spacing) {
-    while (src < live - 1 && scratch_[src] <= u) ++src;
+    while (src < live - 1 && cumulative[src] <= u) ++src;
     Move(src, k);
     life_[k] = 1;  // a copy starts its own life
   }
@@ -250,13 +259,14 @@ void Mpf::UpdateEstimate() {
   const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
   // Squared distances: the root is monotonic, so it is taken of the two
   // quantiles only.
+  float* d2 = Scratch(static_cast<size_t>(n_));
   for (int i = 0; i < n_; ++i) {
     const float dx = x_[i] - cx, dy = y_[i] - cy;
-    scratch_[i] = dx * dx + dy * dy;
+    d2[i] = dx * dx + dy * dy;
   }
   const auto rank = [&](double q) { return std::min(n_ - 1, static_cast<int>(q * n_)); };
   float d67 = 0, d95 = 0;
-  SelectTwoRanks(scratch_.data(), n_, rank(0.67), rank(0.95), &d67, &d95);
+  SelectTwoRanks(d2, n_, rank(0.67), rank(0.95), &d67, &d95);
   e.radius67_m = std::sqrt(d67);
   e.radius95_m = std::sqrt(d95);
 }

@@ -183,8 +183,6 @@ class Mpf : public PositionFilter {
   std::vector<float> hs_, hc_;  // sin, cos of heading_ (computed once per step)
   std::vector<uint16_t> life_;
   std::vector<uint8_t> label_, dead_;
-  // Scratch: cumulative weights (resampling) or distances (radii).
-  std::vector<float> scratch_;
   bool initialised_ = false;
   CarryingMode mode_ = CarryingMode::kUnknown;
   ModeProbabilities p_record_;

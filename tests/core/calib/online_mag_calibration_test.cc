@@ -1,6 +1,7 @@
 #include "core/calib/online_mag_calibration.h"
 
 #include <cstdio>
+#include <cstring>
 #include <optional>
 #include <random>
 
@@ -296,6 +297,37 @@ TEST(OnlineMagCalibrationTest, TruncatedStateFails) {
   std::string bytes = w.Take();
   bytes.resize(bytes.size() / 2);
   StateReader r(bytes);
+  OnlineMagCalibrator b;
+  b.LoadState(&r);
+  EXPECT_TRUE(r.failed());
+}
+
+// The buffer keeps floats: a snapshot whose readings a float cannot hold
+// is damage, refused rather than loaded as infinities.
+TEST(OnlineMagCalibrationTest, AReadingPastFloatRangeInAStateFails) {
+  OnlineMagCalibrator a;
+  const Eigen::Vector3d marked(12.5, -7.25, 33.0);  // exact in float and double
+  a.Update(0, marked, Eigen::Vector3d::UnitZ());
+  a.Update(1, Eigen::Vector3d(5e6, 0, 0), Eigen::Vector3d::UnitZ());  // no magnetometer: ignored
+  EXPECT_EQ(a.quality().samples, 1);
+  StateWriter w;
+  a.SaveState(&w);
+  const std::string good = w.Take();
+  {
+    StateReader r(good);
+    OnlineMagCalibrator b;
+    b.LoadState(&r);
+    EXPECT_FALSE(r.failed());
+  }
+  char pattern[16];
+  const double x = marked.x(), y = marked.y(), huge = 1e300;
+  std::memcpy(pattern, &x, 8);
+  std::memcpy(pattern + 8, &y, 8);
+  const size_t at = good.find(std::string(pattern, 16));
+  ASSERT_NE(at, std::string::npos);
+  std::string bad = good;
+  std::memcpy(&bad[at], &huge, 8);
+  StateReader r(bad);
   OnlineMagCalibrator b;
   b.LoadState(&r);
   EXPECT_TRUE(r.failed());

@@ -67,6 +67,42 @@ std::string BarometerTail(const PipelineOptions& o, int floor) {
 // What this build writes last: the online calibration's gyro state, here of
 // a calibrator holding `readings` readings without gyro tags (a fresh one,
 // or one restored from a snapshot written before the gyro pairs).
+// Whether `now` is `before` with at most max_rounded of its doubles rounded
+// to float and back (the online calibration keeps its readings in floats
+// since 2026-12-24: their re-saved values are the floats'), and no other
+// change.
+::testing::AssertionResult DiffersOnlyByFloatRounding(const std::string& before,
+                                                      const std::string& now, int max_rounded) {
+  if (before.size() != now.size())
+    return ::testing::AssertionFailure() << "sizes " << before.size() << " vs " << now.size();
+  int rounded = 0;
+  for (size_t i = 0; i < before.size();) {
+    if (before[i] == now[i]) {
+      ++i;
+      continue;
+    }
+    bool explained = false;
+    // The double's start: nearest first (rounding changes the low-order
+    // bytes, which come first).
+    for (size_t k = i + 1; k-- > (i >= 7 ? i - 7 : 0);) {
+      if (k + 8 > before.size()) continue;
+      double a, b;
+      std::memcpy(&a, before.data() + k, 8);
+      std::memcpy(&b, now.data() + k, 8);
+      if (std::isfinite(a) && b == static_cast<double>(static_cast<float>(a)) &&
+          std::memcmp(before.data() + k, now.data() + k, i - k) == 0) {
+        explained = true;
+        i = k + 8;
+        break;
+      }
+    }
+    if (!explained) return ::testing::AssertionFailure() << "byte " << i << " changed";
+    if (++rounded > max_rounded)
+      return ::testing::AssertionFailure() << "more than " << max_rounded << " doubles changed";
+  }
+  return ::testing::AssertionSuccess() << rounded << " doubles rounded";
+}
+
 std::string GyroTail(int64_t readings) {
   StateWriter w;
   w.Put(Eigen::Quaterniond::Identity());
@@ -743,7 +779,9 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
                                      StairCapTail();
     const std::string now = (*p)->Snapshot();
     ASSERT_GE(now.size(), before_tilts.size() + sizeof(uint64_t));
-    EXPECT_EQ(now.substr(0, before_tilts.size()), before_tilts);
+    // The magnetometer buffer's readings (6 doubles each) come back as floats.
+    EXPECT_TRUE(DiffersOnlyByFloatRounding(before_tilts, now.substr(0, before_tilts.size()),
+                                           6 * (*p)->stats().online_mag.samples));
     uint64_t steps = 0;
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
