@@ -104,6 +104,16 @@ void BM_PipelineRealTime(benchmark::State& state) {
     benchmark::DoNotOptimize(out.data());
   }
   state.SetLabel(std::string(FilterKindName(kind)) + (state.range(1) ? "" : ", no walking check"));
+  // Per accelerometer sample, everything included: with the PDR (whose steps
+  // cost next to nothing) this is the per-sample chain as the pipeline runs it.
+  int64_t accel_samples = 0;
+  for (const SensorEvent& e : walk.events) {
+    const auto* s = std::get_if<ImuSample>(&e);
+    accel_samples += s != nullptr && s->has_accel;
+  }
+  state.counters["ns_per_sample"] = benchmark::Counter(
+      static_cast<double>(accel_samples) * static_cast<double>(state.iterations()),
+      benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
   state.counters["rtf"] =
       benchmark::Counter(seconds * state.iterations(), benchmark::Counter::kIsRate);
 }

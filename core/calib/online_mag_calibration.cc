@@ -121,7 +121,8 @@ void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_ra
   } else {
     // First order in the step's rotation (~0.01 rad at 100 Hz): no trig.
     const Eigen::Vector3d half = 0.5 * NsToS(t_ns - gyro_t_ns_) * gyro_radps;
-    gyro_q_ = (gyro_q_ * Eigen::Quaterniond(1, half.x(), half.y(), half.z())).normalized();
+    gyro_q_ = gyro_q_ * Eigen::Quaterniond(1, half.x(), half.y(), half.z());
+    gyro_q_.coeffs() *= 1 / gyro_q_.norm();  // one division, not four
   }
   gyro_t_ns_ = t_ns;
 }

@@ -113,13 +113,15 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
   Eigen::Vector4d grad = Eigen::Vector4d::Zero();  // d/d(w, x, y, z)
 
-  diag_.accel_rejected = acc.norm() < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
-                                               std::abs(acc.norm() - kG) > s_.accel_rejection_mps2);
+  const double acc_norm = acc.norm();
+  diag_.accel_rejected = acc_norm < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
+                                             std::abs(acc_norm - kG) > s_.accel_rejection_mps2);
   if (!diag_.accel_rejected) {
-    const Eigen::Vector3d a = acc.normalized();
-    // f_g = R^T [0 0 1] - a.
-    const Eigen::Vector3d f(2 * (x * z - w * y) - a.x(), 2 * (y * z + w * x) - a.y(),
-                            1 - 2 * (x * x + y * y) - a.z());
+    const Eigen::Vector3d a = acc / acc_norm;
+    // f_g = R^T [0 0 1] - a; R^T [0 0 1] is also the filter's own vertical
+    // for the dip test below.
+    const Eigen::Vector3d up(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y));
+    const Eigen::Vector3d f = up - a;
     Eigen::Matrix<double, 3, 4> j;
     j << -2 * y, 2 * z, -2 * w, 2 * x,  //
         2 * x, 2 * w, 2 * z, 2 * y,     //
@@ -132,14 +134,13 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
       // corrupted by arm swing and running.
       const FieldGate gate{s_.magnetic_rejection, s_.magnitude_rejection, s_.dip_rejection_deg,
                            s_.reference_tau_s, s_.recovery_s};
-      if (AcceptField(gate, *mag, q_.conjugate() * Eigen::Vector3d::UnitZ(), dt, &rejected_for_s_,
-                      &diag_)) {
+      if (AcceptField(gate, *mag, up, dt, &rejected_for_s_, &diag_)) {
         ++diag_.mag_updates;
         const Eigen::Vector3d m = mag->normalized();
         // Distortion compensation: the reference field has the measured
         // inclination, pointing north: b = [0, |h_xy|, h_z], h = R m.
         const Eigen::Vector3d h = q_ * m;
-        const double by = std::hypot(h.x(), h.y()), bz = h.z();
+        const double by = std::sqrt(h.x() * h.x() + h.y() * h.y()), bz = h.z();  // |h| = 1
         const Eigen::Vector3d fb(by * 2 * (x * y + w * z) + bz * 2 * (x * z - w * y) - m.x(),
                                  by * (1 - 2 * (x * x + z * z)) + bz * 2 * (y * z + w * x) - m.y(),
                                  by * 2 * (y * z - w * x) + bz * (1 - 2 * (x * x + y * y)) - m.z());

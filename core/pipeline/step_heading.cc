@@ -25,9 +25,16 @@ void StepHeading::OnAttitude(const Eigen::Quaterniond& q) {
   // The yaw of the attitude's twist about the vertical: for a phone carried
   // in a fixed way it is the walking heading plus a constant, whatever the
   // tilt (eq. (14) learns the constant).
-  const double h = -2 * std::atan2(q.z(), q.w());
-  yaw_s_ += std::sin(h);
-  yaw_c_ += std::cos(h);
+  // h = -2 atan2(z, w), whose sine and cosine are algebraic in (w, z): no
+  // trigonometry per sample. A half turn about a horizontal axis (w = z = 0)
+  // has no twist: h = 0, as atan2(0, 0) gave.
+  const double w = q.w(), z = q.z(), r2 = w * w + z * z;
+  if (r2 < 1e-300) {
+    yaw_c_ += 1;
+    return;
+  }
+  yaw_s_ += -2 * w * z / r2;
+  yaw_c_ += (w * w - z * z) / r2;
 }
 
 StepHeading::Step StepHeading::OnStep(bool cycle, double map_from_magnetic_rad) {

@@ -1,6 +1,7 @@
 #include "core/pipeline/step_heading.h"
 
 #include <cmath>
+#include <random>
 
 #include "gtest/gtest.h"
 
@@ -87,6 +88,25 @@ TEST(StepHeadingTest, StateRoundTrips) {
   const StepHeading::Step sa = a.OnStep(true, 0), sb = b.OnStep(true, 0);
   EXPECT_EQ(sa.base_rad, sb.base_rad);
   EXPECT_EQ(sa.turning, sb.turning);
+}
+
+// The twist's yaw, whatever the tilt: -2 atan2(z, w) of the attitude, and 0
+// for a half turn about a horizontal axis (no twist at all).
+TEST(StepHeadingTest, TheYawOfATiltedAttitudeIsItsTwist) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n;
+  for (int i = 0; i < 1000; ++i) {
+    const Eigen::Quaterniond q = Eigen::Quaterniond(n(rng), n(rng), n(rng), n(rng)).normalized();
+    StepHeading h{HeadingOptions()};
+    h.OnAttitude(q);
+    const double own = h.OnStep(/*cycle=*/false, /*map_from_magnetic_rad=*/0).own_rad;
+    const double want = std::remainder(-2 * std::atan2(q.z(), q.w()), 2 * M_PI);
+    EXPECT_NEAR(std::remainder(own - want, 2 * M_PI), 0, 1e-12) << i;
+  }
+  StepHeading h{HeadingOptions()};
+  h.OnAttitude(Eigen::Quaterniond(0, 1, 0, 0));
+  EXPECT_TRUE(h.HasAttitude());
+  EXPECT_EQ(h.OnStep(false, 0).own_rad, 0);
 }
 
 }  // namespace
