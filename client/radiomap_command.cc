@@ -64,21 +64,24 @@ int Build(int argc, char** argv) {
                 kExitUsage);
   radio::RadioMap map;
   size_t scans = 0, ble_windows = 0;
-  for (const fs::path& t : traces) {
-    absl::StatusOr<radio::Survey> survey = radio::ReadIlcSurvey(t.string(), ble_window_s);
+  for (size_t source = 0; source < traces.size(); ++source) {
+    absl::StatusOr<radio::Survey> survey =
+        radio::ReadIlcSurvey(traces[source].string(), ble_window_s);
     if (!survey.ok()) return Fail("build", survey.status(), kExitFailure);
     scans += survey->scans.size();
     ble_windows += static_cast<size_t>(
         std::count_if(survey->scans.begin(), survey->scans.end(), radio::IsBleScan));
-    radio::AddSurvey(*survey, &map);
+    radio::AddSurvey(*survey, static_cast<int>(source), &map);
   }
+  map.Prepare();  // the accuracy scale, checked trace against trace
   const std::string out = absl::GetFlag(FLAGS_radiomap_build_o);
   if (absl::Status s = map.Save(out, map_id); !s.ok()) return Fail("build", s, kExitFailure);
   std::printf(
-      "wrote %s: %zu survey scans of %zu read (%zu traces%s), %zu access points, %lld bytes\n",
+      "wrote %s: %zu survey scans of %zu read (%zu traces%s), %zu access points, accuracy scale "
+      "%.2f, %lld bytes\n",
       out.c_str(), map.size(), scans, traces.size(),
       ble_window_s > 0 ? absl::StrCat("; ", ble_windows, " of them BLE windows").c_str() : "",
-      map.access_points(), static_cast<long long>(fs::file_size(out, ec)));
+      map.access_points(), map.accuracy_scale(), static_cast<long long>(fs::file_size(out, ec)));
   return kExitOk;
 }
 
@@ -89,8 +92,8 @@ int Info(int argc, char** argv) {
   }
   absl::StatusOr<radio::RadioMap> map = radio::RadioMap::Load(argv[3]);
   if (!map.ok()) return Fail("info", map.status(), kExitFailure);
-  std::printf("%s: %zu survey scans, %zu access points\n", argv[3], map->size(),
-              map->access_points());
+  std::printf("%s: %zu survey scans, %zu access points, accuracy scale %.2f\n", argv[3],
+              map->size(), map->access_points(), map->accuracy_scale());
   return kExitOk;
 }
 

@@ -8,7 +8,7 @@ radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t lef
                            const radio::RadioMapSettings& settings) {
   radio::RadioMap map(settings);
   for (size_t i = 0; i < surveys.size(); ++i) {
-    if (i != left_out) radio::AddSurvey(surveys[i], &map);
+    if (i != left_out) radio::AddSurvey(surveys[i], static_cast<int>(i), &map);
   }
   map.Prepare();
   return map;
@@ -41,6 +41,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   const bool use_ble = absl::StrContains(o.radio_kinds, "ble");
   std::vector<double> radio_fix_err, radio_err_over_accuracy;
   int64_t radio_scans = 0, radio_fixes = 0, radio_map_prints = 0, radio_maps = 0;
+  std::vector<double> radio_accuracy_scales;
   std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err,
       all_direction_err;
   std::vector<double> length_ratio_eq10, length_ratio_weinberg;
@@ -212,6 +213,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           const radio::RadioMap map = MapWithout(surveys, trace_index, o.radio_settings);
           radio_map_prints += static_cast<int64_t>(map.size());
           ++radio_maps;
+          radio_accuracy_scales.push_back(map.accuracy_scale());
           const RadioFixes rf = WithRadioFixes(events, map, surveys[trace_index].walk, true,
                                                use_wifi, use_ble ? o.ble_window_s : 0);
           radio_scans += rf.scans;
@@ -289,6 +291,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     Set(r, "scans", static_cast<double>(radio_scans));
     Set(r, "fixes", static_cast<double>(radio_fixes));
     Set(r, "map_scans_mean", radio_maps ? static_cast<double>(radio_map_prints) / radio_maps : 0.0);
+    // What each map's own walk-against-walk check multiplied the stated
+    // accuracy by (RadioMap::accuracy_scale), the median over the maps.
+    Set(r, "accuracy_scale_median", ComputeErrorStats(radio_accuracy_scales).p50);
     SetStats(r, "fix_error_", ComputeErrorStats(radio_fix_err), "m");
     // Is the stated accuracy honest? Error / stated 1-sigma radius: for a 2-D
     // Gaussian the median is 1.18.

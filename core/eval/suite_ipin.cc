@@ -380,7 +380,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       // The MPF with Wi-Fi fixes located against the other trials' survey.
       radio::RadioMap map(o.radio_settings);
       for (size_t j : scored) {
-        if (j != i) radio::AddSurvey(surveys[j], &map);
+        if (j != i) radio::AddSurvey(surveys[j], static_cast<int>(j), &map);
       }
       map.Prepare();
       // The fixes' errors only: the run below locates the scans itself.

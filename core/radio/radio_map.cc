@@ -67,11 +67,11 @@ RadioMap::Signature RadioMap::Fresh(const BeaconScan& scan,
   return unique;
 }
 
-void RadioMap::Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor) {
+void RadioMap::Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor, int source) {
   Signature sig = Fresh(scan, &ids_);
   if (sig.empty()) return;
   single_floor_ = single_floor_ && (prints_.empty() || prints_.front().floor == floor);
-  prints_.push_back({xy_m, floor, std::move(sig)});
+  prints_.push_back({xy_m, floor, std::move(sig), source});
 }
 
 double RadioMap::Distance(const Signature& a, const Signature& b) const {
@@ -106,9 +106,11 @@ std::optional<BeaconFix> RadioMap::Locate(const BeaconScan& scan) const {
   return LocateKnn(q, scan.t_ns);
 }
 
-std::optional<BeaconFix> RadioMap::LocateKnn(const Signature& q, int64_t t_ns) const {
+std::optional<BeaconFix> RadioMap::LocateKnn(const Signature& q, int64_t t_ns,
+                                             int exclude_source) const {
   std::vector<std::pair<double, size_t>> near;  // (distance, print)
   for (size_t p = 0; p < prints_.size(); ++p) {
+    if (exclude_source >= 0 && prints_[p].source == exclude_source) continue;
     const double d = Distance(q, prints_[p].signature);
     if (d >= 0) near.emplace_back(d, p);
   }
@@ -139,8 +141,41 @@ std::optional<BeaconFix> RadioMap::LocateKnn(const Signature& q, int64_t t_ns) c
   fix.floor = std::max_element(by_floor.begin(), by_floor.end(), [](const auto& a, const auto& b) {
                 return a.second < b.second;
               })->first;
-  fix.accuracy_m = std::max(s_.min_accuracy_m, std::sqrt(spread2 / w_sum));
+  fix.accuracy_m = accuracy_scale_ * std::max(s_.min_accuracy_m, std::sqrt(spread2 / w_sum));
   return fix;
+}
+
+void RadioMap::CalibrateAccuracy() {
+  std::vector<size_t> sourced;
+  absl::flat_hash_map<int, int> per_source;
+  for (size_t i = 0; i < prints_.size(); ++i) {
+    if (prints_[i].source < 0) continue;
+    sourced.push_back(i);
+    ++per_source[prints_[i].source];
+  }
+  if (per_source.size() < 2) return;  // nothing to check against: keep the scale
+  // At most this many located prints (each a pass over the survey).
+  constexpr size_t kQueries = 400;
+  constexpr size_t kMinChecked = 20;
+  constexpr double kGaussianMedian = 1.1774;  // median |e| / sigma of a 2-D Gaussian
+  const size_t stride = std::max<size_t>(1, sourced.size() / kQueries);
+  const double before = accuracy_scale_;
+  accuracy_scale_ = 1;
+  std::vector<double> ratio;
+  for (size_t k = 0; k < sourced.size(); k += stride) {
+    const Print& p = prints_[sourced[k]];
+    const std::optional<BeaconFix> fix = LocateKnn(p.signature, 0, p.source);
+    // A fix on another floor says nothing about the radius.
+    if (!fix || fix->floor != p.floor) continue;
+    ratio.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - p.xy_m).norm() / fix->accuracy_m);
+  }
+  if (ratio.size() < kMinChecked) {
+    accuracy_scale_ = before;
+    return;
+  }
+  const auto mid = ratio.begin() + static_cast<std::ptrdiff_t>(ratio.size() / 2);
+  std::nth_element(ratio.begin(), mid, ratio.end());
+  accuracy_scale_ = std::clamp(*mid / kGaussianMedian, 1.0, kMaxAccuracyScale);
 }
 
 namespace {
@@ -154,7 +189,10 @@ double ModelDbm(double p0, double n, double d) {
 void RadioMap::Prepare() {
   models_.clear();
   extent_.clear();
-  if (s_.estimator != "pathloss") return;
+  if (s_.estimator != "pathloss") {
+    CalibrateAccuracy();
+    return;
+  }
   struct Reading {
     Eigen::Vector2d xy;
     double rssi;
@@ -317,6 +355,7 @@ absl::Status RadioMap::Save(const std::string& path, const std::string& map_id) 
   v1::RadioMapFile f;
   f.set_format_version(1);
   f.set_map_id(map_id);
+  f.set_accuracy_scale(accuracy_scale_);
   f.mutable_access_points()->Reserve(static_cast<int>(ids_.size()));
   for (size_t i = 0; i < ids_.size(); ++i) f.add_access_points();
   for (const auto& [id, index] : ids_) f.set_access_points(static_cast<int>(index), id);
@@ -358,6 +397,12 @@ absl::StatusOr<RadioMap> RadioMap::Load(const std::string& path, RadioMapSetting
     return bad(
         absl::StrCat("format_version ", f.format_version(), " is not one this build reads (1)"));
   RadioMap map(settings);
+  // 0: a file from before the scale (its fixes as stated).
+  if (f.accuracy_scale() != 0 &&
+      !(f.accuracy_scale() >= 1 && f.accuracy_scale() <= kMaxAccuracyScale))
+    return bad(absl::StrCat("accuracy_scale ", f.accuracy_scale(), " is not in [1, ",
+                            kMaxAccuracyScale, "]"));
+  map.accuracy_scale_ = f.accuracy_scale() == 0 ? 1 : f.accuracy_scale();
   for (int i = 0; i < f.access_points_size(); ++i) {
     if (!map.ids_.emplace(f.access_points(i), static_cast<uint32_t>(i)).second)
       return bad(

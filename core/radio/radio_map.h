@@ -45,17 +45,25 @@ class RadioMap {
  public:
   explicit RadioMap(RadioMapSettings settings = {}) : s_(settings) {}
 
-  // One survey scan taken at xy_m on `floor`. Scans with no fresh entry are
-  // ignored.
-  void Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor);
+  // One survey scan taken at xy_m on `floor` by survey walk `source` (-1:
+  // unknown). Scans with no fresh entry are ignored.
+  void Add(const BeaconScan& scan, const Eigen::Vector2d& xy_m, int floor, int source = -1);
   size_t size() const { return prints_.size(); }
   // Every survey scan on one floor (or none).
   bool single_floor() const { return single_floor_; }
   size_t access_points() const { return ids_.size(); }
 
-  // Fits what the estimator needs from the survey (the path-loss models;
-  // nothing for knn). Call after the last Add; Load calls it.
+  // Fits what the estimator needs from the survey: the path-loss models, or
+  // for knn the accuracy scale (below) when the scans name two or more
+  // survey walks. Call after the last Add; Load calls it.
   void Prepare();
+  // What the knn fixes' stated accuracy (their neighbours' spread) is
+  // multiplied by: the survey's own check of it. Each walk's scans are
+  // located from the other walks' (a walk's own neighbours were scanned
+  // seconds apart and vouch for each other), and the scale makes the median
+  // error what a 2-D Gaussian of that sigma gives (1.177 sigma); at least 1.
+  // Kept in the map file; 1 for a map without it.
+  double accuracy_scale() const { return accuracy_scale_; }
 
   // The fix for a scan. knn: the weighted mean of the k nearest survey scans
   // in signal space (weights 1 / distance), its accuracy the weighted spread
@@ -75,6 +83,7 @@ class RadioMap {
   static constexpr size_t kMaxFileBytes = 32 << 20;
   static constexpr int kMaxPrints = 200'000, kMaxAccessPoints = 1'000'000;
   static constexpr int kMaxPrintEntries = 5'000;
+  static constexpr double kMaxAccuracyScale = 100;
   absl::Status Save(const std::string& path, const std::string& map_id) const;
   static absl::StatusOr<RadioMap> Load(const std::string& path, RadioMapSettings settings = {});
 
@@ -85,6 +94,7 @@ class RadioMap {
     Eigen::Vector2d xy_m;
     int floor;
     Signature signature;
+    int source = -1;  // the survey walk (-1: unknown; not kept in the file)
   };
   // The fresh entries of a scan. Access points the map does not know are
   // added to *add_to (the survey) or skipped (null: a query).
@@ -101,13 +111,17 @@ class RadioMap {
     double p0_dbm = -40, n = 2.5, sigma_db = 6;
     int floor = 0;
   };
-  std::optional<BeaconFix> LocateKnn(const Signature& q, int64_t t_ns) const;
+  // Without the prints of survey walk exclude_source (-1: none excluded).
+  std::optional<BeaconFix> LocateKnn(const Signature& q, int64_t t_ns,
+                                     int exclude_source = -1) const;
+  void CalibrateAccuracy();
   std::optional<BeaconFix> LocatePathLoss(const Signature& q, int64_t t_ns) const;
 
   RadioMapSettings s_;
   absl::flat_hash_map<std::string, uint32_t> ids_;
   std::vector<Print> prints_;
   bool single_floor_ = true;      // kept by Add and Load
+  double accuracy_scale_ = 1;     // see accuracy_scale()
   std::vector<PathLoss> models_;  // by access point index (empty: not prepared)
   // The survey's extent per floor: where a path-loss fix may lie.
   absl::flat_hash_map<int, std::pair<Eigen::Vector2d, Eigen::Vector2d>> extent_;

@@ -99,11 +99,11 @@ absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_w
   return survey;
 }
 
-void AddSurvey(const Survey& survey, RadioMap* map) {
+void AddSurvey(const Survey& survey, int source, RadioMap* map) {
   for (const BeaconScan& scan : survey.scans) {
     std::optional<Eigen::Vector2d> at = PlaceAt(survey.walk, scan.t_ns);
     if (!at) continue;
-    map->Add(scan, *at, FloorAt(survey.walk, scan.t_ns));
+    map->Add(scan, *at, FloorAt(survey.walk, scan.t_ns), source);
   }
 }
 

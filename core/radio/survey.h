@@ -76,8 +76,9 @@ absl::StatusOr<Survey> ReadIlcSurvey(const std::string& trace_path, double ble_w
                                      bool wifi = true);
 
 // Adds every scan of `survey` that lies within its walk to `map`, on the
-// floor of the surveyed point nearer in time.
-void AddSurvey(const Survey& survey, RadioMap* map);
+// floor of the surveyed point nearer in time, as survey walk `source`
+// (distinct per walk: the map checks its accuracy walk against walk).
+void AddSurvey(const Survey& survey, int source, RadioMap* map);
 
 }  // namespace headway::radio
 

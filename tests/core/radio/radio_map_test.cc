@@ -25,13 +25,17 @@ class Venue {
     for (double x = 0; x <= 60; x += 15)
       for (double y = 0; y <= 40; y += 15) aps_.emplace_back(x, y);
   }
-  BeaconScan Scan(const Eigen::Vector2d& at, int64_t t_ns, double noise_db = 2) {
+  // `bias_db`: a per-access-point offset of the whole walk (another phone,
+  // another day), or none.
+  BeaconScan Scan(const Eigen::Vector2d& at, int64_t t_ns, double noise_db = 2,
+                  const std::vector<double>* bias_db = nullptr) {
     std::normal_distribution<double> noise(0, noise_db);
     BeaconScan scan;
     scan.t_ns = t_ns;
     for (size_t i = 0; i < aps_.size(); ++i) {
       const double d = std::max(1.0, (aps_[i] - at).norm());
-      const double rssi = -40 - 25 * std::log10(d) + noise(rng_);
+      const double rssi =
+          -40 - 25 * std::log10(d) + noise(rng_) + (bias_db != nullptr ? (*bias_db)[i] : 0);
       if (rssi < -95) continue;  // not heard
       BeaconObservation o;
       o.t_ns = t_ns;
@@ -41,6 +45,13 @@ class Venue {
       scan.observations.push_back(o);
     }
     return scan;
+  }
+  // A walk's offsets: each access point's N(0, sigma_db), seeded.
+  std::vector<double> WalkBias(double sigma_db) {
+    std::normal_distribution<double> n(0, sigma_db);
+    std::vector<double> bias(aps_.size());
+    for (double& b : bias) b = n(rng_);
+    return bias;
   }
 
  private:
@@ -186,7 +197,7 @@ TEST(RadioMapTest, SurveyScansTakeTheFloorOfTheNearerSurveyedPoint) {
     survey.scans.push_back(scan);
   }
   RadioMap map;
-  AddSurvey(survey, &map);
+  AddSurvey(survey, 0, &map);
   ASSERT_EQ(map.size(), 2u);  // the scan after the walk's end is not placed
   BeaconScan q = survey.scans[0];
   EXPECT_EQ(map.Locate(q)->floor, 0);
@@ -243,12 +254,75 @@ TEST(RadioMapTest, TheFileRoundTripsAndDamagedFilesAreRefused) {
   write(f);
   refused("needs 1 to");
   f.mutable_prints()->RemoveLast();
+  for (double scale : {0.5, -1.0, std::nan(""), 1e9}) {
+    f.set_accuracy_scale(scale);
+    write(f);
+    refused("accuracy_scale");
+  }
+  f.set_accuracy_scale(0);  // a file from before the scale: 1
+  write(f);
+  ASSERT_TRUE(RadioMap::Load(path).ok());
+  EXPECT_EQ(RadioMap::Load(path)->accuracy_scale(), 1);
   f.set_format_version(7);
   write(f);
   refused("format_version 7");
   std::ofstream(path, std::ios::binary | std::ios::trunc) << "\xff\xff\xff garbage";
   refused("not a radio map");
   EXPECT_EQ(RadioMap::Load(dir + "/missing.radio").status().code(), absl::StatusCode::kNotFound);
+}
+
+// Walks that each hear the access points a little differently (another
+// phone, another day): a scan's nearest fingerprints are consecutive scans
+// of one walk, close together, so their spread claims more than the fix
+// can give. Checked walk against walk, the map scales it until the median
+// error is what the stated sigma implies, and the scale is kept in the file.
+TEST(RadioMapTest, TheStatedAccuracyIsCheckedAgainstTheOtherSurveyWalks) {
+  Venue venue(9);
+  RadioMap walks, anonymous;
+  // Five walks along the same corridors (y = 4, 8, ... 36 m), a scan every 2 m.
+  for (int source = 0; source < 5; ++source) {
+    const std::vector<double> bias = venue.WalkBias(6);
+    for (double y = 4; y <= 36; y += 4) {
+      for (double x = source % 2; x <= 60; x += 2) {
+        const BeaconScan scan = venue.Scan({x, y}, 0, /*noise_db=*/1, &bias);
+        walks.Add(scan, {x, y}, 0, source);
+        anonymous.Add(scan, {x, y}, 0);
+      }
+    }
+  }
+  walks.Prepare();
+  anonymous.Prepare();
+  EXPECT_EQ(anonymous.accuracy_scale(), 1);  // no walks to check against
+  EXPECT_GT(walks.accuracy_scale(), 1.2);
+  // Scans of a walk the map has never seen, along the same corridors: the
+  // median of error / stated sigma, against the 1.177 of a 2-D Gaussian.
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> ux(0, 60);
+  std::uniform_int_distribution<int> corridor(1, 9);
+  const std::vector<double> bias = venue.WalkBias(6);
+  std::vector<std::pair<Eigen::Vector2d, BeaconScan>> queries;
+  for (int i = 0; i < 400; ++i) {
+    const Eigen::Vector2d at(ux(rng), 4.0 * corridor(rng));
+    queries.emplace_back(at, venue.Scan(at, 0, 1, &bias));
+  }
+  auto median_ratio = [&](const RadioMap& map) {
+    std::vector<double> ratio;
+    for (const auto& [at, scan] : queries) {
+      const std::optional<BeaconFix> fix = map.Locate(scan);
+      if (fix) ratio.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - at).norm() / fix->accuracy_m);
+    }
+    std::nth_element(ratio.begin(), ratio.begin() + ratio.size() / 2, ratio.end());
+    return ratio[ratio.size() / 2];
+  };
+  const double raw = median_ratio(anonymous), scaled = median_ratio(walks);
+  EXPECT_GT(raw, 1.5);
+  EXPECT_LT(std::abs(std::log(scaled / 1.1774)), std::abs(std::log(raw / 1.1774)));
+  EXPECT_NEAR(scaled, 1.1774, 0.35);
+  const std::string path = testing::ScratchDir() + "/walks.radio";
+  ASSERT_TRUE(walks.Save(path, "walks").ok());
+  absl::StatusOr<RadioMap> back = RadioMap::Load(path);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->accuracy_scale(), walks.accuracy_scale());
 }
 
 TEST(RadioMapTest, SettingsAreChecked) {
