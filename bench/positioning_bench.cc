@@ -9,6 +9,9 @@
 //                       heard per scan); "map_bytes" is the map's heap size
 #include <malloc.h>
 
+#include <atomic>
+#include <cstdlib>
+#include <new>
 #include <random>
 
 #include "benchmark/benchmark.h"
@@ -20,8 +23,40 @@
 #include "core/radio/radio_map.h"
 #include "core/sim/office.h"
 
-// Live heap bytes (glibc's allocator statistics), for the memory figure.
-static int64_t LiveHeapBytes() { return static_cast<int64_t>(mallinfo2().uordblks); }
+// Live heap bytes, for the memory figures: every operator new of this
+// binary counted at its usable size. (glibc's own statistics count the
+// chunks its per-thread cache holds as in use, so they moved by 25 KiB with
+// what had run before in the process.)
+namespace {
+std::atomic<int64_t> g_live_bytes{0};
+void* Counted(void* p) {
+  if (p == nullptr) throw std::bad_alloc();
+  g_live_bytes.fetch_add(static_cast<int64_t>(malloc_usable_size(p)), std::memory_order_relaxed);
+  return p;
+}
+void Uncount(void* p) {
+  if (p == nullptr) return;
+  g_live_bytes.fetch_sub(static_cast<int64_t>(malloc_usable_size(p)), std::memory_order_relaxed);
+  std::free(p);
+}
+void* Aligned(std::size_t n, std::align_val_t a) {
+  const std::size_t align = static_cast<std::size_t>(a);
+  return std::aligned_alloc(align, (n + align - 1) / align * align);
+}
+}  // namespace
+void* operator new(std::size_t n) { return Counted(std::malloc(n ? n : 1)); }
+void* operator new[](std::size_t n) { return Counted(std::malloc(n ? n : 1)); }
+void* operator new(std::size_t n, std::align_val_t a) { return Counted(Aligned(n ? n : 1, a)); }
+void* operator new[](std::size_t n, std::align_val_t a) { return Counted(Aligned(n ? n : 1, a)); }
+void operator delete(void* p) noexcept { Uncount(p); }
+void operator delete[](void* p) noexcept { Uncount(p); }
+void operator delete(void* p, std::size_t) noexcept { Uncount(p); }
+void operator delete[](void* p, std::size_t) noexcept { Uncount(p); }
+void operator delete(void* p, std::align_val_t) noexcept { Uncount(p); }
+void operator delete[](void* p, std::align_val_t) noexcept { Uncount(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { Uncount(p); }
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { Uncount(p); }
+static int64_t LiveHeapBytes() { return g_live_bytes.load(std::memory_order_relaxed); }
 
 namespace headway {
 namespace {
