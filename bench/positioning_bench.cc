@@ -146,7 +146,8 @@ void BM_PipelineRealTime(benchmark::State& state) {
     const auto* s = std::get_if<ImuSample>(&e);
     accel_samples += s != nullptr && s->has_accel;
   }
-  state.counters["ns_per_sample"] = benchmark::Counter(
+  // Seconds per sample in the JSON (the console shows it in ns).
+  state.counters["time_per_sample"] = benchmark::Counter(
       static_cast<double>(accel_samples) * static_cast<double>(state.iterations()),
       benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
   state.counters["rtf"] =
@@ -165,6 +166,17 @@ void BM_SessionMemory(benchmark::State& state) {
   Modes();
   eval::FeedOptions feed;
   feed.use_fixes = false;
+  // What one more session costs: a minute of another session first, so the
+  // per-thread scratch (a server has one per worker thread) already exists.
+  {
+    Pipeline warm(&OfficeContext(), &Modes(), PipelineOptions::ForFilter(FilterKind::kMpf),
+                  walk.user);
+    std::vector<PositionEstimate> out;
+    for (size_t i = 0; i < walk.events.size() && i < 6000; ++i) {
+      out.clear();
+      benchmark::DoNotOptimize(eval::FeedEvent(walk.events[i], feed, &warm, &out));
+    }
+  }
   int64_t bytes = 0, snapshot = 0, peak = 0;
   double sum = 0;
   int samples = 0;

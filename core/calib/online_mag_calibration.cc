@@ -690,7 +690,8 @@ void OnlineMagCalibrator::LoadGyroState(StateReader* r) {
   r->Require(gyro_q_.coeffs().allFinite() && tags.size() >= buffer_.size());
   if (r->failed()) return;
   for (size_t i = 0; i < buffer_.size(); ++i) {
-    r->Require(tags[i].q.coeffs().allFinite());
+    // A unit quaternion (kept in floats): anything else is damage.
+    r->Require(tags[i].q.coeffs().allFinite() && std::abs(tags[i].q.norm() - 1) < 1e-3);
     buffer_[i].gyro_q = tags[i].q.cast<float>();
     buffer_[i].t_ns = tags[i].t_ns;
     buffer_[i].gyro_run = tags[i].run;

@@ -38,6 +38,7 @@
 #define HEADWAY_CORE_CALIB_ONLINE_MAG_CALIBRATION_H_
 
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -185,15 +186,22 @@ class OnlineMagCalibrator {
     int64_t gyro_run = -1;
     Eigen::Vector3d m() const { return mf.cast<double>(); }
     Eigen::Vector3d up() const { return upf.cast<double>(); }
-    // Written as doubles: the snapshot format from before the floats.
+    // Written as doubles: the snapshot format from before the floats. A
+    // value no float holds loads as NaN, which LoadState refuses (casting
+    // it would be undefined).
     template <typename Self, typename Archive>
     static void Serialize(Self& self, Archive& a) {
       Eigen::Vector3d m = self.m(), up = self.up();
       a(m, up);
       if constexpr (!std::is_const_v<Self>) {
-        self.mf = m.cast<float>();
-        self.upf = up.cast<float>();
+        self.mf = ToFloats(m);
+        self.upf = ToFloats(up);
       }
+    }
+    static Eigen::Vector3f ToFloats(const Eigen::Vector3d& v) {
+      return v.allFinite() && v.cwiseAbs().maxCoeff() < 1e30
+                 ? Eigen::Vector3f(v.cast<float>())
+                 : Eigen::Vector3f::Constant(std::numeric_limits<float>::quiet_NaN());
     }
   };
   struct Pair {

@@ -23,6 +23,12 @@ float* Scratch(size_t n) {
   if (v.size() < n) v.resize(n);
   return v.data();
 }
+// The same for a step's sines and cosines of the headings (Mpf::hs_).
+float* TrigScratch(size_t n) {
+  thread_local std::vector<float> v;
+  if (v.size() < n) v.resize(n);
+  return v.data();
+}
 
 }  // namespace
 
@@ -73,8 +79,7 @@ bool MpfSettings::IsValid(std::string* error) const {
 Mpf::Mpf(const MapContext* map, const MpfSettings& settings, const StepLengthModel& step_model)
     : map_(map), s_(settings), model_(step_model), rng_(settings.seed), learnt_(step_model) {
   const size_t n = static_cast<size_t>(s_.max_particles);
-  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_, &hs_, &hc_})
-    v->resize(n);
+  for (auto* v : {&x_, &y_, &bias_, &alpha_, &beta_, &gamma_, &factor_, &heading_}) v->resize(n);
   life_.resize(n);
   label_.resize(n);
   dead_.resize(n);
@@ -90,8 +95,10 @@ void Mpf::Move(int from, int to) {
   gamma_[to] = gamma_[from];
   factor_[to] = factor_[from];
   heading_[to] = heading_[from];
-  hs_[to] = hs_[from];
-  hc_[to] = hc_[from];
+  if (hs_ != nullptr) {
+    hs_[to] = hs_[from];
+    hc_[to] = hc_[from];
+  }
   life_[to] = life_[from];
   label_[to] = label_[from];
 }
@@ -123,8 +130,10 @@ void Mpf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double heading_
     gamma_[i] = static_cast<float>(params.gamma_m + s_.gamma_spread_m * rng_.Gaussian());
     factor_[i] = 1;
     heading_[i] = 0;
-    hs_[i] = 0;
-    hc_[i] = 1;
+    if (hs_ != nullptr) {
+      hs_[i] = 0;
+      hc_[i] = 1;
+    }
     life_[i] = 1;
     label_[i] = static_cast<uint8_t>(mode_);
   }
@@ -217,8 +226,8 @@ void Mpf::UpdateEstimate() {
     w += wi;
     sx += wi * x_[i];
     sy += wi * y_[i];
-    hs += wi * hs_[i];
-    hc += wi * hc_[i];
+    hs += wi * (hs_ != nullptr ? hs_[i] : std::sin(heading_[i]));
+    hc += wi * (hc_ != nullptr ? hc_[i] : std::cos(heading_[i]));
     b += wi * bias_[i];
   };
   // One pass over every particle: the estimate's sums and the eq. (10)
@@ -274,6 +283,14 @@ void Mpf::UpdateEstimate() {
 void Mpf::OnStep(const StepInput& st) {
   if (!initialised_) return;
   ++counters_.steps;
+  const size_t capacity = static_cast<size_t>(s_.max_particles);
+  float* trig = TrigScratch(2 * capacity);
+  hs_ = trig;
+  hc_ = trig + capacity;
+  struct EndOfStep {
+    Mpf* mpf;
+    ~EndOfStep() { mpf->hs_ = mpf->hc_ = nullptr; }
+  } end_of_step{this};
   const float f = static_cast<float>(st.frequency_hz > 0 ? st.frequency_hz : 1.8);
   const float var = static_cast<float>(st.accel_variance);
   const float h0 = static_cast<float>(st.heading_rad);
@@ -308,8 +325,8 @@ void Mpf::OnStep(const StepInput& st) {
     float* __restrict alpha = alpha_.data() + i0;
     float* __restrict beta = beta_.data() + i0;
     float* __restrict gamma = gamma_.data() + i0;
-    float* __restrict hs = hs_.data() + i0;
-    float* __restrict hc = hc_.data() + i0;
+    float* __restrict hs = hs_ + i0;
+    float* __restrict hc = hc_ + i0;
     // Eq. (7) with the particle's own heading bias and eq. (10) parameters.
     for (int k = 0; k < m; ++k) th[k] = h0 + bias[k] + sh * n_heading[k];
     if (s_.path_constraint) {
@@ -491,8 +508,6 @@ void Mpf::OnModeChange(const ModeChange& mc) {
     x_[i] = static_cast<float>(to.x());
     y_[i] = static_cast<float>(to.y());
     heading_[i] -= static_cast<float>(mc.offset_rad);  // the last step's, corrected
-    hs_[i] = std::sin(heading_[i]);
-    hc_[i] = std::cos(heading_[i]);
   }
   ++counters_.mode_splits;
   int died = 0;
@@ -595,10 +610,6 @@ void Mpf::SaveState(StateWriter* w) const { Serialize(*this, *w); }
 void Mpf::LoadState(StateReader* r) {
   Serialize(*this, *r);
   if (r->failed()) return;
-  for (int i = 0; i < n_; ++i) {  // exactly as computed when the headings were set
-    hs_[i] = std::sin(heading_[i]);
-    hc_[i] = std::cos(heading_[i]);
-  }
   // Values a running filter cannot hold are damage: refused, not run.
   const size_t n_ok = static_cast<size_t>(n_);
   constexpr float kMaxCoordM = 1e6f, kMaxAngleRad = 1e3f, kMaxParam = 1e3f;

@@ -180,7 +180,12 @@ class Mpf : public PositionFilter {
   // Particles [0, n_) are alive; capacity max_particles.
   int n_ = 0;
   std::vector<float> x_, y_, bias_, alpha_, beta_, gamma_, factor_, heading_;
-  std::vector<float> hs_, hc_;  // sin, cos of heading_ (computed once per step)
+  // sin, cos of heading_ while a step runs: computed once for the motion
+  // and carried through its deaths and copies, in per-thread scratch (4 KB
+  // a session need not hold between steps). Null outside a step, where
+  // UpdateEstimate computes them from heading_, bit for bit the same.
+  float* hs_ = nullptr;
+  float* hc_ = nullptr;
   std::vector<uint16_t> life_;
   std::vector<uint8_t> label_, dead_;
   bool initialised_ = false;

@@ -158,7 +158,7 @@ void RadioMap::CalibrateAccuracy() {
   constexpr size_t kQueries = 400;
   constexpr size_t kMinChecked = 20;
   constexpr double kGaussianMedian = 1.1774;  // median |e| / sigma of a 2-D Gaussian
-  const size_t stride = std::max<size_t>(1, sourced.size() / kQueries);
+  const size_t stride = std::max<size_t>(1, (sourced.size() + kQueries - 1) / kQueries);
   const double before = accuracy_scale_;
   accuracy_scale_ = 1;
   std::vector<double> ratio;

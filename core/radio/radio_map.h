@@ -62,6 +62,8 @@ class RadioMap {
   // located from the other walks' (a walk's own neighbours were scanned
   // seconds apart and vouch for each other), and the scale makes the median
   // error what a 2-D Gaussian of that sigma gives (1.177 sigma); at least 1.
+  // It assumes the walks cover the same ground (as survey walks of a floor
+  // do): walks of disjoint parts would check extrapolations and inflate it.
   // Kept in the map file; 1 for a map without it.
   double accuracy_scale() const { return accuracy_scale_; }
 

@@ -308,7 +308,8 @@ TEST(OnlineMagCalibrationTest, AReadingPastFloatRangeInAStateFails) {
   OnlineMagCalibrator a;
   const Eigen::Vector3d marked(12.5, -7.25, 33.0);  // exact in float and double
   a.Update(0, marked, Eigen::Vector3d::UnitZ());
-  a.Update(1, Eigen::Vector3d(5e6, 0, 0), Eigen::Vector3d::UnitZ());  // no magnetometer: ignored
+  // Due (1 s later) and novel, but no magnetometer reads 5e6 uT: ignored.
+  a.Update(1'000'000'000, Eigen::Vector3d(5e6, 0, 0), Eigen::Vector3d::UnitZ());
   EXPECT_EQ(a.quality().samples, 1);
   StateWriter w;
   a.SaveState(&w);

@@ -173,6 +173,44 @@ TEST_F(MpfTest, OutlierFixIsIgnoredUntilFixesAgree) {
   EXPECT_EQ(f.counters().fixes_rejected, 3);
 }
 
+// The headings' sines and cosines live in per-thread scratch for the step
+// that computes them. Filters that take turns on one thread (sessions on a
+// worker) must not see each other's: each gives exactly what it gives alone,
+// fixes between steps included.
+TEST_F(MpfTest, FiltersTakingTurnsOnAThreadKeepTheirOwnHeadings) {
+  auto step = [&](Mpf* f, double heading, int k) {
+    f->OnStep(Step(heading + 0.05 * std::sin(k), k));
+  };
+  auto fix = [&](Mpf* f) {
+    BeaconFix b;
+    b.x_m = f->Estimate().xy_m.x() + 0.3;
+    b.y_m = 1;
+    b.accuracy_m = 2;
+    f->OnFix(b);
+  };
+  Mpf alone = Make();
+  alone.Initialize({Eigen::Vector2d(2, 1), 0.5});
+  std::vector<FilterEstimate> want;
+  for (int k = 0; k < 15; ++k) {
+    step(&alone, kEast, k);
+    if (k % 3 == 2) fix(&alone);
+    want.push_back(alone.Estimate());
+  }
+  Mpf a = Make(), other = Make();
+  a.Initialize({Eigen::Vector2d(2, 1), 0.5});
+  other.Initialize({Eigen::Vector2d(28, 1), 0.5});
+  for (int k = 0; k < 15; ++k) {
+    step(&a, kEast, k);
+    step(&other, -kEast, k);  // walks the other way: other sines and cosines
+    if (k % 3 == 2) {
+      fix(&a);  // after the other filter's step
+      fix(&other);
+    }
+    ASSERT_EQ(a.Estimate().heading_rad, want[k].heading_rad) << "step " << k;
+    ASSERT_EQ(a.Estimate().xy_m, want[k].xy_m) << "step " << k;
+  }
+}
+
 TEST_F(MpfTest, SnapshotContinuesExactly) {
   Mpf a = Make();
   a.Initialize({Eigen::Vector2d(2, 1), 0.5});

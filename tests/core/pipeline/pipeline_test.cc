@@ -64,9 +64,6 @@ std::string BarometerTail(const PipelineOptions& o, int floor) {
   return w.bytes();
 }
 
-// What this build writes last: the online calibration's gyro state, here of
-// a calibrator holding `readings` readings without gyro tags (a fresh one,
-// or one restored from a snapshot written before the gyro pairs).
 // Whether `now` is `before` with at most max_rounded of its doubles rounded
 // to float and back (the online calibration keeps its readings in floats
 // since 2026-12-24: their re-saved values are the floats'), and no other
@@ -103,6 +100,9 @@ std::string BarometerTail(const PipelineOptions& o, int floor) {
   return ::testing::AssertionSuccess() << rounded << " doubles rounded";
 }
 
+// What this build writes last: the online calibration's gyro state, here of
+// a calibrator holding `readings` readings without gyro tags (a fresh one,
+// or one restored from a snapshot written before the gyro pairs).
 std::string GyroTail(int64_t readings) {
   StateWriter w;
   w.Put(Eigen::Quaterniond::Identity());
