@@ -313,8 +313,9 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
     int n_up = 0;
     for (const Reading& r : buffer_) {
       if (r.upf.squaredNorm() < 0.5f) continue;
-      up_mean += r.up();
-      along += (r.m() - b).dot(r.up());
+      const Eigen::Vector3d up_device = r.up();
+      up_mean += up_device;
+      along += (r.m() - b).dot(up_device);
       ++n_up;
     }
     if (n_up > 0 && up_mean.norm() > 0.5 * n_up) {
@@ -326,9 +327,10 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   double radius = 0, up_sum = 0;
   int up_n = 0;
   for (const Reading& r : buffer_) {
-    radius += (r.m() - b).norm();
+    const Eigen::Vector3d d = r.m() - b;
+    radius += d.norm();
     if (r.upf.squaredNorm() > 0.5f) {
-      up_sum += (r.m() - b).dot(r.up());
+      up_sum += d.dot(r.up());
       ++up_n;
     }
   }

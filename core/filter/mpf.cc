@@ -15,16 +15,13 @@ bool FiniteModel(const StepLengthModel& m) {
          std::isfinite(m.gamma_m);
 }
 
-// Scratch for one call (cumulative weights, squared distances), per thread:
-// a filter's calls run on one thread at a time, and a session need not
-// hold 2 KB of it between steps.
+// Scratch per thread: a filter's calls run on one thread at a time, and a
+// session need not hold it between steps. Each use has its own slot, since
+// a step's sines and cosines (kTrig, Mpf::hs_) outlive the cumulative
+// weights and squared distances (kCall) taken within the same step.
+enum ScratchSlot { kCall, kTrig };
+template <ScratchSlot>
 float* Scratch(size_t n) {
-  thread_local std::vector<float> v;
-  if (v.size() < n) v.resize(n);
-  return v.data();
-}
-// The same for a step's sines and cosines of the headings (Mpf::hs_).
-float* TrigScratch(size_t n) {
   thread_local std::vector<float> v;
   if (v.size() < n) v.resize(n);
   return v.data();
@@ -185,7 +182,7 @@ void Mpf::Refill(int target) {
     return;
   }
   if (target == live) return;
-  float* cumulative = Scratch(static_cast<size_t>(live));
+  float* cumulative = Scratch<kCall>(static_cast<size_t>(live));
   double total = 0;
   for (int i = 0; i < live; ++i) {
     total += Weight(i);
@@ -268,7 +265,7 @@ void Mpf::UpdateEstimate() {
   const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
   // Squared distances: the root is monotonic, so it is taken of the two
   // quantiles only.
-  float* d2 = Scratch(static_cast<size_t>(n_));
+  float* d2 = Scratch<kCall>(static_cast<size_t>(n_));
   for (int i = 0; i < n_; ++i) {
     const float dx = x_[i] - cx, dy = y_[i] - cy;
     d2[i] = dx * dx + dy * dy;
@@ -284,7 +281,7 @@ void Mpf::OnStep(const StepInput& st) {
   if (!initialised_) return;
   ++counters_.steps;
   const size_t capacity = static_cast<size_t>(s_.max_particles);
-  float* trig = TrigScratch(2 * capacity);
+  float* trig = Scratch<kTrig>(2 * capacity);
   hs_ = trig;
   hc_ = trig + capacity;
   struct EndOfStep {

@@ -7,6 +7,7 @@
 
 #include "Eigen/Cholesky"
 #include "Eigen/Eigenvalues"
+#include "absl/container/flat_hash_set.h"
 #include "absl/strings/str_cat.h"
 #include "core/io/json.h"
 #include "headway/v1/radio.pb.h"
@@ -147,32 +148,28 @@ std::optional<BeaconFix> RadioMap::LocateKnn(const Signature& q, int64_t t_ns,
 
 void RadioMap::CalibrateAccuracy() {
   std::vector<size_t> sourced;
-  absl::flat_hash_map<int, int> per_source;
+  absl::flat_hash_set<int> sources;
   for (size_t i = 0; i < prints_.size(); ++i) {
     if (prints_[i].source < 0) continue;
     sourced.push_back(i);
-    ++per_source[prints_[i].source];
+    sources.insert(prints_[i].source);
   }
-  if (per_source.size() < 2) return;  // nothing to check against: keep the scale
+  if (sources.size() < 2) return;  // nothing to check against: keep the scale
   // At most this many located prints (each a pass over the survey).
   constexpr size_t kQueries = 400;
   constexpr size_t kMinChecked = 20;
   constexpr double kGaussianMedian = 1.1774;  // median |e| / sigma of a 2-D Gaussian
   const size_t stride = std::max<size_t>(1, (sourced.size() + kQueries - 1) / kQueries);
-  const double before = accuracy_scale_;
-  accuracy_scale_ = 1;
   std::vector<double> ratio;
   for (size_t k = 0; k < sourced.size(); k += stride) {
     const Print& p = prints_[sourced[k]];
     const std::optional<BeaconFix> fix = LocateKnn(p.signature, 0, p.source);
     // A fix on another floor says nothing about the radius.
     if (!fix || fix->floor != p.floor) continue;
-    ratio.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - p.xy_m).norm() / fix->accuracy_m);
+    const double stated_m = fix->accuracy_m / accuracy_scale_;  // before any scale
+    ratio.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - p.xy_m).norm() / stated_m);
   }
-  if (ratio.size() < kMinChecked) {
-    accuracy_scale_ = before;
-    return;
-  }
+  if (ratio.size() < kMinChecked) return;
   const auto mid = ratio.begin() + static_cast<std::ptrdiff_t>(ratio.size() / 2);
   std::nth_element(ratio.begin(), mid, ratio.end());
   accuracy_scale_ = std::clamp(*mid / kGaussianMedian, 1.0, kMaxAccuracyScale);
