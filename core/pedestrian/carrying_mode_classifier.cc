@@ -8,21 +8,28 @@
 
 namespace headway {
 
-ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
+namespace {
+// The features of a window: `get(sample, &accel, &gyro)` gives a sample's
+// readings (m/s^2, rad/s) and whether it has both. One template for the
+// recogniser's compact window and a window of merged samples, so the two
+// compute the same numbers.
+template <typename Window, typename Get>
+ModeFeatures FeaturesOf(const Window& w, Get get) {
   ModeFeatures f{};
+  Eigen::Vector3d accel, gyro;
   Eigen::Vector3d dir_sum = Eigen::Vector3d::Zero(), a_sum = Eigen::Vector3d::Zero(),
                   a_sq = Eigen::Vector3d::Zero(), g_sum = Eigen::Vector3d::Zero(),
                   g_sq = Eigen::Vector3d::Zero();
   double an = 0, an2 = 0, gn = 0, gn2 = 0, amin = 1e9, amax = -1e9;
   int n = 0;
-  for (const ImuSample& s : w) {
-    if (!s.has_accel || !s.has_gyro) continue;
-    const double a = s.accel_mps2.norm(), g = s.gyro_radps.norm();
-    if (a > 1e-6) dir_sum += s.accel_mps2 / a;
-    a_sum += s.accel_mps2;
-    a_sq += s.accel_mps2.cwiseAbs2();
-    g_sum += s.gyro_radps;
-    g_sq += s.gyro_radps.cwiseAbs2();
+  for (const auto& s : w) {
+    if (!get(s, &accel, &gyro)) continue;
+    const double a = accel.norm(), g = gyro.norm();
+    if (a > 1e-6) dir_sum += accel / a;
+    a_sum += accel;
+    a_sq += accel.cwiseAbs2();
+    g_sum += gyro;
+    g_sq += gyro.cwiseAbs2();
     an += a;
     an2 += a * a;
     gn += g;
@@ -42,11 +49,11 @@ ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
   const Eigen::Vector3d up =
       mean_dir.norm() > 1e-6 ? mean_dir.normalized() : Eigen::Vector3d::UnitZ();
   double g_vert2 = 0, g_horiz2 = 0;
-  for (const ImuSample& s : w) {
-    if (!s.has_accel || !s.has_gyro) continue;
-    const double v = s.gyro_radps.dot(up);
+  for (const auto& s : w) {
+    if (!get(s, &accel, &gyro)) continue;
+    const double v = gyro.dot(up);
     g_vert2 += v * v;
-    g_horiz2 += std::max(0.0, s.gyro_radps.squaredNorm() - v * v);
+    g_horiz2 += std::max(0.0, gyro.squaredNorm() - v * v);
   }
   const double a_std_norm = std::max(1e-6, a_std.norm()), g_std_norm = std::max(1e-6, g_std.norm());
   int i = 0;
@@ -67,6 +74,16 @@ ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& w) {
   f[i++] = static_cast<float>(std::sqrt(g_horiz2 / n));
   f[i++] = static_cast<float>(std::sqrt(g_horiz2 / std::max(1e-9, g_vert2 + g_horiz2)));
   return f;
+}
+}  // namespace
+
+ModeFeatures ComputeModeFeatures(const std::deque<ImuSample>& window) {
+  return FeaturesOf(window, [](const ImuSample& s, Eigen::Vector3d* accel, Eigen::Vector3d* gyro) {
+    if (!s.has_accel || !s.has_gyro) return false;
+    *accel = s.accel_mps2;
+    *gyro = s.gyro_radps;
+    return true;
+  });
 }
 
 const char* ModeModelName(ModeModel m) {
@@ -238,16 +255,12 @@ std::optional<CarryingMode> ModeRecognizer::Update(const ImuSample& sample) {
   if (next_ns_ == INT64_MIN) next_ns_ = sample.t_ns + SToNs(s_.window_s);
   if (sample.t_ns < next_ns_) return std::nullopt;
   next_ns_ += SToNs(s_.hop_s);
-  std::deque<ImuSample> window;
-  for (const WindowSample& w : window_) {
-    ImuSample s;
-    s.t_ns = w.t_ns;
-    s.accel_mps2 = Eigen::Vector3f(w.accel[0], w.accel[1], w.accel[2]).cast<double>();
-    s.gyro_radps = Eigen::Vector3f(w.gyro[0], w.gyro[1], w.gyro[2]).cast<double>();
-    s.has_accel = s.has_gyro = true;
-    window.push_back(s);
-  }
-  return classifier_->Predict(ComputeModeFeatures(window));
+  return classifier_->Predict(
+      FeaturesOf(window_, [](const WindowSample& w, Eigen::Vector3d* accel, Eigen::Vector3d* gyro) {
+        *accel = Eigen::Vector3f(w.accel[0], w.accel[1], w.accel[2]).cast<double>();
+        *gyro = Eigen::Vector3f(w.gyro[0], w.gyro[1], w.gyro[2]).cast<double>();
+        return true;
+      }));
 }
 
 std::string DefaultModeModelPath() { return HEADWAY_MODE_MODEL_PATH; }
