@@ -19,6 +19,10 @@ ABSL_FLAG(std::string, bench_accuracy_data_dir, headway::eval::AccuracyOptions()
 ABSL_FLAG(std::string, bench_accuracy_json, "", "write the result JSON here ('-' = stdout)");
 ABSL_FLAG(std::string, bench_accuracy_plots, headway::eval::AccuracyOptions().plots_dir,
           "write PNG plots into this folder");
+ABSL_FLAG(std::string, bench_accuracy_traces, headway::eval::AccuracyOptions().traces_dir,
+          "suite inria: write per-walk CSV traces into this folder: <walk>_attitude.csv (yaw\n"
+          "and tilt errors at every motion-capture frame, ours and Android's) and\n"
+          "<walk>_magnetometer.csv (the online calibration and the AHRS's rejection, 1 Hz)");
 ABSL_FLAG(int64_t, bench_accuracy_seeds, headway::eval::AccuracyOptions().sim_seeds,
           "suite sim: number of simulated walks");
 ABSL_FLAG(int64_t, bench_accuracy_first_seed,
@@ -150,6 +154,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.data_dir = absl::GetFlag(FLAGS_bench_accuracy_data_dir);
   std::string json_path = absl::GetFlag(FLAGS_bench_accuracy_json);
   o.plots_dir = absl::GetFlag(FLAGS_bench_accuracy_plots);
+  o.traces_dir = absl::GetFlag(FLAGS_bench_accuracy_traces);
   int64_t seeds = absl::GetFlag(FLAGS_bench_accuracy_seeds);
   int64_t first_seed = absl::GetFlag(FLAGS_bench_accuracy_first_seed);
   o.sim_duration_s = absl::GetFlag(FLAGS_bench_accuracy_duration);

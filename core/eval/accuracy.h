@@ -24,6 +24,10 @@ struct AccuracyOptions {
   std::string suite;      // sim | ilc | ipin | inria | oxford-steps
   std::string data_dir;   // the suite's data folder (unused by sim)
   std::string plots_dir;  // PNGs are written here when not empty
+  // Suite inria: per-walk CSV traces (the attitude's errors at every
+  // motion-capture frame, the magnetometer calibration once a second) are
+  // written here when not empty; diagnostics for the start-up transients.
+  std::string traces_dir;
   // Suite sim: walks of sim_duration_s for seeds first_seed ...
   uint64_t first_seed = 1;
   int sim_seeds = 10;

@@ -1,6 +1,9 @@
 #include "core/eval/suite_util.h"
 
+#include <fstream>
+
 #include "Eigen/Eigenvalues"
+#include "absl/strings/str_format.h"
 
 namespace headway::eval::suite {
 namespace {
@@ -81,6 +84,45 @@ std::vector<double> ConstantDirectionErrors(const std::vector<PoseTruth>& truth)
     err.push_back(WrapPi(HeadingOf(v.x(), v.y()) - w));
   }
   return err;
+}
+
+// Angle between the estimated and the true vertical, in the device frame:
+// the tilt error, whatever the yaw.
+double TiltError(const Eigen::Quaterniond& est, const Eigen::Quaterniond& truth) {
+  const Eigen::Vector3d a = est.conjugate() * Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d b = truth.conjugate() * Eigen::Vector3d::UnitZ();
+  return std::atan2(a.cross(b).norm(), a.dot(b));
+}
+
+// One row per motion-capture frame with an attitude: seconds since the
+// walk's first frame, yaw error of device +y (empty where +y is steep) and
+// tilt error, ours and Android's, degrees.
+absl::Status WriteAttitudeTrace(const fs::path& path, const std::vector<PoseTruth>& truth,
+                                const AttitudeTrack& ours, const AttitudeTrack& android,
+                                const Eigen::Quaterniond& to_true) {
+  std::ofstream out(path);
+  if (!out) return absl::UnavailableError(absl::StrCat(path.string(), ": cannot write"));
+  out << "t_s,yaw_error_deg,tilt_error_deg,android_yaw_error_deg,android_tilt_error_deg\n";
+  const int64_t t0 = truth.empty() ? 0 : truth.front().t_ns;
+  auto cells = [&](const AttitudeTrack& track, const PoseTruth& p) -> std::string {
+    auto q = InterpolateAttitude(track.t, track.q, p.t_ns, 50'000'000);
+    if (!q) return ",";
+    const Eigen::Quaterniond est = to_true * *q;
+    const std::string yaw =
+        DeviceYElevation(p.device_to_map) < kMaxYElevationRad
+            ? absl::StrFormat(
+                  "%.2f",
+                  WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map)) * kDegPerRad)
+            : "";
+    return absl::StrFormat("%s,%.2f", yaw, TiltError(est, p.device_to_map) * kDegPerRad);
+  };
+  for (const PoseTruth& p : truth) {
+    if (!p.has_attitude) continue;
+    out << absl::StrFormat("%.3f,", NsToS(p.t_ns - t0)) << cells(ours, p) << ','
+        << cells(android, p) << '\n';
+  }
+  return out.good() ? absl::OkStatus()
+                    : absl::UnavailableError(absl::StrCat(path.string(), ": write failed"));
 }
 
 }  // namespace
@@ -181,6 +223,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     AttitudeTrack android, ours;
     int64_t rejected_since_ns = INT64_MIN;
     double longest_rejection_s = 0;
+    // --traces: the calibration and the AHRS's rejection once a second.
+    std::string mag_trace;
+    int64_t mag_trace_next_ns = INT64_MIN;
     SensorEvent e;
     while (true) {
       absl::StatusOr<bool> got = merger.Next(&e);
@@ -206,6 +251,16 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
             truth_direction_rad.push_back(*d);
           }
         }
+        if (!o.traces_dir.empty() && c->has_mag && c->t_ns >= mag_trace_next_ns) {
+          if (mag_trace_next_ns == INT64_MIN) mag_trace_next_ns = c->t_ns;
+          mag_trace_next_ns += 1'000'000'000;
+          const calib::OnlineMagQuality& q = run.chain().online().quality();
+          absl::StrAppendFormat(&mag_trace, "%.3f,%.2f,%.2f,%.2f,%.2f,%.2f,%d,%d,%d,%d,%d\n",
+                                NsToS(c->t_ns - truth->front().t_ns), q.offset_ut.x(),
+                                q.offset_ut.y(), q.offset_ut.z(), q.field_ut, q.residual_ut,
+                                q.samples, static_cast<int>(q.accepted), q.trusted ? 1 : 0,
+                                q.stale ? 1 : 0, ahrs.diagnostics().magnetic_rejected ? 1 : 0);
+        }
         if (ahrs.diagnostics().initialised) {
           ours.t.push_back(c->t_ns);
           ours.q.push_back(ahrs.attitude());
@@ -226,6 +281,21 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<double> yaw_err, att_err, our_yaw, our_att;
     CompareAttitude(android, *truth, to_true, &yaw_err, &att_err);
     CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att);
+    if (!o.traces_dir.empty()) {
+      const fs::path dir_out(o.traces_dir);
+      std::error_code ec;
+      fs::create_directories(dir_out, ec);
+      absl::Status st = WriteAttitudeTrace(dir_out / (info.name + "_attitude.csv"), *truth, ours,
+                                           android, to_true);
+      if (!st.ok()) return st;
+      const fs::path mag_path = dir_out / (info.name + "_magnetometer.csv");
+      std::ofstream mag_out(mag_path);
+      mag_out << "t_s,offset_x_ut,offset_y_ut,offset_z_ut,field_ut,residual_ut,readings,"
+                 "accepted_fits,trusted,stale,ahrs_rejects_field\n"
+              << mag_trace;
+      if (!mag_out.good())
+        return absl::UnavailableError(absl::StrCat(mag_path.string(), ": cannot write"));
+    }
     int64_t valid = 0;
     for (const PoseTruth& p : *truth) valid += p.has_attitude ? 1 : 0;
     std::vector<double> walk_paper, walk_principal, walk_axis;

@@ -1,11 +1,17 @@
 #include "core/eval/accuracy.h"
 
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
 #include "core/io/json.h"
 #include "core/map/geo.h"
 #include "core/pipeline/pipeline.h"
@@ -304,6 +310,54 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
   }
   o.calibration = "sometimes";
   EXPECT_FALSE(RunAccuracySuite(o).ok());
+}
+
+// --traces writes what the figures are made of: the RMS of the attitude
+// trace's yaw column is the walk's yaw figure, ours and Android's.
+TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  const std::string dir = ::headway::testing::ScratchDir();
+  const std::string walk = "Thibaud_Nexus5_NoDist_Phoning";
+  std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
+                                            dir + "/" + walk);
+  AccuracyOptions o;
+  o.suite = "inria";
+  o.data_dir = dir;
+  o.traces_dir = dir + "/traces";
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  const auto& seq = r->fields().at("sequences").list_value().values(0).struct_value();
+  std::ifstream in(o.traces_dir + "/" + walk + "_attitude.csv");
+  ASSERT_TRUE(in) << "no attitude trace";
+  std::string line;
+  std::getline(in, line);
+  EXPECT_EQ(line, "t_s,yaw_error_deg,tilt_error_deg,android_yaw_error_deg,android_tilt_error_deg");
+  double ours2 = 0, android2 = 0;
+  int ours_n = 0, android_n = 0;
+  while (std::getline(in, line)) {
+    const std::vector<std::string> c = absl::StrSplit(line, ',');
+    ASSERT_EQ(c.size(), 5u) << line;
+    double v;
+    if (absl::SimpleAtod(c[1], &v)) ours2 += v * v, ++ours_n;
+    if (absl::SimpleAtod(c[3], &v)) android2 += v * v, ++android_n;
+  }
+  ASSERT_GT(ours_n, 1000);
+  const auto num = [&](const char* k) { return seq.fields().at(k).number_value(); };
+  // The trace rounds to 0.01 deg.
+  EXPECT_NEAR(std::sqrt(ours2 / ours_n), num("attitude_yaw_rmse_deg"), 0.01);
+  EXPECT_NEAR(std::sqrt(android2 / android_n), num("android_yaw_rmse_deg"), 0.01);
+  EXPECT_EQ(android_n, static_cast<int>(num("yaw_frames")));  // Android's frame count
+  // The calibration once a second over the walk's ~2 minutes.
+  std::ifstream mag(o.traces_dir + "/" + walk + "_magnetometer.csv");
+  int rows = -1;  // the header
+  while (std::getline(mag, line)) ++rows;
+  EXPECT_NEAR(rows, 120, 10);
+
+  // A traces path that is a file is an error naming it, not silence.
+  o.traces_dir = dir + "/" + walk + "/groundtruth.csv";
+  auto bad = RunAccuracySuite(o);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("groundtruth.csv"), std::string::npos) << bad.status();
 }
 
 // --calibration folder takes the folder's capture whatever it is called
