@@ -122,7 +122,10 @@ void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_ra
     // First order in the step's rotation (~0.01 rad at 100 Hz): no trig.
     const Eigen::Vector3d half = 0.5 * NsToS(t_ns - gyro_t_ns_) * gyro_radps;
     gyro_q_ = gyro_q_ * Eigen::Quaterniond(1, half.x(), half.y(), half.z());
-    gyro_q_.coeffs() *= 1 / gyro_q_.norm();  // one division, not four
+    // Each step scales the norm by sqrt(1 + |half|^2), leaving the rotation
+    // as it is: normalised once it has drifted by ~0.5 % (and when a
+    // reading keeps it), not at every sample.
+    if (std::abs(gyro_q_.coeffs().squaredNorm() - 1) > 1e-2) gyro_q_.normalize();
   }
   gyro_t_ns_ = t_ns;
 }
@@ -148,7 +151,7 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
                                                       : Eigen::Vector3f::Zero()};
     r.t_ns = t_ns;
     if (gyro_t_ns_ != INT64_MIN && AbsDiffNs(t_ns, gyro_t_ns_) <= kMaxGyroGapNs) {
-      r.gyro_q = gyro_q_.cast<float>();
+      r.gyro_q = gyro_q_.normalized().cast<float>();
       r.gyro_run = gyro_run_;
     }
     if (buffer_.size() < static_cast<size_t>(s_.buffer_size)) {

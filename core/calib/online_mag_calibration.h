@@ -254,6 +254,8 @@ class OnlineMagCalibrator {
   size_t next_ = 0;  // ring position once full
   Eigen::Vector3d last_kept_ = Eigen::Vector3d::Zero();
   int64_t last_kept_ns_ = INT64_MIN, last_fit_ns_ = INT64_MIN, first_ns_ = INT64_MIN;
+  // The gyro integrated since the run began; not kept at unit norm (see
+  // Propagate).
   Eigen::Quaterniond gyro_q_ = Eigen::Quaterniond::Identity();
   int64_t gyro_t_ns_ = INT64_MIN, gyro_run_ = 0;
   // The settled cadence: when the last full fit ran and whether it left

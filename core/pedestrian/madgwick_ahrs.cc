@@ -48,7 +48,7 @@ Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vect
 bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, const Eigen::Vector3d& up,
                  double dt, double* rejected_for_s, AhrsDiagnostics* diag) {
   const double mag = m.norm();
-  const double dip = std::asin(std::clamp(-m.normalized().dot(up), -1.0, 1.0)) * kDegPerRad;
+  const double dip = std::asin(std::clamp(-m.dot(up) / mag, -1.0, 1.0)) * kDegPerRad;
   if (diag->reference_field_ut <= 0) {
     diag->reference_field_ut = mag;
     diag->reference_dip_deg = dip;
@@ -117,7 +117,7 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   diag_.accel_rejected = acc_norm < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
                                              std::abs(acc_norm - kG) > s_.accel_rejection_mps2);
   if (!diag_.accel_rejected) {
-    const Eigen::Vector3d a = acc / acc_norm;
+    const Eigen::Vector3d a = acc * (1 / acc_norm);
     // f_g = R^T [0 0 1] - a; R^T [0 0 1] is also the filter's own vertical
     // for the dip test below.
     const Eigen::Vector3d up(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y));
@@ -136,10 +136,15 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
                            s_.reference_tau_s, s_.recovery_s};
       if (AcceptField(gate, *mag, up, dt, &rejected_for_s_, &diag_)) {
         ++diag_.mag_updates;
-        const Eigen::Vector3d m = mag->normalized();
+        const Eigen::Vector3d m = *mag * (1 / mag->norm());
         // Distortion compensation: the reference field has the measured
-        // inclination, pointing north: b = [0, |h_xy|, h_z], h = R m.
-        const Eigen::Vector3d h = q_ * m;
+        // inclination, pointing north: b = [0, |h_xy|, h_z], h = R m, with
+        // R's rows from the same products as `up` (its last row).
+        const Eigen::Vector3d h((1 - 2 * (y * y + z * z)) * m.x() + 2 * (x * y - w * z) * m.y() +
+                                    2 * (x * z + w * y) * m.z(),
+                                2 * (x * y + w * z) * m.x() + (1 - 2 * (x * x + z * z)) * m.y() +
+                                    2 * (y * z - w * x) * m.z(),
+                                up.dot(m));
         const double by = std::sqrt(h.x() * h.x() + h.y() * h.y()), bz = h.z();  // |h| = 1
         const Eigen::Vector3d fb(by * 2 * (x * y + w * z) + bz * 2 * (x * z - w * y) - m.x(),
                                  by * (1 - 2 * (x * x + z * z)) + bz * 2 * (y * z + w * x) - m.y(),
@@ -160,7 +165,7 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   Eigen::Quaterniond grad_q(grad(0), grad(1), grad(2), grad(3));
   const double gn = grad.norm();
   if (gn > 0) {
-    grad_q.coeffs() /= gn;
+    grad_q.coeffs() *= 1 / gn;  // one division, not four
     // Bias drift compensation: the correction expressed as a body rate.
     const Eigen::Quaterniond err = q_.conjugate() * grad_q;
     bias_ += s_.zeta * 2.0 * err.vec() * dt;
@@ -170,7 +175,7 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   q_dot.coeffs() *= 0.5;
   if (gn > 0) q_dot.coeffs() -= beta * grad_q.coeffs();
   q_.coeffs() += q_dot.coeffs() * dt;
-  q_.normalize();
+  q_.coeffs() *= 1 / q_.coeffs().norm();
 }
 
 }  // namespace headway
