@@ -125,7 +125,15 @@ void OnlineMagCalibrator::Propagate(int64_t t_ns, const Eigen::Vector3d& gyro_ra
     // Each step scales the norm by sqrt(1 + |half|^2), leaving the rotation
     // as it is: normalised once it has drifted by ~0.5 % (and when a
     // reading keeps it), not at every sample.
-    if (std::abs(gyro_q_.coeffs().squaredNorm() - 1) > 1e-2) gyro_q_.normalize();
+    const double n2 = gyro_q_.coeffs().squaredNorm();
+    if (!std::isfinite(n2)) {
+      // A finite but absurd rate overflowed it: this run's rotations are
+      // lost, the next one starts here.
+      gyro_q_ = Eigen::Quaterniond::Identity();
+      ++gyro_run_;
+    } else if (std::abs(n2 - 1) > 1e-2) {
+      gyro_q_.normalize();
+    }
   }
   gyro_t_ns_ = t_ns;
 }

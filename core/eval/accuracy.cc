@@ -23,6 +23,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("unknown suite '", suite, "' (one of: ", absl::StrJoin(s, ", "), ")");
     return false;
   }
+  if (!traces_dir.empty() && suite != "inria") {
+    *error = absl::StrCat("--traces: only the inria suite writes traces, not '", suite, "'");
+    return false;
+  }
   if (radio_kinds != "wifi" && radio_kinds != "ble" && radio_kinds != "wifi,ble") {
     *error = absl::StrCat("--radio-kinds: want wifi, ble or wifi,ble, got '", radio_kinds, "'");
     return false;

@@ -121,8 +121,9 @@ absl::Status WriteAttitudeTrace(const fs::path& path, const std::vector<PoseTrut
     out << absl::StrFormat("%.3f,", NsToS(p.t_ns - t0)) << cells(ours, p) << ','
         << cells(android, p) << '\n';
   }
-  return out.good() ? absl::OkStatus()
-                    : absl::UnavailableError(absl::StrCat(path.string(), ": write failed"));
+  out.close();  // flushes: a full disk shows here
+  return out.fail() ? absl::UnavailableError(absl::StrCat(path.string(), ": write failed"))
+                    : absl::OkStatus();
 }
 
 }  // namespace
@@ -198,6 +199,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     if (info.is_calibration || !fs::exists(dir / "groundtruth.csv")) continue;
     absl::StatusOr<std::vector<PoseTruth>> truth = io::ReadInriaGroundTruth(dir.string());
     if (!truth.ok()) return truth.status();
+    if (truth->empty()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat((dir / "groundtruth.csv").string(), ": no ground-truth rows"));
+    }
     absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
     if (!reader.ok()) return reader.status();
     ImuMerger merger(*std::move(reader));
@@ -281,10 +286,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<double> yaw_err, att_err, our_yaw, our_att;
     CompareAttitude(android, *truth, to_true, &yaw_err, &att_err);
     CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att);
-    if (!o.traces_dir.empty()) {
+    if (!o.traces_dir.empty()) {  // created by RunAccuracySuite
       const fs::path dir_out(o.traces_dir);
-      std::error_code ec;
-      fs::create_directories(dir_out, ec);
       absl::Status st = WriteAttitudeTrace(dir_out / (info.name + "_attitude.csv"), *truth, ours,
                                            android, to_true);
       if (!st.ok()) return st;
@@ -293,7 +296,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       mag_out << "t_s,offset_x_ut,offset_y_ut,offset_z_ut,field_ut,residual_ut,readings,"
                  "accepted_fits,trusted,stale,ahrs_rejects_field\n"
               << mag_trace;
-      if (!mag_out.good())
+      mag_out.close();
+      if (mag_out.fail())
         return absl::UnavailableError(absl::StrCat(mag_path.string(), ": cannot write"));
     }
     int64_t valid = 0;

@@ -186,10 +186,12 @@ inline std::vector<fs::path> SortedEntries(const fs::path& dir, bool dirs, const
 }
 
 inline absl::Status MaybePlotDir(const AccuracyOptions& o) {
-  if (o.plots_dir.empty()) return absl::OkStatus();
-  std::error_code ec;
-  fs::create_directories(o.plots_dir, ec);
-  if (ec) return absl::PermissionDeniedError(absl::StrCat(o.plots_dir, ": ", ec.message()));
+  for (const std::string& dir : {o.plots_dir, o.traces_dir}) {
+    if (dir.empty()) continue;
+    std::error_code ec;
+    fs::create_directories(dir, ec);
+    if (ec) return absl::PermissionDeniedError(absl::StrCat(dir, ": ", ec.message()));
+  }
   return absl::OkStatus();
 }
 

@@ -70,7 +70,7 @@ Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vect
 // `dip_rejection_deg`, the dip against the filter's vertical `up`); the
 // reference adapts while readings agree, and after `recovery_s` of
 // disagreement the current field becomes the reference. The first reading
-// sets it.
+// sets it. m must not be zero (UsableField).
 struct FieldGate {
   bool enabled = true;
   double magnitude_rejection = 0.2, dip_rejection_deg = 15, reference_tau_s = 30, recovery_s = 20;

@@ -334,6 +334,30 @@ TEST(OnlineMagCalibrationTest, AReadingPastFloatRangeInAStateFails) {
   EXPECT_TRUE(r.failed());
 }
 
+// A finite but absurd gyro rate (1e300 rad/s) overflows the integrated
+// rotation: the run ends there, and the state stays one a snapshot holds.
+TEST(OnlineMagCalibrationTest, AnAbsurdGyroRateEndsTheRunWithoutPoisoningTheState) {
+  OnlineMagCalibrator a;
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
+  int64_t t = 0;
+  for (int i = 0; i < 300; ++i, t += 10'000'000) {
+    a.Propagate(t, i == 150 ? Eigen::Vector3d(1e300, 0, 0) : Eigen::Vector3d(0, 0, 0.5));
+    // A field turning with the phone, 40 uT.
+    const double yaw = 0.5 * 1e-9 * static_cast<double>(t);
+    a.Update(t, Eigen::Vector3d(40 * std::sin(yaw), 40 * std::cos(yaw), -20), up);
+  }
+  StateWriter w;
+  a.SaveState(&w);
+  a.SaveGyroState(&w);
+  const std::string bytes = w.Take();
+  StateReader r(bytes);
+  OnlineMagCalibrator b;
+  b.LoadState(&r);
+  b.LoadGyroState(&r);
+  EXPECT_FALSE(r.failed());
+  EXPECT_GT(a.quality().samples, 10);
+}
+
 TEST(OnlineMagSettingsTest, IsValidNamesTheField) {
   std::string error;
   EXPECT_TRUE(OnlineMagSettings{}.IsValid(&error));

@@ -332,14 +332,15 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   std::string line;
   std::getline(in, line);
   EXPECT_EQ(line, "t_s,yaw_error_deg,tilt_error_deg,android_yaw_error_deg,android_tilt_error_deg");
-  double ours2 = 0, android2 = 0;
-  int ours_n = 0, android_n = 0;
+  double ours2 = 0, android2 = 0, tilt2 = 0;
+  int ours_n = 0, android_n = 0, tilt_n = 0;
   while (std::getline(in, line)) {
     const std::vector<std::string> c = absl::StrSplit(line, ',');
     ASSERT_EQ(c.size(), 5u) << line;
     double v;
     if (absl::SimpleAtod(c[1], &v)) ours2 += v * v, ++ours_n;
     if (absl::SimpleAtod(c[3], &v)) android2 += v * v, ++android_n;
+    if (absl::SimpleAtod(c[2], &v)) tilt2 += v * v, ++tilt_n;
   }
   ASSERT_GT(ours_n, 1000);
   const auto num = [&](const char* k) { return seq.fields().at(k).number_value(); };
@@ -347,17 +348,25 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   EXPECT_NEAR(std::sqrt(ours2 / ours_n), num("attitude_yaw_rmse_deg"), 0.01);
   EXPECT_NEAR(std::sqrt(android2 / android_n), num("android_yaw_rmse_deg"), 0.01);
   EXPECT_EQ(android_n, static_cast<int>(num("yaw_frames")));  // Android's frame count
+  // The tilt is part of the whole attitude's error, at every frame.
+  ASSERT_GT(tilt_n, ours_n);
+  EXPECT_LE(std::sqrt(tilt2 / tilt_n), num("attitude_rmse_deg") + 0.01);
+  EXPECT_GT(std::sqrt(tilt2 / tilt_n), 0.1);
   // The calibration once a second over the walk's ~2 minutes.
   std::ifstream mag(o.traces_dir + "/" + walk + "_magnetometer.csv");
   int rows = -1;  // the header
   while (std::getline(mag, line)) ++rows;
   EXPECT_NEAR(rows, 120, 10);
 
-  // A traces path that is a file is an error naming it, not silence.
+  // A traces path that is a file is an error naming it, not silence; and
+  // only the inria suite writes traces.
   o.traces_dir = dir + "/" + walk + "/groundtruth.csv";
   auto bad = RunAccuracySuite(o);
   ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message().find("groundtruth.csv"), std::string::npos) << bad.status();
+  o.suite = "sim";
+  o.traces_dir = dir + "/traces";
+  EXPECT_FALSE(RunAccuracySuite(o).ok());
 }
 
 // --calibration folder takes the folder's capture whatever it is called
