@@ -29,9 +29,14 @@ struct AttitudeTrack {
 
 // Errors of an attitude track against the motion capture: yaw of device +y
 // (only where +y is > 30 deg from vertical) and the whole-attitude angle.
+// The yaw errors also split at kSettledS into the walk (from its first
+// motion-capture frame), into *settled_yaw_err when given: the start-up
+// (an AHRS starting at the walk's first sample, a calibration carried from
+// another walk) against the rest.
+constexpr double kSettledS = 30;
 void CompareAttitude(const AttitudeTrack& track, const std::vector<PoseTruth>& truth,
                      const Eigen::Quaterniond& to_true, std::vector<double>* yaw_err,
-                     std::vector<double>* att_err) {
+                     std::vector<double>* att_err, std::vector<double>* settled_yaw_err = nullptr) {
   for (const PoseTruth& p : truth) {
     if (!p.has_attitude) continue;
     auto q = InterpolateAttitude(track.t, track.q, p.t_ns, 50'000'000);
@@ -40,6 +45,8 @@ void CompareAttitude(const AttitudeTrack& track, const std::vector<PoseTruth>& t
     att_err->push_back(est.angularDistance(p.device_to_map));
     if (DeviceYElevation(p.device_to_map) < kMaxYElevationRad) {
       yaw_err->push_back(WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map)));
+      if (settled_yaw_err && NsToS(p.t_ns - truth.front().t_ns) >= kSettledS)
+        settled_yaw_err->push_back(yaw_err->back());
     }
   }
 }
@@ -186,6 +193,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     int64_t mode_windows = 0, mode_correct = 0;
     std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
     std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
+    std::vector<double> settled_nodist, settled_dist;  // ours after kSettledS
+    std::vector<double> android_settled_nodist, android_settled_dist;
     std::vector<double> walk_principal, walk_paper;
     std::vector<double> dir_nodist, dir_dist, dir_truth_nodist, dir_truth_dist;
     std::vector<double> dir_const_nodist, dir_const_dist;
@@ -283,9 +292,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         }
       }
     }
-    std::vector<double> yaw_err, att_err, our_yaw, our_att;
-    CompareAttitude(android, *truth, to_true, &yaw_err, &att_err);
-    CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att);
+    std::vector<double> yaw_err, att_err, our_yaw, our_att, our_settled, android_settled;
+    CompareAttitude(android, *truth, to_true, &yaw_err, &att_err, &android_settled);
+    CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att, &our_settled);
     if (!o.traces_dir.empty()) {  // created by RunAccuracySuite
       const fs::path dir_out(o.traces_dir);
       absl::Status st = WriteAttitudeTrace(dir_out / (info.name + "_attitude.csv"), *truth, ours,
@@ -338,6 +347,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "android_attitude_rmse_deg", RmsDeg(att_err));
     Set(&seq, "attitude_yaw_rmse_deg", RmsDeg(our_yaw));
     Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
+    Set(&seq, "attitude_yaw_after_30s_rmse_deg", RmsDeg(our_settled));
+    Set(&seq, "android_yaw_after_30s_rmse_deg", RmsDeg(android_settled));
     Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
     Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
     Set(&seq, "mode_windows", static_cast<double>(windows));
@@ -390,6 +401,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         add(&m.yaw_all, yaw_err);
         add(&m.att_all, att_err);
         add(info.magnetic_disturbance ? &m.ours_dist : &m.ours_nodist, our_yaw);
+        add(info.magnetic_disturbance ? &m.settled_dist : &m.settled_nodist, our_settled);
+        add(info.magnetic_disturbance ? &m.android_settled_dist : &m.android_settled_nodist,
+            android_settled);
         add(&m.ours_all, our_yaw);
         add(&m.ours_att, our_att);
         add(&m.walk_principal, walk_principal);
@@ -449,6 +463,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
             RmsDeg(d ? m.dir_const_dist : m.dir_const_nodist));
         Set(sp, "android_yaw_rmse_deg", RmsDeg(d ? m.yaw_dist : m.yaw_nodist));
         Set(sp, "attitude_yaw_rmse_deg", RmsDeg(d ? m.ours_dist : m.ours_nodist));
+        Set(sp, "attitude_yaw_after_30s_rmse_deg", RmsDeg(d ? m.settled_dist : m.settled_nodist));
+        Set(sp, "android_yaw_after_30s_rmse_deg",
+            RmsDeg(d ? m.android_settled_dist : m.android_settled_nodist));
         Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
       }
     }

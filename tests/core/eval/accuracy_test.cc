@@ -332,13 +332,18 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   std::string line;
   std::getline(in, line);
   EXPECT_EQ(line, "t_s,yaw_error_deg,tilt_error_deg,android_yaw_error_deg,android_tilt_error_deg");
-  double ours2 = 0, android2 = 0, tilt2 = 0;
-  int ours_n = 0, android_n = 0, tilt_n = 0;
+  double ours2 = 0, android2 = 0, tilt2 = 0, after2 = 0;
+  int ours_n = 0, android_n = 0, tilt_n = 0, after_n = 0;
   while (std::getline(in, line)) {
     const std::vector<std::string> c = absl::StrSplit(line, ',');
     ASSERT_EQ(c.size(), 5u) << line;
     double v;
-    if (absl::SimpleAtod(c[1], &v)) ours2 += v * v, ++ours_n;
+    double t_s;
+    ASSERT_TRUE(absl::SimpleAtod(c[0], &t_s)) << line;
+    if (absl::SimpleAtod(c[1], &v)) {
+      ours2 += v * v, ++ours_n;
+      if (t_s >= 30) after2 += v * v, ++after_n;
+    }
     if (absl::SimpleAtod(c[3], &v)) android2 += v * v, ++android_n;
     if (absl::SimpleAtod(c[2], &v)) tilt2 += v * v, ++tilt_n;
   }
@@ -347,6 +352,10 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   // The trace rounds to 0.01 deg.
   EXPECT_NEAR(std::sqrt(ours2 / ours_n), num("attitude_yaw_rmse_deg"), 0.01);
   EXPECT_NEAR(std::sqrt(android2 / android_n), num("android_yaw_rmse_deg"), 0.01);
+  // The settled figure leaves out the walk's first 30 s.
+  ASSERT_GT(after_n, 0);
+  ASSERT_LT(after_n, ours_n);
+  EXPECT_NEAR(std::sqrt(after2 / after_n), num("attitude_yaw_after_30s_rmse_deg"), 0.01);
   EXPECT_EQ(android_n, static_cast<int>(num("yaw_frames")));  // Android's frame count
   // The tilt is part of the whole attitude's error, at every frame.
   ASSERT_GT(tilt_n, ours_n);
