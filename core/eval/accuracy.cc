@@ -90,7 +90,7 @@ bool AccuracyOptions::IsValid(std::string* error) const {
 absl::StatusOr<Struct> RunAccuracySuite(const AccuracyOptions& options) {
   std::string error;
   if (!options.IsValid(&error)) return absl::InvalidArgumentError(error);
-  if (absl::Status s = suite::MaybePlotDir(options); !s.ok()) return s;
+  if (absl::Status s = suite::MakeOutputDirs(options); !s.ok()) return s;
   // The registry: one entry point per suite, each in its own file.
   static const auto* runs =
       new std::map<std::string, absl::StatusOr<Struct> (*)(const AccuracyOptions&)>{

@@ -27,29 +27,58 @@ struct AttitudeTrack {
   std::vector<Eigen::Quaterniond> q;
 };
 
-// Errors of an attitude track against the motion capture: yaw of device +y
-// (only where +y is > 30 deg from vertical) and the whole-attitude angle.
-// The yaw errors also split at kSettledS into the walk (from its first
-// motion-capture frame), into *settled_yaw_err when given: the start-up
-// (an AHRS starting at the walk's first sample, a calibration carried from
-// another walk) against the rest.
-constexpr double kSettledS = 30;
-void CompareAttitude(const AttitudeTrack& track, const std::vector<PoseTruth>& truth,
-                     const Eigen::Quaterniond& to_true, std::vector<double>* yaw_err,
-                     std::vector<double>* att_err, std::vector<double>* settled_yaw_err = nullptr) {
+// An attitude track's errors at each motion-capture frame with an attitude
+// (seconds from the walk's first frame): the yaw of device +y (only where +y
+// is > 30 deg from vertical), the whole-attitude angle and the tilt (the
+// estimated vs the true vertical in the device frame, whatever the yaw).
+// No estimate within 50 ms: has_estimate false.
+struct FrameError {
+  double t_s = 0;
+  bool has_estimate = false, has_yaw = false;
+  double yaw = 0, attitude = 0, tilt = 0;  // rad
+};
+std::vector<FrameError> CompareAttitude(const AttitudeTrack& track,
+                                        const std::vector<PoseTruth>& truth,
+                                        const Eigen::Quaterniond& to_true) {
+  std::vector<FrameError> out;
   for (const PoseTruth& p : truth) {
     if (!p.has_attitude) continue;
+    FrameError& f = out.emplace_back();
+    f.t_s = NsToS(p.t_ns - truth.front().t_ns);
     auto q = InterpolateAttitude(track.t, track.q, p.t_ns, 50'000'000);
     if (!q) continue;
     const Eigen::Quaterniond est = to_true * *q;
-    att_err->push_back(est.angularDistance(p.device_to_map));
+    f.has_estimate = true;
+    f.attitude = est.angularDistance(p.device_to_map);
+    const Eigen::Vector3d a = est.conjugate() * Eigen::Vector3d::UnitZ();
+    const Eigen::Vector3d b = p.device_to_map.conjugate() * Eigen::Vector3d::UnitZ();
+    f.tilt = std::atan2(a.cross(b).norm(), a.dot(b));
     if (DeviceYElevation(p.device_to_map) < kMaxYElevationRad) {
-      yaw_err->push_back(WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map)));
-      if (settled_yaw_err && NsToS(p.t_ns - truth.front().t_ns) >= kSettledS)
-        settled_yaw_err->push_back(yaw_err->back());
+      f.has_yaw = true;
+      f.yaw = WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map));
     }
   }
+  return out;
 }
+
+// The figures' error lists from the frames: every yaw, the yaws from
+// `from_s` into the walk on (the start-up left out), every attitude angle.
+std::vector<double> Yaws(const std::vector<FrameError>& frames, double from_s = 0) {
+  std::vector<double> v;
+  for (const FrameError& f : frames)
+    if (f.has_yaw && f.t_s >= from_s) v.push_back(f.yaw);
+  return v;
+}
+std::vector<double> AttitudeAngles(const std::vector<FrameError>& frames) {
+  std::vector<double> v;
+  for (const FrameError& f : frames)
+    if (f.has_estimate) v.push_back(f.attitude);
+  return v;
+}
+// The settled figures leave out the walk's first kSettledS: the start-up of
+// an AHRS starting at the walk's first sample, with a calibration carried
+// from another walk.
+constexpr double kSettledS = 30;
 
 // Walking direction from motion-capture positions 0.5 s either side of t
 // (radians clockwise from north); nullopt when slower than 0.25 m/s or the
@@ -93,40 +122,22 @@ std::vector<double> ConstantDirectionErrors(const std::vector<PoseTruth>& truth)
   return err;
 }
 
-// Angle between the estimated and the true vertical, in the device frame:
-// the tilt error, whatever the yaw.
-double TiltError(const Eigen::Quaterniond& est, const Eigen::Quaterniond& truth) {
-  const Eigen::Vector3d a = est.conjugate() * Eigen::Vector3d::UnitZ();
-  const Eigen::Vector3d b = truth.conjugate() * Eigen::Vector3d::UnitZ();
-  return std::atan2(a.cross(b).norm(), a.dot(b));
-}
-
 // One row per motion-capture frame with an attitude: seconds since the
-// walk's first frame, yaw error of device +y (empty where +y is steep) and
-// tilt error, ours and Android's, degrees.
-absl::Status WriteAttitudeTrace(const fs::path& path, const std::vector<PoseTruth>& truth,
-                                const AttitudeTrack& ours, const AttitudeTrack& android,
-                                const Eigen::Quaterniond& to_true) {
+// walk's first frame, ours and Android's yaw (empty where +y is steep or
+// there is no estimate) and tilt errors, degrees.
+absl::Status WriteAttitudeTrace(const fs::path& path, const std::vector<FrameError>& ours,
+                                const std::vector<FrameError>& android) {
   std::ofstream out(path);
   if (!out) return absl::UnavailableError(absl::StrCat(path.string(), ": cannot write"));
   out << "t_s,yaw_error_deg,tilt_error_deg,android_yaw_error_deg,android_tilt_error_deg\n";
-  const int64_t t0 = truth.empty() ? 0 : truth.front().t_ns;
-  auto cells = [&](const AttitudeTrack& track, const PoseTruth& p) -> std::string {
-    auto q = InterpolateAttitude(track.t, track.q, p.t_ns, 50'000'000);
-    if (!q) return ",";
-    const Eigen::Quaterniond est = to_true * *q;
-    const std::string yaw =
-        DeviceYElevation(p.device_to_map) < kMaxYElevationRad
-            ? absl::StrFormat(
-                  "%.2f",
-                  WrapPi(DeviceYAzimuth(est) - DeviceYAzimuth(p.device_to_map)) * kDegPerRad)
-            : "";
-    return absl::StrFormat("%s,%.2f", yaw, TiltError(est, p.device_to_map) * kDegPerRad);
+  auto cells = [](const FrameError& f) -> std::string {
+    if (!f.has_estimate) return ",";
+    return absl::StrCat(f.has_yaw ? absl::StrFormat("%.2f", f.yaw * kDegPerRad) : "", ",",
+                        absl::StrFormat("%.2f", f.tilt * kDegPerRad));
   };
-  for (const PoseTruth& p : truth) {
-    if (!p.has_attitude) continue;
-    out << absl::StrFormat("%.3f,", NsToS(p.t_ns - t0)) << cells(ours, p) << ','
-        << cells(android, p) << '\n';
+  for (size_t i = 0; i < ours.size(); ++i) {
+    out << absl::StrFormat("%.3f,", ours[i].t_s) << cells(ours[i]) << ',' << cells(android[i])
+        << '\n';
   }
   out.close();  // flushes: a full disk shows here
   return out.fail() ? absl::UnavailableError(absl::StrCat(path.string(), ": write failed"))
@@ -292,13 +303,17 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         }
       }
     }
-    std::vector<double> yaw_err, att_err, our_yaw, our_att, our_settled, android_settled;
-    CompareAttitude(android, *truth, to_true, &yaw_err, &att_err, &android_settled);
-    CompareAttitude(ours, *truth, to_true, &our_yaw, &our_att, &our_settled);
+    const std::vector<FrameError> android_frames = CompareAttitude(android, *truth, to_true);
+    const std::vector<FrameError> our_frames = CompareAttitude(ours, *truth, to_true);
+    const std::vector<double> yaw_err = Yaws(android_frames),
+                              att_err = AttitudeAngles(android_frames);
+    const std::vector<double> our_yaw = Yaws(our_frames), our_att = AttitudeAngles(our_frames);
+    const std::vector<double> our_settled = Yaws(our_frames, kSettledS);
+    const std::vector<double> android_settled = Yaws(android_frames, kSettledS);
     if (!o.traces_dir.empty()) {  // created by RunAccuracySuite
       const fs::path dir_out(o.traces_dir);
-      absl::Status st = WriteAttitudeTrace(dir_out / (info.name + "_attitude.csv"), *truth, ours,
-                                           android, to_true);
+      absl::Status st =
+          WriteAttitudeTrace(dir_out / (info.name + "_attitude.csv"), our_frames, android_frames);
       if (!st.ok()) return st;
       const fs::path mag_path = dir_out / (info.name + "_magnetometer.csv");
       std::ofstream mag_out(mag_path);

@@ -239,7 +239,6 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   UserState phone_calibrated;
   phone_calibrated.mag_calibration = calib::MagCalibration{};
 
-  if (absl::Status st = MaybePlotDir(o); !st.ok()) return st;
   FilterTable table;
   std::map<std::string, std::vector<double>> scores;  // per filter, pooled
   int64_t landmarks_total = 0, floor_checks = 0, floor_hits = 0, floor_hits_constant = 0;

@@ -185,7 +185,8 @@ inline std::vector<fs::path> SortedEntries(const fs::path& dir, bool dirs, const
   return out;
 }
 
-inline absl::Status MaybePlotDir(const AccuracyOptions& o) {
+// The plots and traces folders, created before any suite runs.
+inline absl::Status MakeOutputDirs(const AccuracyOptions& o) {
   for (const std::string& dir : {o.plots_dir, o.traces_dir}) {
     if (dir.empty()) continue;
     std::error_code ec;

@@ -150,8 +150,9 @@ void EskfAhrs::UpdateHeading(const Eigen::Vector3d& mag, double dt) {
                        s_.reference_tau_s, s_.recovery_s};
   const Eigen::Vector3d m_enu = q_ * mag;
   const double horizontal = std::hypot(m_enu.x(), m_enu.y());
-  bool ok = AcceptField(gate, mag, up, dt, &rejected_for_s_, &diag_) &&
-            horizontal >= s_.min_horizontal_field * mag.norm();
+  const double mag_norm = mag.norm();
+  bool ok = AcceptField(gate, mag, mag_norm, up, dt, &rejected_for_s_, &diag_) &&
+            horizontal >= s_.min_horizontal_field * mag_norm;
   if (ok) {
     // The field's azimuth in the estimated frame is the yaw error (about
     // ENU z, clockwise): alpha = up_device . dtheta.

@@ -45,9 +45,10 @@ Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vect
   return Eigen::Quaterniond(r).normalized();  // device -> ENU
 }
 
-bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, const Eigen::Vector3d& up,
-                 double dt, double* rejected_for_s, AhrsDiagnostics* diag) {
-  const double mag = m.norm();
+bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_ut,
+                 const Eigen::Vector3d& up, double dt, double* rejected_for_s,
+                 AhrsDiagnostics* diag) {
+  const double mag = m_norm_ut;
   const double dip = std::asin(std::clamp(-m.dot(up) / mag, -1.0, 1.0)) * kDegPerRad;
   if (diag->reference_field_ut <= 0) {
     diag->reference_field_ut = mag;
@@ -134,9 +135,10 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
       // corrupted by arm swing and running.
       const FieldGate gate{s_.magnetic_rejection, s_.magnitude_rejection, s_.dip_rejection_deg,
                            s_.reference_tau_s, s_.recovery_s};
-      if (AcceptField(gate, *mag, up, dt, &rejected_for_s_, &diag_)) {
+      const double mag_norm = mag->norm();
+      if (AcceptField(gate, *mag, mag_norm, up, dt, &rejected_for_s_, &diag_)) {
         ++diag_.mag_updates;
-        const Eigen::Vector3d m = *mag * (1 / mag->norm());
+        const Eigen::Vector3d m = *mag * (1 / mag_norm);
         // Distortion compensation: the reference field has the measured
         // inclination, pointing north: b = [0, |h_xy|, h_z], h = R m, with
         // R's rows from the same products as `up` (its last row).

@@ -70,13 +70,15 @@ Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vect
 // `dip_rejection_deg`, the dip against the filter's vertical `up`); the
 // reference adapts while readings agree, and after `recovery_s` of
 // disagreement the current field becomes the reference. The first reading
-// sets it. m must not be zero (UsableField).
+// sets it. m_norm_ut is |m| (the caller has it); m must not be zero
+// (UsableField).
 struct FieldGate {
   bool enabled = true;
   double magnitude_rejection = 0.2, dip_rejection_deg = 15, reference_tau_s = 30, recovery_s = 20;
 };
-bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, const Eigen::Vector3d& up,
-                 double dt, double* rejected_for_s, AhrsDiagnostics* diag);
+bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_ut,
+                 const Eigen::Vector3d& up, double dt, double* rejected_for_s,
+                 AhrsDiagnostics* diag);
 
 class MadgwickAhrs {
  public:
