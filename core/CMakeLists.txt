@@ -18,7 +18,7 @@ add_library(headway_core STATIC
   filter/beacon_fix.cc
   filter/filter.cc
   filter/mpf.cc
-  filter/rank_select.cc
+  rank_select.cc
   pipeline/mode_change_resolver.cc
   pipeline/pipeline.cc
   pipeline/step_heading.cc

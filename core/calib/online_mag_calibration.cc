@@ -7,6 +7,7 @@
 #include "Eigen/Cholesky"
 #include "Eigen/Eigenvalues"
 #include "core/geometry.h"
+#include "core/rank_select.h"
 #include "core/types.h"
 
 namespace headway::calib {
@@ -93,9 +94,8 @@ constexpr int64_t kMaxGyroGapNs = 200'000'000;
 
 // The median (upper, of an even count); reorders *v.
 double Median(std::vector<double>* v) {
-  const auto mid = v->begin() + static_cast<std::ptrdiff_t>(v->size() / 2);
-  std::nth_element(v->begin(), mid, v->end());
-  return *mid;
+  const int n = static_cast<int>(v->size());
+  return SelectRank(v->data(), n, n / 2);
 }
 // Robust spread, 1.4826 MAD, of *v about its median (in *median when
 // given): disturbed readings must not decide. Reorders *v.
@@ -111,6 +111,36 @@ std::vector<double>& Scratch(size_t n) {
   thread_local std::vector<double> v;
   v.resize(n);
   return v;
+}
+// A fit's view of the buffer: the readings as doubles, one array per
+// coordinate, and one Gauss-Newton pass's differences and norms, so that
+// the square roots run two at a time (they were most of a fit's time).
+// Each thread's own, as Scratch.
+struct FitPoints {
+  Eigen::ArrayXd mx, my, mz, ux, uy, uz, dx, dy, dz, norm, pair_norm;
+  std::vector<char> has_up;  // the reading's vertical is known
+};
+// m b, inlined (Eigen's call was not). The sums are in the order Eigen's
+// SSE2 product takes (two rows by columns, the last split), which kept
+// this change's fits bit for bit.
+inline Eigen::Vector3d Times(const Eigen::Matrix3d& m, const Eigen::Vector3d& b) {
+  return {m(0, 0) * b.x() + m(0, 1) * b.y() + m(0, 2) * b.z(),
+          m(1, 0) * b.x() + m(1, 1) * b.y() + m(1, 2) * b.z(),
+          m(2, 0) * b.x() + (m(2, 1) * b.y() + m(2, 2) * b.z())};
+}
+template <typename Readings>
+FitPoints& Points(const Readings& buffer) {
+  thread_local FitPoints p;
+  const auto n = static_cast<Eigen::Index>(buffer.size());
+  for (Eigen::ArrayXd* a : {&p.mx, &p.my, &p.mz, &p.ux, &p.uy, &p.uz}) a->resize(n);
+  p.has_up.resize(buffer.size());
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const auto& r = buffer[static_cast<size_t>(i)];
+    p.mx[i] = r.mf.x(), p.my[i] = r.mf.y(), p.mz[i] = r.mf.z();
+    p.ux[i] = r.upf.x(), p.uy[i] = r.upf.y(), p.uz[i] = r.upf.z();
+    p.has_up[static_cast<size_t>(i)] = r.upf.squaredNorm() > 0.5f;
+  }
+  return p;
 }
 }  // namespace
 
@@ -212,9 +242,10 @@ double OnlineMagCalibrator::RadialSpread(const Eigen::Vector3d& b, double* radiu
   return RobustSpread(&r, radius);
 }
 
-std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
-  std::vector<Pair> pairs;
-  if (s_.pair_weight <= 0 || buffer_.size() < 2) return pairs;
+void OnlineMagCalibrator::Pairs(std::vector<Pair>* out) const {
+  std::vector<Pair>& pairs = *out;
+  pairs.clear();
+  if (s_.pair_weight <= 0 || buffer_.size() < 2) return;
   const size_t n = buffer_.size();
   pairs.reserve(n);
   const size_t oldest = n < static_cast<size_t>(s_.buffer_size) ? 0 : next_;
@@ -242,7 +273,6 @@ std::vector<OnlineMagCalibrator::Pair> OnlineMagCalibrator::Pairs() const {
                      static_cast<uint32_t>((oldest + first) % n),
                      static_cast<uint32_t>((oldest + k) % n)});
   }
-  return pairs;
 }
 
 double OnlineMagCalibrator::PairSpread(const std::vector<Pair>& pairs, const Eigen::Vector3d& b) {
@@ -302,7 +332,8 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   }
   const double scale =
       4 * std::max(cur_radius, s_.min_field_ut) * std::max(cur_radius, s_.min_field_ut);
-  const std::vector<Pair> pairs = Pairs();
+  thread_local std::vector<Pair> pairs;
+  Pairs(&pairs);
   // Pair rows are in uT, the sphere's in uT^2 (about 2 |B| uT per uT).
   for (const Pair& p : pairs) {
     ata.topLeftCorner<3, 3>() += s_.pair_weight * scale * p.mtm;
@@ -353,44 +384,62 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
     const double a = std::abs(res);
     return a <= s_.huber_ut ? 1.0 : s_.huber_ut / a;
   };
+  FitPoints& pts = Points(buffer_);
   for (int iter = 0; iter < 8; ++iter) {
-    h.setZero();
-    Eigen::Matrix<double, 5, 1> g = Eigen::Matrix<double, 5, 1>::Zero();
+    pts.dx = pts.mx - b.x();
+    pts.dy = pts.my - b.y();
+    pts.dz = pts.mz - b.z();
+    pts.norm = (pts.dx.square() + pts.dy.square() + pts.dz.square()).sqrt();
     // Each row's Jacobian is (j_b, -1, 0) for |m - b| - |B| and (-up, 0, -1)
-    // for the vertical component - B_up, so the normal equations are
-    // accumulated by block: the same products in the same order as with
-    // whole 5-vectors, without the zero terms.
-    for (const Reading& r : buffer_) {
-      const Eigen::Vector3d d = r.m() - b;
-      const double n = d.norm();
+    // for the vertical component - B_up. The normal equations are summed
+    // by block, and only their lower triangle (all that LDLT reads): the
+    // same products in the same order as with whole 5-vectors.
+    double h00 = 0, h10 = 0, h11 = 0, h20 = 0, h21 = 0, h22 = 0;
+    double h30 = 0, h31 = 0, h32 = 0, h33 = 0, h40 = 0, h41 = 0, h42 = 0, h44 = 0;
+    double g0 = 0, g1 = 0, g2 = 0, g3 = 0, g4 = 0;
+    for (Eigen::Index i = 0; i < pts.norm.size(); ++i) {
+      const double n = pts.norm[i];
       if (n < 1e-9) continue;
+      const double dx = pts.dx[i], dy = pts.dy[i], dz = pts.dz[i];
       const double res = n - radius;
       const double w = huber(res);
-      const Eigen::Vector3d jb = (-1 / n) * d, wj = w * jb;
-      h.topLeftCorner<3, 3>().noalias() += wj * jb.transpose();
-      h.block<3, 1>(0, 3) -= wj;
-      h.block<1, 3>(3, 0) -= wj.transpose();
-      h(3, 3) += w;
-      g.head<3>() += wj * res;
-      g[3] -= w * res;
-      if (r.upf.squaredNorm() > 0.5f) {
-        const Eigen::Vector3d ud = r.up();
-        const double res_up = d.dot(ud) - up;
+      const double inv = -1 / n;
+      const double j0 = inv * dx, j1 = inv * dy, j2 = inv * dz;  // d |m - b| / d b
+      const double wj0 = w * j0, wj1 = w * j1, wj2 = w * j2;
+      h00 += wj0 * j0, h10 += wj1 * j0, h11 += wj1 * j1;
+      h20 += wj2 * j0, h21 += wj2 * j1, h22 += wj2 * j2;
+      h30 -= wj0, h31 -= wj1, h32 -= wj2, h33 += w;
+      g0 += wj0 * res, g1 += wj1 * res, g2 += wj2 * res, g3 -= w * res;
+      if (pts.has_up[static_cast<size_t>(i)]) {
+        const double ux = pts.ux[i], uy = pts.uy[i], uz = pts.uz[i];
+        const double res_up = (dx * ux + dy * uy) + dz * uz - up;
         const double wu = kUpWeight * huber(res_up);
-        const Eigen::Vector3d wju = wu * -ud;
-        h.topLeftCorner<3, 3>().noalias() -= wju * ud.transpose();
-        h.block<3, 1>(0, 4) -= wju;
-        h.block<1, 3>(4, 0) -= wju.transpose();
-        h(4, 4) += wu;
-        g.head<3>() += wju * res_up;
-        g[4] -= wu * res_up;
+        const double wju0 = wu * -ux, wju1 = wu * -uy, wju2 = wu * -uz;
+        h00 -= wju0 * ux, h10 -= wju1 * ux, h11 -= wju1 * uy;
+        h20 -= wju2 * ux, h21 -= wju2 * uy, h22 -= wju2 * uz;
+        h40 -= wju0, h41 -= wju1, h42 -= wju2, h44 += wu;
+        g0 += wju0 * res_up, g1 += wju1 * res_up, g2 += wju2 * res_up, g4 -= wu * res_up;
       }
     }
-    for (const Pair& p : pairs) {
-      const double a = (p.y - p.m * b).norm();  // d e / d b = -p.m
+    h << h00, h10, h20, h30, h40,  //
+        h10, h11, h21, h31, h41,   //
+        h20, h21, h22, h32, h42,   //
+        h30, h31, h32, h33, 0,     //
+        h40, h41, h42, 0, h44;
+    Eigen::Matrix<double, 5, 1> g;
+    g << g0, g1, g2, g3, g4;
+    // The pairs' residual norms first, their square roots two at a time.
+    pts.pair_norm.resize(static_cast<Eigen::Index>(pairs.size()));
+    for (size_t k = 0; k < pairs.size(); ++k)
+      pts.pair_norm[static_cast<Eigen::Index>(k)] =
+          (pairs[k].y - Times(pairs[k].m, b)).squaredNorm();
+    pts.pair_norm = pts.pair_norm.sqrt();
+    for (size_t k = 0; k < pairs.size(); ++k) {
+      const Pair& p = pairs[k];
+      const double a = pts.pair_norm[static_cast<Eigen::Index>(k)];  // d e / d b = -p.m
       const double hw = s_.pair_weight * (a <= s_.huber_ut ? 1.0 : s_.huber_ut / a);
       h.topLeftCorner<3, 3>() += hw * p.mtm;
-      g.head<3>() -= hw * (p.mty - p.mtm * b);
+      g.head<3>() -= hw * (p.mty - Times(p.mtm, b));
     }
     const double offset_w = std::max(prior, 1e-6);
     for (int k = 0; k < 3; ++k) {
@@ -479,7 +528,8 @@ void OnlineMagCalibrator::FitSoftIron() {
   const Eigen::Matrix3d s0_inv = s0.inverse();
   std::vector<Eigen::Vector3d> p(n);
   for (size_t i = 0; i < n; ++i) p[i] = s0_inv * buffer_[i].m();
-  const std::vector<Pair> pairs = Pairs();
+  std::vector<Pair> pairs;
+  Pairs(&pairs);
   // The data's spread at (S, b): robust radial spread plus the pairs'.
   auto spread = [&](const Eigen::Matrix3d& s, const Eigen::Vector3d& b, double* radius) {
     std::vector<double> r(n);

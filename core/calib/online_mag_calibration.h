@@ -243,7 +243,7 @@ class OnlineMagCalibrator {
   };
   std::optional<PendingSoftIron> pending_soft_;
   // The buffer's gyro pairs (see the model above).
-  std::vector<Pair> Pairs() const;
+  void Pairs(std::vector<Pair>* out) const;
   // Robust spread (1.4826 MAD about 0) of the pairs' residual norms at b;
   // 0 without pairs.
   static double PairSpread(const std::vector<Pair>& pairs, const Eigen::Vector3d& b);

@@ -4,8 +4,8 @@
 #include <cmath>
 #include <cstring>
 
-#include "core/filter/rank_select.h"
 #include "core/geometry.h"
+#include "core/rank_select.h"
 
 namespace headway::filter {
 namespace {

@@ -1,13 +1,14 @@
-#include "core/filter/rank_select.h"
+#include "core/rank_select.h"
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <random>
 #include <vector>
 
 #include "gtest/gtest.h"
 
-namespace headway::filter {
+namespace headway {
 namespace {
 
 // Against a full sort, on the shapes that stress the buckets: spread values,
@@ -46,5 +47,41 @@ TEST(SelectTwoRanksTest, EqualsTheSortedValues) {
   }
 }
 
+// Doubles of both signs: spread, heavy duplicates (zeros of both signs
+// among them), a log-normal range either side of zero, a narrow band (a
+// fit's residual norms), and the extremes.
+TEST(SelectRankTest, EqualsTheSortedValues) {
+  std::mt19937 gen(5);
+  for (int t = 0; t < 5000; ++t) {
+    const int n = 1 + static_cast<int>(gen() % 500);
+    std::vector<double> v(n);
+    for (double& x : v) {
+      switch (t % 5) {
+        case 0:
+          x = std::uniform_real_distribution<double>(-10, 10)(gen);
+          break;
+        case 1:
+          x = static_cast<double>(gen() % 5) - 2.0 + (gen() % 2 ? 0.0 : -0.0);
+          break;
+        case 2:
+          x = (gen() % 2 ? 1 : -1) * std::exp(std::normal_distribution<double>(0, 20)(gen));
+          break;
+        case 3:
+          x = 48 + std::normal_distribution<double>(0, 0.5)(gen);
+          break;
+        default:
+          x = gen() % 2 ? std::numeric_limits<double>::max()
+                        : std::numeric_limits<double>::lowest();
+      }
+    }
+    const int k = static_cast<int>(gen() % n);
+    std::vector<double> sorted = v;
+    std::sort(sorted.begin(), sorted.end());
+    ASSERT_EQ(SelectRank(v.data(), n, k), sorted[k]) << "case " << t << " n " << n << " k " << k;
+    std::sort(v.begin(), v.end());  // reordered, nothing lost
+    ASSERT_EQ(v, sorted) << "case " << t;
+  }
+}
+
 }  // namespace
-}  // namespace headway::filter
+}  // namespace headway
