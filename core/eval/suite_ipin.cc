@@ -358,7 +358,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
         // The fitted model, not the advertised power, gives the range.
         for (BeaconObservation& ob : calibrated.observations) ob.tx_power_dbm = 0;
         ++ble_scans;
-        if (std::optional<BeaconFix> fix = filter::FixFromScan(calibrated, ble_context->beacons))
+        // On the walker's true floor: the fixes' own error.
+        if (std::optional<BeaconFix> fix = filter::FixFromScan(
+                calibrated, ble_context->beacons, radio::FloorAt(own.walk, scan->t_ns)))
           if (std::optional<Eigen::Vector2d> at = radio::PlaceAt(own.walk, scan->t_ns))
             ble_fix_err.push_back((Eigen::Vector2d(fix->x_m, fix->y_m) - *at).norm());
         ble_events.push_back(std::move(calibrated));

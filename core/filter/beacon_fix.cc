@@ -7,22 +7,24 @@
 namespace headway::filter {
 
 bool BeaconFixSettings::IsValid(std::string* error) const {
-  if (!(shadowing_db > 0 && max_range_m > 0 && min_accuracy_m > 0) || min_beacons < 1) {
-    *error = "beacon fix: shadowing_db, max_range_m, min_accuracy_m > 0 and min_beacons >= 1";
+  if (!(shadowing_db > 0 && max_range_m > 0 && min_accuracy_m > 0) || min_beacons < 1 ||
+      !(floor_height_m >= 0 && floor_height_m <= 100)) {
+    *error =
+        "beacon fix: shadowing_db, max_range_m, min_accuracy_m > 0, min_beacons >= 1 and "
+        "floor_height_m in [0, 100]";
     return false;
   }
   return true;
 }
 
 std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
-                                     const std::vector<map::MapBeacon>& beacons,
+                                     const std::vector<map::MapBeacon>& beacons, int floor,
                                      const BeaconFixSettings& s) {
   struct Range {
     Eigen::Vector2d p;
     double d, sigma;
   };
   std::vector<Range> ranges;
-  int floor = 0;
   for (const BeaconObservation& o : scan.observations) {
     if (!std::isfinite(o.rssi_dbm)) continue;
     for (const map::MapBeacon& b : beacons) {
@@ -31,9 +33,13 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
       const double p0 = o.tx_power_dbm != 0 ? o.tx_power_dbm : b.tx_power_dbm;
       const double d = std::pow(10.0, (p0 - o.rssi_dbm) / (10 * n));
       if (d > s.max_range_m) break;
-      ranges.push_back({b.xy_m, std::max(d, 0.3),
-                        std::max(d, 0.3) * std::log(10.0) / (10 * n) * s.shadowing_db});
-      floor = b.floor;
+      const double sigma_d = std::max(d, 0.3) * std::log(10.0) / (10 * n) * s.shadowing_db;
+      // d_h = sqrt(d^2 - dz^2): d's error, times d / d_h, at most d itself.
+      const double dz = s.floor_height_m * std::abs(b.floor - floor);
+      const double d_h = std::sqrt(std::max(0.0, d * d - dz * dz));
+      const double sigma =
+          dz > 0 ? std::max(sigma_d * d / std::max(d_h, sigma_d), sigma_d) : sigma_d;
+      ranges.push_back({b.xy_m, std::max(d_h, 0.3), sigma});
       break;
     }
   }
@@ -52,8 +58,8 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
   fix.floor = floor;
   fix.x_m = c.x();
   fix.y_m = c.y();
-  double min_d = INFINITY;
-  for (const Range& r : ranges) min_d = std::min(min_d, r.d);
+  double min_d = INFINITY;  // the nearest range, or its error if larger (another floor)
+  for (const Range& r : ranges) min_d = std::min(min_d, std::max(r.d, r.sigma));
   fix.accuracy_m = std::max(s.min_accuracy_m, min_d);
   if (ranges.size() < 3) return fix;
   Eigen::Vector2d x = c;

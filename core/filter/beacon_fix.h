@@ -10,6 +10,12 @@
 // walker is not inside the beacons' hull (the centroid is pulled towards
 // it); with fewer than three usable beacons, or a diverging solve, the
 // weighted centroid (weights 1/d^2) is returned instead.
+//
+// The range is a slant range: a beacon on another floor than the walker's
+// (floor_height_m per floor) is at least that far below or above. Its
+// horizontal range is sqrt(d^2 - dz^2), and its uncertainty grows as that
+// leaves less of d (a beacon straight below says little about where on the
+// floor above the walker is). The fix is on the walker's floor.
 #ifndef HEADWAY_CORE_FILTER_BEACON_FIX_H_
 #define HEADWAY_CORE_FILTER_BEACON_FIX_H_
 
@@ -28,11 +34,13 @@ struct BeaconFixSettings {
   double max_range_m = 40.0;    // farther ranges are ignored
   int min_beacons = 1;          // fewer known beacons: no fix
   double min_accuracy_m = 1.0;  // floor of the reported accuracy
+  double floor_height_m = 3.5;  // vertical distance between floors, m (0: all ranges horizontal)
   bool IsValid(std::string* error) const;
 };
 
+// `floor`: the walker's floor.
 std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
-                                     const std::vector<map::MapBeacon>& beacons,
+                                     const std::vector<map::MapBeacon>& beacons, int floor,
                                      const BeaconFixSettings& settings = {});
 
 }  // namespace headway::filter

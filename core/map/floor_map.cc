@@ -159,6 +159,7 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
     if (const YamlNode* b = h->Find("beacons"); b && b->kind == YamlNode::Kind::kSeq) {
       for (const YamlNode& item : b->seq) {
         MapBeacon beacon;
+        beacon.floor = m.floor;  // unless it says otherwise: its ranges assume a floor
         const YamlNode* id = item.Find("id");
         if (!id || !id->IsScalar()) return At(path, item, "beacons: each needs id, x, y");
         beacon.id = id->scalar;

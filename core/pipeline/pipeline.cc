@@ -343,7 +343,8 @@ bool Pipeline::AcceptRadioFloor(const BeaconFix& fix) {
 
 absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
-  std::optional<BeaconFix> fix = filter::FixFromScan(scan, map_->beacons, options_.beacon_fix);
+  std::optional<BeaconFix> fix =
+      filter::FixFromScan(scan, map_->beacons, floor(), options_.beacon_fix);
   if (!fix && map_->radio) {
     const BeaconScan* query = &scan;
     std::optional<BeaconScan> window;

@@ -44,9 +44,10 @@ Fit FitLogDistance(const std::vector<std::pair<double, double>>& log_d_rssi,
 
 bool BeaconModelSettings::IsValid(std::string* error) const {
   if (min_readings < 3 || !(min_exponent > 0 && max_exponent >= min_exponent) ||
-      !(min_distance_m > 0)) {
+      !(min_distance_m > 0) || !(floor_height_m >= 0 && floor_height_m <= 100)) {
     *error =
-        "beacon model: min_readings >= 3, 0 < min_exponent <= max_exponent, min_distance_m > 0";
+        "beacon model: min_readings >= 3, 0 < min_exponent <= max_exponent, min_distance_m > 0, "
+        "floor_height_m in [0, 100]";
     return false;
   }
   return true;
@@ -73,7 +74,9 @@ std::vector<FittedBeacon> FitBeacons(const std::vector<BeaconReading>& readings,
       std::vector<std::pair<double, double>> pts;
       pts.reserve(rs.size());
       for (const BeaconReading* r : rs) {
-        const double d = std::max(s.min_distance_m, (r->xy_m - sites[k].xy_m).norm());
+        const double dz = s.floor_height_m * (r->floor - sites[k].floor);
+        const double d = std::max(s.min_distance_m,
+                                  std::sqrt((r->xy_m - sites[k].xy_m).squaredNorm() + dz * dz));
         pts.emplace_back(std::log10(d), r->rssi_dbm);
       }
       const Fit f = FitLogDistance(pts, s);

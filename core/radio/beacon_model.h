@@ -1,6 +1,6 @@
 // BLE beacons with known positions, calibrated from a survey: each
 // transmitter heard on the survey walks gets a log-distance model
-// (RSSI = P_1m - 10 n log10(d)) fitted to its readings, and, where the
+// (RSSI = P_1m - 10 n log10(d), d the slant range) fitted to its readings, and, where the
 // venue lists positions without saying which transmitter sits where (IPIN
 // 2023 names them BLE1..BLE6, the air carries UUID:major:minor), the listed
 // position that explains its readings best.
@@ -22,6 +22,7 @@ struct BeaconReading {
   std::string id;  // as heard: "UUID:major:minor"
   Eigen::Vector2d xy_m;
   double rssi_dbm;
+  int floor = 0;  // the walker's
 };
 
 // A listed beacon position.
@@ -35,6 +36,9 @@ struct BeaconModelSettings {
   int min_readings = 20;                        // fewer: the transmitter is left out
   double min_exponent = 1.5, max_exponent = 5;  // path-loss exponent bounds
   double min_distance_m = 1;                    // closer readings count as at this distance
+  // Between floors, m: a reading on another floor than the site's is that
+  // much farther per floor (slant ranges, as the fixes take them).
+  double floor_height_m = 3.5;
   bool IsValid(std::string* error) const;
 };
 

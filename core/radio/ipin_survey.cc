@@ -5,6 +5,7 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
+#include "core/radio/radio_map.h"
 
 namespace headway::radio {
 
@@ -33,7 +34,8 @@ absl::StatusOr<IpinSurvey> ReadIpinSurvey(const std::string& logfile,
     const std::optional<Eigen::Vector2d> at = PlaceAt(out.wifi.walk, scan->t_ns);
     if (!at) return;
     for (const BeaconObservation& o : scan->observations) {
-      if (o.kind == BeaconKind::kBle) out.ble.push_back({o.id, *at, o.rssi_dbm});
+      if (o.kind == BeaconKind::kBle)
+        out.ble.push_back({o.id, *at, o.rssi_dbm, FloorAt(out.wifi.walk, scan->t_ns)});
     }
   });
   if (!st.ok()) return st;

@@ -33,7 +33,7 @@ BeaconScan ScanAt(const std::vector<map::MapBeacon>& beacons, const Eigen::Vecto
 TEST(BeaconFixTest, ExactRangesGiveTheTruePosition) {
   const auto beacons = Square();
   for (const Eigen::Vector2d& at : {Eigen::Vector2d(5, 7), Eigen::Vector2d(15, 3)}) {
-    const std::optional<BeaconFix> fix = FixFromScan(ScanAt(beacons, at), beacons);
+    const std::optional<BeaconFix> fix = FixFromScan(ScanAt(beacons, at), beacons, 0);
     ASSERT_TRUE(fix.has_value());
     EXPECT_NEAR(fix->x_m, at.x(), 0.05);
     EXPECT_NEAR(fix->y_m, at.y(), 0.05);
@@ -45,15 +45,55 @@ TEST(BeaconFixTest, ExactRangesGiveTheTruePosition) {
 TEST(BeaconFixTest, LeastSquaresBeatsTheCentroidOutsideTheHull) {
   const auto beacons = Square();
   const Eigen::Vector2d at(26, 10);  // east of the beacons
-  const std::optional<BeaconFix> fix = FixFromScan(ScanAt(beacons, at), beacons);
+  const std::optional<BeaconFix> fix = FixFromScan(ScanAt(beacons, at), beacons, 0);
   ASSERT_TRUE(fix.has_value());
   EXPECT_LT((Eigen::Vector2d(fix->x_m, fix->y_m) - at).norm(), 0.5);
   // The weighted centroid cannot leave the hull (x <= 20).
   BeaconScan two = ScanAt(beacons, at);
   two.observations.resize(2);
-  const std::optional<BeaconFix> centroid = FixFromScan(two, beacons);
+  const std::optional<BeaconFix> centroid = FixFromScan(two, beacons, 0);
   ASSERT_TRUE(centroid.has_value());
   EXPECT_LE(centroid->x_m, 20.0);
+}
+
+// Beacons two floors below the walker (7 m at the default 3.5 m per floor)
+// heard through the slab: their ranges are slant ranges.
+TEST(BeaconFixTest, BeaconsOnAnotherFloorGiveSlantRanges) {
+  std::vector<map::MapBeacon> beacons = Square();
+  for (map::MapBeacon& b : beacons) b.floor = -2;
+  const Eigen::Vector2d at(5, 7);
+  BeaconScan scan;
+  scan.t_ns = 5;
+  for (const map::MapBeacon& b : beacons) {
+    const double slant = std::hypot((at - b.xy_m).norm(), 7.0);
+    scan.observations.push_back({5, b.id, BeaconKind::kBle,
+                                 b.tx_power_dbm - 10 * b.path_loss_exponent * std::log10(slant),
+                                 0});
+  }
+  const std::optional<BeaconFix> fix = FixFromScan(scan, beacons, 0);
+  ASSERT_TRUE(fix.has_value());
+  EXPECT_NEAR(fix->x_m, at.x(), 0.05);
+  EXPECT_NEAR(fix->y_m, at.y(), 0.05);
+  EXPECT_EQ(fix->floor, 0);  // the walker's floor, not the beacons'
+  // Taken as horizontal, the same ranges put the walker elsewhere.
+  BeaconFixSettings flat;
+  flat.floor_height_m = 0;
+  const std::optional<BeaconFix> horizontal = FixFromScan(scan, beacons, 0, flat);
+  ASSERT_TRUE(horizontal.has_value());
+  EXPECT_GT((Eigen::Vector2d(horizontal->x_m, horizontal->y_m) - at).norm(), 1.0);
+
+  // One beacon nearly straight below says little about where on this floor
+  // the walker is: the fix is no more precise than the floors' separation.
+  BeaconScan below;
+  below.observations.push_back(
+      {5, beacons[0].id, BeaconKind::kBle, beacons[0].tx_power_dbm - 20 * std::log10(7.5), 0});
+  const std::optional<BeaconFix> one = FixFromScan(below, beacons, 0);
+  ASSERT_TRUE(one.has_value());
+  EXPECT_GE(one->accuracy_m, 7.0);
+  // On the beacon's own floor the same reading is a 7.5 m range.
+  const std::optional<BeaconFix> same_floor = FixFromScan(below, beacons, -2);
+  ASSERT_TRUE(same_floor.has_value());
+  EXPECT_NEAR(same_floor->accuracy_m, 7.5, 1e-9);
 }
 
 TEST(BeaconFixTest, UnknownBeaconsAndBadValuesGiveNoFix) {
@@ -61,8 +101,13 @@ TEST(BeaconFixTest, UnknownBeaconsAndBadValuesGiveNoFix) {
   BeaconScan scan;
   scan.observations.push_back({0, "not-on-the-map", BeaconKind::kBle, -60, 0});
   scan.observations.push_back({0, "b0", BeaconKind::kBle, NAN, 0});
-  EXPECT_FALSE(FixFromScan(scan, beacons).has_value());
-  EXPECT_FALSE(FixFromScan(BeaconScan{}, beacons).has_value());
+  EXPECT_FALSE(FixFromScan(scan, beacons, 0).has_value());
+  EXPECT_FALSE(FixFromScan(BeaconScan{}, beacons, 0).has_value());
+  BeaconFixSettings bad;
+  bad.floor_height_m = -1;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("floor_height_m"), std::string::npos);
 }
 
 }  // namespace

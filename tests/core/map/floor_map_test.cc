@@ -133,6 +133,24 @@ TEST(FloorMapTest, HugeImagesAreRefusedBeforeDecoding) {
   }
 }
 
+// A beacon without a floor is on the map's: fixes take ranges to another
+// floor's beacons as slant ranges, so the default matters.
+TEST(FloorMapTest, ABeaconWithoutAFloorIsOnTheMapsFloor) {
+  const std::string dir = ScratchDir();
+  std::vector<uchar> png;
+  ASSERT_TRUE(cv::imencode(".png", cv::Mat(10, 10, CV_8UC1, cv::Scalar(254)), png));
+  WriteFile(dir + "/f.png", std::string(png.begin(), png.end()));
+  WriteFile(dir + "/m.yaml",
+            "image: f.png\nresolution: 0.1\nheadway:\n  floor: 2\n  beacons:\n"
+            "    - id: a\n      x: 1\n      y: 1\n"
+            "    - id: b\n      x: 2\n      y: 2\n      floor: 0\n");
+  auto m = LoadFloorMap(dir + "/m.yaml");
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_EQ(m->beacons.size(), 2u);
+  EXPECT_EQ(m->beacons[0].floor, 2);
+  EXPECT_EQ(m->beacons[1].floor, 0);
+}
+
 TEST(FloorMapTest, OfficeRoundTripsThroughItsDescriptor) {
   const std::string dir = ScratchDir();
   const FloorMap office = sim::OfficeFloorMap(0.05);

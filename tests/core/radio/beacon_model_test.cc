@@ -53,6 +53,34 @@ TEST(BeaconModelTest, PairsTransmittersWithTheSitesTheirReadingsFitAndCalibrates
   EXPECT_EQ(fitted[1].readings, 400);
 }
 
+// A beacon in the basement heard from the floor above and on its own: at
+// slant ranges (3.5 m per floor) the model comes back; taken as horizontal
+// distances it does not fit as well.
+TEST(BeaconModelTest, ReadingsFromAnotherFloorAreAtSlantRange) {
+  const std::vector<BeaconSite> sites = {{"A", {20, 10}, -2}};
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> shadow(0, 2);
+  std::uniform_real_distribution<double> x(-5, 45), y(-5, 25);
+  std::vector<BeaconReading> readings;
+  for (int i = 0; i < 600; ++i) {
+    const int floor = i % 3 == 0 ? -2 : 0;
+    const Eigen::Vector2d at(x(rng), y(rng));
+    const double dz = 3.5 * (floor + 2);
+    const double d = std::max(1.0, std::hypot((at - sites[0].xy_m).norm(), dz));
+    readings.push_back({"t0", at, -62 - 10 * 2.5 * std::log10(d) + shadow(rng), floor});
+  }
+  const std::vector<FittedBeacon> slant = FitBeacons(readings, sites);
+  ASSERT_EQ(slant.size(), 1u);
+  EXPECT_NEAR(slant[0].beacon.tx_power_dbm, -62, 1.5);
+  EXPECT_NEAR(slant[0].beacon.path_loss_exponent, 2.5, 0.15);
+  EXPECT_NEAR(slant[0].rms_db, 2, 0.3);
+  BeaconModelSettings flat;
+  flat.floor_height_m = 0;
+  const std::vector<FittedBeacon> horizontal = FitBeacons(readings, sites, flat);
+  ASSERT_EQ(horizontal.size(), 1u);
+  EXPECT_GT(horizontal[0].rms_db, slant[0].rms_db + 0.5);
+}
+
 TEST(BeaconModelTest, AStrayTransmitterTakesNoSiteFromABeacon) {
   // Three sites, three beacons heard often, and a phone heard 25 times at
   // random strengths: the phone explains nothing and stays unpaired, also
