@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <type_traits>
 #include <utility>
 
@@ -69,6 +70,7 @@ void SelectTwoRanks(float* v, int n, int a, int b, float* va, float* vb) {
 }
 
 double SelectRank(double* v, int n, int k) {
+  if (n <= 0 || k < 0 || k >= n) return std::numeric_limits<double>::quiet_NaN();
   double value = 0;
   double* const out[1] = {&value};
   SelectRanks(v, n, &k, out, 1);

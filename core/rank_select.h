@@ -6,12 +6,12 @@
 
 namespace headway {
 
-// The a-th and b-th smallest (from 0; 0 <= a, b < n) of n non-negative
-// floats, exactly, into *va and *vb; `v` is reordered.
+// The a-th and b-th smallest (from 0; 0 <= a, b < n) of n floats (no NaN),
+// exactly, into *va and *vb; `v` is reordered.
 void SelectTwoRanks(float* v, int n, int a, int b, float* va, float* vb);
 
-// The k-th smallest (from 0; 0 <= k < n) of n doubles of any sign (no NaN),
-// exactly; `v` is reordered.
+// The k-th smallest (from 0) of n doubles of any sign (no NaN), exactly;
+// `v` is reordered. NaN when k is not in [0, n).
 double SelectRank(double* v, int n, int k);
 
 }  // namespace headway

@@ -122,7 +122,7 @@ struct FitPoints {
 };
 // m b, inlined (Eigen's call was not). The sums are in the order Eigen's
 // SSE2 product takes (two rows by columns, the last split), which kept
-// this change's fits bit for bit.
+// this change's fits bit for bit on x86-64 without FMA.
 inline Eigen::Vector3d Times(const Eigen::Matrix3d& m, const Eigen::Vector3d& b) {
   return {m(0, 0) * b.x() + m(0, 1) * b.y() + m(0, 2) * b.z(),
           m(1, 0) * b.x() + m(1, 1) * b.y() + m(1, 2) * b.z(),

@@ -23,6 +23,7 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
   struct Range {
     Eigen::Vector2d p;
     double d, sigma;
+    double spread;  // how far from p the walker may be: weighs the centroid, gives its accuracy
   };
   std::vector<Range> ranges;
   for (const BeaconObservation& o : scan.observations) {
@@ -34,12 +35,19 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
       const double d = std::pow(10.0, (p0 - o.rssi_dbm) / (10 * n));
       if (d > s.max_range_m) break;
       const double sigma_d = std::max(d, 0.3) * std::log(10.0) / (10 * n) * s.shadowing_db;
-      // d_h = sqrt(d^2 - dz^2): d's error, times d / d_h, at most d itself.
-      const double dz = s.floor_height_m * std::abs(b.floor - floor);
+      // Floors in double: a map's floor numbers are not bounded here.
+      const double dz =
+          s.floor_height_m * std::abs(static_cast<double>(b.floor) - static_cast<double>(floor));
+      if (dz == 0) {
+        ranges.push_back({b.xy_m, std::max(d, 0.3), sigma_d, std::max(d, 0.3)});
+        break;
+      }
+      // d_h = sqrt(d^2 - dz^2), with d's error times d / d_h (d_h taken
+      // no smaller than that error). A beacon heard as if straight below
+      // (d <= dz) places the walker anywhere within d of it, not on it.
       const double d_h = std::sqrt(std::max(0.0, d * d - dz * dz));
-      const double sigma =
-          dz > 0 ? std::max(sigma_d * d / std::max(d_h, sigma_d), sigma_d) : sigma_d;
-      ranges.push_back({b.xy_m, std::max(d_h, 0.3), sigma});
+      const double sigma = sigma_d * d / std::max(d_h, sigma_d);
+      ranges.push_back({b.xy_m, std::max(d_h, 0.3), sigma, std::max({d_h, sigma, 0.3})});
       break;
     }
   }
@@ -48,7 +56,7 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
   Eigen::Vector2d c = Eigen::Vector2d::Zero();
   double wsum = 0;
   for (const Range& r : ranges) {
-    const double w = 1 / (r.d * r.d);
+    const double w = 1 / (r.spread * r.spread);
     c += w * r.p;
     wsum += w;
   }
@@ -58,8 +66,8 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
   fix.floor = floor;
   fix.x_m = c.x();
   fix.y_m = c.y();
-  double min_d = INFINITY;  // the nearest range, or its error if larger (another floor)
-  for (const Range& r : ranges) min_d = std::min(min_d, std::max(r.d, r.sigma));
+  double min_d = INFINITY;
+  for (const Range& r : ranges) min_d = std::min(min_d, r.spread);
   fix.accuracy_m = std::max(s.min_accuracy_m, min_d);
   if (ranges.size() < 3) return fix;
   Eigen::Vector2d x = c;

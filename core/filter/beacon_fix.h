@@ -15,7 +15,10 @@
 // (floor_height_m per floor) is at least that far below or above. Its
 // horizontal range is sqrt(d^2 - dz^2), and its uncertainty grows as that
 // leaves less of d (a beacon straight below says little about where on the
-// floor above the walker is). The fix is on the walker's floor.
+// floor above the walker is: in the centroid and its accuracy it counts as
+// within d of the walker, not on it). The fix is on the walker's floor.
+// floor_height_m is its own setting, at the barometer's default
+// (BarometricFloorSettings::floor_height_m).
 #ifndef HEADWAY_CORE_FILTER_BEACON_FIX_H_
 #define HEADWAY_CORE_FILTER_BEACON_FIX_H_
 

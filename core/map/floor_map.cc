@@ -35,6 +35,18 @@ absl::Status Number(const std::string& path, const YamlNode& n, const std::strin
   return absl::OkStatus();
 }
 
+// A floor number: an integer, |floor| <= 1000 (what a cast to int can hold
+// with room for differences).
+absl::Status Floor(const std::string& path, const YamlNode& n, int* out) {
+  double d;
+  if (!n.IsScalar() || !absl::SimpleAtod(n.scalar, &d) || !(std::abs(d) <= 1000) ||
+      d != std::floor(d)) {
+    return At(path, n, "floor: expected an integer in [-1000, 1000]");
+  }
+  *out = static_cast<int>(d);
+  return absl::OkStatus();
+}
+
 // A list item's x and y keys, m (`missing` when either is absent).
 absl::Status ItemXy(const std::string& path, const YamlNode& item, const std::string& missing,
                     Eigen::Vector2d* xy) {
@@ -119,10 +131,8 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
     if (h->kind != YamlNode::Kind::kMap) return At(path, *h, "headway: expected a mapping");
     if (const YamlNode* v = h->Find("map_id"); v && v->IsScalar()) m.id = v->scalar;
     if (const YamlNode* v = h->Find("venue"); v && v->IsScalar()) m.venue = v->scalar;
-    double d;
     if (const YamlNode* v = h->Find("floor")) {
-      if (absl::Status s = Number(path, *v, "floor", &d); !s.ok()) return s;
-      m.floor = static_cast<int>(d);
+      if (absl::Status s = Floor(path, *v, &m.floor); !s.ok()) return s;
     }
     if (const YamlNode* v = h->Find("north_rotation_deg")) {
       if (absl::Status s = Number(path, *v, "north_rotation_deg", &m.north_rotation_deg); !s.ok())
@@ -167,8 +177,7 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
             !s.ok())
           return s;
         if (const YamlNode* v = item.Find("floor")) {
-          if (absl::Status s = Number(path, *v, "floor", &d); !s.ok()) return s;
-          beacon.floor = static_cast<int>(d);
+          if (absl::Status s = Floor(path, *v, &beacon.floor); !s.ok()) return s;
         }
         if (const YamlNode* v = item.Find("tx_power_dbm")) {
           if (absl::Status s = Number(path, *v, "tx_power_dbm", &beacon.tx_power_dbm); !s.ok())

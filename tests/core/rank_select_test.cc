@@ -81,6 +81,10 @@ TEST(SelectRankTest, EqualsTheSortedValues) {
     std::sort(v.begin(), v.end());  // reordered, nothing lost
     ASSERT_EQ(v, sorted) << "case " << t;
   }
+  std::vector<double> v = {3, 1, 2};
+  EXPECT_TRUE(std::isnan(SelectRank(v.data(), 3, 3)));
+  EXPECT_TRUE(std::isnan(SelectRank(v.data(), 3, -1)));
+  EXPECT_TRUE(std::isnan(SelectRank(v.data(), 0, 0)));
 }
 
 }  // namespace

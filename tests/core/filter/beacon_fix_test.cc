@@ -81,19 +81,28 @@ TEST(BeaconFixTest, BeaconsOnAnotherFloorGiveSlantRanges) {
   const std::optional<BeaconFix> horizontal = FixFromScan(scan, beacons, 0, flat);
   ASSERT_TRUE(horizontal.has_value());
   EXPECT_GT((Eigen::Vector2d(horizontal->x_m, horizontal->y_m) - at).norm(), 1.0);
+}
 
-  // One beacon nearly straight below says little about where on this floor
-  // the walker is: the fix is no more precise than the floors' separation.
-  BeaconScan below;
-  below.observations.push_back(
-      {5, beacons[0].id, BeaconKind::kBle, beacons[0].tx_power_dbm - 20 * std::log10(7.5), 0});
-  const std::optional<BeaconFix> one = FixFromScan(below, beacons, 0);
-  ASSERT_TRUE(one.has_value());
-  EXPECT_GE(one->accuracy_m, 7.0);
-  // On the beacon's own floor the same reading is a 7.5 m range.
-  const std::optional<BeaconFix> same_floor = FixFromScan(below, beacons, -2);
-  ASSERT_TRUE(same_floor.has_value());
-  EXPECT_NEAR(same_floor->accuracy_m, 7.5, 1e-9);
+// Two beacons, so the weighted centroid: one on the walker's floor 5 m
+// away, one two floors down heard as if straight below (d 6 m < the 7 m
+// between the floors). The basement beacon places the walker within 6 m of
+// it, not on it, so it must not outweigh the near one.
+TEST(BeaconFixTest, ABeaconHeardStraightBelowDoesNotPullTheCentroidOntoItself) {
+  const std::vector<map::MapBeacon> beacons = {{"near", {0, 0}, 0, -59, 2.0},
+                                               {"below", {20, 0}, -2, -59, 2.0}};
+  BeaconScan scan;
+  scan.observations.push_back({5, "near", BeaconKind::kBle, -59 - 20 * std::log10(5.0), 0});
+  scan.observations.push_back({5, "below", BeaconKind::kBle, -59 - 20 * std::log10(6.0), 0});
+  const std::optional<BeaconFix> fix = FixFromScan(scan, beacons, 0);
+  ASSERT_TRUE(fix.has_value());
+  EXPECT_LT(fix->x_m, 10.0);                // nearer the beacon on this floor
+  EXPECT_NEAR(fix->accuracy_m, 5.0, 1e-9);  // the near beacon's range
+  // On the basement beacon's floor the same readings are a 6 m and a
+  // 5 m range, and the two weigh alike.
+  const std::optional<BeaconFix> basement = FixFromScan(scan, beacons, -2);
+  ASSERT_TRUE(basement.has_value());
+  EXPECT_EQ(basement->floor, -2);
+  EXPECT_NEAR(basement->accuracy_m, 5.0, 1e-9);
 }
 
 TEST(BeaconFixTest, UnknownBeaconsAndBadValuesGiveNoFix) {

@@ -337,6 +337,12 @@ TEST(FloorMapTest, BadDescriptorsAreExplained) {
        "m.yaml:5: transitions: each needs x, y"},
       {"image: ok.png\nresolution: 0.1\nheadway:\n  transitions:\n    - x: 1\n      y: up\n",
        "y: expected a number"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  floor: 1e300\n",
+       "m.yaml:4: floor: expected an integer in [-1000, 1000]"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  floor: 1.5\n", "floor: expected an integer"},
+      {"image: ok.png\nresolution: 0.1\nheadway:\n  beacons:\n    - id: b\n      x: 1\n"
+       "      y: 1\n      floor: -3000000000\n",
+       "m.yaml:8: floor: expected an integer in [-1000, 1000]"},
       {"- just\n- a list\n", "not a map descriptor"},
   };
   for (const auto& c : cases) {

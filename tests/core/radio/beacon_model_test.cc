@@ -10,7 +10,8 @@ namespace headway::radio {
 namespace {
 
 // Readings of transmitters "t<k>" placed at sites[place[k]], heard along a
-// walk that passes all of them, with log-normal shadowing.
+// walk on floor 0 that passes all of them (slant ranges to other floors,
+// 3.5 m each), with log-normal shadowing.
 std::vector<BeaconReading> Survey(const std::vector<BeaconSite>& sites,
                                   const std::vector<int>& place, const std::vector<int>& count,
                                   uint64_t seed) {
@@ -22,8 +23,9 @@ std::vector<BeaconReading> Survey(const std::vector<BeaconSite>& sites,
     const double p0 = -60 - 3.0 * k, n = 2.0 + 0.3 * k;
     for (int i = 0; i < count[k]; ++i) {
       const Eigen::Vector2d at(x(rng), y(rng));
-      const double d = std::max(1.0, (at - sites[place[k]].xy_m).norm());
-      out.push_back({"t" + std::to_string(k), at, p0 - 10 * n * std::log10(d) + shadow(rng)});
+      const double dz = 3.5 * sites[place[k]].floor;  // the walker on floor 0
+      const double d = std::max(1.0, std::hypot((at - sites[place[k]].xy_m).norm(), dz));
+      out.push_back({"t" + std::to_string(k), at, p0 - 10 * n * std::log10(d) + shadow(rng), 0});
     }
   }
   return out;
