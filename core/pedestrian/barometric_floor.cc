@@ -84,7 +84,12 @@ absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
   height_m_ = HeightFromPressureM(smoothed_hpa_, reference_hpa_);
   const double storeys = height_m_ / s_.floor_height_m;
   const int current = floor_ - reference_floor_;
-  if (std::abs(storeys - current) > 0.5 + s_.hysteresis_floors) {
+  // The hysteresis keeps a standing walker's floor from flickering with the
+  // pressure's noise and drift. On the stairs the height is moving, and a
+  // storey lower than floor_height_m (0.65 of a storey short of the next
+  // floor's height, not just 0.5) must still count.
+  const double margin = climbing(p.t_ns) ? 0.5 : 0.5 + s_.hysteresis_floors;
+  if (std::abs(storeys - current) > margin) {
     // |storeys| is bounded by the pressure range (< 3,000 storeys).
     floor_ = std::clamp(reference_floor_ + static_cast<int>(std::lround(storeys)), -kMaxFloor,
                         kMaxFloor);

@@ -3,8 +3,9 @@
 // storeys. Floors change when the height has moved more than half a
 // storey plus a hysteresis, so the pressure's noise and slow weather drift
 // (~1 hPa, ~8 m, per day; ~0.03 hPa, ~0.3 m, in ten minutes) do not make
-// the floor flicker. Phones' barometers: noise ~0.01-0.05 hPa, so a
-// storey (~0.4 hPa) is well resolved.
+// the floor flicker; while climbing, past half a storey (real storeys are
+// not all floor_height_m: a low one must still count on the stairs). Phones' barometers: noise
+// ~0.01-0.05 hPa, so a storey (~0.4 hPa) is well resolved.
 #ifndef HEADWAY_CORE_PEDESTRIAN_BAROMETRIC_FLOOR_H_
 #define HEADWAY_CORE_PEDESTRIAN_BAROMETRIC_FLOOR_H_
 
@@ -23,7 +24,7 @@ struct BarometricFloorSettings {
   // belongs in its map.
   double floor_height_m = 3.5;
   // Beyond half a storey, this share of a storey more before the floor
-  // changes.
+  // changes (none while climbing).
   double hysteresis_floors = 0.15;
   // Low-pass time constant of the pressure, s.
   double smoothing_s = 1.0;

@@ -54,6 +54,28 @@ TEST(BarometricFloorTest, FollowsStairsDownTwoFloorsAndBackWithoutFlicker) {
   EXPECT_EQ(changes, 4);  // -1, -2 on the way down, -1, 0 on the way up
 }
 
+// A storey lower than the setting's (2.1 m against 3.5: 0.6 of one, inside
+// the hysteresis) still counts when the walker takes the stairs down it.
+// The same 2.1 m as a slow drift (0.04 m/s, not a climb: weather, a long
+// ramp) stays within the hysteresis.
+TEST(BarometricFloorTest, ALowStoreyTakenByTheStairsCounts) {
+  for (const bool stairs : {true, false}) {
+    std::mt19937_64 rng(11);
+    BarometricFloorTracker tracker;
+    tracker.Reset(0);
+    for (int i = 0; i < 700; ++i) {  // 10 Hz for 70 s
+      const double t = i * 0.1;
+      const double rate = stairs ? 0.3 : 0.042;  // m/s, down from t = 5 s
+      const double h = -std::min(2.1, rate * std::max(0.0, t - 5));
+      ASSERT_TRUE(tracker.Update({static_cast<int64_t>(t * kSecond), PressureAt(h, &rng)}).ok());
+      if (!stairs) {
+        ASSERT_EQ(*tracker.floor(), 0) << "t " << t;
+      }
+    }
+    EXPECT_EQ(*tracker.floor(), stairs ? -1 : 0) << tracker.height_m();
+  }
+}
+
 TEST(BarometricFloorTest, ClimbingNeedsSpeedAndAFreshReading) {
   std::mt19937_64 rng(3);
   BarometricFloorTracker tracker;
