@@ -87,8 +87,12 @@ absl::Status BarometricFloorTracker::Update(const PressureSample& p) {
   // The hysteresis keeps a standing walker's floor from flickering with the
   // pressure's noise and drift. On the stairs the height is moving, and a
   // storey lower than floor_height_m (0.65 of a storey short of the next
-  // floor's height, not just 0.5) must still count.
-  const double margin = climbing(p.t_ns) ? 0.5 : 0.5 + s_.hysteresis_floors;
+  // floor's height, not just 0.5) must still count: a change the way the
+  // walker is climbing needs half a storey. A change back against the
+  // climb (noise at a landing near half a storey) still needs the
+  // hysteresis, so the floor cannot flicker there.
+  const bool with_the_climb = climbing(p.t_ns) && (vertical_speed_mps() > 0) == (storeys > current);
+  const double margin = with_the_climb ? 0.5 : 0.5 + s_.hysteresis_floors;
   if (std::abs(storeys - current) > margin) {
     // |storeys| is bounded by the pressure range (< 3,000 storeys).
     floor_ = std::clamp(reference_floor_ + static_cast<int>(std::lround(storeys)), -kMaxFloor,

@@ -76,6 +76,29 @@ TEST(BarometricFloorTest, ALowStoreyTakenByTheStairsCounts) {
   }
 }
 
+// Down the stairs to a landing at exactly half a storey (1.75 m), then
+// standing there with a noisy barometer (0.05 hPa, ~0.4 m): the floor may
+// change once, never back and forth.
+TEST(BarometricFloorTest, ALandingAtHalfAStoreyDoesNotFlicker) {
+  for (uint64_t seed = 1; seed <= 20; ++seed) {
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<double> noise(0, 0.05);
+    BarometricFloorTracker tracker;
+    tracker.Reset(0);
+    int changes = 0;
+    int last = 0;
+    for (int i = 0; i < 600; ++i) {  // 10 Hz for 60 s
+      const double t = i * 0.1;
+      const double h = -std::min(1.75, 0.3 * std::max(0.0, t - 5));
+      const double hpa = 1000 * std::pow(1 - h / 44330.8, 5.25588) + noise(rng);
+      ASSERT_TRUE(tracker.Update({static_cast<int64_t>(t * kSecond), hpa}).ok());
+      changes += *tracker.floor() != last;
+      last = *tracker.floor();
+    }
+    EXPECT_LE(changes, 1) << "seed " << seed;
+  }
+}
+
 TEST(BarometricFloorTest, ClimbingNeedsSpeedAndAFreshReading) {
   std::mt19937_64 rng(3);
   BarometricFloorTracker tracker;
