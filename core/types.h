@@ -94,6 +94,10 @@ struct StepTruth {
   double frequency_hz = 0.0;
 };
 
+// A storey's height where a venue states none, m: the barometer counts
+// floors by it, and ranges to beacons on other floors are slant by it.
+inline constexpr double kDefaultStoreyHeightM = 3.5;
+
 inline constexpr double kNsPerS = 1e9;
 inline double NsToS(int64_t t_ns) { return static_cast<double>(t_ns) / kNsPerS; }
 // |a - b| without int64 overflow (any two times, e.g. from different clocks).

@@ -17,8 +17,6 @@
 // leaves less of d (a beacon straight below says little about where on the
 // floor above the walker is: in the centroid and its accuracy it counts as
 // within d of the walker, not on it). The fix is on the walker's floor.
-// floor_height_m is its own setting, at the barometer's default
-// (BarometricFloorSettings::floor_height_m).
 #ifndef HEADWAY_CORE_FILTER_BEACON_FIX_H_
 #define HEADWAY_CORE_FILTER_BEACON_FIX_H_
 
@@ -37,7 +35,8 @@ struct BeaconFixSettings {
   double max_range_m = 40.0;    // farther ranges are ignored
   int min_beacons = 1;          // fewer known beacons: no fix
   double min_accuracy_m = 1.0;  // floor of the reported accuracy
-  double floor_height_m = 3.5;  // vertical distance between floors, m (0: all ranges horizontal)
+  // Vertical distance between floors, m (0: all ranges horizontal).
+  double floor_height_m = kDefaultStoreyHeightM;
   bool IsValid(std::string* error) const;
 };
 

@@ -3,9 +3,10 @@
 // storeys. Floors change when the height has moved more than half a
 // storey plus a hysteresis, so the pressure's noise and slow weather drift
 // (~1 hPa, ~8 m, per day; ~0.03 hPa, ~0.3 m, in ten minutes) do not make
-// the floor flicker; while climbing, past half a storey (real storeys are
-// not all floor_height_m: a low one must still count on the stairs). Phones' barometers: noise
-// ~0.01-0.05 hPa, so a storey (~0.4 hPa) is well resolved.
+// the floor flicker. While climbing, a change the way of the climb needs
+// only half a storey: real storeys are not all floor_height_m, and a low
+// one must still count on the stairs. Phones' barometers: noise ~0.01-0.05
+// hPa, so a storey (~0.4 hPa) is well resolved.
 #ifndef HEADWAY_CORE_PEDESTRIAN_BAROMETRIC_FLOOR_H_
 #define HEADWAY_CORE_PEDESTRIAN_BAROMETRIC_FLOOR_H_
 
@@ -22,7 +23,7 @@ namespace headway {
 struct BarometricFloorSettings {
   // Storey height, m: a typical building's (3-4 m); a venue's own value
   // belongs in its map.
-  double floor_height_m = 3.5;
+  double floor_height_m = kDefaultStoreyHeightM;
   // Beyond half a storey, this share of a storey more before the floor
   // changes (none while climbing).
   double hysteresis_floors = 0.15;

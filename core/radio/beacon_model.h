@@ -14,6 +14,7 @@
 #include "absl/status/statusor.h"
 #include "core/map/floor_map.h"
 #include "core/map/geo.h"
+#include "core/types.h"
 
 namespace headway::radio {
 
@@ -38,7 +39,7 @@ struct BeaconModelSettings {
   double min_distance_m = 1;                    // closer readings count as at this distance
   // Between floors, m: a reading on another floor than the site's is that
   // much farther per floor (slant ranges, as the fixes take them).
-  double floor_height_m = 3.5;
+  double floor_height_m = kDefaultStoreyHeightM;
   bool IsValid(std::string* error) const;
 };
 
