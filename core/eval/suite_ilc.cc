@@ -79,13 +79,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       const fs::path& trace = trace_files[trace_index];
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
       if (!wps.ok()) return wps.status();
-      // No calibration capture exists for these phones: use Android's
-      // calibrated magnetometer stream; the raw gyroscope (our AHRS learns
-      // the bias).
-      io::IlcReaderOptions reader_options;
-      reader_options.uncalibrated_mag = false;
-      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader =
-          io::IlcReader::Open(trace.string(), reader_options);
+      // No calibration capture exists for these phones: the reader's
+      // defaults, Android's calibrated magnetometer stream and the raw
+      // gyroscope (our AHRS learns the bias).
+      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
       if (!reader.ok()) return reader.status();
       ImuMerger merger(*std::move(reader));
       std::vector<int64_t> rv_t, our_t;

@@ -18,10 +18,14 @@
 namespace headway::io {
 
 struct IlcReaderOptions {
-  // Use the raw *_UNCALIBRATED gyroscope and magnetometer values (headway
-  // calibrates itself) instead of Android's calibrated ones.
+  // The raw *_UNCALIBRATED gyroscope (the AHRS learns its bias) and Android's
+  // calibrated magnetometer, which is what a phone app streams. The raw
+  // magnetometer of these phones carries ~300 uT of hard iron on z (Android's
+  // own estimate in the file), which a heading cannot be learnt through in
+  // a walk of a minute or two held flat: `headway locate` on the ILC traces
+  // had medians of 5-55 m where Android's stream gives 1-17 m.
   bool uncalibrated_gyro = true;
-  bool uncalibrated_mag = true;
+  bool uncalibrated_mag = false;
 };
 
 struct IlcHeader {

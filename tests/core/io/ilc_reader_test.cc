@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include "core/io/ilc_floor.h"
+#include "core/io/log_source.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 
@@ -43,18 +44,19 @@ TEST(IlcReaderTest, ParsesEveryDocumentedType) {
   ASSERT_TRUE(r.ok()) << r.status();
   auto events = ReadAll(**r);
   ASSERT_TRUE(events.ok()) << events.status();
-  // accel, raw mag, raw gyro, rotation vector, wifi scan (2), beacon scan, accel.
+  // accel, mag, rotation vector, raw gyro, wifi scan (2), beacon scan, accel.
   ASSERT_EQ(events->size(), 7u);
   const auto& acc = std::get<ImuSample>((*events)[0]);
   EXPECT_TRUE(acc.has_accel);
   EXPECT_EQ(acc.t_ns, 1574559495401LL * 1000000);
   EXPECT_DOUBLE_EQ(acc.accel_mps2.z(), 9.826508);
-  // Uncalibrated variants are used by default.
-  const auto& rv = std::get<RotationVectorSample>((*events)[1]);
-  EXPECT_NEAR(rv.device_to_enu.norm(), 1.0, 1e-9);
-  const auto& mag = std::get<ImuSample>((*events)[2]);
+  // By default Android's calibrated magnetometer (what a phone app streams)
+  // and the uncalibrated gyroscope.
+  const auto& mag = std::get<ImuSample>((*events)[1]);
   ASSERT_TRUE(mag.has_mag);
-  EXPECT_DOUBLE_EQ(mag.mag_ut.x(), -18.037415);
+  EXPECT_DOUBLE_EQ(mag.mag_ut.x(), 29.78363);
+  const auto& rv = std::get<RotationVectorSample>((*events)[2]);
+  EXPECT_NEAR(rv.device_to_enu.norm(), 1.0, 1e-9);
   const auto& gyro = std::get<ImuSample>((*events)[3]);
   ASSERT_TRUE(gyro.has_gyro);
   EXPECT_DOUBLE_EQ(gyro.gyro_radps.x(), -0.3508911);
@@ -74,16 +76,36 @@ TEST(IlcReaderTest, ParsesEveryDocumentedType) {
   EXPECT_EQ((*r)->stats().lines_by_type.at("TYPE_DIST1"), 1);
 }
 
-TEST(IlcReaderTest, CalibratedVariantsOnRequest) {
+TEST(IlcReaderTest, OtherVariantsOnRequest) {
   const std::string p = WriteFile(ScratchDir() + "/t.txt", kSnippet);
   IlcReaderOptions opts;
   opts.uncalibrated_gyro = false;
-  opts.uncalibrated_mag = false;
+  opts.uncalibrated_mag = true;
   auto r = IlcReader::Open(p, opts);
   ASSERT_TRUE(r.ok());
   auto events = ReadAll(**r);
   ASSERT_TRUE(events.ok());
-  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).mag_ut.x(), 29.78363);
+  // accel, calibrated gyro, rotation vector, raw mag, ...
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).gyro_radps.x(), -0.3919525);
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[3]).mag_ut.x(), -18.037415);
+}
+
+// What `headway locate` and `replay` open: the format's defaults.
+TEST(IlcReaderTest, ALogOpenedByFormatStreamsAndroidsCalibratedMagnetometer) {
+  const std::string p = WriteFile(ScratchDir() + "/t.txt", kSnippet);
+  std::string format = "ilc";
+  auto src = OpenLog(&format, p);
+  ASSERT_TRUE(src.ok()) << src.status();
+  auto events = ReadAll(**src);
+  ASSERT_TRUE(events.ok()) << events.status();
+  int mags = 0;
+  for (const SensorEvent& e : *events) {
+    const auto* s = std::get_if<ImuSample>(&e);
+    if (s == nullptr || !s->has_mag) continue;
+    ++mags;
+    EXPECT_DOUBLE_EQ(s->mag_ut.x(), 29.78363);  // not the raw -18.04 (-47.8 of hard iron)
+  }
+  EXPECT_EQ(mags, 1);
 }
 
 TEST(IlcReaderTest, WaypointsAreSortedByTime) {
