@@ -60,7 +60,9 @@ int RunCalibCommand(int argc, char** argv) {
     return fail(absl::InvalidArgumentError("--model must be auto, full, diagonal or sphere"),
                 kExitUsage);
   }
-  absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, log);
+  io::LogOptions log_options;
+  log_options.raw_magnetometer = true;  // the fit is of the raw readings
+  absl::StatusOr<std::unique_ptr<SensorSource>> src = io::OpenLog(&format, log, log_options);
   if (!src.ok()) return fail(src.status(), kExitFailure);
   // A calibration capture is seconds long: read it once, fit the raw
   // readings, and merge the same events for the static-heading figure.

@@ -26,7 +26,8 @@ int RunConvertCommand(int argc, char** argv) {
            "convert_",
            "Converts a recording to *.hwlog: IMU merged onto the accelerometer clock\n"
            "(gyroscope and magnetometer interpolated), beacon scans, and the log's ground\n"
-           "truth (ILC waypoints, Inria motion capture, Oxford steps).",
+           "truth (ILC waypoints, Inria motion capture, Oxford steps). From ILC logs the\n"
+           "magnetometer is Android's calibrated one, as a phone app streams it.",
            {"log", "out"}},
           argc, argv, 2))
     return *code;

@@ -64,6 +64,10 @@ void SelectRanks(T* v, int n, const int* ranks, T* const* out, int count) {
 }  // namespace
 
 void SelectTwoRanks(float* v, int n, int a, int b, float* va, float* vb) {
+  if (n <= 0 || a < 0 || a >= n || b < 0 || b >= n) {
+    *va = *vb = std::numeric_limits<float>::quiet_NaN();
+    return;
+  }
   const int ranks[2] = {a, b};
   float* const out[2] = {va, vb};
   SelectRanks(v, n, ranks, out, 2);

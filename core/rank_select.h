@@ -6,8 +6,8 @@
 
 namespace headway {
 
-// The a-th and b-th smallest (from 0; 0 <= a, b < n) of n floats (no NaN),
-// exactly, into *va and *vb; `v` is reordered.
+// The a-th and b-th smallest (from 0) of n floats (no NaN), exactly, into
+// *va and *vb; `v` is reordered. Both NaN when a or b is not in [0, n).
 void SelectTwoRanks(float* v, int n, int a, int b, float* va, float* vb);
 
 // The k-th smallest (from 0) of n doubles of any sign (no NaN), exactly;

@@ -58,6 +58,9 @@ void TrackReactor::OnReadDone(bool ok) {
            {"code", absl::StrCat(st.error_code())},
            {"error", st.error_message()}});
     }
+    // Parsing into the kept message would keep the last batch's arrays
+    // allocated between batches, for every idle stream (~3 KB each).
+    request_ = v1::TrackRequest();
     if (!st.ok() || closing_) {
       // The session is free (or gone) before the client sees the status,
       // so an immediate reconnect can resume it.

@@ -46,7 +46,7 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
       // no smaller than that error). A beacon heard as if straight below
       // (d <= dz) places the walker anywhere within d of it, not on it.
       const double d_h = std::sqrt(std::max(0.0, d * d - dz * dz));
-      const double sigma = sigma_d * d / std::max(d_h, sigma_d);
+      const double sigma = std::max(sigma_d, sigma_d * d / std::max(d_h, sigma_d));
       ranges.push_back({b.xy_m, std::max(d_h, 0.3), sigma, std::max({d_h, sigma, 0.3})});
       break;
     }

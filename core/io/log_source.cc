@@ -48,7 +48,8 @@ absl::StatusOr<std::string> DetectLogFormat(const std::string& path) {
 }
 
 absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(std::string* format_inout,
-                                                      const std::string& path) {
+                                                      const std::string& path,
+                                                      const LogOptions& options) {
   if (format_inout->empty()) {
     absl::StatusOr<std::string> detected = DetectLogFormat(path);
     if (!detected.ok()) return detected.status();
@@ -59,7 +60,11 @@ absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(std::string* format_inout,
     if (!r.ok()) return r.status();
     return std::unique_ptr<SensorSource>(std::move(*r));
   };
-  if (format == "ilc") return up(IlcReader::Open(path));
+  if (format == "ilc") {
+    IlcReaderOptions ilc;
+    ilc.uncalibrated_mag = options.raw_magnetometer;
+    return up(IlcReader::Open(path, ilc));
+  }
   if (format == "ipin") return up(IpinReader::Open(path));
   if (format == "inria") return up(InriaReader::Open(path));
   if (format == "oxford") return up(OxfordReader::Open(path));

@@ -19,9 +19,16 @@ const std::vector<std::string>& LogFormats();
 // Guesses the format from the path (folder, extension) and first bytes.
 absl::StatusOr<std::string> DetectLogFormat(const std::string& path);
 
+struct LogOptions {
+  // ILC logs carry both Android's calibrated magnetometer (the default: what
+  // a phone app streams) and the raw one, which a calibration fit needs.
+  bool raw_magnetometer = false;
+};
+
 // The raw (unmerged) event stream of a log; wrap it in ImuMerger. An empty
 // *format is detected (DetectLogFormat) and written back.
-absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(std::string* format, const std::string& path);
+absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(std::string* format, const std::string& path,
+                                                      const LogOptions& options = {});
 
 // Ground truth a log carries: ILC waypoints and IPIN-free formats as poses
 // without attitude, Inria motion capture as full poses, Oxford and hwlog

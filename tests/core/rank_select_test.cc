@@ -50,6 +50,20 @@ TEST(SelectTwoRanksTest, EqualsTheSortedValues) {
 // Doubles of both signs: spread, heavy duplicates (zeros of both signs
 // among them), a log-normal range either side of zero, a narrow band (a
 // fit's residual norms), and the extremes.
+TEST(SelectTwoRanksTest, RanksOutsideTheSetAreNaN) {
+  std::vector<float> v = {3, 1, 2};
+  float a = 0, b = 0;
+  SelectTwoRanks(v.data(), 3, 0, 3, &a, &b);
+  EXPECT_TRUE(std::isnan(a) && std::isnan(b));
+  SelectTwoRanks(v.data(), 3, -1, 1, &a, &b);
+  EXPECT_TRUE(std::isnan(a) && std::isnan(b));
+  SelectTwoRanks(v.data(), 0, 0, 0, &a, &b);
+  EXPECT_TRUE(std::isnan(a) && std::isnan(b));
+  SelectTwoRanks(v.data(), 3, 2, 0, &a, &b);  // either order
+  EXPECT_EQ(a, 3);
+  EXPECT_EQ(b, 1);
+}
+
 TEST(SelectRankTest, EqualsTheSortedValues) {
   std::mt19937 gen(5);
   for (int t = 0; t < 5000; ++t) {

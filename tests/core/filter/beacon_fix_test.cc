@@ -83,6 +83,23 @@ TEST(BeaconFixTest, BeaconsOnAnotherFloorGiveSlantRanges) {
   EXPECT_GT((Eigen::Vector2d(horizontal->x_m, horizontal->y_m) - at).norm(), 1.0);
 }
 
+// With wide shadowing (10 dB: d's error exceeds d) a beacon heard as if
+// straight below must not come out surer than the same reading on its own
+// floor (its error was d there, below sigma_d).
+TEST(BeaconFixTest, ABeaconOnAnotherFloorIsNeverSurerThanOnItsOwn) {
+  const std::vector<map::MapBeacon> beacons = {{"below", {0, 0}, -1, -59, 2.0}};
+  BeaconScan scan;
+  scan.observations.push_back({5, "below", BeaconKind::kBle, -59 - 20 * std::log10(3.0), 0});
+  BeaconFixSettings s;
+  s.shadowing_db = 10;
+  const std::optional<BeaconFix> own = FixFromScan(scan, beacons, -1, s);
+  const std::optional<BeaconFix> above = FixFromScan(scan, beacons, 0, s);
+  ASSERT_TRUE(own.has_value());
+  ASSERT_TRUE(above.has_value());
+  EXPECT_NEAR(own->accuracy_m, 3.0, 1e-9);
+  EXPECT_GT(above->accuracy_m, own->accuracy_m);
+}
+
 // Two beacons, so the weighted centroid: one on the walker's floor 5 m
 // away, one two floors down heard as if straight below (d 6 m < the 7 m
 // between the floors). The basement beacon places the walker within 6 m of

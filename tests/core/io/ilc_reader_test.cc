@@ -106,6 +106,15 @@ TEST(IlcReaderTest, ALogOpenedByFormatStreamsAndroidsCalibratedMagnetometer) {
     EXPECT_DOUBLE_EQ(s->mag_ut.x(), 29.78363);  // not the raw -18.04 (-47.8 of hard iron)
   }
   EXPECT_EQ(mags, 1);
+  // What `headway calib` fits.
+  LogOptions raw;
+  raw.raw_magnetometer = true;
+  auto raw_src = OpenLog(&format, p, raw);
+  ASSERT_TRUE(raw_src.ok()) << raw_src.status();
+  auto raw_events = ReadAll(**raw_src);
+  ASSERT_TRUE(raw_events.ok()) << raw_events.status();
+  ASSERT_EQ(raw_events->size(), events->size());
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*raw_events)[2]).mag_ut.x(), -18.037415);
 }
 
 TEST(IlcReaderTest, WaypointsAreSortedByTime) {
