@@ -167,7 +167,9 @@ absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double reso
     }
   }
   if (with_paths) {
-    absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(m);
+    map::ExtractionSettings settings;
+    settings.min_path_length_m = kIlcMinPathLengthM;
+    absl::StatusOr<map::Extraction> x = map::ExtractWallsAndPaths(m, settings);
     if (!x.ok()) return x.status();
     m.paths = x->paths;
   }

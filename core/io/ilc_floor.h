@@ -38,14 +38,21 @@ struct IlcFloor {
 // geojson_map.json and georef.json are used when present.
 absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir);
 
+// A mall's skeleton spurs into every shop front and around every pillar, and
+// eq. (6) pulls a walker crossing one towards it; only the long corridor
+// axes are kept as paths. Chosen on one ILC floor and judged on the other,
+// both ways (docs/positioning.md, "ilc").
+constexpr double kIlcMinPathLengthM = 20;
+
 // An Indoor Location Competition floor folder as a map: the GeoJSON
 // polygons (through georef.json) give the walls (every polygon edge) and the
 // image: inside the floor outline (feature 0, possibly several parts) free,
 // inside shops occupied. Outline polygons are drawn first.
 // Needs georef.json. resolution_m: of the generated occupancy image. With
 // with_paths the accessible paths (eqs. (5)-(6)) are the free area's
-// skeleton, as map::ExtractWallsAndPaths finds it with default settings
-// (the GeoJSON has none); `headway map build` extracts its own instead.
+// skeleton, as map::ExtractWallsAndPaths finds it (the GeoJSON has none),
+// its pieces shorter than kIlcMinPathLengthM dropped; `headway map build`
+// extracts its own instead.
 absl::StatusOr<map::FloorMap> ImportIlcFloor(const std::string& floor_dir,
                                              double resolution_m = 0.1, bool with_paths = true);
 // The same from a floor already read with io::ReadIlcFloor.

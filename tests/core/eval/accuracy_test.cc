@@ -463,8 +463,9 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_GT(Num(*r, {"summary", "sequences"}), 0);
   EXPECT_DOUBLE_EQ(Num(*r, {"summary", "waypoints_inside_floor_fraction"}), 1.0);
-  // Imported floors get the accessible area's paths (eqs. (5)-(6) need them).
-  EXPECT_GT(Num(*r, {"summary", "map_paths"}), 20);
+  // Imported floors get the accessible area's corridor axes as paths (eqs.
+  // (5)-(6) need them; FloorMapTest checks that no short piece is kept).
+  EXPECT_GT(Num(*r, {"summary", "map_paths"}), 0);
   EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
 }
 
