@@ -44,18 +44,26 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-// One user's stream: writes are paced by the scheduler, reads drain acks.
+// One user's stream: writes are paced by the scheduler, reads drain the
+// replies. With updates in acks each request that is answered (open, a
+// batch, close) has one reply, and a read is outstanding only while one is
+// due. Debian's gRPC searches the completion queue's list of outstanding
+// operations at every completion (docs/performance.md), and an idle stream
+// then adds one entry to it (its status) instead of two. Per-step updates
+// come in unknown numbers: there a read is always outstanding.
 class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse> {
  public:
   User(v1::Positioning::Stub* stub, const std::string& id, const std::string& token,
        const client::Messages* msgs, bool step_updates)
-      : msgs_(msgs) {
+      : msgs_(msgs), step_updates_(step_updates) {
     if (!token.empty()) ctx_.AddMetadata("authorization", "Bearer " + token);
     ctx_.AddMetadata("x-headway-session", client::SessionRouteKey(id));  // balancers hash on it
     open_.mutable_open()->set_session_id(id);
     open_.mutable_open()->set_map_id("office");
     open_.mutable_open()->set_updates_in_ack(!step_updates);
     stub->async()->Track(&ctx_, this);
+    replies_due_ = 1;  // SessionOpened
+    reading_ = true;
     StartRead(&resp_);
     in_flight_ = true;
     StartWrite(&open_);
@@ -68,7 +76,11 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     const double due = static_cast<double>(msgs_->t_ns[next_] - msgs_->t_ns[0]) * 1e-9;
     if (due > elapsed_s) return;
     const v1::TrackRequest& r = msgs_->requests[next_++];
-    if (r.has_imu()) sent_[r.imu().seq()] = Clock::now();
+    if (r.has_imu()) {
+      sent_[r.imu().seq()] = Clock::now();
+      ++replies_due_;  // its Ack
+      ReadIfDueLocked();
+    }
     in_flight_ = true;
     StartWrite(&r);
   }
@@ -85,9 +97,10 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     if (stopping_) SendCloseOrFinishLocked();
   }
   void OnReadDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    reading_ = false;
     if (!ok) return;
     if (resp_.has_ack()) {
-      std::lock_guard<std::mutex> lock(mu_);
       updates_ += resp_.ack().updates_size();
       auto it = sent_.find(resp_.ack().seq());
       if (it != sent_.end()) {
@@ -98,7 +111,8 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     } else if (resp_.has_update()) {
       ++updates_;
     }
-    StartRead(&resp_);
+    if (!resp_.has_update() && replies_due_ > 0) --replies_due_;
+    ReadIfDueLocked();
   }
   void OnDone(const grpc::Status& s) override {
     std::lock_guard<std::mutex> lock(mu_);
@@ -123,10 +137,20 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     }
     close_sent_ = in_flight_ = true;
     close_.mutable_close();
+    ++replies_due_;  // SessionClosed
+    ReadIfDueLocked();
     StartWrite(&close_);
+  }
+  // Starts the next read when a reply is due (always with per-step
+  // updates) and none is outstanding (mu_ held).
+  void ReadIfDueLocked() {
+    if (reading_ || done_ || (!step_updates_ && replies_due_ == 0)) return;
+    reading_ = true;
+    StartRead(&resp_);
   }
 
   const client::Messages* msgs_;
+  const bool step_updates_;
   grpc::ClientContext ctx_;
   v1::TrackRequest open_, close_;
   v1::TrackResponse resp_;
@@ -134,6 +158,8 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
   std::condition_variable cv_;
   size_t next_ = 0;
   bool in_flight_ = false, done_ = false, stopping_ = false, close_sent_ = false;
+  bool reading_ = false;     // a read is outstanding
+  int64_t replies_due_ = 0;  // requests sent whose reply has not been read
   std::map<uint64_t, Clock::time_point> sent_;
 };
 

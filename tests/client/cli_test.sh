@@ -144,6 +144,14 @@ grep -q "level=warning event=stream_refused .*code=16" "$tmp/log" || fail "headw
 "$headway" health --server "127.0.0.1:$port" --insecure >"$tmp/health.out" ||
   fail "headway health: a running headwayd is SERVING"
 grep -q "SERVING" "$tmp/health.out" || fail "headway health prints the status"
+# The load generator, both reply modes (a read per due reply, or always one).
+for mode in "" --step-updates; do
+  "$headway" load --server "127.0.0.1:$port" --token tok-alice --users 20 --duration 3 --ramp 1 \
+    $mode >"$tmp/load.out" || fail "headway load $mode holds 20 users"
+  grep -q "^users 20, 3 s each: [1-9][0-9]* batches acknowledged, [1-9][0-9]* updates, 0 errors" \
+    "$tmp/load.out" || fail "headway load $mode: batches and updates acknowledged"
+  grep -q "batches due but never acknowledged: 0" "$tmp/load.out" || fail "headway load $mode: every due batch"
+done
 grep -q "event=session_opened user=alice" "$tmp/log" || fail "headwayd logs sessions"
 for _ in $(seq 100); do grep -q "event=stats sessions=" "$tmp/log" && break; sleep 0.1; done
 grep -q "^ts=[0-9T:.-]*Z level=info event=stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/log" || fail "headwayd logs stats"
