@@ -62,6 +62,9 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     open_.mutable_open()->set_map_id("office");
     open_.mutable_open()->set_updates_in_ack(!step_updates);
     stub->async()->Track(&ctx_, this);
+    // The scheduler thread starts operations until Stop(): the stream must
+    // outlive them (gRPC frees it before OnDone once nothing is held).
+    AddHold();
     replies_due_ = 1;  // SessionOpened
     reading_ = true;
     StartRead(&resp_);
@@ -84,11 +87,15 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     in_flight_ = true;
     StartWrite(&r);
   }
+  // Called once, after the last Pump.
   void Stop() {
-    std::lock_guard<std::mutex> lock(mu_);
-    if (done_ || stopping_) return;
-    stopping_ = true;
-    if (!in_flight_) SendCloseOrFinishLocked();
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (stopping_) return;
+      stopping_ = true;
+      if (!in_flight_) SendCloseOrFinishLocked();
+    }
+    RemoveHold();  // from here only the reactions start operations
   }
   void OnWriteDone(bool ok) override {
     std::lock_guard<std::mutex> lock(mu_);
@@ -99,7 +106,10 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
   void OnReadDone(bool ok) override {
     std::lock_guard<std::mutex> lock(mu_);
     reading_ = false;
-    if (!ok) return;
+    if (!ok) {
+      read_failed_ = true;  // the stream is over: no more reads
+      return;
+    }
     if (resp_.has_ack()) {
       updates_ += resp_.ack().updates_size();
       auto it = sent_.find(resp_.ack().seq());
@@ -141,10 +151,13 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
     ReadIfDueLocked();
     StartWrite(&close_);
   }
-  // Starts the next read when a reply is due (always with per-step
-  // updates) and none is outstanding (mu_ held).
+  // Starts the next read when a reply is due and none is outstanding (mu_
+  // held). With per-step updates, and once `close` is sent, a read is
+  // always outstanding until the stream ends: gRPC holds back an OK status
+  // while a message waits unread.
   void ReadIfDueLocked() {
-    if (reading_ || done_ || (!step_updates_ && replies_due_ == 0)) return;
+    if (reading_ || read_failed_ || done_) return;
+    if (!step_updates_ && !close_sent_ && replies_due_ == 0) return;
     reading_ = true;
     StartRead(&resp_);
   }
@@ -158,8 +171,8 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
   std::condition_variable cv_;
   size_t next_ = 0;
   bool in_flight_ = false, done_ = false, stopping_ = false, close_sent_ = false;
-  bool reading_ = false;     // a read is outstanding
-  int64_t replies_due_ = 0;  // requests sent whose reply has not been read
+  bool reading_ = false, read_failed_ = false;  // a read is outstanding; one failed
+  int64_t replies_due_ = 0;                     // requests sent whose reply has not been read
   std::map<uint64_t, Clock::time_point> sent_;
 };
 

@@ -30,7 +30,8 @@ ABSL_FLAG(double, locate_x, NAN, "initial x, map metres (with --y)");
 ABSL_FLAG(double, locate_y, NAN, "initial y, map metres (with --x)");
 ABSL_FLAG(double, locate_sigma, 1.0, "initial position spread, m (1-sigma)");
 ABSL_FLAG(std::string, locate_calib_log, "",
-          "two-axis magnetometer rotation capture to calibrate with (default: raw field)");
+          "two-axis magnetometer rotation capture to calibrate with (default: none, the log's\n"
+          "magnetometer stream as it is, tracked by the online calibration)");
 ABSL_FLAG(std::string, locate_modes_model, "",
           "carrying-mode model (default: the shipped one; 'none': no mode recognition)");
 ABSL_FLAG(int64_t, locate_seed, 1, "random seed of the particle filters");

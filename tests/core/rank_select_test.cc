@@ -47,9 +47,6 @@ TEST(SelectTwoRanksTest, EqualsTheSortedValues) {
   }
 }
 
-// Doubles of both signs: spread, heavy duplicates (zeros of both signs
-// among them), a log-normal range either side of zero, a narrow band (a
-// fit's residual norms), and the extremes.
 TEST(SelectTwoRanksTest, RanksOutsideTheSetAreNaN) {
   std::vector<float> v = {3, 1, 2};
   float a = 0, b = 0;
@@ -64,6 +61,9 @@ TEST(SelectTwoRanksTest, RanksOutsideTheSetAreNaN) {
   EXPECT_EQ(b, 1);
 }
 
+// Doubles of both signs: spread, heavy duplicates (zeros of both signs
+// among them), a log-normal range either side of zero, a narrow band (a
+// fit's residual norms), and the extremes.
 TEST(SelectRankTest, EqualsTheSortedValues) {
   std::mt19937 gen(5);
   for (int t = 0; t < 5000; ++t) {

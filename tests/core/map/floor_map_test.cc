@@ -228,15 +228,16 @@ TEST(FloorMapTest, RosMapsLoad) {
 
 TEST(FloorMapTest, IlcFloorsImportWithWaypointsInTheAccessibleArea) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
-  int floors = 0, waypoints = 0, free = 0, paths = 0;
+  int floors = 0, waypoints = 0, free = 0;
   for (const auto& e : std::filesystem::recursive_directory_iterator(root)) {
     if (e.path().filename() != "floor_info.json") continue;
     const std::string dir = e.path().parent_path().string();
     auto m = io::ImportIlcFloor(dir);
     ASSERT_TRUE(m.ok()) << m.status();
     EXPECT_GT(m->walls.size(), 100u);
+    // The corridor axes, and no short spur.
+    EXPECT_GT(m->paths.size(), 0u) << dir;
     for (const Segment& p : m->paths) EXPECT_GE((p.b - p.a).norm(), io::kIlcMinPathLengthM);
-    paths += static_cast<int>(m->paths.size());
     // Round trip through the descriptor.
     const std::string out = ::headway::testing::ScratchDir() + "/floor.yaml";
     ASSERT_TRUE(SaveFloorMap(*m, out, true).ok());
@@ -256,7 +257,6 @@ TEST(FloorMapTest, IlcFloorsImportWithWaypointsInTheAccessibleArea) {
   std::printf("ILC: %d floors, %d of %d waypoints in the accessible area\n", floors, free,
               waypoints);
   EXPECT_GT(floors, 0);
-  EXPECT_GT(paths, 0);  // the corridor axes
   EXPECT_GT(static_cast<double>(free) / waypoints, 0.9);
 }
 
