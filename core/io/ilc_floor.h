@@ -40,8 +40,8 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir);
 
 // A mall's skeleton spurs into every shop front and around every pillar, and
 // eq. (6) pulls a walker crossing one towards it; only the long corridor
-// axes are kept as paths. Chosen on one ILC floor and judged on the other,
-// both ways (docs/positioning.md, "ilc").
+// axes are kept as paths. Chosen on ILC F2 and judged on F1; F1 alone ties
+// every length from 20 m up (docs/positioning.md, "ilc").
 constexpr double kIlcMinPathLengthM = 20;
 
 // An Indoor Location Competition floor folder as a map: the GeoJSON

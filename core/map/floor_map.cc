@@ -39,8 +39,8 @@ absl::Status Number(const std::string& path, const YamlNode& n, const std::strin
 // with room for differences).
 absl::Status Floor(const std::string& path, const YamlNode& n, int* out) {
   double d;
-  if (!n.IsScalar() || !absl::SimpleAtod(n.scalar, &d) || !(std::abs(d) <= 1000) ||
-      d != std::floor(d)) {
+  if (absl::Status s = Number(path, n, "floor", &d); !s.ok()) return s;
+  if (!(std::abs(d) <= 1000) || d != std::floor(d)) {
     return At(path, n, "floor: expected an integer in [-1000, 1000]");
   }
   *out = static_cast<int>(d);
