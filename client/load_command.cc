@@ -1,19 +1,21 @@
 // headway load: N simulated users streaming to headwayd in real time, each
-// its own Track stream (gRPC callback client: a few threads for any N).
+// its own Track stream (gRPC's completion-queue client: one thread for any N).
 // Latency: from an IMU batch sent to its acknowledgement (the server acks a
 // batch once it is applied, after the batch's position updates).
 #include <unistd.h>
 
 #include <algorithm>
-#include <atomic>
 #include <chrono>
-#include <condition_variable>
+#include <cstdint>
 #include <cstdio>
 #include <fstream>
+#include <functional>
 #include <map>
-#include <mutex>
+#include <optional>
+#include <queue>
 #include <sstream>
 #include <thread>
+#include <utility>
 
 #include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
@@ -35,6 +37,9 @@ ABSL_FLAG(int64_t, load_connections, 1,
           "both sides CPU)");
 ABSL_FLAG(std::string, load_tls_ca, "",
           "connect with TLS, trusting these PEM root certificates (default: plaintext)");
+ABSL_FLAG(int64_t, load_threads, 1,
+          "threads driving the streams, each its own completion queue (one keeps up with "
+          "10,000 users in plaintext and leaves the other core to the server)");
 ABSL_FLAG(bool, load_step_updates, false,
           "ask for each step's update as its own message (the older protocol) instead of "
           "inside the batch's ack, to compare their cost");
@@ -44,72 +49,136 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-// One user's stream: writes are paced by the scheduler, reads drain the
-// replies. With updates in acks each request that is answered (open, a
-// batch, close) has one reply, and a read is outstanding only while one is
-// due. Debian's gRPC searches the completion queue's list of outstanding
-// operations at every completion (docs/performance.md), and an idle stream
-// then adds one entry to it (its status) instead of two. Per-step updates
-// come in unknown numbers: there a read is always outstanding.
-class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse> {
+// One user's stream, driven with the other users' by a single thread through
+// a completion queue (`Drive` below): no locks, and no hand-off to another
+// thread per event, which on this VM costs more than the event (a
+// thread wake-up enters the hypervisor). Writes are paced by the driver;
+// reads drain the replies. With updates in acks each request that is
+// answered (open, a batch, close) has one reply, and a read is outstanding
+// only while one is due: Debian's gRPC searches the completion queue's list
+// of outstanding operations at every completion (docs/performance.md).
+// Per-step updates come in unknown numbers: there a read is always
+// outstanding. The status is asked for once the stream is over, so an idle
+// stream holds no operation at all.
+class User {
  public:
-  User(v1::Positioning::Stub* stub, const std::string& id, const std::string& token,
-       const client::Messages* msgs, bool step_updates)
-      : msgs_(msgs), step_updates_(step_updates) {
+  // A completion's tag: the user's address with the operation in its low bits.
+  enum Op : uintptr_t { kWrite = 1, kWritesDone = 2, kRead = 3, kFinish = 4 };
+  static constexpr uintptr_t kOpMask = 7;
+
+  User(v1::Positioning::Stub* stub, grpc::CompletionQueue* cq, const std::string& id,
+       const std::string& token, const client::Messages* msgs, bool step_updates,
+       Clock::time_point start)
+      : stub_(stub), cq_(cq), msgs_(msgs), step_updates_(step_updates), start_(start) {
+    static_assert(alignof(User) > kOpMask, "the tag's low bits hold the operation");
     if (!token.empty()) ctx_.AddMetadata("authorization", "Bearer " + token);
     ctx_.AddMetadata("x-headway-session", client::SessionRouteKey(id));  // balancers hash on it
     open_.mutable_open()->set_session_id(id);
     open_.mutable_open()->set_map_id("office");
     open_.mutable_open()->set_updates_in_ack(!step_updates);
-    stub->async()->Track(&ctx_, this);
-    // The scheduler thread starts operations until Stop(): the stream must
-    // outlive them (gRPC frees it before OnDone once nothing is held).
-    AddHold();
-    replies_due_ = 1;  // SessionOpened
-    reading_ = true;
-    StartRead(&resp_);
-    in_flight_ = true;
-    StartWrite(&open_);
-    StartCall();
+    close_.mutable_close();
   }
-  // Called by the scheduler: sends everything due by `elapsed`.
-  void Pump(double elapsed_s) {
-    std::lock_guard<std::mutex> lock(mu_);
-    if (in_flight_ || done_ || stopping_ || next_ >= msgs_->requests.size()) return;
-    const double due = static_cast<double>(msgs_->t_ns[next_] - msgs_->t_ns[0]) * 1e-9;
-    if (due > elapsed_s) return;
+
+  // When the next request is due (the stream opens at the user's start), if
+  // one waits to be sent.
+  std::optional<Clock::time_point> NextDue() const {
+    if (!begun_) return start_;
+    if (writing_ || stopping_ || broken_ || next_ >= msgs_->requests.size()) return std::nullopt;
+    return start_ + std::chrono::duration_cast<Clock::duration>(
+                        std::chrono::nanoseconds(msgs_->t_ns[next_] - msgs_->t_ns[0]));
+  }
+  // Sends the next request (the driver calls it once NextDue() has passed).
+  void SendNext() {
+    if (!begun_) {
+      Begin();
+      return;
+    }
+    if (!NextDue()) return;
     const v1::TrackRequest& r = msgs_->requests[next_++];
     if (r.has_imu()) {
       sent_[r.imu().seq()] = Clock::now();
       ++replies_due_;  // its Ack
-      ReadIfDueLocked();
+      ReadIfDue();
     }
-    in_flight_ = true;
-    StartWrite(&r);
+    Write(r);
   }
-  // Called once, after the last Pump.
+  // No more requests: `close`, then the half-close, once no write is in flight.
   void Stop() {
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      if (stopping_) return;
-      stopping_ = true;
-      if (!in_flight_) SendCloseOrFinishLocked();
+    if (!begun_) Begin();  // a user the run ended before it began still opens and closes
+    if (stopping_) return;
+    stopping_ = true;
+    if (!writing_) SendCloseOrWritesDone();
+  }
+  // After a grace period: the server did not end the stream.
+  void Cancel() { ctx_.TryCancel(); }
+
+  // A completion for this user. Returns true once the stream is over.
+  bool OnEvent(Op op, bool ok) {
+    switch (op) {
+      case kWrite:
+      case kWritesDone:
+        writing_ = false;
+        if (!ok) {
+          Broken();
+        } else if (stopping_ && op == kWrite) {
+          SendCloseOrWritesDone();
+        }
+        break;
+      case kRead:
+        reading_ = false;
+        if (!ok) {
+          read_failed_ = true;  // the stream is over: no more reads
+          break;
+        }
+        OnResponse();
+        ReadIfDue();
+        break;
+      case kFinish:
+        done_ = true;
+        return true;
     }
-    RemoveHold();  // from here only the reactions start operations
+    MaybeFinish();
+    return false;
   }
-  void OnWriteDone(bool ok) override {
-    std::lock_guard<std::mutex> lock(mu_);
-    in_flight_ = false;
-    if (!ok) return;
-    if (stopping_) SendCloseOrFinishLocked();
+
+  std::vector<double> latencies_ms_;
+  int64_t updates_ = 0;
+  grpc::Status status_;
+
+ private:
+  void Begin() {
+    begun_ = true;
+    // The headers go with `open`, in one write.
+    ctx_.set_initial_metadata_corked(true);
+    stream_ = stub_->PrepareAsyncTrack(&ctx_, cq_);
+    stream_->StartCall(nullptr);  // corked: no completion
+    replies_due_ = 1;             // SessionOpened
+    ReadIfDue();
+    Write(open_);
   }
-  void OnReadDone(bool ok) override {
-    std::lock_guard<std::mutex> lock(mu_);
-    reading_ = false;
-    if (!ok) {
-      read_failed_ = true;  // the stream is over: no more reads
+  void* Tag(Op op) { return reinterpret_cast<void*>(reinterpret_cast<uintptr_t>(this) | op); }
+  void Write(const v1::TrackRequest& r) {
+    writing_ = true;
+    stream_->Write(r, Tag(kWrite));
+  }
+  void SendCloseOrWritesDone() {
+    if (broken_) return;
+    if (close_sent_) {
+      writing_ = true;
+      stream_->WritesDone(Tag(kWritesDone));
       return;
     }
+    close_sent_ = true;
+    ++replies_due_;  // SessionClosed
+    ReadIfDue();
+    Write(close_);
+  }
+  // A failed write: read until the stream's end, then the status.
+  void Broken() {
+    broken_ = true;
+    ReadIfDue();
+  }
+  void OnResponse() {
     if (resp_.has_ack()) {
       updates_ += resp_.ack().updates_size();
       auto it = sent_.find(resp_.ack().seq());
@@ -122,59 +191,105 @@ class User : public grpc::ClientBidiReactor<v1::TrackRequest, v1::TrackResponse>
       ++updates_;
     }
     if (!resp_.has_update() && replies_due_ > 0) --replies_due_;
-    ReadIfDueLocked();
   }
-  void OnDone(const grpc::Status& s) override {
-    std::lock_guard<std::mutex> lock(mu_);
-    status_ = s;
-    done_ = true;
-    cv_.notify_all();
-  }
-  void Wait() {
-    std::unique_lock<std::mutex> lock(mu_);
-    cv_.wait(lock, [this] { return done_; });
-  }
-  std::vector<double> latencies_ms_;
-  int64_t updates_ = 0;
-  grpc::Status status_;
-
- private:
-  // A session ends with `close`, then the half-close (mu_ held).
-  void SendCloseOrFinishLocked() {
-    if (close_sent_) {
-      StartWritesDone();
-      return;
-    }
-    close_sent_ = in_flight_ = true;
-    close_.mutable_close();
-    ++replies_due_;  // SessionClosed
-    ReadIfDueLocked();
-    StartWrite(&close_);
-  }
-  // Starts the next read when a reply is due and none is outstanding (mu_
-  // held). With per-step updates, and once `close` is sent, a read is
-  // always outstanding until the stream ends: gRPC holds back an OK status
+  // Starts the next read when a reply is due and none is outstanding. With
+  // per-step updates, once `close` is sent and once the stream broke, a read
+  // is always outstanding until the stream ends: gRPC holds the status back
   // while a message waits unread.
-  void ReadIfDueLocked() {
-    if (reading_ || read_failed_ || done_) return;
-    if (!step_updates_ && !close_sent_ && replies_due_ == 0) return;
+  void ReadIfDue() {
+    if (reading_ || read_failed_) return;
+    if (!step_updates_ && !close_sent_ && !broken_ && replies_due_ == 0) return;
     reading_ = true;
-    StartRead(&resp_);
+    stream_->Read(&resp_, Tag(kRead));
+  }
+  // The status, once nothing is in flight and the server has ended the stream.
+  void MaybeFinish() {
+    if (finishing_ || writing_ || reading_ || !read_failed_) return;
+    finishing_ = true;
+    stream_->Finish(&status_, Tag(kFinish));
   }
 
+  v1::Positioning::Stub* const stub_;
+  grpc::CompletionQueue* const cq_;
   const client::Messages* msgs_;
   const bool step_updates_;
+  const Clock::time_point start_;  // when this user's stream opens and its walk begins
   grpc::ClientContext ctx_;
+  std::unique_ptr<grpc::ClientAsyncReaderWriter<v1::TrackRequest, v1::TrackResponse>> stream_;
   v1::TrackRequest open_, close_;
   v1::TrackResponse resp_;
-  std::mutex mu_;
-  std::condition_variable cv_;
   size_t next_ = 0;
-  bool in_flight_ = false, done_ = false, stopping_ = false, close_sent_ = false;
-  bool reading_ = false, read_failed_ = false;  // a read is outstanding; one failed
-  int64_t replies_due_ = 0;                     // requests sent whose reply has not been read
+  bool begun_ = false, writing_ = false, reading_ = false, stopping_ = false;
+  bool close_sent_ = false, broken_ = false, read_failed_ = false, finishing_ = false;
+  bool done_ = false;
+  int64_t replies_due_ = 0;  // requests sent whose reply has not been read
   std::map<uint64_t, Clock::time_point> sent_;
 };
+
+// Runs users on one completion queue from the calling thread: sends each
+// request when it is due (a heap of due times, so only due users are
+// touched; at most 5 ms late), handles completions in between, stops every user at `end` and
+// waits for their streams to end (cancelling those still open `grace` later).
+void Drive(grpc::CompletionQueue* cq, const std::vector<std::unique_ptr<User>>& users,
+           Clock::time_point end, Clock::duration grace) {
+  using Due = std::pair<Clock::time_point, User*>;
+  std::priority_queue<Due, std::vector<Due>, std::greater<Due>> due;
+  auto schedule = [&due](User* u) {
+    if (std::optional<Clock::time_point> t = u->NextDue()) due.push({*t, u});
+  };
+  // Requests go out on a 5 ms tick, so those due together share the
+  // connection's writes, as phones' batches do behind a balancer.
+  constexpr auto kTick = std::chrono::milliseconds(5);
+  Clock::time_point tick = Clock::now();
+  for (const auto& u : users) schedule(u.get());
+  size_t open = users.size();
+  bool stopped = false, cancelled = false;
+  while (open > 0) {
+    const Clock::time_point now = Clock::now();
+    if (!stopped && now >= end) {
+      stopped = true;
+      due = {};
+      for (const auto& u : users) u->Stop();
+    }
+    if (stopped && !cancelled && now >= end + grace) {
+      cancelled = true;
+      for (const auto& u : users) u->Cancel();
+    }
+    if (now >= tick) {
+      while (!stopped && !due.empty() && due.top().first <= now) {
+        User* u = due.top().second;
+        due.pop();
+        u->SendNext();
+      }
+      while (tick <= now) tick += kTick;
+    }
+    Clock::time_point wake = stopped ? end + grace : end;
+    if (!due.empty()) wake = std::min(wake, std::max(tick, due.top().first));
+    if (cancelled) wake = now + std::chrono::seconds(1);
+    void* tag = nullptr;
+    bool ok = false;
+    const int64_t wait_ns = std::max<int64_t>(
+        0, std::chrono::duration_cast<std::chrono::nanoseconds>(wake - now).count());
+    const grpc::CompletionQueue::NextStatus st = cq->AsyncNext(
+        &tag, &ok,
+        gpr_time_add(gpr_now(GPR_CLOCK_MONOTONIC), gpr_time_from_nanos(wait_ns, GPR_TIMESPAN)));
+    if (st == grpc::CompletionQueue::SHUTDOWN) break;
+    if (st != grpc::CompletionQueue::GOT_EVENT) continue;
+    const auto bits = reinterpret_cast<uintptr_t>(tag);
+    User* u = reinterpret_cast<User*>(bits & ~User::kOpMask);
+    const auto op = static_cast<User::Op>(bits & User::kOpMask);
+    if (u->OnEvent(op, ok)) {
+      --open;
+    } else if (!stopped && op == User::kWrite) {
+      schedule(u);
+    }
+  }
+  cq->Shutdown();
+  void* tag = nullptr;
+  bool ok = false;
+  while (cq->Next(&tag, &ok)) {
+  }
+}
 
 // utime + stime (s) and resident memory (KiB) of a process.
 bool ProcessUsage(int pid, double* cpu_s, double* rss_kib) {
@@ -217,12 +332,13 @@ int RunLoadCommand(int argc, char** argv) {
   double ramp = absl::GetFlag(FLAGS_load_ramp);
   int64_t server_pid = absl::GetFlag(FLAGS_load_server_pid);
   int64_t connections = absl::GetFlag(FLAGS_load_connections);
+  const int64_t threads = absl::GetFlag(FLAGS_load_threads);
   const bool step_updates = absl::GetFlag(FLAGS_load_step_updates);
   if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0) || connections < 1 ||
-      connections > users) {
+      connections > users || threads < 1 || threads > 64) {
     std::fprintf(stderr,
-                 "headway load: need 1 <= --users <= 100000, --duration > 0, --ramp >= 0 and "
-                 "1 <= --connections <= --users\n");
+                 "headway load: need 1 <= --users <= 100000, --duration > 0, --ramp >= 0, "
+                 "1 <= --connections <= --users and 1 <= --threads <= 64\n");
     return kExitUsage;
   }
   eval::SimWalkOptions wo;
@@ -256,28 +372,30 @@ int RunLoadCommand(int argc, char** argv) {
     return kExitUsage;
   }
   const std::string run = absl::StrCat("load-", getpid(), "-", time(nullptr));
-  std::vector<std::unique_ptr<User>> all;
-  std::vector<Clock::time_point> start;
+  // Users k, k + threads, ... share thread k's completion queue.
+  std::vector<std::unique_ptr<grpc::CompletionQueue>> cqs;
+  std::vector<std::vector<std::unique_ptr<User>>> shares(static_cast<size_t>(threads));
+  for (int64_t t = 0; t < threads; ++t) cqs.push_back(std::make_unique<grpc::CompletionQueue>());
   const auto t0 = Clock::now();
   for (int64_t k = 0; k < users; ++k) {
-    all.push_back(std::make_unique<User>(stubs[k % connections].get(), absl::StrCat(run, "-", k),
-                                         token, &msgs, step_updates));
-    start.push_back(t0 + std::chrono::duration_cast<Clock::duration>(
-                             std::chrono::duration<double>(ramp * k / users)));
+    const auto start = t0 + std::chrono::duration_cast<Clock::duration>(
+                                std::chrono::duration<double>(ramp * k / users));
+    shares[static_cast<size_t>(k % threads)].push_back(std::make_unique<User>(
+        stubs[k % connections].get(), cqs[static_cast<size_t>(k % threads)].get(),
+        absl::StrCat(run, "-", k), token, &msgs, step_updates, start));
   }
-  // Scheduler: every 5 ms, send what is due.
   const auto end = t0 + std::chrono::duration_cast<Clock::duration>(
                             std::chrono::duration<double>(ramp + duration));
-  while (Clock::now() < end) {
-    const auto now = Clock::now();
-    for (size_t k = 0; k < all.size(); ++k) {
-      if (now < start[k]) continue;
-      all[k]->Pump(std::chrono::duration<double>(now - start[k]).count());
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  // A server that has not ended a stream 30 s after its close is cancelled.
+  std::vector<std::thread> drivers;
+  for (int64_t t = 0; t < threads; ++t) {
+    drivers.emplace_back(Drive, cqs[static_cast<size_t>(t)].get(),
+                         std::cref(shares[static_cast<size_t>(t)]), end, std::chrono::seconds(30));
   }
-  for (auto& u : all) u->Stop();
-  for (auto& u : all) u->Wait();
+  for (std::thread& d : drivers) d.join();
+  std::vector<User*> all;
+  for (const auto& share : shares)
+    for (const auto& u : share) all.push_back(u.get());
   if (server_pid > 0) ProcessUsage(static_cast<int>(server_pid), &cpu1, &rss1);
   ProcessUsage(static_cast<int>(getpid()), &self1, &self_rss);
   std::vector<double> lat;
