@@ -1,5 +1,6 @@
 // Speed and memory of the positioning pipeline (issue 5 figures):
 //   BM_MpfStep          one MPF step, 500 particles, on the shipped office map
+//                       (fix:1: and a beacon fix after it)
 //   BM_PipelineRealTime the whole per-user pipeline on a 100 Hz simulated walk;
 //                       the "rtf" counter is simulated seconds per wall second
 //   BM_SessionMemory    heap bytes one session holds (500-particle MPF)
@@ -91,24 +92,46 @@ std::vector<filter::StepInput> LapSteps() {
   return steps;
 }
 
+// Steps around the office lap, each followed, with range(1) = 1, by a beacon
+// fix (3 m accuracy, 1.5 m from the walker, as a phone hearing beacons every
+// second gets): /N/1 against /N/0 in the same run is a fix's cost.
 void BM_MpfStep(benchmark::State& state) {
   filter::MpfSettings s;
   s.max_particles = static_cast<int>(state.range(0));
+  const bool with_fixes = state.range(1) != 0;
   // The walk's step lengths: the model gives 0.7 m at 1.8 Hz with gamma adjusted.
   StepLengthModel model;
   model.gamma_m = 0.7 - model.alpha_m_per_hz * 1.8;
   filter::Mpf mpf(&OfficeContext(), s, model);
   const std::vector<filter::StepInput> steps = LapSteps();
+  std::vector<BeaconFix> fixes;
+  Eigen::Vector2d at = sim::BuiltInOffice().nodes[sim::BuiltInOffice().lap[0]];
+  for (size_t k = 0; k < steps.size(); ++k) {
+    at += steps[k].length_m *
+          Eigen::Vector2d(std::sin(steps[k].heading_rad), std::cos(steps[k].heading_rad));
+    BeaconFix f;
+    f.t_ns = static_cast<int64_t>(k) * 550'000'000;
+    f.x_m = at.x() + 1.5 * std::cos(0.7 * static_cast<double>(k));
+    f.y_m = at.y() + 1.5 * std::sin(0.7 * static_cast<double>(k));
+    f.accuracy_m = 3;
+    fixes.push_back(f);
+  }
   mpf.Initialize({sim::BuiltInOffice().nodes[sim::BuiltInOffice().lap[0]], 0.5});
   size_t k = 0;
   for (auto _ : state) {
     mpf.OnStep(steps[k]);
+    if (with_fixes) mpf.OnFix(fixes[k]);
     if (++k == steps.size()) k = 0;
   }
   state.counters["live"] = mpf.live();
   state.counters["recoveries"] = static_cast<double>(mpf.counters().recoveries);
 }
-BENCHMARK(BM_MpfStep)->Arg(500)->Arg(150)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_MpfStep)
+    ->Args({500, 0})
+    ->Args({150, 0})
+    ->Args({500, 1})
+    ->ArgNames({"particles", "fix"})
+    ->Unit(benchmark::kMicrosecond);
 
 const eval::SimWalk& Walk() {
   static const auto* walk = [] {

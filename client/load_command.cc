@@ -30,7 +30,8 @@ ABSL_FLAG(std::string, load_server, "127.0.0.1:50051",
 ABSL_FLAG(std::string, load_token, "", "bearer token");
 ABSL_FLAG(int64_t, load_users, 10, "simulated users");
 ABSL_FLAG(double, load_duration, 30, "seconds each user streams");
-ABSL_FLAG(double, load_ramp, 5, "seconds over which the users start");
+ABSL_FLAG(double, load_ramp, 5,
+          "seconds over which the users open their streams and start walking");
 ABSL_FLAG(int64_t, load_server_pid, 0, "headwayd's pid, for CPU and memory figures");
 ABSL_FLAG(int64_t, load_connections, 1,
           "TCP connections the users are spread over (phones have one each; more costs "
@@ -83,7 +84,7 @@ class User {
   // one waits to be sent.
   std::optional<Clock::time_point> NextDue() const {
     if (!begun_) return start_;
-    if (writing_ || stopping_ || broken_ || next_ >= msgs_->requests.size()) return std::nullopt;
+    if (writing_ || stopping_ || Over() || next_ >= msgs_->requests.size()) return std::nullopt;
     return start_ + std::chrono::duration_cast<Clock::duration>(
                         std::chrono::nanoseconds(msgs_->t_ns[next_] - msgs_->t_ns[0]));
   }
@@ -105,7 +106,7 @@ class User {
   // No more requests: `close`, then the half-close, once no write is in flight.
   void Stop() {
     if (!begun_) Begin();  // a user the run ended before it began still opens and closes
-    if (stopping_) return;
+    if (stopping_ || Over()) return;
     stopping_ = true;
     if (!writing_) SendCloseOrWritesDone();
   }
@@ -156,6 +157,8 @@ class User {
     ReadIfDue();
     Write(open_);
   }
+  // The stream broke or the server ended it: nothing more is sent.
+  bool Over() const { return broken_ || read_failed_ || finishing_ || done_; }
   void* Tag(Op op) { return reinterpret_cast<void*>(reinterpret_cast<uintptr_t>(this) | op); }
   void Write(const v1::TrackRequest& r) {
     writing_ = true;
@@ -237,8 +240,8 @@ void Drive(grpc::CompletionQueue* cq, const std::vector<std::unique_ptr<User>>& 
   auto schedule = [&due](User* u) {
     if (std::optional<Clock::time_point> t = u->NextDue()) due.push({*t, u});
   };
-  // Requests go out on a 5 ms tick, so those due together share the
-  // connection's writes, as phones' batches do behind a balancer.
+  // Requests go out on a 5 ms tick, as the callback client's scheduler sent
+  // them (docs/performance.md compares the two).
   constexpr auto kTick = std::chrono::milliseconds(5);
   Clock::time_point tick = Clock::now();
   for (const auto& u : users) schedule(u.get());

@@ -213,10 +213,11 @@ Eigen::Vector2d Mpf::WeightedMean() const {
   return Eigen::Vector2d(sx / w, sy / w);
 }
 
-void Mpf::UpdateEstimate() {
+void Mpf::UpdateEstimate(bool radii) {
   FilterEstimate& e = estimate_;
   e.initialised = initialised_;
   e.particles = n_;
+  radii_stale_ = false;
   if (n_ == 0) return;
   double w = 0, sx = 0, sy = 0, hs = 0, hc = 0, b = 0;
   const auto add = [&](int i, double wi) {
@@ -262,6 +263,17 @@ void Mpf::UpdateEstimate() {
     learnt_.beta_m_per_var = beta / w_all;
     learnt_.gamma_m = gamma / w_all;
   }
+  if (radii) {
+    ComputeRadii();
+  } else {
+    radii_stale_ = true;
+  }
+}
+
+void Mpf::ComputeRadii() const {
+  radii_stale_ = false;
+  if (n_ == 0) return;
+  FilterEstimate& e = estimate_;
   const float cx = static_cast<float>(e.xy_m.x()), cy = static_cast<float>(e.xy_m.y());
   // Squared distances: the root is monotonic, so it is taken of the two
   // quantiles only.
@@ -534,10 +546,14 @@ void Mpf::OnFix(const BeaconFix& fix) {
   const float k = static_cast<float>(-0.5 / (s * s));
   const float fx = static_cast<float>(fix.x_m), fy = static_cast<float>(fix.y_m);
   const float min_factor = static_cast<float>(s_.min_factor);
+  // Each particle's factor, kept aside until the fix is known to be no
+  // outlier.
+  float* c = Scratch<kCall>(static_cast<size_t>(n_));
   int low = 0;
   for (int i = 0; i < n_; ++i) {
     const float dx = x_[i] - fx, dy = y_[i] - fy;
-    low += std::exp(k * (dx * dx + dy * dy)) < min_factor;
+    c[i] = std::exp(k * (dx * dx + dy * dy));
+    low += c[i] < min_factor;
   }
   if (low > s_.outlier_fix_fraction * n_) {
     // The fix disagrees with (nearly) every particle: an outlier, unless
@@ -552,14 +568,13 @@ void Mpf::OnFix(const BeaconFix& fix) {
   }
   disagreeing_fixes_ = 0;
   for (int i = 0; i < n_; ++i) {
-    const float dx = x_[i] - fx, dy = y_[i] - fy;
-    factor_[i] = std::exp(k * (dx * dx + dy * dy));
-    dead_[i] = factor_[i] < min_factor;
+    factor_[i] = c[i];
+    dead_[i] = c[i] < min_factor;
   }
   counters_.weight_deaths += low;
   KillDead();
   Refill(TargetCount());
-  UpdateEstimate();
+  UpdateEstimate(/*radii=*/false);
 }
 
 void Mpf::ShiftHeadingBias(double rad) {
@@ -602,11 +617,15 @@ void Mpf::Serialize(Self& self, Archive& a) {
     c.weight_deaths, c.mode_splits, self.estimate_);
 }
 
-void Mpf::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+void Mpf::SaveState(StateWriter* w) const {
+  FreshenRadii();
+  Serialize(*this, *w);
+}
 
 void Mpf::LoadState(StateReader* r) {
   Serialize(*this, *r);
   if (r->failed()) return;
+  radii_stale_ = false;  // a saved estimate has its radii
   // Values a running filter cannot hold are damage: refused, not run.
   const size_t n_ok = static_cast<size_t>(n_);
   constexpr float kMaxCoordM = 1e6f, kMaxAngleRad = 1e3f, kMaxParam = 1e3f;

@@ -103,7 +103,10 @@ class Mpf : public PositionFilter {
   void OnFix(const BeaconFix& fix) override;
   void OnModeChange(const ModeChange& change) override;
   void ShiftHeadingBias(double rad) override;
-  FilterEstimate Estimate() const override { return estimate_; }
+  FilterEstimate Estimate() const override {
+    FreshenRadii();
+    return estimate_;
+  }
   FilterCounters counters() const override { return counters_; }
   std::optional<StepLengthModel> LearntStepModel() const override;
   void SaveState(StateWriter* w) const override;
@@ -165,7 +168,15 @@ class Mpf : public PositionFilter {
     for (int i = 0; i < n_; ++i) dead_[i] = 0;
   }
   void Refill(int target);
-  void UpdateEstimate();
+  // The estimate from the particles; with `radii` false its 67 % and 95 %
+  // radii are left for the first read (after a fix they are mostly not read
+  // before the next step recomputes them). Estimate() and SaveState() then
+  // write them: const only because a session's calls never overlap.
+  void UpdateEstimate(bool radii = true);
+  void ComputeRadii() const;  // into estimate_, about its centre
+  void FreshenRadii() const {
+    if (radii_stale_) ComputeRadii();
+  }
   Eigen::Vector2d WeightedMean() const;
   double SplitShare() const;  // weight share of the changed set
   void CheckLabelShares();
@@ -205,7 +216,10 @@ class Mpf : public PositionFilter {
   int disagreeing_fixes_ = 0;
   StepLengthModel
       learnt_;  // the particles' weighted mean eq. (10) parameters, per UpdateEstimate()
-  FilterEstimate estimate_;
+  // Mutable for the radii computed when first read: the particles do not
+  // change in between, so they are the ones an eager update would give.
+  mutable FilterEstimate estimate_;
+  mutable bool radii_stale_ = false;
   FilterCounters counters_;
 };
 
