@@ -152,6 +152,19 @@ for mode in "" --step-updates; do
     "$tmp/load.out" || fail "headway load $mode: batches and updates acknowledged"
   grep -q "batches due but never acknowledged: 0" "$tmp/load.out" || fail "headway load $mode: every due batch"
 done
+# Two driver threads over two connections; then streams the server refuses
+# (an unknown token): every one counted as an error, and the tool ends, 1.
+"$headway" load --server "127.0.0.1:$port" --token tok-alice --users 20 --duration 2 --ramp 1 \
+  --threads 2 --connections 2 >"$tmp/load.out" || fail "headway load --threads 2 holds 20 users"
+grep -q "^users 20, 2 s each: [1-9][0-9]* batches acknowledged, .* 0 errors" "$tmp/load.out" ||
+  fail "headway load --threads 2: batches acknowledged"
+set +e
+timeout 20 "$headway" load --server "127.0.0.1:$port" --token nobody --users 5 --duration 2 \
+  --ramp 1 >"$tmp/load.out" 2>"$tmp/load.err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "0 batches acknowledged, 0 updates, 5 errors" "$tmp/load.out" &&
+  grep -q "first error: .*token" "$tmp/load.err" && grep -q "held in real time: no" "$tmp/load.out" ||
+  fail "headway load: refused streams are errors, not a hang (rc $rc)"
 grep -q "event=session_opened user=alice" "$tmp/log" || fail "headwayd logs sessions"
 for _ in $(seq 100); do grep -q "event=stats sessions=" "$tmp/log" && break; sleep 0.1; done
 grep -q "^ts=[0-9T:.-]*Z level=info event=stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/log" || fail "headwayd logs stats"
