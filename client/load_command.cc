@@ -1,5 +1,6 @@
 // headway load: N simulated users streaming to headwayd in real time, each
-// its own Track stream (gRPC's completion-queue client: one thread for any N).
+// its own Track stream (gRPC's completion-queue client: one thread for any N,
+// or --threads).
 // Latency: from an IMU batch sent to its acknowledgement (the server acks a
 // batch once it is applied, after the batch's position updates).
 #include <unistd.h>
@@ -33,6 +34,9 @@ ABSL_FLAG(double, load_duration, 30, "seconds each user streams");
 ABSL_FLAG(double, load_ramp, 5,
           "seconds over which the users open their streams and start walking");
 ABSL_FLAG(int64_t, load_server_pid, 0, "headwayd's pid, for CPU and memory figures");
+ABSL_FLAG(double, load_grace_s, 30,
+          "after the run, seconds the server has to end the streams before they are cancelled "
+          "(each cancelled stream counts as an error)");
 ABSL_FLAG(int64_t, load_connections, 1,
           "TCP connections the users are spread over (phones have one each; more costs "
           "both sides CPU)");
@@ -95,9 +99,10 @@ class User {
       return;
     }
     if (!NextDue()) return;
+    const Clock::time_point due = *NextDue();
     const v1::TrackRequest& r = msgs_->requests[next_++];
     if (r.has_imu()) {
-      sent_[r.imu().seq()] = Clock::now();
+      sent_[r.imu().seq()] = {Clock::now(), due};
       ++replies_due_;  // its Ack
       ReadIfDue();
     }
@@ -111,7 +116,12 @@ class User {
     if (!writing_) SendCloseOrWritesDone();
   }
   // After a grace period: the server did not end the stream.
-  void Cancel() { ctx_.TryCancel(); }
+  void Cancel() {
+    if (done_) return;
+    cancelled_ = true;
+    ctx_.TryCancel();
+  }
+  bool cancelled() const { return cancelled_; }
 
   // A completion for this user. Returns true once the stream is over.
   bool OnEvent(Op op, bool ok) {
@@ -142,7 +152,8 @@ class User {
     return false;
   }
 
-  std::vector<double> latencies_ms_;
+  std::vector<double> latencies_ms_;  // from each batch's send to its ack
+  int64_t late_ = 0;                  // batches acknowledged more than 1 s after they were due
   int64_t updates_ = 0;
   grpc::Status status_;
 
@@ -165,7 +176,7 @@ class User {
     stream_->Write(r, Tag(kWrite));
   }
   void SendCloseOrWritesDone() {
-    if (broken_) return;
+    if (Over()) return;
     if (close_sent_) {
       writing_ = true;
       stream_->WritesDone(Tag(kWritesDone));
@@ -186,8 +197,12 @@ class User {
       updates_ += resp_.ack().updates_size();
       auto it = sent_.find(resp_.ack().seq());
       if (it != sent_.end()) {
+        const Clock::time_point now = Clock::now();
         latencies_ms_.push_back(
-            std::chrono::duration<double, std::milli>(Clock::now() - it->second).count());
+            std::chrono::duration<double, std::milli>(now - it->second.sent).count());
+        // Real time is judged from when the batch was due: a send held up
+        // behind the stream's previous write is late too.
+        late_ += now - it->second.due > std::chrono::seconds(1);
         sent_.erase(it);
       }
     } else if (resp_.has_update()) {
@@ -224,14 +239,17 @@ class User {
   size_t next_ = 0;
   bool begun_ = false, writing_ = false, reading_ = false, stopping_ = false;
   bool close_sent_ = false, broken_ = false, read_failed_ = false, finishing_ = false;
-  bool done_ = false;
+  bool done_ = false, cancelled_ = false;
   int64_t replies_due_ = 0;  // requests sent whose reply has not been read
-  std::map<uint64_t, Clock::time_point> sent_;
+  struct Sent {
+    Clock::time_point sent, due;
+  };
+  std::map<uint64_t, Sent> sent_;
 };
 
 // Runs users on one completion queue from the calling thread: sends each
 // request when it is due (a heap of due times, so only due users are
-// touched; at most 5 ms late), handles completions in between, stops every user at `end` and
+// touched, on a 5 ms tick), handles completions in between, stops every user at `end` and
 // waits for their streams to end (cancelling those still open `grace` later).
 void Drive(grpc::CompletionQueue* cq, const std::vector<std::unique_ptr<User>>& users,
            Clock::time_point end, Clock::duration grace) {
@@ -268,11 +286,12 @@ void Drive(grpc::CompletionQueue* cq, const std::vector<std::unique_ptr<User>>& 
     }
     Clock::time_point wake = stopped ? end + grace : end;
     if (!due.empty()) wake = std::min(wake, std::max(tick, due.top().first));
-    if (cancelled) wake = now + std::chrono::seconds(1);
+    const Clock::time_point before_wait = Clock::now();  // the sends took time
+    if (cancelled) wake = before_wait + std::chrono::seconds(1);
     void* tag = nullptr;
     bool ok = false;
     const int64_t wait_ns = std::max<int64_t>(
-        0, std::chrono::duration_cast<std::chrono::nanoseconds>(wake - now).count());
+        0, std::chrono::duration_cast<std::chrono::nanoseconds>(wake - before_wait).count());
     const grpc::CompletionQueue::NextStatus st = cq->AsyncNext(
         &tag, &ok,
         gpr_time_add(gpr_now(GPR_CLOCK_MONOTONIC), gpr_time_from_nanos(wait_ns, GPR_TIMESPAN)));
@@ -322,9 +341,11 @@ int RunLoadCommand(int argc, char** argv) {
            "load_",
            "N simulated users stream a 100 Hz walk to headwayd in real time (1 s batches),\n"
            "each on its own Track stream. Reports batch-to-acknowledgement latency\n"
-           "(p50/p99), late batches (> 1 s), errors and, with --server-pid, the server's\n"
-           "CPU use and resident memory per session, and the load generator's own CPU.\n"
-           "Plaintext unless --tls-ca is given.",
+           "(p50/p99, from each batch's send), late batches (acknowledged > 1 s after they\n"
+           "were due), batches due but never acknowledged, errors and, with --server-pid,\n"
+           "the server's CPU use and resident memory per session, and the load generator's\n"
+           "own CPU. Held in real time: no batch late or missing, no error. Exit 0 if held,\n"
+           "1 if not. Plaintext unless --tls-ca is given.",
            {}},
           argc, argv, 2))
     return *code;
@@ -337,10 +358,13 @@ int RunLoadCommand(int argc, char** argv) {
   int64_t connections = absl::GetFlag(FLAGS_load_connections);
   const int64_t threads = absl::GetFlag(FLAGS_load_threads);
   const bool step_updates = absl::GetFlag(FLAGS_load_step_updates);
-  if (users < 1 || users > 100000 || !(duration > 0) || !(ramp >= 0) || connections < 1 ||
-      connections > users || threads < 1 || threads > 64) {
+  const double grace_s = absl::GetFlag(FLAGS_load_grace_s);
+  if (users < 1 || users > 100000 || !(duration > 0 && duration <= 86400) ||
+      !(ramp >= 0 && ramp <= 86400) || !(grace_s >= 0 && grace_s <= 3600) || server_pid < 0 ||
+      connections < 1 || connections > users || threads < 1 || threads > 64) {
     std::fprintf(stderr,
-                 "headway load: need 1 <= --users <= 100000, --duration > 0, --ramp >= 0, "
+                 "headway load: need 1 <= --users <= 100000, 0 < --duration <= 86400, "
+                 "0 <= --ramp <= 86400, 0 <= --grace-s <= 3600, --server-pid >= 0, "
                  "1 <= --connections <= --users and 1 <= --threads <= 64\n");
     return kExitUsage;
   }
@@ -389,11 +413,13 @@ int RunLoadCommand(int argc, char** argv) {
   }
   const auto end = t0 + std::chrono::duration_cast<Clock::duration>(
                             std::chrono::duration<double>(ramp + duration));
-  // A server that has not ended a stream 30 s after its close is cancelled.
+  // A server that has not ended a stream grace_s after the run is cancelled.
+  const auto grace =
+      std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(grace_s));
   std::vector<std::thread> drivers;
   for (int64_t t = 0; t < threads; ++t) {
     drivers.emplace_back(Drive, cqs[static_cast<size_t>(t)].get(),
-                         std::cref(shares[static_cast<size_t>(t)]), end, std::chrono::seconds(30));
+                         std::cref(shares[static_cast<size_t>(t)]), end, grace);
   }
   for (std::thread& d : drivers) d.join();
   std::vector<User*> all;
@@ -402,10 +428,11 @@ int RunLoadCommand(int argc, char** argv) {
   if (server_pid > 0) ProcessUsage(static_cast<int>(server_pid), &cpu1, &rss1);
   ProcessUsage(static_cast<int>(getpid()), &self1, &self_rss);
   std::vector<double> lat;
-  int64_t errors = 0, updates = 0;
+  int64_t errors = 0, updates = 0, late = 0;
   for (auto& u : all) {
     lat.insert(lat.end(), u->latencies_ms_.begin(), u->latencies_ms_.end());
     updates += u->updates_;
+    late += u->late_;
     if (!u->status_.ok()) {
       if (errors++ == 0)
         std::fprintf(stderr, "headway load: first error: %s\n", u->status_.error_message().c_str());
@@ -423,7 +450,6 @@ int RunLoadCommand(int argc, char** argv) {
   for (auto& u : all)
     missing += std::max<int64_t>(0, due - static_cast<int64_t>(u->latencies_ms_.size()) - 1);
   const eval::ErrorStats s = eval::ComputeErrorStats(lat);
-  const int64_t late = std::count_if(lat.begin(), lat.end(), [](double v) { return v > 1000; });
   std::printf("users %lld, %.0f s each: %lld batches acknowledged, %lld updates, %lld errors\n",
               static_cast<long long>(users), duration, static_cast<long long>(s.n),
               static_cast<long long>(updates), static_cast<long long>(errors));
@@ -433,6 +459,11 @@ int RunLoadCommand(int argc, char** argv) {
   std::printf("batch -> ack latency: p50 %.1f ms, p99 %.1f ms, max %.1f ms; late (> 1 s): %lld\n",
               s.p50, p99, s.max, static_cast<long long>(late));
   std::printf("batches due but never acknowledged: %lld\n", static_cast<long long>(missing));
+  const int64_t cancelled =
+      std::count_if(all.begin(), all.end(), [](User* u) { return u->cancelled(); });
+  if (cancelled > 0)
+    std::printf("streams the server had not ended %.0f s after the run, cancelled: %lld\n", grace_s,
+                static_cast<long long>(cancelled));
   if (server_pid > 0) {
     std::printf(
         "server: %.2f CPU-s over %.0f s (%.2f cores), RSS %.0f -> %.0f MiB, %.1f KiB per "

@@ -154,9 +154,9 @@ for mode in "" --step-updates; do
 done
 # Two driver threads over two connections; then streams the server refuses
 # (an unknown token): every one counted as an error, and the tool ends, 1.
-"$headway" load --server "127.0.0.1:$port" --token tok-alice --users 20 --duration 2 --ramp 1 \
+"$headway" load --server "127.0.0.1:$port" --token tok-alice --users 20 --duration 3 --ramp 1 \
   --threads 2 --connections 2 >"$tmp/load.out" || fail "headway load --threads 2 holds 20 users"
-grep -q "^users 20, 2 s each: [1-9][0-9]* batches acknowledged, .* 0 errors" "$tmp/load.out" ||
+grep -q "^users 20, 3 s each: [1-9][0-9]* batches acknowledged, [1-9][0-9]* updates, 0 errors" "$tmp/load.out" ||
   fail "headway load --threads 2: batches acknowledged"
 set +e
 timeout 20 "$headway" load --server "127.0.0.1:$port" --token nobody --users 5 --duration 2 \
@@ -165,6 +165,24 @@ set -e
 [ $rc -eq 1 ] && grep -q "0 batches acknowledged, 0 updates, 5 errors" "$tmp/load.out" &&
   grep -q "first error: .*token" "$tmp/load.err" && grep -q "held in real time: no" "$tmp/load.out" ||
   fail "headway load: refused streams are errors, not a hang (rc $rc)"
+# A server that accepts connections and never answers: after --grace-s the
+# streams are cancelled and counted.
+/usr/bin/python3 -c '
+import socket, sys
+s = socket.socket(); s.bind(("127.0.0.1", 0)); s.listen(16)
+print(s.getsockname()[1], flush=True)
+held = []
+while True: held.append(s.accept()[0])' >"$tmp/silent.port" &
+silent=$!
+for _ in $(seq 50); do [ -s "$tmp/silent.port" ] && break; sleep 0.1; done
+set +e
+timeout 20 "$headway" load --server "127.0.0.1:$(cat "$tmp/silent.port")" --users 3 --duration 1 \
+  --ramp 0 --grace-s 1 >"$tmp/load.out" 2>"$tmp/load.err"; rc=$?
+set -e
+kill $silent
+[ $rc -eq 1 ] && grep -q "0 batches acknowledged, 0 updates, 3 errors" "$tmp/load.out" &&
+  grep -q "had not ended 1 s after the run, cancelled: 3" "$tmp/load.out" ||
+  fail "headway load: a server that never answers is cancelled after --grace-s (rc $rc)"
 grep -q "event=session_opened user=alice" "$tmp/log" || fail "headwayd logs sessions"
 for _ in $(seq 100); do grep -q "event=stats sessions=" "$tmp/log" && break; sleep 0.1; done
 grep -q "^ts=[0-9T:.-]*Z level=info event=stats sessions=.* samples_per_s=.* batch_ms_p99=" "$tmp/log" || fail "headwayd logs stats"
