@@ -25,6 +25,7 @@
 #include "client/replay.h"
 #include "core/eval/metrics.h"
 #include "core/eval/positioning.h"
+#include "core/types.h"
 
 ABSL_FLAG(std::string, load_server, "127.0.0.1:50051",
           "headwayd address (started with --insecure)");
@@ -98,11 +99,11 @@ class User {
       Begin();
       return;
     }
-    if (!NextDue()) return;
-    const Clock::time_point due = *NextDue();
+    const std::optional<Clock::time_point> due = NextDue();
+    if (!due) return;
     const v1::TrackRequest& r = msgs_->requests[next_++];
     if (r.has_imu()) {
-      sent_[r.imu().seq()] = {Clock::now(), due};
+      sent_[r.imu().seq()] = {Clock::now(), *due};
       ++replies_due_;  // its Ack
       ReadIfDue();
     }
@@ -249,8 +250,9 @@ class User {
 
 // Runs users on one completion queue from the calling thread: sends each
 // request when it is due (a heap of due times, so only due users are
-// touched, on a 5 ms tick), handles completions in between, stops every user at `end` and
-// waits for their streams to end (cancelling those still open `grace` later).
+// touched, on a 5 ms tick), handles completions in between, stops every
+// user at `end` and waits for their streams to end (cancelling those still
+// open `grace` later).
 void Drive(grpc::CompletionQueue* cq, const std::vector<std::unique_ptr<User>>& users,
            Clock::time_point end, Clock::duration grace) {
   using Due = std::pair<Clock::time_point, User*>;
@@ -277,7 +279,7 @@ void Drive(grpc::CompletionQueue* cq, const std::vector<std::unique_ptr<User>>& 
       for (const auto& u : users) u->Cancel();
     }
     if (now >= tick) {
-      while (!stopped && !due.empty() && due.top().first <= now) {
+      while (!due.empty() && due.top().first <= now) {  // emptied once stopped
         User* u = due.top().second;
         due.pop();
         u->SendNext();
@@ -403,19 +405,17 @@ int RunLoadCommand(int argc, char** argv) {
   std::vector<std::unique_ptr<grpc::CompletionQueue>> cqs;
   std::vector<std::vector<std::unique_ptr<User>>> shares(static_cast<size_t>(threads));
   for (int64_t t = 0; t < threads; ++t) cqs.push_back(std::make_unique<grpc::CompletionQueue>());
+  const auto seconds = [](double s) { return std::chrono::nanoseconds(SToNs(s)); };
   const auto t0 = Clock::now();
   for (int64_t k = 0; k < users; ++k) {
-    const auto start = t0 + std::chrono::duration_cast<Clock::duration>(
-                                std::chrono::duration<double>(ramp * k / users));
+    const auto start = t0 + seconds(ramp * static_cast<double>(k) / static_cast<double>(users));
     shares[static_cast<size_t>(k % threads)].push_back(std::make_unique<User>(
         stubs[k % connections].get(), cqs[static_cast<size_t>(k % threads)].get(),
         absl::StrCat(run, "-", k), token, &msgs, step_updates, start));
   }
-  const auto end = t0 + std::chrono::duration_cast<Clock::duration>(
-                            std::chrono::duration<double>(ramp + duration));
+  const Clock::time_point end = t0 + seconds(ramp + duration);
   // A server that has not ended a stream grace_s after the run is cancelled.
-  const auto grace =
-      std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(grace_s));
+  const Clock::duration grace = seconds(grace_s);
   std::vector<std::thread> drivers;
   for (int64_t t = 0; t < threads; ++t) {
     drivers.emplace_back(Drive, cqs[static_cast<size_t>(t)].get(),
