@@ -43,6 +43,9 @@ ABSL_FLAG(std::string, bench_accuracy_mode_model, headway::eval::AccuracyOptions
 ABSL_FLAG(std::string, bench_accuracy_calibration, headway::eval::AccuracyOptions().calibration,
           "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
           "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
+ABSL_FLAG(double, bench_accuracy_stride_max_hz, headway::eval::AccuracyOptions().stride_max_hz,
+          "suite inria, the step-length figure: in swinging and pocket modes a detection\n"
+          "below this cadence counts as a stride (two steps), as positioning does, Hz");
 ABSL_FLAG(std::string, bench_accuracy_ahrs, headway::eval::AccuracyOptions().ahrs,
           "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
 ABSL_FLAG(bool, bench_accuracy_mag_gyro_pairs, headway::eval::AccuracyOptions().mag_gyro_pairs,
@@ -162,6 +165,7 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.mode_model_path = absl::GetFlag(FLAGS_bench_accuracy_mode_model);
   o.calibration = absl::GetFlag(FLAGS_bench_accuracy_calibration);
   o.ahrs = absl::GetFlag(FLAGS_bench_accuracy_ahrs);
+  o.stride_max_hz = absl::GetFlag(FLAGS_bench_accuracy_stride_max_hz);
   o.mag_gyro_pairs = absl::GetFlag(FLAGS_bench_accuracy_mag_gyro_pairs);
   o.mag_soft_iron = absl::GetFlag(FLAGS_bench_accuracy_mag_soft_iron);
   o.walking_direction.band_hz = absl::GetFlag(FLAGS_bench_accuracy_walking_band_hz);

@@ -63,6 +63,10 @@ bool AccuracyOptions::IsValid(std::string* error) const {
     *error = absl::StrCat("step counter: ", sc);
     return false;
   }
+  if (!(stride_max_hz >= 0 && stride_max_hz <= 10)) {
+    *error = "stride_max_hz must be in [0, 10] Hz";
+    return false;
+  }
   if (std::string wd; !walking_direction.IsValid(&wd)) {
     *error = absl::StrCat("walking direction: ", wd);
     return false;

@@ -15,6 +15,7 @@
 #include "core/pedestrian/step_detector.h"
 #include "core/pedestrian/step_length.h"
 #include "core/pedestrian/walking_direction.h"
+#include "core/pipeline/pipeline.h"
 #include "core/radio/radio_map.h"
 #include "google/protobuf/struct.pb.h"
 
@@ -75,6 +76,10 @@ struct AccuracyOptions {
   StepCounterSettings step_counter;  // the oxford suite's step count
   // Suites inria, ilc: the walking-direction estimator's settings.
   WalkingDirectionSettings walking_direction;
+  // Suite inria, the step-length figure: the positioning's rule that a
+  // detection below this cadence in swinging and pocket modes is a stride
+  // (PipelineOptions::stride_max_hz), Hz.
+  double stride_max_hz = PipelineOptions().stride_max_hz;
 
   bool IsValid(std::string* error) const;
 };
@@ -96,6 +101,14 @@ struct StepLengthFit {
 absl::StatusOr<StepLengthFit> FitStepLengthOnSimulation(const StepDetectorSettings& detector,
                                                         int walkers, double duration_s,
                                                         uint64_t first_seed);
+
+// Step length against motion capture: the phone's horizontal position,
+// averaged over a stride (1.2 s centred), on a 0.1 s grid, cut into 10 s
+// segments where each grid point has at least 90 % of its frames valid.
+// Each segment is a walk of known length (its smoothed path) with the steps
+// in it; segments with fewer than 5 steps (standing) are dropped.
+std::vector<KnownWalk> MocapStepSegments(const std::vector<PoseTruth>& truth,
+                                         const std::vector<DetectedStep>& steps);
 
 // A walk of a step-counting data set (either Oxford layout), in memory.
 struct StepWalk {

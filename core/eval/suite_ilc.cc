@@ -26,7 +26,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   FilterTable table;
   std::vector<fs::path> floors;
   std::error_code ec;
-  for (auto it = fs::recursive_directory_iterator(o.data_dir, ec);
+  for (auto it = fs::recursive_directory_iterator(
+           o.data_dir, fs::directory_options::follow_directory_symlink, ec);
        it != fs::recursive_directory_iterator(); ++it) {
     if (it->is_regular_file() && it->path().filename() == "floor_info.json") {
       floors.push_back(it->path().parent_path());
@@ -62,6 +63,15 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       floor_map->field_ut = kIlcFieldUt;
       floor_map->dip_deg = kIlcDipDeg;
       map_context.emplace(*floor_map);
+      if (floor->georef != "georef.json") {
+        std::printf("ilc: %s: no georef.json, polygons placed by the Web Mercator extent\n",
+                    floor->name.c_str());
+      }
+    } else {
+      // Said, not silent: this floor's traces get heading and step figures only.
+      std::printf("ilc: %s: no map (%s); its traces are not positioned\n", floor->name.c_str(),
+                  std::string(floor_map.status().message()).c_str());
+      AppendString(&result, "floors_not_positioned", floor->name);
     }
     int color = 0;
     const std::vector<fs::path> trace_files =

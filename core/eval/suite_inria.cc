@@ -122,6 +122,63 @@ std::vector<double> ConstantDirectionErrors(const std::vector<PoseTruth>& truth)
   return err;
 }
 
+// The steps positioning moves on (Pipeline::OnStep): in swinging and pocket
+// modes a detection below stride_max_hz is a stride, two steps at twice the
+// cadence. Here the walk's true mode decides, not the recogniser's.
+std::vector<DetectedStep> PositioningSteps(const std::vector<DetectedStep>& detections,
+                                           CarryingMode mode, double stride_max_hz) {
+  const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
+  std::vector<DetectedStep> out;
+  for (const DetectedStep& d : detections) {
+    if (cycle && d.frequency_hz > 0 && d.frequency_hz < stride_max_hz) {
+      DetectedStep half = d;
+      half.frequency_hz = 2 * d.frequency_hz;
+      half.interval_s = d.interval_s / 2;
+      half.t_ns = d.t_ns - SToNs(half.interval_s);
+      out.push_back(half);
+      half.t_ns = d.t_ns;
+      out.push_back(half);
+    } else {
+      out.push_back(d);
+    }
+  }
+  return out;
+}
+
+// Estimated / true length over a set of segments, and the RMS of the
+// per-segment mean step length's error (m).
+struct LengthFit {
+  double ratio = 0, step_rms_m = 0, true_step_m = 0;
+  int64_t segments = 0, steps = 0;
+};
+LengthFit JudgeLengths(const std::vector<KnownWalk>& walks, const StepLengthModel& model) {
+  LengthFit r;
+  double est = 0, dist = 0, sq = 0;
+  for (const KnownWalk& w : walks) {
+    double e = 0;
+    for (const DetectedStep& s : w.steps) e += model.Length(s);
+    est += e;
+    dist += w.distance_m;
+    const double n = static_cast<double>(w.steps.size());
+    sq += std::pow((e - w.distance_m) / n, 2);
+    r.steps += static_cast<int64_t>(w.steps.size());
+  }
+  r.segments = static_cast<int64_t>(walks.size());
+  if (r.segments == 0) return r;
+  r.ratio = est / dist;
+  r.step_rms_m = std::sqrt(sq / r.segments);
+  r.true_step_m = dist / r.steps;
+  return r;
+}
+
+void SetLengthFit(Struct* s, const LengthFit& f) {
+  Set(s, "segments", static_cast<double>(f.segments));
+  Set(s, "steps", static_cast<double>(f.steps));
+  Set(s, "ratio_eq10", f.ratio);
+  Set(s, "segment_step_rms_m", f.step_rms_m);
+  Set(s, "true_step_m", f.true_step_m);
+}
+
 // One row per motion-capture frame with an attitude: seconds since the
 // walk's first frame, ours and Android's yaw (empty where +y is steep or
 // there is no estimate) and tilt errors, degrees.
@@ -212,6 +269,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   };
   std::map<std::string, ModeAcc> modes;
   std::map<std::string, std::map<std::string, ModeAcc>> user_modes;
+  // Motion-capture step-length segments of the walks (not the running ones).
+  std::map<std::string, std::vector<KnownWalk>> user_segments;
+  std::map<std::string, std::map<std::string, std::vector<KnownWalk>>> user_mode_segments;
   const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
   int sequences = 0;
   for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
@@ -403,6 +463,14 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         Set(om, "hard_iron_distance_to_android_ut", (cur->hard_iron_ut - *phone).norm());
       }
     }
+    const std::vector<KnownWalk> segments =
+        MocapStepSegments(*truth, PositioningSteps(run.steps, info.mode, o.stride_max_hz));
+    SetLengthFit(Child(&seq, "step_length"), JudgeLengths(segments, StepLengthModel()));
+    if (!info.running) {
+      for (auto* to : {&user_segments[info.user],
+                       &user_mode_segments[info.user][std::string(CarryingModeName(info.mode))]})
+        to->insert(to->end(), segments.begin(), segments.end());
+    }
     Append(&result, "sequences", std::move(seq));
     ++sequences;
     if (!info.running) {
@@ -489,6 +557,42 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   for (const auto& [user, table] : user_modes) {
     write_modes(table, Child(Child(Child(summary, "per_user"), user), "per_mode"));
   }
+  // Step length: the shipped eq. (10) defaults on each walker, and a fit on
+  // the other walkers judged on each (leave one walker out).
+  Struct* length = Child(summary, "step_length");
+  auto set_model = [](Struct* s, const StepLengthModel& m) {
+    Set(s, "alpha_m_per_hz", m.alpha_m_per_hz);
+    Set(s, "beta_m_per_var", m.beta_m_per_var);
+    Set(s, "gamma_m", m.gamma_m);
+  };
+  std::vector<KnownWalk> all_segments;
+  for (const auto& [user, segs] : user_segments) {
+    Struct* u = Child(Child(length, "per_user"), user);
+    SetLengthFit(u, JudgeLengths(segs, StepLengthModel()));
+    for (const auto& [mode, ms] : user_mode_segments[user])
+      SetLengthFit(Child(Child(u, "per_mode"), mode), JudgeLengths(ms, StepLengthModel()));
+    all_segments.insert(all_segments.end(), segs.begin(), segs.end());
+  }
+  for (const auto& [user, segs] : user_segments) {
+    std::vector<KnownWalk> others;
+    for (const auto& [other, os] : user_segments)
+      if (other != user) others.insert(others.end(), os.begin(), os.end());
+    if (others.empty() || segs.empty()) continue;
+    absl::StatusOr<StepLengthModel> fit = FitStepLengthModel(others);
+    if (!fit.ok()) return fit.status();
+    Struct* u = Child(Child(length, "leave_one_walker_out"), user);
+    set_model(u, *fit);
+    SetLengthFit(u, JudgeLengths(segs, *fit));
+    for (const auto& [mode, ms] : user_mode_segments[user])
+      SetLengthFit(Child(Child(u, "per_mode"), mode), JudgeLengths(ms, *fit));
+  }
+  if (!all_segments.empty()) {
+    absl::StatusOr<StepLengthModel> fit = FitStepLengthModel(all_segments);
+    if (!fit.ok()) return fit.status();
+    Struct* f = Child(length, "fit_all_walkers");  // in-sample: a candidate, not a result
+    set_model(f, *fit);
+    SetLengthFit(f, JudgeLengths(all_segments, *fit));
+  }
   std::vector<PlotSeries> cdf;
   for (const auto& [name, m] : modes) {
     PlotSeries a{name + " android", PlotColor(static_cast<int>(cdf.size())), {}, false};
@@ -508,3 +612,58 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
 }
 
 }  // namespace headway::eval::suite
+
+namespace headway::eval {
+
+std::vector<KnownWalk> MocapStepSegments(const std::vector<PoseTruth>& truth,
+                                         const std::vector<DetectedStep>& steps) {
+  // A swinging hand or a thigh moves the phone back and forth once per
+  // stride: the position averaged over one follows the walker.
+  constexpr double kStrideS = 1.2, kGridS = 0.1, kSegmentS = 10;
+  std::vector<KnownWalk> out;
+  if (truth.empty()) return out;
+  const int64_t grid_ns = SToNs(kGridS), half_ns = SToNs(kStrideS / 2);
+  const int64_t per_segment = static_cast<int64_t>(std::lround(kSegmentS / kGridS));
+  size_t lo = 0, hi = 0, step_i = 0;  // frames in [t - half, t + half)
+  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
+  int valid = 0;
+  std::optional<Eigen::Vector2d> last;
+  KnownWalk seg;
+  int64_t seg_points = 0, seg_start_ns = 0;
+  auto restart = [&](int64_t t) {
+    seg = KnownWalk();
+    seg_points = 0;
+    seg_start_ns = t;
+    last.reset();
+  };
+  restart(truth.front().t_ns);
+  for (int64_t t = truth.front().t_ns + half_ns; t + half_ns <= truth.back().t_ns; t += grid_ns) {
+    for (; hi < truth.size() && truth[hi].t_ns < t + half_ns; ++hi) {
+      if (truth[hi].has_attitude) sum += truth[hi].position_m.head<2>(), ++valid;
+    }
+    for (; lo < hi && truth[lo].t_ns < t - half_ns; ++lo) {
+      if (truth[lo].has_attitude) sum -= truth[lo].position_m.head<2>(), --valid;
+    }
+    // Frames missing on one side would shift the mean in time: at most 10 %.
+    if (10 * valid < 9 * static_cast<int>(hi - lo) || valid == 0) {
+      restart(t);
+      continue;
+    }
+    const Eigen::Vector2d p = sum / valid;
+    if (last) seg.distance_m += (p - *last).norm();
+    last = p;
+    if (seg_points == 0) seg_start_ns = t;
+    if (++seg_points == per_segment + 1) {  // kSegmentS of path ends at t
+      while (step_i < steps.size() && steps[step_i].t_ns < seg_start_ns) ++step_i;
+      for (size_t k = step_i; k < steps.size() && steps[k].t_ns < t; ++k)
+        seg.steps.push_back(steps[k]);
+      if (seg.steps.size() >= 5) out.push_back(seg);
+      restart(t);  // the next segment starts here
+      last = p;
+      seg_points = 1;
+    }
+  }
+  return out;
+}
+
+}  // namespace headway::eval

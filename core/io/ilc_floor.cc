@@ -15,16 +15,38 @@
 namespace headway::io {
 namespace {
 
+// lon/lat (deg) -> map metres. From georef.json: a similarity of the local
+// east/north plane. Without it, ILC's own convention (the data README):
+// floor_info's extent is the spherical Web Mercator extent of the GeoJSON's
+// bounding box, scaled, with the box's south-west corner at the origin.
 struct GeoTransform {
-  double lon0, lat0, m_lon, m_lat, theta_ccw_rad, scale, tx, ty;
+  bool mercator = false;
+  double lon0 = 0, lat0 = 0, m_lon = 0, m_lat = 0, theta_ccw_rad = 0, scale = 1, tx = 0, ty = 0;
+  double kx = 1, ky = 1;  // mercator: map metres per Mercator metre
+  static double MercatorX(double lon) { return kEarthRadiusM * lon * M_PI / 180; }
+  static double MercatorY(double lat) {
+    return kEarthRadiusM * std::log(std::tan(M_PI / 4 + lat * M_PI / 360));
+  }
   Eigen::Vector2d Apply(double lon, double lat) const {
+    if (mercator) {
+      return {(MercatorX(lon) - MercatorX(lon0)) * kx, (MercatorY(lat) - MercatorY(lat0)) * ky};
+    }
     const double e = (lon - lon0) * m_lon, n = (lat - lat0) * m_lat;
     const double c = std::cos(theta_ccw_rad), s = std::sin(theta_ccw_rad);
     return {scale * (c * e - s * n) + tx, scale * (s * e + c * n) + ty};
   }
+  static constexpr double kEarthRadiusM = 6378137;
 };
 
-absl::Status ReadRing(const JsonValue& ring, const GeoTransform& t, const std::string& origin,
+// The outer rings of a GeoJSON file's polygons, unplaced (lon, lat), with
+// their feature index.
+struct GeoRings {
+  std::vector<std::vector<Eigen::Vector2d>> rings;
+  std::vector<int> feature;
+  int features = 0;
+};
+
+absl::Status ReadRing(const JsonValue& ring, const std::string& origin,
                       std::vector<Eigen::Vector2d>* out) {
   if (ring.kind_case() != JsonValue::kListValue) {
     return absl::InvalidArgumentError(absl::StrCat(origin, ": polygon ring is not a list"));
@@ -35,10 +57,52 @@ absl::Status ReadRing(const JsonValue& ring, const GeoTransform& t, const std::s
         p.list_value().values(1).kind_case() != JsonValue::kNumberValue) {
       return absl::InvalidArgumentError(absl::StrCat(origin, ": bad coordinate in polygon"));
     }
-    out->push_back(
-        t.Apply(p.list_value().values(0).number_value(), p.list_value().values(1).number_value()));
+    const double lon = p.list_value().values(0).number_value();
+    const double lat = p.list_value().values(1).number_value();
+    if (!(std::abs(lon) <= 180 && std::abs(lat) < 90)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(origin, ": coordinate (", lon, ", ", lat, ") is not lon/lat in degrees"));
+    }
+    out->emplace_back(lon, lat);
   }
   return absl::OkStatus();
+}
+
+absl::StatusOr<GeoRings> ReadGeoRings(const std::string& geojson_path) {
+  absl::StatusOr<JsonValue> geo = ReadJsonFile(geojson_path);
+  if (!geo.ok()) return geo.status();
+  const JsonValue* features = JsonMember(*geo, "features");
+  if (features == nullptr || features->kind_case() != JsonValue::kListValue) {
+    return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": no 'features' list"));
+  }
+  GeoRings out;
+  for (const JsonValue& feature : features->list_value().values()) {
+    ++out.features;
+    const JsonValue* type = JsonPath(feature, {"geometry", "type"});
+    const JsonValue* coords = JsonPath(feature, {"geometry", "coordinates"});
+    if (!type || !coords || coords->kind_case() != JsonValue::kListValue) {
+      return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": feature without geometry"));
+    }
+    std::vector<const JsonValue*> polygons;
+    if (type->string_value() == "Polygon") {
+      polygons.push_back(coords);
+    } else if (type->string_value() == "MultiPolygon") {
+      for (const JsonValue& p : coords->list_value().values()) polygons.push_back(&p);
+    } else {
+      continue;  // points and lines carry no area
+    }
+    for (const JsonValue* poly : polygons) {
+      if (poly->kind_case() != JsonValue::kListValue || poly->list_value().values_size() == 0) {
+        return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": empty polygon"));
+      }
+      std::vector<Eigen::Vector2d> ring;
+      absl::Status s = ReadRing(poly->list_value().values(0), geojson_path, &ring);
+      if (!s.ok()) return s;
+      out.rings.push_back(std::move(ring));
+      out.feature.push_back(out.features - 1);
+    }
+  }
+  return out;
 }
 
 }  // namespace
@@ -67,62 +131,64 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
     return absl::InvalidArgumentError(absl::StrCat(dir, ": ", image.status().message()));
   floor.image = *std::move(image);
 
-  const std::string georef_path = (fs::path(dir) / "georef.json").string();
-  if (!fs::exists(georef_path)) return floor;
-  absl::StatusOr<JsonValue> georef = ReadJsonFile(georef_path);
-  if (!georef.ok()) return georef.status();
-  absl::StatusOr<double> rot = JsonNumber(*georef, {"rotation_deg"}, georef_path);
-  if (!rot.ok()) return rot.status();
-  floor.rotation_deg = *rot;
-  floor.has_georef = true;
-  if (const JsonValue* name = JsonMember(*georef, "floor");
-      name && name->kind_case() == JsonValue::kStringValue) {
-    floor.name = name->string_value();
-  }
-  GeoTransform t;
-  double* fields[] = {&t.lon0,          &t.lat0,  &t.m_lon, &t.m_lat,
-                      &t.theta_ccw_rad, &t.scale, &t.tx,    &t.ty};
-  const char* keys[] = {"lon0", "lat0", "m_lon", "m_lat", "theta_ccw_deg", "scale", "tx", "ty"};
-  for (int i = 0; i < 8; ++i) {
-    absl::StatusOr<double> v = JsonNumber(*georef, {"transform", keys[i]}, georef_path);
-    if (!v.ok()) return v.status();
-    *fields[i] = *v;
-  }
-  t.theta_ccw_rad *= M_PI / 180.0;
-
   const std::string geojson_path = (fs::path(dir) / "geojson_map.json").string();
-  if (!fs::exists(geojson_path)) return floor;
-  absl::StatusOr<JsonValue> geo = ReadJsonFile(geojson_path);
-  if (!geo.ok()) return geo.status();
-  const JsonValue* features = JsonMember(*geo, "features");
-  if (features == nullptr || features->kind_case() != JsonValue::kListValue) {
-    return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": no 'features' list"));
+  const std::string georef_path = (fs::path(dir) / "georef.json").string();
+  GeoTransform t;
+  if (fs::exists(georef_path)) {
+    absl::StatusOr<JsonValue> georef = ReadJsonFile(georef_path);
+    if (!georef.ok()) return georef.status();
+    absl::StatusOr<double> rot = JsonNumber(*georef, {"rotation_deg"}, georef_path);
+    if (!rot.ok()) return rot.status();
+    floor.rotation_deg = *rot;
+    floor.georef = "georef.json";
+    if (const JsonValue* name = JsonMember(*georef, "floor");
+        name && name->kind_case() == JsonValue::kStringValue) {
+      floor.name = name->string_value();
+    }
+    double* fields[] = {&t.lon0,          &t.lat0,  &t.m_lon, &t.m_lat,
+                        &t.theta_ccw_rad, &t.scale, &t.tx,    &t.ty};
+    const char* keys[] = {"lon0", "lat0", "m_lon", "m_lat", "theta_ccw_deg", "scale", "tx", "ty"};
+    for (int i = 0; i < 8; ++i) {
+      absl::StatusOr<double> v = JsonNumber(*georef, {"transform", keys[i]}, georef_path);
+      if (!v.ok()) return v.status();
+      *fields[i] = *v;
+    }
+    t.theta_ccw_rad *= M_PI / 180.0;
+    floor.has_georef = true;
   }
-  for (const JsonValue& feature : features->list_value().values()) {
-    ++floor.geojson_features;
-    const JsonValue* type = JsonPath(feature, {"geometry", "type"});
-    const JsonValue* coords = JsonPath(feature, {"geometry", "coordinates"});
-    if (!type || !coords || coords->kind_case() != JsonValue::kListValue) {
-      return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": feature without geometry"));
+  if (!fs::exists(geojson_path)) return floor;
+  absl::StatusOr<GeoRings> geo = ReadGeoRings(geojson_path);
+  if (!geo.ok()) return geo.status();
+  floor.geojson_features = geo->features;
+  if (geo->rings.empty()) return floor;
+  if (!floor.has_georef) {
+    // The folder's site and floor ("site1/F1") name it, as georef.json would.
+    const fs::path parent = fs::path(dir).parent_path().filename();
+    if (!parent.empty()) floor.name = (parent / fs::path(dir).filename()).string();
+    Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
+    for (const auto& ring : geo->rings) {
+      for (const Eigen::Vector2d& p : ring) lo = lo.cwiseMin(p), hi = hi.cwiseMax(p);
     }
-    std::vector<const JsonValue*> polygons;
-    if (type->string_value() == "Polygon") {
-      polygons.push_back(coords);
-    } else if (type->string_value() == "MultiPolygon") {
-      for (const JsonValue& p : coords->list_value().values()) polygons.push_back(&p);
-    } else {
-      continue;  // points and lines carry no area
+    t.mercator = true;
+    t.lon0 = lo.x();
+    t.lat0 = lo.y();
+    const double mx = GeoTransform::MercatorX(hi.x()) - GeoTransform::MercatorX(lo.x());
+    const double my = GeoTransform::MercatorY(hi.y()) - GeoTransform::MercatorY(lo.y());
+    if (!(mx > 1 && my > 1)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(geojson_path, ": the polygons span less than a metre; cannot place them"));
     }
-    for (const JsonValue* poly : polygons) {
-      if (poly->kind_case() != JsonValue::kListValue || poly->list_value().values_size() == 0) {
-        return absl::InvalidArgumentError(absl::StrCat(geojson_path, ": empty polygon"));
-      }
-      std::vector<Eigen::Vector2d> ring;
-      absl::Status s = ReadRing(poly->list_value().values(0), t, geojson_path, &ring);
-      if (!s.ok()) return s;
-      floor.polygons_m.push_back(std::move(ring));
-      floor.polygon_feature.push_back(floor.geojson_features - 1);
-    }
+    t.kx = floor.width_m / mx;
+    t.ky = floor.height_m / my;
+    floor.georef = "mercator-extent";
+    floor.has_georef = true;
+  }
+  for (size_t i = 0; i < geo->rings.size(); ++i) {
+    std::vector<Eigen::Vector2d> ring;
+    ring.reserve(geo->rings[i].size());
+    for (const Eigen::Vector2d& p : geo->rings[i]) ring.push_back(t.Apply(p.x(), p.y()));
+    floor.polygons_m.push_back(std::move(ring));
+    floor.polygon_feature.push_back(geo->feature[i]);
   }
   return floor;
 }
@@ -138,7 +204,7 @@ absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double reso
                                               bool with_paths) {
   if (!floor.has_georef || floor.polygons_m.empty()) {
     return absl::FailedPreconditionError(
-        absl::StrCat(floor.name, ": need georef.json and geojson_map.json to place the polygons"));
+        absl::StrCat(floor.name, ": need geojson_map.json with polygons to build a map"));
   }
   if (!(resolution_m >= 0.02 && resolution_m <= 1)) {
     return absl::InvalidArgumentError("resolution_m must be in [0.02, 1]");

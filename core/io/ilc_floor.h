@@ -20,9 +20,12 @@ struct IlcFloor {
   cv::Mat image;  // BGR floor plan; row 0 is the top (max y)
   // Clockwise angle from map +y to true north, degrees (0 without georef).
   double rotation_deg = 0;
+  // The polygons are placed in the map frame: by georef.json ("georef.json")
+  // or, without it, by ILC's Web Mercator extent ("mercator-extent").
   bool has_georef = false;
+  std::string georef = "none";
   // Shop and outline polygons (outer rings) in map metres, from the GeoJSON
-  // through the georef transform; empty without georef.json.
+  // through the georef transform; empty without geojson_map.json.
   std::vector<std::vector<Eigen::Vector2d>> polygons_m;
   std::vector<int> polygon_feature;  // GeoJSON feature index of each polygon (0 = outline)
   int geojson_features = 0;
@@ -35,7 +38,9 @@ struct IlcFloor {
 };
 
 // Loads a floor folder. floor_info.json and floor_image.png are required;
-// geojson_map.json and georef.json are used when present.
+// geojson_map.json and georef.json are used when present (without
+// georef.json the polygons are placed by the Web Mercator extent of their
+// bounding box, ILC's own convention; rotation 0).
 absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir);
 
 // A mall's skeleton spurs into every shop front and around every pillar, and

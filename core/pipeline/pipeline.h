@@ -120,9 +120,12 @@ struct PipelineOptions {
   // where it was, with at least level_change_sigma_m of spread, m.
   double transition_radius_m = 15;
   double level_change_sigma_m = 2;
-  // Pockets and swinging hands often show one acceleration peak per stride:
+  // A pocket or a swinging hand can show one acceleration peak per stride:
   // in those modes a cadence below this counts each detection as two steps.
-  double stride_max_hz = 1.25;
+  // Slow walkers step at 1.05-1.3 Hz (Inria's room walks), so a higher
+  // value doubles their real steps; chosen on one Inria walker's motion
+  // capture, judged on the other (docs/heading.md, "Strides or steps").
+  double stride_max_hz = 0.9;
   // Gyro and magnetometer values are held for samples that lack them, for
   // at most this long.
   double max_hold_s = 0.2;

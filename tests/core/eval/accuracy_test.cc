@@ -528,6 +528,39 @@ TEST(StepLengthFitTest, TheShippedDefaultsStayNearTheFitForThePositioningDetecto
   }
 }
 
+// The motion capture's step-length truth follows the walker, not the phone
+// swinging about them, and never bridges a gap in the capture.
+TEST(StepLengthFitTest, MotionCaptureSegmentsFollowTheWalkerNotTheSwingingPhone) {
+  std::vector<PoseTruth> truth;
+  for (int i = 0; i <= 3500; ++i) {  // 35 s at 100 Hz, 1.2 m/s along x
+    const double t = i * 0.01;
+    PoseTruth p;
+    p.t_ns = SToNs(t);
+    p.position_m = {1.2 * t + 0.3 * std::sin(2 * kPi * 0.9 * t),  // the arm, once per stride
+                    0.03 * std::sin(2 * kPi * 1.8 * t), 1.0};     // the body, once per step
+    p.has_attitude = t < 20.0 || t >= 21.0;                       // markers lost for 1 s
+    truth.push_back(p);
+  }
+  std::vector<DetectedStep> steps;
+  for (double t = 0.25; t < 35; t += 0.5) {
+    DetectedStep s;
+    s.t_ns = SToNs(t);
+    s.frequency_hz = 2;
+    steps.push_back(s);
+  }
+  const std::vector<KnownWalk> segments = MocapStepSegments(truth, steps);
+  // 0.6-10.6 s; 10.6-20.6 s is cut by the gap; 21.5-31.5 s; 31.5-41.5 s
+  // runs past the end.
+  ASSERT_EQ(segments.size(), 2u);
+  for (const KnownWalk& w : segments) {
+    EXPECT_EQ(w.steps.size(), 20u);
+    EXPECT_NEAR(w.distance_m, 12.0, 0.25);  // the phone itself travels ~14 m
+  }
+  EXPECT_LT(segments[0].steps.back().t_ns, SToNs(10.6));
+  EXPECT_GT(segments[1].steps.front().t_ns, SToNs(21.5));
+  EXPECT_TRUE(MocapStepSegments({}, steps).empty());
+}
+
 TEST(StepLengthFitTest, RefusesBadArguments) {
   EXPECT_FALSE(FitStepLengthOnSimulation(StepSettingsForPositioning(), 0, 120, 1).ok());
   StepDetectorSettings bad;

@@ -152,6 +152,48 @@ TEST(IlcReaderTest, MalformedLinesNameFileAndLine) {
   }
 }
 
+// georef.json is derived, not part of ILC's layout: without it the polygons
+// are placed by ILC's own Web Mercator extent, where georef.json puts them.
+TEST(IlcReaderTest, AFloorWithoutGeorefIsPlacedByItsMercatorExtent) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  for (const char* name : {"F1", "F2"}) {
+    const std::string src = root + "/site1/" + name;
+    const std::string dir = ::headway::testing::ScratchDir() + "/site1/" + name;
+    std::filesystem::create_directories(dir);
+    for (const char* f : {"floor_info.json", "geojson_map.json", "floor_image.png"}) {
+      std::filesystem::create_symlink(src + "/" + f, dir + "/" + f);
+    }
+    auto with = ReadIlcFloor(src);
+    auto without = ReadIlcFloor(dir);
+    ASSERT_TRUE(with.ok()) << with.status();
+    ASSERT_TRUE(without.ok()) << without.status();
+    EXPECT_EQ(with->georef, "georef.json");
+    EXPECT_EQ(without->georef, "mercator-extent");
+    EXPECT_TRUE(without->has_georef);
+    EXPECT_EQ(without->name, with->name);  // "site1/F1", from the folders
+    EXPECT_EQ(without->rotation_deg, 0);
+    ASSERT_EQ(without->polygons_m.size(), with->polygons_m.size());
+    double sq = 0, worst = 0;
+    int64_t n = 0;
+    for (size_t i = 0; i < with->polygons_m.size(); ++i) {
+      ASSERT_EQ(without->polygons_m[i].size(), with->polygons_m[i].size());
+      for (size_t k = 0; k < with->polygons_m[i].size(); ++k) {
+        const double d = (without->polygons_m[i][k] - with->polygons_m[i][k]).norm();
+        sq += d * d;
+        worst = std::max(worst, d);
+        ++n;
+      }
+    }
+    std::printf("%s: Mercator extent vs georef.json, vertex RMS %.3f m, max %.3f m\n", name,
+                std::sqrt(sq / n), worst);
+    // The two fits differ by the README's 0.3-0.4 % north-south stretch over
+    // a ~176 m floor, and georef.json's own 0.15 m residual.
+    EXPECT_LT(std::sqrt(sq / n), 0.5);
+    EXPECT_LT(worst, 1.0);
+    EXPECT_TRUE(FloorMapFromIlc(*without).ok());
+  }
+}
+
 TEST(IlcReaderTest, EveryRealTraceAndFloorParses) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
   int traces = 0, floors = 0;

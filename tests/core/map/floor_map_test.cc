@@ -260,13 +260,28 @@ TEST(FloorMapTest, IlcFloorsImportWithWaypointsInTheAccessibleArea) {
   EXPECT_GT(static_cast<double>(free) / waypoints, 0.9);
 }
 
-TEST(FloorMapTest, IlcImportNeedsTheGeoreference) {
+// A floor needs its polygons (georef.json is optional: without it they are
+// placed by the Web Mercator extent), in lon/lat degrees.
+TEST(FloorMapTest, IlcImportNeedsTheFloorPolygons) {
   const std::string dir = ScratchDir();
   WriteFile(dir + "/floor_info.json", "{\"map_info\": {\"height\": 10, \"width\": 20}}");
   cv::imwrite(dir + "/floor_image.png", cv::Mat(10, 20, CV_8UC3, cv::Scalar(255, 255, 255)));
   auto m = io::ImportIlcFloor(dir);
   ASSERT_FALSE(m.ok());
-  EXPECT_NE(m.status().message().find("need georef.json"), std::string::npos) << m.status();
+  EXPECT_NE(m.status().message().find("need geojson_map.json"), std::string::npos) << m.status();
+  WriteFile(dir + "/geojson_map.json",
+            R"({"features": [{"geometry": {"type": "Polygon",
+                "coordinates": [[[500, 10], [501, 10], [501, 11], [500, 10]]]}}]})");
+  m = io::ImportIlcFloor(dir);
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find("not lon/lat"), std::string::npos) << m.status();
+  // A degenerate box cannot be scaled to the floor's extent.
+  WriteFile(dir + "/geojson_map.json",
+            R"({"features": [{"geometry": {"type": "Polygon",
+                "coordinates": [[[120, 30], [120, 30], [120, 30]]]}}]})");
+  m = io::ImportIlcFloor(dir);
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find("less than a metre"), std::string::npos) << m.status();
 }
 
 TEST(FloorMapTest, GeoJsonWallsLoadAndBadGeometryIsExplained) {
