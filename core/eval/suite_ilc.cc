@@ -81,19 +81,26 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       for (const fs::path& trace : trace_files) {
         absl::StatusOr<radio::Survey> survey =
             radio::ReadIlcSurvey(trace.string(), use_ble ? o.ble_window_s : 0, use_wifi);
-        if (!survey.ok()) return survey.status();
-        surveys.push_back(*std::move(survey));
+        // An unreadable trace adds nothing to the others' radio maps (it is
+        // skipped below as well).
+        surveys.push_back(survey.ok() ? *std::move(survey) : radio::Survey{});
       }
     }
     for (size_t trace_index = 0; trace_index < trace_files.size(); ++trace_index) {
       const fs::path& trace = trace_files[trace_index];
       absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
-      if (!wps.ok()) return wps.status();
+      if (!wps.ok()) {
+        SkipSequence(&result, trace.stem().string(), wps.status());
+        continue;
+      }
       // No calibration capture exists for these phones: the reader's
       // defaults, Android's calibrated magnetometer stream and the raw
       // gyroscope (our AHRS learns the bias).
       absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
-      if (!reader.ok()) return reader.status();
+      if (!reader.ok()) {
+        SkipSequence(&result, trace.stem().string(), reader.status());
+        continue;
+      }
       ImuMerger merger(*std::move(reader));
       std::vector<int64_t> rv_t, our_t;
       std::vector<double> rv_az, our_az;  // rad, magnetic
@@ -103,9 +110,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       SensorEvent e;
       int64_t scans = 0;
       std::vector<SensorEvent> events;  // kept for the positioning runs
+      absl::Status read = absl::OkStatus();
       while (true) {
         absl::StatusOr<bool> got = merger.Next(&e);
-        if (!got.ok()) return got.status();
+        if (!got.ok()) {
+          read = got.status();
+          break;
+        }
         if (!*got) break;
         events.push_back(e);
         if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
@@ -119,6 +130,10 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           our_t.push_back(s->t_ns);
           our_az.push_back(DeviceYAzimuth(run.attitude()));
         }
+      }
+      if (!read.ok()) {
+        SkipSequence(&result, trace.stem().string(), read);
+        continue;
       }
       // Headings vs walking direction on straight waypoint legs: circular
       // mean of each estimate over the leg against the leg's direction.
@@ -266,8 +281,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       if (!st.ok()) return st;
     }
   }
+  if (traces == 0) {
+    return absl::NotFoundError(
+        absl::StrCat(o.data_dir, ": no readable ILC trace (", SkippedCount(result), " skipped)"));
+  }
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", static_cast<double>(traces));
+  Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
   Set(summary, "floors", static_cast<double>(floors.size()));
   Set(summary, "map_paths", static_cast<double>(map_paths));  // extracted, all floors
   Set(summary, "waypoints", static_cast<double>(waypoints_total));

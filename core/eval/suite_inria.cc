@@ -3,6 +3,7 @@
 #include <fstream>
 
 #include "Eigen/Eigenvalues"
+#include "absl/strings/ascii.h"
 #include "absl/strings/str_format.h"
 
 namespace headway::eval::suite {
@@ -235,14 +236,19 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     ++n_cal;
   }
   if (n_cal > 0) Set(mag_cal, "variance_reduction_pct", vr_sum / n_cal);
-  // What the AHRS starts from: the first capture in the folder (any name),
-  // unless --calibration none; auto also tracks the hard iron online.
-  std::optional<calib::MagCalibration> capture;
-  std::string capture_name = "none";
-  if (o.calibration != "none" && !calibrations.empty()) {
-    capture = calibrations.begin()->second;
-    capture_name = calibrations.begin()->first;
-  }
+  // What the AHRS starts from: a capture of the walk's phone
+  // (calib_mag_<phone>_<day>), else the first capture in the folder (any
+  // name), unless --calibration none; auto also tracks the hard iron online.
+  auto capture_for = [&](const std::string& phone) -> std::string {
+    if (o.calibration == "none" || calibrations.empty()) return "none";
+    for (const auto& [name, cal] : calibrations) {
+      if (absl::AsciiStrToLower(io::ParseInriaSequenceName(name).phone) ==
+          absl::AsciiStrToLower(phone))
+        return name;
+    }
+    return calibrations.begin()->first;
+  };
+  const std::string capture_name = capture_for("");
   calib::OnlineMagSettings online = SuiteOnlineMag(o, kInriaFieldUt, kInriaDipDeg);
   online.enabled = o.calibration == "auto";
   std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
@@ -276,23 +282,41 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   int sequences = 0;
   for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
     const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
-    if (info.is_calibration || !fs::exists(dir / "groundtruth.csv")) continue;
+    if (info.is_calibration) continue;
+    if (!fs::exists(dir / "groundtruth.csv")) {
+      SkipSequence(
+          &result, info.name,
+          absl::NotFoundError(absl::StrCat((dir / "groundtruth.csv").string(), ": missing")));
+      continue;
+    }
+    if (info.mode == CarryingMode::kUnknown) {
+      std::printf("inria: %s: motion '%s' names no carrying mode; not in the mode figures\n",
+                  info.name.c_str(), info.motion.c_str());
+    }
     absl::StatusOr<std::vector<PoseTruth>> truth = io::ReadInriaGroundTruth(dir.string());
-    if (!truth.ok()) return truth.status();
-    if (truth->empty()) {
-      return absl::InvalidArgumentError(
+    if (truth.ok() && truth->empty()) {
+      truth = absl::InvalidArgumentError(
           absl::StrCat((dir / "groundtruth.csv").string(), ": no ground-truth rows"));
     }
+    if (!truth.ok()) {
+      SkipSequence(&result, info.name, truth.status());
+      continue;
+    }
     absl::StatusOr<std::unique_ptr<io::InriaReader>> reader = io::InriaReader::Open(dir.string());
-    if (!reader.ok()) return reader.status();
+    if (!reader.ok()) {
+      SkipSequence(&result, info.name, reader.status());
+      continue;
+    }
     ImuMerger merger(*std::move(reader));
     ModeRecognizer recognizer(&*classifier);
     int64_t windows = 0, correct = 0;
     // auto: a walker's next recording starts from what the last one learnt
     // (as the server's UserState does), in name order.
-    const std::string carrier = dir.filename().string().substr(
-        0, dir.filename().string().find('_', info.user.size() + 1));  // walker_phone
+    const std::string carrier = info.user + "_" + info.phone;
     const auto carried_it = carried.find(carrier);
+    const std::string walk_capture = capture_for(info.phone);
+    std::optional<calib::MagCalibration> capture;
+    if (walk_capture != "none") capture = calibrations.at(walk_capture);
     const std::optional<calib::MagCalibration>& start =
         online.enabled && carried_it != carried.end() ? carried_it->second : capture;
     HeadingRun run(calib::MagCalibrationChain(start, online), o);
@@ -312,15 +336,20 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::string mag_trace;
     int64_t mag_trace_next_ns = INT64_MIN;
     SensorEvent e;
+    absl::Status read = absl::OkStatus();
     while (true) {
       absl::StatusOr<bool> got = merger.Next(&e);
-      if (!got.ok()) return got.status();
+      if (!got.ok()) {
+        read = got.status();
+        break;
+      }
       if (!*got) break;
       if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
         android.t.push_back(rv->t_ns);
         android.q.push_back(rv->device_to_enu);
       } else if (const auto* c = std::get_if<ImuSample>(&e)) {
-        if (auto mode = recognizer.Update(*c)) {
+        // A motion that names no carrying mode has no right answer.
+        if (auto mode = recognizer.Update(*c); mode && info.mode != CarryingMode::kUnknown) {
           ++windows;
           correct += *mode == info.mode;
         }
@@ -362,6 +391,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
           }
         }
       }
+    }
+    if (!read.ok()) {
+      SkipSequence(&result, info.name, read);
+      continue;
     }
     const std::vector<FrameError> android_frames = CompareAttitude(android, *truth, to_true);
     const std::vector<FrameError> our_frames = CompareAttitude(ours, *truth, to_true);
@@ -409,6 +442,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Struct seq;
     Set(&seq, "name", info.name);
     Set(&seq, "user", info.user);
+    Set(&seq, "phone", info.phone);
+    Set(&seq, "calibration_capture", walk_capture);
     Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
     Set(&seq, "motion", info.motion);
     SetBool(&seq, "magnetic_disturbance", info.magnetic_disturbance);
@@ -506,10 +541,13 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     }
   }
   if (sequences == 0) {
-    return absl::NotFoundError(
-        absl::StrCat(o.data_dir, ": no Inria sequence folders with groundtruth.csv"));
+    return absl::NotFoundError(absl::StrCat(o.data_dir,
+                                            ": no readable Inria sequence folders with "
+                                            "groundtruth.csv (",
+                                            SkippedCount(result), " skipped)"));
   }
   Set(summary, "sequences", sequences);
+  Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
   // Carrying-mode accuracy on the held-out (Dist) walks, 2 s windows.
   Set(summary, "mode_accuracy",
       heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : 0.0);

@@ -194,6 +194,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   absl::StatusOr<radio::IpinFolder> folder = radio::ReadIpinFolder(o.data_dir);
   if (!folder.ok()) return folder.status();
   for (const std::string& f : folder->skipped) AppendString(&result, "skipped_files", f);
+  for (const auto& [file, why] : folder->unreadable)
+    SkipSequence(&result,
+                 fs::path(file).lexically_relative(o.data_dir).replace_extension().string(), why);
   std::vector<fs::path> logs(folder->logs.begin(), folder->logs.end());
   const std::vector<std::vector<io::IpinLandmark>>& all_marks = folder->marks;
   // One local frame for the folder: east-north of the first landmark (no
@@ -215,7 +218,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     if ((!radio && sites_path.empty()) || all_marks[i].size() < 2) continue;
     absl::StatusOr<radio::IpinSurvey> survey =
         radio::ReadIpinSurvey(logs[i].string(), all_marks[i], *frame);
-    if (!survey.ok()) return survey.status();
+    if (!survey.ok()) continue;  // the trial itself is skipped below, with why
     surveys[i] = std::move(survey->wifi);
     ble[i] = std::move(survey->ble);
   }
@@ -247,8 +250,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   std::vector<double> radio_fix_err, android_leg_err, our_leg_err, ble_fix_err;
   int64_t radio_scans = 0, radio_fixes = 0, radio_floor_hits = 0, ble_scans = 0;
   double ble_beacons = 0;
+  int64_t skipped_scored = 0;  // trials with landmarks that could not be read
   for (size_t i = 0; i < logs.size(); ++i) {
-    const std::string name = fs::relative(logs[i], o.data_dir).replace_extension().string();
+    const std::string name = logs[i].lexically_relative(o.data_dir).replace_extension().string();
     landmarks_total += static_cast<int64_t>(all_marks[i].size());
     Struct seq;
     Set(&seq, "name", name);
@@ -260,7 +264,12 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       continue;
     }
     absl::StatusOr<Trial> trial = ReadTrial(logs[i], name, all_marks[i], *frame);
-    if (!trial.ok()) return trial.status();
+    if (!trial.ok()) {
+      SkipSequence(&result, name, trial.status());
+      landmarks_total -= static_cast<int64_t>(all_marks[i].size());
+      ++skipped_scored;
+      continue;
+    }
     const Trial& t = *trial;
     Set(&seq, "duration_s", NsToS(t.marks.back().t_ns - t.marks.front().t_ns));
     Set(&seq, "imu_samples", static_cast<double>(t.merger.imu_out));
@@ -434,7 +443,12 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
   }
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", static_cast<double>(logs.size()));
-  Set(summary, "sequences_scored", static_cast<double>(scored.size()));
+  if (static_cast<int64_t>(logs.size()) == skipped_scored) {
+    return absl::NotFoundError(absl::StrCat(o.data_dir, ": no readable IPIN logfile (",
+                                            SkippedCount(result), " skipped)"));
+  }
+  Set(summary, "sequences_scored", static_cast<double>(scored.size() - skipped_scored));
+  Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
   Set(summary, "landmarks", static_cast<double>(landmarks_total));
   Set(summary, "frame_origin_lat_deg", frame->lat0_deg());
   Set(summary, "frame_origin_lon_deg", frame->lon0_deg());

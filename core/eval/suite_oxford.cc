@@ -115,7 +115,7 @@ absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
     for (const io::OxfordWalk& row : *rows) {
       const fs::path acc = fs::path(dir) / row.dir / "accelerometer.csv";
       if (!fs::exists(acc)) {
-        skipped->push_back(row.dir);
+        skipped->push_back(absl::StrCat(row.dir, ": ", acc.string(), " missing"));
         continue;
       }
       StepWalk w;
@@ -123,28 +123,46 @@ absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
       w.walker = row.user;
       w.placement = row.placement;
       w.truth_steps = row.steps;
-      if (absl::Status s = ReadStepWalk(acc.string(), io::OxfordFormat::kOptimisation, &w); !s.ok())
-        return s;
+      if (absl::Status s = ReadStepWalk(acc.string(), io::OxfordFormat::kOptimisation, &w);
+          !s.ok()) {
+        skipped->push_back(absl::StrCat(row.dir, ": ", s.message()));
+        continue;
+      }
       walks.push_back(std::move(w));
     }
   } else {
     for (const fs::path& file : SortedEntries(dir, false, ".csv")) {
+      // The validation layout names each walk user<N>_<placement>_<ms>.csv.
+      const std::string stem = file.stem().string();
+      if (!absl::StartsWith(stem, "user") || std::count(stem.begin(), stem.end(), '_') < 2) {
+        skipped->push_back(
+            absl::StrCat(file.filename().string(), ": not a walk (user<N>_<placement>_<ms>.csv)"));
+        continue;
+      }
       absl::StatusOr<io::OxfordSteps> steps = io::ReadOxfordSteps(file.string());
-      if (!steps.ok()) return steps.status();
+      if (!steps.ok()) {
+        skipped->push_back(absl::StrCat(file.filename().string(), ": ", steps.status().message()));
+        continue;
+      }
       StepWalk w;
       w.name = file.stem().string();
       w.walker = w.name.substr(0, w.name.find('_'));
       w.placement = steps->placement;
       w.truth_steps = steps->truth_total;
       w.app_steps = steps->algorithm_total;
-      if (absl::Status s = ReadStepWalk(file.string(), io::OxfordFormat::kValidation, &w); !s.ok())
-        return s;
+      if (absl::Status s = ReadStepWalk(file.string(), io::OxfordFormat::kValidation, &w);
+          !s.ok()) {
+        skipped->push_back(absl::StrCat(file.filename().string(), ": ", s.message()));
+        continue;
+      }
       walks.push_back(std::move(w));
     }
   }
+  for (const std::string& why : *skipped) std::fprintf(stderr, "skipped %s\n", why.c_str());
   if (walks.empty()) {
     return absl::NotFoundError(absl::StrCat(
-        dir, ": no Oxford step walks (user*_<placement>_*.csv, or stats.csv with walk folders)"));
+        dir, ": no readable Oxford step walks (user*_<placement>_*.csv, or stats.csv with walk ",
+        "folders; ", skipped->size(), " skipped)"));
   }
   return walks;
 }

@@ -85,6 +85,21 @@ struct MeanOf {
 inline void AppendString(Struct* s, const std::string& key, const std::string& item) {
   (*s->mutable_fields())[key].mutable_list_value()->add_values()->set_string_value(item);
 }
+// A recording that cannot be read is left out of the figures and said so
+// (stderr and `skipped_sequences[]`: name, error with file:line), instead of
+// ending the run: one odd file in a folder nothing was tuned on must not
+// cost every other recording's figures.
+inline void SkipSequence(Struct* result, const std::string& name, const absl::Status& why) {
+  std::fprintf(stderr, "skipped %s: %s\n", name.c_str(), std::string(why.message()).c_str());
+  Struct item;
+  Set(&item, "name", name);
+  Set(&item, "error", std::string(why.message()));
+  Append(result, "skipped_sequences", std::move(item));
+}
+inline int SkippedCount(const Struct& result) {
+  auto it = result.fields().find("skipped_sequences");
+  return it == result.fields().end() ? 0 : it->second.list_value().values_size();
+}
 inline void SetStats(Struct* s, const std::string& prefix, const ErrorStats& e,
                      const std::string& unit) {
   Set(s, prefix + "n", static_cast<double>(e.n));

@@ -1,10 +1,13 @@
 #include "core/io/inria_reader.h"
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 
+#include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 
 namespace headway::io {
@@ -12,27 +15,45 @@ namespace headway::io {
 InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name) {
   InriaSequenceInfo info;
   info.name = folder_name;
-  if (absl::StartsWith(folder_name, "calib_mag")) {
+  std::vector<std::string> parts = absl::StrSplit(folder_name, '_');
+  if (absl::StartsWith(absl::AsciiStrToLower(folder_name), "calib")) {
     info.is_calibration = true;
+    if (parts.size() >= 3) info.phone = parts[2];  // calib_mag_<phone>_<day>
     return info;
   }
-  const std::vector<std::string> parts = absl::StrSplit(folder_name, '_');
-  if (parts.size() >= 4) info.user = parts.front();
-  if (parts.size() >= 2) {
+  // <user>_<phone>_<Dist|NoDist>_<motion>, maybe with a repetition number.
+  while (parts.size() > 1 && !parts.back().empty() &&
+         std::all_of(parts.back().begin(), parts.back().end(), ::isdigit)) {
+    parts.pop_back();
+  }
+  size_t k = parts.size();
+  for (size_t i = 0; i < parts.size(); ++i) {
+    const std::string t = absl::AsciiStrToLower(parts[i]);
+    if (t == "dist" || t == "nodist") {
+      k = i;
+      break;
+    }
+  }
+  if (k < parts.size()) {
+    info.magnetic_disturbance = absl::AsciiStrToLower(parts[k]) == "dist";
+    if (k >= 1) info.user = parts[0];
+    if (k >= 2) info.phone = absl::StrJoin(parts.begin() + 1, parts.begin() + k, "_");
+    info.motion = absl::StrJoin(parts.begin() + k + 1, parts.end(), "");
+  } else if (!parts.empty()) {
     info.motion = parts.back();
-    info.magnetic_disturbance = parts[parts.size() - 2] == "Dist";
+    if (parts.size() >= 3) info.user = parts.front();
   }
-  const std::string& m = info.motion;
-  if (m == "Texting" || m == "AR" || m == "RunningHand") {
-    info.mode = CarryingMode::kHandheld;
-  } else if (m == "Phoning") {
-    info.mode = CarryingMode::kCalling;
-  } else if (m == "Swinging") {
-    info.mode = CarryingMode::kSwinging;
-  } else if (m == "FrontPocket" || m == "BackPocket" || m == "RunningPocket") {
+  const std::string m = absl::AsciiStrToLower(info.motion);
+  info.running = absl::StartsWith(m, "running");
+  if (absl::StrContains(m, "pocket")) {
     info.mode = CarryingMode::kPocket;
+  } else if (absl::StrContains(m, "phon") || absl::StrContains(m, "call")) {
+    info.mode = CarryingMode::kCalling;
+  } else if (absl::StrContains(m, "swing")) {
+    info.mode = CarryingMode::kSwinging;
+  } else if (absl::StrContains(m, "text") || absl::StrContains(m, "hand") || m == "ar") {
+    info.mode = CarryingMode::kHandheld;
   }
-  info.running = absl::StartsWith(m, "Running");
   return info;
 }
 

@@ -20,12 +20,16 @@ namespace headway::io {
 struct InriaSequenceInfo {
   std::string name;
   std::string user;                   // the walker: "Guillaume", "Thibaud", ...
+  std::string phone;                  // "Nexus5" (walks and calib_mag_<phone>_<day>)
   std::string motion;                 // "Texting", "AR", "Phoning", "Swinging", ...
   bool magnetic_disturbance = false;  // "Dist" sequences
   CarryingMode mode = CarryingMode::kUnknown;
   bool running = false;
-  bool is_calibration = false;  // calib_mag_* folders
+  bool is_calibration = false;  // calib_mag_* folders (any case)
 };
+// <user>_<phone>_<Dist|NoDist>_<motion>[_<repetition>]: the mode from the
+// motion's words (pocket, phon/call, swing, text/hand/AR), kUnknown when it
+// names none; running when the motion starts with "Running".
 InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name);
 
 // Streams the four sensor files of one folder merged by time (k-way merge,

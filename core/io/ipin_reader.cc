@@ -199,14 +199,19 @@ absl::StatusOr<std::vector<IpinLandmark>> ReadIpinLandmarks(const std::string& p
     if (!got.ok()) return got.status();
     if (!*got) break;
     if (line.substr(0, 5) != "POSI;") continue;
-    const std::vector<absl::string_view> f = SplitFields(line, ";");
+    std::vector<absl::string_view> f = SplitFields(line, ";");
     IpinLandmark m;
-    int64_t counter = 0, floor = 0, building = 0;
-    if (f.size() < 7 || !ParseSecondsToNs(f[1], &m.t_ns) || !ParseInt64(f[2], &counter) ||
-        !ParseFiniteDouble(f[3], &m.lat_deg) || !ParseFiniteDouble(f[4], &m.lon_deg) ||
-        !ParseInt64(f[5], &floor) || !ParseInt64(f[6], &building) || std::abs(m.lat_deg) > 90 ||
-        std::abs(m.lon_deg) > 180) {
-      return (*lines)->Error("POSI: expected Timestamp;Counter;Lat;Lon;Floor;Building");
+    int64_t counter = static_cast<int64_t>(out.size()) + 1, floor = 0, building = 0;
+    // The competition's annex writes POSI without the Counter; the files
+    // have it. Six fields: no counter (landmarks numbered in file order).
+    const bool with_counter = f.size() >= 7;
+    if (f.size() == 6) f.insert(f.begin() + 2, absl::string_view());
+    if (f.size() < 7 || !ParseSecondsToNs(f[1], &m.t_ns) ||
+        (with_counter && !ParseInt64(f[2], &counter)) || !ParseFiniteDouble(f[3], &m.lat_deg) ||
+        !ParseFiniteDouble(f[4], &m.lon_deg) || !ParseInt64(f[5], &floor) ||
+        !ParseInt64(f[6], &building) || std::abs(m.lat_deg) > 90 || std::abs(m.lon_deg) > 180) {
+      return (*lines)->Error(
+          "POSI: expected Timestamp;Counter;Lat;Lon;Floor;Building (or without the Counter)");
     }
     m.counter = static_cast<int>(counter);
     m.floor = static_cast<int>(floor);

@@ -45,7 +45,10 @@ absl::StatusOr<IpinSurvey> ReadIpinSurvey(const std::string& logfile,
 std::string FindIpinBeaconSites(const std::string& dir) {
   std::vector<fs::path> found;
   std::error_code ec;
-  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+  for (fs::recursive_directory_iterator
+           it(dir, fs::directory_options::follow_directory_symlink, ec),
+       end;
+       !ec && it != end; it.increment(ec)) {
     if (it->is_regular_file(ec) &&
         absl::AsciiStrToLower(it->path().filename().string()) == "ble_locations.csv")
       found.push_back(it->path());
@@ -57,7 +60,10 @@ std::string FindIpinBeaconSites(const std::string& dir) {
 absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir) {
   std::vector<fs::path> candidates;
   std::error_code ec;
-  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+  for (fs::recursive_directory_iterator
+           it(dir, fs::directory_options::follow_directory_symlink, ec),
+       end;
+       !ec && it != end; it.increment(ec)) {
     if (it->is_regular_file(ec) && it->path().extension() == ".txt")
       candidates.push_back(it->path());
   }
@@ -70,7 +76,10 @@ absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir) {
       continue;
     }
     absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());
-    if (!marks.ok()) return marks.status();
+    if (!marks.ok()) {
+      out.unreadable.emplace_back(file.string(), marks.status());
+      continue;
+    }
     if (!out.origin_deg && !marks->empty()) {
       std::string error;
       if (!map::LocalTangentPlane::IsValidOrigin(marks->front().lat_deg, marks->front().lon_deg,
@@ -81,6 +90,7 @@ absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir) {
     out.logs.push_back(file.string());
     out.marks.push_back(*std::move(marks));
   }
+  if (out.logs.empty() && !out.unreadable.empty()) return out.unreadable.front().second;
   if (out.logs.empty())
     return absl::NotFoundError(
         absl::StrCat(dir, ": no IPIN logfiles (*.txt with ACCE;/GYRO;/POSI; lines)"));

@@ -38,7 +38,9 @@ absl::StatusOr<IpinSurvey> ReadIpinSurvey(const std::string& logfile,
 struct IpinFolder {
   std::vector<std::string> logs;
   std::vector<std::vector<io::IpinLandmark>> marks;  // per log
-  std::vector<std::string> skipped;
+  std::vector<std::string> skipped;                  // *.txt that are not logfiles
+  // Logfiles whose landmarks cannot be read: the file and why (file:line).
+  std::vector<std::pair<std::string, absl::Status>> unreadable;
   std::optional<std::pair<double, double>> origin_deg;  // lat, lon
 };
 absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir);

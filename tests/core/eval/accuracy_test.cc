@@ -240,6 +240,124 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
 // trials, and mpf takes fixes from the raw BLE scans while mpf_nobeacons
 // is the inertial MPF. In the office every corridor hears three beacons:
 // with them the track holds where dead reckoning drifts.
+// The list of what a suite left out, and why.
+std::vector<std::string> Skipped(const google::protobuf::Struct& r, const char* key) {
+  std::vector<std::string> out;
+  auto it = r.fields().find(key);
+  if (it == r.fields().end()) return out;
+  for (const auto& v : it->second.list_value().values()) {
+    out.push_back(v.has_struct_value()
+                      ? v.struct_value().fields().at("name").string_value() + ": " +
+                            v.struct_value().fields().at("error").string_value()
+                      : v.string_value());
+  }
+  return out;
+}
+
+// Copies the first `lines` lines of `from` and ends with `tail`: a recording
+// damaged part-way.
+std::string WriteDamagedCopy(const std::string& from, const std::string& to, int lines,
+                             const std::string& tail) {
+  std::ifstream in(from);
+  std::string line, content;
+  for (int i = 0; i < lines && std::getline(in, line); ++i) content += line + "\n";
+  return ::headway::testing::WriteFile(to, content + tail);
+}
+
+// A damaged recording costs its own figures, not the run's: it is listed
+// with file:line and every other recording is still judged.
+TEST(AccuracyTest, AnUnreadableRecordingIsSkippedAndListed) {
+  const std::string dir = ::headway::testing::ScratchDir();
+  std::filesystem::create_directories(dir + "/training");
+  const std::string good = WriteSimulatedIpinLog(dir + "/training/sim_trial01.txt", 3);
+  WriteDamagedCopy(good, dir + "/training/sim_trial02.txt", 30000, "ACCE;1.0;1.0;x;0;9.8;3\n");
+  AccuracyOptions o;
+  o.suite = "ipin";
+  o.data_dir = dir;
+  o.filters = {"pdr"};
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences_scored"}), 1);
+  EXPECT_EQ(Num(*r, {"summary", "skipped_sequences"}), 1);
+  std::vector<std::string> skipped = Skipped(*r, "skipped_sequences");
+  ASSERT_EQ(skipped.size(), 1u);
+  EXPECT_NE(skipped[0].find("sim_trial02.txt:30001: ACCE"), std::string::npos) << skipped[0];
+  // Nothing readable at all: an error, not an empty table.
+  std::filesystem::remove(good);
+  EXPECT_FALSE(RunAccuracySuite(o).ok());
+}
+
+TEST(AccuracyTest, OxfordAndIlcSuitesSkipUnreadableWalksAndListThem) {
+  HEADWAY_REQUIRE_DATA("oxford-steps", oxford);
+  HEADWAY_REQUIRE_DATA("ilc2020", ilc);
+  namespace fs = std::filesystem;
+  // Oxford's validation layout: a walk, a damaged walk and a file that is
+  // not a walk at all.
+  const std::string ox = ::headway::testing::ScratchDir();
+  fs::create_symlink(oxford + "/user1_hand_1506421989895.csv",
+                     ox + "/user1_hand_1506421989895.csv");
+  WriteDamagedCopy(oxford + "/user1_bag_1506423095164.csv", ox + "/user1_bag_1506423095164.csv",
+                   200, "1506423097000,1.0,oops\n");
+  ::headway::testing::WriteFile(ox + "/summary.csv", "walk,steps\nhand,326\n");
+  AccuracyOptions o;
+  o.suite = "oxford-steps";
+  o.data_dir = ox;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
+  std::vector<std::string> skipped = Skipped(*r, "skipped_walks");
+  ASSERT_EQ(skipped.size(), 2u);  // in name order
+  EXPECT_NE(skipped[0].find("summary.csv: not a walk"), std::string::npos) << skipped[0];
+  EXPECT_NE(skipped[1].find("user1_bag_1506423095164.csv:201"), std::string::npos) << skipped[1];
+
+  // An ILC floor with one trace and one cut short by a bad line.
+  const std::string root = ::headway::testing::ScratchDir();
+  const std::string floor = root + "/site1/F1";
+  fs::create_directories(floor + "/path_data_files");
+  for (const char* f : {"floor_info.json", "geojson_map.json", "floor_image.png", "georef.json"})
+    fs::create_symlink(ilc + "/site1/F1/" + f, floor + "/" + f);
+  const std::string trace = "/path_data_files/5dd9e7aac5b77e0006b1732b.txt";
+  fs::create_symlink(ilc + "/site1/F1" + trace, floor + trace);
+  WriteDamagedCopy(ilc + "/site1/F1" + trace, floor + "/path_data_files/damaged.txt", 500,
+                   "1574559495401\tTYPE_ACCELEROMETER\t1.0\n");
+  o.suite = "ilc";
+  o.data_dir = root;
+  o.filters = {"pdr"};
+  r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
+  skipped = Skipped(*r, "skipped_sequences");
+  ASSERT_EQ(skipped.size(), 1u);
+  EXPECT_NE(skipped[0].find("damaged.txt:501: "), std::string::npos) << skipped[0];
+}
+
+TEST(AccuracyTest, InriaSuiteSkipsAnUnreadableWalk) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  namespace fs = std::filesystem;
+  const std::string dir = ::headway::testing::ScratchDir();
+  const std::string walk = "Thibaud_Nexus5_NoDist_Phoning";
+  fs::create_directory_symlink(fs::absolute(root + "/" + walk), dir + "/" + walk);
+  // The same walk again (a repetition), its accelerometer cut by a bad line.
+  const std::string copy = dir + "/" + walk + "_2";
+  fs::create_directories(copy);
+  for (const auto& e : fs::directory_iterator(root + "/" + walk)) {
+    if (e.path().filename() != "accelerometer.txt")
+      fs::create_symlink(fs::absolute(e.path()), copy + "/" + e.path().filename().string());
+  }
+  WriteDamagedCopy(root + "/" + walk + "/accelerometer.txt", copy + "/accelerometer.txt", 2000,
+                   "12.5 0.1 nan-ish 9.8\n");
+  AccuracyOptions o;
+  o.suite = "inria";
+  o.data_dir = dir;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
+  const std::vector<std::string> skipped = Skipped(*r, "skipped_sequences");
+  ASSERT_EQ(skipped.size(), 1u);
+  EXPECT_NE(skipped[0].find(walk + "_2: "), std::string::npos) << skipped[0];
+  EXPECT_NE(skipped[0].find("accelerometer.txt:2001"), std::string::npos) << skipped[0];
+}
+
 TEST(AccuracyTest, IpinSuiteCalibratesTheListedBeaconsAndUsesThem) {
   const std::string dir = ::headway::testing::ScratchDir();
   std::filesystem::create_directories(dir + "/training");

@@ -72,6 +72,22 @@ TEST(InriaReaderTest, SequenceNamesGiveModeAndDisturbance) {
             CarryingMode::kSwinging);
   EXPECT_EQ(ParseInriaSequenceName("Guillaume_Nexus5_NoDist_AR").mode, CarryingMode::kHandheld);
   EXPECT_TRUE(ParseInriaSequenceName("calib_mag_Nexus5_d1").is_calibration);
+  EXPECT_EQ(ParseInriaSequenceName("calib_mag_Nexus5_d1").phone, "Nexus5");
+  EXPECT_TRUE(ParseInriaSequenceName("Calib_Mag_Pixel2_d4").is_calibration);
+  // Walkers, phones and repetitions this copy does not have.
+  auto c = ParseInriaSequenceName("Jakob_Pixel2_Dist_Swinging_2");
+  EXPECT_EQ(c.user, "Jakob");
+  EXPECT_EQ(c.phone, "Pixel2");
+  EXPECT_EQ(c.motion, "Swinging");
+  EXPECT_TRUE(c.magnetic_disturbance);
+  EXPECT_EQ(c.mode, CarryingMode::kSwinging);
+  EXPECT_EQ(ParseInriaSequenceName("Jakob_Nexus5_NoDist_Calling").mode, CarryingMode::kCalling);
+  EXPECT_EQ(ParseInriaSequenceName("Jakob_Nexus5_NoDist_Front_Pocket").mode, CarryingMode::kPocket);
+  auto r = ParseInriaSequenceName("Jakob_Nexus5_NoDist_RunningHand");
+  EXPECT_TRUE(r.running);
+  EXPECT_EQ(r.mode, CarryingMode::kHandheld);
+  EXPECT_EQ(ParseInriaSequenceName("Jakob_Nexus5_Dist_Walking").mode, CarryingMode::kUnknown);
+  EXPECT_EQ(ParseInriaSequenceName("Thibaud_Nexus5_NoDist_Texting").phone, "Nexus5");
 }
 
 TEST(InriaReaderTest, MalformedFilesNameFileAndLine) {

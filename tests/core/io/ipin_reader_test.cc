@@ -101,6 +101,24 @@ TEST(IpinReaderTest, LandmarksSortedByTime) {
   EXPECT_DOUBLE_EQ((*m)[1].lat_deg, 40.3132);
 }
 
+// The competition's annex writes POSI without the Counter field.
+TEST(IpinReaderTest, LandmarksWithoutTheCounterField) {
+  const std::string p = WriteFile(ScratchDir() + "/log.txt",
+                                  "POSI;61.4;49.461316;11.110964;0;100\n"
+                                  "POSI;75.2;49.461400;11.111000;-1;100\n");
+  auto m = ReadIpinLandmarks(p);
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_EQ(m->size(), 2u);
+  EXPECT_EQ((*m)[0].counter, 1);
+  EXPECT_EQ((*m)[1].counter, 2);
+  EXPECT_EQ((*m)[1].floor, -1);
+  EXPECT_DOUBLE_EQ((*m)[1].lon_deg, 11.111);
+  EXPECT_EQ((*m)[1].t_ns, 75'200'000'000);
+  // Five fields are neither form.
+  const std::string bad = WriteFile(ScratchDir() + "/bad.txt", "POSI;61.4;49.46;11.11;0\n");
+  EXPECT_FALSE(ReadIpinLandmarks(bad).ok());
+}
+
 TEST(IpinReaderTest, MalformedLinesNameFileAndLine) {
   const std::string dir = ScratchDir();
   const struct {
