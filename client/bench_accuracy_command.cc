@@ -1,5 +1,6 @@
 // headway bench-accuracy: runs one accuracy suite and writes its JSON.
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <string>
@@ -92,16 +93,17 @@ ABSL_FLAG(bool, bench_accuracy_ablations, headway::eval::AccuracyOptions().ablat
 namespace headway::cli {
 namespace {
 
+// NaN (printed "nan") for a figure the suite has not got.
 double Num(const google::protobuf::Struct& s, std::initializer_list<const char*> path) {
   const google::protobuf::Struct* cur = &s;
   const google::protobuf::Value* v = nullptr;
   for (const char* key : path) {
     auto it = cur->fields().find(key);
-    if (it == cur->fields().end()) return 0;
+    if (it == cur->fields().end()) return std::nan("");
     v = &it->second;
     if (v->has_struct_value()) cur = &v->struct_value();
   }
-  return v ? v->number_value() : 0;
+  return v && v->has_number_value() ? v->number_value() : std::nan("");
 }
 
 // A short human-readable digest on stdout; the JSON has everything.

@@ -163,8 +163,12 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
         const double leg = HeadingOf(dx, dy);
         double m;
-        if (!CircularMeanOver(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
-        err.push_back(WrapPi(m + to_map_rad - leg));
+        // Ours on Android's legs, so the two compare; a phone that logs no
+        // rotation vector is judged on every leg.
+        if (!rv_t.empty()) {
+          if (!CircularMeanOver(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
+          err.push_back(WrapPi(m + to_map_rad - leg));
+        }
         if (CircularMeanOver(our_t, our_az, a.t_ns, b.t_ns, &m))
           our_err.push_back(WrapPi(m + to_map_rad - leg));
         if (CircularMeanOver(run.headings.t, run.headings.paper, a.t_ns, b.t_ns, &m))

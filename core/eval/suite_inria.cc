@@ -462,7 +462,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
     Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
     Set(&seq, "mode_windows", static_cast<double>(windows));
-    Set(&seq, "mode_accuracy", windows ? static_cast<double>(correct) / windows : 0.0);
+    Set(&seq, "mode_accuracy", windows ? static_cast<double>(correct) / windows : std::nan(""));
     SetBool(&seq, "mode_heldout", info.magnetic_disturbance);
     Set(&seq, "walking_heading_steps", static_cast<double>(walk_principal.size()));
     Set(&seq, "walking_heading_rmse_deg", RmsDeg(walk_principal));
@@ -550,7 +550,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
   // Carrying-mode accuracy on the held-out (Dist) walks, 2 s windows.
   Set(summary, "mode_accuracy",
-      heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : 0.0);
+      heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : std::nan(""));
   auto write_modes = [](const std::map<std::string, ModeAcc>& table, Struct* per_mode) {
     for (const auto& [name, m] : table) {
       Struct* ms = Child(per_mode, name);
@@ -560,7 +560,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       Set(ms, "attitude_yaw_rmse_deg", RmsDeg(m.ours_all));
       Set(ms, "attitude_rmse_deg", RmsDeg(m.ours_att));
       Set(ms, "mode_accuracy",
-          m.mode_windows ? static_cast<double>(m.mode_correct) / m.mode_windows : 0.0);
+          m.mode_windows ? static_cast<double>(m.mode_correct) / m.mode_windows : std::nan(""));
       Set(ms, "walking_heading_steps", static_cast<double>(m.walk_principal.size()));
       Set(ms, "walking_heading_rmse_deg", RmsDeg(m.walk_principal));
       Set(ms, "walking_heading_paper_rmse_deg", RmsDeg(m.walk_paper));

@@ -54,8 +54,14 @@ constexpr double kIlcFieldUt = 49.4, kIlcDipDeg = 46.4;
 // Yaw is ill-defined when the device +y axis is within 30 deg of vertical.
 constexpr double kMaxYElevationRad = 60.0 * kPi / 180.0;
 
+// A figure that does not exist (an RMS over nothing) is null, not a 0 that
+// reads as perfect.
 inline void Set(Struct* s, const std::string& key, double v) {
-  (*s->mutable_fields())[key].set_number_value(std::isfinite(v) ? v : 0.0);
+  if (std::isfinite(v)) {
+    (*s->mutable_fields())[key].set_number_value(v);
+  } else {
+    (*s->mutable_fields())[key].set_null_value(google::protobuf::NULL_VALUE);
+  }
 }
 inline void Set(Struct* s, const std::string& key, const std::string& v) {
   (*s->mutable_fields())[key].set_string_value(v);
@@ -110,7 +116,9 @@ inline void SetStats(Struct* s, const std::string& prefix, const ErrorStats& e,
   Set(s, prefix + "p95_" + unit, e.p95);
   Set(s, prefix + "max_" + unit, e.max);
 }
-inline double RmsDeg(const std::vector<double>& rad) { return WrappedRmse(rad) * kDegPerRad; }
+inline double RmsDeg(const std::vector<double>& rad) {
+  return rad.empty() ? std::nan("") : WrappedRmse(rad) * kDegPerRad;
+}
 inline double MeanDeg(const std::vector<double>& rad) {
   if (rad.empty()) return 0;
   double s = 0;
