@@ -141,7 +141,7 @@ int RunTuneStepsCommand(int argc, char** argv) {
   if (!tune.ok()) return fail(tune.status());
   absl::StatusOr<std::vector<eval::StepWalk>> held = eval::LoadStepWalks(eval_dir, &skipped);
   if (!held.ok()) return fail(held.status());
-  std::printf("tuning on %zu walks, judging on %zu (%zu walks without data skipped)\n",
+  std::printf("tuning on %zu walks, judging on %zu (%zu walks or files skipped, listed above)\n",
               tune->size(), held->size(), skipped.size());
   if (absl::GetFlag(FLAGS_tune_steps_positioning))
     return TunePositioningCap(*tune, *held, json_path);

@@ -24,16 +24,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
   if (!modes.ok()) return modes.status();
   FilterTable table;
-  std::vector<fs::path> floors;
-  std::error_code ec;
-  for (auto it = fs::recursive_directory_iterator(
-           o.data_dir, fs::directory_options::follow_directory_symlink, ec);
-       it != fs::recursive_directory_iterator(); ++it) {
-    if (it->is_regular_file() && it->path().filename() == "floor_info.json") {
-      floors.push_back(it->path().parent_path());
-    }
-  }
-  std::sort(floors.begin(), floors.end());
+  const std::vector<fs::path> floors = FoldersHolding(o.data_dir, "floor_info.json");
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
@@ -51,7 +42,11 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   int64_t waypoints_checked = 0, waypoints_free = 0, map_paths = 0;
   for (const fs::path& floor_dir : floors) {
     absl::StatusOr<io::IlcFloor> floor = io::ReadIlcFloor(floor_dir.string());
-    if (!floor.ok()) return floor.status();
+    if (!floor.ok()) {  // no extent or image: none of its traces can be placed
+      SkipItem(&result, "skipped_floors", floor_dir.lexically_relative(o.data_dir).string(),
+               floor.status());
+      continue;
+    }
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
     // The accessible area from the GeoJSON (outline minus shops).
@@ -266,7 +261,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       Set(&seq, "mag_missing", static_cast<double>(ms.mag_missing));
       Set(&seq, "out_of_order_dropped", static_cast<double>(ms.out_of_order_dropped));
       Set(&seq, "beacon_scans", static_cast<double>(scans));
-      Set(&seq, "heading_legs", static_cast<double>(err.size()));
+      // Android's legs; ours when the phone logs no rotation vector.
+      Set(&seq, "heading_legs", static_cast<double>(rv_t.empty() ? our_err.size() : err.size()));
       Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(err));
       Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(our_err));
       Set(&seq, "walking_heading_rmse_deg", RmsDeg(principal_err));
@@ -303,8 +299,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Struct* android = Child(Child(summary, "peers"), "android_rotation_vector");
   Set(android, "heading_legs", static_cast<double>(all_heading_err.size()));
   Set(android, "walking_heading_rmse_deg", RmsDeg(all_heading_err));
-  // Ours on the same legs: the AHRS's device +y azimuth (the phone is held
-  // flat in front) and the two walking-heading estimators.
+  // Ours on the same legs as Android's (every leg of a trace without a
+  // rotation vector): the AHRS's device +y azimuth (the phone is held flat
+  // in front) and the two walking-heading estimators.
   Set(summary, "attitude_walking_heading_rmse_deg", RmsDeg(all_our_err));
   Set(summary, "walking_heading_rmse_deg", RmsDeg(all_principal_err));
   Set(summary, "walking_heading_paper_rmse_deg", RmsDeg(all_paper_err));

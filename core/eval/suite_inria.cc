@@ -148,8 +148,8 @@ std::vector<DetectedStep> PositioningSteps(const std::vector<DetectedStep>& dete
 
 // Estimated / true length over a set of segments, and the RMS of the
 // per-segment mean step length's error (m).
-struct LengthFit {
-  double ratio = 0, step_rms_m = 0, true_step_m = 0;
+struct LengthFit {  // NaN: no segment
+  double ratio = std::nan(""), step_rms_m = std::nan(""), true_step_m = std::nan("");
   int64_t segments = 0, steps = 0;
 };
 LengthFit JudgeLengths(const std::vector<KnownWalk>& walks, const StepLengthModel& model) {
@@ -216,21 +216,29 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
     const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
     if (!info.is_calibration) continue;
-    absl::StatusOr<std::vector<Eigen::Vector3d>> raw = ReadRawMag(dir);
-    if (!raw.ok()) return raw.status();
-    absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(*raw);
-    if (!rep.ok())
-      return absl::Status(rep.status().code(),
-                          absl::StrCat(dir.string(), ": ", rep.status().message()));
-    absl::StatusOr<Eigen::Vector3d> android = io::ReadInriaAndroidHardIron(dir.string());
-    if (!android.ok()) return android.status();
+    // A capture that cannot be read or fitted is listed and not used.
     const std::string set = dir.filename().string();
+    absl::StatusOr<std::vector<Eigen::Vector3d>> raw = ReadRawMag(dir);
+    if (!raw.ok()) {
+      SkipItem(&result, "skipped_captures", set, raw.status());
+      continue;
+    }
+    absl::StatusOr<calib::MagCalibrationReport> rep = calib::CalibrateMagnetometer(*raw);
+    if (!rep.ok()) {
+      SkipItem(&result, "skipped_captures", set,
+               absl::Status(rep.status().code(),
+                            absl::StrCat(dir.string(), ": ", rep.status().message())));
+      continue;
+    }
+    absl::StatusOr<Eigen::Vector3d> android = io::ReadInriaAndroidHardIron(dir.string());
     Struct* c = Child(mag_cal, set);
     Set(c, "samples", rep->samples_used);
     Set(c, "variance_reduction_pct", rep->variance_reduction_pct);
     Set(c, "residual_rms_ut", rep->residual_rms_ut);
     Set(c, "field_ut", rep->calibration.field_ut);
-    Set(c, "hard_iron_distance_to_android_ut", (rep->calibration.hard_iron_ut - *android).norm());
+    if (android.ok()) {  // Android's own estimate: a comparison, not an input
+      Set(c, "hard_iron_distance_to_android_ut", (rep->calibration.hard_iron_ut - *android).norm());
+    }
     calibrations[set] = rep->calibration;
     vr_sum += rep->variance_reduction_pct;
     ++n_cal;
@@ -661,6 +669,16 @@ std::vector<KnownWalk> MocapStepSegments(const std::vector<PoseTruth>& truth,
   std::vector<KnownWalk> out;
   if (truth.empty()) return out;
   const int64_t grid_ns = SToNs(kGridS), half_ns = SToNs(kStrideS / 2);
+  // Rows the window should hold at the capture's own rate: absent rows count
+  // as missing frames, as rows marked invalid do.
+  std::vector<int64_t> gaps;
+  for (size_t i = 1; i < truth.size() && i < 1000; ++i)
+    gaps.push_back(truth[i].t_ns - truth[i - 1].t_ns);
+  double expected = 0;
+  if (!gaps.empty()) {
+    std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
+    if (gaps[gaps.size() / 2] > 0) expected = kStrideS / NsToS(gaps[gaps.size() / 2]);
+  }
   const int64_t per_segment = static_cast<int64_t>(std::lround(kSegmentS / kGridS));
   size_t lo = 0, hi = 0, step_i = 0;  // frames in [t - half, t + half)
   Eigen::Vector2d sum = Eigen::Vector2d::Zero();
@@ -683,7 +701,7 @@ std::vector<KnownWalk> MocapStepSegments(const std::vector<PoseTruth>& truth,
       if (truth[lo].has_attitude) sum -= truth[lo].position_m.head<2>(), --valid;
     }
     // Frames missing on one side would shift the mean in time: at most 10 %.
-    if (10 * valid < 9 * static_cast<int>(hi - lo) || valid == 0) {
+    if (10 * valid < 9 * static_cast<int>(hi - lo) || valid < 0.9 * expected || valid == 0) {
       restart(t);
       continue;
     }

@@ -442,7 +442,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     Append(&result, "sequences", std::move(seq));
   }
   Struct* summary = Child(&result, "summary");
-  Set(summary, "sequences", static_cast<double>(logs.size()));
+  Set(summary, "sequences", static_cast<double>(logs.size() - skipped_scored));
   if (static_cast<int64_t>(logs.size()) == skipped_scored) {
     return absl::NotFoundError(absl::StrCat(o.data_dir, ": no readable IPIN logfile (",
                                             SkippedCount(result), " skipped)"));
@@ -467,7 +467,7 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     Set(fl, absl::StrCat(name, "_hit_fraction"),
         checks ? static_cast<double>(own_floor_hits[name]) / checks : 0.0);
   }
-  if (!scored.empty()) {
+  if (static_cast<int64_t>(scored.size()) > skipped_scored) {
     table.Write(summary);
     for (const auto& [name, v] : scores) {
       if (!v.empty())

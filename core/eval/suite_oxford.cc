@@ -55,6 +55,7 @@ absl::StatusOr<Struct> RunOxford(const AccuracyOptions& o) {
   const int files = static_cast<int>(walks->size());
   Struct* summary = Child(&result, "summary");
   Set(summary, "sequences", files);
+  Set(summary, "skipped_sequences", static_cast<double>(skipped.size()));
   Set(summary, "truth_steps", static_cast<double>(truth_total));
   Set(summary, "step_count_accuracy", ours_sum / files);
   Set(summary, "mean_placement_accuracy", MeanPlacementAccuracy(*walks, detected));
@@ -107,6 +108,7 @@ absl::Status ReadStepWalk(const std::string& path, io::OxfordFormat format, Step
 absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
                                                     std::vector<std::string>* skipped) {
   std::vector<StepWalk> walks;
+  const size_t first_skipped = skipped->size();
   if (!fs::is_directory(dir)) return absl::NotFoundError(absl::StrCat(dir, ": not a directory"));
   const fs::path stats = fs::path(dir) / "stats.csv";
   if (fs::exists(stats)) {
@@ -158,7 +160,8 @@ absl::StatusOr<std::vector<StepWalk>> LoadStepWalks(const std::string& dir,
       walks.push_back(std::move(w));
     }
   }
-  for (const std::string& why : *skipped) std::fprintf(stderr, "skipped %s\n", why.c_str());
+  for (size_t i = first_skipped; i < skipped->size(); ++i)  // this folder's only
+    std::fprintf(stderr, "skipped %s\n", (*skipped)[i].c_str());
   if (walks.empty()) {
     return absl::NotFoundError(absl::StrCat(
         dir, ": no readable Oxford step walks (user*_<placement>_*.csv, or stats.csv with walk ",

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <set>
 
 #include "Eigen/QR"
 #include "absl/strings/match.h"
@@ -95,12 +96,41 @@ inline void AppendString(Struct* s, const std::string& key, const std::string& i
 // (stderr and `skipped_sequences[]`: name, error with file:line), instead of
 // ending the run: one odd file in a folder nothing was tuned on must not
 // cost every other recording's figures.
-inline void SkipSequence(Struct* result, const std::string& name, const absl::Status& why) {
+inline void SkipItem(Struct* result, const std::string& list, const std::string& name,
+                     const absl::Status& why) {
   std::fprintf(stderr, "skipped %s: %s\n", name.c_str(), std::string(why.message()).c_str());
   Struct item;
   Set(&item, "name", name);
   Set(&item, "error", std::string(why.message()));
-  Append(result, "skipped_sequences", std::move(item));
+  Append(result, list, std::move(item));
+}
+inline void SkipSequence(Struct* result, const std::string& name, const absl::Status& why) {
+  SkipItem(result, "skipped_sequences", name, why);
+}
+// Every folder below `root` holding `marker`, following symbolic links but
+// never into a folder twice (a link back up would loop), sorted.
+inline std::vector<fs::path> FoldersHolding(const std::string& root, const std::string& marker) {
+  std::vector<fs::path> out;
+  std::set<fs::path> seen;
+  std::error_code ec;
+  seen.insert(fs::canonical(root, ec));
+  ec.clear();
+  for (fs::recursive_directory_iterator
+           it(root, fs::directory_options::follow_directory_symlink, ec),
+       end;
+       !ec && it != end; it.increment(ec)) {
+    if (it->is_directory(ec)) {
+      const fs::path real = fs::canonical(it->path(), ec);
+      if (ec || !seen.insert(real).second) {
+        it.disable_recursion_pending();
+        ec.clear();
+      }
+    } else if (it->path().filename() == marker) {
+      out.push_back(it->path().parent_path());
+    }
+  }
+  std::sort(out.begin(), out.end());
+  return out;
 }
 inline int SkippedCount(const Struct& result) {
   auto it = result.fields().find("skipped_sequences");
@@ -120,7 +150,7 @@ inline double RmsDeg(const std::vector<double>& rad) {
   return rad.empty() ? std::nan("") : WrappedRmse(rad) * kDegPerRad;
 }
 inline double MeanDeg(const std::vector<double>& rad) {
-  if (rad.empty()) return 0;
+  if (rad.empty()) return std::nan("");
   double s = 0;
   for (double r : rad) s += WrapPi(r);
   return s / rad.size() * kDegPerRad;

@@ -105,12 +105,82 @@ absl::StatusOr<GeoRings> ReadGeoRings(const std::string& geojson_path) {
   return out;
 }
 
+// The GeoJSON's polygons in the map frame (georef.json, else the Web
+// Mercator extent), the floor's name and north from georef.json.
+absl::Status PlacePolygons(const std::string& dir, IlcFloor* floor) {
+  namespace fs = std::filesystem;
+  const std::string geojson_path = (fs::path(dir) / "geojson_map.json").string();
+  const std::string georef_path = (fs::path(dir) / "georef.json").string();
+  GeoTransform t;
+  if (fs::exists(georef_path)) {
+    absl::StatusOr<JsonValue> georef = ReadJsonFile(georef_path);
+    if (!georef.ok()) return georef.status();
+    absl::StatusOr<double> rot = JsonNumber(*georef, {"rotation_deg"}, georef_path);
+    if (!rot.ok()) return rot.status();
+    floor->rotation_deg = *rot;
+    floor->georef = "georef.json";
+    if (const JsonValue* name = JsonMember(*georef, "floor");
+        name && name->kind_case() == JsonValue::kStringValue) {
+      floor->name = name->string_value();
+    }
+    double* fields[] = {&t.lon0,          &t.lat0,  &t.m_lon, &t.m_lat,
+                        &t.theta_ccw_rad, &t.scale, &t.tx,    &t.ty};
+    const char* keys[] = {"lon0", "lat0", "m_lon", "m_lat", "theta_ccw_deg", "scale", "tx", "ty"};
+    for (int i = 0; i < 8; ++i) {
+      absl::StatusOr<double> v = JsonNumber(*georef, {"transform", keys[i]}, georef_path);
+      if (!v.ok()) return v.status();
+      *fields[i] = *v;
+    }
+    t.theta_ccw_rad *= M_PI / 180.0;
+    floor->has_georef = true;
+  }
+  if (!fs::exists(geojson_path)) return absl::OkStatus();
+  absl::StatusOr<GeoRings> geo = ReadGeoRings(geojson_path);
+  if (!geo.ok()) return geo.status();
+  floor->geojson_features = geo->features;
+  if (geo->rings.empty()) return absl::OkStatus();
+  if (!floor->has_georef) {
+    Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
+    for (const auto& ring : geo->rings) {
+      for (const Eigen::Vector2d& p : ring) lo = lo.cwiseMin(p), hi = hi.cwiseMax(p);
+    }
+    t.mercator = true;
+    t.lon0 = lo.x();
+    t.lat0 = lo.y();
+    const double mx = GeoTransform::MercatorX(hi.x()) - GeoTransform::MercatorX(lo.x());
+    const double my = GeoTransform::MercatorY(hi.y()) - GeoTransform::MercatorY(lo.y());
+    if (!(mx > 1 && my > 1)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(geojson_path, ": the polygons span less than a metre; cannot place them"));
+    }
+    t.kx = floor->width_m / mx;
+    t.ky = floor->height_m / my;
+    floor->georef = "mercator-extent";
+    floor->has_georef = true;
+  }
+  for (size_t i = 0; i < geo->rings.size(); ++i) {
+    std::vector<Eigen::Vector2d> ring;
+    ring.reserve(geo->rings[i].size());
+    for (const Eigen::Vector2d& p : geo->rings[i]) ring.push_back(t.Apply(p.x(), p.y()));
+    floor->polygons_m.push_back(std::move(ring));
+    floor->polygon_feature.push_back(geo->feature[i]);
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
   namespace fs = std::filesystem;
   IlcFloor floor;
-  floor.name = fs::path(dir).filename().string();
+  // The site's and the floor's folders ("site1/F1") name it, unless
+  // georef.json does.
+  const fs::path leaf = fs::path(dir).lexically_normal().filename().empty()
+                            ? fs::path(dir).lexically_normal().parent_path()
+                            : fs::path(dir).lexically_normal();
+  floor.name = leaf.filename().string();
+  if (!leaf.parent_path().filename().empty())
+    floor.name = (leaf.parent_path().filename() / leaf.filename()).string();
   const std::string info_path = (fs::path(dir) / "floor_info.json").string();
   absl::StatusOr<JsonValue> info = ReadJsonFile(info_path);
   if (!info.ok()) return info.status();
@@ -131,64 +201,12 @@ absl::StatusOr<IlcFloor> ReadIlcFloor(const std::string& dir) {
     return absl::InvalidArgumentError(absl::StrCat(dir, ": ", image.status().message()));
   floor.image = *std::move(image);
 
-  const std::string geojson_path = (fs::path(dir) / "geojson_map.json").string();
-  const std::string georef_path = (fs::path(dir) / "georef.json").string();
-  GeoTransform t;
-  if (fs::exists(georef_path)) {
-    absl::StatusOr<JsonValue> georef = ReadJsonFile(georef_path);
-    if (!georef.ok()) return georef.status();
-    absl::StatusOr<double> rot = JsonNumber(*georef, {"rotation_deg"}, georef_path);
-    if (!rot.ok()) return rot.status();
-    floor.rotation_deg = *rot;
-    floor.georef = "georef.json";
-    if (const JsonValue* name = JsonMember(*georef, "floor");
-        name && name->kind_case() == JsonValue::kStringValue) {
-      floor.name = name->string_value();
-    }
-    double* fields[] = {&t.lon0,          &t.lat0,  &t.m_lon, &t.m_lat,
-                        &t.theta_ccw_rad, &t.scale, &t.tx,    &t.ty};
-    const char* keys[] = {"lon0", "lat0", "m_lon", "m_lat", "theta_ccw_deg", "scale", "tx", "ty"};
-    for (int i = 0; i < 8; ++i) {
-      absl::StatusOr<double> v = JsonNumber(*georef, {"transform", keys[i]}, georef_path);
-      if (!v.ok()) return v.status();
-      *fields[i] = *v;
-    }
-    t.theta_ccw_rad *= M_PI / 180.0;
-    floor.has_georef = true;
-  }
-  if (!fs::exists(geojson_path)) return floor;
-  absl::StatusOr<GeoRings> geo = ReadGeoRings(geojson_path);
-  if (!geo.ok()) return geo.status();
-  floor.geojson_features = geo->features;
-  if (geo->rings.empty()) return floor;
-  if (!floor.has_georef) {
-    // The folder's site and floor ("site1/F1") name it, as georef.json would.
-    const fs::path parent = fs::path(dir).parent_path().filename();
-    if (!parent.empty()) floor.name = (parent / fs::path(dir).filename()).string();
-    Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
-    for (const auto& ring : geo->rings) {
-      for (const Eigen::Vector2d& p : ring) lo = lo.cwiseMin(p), hi = hi.cwiseMax(p);
-    }
-    t.mercator = true;
-    t.lon0 = lo.x();
-    t.lat0 = lo.y();
-    const double mx = GeoTransform::MercatorX(hi.x()) - GeoTransform::MercatorX(lo.x());
-    const double my = GeoTransform::MercatorY(hi.y()) - GeoTransform::MercatorY(lo.y());
-    if (!(mx > 1 && my > 1)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(geojson_path, ": the polygons span less than a metre; cannot place them"));
-    }
-    t.kx = floor.width_m / mx;
-    t.ky = floor.height_m / my;
-    floor.georef = "mercator-extent";
-    floor.has_georef = true;
-  }
-  for (size_t i = 0; i < geo->rings.size(); ++i) {
-    std::vector<Eigen::Vector2d> ring;
-    ring.reserve(geo->rings[i].size());
-    for (const Eigen::Vector2d& p : geo->rings[i]) ring.push_back(t.Apply(p.x(), p.y()));
-    floor.polygons_m.push_back(std::move(ring));
-    floor.polygon_feature.push_back(geo->feature[i]);
+  // A floor whose polygons cannot be placed still has its traces: they get
+  // the heading and step figures, and the map says why there is none.
+  if (absl::Status st = PlacePolygons(dir, &floor); !st.ok()) {
+    floor.polygons_m.clear();
+    floor.polygon_feature.clear();
+    floor.map_error = std::string(st.message());
   }
   return floor;
 }
@@ -204,7 +222,9 @@ absl::StatusOr<map::FloorMap> FloorMapFromIlc(const IlcFloor& floor, double reso
                                               bool with_paths) {
   if (!floor.has_georef || floor.polygons_m.empty()) {
     return absl::FailedPreconditionError(
-        absl::StrCat(floor.name, ": need geojson_map.json with polygons to build a map"));
+        absl::StrCat(floor.name, ": ",
+                     floor.map_error.empty() ? "need geojson_map.json with polygons to build a map"
+                                             : floor.map_error));
   }
   if (!(resolution_m >= 0.02 && resolution_m <= 1)) {
     return absl::InvalidArgumentError("resolution_m must be in [0.02, 1]");

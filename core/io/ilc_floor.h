@@ -14,7 +14,7 @@
 namespace headway::io {
 
 struct IlcFloor {
-  std::string name;    // e.g. "site1/F1" (from georef) or the folder name
+  std::string name;    // e.g. "site1/F1" (from georef.json, else the two folders)
   double width_m = 0;  // extent of floor_image.png in map metres
   double height_m = 0;
   cv::Mat image;  // BGR floor plan; row 0 is the top (max y)
@@ -24,6 +24,7 @@ struct IlcFloor {
   // or, without it, by ILC's Web Mercator extent ("mercator-extent").
   bool has_georef = false;
   std::string georef = "none";
+  std::string map_error;  // why the polygons could not be placed, if so
   // Shop and outline polygons (outer rings) in map metres, from the GeoJSON
   // through the georef transform; empty without geojson_map.json.
   std::vector<std::vector<Eigen::Vector2d>> polygons_m;

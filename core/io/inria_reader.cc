@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <map>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
@@ -23,7 +24,8 @@ InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name) {
   }
   // <user>_<phone>_<Dist|NoDist>_<motion>, maybe with a repetition number.
   while (parts.size() > 1 && !parts.back().empty() &&
-         std::all_of(parts.back().begin(), parts.back().end(), ::isdigit)) {
+         std::all_of(parts.back().begin(), parts.back().end(),
+                     [](char c) { return absl::ascii_isdigit(static_cast<unsigned char>(c)); })) {
     parts.pop_back();
   }
   size_t k = parts.size();
@@ -43,16 +45,37 @@ InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name) {
     info.motion = parts.back();
     if (parts.size() >= 3) info.user = parts.front();
   }
-  const std::string m = absl::AsciiStrToLower(info.motion);
-  info.running = absl::StartsWith(m, "running");
-  if (absl::StrContains(m, "pocket")) {
-    info.mode = CarryingMode::kPocket;
-  } else if (absl::StrContains(m, "phon") || absl::StrContains(m, "call")) {
-    info.mode = CarryingMode::kCalling;
-  } else if (absl::StrContains(m, "swing")) {
-    info.mode = CarryingMode::kSwinging;
-  } else if (absl::StrContains(m, "text") || absl::StrContains(m, "hand") || m == "ar") {
-    info.mode = CarryingMode::kHandheld;
+  // The motion's words ("FrontPocket": front, pocket), each naming a mode or
+  // none; two modes named is no answer ("PhoneInHand").
+  std::vector<std::string> words;
+  for (size_t i = 0; i < info.motion.size(); ++i) {
+    const unsigned char c = static_cast<unsigned char>(info.motion[i]);
+    const bool upper_starts = absl::ascii_isupper(c) && i > 0 &&
+                              absl::ascii_islower(static_cast<unsigned char>(info.motion[i - 1]));
+    if (!absl::ascii_isalnum(c)) {
+      words.emplace_back();
+      continue;
+    }
+    if (words.empty() || upper_starts) words.emplace_back();
+    words.back() += absl::ascii_tolower(c);
+  }
+  static const std::map<std::string, CarryingMode> kWords = {
+      {"pocket", CarryingMode::kPocket},     {"trousers", CarryingMode::kPocket},
+      {"phoning", CarryingMode::kCalling},   {"phone", CarryingMode::kCalling},
+      {"calling", CarryingMode::kCalling},   {"call", CarryingMode::kCalling},
+      {"swinging", CarryingMode::kSwinging}, {"swing", CarryingMode::kSwinging},
+      {"texting", CarryingMode::kHandheld},  {"text", CarryingMode::kHandheld},
+      {"ar", CarryingMode::kHandheld},       {"hand", CarryingMode::kHandheld},
+      {"handheld", CarryingMode::kHandheld}, {"reading", CarryingMode::kHandheld}};
+  for (const std::string& w : words) {
+    if (w == "running") info.running = true;
+    const auto it = kWords.find(w);
+    if (it == kWords.end()) continue;
+    if (info.mode != CarryingMode::kUnknown && info.mode != it->second) {
+      info.mode = CarryingMode::kUnknown;
+      break;
+    }
+    info.mode = it->second;
   }
   return info;
 }

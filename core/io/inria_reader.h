@@ -28,8 +28,9 @@ struct InriaSequenceInfo {
   bool is_calibration = false;  // calib_mag_* folders (any case)
 };
 // <user>_<phone>_<Dist|NoDist>_<motion>[_<repetition>]: the mode from the
-// motion's words (pocket, phon/call, swing, text/hand/AR), kUnknown when it
-// names none; running when the motion starts with "Running".
+// motion's words (FrontPocket: front, pocket; pocket, phoning/phone/call,
+// swinging/swing, texting/text/AR/hand), kUnknown when they name no mode or
+// two; running when a word is "running".
 InriaSequenceInfo ParseInriaSequenceName(const std::string& folder_name);
 
 // Streams the four sensor files of one folder merged by time (k-way merge,

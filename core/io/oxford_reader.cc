@@ -6,6 +6,7 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 
 namespace headway::io {
@@ -67,7 +68,13 @@ absl::StatusOr<OxfordSteps> ReadOxfordSteps(const std::string& path) {
   OxfordSteps out;
   const std::string stem = std::filesystem::path(path).stem().string();
   const std::vector<std::string> parts = absl::StrSplit(stem, '_');
-  if (parts.size() >= 2) out.placement = NormaliseOxfordPlacement(parts[1]);
+  // user<N>_<placement>_<ms>: the placement is everything between (it may
+  // hold an underscore of its own, "front_pocket").
+  if (parts.size() >= 3) {
+    out.placement = NormaliseOxfordPlacement(absl::StrJoin(parts.begin() + 1, parts.end() - 1, ""));
+  } else if (parts.size() == 2) {
+    out.placement = NormaliseOxfordPlacement(parts[1]);
+  }
   int64_t last_truth = 0;
   absl::string_view line;
   while (true) {
@@ -92,9 +99,13 @@ absl::StatusOr<OxfordSteps> ReadOxfordSteps(const std::string& path) {
 }
 
 std::string NormaliseOxfordPlacement(absl::string_view placement) {
-  std::string p = absl::AsciiStrToLower(placement);
-  if (p == "inhand") return "hand";
-  if (p == "swingingarm") return "swinging";
+  std::string p;
+  for (char c : placement) {  // "Front-Pocket", "front_pocket", "FrontPocket"
+    if (absl::ascii_isalnum(static_cast<unsigned char>(c)))
+      p += absl::ascii_tolower(static_cast<unsigned char>(c));
+  }
+  if (p == "inhand" || p == "handheld") return "hand";
+  if (p == "swingingarm" || p == "swingarm" || p == "swing") return "swinging";
   return p;
 }
 

@@ -235,11 +235,6 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   EXPECT_LT(Num(*r, {"summary", "attitude_walking_heading_rmse_deg"}), 15.0);
 }
 
-// The venue's beacons listed as IPIN does (BLE_Locations.csv, WGS84): the
-// suite pairs each with its transmitter and calibrates it on the other
-// trials, and mpf takes fixes from the raw BLE scans while mpf_nobeacons
-// is the inertial MPF. In the office every corridor hears three beacons:
-// with them the track holds where dead reckoning drifts.
 // The list of what a suite left out, and why.
 std::vector<std::string> Skipped(const google::protobuf::Struct& r, const char* key) {
   std::vector<std::string> out;
@@ -320,15 +315,33 @@ TEST(AccuracyTest, OxfordAndIlcSuitesSkipUnreadableWalksAndListThem) {
   fs::create_symlink(ilc + "/site1/F1" + trace, floor + trace);
   WriteDamagedCopy(ilc + "/site1/F1" + trace, floor + "/path_data_files/damaged.txt", 500,
                    "1574559495401\tTYPE_ACCELEROMETER\t1.0\n");
+  // A second floor whose GeoJSON is in metres, not lon/lat: its trace is
+  // judged without a map. A link back up the tree is not followed twice.
+  const std::string f2 = root + "/site1/F2";
+  fs::create_directories(f2 + "/path_data_files");
+  for (const char* f : {"floor_info.json", "floor_image.png"})
+    fs::create_symlink(ilc + "/site1/F2/" + f, f2 + "/" + f);
+  ::headway::testing::WriteFile(f2 + "/geojson_map.json",
+                                R"({"features": [{"geometry": {"type": "Polygon",
+                "coordinates": [[[13000000, 3500000], [13000100, 3500000], [13000100, 3500100]]]}}]})");
+  for (const auto& e : fs::directory_iterator(ilc + "/site1/F2/path_data_files")) {
+    fs::create_symlink(e.path(), f2 + "/path_data_files/" + e.path().filename().string());
+    break;  // one trace
+  }
+  fs::create_directory_symlink("..", root + "/site1/up");
   o.suite = "ilc";
   o.data_dir = root;
   o.filters = {"pdr"};
   r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
-  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
+  EXPECT_EQ(Num(*r, {"summary", "sequences"}), 2);
+  EXPECT_EQ(Num(*r, {"summary", "floors"}), 2);
   skipped = Skipped(*r, "skipped_sequences");
   ASSERT_EQ(skipped.size(), 1u);
   EXPECT_NE(skipped[0].find("damaged.txt:501: "), std::string::npos) << skipped[0];
+  const auto& unplaced = r->fields().at("floors_not_positioned").list_value();
+  ASSERT_EQ(unplaced.values_size(), 1);
+  EXPECT_EQ(unplaced.values(0).string_value(), "site1/F2");
 }
 
 TEST(AccuracyTest, InriaSuiteSkipsAnUnreadableWalk) {
@@ -358,6 +371,11 @@ TEST(AccuracyTest, InriaSuiteSkipsAnUnreadableWalk) {
   EXPECT_NE(skipped[0].find("accelerometer.txt:2001"), std::string::npos) << skipped[0];
 }
 
+// The venue's beacons listed as IPIN does (BLE_Locations.csv, WGS84): the
+// suite pairs each with its transmitter and calibrates it on the other
+// trials, and mpf takes fixes from the raw BLE scans while mpf_nobeacons
+// is the inertial MPF. In the office every corridor hears three beacons:
+// with them the track holds where dead reckoning drifts.
 TEST(AccuracyTest, IpinSuiteCalibratesTheListedBeaconsAndUsesThem) {
   const std::string dir = ::headway::testing::ScratchDir();
   std::filesystem::create_directories(dir + "/training");

@@ -87,6 +87,11 @@ TEST(InriaReaderTest, SequenceNamesGiveModeAndDisturbance) {
   EXPECT_TRUE(r.running);
   EXPECT_EQ(r.mode, CarryingMode::kHandheld);
   EXPECT_EQ(ParseInriaSequenceName("Jakob_Nexus5_Dist_Walking").mode, CarryingMode::kUnknown);
+  EXPECT_EQ(ParseInriaSequenceName("Jakob_Nexus5_Dist_Handbag").mode, CarryingMode::kUnknown);
+  EXPECT_EQ(ParseInriaSequenceName("Jakob_Nexus5_Dist_PhoneInHand").mode, CarryingMode::kUnknown);
+  EXPECT_EQ(ParseInriaSequenceName("Guillaume_Nexus5_NoDist_RunningPocket").mode,
+            CarryingMode::kPocket);
+  EXPECT_TRUE(ParseInriaSequenceName("Guillaume_Nexus5_NoDist_RunningPocket").running);
   EXPECT_EQ(ParseInriaSequenceName("Thibaud_Nexus5_NoDist_Texting").phone, "Nexus5");
 }
 

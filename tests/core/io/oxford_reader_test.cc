@@ -36,6 +36,20 @@ TEST(OxfordReaderTest, StreamsAccelAndSkipsZeroRows) {
   EXPECT_EQ(steps->algorithm_total, 1);
 }
 
+// Placements in one spelling whatever the file or the stats.csv row says.
+TEST(OxfordReaderTest, PlacementsInOneSpelling) {
+  EXPECT_EQ(NormaliseOxfordPlacement("InHand"), "hand");
+  EXPECT_EQ(NormaliseOxfordPlacement("SwingingArm"), "swinging");
+  EXPECT_EQ(NormaliseOxfordPlacement("Front-Pocket"), "frontpocket");
+  EXPECT_EQ(NormaliseOxfordPlacement("ArmBand"), "armband");
+  EXPECT_EQ(NormaliseOxfordPlacement("purse"), "purse");
+  const std::string p =
+      WriteFile(ScratchDir() + "/user12_front_pocket_1506422223341.csv", "1,0.5,2.4,4.9,1,1,0\n");
+  auto steps = ReadOxfordSteps(p);
+  ASSERT_TRUE(steps.ok()) << steps.status();
+  EXPECT_EQ(steps->placement, "frontpocket");
+}
+
 TEST(OxfordReaderTest, TuningSetLayout) {
   const std::string dir = ScratchDir();
   const std::string acc = WriteFile(dir + "/acc.csv",
