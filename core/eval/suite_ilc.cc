@@ -3,12 +3,26 @@
 namespace headway::eval::suite {
 namespace {
 
-// The radio map of a floor from every survey but one (the trace under test).
+// Two surveys walked at once (another phone on the same walk, or a copy of
+// the file) hear the same scans at the same places: one would give the
+// other its own truth. ILC's times are Unix time, so spans compare.
+bool Overlap(const radio::Survey& a, const radio::Survey& b) {
+  if (a.walk.empty() || b.walk.empty()) return false;
+  return a.walk.front().t_ns <= b.walk.back().t_ns && b.walk.front().t_ns <= a.walk.back().t_ns;
+}
+
+// The radio map of a floor from every survey but the trace under test and
+// those recorded while it was (`*excluded` counts the latter).
 radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t left_out,
-                           const radio::RadioMapSettings& settings) {
+                           const radio::RadioMapSettings& settings, int64_t* excluded) {
   radio::RadioMap map(settings);
   for (size_t i = 0; i < surveys.size(); ++i) {
-    if (i != left_out) radio::AddSurvey(surveys[i], static_cast<int>(i), &map);
+    if (i == left_out) continue;
+    if (Overlap(surveys[i], surveys[left_out])) {
+      ++*excluded;
+      continue;
+    }
+    radio::AddSurvey(surveys[i], static_cast<int>(i), &map);
   }
   map.Prepare();
   return map;
@@ -33,6 +47,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   const bool use_ble = absl::StrContains(o.radio_kinds, "ble");
   std::vector<double> radio_fix_err, radio_err_over_accuracy;
   int64_t radio_scans = 0, radio_fixes = 0, radio_map_prints = 0, radio_maps = 0;
+  int64_t radio_overlaps_excluded = 0;  // surveys recorded during the trace under test
   std::vector<double> radio_accuracy_scales;
   std::vector<double> all_heading_err, all_our_err, all_paper_err, all_principal_err,
       all_direction_err;
@@ -231,7 +246,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         if (radio) {
           // The MPF with fixes from the floor's other traces' radio map in
           // place of this trace's Wi-Fi scans.
-          const radio::RadioMap map = MapWithout(surveys, trace_index, o.radio_settings);
+          const radio::RadioMap map =
+              MapWithout(surveys, trace_index, o.radio_settings, &radio_overlaps_excluded);
           radio_map_prints += static_cast<int64_t>(map.size());
           ++radio_maps;
           radio_accuracy_scales.push_back(map.accuracy_scale());
@@ -316,6 +332,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   if (radio) {
     // The radio fixes alone, at the surveyed track interpolated to each scan.
     Struct* r = Child(summary, "radio");
+    Set(r, "overlapping_surveys_excluded", static_cast<double>(radio_overlaps_excluded));
     Set(r, "scans", static_cast<double>(radio_scans));
     Set(r, "fixes", static_cast<double>(radio_fixes));
     Set(r, "map_scans_mean", radio_maps ? static_cast<double>(radio_map_prints) / radio_maps : 0.0);

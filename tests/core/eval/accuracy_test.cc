@@ -621,6 +621,29 @@ TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
   EXPECT_GT(Num(*r, {"summary", "radio", "fixes"}), 0.5 * scans);
   EXPECT_GT(Num(*r, {"summary", "filters", "mpf_radio", "n"}), 50);
   EXPECT_GT(Num(*r, {"summary", "radio", "fix_error_p50_m"}), 0);
+  EXPECT_EQ(Num(*r, {"summary", "radio", "overlapping_surveys_excluded"}), 0);
+  // A copy of a trace (as another phone on the same walk would be) must not
+  // lend the trace its own scans: the two are kept out of each other's map.
+  {
+    namespace fs = std::filesystem;
+    const std::string dir = ::headway::testing::ScratchDir() + "/site1/F2";
+    fs::create_directories(dir + "/path_data_files");
+    for (const char* f : {"floor_info.json", "geojson_map.json", "floor_image.png", "georef.json"})
+      fs::create_symlink(root + "/site1/F2/" + f, dir + "/" + f);
+    int n = 0;
+    for (const auto& e : fs::directory_iterator(root + "/site1/F2/path_data_files")) {
+      if (n++ == 3) break;
+      fs::create_symlink(e.path(), dir + "/path_data_files/" + e.path().filename().string());
+      if (n == 1)
+        fs::create_symlink(e.path(), dir + "/path_data_files/copy_" + e.path().filename().string());
+    }
+    AccuracyOptions c = o;
+    c.data_dir = fs::path(dir).parent_path().parent_path().string();
+    auto rc = RunAccuracySuite(c);
+    ASSERT_TRUE(rc.ok()) << rc.status();
+    EXPECT_EQ(Num(*rc, {"summary", "sequences"}), 4);
+    EXPECT_EQ(Num(*rc, {"summary", "radio", "overlapping_surveys_excluded"}), 2);
+  }
   o.radio = "everything";
   std::string error;
   EXPECT_FALSE(o.IsValid(&error));
