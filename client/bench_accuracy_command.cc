@@ -123,7 +123,7 @@ void PrintDigest(const std::string& suite, const google::protobuf::Struct& r) {
     }
     std::printf("magnetometer calibration variance reduction: %.2f %%\n",
                 Num(summary, {"mag_calibration", "variance_reduction_pct"}));
-    std::printf("carrying-mode accuracy (held-out Dist walks): %.4f\n",
+    std::printf("carrying-mode accuracy (walks the model was not trained on): %.4f\n",
                 Num(summary, {"mode_accuracy"}));
     return;
   }

@@ -53,6 +53,7 @@ struct UserWindows {
   LabelledWindows train;  // nodist, plus the swinging walks in other grips
   // The same windows walk by walk, in time order (for ModeChangeDetector).
   std::vector<LabelledWindows> nodist_walks, dist_walks;
+  std::vector<std::string> train_names;  // the folders of `train`
 };
 
 void Append(const LabelledWindows& from, LabelledWindows* to) {
@@ -145,6 +146,7 @@ absl::Status AddInria(const std::string& root, std::map<std::string, UserWindows
       if (g == 0) {
         Append(w, &u.nodist);
         u.nodist_walks.push_back(w);
+        u.train_names.push_back(d.filename().string());
       }
       Append(w, &u.train);
     }
@@ -444,6 +446,10 @@ int RunTrainModesCommand(int argc, char** argv) {
   }
   absl::StrAppend(&json, "}, \"chosen\": \"", ModeModelName(best_kind),
                   "\", \"training_windows\": ", train.x.size(), "}\n");
+  std::vector<std::string> trained_on;  // the shipped model's walks, for the suites
+  for (const auto& [name, u] : users)
+    trained_on.insert(trained_on.end(), u.train_names.begin(), u.train_names.end());
+  best->set_trained_on(std::move(trained_on));
   if (absl::Status s = best->Save(out_path); !s.ok()) return fail(s);
   std::printf("wrote %s (%s)\n", out_path.c_str(), ModeModelName(best_kind));
   if (!json_path.empty()) {

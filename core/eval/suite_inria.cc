@@ -265,8 +265,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   Set(cal_used, "capture", capture_name);
   std::printf("inria: calibration %s, capture %s\n", o.calibration.c_str(), capture_name.c_str());
 
-  // The shipped carrying-mode model was trained on the NoDist walks: the
-  // Dist walks are held out.
+  // The mode figures are on walks the model was not trained on (its file
+  // lists those it was).
   absl::StatusOr<CarryingModeClassifier> classifier = CarryingModeClassifier::Load(
       o.mode_model_path.empty() ? DefaultModeModelPath() : o.mode_model_path);
   if (!classifier.ok()) return classifier.status();
@@ -301,6 +301,12 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       std::printf("inria: %s: motion '%s' names no carrying mode; not in the mode figures\n",
                   info.name.c_str(), info.motion.c_str());
     }
+    // The mode figures judge the model on walks it was not trained on: those
+    // its file does not list, or (a file that does not say) the Dist walks.
+    const std::vector<std::string>& trained = classifier->trained_on();
+    const bool mode_heldout =
+        trained.empty() ? info.magnetic_disturbance
+                        : std::find(trained.begin(), trained.end(), info.name) == trained.end();
     absl::StatusOr<std::vector<PoseTruth>> truth = io::ReadInriaGroundTruth(dir.string());
     if (truth.ok() && truth->empty()) {
       truth = absl::InvalidArgumentError(
@@ -471,7 +477,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
     Set(&seq, "mode_windows", static_cast<double>(windows));
     Set(&seq, "mode_accuracy", windows ? static_cast<double>(correct) / windows : std::nan(""));
-    SetBool(&seq, "mode_heldout", info.magnetic_disturbance);
+    SetBool(&seq, "mode_heldout", mode_heldout);
     Set(&seq, "walking_heading_steps", static_cast<double>(walk_principal.size()));
     Set(&seq, "walking_heading_rmse_deg", RmsDeg(walk_principal));
     Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(walk_paper));
@@ -537,13 +543,13 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         add(info.magnetic_disturbance ? &m.dir_dist : &m.dir_nodist, walk_dir);
         add(info.magnetic_disturbance ? &m.dir_truth_dist : &m.dir_truth_nodist, walk_dir_truth);
         add(info.magnetic_disturbance ? &m.dir_const_dist : &m.dir_const_nodist, walk_dir_const);
-        if (info.magnetic_disturbance) {
+        if (mode_heldout) {
           m.mode_windows += windows;
           m.mode_correct += correct;
         }
       }
     }
-    if (!info.running && info.magnetic_disturbance) {
+    if (!info.running && mode_heldout) {
       heldout_windows += windows;
       heldout_correct += correct;
     }
@@ -556,7 +562,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   }
   Set(summary, "sequences", sequences);
   Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
-  // Carrying-mode accuracy on the held-out (Dist) walks, 2 s windows.
+  // Carrying-mode accuracy on the walks the model was not trained on, 2 s windows.
   Set(summary, "mode_accuracy",
       heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : std::nan(""));
   auto write_modes = [](const std::map<std::string, ModeAcc>& table, Struct* per_mode) {

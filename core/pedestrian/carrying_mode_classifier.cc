@@ -164,6 +164,7 @@ absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Load(const std::s
   }
   cv::Ptr<cv::ml::StatModel> m;
   cv::Mat mean, scale;
+  std::vector<std::string> trained_on;
   ModeModel kind;
   try {
     cv::FileStorage fs(path, cv::FileStorage::READ);
@@ -183,6 +184,10 @@ absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Load(const std::s
     }
     fs["headway_feature_mean"] >> mean;
     fs["headway_feature_scale"] >> scale;
+    if (const cv::FileNode names = fs["headway_trained_on"]; names.isSeq()) {
+      for (cv::FileNodeIterator it = names.begin(); it != names.end(); ++it)
+        trained_on.push_back(static_cast<std::string>(*it));
+    }
     if (kind == ModeModel::kDecisionTree) {
       m = cv::Algorithm::load<cv::ml::DTrees>(path, NodeName(kind));
     } else if (kind == ModeModel::kRandomForest) {
@@ -198,7 +203,9 @@ absl::StatusOr<CarryingModeClassifier> CarryingModeClassifier::Load(const std::s
     return absl::InvalidArgumentError(absl::StrCat(path, ": ", e.what()));
   }
   if (!m || !m->isTrained()) return absl::InvalidArgumentError(absl::StrCat(path, ": empty model"));
-  return CarryingModeClassifier(m, kind, mean, scale);
+  CarryingModeClassifier c(m, kind, mean, scale);
+  c.set_trained_on(std::move(trained_on));
+  return c;
 }
 
 absl::Status CarryingModeClassifier::Save(const std::string& path) const {
@@ -208,6 +215,12 @@ absl::Status CarryingModeClassifier::Save(const std::string& path) const {
     fs << "headway_model" << ModeModelName(kind_);
     fs << "headway_features" << kNumModeFeatures;
     if (!mean_.empty()) fs << "headway_feature_mean" << mean_ << "headway_feature_scale" << scale_;
+    if (!trained_on_.empty()) {
+      fs << "headway_trained_on"
+         << "[";
+      for (const std::string& n : trained_on_) fs << n;
+      fs << "]";
+    }
     fs << NodeName(kind_) << "{";
     model_->write(fs);
     fs << "}";

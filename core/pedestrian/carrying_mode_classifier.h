@@ -43,6 +43,10 @@ class CarryingModeClassifier {
   absl::Status Save(const std::string& path) const;
   // Safe to call from several threads (sessions share one classifier).
   CarryingMode Predict(const ModeFeatures& f) const;
+  // The recordings the model was trained on (folder names), so a suite can
+  // judge it only on the others; empty when the file does not say.
+  const std::vector<std::string>& trained_on() const { return trained_on_; }
+  void set_trained_on(std::vector<std::string> names) { trained_on_ = std::move(names); }
 
  private:
   CarryingModeClassifier(cv::Ptr<cv::ml::StatModel> m, ModeModel kind, cv::Mat mean, cv::Mat scale)
@@ -52,6 +56,7 @@ class CarryingModeClassifier {
   // Feature standardisation (x - mean) * scale, used by the SVM; empty for
   // trees, which do not need it.
   cv::Mat mean_, scale_;
+  std::vector<std::string> trained_on_;
   // OpenCV does not promise concurrent predict(); copies share the lock.
   std::shared_ptr<std::mutex> predict_mu_ = std::make_shared<std::mutex>();
 };

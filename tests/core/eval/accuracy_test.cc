@@ -344,6 +344,33 @@ TEST(AccuracyTest, OxfordAndIlcSuitesSkipUnreadableWalksAndListThem) {
   EXPECT_EQ(unplaced.values(0).string_value(), "site1/F2");
 }
 
+// A walker the model never saw is held out in every walk, undisturbed too;
+// a walk it was trained on is not.
+TEST(AccuracyTest, InriaModeFiguresAreOnWalksTheModelWasNotTrainedOn) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  namespace fs = std::filesystem;
+  const std::string dir = ::headway::testing::ScratchDir();
+  fs::create_directory_symlink(fs::absolute(root + "/Thibaud_Nexus5_NoDist_Phoning"),
+                               dir + "/Thibaud_Nexus5_NoDist_Phoning");
+  fs::create_directory_symlink(fs::absolute(root + "/Thibaud_Nexus5_NoDist_Phoning"),
+                               dir + "/Jakob_Nexus5_NoDist_Phoning");
+  AccuracyOptions o;
+  o.suite = "inria";
+  o.data_dir = dir;
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  const auto& seqs = r->fields().at("sequences").list_value();
+  ASSERT_EQ(seqs.values_size(), 2);
+  for (const auto& v : seqs.values()) {
+    const auto& f = v.struct_value().fields();
+    EXPECT_EQ(f.at("mode_heldout").bool_value(), f.at("user").string_value() == "Jakob");
+  }
+  // The summary is the never-seen walker's alone.
+  EXPECT_EQ(Num(*r, {"summary", "mode_accuracy"}),
+            Num(*r, {"summary", "per_user", "Jakob", "per_mode", "calling", "mode_accuracy"}));
+  EXPECT_GT(Num(*r, {"summary", "mode_accuracy"}), 0.5);
+}
+
 TEST(AccuracyTest, InriaSuiteSkipsAnUnreadableWalk) {
   HEADWAY_REQUIRE_DATA("inria-attitude", root);
   namespace fs = std::filesystem;

@@ -48,6 +48,29 @@ TEST(CarryingModeClassifierTest, LearnsSimulatedModesAndGeneralisesToOtherWalker
     ASSERT_TRUE(loaded.ok()) << loaded.status();
     for (size_t i = 0; i < test.x.size(); i += 7)
       EXPECT_EQ(loaded->Predict(test.x[i]), c->Predict(test.x[i]));
+    EXPECT_TRUE(loaded->trained_on().empty());
+  }
+}
+
+// A model says what it was trained on, so the suites judge it on the rest.
+TEST(CarryingModeClassifierTest, AModelListsTheWalksItWasTrainedOn) {
+  const LabelledWindows train = SimWindows(1, 120);
+  auto c = CarryingModeClassifier::Train(train.x, train.y, ModeModel::kDecisionTree, 1);
+  ASSERT_TRUE(c.ok()) << c.status();
+  c->set_trained_on({"Ann_Pixel2_NoDist_Texting", "Ann_Pixel2_NoDist_Swinging"});
+  const std::string path = ::headway::testing::ScratchDir() + "/m.yml.gz";
+  ASSERT_TRUE(c->Save(path).ok());
+  auto loaded = CarryingModeClassifier::Load(path);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  EXPECT_EQ(loaded->trained_on(), c->trained_on());
+  // The shipped model: both Inria walkers' undisturbed walks (not running).
+  auto shipped = CarryingModeClassifier::Load(DefaultModeModelPath());
+  ASSERT_TRUE(shipped.ok()) << shipped.status();
+  ASSERT_EQ(shipped->trained_on().size(), 12u);
+  for (const std::string& name : shipped->trained_on()) {
+    const io::InriaSequenceInfo info = io::ParseInriaSequenceName(name);
+    EXPECT_FALSE(info.magnetic_disturbance) << name;
+    EXPECT_FALSE(info.running) << name;
   }
 }
 
