@@ -28,6 +28,44 @@ radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t lef
   return map;
 }
 
+// The field a floor's phones measure: the median magnitude and dip of
+// Android's calibrated magnetometer over every sample of the floor's traces
+// (gravity from the accelerometer averaged over ~1 s). The site's field for
+// the calibration's checks, from the floor's own walks as a deployment would
+// take it from its survey, not a constant of one city: WMM gives site1 49.4 uT
+// and 46.4 deg, its F1 traces measure 49.3 and 46.3. Sensor data only, no
+// truth. nullopt with fewer than 1,000 readings.
+struct SiteField {
+  double field_ut, dip_deg;
+};
+std::optional<SiteField> MeasuredField(const std::vector<fs::path>& traces) {
+  std::vector<double> field, dip;
+  for (const fs::path& trace : traces) {
+    absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
+    if (!reader.ok()) continue;
+    ImuMerger merger(*std::move(reader));
+    std::optional<Eigen::Vector3d> up;
+    SensorEvent e;
+    while (true) {
+      absl::StatusOr<bool> got = merger.Next(&e);
+      if (!got.ok() || !*got) break;  // a bad line is reported by the main pass
+      const auto* s = std::get_if<ImuSample>(&e);
+      if (s == nullptr || !s->has_accel) continue;
+      up = up ? *up + 0.02 * (s->accel_mps2 - *up) : s->accel_mps2;
+      const double b = s->mag_ut.norm(), g = up->norm();
+      if (!s->has_mag || !(b > 1 && g > 1)) continue;
+      field.push_back(b);
+      dip.push_back(std::asin(std::clamp(-s->mag_ut.dot(*up) / (b * g), -1.0, 1.0)) * kDegPerRad);
+    }
+  }
+  if (field.size() < 1000) return std::nullopt;
+  auto median = [](std::vector<double>* v) {
+    std::nth_element(v->begin(), v->begin() + v->size() / 2, v->end());
+    return (*v)[v->size() / 2];
+  };
+  return SiteField{median(&field), median(&dip)};
+}
+
 }  // namespace
 
 absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
@@ -39,6 +77,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   if (!modes.ok()) return modes.status();
   FilterTable table;
   const std::vector<fs::path> floors = FoldersHolding(o.data_dir, "floor_info.json");
+  Struct floor_fields;  // the field each floor's traces measured
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
@@ -63,6 +102,14 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       continue;
     }
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
+    const std::vector<fs::path> trace_files =
+        SortedEntries(floor_dir / "path_data_files", false, ".txt");
+    const SiteField site = MeasuredField(trace_files).value_or(SiteField{kIlcFieldUt, kIlcDipDeg});
+    std::printf("ilc: %s: field %.1f uT, dip %.1f deg (measured on its traces)\n",
+                floor->name.c_str(), site.field_ut, site.dip_deg);
+    Struct* measured = Child(&floor_fields, floor->name);
+    Set(measured, "field_ut", site.field_ut);
+    Set(measured, "dip_deg", site.dip_deg);
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
     // The accessible area from the GeoJSON (outline minus shops).
     absl::StatusOr<map::FloorMap> floor_map = io::FloorMapFromIlc(*floor);
@@ -70,8 +117,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     if (floor_map.ok()) {
       map_paths += static_cast<int64_t>(floor_map->paths.size());
       floor_map->declination_deg = kIlcDeclinationDeg;
-      floor_map->field_ut = kIlcFieldUt;
-      floor_map->dip_deg = kIlcDipDeg;
+      floor_map->field_ut = site.field_ut;
+      floor_map->dip_deg = site.dip_deg;
       map_context.emplace(*floor_map);
       if (floor->georef != "georef.json") {
         std::printf("ilc: %s: no georef.json, polygons placed by the Web Mercator extent\n",
@@ -84,8 +131,6 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       AppendString(&result, "floors_not_positioned", floor->name);
     }
     int color = 0;
-    const std::vector<fs::path> trace_files =
-        SortedEntries(floor_dir / "path_data_files", false, ".txt");
     std::vector<radio::Survey> surveys;
     if (radio) {
       for (const fs::path& trace : trace_files) {
@@ -115,7 +160,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       std::vector<int64_t> rv_t, our_t;
       std::vector<double> rv_az, our_az;  // rad, magnetic
       // Android's calibrated stream: a trusted start for the online fit.
-      const calib::OnlineMagSettings online = SuiteOnlineMag(o, kIlcFieldUt, kIlcDipDeg);
+      const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
       HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
       SensorEvent e;
       int64_t scans = 0;
@@ -305,6 +350,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "sequences", static_cast<double>(traces));
   Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
   Set(summary, "floors", static_cast<double>(floors.size()));
+  *Child(summary, "site_field") = floor_fields;
   Set(summary, "map_paths", static_cast<double>(map_paths));  // extracted, all floors
   Set(summary, "waypoints", static_cast<double>(waypoints_total));
   // Waypoints in the accessible area (GeoJSON outline minus shops).

@@ -634,6 +634,22 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
 
 // Radio leave-one-out: every trace's map comes from the other traces of its
 // floor, so a trace's own scans never locate it.
+// Each floor's field comes from its own traces, not from one city's model:
+// on site1/F1 the phones' median is WMM's (49.4 uT, dip 46.4 deg).
+TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  AccuracyOptions o;
+  o.suite = "ilc";
+  o.data_dir = root;
+  o.filters = {"pdr"};
+  auto r = RunAccuracySuite(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_NEAR(Num(*r, {"summary", "site_field", "site1/F1", "field_ut"}), 49.4, 1.5);
+  EXPECT_NEAR(Num(*r, {"summary", "site_field", "site1/F1", "dip_deg"}), 46.4, 1.5);
+  // F2's steel lowers what its phones measure; the checks follow the floor.
+  EXPECT_LT(Num(*r, {"summary", "site_field", "site1/F2", "field_ut"}), 45);
+}
+
 TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
   AccuracyOptions o;
