@@ -5,7 +5,9 @@ namespace {
 
 // Two surveys walked at once (another phone on the same walk, or a copy of
 // the file) hear the same scans at the same places: one would give the
-// other its own truth. ILC's times are Unix time, so spans compare.
+// other its own truth. ILC's times are Unix time, so spans compare. Any
+// overlap excludes, a second surveyor elsewhere on the floor too: a survey
+// lost is a smaller map, a survey kept could be the answer.
 bool Overlap(const radio::Survey& a, const radio::Survey& b) {
   if (a.walk.empty() || b.walk.empty()) return false;
   return a.walk.front().t_ns <= b.walk.back().t_ns && b.walk.front().t_ns <= a.walk.back().t_ns;
@@ -29,41 +31,50 @@ radio::RadioMap MapWithout(const std::vector<radio::Survey>& surveys, size_t lef
 }
 
 // The field a floor's phones measure: the median magnitude and dip of
-// Android's calibrated magnetometer over every sample of the floor's traces
-// (gravity from the accelerometer averaged over ~1 s). The site's field for
-// the calibration's checks, from the floor's own walks as a deployment would
-// take it from its survey, not a constant of one city: WMM gives site1 49.4 uT
-// and 46.4 deg, its F1 traces measure 49.3 and 46.3. Sensor data only, no
-// truth. nullopt with fewer than 1,000 readings.
+// Android's calibrated magnetometer over every sample of the floor's traces,
+// the trace under test among them (gravity from the accelerometer averaged
+// over ~1 s). The site's field for the calibration's checks, from the
+// floor's own walks, not a constant of one city: WMM gives site1 49.4 uT and
+// 46.4 deg, its F1 traces measure 49.3 and 46.3. Sensor data only, no truth.
+// `readings` < 1,000: not measured (the caller falls back).
 struct SiteField {
-  double field_ut, dip_deg;
+  double field_ut = 0, dip_deg = 0;
+  int64_t readings = 0;
 };
-std::optional<SiteField> MeasuredField(const std::vector<fs::path>& traces) {
+SiteField MeasuredField(const std::vector<fs::path>& traces) {
   std::vector<double> field, dip;
   for (const fs::path& trace : traces) {
     absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
     if (!reader.ok()) continue;
     ImuMerger merger(*std::move(reader));
     std::optional<Eigen::Vector3d> up;
+    int64_t last_ns = 0;
     SensorEvent e;
     while (true) {
       absl::StatusOr<bool> got = merger.Next(&e);
       if (!got.ok() || !*got) break;  // a bad line is reported by the main pass
       const auto* s = std::get_if<ImuSample>(&e);
       if (s == nullptr || !s->has_accel) continue;
-      up = up ? *up + 0.02 * (s->accel_mps2 - *up) : s->accel_mps2;
+      // A 1 s time constant whatever the rate.
+      const double k = up ? 1 - std::exp(-std::clamp(NsToS(s->t_ns - last_ns), 0.0, 1.0)) : 1.0;
+      up = up ? *up + k * (s->accel_mps2 - *up) : s->accel_mps2;
+      last_ns = s->t_ns;
       const double b = s->mag_ut.norm(), g = up->norm();
       if (!s->has_mag || !(b > 1 && g > 1)) continue;
       field.push_back(b);
       dip.push_back(std::asin(std::clamp(-s->mag_ut.dot(*up) / (b * g), -1.0, 1.0)) * kDegPerRad);
     }
   }
-  if (field.size() < 1000) return std::nullopt;
+  SiteField out;
+  out.readings = static_cast<int64_t>(field.size());
+  if (out.readings < 1000) return out;
   auto median = [](std::vector<double>* v) {
     std::nth_element(v->begin(), v->begin() + v->size() / 2, v->end());
     return (*v)[v->size() / 2];
   };
-  return SiteField{median(&field), median(&dip)};
+  out.field_ut = median(&field);
+  out.dip_deg = median(&dip);
+  return out;
 }
 
 }  // namespace
@@ -104,12 +115,18 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     const std::vector<fs::path> trace_files =
         SortedEntries(floor_dir / "path_data_files", false, ".txt");
-    const SiteField site = MeasuredField(trace_files).value_or(SiteField{kIlcFieldUt, kIlcDipDeg});
-    std::printf("ilc: %s: field %.1f uT, dip %.1f deg (measured on its traces)\n",
-                floor->name.c_str(), site.field_ut, site.dip_deg);
+    SiteField site = MeasuredField(trace_files);
+    const bool measured_field = site.readings >= 1000;
+    if (!measured_field) site.field_ut = kIlcFieldUt, site.dip_deg = kIlcDipDeg;
+    std::printf("ilc: %s: field %.1f uT, dip %.1f deg (%s)\n", floor->name.c_str(), site.field_ut,
+                site.dip_deg,
+                measured_field ? absl::StrCat("measured on ", site.readings, " readings").c_str()
+                               : "too few readings: Hangzhou's WMM field");
     Struct* measured = Child(&floor_fields, floor->name);
     Set(measured, "field_ut", site.field_ut);
     Set(measured, "dip_deg", site.dip_deg);
+    Set(measured, "readings", static_cast<double>(site.readings));
+    SetBool(measured, "measured", measured_field);
     FloorCanvas canvas(floor->image, floor->width_m, floor->height_m, 4.0);
     // The accessible area from the GeoJSON (outline minus shops).
     absl::StatusOr<map::FloorMap> floor_map = io::FloorMapFromIlc(*floor);

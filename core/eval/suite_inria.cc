@@ -271,6 +271,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       o.mode_model_path.empty() ? DefaultModeModelPath() : o.mode_model_path);
   if (!classifier.ok()) return classifier.status();
   int64_t heldout_windows = 0, heldout_correct = 0;
+  int64_t unseen_windows = 0, unseen_correct = 0;  // walkers the model never saw
   struct ModeAcc {
     int64_t mode_windows = 0, mode_correct = 0;
     std::vector<double> yaw_all, yaw_nodist, yaw_dist, att_all;
@@ -307,6 +308,11 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const bool mode_heldout =
         trained.empty() ? info.magnetic_disturbance
                         : std::find(trained.begin(), trained.end(), info.name) == trained.end();
+    // A walker none of whose walks trained the model.
+    const bool walker_unseen =
+        !trained.empty() && std::none_of(trained.begin(), trained.end(), [&](const std::string& t) {
+          return absl::StartsWith(t, info.user + "_");
+        });
     absl::StatusOr<std::vector<PoseTruth>> truth = io::ReadInriaGroundTruth(dir.string());
     if (truth.ok() && truth->empty()) {
       truth = absl::InvalidArgumentError(
@@ -552,6 +558,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     if (!info.running && mode_heldout) {
       heldout_windows += windows;
       heldout_correct += correct;
+      if (walker_unseen) {
+        unseen_windows += windows;
+        unseen_correct += correct;
+      }
     }
   }
   if (sequences == 0) {
@@ -565,6 +575,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   // Carrying-mode accuracy on the walks the model was not trained on, 2 s windows.
   Set(summary, "mode_accuracy",
       heldout_windows ? static_cast<double>(heldout_correct) / heldout_windows : std::nan(""));
+  Set(summary, "mode_accuracy_unseen_walkers",
+      unseen_windows ? static_cast<double>(unseen_correct) / unseen_windows : std::nan(""));
   auto write_modes = [](const std::map<std::string, ModeAcc>& table, Struct* per_mode) {
     for (const auto& [name, m] : table) {
       Struct* ms = Child(per_mode, name);

@@ -218,7 +218,7 @@ absl::Status CarryingModeClassifier::Save(const std::string& path) const {
     if (!trained_on_.empty()) {
       fs << "headway_trained_on"
          << "[";
-      for (const std::string& n : trained_on_) fs << n;
+      for (const std::string& n : trained_on_) cv::write(fs, "", n);  // never a "[" marker
       fs << "]";
     }
     fs << NodeName(kind_) << "{";

@@ -345,7 +345,8 @@ TEST(AccuracyTest, OxfordAndIlcSuitesSkipUnreadableWalksAndListThem) {
 }
 
 // A walker the model never saw is held out in every walk, undisturbed too;
-// a walk it was trained on is not.
+// a walk it was trained on is not. ("Jakob" is Thibaud's walk under another
+// name: this checks the bookkeeping, not the model on a new walker.)
 TEST(AccuracyTest, InriaModeFiguresAreOnWalksTheModelWasNotTrainedOn) {
   HEADWAY_REQUIRE_DATA("inria-attitude", root);
   namespace fs = std::filesystem;
@@ -369,6 +370,8 @@ TEST(AccuracyTest, InriaModeFiguresAreOnWalksTheModelWasNotTrainedOn) {
   EXPECT_EQ(Num(*r, {"summary", "mode_accuracy"}),
             Num(*r, {"summary", "per_user", "Jakob", "per_mode", "calling", "mode_accuracy"}));
   EXPECT_GT(Num(*r, {"summary", "mode_accuracy"}), 0.5);
+  EXPECT_EQ(Num(*r, {"summary", "mode_accuracy_unseen_walkers"}),
+            Num(*r, {"summary", "mode_accuracy"}));
 }
 
 TEST(AccuracyTest, InriaSuiteSkipsAnUnreadableWalk) {
@@ -632,8 +635,6 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
 }
 
-// Radio leave-one-out: every trace's map comes from the other traces of its
-// floor, so a trace's own scans never locate it.
 // Each floor's field comes from its own traces, not from one city's model:
 // on site1/F1 the phones' median is WMM's (49.4 uT, dip 46.4 deg).
 TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {
@@ -648,8 +649,18 @@ TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {
   EXPECT_NEAR(Num(*r, {"summary", "site_field", "site1/F1", "dip_deg"}), 46.4, 1.5);
   // F2's steel lowers what its phones measure; the checks follow the floor.
   EXPECT_LT(Num(*r, {"summary", "site_field", "site1/F2", "field_ut"}), 45);
+  const auto& f1 = r->fields().at("summary").struct_value().fields().at("site_field");
+  EXPECT_TRUE(f1.struct_value()
+                  .fields()
+                  .at("site1/F1")
+                  .struct_value()
+                  .fields()
+                  .at("measured")
+                  .bool_value());
 }
 
+// Radio leave-one-out: every trace's map comes from the other traces of its
+// floor, so a trace's own scans never locate it.
 TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
   AccuracyOptions o;
