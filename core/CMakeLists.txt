@@ -46,6 +46,7 @@ add_library(headway_core STATIC
   io/imdf.cc
   io/inria_reader.cc
   io/ipin_reader.cc
+  io/files.cc
   io/json.cc
   io/line_reader.cc
   io/log_source.cc

@@ -9,6 +9,7 @@ function(headway_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endfunction()
 
+headway_test(files_test core/io/files_test.cc)
 headway_test(line_reader_test core/io/line_reader_test.cc)
 headway_test(ilc_reader_test core/io/ilc_reader_test.cc)
 headway_test(ipin_reader_test core/io/ipin_reader_test.cc)

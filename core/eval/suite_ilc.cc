@@ -1,4 +1,5 @@
 #include "core/eval/suite_util.h"
+#include "core/io/files.h"
 
 namespace headway::eval::suite {
 namespace {
@@ -41,18 +42,40 @@ struct SiteField {
   double field_ut = 0, dip_deg = 0;
   int64_t readings = 0;
 };
-SiteField MeasuredField(const std::vector<fs::path>& traces) {
+
+// One trace's merged events, read once for the field, the headings and the
+// positioning runs.
+struct TraceEvents {
+  absl::Status read;  // why the events stop short, if they do
+  std::vector<SensorEvent> events;
+  MergerStats stats;
+};
+TraceEvents ReadTraceEvents(const fs::path& trace) {
+  TraceEvents t;
+  absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
+  if (!reader.ok()) {
+    t.read = reader.status();
+    return t;
+  }
+  ImuMerger merger(*std::move(reader));
+  SensorEvent e;
+  while (true) {
+    absl::StatusOr<bool> got = merger.Next(&e);
+    if (!got.ok()) t.read = got.status();
+    if (!got.ok() || !*got) break;
+    t.events.push_back(e);
+  }
+  t.stats = merger.stats();
+  return t;
+}
+
+SiteField MeasuredField(const std::vector<TraceEvents>& traces) {
   std::vector<double> field, dip;
-  for (const fs::path& trace : traces) {
-    absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
-    if (!reader.ok()) continue;
-    ImuMerger merger(*std::move(reader));
+  for (const TraceEvents& trace : traces) {
+    if (!trace.read.ok()) continue;  // reported by the main pass
     std::optional<Eigen::Vector3d> up;
     int64_t last_ns = 0;
-    SensorEvent e;
-    while (true) {
-      absl::StatusOr<bool> got = merger.Next(&e);
-      if (!got.ok() || !*got) break;  // a bad line is reported by the main pass
+    for (const SensorEvent& e : trace.events) {
       const auto* s = std::get_if<ImuSample>(&e);
       if (s == nullptr || !s->has_accel) continue;
       // A 1 s time constant whatever the rate.
@@ -68,12 +91,8 @@ SiteField MeasuredField(const std::vector<fs::path>& traces) {
   SiteField out;
   out.readings = static_cast<int64_t>(field.size());
   if (out.readings < 1000) return out;
-  auto median = [](std::vector<double>* v) {
-    std::nth_element(v->begin(), v->begin() + v->size() / 2, v->end());
-    return (*v)[v->size() / 2];
-  };
-  out.field_ut = median(&field);
-  out.dip_deg = median(&dip);
+  out.field_ut = ComputeErrorStats(field).p50;
+  out.dip_deg = ComputeErrorStats(dip).p50;
   return out;
 }
 
@@ -87,7 +106,11 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   absl::StatusOr<CarryingModeClassifier> modes = LoadModes(o);
   if (!modes.ok()) return modes.status();
   FilterTable table;
-  const std::vector<fs::path> floors = FoldersHolding(o.data_dir, "floor_info.json");
+  absl::StatusOr<std::vector<fs::path>> floor_files = io::FilesBelow(
+      o.data_dir, [](const fs::path& p) { return p.filename() == "floor_info.json"; });
+  if (!floor_files.ok()) return floor_files.status();
+  std::vector<fs::path> floors;
+  for (const fs::path& f : *floor_files) floors.push_back(f.parent_path());
   Struct floor_fields;  // the field each floor's traces measured
   if (floors.empty())
     return absl::NotFoundError(
@@ -115,7 +138,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     const std::vector<fs::path> trace_files =
         SortedEntries(floor_dir / "path_data_files", false, ".txt");
-    SiteField site = MeasuredField(trace_files);
+    std::vector<TraceEvents> read_traces;
+    for (const fs::path& trace : trace_files) read_traces.push_back(ReadTraceEvents(trace));
+    SiteField site = MeasuredField(read_traces);
     const bool measured_field = site.readings >= 1000;
     if (!measured_field) site.field_ut = kIlcFieldUt, site.dip_deg = kIlcDipDeg;
     std::printf("ilc: %s: field %.1f uT, dip %.1f deg (%s)\n", floor->name.c_str(), site.field_ut,
@@ -165,32 +190,23 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         SkipSequence(&result, trace.stem().string(), wps.status());
         continue;
       }
+      TraceEvents& read = read_traces[trace_index];
+      if (!read.read.ok()) {
+        SkipSequence(&result, trace.stem().string(), read.read);
+        continue;
+      }
       // No calibration capture exists for these phones: the reader's
       // defaults, Android's calibrated magnetometer stream and the raw
       // gyroscope (our AHRS learns the bias).
-      absl::StatusOr<std::unique_ptr<io::IlcReader>> reader = io::IlcReader::Open(trace.string());
-      if (!reader.ok()) {
-        SkipSequence(&result, trace.stem().string(), reader.status());
-        continue;
-      }
-      ImuMerger merger(*std::move(reader));
       std::vector<int64_t> rv_t, our_t;
       std::vector<double> rv_az, our_az;  // rad, magnetic
       // Android's calibrated stream: a trusted start for the online fit.
       const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
       HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
-      SensorEvent e;
       int64_t scans = 0;
-      std::vector<SensorEvent> events;  // kept for the positioning runs
-      absl::Status read = absl::OkStatus();
-      while (true) {
-        absl::StatusOr<bool> got = merger.Next(&e);
-        if (!got.ok()) {
-          read = got.status();
-          break;
-        }
-        if (!*got) break;
-        events.push_back(e);
+      // Kept for the positioning runs; freed with the trace.
+      const std::vector<SensorEvent> events = std::move(read.events);
+      for (const SensorEvent& e : events) {
         if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
           rv_t.push_back(rv->t_ns);
           rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
@@ -202,10 +218,6 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           our_t.push_back(s->t_ns);
           our_az.push_back(DeviceYAzimuth(run.attitude()));
         }
-      }
-      if (!read.ok()) {
-        SkipSequence(&result, trace.stem().string(), read);
-        continue;
       }
       // Headings vs walking direction on straight waypoint legs: circular
       // mean of each estimate over the leg against the leg's direction.
@@ -272,7 +284,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         }
       }
       canvas.DrawSeries(truth);
-      const MergerStats& ms = merger.stats();
+      const MergerStats& ms = read.stats;
       Struct seq;
       // Positioning from the first waypoint (position only: the heading
       // comes from the sensors and the map's north), errors at every later

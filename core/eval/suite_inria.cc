@@ -128,17 +128,10 @@ std::vector<double> ConstantDirectionErrors(const std::vector<PoseTruth>& truth)
 // cadence. Here the walk's true mode decides, not the recogniser's.
 std::vector<DetectedStep> PositioningSteps(const std::vector<DetectedStep>& detections,
                                            CarryingMode mode, double stride_max_hz) {
-  const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
   std::vector<DetectedStep> out;
   for (const DetectedStep& d : detections) {
-    if (cycle && d.frequency_hz > 0 && d.frequency_hz < stride_max_hz) {
-      DetectedStep half = d;
-      half.frequency_hz = 2 * d.frequency_hz;
-      half.interval_s = d.interval_s / 2;
-      half.t_ns = d.t_ns - SToNs(half.interval_s);
-      out.push_back(half);
-      half.t_ns = d.t_ns;
-      out.push_back(half);
+    if (IsStride(d, mode, stride_max_hz)) {
+      for (const DetectedStep& half : StrideSteps(d)) out.push_back(half);
     } else {
       out.push_back(d);
     }
@@ -689,14 +682,11 @@ std::vector<KnownWalk> MocapStepSegments(const std::vector<PoseTruth>& truth,
   const int64_t grid_ns = SToNs(kGridS), half_ns = SToNs(kStrideS / 2);
   // Rows the window should hold at the capture's own rate: absent rows count
   // as missing frames, as rows marked invalid do.
-  std::vector<int64_t> gaps;
+  std::vector<double> gaps_s;
   for (size_t i = 1; i < truth.size() && i < 1000; ++i)
-    gaps.push_back(truth[i].t_ns - truth[i - 1].t_ns);
-  double expected = 0;
-  if (!gaps.empty()) {
-    std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
-    if (gaps[gaps.size() / 2] > 0) expected = kStrideS / NsToS(gaps[gaps.size() / 2]);
-  }
+    gaps_s.push_back(NsToS(truth[i].t_ns - truth[i - 1].t_ns));
+  const double frame_s = gaps_s.empty() ? 0 : ComputeErrorStats(gaps_s).p50;
+  const double expected = frame_s > 0 ? kStrideS / frame_s : 0;
   const int64_t per_segment = static_cast<int64_t>(std::lround(kSegmentS / kGridS));
   size_t lo = 0, hi = 0, step_i = 0;  // frames in [t - half, t + half)
   Eigen::Vector2d sum = Eigen::Vector2d::Zero();

@@ -8,7 +8,6 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
-#include <set>
 
 #include "Eigen/QR"
 #include "absl/strings/match.h"
@@ -106,31 +105,6 @@ inline void SkipItem(Struct* result, const std::string& list, const std::string&
 }
 inline void SkipSequence(Struct* result, const std::string& name, const absl::Status& why) {
   SkipItem(result, "skipped_sequences", name, why);
-}
-// Every folder below `root` holding `marker`, following symbolic links but
-// never into a folder twice (a link back up would loop), sorted.
-inline std::vector<fs::path> FoldersHolding(const std::string& root, const std::string& marker) {
-  std::vector<fs::path> out;
-  std::set<fs::path> seen;
-  std::error_code ec;
-  seen.insert(fs::canonical(root, ec));
-  ec.clear();
-  for (fs::recursive_directory_iterator
-           it(root, fs::directory_options::follow_directory_symlink, ec),
-       end;
-       !ec && it != end; it.increment(ec)) {
-    if (it->is_directory(ec)) {
-      const fs::path real = fs::canonical(it->path(), ec);
-      if (ec || !seen.insert(real).second) {
-        it.disable_recursion_pending();
-        ec.clear();
-      }
-    } else if (it->path().filename() == marker) {
-      out.push_back(it->path().parent_path());
-    }
-  }
-  std::sort(out.begin(), out.end());
-  return out;
 }
 inline int SkippedCount(const Struct& result) {
   auto it = result.fields().find("skipped_sequences");

@@ -478,6 +478,21 @@ absl::Status Pipeline::AddImu(const ImuSample& in, std::vector<PositionEstimate>
   return absl::OkStatus();
 }
 
+bool IsStride(const DetectedStep& step, CarryingMode mode, double stride_max_hz) {
+  const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
+  return cycle && step.frequency_hz > 0 && step.frequency_hz < stride_max_hz;
+}
+
+std::array<DetectedStep, 2> StrideSteps(const DetectedStep& stride) {
+  DetectedStep half = stride;
+  half.frequency_hz = 2 * stride.frequency_hz;
+  half.interval_s = stride.interval_s / 2;
+  half.t_ns = stride.t_ns - SToNs(half.interval_s);
+  DetectedStep second = half;
+  second.t_ns = stride.t_ns;
+  return {half, second};
+}
+
 void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* out) {
   if (!heading_.HasAttitude()) {
     ++stats_.steps;
@@ -488,15 +503,8 @@ void Pipeline::OnStep(const DetectedStep& step, std::vector<PositionEstimate>* o
   const bool cycle = mode == CarryingMode::kSwinging || mode == CarryingMode::kPocket;
   const StepHeading::Step h = heading_.OnStep(cycle, map_->map_from_magnetic_rad);
   if (walking_on_) UpdateWalkingDirection(step.t_ns);
-  if (cycle && step.frequency_hz > 0 && step.frequency_hz < options_.stride_max_hz) {
-    // One detection per stride: two steps, each at twice the cadence.
-    DetectedStep half = step;
-    half.frequency_hz = 2 * step.frequency_hz;
-    half.interval_s = step.interval_s / 2;
-    half.t_ns = step.t_ns - SToNs(half.interval_s);
-    FilterStep(half, h, out);
-    half.t_ns = step.t_ns;
-    FilterStep(half, h, out);
+  if (IsStride(step, mode, options_.stride_max_hz)) {
+    for (const DetectedStep& half : StrideSteps(step)) FilterStep(half, h, out);
     return;
   }
   FilterStep(step, h, out);

@@ -69,6 +69,12 @@ struct UserState {
 // keeps these until the step-length model is refitted with them.
 StepDetectorSettings StepSettingsForPositioning();
 
+// A pocket or a swinging hand can give one detection per stride: in those
+// modes a detection below `stride_max_hz` (PipelineOptions) is a stride, and
+// these are its two steps, each at twice the cadence.
+bool IsStride(const DetectedStep& step, CarryingMode mode, double stride_max_hz);
+std::array<DetectedStep, 2> StrideSteps(const DetectedStep& stride);
+
 struct PipelineOptions {
   FilterKind filter = FilterKind::kMpf;
   filter::MpfSettings mpf;

@@ -5,6 +5,7 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
+#include "core/io/files.h"
 #include "core/radio/radio_map.h"
 
 namespace headway::radio {
@@ -43,36 +44,20 @@ absl::StatusOr<IpinSurvey> ReadIpinSurvey(const std::string& logfile,
 }
 
 std::string FindIpinBeaconSites(const std::string& dir) {
-  std::vector<fs::path> found;
-  std::error_code ec;
-  for (fs::recursive_directory_iterator
-           it(dir, fs::directory_options::follow_directory_symlink, ec),
-       end;
-       !ec && it != end; it.increment(ec)) {
-    if (it->is_regular_file(ec) &&
-        absl::AsciiStrToLower(it->path().filename().string()) == "ble_locations.csv")
-      found.push_back(it->path());
-  }
-  std::sort(found.begin(), found.end());
-  return found.empty() ? "" : found.front().string();
+  absl::StatusOr<std::vector<fs::path>> found = io::FilesBelow(dir, [](const fs::path& p) {
+    return absl::AsciiStrToLower(p.filename().string()) == "ble_locations.csv";
+  });
+  return found.ok() && !found->empty() ? found->front().string() : "";
 }
 
 absl::StatusOr<IpinFolder> ReadIpinFolder(const std::string& dir) {
-  std::vector<fs::path> candidates;
-  std::error_code ec;
-  for (fs::recursive_directory_iterator
-           it(dir, fs::directory_options::follow_directory_symlink, ec),
-       end;
-       !ec && it != end; it.increment(ec)) {
-    if (it->is_regular_file(ec) && it->path().extension() == ".txt")
-      candidates.push_back(it->path());
-  }
-  if (ec) return absl::NotFoundError(absl::StrCat(dir, ": ", ec.message()));
-  std::sort(candidates.begin(), candidates.end());
+  absl::StatusOr<std::vector<fs::path>> candidates =
+      io::FilesBelow(dir, [](const fs::path& p) { return p.extension() == ".txt"; });
+  if (!candidates.ok()) return candidates.status();
   IpinFolder out;
-  for (const fs::path& file : candidates) {
+  for (const fs::path& file : *candidates) {
     if (!io::LooksLikeIpinLogfile(file.string())) {
-      out.skipped.push_back(fs::relative(file, dir).string());
+      out.skipped.push_back(file.lexically_relative(dir).string());
       continue;
     }
     absl::StatusOr<std::vector<io::IpinLandmark>> marks = io::ReadIpinLandmarks(file.string());

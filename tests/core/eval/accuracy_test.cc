@@ -38,6 +38,16 @@ double Num(const google::protobuf::Struct& s, std::initializer_list<std::string>
   return v->number_value();
 }
 
+// The options of a suite run on a folder (the filters: all when empty).
+AccuracyOptions SuiteOn(const std::string& suite, const std::string& dir,
+                        std::vector<std::string> filters = {}) {
+  AccuracyOptions o;
+  o.suite = suite;
+  o.data_dir = dir;
+  if (!filters.empty()) o.filters = std::move(filters);
+  return o;
+}
+
 TEST(AccuracyTest, SimSuiteReportsStableKeysAndPlots) {
   AccuracyOptions o;
   o.suite = "sim";
@@ -117,9 +127,7 @@ TEST(AccuracyTest, IpinSuiteSkipsFilesThatAreNotLogfiles) {
                                 "ACCE;0.020;1.010;0.1;0.2;9.8;3\n"
                                 "POSI;0.015;0;40.3132;-3.4836;0;0\n");
   ::headway::testing::WriteFile(dir + "/MISSING.txt", "Trial 02 is not in this copy.\n");
-  AccuracyOptions o;
-  o.suite = "ipin";
-  o.data_dir = dir;
+  AccuracyOptions o = SuiteOn("ipin", dir);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
@@ -194,10 +202,7 @@ TEST(AccuracyTest, IpinSuiteScoresASimulatedWalkAtItsLandmarks) {
   const std::string dir = ::headway::testing::ScratchDir();
   std::filesystem::create_directories(dir + "/training");
   WriteSimulatedIpinLog(dir + "/training/sim_trial01.txt", 3);
-  AccuracyOptions o;
-  o.suite = "ipin";
-  o.data_dir = dir;
-  o.filters = {"mpf", "pdr"};
+  AccuracyOptions o = SuiteOn("ipin", dir, {"mpf", "pdr"});
   o.plots_dir = dir + "/plots";
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
@@ -266,10 +271,7 @@ TEST(AccuracyTest, AnUnreadableRecordingIsSkippedAndListed) {
   std::filesystem::create_directories(dir + "/training");
   const std::string good = WriteSimulatedIpinLog(dir + "/training/sim_trial01.txt", 3);
   WriteDamagedCopy(good, dir + "/training/sim_trial02.txt", 30000, "ACCE;1.0;1.0;x;0;9.8;3\n");
-  AccuracyOptions o;
-  o.suite = "ipin";
-  o.data_dir = dir;
-  o.filters = {"pdr"};
+  AccuracyOptions o = SuiteOn("ipin", dir, {"pdr"});
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(Num(*r, {"summary", "sequences_scored"}), 1);
@@ -294,9 +296,7 @@ TEST(AccuracyTest, OxfordAndIlcSuitesSkipUnreadableWalksAndListThem) {
   WriteDamagedCopy(oxford + "/user1_bag_1506423095164.csv", ox + "/user1_bag_1506423095164.csv",
                    200, "1506423097000,1.0,oops\n");
   ::headway::testing::WriteFile(ox + "/summary.csv", "walk,steps\nhand,326\n");
-  AccuracyOptions o;
-  o.suite = "oxford-steps";
-  o.data_dir = ox;
+  AccuracyOptions o = SuiteOn("oxford-steps", ox);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
@@ -355,9 +355,7 @@ TEST(AccuracyTest, InriaModeFiguresAreOnWalksTheModelWasNotTrainedOn) {
                                dir + "/Thibaud_Nexus5_NoDist_Phoning");
   fs::create_directory_symlink(fs::absolute(root + "/Thibaud_Nexus5_NoDist_Phoning"),
                                dir + "/Jakob_Nexus5_NoDist_Phoning");
-  AccuracyOptions o;
-  o.suite = "inria";
-  o.data_dir = dir;
+  AccuracyOptions o = SuiteOn("inria", dir);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   const auto& seqs = r->fields().at("sequences").list_value();
@@ -389,9 +387,7 @@ TEST(AccuracyTest, InriaSuiteSkipsAnUnreadableWalk) {
   }
   WriteDamagedCopy(root + "/" + walk + "/accelerometer.txt", copy + "/accelerometer.txt", 2000,
                    "12.5 0.1 nan-ish 9.8\n");
-  AccuracyOptions o;
-  o.suite = "inria";
-  o.data_dir = dir;
+  AccuracyOptions o = SuiteOn("inria", dir);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_EQ(Num(*r, {"summary", "sequences"}), 1);
@@ -418,10 +414,7 @@ TEST(AccuracyTest, IpinSuiteCalibratesTheListedBeaconsAndUsesThem) {
     absl::StrAppendFormat(&sites, "BLE%d,%.10f,%.10f,0\n", static_cast<int>(k + 1), ll.x(), ll.y());
   }
   ::headway::testing::WriteFile(dir + "/BLE_Locations.csv", sites);
-  AccuracyOptions o;
-  o.suite = "ipin";
-  o.data_dir = dir;
-  o.filters = {"mpf"};
+  AccuracyOptions o = SuiteOn("ipin", dir, {"mpf"});
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   const auto& pairing =
@@ -454,9 +447,7 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
     std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
                                               dir + "/" + walk);
   }
-  AccuracyOptions o;
-  o.suite = "inria";
-  o.data_dir = dir;
+  AccuracyOptions o = SuiteOn("inria", dir);
   for (const char* cal : {"none", "auto"}) {
     o.calibration = cal;
     auto r = RunAccuracySuite(o);
@@ -486,9 +477,7 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   const std::string walk = "Thibaud_Nexus5_NoDist_Phoning";
   std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
                                             dir + "/" + walk);
-  AccuracyOptions o;
-  o.suite = "inria";
-  o.data_dir = dir;
+  AccuracyOptions o = SuiteOn("inria", dir);
   o.traces_dir = dir + "/traces";
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
@@ -555,9 +544,7 @@ TEST(AccuracyTest, InriaSuiteTakesACaptureOfAnyName) {
   std::filesystem::create_directory_symlink(
       std::filesystem::absolute(root + "/Thibaud_Nexus5_NoDist_Phoning"),
       dir + "/Thibaud_Nexus5_NoDist_Phoning");
-  AccuracyOptions o;
-  o.suite = "inria";
-  o.data_dir = dir;
+  AccuracyOptions o = SuiteOn("inria", dir);
   double yaw[2];
   int k = 0;
   for (const char* cal : {"folder", "none"}) {
@@ -582,9 +569,7 @@ TEST(AccuracyTest, InriaSuiteTakesACaptureOfAnyName) {
 // derived independently (NoDist_Texting: RMS 4.56 deg, mean -1.43 deg).
 TEST(AccuracyTest, InriaAndroidYawMatchesTheDatasetVerification) {
   HEADWAY_REQUIRE_DATA("inria-attitude", root);
-  AccuracyOptions o;
-  o.suite = "inria";
-  o.data_dir = root;
+  AccuracyOptions o = SuiteOn("inria", root);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   bool found = false;
@@ -603,9 +588,7 @@ TEST(AccuracyTest, InriaAndroidYawMatchesTheDatasetVerification) {
 
 TEST(AccuracyTest, OxfordSuiteCountsTruthSteps) {
   HEADWAY_REQUIRE_DATA("oxford-steps", root);
-  AccuracyOptions o;
-  o.suite = "oxford-steps";
-  o.data_dir = root;
+  AccuracyOptions o = SuiteOn("oxford-steps", root);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   const double n = Num(*r, {"summary", "sequences"});
@@ -622,9 +605,7 @@ TEST(AccuracyTest, OxfordSuiteCountsTruthSteps) {
 
 TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
-  AccuracyOptions o;
-  o.suite = "ilc";
-  o.data_dir = root;
+  AccuracyOptions o = SuiteOn("ilc", root);
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_GT(Num(*r, {"summary", "sequences"}), 0);
@@ -639,10 +620,7 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
 // on site1/F1 the phones' median is WMM's (49.4 uT, dip 46.4 deg).
 TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
-  AccuracyOptions o;
-  o.suite = "ilc";
-  o.data_dir = root;
-  o.filters = {"pdr"};
+  AccuracyOptions o = SuiteOn("ilc", root, {"pdr"});
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_NEAR(Num(*r, {"summary", "site_field", "site1/F1", "field_ut"}), 49.4, 1.5);
@@ -663,10 +641,7 @@ TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {
 // floor, so a trace's own scans never locate it.
 TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
-  AccuracyOptions o;
-  o.suite = "ilc";
-  o.data_dir = root;
-  o.filters = {"mpf"};
+  AccuracyOptions o = SuiteOn("ilc", root, {"mpf"});
   o.radio = "leave-one-out";
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
