@@ -49,6 +49,12 @@ ABSL_FLAG(double, bench_accuracy_stride_max_hz, headway::eval::AccuracyOptions()
           "below this cadence counts as a stride (two steps), as positioning does, Hz");
 ABSL_FLAG(std::string, bench_accuracy_ahrs, headway::eval::AccuracyOptions().ahrs,
           "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
+ABSL_FLAG(std::string, bench_accuracy_north, headway::eval::AccuracyOptions().ilc_north,
+          "suite ilc, positioning: the map's magnetic north from the floor's other survey\n"
+          "traces (survey: their waypoint legs against our AHRS) or the site's declination (site)");
+ABSL_FLAG(double, bench_accuracy_declination_deg,
+          headway::eval::AccuracyOptions().ilc_declination_deg,
+          "suite ilc: the site's magnetic declination, deg east (default: site1's, Hangzhou)");
 ABSL_FLAG(bool, bench_accuracy_mag_gyro_pairs, headway::eval::AccuracyOptions().mag_gyro_pairs,
           "suites inria, ilc, ipin: the online magnetometer calibration uses the gyro's rotation\n"
           "between readings (false: the radial fit alone) for the heading figures");
@@ -167,6 +173,8 @@ int RunBenchAccuracyCommand(int argc, char** argv) {
   o.mode_model_path = absl::GetFlag(FLAGS_bench_accuracy_mode_model);
   o.calibration = absl::GetFlag(FLAGS_bench_accuracy_calibration);
   o.ahrs = absl::GetFlag(FLAGS_bench_accuracy_ahrs);
+  o.ilc_north = absl::GetFlag(FLAGS_bench_accuracy_north);
+  o.ilc_declination_deg = absl::GetFlag(FLAGS_bench_accuracy_declination_deg);
   o.stride_max_hz = absl::GetFlag(FLAGS_bench_accuracy_stride_max_hz);
   o.mag_gyro_pairs = absl::GetFlag(FLAGS_bench_accuracy_mag_gyro_pairs);
   o.mag_soft_iron = absl::GetFlag(FLAGS_bench_accuracy_mag_soft_iron);

@@ -1,6 +1,7 @@
 // headway map office | info | render | import-ilc | import-imdf | build: the
 // map descriptors.
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -12,6 +13,8 @@
 #include "absl/strings/str_split.h"
 #include "client/cli_flags.h"
 #include "client/commands.h"
+#include "core/eval/accuracy.h"
+#include "core/geometry.h"
 #include "core/io/ilc_floor.h"
 #include "core/io/imdf.h"
 #include "core/map/extraction.h"
@@ -27,6 +30,9 @@ ABSL_FLAG(std::string, map_render_o, "", "PNG to write");
 ABSL_FLAG(double, map_render_px_per_m, 10, "output pixels per metre");
 ABSL_FLAG(std::string, map_import_ilc_o, "", "descriptor to write (the image goes beside it)");
 ABSL_FLAG(double, map_import_ilc_resolution, 0.1, "metres per pixel of the generated image");
+ABSL_FLAG(double, map_import_ilc_declination_deg, std::nan(""),
+          "the site's magnetic declination, deg east (default: from the floor's survey walks,\n"
+          "path_data_files: where their waypoint legs put magnetic north against our AHRS)");
 ABSL_FLAG(std::string, map_import_imdf_o, "",
           "folder to write one descriptor and image per level into (created if absent)");
 ABSL_FLAG(double, map_import_imdf_resolution, 0.1, "metres per pixel of the generated images");
@@ -138,6 +144,22 @@ int ImportIlc(int argc, char** argv) {
   const double resolution = absl::GetFlag(FLAGS_map_import_ilc_resolution);
   absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
   if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
+  // Map heading = magnetic + declination + north rotation (georef.json).
+  const double declination = absl::GetFlag(FLAGS_map_import_ilc_declination_deg);
+  if (std::isfinite(declination)) {
+    m->declination_deg = declination;
+  } else if (absl::StatusOr<eval::IlcSurveyNorth> north = eval::SurveyNorthOfIlcFloor(dir);
+             north.ok() && std::isfinite(north->map_from_magnetic_deg)) {
+    m->declination_deg =
+        WrapPi((north->map_from_magnetic_deg - m->north_rotation_deg) / kDegPerRad) * kDegPerRad;
+    std::printf("declination %.1f deg from %lld legs of %lld survey walks\n", m->declination_deg,
+                static_cast<long long>(north->legs), static_cast<long long>(north->traces));
+  } else {
+    std::fprintf(stderr,
+                 "import-ilc: warning: no declination (%s); 0 written, pass --declination-deg\n",
+                 north.ok() ? absl::StrCat("only ", north->legs, " survey legs").c_str()
+                            : std::string(north.status().message()).c_str());
+  }
   if (absl::Status s = map::SaveFloorMap(*m, out, /*write_image=*/true); !s.ok()) {
     return Fail("import-ilc", s, kExitFailure);
   }

@@ -1,5 +1,6 @@
 #include "core/eval/accuracy.h"
 
+#include <cmath>
 #include <filesystem>
 #include <map>
 
@@ -53,6 +54,14 @@ bool AccuracyOptions::IsValid(std::string* error) const {
   }
   if (std::string e; !radio_settings.IsValid(&e)) {
     *error = "radio: " + e;
+    return false;
+  }
+  if (ilc_north != "survey" && ilc_north != "site") {
+    *error = absl::StrCat("north must be survey or site, got '", ilc_north, "'");
+    return false;
+  }
+  if (!(std::abs(ilc_declination_deg) <= 180)) {
+    *error = "ilc declination must be in [-180, 180] deg";
     return false;
   }
   if (ahrs != "madgwick" && ahrs != "eskf") {

@@ -55,6 +55,14 @@ struct AccuracyOptions {
   // Suites inria, ilc: the AHRS design, madgwick or eskf (heading figures;
   // positioning uses the pipeline's).
   std::string ahrs = "madgwick";
+  // Suite ilc, positioning: where the map's magnetic north comes from.
+  // "survey": each trace's from the floor's other traces (their legs
+  // against our AHRS), as a venue's survey walks give it; "site": the
+  // site's declination (Hangzhou's, right for site1 only).
+  std::string ilc_north = "survey";
+  // Suite ilc: the site's magnetic declination, deg east (site1's, Hangzhou
+  // 2019, WMM2015: -5.63); what "site" north uses, and the heading figures.
+  double ilc_declination_deg = -5.63;
   // Suites inria, ilc, ipin: the online calibration's gyro pairs for the
   // heading figures (false: the radial fit alone; positioning compares the
   // two through the mpf-no-mag-gyro-pairs ablation).
@@ -145,6 +153,19 @@ double MeanPlacementAccuracy(const std::vector<StepWalk>& walks,
 // Runs one suite. The result's top level has "suite", "sequences" (one object
 // per sequence) and "summary".
 absl::StatusOr<google::protobuf::Struct> RunAccuracySuite(const AccuracyOptions& options);
+
+// Where an ILC floor's survey walks (path_data_files) put magnetic north in
+// the map: the median over their straight waypoint legs of the leg's
+// direction less our AHRS's device +y azimuth (these phones are held flat in
+// front), deg; `legs` < 10 leaves it unknown (map_from_magnetic_deg NaN).
+// What `headway map import-ilc` writes as the map's declination, and the
+// ilc suite's --north survey (there from the other traces only).
+struct IlcSurveyNorth {
+  double map_from_magnetic_deg = 0;
+  int64_t legs = 0, traces = 0;
+  int64_t skipped = 0;  // unreadable traces (all of them: an error)
+};
+absl::StatusOr<IlcSurveyNorth> SurveyNorthOfIlcFloor(const std::string& floor_dir);
 
 // Pretty JSON text of a result.
 std::string ToJson(const google::protobuf::Struct& result);

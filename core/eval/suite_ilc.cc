@@ -96,6 +96,68 @@ SiteField MeasuredField(const std::vector<TraceEvents>& traces) {
   return out;
 }
 
+// One trace through the heading pipeline: our AHRS's device +y azimuth and
+// Android's rotation vector (rad, magnetic) sample by sample, and the steps.
+struct TraceHeadings {
+  std::unique_ptr<HeadingRun> run;
+  std::vector<int64_t> rv_t, our_t;
+  std::vector<double> rv_az, our_az;
+  int64_t scans = 0;
+};
+TraceHeadings HeadingsOf(const std::vector<SensorEvent>& events,
+                         const calib::OnlineMagSettings& online, const AccuracyOptions& o) {
+  TraceHeadings h;
+  // These traces carry Android's calibrated stream: a trusted start.
+  h.run =
+      std::make_unique<HeadingRun>(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
+  for (const SensorEvent& e : events) {
+    if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
+      h.rv_t.push_back(rv->t_ns);
+      h.rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
+    } else if (std::holds_alternative<BeaconScan>(e)) {
+      ++h.scans;
+    } else if (const auto* s = std::get_if<ImuSample>(&e)) {
+      h.run->Update(*s);
+      if (!h.run->diagnostics().initialised) continue;
+      h.our_t.push_back(s->t_ns);
+      h.our_az.push_back(DeviceYAzimuth(h.run->attitude()));
+    }
+  }
+  return h;
+}
+
+// The legs headings are judged on: consecutive waypoints at least 2 m and
+// 1 s apart (straight enough to have one direction).
+bool HeadingLeg(const io::IlcWaypoint& a, const io::IlcWaypoint& b) {
+  return std::hypot(b.x_m - a.x_m, b.y_m - a.y_m) >= 2.0 && b.t_ns - a.t_ns >= 1'000'000'000;
+}
+
+// Each leg's direction (map frame) less our azimuth over it (magnetic):
+// where the map puts magnetic north, as one survey leg sees it, rad.
+std::vector<double> NorthOffsets(const std::vector<io::IlcWaypoint>& wps, const TraceHeadings& h) {
+  std::vector<double> out;
+  for (size_t i = 0; i + 1 < wps.size(); ++i) {
+    const io::IlcWaypoint &a = wps[i], &b = wps[i + 1];
+    double m;
+    if (!HeadingLeg(a, b) || !CircularMeanOver(h.our_t, h.our_az, a.t_ns, b.t_ns, &m)) continue;
+    out.push_back(WrapPi(HeadingOf(b.x_m - a.x_m, b.y_m - a.y_m) - m));
+  }
+  return out;
+}
+
+// Fewer survey legs than this leave the site's declination in charge.
+constexpr size_t kMinNorthLegs = 10;
+
+// The median of the legs' north offsets (rad), taken about their circular
+// mean so that a map turned by ~180 deg does not split them at the wrap.
+double MedianOffset(std::vector<double> offsets) {
+  double sx = 0, sy = 0;
+  for (double x : offsets) sx += std::sin(x), sy += std::cos(x);
+  const double about = std::atan2(sx, sy);
+  for (double& x : offsets) x = WrapPi(x - about);
+  return WrapPi(about + ComputeErrorStats(offsets).p50);
+}
+
 }  // namespace
 
 absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
@@ -112,6 +174,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   std::vector<fs::path> floors;
   for (const fs::path& f : *floor_files) floors.push_back(f.parent_path());
   Struct floor_fields;  // the field each floor's traces measured
+  Struct floor_norths;  // where each floor's survey puts magnetic north
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
@@ -135,7 +198,6 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
                floor.status());
       continue;
     }
-    const double to_map_rad = (kIlcDeclinationDeg + floor->rotation_deg) * kPi / 180;
     const std::vector<fs::path> trace_files =
         SortedEntries(floor_dir / "path_data_files", false, ".txt");
     std::vector<TraceEvents> read_traces;
@@ -158,7 +220,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     std::optional<filter::MapContext> map_context;
     if (floor_map.ok()) {
       map_paths += static_cast<int64_t>(floor_map->paths.size());
-      floor_map->declination_deg = kIlcDeclinationDeg;
+      floor_map->declination_deg = o.ilc_declination_deg;
       floor_map->field_ut = site.field_ut;
       floor_map->dip_deg = site.dip_deg;
       map_context.emplace(*floor_map);
@@ -183,9 +245,48 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         surveys.push_back(survey.ok() ? *std::move(survey) : radio::Survey{});
       }
     }
+    // Every trace's headings first: each trace's survey north comes from
+    // the floor's other traces. No calibration capture exists for these
+    // phones: Android's calibrated magnetometer stream and the raw
+    // gyroscope (our AHRS learns the bias).
+    const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
+    std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>> waypoints;
+    std::vector<TraceHeadings> headings(trace_files.size());
+    std::vector<std::vector<double>> north_offsets(trace_files.size());
+    for (size_t i = 0; i < trace_files.size(); ++i) {
+      waypoints.push_back(io::ReadIlcWaypoints(trace_files[i].string()));
+      if (!waypoints.back().ok() || !read_traces[i].read.ok()) continue;
+      headings[i] = HeadingsOf(read_traces[i].events, online, o);
+      north_offsets[i] = NorthOffsets(*waypoints.back(), headings[i]);
+    }
+    // The map's rotation from magnetic north for trace i: the site's
+    // declination, or (--north survey) the median over the other traces'
+    // legs, as a venue's survey walks would give it.
+    const double site_north = (o.ilc_declination_deg + floor->rotation_deg) * kPi / 180;
+    auto north_for = [&](size_t left_out, size_t* legs) {
+      std::vector<double> pooled;
+      for (size_t j = 0; j < north_offsets.size(); ++j)
+        if (j != left_out)
+          pooled.insert(pooled.end(), north_offsets[j].begin(), north_offsets[j].end());
+      *legs = pooled.size();
+      return pooled.size() >= kMinNorthLegs ? MedianOffset(std::move(pooled)) : site_north;
+    };
+    {
+      size_t legs = 0;
+      const double all = north_for(trace_files.size(), &legs);
+      Struct* north = Child(&floor_norths, floor->name);
+      Set(north, "survey_legs", static_cast<double>(legs));
+      Set(north, "site_deg", site_north * kDegPerRad);
+      Set(north, "survey_deg", all * kDegPerRad);
+      std::printf(
+          "ilc: %s: magnetic north at %.1f deg in the map by the site's declination, "
+          "%.1f deg by %zu survey legs%s\n",
+          floor->name.c_str(), site_north * kDegPerRad, all * kDegPerRad, legs,
+          legs >= kMinNorthLegs ? "" : " (too few: the declination stays)");
+    }
     for (size_t trace_index = 0; trace_index < trace_files.size(); ++trace_index) {
       const fs::path& trace = trace_files[trace_index];
-      absl::StatusOr<std::vector<io::IlcWaypoint>> wps = io::ReadIlcWaypoints(trace.string());
+      absl::StatusOr<std::vector<io::IlcWaypoint>>& wps = waypoints[trace_index];
       if (!wps.ok()) {
         SkipSequence(&result, trace.stem().string(), wps.status());
         continue;
@@ -195,30 +296,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         SkipSequence(&result, trace.stem().string(), read.read);
         continue;
       }
-      // No calibration capture exists for these phones: the reader's
-      // defaults, Android's calibrated magnetometer stream and the raw
-      // gyroscope (our AHRS learns the bias).
-      std::vector<int64_t> rv_t, our_t;
-      std::vector<double> rv_az, our_az;  // rad, magnetic
-      // Android's calibrated stream: a trusted start for the online fit.
-      const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
-      HeadingRun run(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
-      int64_t scans = 0;
+      const TraceHeadings& h = headings[trace_index];
+      const HeadingRun& run = *h.run;
+      const std::vector<int64_t>&rv_t = h.rv_t, &our_t = h.our_t;
+      const std::vector<double>&rv_az = h.rv_az, &our_az = h.our_az;
+      const int64_t scans = h.scans;
       // Kept for the positioning runs; freed with the trace.
       const std::vector<SensorEvent> events = std::move(read.events);
-      for (const SensorEvent& e : events) {
-        if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
-          rv_t.push_back(rv->t_ns);
-          rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
-        } else if (std::holds_alternative<BeaconScan>(e)) {
-          ++scans;
-        } else if (const auto* s = std::get_if<ImuSample>(&e)) {
-          run.Update(*s);
-          if (!run.diagnostics().initialised) continue;
-          our_t.push_back(s->t_ns);
-          our_az.push_back(DeviceYAzimuth(run.attitude()));
-        }
-      }
       // Headings vs walking direction on straight waypoint legs: circular
       // mean of each estimate over the leg against the leg's direction.
       std::vector<double> err, our_err, paper_err, principal_err, direction_err;
@@ -243,25 +327,24 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       for (size_t i = 0; i + 1 < wps->size(); ++i) {
         const auto& a = (*wps)[i];
         const auto& b = (*wps)[i + 1];
-        const double dx = b.x_m - a.x_m, dy = b.y_m - a.y_m;
-        if (std::hypot(dx, dy) < 2.0 || b.t_ns - a.t_ns < 1'000'000'000) continue;
-        const double leg = HeadingOf(dx, dy);
+        if (!HeadingLeg(a, b)) continue;
+        const double leg = HeadingOf(b.x_m - a.x_m, b.y_m - a.y_m);
         double m;
         // Ours on Android's legs, so the two compare; a phone that logs no
         // rotation vector is judged on every leg.
         if (!rv_t.empty()) {
           if (!CircularMeanOver(rv_t, rv_az, a.t_ns, b.t_ns, &m)) continue;
-          err.push_back(WrapPi(m + to_map_rad - leg));
+          err.push_back(WrapPi(m + site_north - leg));
         }
         if (CircularMeanOver(our_t, our_az, a.t_ns, b.t_ns, &m))
-          our_err.push_back(WrapPi(m + to_map_rad - leg));
+          our_err.push_back(WrapPi(m + site_north - leg));
         if (CircularMeanOver(run.headings.t, run.headings.paper, a.t_ns, b.t_ns, &m))
-          paper_err.push_back(WrapPi(m + to_map_rad - leg));
+          paper_err.push_back(WrapPi(m + site_north - leg));
         if (CircularMeanOver(run.headings.t, run.headings.principal, a.t_ns, b.t_ns, &m)) {
-          principal_err.push_back(WrapPi(m + to_map_rad - leg));
+          principal_err.push_back(WrapPi(m + site_north - leg));
         }
         if (CircularMeanOver(run.headings.direction_t, run.headings.direction, a.t_ns, b.t_ns, &m))
-          direction_err.push_back(WrapPi(m + to_map_rad - leg));
+          direction_err.push_back(WrapPi(m + site_north - leg));
       }
       all_our_err.insert(all_our_err.end(), our_err.begin(), our_err.end());
       all_paper_err.insert(all_paper_err.end(), paper_err.begin(), paper_err.end());
@@ -302,9 +385,14 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         // start for the online calibration, as a client that says so gets.
         UserState phone_calibrated;
         phone_calibrated.mag_calibration = calib::MagCalibration{};
+        filter::MapContext trace_map = *map_context;
+        size_t north_legs = 0;
+        if (o.ilc_north == "survey")
+          trace_map.map_from_magnetic_rad = north_for(trace_index, &north_legs);
+        Set(&seq, "north_deg", trace_map.map_from_magnetic_rad * kDegPerRad);
         for (const FilterConfig& c : configs) {
           absl::StatusOr<std::vector<PositioningRun>> runs =
-              RunSeeds(in, *map_context, &*modes, c, phone_calibrated, o.filter_seeds);
+              RunSeeds(in, trace_map, &*modes, c, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
           table.AddRuns(c.name, *runs, &seq);
           const PositioningRun* prun = &runs->front();
@@ -337,7 +425,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           with_radio.events = &rf.events;
           const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
           absl::StatusOr<std::vector<PositioningRun>> runs =
-              RunSeeds(with_radio, *map_context, &*modes, mpf, phone_calibrated, o.filter_seeds);
+              RunSeeds(with_radio, trace_map, &*modes, mpf, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
           table.AddRuns(mpf.name, *runs, &seq);
         }
@@ -355,6 +443,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       Set(&seq, "heading_legs", static_cast<double>(rv_t.empty() ? our_err.size() : err.size()));
       Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(err));
       Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(our_err));
+      // Signed: a floor whose legs all lean one way has its north off.
+      Set(&seq, "android_walking_heading_mean_deg", MeanDeg(err));
+      Set(&seq, "attitude_walking_heading_mean_deg", MeanDeg(our_err));
       Set(&seq, "walking_heading_rmse_deg", RmsDeg(principal_err));
       Set(&seq, "walking_heading_paper_rmse_deg", RmsDeg(paper_err));
       Set(&seq, "walking_direction_rmse_deg", RmsDeg(direction_err));
@@ -380,6 +471,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   Set(summary, "skipped_sequences", static_cast<double>(SkippedCount(result)));
   Set(summary, "floors", static_cast<double>(floors.size()));
   *Child(summary, "site_field") = floor_fields;
+  *Child(summary, "north") = floor_norths;
+  Set(summary, "north_from", o.ilc_north);
   Set(summary, "map_paths", static_cast<double>(map_paths));  // extracted, all floors
   Set(summary, "waypoints", static_cast<double>(waypoints_total));
   // Waypoints in the accessible area (GeoJSON outline minus shops).
@@ -429,3 +522,43 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
 }
 
 }  // namespace headway::eval::suite
+
+namespace headway::eval {
+
+absl::StatusOr<IlcSurveyNorth> SurveyNorthOfIlcFloor(const std::string& floor_dir) {
+  const std::vector<suite::fs::path> trace_files =
+      suite::SortedEntries(suite::fs::path(floor_dir) / "path_data_files", false, ".txt");
+  if (trace_files.empty())
+    return absl::NotFoundError(
+        absl::StrCat(floor_dir, ": no survey traces (path_data_files/*.txt)"));
+  std::vector<suite::TraceEvents> traces;
+  for (const auto& t : trace_files) traces.push_back(suite::ReadTraceEvents(t));
+  suite::SiteField site = suite::MeasuredField(traces);
+  if (site.readings < 1000) site.field_ut = 0, site.dip_deg = 0;  // unknown: no field checks
+  const AccuracyOptions o;
+  const calib::OnlineMagSettings online = suite::SuiteOnlineMag(o, site.field_ut, site.dip_deg);
+  IlcSurveyNorth out;
+  std::vector<double> pooled;
+  absl::Status first_error;
+  for (size_t i = 0; i < trace_files.size(); ++i) {
+    absl::StatusOr<std::vector<io::IlcWaypoint>> wps =
+        io::ReadIlcWaypoints(trace_files[i].string());
+    if (!wps.ok() || !traces[i].read.ok()) {  // a damaged walk says nothing
+      if (first_error.ok()) first_error = wps.ok() ? traces[i].read : wps.status();
+      ++out.skipped;
+      continue;
+    }
+    const std::vector<double> legs =
+        suite::NorthOffsets(*wps, suite::HeadingsOf(traces[i].events, online, o));
+    pooled.insert(pooled.end(), legs.begin(), legs.end());
+    out.traces += !legs.empty();
+  }
+  if (out.skipped == static_cast<int64_t>(trace_files.size())) return first_error;
+  out.legs = static_cast<int64_t>(pooled.size());
+  out.map_from_magnetic_deg = pooled.size() >= suite::kMinNorthLegs
+                                  ? suite::MedianOffset(std::move(pooled)) * kDegPerRad
+                                  : std::nan("");
+  return out;
+}
+
+}  // namespace headway::eval

@@ -47,7 +47,6 @@ using google::protobuf::Value;
 
 // Magnetic declinations (WMM2015, see ../shared/data/README.md), degrees east.
 constexpr double kInriaDeclinationDeg = 1.476;  // Grenoble, 2016-05-31
-constexpr double kIlcDeclinationDeg = -5.63;    // Hangzhou, 2019-11
 // The sites' field (WMM2015): magnitude uT, dip deg (down).
 constexpr double kInriaFieldUt = 46.6, kInriaDipDeg = 60.9;
 constexpr double kIlcFieldUt = 49.4, kIlcDipDeg = 46.4;

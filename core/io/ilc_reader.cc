@@ -1,6 +1,7 @@
 #include "core/io/ilc_reader.h"
 
 #include <algorithm>
+#include <fstream>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
@@ -47,6 +48,24 @@ absl::StatusOr<std::unique_ptr<IlcReader>> IlcReader::Open(const std::string& pa
                                                            IlcReaderOptions options) {
   absl::StatusOr<std::unique_ptr<LineReader>> lines = LineReader::Open(path);
   if (!lines.ok()) return lines.status();
+  // A phone that logs only one of a sensor's two streams gets that one, not
+  // none: look ahead until each sensor's streams are known (the first lines
+  // of a trace, unless one is missing).
+  {
+    std::ifstream in(path);
+    bool gyro = false, gyro_raw = false, mag = false, mag_raw = false;
+    std::string line;
+    while (!(gyro && gyro_raw && mag && mag_raw) && std::getline(in, line)) {
+      gyro |= absl::StrContains(line, "\tTYPE_GYROSCOPE\t");
+      gyro_raw |= absl::StrContains(line, "\tTYPE_GYROSCOPE_UNCALIBRATED\t");
+      mag |= absl::StrContains(line, "\tTYPE_MAGNETIC_FIELD\t");
+      mag_raw |= absl::StrContains(line, "\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t");
+    }
+    if (options.uncalibrated_gyro ? !gyro_raw && gyro : !gyro && gyro_raw)
+      options.uncalibrated_gyro = !options.uncalibrated_gyro;
+    if (options.uncalibrated_mag ? !mag_raw && mag : !mag && mag_raw)
+      options.uncalibrated_mag = !options.uncalibrated_mag;
+  }
   return std::unique_ptr<IlcReader>(new IlcReader(*std::move(lines), options));
 }
 

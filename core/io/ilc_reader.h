@@ -24,6 +24,7 @@ struct IlcReaderOptions {
   // own estimate in the file), which a heading cannot be learnt through in
   // a walk of a minute or two held flat: `headway locate` on the ILC traces
   // had medians of 5-55 m where Android's stream gives 1-17 m.
+  // A trace that logs only a sensor's other stream is read from that one.
   bool uncalibrated_gyro = true;
   bool uncalibrated_mag = false;
 };
@@ -48,6 +49,9 @@ class IlcReader : public SensorSource {
                                                          IlcReaderOptions options = {});
   absl::StatusOr<bool> Next(SensorEvent* event) override;
   const IlcHeader& header() const { return header_; }
+  // The streams read: the options', or a sensor's other stream when the
+  // trace logs only that one.
+  const IlcReaderOptions& options() const { return options_; }
   const IlcStats& stats() const { return stats_; }
 
  private:

@@ -616,6 +616,102 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   EXPECT_GT(Num(*r, {"summary", "peers", "android_rotation_vector", "heading_legs"}), 50);
 }
 
+// A venue's survey walks say where magnetic north is in its map, wherever
+// the venue is: simulated handheld walks written as ILC traces (Android's
+// calibrated magnetometer, raw gyroscope, a waypoint every 4 s) at sites
+// with declinations of 12 and -20 deg (the simulator's usual site: -5.6).
+// The same walks at both sites: the phones' yaw in the hand (5 deg spread
+// per walk) is the same, so the two answers differ by the declinations.
+TEST(AccuracyTest, SurveyNorthOfAnIlcFloorIsWhereItsWalksPutMagneticNorth) {
+  namespace fs = std::filesystem;
+  const std::string root = ::headway::testing::ScratchDir();
+  auto survey = [&](double declination_deg) -> absl::StatusOr<IlcSurveyNorth> {
+    const std::string dir = absl::StrCat(root, "/site_", declination_deg, "/F1");
+    fs::create_directories(dir + "/path_data_files");
+    for (uint64_t seed : {1, 2, 3}) {
+      sim::SimOptions so;
+      so.seed = seed;
+      so.duration_s = 120;
+      so.modes = {{0, CarryingMode::kHandheld}};
+      so.declination_deg = declination_deg;
+      so.errors.hard_iron_ut = 0;
+      so.errors.soft_iron = 0;
+      std::string err;
+      EXPECT_TRUE(so.IsValid(&err)) << err;
+      std::FILE* f =
+          std::fopen(absl::StrCat(dir, "/path_data_files/walk", seed, ".txt").c_str(), "w");
+      if (f == nullptr) return absl::InternalError("cannot write the trace");
+      std::fprintf(f, "#\tstartTime:1000\n");
+      sim::Simulator sim(so);
+      sim::SimEvent e;
+      int64_t next_waypoint_ns = 0;
+      while (sim.Next(&e)) {
+        if (const auto* s = std::get_if<ImuSample>(&e)) {
+          const int64_t t_ms = s->t_ns / 1'000'000;
+          auto line = [&](const char* tag, const Eigen::Vector3d& v, const char* rest) {
+            std::fprintf(f, "%lld\t%s\t%.5f\t%.5f\t%.5f%s\t3\n", static_cast<long long>(t_ms), tag,
+                         v.x(), v.y(), v.z(), rest);
+          };
+          if (s->has_accel) line("TYPE_ACCELEROMETER", s->accel_mps2, "");
+          if (s->has_gyro) line("TYPE_GYROSCOPE_UNCALIBRATED", s->gyro_radps, "\t0\t0\t0");
+          if (s->has_mag) line("TYPE_MAGNETIC_FIELD", s->mag_ut, "");
+        } else if (const auto* p = std::get_if<PoseTruth>(&e); p && p->t_ns >= next_waypoint_ns) {
+          std::fprintf(f, "%lld\tTYPE_WAYPOINT\t%.3f\t%.3f\n",
+                       static_cast<long long>(p->t_ns / 1'000'000), p->position_m.x(),
+                       p->position_m.y());
+          next_waypoint_ns = p->t_ns + 4'000'000'000;
+        }
+      }
+      std::fclose(f);
+    }
+    return SurveyNorthOfIlcFloor(dir);
+  };
+  absl::StatusOr<IlcSurveyNorth> east = survey(12), west = survey(-20);
+  ASSERT_TRUE(east.ok()) << east.status();
+  ASSERT_TRUE(west.ok()) << west.status();
+  std::printf("survey north %.2f / %.2f deg from %lld legs\n", east->map_from_magnetic_deg,
+              west->map_from_magnetic_deg, static_cast<long long>(east->legs));
+  EXPECT_EQ(east->traces, 3);
+  EXPECT_GT(east->legs, 40);
+  // (the field's disturbances turn with the site, not quite exactly)
+  EXPECT_NEAR(east->map_from_magnetic_deg - west->map_from_magnetic_deg, 32, 2);
+  EXPECT_NEAR(east->map_from_magnetic_deg, 12, 6);  // the walks' mean hold: within 2 sigma
+  // A floor without survey walks says so.
+  fs::create_directories(root + "/empty/F1");
+  absl::StatusOr<IlcSurveyNorth> none = SurveyNorthOfIlcFloor(root + "/empty/F1");
+  ASSERT_FALSE(none.ok());
+  EXPECT_NE(none.status().message().find("no survey traces"), std::string::npos);
+}
+
+// The ilc suite's survey north comes from each trace's floor mates, so it
+// does not depend on the site's declination, where the site's north does.
+TEST(AccuracyTest, IlcSurveyNorthIsTheSameWhateverTheSiteDeclination) {
+  HEADWAY_REQUIRE_DATA("ilc2020", root);
+  auto run = [&](const std::string& north, double declination_deg) {
+    AccuracyOptions o = SuiteOn("ilc", root, {"pdr"});
+    o.ilc_north = north;
+    o.ilc_declination_deg = declination_deg;
+    auto r = RunAccuracySuite(o);
+    EXPECT_TRUE(r.ok()) << r.status();
+    return r.ok() ? *r : google::protobuf::Struct();
+  };
+  const auto survey = run("survey", -5.63), survey_far = run("survey", 20);
+  const auto site = run("site", -5.63), site_far = run("site", 20);
+  auto pdr_mean = [](const google::protobuf::Struct& r) {
+    return Num(r, {"summary", "filters", "pdr", "mean_m"});
+  };
+  EXPECT_DOUBLE_EQ(pdr_mean(survey), pdr_mean(survey_far));
+  EXPECT_GT(pdr_mean(site_far), pdr_mean(site) + 1);  // 25 deg off north
+  // site1's survey finds magnetic north within a few degrees of WMM's.
+  EXPECT_NEAR(Num(survey, {"summary", "north", "site1/F1", "survey_deg"}), -5.6, 6);
+  EXPECT_NEAR(Num(survey, {"summary", "north", "site1/F2", "survey_deg"}), -5.6, 6);
+  // Each trace's north leaves its own legs out: they differ from trace to trace.
+  const auto& seqs = survey.fields().at("sequences").list_value().values();
+  ASSERT_GE(seqs.size(), 2);
+  EXPECT_NE(seqs[0].struct_value().fields().at("north_deg").number_value(),
+            seqs[1].struct_value().fields().at("north_deg").number_value());
+}
+
 // Each floor's field comes from its own traces, not from one city's model:
 // on site1/F1 the phones' median is WMM's (49.4 uT, dip 46.4 deg).
 TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {

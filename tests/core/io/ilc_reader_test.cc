@@ -90,6 +90,31 @@ TEST(IlcReaderTest, OtherVariantsOnRequest) {
   EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[3]).mag_ut.x(), -18.037415);
 }
 
+// A phone that logs only one of a sensor's two streams is read from that
+// one: without it the gyroscope (or magnetometer) would be silently missing
+// and the AHRS would never start.
+TEST(IlcReaderTest, ATraceWithOneStreamOfASensorIsReadFromIt) {
+  const std::string p =
+      WriteFile(ScratchDir() + "/t.txt",
+                "1000\tTYPE_ACCELEROMETER\t0.1\t0.2\t9.8\t3\n"
+                "1000\tTYPE_GYROSCOPE\t0.01\t0.02\t0.03\t3\n"
+                "1000\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t20\t5\t-40\t1\t2\t3\t3\n");
+  auto r = IlcReader::Open(p);  // the defaults prefer the other streams
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_FALSE((*r)->options().uncalibrated_gyro);
+  EXPECT_TRUE((*r)->options().uncalibrated_mag);
+  auto events = ReadAll(**r);
+  ASSERT_TRUE(events.ok()) << events.status();
+  ASSERT_EQ(events->size(), 3u);
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).gyro_radps.z(), 0.03);
+  EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[2]).mag_ut.x(), 20);
+  // Both streams logged: the options decide, as before.
+  auto both = IlcReader::Open(WriteFile(ScratchDir() + "/both.txt", kSnippet));
+  ASSERT_TRUE(both.ok());
+  EXPECT_TRUE((*both)->options().uncalibrated_gyro);
+  EXPECT_FALSE((*both)->options().uncalibrated_mag);
+}
+
 // What `headway locate` and `replay` open: the format's defaults.
 TEST(IlcReaderTest, ALogOpenedByFormatStreamsAndroidsCalibratedMagnetometer) {
   const std::string p = WriteFile(ScratchDir() + "/t.txt", kSnippet);
