@@ -51,10 +51,12 @@ ABSL_FLAG(std::string, bench_accuracy_ahrs, headway::eval::AccuracyOptions().ahr
           "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
 ABSL_FLAG(std::string, bench_accuracy_north, headway::eval::AccuracyOptions().ilc_north,
           "suite ilc, positioning: the map's magnetic north from the floor's other survey\n"
-          "traces (survey: their waypoint legs against our AHRS) or the site's declination (site)");
+          "traces (survey: their waypoint legs against our AHRS; with fewer than 10 legs the\n"
+          "declination) or the site's declination (site)");
 ABSL_FLAG(double, bench_accuracy_declination_deg,
           headway::eval::AccuracyOptions().ilc_declination_deg,
-          "suite ilc: the site's magnetic declination, deg east (default: site1's, Hangzhou)");
+          "suite ilc: the site's magnetic declination, deg east (default: site1's, Hangzhou):\n"
+          "the heading figures' north, and positioning's with --north site");
 ABSL_FLAG(bool, bench_accuracy_mag_gyro_pairs, headway::eval::AccuracyOptions().mag_gyro_pairs,
           "suites inria, ilc, ipin: the online magnetometer calibration uses the gyro's rotation\n"
           "between readings (false: the radial fit alone) for the heading figures");

@@ -133,7 +133,8 @@ int ImportIlc(int argc, char** argv) {
       "map_import_ilc_",
       "Turns an Indoor Location Competition floor folder (floor_info.json, geojson_map.json,\n"
       "georef.json) into a map: walls from the shop and outline polygons, an occupancy\n"
-      "image (free inside the outline, occupied inside shops).",
+      "image (free inside the outline, occupied inside shops), and magnetic north from the\n"
+      "floor's survey walks (path_data_files) unless --declination-deg gives it.",
       {"o"}};
   if (std::optional<int> code =
           NeedArgument(cmd, argc, argv, "headway map import-ilc FLOOR_DIR -o OUT.yaml"))
@@ -146,7 +147,13 @@ int ImportIlc(int argc, char** argv) {
   if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
   // Map heading = magnetic + declination + north rotation (georef.json).
   const double declination = absl::GetFlag(FLAGS_map_import_ilc_declination_deg);
-  if (std::isfinite(declination)) {
+  if (!std::isnan(declination) && !(std::abs(declination) <= 180)) {
+    return Fail("import-ilc",
+                absl::InvalidArgumentError(absl::StrCat("--declination-deg ", declination,
+                                                        ": must be in [-180, 180] deg")),
+                kExitUsage);
+  }
+  if (!std::isnan(declination)) {
     m->declination_deg = declination;
   } else if (absl::StatusOr<eval::IlcSurveyNorth> north = eval::SurveyNorthOfIlcFloor(dir);
              north.ok() && std::isfinite(north->map_from_magnetic_deg)) {

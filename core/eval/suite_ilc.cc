@@ -1,3 +1,4 @@
+#include "absl/strings/str_format.h"
 #include "core/eval/suite_util.h"
 #include "core/io/files.h"
 
@@ -49,6 +50,9 @@ struct TraceEvents {
   absl::Status read;  // why the events stop short, if they do
   std::vector<SensorEvent> events;
   MergerStats stats;
+  // The trace logs only the raw magnetometer (IlcReader's fallback): no
+  // phone calibration to start from, and no field to measure the site by.
+  bool raw_magnetometer = false;
 };
 TraceEvents ReadTraceEvents(const fs::path& trace) {
   TraceEvents t;
@@ -57,6 +61,7 @@ TraceEvents ReadTraceEvents(const fs::path& trace) {
     t.read = reader.status();
     return t;
   }
+  t.raw_magnetometer = (*reader)->options().uncalibrated_mag;
   ImuMerger merger(*std::move(reader));
   SensorEvent e;
   while (true) {
@@ -72,7 +77,7 @@ TraceEvents ReadTraceEvents(const fs::path& trace) {
 SiteField MeasuredField(const std::vector<TraceEvents>& traces) {
   std::vector<double> field, dip;
   for (const TraceEvents& trace : traces) {
-    if (!trace.read.ok()) continue;  // reported by the main pass
+    if (!trace.read.ok() || trace.raw_magnetometer) continue;  // reported by the main pass
     std::optional<Eigen::Vector3d> up;
     int64_t last_ns = 0;
     for (const SensorEvent& e : trace.events) {
@@ -104,13 +109,18 @@ struct TraceHeadings {
   std::vector<double> rv_az, our_az;
   int64_t scans = 0;
 };
-TraceHeadings HeadingsOf(const std::vector<SensorEvent>& events,
-                         const calib::OnlineMagSettings& online, const AccuracyOptions& o) {
+// Android's calibrated magnetometer stream is a trusted start (identity);
+// a trace with only the raw one starts from nothing.
+std::optional<calib::MagCalibration> PhoneCalibration(const TraceEvents& t) {
+  if (t.raw_magnetometer) return std::nullopt;
+  return calib::MagCalibration{};
+}
+TraceHeadings HeadingsOf(const TraceEvents& trace, const calib::OnlineMagSettings& online,
+                         const AccuracyOptions& o) {
   TraceHeadings h;
-  // These traces carry Android's calibrated stream: a trusted start.
   h.run =
-      std::make_unique<HeadingRun>(calib::MagCalibrationChain(calib::MagCalibration{}, online), o);
-  for (const SensorEvent& e : events) {
+      std::make_unique<HeadingRun>(calib::MagCalibrationChain(PhoneCalibration(trace), online), o);
+  for (const SensorEvent& e : trace.events) {
     if (const auto* rv = std::get_if<RotationVectorSample>(&e)) {
       h.rv_t.push_back(rv->t_ns);
       h.rv_az.push_back(DeviceYAzimuth(rv->device_to_enu));
@@ -148,6 +158,39 @@ std::vector<double> NorthOffsets(const std::vector<io::IlcWaypoint>& wps, const 
 // Fewer survey legs than this leave the site's declination in charge.
 constexpr size_t kMinNorthLegs = 10;
 
+// The site field the calibration's checks use: the floor's, measured, or
+// (too few readings) Hangzhou's.
+SiteField FieldFor(const std::vector<TraceEvents>& traces) {
+  SiteField site = MeasuredField(traces);
+  if (site.readings < 1000) site.field_ut = kIlcFieldUt, site.dip_deg = kIlcDipDeg;
+  return site;
+}
+
+// Each trace's legs' north offsets (empty for a trace that cannot be read or
+// logs only the raw magnetometer), with the suites' default heading
+// settings: the options of the heading figures do not move positioning.
+std::vector<std::vector<double>> NorthOffsetsOf(
+    const std::vector<TraceEvents>& traces,
+    const std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>>& waypoints,
+    const SiteField& site) {
+  const AccuracyOptions defaults;
+  const calib::OnlineMagSettings online = SuiteOnlineMag(defaults, site.field_ut, site.dip_deg);
+  std::vector<std::vector<double>> out(traces.size());
+  for (size_t i = 0; i < traces.size(); ++i) {
+    if (!waypoints[i].ok() || !traces[i].read.ok() || traces[i].raw_magnetometer) continue;
+    out[i] = NorthOffsets(*waypoints[i], HeadingsOf(traces[i], online, defaults));
+  }
+  return out;
+}
+
+// Waypoint spans that overlap in (Unix) time: a copy of a walk, or another
+// phone on it, would lend a trace its own legs.
+bool WalksOverlap(const absl::StatusOr<std::vector<io::IlcWaypoint>>& a,
+                  const absl::StatusOr<std::vector<io::IlcWaypoint>>& b) {
+  if (!a.ok() || !b.ok() || a->empty() || b->empty()) return false;
+  return a->front().t_ns <= b->back().t_ns && b->front().t_ns <= a->back().t_ns;
+}
+
 // The median of the legs' north offsets (rad), taken about their circular
 // mean so that a map turned by ~180 deg does not split them at the wrap.
 double MedianOffset(std::vector<double> offsets) {
@@ -173,8 +216,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   if (!floor_files.ok()) return floor_files.status();
   std::vector<fs::path> floors;
   for (const fs::path& f : *floor_files) floors.push_back(f.parent_path());
-  Struct floor_fields;  // the field each floor's traces measured
-  Struct floor_norths;  // where each floor's survey puts magnetic north
+  Struct floor_fields;                  // the field each floor's traces measured
+  Struct floor_norths;                  // where each floor's survey puts magnetic north
+  int64_t north_overlaps_excluded = 0;  // survey walks recorded with the trace
   if (floors.empty())
     return absl::NotFoundError(
         absl::StrCat(o.data_dir, ": no ILC floor folders (floor_info.json)"));
@@ -202,9 +246,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         SortedEntries(floor_dir / "path_data_files", false, ".txt");
     std::vector<TraceEvents> read_traces;
     for (const fs::path& trace : trace_files) read_traces.push_back(ReadTraceEvents(trace));
-    SiteField site = MeasuredField(read_traces);
+    const SiteField site = FieldFor(read_traces);
     const bool measured_field = site.readings >= 1000;
-    if (!measured_field) site.field_ut = kIlcFieldUt, site.dip_deg = kIlcDipDeg;
     std::printf("ilc: %s: field %.1f uT, dip %.1f deg (%s)\n", floor->name.c_str(), site.field_ut,
                 site.dip_deg,
                 measured_field ? absl::StrCat("measured on ", site.readings, " readings").c_str()
@@ -245,45 +288,47 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         surveys.push_back(survey.ok() ? *std::move(survey) : radio::Survey{});
       }
     }
-    // Every trace's headings first: each trace's survey north comes from
-    // the floor's other traces. No calibration capture exists for these
-    // phones: Android's calibrated magnetometer stream and the raw
-    // gyroscope (our AHRS learns the bias).
-    const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
+    // Each trace's survey north comes from the floor's other traces (those
+    // recorded at the same time left out too), so their legs come first.
     std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>> waypoints;
-    std::vector<TraceHeadings> headings(trace_files.size());
-    std::vector<std::vector<double>> north_offsets(trace_files.size());
-    for (size_t i = 0; i < trace_files.size(); ++i) {
-      waypoints.push_back(io::ReadIlcWaypoints(trace_files[i].string()));
-      if (!waypoints.back().ok() || !read_traces[i].read.ok()) continue;
-      headings[i] = HeadingsOf(read_traces[i].events, online, o);
-      north_offsets[i] = NorthOffsets(*waypoints.back(), headings[i]);
-    }
+    for (const fs::path& trace : trace_files)
+      waypoints.push_back(io::ReadIlcWaypoints(trace.string()));
+    const std::vector<std::vector<double>> north_offsets =
+        NorthOffsetsOf(read_traces, waypoints, site);
     // The map's rotation from magnetic north for trace i: the site's
     // declination, or (--north survey) the median over the other traces'
     // legs, as a venue's survey walks would give it.
     const double site_north = (o.ilc_declination_deg + floor->rotation_deg) * kPi / 180;
     auto north_for = [&](size_t left_out, size_t* legs) {
       std::vector<double> pooled;
-      for (size_t j = 0; j < north_offsets.size(); ++j)
-        if (j != left_out)
-          pooled.insert(pooled.end(), north_offsets[j].begin(), north_offsets[j].end());
+      for (size_t j = 0; j < north_offsets.size(); ++j) {
+        if (j == left_out) continue;
+        if (left_out < waypoints.size() && WalksOverlap(waypoints[j], waypoints[left_out])) {
+          ++north_overlaps_excluded;
+          continue;
+        }
+        pooled.insert(pooled.end(), north_offsets[j].begin(), north_offsets[j].end());
+      }
       *legs = pooled.size();
       return pooled.size() >= kMinNorthLegs ? MedianOffset(std::move(pooled)) : site_north;
     };
     {
       size_t legs = 0;
       const double all = north_for(trace_files.size(), &legs);
+      const bool enough = legs >= kMinNorthLegs;
       Struct* north = Child(&floor_norths, floor->name);
       Set(north, "survey_legs", static_cast<double>(legs));
       Set(north, "site_deg", site_north * kDegPerRad);
-      Set(north, "survey_deg", all * kDegPerRad);
+      Set(north, "survey_deg", enough ? all * kDegPerRad : std::nan(""));
       std::printf(
           "ilc: %s: magnetic north at %.1f deg in the map by the site's declination, "
-          "%.1f deg by %zu survey legs%s\n",
-          floor->name.c_str(), site_north * kDegPerRad, all * kDegPerRad, legs,
-          legs >= kMinNorthLegs ? "" : " (too few: the declination stays)");
+          "%s by %zu survey legs\n",
+          floor->name.c_str(), site_north * kDegPerRad,
+          enough ? absl::StrFormat("%.1f deg", all * kDegPerRad).c_str()
+                 : "unknown (too few: the declination stays)",
+          legs);
     }
+    const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
     for (size_t trace_index = 0; trace_index < trace_files.size(); ++trace_index) {
       const fs::path& trace = trace_files[trace_index];
       absl::StatusOr<std::vector<io::IlcWaypoint>>& wps = waypoints[trace_index];
@@ -296,7 +341,9 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         SkipSequence(&result, trace.stem().string(), read.read);
         continue;
       }
-      const TraceHeadings& h = headings[trace_index];
+      // No calibration capture exists for these phones: Android's calibrated
+      // magnetometer stream and the raw gyroscope (our AHRS learns the bias).
+      const TraceHeadings h = HeadingsOf(read, online, o);
       const HeadingRun& run = *h.run;
       const std::vector<int64_t>&rv_t = h.rv_t, &our_t = h.our_t;
       const std::vector<double>&rv_az = h.rv_az, &our_az = h.our_az;
@@ -384,11 +431,13 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         // Android's calibrated magnetometer stream: a trusted (identity)
         // start for the online calibration, as a client that says so gets.
         UserState phone_calibrated;
-        phone_calibrated.mag_calibration = calib::MagCalibration{};
+        phone_calibrated.mag_calibration = PhoneCalibration(read);
         filter::MapContext trace_map = *map_context;
         size_t north_legs = 0;
-        if (o.ilc_north == "survey")
+        if (o.ilc_north == "survey") {
           trace_map.map_from_magnetic_rad = north_for(trace_index, &north_legs);
+          Set(&seq, "north_legs", static_cast<double>(north_legs));
+        }
         Set(&seq, "north_deg", trace_map.map_from_magnetic_rad * kDegPerRad);
         for (const FilterConfig& c : configs) {
           absl::StatusOr<std::vector<PositioningRun>> runs =
@@ -432,6 +481,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       }
       Set(&seq, "name", trace.stem().string());
       Set(&seq, "floor", floor->name);
+      SetBool(&seq, "raw_magnetometer", read.raw_magnetometer);
       Set(&seq, "waypoints", static_cast<double>(wps->size()));
       Set(&seq, "duration_s", wps->empty() ? 0.0 : NsToS(wps->back().t_ns - wps->front().t_ns));
       Set(&seq, "imu_samples", static_cast<double>(ms.imu_out));
@@ -473,6 +523,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
   *Child(summary, "site_field") = floor_fields;
   *Child(summary, "north") = floor_norths;
   Set(summary, "north_from", o.ilc_north);
+  Set(summary, "north_overlapping_walks_excluded", static_cast<double>(north_overlaps_excluded));
   Set(summary, "map_paths", static_cast<double>(map_paths));  // extracted, all floors
   Set(summary, "waypoints", static_cast<double>(waypoints_total));
   // Waypoints in the accessible area (GeoJSON outline minus shops).
@@ -532,28 +583,25 @@ absl::StatusOr<IlcSurveyNorth> SurveyNorthOfIlcFloor(const std::string& floor_di
     return absl::NotFoundError(
         absl::StrCat(floor_dir, ": no survey traces (path_data_files/*.txt)"));
   std::vector<suite::TraceEvents> traces;
-  for (const auto& t : trace_files) traces.push_back(suite::ReadTraceEvents(t));
-  suite::SiteField site = suite::MeasuredField(traces);
-  if (site.readings < 1000) site.field_ut = 0, site.dip_deg = 0;  // unknown: no field checks
-  const AccuracyOptions o;
-  const calib::OnlineMagSettings online = suite::SuiteOnlineMag(o, site.field_ut, site.dip_deg);
+  std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>> waypoints;
   IlcSurveyNorth out;
-  std::vector<double> pooled;
   absl::Status first_error;
-  for (size_t i = 0; i < trace_files.size(); ++i) {
-    absl::StatusOr<std::vector<io::IlcWaypoint>> wps =
-        io::ReadIlcWaypoints(trace_files[i].string());
-    if (!wps.ok() || !traces[i].read.ok()) {  // a damaged walk says nothing
-      if (first_error.ok()) first_error = wps.ok() ? traces[i].read : wps.status();
+  for (const auto& t : trace_files) {
+    traces.push_back(suite::ReadTraceEvents(t));
+    waypoints.push_back(io::ReadIlcWaypoints(t.string()));
+    if (!traces.back().read.ok() || !waypoints.back().ok()) {  // a damaged walk says nothing
+      if (first_error.ok())
+        first_error = traces.back().read.ok() ? waypoints.back().status() : traces.back().read;
       ++out.skipped;
-      continue;
     }
-    const std::vector<double> legs =
-        suite::NorthOffsets(*wps, suite::HeadingsOf(traces[i].events, online, o));
+  }
+  if (out.skipped == static_cast<int64_t>(trace_files.size())) return first_error;
+  std::vector<double> pooled;
+  for (const std::vector<double>& legs :
+       suite::NorthOffsetsOf(traces, waypoints, suite::FieldFor(traces))) {
     pooled.insert(pooled.end(), legs.begin(), legs.end());
     out.traces += !legs.empty();
   }
-  if (out.skipped == static_cast<int64_t>(trace_files.size())) return first_error;
   out.legs = static_cast<int64_t>(pooled.size());
   out.map_from_magnetic_deg = pooled.size() >= suite::kMinNorthLegs
                                   ? suite::MedianOffset(std::move(pooled)) * kDegPerRad

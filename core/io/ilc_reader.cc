@@ -1,6 +1,7 @@
 #include "core/io/ilc_reader.h"
 
 #include <algorithm>
+#include <filesystem>
 #include <fstream>
 
 #include "absl/strings/match.h"
@@ -49,18 +50,21 @@ absl::StatusOr<std::unique_ptr<IlcReader>> IlcReader::Open(const std::string& pa
   absl::StatusOr<std::unique_ptr<LineReader>> lines = LineReader::Open(path);
   if (!lines.ok()) return lines.status();
   // A phone that logs only one of a sensor's two streams gets that one, not
-  // none: look ahead until each sensor's streams are known (the first lines
-  // of a trace, unless one is missing).
-  {
-    std::ifstream in(path);
-    bool gyro = false, gyro_raw = false, mag = false, mag_raw = false;
-    std::string line;
-    while (!(gyro && gyro_raw && mag && mag_raw) && std::getline(in, line)) {
-      gyro |= absl::StrContains(line, "\tTYPE_GYROSCOPE\t");
-      gyro_raw |= absl::StrContains(line, "\tTYPE_GYROSCOPE_UNCALIBRATED\t");
-      mag |= absl::StrContains(line, "\tTYPE_MAGNETIC_FIELD\t");
-      mag_raw |= absl::StrContains(line, "\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t");
-    }
+  // none: which streams a trace logs shows in its first lines (the first
+  // 4 MiB are read; a pipe or other special file is not looked ahead in).
+  std::error_code ec;
+  if (std::filesystem::is_regular_file(path, ec)) {
+    constexpr std::streamsize kLookAheadBytes = 4 << 20;
+    std::string head(static_cast<size_t>(kLookAheadBytes), '\0');
+    std::ifstream in(path, std::ios::binary);
+    in.read(head.data(), kLookAheadBytes);
+    head.resize(static_cast<size_t>(in.gcount()));
+    auto logs = [&](absl::string_view type) {
+      return absl::StrContains(head, absl::StrCat("\t", type, "\t"));
+    };
+    const bool gyro = logs("TYPE_GYROSCOPE"), gyro_raw = logs("TYPE_GYROSCOPE_UNCALIBRATED");
+    const bool mag = logs("TYPE_MAGNETIC_FIELD"),
+               mag_raw = logs("TYPE_MAGNETIC_FIELD_UNCALIBRATED");
     if (options.uncalibrated_gyro ? !gyro_raw && gyro : !gyro && gyro_raw)
       options.uncalibrated_gyro = !options.uncalibrated_gyro;
     if (options.uncalibrated_mag ? !mag_raw && mag : !mag && mag_raw)

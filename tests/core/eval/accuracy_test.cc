@@ -671,8 +671,11 @@ TEST(AccuracyTest, SurveyNorthOfAnIlcFloorIsWhereItsWalksPutMagneticNorth) {
   ASSERT_TRUE(west.ok()) << west.status();
   std::printf("survey north %.2f / %.2f deg from %lld legs\n", east->map_from_magnetic_deg,
               west->map_from_magnetic_deg, static_cast<long long>(east->legs));
-  EXPECT_EQ(east->traces, 3);
-  EXPECT_GT(east->legs, 40);
+  for (const IlcSurveyNorth& n : {*east, *west}) {
+    EXPECT_EQ(n.traces, 3);
+    EXPECT_EQ(n.skipped, 0);
+    EXPECT_GT(n.legs, 40);
+  }
   // (the field's disturbances turn with the site, not quite exactly)
   EXPECT_NEAR(east->map_from_magnetic_deg - west->map_from_magnetic_deg, 32, 2);
   EXPECT_NEAR(east->map_from_magnetic_deg, 12, 6);  // the walks' mean hold: within 2 sigma
@@ -705,11 +708,19 @@ TEST(AccuracyTest, IlcSurveyNorthIsTheSameWhateverTheSiteDeclination) {
   // site1's survey finds magnetic north within a few degrees of WMM's.
   EXPECT_NEAR(Num(survey, {"summary", "north", "site1/F1", "survey_deg"}), -5.6, 6);
   EXPECT_NEAR(Num(survey, {"summary", "north", "site1/F2", "survey_deg"}), -5.6, 6);
-  // Each trace's north leaves its own legs out: they differ from trace to trace.
+  // Each trace's north leaves its own legs out: it is not the floor's north
+  // from every walk, and two traces of one floor get different ones.
   const auto& seqs = survey.fields().at("sequences").list_value().values();
   ASSERT_GE(seqs.size(), 2);
-  EXPECT_NE(seqs[0].struct_value().fields().at("north_deg").number_value(),
-            seqs[1].struct_value().fields().at("north_deg").number_value());
+  const auto &a = seqs[0].struct_value().fields(), &b = seqs[1].struct_value().fields();
+  ASSERT_EQ(a.at("floor").string_value(), b.at("floor").string_value());
+  const double floor_north =
+      Num(survey, {"summary", "north", a.at("floor").string_value(), "survey_deg"});
+  EXPECT_NE(a.at("north_deg").number_value(), floor_north);
+  EXPECT_NE(a.at("north_deg").number_value(), b.at("north_deg").number_value());
+  EXPECT_LT(a.at("north_legs").number_value(),
+            Num(survey, {"summary", "north", a.at("floor").string_value(), "survey_legs"}));
+  EXPECT_EQ(Num(survey, {"summary", "north_overlapping_walks_excluded"}), 0);
 }
 
 // Each floor's field comes from its own traces, not from one city's model:
@@ -748,7 +759,8 @@ TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
   EXPECT_GT(Num(*r, {"summary", "radio", "fix_error_p50_m"}), 0);
   EXPECT_EQ(Num(*r, {"summary", "radio", "overlapping_surveys_excluded"}), 0);
   // A copy of a trace (as another phone on the same walk would be) must not
-  // lend the trace its own scans: the two are kept out of each other's map.
+  // lend the trace its own scans: the two are kept out of each other's map
+  // (and survey north).
   {
     namespace fs = std::filesystem;
     const std::string dir = ::headway::testing::ScratchDir() + "/site1/F2";
@@ -768,6 +780,8 @@ TEST(AccuracyTest, IlcRadioLeaveOneOutAddsTheRadioFilter) {
     ASSERT_TRUE(rc.ok()) << rc.status();
     EXPECT_EQ(Num(*rc, {"summary", "sequences"}), 4);
     EXPECT_EQ(Num(*rc, {"summary", "radio", "overlapping_surveys_excluded"}), 2);
+    // Nor its own legs to its survey north.
+    EXPECT_EQ(Num(*rc, {"summary", "north_overlapping_walks_excluded"}), 2);
   }
   o.radio = "everything";
   std::string error;

@@ -108,6 +108,13 @@ TEST(IlcReaderTest, ATraceWithOneStreamOfASensorIsReadFromIt) {
   ASSERT_EQ(events->size(), 3u);
   EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).gyro_radps.z(), 0.03);
   EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[2]).mag_ut.x(), 20);
+  // A trace read from the raw magnetometer says so (the suites then give it
+  // no calibrated start); asked for the raw streams, it keeps them.
+  IlcReaderOptions raw;
+  raw.uncalibrated_mag = true;
+  auto asked = IlcReader::Open(p, raw);
+  ASSERT_TRUE(asked.ok());
+  EXPECT_TRUE((*asked)->options().uncalibrated_mag);
   // Both streams logged: the options decide, as before.
   auto both = IlcReader::Open(WriteFile(ScratchDir() + "/both.txt", kSnippet));
   ASSERT_TRUE(both.ok());
