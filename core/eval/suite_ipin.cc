@@ -283,6 +283,9 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     Set(&seq, "heading_legs", static_cast<double>(legs.ours.size()));
     Set(&seq, "android_walking_heading_rmse_deg", RmsDeg(legs.android));
     Set(&seq, "attitude_walking_heading_rmse_deg", RmsDeg(legs.ours));
+    // Signed: legs that all lean one way say the north is off.
+    Set(&seq, "android_walking_heading_mean_deg", MeanDeg(legs.android));
+    Set(&seq, "attitude_walking_heading_mean_deg", MeanDeg(legs.ours));
     android_leg_err.insert(android_leg_err.end(), legs.android.begin(), legs.android.end());
     our_leg_err.insert(our_leg_err.end(), legs.ours.begin(), legs.ours.end());
 
