@@ -143,9 +143,6 @@ int ImportIlc(int argc, char** argv) {
   if (std::optional<int> code = ParseFlagsOrExitCode(cmd, argc, argv, 4)) return *code;
   const std::string out = absl::GetFlag(FLAGS_map_import_ilc_o);
   const double resolution = absl::GetFlag(FLAGS_map_import_ilc_resolution);
-  absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
-  if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
-  // Map heading = magnetic + declination + north rotation (georef.json).
   const double declination = absl::GetFlag(FLAGS_map_import_ilc_declination_deg);
   if (!std::isnan(declination) && !(std::abs(declination) <= 180)) {
     return Fail("import-ilc",
@@ -153,6 +150,9 @@ int ImportIlc(int argc, char** argv) {
                                                         ": must be in [-180, 180] deg")),
                 kExitUsage);
   }
+  absl::StatusOr<map::FloorMap> m = io::ImportIlcFloor(dir, resolution);
+  if (!m.ok()) return Fail("import-ilc", m.status(), kExitFailure);
+  // Map heading = magnetic + declination + north rotation (georef.json).
   if (!std::isnan(declination)) {
     m->declination_deg = declination;
   } else if (absl::StatusOr<eval::IlcSurveyNorth> north = eval::SurveyNorthOfIlcFloor(dir);

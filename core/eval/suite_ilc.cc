@@ -302,7 +302,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     auto north_for = [&](size_t left_out, size_t* legs) {
       std::vector<double> pooled;
       for (size_t j = 0; j < north_offsets.size(); ++j) {
-        if (j == left_out) continue;
+        if (j == left_out || north_offsets[j].empty()) continue;
         if (left_out < waypoints.size() && WalksOverlap(waypoints[j], waypoints[left_out])) {
           ++north_overlaps_excluded;
           continue;
@@ -597,11 +597,18 @@ absl::StatusOr<IlcSurveyNorth> SurveyNorthOfIlcFloor(const std::string& floor_di
   }
   if (out.skipped == static_cast<int64_t>(trace_files.size())) return first_error;
   std::vector<double> pooled;
-  for (const std::vector<double>& legs :
-       suite::NorthOffsetsOf(traces, waypoints, suite::FieldFor(traces))) {
-    pooled.insert(pooled.end(), legs.begin(), legs.end());
-    out.traces += !legs.empty();
+  const std::vector<std::vector<double>> offsets =
+      suite::NorthOffsetsOf(traces, waypoints, suite::FieldFor(traces));
+  std::vector<size_t> used;  // a copy of a walk, or a second phone on it, counts once
+  for (size_t i = 0; i < offsets.size(); ++i) {
+    if (offsets[i].empty() || std::any_of(used.begin(), used.end(), [&](size_t j) {
+          return suite::WalksOverlap(waypoints[i], waypoints[j]);
+        }))
+      continue;
+    used.push_back(i);
+    pooled.insert(pooled.end(), offsets[i].begin(), offsets[i].end());
   }
+  out.traces = static_cast<int64_t>(used.size());
   out.legs = static_cast<int64_t>(pooled.size());
   out.map_from_magnetic_deg = pooled.size() >= suite::kMinNorthLegs
                                   ? suite::MedianOffset(std::move(pooled)) * kDegPerRad

@@ -54,10 +54,11 @@ absl::StatusOr<std::unique_ptr<IlcReader>> IlcReader::Open(const std::string& pa
   // 4 MiB are read; a pipe or other special file is not looked ahead in).
   std::error_code ec;
   if (std::filesystem::is_regular_file(path, ec)) {
-    constexpr std::streamsize kLookAheadBytes = 4 << 20;
-    std::string head(static_cast<size_t>(kLookAheadBytes), '\0');
+    constexpr uintmax_t kLookAheadBytes = 4 << 20;
+    const uintmax_t size = std::filesystem::file_size(path, ec);
+    std::string head(ec ? 0 : static_cast<size_t>(std::min(size, kLookAheadBytes)), '\0');
     std::ifstream in(path, std::ios::binary);
-    in.read(head.data(), kLookAheadBytes);
+    in.read(head.data(), static_cast<std::streamsize>(head.size()));
     head.resize(static_cast<size_t>(in.gcount()));
     auto logs = [&](absl::string_view type) {
       return absl::StrContains(head, absl::StrCat("\t", type, "\t"));

@@ -634,6 +634,8 @@ TEST(AccuracyTest, SurveyNorthOfAnIlcFloorIsWhereItsWalksPutMagneticNorth) {
       so.duration_s = 120;
       so.modes = {{0, CarryingMode::kHandheld}};
       so.declination_deg = declination_deg;
+      // Walks at different times (walks that overlap in time are one walk).
+      so.start_time_ns = static_cast<int64_t>(seed) * 1'000'000'000'000;
       so.errors.hard_iron_ut = 0;
       so.errors.soft_iron = 0;
       std::string err;
@@ -679,6 +681,13 @@ TEST(AccuracyTest, SurveyNorthOfAnIlcFloorIsWhereItsWalksPutMagneticNorth) {
   // (the field's disturbances turn with the site, not quite exactly)
   EXPECT_NEAR(east->map_from_magnetic_deg - west->map_from_magnetic_deg, 32, 2);
   EXPECT_NEAR(east->map_from_magnetic_deg, 12, 6);  // the walks' mean hold: within 2 sigma
+  // A copy of a walk (or a second phone on it) counts once.
+  const std::string east_walks = absl::StrCat(root, "/site_12/F1/path_data_files/");
+  fs::copy_file(east_walks + "walk1.txt", east_walks + "walk1_copy.txt");
+  absl::StatusOr<IlcSurveyNorth> copied = SurveyNorthOfIlcFloor(root + "/site_12/F1");
+  ASSERT_TRUE(copied.ok()) << copied.status();
+  EXPECT_EQ(copied->traces, 3);
+  EXPECT_EQ(copied->legs, east->legs);
   // A floor without survey walks says so.
   fs::create_directories(root + "/empty/F1");
   absl::StatusOr<IlcSurveyNorth> none = SurveyNorthOfIlcFloor(root + "/empty/F1");
