@@ -482,4 +482,25 @@ if [ -d "$data/oxford-steps-optimisation" ] && [ -d "$data/oxford-steps" ]; then
 else
   echo "cli_test: skipped tune-steps --positioning ($data/oxford-steps* not found; set HEADWAY_DATA_DIR)"
 fi
+# map import-ilc: the floor's survey walks give the map its magnetic north
+# (site1, Hangzhou: WMM -5.6 deg); a declination out of range is a usage error.
+if [ -d "$data/ilc2020/site1/F2" ]; then
+  "$headway" map import-ilc "$data/ilc2020/site1/F2" -o "$tmp/f2.yaml" >"$tmp/out" 2>&1 ||
+    { cat "$tmp/out"; fail "map import-ilc runs"; }
+  grep -q "^declination -[0-9.]* deg from [0-9]* legs of [0-9]* survey walks" "$tmp/out" ||
+    { cat "$tmp/out"; fail "map import-ilc says where the survey puts north"; }
+  /usr/bin/python3 - "$tmp/f2.yaml" <<'PY' || fail "map import-ilc writes the survey's declination"
+import re, sys
+d = float(re.search(r"declination_deg: (\S+)", open(sys.argv[1]).read()).group(1))
+assert -12 < d < 0, d
+PY
+  set +e
+  "$headway" map import-ilc "$data/ilc2020/site1/F2" -o "$tmp/f2b.yaml" --declination-deg 500 \
+    2>"$tmp/err"; rc=$?
+  set -e
+  [ $rc -eq 2 ] && grep -q "must be in \[-180, 180\] deg" "$tmp/err" ||
+    fail "map import-ilc rejects a declination out of range"
+else
+  echo "cli_test: skipped map import-ilc's survey north ($data/ilc2020 not found; set HEADWAY_DATA_DIR)"
+fi
 echo "cli_test: all checks passed"
