@@ -45,8 +45,8 @@ ABSL_FLAG(std::string, bench_accuracy_calibration, headway::eval::AccuracyOption
           "suite inria: none (raw magnetometer), folder (the folder's first calib_mag_*\n"
           "capture, fixed) or auto (that capture if any, then online hard-iron tracking)");
 ABSL_FLAG(double, bench_accuracy_stride_max_hz, headway::eval::AccuracyOptions().stride_max_hz,
-          "suite inria, the step-length figure: in swinging and pocket modes a detection\n"
-          "below this cadence counts as a stride (two steps), as positioning does, Hz");
+          "in swinging and pocket modes a detection below this cadence counts as a stride\n"
+          "(two steps): positioning (suites sim, ilc, ipin) and the inria step-length figure, Hz");
 ABSL_FLAG(std::string, bench_accuracy_ahrs, headway::eval::AccuracyOptions().ahrs,
           "suites inria, ilc: the AHRS for the heading figures: madgwick or eskf");
 ABSL_FLAG(std::string, bench_accuracy_north, headway::eval::AccuracyOptions().ilc_north,

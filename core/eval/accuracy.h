@@ -84,9 +84,9 @@ struct AccuracyOptions {
   StepCounterSettings step_counter;  // the oxford suite's step count
   // Suites inria, ilc: the walking-direction estimator's settings.
   WalkingDirectionSettings walking_direction;
-  // Suite inria, the step-length figure: the positioning's rule that a
-  // detection below this cadence in swinging and pocket modes is a stride
-  // (PipelineOptions::stride_max_hz), Hz.
+  // The positioning's rule that a detection below this cadence in swinging
+  // and pocket modes is a stride (PipelineOptions::stride_max_hz), Hz: for
+  // the inria step-length figure and every positioning run.
   double stride_max_hz = PipelineOptions().stride_max_hz;
 
   bool IsValid(std::string* error) const;

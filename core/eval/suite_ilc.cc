@@ -10,9 +10,13 @@ namespace {
 // other its own truth. ILC's times are Unix time, so spans compare. Any
 // overlap excludes, a second surveyor elsewhere on the floor too: a survey
 // lost is a smaller map, a survey kept could be the answer.
+template <typename Walk>
+bool WalksOverlap(const Walk& a, const Walk& b) {
+  if (a.empty() || b.empty()) return false;
+  return a.front().t_ns <= b.back().t_ns && b.front().t_ns <= a.back().t_ns;
+}
 bool Overlap(const radio::Survey& a, const radio::Survey& b) {
-  if (a.walk.empty() || b.walk.empty()) return false;
-  return a.walk.front().t_ns <= b.walk.back().t_ns && b.walk.front().t_ns <= a.walk.back().t_ns;
+  return WalksOverlap(a.walk, b.walk);
 }
 
 // The radio map of a floor from every survey but the trace under test and
@@ -167,18 +171,33 @@ SiteField FieldFor(const std::vector<TraceEvents>& traces) {
 }
 
 // Each trace's legs' north offsets (empty for a trace that cannot be read or
-// logs only the raw magnetometer), with the suites' default heading
-// settings: the options of the heading figures do not move positioning.
+// logs only the raw magnetometer), with the suites' default AHRS and
+// calibration: the options of the heading figures do not move positioning.
+// With `headings`, each readable trace's run with `o` (the figures') is kept
+// there, and serves the offsets too when its AHRS is the default one.
 std::vector<std::vector<double>> NorthOffsetsOf(
     const std::vector<TraceEvents>& traces,
     const std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>>& waypoints,
-    const SiteField& site) {
+    const SiteField& site, const AccuracyOptions& o = {},
+    std::vector<TraceHeadings>* headings = nullptr) {
   const AccuracyOptions defaults;
-  const calib::OnlineMagSettings online = SuiteOnlineMag(defaults, site.field_ut, site.dip_deg);
+  // The azimuth depends on these alone (not on the walking-direction settings).
+  const bool default_ahrs = o.ahrs == defaults.ahrs &&
+                            o.mag_gyro_pairs == defaults.mag_gyro_pairs &&
+                            o.mag_soft_iron == defaults.mag_soft_iron;
+  const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
+  const calib::OnlineMagSettings online_defaults =
+      SuiteOnlineMag(defaults, site.field_ut, site.dip_deg);
   std::vector<std::vector<double>> out(traces.size());
+  if (headings != nullptr) headings->resize(traces.size());
   for (size_t i = 0; i < traces.size(); ++i) {
-    if (!waypoints[i].ok() || !traces[i].read.ok() || traces[i].raw_magnetometer) continue;
-    out[i] = NorthOffsets(*waypoints[i], HeadingsOf(traces[i], online, defaults));
+    if (!traces[i].read.ok()) continue;
+    TraceHeadings* kept = headings != nullptr ? &(*headings)[i] : nullptr;
+    if (kept != nullptr) *kept = HeadingsOf(traces[i], online, o);
+    if (!waypoints[i].ok() || traces[i].raw_magnetometer) continue;
+    out[i] = kept != nullptr && default_ahrs
+                 ? NorthOffsets(*waypoints[i], *kept)
+                 : NorthOffsets(*waypoints[i], HeadingsOf(traces[i], online_defaults, defaults));
   }
   return out;
 }
@@ -187,8 +206,7 @@ std::vector<std::vector<double>> NorthOffsetsOf(
 // phone on it, would lend a trace its own legs.
 bool WalksOverlap(const absl::StatusOr<std::vector<io::IlcWaypoint>>& a,
                   const absl::StatusOr<std::vector<io::IlcWaypoint>>& b) {
-  if (!a.ok() || !b.ok() || a->empty() || b->empty()) return false;
-  return a->front().t_ns <= b->back().t_ns && b->front().t_ns <= a->back().t_ns;
+  return a.ok() && b.ok() && WalksOverlap(*a, *b);
 }
 
 // The median of the legs' north offsets (rad), taken about their circular
@@ -199,6 +217,38 @@ double MedianOffset(std::vector<double> offsets) {
   const double about = std::atan2(sx, sy);
   for (double& x : offsets) x = WrapPi(x - about);
   return WrapPi(about + ComputeErrorStats(offsets).p50);
+}
+
+// The survey north over the walks' legs: the median (MedianOffset) of every
+// walk's but `left_out`'s (npos: none) and those recorded with it, a walk
+// recorded with one already pooled (a copy, a second phone) counted once.
+struct PooledNorth {
+  double rad = std::nan("");  // NaN under kMinNorthLegs legs
+  size_t legs = 0, walks = 0;
+  size_t overlapping = 0;  // left out for overlapping `left_out`
+};
+PooledNorth PoolNorth(const std::vector<std::vector<double>>& offsets,
+                      const std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>>& waypoints,
+                      size_t left_out) {
+  PooledNorth out;
+  std::vector<double> pooled;
+  std::vector<size_t> used;
+  for (size_t j = 0; j < offsets.size(); ++j) {
+    if (j == left_out || offsets[j].empty()) continue;
+    if (left_out < waypoints.size() && WalksOverlap(waypoints[j], waypoints[left_out])) {
+      ++out.overlapping;
+      continue;
+    }
+    if (std::any_of(used.begin(), used.end(),
+                    [&](size_t k) { return WalksOverlap(waypoints[j], waypoints[k]); }))
+      continue;
+    used.push_back(j);
+    pooled.insert(pooled.end(), offsets[j].begin(), offsets[j].end());
+  }
+  out.walks = used.size();
+  out.legs = pooled.size();
+  if (out.legs >= kMinNorthLegs) out.rad = MedianOffset(std::move(pooled));
+  return out;
 }
 
 }  // namespace
@@ -293,28 +343,22 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
     std::vector<absl::StatusOr<std::vector<io::IlcWaypoint>>> waypoints;
     for (const fs::path& trace : trace_files)
       waypoints.push_back(io::ReadIlcWaypoints(trace.string()));
+    std::vector<TraceHeadings> headings;  // each trace's, for its figures
     const std::vector<std::vector<double>> north_offsets =
-        NorthOffsetsOf(read_traces, waypoints, site);
+        NorthOffsetsOf(read_traces, waypoints, site, o, &headings);
     // The map's rotation from magnetic north for trace i: the site's
     // declination, or (--north survey) the median over the other traces'
     // legs, as a venue's survey walks would give it.
     const double site_north = (o.ilc_declination_deg + floor->rotation_deg) * kPi / 180;
     auto north_for = [&](size_t left_out, size_t* legs) {
-      std::vector<double> pooled;
-      for (size_t j = 0; j < north_offsets.size(); ++j) {
-        if (j == left_out || north_offsets[j].empty()) continue;
-        if (left_out < waypoints.size() && WalksOverlap(waypoints[j], waypoints[left_out])) {
-          ++north_overlaps_excluded;
-          continue;
-        }
-        pooled.insert(pooled.end(), north_offsets[j].begin(), north_offsets[j].end());
-      }
-      *legs = pooled.size();
-      return pooled.size() >= kMinNorthLegs ? MedianOffset(std::move(pooled)) : site_north;
+      const PooledNorth n = PoolNorth(north_offsets, waypoints, left_out);
+      north_overlaps_excluded += static_cast<int64_t>(n.overlapping);
+      *legs = n.legs;
+      return std::isnan(n.rad) ? site_north : n.rad;
     };
     {
       size_t legs = 0;
-      const double all = north_for(trace_files.size(), &legs);
+      const double all = north_for(std::string::npos, &legs);
       const bool enough = legs >= kMinNorthLegs;
       Struct* north = Child(&floor_norths, floor->name);
       Set(north, "survey_legs", static_cast<double>(legs));
@@ -328,7 +372,6 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
                  : "unknown (too few: the declination stays)",
           legs);
     }
-    const calib::OnlineMagSettings online = SuiteOnlineMag(o, site.field_ut, site.dip_deg);
     for (size_t trace_index = 0; trace_index < trace_files.size(); ++trace_index) {
       const fs::path& trace = trace_files[trace_index];
       absl::StatusOr<std::vector<io::IlcWaypoint>>& wps = waypoints[trace_index];
@@ -343,7 +386,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
       }
       // No calibration capture exists for these phones: Android's calibrated
       // magnetometer stream and the raw gyroscope (our AHRS learns the bias).
-      const TraceHeadings h = HeadingsOf(read, online, o);
+      const TraceHeadings h = std::move(headings[trace_index]);  // freed with the trace
       const HeadingRun& run = *h.run;
       const std::vector<int64_t>&rv_t = h.rv_t, &our_t = h.our_t;
       const std::vector<double>&rv_az = h.rv_az, &our_az = h.our_az;
@@ -472,7 +515,7 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           }
           PositioningInput with_radio = in;
           with_radio.events = &rf.events;
-          const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
+          const FilterConfig mpf{"mpf_radio", SuitePipeline(o, FilterKind::kMpf)};
           absl::StatusOr<std::vector<PositioningRun>> runs =
               RunSeeds(with_radio, trace_map, &*modes, mpf, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
@@ -596,23 +639,12 @@ absl::StatusOr<IlcSurveyNorth> SurveyNorthOfIlcFloor(const std::string& floor_di
     }
   }
   if (out.skipped == static_cast<int64_t>(trace_files.size())) return first_error;
-  std::vector<double> pooled;
-  const std::vector<std::vector<double>> offsets =
-      suite::NorthOffsetsOf(traces, waypoints, suite::FieldFor(traces));
-  std::vector<size_t> used;  // a copy of a walk, or a second phone on it, counts once
-  for (size_t i = 0; i < offsets.size(); ++i) {
-    if (offsets[i].empty() || std::any_of(used.begin(), used.end(), [&](size_t j) {
-          return suite::WalksOverlap(waypoints[i], waypoints[j]);
-        }))
-      continue;
-    used.push_back(i);
-    pooled.insert(pooled.end(), offsets[i].begin(), offsets[i].end());
-  }
-  out.traces = static_cast<int64_t>(used.size());
-  out.legs = static_cast<int64_t>(pooled.size());
-  out.map_from_magnetic_deg = pooled.size() >= suite::kMinNorthLegs
-                                  ? suite::MedianOffset(std::move(pooled)) * kDegPerRad
-                                  : std::nan("");
+  const suite::PooledNorth n =
+      suite::PoolNorth(suite::NorthOffsetsOf(traces, waypoints, suite::FieldFor(traces)), waypoints,
+                       std::string::npos);
+  out.traces = static_cast<int64_t>(n.walks);
+  out.legs = static_cast<int64_t>(n.legs);
+  out.map_from_magnetic_deg = n.rad * kDegPerRad;  // NaN stays NaN
   return out;
 }
 

@@ -419,16 +419,16 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
       with_radio.events = &wifi_events;
       with_radio.feed.use_scans = true;
       Set(&seq, "radio_map_scans", static_cast<double>(radio_context.radio->size()));
-      const FilterConfig mpf{"mpf_radio", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      const FilterConfig mpf{"mpf_radio", SuitePipeline(o, FilterKind::kMpf)};
       if (absl::Status st = run_one(mpf, with_radio, radio_context, &floors); !st.ok()) return st;
       // Without the barometer: floors from the radio map alone, scored by
       // the run's own floors.
       PositioningInput no_baro = with_radio;
       no_baro.feed.use_pressure = false;
-      FilterConfig mpf_nb{"mpf_radio_no_barometer", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      FilterConfig mpf_nb{"mpf_radio_no_barometer", SuitePipeline(o, FilterKind::kMpf)};
       mpf_nb.options.radio_floor_votes = 3;
       if (absl::Status st = run_one(mpf_nb, no_baro, radio_context, nullptr); !st.ok()) return st;
-      const FilterConfig mpf_none{"mpf_no_barometer", PipelineOptions::ForFilter(FilterKind::kMpf)};
+      const FilterConfig mpf_none{"mpf_no_barometer", SuitePipeline(o, FilterKind::kMpf)};
       PositioningInput inertial_no_baro = in;
       inertial_no_baro.feed.use_pressure = false;
       if (absl::Status st = run_one(mpf_none, inertial_no_baro, map_context, nullptr); !st.ok())
@@ -501,7 +501,8 @@ absl::StatusOr<Struct> RunIpin(const AccuracyOptions& o) {
     for (size_t j : scored) all.insert(all.end(), ble[j].begin(), ble[j].end());
     Struct* b = Child(summary, "ble");
     Set(b, "sites", static_cast<double>(sites.size()));
-    Set(b, "beacons_per_trial_mean", scored.empty() ? 0.0 : ble_beacons / scored.size());
+    const double read_trials = static_cast<double>(scored.size()) - skipped_scored;
+    Set(b, "beacons_per_trial_mean", read_trials > 0 ? ble_beacons / read_trials : 0.0);
     Set(b, "scans", static_cast<double>(ble_scans));
     SetStats(b, "fix_error_", ComputeErrorStats(ble_fix_err), "m");
     for (const radio::FittedBeacon& f : radio::FitBeacons(all, sites)) {

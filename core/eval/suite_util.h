@@ -344,12 +344,22 @@ inline absl::StatusOr<std::vector<PositioningRun>> RunSeeds(const PositioningInp
   return runs;
 }
 
+// What of the suite options reaches positioning: the stride rule.
+inline void ApplySuiteOptions(const AccuracyOptions& o, PipelineOptions* p) {
+  p->stride_max_hz = o.stride_max_hz;
+}
+inline PipelineOptions SuitePipeline(const AccuracyOptions& o, FilterKind kind) {
+  PipelineOptions p = PipelineOptions::ForFilter(kind);
+  ApplySuiteOptions(o, &p);
+  return p;
+}
 inline absl::StatusOr<std::vector<FilterConfig>> SuiteFilters(const AccuracyOptions& o) {
   absl::StatusOr<std::vector<FilterConfig>> configs = StandardFilters(o.filters);
   if (!configs.ok()) return configs.status();
   if (o.ablations) {
     for (FilterConfig& c : MpfAblations()) configs->push_back(std::move(c));
   }
+  for (FilterConfig& c : *configs) ApplySuiteOptions(o, &c.options);
   return configs;
 }
 

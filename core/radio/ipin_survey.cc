@@ -89,6 +89,9 @@ absl::StatusOr<IpinBeaconCalibration> CalibrateIpinBeacons(
   if (!fs::is_directory(dir, ec)) return absl::NotFoundError(dir + ": not a directory");
   absl::StatusOr<IpinFolder> folder = ReadIpinFolder(dir);
   if (!folder.ok()) return folder.status();
+  // The suite skips a damaged logfile and lists it; a calibration written
+  // into a map must not quietly lose one of its walks.
+  if (!folder->unreadable.empty()) return folder->unreadable.front().second;
   if (!origin_deg) origin_deg = folder->origin_deg;
   if (!origin_deg) return absl::NotFoundError(dir + ": no landmarks (POSI lines) in any logfile");
   std::string error;

@@ -367,6 +367,15 @@ set +e
 "$headway" map beacons "$tmp/beacon_map/office.yaml" --survey "$tmp/floor" -o "$tmp/x.yaml" 2>"$tmp/err"; rc=$?
 set -e
 [ $rc -eq 1 ] && grep -q "no IPIN logfiles" "$tmp/err" || fail "map beacons names a folder without logfiles"
+# A damaged walk in the survey is an error, not a calibration from fewer walks.
+mkdir -p "$tmp/ipin_bad"
+cp "$tmp/ipin"/* "$tmp/ipin_bad/"
+printf 'ACCE;1.0;1.0;0;0;9.8;3\nGYRO;1.0;1.0;0;0;0;3\nPOSI;2.0;1;not-a-latitude;11.1;0;100\n' >"$tmp/ipin_bad/damaged.txt"
+set +e
+"$headway" map beacons "$tmp/beacon_map/office.yaml" --survey "$tmp/ipin_bad" -o "$tmp/x.yaml" 2>"$tmp/err"; rc=$?
+set -e
+[ $rc -eq 1 ] && grep -q "damaged.txt:3" "$tmp/err" ||
+  { cat "$tmp/err"; fail "map beacons names a damaged survey walk"; }
 set +e
 "$headway" map beacons "$tmp/beacon_map/office.yaml" -o "$tmp/x.yaml" 2>"$tmp/err"; rc=$?
 set -e

@@ -697,7 +697,9 @@ TEST(AccuracyTest, SurveyNorthOfAnIlcFloorIsWhereItsWalksPutMagneticNorth) {
 
 // The ilc suite's survey north comes from each trace's floor mates, so it
 // does not depend on the site's declination, where the site's north does.
-TEST(AccuracyTest, IlcSurveyNorthIsTheSameWhateverTheSiteDeclination) {
+// And each floor's field comes from its own traces, not from one city's
+// model: on site1/F1 the phones' median is WMM's (49.4 uT, dip 46.4 deg).
+TEST(AccuracyTest, IlcNorthAndFieldComeFromEachFloorsOwnTraces) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
   auto run = [&](const std::string& north, double declination_deg) {
     AccuracyOptions o = SuiteOn("ilc", root, {"pdr"});
@@ -730,21 +732,12 @@ TEST(AccuracyTest, IlcSurveyNorthIsTheSameWhateverTheSiteDeclination) {
   EXPECT_LT(a.at("north_legs").number_value(),
             Num(survey, {"summary", "north", a.at("floor").string_value(), "survey_legs"}));
   EXPECT_EQ(Num(survey, {"summary", "north_overlapping_walks_excluded"}), 0);
-}
-
-// Each floor's field comes from its own traces, not from one city's model:
-// on site1/F1 the phones' median is WMM's (49.4 uT, dip 46.4 deg).
-TEST(AccuracyTest, IlcFloorsMeasureTheirOwnField) {
-  HEADWAY_REQUIRE_DATA("ilc2020", root);
-  AccuracyOptions o = SuiteOn("ilc", root, {"pdr"});
-  auto r = RunAccuracySuite(o);
-  ASSERT_TRUE(r.ok()) << r.status();
-  EXPECT_NEAR(Num(*r, {"summary", "site_field", "site1/F1", "field_ut"}), 49.4, 1.5);
-  EXPECT_NEAR(Num(*r, {"summary", "site_field", "site1/F1", "dip_deg"}), 46.4, 1.5);
+  EXPECT_NEAR(Num(survey, {"summary", "site_field", "site1/F1", "field_ut"}), 49.4, 1.5);
+  EXPECT_NEAR(Num(survey, {"summary", "site_field", "site1/F1", "dip_deg"}), 46.4, 1.5);
   // F2's steel lowers what its phones measure; the checks follow the floor.
-  EXPECT_LT(Num(*r, {"summary", "site_field", "site1/F2", "field_ut"}), 45);
-  const auto& f1 = r->fields().at("summary").struct_value().fields().at("site_field");
-  EXPECT_TRUE(f1.struct_value()
+  EXPECT_LT(Num(survey, {"summary", "site_field", "site1/F2", "field_ut"}), 45);
+  const auto& fields = survey.fields().at("summary").struct_value().fields().at("site_field");
+  EXPECT_TRUE(fields.struct_value()
                   .fields()
                   .at("site1/F1")
                   .struct_value()

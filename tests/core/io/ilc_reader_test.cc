@@ -108,13 +108,19 @@ TEST(IlcReaderTest, ATraceWithOneStreamOfASensorIsReadFromIt) {
   ASSERT_EQ(events->size(), 3u);
   EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[1]).gyro_radps.z(), 0.03);
   EXPECT_DOUBLE_EQ(std::get<ImuSample>((*events)[2]).mag_ut.x(), 20);
-  // A trace read from the raw magnetometer says so (the suites then give it
-  // no calibrated start); asked for the raw streams, it keeps them.
-  IlcReaderOptions raw;
-  raw.uncalibrated_mag = true;
-  auto asked = IlcReader::Open(p, raw);
+  // The other way round: asked for the calibrated gyroscope and the raw
+  // magnetometer of a trace that logs only the opposite streams.
+  IlcReaderOptions other;
+  other.uncalibrated_gyro = false;
+  other.uncalibrated_mag = true;
+  auto asked =
+      IlcReader::Open(WriteFile(ScratchDir() + "/other.txt",
+                                "1000\tTYPE_GYROSCOPE_UNCALIBRATED\t0.01\t0.02\t0.03\t0\t0\t0\t3\n"
+                                "1000\tTYPE_MAGNETIC_FIELD\t20\t5\t-40\t3\n"),
+                      other);
   ASSERT_TRUE(asked.ok());
-  EXPECT_TRUE((*asked)->options().uncalibrated_mag);
+  EXPECT_TRUE((*asked)->options().uncalibrated_gyro);
+  EXPECT_FALSE((*asked)->options().uncalibrated_mag);
   // Both streams logged: the options decide, as before.
   auto both = IlcReader::Open(WriteFile(ScratchDir() + "/both.txt", kSnippet));
   ASSERT_TRUE(both.ok());
