@@ -153,6 +153,8 @@ void BM_PipelineRealTime(benchmark::State& state) {
   // Second argument 0: without eq. (14)'s walking-direction check (and the
   // gait's direction it feeds every sample), for its cost.
   if (state.range(1) == 0) options.mode_change.walking_check_rad = 0;
+  // Third argument 0: without the calibration's gyro-pair consistency check.
+  if (state.range(2) == 0) options.online_mag.check_pairs = false;
   for (auto _ : state) {
     Pipeline p(&OfficeContext(), &Modes(), options, walk.user);
     std::vector<PositionEstimate> out;
@@ -161,7 +163,8 @@ void BM_PipelineRealTime(benchmark::State& state) {
       benchmark::DoNotOptimize(eval::FeedEvent(e, feed, &p, &out));
     benchmark::DoNotOptimize(out.data());
   }
-  state.SetLabel(std::string(FilterKindName(kind)) + (state.range(1) ? "" : ", no walking check"));
+  state.SetLabel(std::string(FilterKindName(kind)) + (state.range(1) ? "" : ", no walking check") +
+                 (state.range(2) ? "" : ", no pair check"));
   // Per accelerometer sample, everything included: with the PDR (whose steps
   // cost next to nothing) this is the per-sample chain as the pipeline runs it.
   int64_t accel_samples = 0;
@@ -177,10 +180,11 @@ void BM_PipelineRealTime(benchmark::State& state) {
       benchmark::Counter(seconds * state.iterations(), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_PipelineRealTime)
-    ->Args({static_cast<int>(FilterKind::kMpf), 1})
-    ->Args({static_cast<int>(FilterKind::kMpf), 0})
-    ->Args({static_cast<int>(FilterKind::kPdr), 1})
-    ->Args({static_cast<int>(FilterKind::kPdr), 0})
+    ->Args({static_cast<int>(FilterKind::kMpf), 1, 1})
+    ->Args({static_cast<int>(FilterKind::kMpf), 0, 1})
+    ->Args({static_cast<int>(FilterKind::kPdr), 1, 1})
+    ->Args({static_cast<int>(FilterKind::kPdr), 1, 0})
+    ->Args({static_cast<int>(FilterKind::kPdr), 0, 1})
     ->Unit(benchmark::kMillisecond);
 
 void BM_SessionMemory(benchmark::State& state) {

@@ -209,13 +209,15 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
                           NsToS(t_ns - last_full_fit_ns_) >= s_.settled_refit_interval_s;
     // Is the current offset still consistent? Every fit starts from this.
     double rms = 0, radius = 0;
-    CheckConsistency(&rms, &radius);
+    thread_local std::vector<Pair> pairs;
+    Pairs(&pairs);
+    CheckConsistency(pairs, &rms, &radius);
     if (!full_due) ++q_.checks;
     if (full_due || q_.stale) {
       last_full_fit_ns_ = t_ns;
       const Eigen::Vector3d before = q_.offset_ut;
       const int64_t accepted = q_.accepted;
-      Refit(t_ns, rms, radius);
+      Refit(t_ns, pairs, rms, radius);
       settled_ = q_.trusted && !q_.stale &&
                  (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
     }
@@ -299,7 +301,50 @@ bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vert
   return std::abs(median - site_up) > 2 * s_.stale_fraction * s_.expected_field_ut;
 }
 
-void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
+bool OnlineMagCalibrator::PairsDisagree(const std::vector<Pair>& pairs, double radius) const {
+  if (!s_.check_pairs || pairs.size() < static_cast<size_t>(s_.min_samples)) return false;
+  const double limit_ut = s_.stale_fraction * radius;
+  // The correction e to the offset that the pairs alone ask for: Huber
+  // IRLS on y - m (b + e). Least squares first, from the pairs' sums: when
+  // even that asks for less than half the limit (nearly always), the
+  // robust answer will not reach it.
+  Eigen::Matrix3d h = 1e-6 * Eigen::Matrix3d::Identity();
+  Eigen::Vector3d g = Eigen::Vector3d::Zero();
+  for (const Pair& p : pairs) {
+    h += p.mtm;
+    g += p.mty;
+  }
+  Eigen::Vector3d e = h.ldlt().solve(g) - q_.offset_ut;
+  if (!e.allFinite() || e.norm() <= 0.5 * limit_ut) return false;
+  e.setZero();
+  for (int iter = 0; iter < 5; ++iter) {
+    h = 1e-6 * Eigen::Matrix3d::Identity();
+    g.setZero();
+    const Eigen::Vector3d b = q_.offset_ut + e;
+    for (const Pair& p : pairs) {
+      const Eigen::Vector3d r = p.y - p.m * b;
+      const double a = r.norm();
+      const double w = a <= s_.huber_ut ? 1.0 : s_.huber_ut / a;
+      h += w * p.mtm;
+      g += w * (p.m.transpose() * r);
+    }
+    const Eigen::Vector3d step = h.ldlt().solve(g);
+    if (!step.allFinite()) return false;
+    e += step;
+    if (step.norm() < 0.05) break;  // uT
+  }
+  const double size = e.norm();
+  if (!(size > limit_ut)) return false;
+  // Determined along its own direction, as Refit's sigma gate: the robust
+  // spread as the residual scale.
+  const Eigen::Vector3d u = e / size;
+  const double var = u.dot(h.ldlt().solve(u));
+  const double sigma = std::max(PairSpread(pairs, q_.offset_ut + e), 0.5) * std::sqrt(var);
+  return std::isfinite(sigma) && sigma <= s_.max_offset_sigma_ut;
+}
+
+void OnlineMagCalibrator::CheckConsistency(const std::vector<Pair>& pairs, double* rms,
+                                           double* radius) {
   *rms = RadialSpread(q_.offset_ut, radius);
   q_.residual_ut = *rms;
   const bool know_field = s_.expected_field_ut > 0;
@@ -307,12 +352,13 @@ void OnlineMagCalibrator::CheckConsistency(double* rms, double* radius) {
   const bool inconsistent =
       *rms > s_.stale_fraction * *radius ||
       (know_field && std::abs(*radius - s_.expected_field_ut) > tolerance_ut) ||
-      DipWrong(q_.offset_ut, &q_.measured_vertical_ut);
+      DipWrong(q_.offset_ut, &q_.measured_vertical_ut) || PairsDisagree(pairs, *radius);
   if (inconsistent && !q_.stale) ++q_.stale_detections;
   q_.stale = inconsistent;
 }
 
-void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius) {
+void OnlineMagCalibrator::Refit(int64_t t_ns, const std::vector<Pair>& pairs, double cur_rms,
+                                double cur_radius) {
   ++q_.fits;
   const bool know_field = s_.expected_field_ut > 0;
   const double dip = s_.expected_dip_deg * kPi / 180;
@@ -332,8 +378,6 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, double cur_rms, double cur_radius)
   }
   const double scale =
       4 * std::max(cur_radius, s_.min_field_ut) * std::max(cur_radius, s_.min_field_ut);
-  thread_local std::vector<Pair> pairs;
-  Pairs(&pairs);
   // Pair rows are in uT, the sphere's in uT^2 (about 2 |B| uT per uT).
   for (const Pair& p : pairs) {
     ata.topLeftCorner<3, 3>() += s_.pair_weight * scale * p.mtm;

@@ -92,6 +92,14 @@ struct OnlineMagSettings {
   // vertical changes |B| little (a flat phone 15 uT off: 42 -> 33 uT, 22 %)
   // but the vertical component a lot (-30 -> -15 uT).
   bool check_dip = true;
+  // Also stale when the gyro pairs alone ask the offset to move by more than
+  // stale_fraction of |B|, determined to max_offset_sigma_ut. A phone held
+  // flat with a trusted offset wrong across the vertical (the hard iron of
+  // yesterday's recording, 20 uT off) traces a circle that fits a sphere
+  // and the site's dip well, so only the rotation between readings shows it;
+  // the strong prior on a trusted offset would otherwise let each fit move it
+  // by ~2 uT (the robust loss bounds what each reading pulls).
+  bool check_pairs = true;
   double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
   // Gyro pairs: each kept reading with the earliest one at most
   // pair_max_gap_s before it, when the gyro turned at least
@@ -216,11 +224,14 @@ class OnlineMagCalibrator {
   static void Serialize(Self& self, Archive& a);
   // The fit, from the current offset's consistency (CheckConsistency's
   // spread and radius, just computed).
-  void Refit(int64_t t_ns, double cur_rms, double cur_radius);
+  void Refit(int64_t t_ns, const std::vector<Pair>& pairs, double cur_rms, double cur_radius);
   // Is the current offset still consistent with the buffer (and the site's
   // field)? Updates residual and stale; returns the robust spread and
   // radius at the current offset.
-  void CheckConsistency(double* rms, double* radius);
+  void CheckConsistency(const std::vector<Pair>& pairs, double* rms, double* radius);
+  // Whether the pairs alone ask the current offset to move by more than
+  // stale_fraction of radius (check_pairs).
+  bool PairsDisagree(const std::vector<Pair>& pairs, double radius) const;
   // The dip test at offset b (false when it does not apply), with the
   // buffer's median vertical component in *median_vertical_ut.
   // With `to`, of the buffer's readings mapped by it (a soft-iron candidate).

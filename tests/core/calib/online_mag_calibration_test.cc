@@ -189,6 +189,32 @@ TEST(OnlineMagCalibrationTest, GoodCalibrationSurvivesIndoorDisturbances) {
   ExpectConverged(Walk(so, MagCalibration{}, SimSite(), 0.0), 7);
 }
 
+// Streams a phone held flat and turned yaw = amplitude sin(2 pi t / period)
+// through `c` at 50 Hz for duration_s: the field b_enu (uT) plus the hard
+// iron and 0.5 uT of noise, the gyro's rate beside it. `each(k)` runs after
+// the k-th reading.
+template <typename Each>
+void TurnFlat(OnlineMagCalibrator* c, const Eigen::Vector3d& b_enu,
+              const Eigen::Vector3d& hard_iron, double amplitude_deg, double period_s,
+              double duration_s, uint32_t seed, Each each) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> noise(0, 0.5);  // uT
+  const double amplitude = amplitude_deg * kPi / 180;
+  for (int k = 0; k <= static_cast<int>(duration_s * 50); ++k) {
+    const double t = k / 50.0;
+    const double yaw = amplitude * std::sin(2 * kPi * t / period_s);
+    const double rate = amplitude * 2 * kPi / period_s * std::cos(2 * kPi * t / period_s);
+    const Eigen::Matrix3d device_to_enu =
+        Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+    const int64_t t_ns = SToNs(t);
+    c->Propagate(t_ns, Eigen::Vector3d(0, 0, rate));
+    const Eigen::Vector3d m = device_to_enu.transpose() * b_enu + hard_iron +
+                              Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
+    c->Update(t_ns, m, Eigen::Vector3d::UnitZ());
+    each(k);
+  }
+}
+
 // A phone held flat and turned slowly back and forth through +-60 deg (AR,
 // texting) indoors, where |B| is 14 % below the site's field: the readings
 // trace an arc, and a sphere fit trades the arc's centre against its radius,
@@ -204,21 +230,8 @@ double FlatArcHorizontalErrorUt(double pair_weight) {
   const Eigen::Vector3d hard_iron(30, -20, 10);
   const double field = 40, dip = 60.9 * kPi / 180;
   const Eigen::Vector3d b_enu(0, field * std::cos(dip), -field * std::sin(dip));
-  std::mt19937 rng(11);
-  std::normal_distribution<double> noise(0, 0.5);  // uT
-  const double amplitude = 60 * kPi / 180, period_s = 20;
-  for (int k = 0; k < 120 * 50; ++k) {  // 120 s at 50 Hz
-    const double t = k / 50.0;
-    const double yaw = amplitude * std::sin(2 * kPi * t / period_s);
-    const double rate = amplitude * 2 * kPi / period_s * std::cos(2 * kPi * t / period_s);
-    const Eigen::Matrix3d device_to_enu =
-        Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix();
-    const int64_t t_ns = SToNs(t);
-    c.Propagate(t_ns, Eigen::Vector3d(0, 0, rate));
-    const Eigen::Vector3d m = device_to_enu.transpose() * b_enu + hard_iron +
-                              Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
-    c.Update(t_ns, m, Eigen::Vector3d::UnitZ());
-  }
+  TurnFlat(&c, b_enu, hard_iron, /*amplitude_deg=*/60, /*period_s=*/20, /*duration_s=*/120,
+           /*seed=*/11, [](int) {});
   EXPECT_GT(c.quality().accepted, 0);
   return (c.quality().offset_ut - hard_iron).head<2>().norm();
 }
@@ -232,6 +245,57 @@ TEST(OnlineMagCalibrationTest, GyroPairsFixTheCentreOfAShortArc) {
       with_pairs, without);
   EXPECT_LT(with_pairs, 1.5);  // ~2 deg of heading at this field
   EXPECT_GT(without, 2 * with_pairs);
+}
+
+// Yesterday's calibration on a phone held flat and swaying +-20 deg about
+// its walking direction (AR, texting): a trusted offset 20 uT off against
+// the horizontal field (22.6 uT here). The readings keep |B| at ~40.8 uT
+// (the vertical 40.7 uT and what is left of the horizontal), within the
+// site's tolerance, with the site's dip and little radial spread over the
+// arc, so the radial and dip checks pass it (Thibaud's NoDist AR walk
+// starts so: 40.75 uT at the first fit); only the gyro's rotation between
+// readings shows the offset wrong (check_pairs).
+struct FlatStaleRun {
+  int64_t stale_detections = 0;
+  double error_at_40s_ut = 0, error_at_60s_ut = 0;  // horizontal
+};
+FlatStaleRun FlatWithAStaleOffset(bool check_pairs) {
+  OnlineMagSettings s;
+  s.expected_field_ut = 46.6;
+  s.expected_dip_deg = 60.9;
+  s.check_pairs = check_pairs;
+  OnlineMagCalibrator c(s);
+  const Eigen::Vector3d hard_iron(30, -20, 10);
+  c.Reset(hard_iron + Eigen::Vector3d(0, 20, 0), /*trusted=*/true);
+  const double field = 46.6, dip = 60.9 * kPi / 180;
+  const Eigen::Vector3d b_enu(0, field * std::cos(dip), -field * std::sin(dip));
+  FlatStaleRun out;
+  TurnFlat(&c, b_enu, hard_iron, /*amplitude_deg=*/20, /*period_s=*/10, /*duration_s=*/60,
+           /*seed=*/12, [&](int k) {
+             const double error_ut = (c.quality().offset_ut - hard_iron).head<2>().norm();
+             if (k == 40 * 50) out.error_at_40s_ut = error_ut;
+             if (k == 60 * 50) out.error_at_60s_ut = error_ut;
+           });
+  out.stale_detections = c.quality().stale_detections;
+  return out;
+}
+
+TEST(OnlineMagCalibrationTest, AStaleOffsetOnAFlatPhoneIsFoundByTheGyroPairs) {
+  const FlatStaleRun with = FlatWithAStaleOffset(true);
+  const FlatStaleRun without = FlatWithAStaleOffset(false);
+  std::printf(
+      "flat +-20 deg, trusted offset 20 uT off: horizontal error at 40 / 60 s %.2f / %.2f uT "
+      "(stale %lld) with the pair check, %.2f / %.2f uT (stale %lld) without\n",
+      with.error_at_40s_ut, with.error_at_60s_ut, static_cast<long long>(with.stale_detections),
+      without.error_at_40s_ut, without.error_at_60s_ut,
+      static_cast<long long>(without.stale_detections));
+  EXPECT_GE(with.stale_detections, 1);
+  EXPECT_EQ(without.stale_detections, 0);  // the radial and dip checks pass it
+  // The buffer fills slowly at this sway (15 readings take 20 s): found at
+  // ~26 s, then within 1 uT (~2.5 deg of heading at this field).
+  EXPECT_LT(with.error_at_40s_ut, 1.0);
+  EXPECT_GT(without.error_at_40s_ut, 5.0);  // the prior lets each fit move it ~2 uT
+  EXPECT_LT(with.error_at_60s_ut, without.error_at_60s_ut / 4);
 }
 
 TEST(OnlineMagCalibrationTest, DisabledPassesTheStoredCalibrationThrough) {
