@@ -54,10 +54,23 @@ void FloorCanvas::DrawSeries(const PlotSeries& s) {
   legend_.emplace_back(s.label, s.color);
 }
 
-absl::Status FloorCanvas::Write(const std::string& path, const std::string& title) {
+absl::Status FloorCanvas::Write(const std::string& path, const std::string& title,
+                                const Eigen::AlignedBox2d* crop) {
+  cv::Mat image = image_;
+  if (crop != nullptr && !crop->isEmpty()) {
+    // Rows grow downwards: the box's top left is (min x, max y).
+    const cv::Point a = ToPx(Eigen::Vector2d(crop->min().x(), crop->max().y()));
+    const cv::Point b = ToPx(Eigen::Vector2d(crop->max().x(), crop->min().y()));
+    const cv::Rect r = cv::Rect(a, b) & cv::Rect(0, 0, image_.cols, image_.rows);
+    if (r.area() > 0) image = image_(r);
+  }
   const int band = 28 + 22 * static_cast<int>(legend_.size());
-  cv::Mat out(image_.rows + band, std::max(image_.cols, 480), CV_8UC3, cv::Scalar(255, 255, 255));
-  image_.copyTo(out(cv::Rect(0, band, image_.cols, image_.rows)));
+  int baseline = 0;
+  const int title_px =
+      cv::getTextSize(title, cv::FONT_HERSHEY_SIMPLEX, 0.6, 1, &baseline).width + 16;
+  cv::Mat out(image.rows + band, std::max({image.cols, 480, title_px}), CV_8UC3,
+              cv::Scalar(255, 255, 255));
+  image.copyTo(out(cv::Rect(0, band, image.cols, image.rows)));
   cv::putText(out, title, {8, 20}, cv::FONT_HERSHEY_SIMPLEX, 0.6, {0, 0, 0}, 1, cv::LINE_AA);
   for (size_t i = 0; i < legend_.size(); ++i) {
     const int y = 42 + 22 * static_cast<int>(i);

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "Eigen/Core"
+#include "Eigen/Geometry"
 #include "absl/status/status.h"
 #include "opencv2/core.hpp"
 
@@ -27,8 +28,10 @@ class FloorCanvas {
   void DrawSegment(const Eigen::Vector2d& a, const Eigen::Vector2d& b, const cv::Scalar& color,
                    int thickness = 1);
   void DrawSeries(const PlotSeries& series);
-  // Title and a legend of the series drawn so far.
-  absl::Status Write(const std::string& path, const std::string& title);
+  // Title and a legend of the series drawn so far; with `crop`, only that
+  // part of the floor (map metres, clamped to the floor).
+  absl::Status Write(const std::string& path, const std::string& title,
+                     const Eigen::AlignedBox2d* crop = nullptr);
 
  private:
   cv::Point ToPx(const Eigen::Vector2d& p) const;

@@ -482,12 +482,36 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           Set(&seq, "north_legs", static_cast<double>(north_legs));
         }
         Set(&seq, "north_deg", trace_map.map_from_magnetic_rad * kDegPerRad);
+        // --plots: this trace's waypoints and each filter's first run, the
+        // floor cropped around them.
+        FloorCanvas trace_canvas(o.plots_dir.empty() ? cv::Mat() : floor->image,
+                                 o.plots_dir.empty() ? 1 : floor->width_m,
+                                 o.plots_dir.empty() ? 1 : floor->height_m, 8.0);
+        Eigen::AlignedBox2d trace_box;
+        PlotSeries trace_truth{"waypoints", PlotColor(0), {}, true};
+        for (const auto& w : *wps) {
+          trace_truth.points.emplace_back(w.x_m, w.y_m);
+          trace_box.extend(trace_truth.points.back());
+        }
+        trace_canvas.DrawSeries(trace_truth);
+        int trace_color = 1;
+        auto plot_track = [&](const std::string& label,
+                              const std::vector<PositionEstimate>& track) {
+          if (o.plots_dir.empty()) return;
+          PlotSeries est{label, PlotColor(trace_color++), {}, false};
+          for (const PositionEstimate& p : track) {
+            est.points.emplace_back(p.x_m, p.y_m);
+            trace_box.extend(est.points.back());
+          }
+          trace_canvas.DrawSeries(est);
+        };
         for (const FilterConfig& c : configs) {
           absl::StatusOr<std::vector<PositioningRun>> runs =
               RunSeeds(in, trace_map, &*modes, c, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
           table.AddRuns(c.name, *runs, &seq);
           const PositioningRun* prun = &runs->front();
+          if (c.name.find('-') == std::string::npos) plot_track(c.name, prun->track);
           if (c.name == "mpf") {
             PlotSeries est{absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
                            PlotColor(color++),
@@ -520,6 +544,19 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
               RunSeeds(with_radio, trace_map, &*modes, mpf, phone_calibrated, o.filter_seeds);
           if (!runs.ok()) return runs.status();
           table.AddRuns(mpf.name, *runs, &seq);
+          plot_track(mpf.name, runs->front().track);
+        }
+        if (!o.plots_dir.empty()) {
+          const Eigen::Vector2d margin(10, 10);  // m
+          const Eigen::AlignedBox2d crop(trace_box.min() - margin, trace_box.max() + margin);
+          std::string name = absl::StrCat(floor->name, "_", trace.stem().string());
+          std::replace(name.begin(), name.end(), '/', '_');
+          absl::Status st = trace_canvas.Write(
+              (fs::path(o.plots_dir) / absl::StrCat("ilc_", name, "_tracks.png")).string(),
+              absl::StrCat("ILC ", floor->name, " ", trace.stem().string(),
+                           ": waypoints and tracks (first filter seed)"),
+              &crop);
+          if (!st.ok()) return st;
         }
       }
       Set(&seq, "name", trace.stem().string());

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -18,6 +19,7 @@
 #include "core/sim/office.h"
 #include "core/sim/simulator.h"
 #include "gtest/gtest.h"
+#include "opencv2/imgcodecs.hpp"
 #include "tests/test_util.h"
 
 namespace headway::eval {
@@ -606,9 +608,24 @@ TEST(AccuracyTest, OxfordSuiteCountsTruthSteps) {
 TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
   HEADWAY_REQUIRE_DATA("ilc2020", root);
   AccuracyOptions o = SuiteOn("ilc", root);
+  o.plots_dir = ::headway::testing::ScratchDir();
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_GT(Num(*r, {"summary", "sequences"}), 0);
+  // --plots: each floor's waypoints, and each positioned trace's tracks on
+  // the floor cropped around them.
+  int trace_plots = 0;
+  for (const auto& e : std::filesystem::directory_iterator(o.plots_dir)) {
+    const std::string name = e.path().filename().string();
+    if (absl::StartsWith(name, "ilc_site1_F1_") && absl::EndsWith(name, "_tracks.png")) {
+      ++trace_plots;
+      const cv::Mat png = cv::imread(e.path().string());
+      ASSERT_FALSE(png.empty()) << name;
+      EXPECT_LT(png.cols, 1000) << name;  // cropped: the floor is ~1,900 px wide at 8 px/m
+    }
+  }
+  EXPECT_GE(trace_plots, 5);
+  EXPECT_TRUE(std::filesystem::exists(o.plots_dir + "/ilc_site1_F1_truth.png"));
   EXPECT_DOUBLE_EQ(Num(*r, {"summary", "waypoints_inside_floor_fraction"}), 1.0);
   // Imported floors get the accessible area's corridor axes as paths (eqs.
   // (5)-(6) need them; FloorMapTest checks that no short piece is kept).
