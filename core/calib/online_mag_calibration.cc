@@ -209,14 +209,17 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
                           NsToS(t_ns - last_full_fit_ns_) >= s_.settled_refit_interval_s;
     // Is the current offset still consistent? Every fit starts from this.
     double rms = 0, radius = 0;
+    // The gyro pairs, for the check (check_pairs) and the fit.
     thread_local std::vector<Pair> pairs;
-    Pairs(&pairs);
+    pairs.clear();
+    if (s_.check_pairs) Pairs(&pairs);
     CheckConsistency(pairs, &rms, &radius);
     if (!full_due) ++q_.checks;
     if (full_due || q_.stale) {
       last_full_fit_ns_ = t_ns;
       const Eigen::Vector3d before = q_.offset_ut;
       const int64_t accepted = q_.accepted;
+      if (!s_.check_pairs) Pairs(&pairs);
       Refit(t_ns, pairs, rms, radius);
       settled_ = q_.trusted && !q_.stale &&
                  (q_.accepted == accepted || (q_.offset_ut - before).norm() < s_.settled_move_ut);
@@ -301,28 +304,29 @@ bool OnlineMagCalibrator::DipWrong(const Eigen::Vector3d& b, double* median_vert
   return std::abs(median - site_up) > 2 * s_.stale_fraction * s_.expected_field_ut;
 }
 
-bool OnlineMagCalibrator::PairsDisagree(const std::vector<Pair>& pairs, double radius) const {
+bool OnlineMagCalibrator::PairsDisagree(const std::vector<Pair>& pairs, const Eigen::Vector3d& b,
+                                        double radius) const {
   if (!s_.check_pairs || pairs.size() < static_cast<size_t>(s_.min_samples)) return false;
   const double limit_ut = s_.stale_fraction * radius;
-  // The correction e to the offset that the pairs alone ask for: Huber
-  // IRLS on y - m (b + e). Least squares first, from the pairs' sums: when
-  // even that asks for less than half the limit (nearly always), the
-  // robust answer will not reach it.
+  // The correction e to b that the pairs alone ask for: Huber IRLS on
+  // y - m (b + e), from its least-squares first step (w = 1, from the pairs'
+  // sums). When that asks for less than half the limit the robust answer
+  // usually will not reach it (a few disturbed pairs could hide more: a
+  // missed detection, never a false one), and the IRLS is skipped.
   Eigen::Matrix3d h = 1e-6 * Eigen::Matrix3d::Identity();
   Eigen::Vector3d g = Eigen::Vector3d::Zero();
   for (const Pair& p : pairs) {
     h += p.mtm;
-    g += p.mty;
+    g += p.mty - p.mtm * b;
   }
-  Eigen::Vector3d e = h.ldlt().solve(g) - q_.offset_ut;
+  Eigen::Vector3d e = h.ldlt().solve(g);
   if (!e.allFinite() || e.norm() <= 0.5 * limit_ut) return false;
-  e.setZero();
   for (int iter = 0; iter < 5; ++iter) {
     h = 1e-6 * Eigen::Matrix3d::Identity();
     g.setZero();
-    const Eigen::Vector3d b = q_.offset_ut + e;
+    const Eigen::Vector3d at = b + e;
     for (const Pair& p : pairs) {
-      const Eigen::Vector3d r = p.y - p.m * b;
+      const Eigen::Vector3d r = p.y - p.m * at;
       const double a = r.norm();
       const double w = a <= s_.huber_ut ? 1.0 : s_.huber_ut / a;
       h += w * p.mtm;
@@ -333,14 +337,20 @@ bool OnlineMagCalibrator::PairsDisagree(const std::vector<Pair>& pairs, double r
     e += step;
     if (step.norm() < 0.05) break;  // uT
   }
-  const double size = e.norm();
-  if (!(size > limit_ut)) return false;
-  // Determined along its own direction, as Refit's sigma gate: the robust
-  // spread as the residual scale.
-  const Eigen::Vector3d u = e / size;
-  const double var = u.dot(h.ldlt().solve(u));
-  const double sigma = std::max(PairSpread(pairs, q_.offset_ut + e), 0.5) * std::sqrt(var);
-  return std::isfinite(sigma) && sigma <= s_.max_offset_sigma_ut;
+  // Only the part of e the pairs determine (to the fit's max_offset_sigma_ut,
+  // the spread of the pairs' residual norms as the scale) counts: along the
+  // axis the phone turned about they say nothing, and e there is noise.
+  const double spread = std::max(PairSpread(pairs, b + e), 0.5);
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(h);
+  Eigen::Vector3d determined = Eigen::Vector3d::Zero();
+  for (int k = 0; k < 3; ++k) {
+    const double info = eig.eigenvalues()[k];
+    if (info > 0 && spread / std::sqrt(info) <= s_.max_offset_sigma_ut) {
+      const Eigen::Vector3d v = eig.eigenvectors().col(k);
+      determined += v.dot(e) * v;
+    }
+  }
+  return determined.norm() > limit_ut;
 }
 
 void OnlineMagCalibrator::CheckConsistency(const std::vector<Pair>& pairs, double* rms,
@@ -352,7 +362,8 @@ void OnlineMagCalibrator::CheckConsistency(const std::vector<Pair>& pairs, doubl
   const bool inconsistent =
       *rms > s_.stale_fraction * *radius ||
       (know_field && std::abs(*radius - s_.expected_field_ut) > tolerance_ut) ||
-      DipWrong(q_.offset_ut, &q_.measured_vertical_ut) || PairsDisagree(pairs, *radius);
+      DipWrong(q_.offset_ut, &q_.measured_vertical_ut) ||
+      PairsDisagree(pairs, q_.offset_ut, *radius);
   if (inconsistent && !q_.stale) ++q_.stale_detections;
   q_.stale = inconsistent;
 }
@@ -532,7 +543,8 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, const std::vector<Pair>& pairs, do
                      new_rms <= s_.max_residual_fraction * new_radius &&
                      (!know_field || std::abs(new_radius - s_.expected_field_ut) <=
                                          2 * s_.stale_fraction * s_.expected_field_ut) &&
-                     !DipWrong(b, nullptr);  // a fit the dip check would call stale at once
+                     // a fit the dip or pair check would call stale at once
+                     !DipWrong(b, nullptr) && !PairsDisagree(pairs, b, new_radius);
   // The prior already weighs the current offset; the data (radial spread
   // and gyro pairs together) must not get worse.
   if (!valid || sigma_ut > s_.max_offset_sigma_ut) return;

@@ -229,9 +229,9 @@ class OnlineMagCalibrator {
   // field)? Updates residual and stale; returns the robust spread and
   // radius at the current offset.
   void CheckConsistency(const std::vector<Pair>& pairs, double* rms, double* radius);
-  // Whether the pairs alone ask the current offset to move by more than
-  // stale_fraction of radius (check_pairs).
-  bool PairsDisagree(const std::vector<Pair>& pairs, double radius) const;
+  // Whether the pairs alone ask offset b to move by more than stale_fraction
+  // of radius (check_pairs).
+  bool PairsDisagree(const std::vector<Pair>& pairs, const Eigen::Vector3d& b, double radius) const;
   // The dip test at offset b (false when it does not apply), with the
   // buffer's median vertical component in *median_vertical_ut.
   // With `to`, of the buffer's readings mapped by it (a soft-iron candidate).

@@ -191,12 +191,12 @@ TEST(OnlineMagCalibrationTest, GoodCalibrationSurvivesIndoorDisturbances) {
 
 // Streams a phone held flat and turned yaw = amplitude sin(2 pi t / period)
 // through `c` at 50 Hz for duration_s: the field b_enu (uT) plus the hard
-// iron and 0.5 uT of noise, the gyro's rate beside it. `each(k)` runs after
-// the k-th reading.
+// iron and 0.5 uT of noise, the gyro's rate (plus a z bias) beside it.
+// `each(k)` runs after the k-th reading.
 template <typename Each>
 void TurnFlat(OnlineMagCalibrator* c, const Eigen::Vector3d& b_enu,
               const Eigen::Vector3d& hard_iron, double amplitude_deg, double period_s,
-              double duration_s, uint32_t seed, Each each) {
+              double duration_s, uint32_t seed, double gyro_bias_radps, Each each) {
   std::mt19937 rng(seed);
   std::normal_distribution<double> noise(0, 0.5);  // uT
   const double amplitude = amplitude_deg * kPi / 180;
@@ -207,7 +207,7 @@ void TurnFlat(OnlineMagCalibrator* c, const Eigen::Vector3d& b_enu,
     const Eigen::Matrix3d device_to_enu =
         Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix();
     const int64_t t_ns = SToNs(t);
-    c->Propagate(t_ns, Eigen::Vector3d(0, 0, rate));
+    c->Propagate(t_ns, Eigen::Vector3d(0, 0, rate + gyro_bias_radps));
     const Eigen::Vector3d m = device_to_enu.transpose() * b_enu + hard_iron +
                               Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
     c->Update(t_ns, m, Eigen::Vector3d::UnitZ());
@@ -231,7 +231,7 @@ double FlatArcHorizontalErrorUt(double pair_weight) {
   const double field = 40, dip = 60.9 * kPi / 180;
   const Eigen::Vector3d b_enu(0, field * std::cos(dip), -field * std::sin(dip));
   TurnFlat(&c, b_enu, hard_iron, /*amplitude_deg=*/60, /*period_s=*/20, /*duration_s=*/120,
-           /*seed=*/11, [](int) {});
+           /*seed=*/11, /*gyro_bias_radps=*/0, [](int) {});
   EXPECT_GT(c.quality().accepted, 0);
   return (c.quality().offset_ut - hard_iron).head<2>().norm();
 }
@@ -259,19 +259,22 @@ struct FlatStaleRun {
   int64_t stale_detections = 0;
   double error_at_40s_ut = 0, error_at_60s_ut = 0;  // horizontal
 };
-FlatStaleRun FlatWithAStaleOffset(bool check_pairs) {
+// start_error_ut: how far the trusted offset is off against the horizontal
+// field; gyro_bias_radps: a z bias the gyro feeds the pairs uncorrected.
+FlatStaleRun FlatWithAStaleOffset(bool check_pairs, double start_error_ut = 20,
+                                  double gyro_bias_radps = 0) {
   OnlineMagSettings s;
   s.expected_field_ut = 46.6;
   s.expected_dip_deg = 60.9;
   s.check_pairs = check_pairs;
   OnlineMagCalibrator c(s);
   const Eigen::Vector3d hard_iron(30, -20, 10);
-  c.Reset(hard_iron + Eigen::Vector3d(0, 20, 0), /*trusted=*/true);
+  c.Reset(hard_iron + Eigen::Vector3d(0, start_error_ut, 0), /*trusted=*/true);
   const double field = 46.6, dip = 60.9 * kPi / 180;
   const Eigen::Vector3d b_enu(0, field * std::cos(dip), -field * std::sin(dip));
   FlatStaleRun out;
   TurnFlat(&c, b_enu, hard_iron, /*amplitude_deg=*/20, /*period_s=*/10, /*duration_s=*/60,
-           /*seed=*/12, [&](int k) {
+           /*seed=*/12, gyro_bias_radps, [&](int k) {
              const double error_ut = (c.quality().offset_ut - hard_iron).head<2>().norm();
              if (k == 40 * 50) out.error_at_40s_ut = error_ut;
              if (k == 60 * 50) out.error_at_60s_ut = error_ut;
@@ -296,6 +299,20 @@ TEST(OnlineMagCalibrationTest, AStaleOffsetOnAFlatPhoneIsFoundByTheGyroPairs) {
   EXPECT_LT(with.error_at_40s_ut, 1.0);
   EXPECT_GT(without.error_at_40s_ut, 5.0);  // the prior lets each fit move it ~2 uT
   EXPECT_LT(with.error_at_60s_ut, without.error_at_60s_ut / 4);
+}
+
+// The same motion with the right offset: the pair check must not call it
+// stale, nor with the Nexus 5's gyro z bias (0.07 rad/s) not yet learnt by
+// the AHRS, which turns every pair by up to 8 deg. (That bias pulls the
+// fit itself, through its pair rows, by 1.25 uT: ~3 deg of heading here.)
+TEST(OnlineMagCalibrationTest, ARightOffsetIsNotCalledStaleByTheGyroPairs) {
+  for (double bias : {0.0, 0.07}) {
+    const FlatStaleRun r = FlatWithAStaleOffset(true, /*start_error_ut=*/0, bias);
+    std::printf("right offset, gyro z bias %.2f rad/s: stale %lld, error at 60 s %.2f uT\n", bias,
+                static_cast<long long>(r.stale_detections), r.error_at_60s_ut);
+    EXPECT_EQ(r.stale_detections, 0) << bias;
+    EXPECT_LT(r.error_at_60s_ut, bias > 0 ? 2.0 : 1.0) << bias;
+  }
 }
 
 TEST(OnlineMagCalibrationTest, DisabledPassesTheStoredCalibrationThrough) {

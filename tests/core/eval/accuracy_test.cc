@@ -621,7 +621,9 @@ TEST(AccuracyTest, IlcSuiteFindsAllTracesInsideTheFloors) {
       ++trace_plots;
       const cv::Mat png = cv::imread(e.path().string());
       ASSERT_FALSE(png.empty()) << name;
-      EXPECT_LT(png.cols, 1000) << name;  // cropped: the floor is ~1,900 px wide at 8 px/m
+      // Cropped: the whole floor is 240 x 176 m, 1,918 x 1,411 px at 8 px/m.
+      EXPECT_LT(png.cols, 1918) << name;
+      EXPECT_LT(png.rows, 1411) << name;
     }
   }
   EXPECT_GE(trace_plots, 5);
