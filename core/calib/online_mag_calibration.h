@@ -24,8 +24,9 @@
 // the centre against the radius (a phone held flat and turned slowly).
 //
 // A calibration is stale when the readings no longer lie on the sphere
-// (|m - b| spread) or disagree with the site's field: the prior is then
-// dropped to weak and the next fits re-converge from the data.
+// (|m - b| spread), disagree with the site's field or dip, or the gyro
+// pairs alone ask b to move (check_pairs): the prior is then dropped to
+// weak and the next fits re-converge from the data.
 //
 // Soft iron (optional, soft_iron), where the motion observes it: a rarer
 // joint fit of a symmetric correction S (trace 3: a scale is |B|'s) with
@@ -93,12 +94,18 @@ struct OnlineMagSettings {
   // but the vertical component a lot (-30 -> -15 uT).
   bool check_dip = true;
   // Also stale when the gyro pairs alone ask the offset to move by more than
-  // stale_fraction of |B|, determined to max_offset_sigma_ut. A phone held
-  // flat with a trusted offset wrong across the vertical (the hard iron of
-  // yesterday's recording, 20 uT off) traces a circle that fits a sphere
-  // and the site's dip well, so only the rotation between readings shows it;
-  // the strong prior on a trusted offset would otherwise let each fit move it
-  // by ~2 uT (the robust loss bounds what each reading pulls).
+  // stale_fraction of |B| (the readings' median radius at the offset), in
+  // the directions they determine to max_offset_sigma_ut (the pairs'
+  // residual-norm spread as the scale: per axis, ~0.9 uT at the default).
+  // A phone held flat with a trusted offset wrong across the vertical (the
+  // hard iron of yesterday's recording, 20 uT off) traces a circle that fits
+  // a sphere and the site's dip well, so only the rotation between readings
+  // shows it; the strong prior on a trusted offset would otherwise let each
+  // fit move it by ~2 uT (the robust loss bounds what each reading pulls).
+  // A fit the check would call stale at once is not accepted. Nothing but
+  // new data ends that: pairs biased by more than ~12 % of |B| (a gyro bias
+  // the AHRS has not learnt yet, a field gradient along the walk) freeze the
+  // offset until they agree again. Off without pairs (pair_weight 0).
   bool check_pairs = true;
   double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
   // Gyro pairs: each kept reading with the earliest one at most

@@ -292,7 +292,7 @@ TEST(OnlineMagCalibrationTest, AStaleOffsetOnAFlatPhoneIsFoundByTheGyroPairs) {
       with.error_at_40s_ut, with.error_at_60s_ut, static_cast<long long>(with.stale_detections),
       without.error_at_40s_ut, without.error_at_60s_ut,
       static_cast<long long>(without.stale_detections));
-  EXPECT_GE(with.stale_detections, 1);
+  EXPECT_EQ(with.stale_detections, 1);     // found once, then fitted (no check-fit alternation)
   EXPECT_EQ(without.stale_detections, 0);  // the radial and dip checks pass it
   // The buffer fills slowly at this sway (15 readings take 20 s): found at
   // ~26 s, then within 1 uT (~2.5 deg of heading at this field).
@@ -305,6 +305,8 @@ TEST(OnlineMagCalibrationTest, AStaleOffsetOnAFlatPhoneIsFoundByTheGyroPairs) {
 // stale, nor with the Nexus 5's gyro z bias (0.07 rad/s) not yet learnt by
 // the AHRS, which turns every pair by up to 8 deg. (That bias pulls the
 // fit itself, through its pair rows, by 1.25 uT: ~3 deg of heading here.)
+// The phone turns only about z here, so this reaches the check's cheap
+// least-squares exit, not its robust iterations: the stale test above does.
 TEST(OnlineMagCalibrationTest, ARightOffsetIsNotCalledStaleByTheGyroPairs) {
   for (double bias : {0.0, 0.07}) {
     const FlatStaleRun r = FlatWithAStaleOffset(true, /*start_error_ut=*/0, bias);
