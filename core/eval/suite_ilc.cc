@@ -1,3 +1,5 @@
+#include <optional>
+
 #include "absl/strings/str_format.h"
 #include "core/eval/suite_util.h"
 #include "core/io/files.h"
@@ -484,26 +486,28 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
         Set(&seq, "north_deg", trace_map.map_from_magnetic_rad * kDegPerRad);
         // --plots: this trace's waypoints and each filter's first run, the
         // floor cropped around them.
-        FloorCanvas trace_canvas(o.plots_dir.empty() ? cv::Mat() : floor->image,
-                                 o.plots_dir.empty() ? 1 : floor->width_m,
-                                 o.plots_dir.empty() ? 1 : floor->height_m, 8.0);
+        std::optional<FloorCanvas> trace_canvas;
         Eigen::AlignedBox2d trace_box;
-        PlotSeries trace_truth{"waypoints", PlotColor(0), {}, true};
-        for (const auto& w : *wps) {
-          trace_truth.points.emplace_back(w.x_m, w.y_m);
-          trace_box.extend(trace_truth.points.back());
-        }
-        trace_canvas.DrawSeries(trace_truth);
         int trace_color = 1;
+        if (!o.plots_dir.empty()) {
+          trace_canvas.emplace(floor->image, floor->width_m, floor->height_m, 8.0);
+          PlotSeries marked{"waypoints", PlotColor(0), truth.points, true};
+          for (const Eigen::Vector2d& p : marked.points) trace_box.extend(p);
+          trace_canvas->DrawSeries(marked);
+        }
+        // The track as a plot series (also for the floor's plot).
+        auto series_of = [](std::string label, cv::Scalar line_color,
+                            const std::vector<PositionEstimate>& track) {
+          PlotSeries est{std::move(label), line_color, {}, false};
+          for (const PositionEstimate& p : track) est.points.emplace_back(p.x_m, p.y_m);
+          return est;
+        };
         auto plot_track = [&](const std::string& label,
                               const std::vector<PositionEstimate>& track) {
-          if (o.plots_dir.empty()) return;
-          PlotSeries est{label, PlotColor(trace_color++), {}, false};
-          for (const PositionEstimate& p : track) {
-            est.points.emplace_back(p.x_m, p.y_m);
-            trace_box.extend(est.points.back());
-          }
-          trace_canvas.DrawSeries(est);
+          if (!trace_canvas) return;
+          const PlotSeries est = series_of(label, PlotColor(trace_color++), track);
+          for (const Eigen::Vector2d& p : est.points) trace_box.extend(p);
+          trace_canvas->DrawSeries(est);
         };
         for (const FilterConfig& c : configs) {
           absl::StatusOr<std::vector<PositioningRun>> runs =
@@ -513,12 +517,8 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           const PositioningRun* prun = &runs->front();
           if (c.name.find('-') == std::string::npos) plot_track(c.name, prun->track);
           if (c.name == "mpf") {
-            PlotSeries est{absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
-                           PlotColor(color++),
-                           {},
-                           false};
-            for (const PositionEstimate& p : prun->track) est.points.emplace_back(p.x_m, p.y_m);
-            canvas.DrawSeries(est);
+            canvas.DrawSeries(series_of(absl::StrCat(trace.stem().string().substr(0, 10), " mpf"),
+                                        PlotColor(color++), prun->track));
           }
         }
         if (radio) {
@@ -546,12 +546,12 @@ absl::StatusOr<Struct> RunIlc(const AccuracyOptions& o) {
           table.AddRuns(mpf.name, *runs, &seq);
           plot_track(mpf.name, runs->front().track);
         }
-        if (!o.plots_dir.empty()) {
+        if (trace_canvas) {
           const Eigen::Vector2d margin(10, 10);  // m
           const Eigen::AlignedBox2d crop(trace_box.min() - margin, trace_box.max() + margin);
           std::string name = absl::StrCat(floor->name, "_", trace.stem().string());
           std::replace(name.begin(), name.end(), '/', '_');
-          absl::Status st = trace_canvas.Write(
+          absl::Status st = trace_canvas->Write(
               (fs::path(o.plots_dir) / absl::StrCat("ilc_", name, "_tracks.png")).string(),
               absl::StrCat("ILC ", floor->name, " ", trace.stem().string(),
                            ": waypoints and tracks (first filter seed)"),
