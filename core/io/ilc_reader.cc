@@ -1,6 +1,7 @@
 #include "core/io/ilc_reader.h"
 
 #include <algorithm>
+#include <array>
 #include <filesystem>
 #include <fstream>
 
@@ -50,26 +51,43 @@ absl::StatusOr<std::unique_ptr<IlcReader>> IlcReader::Open(const std::string& pa
   absl::StatusOr<std::unique_ptr<LineReader>> lines = LineReader::Open(path);
   if (!lines.ok()) return lines.status();
   // A phone that logs only one of a sensor's two streams gets that one, not
-  // none: which streams a trace logs shows in its first lines (the first
-  // 4 MiB are read; a pipe or other special file is not looked ahead in).
+  // none: which streams a trace logs shows in its first lines. Read ahead
+  // until all four have shown up, at most 4 MiB (a pipe or other special
+  // file is not looked ahead in).
   std::error_code ec;
   if (std::filesystem::is_regular_file(path, ec)) {
-    constexpr uintmax_t kLookAheadBytes = 4 << 20;
-    const uintmax_t size = std::filesystem::file_size(path, ec);
-    std::string head(ec ? 0 : static_cast<size_t>(std::min(size, kLookAheadBytes)), '\0');
+    constexpr size_t kChunkBytes = 64 << 10, kLookAheadBytes = 4 << 20;
+    const std::array<absl::string_view, 4> types = {
+        "\tTYPE_GYROSCOPE\t", "\tTYPE_GYROSCOPE_UNCALIBRATED\t", "\tTYPE_MAGNETIC_FIELD\t",
+        "\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t"};
+    std::array<bool, 4> seen = {};
     std::ifstream in(path, std::ios::binary);
-    in.read(head.data(), static_cast<std::streamsize>(head.size()));
-    head.resize(static_cast<size_t>(in.gcount()));
-    auto logs = [&](absl::string_view type) {
-      return absl::StrContains(head, absl::StrCat("\t", type, "\t"));
-    };
-    const bool gyro = logs("TYPE_GYROSCOPE"), gyro_raw = logs("TYPE_GYROSCOPE_UNCALIBRATED");
-    const bool mag = logs("TYPE_MAGNETIC_FIELD"),
-               mag_raw = logs("TYPE_MAGNETIC_FIELD_UNCALIBRATED");
-    if (options.uncalibrated_gyro ? !gyro_raw && gyro : !gyro && gyro_raw)
-      options.uncalibrated_gyro = !options.uncalibrated_gyro;
-    if (options.uncalibrated_mag ? !mag_raw && mag : !mag && mag_raw)
-      options.uncalibrated_mag = !options.uncalibrated_mag;
+    std::string window;  // the chunk, after the previous chunk's last line
+    size_t read = 0;
+    while (in && read < kLookAheadBytes && !(seen[0] && seen[1] && seen[2] && seen[3])) {
+      const size_t kept = window.size();
+      window.resize(kept + kChunkBytes);
+      in.read(window.data() + kept, static_cast<std::streamsize>(kChunkBytes));
+      const auto got = static_cast<size_t>(in.gcount());
+      window.resize(kept + got);
+      read += got;
+      for (size_t k = 0; k < types.size(); ++k)
+        seen[k] = seen[k] || absl::StrContains(window, types[k]);
+      const size_t last_line = window.rfind('\n');
+      window.erase(0, last_line == std::string::npos ? 0 : last_line + 1);
+    }
+    const bool gyro = seen[0], gyro_raw = seen[1], mag = seen[2], mag_raw = seen[3];
+    const bool gyro_other = options.uncalibrated_gyro ? !gyro_raw && gyro : !gyro && gyro_raw;
+    const bool mag_other = options.uncalibrated_mag ? !mag_raw && mag : !mag && mag_raw;
+    if (mag_other && !options.other_mag_stream) {
+      return absl::FailedPreconditionError(
+          absl::StrCat(path, ": the trace logs no ",
+                       options.uncalibrated_mag
+                           ? "TYPE_MAGNETIC_FIELD_UNCALIBRATED (only TYPE_MAGNETIC_FIELD)"
+                           : "TYPE_MAGNETIC_FIELD (only TYPE_MAGNETIC_FIELD_UNCALIBRATED)"));
+    }
+    if (gyro_other) options.uncalibrated_gyro = !options.uncalibrated_gyro;
+    if (mag_other) options.uncalibrated_mag = !options.uncalibrated_mag;
   }
   return std::unique_ptr<IlcReader>(new IlcReader(*std::move(lines), options));
 }

@@ -24,9 +24,12 @@ struct IlcReaderOptions {
   // own estimate in the file), which a heading cannot be learnt through in
   // a walk of a minute or two held flat: `headway locate` on the ILC traces
   // had medians of 5-55 m where Android's stream gives 1-17 m.
-  // A trace that logs only a sensor's other stream is read from that one.
+  // A trace that logs only a sensor's other stream is read from that one;
+  // for the magnetometer only with other_mag_stream, else Open fails (a
+  // calibration fit of Android's calibrated stream would fit nothing).
   bool uncalibrated_gyro = true;
   bool uncalibrated_mag = false;
+  bool other_mag_stream = true;
 };
 
 struct IlcHeader {

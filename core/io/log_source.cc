@@ -63,6 +63,7 @@ absl::StatusOr<std::unique_ptr<SensorSource>> OpenLog(std::string* format_inout,
   if (format == "ilc") {
     IlcReaderOptions ilc;
     ilc.uncalibrated_mag = options.raw_magnetometer;
+    ilc.other_mag_stream = !options.raw_magnetometer;
     return up(IlcReader::Open(path, ilc));
   }
   if (format == "ipin") return up(IpinReader::Open(path));

@@ -22,6 +22,8 @@ absl::StatusOr<std::string> DetectLogFormat(const std::string& path);
 struct LogOptions {
   // ILC logs carry both Android's calibrated magnetometer (the default: what
   // a phone app streams) and the raw one, which a calibration fit needs.
+  // With raw_magnetometer, a log without the raw stream is an error, not
+  // read from the calibrated one.
   bool raw_magnetometer = false;
 };
 

@@ -2,8 +2,10 @@
 
 #include <filesystem>
 
+#include "absl/strings/str_cat.h"
 #include "core/io/ilc_floor.h"
 #include "core/io/log_source.h"
+#include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 
@@ -153,6 +155,40 @@ TEST(IlcReaderTest, ALogOpenedByFormatStreamsAndroidsCalibratedMagnetometer) {
   ASSERT_TRUE(raw_events.ok()) << raw_events.status();
   ASSERT_EQ(raw_events->size(), events->size());
   EXPECT_DOUBLE_EQ(std::get<ImuSample>((*raw_events)[2]).mag_ut.x(), -18.037415);
+}
+
+// `headway calib` fits the raw readings: a trace without them is an error,
+// not a silent fit of Android's calibrated stream.
+TEST(IlcReaderTest, ARawMagnetometerAskedOfATraceWithoutOneIsAnError) {
+  const std::string p = WriteFile(ScratchDir() + "/calibrated_only.txt",
+                                  "1000\tTYPE_ACCELEROMETER\t0.1\t0.2\t9.8\t3\n"
+                                  "1000\tTYPE_GYROSCOPE\t0.01\t0.02\t0.03\t3\n"
+                                  "1000\tTYPE_MAGNETIC_FIELD\t20\t5\t-40\t3\n");
+  std::string format = "ilc";
+  LogOptions raw;
+  raw.raw_magnetometer = true;
+  auto src = OpenLog(&format, p, raw);
+  ASSERT_FALSE(src.ok());
+  EXPECT_EQ(src.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(src.status().message()),
+              ::testing::HasSubstr("calibrated_only.txt: the trace logs no "
+                                   "TYPE_MAGNETIC_FIELD_UNCALIBRATED (only TYPE_MAGNETIC_FIELD)"));
+  // Replaying it still streams the calibrated one, as a phone app would.
+  EXPECT_TRUE(OpenLog(&format, p).ok());
+}
+
+// The streams are found however far into the file they first appear (up to
+// the 4 MiB look-ahead), also across the reader's chunk boundaries.
+TEST(IlcReaderTest, AStreamFirstLoggedLateIsStillFound) {
+  std::string text;
+  for (int i = 0; text.size() < (200u << 10); ++i)
+    text += absl::StrCat(1000 + i, "\tTYPE_ACCELEROMETER\t0.1\t0.2\t9.8\t3\n");
+  text += "5000000\tTYPE_GYROSCOPE\t0.01\t0.02\t0.03\t3\n";
+  text += "5000000\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t20\t5\t-40\t1\t2\t3\t3\n";
+  auto r = IlcReader::Open(WriteFile(ScratchDir() + "/late.txt", text));
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_FALSE((*r)->options().uncalibrated_gyro);  // only the calibrated one is logged
+  EXPECT_TRUE((*r)->options().uncalibrated_mag);    // only the raw one is logged
 }
 
 TEST(IlcReaderTest, WaypointsAreSortedByTime) {
