@@ -317,6 +317,57 @@ TEST(OnlineMagCalibrationTest, ARightOffsetIsNotCalledStaleByTheGyroPairs) {
   }
 }
 
+// A phone pitched 25 deg, turned +-20 deg about the vertical with a small
+// roll wobble: the pairs see an offset error across the axis the phone turns
+// about, and hardly one along it (the wobble's +-2 deg). The check counts
+// only what the pairs determine, so an error along that axis, which nothing
+// else here sees either (no site field, no dip: its readings keep one
+// radius), is not called stale on the pairs' poorly determined guess, and
+// the same error across the axis is. Exercises the robust iterations and
+// the projection (the phone above turns exactly about z: neither runs).
+int64_t TiltedTurnStaleDetections(const Eigen::Vector3d& start_error_device_ut) {
+  OnlineMagSettings s;  // no site field: only the spread and pair checks
+  OnlineMagCalibrator c(s);
+  const Eigen::Vector3d hard_iron(30, -20, 10);
+  c.Reset(hard_iron + start_error_device_ut, /*trusted=*/true);
+  const Eigen::Vector3d b_enu(0, 22.6, -40.7);
+  std::mt19937 rng(13);
+  std::normal_distribution<double> noise(0, 0.5);  // uT
+  const double pitch = 25 * kPi / 180, yaw_amplitude = 20 * kPi / 180, wobble = 2 * kPi / 180;
+  auto device_to_enu = [&](double t) {
+    return Eigen::Matrix3d(
+        Eigen::AngleAxisd(yaw_amplitude * std::sin(2 * kPi * t / 10), Eigen::Vector3d::UnitZ()) *
+        Eigen::AngleAxisd(pitch + wobble * std::sin(2 * kPi * t / 1.3), Eigen::Vector3d::UnitX()));
+  };
+  for (int k = 1; k <= 60 * 50; ++k) {
+    const double t = k / 50.0;
+    const Eigen::Matrix3d r = device_to_enu(t);
+    // The body rate over the last 20 ms, as the gyro gives it.
+    const Eigen::AngleAxisd turn(device_to_enu(t - 0.02).transpose() * r);
+    c.Propagate(SToNs(t), turn.axis() * turn.angle() / 0.02);
+    c.Update(
+        SToNs(t),
+        r.transpose() * b_enu + hard_iron + Eigen::Vector3d(noise(rng), noise(rng), noise(rng)),
+        r.transpose() * Eigen::Vector3d::UnitZ());
+  }
+  return c.quality().stale_detections;
+}
+
+TEST(OnlineMagCalibrationTest, ThePairCheckCountsOnlyTheDirectionsThePairsDetermine) {
+  // The vertical in the device frame at rest: the axis the phone turns about.
+  const Eigen::Vector3d axis =
+      Eigen::AngleAxisd(25 * kPi / 180, Eigen::Vector3d::UnitX()).inverse() *
+      Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d across = axis.cross(Eigen::Vector3d::UnitX()).normalized();
+  const int64_t along_axis = TiltedTurnStaleDetections(20 * axis);
+  const int64_t across_axis = TiltedTurnStaleDetections(20 * across);
+  std::printf(
+      "tilted turn, trusted offset 20 uT off: stale %lld along the turning axis, %lld across\n",
+      static_cast<long long>(along_axis), static_cast<long long>(across_axis));
+  EXPECT_EQ(along_axis, 0);
+  EXPECT_GE(across_axis, 1);
+}
+
 TEST(OnlineMagCalibrationTest, DisabledPassesTheStoredCalibrationThrough) {
   OnlineMagSettings s;
   s.enabled = false;
