@@ -263,9 +263,16 @@ std::optional<CarryingMode> ModeRecognizer::Update(const ImuSample& sample) {
     }
     window_.push_back(w);
   }
-  while (!window_.empty() && NsToS(sample.t_ns - window_.front().t_ns) > s_.window_s)
+  // By time, and by count past 1 kHz (a client's dense timestamps must not
+  // grow the window, nor every snapshot, without bound).
+  while (!window_.empty() && (NsToS(sample.t_ns - window_.front().t_ns) > s_.window_s ||
+                              window_.size() > MaxWindowSamples()))
     window_.pop_front();
-  if (next_ns_ == INT64_MIN) next_ns_ = sample.t_ns + SToNs(s_.window_s);
+  // The first window, and the first after a gap of more than a hop: wait
+  // until it has filled (else the gap's missed hops would fire at once, on
+  // windows of one sample and more).
+  if (next_ns_ == INT64_MIN || sample.t_ns - next_ns_ >= SToNs(s_.hop_s))
+    next_ns_ = sample.t_ns + SToNs(s_.window_s);
   if (sample.t_ns < next_ns_) return std::nullopt;
   next_ns_ += SToNs(s_.hop_s);
   return classifier_->Predict(
@@ -307,6 +314,9 @@ absl::Status ExtractModeWindows(SensorSource& merged,
 namespace headway {
 
 void ModeRecognizer::SaveState(StateWriter* w) const { (*w)(window_, next_ns_); }
-void ModeRecognizer::LoadState(StateReader* r) { (*r)(window_, next_ns_); }
+void ModeRecognizer::LoadState(StateReader* r) {
+  (*r)(window_, next_ns_);
+  r->Require(window_.size() <= MaxWindowSamples());
+}
 
 }  // namespace headway

@@ -87,6 +87,8 @@ class ModeRecognizer {
       a(self.t_ns, self.accel, self.gyro);
     }
   };
+  // window_s at 1 kHz.
+  size_t MaxWindowSamples() const { return static_cast<size_t>(s_.window_s * 1000) + 1; }
   const CarryingModeClassifier* classifier_;
   ModeRecognizerSettings s_;
   std::deque<WindowSample> window_;

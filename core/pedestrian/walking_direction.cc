@@ -58,7 +58,12 @@ void WalkingDirectionEstimator::AddSample(const ImuSample& sample,
   // h a quarter step ago, for the gait sign.
   const int64_t lag_ns = SToNs(0.25 / s_.band_hz);
   delay_.emplace_back(sample.t_ns, h);
-  while (delay_.size() > 1 && delay_[1].first <= sample.t_ns - lag_ns) delay_.pop_front();
+  while (delay_.size() > 1 &&
+         (delay_[1].first <= sample.t_ns - lag_ns || delay_.size() > kMaxDelaySamples))
+    delay_.pop_front();
+  // A phone that lies still for hours makes no step: its sums start again
+  // (a step's few seconds are all a direction needs, and snapshots bound n).
+  if (current_.n >= kMaxStepSamples) current_ = StepSums();
   StepSums& c = current_;
   c.ee += h.x() * h.x();
   c.nn += h.y() * h.y();
@@ -115,7 +120,7 @@ void WalkingDirectionEstimator::Serialize(Self& self, Archive& a) {
   uint64_t delay = self.delay_.size();
   a(delay);
   if constexpr (Archive::kLoading) {
-    a.Require(delay <= 4096);  // a quarter step at up to ~4 kHz
+    a.Require(delay <= kMaxDelaySamples);
     if (a.failed()) return;
     self.delay_.assign(delay, {int64_t{0}, Eigen::Vector2d::Zero()});
   }

@@ -76,6 +76,10 @@ class WalkingDirectionEstimator {
   double confidence() const;
 
  private:
+  // Samples in one step's sums (restarted past it: 2.8 h at 100 Hz) and in
+  // the quarter-step delay line (~26 kHz).
+  static constexpr int kMaxStepSamples = 1'000'000;
+  static constexpr size_t kMaxDelaySamples = 4096;
   struct StepSums {
     double ee = 0, nn = 0, en = 0;                 // horizontal acceleration second moments
     Eigen::Vector2d hv = Eigen::Vector2d::Zero();  // sum h(t - T/4) v(t)
@@ -87,7 +91,7 @@ class WalkingDirectionEstimator {
       a.template As<int32_t>(s.n);
       if constexpr (Archive::kLoading) {
         a.Require(std::isfinite(s.ee + s.nn + s.en) && s.hv.allFinite() && s.r.allFinite() &&
-                  s.n >= 0 && s.n <= 1'000'000);  // samples in one step
+                  s.n >= 0 && s.n <= kMaxStepSamples);
       }
     }
   };

@@ -12,7 +12,35 @@ namespace {
 constexpr char kSnapshotMagic[] = "HWPIPE";
 constexpr uint32_t kSnapshotVersion = 1;
 
-bool Finite(const Eigen::Vector3d& v) { return v.allFinite() && v.cwiseAbs().maxCoeff() < 1e6; }
+// Per axis, past any phone's full scale (accelerometers +-16-32 g, gyros
+// +-35-70 rad/s, magnetometers +-4,900 uT with their hard iron): what is
+// beyond is a glitch or a unit error (a magnetometer in nT), and one such
+// sample would upset the AHRS and the step detector's amplitude for tens of
+// seconds.
+constexpr double kMaxAccelMps2 = 1000, kMaxGyroRadps = 100, kMaxMagUt = 10'000;
+
+absl::Status CheckSensorValue(const ImuSample& in, const Eigen::Vector3d& v, const char* sensor,
+                              double limit, const char* unit) {
+  if (!v.allFinite())
+    return absl::InvalidArgumentError(
+        absl::StrCat("IMU sample at t=", in.t_ns, " ns: ", sensor, " values must be finite"));
+  if (v.cwiseAbs().maxCoeff() >= limit)
+    return absl::InvalidArgumentError(absl::StrCat(
+        "IMU sample at t=", in.t_ns, " ns: ", sensor, " value ", v.cwiseAbs().maxCoeff(), " ", unit,
+        " is beyond any phone's range (each axis below ", limit, " ", unit, ")"));
+  return absl::OkStatus();
+}
+
+// Times within +-2^62 ns (146 years) of their epoch, so that the difference
+// of any two never overflows; INT64_MIN is also the "no time yet" mark.
+constexpr int64_t kMaxAbsTimeNs = int64_t{1} << 62;
+
+absl::Status CheckTime(absl::string_view what, int64_t t_ns) {
+  if (t_ns > -kMaxAbsTimeNs && t_ns < kMaxAbsTimeNs) return absl::OkStatus();
+  return absl::InvalidArgumentError(absl::StrCat(what, " at t=", t_ns,
+                                                 " ns: times must be within +-", kMaxAbsTimeNs,
+                                                 " ns (146 years) of their epoch"));
+}
 
 }  // namespace
 
@@ -191,6 +219,7 @@ absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
 }
 
 absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) const {
+  if (absl::Status st = CheckTime("beacon fix", fix.t_ns); !st.ok()) return st;
   if (absl::Status st = CheckNearMap("beacon fix", Eigen::Vector2d(fix.x_m, fix.y_m)); !st.ok())
     return st;
   if (!(fix.accuracy_m >= 0 && fix.accuracy_m <= kMaxInputSigmaM))
@@ -200,6 +229,7 @@ absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) const {
 }
 
 absl::Status Pipeline::CheckBeaconScan(const BeaconScan& scan) {
+  if (absl::Status st = CheckTime("beacon scan", scan.t_ns); !st.ok()) return st;
   if (scan.observations.size() > kMaxScanObservations)
     return absl::InvalidArgumentError(absl::StrCat("beacon scan: ", scan.observations.size(),
                                                    " observations, at most ",
@@ -232,6 +262,7 @@ absl::Status Pipeline::SetPose(const filter::PoseInput& pose) {
 
 absl::Status Pipeline::CheckPressureTime(const PressureSample& sample,
                                          std::optional<int64_t> imu_t_ns) const {
+  if (absl::Status st = CheckTime("pressure", sample.t_ns); !st.ok()) return st;
   // Within max_time_gap_s of the IMU's clock: a reading on another clock
   // (wall time against boot time) would refuse every later one.
   const int64_t ref = last_t_ns_ != INT64_MIN ? last_t_ns_ : imu_t_ns.value_or(INT64_MIN);
@@ -345,6 +376,9 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
   std::optional<BeaconFix> fix =
       filter::FixFromScan(scan, map_->beacons, floor(), options_.beacon_fix);
+  // Beacons almost on a line give a fix whose stated accuracy is absurd:
+  // the scan is unusable, not the client's error.
+  if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();
   if (!fix && map_->radio) {
     const BeaconScan* query = &scan;
     std::optional<BeaconScan> window;
@@ -378,10 +412,23 @@ namespace {
 // success it advances them.
 absl::Status CheckSample(const ImuSample& in, int64_t max_gap_ns, int64_t* last_t_ns,
                          uint8_t* last_sensors) {
-  if ((in.has_accel && !Finite(in.accel_mps2)) || (in.has_gyro && !Finite(in.gyro_radps)) ||
-      (in.has_mag && !Finite(in.mag_ut)))
-    return absl::InvalidArgumentError(
-        absl::StrCat("IMU sample at t=", in.t_ns, " ns: values must be finite"));
+  if (absl::Status st = CheckTime("IMU sample", in.t_ns); !st.ok()) return st;
+  if (in.has_accel) {
+    if (absl::Status st =
+            CheckSensorValue(in, in.accel_mps2, "accelerometer", kMaxAccelMps2, "m/s^2");
+        !st.ok())
+      return st;
+  }
+  if (in.has_gyro) {
+    if (absl::Status st = CheckSensorValue(in, in.gyro_radps, "gyroscope", kMaxGyroRadps, "rad/s");
+        !st.ok())
+      return st;
+  }
+  if (in.has_mag) {
+    if (absl::Status st = CheckSensorValue(in, in.mag_ut, "magnetometer", kMaxMagUt, "uT");
+        !st.ok())
+      return st;
+  }
   if (!in.has_accel && !in.has_gyro && !in.has_mag)
     return absl::InvalidArgumentError(
         absl::StrCat("IMU sample at t=", in.t_ns, " ns: no sensor present"));

@@ -5,6 +5,7 @@
 
 #include "core/io/inria_reader.h"
 #include "core/sim/simulator.h"
+#include "core/state_io.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 
@@ -72,6 +73,41 @@ TEST(CarryingModeClassifierTest, AModelListsTheWalksItWasTrainedOn) {
     EXPECT_FALSE(info.magnetic_disturbance) << name;
     EXPECT_FALSE(info.running) << name;
   }
+}
+
+// After a gap in the stream (an app in the background) the recogniser
+// waits for a full window again: the missed hops must not fire one after
+// another on windows of one sample, two, ... (three alike confirm a mode).
+// And a client's dense timestamps do not grow its window without bound.
+TEST(ModeRecognizerTest, AGapStartsAFreshWindowAndDenseSamplesAreBounded) {
+  auto shipped = CarryingModeClassifier::Load(DefaultModeModelPath());
+  ASSERT_TRUE(shipped.ok()) << shipped.status();
+  ModeRecognizer r(&*shipped);
+  ImuSample s;
+  s.has_accel = s.has_gyro = true;
+  auto feed = [&](double from_s, double to_s, double rate_hz) {
+    int predictions = 0;
+    for (int k = 0; from_s + k / rate_hz < to_s; ++k) {
+      s.t_ns = SToNs(from_s + k / rate_hz);
+      s.accel_mps2 = Eigen::Vector3d(0.3 * std::sin(k * 0.2), 0, 9.81);
+      s.gyro_radps = Eigen::Vector3d(0, 0.1 * std::cos(k * 0.2), 0);
+      predictions += r.Update(s).has_value();
+    }
+    return predictions;
+  };
+  EXPECT_EQ(feed(0, 10.005, 100), 9);  // one a second once the first 2 s are in
+  EXPECT_EQ(feed(70, 71.5, 100), 0);   // a minute later: the window is refilling
+  EXPECT_EQ(feed(71.5, 75.005, 100), 4);
+  // 1 MHz for 0.1 s: the window keeps at most 1 kHz's worth (it would be
+  // 100,000 samples, in every snapshot).
+  feed(80, 80.1, 1e6);
+  StateWriter w;
+  r.SaveState(&w);
+  EXPECT_LT(w.bytes().size(), 2001u * 40);
+  ModeRecognizer back(&*shipped);
+  StateReader rd(w.bytes());
+  back.LoadState(&rd);
+  EXPECT_FALSE(rd.failed());
 }
 
 TEST(CarryingModeClassifierTest, BadModelFilesAreRefused) {

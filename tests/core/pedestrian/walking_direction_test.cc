@@ -9,6 +9,7 @@
 #include "core/pedestrian/step_detector.h"
 #include "core/pipeline/pipeline.h"
 #include "core/sim/simulator.h"
+#include "core/state_io.h"
 #include "gtest/gtest.h"
 #include "tests/sim_truth.h"
 
@@ -131,6 +132,27 @@ TEST(WalkingDirectionTest, StateRoundTripsMidWalk) {
     }
   }
   EXPECT_GT(compared, 50);
+}
+
+// A phone lying still for hours makes no step; its session must stay
+// restorable (a step's sums are bounded in snapshots) and the first step
+// after it must not carry hours of sums.
+TEST(WalkingDirectionTest, HoursWithoutAStepStayRestorable) {
+  WalkingDirectionEstimator d;
+  ImuSample s;
+  s.has_accel = true;
+  s.accel_mps2 = Eigen::Vector3d(0, 0, 9.81);
+  const Eigen::Quaterniond flat = Eigen::Quaterniond::Identity();
+  for (int64_t k = 0; k < 1'000'100; ++k) {  // 2.8 h at 100 Hz
+    s.t_ns = k * 10'000'000;
+    d.AddSample(s, flat);
+  }
+  StateWriter w;
+  d.SaveState(&w);
+  WalkingDirectionEstimator back;
+  StateReader r(w.bytes());
+  back.LoadState(&r);
+  EXPECT_FALSE(r.failed());
 }
 
 TEST(WalkingDirectionTest, NoAnswerBeforeItHasSeenSteps) {

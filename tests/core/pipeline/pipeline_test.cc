@@ -380,6 +380,29 @@ TEST_F(PipelineTest, BadSamplesAreRefusedAndLeaveTheSessionUnharmed) {
   ImuSample empty;
   empty.t_ns = newest.t_ns + 2;
   EXPECT_FALSE(poked.AddImu(empty, &ignored).ok());
+  // Finite but past any phone's full scale: a glitch, or a unit error.
+  const struct {
+    Eigen::Vector3d ImuSample::*field;
+    double value;
+    const char* expect;
+  } absurd[] = {
+      {&ImuSample::accel_mps2, 5e3, "accelerometer value 5000 m/s^2 is beyond any phone's range"},
+      {&ImuSample::gyro_radps, -1e3, "gyroscope value 1000 rad/s is beyond any phone's range"},
+      {&ImuSample::mag_ut, 45e3, "magnetometer value 45000 uT is beyond"},  // nT sent
+  };
+  for (const auto& c : absurd) {
+    ImuSample bad = last;
+    bad.t_ns += 100'000'000;
+    bad.has_mag = true;
+    (bad.*c.field).y() = c.value;
+    st = poked.AddImu(bad, &ignored);
+    EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument) << c.expect;
+    EXPECT_NE(st.message().find(c.expect), absl::string_view::npos) << st.message();
+  }
+  ImuSample far = last;
+  far.t_ns = INT64_MAX;  // differences with it would overflow
+  st = poked.AddImu(far, &ignored);
+  EXPECT_NE(st.message().find("times must be within"), absl::string_view::npos) << st.message();
   BeaconFix bad_fix;
   bad_fix.x_m = INFINITY;
   EXPECT_FALSE(poked.AddBeaconFix(bad_fix).ok());
@@ -389,6 +412,29 @@ TEST_F(PipelineTest, BadSamplesAreRefusedAndLeaveTheSessionUnharmed) {
   Feed(&poked, walk.events, mid, walk.events.size(), &b);
   ASSERT_EQ(a.size(), b.size());
   for (size_t i = 0; i < a.size(); ++i) ExpectSame(a[i], b[i]);
+}
+
+// INT64_MIN is also the pipeline's "no sample yet": as a first sample's
+// time it would switch the gap check off for good (and every later time
+// difference would overflow).
+TEST_F(PipelineTest, ASampleAtTheNoTimeMarkIsRefused) {
+  Pipeline p(map_, modes_, PipelineOptions::ForFilter(FilterKind::kPdr), {});
+  ImuSample s;
+  s.t_ns = INT64_MIN;
+  s.has_accel = s.has_gyro = true;
+  s.accel_mps2 = Eigen::Vector3d(0, 0, 9.81);
+  std::vector<PositionEstimate> out;
+  absl::Status st = p.AddImu(s, &out);
+  EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("times must be within"), absl::string_view::npos) << st.message();
+  s.t_ns = 1'000'000'000;
+  ASSERT_TRUE(p.AddImu(s, &out).ok());
+  s.t_ns += int64_t{700} * 1'000'000'000;  // the gap check is still on
+  EXPECT_NE(p.AddImu(s, &out).message().find("max_time_gap_s"), absl::string_view::npos);
+  PressureSample pr;
+  pr.t_ns = INT64_MIN;
+  pr.pressure_hpa = 1000;
+  EXPECT_NE(p.AddPressure(pr).message().find("times must be within"), absl::string_view::npos);
 }
 
 // Errors of one filter pooled over simulated walks.
