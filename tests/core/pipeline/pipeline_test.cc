@@ -12,6 +12,7 @@
 #include "absl/strings/str_cat.h"
 #include "core/eval/positioning.h"
 #include "core/eval/suite_util.h"
+#include "core/filter/beacon_fix.h"
 #include "core/map/floor_map.h"
 #include "core/sim/office.h"
 #include "gtest/gtest.h"
@@ -628,6 +629,47 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
   ASSERT_TRUE(upper.AddBeaconScan(scan_at({30, 20}, 1)).ok());
   EXPECT_EQ(upper.stats().scan_fixes, 1);
   EXPECT_EQ(upper.stats().fixes_other_floor, 0);
+}
+
+// Three beacons almost on a line: the range fit's covariance is nearly
+// singular and the fix it gives states an accuracy past what a fix may have.
+// That scan is unusable (counted), not an error: a client's held scans are
+// applied after their check, and an error there ended the stream.
+TEST_F(PipelineTest, ABeaconFixFromBeaconsNearlyInALineIsUnusableNotAnError) {
+  filter::MapContext map = *map_;
+  const Eigen::Vector2d phone(20, 20);
+  BeaconScan scan;
+  scan.t_ns = 1'000'000'000;
+  bool absurd = false;
+  for (double off_m : {0.001, 0.002, 0.005, 0.01, 0.02, 0.05}) {
+    map.beacons.clear();
+    scan.observations.clear();
+    for (const Eigen::Vector2d& at :
+         {Eigen::Vector2d(10, 20), Eigen::Vector2d(30, 20 + off_m), Eigen::Vector2d(50, 20)}) {
+      map::MapBeacon b;
+      b.id = absl::StrCat("b", map.beacons.size());
+      b.xy_m = at;
+      map.beacons.push_back(b);
+      // The log-distance model's RSSI at the phone, exactly.
+      BeaconObservation o;
+      o.t_ns = scan.t_ns;
+      o.id = b.id;
+      o.kind = BeaconKind::kBle;
+      o.rssi_dbm = b.tx_power_dbm - 20 * std::log10((at - phone).norm());
+      scan.observations.push_back(o);
+    }
+    const std::optional<BeaconFix> fix = filter::FixFromScan(scan, map.beacons, 0, {});
+    if (fix && fix->accuracy_m > 1000) {
+      absurd = true;
+      break;
+    }
+  }
+  ASSERT_TRUE(absurd) << "no beacon layout gave an absurd fix: the premise is gone";
+  Pipeline p(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+  EXPECT_TRUE(p.AddBeaconScan(scan).ok());
+  EXPECT_EQ(p.stats().scans_unusable, 1);
+  EXPECT_EQ(p.stats().beacon_fixes, 0);
+  EXPECT_FALSE(p.initialised());
 }
 
 // BLE fingerprints: readings that come a beacon at a time (as ILC logs and
