@@ -327,14 +327,16 @@ std::string PositioningService::MetricsText(const std::string& replica) const {
       {"headway_filter_recoveries_total", &stats_.recoveries_total},
       {"headway_sessions_resumed_from_store_total", &stats_.resumed_from_store_total},
       {"headway_sessions_handed_over_total", &stats_.handed_over_total},
-      {"headway_leases_lost_total", &stats_.leases_lost_total}};
+      {"headway_leases_lost_total", &stats_.leases_lost_total},
+      {"headway_held_inputs_dropped_total", &stats_.held_inputs_dropped_total}};
   const char* helps[] = {"IMU batches applied.",
                          "IMU samples applied.",
                          "Steps positioned (one update each).",
                          "Filters re-seeded after every particle died.",
                          "Sessions this replica took from the shared store.",
                          "Sessions handed over to another replica that asked.",
-                         "Sessions dropped because another replica took their lease."};
+                         "Sessions dropped because another replica took their lease.",
+                         "Beacon and pose messages that no longer applied when their batch came."};
   for (size_t i = 0; i < std::size(counters); ++i)
     AppendMetric(counters[i].first, "counter", helps[i],
                  static_cast<double>(counters[i].second->load()), &out);

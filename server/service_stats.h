@@ -48,6 +48,9 @@ class ServiceStats {
   // Since start.
   std::atomic<uint64_t> batches_total{0}, samples_total{0}, steps_total{0};
   std::atomic<uint64_t> recoveries_total{0};
+  // Beacon and pose messages checked on arrival that no longer applied when
+  // their batch came (the session had moved to another level since).
+  std::atomic<uint64_t> held_inputs_dropped_total{0};
   std::atomic<uint64_t> handed_over_total{0}, leases_lost_total{0}, resumed_from_store_total{0};
   LatencyHistogram batch_ack;
 

@@ -130,7 +130,7 @@ grpc::Status TrackReactor::Handle(const v1::TrackRequest& req) {
       if (session_->stream.load() != stream_)  // taken over while this waited for the lock
         return TakenOver();
       Pipeline& p = *session_->pipeline;
-      if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
+      ApplyPending(p);
       v1::TrackResponse r;
       r.mutable_closed()->set_steps(static_cast<uint64_t>(p.stats().steps));
       r.mutable_closed()->set_samples(session_->samples);
@@ -207,7 +207,7 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
   if (absl::Status st = p.CheckPressure(pressure, samples.front().t_ns); !st.ok())
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
-  if (grpc::Status st = ApplyPending(p); !st.ok()) return st;
+  ApplyPending(p);
   std::vector<PositionEstimate> out;
   const int64_t recoveries = p.stats().filter.recoveries;
   // In time order: a reading applies to the steps after it.
@@ -265,11 +265,16 @@ grpc::Status TrackReactor::Hold(const v1::TrackRequest& req) {
 }
 
 // The beacon and pose messages received since the last batch, in order.
-grpc::Status TrackReactor::ApplyPending(Pipeline& p) {
+// Each passed its check when it came; one that no longer applies (a pose
+// before it moved the session to a level it is far off) is dropped, logged
+// and counted, not an error: the client sent nothing wrong, and ending the
+// stream here would leave the messages before it applied and the batch not,
+// a state a resume cannot get past.
+void TrackReactor::ApplyPending(Pipeline& p) {
   std::vector<PendingInput> pending = std::move(pending_);
   pending_.clear();
   pending_bytes_ = 0;
-  if (service_->options_.null_pipeline) return grpc::Status::OK;
+  if (service_->options_.null_pipeline) return;
   for (const PendingInput& in : pending) {
     absl::Status st;
     if (const auto* fix = std::get_if<BeaconFix>(&in)) {
@@ -279,9 +284,12 @@ grpc::Status TrackReactor::ApplyPending(Pipeline& p) {
     } else {
       st = p.SetPose(std::get<filter::PoseInput>(in));
     }
-    if (!st.ok()) return FromAbsl(st);
+    if (!st.ok()) {
+      ++service_->stats_.held_inputs_dropped_total;
+      Log(LogLevel::kWarning, "held_input_dropped",
+          {{"user", user_}, {"session", session_->id}, {"error", std::string(st.message())}});
+    }
   }
-  return grpc::Status::OK;
 }
 
 // After a resume: the updates and acks of the batches applied after the

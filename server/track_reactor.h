@@ -51,7 +51,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::TrackRequest, v1::
   grpc::Status TakenOver() const;
   grpc::Status ApplyBatch(const v1::ImuBatch& b);
   grpc::Status Hold(const v1::TrackRequest& req);
-  grpc::Status ApplyPending(Pipeline& p);
+  void ApplyPending(Pipeline& p);
   void ResendRecent(uint64_t client_acked);
   // The ack of batch seq: after its updates, or with them inside
   // (updates_in_ack_).

@@ -207,6 +207,52 @@ TEST_F(HostileClientsTest, HugeOrHalfWrittenStateFilesAreNotRead) {
   std::filesystem::remove_all(dir);
 }
 
+// Held messages are checked when they come, against the session as it is
+// then. A pose onto another level moves the session when it is applied, and a
+// fix held after it, fine on the old level, lies far off the new one: it is
+// dropped (and logged), and the stream and the batch go on. Ending the
+// stream there left the pose applied and the batch not, which a resume
+// could not get past.
+TEST_F(HostileClientsTest, AHeldMessageThatNoLongerAppliesIsDroppedNotFatal) {
+  auto level = [](const std::string& id, int floor, double shift_m) {
+    map::FloorMap m = sim::OfficeFloorMap();
+    m.id = id;
+    m.floor = floor;
+    m.venue = "office-venue";
+    m.origin_m.x() += shift_m;  // a basement under another part of the venue
+    for (map::Segment& w : m.walls) {
+      w.a.x() += shift_m;
+      w.b.x() += shift_m;
+    }
+    m.paths.clear();
+    m.beacons.clear();
+    return m;
+  };
+  Stop();
+  maps_tweak_ = [&](std::map<std::string, std::unique_ptr<ServedMap>>* maps) {
+    (*maps)["office"] = std::make_unique<ServedMap>(level("office", 0, 0));
+    (*maps)["office_b1"] = std::make_unique<ServedMap>(level("office_b1", -1, 150));
+  };
+  Start("");
+  const int64_t t = 1'000'000'000;
+  v1::TrackRequest pose, fix;
+  pose.mutable_pose()->set_x_m(155);  // on the basement (and near the ground floor)
+  pose.mutable_pose()->set_y_m(20);
+  pose.mutable_pose()->set_sigma_m(1);
+  pose.mutable_pose()->set_floor(-1);
+  fix.mutable_beacon_fix()->set_x_m(30);  // on the ground floor, 120 m off the basement
+  fix.mutable_beacon_fix()->set_y_m(20);
+  fix.mutable_beacon_fix()->set_accuracy_m(2);
+  const grpc::Status st =
+      Run("tok-alice", {OpenMsg("lv"), Batch(1, t, 0), pose, fix, Batch(2, t + 10'000'000, 0)},
+          /*close=*/false);
+  EXPECT_THAT(st.error_message(), HasSubstr("without 'close'")) << st.error_message();
+  const v1::SessionInfo info = Info("lv");
+  EXPECT_EQ(info.last_acked_seq(), 2u);
+  EXPECT_EQ(info.map_id(), "office_b1");
+  EXPECT_THAT(service_->MetricsText("r"), HasSubstr("headway_held_inputs_dropped_total 1\n"));
+}
+
 TEST_F(HostileClientsTest, HeldBeaconMessagesAreCappedByBytes) {
   // 20 near-4 MiB scans took +824 MB RSS. A scan is at most 1024
   // observations with 128-byte ids (~140 KB); 40 of them pass that check
