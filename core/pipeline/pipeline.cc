@@ -198,16 +198,30 @@ void Pipeline::Initialize(const filter::PoseInput& pose) {
   initialised_ = true;
 }
 
-absl::Status Pipeline::CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const {
-  if (map_->Near(p, kInputMarginM)) return absl::OkStatus();
+absl::Status Pipeline::CheckNearMap(absl::string_view what, const Eigen::Vector2d& p,
+                                    const filter::MapContext* map) const {
+  if (map == nullptr) map = map_;
+  if (map->Near(p, kInputMarginM)) return absl::OkStatus();
   return absl::InvalidArgumentError(
       absl::StrCat(what, ": position (", p.x(), ", ", p.y(), ") m is not within ", kInputMarginM,
-                   " m of the map (x ", map_->lo_m.x(), "..", map_->hi_m.x(), ", y ",
-                   map_->lo_m.y(), "..", map_->hi_m.y(), ")"));
+                   " m of the map (x ", map->lo_m.x(), "..", map->hi_m.x(), ", y ", map->lo_m.y(),
+                   "..", map->hi_m.y(), ")"));
+}
+
+const filter::MapContext* Pipeline::LevelOf(int floor) const {
+  if (map_->floor == floor) return map_;
+  const filter::MapContext* level = nullptr;
+  for (const filter::MapContext* l : levels_) {
+    if (l->floor == floor && l->venue == map_->venue) level = l;
+  }
+  return level;
 }
 
 absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
-  if (absl::Status st = CheckNearMap("pose", pose.xy_m); !st.ok()) return st;
+  // A pose that names its floor is on that floor's level (a basement may lie
+  // under another part of the venue).
+  const filter::MapContext* on = pose.floor ? LevelOf(*pose.floor) : nullptr;
+  if (absl::Status st = CheckNearMap("pose", pose.xy_m, on); !st.ok()) return st;
   if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(
         absl::StrCat("pose: sigma_m must be in (0, ", kMaxInputSigmaM, "] m, got ", pose.sigma_m));
@@ -300,13 +314,8 @@ void Pipeline::SetLevels(std::vector<const filter::MapContext*> levels) {
 }
 
 void Pipeline::FollowFloor(bool reseed, bool count) {
-  const int f = floor();
-  if (map_->floor == f) return;
-  const filter::MapContext* level = nullptr;
-  for (const filter::MapContext* l : levels_) {
-    if (l->floor == f && l->venue == map_->venue) level = l;
-  }
-  if (level == nullptr) return;  // no map of that floor: positions stay on this one
+  const filter::MapContext* level = LevelOf(floor());
+  if (level == nullptr || level == map_) return;  // no map of that floor: positions stay here
   map_ = level;
   filter_->SetMap(level);
   stats_.level_changes += count;

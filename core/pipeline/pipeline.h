@@ -279,7 +279,11 @@ class Pipeline {
   absl::Status CheckPressureTime(const PressureSample& sample,
                                  std::optional<int64_t> imu_t_ns = std::nullopt) const;
   // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
-  absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p) const;
+  // Within kInputMarginM of `map` (nullptr: the session's level).
+  absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p,
+                            const filter::MapContext* map = nullptr) const;
+  // The venue's level of `floor` (the current one first); nullptr: none.
+  const filter::MapContext* LevelOf(int floor) const;
   // Whether a radio-map fix is on the session's floor or (without a
   // barometer, by radio_floor_votes) moves the session to its floor.
   bool AcceptRadioFloor(const BeaconFix& fix);

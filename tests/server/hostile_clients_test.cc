@@ -208,7 +208,8 @@ TEST_F(HostileClientsTest, HugeOrHalfWrittenStateFilesAreNotRead) {
 }
 
 // Held messages are checked when they come, against the session as it is
-// then. A pose onto another level moves the session when it is applied, and a
+// then (a pose that names its floor, against that floor's level: here the
+// basement lies 400 m along). The pose moves the session when applied, and a
 // fix held after it, fine on the old level, lies far off the new one: it is
 // dropped (and logged), and the stream and the batch go on. Ending the
 // stream there left the pose applied and the batch not, which a resume
@@ -231,16 +232,16 @@ TEST_F(HostileClientsTest, AHeldMessageThatNoLongerAppliesIsDroppedNotFatal) {
   Stop();
   maps_tweak_ = [&](std::map<std::string, std::unique_ptr<ServedMap>>* maps) {
     (*maps)["office"] = std::make_unique<ServedMap>(level("office", 0, 0));
-    (*maps)["office_b1"] = std::make_unique<ServedMap>(level("office_b1", -1, 150));
+    (*maps)["office_b1"] = std::make_unique<ServedMap>(level("office_b1", -1, 400));
   };
   Start("");
   const int64_t t = 1'000'000'000;
   v1::TrackRequest pose, fix;
-  pose.mutable_pose()->set_x_m(155);  // on the basement (and near the ground floor)
+  pose.mutable_pose()->set_x_m(430);  // on the basement, checked against its level
   pose.mutable_pose()->set_y_m(20);
   pose.mutable_pose()->set_sigma_m(1);
   pose.mutable_pose()->set_floor(-1);
-  fix.mutable_beacon_fix()->set_x_m(30);  // on the ground floor, 120 m off the basement
+  fix.mutable_beacon_fix()->set_x_m(30);  // on the ground floor, 370 m off the basement
   fix.mutable_beacon_fix()->set_y_m(20);
   fix.mutable_beacon_fix()->set_accuracy_m(2);
   const grpc::Status st =
