@@ -67,9 +67,12 @@ std::optional<Eigen::Vector2d> MapContext::NearestFree(const Eigen::Vector2d& p,
   for (int ring = 1; ring <= max_ring; ++ring) {
     std::optional<Eigen::Vector2d> best;
     double best_d = INFINITY;
+    // The ring's cells only, row by row (its top and bottom rows whole, the
+    // rows between at their two ends): the whole square each ring made a
+    // 20 m search at 5 cm 85 million tests.
     for (int dy = -ring; dy <= ring; ++dy) {
-      for (int dx = -ring; dx <= ring; ++dx) {
-        if (std::max(std::abs(dx), std::abs(dy)) != ring) continue;
+      const int dx_step = std::abs(dy) == ring ? 1 : 2 * ring;
+      for (int dx = -ring; dx <= ring; dx += dx_step) {
         const Eigen::Vector2d q = p + Eigen::Vector2d(dx, dy) * res;
         if (!IsFree(static_cast<float>(q.x()), static_cast<float>(q.y()))) continue;
         const double d = (q - p).squaredNorm();

@@ -3,10 +3,13 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <optional>
+#include <random>
 #include <vector>
 
 #include "core/geometry.h"
 #include "gtest/gtest.h"
+#include "opencv2/core.hpp"
 
 namespace headway::filter {
 namespace {
@@ -301,6 +304,51 @@ TEST_F(MpfTest, MotionLabelSplitResolvesForTheHypothesisTheWallsAllow) {
   EXPECT_NEAR(f.Estimate().heading_bias_rad, 0, 0.1);
   // Eq. (15): p_record moved from 0.5 towards the winning share (capped 0.9).
   EXPECT_GT(f.p_record()[static_cast<int>(CarryingMode::kCalling)], 0.6);
+}
+
+// NearestFree searches rings of pixels outwards; each ring's cells are
+// visited without scanning its whole square. Against a brute-force search
+// of every pixel (the nearest free one; the first in row order at a tie).
+TEST(MapContextTest, NearestFreeIsTheNearestFreePixel) {
+  map::FloorMap m;
+  m.resolution_m = 0.1;
+  m.image = cv::Mat(120, 200, CV_8UC1, cv::Scalar(0));  // occupied
+  std::mt19937 rng(5);
+  for (int k = 0; k < 40; ++k) {  // free blocks
+    const int r = static_cast<int>(rng() % 110), c = static_cast<int>(rng() % 190);
+    m.image(cv::Rect(c, r, 1 + static_cast<int>(rng() % 10), 1 + static_cast<int>(rng() % 10))) =
+        cv::Scalar(255);
+  }
+  const MapContext map(m);
+  std::uniform_real_distribution<double> x(-2, 22), y(-2, 14);
+  int found = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const Eigen::Vector2d p(x(rng), y(rng));
+    const double max_m = 1.5;
+    const std::optional<Eigen::Vector2d> got = map.NearestFree(p, max_m);
+    // Brute force over the same ring offsets: the smallest ring with a free
+    // cell, its nearest cell.
+    std::optional<Eigen::Vector2d> want;
+    if (map.IsFree(static_cast<float>(p.x()), static_cast<float>(p.y()))) want = p;
+    const int max_ring = static_cast<int>(std::ceil(max_m / m.resolution_m));
+    for (int ring = 1; ring <= max_ring && !want; ++ring) {
+      double best = INFINITY;
+      for (int dy = -ring; dy <= ring; ++dy)
+        for (int dx = -ring; dx <= ring; ++dx) {
+          if (std::max(std::abs(dx), std::abs(dy)) != ring) continue;
+          const Eigen::Vector2d q = p + Eigen::Vector2d(dx, dy) * m.resolution_m;
+          if (!map.IsFree(static_cast<float>(q.x()), static_cast<float>(q.y()))) continue;
+          if ((q - p).squaredNorm() < best) best = (q - p).squaredNorm(), want = q;
+        }
+    }
+    ASSERT_EQ(got.has_value(), want.has_value()) << p.transpose();
+    if (got) {
+      EXPECT_EQ(*got, *want) << p.transpose();
+      ++found;
+    }
+  }
+  EXPECT_GT(found, 50);
+  EXPECT_LT(found, 200);  // some points have nothing free within 1.5 m
 }
 
 TEST(MpfSettingsTest, RejectsBadValues) {
