@@ -6,6 +6,7 @@
 #include "core/io/ilc_floor.h"
 #include "core/map/extraction.h"
 #include "core/map/floor_map.h"
+#include "core/map/path_constraint.h"
 #include "core/map/wall_index.h"
 #include "opencv2/imgproc.hpp"
 
@@ -104,6 +105,24 @@ BENCHMARK(BM_MapBuild)
     ->Args({5000, 5000})
     ->Unit(benchmark::kMillisecond)
     ->Iterations(1);
+
+// The path grid a venue's map needs at its start: corridors every 8 m both
+// ways over side x side metres, in 8 m segments (a mall's floor is ~300 m).
+void BM_PathConstraintBuild(benchmark::State& state) {
+  const double side = static_cast<double>(state.range(0));
+  std::vector<Segment> paths;
+  for (double u = 0; u <= side; u += 8)
+    for (double v = 0; v + 8 <= side; v += 8) {
+      paths.push_back({Eigen::Vector2d(u, v), Eigen::Vector2d(u, v + 8)});
+      paths.push_back({Eigen::Vector2d(v, u), Eigen::Vector2d(v + 8, u)});
+    }
+  for (auto _ : state) {
+    PathConstraint c(paths, {});
+    benchmark::DoNotOptimize(c.empty());
+  }
+  state.SetLabel(std::to_string(paths.size()) + " paths");
+}
+BENCHMARK(BM_PathConstraintBuild)->Arg(100)->Arg(300)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace headway::map

@@ -8,6 +8,7 @@
 #include <optional>
 #include <utility>
 
+#include "Eigen/Geometry"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -228,7 +229,31 @@ absl::StatusOr<FloorMap> LoadFloorMap(const std::string& path) {
   if (!img.ok()) return At(path, *image, std::string(img.status().message()));
   m.image = *std::move(img);
   if (m.image.cols < 2 || m.image.rows < 2) return At(path, *image, "the image is empty");
+  if (absl::Status s = CheckFloorExtent(m); !s.ok())
+    return absl::InvalidArgumentError(absl::StrCat(path, ": ", s.message()));
   return m;
+}
+
+absl::Status CheckFloorExtent(const FloorMap& m) {
+  Eigen::AlignedBox2d box;
+  if (!m.image.empty()) {
+    box.extend(m.origin_m);
+    box.extend(m.origin_m + Eigen::Vector2d(m.width_m(), m.height_m()));
+  }
+  for (const auto* segments : {&m.walls, &m.paths})
+    for (const Segment& seg : *segments) box.extend(seg.a).extend(seg.b);
+  for (const MapBeacon& b : m.beacons) box.extend(b.xy_m);
+  for (const Transition& t : m.transitions) box.extend(t.xy_m);
+  for (const InitialPoseHint& h : m.initial_poses) box.extend(h.xy_m);
+  if (box.isEmpty()) return absl::OkStatus();
+  const Eigen::Vector2d size = box.sizes();
+  if (size.maxCoeff() <= kMaxFloorSpanM) return absl::OkStatus();
+  return absl::InvalidArgumentError(absl::StrFormat(
+      "the image, walls, paths, beacons, transitions and start poses span %.0f x %.0f m "
+      "(x %.0f..%.0f, y %.0f..%.0f); a floor is at most %.0f m on a side: metres mixed with "
+      "UTM or another frame?",
+      size.x(), size.y(), box.min().x(), box.max().x(), box.min().y(), box.max().y(),
+      kMaxFloorSpanM));
 }
 
 absl::Status SaveFloorMap(const FloorMap& m, const std::string& path, bool write_image) {
@@ -293,6 +318,10 @@ absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path
   if (!features || features->kind_case() != io::JsonValue::kListValue) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": not a GeoJSON FeatureCollection"));
   }
+  // A million points in all, as for IMDF venues; a ring's self-crossing
+  // test is quadratic in its points, so one ring has at most 20,000.
+  constexpr size_t kMaxPoints = 1'000'000, kMaxRingPoints = 20'000;
+  size_t total_points = 0;
   std::vector<Segment> walls;
   int index = 0;
   for (const io::JsonValue& f : features->list_value().values()) {
@@ -313,6 +342,9 @@ absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path
             p.list_value().values(1).kind_case() != io::JsonValue::kNumberValue) {
           return absl::InvalidArgumentError(where + ": a coordinate is not [x, y]");
         }
+        if (++total_points > kMaxPoints)
+          return absl::InvalidArgumentError(
+              absl::StrCat(where, ": more than ", kMaxPoints, " points in the file"));
         out->emplace_back(p.list_value().values(0).number_value(),
                           p.list_value().values(1).number_value());
       }
@@ -327,6 +359,10 @@ absl::StatusOr<std::vector<Segment>> ReadGeoJsonSegments(const std::string& path
     auto add_ring = [&](const std::vector<Eigen::Vector2d>& ring) -> absl::Status {
       if (ring.size() < 4)
         return absl::InvalidArgumentError(where + ": a polygon ring needs >= 4 points");
+      if (ring.size() > kMaxRingPoints)
+        return absl::InvalidArgumentError(absl::StrCat(where, ": a polygon ring of ", ring.size(),
+                                                       " points (at most ", kMaxRingPoints,
+                                                       "): simplify the outline"));
       // Non-adjacent edges must not meet.
       const size_t n = ring.size() - 1;
       for (size_t a = 0; a < n; ++a) {

@@ -75,6 +75,13 @@ struct FloorMap {
 // Loads a descriptor (headway's, or a plain ROS map_server YAML) and its
 // image. Errors name the file (and line for descriptor problems).
 absl::StatusOr<FloorMap> LoadFloorMap(const std::string& yaml_path);
+
+// A floor's image and everything drawn on it within kMaxFloorSpanM on each
+// side (the largest single floors, airport terminals, are 1-2 km): past it
+// the grids a map's context builds (walls 1 m, paths 0.5 m cells) would
+// take gigabytes, and the cause is nearly always coordinates in two frames.
+inline constexpr double kMaxFloorSpanM = 2000;
+absl::Status CheckFloorExtent(const FloorMap& map);
 // Writes the descriptor; writes the image beside it when `write_image`.
 absl::Status SaveFloorMap(const FloorMap& map, const std::string& yaml_path, bool write_image);
 

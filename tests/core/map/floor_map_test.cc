@@ -133,6 +133,30 @@ TEST(FloorMapTest, HugeImagesAreRefusedBeforeDecoding) {
   }
 }
 
+// Walls in UTM beside an image in local metres: the grids a map's context
+// builds over that span would take gigabytes (and the start minutes); the
+// descriptor is refused, saying why.
+TEST(FloorMapTest, AFloorSpanningKilometresIsRefused) {
+  const std::string dir = ScratchDir();
+  std::vector<uchar> png;
+  ASSERT_TRUE(cv::imencode(".png", cv::Mat(40, 60, CV_8UC1, cv::Scalar(254)), png));
+  WriteFile(dir + "/ok.png", std::string(png.begin(), png.end()));
+  WriteFile(dir + "/m.yaml",
+            "image: ok.png\nresolution: 1\nheadway:\n  walls:\n    - [0, 0, 60, 0]\n"
+            "    - [500000, 5400000, 500010, 5400000]\n");
+  auto m = LoadFloorMap(dir + "/m.yaml");
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find("m.yaml: the image, walls, paths, beacons, transitions and "
+                                      "start poses span 500010 x 5400000 m"),
+            std::string::npos)
+      << m.status();
+  EXPECT_NE(m.status().message().find("at most 2000 m on a side"), std::string::npos);
+  // 1.9 km of corridor is a floor.
+  WriteFile(dir + "/m.yaml",
+            "image: ok.png\nresolution: 1\nheadway:\n  walls:\n    - [0, 0, 1900, 0]\n");
+  EXPECT_TRUE(LoadFloorMap(dir + "/m.yaml").ok());
+}
+
 // A beacon without a floor is on the map's: fixes take ranges to another
 // floor's beacons as slant ranges, so the default matters.
 TEST(FloorMapTest, ABeaconWithoutAFloorIsOnTheMapsFloor) {
@@ -323,6 +347,20 @@ TEST(FloorMapTest, GeoJsonWallsLoadAndBadGeometryIsExplained) {
     ASSERT_FALSE(r.ok()) << c.json;
     EXPECT_NE(r.status().message().find(c.expect), std::string::npos) << r.status();
   }
+  // One ring of 30,000 points: its self-crossing test alone was 4.5e8
+  // segment pairs (100,000 points, well under the JSON size cap: 5e9).
+  std::string ring = "[[0, 0]";
+  for (int k = 1; k < 30'000; ++k) absl::StrAppend(&ring, ", [", k * 0.001, ", ", k % 2, "]");
+  absl::StrAppend(&ring, ", [0, 0]]");
+  WriteFile(dir + "/long.geojson",
+            absl::StrCat(R"({"type": "FeatureCollection", "features": [{"type": "Feature",)"
+                         R"( "geometry": {"type": "Polygon", "coordinates": [)",
+                         ring, "]}}]}"));
+  auto r = ReadGeoJsonSegments(dir + "/long.geojson");
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("a polygon ring of 30001 points (at most 20000)"),
+            std::string::npos)
+      << r.status();
 }
 
 TEST(FloorMapTest, BadDescriptorsAreExplained) {
