@@ -47,6 +47,7 @@ bool OnlineMagSettings::IsValid(std::string* error) const {
   if (!(pair_weight >= 0 && pair_weight <= 100)) return fail("pair_weight: must be in [0, 100]");
   if (!(pair_max_gap_s > 0 && pair_max_gap_s <= 60))
     return fail("pair_max_gap_s: must be in (0, 60]");
+  if (!(pair_gate_timeout_s >= 0)) return fail("pair_gate_timeout_s: must be >= 0");
   if (!(pair_min_angle_deg >= 0 && pair_min_angle_deg < 180))
     return fail("pair_min_angle_deg: must be in [0, 180)");
   if (!(max_offset_sigma_ut > 0 && max_offset_sigma_ut <= 1e6))
@@ -81,6 +82,7 @@ void OnlineMagCalibrator::Reset(const Eigen::Vector3d& offset_ut, bool trusted) 
   buffer_.clear();
   next_ = 0;
   last_kept_ns_ = last_fit_ns_ = first_ns_ = last_full_fit_ns_ = last_soft_ns_ = INT64_MIN;
+  stale_since_ns_ = INT64_MIN;
   settled_ = false;
   soft_is_identity_ = true;
   pending_soft_.reset();
@@ -175,7 +177,7 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
   if (first_ns_ == INT64_MIN) first_ns_ = t_ns;
   if (last_kept_ns_ != INT64_MIN && t_ns < last_kept_ns_) {
     // The clock went back: start the gates again.
-    last_kept_ns_ = last_fit_ns_ = last_full_fit_ns_ = last_soft_ns_ = INT64_MIN;
+    last_kept_ns_ = last_fit_ns_ = last_full_fit_ns_ = last_soft_ns_ = stale_since_ns_ = INT64_MIN;
   }
   const Eigen::Vector3d ms = soft_is_identity_ ? mag_ut : Eigen::Vector3d(q_.soft_iron * mag_ut);
   const Eigen::Vector3d v = ms - q_.offset_ut;
@@ -214,6 +216,11 @@ void OnlineMagCalibrator::Update(int64_t t_ns, const Eigen::Vector3d& mag_ut,
     pairs.clear();
     if (s_.check_pairs) Pairs(&pairs);
     CheckConsistency(pairs, &rms, &radius);
+    if (!q_.stale) {
+      stale_since_ns_ = INT64_MIN;
+    } else if (stale_since_ns_ == INT64_MIN) {
+      stale_since_ns_ = t_ns;
+    }
     if (!full_due) ++q_.checks;
     if (full_due || q_.stale) {
       last_full_fit_ns_ = t_ns;
@@ -529,6 +536,8 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, const std::vector<Pair>& pairs, do
 
   double new_radius = 0;
   const double new_rms = b.allFinite() ? RadialSpread(b, &new_radius) : 1e300;
+  const bool pair_gate_lapsed =
+      stale_since_ns_ != INT64_MIN && NsToS(t_ns - stale_since_ns_) >= s_.pair_gate_timeout_s;
   // How well the data (and priors) determine b: its standard deviation
   // along the worst direction, from the Gauss-Newton information (b traded
   // against |B| and B_up included) with the robust spread as the residual
@@ -538,18 +547,20 @@ void OnlineMagCalibrator::Refit(int64_t t_ns, const std::vector<Pair>& pairs, do
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(b_cov.topLeftCorner<3, 3>()).eigenvalues()[2];
   const double sigma_ut =
       std::isfinite(max_var) && max_var > 0 ? std::max(new_rms, 0.5) * std::sqrt(max_var) : 1e300;
-  const bool valid = b.allFinite() && new_radius >= s_.min_field_ut &&
-                     new_radius <= s_.max_field_ut &&
-                     new_rms <= s_.max_residual_fraction * new_radius &&
-                     (!know_field || std::abs(new_radius - s_.expected_field_ut) <=
-                                         2 * s_.stale_fraction * s_.expected_field_ut) &&
-                     // a fit the dip or pair check would call stale at once
-                     !DipWrong(b, nullptr) && !PairsDisagree(pairs, b, new_radius);
+  const bool valid =
+      b.allFinite() && new_radius >= s_.min_field_ut && new_radius <= s_.max_field_ut &&
+      new_rms <= s_.max_residual_fraction * new_radius &&
+      (!know_field || std::abs(new_radius - s_.expected_field_ut) <=
+                          2 * s_.stale_fraction * s_.expected_field_ut) &&
+      // a fit the dip or pair check would call stale at once
+      // (the pairs' veto lapses after pair_gate_timeout_s)
+      !DipWrong(b, nullptr) && (pair_gate_lapsed || !PairsDisagree(pairs, b, new_radius));
   // The prior already weighs the current offset; the data (radial spread
   // and gyro pairs together) must not get worse.
   if (!valid || sigma_ut > s_.max_offset_sigma_ut) return;
   if (new_rms + PairSpread(pairs, b) > cur_rms + PairSpread(pairs, q_.offset_ut) + 0.5) return;
   ++q_.accepted;
+  stale_since_ns_ = INT64_MIN;
   q_.offset_ut = b;
   q_.field_ut = new_radius;
   q_.vertical_ut = up;

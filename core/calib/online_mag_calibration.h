@@ -102,12 +102,15 @@ struct OnlineMagSettings {
   // a sphere and the site's dip well, so only the rotation between readings
   // shows it; the strong prior on a trusted offset would otherwise let each
   // fit move it by ~2 uT (the robust loss bounds what each reading pulls).
-  // A fit the check would call stale at once is not accepted. Nothing but
-  // new data ends that: pairs biased by more than ~12 % of |B| (a gyro bias
-  // the AHRS has not learnt yet, a field gradient along the walk) freeze the
-  // offset until they agree again. Off without pairs (pair_weight 0).
+  // A fit the check would call stale at once is not accepted, for at most
+  // pair_gate_timeout_s of a stale offset: pairs biased by more than ~12 %
+  // of |B| (a gyro bias the AHRS has not learnt yet, a field gradient along
+  // the walk, fast turns with the magnetometer's clock skewed) would
+  // otherwise freeze the offset, right or wrong, until they agree again.
+  // Off without pairs (pair_weight 0).
   bool check_pairs = true;
-  double huber_ut = 3.0;  // robust loss threshold on residuals (disturbances), uT
+  double pair_gate_timeout_s = 20;  // s (ten checks)
+  double huber_ut = 3.0;            // robust loss threshold on residuals (disturbances), uT
   // Gyro pairs: each kept reading with the earliest one at most
   // pair_max_gap_s before it, when the gyro turned at least
   // pair_min_angle_deg between them, weighted pair_weight per axis (0: off).
@@ -282,6 +285,9 @@ class OnlineMagCalibrator {
   bool settled_ = false;
   int64_t last_soft_ns_ = INT64_MIN;
   bool soft_is_identity_ = true;  // q_.soft_iron is I (Apply skips the product)
+  // When the offset was first found stale since the last accepted fit
+  // (INT64_MIN: it is not); the pair gate yields pair_gate_timeout_s after.
+  int64_t stale_since_ns_ = INT64_MIN;
 
  public:
   // The cadence's part of the state, written after the gyro's (older
@@ -300,6 +306,13 @@ class OnlineMagCalibrator {
   // without it: S = I).
   void SaveSoftIronState(StateWriter* w) const;
   void LoadSoftIronState(StateReader* r);
+  // The pair gate's clock, written last (older snapshots: not stale since).
+  void SavePairGateState(StateWriter* w) const { (*w)(stale_since_ns_); }
+  void LoadPairGateState(StateReader* r) {
+    (*r)(stale_since_ns_);
+    r->Require(stale_since_ns_ == INT64_MIN ||
+               (last_fit_ns_ != INT64_MIN && stale_since_ns_ <= last_fit_ns_));
+  }
 };
 
 // What the AHRS is given: the stored calibration (a capture, the user's
@@ -329,6 +342,8 @@ class MagCalibrationChain {
   void LoadCadenceState(StateReader* r) { online_.LoadCadenceState(r); }
   void SaveSoftIronState(StateWriter* w) const { online_.SaveSoftIronState(w); }
   void LoadSoftIronState(StateReader* r) { online_.LoadSoftIronState(r); }
+  void SavePairGateState(StateWriter* w) const { online_.SavePairGateState(w); }
+  void LoadPairGateState(StateReader* r) { online_.LoadPairGateState(r); }
 
  private:
   std::optional<MagCalibration> stored_;

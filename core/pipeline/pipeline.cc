@@ -764,6 +764,10 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     const std::optional<double>& h = p.walking_now_.heading_rad;
     a.Require(p.walking_up_.size() <= 3 && (!h || std::abs(*h) <= 10));
     for (const Eigen::Vector3f& u : p.walking_up_) a.Require(u.allFinite() && u.norm() <= 1.01f);
+    if (a.failed() || a.at_end()) return;  // written before the pair gate's time-out
+    p.mag_.LoadPairGateState(&a);
+  } else {
+    p.mag_.SavePairGateState(&a);
   }
 }
 

@@ -406,12 +406,16 @@ TEST(OnlineMagCalibrationTest, StateRoundTripContinuesIdentically) {
       a.SaveState(&w);
       a.SaveGyroState(&w);
       a.SaveCadenceState(&w);
+      a.SaveSoftIronState(&w);
+      a.SavePairGateState(&w);
       const std::string bytes = w.Take();
       StateReader r(bytes);
       b.emplace();
       b->LoadState(&r);
       b->LoadGyroState(&r);
       b->LoadCadenceState(&r);
+      b->LoadSoftIronState(&r);
+      b->LoadPairGateState(&r);
       ASSERT_FALSE(r.failed());
       ASSERT_TRUE(r.at_end());
     } else if (b) {
@@ -606,6 +610,7 @@ TEST(OnlineMagCalibrationTest, SoftIronStateRoundTrips) {
   a.SaveGyroState(&w1);
   a.SaveCadenceState(&w1);
   a.SaveSoftIronState(&w1);
+  a.SavePairGateState(&w1);
   const std::string bytes = w1.Take();
   OnlineMagCalibrator b(s);
   StateReader r(bytes);
@@ -613,6 +618,7 @@ TEST(OnlineMagCalibrationTest, SoftIronStateRoundTrips) {
   b.LoadGyroState(&r);
   b.LoadCadenceState(&r);
   b.LoadSoftIronState(&r);
+  b.LoadPairGateState(&r);
   ASSERT_FALSE(r.failed());
   EXPECT_EQ(b.quality().soft_iron, a.quality().soft_iron);
   const Eigen::Vector3d m(30, -4, 12);

@@ -13,6 +13,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "core/calib/online_mag_calibration.h"
 #include "core/io/json.h"
 #include "core/map/geo.h"
 #include "core/pipeline/pipeline.h"
@@ -533,6 +534,50 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   o.suite = "sim";
   o.traces_dir = dir + "/traces";
   EXPECT_FALSE(RunAccuracySuite(o).ok());
+}
+
+// The calibration's pair gate lapses: Thibaud's NoDist AR walk started from
+// nothing, where before the AHRS has learnt the Nexus 5's gyro z bias the
+// pairs disagree with every fit (35-39 s without an accepted fit when the
+// gate held until the data changed). No stale span without an accepted fit
+// outlasts pair_gate_timeout_s by more than a check (2 s) and the trace's
+// 1 s rows.
+TEST(AccuracyTest, ThePairGateHoldsAStaleOffsetNoLongerThanItsTimeOut) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  const std::string dir = ::headway::testing::ScratchDir();
+  const std::string walk = "Thibaud_Nexus5_NoDist_AR";
+  std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
+                                            dir + "/" + walk);
+  AccuracyOptions o = SuiteOn("inria", dir);
+  o.traces_dir = dir + "/traces";
+  ASSERT_TRUE(RunAccuracySuite(o).ok());
+  std::ifstream in(o.traces_dir + "/" + walk + "_magnetometer.csv");
+  std::string line;
+  std::getline(in, line);
+  const std::vector<std::string> header = absl::StrSplit(line, ',');
+  const auto column = [&](const char* name) {
+    return static_cast<size_t>(std::find(header.begin(), header.end(), name) - header.begin());
+  };
+  const size_t t_col = column("t_s"), stale_col = column("stale"),
+               fits_col = column("accepted_fits");
+  ASSERT_LT(std::max({t_col, stale_col, fits_col}), header.size()) << header.size();
+  double longest_s = 0, since_s = NAN;
+  std::string fits_then;
+  while (std::getline(in, line)) {
+    const std::vector<std::string> c = absl::StrSplit(line, ',');
+    ASSERT_EQ(c.size(), header.size()) << line;
+    double t = 0;
+    ASSERT_TRUE(absl::SimpleAtod(c[t_col], &t)) << line;
+    if (c[stale_col] != "1") {
+      since_s = NAN;
+    } else if (std::isnan(since_s) || c[fits_col] != fits_then) {
+      since_s = t, fits_then = c[fits_col];
+    }
+    if (!std::isnan(since_s)) longest_s = std::max(longest_s, t - since_s);
+  }
+  std::printf("%s: longest stale span without an accepted fit %.0f s\n", walk.c_str(), longest_s);
+  EXPECT_EQ(calib::OnlineMagSettings().pair_gate_timeout_s, 20);  // the suite's setting
+  EXPECT_LE(longest_s, 20 + 3);                                   // 28 s without the time-out
 }
 
 // --calibration folder takes the folder's capture whatever it is called

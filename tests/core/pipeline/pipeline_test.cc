@@ -201,6 +201,13 @@ std::string WalkingTail() {
   return w.bytes();
 }
 
+// The online calibration's pair gate clock (2026-12-25): not stale since.
+std::string PairGateTail() {
+  StateWriter w;
+  w(std::numeric_limits<int64_t>::min());
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -247,7 +254,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
   // the gyro pairs and the radio-floor vote (2026-12-19), the stair caps, the
   // steps' tilts, the settled calibration cadence and the soft iron
-  // (2026-12-20), ..., the gait's walking direction (2026-12-24).
+  // (2026-12-20), ..., the gait's walking direction (2026-12-24), the pair gate (2026-12-25).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -260,7 +267,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string gyro = GyroTail(0);
   const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0) +
                                   CadenceTail() + SoftIronTail() + StepHeightTail() +
-                                  BleWindowTail() + LastFixTail() + WalkingTail();
+                                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -268,10 +275,11 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  const size_t ble = BleWindowTail().size() + LastFixTail().size() + WalkingTail().size();
+  const size_t gate = PairGateTail().size();
+  const size_t ble = BleWindowTail().size() + LastFixTail().size() + WalkingTail().size() + gate;
   const size_t soft = SoftIronTail().size() + StepHeightTail().size() + ble;
   for (size_t cut :
-       {WalkingTail().size(), LastFixTail().size() + WalkingTail().size(), soft,
+       {gate, WalkingTail().size() + gate, LastFixTail().size() + WalkingTail().size() + gate, soft,
         soft + CadenceTail().size(), soft + CadenceTail().size() + StepTiltsTail(0).size(), r,
         r + gyro.size(), r + gyro.size() + baro.size(),
         r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
@@ -874,9 +882,9 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail() +
-                                                   SoftIronTail() + StepHeightTail() +
-                                                   BleWindowTail() + LastFixTail() + WalkingTail());
+    EXPECT_EQ(now.substr(before_tilts.size()),
+              StepTiltsTail(steps) + CadenceTail() + SoftIronTail() + StepHeightTail() +
+                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail());
   }
 }
 
