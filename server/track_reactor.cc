@@ -245,13 +245,13 @@ grpc::Status TrackReactor::Hold(const v1::TrackRequest& req) {
   const Pipeline& p = *session_->pipeline;  // its map and checks; state untouched
   if (req.has_beacon_fix()) {
     in = io::FromProto(req.beacon_fix());
-    st = p.CheckBeaconFix(std::get<BeaconFix>(in));
+    st = p.CheckBeaconFix(std::get<BeaconFix>(in), pending_floor_);
   } else if (req.has_beacon_scan()) {
     in = io::FromProto(req.beacon_scan());
     st = Pipeline::CheckBeaconScan(std::get<BeaconScan>(in));
   } else {
     in = api::FromProto(req.pose());
-    st = p.CheckPose(std::get<filter::PoseInput>(in));
+    st = p.CheckPose(std::get<filter::PoseInput>(in), pending_floor_);
   }
   if (!st.ok()) return FromAbsl(st);
   const size_t bytes = HeldBytes(req);
@@ -259,6 +259,8 @@ grpc::Status TrackReactor::Hold(const v1::TrackRequest& req) {
     return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
                         absl::StrCat("more than ", kMaxPending, " beacon and pose messages or ",
                                      kMaxPendingBytes >> 20, " MiB of them without an IMU batch"));
+  if (const auto* pose = std::get_if<filter::PoseInput>(&in); pose && pose->floor)
+    pending_floor_ = pose->floor;
   pending_.push_back(std::move(in));
   pending_bytes_ += bytes;
   return grpc::Status::OK;
@@ -274,6 +276,7 @@ void TrackReactor::ApplyPending(Pipeline& p) {
   std::vector<PendingInput> pending = std::move(pending_);
   pending_.clear();
   pending_bytes_ = 0;
+  pending_floor_.reset();
   if (service_->options_.null_pipeline) return;
   for (const PendingInput& in : pending) {
     absl::Status st;

@@ -9,6 +9,7 @@
 #include <deque>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <variant>
 #include <vector>
@@ -72,6 +73,9 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::TrackRequest, v1::
   bool updates_in_ack_ = false;  // OpenSession.updates_in_ack
   std::vector<PendingInput> pending_;
   size_t pending_bytes_ = 0;
+  // The floor the last held pose names: later held messages are checked on
+  // its level, where they will be applied.
+  std::optional<int> pending_floor_;
   std::mutex mu_;  // guards the write queue, the paused read and the finish state
   std::deque<v1::TrackResponse> writes_;
   bool writing_ = false, read_paused_ = false, finish_pending_ = false, finished_ = false;

@@ -316,7 +316,8 @@ namespace headway {
 void ModeRecognizer::SaveState(StateWriter* w) const { (*w)(window_, next_ns_); }
 void ModeRecognizer::LoadState(StateReader* r) {
   (*r)(window_, next_ns_);
-  r->Require(window_.size() <= MaxWindowSamples());
+  // An earlier build kept the window by time only: keep its newest samples.
+  while (window_.size() > MaxWindowSamples()) window_.pop_front();
 }
 
 }  // namespace headway

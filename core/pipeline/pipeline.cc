@@ -217,10 +217,11 @@ const filter::MapContext* Pipeline::LevelOf(int floor) const {
   return level;
 }
 
-absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
+absl::Status Pipeline::CheckPose(const filter::PoseInput& pose, std::optional<int> on_floor) const {
   // A pose that names its floor is on that floor's level (a basement may lie
   // under another part of the venue).
-  const filter::MapContext* on = pose.floor ? LevelOf(*pose.floor) : nullptr;
+  if (pose.floor) on_floor = pose.floor;
+  const filter::MapContext* on = on_floor ? LevelOf(*on_floor) : nullptr;
   if (absl::Status st = CheckNearMap("pose", pose.xy_m, on); !st.ok()) return st;
   if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(
@@ -232,9 +233,11 @@ absl::Status Pipeline::CheckPose(const filter::PoseInput& pose) const {
   return absl::OkStatus();
 }
 
-absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix) const {
+absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix, std::optional<int> on_floor) const {
   if (absl::Status st = CheckTime("beacon fix", fix.t_ns); !st.ok()) return st;
-  if (absl::Status st = CheckNearMap("beacon fix", Eigen::Vector2d(fix.x_m, fix.y_m)); !st.ok())
+  if (absl::Status st = CheckNearMap("beacon fix", Eigen::Vector2d(fix.x_m, fix.y_m),
+                                     on_floor ? LevelOf(*on_floor) : nullptr);
+      !st.ok())
     return st;
   if (!(fix.accuracy_m >= 0 && fix.accuracy_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(absl::StrCat("beacon fix: accuracy_m must be in [0, ",

@@ -229,8 +229,12 @@ class Pipeline {
   // Positions must lie within kInputMarginM of the map's extent, spreads
   // and accuracies within (0, kMaxInputSigmaM].
   static constexpr double kInputMarginM = 100, kMaxInputSigmaM = 1000;
-  absl::Status CheckPose(const filter::PoseInput& pose) const;
-  absl::Status CheckBeaconFix(const BeaconFix& fix) const;
+  // `on_floor`: checked as if the session were on that floor's level (a
+  // held pose before it names one), when the venue has it.
+  absl::Status CheckPose(const filter::PoseInput& pose,
+                         std::optional<int> on_floor = std::nullopt) const;
+  absl::Status CheckBeaconFix(const BeaconFix& fix,
+                              std::optional<int> on_floor = std::nullopt) const;
   static absl::Status CheckBeaconScan(const BeaconScan& scan);
   static constexpr size_t kMaxScanObservations = 1024, kMaxBeaconIdBytes = 128;
 

@@ -207,14 +207,15 @@ TEST_F(HostileClientsTest, HugeOrHalfWrittenStateFilesAreNotRead) {
   std::filesystem::remove_all(dir);
 }
 
-// Held messages are checked when they come, against the session as it is
-// then (a pose that names its floor, against that floor's level: here the
-// basement lies 400 m along). The pose moves the session when applied, and a
-// fix held after it, fine on the old level, lies far off the new one: it is
-// dropped (and logged), and the stream and the batch go on. Ending the
-// stream there left the pose applied and the batch not, which a resume
-// could not get past.
-TEST_F(HostileClientsTest, AHeldMessageThatNoLongerAppliesIsDroppedNotFatal) {
+// Held messages are checked when they come, on the level they will be
+// applied on: a pose that names its floor against that floor's level (here a
+// basement 400 m along), and the messages held after it on that level too.
+// A fix on the basement after such a pose used to be refused against the
+// ground floor, ending the stream with the pose lost (and refused again on
+// every resume). A message that still no longer applies when its batch
+// comes (a level change the held scans' radio votes make) is dropped and
+// counted (headway_held_inputs_dropped_total), not fatal.
+TEST_F(HostileClientsTest, HeldMessagesAreCheckedOnTheLevelTheyWillBeAppliedOn) {
   auto level = [](const std::string& id, int floor, double shift_m) {
     map::FloorMap m = sim::OfficeFloorMap();
     m.id = id;
@@ -241,7 +242,7 @@ TEST_F(HostileClientsTest, AHeldMessageThatNoLongerAppliesIsDroppedNotFatal) {
   pose.mutable_pose()->set_y_m(20);
   pose.mutable_pose()->set_sigma_m(1);
   pose.mutable_pose()->set_floor(-1);
-  fix.mutable_beacon_fix()->set_x_m(30);  // on the ground floor, 370 m off the basement
+  fix.mutable_beacon_fix()->set_x_m(432);  // on the basement too
   fix.mutable_beacon_fix()->set_y_m(20);
   fix.mutable_beacon_fix()->set_accuracy_m(2);
   const grpc::Status st =
@@ -251,7 +252,15 @@ TEST_F(HostileClientsTest, AHeldMessageThatNoLongerAppliesIsDroppedNotFatal) {
   const v1::SessionInfo info = Info("lv");
   EXPECT_EQ(info.last_acked_seq(), 2u);
   EXPECT_EQ(info.map_id(), "office_b1");
-  EXPECT_THAT(service_->MetricsText("r"), HasSubstr("headway_held_inputs_dropped_total 1\n"));
+  // A fix on the ground floor after that pose lies 370 m off the level it
+  // would be applied on: refused when it comes, saying which level.
+  v1::TrackRequest ground_fix = fix;
+  ground_fix.mutable_beacon_fix()->set_x_m(30);
+  const grpc::Status bad = Run("tok-alice", {OpenMsg("lv2"), Batch(1, t, 0), pose, ground_fix},
+                               /*close=*/false);
+  EXPECT_EQ(bad.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(bad.error_message(), HasSubstr("not within 100 m of the map (x 400..460"));
+  EXPECT_THAT(service_->MetricsText("r"), HasSubstr("headway_held_inputs_dropped_total 0\n"));
 }
 
 TEST_F(HostileClientsTest, HeldBeaconMessagesAreCappedByBytes) {

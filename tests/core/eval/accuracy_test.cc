@@ -538,10 +538,10 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
 
 // The calibration's pair gate lapses: Thibaud's NoDist AR walk started from
 // nothing, where before the AHRS has learnt the Nexus 5's gyro z bias the
-// pairs disagree with every fit (35-39 s without an accepted fit when the
-// gate held until the data changed). No stale span without an accepted fit
-// outlasts pair_gate_timeout_s by more than a check (2 s) and the trace's
-// 1 s rows.
+// pairs disagree with every fit (28 s without an accepted fit here, 39 s
+// after the walker's other walks, when the gate held until the data
+// changed). No stale span without an accepted fit outlasts
+// pair_gate_timeout_s by more than a check (2 s) and the trace's 1 s rows.
 TEST(AccuracyTest, ThePairGateHoldsAStaleOffsetNoLongerThanItsTimeOut) {
   HEADWAY_REQUIRE_DATA("inria-attitude", root);
   const std::string dir = ::headway::testing::ScratchDir();

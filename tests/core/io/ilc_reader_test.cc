@@ -184,7 +184,15 @@ TEST(IlcReaderTest, AStreamFirstLoggedLateIsStillFound) {
   for (int i = 0; text.size() < (200u << 10); ++i)
     text += absl::StrCat(1000 + i, "\tTYPE_ACCELEROMETER\t0.1\t0.2\t9.8\t3\n");
   text += "5000000\tTYPE_GYROSCOPE\t0.01\t0.02\t0.03\t3\n";
-  text += "5000000\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t20\t5\t-40\t1\t2\t3\t3\n";
+  // The raw magnetometer's type name straddles the fourth chunk's end
+  // (256 KiB): found only if the chunk's last partial line is kept.
+  const std::string mag = "5000001\tTYPE_MAGNETIC_FIELD_UNCALIBRATED\t20\t5\t-40\t1\t2\t3\t3\n";
+  const size_t chunk_end = 256u << 10, target = chunk_end - 20;  // the name starts 13 before
+  while (text.size() + 100 < target) text += "5000000\tTYPE_ACCELEROMETER\t0.1\t0.2\t9.8\t3\n";
+  // An undocumented type (counted, skipped) pads to the byte.
+  text += "5000000\tTYPE_PAD\t" + std::string(target - text.size() - 18, 'x') + "\n";
+  ASSERT_EQ(text.size(), target);
+  text += mag;
   auto r = IlcReader::Open(WriteFile(ScratchDir() + "/late.txt", text));
   ASSERT_TRUE(r.ok()) << r.status();
   EXPECT_FALSE((*r)->options().uncalibrated_gyro);  // only the calibrated one is logged
