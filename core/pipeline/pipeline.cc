@@ -199,8 +199,9 @@ void Pipeline::Initialize(const filter::PoseInput& pose) {
 }
 
 absl::Status Pipeline::CheckNearMap(absl::string_view what, const Eigen::Vector2d& p,
-                                    const filter::MapContext* map) const {
-  if (map == nullptr) map = map_;
+                                    std::optional<int> on_floor) const {
+  const filter::MapContext* map = on_floor ? LevelOf(*on_floor) : nullptr;
+  if (map == nullptr) map = map_;  // no level of that floor: positions stay on this one
   if (map->Near(p, kInputMarginM)) return absl::OkStatus();
   return absl::InvalidArgumentError(
       absl::StrCat(what, ": position (", p.x(), ", ", p.y(), ") m is not within ", kInputMarginM,
@@ -220,9 +221,9 @@ const filter::MapContext* Pipeline::LevelOf(int floor) const {
 absl::Status Pipeline::CheckPose(const filter::PoseInput& pose, std::optional<int> on_floor) const {
   // A pose that names its floor is on that floor's level (a basement may lie
   // under another part of the venue).
-  if (pose.floor) on_floor = pose.floor;
-  const filter::MapContext* on = on_floor ? LevelOf(*on_floor) : nullptr;
-  if (absl::Status st = CheckNearMap("pose", pose.xy_m, on); !st.ok()) return st;
+  if (absl::Status st = CheckNearMap("pose", pose.xy_m, pose.floor ? pose.floor : on_floor);
+      !st.ok())
+    return st;
   if (!(pose.sigma_m > 0 && pose.sigma_m <= kMaxInputSigmaM))
     return absl::InvalidArgumentError(
         absl::StrCat("pose: sigma_m must be in (0, ", kMaxInputSigmaM, "] m, got ", pose.sigma_m));
@@ -235,8 +236,7 @@ absl::Status Pipeline::CheckPose(const filter::PoseInput& pose, std::optional<in
 
 absl::Status Pipeline::CheckBeaconFix(const BeaconFix& fix, std::optional<int> on_floor) const {
   if (absl::Status st = CheckTime("beacon fix", fix.t_ns); !st.ok()) return st;
-  if (absl::Status st = CheckNearMap("beacon fix", Eigen::Vector2d(fix.x_m, fix.y_m),
-                                     on_floor ? LevelOf(*on_floor) : nullptr);
+  if (absl::Status st = CheckNearMap("beacon fix", Eigen::Vector2d(fix.x_m, fix.y_m), on_floor);
       !st.ok())
     return st;
   if (!(fix.accuracy_m >= 0 && fix.accuracy_m <= kMaxInputSigmaM))

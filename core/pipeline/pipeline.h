@@ -283,9 +283,10 @@ class Pipeline {
   absl::Status CheckPressureTime(const PressureSample& sample,
                                  std::optional<int64_t> imu_t_ns = std::nullopt) const;
   // INVALID_ARGUMENT naming `what` unless p is within kInputMarginM of the map.
-  // Within kInputMarginM of `map` (nullptr: the session's level).
+  // Within kInputMarginM of the level of `on_floor` (none, or no such
+  // level: the session's).
   absl::Status CheckNearMap(absl::string_view what, const Eigen::Vector2d& p,
-                            const filter::MapContext* map = nullptr) const;
+                            std::optional<int> on_floor = std::nullopt) const;
   // The venue's level of `floor` (the current one first); nullptr: none.
   const filter::MapContext* LevelOf(int floor) const;
   // Whether a radio-map fix is on the session's floor or (without a
