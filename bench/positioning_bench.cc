@@ -193,13 +193,15 @@ void BM_SessionMemory(benchmark::State& state) {
   Modes();
   eval::FeedOptions feed;
   feed.use_fixes = false;
-  // What one more session costs: a minute of another session first, so the
-  // per-thread scratch (a server has one per worker thread) already exists.
+  // What one more session costs: the whole walk through another session
+  // first, so the per-thread scratch (a server has one per worker thread)
+  // has grown to what a full calibration buffer needs (a minute left the
+  // gyro pairs' scratch, 65 KB, to be counted as the session's).
   {
     Pipeline warm(&OfficeContext(), &Modes(), PipelineOptions::ForFilter(FilterKind::kMpf),
                   walk.user);
     std::vector<PositionEstimate> out;
-    for (size_t i = 0; i < walk.events.size() && i < 6000; ++i) {
+    for (size_t i = 0; i < walk.events.size(); ++i) {
       out.clear();
       benchmark::DoNotOptimize(eval::FeedEvent(walk.events[i], feed, &warm, &out));
     }
