@@ -847,6 +847,7 @@ void PositioningService::Describe(const Session& s, v1::SessionInfo* info) const
   info->set_beacon_fixes(static_cast<uint64_t>(stats.beacon_fixes));
   info->set_scan_fixes(static_cast<uint64_t>(stats.scan_fixes));
   info->set_scans_unusable(static_cast<uint64_t>(stats.scans_unusable));
+  info->set_scans_throttled(static_cast<uint64_t>(stats.scans_throttled));
 }
 
 grpc::ServerBidiReactor<v1::TrackRequest, v1::TrackResponse>* PositioningService::Track(

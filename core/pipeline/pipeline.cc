@@ -112,6 +112,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     *error = "stair_step_m must be in (0, 2] m";
   } else if (!(ble_window_s > 0 && ble_window_s <= 60)) {
     *error = "ble_window_s must be in (0, 60] s";
+  } else if (!(radio_min_interval_s >= 0 && radio_min_interval_s <= 3600)) {
+    *error = "radio_min_interval_s must be in [0, 3600] s";
   } else if (!(ride_gap_s > 0 && ride_gap_s <= 60)) {
     *error = "ride_gap_s must be in (0, 60] s";
   } else if (!(ride_rise_m > 0 && ride_rise_m <= 100)) {
@@ -399,6 +401,13 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
       if (!window) return absl::OkStatus();  // gathered for the next window
       query = &*window;
     }
+    // Times are within +-2^62 ns (CheckBeaconScan): no overflow.
+    if (last_radio_ns_ != INT64_MIN &&
+        query->t_ns - last_radio_ns_ < SToNs(options_.radio_min_interval_s)) {
+      ++stats_.scans_throttled;
+      return absl::OkStatus();
+    }
+    last_radio_ns_ = query->t_ns;
     fix = map_->radio->Locate(*query);
     if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();  // a survey of another floor plan
     // A one-floor survey (headway radiomap build) is of the map's floor,
@@ -771,6 +780,14 @@ void Pipeline::Serialize(Self& p, Archive& a) {
     p.mag_.LoadPairGateState(&a);
   } else {
     p.mag_.SavePairGateState(&a);
+  }
+  if constexpr (Archive::kLoading) {
+    if (a.failed() || a.at_end()) return;  // written before the radio throttle
+  }
+  a(p.last_radio_ns_, st.scans_throttled);
+  if constexpr (Archive::kLoading) {
+    a.Require(st.scans_throttled >= 0 &&
+              (p.last_radio_ns_ == INT64_MIN || std::abs(p.last_radio_ns_) < kMaxAbsTimeNs));
   }
 }
 

@@ -122,6 +122,10 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   }
   cached.t_ns += 10'000'000'000;
   events.push_back(cached);
+  // And one 10 ms after a fresh scan (faster than any phone scans): throttled.
+  BeaconScan again = std::get<BeaconScan>(events[imu_events + 3]);
+  again.t_ns += 10'000'000;
+  events.push_back(again);
   std::stable_sort(events.begin(), events.end(), [](const SensorEvent& a, const SensorEvent& b) {
     return EventTimeNs(a) < EventTimeNs(b);
   });
@@ -148,6 +152,7 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   // Every fresh scan became a fix; the cached one did not.
   EXPECT_EQ(offline.stats().scan_fixes, static_cast<int64_t>(scans));
   EXPECT_EQ(offline.stats().scans_unusable, 1);
+  EXPECT_EQ(offline.stats().scans_throttled, 1);
 
   grpc::ClientContext ctx;
   ctx.AddMetadata("authorization", "Bearer tok-alice");
@@ -159,6 +164,7 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   EXPECT_GE(info.scan_fixes(), scans - 1);
   EXPECT_LE(info.scan_fixes(), scans);
   EXPECT_EQ(info.scans_unusable(), 1u);
+  EXPECT_EQ(info.scans_throttled(), 1u);
   EXPECT_EQ(info.beacon_fixes(), 0u);
 
   // The fixes are all that places the walker (the walk's own beacon fixes

@@ -208,6 +208,13 @@ std::string PairGateTail() {
   return w.bytes();
 }
 
+// The radio throttle (2026-12-25): no location yet, none throttled.
+std::string RadioThrottleTail() {
+  StateWriter w;
+  w(std::numeric_limits<int64_t>::min(), int64_t{0});
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -254,7 +261,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
   // the gyro pairs and the radio-floor vote (2026-12-19), the stair caps, the
   // steps' tilts, the settled calibration cadence and the soft iron
-  // (2026-12-20), ..., the gait's walking direction (2026-12-24), the pair gate (2026-12-25).
+  // (2026-12-20), ..., the gait's walking direction (2026-12-24), the pair gate and the
+  // radio throttle (2026-12-25).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
@@ -267,7 +275,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string gyro = GyroTail(0);
   const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0) +
                                   CadenceTail() + SoftIronTail() + StepHeightTail() +
-                                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail();
+                                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail() +
+                                  RadioThrottleTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -275,14 +284,16 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  const size_t gate = PairGateTail().size();
+  const size_t throttle = RadioThrottleTail().size();
+  const size_t gate = PairGateTail().size() + throttle;
   const size_t ble = BleWindowTail().size() + LastFixTail().size() + WalkingTail().size() + gate;
   const size_t soft = SoftIronTail().size() + StepHeightTail().size() + ble;
   for (size_t cut :
-       {gate, WalkingTail().size() + gate, LastFixTail().size() + WalkingTail().size() + gate, soft,
-        soft + CadenceTail().size(), soft + CadenceTail().size() + StepTiltsTail(0).size(), r,
-        r + gyro.size(), r + gyro.size() + baro.size(),
-        r + gyro.size() + baro.size() + memory.bytes().size(), tail.size()}) {
+       {throttle, gate, WalkingTail().size() + gate,
+        LastFixTail().size() + WalkingTail().size() + gate, soft, soft + CadenceTail().size(),
+        soft + CadenceTail().size() + StepTiltsTail(0).size(), r, r + gyro.size(),
+        r + gyro.size() + baro.size(), r + gyro.size() + baro.size() + memory.bytes().size(),
+        tail.size()}) {
     SCOPED_TRACE(cut);
     const std::string old_bytes = bytes.substr(0, bytes.size() - cut);  // an older build's
     absl::StatusOr<std::unique_ptr<Pipeline>> old = Pipeline::Restore(old_bytes, map_, modes_, o);
@@ -639,6 +650,46 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
   EXPECT_EQ(upper.stats().fixes_other_floor, 0);
 }
 
+// A client sending scans faster than any phone scans costs one radio-map
+// location per radio_min_interval_s, not one per message; a scan older than
+// the last located one is stale. The throttle's state is in the snapshot.
+TEST_F(PipelineTest, RadioScansFasterThanAPhoneScansAreThrottled) {
+  const auto& scan_at = ::headway::testing::OfficeWifiScan;
+  auto radio = std::make_shared<radio::RadioMap>();
+  for (double x = 2; x <= 58; x += 1) radio->Add(scan_at({x, 20}, 0), {x, 20}, 0);
+  filter::MapContext map = *map_;
+  map.radio = radio;
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  ASSERT_EQ(o.radio_min_interval_s, 0.5);
+  Pipeline p(&map, modes_, o);
+  constexpr int64_t kT0 = 1'000'000'000;
+  // One second of a flood: a scan every 10 ms.
+  for (int i = 0; i < 100; ++i)
+    ASSERT_TRUE(p.AddBeaconScan(scan_at({30, 20}, kT0 + i * 10'000'000)).ok());
+  EXPECT_EQ(p.stats().scan_fixes, 2);  // at 1.0 s and 1.5 s
+  EXPECT_EQ(p.stats().scans_throttled, 98);
+  // Older than the last located scan (1.5 s): stale, not located.
+  ASSERT_TRUE(p.AddBeaconScan(scan_at({30, 20}, kT0 + 300'000'000)).ok());
+  EXPECT_EQ(p.stats().scans_throttled, 99);
+
+  absl::StatusOr<std::unique_ptr<Pipeline>> back = Pipeline::Restore(p.Snapshot(), &map, modes_, o);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ((*back)->stats().scans_throttled, 99);
+  ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 900'000'000)).ok());  // 0.4 s on
+  EXPECT_EQ((*back)->stats().scan_fixes, 2);
+  ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 1'000'000'000)).ok());  // 0.5 s on
+  EXPECT_EQ((*back)->stats().scan_fixes, 3);
+
+  // Off (0): every scan is located.
+  PipelineOptions every = o;
+  every.radio_min_interval_s = 0;
+  Pipeline q(&map, modes_, every);
+  for (int i = 0; i < 10; ++i)
+    ASSERT_TRUE(q.AddBeaconScan(scan_at({30, 20}, kT0 + i * 10'000'000)).ok());
+  EXPECT_EQ(q.stats().scan_fixes, 10);
+  EXPECT_EQ(q.stats().scans_throttled, 0);
+}
+
 // Three beacons almost on a line: the range fit's covariance is nearly
 // singular and the fix it gives states an accuracy past what a fix may have.
 // That scan is unusable (counted), not an error: a client's held scans are
@@ -778,12 +829,14 @@ TEST_F(PipelineTest, AbsurdBeaconScansAreRefusedByName) {
 // applied; without a barometer, enough of them in a row move the session
 // to their floor; with one, the barometer keeps deciding.
 TEST_F(PipelineTest, RadioFixesFromAnotherFloorMoveTheSessionOnlyWithoutABarometer) {
-  auto scan_at = [](double x, int floor, int64_t t_ns) {
+  // Scans t_s seconds in: a second apart at least, as a phone's (closer
+  // ones are throttled).
+  auto scan_at = [](double x, int floor, int64_t t_s) {
     BeaconScan scan;
-    scan.t_ns = t_ns;
+    scan.t_ns = t_s * 1'000'000'000;
     for (int i = 0; i < 6; ++i) {
       BeaconObservation o;
-      o.t_ns = t_ns;
+      o.t_ns = scan.t_ns;
       o.id = absl::StrCat("02:00:00:00:0", floor, ":0", i);  // each floor its own transmitters
       o.kind = BeaconKind::kWifi;
       o.rssi_dbm = -40 - 25 * std::log10(std::max(1.0, std::abs(x - 10.0 * i)));
@@ -882,9 +935,10 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()),
-              StepTiltsTail(steps) + CadenceTail() + SoftIronTail() + StepHeightTail() +
-                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail());
+    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail() +
+                                                   SoftIronTail() + StepHeightTail() +
+                                                   BleWindowTail() + LastFixTail() + WalkingTail() +
+                                                   PairGateTail() + RadioThrottleTail());
   }
 }
 
