@@ -18,6 +18,7 @@
 #include "absl/flags/reflection.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "core/io/json.h"
 #include "core/radio/radio_map.h"
@@ -159,6 +160,10 @@ int main(int argc, char** argv) {
       "  headwayd --listen 0.0.0.0:50051 --tls_cert cert.pem --tls_key key.pem\n"
       "  headwayd --insecure --listen 127.0.0.1:50051   (testing only)");
   absl::ParseCommandLine(argc, argv);
+  // Debian's Abseil is built without NDEBUG, so every absl::Mutex lock
+  // (gRPC's own, on every completion) also keeps a lock graph for deadlock
+  // detection: ~1.5 % of the server's CPU under load (docs/performance.md).
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   std::map<std::string, std::string> origin;  // flag -> options file line
   if (const std::string path = absl::GetFlag(FLAGS_options); !path.empty()) {
     if (absl::Status st = ApplyOptionsFile(path, FlagsOnCommandLine(argc, argv), &origin); !st.ok())

@@ -429,27 +429,25 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
 
 namespace {
 
+// Every axis finite and below limit (false for NaN and infinities).
+inline bool Within(const Eigen::Vector3d& v, double limit) {
+  return std::abs(v.x()) < limit && std::abs(v.y()) < limit && std::abs(v.z()) < limit;
+}
+
 // The acceptance rule of one sample after (last_t_ns, last_sensors); on
 // success it advances them.
 absl::Status CheckSample(const ImuSample& in, int64_t max_gap_ns, int64_t* last_t_ns,
                          uint8_t* last_sensors) {
-  if (absl::Status st = CheckTime("IMU sample", in.t_ns); !st.ok()) return st;
-  if (in.has_accel) {
-    if (absl::Status st =
-            CheckSensorValue(in, in.accel_mps2, "accelerometer", kMaxAccelMps2, "m/s^2");
-        !st.ok())
-      return st;
-  }
-  if (in.has_gyro) {
-    if (absl::Status st = CheckSensorValue(in, in.gyro_radps, "gyroscope", kMaxGyroRadps, "rad/s");
-        !st.ok())
-      return st;
-  }
-  if (in.has_mag) {
-    if (absl::Status st = CheckSensorValue(in, in.mag_ut, "magnetometer", kMaxMagUt, "uT");
-        !st.ok())
-      return st;
-  }
+  // Every sample of every batch passes here: the detailed checks (and their
+  // statuses) run only for a value the quick test refuses.
+  if (!(in.t_ns > -kMaxAbsTimeNs && in.t_ns < kMaxAbsTimeNs))
+    return CheckTime("IMU sample", in.t_ns);
+  if (in.has_accel && !Within(in.accel_mps2, kMaxAccelMps2))
+    return CheckSensorValue(in, in.accel_mps2, "accelerometer", kMaxAccelMps2, "m/s^2");
+  if (in.has_gyro && !Within(in.gyro_radps, kMaxGyroRadps))
+    return CheckSensorValue(in, in.gyro_radps, "gyroscope", kMaxGyroRadps, "rad/s");
+  if (in.has_mag && !Within(in.mag_ut, kMaxMagUt))
+    return CheckSensorValue(in, in.mag_ut, "magnetometer", kMaxMagUt, "uT");
   if (!in.has_accel && !in.has_gyro && !in.has_mag)
     return absl::InvalidArgumentError(
         absl::StrCat("IMU sample at t=", in.t_ns, " ns: no sensor present"));
