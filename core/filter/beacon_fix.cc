@@ -70,6 +70,15 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
   for (const Range& r : ranges) min_d = std::min(min_d, r.spread);
   fix.accuracy_m = std::max(s.min_accuracy_m, min_d);
   if (ranges.size() < 3) return fix;
+  // The ranges must determine both directions, whatever the scale of the
+  // weights: det / trace^2 is about the smaller eigenvalue over the larger.
+  // Beacons (nearly) on a line, as along a corridor, leave the direction
+  // across it to the ranges' magnitudes, and at the centroid, on their
+  // line, not even that.
+  auto well_posed = [](const Eigen::Matrix2d& m) {
+    const double tr = m.trace();
+    return tr > 0 && m.determinant() > 1e-12 * tr * tr;
+  };
   Eigen::Vector2d x = c;
   Eigen::Matrix2d jtwj = Eigen::Matrix2d::Zero();
   for (int iter = 0; iter < 10; ++iter) {
@@ -83,16 +92,21 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
       jtwj += w * j * j.transpose();
       jtwr += w * j * (dist - r.d);
     }
-    if (std::abs(jtwj.determinant()) < 1e-12) return fix;
+    if (!well_posed(jtwj)) return fix;
     const Eigen::Vector2d dx = -jtwj.ldlt().solve(jtwr);
     x += dx;
     if (!x.allFinite() || (x - c).norm() > s.max_range_m) return fix;
     if (dx.norm() < 1e-3) break;
   }
+  if (!well_posed(jtwj)) return fix;
+  const double accuracy = std::sqrt(std::max(0.0, jtwj.inverse().trace() / 2));
+  // A solve less certain than its longest possible range (beacons nearly on
+  // a line: thousands of metres across it) places the walker nowhere; the
+  // centroid at least says which beacons are near.
+  if (!(accuracy <= s.max_range_m)) return fix;
   fix.x_m = x.x();
   fix.y_m = x.y();
-  const Eigen::Matrix2d cov = jtwj.inverse();
-  fix.accuracy_m = std::max(s.min_accuracy_m, std::sqrt(std::max(0.0, cov.trace() / 2)));
+  fix.accuracy_m = std::max(s.min_accuracy_m, accuracy);
   return fix;
 }
 

@@ -8,7 +8,8 @@
 // range itself: sigma_d = d * ln(10) / (10 n) * sigma_shadow, and near
 // beacons count more. Weighted least squares beats the centroid when the
 // walker is not inside the beacons' hull (the centroid is pulled towards
-// it); with fewer than three usable beacons, or a diverging solve, the
+// it); with fewer than three usable beacons, a diverging or ill-posed solve
+// (beacons nearly on a line), or one less certain than max_range_m, the
 // weighted centroid (weights 1/d^2) is returned instead.
 //
 // The range is a slant range: a beacon on another floor than the walker's

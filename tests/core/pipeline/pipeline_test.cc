@@ -690,17 +690,18 @@ TEST_F(PipelineTest, RadioScansFasterThanAPhoneScansAreThrottled) {
   EXPECT_EQ(q.stats().scans_throttled, 0);
 }
 
-// Three beacons almost on a line: the range fit's covariance is nearly
-// singular and the fix it gives states an accuracy past what a fix may have.
-// That scan is unusable (counted), not an error: a client's held scans are
-// applied after their check, and an error there ended the stream.
-TEST_F(PipelineTest, ABeaconFixFromBeaconsNearlyInALineIsUnusableNotAnError) {
+// Three beacons almost on a line (as along a corridor): the range fit is
+// ill-posed across the line, and its fix would state an accuracy of
+// thousands of metres. The scan gives the weighted centroid instead, which
+// the pipeline applies; before, such a fix was refused as unusable, and
+// before that its error ended the stream.
+TEST_F(PipelineTest, BeaconsNearlyInALineGiveTheCentroidAndTheSessionUsesIt) {
   filter::MapContext map = *map_;
   const Eigen::Vector2d phone(20, 20);
   BeaconScan scan;
   scan.t_ns = 1'000'000'000;
-  bool absurd = false;
   for (double off_m : {0.001, 0.002, 0.005, 0.01, 0.02, 0.05}) {
+    SCOPED_TRACE(off_m);
     map.beacons.clear();
     scan.observations.clear();
     for (const Eigen::Vector2d& at :
@@ -718,17 +719,17 @@ TEST_F(PipelineTest, ABeaconFixFromBeaconsNearlyInALineIsUnusableNotAnError) {
       scan.observations.push_back(o);
     }
     const std::optional<BeaconFix> fix = filter::FixFromScan(scan, map.beacons, 0, {});
-    if (fix && fix->accuracy_m > 1000) {
-      absurd = true;
-      break;
-    }
+    ASSERT_TRUE(fix.has_value());
+    // The centroid's accuracy: the nearest range (10 m from the middle one).
+    EXPECT_NEAR(fix->accuracy_m, 10, 0.01);
+    // Between the two near beacons, pulled a little toward the far one.
+    EXPECT_LT((Eigen::Vector2d(fix->x_m, fix->y_m) - phone).norm(), 2.0);
+    Pipeline p(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
+    EXPECT_TRUE(p.AddBeaconScan(scan).ok());
+    EXPECT_EQ(p.stats().scans_unusable, 0);
+    EXPECT_EQ(p.stats().scan_fixes, 1);
+    EXPECT_TRUE(p.initialised());
   }
-  ASSERT_TRUE(absurd) << "no beacon layout gave an absurd fix: the premise is gone";
-  Pipeline p(&map, modes_, PipelineOptions::ForFilter(FilterKind::kMpf));
-  EXPECT_TRUE(p.AddBeaconScan(scan).ok());
-  EXPECT_EQ(p.stats().scans_unusable, 1);
-  EXPECT_EQ(p.stats().beacon_fixes, 0);
-  EXPECT_FALSE(p.initialised());
 }
 
 // BLE fingerprints: readings that come a beacon at a time (as ILC logs and
