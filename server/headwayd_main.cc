@@ -162,7 +162,8 @@ int main(int argc, char** argv) {
   absl::ParseCommandLine(argc, argv);
   // Debian's Abseil is built without NDEBUG, so every absl::Mutex lock
   // (gRPC's own, on every completion) also keeps a lock graph for deadlock
-  // detection: ~1.5 % of the server's CPU under load (docs/performance.md).
+  // detection, with a node per mutex: 15 KiB of RSS per session under load
+  // (docs/performance.md, "Memory per session").
   absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   std::map<std::string, std::string> origin;  // flag -> options file line
   if (const std::string path = absl::GetFlag(FLAGS_options); !path.empty()) {

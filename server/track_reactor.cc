@@ -193,7 +193,10 @@ grpc::Status TrackReactor::ApplyBatch(const v1::ImuBatch& b) {
     return Invalid(absl::StrCat("batch ", b.seq(), " has ", n, " samples; at most ",
                                 service_->options_.max_batch_samples));
   const auto started = std::chrono::steady_clock::now();
-  std::vector<ImuSample> samples;
+  // Per worker thread, kept between batches (at most max_batch_samples):
+  // a batch's samples live only while it is applied.
+  thread_local std::vector<ImuSample> samples;
+  samples.clear();
   if (absl::Status st = io::SamplesFromProto(b, &samples); !st.ok())
     return Invalid(absl::StrCat("batch ", b.seq(), ": ", st.message()));
   if (b.pressure_size() > service_->options_.max_batch_samples)

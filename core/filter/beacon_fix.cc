@@ -98,7 +98,7 @@ std::optional<BeaconFix> FixFromScan(const BeaconScan& scan,
     if (!x.allFinite() || (x - c).norm() > s.max_range_m) return fix;
     if (dx.norm() < 1e-3) break;
   }
-  if (!well_posed(jtwj)) return fix;
+  // (jtwj, at the last step's start, passed well_posed there.)
   const double accuracy = std::sqrt(std::max(0.0, jtwj.inverse().trace() / 2));
   // A solve less certain than its longest possible range (beacons nearly on
   // a line: thousands of metres across it) places the walker nowhere; the

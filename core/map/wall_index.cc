@@ -88,9 +88,11 @@ template <typename F>
 void WallIndex::ForCells(const Eigen::Vector2d& lo, const Eigen::Vector2d& hi, bool dedupe,
                          F&& f) const {
   // A wall spans several cells; queries that count remember what they have
-  // seen in a local list (a query meets a few dozen walls at most), so the
-  // index stays immutable and safe to share between threads.
-  std::vector<int32_t> seen;
+  // seen in a per-thread list (a query meets a few dozen walls at most), so
+  // the index stays immutable and safe to share between threads, and a
+  // query (one per filter step) allocates nothing. No f calls back here.
+  thread_local std::vector<int32_t> seen;
+  seen.clear();
   const int x0 = std::max(0, static_cast<int>(std::floor((lo.x() - origin_.x()) / cell_m_)));
   const int x1 = std::min(nx_ - 1, static_cast<int>(std::floor((hi.x() - origin_.x()) / cell_m_)));
   const int y0 = std::max(0, static_cast<int>(std::floor((lo.y() - origin_.y()) / cell_m_)));

@@ -2,11 +2,35 @@
 
 #include <algorithm>
 #include <cmath>
+#include <deque>
 #include <vector>
 
 #include "core/geometry.h"
 
 namespace headway {
+namespace {
+
+// The median of the recent step intervals (at most four; more only from a
+// damaged snapshot; never none), without allocating: it runs at every
+// acceleration peak.
+double MedianInterval(const std::deque<double>& intervals) {
+  constexpr size_t kSmall = 8;
+  if (const size_t n = intervals.size(); n <= kSmall) {
+    double buf[kSmall];
+    size_t k = 0;
+    for (const double v : intervals) {  // insertion sort: the same order as std::sort's
+      size_t j = k++;
+      for (; j > 0 && buf[j - 1] > v; --j) buf[j] = buf[j - 1];
+      buf[j] = v;
+    }
+    return buf[n / 2];
+  }
+  std::vector<double> sorted(intervals.begin(), intervals.end());
+  std::sort(sorted.begin(), sorted.end());
+  return sorted[sorted.size() / 2];
+}
+
+}  // namespace
 
 bool StepDetectorSettings::IsValid(std::string* error) const {
   if (!(lowpass_hz > 0.5 && lowpass_hz < 20)) {
@@ -60,11 +84,9 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
     const double since = last_step_ns_ == INT64_MIN ? 1e9 : NsToS(prev_t_ns_ - last_step_ns_);
     double min_interval = s_.min_step_interval_s;
     if (intervals_s_.size() >= 3) {
-      std::vector<double> sorted(intervals_s_.begin(), intervals_s_.end());
-      std::sort(sorted.begin(), sorted.end());
       min_interval = std::max(
           min_interval,
-          s_.cadence_fraction * std::min(sorted[sorted.size() / 2], s_.cadence_max_interval_s));
+          s_.cadence_fraction * std::min(MedianInterval(intervals_s_), s_.cadence_max_interval_s));
     }
     if (prev_ > threshold && prev_ - valley_ > s_.min_rise_mps2 && since >= min_interval) {
       DetectedStep d;
@@ -76,11 +98,7 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
       } else {
         intervals_s_.clear();  // a new walk
       }
-      if (!intervals_s_.empty()) {
-        std::vector<double> sorted(intervals_s_.begin(), intervals_s_.end());
-        std::sort(sorted.begin(), sorted.end());
-        d.frequency_hz = 1.0 / sorted[sorted.size() / 2];
-      }
+      if (!intervals_s_.empty()) d.frequency_hz = 1.0 / MedianInterval(intervals_s_);
       const double mean = sum_ / n_;
       d.accel_variance = std::max(0.0, sum2_ / n_ - mean * mean);
       d.accel_range = max_ - min_;

@@ -386,12 +386,27 @@ bool Pipeline::AcceptRadioFloor(const BeaconFix& fix) {
   return true;
 }
 
+bool Pipeline::TakeRadioBudget() {
+  const double interval_s = options_.radio_min_interval_s;
+  if (interval_s <= 0) return true;
+  if (last_t_ns_ != INT64_MIN) {  // IMU time only moves forward
+    if (radio_budget_ns_ != INT64_MIN)
+      radio_budget_ = std::min(PipelineOptions::kRadioBurst,
+                               radio_budget_ + NsToS(last_t_ns_ - radio_budget_ns_) / interval_s);
+    radio_budget_ns_ = last_t_ns_;
+  }
+  if (radio_budget_ < 1) return false;
+  radio_budget_ -= 1;
+  return true;
+}
+
 absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
   if (absl::Status st = CheckBeaconScan(scan); !st.ok()) return st;
   std::optional<BeaconFix> fix =
       filter::FixFromScan(scan, map_->beacons, floor(), options_.beacon_fix);
-  // Beacons almost on a line give a fix whose stated accuracy is absurd:
-  // the scan is unusable, not the client's error.
+  // A fix whose stated accuracy is past what a fix may have (FixFromScan
+  // returns the centroid for beacons nearly on a line, but a max_range_m
+  // above that limit lets one through): unusable, not the client's error.
   if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();
   if (!fix && map_->radio) {
     const BeaconScan* query = &scan;
@@ -401,13 +416,10 @@ absl::Status Pipeline::AddBeaconScan(const BeaconScan& scan) {
       if (!window) return absl::OkStatus();  // gathered for the next window
       query = &*window;
     }
-    // Times are within +-2^62 ns (CheckBeaconScan): no overflow.
-    if (last_radio_ns_ != INT64_MIN &&
-        query->t_ns - last_radio_ns_ < SToNs(options_.radio_min_interval_s)) {
+    if (!TakeRadioBudget()) {
       ++stats_.scans_throttled;
       return absl::OkStatus();
     }
-    last_radio_ns_ = query->t_ns;
     fix = map_->radio->Locate(*query);
     if (fix && !CheckBeaconFix(*fix).ok()) fix.reset();  // a survey of another floor plan
     // A one-floor survey (headway radiomap build) is of the map's floor,
@@ -782,10 +794,12 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   if constexpr (Archive::kLoading) {
     if (a.failed() || a.at_end()) return;  // written before the radio throttle
   }
-  a(p.last_radio_ns_, st.scans_throttled);
+  a(p.radio_budget_, p.radio_budget_ns_, st.scans_throttled);
   if constexpr (Archive::kLoading) {
-    a.Require(st.scans_throttled >= 0 &&
-              (p.last_radio_ns_ == INT64_MIN || std::abs(p.last_radio_ns_) < kMaxAbsTimeNs));
+    a.Require(st.scans_throttled >= 0 && p.radio_budget_ >= 0 &&
+              p.radio_budget_ <= PipelineOptions::kRadioBurst &&
+              (p.radio_budget_ns_ == INT64_MIN || (std::abs(p.radio_budget_ns_) < kMaxAbsTimeNs &&
+                                                   p.radio_budget_ns_ <= p.last_t_ns_)));
   }
 }
 

@@ -120,13 +120,16 @@ struct PipelineOptions {
   // the radio map's max_age_s (5 s by default), or its older readings are
   // dropped there as stale.
   double ble_window_s = 2.0;
-  // Radio-map locations (a Wi-Fi scan, a BLE window) at most one per this
-  // many seconds of scan time; scans in between, or older than the last
-  // located one, are counted (PipelineStats::scans_throttled) and not
-  // located. A phone's Wi-Fi scan takes 2-4 s, so this binds only on a
-  // client sending scans faster than a phone scans, where each location
-  // (up to ~2 ms against a 2,000-scan map) would be its cost.
-  double radio_min_interval_s = 0.5;  // s
+  // Radio-map locations (a Wi-Fi scan, a BLE window) take a budget that
+  // refills by one per this many seconds of IMU time, up to kRadioBurst:
+  // beyond it scans are counted (PipelineStats::scans_throttled) and not
+  // located. The IMU clock, not the scans' own times (which a client
+  // chooses), so held scans cost at most kRadioBurst locations per batch
+  // (each up to ~2 ms against a 2,000-scan map). A phone scans Wi-Fi every
+  // 2-4 s and closes a BLE window every ble_window_s: well within it.
+  // 0: no limit.
+  double radio_min_interval_s = 0.5;        // s
+  static constexpr double kRadioBurst = 4;  // locations
   // Moving to another level's map (Pipeline::SetLevels): the filter is
   // re-seeded at the new level's nearest transition (stairs, elevator,
   // escalator) when one is within transition_radius_m of the estimate, else
@@ -192,7 +195,7 @@ struct PipelineStats {
   int64_t pressure_refused = 0;     // readings AddPressure refused
   int64_t stair_steps = 0;          // steps shortened to stair_step_m
   int64_t fixes_other_floor = 0;    // radio-map fixes not applied: another floor's
-  int64_t scans_throttled = 0;      // scans not located: radio_min_interval_s
+  int64_t scans_throttled = 0;      // scans not located: the radio budget was spent
   int64_t radio_floor_changes = 0;  // floor changes on radio evidence (no barometer)
   int64_t level_changes = 0;        // moves to another level's map
   filter::FilterCounters filter;
@@ -339,7 +342,11 @@ class Pipeline {
   // Consecutive radio-map fixes on radio_floor_ (another floor), count.
   int radio_floor_ = 0, radio_floor_count_ = 0;
   radio::BleWindow ble_window_;
-  int64_t last_radio_ns_ = INT64_MIN;  // scan time of the last radio-map location
+  // Radio-map locations left (radio_min_interval_s), as of IMU time
+  // radio_budget_ns_ (INT64_MIN: before the first sample).
+  double radio_budget_ = PipelineOptions::kRadioBurst;
+  int64_t radio_budget_ns_ = INT64_MIN;
+  bool TakeRadioBudget();
   int64_t step_index_ = 0;
   // The previous step's time and barometric height, and whether the
   // current climb was a ride (stair steps: PipelineOptions::ride_gap_s).

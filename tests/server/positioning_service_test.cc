@@ -122,10 +122,13 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   }
   cached.t_ns += 10'000'000'000;
   events.push_back(cached);
-  // And one 10 ms after a fresh scan (faster than any phone scans): throttled.
-  BeaconScan again = std::get<BeaconScan>(events[imu_events + 3]);
-  again.t_ns += 10'000'000;
-  events.push_back(again);
+  // And six copies of a fresh scan 1 ms apart (faster than any phone
+  // scans): the budget had four, the fresh scan took one.
+  for (int k = 1; k <= 6; ++k) {
+    BeaconScan again = std::get<BeaconScan>(events[imu_events + 3]);
+    again.t_ns += k * 1'000'000;
+    events.push_back(again);
+  }
   std::stable_sort(events.begin(), events.end(), [](const SensorEvent& a, const SensorEvent& b) {
     return EventTimeNs(a) < EventTimeNs(b);
   });
@@ -149,10 +152,11 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   for (const SensorEvent& e : events)
     ASSERT_TRUE(eval::FeedEvent(e, eval::FeedOptions(), &offline, &reference).ok());
   ExpectSameTracks(r->track, reference);
-  // Every fresh scan became a fix; the cached one did not.
-  EXPECT_EQ(offline.stats().scan_fixes, static_cast<int64_t>(scans));
+  // Every fresh scan became a fix, and three of the copies; the cached one
+  // did not.
+  EXPECT_EQ(offline.stats().scan_fixes, static_cast<int64_t>(scans) + 3);
   EXPECT_EQ(offline.stats().scans_unusable, 1);
-  EXPECT_EQ(offline.stats().scans_throttled, 1);
+  EXPECT_EQ(offline.stats().scans_throttled, 3);
 
   grpc::ClientContext ctx;
   ctx.AddMetadata("authorization", "Bearer tok-alice");
@@ -161,10 +165,10 @@ TEST_F(PositioningServiceTest, WifiScansAreLocatedAgainstTheServedRadioMap) {
   v1::SessionInfo info;
   ASSERT_TRUE(v1::Positioning::NewStub(Channel())->GetSession(&ctx, get, &info).ok());
   // (A scan after the last batch is not sent before the client vanishes.)
-  EXPECT_GE(info.scan_fixes(), scans - 1);
-  EXPECT_LE(info.scan_fixes(), scans);
+  EXPECT_GE(info.scan_fixes(), scans + 3 - 1);
+  EXPECT_LE(info.scan_fixes(), scans + 3);
   EXPECT_EQ(info.scans_unusable(), 1u);
-  EXPECT_EQ(info.scans_throttled(), 1u);
+  EXPECT_EQ(info.scans_throttled(), 3u);
   EXPECT_EQ(info.beacon_fixes(), 0u);
 
   // The fixes are all that places the walker (the walk's own beacon fixes

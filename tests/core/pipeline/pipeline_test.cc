@@ -208,10 +208,10 @@ std::string PairGateTail() {
   return w.bytes();
 }
 
-// The radio throttle (2026-12-25): no location yet, none throttled.
+// The radio budget (2026-12-25): full, not refilled yet, none throttled.
 std::string RadioThrottleTail() {
   StateWriter w;
-  w(std::numeric_limits<int64_t>::min(), int64_t{0});
+  w(PipelineOptions::kRadioBurst, std::numeric_limits<int64_t>::min(), int64_t{0});
   return w.bytes();
 }
 
@@ -650,9 +650,10 @@ TEST_F(PipelineTest, WifiScansAreLocatedAgainstTheRadioMap) {
   EXPECT_EQ(upper.stats().fixes_other_floor, 0);
 }
 
-// A client sending scans faster than any phone scans costs one radio-map
-// location per radio_min_interval_s, not one per message; a scan older than
-// the last located one is stale. The throttle's state is in the snapshot.
+// A client sending scans faster than any phone scans costs at most
+// kRadioBurst radio-map locations, then one per radio_min_interval_s of IMU
+// time, whatever times the scans themselves carry; the budget is in the
+// snapshot.
 TEST_F(PipelineTest, RadioScansFasterThanAPhoneScansAreThrottled) {
   const auto& scan_at = ::headway::testing::OfficeWifiScan;
   auto radio = std::make_shared<radio::RadioMap>();
@@ -661,31 +662,48 @@ TEST_F(PipelineTest, RadioScansFasterThanAPhoneScansAreThrottled) {
   map.radio = radio;
   const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
   ASSERT_EQ(o.radio_min_interval_s, 0.5);
+  ASSERT_EQ(PipelineOptions::kRadioBurst, 4);
+  constexpr int64_t kT0 = 1'000'000'000, kMs = 1'000'000;
+  auto still = [](int64_t t_ns) {
+    ImuSample s;
+    s.t_ns = t_ns;
+    s.has_accel = s.has_gyro = true;
+    s.accel_mps2 = Eigen::Vector3d(0, 0, 9.81);
+    s.gyro_radps = Eigen::Vector3d::Zero();
+    return s;
+  };
+  std::vector<PositionEstimate> out;
   Pipeline p(&map, modes_, o);
-  constexpr int64_t kT0 = 1'000'000'000;
-  // One second of a flood: a scan every 10 ms.
+  ASSERT_TRUE(p.AddImu(still(kT0), &out).ok());
+  // A flood held for one batch, its scans a second apart in their own
+  // times: the burst is located, the rest is not.
   for (int i = 0; i < 100; ++i)
-    ASSERT_TRUE(p.AddBeaconScan(scan_at({30, 20}, kT0 + i * 10'000'000)).ok());
-  EXPECT_EQ(p.stats().scan_fixes, 2);  // at 1.0 s and 1.5 s
-  EXPECT_EQ(p.stats().scans_throttled, 98);
-  // Older than the last located scan (1.5 s): stale, not located.
-  ASSERT_TRUE(p.AddBeaconScan(scan_at({30, 20}, kT0 + 300'000'000)).ok());
-  EXPECT_EQ(p.stats().scans_throttled, 99);
+    ASSERT_TRUE(p.AddBeaconScan(scan_at({30, 20}, kT0 + i * 1000 * kMs)).ok());
+  EXPECT_EQ(p.stats().scan_fixes, 4);
+  EXPECT_EQ(p.stats().scans_throttled, 96);
+  // A second of IMU time: two more.
+  for (int k = 1; k <= 100; ++k) ASSERT_TRUE(p.AddImu(still(kT0 + k * 10 * kMs), &out).ok());
+  for (int i = 0; i < 10; ++i) ASSERT_TRUE(p.AddBeaconScan(scan_at({30, 20}, kT0 + i * kMs)).ok());
+  EXPECT_EQ(p.stats().scan_fixes, 6);
+  EXPECT_EQ(p.stats().scans_throttled, 104);
 
   absl::StatusOr<std::unique_ptr<Pipeline>> back = Pipeline::Restore(p.Snapshot(), &map, modes_, o);
   ASSERT_TRUE(back.ok()) << back.status();
-  EXPECT_EQ((*back)->stats().scans_throttled, 99);
-  ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 900'000'000)).ok());  // 0.4 s on
-  EXPECT_EQ((*back)->stats().scan_fixes, 2);
-  ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 1'000'000'000)).ok());  // 0.5 s on
-  EXPECT_EQ((*back)->stats().scan_fixes, 3);
+  EXPECT_EQ((*back)->stats().scans_throttled, 104);
+  ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 2000 * kMs)).ok());  // spent
+  EXPECT_EQ((*back)->stats().scan_fixes, 6);
+  for (int k = 101; k <= 150; ++k)  // half a second more: one
+    ASSERT_TRUE((*back)->AddImu(still(kT0 + k * 10 * kMs), &out).ok());
+  for (int i = 0; i < 2; ++i)
+    ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 1500 * kMs)).ok());
+  EXPECT_EQ((*back)->stats().scan_fixes, 7);
+  EXPECT_EQ((*back)->stats().scans_throttled, 106);
 
   // Off (0): every scan is located.
   PipelineOptions every = o;
   every.radio_min_interval_s = 0;
   Pipeline q(&map, modes_, every);
-  for (int i = 0; i < 10; ++i)
-    ASSERT_TRUE(q.AddBeaconScan(scan_at({30, 20}, kT0 + i * 10'000'000)).ok());
+  for (int i = 0; i < 10; ++i) ASSERT_TRUE(q.AddBeaconScan(scan_at({30, 20}, kT0 - i * kMs)).ok());
   EXPECT_EQ(q.stats().scan_fixes, 10);
   EXPECT_EQ(q.stats().scans_throttled, 0);
 }
@@ -830,8 +848,7 @@ TEST_F(PipelineTest, AbsurdBeaconScansAreRefusedByName) {
 // applied; without a barometer, enough of them in a row move the session
 // to their floor; with one, the barometer keeps deciding.
 TEST_F(PipelineTest, RadioFixesFromAnotherFloorMoveTheSessionOnlyWithoutABarometer) {
-  // Scans t_s seconds in: a second apart at least, as a phone's (closer
-  // ones are throttled).
+  // Scans t_s seconds in.
   auto scan_at = [](double x, int floor, int64_t t_s) {
     BeaconScan scan;
     scan.t_ns = t_s * 1'000'000'000;
@@ -853,6 +870,7 @@ TEST_F(PipelineTest, RadioFixesFromAnotherFloorMoveTheSessionOnlyWithoutABaromet
   map.radio = radio;
   PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
   o.radio_floor_votes = 3;
+  o.radio_min_interval_s = 0;  // scans without IMU time between them
 
   Pipeline p(&map, modes_, o);
   ASSERT_TRUE(p.AddBeaconScan(scan_at(20, ground, 1)).ok());
