@@ -687,17 +687,24 @@ TEST_F(PipelineTest, RadioScansFasterThanAPhoneScansAreThrottled) {
   EXPECT_EQ(p.stats().scan_fixes, 6);
   EXPECT_EQ(p.stats().scans_throttled, 104);
 
-  absl::StatusOr<std::unique_ptr<Pipeline>> back = Pipeline::Restore(p.Snapshot(), &map, modes_, o);
+  const std::string bytes = p.Snapshot();
+  absl::StatusOr<std::unique_ptr<Pipeline>> back = Pipeline::Restore(bytes, &map, modes_, o);
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ((*back)->stats().scans_throttled, 104);
-  ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 2000 * kMs)).ok());  // spent
-  EXPECT_EQ((*back)->stats().scan_fixes, 6);
-  for (int k = 101; k <= 150; ++k)  // half a second more: one
+  // Half a second more after the restore: one, from the budget and the time
+  // it was last refilled at (both restored: a fresh budget would give two,
+  // a lost refill time none).
+  for (int k = 101; k <= 150; ++k)
     ASSERT_TRUE((*back)->AddImu(still(kT0 + k * 10 * kMs), &out).ok());
   for (int i = 0; i < 2; ++i)
     ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 1500 * kMs)).ok());
   EXPECT_EQ((*back)->stats().scan_fixes, 7);
-  EXPECT_EQ((*back)->stats().scans_throttled, 106);
+  EXPECT_EQ((*back)->stats().scans_throttled, 105);
+  // A damaged budget (the tail's first value, past the burst) is refused.
+  std::string damaged = bytes;
+  const double five = 5;
+  std::memcpy(&damaged[damaged.size() - 24], &five, sizeof five);
+  EXPECT_FALSE(Pipeline::Restore(damaged, &map, modes_, o).ok());
 
   // Off (0): every scan is located.
   PipelineOptions every = o;
