@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
@@ -345,8 +346,9 @@ int RunLoadCommand(int argc, char** argv) {
            "each on its own Track stream. Reports batch-to-acknowledgement latency\n"
            "(p50/p99, from each batch's send), late batches (acknowledged > 1 s after they\n"
            "were due), batches due but never acknowledged, errors and, with --server-pid,\n"
-           "the server's CPU use and resident memory per session, and the load generator's\n"
-           "own CPU. Held in real time: no batch late or missing, no error. Exit 0 if held,\n"
+           "the server's CPU use and resident memory per session (its growth to its peak\n"
+           "while the users stream), and the load generator's own CPU. Held in real time:\n"
+           "no batch late or missing, no error. Exit 0 if held,\n"
            "1 if not. Plaintext unless --tls-ca is given.",
            {}},
           argc, argv, 2))
@@ -416,12 +418,31 @@ int RunLoadCommand(int argc, char** argv) {
   const Clock::time_point end = t0 + seconds(ramp + duration);
   // A server that has not ended a stream grace_s after the run is cancelled.
   const Clock::duration grace = seconds(grace_s);
+  // The server's resident memory at its peak while the users stream,
+  // sampled every 250 ms until the run's end: read once after the streams
+  // have closed, it was what the allocator kept of the ended sessions, 73
+  // or 86 KiB per session from one run to the next for the same server.
+  std::atomic<bool> streaming{true};
+  double rss_peak = rss0;
+  std::thread sampler;
+  if (server_pid > 0) {
+    sampler = std::thread([&] {
+      while (streaming.load() && Clock::now() < end) {
+        double cpu = 0, rss = 0;
+        if (ProcessUsage(static_cast<int>(server_pid), &cpu, &rss))
+          rss_peak = std::max(rss_peak, rss);
+        std::this_thread::sleep_for(std::chrono::milliseconds(250));
+      }
+    });
+  }
   std::vector<std::thread> drivers;
   for (int64_t t = 0; t < threads; ++t) {
     drivers.emplace_back(Drive, cqs[static_cast<size_t>(t)].get(),
                          std::cref(shares[static_cast<size_t>(t)]), end, grace);
   }
   for (std::thread& d : drivers) d.join();
+  streaming = false;
+  if (sampler.joinable()) sampler.join();
   std::vector<User*> all;
   for (const auto& share : shares)
     for (const auto& u : share) all.push_back(u.get());
@@ -466,10 +487,10 @@ int RunLoadCommand(int argc, char** argv) {
                 static_cast<long long>(cancelled));
   if (server_pid > 0) {
     std::printf(
-        "server: %.2f CPU-s over %.0f s (%.2f cores), RSS %.0f -> %.0f MiB, %.1f KiB per "
-        "session\n",
-        cpu1 - cpu0, ramp + duration, (cpu1 - cpu0) / (ramp + duration), rss0 / 1024, rss1 / 1024,
-        (rss1 - rss0) / users);
+        "server: %.2f CPU-s over %.0f s (%.2f cores), RSS %.0f -> %.0f MiB at its peak while "
+        "streaming (%.0f MiB after), %.1f KiB per session\n",
+        cpu1 - cpu0, ramp + duration, (cpu1 - cpu0) / (ramp + duration), rss0 / 1024,
+        rss_peak / 1024, rss1 / 1024, (rss_peak - rss0) / users);
   }
   std::printf("load generator: %.2f CPU-s (%.2f cores)\n", self1 - self0,
               (self1 - self0) / (ramp + duration));

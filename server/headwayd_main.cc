@@ -163,7 +163,7 @@ int main(int argc, char** argv) {
   // Debian's Abseil is built without NDEBUG, so every absl::Mutex lock
   // (gRPC's own, on every completion) also keeps a lock graph for deadlock
   // detection, with a node per mutex (docs/performance.md, "Memory per
-  // session": up to 14 KiB of RSS per session under load).
+  // session": 2-4 KiB of RSS per session under load).
   absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   std::map<std::string, std::string> origin;  // flag -> options file line
   if (const std::string path = absl::GetFlag(FLAGS_options); !path.empty()) {

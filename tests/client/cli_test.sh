@@ -155,7 +155,11 @@ done
 # Two driver threads over two connections; then streams the server refuses
 # (an unknown token): every one counted as an error, and the tool ends, 1.
 "$headway" load --server "127.0.0.1:$port" --token tok-alice --users 20 --duration 3 --ramp 1 \
-  --threads 2 --connections 2 >"$tmp/load.out" || fail "headway load --threads 2 holds 20 users"
+  --threads 2 --connections 2 --server-pid $pid >"$tmp/load.out" ||
+  fail "headway load --threads 2 holds 20 users"
+# The server's memory is read while the users stream, not after they closed.
+grep -Eq "RSS [0-9]+ -> [0-9]+ MiB at its peak while streaming \([0-9]+ MiB after\), -?[0-9.]+ KiB per session" \
+  "$tmp/load.out" || fail "headway load --server-pid: the server's peak memory while streaming"
 grep -q "^users 20, 3 s each: [1-9][0-9]* batches acknowledged, [1-9][0-9]* updates, 0 errors" "$tmp/load.out" ||
   fail "headway load --threads 2: batches acknowledged"
 set +e
