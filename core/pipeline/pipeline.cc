@@ -34,9 +34,10 @@ absl::Status CheckSensorValue(const ImuSample& in, const Eigen::Vector3d& v, con
 // Times within +-2^62 ns (146 years) of their epoch, so that the difference
 // of any two never overflows; INT64_MIN is also the "no time yet" mark.
 constexpr int64_t kMaxAbsTimeNs = int64_t{1} << 62;
+inline bool TimeInRange(int64_t t_ns) { return t_ns > -kMaxAbsTimeNs && t_ns < kMaxAbsTimeNs; }
 
 absl::Status CheckTime(absl::string_view what, int64_t t_ns) {
-  if (t_ns > -kMaxAbsTimeNs && t_ns < kMaxAbsTimeNs) return absl::OkStatus();
+  if (TimeInRange(t_ns)) return absl::OkStatus();
   return absl::InvalidArgumentError(absl::StrCat(what, " at t=", t_ns,
                                                  " ns: times must be within +-", kMaxAbsTimeNs,
                                                  " ns (146 years) of their epoch"));
@@ -452,8 +453,7 @@ absl::Status CheckSample(const ImuSample& in, int64_t max_gap_ns, int64_t* last_
                          uint8_t* last_sensors) {
   // Every sample of every batch passes here: the detailed checks (and their
   // statuses) run only for a value the quick test refuses.
-  if (!(in.t_ns > -kMaxAbsTimeNs && in.t_ns < kMaxAbsTimeNs))
-    return CheckTime("IMU sample", in.t_ns);
+  if (!TimeInRange(in.t_ns)) return CheckTime("IMU sample", in.t_ns);
   if (in.has_accel && !Within(in.accel_mps2, kMaxAccelMps2))
     return CheckSensorValue(in, in.accel_mps2, "accelerometer", kMaxAccelMps2, "m/s^2");
   if (in.has_gyro && !Within(in.gyro_radps, kMaxGyroRadps))
@@ -798,8 +798,8 @@ void Pipeline::Serialize(Self& p, Archive& a) {
   if constexpr (Archive::kLoading) {
     a.Require(st.scans_throttled >= 0 && p.radio_budget_ >= 0 &&
               p.radio_budget_ <= PipelineOptions::kRadioBurst &&
-              (p.radio_budget_ns_ == INT64_MIN || (std::abs(p.radio_budget_ns_) < kMaxAbsTimeNs &&
-                                                   p.radio_budget_ns_ <= p.last_t_ns_)));
+              (p.radio_budget_ns_ == INT64_MIN ||
+               (TimeInRange(p.radio_budget_ns_) && p.radio_budget_ns_ <= p.last_t_ns_)));
   }
 }
 

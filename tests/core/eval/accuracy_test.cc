@@ -51,6 +51,17 @@ AccuracyOptions SuiteOn(const std::string& suite, const std::string& dir,
   return o;
 }
 
+// One Inria walk of `root`, alone in a scratch folder (linked), with its
+// --traces written beside it.
+AccuracyOptions OneInriaWalkWithTraces(const std::string& root, const std::string& walk) {
+  const std::string dir = ::headway::testing::ScratchDir();
+  std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
+                                            dir + "/" + walk);
+  AccuracyOptions o = SuiteOn("inria", dir);
+  o.traces_dir = dir + "/traces";
+  return o;
+}
+
 TEST(AccuracyTest, SimSuiteReportsStableKeysAndPlots) {
   AccuracyOptions o;
   o.suite = "sim";
@@ -476,12 +487,9 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
 // trace's yaw column is the walk's yaw figure, ours and Android's.
 TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
   HEADWAY_REQUIRE_DATA("inria-attitude", root);
-  const std::string dir = ::headway::testing::ScratchDir();
   const std::string walk = "Thibaud_Nexus5_NoDist_Phoning";
-  std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
-                                            dir + "/" + walk);
-  AccuracyOptions o = SuiteOn("inria", dir);
-  o.traces_dir = dir + "/traces";
+  AccuracyOptions o = OneInriaWalkWithTraces(root, walk);
+  const std::string dir = o.data_dir;
   auto r = RunAccuracySuite(o);
   ASSERT_TRUE(r.ok()) << r.status();
   const auto& seq = r->fields().at("sequences").list_value().values(0).struct_value();
@@ -544,12 +552,8 @@ TEST(AccuracyTest, InriaTracesAddUpToTheWalksFigures) {
 // pair_gate_timeout_s by more than a check (2 s) and the trace's 1 s rows.
 TEST(AccuracyTest, ThePairGateHoldsAStaleOffsetNoLongerThanItsTimeOut) {
   HEADWAY_REQUIRE_DATA("inria-attitude", root);
-  const std::string dir = ::headway::testing::ScratchDir();
   const std::string walk = "Thibaud_Nexus5_NoDist_AR";
-  std::filesystem::create_directory_symlink(std::filesystem::absolute(root + "/" + walk),
-                                            dir + "/" + walk);
-  AccuracyOptions o = SuiteOn("inria", dir);
-  o.traces_dir = dir + "/traces";
+  const AccuracyOptions o = OneInriaWalkWithTraces(root, walk);
   ASSERT_TRUE(RunAccuracySuite(o).ok());
   std::ifstream in(o.traces_dir + "/" + walk + "_magnetometer.csv");
   std::string line;
