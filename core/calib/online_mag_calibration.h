@@ -334,6 +334,9 @@ class MagCalibrationChain {
   std::optional<MagCalibration> Current() const;
   const OnlineMagCalibrator& online() const { return online_; }
   bool enabled() const { return enabled_; }
+  // Whether the readings Apply gave so far were calibrated: a stored
+  // calibration, or an online offset already reported.
+  bool calibrated() const { return stored_.has_value() || !reported_ut_.isZero(); }
   void SaveState(StateWriter* w) const { (*w)(online_, reported_ut_); }
   void LoadState(StateReader* r) { (*r)(online_, reported_ut_); }
   void SaveGyroState(StateWriter* w) const { online_.SaveGyroState(w); }

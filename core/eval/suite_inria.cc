@@ -4,6 +4,7 @@
 
 #include "Eigen/Eigenvalues"
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
 
 namespace headway::eval::suite {
@@ -253,6 +254,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   calib::OnlineMagSettings online = SuiteOnlineMag(o, kInriaFieldUt, kInriaDipDeg);
   online.enabled = o.calibration == "auto";
   std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
+  std::map<std::string, std::string> carried_from;       // the walk that learnt it
   Struct* cal_used = Child(summary, "calibration");
   Set(cal_used, "mode", o.calibration);
   Set(cal_used, "capture", capture_name);
@@ -282,7 +284,33 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   std::map<std::string, std::map<std::string, std::vector<KnownWalk>>> user_mode_segments;
   const Eigen::Quaterniond to_true = HeadingRotation(kInriaDeclinationDeg * kPi / 180);
   int sequences = 0;
-  for (const fs::path& dir : SortedEntries(o.data_dir, /*dirs=*/true, "")) {
+  // auto carries a walker's calibration from one recording to the next, so
+  // the walks run in the order they were recorded (record.properties'
+  // StartTime), as a phone's sessions reach the server; in name order when
+  // a walk does not say when it was recorded.
+  std::vector<fs::path> walks = SortedEntries(o.data_dir, /*dirs=*/true, "");
+  std::string order = "recording start";
+  {
+    std::vector<std::pair<double, fs::path>> timed;
+    for (const fs::path& dir : walks) {
+      if (io::ParseInriaSequenceName(dir.filename().string()).is_calibration) continue;
+      absl::StatusOr<double> t = io::ReadInriaStartTime(dir.string());
+      if (!t.ok()) {
+        order = absl::StrCat("name (", t.status().message(), ")");
+        break;
+      }
+      timed.emplace_back(*t, dir);
+    }
+    if (absl::StartsWith(order, "recording")) {
+      std::stable_sort(timed.begin(), timed.end(),
+                       [](const auto& a, const auto& b) { return a.first < b.first; });
+      walks.clear();
+      for (auto& [t, dir] : timed) walks.push_back(std::move(dir));
+    }
+  }
+  Set(cal_used, "carry_order", order);
+  std::printf("inria: walks in %s order\n", order.c_str());
+  for (const fs::path& dir : walks) {
     const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
     if (info.is_calibration) continue;
     if (!fs::exists(dir / "groundtruth.csv")) {
@@ -324,14 +352,17 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     ModeRecognizer recognizer(&*classifier);
     int64_t windows = 0, correct = 0;
     // auto: a walker's next recording starts from what the last one learnt
-    // (as the server's UserState does), in name order.
+    // (as the server's UserState does).
     const std::string carrier = info.user + "_" + info.phone;
     const auto carried_it = carried.find(carrier);
     const std::string walk_capture = capture_for(info.phone);
     std::optional<calib::MagCalibration> capture;
     if (walk_capture != "none") capture = calibrations.at(walk_capture);
-    const std::optional<calib::MagCalibration>& start =
-        online.enabled && carried_it != carried.end() ? carried_it->second : capture;
+    const bool carries = online.enabled && carried_it != carried.end();
+    const std::optional<calib::MagCalibration>& start = carries ? carried_it->second : capture;
+    const std::string start_name = carries   ? "carried from " + carried_from[carrier]
+                                   : capture ? "capture " + walk_capture
+                                             : "none";
     HeadingRun run(calib::MagCalibrationChain(start, online), o);
     // The same walking-direction estimator on the motion-capture attitude:
     // how well it finds the direction relative to the phone, without our
@@ -457,6 +488,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "user", info.user);
     Set(&seq, "phone", info.phone);
     Set(&seq, "calibration_capture", walk_capture);
+    Set(&seq, "calibration_start", start_name);
     Set(&seq, "mode", std::string(CarryingModeName(info.mode)));
     Set(&seq, "motion", info.motion);
     SetBool(&seq, "magnetic_disturbance", info.magnetic_disturbance);
@@ -505,7 +537,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
             .abs()
             .maxCoeff());
     if (std::optional<calib::MagCalibration> cur = run.chain().Current()) {
-      if (online.enabled) carried[carrier] = *cur;
+      if (online.enabled) {
+        carried[carrier] = *cur;
+        carried_from[carrier] = info.name;
+      }
       absl::StatusOr<Eigen::Vector3d> phone = io::ReadInriaAndroidHardIron(dir.string());
       if (phone.ok()) {
         Set(om, "hard_iron_distance_to_android_ut", (cur->hard_iron_ut - *phone).norm());

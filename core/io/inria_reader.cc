@@ -228,4 +228,35 @@ absl::StatusOr<Eigen::Vector3d> ReadInriaAndroidHardIron(const std::string& dir)
   return Eigen::Vector3d(sum / static_cast<double>(n));
 }
 
+absl::StatusOr<double> ReadInriaStartTime(const std::string& dir) {
+  const std::string path = (std::filesystem::path(dir) / "record.properties").string();
+  if (!std::filesystem::exists(path)) return absl::NotFoundError(absl::StrCat(path, ": missing"));
+  absl::StatusOr<std::unique_ptr<LineReader>> lines = LineReader::Open(path);
+  if (!lines.ok()) return lines.status();
+  bool in_time = false;
+  absl::string_view line;
+  while (true) {
+    absl::StatusOr<bool> got = (*lines)->Next(&line);
+    if (!got.ok()) return got.status();
+    if (!*got) break;
+    line = absl::StripAsciiWhitespace(line);
+    if (absl::StartsWith(line, "[")) {
+      in_time = line == "[Time]";
+      continue;
+    }
+    const size_t eq = line.find('=');
+    if (!in_time || eq == absl::string_view::npos ||
+        absl::StripAsciiWhitespace(line.substr(0, eq)) != "StartTime")
+      continue;
+    const std::vector<absl::string_view> f = SplitWhitespace(line.substr(eq + 1));
+    double s = 0, frac = 0;
+    // Seconds, then a fraction of a second (1e9 = 1 s would not be one).
+    if (f.empty() || f.size() > 2 || !ParseFiniteDouble(f[0], &s) || s < 0 || s > 1e11 ||
+        (f.size() == 2 && (!ParseFiniteDouble(f[1], &frac) || frac < 0 || frac >= 1)))
+      return (*lines)->Error("expected StartTime = <unix seconds> [<fraction of a second>]");
+    return s + frac;
+  }
+  return absl::NotFoundError(absl::StrCat(path, ": no StartTime under [Time]"));
+}
+
 }  // namespace headway::io

@@ -60,6 +60,11 @@ absl::StatusOr<std::vector<PoseTruth>> ReadInriaGroundTruth(const std::string& d
 // the file, uT; for comparison with headway's calibration.
 absl::StatusOr<Eigen::Vector3d> ReadInriaAndroidHardIron(const std::string& dir);
 
+// When the recording started: record.properties' "StartTime = <s> <frac>"
+// under [Time], Unix seconds. NotFound without the file or the key;
+// InvalidArgument (file:line) for a value that is not a time.
+absl::StatusOr<double> ReadInriaStartTime(const std::string& dir);
+
 }  // namespace headway::io
 
 #endif  // HEADWAY_CORE_IO_INRIA_READER_H_

@@ -180,8 +180,10 @@ void EskfAhrs::UpdateHeading(const Eigen::Vector3d& mag, double dt) {
   ++(ok ? diag_.mag_updates : diag_.mag_rejections);
 }
 
-void EskfAhrs::OnMagnetometerRecalibrated(int64_t /*t_ns*/, double change_ut) {
-  diag_.reference_field_ut = 0;
+void EskfAhrs::OnMagnetometerRecalibrated(int64_t /*t_ns*/, double change_ut,
+                                          const std::optional<FieldReference>& fitted,
+                                          const Eigen::Vector3d* /*first_reading_ut*/) {
+  SetFieldReference(fitted, &diag_);
   rejected_for_s_ = 0;
   constexpr double kLargeChangeUt = 10;
   if (change_ut > kLargeChangeUt && diag_.initialised) {

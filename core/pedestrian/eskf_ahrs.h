@@ -65,8 +65,12 @@ class EskfAhrs {
   // As MadgwickAhrs::Update: one merged sample, calibrated magnetometer.
   void Update(const ImuSample& sample);
   // The magnetometer calibration moved by `change_ut`: the field reference
-  // is re-learnt and, after a large change, the yaw variance reopens.
-  void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut);
+  // becomes `fitted` (as MadgwickAhrs's) and, after a large change, the yaw
+  // variance reopens.
+  // (A first calibration reopens the yaw variance like any large change.)
+  void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
+                                  const std::optional<FieldReference>& fitted = std::nullopt,
+                                  const Eigen::Vector3d* first_reading_ut = nullptr);
 
   const Eigen::Quaterniond& attitude() const { return q_; }
   const Eigen::Vector3d& gyro_bias_radps() const { return bias_; }

@@ -88,11 +88,38 @@ void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m
   diag_.initialised = true;
 }
 
-void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut) {
-  diag_.reference_field_ut = 0;
+std::optional<FieldReference> FittedFieldReference(const calib::MagCalibrationChain& chain) {
+  const calib::OnlineMagQuality& q = chain.online().quality();
+  if (!(q.field_ut > 0) || !(std::abs(q.vertical_ut) <= q.field_ut)) return std::nullopt;
+  return FieldReference{q.field_ut, std::asin(-q.vertical_ut / q.field_ut) * kDegPerRad};
+}
+
+void SetFieldReference(const std::optional<FieldReference>& fitted, AhrsDiagnostics* diag) {
+  // One reading is a poor reference: its dip is taken against the
+  // filter's vertical at that moment, and after a first calibration that
+  // vertical can be tens of degrees off (a swinging arm), which then
+  // rejects every right reading until the recovery.
+  diag->reference_field_ut = fitted ? fitted->field_ut : 0;  // 0: the next reading sets it
+  diag->reference_dip_deg = fitted ? fitted->dip_deg : 0;
+}
+
+void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
+                                              const std::optional<FieldReference>& fitted,
+                                              const Eigen::Vector3d* first_reading_ut) {
+  SetFieldReference(fitted, &diag_);
   rejected_for_s_ = 0;
   constexpr double kLargeChangeUt = 10;
   if (change_ut > kLargeChangeUt && diag_.initialised) start_t_ns_ = t_ns;
+  if (first_reading_ut != nullptr && diag_.initialised) {
+    // Turn about the vertical until the reading's horizontal part points
+    // to magnetic north (ENU +y); the tilt stays.
+    const Eigen::Vector3d h = q_ * *first_reading_ut;
+    if (std::hypot(h.x(), h.y()) > 1e-6 * h.norm()) {
+      const double azimuth = std::atan2(h.x(), h.y());  // clockwise from north
+      q_ = (Eigen::Quaterniond(Eigen::AngleAxisd(azimuth, Eigen::Vector3d::UnitZ())) * q_)
+               .normalized();
+    }
+  }
 }
 
 void MadgwickAhrs::Update(const ImuSample& sample) {

@@ -15,6 +15,7 @@
 #define HEADWAY_CORE_PEDESTRIAN_MADGWICK_AHRS_H_
 
 #include <cstdint>
+#include <optional>
 #include <string>
 
 #include "Eigen/Core"
@@ -72,10 +73,22 @@ Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vect
 // disagreement the current field becomes the reference. The first reading
 // sets it. m_norm_ut is |m| (the caller has it); m must not be zero
 // (UsableField).
+// What a recalibration tells the rejection about the field: the fit's |B|
+// and dip (deg, positive pointing down), over the whole buffer of readings.
+struct FieldReference {
+  double field_ut = 0;
+  double dip_deg = 0;
+};
+// The reference a chain's online fit gives (nullopt before its first fit).
+std::optional<FieldReference> FittedFieldReference(const calib::MagCalibrationChain& chain);
+
 struct FieldGate {
   bool enabled = true;
   double magnitude_rejection = 0.2, dip_rejection_deg = 15, reference_tau_s = 30, recovery_s = 20;
 };
+// A recalibration's reference for AcceptField (without `fitted`, the next
+// reading sets it).
+void SetFieldReference(const std::optional<FieldReference>& fitted, AhrsDiagnostics* diag);
 bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_ut,
                  const Eigen::Vector3d& up, double dt, double* rejected_for_s,
                  AhrsDiagnostics* diag);
@@ -89,9 +102,14 @@ class MadgwickAhrs {
   void Update(const ImuSample& sample);
 
   // The magnetometer calibration moved by `change_ut`: the field reference
-  // is re-learnt, and after a large change (a first calibration) the
-  // start-up gain runs again so the heading converges in seconds.
-  void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut);
+  // becomes `fitted` (the fit's field; without one, the next reading), and
+  // after a large change the start-up gain runs again so the heading
+  // converges in seconds. `first` (the first calibration of readings that
+  // were raw until now, `reading_ut` calibrated): the yaw so far came from
+  // raw readings and says nothing, so it is taken from `reading_ut` at once.
+  void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
+                                  const std::optional<FieldReference>& fitted = std::nullopt,
+                                  const Eigen::Vector3d* first_reading_ut = nullptr);
 
   // Device -> ENU (magnetic north) attitude.
   const Eigen::Quaterniond& attitude() const { return q_; }
@@ -128,8 +146,11 @@ void CalibrateForAhrs(ImuSample* s, calib::MagCalibrationChain* chain, Ahrs* ahr
           ? Eigen::Vector3d(ahrs->attitude().conjugate() * Eigen::Vector3d::UnitZ())
           : Eigen::Vector3d::Zero();
   double moved_ut = 0;
+  const bool calibrated = chain->calibrated();
   s->mag_ut = chain->Apply(s->t_ns, s->mag_ut, up, &moved_ut);
-  if (moved_ut > 0) ahrs->OnMagnetometerRecalibrated(s->t_ns, moved_ut);
+  if (moved_ut > 0)
+    ahrs->OnMagnetometerRecalibrated(s->t_ns, moved_ut, FittedFieldReference(*chain),
+                                     calibrated ? nullptr : &s->mag_ut);
 }
 
 }  // namespace headway

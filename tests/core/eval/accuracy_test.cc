@@ -5,6 +5,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -468,19 +469,80 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
     ASSERT_TRUE(r.ok()) << r.status();
     const auto& c = r->fields().at("summary").struct_value().fields().at("calibration");
     EXPECT_EQ(c.struct_value().fields().at("capture").string_value(), "none");
-    const double yaw = Num(*r, {"summary", "per_user", "Thibaud", "per_mode", "calling", "nodist",
-                                "attitude_yaw_rmse_deg"});
-    std::printf("calibration %s: Thibaud calling NoDist yaw RMSE %.1f deg\n", cal, yaw);
+    const auto cell = [&](const char* key) {
+      return Num(*r, {"summary", "per_user", "Thibaud", "per_mode", "calling", "nodist", key});
+    };
+    const double yaw = cell("attitude_yaw_rmse_deg");
+    const double settled = cell("attitude_yaw_after_30s_rmse_deg");
+    std::printf("calibration %s: Thibaud calling NoDist yaw RMSE %.1f deg (after 30 s %.1f)\n", cal,
+                yaw, settled);
     // Raw readings carry ~400 uT of hard iron: without calibration the yaw is
     // meaningless; the online fit must bring it near the phone's own fusion.
+    // (NoDist_Phoning was recorded first, so it starts from nothing: its
+    // first seconds, before the first fit, are as meaningless.)
     if (std::string(cal) == "none") {
       EXPECT_GT(yaw, 30);
     } else {
-      EXPECT_LT(yaw, 10);
+      EXPECT_LT(settled, 5);
+      EXPECT_LT(settled, cell("android_yaw_after_30s_rmse_deg"));
     }
   }
   o.calibration = "sometimes";
   EXPECT_FALSE(RunAccuracySuite(o).ok());
+}
+
+// A walk starts from what the walker's previous recording learnt, as a
+// session starts from the user's stored state: previous in time, not in
+// name (Thibaud's NoDist_BackPocket was recorded three minutes before his
+// NoDist_AR; by name AR came first and started from a later day's walk).
+TEST(AccuracyTest, InriaSuiteCarriesTheCalibrationInRecordingOrder) {
+  HEADWAY_REQUIRE_DATA("inria-attitude", root);
+  namespace fs = std::filesystem;
+  const std::string ar = "Thibaud_Nexus5_NoDist_AR", pocket = "Thibaud_Nexus5_NoDist_BackPocket";
+  auto starts = [](const google::protobuf::Struct& r) {
+    std::map<std::string, std::string> out;
+    for (const auto& v : r.fields().at("sequences").list_value().values()) {
+      const auto& f = v.struct_value().fields();
+      out[f.at("name").string_value()] = f.at("calibration_start").string_value();
+    }
+    return out;
+  };
+  for (bool dated : {true, false}) {
+    SCOPED_TRACE(dated ? "with record.properties" : "without");
+    const std::string dir = ::headway::testing::ScratchDir();
+    for (const std::string& walk : {ar, pocket}) {
+      // The walk's files linked one by one, record.properties left out when
+      // the folder is not to say when it was recorded.
+      fs::create_directory(dir + "/" + walk);
+      for (const auto& e : fs::directory_iterator(root + "/" + walk)) {
+        if (!dated && e.path().filename() == "record.properties") continue;
+        fs::create_symlink(fs::absolute(e.path()),
+                           dir + "/" + walk + "/" + e.path().filename().string());
+      }
+    }
+    auto r = RunAccuracySuite(SuiteOn("inria", dir));
+    ASSERT_TRUE(r.ok()) << r.status();
+    const std::string order = r->fields()
+                                  .at("summary")
+                                  .struct_value()
+                                  .fields()
+                                  .at("calibration")
+                                  .struct_value()
+                                  .fields()
+                                  .at("carry_order")
+                                  .string_value();
+    const std::map<std::string, std::string> start = starts(*r);
+    if (dated) {
+      EXPECT_EQ(order, "recording start");
+      EXPECT_EQ(start.at(pocket), "none");
+      EXPECT_EQ(start.at(ar), "carried from " + pocket);
+    } else {
+      EXPECT_NE(order.find("name ("), std::string::npos) << order;
+      EXPECT_NE(order.find("record.properties"), std::string::npos) << order;
+      EXPECT_EQ(start.at(ar), "none");
+      EXPECT_EQ(start.at(pocket), "carried from " + ar);
+    }
+  }
 }
 
 // --traces writes what the figures are made of: the RMS of the attitude

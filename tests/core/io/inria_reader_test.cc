@@ -95,6 +95,29 @@ TEST(InriaReaderTest, SequenceNamesGiveModeAndDisturbance) {
   EXPECT_EQ(ParseInriaSequenceName("Thibaud_Nexus5_NoDist_Texting").phone, "Nexus5");
 }
 
+TEST(InriaReaderTest, StartTimeIsReadFromRecordProperties) {
+  const std::string dir = MakeSequence("Thibaud_Nexus5_NoDist_AR");
+  EXPECT_EQ(ReadInriaStartTime(dir).status().code(), absl::StatusCode::kNotFound);  // no file
+  WriteFile(dir + "/record.properties",
+            "[Device]\nModel = Nexus 5\nStartTime = 1\n\n[Time]\nStartTime = 1464686691   "
+            "6.5000000e-01\n");
+  absl::StatusOr<double> t = ReadInriaStartTime(dir);
+  ASSERT_TRUE(t.ok()) << t.status();
+  EXPECT_DOUBLE_EQ(*t, 1464686691.65);  // [Time]'s, not [Device]'s
+  WriteFile(dir + "/record.properties", "[Time]\nStartTime = 1464686691\n");
+  ASSERT_TRUE(ReadInriaStartTime(dir).ok());
+  EXPECT_DOUBLE_EQ(*ReadInriaStartTime(dir), 1464686691.0);
+  WriteFile(dir + "/record.properties", "[Time]\nStart = 5\n");
+  EXPECT_EQ(ReadInriaStartTime(dir).status().code(), absl::StatusCode::kNotFound);
+  for (const char* bad : {"[Time]\nStartTime = soon\n", "[Time]\nStartTime = 5 12\n",
+                          "[Time]\nStartTime = -5\n", "[Time]\nStartTime = 1 2 3\n"}) {
+    WriteFile(dir + "/record.properties", bad);
+    const absl::Status st = ReadInriaStartTime(dir).status();
+    EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_NE(st.message().find("record.properties:2"), std::string::npos) << st.message();
+  }
+}
+
 TEST(InriaReaderTest, MalformedFilesNameFileAndLine) {
   const std::string dir = MakeSequence("Guillaume_Nexus5_NoDist_AR");
   WriteFile(dir + "/gyroscope.txt", "0.12 0.01 0.02 0.03 0.1 0.1 0.1\n0.13 0.01 x 0.03\n");

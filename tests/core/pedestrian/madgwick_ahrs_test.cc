@@ -1,6 +1,7 @@
 #include "core/pedestrian/madgwick_ahrs.h"
 
 #include <cmath>
+#include <optional>
 #include <type_traits>
 #include <vector>
 
@@ -90,6 +91,53 @@ TYPED_TEST(AhrsTest, RecoversFromARotationTheGyroDidNotSee) {
       q * Eigen::Quaterniond(Eigen::AngleAxisd(kPi / 2, Eigen::Vector3d::UnitX()));
   for (int i = 0; i < 100 * 60; ++i, t += 10'000'000) ahrs.Update(Still(t, turned, kField));
   EXPECT_LT(ahrs.attitude().angularDistance(turned) * kDegPerRad, 2.0);
+}
+
+// A first calibration arrives while the filter's vertical is off (an arm
+// swinging through the start-up): one reading taken against that vertical
+// would set a dip reference ~30 deg wrong, and every right reading after it
+// would be rejected until the recovery. The fit's own |B| and dip are the
+// reference instead (Thibaud's and Guillaume's swinging walks from nothing,
+// docs/heading.md).
+TYPED_TEST(AhrsTest, ARecalibrationTakesTheFitsFieldAsItsReference) {
+  const Eigen::Quaterniond q = HeadingRotation(0.5);
+  const Eigen::Quaterniond leaning =
+      q * Eigen::Quaterniond(Eigen::AngleAxisd(0.55, Eigen::Vector3d::UnitX()));  // 31.5 deg
+  const Eigen::Vector3d hard_iron(12, -9, 15);  // uT, not yet known
+  for (bool fitted : {true, false}) {
+    SCOPED_TRACE(fitted ? "the fit's field" : "the next reading");
+    TypeParam ahrs;
+    int64_t t = 0;
+    // Before any calibration: the raw field, and the arm's acceleration
+    // taken for gravity (the vertical leans).
+    for (int i = 0; i < 300; ++i, t += 10'000'000) {
+      ImuSample s = Still(t, leaning, kField);
+      s.mag_ut = q.conjugate() * kField + hard_iron;
+      ahrs.Update(s);
+    }
+    ASSERT_GT(ahrs.attitude().angularDistance(q) * kDegPerRad, 20.0);
+    const std::optional<FieldReference> ref =
+        fitted ? std::optional<FieldReference>(FieldReference{kField.norm(), 45.0}) : std::nullopt;
+    ahrs.OnMagnetometerRecalibrated(t, hard_iron.norm(), ref);
+    for (int i = 0; i < 1000; ++i, t += 10'000'000) ahrs.Update(Still(t, q, kField));  // 10 s
+    const double error_deg = ahrs.attitude().angularDistance(q) * kDegPerRad;
+    if (fitted) {
+      // (The ESKF's tilt comes back through its own gravity gate, more
+      // slowly: its attitude is not this test's.)
+      if constexpr (std::is_same_v<TypeParam, MadgwickAhrs>) {
+        EXPECT_LT(error_deg, 1.0);
+      }
+      EXPECT_FALSE(ahrs.diagnostics().magnetic_rejected);
+      EXPECT_NEAR(ahrs.diagnostics().reference_dip_deg, 45.0, 1.0);
+    } else {
+      // The failure the fit's reference removes, still there without it.
+      if constexpr (std::is_same_v<TypeParam, MadgwickAhrs>) {
+        EXPECT_GT(error_deg, 10.0);
+      }
+      EXPECT_TRUE(ahrs.diagnostics().magnetic_rejected);
+      EXPECT_GT(std::abs(ahrs.diagnostics().reference_dip_deg - 45.0), 15.0);
+    }
+  }
 }
 
 // Issue 12: the gyro's bias learnt while walking, not only at rest. The
