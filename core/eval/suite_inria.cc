@@ -292,8 +292,14 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   std::string order = "recording start";
   {
     std::vector<std::pair<double, fs::path>> timed;
+    std::vector<fs::path> untimed;  // captures and folders the loop skips, kept after the walks
     for (const fs::path& dir : walks) {
-      if (io::ParseInriaSequenceName(dir.filename().string()).is_calibration) continue;
+      // Only the walks decide the order, not a stray folder.
+      if (io::ParseInriaSequenceName(dir.filename().string()).is_calibration ||
+          !fs::exists(dir / "groundtruth.csv")) {
+        untimed.push_back(dir);
+        continue;
+      }
       absl::StatusOr<double> t = io::ReadInriaStartTime(dir.string());
       if (!t.ok()) {
         order = absl::StrCat("name (", t.status().message(), ")");
@@ -306,6 +312,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
                        [](const auto& a, const auto& b) { return a.first < b.first; });
       walks.clear();
       for (auto& [t, dir] : timed) walks.push_back(std::move(dir));
+      walks.insert(walks.end(), untimed.begin(), untimed.end());
     }
   }
   Set(cal_used, "carry_order", order);

@@ -67,7 +67,8 @@ class EskfAhrs {
   // The magnetometer calibration moved by `change_ut`: the field reference
   // becomes `fitted` (as MadgwickAhrs's) and, after a large change, the yaw
   // variance reopens.
-  // (A first calibration reopens the yaw variance like any large change.)
+  // (`first_reading_ut` is not used: a large first calibration reopens the
+  // yaw variance like any large change.)
   void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                   const std::optional<FieldReference>& fitted = std::nullopt,
                                   const Eigen::Vector3d* first_reading_ut = nullptr);

@@ -90,7 +90,10 @@ void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m
 
 std::optional<FieldReference> FittedFieldReference(const calib::MagCalibrationChain& chain) {
   const calib::OnlineMagQuality& q = chain.online().quality();
-  if (!(q.field_ut > 0) || !(std::abs(q.vertical_ut) <= q.field_ut)) return std::nullopt;
+  // (A vertical of exactly 0: the fit never had the AHRS's vertical to
+  // fit it with.)
+  if (!(q.field_ut > 0) || !(std::abs(q.vertical_ut) <= q.field_ut) || q.vertical_ut == 0)
+    return std::nullopt;
   return FieldReference{q.field_ut, std::asin(-q.vertical_ut / q.field_ut) * kDegPerRad};
 }
 
@@ -110,11 +113,14 @@ void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
   rejected_for_s_ = 0;
   constexpr double kLargeChangeUt = 10;
   if (change_ut > kLargeChangeUt && diag_.initialised) start_t_ns_ = t_ns;
-  if (first_reading_ut != nullptr && diag_.initialised) {
+  if (first_reading_ut != nullptr && change_ut > kLargeChangeUt && diag_.initialised) {
     // Turn about the vertical until the reading's horizontal part points
-    // to magnetic north (ENU +y); the tilt stays.
+    // to magnetic north (ENU +y); the tilt stays. Not from a near-vertical
+    // reading (its azimuth is noise). The reading is not gated: the yaw it
+    // replaces came from raw readings (gated against the fit's field, the
+    // tuning walker's first walk lost the turn: docs/heading.md).
     const Eigen::Vector3d h = q_ * *first_reading_ut;
-    if (std::hypot(h.x(), h.y()) > 1e-6 * h.norm()) {
+    if (std::hypot(h.x(), h.y()) > 0.1 * h.norm()) {
       const double azimuth = std::atan2(h.x(), h.y());  // clockwise from north
       q_ = (Eigen::Quaterniond(Eigen::AngleAxisd(azimuth, Eigen::Vector3d::UnitZ())) * q_)
                .normalized();

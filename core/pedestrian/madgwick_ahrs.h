@@ -103,10 +103,11 @@ class MadgwickAhrs {
 
   // The magnetometer calibration moved by `change_ut`: the field reference
   // becomes `fitted` (the fit's field; without one, the next reading), and
-  // after a large change the start-up gain runs again so the heading
-  // converges in seconds. `first` (the first calibration of readings that
-  // were raw until now, `reading_ut` calibrated): the yaw so far came from
-  // raw readings and says nothing, so it is taken from `reading_ut` at once.
+  // after a large change (over 10 uT) the start-up gain runs again so the heading
+  // converges in seconds. `first_reading_ut` (calibrated): given when no
+  // offset was in use before this one, as for a phone's raw readings; after
+  // a large change the yaw those readings gave says nothing (a Nexus 5 has
+  // ~400 uT of hard iron), so it is taken from this reading at once.
   void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                   const std::optional<FieldReference>& fitted = std::nullopt,
                                   const Eigen::Vector3d* first_reading_ut = nullptr);

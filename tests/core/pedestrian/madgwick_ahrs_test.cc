@@ -1,5 +1,6 @@
 #include "core/pedestrian/madgwick_ahrs.h"
 
+#include <algorithm>
 #include <cmath>
 #include <optional>
 #include <type_traits>
@@ -136,6 +137,50 @@ TYPED_TEST(AhrsTest, ARecalibrationTakesTheFitsFieldAsItsReference) {
       }
       EXPECT_TRUE(ahrs.diagnostics().magnetic_rejected);
       EXPECT_GT(std::abs(ahrs.diagnostics().reference_dip_deg - 45.0), 15.0);
+    }
+  }
+}
+
+// The first calibration of readings that were raw until then: the yaw they
+// gave says nothing (~400 uT of a Nexus 5's hard iron), and the calibrated
+// reading gives it at once, the tilt kept.
+TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
+  const Eigen::Quaterniond q =
+      HeadingRotation(2.0) * Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitX()));
+  const Eigen::Vector3d hard_iron(250, -180, 350);
+  const Eigen::Vector3d reading = q.conjugate() * kField;
+  struct Case {
+    const char* what;
+    const Eigen::Vector3d* first;
+    double change_ut;
+    bool turns;
+  };
+  // A later calibration, or a small first one (readings the phone had
+  // already calibrated), leaves the yaw to the filter.
+  for (const Case& c : {Case{"first, large", &reading, hard_iron.norm(), true},
+                        Case{"a later one", nullptr, hard_iron.norm(), false},
+                        Case{"first, small", &reading, 5.0, false}}) {
+    SCOPED_TRACE(c.what);
+    MadgwickAhrs ahrs;
+    int64_t t = 0;
+    for (int i = 0; i < 300; ++i, t += 10'000'000) {
+      ImuSample s = Still(t, q, kField);
+      s.mag_ut += hard_iron;
+      ahrs.Update(s);
+    }
+    const auto tilt = [&] {
+      const Eigen::Vector3d up = ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ();
+      return std::acos(std::clamp(up.dot(q.conjugate() * Eigen::Vector3d::UnitZ()), -1.0, 1.0));
+    };
+    const double tilt_before = tilt();
+    ASSERT_GT(ahrs.attitude().angularDistance(q) * kDegPerRad, 20.0);
+    ahrs.OnMagnetometerRecalibrated(t, c.change_ut, FieldReference{kField.norm(), 45.0}, c.first);
+    EXPECT_NEAR(tilt(), tilt_before, 1e-9);  // only the yaw may turn
+    const double error_deg = ahrs.attitude().angularDistance(q) * kDegPerRad;
+    if (c.turns) {
+      EXPECT_LT(error_deg, tilt_before * kDegPerRad + 0.5);
+    } else {
+      EXPECT_GT(error_deg, 20.0);
     }
   }
 }
