@@ -316,7 +316,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     }
   }
   Set(cal_used, "carry_order", order);
-  std::printf("inria: walks in %s order\n", order.c_str());
+  std::printf("inria: walk order: %s\n", order.c_str());
   for (const fs::path& dir : walks) {
     const io::InriaSequenceInfo info = io::ParseInriaSequenceName(dir.filename().string());
     if (info.is_calibration) continue;

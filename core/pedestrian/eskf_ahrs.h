@@ -22,6 +22,7 @@
 #define HEADWAY_CORE_PEDESTRIAN_ESKF_AHRS_H_
 
 #include <cstdint>
+#include <optional>
 #include <string>
 
 #include "Eigen/Core"

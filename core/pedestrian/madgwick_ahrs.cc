@@ -90,8 +90,8 @@ void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m
 
 std::optional<FieldReference> FittedFieldReference(const calib::MagCalibrationChain& chain) {
   const calib::OnlineMagQuality& q = chain.online().quality();
-  // (A vertical of exactly 0: the fit never had the AHRS's vertical to
-  // fit it with.)
+  // (A vertical of exactly 0: without a site field, the fit never had the
+  // AHRS's vertical to fit it with.)
   if (!(q.field_ut > 0) || !(std::abs(q.vertical_ut) <= q.field_ut) || q.vertical_ut == 0)
     return std::nullopt;
   return FieldReference{q.field_ut, std::asin(-q.vertical_ut / q.field_ut) * kDegPerRad};

@@ -66,6 +66,20 @@ inline const Eigen::Vector3d* UsableField(const ImuSample& sample) {
 // Device -> ENU attitude by TRIAD: up from the accelerometer, north from the
 // horizontal part of the field (or the device +y axis without one).
 Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vector3d* mag);
+// What a recalibration tells the rejection about the field: the fit's |B|
+// and dip (deg, positive pointing down), over the whole buffer of readings.
+struct FieldReference {
+  double field_ut = 0;
+  double dip_deg = 0;
+};
+// The reference a chain's online fit gives: nullopt before its first fit,
+// and for a fit that never had a vertical (no site field and no reading
+// with the AHRS's vertical: its B_up exactly 0).
+std::optional<FieldReference> FittedFieldReference(const calib::MagCalibrationChain& chain);
+// A recalibration's reference for AcceptField (without `fitted`, the next
+// reading sets it).
+void SetFieldReference(const std::optional<FieldReference>& fitted, AhrsDiagnostics* diag);
+
 // Magnetic rejection: whether reading m (uT) agrees with the field
 // reference in `diag` (|B| within `magnitude_rejection`, dip within
 // `dip_rejection_deg`, the dip against the filter's vertical `up`); the
@@ -73,22 +87,10 @@ Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vect
 // disagreement the current field becomes the reference. The first reading
 // sets it. m_norm_ut is |m| (the caller has it); m must not be zero
 // (UsableField).
-// What a recalibration tells the rejection about the field: the fit's |B|
-// and dip (deg, positive pointing down), over the whole buffer of readings.
-struct FieldReference {
-  double field_ut = 0;
-  double dip_deg = 0;
-};
-// The reference a chain's online fit gives (nullopt before its first fit).
-std::optional<FieldReference> FittedFieldReference(const calib::MagCalibrationChain& chain);
-
 struct FieldGate {
   bool enabled = true;
   double magnitude_rejection = 0.2, dip_rejection_deg = 15, reference_tau_s = 30, recovery_s = 20;
 };
-// A recalibration's reference for AcceptField (without `fitted`, the next
-// reading sets it).
-void SetFieldReference(const std::optional<FieldReference>& fitted, AhrsDiagnostics* diag);
 bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_ut,
                  const Eigen::Vector3d& up, double dt, double* rejected_for_s,
                  AhrsDiagnostics* diag);

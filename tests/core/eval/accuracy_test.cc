@@ -520,6 +520,9 @@ TEST(AccuracyTest, InriaSuiteCarriesTheCalibrationInRecordingOrder) {
                            dir + "/" + walk + "/" + e.path().filename().string());
       }
     }
+    // A stray folder (no walk) does not decide the order; it is listed as
+    // skipped.
+    fs::create_directory(dir + "/notes");
     auto r = RunAccuracySuite(SuiteOn("inria", dir));
     ASSERT_TRUE(r.ok()) << r.status();
     const std::string order = r->fields()

@@ -149,6 +149,10 @@ TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
       HeadingRotation(2.0) * Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitX()));
   const Eigen::Vector3d hard_iron(250, -180, 350);
   const Eigen::Vector3d reading = q.conjugate() * kField;
+  // A reading 3 deg from the vertical, its small horizontal part north (a
+  // turn from it would look right here; its azimuth is noise in general).
+  const Eigen::Vector3d steep =
+      q.conjugate() * (kField.norm() * Eigen::Vector3d(0, std::sin(0.05), -std::cos(0.05)));
   struct Case {
     const char* what;
     const Eigen::Vector3d* first;
@@ -159,7 +163,8 @@ TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
   // already calibrated), leaves the yaw to the filter.
   for (const Case& c : {Case{"first, large", &reading, hard_iron.norm(), true},
                         Case{"a later one", nullptr, hard_iron.norm(), false},
-                        Case{"first, small", &reading, 5.0, false}}) {
+                        Case{"first, small", &reading, 5.0, false},
+                        Case{"first, near-vertical reading", &steep, hard_iron.norm(), false}}) {
     SCOPED_TRACE(c.what);
     MadgwickAhrs ahrs;
     int64_t t = 0;
@@ -168,17 +173,19 @@ TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
       s.mag_ut += hard_iron;
       ahrs.Update(s);
     }
-    const auto tilt = [&] {
-      const Eigen::Vector3d up = ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ();
-      return std::acos(std::clamp(up.dot(q.conjugate() * Eigen::Vector3d::UnitZ()), -1.0, 1.0));
+    const auto up = [&] {
+      return Eigen::Vector3d(ahrs.attitude().conjugate() * Eigen::Vector3d::UnitZ());
     };
-    const double tilt_before = tilt();
+    const Eigen::Vector3d up_before = up();
+    const double tilt_before_deg =
+        std::acos(std::clamp(up_before.dot(q.conjugate() * Eigen::Vector3d::UnitZ()), -1.0, 1.0)) *
+        kDegPerRad;
     ASSERT_GT(ahrs.attitude().angularDistance(q) * kDegPerRad, 20.0);
     ahrs.OnMagnetometerRecalibrated(t, c.change_ut, FieldReference{kField.norm(), 45.0}, c.first);
-    EXPECT_NEAR(tilt(), tilt_before, 1e-9);  // only the yaw may turn
+    EXPECT_LT((up() - up_before).norm(), 1e-12);  // only the yaw may turn
     const double error_deg = ahrs.attitude().angularDistance(q) * kDegPerRad;
     if (c.turns) {
-      EXPECT_LT(error_deg, tilt_before * kDegPerRad + 0.5);
+      EXPECT_LT(error_deg, tilt_before_deg + 0.5);
     } else {
       EXPECT_GT(error_deg, 20.0);
     }
