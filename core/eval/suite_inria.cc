@@ -293,6 +293,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   {
     std::vector<std::pair<double, fs::path>> timed;
     std::vector<fs::path> untimed;  // captures and folders the loop skips, kept after the walks
+    bool by_time = true;
     for (const fs::path& dir : walks) {
       // Only the walks decide the order, not a stray folder.
       if (io::ParseInriaSequenceName(dir.filename().string()).is_calibration ||
@@ -302,12 +303,13 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
       }
       absl::StatusOr<double> t = io::ReadInriaStartTime(dir.string());
       if (!t.ok()) {
+        by_time = false;
         order = absl::StrCat("name (", t.status().message(), ")");
         break;
       }
       timed.emplace_back(*t, dir);
     }
-    if (absl::StartsWith(order, "recording")) {
+    if (by_time) {
       std::stable_sort(timed.begin(), timed.end(),
                        [](const auto& a, const auto& b) { return a.first < b.first; });
       walks.clear();

@@ -185,8 +185,7 @@ void EskfAhrs::OnMagnetometerRecalibrated(int64_t /*t_ns*/, double change_ut,
                                           const Eigen::Vector3d* /*first_reading_ut*/) {
   SetFieldReference(fitted, &diag_);
   rejected_for_s_ = 0;
-  constexpr double kLargeChangeUt = 10;
-  if (change_ut > kLargeChangeUt && diag_.initialised) {
+  if (change_ut > kLargeRecalibrationUt && diag_.initialised) {
     p_.topLeftCorner<3, 3>() += YawVariance(q_.conjugate() * Eigen::Vector3d::UnitZ());
   }
 }

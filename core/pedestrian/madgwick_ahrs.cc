@@ -111,9 +111,8 @@ void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                               const Eigen::Vector3d* first_reading_ut) {
   SetFieldReference(fitted, &diag_);
   rejected_for_s_ = 0;
-  constexpr double kLargeChangeUt = 10;
-  if (change_ut > kLargeChangeUt && diag_.initialised) start_t_ns_ = t_ns;
-  if (first_reading_ut != nullptr && change_ut > kLargeChangeUt && diag_.initialised) {
+  if (change_ut > kLargeRecalibrationUt && diag_.initialised) start_t_ns_ = t_ns;
+  if (first_reading_ut != nullptr && change_ut > kLargeRecalibrationUt && diag_.initialised) {
     // Turn about the vertical until the reading's horizontal part points
     // to magnetic north (ENU +y); the tilt stays. Not from a near-vertical
     // reading (its azimuth is noise). The reading is not gated: the yaw it

@@ -66,6 +66,10 @@ inline const Eigen::Vector3d* UsableField(const ImuSample& sample) {
 // Device -> ENU attitude by TRIAD: up from the accelerometer, north from the
 // horizontal part of the field (or the device +y axis without one).
 Eigen::Quaterniond TriadAttitude(const Eigen::Vector3d& accel, const Eigen::Vector3d* mag);
+// A recalibration that moves the readings by more than this (a first
+// calibration, a stale offset replaced) reopens the heading: the start-up
+// gain (Madgwick) or the yaw variance (ESKF), uT.
+constexpr double kLargeRecalibrationUt = 10;
 // What a recalibration tells the rejection about the field: the fit's |B|
 // and dip (deg, positive pointing down), over the whole buffer of readings.
 struct FieldReference {
@@ -105,7 +109,7 @@ class MadgwickAhrs {
 
   // The magnetometer calibration moved by `change_ut`: the field reference
   // becomes `fitted` (the fit's field; without one, the next reading), and
-  // after a large change (over 10 uT) the start-up gain runs again so the heading
+  // after a large change (kLargeRecalibrationUt) the start-up gain runs again so the heading
   // converges in seconds. `first_reading_ut` (calibrated): given when no
   // offset was in use before this one, as for a phone's raw readings; after
   // a large change the yaw those readings gave says nothing (a Nexus 5 has

@@ -3,31 +3,23 @@
 #include <algorithm>
 #include <cmath>
 #include <deque>
-#include <vector>
 
 #include "core/geometry.h"
 
 namespace headway {
 namespace {
 
-// The median of the recent step intervals (at most four; more only from a
-// damaged snapshot; never none), without allocating: it runs at every
-// acceleration peak.
+// The median of the recent step intervals (1 to kIntervals of them),
+// without allocating: it runs at every acceleration peak.
 double MedianInterval(const std::deque<double>& intervals) {
-  constexpr size_t kSmall = 8;
-  if (const size_t n = intervals.size(); n <= kSmall) {
-    double buf[kSmall];
-    size_t k = 0;
-    for (const double v : intervals) {  // insertion sort: the same order as std::sort's
-      size_t j = k++;
-      for (; j > 0 && buf[j - 1] > v; --j) buf[j] = buf[j - 1];
-      buf[j] = v;
-    }
-    return buf[n / 2];
+  double buf[StepDetector::kIntervals];
+  size_t k = 0;
+  for (const double v : intervals) {  // insertion sort: the same order as std::sort's
+    size_t j = k++;
+    for (; j > 0 && buf[j - 1] > v; --j) buf[j] = buf[j - 1];
+    buf[j] = v;
   }
-  std::vector<double> sorted(intervals.begin(), intervals.end());
-  std::sort(sorted.begin(), sorted.end());
-  return sorted[sorted.size() / 2];
+  return buf[k / 2];
 }
 
 }  // namespace
@@ -94,7 +86,7 @@ std::optional<DetectedStep> StepDetector::Update(const ImuSample& sample) {
       if (since <= s_.max_step_interval_s) {
         d.interval_s = since;
         intervals_s_.push_back(since);
-        if (intervals_s_.size() > 4) intervals_s_.pop_front();
+        if (intervals_s_.size() > kIntervals) intervals_s_.pop_front();
       } else {
         intervals_s_.clear();  // a new walk
       }
@@ -132,6 +124,13 @@ void StepDetector::Serialize(Self& self, Archive& a) {
 }
 
 void StepDetector::SaveState(StateWriter* w) const { Serialize(*this, *w); }
-void StepDetector::LoadState(StateReader* r) { Serialize(*this, *r); }
+void StepDetector::LoadState(StateReader* r) {
+  Serialize(*this, *r);
+  // More intervals than the detector keeps, or ones no step gave, are
+  // damage (MedianInterval's buffer holds kIntervals).
+  r->Require(intervals_s_.size() <= kIntervals &&
+             std::all_of(intervals_s_.begin(), intervals_s_.end(),
+                         [](double v) { return std::isfinite(v) && v >= 0; }));
+}
 
 }  // namespace headway

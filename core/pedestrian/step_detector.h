@@ -57,6 +57,8 @@ class StepDetector {
   // (with a delay of one sample after its peak).
   std::optional<DetectedStep> Update(const ImuSample& sample);
   int64_t steps() const { return steps_; }
+  // Recent step intervals kept for the cadence (their median).
+  static constexpr size_t kIntervals = 4;
   // Snapshot support: the mutable state (settings are not included).
   void SaveState(StateWriter* w) const;
   void LoadState(StateReader* r);

@@ -1,11 +1,15 @@
 #include "core/pedestrian/step_detector.h"
 
 #include <cmath>
+#include <deque>
 #include <filesystem>
 #include <limits>
+#include <utility>
+#include <vector>
 
 #include "core/io/oxford_reader.h"
 #include "core/sim/simulator.h"
+#include "core/state_io.h"
 #include "gtest/gtest.h"
 #include "tests/test_util.h"
 
@@ -162,6 +166,28 @@ TEST(StepDetectorSettingsTest, IsValidNamesTheField) {
   s.cadence_max_interval_s = 0;
   EXPECT_FALSE(s.IsValid(&error));
   EXPECT_NE(error.find("cadence_max_interval_s"), std::string::npos);
+}
+
+// A state holding more step intervals than the detector keeps (or one no
+// step could give) is damage: refused, not run.
+TEST(StepDetectorTest, ADamagedStateIsRefused) {
+  const auto state = [](std::deque<double> intervals) {
+    StateWriter w;
+    // The fields in StepDetector::Serialize's order.
+    w(int64_t{0}, true, 9.8, 9.8, 0.0, 0.0, int64_t{0}, 0.0, 1.0, int64_t{0}, intervals, 0.0, 0.0,
+      1e9, -1e9, int64_t{0}, int64_t{3});
+    return w.Take();
+  };
+  for (const auto& [intervals, ok] : std::vector<std::pair<std::deque<double>, bool>>{
+           {{0.5, 0.55, 0.6, 0.5}, true},
+           {{0.5, 0.55, 0.6, 0.5, 0.52}, false},
+           {{0.5, std::numeric_limits<double>::quiet_NaN()}, false},
+           {{0.5, -1.0}, false}}) {
+    StateReader r(state(intervals));
+    StepDetector d;
+    d.LoadState(&r);
+    EXPECT_EQ(!r.failed(), ok) << intervals.size() << " intervals";
+  }
 }
 
 }  // namespace
