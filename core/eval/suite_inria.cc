@@ -1,6 +1,8 @@
 #include "core/eval/suite_util.h"
 
+#include <cmath>
 #include <fstream>
+#include <limits>
 
 #include "Eigen/Eigenvalues"
 #include "absl/strings/ascii.h"
@@ -81,6 +83,9 @@ std::vector<double> AttitudeAngles(const std::vector<FrameError>& frames) {
 // an AHRS starting at the walk's first sample, with a calibration carried
 // from another walk.
 constexpr double kSettledS = 30;
+// The calibrated figures leave out what comes before the magnetometer has
+// any calibration (a walk starting from nothing, before its first fit):
+// raw readings with a phone's hard iron give no yaw to judge.
 
 // Walking direction from motion-capture positions 0.5 s either side of t
 // (radians clockwise from north); nullopt when slower than 0.25 m/s or the
@@ -273,6 +278,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::vector<double> ours_all, ours_nodist, ours_dist, ours_att;
     std::vector<double> settled_nodist, settled_dist;  // ours after kSettledS
     std::vector<double> android_settled_nodist, android_settled_dist;
+    std::vector<double> calibrated_nodist, calibrated_dist;  // ours once calibrated
     std::vector<double> walk_principal, walk_paper;
     std::vector<double> dir_nodist, dir_dist, dir_truth_nodist, dir_truth_dist;
     std::vector<double> dir_const_nodist, dir_const_dist;
@@ -384,6 +390,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
     int64_t rejected_since_ns = INT64_MIN;
+    double calibrated_from_s = std::numeric_limits<double>::infinity();
     double longest_rejection_s = 0;
     // --traces: the calibration and the AHRS's rejection once a second.
     std::string mag_trace;
@@ -412,6 +419,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
           truth_direction.AddSample(*c, pt.device_to_map);
         const size_t steps_before = run.steps.size();
         run.Update(*c);
+        if (std::isinf(calibrated_from_s) && run.chain().calibrated())
+          calibrated_from_s = NsToS(c->t_ns - truth->front().t_ns);
         if (run.steps.size() > steps_before) {
           if (auto d = truth_direction.OnStep()) {
             truth_direction_t.push_back(run.steps.back().t_ns);
@@ -456,6 +465,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const std::vector<double> our_yaw = Yaws(our_frames), our_att = AttitudeAngles(our_frames);
     const std::vector<double> our_settled = Yaws(our_frames, kSettledS);
     const std::vector<double> android_settled = Yaws(android_frames, kSettledS);
+    const std::vector<double> our_calibrated = Yaws(our_frames, calibrated_from_s);
     if (!o.traces_dir.empty()) {  // created by RunAccuracySuite
       const fs::path dir_out(o.traces_dir);
       absl::Status st =
@@ -513,6 +523,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     Set(&seq, "attitude_yaw_mean_deg", MeanDeg(our_yaw));
     Set(&seq, "attitude_yaw_after_30s_rmse_deg", RmsDeg(our_settled));
     Set(&seq, "android_yaw_after_30s_rmse_deg", RmsDeg(android_settled));
+    Set(&seq, "attitude_yaw_calibrated_rmse_deg", RmsDeg(our_calibrated));
+    if (!std::isinf(calibrated_from_s)) Set(&seq, "calibrated_from_s", calibrated_from_s);
     Set(&seq, "attitude_rmse_deg", RmsDeg(our_att));
     Set(&seq, "detected_steps", static_cast<double>(run.detector.steps()));
     Set(&seq, "mode_windows", static_cast<double>(windows));
@@ -579,6 +591,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         add(info.magnetic_disturbance ? &m.settled_dist : &m.settled_nodist, our_settled);
         add(info.magnetic_disturbance ? &m.android_settled_dist : &m.android_settled_nodist,
             android_settled);
+        add(info.magnetic_disturbance ? &m.calibrated_dist : &m.calibrated_nodist, our_calibrated);
         add(&m.ours_all, our_yaw);
         add(&m.ours_att, our_att);
         add(&m.walk_principal, walk_principal);
@@ -650,6 +663,8 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
         Set(sp, "attitude_yaw_after_30s_rmse_deg", RmsDeg(d ? m.settled_dist : m.settled_nodist));
         Set(sp, "android_yaw_after_30s_rmse_deg",
             RmsDeg(d ? m.android_settled_dist : m.android_settled_nodist));
+        Set(sp, "attitude_yaw_calibrated_rmse_deg",
+            RmsDeg(d ? m.calibrated_dist : m.calibrated_nodist));
         Set(sp, "yaw_frames", static_cast<double>((d ? m.yaw_dist : m.yaw_nodist).size()));
       }
     }

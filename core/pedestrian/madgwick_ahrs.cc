@@ -19,6 +19,8 @@ bool MadgwickSettings::IsValid(std::string* error) const {
     *error = "initial_beta must be >= beta";
   } else if (!(startup_s >= 0)) {
     *error = "startup_s must be >= 0";
+  } else if (!(gravity_tau_s >= 0 && gravity_tau_s < 100)) {
+    *error = "gravity_tau_s must be in [0, 100) s";
   } else if (!(magnitude_rejection > 0 && dip_rejection_deg > 0)) {
     *error = "magnitude_rejection and dip_rejection_deg must be > 0";
   } else if (!(reference_tau_s > 0 && recovery_s > 0 && max_dt_s > 0)) {
@@ -79,6 +81,7 @@ bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_
 
 void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m) {
   q_ = TriadAttitude(a, m);
+  gravity_ = a;
   if (m) {
     const Eigen::Vector3d up = a.normalized();
     diag_.reference_field_ut = m->norm();
@@ -111,13 +114,23 @@ void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                               const Eigen::Vector3d* first_reading_ut) {
   SetFieldReference(fitted, &diag_);
   rejected_for_s_ = 0;
+  recalibrated_ = true;
+  gravity_startup_ = false;
   if (change_ut > kLargeRecalibrationUt && diag_.initialised) start_t_ns_ = t_ns;
   if (first_reading_ut != nullptr && change_ut > kLargeRecalibrationUt && diag_.initialised) {
+    // The start-up's gain has been following the accelerometer, which a
+    // swinging arm turns by ~20 deg: the tilt comes from the carried
+    // gravity instead, and so does the start-up now beginning.
+    if (s_.gravity_tau_s > 0 && gravity_.norm() > 1) {
+      const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
+      q_ = (q_ * Eigen::Quaterniond::FromTwoVectors(gravity_.normalized(), up)).normalized();
+      gravity_startup_ = true;
+    }
     // Turn about the vertical until the reading's horizontal part points
-    // to magnetic north (ENU +y); the tilt stays. Not from a near-vertical
-    // reading (its azimuth is noise). The reading is not gated: the yaw it
-    // replaces came from raw readings (gated against the fit's field, the
-    // tuning walker's first walk lost the turn: docs/heading.md).
+    // to magnetic north (ENU +y). Not from a near-vertical reading (its
+    // azimuth is noise). The reading is not gated: the yaw it replaces came
+    // from raw readings (gated against the fit's field, the tuning walker's
+    // first walk lost the turn: docs/heading.md).
     const Eigen::Vector3d h = q_ * *first_reading_ut;
     if (std::hypot(h.x(), h.y()) > 0.1 * h.norm()) {
       const double azimuth = std::atan2(h.x(), h.y());  // clockwise from north
@@ -142,7 +155,14 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   if (!(dt > 0)) return;
   if (dt > s_.max_dt_s) dt = s_.max_dt_s;  // a gap: integrate a bounded step
 
-  const double beta = NsToS(sample.t_ns - start_t_ns_) < s_.startup_s ? s_.initial_beta : s_.beta;
+  const bool startup = NsToS(sample.t_ns - start_t_ns_) < s_.startup_s;
+  const double beta = startup ? s_.initial_beta : s_.beta;
+  gravity_startup_ = gravity_startup_ && startup;
+  if (s_.gravity_tau_s > 0 && (!recalibrated_ || gravity_startup_)) {
+    // A vector fixed in the world turns by -omega in the device frame.
+    gravity_ -= (sample.gyro_radps - bias_).cross(gravity_) * dt;
+    gravity_ += std::min(1.0, dt / s_.gravity_tau_s) * (acc - gravity_);
+  }
   const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
   Eigen::Vector4d grad = Eigen::Vector4d::Zero();  // d/d(w, x, y, z)
 
@@ -150,7 +170,9 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   diag_.accel_rejected = acc_norm < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
                                              std::abs(acc_norm - kG) > s_.accel_rejection_mps2);
   if (!diag_.accel_rejected) {
-    const Eigen::Vector3d a = acc * (1 / acc_norm);
+    const Eigen::Vector3d a = gravity_startup_ && gravity_.squaredNorm() > 1
+                                  ? Eigen::Vector3d(gravity_.normalized())
+                                  : Eigen::Vector3d(acc * (1 / acc_norm));
     // f_g = R^T [0 0 1] - a; R^T [0 0 1] is also the filter's own vertical
     // for the dip test below.
     const Eigen::Vector3d up(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y));
@@ -225,6 +247,13 @@ void MadgwickAhrs::Serialize(Self& self, Archive& a) {
 }
 
 void MadgwickAhrs::SaveState(StateWriter* w) const { Serialize(*this, *w); }
+void MadgwickAhrs::SaveGravityState(StateWriter* w) const {
+  (*w)(gravity_, recalibrated_, gravity_startup_);
+}
+void MadgwickAhrs::LoadGravityState(StateReader* r) {
+  (*r)(gravity_, recalibrated_, gravity_startup_);
+  r->Require(gravity_.allFinite() && gravity_.norm() < 1e3);
+}
 void MadgwickAhrs::LoadState(StateReader* r) {
   Serialize(*this, *r);
   // A damaged attitude would turn every later estimate into NaN: a unit

@@ -31,6 +31,11 @@ struct MadgwickSettings {
   double zeta = 0.004;        // gyro bias drift gain, rad/s^2
   double initial_beta = 2.0;  // gain during start-up, rad/s
   double startup_s = 3.0;     // seconds of initial_beta
+  // Time constant of the gravity the gyro carries (the accelerometer
+  // low-passed in a frame the gyro keeps still), used where a start-up
+  // would otherwise follow a swinging arm: the tilt at a first calibration
+  // and the start-up it runs, s. 0: the raw accelerometer there too.
+  double gravity_tau_s = 1.0;
   // Accelerometer updates are skipped when |a| departs from g by more than
   // this (strong linear acceleration), m/s^2. 0 disables the check.
   double accel_rejection_mps2 = 0.0;
@@ -113,7 +118,9 @@ class MadgwickAhrs {
   // converges in seconds. `first_reading_ut` (calibrated): given when no
   // offset was in use before this one, as for a phone's raw readings; after
   // a large change the yaw those readings gave says nothing (a Nexus 5 has
-  // ~400 uT of hard iron), so it is taken from this reading at once.
+  // ~400 uT of hard iron), so it is taken from this reading at once, with
+  // the tilt of the gravity the gyro carries (gravity_tau_s), which also
+  // steers the start-up that follows.
   void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                   const std::optional<FieldReference>& fitted = std::nullopt,
                                   const Eigen::Vector3d* first_reading_ut = nullptr);
@@ -125,6 +132,10 @@ class MadgwickAhrs {
   // Snapshot support: the mutable state (settings are not included).
   void SaveState(StateWriter* w) const;
   void LoadState(StateReader* r);
+  // The carried gravity, written after SaveState's fields (a snapshot tail:
+  // snapshots from before it load without it).
+  void SaveGravityState(StateWriter* w) const;
+  void LoadGravityState(StateReader* r);
 
  private:
   template <typename Self, typename Archive>
@@ -138,6 +149,12 @@ class MadgwickAhrs {
   int64_t start_t_ns_ = 0;
   double rejected_for_s_ = 0;
   AhrsDiagnostics diag_;
+  // The accelerometer low-passed in the device frame, turned by the gyro
+  // (m/s^2). Kept until the first recalibration, and through the start-up
+  // that a first calibration runs.
+  Eigen::Vector3d gravity_ = Eigen::Vector3d::Zero();
+  bool recalibrated_ = false;     // a recalibration has happened
+  bool gravity_startup_ = false;  // this start-up is a first calibration's
 };
 
 // Sample `s` through `chain` for `ahrs`'s next update (either AHRS design):

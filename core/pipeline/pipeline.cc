@@ -800,6 +800,10 @@ void Pipeline::Serialize(Self& p, Archive& a) {
               p.radio_budget_ <= PipelineOptions::kRadioBurst &&
               (p.radio_budget_ns_ == INT64_MIN ||
                (TimeInRange(p.radio_budget_ns_) && p.radio_budget_ns_ <= p.last_t_ns_)));
+    if (a.failed() || a.at_end()) return;  // written before the AHRS's carried gravity
+    p.ahrs_.LoadGravityState(&a);
+  } else {
+    p.ahrs_.SaveGravityState(&a);
   }
 }
 

@@ -485,6 +485,16 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
     } else {
       EXPECT_LT(settled, 5);
       EXPECT_LT(settled, cell("android_yaw_after_30s_rmse_deg"));
+      // The calibrated figure judges that walk from its first fit on.
+      const double calibrated = cell("attitude_yaw_calibrated_rmse_deg");
+      std::printf("calibrated: %.1f deg\n", calibrated);
+      EXPECT_LT(calibrated, yaw);
+      for (const auto& v : r->fields().at("sequences").list_value().values()) {
+        const auto& f = v.struct_value().fields();
+        if (f.at("name").string_value() != "Thibaud_Nexus5_NoDist_Phoning") continue;
+        EXPECT_GT(f.at("calibrated_from_s").number_value(), 0);
+        EXPECT_LT(f.at("calibrated_from_s").number_value(), 30);
+      }
     }
   }
   o.calibration = "sometimes";

@@ -182,7 +182,15 @@ TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
         kDegPerRad;
     ASSERT_GT(ahrs.attitude().angularDistance(q) * kDegPerRad, 20.0);
     ahrs.OnMagnetometerRecalibrated(t, c.change_ut, FieldReference{kField.norm(), 45.0}, c.first);
-    EXPECT_LT((up() - up_before).norm(), 1e-12);  // only the yaw may turn
+    if (c.change_ut > 10 && c.first) {
+      // The tilt becomes the carried gravity's, at rest the accelerometer's
+      // (the raw readings had pulled the filter's off it).
+      const Eigen::Vector3d true_up = q.conjugate() * Eigen::Vector3d::UnitZ();
+      EXPECT_GT((up_before - true_up).norm(), 0.01);
+      EXPECT_LT((up() - true_up).norm(), 1e-3);
+    } else {
+      EXPECT_LT((up() - up_before).norm(), 1e-12);  // only the yaw may turn
+    }
     const double error_deg = ahrs.attitude().angularDistance(q) * kDegPerRad;
     if (c.turns) {
       EXPECT_LT(error_deg, tilt_before_deg + 0.5);
@@ -190,6 +198,54 @@ TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
       EXPECT_GT(error_deg, 20.0);
     }
   }
+}
+
+// A phone swinging in the hand, from nothing: its raw readings carry 400
+// uT of hard iron until the first calibration, 3 s into the walk. The
+// start-up's gain has been following the arm's acceleration by then; the
+// tilt (and the yaw taken from the calibrated reading) come from the gravity
+// the gyro carries instead, and so does the start-up that follows.
+TEST(MadgwickAhrsTest, AFirstCalibrationInASwingingArmTakesTheCarriedGravity) {
+  const Eigen::Vector3d hard_iron(60, -70, 400);
+  const auto run = [&](double gravity_tau_s) {
+    std::vector<double> per_walk;
+    for (uint64_t seed = 1; seed <= 6; ++seed) {
+      sim::SimOptions o = ::headway::testing::OneModeWalk(CarryingMode::kSwinging, seed);
+      o.duration_s = 15;
+      o.initial_stand_s = 0;
+      const std::vector<PoseTruth> truth = ::headway::testing::SimulateTruthPoses(o);
+      const Eigen::Quaterniond to_true = HeadingRotation(o.declination_deg * kPi / 180);
+      MadgwickSettings settings;
+      settings.gravity_tau_s = gravity_tau_s;
+      MadgwickAhrs ahrs(settings);
+      bool calibrated = false;
+      std::vector<double> err;  // attitude, the 6 s after the calibration
+      ::headway::testing::ForEachMergedSample(o, [&](ImuSample s) {
+        const double t_s = NsToS(s.t_ns - o.start_time_ns);
+        if (s.has_mag && !calibrated && t_s >= 3) {
+          calibrated = true;
+          ahrs.OnMagnetometerRecalibrated(s.t_ns, hard_iron.norm(),
+                                          FieldReference{o.earth_field_ut, o.inclination_deg},
+                                          &s.mag_ut);
+        }
+        if (s.has_mag && !calibrated) s.mag_ut += hard_iron;
+        ahrs.Update(s);
+        if (calibrated && t_s < 9)
+          err.push_back(
+              (to_true * ahrs.attitude())
+                  .angularDistance(::headway::testing::TruthAt(truth, s.t_ns).device_to_map));
+      });
+      per_walk.push_back(eval::WrappedRmse(err) * kDegPerRad);
+    }
+    return per_walk;
+  };
+  const std::vector<double> carried = run(MadgwickSettings().gravity_tau_s), raw = run(0);
+  std::printf("attitude RMSE over the 6 s after the calibration, per walk, carried / raw:");
+  for (size_t i = 0; i < carried.size(); ++i) std::printf(" %.1f/%.1f", carried[i], raw[i]);
+  const double carried_median = eval::ComputeErrorStats(carried).p50;
+  const double raw_median = eval::ComputeErrorStats(raw).p50;
+  std::printf(" deg; medians %.1f / %.1f\n", carried_median, raw_median);
+  EXPECT_LT(carried_median, 0.7 * raw_median);
 }
 
 // Issue 12: the gyro's bias learnt while walking, not only at rest. The

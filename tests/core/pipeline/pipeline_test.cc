@@ -215,6 +215,14 @@ std::string RadioThrottleTail() {
   return w.bytes();
 }
 
+// The AHRS's carried gravity (2026-12-25): none before a first sample,
+// and no recalibration yet.
+std::string GravityTail() {
+  StateWriter w;
+  w(Eigen::Vector3d(Eigen::Vector3d::Zero()), false, false);
+  return w.bytes();
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -250,6 +258,39 @@ TEST_F(PipelineTest, SnapshotMidWalkRestoresToIdenticalEstimates) {
   }
 }
 
+// A user without a stored calibration: the raw readings carry the
+// simulated phone's hard iron until the first fit, whose start-up steers by
+// the AHRS's carried gravity (23 s into this walk). Snapshots before,
+// during and after that start-up restore to the same estimates.
+TEST_F(PipelineTest, SnapshotsAroundAFirstCalibrationRestoreToIdenticalEstimates) {
+  const eval::SimWalk walk = Walk(4, 30, /*four_modes=*/false);
+  UserState user = walk.user;
+  user.mag_calibration.reset();
+  const PipelineOptions o = PipelineOptions::ForFilter(FilterKind::kMpf);
+  Pipeline straight(map_, modes_, o, user);
+  std::vector<PositionEstimate> expected;
+  Feed(&straight, walk.events, 0, walk.events.size(), &expected);
+  ASSERT_GT(straight.stats().online_mag.accepted, 0);
+  for (size_t cut = walk.events.size() / 40; cut < walk.events.size();
+       cut += walk.events.size() / 40) {
+    SCOPED_TRACE(cut);
+    Pipeline first(map_, modes_, o, user);
+    std::vector<PositionEstimate> got;
+    Feed(&first, walk.events, 0, cut, &got);
+    const std::string bytes = first.Snapshot();
+    absl::StatusOr<std::unique_ptr<Pipeline>> restored = Pipeline::Restore(bytes, map_, modes_, o);
+    ASSERT_TRUE(restored.ok()) << restored.status();
+    Feed(restored->get(), walk.events, cut, walk.events.size(), &got);
+    ASSERT_EQ(got.size(), expected.size());
+    for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
+    // A damaged carried gravity is refused.
+    std::string damaged = bytes;
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    std::memcpy(&damaged[damaged.size() - GravityTail().size()], &nan, sizeof nan);
+    EXPECT_FALSE(Pipeline::Restore(damaged, map_, modes_, o).ok());
+  }
+}
+
 // Snapshots written before the online calibration end where its state now
 // begins; they must still load (and start the calibration fresh).
 TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
@@ -276,7 +317,7 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   const std::string radio_floor = RadioFloorTail() + StairCapTail() + StepTiltsTail(0) +
                                   CadenceTail() + SoftIronTail() + StepHeightTail() +
                                   BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail() +
-                                  RadioThrottleTail();
+                                  RadioThrottleTail() + GravityTail();
   const std::string tail = mag.bytes() + memory.bytes() + baro + gyro + radio_floor;
   ASSERT_GT(bytes.size(), tail.size());
   ASSERT_EQ(bytes.substr(bytes.size() - tail.size()), tail);
@@ -284,12 +325,13 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   Feed(&fresh, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(expected.size(), 50u);
   const size_t r = radio_floor.size();
-  const size_t throttle = RadioThrottleTail().size();
+  const size_t gravity = GravityTail().size();
+  const size_t throttle = RadioThrottleTail().size() + gravity;
   const size_t gate = PairGateTail().size() + throttle;
   const size_t ble = BleWindowTail().size() + LastFixTail().size() + WalkingTail().size() + gate;
   const size_t soft = SoftIronTail().size() + StepHeightTail().size() + ble;
   for (size_t cut :
-       {throttle, gate, WalkingTail().size() + gate,
+       {gravity, throttle, gate, WalkingTail().size() + gate,
         LastFixTail().size() + WalkingTail().size() + gate, soft, soft + CadenceTail().size(),
         soft + CadenceTail().size() + StepTiltsTail(0).size(), r, r + gyro.size(),
         r + gyro.size() + baro.size(), r + gyro.size() + baro.size() + memory.bytes().size(),
@@ -700,10 +742,11 @@ TEST_F(PipelineTest, RadioScansFasterThanAPhoneScansAreThrottled) {
     ASSERT_TRUE((*back)->AddBeaconScan(scan_at({30, 20}, kT0 + 1500 * kMs)).ok());
   EXPECT_EQ((*back)->stats().scan_fixes, 7);
   EXPECT_EQ((*back)->stats().scans_throttled, 105);
-  // A damaged budget (the tail's first value, past the burst) is refused.
+  // A damaged budget (the throttle tail's first value, past the burst) is
+  // refused.
   std::string damaged = bytes;
   const double five = 5;
-  std::memcpy(&damaged[damaged.size() - 24], &five, sizeof five);
+  std::memcpy(&damaged[damaged.size() - 24 - GravityTail().size()], &five, sizeof five);
   EXPECT_FALSE(Pipeline::Restore(damaged, &map, modes_, o).ok());
 
   // Off (0): every scan is located.
@@ -961,10 +1004,10 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()), StepTiltsTail(steps) + CadenceTail() +
-                                                   SoftIronTail() + StepHeightTail() +
-                                                   BleWindowTail() + LastFixTail() + WalkingTail() +
-                                                   PairGateTail() + RadioThrottleTail());
+    EXPECT_EQ(now.substr(before_tilts.size()),
+              StepTiltsTail(steps) + CadenceTail() + SoftIronTail() + StepHeightTail() +
+                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail() +
+                  RadioThrottleTail() + GravityTail());
   }
 }
 
