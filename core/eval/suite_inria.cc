@@ -83,9 +83,6 @@ std::vector<double> AttitudeAngles(const std::vector<FrameError>& frames) {
 // an AHRS starting at the walk's first sample, with a calibration carried
 // from another walk.
 constexpr double kSettledS = 30;
-// The calibrated figures leave out what comes before the magnetometer has
-// any calibration (a walk starting from nothing, before its first fit):
-// raw readings with a phone's hard iron give no yaw to judge.
 
 // Walking direction from motion-capture positions 0.5 s either side of t
 // (radians clockwise from north); nullopt when slower than 0.25 m/s or the
@@ -390,6 +387,10 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     const StepHeadings& headings = run.headings;
     AttitudeTrack android, ours;
     int64_t rejected_since_ns = INT64_MIN;
+    // The calibrated figures leave out what comes before the magnetometer
+    // has any calibration (a walk from nothing, before its first fit): raw
+    // readings with a phone's hard iron give no yaw to judge. From the
+    // first motion-capture frame, as FrameError::t_s.
     double calibrated_from_s = std::numeric_limits<double>::infinity();
     double longest_rejection_s = 0;
     // --traces: the calibration and the AHRS's rejection once a second.

@@ -19,8 +19,8 @@ bool MadgwickSettings::IsValid(std::string* error) const {
     *error = "initial_beta must be >= beta";
   } else if (!(startup_s >= 0)) {
     *error = "startup_s must be >= 0";
-  } else if (!(gravity_tau_s >= 0 && gravity_tau_s < 100)) {
-    *error = "gravity_tau_s must be in [0, 100) s";
+  } else if (!(gravity_tau_s >= 0 && gravity_tau_s <= 10)) {
+    *error = "gravity_tau_s must be in [0, 10] s";
   } else if (!(magnitude_rejection > 0 && dip_rejection_deg > 0)) {
     *error = "magnitude_rejection and dip_rejection_deg must be > 0";
   } else if (!(reference_tau_s > 0 && recovery_s > 0 && max_dt_s > 0)) {
@@ -158,17 +158,21 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   const bool startup = NsToS(sample.t_ns - start_t_ns_) < s_.startup_s;
   const double beta = startup ? s_.initial_beta : s_.beta;
   gravity_startup_ = gravity_startup_ && startup;
+  const double acc_norm = acc.norm();
+  diag_.accel_rejected = acc_norm < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
+                                             std::abs(acc_norm - kG) > s_.accel_rejection_mps2);
   if (s_.gravity_tau_s > 0 && (!recalibrated_ || gravity_startup_)) {
-    // A vector fixed in the world turns by -omega in the device frame.
+    // A vector fixed in the world turns by -omega in the device frame. The
+    // first-order step lengthens it by sqrt(1 + (|omega| dt)^2): its length
+    // is kept.
+    const double n = gravity_.norm();
     gravity_ -= (sample.gyro_radps - bias_).cross(gravity_) * dt;
-    gravity_ += std::min(1.0, dt / s_.gravity_tau_s) * (acc - gravity_);
+    if (n > 0) gravity_ *= n / gravity_.norm();
+    if (!diag_.accel_rejected) gravity_ += std::min(1.0, dt / s_.gravity_tau_s) * (acc - gravity_);
   }
   const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
   Eigen::Vector4d grad = Eigen::Vector4d::Zero();  // d/d(w, x, y, z)
 
-  const double acc_norm = acc.norm();
-  diag_.accel_rejected = acc_norm < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
-                                             std::abs(acc_norm - kG) > s_.accel_rejection_mps2);
   if (!diag_.accel_rejected) {
     const Eigen::Vector3d a = gravity_startup_ && gravity_.squaredNorm() > 1
                                   ? Eigen::Vector3d(gravity_.normalized())
@@ -256,6 +260,10 @@ void MadgwickAhrs::LoadGravityState(StateReader* r) {
 }
 void MadgwickAhrs::LoadState(StateReader* r) {
   Serialize(*this, *r);
+  // A snapshot from before the carried gravity: the filter's own vertical
+  // (LoadGravityState replaces it when the snapshot has one).
+  gravity_ = diag_.initialised ? Eigen::Vector3d(kG * (q_.conjugate() * Eigen::Vector3d::UnitZ()))
+                               : Eigen::Vector3d::Zero();
   // A damaged attitude would turn every later estimate into NaN: a unit
   // quaternion (it is renormalised at every update), a plausible gyro bias.
   r->Require(std::abs(q_.norm() - 1) < 1e-6 && bias_.allFinite() && bias_.norm() < 10 &&

@@ -118,9 +118,10 @@ class MadgwickAhrs {
   // converges in seconds. `first_reading_ut` (calibrated): given when no
   // offset was in use before this one, as for a phone's raw readings; after
   // a large change the yaw those readings gave says nothing (a Nexus 5 has
-  // ~400 uT of hard iron), so it is taken from this reading at once, with
-  // the tilt of the gravity the gyro carries (gravity_tau_s), which also
-  // steers the start-up that follows.
+  // ~400 uT of hard iron), so it is taken from this reading at once. The
+  // tilt is taken first from the gravity the gyro carries (gravity_tau_s),
+  // which also steers the start-up that follows; it is, even when the
+  // reading is too near the vertical to give a yaw.
   void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                   const std::optional<FieldReference>& fitted = std::nullopt,
                                   const Eigen::Vector3d* first_reading_ut = nullptr);
@@ -150,8 +151,9 @@ class MadgwickAhrs {
   double rejected_for_s_ = 0;
   AhrsDiagnostics diag_;
   // The accelerometer low-passed in the device frame, turned by the gyro
-  // (m/s^2). Kept until the first recalibration, and through the start-up
-  // that a first calibration runs.
+  // (m/s^2). Kept until the first recalibration (for a stream that never
+  // recalibrates, the whole session), and through the start-up that a first
+  // calibration runs.
   Eigen::Vector3d gravity_ = Eigen::Vector3d::Zero();
   bool recalibrated_ = false;     // a recalibration has happened
   bool gravity_startup_ = false;  // this start-up is a first calibration's

@@ -492,6 +492,7 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
       for (const auto& v : r->fields().at("sequences").list_value().values()) {
         const auto& f = v.struct_value().fields();
         if (f.at("name").string_value() != "Thibaud_Nexus5_NoDist_Phoning") continue;
+        ASSERT_TRUE(f.contains("calibrated_from_s"));
         EXPECT_GT(f.at("calibrated_from_s").number_value(), 0);
         EXPECT_LT(f.at("calibrated_from_s").number_value(), 30);
       }

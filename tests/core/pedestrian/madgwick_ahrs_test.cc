@@ -143,7 +143,7 @@ TYPED_TEST(AhrsTest, ARecalibrationTakesTheFitsFieldAsItsReference) {
 
 // The first calibration of readings that were raw until then: the yaw they
 // gave says nothing (~400 uT of a Nexus 5's hard iron), and the calibrated
-// reading gives it at once, the tilt kept.
+// reading gives it at once, after the tilt is taken from the carried gravity.
 TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
   const Eigen::Quaterniond q =
       HeadingRotation(2.0) * Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitX()));
@@ -193,7 +193,8 @@ TEST(MadgwickAhrsTest, TheFirstCalibrationTakesTheYawFromTheCalibratedReading) {
     }
     const double error_deg = ahrs.attitude().angularDistance(q) * kDegPerRad;
     if (c.turns) {
-      EXPECT_LT(error_deg, tilt_before_deg + 0.5);
+      EXPECT_LT(error_deg, 0.5);  // the right tilt, then the reading's yaw
+      EXPECT_LT(error_deg, tilt_before_deg);
     } else {
       EXPECT_GT(error_deg, 20.0);
     }

@@ -1004,10 +1004,21 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     std::memcpy(&steps, now.data() + before_tilts.size(), sizeof steps);
     EXPECT_GT(steps, 0u);  // a walk cut halfway holds its last steps
     EXPECT_LE(steps, ModeChangeResolver::kHistorySteps);
-    EXPECT_EQ(now.substr(before_tilts.size()),
-              StepTiltsTail(steps) + CadenceTail() + SoftIronTail() + StepHeightTail() +
-                  BleWindowTail() + LastFixTail() + WalkingTail() + PairGateTail() +
-                  RadioThrottleTail() + GravityTail());
+    const std::string tails = StepTiltsTail(steps) + CadenceTail() + SoftIronTail() +
+                              StepHeightTail() + BleWindowTail() + LastFixTail() + WalkingTail() +
+                              PairGateTail() + RadioThrottleTail();
+    ASSERT_EQ(now.size(), before_tilts.size() + tails.size() + GravityTail().size());
+    EXPECT_EQ(now.substr(before_tilts.size(), tails.size()), tails);
+    // The AHRS's carried gravity starts as its own vertical (g long), with
+    // no recalibration seen and no start-up steered by it.
+    const std::string gravity_tail = now.substr(now.size() - GravityTail().size());
+    StateReader gravity(gravity_tail);  // reads in place
+    Eigen::Vector3d g;
+    bool recalibrated = true, steering = true;
+    gravity(g, recalibrated, steering);
+    EXPECT_NEAR(g.norm(), 9.81, 1e-9);
+    EXPECT_FALSE(recalibrated);
+    EXPECT_FALSE(steering);
   }
 }
 
