@@ -36,9 +36,8 @@ const std::vector<ImuSample>& Samples() {
 
 // Either AHRS design, one sample per iteration.
 template <typename Ahrs>
-void BM_AhrsUpdate(benchmark::State& state) {
+void RunAhrs(benchmark::State& state, Ahrs ahrs) {
   const auto& samples = Samples();
-  Ahrs ahrs;
   size_t i = 0;
   for (auto _ : state) {
     ahrs.Update(samples[i]);
@@ -47,8 +46,21 @@ void BM_AhrsUpdate(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
+template <typename Ahrs>
+void BM_AhrsUpdate(benchmark::State& state) {
+  RunAhrs(state, Ahrs());
+}
 BENCHMARK_TEMPLATE(BM_AhrsUpdate, MadgwickAhrs);
 BENCHMARK_TEMPLATE(BM_AhrsUpdate, EskfAhrs);
+
+// The carried gravity's share: tracked all along (a stream that never
+// recalibrates, the worst case; arg 1) against switched off (arg 0).
+void BM_MadgwickCarriedGravity(benchmark::State& state) {
+  MadgwickSettings settings;
+  if (state.range(0) == 0) settings.gravity_tau_s = 0;
+  RunAhrs(state, MadgwickAhrs(settings));
+}
+BENCHMARK(BM_MadgwickCarriedGravity)->ArgName("gravity")->Arg(0)->Arg(1);
 
 void BM_WalkingDirection(benchmark::State& state) {
   const auto& samples = Samples();

@@ -162,13 +162,14 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
   diag_.accel_rejected = acc_norm < 1e-3 || (s_.accel_rejection_mps2 > 0 &&
                                              std::abs(acc_norm - kG) > s_.accel_rejection_mps2);
   if (s_.gravity_tau_s > 0 && (!recalibrated_ || gravity_startup_)) {
-    // A vector fixed in the world turns by -omega in the device frame. The
-    // first-order step lengthens it by sqrt(1 + (|omega| dt)^2): its length
-    // is kept.
-    const double n = gravity_.norm();
+    // A vector fixed in the world turns by -omega in the device frame.
     gravity_ -= (sample.gyro_radps - bias_).cross(gravity_) * dt;
-    if (n > 0) gravity_ *= n / gravity_.norm();
     if (!diag_.accel_rejected) gravity_ += std::min(1.0, dt / s_.gravity_tau_s) * (acc - gravity_);
+    // The first-order turn lengthens it by sqrt(1 + (|omega| dt)^2), which
+    // the low-pass outweighs below ~14 rad/s at 100 Hz; a faster spin (or an
+    // absurd gyro) must not grow it without bound. (Renormalising at every
+    // sample cost two square roots, ~25 ns.)
+    if (gravity_.squaredNorm() > 4 * kG * kG) gravity_ *= 2 * kG / gravity_.norm();
   }
   const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
   Eigen::Vector4d grad = Eigen::Vector4d::Zero();  // d/d(w, x, y, z)

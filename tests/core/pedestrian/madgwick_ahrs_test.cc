@@ -249,6 +249,33 @@ TEST(MadgwickAhrsTest, AFirstCalibrationInASwingingArmTakesTheCarriedGravity) {
   EXPECT_LT(carried_median, 0.7 * raw_median);
 }
 
+// A finite but absurd gyro (a 50 rad/s spin for a minute) before the
+// first calibration: the carried gravity stays bounded, the snapshot holding
+// it loads, and the attitude after the calibration is a number.
+TEST(MadgwickAhrsTest, AnAbsurdSpinLeavesTheCarriedGravityBounded) {
+  MadgwickAhrs ahrs;
+  int64_t t = 0;
+  for (int i = 0; i < 6000; ++i, t += 10'000'000) {
+    ImuSample s = Still(t, Eigen::Quaterniond::Identity(), kField);
+    s.gyro_radps = Eigen::Vector3d(50, -30, 20);
+    ahrs.Update(s);
+  }
+  StateWriter w;
+  ahrs.SaveState(&w);
+  ahrs.SaveGravityState(&w);
+  const std::string bytes = w.Take();
+  StateReader r(bytes);
+  MadgwickAhrs back;
+  back.LoadState(&r);
+  back.LoadGravityState(&r);
+  EXPECT_FALSE(r.failed());
+  const Eigen::Vector3d reading = kField;
+  back.OnMagnetometerRecalibrated(t, 100, FieldReference{kField.norm(), 45.0}, &reading);
+  for (int i = 0; i < 100; ++i, t += 10'000'000)
+    back.Update(Still(t, Eigen::Quaterniond::Identity(), kField));
+  EXPECT_TRUE(back.attitude().coeffs().allFinite());
+}
+
 // Issue 12: the gyro's bias learnt while walking, not only at rest. The
 // walk starts at once (no standing) and never stops; the bias (~0.04 rad/s
 // per axis, 2.3 deg/s) is constant so the truth is known.
