@@ -81,7 +81,7 @@ bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_
 
 void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m) {
   q_ = TriadAttitude(a, m);
-  gravity_ = a;
+  gravity_ = a.squaredNorm() > 4 * kG * kG ? Eigen::Vector3d(2 * kG * a.normalized()) : a;
   if (m) {
     const Eigen::Vector3d up = a.normalized();
     diag_.reference_field_ut = m->norm();
@@ -166,9 +166,10 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
     gravity_ -= (sample.gyro_radps - bias_).cross(gravity_) * dt;
     if (!diag_.accel_rejected) gravity_ += std::min(1.0, dt / s_.gravity_tau_s) * (acc - gravity_);
     // The first-order turn lengthens it by sqrt(1 + (|omega| dt)^2), which
-    // the low-pass outweighs below ~14 rad/s at 100 Hz; a faster spin (or an
-    // absurd gyro) must not grow it without bound. (Renormalising at every
-    // sample cost two square roots, ~25 ns.)
+    // the low-pass outweighs below sqrt(2 / (tau dt)) (14 rad/s at the
+    // default 1 s and 100 Hz); a faster spin (or an absurd gyro) must not
+    // grow it without bound. (Renormalising at every sample cost two square
+    // roots, ~25 ns.)
     if (gravity_.squaredNorm() > 4 * kG * kG) gravity_ *= 2 * kG / gravity_.norm();
   }
   const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
@@ -257,7 +258,10 @@ void MadgwickAhrs::SaveGravityState(StateWriter* w) const {
 }
 void MadgwickAhrs::LoadGravityState(StateReader* r) {
   (*r)(gravity_, recalibrated_, gravity_startup_);
-  r->Require(gravity_.allFinite() && gravity_.norm() < 1e3);
+  // Within the 2 g that Update and Initialise keep it to; a start-up is
+  // steered by it only after a recalibration.
+  r->Require(gravity_.allFinite() && gravity_.norm() <= 2.001 * kG &&
+             (!gravity_startup_ || recalibrated_));
 }
 void MadgwickAhrs::LoadState(StateReader* r) {
   Serialize(*this, *r);
@@ -265,6 +269,7 @@ void MadgwickAhrs::LoadState(StateReader* r) {
   // (LoadGravityState replaces it when the snapshot has one).
   gravity_ = diag_.initialised ? Eigen::Vector3d(kG * (q_.conjugate() * Eigen::Vector3d::UnitZ()))
                                : Eigen::Vector3d::Zero();
+  recalibrated_ = gravity_startup_ = false;
   // A damaged attitude would turn every later estimate into NaN: a unit
   // quaternion (it is renormalised at every update), a plausible gyro bias.
   r->Require(std::abs(q_.norm() - 1) < 1e-6 && bias_.allFinite() && bias_.norm() < 10 &&

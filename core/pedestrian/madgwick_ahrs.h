@@ -120,8 +120,8 @@ class MadgwickAhrs {
   // a large change the yaw those readings gave says nothing (a Nexus 5 has
   // ~400 uT of hard iron), so it is taken from this reading at once. The
   // tilt is taken first from the gravity the gyro carries (gravity_tau_s),
-  // which also steers the start-up that follows; it is, even when the
-  // reading is too near the vertical to give a yaw.
+  // which also steers the start-up that follows. The tilt is set even when
+  // the reading is too near the vertical to give a yaw.
   void OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
                                   const std::optional<FieldReference>& fitted = std::nullopt,
                                   const Eigen::Vector3d* first_reading_ut = nullptr);

@@ -489,13 +489,16 @@ TEST(AccuracyTest, InriaSuiteNeedsNoCalibrationCaptureAndReportsPerUser) {
       const double calibrated = cell("attitude_yaw_calibrated_rmse_deg");
       std::printf("calibrated: %.1f deg\n", calibrated);
       EXPECT_LT(calibrated, yaw);
+      bool found = false;
       for (const auto& v : r->fields().at("sequences").list_value().values()) {
         const auto& f = v.struct_value().fields();
         if (f.at("name").string_value() != "Thibaud_Nexus5_NoDist_Phoning") continue;
+        found = true;
         ASSERT_TRUE(f.contains("calibrated_from_s"));
         EXPECT_GT(f.at("calibrated_from_s").number_value(), 0);
         EXPECT_LT(f.at("calibrated_from_s").number_value(), 30);
       }
+      EXPECT_TRUE(found);
     }
   }
   o.calibration = "sometimes";

@@ -271,6 +271,7 @@ TEST_F(PipelineTest, SnapshotsAroundAFirstCalibrationRestoreToIdenticalEstimates
   std::vector<PositionEstimate> expected;
   Feed(&straight, walk.events, 0, walk.events.size(), &expected);
   ASSERT_GT(straight.stats().online_mag.accepted, 0);
+  int steered = 0;  // cuts inside the start-up the carried gravity steers
   for (size_t cut = walk.events.size() / 40; cut < walk.events.size();
        cut += walk.events.size() / 40) {
     SCOPED_TRACE(cut);
@@ -283,12 +284,19 @@ TEST_F(PipelineTest, SnapshotsAroundAFirstCalibrationRestoreToIdenticalEstimates
     Feed(restored->get(), walk.events, cut, walk.events.size(), &got);
     ASSERT_EQ(got.size(), expected.size());
     for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
+    const std::string gravity_tail = bytes.substr(bytes.size() - GravityTail().size());
+    StateReader gravity(gravity_tail);  // reads in place
+    Eigen::Vector3d g;
+    bool recalibrated = false, steering = false;
+    gravity(g, recalibrated, steering);
+    steered += steering;
     // A damaged carried gravity is refused.
     std::string damaged = bytes;
     const double nan = std::numeric_limits<double>::quiet_NaN();
     std::memcpy(&damaged[damaged.size() - GravityTail().size()], &nan, sizeof nan);
     EXPECT_FALSE(Pipeline::Restore(damaged, map_, modes_, o).ok());
   }
+  EXPECT_GT(steered, 0);
 }
 
 // Snapshots written before the online calibration end where its state now
@@ -302,8 +310,8 @@ TEST_F(PipelineTest, SnapshotsFromBeforeTheOnlineCalibrationStillLoad) {
   // calibration (2026-12-14), the mode memory (2026-12-15), the barometer,
   // the gyro pairs and the radio-floor vote (2026-12-19), the stair caps, the
   // steps' tilts, the settled calibration cadence and the soft iron
-  // (2026-12-20), ..., the gait's walking direction (2026-12-24), the pair gate and the
-  // radio throttle (2026-12-25).
+  // (2026-12-20), ..., the gait's walking direction (2026-12-24), the pair gate, the
+  // radio throttle and the AHRS's carried gravity (2026-12-25).
   StateWriter memory;
   for (int i = 0; i < kNumCarryingModes; ++i) {
     memory.Put(std::numeric_limits<double>::quiet_NaN());
