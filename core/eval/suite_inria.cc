@@ -255,8 +255,11 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
   const std::string capture_name = capture_for("");
   calib::OnlineMagSettings online = SuiteOnlineMag(o, kInriaFieldUt, kInriaDipDeg);
   online.enabled = o.calibration == "auto";
-  std::map<std::string, calib::MagCalibration> carried;  // by walker and phone
-  std::map<std::string, std::string> carried_from;       // the walk that learnt it
+  struct Carried {
+    calib::MagCalibration calibration;
+    std::string from;  // the walk that learnt it
+  };
+  std::map<std::string, Carried> carried;  // by walker and phone
   Struct* cal_used = Child(summary, "calibration");
   Set(cal_used, "mode", o.calibration);
   Set(cal_used, "capture", capture_name);
@@ -371,8 +374,9 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
     std::optional<calib::MagCalibration> capture;
     if (walk_capture != "none") capture = calibrations.at(walk_capture);
     const bool carries = online.enabled && carried_it != carried.end();
-    const std::optional<calib::MagCalibration>& start = carries ? carried_it->second : capture;
-    const std::string start_name = carries   ? "carried from " + carried_from[carrier]
+    const std::optional<calib::MagCalibration>& start =
+        carries ? carried_it->second.calibration : capture;
+    const std::string start_name = carries   ? "carried from " + carried_it->second.from
                                    : capture ? "capture " + walk_capture
                                              : "none";
     HeadingRun run(calib::MagCalibrationChain(start, online), o);
@@ -560,8 +564,7 @@ absl::StatusOr<Struct> RunInria(const AccuracyOptions& o) {
             .maxCoeff());
     if (std::optional<calib::MagCalibration> cur = run.chain().Current()) {
       if (online.enabled) {
-        carried[carrier] = *cur;
-        carried_from[carrier] = info.name;
+        carried[carrier] = Carried{*cur, info.name};
       }
       absl::StatusOr<Eigen::Vector3d> phone = io::ReadInriaAndroidHardIron(dir.string());
       if (phone.ok()) {

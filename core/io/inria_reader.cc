@@ -230,8 +230,7 @@ absl::StatusOr<Eigen::Vector3d> ReadInriaAndroidHardIron(const std::string& dir)
 
 absl::StatusOr<double> ReadInriaStartTime(const std::string& dir) {
   const std::string path = (std::filesystem::path(dir) / "record.properties").string();
-  if (!std::filesystem::exists(path)) return absl::NotFoundError(absl::StrCat(path, ": missing"));
-  absl::StatusOr<std::unique_ptr<LineReader>> lines = LineReader::Open(path);
+  absl::StatusOr<std::unique_ptr<LineReader>> lines = LineReader::Open(path);  // NotFound if absent
   if (!lines.ok()) return lines.status();
   bool in_time = false;
   absl::string_view line;

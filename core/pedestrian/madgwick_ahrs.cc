@@ -121,7 +121,7 @@ void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
     // The start-up's gain has been following the accelerometer, which a
     // swinging arm turns by ~20 deg: the tilt comes from the carried
     // gravity instead, and so does the start-up now beginning.
-    if (s_.gravity_tau_s > 0 && gravity_.norm() > 1) {
+    if (s_.gravity_tau_s > 0 && gravity_.squaredNorm() > 1) {
       const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
       q_ = (q_ * Eigen::Quaterniond::FromTwoVectors(gravity_.normalized(), up)).normalized();
       gravity_startup_ = true;
