@@ -392,15 +392,18 @@ void Mpf::OnStep(const StepInput& st) {
       ClearDead();
     }
   }
-  ++steps_since_recovery_;
+  if (steps_since_recovery_ <= s_.recovery_memory_steps) ++steps_since_recovery_;  // saturates
   if (n_ < s_.trap_survivor_fraction * s_.max_particles) {
     // (Nearly) every particle hit a wall: the map, the heading or the
     // position is wrong here. Re-seed around where the estimate would have
     // gone, wider when recoveries follow each other, across walls (the
     // estimate may sit in the wrong room).
     ++counters_.recoveries;
-    consecutive_recoveries_ =
-        steps_since_recovery_ <= s_.recovery_memory_steps ? consecutive_recoveries_ + 1 : 0;
+    // Capped: sigma reaches its cap after a few, and a session trapped for
+    // months must not overflow the count.
+    consecutive_recoveries_ = steps_since_recovery_ <= s_.recovery_memory_steps
+                                  ? std::min(consecutive_recoveries_ + 1, kMaxConsecutiveRecoveries)
+                                  : 0;
     steps_since_recovery_ = 0;
     const double sigma =
         std::min(s_.recovery_max_sigma_m,
@@ -643,7 +646,9 @@ void Mpf::LoadState(StateReader* r) {
              static_cast<int>(split_to_) >= 0 && static_cast<int>(split_to_) < kNumCarryingModes &&
              split_label_ <= kChangedLabel && std::abs(split_offset_rad_) < kMaxAngleRad &&
              std::abs(accepted_offset_rad_.value_or(0)) < kMaxAngleRad && FiniteModel(model_) &&
-             FiniteModel(learnt_));
+             FiniteModel(learnt_) && consecutive_recoveries_ >= 0 && steps_since_recovery_ >= 0);
+  // Builds before the cap counted on: past it every re-seed is as wide.
+  consecutive_recoveries_ = std::min(consecutive_recoveries_, kMaxConsecutiveRecoveries);
   std::fill(dead_.begin(), dead_.end(), 0);
 }
 

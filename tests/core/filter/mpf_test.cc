@@ -156,6 +156,52 @@ TEST_F(MpfTest, WalkingIntoAWallTriggersRecovery) {
   EXPECT_EQ(f.live(), 500);  // re-seeded, never empty
 }
 
+// A cloud in the wrong place can live tens of steps between traps (it
+// walks about a room the walker is not in). Each re-seed must still be wider
+// than the last, or the cloud is put back where it was trapped: here the
+// walker turns into a corridor's side wall every ~15 steps.
+TEST(MpfRecoveryTest, RecoveriesTensOfStepsApartReSeedWiderEachTime) {
+  // The corridor with an image in which only its inside is free: particles
+  // re-seeded beyond its walls die at the next step.
+  map::FloorMap m = Corridor();
+  m.resolution_m = 0.1;
+  m.image = cv::Mat(20, 300, CV_8UC1, cv::Scalar(255));
+  const MapContext map(m);
+  MpfSettings s;
+  s.path_constraint = false;  // it would turn the steps along the corridor
+  Mpf f(&map, s, StepLengthModel());
+  f.Initialize({Eigen::Vector2d(15, 1), 0.2});
+  int k = 0;
+  // The spread of x just after the walk's first recovery (-1: none).
+  auto walk = [&](double heading, int steps) {
+    double spread_m = -1;
+    for (int i = 0; i < steps; ++i, ++k) {
+      const int64_t before = f.counters().recoveries;
+      f.OnStep(Step(heading, k));
+      if (f.counters().recoveries == before || spread_m >= 0) continue;
+      double mean = 0, sq = 0;
+      for (const Eigen::Vector2d& p : f.positions()) mean += p.x();
+      mean /= f.live();
+      for (const Eigen::Vector2d& p : f.positions()) sq += (p.x() - mean) * (p.x() - mean);
+      spread_m = std::sqrt(sq / f.live());
+    }
+    return spread_m;
+  };
+  ASSERT_LT(walk(kEast, 15), 0);
+  // North, into the side wall; then along the corridor, and again.
+  const double first_m = walk(0, 6);
+  ASSERT_LT(walk(-kEast, 15), 0);
+  const double second_m = walk(0, 6);
+  ASSERT_LT(walk(kEast, 15), 0);
+  const double third_m = walk(0, 6);
+  // Each re-seed draws x around the centre with the recovery's sigma: 1 m
+  // doubled per recovery within the memory (the start counts as one), up to
+  // recovery_max_sigma_m. A 10-step memory re-seeds each at 1 m.
+  EXPECT_NEAR(first_m, 2.0, 0.4);
+  EXPECT_NEAR(second_m, 4.0, 0.8);
+  EXPECT_GT(third_m, 4.5);  // 8 m, the draws kept within the corridor's 30 m
+}
+
 TEST_F(MpfTest, OutlierFixIsIgnoredUntilFixesAgree) {
   Mpf f = Make();
   f.Initialize({Eigen::Vector2d(5, 1), 0.5});
