@@ -46,7 +46,8 @@ Opf::Opf(const MapContext* map, const OpfSettings& settings)
     v->resize(s_.particles);
 }
 
-void Opf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double offset_mean_rad) {
+void Opf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double offset_mean_rad,
+               bool wall_check) {
   const Eigen::Vector2d centre = map_->NearestFree(centre_in, 20.0).value_or(centre_in);
   const float w = 1.0f / s_.particles;
   for (int i = 0; i < s_.particles; ++i) {
@@ -55,7 +56,7 @@ void Opf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double offset_m
       const Eigen::Vector2d q =
           centre + sigma_m * Eigen::Vector2d(rng_.Gaussian(), rng_.Gaussian());
       if (map_->IsFree(static_cast<float>(q.x()), static_cast<float>(q.y())) &&
-          !map_->walls.Crosses(centre, q)) {
+          !(wall_check && map_->walls.Crosses(centre, q))) {
         p = q;
         break;
       }
@@ -70,7 +71,9 @@ void Opf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double offset_m
   UpdateEstimate();
 }
 
-void Opf::Initialize(const PoseInput& pose) { Seed(pose.xy_m, pose.sigma_m, 0); }
+void Opf::Initialize(const PoseInput& pose) {
+  Seed(pose.xy_m, pose.sigma_m, 0, /*wall_check=*/true);
+}
 
 void Opf::Normalise() {
   double sum = 0, sum2 = 0;
@@ -165,8 +168,11 @@ void Opf::OnStep(const StepInput& st) {
     ++counters_.recoveries;
     const double hd = st.heading_rad + last_offset;
     Eigen::Vector2d centre = last + st.length_m * Eigen::Vector2d(std::sin(hd), std::cos(hd));
-    if (map_->walls.Crosses(last, centre)) centre = last;  // never seed beyond a wall
-    Seed(centre, s_.recovery_sigma_m, last_offset);
+    if (map_->walls.Crosses(last, centre)) centre = last;
+    // Across walls, as the MPF's recovery: a cloud that died everywhere at
+    // once may be in the wrong room, and re-seeding it within that room's
+    // walls kept it there (docs/positioning.md, 2026-12-25).
+    Seed(centre, s_.recovery_sigma_m, last_offset, /*wall_check=*/false);
     return;
   }
   Normalise();
@@ -185,7 +191,7 @@ void Opf::OnFix(const BeaconFix& fix) {
   }
   if (!(sum > 1e-30)) {
     ++counters_.recoveries;
-    Seed(Eigen::Vector2d(fix.x_m, fix.y_m), s, estimate_.heading_bias_rad);
+    Seed(Eigen::Vector2d(fix.x_m, fix.y_m), s, estimate_.heading_bias_rad, /*wall_check=*/true);
     return;
   }
   Normalise();
@@ -205,7 +211,8 @@ void Opf::OnModeChange(const ModeChange& mc) {
   }
   if (!(alive > 0)) {
     ++counters_.recoveries;
-    Seed(estimate_.xy_m + d, s_.recovery_sigma_m, estimate_.heading_bias_rad);
+    Seed(estimate_.xy_m + d, s_.recovery_sigma_m, estimate_.heading_bias_rad,
+         /*wall_check=*/true);
     return;
   }
   Normalise();

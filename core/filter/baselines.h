@@ -48,7 +48,9 @@ class Opf : public PositionFilter {
  private:
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
-  void Seed(const Eigen::Vector2d& centre, double sigma_m, double offset_mean_rad);
+  // wall_check: every particle reachable from the centre without crossing a
+  // wall.
+  void Seed(const Eigen::Vector2d& centre, double sigma_m, double offset_mean_rad, bool wall_check);
   void Normalise();
   void UpdateEstimate();
   const MapContext* map_;

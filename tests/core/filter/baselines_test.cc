@@ -62,7 +62,11 @@ TEST(OpfTest, WallsKillAndRecover) {
   for (int k = 0; k < 6; ++k) f.OnStep(Step(0));  // into the wall
   EXPECT_GT(f.counters().wall_deaths, 0);
   EXPECT_GT(f.counters().recoveries, 0);
-  EXPECT_LT(f.Estimate().xy_m.y(), 2.0);
+  // A recovery re-seeds across walls (the estimate may be in the wrong
+  // room): the particles beyond the corridor's wall are the ones that live
+  // on. Re-seeded within the walls, they died at every step.
+  EXPECT_GT(f.Estimate().xy_m.y(), 2.5);
+  EXPECT_LE(f.counters().recoveries, 2);
   StateWriter w;
   f.SaveState(&w);
   Opf g(&map, OpfSettings());
