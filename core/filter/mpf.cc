@@ -10,6 +10,11 @@
 namespace headway::filter {
 namespace {
 
+// Caps on the recovery count (an int that must not overflow) and on the
+// memory setting (a counter saturating one past it).
+constexpr int kMaxConsecutiveRecoveries = 64;
+constexpr int kMaxRecoveryMemorySteps = 1'000'000;
+
 bool FiniteModel(const StepLengthModel& m) {
   return std::isfinite(m.alpha_m_per_hz) && std::isfinite(m.beta_m_per_var) &&
          std::isfinite(m.gamma_m);
@@ -66,8 +71,10 @@ bool MpfSettings::IsValid(std::string* error) const {
     return fail("label_min_share must be in [0, 0.5)");
   if (label_resolve_steps < 1) return fail("label_resolve_steps must be >= 1");
   if (!(p_motion_cap > 0 && p_motion_cap <= 1)) return fail("p_motion_cap must be in (0, 1]");
-  if (!(trap_survivor_fraction >= 0 && trap_survivor_fraction < 1) || recovery_memory_steps < 0)
-    return fail("trap_survivor_fraction must be in [0, 1) and recovery_memory_steps >= 0");
+  if (!(trap_survivor_fraction >= 0 && trap_survivor_fraction < 1))
+    return fail("trap_survivor_fraction must be in [0, 1)");
+  if (recovery_memory_steps < 0 || recovery_memory_steps > kMaxRecoveryMemorySteps)
+    return fail("recovery_memory_steps must be in [0, 1000000]");
   if (!(recovery_sigma_m > 0 && recovery_growth >= 1 && recovery_max_sigma_m >= recovery_sigma_m))
     return fail("recovery: sigma > 0, growth >= 1, max_sigma >= sigma");
   return true;
@@ -141,7 +148,10 @@ void Mpf::Seed(const Eigen::Vector2d& centre_in, double sigma_m, double heading_
 }
 
 void Mpf::Initialize(const PoseInput& pose) {
+  // A start is as suspect as a recovery: a trap soon after it re-seeds at
+  // recovery_growth x recovery_sigma_m.
   consecutive_recoveries_ = 0;
+  steps_since_recovery_ = 0;
   const StepLengthModel params = LearntStepModel().value_or(model_);
   Seed(pose.xy_m, pose.sigma_m, s_.init_heading_sigma_rad, params, /*wall_check=*/true);
 }
@@ -399,8 +409,8 @@ void Mpf::OnStep(const StepInput& st) {
     // gone, wider when recoveries follow each other, across walls (the
     // estimate may sit in the wrong room).
     ++counters_.recoveries;
-    // Capped: sigma reaches its cap after a few, and a session trapped for
-    // months must not overflow the count.
+    // The count is capped (an int must not overflow in a session that stays
+    // trapped); with the default growth sigma is at its cap after three.
     consecutive_recoveries_ = steps_since_recovery_ <= s_.recovery_memory_steps
                                   ? std::min(consecutive_recoveries_ + 1, kMaxConsecutiveRecoveries)
                                   : 0;
@@ -565,6 +575,9 @@ void Mpf::OnFix(const BeaconFix& fix) {
     if (++disagreeing_fixes_ < s_.fixes_to_relocalise) return;
     disagreeing_fixes_ = 0;
     ++counters_.recoveries;
+    // A new start, at the fixes: the widening of traps before it restarts.
+    consecutive_recoveries_ = 0;
+    steps_since_recovery_ = 0;
     Seed(Eigen::Vector2d(fix.x_m, fix.y_m), s, s_.recovery_heading_sigma_rad, learnt_,
          /*wall_check=*/true);
     return;
@@ -647,7 +660,8 @@ void Mpf::LoadState(StateReader* r) {
              split_label_ <= kChangedLabel && std::abs(split_offset_rad_) < kMaxAngleRad &&
              std::abs(accepted_offset_rad_.value_or(0)) < kMaxAngleRad && FiniteModel(model_) &&
              FiniteModel(learnt_) && consecutive_recoveries_ >= 0 && steps_since_recovery_ >= 0);
-  // Builds before the cap counted on: past it every re-seed is as wide.
+  // Older builds did not cap the count; with the default sigmas, sigma is
+  // at recovery_max_sigma_m past the cap for any growth >= 1.04.
   consecutive_recoveries_ = std::min(consecutive_recoveries_, kMaxConsecutiveRecoveries);
   std::fill(dead_.begin(), dead_.end(), 0);
 }

@@ -77,12 +77,13 @@ struct MpfSettings {
   double p_motion_cap = 0.9;  // eq. (15)
 
   // Recovery when fewer than trap_survivor_fraction of the particles
-  // survive a step: re-seed around the last estimate, sigma growing by
-  // recovery_growth per recovery within recovery_memory_steps of the last.
-  // The memory is long: a cloud in the wrong room lives tens of steps
-  // between traps, and re-seeding it at 1 m each time keeps it there
-  // (chosen on simulated walks 1-10; docs/positioning.md). The filter's
-  // construction counts as a recovery.
+  // survive a step: re-seed around where the estimate would have gone,
+  // sigma growing by recovery_growth per recovery within
+  // recovery_memory_steps of the last (an initialisation, or a re-seed at
+  // the fixes, counts as one and restarts the growth). The memory is long: a
+  // cloud in the wrong room lives tens of steps between traps, and
+  // re-seeding it at 1 m each time keeps it there (chosen on simulated walks
+  // 1-10; docs/positioning.md).
   double trap_survivor_fraction = 0.1;
   int recovery_memory_steps = 1000;
   double recovery_sigma_m = 1.0;
@@ -215,7 +216,6 @@ class Mpf : public PositionFilter {
   double split_offset_rad_ = 0;
   std::optional<double> accepted_offset_rad_;
   int split_steps_ = 0;
-  static constexpr int kMaxConsecutiveRecoveries = 64;
   int consecutive_recoveries_ = 0;
   int steps_since_recovery_ = 0;
   int disagreeing_fixes_ = 0;

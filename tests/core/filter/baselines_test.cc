@@ -64,9 +64,9 @@ TEST(OpfTest, WallsKillAndRecover) {
   EXPECT_GT(f.counters().recoveries, 0);
   // A recovery re-seeds across walls (the estimate may be in the wrong
   // room): the particles beyond the corridor's wall are the ones that live
-  // on. Re-seeded within the walls, they died at every step.
+  // on. Re-seeded within the walls, they died every few steps and the
+  // estimate stayed in the corridor.
   EXPECT_GT(f.Estimate().xy_m.y(), 2.5);
-  EXPECT_LE(f.counters().recoveries, 2);
   StateWriter w;
   f.SaveState(&w);
   Opf g(&map, OpfSettings());

@@ -159,18 +159,20 @@ TEST_F(MpfTest, WalkingIntoAWallTriggersRecovery) {
 // A cloud in the wrong place can live tens of steps between traps (it
 // walks about a room the walker is not in). Each re-seed must still be wider
 // than the last, or the cloud is put back where it was trapped: here the
-// walker turns into a corridor's side wall every ~15 steps.
+// walker turns into a corridor's side wall every ~20 steps.
 TEST(MpfRecoveryTest, RecoveriesTensOfStepsApartReSeedWiderEachTime) {
-  // The corridor with an image in which only its inside is free: particles
-  // re-seeded beyond its walls die at the next step.
-  map::FloorMap m = Corridor();
+  // A corridor 100 m long and 2 m wide with an image in which only its
+  // inside is free: particles re-seeded beyond its walls die at the next
+  // step, and its ends are far from the traps.
+  map::FloorMap m;
+  m.walls = {{{0, 0}, {100, 0}}, {{0, 2}, {100, 2}}, {{0, 0}, {0, 2}}, {{100, 0}, {100, 2}}};
   m.resolution_m = 0.1;
-  m.image = cv::Mat(20, 300, CV_8UC1, cv::Scalar(255));
+  m.image = cv::Mat(20, 1000, CV_8UC1, cv::Scalar(255));
   const MapContext map(m);
   MpfSettings s;
   s.path_constraint = false;  // it would turn the steps along the corridor
   Mpf f(&map, s, StepLengthModel());
-  f.Initialize({Eigen::Vector2d(15, 1), 0.2});
+  f.Initialize({Eigen::Vector2d(55, 1), 0.2});
   int k = 0;
   // The spread of x just after the walk's first recovery (-1: none).
   auto walk = [&](double heading, int steps) {
@@ -187,19 +189,35 @@ TEST(MpfRecoveryTest, RecoveriesTensOfStepsApartReSeedWiderEachTime) {
     }
     return spread_m;
   };
-  ASSERT_LT(walk(kEast, 15), 0);
-  // North, into the side wall; then along the corridor, and again.
-  const double first_m = walk(0, 6);
   ASSERT_LT(walk(-kEast, 15), 0);
-  const double second_m = walk(0, 6);
+  // North, into the side wall; then along the corridor, and again: one
+  // recovery each time, ~20 steps apart.
+  const double first_m = walk(0, 6);
+  EXPECT_EQ(f.counters().recoveries, 1);
   ASSERT_LT(walk(kEast, 15), 0);
+  const double second_m = walk(0, 6);
+  EXPECT_EQ(f.counters().recoveries, 2);
+  ASSERT_LT(walk(-kEast, 15), 0);
   const double third_m = walk(0, 6);
+  EXPECT_EQ(f.counters().recoveries, 3);
   // Each re-seed draws x around the centre with the recovery's sigma: 1 m
   // doubled per recovery within the memory (the start counts as one), up to
-  // recovery_max_sigma_m. A 10-step memory re-seeds each at 1 m.
+  // recovery_max_sigma_m. A draw outside the 2 m strip is retried 8 times,
+  // then put at the centre: 2, 4 and 8 m give spreads of ~2, ~3.7 and ~6 m.
+  // A 10-step memory re-seeds each at 1 m.
   EXPECT_NEAR(first_m, 2.0, 0.4);
-  EXPECT_NEAR(second_m, 4.0, 0.8);
-  EXPECT_GT(third_m, 4.5);  // 8 m, the draws kept within the corridor's 30 m
+  EXPECT_NEAR(second_m, 3.7, 0.7);
+  EXPECT_GT(third_m, 4.5);
+  // Fixes that re-seed the cloud elsewhere are a new start: the next trap
+  // re-seeds at 2 m again, not 8.
+  BeaconFix far;
+  far.x_m = 20;
+  far.y_m = 1;
+  far.accuracy_m = 0.5;
+  for (int i = 0; i < 3; ++i) f.OnFix(far);
+  ASSERT_EQ(f.counters().recoveries, 4);
+  ASSERT_LT(walk(kEast, 15), 0);
+  EXPECT_NEAR(walk(0, 12), 2.0, 0.4);
 }
 
 TEST_F(MpfTest, OutlierFixIsIgnoredUntilFixesAgree) {
