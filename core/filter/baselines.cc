@@ -169,9 +169,9 @@ void Opf::OnStep(const StepInput& st) {
     const double hd = st.heading_rad + last_offset;
     Eigen::Vector2d centre = last + st.length_m * Eigen::Vector2d(std::sin(hd), std::cos(hd));
     if (map_->walls.Crosses(last, centre)) centre = last;  // the centre stays this side
-    // ... but the draws go across walls, as the MPF's recovery: a cloud that died everywhere at
-    // once may be in the wrong room, and re-seeding it within that room's
-    // walls kept it there (docs/positioning.md, 2026-12-25).
+    // ... but the draws cross walls, as the MPF's do: a cloud that died
+    // everywhere at once may be in the wrong room, and re-seeding it within
+    // that room's walls kept it there (docs/positioning.md, 2026-12-25).
     Seed(centre, s_.recovery_sigma_m, last_offset, /*wall_check=*/false);
     return;
   }

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <optional>
 #include <random>
@@ -428,6 +429,13 @@ TEST(MpfSettingsTest, RejectsBadValues) {
   s = MpfSettings();
   s.min_factor = 1.5;
   EXPECT_FALSE(s.IsValid(&err));
+  // The step counter saturates one past the memory: an int's range bounds it.
+  s = MpfSettings();
+  s.recovery_memory_steps = INT32_MAX;
+  EXPECT_FALSE(s.IsValid(&err));
+  EXPECT_NE(err.find("recovery_memory_steps"), std::string::npos);
+  s.recovery_memory_steps = 1'000'000;
+  EXPECT_TRUE(s.IsValid(&err)) << err;
 }
 
 }  // namespace
