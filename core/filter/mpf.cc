@@ -73,6 +73,7 @@ bool MpfSettings::IsValid(std::string* error) const {
   if (!(p_motion_cap > 0 && p_motion_cap <= 1)) return fail("p_motion_cap must be in (0, 1]");
   if (!(trap_survivor_fraction >= 0 && trap_survivor_fraction < 1))
     return fail("trap_survivor_fraction must be in [0, 1)");
+  static_assert(kMaxRecoveryMemorySteps == 1'000'000, "the message below names it");
   if (recovery_memory_steps < 0 || recovery_memory_steps > kMaxRecoveryMemorySteps)
     return fail("recovery_memory_steps must be in [0, 1000000]");
   if (!(recovery_sigma_m > 0 && recovery_growth >= 1 && recovery_max_sigma_m >= recovery_sigma_m))

@@ -157,49 +157,55 @@ TEST_F(MpfTest, WalkingIntoAWallTriggersRecovery) {
   EXPECT_EQ(f.live(), 500);  // re-seeded, never empty
 }
 
+// A corridor 100 m long and 2 m wide with an image in which only its inside
+// is free: particles re-seeded beyond its walls die at the next step, and its
+// ends are far from where the tests below trap the cloud.
+map::FloorMap LongCorridor() {
+  map::FloorMap m;
+  m.walls = {{{0, 0}, {100, 0}}, {{0, 2}, {100, 2}}, {{0, 0}, {0, 2}}, {{100, 0}, {100, 2}}};
+  m.resolution_m = 0.1;
+  m.image = cv::Mat(20, 1000, CV_8UC1, cv::Scalar(255));
+  return m;
+}
+
+// Walks a filter `steps` steps at `heading`, up to and including its first
+// recovery; the spread of x just after that recovery (-1: none).
+double WalkToATrap(Mpf* f, double heading, int steps, int* k) {
+  for (int i = 0; i < steps; ++i) {
+    const int64_t before = f->counters().recoveries;
+    f->OnStep(Step(heading, (*k)++));
+    if (f->counters().recoveries == before) continue;
+    double mean = 0, sq = 0;
+    for (const Eigen::Vector2d& p : f->positions()) mean += p.x();
+    mean /= f->live();
+    for (const Eigen::Vector2d& p : f->positions()) sq += (p.x() - mean) * (p.x() - mean);
+    return std::sqrt(sq / f->live());
+  }
+  return -1;
+}
+
+MpfSettings RecoverySettings() {
+  MpfSettings s;
+  s.path_constraint = false;  // it would turn the steps along the corridor
+  return s;
+}
+
 // A cloud in the wrong place can live tens of steps between traps (it
 // walks about a room the walker is not in). Each re-seed must still be wider
 // than the last, or the cloud is put back where it was trapped: here the
 // walker turns into a corridor's side wall every ~20 steps.
 TEST(MpfRecoveryTest, RecoveriesTensOfStepsApartReSeedWiderEachTime) {
-  // A corridor 100 m long and 2 m wide with an image in which only its
-  // inside is free: particles re-seeded beyond its walls die at the next
-  // step, and its ends are far from the traps.
-  map::FloorMap m;
-  m.walls = {{{0, 0}, {100, 0}}, {{0, 2}, {100, 2}}, {{0, 0}, {0, 2}}, {{100, 0}, {100, 2}}};
-  m.resolution_m = 0.1;
-  m.image = cv::Mat(20, 1000, CV_8UC1, cv::Scalar(255));
-  const MapContext map(m);
-  MpfSettings s;
-  s.path_constraint = false;  // it would turn the steps along the corridor
-  Mpf f(&map, s, StepLengthModel());
+  const MapContext map(LongCorridor());
+  Mpf f(&map, RecoverySettings(), StepLengthModel());
   f.Initialize({Eigen::Vector2d(55, 1), 0.2});
   int k = 0;
-  // The spread of x just after the walk's first recovery (-1: none).
-  auto walk = [&](double heading, int steps) {
-    double spread_m = -1;
-    for (int i = 0; i < steps; ++i, ++k) {
-      const int64_t before = f.counters().recoveries;
-      f.OnStep(Step(heading, k));
-      if (f.counters().recoveries == before || spread_m >= 0) continue;
-      double mean = 0, sq = 0;
-      for (const Eigen::Vector2d& p : f.positions()) mean += p.x();
-      mean /= f.live();
-      for (const Eigen::Vector2d& p : f.positions()) sq += (p.x() - mean) * (p.x() - mean);
-      spread_m = std::sqrt(sq / f.live());
-    }
-    return spread_m;
-  };
-  ASSERT_LT(walk(-kEast, 15), 0);
-  // North, into the side wall; then along the corridor, and again: one
-  // recovery each time, ~20 steps apart.
-  const double first_m = walk(0, 6);
-  EXPECT_EQ(f.counters().recoveries, 1);
-  ASSERT_LT(walk(kEast, 15), 0);
-  const double second_m = walk(0, 6);
-  EXPECT_EQ(f.counters().recoveries, 2);
-  ASSERT_LT(walk(-kEast, 15), 0);
-  const double third_m = walk(0, 6);
+  ASSERT_LT(WalkToATrap(&f, -kEast, 15, &k), 0);
+  // North, into the side wall; then along the corridor, and again.
+  const double first_m = WalkToATrap(&f, 0, 6, &k);
+  ASSERT_LT(WalkToATrap(&f, kEast, 15, &k), 0);
+  const double second_m = WalkToATrap(&f, 0, 6, &k);
+  ASSERT_LT(WalkToATrap(&f, -kEast, 15, &k), 0);
+  const double third_m = WalkToATrap(&f, 0, 6, &k);
   EXPECT_EQ(f.counters().recoveries, 3);
   // Each re-seed draws x around the centre with the recovery's sigma: 1 m
   // doubled per recovery within the memory (the start counts as one), up to
@@ -217,8 +223,23 @@ TEST(MpfRecoveryTest, RecoveriesTensOfStepsApartReSeedWiderEachTime) {
   far.accuracy_m = 0.5;
   for (int i = 0; i < 3; ++i) f.OnFix(far);
   ASSERT_EQ(f.counters().recoveries, 4);
-  ASSERT_LT(walk(kEast, 15), 0);
-  EXPECT_NEAR(walk(0, 12), 2.0, 0.4);
+  ASSERT_LT(WalkToATrap(&f, kEast, 15, &k), 0);
+  EXPECT_NEAR(WalkToATrap(&f, 0, 12, &k), 2.0, 0.4);
+}
+
+// An initialisation is a new start too, however long after the last
+// recovery: the first trap after it re-seeds at 2 m (1 m if the time since
+// the last recovery ran on from before it).
+TEST(MpfRecoveryTest, AnInitialisationRestartsTheWidening) {
+  MpfSettings s = RecoverySettings();
+  s.recovery_memory_steps = 30;
+  const MapContext map(LongCorridor());
+  Mpf f(&map, s, StepLengthModel());
+  f.Initialize({Eigen::Vector2d(20, 1), 0.2});
+  int k = 0;
+  ASSERT_LT(WalkToATrap(&f, kEast, 40, &k), 0);  // past the memory
+  f.Initialize({Eigen::Vector2d(60, 1), 0.2});
+  EXPECT_NEAR(WalkToATrap(&f, 0, 6, &k), 2.0, 0.4);
 }
 
 TEST_F(MpfTest, OutlierFixIsIgnoredUntilFixesAgree) {
