@@ -8,6 +8,8 @@
 namespace headway {
 namespace {
 constexpr double kG = 9.81;
+// The carried gravity's bound, m/s^2 (MadgwickAhrs::BoundGravity).
+constexpr double kMaxGravity = 2 * kG;
 }  // namespace
 
 bool MadgwickSettings::IsValid(std::string* error) const {
@@ -81,7 +83,8 @@ bool AcceptField(const FieldGate& gate, const Eigen::Vector3d& m, double m_norm_
 
 void MadgwickAhrs::Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m) {
   q_ = TriadAttitude(a, m);
-  gravity_ = a.squaredNorm() > 4 * kG * kG ? Eigen::Vector3d(2 * kG * a.normalized()) : a;
+  gravity_ = a;
+  BoundGravity();
   if (m) {
     const Eigen::Vector3d up = a.normalized();
     diag_.reference_field_ut = m->norm();
@@ -121,7 +124,7 @@ void MadgwickAhrs::OnMagnetometerRecalibrated(int64_t t_ns, double change_ut,
     // The start-up's gain has been following the accelerometer, which a
     // swinging arm turns by ~20 deg: the tilt comes from the carried
     // gravity instead, and so does the start-up now beginning.
-    if (s_.gravity_tau_s > 0 && gravity_.squaredNorm() > 1) {
+    if (s_.gravity_tau_s > 0 && GravityHasDirection()) {
       const Eigen::Vector3d up = q_.conjugate() * Eigen::Vector3d::UnitZ();
       q_ = (q_ * Eigen::Quaterniond::FromTwoVectors(gravity_.normalized(), up)).normalized();
       gravity_startup_ = true;
@@ -170,13 +173,13 @@ void MadgwickAhrs::Update(const ImuSample& sample) {
     // default 1 s and 100 Hz); a faster spin (or an absurd gyro) must not
     // grow it without bound. (Renormalising at every sample cost two square
     // roots, ~25 ns.)
-    if (gravity_.squaredNorm() > 4 * kG * kG) gravity_ *= 2 * kG / gravity_.norm();
+    BoundGravity();
   }
   const double w = q_.w(), x = q_.x(), y = q_.y(), z = q_.z();
   Eigen::Vector4d grad = Eigen::Vector4d::Zero();  // d/d(w, x, y, z)
 
   if (!diag_.accel_rejected) {
-    const Eigen::Vector3d a = gravity_startup_ && gravity_.squaredNorm() > 1
+    const Eigen::Vector3d a = gravity_startup_ && GravityHasDirection()
                                   ? Eigen::Vector3d(gravity_.normalized())
                                   : Eigen::Vector3d(acc * (1 / acc_norm));
     // f_g = R^T [0 0 1] - a; R^T [0 0 1] is also the filter's own vertical
@@ -252,6 +255,10 @@ void MadgwickAhrs::Serialize(Self& self, Archive& a) {
     self.diag_.mag_rejections, self.diag_.recoveries);
 }
 
+void MadgwickAhrs::BoundGravity() {
+  if (gravity_.squaredNorm() > kMaxGravity * kMaxGravity) gravity_ *= kMaxGravity / gravity_.norm();
+}
+
 void MadgwickAhrs::SaveState(StateWriter* w) const { Serialize(*this, *w); }
 void MadgwickAhrs::SaveGravityState(StateWriter* w) const {
   (*w)(gravity_, recalibrated_, gravity_startup_);
@@ -260,7 +267,7 @@ void MadgwickAhrs::LoadGravityState(StateReader* r) {
   (*r)(gravity_, recalibrated_, gravity_startup_);
   // Within the 2 g that Update and Initialise keep it to; a start-up is
   // steered by it only after a recalibration.
-  r->Require(gravity_.allFinite() && gravity_.norm() <= 2.001 * kG &&
+  r->Require(gravity_.allFinite() && gravity_.norm() <= 1.0001 * kMaxGravity &&
              (!gravity_startup_ || recalibrated_));
 }
 void MadgwickAhrs::LoadState(StateReader* r) {

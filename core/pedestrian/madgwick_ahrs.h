@@ -142,6 +142,10 @@ class MadgwickAhrs {
   template <typename Self, typename Archive>
   static void Serialize(Self& self, Archive& a);
   void Initialise(const Eigen::Vector3d& a, const Eigen::Vector3d* m);
+  // The carried gravity is kept within 2 g (a fast spin lengthens it).
+  void BoundGravity();
+  // Long enough (> 1 m/s^2) for its direction to be the vertical's.
+  bool GravityHasDirection() const { return gravity_.squaredNorm() > 1; }
 
   MadgwickSettings s_;
   Eigen::Quaterniond q_ = Eigen::Quaterniond::Identity();

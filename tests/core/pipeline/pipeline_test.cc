@@ -223,6 +223,19 @@ std::string GravityTail() {
   return w.bytes();
 }
 
+// What a snapshot's gravity tail (its last bytes) holds.
+struct GravityFields {
+  Eigen::Vector3d g = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  bool recalibrated = true, steering = true;
+};
+GravityFields ReadGravityTail(const std::string& snapshot) {
+  const std::string tail = snapshot.substr(snapshot.size() - GravityTail().size());
+  StateReader r(tail);  // reads in place
+  GravityFields f;
+  r(f.g, f.recalibrated, f.steering);
+  return f;
+}
+
 void ExpectSame(const PositionEstimate& a, const PositionEstimate& b) {
   ASSERT_EQ(a.t_ns, b.t_ns);
   ASSERT_EQ(a.x_m, b.x_m);
@@ -284,12 +297,7 @@ TEST_F(PipelineTest, SnapshotsAroundAFirstCalibrationRestoreToIdenticalEstimates
     Feed(restored->get(), walk.events, cut, walk.events.size(), &got);
     ASSERT_EQ(got.size(), expected.size());
     for (size_t i = 0; i < got.size(); ++i) ExpectSame(got[i], expected[i]);
-    const std::string gravity_tail = bytes.substr(bytes.size() - GravityTail().size());
-    StateReader gravity(gravity_tail);  // reads in place
-    Eigen::Vector3d g;
-    bool recalibrated = false, steering = false;
-    gravity(g, recalibrated, steering);
-    steered += steering;
+    steered += ReadGravityTail(bytes).steering;
     // A damaged carried gravity is refused.
     std::string damaged = bytes;
     const double nan = std::numeric_limits<double>::quiet_NaN();
@@ -1019,14 +1027,10 @@ TEST_F(PipelineTest, SnapshotsWrittenByAnEarlierBuildLoadByteForByte) {
     EXPECT_EQ(now.substr(before_tilts.size(), tails.size()), tails);
     // The AHRS's carried gravity starts as its own vertical (g long), with
     // no recalibration seen and no start-up steered by it.
-    const std::string gravity_tail = now.substr(now.size() - GravityTail().size());
-    StateReader gravity(gravity_tail);  // reads in place
-    Eigen::Vector3d g;
-    bool recalibrated = true, steering = true;
-    gravity(g, recalibrated, steering);
-    EXPECT_NEAR(g.norm(), 9.81, 1e-9);
-    EXPECT_FALSE(recalibrated);
-    EXPECT_FALSE(steering);
+    const GravityFields gravity = ReadGravityTail(now);
+    EXPECT_NEAR(gravity.g.norm(), 9.81, 1e-9);
+    EXPECT_FALSE(gravity.recalibrated);
+    EXPECT_FALSE(gravity.steering);
   }
 }
 
